@@ -1,0 +1,74 @@
+"""The `felt` command line: parsing and printing only; every command calls one core function.
+
+Each command lives in its own module of this package (``cli/sync.py`` …) and is registered here.
+A :class:`~feltcli.errors.FeltError` becomes one red line on stderr and exit code 2; any other
+exception is a bug and shows its traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+import click
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from feltcli import __version__
+from feltcli.cli import augment, baseline, metrics, sync, train
+from feltcli.errors import USER_ERROR_EXIT_CODE, FeltError
+
+app = typer.Typer(
+    name="felt",
+    help=(
+        "FELT visuo-tactile pipeline: [bold]sync[/bold] raw demonstrations into a replay buffer, "
+        "[bold]train[/bold] the tactile generator, [bold]augment[/bold] vision-only data, "
+        "score predictions with [bold]metrics[/bold]."
+    ),
+    rich_markup_mode="rich",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"felt {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version_callback, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
+    """FELT visuo-tactile pipeline."""
+
+
+for _module in (sync, train, augment, metrics):
+    _module.register(app)
+baseline.register(app)
+
+err_console = Console(stderr=True, highlight=False)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Entry point of the `felt` console script; exits with the command's status."""
+    command = typer.main.get_command(app)
+    try:
+        result = command.main(args=list(argv) if argv is not None else None, prog_name="felt", standalone_mode=False)
+    except FeltError as exc:
+        err_console.print(f"[bold red]error:[/bold red] {escape(exc.one_line())}")
+        sys.exit(USER_ERROR_EXIT_CODE)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        err_console.print("[bold red]interrupted[/bold red] (re-run with --resume to continue)")
+        sys.exit(130)
+    sys.exit(result if isinstance(result, int) else 0)
