@@ -263,7 +263,9 @@ def test_stores_open_in_a_plain_python_after_import_feltcli(store_path: Path) ->
         "import feltcli, zarr, sys; g = zarr.open_group(sys.argv[1], mode='r');"
         "print(int(g['data/camera0_rgb'][:].astype('int64').sum()))"
     )
-    out = subprocess.run([sys.executable, "-c", code, str(store_path)], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(store_path)], capture_output=True, text=True, check=True
+    )
     assert int(out.stdout) == int(_episode(3)["camera0_rgb"].astype(np.int64).sum())
 
 

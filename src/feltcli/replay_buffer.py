@@ -352,7 +352,9 @@ class ReplayBuffer:
     def _array(self, key: str) -> zarr.Array:
         data = self._data()
         if key not in data.array_keys():
-            raise StoreError(f"has no key {key!r}", path=self.path, hint=f"keys: {', '.join(self._array_keys())}")
+            raise StoreError(
+                f"has no key {key!r}", path=self.path, hint=f"keys: {', '.join(self._array_keys())}"
+            )
         return data[key]
 
     def _readable(self, key: str) -> zarr.Array:
@@ -463,7 +465,11 @@ class ReplayBuffer:
             state = self.key_state(key)
             arr = self._array(key)
             if resume and not state.complete and not overwrite:
-                if tuple(arr.shape[1:]) != row_shape or np.dtype(arr.dtype) != dtype or arr.chunks[0] != chunk_rows:
+                if (
+                    tuple(arr.shape[1:]) != row_shape
+                    or np.dtype(arr.dtype) != dtype
+                    or arr.chunks[0] != chunk_rows
+                ):
                     raise StoreError(
                         f"cannot resume key {key!r}: it was started with shape {arr.shape[1:]}, "
                         f"dtype {arr.dtype}, {arr.chunks[0]} rows per chunk",
@@ -476,7 +482,8 @@ class ReplayBuffer:
                 raise StoreError(
                     f"key {key!r} {what}",
                     path=self.path,
-                    hint="pass --overwrite to replace it" + ("" if state.complete else " or --resume to continue"),
+                    hint="pass --overwrite to replace it"
+                    + ("" if state.complete else " or --resume to continue"),
                 )
             if KEY_STATE_ATTR not in arr.attrs:
                 raise StoreError(
@@ -528,13 +535,18 @@ class EpisodeWriter:
         existing = buf._array_keys()
         if self._keys is None:
             episode_keys = sorted(arrays)
-            if buf.n_episodes and sorted(k for k in existing if KEY_STATE_ATTR not in buf._data()[k].attrs) != episode_keys:
+            if (
+                buf.n_episodes
+                and sorted(k for k in existing if KEY_STATE_ATTR not in buf._data()[k].attrs) != episode_keys
+            ):
                 raise StoreError(
                     f"episode keys {episode_keys} differ from the store's {existing}", path=buf.path
                 )
             self._keys = episode_keys
         elif sorted(arrays) != self._keys:
-            raise StoreError(f"block keys {sorted(arrays)} differ from earlier blocks {self._keys}", path=buf.path)
+            raise StoreError(
+                f"block keys {sorted(arrays)} differ from earlier blocks {self._keys}", path=buf.path
+            )
         n = next(iter(lengths.values()))
         lo = self._start + self._rows
         for key, value in arrays.items():
@@ -602,7 +614,9 @@ class KeyWriter:
                 path=self._buffer.path,
             )
         if lo + n > self.n_rows:
-            raise StoreError(f"{self.key}: writing past the end ({lo + n} > {self.n_rows})", path=self._buffer.path)
+            raise StoreError(
+                f"{self.key}: writing past the end ({lo + n} > {self.n_rows})", path=self._buffer.path
+            )
         if n % self.chunk_rows and lo + n != self.n_rows:
             raise StoreError(
                 f"{self.key}: block of {n} rows is not a whole number of {self.chunk_rows}-row chunks",

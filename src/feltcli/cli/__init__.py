@@ -59,7 +59,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Entry point of the `felt` console script; exits with the command's status."""
     command = typer.main.get_command(app)
     try:
-        result = command.main(args=list(argv) if argv is not None else None, prog_name="felt", standalone_mode=False)
+        result = command.main(
+            args=list(argv) if argv is not None else None, prog_name="felt", standalone_mode=False
+        )
     except FeltError as exc:
         err_console.print(f"[bold red]error:[/bold red] {escape(exc.one_line())}")
         sys.exit(USER_ERROR_EXIT_CODE)
