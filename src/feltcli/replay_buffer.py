@@ -556,7 +556,8 @@ class EpisodeWriter:
                 arr = buf._data()[key]
                 if tuple(arr.shape[1:]) != value.shape[1:]:
                     raise StoreError(
-                        f"{key}: rows of shape {value.shape[1:]} do not match the store's {tuple(arr.shape[1:])}",
+                        f"{key}: rows of shape {value.shape[1:]} do not match the store's "
+                        f"{tuple(arr.shape[1:])}",
                         path=buf.path,
                     )
             arr.resize((lo + n, *arr.shape[1:]))
@@ -610,7 +611,8 @@ class KeyWriter:
         lo, n = self.rows_done, block.shape[0]
         if tuple(block.shape[1:]) != tuple(self._array.shape[1:]):
             raise StoreError(
-                f"{self.key}: block rows of shape {block.shape[1:]} do not match {tuple(self._array.shape[1:])}",
+                f"{self.key}: block rows of shape {block.shape[1:]} do not match "
+                f"{tuple(self._array.shape[1:])}",
                 path=self._buffer.path,
             )
         if lo + n > self.n_rows:
