@@ -292,3 +292,21 @@ def test_zarr_2_reads_the_store_unchanged(store_path: Path) -> None:
     assert got["shape"] == [7, 24, 24, 3]
     assert got["rgb"] == sum(int(e["camera0_rgb"].astype(np.int64).sum()) for e in eps)
     assert got["tac"] == pytest.approx(sum(float(e["camera0_tactile"].astype(np.float64).sum()) for e in eps))
+
+
+def test_copy_to_keeps_episodes_names_and_chosen_keys(store_path: Path, tmp_path: Path) -> None:
+    eps = [_episode(6, 0), _episode(4, 1)]
+    with ReplayBuffer.create(store_path, attrs={"sync_settings": {"size": 24}}) as rb:
+        for i, ep in enumerate(eps):
+            rb.add_episode(ep, name=f"ep{i}")
+    copy = ReplayBuffer.open(store_path).copy_to(
+        tmp_path / "vision.zarr", keys=["camera0_rgb", "timestamp"], block_rows=3
+    )
+    copy.close()
+    got = ReplayBuffer.open(tmp_path / "vision.zarr")
+    assert got.keys() == ["camera0_rgb", "timestamp"]
+    assert got.episode_names == ["ep0", "ep1"] and got.attrs["sync_settings"] == {"size": 24}
+    np.testing.assert_array_equal(got.episode_ends, [6, 10])
+    np.testing.assert_array_equal(got.read("camera0_rgb"), np.concatenate([e["camera0_rgb"] for e in eps]))
+    with pytest.raises(StoreError, match="already exists"):
+        ReplayBuffer.open(store_path).copy_to(tmp_path / "vision.zarr")

@@ -392,6 +392,34 @@ class ReplayBuffer:
             hi = min(lo + block_rows, stop)
             yield lo, np.asarray(arr[lo:hi])
 
+    def copy_to(
+        self,
+        dest: str | os.PathLike[str],
+        *,
+        keys: Sequence[str] | None = None,
+        overwrite: bool = False,
+        block_rows: int = 256,
+    ) -> ReplayBuffer:
+        """Copy episodes (all, or only ``keys``) into a new store, block by block (bounded memory).
+
+        Root attributes are copied; the result is returned open for append. Used to make a
+        vision-only copy of a store or to turn a ``.zarr.zip`` into a writable folder store.
+        """
+        keys = list(keys) if keys is not None else self.keys()
+        for key in keys:
+            self._readable(key)
+        out = ReplayBuffer.create(dest, overwrite=overwrite, image_codec=self.image_codec)
+        attrs = {k: v for k, v in self.attrs.items() if k not in ("episode_names", "feltcli_version")}
+        out.update_attrs(attrs)
+        names = self.episode_names
+        for index in range(self.n_episodes):
+            sl = self.episode_slice(index)
+            with out.episode_writer(names[index]) as writer:
+                for lo in range(sl.start, sl.stop, block_rows):
+                    hi = min(lo + block_rows, sl.stop)
+                    writer.append({k: self.read(k, lo, hi) for k in keys})
+        return out
+
     # ------------------------------------------------------------------ writing episodes
     def _require_writable(self) -> None:
         if self.mode != "a":
