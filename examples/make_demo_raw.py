@@ -1,0 +1,79 @@
+"""Write the example raw dataset (docs/raw-format.md) that `felt sync` reads.
+
+    python examples/make_demo_raw.py demo/raw
+    python examples/make_demo_raw.py big/raw --episodes 40 --duration 12 --codec hevc --dropout 2,4
+
+The logic lives in feltcli.demo_raw; this script parses flags and draws a progress bar.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from rich import progress as rp
+from rich.console import Console
+
+from feltcli.demo_raw import DemoConfig, generate_raw_dataset
+from feltcli.errors import USER_ERROR_EXIT_CODE, FeltError
+
+DEFAULTS = DemoConfig()
+
+
+def parse_episode_list(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated episode indices, got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("out_dir", type=Path, help="folder to create (the `raw/` folder given to felt sync)")
+    p.add_argument("--episodes", type=int, default=DEFAULTS.n_episodes, help="number of episodes")
+    p.add_argument("--duration", type=float, default=DEFAULTS.duration_s, help="seconds per episode")
+    p.add_argument("--fps", type=float, default=DEFAULTS.fps, help="video frame rate")
+    p.add_argument("--width", type=int, default=DEFAULTS.width, help="video width (px, even)")
+    p.add_argument("--height", type=int, default=DEFAULTS.height, help="video height (px, even)")
+    p.add_argument("--codec", choices=("h264", "hevc"), default=DEFAULTS.codec)
+    p.add_argument("--tactile-format", choices=("json", "npz"), default=DEFAULTS.tactile_format)
+    p.add_argument("--robot-format", choices=("csv", "npz"), default=DEFAULTS.robot_format)
+    p.add_argument("--dropout", type=parse_episode_list, default=DEFAULTS.dropout_episodes,
+                   help="episodes that get a 250 ms tactile gap, e.g. 2,4")
+    p.add_argument("--seed", type=int, default=DEFAULTS.seed)
+    p.add_argument("--no-timestamps", action="store_true",
+                   help="omit rgb_timestamps.npy (frame times come from meta.json video_start_time + PTS)")
+    p.add_argument("--no-mask", action="store_true", help="omit mask.png")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at OUT_DIR")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    config = DemoConfig(
+        n_episodes=args.episodes, duration_s=args.duration, fps=args.fps,
+        width=args.width, height=args.height, codec=args.codec,
+        tactile_format=args.tactile_format, robot_format=args.robot_format,
+        dropout_episodes=args.dropout, write_rgb_timestamps=not args.no_timestamps,
+        with_mask=not args.no_mask, seed=args.seed,
+    )
+    console = Console(stderr=True)
+    columns = (rp.TextColumn("episodes"), rp.BarColumn(), rp.MofNCompleteColumn(), rp.TimeElapsedColumn(),
+               rp.TimeRemainingColumn())
+    start = time.perf_counter()
+    try:
+        with rp.Progress(*columns, console=console, transient=True) as bar:
+            task = bar.add_task("episodes", total=config.n_episodes)
+            folders = generate_raw_dataset(args.out_dir, config, overwrite=args.overwrite,
+                                           progress=lambda done, total: bar.update(task, completed=done))
+    except FeltError as error:
+        console.print(f"[red]error:[/red] {error.one_line()}", highlight=False)
+        return USER_ERROR_EXIT_CODE
+    console.print(f"wrote {len(folders)} episodes to {args.out_dir} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
