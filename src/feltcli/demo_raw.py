@@ -65,8 +65,8 @@ SHAPES = ("box", "cylinder", "triangle")
 ARUCO_DICTIONARY = cv2.aruco.DICT_4X4_50
 ARUCO_SIDE = 0.125  # tag side, fraction of frame width (80 px at 640x480, 37 px after the 224 crop)
 ARUCO_BORDER = 0.025  # white print border, fraction of frame width
-SMUDGE_CENTER = (0.55, 0.17)  # fixed lens smudge, fractions of (width, height)
-SMUDGE_SIGMA = 0.03  # fraction of frame width
+SMUDGE_CENTER = (0.50, 0.14)  # fixed lens smudge, fractions of (width, height): between the two tags
+SMUDGE_SIGMA = 0.025  # fraction of frame width
 SMUDGE_DEPTH = 0.55  # darkening at the smudge centre
 MASK_RADIUS_SIGMAS = 3.0
 
@@ -268,7 +268,7 @@ def plan_episode(config: DemoConfig, index: int) -> EpisodePlan:
     n_tags = int(rng.integers(1, 3))
     ids = rng.choice(50, size=n_tags, replace=False).astype(np.int64)
     sides = rng.permutation([0.30, 0.70])[:n_tags]
-    centers = np.stack([sides + rng.uniform(-0.02, 0.02, n_tags), rng.uniform(0.12, 0.14, n_tags)], axis=1)
+    centers = np.stack([sides + rng.uniform(-0.015, 0.015, n_tags), rng.uniform(0.16, 0.18, n_tags)], axis=1)
     clock = HOST_CLOCK_BASE_S + EPISODE_CLOCK_SPACING_S * index + float(rng.uniform(0.0, 1.0))
     return EpisodePlan(
         index=index, clock_s=clock, duration_s=duration, grasps=tuple(grasps),
