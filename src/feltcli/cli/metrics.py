@@ -1,21 +1,240 @@
-"""`felt metrics`: not built yet."""
+"""`felt metrics`: parse, call :func:`feltcli.metrics.evaluate_stores`, print tables, write JSON / report."""
 
 from __future__ import annotations
 
-import typer
+import json
+import math
+import os
+from pathlib import Path
 
-from feltcli.errors import NotImplementedYetError
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from feltcli.errors import ConfigError, InputError
+from feltcli.lpips import DEFAULT_LPIPS_SIZE, load_lpips_scorer
+from feltcli.metrics import DEFAULT_TACTILE_KEY, MetricsConfig, MetricsReport, evaluate_stores
+from feltcli.replay_buffer import ReplayBuffer
+from feltcli.report import DEFAULT_RGB_KEY, METRIC_LABELS, choose_sample_rows, collect_samples, write_report
+
+console = Console(stderr=True, highlight=False)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"48x256"`` → ``(48, 256)``."""
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--lpips-size {text!r} is not HxW (e.g. 48x256)") from None
+    return h, w
+
+
+def _refuse_existing(path: Path | None, overwrite: bool, what: str) -> None:
+    if path is not None and path.exists() and not overwrite:
+        raise InputError(f"{what} already exists", path=path, hint="pass --overwrite to replace it")
 
 
 def metrics(
-    args: list[str] = typer.Argument(None, help="Arguments (the command is not built yet)."),
+    pred: Path = typer.Argument(
+        ..., help="Store holding the predictions (.zarr or .zarr.zip).", show_default=False
+    ),
+    gt: Path = typer.Argument(
+        ..., help="Store holding the ground truth (may be the same store).", show_default=False
+    ),
+    pred_key: str = typer.Option(DEFAULT_TACTILE_KEY, "--pred-key", help="Prediction key in PRED."),
+    gt_key: str = typer.Option(DEFAULT_TACTILE_KEY, "--gt-key", help="Ground-truth key in GT."),
+    align: str = typer.Option(
+        "index", "--align", help="index: equal episode ends, row i vs row i; timestamp: nearest 'timestamp'."
+    ),
+    tau: float = typer.Option(0.20, "--tau", help="Contact intensity threshold (paper: 0.20)."),
+    n_min: int = typer.Option(
+        12, "--n-min", help="Cells above --tau for a pad to be in contact (paper: 12)."
+    ),
+    energy_min_gt: float = typer.Option(
+        1.0, "--energy-min-gt", help="Energy ratio counts frames whose GT pressure sum exceeds this."
+    ),
+    sweep: bool = typer.Option(False, "--sweep", help="Frame accuracy over the paper's 8x5 threshold grid."),
+    per_episode: bool = typer.Option(False, "--per-episode", help="Print a table row per episode."),
+    bootstrap: int = typer.Option(1000, "--bootstrap", help="Episode resamples for the 95% CIs (0: none)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap and of the report's frame sample."),
+    lpips_weights: Path | None = typer.Option(
+        None,
+        "--lpips-weights",
+        help="torchvision alexnet-owt-7be5be79.pth (default: the torch hub cache folder).",
+        show_default=False,
+    ),
+    lpips_heads: Path | None = typer.Option(
+        None,
+        "--lpips-heads",
+        help="LPIPS v0.1 alex.pth linear heads (default: an installed lpips package's weights/v0.1/).",
+        show_default=False,
+    ),
+    no_lpips: bool = typer.Option(False, "--no-lpips", help="Skip LPIPS (the slow metric)."),
+    lpips_size: str = typer.Option(
+        f"{DEFAULT_LPIPS_SIZE[0]}x{DEFAULT_LPIPS_SIZE[1]}", "--lpips-size", help="Upsampled LPIPS input HxW."
+    ),
+    device: str = typer.Option("cpu", "--device", help="Device for LPIPS: cpu, cuda or cuda:N."),
+    json_path: Path | None = typer.Option(
+        None, "--json", help="Write every figure and the settings as JSON here.", show_default=False
+    ),
+    report_dir: Path | None = typer.Option(
+        None, "--report", help="Write PNGs and index.html into this folder.", show_default=False
+    ),
+    samples: int = typer.Option(8, "--samples", help="Frames shown in the report."),
+    rgb_key: str = typer.Option(DEFAULT_RGB_KEY, "--rgb-key", help="RGB key shown in the report."),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace an existing --json file / --report folder."
+    ),
 ) -> None:
-    """Score predicted tactile images against ground truth (LPIPS, energy ratio, frame accuracy, panel asymmetry).
+    """Score predicted tactile images against ground truth: LPIPS, energy ratio, frame accuracy,
+    panel asymmetry error, temporal stability, with 95% bootstrap CIs over episodes.
 
-    [bold]Example:[/bold] felt metrics pred.zarr gt.zarr --json metrics.json
+    [bold]Examples:[/bold]
+
+      felt metrics pred.zarr gt.zarr --json metrics.json
+
+      felt metrics test.zarr test.zarr --pred-key camera0_tactile_pred_nn --sweep --report report/
+
+      felt metrics pred.zarr gt.zarr --lpips-weights alexnet-owt-7be5be79.pth --lpips-heads alex.pth
     """
-    raise NotImplementedYetError("felt metrics is not implemented yet")
+    if align not in ("index", "timestamp"):
+        raise ConfigError(f"--align {align!r} is not one of index, timestamp")
+    if samples < 0:
+        raise ConfigError(f"--samples must be >= 0, got {samples}")
+    _refuse_existing(json_path, overwrite, "JSON report")
+    _refuse_existing(report_dir, overwrite, "report folder")
+    config = MetricsConfig(
+        contact_tau=tau,
+        contact_min_cells=n_min,
+        energy_min_gt=energy_min_gt,
+        bootstrap_resamples=bootstrap,
+        bootstrap_seed=seed,
+    )
+    if no_lpips:
+        scorer, lpips_status = None, "skipped (--no-lpips)"
+    else:
+        scorer, lpips_status = load_lpips_scorer(
+            lpips_weights, lpips_heads, size=parse_size(lpips_size), device=device
+        )
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+    ) as bar:
+        task = bar.add_task("scoring frames", total=None)
+        result = evaluate_stores(
+            pred,
+            gt,
+            pred_key=pred_key,
+            gt_key=gt_key,
+            config=config,
+            lpips=scorer,
+            lpips_status=lpips_status,
+            align=align,  # type: ignore[arg-type]
+            sweep=sweep or report_dir is not None,
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+        )
+    out = Console(highlight=False)
+    out.print(overall_table(result))
+    if "lpips" not in result.overall:
+        out.print(f"[yellow]LPIPS unavailable:[/yellow] {lpips_status}")
+    if sweep and result.sweep is not None:
+        out.print(sweep_table(result))
+    if per_episode:
+        out.print(per_episode_table(result))
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = json_path.with_name(json_path.name + ".tmp")
+        tmp.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+        os.replace(tmp, json_path)
+        out.print(f"wrote {json_path}")
+    if report_dir is not None:
+        gt_ends = _episode_ends(gt)
+        rows = choose_sample_rows(result, gt_ends, samples, seed)
+        shown = collect_samples(
+            pred,
+            gt,
+            rows,
+            pred_key=pred_key,
+            gt_key=gt_key,
+            align=align,
+            rgb_key=rgb_key,  # type: ignore[arg-type]
+        )
+        index = write_report(report_dir, result, shown, overwrite=overwrite)
+        out.print(f"wrote {index}")
+
+
+def _episode_ends(path: Path) -> np.ndarray:
+    with ReplayBuffer.open(path, "r") as rb:
+        return rb.episode_ends
+
+
+def _fmt(value: float, digits: int = 4) -> str:
+    return "n/a" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def overall_table(result: MetricsReport) -> Table:
+    table = Table(
+        title=f"felt metrics: {result.n_frames:,} frames, {len(result.per_episode)} episodes",
+        title_justify="left",
+    )
+    table.add_column("metric", style="bold")
+    table.add_column("value", justify="right")
+    table.add_column("95% CI (episodes)", justify="right")
+    table.add_column("counted", justify="right")
+    units = {
+        "frame_accuracy": "pads",
+        "temporal_change_pred": "steps",
+        "temporal_change_gt": "steps",
+        "temporal_change_ratio": "steps",
+        "energy_ratio": "frames",
+        "panel_asymmetry_error": "contact frames",
+        "lpips": "frames",
+    }
+    for name, value in result.overall.items():
+        ci = "" if not math.isfinite(value.ci_low) else f"[{_fmt(value.ci_low)}, {_fmt(value.ci_high)}]"
+        table.add_row(
+            METRIC_LABELS.get(name, name), _fmt(value.value), ci, f"{value.count:,} {units.get(name, '')}"
+        )
+    return table
+
+
+def sweep_table(result: MetricsReport) -> Table:
+    sweep = result.sweep
+    assert sweep is not None
+    table = Table(title="frame accuracy: n_min (rows) x tau (columns)", title_justify="left")
+    table.add_column("n_min", justify="right", style="bold")
+    for tau in sweep.taus:
+        table.add_column(f"tau {tau:.2f}", justify="right")
+    for i, n_min in enumerate(sweep.min_cells):
+        table.add_row(str(n_min), *(_fmt(v, 3) for v in sweep.accuracy[i]))
+    return table
+
+
+def per_episode_table(result: MetricsReport) -> Table:
+    shown = ("lpips", "energy_ratio", "frame_accuracy", "panel_asymmetry_error", "temporal_change_ratio")
+    names = [n for n in shown if n in result.overall]
+    table = Table(title="per episode", title_justify="left")
+    table.add_column("episode", style="bold")
+    table.add_column("frames", justify="right")
+    for name in names:
+        table.add_column(name.replace("_", " "), justify="right")
+    for ep in result.per_episode:
+        table.add_row(ep.name, str(ep.n_frames), *(_fmt(ep.values.get(n, math.nan)) for n in names))
+    return table
 
 
 def register(app: typer.Typer) -> None:
-    app.command(name="metrics", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})(metrics)
+    app.command(name="metrics")(metrics)
