@@ -1,0 +1,85 @@
+"""Encoder throughput against the machine's matmul bound, measured in the same run.
+
+The frozen DINOv2 forward is the heavy step of training, augmenting and the nearest-neighbour
+baseline: every frame goes through it. Nearly all of its work is dense matmuls, so the bound is
+the GEMM throughput torch reaches on this machine (a large square matmul, same dtype and threads);
+the figure is the encoder's achieved FLOP rate as a fraction of it.
+
+    python bench/encoder_bench.py                 # ViT-B/14 at 224, fp32, batch 4
+    python bench/encoder_bench.py --bf16 --batch 8
+    python bench/encoder_bench.py --preset tiny
+
+Random weights: the speed does not depend on their values and nothing is downloaded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from feltcli.encoder import DinoV2Encoder, EncoderConfig
+
+
+def forward_flops(config: EncoderConfig, n_blocks: int) -> float:
+    """Multiply-adds x 2 of one image through the patch embedding and ``n_blocks`` blocks."""
+    dim, tokens = config.embed_dim, config.num_patches + 1
+    patch = config.num_patches * dim * 3 * config.patch_size**2
+    hidden = int(dim * config.mlp_ratio)
+    linear = tokens * (3 * dim * dim + dim * dim + 2 * dim * hidden)  # qkv, proj, fc1, fc2
+    attention = 2 * tokens * tokens * dim  # q k^T and attn v
+    return 2.0 * (patch + n_blocks * (linear + attention))
+
+
+def best_seconds(fn, repeats: int) -> float:
+    fn()  # warm-up (allocations, kernel selection)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def matmul_flops_per_s(dtype: torch.dtype, size: int, repeats: int) -> float:
+    a = torch.randn(size, size, dtype=dtype)
+    b = torch.randn(size, size, dtype=dtype)
+    return 2.0 * size**3 / best_seconds(lambda: a @ b, repeats)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", choices=("vitb14", "tiny"), default="vitb14")
+    parser.add_argument("--batch", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--bf16", action="store_true", help="run under torch.autocast(bfloat16)")
+    parser.add_argument("--gemm-size", type=int, default=2048)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    config = EncoderConfig.tiny() if args.preset == "tiny" else EncoderConfig.dinov2_vitb14()
+    encoder = DinoV2Encoder(config).eval().requires_grad_(False)
+    images = torch.randn(args.batch, 3, config.img_size, config.img_size)
+    dtype = torch.bfloat16 if args.bf16 else torch.float32
+
+    def forward() -> None:
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
+            encoder(images)
+
+    encoder_s = best_seconds(forward, args.repeats)
+    bound = matmul_flops_per_s(dtype, args.gemm_size, args.repeats)
+    n_blocks = max(config.feature_layers) + 1  # blocks after the last feature layer are skipped
+    achieved = args.batch * forward_flops(config, n_blocks) / encoder_s
+    precision = "bf16" if args.bf16 else "fp32"
+    print(
+        f"encoder {args.preset} {precision} batch {args.batch}, {args.threads} threads: "
+        f"{args.batch / encoder_s:.2f} images/s, {achieved / 1e9:.1f} GFLOP/s"
+    )
+    print(f"bound: {args.gemm_size}^3 {dtype} matmul {bound / 1e9:.1f} GFLOP/s")
+    print(f"ratio achieved/bound: {achieved / bound:.2f}")
+
+
+if __name__ == "__main__":
+    main()
