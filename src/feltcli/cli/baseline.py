@@ -1,23 +1,212 @@
-"""`felt baseline`: not built yet."""
+"""`felt baseline nn|zeros|mean-train-frame`: parse, call :mod:`feltcli.baselines`, draw progress, print."""
 
 from __future__ import annotations
 
+import json
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
 import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
 
-from feltcli.errors import NotImplementedYetError
+from feltcli.baselines import (
+    BASELINE_KEYS,
+    DEFAULT_RGB_KEY,
+    DEFAULT_TACTILE_KEY,
+    BaselineResult,
+    ProgressCallback,
+    encoder_descriptor_fn,
+    load_retrieval_encoder,
+    mean_train_frame_baseline,
+    nearest_neighbour_baseline,
+    zeros_baseline,
+)
+from feltcli.errors import InputError
 
-baseline_app = typer.Typer(help="Baseline predictors (nearest neighbour, zeros, mean frame).", no_args_is_help=True)
+console = Console(stderr=True, highlight=False)
+
+baseline_app = typer.Typer(
+    help="Baseline predictors written as prediction keys: nearest neighbour, zeros, mean training frame.",
+    no_args_is_help=True,
+)
+
+STAGE_LABELS = {"train": "describing train frames", "target": "describing target frames", "write": "writing"}
+
+
+@contextmanager
+def _progress() -> Iterator[ProgressCallback]:
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+    ) as bar:
+        tasks: dict[str, TaskID] = {}
+
+        def update(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(STAGE_LABELS.get(stage, stage), total=total)
+            bar.update(tasks[stage], completed=done, total=total)
+
+        yield update
+
+
+def _summary(result: BaselineResult, json_path: Path | None) -> None:
+    table = Table(
+        title=f"felt baseline {result.attrs.get('baseline')}", show_header=False, title_justify="left"
+    )
+    table.add_column(style="bold")
+    table.add_column()
+    table.add_row("store", result.target)
+    table.add_row("key", f"data/{result.key}  ({result.n_rows:,} rows)")
+    for name in ("train_store", "train_frames", "mean_cosine_similarity"):
+        if name in result.attrs:
+            table.add_row(name.replace("_", " "), str(result.attrs[name]))
+    Console(highlight=False).print(table)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = json_path.with_name(json_path.name + ".tmp")
+        tmp.write_text(
+            json.dumps(
+                {"target": result.target, "key": result.key, "n_rows": result.n_rows, "attrs": result.attrs},
+                indent=2,
+            )
+            + "\n"
+        )
+        os.replace(tmp, json_path)
+
+
+def _check_json(json_path: Path | None, overwrite: bool) -> None:
+    if json_path is not None and json_path.exists() and not overwrite:
+        raise InputError("JSON report already exists", path=json_path, hint="pass --overwrite to replace it")
+
+
+KEY_HELP = "Prediction key to write in TARGET (default: {}). Refused if it exists, unless --overwrite."
+TACTILE_HELP = "Tactile key of the training store (and shape reference)."
+JSON_HELP = "Write what was done as JSON here."
 
 
 @baseline_app.command("nn")
 def nn(
-    args: list[str] = typer.Argument(None, help="Arguments (the command is not built yet)."),
+    train: Path = typer.Argument(
+        ..., help="Training store: camera0_rgb frames and their tactile images.", show_default=False
+    ),
+    target: Path = typer.Argument(
+        ..., help="Store to predict for (its camera0_rgb); gets the new key.", show_default=False
+    ),
+    encoder_weights: Path | None = typer.Option(
+        None,
+        "--encoder-weights",
+        help="DINOv2 weights: Meta dinov2_vitb14_pretrain.pth or a facebook/dinov2-base folder.",
+        show_default=False,
+    ),
+    checkpoint: Path | None = typer.Option(
+        None,
+        "--checkpoint",
+        help="Use the encoder inside a felt train checkpoint instead.",
+        show_default=False,
+    ),
+    encoder_size: str = typer.Option(
+        "vitb14", "--encoder-size", help="Preset of --encoder-weights: vitb14 or tiny."
+    ),
+    key: str = typer.Option(BASELINE_KEYS["nn"], "--key", help=KEY_HELP.format(BASELINE_KEYS["nn"])),
+    rgb_key: str = typer.Option(DEFAULT_RGB_KEY, "--rgb-key", help="RGB key in both stores."),
+    tactile_key: str = typer.Option(DEFAULT_TACTILE_KEY, "--tactile-key", help=TACTILE_HELP),
+    batch_size: int = typer.Option(64, "--batch-size", "-b", help="Frames per encoder call."),
+    device: str = typer.Option("cpu", "--device", help="cpu, cuda or cuda:N."),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace an existing prediction key / JSON file."
+    ),
+    json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP, show_default=False),
 ) -> None:
-    """Nearest-neighbour tactile retrieval baseline.
+    """Nearest-neighbour retrieval: each TARGET frame gets the tactile image of the most similar TRAIN frame
+    (frozen encoder, mean-pooled L2-normalised tokens, cosine similarity).
 
-    [bold]Example:[/bold] felt baseline nn train.zarr target.zarr
+    [bold]Example:[/bold] felt baseline nn train.zarr test.zarr --encoder-weights dinov2_vitb14_pretrain.pth
     """
-    raise NotImplementedYetError("felt baseline nn is not implemented yet")
+    _check_json(json_path, overwrite)
+    encoder, info = load_retrieval_encoder(
+        encoder_weights=encoder_weights, checkpoint=checkpoint, encoder_size=encoder_size, device=device
+    )
+    with _progress() as progress:
+        result = nearest_neighbour_baseline(
+            train,
+            target,
+            encoder_descriptor_fn(encoder, device=device),
+            key=key,
+            rgb_key=rgb_key,
+            tactile_key=tactile_key,
+            batch_rows=batch_size,
+            overwrite=overwrite,
+            encoder_info=info,
+            progress=progress,
+        )
+    _summary(result, json_path)
+
+
+@baseline_app.command("zeros")
+def zeros(
+    target: Path = typer.Argument(..., help="Store to predict for; gets the new key.", show_default=False),
+    key: str = typer.Option(BASELINE_KEYS["zeros"], "--key", help=KEY_HELP.format(BASELINE_KEYS["zeros"])),
+    tactile_key: str = typer.Option(
+        DEFAULT_TACTILE_KEY, "--tactile-key", help="Row-shape reference (else 12x64)."
+    ),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace an existing prediction key / JSON file."
+    ),
+    json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP, show_default=False),
+) -> None:
+    """All-zero tactile prediction for every frame (the paper's "Zero Tactile").
+
+    [bold]Example:[/bold] felt baseline zeros test.zarr
+    """
+    _check_json(json_path, overwrite)
+    with _progress() as progress:
+        result = zeros_baseline(
+            target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress
+        )
+    _summary(result, json_path)
+
+
+@baseline_app.command("mean-train-frame")
+def mean_train_frame(
+    train: Path = typer.Argument(
+        ..., help="Training store whose tactile frames are averaged.", show_default=False
+    ),
+    target: Path = typer.Argument(..., help="Store to predict for; gets the new key.", show_default=False),
+    key: str = typer.Option(
+        BASELINE_KEYS["mean-train-frame"], "--key", help=KEY_HELP.format(BASELINE_KEYS["mean-train-frame"])
+    ),
+    tactile_key: str = typer.Option(DEFAULT_TACTILE_KEY, "--tactile-key", help=TACTILE_HELP),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace an existing prediction key / JSON file."
+    ),
+    json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP, show_default=False),
+) -> None:
+    """The per-cell mean of all training tactile frames, predicted for every frame.
+
+    [bold]Example:[/bold] felt baseline mean-train-frame train.zarr test.zarr
+    """
+    _check_json(json_path, overwrite)
+    with _progress() as progress:
+        result = mean_train_frame_baseline(
+            train, target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress
+        )
+    _summary(result, json_path)
 
 
 def register(app: typer.Typer) -> None:
