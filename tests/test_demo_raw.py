@@ -157,10 +157,8 @@ def test_tactile_is_about_23_hz_with_jitter_and_pads_differ(raw_json: list[Path]
             dt = np.diff(tac[side])
             assert 21.0 < 1.0 / dt.mean() < 25.0
             assert dt.std() > 0.002  # jittered, not a perfect clock
-        n = min(len(tac["left_times"]), len(tac["right_times"]))
-        assert np.abs(tac["left_times"][:n] - tac["right_times"][:n]).min() > 0 or not np.array_equal(
-            tac["left_times"][:n], tac["right_times"][:n])
-        assert not np.isin(tac["left_times"], tac["right_times"]).any()
+        assert not np.isin(tac["left_times"], tac["right_times"]).any()  # each pad has its own clock
+        assert tac["left_times"][0] != pytest.approx(tac["right_times"][0], abs=1e-3)
 
 
 def test_contact_appears_only_while_that_finger_touches(raw_json: list[Path]) -> None:

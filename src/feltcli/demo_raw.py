@@ -20,7 +20,7 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -61,6 +61,7 @@ OBJECT_PALETTE_RGB = (
     (205, 45, 40), (40, 75, 200), (50, 165, 70), (225, 200, 45), (230, 125, 35), (225, 222, 210),
     (110, 80, 55), (30, 30, 35),
 )
+SHADOW_RGB = (88, 68, 50)
 SHAPES = ("box", "cylinder", "triangle")
 ARUCO_DICTIONARY = cv2.aruco.DICT_4X4_50
 ARUCO_SIDE = 0.125  # tag side, fraction of frame width (80 px at 640x480, 37 px after the 224 crop)
@@ -111,8 +112,7 @@ class Grasp:
     color_rgb: tuple[int, int, int]
     size_m: float  # extent across the gripper (between the fingers)
     length_m: float  # extent along the finger
-    depth_cells: float  # contact extent across the pad (12 axis)
-    depth_center: float  # contact centre across the pad, cells
+    depth_cells: float  # contact extent across the pad (12 axis); wider objects are taller, so it is visible
     along_u: float  # object centre along the pad, 0 = fingertip .. 1 = pad end
     offset0_m: float  # lateral offset from the gripper centre before the fingers push it; < 0 = left
     compression_m: float  # how far the fingers close past first contact of both fingers
@@ -188,8 +188,7 @@ def _plan_grasp(rng: np.random.Generator, episode: int, k: int, t0: float, scale
         color_rgb=OBJECT_PALETTE_RGB[int(rng.integers(len(OBJECT_PALETTE_RGB)))],
         size_m=float(size),
         length_m=float(length),
-        depth_cells=float(rng.uniform(6.0, 12.0)),
-        depth_center=float(PAD_ROWS / 2 + rng.uniform(-1.0, 1.0)),
+        depth_cells=float(np.clip(6.0 + 6.0 * (size - 0.026) / 0.030, 6.0, 12.0)),
         along_u=float(rng.uniform(0.22, 0.78)),
         offset0_m=offset0,
         compression_m=float(rng.uniform(0.002, 0.006)),
@@ -282,6 +281,7 @@ def scene_state(plan: EpisodePlan, t: np.ndarray) -> dict[str, np.ndarray]:
 
     Keys: gripper_width (m), grasp_index (active object, int), object_offset_m (lateral, < 0 = left),
     object_u (centre along the pad, 0 fingertip .. 1 pad end), object_scale (1 = at the fingers),
+    object_length_m (extent along the finger, grows while squeezed),
     squeeze (0..1, compression past both-finger contact / the grasp's maximum), left_contact,
     right_contact (bool), left_pressure, right_pressure (peak level of each pad's contact blob).
     """
@@ -323,6 +323,9 @@ def scene_state(plan: EpisodePlan, t: np.ndarray) -> dict[str, np.ndarray]:
     left_contact = at_fingers & (left_gap <= 1e-7)
     right_contact = at_fingers & (right_gap <= 1e-7)
     squeeze = np.clip((size - width) / comp, 0.0, 1.0) * (left_contact & right_contact)
+    # A squeezed object bulges along the finger (area kept): the visible cue of how hard it is pressed.
+    length = np.array([g.length_m for g in plan.grasps])[grasp_index]
+    length = length * size / np.clip(width, 0.5 * size, size)
     peak = np.array([g.peak_pressure for g in plan.grasps])[grasp_index]
     free = (GRIPPER_OPEN_M - size) / 2.0 - 0.004
     asym = np.abs(offset0) / free  # the finger nearer to the object presses harder (and touches first)
@@ -338,6 +341,7 @@ def scene_state(plan: EpisodePlan, t: np.ndarray) -> dict[str, np.ndarray]:
         "object_u": u,
         "object_scale": obj_scale,
         "squeeze": squeeze,
+        "object_length_m": length,
         "left_contact": left_contact,
         "right_contact": right_contact,
         "left_pressure": np.minimum(left_pressure, 1.0),
@@ -360,14 +364,14 @@ def _pad_footprint(plan: EpisodePlan, state: dict[str, np.ndarray], side: int) -
     n = len(state["gripper_width"])
     gi = state["grasp_index"]
     sq = state["squeeze"]
-    g_len = np.array([g.length_m for g in plan.grasps])[gi] / PAD_LENGTH_M * PAD_COLS
+    g_len = state["object_length_m"] / PAD_LENGTH_M * PAD_COLS
     shape = np.array([SHAPES.index(g.shape) for g in plan.grasps])[gi]
     flat = np.array([g.flat_side for g in plan.grasps])[gi] == side
-    along = np.where(shape == 0, g_len + 1.0 * sq,  # box: the flat face's full length
+    along = np.where(shape == 0, g_len,  # box: the flat face's full (bulged) length
                      np.where(shape == 1, 2.0 + 4.0 * sq,  # cylinder: a line contact that widens
-                              np.where(flat, g_len + 1.0 * sq, 1.5 + 3.0 * sq)))  # triangle: face or apex
+                              np.where(flat, g_len, 1.5 + 3.0 * sq)))  # triangle: face or apex
     across = np.array([g.depth_cells for g in plan.grasps])[gi] + 0.5 * sq
-    c_across = np.array([g.depth_center for g in plan.grasps])[gi]
+    c_across = np.full(n, PAD_ROWS / 2)
     c_along = state["object_u"] * PAD_COLS
     level = state["left_pressure" if side < 0 else "right_pressure"]
     cols = np.arange(PAD_COLS) + 0.5
@@ -501,9 +505,13 @@ def _poly(img: np.ndarray, pts: list[tuple[float, float]], color: tuple[int, int
     cv2.fillPoly(img, [arr], color, lineType=cv2.LINE_AA, shift=4)
 
 
-def _draw_object(img: np.ndarray, g: Grasp, cx: float, cy: float, w_px: float, h_px: float) -> None:
+def _draw_object(img: np.ndarray, g: Grasp, cx: float, cy: float, w_px: float, h_px: float,
+                 shadow: bool = True) -> None:
+    if shadow:  # a hard drop shadow on the table, down and to the right
+        _draw_object(img, dataclasses.replace(g, color_rgb=SHADOW_RGB), cx + 0.12 * w_px, cy + 0.15 * h_px,
+                     w_px, h_px, shadow=False)
     color = g.color_rgb
-    dark = tuple(int(c * 0.6) for c in color)
+    dark = tuple(int(c * 0.6) for c in color) if shadow else color
     if g.shape == "cylinder":
         center = (int(round(cx * _SUB)), int(round(cy * _SUB)))
         axes = (max(int(round(w_px / 2 * _SUB)), 1), max(int(round(h_px / 2 * _SUB)), 1))
@@ -537,7 +545,7 @@ def _draw_fingers(img: np.ndarray, width_m: float, w: int, h: int) -> None:
                     (inner + side * 0.55 * bot_w, h + 2)], shadow)
 
 
-def _render_frames(episode: PhysicalEpisode, config: DemoConfig):
+def _render_frames(episode: PhysicalEpisode, config: DemoConfig) -> Iterator[np.ndarray]:
     """Yield the RGB frames (H, W, 3) uint8 of the episode, one per physical frame time."""
     plan = episode.plan
     w, h = config.width, config.height
@@ -570,7 +578,7 @@ def _render_frames(episode: PhysicalEpisode, config: DemoConfig):
         w_px = min(g.size_m, state["gripper_width"][k]) * ppm_x * s
         cx = w / 2 + state["object_offset_m"][k] * ppm_x * s + (0 if s >= 1.0 else shake[k, 0])
         cy = (FINGERTIP_Y + PAD_SPAN_Y * state["object_u"][k]) * h
-        _draw_object(frame, g, cx, cy, w_px, g.length_m * ppm_y * s)
+        _draw_object(frame, g, cx, cy, w_px, state["object_length_m"][k] * ppm_y * s)
         _draw_fingers(frame, float(state["gripper_width"][k]), w, h)
         frame = cv2.addWeighted(frame, float(gain[k]), noise_bank[k % len(noise_bank)], 1.0, -128.0)
         frame[region] = (frame[region].astype(np.float32) * alpha).astype(np.uint8)
@@ -665,7 +673,7 @@ def _check_config(config: DemoConfig) -> str:
                       hint="use --codec h264, or install a PyAV wheel with libx264/libx265")
 
 
-def _write_video(path: Path, frames, config: DemoConfig, encoder: str) -> int:
+def _write_video(path: Path, frames: Iterable[np.ndarray], config: DemoConfig, encoder: str) -> int:
     rate = Fraction(config.fps).limit_denominator(1001)
     options = {"crf": "20", "preset": "veryfast"}
     if encoder == "libx265":
@@ -688,7 +696,8 @@ def _write_episode(folder: Path, episode: PhysicalEpisode, config: DemoConfig, e
     plan = episode.plan
     folder.mkdir()
     n = _write_video(folder / "rgb.mp4", _render_frames(episode, config), config, encoder)
-    assert n == len(episode.rgb_t)
+    if n != len(episode.rgb_t):  # a bug, not a user error
+        raise RuntimeError(f"wrote {n} frames, expected {len(episode.rgb_t)}")
     clock = plan.clock_s
     rgb_rx = clock + episode.rgb_t + config.rgb_latency_s
     if config.write_rgb_timestamps:
