@@ -268,6 +268,10 @@ def test_not_a_weights_file_raises_checkpoint_error(tmp_path):
     with pytest.raises(CheckpointError, match="not a readable torch weights file") as info:
         build_encoder(small_config(), junk)
     assert str(junk) in str(info.value)
+    torch.save({"cls_token": np.zeros(3)}, tmp_path / "pickled_numpy.pth")  # refused by weights_only loading
+    with pytest.raises(CheckpointError, match="UnpicklingError: Unsupported global") as info:
+        build_encoder(small_config(), tmp_path / "pickled_numpy.pth")
+    assert "\n" not in str(info.value)  # the CLI prints it as one line
     torch.save([1, 2, 3], tmp_path / "list.pth")
     with pytest.raises(CheckpointError, match="not a state dict"):
         build_encoder(small_config(), tmp_path / "list.pth")

@@ -21,7 +21,7 @@ Two documented choices:
   ``interpolate_pos_encoding`` (the torch.hub ``dinov2_vitb14`` defaults: bicubic, no antialias,
   ``scale_factor = (16 + 0.1) / 37``). The +0.1 is not cosmetic: with an explicit scale factor
   torch maps output cell ``i`` to input ``(i + 0.5) * 37 / 16.1 - 0.5`` rather than
-  ``(i + 0.5) * 37 / 16 - 0.5``, a shift of up to ~0.5 grid cells at the far edge. Hugging Face's
+  ``(i + 0.5) * 37 / 16 - 0.5``, a shift growing to 0.22 pretrain-grid cells at the far edge. Hugging Face's
   ``Dinov2Model`` interpolates to an output *size* instead; ``interpolate_offset=0.0`` reproduces
   it exactly (that is the mode the equivalence test against ``transformers`` uses). The weights are
   the same either way; the offset only decides which of the two published pipelines the features
@@ -484,6 +484,16 @@ def _read_safetensors(path: Path) -> dict[str, Tensor]:
         raise CheckpointError(f"not a readable safetensors file ({exc})", path=path) from None
 
 
+def _short(exc: Exception) -> str:
+    """One line of a (possibly multi-paragraph) torch.load error: the unpickler's reason if it gave one."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    reason = next(
+        (line for line in lines if line.startswith("WeightsUnpickler error:")), lines[0] if lines else ""
+    )
+    reason = reason.removeprefix("WeightsUnpickler error: ").split(". Please use")[0]
+    return f"{type(exc).__name__}: {reason[:200]}"
+
+
 def _read_weights_file(path: Path) -> dict[str, Tensor]:
     if path.suffix == ".safetensors":
         state = _read_safetensors(path)
@@ -493,8 +503,7 @@ def _read_weights_file(path: Path) -> dict[str, Tensor]:
         except FileNotFoundError:
             raise CheckpointError("weights file is missing", path=path, hint=WEIGHTS_HINT) from None
         except Exception as exc:  # torch raises pickle, zip and runtime errors of many kinds
-            problem = f"not a readable torch weights file ({type(exc).__name__}: {exc})"
-            raise CheckpointError(problem, path=path) from None
+            raise CheckpointError(f"not a readable torch weights file ({_short(exc)})", path=path) from None
     if not isinstance(state, Mapping) or not all(isinstance(v, Tensor) for v in state.values()):
         raise CheckpointError("not a state dict of tensors (expected Meta's DINOv2 weights)", path=path)
     if any(k.startswith(("embeddings.", "encoder.layer.", "dinov2.")) for k in state):
