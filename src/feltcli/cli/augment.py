@@ -1,21 +1,213 @@
-"""`felt augment`: not built yet."""
+"""`felt augment`: parse, call :func:`feltcli.augment.augment_store`, draw progress, print the summary."""
 
 from __future__ import annotations
 
-import typer
+import json
+from pathlib import Path
 
-from feltcli.errors import NotImplementedYetError
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    Task,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+from rich.text import Text
+
+from feltcli.augment import (
+    DEFAULT_BATCH_SIZE,
+    DEFAULT_RGB_KEY,
+    LATENT_POOLS,
+    MODES,
+    AugmentConfig,
+    AugmentProgress,
+    AugmentReport,
+    augment_store,
+)
+from feltcli.errors import ConfigError
+from feltcli.inference import PRECISIONS
+
+console = Console(stderr=True, highlight=False)
+
+
+class FramesPerSecondColumn(ProgressColumn):
+    """Rows per second of the task (rich's own speed columns are for bytes)."""
+
+    def render(self, task: Task) -> Text:
+        speed = task.finished_speed or task.speed
+        return Text("-- frames/s" if speed is None else f"{speed:,.1f} frames/s", style="cyan")
+
+
+def _choice(value: str, choices: tuple[str, ...], option: str) -> str:
+    if value not in choices:
+        raise ConfigError(f"{option} {value!r} is not one of {', '.join(choices)}")
+    return value
 
 
 def augment(
-    args: list[str] = typer.Argument(None, help="Arguments (the command is not built yet)."),
+    store: Path = typer.Argument(
+        ..., help="Replay buffer to augment (.zarr folder or .zarr.zip).", show_default=False
+    ),
+    checkpoint: Path | None = typer.Option(
+        None,
+        "--checkpoint",
+        "-c",
+        help="Generator checkpoint (a felt train best.pt). Default: $FELT_CHECKPOINT, else <runs-dir>/latest/best.pt.",
+        show_default=False,
+    ),
+    runs_dir: Path = typer.Option(
+        Path("runs"), "--runs-dir", help="Where felt train keeps its runs (for the default)."
+    ),
+    mode: str = typer.Option(
+        "tactile", "--mode", "-m", help="tactile: 12×64 float32 images; latent: per-panel features."
+    ),
+    key: str | None = typer.Option(
+        None,
+        "--key",
+        "-k",
+        help="Key to write. Default: camera0_tactile (tactile), camera0_tactile_latent (latent).",
+        show_default=False,
+    ),
+    rgb_key: str = typer.Option(DEFAULT_RGB_KEY, "--rgb-key", help="RGB key to read."),
+    latent_pool: str = typer.Option(
+        "none",
+        "--latent-pool",
+        help="latent mode: none = (N,2,12,32,C) float16 maps; mean = (N,2C) pooled vector.",
+    ),
+    batch_size: int | None = typer.Option(
+        None,
+        "--batch-size",
+        "-b",
+        help=f"Frames per model call (default {DEFAULT_BATCH_SIZE}; --resume: as started).",
+        show_default=False,
+    ),
+    device: str = typer.Option("cpu", "--device", help="cpu, cuda or cuda:N."),
+    precision: str = typer.Option(
+        "fp32", "--precision", help="fp32, bf16 or fp16 (autocast; fp16 on GPU only)."
+    ),
+    compile_model: bool = typer.Option(
+        False, "--compile", help="torch.compile the model (first batches are slow)."
+    ),
+    cuda_graphs: bool = typer.Option(
+        False, "--cuda-graphs", help="Replay the forward as a CUDA graph (GPU only)."
+    ),
+    output: Path | None = typer.Option(
+        None,
+        "--output",
+        "-o",
+        help="Write a copy of the store plus the new key here (required for .zarr.zip).",
+        show_default=False,
+    ),
+    resume: bool = typer.Option(
+        False, "--resume", help="Continue a partly written key (after Ctrl-C or a crash)."
+    ),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace an existing key written by felt augment."
+    ),
+    chunk_rows: int | None = typer.Option(
+        None,
+        "--chunk-rows",
+        help="Rows per chunk of the new key (default: ~2 MiB chunks).",
+        show_default=False,
+    ),
+    read_workers: int = typer.Option(2, "--read-workers", help="Threads decoding RGB ahead of the model."),
+    json_report: Path | None = typer.Option(
+        None, "--json", help="Write the run report as JSON here.", show_default=False
+    ),
 ) -> None:
     """Write generated tactile images or latent features into a replay buffer.
 
-    [bold]Example:[/bold] felt augment vision_only.zarr --mode latent
+    [bold]Examples:[/bold]
+
+      felt augment vision_only.zarr --mode latent
+
+      felt augment data.zarr --checkpoint runs/tiny/best.pt --mode tactile --key camera0_tactile_generated
+
+      felt augment demos.zarr.zip --output demos_tactile.zarr --device cuda --precision bf16
     """
-    raise NotImplementedYetError("felt augment is not implemented yet")
+    config = AugmentConfig(
+        mode=_choice(mode, MODES, "--mode"),  # type: ignore[arg-type]
+        key=key,
+        rgb_key=rgb_key,
+        latent_pool=_choice(latent_pool, LATENT_POOLS, "--latent-pool"),  # type: ignore[arg-type]
+        batch_size=batch_size,
+        device=device,
+        precision=_choice(precision, PRECISIONS, "--precision"),
+        compile=compile_model,
+        cuda_graphs=cuda_graphs,
+        resume=resume,
+        overwrite=overwrite,
+        output=output,
+        chunk_rows=chunk_rows,
+        read_workers=read_workers,
+    )
+    config.validate()
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        FramesPerSecondColumn(),
+        TextColumn("committed {task.fields[committed]:,}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    ) as bar:
+        tasks: dict[str, TaskID] = {}
+
+        def on_progress(event: AugmentProgress) -> None:
+            if event.phase not in tasks:
+                label = "copying store" if event.phase == "copy" else f"{config.mode} {config.output_key}"
+                tasks[event.phase] = bar.add_task(label, total=event.total, completed=event.done, committed=0)
+            bar.update(tasks[event.phase], completed=event.done, committed=event.committed)
+
+        report = augment_store(store, config, checkpoint=checkpoint, runs_dir=runs_dir, progress=on_progress)
+    _print_summary(report)
+    if json_report is not None:
+        json_report.parent.mkdir(parents=True, exist_ok=True)
+        json_report.write_text(json.dumps(report.to_dict(), indent=2) + "\n")
+
+
+def _print_summary(report: AugmentReport) -> None:
+    table = Table(title="felt augment", show_header=False, title_justify="left")
+    table.add_column(style="bold")
+    table.add_column()
+    shape = "(N, " + ", ".join(str(s) for s in report.row_shape) + ")"
+    table.add_row(
+        "store",
+        report.output_store + ("" if report.output_store == report.store else f"  (from {report.store})"),
+    )
+    table.add_row("key", f"data/{report.key}  {shape} {report.dtype}, {report.chunk_rows} rows/chunk")
+    if report.already_complete:
+        table.add_row("rows", f"{report.n_rows:,} (already complete, nothing to do)")
+    else:
+        resumed = f", resumed at row {report.resumed_from_row:,}" if report.resumed_from_row else ""
+        table.add_row("rows", f"{report.n_rows:,}{resumed}")
+        model_fps = report.rows_computed / report.model_seconds if report.model_seconds > 0 else 0.0
+        table.add_row(
+            "speed",
+            f"{report.frames_per_s:,.1f} frames/s end to end; model alone {model_fps:,.1f} frames/s; "
+            f"waited {report.read_wait_seconds:.2f} s for frames, {report.write_wait_seconds:.2f} s for the writer",
+        )
+    sha = (report.checkpoint_sha256 or "")[:12]
+    table.add_row(
+        "checkpoint", f"{report.checkpoint}  sha256 {sha}…" if report.checkpoint else "in-memory model"
+    )
+    table.add_row(
+        "settings",
+        f"mode {report.mode}, pool {report.latent_pool}, {report.device} {report.precision}, "
+        f"batch {report.batch_size}",
+    )
+    table.add_row("time", f"{report.seconds:.1f} s (copy {report.copy_seconds:.1f} s)")
+    Console(highlight=False).print(table)
 
 
 def register(app: typer.Typer) -> None:
-    app.command(name="augment", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})(augment)
+    app.command(name="augment")(augment)

@@ -1,0 +1,710 @@
+"""Offline augmentation: write generated tactile images or latent features into a replay buffer.
+
+Paper §"Deploying the Tactile Generator" (offline augmentation): for every step of a vision-only
+store, :math:`\\widetilde{I^{tac}_t} = G_\\phi(I^{vis}_t)` is written as a new key, turning vision-only
+demonstrations into visuo-tactile ones; or the latent maps :math:`z_t` (latent-feature deployment).
+
+Pipeline (memory bounded by a few batches, whatever the store size)::
+
+    reader threads ──(≤ queue_blocks decoded RGB blocks)──► model (main thread) ──► writer thread
+    rb.read(rgb, block rows)                                  batch by batch,          KeyWriter.append
+                                                              inference_mode+autocast  (whole chunks)
+
+Crash safety comes from :meth:`ReplayBuffer.add_key`: the key is created with ``complete: false``
+and ``rows_done`` is committed after every chunk-aligned block, so after Ctrl-C or kill -9 a
+``--resume`` run continues at ``rows_done``. Batches always start at multiples of the batch size
+(a resumed run recomputes from the batch that holds ``rows_done`` and drops the rows already
+written), so a resumed key equals an uninterrupted one bit for bit on the same device/precision.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import queue
+import shutil
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from feltcli.errors import CheckpointError, ConfigError, InputError, StoreError
+from feltcli.inference import PRECISIONS, TactileGenerator, check_precision
+from feltcli.replay_buffer import KEY_STATE_ATTR, KeyWriter, ReplayBuffer
+
+Mode = Literal["tactile", "latent"]
+LatentPool = Literal["none", "mean"]
+MODES: tuple[str, ...] = ("tactile", "latent")
+LATENT_POOLS: tuple[str, ...] = ("none", "mean")
+
+DEFAULT_RGB_KEY = "camera0_rgb"
+DEFAULT_TACTILE_KEY = "camera0_tactile"
+"""The key Touch-in-the-Wild-style visuo-tactile policies read, so they train on generated data unchanged."""
+DEFAULT_LATENT_KEY = "camera0_tactile_latent"
+CHECKPOINT_ENV = "FELT_CHECKPOINT"
+DEFAULT_RUNS_DIR = Path("runs")
+AUGMENT_ATTR = "feltcli_augment"
+COPY_ATTR = "feltcli_augment_copy"
+OUTPUT_CHUNK_BYTES = 2 << 20
+"""Chunks of the written key hold at most ~2 MiB (a power-of-two number of rows): 512 tactile rows,
+4 paper-preset latent rows (384 KiB each). Progress is committed once per written chunk."""
+DEFAULT_BATCH_SIZE = 32
+MIN_READ_ROWS = 32
+"""Frames per read call at least (whole batches): per-call overhead of a zarr read is ~ms, so tiny
+batches are read several at a time; images are stored one frame per chunk, so any block is aligned."""
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Settings of one ``felt augment`` run (recorded in the new key's attributes)."""
+
+    mode: Mode = "tactile"
+    key: str | None = None  # default: camera0_tactile / camera0_tactile_latent
+    rgb_key: str = DEFAULT_RGB_KEY
+    latent_pool: LatentPool = "none"
+    batch_size: int | None = None  # None: 32, or on --resume the batch size the key was started with
+    device: str = "cpu"
+    precision: str = "fp32"
+    compile: bool = False
+    cuda_graphs: bool = False
+    resume: bool = False
+    overwrite: bool = False
+    output: Path | None = None  # write a copy of the store plus the new key here (required for .zarr.zip)
+    chunk_rows: int | None = None  # rows per chunk of the new key; None: by size (OUTPUT_CHUNK_BYTES)
+    read_workers: int = 2
+    queue_blocks: int = 3  # decoded RGB blocks the readers keep ahead of the model
+
+    def validate(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"unknown mode {self.mode!r}", hint="use --mode tactile or --mode latent")
+        if self.latent_pool not in LATENT_POOLS:
+            raise ConfigError(
+                f"unknown latent pool {self.latent_pool!r}", hint="use --latent-pool none or mean"
+            )
+        if self.latent_pool != "none" and self.mode != "latent":
+            raise ConfigError("--latent-pool only applies to --mode latent")
+        check_precision(self.precision)
+        if self.batch_size is not None and self.batch_size < 1:
+            raise ConfigError(f"--batch-size must be at least 1 (got {self.batch_size})")
+        if self.chunk_rows is not None and self.chunk_rows < 1:
+            raise ConfigError(f"--chunk-rows must be at least 1 (got {self.chunk_rows})")
+        if self.read_workers < 1 or self.queue_blocks < 1:
+            raise ConfigError("read_workers and queue_blocks must be at least 1")
+        if self.resume and self.overwrite:
+            raise ConfigError("--resume and --overwrite exclude each other")
+
+    @property
+    def output_kind(self) -> str:
+        """The :meth:`TactileGenerator.infer` output this run writes."""
+        if self.mode == "tactile":
+            return "pressure"
+        return "latent_mean" if self.latent_pool == "mean" else "latent"
+
+    @property
+    def output_key(self) -> str:
+        if self.key:
+            return self.key
+        return DEFAULT_TACTILE_KEY if self.mode == "tactile" else DEFAULT_LATENT_KEY
+
+
+@dataclass(frozen=True)
+class AugmentProgress:
+    """Reported after each batch (``phase="infer"``) and after each copied episode (``phase="copy"``)."""
+
+    phase: Literal["copy", "infer"]
+    done: int  # rows (infer) or episodes (copy) handled so far, resumed rows included
+    total: int
+    committed: int  # rows durably written to the new key (infer)
+
+
+@dataclass
+class AugmentReport:
+    """What a run did; ``to_dict()`` is the ``--json`` report."""
+
+    store: str
+    output_store: str
+    key: str
+    mode: str
+    latent_pool: str
+    row_shape: tuple[int, ...]
+    dtype: str
+    chunk_rows: int
+    n_rows: int
+    checkpoint: str | None
+    checkpoint_sha256: str | None
+    device: str
+    precision: str
+    batch_size: int
+    copied_episodes: int = 0
+    resumed_from_row: int = 0  # rows already written before this run
+    rows_computed: int = 0  # rows run through the model in this run (a resumed run may redo part of a batch)
+    already_complete: bool = False
+    seconds: float = 0.0
+    copy_seconds: float = 0.0
+    frames_per_s: float = 0.0  # rows computed / inference-phase wall time, I/O included
+    model_seconds: float = 0.0  # time inside the model call (preprocessing included)
+    read_wait_seconds: float = 0.0  # the model waiting for decoded frames
+    write_wait_seconds: float = 0.0  # the model waiting for the writer
+    key_attrs: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        values = asdict(self)
+        values["row_shape"] = list(self.row_shape)
+        return values
+
+
+ProgressCallback = Callable[[AugmentProgress], None]
+
+
+# ---------------------------------------------------------------------- checkpoint
+def resolve_checkpoint(
+    checkpoint: str | os.PathLike[str] | None,
+    *,
+    runs_dir: str | os.PathLike[str] | None = None,
+    environ: dict[str, str] | None = None,
+) -> Path:
+    """The checkpoint to use: ``--checkpoint``, else ``$FELT_CHECKPOINT``, else ``<runs-dir>/latest/best.pt``.
+
+    ``runs/latest`` is kept by ``felt train``, so ``felt augment STORE --mode latent`` works as the
+    README writes it right after a training run.
+    """
+    env = os.environ if environ is None else environ
+    if checkpoint is not None:
+        path = Path(checkpoint)
+        if not path.is_file():
+            raise CheckpointError(
+                "no such checkpoint file", path=path, hint="pass the best.pt of a felt train run"
+            )
+        return path
+    if env.get(CHECKPOINT_ENV):
+        path = Path(env[CHECKPOINT_ENV])
+        if not path.is_file():
+            raise CheckpointError(f"${CHECKPOINT_ENV} names a file that does not exist", path=path)
+        return path
+    runs = Path(runs_dir) if runs_dir is not None else DEFAULT_RUNS_DIR
+    latest = runs / "latest"
+    if latest.exists() or latest.is_symlink():
+        from feltcli.checkpoint import latest_checkpoint
+
+        return latest_checkpoint(runs)  # a symlink or a text file, as felt train keeps it
+    raise CheckpointError(
+        f"no checkpoint given and no latest run in {runs}/",
+        hint=(
+            "train one first (felt train DATA.zarr --out runs/NAME --preset tiny), "
+            f"or pass --checkpoint PATH, or set ${CHECKPOINT_ENV}"
+        ),
+    )
+
+
+def file_sha256(path: Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def model_summary(generator: TactileGenerator) -> dict[str, Any]:
+    """The checkpoint's model settings worth recording next to the data they produced."""
+    summary: dict[str, Any] = {"input_size": generator.input_size, "frame_size": generator.frame_size}
+    model = generator.model
+    encoder_config = getattr(getattr(model, "encoder", None), "config", None)
+    if encoder_config is not None and hasattr(encoder_config, "to_dict"):
+        summary["encoder"] = encoder_config.to_dict()
+    generator_config = getattr(getattr(model, "generator", None), "config", None)
+    if generator_config is not None and hasattr(generator_config, "to_dict"):
+        summary["generator"] = generator_config.to_dict()
+    for name in ("preset", "kind", "version", "step", "epoch"):
+        value = generator.model_config.get(name)
+        if isinstance(value, str | int | float | bool):
+            summary[name] = value
+    return summary
+
+
+# ---------------------------------------------------------------------- store checks
+def _check_rgb_key(rb: ReplayBuffer, rgb_key: str) -> tuple[int, int]:
+    if rgb_key not in rb:
+        raise InputError(
+            f"has no RGB key {rgb_key!r}",
+            path=rb.path,
+            hint=f"keys: {', '.join(rb.keys()) or 'none'}; choose one with --rgb-key",
+        )
+    if not rb.key_state(rgb_key).complete:
+        raise InputError(f"RGB key {rgb_key!r} is only partly written", path=rb.path)
+    shape, dtype = rb.row_shape(rgb_key), rb.dtype(rgb_key)
+    if len(shape) != 3 or shape[-1] != 3 or dtype != np.uint8:
+        raise InputError(
+            f"{rgb_key!r} holds {dtype} rows of shape {shape}, not uint8 RGB images (H, W, 3)",
+            path=rb.path,
+            hint="pass the camera key with --rgb-key",
+        )
+    if rb.n_steps == 0:
+        raise InputError("the store has no steps to augment", path=rb.path)
+    return int(shape[0]), int(shape[1])
+
+
+def _is_added_key(rb: ReplayBuffer, key: str) -> bool:
+    return KEY_STATE_ATTR in rb.key_attrs(key)
+
+
+def _check_target_key(
+    rb: ReplayBuffer, config: AugmentConfig
+) -> Literal["new", "resume", "complete", "replace"]:
+    """What to do with the output key; refusals name the key and the flag that changes the decision."""
+    key = config.output_key
+    if key == config.rgb_key:
+        raise ConfigError(f"--key {key!r} is the RGB key; choose another name")
+    if key not in rb:
+        return "new"
+    recorded = not _is_added_key(rb, key)
+    state = rb.key_state(key)
+    if recorded:
+        raise StoreError(
+            f"already has recorded data under {key!r}; felt augment never modifies existing keys",
+            path=rb.path,
+            hint=f"write next to it with --key {key}_generated",
+        )
+    if config.overwrite:
+        return "replace"
+    if config.resume:
+        return "complete" if state.complete else "resume"
+    if state.complete:
+        raise StoreError(
+            f"key {key!r} already exists (written by an earlier felt augment)",
+            path=rb.path,
+            hint="pass --overwrite to replace it, or --key NAME to write another",
+        )
+    raise StoreError(
+        f"key {key!r} is partly written ({state.rows_done}/{rb.n_steps} rows)",
+        path=rb.path,
+        hint="pass --resume to continue it or --overwrite to start again",
+    )
+
+
+def _check_resumable(rb: ReplayBuffer, key: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """A key is continued only with the checkpoint and settings it was started with."""
+    recorded = rb.key_attrs(key).get(AUGMENT_ATTR)
+    if not isinstance(recorded, dict):
+        raise StoreError(f"key {key!r} was not written by felt augment; cannot resume it", path=rb.path)
+    for name in ("checkpoint_sha256", "mode", "latent_pool", "precision", "rgb_key"):
+        if recorded.get(name) != settings.get(name):
+            raise StoreError(
+                f"key {key!r} was started with {name}={recorded.get(name)!r}, "
+                f"this run has {settings.get(name)!r}",
+                path=rb.path,
+                hint="resume with the original settings, or pass --overwrite to start again",
+            )
+    return recorded
+
+
+def output_chunk_rows(row_shape: tuple[int, ...], dtype: np.dtype) -> int:
+    """The largest power-of-two number of rows whose chunk fits in :data:`OUTPUT_CHUNK_BYTES`."""
+    row_bytes = int(np.prod(row_shape, dtype=np.int64)) * np.dtype(dtype).itemsize
+    rows = max(1, OUTPUT_CHUNK_BYTES // max(1, row_bytes))
+    return 1 << (rows.bit_length() - 1)
+
+
+# ---------------------------------------------------------------------- output store (copies)
+def _same_path(a: Path, b: Path) -> bool:
+    return os.path.abspath(a) == os.path.abspath(b)
+
+
+def _open_output(
+    source: ReplayBuffer, config: AugmentConfig, skip_key: str | None, progress: ProgressCallback | None
+) -> tuple[ReplayBuffer, int]:
+    """The store to add the key to: the source itself (a folder), or a copy of it at ``config.output``.
+
+    A copy takes every complete key of the source through :meth:`ReplayBuffer.copy_to`, block by
+    block. A folder copy is staged at ``OUTPUT.copying`` and renamed into place once complete, so
+    an existing output folder is always a finished copy and ``--resume`` can continue its key.
+    A ``.zarr.zip`` output is zipped when the run finishes; it cannot be resumed (a zip cannot be
+    changed in place), so an interrupted zip output starts again.
+    """
+    if config.output is None:
+        if source.path.name.endswith(".zip"):
+            raise StoreError(
+                "a .zarr.zip store cannot be changed in place (a zip cannot rewrite its entries)",
+                path=source.path,
+                hint="pass --output NEW.zarr (or .zarr.zip): a copy of the store plus the new key goes there",
+            )
+        return ReplayBuffer.open(source.path, "a"), 0
+    out = Path(config.output)
+    if _same_path(out, source.path):
+        raise ConfigError("--output is the input store; drop --output to write in place", path=out)
+    is_zip = out.name.endswith(".zip")
+    if is_zip and config.resume:
+        raise ConfigError(
+            "a .zarr.zip output cannot be resumed (it is zipped once, at the end)",
+            path=out,
+            hint="write a .zarr folder output to be able to --resume, or re-run without --resume",
+        )
+    if out.exists():
+        if config.resume and not is_zip:
+            rb = ReplayBuffer.open(out, "a")
+            copied = rb.attrs.get(COPY_ATTR, {})
+            if not isinstance(copied, dict) or copied.get("n_steps") != source.n_steps:
+                raise StoreError(
+                    "--output exists but is not a copy of this store made by felt augment",
+                    path=out,
+                    hint="pass --overwrite to replace it, or choose another --output",
+                )
+            return rb, 0
+        if not config.overwrite:
+            raise StoreError(
+                "output store already exists",
+                path=out,
+                hint="pass --resume to continue its key, --overwrite to replace it, or another --output",
+            )
+    episode_keys = [k for k in source.keys() if not _is_added_key(source, k) and k != skip_key]
+    added_keys = [k for k in source.keys() if _is_added_key(source, k) and k != skip_key]
+    staging = out if is_zip else out.with_name(out.name + ".copying")
+    if not is_zip and staging.exists():
+        shutil.rmtree(staging)  # an interrupted earlier copy; never visible as the output
+    if progress:
+        progress(AugmentProgress("copy", 0, source.n_episodes + len(added_keys), 0))
+    rb = source.copy_to(staging, keys=episode_keys, overwrite=config.overwrite)
+    for i, key in enumerate(added_keys):
+        _copy_added_key(source, rb, key)
+        if progress:
+            progress(
+                AugmentProgress("copy", source.n_episodes + i + 1, source.n_episodes + len(added_keys), 0)
+            )
+    rb.update_attrs({COPY_ATTR: {"source": str(source.path), "n_steps": source.n_steps, "complete": True}})
+    if not is_zip:
+        rb.close()
+        if out.exists():  # --overwrite: the old output goes only once the new copy is complete
+            shutil.rmtree(out) if out.is_dir() else out.unlink()
+        os.replace(staging, out)
+        rb = ReplayBuffer.open(out, "a")
+    return rb, source.n_episodes
+
+
+def _copy_added_key(source: ReplayBuffer, dest: ReplayBuffer, key: str) -> None:
+    """Copy a key written by add_key (an earlier augment) with its attributes and completion marker."""
+    attrs = {k: v for k, v in source.key_attrs(key).items() if k != KEY_STATE_ATTR}
+    chunk = source.chunk_rows(key)
+    writer = dest.add_key(
+        key, row_shape=source.row_shape(key), dtype=source.dtype(key), chunk_rows=chunk, attrs=attrs
+    )
+    block = chunk * max(1, 256 // chunk)
+    for _, rows in source.iter_blocks(key, block):
+        writer.append(rows)
+    writer.finish()
+
+
+# ---------------------------------------------------------------------- pipeline stages
+class _BlockReader:
+    """Decodes RGB blocks ahead of the model in worker threads; yields them in row order.
+
+    At most ``depth`` blocks are in flight or waiting, so memory is bounded by a few blocks.
+    """
+
+    def __init__(self, rb: ReplayBuffer, key: str, ranges: list[tuple[int, int]], workers: int, depth: int):
+        self._rb, self._key, self._ranges = rb, key, ranges
+        self._workers, self._depth = workers, depth
+        self.wait_seconds = 0.0
+
+    def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
+        ranges = iter(self._ranges)
+        pending: deque[tuple[int, Future[np.ndarray]]] = deque()
+        pool = ThreadPoolExecutor(self._workers, thread_name_prefix="felt-augment-read")
+        try:
+            for lo, hi in ranges:
+                pending.append((lo, pool.submit(self._rb.read, self._key, lo, hi)))
+                if len(pending) >= self._depth:
+                    break
+            while pending:
+                lo, future = pending.popleft()
+                started = time.perf_counter()
+                frames = future.result()
+                self.wait_seconds += time.perf_counter() - started
+                nxt = next(ranges, None)
+                if nxt is not None:
+                    pending.append((nxt[0], pool.submit(self._rb.read, self._key, *nxt)))
+                yield lo, frames
+        finally:
+            for _, future in pending:
+                future.cancel()
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+class _ChunkWriter:
+    """Writes model outputs in row order, in whole chunks, on its own thread.
+
+    Rows before the key's ``rows_done`` (recomputed when a resumed run starts mid-batch) are
+    dropped; rows are held back until a whole chunk (or the key's last rows) is ready.
+    """
+
+    _STOP = object()
+
+    def __init__(self, writer: KeyWriter, depth: int):
+        self._writer = writer
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self.wait_seconds = 0.0
+        self._thread = threading.Thread(target=self._run, name="felt-augment-write", daemon=True)
+        self._thread.start()
+
+    @property
+    def rows_committed(self) -> int:
+        return self._writer.rows_done
+
+    def submit(self, first_row: int, rows: np.ndarray) -> None:
+        self._raise_if_failed()
+        started = time.perf_counter()
+        while True:
+            try:
+                self._queue.put((first_row, rows), timeout=0.1)
+                break
+            except queue.Full:
+                self._raise_if_failed()
+        self.wait_seconds += time.perf_counter() - started
+
+    def close(self) -> None:
+        """Write everything submitted (whole chunks; the tail only at the key's end) and stop."""
+        self._queue.put(self._STOP)
+        self._thread.join()
+        self._raise_if_failed()
+
+    def _raise_if_failed(self) -> None:
+        if self._error is not None:
+            raise self._error
+
+    def _run(self) -> None:
+        writer = self._writer
+        parts: list[np.ndarray] = []
+        held = 0
+        try:
+            while True:
+                item = self._queue.get()
+                if item is self._STOP:
+                    return
+                if self._error is not None:
+                    continue
+                first_row, rows = item
+                start = writer.rows_done + held
+                if first_row + len(rows) <= start:
+                    continue
+                if first_row != start:
+                    if first_row > start:
+                        raise RuntimeError(f"augment writer got rows from {first_row}, expected {start}")
+                    rows = rows[start - first_row :]
+                parts.append(rows)
+                held += len(rows)
+                at_end = writer.rows_done + held == writer.n_rows
+                ready = held if at_end else held - held % writer.chunk_rows
+                if ready:
+                    block = np.concatenate(parts) if len(parts) > 1 else parts[0]
+                    writer.append(block[:ready])
+                    rest = block[ready:]
+                    parts, held = ([rest] if len(rest) else []), len(rest)
+        except BaseException as exc:  # handed to the main thread
+            self._error = exc
+            while True:  # keep draining so a blocked submit() wakes up and sees the error
+                if self._queue.get() is self._STOP:
+                    return
+
+
+def _read_blocks(start_row: int, n_rows: int, batch_size: int) -> list[tuple[int, int]]:
+    """Read blocks of whole batches (≥ MIN_READ_ROWS rows), from the batch holding ``start_row``.
+
+    Batches always start at multiples of ``batch_size``, whatever row a resumed run starts from.
+    """
+    first = (start_row // batch_size) * batch_size
+    block = batch_size * max(1, -(-MIN_READ_ROWS // batch_size))
+    return [(lo, min(lo + block, n_rows)) for lo in range(first, n_rows, block)]
+
+
+def _stored_dtype(config: AugmentConfig) -> np.dtype:
+    """fp32 tactile images; float16 latent maps (the issue's storage format); fp32 pooled vectors (tiny)."""
+    if config.output_kind == "latent":
+        return np.dtype(np.float16)
+    return np.dtype(np.float32)
+
+
+# ---------------------------------------------------------------------- the command
+def augment_store(
+    store: str | os.PathLike[str],
+    config: AugmentConfig = AugmentConfig(),
+    *,
+    checkpoint: str | os.PathLike[str] | None = None,
+    runs_dir: str | os.PathLike[str] | None = None,
+    generator: TactileGenerator | None = None,
+    progress: ProgressCallback | None = None,
+) -> AugmentReport:
+    """Add a generated-tactile or latent key to ``store`` (or to a copy at ``config.output``).
+
+    ``generator`` (an already loaded :class:`TactileGenerator`) replaces checkpoint loading, for
+    Python users who keep one model for many stores (its device and precision are then used);
+    otherwise the checkpoint is resolved with :func:`resolve_checkpoint`. Every refusal about the
+    input, the key or the checkpoint happens before anything is written.
+    """
+    config.validate()
+    started = time.perf_counter()
+    source = ReplayBuffer.open(store, "r")
+    frame_hw = _check_rgb_key(source, config.rgb_key)
+    if config.output is None or config.output_key in source:
+        _check_target_key(source, config)  # e.g. recorded data under the key: refused before any copy
+    if generator is None:
+        generator = TactileGenerator.from_checkpoint(
+            resolve_checkpoint(checkpoint, runs_dir=runs_dir),
+            device=config.device,
+            precision=config.precision,
+            compile=config.compile,
+            cuda_graphs=config.cuda_graphs,
+        )
+    config = replace(config, precision=generator.precision, device=str(generator.device))
+    mask = generator.validity_mask
+    if mask is not None and frame_hw[0] == frame_hw[1] and tuple(mask.shape) != frame_hw:
+        raise InputError(
+            f"{config.rgb_key} frames are {frame_hw[1]}×{frame_hw[0]} but the checkpoint's validity mask is "
+            f"{mask.shape[1]}×{mask.shape[0]}",
+            path=source.path,
+            hint="augment stores synced at the size the generator was trained on",
+        )
+    settings = _key_settings(config, generator)
+    shapes = generator.output_shapes()
+    if config.output_kind not in shapes:
+        raise CheckpointError(
+            "this checkpoint's generator has no latent feature maps",
+            path=generator.checkpoint_path,
+            hint="use --mode tactile, or a checkpoint of the full model",
+        )
+    row_shape, dtype = shapes[config.output_kind], _stored_dtype(config)
+
+    copy_started = time.perf_counter()
+    rb, copied = _open_output(source, config, config.output_key if config.overwrite else None, progress)
+    copy_seconds = time.perf_counter() - copy_started
+    key = config.output_key
+    decision = _check_target_key(rb, config)
+    recorded = _check_resumable(rb, key, settings) if decision in ("resume", "complete") else {}
+    batch_size = config.batch_size or int(recorded.get("batch_size") or DEFAULT_BATCH_SIZE)
+    report = AugmentReport(
+        store=str(source.path),
+        output_store=str(rb.path),
+        key=key,
+        mode=config.mode,
+        latent_pool=config.latent_pool,
+        row_shape=tuple(row_shape),
+        dtype=str(dtype),
+        chunk_rows=0,
+        n_rows=rb.n_steps,
+        checkpoint=settings["checkpoint"],
+        checkpoint_sha256=settings["checkpoint_sha256"],
+        device=config.device,
+        precision=config.precision,
+        batch_size=batch_size,
+        copied_episodes=copied,
+        copy_seconds=copy_seconds,
+    )
+    if decision == "complete":
+        report.already_complete = True
+        report.resumed_from_row = rb.n_steps
+        report.chunk_rows = rb.chunk_rows(key)
+    else:
+        chunk_rows = config.chunk_rows or (
+            rb.chunk_rows(key) if decision == "resume" else output_chunk_rows(row_shape, dtype)
+        )
+        writer = rb.add_key(
+            key,
+            row_shape=row_shape,
+            dtype=dtype,
+            chunk_rows=chunk_rows,
+            attrs={AUGMENT_ATTR: {**settings, "batch_size": batch_size, "runs": []}},
+            overwrite=decision == "replace",
+            resume=decision == "resume",
+        )
+        # one entry per run that wrote rows: a resumed key says where each run started and how
+        runs = [
+            *recorded.get("runs", []),
+            {"from_row": writer.rows_done, "batch_size": batch_size, "device": config.device},
+        ]
+        writer.update_attrs(
+            {AUGMENT_ATTR: {**settings, "batch_size": recorded.get("batch_size", batch_size), "runs": runs}}
+        )
+        report.chunk_rows = chunk_rows
+        report.resumed_from_row = writer.rows_done
+        _run_pipeline(rb, config, generator, writer, batch_size, dtype, report, progress)
+        writer.finish()
+    report.key_attrs = rb.key_attrs(key)
+    rb.close()
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+def _key_settings(config: AugmentConfig, generator: TactileGenerator) -> dict[str, Any]:
+    """What the new key records about how it was made (and what a resumed run must match)."""
+    from feltcli import __version__
+
+    path = generator.checkpoint_path
+    return {
+        "checkpoint": None if path is None else str(Path(path).resolve()),
+        "checkpoint_sha256": None if path is None else file_sha256(Path(path)),
+        "mode": config.mode,
+        "latent_pool": config.latent_pool if config.mode == "latent" else None,
+        "output": config.output_kind,
+        "precision": config.precision,
+        "rgb_key": config.rgb_key,
+        "feltcli_version": __version__,
+        "model": model_summary(generator),
+    }
+
+
+def _run_pipeline(
+    rb: ReplayBuffer,
+    config: AugmentConfig,
+    generator: TactileGenerator,
+    writer: KeyWriter,
+    batch_size: int,
+    dtype: np.dtype,
+    report: AugmentReport,
+    progress: ProgressCallback | None,
+) -> None:
+    """Reader threads → model (this thread) → writer thread; fills the report's rows and timings."""
+    n_rows = rb.n_steps
+    blocks = _read_blocks(writer.rows_done, n_rows, batch_size)
+    reader = _BlockReader(rb, config.rgb_key, blocks, config.read_workers, config.queue_blocks)
+    chunk_writer = _ChunkWriter(writer, depth=2 * config.queue_blocks)
+    kind = config.output_kind
+    height, width = rb.row_shape(config.rgb_key)[:2]
+    # Square frames are a synced store's: the model sees them exactly as train did. Other frames are
+    # centre-cropped and resized to the synced size first, like camera frames in the online API.
+    synced = height == width
+    started = time.perf_counter()
+    try:
+        for block_lo, block in reader:
+            for offset in range(0, len(block), batch_size):
+                lo = block_lo + offset
+                t0 = time.perf_counter()
+                rows = generator.infer(block[offset : offset + batch_size], (kind,), synced=synced)[kind]
+                report.model_seconds += time.perf_counter() - t0
+                chunk_writer.submit(lo, rows.astype(dtype, copy=False))
+                report.rows_computed += len(rows)
+                if progress:
+                    progress(AugmentProgress("infer", lo + len(rows), n_rows, chunk_writer.rows_committed))
+    finally:
+        # Finished results are still written on Ctrl-C: whole chunks, or the key's last rows.
+        chunk_writer.close()
+        seconds = time.perf_counter() - started
+        report.read_wait_seconds = reader.wait_seconds
+        report.write_wait_seconds = chunk_writer.wait_seconds
+        report.frames_per_s = report.rows_computed / seconds if seconds > 0 else 0.0
+    if progress:
+        progress(AugmentProgress("infer", n_rows, n_rows, chunk_writer.rows_committed))
+
+
+__all__ = [
+    "DEFAULT_LATENT_KEY",
+    "DEFAULT_RGB_KEY",
+    "DEFAULT_TACTILE_KEY",
+    "PRECISIONS",
+    "AugmentConfig",
+    "AugmentProgress",
+    "AugmentReport",
+    "augment_store",
+    "output_chunk_rows",
+    "resolve_checkpoint",
+]
