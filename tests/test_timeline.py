@@ -42,7 +42,9 @@ def test_latencies_pair_samples_of_the_same_physical_instant() -> None:
     np.testing.assert_allclose(al.left_gap_s, 0.0, atol=1e-12)
     np.testing.assert_allclose(al.frame_times, physical[3:8], atol=1e-12)
     # Latency with the wrong sign (added instead of subtracted) would shift the match by 3 samples.
-    wrong = align_frames(physical[3:8] + 0.315, physical + 0.020, physical + 0.020, physical + 0.001, **NO_LATENCY)
+    wrong = align_frames(
+        physical[3:8] + 0.315, physical + 0.020, physical + 0.020, physical + 0.001, **NO_LATENCY
+    )
     assert wrong.frame_start == 0 and wrong.n_frames == 4  # frames at 0.615.. only partly inside [0.02, 1.02]
     assert wrong.left_index[0] == 6
 
@@ -117,7 +119,11 @@ def test_slerp_takes_the_short_way_across_the_rotvec_sign_flip() -> None:
     # 170° and 190° about x (the latter stored as −170°): the midpoint is 180°, not 0°.
     a = np.deg2rad(170.0)
     state = resample_robot(
-        np.array([0.0, 1.0]), np.zeros((2, 3)), np.array([[a, 0, 0], [-a, 0, 0]]), np.zeros(2), np.array([0.5])
+        np.array([0.0, 1.0]),
+        np.zeros((2, 3)),
+        np.array([[a, 0, 0], [-a, 0, 0]]),
+        np.zeros(2),
+        np.array([0.5]),
     )
     angle = Rotation.from_rotvec(state.eef_rot_axis_angle[0]).magnitude()
     assert np.rad2deg(angle) == pytest.approx(180.0)
@@ -125,7 +131,9 @@ def test_slerp_takes_the_short_way_across_the_rotvec_sign_flip() -> None:
 
 def test_robot_state_is_never_extrapolated() -> None:
     with pytest.raises(EpisodeRejected, match="never extrapolated"):
-        resample_robot(np.array([0.0, 1.0]), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2), np.array([0.5, 1.01]))
+        resample_robot(
+            np.array([0.0, 1.0]), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2), np.array([0.5, 1.01])
+        )
 
 
 @pytest.mark.parametrize(
