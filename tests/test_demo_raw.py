@@ -242,6 +242,23 @@ def test_estimate_gripper_opening_tracks_width_on_decoded_frames(raw_json: list[
         assert err_misaligned.mean() > 3 * err_full.mean()
 
 
+def test_wide_video_keeps_fingers_and_tags_inside_the_centre_crop(tmp_path: Path) -> None:
+    config = DemoConfig(n_episodes=1, duration_s=1.5, width=320, height=180, fps=59.94, seed=1)
+    folder = generate_raw_dataset(tmp_path / "raw", config)[0]
+    frames, pts, _ = decode(folder / "rgb.mp4")
+    truth = np.load(folder / "truth.npz")
+    np.testing.assert_allclose(truth["rgb_time"] - truth["rgb_time"][0], pts - pts[0], atol=1e-6)
+    width = np.interp(truth["rgb_time"], truth["time"], truth["gripper_width"])
+    crop = np.array([estimate_gripper_opening(center_crop_224(f)) for f in frames])
+    assert not np.isnan(crop).any()
+    assert np.abs(opening_to_gripper_width_m(crop, 320, 180, center_cropped=True) - width).max() < 0.003
+    detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50),
+                                       cv2.aruco.DetectorParameters())
+    middle = cv2.cvtColor(center_crop_224(frames[len(frames) // 2]), cv2.COLOR_RGB2GRAY)
+    _, ids, _ = detector.detectMarkers(middle)
+    assert ids is not None and set(ids.ravel().tolist()) <= set(truth["aruco_ids"].tolist())
+
+
 def test_aruco_tag_is_detectable_in_decoded_frames(raw_json: list[Path]) -> None:
     detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50),
                                        cv2.aruco.DetectorParameters())

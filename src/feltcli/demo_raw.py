@@ -45,13 +45,13 @@ TRUTH_HZ = 240.0  # rate of the regular ground-truth grid in truth.npz
 HOST_CLOCK_BASE_S = 1.7e9  # Unix-like host clock; episode i starts near base + 1000 i
 EPISODE_CLOCK_SPACING_S = 1000.0
 
-# Scene geometry. Horizontal pixels per metre of finger gap = FINGER_GAP_PX_PER_M_PER_WIDTH * frame width:
-# a 0.08 m opening spans 60 % of the frame width.
-FINGER_GAP_PX_PER_M_PER_WIDTH = 7.5
+# Scene geometry, in units of the frame's centre square (side S = min(width, height), the part that
+# `felt sync` crops and resizes to 224 x 224), so every size and aspect ratio keeps the scene in the crop.
+# Scene point (u, v) in square units is pixel (W/2 + (u - 0.5) S, H/2 + (v - 0.5) S).
+SCENE_PX_PER_M = 10.0  # x S: pixels per metre at the fingers; a 0.078 m opening spans 78 % of the square
 GRIPPER_OPEN_M = 0.078
-FINGERTIP_Y = 0.30  # fingertip row, fraction of frame height; the fingers enter from the bottom edge
+FINGERTIP_V = 0.30  # fingertip row; the fingers run from there to the bottom edge of the frame
 PAD_LENGTH_M = 0.05  # length of the tactile pad along the finger, from the fingertip
-PAD_SPAN_Y = 0.50  # the pad spans FINGERTIP_Y .. FINGERTIP_Y + PAD_SPAN_Y of the frame height
 FAR_U = -0.45  # object position (pad units) while far from the gripper: above the fingertips
 FAR_SCALE = 0.6
 
@@ -64,10 +64,10 @@ OBJECT_PALETTE_RGB = (
 SHADOW_RGB = (88, 68, 50)
 SHAPES = ("box", "cylinder", "triangle")
 ARUCO_DICTIONARY = cv2.aruco.DICT_4X4_50
-ARUCO_SIDE = 0.125  # tag side, fraction of frame width (80 px at 640x480, 37 px after the 224 crop)
-ARUCO_BORDER = 0.025  # white print border, fraction of frame width
-SMUDGE_CENTER = (0.50, 0.14)  # fixed lens smudge, fractions of (width, height): between the two tags
-SMUDGE_SIGMA = 0.025  # fraction of frame width
+ARUCO_SIDE = 1 / 6  # tag side x S (80 px at 640x480, 37 px after the 224 crop)
+ARUCO_BORDER = 1 / 30  # white print border x S
+SMUDGE_CENTER = (0.50, 0.14)  # fixed lens smudge, square units: between the two tags
+SMUDGE_SIGMA = 0.03  # x S
 SMUDGE_DEPTH = 0.55  # darkening at the smudge centre
 MASK_RADIUS_SIGMAS = 3.0
 
@@ -142,7 +142,7 @@ class EpisodePlan:
     wobble: np.ndarray  # (3, 3) amplitude, frequency, phase of a small position wobble per axis
     stream_spans_s: dict[str, tuple[float, float]]  # rgb/left/right/robot physical start and end
     aruco_ids: np.ndarray  # (n_tags,)
-    aruco_centers: np.ndarray  # (n_tags, 2) fractions of (width, height), at rest
+    aruco_centers: np.ndarray  # (n_tags, 2) square units (u, v), at rest
 
 
 def _ease(t: np.ndarray, knots_t: np.ndarray, knots_v: np.ndarray) -> np.ndarray:
@@ -266,7 +266,7 @@ def plan_episode(config: DemoConfig, index: int) -> EpisodePlan:
              for name in ("rgb", "left", "right", "robot")}
     n_tags = int(rng.integers(1, 3))
     ids = rng.choice(50, size=n_tags, replace=False).astype(np.int64)
-    sides = rng.permutation([0.30, 0.70])[:n_tags]
+    sides = rng.permutation([0.25, 0.75])[:n_tags]
     centers = np.stack([sides + rng.uniform(-0.015, 0.015, n_tags), rng.uniform(0.16, 0.18, n_tags)], axis=1)
     clock = HOST_CLOCK_BASE_S + EPISODE_CLOCK_SPACING_S * index + float(rng.uniform(0.0, 1.0))
     return EpisodePlan(
@@ -388,6 +388,11 @@ def _pad_footprint(plan: EpisodePlan, state: dict[str, np.ndarray], side: int) -
     return out.reshape(n, PAD_ROWS, PAD_COLS)
 
 
+def video_rate(fps: float) -> Fraction:
+    """The exact frame rate written into the MP4 (59.94 becomes 60000/1001); frame k lies at k / rate."""
+    return Fraction(fps).limit_denominator(1001)
+
+
 def _sample_times(rng: np.random.Generator, span: tuple[float, float], hz: float,
                   jitter: float) -> np.ndarray:
     """Physical sample times in ``span`` at ``hz`` with relative period jitter ``jitter``."""
@@ -421,8 +426,9 @@ def sample_episode(config: DemoConfig, index: int) -> PhysicalEpisode:
     plan = plan_episode(config, index)
     rng = np.random.default_rng([config.seed, index, 1])
     spans = plan.stream_spans_s
-    n_frames = int(np.floor((spans["rgb"][1] - spans["rgb"][0]) * config.fps))
-    rgb_t = spans["rgb"][0] + np.arange(n_frames) / config.fps
+    frame_rate = float(video_rate(config.fps))
+    n_frames = int(np.floor((spans["rgb"][1] - spans["rgb"][0]) * frame_rate))
+    rgb_t = spans["rgb"][0] + np.arange(n_frames) / frame_rate
     rgb_jitter = 0.0003 * rng.standard_normal(n_frames)
     robot_t = _sample_times(rng, spans["robot"], config.robot_hz, 0.02)
     pads = {}
@@ -472,20 +478,22 @@ def _table_texture(rng: np.random.Generator, height: int, width: int) -> np.ndar
 
 def _draw_tags(texture: np.ndarray, plan: EpisodePlan, width: int, height: int, margin: int) -> None:
     dictionary = cv2.aruco.getPredefinedDictionary(ARUCO_DICTIONARY)
-    side = max(int(round(ARUCO_SIDE * width)), 24)
-    border = max(int(round(ARUCO_BORDER * width)), 4)
-    for tag_id, (cx, cy) in zip(plan.aruco_ids, plan.aruco_centers, strict=True):
+    square = min(width, height)
+    side = max(int(round(ARUCO_SIDE * square)), 24)
+    border = max(int(round(ARUCO_BORDER * square)), 4)
+    for tag_id, (u, v) in zip(plan.aruco_ids, plan.aruco_centers, strict=True):
+        cx, cy = _to_px(u, v, width, height)
         marker = cv2.aruco.generateImageMarker(dictionary, int(tag_id), side)
         printed = np.pad(marker, border, constant_values=255).astype(np.float32) * 0.92
-        x0 = margin + int(round(cx * width)) - printed.shape[1] // 2
-        y0 = margin + int(round(cy * height)) - printed.shape[0] // 2
+        x0 = margin + int(round(cx)) - printed.shape[1] // 2
+        y0 = margin + int(round(cy)) - printed.shape[0] // 2
         texture[y0:y0 + printed.shape[0], x0:x0 + printed.shape[1]] = printed[:, :, None]
 
 
 def _smudge_alpha(width: int, height: int) -> tuple[tuple[slice, slice], np.ndarray, np.ndarray]:
     """The lens smudge as (region, multiplicative alpha (h, w, 1)) and the full-frame keep mask."""
-    cx, cy = SMUDGE_CENTER[0] * width, SMUDGE_CENTER[1] * height
-    sigma = SMUDGE_SIGMA * width
+    cx, cy = _to_px(*SMUDGE_CENTER, width, height)
+    sigma = SMUDGE_SIGMA * min(width, height)
     r = int(np.ceil(MASK_RADIUS_SIGMAS * sigma))
     x0, x1 = max(int(cx) - r, 0), min(int(cx) + r + 1, width)
     y0, y1 = max(int(cy) - r, 0), min(int(cy) + r + 1, height)
@@ -495,6 +503,12 @@ def _smudge_alpha(width: int, height: int) -> tuple[tuple[slice, slice], np.ndar
     mask = np.full((height, width), 255, dtype=np.uint8)
     cv2.circle(mask, (int(round(cx)), int(round(cy))), r, 0, thickness=-1)
     return (slice(y0, y1), slice(x0, x1)), alpha, mask
+
+
+def _to_px(u: float, v: float, width: int, height: int) -> tuple[float, float]:
+    """Pixel position of scene point (u, v), given in units of the frame's centre square."""
+    square = min(width, height)
+    return width / 2 + (u - 0.5) * square, height / 2 + (v - 0.5) * square
 
 
 _SUB = 16  # cv2 sub-pixel drawing: coordinates in 1/16 px (shift=4)
@@ -531,12 +545,13 @@ def _draw_object(img: np.ndarray, g: Grasp, cx: float, cy: float, w_px: float, h
 
 
 def _draw_fingers(img: np.ndarray, width_m: float, w: int, h: int) -> None:
-    half_gap = width_m / 2 * FINGER_GAP_PX_PER_M_PER_WIDTH * w
-    tip = FINGERTIP_Y * h
-    chamfer = 0.03 * h
+    square = min(w, h)
+    half_gap = width_m / 2 * SCENE_PX_PER_M * square
+    tip = _to_px(0.5, FINGERTIP_V, w, h)[1]
+    chamfer = 0.03 * square
     for side, color in ((-1, LEFT_FINGER_RGB), (1, RIGHT_FINGER_RGB)):
         inner = w / 2 + side * half_gap
-        top_w, bot_w = 0.10 * w, 0.16 * w  # perspective: the finger widens towards the camera
+        top_w, bot_w = 0.13 * square, 0.21 * square  # perspective: the finger widens towards the camera
         outer_top, outer_bot = inner + side * top_w, inner + side * bot_w
         _poly(img, [(inner, h + 2), (inner, tip + chamfer), (inner + side * chamfer, tip),
                     (outer_top, tip), (outer_bot, h + 2)], color)
@@ -550,7 +565,8 @@ def _render_frames(episode: PhysicalEpisode, config: DemoConfig) -> Iterator[np.
     plan = episode.plan
     w, h = config.width, config.height
     rng = np.random.default_rng([config.seed, plan.index, 3])
-    margin = int(0.12 * w)
+    square = min(w, h)
+    margin = int(0.16 * square)
     texture = _table_texture(rng, h + 2 * margin, w + 2 * margin)
     _draw_tags(texture, plan, w, h, margin)
     texture_u8 = np.clip(texture, 0, 255).astype(np.uint8)
@@ -564,21 +580,23 @@ def _render_frames(episode: PhysicalEpisode, config: DemoConfig) -> Iterator[np.
     for axis in range(2):
         for _ in range(3):
             shake[:, axis] += 0.6 * np.sin(2 * np.pi * rng.uniform(2.0, 9.0) * t + rng.uniform(0, 2 * np.pi))
-    shift_x = np.clip(-(pos[:, 1] - pos[0, 1]) * 1.5 * w, -0.9 * margin, 0.9 * margin) + shake[:, 0]
-    shift_y = np.clip((pos[:, 0] - pos[0, 0]) * 1.5 * h, -0.9 * margin, 0.9 * margin) + shake[:, 1]
+    shake *= square / 480  # the shake amplitudes above are for a 480 px square
+    shift_x = np.clip(-(pos[:, 1] - pos[0, 1]) * 2.0 * square, -0.9 * margin, 0.9 * margin) + shake[:, 0]
+    shift_y = np.clip((pos[:, 0] - pos[0, 0]) * 1.5 * square, -0.9 * margin, 0.9 * margin) + shake[:, 1]
     gain = (1.0 + 0.04 * np.sin(2 * np.pi * 0.3 * t + rng.uniform(0, 2 * np.pi))
             + 0.01 * rng.standard_normal(len(t)))
-    ppm_x = FINGER_GAP_PX_PER_M_PER_WIDTH * w
-    ppm_y = PAD_SPAN_Y * h / PAD_LENGTH_M
+    ppm = SCENE_PX_PER_M * square
+    tip = _to_px(0.5, FINGERTIP_V, w, h)[1]
+    pad_px = PAD_LENGTH_M * ppm
     for k in range(len(t)):
         ox, oy = int(round(shift_x[k])), int(round(shift_y[k]))
         frame = texture_u8[margin + oy:margin + oy + h, margin + ox:margin + ox + w].copy()
         g = plan.grasps[int(state["grasp_index"][k])]
         s = state["object_scale"][k]
-        w_px = min(g.size_m, state["gripper_width"][k]) * ppm_x * s
-        cx = w / 2 + state["object_offset_m"][k] * ppm_x * s + (0 if s >= 1.0 else shake[k, 0])
-        cy = (FINGERTIP_Y + PAD_SPAN_Y * state["object_u"][k]) * h
-        _draw_object(frame, g, cx, cy, w_px, state["object_length_m"][k] * ppm_y * s)
+        w_px = min(g.size_m, state["gripper_width"][k]) * ppm * s
+        cx = w / 2 + state["object_offset_m"][k] * ppm * s + (0 if s >= 1.0 else shake[k, 0])
+        cy = tip + pad_px * state["object_u"][k]
+        _draw_object(frame, g, cx, cy, w_px, state["object_length_m"][k] * ppm * s)
         _draw_fingers(frame, float(state["gripper_width"][k]), w, h)
         frame = cv2.addWeighted(frame, float(gain[k]), noise_bank[k % len(noise_bank)], 1.0, -128.0)
         frame[region] = (frame[region].astype(np.float32) * alpha).astype(np.uint8)
@@ -589,7 +607,8 @@ def estimate_gripper_opening(frame_rgb: np.ndarray) -> float:
     """The visible gap between the two fingers as a fraction of the frame's width (NaN if not visible).
 
     Works on a full frame and on a centre-cropped, resized one. On a full W-wide frame the gap is
-    ``FINGER_GAP_PX_PER_M_PER_WIDTH * gripper_width_m``; see :func:`opening_to_gripper_width_m`.
+    ``SCENE_PX_PER_M * gripper_width_m * min(W, H) / W``; on the centre square crop (any size) it is
+    ``SCENE_PX_PER_M * gripper_width_m``; see :func:`opening_to_gripper_width_m`.
     The fingers are pure magenta (left) and cyan (right), colours nothing else in the scene comes close
     to, so a chroma threshold survives H.264 compression, lighting changes and the lens smudge.
     """
@@ -630,8 +649,9 @@ def opening_to_gripper_width_m(opening: float | np.ndarray, video_width: int, vi
                                center_cropped: bool) -> float | np.ndarray:
     """Gripper width (m) from :func:`estimate_gripper_opening` of a full frame or of its centre square
     crop (the largest centred square, resized to any size)."""
-    frame_width = min(video_width, video_height) if center_cropped else video_width
-    return np.asarray(opening) * frame_width / (FINGER_GAP_PX_PER_M_PER_WIDTH * video_width)
+    square = min(video_width, video_height)
+    frame_width = square if center_cropped else video_width
+    return np.asarray(opening) * frame_width / (SCENE_PX_PER_M * square)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -674,7 +694,7 @@ def _check_config(config: DemoConfig) -> str:
 
 
 def _write_video(path: Path, frames: Iterable[np.ndarray], config: DemoConfig, encoder: str) -> int:
-    rate = Fraction(config.fps).limit_denominator(1001)
+    rate = video_rate(config.fps)
     options = {"crf": "20", "preset": "veryfast"}
     if encoder == "libx265":
         options["x265-params"] = "log-level=error"
