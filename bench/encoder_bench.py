@@ -15,6 +15,7 @@ Random weights: the speed does not depend on their values and nothing is downloa
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import torch
@@ -32,27 +33,25 @@ def forward_flops(config: EncoderConfig, n_blocks: int) -> float:
     return 2.0 * (patch + n_blocks * (linear + attention))
 
 
-def best_seconds(fn, repeats: int) -> float:
-    fn()  # warm-up (allocations, kernel selection)
-    times = []
+def interleaved_best_seconds(fns: list, repeats: int) -> list[float]:
+    """Best time of each function, the runs interleaved so that load from other processes on a shared
+    machine hits the encoder and the bound alike."""
+    for fn in fns:
+        fn()  # warm-up (allocations, kernel selection)
+    best = [math.inf] * len(fns)
     for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
-
-
-def matmul_flops_per_s(dtype: torch.dtype, size: int, repeats: int) -> float:
-    a = torch.randn(size, size, dtype=dtype)
-    b = torch.randn(size, size, dtype=dtype)
-    return 2.0 * size**3 / best_seconds(lambda: a @ b, repeats)
+        for i, fn in enumerate(fns):
+            start = time.perf_counter()
+            fn()
+            best[i] = min(best[i], time.perf_counter() - start)
+    return best
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", choices=("vitb14", "tiny"), default="vitb14")
     parser.add_argument("--batch", type=int, default=4)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--bf16", action="store_true", help="run under torch.autocast(bfloat16)")
     parser.add_argument("--gemm-size", type=int, default=2048)
@@ -68,8 +67,10 @@ def main() -> None:
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
             encoder(images)
 
-    encoder_s = best_seconds(forward, args.repeats)
-    bound = matmul_flops_per_s(dtype, args.gemm_size, args.repeats)
+    a = torch.randn(args.gemm_size, args.gemm_size, dtype=dtype)
+    b = torch.randn(args.gemm_size, args.gemm_size, dtype=dtype)
+    encoder_s, gemm_s = interleaved_best_seconds([forward, lambda: a @ b], args.repeats)
+    bound = 2.0 * args.gemm_size**3 / gemm_s
     n_blocks = max(config.feature_layers) + 1  # blocks after the last feature layer are skipped
     achieved = args.batch * forward_flops(config, n_blocks) / encoder_s
     precision = "bf16" if args.bf16 else "fp32"
