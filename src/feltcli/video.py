@@ -1,0 +1,221 @@
+"""Video decoding for `felt sync` with PyAV: frame times, threaded decoding, crop + resize in swscale.
+
+Decoding is the floor of the sync work, so everything per frame stays inside FFmpeg where it can:
+the centre crop and the area resize to the stored size run in one filter graph
+(``crop → scale(flags=area) → rgb24``: ≈ 0.4 ms at 1080p, where ``cv2.resize(INTER_AREA)`` of the
+full RGB frame costs ≈ 3–6 ms), and the reduced grey image for tag detection comes from swscale too.
+
+Broken files (no video stream, truncated, undecodable) raise :class:`~feltcli.errors.InputError`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import numpy as np
+
+from feltcli.errors import InputError
+from feltcli.visual import CropBox
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    """What a demux pass (no decoding) tells about a video."""
+
+    path: Path
+    width: int
+    height: int
+    codec: str
+    pix_fmt: str
+    time_base: Fraction
+    pts: np.ndarray  # (n_frames,) int64 presentation stamps in stream time_base, presentation order
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.pts)
+
+    def pts_seconds(self) -> np.ndarray:
+        return self.pts.astype(np.float64) * float(self.time_base)
+
+
+def _open(path: Path) -> av.container.InputContainer:
+    if not path.is_file():
+        raise InputError("missing video file", path=path)
+    try:
+        container = av.open(str(path), mode="r")
+    except av.error.FFmpegError as exc:
+        raise InputError(
+            f"not a readable video ({exc.strerror or exc}); truncated or not an MP4?", path=path
+        ) from exc
+    if not container.streams.video:
+        container.close()
+        raise InputError("has no video stream", path=path)
+    return container
+
+
+def probe_video(path: str | Path) -> VideoInfo:
+    """Size, codec and every frame's presentation stamp, from one demux pass (no decoding)."""
+    path = Path(path)
+    container = _open(path)
+    try:
+        stream = container.streams.video[0]
+        ctx = stream.codec_context
+        if not ctx.width or not ctx.height:
+            raise InputError("video stream has no frame size", path=path)
+        stamps = []
+        try:
+            for packet in container.demux(stream):
+                if packet.size == 0:
+                    continue  # the demuxer's final flush packet
+                if packet.pts is None:
+                    raise InputError("a video packet has no presentation time stamp", path=path)
+                stamps.append(packet.pts)
+        except av.error.FFmpegError as exc:
+            raise InputError(f"video is truncated or corrupt ({exc.strerror or exc})", path=path) from exc
+        if not stamps:
+            raise InputError("video has no frames", path=path)
+        return VideoInfo(
+            path=path,
+            width=int(ctx.width),
+            height=int(ctx.height),
+            codec=str(ctx.name),
+            pix_fmt=str(ctx.format.name) if ctx.format is not None else "?",
+            time_base=Fraction(stream.time_base),
+            pts=np.sort(np.asarray(stamps, dtype=np.int64)),
+        )
+    finally:
+        container.close()
+
+
+def frame_times(
+    info: VideoInfo, *, rgb_timestamps: np.ndarray | None, video_start_time: float | None
+) -> np.ndarray:
+    """Received time of each frame: ``rgb_timestamps.npy``, else ``video_start_time + pts·time_base``."""
+    if rgb_timestamps is not None:
+        if len(rgb_timestamps) != info.n_frames:
+            raise InputError(
+                f"rgb_timestamps.npy has {len(rgb_timestamps)} times, the video {info.n_frames} frames",
+                path=info.path,
+            )
+        return np.asarray(rgb_timestamps, dtype=np.float64)
+    if video_start_time is None:
+        raise InputError(
+            "no frame times: neither rgb_timestamps.npy nor meta.json video_start_time exists",
+            path=info.path.parent,
+        )
+    return float(video_start_time) + info.pts_seconds()
+
+
+@dataclass
+class DecodedFrame:
+    """One decoded frame, cropped and resized to the output size, with its reduced luma for tag detection."""
+
+    index: int
+    image: np.ndarray  # (size, size, 3) uint8 RGB
+    luma: np.ndarray | None  # (H // factor, W // factor) uint8, or None when detection is off
+
+
+class FrameReader:
+    """Decode ``frame_start:frame_stop`` of a video into output-size RGB frames (threaded decoding).
+
+    >>> with FrameReader(info, size=224) as reader:                 # doctest: +SKIP
+    ...     for frame in reader.frames(0, info.n_frames): ...
+    """
+
+    def __init__(self, info: VideoInfo, *, size: int, luma_factor: int | None = None, threads: int = 0):
+        self.info = info
+        self.size = size
+        self.crop = CropBox.centered(info.width, info.height)
+        self.luma_factor = luma_factor
+        self.threads = threads
+        self._container = _open(info.path)
+        self._stream = self._container.streams.video[0]
+        self._stream.thread_type = "AUTO"
+        self._stream.thread_count = threads
+        self._graph: av.filter.Graph | None = None
+        self._graph_format: tuple[int, int, str] | None = None
+
+    def close(self) -> None:
+        self._container.close()
+
+    def __enter__(self) -> FrameReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _resizer(self, frame: av.VideoFrame) -> av.filter.Graph:
+        key = (frame.width, frame.height, frame.format.name)
+        if self._graph is None or self._graph_format != key:
+            if (frame.width, frame.height) != (self.info.width, self.info.height):
+                raise InputError(
+                    f"frame size changes mid-stream ({frame.width}×{frame.height}, "
+                    f"started {self.info.width}×{self.info.height})",
+                    path=self.info.path,
+                )
+            graph = av.filter.Graph()
+            source = graph.add_buffer(
+                width=frame.width,
+                height=frame.height,
+                format=frame.format.name,
+                time_base=self._stream.time_base,
+            )
+            c = self.crop
+            chain = [
+                source,
+                graph.add("crop", f"{c.side}:{c.side}:{c.x0}:{c.y0}:exact=1"),
+                graph.add("scale", f"{self.size}:{self.size}:flags=area"),
+                graph.add("format", "rgb24"),
+                graph.add("buffersink"),
+            ]
+            for a, b in zip(chain[:-1], chain[1:], strict=True):
+                a.link_to(b)
+            graph.configure()
+            self._graph, self._graph_format = graph, key
+        return self._graph
+
+    def _convert(self, index: int, frame: av.VideoFrame) -> DecodedFrame:
+        graph = self._resizer(frame)
+        graph.push(frame)
+        image = graph.pull().to_ndarray()
+        luma = None
+        if self.luma_factor is not None:
+            f = self.luma_factor
+            luma = frame.reformat(
+                width=frame.width // f, height=frame.height // f, format="gray", interpolation="AREA"
+            ).to_ndarray()
+        return DecodedFrame(index=index, image=image, luma=luma)
+
+    def frames(self, frame_start: int, frame_stop: int) -> Iterator[DecodedFrame]:
+        """Decoded frames ``frame_start`` to ``frame_stop - 1`` (earlier frames are decoded and skipped)."""
+        index = 0
+        try:
+            for frame in self._container.decode(self._stream) if frame_stop > 0 else ():
+                if index >= frame_start:
+                    yield self._convert(index, frame)
+                index += 1
+                if index >= frame_stop:
+                    break
+        except av.error.FFmpegError as exc:
+            raise InputError(
+                f"decoding failed at frame {index} ({exc.strerror or exc}); truncated or corrupt video",
+                path=self.info.path,
+            ) from exc
+        if index < frame_stop:
+            raise InputError(
+                f"video ended after {index} decoded frames, expected {self.info.n_frames} (truncated?)",
+                path=self.info.path,
+            )
+
+
+def estimate_frame_count(path: str | Path) -> int:
+    """The frame count a video's header announces (0 when unknown or unreadable); for progress bars only."""
+    try:
+        with av.open(str(path), mode="r") as container:
+            return int(container.streams.video[0].frames) if container.streams.video else 0
+    except (av.error.FFmpegError, OSError):
+        return 0

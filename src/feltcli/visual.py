@@ -1,0 +1,217 @@
+"""Frame clean-up for `felt sync`: fixed-artifact mask, ArUco tag removal, centre-crop geometry.
+
+Paper supplement, "Timestamp Alignment and Sensor Synchronization": "fixed visual artifacts are
+masked. Visible ArUco tags are inpainted when present, and frames are center-cropped and resized
+to 224 × 224."
+
+Where the work happens, and why (measured on the 2-core project machine, see ``docs/sync.md``):
+
+- tags are *detected* on the full frame's luma reduced by a whole factor (detection at 2704×1520
+  costs ≈ 24 ms, at a quarter of that ≈ 2–5 ms) and the corners are mapped back to full-resolution
+  coordinates;
+- the crop and the area resize run in PyAV's swscale (:mod:`feltcli.video`), so this module works on
+  the small output image: the mask is applied there (any output pixel whose source footprint touches
+  an artifact pixel is painted black, so nothing of an artifact bleeds in), and each detected tag's
+  slightly enlarged quad is filled with ``cv2.inpaint`` on a small region around it (≈ 0.1 ms,
+  where inpainting a full frame costs 50–200 ms).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from feltcli.errors import ConfigError
+
+OUTPUT_SIZE = 224
+"""Stored frame side (paper supplement, "Timestamp Alignment": centre-cropped and resized to 224×224)."""
+ARUCO_DICT = "DICT_4X4_50"
+TAG_ENLARGE = 1.3
+"""Each detected tag quad is scaled by this about its centre before inpainting, so the black border's
+anti-aliased edge and a part of the white quiet zone go too."""
+INPAINT_RADIUS_PX = 3
+"""Neighbourhood of ``cv2.inpaint`` (method ``telea``)."""
+ADAPTIVE_WINDOW_PX = 13
+INPAINT_METHODS = ("fill", "telea")
+"""``fill``: the enlarged quad takes the mean colour of a thin ring around it (≈ 0.1 ms per tag at
+224²). ``telea``: ``cv2.inpaint`` (Telea) on a small region around the quad (≈ 1–3 ms per tag)."""
+
+
+@dataclass(frozen=True)
+class CropBox:
+    """The centred square cut from a full frame: top-left corner and side, in full-frame pixels.
+
+    The offsets are even so that chroma-subsampled (4:2:0) frames crop without a half-pixel shift.
+    """
+
+    x0: int
+    y0: int
+    side: int
+
+    @classmethod
+    def centered(cls, width: int, height: int) -> CropBox:
+        side = min(width, height)
+        return cls(x0=((width - side) // 2) & ~1, y0=((height - side) // 2) & ~1, side=side)
+
+    def to_output(self, points: np.ndarray, size: int) -> np.ndarray:
+        """Map full-frame pixel coordinates (x, y) to output-image coordinates.
+
+        Pixel centres map to pixel centres: an area resize by ``s`` sends x to (x + 0.5)·s − 0.5.
+        """
+        scale = size / self.side
+        offset = np.array([self.x0, self.y0], dtype=np.float64)
+        return (np.asarray(points, dtype=np.float64) - offset + 0.5) * scale - 0.5
+
+
+def paint_map(keep: np.ndarray, crop: CropBox, size: int) -> np.ndarray:
+    """Output pixels to paint black: those whose source footprint contains any artifact pixel.
+
+    ``keep`` is the full-resolution mask (True = keep). Returns a boolean (size, size) map.
+    """
+    square = keep[crop.y0 : crop.y0 + crop.side, crop.x0 : crop.x0 + crop.side].astype(np.float32)
+    kept_fraction = cv2.resize(square, (size, size), interpolation=cv2.INTER_AREA)
+    return kept_fraction < 1.0 - 1e-6
+
+
+def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
+    """An OpenCV predefined ArUco dictionary by name (``DICT_4X4_50`` …)."""
+    value = getattr(cv2.aruco, name, None) if name.startswith("DICT_") else None
+    if not isinstance(value, int):
+        known = sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_"))
+        raise ConfigError(f"unknown ArUco dictionary {name!r}", hint=f"choose one of {', '.join(known)}")
+    return cv2.aruco.getPredefinedDictionary(value)
+
+
+def detection_factor(width: int, max_width: int) -> int:
+    """The whole factor by which a frame of ``width`` is reduced so that it is at most ``max_width`` wide."""
+    if max_width <= 0:
+        raise ConfigError(f"the ArUco detection width must be positive, got {max_width}")
+    return max(1, math.ceil(width / max_width))
+
+
+class TagDetector:
+    """ArUco detection on a reduced luma image; corners come back in full-resolution coordinates."""
+
+    def __init__(self, dictionary: str = ARUCO_DICT):
+        self.dictionary_name = dictionary
+        params = cv2.aruco.DetectorParameters()
+        # OpenCV rejects candidates within 3 px of the image edge; on a reduced image that drops tags
+        # cut by the frame's edge (measured: 5 of 35 missed at 1080p). Keep them.
+        params.minDistanceToBorder = 0
+        # One adaptive-threshold window instead of OpenCV's three (3, 13, 23): ~2.5x faster with the
+        # same recall on the example dataset; a tag's outer contour survives a window smaller than its cells.
+        params.adaptiveThreshWinSizeMin = ADAPTIVE_WINDOW_PX
+        params.adaptiveThreshWinSizeMax = ADAPTIVE_WINDOW_PX
+        self._detector = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
+
+    def detect(self, luma: np.ndarray, factor: int = 1) -> list[np.ndarray]:
+        """Quads (4, 2) float64 of the tags found in ``luma`` (reduced by ``factor`` from the full frame)."""
+        corners, ids, _ = self._detector.detectMarkers(luma)
+        if ids is None:
+            return []
+        # Reduced pixel x covers full-frame pixels [x·f, x·f + f), whose centre is (x + 0.5)·f − 0.5.
+        return [(np.asarray(c, dtype=np.float64).reshape(4, 2) + 0.5) * factor - 0.5 for c in corners]
+
+    def ids(self, image: np.ndarray) -> list[int]:
+        """Ids of the tags detectable in an image (RGB or grey), e.g. to check a stored frame."""
+        gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+        _, ids, _ = self._detector.detectMarkers(np.ascontiguousarray(gray))
+        return [] if ids is None else sorted(int(i) for i in ids.ravel())
+
+
+def inpaint_quads(
+    image: np.ndarray,
+    quads: list[np.ndarray],
+    *,
+    enlarge: float = TAG_ENLARGE,
+    method: str = "fill",
+    radius: int = INPAINT_RADIUS_PX,
+) -> int:
+    """Paint out each quad (output-image coordinates), enlarged about its centre, in place.
+
+    ``method`` is ``fill`` (mean colour of a 2-px ring around the quad) or ``telea`` (``cv2.inpaint``).
+    Works on a small region around each quad. Returns how many quads touched the image.
+    """
+    if method not in INPAINT_METHODS:
+        raise ConfigError(
+            f"unknown inpaint method {method!r}", hint=f"choose one of {', '.join(INPAINT_METHODS)}"
+        )
+    height, width = image.shape[:2]
+    painted = 0
+    for quad in quads:
+        centre = quad.mean(axis=0)
+        grown = (quad - centre) * enlarge + centre
+        margin = radius + 2
+        x_lo = max(0, int(math.floor(grown[:, 0].min())) - margin)
+        y_lo = max(0, int(math.floor(grown[:, 1].min())) - margin)
+        x_hi = min(width, int(math.ceil(grown[:, 0].max())) + margin + 1)
+        y_hi = min(height, int(math.ceil(grown[:, 1].max())) + margin + 1)
+        if x_hi <= x_lo or y_hi <= y_lo:
+            continue  # the tag lies outside the crop
+        roi = image[y_lo:y_hi, x_lo:x_hi]
+        hole = np.zeros(roi.shape[:2], dtype=np.uint8)
+        polygon = np.round((grown - [x_lo, y_lo]) * 16).astype(np.int32)  # 4 fractional bits
+        cv2.fillConvexPoly(hole, polygon, 255, lineType=cv2.LINE_8, shift=4)
+        if not hole.any():
+            continue
+        if method == "telea":
+            roi[...] = cv2.inpaint(np.ascontiguousarray(roi), hole, radius, cv2.INPAINT_TELEA)
+        else:
+            ring = cv2.dilate(hole, _RING_KERNEL) & ~hole
+            if not ring.any():  # the quad covers the whole region
+                ring = np.full_like(hole, 255)
+            mean = cv2.mean(np.ascontiguousarray(roi), mask=ring)[:3]
+            roi[hole > 0] = np.round(mean).astype(np.uint8)
+        painted += 1
+    return painted
+
+
+_RING_KERNEL = np.ones((5, 5), dtype=np.uint8)
+
+
+class FrameCleaner:
+    """Per-episode clean-up of output frames: paint out the fixed mask, then inpaint detected tags."""
+
+    def __init__(
+        self,
+        crop: CropBox,
+        size: int,
+        *,
+        keep_mask: np.ndarray | None = None,
+        detector: TagDetector | None = None,
+        detect_factor: int = 1,
+        enlarge: float = TAG_ENLARGE,
+        method: str = "fill",
+    ):
+        if method not in INPAINT_METHODS:
+            raise ConfigError(
+                f"unknown inpaint method {method!r}", hint=f"choose one of {', '.join(INPAINT_METHODS)}"
+            )
+        self.crop = crop
+        self.size = size
+        self._paint = None if keep_mask is None else paint_map(keep_mask, crop, size)
+        if self._paint is not None and not self._paint.any():
+            self._paint = None
+        self.detector = detector
+        self.detect_factor = detect_factor
+        self.enlarge = enlarge
+        self.method = method
+
+    def clean(self, image: np.ndarray, luma_reduced: np.ndarray | None) -> int:
+        """Clean ``image`` (size, size, 3) in place; returns the number of tags inpainted."""
+        if self._paint is not None:
+            image[self._paint] = 0
+        if self.detector is None or luma_reduced is None:
+            return 0
+        quads = self.detector.detect(luma_reduced, self.detect_factor)
+        if not quads:
+            return 0
+        return inpaint_quads(
+            image,
+            [self.crop.to_output(q, self.size) for q in quads],
+            enlarge=self.enlarge,
+            method=self.method,
+        )
