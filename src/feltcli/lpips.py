@@ -103,8 +103,10 @@ class Lpips(nn.Module):
         """Per-layer contributions ``(B, 5)``; their sum is the LPIPS distance."""
         feats0 = self.trunk((x0 - self.shift) / self.scale)
         feats1 = self.trunk((x1 - self.shift) / self.scale)
+        # The 1x1 head and the spatial mean are both linear, so they commute: averaging the squared
+        # differences first gives the reference's value without running the head over every position.
         per_layer = [
-            head((unit_normalize(f0) - unit_normalize(f1)).pow(2)).mean(dim=(2, 3))
+            (unit_normalize(f0) - unit_normalize(f1)).pow(2).mean(dim=(2, 3)) @ head.weight.view(-1, 1)
             for head, f0, f1 in zip(self.heads, feats0, feats1, strict=True)
         ]
         return torch.cat(per_layer, dim=1)
