@@ -23,7 +23,7 @@ from feltcli.demo_raw import (
     opening_to_gripper_width_m,
     sample_episode,
 )
-from feltcli.errors import ConfigError
+from feltcli.errors import ConfigError, FeltError
 
 TINY = DemoConfig(n_episodes=2, duration_s=1.5, width=320, height=240, seed=3)
 TOPIC_L, TOPIC_R = "topic:/tactile_input_left", "topic:/tactile_input_right"
@@ -340,6 +340,13 @@ def test_refuses_to_overwrite_without_the_flag(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["raw"]  # no partial folders left behind
 
 
+def test_unwritable_location_is_a_clear_error(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(FeltError, match="cannot create"):
+        generate_raw_dataset(blocker / "raw", DemoConfig(n_episodes=1, duration_s=1.0, width=128, height=96))
+
+
 @pytest.mark.parametrize(("field", "value", "match"), [
     ("codec", "vp9", "codec"), ("width", 321, "even"), ("tactile_format", "csv", "tactile_format"),
     ("dropout_episodes", (5,), "dropout"), ("duration_s", 0.5, "duration"),
@@ -375,7 +382,13 @@ def test_example_script_writes_and_refuses(tmp_path: Path) -> None:
     assert module.main([*args, "--overwrite"]) == 0
 
 
-def test_gripper_width_stays_within_physical_range() -> None:
-    episode = sample_episode(DemoConfig(duration_s=8.0, seed=0), 1)
-    assert episode.robot_width.max() <= GRIPPER_OPEN_M + 1e-12
-    assert episode.robot_width.min() > 0.015
+def test_robot_motion_is_smooth_and_within_physical_range() -> None:
+    for index in range(6):  # seed 0 has one- and two-grasp episodes
+        episode = sample_episode(DemoConfig(duration_s=8.0, seed=0), index)
+        assert episode.robot_width.max() <= GRIPPER_OPEN_M + 1e-12
+        assert episode.robot_width.min() > 0.015
+        dt = np.diff(episode.robot_t)[:, None]
+        assert np.abs(np.diff(episode.robot_pos, axis=0) / dt).max() < 0.5  # m/s
+        assert np.abs(np.diff(episode.robot_rotvec, axis=0) / dt).max() < 2.0  # rad/s, no jumps or wraps
+        assert np.linalg.norm(episode.robot_rotvec, axis=1).max() < np.pi - 0.2
+    assert {len(sample_episode(DemoConfig(seed=0), i).plan.grasps) for i in range(6)} == {1, 2}

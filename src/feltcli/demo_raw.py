@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from feltcli.errors import ConfigError
+from feltcli.errors import ConfigError, FeltError
 
 # Paper constants (supplement, "Collection Hardware" table and "Timestamp Alignment").
 RGB_LATENCY_S = 0.315
@@ -252,13 +252,15 @@ def plan_episode(config: DemoConfig, index: int) -> EpisodePlan:
         knots_p += [placed.copy(), pos.copy()]
     knots_t.append(duration)
     knots_p.append(pos.copy())
-    knots_t_arr = np.array(knots_t)
-    knots_p_arr = np.array(knots_p)
+    # Consecutive grasps share a knot time (one's retreat end is the next one's approach start): keep one.
+    keep = np.concatenate([[True], np.diff(knots_t) > 1e-9])
+    knots_t_arr = np.array(knots_t)[keep]
+    knots_p_arr = np.array(knots_p)[keep]
     # Orientation: gripper pointing down, small tilts and a yaw that follows the carrying motion.
     rpy = np.zeros_like(knots_p_arr)
-    rpy[:, 0] = np.pi - 0.45 + rng.uniform(-0.05, 0.05, size=len(knots_t))
-    rpy[:, 1] = rng.uniform(-0.06, 0.06, size=len(knots_t))
-    rpy[:, 2] = 0.2 + 2.0 * knots_p_arr[:, 1] + rng.uniform(-0.03, 0.03, size=len(knots_t))
+    rpy[:, 0] = np.pi - 0.45 + rng.uniform(-0.05, 0.05, size=len(knots_t_arr))
+    rpy[:, 1] = rng.uniform(-0.06, 0.06, size=len(knots_t_arr))
+    rpy[:, 2] = 0.2 + 2.0 * knots_p_arr[:, 1] + rng.uniform(-0.03, 0.03, size=len(knots_t_arr))
     wobble = np.stack([rng.uniform(0.0005, 0.002, 3), rng.uniform(0.3, 1.2, 3), rng.uniform(0, 2 * np.pi, 3)])
 
     ragged = min(0.2, 0.05 * duration)
@@ -820,9 +822,12 @@ def generate_raw_dataset(out_dir: Path, config: DemoConfig = DemoConfig(), *, ov
         if foreign:
             raise ConfigError(f"refusing to overwrite: holds {foreign[:3]}, not only episode_* folders",
                               path=out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
     digits = max(3, len(str(config.n_episodes - 1)))
-    partial = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        partial = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
+    except OSError as exc:
+        raise FeltError(f"cannot create the dataset here: {exc.strerror}", path=out_dir.parent) from exc
     try:
         names = []
         for i in range(config.n_episodes):
@@ -831,9 +836,17 @@ def generate_raw_dataset(out_dir: Path, config: DemoConfig = DemoConfig(), *, ov
             names.append(name)
             if progress is not None:
                 progress(i + 1, config.n_episodes)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(partial, out_dir)
+        if out_dir.exists():  # swap by renames, so the old dataset is never half-deleted in place
+            old = partial.with_name(partial.name + "-old")
+            os.replace(out_dir, old)
+            os.replace(partial, out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(partial, out_dir)
+    except OSError as exc:  # disk full, permissions: a user problem, and nothing half-written stays
+        shutil.rmtree(partial, ignore_errors=True)
+        raise FeltError(f"could not write the dataset: {exc.strerror or exc}",
+                        path=exc.filename or out_dir) from exc
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
