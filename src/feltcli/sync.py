@@ -1,0 +1,839 @@
+"""`felt sync`: raw demonstrations → a synchronized replay buffer (paper supplement, "Timestamp Alignment
+and Sensor Synchronization").
+
+Per episode (:func:`prepare_episode`, :func:`episode_blocks`): read the tactile streams, the robot log
+and the frame times; align them (:mod:`feltcli.timeline`); then decode the kept frames, crop and
+resize them, paint out the fixed mask, inpaint ArUco tags (:mod:`feltcli.video`, :mod:`feltcli.visual`)
+and hand out blocks of ``block_frames`` rows with every output key.
+
+Running a dataset (:func:`sync_dataset`):
+
+- **One writer, sorted order.** Only the calling process writes the store, in sorted raw order. With
+  ``workers=1`` everything runs in that process. With more, worker processes (spawned) prepare and
+  process whole episodes and send their blocks through one bounded queue; the writer streams the
+  episode that is next in order straight into the store and *spills* blocks of episodes that are
+  ahead of it to a temporary folder next to the output (raw pickled blocks, replayed when their
+  turn comes). Memory is bounded by the queue (``2 × workers`` blocks) and one block per worker,
+  whatever the episode lengths; the spill holds at most the episodes the workers are ahead by.
+- **Atomic episodes.** Blocks go through :meth:`ReplayBuffer.episode_writer`; an episode becomes
+  visible at ``commit()`` only, and a rejection after some blocks were written rolls them back.
+- **Resume.** With ``resume=True`` an existing store written with the same settings is continued:
+  episodes it already holds are skipped; rows of an episode cut off by a crash are discarded by the
+  replay buffer when it is opened for appending.
+- **Report.** Each episode is kept, rejected (with the reason) or skipped (already in the store);
+  per-episode statistics and the resolved settings go into the store's attributes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import multiprocessing
+import os
+import pickle
+import queue
+import shutil
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from feltcli.errors import ConfigError, FeltError, InputError, StoreError
+from feltcli.raw_episode import (
+    RawEpisode,
+    find_episodes,
+    read_mask,
+    read_meta,
+    read_rgb_timestamps,
+    read_robot,
+    read_tactile,
+)
+from feltcli.replay_buffer import IMAGE_CODECS, ReplayBuffer
+from feltcli.timeline import (
+    MAX_TACTILE_GAP_S,
+    RGB_LATENCY_S,
+    ROBOT_LATENCY_S,
+    TACTILE_LATENCY_S,
+    Alignment,
+    align_frames,
+    resample_robot,
+)
+from feltcli.video import FrameReader, VideoInfo, estimate_frame_count, frame_times, probe_video
+from feltcli.visual import (
+    ARUCO_DICT,
+    INPAINT_METHODS,
+    OUTPUT_SIZE,
+    TAG_ENLARGE,
+    CropBox,
+    FrameCleaner,
+    TagDetector,
+    aruco_dictionary,
+    detection_factor,
+)
+
+ARUCO_DETECT_WIDTH = 720
+"""Tags are detected on the luma reduced by a whole factor to at most this width (2704 → 676,
+1920 → 640): ≈ 1–2 ms instead of ≈ 24 ms at 2704×1520, 100 % recall against full-resolution
+detection on the example dataset (``bench/sync_bench.py`` prints the recall)."""
+BLOCK_FRAMES = 128
+"""Rows per block: a 224² RGB block is 19 MB; bigger blocks amortize the per-block low-dim writes."""
+
+OUTPUT_KEYS = (
+    "camera0_rgb",
+    "camera0_tactile",
+    "robot0_eef_pos",
+    "robot0_eef_rot_axis_angle",
+    "robot0_gripper_width",
+    "robot0_demo_start_pose",
+    "robot0_demo_end_pose",
+    "timestamp",
+)
+
+
+@dataclass(frozen=True)
+class SyncSettings:
+    """Everything that decides the stored data; saved as the store's ``sync_settings`` attribute.
+
+    Latency defaults are the paper's (supplement, "Timestamp Alignment"); a per-episode ``meta.json``
+    overrides the latencies and the mask for its episode.
+    """
+
+    rgb_latency_s: float = RGB_LATENCY_S
+    tactile_latency_s: float = TACTILE_LATENCY_S
+    robot_latency_s: float = ROBOT_LATENCY_S
+    max_tactile_gap_s: float = MAX_TACTILE_GAP_S
+    size: int = OUTPUT_SIZE
+    mask: str | None = None  # a mask image for episodes whose meta.json names none (absolute path)
+    inpaint: bool = True
+    aruco_dict: str = ARUCO_DICT
+    aruco_detect_width: int = ARUCO_DETECT_WIDTH
+    tag_enlarge: float = TAG_ENLARGE
+    inpaint_method: str = "fill"
+    image_codec: str = "jpegxl"
+
+    def validate(self) -> SyncSettings:
+        for name in ("rgb_latency_s", "tactile_latency_s", "robot_latency_s"):
+            if not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"{name} must be a finite number, got {getattr(self, name)}")
+        if not self.max_tactile_gap_s > 0:
+            raise ConfigError(f"the maximum tactile gap must be > 0 s, got {self.max_tactile_gap_s}")
+        if not 8 <= self.size <= 4096:
+            raise ConfigError(f"the output size must be 8..4096 px, got {self.size}")
+        if self.image_codec not in IMAGE_CODECS:
+            raise ConfigError(
+                f"unknown image codec {self.image_codec!r}", hint=f"choose one of {', '.join(IMAGE_CODECS)}"
+            )
+        if self.aruco_detect_width < 64:
+            raise ConfigError(f"the ArUco detection width must be >= 64 px, got {self.aruco_detect_width}")
+        if not 1.0 <= self.tag_enlarge <= 3.0:
+            raise ConfigError(f"the tag enlargement must be 1..3, got {self.tag_enlarge}")
+        aruco_dictionary(self.aruco_dict)
+        if self.inpaint_method not in INPAINT_METHODS:
+            raise ConfigError(
+                f"unknown inpaint method {self.inpaint_method!r}",
+                hint=f"choose one of {', '.join(INPAINT_METHODS)}",
+            )
+        if self.mask is not None and not Path(self.mask).is_file():
+            raise InputError("mask file does not exist", path=self.mask)
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# ---------------------------------------------------------------------------------------- reports
+Status = Literal["kept", "rejected", "skipped"]
+
+
+@dataclass
+class EpisodeReport:
+    """What happened to one episode. ``fps`` is frames kept per second of processing."""
+
+    name: str
+    status: Status
+    reason: str = ""
+    frames_total: int = 0
+    frames_kept: int = 0
+    max_tactile_gap_ms: float | None = None
+    tags_inpainted: int = 0
+    frames_with_tags: int = 0
+    seconds: float = 0.0
+    latencies_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def fps(self) -> float | None:
+        return self.frames_kept / self.seconds if self.seconds > 0 and self.frames_kept else None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "fps": self.fps}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EpisodeReport:
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+
+@dataclass
+class SyncReport:
+    """The result of :func:`sync_dataset`."""
+
+    raw_dir: str
+    output: str
+    settings: dict[str, Any]
+    workers: int
+    episodes: list[EpisodeReport]
+    seconds: float
+    store_episodes: int  # episodes in the store after the run (written now or before)
+
+    @property
+    def kept(self) -> list[EpisodeReport]:
+        return [e for e in self.episodes if e.status == "kept"]
+
+    @property
+    def rejected(self) -> list[EpisodeReport]:
+        return [e for e in self.episodes if e.status == "rejected"]
+
+    @property
+    def skipped(self) -> list[EpisodeReport]:
+        return [e for e in self.episodes if e.status == "skipped"]
+
+    @property
+    def frames_written(self) -> int:
+        return sum(e.frames_kept for e in self.kept)
+
+    @property
+    def fps(self) -> float | None:
+        return self.frames_written / self.seconds if self.seconds > 0 and self.frames_written else None
+
+    @property
+    def exit_code(self) -> int:
+        """0 when the store holds at least one episode, 1 when nothing usable was produced."""
+        return 0 if self.store_episodes > 0 else 1
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "raw_dir": self.raw_dir,
+            "output": self.output,
+            "settings": self.settings,
+            "workers": self.workers,
+            "seconds": self.seconds,
+            "frames_written": self.frames_written,
+            "fps": self.fps,
+            "store_episodes": self.store_episodes,
+            "kept": len(self.kept),
+            "rejected": len(self.rejected),
+            "skipped": len(self.skipped),
+            "exit_code": self.exit_code,
+            "episodes": [e.to_dict() for e in self.episodes],
+        }
+
+
+@dataclass(frozen=True)
+class SyncProgress:
+    """One progress event. ``frames_done`` counts frames processed in this run over all episodes."""
+
+    event: Literal["start", "episode_started", "frames", "episode_done"]
+    episodes_total: int
+    episodes_done: int
+    frames_done: int
+    frames_total: int  # an estimate from the video headers, refined as episodes are aligned
+    episode: str | None = None
+    report: EpisodeReport | None = None
+
+
+ProgressCallback = Callable[[SyncProgress], None]
+
+
+# ---------------------------------------------------------------------------------------- one episode
+@dataclass
+class PreparedEpisode:
+    """An aligned episode before its frames are decoded: everything but the images, in memory."""
+
+    raw: RawEpisode
+    video: VideoInfo
+    alignment: Alignment
+    left_values: np.ndarray  # (T_l, 12, 32) float32
+    right_values: np.ndarray
+    lowdim: dict[str, np.ndarray]  # every non-image output key, (N, ...) for the kept frames
+    cleaner: FrameCleaner
+    luma_factor: int | None
+    report: EpisodeReport
+
+
+def prepare_episode(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode:
+    """Read and align one episode; raises a :class:`FeltError` (naming the file) when it must be rejected."""
+    started = time.perf_counter()
+    meta = read_meta(raw.meta)
+    latencies = {
+        "rgb": settings.rgb_latency_s if meta.rgb_latency_s is None else meta.rgb_latency_s,
+        "tactile": settings.tactile_latency_s if meta.tactile_latency_s is None else meta.tactile_latency_s,
+        "robot": settings.robot_latency_s if meta.robot_latency_s is None else meta.robot_latency_s,
+    }
+    tactile = read_tactile(raw.tactile())
+    robot = read_robot(raw.robot())
+    video = probe_video(raw.video)
+    stamps = read_rgb_timestamps(raw.rgb_timestamps) if raw.rgb_timestamps.exists() else None
+    received = frame_times(video, rgb_timestamps=stamps, video_start_time=meta.video_start_time)
+    alignment = align_frames(
+        received,
+        tactile.left.times,
+        tactile.right.times,
+        robot.times,
+        rgb_latency_s=latencies["rgb"],
+        tactile_latency_s=latencies["tactile"],
+        robot_latency_s=latencies["robot"],
+        max_tactile_gap_s=settings.max_tactile_gap_s,
+    )
+    state = resample_robot(
+        robot.times - latencies["robot"],
+        robot.eef_pos,
+        robot.eef_rot_axis_angle,
+        robot.gripper_width,
+        alignment.frame_times,
+    )
+    n = alignment.n_frames
+    pose = np.concatenate([state.eef_pos, state.eef_rot_axis_angle], axis=1).astype(np.float32)
+    lowdim = {
+        "robot0_eef_pos": state.eef_pos.astype(np.float32),
+        "robot0_eef_rot_axis_angle": state.eef_rot_axis_angle.astype(np.float32),
+        "robot0_gripper_width": state.gripper_width.astype(np.float32).reshape(n, 1),
+        # As UMI: the episode's first / last pose, repeated over its rows.
+        "robot0_demo_start_pose": np.repeat(pose[:1], n, axis=0),
+        "robot0_demo_end_pose": np.repeat(pose[-1:], n, axis=0),
+        "timestamp": alignment.frame_times.astype(np.float64),
+    }
+    mask_path = (
+        raw.folder / meta.mask if meta.mask is not None else (Path(settings.mask) if settings.mask else None)
+    )
+    keep = None if mask_path is None else read_mask(mask_path, (video.width, video.height))
+    crop = CropBox.centered(video.width, video.height)
+    luma_factor = detection_factor(video.width, settings.aruco_detect_width) if settings.inpaint else None
+    cleaner = FrameCleaner(
+        crop,
+        settings.size,
+        keep_mask=keep,
+        detector=TagDetector(settings.aruco_dict) if settings.inpaint else None,
+        detect_factor=luma_factor or 1,
+        enlarge=settings.tag_enlarge,
+        method=settings.inpaint_method,
+    )
+    report = EpisodeReport(
+        name=raw.name,
+        status="kept",
+        frames_total=video.n_frames,
+        frames_kept=n,
+        max_tactile_gap_ms=round(alignment.max_tactile_gap_s * 1000.0, 3),
+        latencies_s=latencies,
+        seconds=time.perf_counter() - started,
+    )
+    return PreparedEpisode(
+        raw=raw,
+        video=video,
+        alignment=alignment,
+        left_values=tactile.left.values,
+        right_values=tactile.right.values,
+        lowdim=lowdim,
+        cleaner=cleaner,
+        luma_factor=luma_factor,
+        report=report,
+    )
+
+
+def episode_blocks(
+    episode: PreparedEpisode, *, block_frames: int = BLOCK_FRAMES, decode_threads: int = 0
+) -> Iterator[dict[str, np.ndarray]]:
+    """Decode and clean the kept frames; yield blocks with every output key (``OUTPUT_KEYS``).
+
+    Updates ``episode.report`` (tags inpainted, seconds) as it goes. Memory: one block.
+    """
+    al = episode.alignment
+    size = episode.cleaner.size
+    report = episode.report
+    started = time.perf_counter() - report.seconds
+    with FrameReader(
+        episode.video, size=size, luma_factor=episode.luma_factor, threads=decode_threads
+    ) as reader:
+        frames = reader.frames(al.frame_start, al.frame_stop)
+        for lo in range(0, al.n_frames, block_frames):
+            hi = min(lo + block_frames, al.n_frames)
+            images = np.empty((hi - lo, size, size, 3), dtype=np.uint8)
+            for k in range(hi - lo):
+                frame = next(frames)
+                tags = episode.cleaner.clean(frame.image, frame.luma)
+                report.tags_inpainted += tags
+                report.frames_with_tags += tags > 0
+                images[k] = frame.image
+            tactile = np.concatenate(
+                [episode.left_values[al.left_index[lo:hi]], episode.right_values[al.right_index[lo:hi]]],
+                axis=2,
+            )
+            block = {"camera0_rgb": images, "camera0_tactile": tactile.astype(np.float32, copy=False)}
+            block.update({key: value[lo:hi] for key, value in episode.lowdim.items()})
+            report.seconds = time.perf_counter() - started
+            yield block
+        frames.close()
+    report.seconds = time.perf_counter() - started
+
+
+def rejected_report(raw: RawEpisode, exc: FeltError, seconds: float = 0.0) -> EpisodeReport:
+    return EpisodeReport(name=raw.name, status="rejected", reason=exc.one_line(), seconds=seconds)
+
+
+# ---------------------------------------------------------------------------------------- workers
+def _worker_main(
+    tasks: Any,
+    results: Any,
+    settings: dict[str, Any],
+    block_frames: int,
+    decode_threads: int,
+    parent_pid: int,
+) -> None:
+    """A worker process: prepare and process whole episodes, send their blocks to the writer in order."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    sync_settings = SyncSettings(**settings)
+
+    def send(message: tuple[Any, ...]) -> None:
+        while True:
+            try:
+                results.put(message, timeout=1.0)
+                return
+            except queue.Full:
+                if os.getppid() != parent_pid:  # the writer was killed: stop quietly
+                    os._exit(0)
+
+    while True:
+        try:
+            task = tasks.get(timeout=1.0)
+        except queue.Empty:
+            if os.getppid() != parent_pid:
+                os._exit(0)
+            continue
+        if task is None:
+            return
+        index, name, folder = task
+        raw = RawEpisode(name, Path(folder))
+        started = time.perf_counter()
+        try:
+            episode = prepare_episode(raw, sync_settings)
+            send(("plan", index, episode.report.frames_kept))
+            for block in episode_blocks(episode, block_frames=block_frames, decode_threads=decode_threads):
+                send(("block", index, block))
+            send(("done", index, episode.report.to_dict()))
+        except FeltError as exc:
+            send(("rejected", index, rejected_report(raw, exc, time.perf_counter() - started).to_dict()))
+        except BaseException:  # a bug: the writer re-raises it with this traceback
+            send(("crash", index, traceback.format_exc()))
+            return
+
+
+class _Spill:
+    """Blocks of an episode that is ahead of the writer, appended to a file and replayed in order."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._file = path.open("wb")
+        self.blocks = 0
+
+    def append(self, block: dict[str, np.ndarray]) -> None:
+        pickle.dump(block, self._file, protocol=pickle.HIGHEST_PROTOCOL)
+        self.blocks += 1
+
+    def replay(self) -> Iterator[dict[str, np.ndarray]]:
+        self._file.close()
+        with self.path.open("rb") as f:
+            for _ in range(self.blocks):
+                yield pickle.load(f)
+        self.path.unlink()
+
+    def discard(self) -> None:
+        self._file.close()
+        self.path.unlink(missing_ok=True)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _spill_prefix(output: Path) -> str:
+    return f".{output.name}.sync-spill-"
+
+
+def _remove_stale_spills(output: Path) -> None:
+    prefix = _spill_prefix(output)
+    for folder in output.parent.glob(prefix + "*"):
+        pid = folder.name[len(prefix) :].split("-")[0]
+        if pid.isdigit() and not _pid_alive(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------------------- the writer
+class _StoreWriter:
+    """Writes episodes into the store in order; keeps the per-episode statistics attributes current."""
+
+    def __init__(self, rb: ReplayBuffer, on_progress: ProgressCallback | None, totals: dict[str, int]):
+        self.rb = rb
+        self.on_progress = on_progress
+        self.totals = totals
+        attrs = rb.attrs
+        self.stats: dict[str, Any] = dict(attrs.get("sync_episodes", {}))
+        self.rejected: dict[str, str] = dict(attrs.get("sync_rejected", {}))
+        self.frames_done = 0
+        self.episodes_done = 0
+
+    def emit(self, event: str, episode: str | None = None, report: EpisodeReport | None = None) -> None:
+        if self.on_progress is not None:
+            self.on_progress(
+                SyncProgress(
+                    event=event,  # type: ignore[arg-type]
+                    episodes_total=self.totals["episodes"],
+                    episodes_done=self.episodes_done,
+                    frames_done=self.frames_done,
+                    frames_total=self.totals["frames"],
+                    episode=episode,
+                    report=report,
+                )
+            )
+
+    def planned(self, name: str, estimated: int, kept: int) -> None:
+        self.totals["frames"] += kept - estimated
+        self.emit("episode_started", name)
+
+    def frames(self, name: str, n: int) -> None:
+        self.frames_done += n
+        self.emit("frames", name)
+
+    def commit(self, writer: Any, report: EpisodeReport) -> None:
+        # Statistics first, then the commit: a crash in between leaves an entry for an episode that
+        # is not in the store, which the resumed run overwrites (entries are read for stored names only).
+        self.stats[report.name] = report.to_dict()
+        self.rejected.pop(report.name, None)
+        self.rb.update_attrs({"sync_episodes": self.stats, "sync_rejected": self.rejected})
+        writer.commit()
+        self.finished(report)
+
+    def reject(self, report: EpisodeReport) -> None:
+        self.rejected[report.name] = report.reason
+        self.rb.update_attrs({"sync_rejected": self.rejected})
+        self.finished(report)
+
+    def finished(self, report: EpisodeReport) -> None:
+        self.episodes_done += 1
+        self.emit("episode_done", report.name, report)
+
+
+def _run_in_process(
+    todo: list[tuple[int, RawEpisode]],
+    settings: SyncSettings,
+    out: _StoreWriter,
+    estimates: dict[int, int],
+    block_frames: int,
+    decode_threads: int,
+) -> dict[int, EpisodeReport]:
+    reports: dict[int, EpisodeReport] = {}
+    for index, raw in todo:
+        started = time.perf_counter()
+        writer = None
+        try:
+            episode = prepare_episode(raw, settings)
+            out.planned(raw.name, estimates[index], episode.report.frames_kept)
+            writer = out.rb.episode_writer(raw.name)
+            for block in episode_blocks(episode, block_frames=block_frames, decode_threads=decode_threads):
+                writer.append(block)
+                out.frames(raw.name, len(block["timestamp"]))
+            out.commit(writer, episode.report)
+            reports[index] = episode.report
+        except StoreError:
+            if writer is not None:
+                writer.abort()
+            raise
+        except FeltError as exc:
+            if writer is not None:
+                writer.abort()
+            reports[index] = rejected_report(raw, exc, time.perf_counter() - started)
+            out.reject(reports[index])
+        except BaseException:
+            if writer is not None:
+                writer.abort()
+            raise
+    return reports
+
+
+def _run_workers(
+    todo: list[tuple[int, RawEpisode]],
+    settings: SyncSettings,
+    out: _StoreWriter,
+    estimates: dict[int, int],
+    *,
+    workers: int,
+    block_frames: int,
+    decode_threads: int,
+    spill_dir: Path,
+) -> dict[int, EpisodeReport]:
+    ctx = multiprocessing.get_context("spawn")
+    tasks = ctx.Queue()
+    results = ctx.Queue(maxsize=2 * workers)
+    for index, raw in todo:
+        tasks.put((index, raw.name, str(raw.folder)))
+    n_workers = min(workers, len(todo))
+    for _ in range(n_workers):
+        tasks.put(None)
+    procs = [
+        ctx.Process(
+            target=_worker_main,
+            args=(tasks, results, settings.to_dict(), block_frames, decode_threads, os.getpid()),
+            daemon=True,
+        )
+        for _ in range(n_workers)
+    ]
+    for p in procs:
+        p.start()
+
+    order = [index for index, _ in todo]
+    names = {index: raw.name for index, raw in todo}
+    position = 0  # order[position] is the episode the store takes next
+    writer = None  # its EpisodeWriter, once it has blocks
+    spills: dict[int, _Spill] = {}
+    finished: dict[int, tuple[str, dict[str, Any]]] = {}
+    reports: dict[int, EpisodeReport] = {}
+
+    def write(index: int, block: dict[str, np.ndarray]) -> None:
+        nonlocal writer
+        if writer is None:
+            writer = out.rb.episode_writer(names[index])
+        writer.append(block)
+
+    def finish(index: int, kind: str, payload: dict[str, Any]) -> None:
+        nonlocal writer, position
+        report = EpisodeReport.from_dict(payload)
+        if kind == "done" and writer is not None:
+            out.commit(writer, report)
+        else:
+            if writer is not None:
+                writer.abort()
+            if kind == "done":  # an episode without blocks cannot happen (alignment keeps >= 1 frame)
+                report = dataclasses.replace(report, status="rejected", reason="no frames were produced")
+            out.reject(report)
+        reports[index] = report
+        writer = None
+        position += 1
+
+    def advance() -> None:
+        """Bring the next episodes in order up to date from their spills and finished messages."""
+        while position < len(order):
+            index = order[position]
+            spill = spills.pop(index, None)
+            rejected = finished.get(index, ("",))[0] == "rejected"
+            if spill is not None and rejected:
+                spill.discard()
+            elif spill is not None:
+                for block in spill.replay():
+                    write(index, block)
+            if index not in finished:
+                return
+            kind, payload = finished.pop(index)
+            finish(index, kind, payload)
+
+    try:
+        while position < len(order):
+            try:
+                message = results.get(timeout=0.5)
+            except queue.Empty:
+                dead = [p for p in procs if p.exitcode not in (None, 0)]
+                if dead or all(p.exitcode is not None for p in procs):
+                    raise RuntimeError(
+                        f"a sync worker died (exit codes {[p.exitcode for p in procs]}) before every episode "
+                        "was processed; the store holds the episodes committed so far (re-run with --resume)"
+                    ) from None
+                continue
+            kind, index = message[0], message[1]
+            if kind == "crash":
+                raise RuntimeError(f"sync worker failed on episode {names[index]}:\n{message[2]}")
+            current = order[position] == index
+            if kind == "plan":
+                out.planned(names[index], estimates[index], int(message[2]))
+            elif kind == "block":
+                block = message[2]
+                if current:
+                    write(index, block)
+                else:
+                    if index not in spills:
+                        spills[index] = _Spill(spill_dir / f"episode_{index:06d}.pkl")
+                    spills[index].append(block)
+                out.frames(names[index], len(block["timestamp"]))
+            else:  # done / rejected
+                finished[index] = (kind, message[2])
+                if current:
+                    kind_, payload = finished.pop(index)
+                    finish(index, kind_, payload)
+                    advance()
+        for p in procs:
+            p.join(timeout=10)
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(timeout=5)
+        raise
+    finally:
+        for spill in spills.values():
+            spill.discard()
+        tasks.close()
+        results.close()
+        tasks.cancel_join_thread()
+        results.cancel_join_thread()
+    return reports
+
+
+# ---------------------------------------------------------------------------------------- the dataset
+def _settings_mismatch(stored: dict[str, Any], wanted: dict[str, Any]) -> list[str]:
+    keys = sorted(set(stored) | set(wanted))
+    norm = json.loads(json.dumps(wanted))
+    return [
+        f"{k}: stored {stored.get(k)!r}, now {norm.get(k)!r}" for k in keys if stored.get(k) != norm.get(k)
+    ]
+
+
+def default_workers() -> int:
+    """One worker per core this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def sync_dataset(
+    raw_dir: str | Path,
+    output: str | Path,
+    settings: SyncSettings = SyncSettings(),
+    *,
+    workers: int = 1,
+    resume: bool = False,
+    overwrite: bool = False,
+    block_frames: int = BLOCK_FRAMES,
+    decode_threads: int | None = None,
+    on_progress: ProgressCallback | None = None,
+) -> SyncReport:
+    """Synchronize every episode folder of ``raw_dir`` into the replay buffer ``output``.
+
+    ``workers`` processes decode and process episodes in parallel (1: all in this process);
+    ``decode_threads`` per decoder (default: the cores shared out among the workers). Without
+    ``resume`` or ``overwrite`` an existing ``output`` is refused. Returns the :class:`SyncReport`;
+    user errors (bad folder, refused output, mismatching settings on resume) raise :class:`FeltError`.
+    """
+    started = time.perf_counter()
+    settings = settings.validate()
+    if settings.mask is not None:
+        settings = dataclasses.replace(settings, mask=str(Path(settings.mask).resolve()))
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if block_frames < 1:
+        raise ConfigError(f"the block size must be >= 1 frame, got {block_frames}")
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other", hint="pick one")
+    if decode_threads is None:
+        decode_threads = max(1, default_workers() // workers)
+    raw_dir, output = Path(raw_dir), Path(output)
+    episodes = find_episodes(raw_dir)
+    wanted = settings.to_dict()
+
+    exists = output.exists() or output.is_symlink()
+    if exists and not (resume or overwrite):
+        raise StoreError(
+            "output already exists",
+            path=output,
+            hint="pass --resume to continue it or --overwrite to replace it",
+        )
+    if exists and resume:
+        rb = ReplayBuffer.open(output, "a")
+        stored = rb.attrs.get("sync_settings")
+        if not isinstance(stored, dict):
+            raise StoreError(
+                "is not a store written by felt sync (it has no sync_settings)",
+                path=output,
+                hint="use --overwrite",
+            )
+        diff = _settings_mismatch(stored, wanted)
+        if diff:
+            raise StoreError(
+                "cannot resume: the store was synced with other settings (" + "; ".join(diff) + ")",
+                path=output,
+                hint="re-run with the stored settings, or pass --overwrite to start again",
+            )
+    else:
+        rb = ReplayBuffer.create(
+            output,
+            overwrite=overwrite,
+            attrs={"sync_settings": wanted, "feltcli_image_codec": settings.image_codec, "sync_episodes": {}},
+            image_codec=settings.image_codec,
+        )
+
+    done_names = set(rb.episode_names)
+    stored_stats = rb.attrs.get("sync_episodes", {})
+    skipped = {
+        i: EpisodeReport.from_dict(
+            {
+                **stored_stats.get(raw.name, {"name": raw.name}),
+                "status": "skipped",
+                "reason": "already in the store",
+            }
+        )
+        for i, raw in enumerate(episodes)
+        if raw.name in done_names
+    }
+    todo = [(i, raw) for i, raw in enumerate(episodes) if raw.name not in done_names]
+    estimates = {i: estimate_frame_count(raw.video) for i, raw in todo}
+    totals = {"episodes": len(episodes), "frames": sum(estimates.values())}
+    out = _StoreWriter(rb, on_progress, totals)
+    out.episodes_done = len(skipped)
+    out.emit("start")
+    spill_dir: Path | None = None
+    try:
+        if workers == 1 or len(todo) <= 1:
+            reports = _run_in_process(todo, settings, out, estimates, block_frames, decode_threads)
+        else:
+            _remove_stale_spills(output)
+            spill_dir = Path(
+                tempfile.mkdtemp(prefix=f"{_spill_prefix(output)}{os.getpid()}-", dir=output.parent)
+            )
+            reports = _run_workers(
+                todo,
+                settings,
+                out,
+                estimates,
+                workers=workers,
+                block_frames=block_frames,
+                decode_threads=decode_threads,
+                spill_dir=spill_dir,
+            )
+        n_stored = rb.n_episodes
+        rb.close()
+    finally:
+        if spill_dir is not None:
+            shutil.rmtree(spill_dir, ignore_errors=True)
+    all_reports = {**skipped, **reports}
+    return SyncReport(
+        raw_dir=str(raw_dir),
+        output=str(output),
+        settings=wanted,
+        workers=workers,
+        episodes=[all_reports[i] for i in sorted(all_reports)],
+        seconds=time.perf_counter() - started,
+        store_episodes=n_stored,
+    )

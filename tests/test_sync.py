@@ -1,0 +1,353 @@
+"""`felt sync` end to end on the example dataset (feltcli.demo_raw): real MP4s, real stores.
+
+The example's ``truth.npz`` holds the physical times and scene state, so a stored frame, its tactile
+row and its robot rows can be checked to belong to the same instant.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+import zarr
+
+from feltcli import ReplayBuffer
+from feltcli.cli import main
+from feltcli.demo_raw import (
+    DemoConfig,
+    estimate_gripper_opening,
+    generate_raw_dataset,
+    opening_to_gripper_width_m,
+)
+from feltcli.errors import StoreError
+from feltcli.sync import OUTPUT_KEYS, SyncProgress, SyncSettings, sync_dataset
+from feltcli.visual import TagDetector
+
+WIDTH, HEIGHT = 320, 240
+CONFIG = DemoConfig(n_episodes=3, duration_s=2.0, width=WIDTH, height=HEIGHT, dropout_episodes=(1,), seed=3)
+KEPT = ["episode_000", "episode_002"]
+
+
+@pytest.fixture(scope="module")
+def raw_json(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("raw") / "json"
+    generate_raw_dataset(out, CONFIG)
+    return out
+
+
+@pytest.fixture(scope="module")
+def raw_npz(tmp_path_factory: pytest.TempPathFactory, raw_json: Path) -> Path:
+    """The same physical episodes with tactile.npz and robot.npz (and the same MP4 bytes)."""
+    out = tmp_path_factory.mktemp("raw") / "npz"
+    generate_raw_dataset(
+        out, DemoConfig(**{**CONFIG.__dict__, "tactile_format": "npz", "robot_format": "npz"})
+    )
+    for episode in raw_json.iterdir():
+        shutil.copyfile(episode / "rgb.mp4", out / episode.name / "rgb.mp4")
+    return out
+
+
+@pytest.fixture(scope="module")
+def synced(
+    tmp_path_factory: pytest.TempPathFactory, raw_json: Path
+) -> tuple[Path, object, list[SyncProgress]]:
+    out = tmp_path_factory.mktemp("stores") / "out.zarr"
+    events: list[SyncProgress] = []
+    report = sync_dataset(raw_json, out, workers=1, on_progress=events.append)
+    return out, report, events
+
+
+def read_all(path: Path) -> dict[str, np.ndarray]:
+    rb = ReplayBuffer.open(path)
+    return {key: rb.read(key) for key in rb.keys()} | {"episode_ends": rb.episode_ends}
+
+
+def assert_same_store(a: Path, b: Path) -> None:
+    got, want = read_all(a), read_all(b)
+    assert sorted(got) == sorted(want)
+    for key in want:
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    assert ReplayBuffer.open(a).episode_names == ReplayBuffer.open(b).episode_names
+
+
+def run_cli(args: list[str]) -> int:
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    return int(info.value.code or 0)
+
+
+def test_good_episodes_are_kept_and_the_dropout_episode_rejected(synced) -> None:
+    _, report, events = synced
+    assert [(e.name, e.status) for e in report.episodes] == [
+        ("episode_000", "kept"),
+        ("episode_001", "rejected"),
+        ("episode_002", "kept"),
+    ]
+    rejected = report.episodes[1]
+    assert "tactile dropout" in rejected.reason and "limit 100 ms" in rejected.reason
+    for e in report.kept:
+        assert 0 < e.frames_kept <= e.frames_total and e.max_tactile_gap_ms < 100 and e.tags_inpainted > 0
+    assert report.exit_code == 0 and report.store_episodes == 2
+    assert events[-1].episodes_done == 3 and events[-1].frames_done == report.frames_written
+    assert {e.event for e in events} == {"start", "episode_started", "frames", "episode_done"}
+
+
+def test_store_has_the_output_keys_names_and_settings(synced) -> None:
+    path, report, _ = synced
+    rb = ReplayBuffer.open(path)
+    assert sorted(rb.keys()) == sorted(OUTPUT_KEYS)
+    n = rb.n_steps
+    shapes = {
+        "camera0_rgb": ((224, 224, 3), np.uint8),
+        "camera0_tactile": ((12, 64), np.float32),
+        "robot0_eef_pos": ((3,), np.float32),
+        "robot0_eef_rot_axis_angle": ((3,), np.float32),
+        "robot0_gripper_width": ((1,), np.float32),
+        "robot0_demo_start_pose": ((6,), np.float32),
+        "robot0_demo_end_pose": ((6,), np.float32),
+        "timestamp": ((), np.float64),
+    }
+    for key, (shape, dtype) in shapes.items():
+        assert rb.row_shape(key) == shape and rb.dtype(key) == dtype, key
+    assert rb.episode_names == KEPT
+    assert n == sum(e.frames_kept for e in report.kept)
+    attrs = rb.attrs
+    assert attrs["sync_settings"] == SyncSettings().to_dict()
+    assert sorted(attrs["sync_episodes"]) == KEPT and "episode_001" in attrs["sync_rejected"]
+    assert attrs["feltcli_version"]
+
+
+def test_each_stored_frame_and_its_rows_belong_to_the_same_instant(synced, raw_json: Path) -> None:
+    path, _, _ = synced
+    rb = ReplayBuffer.open(path)
+    for index, name in enumerate(rb.episode_names):
+        ep = rb.get_episode(index)
+        truth = np.load(raw_json / name / "truth.npz")
+        t = ep["timestamp"]
+        # Corrected frame times are the physical capture times (up to the 0.3 ms receive jitter).
+        assert np.abs(t[:, None] - truth["rgb_time"][None]).min(axis=1).max() < 2e-3
+        # The finger gap seen in each stored frame matches the stored gripper width of that row ...
+        seen = np.array([estimate_gripper_opening(f) for f in ep["camera0_rgb"]])
+        seen_m = opening_to_gripper_width_m(seen, WIDTH, HEIGHT, center_cropped=True)
+        width = ep["robot0_gripper_width"][:, 0]
+        assert np.isfinite(seen_m).all()
+        error = np.abs(seen_m - width)
+        assert error.mean() < 1.5e-3 and error.max() < 3e-3
+        # ... and would not if the video were off by the RGB latency (19 frames at 60 fps).
+        assert np.abs(seen_m[19:] - width[:-19]).mean() > 5 * error.mean()
+        # Tactile rows show contact exactly when the fingers touch the object.
+        grid = np.clip(np.searchsorted(truth["time"], t), 0, len(truth["time"]) - 1)
+        for pad, cols in (("left", slice(0, 32)), ("right", slice(32, 64))):
+            contact = ep["camera0_tactile"][:, :, cols].sum(axis=(1, 2)) > 1.0
+            assert (contact == truth[f"{pad}_contact"][grid]).mean() >= 0.95
+            assert truth[f"{pad}_contact"][grid].any()
+        pos = np.stack([np.interp(t, truth["time"], truth["eef_pos"][:, k]) for k in range(3)], axis=1)
+        assert np.abs(pos - ep["robot0_eef_pos"]).max() < 1e-3
+        pose = np.concatenate([ep["robot0_eef_pos"], ep["robot0_eef_rot_axis_angle"]], axis=1)
+        np.testing.assert_array_equal(ep["robot0_demo_start_pose"], np.repeat(pose[:1], len(t), axis=0))
+        np.testing.assert_array_equal(ep["robot0_demo_end_pose"], np.repeat(pose[-1:], len(t), axis=0))
+
+
+def test_mask_region_is_painted_black(synced, raw_json: Path) -> None:
+    path, _, _ = synced
+    frames = ReplayBuffer.open(path).read("camera0_rgb", 0, 20)
+    x0, y0, x1, y1 = np.load(raw_json / "episode_000" / "truth.npz")["smudge_box_px"]
+    # The smudge centre, mapped into the 224² crop of the 320×240 frame.
+    crop_x0, scale = (WIDTH - HEIGHT) // 2, 224 / HEIGHT
+    cx, cy = int(((x0 + x1) / 2 - crop_x0) * scale), int((y0 + y1) / 2 * scale)
+    assert (frames[:, cy - 2 : cy + 3, cx - 2 : cx + 3] == 0).all()
+    assert frames[:, 150:, 100:120].mean() > 30  # elsewhere the picture is not black
+
+
+def test_a_tag_visible_in_the_raw_frame_is_not_detectable_in_the_stored_frame(
+    synced, raw_json: Path, tmp_path: Path
+) -> None:
+    path, _, _ = synced
+    detector = TagDetector("DICT_4X4_50")
+    with av.open(str(raw_json / "episode_000" / "rgb.mp4")) as container:
+        raw_frame = next(container.decode(video=0)).to_ndarray(format="rgb24")
+    ids = np.load(raw_json / "episode_000" / "truth.npz")["aruco_ids"]
+    assert set(detector.ids(raw_frame)) >= set(ids.tolist())
+    stored = ReplayBuffer.open(path).read("camera0_rgb")
+    assert all(detector.ids(frame) == [] for frame in stored)
+    # Control: without inpainting the stored frames do show the tags.
+    one = tmp_path / "raw"
+    one.mkdir()
+    (one / "episode_000").symlink_to(raw_json / "episode_000")
+    plain = tmp_path / "plain.zarr"
+    sync_dataset(one, plain, SyncSettings(inpaint=False))
+    plain_frames = ReplayBuffer.open(plain).read("camera0_rgb", 0, 30)
+    assert sum(detector.ids(frame) != [] for frame in plain_frames) >= 25
+
+
+def test_tactile_json_and_npz_robot_csv_and_npz_give_the_same_store(
+    synced, raw_npz: Path, tmp_path: Path
+) -> None:
+    path, _, _ = synced
+    sync_dataset(raw_npz, tmp_path / "npz.zarr")
+    assert_same_store(tmp_path / "npz.zarr", path)
+
+
+def test_two_workers_write_the_same_store_in_sorted_order(synced, raw_json: Path, tmp_path: Path) -> None:
+    path, report, _ = synced
+    out, report_file = tmp_path / "w2.zarr", tmp_path / "report.json"
+    code = run_cli(["sync", str(raw_json), str(out), "--workers", "2", "--json", str(report_file), "-q"])
+    assert code == 0
+    assert_same_store(out, path)
+    written = json.loads(report_file.read_text())
+    assert written["workers"] == 2 and written["kept"] == 2 and written["rejected"] == 1
+    assert [e["status"] for e in written["episodes"]] == ["kept", "rejected", "kept"]
+    assert [e["frames_kept"] for e in written["episodes"]] == [e.frames_kept for e in report.episodes]
+    assert not list(tmp_path.glob(".w2.zarr.sync-spill-*"))  # the spill folder is removed
+
+
+def test_kill_9_mid_episode_then_resume_equals_an_uninterrupted_run(
+    synced, raw_json: Path, tmp_path: Path
+) -> None:
+    path, _, _ = synced
+    out = tmp_path / "killed.zarr"
+    cmd = [
+        sys.executable,
+        "-m",
+        "feltcli",
+        "sync",
+        str(raw_json),
+        str(out),
+        "-w",
+        "1",
+        "--block-frames",
+        "8",
+        "-q",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    partial = False
+    deadline = time.monotonic() + 120
+    try:
+        while proc.poll() is None and time.monotonic() < deadline:
+            try:
+                group = zarr.open_group(str(out), mode="r")
+                committed = int(group["meta/episode_ends"][-1]) if group["meta/episode_ends"].shape[0] else 0
+                rows = group["data/timestamp"].shape[0]
+            except Exception:  # the store is being created: look again
+                time.sleep(0.01)
+                continue
+            if rows > committed > 0:  # one episode committed, the next one half written
+                os.kill(proc.pid, signal.SIGKILL)
+                partial = True
+                break
+            time.sleep(0.005)
+    finally:
+        if proc.poll() is None and not partial:
+            proc.kill()
+        proc.wait()
+    assert partial, "the run finished before it could be killed mid-episode"
+    assert ReplayBuffer.open(out).n_episodes == 1  # the half-written episode is not visible
+    report = sync_dataset(raw_json, out, resume=True)
+    assert [e.status for e in report.episodes] == ["skipped", "rejected", "kept"]
+    assert_same_store(out, path)
+    stats = ReplayBuffer.open(out).attrs["sync_episodes"]
+    assert sorted(stats) == KEPT
+
+
+def test_resume_refuses_a_store_synced_with_other_settings(synced, raw_json: Path, tmp_path: Path) -> None:
+    path, _, _ = synced
+    copy = tmp_path / "copy.zarr"
+    shutil.copytree(path, copy)
+    with pytest.raises(StoreError, match=r"other settings \(size: stored 224, now 112\)"):
+        sync_dataset(raw_json, copy, SyncSettings(size=112), resume=True)
+    report = sync_dataset(raw_json, copy, resume=True)
+    assert [e.status for e in report.episodes] == ["skipped", "rejected", "skipped"]
+    assert report.exit_code == 0 and report.frames_written == 0
+
+
+def test_an_existing_output_is_refused_without_resume_or_overwrite(synced, raw_json: Path, capsys) -> None:
+    path, _, _ = synced
+    before = ReplayBuffer.open(path).read("timestamp")
+    assert run_cli(["sync", str(raw_json), str(path), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "output already exists" in err and "--resume" in err and "--overwrite" in err
+    np.testing.assert_array_equal(ReplayBuffer.open(path).read("timestamp"), before)
+
+
+def test_exit_code_1_when_every_episode_is_rejected(raw_json: Path, tmp_path: Path) -> None:
+    report_file = tmp_path / "r.json"
+    code = run_cli(["sync", str(raw_json), str(tmp_path / "o.zarr"), "--max-tactile-gap", "0.001", "-w", "1"]
+                   + ["--json", str(report_file), "-q"])  # fmt: skip
+    assert code == 1
+    written = json.loads(report_file.read_text())
+    assert written["kept"] == 0 and written["exit_code"] == 1
+    assert all("limit 1 ms" in e["reason"] for e in written["episodes"])
+
+
+def test_broken_episodes_are_rejected_with_their_reason_and_the_others_unaffected(
+    synced, raw_json: Path, tmp_path: Path
+) -> None:
+    path, _, _ = synced
+    raw = tmp_path / "raw"
+    shutil.copytree(raw_json, raw)
+    mp4 = raw / "episode_000" / "rgb.mp4"
+    mp4.write_bytes(mp4.read_bytes()[: mp4.stat().st_size // 3])  # truncated recording
+    (raw / "episode_002" / "tactile.json").write_text('{"topic:/tactile_input_left": ')  # cut-off JSON
+    shutil.copytree(raw_json / "episode_000", raw / "episode_003")  # an intact copy of episode_000
+    shutil.copytree(raw_json / "episode_000", raw / "episode_004")
+    (raw / "episode_004" / "robot.csv").unlink()
+    out = tmp_path / "broken.zarr"
+    report_file = tmp_path / "r.json"
+    assert run_cli(["sync", str(raw), str(out), "-w", "2", "--json", str(report_file), "-q"]) == 0
+    episodes = json.loads(report_file.read_text())["episodes"]
+    assert [e["status"] for e in episodes] == ["rejected", "rejected", "rejected", "kept", "rejected"]
+    assert "rgb.mp4: not a readable video" in episodes[0]["reason"]
+    assert "tactile dropout" in episodes[1]["reason"]
+    assert "tactile.json: bad JSON" in episodes[2]["reason"]
+    assert "missing robot.csv or robot.npz" in episodes[4]["reason"]
+    rb, good = ReplayBuffer.open(out), ReplayBuffer.open(path)
+    assert rb.episode_names == ["episode_003"]
+    for key in OUTPUT_KEYS:
+        np.testing.assert_array_equal(rb.get_episode(0, [key])[key], good.get_episode(0, [key])[key])
+
+
+def test_frame_times_from_video_start_time_and_pts(raw_json: Path, tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    shutil.copytree(raw_json / "episode_000", raw / "episode_000")
+    (raw / "episode_000" / "rgb_timestamps.npy").unlink()
+    out = tmp_path / "pts.zarr"
+    sync_dataset(raw, out)
+    t = ReplayBuffer.open(out).read("timestamp")
+    truth = np.load(raw / "episode_000" / "truth.npz")["rgb_time"]
+    # meta.json's video_start_time is the first frame's received time, so PTS times are the physical ones.
+    assert np.abs(t[:, None] - truth[None]).min(axis=1).max() < 1e-4
+
+
+def test_the_store_opens_with_zarr_python_2(synced) -> None:
+    python = os.environ.get("FELT_ZARR2_PYTHON")
+    if not python:
+        pytest.skip("FELT_ZARR2_PYTHON is not set (make test sets it to a zarr-python 2.x environment)")
+    path, _, _ = synced
+    code = (
+        "import sys, json, numpy as np, imagecodecs.numcodecs as c; c.register_codecs();"
+        "import zarr; assert zarr.__version__.startswith('2.'), zarr.__version__;"
+        "g = zarr.open_group(sys.argv[1], mode='r');"
+        "d = {k: g['data'][k] for k in g['data'].array_keys()};"
+        "print(json.dumps({'ends': g['meta/episode_ends'][:].tolist(),"
+        " 'shapes': {k: list(v.shape) for k, v in d.items()},"
+        " 'rgb': int(d['camera0_rgb'][:].astype('int64').sum()),"
+        " 'tac': float(d['camera0_tactile'][:].astype('float64').sum()),"
+        " 'ts': d['timestamp'][:].tolist(), 'names': g.attrs['episode_names']}))"
+    )
+    out = subprocess.run([python, "-c", code, str(path)], capture_output=True, text=True, check=True)
+    got = json.loads(out.stdout)
+    want = read_all(path)
+    assert got["ends"] == want["episode_ends"].tolist() and got["names"] == KEPT
+    assert got["shapes"] == {k: list(v.shape) for k, v in want.items() if k != "episode_ends"}
+    assert got["rgb"] == int(want["camera0_rgb"].astype(np.int64).sum())
+    assert got["tac"] == pytest.approx(float(want["camera0_tactile"].astype(np.float64).sum()))
+    assert got["ts"] == want["timestamp"].tolist()
