@@ -54,6 +54,7 @@ def _progress() -> Iterator[ProgressCallback]:
         TimeElapsedColumn(),
         TimeRemainingColumn(),
         console=console,
+        transient=True,  # an error after the start prints as one line, not under a bar
     ) as bar:
         tasks: dict[str, TaskID] = {}
 

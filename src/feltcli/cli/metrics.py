@@ -132,6 +132,7 @@ def metrics(
         TimeElapsedColumn(),
         TimeRemainingColumn(),
         console=console,
+        transient=True,  # an error after the start prints as one line, not under a bar
     ) as bar:
         task = bar.add_task("scoring frames", total=None)
         result = evaluate_stores(
