@@ -229,6 +229,8 @@ def episode_resample_weights(n_episodes: int, resamples: int, seed: int) -> np.n
 
     Drawing ``n_episodes`` episodes with replacement is a multinomial draw of the counts.
     """
+    if n_episodes == 0:
+        return np.zeros((resamples, 0))
     rng = np.random.default_rng(seed)
     return rng.multinomial(n_episodes, np.full(n_episodes, 1.0 / n_episodes), size=resamples).astype(
         np.float64
