@@ -52,7 +52,7 @@ for _module in (sync, train, augment, metrics):
     _module.register(app)
 baseline.register(app)
 
-err_console = Console(stderr=True, highlight=False)
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
