@@ -1,21 +1,285 @@
-"""`felt train`: not built yet."""
+"""`felt train`: parse the options, call :func:`feltcli.train.train`, draw progress and tables."""
 
 from __future__ import annotations
 
-import typer
+import json
+from pathlib import Path
+from typing import Any
 
-from feltcli.errors import NotImplementedYetError
+import typer
+from rich.console import Console, Group
+from rich.live import Live
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from feltcli.checkpoint import read_checkpoint
+from feltcli.errors import ConfigError
+from feltcli.generator import ABLATIONS
+from feltcli.train import (
+    PRECISIONS,
+    PRESETS,
+    RUNTIME_FIELDS,
+    RunConfig,
+    TrainEvent,
+    TrainResult,
+    apply_overrides,
+    load_config_file,
+    preset_config,
+)
+from feltcli.train import train as run_training
+
+console = Console(stderr=True, highlight=False)
+
+VAL_COLUMNS = (
+    ("epoch", "epoch", "{:.0f}"),
+    ("step", "step", "{:.0f}"),
+    ("loss", "total", "{:.4f}"),
+    ("MAE", "mae", "{:.5f}"),
+    ("frame acc", "frame_accuracy", "{:.3f}"),
+    ("zeros MAE", "zeros_mae", "{:.5f}"),
+    ("zeros acc", "zeros_frame_accuracy", "{:.3f}"),
+)
+
+
+class TrainDisplay:
+    """A live view: one progress bar per epoch (loss terms, frames/s, ETA) above the validation table."""
+
+    def __init__(self) -> None:
+        self.progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[losses]}"),
+            TextColumn("[cyan]{task.fields[fps]}"),
+            TimeRemainingColumn(),
+            console=console,
+        )
+        self.table = Table(title="validation (EMA model)", title_justify="left")
+        for title, _, _ in VAL_COLUMNS:
+            self.table.add_column(title, justify="right")
+        self.table.add_column("best", justify="center")
+        self.live = Live(Group(self.progress, self.table), console=console, refresh_per_second=4)
+        self.task: TaskID | None = None
+        self.cache_task: TaskID | None = None
+
+    def __enter__(self) -> TrainDisplay:
+        self.live.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.live.__exit__(None, None, None)
+
+    def __call__(self, event: TrainEvent) -> None:
+        if event.kind == "start":
+            console.print(f"training: {event.message}, {event.total_steps} steps")
+        elif event.kind == "cache":
+            if self.cache_task is None:
+                self.cache_task = self.progress.add_task(
+                    "feature cache", total=event.batches, losses="", fps=""
+                )
+            self.progress.update(
+                self.cache_task,
+                completed=event.batch,
+                total=event.batches,
+                description=f"cache {event.message}",
+            )
+        elif event.kind == "epoch":
+            if self.task is not None:
+                self.progress.remove_task(self.task)
+            self.task = self.progress.add_task(
+                f"epoch {event.epoch + 1}/{event.epochs}",
+                total=event.batches,
+                completed=event.batch,
+                losses="",
+                fps="",
+            )
+        elif event.kind == "step" and self.task is not None:
+            losses = event.losses
+            text = (
+                f"loss {losses['total']:.4f} (contact {losses['contact']:.3f}, "
+                f"intensity {losses['intensity']:.4f}, "
+                f"bg {losses['bg']:.3f}, shape {losses['shape']:.3f})"
+            )
+            self.progress.update(
+                self.task, completed=event.batch, losses=text, fps=f"{event.frames_per_s:.1f} frames/s"
+            )
+        elif event.kind == "validation":
+            m = event.metrics
+            cells = [fmt.format(m.get(key, float("nan"))) for _, key, fmt in VAL_COLUMNS]
+            cells[0] = str(event.epoch)
+            cells[1] = str(event.step)
+            self.table.add_row(*cells, "*" if m.get("improved") else "")
+
+
+def _summary_table(result: TrainResult) -> Table:
+    table = Table(title=f"felt train: {result.status}", title_justify="left", show_header=False)
+    table.add_column("", style="bold")
+    table.add_column("")
+    table.add_row("run folder", str(result.run_dir))
+    table.add_row("steps / epochs", f"{result.steps} / {result.epochs_done}")
+    if result.best_checkpoint:
+        table.add_row("best checkpoint", str(result.best_checkpoint))
+    table.add_row("last checkpoint", str(result.last_checkpoint))
+    best = result.best_val
+    if best:
+        table.add_row(
+            "best validation",
+            f"MAE {best['mae']:.5f} (all zeros {best['zeros_mae']:.5f}), frame accuracy "
+            f"{best['frame_accuracy']:.3f} (all zeros {best['zeros_frame_accuracy']:.3f}) "
+            f"at step {best['step']:.0f}",
+        )
+    return table
 
 
 def train(
-    args: list[str] = typer.Argument(None, help="Arguments (the command is not built yet)."),
+    data: list[Path] = typer.Argument(
+        ..., help="Paired replay buffers (.zarr / .zarr.zip) to train on.", show_default=False
+    ),
+    out: Path = typer.Option(..., "--out", "-o", help="Run folder, e.g. runs/NAME.", show_default=False),
+    val: list[Path] = typer.Option(
+        [],
+        "--val",
+        help="Validation store (repeatable); default: an 80/20 split by episode.",
+        show_default=False,
+    ),
+    preset: str = typer.Option("tiny", "--preset", help=f"Settings preset: {' | '.join(PRESETS)}."),
+    config_file: Path | None = typer.Option(
+        None,
+        "--config",
+        help="TOML/JSON overrides: sections train, augment, encoder, generator, loss.",
+        show_default=False,
+    ),
+    epochs: int | None = typer.Option(None, "--epochs", help="Training epochs.", show_default=False),
+    batch_size: int | None = typer.Option(None, "--batch-size", help="Frames per step.", show_default=False),
+    lr: float | None = typer.Option(None, "--lr", help="Peak learning rate.", show_default=False),
+    ablation: str | None = typer.Option(
+        None, "--ablation", help=f"Architectural ablation: {' | '.join(ABLATIONS)}.", show_default=False
+    ),
+    seed: int | None = typer.Option(
+        None, "--seed", help="Seed of the split, batches, augmentation and init.", show_default=False
+    ),
+    encoder_weights: Path | None = typer.Option(
+        None,
+        "--encoder-weights",
+        help="DINOv2 weights: Meta's dinov2_vitb14_pretrain.pth or an HF dinov2-base folder.",
+        show_default=False,
+    ),
+    cache_features: bool = typer.Option(
+        False,
+        "--cache-features",
+        help="Encode every frame once (frozen encoder) and train from cached tokens.",
+    ),
+    no_augment: bool = typer.Option(False, "--no-augment", help="Turn image augmentation off."),
+    num_workers: int | None = typer.Option(
+        None, "--num-workers", help="Data-loading worker processes.", show_default=False
+    ),
+    device: str | None = typer.Option(
+        None, "--device", help="auto, cpu, cuda or cuda:N.", show_default=False
+    ),
+    precision: str | None = typer.Option(
+        None, "--precision", help=f"{' | '.join(PRECISIONS)} autocast.", show_default=False
+    ),
+    mask: Path | None = typer.Option(
+        None,
+        "--mask",
+        help="Fisheye validity mask PNG (white = valid) at the stored frame size.",
+        show_default=False,
+    ),
+    max_steps: int | None = typer.Option(
+        None, "--max-steps", help="Stop (resumably) after this many steps in total.", show_default=False
+    ),
+    resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run in --out exactly."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing run folder."),
+    json_path: Path | None = typer.Option(
+        None, "--json", help="Write the result summary as JSON here.", show_default=False
+    ),
 ) -> None:
     """Train the FELT tactile generator on paired replay buffers.
 
-    [bold]Example:[/bold] felt train data.zarr --out runs/tiny --preset tiny
+    [bold]Examples:[/bold]
+
+      felt train data.zarr --out runs/tiny
+
+      felt train data.zarr --out runs/paper --preset paper --encoder-weights dinov2_vitb14_pretrain.pth
+
+      felt train data.zarr --out runs/paper --resume
     """
-    raise NotImplementedYetError("felt train is not implemented yet")
+    train_overrides: dict[str, Any] = {}
+    for name, value in (
+        ("epochs", epochs),
+        ("batch_size", batch_size),
+        ("lr", lr),
+        ("seed", seed),
+        ("num_workers", num_workers),
+        ("device", device),
+        ("precision", precision),
+        ("max_steps", max_steps),
+    ):
+        if value is not None:
+            train_overrides[name] = value
+    if cache_features:
+        train_overrides["cache_features"] = True
+    if mask is not None:
+        train_overrides["validity_mask"] = str(mask.resolve())
+    overrides: dict[str, dict[str, Any]] = {"train": train_overrides}
+    if ablation is not None:
+        overrides["generator"] = {"ablation": ablation}
+    if no_augment:
+        overrides["augment"] = {"enabled": False}
+
+    if resume:
+        # A resumed run keeps its settings; only how it runs (steps, workers, device) may change.
+        runtime = {k: v for k, v in train_overrides.items() if k in RUNTIME_FIELDS}
+        given = [k for k in train_overrides if k not in RUNTIME_FIELDS] + list(overrides.keys() - {"train"})
+        if given or config_file is not None or preset != "tiny":
+            raise ConfigError(
+                "--resume continues a run with the settings in its config.json",
+                path=out,
+                hint="drop --preset/--config and the override flags "
+                "(--max-steps, --num-workers and --device may be given)",
+            )
+        config = _resumed_config(out, runtime) if runtime else None
+    else:
+        config = preset_config(preset)
+        if config_file is not None:
+            config = apply_overrides(config, load_config_file(config_file))
+        config = apply_overrides(config, overrides)
+
+    if json_path is not None and json_path.exists() and not overwrite:
+        raise ConfigError(
+            "JSON summary already exists", path=json_path, hint="pass --overwrite to replace it"
+        )
+    with TrainDisplay() as display:
+        result = run_training(
+            config,
+            data,
+            out,
+            val_data=val,
+            encoder_weights=encoder_weights,
+            resume=resume,
+            overwrite=overwrite,
+            on_event=display,
+        )
+    console.print(_summary_table(result))
+    if json_path is not None:
+        summary = {
+            "status": result.status,
+            "run_dir": str(result.run_dir),
+            "steps": result.steps,
+            "epochs_done": result.epochs_done,
+            "best_checkpoint": str(result.best_checkpoint) if result.best_checkpoint else None,
+            "last_checkpoint": str(result.last_checkpoint),
+            "best_val": result.best_val,
+            "last_val": result.last_val,
+            "config": result.config,
+        }
+        json_path.write_text(json.dumps(summary, indent=2) + "\n")
+
+
+def _resumed_config(out: Path, runtime: dict[str, Any]) -> RunConfig:
+    saved = read_checkpoint(out / "last.pt")["config"]
+    return apply_overrides(RunConfig.from_dict(saved), {"train": runtime})
 
 
 def register(app: typer.Typer) -> None:
-    app.command(name="train", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})(train)
+    app.command(name="train")(train)

@@ -1,0 +1,462 @@
+"""The FELT tactile generator G_φ: panel-aware query decoder and convolutional readout.
+
+Supplement "FELT Architecture Details" (Tab. "generator architecture"): visual tokens from a frozen
+encoder (``feltcli.encoder``) are read by two branches, one per finger panel, of 12×32 learnable
+queries (:class:`TactileQueries`). Each branch is an independent stack of pre-norm decoder layers
+(:class:`DecoderLayer`: self-attention, cross-attention to the visual tokens, MLP); after every
+layer a gated bidirectional cross-attention (:class:`PanelExchange`) lets the panels share
+information. A convolutional readout shared by both panels (:class:`ConvReadout`: 1×1 projection,
+learned side embedding, residual depthwise-separable conv blocks) produces the **latent tactile
+features** (12×32×C per panel) and two 1×1 heads (:class:`TactileHeads`) predict a contact logit
+and a nonnegative intensity per cell, assembled into the stored 12×64 layout (left | right).
+
+Decisions the paper leaves open (documented in ``docs/train.md``):
+
+* **Predicted tactile image.** The paper's heads predict contact and the "conditional pressure
+  intensity" (intensity given contact). The predicted tactile image is therefore
+  ``pressure = intensity · 1[σ(logit) ≥ 0.5]``: the intensity where the cell is predicted in
+  contact, 0 elsewhere. The losses train the raw heads (logits and intensity).
+* **Nonnegative intensity** is ``softplus(x, β=10) = log(1 + e^{10x}) / 10`` of the head's output:
+  smooth and never exactly zero, so a background cell still gets a gradient. Tactile values lie in
+  [0, 1] and are mostly near 0; with the plain β = 1 softplus a near-zero output needs a
+  pre-activation around −4, where the slope is σ(−4) ≈ 0.02, and in our tests the intensity head
+  then never learned any spatial structure (it fit a constant); β = 10 puts the soft knee at the
+  tactile scale.
+* **Exchange gates** are per-channel scales on the exchange's residual update initialised at
+  ``1e-3`` (LayerScale-like): "near zero" so the branches start independent, but not zero, so
+  the attention receives a gradient from the first step (Adam's update is invariant to the
+  gradient's scale, so the small gate does not slow the attention down).
+* The tokens are projected to ``d_model`` only when their width differs (for DINOv2-B/14 and the
+  paper's 768-wide decoder they enter unchanged). A final LayerNorm closes each pre-norm decoder
+  stack before the readout, as in GPT-style pre-norm transformers.
+
+Ablations (supplement "Architectural Ablations") are switches of :class:`GeneratorConfig`:
+
+* ``no-panel-exchange``: the exchange modules are removed; everything else is unchanged.
+* ``single-decoder``: one decoder over 24×32 queries (left panel rows 0–11, right rows 12–23, the
+  paper's canonical 24×32 grid), no exchange, no conv readout, no side embedding; the readout is
+  the same pointwise MLP as ``no-conv-head``. ``latent`` is its hidden layer, regrouped per panel.
+* ``no-conv-head``: the conv readout is replaced by pointwise MLP heads (LayerNorm → Linear to C →
+  GELU, then the two linear heads), shared by both panels; ``latent`` is that hidden layer, the
+  features before the heads' last layer.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from feltcli.encoder import DinoV2Encoder, EncoderConfig, build_encoder
+from feltcli.errors import ConfigError
+
+Ablation = Literal["none", "no-panel-exchange", "single-decoder", "no-conv-head"]
+ABLATIONS: tuple[str, ...] = ("none", "no-panel-exchange", "single-decoder", "no-conv-head")
+
+PANEL_ROWS = 12
+PANEL_COLS = 32
+N_PANELS = 2
+CONTACT_PRIOR = 0.01
+"""Initial contact probability of every cell: the contact head's bias starts at logit(0.01), the
+focal-loss prior initialisation of Lin et al. (RetinaNet), which the paper's focal loss cites."""
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    """Generator hyper-parameters; defaults are the supplement's Tab. "generator architecture"."""
+
+    token_dim: int = 768  # width of the visual tokens (DINOv2-B/14: 768)
+    d_model: int = 768  # "hidden dim 768"
+    num_heads: int = 8  # "8 heads"
+    num_layers: int = 2  # "2 pre-norm decoder layers"
+    mlp_ratio: float = 4.0
+    panel_rows: int = PANEL_ROWS  # 12×32 queries per panel = the sensor grid
+    panel_cols: int = PANEL_COLS
+    readout_channels: int = 256  # "1×1 projection to 256 channels"; the latent's C
+    conv_blocks: int = 3  # "3 residual depthwise-separable conv blocks"
+    conv_kernel: int = 3
+    exchange_gate_init: float = 1e-3  # "gates initialised near zero"
+    intensity_softplus_beta: float = 10.0  # sharpness of the nonnegative intensity (module docstring)
+    dropout: float = 0.0
+    ablation: str = "none"
+
+    def __post_init__(self) -> None:
+        if self.ablation not in ABLATIONS:
+            raise ConfigError(
+                f"unknown ablation {self.ablation!r}", hint=f"choose one of {', '.join(ABLATIONS)}"
+            )
+        if self.d_model % self.num_heads:
+            raise ConfigError(f"d_model {self.d_model} is not divisible by num_heads {self.num_heads}")
+        if self.conv_kernel % 2 == 0:
+            raise ConfigError(f"conv_kernel must be odd (got {self.conv_kernel}) so the grid keeps its size")
+        for name in (
+            "token_dim",
+            "d_model",
+            "num_heads",
+            "num_layers",
+            "readout_channels",
+            "panel_rows",
+            "panel_cols",
+        ):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"generator {name} must be at least 1 (got {getattr(self, name)})")
+        if self.intensity_softplus_beta <= 0:
+            raise ConfigError(
+                f"intensity_softplus_beta must be positive (got {self.intensity_softplus_beta})"
+            )
+        if self.conv_blocks < 0:
+            raise ConfigError(f"generator conv_blocks must be >= 0 (got {self.conv_blocks})")
+
+    @classmethod
+    def paper(cls) -> GeneratorConfig:
+        return cls()
+
+    @classmethod
+    def tiny(cls, token_dim: int = 128) -> GeneratorConfig:
+        """The CPU preset: d_model 128, 4 heads, 2 layers, 32 readout channels, 2 conv blocks."""
+        return cls(
+            token_dim=token_dim, d_model=128, num_heads=4, num_layers=2, readout_channels=32, conv_blocks=2
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> GeneratorConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(
+                f"unknown generator settings: {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
+            )
+        return cls(**values)
+
+
+@dataclass
+class GeneratorOutput:
+    """What the generator predicts for a batch of B frames (tactile maps in the stored 12×64 layout)."""
+
+    contact_logits: Tensor  # (B, 12, 64)
+    intensity: Tensor  # (B, 12, 64), >= 0 (softplus)
+    pressure: Tensor  # (B, 12, 64): intensity where sigmoid(logit) >= 0.5, else 0
+    latent: Tensor | None  # (B, 2, 12, 32, C) per-panel features before the heads, channels last
+
+
+def predicted_pressure(contact_logits: Tensor, intensity: Tensor) -> Tensor:
+    """The predicted tactile image: the conditional intensity where contact is predicted (σ(ℓ) ≥ 0.5)."""
+    return torch.where(contact_logits >= 0, intensity, torch.zeros_like(intensity))
+
+
+def panels_to_image(panels: Tensor) -> Tensor:
+    """(B, 2, H, W, ...) left/right panels → (B, H, 2W, ...) stored layout (left columns first)."""
+    return torch.cat([panels[:, 0], panels[:, 1]], dim=2)
+
+
+class Attention(nn.Module):
+    """Multi-head attention of ``x`` to ``context`` (self-attention when they are the same tensor)."""
+
+    def __init__(self, dim: int, num_heads: int, dropout: float = 0.0):
+        super().__init__()
+        self.num_heads = num_heads
+        self.q = nn.Linear(dim, dim)
+        self.kv = nn.Linear(dim, 2 * dim)
+        self.proj = nn.Linear(dim, dim)
+        self.dropout = dropout
+
+    def forward(self, x: Tensor, context: Tensor) -> Tensor:
+        batch, n_q, dim = x.shape
+        n_kv = context.shape[1]
+        head_dim = dim // self.num_heads
+        q = self.q(x).view(batch, n_q, self.num_heads, head_dim).transpose(1, 2)
+        k, v = self.kv(context).view(batch, n_kv, 2, self.num_heads, head_dim).permute(2, 0, 3, 1, 4)
+        out = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
+        return self.proj(out.transpose(1, 2).reshape(batch, n_q, dim))
+
+
+class MLP(nn.Module):
+    def __init__(self, dim: int, mlp_ratio: float, dropout: float = 0.0):
+        super().__init__()
+        hidden = int(round(dim * mlp_ratio))
+        self.fc1 = nn.Linear(dim, hidden)
+        self.fc2 = nn.Linear(hidden, dim)
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.dropout(self.fc2(F.gelu(self.fc1(x))))
+
+
+class TactileQueries(nn.Module):
+    """rows×cols learnable queries plus factorised row and column positional embeddings."""
+
+    def __init__(self, rows: int, cols: int, dim: int):
+        super().__init__()
+        self.rows, self.cols = rows, cols
+        self.queries = nn.Parameter(torch.empty(rows * cols, dim))
+        self.row_embed = nn.Parameter(torch.empty(rows, dim))
+        self.col_embed = nn.Parameter(torch.empty(cols, dim))
+        for p in (self.queries, self.row_embed, self.col_embed):
+            nn.init.trunc_normal_(p, std=0.02)
+
+    def forward(self, batch: int) -> Tensor:
+        pos = (self.row_embed[:, None, :] + self.col_embed[None, :, :]).reshape(self.rows * self.cols, -1)
+        return (self.queries + pos).unsqueeze(0).expand(batch, -1, -1)
+
+
+class DecoderLayer(nn.Module):
+    """Pre-norm decoder layer: self-attention, cross-attention to the visual tokens, MLP."""
+
+    def __init__(self, dim: int, num_heads: int, mlp_ratio: float, dropout: float = 0.0):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(dim)
+        self.self_attn = Attention(dim, num_heads, dropout)
+        self.norm2 = nn.LayerNorm(dim)
+        self.cross_attn = Attention(dim, num_heads, dropout)
+        self.norm3 = nn.LayerNorm(dim)
+        self.mlp = MLP(dim, mlp_ratio, dropout)
+
+    def forward(self, queries: Tensor, tokens: Tensor) -> Tensor:
+        h = self.norm1(queries)
+        queries = queries + self.self_attn(h, h)
+        queries = queries + self.cross_attn(self.norm2(queries), tokens)
+        return queries + self.mlp(self.norm3(queries))
+
+
+class PanelExchange(nn.Module):
+    """Gated bidirectional cross-attention between the left and right branches.
+
+    Both directions read the states before the update; each adds ``gate · attention`` to its
+    branch, with per-channel gates initialised near zero (see the module docstring).
+    """
+
+    def __init__(self, dim: int, num_heads: int, gate_init: float, dropout: float = 0.0):
+        super().__init__()
+        self.norm_left = nn.LayerNorm(dim)
+        self.norm_right = nn.LayerNorm(dim)
+        self.left_from_right = Attention(dim, num_heads, dropout)
+        self.right_from_left = Attention(dim, num_heads, dropout)
+        self.gate_left = nn.Parameter(torch.full((dim,), float(gate_init)))
+        self.gate_right = nn.Parameter(torch.full((dim,), float(gate_init)))
+
+    def forward(self, left: Tensor, right: Tensor) -> tuple[Tensor, Tensor]:
+        hl, hr = self.norm_left(left), self.norm_right(right)
+        return (
+            left + self.gate_left * self.left_from_right(hl, hr),
+            right + self.gate_right * self.right_from_left(hr, hl),
+        )
+
+
+class DepthwiseSeparableBlock(nn.Module):
+    """Residual block: depthwise k×k conv → GroupNorm → GELU → pointwise 1×1 conv."""
+
+    def __init__(self, channels: int, kernel: int):
+        super().__init__()
+        self.depthwise = nn.Conv2d(channels, channels, kernel, padding=kernel // 2, groups=channels)
+        self.norm = nn.GroupNorm(1, channels)
+        self.pointwise = nn.Conv2d(channels, channels, 1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x + self.pointwise(F.gelu(self.norm(self.depthwise(x))))
+
+
+class ConvReadout(nn.Module):
+    """Shared panel-aware readout: (B, 2, rows·cols, d) decoded queries → (B, 2, rows, cols, C) latent.
+
+    Each panel is its own 12×32 map (zero padding at its border), so no convolution crosses the
+    left|right seam; the learned side embedding tells the shared trunk which finger it reads.
+    """
+
+    def __init__(self, dim: int, channels: int, n_blocks: int, kernel: int, rows: int, cols: int):
+        super().__init__()
+        self.rows, self.cols = rows, cols
+        self.proj = nn.Conv2d(dim, channels, 1)
+        self.side_embed = nn.Parameter(torch.empty(N_PANELS, channels))
+        nn.init.trunc_normal_(self.side_embed, std=0.02)
+        self.blocks = nn.Sequential(*(DepthwiseSeparableBlock(channels, kernel) for _ in range(n_blocks)))
+
+    def forward(self, panels: Tensor) -> Tensor:
+        batch, n_panels, _, dim = panels.shape
+        x = panels.reshape(batch * n_panels, self.rows, self.cols, dim).permute(0, 3, 1, 2)
+        x = self.proj(x) + self.side_embed.repeat(batch, 1)[:, :, None, None]
+        x = self.blocks(x)
+        return x.permute(0, 2, 3, 1).reshape(batch, n_panels, self.rows, self.cols, -1)
+
+
+class PointwiseReadout(nn.Module):
+    """The ablations' readout: a per-cell MLP hidden layer (LayerNorm → Linear → GELU), no convolution."""
+
+    def __init__(self, dim: int, channels: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(dim)
+        self.fc = nn.Linear(dim, channels)
+
+    def forward(self, cells: Tensor) -> Tensor:
+        return F.gelu(self.fc(self.norm(cells)))
+
+
+class TactileHeads(nn.Module):
+    """Two 1×1 heads on channels-last features: a contact logit and a nonnegative (softplus) intensity."""
+
+    def __init__(self, channels: int, softplus_beta: float = 10.0):
+        super().__init__()
+        self.contact = nn.Linear(channels, 1)
+        self.intensity = nn.Linear(channels, 1)
+        self.softplus_beta = softplus_beta
+
+    def forward(self, features: Tensor) -> tuple[Tensor, Tensor]:
+        intensity = F.softplus(self.intensity(features).squeeze(-1), beta=self.softplus_beta)
+        return self.contact(features).squeeze(-1), intensity
+
+
+class DecoderStack(nn.Module):
+    """One branch: queries, decoder layers and the closing LayerNorm (exchange lives outside)."""
+
+    def __init__(self, config: GeneratorConfig, rows: int):
+        super().__init__()
+        self.queries = TactileQueries(rows, config.panel_cols, config.d_model)
+        self.layers = nn.ModuleList(
+            DecoderLayer(config.d_model, config.num_heads, config.mlp_ratio, config.dropout)
+            for _ in range(config.num_layers)
+        )
+        self.norm = nn.LayerNorm(config.d_model)
+
+
+class TactileGenerator(nn.Module):
+    """G_φ without the encoder: visual tokens (B, T, token_dim) → :class:`GeneratorOutput`."""
+
+    def __init__(self, config: GeneratorConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        self.token_proj: nn.Module = (
+            nn.Identity() if c.token_dim == c.d_model else nn.Linear(c.token_dim, c.d_model)
+        )
+        if c.ablation == "single-decoder":
+            self.branches = nn.ModuleList([DecoderStack(c, N_PANELS * c.panel_rows)])
+        else:
+            self.branches = nn.ModuleList([DecoderStack(c, c.panel_rows) for _ in range(N_PANELS)])
+        self.exchanges: nn.ModuleList | None = None
+        if c.ablation in ("none", "no-conv-head"):
+            self.exchanges = nn.ModuleList(
+                PanelExchange(c.d_model, c.num_heads, c.exchange_gate_init, c.dropout)
+                for _ in range(c.num_layers)
+            )
+        if c.ablation in ("none", "no-panel-exchange"):
+            self.readout: nn.Module = ConvReadout(
+                c.d_model, c.readout_channels, c.conv_blocks, c.conv_kernel, c.panel_rows, c.panel_cols
+            )
+        else:
+            self.readout = PointwiseReadout(c.d_model, c.readout_channels)
+        self.heads = TactileHeads(c.readout_channels, c.intensity_softplus_beta)
+        self.apply(_init_weights)
+        nn.init.constant_(self.heads.contact.bias, math.log(CONTACT_PRIOR / (1 - CONTACT_PRIOR)))
+
+    def decode(self, tokens: Tensor) -> Tensor:
+        """Decoded queries per panel, (B, 2, rows·cols, d_model)."""
+        tokens = self.token_proj(tokens)
+        batch = tokens.shape[0]
+        c = self.config
+        states = [branch.queries(batch) for branch in self.branches]
+        for i in range(c.num_layers):
+            states = [branch.layers[i](x, tokens) for branch, x in zip(self.branches, states, strict=True)]
+            if self.exchanges is not None:
+                states = list(self.exchanges[i](states[0], states[1]))
+        states = [branch.norm(x) for branch, x in zip(self.branches, states, strict=True)]
+        if len(states) == 1:  # single decoder: rows 0–11 are the left panel, rows 12–23 the right
+            return states[0].reshape(batch, N_PANELS, c.panel_rows * c.panel_cols, c.d_model)
+        return torch.stack(states, dim=1)
+
+    def forward(self, tokens: Tensor) -> GeneratorOutput:
+        if tokens.ndim != 3 or tokens.shape[-1] != self.config.token_dim:
+            raise ValueError(
+                f"expected visual tokens (B, T, {self.config.token_dim}), got {tuple(tokens.shape)}"
+            )
+        c = self.config
+        panels = self.decode(tokens)
+        batch = panels.shape[0]
+        if isinstance(self.readout, ConvReadout):
+            latent = self.readout(panels)
+        else:
+            latent = self.readout(panels).reshape(batch, N_PANELS, c.panel_rows, c.panel_cols, -1)
+        logits, intensity = self.heads(latent)
+        logits, intensity = panels_to_image(logits), panels_to_image(intensity)
+        return GeneratorOutput(
+            contact_logits=logits,
+            intensity=intensity,
+            pressure=predicted_pressure(logits, intensity),
+            latent=latent,
+        )
+
+
+def _init_weights(module: nn.Module) -> None:
+    if isinstance(module, nn.Linear | nn.Conv2d):
+        nn.init.trunc_normal_(module.weight, std=0.02)
+        if module.bias is not None:
+            nn.init.zeros_(module.bias)
+
+
+class FeltModel(nn.Module):
+    """Encoder + generator: what a checkpoint holds and ``felt augment`` runs.
+
+    With ``freeze_encoder`` (the paper: "the visual encoder remains frozen") the encoder runs
+    without gradients and stays in eval mode; the tiny preset trains its small encoder from
+    scratch, because a random frozen encoder carries no visual information.
+    """
+
+    def __init__(self, encoder: DinoV2Encoder, generator: TactileGenerator, *, freeze_encoder: bool = True):
+        super().__init__()
+        if generator.config.token_dim != encoder.config.embed_dim:
+            raise ConfigError(
+                f"generator token_dim {generator.config.token_dim} != "
+                f"encoder embed_dim {encoder.config.embed_dim}"
+            )
+        self.encoder = encoder
+        self.generator = generator
+        self.freeze_encoder = freeze_encoder
+        if freeze_encoder:
+            self.encoder.requires_grad_(False)
+            self.encoder.eval()
+
+    @property
+    def input_size(self) -> int:
+        return int(self.encoder.config.img_size)
+
+    def train(self, mode: bool = True) -> FeltModel:
+        super().train(mode)
+        if self.freeze_encoder:
+            self.encoder.eval()
+        return self
+
+    def encode(self, images: Tensor) -> Tensor:
+        """Visual tokens (B, num_patches, embed_dim) of preprocessed images."""
+        if self.freeze_encoder:
+            with torch.no_grad():
+                return self.encoder(images)
+        return self.encoder(images)
+
+    def forward(self, images: Tensor) -> GeneratorOutput:
+        return self.generator(self.encode(images))
+
+    def forward_tokens(self, tokens: Tensor) -> GeneratorOutput:
+        return self.generator(tokens)
+
+
+def build_model(
+    encoder_config: EncoderConfig,
+    generator_config: GeneratorConfig,
+    *,
+    freeze_encoder: bool = True,
+    encoder_weights: str | os.PathLike[str] | None = None,
+    require_weights: bool = False,
+) -> FeltModel:
+    """A :class:`FeltModel` whose generator reads the encoder's token width."""
+    weights = None if encoder_weights is None else Path(encoder_weights)
+    encoder = build_encoder(encoder_config, weights, require_weights=require_weights, freeze=freeze_encoder)
+    if generator_config.token_dim != encoder_config.embed_dim:
+        generator_config = replace(generator_config, token_dim=encoder_config.embed_dim)
+    return FeltModel(encoder, TactileGenerator(generator_config), freeze_encoder=freeze_encoder)

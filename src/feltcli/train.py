@@ -1,0 +1,942 @@
+"""Training the FELT generator: presets, the run folder, and the resumable training loop.
+
+The ``paper`` preset is the supplement's "Generator Training Protocol" (Tab. "generator training
+hyperparameters"): frozen DINOv2-B/14, AdamW lr 2e-4, weight decay 0.003, batch 128, 40 epochs,
+2-epoch linear warm-up then cosine decay, bf16 autocast, EMA 0.9999 (torch ``AveragedModel``),
+validation every 2 epochs on the EMA model, the checkpoint with the lowest validation
+tactile-image MAE kept as ``best.pt``. The ``tiny`` preset (the default of ``felt train`` and of the
+demo) trains a small ViT from scratch with a small decoder on 2 CPU cores in minutes.
+
+A run folder holds ``config.json`` (the full resolved config, including the data split),
+``metrics.csv`` (train rows every ``log_every_steps``, validation rows), ``last.pt``, ``best.pt``,
+``summary.json`` when training ends, and ``feature_cache/`` with ``--cache-features``.
+``<runs>/latest`` points at the newest run (see :mod:`feltcli.checkpoint`).
+
+Resume is exact: the batches are a pure function of ``(seed, epoch)`` (:class:`BatchPlan`), and
+``last.pt`` carries the model, EMA, optimiser, scheduler, RNG state and the position inside the
+epoch, so a run stopped at step N and resumed reaches step 2N with the weights an uninterrupted
+run has (on the same device with deterministic kernels).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import os
+import signal
+import threading
+import time
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+from feltcli.checkpoint import read_checkpoint, save_checkpoint, update_latest
+from feltcli.encoder import EncoderConfig
+from feltcli.errors import ConfigError, FeltError
+from feltcli.generator import ABLATIONS, FeltModel, GeneratorConfig, build_model
+from feltcli.losses import LossConfig, LossTerms, felt_loss
+from feltcli.metrics import panel_contact
+from feltcli.training_data import (
+    DEFAULT_RGB_KEY,
+    DEFAULT_TACTILE_KEY,
+    AugmentConfig,
+    BatchPlan,
+    FrameSet,
+    TactileBatches,
+    build_feature_cache,
+    encoder_fingerprint,
+    feature_cache_path,
+    load_validity_mask,
+    make_loader,
+    split_by_episode,
+)
+
+PRESETS: tuple[str, ...] = ("tiny", "paper")
+PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
+LOSS_NAMES = ("total", "contact", "focal", "dice", "logit_reg", "intensity", "bg", "shape")
+METRIC_COLUMNS = (
+    "time_s",
+    "epoch",
+    "step",
+    "phase",
+    "lr",
+    "frames_per_s",
+    *LOSS_NAMES,
+    "mae",
+    "frame_accuracy",
+    "zeros_mae",
+    "zeros_frame_accuracy",
+)
+RUN_FILES = ("config.json", "metrics.csv", "last.pt", "best.pt", "summary.json", "feature_cache")
+
+
+# ---------------------------------------------------------------------------------- configuration
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation, schedule and data settings; defaults are the paper's (supplement Tab. "training")."""
+
+    epochs: int = 40
+    batch_size: int = 128
+    lr: float = 2e-4
+    weight_decay: float = 0.003  # on Linear/Conv weights only (not norms, biases, queries, gates)
+    warmup_epochs: float = 2.0  # linear warm-up, then cosine decay to min_lr_ratio · lr
+    min_lr_ratio: float = 0.0
+    grad_clip_norm: float = 0.0  # 0: off (the paper names no clipping)
+    ema_decay: float = 0.9999
+    val_every_epochs: int = 2
+    precision: str = "bf16"  # autocast dtype: "bf16" or "fp32" (no autocast)
+    freeze_encoder: bool = True
+    val_fraction: float = 0.2  # 80/20 split by episode
+    seed: int = 0
+    num_workers: int = 4
+    prefetch_batches: int = 2
+    cache_features: bool = False
+    rgb_key: str = DEFAULT_RGB_KEY
+    tactile_key: str = DEFAULT_TACTILE_KEY
+    validity_mask: str | None = None  # PNG, white = valid pixel, at the stored frame size
+    device: str = "auto"
+    max_steps: int = 0  # stop (resumably) after this many steps in total; 0: run the whole schedule
+    log_every_steps: int = 10
+    checkpoint_every_minutes: float = 15.0
+    deterministic: bool = False  # torch.use_deterministic_algorithms during the run
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ConfigError(
+                f"unknown precision {self.precision!r}", hint=f"choose one of {', '.join(PRECISIONS)}"
+            )
+        for name in ("epochs", "batch_size", "val_every_epochs", "log_every_steps"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"train {name} must be at least 1 (got {getattr(self, name)})")
+        if self.lr <= 0 or self.weight_decay < 0 or self.warmup_epochs < 0 or self.grad_clip_norm < 0:
+            raise ConfigError("lr must be positive; weight_decay, warmup_epochs, grad_clip_norm nonnegative")
+        if not 0 <= self.ema_decay < 1:
+            raise ConfigError(f"ema_decay must be in [0, 1) (got {self.ema_decay})")
+        if self.num_workers < 0 or self.max_steps < 0:
+            raise ConfigError("num_workers and max_steps must be nonnegative")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a run depends on; ``to_dict()`` is what ``config.json`` and checkpoints hold."""
+
+    preset: str
+    train: TrainConfig
+    augment: AugmentConfig
+    encoder: EncoderConfig
+    generator: GeneratorConfig
+    loss: LossConfig
+
+    def __post_init__(self) -> None:
+        if self.generator.token_dim != self.encoder.embed_dim:
+            object.__setattr__(self, "generator", replace(self.generator, token_dim=self.encoder.embed_dim))
+        if self.train.cache_features:
+            if not self.train.freeze_encoder:
+                raise ConfigError(
+                    "--cache-features needs a frozen encoder (cached tokens would go stale as it trains)",
+                    hint="use the paper preset, or set train.freeze_encoder = true",
+                )
+            if self.augment.enabled:
+                raise ConfigError(
+                    "--cache-features encodes each frame once, so it cannot be combined with "
+                    "image augmentation",
+                    hint="add --no-augment",
+                )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "preset": self.preset,
+            "train": asdict(self.train),
+            "augment": self.augment.to_dict(),
+            "encoder": self.encoder.to_dict(),
+            "generator": self.generator.to_dict(),
+            "loss": self.loss.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> RunConfig:
+        return cls(
+            preset=str(values.get("preset", "custom")),
+            train=_dataclass_from_dict(TrainConfig, values.get("train", {}), "train"),
+            augment=AugmentConfig.from_dict(dict(values.get("augment", {}))),
+            encoder=EncoderConfig.from_dict(dict(values.get("encoder", {}))),
+            generator=GeneratorConfig.from_dict(dict(values.get("generator", {}))),
+            loss=LossConfig.from_dict(dict(values.get("loss", {}))),
+        )
+
+
+def _dataclass_from_dict(cls: type, values: Mapping[str, Any], section: str) -> Any:
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ConfigError(
+            f"unknown {section} settings: {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
+        )
+    try:
+        return cls(**values)
+    except TypeError as exc:
+        raise ConfigError(f"invalid {section} settings: {exc}") from None
+
+
+def preset_config(name: str) -> RunConfig:
+    """The ``paper`` preset (supplement's settings) or the ``tiny`` CPU preset."""
+    if name == "paper":
+        return RunConfig(
+            preset="paper",
+            train=TrainConfig(),
+            augment=AugmentConfig(),
+            encoder=EncoderConfig.dinov2_vitb14(),
+            generator=GeneratorConfig.paper(),
+            loss=LossConfig(),
+        )
+    if name == "tiny":
+        # A random frozen encoder carries nothing, so the tiny ViT trains from scratch. A few
+        # hundred steps instead of the paper's ~800k: higher lr, short warm-up, EMA horizon ~50 steps.
+        return RunConfig(
+            preset="tiny",
+            train=TrainConfig(
+                epochs=6,
+                batch_size=32,
+                lr=1e-3,
+                warmup_epochs=0.5,
+                ema_decay=0.98,
+                val_every_epochs=1,
+                precision="fp32",
+                freeze_encoder=False,
+                num_workers=1,
+                grad_clip_norm=1.0,
+            ),
+            augment=AugmentConfig(),
+            encoder=EncoderConfig.tiny(),
+            generator=GeneratorConfig.tiny(token_dim=EncoderConfig.tiny().embed_dim),
+            loss=LossConfig(),
+        )
+    raise ConfigError(f"unknown preset {name!r}", hint=f"choose one of {', '.join(PRESETS)}")
+
+
+CONFIG_SECTIONS = ("train", "augment", "encoder", "generator", "loss")
+
+
+def load_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """A TOML or JSON file of overrides, in sections train, augment, encoder, generator and loss."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read the config file ({exc.strerror})", path=path) from None
+    try:
+        values = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(
+            f"not a valid {'JSON' if path.suffix == '.json' else 'TOML'} file: {exc}", path=path
+        ) from None
+    if not isinstance(values, dict):
+        raise ConfigError("a config file must hold a table of sections", path=path)
+    unknown = sorted(set(values) - set(CONFIG_SECTIONS) - {"preset"})
+    if unknown:
+        raise ConfigError(
+            f"unknown config section(s): {', '.join(unknown)}",
+            path=path,
+            hint=f"sections: {', '.join(CONFIG_SECTIONS)}",
+        )
+    return values
+
+
+def apply_overrides(config: RunConfig, overrides: Mapping[str, Mapping[str, Any]]) -> RunConfig:
+    """``config`` with ``{section: {name: value}}`` overrides applied (config file, then CLI flags)."""
+    values = config.to_dict()
+    for section, changes in overrides.items():
+        if section == "preset":
+            continue
+        if section not in CONFIG_SECTIONS or not isinstance(changes, Mapping):
+            raise ConfigError(
+                f"unknown config section {section!r}", hint=f"sections: {', '.join(CONFIG_SECTIONS)}"
+            )
+        values[section] = {**values[section], **changes}
+    if values["encoder"] != config.encoder.to_dict():  # a changed encoder changes the token width
+        values["generator"]["token_dim"] = values["encoder"].get("embed_dim", config.encoder.embed_dim)
+    return RunConfig.from_dict(values)
+
+
+# ---------------------------------------------------------------------------------- events and results
+@dataclass
+class TrainEvent:
+    """Progress reported to the caller's callback (the CLI draws bars and tables from these)."""
+
+    kind: str  # "start" | "cache" | "epoch" | "step" | "validation" | "checkpoint" | "stopped" | "done"
+    epoch: int = 0  # 0-based epoch in progress
+    epochs: int = 0
+    step: int = 0  # optimiser steps done in total
+    total_steps: int = 0
+    batch: int = 0  # batches done in this epoch
+    batches: int = 0  # batches in this epoch
+    frames_per_s: float = 0.0
+    lr: float = 0.0
+    losses: dict[str, float] = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
+    message: str = ""
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    status: str  # "done" or "stopped"
+    steps: int
+    epochs_done: int
+    best_checkpoint: Path | None
+    last_checkpoint: Path
+    best_val: dict[str, float]
+    last_val: dict[str, float]
+    config: dict[str, Any]
+
+
+# ---------------------------------------------------------------------------------- small pieces
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError):
+        raise ConfigError(f"unknown device {name!r}", hint="use auto, cpu or cuda[:N]") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("CUDA was asked for but torch sees no GPU", hint="use --device cpu")
+    return device
+
+
+def autocast_context(device: torch.device, precision: str) -> contextlib.AbstractContextManager[Any]:
+    if precision == "bf16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def parameter_groups(model: nn.Module, weight_decay: float) -> list[dict[str, Any]]:
+    """Weight decay on Linear/Conv weights only; norms, biases, queries, embeddings and gates get none."""
+    decay: list[nn.Parameter] = []
+    no_decay: list[nn.Parameter] = []
+    for module in model.modules():
+        for name, param in module.named_parameters(recurse=False):
+            if not param.requires_grad:
+                continue
+            is_weight = isinstance(module, nn.Linear | nn.Conv2d) and name == "weight"
+            (decay if is_weight else no_decay).append(param)
+    return [
+        {"params": decay, "weight_decay": weight_decay},
+        {"params": no_decay, "weight_decay": 0.0},
+    ]
+
+
+def lr_factor(step: int, *, warmup_steps: int, total_steps: int, min_ratio: float) -> float:
+    """Linear warm-up over ``warmup_steps`` then cosine decay to ``min_ratio`` at ``total_steps``."""
+    if warmup_steps > 0 and step < warmup_steps:
+        return (step + 1) / warmup_steps
+    progress = min(1.0, (step - warmup_steps) / max(1, total_steps - warmup_steps))
+    return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+class _Mean:
+    """Frame-weighted running means of named values."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, float] = {}
+        self.count = 0
+
+    def add(self, values: Mapping[str, float], n: int) -> None:
+        for k, v in values.items():
+            self.sums[k] = self.sums.get(k, 0.0) + float(v) * n
+        self.count += n
+
+    def means(self) -> dict[str, float]:
+        return {k: v / max(1, self.count) for k, v in self.sums.items()}
+
+
+@torch.no_grad()
+def evaluate(
+    model: FeltModel,
+    loader: Any,
+    *,
+    device: torch.device,
+    precision: str,
+    loss_config: LossConfig,
+    from_tokens: bool,
+) -> dict[str, float]:
+    """Validation losses, tactile-image MAE and frame accuracy, and the all-zeros predictor's."""
+    was_training = model.training
+    model.eval()
+    means = _Mean()
+    abs_err = abs_gt = 0.0
+    cells = panels = matches = zero_matches = 0
+    for batch in loader:
+        target = batch["tactile"].to(device)
+        with autocast_context(device, precision):
+            out = (
+                model.forward_tokens(batch["tokens"].to(device))
+                if from_tokens
+                else model(batch["images"].to(device))
+            )
+        terms = felt_loss(out.contact_logits, out.intensity, target, loss_config)
+        means.add(terms.as_floats(), target.shape[0])
+        pressure = out.pressure.float()
+        abs_err += float((pressure - target).abs().sum())
+        abs_gt += float(target.abs().sum())
+        cells += target.numel()
+        truth = panel_contact(target.cpu().numpy())  # supplement "Frame Accuracy": >= 12 cells > 0.2
+        matches += int((panel_contact(pressure.cpu().numpy()) == truth).sum())
+        zero_matches += int((~truth).sum())
+        panels += truth.size
+    model.train(was_training)
+    result = means.means()
+    result.update(
+        mae=abs_err / max(1, cells),
+        frame_accuracy=matches / max(1, panels),
+        zeros_mae=abs_gt / max(1, cells),
+        zeros_frame_accuracy=zero_matches / max(1, panels),
+        frames=float(means.count),
+    )
+    return result
+
+
+class _StopRequest:
+    """Turns the first Ctrl-C into "finish this step, save, stop"; a second one interrupts at once."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: Any = None
+
+    def __enter__(self) -> _StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.requested = True
+        signal.signal(signal.SIGINT, self._previous or signal.default_int_handler)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
+class MetricsLog:
+    """``metrics.csv``: one row per train log interval and per validation."""
+
+    def __init__(self, path: Path, *, truncate_after_step: int | None = None):
+        self.path = path
+        rows: list[dict[str, str]] = []
+        if truncate_after_step is not None and path.exists():
+            with path.open(newline="") as f:
+                rows = [
+                    r for r in csv.DictReader(f) if r.get("step") and int(r["step"]) <= truncate_after_step
+                ]
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
+            writer.writeheader()
+            writer.writerows({k: r.get(k, "") for k in METRIC_COLUMNS} for r in rows)
+
+    def write(self, row: Mapping[str, Any]) -> None:
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=METRIC_COLUMNS, extrasaction="ignore").writerow(
+                {k: _fmt(row.get(k, "")) for k in METRIC_COLUMNS}
+            )
+
+
+def _fmt(value: Any) -> Any:
+    return f"{value:.6g}" if isinstance(value, float) else value
+
+
+# ---------------------------------------------------------------------------------- the run folder
+def prepare_run_dir(out_dir: Path, *, resume: bool, overwrite: bool) -> None:
+    if resume:
+        if not (out_dir / "last.pt").is_file():
+            raise ConfigError("nothing to resume: the run folder has no last.pt", path=out_dir)
+        return
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError("output exists and is not a folder", path=out_dir)
+    if out_dir.is_dir() and any(out_dir.iterdir()):
+        if not overwrite:
+            raise ConfigError(
+                "run folder already exists",
+                path=out_dir,
+                hint="pass --resume to continue it or --overwrite to replace it",
+            )
+        if not (out_dir / "config.json").is_file():
+            raise ConfigError(
+                "refusing to overwrite a folder that is not a felt run (it has no config.json)", path=out_dir
+            )
+        for name in RUN_FILES:
+            target = out_dir / name
+            if target.is_dir():
+                import shutil
+
+                shutil.rmtree(target)
+            elif target.exists():
+                target.unlink()
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+
+RUNTIME_FIELDS = (
+    "max_steps",
+    "num_workers",
+    "prefetch_batches",
+    "device",
+    "log_every_steps",
+    "checkpoint_every_minutes",
+)
+"""Train settings that do not change what is learned; a resumed run may change them."""
+
+
+def _without_runtime(config: RunConfig) -> dict[str, Any]:
+    values = config.to_dict()
+    for name in RUNTIME_FIELDS:
+        values["train"].pop(name)
+    return values
+
+
+def _same_paths(a: Sequence[str], b: Sequence[str]) -> bool:
+    return [str(Path(p).resolve()) for p in a] == [str(Path(p).resolve()) for p in b]
+
+
+# ---------------------------------------------------------------------------------- training
+def train(
+    config: RunConfig | None,
+    data: Sequence[str | os.PathLike[str]],
+    out_dir: str | os.PathLike[str],
+    *,
+    val_data: Sequence[str | os.PathLike[str]] = (),
+    encoder_weights: str | os.PathLike[str] | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
+    on_event: Callable[[TrainEvent], None] | None = None,
+) -> TrainResult:
+    """Train (or resume) a generator run in ``out_dir`` on the replay buffers ``data``.
+
+    With ``resume`` the run's own config is used and training continues from ``last.pt``;
+    ``config`` may then be None or must equal it except for :data:`RUNTIME_FIELDS` (stopping point,
+    workers, device), which it sets. Progress goes to ``on_event``; nothing is printed.
+    """
+    emit = on_event or (lambda event: None)
+    out_dir = Path(out_dir)
+    prepare_run_dir(out_dir, resume=resume, overwrite=overwrite)
+    data_paths = [str(Path(p).resolve()) for p in data]
+    val_paths = [str(Path(p).resolve()) for p in val_data]
+
+    state: dict[str, Any] | None = None
+    if resume:
+        state = read_checkpoint(out_dir / "last.pt")
+        saved = state["config"]
+        saved_config = RunConfig.from_dict(saved)
+        if config is not None and _without_runtime(config) != _without_runtime(saved_config):
+            raise ConfigError(
+                "--resume continues a run with its own settings; they differ from the ones given",
+                path=out_dir / "config.json",
+                hint="drop the preset/config/override options when resuming",
+            )
+        runtime = {k: getattr((config or saved_config).train, k) for k in RUNTIME_FIELDS}
+        config = replace(saved_config, train=replace(saved_config.train, **runtime))
+        if not _same_paths(saved["data"]["train_stores"], data_paths) or not _same_paths(
+            saved["data"]["val_stores"], val_paths
+        ):
+            raise ConfigError(
+                "--resume needs the same data stores the run started with: "
+                + ", ".join(saved["data"]["train_stores"])
+                + (
+                    f" (validation: {', '.join(saved['data']['val_stores'])})"
+                    if saved["data"]["val_stores"]
+                    else ""
+                ),
+                path=out_dir,
+            )
+    if config is None:
+        config = preset_config("tiny")
+    tc = config.train
+
+    device = resolve_device(tc.device)
+    deterministic_before = torch.are_deterministic_algorithms_enabled()
+    if tc.deterministic:
+        torch.use_deterministic_algorithms(True)
+    try:
+        return _run(config, data_paths, val_paths, out_dir, device, state, encoder_weights, emit)
+    finally:
+        torch.use_deterministic_algorithms(deterministic_before)
+
+
+def _run(
+    config: RunConfig,
+    data_paths: list[str],
+    val_paths: list[str],
+    out_dir: Path,
+    device: torch.device,
+    state: dict[str, Any] | None,
+    encoder_weights: str | os.PathLike[str] | None,
+    emit: Callable[[TrainEvent], None],
+) -> TrainResult:
+    tc = config.train
+    train_frames, val_frames, frame_shape = split_by_episode(
+        data_paths,
+        val_stores=val_paths,
+        val_fraction=tc.val_fraction,
+        seed=tc.seed,
+        rgb_key=tc.rgb_key,
+        tactile_key=tc.tactile_key,
+    )
+    mask = load_validity_mask(tc.validity_mask, frame_shape[:2]) if tc.validity_mask else None
+    resolved = config.to_dict()
+    resolved["data"] = {
+        "train_stores": data_paths,
+        "val_stores": val_paths,
+        "frame_size": int(frame_shape[0]),
+        "frame_shape": list(frame_shape),
+        "train_frames": len(train_frames),
+        "val_frames": len(val_frames),
+        "split": {"train": train_frames.describe(), "val": val_frames.describe()},
+    }
+    if state is None:
+        (out_dir / "config.json").write_text(json.dumps(resolved, indent=2) + "\n")
+
+    torch.manual_seed(tc.seed)
+    weights = encoder_weights if state is None else None  # a resumed run's encoder is in last.pt
+    model = build_model(
+        config.encoder,
+        config.generator,
+        freeze_encoder=tc.freeze_encoder,
+        encoder_weights=weights,
+        require_weights=state is None and config.preset == "paper",
+    ).to(device)
+    ema_target: nn.Module = model.generator if tc.freeze_encoder else model
+    ema_scope = "generator" if tc.freeze_encoder else "model"
+    ema = AveragedModel(ema_target, multi_avg_fn=get_ema_multi_avg_fn(tc.ema_decay), use_buffers=True)
+    eval_model = (
+        FeltModel(model.encoder, ema.module, freeze_encoder=True) if tc.freeze_encoder else ema.module
+    )
+    assert isinstance(eval_model, FeltModel)
+
+    steps_per_epoch = BatchPlan.batches_per_epoch(len(train_frames), tc.batch_size, shuffle=True)
+    total_steps = steps_per_epoch * tc.epochs
+    warmup_steps = round(tc.warmup_epochs * steps_per_epoch)
+    optimizer = torch.optim.AdamW(parameter_groups(model, tc.weight_decay), lr=tc.lr)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer,
+        lambda s: lr_factor(s, warmup_steps=warmup_steps, total_steps=total_steps, min_ratio=tc.min_lr_ratio),
+    )
+
+    step = epoch = batch_in_epoch = 0
+    best_mae = math.inf
+    last_val: dict[str, float] = {}
+    best_val: dict[str, float] = {}
+    if state is not None:
+        model.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["rng"]["torch"])
+        if device.type == "cuda" and state["rng"].get("cuda") is not None:
+            torch.cuda.set_rng_state_all(state["rng"]["cuda"])
+        step, epoch, batch_in_epoch = int(state["step"]), int(state["epoch"]), int(state["batch_in_epoch"])
+        best_mae = float(state.get("best_val_mae", math.inf))
+        best_val = dict(state.get("best_val", {}))
+        last_val = dict(state.get("last_val", {}))
+    log = MetricsLog(out_dir / "metrics.csv", truncate_after_step=step if state is not None else None)
+
+    cache_paths: list[Path] | None = None
+    if tc.cache_features:
+        cache_paths = _build_caches(model, train_frames.stores, out_dir, tc, mask, device, emit)
+    dataset_args: dict[str, Any] = {
+        "img_size": config.encoder.img_size,
+        "rgb_key": tc.rgb_key,
+        "tactile_key": tc.tactile_key,
+        "validity_mask": mask,
+        "feature_caches": cache_paths,
+    }
+    train_set = TactileBatches(train_frames, augment=config.augment, **dataset_args)
+    val_set = TactileBatches(val_frames, augment=None, **dataset_args)
+    pin = device.type == "cuda"
+
+    def checkpoint_state() -> dict[str, Any]:
+        return {
+            "config": resolved,
+            "model": model.state_dict(),
+            "ema": ema.state_dict(),
+            "ema_scope": ema_scope,
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "step": step,
+            "epoch": epoch,
+            "batch_in_epoch": batch_in_epoch,
+            "best_val_mae": best_mae,
+            "best_val": best_val,
+            "last_val": last_val,
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "cuda": torch.cuda.get_rng_state_all() if device.type == "cuda" else None,
+            },
+        }
+
+    def save_last() -> None:
+        save_checkpoint(out_dir / "last.pt", checkpoint_state())
+        emit(
+            TrainEvent(
+                "checkpoint",
+                epoch=epoch,
+                epochs=tc.epochs,
+                step=step,
+                total_steps=total_steps,
+                message="last.pt",
+            )
+        )
+
+    def validate() -> None:
+        nonlocal best_mae, best_val, last_val
+        plan = BatchPlan(len(val_frames), tc.batch_size, shuffle=False)
+        loader = make_loader(
+            val_set, plan, num_workers=tc.num_workers, prefetch_batches=tc.prefetch_batches, pin_memory=pin
+        )
+        last_val = evaluate(
+            eval_model,
+            loader,
+            device=device,
+            precision=tc.precision,
+            loss_config=config.loss,
+            from_tokens=cache_paths is not None,
+        )
+        improved = last_val["mae"] < best_mae
+        log.write(
+            {
+                "time_s": time.monotonic() - t_start,
+                "epoch": epoch,
+                "step": step,
+                "phase": "val",
+                **last_val,
+                **{k: last_val.get(k, "") for k in LOSS_NAMES},
+            }
+        )
+        if improved:
+            best_mae, best_val = last_val["mae"], {**last_val, "step": float(step), "epoch": float(epoch)}
+            save_checkpoint(out_dir / "best.pt", checkpoint_state())
+        emit(
+            TrainEvent(
+                "validation",
+                epoch=epoch,
+                epochs=tc.epochs,
+                step=step,
+                total_steps=total_steps,
+                metrics={**last_val, "best_mae": best_mae, "improved": float(improved)},
+            )
+        )
+
+    update_latest(out_dir)
+    emit(
+        TrainEvent(
+            "start",
+            epoch=epoch,
+            epochs=tc.epochs,
+            step=step,
+            total_steps=total_steps,
+            batches=steps_per_epoch,
+            message=f"{len(train_frames)} train / {len(val_frames)} val frames",
+        )
+    )
+    t_start = time.monotonic()
+    last_save = time.monotonic()
+    status = "done"
+    model.train()
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    with _StopRequest() as stop:
+        while epoch < tc.epochs:
+            plan = BatchPlan(
+                len(train_frames),
+                tc.batch_size,
+                shuffle=True,
+                seed=tc.seed,
+                epoch=epoch,
+                start_batch=batch_in_epoch,
+                augment=config.augment.enabled,
+            )
+            loader = make_loader(
+                train_set,
+                plan,
+                num_workers=tc.num_workers,
+                prefetch_batches=tc.prefetch_batches,
+                pin_memory=pin,
+            )
+            emit(
+                TrainEvent(
+                    "epoch",
+                    epoch=epoch,
+                    epochs=tc.epochs,
+                    step=step,
+                    total_steps=total_steps,
+                    batch=batch_in_epoch,
+                    batches=steps_per_epoch,
+                )
+            )
+            window = _Mean()
+            t_window = time.monotonic()
+            stopped = False
+            for batch in loader:
+                target = batch["tactile"].to(device, non_blocking=pin)
+                with autocast_context(device, tc.precision):
+                    if cache_paths is not None:
+                        out = model.forward_tokens(batch["tokens"].to(device, non_blocking=pin))
+                    else:
+                        out = model(batch["images"].to(device, non_blocking=pin))
+                terms: LossTerms = felt_loss(out.contact_logits, out.intensity, target, config.loss)
+                if not torch.isfinite(terms.total):
+                    raise FeltError(
+                        f"the training loss became {float(terms.total)} at step {step + 1}",
+                        path=out_dir,
+                        hint="lower --lr (last.pt holds the last good state; --resume continues from it)",
+                    )
+                optimizer.zero_grad(set_to_none=True)
+                terms.total.backward()
+                if tc.grad_clip_norm > 0:
+                    torch.nn.utils.clip_grad_norm_(trainable, tc.grad_clip_norm)
+                optimizer.step()
+                scheduler.step()
+                ema.update_parameters(ema_target)
+                step += 1
+                batch_in_epoch += 1
+                window.add(terms.as_floats(), target.shape[0])
+                if batch_in_epoch % tc.log_every_steps == 0 or batch_in_epoch == steps_per_epoch:
+                    elapsed = max(1e-9, time.monotonic() - t_window)
+                    losses = window.means()
+                    fps = window.count / elapsed
+                    lr = optimizer.param_groups[0]["lr"]
+                    log.write(
+                        {
+                            "time_s": time.monotonic() - t_start,
+                            "epoch": epoch,
+                            "step": step,
+                            "phase": "train",
+                            "lr": lr,
+                            "frames_per_s": fps,
+                            **losses,
+                        }
+                    )
+                    emit(
+                        TrainEvent(
+                            "step",
+                            epoch=epoch,
+                            epochs=tc.epochs,
+                            step=step,
+                            total_steps=total_steps,
+                            batch=batch_in_epoch,
+                            batches=steps_per_epoch,
+                            frames_per_s=fps,
+                            lr=lr,
+                            losses=losses,
+                        )
+                    )
+                    window, t_window = _Mean(), time.monotonic()
+                if stop.requested or (tc.max_steps and step >= tc.max_steps):
+                    stopped = True
+                    break
+                if time.monotonic() - last_save > tc.checkpoint_every_minutes * 60:
+                    save_last()
+                    last_save = time.monotonic()
+            del loader
+            if stopped and batch_in_epoch < steps_per_epoch:
+                status = "stopped"
+                break
+            epoch += 1
+            batch_in_epoch = 0
+            if epoch % tc.val_every_epochs == 0 or epoch == tc.epochs:
+                validate()
+            save_last()
+            last_save = time.monotonic()
+            if stopped:
+                status = "stopped" if epoch < tc.epochs else "done"
+                break
+        if status == "stopped":
+            save_last()
+        interrupted = stop.requested
+
+    result = TrainResult(
+        run_dir=out_dir,
+        status=status,
+        steps=step,
+        epochs_done=epoch,
+        best_checkpoint=(out_dir / "best.pt") if (out_dir / "best.pt").exists() else None,
+        last_checkpoint=out_dir / "last.pt",
+        best_val=best_val,
+        last_val=last_val,
+        config=resolved,
+    )
+    if status == "done":
+        summary = {
+            "status": status,
+            "steps": step,
+            "epochs": epoch,
+            "best_val": best_val,
+            "last_val": last_val,
+        }
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    emit(
+        TrainEvent(
+            "done" if status == "done" else "stopped",
+            epoch=epoch,
+            epochs=tc.epochs,
+            step=step,
+            total_steps=total_steps,
+            metrics=best_val,
+        )
+    )
+    if interrupted:
+        raise KeyboardInterrupt
+    return result
+
+
+def _build_caches(
+    model: FeltModel,
+    stores: Sequence[Path],
+    out_dir: Path,
+    tc: TrainConfig,
+    mask: np.ndarray | None,
+    device: torch.device,
+    emit: Callable[[TrainEvent], None],
+) -> list[Path]:
+    fingerprint = encoder_fingerprint(model.encoder)
+    paths = []
+    for i, store in enumerate(stores):
+        path = feature_cache_path(out_dir / "feature_cache", i, store)
+
+        def report(done: int, total: int, _name: str = Path(store).name) -> None:
+            emit(TrainEvent("cache", batch=done, batches=total, message=_name))
+
+        build_feature_cache(
+            store,
+            path,
+            model.encoder,
+            rgb_key=tc.rgb_key,
+            validity_mask=mask,
+            batch_size=tc.batch_size,
+            device=device,
+            autocast_dtype=torch.bfloat16 if tc.precision == "bf16" else None,
+            fingerprint=fingerprint,
+            progress=report,
+        )
+        paths.append(path)
+    return paths
+
+
+__all__ = [
+    "ABLATIONS",
+    "PRESETS",
+    "RunConfig",
+    "TrainConfig",
+    "TrainEvent",
+    "TrainResult",
+    "apply_overrides",
+    "evaluate",
+    "load_config_file",
+    "preset_config",
+    "train",
+    "FrameSet",
+]
