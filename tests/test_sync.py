@@ -98,6 +98,7 @@ def test_good_episodes_are_kept_and_the_dropout_episode_rejected(synced) -> None
         assert 0 < e.frames_kept <= e.frames_total and e.max_tactile_gap_ms < 100 and e.tags_inpainted > 0
     assert report.exit_code == 0 and report.store_episodes == 2
     assert events[-1].episodes_done == 3 and events[-1].frames_done == report.frames_written
+    assert events[-1].frames_total == report.frames_written  # the estimate ends exact: bars reach 100 %
     assert {e.event for e in events} == {"start", "episode_started", "frames", "episode_done"}
 
 

@@ -108,7 +108,7 @@ def test_frame_cleaner_detects_on_the_reduced_full_frame_and_inpaints_the_output
 
 
 def test_detection_factor_and_dictionary_names() -> None:
-    assert [detection_factor(w, 720) for w in (640, 1280, 1920, 2704, 3840)] == [1, 2, 3, 4, 6]
+    assert [detection_factor(w, 720) for w in (640, 1280, 1920, 2704, 3840)] == [1, 2, 4, 4, 8]
     assert aruco_dictionary("DICT_5X5_100") is not None
     with pytest.raises(ConfigError, match="unknown ArUco dictionary 'DICT_9X9'"):
         aruco_dictionary("DICT_9X9")

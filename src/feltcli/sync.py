@@ -26,6 +26,7 @@ Running a dataset (:func:`sync_dataset`):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -35,6 +36,7 @@ import pickle
 import queue
 import shutil
 import tempfile
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -484,10 +486,14 @@ def _remove_stale_spills(output: Path) -> None:
 class _StoreWriter:
     """Writes episodes into the store in order; keeps the per-episode statistics attributes current."""
 
-    def __init__(self, rb: ReplayBuffer, on_progress: ProgressCallback | None, totals: dict[str, int]):
+    def __init__(
+        self, rb: ReplayBuffer, on_progress: ProgressCallback | None, expected: dict[str, int], episodes: int
+    ):
         self.rb = rb
         self.on_progress = on_progress
-        self.totals = totals
+        self.expected = dict(expected)  # frames each episode is expected to give (header estimate, then kept)
+        self.seen: dict[str, int] = {}
+        self.totals = {"episodes": episodes, "frames": sum(expected.values())}
         attrs = rb.attrs
         self.stats: dict[str, Any] = dict(attrs.get("sync_episodes", {}))
         self.rejected: dict[str, str] = dict(attrs.get("sync_rejected", {}))
@@ -508,12 +514,15 @@ class _StoreWriter:
                 )
             )
 
-    def planned(self, name: str, estimated: int, kept: int) -> None:
-        self.totals["frames"] += kept - estimated
+    def planned(self, name: str, kept: int) -> None:
+        """The episode is aligned: its frame count replaces the header's estimate in the total."""
+        self.totals["frames"] += kept - self.expected.get(name, 0)
+        self.expected[name] = kept
         self.emit("episode_started", name)
 
     def frames(self, name: str, n: int) -> None:
         self.frames_done += n
+        self.seen[name] = self.seen.get(name, 0) + n
         self.emit("frames", name)
 
     def commit(self, writer: Any, report: EpisodeReport) -> None:
@@ -531,44 +540,79 @@ class _StoreWriter:
         self.finished(report)
 
     def finished(self, report: EpisodeReport) -> None:
+        # A rejected episode never gets its expected frames: the total becomes what was processed.
+        seen = self.seen.get(report.name, 0)
+        self.totals["frames"] += seen - self.expected.get(report.name, 0)
+        self.expected[report.name] = seen
         self.episodes_done += 1
         self.emit("episode_done", report.name, report)
+
+
+class _BackgroundAppender:
+    """Appends an episode's blocks from a thread, so that encoding and writing one block overlaps with
+    decoding the next (the decoder, swscale, OpenCV and JPEG-XL all release the GIL). Holds one block."""
+
+    def __init__(self, writer: Any):
+        self._writer = writer
+        self._queue: queue.Queue[dict[str, np.ndarray] | None] = queue.Queue(maxsize=1)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="felt-sync-writer", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while (block := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._writer.append(block)
+                except BaseException as exc:  # handed to the producing thread
+                    self._error = exc
+
+    def append(self, block: dict[str, np.ndarray]) -> None:
+        if self._error is not None:
+            raise self._error
+        self._queue.put(block)
+
+    def close(self) -> None:
+        """Wait until every block is written; re-raise the writer's error."""
+        self._queue.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
 
 
 def _run_in_process(
     todo: list[tuple[int, RawEpisode]],
     settings: SyncSettings,
     out: _StoreWriter,
-    estimates: dict[int, int],
     block_frames: int,
     decode_threads: int,
 ) -> dict[int, EpisodeReport]:
     reports: dict[int, EpisodeReport] = {}
     for index, raw in todo:
         started = time.perf_counter()
-        writer = None
+        writer = appender = None
         try:
             episode = prepare_episode(raw, settings)
-            out.planned(raw.name, estimates[index], episode.report.frames_kept)
+            out.planned(raw.name, episode.report.frames_kept)
             writer = out.rb.episode_writer(raw.name)
+            appender = _BackgroundAppender(writer)
             for block in episode_blocks(episode, block_frames=block_frames, decode_threads=decode_threads):
-                writer.append(block)
+                appender.append(block)
                 out.frames(raw.name, len(block["timestamp"]))
+            appender.close()
+            appender = None
             out.commit(writer, episode.report)
             reports[index] = episode.report
-        except StoreError:
+        except BaseException as exc:
+            if appender is not None:
+                with contextlib.suppress(BaseException):
+                    appender.close()
             if writer is not None:
                 writer.abort()
-            raise
-        except FeltError as exc:
-            if writer is not None:
-                writer.abort()
+            if isinstance(exc, StoreError) or not isinstance(exc, FeltError):
+                raise
             reports[index] = rejected_report(raw, exc, time.perf_counter() - started)
             out.reject(reports[index])
-        except BaseException:
-            if writer is not None:
-                writer.abort()
-            raise
     return reports
 
 
@@ -576,7 +620,6 @@ def _run_workers(
     todo: list[tuple[int, RawEpisode]],
     settings: SyncSettings,
     out: _StoreWriter,
-    estimates: dict[int, int],
     *,
     workers: int,
     block_frames: int,
@@ -664,7 +707,7 @@ def _run_workers(
                 raise RuntimeError(f"sync worker failed on episode {names[index]}:\n{message[2]}")
             current = order[position] == index
             if kind == "plan":
-                out.planned(names[index], estimates[index], int(message[2]))
+                out.planned(names[index], int(message[2]))
             elif kind == "block":
                 block = message[2]
                 if current:
@@ -798,15 +841,14 @@ def sync_dataset(
         if raw.name in done_names
     }
     todo = [(i, raw) for i, raw in enumerate(episodes) if raw.name not in done_names]
-    estimates = {i: estimate_frame_count(raw.video) for i, raw in todo}
-    totals = {"episodes": len(episodes), "frames": sum(estimates.values())}
-    out = _StoreWriter(rb, on_progress, totals)
+    estimates = {raw.name: estimate_frame_count(raw.video) for _, raw in todo}
+    out = _StoreWriter(rb, on_progress, estimates, len(episodes))
     out.episodes_done = len(skipped)
     out.emit("start")
     spill_dir: Path | None = None
     try:
         if workers == 1 or len(todo) <= 1:
-            reports = _run_in_process(todo, settings, out, estimates, block_frames, decode_threads)
+            reports = _run_in_process(todo, settings, out, block_frames, decode_threads)
         else:
             _remove_stale_spills(output)
             spill_dir = Path(
@@ -816,7 +858,6 @@ def sync_dataset(
                 todo,
                 settings,
                 out,
-                estimates,
                 workers=workers,
                 block_frames=block_frames,
                 decode_threads=decode_threads,

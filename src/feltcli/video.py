@@ -19,7 +19,7 @@ import av
 import numpy as np
 
 from feltcli.errors import InputError
-from feltcli.visual import CropBox
+from feltcli.visual import CropBox, halve
 
 
 @dataclass(frozen=True)
@@ -110,6 +110,27 @@ def frame_times(
     return float(video_start_time) + info.pts_seconds()
 
 
+EIGHT_BIT_LUMA_FIRST = {
+    "yuv420p",
+    "yuvj420p",
+    "yuv422p",
+    "yuvj422p",
+    "yuv444p",
+    "yuvj444p",
+    "nv12",
+    "nv21",
+    "gray",
+}
+
+
+def luma_plane(frame: av.VideoFrame) -> np.ndarray:
+    """The 8-bit luma of a frame, (H, W): a view of plane 0 where that is 8-bit luma, else via swscale."""
+    if frame.format.name in EIGHT_BIT_LUMA_FIRST:
+        plane = frame.planes[0]
+        return np.frombuffer(plane, dtype=np.uint8).reshape(frame.height, plane.line_size)[:, : frame.width]
+    return frame.to_ndarray(format="gray")
+
+
 @dataclass
 class DecodedFrame:
     """One decoded frame, cropped and resized to the output size, with its reduced luma for tag detection."""
@@ -184,10 +205,7 @@ class FrameReader:
         image = graph.pull().to_ndarray()
         luma = None
         if self.luma_factor is not None:
-            f = self.luma_factor
-            luma = frame.reformat(
-                width=frame.width // f, height=frame.height // f, format="gray", interpolation="AREA"
-            ).to_ndarray()
+            luma = halve(luma_plane(frame), self.luma_factor.bit_length() - 1)
         return DecodedFrame(index=index, image=image, luma=luma)
 
     def frames(self, frame_start: int, frame_stop: int) -> Iterator[DecodedFrame]:

@@ -86,10 +86,27 @@ def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
 
 
 def detection_factor(width: int, max_width: int) -> int:
-    """The whole factor by which a frame of ``width`` is reduced so that it is at most ``max_width`` wide."""
+    """The power-of-two factor that reduces a frame of ``width`` to at most ``max_width`` pixels wide.
+
+    Powers of two because halving a grey image with area averaging is OpenCV's fast path (≈ 0.1 ms
+    for 1080p luma), where other factors cost ≈ 1.5 ms.
+    """
     if max_width <= 0:
         raise ConfigError(f"the ArUco detection width must be positive, got {max_width}")
-    return max(1, math.ceil(width / max_width))
+    factor = 1
+    while width / factor > max_width:
+        factor *= 2
+    return factor
+
+
+def halve(gray: np.ndarray, times: int) -> np.ndarray:
+    """Area-average a grey image down by 2**times (odd trailing rows/columns are dropped)."""
+    for _ in range(times):
+        height, width = gray.shape
+        gray = cv2.resize(
+            gray[: height // 2 * 2, : width // 2 * 2], (width // 2, height // 2), interpolation=cv2.INTER_AREA
+        )
+    return np.ascontiguousarray(gray)
 
 
 class TagDetector:

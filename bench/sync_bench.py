@@ -1,0 +1,236 @@
+"""`felt sync` speed and memory against the bound measured in the same run: decoding the video.
+
+For each case (640×480 H.264, 1920×1080 H.264, 2704×1520 HEVC) the example generator
+(``feltcli.demo_raw``) writes a raw set once (cached by its settings); then, in one run:
+
+- **bound**: a bare PyAV decode of the same videos (threaded, no conversion), measured before and
+  after the sync and averaged, so that load from other processes on the machine hits both figures;
+- **figure**: ``sync_dataset`` with one worker, frames written per second, and the ratio
+  sync-fps ÷ decode-fps;
+- ``--workers 2`` against one worker on the scaling case;
+- the per-frame cost of each stage (single thread): decode, crop + area resize (swscale), luma
+  reduction, ArUco detection, tag fill, JPEG-XL encode + store write;
+- ArUco detection recall on the reduced luma against OpenCV's default detector on the full frame.
+
+``--rss`` runs `felt sync` as a subprocess on 1080p episodes of two lengths and samples the summed
+RSS of its process tree (writer + workers): peak memory must not grow with the episode length.
+
+    python bench/sync_bench.py                   # all cases, ~10 min with generation on 2 cores
+    python bench/sync_bench.py --cases 1080 --rss-seconds 5,20
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+
+from feltcli.demo_raw import DemoConfig, generate_raw_dataset
+from feltcli.raw_episode import find_episodes
+from feltcli.replay_buffer import ReplayBuffer
+from feltcli.sync import SyncSettings, prepare_episode, sync_dataset
+from feltcli.video import FrameReader, luma_plane
+from feltcli.visual import TagDetector, halve, inpaint_quads
+
+CASES = {
+    "480": DemoConfig(n_episodes=2, duration_s=6.0, width=640, height=480, codec="h264", seed=11),
+    "1080": DemoConfig(n_episodes=3, duration_s=4.0, width=1920, height=1080, codec="h264", seed=12),
+    "2704": DemoConfig(n_episodes=2, duration_s=3.0, width=2704, height=1520, codec="hevc", seed=13),
+}
+
+
+def dataset(config: DemoConfig, cache: Path) -> Path:
+    key = hashlib.sha1(json.dumps(asdict(config), sort_keys=True).encode()).hexdigest()[:10]
+    folder = cache / f"raw-{config.width}x{config.height}-{config.codec}-{key}"
+    if not folder.exists():
+        started = time.perf_counter()
+        generate_raw_dataset(folder, config)
+        print(f"  generated {folder.name} in {time.perf_counter() - started:.0f} s", flush=True)
+    return folder
+
+
+def bare_decode_fps(videos: list[Path]) -> float:
+    frames, started = 0, time.perf_counter()
+    for video in videos:
+        with av.open(str(video)) as container:
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"
+            for _ in container.decode(stream):
+                frames += 1
+    return frames / (time.perf_counter() - started)
+
+
+def timed_sync(raw: Path, out: Path, workers: int) -> tuple[float, int]:
+    report = sync_dataset(raw, out, workers=workers, overwrite=True)
+    return report.frames_written / report.seconds, report.frames_written
+
+
+@dataclass
+class StageTimes:
+    decode: float
+    crop_resize: float
+    luma: float
+    detect: float
+    inpaint: float
+    write: float
+
+
+def stage_times(raw: Path, n_frames: int = 90) -> tuple[StageTimes, float]:
+    """Milliseconds per frame of each stage on one thread, and ArUco recall vs full-resolution detection."""
+    cv2.setNumThreads(1)
+    episode = prepare_episode(find_episodes(raw)[0], SyncSettings())
+    frames = []
+    with av.open(str(episode.video.path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type, stream.thread_count = "NONE", 1
+        started = time.perf_counter()
+        for frame in container.decode(stream):
+            frames.append(frame)
+            if len(frames) == n_frames:
+                break
+        decode = (time.perf_counter() - started) / len(frames)
+    reader = FrameReader(episode.video, size=224, luma_factor=None)
+    started = time.perf_counter()
+    images = [reader._convert(i, f).image for i, f in enumerate(frames)]
+    crop_resize = (time.perf_counter() - started) / len(frames)
+    factor = episode.luma_factor or 1
+    started = time.perf_counter()
+    lumas = [halve(luma_plane(f), factor.bit_length() - 1) for f in frames]
+    luma = (time.perf_counter() - started) / len(frames)
+    detector = TagDetector()
+    started = time.perf_counter()
+    for y in lumas:
+        detector.detect(y, factor)
+    detect = (time.perf_counter() - started) / len(frames)
+    crop = episode.cleaner.crop
+    quads = [[crop.to_output(q, 224) for q in detector.detect(y, factor)] for y in lumas]
+    started = time.perf_counter()
+    for image, frame_quads in zip(images, quads, strict=True):
+        inpaint_quads(image, frame_quads, method=episode.cleaner.method)
+    inpaint = (time.perf_counter() - started) / len(frames)
+    with tempfile.TemporaryDirectory() as tmp:
+        rb = ReplayBuffer.create(Path(tmp) / "w.zarr")
+        block = {"camera0_rgb": np.stack(images)} | {k: v[: len(images)] for k, v in episode.lowdim.items()}
+        block["camera0_tactile"] = np.zeros((len(images), 12, 64), np.float32)
+        started = time.perf_counter()
+        rb.add_episode(block, name="x")
+        write = (time.perf_counter() - started) / len(frames)
+    reference = cv2.aruco.ArucoDetector(
+        cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), cv2.aruco.DetectorParameters()
+    )
+    found = wanted = 0
+    for frame, y in zip(frames, lumas, strict=True):
+        _, ids, _ = reference.detectMarkers(frame.to_ndarray(format="gray"))
+        truth = set() if ids is None else {int(i) for i in np.ravel(ids)}
+        wanted += len(truth)
+        found += len(truth & set(detector.ids(y)))
+    ms = StageTimes(*(1000 * x for x in (decode, crop_resize, luma, detect, inpaint, write)))
+    return ms, (found / wanted if wanted else float("nan"))
+
+
+def tree_rss_bytes(pid: int) -> int:
+    """Summed VmRSS of a process and all its descendants."""
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/status") as f:
+                for line in f:
+                    if line.startswith("VmRSS:"):
+                        total += int(line.split()[1]) * 1024
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    todo += [int(c) for c in f.read().split()]
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+    return total
+
+
+def peak_rss(raw: Path, out: Path, workers: int) -> tuple[float, float]:
+    cmd = [
+        sys.executable,
+        "-m",
+        "feltcli",
+        "sync",
+        str(raw),
+        str(out),
+        "--overwrite",
+        "-q",
+        "-w",
+        str(workers),
+    ]
+    started = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+    peak = 0
+    while proc.poll() is None:
+        peak = max(peak, tree_rss_bytes(proc.pid))
+        time.sleep(0.02)
+    if proc.returncode != 0:
+        raise SystemExit(f"felt sync failed with exit code {proc.returncode}")
+    return peak / 2**20, time.perf_counter() - started
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--cases", default="480,1080,2704", help="comma-separated subset of 480, 1080, 2704")
+    parser.add_argument("--scaling-case", default="1080", help="case for --workers 2 vs 1")
+    parser.add_argument(
+        "--rss-seconds", default="5,20", help="1080p episode lengths for the RSS check ('' = skip)"
+    )
+    parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "felt-sync-bench")
+    args = parser.parse_args()
+    args.cache.mkdir(parents=True, exist_ok=True)
+    out = args.cache / "out.zarr"
+    print(f"felt sync bench on {os.cpu_count()} cores; raw data cached in {args.cache}")
+    for name in [c for c in args.cases.split(",") if c]:
+        config = CASES[name]
+        what = f"{config.width}x{config.height} {config.codec}: {config.n_episodes} x {config.duration_s:g} s"
+        print(f"\n== {what}")
+        raw = dataset(config, args.cache)
+        videos = [e.video for e in find_episodes(raw)]
+        bare_decode_fps(videos)  # warm the page cache
+        before = bare_decode_fps(videos)
+        sync1, frames = timed_sync(raw, out, workers=1)
+        after = bare_decode_fps(videos)
+        decode = (before + after) / 2
+        print(f"  decode-only (PyAV, threaded)  {decode:8.0f} fps   (before {before:.0f}, after {after:.0f})")
+        print(f"  felt sync --workers 1         {sync1:8.0f} fps   ({frames} frames written)")
+        print(f"  ratio sync / decode           {sync1 / decode:8.2f}")
+        if name == args.scaling_case:
+            sync2, _ = timed_sync(raw, out, workers=2)
+            again, _ = timed_sync(raw, out, workers=1)
+            one = (sync1 + again) / 2
+            scaling = f"{sync2 / one:.2f}x one worker ({one:.0f} fps)"
+            print(f"  felt sync --workers 2         {sync2:8.0f} fps   = {scaling}")
+        ms, recall = stage_times(raw)
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in asdict(ms).items())
+        print(f"  per frame, one thread (ms): {stages}")
+        print(f"  ArUco recall on the reduced luma vs full-frame OpenCV default: {recall:.1%}")
+    lengths = [float(s) for s in args.rss_seconds.split(",") if s]
+    if lengths:
+        print("\n== peak RSS of `felt sync` (process tree: writer + workers), 1920x1080 H.264, 2 episodes")
+        for seconds in lengths:
+            config = DemoConfig(n_episodes=2, duration_s=seconds, width=1920, height=1080, seed=21)
+            raw = dataset(config, args.cache)
+            for workers in (1, 2):
+                rss, wall = peak_rss(raw, out, workers)
+                print(
+                    f"  {seconds:5.0f} s episode, --workers {workers}: peak RSS {rss:6.0f} MiB ({wall:.1f} s)"
+                )
+
+
+if __name__ == "__main__":
+    main()
