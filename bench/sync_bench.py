@@ -181,6 +181,51 @@ def peak_rss(raw: Path, out: Path, workers: int) -> tuple[float, float]:
     return peak / 2**20, time.perf_counter() - started
 
 
+def long_episode(source: Path, minutes: float, dest: Path) -> Path:
+    """A ``minutes``-long 1080p episode: the source video's packets remuxed end to end (no re-encode),
+    with a regular 23 Hz tactile.json, a 60 Hz robot.csv and rgb_timestamps.npy over the whole span."""
+    folder = dest / "episode_000"
+    if (folder / "robot.csv").exists():
+        return dest
+    folder.mkdir(parents=True, exist_ok=True)
+    with av.open(str(source / "rgb.mp4")) as src, av.open(str(folder / "rgb.mp4"), "w") as out:
+        video = src.streams.video[0]
+        stream = out.add_stream_from_template(video)
+        packets = [p for p in src.demux(video) if p.size]
+        step = max(p.pts for p in packets) - min(p.pts for p in packets) + (packets[1].pts - packets[0].pts)
+        frames_per_copy = len(packets)
+        copies = max(1, round(minutes * 60 * 60 / frames_per_copy))
+        for k in range(copies):
+            for p in packets:
+                p.stream = stream
+                p.pts += step if k else 0
+                p.dts += step if k else 0
+                out.mux(p)
+    n = copies * frames_per_copy
+    t0 = 1.7e9
+    np.save(folder / "rgb_timestamps.npy", t0 + 0.315 + np.arange(n) / 60.0)
+    rng = np.random.default_rng(0)
+    span = n / 60.0
+    times = t0 + 0.02 + np.arange(-0.5, span + 0.5, 1 / 23.0)
+    pad = {"times": times.tolist(), "values": np.round(rng.random((len(times), 384)), 4).tolist()}
+    (folder / "tactile.json").write_text(
+        json.dumps({"topic:/tactile_input_left": pad, "topic:/tactile_input_right": pad})
+    )
+    rt = np.arange(-0.5, span + 0.5, 1 / 60.0)
+    table = np.column_stack(
+        [t0 + 0.001 + rt, 0.4 + 0.01 * np.sin(rt), np.zeros((len(rt), 5)), np.full(len(rt), 0.05)]
+    )
+    np.savetxt(
+        folder / "robot.csv",
+        table,
+        fmt="%.17g",
+        delimiter=",",
+        header="timestamp,x,y,z,rx,ry,rz,gripper_width",
+        comments="",
+    )
+    return dest
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -189,6 +234,9 @@ def main() -> None:
     parser.add_argument("--scaling-case", default="1080", help="case for --workers 2 vs 1")
     parser.add_argument(
         "--rss-seconds", default="5,20", help="1080p episode lengths for the RSS check ('' = skip)"
+    )
+    parser.add_argument(
+        "--rss-long-minutes", type=float, default=0.0, help="also a remuxed long 1080p episode"
     )
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "felt-sync-bench")
     args = parser.parse_args()
@@ -219,6 +267,20 @@ def main() -> None:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in asdict(ms).items())
         print(f"  per frame, one thread (ms): {stages}")
         print(f"  ArUco recall on the reduced luma vs full-frame OpenCV default: {recall:.1%}")
+    if args.rss_long_minutes:
+        source = dataset(
+            DemoConfig(n_episodes=1, duration_s=20.0, width=1920, height=1080, seed=21), args.cache
+        )
+        raw = long_episode(
+            source / "episode_000", args.rss_long_minutes, args.cache / f"long-{args.rss_long_minutes:g}min"
+        )
+        rss, wall = peak_rss(raw, out, 1)
+        frames = ReplayBuffer.open(out).n_steps
+        what = (
+            f"{args.rss_long_minutes:g}-minute 1080p episode ({frames} frames, remuxed video, tactile.json)"
+        )
+        print(f"\n== {what}")
+        print(f"  --workers 1: peak RSS {rss:.0f} MiB ({wall:.0f} s, {frames / wall:.0f} fps)")
     lengths = [float(s) for s in args.rss_seconds.split(",") if s]
     if lengths:
         print("\n== peak RSS of `felt sync` (process tree: writer + workers), 1920x1080 H.264, 2 episodes")

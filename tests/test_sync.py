@@ -276,6 +276,7 @@ def test_an_existing_output_is_refused_without_resume_or_overwrite(synced, raw_j
     assert run_cli(["sync", str(raw_json), str(path), "-q"]) == 2
     err = capsys.readouterr().err
     assert "output already exists" in err and "--resume" in err and "--overwrite" in err
+    assert len(err.strip().splitlines()) == 1  # one red line, no traceback, no progress residue
     np.testing.assert_array_equal(ReplayBuffer.open(path).read("timestamp"), before)
 
 

@@ -9,7 +9,8 @@ and hand out blocks of ``block_frames`` rows with every output key.
 Running a dataset (:func:`sync_dataset`):
 
 - **One writer, sorted order.** Only the calling process writes the store, in sorted raw order. With
-  ``workers=1`` everything runs in that process. With more, worker processes (spawned) prepare and
+  ``workers=1`` everything runs in that process, with a writer thread so that encoding and writing
+  one block overlaps decoding the next. With more, worker processes (spawned) prepare and
   process whole episodes and send their blocks through one bounded queue; the writer streams the
   episode that is next in order straight into the store and *spills* blocks of episodes that are
   ahead of it to a temporary folder next to the output (raw pickled blocks, replayed when their

@@ -6,13 +6,15 @@ to 224 × 224."
 
 Where the work happens, and why (measured on the 2-core project machine, see ``docs/sync.md``):
 
-- tags are *detected* on the full frame's luma reduced by a whole factor (detection at 2704×1520
-  costs ≈ 24 ms, at a quarter of that ≈ 2–5 ms) and the corners are mapped back to full-resolution
-  coordinates;
+- tags are *detected* on the full frame's luma halved a power-of-two number of times to at most
+  ``--aruco-detect-width`` (detection at 2704×1520 costs ≈ 24 ms, on 676×380 ≈ 1–2 ms) and the
+  corners are mapped back to full-resolution coordinates; recall against OpenCV's default detector
+  on the full frame is printed by ``bench/sync_bench.py``;
 - the crop and the area resize run in PyAV's swscale (:mod:`feltcli.video`), so this module works on
   the small output image: the mask is applied there (any output pixel whose source footprint touches
   an artifact pixel is painted black, so nothing of an artifact bleeds in), and each detected tag's
-  slightly enlarged quad is filled with ``cv2.inpaint`` on a small region around it (≈ 0.1 ms,
+  slightly enlarged quad is filled from the colour of its border (≈ 0.1 ms) or, with
+  ``method="telea"``, by ``cv2.inpaint`` on a small region around it (≈ 1–3 ms per tag at 224²,
   where inpainting a full frame costs 50–200 ms).
 """
 

@@ -198,7 +198,7 @@ def sync(
         TimeRemainingColumn(),
         console=console,
         disable=quiet,
-        transient=False,
+        transient=True,  # bars vanish at the end (or at an error, which then prints as one line)
     )
     tasks: dict[str, Any] = {}
 
