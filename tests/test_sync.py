@@ -353,3 +353,37 @@ def test_the_store_opens_with_zarr_python_2(synced) -> None:
     assert got["rgb"] == int(want["camera0_rgb"].astype(np.int64).sum())
     assert got["tac"] == pytest.approx(float(want["camera0_tactile"].astype(np.float64).sum()))
     assert got["ts"] == want["timestamp"].tolist()
+
+
+def test_blocks_of_an_episode_ahead_of_the_writer_are_spilled_and_written_in_order(tmp_path: Path) -> None:
+    from feltcli.sync import EpisodeReport, _InOrderWriter, _StoreWriter
+
+    def block(episode: int, rows: range) -> dict[str, np.ndarray]:
+        return {
+            "timestamp": np.array([100.0 * episode + r for r in rows]),
+            "camera0_tactile": np.zeros((len(rows), 2)),
+        }
+
+    def report(name: str, status: str = "kept") -> dict:
+        return EpisodeReport(name=name, status=status, frames_kept=4).to_dict()
+
+    rb = ReplayBuffer.create(tmp_path / "o.zarr")
+    names = ["a", "b", "c"]
+    ordered = _InOrderWriter(
+        _StoreWriter(rb, None, {n: 4 for n in names}, 3), list(enumerate(names)), tmp_path
+    )
+    messages = [
+        ("plan", 1, 4), ("block", 1, block(1, range(0, 2))),  # b runs ahead of a: spilled
+        ("plan", 2, 4), ("block", 2, block(2, range(0, 2))), ("rejected", 2, report("c", "rejected")),
+        ("plan", 0, 4), ("block", 0, block(0, range(0, 2))), ("block", 1, block(1, range(2, 4))),
+        ("done", 1, report("b")),  # b finished while a is still being written
+        ("block", 0, block(0, range(2, 4))), ("done", 0, report("a")),
+    ]  # fmt: skip
+    for message in messages:
+        assert not ordered.done
+        ordered.handle(message)
+    assert ordered.done and ordered.spilled_blocks == 3
+    assert [ordered.reports[i].status for i in range(3)] == ["kept", "kept", "rejected"]
+    assert rb.episode_names == ["a", "b"]
+    np.testing.assert_array_equal(rb.read("timestamp"), [0, 1, 2, 3, 100, 101, 102, 103])
+    assert not list(tmp_path.glob("episode_*.pkl"))  # spills are replayed or discarded, then removed

@@ -646,53 +646,9 @@ def _run_workers(
     for p in procs:
         p.start()
 
-    order = [index for index, _ in todo]
-    names = {index: raw.name for index, raw in todo}
-    position = 0  # order[position] is the episode the store takes next
-    writer = None  # its EpisodeWriter, once it has blocks
-    spills: dict[int, _Spill] = {}
-    finished: dict[int, tuple[str, dict[str, Any]]] = {}
-    reports: dict[int, EpisodeReport] = {}
-
-    def write(index: int, block: dict[str, np.ndarray]) -> None:
-        nonlocal writer
-        if writer is None:
-            writer = out.rb.episode_writer(names[index])
-        writer.append(block)
-
-    def finish(index: int, kind: str, payload: dict[str, Any]) -> None:
-        nonlocal writer, position
-        report = EpisodeReport.from_dict(payload)
-        if kind == "done" and writer is not None:
-            out.commit(writer, report)
-        else:
-            if writer is not None:
-                writer.abort()
-            if kind == "done":  # an episode without blocks cannot happen (alignment keeps >= 1 frame)
-                report = dataclasses.replace(report, status="rejected", reason="no frames were produced")
-            out.reject(report)
-        reports[index] = report
-        writer = None
-        position += 1
-
-    def advance() -> None:
-        """Bring the next episodes in order up to date from their spills and finished messages."""
-        while position < len(order):
-            index = order[position]
-            spill = spills.pop(index, None)
-            rejected = finished.get(index, ("",))[0] == "rejected"
-            if spill is not None and rejected:
-                spill.discard()
-            elif spill is not None:
-                for block in spill.replay():
-                    write(index, block)
-            if index not in finished:
-                return
-            kind, payload = finished.pop(index)
-            finish(index, kind, payload)
-
+    ordered = _InOrderWriter(out, [(index, raw.name) for index, raw in todo], spill_dir)
     try:
-        while position < len(order):
+        while not ordered.done:
             try:
                 message = results.get(timeout=0.5)
             except queue.Empty:
@@ -703,32 +659,11 @@ def _run_workers(
                         "was processed; the store holds the episodes committed so far (re-run with --resume)"
                     ) from None
                 continue
-            kind, index = message[0], message[1]
-            if kind == "crash":
-                raise RuntimeError(f"sync worker failed on episode {names[index]}:\n{message[2]}")
-            current = order[position] == index
-            if kind == "plan":
-                out.planned(names[index], int(message[2]))
-            elif kind == "block":
-                block = message[2]
-                if current:
-                    write(index, block)
-                else:
-                    if index not in spills:
-                        spills[index] = _Spill(spill_dir / f"episode_{index:06d}.pkl")
-                    spills[index].append(block)
-                out.frames(names[index], len(block["timestamp"]))
-            else:  # done / rejected
-                finished[index] = (kind, message[2])
-                if current:
-                    kind_, payload = finished.pop(index)
-                    finish(index, kind_, payload)
-                    advance()
+            ordered.handle(message)
         for p in procs:
             p.join(timeout=10)
     except BaseException:
-        if writer is not None:
-            writer.abort()
+        ordered.abort()
         for p in procs:
             if p.is_alive():
                 p.terminate()
@@ -736,13 +671,104 @@ def _run_workers(
             p.join(timeout=5)
         raise
     finally:
-        for spill in spills.values():
-            spill.discard()
+        ordered.discard_spills()
         tasks.close()
         results.close()
         tasks.cancel_join_thread()
         results.cancel_join_thread()
-    return reports
+    return ordered.reports
+
+
+class _InOrderWriter:
+    """Feeds worker messages into the store in sorted episode order.
+
+    Messages per episode, in the order one worker sends them: ``("plan", i, n_frames)``, any number
+    of ``("block", i, block)``, then ``("done", i, report)`` or ``("rejected", i, report)``; a
+    ``("crash", i, traceback)`` is a bug and raises. Episodes of different workers interleave. The
+    episode next in order is streamed into the store; blocks of later episodes are spilled to disk
+    and replayed when their turn comes, so nothing piles up in memory.
+    """
+
+    def __init__(self, out: _StoreWriter, episodes: list[tuple[int, str]], spill_dir: Path):
+        self.out = out
+        self.order = [index for index, _ in episodes]
+        self.names = dict(episodes)
+        self.spill_dir = spill_dir
+        self.position = 0  # order[position] is the episode the store takes next
+        self.writer: Any = None  # its EpisodeWriter, once it has blocks
+        self.spills: dict[int, _Spill] = {}
+        self.finished: dict[int, tuple[str, dict[str, Any]]] = {}
+        self.reports: dict[int, EpisodeReport] = {}
+        self.spilled_blocks = 0
+
+    @property
+    def done(self) -> bool:
+        return self.position >= len(self.order)
+
+    def handle(self, message: tuple[Any, ...]) -> None:
+        kind, index = message[0], message[1]
+        name = self.names[index]
+        if kind == "crash":
+            raise RuntimeError(f"sync worker failed on episode {name}:\n{message[2]}")
+        if kind == "plan":
+            self.out.planned(name, int(message[2]))
+        elif kind == "block":
+            block = message[2]
+            if self.order[self.position] == index:
+                self._write(index, block)
+            else:
+                if index not in self.spills:
+                    self.spills[index] = _Spill(self.spill_dir / f"episode_{index:06d}.pkl")
+                self.spills[index].append(block)
+                self.spilled_blocks += 1
+            self.out.frames(name, len(block["timestamp"]))
+        elif kind in ("done", "rejected"):
+            self.finished[index] = (kind, message[2])
+            self._advance()
+        else:
+            raise RuntimeError(f"unknown worker message {kind!r}")
+
+    def _write(self, index: int, block: dict[str, np.ndarray]) -> None:
+        if self.writer is None:
+            self.writer = self.out.rb.episode_writer(self.names[index])
+        self.writer.append(block)
+
+    def _advance(self) -> None:
+        """Bring the episodes next in order up to date from their spills and finished messages."""
+        while not self.done:
+            index = self.order[self.position]
+            spill = self.spills.pop(index, None)
+            rejected = self.finished.get(index, ("",))[0] == "rejected"
+            if spill is not None and rejected:
+                spill.discard()
+            elif spill is not None:
+                for block in spill.replay():
+                    self._write(index, block)
+            if index not in self.finished:
+                return
+            kind, payload = self.finished.pop(index)
+            report = EpisodeReport.from_dict(payload)
+            if kind == "done" and self.writer is not None:
+                self.out.commit(self.writer, report)
+            else:
+                if self.writer is not None:
+                    self.writer.abort()
+                if kind == "done":  # cannot happen: an aligned episode keeps at least one frame
+                    report = dataclasses.replace(report, status="rejected", reason="no frames were produced")
+                self.out.reject(report)
+            self.reports[index] = report
+            self.writer = None
+            self.position += 1
+
+    def abort(self) -> None:
+        if self.writer is not None:
+            self.writer.abort()
+            self.writer = None
+
+    def discard_spills(self) -> None:
+        for spill in self.spills.values():
+            spill.discard()
+        self.spills.clear()
 
 
 # ---------------------------------------------------------------------------------------- the dataset
