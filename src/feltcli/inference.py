@@ -122,7 +122,6 @@ class _CudaGraphForward:
         self._graphs: dict[
             tuple[int, ...], tuple[torch.cuda.CUDAGraph, torch.Tensor, dict[str, torch.Tensor]]
         ] = {}
-        self._pool: Any = None
 
     def __call__(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
         key = tuple(images.shape)
@@ -144,9 +143,8 @@ class _CudaGraphForward:
                 self._fn(static_in)
         torch.cuda.current_stream(images.device).wait_stream(side)
         graph = torch.cuda.CUDAGraph()
-        if self._pool is None:
-            self._pool = torch.cuda.graph_pool_handle()
-        with torch.cuda.graph(graph, pool=self._pool):
+        # a private memory pool per graph: graphs of different shapes replay in any order
+        with torch.cuda.graph(graph):
             static_out = self._fn(static_in)
         return graph, static_in, static_out
 

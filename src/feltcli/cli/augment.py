@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import torch
 import typer
 from rich.console import Console
 from rich.progress import (
@@ -59,7 +60,10 @@ def augment(
         None,
         "--checkpoint",
         "-c",
-        help="Generator checkpoint (a felt train best.pt). Default: $FELT_CHECKPOINT, else <runs-dir>/latest/best.pt.",
+        help=(
+            "Generator checkpoint (a felt train best.pt). "
+            "Default: $FELT_CHECKPOINT, else RUNS-DIR/latest/best.pt."
+        ),
         show_default=False,
     ),
     runs_dir: Path = typer.Option(
@@ -118,6 +122,9 @@ def augment(
         show_default=False,
     ),
     read_workers: int = typer.Option(2, "--read-workers", help="Threads decoding RGB ahead of the model."),
+    threads: int | None = typer.Option(
+        None, "--threads", help="torch CPU threads (default: torch's choice).", show_default=False
+    ),
     json_report: Path | None = typer.Option(
         None, "--json", help="Write the run report as JSON here.", show_default=False
     ),
@@ -149,7 +156,11 @@ def augment(
         read_workers=read_workers,
     )
     config.validate()
-    with Progress(
+    if threads is not None:
+        if threads < 1:
+            raise ConfigError(f"--threads must be at least 1 (got {threads})")
+        torch.set_num_threads(threads)
+    bar = Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
@@ -158,17 +169,23 @@ def augment(
         TimeElapsedColumn(),
         TimeRemainingColumn(),
         console=console,
-        transient=False,
-    ) as bar:
-        tasks: dict[str, TaskID] = {}
+        transient=True,  # the summary table follows a success
+    )
+    tasks: dict[str, TaskID] = {}
 
-        def on_progress(event: AugmentProgress) -> None:
-            if event.phase not in tasks:
-                label = "copying store" if event.phase == "copy" else f"{config.mode} {config.output_key}"
-                tasks[event.phase] = bar.add_task(label, total=event.total, completed=event.done, committed=0)
-            bar.update(tasks[event.phase], completed=event.done, committed=event.committed)
+    def on_progress(event: AugmentProgress) -> None:
+        if not tasks:
+            bar.start()  # only once work starts, so a refusal prints as one line
+        if event.phase not in tasks:
+            label = "copying store" if event.phase == "copy" else f"{config.mode} → {config.output_key}"
+            tasks[event.phase] = bar.add_task(label, total=event.total, completed=event.done, committed=0)
+        bar.update(tasks[event.phase], completed=event.done, committed=event.committed)
 
+    try:
         report = augment_store(store, config, checkpoint=checkpoint, runs_dir=runs_dir, progress=on_progress)
+    finally:
+        if tasks:
+            bar.stop()
     _print_summary(report)
     if json_report is not None:
         json_report.parent.mkdir(parents=True, exist_ok=True)
@@ -194,7 +211,8 @@ def _print_summary(report: AugmentReport) -> None:
         table.add_row(
             "speed",
             f"{report.frames_per_s:,.1f} frames/s end to end; model alone {model_fps:,.1f} frames/s; "
-            f"waited {report.read_wait_seconds:.2f} s for frames, {report.write_wait_seconds:.2f} s for the writer",
+            f"waited {report.read_wait_seconds:.2f} s for frames, "
+            f"{report.write_wait_seconds:.2f} s for the writer",
         )
     sha = (report.checkpoint_sha256 or "")[:12]
     table.add_row(
