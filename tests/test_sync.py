@@ -387,3 +387,39 @@ def test_blocks_of_an_episode_ahead_of_the_writer_are_spilled_and_written_in_ord
     assert rb.episode_names == ["a", "b"]
     np.testing.assert_array_equal(rb.read("timestamp"), [0, 1, 2, 3, 100, 101, 102, 103])
     assert not list(tmp_path.glob("episode_*.pkl"))  # spills are replayed or discarded, then removed
+
+
+def test_settings_from_a_config_file_are_checked_and_flags_win(
+    raw_json: Path, tmp_path: Path, capsys
+) -> None:
+    from feltcli.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="setting size must be int, got 'big'"):
+        SyncSettings(size="big").validate()  # type: ignore[arg-type]
+    config = tmp_path / "sync.json"
+    config.write_text(json.dumps({"size": 64, "bogus": 1}))
+    assert run_cli(["sync", str(raw_json), str(tmp_path / "a.zarr"), "--config", str(config), "-q"]) == 2
+    assert "unknown settings ['bogus']" in capsys.readouterr().err and not (tmp_path / "a.zarr").exists()
+    config.write_text(json.dumps({"size": 64, "max_tactile_gap_s": 0.5}))
+    one = tmp_path / "raw"
+    one.mkdir()
+    (one / "episode_001").symlink_to(
+        raw_json / "episode_001"
+    )  # the dropout episode: kept with a 500 ms limit
+    args = [
+        "sync",
+        str(one),
+        str(tmp_path / "b.zarr"),
+        "--config",
+        str(config),
+        "--size",
+        "32",
+        "-q",
+        "-w",
+        "1",
+    ]
+    assert run_cli(args) == 0
+    rb = ReplayBuffer.open(tmp_path / "b.zarr")
+    assert (
+        rb.row_shape("camera0_rgb") == (32, 32, 3) and rb.attrs["sync_settings"]["max_tactile_gap_s"] == 0.5
+    )

@@ -121,6 +121,18 @@ class SyncSettings:
     image_codec: str = "jpegxl"
 
     def validate(self) -> SyncSettings:
+        kinds = {
+            "float": (int, float),
+            "int": (int,),
+            "bool": (bool,),
+            "str": (str,),
+            "str | None": (str, type(None)),
+        }
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            wrong_bool = isinstance(value, bool) and f.type != "bool"
+            if wrong_bool or not isinstance(value, kinds[str(f.type)]):
+                raise ConfigError(f"setting {f.name} must be {f.type}, got {value!r}")
         for name in ("rgb_latency_s", "tactile_latency_s", "robot_latency_s"):
             if not math.isfinite(getattr(self, name)):
                 raise ConfigError(f"{name} must be a finite number, got {getattr(self, name)}")
