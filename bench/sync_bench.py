@@ -25,6 +25,7 @@ import argparse
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -72,7 +73,8 @@ def bare_decode_fps(videos: list[Path]) -> float:
 
 
 def timed_sync(raw: Path, out: Path, workers: int) -> tuple[float, int]:
-    report = sync_dataset(raw, out, workers=workers, overwrite=True)
+    shutil.rmtree(out, ignore_errors=True)  # removing a big earlier store is not sync time
+    report = sync_dataset(raw, out, workers=workers)
     return report.frames_written / report.seconds, report.frames_written
 
 
