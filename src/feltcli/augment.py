@@ -26,7 +26,7 @@ import shutil
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -407,7 +407,7 @@ class _BlockReader:
         self._workers, self._depth = workers, depth
         self.wait_seconds = 0.0
 
-    def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
+    def __iter__(self) -> Generator[tuple[int, np.ndarray], None, None]:
         ranges = iter(self._ranges)
         pending: deque[tuple[int, Future[np.ndarray]]] = deque()
         pool = ThreadPoolExecutor(self._workers, thread_name_prefix="felt-augment-read")
@@ -674,8 +674,9 @@ def _run_pipeline(
     # centre-cropped and resized to the synced size first, like camera frames in the online API.
     synced = height == width
     started = time.perf_counter()
+    blocks = iter(reader)
     try:
-        for block_lo, block in reader:
+        for block_lo, block in blocks:
             for offset in range(0, len(block), batch_size):
                 lo = block_lo + offset
                 t0 = time.perf_counter()
@@ -686,6 +687,7 @@ def _run_pipeline(
                 if progress:
                     progress(AugmentProgress("infer", lo + len(rows), n_rows, chunk_writer.rows_committed))
     finally:
+        blocks.close()  # cancels the reads not started, waits for those running
         # Finished results are still written on Ctrl-C: whole chunks, or the key's last rows.
         chunk_writer.close()
         seconds = time.perf_counter() - started
