@@ -310,3 +310,14 @@ def test_copy_to_keeps_episodes_names_and_chosen_keys(store_path: Path, tmp_path
     np.testing.assert_array_equal(got.read("camera0_rgb"), np.concatenate([e["camera0_rgb"] for e in eps]))
     with pytest.raises(StoreError, match="already exists"):
         ReplayBuffer.open(store_path).copy_to(tmp_path / "vision.zarr")
+
+
+def test_open_for_append_removes_temporaries_of_a_killed_write(store_path: Path) -> None:
+    with ReplayBuffer.create(store_path, image_codec="blosc-zstd") as rb:
+        rb.add_episode(_episode(3))
+    leftover = store_path / "data" / "timestamp" / "0.0123456789abcdef0123456789abcdef.partial"
+    leftover.write_bytes(b"half a chunk")
+    assert ReplayBuffer.open(store_path).image_codec == "blosc-zstd"
+    assert leftover.exists()  # read-only opens change nothing
+    ReplayBuffer.open(store_path, "a")
+    assert not leftover.exists()

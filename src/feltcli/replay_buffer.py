@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import zipfile
 from collections.abc import Iterator, Mapping, Sequence
@@ -108,6 +109,16 @@ def _remove(path: Path) -> None:
         path.unlink()
 
 
+_ZARR_TEMPORARY = re.compile(r"\.[0-9a-f]{32}\.partial$")
+
+
+def _remove_stale_temporaries(folder: Path) -> None:
+    """Delete the temporary files zarr's atomic writes leave behind when a process is killed."""
+    for file in folder.rglob("*.partial"):
+        if file.is_file() and _ZARR_TEMPORARY.search(file.name):
+            file.unlink(missing_ok=True)
+
+
 def zip_folder_store(folder: Path, zip_path: Path) -> None:
     """Zip a folder store into ``zip_path`` atomically (write a temporary file, then rename)."""
     tmp = zip_path.with_name(zip_path.name + ".tmp")
@@ -181,7 +192,14 @@ class ReplayBuffer:
         )
         from feltcli import __version__
 
-        root.attrs.update({"feltcli_version": __version__, "episode_names": [], **(attrs or {})})
+        root.attrs.update(
+            {
+                "feltcli_version": __version__,
+                "feltcli_image_codec": image_codec,
+                "episode_names": [],
+                **(attrs or {}),
+            }
+        )
         return cls(root, target, "a", image_codec=image_codec, zip_target=zip_target)
 
     @classmethod
@@ -203,6 +221,8 @@ class ReplayBuffer:
                 store: zarr.abc.store.Store = zarr.storage.ZipStore(target, mode="r")
             else:
                 store = zarr.storage.LocalStore(target, read_only=(mode == "r"))
+                if mode == "a":
+                    _remove_stale_temporaries(target)
             root = zarr.open_group(store, mode="r" if mode == "r" else "r+")
         except StoreError:
             raise
