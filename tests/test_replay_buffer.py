@@ -321,3 +321,19 @@ def test_open_for_append_removes_temporaries_of_a_killed_write(store_path: Path)
     assert leftover.exists()  # read-only opens change nothing
     ReplayBuffer.open(store_path, "a")
     assert not leftover.exists()
+
+
+def test_copy_of_a_lossy_store_is_lossless_and_keeps_key_attributes(tmp_path: Path) -> None:
+    source = tmp_path / "lossy.zarr"
+    with ReplayBuffer.create(source, image_codec="jpegxl-lossy") as rb:
+        rb.add_episode(_episode(4))
+        writer = rb.add_key("pred", row_shape=(2,), dtype="float32", attrs={"checkpoint": "x.pt"})
+        writer.append(np.ones((4, 2)))
+        writer.finish()
+    src = ReplayBuffer.open(source)
+    copy = src.copy_to(tmp_path / "copy.zarr")
+    copy.close()
+    got = ReplayBuffer.open(tmp_path / "copy.zarr")
+    assert got.image_codec == "jpegxl"
+    np.testing.assert_array_equal(got.read("camera0_rgb"), src.read("camera0_rgb"))
+    assert got.key_attrs("pred")["checkpoint"] == "x.pt"

@@ -422,15 +422,18 @@ class ReplayBuffer:
     ) -> ReplayBuffer:
         """Copy episodes (all, or only ``keys``) into a new store, block by block (bounded memory).
 
-        Root attributes are copied; the result is returned open for append. Used to make a
-        vision-only copy of a store or to turn a ``.zarr.zip`` into a writable folder store.
+        Root attributes and each key's attributes are copied; the result is returned open for
+        append. Images are re-encoded losslessly when the source is lossy, so a copy never loses
+        quality. Used to make a vision-only copy of a store or to turn a ``.zarr.zip`` into a
+        writable folder store.
         """
         keys = list(keys) if keys is not None else self.keys()
         for key in keys:
             self._readable(key)
-        out = ReplayBuffer.create(dest, overwrite=overwrite, image_codec=self.image_codec)
-        attrs = {k: v for k, v in self.attrs.items() if k not in ("episode_names", "feltcli_version")}
-        out.update_attrs(attrs)
+        image_codec = "jpegxl" if self.image_codec == "jpegxl-lossy" else self.image_codec
+        out = ReplayBuffer.create(dest, overwrite=overwrite, image_codec=image_codec)
+        skip = ("episode_names", "feltcli_version", "feltcli_image_codec")
+        out.update_attrs({k: v for k, v in self.attrs.items() if k not in skip})
         names = self.episode_names
         for index in range(self.n_episodes):
             sl = self.episode_slice(index)
@@ -438,6 +441,10 @@ class ReplayBuffer:
                 for lo in range(sl.start, sl.stop, block_rows):
                     hi = min(lo + block_rows, sl.stop)
                     writer.append({k: self.read(k, lo, hi) for k in keys})
+        for key in keys:
+            key_attrs = {k: v for k, v in self.key_attrs(key).items() if k != KEY_STATE_ATTR}
+            if key_attrs and key in out:
+                out._array(key).attrs.update(key_attrs)
         return out
 
     # ------------------------------------------------------------------ writing episodes
