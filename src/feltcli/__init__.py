@@ -2,9 +2,13 @@
 
 Importing :mod:`feltcli` registers the image codecs (JPEG-XL via imagecodecs) with numcodecs, so
 every store the tool writes opens in a plain Python session after ``import feltcli``.
+
+``feltcli.TactileGenerator`` (the online prediction API, :mod:`feltcli.inference`) is imported on
+first use, so that the CLI and store readers do not pay for importing torch.
 """
 
 from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
 try:
     __version__ = version("feltcli")
@@ -13,4 +17,12 @@ except PackageNotFoundError:  # running from a source tree without installation
 
 from feltcli.replay_buffer import ReplayBuffer  # noqa: E402  (registers codecs)
 
-__all__ = ["ReplayBuffer", "__version__"]
+__all__ = ["ReplayBuffer", "TactileGenerator", "__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "TactileGenerator":
+        from feltcli.inference import TactileGenerator
+
+        return TactileGenerator
+    raise AttributeError(f"module 'feltcli' has no attribute {name!r}")
