@@ -34,8 +34,34 @@ from typing import Any, Literal
 
 import numpy as np
 
-from feltcli.errors import CheckpointError, ConfigError, InputError, StoreError
+from feltcli.distributed import (
+    SINGLE_PROCESS,
+    DistContext,
+    ReportedByRankZero,
+    on_rank,
+    rank_device,
+    run_everywhere,
+    run_on_main,
+    timeout_seconds,
+)
+from feltcli.errors import CheckpointError, ConfigError, FeltError, InputError, StoreError
 from feltcli.inference import PRECISIONS, TactileGenerator, check_precision
+from feltcli.key_ranges import (
+    RangeMarker,
+    RangeWriter,
+    RowRange,
+    done_intervals,
+    marker_path,
+    missing_intervals,
+    open_key_array,
+    plan_shares,
+    ranges_folder,
+    read_marker,
+    read_markers,
+    remove_markers,
+    share_step,
+    write_marker,
+)
 from feltcli.replay_buffer import KEY_STATE_ATTR, KeyWriter, ReplayBuffer
 
 Mode = Literal["tactile", "latent"]
@@ -151,6 +177,9 @@ class AugmentReport:
     model_seconds: float = 0.0  # time inside the model call (preprocessing included)
     read_wait_seconds: float = 0.0  # the model waiting for decoded frames
     write_wait_seconds: float = 0.0  # the model waiting for the writer
+    world_size: int = 1  # processes of the run (torchrun); the timings above are this rank's
+    rows_written: int = 0  # multi-process (rank 0): rows written by all ranks in this run
+    ranks: list[dict[str, Any]] = field(default_factory=list)  # multi-process, rank 0: rows, time per rank
     key_attrs: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -435,12 +464,14 @@ class _ChunkWriter:
     """Writes model outputs in row order, in whole chunks, on its own thread.
 
     Rows before the key's ``rows_done`` (recomputed when a resumed run starts mid-batch) are
-    dropped; rows are held back until a whole chunk (or the key's last rows) is ready.
+    dropped; rows are held back until a whole chunk (or the key's last rows) is ready. ``writer``
+    is the key's :class:`KeyWriter`, or the :class:`~feltcli.key_ranges.RangeWriter` of one row range
+    of a multi-process run (rows past its end belong to another range and are dropped too).
     """
 
     _STOP = object()
 
-    def __init__(self, writer: KeyWriter, depth: int):
+    def __init__(self, writer: KeyWriter | RangeWriter, depth: int):
         self._writer = writer
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=depth)
         self._error: BaseException | None = None
@@ -486,12 +517,13 @@ class _ChunkWriter:
                     continue
                 first_row, rows = item
                 start = writer.rows_done + held
-                if first_row + len(rows) <= start:
+                if first_row + len(rows) <= start or first_row >= writer.n_rows:
                     continue
                 if first_row != start:
                     if first_row > start:
                         raise RuntimeError(f"augment writer got rows from {first_row}, expected {start}")
                     rows = rows[start - first_row :]
+                rows = rows[: writer.n_rows - start]  # a batch past a range's end: those rows are another's
                 parts.append(rows)
                 held += len(rows)
                 at_end = writer.rows_done + held == writer.n_rows
@@ -508,14 +540,17 @@ class _ChunkWriter:
                     return
 
 
-def _read_blocks(start_row: int, n_rows: int, batch_size: int) -> list[tuple[int, int]]:
-    """Read blocks of whole batches (≥ MIN_READ_ROWS rows), from the batch holding ``start_row``.
+def _read_blocks(start_row: int, stop_row: int, batch_size: int, n_steps: int) -> list[tuple[int, int]]:
+    """Read blocks of whole batches (≥ MIN_READ_ROWS rows) covering ``[start_row, stop_row)``.
 
-    Batches always start at multiples of ``batch_size``, whatever row a resumed run starts from.
+    Batches always start at multiples of ``batch_size`` from row 0, whatever row a resumed run or a
+    rank's range starts or stops at (the batch holding ``stop_row`` is read whole, up to ``n_steps``),
+    so every frame goes through the model in the same batch as in one uninterrupted run.
     """
     first = (start_row // batch_size) * batch_size
+    end = min(-(-stop_row // batch_size) * batch_size, n_steps)
     block = batch_size * max(1, -(-MIN_READ_ROWS // batch_size))
-    return [(lo, min(lo + block, n_rows)) for lo in range(first, n_rows, block)]
+    return [(lo, min(lo + block, end)) for lo in range(first, end, block)]
 
 
 def _stored_dtype(config: AugmentConfig) -> np.dtype:
@@ -534,6 +569,7 @@ def augment_store(
     runs_dir: str | os.PathLike[str] | None = None,
     generator: TactileGenerator | None = None,
     progress: ProgressCallback | None = None,
+    dist: DistContext = SINGLE_PROCESS,
 ) -> AugmentReport:
     """Add a generated-tactile or latent key to ``store`` (or to a copy at ``config.output``).
 
@@ -541,9 +577,83 @@ def augment_store(
     Python users who keep one model for many stores (its device and precision are then used);
     otherwise the checkpoint is resolved with :func:`resolve_checkpoint`. Every refusal about the
     input, the key or the checkpoint happens before anything is written.
+
+    ``dist`` (from :func:`feltcli.distributed.setup` under torchrun) makes this one rank of a
+    multi-process run: rank 0 checks everything and creates the key, every rank writes its own
+    chunk-aligned row ranges (:mod:`feltcli.key_ranges`), rank 0 marks the key complete. Every rank
+    returns a report; rank 0's covers the whole run.
     """
     config.validate()
     started = time.perf_counter()
+    if dist.is_distributed:
+        _check_multi_writer(config, dist)
+        config = replace(config, device=rank_device(config.device, dist))
+        inputs = run_everywhere(dist, lambda: _inspect(store, config, checkpoint, runs_dir, generator))
+        rank0: dict[str, _Opened] = {}
+
+        def open_on_rank0() -> _RangePlan:
+            opened = _open_key(inputs, progress, dist.world_size)
+            rank0["opened"] = opened
+            return _plan_ranges(opened, dist.world_size)
+
+        plan = run_on_main(dist, open_on_rank0)
+        return _augment_ranges(inputs, plan, rank0.get("opened"), dist, progress, started)
+
+    inputs = _inspect(store, config, checkpoint, runs_dir, generator)
+    opened = _open_key(inputs, progress, 1)
+    if opened.uses_ranges:  # a key left by a multi-process run: finish its ranges
+        return _augment_ranges(inputs, _plan_ranges(opened, 1), opened, dist, progress, started)
+    rb, report, writer = opened.rb, opened.report, opened.writer
+    if writer is not None:
+        n_rows = rb.n_steps
+
+        def on_batch(row_end: int, committed: int) -> None:
+            if progress:
+                progress(AugmentProgress("infer", row_end, n_rows, committed))
+
+        seconds = _run_pipeline(
+            rb, inputs.config, inputs.generator, writer, opened.batch_size, inputs.dtype, report, on_batch
+        )
+        report.frames_per_s = report.rows_computed / seconds if seconds > 0 else 0.0
+        if progress:
+            progress(AugmentProgress("infer", n_rows, n_rows, writer.rows_done))
+        writer.finish()
+    report.key_attrs = rb.key_attrs(report.key)
+    rb.close()
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+@dataclass
+class _Inputs:
+    """What every rank checks and loads before anything is written."""
+
+    source: ReplayBuffer
+    config: AugmentConfig  # with the generator's device and precision
+    generator: TactileGenerator
+    settings: dict[str, Any]
+    row_shape: tuple[int, ...]
+    dtype: np.dtype
+
+
+@dataclass
+class _Opened:
+    """The output store open for writing, the key created or resumed (rank 0 only)."""
+
+    rb: ReplayBuffer
+    report: AugmentReport
+    batch_size: int
+    writer: KeyWriter | None  # None: the key was already complete
+    uses_ranges: bool  # written through row ranges with markers (a multi-process run, or resuming one)
+
+
+def _inspect(
+    store: str | os.PathLike[str],
+    config: AugmentConfig,
+    checkpoint: str | os.PathLike[str] | None,
+    runs_dir: str | os.PathLike[str] | None,
+    generator: TactileGenerator | None,
+) -> _Inputs:
     source = ReplayBuffer.open(store, "r")
     frame_hw = _check_rgb_key(source, config.rgb_key)
     if config.output is None or config.output_key in source:
@@ -573,8 +683,15 @@ def augment_store(
             path=generator.checkpoint_path,
             hint="use --mode tactile, or a checkpoint of the full model",
         )
-    row_shape, dtype = shapes[config.output_kind], _stored_dtype(config)
+    return _Inputs(
+        source, config, generator, settings, tuple(shapes[config.output_kind]), _stored_dtype(config)
+    )
 
+
+def _open_key(inputs: _Inputs, progress: ProgressCallback | None, world_size: int) -> _Opened:
+    """Open (or copy) the output store and create or resume the key, recording this run."""
+    source, config, settings = inputs.source, inputs.config, inputs.settings
+    row_shape, dtype = inputs.row_shape, inputs.dtype
     copy_started = time.perf_counter()
     rb, copied = _open_output(source, config, config.output_key if config.overwrite else None, progress)
     copy_seconds = time.perf_counter() - copy_started
@@ -599,40 +716,50 @@ def augment_store(
         batch_size=batch_size,
         copied_episodes=copied,
         copy_seconds=copy_seconds,
+        world_size=world_size,
     )
     if decision == "complete":
         report.already_complete = True
         report.resumed_from_row = rb.n_steps
         report.chunk_rows = rb.chunk_rows(key)
-    else:
-        chunk_rows = config.chunk_rows or (
-            rb.chunk_rows(key) if decision == "resume" else output_chunk_rows(row_shape, dtype)
+        remove_markers(ranges_folder(rb.path, key))  # left if a run stopped between finishing and cleaning
+        return _Opened(rb, report, batch_size, None, uses_ranges=False)
+    uses_ranges = world_size > 1 or (decision == "resume" and bool(read_markers(ranges_folder(rb.path, key))))
+    chunk_rows = config.chunk_rows or (
+        rb.chunk_rows(key) if decision == "resume" else output_chunk_rows(row_shape, dtype)
+    )
+    writer = rb.add_key(
+        key,
+        row_shape=row_shape,
+        dtype=dtype,
+        chunk_rows=chunk_rows,
+        attrs={AUGMENT_ATTR: {**settings, "batch_size": batch_size, "runs": []}},
+        overwrite=decision == "replace",
+        resume=decision == "resume",
+    )
+    # one entry per run that wrote rows: a resumed key says where each run started and how
+    run: dict[str, Any] = {"from_row": writer.rows_done, "batch_size": batch_size, "device": config.device}
+    if uses_ranges:
+        run["world_size"] = world_size
+    runs = [*recorded.get("runs", []), run]
+    writer.update_attrs(
+        {AUGMENT_ATTR: {**settings, "batch_size": recorded.get("batch_size", batch_size), "runs": runs}}
+    )
+    report.chunk_rows = chunk_rows
+    report.resumed_from_row = writer.rows_done
+    return _Opened(rb, report, batch_size, writer, uses_ranges)
+
+
+def _check_multi_writer(config: AugmentConfig, dist: DistContext) -> None:
+    """Refusals of a multi-process run that every rank makes alike, before any rank does anything."""
+    if config.output is not None and Path(config.output).name.endswith(".zip"):
+        error = ConfigError(
+            f"a .zarr.zip output cannot be written by {dist.world_size} processes "
+            "(a zip has one writer: it is written once, when the run ends)",
+            path=config.output,
+            hint="write a .zarr folder (--output NEW.zarr) and zip it afterwards, or run one process",
         )
-        writer = rb.add_key(
-            key,
-            row_shape=row_shape,
-            dtype=dtype,
-            chunk_rows=chunk_rows,
-            attrs={AUGMENT_ATTR: {**settings, "batch_size": batch_size, "runs": []}},
-            overwrite=decision == "replace",
-            resume=decision == "resume",
-        )
-        # one entry per run that wrote rows: a resumed key says where each run started and how
-        runs = [
-            *recorded.get("runs", []),
-            {"from_row": writer.rows_done, "batch_size": batch_size, "device": config.device},
-        ]
-        writer.update_attrs(
-            {AUGMENT_ATTR: {**settings, "batch_size": recorded.get("batch_size", batch_size), "runs": runs}}
-        )
-        report.chunk_rows = chunk_rows
-        report.resumed_from_row = writer.rows_done
-        _run_pipeline(rb, config, generator, writer, batch_size, dtype, report, progress)
-        writer.finish()
-    report.key_attrs = rb.key_attrs(key)
-    rb.close()
-    report.seconds = time.perf_counter() - started
-    return report
+        raise error if dist.is_main else ReportedByRankZero(error.problem, path=error.path)
 
 
 def _key_settings(config: AugmentConfig, generator: TactileGenerator) -> dict[str, Any]:
@@ -657,15 +784,18 @@ def _run_pipeline(
     rb: ReplayBuffer,
     config: AugmentConfig,
     generator: TactileGenerator,
-    writer: KeyWriter,
+    writer: KeyWriter | RangeWriter,
     batch_size: int,
     dtype: np.dtype,
     report: AugmentReport,
-    progress: ProgressCallback | None,
-) -> None:
-    """Reader threads → model (this thread) → writer thread; fills the report's rows and timings."""
-    n_rows = rb.n_steps
-    blocks = _read_blocks(writer.rows_done, n_rows, batch_size)
+    on_batch: Callable[[int, int], None] | None,
+) -> float:
+    """Reader threads → model (this thread) → writer thread, for rows ``writer.rows_done:writer.n_rows``.
+
+    Adds the rows computed and the waits to the report; ``on_batch(row_end, rows_committed)`` is
+    called after each batch. Returns the wall time.
+    """
+    blocks = _read_blocks(writer.rows_done, writer.n_rows, batch_size, rb.n_steps)
     reader = _BlockReader(rb, config.rgb_key, blocks, config.read_workers, config.queue_blocks)
     chunk_writer = _ChunkWriter(writer, depth=2 * config.queue_blocks)
     kind = config.output_kind
@@ -684,18 +814,235 @@ def _run_pipeline(
                 report.model_seconds += time.perf_counter() - t0
                 chunk_writer.submit(lo, rows.astype(dtype, copy=False))
                 report.rows_computed += len(rows)
-                if progress:
-                    progress(AugmentProgress("infer", lo + len(rows), n_rows, chunk_writer.rows_committed))
+                if on_batch:
+                    on_batch(lo + len(rows), chunk_writer.rows_committed)
     finally:
         blocks.close()  # cancels the reads not started, waits for those running
         # Finished results are still written on Ctrl-C: whole chunks, or the key's last rows.
         chunk_writer.close()
-        seconds = time.perf_counter() - started
-        report.read_wait_seconds = reader.wait_seconds
-        report.write_wait_seconds = chunk_writer.wait_seconds
-        report.frames_per_s = report.rows_computed / seconds if seconds > 0 else 0.0
-    if progress:
-        progress(AugmentProgress("infer", n_rows, n_rows, chunk_writer.rows_committed))
+        report.read_wait_seconds += reader.wait_seconds
+        report.write_wait_seconds += chunk_writer.wait_seconds
+    return time.perf_counter() - started
+
+
+# ---------------------------------------------------------------------- row ranges (multi-process)
+@dataclass(frozen=True)
+class _RangePlan:
+    """Rank 0's plan, sent to every rank: where to write, and each rank's row ranges."""
+
+    output_store: str
+    key: str
+    batch_size: int
+    n_rows: int
+    shares: list[list[RowRange]]  # shares[rank]
+    rows_before: int  # rows already written when this run started
+    already_complete: bool
+
+
+def _plan_ranges(opened: _Opened, world_size: int) -> _RangePlan:
+    """Rank 0, before any rank writes: the rows still missing, cut into one share per rank.
+
+    The markers are rewritten first (what is done, merged, then each new range with nothing done),
+    then the old ones removed, so a crash at any point leaves markers that still tell the truth.
+    """
+    rb, report, writer = opened.rb, opened.report, opened.writer
+    if writer is None:
+        return _RangePlan(
+            str(rb.path),
+            report.key,
+            opened.batch_size,
+            rb.n_steps,
+            [[]] * world_size,
+            rb.n_steps,
+            already_complete=True,
+        )
+    folder = ranges_folder(rb.path, report.key)
+    old = read_markers(folder)
+    done = done_intervals(old, writer.rows_done)
+    missing = missing_intervals(done, rb.n_steps)
+    step = share_step(writer.chunk_rows, opened.batch_size, sum(len(r) for r in missing), world_size)
+    shares = plan_shares(missing, world_size, step)
+    folder.mkdir(exist_ok=True)
+    new = [RangeMarker(r.lo, r.hi, r.hi) for r in done]
+    new += [RangeMarker(r.lo, r.hi, r.lo, rank=rank) for rank, share in enumerate(shares) for r in share]
+    for marker in new:
+        write_marker(folder, marker)
+    keep = {marker_path(folder, m.range).name for m in new}
+    for marker in old:
+        path = marker_path(folder, marker.range)
+        if path.name not in keep:
+            path.unlink(missing_ok=True)
+    report.resumed_from_row = sum(len(r) for r in done)
+    return _RangePlan(
+        str(rb.path),
+        report.key,
+        opened.batch_size,
+        rb.n_steps,
+        shares,
+        report.resumed_from_row,
+        already_complete=False,
+    )
+
+
+def _augment_ranges(
+    inputs: _Inputs,
+    plan: _RangePlan,
+    opened: _Opened | None,
+    dist: DistContext,
+    progress: ProgressCallback | None,
+    started: float,
+) -> AugmentReport:
+    """Every rank writes its share of the plan; rank 0 then waits for all ranges and finishes the key."""
+    config, generator = inputs.config, inputs.generator
+    if opened is not None:
+        rb, report = opened.rb, opened.report
+    else:  # another rank: read the frames from the output store, write through the array
+        rb = ReplayBuffer.open(plan.output_store, "r")
+        report = AugmentReport(
+            store=str(inputs.source.path),
+            output_store=plan.output_store,
+            key=plan.key,
+            mode=config.mode,
+            latent_pool=config.latent_pool,
+            row_shape=inputs.row_shape,
+            dtype=str(inputs.dtype),
+            chunk_rows=0,
+            n_rows=plan.n_rows,
+            checkpoint=inputs.settings["checkpoint"],
+            checkpoint_sha256=inputs.settings["checkpoint_sha256"],
+            device=config.device,
+            precision=config.precision,
+            batch_size=plan.batch_size,
+            world_size=dist.world_size,
+            resumed_from_row=plan.rows_before,
+            already_complete=plan.already_complete,
+        )
+    if plan.already_complete:
+        report.key_attrs = rb.key_attrs(plan.key)
+        rb.close()
+        report.seconds = time.perf_counter() - started
+        return report
+    folder = ranges_folder(Path(plan.output_store), plan.key)
+    tracker = _GlobalProgress(folder, plan, progress) if dist.is_main else None
+    compute_started = time.perf_counter()
+    try:
+        array = open_key_array(Path(plan.output_store), plan.key)
+        report.chunk_rows = int(array.chunks[0])
+        pipeline_seconds = 0.0
+        for row_range in plan.shares[dist.rank]:
+            marker = read_marker(marker_path(folder, row_range))
+            writer = RangeWriter(array, folder, row_range, done_to=marker.done_to, rank=dist.rank)
+            on_batch = None if tracker is None else (lambda end, committed, w=writer: tracker.update(w))
+            pipeline_seconds += _run_pipeline(
+                rb, config, generator, writer, plan.batch_size, inputs.dtype, report, on_batch
+            )
+            writer.mark()
+        report.frames_per_s = report.rows_computed / pipeline_seconds if pipeline_seconds > 0 else 0.0
+    except FeltError as exc:
+        raise on_rank(exc, dist) from exc
+    if opened is not None and opened.writer is not None:
+        markers = _wait_for_ranges(folder, plan, tracker)
+        _finish_ranges(rb, opened.writer, folder)
+        _report_ranks(report, markers, time.perf_counter() - compute_started)
+        if progress:
+            progress(AugmentProgress("infer", plan.n_rows, plan.n_rows, plan.n_rows))
+    report.key_attrs = rb.key_attrs(plan.key)
+    rb.close()
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+class _GlobalProgress:
+    """Rank 0's progress events for the whole run: its own writer live, the other ranks' markers ~1/s."""
+
+    def __init__(self, folder: Path, plan: _RangePlan, progress: ProgressCallback | None):
+        self._folder, self._plan, self._progress = folder, plan, progress
+        self._ranges = [r for share in plan.shares for r in share]
+        self._done = {r: 0 for r in self._ranges}
+        self._polled = 0.0
+
+    def poll(self) -> list[RangeMarker]:
+        markers = [read_marker(marker_path(self._folder, r)) for r in self._ranges]
+        for marker in markers:
+            self._done[marker.range] = marker.done_to - marker.lo
+        self._polled = time.monotonic()
+        return markers
+
+    def rows_done(self) -> int:
+        return self._plan.rows_before + sum(self._done.values())
+
+    def update(self, writer: RangeWriter | None = None) -> None:
+        if writer is not None:
+            self._done[writer.range] = writer.rows_done - writer.range.lo
+        if time.monotonic() - self._polled > 1.0:
+            self.poll()
+        if self._progress:
+            done = self.rows_done()
+            self._progress(AugmentProgress("infer", done, self._plan.n_rows, done))
+
+
+def _wait_for_ranges(folder: Path, plan: _RangePlan, tracker: _GlobalProgress | None) -> list[RangeMarker]:
+    """Rank 0 waits (reading the markers) until every rank has written its ranges.
+
+    No collective is needed: torchrun stops rank 0 if another rank dies, and a rank that stops
+    writing without dying is an error after the collective timeout.
+    """
+    assert tracker is not None
+    timeout_s = timeout_seconds()
+    last_rows, last_change = -1, time.monotonic()
+    while True:
+        markers = tracker.poll()
+        tracker.update()
+        if all(m.complete for m in markers):
+            return markers
+        rows = tracker.rows_done()
+        if rows != last_rows:
+            last_rows, last_change = rows, time.monotonic()
+        elif time.monotonic() - last_change > timeout_s:
+            late = sorted({m.rank for m in markers if not m.complete})
+            raise StoreError(
+                f"rank(s) {', '.join(map(str, late))} wrote nothing for {timeout_s:.0f} s "
+                f"({rows:,}/{plan.n_rows:,} rows written)",
+                path=folder,
+                hint="check those ranks; --resume later finishes only the missing rows",
+            )
+        time.sleep(0.2)
+
+
+def _finish_ranges(rb: ReplayBuffer, writer: KeyWriter, folder: Path) -> None:
+    """Mark the key complete once the markers cover every row, then drop the markers."""
+    missing = missing_intervals(done_intervals(read_markers(folder), writer.rows_done), rb.n_steps)
+    if missing:
+        raise StoreError(
+            f"rows {', '.join(r.name for r in missing[:5])} of {writer.key!r} are not written",
+            path=folder,
+            hint="re-run with --resume",
+        )
+    # Every row was written by a range writer; the key's own counter is a single-writer count.
+    writer.rows_done = writer.n_rows
+    writer.finish()
+    remove_markers(folder)
+
+
+def _report_ranks(report: AugmentReport, markers: list[RangeMarker], seconds: float) -> None:
+    """Rank 0's report of the whole run from the markers: rows and time per rank."""
+    per_rank: dict[int, dict[str, float]] = {}
+    for marker in markers:
+        entry = per_rank.setdefault(marker.rank, {"rows": 0, "seconds": 0.0})
+        entry["rows"] += marker.rows_written
+        entry["seconds"] += marker.seconds
+    report.ranks = [
+        {
+            "rank": rank,
+            "rows_written": int(v["rows"]),
+            "seconds": round(v["seconds"], 3),
+            "frames_per_s": v["rows"] / v["seconds"] if v["seconds"] > 0 else 0.0,
+        }
+        for rank, v in sorted(per_rank.items())
+    ]
+    total = sum(int(v["rows"]) for v in per_rank.values())
+    report.rows_written = total
+    report.frames_per_s = total / seconds if seconds > 0 else 0.0
 
 
 __all__ = [

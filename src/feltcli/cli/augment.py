@@ -22,6 +22,7 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
+from feltcli import distributed
 from feltcli.augment import (
     DEFAULT_BATCH_SIZE,
     DEFAULT_RGB_KEY,
@@ -32,7 +33,7 @@ from feltcli.augment import (
     AugmentReport,
     augment_store,
 )
-from feltcli.errors import ConfigError
+from feltcli.errors import USER_ERROR_EXIT_CODE, ConfigError
 from feltcli.inference import PRECISIONS
 
 console = Console(stderr=True, highlight=False)
@@ -138,6 +139,8 @@ def augment(
       felt augment data.zarr --checkpoint runs/tiny/best.pt --mode tactile --key camera0_tactile_generated
 
       felt augment demos.zarr.zip --output demos_tactile.zarr --device cuda --precision bf16
+
+      torchrun --nproc-per-node 4 -m feltcli augment big.zarr --device cuda   (one GPU per process)
     """
     config = AugmentConfig(
         mode=_choice(mode, MODES, "--mode"),  # type: ignore[arg-type]
@@ -181,11 +184,26 @@ def augment(
             tasks[event.phase] = bar.add_task(label, total=event.total, completed=event.done, committed=0)
         bar.update(tasks[event.phase], completed=event.done, committed=event.committed)
 
+    ctx = distributed.setup(device)  # a no-op unless launched by torchrun with several processes
     try:
-        report = augment_store(store, config, checkpoint=checkpoint, runs_dir=runs_dir, progress=on_progress)
+        report = augment_store(
+            store,
+            config,
+            checkpoint=checkpoint,
+            runs_dir=runs_dir,
+            progress=on_progress if ctx.is_main else None,  # one progress bar: rank 0's, for all ranks
+            dist=ctx,
+        )
+    except (distributed.ReportedByRankZero, distributed.PeerFailed) as exc:
+        if ctx.is_main:
+            raise
+        raise typer.Exit(USER_ERROR_EXIT_CODE) from exc  # rank 0 prints the message
     finally:
         if tasks:
             bar.stop()
+        distributed.teardown()
+    if not ctx.is_main:
+        return
     _print_summary(report)
     if json_report is not None:
         json_report.parent.mkdir(parents=True, exist_ok=True)
@@ -204,6 +222,15 @@ def _print_summary(report: AugmentReport) -> None:
     table.add_row("key", f"data/{report.key}  {shape} {report.dtype}, {report.chunk_rows} rows/chunk")
     if report.already_complete:
         table.add_row("rows", f"{report.n_rows:,} (already complete, nothing to do)")
+    elif report.world_size > 1:
+        done = f", {report.resumed_from_row:,} already written" if report.resumed_from_row else ""
+        table.add_row("rows", f"{report.n_rows:,}{done}; {report.rows_written:,} written by this run")
+        per_rank = ", ".join(f"rank {r['rank']} {r['frames_per_s']:,.1f}" for r in report.ranks)
+        table.add_row(
+            "speed",
+            f"{report.frames_per_s:,.1f} frames/s end to end over {report.world_size} processes "
+            f"({per_rank or 'no rows left'} frames/s)",
+        )
     else:
         resumed = f", resumed at row {report.resumed_from_row:,}" if report.resumed_from_row else ""
         table.add_row("rows", f"{report.n_rows:,}{resumed}")
