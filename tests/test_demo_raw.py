@@ -38,8 +38,17 @@ def raw_json(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 @pytest.fixture(scope="module")
 def raw_npz(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     """Same seed, npz tactile + npz robot, no rgb_timestamps.npy, a dropout in episode 1."""
-    config = DemoConfig(n_episodes=2, duration_s=1.5, width=320, height=240, seed=3, tactile_format="npz",
-                        robot_format="npz", write_rgb_timestamps=False, dropout_episodes=(1,))
+    config = DemoConfig(
+        n_episodes=2,
+        duration_s=1.5,
+        width=320,
+        height=240,
+        seed=3,
+        tactile_format="npz",
+        robot_format="npz",
+        write_rgb_timestamps=False,
+        dropout_episodes=(1,),
+    )
     return generate_raw_dataset(tmp_path_factory.mktemp("b") / "raw", config)
 
 
@@ -58,7 +67,7 @@ def center_crop_224(frame: np.ndarray) -> np.ndarray:
     h, w = frame.shape[:2]
     side = min(h, w)
     y0, x0 = (h - side) // 2, (w - side) // 2
-    return cv2.resize(frame[y0:y0 + side, x0:x0 + side], (224, 224), interpolation=cv2.INTER_AREA)
+    return cv2.resize(frame[y0 : y0 + side, x0 : x0 + side], (224, 224), interpolation=cv2.INTER_AREA)
 
 
 def read_json_tactile(folder: Path) -> dict[str, np.ndarray]:
@@ -77,8 +86,15 @@ def test_layout_and_file_contents_match_raw_format(raw_json: list[Path]) -> None
     assert names == ["episode_000", "episode_001"] == [p.name for p in raw_json]
     for folder in raw_json:
         names = {p.name for p in folder.iterdir()}
-        assert names == {"rgb.mp4", "rgb_timestamps.npy", "tactile.json", "robot.csv", "meta.json",
-                         "mask.png", "truth.npz"}
+        assert names == {
+            "rgb.mp4",
+            "rgb_timestamps.npy",
+            "tactile.json",
+            "robot.csv",
+            "meta.json",
+            "mask.png",
+            "truth.npz",
+        }
         meta = json.loads((folder / "meta.json").read_text())
         assert set(meta) == {"video_start_time", "mask"} and meta["mask"] == "mask.png"
         assert 1.7e9 < meta["video_start_time"] < 1.8e9
@@ -252,16 +268,18 @@ def test_wide_video_keeps_fingers_and_tags_inside_the_centre_crop(tmp_path: Path
     crop = np.array([estimate_gripper_opening(center_crop_224(f)) for f in frames])
     assert not np.isnan(crop).any()
     assert np.abs(opening_to_gripper_width_m(crop, 320, 180, center_cropped=True) - width).max() < 0.003
-    detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50),
-                                       cv2.aruco.DetectorParameters())
+    detector = cv2.aruco.ArucoDetector(
+        cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), cv2.aruco.DetectorParameters()
+    )
     middle = cv2.cvtColor(center_crop_224(frames[len(frames) // 2]), cv2.COLOR_RGB2GRAY)
     _, ids, _ = detector.detectMarkers(middle)
     assert ids is not None and set(ids.ravel().tolist()) <= set(truth["aruco_ids"].tolist())
 
 
 def test_aruco_tag_is_detectable_in_decoded_frames(raw_json: list[Path]) -> None:
-    detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50),
-                                       cv2.aruco.DetectorParameters())
+    detector = cv2.aruco.ArucoDetector(
+        cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), cv2.aruco.DetectorParameters()
+    )
     for folder in raw_json:
         frames, _, _ = decode(folder / "rgb.mp4")
         placed = np.load(folder / "truth.npz")["aruco_ids"].tolist()
@@ -330,8 +348,9 @@ def test_refuses_to_overwrite_without_the_flag(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="not empty"):
         generate_raw_dataset(out, config)
     assert (out / "episode_000" / "robot.csv").read_bytes() == before
-    generate_raw_dataset(out, DemoConfig(n_episodes=1, duration_s=1.0, width=128, height=96, seed=1),
-                         overwrite=True)
+    generate_raw_dataset(
+        out, DemoConfig(n_episodes=1, duration_s=1.0, width=128, height=96, seed=1), overwrite=True
+    )
     assert (out / "episode_000" / "robot.csv").read_bytes() != before
     (out / "notes.txt").write_text("mine")
     with pytest.raises(ConfigError, match="refusing"):
@@ -347,10 +366,16 @@ def test_unwritable_location_is_a_clear_error(tmp_path: Path) -> None:
         generate_raw_dataset(blocker / "raw", DemoConfig(n_episodes=1, duration_s=1.0, width=128, height=96))
 
 
-@pytest.mark.parametrize(("field", "value", "match"), [
-    ("codec", "vp9", "codec"), ("width", 321, "even"), ("tactile_format", "csv", "tactile_format"),
-    ("dropout_episodes", (5,), "dropout"), ("duration_s", 0.5, "duration"),
-])
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("codec", "vp9", "codec"),
+        ("width", 321, "even"),
+        ("tactile_format", "csv", "tactile_format"),
+        ("dropout_episodes", (5,), "dropout"),
+        ("duration_s", 0.5, "duration"),
+    ],
+)
 def test_bad_config_is_a_clear_error(tmp_path: Path, field: str, value: object, match: str) -> None:
     base = DemoConfig(n_episodes=1, duration_s=1.0, width=128, height=96)
     config = dataclasses.replace(base, **{field: value})
@@ -372,8 +397,24 @@ def test_example_script_writes_and_refuses(tmp_path: Path) -> None:
     spec = importlib.util.spec_from_file_location("make_demo_raw", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    args = [str(tmp_path / "raw"), "--episodes", "2", "--duration", "1", "--width", "128", "--height", "96",
-            "--tactile-format", "npz", "--robot-format", "npz", "--dropout", "1", "--no-timestamps"]
+    args = [
+        str(tmp_path / "raw"),
+        "--episodes",
+        "2",
+        "--duration",
+        "1",
+        "--width",
+        "128",
+        "--height",
+        "96",
+        "--tactile-format",
+        "npz",
+        "--robot-format",
+        "npz",
+        "--dropout",
+        "1",
+        "--no-timestamps",
+    ]
     assert module.main(args) == 0
     folder = tmp_path / "raw" / "episode_001"
     assert (folder / "tactile.npz").exists() and not (folder / "rgb_timestamps.npy").exists()
