@@ -1,0 +1,150 @@
+"""Checkpoints: what train writes loads back alone, EMA by default; anything else is a clear error."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from feltcli.checkpoint import (
+    CHECKPOINT_FORMAT,
+    latest_checkpoint,
+    latest_run,
+    load_model,
+    read_checkpoint,
+    save_checkpoint,
+    update_latest,
+)
+from feltcli.errors import CheckpointError
+from feltcli.generator import FeltModel
+from feltcli.train import train
+from synthetic_tactile import micro_config, write_store
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("ckpt")
+    store = write_store(root / "data.zarr", n_episodes=3, frames_per_episode=8, frame=56)
+    train(micro_config(epochs=1, ema_decay=0.5), [store], root / "runs" / "micro")
+    return root / "runs" / "micro"
+
+
+def test_train_writes_a_feltcli_generator_checkpoint(run_dir: Path) -> None:
+    state = read_checkpoint(run_dir / "last.pt")
+    assert state["format"] == CHECKPOINT_FORMAT and state["format_version"] == 1
+    for key in ("model", "ema", "optimizer", "scheduler", "step", "epoch", "rng", "feltcli_version"):
+        assert key in state
+    assert set(state["config"]) >= {"encoder", "generator", "train", "loss", "augment", "data"}
+    assert state["ema_scope"] == "model"  # the micro run trains its encoder too
+    assert not list(run_dir.glob("*.tmp"))
+
+
+def test_load_model_rebuilds_the_architecture_from_the_config_alone(run_dir: Path, tmp_path: Path) -> None:
+    state = read_checkpoint(run_dir / "best.pt")
+    slim = {k: state[k] for k in ("config", "model", "ema", "ema_scope")}
+    save_checkpoint(tmp_path / "slim.pt", slim)  # no optimiser, scheduler, step or RNG state
+    model, config = load_model(tmp_path / "slim.pt")
+    assert isinstance(model, FeltModel) and not model.training
+    assert config["generator"]["d_model"] == 32 and model.input_size == 56
+    out = model(torch.zeros(1, 3, 56, 56))
+    assert out.pressure.shape == (1, 12, 64)
+
+
+def test_load_model_uses_the_ema_weights_by_default(run_dir: Path) -> None:
+    state = read_checkpoint(run_dir / "last.pt")
+    ema_model, _ = load_model(run_dir / "last.pt")
+    raw_model, _ = load_model(run_dir / "last.pt", use_ema=False)
+    name = "generator.heads.intensity.weight"
+    torch.testing.assert_close(raw_model.state_dict()[name], state["model"][name])
+    torch.testing.assert_close(ema_model.state_dict()[name], state["ema"]["module." + name])
+    assert not torch.equal(ema_model.state_dict()[name], raw_model.state_dict()[name])
+
+
+def test_frozen_encoder_checkpoint_keeps_ema_for_the_generator_only(tmp_path: Path) -> None:
+    store = write_store(tmp_path / "data.zarr", n_episodes=2, frames_per_episode=8, frame=56)
+    run = tmp_path / "runs" / "frozen"
+    train(micro_config(epochs=1, freeze_encoder=True), [store], run)
+    state = read_checkpoint(run / "last.pt")
+    assert state["ema_scope"] == "generator"
+    assert not any(k.startswith("module.encoder") for k in state["ema"])
+    model, _ = load_model(run / "last.pt")
+    name = "heads.contact.weight"
+    torch.testing.assert_close(model.generator.state_dict()[name], state["ema"]["module." + name])
+    torch.testing.assert_close(
+        model.encoder.state_dict()["norm.weight"], state["model"]["encoder.norm.weight"]
+    )
+
+
+def test_a_missing_file_is_a_checkpoint_error(tmp_path: Path) -> None:
+    with pytest.raises(CheckpointError, match="does not exist") as info:
+        load_model(tmp_path / "nope.pt")
+    assert "nope.pt" in str(info.value)
+
+
+def test_a_file_that_is_not_a_torch_checkpoint_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "notes.pt"
+    path.write_text("hello")
+    with pytest.raises(CheckpointError, match="not a readable torch checkpoint") as info:
+        load_model(path)
+    assert str(path) in str(info.value)
+
+
+def test_a_foreign_torch_file_is_refused_by_its_format(tmp_path: Path) -> None:
+    path = tmp_path / "weights.pth"
+    torch.save({"cls_token": torch.zeros(1)}, path)
+    with pytest.raises(CheckpointError, match="not a feltcli generator checkpoint"):
+        load_model(path)
+
+
+def test_a_newer_format_version_is_refused(run_dir: Path, tmp_path: Path) -> None:
+    state = read_checkpoint(run_dir / "last.pt")
+    state["format_version"] = 99
+    path = tmp_path / "future.pt"
+    torch.save(state, path)
+    with pytest.raises(CheckpointError, match="format version 99 is not supported"):
+        load_model(path)
+
+
+def test_missing_model_weights_are_refused(run_dir: Path, tmp_path: Path) -> None:
+    state = read_checkpoint(run_dir / "last.pt")
+    del state["model"]
+    torch.save(state, tmp_path / "nomodel.pt")
+    with pytest.raises(CheckpointError, match="missing model"):
+        load_model(tmp_path / "nomodel.pt")
+
+
+def test_weights_that_do_not_fit_the_config_are_refused(run_dir: Path, tmp_path: Path) -> None:
+    state = read_checkpoint(run_dir / "last.pt")
+    state["config"]["generator"]["readout_channels"] = 24
+    torch.save(state, tmp_path / "mismatch.pt")
+    with pytest.raises(CheckpointError, match="do not fit|do not match") as info:
+        load_model(tmp_path / "mismatch.pt")
+    assert "mismatch.pt" in str(info.value)
+
+
+def test_latest_points_at_the_newest_run(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    for name in ("a", "b"):
+        (runs / name).mkdir(parents=True)
+        (runs / name / "best.pt").write_bytes(b"x")
+        update_latest(runs / name)
+    assert (runs / "latest").is_symlink()
+    assert latest_run(runs) == (runs / "b").resolve()
+    assert latest_checkpoint(runs) == (runs / "b").resolve() / "best.pt"
+
+
+def test_latest_as_a_text_file_is_followed(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    (runs / "r1").mkdir(parents=True)
+    (runs / "latest").write_text("r1\n")
+    assert latest_run(runs) == (runs / "r1").resolve()
+    with pytest.raises(CheckpointError, match="no best.pt"):
+        latest_checkpoint(runs)
+
+
+def test_no_latest_run_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(CheckpointError, match="no latest run"):
+        latest_run(tmp_path)
