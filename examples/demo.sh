@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# `make demo`: the whole FELT pipeline on the embedded example dataset.
+#   raw demos → felt sync → felt train (tiny preset) → felt augment a vision-only copy of held-out
+#   episodes (tactile and latent) → baselines → felt metrics against the real tactile data.
+# Usage: bash examples/demo.sh [DEMO_DIR] [VENV]
+set -euo pipefail
+DEMO=${1:-demo}
+VENV=${2:-.venv}
+PY="$VENV/bin/python"
+FELT="$VENV/bin/felt"
+mkdir -p "$DEMO"
+
+step() { printf '\n\033[1m== %s\033[0m\n' "$*"; }
+
+step "1/6 example raw data: 6 training episodes, 2 held-out episodes (another seed)"
+"$PY" examples/make_demo_raw.py "$DEMO/raw" --overwrite
+"$PY" examples/make_demo_raw.py "$DEMO/raw_heldout" --episodes 2 --seed 1 --overwrite
+
+step "2/6 felt sync"
+"$FELT" sync "$DEMO/raw" "$DEMO/train.zarr" --overwrite --json "$DEMO/sync_report.json"
+"$FELT" sync "$DEMO/raw_heldout" "$DEMO/heldout.zarr" --overwrite
+
+step "3/6 felt train (tiny preset, CPU)"
+"$FELT" train "$DEMO/train.zarr" --out "$DEMO/runs/tiny" --preset tiny --overwrite --json "$DEMO/train.json"
+
+step "4/6 felt augment: a vision-only copy of the held-out episodes gets generated tactile data"
+"$PY" examples/vision_only_copy.py "$DEMO/heldout.zarr" "$DEMO/heldout_vision_only.zarr" --overwrite
+"$FELT" augment "$DEMO/heldout_vision_only.zarr" --runs-dir "$DEMO/runs" --mode tactile
+"$FELT" augment "$DEMO/heldout_vision_only.zarr" --runs-dir "$DEMO/runs" --mode latent
+
+step "5/6 baselines on the held-out episodes (predictions written next to the real tactile data)"
+"$FELT" baseline nn "$DEMO/train.zarr" "$DEMO/heldout.zarr" --checkpoint "$DEMO/runs/tiny/best.pt" --overwrite
+"$FELT" baseline zeros "$DEMO/heldout.zarr" --overwrite
+
+step "6/6 felt metrics: generated vs real tactile on held-out episodes"
+"$FELT" metrics "$DEMO/heldout_vision_only.zarr" "$DEMO/heldout.zarr" \
+  --json "$DEMO/metrics_felt.json" --report "$DEMO/report" --overwrite
+"$FELT" metrics "$DEMO/heldout.zarr" "$DEMO/heldout.zarr" --pred-key camera0_tactile_pred_nn \
+  --json "$DEMO/metrics_nn.json" --overwrite --no-lpips
+"$FELT" metrics "$DEMO/heldout.zarr" "$DEMO/heldout.zarr" --pred-key camera0_tactile_pred_zeros \
+  --json "$DEMO/metrics_zeros.json" --overwrite --no-lpips
+
+printf '\nDone. Stores: %s/train.zarr, %s/heldout_vision_only.zarr (data/camera0_tactile, data/camera0_tactile_latent);\n' "$DEMO" "$DEMO"
+printf 'checkpoint: %s/runs/tiny/best.pt; report: %s/report/index.html\n' "$DEMO" "$DEMO"
