@@ -80,7 +80,8 @@ def timed_steps(step, batches, n_steps: int, warmup: int = 2) -> float:
 def loader_batches(dataset, n_frames: int, batch: int, workers: int, seed: int = 0):
     """Endless real-loader batches, epoch after epoch."""
     for epoch in itertools.count():
-        plan = BatchPlan(n_frames, batch, shuffle=True, seed=seed, epoch=epoch, augment=dataset.augment is not None)
+        augment = dataset.augment is not None
+        plan = BatchPlan(n_frames, batch, shuffle=True, seed=seed, epoch=epoch, augment=augment)
         yield from make_loader(dataset, plan, num_workers=workers, prefetch_batches=2)
 
 
@@ -106,17 +107,22 @@ def loader_efficiency(store: Path, args: argparse.Namespace) -> None:
     step = make_step(model, optimizer, from_tokens=False)
     dataset = TactileBatches(train_frames, img_size=config.encoder.img_size, augment=config.augment)
 
-    in_memory = [dataset[r] for r in itertools.islice(BatchPlan(len(train_frames), batch, shuffle=True, augment=True), 4)]
+    plan = BatchPlan(len(train_frames), batch, shuffle=True, augment=True)
+    in_memory = [dataset[r] for r in itertools.islice(plan, 4)]
     bound = timed_steps(step, itertools.cycle(in_memory), args.steps)
     real = timed_steps(step, loader_batches(dataset, len(train_frames), batch, args.workers), args.steps)
     bound_again = timed_steps(step, itertools.cycle(in_memory), args.steps)  # the machine may be shared
     bound = max(bound, bound_again)
     decode = decode_rate(store)
-    print(f"tiny preset, batch {batch}, {args.workers} loader worker(s), torch threads {torch.get_num_threads()}")
+    threads = torch.get_num_threads()
+    print(f"tiny preset, batch {batch}, {args.workers} loader worker(s), torch threads {threads}")
     print(f"  in-memory batches (bound)  {bound:7.3f} steps/s = {bound * batch:7.1f} frames/s")
     print(f"  real loader                {real:7.3f} steps/s = {real * batch:7.1f} frames/s")
     print(f"  loader efficiency          {real / bound:7.3f}  (target >= 0.9)")
-    print(f"  JPEG-XL decode, one core   {decode:7.1f} frames/s = {decode / (bound * batch):5.1f}x what training consumes")
+    print(
+        f"  JPEG-XL decode, one core   {decode:7.1f} frames/s = "
+        f"{decode / (bound * batch):5.1f}x what training consumes"
+    )
 
 
 def cache_speedup(store: Path, args: argparse.Namespace) -> None:
@@ -130,30 +136,35 @@ def cache_speedup(store: Path, args: argparse.Namespace) -> None:
     optimizer = torch.optim.AdamW(parameter_groups(model, 0.003), lr=1e-4)
     no_aug = dataclasses.replace(config.augment, enabled=False)
     images = TactileBatches(train_frames, img_size=config.encoder.img_size, augment=no_aug)
-    from_images = timed_steps(make_step(model, optimizer, False), loader_batches(images, len(train_frames), batch, args.workers), steps)
+    image_batches = loader_batches(images, len(train_frames), batch, args.workers)
+    from_images = timed_steps(make_step(model, optimizer, False), image_batches, steps)
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
         cache = build_feature_cache(store, Path(tmp) / "cache.zarr", model.encoder, batch_size=32)
         build_s = time.perf_counter() - start
         tokens = TactileBatches(train_frames, img_size=config.encoder.img_size, feature_caches=[cache])
-        from_cache = timed_steps(make_step(model, optimizer, True), loader_batches(tokens, len(train_frames), batch, args.workers), steps)
+        token_batches = loader_batches(tokens, len(train_frames), batch, args.workers)
+        from_cache = timed_steps(make_step(model, optimizer, True), token_batches, steps)
     with ReplayBuffer.open(store) as rb:
         n = rb.n_steps
-    name = "paper-shaped (DINOv2-B/14, random weights)" if args.frozen == "paper" else "tiny preset, encoder frozen"
+    name = "paper-shaped (DINOv2-B/14, random weights)" if args.frozen == "paper" else "tiny, encoder frozen"
     print(f"feature cache, {name}, batch {batch}")
     print(f"  from images (real loader)  {from_images:7.3f} steps/s")
     print(f"  from cached tokens         {from_cache:7.3f} steps/s")
-    print(f"  speed-up                   {from_cache / from_images:7.2f}x  (cache built once: {n} frames in {build_s:.1f} s)")
+    speedup = from_cache / from_images
+    print(f"  speed-up                   {speedup:7.2f}x  (cache built once: {n} frames in {build_s:.1f} s)")
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--store", type=Path, help="a synced store to read (default: a synthetic one)")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per measurement")
     parser.add_argument("--batch", type=int, default=0, help="batch size (default: the tiny preset's)")
     parser.add_argument("--workers", type=int, default=1, help="loader worker processes")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads in the training process (0: default)")
-    parser.add_argument("--frozen", choices=("tiny", "paper", "none"), default="tiny", help="model for the cache speed-up")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads for training (0: default)")
+    parser.add_argument("--frozen", choices=("tiny", "paper", "none"), default="tiny", help="cache model")
     parser.add_argument("--paper-batch", type=int, default=4)
     args = parser.parse_args()
     if args.threads:

@@ -191,17 +191,39 @@ class MLP(nn.Module):
         return self.dropout(self.fc2(F.gelu(self.fc1(x))))
 
 
+def sincos_embedding(positions: Tensor, dim: int) -> Tensor:
+    """Sine-cosine codes of 1-D positions (Vaswani et al.): (N,) → (N, dim), sines then cosines."""
+    half = dim // 2
+    freq = 1.0 / (10000.0 ** (torch.arange(half, dtype=torch.float32) / max(1, half)))
+    angles = positions.float()[:, None] * freq[None, :]
+    out = torch.zeros(len(positions), dim)
+    out[:, :half], out[:, half : 2 * half] = torch.sin(angles), torch.cos(angles)
+    return out
+
+
+def sincos_grid_embedding(grid: int, dim: int) -> Tensor:
+    """2-D sine-cosine codes of a grid×grid patch grid, row-major (MAE's fixed 2-D embedding): half the
+    channels code the row, half the column."""
+    rows = sincos_embedding(torch.arange(grid).repeat_interleave(grid), dim // 2)
+    cols = sincos_embedding(torch.arange(grid).repeat(grid), dim - dim // 2)
+    return torch.cat([rows, cols], dim=1)
+
+
 class TactileQueries(nn.Module):
-    """rows×cols learnable queries plus factorised row and column positional embeddings."""
+    """rows×cols learnable queries plus factorised row and column positional embeddings.
+
+    The row and column embeddings start as 1-D sine-cosine codes, so neighbouring cells start out
+    similar and a position mapping learned on some cells carries over to their neighbours; the
+    queries themselves start near zero (trunc-normal 0.02). All three are trained.
+    """
 
     def __init__(self, rows: int, cols: int, dim: int):
         super().__init__()
         self.rows, self.cols = rows, cols
         self.queries = nn.Parameter(torch.empty(rows * cols, dim))
-        self.row_embed = nn.Parameter(torch.empty(rows, dim))
-        self.col_embed = nn.Parameter(torch.empty(cols, dim))
-        for p in (self.queries, self.row_embed, self.col_embed):
-            nn.init.trunc_normal_(p, std=0.02)
+        nn.init.trunc_normal_(self.queries, std=0.02)
+        self.row_embed = nn.Parameter(sincos_embedding(torch.arange(rows), dim))
+        self.col_embed = nn.Parameter(sincos_embedding(torch.arange(cols), dim))
 
     def forward(self, batch: int) -> Tensor:
         pos = (self.row_embed[:, None, :] + self.col_embed[None, :, :]).reshape(self.rows * self.cols, -1)
@@ -446,6 +468,20 @@ class FeltModel(nn.Module):
         return self.generator(tokens)
 
 
+def init_position_grid(encoder: DinoV2Encoder) -> None:
+    """Start a randomly initialised encoder's patch position embedding as a 2-D sine-cosine grid.
+
+    Training from scratch (the tiny preset), a random position embedding is learned only at the
+    image positions where objects happened to be in the training set, so the decoder's
+    position-to-cell mapping does not carry over to new positions; a smooth 2-D code does (MAE and
+    ViT-from-scratch practice). Pretrained weights overwrite it.
+    """
+    grid = encoder.config.pretrain_grid
+    with torch.no_grad():
+        encoder.pos_embed[0, 1:] = sincos_grid_embedding(grid, encoder.config.embed_dim)
+        encoder.pos_embed[0, :1] = 0
+
+
 def build_model(
     encoder_config: EncoderConfig,
     generator_config: GeneratorConfig,
@@ -457,6 +493,8 @@ def build_model(
     """A :class:`FeltModel` whose generator reads the encoder's token width."""
     weights = None if encoder_weights is None else Path(encoder_weights)
     encoder = build_encoder(encoder_config, weights, require_weights=require_weights, freeze=freeze_encoder)
+    if weights is None:
+        init_position_grid(encoder)
     if generator_config.token_dim != encoder_config.embed_dim:
         generator_config = replace(generator_config, token_dim=encoder_config.embed_dim)
     return FeltModel(encoder, TactileGenerator(generator_config), freeze_encoder=freeze_encoder)

@@ -8,7 +8,8 @@ tactile-image MAE kept as ``best.pt``. The ``tiny`` preset (the default of ``fel
 demo) trains a small ViT from scratch with a small decoder on 2 CPU cores in minutes.
 
 A run folder holds ``config.json`` (the full resolved config, including the data split),
-``metrics.csv`` (train rows every ``log_every_steps``, validation rows), ``last.pt``, ``best.pt``,
+``metrics.csv`` (train rows every ``log_every_steps``, validation rows), ``last.pt`` (written after
+every validation, every ``checkpoint_every_minutes``, on a stop and at the end), ``best.pt``,
 ``summary.json`` when training ends, and ``feature_cache/`` with ``--cache-features``.
 ``<runs>/latest`` points at the newest run (see :mod:`feltcli.checkpoint`).
 
@@ -93,6 +94,7 @@ class TrainConfig:
     grad_clip_norm: float = 0.0  # 0: off (the paper names no clipping)
     ema_decay: float = 0.9999
     val_every_epochs: int = 2
+    val_at_start: bool = False  # also validate the untrained model (the starting point of the curve)
     precision: str = "bf16"  # autocast dtype: "bf16" or "fp32" (no autocast)
     freeze_encoder: bool = True
     val_fraction: float = 0.2  # 80/20 split by episode
@@ -539,7 +541,13 @@ def train(
                 path=out_dir / "config.json",
                 hint="drop the preset/config/override options when resuming",
             )
-        runtime = {k: getattr((config or saved_config).train, k) for k in RUNTIME_FIELDS}
+        # Without new settings a resumed run goes on to the end of its schedule.
+        runtime = {
+            k: getattr(
+                (config or replace(saved_config, train=replace(saved_config.train, max_steps=0))).train, k
+            )
+            for k in RUNTIME_FIELDS
+        }
         config = replace(saved_config, train=replace(saved_config.train, **runtime))
         if not _same_paths(saved["data"]["train_stores"], data_paths) or not _same_paths(
             saved["data"]["val_stores"], val_paths
@@ -744,6 +752,8 @@ def _run(
         )
     )
     t_start = time.monotonic()
+    if state is None and tc.val_at_start:
+        validate()
     last_save = time.monotonic()
     status = "done"
     model.train()
@@ -847,10 +857,13 @@ def _run(
                 break
             epoch += 1
             batch_in_epoch = 0
-            if epoch % tc.val_every_epochs == 0 or epoch == tc.epochs:
+            validated = epoch % tc.val_every_epochs == 0 or epoch == tc.epochs
+            if validated:
                 validate()
-            save_last()
-            last_save = time.monotonic()
+            due = time.monotonic() - last_save > tc.checkpoint_every_minutes * 60
+            if validated or stopped or due or epoch == tc.epochs:
+                save_last()
+                last_save = time.monotonic()
             if stopped:
                 status = "stopped" if epoch < tc.epochs else "done"
                 break

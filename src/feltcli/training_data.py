@@ -26,6 +26,7 @@ import json
 import math
 import os
 import shutil
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -480,6 +481,9 @@ def _read_cache_rows(array: zarr.Array, rows: np.ndarray) -> np.ndarray:
 
 def _worker_init(_: int) -> None:
     torch.set_num_threads(1)  # workers decode and preprocess; the training step owns the cores
+    # Ctrl-C is the training process's to handle (finish the step, save, stop); a worker killed by
+    # it would make the loader fail instead.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def make_loader(

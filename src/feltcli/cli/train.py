@@ -42,12 +42,16 @@ VAL_COLUMNS = (
 
 
 class TrainDisplay:
-    """A live view: one progress bar per epoch (loss terms, frames/s, ETA) above the validation table."""
+    """A live view: one progress bar per epoch (loss terms, frames/s, ETA) above the validation table.
+
+    The live region starts with the run's first event, so an error raised before training starts
+    prints as one line and nothing else.
+    """
 
     def __init__(self) -> None:
         self.progress = Progress(
             TextColumn("[bold]{task.description}"),
-            BarColumn(),
+            BarColumn(bar_width=24),
             MofNCompleteColumn(),
             TextColumn("{task.fields[losses]}"),
             TextColumn("[cyan]{task.fields[fps]}"),
@@ -58,56 +62,47 @@ class TrainDisplay:
         for title, _, _ in VAL_COLUMNS:
             self.table.add_column(title, justify="right")
         self.table.add_column("best", justify="center")
-        self.live = Live(Group(self.progress, self.table), console=console, refresh_per_second=4)
+        self.live: Live | None = None
         self.task: TaskID | None = None
         self.cache_task: TaskID | None = None
 
+    def __rich__(self) -> Group:
+        return Group(self.progress, self.table) if self.table.row_count else Group(self.progress)
+
     def __enter__(self) -> TrainDisplay:
-        self.live.__enter__()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.live.__exit__(None, None, None)
+        if self.live is not None:
+            self.live.stop()
+            console.print()
 
     def __call__(self, event: TrainEvent) -> None:
+        if self.live is None:
+            self.live = Live(self, console=console, refresh_per_second=4)
+            self.live.start()
         if event.kind == "start":
             console.print(f"training: {event.message}, {event.total_steps} steps")
         elif event.kind == "cache":
             if self.cache_task is None:
-                self.cache_task = self.progress.add_task(
-                    "feature cache", total=event.batches, losses="", fps=""
-                )
-            self.progress.update(
-                self.cache_task,
-                completed=event.batch,
-                total=event.batches,
-                description=f"cache {event.message}",
-            )
+                self.cache_task = self.progress.add_task("cache", total=event.batches, losses="", fps="")
+            self.progress.update(self.cache_task, completed=event.batch, total=event.batches)
         elif event.kind == "epoch":
             if self.task is not None:
                 self.progress.remove_task(self.task)
+            description = f"epoch {event.epoch + 1}/{event.epochs}"
             self.task = self.progress.add_task(
-                f"epoch {event.epoch + 1}/{event.epochs}",
-                total=event.batches,
-                completed=event.batch,
-                losses="",
-                fps="",
+                description, total=event.batches, completed=event.batch, losses="", fps=""
             )
         elif event.kind == "step" and self.task is not None:
-            losses = event.losses
-            text = (
-                f"loss {losses['total']:.4f} (contact {losses['contact']:.3f}, "
-                f"intensity {losses['intensity']:.4f}, "
-                f"bg {losses['bg']:.3f}, shape {losses['shape']:.3f})"
-            )
-            self.progress.update(
-                self.task, completed=event.batch, losses=text, fps=f"{event.frames_per_s:.1f} frames/s"
-            )
+            loss = event.losses
+            text = f"loss {loss['total']:.3f} contact {loss['contact']:.3f} intensity {loss['intensity']:.4f}"
+            fps = f"{event.frames_per_s:.0f} fr/s"
+            self.progress.update(self.task, completed=event.batch, losses=text, fps=fps)
         elif event.kind == "validation":
             m = event.metrics
             cells = [fmt.format(m.get(key, float("nan"))) for _, key, fmt in VAL_COLUMNS]
-            cells[0] = str(event.epoch)
-            cells[1] = str(event.step)
+            cells[0], cells[1] = str(event.epoch), str(event.step)
             self.table.add_row(*cells, "*" if m.get("improved") else "")
 
 
