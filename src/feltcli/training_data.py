@@ -39,8 +39,18 @@ import zarr
 from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from feltcli.encoder import IMAGENET_MEAN, IMAGENET_STD, DinoV2Encoder, preprocess_images
+from feltcli.encoder import IMAGENET_MEAN, IMAGENET_STD, DinoV2Encoder, EncoderConfig, preprocess_images
 from feltcli.errors import ConfigError, InputError, StoreError
+from feltcli.key_ranges import (
+    RANGES_FOLDER,
+    RangeWriter,
+    RowRange,
+    done_intervals,
+    missing_intervals,
+    plan_shares,
+    read_markers,
+    remove_markers,
+)
 from feltcli.replay_buffer import ReplayBuffer
 
 DEFAULT_RGB_KEY = "camera0_rgb"
@@ -96,16 +106,31 @@ _RGB_TO_YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.2
 _YIQ_TO_RGB = torch.linalg.inv(_RGB_TO_YIQ)
 
 
-def augment_images(images: Tensor, config: AugmentConfig, generator: torch.Generator) -> Tensor:
+def augment_images(
+    images: Tensor,
+    config: AugmentConfig,
+    generator: torch.Generator,
+    *,
+    offset: int = 0,
+    global_size: int | None = None,
+) -> Tensor:
     """Augment a batch of [0, 1] RGB images (B, 3, S, S); parameters drawn per image from ``generator``.
 
     Order: colour jitter (brightness, contrast, saturation, hue), clip, occasional gamma, in-plane
     rotation (the only spatial step; black fill, like the masked border), Gaussian noise, clip.
+
+    ``images`` may be images ``offset … offset + B`` of a batch of ``global_size`` (one rank's
+    slice of a multi-process batch): every random draw is then made for the whole batch and
+    sliced, so each image gets exactly what it gets when one process augments the whole batch.
     """
     batch = images.shape[0]
+    drawn = batch if global_size is None else global_size
+    if offset < 0 or offset + batch > drawn:
+        raise ValueError(f"images {offset}..{offset + batch} are not inside a batch of {drawn}")
+    part = slice(offset, offset + batch)
 
-    def uniform(low: float, high: float, shape: tuple[int, ...] = (batch, 1, 1, 1)) -> Tensor:
-        return low + (high - low) * torch.rand(shape, generator=generator)
+    def uniform(low: float, high: float, shape: tuple[int, ...] = (1, 1, 1)) -> Tensor:
+        return low + (high - low) * torch.rand((drawn, *shape), generator=generator)[part]
 
     x = images * uniform(1 - config.brightness, 1 + config.brightness)
     luma = _RGB_TO_YIQ[0].view(1, 3, 1, 1)
@@ -115,7 +140,7 @@ def augment_images(images: Tensor, config: AugmentConfig, generator: torch.Gener
     grey = (x * luma).sum(1, keepdim=True)
     x = grey + (x - grey) * uniform(1 - config.saturation, 1 + config.saturation)
     if config.hue > 0:
-        angle = uniform(-config.hue, config.hue, (batch,)) * 2 * math.pi
+        angle = uniform(-config.hue, config.hue, ()) * 2 * math.pi
         cos, sin = torch.cos(angle), torch.sin(angle)
         rot = torch.zeros(batch, 3, 3)
         rot[:, 0, 0] = 1
@@ -124,19 +149,19 @@ def augment_images(images: Tensor, config: AugmentConfig, generator: torch.Gener
         x = torch.einsum("bij,bjhw->bihw", transform, x)
     x = x.clamp(0, 1)
     if config.gamma_prob > 0 and config.gamma_max > 1:
-        apply = torch.rand((batch, 1, 1, 1), generator=generator) < config.gamma_prob
+        apply = torch.rand((drawn, 1, 1, 1), generator=generator)[part] < config.gamma_prob
         log_max = math.log(config.gamma_max)
         gamma = torch.exp(uniform(-log_max, log_max))
         x = torch.where(apply, x.clamp_min(1e-6).pow(gamma), x)
     if config.rotation_deg > 0:
-        angle = uniform(-config.rotation_deg, config.rotation_deg, (batch,)) * (math.pi / 180)
+        angle = uniform(-config.rotation_deg, config.rotation_deg, ()) * (math.pi / 180)
         cos, sin = torch.cos(angle), torch.sin(angle)
         theta = torch.zeros(batch, 2, 3)
         theta[:, 0, 0], theta[:, 0, 1], theta[:, 1, 0], theta[:, 1, 1] = cos, -sin, sin, cos
         grid = F.affine_grid(theta, list(x.shape), align_corners=False)
         x = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     if config.noise_std > 0:
-        x = x + config.noise_std * torch.randn(x.shape, generator=generator)
+        x = x + config.noise_std * torch.randn((drawn, *x.shape[1:]), generator=generator)[part]
     return x.clamp(0, 1)
 
 
@@ -312,10 +337,20 @@ def split_by_episode(
 # ---------------------------------------------------------------------------------- batches
 @dataclass(frozen=True)
 class BatchRequest:
-    """One batch to load: positions in a :class:`FrameSet` and the augmentation seed (None: none)."""
+    """One batch to load: positions in a :class:`FrameSet` and the augmentation seed (None: none).
+
+    In a multi-process run a request is one rank's slice of a global batch: its frames are
+    frames ``offset …`` of a batch of ``global_size`` (None: the request is the whole batch), so
+    augmentation draws the global batch's random parameters and takes the slice.
+    """
 
     frames: np.ndarray
     seed: int | None
+    offset: int = 0
+    global_size: int | None = None
+
+
+SHARDS = ("frames", "batches")
 
 
 class BatchPlan(Sampler[BatchRequest]):
@@ -324,6 +359,12 @@ class BatchPlan(Sampler[BatchRequest]):
     Training plans shuffle and drop the last partial batch (unless the split is smaller than one
     batch); validation plans keep frame order (contiguous reads) and every frame.
     ``start_batch`` skips the batches an interrupted run already trained on.
+
+    With ``world_size`` > 1 the plan is rank ``rank``'s part of the single-process plan:
+    ``shard="frames"`` (training) gives every rank its contiguous slice of each global batch
+    (``batch_size / world_size`` frames; the global batch must divide evenly, so each rank's mean
+    loss weighs the same); ``shard="batches"`` (validation) gives every rank a contiguous block of
+    whole batches. Either way the ranks together see exactly the frames of one process.
     """
 
     def __init__(
@@ -336,12 +377,20 @@ class BatchPlan(Sampler[BatchRequest]):
         epoch: int = 0,
         start_batch: int = 0,
         augment: bool = False,
+        rank: int = 0,
+        world_size: int = 1,
+        shard: str = "frames",
     ):
         if batch_size < 1:
             raise ConfigError(f"batch size must be at least 1 (got {batch_size})")
+        if shard not in SHARDS or not 0 <= rank < world_size:
+            raise ValueError(f"rank {rank} of {world_size}, shard {shard!r}: not a valid part of a plan")
+        if world_size > 1 and shard == "frames":
+            check_global_batch(n_frames, batch_size, world_size, shuffle=shuffle)
         self.n_frames, self.batch_size = n_frames, batch_size
         self.shuffle, self.seed, self.epoch = shuffle, seed, epoch
         self.start_batch, self.augment = start_batch, augment
+        self.rank, self.world_size, self.shard = rank, world_size, shard
 
     @staticmethod
     def batches_per_epoch(n_frames: int, batch_size: int, *, shuffle: bool) -> int:
@@ -351,22 +400,55 @@ class BatchPlan(Sampler[BatchRequest]):
             return n_frames // batch_size
         return math.ceil(n_frames / batch_size)
 
+    def _batch_indices(self) -> range:
+        total = self.batches_per_epoch(self.n_frames, self.batch_size, shuffle=self.shuffle)
+        if self.world_size > 1 and self.shard == "batches":
+            lo, hi = rank_block(total, self.rank, self.world_size)
+            return range(max(lo, self.start_batch), hi)
+        return range(self.start_batch, total)
+
     def __len__(self) -> int:
-        return max(
-            0, self.batches_per_epoch(self.n_frames, self.batch_size, shuffle=self.shuffle) - self.start_batch
-        )
+        return len(self._batch_indices())
 
     def __iter__(self) -> Iterator[BatchRequest]:
-        total = self.batches_per_epoch(self.n_frames, self.batch_size, shuffle=self.shuffle)
         if self.shuffle:
             order = np.random.default_rng([self.seed, self.epoch]).permutation(self.n_frames)
         else:
             order = np.arange(self.n_frames)
-        for b in range(self.start_batch, total):
+        for b in self._batch_indices():
             seed = None
             if self.augment:
                 seed = int(np.random.default_rng([self.seed, self.epoch, b, 1]).integers(2**62))
-            yield BatchRequest(frames=order[b * self.batch_size : (b + 1) * self.batch_size], seed=seed)
+            frames = order[b * self.batch_size : (b + 1) * self.batch_size]
+            if self.world_size > 1 and self.shard == "frames":
+                per_rank = len(frames) // self.world_size
+                offset = self.rank * per_rank
+                yield BatchRequest(frames[offset : offset + per_rank], seed, offset, len(frames))
+            else:
+                yield BatchRequest(frames=frames, seed=seed)
+
+
+def rank_block(n: int, rank: int, world_size: int) -> tuple[int, int]:
+    """Items ``[lo, hi)`` of ``n`` that rank ``rank`` owns: contiguous, sizes differing by at most one."""
+    return rank * n // world_size, (rank + 1) * n // world_size
+
+
+def check_global_batch(n_frames: int, batch_size: int, world_size: int, *, shuffle: bool = True) -> None:
+    """Refuse a global batch that ``world_size`` ranks cannot split into equal slices.
+
+    Equal slices make DDP's average of the ranks' gradients the gradient of the global batch.
+    """
+    if batch_size % world_size:
+        raise ConfigError(
+            f"batch size {batch_size} is not divisible by the {world_size} processes of this run",
+            hint=f"the batch size is the global batch, split evenly across processes: use a multiple "
+            f"of {world_size} (e.g. --batch-size {max(world_size, batch_size // world_size * world_size)})",
+        )
+    if shuffle and 0 < n_frames < batch_size:
+        raise ConfigError(
+            f"the training split has {n_frames} frames, fewer than one global batch of {batch_size}",
+            hint="use a smaller --batch-size (a multiple of the number of processes) or more data",
+        )
 
 
 def read_rows(buffer: ReplayBuffer, key: str, rows: np.ndarray) -> np.ndarray:
@@ -465,7 +547,15 @@ class TactileBatches(Dataset):
         images = preprocess_images(visual, self.img_size, validity_mask=self.validity_mask)
         if self.augment is not None and request.seed is not None:
             generator = torch.Generator().manual_seed(request.seed)
-            images = normalise(augment_images(denormalise(images), self.augment, generator))
+            images = normalise(
+                augment_images(
+                    denormalise(images),
+                    self.augment,
+                    generator,
+                    offset=request.offset,
+                    global_size=request.global_size,
+                )
+            )
         out["images"] = images.contiguous()
         return out
 
@@ -537,40 +627,42 @@ def build_feature_cache(
 
     Resumable: progress is committed in the array's attributes after each block, and a complete
     cache for the same store and encoder is reused as it is. A cache of another encoder or store
-    is replaced (it lives in the run folder and belongs to no one else).
+    is replaced (it lives in the run folder and belongs to no one else). A cache a multi-process
+    run left unfinished (range markers, see :func:`plan_feature_cache`) is finished from them.
     """
     store_path, cache_path = Path(store_path), Path(cache_path)
     fingerprint = fingerprint or encoder_fingerprint(encoder)
+    if (cache_path / RANGES_FOLDER).is_dir():
+        plan = plan_feature_cache(
+            store_path,
+            cache_path,
+            encoder.config,
+            fingerprint=fingerprint,
+            rgb_key=rgb_key,
+            validity_mask=validity_mask,
+            batch_size=batch_size,
+        )
+        encode_feature_cache_rows(
+            store_path,
+            plan,
+            list(plan.missing),
+            encoder,
+            rgb_key=rgb_key,
+            validity_mask=validity_mask,
+            device=device,
+            autocast_dtype=autocast_dtype,
+            progress=progress,
+        )
+        finish_feature_cache(plan)
+        if progress:
+            progress(plan.n_rows, plan.n_rows)
+        return cache_path
     cfg = encoder.config
     with ReplayBuffer.open(store_path) as rb:
         n = rb.n_steps
-        identity = {
-            "source": str(store_path.resolve()),
-            "n_steps": n,
-            "rgb_key": rgb_key,
-            "encoder": fingerprint,
-            "validity_mask": None
-            if validity_mask is None
-            else hashlib.sha256(validity_mask.tobytes()).hexdigest(),
-        }
-        shape = (n, cfg.num_patches, cfg.embed_dim)
-        row_bytes = cfg.num_patches * cfg.embed_dim * 2
-        chunk_rows = max(1, min(batch_size, FEATURE_CACHE_CHUNK_BYTES // row_bytes))
-        array = _open_cache(cache_path, identity, shape)
-        if array is None:
-            if cache_path.exists():
-                shutil.rmtree(cache_path)
-            cache_path.parent.mkdir(parents=True, exist_ok=True)
-            array = zarr.create_array(
-                zarr.storage.LocalStore(cache_path),
-                shape=shape,
-                chunks=(chunk_rows, *shape[1:]),
-                dtype="float16",
-                compressors=None,
-                fill_value=0,
-                zarr_format=2,
-            )
-            array.attrs[FEATURE_CACHE_ATTR] = {**identity, "rows_done": 0, "complete": False}
+        array = _open_or_create_cache(
+            store_path, cache_path, cfg, n, fingerprint, rgb_key, validity_mask, batch_size
+        )
         state = dict(array.attrs[FEATURE_CACHE_ATTR])
         done = int(state["rows_done"])
         if state["complete"]:
@@ -583,19 +675,8 @@ def build_feature_cache(
         try:
             for lo in range(done, n, block):
                 hi = min(lo + block, n)
-                images = preprocess_images(
-                    rb.read(rgb_key, lo, hi), cfg.img_size, validity_mask=validity_mask, device=device
-                )
-                with (
-                    torch.no_grad(),
-                    torch.autocast(
-                        torch.device(device).type,
-                        dtype=autocast_dtype or torch.float32,
-                        enabled=autocast_dtype is not None,
-                    ),
-                ):
-                    tokens = encoder(images)
-                array[lo:hi] = tokens.float().cpu().numpy().astype(np.float16)
+                tokens = _encode_rows(rb, lo, hi, encoder, rgb_key, validity_mask, device, autocast_dtype)
+                array[lo:hi] = tokens
                 state["rows_done"] = hi
                 array.attrs[FEATURE_CACHE_ATTR] = state
                 if progress:
@@ -605,6 +686,182 @@ def build_feature_cache(
         state["complete"] = True
         array.attrs[FEATURE_CACHE_ATTR] = state
     return cache_path
+
+
+def _encode_rows(
+    rb: ReplayBuffer,
+    lo: int,
+    hi: int,
+    encoder: DinoV2Encoder,
+    rgb_key: str,
+    validity_mask: np.ndarray | None,
+    device: torch.device | str,
+    autocast_dtype: torch.dtype | None,
+) -> np.ndarray:
+    images = preprocess_images(
+        rb.read(rgb_key, lo, hi), encoder.config.img_size, validity_mask=validity_mask, device=device
+    )
+    with (
+        torch.no_grad(),
+        torch.autocast(
+            torch.device(device).type,
+            dtype=autocast_dtype or torch.float32,
+            enabled=autocast_dtype is not None,
+        ),
+    ):
+        tokens = encoder(images)
+    return tokens.float().cpu().numpy().astype(np.float16)
+
+
+def _open_or_create_cache(
+    store_path: Path,
+    cache_path: Path,
+    cfg: EncoderConfig,
+    n: int,
+    fingerprint: str,
+    rgb_key: str,
+    validity_mask: np.ndarray | None,
+    batch_size: int,
+) -> zarr.Array:
+    """The cache array for this store and encoder: reused if it matches, else (re)created empty."""
+    identity = {
+        "source": str(store_path.resolve()),
+        "n_steps": n,
+        "rgb_key": rgb_key,
+        "encoder": fingerprint,
+        "validity_mask": None
+        if validity_mask is None
+        else hashlib.sha256(validity_mask.tobytes()).hexdigest(),
+    }
+    shape = (n, cfg.num_patches, cfg.embed_dim)
+    row_bytes = cfg.num_patches * cfg.embed_dim * 2
+    chunk_rows = max(1, min(batch_size, FEATURE_CACHE_CHUNK_BYTES // row_bytes))
+    array = _open_cache(cache_path, identity, shape)
+    if array is None:
+        if cache_path.exists():
+            shutil.rmtree(cache_path)
+        cache_path.parent.mkdir(parents=True, exist_ok=True)
+        array = zarr.create_array(
+            zarr.storage.LocalStore(cache_path),
+            shape=shape,
+            chunks=(chunk_rows, *shape[1:]),
+            dtype="float16",
+            compressors=None,
+            fill_value=0,
+            zarr_format=2,
+        )
+        array.attrs[FEATURE_CACHE_ATTR] = {**identity, "rows_done": 0, "complete": False}
+    return array
+
+
+# ------------------------------------------------------------ feature cache, several processes
+@dataclass(frozen=True)
+class FeatureCachePlan:
+    """A feature cache being built by several ranks: the rows still missing, in chunk-aligned ranges."""
+
+    path: Path
+    n_rows: int
+    chunk_rows: int
+    block_rows: int  # rows encoded per model call (whole chunks)
+    missing: tuple[RowRange, ...]
+
+    @property
+    def complete(self) -> bool:
+        return not self.missing
+
+    def shares(self, world_size: int) -> list[list[RowRange]]:
+        """Rank r's rows: ``shares(world_size)[r]``; chunk-aligned, so no chunk has two writers."""
+        return plan_shares(list(self.missing), world_size, self.chunk_rows)
+
+
+def plan_feature_cache(
+    store_path: str | os.PathLike[str],
+    cache_path: str | os.PathLike[str],
+    encoder_config: EncoderConfig,
+    *,
+    fingerprint: str,
+    rgb_key: str = DEFAULT_RGB_KEY,
+    validity_mask: np.ndarray | None = None,
+    batch_size: int = 64,
+) -> FeatureCachePlan:
+    """Rank 0: open (or create) the cache and list the rows no one has written yet.
+
+    The same cache array as :func:`build_feature_cache` (same chunks, so either can finish the
+    other's). Several writers commit progress in range markers (:mod:`feltcli.key_ranges`) in
+    ``<cache>/.feltcli_ranges/`` instead of the single ``rows_done`` counter; the written rows are
+    that counter's prefix plus every marker's part, whatever the number of ranks that wrote them.
+    """
+    store_path, cache_path = Path(store_path), Path(cache_path)
+    with ReplayBuffer.open(store_path) as rb:
+        n = rb.n_steps
+    array = _open_or_create_cache(
+        store_path, cache_path, encoder_config, n, fingerprint, rgb_key, validity_mask, batch_size
+    )
+    state = dict(array.attrs[FEATURE_CACHE_ATTR])
+    chunk_rows = int(array.chunks[0])
+    block_rows = chunk_rows * max(1, batch_size // chunk_rows)
+    if state["complete"]:
+        missing: list[RowRange] = []
+    else:
+        folder = cache_path / RANGES_FOLDER
+        folder.mkdir(exist_ok=True)
+        done = done_intervals(read_markers(folder), prefix_rows=int(state["rows_done"]))
+        missing = missing_intervals(done, n)
+    return FeatureCachePlan(cache_path, n, chunk_rows, block_rows, tuple(missing))
+
+
+def encode_feature_cache_rows(
+    store_path: str | os.PathLike[str],
+    plan: FeatureCachePlan,
+    share: Sequence[RowRange],
+    encoder: DinoV2Encoder,
+    *,
+    rgb_key: str = DEFAULT_RGB_KEY,
+    validity_mask: np.ndarray | None = None,
+    device: torch.device | str = "cpu",
+    autocast_dtype: torch.dtype | None = None,
+    rank: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> None:
+    """Every rank: encode the rows of its ``share`` (chunk-aligned ranges), marking progress per block."""
+    array = zarr.open_array(zarr.storage.LocalStore(plan.path), mode="r+")
+    folder = plan.path / RANGES_FOLDER
+    total = sum(len(r) for r in share)
+    written = 0
+    was_training = encoder.training
+    encoder.eval()
+    try:
+        with ReplayBuffer.open(store_path) as rb:
+            for row_range in share:
+                writer = RangeWriter(array, folder, row_range, rank=rank)
+                for lo in range(row_range.lo, row_range.hi, plan.block_rows):
+                    hi = min(lo + plan.block_rows, row_range.hi)
+                    writer.append(
+                        _encode_rows(rb, lo, hi, encoder, rgb_key, validity_mask, device, autocast_dtype)
+                    )
+                    written += hi - lo
+                    if progress:
+                        progress(written, total)
+    finally:
+        encoder.train(was_training)
+
+
+def finish_feature_cache(plan: FeatureCachePlan) -> None:
+    """Rank 0, once every rank is done: check that every row is written, mark the cache complete."""
+    array = zarr.open_array(zarr.storage.LocalStore(plan.path), mode="r+")
+    state = dict(array.attrs[FEATURE_CACHE_ATTR])
+    if state["complete"]:
+        return
+    folder = plan.path / RANGES_FOLDER
+    done = done_intervals(read_markers(folder), prefix_rows=int(state["rows_done"]))
+    if missing_intervals(done, plan.n_rows):
+        raise StoreError(
+            f"feature cache rows {missing_intervals(done, plan.n_rows)[0].name} were not written",
+            path=plan.path,
+            hint="--resume encodes the missing rows",
+        )
+    array.attrs[FEATURE_CACHE_ATTR] = {**state, "rows_done": plan.n_rows, "complete": True}
+    remove_markers(folder)
 
 
 def _open_cache(path: Path, identity: dict[str, Any], shape: tuple[int, ...]) -> zarr.Array | None:
