@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import json
 import math
 import os
@@ -41,23 +42,46 @@ from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from feltcli.checkpoint import read_checkpoint, save_checkpoint, update_latest
+from feltcli.distributed import (
+    SINGLE_PROCESS,
+    DistContext,
+    PeerFailed,
+    ReportedByRankZero,
+    all_reduce_sum,
+    on_rank,
+    rank_device,
+    run_everywhere,
+    run_on_main,
+)
 from feltcli.encoder import EncoderConfig
 from feltcli.errors import ConfigError, FeltError
 from feltcli.generator import ABLATIONS, FeltModel, GeneratorConfig, build_model
-from feltcli.losses import LossConfig, LossTerms, felt_loss
+from feltcli.losses import (
+    LossConfig,
+    LossTerms,
+    contact_labels,
+    dilate_panels,
+    felt_loss,
+    intensity_weights,
+)
 from feltcli.metrics import panel_contact
 from feltcli.training_data import (
     DEFAULT_RGB_KEY,
     DEFAULT_TACTILE_KEY,
     AugmentConfig,
     BatchPlan,
+    FeatureCachePlan,
     FrameSet,
     TactileBatches,
     build_feature_cache,
+    check_global_batch,
+    encode_feature_cache_rows,
     encoder_fingerprint,
     feature_cache_path,
+    finish_feature_cache,
     load_validity_mask,
     make_loader,
+    plan_feature_cache,
     split_by_episode,
 )
 
@@ -360,6 +384,61 @@ class _Mean:
         return {k: v / max(1, self.count) for k, v in self.sums.items()}
 
 
+@dataclass
+class ValidationSums:
+    """What validation adds up over frames. Sums over disjoint shards of the validation frames add
+    up to the sums over all of them, so ranks all-reduce these and finish the metrics alike."""
+
+    losses: dict[str, float] = field(default_factory=dict)  # each batch's loss term × its frames
+    frames: int = 0
+    abs_error: float = 0.0  # |predicted - true| pressure, summed over cells
+    abs_target: float = 0.0  # |true| pressure: the all-zeros predictor's absolute error
+    cells: int = 0
+    panels: int = 0
+    panel_matches: int = 0  # panels whose predicted contact flag equals the true one
+    zero_matches: int = 0  # panels without contact: what the all-zeros predictor gets right
+
+    def add_batch(self, terms: LossTerms, pressure: torch.Tensor, target: torch.Tensor) -> None:
+        n = target.shape[0]
+        for k, v in terms.as_floats().items():
+            self.losses[k] = self.losses.get(k, 0.0) + float(v) * n
+        self.frames += n
+        self.abs_error += float((pressure - target).abs().sum())
+        self.abs_target += float(target.abs().sum())
+        self.cells += target.numel()
+        truth = panel_contact(target.cpu().numpy())  # supplement "Frame Accuracy": >= 12 cells > 0.2
+        self.panel_matches += int((panel_contact(pressure.cpu().numpy()) == truth).sum())
+        self.zero_matches += int((~truth).sum())
+        self.panels += truth.size
+
+    def all_reduced(self, dist: DistContext) -> ValidationSums:
+        """The sums over every rank's shard (float64: counts stay exact up to 2**53)."""
+        if not dist.is_distributed:
+            return self
+        counts = ("frames", "cells", "panels", "panel_matches", "zero_matches")
+        values = [self.losses.get(k, 0.0) for k in LOSS_NAMES] + [
+            float(getattr(self, k)) for k in ("abs_error", "abs_target", *counts)
+        ]
+        total = all_reduce_sum(dist, torch.tensor(values, dtype=torch.float64)).tolist()
+        n = len(LOSS_NAMES)
+        reduced = ValidationSums(dict(zip(LOSS_NAMES, total[:n], strict=True)))
+        reduced.abs_error, reduced.abs_target = total[n], total[n + 1]
+        for k, v in zip(counts, total[n + 2 :], strict=True):
+            setattr(reduced, k, round(v))
+        return reduced
+
+    def metrics(self) -> dict[str, float]:
+        result = {k: v / max(1, self.frames) for k, v in self.losses.items()} if self.frames else {}
+        result.update(
+            mae=self.abs_error / max(1, self.cells),
+            frame_accuracy=self.panel_matches / max(1, self.panels),
+            zeros_mae=self.abs_target / max(1, self.cells),
+            zeros_frame_accuracy=self.zero_matches / max(1, self.panels),
+            frames=float(self.frames),
+        )
+        return result
+
+
 @torch.no_grad()
 def evaluate(
     model: FeltModel,
@@ -369,13 +448,17 @@ def evaluate(
     precision: str,
     loss_config: LossConfig,
     from_tokens: bool,
+    dist: DistContext = SINGLE_PROCESS,
 ) -> dict[str, float]:
-    """Validation losses, tactile-image MAE and frame accuracy, and the all-zeros predictor's."""
+    """Validation losses, tactile-image MAE and frame accuracy, and the all-zeros predictor's.
+
+    With several ranks each one evaluates its shard of the batches (whole batches, so every loss
+    term is the one a single process computes) and the sums are all-reduced: every rank returns
+    the metrics of all the validation frames.
+    """
     was_training = model.training
     model.eval()
-    means = _Mean()
-    abs_err = abs_gt = 0.0
-    cells = panels = matches = zero_matches = 0
+    sums = ValidationSums()
     for batch in loader:
         target = batch["tactile"].to(device)
         with autocast_context(device, precision):
@@ -385,25 +468,126 @@ def evaluate(
                 else model(batch["images"].to(device))
             )
         terms = felt_loss(out.contact_logits, out.intensity, target, loss_config)
-        means.add(terms.as_floats(), target.shape[0])
-        pressure = out.pressure.float()
-        abs_err += float((pressure - target).abs().sum())
-        abs_gt += float(target.abs().sum())
-        cells += target.numel()
-        truth = panel_contact(target.cpu().numpy())  # supplement "Frame Accuracy": >= 12 cells > 0.2
-        matches += int((panel_contact(pressure.cpu().numpy()) == truth).sum())
-        zero_matches += int((~truth).sum())
-        panels += truth.size
+        sums.add_batch(terms, out.pressure.float(), target)
     model.train(was_training)
-    result = means.means()
-    result.update(
-        mae=abs_err / max(1, cells),
-        frame_accuracy=matches / max(1, panels),
-        zeros_mae=abs_gt / max(1, cells),
-        zeros_frame_accuracy=zero_matches / max(1, panels),
-        frames=float(means.count),
+    return sums.all_reduced(dist).metrics()
+
+
+# ---------------------------------------------------------------------------------- several ranks
+class _TrainForward(nn.Module):
+    """The training forward as one module call: DDP synchronises the gradients of what runs
+    through its ``forward`` (``forward_tokens`` called on the bare model would not be)."""
+
+    def __init__(self, model: FeltModel, from_tokens: bool, device: torch.device):
+        super().__init__()
+        self.model, self.from_tokens = model, from_tokens
+        # DDP waits for a gradient of every trainable parameter; those the forward never uses
+        # (DINOv2's mask_token) are left out of its reduction.
+        self._ddp_params_and_buffers_to_ignore = self._unused_parameters(device)
+
+    def forward(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self.model.forward_tokens(inputs) if self.from_tokens else self.model(inputs)
+        return out.contact_logits, out.intensity
+
+    def _unused_parameters(self, device: torch.device) -> list[str]:
+        """Trainable parameters without a gradient path: found with one frame of zeros (eval mode, so no
+        random draws), without touching any ``.grad``."""
+        cfg = self.model.encoder.config
+        shape = (
+            (1, cfg.num_patches, cfg.embed_dim) if self.from_tokens else (1, 3, cfg.img_size, cfg.img_size)
+        )
+        named = [(name, p) for name, p in self.named_parameters() if p.requires_grad]
+        was_training = self.model.training
+        self.model.eval()
+        try:
+            logits, intensity = self(torch.zeros(shape, device=device))
+            grads = torch.autograd.grad(
+                (logits.sum() + intensity.sum()), [p for _, p in named], allow_unused=True
+            )
+        finally:
+            self.model.train(was_training)
+        return [name for (name, _), grad in zip(named, grads, strict=True) if grad is None]
+
+
+def global_batch_loss(
+    terms: LossTerms,
+    target: torch.Tensor,
+    loss_config: LossConfig,
+    dist: DistContext,
+    flags: Sequence[float] = (),
+) -> tuple[torch.Tensor, dict[str, float], list[float]]:
+    """This rank's loss to backpropagate, the global batch's loss terms, and ``flags`` summed over ranks.
+
+    Focal, Dice, logit and shape terms are means over frames (or cells) of equal rank slices, so
+    their mean over ranks is the global batch's value. The intensity and background terms are
+    ratios of sums over the whole batch (weighted Huber / weight sum, background intensity /
+    background cells); each rank's term is rescaled by its share ``R · d_r / D`` of the
+    denominator, so that DDP's mean of the ranks' gradients is the gradient of the global loss.
+    One all-reduce of a few numbers per step, before ``backward`` (so every rank agrees on a
+    non-finite loss and on a stop request).
+    """
+    world = dist.world_size
+    target = target.detach().float()
+    labels = contact_labels(target, loss_config.contact_eps)
+    weight_sum = intensity_weights(target, labels, loss_config).sum()
+    background_cells = (1.0 - dilate_panels(labels)).sum()
+    local = (
+        torch.stack(
+            [
+                weight_sum,
+                background_cells,
+                terms.intensity.detach() * weight_sum,
+                terms.bg.detach() * background_cells,
+                terms.focal.detach(),
+                terms.dice.detach(),
+                terms.logit_reg.detach(),
+                terms.contact.detach(),
+                terms.shape.detach(),
+            ]
+        )
+        .double()
+        .cpu()
     )
-    return result
+    summed = all_reduce_sum(dist, torch.cat([local, torch.tensor(list(flags), dtype=torch.float64)]))
+    w_all, bg_all, intensity_x_w, bg_x_cells, focal, dice, logit_reg, contact, shape = summed[:9].tolist()
+    intensity = intensity_x_w / w_all
+    bg = bg_x_cells / bg_all if bg_all > 0 else 0.0
+    contact, shape = contact / world, shape / world
+    total = contact + intensity + loss_config.bg_weight * bg + loss_config.shape_weight * shape
+    logged = {
+        "total": total,
+        "contact": contact,
+        "focal": focal / world,
+        "dice": dice / world,
+        "logit_reg": logit_reg / world,
+        "intensity": intensity,
+        "bg": bg,
+        "shape": shape,
+    }
+    intensity_scale = float(weight_sum) * world / w_all
+    bg_scale = float(background_cells) * world / bg_all if bg_all > 0 else 0.0
+    loss = (
+        terms.contact
+        + terms.intensity * intensity_scale
+        + loss_config.bg_weight * terms.bg * bg_scale
+        + loss_config.shape_weight * terms.shape
+    )
+    return loss, logged, summed[9:].tolist()
+
+
+@contextlib.contextmanager
+def _peer_failures(dist: DistContext, step: Callable[[], int]) -> Any:
+    """A collective that fails (another rank died or stopped answering) becomes one clear error."""
+    try:
+        yield
+    except torch.distributed.DistError as exc:
+        if not dist.is_distributed:
+            raise
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise PeerFailed(
+            f"{dist.describe()}: lost contact with another rank after step {step()} ({detail})",
+            hint="torchrun names the rank that failed; --resume continues from last.pt",
+        ) from exc
 
 
 class _StopRequest:
@@ -517,19 +701,78 @@ def train(
     resume: bool = False,
     overwrite: bool = False,
     on_event: Callable[[TrainEvent], None] | None = None,
+    dist: DistContext = SINGLE_PROCESS,
 ) -> TrainResult:
     """Train (or resume) a generator run in ``out_dir`` on the replay buffers ``data``.
 
     With ``resume`` the run's own config is used and training continues from ``last.pt``;
     ``config`` may then be None or must equal it except for :data:`RUNTIME_FIELDS` (stopping point,
     workers, device), which it sets. Progress goes to ``on_event``; nothing is printed.
+
+    ``dist`` (from :func:`feltcli.distributed.setup` under torchrun) makes this one rank of a
+    DistributedDataParallel run: every rank trains on its slice of each global batch
+    (``batch_size`` frames in all, split evenly), validates its shard of the validation batches,
+    and keeps identical weights, EMA and optimiser; rank 0 alone checks and writes the run folder.
+    The result equals a single-process run's up to floating-point reduction order.
     """
     emit = on_event or (lambda event: None)
     out_dir = Path(out_dir)
-    prepare_run_dir(out_dir, resume=resume, overwrite=overwrite)
     data_paths = [str(Path(p).resolve()) for p in data]
     val_paths = [str(Path(p).resolve()) for p in val_data]
 
+    held: dict[str, Any] = {}
+
+    def resolve_on_main() -> RunConfig:
+        resolved, held["state"] = _resolve_run(
+            config,
+            out_dir,
+            data_paths,
+            val_paths,
+            resume=resume,
+            overwrite=overwrite,
+            world=dist.world_size,
+        )
+        return resolved
+
+    config = run_on_main(dist, resolve_on_main)  # checks and run-folder changes: rank 0's alone
+    state: dict[str, Any] | None = held.get("state")
+    if resume and dist.is_distributed:  # the run folder is on a shared filesystem: every rank reads it
+        state = run_everywhere(dist, lambda: state if dist.is_main else _read_state(out_dir, dist))
+    tc = config.train
+
+    device = resolve_device(tc.device)
+    if dist.is_distributed:
+        device = torch.device(rank_device(str(device), dist))
+    deterministic_before = torch.are_deterministic_algorithms_enabled()
+    if tc.deterministic:
+        torch.use_deterministic_algorithms(True)
+    try:
+        return _run(config, data_paths, val_paths, out_dir, device, state, encoder_weights, emit, dist)
+    finally:
+        torch.use_deterministic_algorithms(deterministic_before)
+
+
+def _read_state(out_dir: Path, dist: DistContext) -> dict[str, Any]:
+    try:
+        return read_checkpoint(out_dir / "last.pt")
+    except FeltError as exc:
+        raise on_rank(exc, dist) from exc
+
+
+def _resolve_run(
+    config: RunConfig | None,
+    out_dir: Path,
+    data_paths: list[str],
+    val_paths: list[str],
+    *,
+    resume: bool,
+    overwrite: bool,
+    world: int,
+) -> tuple[RunConfig, dict[str, Any] | None]:
+    """The run's config (and ``last.pt`` when resuming), after checking and preparing the run folder."""
+    if not resume and world > 1:
+        check_global_batch(0, (config or preset_config("tiny")).train.batch_size, world)
+    prepare_run_dir(out_dir, resume=resume, overwrite=overwrite)
     state: dict[str, Any] | None = None
     if resume:
         state = read_checkpoint(out_dir / "last.pt")
@@ -564,16 +807,9 @@ def train(
             )
     if config is None:
         config = preset_config("tiny")
-    tc = config.train
-
-    device = resolve_device(tc.device)
-    deterministic_before = torch.are_deterministic_algorithms_enabled()
-    if tc.deterministic:
-        torch.use_deterministic_algorithms(True)
-    try:
-        return _run(config, data_paths, val_paths, out_dir, device, state, encoder_weights, emit)
-    finally:
-        torch.use_deterministic_algorithms(deterministic_before)
+    if resume and world > 1:
+        check_global_batch(0, config.train.batch_size, world)
+    return config, state
 
 
 def _run(
@@ -585,16 +821,24 @@ def _run(
     state: dict[str, Any] | None,
     encoder_weights: str | os.PathLike[str] | None,
     emit: Callable[[TrainEvent], None],
+    dist: DistContext = SINGLE_PROCESS,
 ) -> TrainResult:
     tc = config.train
-    train_frames, val_frames, frame_shape = split_by_episode(
-        data_paths,
-        val_stores=val_paths,
-        val_fraction=tc.val_fraction,
-        seed=tc.seed,
-        rgb_key=tc.rgb_key,
-        tactile_key=tc.tactile_key,
-    )
+
+    def split() -> tuple[FrameSet, FrameSet, tuple[int, ...]]:
+        frames = split_by_episode(
+            data_paths,
+            val_stores=val_paths,
+            val_fraction=tc.val_fraction,
+            seed=tc.seed,
+            rgb_key=tc.rgb_key,
+            tactile_key=tc.tactile_key,
+        )
+        if dist.is_distributed:
+            check_global_batch(len(frames[0]), tc.batch_size, dist.world_size)
+        return frames
+
+    train_frames, val_frames, frame_shape = run_everywhere(dist, split)
     mask = load_validity_mask(tc.validity_mask, frame_shape[:2]) if tc.validity_mask else None
     resolved = config.to_dict()
     resolved["data"] = {
@@ -606,7 +850,7 @@ def _run(
         "val_frames": len(val_frames),
         "split": {"train": train_frames.describe(), "val": val_frames.describe()},
     }
-    if state is None:
+    if state is None and dist.is_main:
         (out_dir / "config.json").write_text(json.dumps(resolved, indent=2) + "\n")
 
     torch.manual_seed(tc.seed)
@@ -651,11 +895,21 @@ def _run(
         best_mae = float(state.get("best_val_mae", math.inf))
         best_val = dict(state.get("best_val", {}))
         last_val = dict(state.get("last_val", {}))
-    log = MetricsLog(out_dir / "metrics.csv", truncate_after_step=step if state is not None else None)
+    log = (
+        MetricsLog(out_dir / "metrics.csv", truncate_after_step=step if state is not None else None)
+        if dist.is_main
+        else None  # rank 0 alone writes the run folder
+    )
 
     cache_paths: list[Path] | None = None
     if tc.cache_features:
-        cache_paths = _build_caches(model, train_frames.stores, out_dir, tc, mask, device, emit)
+        cache_paths = _build_caches(model, train_frames.stores, out_dir, tc, mask, device, emit, dist)
+    step_model: nn.Module | None = None
+    if dist.is_distributed:
+        step_model = torch.nn.parallel.DistributedDataParallel(
+            _TrainForward(model, from_tokens=cache_paths is not None, device=device),
+            device_ids=[device.index] if device.type == "cuda" else None,
+        )
     dataset_args: dict[str, Any] = {
         "img_size": config.encoder.img_size,
         "rgb_key": tc.rgb_key,
@@ -688,6 +942,8 @@ def _run(
         }
 
     def save_last() -> None:
+        if not dist.is_main:
+            return
         save_checkpoint(out_dir / "last.pt", checkpoint_state())
         emit(
             TrainEvent(
@@ -702,7 +958,14 @@ def _run(
 
     def validate() -> None:
         nonlocal best_mae, best_val, last_val
-        plan = BatchPlan(len(val_frames), tc.batch_size, shuffle=False)
+        plan = BatchPlan(
+            len(val_frames),
+            tc.batch_size,
+            shuffle=False,
+            rank=dist.rank,
+            world_size=dist.world_size,
+            shard="batches",
+        )
         loader = make_loader(
             val_set, plan, num_workers=tc.num_workers, prefetch_batches=tc.prefetch_batches, pin_memory=pin
         )
@@ -713,21 +976,24 @@ def _run(
             precision=tc.precision,
             loss_config=config.loss,
             from_tokens=cache_paths is not None,
+            dist=dist,
         )
-        improved = last_val["mae"] < best_mae
-        log.write(
-            {
-                "time_s": time.monotonic() - t_start,
-                "epoch": epoch,
-                "step": step,
-                "phase": "val",
-                **last_val,
-                **{k: last_val.get(k, "") for k in LOSS_NAMES},
-            }
-        )
+        improved = last_val["mae"] < best_mae  # the same on every rank: the metrics are all-reduced
+        if log is not None:
+            log.write(
+                {
+                    "time_s": time.monotonic() - t_start,
+                    "epoch": epoch,
+                    "step": step,
+                    "phase": "val",
+                    **last_val,
+                    **{k: last_val.get(k, "") for k in LOSS_NAMES},
+                }
+            )
         if improved:
             best_mae, best_val = last_val["mae"], {**last_val, "step": float(step), "epoch": float(epoch)}
-            save_checkpoint(out_dir / "best.pt", checkpoint_state())
+            if dist.is_main:
+                save_checkpoint(out_dir / "best.pt", checkpoint_state())
         emit(
             TrainEvent(
                 "validation",
@@ -739,7 +1005,8 @@ def _run(
             )
         )
 
-    update_latest(out_dir)
+    if dist.is_main:
+        update_latest(out_dir)
     emit(
         TrainEvent(
             "start",
@@ -758,7 +1025,8 @@ def _run(
     status = "done"
     model.train()
     trainable = [p for p in model.parameters() if p.requires_grad]
-    with _StopRequest() as stop:
+    stop_now = False
+    with _StopRequest() as stop, _peer_failures(dist, lambda: step):
         while epoch < tc.epochs:
             plan = BatchPlan(
                 len(train_frames),
@@ -768,6 +1036,8 @@ def _run(
                 epoch=epoch,
                 start_batch=batch_in_epoch,
                 augment=config.augment.enabled,
+                rank=dist.rank,
+                world_size=dist.world_size,
             )
             loader = make_loader(
                 train_set,
@@ -792,20 +1062,32 @@ def _run(
             stopped = False
             for batch in loader:
                 target = batch["tactile"].to(device, non_blocking=pin)
-                with autocast_context(device, tc.precision):
-                    if cache_paths is not None:
-                        out = model.forward_tokens(batch["tokens"].to(device, non_blocking=pin))
-                    else:
-                        out = model(batch["images"].to(device, non_blocking=pin))
-                terms: LossTerms = felt_loss(out.contact_logits, out.intensity, target, config.loss)
-                if not torch.isfinite(terms.total):
-                    raise FeltError(
-                        f"the training loss became {float(terms.total)} at step {step + 1}",
+                if step_model is None:
+                    with autocast_context(device, tc.precision):
+                        if cache_paths is not None:
+                            out = model.forward_tokens(batch["tokens"].to(device, non_blocking=pin))
+                        else:
+                            out = model(batch["images"].to(device, non_blocking=pin))
+                    terms: LossTerms = felt_loss(out.contact_logits, out.intensity, target, config.loss)
+                    loss, losses_now, frames_now = terms.total, terms.as_floats(), target.shape[0]
+                else:
+                    inputs = batch["tokens"] if cache_paths is not None else batch["images"]
+                    with autocast_context(device, tc.precision):
+                        logits, intensity = step_model(inputs.to(device, non_blocking=pin))
+                    terms = felt_loss(logits, intensity, target, config.loss)
+                    loss, losses_now, flags = global_batch_loss(
+                        terms, target, config.loss, dist, [float(stop.requested)]
+                    )
+                    stop_now, frames_now = flags[0] > 0, target.shape[0] * dist.world_size
+                if not math.isfinite(losses_now["total"]):
+                    error = FeltError(
+                        f"the training loss became {losses_now['total']} at step {step + 1}",
                         path=out_dir,
                         hint="lower --lr (last.pt holds the last good state; --resume continues from it)",
                     )
+                    raise error if dist.is_main else ReportedByRankZero(error.problem)
                 optimizer.zero_grad(set_to_none=True)
-                terms.total.backward()
+                loss.backward()
                 if tc.grad_clip_norm > 0:
                     torch.nn.utils.clip_grad_norm_(trainable, tc.grad_clip_norm)
                 optimizer.step()
@@ -813,23 +1095,24 @@ def _run(
                 ema.update_parameters(ema_target)
                 step += 1
                 batch_in_epoch += 1
-                window.add(terms.as_floats(), target.shape[0])
+                window.add(losses_now, frames_now)
                 if batch_in_epoch % tc.log_every_steps == 0 or batch_in_epoch == steps_per_epoch:
                     elapsed = max(1e-9, time.monotonic() - t_window)
                     losses = window.means()
                     fps = window.count / elapsed
                     lr = optimizer.param_groups[0]["lr"]
-                    log.write(
-                        {
-                            "time_s": time.monotonic() - t_start,
-                            "epoch": epoch,
-                            "step": step,
-                            "phase": "train",
-                            "lr": lr,
-                            "frames_per_s": fps,
-                            **losses,
-                        }
-                    )
+                    if log is not None:
+                        log.write(
+                            {
+                                "time_s": time.monotonic() - t_start,
+                                "epoch": epoch,
+                                "step": step,
+                                "phase": "train",
+                                "lr": lr,
+                                "frames_per_s": fps,
+                                **losses,
+                            }
+                        )
                     emit(
                         TrainEvent(
                             "step",
@@ -845,7 +1128,9 @@ def _run(
                         )
                     )
                     window, t_window = _Mean(), time.monotonic()
-                if stop.requested or (tc.max_steps and step >= tc.max_steps):
+                if step_model is None:
+                    stop_now = stop.requested  # several ranks agreed on theirs before backward
+                if stop_now or (tc.max_steps and step >= tc.max_steps):
                     stopped = True
                     break
                 if time.monotonic() - last_save > tc.checkpoint_every_minutes * 60:
@@ -869,7 +1154,7 @@ def _run(
                 break
         if status == "stopped":
             save_last()
-        interrupted = stop.requested
+        interrupted = stop.requested if step_model is None else stop_now
 
     result = TrainResult(
         run_dir=out_dir,
@@ -882,7 +1167,7 @@ def _run(
         last_val=last_val,
         config=resolved,
     )
-    if status == "done":
+    if status == "done" and dist.is_main:
         summary = {
             "status": status,
             "steps": step,
@@ -914,7 +1199,10 @@ def _build_caches(
     mask: np.ndarray | None,
     device: torch.device,
     emit: Callable[[TrainEvent], None],
+    dist: DistContext = SINGLE_PROCESS,
 ) -> list[Path]:
+    if dist.is_distributed:
+        return _build_caches_on_ranks(model, stores, out_dir, tc, mask, device, emit, dist)
     fingerprint = encoder_fingerprint(model.encoder)
     paths = []
     for i, store in enumerate(stores):
@@ -935,6 +1223,69 @@ def _build_caches(
             fingerprint=fingerprint,
             progress=report,
         )
+        paths.append(path)
+    return paths
+
+
+def _build_caches_on_ranks(
+    model: FeltModel,
+    stores: Sequence[Path],
+    out_dir: Path,
+    tc: TrainConfig,
+    mask: np.ndarray | None,
+    device: torch.device,
+    emit: Callable[[TrainEvent], None],
+    dist: DistContext,
+) -> list[Path]:
+    """Every rank encodes its own chunk-aligned rows of each cache; rank 0 creates and finishes them.
+
+    The cache is the one a single process builds (same chunks), so a run may resume with another
+    number of processes. Progress events report rank 0's share.
+    """
+    fingerprint: list[str] = []  # rank 0's, computed once
+
+    def plan_on_main(store: Path, path: Path) -> FeatureCachePlan:
+        if not fingerprint:
+            fingerprint.append(encoder_fingerprint(model.encoder))
+        return plan_feature_cache(
+            store,
+            path,
+            model.encoder.config,
+            fingerprint=fingerprint[0],
+            rgb_key=tc.rgb_key,
+            validity_mask=mask,
+            batch_size=tc.batch_size,
+        )
+
+    def encode(store: Path, plan: FeatureCachePlan) -> None:
+        def report(done: int, total: int) -> None:
+            emit(
+                TrainEvent("cache", batch=done, batches=total, message=f"{Path(store).name} (rank 0's share)")
+            )
+
+        try:
+            encode_feature_cache_rows(
+                store,
+                plan,
+                plan.shares(dist.world_size)[dist.rank],
+                model.encoder,
+                rgb_key=tc.rgb_key,
+                validity_mask=mask,
+                device=device,
+                autocast_dtype=torch.bfloat16 if tc.precision == "bf16" else None,
+                rank=dist.rank,
+                progress=report if dist.is_main else None,
+            )
+        except FeltError as exc:
+            raise on_rank(exc, dist) from exc
+
+    paths = []
+    for i, store in enumerate(stores):
+        path = feature_cache_path(out_dir / "feature_cache", i, store)
+        plan = run_on_main(dist, functools.partial(plan_on_main, store, path))
+        if not plan.complete:
+            run_everywhere(dist, functools.partial(encode, store, plan))  # a barrier too: all rows written
+            run_on_main(dist, functools.partial(finish_feature_cache, plan))
         paths.append(path)
     return paths
 

@@ -3,17 +3,20 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
+import torch
 import typer
 from rich.console import Console, Group
 from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from feltcli import distributed
 from feltcli.checkpoint import read_checkpoint
-from feltcli.errors import ConfigError
+from feltcli.errors import USER_ERROR_EXIT_CODE, ConfigError, FeltError
 from feltcli.generator import ABLATIONS
 from feltcli.train import (
     PRECISIONS,
@@ -25,6 +28,7 @@ from feltcli.train import (
     apply_overrides,
     load_config_file,
     preset_config,
+    resolve_device,
 )
 from feltcli.train import train as run_training
 
@@ -198,18 +202,107 @@ def train(
       felt train data.zarr --out runs/paper --preset paper --encoder-weights dinov2_vitb14_pretrain.pth
 
       felt train data.zarr --out runs/paper --resume
+
+      torchrun --nproc-per-node 8 -m feltcli train data.zarr --out runs/paper --preset paper --device cuda
     """
+    ctx = distributed.context_from_env()
+    try:
+        train_flags = {
+            "epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed, "num_workers": num_workers,
+            "device": device, "precision": precision, "max_steps": max_steps,
+        }  # fmt: skip
+        config = _config_from_options(
+            out, preset, config_file, train_flags, resume=resume, overwrite=overwrite, json_path=json_path,
+            mask=mask, ablation=ablation, no_augment=no_augment, cache_features=cache_features,
+        )  # fmt: skip
+        device_name = str(resolve_device(device or _run_device(config, out, resume)))
+    except FeltError:
+        if ctx.is_main:
+            raise
+        raise typer.Exit(USER_ERROR_EXIT_CODE) from None  # the same options fail on rank 0, which says so
+    ctx = distributed.setup(device_name)  # a no-op unless launched by torchrun with several processes
+    if ctx.is_distributed and device_name == "cpu" and os.environ.get("OMP_NUM_THREADS") == "1":
+        # torchrun's default of one thread per process leaves cores idle on a CPU-only node
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+        torch.set_num_threads(max(1, cores // ctx.local_world_size))
+    try:
+        with TrainDisplay() if ctx.is_main else _NoDisplay() as display:
+            result = run_training(
+                config,
+                data,
+                out,
+                val_data=val,
+                encoder_weights=encoder_weights,
+                resume=resume,
+                overwrite=overwrite,
+                on_event=display if ctx.is_main else None,  # one display: rank 0's, for all ranks
+                dist=ctx,
+            )
+    except (distributed.ReportedByRankZero, distributed.PeerFailed) as exc:
+        if ctx.is_main:
+            raise
+        raise typer.Exit(USER_ERROR_EXIT_CODE) from exc  # rank 0 prints the message
+    except KeyboardInterrupt:
+        if ctx.is_main:
+            raise
+        raise typer.Exit(130) from None
+    finally:
+        distributed.teardown()
+    if not ctx.is_main:
+        return
+    console.print(_summary_table(result))
+    if json_path is not None:
+        summary = {
+            "status": result.status,
+            "run_dir": str(result.run_dir),
+            "steps": result.steps,
+            "epochs_done": result.epochs_done,
+            "best_checkpoint": str(result.best_checkpoint) if result.best_checkpoint else None,
+            "last_checkpoint": str(result.last_checkpoint),
+            "best_val": result.best_val,
+            "last_val": result.last_val,
+            "config": result.config,
+        }
+        json_path.write_text(json.dumps(summary, indent=2) + "\n")
+
+
+class _NoDisplay:
+    """What ranks other than 0 draw: nothing."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def _run_device(config: RunConfig | None, out: Path, resume: bool) -> str:
+    """The device setting of the run (a resumed run's is in its config.json)."""
+    if config is not None:
+        return config.train.device
+    try:
+        return str(json.loads((out / "config.json").read_text())["train"]["device"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return "auto"  # train() says what is wrong with the run folder
+
+
+def _config_from_options(
+    out: Path,
+    preset: str,
+    config_file: Path | None,
+    train_flags: dict[str, Any],
+    *,
+    resume: bool,
+    overwrite: bool,
+    json_path: Path | None,
+    mask: Path | None,
+    ablation: str | None,
+    no_augment: bool,
+    cache_features: bool,
+) -> RunConfig | None:
+    """The run config the options ask for (None: a resumed run's own, unchanged)."""
     train_overrides: dict[str, Any] = {}
-    for name, value in (
-        ("epochs", epochs),
-        ("batch_size", batch_size),
-        ("lr", lr),
-        ("seed", seed),
-        ("num_workers", num_workers),
-        ("device", device),
-        ("precision", precision),
-        ("max_steps", max_steps),
-    ):
+    for name, value in train_flags.items():
         if value is not None:
             train_overrides[name] = value
     if cache_features:
@@ -244,31 +337,7 @@ def train(
         raise ConfigError(
             "JSON summary already exists", path=json_path, hint="pass --overwrite to replace it"
         )
-    with TrainDisplay() as display:
-        result = run_training(
-            config,
-            data,
-            out,
-            val_data=val,
-            encoder_weights=encoder_weights,
-            resume=resume,
-            overwrite=overwrite,
-            on_event=display,
-        )
-    console.print(_summary_table(result))
-    if json_path is not None:
-        summary = {
-            "status": result.status,
-            "run_dir": str(result.run_dir),
-            "steps": result.steps,
-            "epochs_done": result.epochs_done,
-            "best_checkpoint": str(result.best_checkpoint) if result.best_checkpoint else None,
-            "last_checkpoint": str(result.last_checkpoint),
-            "best_val": result.best_val,
-            "last_val": result.last_val,
-            "config": result.config,
-        }
-        json_path.write_text(json.dumps(summary, indent=2) + "\n")
+    return config
 
 
 def _resumed_config(out: Path, runtime: dict[str, Any]) -> RunConfig:
