@@ -411,21 +411,29 @@ class ValidationSums:
         self.zero_matches += int((~truth).sum())
         self.panels += truth.size
 
+    _COUNTS = ("frames", "cells", "panels", "panel_matches", "zero_matches")
+
+    def vector(self) -> torch.Tensor:
+        """Every sum in one float64 vector (counts stay exact up to 2**53), for an all-reduce."""
+        values = [self.losses.get(k, 0.0) for k in LOSS_NAMES] + [self.abs_error, self.abs_target]
+        return torch.tensor(values + [float(getattr(self, k)) for k in self._COUNTS], dtype=torch.float64)
+
+    @classmethod
+    def from_vector(cls, vector: torch.Tensor) -> ValidationSums:
+        values = vector.tolist()
+        n = len(LOSS_NAMES)
+        sums = cls(
+            dict(zip(LOSS_NAMES, values[:n], strict=True)), abs_error=values[n], abs_target=values[n + 1]
+        )
+        for k, v in zip(cls._COUNTS, values[n + 2 :], strict=True):
+            setattr(sums, k, round(v))
+        return sums
+
     def all_reduced(self, dist: DistContext) -> ValidationSums:
-        """The sums over every rank's shard (float64: counts stay exact up to 2**53)."""
+        """The sums over every rank's shard."""
         if not dist.is_distributed:
             return self
-        counts = ("frames", "cells", "panels", "panel_matches", "zero_matches")
-        values = [self.losses.get(k, 0.0) for k in LOSS_NAMES] + [
-            float(getattr(self, k)) for k in ("abs_error", "abs_target", *counts)
-        ]
-        total = all_reduce_sum(dist, torch.tensor(values, dtype=torch.float64)).tolist()
-        n = len(LOSS_NAMES)
-        reduced = ValidationSums(dict(zip(LOSS_NAMES, total[:n], strict=True)))
-        reduced.abs_error, reduced.abs_target = total[n], total[n + 1]
-        for k, v in zip(counts, total[n + 2 :], strict=True):
-            setattr(reduced, k, round(v))
-        return reduced
+        return self.from_vector(all_reduce_sum(dist, self.vector()))
 
     def metrics(self) -> dict[str, float]:
         result = {k: v / max(1, self.frames) for k, v in self.losses.items()} if self.frames else {}
@@ -456,6 +464,23 @@ def evaluate(
     term is the one a single process computes) and the sums are all-reduced: every rank returns
     the metrics of all the validation frames.
     """
+    sums = validation_sums(
+        model, loader, device=device, precision=precision, loss_config=loss_config, from_tokens=from_tokens
+    )
+    return sums.all_reduced(dist).metrics()
+
+
+@torch.no_grad()
+def validation_sums(
+    model: FeltModel,
+    loader: Any,
+    *,
+    device: torch.device,
+    precision: str,
+    loss_config: LossConfig,
+    from_tokens: bool,
+) -> ValidationSums:
+    """The sums behind :func:`evaluate` over the batches of ``loader`` (this rank's shard)."""
     was_training = model.training
     model.eval()
     sums = ValidationSums()
@@ -470,7 +495,7 @@ def evaluate(
         terms = felt_loss(out.contact_logits, out.intensity, target, loss_config)
         sums.add_batch(terms, out.pressure.float(), target)
     model.train(was_training)
-    return sums.all_reduced(dist).metrics()
+    return sums
 
 
 # ---------------------------------------------------------------------------------- several ranks
@@ -580,14 +605,24 @@ def _peer_failures(dist: DistContext, step: Callable[[], int]) -> Any:
     """A collective that fails (another rank died or stopped answering) becomes one clear error."""
     try:
         yield
-    except torch.distributed.DistError as exc:
-        if not dist.is_distributed:
+    except RuntimeError as exc:
+        if not dist.is_distributed or not _is_collective_failure(exc):
             raise
         detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise PeerFailed(
             f"{dist.describe()}: lost contact with another rank after step {step()} ({detail})",
             hint="torchrun names the rank that failed; --resume continues from last.pt",
         ) from exc
+
+
+_COLLECTIVE_FAILURES = ("gloo", "nccl", "connection reset", "connection closed", "timed out", "timeout")
+
+
+def _is_collective_failure(exc: RuntimeError) -> bool:
+    """Gloo reports a lost peer as a plain RuntimeError ("[...gloo/transport/tcp/pair.cc] Read error
+    ... Connection reset by peer"); torch's own are DistError. Anything else is a bug."""
+    text = str(exc).lower()
+    return isinstance(exc, torch.distributed.DistError) or any(s in text for s in _COLLECTIVE_FAILURES)
 
 
 class _StopRequest:
@@ -909,6 +944,7 @@ def _run(
         step_model = torch.nn.parallel.DistributedDataParallel(
             _TrainForward(model, from_tokens=cache_paths is not None, device=device),
             device_ids=[device.index] if device.type == "cuda" else None,
+            gradient_as_bucket_view=True,  # gradients live in DDP's buckets: no copy, no layout warning
         )
     dataset_args: dict[str, Any] = {
         "img_size": config.encoder.img_size,

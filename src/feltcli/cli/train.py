@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -221,6 +222,9 @@ def train(
             raise
         raise typer.Exit(USER_ERROR_EXIT_CODE) from None  # the same options fail on rank 0, which says so
     ctx = distributed.setup(device_name)  # a no-op unless launched by torchrun with several processes
+    if ctx.is_distributed:
+        # a depthwise conv's gradient differs from DDP's bucket only in the stride of a size-1 dimension
+        warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
     if ctx.is_distributed and device_name == "cpu" and os.environ.get("OMP_NUM_THREADS") == "1":
         # torchrun's default of one thread per process leaves cores idle on a CPU-only node
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
