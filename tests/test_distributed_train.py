@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -286,6 +287,10 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_finishes_it_exactly(
     assert "rank      : 1" in stderr and "SIGKILL" in stderr  # torchrun names the dead rank
     stopped_at = read_checkpoint(run_dir / "last.pt")["step"]
     assert 8 <= stopped_at < 16 and not (run_dir / "summary.json").exists()
+
+    single = shutil.copytree(run_dir, runs["root"] / "killed-then-single")  # one process resumes it too
+    assert train(None, [store], single, resume=True).steps == 16
+    assert_same_weights(runs["one"] / "last.pt", single / "last.pt")
 
     resumed = subprocess.run(
         torchrun(str(store), "--out", str(run_dir), "--resume"),
