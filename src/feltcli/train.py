@@ -17,6 +17,12 @@ Resume is exact: the batches are a pure function of ``(seed, epoch)`` (:class:`B
 ``last.pt`` carries the model, EMA, optimiser, scheduler, RNG state and the position inside the
 epoch, so a run stopped at step N and resumed reaches step 2N with the weights an uninterrupted
 run has (on the same device with deterministic kernels).
+
+Several processes (``torchrun --nproc-per-node N -m feltcli train ...``, see ``docs/scaling.md``)
+train one run with DistributedDataParallel: ``batch_size`` is the global batch, each rank reads its
+contiguous slice of the batches one process would read, the loss is the global batch's
+(:func:`global_batch_loss`), validation sums are all-reduced (:class:`ValidationSums`), and rank 0
+alone writes the run folder, so the run equals a single-process one up to reduction order.
 """
 
 from __future__ import annotations
@@ -860,7 +866,7 @@ def _run(
 ) -> TrainResult:
     tc = config.train
 
-    def split() -> tuple[FrameSet, FrameSet, tuple[int, ...]]:
+    def split() -> tuple[FrameSet, FrameSet, tuple[int, ...], np.ndarray | None]:
         frames = split_by_episode(
             data_paths,
             val_stores=val_paths,
@@ -871,10 +877,10 @@ def _run(
         )
         if dist.is_distributed:
             check_global_batch(len(frames[0]), tc.batch_size, dist.world_size)
-        return frames
+        mask = load_validity_mask(tc.validity_mask, frames[2][:2]) if tc.validity_mask else None
+        return (*frames, mask)
 
-    train_frames, val_frames, frame_shape = run_everywhere(dist, split)
-    mask = load_validity_mask(tc.validity_mask, frame_shape[:2]) if tc.validity_mask else None
+    train_frames, val_frames, frame_shape, mask = run_everywhere(dist, split)  # refusals reported once
     resolved = config.to_dict()
     resolved["data"] = {
         "train_stores": data_paths,
@@ -890,13 +896,16 @@ def _run(
 
     torch.manual_seed(tc.seed)
     weights = encoder_weights if state is None else None  # a resumed run's encoder is in last.pt
-    model = build_model(
-        config.encoder,
-        config.generator,
-        freeze_encoder=tc.freeze_encoder,
-        encoder_weights=weights,
-        require_weights=state is None and config.preset == "paper",
-    ).to(device)
+    model = run_everywhere(  # a missing weights file is reported once
+        dist,
+        lambda: build_model(
+            config.encoder,
+            config.generator,
+            freeze_encoder=tc.freeze_encoder,
+            encoder_weights=weights,
+            require_weights=state is None and config.preset == "paper",
+        ).to(device),
+    )
     ema_target: nn.Module = model.generator if tc.freeze_encoder else model
     ema_scope = "generator" if tc.freeze_encoder else "model"
     ema = AveragedModel(ema_target, multi_avg_fn=get_ema_multi_avg_fn(tc.ema_decay), use_buffers=True)
