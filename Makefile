@@ -39,8 +39,11 @@ test: venv $(ZARR2_VENV)/.installed
 lint: venv
 	$(VENV)/bin/ruff check src tests bench examples
 
+# Each benchmark prints its figure against a bound measured in the same run (see each file's docstring).
+BENCHES ?= sync encoder train augment latency metrics distributed_augment
+
 bench: venv
-	$(PY) bench/sync_bench.py
+	set -e; for b in $(BENCHES); do echo "== bench/$${b}_bench.py"; $(PY) bench/$${b}_bench.py; done
 
 clean:
 	rm -rf $(DEMO) runs .pytest_cache
