@@ -124,7 +124,7 @@ def test_tactile_mode_writes_the_models_pressure_for_every_frame(store: Path, ti
     assert got.shape == (24, 12, 64) and got.dtype == np.float32
     expected = model_outputs(tiny_checkpoint, rb.read("camera0_rgb"), batch_size=8)["pressure"]
     np.testing.assert_array_equal(got, expected)
-    assert 0.2 < (got > 0).mean() < 0.8  # a real image, not all zeros
+    assert (got >= 0).all() and got.std() > 1e-4  # a real image, not all zeros or a constant
     assert report.n_rows == 24 and report.rows_computed == 24 and report.row_shape == (12, 64)
 
     attrs = rb.key_attrs("camera0_tactile")[AUGMENT_ATTR]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 import torch
@@ -56,15 +57,26 @@ def test_every_ablation_predicts_the_stored_tactile_layout(ablation: str) -> Non
     assert torch.isfinite(out.contact_logits).all()
 
 
-def test_pressure_is_the_intensity_where_contact_probability_reaches_one_half() -> None:
+def test_pressure_is_the_contact_probability_times_the_conditional_intensity() -> None:
+    logits = torch.tensor([[-2.0, 0.0, 3.0]])
+    intensity = torch.tensor([[0.5, 0.6, 0.8]])
+    expected = [0.5 / (1 + math.exp(2.0)), 0.3, 0.8 / (1 + math.exp(-3.0))]
+    assert predicted_pressure(logits, intensity).tolist()[0] == pytest.approx(expected, rel=1e-6)
+    out = small()(tokens())
+    assert torch.allclose(out.pressure, torch.sigmoid(out.contact_logits) * out.intensity)
+
+
+def test_gated_readout_is_the_intensity_where_contact_probability_reaches_one_half() -> None:
     logits = torch.tensor([[-2.0, -1e-4, 0.0, 3.0]])
     intensity = torch.tensor([[0.5, 0.6, 0.7, 0.8]])
-    assert predicted_pressure(logits, intensity).tolist() == [
+    assert predicted_pressure(logits, intensity, "gated").tolist() == [
         [0.0, 0.0, pytest.approx(0.7), pytest.approx(0.8)]
     ]
-    out = small()(tokens())
+    out = small(pressure_readout="gated")(tokens())
     expected = torch.where(torch.sigmoid(out.contact_logits) >= 0.5, out.intensity, 0.0)
     assert torch.equal(out.pressure, expected)
+    with pytest.raises(ConfigError, match="pressure_readout"):
+        GeneratorConfig(pressure_readout="median")
 
 
 def test_contact_head_starts_at_the_focal_prior() -> None:

@@ -71,7 +71,7 @@ def test_predict_returns_the_models_tactile_image_for_one_frame_and_a_batch(
     many = generator.predict(batch)
     assert many.shape == (3, 12, 64)
     np.testing.assert_array_equal(many, pressure)
-    assert 0.2 < (many > 0).mean() < 0.8
+    assert (many >= 0).all() and many.std() > 1e-4  # a nonnegative image that varies over the cells
     np.testing.assert_array_equal(generator.predict(torch.from_numpy(batch)), many)  # torch input too
 
 
@@ -160,8 +160,10 @@ def test_from_checkpoint_uses_the_ema_weights_by_default(checkpoint: Path, tmp_p
     path = tmp_path / "ema.pt"
     save_checkpoint(path, state)
     frame = camera_frames(1, 224, 224, seed=7)[0]
-    assert (TactileGenerator.from_checkpoint(path).predict(frame) > 0).all()
-    assert not (TactileGenerator.from_checkpoint(path, use_ema=False).predict(frame) > 0).all()
+    with_ema = TactileGenerator.from_checkpoint(path).predict(frame)
+    without = TactileGenerator.from_checkpoint(path, use_ema=False).predict(frame)
+    # σ(ℓ + 20) ≈ 1 against σ(ℓ) ≈ 0.5: the EMA model's image is about twice the raw model's
+    assert with_ema.mean() > 1.5 * without.mean()
 
 
 @pytest.mark.parametrize(

@@ -13,9 +13,13 @@ and a nonnegative intensity per cell, assembled into the stored 12×64 layout (l
 Decisions the paper leaves open (documented in ``docs/train.md``):
 
 * **Predicted tactile image.** The paper's heads predict contact and the "conditional pressure
-  intensity" (intensity given contact). The predicted tactile image is therefore
-  ``pressure = intensity · 1[σ(logit) ≥ 0.5]``: the intensity where the cell is predicted in
-  contact, 0 elsewhere. The losses train the raw heads (logits and intensity).
+  intensity" (intensity given contact). The predicted tactile image is by default their product,
+  ``pressure = σ(logit) · intensity`` (``pressure_readout="expected"``): P(contact) times the
+  pressure given contact is the expected pressure of the cell. ``"gated"`` gives
+  ``intensity · 1[σ(logit) ≥ 0.5]`` instead (exact zeros off contact). The focal loss (α 0.75,
+  γ 2), the Dice term and the logit penalty all bias σ(logit) upwards and keep it away from 0 and 1,
+  so the 0.5 gate over-predicts contact; on held-out demo episodes the product had the lower MAE
+  and the higher frame accuracy (docs/train.md). The losses train the raw heads either way.
 * **Nonnegative intensity** is ``softplus(x, β=10) = log(1 + e^{10x}) / 10`` of the head's output:
   smooth and never exactly zero, so a background cell still gets a gradient. Tactile values lie in
   [0, 1] and are mostly near 0; with the plain β = 1 softplus a near-zero output needs a
@@ -58,6 +62,7 @@ from feltcli.errors import ConfigError
 
 Ablation = Literal["none", "no-panel-exchange", "single-decoder", "no-conv-head"]
 ABLATIONS: tuple[str, ...] = ("none", "no-panel-exchange", "single-decoder", "no-conv-head")
+PRESSURE_READOUTS: tuple[str, ...] = ("expected", "gated")
 
 PANEL_ROWS = 12
 PANEL_COLS = 32
@@ -83,6 +88,7 @@ class GeneratorConfig:
     conv_kernel: int = 3
     exchange_gate_init: float = 1e-3  # "gates initialised near zero"
     intensity_softplus_beta: float = 10.0  # sharpness of the nonnegative intensity (module docstring)
+    pressure_readout: str = "expected"  # "expected": σ(logit)·intensity; "gated": intensity where σ ≥ 0.5
     dropout: float = 0.0
     ablation: str = "none"
 
@@ -90,6 +96,11 @@ class GeneratorConfig:
         if self.ablation not in ABLATIONS:
             raise ConfigError(
                 f"unknown ablation {self.ablation!r}", hint=f"choose one of {', '.join(ABLATIONS)}"
+            )
+        if self.pressure_readout not in PRESSURE_READOUTS:
+            raise ConfigError(
+                f"unknown pressure_readout {self.pressure_readout!r}",
+                hint=f"choose one of {', '.join(PRESSURE_READOUTS)}",
             )
         if self.d_model % self.num_heads:
             raise ConfigError(f"d_model {self.d_model} is not divisible by num_heads {self.num_heads}")
@@ -144,13 +155,21 @@ class GeneratorOutput:
 
     contact_logits: Tensor  # (B, 12, 64)
     intensity: Tensor  # (B, 12, 64), >= 0 (softplus)
-    pressure: Tensor  # (B, 12, 64): intensity where sigmoid(logit) >= 0.5, else 0
+    pressure: Tensor  # (B, 12, 64): the predicted tactile image (see predicted_pressure)
     latent: Tensor | None  # (B, 2, 12, 32, C) per-panel features before the heads, channels last
 
 
-def predicted_pressure(contact_logits: Tensor, intensity: Tensor) -> Tensor:
-    """The predicted tactile image: the conditional intensity where contact is predicted (σ(ℓ) ≥ 0.5)."""
-    return torch.where(contact_logits >= 0, intensity, torch.zeros_like(intensity))
+def predicted_pressure(contact_logits: Tensor, intensity: Tensor, readout: str = "expected") -> Tensor:
+    """The predicted tactile image from the two heads.
+
+    ``"expected"``: ``σ(ℓ) · intensity``, P(contact) times the pressure given contact.
+    ``"gated"``: the intensity where contact is predicted (σ(ℓ) ≥ 0.5, i.e. ℓ ≥ 0), else 0.
+    """
+    if readout == "expected":
+        return torch.sigmoid(contact_logits) * intensity
+    if readout == "gated":
+        return torch.where(contact_logits >= 0, intensity, torch.zeros_like(intensity))
+    raise ValueError(f"unknown pressure readout {readout!r}; choose one of {', '.join(PRESSURE_READOUTS)}")
 
 
 def panels_to_image(panels: Tensor) -> Tensor:
@@ -410,7 +429,7 @@ class TactileGenerator(nn.Module):
         return GeneratorOutput(
             contact_logits=logits,
             intensity=intensity,
-            pressure=predicted_pressure(logits, intensity),
+            pressure=predicted_pressure(logits, intensity, c.pressure_readout),
             latent=latent,
         )
 

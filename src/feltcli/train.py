@@ -236,7 +236,7 @@ def preset_config(name: str) -> RunConfig:
         return RunConfig(
             preset="tiny",
             train=TrainConfig(
-                epochs=6,
+                epochs=10,
                 batch_size=32,
                 lr=1e-3,
                 warmup_epochs=0.5,
