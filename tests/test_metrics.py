@@ -21,6 +21,7 @@ from feltcli.metrics import (
     evaluate_stores,
     frame_accuracy,
     frame_accuracy_sweep,
+    mean_absolute_error,
     panel_asymmetry_error,
     panel_asymmetry_per_frame,
     panel_contact,
@@ -56,6 +57,19 @@ def test_energy_ratio_threshold_is_a_setting_and_zero_gt_energy_never_counts() -
     pred[1, 0, 0] = 0.25
     assert energy_ratio(pred, gt, min_gt=0.0) == pytest.approx(0.5)  # frame 0 (zero GT) is left out
     assert math.isnan(energy_ratio(pred, gt))  # no frame above the default 1.0
+
+
+def test_mae_is_the_mean_absolute_error_over_every_cell() -> None:
+    gt, pred = zeros(2), zeros(2)
+    gt[0, 0, 0] = 0.5  # |0.1 - 0.5| = 0.4
+    pred[0, 0, 0] = 0.1
+    pred[1, 3, 40] = 0.3  # a false contact cell on the other frame: 0.3
+    assert mean_absolute_error(pred, gt) == pytest.approx(0.7 / (2 * 12 * 64))
+    acc = MetricAccumulator(2)
+    acc.update(pred, gt, np.array([0, 1]))
+    report = acc.result()
+    assert report.overall["mae"].value == pytest.approx(0.7 / (2 * 768))
+    assert [e.values["mae"] for e in report.per_episode] == pytest.approx([0.4 / 768, 0.3 / 768])
 
 
 # ------------------------------------------------------------------------------------------- frame accuracy
@@ -169,6 +183,8 @@ def test_store_bigger_than_a_chunk_scores_like_the_in_memory_functions(tmp_path:
     o = report.overall
     assert report.n_frames == sum(lengths)
     assert o["energy_ratio"].value == pytest.approx(energy_ratio(pred, gt), rel=1e-9)
+    assert o["mae"].value == pytest.approx(mean_absolute_error(pred, gt), rel=1e-9)
+    assert o["mae"].count == sum(lengths)
     assert o["frame_accuracy"].value == pytest.approx(frame_accuracy(pred, gt), rel=1e-12)
     assert o["panel_asymmetry_error"].value == pytest.approx(panel_asymmetry_error(pred, gt), rel=1e-9)
     assert o["temporal_change_pred"].value == pytest.approx(temporal_change(pred, ends), rel=1e-9)

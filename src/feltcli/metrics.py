@@ -174,6 +174,12 @@ def panel_asymmetry_error(
     return float(err[contact].mean()) if contact.any() else math.nan
 
 
+def mean_absolute_error(pred: np.ndarray, gt: np.ndarray) -> float:
+    """Mean |ŷ - y| over every cell of every frame: the validation MAE ``felt train`` selects on."""
+    pred, gt = as_tactile(pred, "prediction"), as_tactile(gt, "ground truth")
+    return float(np.abs(pred.astype(np.float64) - gt).mean()) if len(gt) else math.nan
+
+
 def mean_abs_change(tactile: np.ndarray) -> np.ndarray:
     """Mean absolute cell change between consecutive rows, ``(N-1,)`` (row t vs row t-1)."""
     change = np.abs(tactile[1:] - tactile[:-1]).reshape(max(len(tactile) - 1, 0), -1)
@@ -361,6 +367,8 @@ class MetricAccumulator:
         self.sweep = sweep
         e = n_episodes
         self.frames = np.zeros(e)
+        self.abs_error_sum = np.zeros(e)  # |pred - gt| summed over the cells of each episode
+        self.cells = np.zeros(e)
         self.energy_sum = np.zeros(e)
         self.energy_n = np.zeros(e)
         self.panel_matches = np.zeros(e)
@@ -397,6 +405,8 @@ class MetricAccumulator:
             target[eps] += np.add.reduceat(values, starts, axis=0)
 
         add(self.frames, np.ones(len(gt)))
+        add(self.abs_error_sum, np.abs(pred.astype(np.float64) - gt).sum(axis=(1, 2)))
+        add(self.cells, np.full(len(gt), float(gt.shape[1] * gt.shape[2])))
 
         # The per-frame quantities of energy_ratio_per_frame, frame_panel_matches and
         # panel_asymmetry_per_frame, each computed once (the tests hold them equal).
@@ -466,6 +476,7 @@ class MetricAccumulator:
     def fractions(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Each metric as per-episode (numerator, denominator) sums; the value is sum(num)/sum(den)."""
         out = {
+            "mae": (self.abs_error_sum, self.cells),
             "lpips": (self.lpips_sum, self.lpips_n),
             "energy_ratio": (self.energy_sum, self.energy_n),
             "frame_accuracy": (self.panel_matches, 2.0 * self.frames),
@@ -494,6 +505,7 @@ class MetricAccumulator:
             value = float(num.sum() / total) if total > 0 else math.nan
             low, high = bootstrap_ratio_ci(num, den, weights, cfg.confidence)
             count = {
+                "mae": self.frames.sum(),
                 "frame_accuracy": 2 * self.frames.sum(),
                 "temporal_change_ratio": self.change_n.sum(),
             }.get(name, total)

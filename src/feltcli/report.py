@@ -38,6 +38,7 @@ from feltcli.metrics import (
 
 DEFAULT_RGB_KEY = "camera0_rgb"
 METRIC_LABELS = {
+    "mae": "MAE ↓",
     "lpips": "LPIPS ↓",
     "energy_ratio": "Energy ratio →1",
     "frame_accuracy": "Frame accuracy ↑",

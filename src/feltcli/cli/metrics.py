@@ -196,6 +196,7 @@ def overall_table(result: MetricsReport) -> Table:
     table.add_column("95% CI (episodes)", justify="right")
     table.add_column("counted", justify="right")
     units = {
+        "mae": "frames",
         "frame_accuracy": "pads",
         "temporal_change_pred": "steps",
         "temporal_change_gt": "steps",
@@ -225,7 +226,9 @@ def sweep_table(result: MetricsReport) -> Table:
 
 
 def per_episode_table(result: MetricsReport) -> Table:
-    shown = ("lpips", "energy_ratio", "frame_accuracy", "panel_asymmetry_error", "temporal_change_ratio")
+    shown = (
+        "mae", "lpips", "energy_ratio", "frame_accuracy", "panel_asymmetry_error", "temporal_change_ratio"
+    )
     names = [n for n in shown if n in result.overall]
     table = Table(title="per episode", title_justify="left")
     table.add_column("episode", style="bold")
