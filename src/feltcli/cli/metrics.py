@@ -227,7 +227,12 @@ def sweep_table(result: MetricsReport) -> Table:
 
 def per_episode_table(result: MetricsReport) -> Table:
     shown = (
-        "mae", "lpips", "energy_ratio", "frame_accuracy", "panel_asymmetry_error", "temporal_change_ratio"
+        "mae",
+        "lpips",
+        "energy_ratio",
+        "frame_accuracy",
+        "panel_asymmetry_error",
+        "temporal_change_ratio",
     )
     names = [n for n in shown if n in result.overall]
     table = Table(title="per episode", title_justify="left")
