@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
 
 import pytest
@@ -17,8 +18,9 @@ from feltcli.checkpoint import (
     update_latest,
 )
 from feltcli.errors import CheckpointError
-from feltcli.generator import FeltModel
-from feltcli.train import train
+from feltcli.generator import FeltModel, predicted_pressure
+from feltcli.losses import felt_loss
+from feltcli.train import READOUTS, ValidationSums, _readout_args, readout_name, train
 from synthetic_tactile import micro_config, write_store
 
 torch.set_num_threads(1)
@@ -148,3 +150,41 @@ def test_latest_as_a_text_file_is_followed(tmp_path: Path) -> None:
 def test_no_latest_run_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(CheckpointError, match="no latest run"):
         latest_run(tmp_path)
+
+
+def test_validation_stores_the_readout_with_the_lowest_mae_and_load_model_applies_it(run_dir: Path) -> None:
+    state = read_checkpoint(run_dir / "best.pt")
+    readout = state["readout"]
+    assert (readout["pressure_readout"], readout["contact_threshold"]) in READOUTS
+    model, config = load_model(run_dir / "best.pt")
+    assert model.generator.config.pressure_readout == readout["pressure_readout"]
+    assert model.generator.config.contact_threshold == readout["contact_threshold"]
+    assert config["generator"]["pressure_readout"] == readout["pressure_readout"]
+    with torch.no_grad():
+        out = model(torch.rand(2, 3, 56, 56, generator=torch.Generator().manual_seed(0)))
+    expected = predicted_pressure(out.contact_logits, out.intensity, **_readout_args(readout))
+    assert torch.equal(out.pressure, expected)
+    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+    val = [r for r in rows if r["phase"] == "val"]
+    assert val[-1]["readout"] == readout_name(**_readout_args(readout))
+
+
+def test_the_chosen_readout_is_the_one_with_the_lowest_validation_mae() -> None:
+    target = torch.zeros(2, 12, 64)
+    target[:, :4, :8] = 0.6  # a contact blob on each left pad
+    logits = torch.full_like(target, -4.0)
+    logits[:, :4, :8] = 1.5  # σ ≈ 0.82 on the blob
+    logits[:, 6:, 40:] = 0.8  # σ ≈ 0.69 where nothing touches: a 0.5-0.65 gate would paint it
+    intensity = torch.full_like(target, 0.6)
+    terms = felt_loss(logits, intensity, target)
+    sums = ValidationSums()
+    sums.add_batch(terms, predicted_pressure(logits, intensity), target, logits, intensity)
+    readout, threshold = READOUTS[sums.best_readout()]
+    assert readout == "gated" and 0.69 < threshold <= 0.82  # gates out σ 0.69, keeps σ 0.82
+    metrics = sums.metrics()
+    assert metrics["readout_mae"] == pytest.approx(0.0, abs=1e-7)  # that gate reproduces the target
+    assert metrics["readout_frame_accuracy"] == 1.0
+    assert metrics["mae"] > 0.05  # σ·intensity: the default readout, before calibration
+    again = ValidationSums.from_vector(sums.vector())
+    assert again.readout_abs_error == pytest.approx(sums.readout_abs_error)
+    assert again.readout_panel_matches == sums.readout_panel_matches

@@ -155,6 +155,15 @@ def load_model(
         raise CheckpointError(
             f"weights do not fit the architecture in its config: {exc}", path=path
         ) from None
+    readout = state.get("readout")
+    if isinstance(readout, Mapping):  # the tactile-image readout felt train calibrated on validation
+        generator_config = dict(config["generator"], **readout)
+        try:
+            model.generator.config = GeneratorConfig.from_dict(generator_config)
+        except (ConfigError, TypeError) as exc:
+            problem = exc.problem if isinstance(exc, ConfigError) else str(exc)
+            raise CheckpointError(f"checkpoint readout is invalid: {problem}", path=path) from None
+        config = {**config, "generator": generator_config}
     model.to(device)
     model.eval()
     return model, config

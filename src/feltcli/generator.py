@@ -13,13 +13,12 @@ and a nonnegative intensity per cell, assembled into the stored 12×64 layout (l
 Decisions the paper leaves open (documented in ``docs/train.md``):
 
 * **Predicted tactile image.** The paper's heads predict contact and the "conditional pressure
-  intensity" (intensity given contact). The predicted tactile image is by default their product,
-  ``pressure = σ(logit) · intensity`` (``pressure_readout="expected"``): P(contact) times the
-  pressure given contact is the expected pressure of the cell. ``"gated"`` gives
-  ``intensity · 1[σ(logit) ≥ 0.5]`` instead (exact zeros off contact). The focal loss (α 0.75,
-  γ 2), the Dice term and the logit penalty all bias σ(logit) upwards and keep it away from 0 and 1,
-  so the 0.5 gate over-predicts contact; on held-out demo episodes the product had the lower MAE
-  and the higher frame accuracy (docs/train.md). The losses train the raw heads either way.
+  intensity" (intensity given contact). ``pressure_readout="expected"`` (the default) gives
+  ``pressure = σ(logit) · intensity``, the cell's expected pressure; ``"gated"`` gives
+  ``intensity · 1[σ(logit) ≥ contact_threshold]`` (exact zeros off contact). The focal loss (α 0.75,
+  γ 2), the Dice term and the logit penalty bias σ(logit) upwards, so ``felt train`` calibrates the
+  readout on validation and the checkpoint carries it (docs/train.md). The losses train the raw
+  heads either way.
 * **Nonnegative intensity** is ``softplus(x, β=10) = log(1 + e^{10x}) / 10`` of the head's output:
   smooth and never exactly zero, so a background cell still gets a gradient. Tactile values lie in
   [0, 1] and are mostly near 0; with the plain β = 1 softplus a near-zero output needs a
@@ -88,7 +87,8 @@ class GeneratorConfig:
     conv_kernel: int = 3
     exchange_gate_init: float = 1e-3  # "gates initialised near zero"
     intensity_softplus_beta: float = 10.0  # sharpness of the nonnegative intensity (module docstring)
-    pressure_readout: str = "expected"  # "expected": σ(logit)·intensity; "gated": intensity where σ ≥ 0.5
+    pressure_readout: str = "expected"  # "expected": σ(logit)·intensity; "gated": intensity if σ ≥ threshold
+    contact_threshold: float = 0.5  # the "gated" readout's σ(logit) threshold; felt train calibrates it
     dropout: float = 0.0
     ablation: str = "none"
 
@@ -102,6 +102,8 @@ class GeneratorConfig:
                 f"unknown pressure_readout {self.pressure_readout!r}",
                 hint=f"choose one of {', '.join(PRESSURE_READOUTS)}",
             )
+        if not 0 < self.contact_threshold < 1:
+            raise ConfigError(f"contact_threshold must be in (0, 1) (got {self.contact_threshold})")
         if self.d_model % self.num_heads:
             raise ConfigError(f"d_model {self.d_model} is not divisible by num_heads {self.num_heads}")
         if self.conv_kernel % 2 == 0:
@@ -159,16 +161,18 @@ class GeneratorOutput:
     latent: Tensor | None  # (B, 2, 12, 32, C) per-panel features before the heads, channels last
 
 
-def predicted_pressure(contact_logits: Tensor, intensity: Tensor, readout: str = "expected") -> Tensor:
+def predicted_pressure(
+    contact_logits: Tensor, intensity: Tensor, readout: str = "expected", threshold: float = 0.5
+) -> Tensor:
     """The predicted tactile image from the two heads.
 
     ``"expected"``: ``σ(ℓ) · intensity``, P(contact) times the pressure given contact.
-    ``"gated"``: the intensity where contact is predicted (σ(ℓ) ≥ 0.5, i.e. ℓ ≥ 0), else 0.
+    ``"gated"``: the intensity where contact is predicted (σ(ℓ) ≥ ``threshold``), else 0.
     """
     if readout == "expected":
         return torch.sigmoid(contact_logits) * intensity
     if readout == "gated":
-        return torch.where(contact_logits >= 0, intensity, torch.zeros_like(intensity))
+        return torch.where(torch.sigmoid(contact_logits) >= threshold, intensity, torch.zeros_like(intensity))
     raise ValueError(f"unknown pressure readout {readout!r}; choose one of {', '.join(PRESSURE_READOUTS)}")
 
 
@@ -429,7 +433,7 @@ class TactileGenerator(nn.Module):
         return GeneratorOutput(
             contact_logits=logits,
             intensity=intensity,
-            pressure=predicted_pressure(logits, intensity, c.pressure_readout),
+            pressure=predicted_pressure(logits, intensity, c.pressure_readout, c.contact_threshold),
             latent=latent,
         )
 

@@ -61,7 +61,7 @@ from feltcli.distributed import (
 )
 from feltcli.encoder import EncoderConfig
 from feltcli.errors import ConfigError, FeltError
-from feltcli.generator import ABLATIONS, FeltModel, GeneratorConfig, build_model
+from feltcli.generator import ABLATIONS, FeltModel, GeneratorConfig, build_model, predicted_pressure
 from feltcli.losses import (
     LossConfig,
     LossTerms,
@@ -106,6 +106,7 @@ METRIC_COLUMNS = (
     "frame_accuracy",
     "zeros_mae",
     "zeros_frame_accuracy",
+    "readout",
 )
 RUN_FILES = ("config.json", "metrics.csv", "last.pt", "best.pt", "summary.json", "feature_cache")
 
@@ -390,6 +391,24 @@ class _Mean:
         return {k: v / max(1, self.count) for k, v in self.sums.items()}
 
 
+READOUTS: tuple[tuple[str, float], ...] = (("expected", 0.5),) + tuple(
+    ("gated", round(0.30 + 0.05 * i, 2)) for i in range(14)
+)
+"""The tactile-image readouts validation scores (``GeneratorConfig.pressure_readout`` and
+``contact_threshold``): σ(logit)·intensity, and the intensity gated at σ(logit) ≥ 0.30 … 0.95. The
+focal loss (α 0.75), soft Dice and logit penalty leave σ(logit) biased upwards and uncalibrated,
+so the readout with the lowest validation MAE is chosen at every validation and stored with the
+checkpoint (``readout``); :func:`feltcli.checkpoint.load_model` applies it."""
+
+
+def readout_name(readout: str, threshold: float) -> str:
+    return readout if readout == "expected" else f"{readout}@{threshold:.2f}"
+
+
+def _readout_args(calibration: Mapping[str, Any]) -> dict[str, Any]:
+    return {"readout": calibration["pressure_readout"], "threshold": calibration["contact_threshold"]}
+
+
 @dataclass
 class ValidationSums:
     """What validation adds up over frames. Sums over disjoint shards of the validation frames add
@@ -403,8 +422,18 @@ class ValidationSums:
     panels: int = 0
     panel_matches: int = 0  # panels whose predicted contact flag equals the true one
     zero_matches: int = 0  # panels without contact: what the all-zeros predictor gets right
+    # per READOUTS entry: summed |readout image - true| and panels whose contact flag matches
+    readout_abs_error: list[float] = field(default_factory=lambda: [0.0] * len(READOUTS))
+    readout_panel_matches: list[int] = field(default_factory=lambda: [0] * len(READOUTS))
 
-    def add_batch(self, terms: LossTerms, pressure: torch.Tensor, target: torch.Tensor) -> None:
+    def add_batch(
+        self,
+        terms: LossTerms,
+        pressure: torch.Tensor,
+        target: torch.Tensor,
+        contact_logits: torch.Tensor | None = None,
+        intensity: torch.Tensor | None = None,
+    ) -> None:
         n = target.shape[0]
         for k, v in terms.as_floats().items():
             self.losses[k] = self.losses.get(k, 0.0) + float(v) * n
@@ -416,24 +445,38 @@ class ValidationSums:
         self.panel_matches += int((panel_contact(pressure.cpu().numpy()) == truth).sum())
         self.zero_matches += int((~truth).sum())
         self.panels += truth.size
+        if contact_logits is not None and intensity is not None:
+            for i, (readout, threshold) in enumerate(READOUTS):
+                image = predicted_pressure(contact_logits.float(), intensity.float(), readout, threshold)
+                self.readout_abs_error[i] += float((image - target).abs().sum())
+                self.readout_panel_matches[i] += int((panel_contact(image.cpu().numpy()) == truth).sum())
 
     _COUNTS = ("frames", "cells", "panels", "panel_matches", "zero_matches")
 
     def vector(self) -> torch.Tensor:
         """Every sum in one float64 vector (counts stay exact up to 2**53), for an all-reduce."""
         values = [self.losses.get(k, 0.0) for k in LOSS_NAMES] + [self.abs_error, self.abs_target]
-        return torch.tensor(values + [float(getattr(self, k)) for k in self._COUNTS], dtype=torch.float64)
+        values += [float(getattr(self, k)) for k in self._COUNTS]
+        values += self.readout_abs_error + [float(m) for m in self.readout_panel_matches]
+        return torch.tensor(values, dtype=torch.float64)
 
     @classmethod
     def from_vector(cls, vector: torch.Tensor) -> ValidationSums:
         values = vector.tolist()
-        n = len(LOSS_NAMES)
+        n, c, r = len(LOSS_NAMES), len(cls._COUNTS), len(READOUTS)
         sums = cls(
             dict(zip(LOSS_NAMES, values[:n], strict=True)), abs_error=values[n], abs_target=values[n + 1]
         )
-        for k, v in zip(cls._COUNTS, values[n + 2 :], strict=True):
+        for k, v in zip(cls._COUNTS, values[n + 2 : n + 2 + c], strict=True):
             setattr(sums, k, round(v))
+        rest = values[n + 2 + c :]
+        sums.readout_abs_error = rest[:r]
+        sums.readout_panel_matches = [round(v) for v in rest[r : 2 * r]]
         return sums
+
+    def best_readout(self) -> int:
+        """Index into READOUTS of the readout with the lowest MAE (the first on ties)."""
+        return int(np.argmin(self.readout_abs_error))
 
     def all_reduced(self, dist: DistContext) -> ValidationSums:
         """The sums over every rank's shard."""
@@ -450,6 +493,13 @@ class ValidationSums:
             zeros_frame_accuracy=self.zero_matches / max(1, self.panels),
             frames=float(self.frames),
         )
+        if any(self.readout_abs_error):
+            best = self.best_readout()
+            result.update(
+                readout_index=float(best),
+                readout_mae=self.readout_abs_error[best] / max(1, self.cells),
+                readout_frame_accuracy=self.readout_panel_matches[best] / max(1, self.panels),
+            )
         return result
 
 
@@ -499,7 +549,7 @@ def validation_sums(
                 else model(batch["images"].to(device))
             )
         terms = felt_loss(out.contact_logits, out.intensity, target, loss_config)
-        sums.add_batch(terms, out.pressure.float(), target)
+        sums.add_batch(terms, out.pressure.float(), target, out.contact_logits, out.intensity)
     model.train(was_training)
     return sums
 
@@ -927,7 +977,12 @@ def _run(
     best_mae = math.inf
     last_val: dict[str, float] = {}
     best_val: dict[str, float] = {}
+    calibration: dict[str, Any] = {
+        "pressure_readout": config.generator.pressure_readout,
+        "contact_threshold": config.generator.contact_threshold,
+    }
     if state is not None:
+        calibration = dict(state.get("readout") or calibration)
         model.load_state_dict(state["model"])
         ema.load_state_dict(state["ema"])
         optimizer.load_state_dict(state["optimizer"])
@@ -980,6 +1035,7 @@ def _run(
             "best_val_mae": best_mae,
             "best_val": best_val,
             "last_val": last_val,
+            "readout": calibration,
             "rng": {
                 "torch": torch.get_rng_state(),
                 "cuda": torch.cuda.get_rng_state_all() if device.type == "cuda" else None,
@@ -1002,7 +1058,7 @@ def _run(
         )
 
     def validate() -> None:
-        nonlocal best_mae, best_val, last_val
+        nonlocal best_mae, best_val, last_val, calibration
         plan = BatchPlan(
             len(val_frames),
             tc.batch_size,
@@ -1023,6 +1079,11 @@ def _run(
             from_tokens=cache_paths is not None,
             dist=dist,
         )
+        if "readout_index" in last_val:  # the readout with the lowest MAE becomes the model's
+            readout, threshold = READOUTS[int(last_val.pop("readout_index"))]
+            calibration = {"pressure_readout": readout, "contact_threshold": threshold}
+            last_val["mae"] = last_val.pop("readout_mae")
+            last_val["frame_accuracy"] = last_val.pop("readout_frame_accuracy")
         improved = last_val["mae"] < best_mae  # the same on every rank: the metrics are all-reduced
         if log is not None:
             log.write(
@@ -1033,6 +1094,7 @@ def _run(
                     "phase": "val",
                     **last_val,
                     **{k: last_val.get(k, "") for k in LOSS_NAMES},
+                    "readout": readout_name(**_readout_args(calibration)),
                 }
             )
         if improved:
