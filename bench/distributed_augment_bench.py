@@ -91,7 +91,9 @@ def run_augment(
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", choices=("tiny", "paper"), default="tiny")
-    parser.add_argument("--frames", type=int, default=512)
+    # The tactile key is chunked by 512 rows (2 MiB) and each chunk has one writer: with 512 frames
+    # a single rank would get all the work. 2048 frames = 4 chunks, 2 per rank.
+    parser.add_argument("--frames", type=int, default=2048)
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--nproc", type=int, default=2, help="processes of the torchrun run")
     parser.add_argument("--device", default="cpu")
