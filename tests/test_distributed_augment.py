@@ -10,7 +10,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -35,6 +34,7 @@ from feltcli.key_ranges import (
 )
 from feltcli.replay_buffer import KEY_STATE_ATTR, ReplayBuffer
 from test_augment import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint, make_store
+from torchrun_launch import torchrun, worker_env, worker_pid
 
 FRAME = MICRO_ENCODER.img_size
 
@@ -42,15 +42,6 @@ FRAME = MICRO_ENCODER.img_size
 @pytest.fixture(scope="module")
 def micro_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_checkpoint(tmp_path_factory.mktemp("ck") / "micro.pt", MICRO_ENCODER, MICRO_GENERATOR, seed=1)
-
-
-def torchrun(*args: str, nproc: int = 2) -> list[str]:
-    return [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}",
-            "-m", "feltcli", *args]  # fmt: skip
-
-
-def worker_env() -> dict[str, str]:
-    return {**os.environ, "OMP_NUM_THREADS": "1", "FELT_DIST_TIMEOUT_S": "60"}
 
 
 def reference(store: Path, checkpoint: Path, key: str, batch_size: int, chunk_rows: int) -> np.ndarray:
@@ -152,25 +143,6 @@ def test_two_processes_write_the_same_key_as_one_bit_for_bit(tmp_path: Path, mic
     ]
 
 
-def _children(pid: int) -> list[int]:
-    found = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        text = (task / "children").read_text().split()
-        found += [int(c) for c in text]
-    return found
-
-
-def _worker_pid(launcher: int, rank: int) -> int | None:
-    for child in _children(launcher):
-        try:
-            env = Path(f"/proc/{child}/environ").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if f"RANK={rank}".encode() in env and any(e.startswith(b"TORCHELASTIC_RUN_ID=") for e in env):
-            return child
-    return None
-
-
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="finds the worker processes through /proc")
 def test_kill_9_one_rank_fails_the_run_clearly_and_resume_equals_one_process(
     tmp_path: Path, micro_checkpoint: Path
@@ -187,7 +159,7 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_equals_one_process(
         while time.monotonic() < deadline and launcher.poll() is None and killed is None:
             markers = [m for m in read_markers(folder) if m.rank == 1] if folder.is_dir() else []
             if markers and markers[0].done_to - markers[0].lo >= 16:
-                pid = _worker_pid(launcher.pid, rank=1)
+                pid = worker_pid(launcher.pid, rank=1)
                 if pid is not None:
                     os.kill(pid, signal.SIGKILL)
                     killed = markers[0]

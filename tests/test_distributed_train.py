@@ -13,7 +13,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -40,8 +39,15 @@ from feltcli.training_data import (
     split_by_episode,
 )
 from synthetic_tactile import micro_config, write_store
+from torchrun_launch import torchrun as torchrun_feltcli
+from torchrun_launch import worker_env, worker_pid
 
 torch.set_num_threads(1)
+
+
+def torchrun(*args: str, nproc: int = 2) -> list[str]:
+    return torchrun_feltcli("train", *args, nproc=nproc)
+
 
 RUN_SETTINGS = {"epochs": 2, "batch_size": 8, "deterministic": True}  # 8 steps per epoch
 
@@ -57,15 +63,6 @@ def config_file(path: Path, **train: object) -> Path:
     values = micro_config(augment=True, **{**RUN_SETTINGS, **train}).to_dict()
     path.write_text(json.dumps({k: values[k] for k in ("train", "augment", "encoder", "generator", "loss")}))
     return path
-
-
-def torchrun(*args: str, nproc: int = 2) -> list[str]:
-    return [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}",
-            "-m", "feltcli", "train", *args]  # fmt: skip
-
-
-def worker_env() -> dict[str, str]:
-    return {**os.environ, "OMP_NUM_THREADS": "1", "FELT_DIST_TIMEOUT_S": "60"}
 
 
 def _rows(run: Path) -> list[dict[str, str]]:
@@ -241,24 +238,6 @@ def test_two_processes_train_the_weights_one_process_trains(runs: dict[str, Path
     assert (runs["root"] / "latest").resolve() == runs["one"].resolve()  # the newest run
 
 
-def _children(pid: int) -> list[int]:
-    found = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        found += [int(c) for c in (task / "children").read_text().split()]
-    return found
-
-
-def _worker_pid(launcher: int, rank: int) -> int | None:
-    for child in _children(launcher):
-        try:
-            env = Path(f"/proc/{child}/environ").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if f"RANK={rank}".encode() in env and any(e.startswith(b"TORCHELASTIC_RUN_ID=") for e in env):
-            return child
-    return None
-
-
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="finds the worker processes through /proc")
 def test_kill_9_one_rank_fails_the_run_clearly_and_resume_finishes_it_exactly(
     store: Path, runs: dict[str, Path]
@@ -273,7 +252,7 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_finishes_it_exactly(
     try:
         while time.monotonic() < deadline and launcher.poll() is None and not killed:
             if (run_dir / "last.pt").exists():  # written after epoch 1's validation (step 8 of 16)
-                pid = _worker_pid(launcher.pid, rank=1)
+                pid = worker_pid(launcher.pid, rank=1)
                 if pid is not None:
                     os.kill(pid, signal.SIGKILL)
                     killed = True
