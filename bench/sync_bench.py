@@ -104,7 +104,7 @@ def stage_times(raw: Path, n_frames: int = 90) -> tuple[StageTimes, float]:
         decode = (time.perf_counter() - started) / len(frames)
     reader = FrameReader(episode.video, size=224, luma_factor=None)
     started = time.perf_counter()
-    images = [reader._convert(i, f).image for i, f in enumerate(frames)]
+    images = [reader._converter(i, f).image for i, f in enumerate(frames)]
     crop_resize = (time.perf_counter() - started) / len(frames)
     factor = episode.luma_factor or 1
     started = time.perf_counter()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import threading
 from fractions import Fraction
 from pathlib import Path
 
@@ -86,6 +88,40 @@ def test_reduced_luma_for_tag_detection(video: Path) -> None:
         and frame.luma.shape == (HEIGHT // 2, WIDTH // 2)
         and frame.luma.dtype == np.uint8
     )
+
+
+def test_map_frames_in_worker_threads_equals_the_serial_path_in_order(video: Path) -> None:
+    info = probe_video(video)
+    threads: set[str] = set()
+
+    def grey(frame):  # runs in the pool's threads
+        threads.add(threading.current_thread().name)
+        return frame.index, frame.image.copy(), frame.luma.copy()
+
+    with FrameReader(info, size=32, luma_factor=2) as reader:
+        serial = list(reader.map_frames(2, 11, grey, workers=1))
+    with FrameReader(info, size=32, luma_factor=2) as reader:
+        pooled = list(reader.map_frames(2, 11, grey, workers=3))
+    assert [i for i, _, _ in pooled] == list(range(2, 11))
+    for (_, image_a, luma_a), (_, image_b, luma_b) in zip(serial, pooled, strict=True):
+        np.testing.assert_array_equal(image_a, image_b)
+        np.testing.assert_array_equal(luma_a, luma_b)
+    assert any(name.startswith("felt-frame") for name in threads)
+
+
+def test_map_frames_raises_decoding_errors_and_the_functions_own(video: Path) -> None:
+    info = probe_video(video)
+    longer = dataclasses.replace(info, pts=np.arange(20))
+    with FrameReader(longer, size=16) as reader, pytest.raises(InputError, match="ended after 12 decoded"):
+        list(reader.map_frames(0, 20, lambda f: f.index, workers=2))
+
+    def fail_at_5(frame):
+        if frame.index == 5:
+            raise ValueError("boom at 5")
+        return frame.index
+
+    with FrameReader(info, size=16) as reader, pytest.raises(ValueError, match="boom at 5"):
+        list(reader.map_frames(0, 12, fail_at_5, workers=2))
 
 
 def test_a_video_with_fewer_frames_than_announced_is_an_error(video: Path) -> None:

@@ -41,6 +41,8 @@ import zarr
 from imagecodecs.numcodecs import Jpegxl
 from imagecodecs.numcodecs import register_codecs as _register_imagecodecs
 
+from feltcli.chunk_writer import RowChunkWriter
+from feltcli.chunk_writer import supports as supports_row_chunks
 from feltcli.errors import StoreError
 
 _register_imagecodecs()
@@ -152,6 +154,7 @@ class ReplayBuffer:
         self.image_codec = image_codec
         self._zip_target = zip_target
         self._closed = False
+        self._chunk_writer: RowChunkWriter | None = None
         self._episode_ends = self._read_episode_ends()
         if mode == "a":
             self._truncate_uncommitted_rows()
@@ -236,6 +239,8 @@ class ReplayBuffer:
         if self._closed:
             return
         self._closed = True
+        if self._chunk_writer is not None:
+            self._chunk_writer.close()
         if self._zip_target is not None:
             folder = _staging_dir(self._zip_target)
             zip_folder_store(folder, self._zip_target)
@@ -465,6 +470,11 @@ class ReplayBuffer:
             writer.append(data)
         return self.n_episodes - 1
 
+    def _row_chunk_writer(self) -> RowChunkWriter:
+        if self._chunk_writer is None:
+            self._chunk_writer = RowChunkWriter()
+        return self._chunk_writer
+
     def _create_episode_key(self, key: str, row_shape: tuple[int, ...], dtype: np.dtype) -> zarr.Array:
         compressor = make_compressor(self.image_codec if is_image_array(row_shape, dtype) else "blosc-zstd")
         return self._data().create_array(
@@ -616,7 +626,10 @@ class EpisodeWriter:
                         path=buf.path,
                     )
             arr.resize((lo + n, *arr.shape[1:]))
-            arr[lo : lo + n] = value.astype(arr.dtype, copy=False)
+            if supports_row_chunks(arr):  # image keys: encoded in a pool, past zarr's per-chunk overhead
+                buf._row_chunk_writer().write(arr, lo, value)
+            else:
+                arr[lo : lo + n] = value.astype(arr.dtype, copy=False)
         self._rows += n
 
     def commit(self) -> int:

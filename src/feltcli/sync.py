@@ -67,7 +67,7 @@ from feltcli.timeline import (
     align_frames,
     resample_robot,
 )
-from feltcli.video import FrameReader, VideoInfo, estimate_frame_count, frame_times, probe_video
+from feltcli.video import DecodedFrame, FrameReader, VideoInfo, estimate_frame_count, frame_times, probe_video
 from feltcli.visual import (
     ARUCO_DICT,
     INPAINT_METHODS,
@@ -365,25 +365,34 @@ def episode_blocks(
 ) -> Iterator[dict[str, np.ndarray]]:
     """Decode and clean the kept frames; yield blocks with every output key (``OUTPUT_KEYS``).
 
-    Updates ``episode.report`` (tags inpainted, seconds) as it goes. Memory: one block.
+    The crop + resize, tag detection and inpainting run in ``decode_threads`` worker threads
+    beside the decoder (one thread when 0); each thread has its own cleaner. Updates
+    ``episode.report`` (tags inpainted, seconds) as it goes. Memory: one block.
     """
     al = episode.alignment
     size = episode.cleaner.size
     report = episode.report
     started = time.perf_counter() - report.seconds
+    local = threading.local()
+
+    def clean(frame: DecodedFrame) -> tuple[np.ndarray, int]:
+        cleaner = getattr(local, "cleaner", None)
+        if cleaner is None:
+            cleaner = local.cleaner = episode.cleaner.copy()
+        return frame.image, cleaner.clean(frame.image, frame.luma)
+
     with FrameReader(
         episode.video, size=size, luma_factor=episode.luma_factor, threads=decode_threads
     ) as reader:
-        frames = reader.frames(al.frame_start, al.frame_stop)
+        cleaned = reader.map_frames(al.frame_start, al.frame_stop, clean, workers=max(1, decode_threads))
         for lo in range(0, al.n_frames, block_frames):
             hi = min(lo + block_frames, al.n_frames)
             images = np.empty((hi - lo, size, size, 3), dtype=np.uint8)
             for k in range(hi - lo):
-                frame = next(frames)
-                tags = episode.cleaner.clean(frame.image, frame.luma)
+                image, tags = next(cleaned)
                 report.tags_inpainted += tags
                 report.frames_with_tags += tags > 0
-                images[k] = frame.image
+                images[k] = image
             tactile = np.concatenate(
                 [episode.left_values[al.left_index[lo:hi]], episode.right_values[al.right_index[lo:hi]]],
                 axis=2,
@@ -392,7 +401,7 @@ def episode_blocks(
             block.update({key: value[lo:hi] for key, value in episode.lowdim.items()})
             report.seconds = time.perf_counter() - started
             yield block
-        frames.close()
+        cleaned.close()
     report.seconds = time.perf_counter() - started
 
 

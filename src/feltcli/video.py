@@ -10,16 +10,22 @@ Broken files (no video stream, truncated, undecodable) raise :class:`~feltcli.er
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import threading
+from collections import deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import TypeVar
 
 import av
 import numpy as np
 
 from feltcli.errors import InputError
 from feltcli.visual import CropBox, halve
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -140,34 +146,17 @@ class DecodedFrame:
     luma: np.ndarray | None  # (H // factor, W // factor) uint8, or None when detection is off
 
 
-class FrameReader:
-    """Decode ``frame_start:frame_stop`` of a video into output-size RGB frames (threaded decoding).
+class _FrameConverter:
+    """Crop + area resize (one FFmpeg filter graph) and the reduced luma, for one thread at a time."""
 
-    >>> with FrameReader(info, size=224) as reader:                 # doctest: +SKIP
-    ...     for frame in reader.frames(0, info.n_frames): ...
-    """
-
-    def __init__(self, info: VideoInfo, *, size: int, luma_factor: int | None = None, threads: int = 0):
+    def __init__(self, info: VideoInfo, size: int, luma_factor: int | None, time_base: Fraction):
         self.info = info
         self.size = size
         self.crop = CropBox.centered(info.width, info.height)
         self.luma_factor = luma_factor
-        self.threads = threads
-        self._container = _open(info.path)
-        self._stream = self._container.streams.video[0]
-        self._stream.thread_type = "AUTO"
-        self._stream.thread_count = threads
+        self.time_base = time_base
         self._graph: av.filter.Graph | None = None
         self._graph_format: tuple[int, int, str] | None = None
-
-    def close(self) -> None:
-        self._container.close()
-
-    def __enter__(self) -> FrameReader:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def _resizer(self, frame: av.VideoFrame) -> av.filter.Graph:
         key = (frame.width, frame.height, frame.format.name)
@@ -180,10 +169,7 @@ class FrameReader:
                 )
             graph = av.filter.Graph()
             source = graph.add_buffer(
-                width=frame.width,
-                height=frame.height,
-                format=frame.format.name,
-                time_base=self._stream.time_base,
+                width=frame.width, height=frame.height, format=frame.format.name, time_base=self.time_base
             )
             c = self.crop
             chain = [
@@ -199,7 +185,7 @@ class FrameReader:
             self._graph, self._graph_format = graph, key
         return self._graph
 
-    def _convert(self, index: int, frame: av.VideoFrame) -> DecodedFrame:
+    def __call__(self, index: int, frame: av.VideoFrame) -> DecodedFrame:
         graph = self._resizer(frame)
         graph.push(frame)
         image = graph.pull().to_ndarray()
@@ -208,13 +194,46 @@ class FrameReader:
             luma = halve(luma_plane(frame), self.luma_factor.bit_length() - 1)
         return DecodedFrame(index=index, image=image, luma=luma)
 
-    def frames(self, frame_start: int, frame_stop: int) -> Iterator[DecodedFrame]:
-        """Decoded frames ``frame_start`` to ``frame_stop - 1`` (earlier frames are decoded and skipped)."""
+
+class FrameReader:
+    """Decode ``frame_start:frame_stop`` of a video into output-size RGB frames (threaded decoding).
+
+    >>> with FrameReader(info, size=224) as reader:                 # doctest: +SKIP
+    ...     for frame in reader.frames(0, info.n_frames): ...
+
+    :meth:`map_frames` also runs the conversion and a per-frame function in worker threads.
+    """
+
+    def __init__(self, info: VideoInfo, *, size: int, luma_factor: int | None = None, threads: int = 0):
+        self.info = info
+        self.size = size
+        self.crop = CropBox.centered(info.width, info.height)
+        self.luma_factor = luma_factor
+        self.threads = threads
+        self._container = _open(info.path)
+        self._stream = self._container.streams.video[0]
+        self._stream.thread_type = "AUTO"
+        self._stream.thread_count = threads
+        self._converter = self._new_converter()
+
+    def _new_converter(self) -> _FrameConverter:
+        return _FrameConverter(self.info, self.size, self.luma_factor, self._stream.time_base)
+
+    def close(self) -> None:
+        self._container.close()
+
+    def __enter__(self) -> FrameReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _decoded(self, frame_start: int, frame_stop: int) -> Iterator[tuple[int, av.VideoFrame]]:
         index = 0
         try:
             for frame in self._container.decode(self._stream) if frame_stop > 0 else ():
                 if index >= frame_start:
-                    yield self._convert(index, frame)
+                    yield index, frame
                 index += 1
                 if index >= frame_stop:
                     break
@@ -228,6 +247,47 @@ class FrameReader:
                 f"video ended after {index} decoded frames, expected {self.info.n_frames} (truncated?)",
                 path=self.info.path,
             )
+
+    def frames(self, frame_start: int, frame_stop: int) -> Iterator[DecodedFrame]:
+        """Decoded frames ``frame_start`` to ``frame_stop - 1`` (earlier frames are decoded and skipped)."""
+        for index, frame in self._decoded(frame_start, frame_stop):
+            yield self._converter(index, frame)
+
+    def map_frames(
+        self, frame_start: int, frame_stop: int, fn: Callable[[DecodedFrame], T], *, workers: int = 1
+    ) -> Iterator[T]:
+        """``fn(frame)`` for the frames of :meth:`frames`, in order.
+
+        With ``workers`` > 1 this thread only decodes; the crop + resize, the luma reduction and
+        ``fn`` run in a pool of ``workers`` threads (FFmpeg's filters, OpenCV and the codecs release
+        the GIL), each with its own filter graph. ``fn`` must be safe to call from several threads.
+        At most ``2 × workers`` frames are in flight.
+        """
+        if workers <= 1:
+            for frame in self.frames(frame_start, frame_stop):
+                yield fn(frame)
+            return
+        local = threading.local()
+
+        def work(index: int, frame: av.VideoFrame) -> T:
+            converter = getattr(local, "converter", None)
+            if converter is None:
+                converter = local.converter = self._new_converter()
+            return fn(converter(index, frame))
+
+        pending: deque[Future[T]] = deque()
+        pool = ThreadPoolExecutor(workers, thread_name_prefix="felt-frame")
+        try:
+            for index, frame in self._decoded(frame_start, frame_stop):
+                pending.append(pool.submit(work, index, frame))
+                if len(pending) >= 2 * workers:
+                    yield pending.popleft().result()
+            while pending:
+                yield pending.popleft().result()
+        finally:
+            for future in pending:
+                future.cancel()
+            pool.shutdown(wait=True)
 
 
 def estimate_frame_count(path: str | Path) -> int:

@@ -20,6 +20,7 @@ Where the work happens, and why (measured on the 2-core project machine, see ``d
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -218,6 +219,13 @@ class FrameCleaner:
         self.detect_factor = detect_factor
         self.enlarge = enlarge
         self.method = method
+
+    def copy(self) -> FrameCleaner:
+        """An equal cleaner with its own detector, for another thread."""
+        twin = copy.copy(self)
+        if self.detector is not None:
+            twin.detector = TagDetector(self.detector.dictionary_name)
+        return twin
 
     def clean(self, image: np.ndarray, luma_reduced: np.ndarray | None) -> int:
         """Clean ``image`` (size, size, 3) in place; returns the number of tags inpainted."""

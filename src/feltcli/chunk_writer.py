@@ -1,0 +1,101 @@
+"""Writing whole one-row chunks of a Zarr format-2 array from a thread pool.
+
+Image keys are stored one frame per chunk (the UMI layout). For such a chunk, zarr-python's
+``array[lo:hi] = rows`` runs a per-chunk asyncio pipeline whose Python overhead holds the GIL:
+measured on this project's 2-core machine for 128 lossless JPEG-XL 224×224 frames, 1.0 ms wall and
+1.44 ms CPU per frame, of which the encode is 0.43 ms. In `felt sync` that overhead competes with
+the decoding thread for the GIL (1080p: 276 frames/s decoded and cleaned without writing, 167 with
+zarr's path). Encoding each frame in a pool (the codecs release the GIL) and putting the bytes
+into the array's own store costs ≈ 0.7 ms CPU per frame.
+
+The bytes are exactly the ones zarr writes for format 2: the array's compressor applied to the
+C-order chunk, under the key of the array's chunk-key encoding, so every zarr reader (2.x or 3.x)
+decodes them unchanged. Arrays this cannot serve (format 3, filters, chunks of several rows,
+non-native byte order) are written by zarr itself: see :func:`supports`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import zarr
+from numcodecs.compat import ensure_bytes
+from zarr.core.buffer import default_buffer_prototype
+from zarr.core.sync import sync
+
+
+def supports(array: zarr.Array) -> bool:
+    """Whether :class:`RowChunkWriter` may write ``array``: format 2, one row per chunk, no filters."""
+    meta = array.metadata
+    return (
+        meta.zarr_format == 2
+        and array.ndim >= 1
+        and array.chunks[0] == 1
+        and tuple(array.chunks[1:]) == tuple(array.shape[1:])
+        and not meta.filters
+        and meta.order == "C"
+        and array.dtype.isnative
+    )
+
+
+def default_threads() -> int:
+    """Encoder threads: the cores this process may use, at most 4 (encoding is ~0.4 ms per frame)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(4, cores))
+
+
+class RowChunkWriter:
+    """Encodes rows in a thread pool and stores them as whole chunks of a format-2 array.
+
+    >>> writer = RowChunkWriter()                              # doctest: +SKIP
+    >>> array.resize((lo + len(rows), *array.shape[1:]))
+    >>> writer.write(array, lo, rows)                          # same result as array[lo:] = rows
+    """
+
+    def __init__(self, threads: int | None = None):
+        self.threads = threads or default_threads()
+        self._pool: ThreadPoolExecutor | None = None
+
+    def write(self, array: zarr.Array, start: int, rows: np.ndarray) -> None:
+        """Store ``rows`` as rows ``start:start + len(rows)`` of ``array`` (already sized to hold them)."""
+        if not supports(array):
+            raise ValueError(f"{array.path!r} is not a format-2 array with one-row chunks and no filters")
+        if rows.shape[1:] != tuple(array.shape[1:]):
+            raise ValueError(f"rows of shape {rows.shape[1:]} do not fit rows {tuple(array.shape[1:])}")
+        if start < 0 or start + len(rows) > array.shape[0]:
+            raise ValueError(f"rows {start}:{start + len(rows)} lie outside the {array.shape[0]} rows")
+        rows = np.ascontiguousarray(rows, dtype=array.dtype)
+        compressor = array.metadata.compressor
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="felt-chunk-encode")
+        encoded = list(self._pool.map(lambda row: _encode(compressor, row), rows))
+        tail = (0,) * (array.ndim - 1)
+        prefix = f"{array.path}/" if array.path else ""
+        keys = [prefix + array.metadata.encode_chunk_key((start + i, *tail)) for i in range(len(rows))]
+        store = array.store_path.store
+        buffer = default_buffer_prototype().buffer
+
+        async def put_all() -> None:
+            await asyncio.gather(
+                *(store.set(k, buffer.from_bytes(b)) for k, b in zip(keys, encoded, strict=True))
+            )
+
+        sync(put_all())
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+
+def _encode(compressor: object, row: np.ndarray) -> bytes:
+    chunk = row[None]
+    if compressor is None:
+        return chunk.tobytes()
+    return ensure_bytes(compressor.encode(chunk))  # type: ignore[attr-defined]

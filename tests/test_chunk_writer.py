@@ -1,0 +1,80 @@
+"""One-row chunks written from a thread pool: the bytes zarr writes, refusals, the store path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from feltcli.chunk_writer import RowChunkWriter, supports
+from feltcli.replay_buffer import ReplayBuffer, make_compressor
+
+
+def image_rows(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    smooth = np.repeat(np.repeat(rng.integers(0, 255, (n, 6, 6, 3), dtype=np.uint8), 4, 1), 4, 2)
+    return smooth + rng.integers(0, 3, smooth.shape, dtype=np.uint8)
+
+
+def two_arrays(tmp_path: Path, codec: str) -> tuple[Path, zarr.Array, zarr.Array]:
+    folder = tmp_path / "s.zarr"
+    data = zarr.open_group(zarr.storage.LocalStore(folder), mode="w", zarr_format=2).require_group("data")
+    arrays = [
+        data.create_array(
+            name, shape=(0, 24, 24, 3), chunks=(1, 24, 24, 3), dtype="u1",
+            compressors=make_compressor(codec), fill_value=0,
+        )
+        for name in ("pooled", "by_zarr")
+    ]
+    return folder, arrays[0], arrays[1]
+
+
+@pytest.mark.parametrize("codec", ["jpegxl", "blosc-zstd"])
+def test_chunk_files_are_byte_identical_to_zarrs_own_writes(tmp_path: Path, codec: str) -> None:
+    folder, pooled, by_zarr = two_arrays(tmp_path, codec)
+    rows = image_rows(9)
+    writer = RowChunkWriter(threads=3)
+    for array in (pooled, by_zarr):
+        array.resize((12, 24, 24, 3))
+    writer.write(pooled, 3, rows)
+    by_zarr[3:12] = rows
+    writer.close()
+    names = [f"{i}.0.0.0" for i in range(3, 12)]
+    stored = {p.name for p in (folder / "data" / "by_zarr").iterdir() if not p.name.startswith(".")}
+    assert stored == set(names)
+    for name in names:
+        pooled_bytes = (folder / "data" / "pooled" / name).read_bytes()
+        assert pooled_bytes == (folder / "data" / "by_zarr" / name).read_bytes()
+    np.testing.assert_array_equal(zarr.open_group(folder, mode="r")["data/pooled"][3:], rows)
+    assert not zarr.open_group(folder, mode="r")["data/pooled"][:3].any()  # untouched rows: fill value
+
+
+def test_arrays_it_cannot_serve_are_refused_and_bad_rows_too(tmp_path: Path) -> None:
+    folder, pooled, _ = two_arrays(tmp_path, "jpegxl")
+    data = zarr.open_group(folder, mode="a")["data"]
+    lowdim = data.create_array("pos", shape=(10, 3), chunks=(5, 3), dtype="f4")
+    v3_store = zarr.storage.LocalStore(tmp_path / "v3.zarr")
+    v3 = zarr.create_array(v3_store, shape=(4, 2), chunks=(1, 2), dtype="f4")
+    assert supports(pooled) and not supports(lowdim) and not supports(v3)
+    writer = RowChunkWriter(threads=2)
+    with pytest.raises(ValueError, match="one-row chunks"):
+        writer.write(lowdim, 0, np.zeros((5, 3), np.float32))
+    pooled.resize((4, 24, 24, 3))
+    with pytest.raises(ValueError, match="outside the 4 rows"):
+        writer.write(pooled, 2, image_rows(3))
+    with pytest.raises(ValueError, match="do not fit"):
+        writer.write(pooled, 0, np.zeros((2, 24, 25, 3), np.uint8))
+
+
+def test_episode_images_go_through_the_pool_and_read_back_exactly(tmp_path: Path) -> None:
+    rows = image_rows(7)
+    with ReplayBuffer.create(tmp_path / "rb.zarr") as rb:
+        with rb.episode_writer("a") as writer:
+            writer.append({"camera0_rgb": rows[:4], "t": np.arange(4.0)})
+            writer.append({"camera0_rgb": rows[4:], "t": np.arange(4.0, 7.0)})
+        assert rb._chunk_writer is not None  # the image key took the pooled path
+    back = ReplayBuffer.open(tmp_path / "rb.zarr")
+    np.testing.assert_array_equal(back.read("camera0_rgb"), rows)
+    np.testing.assert_array_equal(back.read("t"), np.arange(7.0))
