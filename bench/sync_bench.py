@@ -7,7 +7,8 @@ For each case (640×480 H.264, 1920×1080 H.264, 2704×1520 HEVC) the example ge
   after the sync and averaged, so that load from other processes on the machine hits both figures;
 - **figure**: ``sync_dataset`` with one worker, frames written per second, and the ratio
   sync-fps ÷ decode-fps;
-- ``--workers 2`` against one worker on the scaling case;
+- ``--workers 2`` against one worker on the scaling case, and the cores one worker keeps busy
+  (CPU seconds ÷ wall seconds): a second worker can add at most what the first leaves idle;
 - the per-frame cost of each stage (single thread): decode, crop + area resize (swscale), luma
   reduction, ArUco detection, tag fill, JPEG-XL encode + store write;
 - ArUco detection recall on the reduced luma against OpenCV's default detector on the full frame.
@@ -25,6 +26,7 @@ import argparse
 import hashlib
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -61,20 +63,33 @@ def dataset(config: DemoConfig, cache: Path) -> Path:
     return folder
 
 
+def cpu_seconds() -> float:
+    """CPU time of this process and its finished children (sync workers), all threads."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+LAST_CORES_BUSY: dict[str, float] = {}  # CPU seconds / wall seconds of the last measurement of each kind
+
+
 def bare_decode_fps(videos: list[Path]) -> float:
-    frames, started = 0, time.perf_counter()
+    frames, started, cpu = 0, time.perf_counter(), cpu_seconds()
     for video in videos:
         with av.open(str(video)) as container:
             stream = container.streams.video[0]
             stream.thread_type = "AUTO"
             for _ in container.decode(stream):
                 frames += 1
-    return frames / (time.perf_counter() - started)
+    wall = time.perf_counter() - started
+    LAST_CORES_BUSY["decode"] = (cpu_seconds() - cpu) / wall
+    return frames / wall
 
 
 def timed_sync(raw: Path, out: Path, workers: int) -> tuple[float, int]:
     shutil.rmtree(out, ignore_errors=True)  # removing a big earlier store is not sync time
+    started, cpu = time.perf_counter(), cpu_seconds()
     report = sync_dataset(raw, out, workers=workers)
+    LAST_CORES_BUSY[f"sync{workers}"] = (cpu_seconds() - cpu) / (time.perf_counter() - started)
     return report.frames_written / report.seconds, report.frames_written
 
 
@@ -254,10 +269,17 @@ def main() -> None:
         bare_decode_fps(videos)  # warm the page cache
         before = bare_decode_fps(videos)
         sync1, frames = timed_sync(raw, out, workers=1)
+        busy1 = LAST_CORES_BUSY["sync1"]
         after = bare_decode_fps(videos)
         decode = (before + after) / 2
-        print(f"  decode-only (PyAV, threaded)  {decode:8.0f} fps   (before {before:.0f}, after {after:.0f})")
-        print(f"  felt sync --workers 1         {sync1:8.0f} fps   ({frames} frames written)")
+        print(
+            f"  decode-only (PyAV, threaded)  {decode:8.0f} fps   (before {before:.0f}, after {after:.0f}; "
+            f"{LAST_CORES_BUSY['decode']:.2f} cores busy)"
+        )
+        print(
+            f"  felt sync --workers 1         {sync1:8.0f} fps   ({frames} frames written; "
+            f"{busy1:.2f} cores busy)"
+        )
         print(f"  ratio sync / decode           {sync1 / decode:8.2f}")
         if name == args.scaling_case:
             sync2, _ = timed_sync(raw, out, workers=2)
@@ -265,6 +287,9 @@ def main() -> None:
             one = (sync1 + again) / 2
             scaling = f"{sync2 / one:.2f}x one worker ({one:.0f} fps)"
             print(f"  felt sync --workers 2         {sync2:8.0f} fps   = {scaling}")
+            # A second worker can only add what one worker leaves idle: at most cores / busy.
+            bound = min(2.0, (os.cpu_count() or 1) / busy1)
+            print(f"  scaling bound for --workers 2 {bound:8.2f}x  (cores / cores one worker keeps busy)")
         ms, recall = stage_times(raw)
         stages = ", ".join(f"{k} {v:.2f}" for k, v in asdict(ms).items())
         print(f"  per frame, one thread (ms): {stages}")
