@@ -239,11 +239,14 @@ def test_ctrl_c_finishes_the_step_saves_and_stops(store: Path, tmp_path: Path) -
         if event.kind == "step" and event.step == 4:
             os.kill(os.getpid(), signal.SIGINT)
 
+    # Whatever SIGINT handling the test process inherited (a shell's background job starts with
+    # SIGINT ignored), train installs its own handler and puts the previous one back.
+    before = signal.getsignal(signal.SIGINT)
     with pytest.raises(KeyboardInterrupt):
         train(micro_config(epochs=2, log_every_steps=1), [store], tmp_path / "run", on_event=interrupt)
     state = read_checkpoint(tmp_path / "run" / "last.pt")
     assert (state["step"], state["batch_in_epoch"]) == (4, 4)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
     assert train(None, [store], tmp_path / "run", resume=True).steps == 16
 
 
