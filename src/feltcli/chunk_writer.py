@@ -17,7 +17,6 @@ non-native byte order) are written by zarr itself: see :func:`supports`.
 from __future__ import annotations
 
 import asyncio
-import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -25,6 +24,8 @@ import zarr
 from numcodecs.compat import ensure_bytes
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
+
+from feltcli.cores import usable_cores
 
 
 def supports(array: zarr.Array) -> bool:
@@ -43,11 +44,7 @@ def supports(array: zarr.Array) -> bool:
 
 def default_threads() -> int:
     """Encoder threads: the cores this process may use, at most 4 (encoding is ~0.4 ms per frame)."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(4, cores))
+    return min(4, usable_cores())
 
 
 class RowChunkWriter:

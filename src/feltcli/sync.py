@@ -47,6 +47,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from feltcli.cores import usable_cores
 from feltcli.errors import ConfigError, FeltError, InputError, StoreError
 from feltcli.raw_episode import (
     RawEpisode,
@@ -803,10 +804,7 @@ def _settings_mismatch(stored: dict[str, Any], wanted: dict[str, Any]) -> list[s
 
 def default_workers() -> int:
     """One worker per core this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
+    return usable_cores()
 
 
 def sync_dataset(

@@ -207,7 +207,6 @@ class FrameReader:
     def __init__(self, info: VideoInfo, *, size: int, luma_factor: int | None = None, threads: int = 0):
         self.info = info
         self.size = size
-        self.crop = CropBox.centered(info.width, info.height)
         self.luma_factor = luma_factor
         self.threads = threads
         self._container = _open(info.path)

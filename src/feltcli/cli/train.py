@@ -17,6 +17,7 @@ from rich.table import Table
 
 from feltcli import distributed
 from feltcli.checkpoint import read_checkpoint
+from feltcli.cores import usable_cores
 from feltcli.errors import USER_ERROR_EXIT_CODE, ConfigError, FeltError
 from feltcli.generator import ABLATIONS
 from feltcli.train import (
@@ -227,8 +228,7 @@ def train(
         warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
     if ctx.is_distributed and device_name == "cpu" and os.environ.get("OMP_NUM_THREADS") == "1":
         # torchrun's default of one thread per process leaves cores idle on a CPU-only node
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-        torch.set_num_threads(max(1, cores // ctx.local_world_size))
+        torch.set_num_threads(max(1, usable_cores() // ctx.local_world_size))
     try:
         with TrainDisplay() if ctx.is_main else _NoDisplay() as display:
             result = run_training(
