@@ -13,6 +13,7 @@ from feltcli.encoder import DinoV2Encoder, EncoderConfig
 from feltcli.errors import ConfigError
 from feltcli.generator import (
     ABLATIONS,
+    Attention,
     ConvReadout,
     FeltModel,
     GeneratorConfig,
@@ -267,3 +268,57 @@ def test_bf16_autocast_forward_is_close_to_fp32() -> None:
             low = g(x)
     assert low.intensity.dtype in (torch.bfloat16, torch.float32)
     torch.testing.assert_close(low.intensity.float(), ref.intensity, atol=0.02, rtol=0.05)
+
+
+def test_paper_config_has_no_position_bias_and_tiny_has_one_per_cross_attention() -> None:
+    narrow = dataclasses.replace(GeneratorConfig.paper(), d_model=32, token_dim=32, num_heads=2)
+    paper = TactileGenerator(narrow)
+    assert not any("position_bias" in name for name, _ in paper.named_parameters())
+    tiny = TactileGenerator(GeneratorConfig.tiny())
+    biases = {name: p for name, p in tiny.named_parameters() if "position_bias" in name}
+    assert sorted(biases) == [
+        f"branches.{b}.layers.{i}.cross_attn.position_bias" for b in (0, 1) for i in (0, 1)
+    ]
+    assert all(p.shape == (4, 384, 64) and not p.any() for p in biases.values())
+    single = TactileGenerator(dataclasses.replace(GeneratorConfig.tiny(), ablation="single-decoder"))
+    assert single.branches[0].layers[0].cross_attn.position_bias.shape == (4, 768, 64)
+
+
+def test_position_bias_starting_at_zero_leaves_the_output_unchanged_and_learns() -> None:
+    plain = small(num_tokens=10)
+    biased = small(num_tokens=10, position_bias=True)
+    missing, unexpected = biased.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and all("position_bias" in k for k in missing) and len(missing) == 4
+    x = tokens()
+    torch.testing.assert_close(biased(x).contact_logits, plain(x).contact_logits)
+    biased(x).intensity.sum().backward()
+    grad = biased.branches[0].layers[0].cross_attn.position_bias.grad
+    assert grad is not None and grad.abs().sum() > 0
+
+
+def test_a_large_position_bias_makes_each_query_read_the_token_it_favours() -> None:
+    torch.manual_seed(0)
+    attn = Attention(8, 2, bias_shape=(3, 5), bias_scale=30.0)
+    with torch.no_grad():
+        for q, t in enumerate((4, 0, 2)):  # query q favours token t by 30 · 1 logits
+            attn.position_bias[:, q, t] = 1.0
+    x, context = torch.randn(1, 3, 8), torch.randn(1, 5, 8)
+    out = attn(x, context)
+    values = context @ attn.kv.weight[8:].T + attn.kv.bias[8:]  # v of every token, heads side by side
+    expected = attn.proj(values[:, [4, 0, 2]])
+    torch.testing.assert_close(out, expected, atol=1e-4, rtol=1e-4)
+
+
+def test_position_bias_refuses_tokens_of_another_count() -> None:
+    g = small(num_tokens=10, position_bias=True)
+    with pytest.raises(ValueError, match="num_tokens must match"):
+        g(tokens(n=12))
+    with pytest.raises(ConfigError, match="position_bias_scale"):
+        GeneratorConfig(position_bias_scale=0.0)
+
+
+def test_build_model_gives_the_generator_the_encoder_token_count() -> None:
+    config = dataclasses.replace(SMALL, num_tokens=999, position_bias=True)
+    model = build_model(_tiny_encoder_config(), config, freeze_encoder=False)
+    assert model.generator.config.num_tokens == 4  # 28 px / patch 14 = 2 × 2 tokens
+    assert model(torch.randn(2, 3, 28, 28)).pressure.shape == (2, 12, 64)

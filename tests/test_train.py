@@ -61,6 +61,8 @@ def test_tiny_preset_trains_its_small_encoder() -> None:
     g = c.generator
     assert (g.d_model, g.num_heads, g.num_layers, g.readout_channels) == (128, 4, 2, 32)
     assert c.generator.token_dim == c.encoder.embed_dim
+    assert g.position_bias and g.num_tokens == c.encoder.num_patches == 64
+    assert not preset_config("paper").generator.position_bias
 
 
 def test_unknown_preset_is_a_config_error() -> None:
@@ -77,6 +79,8 @@ def test_config_files_override_sections(tmp_path: Path) -> None:
     js.write_text(json.dumps({"encoder": {"embed_dim": 64, "num_heads": 4}}))
     config = apply_overrides(preset_config("tiny"), load_config_file(js))
     assert config.encoder.embed_dim == 64 and config.generator.token_dim == 64
+    config = apply_overrides(preset_config("tiny"), {"encoder": {"img_size": 224, "pretrain_grid": 16}})
+    assert config.generator.num_tokens == 256  # the position bias follows the encoder's token grid
     (tmp_path / "bad.toml").write_text("[optimizer]\nlr = 1\n")
     with pytest.raises(ConfigError, match="unknown config section"):
         load_config_file(tmp_path / "bad.toml")

@@ -29,6 +29,17 @@ Decisions the paper leaves open (documented in ``docs/train.md``):
   ``1e-3`` (LayerScale-like): "near zero" so the branches start independent, but not zero, so
   the attention receives a gradient from the first step (Adam's update is invariant to the
   gradient's scale, so the small gate does not slow the attention down).
+* **Cross-attention position bias** (``position_bias``, not in the paper; the ``tiny`` preset
+  turns it on, the ``paper`` preset keeps it off). Each cross-attention adds a learned bias
+  ``position_bias_scale · B[head, query, token]`` (B starts at 0, so the model starts as the
+  paper's) to its logits: a direct, linear path by which a tactile cell learns which image tokens
+  to read. Learned-query decoders converge slowly (DETR) because the attention starts uniform
+  and must grow a position match through the product of the query and key projections; on the
+  example dataset the tiny model with the bias beats the all-zeros MAE on its validation split,
+  without it it never did (docs/train.md). The scale is a learning-rate multiplier in disguise:
+  Adam moves each entry of B by about the learning rate per step, so with lr 1e-3 a logit
+  difference of 3 takes ~100 steps at scale 30 and ~3,000 at scale 1. ``num_tokens`` (the
+  encoder's patch count) sizes B; ``build_model`` and the run config keep it equal to the encoder's.
 * The tokens are projected to ``d_model`` only when their width differs (for DINOv2-B/14 and the
   paper's 768-wide decoder they enter unchanged). A final LayerNorm closes each pre-norm decoder
   stack before the readout, as in GPT-style pre-norm transformers.
@@ -86,6 +97,9 @@ class GeneratorConfig:
     conv_blocks: int = 3  # "3 residual depthwise-separable conv blocks"
     conv_kernel: int = 3
     exchange_gate_init: float = 1e-3  # "gates initialised near zero"
+    num_tokens: int = 256  # visual tokens per frame (DINOv2-B/14 at 224²: 16×16); set from the encoder
+    position_bias: bool = False  # not in the paper: a learned query×token bias on the cross-attention
+    position_bias_scale: float = 30.0  # the bias is scale · B with B starting at 0 (module docstring)
     intensity_softplus_beta: float = 10.0  # sharpness of the nonnegative intensity (module docstring)
     pressure_readout: str = "expected"  # "expected": σ(logit)·intensity; "gated": intensity if σ ≥ threshold
     contact_threshold: float = 0.5  # the "gated" readout's σ(logit) threshold; felt train calibrates it
@@ -116,6 +130,7 @@ class GeneratorConfig:
             "readout_channels",
             "panel_rows",
             "panel_cols",
+            "num_tokens",
         ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"generator {name} must be at least 1 (got {getattr(self, name)})")
@@ -123,6 +138,8 @@ class GeneratorConfig:
             raise ConfigError(
                 f"intensity_softplus_beta must be positive (got {self.intensity_softplus_beta})"
             )
+        if self.position_bias_scale <= 0:
+            raise ConfigError(f"position_bias_scale must be positive (got {self.position_bias_scale})")
         if self.conv_blocks < 0:
             raise ConfigError(f"generator conv_blocks must be >= 0 (got {self.conv_blocks})")
 
@@ -131,10 +148,18 @@ class GeneratorConfig:
         return cls()
 
     @classmethod
-    def tiny(cls, token_dim: int = 128) -> GeneratorConfig:
-        """The CPU preset: d_model 128, 4 heads, 2 layers, 32 readout channels, 2 conv blocks."""
+    def tiny(cls, token_dim: int = 128, num_tokens: int = 64) -> GeneratorConfig:
+        """The CPU preset: d_model 128, 4 heads, 2 layers, 32 readout channels, 2 conv blocks, and the
+        cross-attention position bias (module docstring) over the tiny encoder's 8×8 tokens."""
         return cls(
-            token_dim=token_dim, d_model=128, num_heads=4, num_layers=2, readout_channels=32, conv_blocks=2
+            token_dim=token_dim,
+            d_model=128,
+            num_heads=4,
+            num_layers=2,
+            readout_channels=32,
+            conv_blocks=2,
+            num_tokens=num_tokens,
+            position_bias=True,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -182,15 +207,30 @@ def panels_to_image(panels: Tensor) -> Tensor:
 
 
 class Attention(nn.Module):
-    """Multi-head attention of ``x`` to ``context`` (self-attention when they are the same tensor)."""
+    """Multi-head attention of ``x`` to ``context`` (self-attention when they are the same tensor).
 
-    def __init__(self, dim: int, num_heads: int, dropout: float = 0.0):
+    With ``bias_shape = (n_q, n_kv)`` every head adds a learned ``bias_scale · B[q, kv]`` (B starts
+    at 0) to its attention logits: the cross-attention position bias of the tiny preset.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        dropout: float = 0.0,
+        bias_shape: tuple[int, int] | None = None,
+        bias_scale: float = 1.0,
+    ):
         super().__init__()
         self.num_heads = num_heads
         self.q = nn.Linear(dim, dim)
         self.kv = nn.Linear(dim, 2 * dim)
         self.proj = nn.Linear(dim, dim)
         self.dropout = dropout
+        self.position_bias: nn.Parameter | None = None
+        self.bias_scale = float(bias_scale)
+        if bias_shape is not None:
+            self.position_bias = nn.Parameter(torch.zeros(num_heads, *bias_shape))
 
     def forward(self, x: Tensor, context: Tensor) -> Tensor:
         batch, n_q, dim = x.shape
@@ -198,7 +238,17 @@ class Attention(nn.Module):
         head_dim = dim // self.num_heads
         q = self.q(x).view(batch, n_q, self.num_heads, head_dim).transpose(1, 2)
         k, v = self.kv(context).view(batch, n_kv, 2, self.num_heads, head_dim).permute(2, 0, 3, 1, 4)
-        out = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
+        bias = None
+        if self.position_bias is not None:
+            if self.position_bias.shape[1:] != (n_q, n_kv):
+                raise ValueError(
+                    f"the position bias is for {tuple(self.position_bias.shape[1:])} query×token pairs, "
+                    f"got {n_q}×{n_kv} (num_tokens must match the encoder's token count)"
+                )
+            bias = (self.bias_scale * self.position_bias).to(q.dtype)
+        out = F.scaled_dot_product_attention(
+            q, k, v, attn_mask=bias, dropout_p=self.dropout if self.training else 0.0
+        )
         return self.proj(out.transpose(1, 2).reshape(batch, n_q, dim))
 
 
@@ -256,12 +306,20 @@ class TactileQueries(nn.Module):
 class DecoderLayer(nn.Module):
     """Pre-norm decoder layer: self-attention, cross-attention to the visual tokens, MLP."""
 
-    def __init__(self, dim: int, num_heads: int, mlp_ratio: float, dropout: float = 0.0):
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        mlp_ratio: float,
+        dropout: float = 0.0,
+        cross_bias_shape: tuple[int, int] | None = None,
+        cross_bias_scale: float = 1.0,
+    ):
         super().__init__()
         self.norm1 = nn.LayerNorm(dim)
         self.self_attn = Attention(dim, num_heads, dropout)
         self.norm2 = nn.LayerNorm(dim)
-        self.cross_attn = Attention(dim, num_heads, dropout)
+        self.cross_attn = Attention(dim, num_heads, dropout, cross_bias_shape, cross_bias_scale)
         self.norm3 = nn.LayerNorm(dim)
         self.mlp = MLP(dim, mlp_ratio, dropout)
 
@@ -364,8 +422,16 @@ class DecoderStack(nn.Module):
     def __init__(self, config: GeneratorConfig, rows: int):
         super().__init__()
         self.queries = TactileQueries(rows, config.panel_cols, config.d_model)
+        bias_shape = (rows * config.panel_cols, config.num_tokens) if config.position_bias else None
         self.layers = nn.ModuleList(
-            DecoderLayer(config.d_model, config.num_heads, config.mlp_ratio, config.dropout)
+            DecoderLayer(
+                config.d_model,
+                config.num_heads,
+                config.mlp_ratio,
+                config.dropout,
+                bias_shape,
+                config.position_bias_scale,
+            )
             for _ in range(config.num_layers)
         )
         self.norm = nn.LayerNorm(config.d_model)
@@ -518,6 +584,7 @@ def build_model(
     encoder = build_encoder(encoder_config, weights, require_weights=require_weights, freeze=freeze_encoder)
     if weights is None:
         init_position_grid(encoder)
-    if generator_config.token_dim != encoder_config.embed_dim:
-        generator_config = replace(generator_config, token_dim=encoder_config.embed_dim)
+    generator_config = replace(
+        generator_config, token_dim=encoder_config.embed_dim, num_tokens=encoder_config.num_patches
+    )
     return FeltModel(encoder, TactileGenerator(generator_config), freeze_encoder=freeze_encoder)

@@ -170,8 +170,11 @@ class RunConfig:
     loss: LossConfig
 
     def __post_init__(self) -> None:
-        if self.generator.token_dim != self.encoder.embed_dim:
-            object.__setattr__(self, "generator", replace(self.generator, token_dim=self.encoder.embed_dim))
+        tokens = (self.encoder.embed_dim, self.encoder.num_patches)
+        if (self.generator.token_dim, self.generator.num_tokens) != tokens:
+            object.__setattr__(
+                self, "generator", replace(self.generator, token_dim=tokens[0], num_tokens=tokens[1])
+            )
         if self.train.cache_features:
             if not self.train.freeze_encoder:
                 raise ConfigError(
@@ -250,7 +253,7 @@ def preset_config(name: str) -> RunConfig:
             ),
             augment=AugmentConfig(),
             encoder=EncoderConfig.tiny(),
-            generator=GeneratorConfig.tiny(token_dim=EncoderConfig.tiny().embed_dim),
+            generator=GeneratorConfig.tiny(EncoderConfig.tiny().embed_dim, EncoderConfig.tiny().num_patches),
             loss=LossConfig(),
         )
     raise ConfigError(f"unknown preset {name!r}", hint=f"choose one of {', '.join(PRESETS)}")
