@@ -12,12 +12,13 @@ mkdir -p "$DEMO"
 
 step() { printf '\n\033[1m== %s\033[0m\n' "$*"; }
 
-# 30 short episodes at 15 fps: what a small model learns from is the number of distinct grasps,
-# not near-duplicate frames (make_demo_raw.py's default is 60 fps; it works the same, 4x slower).
-RAW_OPTS=(--duration 5 --fps 15)
-step "1/6 example raw data: 30 training episodes, 4 held-out episodes (another seed)"
-"$PY" examples/make_demo_raw.py "$DEMO/raw" --episodes 30 "${RAW_OPTS[@]}" --overwrite
-"$PY" examples/make_demo_raw.py "$DEMO/raw_heldout" --episodes 4 --seed 1 "${RAW_OPTS[@]}" --overwrite
+# 60 short episodes (one grasp each) at 15 fps: what a small model learns from is the number of
+# distinct grasps, not near-duplicate frames (60 x 2.5 s scores clearly better than 30 x 5 s, the
+# same frame count; make_demo_raw.py's default is 60 fps, which works the same, 4x slower).
+RAW_OPTS=(--duration 2.5 --fps 15)
+step "1/6 example raw data: 60 training episodes, 8 held-out episodes (another seed)"
+"$PY" examples/make_demo_raw.py "$DEMO/raw" --episodes 60 "${RAW_OPTS[@]}" --overwrite
+"$PY" examples/make_demo_raw.py "$DEMO/raw_heldout" --episodes 8 --seed 1 "${RAW_OPTS[@]}" --overwrite
 
 step "2/6 felt sync"
 "$FELT" sync "$DEMO/raw" "$DEMO/train.zarr" --overwrite --json "$DEMO/sync_report.json"
