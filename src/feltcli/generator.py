@@ -162,6 +162,12 @@ class GeneratorConfig:
             position_bias=True,
         )
 
+    def fitted_to(self, encoder: EncoderConfig) -> GeneratorConfig:
+        """This config reading ``encoder``'s tokens: its token width and token count."""
+        if (self.token_dim, self.num_tokens) == (encoder.embed_dim, encoder.num_patches):
+            return self
+        return replace(self, token_dim=encoder.embed_dim, num_tokens=encoder.num_patches)
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
@@ -584,7 +590,5 @@ def build_model(
     encoder = build_encoder(encoder_config, weights, require_weights=require_weights, freeze=freeze_encoder)
     if weights is None:
         init_position_grid(encoder)
-    generator_config = replace(
-        generator_config, token_dim=encoder_config.embed_dim, num_tokens=encoder_config.num_patches
-    )
-    return FeltModel(encoder, TactileGenerator(generator_config), freeze_encoder=freeze_encoder)
+    generator = TactileGenerator(generator_config.fitted_to(encoder_config))
+    return FeltModel(encoder, generator, freeze_encoder=freeze_encoder)

@@ -170,11 +170,7 @@ class RunConfig:
     loss: LossConfig
 
     def __post_init__(self) -> None:
-        tokens = (self.encoder.embed_dim, self.encoder.num_patches)
-        if (self.generator.token_dim, self.generator.num_tokens) != tokens:
-            object.__setattr__(
-                self, "generator", replace(self.generator, token_dim=tokens[0], num_tokens=tokens[1])
-            )
+        object.__setattr__(self, "generator", self.generator.fitted_to(self.encoder))
         if self.train.cache_features:
             if not self.train.freeze_encoder:
                 raise ConfigError(
@@ -253,7 +249,7 @@ def preset_config(name: str) -> RunConfig:
             ),
             augment=AugmentConfig(),
             encoder=EncoderConfig.tiny(),
-            generator=GeneratorConfig.tiny(EncoderConfig.tiny().embed_dim, EncoderConfig.tiny().num_patches),
+            generator=GeneratorConfig.tiny(),  # RunConfig fits it to the encoder's tokens
             loss=LossConfig(),
         )
     raise ConfigError(f"unknown preset {name!r}", hint=f"choose one of {', '.join(PRESETS)}")
@@ -298,9 +294,7 @@ def apply_overrides(config: RunConfig, overrides: Mapping[str, Mapping[str, Any]
                 f"unknown config section {section!r}", hint=f"sections: {', '.join(CONFIG_SECTIONS)}"
             )
         values[section] = {**values[section], **changes}
-    if values["encoder"] != config.encoder.to_dict():  # a changed encoder changes the token width
-        values["generator"]["token_dim"] = values["encoder"].get("embed_dim", config.encoder.embed_dim)
-    return RunConfig.from_dict(values)
+    return RunConfig.from_dict(values)  # RunConfig fits the generator to a changed encoder
 
 
 # ---------------------------------------------------------------------------------- events and results
