@@ -78,3 +78,29 @@ def test_episode_images_go_through_the_pool_and_read_back_exactly(tmp_path: Path
     back = ReplayBuffer.open(tmp_path / "rb.zarr")
     np.testing.assert_array_equal(back.read("camera0_rgb"), rows)
     np.testing.assert_array_equal(back.read("t"), np.arange(7.0))
+
+
+def test_a_local_store_gets_whole_chunk_files_and_no_temporaries(tmp_path: Path) -> None:
+    folder, pooled, _ = two_arrays(tmp_path, "jpegxl")
+    pooled.resize((40, 24, 24, 3))
+    writer = RowChunkWriter(threads=2)
+    writer.write(pooled, 0, image_rows(40, seed=1))
+    writer.write(pooled, 5, image_rows(3, seed=2))  # rewriting rows replaces their chunk files
+    writer.close()
+    files = sorted(p.name for p in (folder / "data" / "pooled").iterdir() if not p.name.startswith("."))
+    assert files == sorted(f"{i}.0.0.0" for i in range(40))  # nothing .partial left behind
+    back = zarr.open_group(folder, mode="r")["data/pooled"][:]
+    want = image_rows(40, seed=1)
+    want[5:8] = image_rows(3, seed=2)
+    np.testing.assert_array_equal(back, want)
+
+
+def test_a_store_that_is_not_a_folder_gets_the_same_rows_through_zarr(tmp_path: Path) -> None:
+    store = zarr.storage.MemoryStore()
+    array = zarr.create_array(
+        store, shape=(6, 24, 24, 3), chunks=(1, 24, 24, 3), dtype="u1",
+        compressors=make_compressor("jpegxl"), fill_value=0, zarr_format=2,
+    )
+    rows = image_rows(6, seed=3)
+    RowChunkWriter(threads=2).write(array, 0, rows)
+    np.testing.assert_array_equal(zarr.open_array(store, mode="r")[:], rows)

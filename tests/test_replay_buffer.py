@@ -108,16 +108,40 @@ def test_crash_mid_episode_is_invisible_and_truncated_on_append(store_path: Path
     rb = ReplayBuffer.create(store_path)
     rb.add_episode(_episode(5, 0), name="good")
     writer = rb.episode_writer("crashed")
-    writer.append(_episode(4, 1))  # rows on disk, never committed: the process "dies" here
+    writer.append(_episode(4, 1))  # image rows on disk, never committed: the process "dies" here
     del writer, rb
-    assert zarr.open_group(store_path, mode="r")["data/timestamp"].shape[0] == 9
+    on_disk = zarr.open_group(store_path, mode="r")
+    assert on_disk["data/camera0_rgb"].shape[0] == 9
+    assert on_disk["data/timestamp"].shape[0] == 5  # low-dim rows were still held in memory
     reader = ReplayBuffer.open(store_path)
     assert reader.n_steps == 5 and reader.episode_names == ["good"]
-    assert reader.read("timestamp").shape == (5,)
+    assert reader.read("camera0_rgb").shape == (5, 24, 24, 3)
     appender = ReplayBuffer.open(store_path, "a")
-    assert zarr.open_group(store_path, mode="r")["data/timestamp"].shape[0] == 5
+    assert zarr.open_group(store_path, mode="r")["data/camera0_rgb"].shape[0] == 5
     appender.add_episode(_episode(2, 3), name="after")
     np.testing.assert_array_equal(ReplayBuffer.open(store_path).episode_ends, [5, 7])
+
+
+def test_low_dim_rows_are_written_in_whole_chunks_and_the_rest_at_commit(store_path: Path) -> None:
+    chunk = default_chunk_rows((12, 64), np.dtype(np.float32))  # 341 rows of 3 KiB
+    episodes = [_episode(n, seed) for seed, n in enumerate((500, 130, 900))]
+    with ReplayBuffer.create(store_path) as rb:
+        for seed, episode in enumerate(episodes):
+            writer = rb.episode_writer(f"e{seed}")
+            start, lengths = rb.n_steps, []
+            for lo in range(0, len(episode["timestamp"]), 128):
+                writer.append({k: v[lo : lo + 128] for k, v in episode.items()})
+                on_disk = rb._data()["camera0_tactile"].shape[0]
+                lengths.append(on_disk)
+                assert on_disk % chunk == 0 or on_disk == start  # only whole chunks before the commit
+                assert start + writer.rows_written - on_disk < chunk + 128  # what is held stays bounded
+            writer.commit()
+            assert rb._data()["camera0_tactile"].shape[0] == rb.n_steps
+            assert lengths == sorted(lengths)
+    back = ReplayBuffer.open(store_path)
+    assert back.episode_ends.tolist() == [500, 630, 1530]
+    for key in episodes[0]:
+        np.testing.assert_array_equal(back.read(key), np.concatenate([e[key] for e in episodes]))
 
 
 def test_torn_episode_ends_append_is_ignored(store_path: Path) -> None:

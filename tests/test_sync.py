@@ -66,6 +66,23 @@ def synced(
     return out, report, events
 
 
+def test_opencv_runs_single_threaded_during_a_sync_and_is_restored_after(
+    raw_json: Path, tmp_path: Path
+) -> None:
+    import cv2
+
+    cv2.setNumThreads(3)
+    during: set[int] = set()
+
+    def seen(event: SyncProgress) -> None:
+        if event.event == "frames":
+            during.add(cv2.getNumThreads())
+
+    sync_dataset(raw_json, tmp_path / "o.zarr", on_progress=seen)
+    assert during == {1}  # frames already run in parallel; OpenCV's own pool only spins
+    assert cv2.getNumThreads() == 3
+
+
 def read_all(path: Path) -> dict[str, np.ndarray]:
     rb = ReplayBuffer.open(path)
     return {key: rb.read(key) for key in rb.keys()} | {"episode_ends": rb.episode_ends}

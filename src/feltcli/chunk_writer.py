@@ -8,6 +8,14 @@ the decoding thread for the GIL (1080p: 276 frames/s decoded and cleaned without
 zarr's path). Encoding each frame in a pool (the codecs release the GIL) and putting the bytes
 into the array's own store costs ≈ 0.7 ms CPU per frame.
 
+On a local folder store (zarr's ``LocalStore``) each pool thread also writes its chunk file, the
+way zarr's own ``LocalStore.set`` does it (a temporary ``<key>.<32 hex>.partial`` renamed over the
+key, so a killed process never leaves a torn chunk under a chunk's name) but without zarr's
+per-file asyncio round trip, directory creation and ``uuid4``: in `felt sync` that round trip cost
+≈ 0.3–0.5 ms of CPU per frame in thread hand-offs (``strace -f -c``: 858 renames and 899 ``mkdir``
+calls for 658 frames, most of the 148k ``futex`` calls). Other stores get the bytes through
+``store.set``.
+
 The bytes are exactly the ones zarr writes for format 2: the array's compressor applied to the
 C-order chunk, under the key of the array's chunk-key encoding, so every zarr reader (2.x or 3.x)
 decodes them unchanged. Arrays this cannot serve (format 3, filters, chunks of several rows,
@@ -17,7 +25,11 @@ non-native byte order) are written by zarr itself: see :func:`supports`.
 from __future__ import annotations
 
 import asyncio
+import itertools
+import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import zarr
@@ -71,11 +83,19 @@ class RowChunkWriter:
         compressor = array.metadata.compressor
         if self._pool is None:
             self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="felt-chunk-encode")
-        encoded = list(self._pool.map(lambda row: _encode(compressor, row), rows))
         tail = (0,) * (array.ndim - 1)
         prefix = f"{array.path}/" if array.path else ""
         keys = [prefix + array.metadata.encode_chunk_key((start + i, *tail)) for i in range(len(rows))]
         store = array.store_path.store
+        if isinstance(store, zarr.storage.LocalStore) and not store.read_only:
+            root = Path(store.root)
+            for folder in {(root / key).parent for key in keys}:
+                folder.mkdir(parents=True, exist_ok=True)
+            list(
+                self._pool.map(lambda key, row: _write_file(root / key, _encode(compressor, row)), keys, rows)
+            )
+            return
+        encoded = list(self._pool.map(lambda row: _encode(compressor, row), rows))
         buffer = default_buffer_prototype().buffer
 
         async def put_all() -> None:
@@ -89,6 +109,23 @@ class RowChunkWriter:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+
+
+_TEMPORARY_COUNTER = itertools.count()
+
+
+def _write_file(path: Path, data: bytes) -> None:
+    """Write ``data`` under ``path`` atomically, as zarr's ``LocalStore`` does (same temporary name
+    pattern, so :func:`feltcli.replay_buffer` removes leftovers of a killed write)."""
+    unique = f"{os.getpid():08x}{threading.get_ident() & 0xFFFFFFFFFFFF:012x}{next(_TEMPORARY_COUNTER):012x}"
+    temporary = path.with_name(f"{path.name}.{unique[-32:]}.partial")
+    try:
+        with open(temporary, "wb") as f:
+            f.write(data)
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 def _encode(compressor: object, row: np.ndarray) -> bytes:

@@ -572,7 +572,14 @@ class ReplayBuffer:
 
 
 class EpisodeWriter:
-    """Writes one episode in blocks (bounded memory); use as a context manager or call commit()."""
+    """Writes one episode in blocks (bounded memory); use as a context manager or call commit().
+
+    Image keys (one row per chunk) are written block by block. Rows of the other keys are held
+    until they fill their chunks and written chunk by chunk (the rest at :meth:`commit`): writing
+    each block straight into a ~1 MiB low-dim chunk made zarr read, update and re-compress that
+    whole chunk for every block (≈ 70 ms per 128-row block of `felt sync`, more than the block's
+    images cost to encode). What is held stays below one chunk plus one block per key.
+    """
 
     def __init__(self, buffer: ReplayBuffer, name: str | None):
         self._buffer = buffer
@@ -580,11 +587,33 @@ class EpisodeWriter:
         self._start = buffer.n_steps
         self._rows = 0
         self._keys: list[str] | None = None
+        self._arrays: dict[str, zarr.Array] = {}
+        self._held: dict[str, list[np.ndarray]] = {}  # low-dim rows not yet on disk, per key
+        self._stored: dict[str, int] = {}  # rows of this episode on disk, per key
         self._done = False
 
     @property
     def rows_written(self) -> int:
         return self._rows
+
+    def _open_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
+        buf = self._buffer
+        existing = buf._array_keys()
+        episode_keys = sorted(arrays)
+        if (
+            buf.n_episodes
+            and sorted(k for k in existing if KEY_STATE_ATTR not in buf._data()[k].attrs) != episode_keys
+        ):
+            raise StoreError(f"episode keys {episode_keys} differ from the store's {existing}", path=buf.path)
+        for key, value in arrays.items():
+            if key not in existing:
+                arr = buf._create_episode_key(key, value.shape[1:], value.dtype)
+            else:
+                arr = buf._data()[key]
+            self._arrays[key] = arr
+            self._held[key] = []
+            self._stored[key] = 0
+        self._keys = episode_keys
 
     def append(self, block: Mapping[str, np.ndarray]) -> None:
         """Append rows for every key (all arrays the same length, same keys every block)."""
@@ -597,46 +626,60 @@ class EpisodeWriter:
         lengths = {k: a.shape[0] if a.ndim else -1 for k, a in arrays.items()}
         if len(set(lengths.values())) != 1 or -1 in lengths.values():
             raise StoreError(f"episode arrays differ in length: {lengths}", path=buf.path)
-        existing = buf._array_keys()
         if self._keys is None:
-            episode_keys = sorted(arrays)
-            if (
-                buf.n_episodes
-                and sorted(k for k in existing if KEY_STATE_ATTR not in buf._data()[k].attrs) != episode_keys
-            ):
-                raise StoreError(
-                    f"episode keys {episode_keys} differ from the store's {existing}", path=buf.path
-                )
-            self._keys = episode_keys
+            self._open_arrays(arrays)
         elif sorted(arrays) != self._keys:
             raise StoreError(
                 f"block keys {sorted(arrays)} differ from earlier blocks {self._keys}", path=buf.path
             )
-        n = next(iter(lengths.values()))
-        lo = self._start + self._rows
         for key, value in arrays.items():
-            if key not in existing:
-                arr = buf._create_episode_key(key, value.shape[1:], value.dtype)
-            else:
-                arr = buf._data()[key]
-                if tuple(arr.shape[1:]) != value.shape[1:]:
-                    raise StoreError(
-                        f"{key}: rows of shape {value.shape[1:]} do not match the store's "
-                        f"{tuple(arr.shape[1:])}",
-                        path=buf.path,
-                    )
-            arr.resize((lo + n, *arr.shape[1:]))
+            arr = self._arrays[key]
+            if tuple(arr.shape[1:]) != value.shape[1:]:
+                raise StoreError(
+                    f"{key}: rows of shape {value.shape[1:]} do not match the store's {tuple(arr.shape[1:])}",
+                    path=buf.path,
+                )
+        n = next(iter(lengths.values()))
+        for key, value in arrays.items():
+            arr = self._arrays[key]
             if supports_row_chunks(arr):  # image keys: encoded in a pool, past zarr's per-chunk overhead
+                lo = self._start + self._stored[key]
+                arr.resize((lo + n, *arr.shape[1:]))
                 buf._row_chunk_writer().write(arr, lo, value)
+                self._stored[key] += n
             else:
-                arr[lo : lo + n] = value.astype(arr.dtype, copy=False)
+                self._held[key].append(value.astype(arr.dtype, copy=True))
+                self._write_held(key, whole_chunks_only=True)
         self._rows += n
+
+    def _write_held(self, key: str, *, whole_chunks_only: bool) -> None:
+        """Write the held rows of ``key``: up to the last chunk boundary they reach, or all of them."""
+        held = self._held[key]
+        if not held:
+            return
+        arr = self._arrays[key]
+        lo = self._start + self._stored[key]
+        n_held = sum(len(h) for h in held)
+        hi = lo + n_held
+        if whole_chunks_only:
+            chunk = int(arr.chunks[0])
+            hi = hi // chunk * chunk
+            if hi <= lo:
+                return
+        rows = held[0] if len(held) == 1 else np.concatenate(held)
+        if arr.shape[0] < hi:
+            arr.resize((hi, *arr.shape[1:]))
+        arr[lo:hi] = rows[: hi - lo]
+        self._held[key] = [rows[hi - lo :]] if hi - lo < n_held else []
+        self._stored[key] += hi - lo
 
     def commit(self) -> int:
         """Make the episode visible (grows ``episode_ends``); returns the episode index."""
         buf = self._buffer
         if self._rows == 0:
             raise StoreError("refusing to commit an empty episode", path=buf.path)
+        for key in self._held:
+            self._write_held(key, whole_chunks_only=False)
         buf._commit_episode(self._start + self._rows, self._name)
         self._done = True
         return buf.n_episodes - 1

@@ -79,6 +79,7 @@ from feltcli.visual import (
     TagDetector,
     aruco_dictionary,
     detection_factor,
+    single_threaded_opencv,
 )
 
 ARUCO_DETECT_WIDTH = 720
@@ -420,11 +421,18 @@ def _worker_main(
     parent_pid: int,
 ) -> None:
     """A worker process: prepare and process whole episodes, send their blocks to the writer in order."""
-    import cv2
+    with single_threaded_opencv():
+        _work_on_tasks(tasks, results, SyncSettings(**settings), block_frames, decode_threads, parent_pid)
 
-    cv2.setNumThreads(1)
-    sync_settings = SyncSettings(**settings)
 
+def _work_on_tasks(
+    tasks: Any,
+    results: Any,
+    sync_settings: SyncSettings,
+    block_frames: int,
+    decode_threads: int,
+    parent_pid: int,
+) -> None:
     def send(message: tuple[Any, ...]) -> None:
         while True:
             try:
@@ -603,6 +611,7 @@ class _BackgroundAppender:
             raise self._error
 
 
+@single_threaded_opencv()
 def _run_in_process(
     todo: list[tuple[int, RawEpisode]],
     settings: SyncSettings,

@@ -20,8 +20,10 @@ Where the work happens, and why (measured on the 2-core project machine, see ``d
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
@@ -77,6 +79,22 @@ def paint_map(keep: np.ndarray, crop: CropBox, size: int) -> np.ndarray:
     square = keep[crop.y0 : crop.y0 + crop.side, crop.x0 : crop.x0 + crop.side].astype(np.float32)
     kept_fraction = cv2.resize(square, (size, size), interpolation=cv2.INTER_AREA)
     return kept_fraction < 1.0 - 1e-6
+
+
+@contextlib.contextmanager
+def single_threaded_opencv() -> Iterator[None]:
+    """Run OpenCV calls on the calling thread only, restoring its thread count afterwards.
+
+    `felt sync` already runs frames in parallel; OpenCV's own pool on top of that busy-waits
+    between calls (measured, 1080p, one worker: 191k ``sched_yield`` calls for 658 frames, none
+    with one thread).
+    """
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
