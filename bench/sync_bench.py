@@ -6,7 +6,8 @@ For each case (640×480 H.264, 1920×1080 H.264, 2704×1520 HEVC) the example ge
 - **bound**: a bare PyAV decode of the same videos (threaded, no conversion), measured before and
   after the sync and averaged, so that load from other processes on the machine hits both figures;
 - **figure**: ``sync_dataset`` with one worker, frames written per second, and the ratio
-  sync-fps ÷ decode-fps;
+  sync-fps ÷ decode-fps; ``--rounds`` rounds of decode / sync / decode, the median ratio and each
+  round's (the shared VM's speed drifts by ±15 % within a minute);
 - ``--workers 2`` against one worker on the scaling case, and the cores one worker keeps busy
   (CPU seconds ÷ wall seconds): a second worker can add at most what the first leaves idle;
 - the per-frame cost of each stage (single thread): decode, crop + area resize (swscale), luma
@@ -248,6 +249,7 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--cases", default="480,1080,2704", help="comma-separated subset of 480, 1080, 2704")
+    parser.add_argument("--rounds", type=int, default=3, help="decode / sync / decode rounds per case")
     parser.add_argument("--scaling-case", default="1080", help="case for --workers 2 vs 1")
     parser.add_argument(
         "--rss-seconds", default="5,20", help="1080p episode lengths for the RSS check ('' = skip)"
@@ -267,20 +269,25 @@ def main() -> None:
         raw = dataset(config, args.cache)
         videos = [e.video for e in find_episodes(raw)]
         bare_decode_fps(videos)  # warm the page cache
-        before = bare_decode_fps(videos)
-        sync1, frames = timed_sync(raw, out, workers=1)
-        busy1 = LAST_CORES_BUSY["sync1"]
-        after = bare_decode_fps(videos)
-        decode = (before + after) / 2
-        print(
-            f"  decode-only (PyAV, threaded)  {decode:8.0f} fps   (before {before:.0f}, after {after:.0f}; "
-            f"{LAST_CORES_BUSY['decode']:.2f} cores busy)"
-        )
-        print(
-            f"  felt sync --workers 1         {sync1:8.0f} fps   ({frames} frames written; "
-            f"{busy1:.2f} cores busy)"
-        )
-        print(f"  ratio sync / decode           {sync1 / decode:8.2f}")
+        # The VM's speed drifts by ±15 % within a minute, so each round brackets one sync with a
+        # bare decode before and after, and the figure is the median ratio over the rounds.
+        ratios, syncs, decodes, busy = [], [], [], []
+        for _ in range(args.rounds):
+            before = bare_decode_fps(videos)
+            busy_decode = LAST_CORES_BUSY["decode"]
+            sync1, frames = timed_sync(raw, out, workers=1)
+            after = bare_decode_fps(videos)
+            busy_decode = (busy_decode + LAST_CORES_BUSY["decode"]) / 2
+            ratios.append(sync1 / ((before + after) / 2))
+            syncs.append(sync1)
+            decodes.append((before + after) / 2)
+            busy.append((busy_decode, LAST_CORES_BUSY["sync1"]))
+        k = int(np.argsort(ratios)[len(ratios) // 2])  # the median round
+        decode, sync1, (busy_decode, busy1) = decodes[k], syncs[k], busy[k]
+        print(f"  decode-only (PyAV, threaded)  {decode:8.0f} fps   ({busy_decode:.2f} cores busy)")
+        print(f"  felt sync --workers 1         {sync1:8.0f} fps   ({frames} frames; {busy1:.2f} cores busy)")
+        spread = ", ".join(f"{r:.2f}" for r in ratios)
+        print(f"  ratio sync / decode           {np.median(ratios):8.2f}   (median of rounds {spread})")
         if name == args.scaling_case:
             sync2, _ = timed_sync(raw, out, workers=2)
             again, _ = timed_sync(raw, out, workers=1)

@@ -230,9 +230,14 @@ class FrameCleaner:
             )
         self.crop = crop
         self.size = size
-        self._paint = None if keep_mask is None else paint_map(keep_mask, crop, size)
-        if self._paint is not None and not self._paint.any():
-            self._paint = None
+        paint = None if keep_mask is None else paint_map(keep_mask, crop, size)
+        # Painting is ``image &= keep_bits`` (0 on painted pixels, 255 elsewhere): ≈ 5 µs per 224²
+        # frame, where assigning through the boolean map costs ≈ 180 µs.
+        self._keep_bits = (
+            None
+            if paint is None or not paint.any()
+            else np.repeat(np.where(paint, 0, 255).astype(np.uint8)[..., None], 3, axis=2)
+        )
         self.detector = detector
         self.detect_factor = detect_factor
         self.enlarge = enlarge
@@ -247,8 +252,8 @@ class FrameCleaner:
 
     def clean(self, image: np.ndarray, luma_reduced: np.ndarray | None) -> int:
         """Clean ``image`` (size, size, 3) in place; returns the number of tags inpainted."""
-        if self._paint is not None:
-            image[self._paint] = 0
+        if self._keep_bits is not None:
+            np.bitwise_and(image, self._keep_bits, out=image)
         if self.detector is None or luma_reduced is None:
             return 0
         quads = self.detector.detect(luma_reduced, self.detect_factor)
