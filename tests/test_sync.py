@@ -254,7 +254,7 @@ def test_kill_9_mid_episode_then_resume_equals_an_uninterrupted_run(
             try:
                 group = zarr.open_group(str(out), mode="r")
                 committed = int(group["meta/episode_ends"][-1]) if group["meta/episode_ends"].shape[0] else 0
-                rows = group["data/timestamp"].shape[0]
+                rows = group["data/camera0_rgb"].shape[0]  # image rows go to disk block by block
             except Exception:  # the store is being created: look again
                 time.sleep(0.01)
                 continue
