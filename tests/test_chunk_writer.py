@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import zarr
 
-from feltcli.chunk_writer import RowChunkWriter, supports
+from feltcli.chunk_writer import EncodedRows, RowChunkWriter, encode_row, supports
 from feltcli.replay_buffer import ReplayBuffer, make_compressor
 
 
@@ -104,3 +104,20 @@ def test_a_store_that_is_not_a_folder_gets_the_same_rows_through_zarr(tmp_path: 
     rows = image_rows(6, seed=3)
     RowChunkWriter(threads=2).write(array, 0, rows)
     np.testing.assert_array_equal(zarr.open_array(store, mode="r")[:], rows)
+
+
+def test_pre_encoded_chunks_are_stored_as_they_are_when_the_codec_matches(tmp_path: Path) -> None:
+    rows, other = image_rows(5, seed=4), image_rows(5, seed=5)
+    jpegxl, blosc = make_compressor("jpegxl"), make_compressor("blosc-zstd")
+    with ReplayBuffer.create(tmp_path / "rb.zarr") as rb, rb.episode_writer("a") as writer:
+        # Chunks of *other* rows under the store's codec: stored verbatim, which shows nothing re-encodes.
+        chunks = tuple(encode_row(jpegxl, row) for row in other)
+        writer.append({"camera0_rgb": EncodedRows(rows, chunks, jpegxl.get_config()), "t": np.arange(5.0)})
+        # Chunks under another codec than the store's: the rows are encoded again, correctly.
+        chunks = tuple(encode_row(blosc, row) for row in other)
+        writer.append({"camera0_rgb": EncodedRows(rows, chunks, blosc.get_config()), "t": np.arange(5.0)})
+    back = ReplayBuffer.open(tmp_path / "rb.zarr").read("camera0_rgb")
+    np.testing.assert_array_equal(back[:5], other)
+    np.testing.assert_array_equal(back[5:], rows)
+    with pytest.raises(ValueError, match="4 encoded chunks for 5 rows"):
+        EncodedRows(rows, chunks[:4], blosc.get_config())

@@ -20,16 +20,23 @@ The bytes are exactly the ones zarr writes for format 2: the array's compressor 
 C-order chunk, under the key of the array's chunk-key encoding, so every zarr reader (2.x or 3.x)
 decodes them unchanged. Arrays this cannot serve (format 3, filters, chunks of several rows,
 non-native byte order) are written by zarr itself: see :func:`supports`.
+
+Rows can also arrive already encoded (:class:`EncodedRows`): `felt sync`'s worker processes encode
+their frames, so a block crosses to the writing process at about a third of its raw size and the
+writer only stores the bytes.
 """
 
 from __future__ import annotations
 
 import asyncio
 import itertools
+import json
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zarr
@@ -54,6 +61,41 @@ def supports(array: zarr.Array) -> bool:
     )
 
 
+@dataclass(frozen=True)
+class EncodedRows:
+    """Rows with each row's one-row chunk already encoded by the compressor whose config is ``codec``.
+
+    The replay buffer stores ``chunks`` as they are when ``codec`` is its array's compressor and
+    encodes ``rows`` itself otherwise, so a mismatch costs time, never correctness.
+    """
+
+    rows: np.ndarray
+    chunks: tuple[bytes, ...]
+    codec: dict[str, Any]
+
+    def __post_init__(self) -> None:
+        if len(self.chunks) != len(self.rows):
+            raise ValueError(f"{len(self.chunks)} encoded chunks for {len(self.rows)} rows")
+
+    def matches(self, array: zarr.Array) -> bool:
+        """Whether the chunks are what ``array``'s compressor writes."""
+        compressor = array.metadata.compressor
+        config = None if compressor is None else compressor.get_config()
+        return _normalized(config) == _normalized(self.codec)
+
+
+def encode_row(compressor: Any, row: np.ndarray) -> bytes:
+    """The bytes of a one-row chunk holding ``row``, as zarr format 2 stores it with ``compressor``."""
+    chunk = np.ascontiguousarray(row)[None]
+    if compressor is None:
+        return chunk.tobytes()
+    return ensure_bytes(compressor.encode(chunk))
+
+
+def _normalized(config: dict[str, Any] | None) -> str:
+    return json.dumps(config, sort_keys=True, default=str)
+
+
 def default_threads() -> int:
     """Encoder threads: the cores this process may use, at most 4 (encoding is ~0.4 ms per frame)."""
     return min(4, usable_cores())
@@ -71,14 +113,22 @@ class RowChunkWriter:
         self.threads = threads or default_threads()
         self._pool: ThreadPoolExecutor | None = None
 
-    def write(self, array: zarr.Array, start: int, rows: np.ndarray) -> None:
-        """Store ``rows`` as rows ``start:start + len(rows)`` of ``array`` (already sized to hold them)."""
+    def write(
+        self, array: zarr.Array, start: int, rows: np.ndarray, chunks: tuple[bytes, ...] | None = None
+    ) -> None:
+        """Store ``rows`` as rows ``start:start + len(rows)`` of ``array`` (already sized to hold them).
+
+        ``chunks``: the rows' chunks already encoded with the array's compressor (see
+        :class:`EncodedRows`); they are stored as they are.
+        """
         if not supports(array):
             raise ValueError(f"{array.path!r} is not a format-2 array with one-row chunks and no filters")
         if rows.shape[1:] != tuple(array.shape[1:]):
             raise ValueError(f"rows of shape {rows.shape[1:]} do not fit rows {tuple(array.shape[1:])}")
         if start < 0 or start + len(rows) > array.shape[0]:
             raise ValueError(f"rows {start}:{start + len(rows)} lie outside the {array.shape[0]} rows")
+        if chunks is not None and len(chunks) != len(rows):
+            raise ValueError(f"{len(chunks)} encoded chunks for {len(rows)} rows")
         rows = np.ascontiguousarray(rows, dtype=array.dtype)
         compressor = array.metadata.compressor
         if self._pool is None:
@@ -91,11 +141,20 @@ class RowChunkWriter:
             root = Path(store.root)
             for folder in {(root / key).parent for key in keys}:
                 folder.mkdir(parents=True, exist_ok=True)
+            if chunks is not None:
+                list(self._pool.map(lambda key, data: _write_file(root / key, data), keys, chunks))
+                return
             list(
-                self._pool.map(lambda key, row: _write_file(root / key, _encode(compressor, row)), keys, rows)
+                self._pool.map(
+                    lambda key, row: _write_file(root / key, encode_row(compressor, row)), keys, rows
+                )
             )
             return
-        encoded = list(self._pool.map(lambda row: _encode(compressor, row), rows))
+        encoded = (
+            list(chunks)
+            if chunks is not None
+            else list(self._pool.map(lambda row: encode_row(compressor, row), rows))
+        )
         buffer = default_buffer_prototype().buffer
 
         async def put_all() -> None:
@@ -126,10 +185,3 @@ def _write_file(path: Path, data: bytes) -> None:
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
-
-
-def _encode(compressor: object, row: np.ndarray) -> bytes:
-    chunk = row[None]
-    if compressor is None:
-        return chunk.tobytes()
-    return ensure_bytes(compressor.encode(chunk))  # type: ignore[attr-defined]

@@ -41,7 +41,7 @@ import zarr
 from imagecodecs.numcodecs import Jpegxl
 from imagecodecs.numcodecs import register_codecs as _register_imagecodecs
 
-from feltcli.chunk_writer import RowChunkWriter
+from feltcli.chunk_writer import EncodedRows, RowChunkWriter
 from feltcli.chunk_writer import supports as supports_row_chunks
 from feltcli.errors import StoreError
 
@@ -615,14 +615,19 @@ class EpisodeWriter:
             self._stored[key] = 0
         self._keys = episode_keys
 
-    def append(self, block: Mapping[str, np.ndarray]) -> None:
-        """Append rows for every key (all arrays the same length, same keys every block)."""
+    def append(self, block: Mapping[str, np.ndarray | EncodedRows]) -> None:
+        """Append rows for every key (all arrays the same length, same keys every block).
+
+        An image key may come as :class:`~feltcli.chunk_writer.EncodedRows` (rows with their chunks
+        already encoded); its chunks are stored as they are when they match the store's codec.
+        """
         buf = self._buffer
         if self._done:
             raise StoreError("episode already committed", path=buf.path)
         if not block:
             raise StoreError("an episode block needs at least one key", path=buf.path)
-        arrays = {k: np.asarray(v) for k, v in block.items()}
+        encoded = {k: v for k, v in block.items() if isinstance(v, EncodedRows)}
+        arrays = {k: v.rows if isinstance(v, EncodedRows) else np.asarray(v) for k, v in block.items()}
         lengths = {k: a.shape[0] if a.ndim else -1 for k, a in arrays.items()}
         if len(set(lengths.values())) != 1 or -1 in lengths.values():
             raise StoreError(f"episode arrays differ in length: {lengths}", path=buf.path)
@@ -645,7 +650,9 @@ class EpisodeWriter:
             if supports_row_chunks(arr):  # image keys: encoded in a pool, past zarr's per-chunk overhead
                 lo = self._start + self._stored[key]
                 arr.resize((lo + n, *arr.shape[1:]))
-                buf._row_chunk_writer().write(arr, lo, value)
+                ready = encoded.get(key)
+                chunks = ready.chunks if ready is not None and ready.matches(arr) else None
+                buf._row_chunk_writer().write(arr, lo, value, chunks)
                 self._stored[key] += n
             else:
                 self._held[key].append(value.astype(arr.dtype, copy=True))

@@ -47,6 +47,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from feltcli.chunk_writer import EncodedRows, encode_row
 from feltcli.cores import usable_cores
 from feltcli.errors import ConfigError, FeltError, InputError, StoreError
 from feltcli.raw_episode import (
@@ -58,7 +59,7 @@ from feltcli.raw_episode import (
     read_robot,
     read_tactile,
 )
-from feltcli.replay_buffer import IMAGE_CODECS, ReplayBuffer
+from feltcli.replay_buffer import IMAGE_CODECS, ReplayBuffer, make_compressor
 from feltcli.timeline import (
     MAX_TACTILE_GAP_S,
     RGB_LATENCY_S,
@@ -363,25 +364,34 @@ def prepare_episode(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode:
 
 
 def episode_blocks(
-    episode: PreparedEpisode, *, block_frames: int = BLOCK_FRAMES, decode_threads: int = 0
-) -> Iterator[dict[str, np.ndarray]]:
+    episode: PreparedEpisode,
+    *,
+    block_frames: int = BLOCK_FRAMES,
+    decode_threads: int = 0,
+    image_codec: str | None = None,
+) -> Iterator[dict[str, Any]]:
     """Decode and clean the kept frames; yield blocks with every output key (``OUTPUT_KEYS``).
 
     The crop + resize, tag detection and inpainting run in ``decode_threads`` worker threads
-    beside the decoder (one thread when 0); each thread has its own cleaner. Updates
-    ``episode.report`` (tags inpainted, seconds) as it goes. Memory: one block.
+    beside the decoder (one thread when 0); each thread has its own cleaner. With an
+    ``image_codec`` (a replay-buffer codec name) the frames are also encoded there and
+    ``camera0_rgb`` comes as :class:`~feltcli.chunk_writer.EncodedRows` (what worker processes
+    send: a third of the bytes). Updates ``episode.report`` (tags inpainted, seconds) as it goes.
+    Memory: one block.
     """
     al = episode.alignment
     size = episode.cleaner.size
     report = episode.report
     started = time.perf_counter() - report.seconds
     local = threading.local()
+    compressor = None if image_codec is None else make_compressor(image_codec)
 
-    def clean(frame: DecodedFrame) -> tuple[np.ndarray, int]:
+    def clean(frame: DecodedFrame) -> tuple[np.ndarray, int, bytes | None]:
         cleaner = getattr(local, "cleaner", None)
         if cleaner is None:
             cleaner = local.cleaner = episode.cleaner.copy()
-        return frame.image, cleaner.clean(frame.image, frame.luma)
+        tags = cleaner.clean(frame.image, frame.luma)
+        return frame.image, tags, None if compressor is None else encode_row(compressor, frame.image)
 
     with FrameReader(
         episode.video, size=size, luma_factor=episode.luma_factor, threads=decode_threads
@@ -390,16 +400,25 @@ def episode_blocks(
         for lo in range(0, al.n_frames, block_frames):
             hi = min(lo + block_frames, al.n_frames)
             images = np.empty((hi - lo, size, size, 3), dtype=np.uint8)
+            chunks: list[bytes] = []
             for k in range(hi - lo):
-                image, tags = next(cleaned)
+                image, tags, chunk = next(cleaned)
                 report.tags_inpainted += tags
                 report.frames_with_tags += tags > 0
                 images[k] = image
+                if chunk is not None:
+                    chunks.append(chunk)
             tactile = np.concatenate(
                 [episode.left_values[al.left_index[lo:hi]], episode.right_values[al.right_index[lo:hi]]],
                 axis=2,
             )
-            block = {"camera0_rgb": images, "camera0_tactile": tactile.astype(np.float32, copy=False)}
+            rgb: np.ndarray | EncodedRows = images
+            if compressor is not None:
+                rgb = EncodedRows(images, tuple(chunks), compressor.get_config())
+            block: dict[str, Any] = {
+                "camera0_rgb": rgb,
+                "camera0_tactile": tactile.astype(np.float32, copy=False),
+            }
             block.update({key: value[lo:hi] for key, value in episode.lowdim.items()})
             report.seconds = time.perf_counter() - started
             yield block
@@ -457,7 +476,13 @@ def _work_on_tasks(
         try:
             episode = prepare_episode(raw, sync_settings)
             send(("plan", index, episode.report.frames_kept))
-            for block in episode_blocks(episode, block_frames=block_frames, decode_threads=decode_threads):
+            blocks = episode_blocks(
+                episode,
+                block_frames=block_frames,
+                decode_threads=decode_threads,
+                image_codec=sync_settings.image_codec,
+            )
+            for block in blocks:
                 send(("block", index, block))
             send(("done", index, episode.report.to_dict()))
         except FeltError as exc:
