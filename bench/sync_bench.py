@@ -8,8 +8,10 @@ For each case (640×480 H.264, 1920×1080 H.264, 2704×1520 HEVC) the example ge
 - **figure**: ``sync_dataset`` with one worker, frames written per second, and the ratio
   sync-fps ÷ decode-fps; ``--rounds`` rounds of decode / sync / decode, the median ratio and each
   round's (the shared VM's speed drifts by ±15 % within a minute);
-- ``--workers 2`` against one worker on the scaling case, and the cores one worker keeps busy
-  (CPU seconds ÷ wall seconds): a second worker can add at most what the first leaves idle;
+- ``--workers 2`` against one worker on the scaling case and on two longer 1080p episodes
+  (``--scaling-seconds``, where the workers' start-up does not dominate), and the cores one
+  worker keeps busy (CPU seconds ÷ wall seconds): a second worker can add at most what the first
+  leaves idle;
 - the per-frame cost of each stage (single thread): decode, crop + area resize (swscale), luma
   reduction, ArUco detection, tag fill, JPEG-XL encode + store write;
 - ArUco detection recall on the reduced luma against OpenCV's default detector on the full frame.
@@ -252,6 +254,12 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="decode / sync / decode rounds per case")
     parser.add_argument("--scaling-case", default="1080", help="case for --workers 2 vs 1")
     parser.add_argument(
+        "--scaling-seconds",
+        type=float,
+        default=20.0,
+        help="also --workers 2 vs 1 on 2 episodes this long (0: skip)",
+    )
+    parser.add_argument(
         "--rss-seconds", default="5,20", help="1080p episode lengths for the RSS check ('' = skip)"
     )
     parser.add_argument(
@@ -301,6 +309,22 @@ def main() -> None:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in asdict(ms).items())
         print(f"  per frame, one thread (ms): {stages}")
         print(f"  ArUco recall on the reduced luma vs full-frame OpenCV default: {recall:.1%}")
+    if args.scaling_seconds:
+        config = DemoConfig(n_episodes=2, duration_s=args.scaling_seconds, width=1920, height=1080, seed=21)
+        raw = dataset(config, args.cache)
+        print(f"\n== --workers 2 against 1 on 2 x {args.scaling_seconds:g} s 1080p episodes (alternating)")
+        ratios = []
+        for _ in range(2):
+            one, _ = timed_sync(raw, out, workers=1)
+            busy_one = LAST_CORES_BUSY["sync1"]
+            two, _ = timed_sync(raw, out, workers=2)
+            ratios.append(two / one)
+            print(
+                f"  --workers 1 {one:5.0f} fps ({busy_one:.2f} cores busy), --workers 2 {two:5.0f} fps "
+                f"({LAST_CORES_BUSY['sync2']:.2f} cores busy): {two / one:.2f}x"
+            )
+        bound = min(2.0, (os.cpu_count() or 1) / busy_one)
+        print(f"  scaling bound {bound:.2f}x (cores / cores one worker keeps busy)")
     if args.rss_long_minutes:
         source = dataset(
             DemoConfig(n_episodes=1, duration_s=20.0, width=1920, height=1080, seed=21), args.cache
