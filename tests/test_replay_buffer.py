@@ -361,3 +361,44 @@ def test_copy_of_a_lossy_store_is_lossless_and_keeps_key_attributes(tmp_path: Pa
     assert got.image_codec == "jpegxl"
     np.testing.assert_array_equal(got.read("camera0_rgb"), src.read("camera0_rgb"))
     assert got.key_attrs("pred")["checkpoint"] == "x.pt"
+
+
+def test_a_rollback_deletes_only_the_chunks_past_the_new_end(store_path: Path, monkeypatch) -> None:
+    from zarr.core.chunk_grids import RegularChunkGrid
+
+    def no_listing(*args: object, **kwargs: object) -> None:
+        raise AssertionError("listed every chunk of the array")  # O(all frames) for image keys
+
+    with ReplayBuffer.create(store_path) as rb:
+        rb.add_episode(_episode(5, 0), name="kept")
+        writer = rb.episode_writer("dropped")
+        writer.append(_episode(4, 1))
+        monkeypatch.setattr(RegularChunkGrid, "all_chunk_coords", no_listing)
+        writer.abort()
+        monkeypatch.undo()
+        images = sorted(p.name for p in (store_path / "data" / "camera0_rgb").iterdir() if p.name[0] != ".")
+        assert images == [f"{i}.0.0.0" for i in range(5)]
+        rb.add_episode(_episode(3, 2), name="next")
+    back = ReplayBuffer.open(store_path)
+    assert back.episode_names == ["kept", "next"]
+    for key in ("camera0_rgb", "timestamp"):
+        np.testing.assert_array_equal(
+            back.read(key), np.concatenate([_episode(5, 0)[key], _episode(3, 2)[key]])
+        )
+
+
+def test_truncating_a_crashed_episode_keeps_the_partial_low_dim_chunk(store_path: Path) -> None:
+    chunk = default_chunk_rows((12, 64), np.dtype(np.float32))
+    first = _episode(chunk + 7, 0)
+    rb = ReplayBuffer.create(store_path)
+    rb.add_episode(first, name="a")
+    writer = rb.episode_writer("crashed")
+    writer.append(_episode(2 * chunk, 1))  # two whole tactile chunks reach disk, then the process dies
+    del writer, rb
+    assert zarr.open_group(store_path, mode="r")["data/camera0_tactile"].shape[0] == 3 * chunk
+    ReplayBuffer.open(store_path, "a").close()
+    tactile = store_path / "data" / "camera0_tactile"
+    assert sorted(p.name for p in tactile.iterdir() if p.name[0] != ".") == ["0.0.0", "1.0.0"]
+    np.testing.assert_array_equal(
+        ReplayBuffer.open(store_path).read("camera0_tactile"), first["camera0_tactile"]
+    )

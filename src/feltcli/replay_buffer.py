@@ -24,6 +24,7 @@ changing an existing zip in place is refused.
 
 from __future__ import annotations
 
+import asyncio
 import math
 import os
 import re
@@ -40,6 +41,7 @@ import numpy as np
 import zarr
 from imagecodecs.numcodecs import Jpegxl
 from imagecodecs.numcodecs import register_codecs as _register_imagecodecs
+from zarr.core.sync import sync as zarr_sync
 
 from feltcli.chunk_writer import EncodedRows, RowChunkWriter
 from feltcli.chunk_writer import supports as supports_row_chunks
@@ -119,6 +121,31 @@ def _remove_stale_temporaries(folder: Path) -> None:
     for file in folder.rglob("*.partial"):
         if file.is_file() and _ZARR_TEMPORARY.search(file.name):
             file.unlink(missing_ok=True)
+
+
+def _shrink_rows(arr: zarr.Array, rows: int) -> None:
+    """Cut ``arr`` to its first ``rows`` rows, deleting only the chunks wholly past the new end.
+
+    zarr's own ``resize`` lists every chunk of the old and the new shape to find the ones to delete:
+    for one-frame image chunks that is O(all frames) (measured: 11 s and 269 MiB to drop 10 rows of
+    a 1,000,000-frame array). Our arrays are chunked along rows only, so the chunks to delete are
+    known from the row range.
+    """
+    if tuple(arr.chunks[1:]) != tuple(arr.shape[1:]):
+        arr.resize((rows, *arr.shape[1:]))
+        return
+    chunk_rows = int(arr.chunks[0])
+    first_gone = -(-rows // chunk_rows)  # chunks from here on hold no row below ``rows``
+    n_chunks = -(-int(arr.shape[0]) // chunk_rows)
+    tail = (0,) * (arr.ndim - 1)
+    async_array = arr._async_array
+    keys = [async_array.metadata.encode_chunk_key((i, *tail)) for i in range(first_gone, n_chunks)]
+
+    async def shrink() -> None:
+        await asyncio.gather(*((async_array.store_path / key).delete() for key in keys))
+        await async_array.resize((rows, *arr.shape[1:]), delete_outside_chunks=False)
+
+    zarr_sync(shrink())
 
 
 def zip_folder_store(folder: Path, zip_path: Path) -> None:
@@ -300,7 +327,7 @@ class ReplayBuffer:
             if KEY_STATE_ATTR in arr.attrs:
                 continue  # keys added for all steps are sized to n_steps at creation
             if arr.shape[0] > n:
-                arr.resize((n, *arr.shape[1:]))
+                _shrink_rows(arr, n)
 
     @property
     def episode_ends(self) -> np.ndarray:
@@ -500,7 +527,7 @@ class ReplayBuffer:
         for key in self._array_keys():
             arr = self._data()[key]
             if arr.shape[0] > rows and KEY_STATE_ATTR not in arr.attrs:
-                arr.resize((rows, *arr.shape[1:]))
+                _shrink_rows(arr, rows)
 
     # ------------------------------------------------------------------ adding keys
     def add_key(
