@@ -431,6 +431,7 @@ def rejected_report(raw: RawEpisode, exc: FeltError, seconds: float = 0.0) -> Ep
 
 
 # ---------------------------------------------------------------------------------------- workers
+@single_threaded_opencv()
 def _worker_main(
     tasks: Any,
     results: Any,
@@ -440,18 +441,8 @@ def _worker_main(
     parent_pid: int,
 ) -> None:
     """A worker process: prepare and process whole episodes, send their blocks to the writer in order."""
-    with single_threaded_opencv():
-        _work_on_tasks(tasks, results, SyncSettings(**settings), block_frames, decode_threads, parent_pid)
+    sync_settings = SyncSettings(**settings)
 
-
-def _work_on_tasks(
-    tasks: Any,
-    results: Any,
-    sync_settings: SyncSettings,
-    block_frames: int,
-    decode_threads: int,
-    parent_pid: int,
-) -> None:
     def send(message: tuple[Any, ...]) -> None:
         while True:
             try:
