@@ -104,6 +104,28 @@ def test_failed_episode_leaves_store_as_before(store_path: Path) -> None:
     np.testing.assert_array_equal(rb.read("timestamp"), np.r_[np.arange(5.0), np.arange(3.0) + 200])
 
 
+def test_episodes_after_the_first_reuse_its_arrays_until_a_rollback(store_path: Path, monkeypatch) -> None:
+    opened: list[str] = []
+    real_getitem = zarr.Group.__getitem__
+    monkeypatch.setattr(zarr.Group, "__getitem__", lambda g, k: opened.append(k) or real_getitem(g, k))
+    with ReplayBuffer.create(store_path) as rb:
+        rb.add_episode(_episode(5, 0), name="a")
+        opened.clear()
+        rb.add_episode(_episode(3, 1), name="b")
+        assert not [k for k in opened if k in _episode(1)]  # no array metadata read again (≈ 40 ms)
+        with pytest.raises(RuntimeError), rb.episode_writer("bad") as writer:
+            writer.append(_episode(4, 2))
+            raise RuntimeError("rejected mid-episode")
+        opened.clear()
+        rb.add_episode(_episode(2, 3), name="c")  # the rollback shrank the arrays: opened afresh
+        assert sorted(k for k in opened if k in _episode(1)) == sorted(_episode(1))
+    back = ReplayBuffer.open(store_path)
+    assert back.episode_ends.tolist() == [5, 8, 10] and back.read("camera0_rgb").shape[0] == 10
+    np.testing.assert_array_equal(
+        back.read("timestamp"), np.r_[np.arange(5.0), np.arange(3.0) + 100, np.arange(2.0) + 300]
+    )
+
+
 def test_crash_mid_episode_is_invisible_and_truncated_on_append(store_path: Path) -> None:
     rb = ReplayBuffer.create(store_path)
     rb.add_episode(_episode(5, 0), name="good")

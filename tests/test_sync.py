@@ -440,3 +440,98 @@ def test_settings_from_a_config_file_are_checked_and_flags_win(
     assert (
         rb.row_shape("camera0_rgb") == (32, 32, 3) and rb.attrs["sync_settings"]["max_tactile_gap_s"] == 0.5
     )
+
+
+def _blocks_failing_in(episode: str, exc: BaseException, after_blocks: int = 1):
+    """``episode_blocks`` that raises ``exc`` in ``episode`` after ``after_blocks`` real blocks."""
+    import feltcli.sync as sync_module
+
+    real = sync_module.episode_blocks
+
+    def blocks(prepared, **kw):
+        for i, block in enumerate(real(prepared, **kw)):
+            if prepared.raw.name == episode and i == after_blocks:
+                raise exc
+            yield block
+
+    return blocks
+
+
+def test_one_worker_rolls_back_an_episode_rejected_after_blocks_were_handed_to_the_writer(
+    synced, raw_json: Path, tmp_path: Path, monkeypatch
+) -> None:
+    from feltcli.errors import InputError
+
+    path, _, _ = synced
+    failure = InputError("decoding failed at frame 9", path=raw_json / "episode_000" / "rgb.mp4")
+    monkeypatch.setattr("feltcli.sync.episode_blocks", _blocks_failing_in("episode_000", failure))
+    out = tmp_path / "o.zarr"
+    report = sync_dataset(raw_json, out, workers=1, block_frames=8)
+    assert [e.status for e in report.episodes] == ["rejected", "rejected", "kept"]
+    assert "decoding failed at frame 9" in report.episodes[0].reason
+    rb, good = ReplayBuffer.open(out), ReplayBuffer.open(path)
+    assert rb.episode_names == ["episode_002"] and rb.n_steps == good.episode_lengths[1]
+    for key in OUTPUT_KEYS:  # the rolled-back rows left nothing behind: episode_002 starts at row 0
+        assert rb.read(key).shape[0] == rb.n_steps, key
+        np.testing.assert_array_equal(rb.get_episode(0, [key])[key], good.get_episode(1, [key])[key])
+
+
+def test_one_worker_interrupted_mid_episode_keeps_the_committed_one_and_nothing_of_the_next(
+    synced, raw_json: Path, tmp_path: Path, monkeypatch
+) -> None:
+    import threading
+
+    path, _, _ = synced
+    monkeypatch.setattr(
+        "feltcli.sync.episode_blocks", _blocks_failing_in("episode_002", KeyboardInterrupt(), after_blocks=2)
+    )
+    out = tmp_path / "o.zarr"
+    with pytest.raises(KeyboardInterrupt):
+        sync_dataset(raw_json, out, workers=1, block_frames=8)
+    assert not [t for t in threading.enumerate() if t.name.startswith("felt-sync")]
+    rb, good = ReplayBuffer.open(out, "a"), ReplayBuffer.open(path)
+    assert rb.episode_names == ["episode_000"]  # handed over before the interrupt: committed
+    assert rb.read("camera0_rgb").shape[0] == good.episode_lengths[0]  # episode_002's rows rolled back
+    np.testing.assert_array_equal(rb.get_episode(0, ["camera0_rgb"])["camera0_rgb"],
+                                  good.get_episode(0, ["camera0_rgb"])["camera0_rgb"])  # fmt: skip
+    monkeypatch.undo()
+    sync_dataset(raw_json, out, resume=True, workers=1)
+    assert_same_store(out, path)
+
+
+def test_a_store_error_in_the_writer_thread_stops_the_run_with_that_error(
+    raw_json: Path, tmp_path: Path, monkeypatch
+) -> None:
+    from feltcli.replay_buffer import EpisodeWriter
+
+    real_append = EpisodeWriter.append
+
+    def append(self, block):
+        if self._name == "episode_002":
+            raise StoreError("disk full", path=tmp_path)
+        real_append(self, block)
+
+    monkeypatch.setattr(EpisodeWriter, "append", append)
+    out = tmp_path / "o.zarr"
+    with pytest.raises(StoreError, match="disk full"):
+        sync_dataset(raw_json, out, workers=1, block_frames=8)
+    rb = ReplayBuffer.open(out)
+    assert rb.episode_names == ["episode_000"] and rb.read("timestamp").shape[0] == rb.n_steps
+
+
+def test_the_next_episode_is_prepared_while_one_is_processed_and_no_further_ahead(monkeypatch) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from feltcli.raw_episode import RawEpisode
+    from feltcli.sync import _prepared_one_ahead
+
+    prepared: list[str] = []
+    monkeypatch.setattr(
+        "feltcli.sync.prepare_episode", lambda raw, settings: prepared.append(raw.name) or raw.name
+    )
+    todo = [(i, RawEpisode(f"e{i}", Path(f"/nowhere/e{i}"))) for i in range(4)]
+    with ThreadPoolExecutor(1) as pool:
+        for index, raw, result in _prepared_one_ahead(todo, SyncSettings(), pool):
+            assert result == raw.name == f"e{index}"
+            time.sleep(0.05)  # "processing": the next one is prepared meanwhile, not the one after
+            assert prepared == [f"e{i}" for i in range(min(index + 2, 4))]

@@ -182,6 +182,10 @@ class ReplayBuffer:
         self._zip_target = zip_target
         self._closed = False
         self._chunk_writer: RowChunkWriter | None = None
+        # The episode keys' arrays as the last committed episode left them, for the next episode:
+        # listing and opening them costs ≈ 40 ms of zarr metadata reads per episode. Only this
+        # object changes them while it is open for appending; a rollback or a new key drops it.
+        self._episode_arrays: dict[str, zarr.Array] | None = None
         self._episode_ends = self._read_episode_ends()
         if mode == "a":
             self._truncate_uncommitted_rows()
@@ -524,6 +528,7 @@ class ReplayBuffer:
         self._episode_ends = np.append(self._episode_ends, np.int64(end))
 
     def _rollback_to(self, rows: int) -> None:
+        self._episode_arrays = None
         for key in self._array_keys():
             arr = self._data()[key]
             if arr.shape[0] > rows and KEY_STATE_ATTR not in arr.attrs:
@@ -550,6 +555,7 @@ class ReplayBuffer:
         with ``resume`` (its shape, dtype and chunking must match) or replaced with ``overwrite``.
         """
         self._require_writable()
+        self._episode_arrays = None
         row_shape = tuple(int(s) for s in row_shape)
         dtype = np.dtype(dtype)
         chunk_rows = chunk_rows or default_chunk_rows(row_shape, dtype)
@@ -625,19 +631,24 @@ class EpisodeWriter:
 
     def _open_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
         buf = self._buffer
-        existing = buf._array_keys()
         episode_keys = sorted(arrays)
-        if (
-            buf.n_episodes
-            and sorted(k for k in existing if KEY_STATE_ATTR not in buf._data()[k].attrs) != episode_keys
-        ):
-            raise StoreError(f"episode keys {episode_keys} differ from the store's {existing}", path=buf.path)
-        for key, value in arrays.items():
-            if key not in existing:
-                arr = buf._create_episode_key(key, value.shape[1:], value.dtype)
-            else:
-                arr = buf._data()[key]
-            self._arrays[key] = arr
+        cached = buf._episode_arrays
+        if cached is not None and sorted(cached) == episode_keys:
+            self._arrays = dict(cached)
+        else:
+            data = buf._data()
+            existing = {key: data[key] for key in buf._array_keys()}
+            stored_keys = sorted(k for k, arr in existing.items() if KEY_STATE_ATTR not in arr.attrs)
+            if buf.n_episodes and stored_keys != episode_keys:
+                raise StoreError(
+                    f"episode keys {episode_keys} differ from the store's {sorted(existing)}", path=buf.path
+                )
+            for key, value in arrays.items():
+                if key not in existing:
+                    self._arrays[key] = buf._create_episode_key(key, value.shape[1:], value.dtype)
+                else:
+                    self._arrays[key] = existing[key]
+        for key in arrays:
             self._held[key] = []
             self._stored[key] = 0
         self._keys = episode_keys
@@ -715,6 +726,7 @@ class EpisodeWriter:
         for key in self._held:
             self._write_held(key, whole_chunks_only=False)
         buf._commit_episode(self._start + self._rows, self._name)
+        buf._episode_arrays = dict(self._arrays)
         self._done = True
         return buf.n_episodes - 1
 

@@ -9,8 +9,9 @@ and hand out blocks of ``block_frames`` rows with every output key.
 Running a dataset (:func:`sync_dataset`):
 
 - **One writer, sorted order.** Only the calling process writes the store, in sorted raw order. With
-  ``workers=1`` everything runs in that process, with a writer thread so that encoding and writing
-  one block overlaps decoding the next. With more, worker processes (spawned) prepare and
+  ``workers=1`` everything runs in that process: one thread decodes, a writer thread encodes, writes
+  and commits (so the decoder goes on with the next block, and the next episode, meanwhile) and a
+  third reads and aligns the next episode while one is decoded. With more, worker processes (spawned) prepare and
   process whole episodes and send their blocks through one bounded queue; the writer streams the
   episode that is next in order straight into the store and *spills* blocks of episodes that are
   ahead of it to a temporary folder next to the output (raw pickled blocks, replayed when their
@@ -27,7 +28,6 @@ Running a dataset (:func:`sync_dataset`):
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import math
@@ -40,7 +40,9 @@ import tempfile
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -595,36 +597,122 @@ class _StoreWriter:
         self.emit("episode_done", report.name, report)
 
 
-class _BackgroundAppender:
-    """Appends an episode's blocks from a thread, so that encoding and writing one block overlaps with
-    decoding the next (the decoder, swscale, OpenCV and JPEG-XL all release the GIL). Holds one block."""
+class _WriterThread:
+    """The store's only writer in a one-process run: takes each episode's plan, blocks and commit or
+    rejection, in order, from the decoding thread.
 
-    def __init__(self, writer: Any):
-        self._writer = writer
-        self._queue: queue.Queue[dict[str, np.ndarray] | None] = queue.Queue(maxsize=1)
+    The decoding thread only hands over: it goes on decoding the next episode while this thread
+    writes the last block of one and commits it (≈ 50 ms of zarr metadata per episode) or rolls it
+    back. At most one block waits in the queue (and one is being written), so memory stays bounded
+    by the block size; plans, commits and rejections never wait for a slot. An error here (the
+    store failing) rolls back the episode in progress and is re-raised on the decoding thread at its
+    next hand-over or at :meth:`close`.
+    """
+
+    def __init__(self, out: _StoreWriter):
+        self._out = out
+        self._ops: queue.SimpleQueue[tuple[Any, ...] | None] = queue.SimpleQueue()
+        self._block_slot = threading.Semaphore(1)
+        self._writer: Any = None  # the EpisodeWriter of the episode in progress
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="felt-sync-writer", daemon=True)
         self._thread.start()
 
-    def _run(self) -> None:
-        while (block := self._queue.get()) is not None:
-            if self._error is None:
-                try:
-                    self._writer.append(block)
-                except BaseException as exc:  # handed to the producing thread
-                    self._error = exc
-
-    def append(self, block: dict[str, np.ndarray]) -> None:
+    # -- the decoding thread
+    def _put(self, op: tuple[Any, ...]) -> None:
         if self._error is not None:
             raise self._error
-        self._queue.put(block)
+        self._ops.put(op)
+
+    def plan(self, name: str, kept: int) -> None:
+        self._put(("plan", name, kept))
+
+    def append(self, name: str, block: dict[str, Any]) -> None:
+        while not self._block_slot.acquire(timeout=0.5):
+            if self._error is not None or not self._thread.is_alive():
+                break
+        self._put(("block", name, block))
+
+    def commit(self, report: EpisodeReport) -> None:
+        self._put(("commit", report))
+
+    def reject(self, report: EpisodeReport) -> None:
+        self._put(("reject", report))
 
     def close(self) -> None:
-        """Wait until every block is written; re-raise the writer's error."""
-        self._queue.put(None)
+        """Wait until everything handed over is in the store; re-raise this thread's error."""
+        self._ops.put(None)
         self._thread.join()
         if self._error is not None:
             raise self._error
+
+    def abort(self) -> None:
+        """Stop: finish what was handed over (at most one block and the commits), then roll back the
+        episode in progress."""
+        self._ops.put(("reject", None))
+        self._ops.put(None)
+        self._thread.join()
+
+    # -- this thread
+    def _run(self) -> None:
+        while (op := self._ops.get()) is not None:
+            if op[0] == "block":
+                self._block_slot.release()
+            if self._error is not None:
+                continue
+            try:
+                self._do(op)
+            except BaseException as exc:  # handed to the decoding thread
+                self._error = exc
+                self._roll_back()
+
+    def _do(self, op: tuple[Any, ...]) -> None:
+        out = self._out
+        if op[0] == "plan":
+            _, name, kept = op
+            out.planned(name, kept)
+            self._writer = out.rb.episode_writer(name)
+        elif op[0] == "block":
+            _, name, block = op
+            self._writer.append(block)
+            out.frames(name, len(block["timestamp"]))
+        elif op[0] == "commit":
+            writer, self._writer = self._writer, None
+            out.commit(writer, op[1])
+        else:  # "reject": roll back what the episode wrote; None: stop without a report
+            self._roll_back()
+            if op[1] is not None:
+                out.reject(op[1])
+
+    def _roll_back(self) -> None:
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.abort()
+
+
+def _prepare_or_reject(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode | EpisodeReport:
+    started = time.perf_counter()
+    try:
+        return prepare_episode(raw, settings)
+    except FeltError as exc:
+        if isinstance(exc, StoreError):
+            raise
+        return rejected_report(raw, exc, time.perf_counter() - started)
+
+
+def _prepared_one_ahead(
+    todo: list[tuple[int, RawEpisode]], settings: SyncSettings, pool: ThreadPoolExecutor
+) -> Iterator[tuple[int, RawEpisode, PreparedEpisode | EpisodeReport]]:
+    """Each episode prepared (or its rejection), the next one being prepared in ``pool`` meanwhile."""
+    pending: deque[tuple[int, RawEpisode, Future[PreparedEpisode | EpisodeReport]]] = deque()
+    for index, raw in todo:
+        pending.append((index, raw, pool.submit(_prepare_or_reject, raw, settings)))
+        if len(pending) == 2:
+            index, raw, future = pending.popleft()
+            yield index, raw, future.result()
+    while pending:
+        index, raw, future = pending.popleft()
+        yield index, raw, future.result()
 
 
 @single_threaded_opencv()
@@ -635,32 +723,38 @@ def _run_in_process(
     block_frames: int,
     decode_threads: int,
 ) -> dict[int, EpisodeReport]:
+    """Episodes one after the other in this process: this thread decodes, a writer thread writes, and
+    the next episode is read and aligned in a third thread while this one is decoded, so that the
+    decoder goes from one episode's last frame to the next one's first without waiting."""
     reports: dict[int, EpisodeReport] = {}
-    for index, raw in todo:
-        started = time.perf_counter()
-        writer = appender = None
-        try:
-            episode = prepare_episode(raw, settings)
-            out.planned(raw.name, episode.report.frames_kept)
-            writer = out.rb.episode_writer(raw.name)
-            appender = _BackgroundAppender(writer)
-            for block in episode_blocks(episode, block_frames=block_frames, decode_threads=decode_threads):
-                appender.append(block)
-                out.frames(raw.name, len(block["timestamp"]))
-            appender.close()
-            appender = None
-            out.commit(writer, episode.report)
-            reports[index] = episode.report
-        except BaseException as exc:
-            if appender is not None:
-                with contextlib.suppress(BaseException):
-                    appender.close()
-            if writer is not None:
-                writer.abort()
-            if isinstance(exc, StoreError) or not isinstance(exc, FeltError):
-                raise
-            reports[index] = rejected_report(raw, exc, time.perf_counter() - started)
-            out.reject(reports[index])
+    writer = _WriterThread(out)
+    ahead = ThreadPoolExecutor(1, thread_name_prefix="felt-sync-prepare")
+    try:
+        for index, raw, prepared in _prepared_one_ahead(todo, settings, ahead):
+            if isinstance(prepared, EpisodeReport):
+                reports[index] = prepared
+                writer.reject(prepared)
+                continue
+            writer.plan(raw.name, prepared.report.frames_kept)
+            try:
+                for block in episode_blocks(
+                    prepared, block_frames=block_frames, decode_threads=decode_threads
+                ):
+                    writer.append(raw.name, block)
+            except FeltError as exc:
+                if isinstance(exc, StoreError):
+                    raise
+                reports[index] = rejected_report(raw, exc, prepared.report.seconds)
+                writer.reject(reports[index])
+                continue
+            writer.commit(prepared.report)
+            reports[index] = prepared.report
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    finally:
+        ahead.shutdown(wait=True, cancel_futures=True)
     return reports
 
 
