@@ -9,9 +9,10 @@ and hand out blocks of ``block_frames`` rows with every output key.
 Running a dataset (:func:`sync_dataset`):
 
 - **One writer, sorted order.** Only the calling process writes the store, in sorted raw order. With
-  ``workers=1`` everything runs in that process: one thread decodes, a writer thread encodes, writes
-  and commits (so the decoder goes on with the next block, and the next episode, meanwhile) and a
-  third reads and aligns the next episode while one is decoded. With more, worker processes (spawned) prepare and
+  ``workers=1`` everything runs in that process: one thread decodes, a pool of threads crops,
+  cleans and JPEG-XL-encodes each frame, a writer thread stores the chunks and commits (so the
+  decoder goes on with the next block, and the next episode, meanwhile) and another reads and
+  aligns the next episode while one is decoded. With more, worker processes (spawned) prepare and
   process whole episodes and send their blocks through one bounded queue; the writer streams the
   episode that is next in order straight into the store and *spills* blocks of episodes that are
   ahead of it to a temporary folder next to the output (raw pickled blocks, replayed when their
@@ -376,9 +377,11 @@ def episode_blocks(
 
     The crop + resize, tag detection and inpainting run in ``decode_threads`` worker threads
     beside the decoder (one thread when 0); each thread has its own cleaner. With an
-    ``image_codec`` (a replay-buffer codec name) the frames are also encoded there and
-    ``camera0_rgb`` comes as :class:`~feltcli.chunk_writer.EncodedRows` (what worker processes
-    send: a third of the bytes). Updates ``episode.report`` (tags inpainted, seconds) as it goes.
+    ``image_codec`` (a replay-buffer codec name) the frames are also encoded there, as they come,
+    and ``camera0_rgb`` comes as :class:`~feltcli.chunk_writer.EncodedRows`: worker processes send
+    a third of the bytes, and the writer only stores chunk files (so an episode's last block is
+    not encoded after its last frame, while the next episode waits; 1080p bench, 6 alternating
+    rounds: ratio median 0.489 → 0.529). Updates ``episode.report`` (tags inpainted, seconds) as it goes.
     Memory: one block.
     """
     al = episode.alignment
@@ -737,9 +740,13 @@ def _run_in_process(
                 continue
             writer.plan(raw.name, prepared.report.frames_kept)
             try:
-                for block in episode_blocks(
-                    prepared, block_frames=block_frames, decode_threads=decode_threads
-                ):
+                blocks = episode_blocks(
+                    prepared,
+                    block_frames=block_frames,
+                    decode_threads=decode_threads,
+                    image_codec=settings.image_codec,
+                )
+                for block in blocks:
                     writer.append(raw.name, block)
             except FeltError as exc:
                 if isinstance(exc, StoreError):
