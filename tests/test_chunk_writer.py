@@ -9,7 +9,10 @@ import pytest
 import zarr
 
 from feltcli.chunk_writer import EncodedRows, RowChunkWriter, encode_row, supports
+from feltcli.errors import StoreError
 from feltcli.replay_buffer import ReplayBuffer, make_compressor
+
+ROW = (24, 24, 3)
 
 
 def image_rows(n: int, seed: int = 0) -> np.ndarray:
@@ -109,15 +112,39 @@ def test_a_store_that_is_not_a_folder_gets_the_same_rows_through_zarr(tmp_path: 
 def test_pre_encoded_chunks_are_stored_as_they_are_when_the_codec_matches(tmp_path: Path) -> None:
     rows, other = image_rows(5, seed=4), image_rows(5, seed=5)
     jpegxl, blosc = make_compressor("jpegxl"), make_compressor("blosc-zstd")
+    as_jpegxl = tuple(encode_row(jpegxl, row) for row in rows)
+    as_blosc = tuple(encode_row(blosc, row) for row in other)
     with ReplayBuffer.create(tmp_path / "rb.zarr") as rb, rb.episode_writer("a") as writer:
-        # Chunks of *other* rows under the store's codec: stored verbatim, which shows nothing re-encodes.
-        chunks = tuple(encode_row(jpegxl, row) for row in other)
-        writer.append({"camera0_rgb": EncodedRows(rows, chunks, jpegxl.get_config()), "t": np.arange(5.0)})
-        # Chunks under another codec than the store's: the rows are encoded again, correctly.
-        chunks = tuple(encode_row(blosc, row) for row in other)
-        writer.append({"camera0_rgb": EncodedRows(rows, chunks, blosc.get_config()), "t": np.arange(5.0)})
+        writer.append({"camera0_rgb": EncodedRows.of(as_jpegxl, jpegxl, ROW, "u1"), "t": np.arange(5.0)})
+        # Chunks under another codec than the store's: decoded, then encoded with the store's codec.
+        writer.append({"camera0_rgb": EncodedRows.of(as_blosc, blosc, ROW, "u1"), "t": np.arange(5.0)})
+    folder = tmp_path / "rb.zarr" / "data" / "camera0_rgb"
+    assert tuple((folder / f"{i}.0.0.0").read_bytes() for i in range(5)) == as_jpegxl  # verbatim
+    assert tuple((folder / f"{i}.0.0.0").read_bytes() for i in range(5, 10)) == tuple(
+        encode_row(jpegxl, row) for row in other
+    )
     back = ReplayBuffer.open(tmp_path / "rb.zarr").read("camera0_rgb")
-    np.testing.assert_array_equal(back[:5], other)
-    np.testing.assert_array_equal(back[5:], rows)
-    with pytest.raises(ValueError, match="4 encoded chunks for 5 rows"):
-        EncodedRows(rows, chunks[:4], blosc.get_config())
+    np.testing.assert_array_equal(back, np.concatenate([rows, other]))
+
+
+def test_encoded_rows_carry_no_pixels_and_decode_to_the_rows() -> None:
+    import pickle
+
+    rows = image_rows(128, seed=6)
+    jpegxl = make_compressor("jpegxl")
+    chunks = tuple(encode_row(jpegxl, row) for row in rows)
+    encoded = EncodedRows.of(chunks, jpegxl, rows.shape[1:], rows.dtype)
+    assert encoded.shape == rows.shape and encoded.dtype == np.uint8 and len(encoded) == 128
+    sent = pickle.dumps(encoded, protocol=pickle.HIGHEST_PROTOCOL)  # what a worker sends the writer
+    assert len(sent) < sum(map(len, chunks)) + 4096  # the chunks and a little metadata, no pixels
+    np.testing.assert_array_equal(pickle.loads(sent).decode(), rows)
+
+
+def test_encoded_rows_of_another_row_shape_are_refused(tmp_path: Path) -> None:
+    jpegxl = make_compressor("jpegxl")
+    small = image_rows(2, seed=7)[:, :16, :16]
+    encoded = EncodedRows.of(tuple(encode_row(jpegxl, r) for r in small), jpegxl, (16, 16, 3), "u1")
+    with ReplayBuffer.create(tmp_path / "rb.zarr") as rb:
+        rb.add_episode({"camera0_rgb": image_rows(2), "t": np.arange(2.0)})
+        with pytest.raises(StoreError, match="do not match the store"), rb.episode_writer("b") as writer:
+            writer.append({"camera0_rgb": encoded, "t": np.arange(2.0)})

@@ -21,9 +21,9 @@ C-order chunk, under the key of the array's chunk-key encoding, so every zarr re
 decodes them unchanged. Arrays this cannot serve (format 3, filters, chunks of several rows,
 non-native byte order) are written by zarr itself: see :func:`supports`.
 
-Rows can also arrive already encoded (:class:`EncodedRows`): `felt sync`'s worker processes encode
-their frames, so a block crosses to the writing process at about a third of its raw size and the
-writer only stores the bytes.
+Rows can also arrive already encoded (:class:`EncodedRows`): `felt sync`'s frame threads encode
+each frame as it comes, so a block crosses from a worker process to the writer at about a third of
+its raw size, and the writer only stores the bytes.
 """
 
 from __future__ import annotations
@@ -38,9 +38,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numcodecs
 import numpy as np
 import zarr
-from numcodecs.compat import ensure_bytes
+from numcodecs.compat import ensure_bytes, ensure_ndarray
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 
@@ -63,25 +64,60 @@ def supports(array: zarr.Array) -> bool:
 
 @dataclass(frozen=True)
 class EncodedRows:
-    """Rows with each row's one-row chunk already encoded by the compressor whose config is ``codec``.
+    """Rows given as their one-row chunks, already encoded by the compressor whose config is ``codec``.
 
-    The replay buffer stores ``chunks`` as they are when ``codec`` is its array's compressor and
-    encodes ``rows`` itself otherwise, so a mismatch costs time, never correctness.
+    Carries no pixels: a 128-frame 224² block is ≈ 6 MB of lossless JPEG-XL instead of 19 MB of
+    RGB (plus the encoded copy), which is what crosses from a `felt sync` worker process to the
+    writer and what a spill file holds. The replay buffer stores ``chunks`` as they are when
+    ``codec`` is its array's compressor and decodes them (:meth:`decode`) to write them its own
+    way otherwise, so a mismatch costs time, never correctness.
     """
 
-    rows: np.ndarray
     chunks: tuple[bytes, ...]
     codec: dict[str, Any]
+    row_shape: tuple[int, ...]
+    dtype_str: str
 
-    def __post_init__(self) -> None:
-        if len(self.chunks) != len(self.rows):
-            raise ValueError(f"{len(self.chunks)} encoded chunks for {len(self.rows)} rows")
+    @classmethod
+    def of(
+        cls, chunks: tuple[bytes, ...], compressor: Any, row_shape: tuple[int, ...], dtype: Any
+    ) -> EncodedRows:
+        return cls(
+            tuple(chunks), compressor.get_config(), tuple(int(n) for n in row_shape), np.dtype(dtype).str
+        )
+
+    @property
+    def dtype(self) -> np.dtype:
+        return np.dtype(self.dtype_str)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return (len(self.chunks), *self.row_shape)
+
+    @property
+    def ndim(self) -> int:
+        return 1 + len(self.row_shape)
+
+    def __len__(self) -> int:
+        return len(self.chunks)
 
     def matches(self, array: zarr.Array) -> bool:
-        """Whether the chunks are what ``array``'s compressor writes."""
+        """Whether the chunks are what ``array``'s compressor writes for rows of its shape and dtype."""
         compressor = array.metadata.compressor
         config = None if compressor is None else compressor.get_config()
-        return _normalized(config) == _normalized(self.codec)
+        return (
+            _normalized(config) == _normalized(self.codec)
+            and tuple(array.shape[1:]) == self.row_shape
+            and np.dtype(array.dtype) == self.dtype
+        )
+
+    def decode(self) -> np.ndarray:
+        """The rows, decoded from the chunks: (n, *row_shape)."""
+        codec = numcodecs.get_codec(dict(self.codec))
+        rows = np.empty(self.shape, dtype=self.dtype)
+        for i, chunk in enumerate(self.chunks):
+            rows[i] = ensure_ndarray(codec.decode(chunk)).view(self.dtype).reshape(self.row_shape)
+        return rows
 
 
 def encode_row(compressor: Any, row: np.ndarray) -> bytes:
@@ -113,29 +149,31 @@ class RowChunkWriter:
         self.threads = threads or default_threads()
         self._pool: ThreadPoolExecutor | None = None
 
-    def write(
-        self, array: zarr.Array, start: int, rows: np.ndarray, chunks: tuple[bytes, ...] | None = None
-    ) -> None:
+    def write(self, array: zarr.Array, start: int, rows: np.ndarray | EncodedRows) -> None:
         """Store ``rows`` as rows ``start:start + len(rows)`` of ``array`` (already sized to hold them).
 
-        ``chunks``: the rows' chunks already encoded with the array's compressor (see
-        :class:`EncodedRows`); they are stored as they are.
+        :class:`EncodedRows` whose codec is the array's are stored as they are; others are decoded
+        and encoded with the array's compressor.
         """
         if not supports(array):
             raise ValueError(f"{array.path!r} is not a format-2 array with one-row chunks and no filters")
-        if rows.shape[1:] != tuple(array.shape[1:]):
+        if tuple(rows.shape[1:]) != tuple(array.shape[1:]):
             raise ValueError(f"rows of shape {rows.shape[1:]} do not fit rows {tuple(array.shape[1:])}")
         if start < 0 or start + len(rows) > array.shape[0]:
             raise ValueError(f"rows {start}:{start + len(rows)} lie outside the {array.shape[0]} rows")
-        if chunks is not None and len(chunks) != len(rows):
-            raise ValueError(f"{len(chunks)} encoded chunks for {len(rows)} rows")
-        rows = np.ascontiguousarray(rows, dtype=array.dtype)
+        chunks: tuple[bytes, ...] | None = None
+        if isinstance(rows, EncodedRows):
+            if rows.matches(array):
+                chunks = rows.chunks
+            else:
+                rows = rows.decode()
         compressor = array.metadata.compressor
         if self._pool is None:
             self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="felt-chunk-encode")
         tail = (0,) * (array.ndim - 1)
         prefix = f"{array.path}/" if array.path else ""
         keys = [prefix + array.metadata.encode_chunk_key((start + i, *tail)) for i in range(len(rows))]
+        raw = None if chunks is not None else np.ascontiguousarray(rows, dtype=array.dtype)
         store = array.store_path.store
         if isinstance(store, zarr.storage.LocalStore) and not store.read_only:
             root = Path(store.root)
@@ -143,17 +181,17 @@ class RowChunkWriter:
                 folder.mkdir(parents=True, exist_ok=True)
             if chunks is not None:
                 list(self._pool.map(lambda key, data: _write_file(root / key, data), keys, chunks))
-                return
-            list(
-                self._pool.map(
-                    lambda key, row: _write_file(root / key, encode_row(compressor, row)), keys, rows
+            else:  # encode and write in one task per row
+                list(
+                    self._pool.map(
+                        lambda key, row: _write_file(root / key, encode_row(compressor, row)), keys, raw
+                    )
                 )
-            )
             return
         encoded = (
-            list(chunks)
+            chunks
             if chunks is not None
-            else list(self._pool.map(lambda row: encode_row(compressor, row), rows))
+            else tuple(self._pool.map(lambda row: encode_row(compressor, row), raw))
         )
         buffer = default_buffer_prototype().buffer
 

@@ -629,7 +629,7 @@ class EpisodeWriter:
     def rows_written(self) -> int:
         return self._rows
 
-    def _open_arrays(self, arrays: Mapping[str, np.ndarray]) -> None:
+    def _open_arrays(self, arrays: Mapping[str, np.ndarray | EncodedRows]) -> None:
         buf = self._buffer
         episode_keys = sorted(arrays)
         cached = buf._episode_arrays
@@ -656,16 +656,15 @@ class EpisodeWriter:
     def append(self, block: Mapping[str, np.ndarray | EncodedRows]) -> None:
         """Append rows for every key (all arrays the same length, same keys every block).
 
-        An image key may come as :class:`~feltcli.chunk_writer.EncodedRows` (rows with their chunks
-        already encoded); its chunks are stored as they are when they match the store's codec.
+        An image key may come as :class:`~feltcli.chunk_writer.EncodedRows` (rows as their encoded
+        chunks); the chunks are stored as they are when they match the store's codec.
         """
         buf = self._buffer
         if self._done:
             raise StoreError("episode already committed", path=buf.path)
         if not block:
             raise StoreError("an episode block needs at least one key", path=buf.path)
-        encoded = {k: v for k, v in block.items() if isinstance(v, EncodedRows)}
-        arrays = {k: v.rows if isinstance(v, EncodedRows) else np.asarray(v) for k, v in block.items()}
+        arrays = {k: v if isinstance(v, EncodedRows) else np.asarray(v) for k, v in block.items()}
         lengths = {k: a.shape[0] if a.ndim else -1 for k, a in arrays.items()}
         if len(set(lengths.values())) != 1 or -1 in lengths.values():
             raise StoreError(f"episode arrays differ in length: {lengths}", path=buf.path)
@@ -677,7 +676,7 @@ class EpisodeWriter:
             )
         for key, value in arrays.items():
             arr = self._arrays[key]
-            if tuple(arr.shape[1:]) != value.shape[1:]:
+            if tuple(arr.shape[1:]) != tuple(value.shape[1:]):
                 raise StoreError(
                     f"{key}: rows of shape {value.shape[1:]} do not match the store's {tuple(arr.shape[1:])}",
                     path=buf.path,
@@ -688,12 +687,11 @@ class EpisodeWriter:
             if supports_row_chunks(arr):  # image keys: encoded in a pool, past zarr's per-chunk overhead
                 lo = self._start + self._stored[key]
                 arr.resize((lo + n, *arr.shape[1:]))
-                ready = encoded.get(key)
-                chunks = ready.chunks if ready is not None and ready.matches(arr) else None
-                buf._row_chunk_writer().write(arr, lo, value, chunks)
+                buf._row_chunk_writer().write(arr, lo, value)  # EncodedRows: stored as they are
                 self._stored[key] += n
             else:
-                self._held[key].append(value.astype(arr.dtype, copy=True))
+                rows = value.decode() if isinstance(value, EncodedRows) else value
+                self._held[key].append(rows.astype(arr.dtype, copy=True))
                 self._write_held(key, whole_chunks_only=True)
         self._rows += n
 

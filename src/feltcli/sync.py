@@ -404,22 +404,25 @@ def episode_blocks(
         cleaned = reader.map_frames(al.frame_start, al.frame_stop, clean, workers=max(1, decode_threads))
         for lo in range(0, al.n_frames, block_frames):
             hi = min(lo + block_frames, al.n_frames)
-            images = np.empty((hi - lo, size, size, 3), dtype=np.uint8)
+            images = None if compressor is not None else np.empty((hi - lo, size, size, 3), dtype=np.uint8)
             chunks: list[bytes] = []
             for k in range(hi - lo):
                 image, tags, chunk = next(cleaned)
                 report.tags_inpainted += tags
                 report.frames_with_tags += tags > 0
-                images[k] = image
                 if chunk is not None:
                     chunks.append(chunk)
+                else:
+                    images[k] = image
             tactile = np.concatenate(
                 [episode.left_values[al.left_index[lo:hi]], episode.right_values[al.right_index[lo:hi]]],
                 axis=2,
             )
-            rgb: np.ndarray | EncodedRows = images
-            if compressor is not None:
-                rgb = EncodedRows(images, tuple(chunks), compressor.get_config())
+            rgb = (
+                images
+                if compressor is None
+                else EncodedRows.of(tuple(chunks), compressor, (size, size, 3), np.uint8)
+            )
             block: dict[str, Any] = {
                 "camera0_rgb": rgb,
                 "camera0_tactile": tactile.astype(np.float32, copy=False),
