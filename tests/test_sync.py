@@ -535,3 +535,23 @@ def test_the_next_episode_is_prepared_while_one_is_processed_and_no_further_ahea
             assert result == raw.name == f"e{index}"
             time.sleep(0.05)  # "processing": the next one is prepared meanwhile, not the one after
             assert prepared == [f"e{i}" for i in range(min(index + 2, 4))]
+
+
+def test_the_first_episode_does_not_wait_for_the_progress_estimates(
+    raw_json: Path, tmp_path: Path, monkeypatch
+) -> None:
+    from feltcli import video
+
+    def slow_estimate(path) -> int:  # a container open on a slow network share
+        time.sleep(2.0)
+        return video.estimate_frame_count(path)
+
+    monkeypatch.setattr("feltcli.sync.estimate_frame_count", slow_estimate)
+    seen: list[tuple[float, SyncProgress]] = []
+    started = time.perf_counter()
+    report = sync_dataset(
+        raw_json, tmp_path / "o.zarr", workers=1, on_progress=lambda e: seen.append((time.perf_counter(), e))
+    )
+    first_episode = next(t for t, e in seen if e.event == "episode_started")
+    assert seen[0][1].event == "start" and first_episode - started < 1.5  # three estimates take 6 s
+    assert seen[-1][1].frames_total == report.frames_written  # still exact at the end

@@ -263,7 +263,7 @@ class SyncProgress:
     episodes_total: int
     episodes_done: int
     frames_done: int
-    frames_total: int  # an estimate from the video headers, refined as episodes are aligned
+    frames_total: int  # from the video headers as they are read beside the run; exact once aligned
     episode: str | None = None
     report: EpisodeReport | None = None
 
@@ -539,7 +539,11 @@ def _remove_stale_spills(output: Path) -> None:
 
 # ---------------------------------------------------------------------------------------- the writer
 class _StoreWriter:
-    """Writes episodes into the store in order; keeps the per-episode statistics attributes current."""
+    """Writes episodes into the store in order; keeps the per-episode statistics attributes current.
+
+    Its progress counters are also updated from the thread that reads the videos' frame estimates
+    (:func:`_estimate_frames`), hence the lock; progress callbacks are made with it held, one at a time.
+    """
 
     def __init__(
         self, rb: ReplayBuffer, on_progress: ProgressCallback | None, expected: dict[str, int], episodes: int
@@ -547,6 +551,7 @@ class _StoreWriter:
         self.rb = rb
         self.on_progress = on_progress
         self.expected = dict(expected)  # frames each episode is expected to give (header estimate, then kept)
+        self.exact: set[str] = set()  # episodes whose expected count is final (aligned or finished)
         self.seen: dict[str, int] = {}
         self.totals = {"episodes": episodes, "frames": sum(expected.values())}
         attrs = rb.attrs
@@ -554,8 +559,13 @@ class _StoreWriter:
         self.rejected: dict[str, str] = dict(attrs.get("sync_rejected", {}))
         self.frames_done = 0
         self.episodes_done = 0
+        self._lock = threading.Lock()
 
     def emit(self, event: str, episode: str | None = None, report: EpisodeReport | None = None) -> None:
+        with self._lock:
+            self._emit(event, episode, report)
+
+    def _emit(self, event: str, episode: str | None = None, report: EpisodeReport | None = None) -> None:
         if self.on_progress is not None:
             self.on_progress(
                 SyncProgress(
@@ -569,16 +579,30 @@ class _StoreWriter:
                 )
             )
 
+    def _expect(self, name: str, frames: int, *, exact: bool) -> None:
+        if name in self.exact:
+            return
+        self.totals["frames"] += frames - self.expected.get(name, 0)
+        self.expected[name] = frames
+        if exact:
+            self.exact.add(name)
+
+    def estimated(self, name: str, frames: int) -> None:
+        """The frame count a video's header announces (the total grows without an event)."""
+        with self._lock:
+            self._expect(name, frames, exact=False)
+
     def planned(self, name: str, kept: int) -> None:
         """The episode is aligned: its frame count replaces the header's estimate in the total."""
-        self.totals["frames"] += kept - self.expected.get(name, 0)
-        self.expected[name] = kept
-        self.emit("episode_started", name)
+        with self._lock:
+            self._expect(name, kept, exact=True)
+            self._emit("episode_started", name)
 
     def frames(self, name: str, n: int) -> None:
-        self.frames_done += n
-        self.seen[name] = self.seen.get(name, 0) + n
-        self.emit("frames", name)
+        with self._lock:
+            self.frames_done += n
+            self.seen[name] = self.seen.get(name, 0) + n
+            self._emit("frames", name)
 
     def commit(self, writer: Any, report: EpisodeReport) -> None:
         # Statistics first, then the commit: a crash in between leaves an entry for an episode that
@@ -596,11 +620,21 @@ class _StoreWriter:
 
     def finished(self, report: EpisodeReport) -> None:
         # A rejected episode never gets its expected frames: the total becomes what was processed.
-        seen = self.seen.get(report.name, 0)
-        self.totals["frames"] += seen - self.expected.get(report.name, 0)
-        self.expected[report.name] = seen
-        self.episodes_done += 1
-        self.emit("episode_done", report.name, report)
+        with self._lock:
+            self.exact.discard(report.name)
+            self._expect(report.name, self.seen.get(report.name, 0), exact=True)
+            self.episodes_done += 1
+            self._emit("episode_done", report.name, report)
+
+
+def _estimate_frames(out: _StoreWriter, raws: list[RawEpisode], stop: threading.Event) -> None:
+    """The progress total from the videos' headers, read beside the run: one container open per
+    video (≈ 9 ms each on a local disk, far more on a network share) would otherwise delay the
+    first frame (≈ 9 s for 1,000 episodes)."""
+    for raw in raws:
+        if stop.is_set():
+            return
+        out.estimated(raw.name, estimate_frame_count(raw.video))
 
 
 class _WriterThread:
@@ -1016,10 +1050,17 @@ def sync_dataset(
         if raw.name in done_names
     }
     todo = [(i, raw) for i, raw in enumerate(episodes) if raw.name not in done_names]
-    estimates = {raw.name: estimate_frame_count(raw.video) for _, raw in todo}
-    out = _StoreWriter(rb, on_progress, estimates, len(episodes))
+    out = _StoreWriter(rb, on_progress, {}, len(episodes))
     out.episodes_done = len(skipped)
     out.emit("start")
+    stop_estimates = threading.Event()
+    estimator = threading.Thread(
+        target=_estimate_frames,
+        args=(out, [raw for _, raw in todo], stop_estimates),
+        name="felt-sync-estimate",
+        daemon=True,
+    )
+    estimator.start()
     spill_dir: Path | None = None
     try:
         if workers == 1 or len(todo) <= 1:
@@ -1041,6 +1082,8 @@ def sync_dataset(
         n_stored = rb.n_episodes
         rb.close()
     finally:
+        stop_estimates.set()
+        estimator.join()
         if spill_dir is not None:
             shutil.rmtree(spill_dir, ignore_errors=True)
     all_reports = {**skipped, **reports}
