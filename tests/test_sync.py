@@ -276,6 +276,63 @@ def test_kill_9_mid_episode_then_resume_equals_an_uninterrupted_run(
     assert sorted(stats) == KEPT
 
 
+def test_ctrl_c_mid_episode_exits_130_keeps_committed_episodes_and_resume_finishes(
+    synced, raw_json: Path, tmp_path: Path
+) -> None:
+    path, _, _ = synced
+    out = tmp_path / "interrupted.zarr"
+    cmd = [
+        sys.executable,
+        "-m",
+        "feltcli",
+        "sync",
+        str(raw_json),
+        str(out),
+        "-w",
+        "1",
+        "--block-frames",
+        "8",
+        "-q",
+    ]
+    # A background job may inherit SIGINT as ignored; give the child Python's default handler.
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    sent = False
+    deadline = time.monotonic() + 120
+    try:
+        while proc.poll() is None and time.monotonic() < deadline:
+            try:
+                group = zarr.open_group(str(out), mode="r")
+                committed = int(group["meta/episode_ends"][-1]) if group["meta/episode_ends"].shape[0] else 0
+                rows = group["data/camera0_rgb"].shape[0]
+            except Exception:  # the store is being created: look again
+                time.sleep(0.01)
+                continue
+            if rows > committed > 0:  # one episode committed, the next one half written
+                proc.send_signal(signal.SIGINT)
+                sent = True
+                break
+            time.sleep(0.005)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert sent, "the run finished before it could be interrupted mid-episode"
+    assert proc.returncode == 130 and b"interrupted" in stderr
+    rb = ReplayBuffer.open(out)
+    assert rb.episode_names == ["episode_000"]
+    on_disk = zarr.open_group(str(out), mode="r")
+    assert on_disk["data/camera0_rgb"].shape[0] == rb.n_steps  # the half-written episode rolled back
+    report = sync_dataset(raw_json, out, resume=True)
+    assert [e.status for e in report.episodes] == ["skipped", "rejected", "kept"]
+    assert_same_store(out, path)
+
+
 def test_resume_refuses_a_store_synced_with_other_settings(synced, raw_json: Path, tmp_path: Path) -> None:
     path, _, _ = synced
     copy = tmp_path / "copy.zarr"

@@ -7,7 +7,10 @@ exception is a bug and shows its traceback.
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 import click
@@ -55,9 +58,31 @@ baseline.register(app)
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
+INTERRUPTED_EXIT_CODE = 130
+
+
+def _print_interrupted() -> None:
+    if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all ranks
+        err_console.print("[bold red]interrupted[/bold red] (re-run with --resume to continue)")
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point of the `felt` console script; exits with the command's status."""
     command = typer.main.get_command(app)
+    # Typer turns a KeyboardInterrupt inside a command into a silent exit status 130; note the
+    # signal so that Ctrl-C still says what happened and how to go on.
+    interrupted: list[bool] = []
+
+    def on_sigint(signum: int, frame: object) -> None:
+        interrupted.append(True)
+        signal.default_int_handler(signum, frame)
+
+    watching = (
+        threading.current_thread() is threading.main_thread()
+        and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    )
+    if watching:
+        signal.signal(signal.SIGINT, on_sigint)
     try:
         result = command.main(
             args=list(argv) if argv is not None else None, prog_name="felt", standalone_mode=False
@@ -71,6 +96,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         exc.show()
         sys.exit(exc.exit_code)
     except (click.exceptions.Abort, KeyboardInterrupt):
-        err_console.print("[bold red]interrupted[/bold red] (re-run with --resume to continue)")
-        sys.exit(130)
+        _print_interrupted()
+        sys.exit(INTERRUPTED_EXIT_CODE)
+    finally:
+        if watching:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+    if result == INTERRUPTED_EXIT_CODE and interrupted:
+        _print_interrupted()
     sys.exit(result if isinstance(result, int) else 0)
