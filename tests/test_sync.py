@@ -228,65 +228,15 @@ def test_two_workers_write_the_same_store_in_sorted_order(synced, raw_json: Path
     assert not list(tmp_path.glob(".w2.zarr.sync-spill-*"))  # the spill folder is removed
 
 
-def test_kill_9_mid_episode_then_resume_equals_an_uninterrupted_run(
-    synced, raw_json: Path, tmp_path: Path
-) -> None:
-    path, _, _ = synced
-    out = tmp_path / "killed.zarr"
+def _signal_sync_mid_episode(raw: Path, out: Path, signum: int) -> tuple[int, bytes]:
+    """Run ``felt sync -w 1`` in a subprocess and send it ``signum`` once one episode is committed
+    and the next one half written; returns its exit status and stderr."""
     cmd = [
         sys.executable,
         "-m",
         "feltcli",
         "sync",
-        str(raw_json),
-        str(out),
-        "-w",
-        "1",
-        "--block-frames",
-        "8",
-        "-q",
-    ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    partial = False
-    deadline = time.monotonic() + 120
-    try:
-        while proc.poll() is None and time.monotonic() < deadline:
-            try:
-                group = zarr.open_group(str(out), mode="r")
-                committed = int(group["meta/episode_ends"][-1]) if group["meta/episode_ends"].shape[0] else 0
-                rows = group["data/camera0_rgb"].shape[0]  # image rows go to disk block by block
-            except Exception:  # the store is being created: look again
-                time.sleep(0.01)
-                continue
-            if rows > committed > 0:  # one episode committed, the next one half written
-                os.kill(proc.pid, signal.SIGKILL)
-                partial = True
-                break
-            time.sleep(0.005)
-    finally:
-        if proc.poll() is None and not partial:
-            proc.kill()
-        proc.wait()
-    assert partial, "the run finished before it could be killed mid-episode"
-    assert ReplayBuffer.open(out).n_episodes == 1  # the half-written episode is not visible
-    report = sync_dataset(raw_json, out, resume=True)
-    assert [e.status for e in report.episodes] == ["skipped", "rejected", "kept"]
-    assert_same_store(out, path)
-    stats = ReplayBuffer.open(out).attrs["sync_episodes"]
-    assert sorted(stats) == KEPT
-
-
-def test_ctrl_c_mid_episode_exits_130_keeps_committed_episodes_and_resume_finishes(
-    synced, raw_json: Path, tmp_path: Path
-) -> None:
-    path, _, _ = synced
-    out = tmp_path / "interrupted.zarr"
-    cmd = [
-        sys.executable,
-        "-m",
-        "feltcli",
-        "sync",
-        str(raw_json),
+        str(raw),
         str(out),
         "-w",
         "1",
@@ -308,12 +258,12 @@ def test_ctrl_c_mid_episode_exits_130_keeps_committed_episodes_and_resume_finish
             try:
                 group = zarr.open_group(str(out), mode="r")
                 committed = int(group["meta/episode_ends"][-1]) if group["meta/episode_ends"].shape[0] else 0
-                rows = group["data/camera0_rgb"].shape[0]
+                rows = group["data/camera0_rgb"].shape[0]  # image rows go to disk block by block
             except Exception:  # the store is being created: look again
                 time.sleep(0.01)
                 continue
             if rows > committed > 0:  # one episode committed, the next one half written
-                proc.send_signal(signal.SIGINT)
+                proc.send_signal(signum)
                 sent = True
                 break
             time.sleep(0.005)
@@ -322,8 +272,31 @@ def test_ctrl_c_mid_episode_exits_130_keeps_committed_episodes_and_resume_finish
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert sent, "the run finished before it could be interrupted mid-episode"
-    assert proc.returncode == 130 and b"interrupted" in stderr
+    assert sent, "the run finished before it could be signalled mid-episode"
+    return proc.returncode, stderr
+
+
+def test_kill_9_mid_episode_then_resume_equals_an_uninterrupted_run(
+    synced, raw_json: Path, tmp_path: Path
+) -> None:
+    path, _, _ = synced
+    out = tmp_path / "killed.zarr"
+    _signal_sync_mid_episode(raw_json, out, signal.SIGKILL)
+    assert ReplayBuffer.open(out).n_episodes == 1  # the half-written episode is not visible
+    report = sync_dataset(raw_json, out, resume=True)
+    assert [e.status for e in report.episodes] == ["skipped", "rejected", "kept"]
+    assert_same_store(out, path)
+    stats = ReplayBuffer.open(out).attrs["sync_episodes"]
+    assert sorted(stats) == KEPT
+
+
+def test_ctrl_c_mid_episode_exits_130_keeps_committed_episodes_and_resume_finishes(
+    synced, raw_json: Path, tmp_path: Path
+) -> None:
+    path, _, _ = synced
+    out = tmp_path / "interrupted.zarr"
+    returncode, stderr = _signal_sync_mid_episode(raw_json, out, signal.SIGINT)
+    assert returncode == 130 and b"interrupted" in stderr
     rb = ReplayBuffer.open(out)
     assert rb.episode_names == ["episode_000"]
     on_disk = zarr.open_group(str(out), mode="r")
