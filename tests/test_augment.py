@@ -400,7 +400,7 @@ def test_zip_store_needs_output_and_gets_a_full_copy_with_the_new_key(
         assert carried[KEY_STATE_ATTR]["complete"] and carried[AUGMENT_ATTR]["mode"] == "tactile"
         expected = model_outputs(micro_checkpoint, src.read("camera0_rgb"), batch_size=8)["latent"]
         np.testing.assert_array_equal(rb.read("camera0_tactile_latent"), expected.astype(np.float16))
-    assert not (tmp_path / "out.zarr.copying").exists()
+    assert not (tmp_path / "out.zarr.partial").exists()
     with pytest.raises(StoreError, match="output store already exists"):
         augment_store(
             zipped, AugmentConfig(mode="latent", output=tmp_path / "out.zarr"), checkpoint=micro_checkpoint

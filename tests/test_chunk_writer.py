@@ -64,9 +64,8 @@ def test_arrays_it_cannot_serve_are_refused_and_bad_rows_too(tmp_path: Path) -> 
     writer = RowChunkWriter(threads=2)
     with pytest.raises(ValueError, match="one-row chunks"):
         writer.write(lowdim, 0, np.zeros((5, 3), np.float32))
-    pooled.resize((4, 24, 24, 3))
-    with pytest.raises(ValueError, match="outside the 4 rows"):
-        writer.write(pooled, 2, image_rows(3))
+    with pytest.raises(ValueError, match="start at -1"):
+        writer.write(pooled, -1, image_rows(3))
     with pytest.raises(ValueError, match="do not fit"):
         writer.write(pooled, 0, np.zeros((2, 24, 25, 3), np.uint8))
 

@@ -32,7 +32,7 @@ from feltcli.key_ranges import (
     read_markers,
     share_step,
 )
-from feltcli.replay_buffer import KEY_STATE_ATTR, ReplayBuffer
+from feltcli.replay_buffer import KEY_STATE_ATTR, ReplayBuffer, staged_key_folder
 from test_augment import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint, make_store
 from torchrun_launch import torchrun, worker_env, worker_pid
 
@@ -95,7 +95,8 @@ def test_range_writer_writes_only_its_own_chunks(tmp_path: Path) -> None:
     (marker,) = read_markers(folder)
     assert (marker.lo, marker.hi, marker.done_to, marker.rank, marker.rows_written) == (8, 20, 16, 1, 8)
     writer.append(np.full((4, 3), 3.0, np.float32))  # the key's last (here whole) chunk
-    chunk_files = sorted(p.name for p in (path / "data" / "k").iterdir() if p.name[0].isdigit())
+    assert not (path / "data" / "k").exists()  # built outside data/ until it is complete
+    chunk_files = sorted(p.name for p in staged_key_folder(path, "k").iterdir() if p.name[0].isdigit())
     assert chunk_files == ["2.0", "3.0", "4.0"]  # chunks 0 and 1 belong to another writer: untouched
     with pytest.raises(StoreError, match="past the end"):
         writer.append(np.ones((4, 3), np.float32))

@@ -13,7 +13,14 @@ import pytest
 import zarr
 
 from feltcli.errors import StoreError
-from feltcli.replay_buffer import KEY_STATE_ATTR, ReplayBuffer, default_chunk_rows
+from feltcli.replay_buffer import (
+    JOURNAL_FILE,
+    KEY_STATE_ATTR,
+    STORE_FORMAT,
+    STORE_FORMAT_ATTR,
+    ReplayBuffer,
+    default_chunk_rows,
+)
 
 
 def _episode(n: int, seed: int = 0, size: int = 24) -> dict[str, np.ndarray]:
@@ -104,7 +111,9 @@ def test_failed_episode_leaves_store_as_before(store_path: Path) -> None:
     np.testing.assert_array_equal(rb.read("timestamp"), np.r_[np.arange(5.0), np.arange(3.0) + 200])
 
 
-def test_episodes_after_the_first_reuse_its_arrays_until_a_rollback(store_path: Path, monkeypatch) -> None:
+def test_episodes_after_the_first_reuse_its_arrays_even_after_a_rollback(
+    store_path: Path, monkeypatch
+) -> None:
     opened: list[str] = []
     real_getitem = zarr.Group.__getitem__
     monkeypatch.setattr(zarr.Group, "__getitem__", lambda g, k: opened.append(k) or real_getitem(g, k))
@@ -117,8 +126,8 @@ def test_episodes_after_the_first_reuse_its_arrays_until_a_rollback(store_path: 
             writer.append(_episode(4, 2))
             raise RuntimeError("rejected mid-episode")
         opened.clear()
-        rb.add_episode(_episode(2, 3), name="c")  # the rollback shrank the arrays: opened afresh
-        assert sorted(k for k in opened if k in _episode(1)) == sorted(_episode(1))
+        rb.add_episode(_episode(2, 3), name="c")  # a rollback never changed the shapes: still reused
+        assert not [k for k in opened if k in _episode(1)]
     back = ReplayBuffer.open(store_path)
     assert back.episode_ends.tolist() == [5, 8, 10] and back.read("camera0_rgb").shape[0] == 10
     np.testing.assert_array_equal(
@@ -126,20 +135,29 @@ def test_episodes_after_the_first_reuse_its_arrays_until_a_rollback(store_path: 
     )
 
 
-def test_crash_mid_episode_is_invisible_and_truncated_on_append(store_path: Path) -> None:
+def _chunk_files(store: Path | ReplayBuffer, key: str) -> list[str]:
+    folder = store.folder if isinstance(store, ReplayBuffer) else store  # where it is being written
+    return sorted(p.name for p in (folder / "data" / key).iterdir() if not p.name.startswith("."))
+
+
+def test_a_crashed_episode_never_shows_in_the_shapes_and_is_cleaned_on_append(store_path: Path) -> None:
     rb = ReplayBuffer.create(store_path)
     rb.add_episode(_episode(5, 0), name="good")
     writer = rb.episode_writer("crashed")
-    writer.append(_episode(4, 1))  # image rows on disk, never committed: the process "dies" here
+    writer.append(_episode(4, 1))  # image chunks on disk, never committed: the process "dies" here
     del writer, rb
     on_disk = zarr.open_group(store_path, mode="r")
-    assert on_disk["data/camera0_rgb"].shape[0] == 9
-    assert on_disk["data/timestamp"].shape[0] == 5  # low-dim rows were still held in memory
+    assert {on_disk[f"data/{k}"].shape[0] for k in _episode(1)} == {5}  # what any loader sees
+    assert _chunk_files(store_path, "camera0_rgb") == [f"{i}.0.0.0" for i in range(9)]
+    journal = json.loads((store_path / JOURNAL_FILE).read_text())
+    assert (journal["op"], journal["rows_from"], journal["rows_high_water"]) == ("append", 5, 9)
     reader = ReplayBuffer.open(store_path)
     assert reader.n_steps == 5 and reader.episode_names == ["good"]
     assert reader.read("camera0_rgb").shape == (5, 24, 24, 3)
+    assert (store_path / JOURNAL_FILE).exists()  # a reader changes nothing
     appender = ReplayBuffer.open(store_path, "a")
-    assert zarr.open_group(store_path, mode="r")["data/camera0_rgb"].shape[0] == 5
+    assert _chunk_files(store_path, "camera0_rgb") == [f"{i}.0.0.0" for i in range(5)]
+    assert not (store_path / JOURNAL_FILE).exists()
     appender.add_episode(_episode(2, 3), name="after")
     np.testing.assert_array_equal(ReplayBuffer.open(store_path).episode_ends, [5, 7])
 
@@ -150,29 +168,40 @@ def test_low_dim_rows_are_written_in_whole_chunks_and_the_rest_at_commit(store_p
     with ReplayBuffer.create(store_path) as rb:
         for seed, episode in enumerate(episodes):
             writer = rb.episode_writer(f"e{seed}")
-            start, lengths = rb.n_steps, []
+            start, counts = rb.n_steps, []
             for lo in range(0, len(episode["timestamp"]), 128):
                 writer.append({k: v[lo : lo + 128] for k, v in episode.items()})
-                on_disk = rb._data()["camera0_tactile"].shape[0]
-                lengths.append(on_disk)
-                assert on_disk % chunk == 0 or on_disk == start  # only whole chunks before the commit
-                assert start + writer.rows_written - on_disk < chunk + 128  # what is held stays bounded
+                assert rb._data()["camera0_tactile"].shape[0] == start  # nothing visible before the commit
+                filled = (start + writer.rows_written) // chunk  # chunks wholly covered so far
+                files = len(_chunk_files(rb, "camera0_tactile"))
+                counts.append(files)
+                # whole chunks only reach disk before the commit (and the chunk the last one filled
+                # partly), so what is held stays below a chunk
+                assert files == max(filled, -(-start // chunk))
             writer.commit()
             assert rb._data()["camera0_tactile"].shape[0] == rb.n_steps
-            assert lengths == sorted(lengths)
+            assert len(_chunk_files(rb, "camera0_tactile")) == -(-rb.n_steps // chunk)
+            assert counts == sorted(counts)
     back = ReplayBuffer.open(store_path)
     assert back.episode_ends.tolist() == [500, 630, 1530]
     for key in episodes[0]:
         np.testing.assert_array_equal(back.read(key), np.concatenate([e[key] for e in episodes]))
 
 
-def test_torn_episode_ends_append_is_ignored(store_path: Path) -> None:
+def test_a_torn_episode_ends_append_of_feltcli_0_1_0_is_ignored_but_nothing_else(store_path: Path) -> None:
     with ReplayBuffer.create(store_path) as rb:
         rb.add_episode(_episode(5))
-    ends = zarr.open_group(store_path, mode="r+")["meta/episode_ends"]
-    ends.resize((2,))  # crash between resize and the write of the new end: reads as fill value 0
+    group = zarr.open_group(store_path, mode="r+")
+    group["meta/episode_ends"].resize((2,))  # 0.1.0's crash between resize and write: reads as fill value 0
+    with pytest.raises(StoreError, match=r"not strictly increasing \(entry 1 is 0 after 5\)"):
+        ReplayBuffer.open(store_path)  # this version never leaves that: it is damage
+    del group.attrs[STORE_FORMAT_ATTR]  # as 0.1.0 wrote it
     rb = ReplayBuffer.open(store_path)
     assert rb.n_episodes == 1 and rb.n_steps == 5
+    assert zarr.open_group(store_path, mode="r")["meta/episode_ends"].shape == (2,)  # read-only: untouched
+    ReplayBuffer.open(store_path, "a").close()
+    assert zarr.open_group(store_path, mode="r")["meta/episode_ends"].shape == (1,)
+    assert zarr.open_group(store_path, mode="r").attrs[STORE_FORMAT_ATTR] == STORE_FORMAT
 
 
 def test_store_without_episode_ends_is_a_clear_error(tmp_path: Path) -> None:
@@ -409,7 +438,7 @@ def test_a_rollback_deletes_only_the_chunks_past_the_new_end(store_path: Path, m
         )
 
 
-def test_truncating_a_crashed_episode_keeps_the_partial_low_dim_chunk(store_path: Path) -> None:
+def test_cleaning_a_crashed_episode_keeps_the_partial_low_dim_chunk(store_path: Path) -> None:
     chunk = default_chunk_rows((12, 64), np.dtype(np.float32))
     first = _episode(chunk + 7, 0)
     rb = ReplayBuffer.create(store_path)
@@ -417,10 +446,10 @@ def test_truncating_a_crashed_episode_keeps_the_partial_low_dim_chunk(store_path
     writer = rb.episode_writer("crashed")
     writer.append(_episode(2 * chunk, 1))  # two whole tactile chunks reach disk, then the process dies
     del writer, rb
-    assert zarr.open_group(store_path, mode="r")["data/camera0_tactile"].shape[0] == 3 * chunk
+    assert _chunk_files(store_path, "camera0_tactile") == ["0.0.0", "1.0.0", "2.0.0"]
+    assert zarr.open_group(store_path, mode="r")["data/camera0_tactile"].shape[0] == chunk + 7
     ReplayBuffer.open(store_path, "a").close()
-    tactile = store_path / "data" / "camera0_tactile"
-    assert sorted(p.name for p in tactile.iterdir() if p.name[0] != ".") == ["0.0.0", "1.0.0"]
+    assert _chunk_files(store_path, "camera0_tactile") == ["0.0.0", "1.0.0"]
     np.testing.assert_array_equal(
         ReplayBuffer.open(store_path).read("camera0_tactile"), first["camera0_tactile"]
     )

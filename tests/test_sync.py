@@ -29,6 +29,7 @@ from feltcli.demo_raw import (
     opening_to_gripper_width_m,
 )
 from feltcli.errors import StoreError
+from feltcli.replay_buffer import JOURNAL_FILE
 from feltcli.sync import OUTPUT_KEYS, SyncProgress, SyncSettings, sync_dataset
 from feltcli.visual import TagDetector
 
@@ -258,11 +259,13 @@ def _signal_sync_mid_episode(raw: Path, out: Path, signum: int) -> tuple[int, by
             try:
                 group = zarr.open_group(str(out), mode="r")
                 committed = int(group["meta/episode_ends"][-1]) if group["meta/episode_ends"].shape[0] else 0
-                rows = group["data/camera0_rgb"].shape[0]  # image rows go to disk block by block
-            except Exception:  # the store is being created: look again
-                time.sleep(0.01)
+                # rows of the episode being written lie past the shapes; the journal says how far
+                journal = json.loads((out / JOURNAL_FILE).read_text())
+            except Exception:  # the store is being created, or no episode is being written: look again
+                time.sleep(0.005)
                 continue
-            if rows > committed > 0:  # one episode committed, the next one half written
+            mid_episode = journal["rows_high_water"] > journal["rows_from"] == committed > 0
+            if journal["op"] == "append" and mid_episode:
                 proc.send_signal(signum)
                 sent = True
                 break

@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import os
 import queue
-import shutil
 import threading
 import time
 from collections import deque
@@ -315,7 +314,8 @@ def _check_target_key(
 
 def _check_resumable(rb: ReplayBuffer, key: str, settings: dict[str, Any]) -> dict[str, Any]:
     """A key is continued only with the checkpoint and settings it was started with."""
-    recorded = rb.key_attrs(key).get(AUGMENT_ATTR)
+    staged = rb.staged_key_attrs(key)  # a key being written, else the finished one
+    recorded = (rb.key_attrs(key) if staged is None else staged).get(AUGMENT_ATTR)
     if not isinstance(recorded, dict):
         raise StoreError(f"key {key!r} was not written by felt augment; cannot resume it", path=rb.path)
     for name in ("checkpoint_sha256", "mode", "latent_pool", "precision", "rgb_key"):
@@ -347,10 +347,10 @@ def _open_output(
     """The store to add the key to: the source itself (a folder), or a copy of it at ``config.output``.
 
     A copy takes every complete key of the source through :meth:`ReplayBuffer.copy_to`, block by
-    block. A folder copy is staged at ``OUTPUT.copying`` and renamed into place once complete, so
-    an existing output folder is always a finished copy and ``--resume`` can continue its key.
-    A ``.zarr.zip`` output is zipped when the run finishes; it cannot be resumed (a zip cannot be
-    changed in place), so an interrupted zip output starts again.
+    block, built beside the output (``OUTPUT.partial``) and moved there once complete (an output it
+    replaces goes only then), so an existing output folder is always a finished copy and
+    ``--resume`` can continue its key. A ``.zarr.zip`` output is zipped when the run finishes; it
+    cannot be resumed (a zip cannot be changed in place), so an interrupted zip output starts again.
     """
     if config.output is None:
         if source.path.name.endswith(".zip"):
@@ -389,12 +389,9 @@ def _open_output(
             )
     episode_keys = [k for k in source.keys() if not _is_added_key(source, k) and k != skip_key]
     added_keys = [k for k in source.keys() if _is_added_key(source, k) and k != skip_key]
-    staging = out if is_zip else out.with_name(out.name + ".copying")
-    if not is_zip and staging.exists():
-        shutil.rmtree(staging)  # an interrupted earlier copy; never visible as the output
     if progress:
         progress(AugmentProgress("copy", 0, source.n_episodes + len(added_keys), 0))
-    rb = source.copy_to(staging, keys=episode_keys, overwrite=config.overwrite)
+    rb = source.copy_to(out, keys=episode_keys, overwrite=config.overwrite)
     for i, key in enumerate(added_keys):
         _copy_added_key(source, rb, key)
         if progress:
@@ -402,13 +399,10 @@ def _open_output(
                 AugmentProgress("copy", source.n_episodes + i + 1, source.n_episodes + len(added_keys), 0)
             )
     rb.update_attrs({COPY_ATTR: {"source": str(source.path), "n_steps": source.n_steps, "complete": True}})
-    if not is_zip:
-        rb.close()
-        if out.exists():  # --overwrite: the old output goes only once the new copy is complete
-            shutil.rmtree(out) if out.is_dir() else out.unlink()
-        os.replace(staging, out)
-        rb = ReplayBuffer.open(out, "a")
-    return rb, source.n_episodes
+    if is_zip:  # zipped once, when the run ends: the key is added before
+        return rb, source.n_episodes
+    rb.close()
+    return ReplayBuffer.open(out, "a"), source.n_episodes
 
 
 def _copy_added_key(source: ReplayBuffer, dest: ReplayBuffer, key: str) -> None:
@@ -722,12 +716,10 @@ def _open_key(inputs: _Inputs, progress: ProgressCallback | None, world_size: in
         report.already_complete = True
         report.resumed_from_row = rb.n_steps
         report.chunk_rows = rb.chunk_rows(key)
-        remove_markers(ranges_folder(rb.path, key))  # left if a run stopped between finishing and cleaning
         return _Opened(rb, report, batch_size, None, uses_ranges=False)
     uses_ranges = world_size > 1 or (decision == "resume" and bool(read_markers(ranges_folder(rb.path, key))))
-    chunk_rows = config.chunk_rows or (
-        rb.chunk_rows(key) if decision == "resume" else output_chunk_rows(row_shape, dtype)
-    )
+    # a resumed key keeps the chunks it was started with (add_key checks a given --chunk-rows)
+    chunk_rows = config.chunk_rows or (None if decision == "resume" else output_chunk_rows(row_shape, dtype))
     writer = rb.add_key(
         key,
         row_shape=row_shape,
@@ -745,7 +737,7 @@ def _open_key(inputs: _Inputs, progress: ProgressCallback | None, world_size: in
     writer.update_attrs(
         {AUGMENT_ATTR: {**settings, "batch_size": recorded.get("batch_size", batch_size), "runs": runs}}
     )
-    report.chunk_rows = chunk_rows
+    report.chunk_rows = writer.chunk_rows
     report.resumed_from_row = writer.rows_done
     return _Opened(rb, report, batch_size, writer, uses_ranges)
 
@@ -1018,10 +1010,12 @@ def _finish_ranges(rb: ReplayBuffer, writer: KeyWriter, folder: Path) -> None:
             path=folder,
             hint="re-run with --resume",
         )
-    # Every row was written by a range writer; the key's own counter is a single-writer count.
-    writer.rows_done = writer.n_rows
-    writer.finish()
+    # Every row was written by a range writer. The key's own counter says so before the markers go
+    # (a crash in between leaves a key that a resumed run finishes without computing a row), and
+    # the markers go before the key moves into data/ (they are no part of the published key).
+    writer.record_rows_done(writer.n_rows)
     remove_markers(folder)
+    writer.finish()
 
 
 def _report_ranks(report: AugmentReport, markers: list[RangeMarker], seconds: float) -> None:

@@ -48,18 +48,23 @@ from zarr.core.sync import sync
 from feltcli.cores import usable_cores
 
 
-def supports(array: zarr.Array) -> bool:
-    """Whether :class:`RowChunkWriter` may write ``array``: format 2, one row per chunk, no filters."""
+def writes_whole_chunks(array: zarr.Array) -> bool:
+    """Whether chunks of ``array`` can be stored as whole files here: format 2, chunked along rows only,
+    no filters, C order, native byte order (the arrays a replay buffer creates)."""
     meta = array.metadata
     return (
         meta.zarr_format == 2
         and array.ndim >= 1
-        and array.chunks[0] == 1
         and tuple(array.chunks[1:]) == tuple(array.shape[1:])
         and not meta.filters
         and meta.order == "C"
         and array.dtype.isnative
     )
+
+
+def supports(array: zarr.Array) -> bool:
+    """Whether :meth:`RowChunkWriter.write` may write ``array``: whole chunks of one row each."""
+    return writes_whole_chunks(array) and array.chunks[0] == 1
 
 
 @dataclass(frozen=True)
@@ -122,7 +127,12 @@ class EncodedRows:
 
 def encode_row(compressor: Any, row: np.ndarray) -> bytes:
     """The bytes of a one-row chunk holding ``row``, as zarr format 2 stores it with ``compressor``."""
-    chunk = np.ascontiguousarray(row)[None]
+    return encode_chunk(compressor, np.ascontiguousarray(row)[None])
+
+
+def encode_chunk(compressor: Any, chunk: np.ndarray) -> bytes:
+    """The bytes of a whole chunk (C order), as zarr format 2 stores it with ``compressor``."""
+    chunk = np.ascontiguousarray(chunk)
     if compressor is None:
         return chunk.tobytes()
     return ensure_bytes(compressor.encode(chunk))
@@ -150,8 +160,10 @@ class RowChunkWriter:
         self._pool: ThreadPoolExecutor | None = None
 
     def write(self, array: zarr.Array, start: int, rows: np.ndarray | EncodedRows) -> None:
-        """Store ``rows`` as rows ``start:start + len(rows)`` of ``array`` (already sized to hold them).
+        """Store ``rows`` as rows ``start:start + len(rows)`` of ``array``.
 
+        The rows may lie past the array's shape: they are stored but stay invisible to every reader
+        until the shape grows over them (how a replay buffer keeps an uncommitted episode hidden).
         :class:`EncodedRows` whose codec is the array's are stored as they are; others are decoded
         and encoded with the array's compressor.
         """
@@ -159,8 +171,8 @@ class RowChunkWriter:
             raise ValueError(f"{array.path!r} is not a format-2 array with one-row chunks and no filters")
         if tuple(rows.shape[1:]) != tuple(array.shape[1:]):
             raise ValueError(f"rows of shape {rows.shape[1:]} do not fit rows {tuple(array.shape[1:])}")
-        if start < 0 or start + len(rows) > array.shape[0]:
-            raise ValueError(f"rows {start}:{start + len(rows)} lie outside the {array.shape[0]} rows")
+        if start < 0:
+            raise ValueError(f"rows start at {start}")
         chunks: tuple[bytes, ...] | None = None
         if isinstance(rows, EncodedRows):
             if rows.matches(array):
@@ -206,6 +218,32 @@ class RowChunkWriter:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+
+
+def write_chunk(array: zarr.Array, chunk_index: int, rows: np.ndarray) -> None:
+    """Store ``rows`` as the whole chunk ``chunk_index`` of ``array`` (rows past them: fill value).
+
+    Like :meth:`RowChunkWriter.write`, for arrays of several rows per chunk: the chunk may lie past the
+    array's shape, and the file is replaced atomically, so a reader sees the old chunk or the new one.
+    A chunk that also holds rows a reader may see must be given with those rows unchanged.
+    """
+    if not writes_whole_chunks(array):
+        raise ValueError(f"{array.path!r} is not a format-2 array chunked along its rows without filters")
+    chunk_rows = int(array.chunks[0])
+    if len(rows) > chunk_rows or tuple(rows.shape[1:]) != tuple(array.shape[1:]) or chunk_index < 0:
+        raise ValueError(f"{len(rows)} rows of shape {rows.shape[1:]} do not fit chunk {chunk_index}")
+    chunk = np.full((chunk_rows, *array.shape[1:]), array.metadata.fill_value or 0, dtype=array.dtype)
+    chunk[: len(rows)] = rows
+    prefix = f"{array.path}/" if array.path else ""
+    key = prefix + array.metadata.encode_chunk_key((chunk_index, *(0,) * (array.ndim - 1)))
+    data = encode_chunk(array.metadata.compressor, chunk)
+    store = array.store_path.store
+    if isinstance(store, zarr.storage.LocalStore) and not store.read_only:
+        path = Path(store.root) / key
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _write_file(path, data)
+    else:
+        sync(store.set(key, default_buffer_prototype().buffer.from_bytes(data)))
 
 
 _TEMPORARY_COUNTER = itertools.count()

@@ -10,8 +10,9 @@ Every range has a **marker file** ``<lo>-<hi>.json`` recording ``done_to``: rows
 of the range are written. Its writer rewrites it atomically (temporary file, then rename) after
 every chunk it writes, and nobody else touches it, so after any rank dies the markers say exactly
 which chunks are on disk, whatever the number of ranks of the next run. The markers live in
-``data/<key>/.feltcli_ranges/`` (next to the chunks, so they travel and are deleted with the key;
-zarr ignores the folder) until the key is finished.
+``feltcli_staging/<key>/.feltcli_ranges/`` (next to the chunks of the key being built, so they
+travel and are deleted with it; zarr ignores the folder) and are removed before the finished key
+moves into ``data/``.
 
 The key itself (full length, ``complete: false``) is created beforehand by rank 0 with
 :meth:`ReplayBuffer.add_key`; the key's own ``rows_done`` counter is not advanced by range writers
@@ -20,7 +21,7 @@ key complete once every range is done.
 
 The code that writes rows at a chunk-aligned offset (:func:`open_key_array`, :class:`RangeWriter`)
 belongs in :class:`~feltcli.replay_buffer.ReplayBuffer` (which owns the layout); it is here until
-that class offers a range writer, and it is the only place outside it that opens ``data/<key>``.
+that class offers a range writer, and it is the only place outside it that opens a key's array.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ import numpy as np
 import zarr
 
 from feltcli.errors import StoreError
+from feltcli.replay_buffer import staged_key_folder
 
 RANGES_FOLDER = ".feltcli_ranges"
 MAX_SHARE_STEP_FRACTION = 0.25
@@ -80,14 +82,16 @@ class RangeMarker:
 
 
 def ranges_folder(store: Path, key: str) -> Path:
-    return Path(store) / "data" / key / RANGES_FOLDER
+    """The markers of a key being added: inside its staging folder, so they go with it."""
+    return staged_key_folder(store, key) / RANGES_FOLDER
 
 
 def open_key_array(store: Path, key: str) -> zarr.Array:
-    """The zarr array of an added key, writable (for :class:`RangeWriter`; see the module docstring)."""
+    """The zarr array of a key being added, writable (for :class:`RangeWriter`; see the module docstring)."""
     path = Path(store)
+    folder = staged_key_folder(path, key).relative_to(path).as_posix()
     try:
-        return zarr.open_array(zarr.storage.LocalStore(path), path=f"data/{key}", mode="r+", zarr_format=2)
+        return zarr.open_array(zarr.storage.LocalStore(path), path=folder, mode="r+", zarr_format=2)
     except Exception as exc:  # zarr raises several types for a missing array
         raise StoreError(
             f"cannot open key {key!r} for writing ({type(exc).__name__}: {exc})", path=path

@@ -3,19 +3,38 @@
 Layout (Diffusion Policy / UMI / Touch-in-the-Wild compatible)::
 
     store.zarr/
-      data/<key>            (N, ...) arrays, concatenated over episodes
-      meta/episode_ends     (E,) int64, exclusive end row of each episode
+      data/<key>                (N, ...) arrays, concatenated over episodes
+      meta/episode_ends         (E,) int64, exclusive end row of each episode
+      feltcli_staging/<key>     keys being added (felt augment, baselines), moved into data/ when complete
+      feltcli_journal.json      only while an episode is being appended (see below)
 
 Stores are written in **Zarr format 2** so zarr-python 2.x based loaders open them unchanged;
 stores of either format are read. Nothing outside this module indexes ``meta/episode_ends``.
 
-Crash safety
-    An episode's rows are written first and ``episode_ends`` grows last (a single atomic chunk
-    write), so a crash mid-episode leaves trailing rows beyond ``episode_ends[-1]``: readers ignore
-    them and a store opened for append truncates them. A torn ``episode_ends`` append (resized but
-    not yet written, which reads as the fill value 0) is detected and ignored the same way.
-    Keys added to an existing store with :meth:`ReplayBuffer.add_key` carry an explicit
-    completion marker, so a half-written key is never mistaken for a complete one.
+Consistent at every moment
+    Other loaders (UMI's and Diffusion Policy's ``ReplayBuffer``) require every ``data/*`` array to
+    have exactly ``episode_ends[-1]`` rows and know no completion markers, so a store must be a
+    valid replay buffer between any two writes, and after ``kill -9`` at any point:
+
+    - An episode's rows are written as chunk files *past* the arrays' current shapes, where no
+      reader looks. Its commit then grows each array's shape (one metadata write per key), and
+      last writes the new ``episode_ends`` entry into its chunk (past the shape) and grows
+      ``episode_ends`` (one metadata write: the moment the episode appears). The window in which
+      the shapes and ``episode_ends`` disagree is those K + 1 metadata writes (K keys, ≈ 1 ms).
+    - While an episode is being appended, ``feltcli_journal.json`` at the store's root records the
+      rows it may have written and, during a commit, the rows it commits. Opening the store for
+      appending finishes or undoes what the journal describes (a commit whose ``episode_ends``
+      entry is on disk is kept; otherwise the shapes go back and the episode's chunk files are
+      deleted). The journal is feltcli's marker: arrays longer than ``episode_ends`` without it are
+      an error, never silently cut.
+    - A key added to an existing store (:meth:`ReplayBuffer.add_key`) is built in
+      ``feltcli_staging/<key>`` with a ``complete: false`` marker and moved into ``data/`` (one
+      rename) once every row is written; a key it replaces stays in place until then.
+
+    Stores written by feltcli 0.1.0 (no ``feltcli_store_format`` attribute) still open: there a crash
+    left rows past ``episode_ends`` or a torn ``episode_ends`` entry (the fill value 0), and
+    partly written added keys under ``data/``; those are recognised as that version's own
+    interrupted writes.
 
 ``.zarr.zip`` stores are read in place. A new zip store is staged as a folder next to the target
 and zipped when the buffer is closed (a zip cannot rewrite entries, see zarr's ``ZipStore``);
@@ -25,56 +44,39 @@ changing an existing zip in place is refused.
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import os
 import re
 import shutil
 import zipfile
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
 
-import numcodecs
 import numpy as np
 import zarr
-from imagecodecs.numcodecs import Jpegxl
-from imagecodecs.numcodecs import register_codecs as _register_imagecodecs
 from zarr.core.sync import sync as zarr_sync
 
-from feltcli.chunk_writer import EncodedRows, RowChunkWriter
+from feltcli.chunk_writer import EncodedRows, RowChunkWriter, write_chunk, writes_whole_chunks
 from feltcli.chunk_writer import supports as supports_row_chunks
+from feltcli.compressors import IMAGE_CODECS, make_compressor
 from feltcli.errors import StoreError
 
-_register_imagecodecs()
-
 EPISODE_ENDS = "meta/episode_ends"
+STAGING_GROUP = "feltcli_staging"
+JOURNAL_FILE = "feltcli_journal.json"
+STORE_FORMAT_ATTR = "feltcli_store_format"
+STORE_FORMAT = 2
+"""1: feltcli 0.1.0 (rows visible before their commit); 2: consistent at every moment."""
 KEY_STATE_ATTR = "feltcli_key"
 LOW_DIM_CHUNK_BYTES = 1 << 20
 DEFAULT_IMAGE_BLOCK_ROWS = 64
+_REPLACED_PREFIX = ".replaced-"
 
 ImageCodecName = Literal["jpegxl", "jpegxl-lossy", "blosc-zstd"]
-IMAGE_CODECS: tuple[str, ...] = ("jpegxl", "jpegxl-lossy", "blosc-zstd")
-
-
-def make_compressor(name: str) -> numcodecs.abc.Codec:
-    """The codec for a compressor name.
-
-    ``jpegxl`` (the image default) is lossless JPEG-XL at effort 1: measured on this project's
-    2-core machine at ~2,300 encodes/s and ~560 decodes/s for a 224×224 RGB frame at ~2.8×
-    compression, where UMI's lossy level-99 setting encodes only ~100 frames/s and would dominate
-    ``felt sync``. ``jpegxl-lossy`` (level 90, effort 1: ~660 enc/s, ~27×, mean abs error ~1.8/255)
-    is for storage-bound users. ``blosc-zstd`` is lossless and generic (the low-dim default).
-    ``lossless=`` is always passed explicitly: its default changed between imagecodecs releases.
-    """
-    if name == "jpegxl":
-        return Jpegxl(lossless=True, effort=1)
-    if name == "jpegxl-lossy":
-        return Jpegxl(lossless=False, level=90, effort=1)
-    if name == "blosc-zstd":
-        return numcodecs.Blosc(cname="zstd", clevel=3, shuffle=numcodecs.Blosc.SHUFFLE)
-    raise StoreError(f"unknown compressor {name!r}", hint=f"choose one of {', '.join(IMAGE_CODECS)}")
 
 
 def is_image_array(row_shape: Sequence[int], dtype: np.dtype) -> bool:
@@ -98,19 +100,73 @@ class KeyState:
     rows_done: int
 
 
+@dataclass(frozen=True)
+class Journal:
+    """What ``feltcli_journal.json`` says: an episode append (or its commit) is in flight.
+
+    Rows ``[rows_from, rows_high_water)`` of the episode keys may have chunk files past the arrays'
+    shapes. During a commit (``op == "commit"``) the shapes grow to ``rows_to`` and then
+    ``episode_ends`` gets its new entry ``rows_to``.
+    """
+
+    op: Literal["append", "commit"]
+    rows_from: int
+    rows_high_water: int
+    rows_to: int | None = None
+    episode: str | None = None
+
+
 def _is_zip(path: Path) -> bool:
     return path.name.endswith(".zip")
 
 
-def _staging_dir(zip_path: Path) -> Path:
-    return zip_path.with_name(zip_path.name + ".partial")
+def _staging_dir(target: Path) -> Path:
+    """Where a new store for ``target`` is built before it moves there."""
+    return target.with_name(target.name + ".partial")
 
 
-def _remove(path: Path) -> None:
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path)
-    elif path.exists() or path.is_symlink():
-        path.unlink()
+def is_felt_store(path: str | os.PathLike[str], *, layout: bool = True) -> bool:
+    """Whether ``path`` is a replay buffer written by feltcli (a folder or a zip): its root attributes
+    carry ``feltcli_version``. What ``--overwrite`` may replace. ``layout=False`` accepts a folder
+    whose attributes are written but not yet its group (how a new store starts)."""
+    path = Path(path)
+    try:
+        if path.is_dir():
+            if layout and not (path / ".zgroup").is_file():
+                return False
+            attrs = json.loads((path / ".zattrs").read_text())
+        elif path.is_file() and zipfile.is_zipfile(path):
+            with zipfile.ZipFile(path) as zf:
+                if ".zgroup" not in zf.namelist():
+                    return False
+                attrs = json.loads(zf.read(".zattrs"))
+        else:
+            return False
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+        return False
+    return isinstance(attrs, dict) and "feltcli_version" in attrs
+
+
+def _is_unfinished_store(folder: Path) -> bool:
+    """Whether ``folder`` is a store feltcli started building (or one it moved aside)."""
+    return folder.is_dir() and not folder.is_symlink() and is_felt_store(folder, layout=False)
+
+
+def _remove_unfinished(folder: Path) -> None:
+    """Delete an earlier run's unfinished store (or replaced one) at ``folder``; refuse anything else."""
+    if not (folder.exists() or folder.is_symlink()):
+        return
+    if folder.is_symlink():
+        folder.unlink()  # a link (e.g. a replaced output that was one): never what it points to
+        return
+    if _is_unfinished_store(folder) or (folder.is_dir() and not any(folder.iterdir())):
+        shutil.rmtree(folder)
+        return
+    raise StoreError(
+        "is in the way of a new store and was not made by felt",
+        path=folder,
+        hint="move it away; felt builds a new store here before moving it into place",
+    )
 
 
 _ZARR_TEMPORARY = re.compile(r"\.[0-9a-f]{32}\.partial$")
@@ -123,29 +179,35 @@ def _remove_stale_temporaries(folder: Path) -> None:
             file.unlink(missing_ok=True)
 
 
-def _shrink_rows(arr: zarr.Array, rows: int) -> None:
-    """Cut ``arr`` to its first ``rows`` rows, deleting only the chunks wholly past the new end.
-
-    zarr's own ``resize`` lists every chunk of the old and the new shape to find the ones to delete:
-    for one-frame image chunks that is O(all frames) (measured: 11 s and 269 MiB to drop 10 rows of
-    a 1,000,000-frame array). Our arrays are chunked along rows only, so the chunks to delete are
-    known from the row range.
-    """
-    if tuple(arr.chunks[1:]) != tuple(arr.shape[1:]):
-        arr.resize((rows, *arr.shape[1:]))
-        return
-    chunk_rows = int(arr.chunks[0])
-    first_gone = -(-rows // chunk_rows)  # chunks from here on hold no row below ``rows``
-    n_chunks = -(-int(arr.shape[0]) // chunk_rows)
+def _chunk_keys(arr: zarr.Array, first_chunk: int, stop_chunk: int) -> list[str]:
     tail = (0,) * (arr.ndim - 1)
-    async_array = arr._async_array
-    keys = [async_array.metadata.encode_chunk_key((i, *tail)) for i in range(first_gone, n_chunks)]
+    encode = arr._async_array.metadata.encode_chunk_key
+    return [encode((i, *tail)) for i in range(first_chunk, stop_chunk)]
 
-    async def shrink() -> None:
-        await asyncio.gather(*((async_array.store_path / key).delete() for key in keys))
-        await async_array.resize((rows, *arr.shape[1:]), delete_outside_chunks=False)
 
-    zarr_sync(shrink())
+def _delete_rows_past(arr: zarr.Array, rows: int, high_water: int) -> None:
+    """Delete the chunk files that hold only rows in ``[rows, high_water)`` (never a row below ``rows``).
+
+    Our arrays are chunked along rows only, so the chunks are known from the row range: zarr's
+    own ``resize`` lists every chunk of the array instead (measured: 11 s and 269 MiB to drop 10
+    rows of a 1,000,000-frame array of one-frame chunks).
+    """
+    chunk_rows = int(arr.chunks[0])
+    first_gone = -(-rows // chunk_rows)
+    stop = -(-high_water // chunk_rows)
+    if stop <= first_gone:
+        return
+    store_path = arr._async_array.store_path
+
+    async def delete() -> None:
+        await asyncio.gather(*((store_path / key).delete() for key in _chunk_keys(arr, first_gone, stop)))
+
+    zarr_sync(delete())
+
+
+def _set_rows(arr: zarr.Array, rows: int) -> None:
+    """Set the array's row count (metadata only: no chunk is listed, read or deleted)."""
+    zarr_sync(arr._async_array.resize((rows, *arr.shape[1:]), delete_outside_chunks=False))
 
 
 def zip_folder_store(folder: Path, zip_path: Path) -> None:
@@ -156,6 +218,17 @@ def zip_folder_store(folder: Path, zip_path: Path) -> None:
             if file.is_file():
                 zf.write(file, file.relative_to(folder).as_posix())
     os.replace(tmp, zip_path)
+
+
+def staged_key_folder(store: str | os.PathLike[str], key: str) -> Path:
+    """Where a key being added to the folder store ``store`` lives until it is complete."""
+    return Path(store) / STAGING_GROUP / key
+
+
+def _write_json_atomically(path: Path, value: Any) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(value))
+    os.replace(tmp, path)
 
 
 class ReplayBuffer:
@@ -173,23 +246,31 @@ class ReplayBuffer:
         mode: Literal["r", "a"],
         *,
         image_codec: str = "jpegxl",
-        zip_target: Path | None = None,
+        folder: Path | None = None,
+        publish: Literal["first_episode", "close"] | None = None,
     ):
         self._root = root
         self.path = path
         self.mode = mode
         self.image_codec = image_codec
-        self._zip_target = zip_target
+        self._folder = folder  # where the store is on disk now (None for a zip read in place)
+        self._publish = publish  # a new store not yet at ``path``: when it moves there
         self._closed = False
         self._chunk_writer: RowChunkWriter | None = None
         # The episode keys' arrays as the last committed episode left them, for the next episode:
         # listing and opening them costs ≈ 40 ms of zarr metadata reads per episode. Only this
-        # object changes them while it is open for appending; a rollback or a new key drops it.
+        # object changes them while it is open for appending; a new key drops it. With them, the
+        # rows the last episode left in each low-dim key's partly filled last chunk.
         self._episode_arrays: dict[str, zarr.Array] | None = None
+        self._episode_tails: dict[str, np.ndarray] = {}
+        attrs = dict(root.attrs)
+        self._legacy = "feltcli_version" in attrs and STORE_FORMAT_ATTR not in attrs
         self._episode_ends = self._read_episode_ends()
+        journal = self._read_journal()
         if mode == "a":
-            self._truncate_uncommitted_rows()
-        self._check_lengths()
+            self._recover(journal)
+            journal = None
+        self._check_lengths(journal)
 
     # ------------------------------------------------------------------ opening
     @classmethod
@@ -200,50 +281,87 @@ class ReplayBuffer:
         overwrite: bool = False,
         attrs: Mapping[str, Any] | None = None,
         image_codec: str = "jpegxl",
+        visible: Literal["first_episode", "close"] = "first_episode",
     ) -> ReplayBuffer:
-        """Create an empty store at ``path`` (a ``.zarr`` folder or a ``.zarr.zip`` file).
+        """Create a new store at ``path`` (a ``.zarr`` folder or a ``.zarr.zip`` file).
 
-        Refuses an existing path unless ``overwrite`` is true.
+        The store is built in ``<path>.partial`` beside the target and moved to ``path`` in one
+        rename, so ``path`` only ever holds a valid replay buffer: when its first episode is
+        committed (``visible="first_episode"``, for a folder that nothing is at yet), or when the
+        buffer is closed (``"close"``; always for a zip, which is written then, and for a replacement).
+        With ``overwrite`` an existing ``path`` stays as it is until the new store replaces it, so a
+        crash never leaves neither. :meth:`discard` drops a new store that should not appear.
         """
         make_compressor(image_codec)  # validate early
         target = Path(path)
-        if target.exists() or target.is_symlink():
-            if not overwrite:
-                raise StoreError("output already exists", path=target, hint="pass --overwrite to replace it")
-            _remove(target)
-        zip_target = None
-        folder = target
-        if _is_zip(target):
-            zip_target = target
-            folder = _staging_dir(target)
-            if folder.exists():
-                _remove(folder)
-        root = zarr.open_group(zarr.storage.LocalStore(folder), mode="w", zarr_format=2)
+        replacing = target.exists() or target.is_symlink()
+        if replacing and not overwrite:
+            raise StoreError("output already exists", path=target, hint="pass --overwrite to replace it")
+        if replacing and not is_felt_store(target):
+            raise StoreError(
+                "exists and is not a store written by felt; --overwrite only replaces felt's own stores",
+                path=target,
+                hint="choose another output path, or move this one away yourself",
+            )
+        folder = _staging_dir(target)
+        _remove_unfinished(folder)
+        from feltcli import __version__
+
+        root_attrs = {
+            "feltcli_version": __version__,
+            STORE_FORMAT_ATTR: STORE_FORMAT,
+            "feltcli_image_codec": image_codec,
+            "episode_names": [],
+            **(attrs or {}),
+        }
+        # The attributes go first: a folder killed before the rest is still recognisably felt's own.
+        folder.mkdir(parents=True)
+        _write_json_atomically(folder / ".zattrs", root_attrs)
+        root = zarr.open_group(
+            zarr.storage.LocalStore(folder), mode="a", zarr_format=2, attributes=root_attrs
+        )
         root.require_group("data")
         meta = root.require_group("meta")
         meta.create_array(
             "episode_ends", shape=(0,), chunks=(4096,), dtype="int64", fill_value=0, compressors=None
         )
-        from feltcli import __version__
+        publish = "close" if replacing or _is_zip(target) else visible
+        return cls(root, target, "a", image_codec=image_codec, folder=folder, publish=publish)
 
-        root.attrs.update(
-            {
-                "feltcli_version": __version__,
-                "feltcli_image_codec": image_codec,
-                "episode_names": [],
-                **(attrs or {}),
-            }
+    @classmethod
+    def open_unfinished(cls, path: str | os.PathLike[str]) -> ReplayBuffer | None:
+        """The new store an interrupted run was building for ``path`` (``<path>.partial``), opened
+        for appending, or None. It moves to ``path`` as :meth:`create` would have done it."""
+        target = Path(path)
+        folder = _staging_dir(target)
+        if not _is_unfinished_store(folder) or not (folder / EPISODE_ENDS / ".zarray").is_file():
+            return None  # none, or killed while its empty layout was made: nothing to continue
+        root = zarr.open_group(zarr.storage.LocalStore(folder), mode="r+")
+        _remove_stale_temporaries(folder)
+        replacing = target.exists() or target.is_symlink()
+        image_codec = str(root.attrs.get("feltcli_image_codec", "jpegxl"))
+        return cls(
+            root,
+            target,
+            "a",
+            image_codec=image_codec if image_codec in IMAGE_CODECS else "jpegxl",
+            folder=folder,
+            publish="close" if replacing or _is_zip(target) else "first_episode",
         )
-        return cls(root, target, "a", image_codec=image_codec, zip_target=zip_target)
 
     @classmethod
     def open(cls, path: str | os.PathLike[str], mode: Literal["r", "a"] = "r") -> ReplayBuffer:
-        """Open an existing store read-only (``"r"``) or for appending episodes / adding keys (``"a"``)."""
+        """Open an existing store read-only (``"r"``) or for appending episodes / adding keys (``"a"``).
+
+        A store opened read-only is never written to. Opening for appending first finishes or undoes
+        a write feltcli itself left unfinished (see the module docstring).
+        """
         target = Path(path)
         if not target.exists():
             raise StoreError("no such store", path=target)
         if mode not in ("r", "a"):
             raise StoreError(f"unknown mode {mode!r}", path=target, hint="use 'r' or 'a'")
+        folder: Path | None = None
         try:
             if _is_zip(target):
                 if mode == "a":
@@ -254,6 +372,7 @@ class ReplayBuffer:
                     )
                 store: zarr.abc.store.Store = zarr.storage.ZipStore(target, mode="r")
             else:
+                folder = target
                 store = zarr.storage.LocalStore(target, read_only=(mode == "r"))
                 if mode == "a":
                     _remove_stale_temporaries(target)
@@ -263,19 +382,68 @@ class ReplayBuffer:
         except Exception as exc:  # zarr raises a zoo of types for "not a store"
             raise StoreError(f"not a readable Zarr store ({type(exc).__name__}: {exc})", path=target) from exc
         image_codec = str(root.attrs.get("feltcli_image_codec", "jpegxl"))
-        return cls(root, target, mode, image_codec=image_codec if image_codec in IMAGE_CODECS else "jpegxl")
+        return cls(
+            root,
+            target,
+            mode,
+            image_codec=image_codec if image_codec in IMAGE_CODECS else "jpegxl",
+            folder=folder,
+        )
 
-    def close(self) -> None:
-        """Finish the store. For a new ``.zarr.zip`` this zips the staged folder into place."""
-        if self._closed:
-            return
-        self._closed = True
+    @property
+    def folder(self) -> Path | None:
+        """Where the store is on disk now: ``path``, or ``<path>.partial`` while a new store is built."""
+        return self._folder
+
+    @property
+    def published(self) -> bool:
+        """Whether the store is at :attr:`path` (a new one is there from its first episode or its close)."""
+        return self._publish is None
+
+    def _publish_store(self) -> None:
+        """Move the new store from ``<path>.partial`` to ``path`` (a store it replaces goes only then)."""
+        assert self._folder is not None and self._publish is not None
+        target = self.path
         if self._chunk_writer is not None:
             self._chunk_writer.close()
-        if self._zip_target is not None:
-            folder = _staging_dir(self._zip_target)
-            zip_folder_store(folder, self._zip_target)
-            shutil.rmtree(folder)
+        if _is_zip(target):
+            zip_folder_store(self._folder, target)  # replaces an older zip in one rename
+            shutil.rmtree(self._folder)
+            self._folder = None
+        else:
+            # The store it replaces is moved aside, not deleted, until the new one is in place: a
+            # crash in between leaves both (``--resume`` finishes the move).
+            replaced = target.with_name(f"{target.name}.replaced")
+            if target.exists() or target.is_symlink():
+                _remove_unfinished(replaced)
+                os.rename(target, replaced)
+            os.rename(self._folder, target)
+            _remove_unfinished(replaced)
+            self._folder = target
+            self._root = zarr.open_group(zarr.storage.LocalStore(target), mode="r+")
+            if self._episode_arrays is not None:  # they point into the old folder
+                self._episode_arrays = {key: self._data()[key] for key in self._episode_arrays}
+        self._publish = None
+
+    def close(self) -> None:
+        """Finish the store: a new store moves to its path now if it is not there yet (a zip is written)."""
+        if self._closed:
+            return
+        if self._chunk_writer is not None:
+            self._chunk_writer.close()
+        if self._publish is not None:
+            self._publish_store()
+        self._closed = True
+
+    def discard(self) -> None:
+        """Drop a new store that has not reached its path (e.g. every episode was rejected)."""
+        if self._publish is None:
+            raise StoreError("refusing to discard a store that is already at its path", path=self.path)
+        if self._chunk_writer is not None:
+            self._chunk_writer.close()
+        assert self._folder is not None
+        shutil.rmtree(self._folder)
+        self._closed = True
 
     def __enter__(self) -> ReplayBuffer:
         return self
@@ -294,16 +462,54 @@ class ReplayBuffer:
                 path=self.path,
                 hint="felt reads Diffusion-Policy/UMI style stores (data/<key>, meta/episode_ends)",
             )
-        ends = np.asarray(self._root[EPISODE_ENDS][:], dtype=np.int64)
-        # A torn append (resized, value not yet written) reads as the fill value 0: not committed.
-        n_valid = len(ends)
-        if n_valid and ends[-1] <= (ends[-2] if n_valid > 1 else 0):
-            n_valid -= 1
-        if np.any(np.diff(ends[:n_valid]) <= 0) or (n_valid and ends[0] <= 0):
-            raise StoreError("meta/episode_ends is not strictly increasing", path=self.path)
-        if n_valid < len(ends) and self.mode == "a":
-            self._root[EPISODE_ENDS].resize((n_valid,))
-        return ends[:n_valid].copy()
+        ends_array = self._root[EPISODE_ENDS]
+        if ends_array.ndim != 1 or not np.issubdtype(ends_array.dtype, np.integer):
+            raise StoreError(
+                f"meta/episode_ends is {ends_array.dtype} of shape {ends_array.shape}, "
+                "not a 1-D integer array",
+                path=self.path,
+            )
+        ends = np.asarray(ends_array[:], dtype=np.int64)
+        # feltcli 0.1.0 grew episode_ends before writing its entry: a crash in between reads as the
+        # fill value 0. Only that, and only in a store of that version, is an uncommitted episode.
+        if self._legacy and len(ends) and ends[-1] == 0 and (len(ends) == 1 or ends[-2] > 0):
+            ends = ends[:-1]
+            if self.mode == "a":
+                _set_rows(ends_array, len(ends))
+        bad = np.flatnonzero(np.diff(ends) <= 0)
+        if len(bad) or (len(ends) and ends[0] <= 0):
+            at = int(bad[0]) + 1 if len(bad) else 0
+            raise StoreError(
+                f"meta/episode_ends is not strictly increasing (entry {at} is {int(ends[at])}"
+                + (f" after {int(ends[at - 1])})" if at else ")"),
+                path=self.path,
+                hint="the store is damaged; felt never repairs episode boundaries it did not write",
+            )
+        return ends.copy()
+
+    def _read_journal(self) -> Journal | None:
+        if self._folder is None:
+            return None
+        path = self._folder / JOURNAL_FILE
+        if not path.is_file():
+            return None
+        try:
+            return Journal(**json.loads(path.read_text()))
+        except (OSError, ValueError, TypeError) as exc:
+            raise StoreError(
+                f"unreadable {JOURNAL_FILE} ({type(exc).__name__}: {exc})",
+                path=self.path,
+                hint="the store was being written when this file was damaged; sync it again",
+            ) from exc
+
+    def _write_journal(self, journal: Journal | None) -> None:
+        if self._folder is None:
+            return
+        path = self._folder / JOURNAL_FILE
+        if journal is None:
+            path.unlink(missing_ok=True)
+        else:
+            _write_json_atomically(path, asdict(journal))
 
     def _data(self) -> zarr.Group:
         if "data" not in self._root:
@@ -313,25 +519,91 @@ class ReplayBuffer:
     def _array_keys(self) -> list[str]:
         return sorted(self._data().array_keys())
 
-    def _check_lengths(self) -> None:
+    def _staging(self) -> zarr.Group | None:
+        return self._root[STAGING_GROUP] if STAGING_GROUP in self._root.group_keys() else None
+
+    def _staged_keys(self) -> list[str]:
+        staging = self._staging()
+        return [] if staging is None else sorted(k for k in staging.array_keys() if not k.startswith("."))
+
+    def _episode_key_arrays(self) -> dict[str, zarr.Array]:
+        """The arrays written with the episodes (keys added later carry :data:`KEY_STATE_ATTR`)."""
+        data = self._data()
+        arrays = {key: data[key] for key in self._array_keys()}
+        return {key: arr for key, arr in arrays.items() if KEY_STATE_ATTR not in arr.attrs}
+
+    def _check_lengths(self, journal: Journal | None) -> None:
         n = self.n_steps
+        in_flight = None if journal is None else max(journal.rows_to or 0, journal.rows_high_water)
         for key in self._array_keys():
             length = self._data()[key].shape[0]
+            if length == n:
+                continue
             if length < n:
                 raise StoreError(
                     f"data/{key} has {length} rows but meta/episode_ends says {n} steps",
                     path=self.path,
                     hint="the store is inconsistent; it was not written by a complete run",
                 )
+            if in_flight is not None and length <= in_flight:
+                continue  # an episode being committed right now (a reader looking mid-commit)
+            if self._legacy:
+                continue  # feltcli 0.1.0's uncommitted rows; cut when opened for appending
+            raise StoreError(
+                f"data/{key} has {length} rows but meta/episode_ends says {n} steps",
+                path=self.path,
+                hint="rows past the last episode end were not left by an interrupted felt write; "
+                "the store is inconsistent",
+            )
 
-    def _truncate_uncommitted_rows(self) -> None:
+    def _recover(self, journal: Journal | None) -> None:
+        """Finish or undo the write that feltcli left unfinished here (opening for appending)."""
         n = self.n_steps
+        episode_arrays = self._episode_key_arrays()
+        if journal is not None:
+            committed = journal.op == "commit" and n == journal.rows_to
+            if not committed:
+                if n != journal.rows_from:
+                    raise StoreError(
+                        f"{JOURNAL_FILE} describes an episode from row {journal.rows_from}, but "
+                        f"meta/episode_ends ends at row {n}",
+                        path=self.path,
+                        hint="the store was changed by something other than felt; it cannot be repaired",
+                    )
+                for arr in episode_arrays.values():
+                    if arr.shape[0] > n:
+                        _set_rows(arr, n)
+                    _delete_rows_past(arr, n, journal.rows_high_water)
+            self._write_journal(None)
+        elif self._legacy:
+            for arr in episode_arrays.values():
+                if arr.shape[0] > n:
+                    _delete_rows_past(arr, n, arr.shape[0])
+                    _set_rows(arr, n)
+        self._recover_added_keys()
+        if self._legacy:  # consistent now; from here on written as every store of this version
+            self._root.attrs[STORE_FORMAT_ATTR] = STORE_FORMAT
+            self._legacy = False
+
+    def _recover_added_keys(self) -> None:
+        """Move complete staged keys into ``data/`` (a kill between marking and moving) and partly
+        written keys of feltcli 0.1.0 out of it; drop the leftovers of an interrupted replacement."""
+        if self._folder is None:
+            return
+        staging = self._folder / STAGING_GROUP
+        if staging.is_dir():
+            for leftover in staging.glob(f"{_REPLACED_PREFIX}*"):
+                shutil.rmtree(leftover, ignore_errors=True)
+        for key in self._staged_keys():
+            state = self._root[f"{STAGING_GROUP}/{key}"].attrs.get(KEY_STATE_ATTR, {})
+            if state.get("complete"):
+                self._publish_key(key)
+        data = self._data()
         for key in self._array_keys():
-            arr = self._data()[key]
-            if KEY_STATE_ATTR in arr.attrs:
-                continue  # keys added for all steps are sized to n_steps at creation
-            if arr.shape[0] > n:
-                _shrink_rows(arr, n)
+            state = data[key].attrs.get(KEY_STATE_ATTR)
+            if state is not None and not state.get("complete") and key not in self._staged_keys():
+                self._ensure_staging_group()
+                os.rename(self._folder / "data" / key, staged_key_folder(self._folder, key))
 
     @property
     def episode_ends(self) -> np.ndarray:
@@ -376,21 +648,34 @@ class ReplayBuffer:
         return names + [f"episode_{i}" for i in range(len(names), self.n_episodes)]
 
     def keys(self) -> list[str]:
-        """Data keys that are complete (keys partly written by :meth:`add_key` are left out)."""
-        return [k for k in self._array_keys() if self.key_state(k).complete]
+        """Data keys that are complete (keys still being added are left out)."""
+        data = self._data()
+        return [k for k in self._array_keys() if data[k].attrs.get(KEY_STATE_ATTR, {}).get("complete", True)]
 
     def incomplete_keys(self) -> list[str]:
-        return [k for k in self._array_keys() if not self.key_state(k).complete]
+        """Keys being added (partly written, in ``feltcli_staging/``), and 0.1.0's partly written keys."""
+        data = self._data()
+        legacy = [
+            k for k in self._array_keys() if not data[k].attrs.get(KEY_STATE_ATTR, {}).get("complete", True)
+        ]
+        return sorted(set(self._staged_keys()) | set(legacy))
 
     def __contains__(self, key: object) -> bool:
-        return isinstance(key, str) and key in self._array_keys()
+        return isinstance(key, str) and (key in self._array_keys() or key in self._staged_keys())
 
     def key_state(self, key: str) -> KeyState:
-        arr = self._array(key)
+        """How far the key is written: a key being added (staged) first, else the one in ``data/``."""
+        staged = self._staged_array(key)
+        arr = self._array(key) if staged is None else staged
         state = arr.attrs.get(KEY_STATE_ATTR)
         if state is None:
             return KeyState(complete=True, rows_done=self.n_steps)
         return KeyState(complete=bool(state["complete"]), rows_done=int(state["rows_done"]))
+
+    def staged_key_attrs(self, key: str) -> dict[str, Any] | None:
+        """The attributes of the key being added under ``key`` (None when there is none)."""
+        arr = self._staged_array(key)
+        return None if arr is None else dict(arr.attrs)
 
     def key_attrs(self, key: str) -> dict[str, Any]:
         return dict(self._array(key).attrs)
@@ -404,24 +689,38 @@ class ReplayBuffer:
     def chunk_rows(self, key: str) -> int:
         return int(self._array(key).chunks[0])
 
+    def compressor_config(self, key: str) -> dict[str, Any] | None:
+        """The compressor config stored for ``key`` (format 2; None without a compressor)."""
+        meta = self._array(key).metadata
+        compressor = getattr(meta, "compressor", None)
+        return None if compressor is None else dict(compressor.get_config())
+
     # ------------------------------------------------------------------ reading
     def _array(self, key: str) -> zarr.Array:
+        """The key's array: the one in ``data/``, else the one being added."""
         data = self._data()
-        if key not in data.array_keys():
+        if key in data.array_keys():
+            return data[key]
+        staged = self._staged_array(key)
+        if staged is None:
             raise StoreError(
                 f"has no key {key!r}", path=self.path, hint=f"keys: {', '.join(self._array_keys())}"
             )
-        return data[key]
+        return staged
+
+    def _staged_array(self, key: str) -> zarr.Array | None:
+        return self._root[f"{STAGING_GROUP}/{key}"] if key in self._staged_keys() else None
 
     def _readable(self, key: str) -> zarr.Array:
-        state = self.key_state(key)
-        if not state.complete:
-            raise StoreError(
-                f"key {key!r} is only partly written ({state.rows_done}/{self.n_steps} rows)",
-                path=self.path,
-                hint="re-run the command that writes it with --resume",
-            )
-        return self._array(key)
+        data = self._data()
+        if key in data.array_keys() and data[key].attrs.get(KEY_STATE_ATTR, {}).get("complete", True):
+            return data[key]
+        state = self.key_state(key)  # raises for an unknown key
+        raise StoreError(
+            f"key {key!r} is only partly written ({state.rows_done}/{self.n_steps} rows)",
+            path=self.path,
+            hint="re-run the command that writes it with --resume",
+        )
 
     def read(self, key: str, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Rows ``start:stop`` of a key (committed rows only)."""
@@ -459,16 +758,17 @@ class ReplayBuffer:
         """Copy episodes (all, or only ``keys``) into a new store, block by block (bounded memory).
 
         Root attributes and each key's attributes are copied; the result is returned open for
-        append. Images are re-encoded losslessly when the source is lossy, so a copy never loses
-        quality. Used to make a vision-only copy of a store or to turn a ``.zarr.zip`` into a
-        writable folder store.
+        append, and reaches ``dest`` when it is closed (until then it is ``<dest>.partial``, so
+        ``dest`` is only ever a complete copy). Images are re-encoded losslessly when the source is
+        lossy, so a copy never loses quality. Used to make a vision-only copy of a store or to turn a
+        ``.zarr.zip`` into a writable folder store.
         """
         keys = list(keys) if keys is not None else self.keys()
         for key in keys:
             self._readable(key)
         image_codec = "jpegxl" if self.image_codec == "jpegxl-lossy" else self.image_codec
-        out = ReplayBuffer.create(dest, overwrite=overwrite, image_codec=image_codec)
-        skip = ("episode_names", "feltcli_version", "feltcli_image_codec")
+        out = ReplayBuffer.create(dest, overwrite=overwrite, image_codec=image_codec, visible="close")
+        skip = ("episode_names", "feltcli_version", "feltcli_image_codec", STORE_FORMAT_ATTR)
         out.update_attrs({k: v for k, v in self.attrs.items() if k not in skip})
         names = self.episode_names
         for index in range(self.n_episodes):
@@ -517,24 +817,58 @@ class ReplayBuffer:
             fill_value=0,
         )
 
-    def _commit_episode(self, end: int, name: str | None) -> None:
-        names = self.episode_names
-        names.append(name if name is not None else f"episode_{self.n_episodes}")
-        self._root.attrs["episode_names"] = names
-        ends_arr = self._root[EPISODE_ENDS]
-        n = self.n_episodes
-        ends_arr.resize((n + 1,))
-        ends_arr[n] = end
-        self._episode_ends = np.append(self._episode_ends, np.int64(end))
+    def _commit_episode(
+        self,
+        start: int,
+        end: int,
+        name: str | None,
+        arrays: Mapping[str, zarr.Array],
+        attrs: Mapping[str, Any] | None,
+    ) -> None:
+        """Make rows ``start:end`` (already on disk past the shapes) the next episode.
 
-    def _rollback_to(self, rows: int) -> None:
-        self._episode_arrays = None
-        for key in self._array_keys():
-            arr = self._data()[key]
-            if arr.shape[0] > rows and KEY_STATE_ATTR not in arr.attrs:
-                _shrink_rows(arr, rows)
+        Order: the root attributes (the episode's name, the caller's statistics: invisible while
+        ``episode_ends`` is short), the journal's commit entry, each key's shape, then
+        ``episode_ends``: its new entry is written into its chunk past the shape first, so growing
+        the shape is the single write that makes the episode visible.
+        """
+        n = self.n_episodes
+        names = [*self.episode_names, name if name is not None else f"episode_{n}"]
+        self._root.attrs.update({"episode_names": names, **(attrs or {})})
+        self._write_journal(Journal("commit", start, end, rows_to=end, episode=names[-1]))
+        for arr in arrays.values():
+            _set_rows(arr, end)
+        ends_arr = self._root[EPISODE_ENDS]
+        chunk = int(ends_arr.chunks[0])
+        first = n // chunk * chunk
+        write_chunk(ends_arr, n // chunk, np.append(self._episode_ends[first:], np.int64(end)))
+        _set_rows(ends_arr, n + 1)
+        self._episode_ends = np.append(self._episode_ends, np.int64(end))
+        self._write_journal(None)
+        if self._publish == "first_episode":
+            self._publish_store()
+
+    def _abort_episode(
+        self, start: int, high_water: int, arrays: Mapping[str, zarr.Array], *, in_commit: bool
+    ) -> None:
+        """Delete an uncommitted episode's chunk files (past the shapes: no reader saw them); after a
+        commit that failed part way, also set the shapes back."""
+        if self.n_steps > start:  # the commit got as far as episode_ends: the episode is in the store
+            return
+        if in_commit:
+            self._episode_arrays = None
+            for arr in arrays.values():
+                if arr.shape[0] > start:
+                    _set_rows(arr, start)
+        for arr in arrays.values():
+            _delete_rows_past(arr, start, high_water)
+        self._write_journal(None)
 
     # ------------------------------------------------------------------ adding keys
+    def _ensure_staging_group(self) -> zarr.Group:
+        staging = self._staging()
+        return staging if staging is not None else self._root.require_group(STAGING_GROUP)
+
     def add_key(
         self,
         key: str,
@@ -547,55 +881,65 @@ class ReplayBuffer:
         overwrite: bool = False,
         resume: bool = False,
     ) -> KeyWriter:
-        """Add a key covering every step of the store, written block by block.
+        """Add a key covering every step of the store, written block by block (``chunk_rows`` per chunk:
+        by default about 1 MiB, or what a resumed key was started with).
 
-        The key is created full length with an explicit ``complete: false`` marker and a count
-        of rows written, committed after each block; :meth:`KeyWriter.finish` marks it complete.
-        An existing complete key is refused unless ``overwrite``; a partly written one is resumed
-        with ``resume`` (its shape, dtype and chunking must match) or replaced with ``overwrite``.
+        The key is built in ``feltcli_staging/<key>`` with an explicit ``complete: false`` marker and a
+        count of rows written, committed after each block; :meth:`KeyWriter.finish` marks it complete
+        and moves it into ``data/`` (replacing the key there, which stays readable until then). An
+        existing complete key is refused unless ``overwrite``; a partly written one is resumed with
+        ``resume`` (its shape, dtype and chunking must match) or started again with ``overwrite``.
+        Keys written with the episodes are never replaced.
         """
         self._require_writable()
+        if self._folder is None:
+            raise StoreError("keys can only be added to a folder store", path=self.path)
         self._episode_arrays = None
         row_shape = tuple(int(s) for s in row_shape)
         dtype = np.dtype(dtype)
-        chunk_rows = chunk_rows or default_chunk_rows(row_shape, dtype)
-        if key in self:
+        data = self._data()
+        if key in data.array_keys() and KEY_STATE_ATTR not in data[key].attrs:
+            if not overwrite:
+                raise StoreError(f"key {key!r} already exists (recorded with the episodes)", path=self.path)
+            raise StoreError(
+                f"key {key!r} was written with the episodes; refusing to replace recorded data",
+                path=self.path,
+                hint="write the new data under another key",
+            )
+        staged = self._staged_array(key)
+        if staged is not None:
             state = self.key_state(key)
-            arr = self._array(key)
-            if resume and not state.complete and not overwrite:
+            if resume and not overwrite:
                 if (
-                    tuple(arr.shape[1:]) != row_shape
-                    or np.dtype(arr.dtype) != dtype
-                    or arr.chunks[0] != chunk_rows
+                    tuple(staged.shape[1:]) != row_shape
+                    or np.dtype(staged.dtype) != dtype
+                    or (chunk_rows is not None and staged.chunks[0] != chunk_rows)
+                    or staged.shape[0] != self.n_steps
                 ):
                     raise StoreError(
-                        f"cannot resume key {key!r}: it was started with shape {arr.shape[1:]}, "
-                        f"dtype {arr.dtype}, {arr.chunks[0]} rows per chunk",
+                        f"cannot resume key {key!r}: it was started with shape {staged.shape[1:]}, "
+                        f"dtype {staged.dtype}, {staged.chunks[0]} rows per chunk",
                         path=self.path,
                         hint="pass --overwrite to start it again",
                     )
-                return KeyWriter(self, key, arr, state.rows_done)
+                return KeyWriter(self, key, staged, state.rows_done)
             if not overwrite:
-                what = "already exists" if state.complete else f"is partly written ({state.rows_done} rows)"
                 raise StoreError(
-                    f"key {key!r} {what}",
+                    f"key {key!r} is partly written ({state.rows_done} rows)",
                     path=self.path,
-                    hint="pass --overwrite to replace it"
-                    + ("" if state.complete else " or --resume to continue"),
+                    hint="pass --overwrite to replace it or --resume to continue",
                 )
-            if KEY_STATE_ATTR not in arr.attrs:
-                raise StoreError(
-                    f"key {key!r} was written with the episodes; refusing to replace recorded data",
-                    path=self.path,
-                    hint="write the new data under another key",
-                )
-            del self._data()[key]
+            shutil.rmtree(staged_key_folder(self._folder, key))
+        elif key in data.array_keys() and not overwrite:
+            raise StoreError(
+                f"key {key!r} already exists", path=self.path, hint="pass --overwrite to replace it"
+            )
         if compressor is None:
             compressor = self.image_codec if is_image_array(row_shape, dtype) else "blosc-zstd"
-        arr = self._data().create_array(
+        arr = self._ensure_staging_group().create_array(
             key,
             shape=(self.n_steps, *row_shape),
-            chunks=(chunk_rows, *row_shape),
+            chunks=(chunk_rows or default_chunk_rows(row_shape, dtype), *row_shape),
             dtype=dtype,
             compressors=make_compressor(compressor),
             fill_value=0,
@@ -603,15 +947,29 @@ class ReplayBuffer:
         arr.attrs.update({**(attrs or {}), KEY_STATE_ATTR: {"complete": False, "rows_done": 0}})
         return KeyWriter(self, key, arr, 0)
 
+    def _publish_key(self, key: str) -> None:
+        """Move the complete staged key into ``data/``; a key it replaces is moved out first."""
+        assert self._folder is not None
+        staged = staged_key_folder(self._folder, key)
+        published = self._folder / "data" / key
+        if published.exists():
+            replaced = staged.with_name(f"{_REPLACED_PREFIX}{key}")
+            os.rename(published, replaced)
+            os.rename(staged, published)
+            shutil.rmtree(replaced)
+        else:
+            os.rename(staged, published)
+
 
 class EpisodeWriter:
     """Writes one episode in blocks (bounded memory); use as a context manager or call commit().
 
-    Image keys (one row per chunk) are written block by block. Rows of the other keys are held
-    until they fill their chunks and written chunk by chunk (the rest at :meth:`commit`): writing
-    each block straight into a ~1 MiB low-dim chunk made zarr read, update and re-compress that
-    whole chunk for every block (≈ 70 ms per 128-row block of `felt sync`, more than the block's
-    images cost to encode). What is held stays below one chunk plus one block per key.
+    Every row goes into a chunk file past the arrays' shapes, so nothing of the episode is visible
+    until :meth:`commit` grows them. Image keys (one row per chunk) are written block by block.
+    Rows of the other keys are held until they fill their chunk and written chunk by chunk (the
+    rest at :meth:`commit`): a low-dim chunk is ~1 MiB, and the chunk the episode starts in also
+    holds the previous episodes' last rows (kept from the last commit, or read once). What is held
+    stays below one chunk plus one block per key.
     """
 
     def __init__(self, buffer: ReplayBuffer, name: str | None):
@@ -621,8 +979,9 @@ class EpisodeWriter:
         self._rows = 0
         self._keys: list[str] | None = None
         self._arrays: dict[str, zarr.Array] = {}
-        self._held: dict[str, list[np.ndarray]] = {}  # low-dim rows not yet on disk, per key
-        self._stored: dict[str, int] = {}  # rows of this episode on disk, per key
+        self._held: dict[str, list[np.ndarray]] = {}  # low-dim rows from _held_from[key] on, not on disk
+        self._held_from: dict[str, int] = {}
+        self._committing = False
         self._done = False
 
     @property
@@ -633,24 +992,47 @@ class EpisodeWriter:
         buf = self._buffer
         episode_keys = sorted(arrays)
         cached = buf._episode_arrays
+        tails: dict[str, np.ndarray] = {}
         if cached is not None and sorted(cached) == episode_keys:
             self._arrays = dict(cached)
+            tails = buf._episode_tails
         else:
-            data = buf._data()
-            existing = {key: data[key] for key in buf._array_keys()}
-            stored_keys = sorted(k for k, arr in existing.items() if KEY_STATE_ATTR not in arr.attrs)
-            if buf.n_episodes and stored_keys != episode_keys:
+            existing = buf._episode_key_arrays()
+            added = sorted(set(buf._array_keys()) - set(existing)) + buf._staged_keys()
+            if added and buf.n_episodes:
+                raise StoreError(
+                    f"has keys added after its episodes ({', '.join(added)}); a new episode would "
+                    "leave them shorter than the others",
+                    path=buf.path,
+                    hint="append episodes to a store before adding keys, or write a new store",
+                )
+            if buf.n_episodes and sorted(existing) != episode_keys:
                 raise StoreError(
                     f"episode keys {episode_keys} differ from the store's {sorted(existing)}", path=buf.path
                 )
             for key, value in arrays.items():
-                if key not in existing:
-                    self._arrays[key] = buf._create_episode_key(key, value.shape[1:], value.dtype)
-                else:
-                    self._arrays[key] = existing[key]
-        for key in arrays:
-            self._held[key] = []
-            self._stored[key] = 0
+                arr = (
+                    existing[key]
+                    if key in existing
+                    else buf._create_episode_key(key, value.shape[1:], value.dtype)
+                )
+                if not writes_whole_chunks(arr):
+                    raise StoreError(
+                        f"cannot append to data/{key}: its layout (zarr format, filters or chunking) is "
+                        "not one felt writes",
+                        path=buf.path,
+                        hint="write a new store",
+                    )
+                self._arrays[key] = arr
+        for key, arr in self._arrays.items():
+            chunk = int(arr.chunks[0])
+            if chunk > 1:  # the chunk the episode starts in: its committed rows come first
+                first = self._start // chunk * chunk
+                tail = tails.get(key)
+                if tail is None or len(tail) != self._start - first:
+                    tail = np.asarray(arr[first : self._start])
+                self._held_from[key] = first
+                self._held[key] = [tail] if len(tail) else []
         self._keys = episode_keys
 
     def append(self, block: Mapping[str, np.ndarray | EncodedRows]) -> None:
@@ -682,57 +1064,70 @@ class EpisodeWriter:
                     path=buf.path,
                 )
         n = next(iter(lengths.values()))
+        lo = self._start + self._rows
+        self._rows += n
+        # Recorded before any chunk of the block is written: what a crash may leave past the shapes.
+        buf._write_journal(Journal("append", self._start, self._start + self._rows, episode=self._name))
         for key, value in arrays.items():
             arr = self._arrays[key]
             if supports_row_chunks(arr):  # image keys: encoded in a pool, past zarr's per-chunk overhead
-                lo = self._start + self._stored[key]
-                arr.resize((lo + n, *arr.shape[1:]))
                 buf._row_chunk_writer().write(arr, lo, value)  # EncodedRows: stored as they are
-                self._stored[key] += n
             else:
                 rows = value.decode() if isinstance(value, EncodedRows) else value
                 self._held[key].append(rows.astype(arr.dtype, copy=True))
-                self._write_held(key, whole_chunks_only=True)
-        self._rows += n
+                self._write_held(key)
 
-    def _write_held(self, key: str, *, whole_chunks_only: bool) -> None:
-        """Write the held rows of ``key``: up to the last chunk boundary they reach, or all of them."""
+    def _held_rows(self, key: str) -> np.ndarray:
         held = self._held[key]
         if not held:
-            return
-        arr = self._arrays[key]
-        lo = self._start + self._stored[key]
-        n_held = sum(len(h) for h in held)
-        hi = lo + n_held
-        if whole_chunks_only:
-            chunk = int(arr.chunks[0])
-            hi = hi // chunk * chunk
-            if hi <= lo:
-                return
-        rows = held[0] if len(held) == 1 else np.concatenate(held)
-        if arr.shape[0] < hi:
-            arr.resize((hi, *arr.shape[1:]))
-        arr[lo:hi] = rows[: hi - lo]
-        self._held[key] = [rows[hi - lo :]] if hi - lo < n_held else []
-        self._stored[key] += hi - lo
+            return np.empty((0, *self._arrays[key].shape[1:]), dtype=self._arrays[key].dtype)
+        return held[0] if len(held) == 1 else np.concatenate(held)
 
-    def commit(self) -> int:
-        """Make the episode visible (grows ``episode_ends``); returns the episode index."""
+    def _write_held(self, key: str) -> None:
+        """Write the chunks the held rows of ``key`` fill; keep the rest (less than one chunk)."""
+        arr = self._arrays[key]
+        chunk = int(arr.chunks[0])
+        rows = self._held_rows(key)
+        n_out = len(rows) // chunk * chunk
+        if not n_out:
+            return
+        first = self._held_from[key] // chunk
+        for i, lo in enumerate(range(0, n_out, chunk)):
+            write_chunk(arr, first + i, rows[lo : lo + chunk])
+        self._held[key] = [rows[n_out:]] if n_out < len(rows) else []
+        self._held_from[key] += n_out
+
+    def commit(self, attrs: Mapping[str, Any] | None = None) -> int:
+        """Make the episode visible; returns its index.
+
+        ``attrs`` are root attributes written with the episode's name, before the episode appears.
+        """
         buf = self._buffer
+        if self._done:
+            raise StoreError("episode already committed", path=buf.path)
         if self._rows == 0:
             raise StoreError("refusing to commit an empty episode", path=buf.path)
-        for key in self._held:
-            self._write_held(key, whole_chunks_only=False)
-        buf._commit_episode(self._start + self._rows, self._name)
-        buf._episode_arrays = dict(self._arrays)
+        self._committing = True
+        tails = {}
+        for key in self._held:  # less than a chunk is held: the episode's last, partly filled chunk
+            tails[key] = self._held_rows(key)
+            arr = self._arrays[key]
+            if len(tails[key]):
+                write_chunk(arr, self._held_from[key] // int(arr.chunks[0]), tails[key])
+        # kept for the next episode (before the commit: a new store moves to its path at its first
+        # commit, which drops them, since they point into the folder it was built in)
+        buf._episode_arrays, buf._episode_tails = dict(self._arrays), tails
+        buf._commit_episode(self._start, self._start + self._rows, self._name, self._arrays, attrs)
         self._done = True
         return buf.n_episodes - 1
 
     def abort(self) -> None:
         """Drop the rows written so far (the store is as before the episode)."""
         if not self._done:
-            self._buffer._rollback_to(self._start)
             self._done = True
+            if self._rows:
+                end = self._start + self._rows
+                self._buffer._abort_episode(self._start, end, self._arrays, in_commit=self._committing)
 
     def __enter__(self) -> EpisodeWriter:
         return self
@@ -757,6 +1152,12 @@ class KeyWriter:
         self.chunk_rows = int(array.chunks[0])
         self.n_rows = int(array.shape[0])
 
+    @property
+    def folder(self) -> Path:
+        """The folder the key is built in (``feltcli_staging/<key>``)."""
+        assert self._buffer._folder is not None
+        return staged_key_folder(self._buffer._folder, self.key)
+
     def append(self, block: np.ndarray) -> None:
         """Write ``block`` at row ``rows_done`` and commit the new count.
 
@@ -780,16 +1181,42 @@ class KeyWriter:
                 path=self._buffer.path,
             )
         self._array[lo : lo + n] = block.astype(self._array.dtype, copy=False)
-        self.rows_done = lo + n
-        self._array.attrs[KEY_STATE_ATTR] = {"complete": False, "rows_done": self.rows_done}
+        self.record_rows_done(lo + n)
+
+    def record_rows_done(self, rows: int) -> None:
+        """Commit the count of rows written (rows ``0:rows`` are on disk)."""
+        self.rows_done = rows
+        self._array.attrs[KEY_STATE_ATTR] = {"complete": False, "rows_done": rows}
 
     def update_attrs(self, values: Mapping[str, Any]) -> None:
         self._array.attrs.update(dict(values))
 
     def finish(self) -> None:
-        """Mark the key complete; every row must have been written."""
+        """Mark the key complete and move it into ``data/``; every row must have been written."""
         if self.rows_done != self.n_rows:
             raise StoreError(
                 f"{self.key}: finish() after {self.rows_done} of {self.n_rows} rows", path=self._buffer.path
             )
         self._array.attrs[KEY_STATE_ATTR] = {"complete": True, "rows_done": self.rows_done}
+        self._buffer._publish_key(self.key)
+
+
+__all__ = [
+    "DEFAULT_IMAGE_BLOCK_ROWS",
+    "EPISODE_ENDS",
+    "IMAGE_CODECS",
+    "JOURNAL_FILE",
+    "KEY_STATE_ATTR",
+    "STAGING_GROUP",
+    "EpisodeWriter",
+    "ImageCodecName",
+    "KeyState",
+    "KeyWriter",
+    "ReplayBuffer",
+    "default_chunk_rows",
+    "is_felt_store",
+    "is_image_array",
+    "make_compressor",
+    "staged_key_folder",
+    "zip_folder_store",
+]

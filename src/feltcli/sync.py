@@ -51,6 +51,7 @@ from typing import Any, Literal
 import numpy as np
 
 from feltcli.chunk_writer import EncodedRows, encode_row
+from feltcli.compressors import IMAGE_CODECS, make_compressor
 from feltcli.cores import usable_cores
 from feltcli.errors import ConfigError, FeltError, InputError, StoreError
 from feltcli.raw_episode import (
@@ -62,7 +63,7 @@ from feltcli.raw_episode import (
     read_robot,
     read_tactile,
 )
-from feltcli.replay_buffer import IMAGE_CODECS, ReplayBuffer, make_compressor
+from feltcli.replay_buffer import ReplayBuffer
 from feltcli.timeline import (
     MAX_TACTILE_GAP_S,
     RGB_LATENCY_S,
@@ -605,12 +606,12 @@ class _StoreWriter:
             self._emit("frames", name)
 
     def commit(self, writer: Any, report: EpisodeReport) -> None:
-        # Statistics first, then the commit: a crash in between leaves an entry for an episode that
-        # is not in the store, which the resumed run overwrites (entries are read for stored names only).
+        # The statistics are written with the episode's name, before the episode appears: a crash in
+        # between leaves an entry for an episode that is not in the store, which the resumed run
+        # overwrites (entries are read for stored names only).
         self.stats[report.name] = report.to_dict()
         self.rejected.pop(report.name, None)
-        self.rb.update_attrs({"sync_episodes": self.stats, "sync_rejected": self.rejected})
-        writer.commit()
+        writer.commit(attrs={"sync_episodes": self.stats, "sync_rejected": self.rejected})
         self.finished(report)
 
     def reject(self, report: EpisodeReport) -> None:
@@ -1012,8 +1013,11 @@ def sync_dataset(
             path=output,
             hint="pass --resume to continue it or --overwrite to replace it",
         )
-    if exists and resume:
-        rb = ReplayBuffer.open(output, "a")
+    # --resume continues what an interrupted run was writing: a new store (or a replacement, or a
+    # zip) still being built beside the output, else the output itself
+    unfinished = ReplayBuffer.open_unfinished(output) if resume else None
+    if unfinished is not None or (exists and resume):
+        rb = unfinished if unfinished is not None else ReplayBuffer.open(output, "a")
         stored = rb.attrs.get("sync_settings")
         if not isinstance(stored, dict):
             raise StoreError(
@@ -1080,7 +1084,10 @@ def sync_dataset(
                 spill_dir=spill_dir,
             )
         n_stored = rb.n_episodes
-        rb.close()
+        if n_stored == 0 and not rb.published:
+            rb.discard()  # every episode rejected: no empty store is left behind
+        else:
+            rb.close()
     finally:
         stop_estimates.set()
         estimator.join()

@@ -1,0 +1,102 @@
+"""Every moment a reader could look at a store while felt writes it, and kill -9 at any of them.
+
+A folder store changes only through a few file-system calls: ``os.replace`` (zarr's and feltcli's
+atomic writes end in it), ``os.rename`` (a key moved into ``data/``, a new store moved into place),
+``os.link`` (zarr's exclusive writes) and ``os.unlink`` / ``os.rmdir`` (chunks deleted).
+:func:`snapshots_of` copies the store after each such call that touches it or the folder it is
+built in (``<store>.partial``), so a test can hand every state a reader could have
+seen to another loader; ``python store_moments.py N STORE felt ARGS...`` runs the felt CLI and
+SIGKILLs itself right after the N-th such call, or exits 3 if the command ends first.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+_CALLS = ("replace", "rename", "link", "unlink", "rmdir")
+
+
+def _touches(folders: tuple[str, ...], args: tuple[object, ...], kwargs: dict[str, object]) -> bool:
+    if kwargs.get("dir_fd") is not None:  # shutil.rmtree's fd-relative calls: inside the tree it removes
+        return True
+    paths = [os.path.abspath(a) + os.sep for a in args[:2] if isinstance(a, str | os.PathLike)]
+    return any(path.startswith(folders) for path in paths)
+
+
+@contextlib.contextmanager
+def _after_each_write(folder: Path, action: Callable[[], None]) -> Iterator[None]:
+    # the store, and the folder a new store is built in before it moves there
+    folder_str = (os.path.abspath(folder) + os.sep, os.path.abspath(folder) + ".partial" + os.sep)
+    originals = {name: getattr(os, name) for name in _CALLS}
+    lock = threading.RLock()
+    busy = threading.local()
+
+    def wrap(name: str) -> Callable[..., object]:
+        real = originals[name]
+
+        def call(*args: object, **kwargs: object) -> object:
+            if getattr(busy, "on", False):
+                return real(*args, **kwargs)
+            with lock:
+                result = real(*args, **kwargs)
+                if _touches(folder_str, args, kwargs):
+                    busy.on = True
+                    try:
+                        action()
+                    finally:
+                        busy.on = False
+                return result
+
+        return call
+
+    for name in _CALLS:
+        setattr(os, name, wrap(name))
+    try:
+        yield
+    finally:
+        for name, real in originals.items():
+            setattr(os, name, real)
+
+
+@contextlib.contextmanager
+def snapshots_of(store: Path, dest: Path) -> Iterator[list[Path]]:
+    """Copy ``store`` into ``dest/0000``, ``dest/0001``, … after every write to it; yields the list."""
+    snapshots: list[Path] = []
+    ignore = shutil.ignore_patterns("*.partial", "*.tmp")
+
+    def snapshot() -> None:
+        if store.exists():
+            target = dest / f"{len(snapshots):04d}" / store.name
+            shutil.copytree(store, target, ignore=ignore)
+            snapshots.append(target)
+
+    with _after_each_write(store, snapshot):
+        yield snapshots
+
+
+def main(argv: list[str]) -> None:
+    kill_after, store, command = int(argv[0]), Path(argv[1]), argv[2:]
+    count = [0]
+
+    def count_and_kill() -> None:
+        count[0] += 1
+        if count[0] >= kill_after:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    from feltcli.cli import main as felt
+
+    assert command[0] == "felt"
+    with _after_each_write(store, count_and_kill), contextlib.suppress(SystemExit):
+        felt(command[1:])
+    sys.exit(3)  # the command finished before the N-th write
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
