@@ -19,7 +19,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from feltcli import __version__
-from feltcli.cli import augment, baseline, metrics, sync, train
+from feltcli.cli import augment, baseline, inspect, metrics, sync, train
 from feltcli.errors import USER_ERROR_EXIT_CODE, FeltError
 
 app = typer.Typer(
@@ -54,6 +54,7 @@ def _root(
 for _module in (sync, train, augment, metrics):
     _module.register(app)
 baseline.register(app)
+inspect.register(app)
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 

@@ -1,0 +1,146 @@
+"""`felt inspect`: parse, call :func:`feltcli.inspection.inspect_store` (and ``fix_metadata``), print."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+FAMILIES = ("umi", "diffusion_policy", "touch_in_the_wild")
+
+
+def inspect(
+    store: Path = typer.Argument(
+        ..., metavar="STORE", help="Replay buffer (.zarr folder or .zarr.zip).", show_default=False
+    ),
+    json_out: bool = typer.Option(
+        False, "--json", help="Print the inspection as JSON on stdout (nothing else)."
+    ),
+    fix: bool = typer.Option(
+        False, "--fix", help="Rewrite what is only metadata (JPEG-XL codec configs of feltcli 0.1.0 stores)."
+    ),
+    loader: list[str] = typer.Option(
+        [],
+        "--loader",
+        help="Loader families whose verdict sets the exit code: umi, diffusion_policy, touch_in_the_wild "
+        "(repeatable; default: all).",
+        show_default=False,
+    ),
+) -> None:
+    """Show a store's episodes, keys, provenance, and whether UMI / Diffusion Policy / Touch-in-the-Wild
+    training code opens it. Exit code 0 when every check passes, 1 otherwise.
+
+    Example: [bold]felt inspect demo/train.zarr --loader diffusion_policy[/bold]
+    """
+    from feltcli.errors import ConfigError
+    from feltcli.inspection import fix_metadata, inspect_store
+
+    families = tuple(loader) or FAMILIES
+    unknown = sorted(set(families) - set(FAMILIES))
+    if unknown:
+        raise ConfigError(f"--loader {', '.join(unknown)}: choose from {', '.join(FAMILIES)}")
+    fixed = fix_metadata(store) if fix else []
+    ins = inspect_store(store)
+    if json_out:
+        typer.echo(json.dumps({**ins.to_dict(), "fixed": fixed}, indent=2, default=str))
+    else:
+        _print(ins, fixed, families)
+    raise typer.Exit(0 if ins.passed(families) else 1)
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:,.0f} {unit}" if unit == "B" else f"{n:,.1f} {unit}"
+        n /= 1024  # type: ignore[assignment]
+    return str(n)
+
+
+def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: ANN001  (an Inspection)
+    from feltcli.inspection import FAMILY_NAMES
+
+    console = Console(highlight=False)
+    summary = Table(title=f"felt inspect {escape(ins.path)}", show_header=False, title_justify="left")
+    summary.add_column(style="bold")
+    summary.add_column()
+    summary.add_row("store", f"{ins.container}, zarr format {ins.zarr_format}")
+    lengths = ins.episode_lengths
+    summary.add_row(
+        "episodes",
+        f"{ins.n_episodes:,} ({ins.n_steps:,} steps; length min {lengths['min']:,.0f} / median "
+        f"{lengths['median']:,.0f} / max {lengths['max']:,.0f}); episode_ends {ins.episode_ends_dtype}",
+    )
+    prov = ins.provenance
+    if prov.get("feltcli_version"):
+        summary.add_row(
+            "written by",
+            f"feltcli {prov['feltcli_version']} (store format {prov['store_format']}), "
+            f"image codec {prov.get('image_codec')}",
+        )
+    if "sync_settings" in prov:
+        settings = ", ".join(f"{k} {v}" for k, v in prov["sync_settings"].items())
+        rejected = prov.get("rejected_episodes") or {}
+        summary.add_row(
+            "felt sync",
+            f"{prov['synced_episodes']} episodes kept, {len(rejected)} rejected; {escape(settings)}",
+        )
+    if prov.get("copied_from"):
+        summary.add_row("copied from", escape(str(prov["copied_from"])))
+    for key, made in prov.get("augmented_keys", {}).items():
+        sha = (made.get("checkpoint_sha256") or "")[:12]
+        summary.add_row(
+            f"augment {key}",
+            f"{made.get('mode')} from {escape(str(made.get('checkpoint')))} (sha256 {sha}…), "
+            f"{made.get('precision')}, {made.get('runs')} run(s)",
+        )
+    if ins.write_in_flight:
+        summary.add_row("[yellow]interrupted[/yellow]", escape(json.dumps(ins.write_in_flight)))
+    if fixed:
+        summary.add_row("[green]fixed[/green]", "codec configs of " + ", ".join(fixed))
+    console.print(summary)
+
+    keys = Table(title="keys", title_justify="left")
+    keys.add_column("key", no_wrap=True)
+    keys.add_column("shape")
+    keys.add_column("dtype")
+    keys.add_column("chunk rows", justify="right")
+    keys.add_column("codec")
+    keys.add_column("stored", justify="right", no_wrap=True)
+    keys.add_column("status")
+    for key in [*ins.keys, *ins.staged_keys]:
+        keys.add_row(
+            key.name if key in ins.keys else f"(staged) {key.name}",
+            " × ".join(f"{n:,}" for n in key.shape),
+            key.dtype,
+            f"{key.chunks[0]:,}" if key.chunks else "?",
+            key.codec.removeprefix("imagecodecs_"),
+            _size(key.stored_bytes),
+            key.status,
+        )
+    console.print(keys)
+
+    verdicts = Table(title="loaders", title_justify="left")
+    verdicts.add_column("loader")
+    verdicts.add_column("verdict")
+    verdicts.add_column("problems and fixes")
+    shown: list[object] = []  # a problem listed for one family is not repeated for the next
+    for family, checks in ins.verdicts.items():
+        failed = [c for c in checks if not c.ok]
+        mark = "[green]opens[/green]" if not failed else "[red]fails[/red]"
+        if family not in families:
+            mark += " (not asked)"
+        new = [c for c in failed if c not in shown]
+        lines = [f"• {escape(c.problem)}" + (f"\n  → {escape(c.fix)}" if c.fix else "") for c in new]
+        if len(new) < len(failed):
+            lines.insert(0, "• the problems listed above")
+        shown += failed
+        verdicts.add_row(FAMILY_NAMES[family], mark, "\n".join(lines) or "every check passes")
+    console.print(verdicts)
+
+
+def register(app: typer.Typer) -> None:
+    app.command(name="inspect")(inspect)
