@@ -19,7 +19,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from feltcli import __version__
-from feltcli.cli import augment, baseline, inspect, metrics, sync, train
+from feltcli.cli import augment, baseline, export, inspect, metrics, sync, train
 from feltcli.errors import USER_ERROR_EXIT_CODE, FeltError
 
 app = typer.Typer(
@@ -55,6 +55,7 @@ for _module in (sync, train, augment, metrics):
     _module.register(app)
 baseline.register(app)
 inspect.register(app)
+export.register(app)
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 

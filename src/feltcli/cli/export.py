@@ -1,0 +1,131 @@
+"""`felt export lerobot`: parse, call :func:`feltcli.lerobot_export.export_lerobot`, draw progress, print."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+console = Console(stderr=True, highlight=False)
+
+export_app = typer.Typer(
+    help="Write a replay buffer in another dataset format.", no_args_is_help=True, add_completion=False
+)
+
+
+@export_app.command("lerobot")
+def lerobot(
+    store: Path = typer.Argument(
+        ..., help="Replay buffer to export (.zarr folder or .zarr.zip).", show_default=False
+    ),
+    out_dir: Path = typer.Argument(..., help="LeRobot v3.0 dataset folder to write.", show_default=False),
+    fps: int | None = typer.Option(
+        None, "--fps", help="Frame rate to declare (default: the store's timestamps).", show_default=False
+    ),
+    task: str | None = typer.Option(
+        None, "--task", help="Task text of every episode (default 'demonstration').", show_default=False
+    ),
+    task_file: Path | None = typer.Option(
+        None,
+        "--task-file",
+        help="One task per line in episode order, or JSON {episode name: task}.",
+        show_default=False,
+    ),
+    action: str = typer.Option(
+        "next-state", "--action", help="action[t]: next-state (= state[t+1]), state (= state[t]) or none."
+    ),
+    state_keys: str | None = typer.Option(
+        None,
+        "--state-keys",
+        help="Comma-separated store keys that make observation.state "
+        "(default: robot0_eef_pos,robot0_eef_rot_axis_angle,robot0_gripper_width).",
+        show_default=False,
+    ),
+    vcodec: str = typer.Option("libsvtav1", "--vcodec", help="h264, hevc or libsvtav1 (LeRobot's default)."),
+    crf: int = typer.Option(30, "--crf", help="Constant rate factor (lower: better quality, larger files)."),
+    gop: int = typer.Option(
+        2, "--gop", help="Frames between key frames (LeRobot: 2, for fast random access)."
+    ),
+    robot_type: str | None = typer.Option(
+        None, "--robot-type", help="info.json robot_type.", show_default=False
+    ),
+    resume: bool = typer.Option(
+        False, "--resume", help="Continue an interrupted export (after Ctrl-C or a crash)."
+    ),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a dataset felt exported earlier."),
+    json_report: Path | None = typer.Option(
+        None, "--json", help="Write the run report as JSON here.", show_default=False
+    ),
+) -> None:
+    """Export a replay buffer as a LeRobot v3.0 dataset (videos, parquet, stats).
+
+    [bold]Examples:[/bold]
+
+      felt export lerobot demo/train.zarr demo/train_lerobot --task "grasp the object"
+
+      felt export lerobot demos.zarr.zip out/ --vcodec h264 --crf 23 --action state
+    """
+    from feltcli.lerobot_export import ExportConfig, ExportProgress, export_lerobot
+
+    config = ExportConfig(
+        fps=fps,
+        task=task,
+        task_file=task_file,
+        action=action,  # type: ignore[arg-type]
+        state_keys=None
+        if state_keys is None
+        else tuple(k.strip() for k in state_keys.split(",") if k.strip()),
+        vcodec=vcodec,
+        crf=crf,
+        gop=gop,
+        robot_type=robot_type,
+        resume=resume,
+        overwrite=overwrite,
+    )
+    bar = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    )
+    tasks: dict[str, TaskID] = {}
+
+    def on_progress(event: ExportProgress) -> None:
+        if not tasks:
+            bar.start()
+        if event.phase not in tasks:
+            label = "episodes" if event.phase == "episodes" else "assembling"
+            tasks[event.phase] = bar.add_task(label, total=event.total, completed=event.done)
+        bar.update(tasks[event.phase], completed=event.done)
+
+    try:
+        report = export_lerobot(store, out_dir, config, progress=on_progress)
+    finally:
+        if tasks:
+            bar.stop()
+    table = Table(title="felt export lerobot", show_header=False, title_justify="left")
+    table.add_column(style="bold")
+    table.add_column()
+    table.add_row("dataset", f"{report.output}  (from {report.store})")
+    resumed = f", {report.resumed_episodes} from an earlier run" if report.resumed_episodes else ""
+    table.add_row("episodes", f"{report.episodes:,} ({report.frames:,} frames at {report.fps} fps){resumed}")
+    for name, source in report.features.items():
+        table.add_row(name, source)
+    table.add_row(
+        "files", f"{report.data_files} data, {report.video_files} video ({report.video_bytes / 1e6:.1f} MB)"
+    )
+    table.add_row("time", f"{report.seconds:.1f} s, {report.frames_per_s:,.1f} frames/s")
+    Console(highlight=False).print(table)
+    if json_report is not None:
+        json_report.parent.mkdir(parents=True, exist_ok=True)
+        json_report.write_text(json.dumps(report.to_dict(), indent=2) + "\n")
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(export_app, name="export")
