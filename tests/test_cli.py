@@ -1,7 +1,8 @@
-"""The `felt` CLI skeleton: help, version, error reporting."""
+"""The `felt` CLI skeleton: help, version, error reporting, start-up imports."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -40,3 +41,68 @@ def test_user_errors_are_one_red_line_and_exit_code_2(tmp_path, capsys: pytest.C
     assert code == 2
     assert "error:" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
+
+
+# What `felt --help` must not import: each costs from ~0.1 s (numpy) to ~2 s (torch) at start-up.
+HEAVY_MODULES = ("torch", "zarr", "numcodecs", "imagecodecs", "matplotlib", "av", "cv2", "scipy", "numpy")
+
+# Runs the CLI as `python -m feltcli ARGS` does, then prints which heavy modules it had imported.
+IMPORT_PROBE = """
+import json, runpy, sys
+heavy = set(sys.argv[1].split(","))
+sys.argv = ["felt", *sys.argv[2:]]
+try:
+    runpy.run_module("feltcli", run_name="__main__", alter_sys=True)
+except SystemExit as exc:
+    code = exc.code
+else:
+    code = 0
+loaded = sorted({name.split(".")[0] for name in sys.modules} & heavy)
+print(json.dumps({"exit": code, "loaded": loaded}), file=sys.stderr)
+"""
+
+
+def probe(args: list[str]) -> tuple[int, list[str]]:
+    """The exit code of `python -m feltcli ARGS` and the heavy modules it imported."""
+    out = subprocess.run(
+        [sys.executable, "-c", IMPORT_PROBE, ",".join(HEAVY_MODULES), *args], capture_output=True, text=True
+    )
+    result = json.loads(out.stderr.strip().splitlines()[-1])
+    return int(result["exit"] or 0), result["loaded"]
+
+
+COMMAND_PATHS = (
+    [],
+    ["sync"],
+    ["train"],
+    ["augment"],
+    ["metrics"],
+    ["baseline"],
+    ["baseline", "nn"],
+    ["baseline", "zeros"],
+    ["baseline", "mean-train-frame"],
+)
+
+
+@pytest.mark.parametrize("command", COMMAND_PATHS, ids=lambda c: " ".join(["felt", *c, "--help"]))
+def test_help_imports_no_core_module(command: list[str]) -> None:
+    assert probe([*command, "--help"]) == (0, [])
+
+
+def test_version_imports_no_core_module() -> None:
+    assert probe(["--version"]) == (0, [])
+
+
+def test_a_command_that_runs_imports_its_core_module(tmp_path) -> None:
+    # the probe does see imports: `felt sync` itself loads the sync pipeline before it refuses the input
+    code, loaded = probe(["sync", str(tmp_path / "no_raw"), str(tmp_path / "out.zarr")])
+    assert code == 2
+    assert {"zarr", "cv2", "av", "numpy"} <= set(loaded)
+
+
+def test_import_feltcli_is_light() -> None:
+    code = "import sys, feltcli; print(sorted({m.split('.')[0] for m in sys.modules} & set(sys.argv[1:])))"
+    out = subprocess.run(
+        [sys.executable, "-c", code, *HEAVY_MODULES], capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "[]"

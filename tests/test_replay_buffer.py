@@ -315,6 +315,29 @@ def test_stores_open_in_a_plain_python_after_import_feltcli(store_path: Path) ->
     assert int(out.stdout) == int(_episode(3)["camera0_rgb"].astype(np.int64).sum())
 
 
+def test_stores_open_with_plain_zarr_without_import_feltcli(store_path: Path) -> None:
+    # the numcodecs.codecs entry point of the installed package finds the JPEG-XL codec
+    with ReplayBuffer.create(store_path) as rb:
+        rb.add_episode(_episode(3))
+    code = (
+        "import sys, zarr; g = zarr.open_group(sys.argv[1], mode='r');"
+        "print(int(g['data/camera0_rgb'][:].astype('int64').sum()), 'feltcli' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(store_path)], capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split() == [str(int(_episode(3)["camera0_rgb"].astype(np.int64).sum())), "False"]
+
+
+def test_feltcli_replay_buffer_registers_the_codecs_on_first_use() -> None:
+    code = (
+        "import feltcli, numcodecs.registry as r; before = 'imagecodecs_jpegxl' in r.codec_registry;"
+        "feltcli.ReplayBuffer; print(before, 'imagecodecs_jpegxl' in r.codec_registry)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "True"]
+
+
 def test_zarr_2_reads_the_store_unchanged(store_path: Path) -> None:
     python = os.environ.get("FELT_ZARR2_PYTHON")
     if not python:

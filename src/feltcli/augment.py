@@ -34,6 +34,9 @@ from typing import Any, Literal
 
 import numpy as np
 
+from feltcli.defaults import AUGMENT_BATCH_SIZE as DEFAULT_BATCH_SIZE
+from feltcli.defaults import AUGMENT_MODES as MODES
+from feltcli.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LATENT_POOLS
 from feltcli.distributed import (
     SINGLE_PROCESS,
     DistContext,
@@ -66,12 +69,6 @@ from feltcli.replay_buffer import KEY_STATE_ATTR, KeyWriter, ReplayBuffer
 
 Mode = Literal["tactile", "latent"]
 LatentPool = Literal["none", "mean"]
-MODES: tuple[str, ...] = ("tactile", "latent")
-LATENT_POOLS: tuple[str, ...] = ("none", "mean")
-
-DEFAULT_RGB_KEY = "camera0_rgb"
-DEFAULT_TACTILE_KEY = "camera0_tactile"
-"""The key Touch-in-the-Wild-style visuo-tactile policies read, so they train on generated data unchanged."""
 DEFAULT_LATENT_KEY = "camera0_tactile_latent"
 CHECKPOINT_ENV = "FELT_CHECKPOINT"
 DEFAULT_RUNS_DIR = Path("runs")
@@ -80,7 +77,6 @@ COPY_ATTR = "feltcli_augment_copy"
 OUTPUT_CHUNK_BYTES = 2 << 20
 """Chunks of the written key hold at most ~2 MiB (a power-of-two number of rows): 512 tactile rows,
 4 paper-preset latent rows (384 KiB each). Progress is committed once per written chunk."""
-DEFAULT_BATCH_SIZE = 32
 MIN_READ_ROWS = 32
 """Frames per read call at least (whole batches): per-call overhead of a zarr read is ~ms, so tiny
 batches are read several at a time; images are stored one frame per chunk, so any block is aligned."""

@@ -26,16 +26,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from feltcli.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 from feltcli.errors import CheckpointError, ConfigError, StoreError
 from feltcli.replay_buffer import KEY_STATE_ATTR, ReplayBuffer
 
-DEFAULT_RGB_KEY = "camera0_rgb"
-DEFAULT_TACTILE_KEY = "camera0_tactile"
-BASELINE_KEYS = {
-    "nn": "camera0_tactile_pred_nn",
-    "zeros": "camera0_tactile_pred_zeros",
-    "mean-train-frame": "camera0_tactile_pred_mean",
-}
 DEFAULT_TACTILE_SHAPE = (12, 64)  # supplement Tab. "sensors": two 12x32 pads stored side by side
 WRITE_BLOCK_ROWS = 4096
 

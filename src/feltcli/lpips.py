@@ -40,6 +40,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from feltcli.defaults import LPIPS_SIZE as DEFAULT_LPIPS_SIZE
 from feltcli.errors import CheckpointError, ConfigError
 
 ALEXNET_FILENAME = "alexnet-owt-7be5be79.pth"
@@ -47,7 +48,6 @@ LPIPS_HEADS_RELATIVE = Path("weights") / "v0.1" / "alex.pth"
 LPIPS_CHANNELS: tuple[int, ...] = (64, 192, 384, 256, 256)
 LPIPS_SHIFT = (-0.030, -0.088, -0.188)
 LPIPS_SCALE = (0.458, 0.448, 0.450)
-DEFAULT_LPIPS_SIZE: tuple[int, int] = (48, 256)
 MIN_LPIPS_SIDE = 31
 NORMALIZE_EPS = 1e-10
 # torchvision AlexNet `features` indices of the five convolutions and of the ReLUs LPIPS taps.

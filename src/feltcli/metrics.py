@@ -22,10 +22,10 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
+from feltcli.defaults import DEFAULT_TACTILE_KEY
 from feltcli.errors import ConfigError, InputError
 from feltcli.replay_buffer import ReplayBuffer
 
-DEFAULT_TACTILE_KEY = "camera0_tactile"
 TIMESTAMP_KEY = "timestamp"
 DEFAULT_BLOCK_ROWS = 4096
 

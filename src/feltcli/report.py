@@ -26,6 +26,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.image import AxesImage
 
+from feltcli.defaults import DEFAULT_RGB_KEY
 from feltcli.errors import StoreError
 from feltcli.metrics import (
     Align,
@@ -36,7 +37,6 @@ from feltcli.metrics import (
     panel_contact,
 )
 
-DEFAULT_RGB_KEY = "camera0_rgb"
 METRIC_LABELS = {
     "mae": "MAE ↓",
     "lpips": "LPIPS ↓",

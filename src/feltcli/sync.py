@@ -52,6 +52,18 @@ import numpy as np
 
 from feltcli.chunk_writer import EncodedRows, encode_row
 from feltcli.cores import usable_cores
+from feltcli.defaults import (
+    ARUCO_DETECT_WIDTH,
+    ARUCO_DICT,
+    BLOCK_FRAMES,
+    IMAGE_CODEC,
+    INPAINT_METHOD,
+    MAX_TACTILE_GAP_S,
+    OUTPUT_SIZE,
+    RGB_LATENCY_S,
+    ROBOT_LATENCY_S,
+    TACTILE_LATENCY_S,
+)
 from feltcli.errors import ConfigError, FeltError, InputError, StoreError
 from feltcli.raw_episode import (
     RawEpisode,
@@ -64,19 +76,13 @@ from feltcli.raw_episode import (
 )
 from feltcli.replay_buffer import IMAGE_CODECS, ReplayBuffer, make_compressor
 from feltcli.timeline import (
-    MAX_TACTILE_GAP_S,
-    RGB_LATENCY_S,
-    ROBOT_LATENCY_S,
-    TACTILE_LATENCY_S,
     Alignment,
     align_frames,
     resample_robot,
 )
 from feltcli.video import DecodedFrame, FrameReader, VideoInfo, estimate_frame_count, frame_times, probe_video
 from feltcli.visual import (
-    ARUCO_DICT,
     INPAINT_METHODS,
-    OUTPUT_SIZE,
     TAG_ENLARGE,
     CropBox,
     FrameCleaner,
@@ -85,13 +91,6 @@ from feltcli.visual import (
     detection_factor,
     single_threaded_opencv,
 )
-
-ARUCO_DETECT_WIDTH = 720
-"""Tags are detected on the luma reduced by a whole factor to at most this width (2704 → 676,
-1920 → 640): ≈ 1–2 ms instead of ≈ 24 ms at 2704×1520, 100 % recall against full-resolution
-detection on the example dataset (``bench/sync_bench.py`` prints the recall)."""
-BLOCK_FRAMES = 128
-"""Rows per block: a 224² RGB block is 19 MB; bigger blocks amortize the per-block low-dim writes."""
 
 OUTPUT_KEYS = (
     "camera0_rgb",
@@ -123,8 +122,8 @@ class SyncSettings:
     aruco_dict: str = ARUCO_DICT
     aruco_detect_width: int = ARUCO_DETECT_WIDTH
     tag_enlarge: float = TAG_ENLARGE
-    inpaint_method: str = "fill"
-    image_codec: str = "jpegxl"
+    inpaint_method: str = INPAINT_METHOD
+    image_codec: str = IMAGE_CODEC
 
     def validate(self) -> SyncSettings:
         kinds = {

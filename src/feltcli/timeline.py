@@ -23,16 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+# the paper's latencies and gap (supplement, "Timestamp Alignment"), also shown by `felt sync --help`
+from feltcli.defaults import MAX_TACTILE_GAP_S, RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
 from feltcli.errors import InputError
-
-RGB_LATENCY_S = 0.315
-"""GoPro→HDMI capture latency (paper supplement, "Timestamp Alignment"), QR-code calibrated."""
-TACTILE_LATENCY_S = 0.020
-"""FlexiTac tactile latency (paper supplement, "Timestamp Alignment")."""
-ROBOT_LATENCY_S = 0.001
-"""xArm7 robot-state latency (paper supplement, "Timestamp Alignment")."""
-MAX_TACTILE_GAP_S = 0.100
-"""Episodes whose largest RGB-to-tactile matching gap exceeds this are excluded (paper supplement)."""
 
 
 class EpisodeRejected(InputError):

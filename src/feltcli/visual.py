@@ -29,11 +29,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from feltcli.defaults import ARUCO_DICT
 from feltcli.errors import ConfigError
 
-OUTPUT_SIZE = 224
-"""Stored frame side (paper supplement, "Timestamp Alignment": centre-cropped and resized to 224×224)."""
-ARUCO_DICT = "DICT_4X4_50"
 TAG_ENLARGE = 1.3
 """Each detected tag quad is scaled by this about its centre before inpainting, so the black border's
 anti-aliased edge and a part of the white quiet zone go too."""

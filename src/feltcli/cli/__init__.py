@@ -1,6 +1,9 @@
 """The `felt` command line: parsing and printing only; every command calls one core function.
 
 Each command lives in its own module of this package (``cli/sync.py`` …) and is registered here.
+A command module declares its options (its typed signature) but imports its core module inside the
+command, when it runs: ``felt --help``, ``felt --version`` and ``felt COMMAND --help`` import
+neither torch nor zarr (``tests/test_cli.py`` checks; ``bench/startup_bench.py`` times them).
 A :class:`~feltcli.errors.FeltError` becomes one red line on stderr and exit code 2; any other
 exception is a bug and shows its traceback.
 """
@@ -18,7 +21,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from feltcli import __version__
+import feltcli
 from feltcli.cli import augment, baseline, metrics, sync, train
 from feltcli.errors import USER_ERROR_EXIT_CODE, FeltError
 
@@ -38,7 +41,7 @@ app = typer.Typer(
 
 def _version_callback(value: bool) -> None:
     if value:
-        typer.echo(f"felt {__version__}")
+        typer.echo(f"felt {feltcli.__version__}")
         raise typer.Exit(0)
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
 import typer
 from rich.console import Console
 from rich.progress import (
@@ -22,19 +22,11 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
-from feltcli import distributed
-from feltcli.augment import (
-    DEFAULT_BATCH_SIZE,
-    DEFAULT_RGB_KEY,
-    LATENT_POOLS,
-    MODES,
-    AugmentConfig,
-    AugmentProgress,
-    AugmentReport,
-    augment_store,
-)
+from feltcli.defaults import AUGMENT_BATCH_SIZE, AUGMENT_MODES, DEFAULT_RGB_KEY, LATENT_POOLS
 from feltcli.errors import USER_ERROR_EXIT_CODE, ConfigError
-from feltcli.inference import PRECISIONS
+
+if TYPE_CHECKING:
+    from feltcli.augment import AugmentProgress, AugmentReport
 
 console = Console(stderr=True, highlight=False)
 
@@ -90,7 +82,7 @@ def augment(
         None,
         "--batch-size",
         "-b",
-        help=f"Frames per model call (default {DEFAULT_BATCH_SIZE}; --resume: as started).",
+        help=f"Frames per model call (default {AUGMENT_BATCH_SIZE}; --resume: as started).",
         show_default=False,
     ),
     device: str = typer.Option("cpu", "--device", help="cpu, cuda or cuda:N."),
@@ -142,8 +134,14 @@ def augment(
 
       torchrun --nproc-per-node 4 -m feltcli augment big.zarr --device cuda   (one GPU per process)
     """
+    import torch
+
+    from feltcli import distributed
+    from feltcli.augment import AugmentConfig, augment_store
+    from feltcli.inference import PRECISIONS
+
     config = AugmentConfig(
-        mode=_choice(mode, MODES, "--mode"),  # type: ignore[arg-type]
+        mode=_choice(mode, AUGMENT_MODES, "--mode"),  # type: ignore[arg-type]
         key=key,
         rgb_key=rgb_key,
         latent_pool=_choice(latent_pool, LATENT_POOLS, "--latent-pool"),  # type: ignore[arg-type]

@@ -7,6 +7,7 @@ import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
@@ -21,19 +22,11 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from feltcli.baselines import (
-    BASELINE_KEYS,
-    DEFAULT_RGB_KEY,
-    DEFAULT_TACTILE_KEY,
-    BaselineResult,
-    ProgressCallback,
-    encoder_descriptor_fn,
-    load_retrieval_encoder,
-    mean_train_frame_baseline,
-    nearest_neighbour_baseline,
-    zeros_baseline,
-)
+from feltcli.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 from feltcli.errors import InputError
+
+if TYPE_CHECKING:
+    from feltcli.baselines import BaselineResult, ProgressCallback
 
 console = Console(stderr=True, highlight=False)
 
@@ -139,6 +132,8 @@ def nn(
 
     [bold]Example:[/bold] felt baseline nn train.zarr test.zarr --encoder-weights dinov2_vitb14_pretrain.pth
     """
+    from feltcli.baselines import encoder_descriptor_fn, load_retrieval_encoder, nearest_neighbour_baseline
+
     _check_json(json_path, overwrite)
     encoder, info = load_retrieval_encoder(
         encoder_weights=encoder_weights, checkpoint=checkpoint, encoder_size=encoder_size, device=device
@@ -175,6 +170,8 @@ def zeros(
 
     [bold]Example:[/bold] felt baseline zeros test.zarr
     """
+    from feltcli.baselines import zeros_baseline
+
     _check_json(json_path, overwrite)
     with _progress() as progress:
         result = zeros_baseline(
@@ -202,6 +199,8 @@ def mean_train_frame(
 
     [bold]Example:[/bold] felt baseline mean-train-frame train.zarr test.zarr
     """
+    from feltcli.baselines import mean_train_frame_baseline
+
     _check_json(json_path, overwrite)
     with _progress() as progress:
         result = mean_train_frame_baseline(

@@ -6,8 +6,8 @@ import json
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.progress import (
@@ -20,11 +20,13 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from feltcli.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
 from feltcli.errors import ConfigError, InputError
-from feltcli.lpips import DEFAULT_LPIPS_SIZE, load_lpips_scorer
-from feltcli.metrics import DEFAULT_TACTILE_KEY, MetricsConfig, MetricsReport, evaluate_stores
-from feltcli.replay_buffer import ReplayBuffer
-from feltcli.report import DEFAULT_RGB_KEY, METRIC_LABELS, choose_sample_rows, collect_samples, write_report
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from feltcli.metrics import MetricsReport
 
 console = Console(stderr=True, highlight=False)
 
@@ -80,7 +82,7 @@ def metrics(
     ),
     no_lpips: bool = typer.Option(False, "--no-lpips", help="Skip LPIPS (the slow metric)."),
     lpips_size: str = typer.Option(
-        f"{DEFAULT_LPIPS_SIZE[0]}x{DEFAULT_LPIPS_SIZE[1]}", "--lpips-size", help="Upsampled LPIPS input HxW."
+        f"{LPIPS_SIZE[0]}x{LPIPS_SIZE[1]}", "--lpips-size", help="Upsampled LPIPS input HxW."
     ),
     device: str = typer.Option("cpu", "--device", help="Device for LPIPS: cpu, cuda or cuda:N."),
     json_path: Path | None = typer.Option(
@@ -106,6 +108,10 @@ def metrics(
 
       felt metrics pred.zarr gt.zarr --lpips-weights alexnet-owt-7be5be79.pth --lpips-heads alex.pth
     """
+    from feltcli.lpips import load_lpips_scorer
+    from feltcli.metrics import MetricsConfig, evaluate_stores
+    from feltcli.report import choose_sample_rows, collect_samples, write_report
+
     if align not in ("index", "timestamp"):
         raise ConfigError(f"--align {align!r} is not one of index, timestamp")
     if samples < 0:
@@ -178,6 +184,8 @@ def metrics(
 
 
 def _episode_ends(path: Path) -> np.ndarray:
+    from feltcli.replay_buffer import ReplayBuffer
+
     with ReplayBuffer.open(path, "r") as rb:
         return rb.episode_ends
 
@@ -187,6 +195,8 @@ def _fmt(value: float, digits: int = 4) -> str:
 
 
 def overall_table(result: MetricsReport) -> Table:
+    from feltcli.report import METRIC_LABELS
+
     table = Table(
         title=f"felt metrics: {result.n_frames:,} frames, {len(result.per_episode)} episodes",
         title_justify="left",

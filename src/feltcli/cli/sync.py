@@ -6,7 +6,7 @@ import dataclasses
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 from rich.console import Console
@@ -24,10 +24,11 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
+from feltcli import defaults
 from feltcli.errors import ConfigError, InputError
-from feltcli.sync import SyncProgress, SyncReport, SyncSettings, default_workers, sync_dataset
 
-DEFAULTS = SyncSettings()
+if TYPE_CHECKING:
+    from feltcli.sync import SyncProgress, SyncReport, SyncSettings
 
 
 class _RateColumn(ProgressColumn):
@@ -42,6 +43,8 @@ class _RateColumn(ProgressColumn):
 
 def _settings(config: Path | None, flags: dict[str, Any]) -> SyncSettings:
     """Defaults ← ``--config`` JSON file ← flags given on the command line."""
+    from feltcli.sync import SyncSettings
+
     values: dict[str, Any] = {}
     if config is not None:
         try:
@@ -104,22 +107,22 @@ def sync(
     rgb_latency: float = typer.Option(
         None,
         "--rgb-latency",
-        help=f"RGB latency (s), GoPro→HDMI capture. \\[default: {DEFAULTS.rgb_latency_s}]",
+        help=f"RGB latency (s), GoPro→HDMI capture. \\[default: {defaults.RGB_LATENCY_S}]",
     ),
     tactile_latency: float = typer.Option(
-        None, "--tactile-latency", help=f"Tactile latency (s). \\[default: {DEFAULTS.tactile_latency_s}]"
+        None, "--tactile-latency", help=f"Tactile latency (s). \\[default: {defaults.TACTILE_LATENCY_S}]"
     ),
     robot_latency: float = typer.Option(
-        None, "--robot-latency", help=f"Robot-state latency (s). \\[default: {DEFAULTS.robot_latency_s}]"
+        None, "--robot-latency", help=f"Robot-state latency (s). \\[default: {defaults.ROBOT_LATENCY_S}]"
     ),
     max_tactile_gap: float = typer.Option(
         None,
         "--max-tactile-gap",
         help=f"Reject an episode when a frame's matched tactile sample is further (s). "
-        f"\\[default: {DEFAULTS.max_tactile_gap_s}]",
+        f"\\[default: {defaults.MAX_TACTILE_GAP_S}]",
     ),
     size: int = typer.Option(
-        None, "--size", help=f"Side of the stored square frames (px). \\[default: {DEFAULTS.size}]"
+        None, "--size", help=f"Side of the stored square frames (px). \\[default: {defaults.OUTPUT_SIZE}]"
     ),
     mask: Path = typer.Option(
         None, "--mask", help="Artifact mask (white = keep) for episodes whose meta.json names none."
@@ -127,7 +130,7 @@ def sync(
     aruco_dict: str = typer.Option(
         None,
         "--aruco-dict",
-        help=f"OpenCV ArUco dictionary of the tags to inpaint. \\[default: {DEFAULTS.aruco_dict}]",
+        help=f"OpenCV ArUco dictionary of the tags to inpaint. \\[default: {defaults.ARUCO_DICT}]",
     ),
     no_inpaint: bool = typer.Option(
         False, "--no-inpaint", help="Keep ArUco tags (no detection, no inpainting)."
@@ -135,23 +138,23 @@ def sync(
     inpaint_method: str = typer.Option(
         None,
         "--inpaint-method",
-        help=f"fill (border colour) or telea (cv2.inpaint). \\[default: {DEFAULTS.inpaint_method}]",
+        help=f"fill (border colour) or telea (cv2.inpaint). \\[default: {defaults.INPAINT_METHOD}]",
     ),
     aruco_detect_width: int = typer.Option(
         None,
         "--aruco-detect-width",
         help=f"Detect tags on the frame reduced by a whole factor to at most this width (px). "
-        f"\\[default: {DEFAULTS.aruco_detect_width}]",
+        f"\\[default: {defaults.ARUCO_DETECT_WIDTH}]",
     ),
     image_codec: str = typer.Option(
         None,
         "--image-codec",
         help="camera0_rgb codec: jpegxl (lossless), jpegxl-lossy or blosc-zstd. "
-        f"\\[default: {DEFAULTS.image_codec}]",
+        f"\\[default: {defaults.IMAGE_CODEC}]",
     ),
     config: Path = typer.Option(None, "--config", help="JSON file of settings (flags given here win)."),
     block_frames: int = typer.Option(
-        128, "--block-frames", help="Frames per written block (memory per block)."
+        defaults.BLOCK_FRAMES, "--block-frames", help="Frames per written block (memory per block)."
     ),
     decode_threads: int = typer.Option(
         None, "--decode-threads", help="Decoder threads per worker. \\[default: cores / workers]"
@@ -171,6 +174,8 @@ def sync(
 
     [bold]Example:[/bold] felt sync raw/ out.zarr --workers 2 --json report.json
     """
+    from feltcli.sync import default_workers, sync_dataset
+
     settings = _settings(
         config,
         {

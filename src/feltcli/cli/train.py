@@ -6,33 +6,19 @@ import json
 import os
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
 import typer
 from rich.console import Console, Group
 from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from feltcli import distributed
-from feltcli.checkpoint import read_checkpoint
-from feltcli.cores import usable_cores
+from feltcli.defaults import ABLATIONS, TRAIN_PRECISIONS, TRAIN_PRESETS
 from feltcli.errors import USER_ERROR_EXIT_CODE, ConfigError, FeltError
-from feltcli.generator import ABLATIONS
-from feltcli.train import (
-    PRECISIONS,
-    PRESETS,
-    RUNTIME_FIELDS,
-    RunConfig,
-    TrainEvent,
-    TrainResult,
-    apply_overrides,
-    load_config_file,
-    preset_config,
-    resolve_device,
-)
-from feltcli.train import train as run_training
+
+if TYPE_CHECKING:
+    from feltcli.train import RunConfig, TrainEvent, TrainResult
 
 console = Console(stderr=True, highlight=False)
 
@@ -143,7 +129,7 @@ def train(
         help="Validation store (repeatable); default: an 80/20 split by episode.",
         show_default=False,
     ),
-    preset: str = typer.Option("tiny", "--preset", help=f"Settings preset: {' | '.join(PRESETS)}."),
+    preset: str = typer.Option("tiny", "--preset", help=f"Settings preset: {' | '.join(TRAIN_PRESETS)}."),
     config_file: Path | None = typer.Option(
         None,
         "--config",
@@ -178,7 +164,7 @@ def train(
         None, "--device", help="auto, cpu, cuda or cuda:N.", show_default=False
     ),
     precision: str | None = typer.Option(
-        None, "--precision", help=f"{' | '.join(PRECISIONS)} autocast.", show_default=False
+        None, "--precision", help=f"{' | '.join(TRAIN_PRECISIONS)} autocast.", show_default=False
     ),
     mask: Path | None = typer.Option(
         None,
@@ -207,6 +193,13 @@ def train(
 
       torchrun --nproc-per-node 8 -m feltcli train data.zarr --out runs/paper --preset paper --device cuda
     """
+    import torch
+
+    from feltcli import distributed
+    from feltcli.cores import usable_cores
+    from feltcli.train import resolve_device
+    from feltcli.train import train as run_training
+
     ctx = distributed.context_from_env()
     try:
         train_flags = {
@@ -305,6 +298,8 @@ def _config_from_options(
     cache_features: bool,
 ) -> RunConfig | None:
     """The run config the options ask for (None: a resumed run's own, unchanged)."""
+    from feltcli.train import RUNTIME_FIELDS, apply_overrides, load_config_file, preset_config
+
     train_overrides: dict[str, Any] = {}
     for name, value in train_flags.items():
         if value is not None:
@@ -345,6 +340,9 @@ def _config_from_options(
 
 
 def _resumed_config(out: Path, runtime: dict[str, Any]) -> RunConfig:
+    from feltcli.checkpoint import read_checkpoint
+    from feltcli.train import RunConfig, apply_overrides
+
     saved = read_checkpoint(out / "last.pt")["config"]
     return apply_overrides(RunConfig.from_dict(saved), {"train": runtime})
 
