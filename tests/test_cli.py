@@ -43,6 +43,37 @@ def test_user_errors_are_one_red_line_and_exit_code_2(tmp_path, capsys: pytest.C
     assert len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["sync"], "Missing argument"),
+        (["sync", "raw", "out.zarr", "--bogus"], "No such option: --bogus"),
+        (["sync", "raw", "out.zarr", "--workers", "two"], "Invalid value for '--workers'"),
+    ],
+)
+def test_usage_errors_show_the_usage_and_exit_2_without_a_traceback(
+    args: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, _, err = run_felt(args, capsys)
+    assert code == 2
+    assert "Usage: felt sync" in err and message in err and "Traceback" not in err
+
+
+def test_felt_alone_shows_the_commands_and_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = run_felt([], capsys)
+    assert code == 2 and "Traceback" not in err
+    assert all(command in out for command in ("sync", "train", "augment", "metrics", "baseline"))
+
+
+def test_the_cli_runs_without_the_click_package() -> None:
+    # click is no dependency (typer has its own copy): block it as an install without it would
+    code = (
+        "import sys; sys.modules['click'] = None; from feltcli.cli import main; main(['sync', '--bogus'])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 2 and "No such option: --bogus" in out.stderr, out.stderr
+
+
 # What `felt --help` must not import: each costs from ~0.1 s (numpy) to ~2 s (torch) at start-up.
 HEAVY_MODULES = ("torch", "zarr", "numcodecs", "imagecodecs", "matplotlib", "av", "cv2", "scipy", "numpy")
 

@@ -16,7 +16,6 @@ import sys
 import threading
 from collections.abc import Sequence
 
-import click
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -93,12 +92,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     except FeltError as exc:
         err_console.print(f"[bold red]error:[/bold red] {escape(exc.one_line())}")
         sys.exit(USER_ERROR_EXIT_CODE)
-    except click.exceptions.Exit as exc:
+    except typer.Exit as exc:
         sys.exit(exc.exit_code)
-    except click.ClickException as exc:
-        exc.show()
+    except typer.TyperException as exc:  # a usage error: missing argument, unknown option, bad value
+        from typer import rich_utils
+
+        rich_utils.rich_format_error(exc)  # type: ignore[arg-type]  # as a standalone Typer app shows it
         sys.exit(exc.exit_code)
-    except (click.exceptions.Abort, KeyboardInterrupt):
+    except (typer.Abort, KeyboardInterrupt):
         _print_interrupted()
         sys.exit(INTERRUPTED_EXIT_CODE)
     finally:
