@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import json
+import re
+import shlex
 import subprocess
 import sys
+from typing import Any
 
 import pytest
+import typer
 
-from feltcli import __version__
-from feltcli.cli import main
+from feltcli import __version__, defaults
+from feltcli.cli import app, main
 
 
 def run_felt(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
@@ -137,3 +141,100 @@ def test_import_feltcli_is_light() -> None:
         [sys.executable, "-c", code, *HEAVY_MODULES], capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == "[]"
+
+
+# Help that reads right (issue 18): flags take no value, positionals are upper-case names, and each
+# help shows one example line that parses as written.
+USAGE = {
+    "felt": "felt [OPTIONS] COMMAND [ARGS]...",
+    "felt sync": "felt sync [OPTIONS] RAW OUT",
+    "felt train": "felt train [OPTIONS] DATA...",
+    "felt augment": "felt augment [OPTIONS] STORE",
+    "felt metrics": "felt metrics [OPTIONS] PRED GT",
+    "felt baseline": "felt baseline [OPTIONS] COMMAND [ARGS]...",
+    "felt baseline nn": "felt baseline nn [OPTIONS] TRAIN TARGET",
+    "felt baseline zeros": "felt baseline zeros [OPTIONS] TARGET",
+    "felt baseline mean-train-frame": "felt baseline mean-train-frame [OPTIONS] TRAIN TARGET",
+}
+EXAMPLE_LINE = re.compile(r"^\s*Example: (felt .*?)\s*$", re.MULTILINE)
+
+
+def help_text(command: list[str], capsys: pytest.CaptureFixture[str], width: int = 200) -> str:
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("COLUMNS", str(width))  # one help row per line
+        code, out, _ = run_felt([*command, "--help"], capsys)
+    assert code == 0
+    return out
+
+
+def click_command(path: list[str], root: Any) -> Any:
+    command = root
+    for name in path:
+        command = command.commands[name]
+    return command
+
+
+def test_usage_lines_name_the_positionals_in_upper_case() -> None:
+    assert sorted(USAGE) == sorted(" ".join(["felt", *c]) for c in COMMAND_PATHS)
+
+
+@pytest.mark.parametrize("command", COMMAND_PATHS, ids=lambda c: " ".join(["felt", *c]))
+def test_help_shows_flags_without_a_value_and_positionals_upper_case(
+    command: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = help_text(command, capsys)
+    assert f"Usage: {USAGE[' '.join(['felt', *command])]}" in out
+    assert "<bool>" not in out and "{" not in out
+    cmd = click_command(command, typer.main.get_command(app))
+    params = cmd.get_params(typer.Context(cmd))
+    for param in params:
+        if param.param_type_name == "argument":
+            assert re.search(rf"│ +\* +{param.name.upper()}(\.\.\.)? +<", out), param.name
+            continue
+        long = next(o for o in param.opts if o.startswith("--"))
+        row = next(line for line in out.splitlines() if re.match(rf"\s*│\s*(\*\s+)?{long}\s", line))
+        after = row.split(long, 1)[1].split()
+        after = after[1:] if after and re.fullmatch(r"-\w", after[0]) else after
+        takes_value = not getattr(param, "is_flag", False)
+        assert after[0].startswith("<") == takes_value, row
+
+
+@pytest.mark.parametrize("command", COMMAND_PATHS, ids=lambda c: " ".join(["felt", *c]))
+def test_each_help_has_one_example_that_parses_as_written(
+    command: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    examples = EXAMPLE_LINE.findall(help_text(command, capsys))
+    assert len(examples) == 1, examples
+    example = examples[0]
+    assert len("Example: " + example) <= 78, "the line wraps in an 80-column terminal"
+    args = shlex.split(example)[1:]
+    assert args[: len(command)] == command
+
+    # parse it with the real options, every command's body replaced by a recorder
+    root = typer.main.get_command(app)
+    ran: list[tuple[str, dict[str, Any]]] = []
+    leaves = [c for c in COMMAND_PATHS if c and not hasattr(click_command(c, root), "commands")]
+    for leaf in leaves:
+        click_command(leaf, root).callback = lambda _name=" ".join(leaf), **params: ran.append(
+            (_name, params)
+        )
+    assert root.main(args=args, prog_name="felt", standalone_mode=False) in (None, 0)
+    assert len(ran) == 1 and args[: len(ran[0][0].split())] == ran[0][0].split()
+
+
+def test_an_example_with_a_wrong_option_would_fail_to_parse() -> None:
+    root = typer.main.get_command(app)
+    click_command(["sync"], root).callback = lambda **params: None
+    with pytest.raises(typer.TyperException, match="No such option"):
+        root.main(args=["sync", "raw/", "out.zarr", "--worker", "2"], prog_name="felt", standalone_mode=False)
+
+
+def test_train_help_lists_the_presets_precisions_and_ablations_train_accepts() -> None:
+    from feltcli.generator import ABLATIONS
+    from feltcli.train import PRECISIONS, PRESETS
+
+    assert (defaults.TRAIN_PRESETS, defaults.TRAIN_PRECISIONS, defaults.ABLATIONS) == (
+        PRESETS,
+        PRECISIONS,
+        ABLATIONS,
+    )

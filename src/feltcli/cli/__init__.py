@@ -22,14 +22,17 @@ from rich.markup import escape
 
 import feltcli
 from feltcli.cli import augment, baseline, metrics, sync, train
+from feltcli.cli._help import FeltGroup
 from feltcli.errors import USER_ERROR_EXIT_CODE, FeltError
 
 app = typer.Typer(
+    cls=FeltGroup,
     name="felt",
     help=(
         "FELT visuo-tactile pipeline: [bold]sync[/bold] raw demonstrations into a replay buffer, "
         "[bold]train[/bold] the tactile generator, [bold]augment[/bold] vision-only data, "
         "score predictions with [bold]metrics[/bold]."
+        "\n\n[bold]Example:[/bold] felt sync raw/ out.zarr"
     ),
     rich_markup_mode="rich",
     no_args_is_help=True,

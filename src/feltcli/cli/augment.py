@@ -22,6 +22,7 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
+from feltcli.cli._help import FeltCommand
 from feltcli.defaults import AUGMENT_BATCH_SIZE, AUGMENT_MODES, DEFAULT_RGB_KEY, LATENT_POOLS
 from feltcli.errors import USER_ERROR_EXIT_CODE, ConfigError
 
@@ -124,15 +125,10 @@ def augment(
 ) -> None:
     """Write generated tactile images or latent features into a replay buffer.
 
-    [bold]Examples:[/bold]
+    A .zarr.zip store needs --output (a copy of the store gets the new key).
+    --resume continues after Ctrl-C or a crash; under torchrun each process writes its own rows.
 
-      felt augment vision_only.zarr --mode latent
-
-      felt augment data.zarr --checkpoint runs/tiny/best.pt --mode tactile --key camera0_tactile_generated
-
-      felt augment demos.zarr.zip --output demos_tactile.zarr --device cuda --precision bf16
-
-      torchrun --nproc-per-node 4 -m feltcli augment big.zarr --device cuda   (one GPU per process)
+    [bold]Example:[/bold] felt augment vision_only.zarr --mode latent
     """
     import torch
 
@@ -253,4 +249,4 @@ def _print_summary(report: AugmentReport) -> None:
 
 
 def register(app: typer.Typer) -> None:
-    app.command(name="augment")(augment)
+    app.command(name="augment", cls=FeltCommand)(augment)

@@ -22,6 +22,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from feltcli.cli._help import FeltCommand, FeltGroup
 from feltcli.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 from feltcli.errors import InputError
 
@@ -31,7 +32,11 @@ if TYPE_CHECKING:
 console = Console(stderr=True, highlight=False)
 
 baseline_app = typer.Typer(
-    help="Baseline predictors written as prediction keys: nearest neighbour, zeros, mean training frame.",
+    cls=FeltGroup,
+    help=(
+        "Baseline predictors written as prediction keys: nearest neighbour, zeros, mean training frame."
+        "\n\n[bold]Example:[/bold] felt baseline zeros test.zarr"
+    ),
     no_args_is_help=True,
 )
 
@@ -94,7 +99,7 @@ TACTILE_HELP = "Tactile key of the training store (and shape reference)."
 JSON_HELP = "Write what was done as JSON here."
 
 
-@baseline_app.command("nn")
+@baseline_app.command("nn", cls=FeltCommand)
 def nn(
     train: Path = typer.Argument(
         ..., help="Training store: camera0_rgb frames and their tactile images.", show_default=False
@@ -127,10 +132,12 @@ def nn(
     ),
     json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP, show_default=False),
 ) -> None:
-    """Nearest-neighbour retrieval: each TARGET frame gets the tactile image of the most similar TRAIN frame
-    (frozen encoder, mean-pooled L2-normalised tokens, cosine similarity).
+    """Nearest-neighbour retrieval: each TARGET frame gets the tactile image of the most similar TRAIN frame.
 
-    [bold]Example:[/bold] felt baseline nn train.zarr test.zarr --encoder-weights dinov2_vitb14_pretrain.pth
+    Similarity: cosine of mean-pooled, L2-normalised tokens of a frozen encoder,
+    DINOv2 (--encoder-weights dinov2_vitb14_pretrain.pth) or a felt train checkpoint's (--checkpoint).
+
+    [bold]Example:[/bold] felt baseline nn train.zarr test.zarr --checkpoint runs/tiny/best.pt
     """
     from feltcli.baselines import encoder_descriptor_fn, load_retrieval_encoder, nearest_neighbour_baseline
 
@@ -154,7 +161,7 @@ def nn(
     _summary(result, json_path)
 
 
-@baseline_app.command("zeros")
+@baseline_app.command("zeros", cls=FeltCommand)
 def zeros(
     target: Path = typer.Argument(..., help="Store to predict for; gets the new key.", show_default=False),
     key: str = typer.Option(BASELINE_KEYS["zeros"], "--key", help=KEY_HELP.format(BASELINE_KEYS["zeros"])),
@@ -180,7 +187,7 @@ def zeros(
     _summary(result, json_path)
 
 
-@baseline_app.command("mean-train-frame")
+@baseline_app.command("mean-train-frame", cls=FeltCommand)
 def mean_train_frame(
     train: Path = typer.Argument(
         ..., help="Training store whose tactile frames are averaged.", show_default=False

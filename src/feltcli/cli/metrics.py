@@ -20,6 +20,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from feltcli.cli._help import FeltCommand
 from feltcli.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
 from feltcli.errors import ConfigError, InputError
 
@@ -97,16 +98,13 @@ def metrics(
         False, "--overwrite", help="Replace an existing --json file / --report folder."
     ),
 ) -> None:
-    """Score predicted tactile images against ground truth: LPIPS, energy ratio, frame accuracy,
-    panel asymmetry error, temporal stability, with 95% bootstrap CIs over episodes.
+    """Score predicted tactile images against ground truth, with 95% bootstrap CIs over episodes.
 
-    [bold]Examples:[/bold]
+    LPIPS, energy ratio, frame accuracy, panel asymmetry error and temporal stability.
+    LPIPS needs --lpips-weights alexnet-owt-7be5be79.pth --lpips-heads alex.pth (else: unavailable).
+    --report DIR writes sample frames, threshold-sweep curves and per-episode bars.
 
-      felt metrics pred.zarr gt.zarr --json metrics.json
-
-      felt metrics test.zarr test.zarr --pred-key camera0_tactile_pred_nn --sweep --report report/
-
-      felt metrics pred.zarr gt.zarr --lpips-weights alexnet-owt-7be5be79.pth --lpips-heads alex.pth
+    [bold]Example:[/bold] felt metrics pred.zarr gt.zarr --json metrics.json
     """
     from feltcli.lpips import load_lpips_scorer
     from feltcli.metrics import MetricsConfig, evaluate_stores
@@ -256,4 +254,4 @@ def per_episode_table(result: MetricsReport) -> Table:
 
 
 def register(app: typer.Typer) -> None:
-    app.command(name="metrics")(metrics)
+    app.command(name="metrics", cls=FeltCommand)(metrics)

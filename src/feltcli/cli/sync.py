@@ -25,6 +25,7 @@ from rich.table import Table
 from rich.text import Text
 
 from feltcli import defaults
+from feltcli.cli._help import FeltCommand
 from feltcli.errors import ConfigError, InputError
 
 if TYPE_CHECKING:
@@ -252,4 +253,4 @@ def sync(
 
 
 def register(app: typer.Typer) -> None:
-    app.command(name="sync")(sync)
+    app.command(name="sync", cls=FeltCommand)(sync)

@@ -14,6 +14,7 @@ from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from feltcli.cli._help import FeltCommand
 from feltcli.defaults import ABLATIONS, TRAIN_PRECISIONS, TRAIN_PRESETS
 from feltcli.errors import USER_ERROR_EXIT_CODE, ConfigError, FeltError
 
@@ -183,15 +184,10 @@ def train(
 ) -> None:
     """Train the FELT tactile generator on paired replay buffers.
 
-    [bold]Examples:[/bold]
+    The paper's protocol: --preset paper --encoder-weights dinov2_vitb14_pretrain.pth (on a GPU).
+    --resume continues an interrupted run exactly; torchrun -m feltcli train runs data-parallel.
 
-      felt train data.zarr --out runs/tiny
-
-      felt train data.zarr --out runs/paper --preset paper --encoder-weights dinov2_vitb14_pretrain.pth
-
-      felt train data.zarr --out runs/paper --resume
-
-      torchrun --nproc-per-node 8 -m feltcli train data.zarr --out runs/paper --preset paper --device cuda
+    [bold]Example:[/bold] felt train data.zarr --out runs/tiny
     """
     import torch
 
@@ -348,4 +344,4 @@ def _resumed_config(out: Path, runtime: dict[str, Any]) -> RunConfig:
 
 
 def register(app: typer.Typer) -> None:
-    app.command(name="train")(train)
+    app.command(name="train", cls=FeltCommand)(train)
