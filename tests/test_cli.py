@@ -78,8 +78,11 @@ def test_the_cli_runs_without_the_click_package() -> None:
     assert out.returncode == 2 and "No such option: --bogus" in out.stderr, out.stderr
 
 
-# What `felt --help` must not import: each costs from ~0.1 s (numpy) to ~2 s (torch) at start-up.
-HEAVY_MODULES = ("torch", "zarr", "numcodecs", "imagecodecs", "matplotlib", "av", "cv2", "scipy", "numpy")
+# What `felt --help` must not import: each costs from ~0.1 s (numpy; pydantic, which typer's type
+# coercion of a value imports) to ~2 s (torch) at start-up.
+HEAVY_MODULES = (
+    "torch", "zarr", "numcodecs", "imagecodecs", "matplotlib", "av", "cv2", "scipy", "numpy", "pydantic"
+)  # fmt: skip
 
 # Runs the CLI as `python -m feltcli ARGS` does, then prints which heavy modules it had imported.
 IMPORT_PROBE = """
