@@ -11,6 +11,7 @@ the rounds (the ratio is the median of each round's ratio to that round's bound)
 
     python bench/startup_bench.py                # 7 rounds
     python bench/startup_bench.py --rounds 15
+    PYTHONPATH=OTHER/src python bench/startup_bench.py --module    # another source tree, e.g. before
 """
 
 from __future__ import annotations
@@ -38,10 +39,10 @@ LINES = (
 )
 
 
-def felt_command() -> list[str]:
-    """The `felt` console script beside this Python (else `python -m feltcli`, the same CLI)."""
+def felt_command(module: bool) -> list[str]:
+    """The `felt` console script beside this Python (else, or with ``module``, `python -m feltcli`)."""
     script = Path(sys.executable).with_name("felt")
-    return [str(script)] if script.is_file() else [sys.executable, "-m", "feltcli"]
+    return [str(script)] if script.is_file() and not module else [sys.executable, "-m", "feltcli"]
 
 
 def seconds(argv: list[str]) -> float:
@@ -56,9 +57,10 @@ def seconds(argv: list[str]) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--module", action="store_true", help="time python -m feltcli (the same CLI)")
     args = parser.parse_args()
 
-    felt = felt_command()
+    felt = felt_command(args.module)
     runs = [BOUND] + [(f"felt {line}", [*felt, *line.split()]) for line in LINES]
     for _, argv in runs:  # warm the file cache and the bytecode
         seconds(argv)

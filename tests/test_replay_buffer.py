@@ -329,6 +329,13 @@ def test_stores_open_with_plain_zarr_without_import_feltcli(store_path: Path) ->
     assert out.stdout.split() == [str(int(_episode(3)["camera0_rgb"].astype(np.int64).sum())), "False"]
 
 
+def test_importing_the_replay_buffer_prints_nothing() -> None:
+    out = subprocess.run(
+        [sys.executable, "-c", "import feltcli.replay_buffer"], capture_output=True, text=True, check=True
+    )
+    assert (out.stdout, out.stderr) == ("", "")
+
+
 def test_feltcli_replay_buffer_registers_the_codecs_on_first_use() -> None:
     code = (
         "import feltcli, numcodecs.registry as r; before = 'imagecodecs_jpegxl' in r.codec_registry;"

@@ -47,7 +47,9 @@ from feltcli.chunk_writer import EncodedRows, RowChunkWriter
 from feltcli.chunk_writer import supports as supports_row_chunks
 from feltcli.errors import StoreError
 
-_register_imagecodecs()
+# every imagecodecs codec, for Python users; quietly: through feltcli's numcodecs.codecs entry point
+# the JPEG-XL codec is found already, which imagecodecs would report as a warning on every import
+_register_imagecodecs(verbose=False)
 
 EPISODE_ENDS = "meta/episode_ends"
 KEY_STATE_ATTR = "feltcli_key"
