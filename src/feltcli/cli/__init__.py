@@ -1,6 +1,9 @@
 """The `felt` command line: parsing and printing only; every command calls one core function.
 
 Each command lives in its own module of this package (``cli/sync.py`` …) and is registered here.
+A command module declares its options (its typed signature) but imports its core module inside the
+command, when it runs: ``felt --help``, ``felt --version`` and ``felt COMMAND --help`` import
+neither torch nor zarr (``tests/test_cli.py`` checks; ``bench/startup_bench.py`` times them).
 A :class:`~feltcli.errors.FeltError` becomes one red line on stderr and exit code 2; any other
 exception is a bug and shows its traceback.
 """
@@ -13,21 +16,23 @@ import sys
 import threading
 from collections.abc import Sequence
 
-import click
 import typer
 from rich.console import Console
 from rich.markup import escape
 
-from feltcli import __version__
+import feltcli
 from feltcli.cli import augment, baseline, inspect, metrics, sync, train
+from feltcli.cli._help import FeltGroup
 from feltcli.errors import USER_ERROR_EXIT_CODE, FeltError
 
 app = typer.Typer(
+    cls=FeltGroup,
     name="felt",
     help=(
         "FELT visuo-tactile pipeline: [bold]sync[/bold] raw demonstrations into a replay buffer, "
         "[bold]train[/bold] the tactile generator, [bold]augment[/bold] vision-only data, "
         "score predictions with [bold]metrics[/bold]."
+        "\n\n[bold]Example:[/bold] felt sync raw/ out.zarr"
     ),
     rich_markup_mode="rich",
     no_args_is_help=True,
@@ -38,7 +43,7 @@ app = typer.Typer(
 
 def _version_callback(value: bool) -> None:
     if value:
-        typer.echo(f"felt {__version__}")
+        typer.echo(f"felt {feltcli.__version__}")
         raise typer.Exit(0)
 
 
@@ -91,12 +96,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     except FeltError as exc:
         err_console.print(f"[bold red]error:[/bold red] {escape(exc.one_line())}")
         sys.exit(USER_ERROR_EXIT_CODE)
-    except click.exceptions.Exit as exc:
+    except typer.Exit as exc:
         sys.exit(exc.exit_code)
-    except click.ClickException as exc:
-        exc.show()
+    except typer.TyperException as exc:  # a usage error: missing argument, unknown option, bad value
+        from typer import rich_utils
+
+        rich_utils.rich_format_error(exc)  # type: ignore[arg-type]  # as a standalone Typer app shows it
         sys.exit(exc.exit_code)
-    except (click.exceptions.Abort, KeyboardInterrupt):
+    except (typer.Abort, KeyboardInterrupt):
         _print_interrupted()
         sys.exit(INTERRUPTED_EXIT_CODE)
     finally:
