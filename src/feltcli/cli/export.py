@@ -10,14 +10,21 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from feltcli.cli._help import FeltCommand, FeltGroup
+
 console = Console(stderr=True, highlight=False)
 
 export_app = typer.Typer(
-    help="Write a replay buffer in another dataset format.", no_args_is_help=True, add_completion=False
+    cls=FeltGroup,
+    help=(
+        "Write a replay buffer in another dataset format (LeRobot v3.0)."
+        "\n\n[bold]Example:[/bold] felt export lerobot demo/train.zarr demo/train_lerobot"
+    ),
+    no_args_is_help=True,
 )
 
 
-@export_app.command("lerobot")
+@export_app.command("lerobot", cls=FeltCommand)
 def lerobot(
     store: Path = typer.Argument(
         ..., help="Replay buffer to export (.zarr folder or .zarr.zip).", show_default=False
@@ -32,11 +39,13 @@ def lerobot(
     task_file: Path | None = typer.Option(
         None,
         "--task-file",
-        help="One task per line in episode order, or JSON {episode name: task}.",
+        help="One task per line in episode order, or a JSON object: episode name → task.",
         show_default=False,
     ),
     action: str = typer.Option(
-        "next-state", "--action", help="action[t]: next-state (= state[t+1]), state (= state[t]) or none."
+        "next-state",
+        "--action",
+        help="next-state: the action at t is the state at t + 1; state: the state at t; none.",
     ),
     state_keys: str | None = typer.Option(
         None,
@@ -61,13 +70,11 @@ def lerobot(
         None, "--json", help="Write the run report as JSON here.", show_default=False
     ),
 ) -> None:
-    """Export a replay buffer as a LeRobot v3.0 dataset (videos, parquet, stats).
+    """Export a replay buffer as a LeRobot v3.0 dataset: camera keys become mp4 videos, tactile
+    and robot keys parquet columns (observation.tactile.*, observation.state, action), with
+    LeRobot's stats. Built beside OUT_DIR and moved there when complete; --resume continues.
 
-    [bold]Examples:[/bold]
-
-      felt export lerobot demo/train.zarr demo/train_lerobot --task "grasp the object"
-
-      felt export lerobot demos.zarr.zip out/ --vcodec h264 --crf 23 --action state
+    [bold]Example:[/bold] felt export lerobot demo/train.zarr out_lerobot --vcodec h264
     """
     from feltcli.lerobot_export import ExportConfig, ExportProgress, export_lerobot
 

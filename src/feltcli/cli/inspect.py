@@ -14,9 +14,7 @@ FAMILIES = ("umi", "diffusion_policy", "touch_in_the_wild")
 
 
 def inspect(
-    store: Path = typer.Argument(
-        ..., metavar="STORE", help="Replay buffer (.zarr folder or .zarr.zip).", show_default=False
-    ),
+    store: Path = typer.Argument(..., help="Replay buffer (.zarr folder or .zarr.zip).", show_default=False),
     json_out: bool = typer.Option(
         False, "--json", help="Print the inspection as JSON on stdout (nothing else)."
     ),
@@ -34,7 +32,7 @@ def inspect(
     """Show a store's episodes, keys, provenance, and whether UMI / Diffusion Policy / Touch-in-the-Wild
     training code opens it. Exit code 0 when every check passes, 1 otherwise.
 
-    Example: [bold]felt inspect demo/train.zarr --loader diffusion_policy[/bold]
+    [bold]Example:[/bold] felt inspect demo/train.zarr --loader diffusion_policy
     """
     from feltcli.errors import ConfigError
     from feltcli.inspection import fix_metadata, inspect_store
@@ -143,4 +141,6 @@ def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: A
 
 
 def register(app: typer.Typer) -> None:
-    app.command(name="inspect")(inspect)
+    from feltcli.cli._help import FeltCommand
+
+    app.command(name="inspect", cls=FeltCommand)(inspect)
