@@ -245,18 +245,18 @@ def test_kill_9_mid_export_then_resume_equals_an_uninterrupted_export(tmp_path: 
 
 
 def test_refusals_name_the_path_and_leave_nothing(store: Path, tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="inside the input"):
+    with pytest.raises(ConfigError, match="lies inside the input"):
         export_lerobot(store, store / "inside", H264)
-    with pytest.raises(ConfigError, match="inside the input"):
+    with pytest.raises(ConfigError, match="is the input"):
         export_lerobot(store, store, H264)
-    with pytest.raises(ConfigError, match="inside the input"):
-        export_lerobot(store, store.parent, H264)  # contains the input
+    with pytest.raises(ConfigError, match="contains the input"):
+        export_lerobot(store, store.parent, H264)
     other = tmp_path / "someone_elses"
     other.mkdir()
     (other / "notes.txt").write_text("keep me")
-    with pytest.raises(StoreError, match="already exists"):
+    with pytest.raises(StoreError, match="LeRobot dataset already exists"):
         export_lerobot(store, other, H264)
-    with pytest.raises(StoreError, match="not a dataset written by felt"):
+    with pytest.raises(StoreError, match="not a LeRobot dataset written by felt"):
         export_lerobot(store, other, replace(H264, overwrite=True))
     assert (other / "notes.txt").read_text() == "keep me"
     with pytest.raises(ConfigError, match="does not resample"):
@@ -301,7 +301,7 @@ def test_cli_exports_with_the_default_codec_and_prints_one_line_errors(
     with pytest.raises(SystemExit) as exit_info:
         main(["export", "lerobot", str(store), str(out)])
     assert exit_info.value.code == 2
-    assert "output already exists" in capsys.readouterr().err
+    assert "LeRobot dataset already exists" in capsys.readouterr().err
 
 
 def test_mapping_of_keys_to_features() -> None:

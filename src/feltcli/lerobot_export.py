@@ -76,6 +76,7 @@ from feltcli.lerobot_stats import (
     sample_indices,
     to_json,
 )
+from feltcli.outputs import check_no_overlap, check_replaceable, replace_path
 from feltcli.replay_buffer import ReplayBuffer, is_image_array
 
 ActionMode = Literal["next-state", "state", "none"]
@@ -322,39 +323,20 @@ def episode_tasks(config: ExportConfig, names: Sequence[str]) -> list[str]:
 
 
 # ---------------------------------------------------------------------- paths and refusals
-def _contains(outer: Path, inner: Path) -> bool:
-    outer, inner = outer.resolve(), inner.resolve()
-    return inner == outer or outer in inner.parents
+def is_felt_dataset(path: Path) -> bool:
+    """A LeRobot dataset felt wrote (``meta/feltcli.json``): what ``--overwrite`` may replace."""
+    return path.is_dir() and not path.is_symlink() and read_felt_meta(path) is not None
 
 
 def check_output(store: Path, out: Path, config: ExportConfig) -> None:
     """Refusals before anything is written: an output that equals, contains or lies inside the
     input; an existing output without ``--overwrite``, or one felt did not write."""
-    if _contains(out, store) or _contains(store, out):
-        raise ConfigError(
-            "the output equals, contains or lies inside the input store",
-            path=out,
-            hint="write the dataset somewhere else",
-        )
-    if out.exists() or out.is_symlink():
-        if not config.overwrite:
-            raise StoreError(
-                "output already exists", path=out, hint="pass --overwrite to replace a dataset felt wrote"
-            )
-        if not out.is_dir() or read_felt_meta(out) is None:
-            raise StoreError(
-                "exists and is not a dataset written by felt; --overwrite only replaces felt's own outputs",
-                path=out,
-                hint="choose another output folder, or move this one away yourself",
-            )
+    check_no_overlap(out, [store])
+    check_replaceable(out, allowed=config.overwrite, is_ours=is_felt_dataset, kind="LeRobot dataset")
 
 
 def partial_dir(out: Path) -> Path:
     return out.with_name(out.name + ".partial")
-
-
-def _is_felt_partial(folder: Path) -> bool:
-    return folder.is_dir() and not folder.is_symlink() and read_felt_meta(folder) is not None
 
 
 # ---------------------------------------------------------------------- the command
@@ -420,7 +402,7 @@ def export_lerobot(
     if progress:
         progress(ExportProgress("assemble", 0, 1))
     assembled = _assemble(work, plan, fps, config, total, tasks, felt_meta)
-    _publish(work, out)
+    replace_path(work, out, is_felt_dataset)
     if progress:
         progress(ExportProgress("assemble", 1, 1))
     seconds = time.perf_counter() - started
@@ -464,7 +446,7 @@ def _resolve_fps(rb: ReplayBuffer, config: ExportConfig) -> int:
 def _prepare_partial(work: Path, felt_meta: dict[str, Any], config: ExportConfig) -> bool:
     """Start ``OUT.partial`` (or continue it with ``--resume``); returns whether it was continued."""
     if work.exists() or work.is_symlink():
-        if not _is_felt_partial(work):
+        if not is_felt_dataset(work):
             raise StoreError(
                 "is in the way of the new dataset and was not made by felt",
                 path=work,
@@ -489,22 +471,6 @@ def _prepare_partial(work: Path, felt_meta: dict[str, Any], config: ExportConfig
     work.mkdir(parents=True)
     write_json_atomically(work / FELT_META_PATH, felt_meta)
     return False
-
-
-def _publish(work: Path, out: Path) -> None:
-    """Move the finished dataset into place; a dataset it replaces is moved aside first and deleted
-    only once the new one is there."""
-    replaced = out.with_name(out.name + ".replaced")
-    if replaced.exists():
-        shutil.rmtree(replaced)
-    if out.exists() or out.is_symlink():
-        os.rename(out, replaced)
-    os.rename(work, out)
-    if replaced.exists() or replaced.is_symlink():
-        if replaced.is_symlink():
-            replaced.unlink()
-        else:
-            shutil.rmtree(replaced)
 
 
 # ---------------------------------------------------------------------- one episode

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
@@ -77,6 +76,7 @@ def lerobot(
     [bold]Example:[/bold] felt export lerobot demo/train.zarr out_lerobot --vcodec h264
     """
     from feltcli.lerobot_export import ExportConfig, ExportProgress, export_lerobot
+    from feltcli.outputs import check_json_report, write_json_report
 
     config = ExportConfig(
         fps=fps,
@@ -93,6 +93,7 @@ def lerobot(
         resume=resume,
         overwrite=overwrite,
     )
+    check_json_report(json_report, allowed=overwrite)
     bar = Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -130,8 +131,7 @@ def lerobot(
     table.add_row("time", f"{report.seconds:.1f} s, {report.frames_per_s:,.1f} frames/s")
     Console(highlight=False).print(table)
     if json_report is not None:
-        json_report.parent.mkdir(parents=True, exist_ok=True)
-        json_report.write_text(json.dumps(report.to_dict(), indent=2) + "\n")
+        write_json_report(json_report, report.to_dict(), command="export lerobot")
 
 
 def register(app: typer.Typer) -> None:
