@@ -417,14 +417,14 @@ def test_reader_keeps_at_most_depth_batches_ahead_of_the_model() -> None:
             self.started = 0
             self.lock = threading.Lock()
 
-        def read(self, key: str, lo: int, hi: int) -> np.ndarray:
+        def read(self, lo: int, hi: int) -> np.ndarray:
             with self.lock:
                 self.started += 1
             return np.full((hi - lo, 2, 2, 3), lo, np.uint8)
 
     rb = CountingStore()
     ranges = [(lo, lo + 4) for lo in range(0, 80, 4)]
-    reader = _BlockReader(rb, "rgb", ranges, workers=2, depth=3)  # type: ignore[arg-type]
+    reader = _BlockReader(rb, ranges, workers=2, depth=3)  # type: ignore[arg-type]
     ahead, firsts = [], []
     for consumed, (lo, block) in enumerate(reader, start=1):
         time.sleep(0.01)  # the "model": reads would race ahead if nothing bounded them

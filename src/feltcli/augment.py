@@ -7,8 +7,16 @@ demonstrations into visuo-tactile ones; or the latent maps :math:`z_t` (latent-f
 Pipeline (memory bounded by a few batches, whatever the store size)::
 
     reader threads ──(≤ queue_blocks decoded RGB blocks)──► model (main thread) ──► writer thread
-    rb.read(rgb, block rows)                                  batch by batch,          KeyWriter.append
+    source.read(block rows)                                   batch by batch,          KeyWriter.append
                                                               inference_mode+autocast  (whole chunks)
+
+The pipeline knows no format. A format is a module with ``recognises(path)`` and ``open_format(path,
+config)``, which returns a **frame source** (:class:`FrameSource`: rows of uint8 RGB frames) and a
+**key target** (:class:`KeyTarget`: the :class:`ReplayBuffer` the new key is built in, and what
+happens when it is complete). :mod:`feltcli.augment_zarr` (a replay buffer: frames from its RGB key,
+the key added to it or to a copy) and :mod:`feltcli.augment_lerobot` (a LeRobot v3.0 dataset: frames
+decoded from its videos by timestamp, the rows built in a replay buffer beside it, then written into
+its parquet files and metadata) are the two; :data:`FORMATS` lists them, first match wins.
 
 Crash safety comes from :meth:`ReplayBuffer.add_key`: the key is created with ``complete: false``
 and ``rows_done`` is committed after every chunk-aligned block, so after Ctrl-C or kill -9 a
@@ -29,7 +37,7 @@ from collections.abc import Callable, Generator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -100,6 +108,7 @@ class AugmentConfig:
     chunk_rows: int | None = None  # rows per chunk of the new key; None: by size (OUTPUT_CHUNK_BYTES)
     read_workers: int = 2
     queue_blocks: int = 3  # decoded RGB blocks the readers keep ahead of the model
+    crop: str = "center"  # camera frames (LeRobot videos): center (sync's), X0,Y0,SIDE, or none
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -119,6 +128,10 @@ class AugmentConfig:
             raise ConfigError("read_workers and queue_blocks must be at least 1")
         if self.resume and self.overwrite:
             raise ConfigError("--resume and --overwrite exclude each other")
+        if self.crop not in ("center", "centre", "none"):
+            from feltcli.lerobot_format import parse_crop
+
+            parse_crop(self.crop)
 
     @property
     def output_kind(self) -> str:
@@ -248,33 +261,71 @@ def model_summary(generator: TactileGenerator) -> dict[str, Any]:
     return summary
 
 
-# ---------------------------------------------------------------------- store checks
-def _check_rgb_key(rb: ReplayBuffer, rgb_key: str) -> tuple[int, int]:
-    if rgb_key not in rb:
-        raise InputError(
-            f"has no RGB key {rgb_key!r}",
-            path=rb.path,
-            hint=f"keys: {', '.join(rb.keys()) or 'none'}; choose one with --rgb-key",
-        )
-    if not rb.key_state(rgb_key).complete:
-        raise InputError(f"RGB key {rgb_key!r} is only partly written", path=rb.path)
-    shape, dtype = rb.row_shape(rgb_key), rb.dtype(rgb_key)
-    if len(shape) != 3 or shape[-1] != 3 or dtype != np.uint8:
-        raise InputError(
-            f"{rgb_key!r} holds {dtype} rows of shape {shape}, not uint8 RGB images (H, W, 3)",
-            path=rb.path,
-            hint="pass the camera key with --rgb-key",
-        )
-    if rb.n_steps == 0:
-        raise InputError("the store has no steps to augment", path=rb.path)
-    return int(shape[0]), int(shape[1])
+# ---------------------------------------------------------------------- formats
+class FrameSource(Protocol):
+    """Rows of uint8 RGB frames for the model, in row order of the key being written."""
+
+    path: Path  # the input (messages, the report)
+
+    @property
+    def n_rows(self) -> int: ...
+
+    @property
+    def frame_hw(self) -> tuple[int, int]: ...
+
+    @property
+    def synced(self) -> bool:  # frames go to the encoder's preprocessing as they are (no crop/resize)
+        ...
+
+    def settings(self) -> dict[str, Any]: ...  # recorded with the key (and checked on --resume)
+
+    def read(self, start: int, stop: int) -> np.ndarray: ...
+
+    def close(self) -> None: ...
 
 
-def _is_added_key(rb: ReplayBuffer, key: str) -> bool:
+class KeyTarget(Protocol):
+    """Where the new key goes: the replay buffer it is built in, and what its completion does."""
+
+    path: Path  # where the result is (the report)
+
+    def check(self, config: AugmentConfig) -> None: ...  # refusals before anything is written
+
+    def open(
+        self, config: AugmentConfig, progress: ProgressCallback | None
+    ) -> tuple[ReplayBuffer | None, int]:
+        """The replay buffer holding the key (and the episodes copied into it), or None when the
+        output already holds the finished key (its settings: :meth:`recorded`)."""
+        ...
+
+    def recorded(self) -> dict[str, Any]: ...
+
+    def finish(self, rb: ReplayBuffer, writer: KeyWriter) -> None: ...  # every row is written
+
+    def close(self, rb: ReplayBuffer | None, key: str) -> dict[str, Any]: ...  # → the key's attributes
+
+
+FORMATS: tuple[str, ...] = ("feltcli.augment_lerobot", "feltcli.augment_zarr")
+"""Modules with ``recognises(path)`` and ``open_format(path, config)``, tried in order."""
+
+
+def open_format(path: Path, config: AugmentConfig) -> tuple[AugmentConfig, FrameSource, KeyTarget]:
+    """The frame source and key target of ``path``, and the config with the format's key names."""
+    import importlib
+
+    for name in FORMATS:
+        module = importlib.import_module(name)
+        if module.recognises(path):
+            return module.open_format(path, config)
+    raise InputError("is neither a replay buffer nor a LeRobot dataset", path=path)  # pragma: no cover
+
+
+# ---------------------------------------------------------------------- key checks
+def is_added_key(rb: ReplayBuffer, key: str) -> bool:
     return KEY_STATE_ATTR in rb.key_attrs(key)
 
 
-def _check_target_key(
+def check_target_key(
     rb: ReplayBuffer, config: AugmentConfig
 ) -> Literal["new", "resume", "complete", "replace"]:
     """What to do with the output key; refusals name the key and the flag that changes the decision."""
@@ -283,7 +334,7 @@ def _check_target_key(
         raise ConfigError(f"--key {key!r} is the RGB key; choose another name")
     if key not in rb:
         return "new"
-    recorded = not _is_added_key(rb, key)
+    recorded = not is_added_key(rb, key)
     state = rb.key_state(key)
     if recorded:
         raise StoreError(
@@ -312,14 +363,18 @@ def _check_resumable(rb: ReplayBuffer, key: str, settings: dict[str, Any]) -> di
     """A key is continued only with the checkpoint and settings it was started with."""
     staged = rb.staged_key_attrs(key)  # a key being written, else the finished one
     recorded = (rb.key_attrs(key) if staged is None else staged).get(AUGMENT_ATTR)
+    return _check_recorded(recorded, key, settings, rb.path)
+
+
+def _check_recorded(recorded: Any, key: str, settings: dict[str, Any], path: Path) -> dict[str, Any]:
     if not isinstance(recorded, dict):
-        raise StoreError(f"key {key!r} was not written by felt augment; cannot resume it", path=rb.path)
-    for name in ("checkpoint_sha256", "mode", "latent_pool", "precision", "rgb_key"):
+        raise StoreError(f"key {key!r} was not written by felt augment; cannot resume it", path=path)
+    for name in ("checkpoint_sha256", "mode", "latent_pool", "precision", "rgb_key", "crop"):
         if recorded.get(name) != settings.get(name):
             raise StoreError(
                 f"key {key!r} was started with {name}={recorded.get(name)!r}, "
                 f"this run has {settings.get(name)!r}",
-                path=rb.path,
+                path=path,
                 hint="resume with the original settings, or pass --overwrite to start again",
             )
     return recorded
@@ -332,88 +387,6 @@ def output_chunk_rows(row_shape: tuple[int, ...], dtype: np.dtype) -> int:
     return 1 << (rows.bit_length() - 1)
 
 
-# ---------------------------------------------------------------------- output store (copies)
-def _same_path(a: Path, b: Path) -> bool:
-    return os.path.abspath(a) == os.path.abspath(b)
-
-
-def _open_output(
-    source: ReplayBuffer, config: AugmentConfig, skip_key: str | None, progress: ProgressCallback | None
-) -> tuple[ReplayBuffer, int]:
-    """The store to add the key to: the source itself (a folder), or a copy of it at ``config.output``.
-
-    A copy takes every complete key of the source through :meth:`ReplayBuffer.copy_to`, block by
-    block, built beside the output (``OUTPUT.partial``) and moved there once complete (an output it
-    replaces goes only then), so an existing output folder is always a finished copy and
-    ``--resume`` can continue its key. A ``.zarr.zip`` output is zipped when the run finishes; it
-    cannot be resumed (a zip cannot be changed in place), so an interrupted zip output starts again.
-    """
-    if config.output is None:
-        if source.path.name.endswith(".zip"):
-            raise StoreError(
-                "a .zarr.zip store cannot be changed in place (a zip cannot rewrite its entries)",
-                path=source.path,
-                hint="pass --output NEW.zarr (or .zarr.zip): a copy of the store plus the new key goes there",
-            )
-        return ReplayBuffer.open(source.path, "a"), 0
-    out = Path(config.output)
-    if _same_path(out, source.path):
-        raise ConfigError("--output is the input store; drop --output to write in place", path=out)
-    is_zip = out.name.endswith(".zip")
-    if is_zip and config.resume:
-        raise ConfigError(
-            "a .zarr.zip output cannot be resumed (it is zipped once, at the end)",
-            path=out,
-            hint="write a .zarr folder output to be able to --resume, or re-run without --resume",
-        )
-    if out.exists():
-        if config.resume and not is_zip:
-            rb = ReplayBuffer.open(out, "a")
-            copied = rb.attrs.get(COPY_ATTR, {})
-            if not isinstance(copied, dict) or copied.get("n_steps") != source.n_steps:
-                raise StoreError(
-                    "--output exists but is not a copy of this store made by felt augment",
-                    path=out,
-                    hint="pass --overwrite to replace it, or choose another --output",
-                )
-            return rb, 0
-        if not config.overwrite:
-            raise StoreError(
-                "output store already exists",
-                path=out,
-                hint="pass --resume to continue its key, --overwrite to replace it, or another --output",
-            )
-    episode_keys = [k for k in source.keys() if not _is_added_key(source, k) and k != skip_key]
-    added_keys = [k for k in source.keys() if _is_added_key(source, k) and k != skip_key]
-    if progress:
-        progress(AugmentProgress("copy", 0, source.n_episodes + len(added_keys), 0))
-    rb = source.copy_to(out, keys=episode_keys, overwrite=config.overwrite)
-    for i, key in enumerate(added_keys):
-        _copy_added_key(source, rb, key)
-        if progress:
-            progress(
-                AugmentProgress("copy", source.n_episodes + i + 1, source.n_episodes + len(added_keys), 0)
-            )
-    rb.update_attrs({COPY_ATTR: {"source": str(source.path), "n_steps": source.n_steps, "complete": True}})
-    if is_zip:  # zipped once, when the run ends: the key is added before
-        return rb, source.n_episodes
-    rb.close()
-    return ReplayBuffer.open(out, "a"), source.n_episodes
-
-
-def _copy_added_key(source: ReplayBuffer, dest: ReplayBuffer, key: str) -> None:
-    """Copy a key written by add_key (an earlier augment) with its attributes and completion marker."""
-    attrs = {k: v for k, v in source.key_attrs(key).items() if k != KEY_STATE_ATTR}
-    chunk = source.chunk_rows(key)
-    writer = dest.add_key(
-        key, row_shape=source.row_shape(key), dtype=source.dtype(key), chunk_rows=chunk, attrs=attrs
-    )
-    block = chunk * max(1, 256 // chunk)
-    for _, rows in source.iter_blocks(key, block):
-        writer.append(rows)
-    writer.finish()
-
-
 # ---------------------------------------------------------------------- pipeline stages
 class _BlockReader:
     """Decodes RGB blocks ahead of the model in worker threads; yields them in row order.
@@ -421,8 +394,8 @@ class _BlockReader:
     At most ``depth`` blocks are in flight or waiting, so memory is bounded by a few blocks.
     """
 
-    def __init__(self, rb: ReplayBuffer, key: str, ranges: list[tuple[int, int]], workers: int, depth: int):
-        self._rb, self._key, self._ranges = rb, key, ranges
+    def __init__(self, source: FrameSource, ranges: list[tuple[int, int]], workers: int, depth: int):
+        self._source, self._ranges = source, ranges
         self._workers, self._depth = workers, depth
         self.wait_seconds = 0.0
 
@@ -432,7 +405,7 @@ class _BlockReader:
         pool = ThreadPoolExecutor(self._workers, thread_name_prefix="felt-augment-read")
         try:
             for lo, hi in ranges:
-                pending.append((lo, pool.submit(self._rb.read, self._key, lo, hi)))
+                pending.append((lo, pool.submit(self._source.read, lo, hi)))
                 if len(pending) >= self._depth:
                     break
             while pending:
@@ -442,7 +415,7 @@ class _BlockReader:
                 self.wait_seconds += time.perf_counter() - started
                 nxt = next(ranges, None)
                 if nxt is not None:
-                    pending.append((nxt[0], pool.submit(self._rb.read, self._key, *nxt)))
+                    pending.append((nxt[0], pool.submit(self._source.read, *nxt)))
                 yield lo, frames
         finally:
             for _, future in pending:
@@ -594,22 +567,26 @@ def augment_store(
     if opened.uses_ranges:  # a key left by a multi-process run: finish its ranges
         return _augment_ranges(inputs, _plan_ranges(opened, 1), opened, dist, progress, started)
     rb, report, writer = opened.rb, opened.report, opened.writer
-    if writer is not None:
-        n_rows = rb.n_steps
+    try:
+        if writer is not None:
+            assert rb is not None
+            n_rows = rb.n_steps
 
-        def on_batch(row_end: int, committed: int) -> None:
+            def on_batch(row_end: int, committed: int) -> None:
+                if progress:
+                    progress(AugmentProgress("infer", row_end, n_rows, committed))
+
+            seconds = _run_pipeline(
+                inputs.source, inputs.config, inputs.generator, writer, opened.batch_size, inputs.dtype,
+                report, on_batch,
+            )  # fmt: skip
+            report.frames_per_s = report.rows_computed / seconds if seconds > 0 else 0.0
             if progress:
-                progress(AugmentProgress("infer", row_end, n_rows, committed))
-
-        seconds = _run_pipeline(
-            rb, inputs.config, inputs.generator, writer, opened.batch_size, inputs.dtype, report, on_batch
-        )
-        report.frames_per_s = report.rows_computed / seconds if seconds > 0 else 0.0
-        if progress:
-            progress(AugmentProgress("infer", n_rows, n_rows, writer.rows_done))
-        writer.finish()
-    report.key_attrs = rb.key_attrs(report.key)
-    rb.close()
+                progress(AugmentProgress("infer", n_rows, n_rows, writer.rows_done))
+            inputs.target.finish(rb, writer)
+        report.key_attrs = inputs.target.close(rb, report.key)
+    finally:
+        inputs.source.close()
     report.seconds = time.perf_counter() - started
     return report
 
@@ -618,8 +595,9 @@ def augment_store(
 class _Inputs:
     """What every rank checks and loads before anything is written."""
 
-    source: ReplayBuffer
-    config: AugmentConfig  # with the generator's device and precision
+    source: FrameSource
+    target: KeyTarget
+    config: AugmentConfig  # with the generator's device and precision, and the format's key names
     generator: TactileGenerator
     settings: dict[str, Any]
     row_shape: tuple[int, ...]
@@ -630,7 +608,7 @@ class _Inputs:
 class _Opened:
     """The output store open for writing, the key created or resumed (rank 0 only)."""
 
-    rb: ReplayBuffer
+    rb: ReplayBuffer | None  # None: the output already holds the finished key
     report: AugmentReport
     batch_size: int
     writer: KeyWriter | None  # None: the key was already complete
@@ -644,10 +622,8 @@ def _inspect(
     runs_dir: str | os.PathLike[str] | None,
     generator: TactileGenerator | None,
 ) -> _Inputs:
-    source = ReplayBuffer.open(store, "r")
-    frame_hw = _check_rgb_key(source, config.rgb_key)
-    if config.output is None or config.output_key in source:
-        _check_target_key(source, config)  # e.g. recorded data under the key: refused before any copy
+    config, source, target = open_format(Path(store), config)
+    target.check(config)  # e.g. recorded data under the key: refused before any copy or model load
     if generator is None:
         generator = TactileGenerator.from_checkpoint(
             resolve_checkpoint(checkpoint, runs_dir=runs_dir),
@@ -657,6 +633,9 @@ def _inspect(
             cuda_graphs=config.cuda_graphs,
         )
     config = replace(config, precision=generator.precision, device=str(generator.device))
+    if hasattr(source, "set_frame_size"):
+        source.set_frame_size(generator.frame_size)  # camera frames are prepared at the trained size
+    frame_hw = source.frame_hw
     mask = generator.validity_mask
     if mask is not None and frame_hw[0] == frame_hw[1] and tuple(mask.shape) != frame_hw:
         raise InputError(
@@ -665,7 +644,7 @@ def _inspect(
             path=source.path,
             hint="augment stores synced at the size the generator was trained on",
         )
-    settings = _key_settings(config, generator)
+    settings = {**_key_settings(config, generator), **source.settings()}
     shapes = generator.output_shapes()
     if config.output_kind not in shapes:
         raise CheckpointError(
@@ -674,31 +653,35 @@ def _inspect(
             hint="use --mode tactile, or a checkpoint of the full model",
         )
     return _Inputs(
-        source, config, generator, settings, tuple(shapes[config.output_kind]), _stored_dtype(config)
+        source, target, config, generator, settings, tuple(shapes[config.output_kind]), _stored_dtype(config)
     )
 
 
 def _open_key(inputs: _Inputs, progress: ProgressCallback | None, world_size: int) -> _Opened:
     """Open (or copy) the output store and create or resume the key, recording this run."""
-    source, config, settings = inputs.source, inputs.config, inputs.settings
+    source, target, config, settings = inputs.source, inputs.target, inputs.config, inputs.settings
     row_shape, dtype = inputs.row_shape, inputs.dtype
     copy_started = time.perf_counter()
-    rb, copied = _open_output(source, config, config.output_key if config.overwrite else None, progress)
+    rb, copied = target.open(config, progress)
     copy_seconds = time.perf_counter() - copy_started
     key = config.output_key
-    decision = _check_target_key(rb, config)
-    recorded = _check_resumable(rb, key, settings) if decision in ("resume", "complete") else {}
+    if rb is None:
+        decision = "complete"
+        recorded = _check_recorded(target.recorded(), key, settings, target.path)
+    else:
+        decision = check_target_key(rb, config)
+        recorded = _check_resumable(rb, key, settings) if decision in ("resume", "complete") else {}
     batch_size = config.batch_size or int(recorded.get("batch_size") or DEFAULT_BATCH_SIZE)
     report = AugmentReport(
         store=str(source.path),
-        output_store=str(rb.path),
+        output_store=str(target.path),
         key=key,
         mode=config.mode,
         latent_pool=config.latent_pool,
         row_shape=tuple(row_shape),
         dtype=str(dtype),
         chunk_rows=0,
-        n_rows=rb.n_steps,
+        n_rows=source.n_rows,
         checkpoint=settings["checkpoint"],
         checkpoint_sha256=settings["checkpoint_sha256"],
         device=config.device,
@@ -710,9 +693,10 @@ def _open_key(inputs: _Inputs, progress: ProgressCallback | None, world_size: in
     )
     if decision == "complete":
         report.already_complete = True
-        report.resumed_from_row = rb.n_steps
-        report.chunk_rows = rb.chunk_rows(key)
+        report.resumed_from_row = source.n_rows
+        report.chunk_rows = 0 if rb is None else rb.chunk_rows(key)
         return _Opened(rb, report, batch_size, None, uses_ranges=False)
+    assert rb is not None
     uses_ranges = world_size > 1 or (decision == "resume" and bool(read_markers(ranges_folder(rb.path, key))))
     # a resumed key keeps the chunks it was started with (add_key checks a given --chunk-rows)
     chunk_rows = config.chunk_rows or (None if decision == "resume" else output_chunk_rows(row_shape, dtype))
@@ -769,7 +753,7 @@ def _key_settings(config: AugmentConfig, generator: TactileGenerator) -> dict[st
 
 
 def _run_pipeline(
-    rb: ReplayBuffer,
+    source: FrameSource,
     config: AugmentConfig,
     generator: TactileGenerator,
     writer: KeyWriter | RangeWriter,
@@ -783,14 +767,12 @@ def _run_pipeline(
     Adds the rows computed and the waits to the report; ``on_batch(row_end, rows_committed)`` is
     called after each batch. Returns the wall time.
     """
-    blocks = _read_blocks(writer.rows_done, writer.n_rows, batch_size, rb.n_steps)
-    reader = _BlockReader(rb, config.rgb_key, blocks, config.read_workers, config.queue_blocks)
+    blocks = _read_blocks(writer.rows_done, writer.n_rows, batch_size, source.n_rows)
+    workers = min(config.read_workers, getattr(source, "max_readers", config.read_workers))
+    reader = _BlockReader(source, blocks, workers, config.queue_blocks)
     chunk_writer = _ChunkWriter(writer, depth=2 * config.queue_blocks)
     kind = config.output_kind
-    height, width = rb.row_shape(config.rgb_key)[:2]
-    # Square frames are a synced store's: the model sees them exactly as train did. Other frames are
-    # centre-cropped and resized to the synced size first, like camera frames in the online API.
-    synced = height == width
+    synced = source.synced
     started = time.perf_counter()
     blocks = iter(reader)
     try:
@@ -836,14 +818,15 @@ def _plan_ranges(opened: _Opened, world_size: int) -> _RangePlan:
     rb, report, writer = opened.rb, opened.report, opened.writer
     if writer is None:
         return _RangePlan(
-            str(rb.path),
+            str(rb.path) if rb is not None else report.output_store,
             report.key,
             opened.batch_size,
-            rb.n_steps,
+            report.n_rows,
             [[]] * world_size,
-            rb.n_steps,
+            report.n_rows,
             already_complete=True,
         )
+    assert rb is not None
     folder = ranges_folder(rb.path, report.key)
     old = read_markers(folder)
     done = done_intervals(old, writer.rows_done)
@@ -881,11 +864,11 @@ def _augment_ranges(
     started: float,
 ) -> AugmentReport:
     """Every rank writes its share of the plan; rank 0 then waits for all ranges and finishes the key."""
-    config, generator = inputs.config, inputs.generator
+    config = inputs.config
+    rb: ReplayBuffer | None = None
     if opened is not None:
         rb, report = opened.rb, opened.report
-    else:  # another rank: read the frames from the output store, write through the array
-        rb = ReplayBuffer.open(plan.output_store, "r")
+    else:  # another rank: read the frames from the source, write through the array
         report = AugmentReport(
             store=str(inputs.source.path),
             output_store=plan.output_store,
@@ -905,11 +888,26 @@ def _augment_ranges(
             resumed_from_row=plan.rows_before,
             already_complete=plan.already_complete,
         )
-    if plan.already_complete:
-        report.key_attrs = rb.key_attrs(plan.key)
-        rb.close()
-        report.seconds = time.perf_counter() - started
-        return report
+    try:
+        if not plan.already_complete:
+            _write_ranges(inputs, plan, opened, rb, report, dist, progress)
+        report.key_attrs = inputs.target.close(rb, plan.key) if opened is not None else {}
+    finally:
+        inputs.source.close()
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+def _write_ranges(
+    inputs: _Inputs,
+    plan: _RangePlan,
+    opened: _Opened | None,
+    rb: ReplayBuffer | None,
+    report: AugmentReport,
+    dist: DistContext,
+    progress: ProgressCallback | None,
+) -> None:
+    config, generator = inputs.config, inputs.generator
     folder = ranges_folder(Path(plan.output_store), plan.key)
     tracker = _GlobalProgress(folder, plan, progress) if dist.is_main else None
     compute_started = time.perf_counter()
@@ -922,22 +920,19 @@ def _augment_ranges(
             writer = RangeWriter(array, folder, row_range, done_to=marker.done_to, rank=dist.rank)
             on_batch = None if tracker is None else (lambda end, committed, w=writer: tracker.update(w))
             pipeline_seconds += _run_pipeline(
-                rb, config, generator, writer, plan.batch_size, inputs.dtype, report, on_batch
+                inputs.source, config, generator, writer, plan.batch_size, inputs.dtype, report, on_batch
             )
             writer.mark()
         report.frames_per_s = report.rows_computed / pipeline_seconds if pipeline_seconds > 0 else 0.0
     except FeltError as exc:
         raise on_rank(exc, dist) from exc
     if opened is not None and opened.writer is not None:
+        assert rb is not None
         markers = _wait_for_ranges(folder, plan, tracker)
-        _finish_ranges(rb, opened.writer, folder)
+        _finish_ranges(rb, opened.writer, folder, inputs.target)
         _report_ranks(report, markers, time.perf_counter() - compute_started)
         if progress:
             progress(AugmentProgress("infer", plan.n_rows, plan.n_rows, plan.n_rows))
-    report.key_attrs = rb.key_attrs(plan.key)
-    rb.close()
-    report.seconds = time.perf_counter() - started
-    return report
 
 
 class _GlobalProgress:
@@ -997,7 +992,7 @@ def _wait_for_ranges(folder: Path, plan: _RangePlan, tracker: _GlobalProgress | 
         time.sleep(0.2)
 
 
-def _finish_ranges(rb: ReplayBuffer, writer: KeyWriter, folder: Path) -> None:
+def _finish_ranges(rb: ReplayBuffer, writer: KeyWriter, folder: Path, target: KeyTarget) -> None:
     """Mark the key complete once the markers cover every row, then drop the markers."""
     missing = missing_intervals(done_intervals(read_markers(folder), writer.rows_done), rb.n_steps)
     if missing:
@@ -1011,7 +1006,7 @@ def _finish_ranges(rb: ReplayBuffer, writer: KeyWriter, folder: Path) -> None:
     # the markers go before the key moves into data/ (they are no part of the published key).
     writer.record_rows_done(writer.n_rows)
     remove_markers(folder)
-    writer.finish()
+    target.finish(rb, writer)
 
 
 def _report_ranks(report: AugmentReport, markers: list[RangeMarker], seconds: float) -> None:

@@ -59,9 +59,11 @@ from feltcli.lerobot_format import (
     check_vcodec,
     data_schema,
     join_videos,
+    lerobot_name,
     new_info,
     next_chunk_file,
     read_felt_meta,
+    tactile_names,
     to_arrow,
     video_info,
     write_json_atomically,
@@ -87,8 +89,6 @@ DIMENSION_NAMES: dict[str, tuple[str, ...]] = {
     "eef_pos": ("x", "y", "z"),
     "eef_rot_axis_angle": ("rx", "ry", "rz"),
 }
-TACTILE_NAMES = ["rows", "columns"]
-"""Axis names of a (12, 64) tactile image: 12 taxel rows; columns 0–31 the left pad, 32–63 the right."""
 DEFAULT_TASK = "demonstration"
 WORK_DIR = ".feltcli-export"
 SMALL_ROW_BYTES = 16 << 10
@@ -192,10 +192,6 @@ class ExportPlan:
         return out
 
 
-_CAMERA_RGB = re.compile(r"^(camera\d+)_rgb$")
-_CAMERA_TACTILE = re.compile(r"^(camera\d+)_tactile(?:_(.+))?$")
-
-
 def dimension_names(key: str, width: int) -> list[str]:
     """Per-dimension names of a robot vector key (``robot0_eef_pos`` → ``robot0_eef_pos_x`` …)."""
     if width == 1:
@@ -229,30 +225,22 @@ def plan_export(shapes: Mapping[str, tuple[tuple[int, ...], np.dtype]], config: 
         shape, dtype = shapes[key]
         if key == "timestamp" or key in state_keys:
             continue
+        name = lerobot_name(key)
         if is_image_array(shape, dtype):
-            match = _CAMERA_RGB.match(key)
-            name = f"observation.images.{match.group(1) if match else key}"
             feature = {"dtype": "video", "shape": list(shape), "names": list(IMAGE_NAMES)}
             columns.append(Column(name, feature, (key,), "video"))
             continue
         if not np.issubdtype(dtype, np.number) and dtype != np.bool_:
             continue  # strings and objects have no LeRobot counterpart
         store_dtype = "float32" if dtype == np.float64 else str(np.dtype(dtype))
-        match = _CAMERA_TACTILE.match(key)
-        if match:
-            name = f"observation.tactile.{match.group(1)}" + (f"_{match.group(2)}" if match.group(2) else "")
-        else:
-            name = key
-        if shape == (12, 64):
-            names: Any = list(TACTILE_NAMES)
+        if name.startswith("observation.tactile."):
+            names: Any = tactile_names(shape)
         elif len(shape) == 1:
             names = dimension_names(key, shape[0])
         elif not shape:
             names = None
         else:
             names = [f"axis_{i}" for i in range(len(shape))]
-        if match and len(shape) == 4 and shape[:3] == (2, 12, 32):
-            names = ["panel", "rows", "columns", "channels"]
         feature = {"dtype": store_dtype, "shape": list(shape) or [1], "names": names}
         columns.append(Column(name, feature, (key,), "data"))
     if state_keys:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -131,6 +132,37 @@ def row_shape(feature: Mapping[str, Any]) -> tuple[int, ...]:
     """The numpy row shape of a feature: ``[1]`` is a scalar column."""
     shape = tuple(int(s) for s in feature["shape"])
     return () if shape == (1,) else shape
+
+
+# ---------------------------------------------------------------------- names
+_CAMERA_RGB = re.compile(r"^(camera\d+)_rgb$")
+_CAMERA_TACTILE = re.compile(r"^(camera\d+)_tactile(?:_(.+))?$")
+TACTILE_NAMES = ["rows", "columns"]
+"""Axis names of a (12, 64) tactile image: 12 taxel rows; columns 0–31 the left pad, 32–63 the right."""
+LATENT_NAMES = ["panel", "rows", "columns", "channels"]
+
+
+def lerobot_name(key: str) -> str:
+    """The LeRobot feature of a replay-buffer key: ``camera0_rgb`` → ``observation.images.camera0``,
+    ``camera0_tactile[_x]`` → ``observation.tactile.camera0[_x]``; other keys keep their name."""
+    if match := _CAMERA_RGB.match(key):
+        return f"observation.images.{match.group(1)}"
+    if match := _CAMERA_TACTILE.match(key):
+        return f"observation.tactile.{match.group(1)}" + (f"_{match.group(2)}" if match.group(2) else "")
+    return key
+
+
+def tactile_names(shape: Sequence[int]) -> list[str] | None:
+    """``names`` of a tactile feature: axis names of an image or latent maps, one per pooled dimension."""
+    shape = tuple(shape)
+    if shape == (12, 64):
+        return list(TACTILE_NAMES)
+    if len(shape) == 4 and shape[:3] == (2, 12, 32):
+        return list(LATENT_NAMES)
+    if len(shape) == 1 and shape[0] % 2 == 0:  # the pooled latent: left panel's mean, then the right's
+        half = shape[0] // 2
+        return [f"left_{i}" for i in range(half)] + [f"right_{i}" for i in range(half)]
+    return [f"axis_{i}" for i in range(len(shape))] if len(shape) > 1 else None
 
 
 # ---------------------------------------------------------------------- parquet columns

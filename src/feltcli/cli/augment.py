@@ -48,7 +48,9 @@ def _choice(value: str, choices: tuple[str, ...], option: str) -> str:
 
 def augment(
     store: Path = typer.Argument(
-        ..., help="Replay buffer to augment (.zarr folder or .zarr.zip).", show_default=False
+        ...,
+        help="Replay buffer (.zarr folder or .zarr.zip) or LeRobot v3.0 dataset folder to augment.",
+        show_default=False,
     ),
     checkpoint: Path | None = typer.Option(
         None,
@@ -70,10 +72,21 @@ def augment(
         None,
         "--key",
         "-k",
-        help="Key to write. Default: camera0_tactile (tactile), camera0_tactile_latent (latent).",
+        help="Key to write. Default: camera0_tactile (tactile), camera0_tactile_latent (latent); "
+        "observation.tactile.camera0[_latent] in a LeRobot dataset.",
         show_default=False,
     ),
-    rgb_key: str = typer.Option(DEFAULT_RGB_KEY, "--rgb-key", help="RGB key to read."),
+    rgb_key: str = typer.Option(
+        DEFAULT_RGB_KEY,
+        "--rgb-key",
+        "--camera",
+        help="RGB key to read; in a LeRobot dataset its camera (default observation.images.camera0).",
+    ),
+    crop: str = typer.Option(
+        "center",
+        "--crop",
+        help="LeRobot camera frames that are not square: center (felt sync's crop), X0,Y0,SIDE, or none.",
+    ),
     latent_pool: str = typer.Option(
         "none",
         "--latent-pool",
@@ -151,6 +164,7 @@ def augment(
         output=output,
         chunk_rows=chunk_rows,
         read_workers=read_workers,
+        crop=crop,
     )
     config.validate()
     if threads is not None:
