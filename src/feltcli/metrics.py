@@ -24,7 +24,7 @@ import numpy as np
 
 from feltcli.defaults import DEFAULT_TACTILE_KEY
 from feltcli.errors import ConfigError, InputError
-from feltcli.replay_buffer import ReplayBuffer
+from feltcli.readers import Readable, open_readable
 
 TIMESTAMP_KEY = "timestamp"
 DEFAULT_BLOCK_ROWS = 4096
@@ -554,8 +554,8 @@ class LpipsLike(Protocol):
 class StorePair:
     """An opened prediction / ground-truth pair and the GT-row → prediction-row mapping."""
 
-    pred: ReplayBuffer
-    gt: ReplayBuffer
+    pred: Readable
+    gt: Readable
     pred_key: str
     gt_key: str
     pred_rows: np.ndarray | None  # None: row i of the prediction is row i of the GT
@@ -607,8 +607,8 @@ def open_store_pair(
             f"prediction and ground truth are the same key {pred_key!r} of {pred_path}",
             hint="pass --pred-key (e.g. camera0_tactile_pred_nn) or --gt-key",
         )
-    pred = ReplayBuffer.open(pred_path, "r")
-    gt = pred if same else ReplayBuffer.open(gt_path, "r")
+    pred = open_readable(pred_path)
+    gt = pred if same else open_readable(gt_path)
     try:
         for rb, key, role in ((pred, pred_key, "prediction"), (gt, gt_key, "ground-truth")):
             if key not in rb:
@@ -651,7 +651,7 @@ def open_store_pair(
         raise
 
 
-def _timestamp_alignment(pred: ReplayBuffer, gt: ReplayBuffer) -> tuple[np.ndarray, float]:
+def _timestamp_alignment(pred: Readable, gt: Readable) -> tuple[np.ndarray, float]:
     for rb in (pred, gt):
         if TIMESTAMP_KEY not in rb:
             raise InputError(

@@ -51,7 +51,7 @@ from feltcli.key_ranges import (
     read_markers,
     remove_markers,
 )
-from feltcli.replay_buffer import ReplayBuffer
+from feltcli.readers import Readable, open_readable
 
 DEFAULT_RGB_KEY = "camera0_rgb"
 DEFAULT_TACTILE_KEY = "camera0_tactile"
@@ -209,7 +209,7 @@ class StoreInfo:
 def inspect_store(path: str | os.PathLike[str], rgb_key: str, tactile_key: str) -> StoreInfo:
     """Check that a store holds paired RGB frames and 12×64 tactile images; :class:`InputError` if not."""
     path = Path(path)
-    with ReplayBuffer.open(path) as rb:
+    with open_readable(path) as rb:
         keys = rb.keys()
         for key in (rgb_key, tactile_key):
             if key not in keys:
@@ -249,11 +249,11 @@ class FrameSet:
         ordered = sorted(episodes)
         store_index: list[np.ndarray] = []
         rows: list[np.ndarray] = []
-        buffers: dict[int, ReplayBuffer] = {}
+        buffers: dict[int, Readable] = {}
         try:
             for s, e in ordered:
                 if s not in buffers:
-                    buffers[s] = ReplayBuffer.open(stores[s])
+                    buffers[s] = open_readable(stores[s])
                 sl = buffers[s].episode_slice(e)
                 rows.append(np.arange(sl.start, sl.stop, dtype=np.int64))
                 store_index.append(np.full(sl.stop - sl.start, s, dtype=np.int32))
@@ -451,7 +451,7 @@ def check_global_batch(n_frames: int, batch_size: int, world_size: int, *, shuff
         )
 
 
-def read_rows(buffer: ReplayBuffer, key: str, rows: np.ndarray) -> np.ndarray:
+def read_rows(buffer: Readable, key: str, rows: np.ndarray) -> np.ndarray:
     """Rows ``rows`` (any order) of a key, with one selection read per call.
 
     ``ReplayBuffer`` reads contiguous ranges only, and zarr's per-call overhead (~4 ms measured
@@ -500,17 +500,17 @@ class TactileBatches(Dataset):
         self.augment = augment if augment is not None and augment.enabled else None
         self.feature_caches = None if feature_caches is None else tuple(Path(p) for p in feature_caches)
         self._pid: int | None = None
-        self._buffers: dict[int, ReplayBuffer] = {}
+        self._buffers: dict[int, Readable] = {}
         self._caches: dict[int, zarr.Array] = {}
 
     def __len__(self) -> int:
         return len(self.frames)
 
-    def _buffer(self, s: int) -> ReplayBuffer:
+    def _buffer(self, s: int) -> Readable:
         if self._pid != os.getpid():
             self._pid, self._buffers, self._caches = os.getpid(), {}, {}
         if s not in self._buffers:
-            self._buffers[s] = ReplayBuffer.open(self.frames.stores[s])
+            self._buffers[s] = open_readable(self.frames.stores[s])
         return self._buffers[s]
 
     def _cache(self, s: int) -> zarr.Array:
@@ -658,7 +658,7 @@ def build_feature_cache(
             progress(plan.n_rows, plan.n_rows)
         return cache_path
     cfg = encoder.config
-    with ReplayBuffer.open(store_path) as rb:
+    with open_readable(store_path) as rb:
         n = rb.n_steps
         array = _open_or_create_cache(
             store_path, cache_path, cfg, n, fingerprint, rgb_key, validity_mask, batch_size
@@ -689,7 +689,7 @@ def build_feature_cache(
 
 
 def _encode_rows(
-    rb: ReplayBuffer,
+    rb: Readable,
     lo: int,
     hi: int,
     encoder: DinoV2Encoder,
@@ -792,7 +792,7 @@ def plan_feature_cache(
     that counter's prefix plus every marker's part, whatever the number of ranks that wrote them.
     """
     store_path, cache_path = Path(store_path), Path(cache_path)
-    with ReplayBuffer.open(store_path) as rb:
+    with open_readable(store_path) as rb:
         n = rb.n_steps
     array = _open_or_create_cache(
         store_path, cache_path, encoder_config, n, fingerprint, rgb_key, validity_mask, batch_size
@@ -831,7 +831,7 @@ def encode_feature_cache_rows(
     was_training = encoder.training
     encoder.eval()
     try:
-        with ReplayBuffer.open(store_path) as rb:
+        with open_readable(store_path) as rb:
             for row_range in share:
                 writer = RangeWriter(array, folder, row_range, rank=rank)
                 for lo in range(row_range.lo, row_range.hi, plan.block_rows):
