@@ -21,7 +21,6 @@ import numpy as np
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-
 BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 
 
