@@ -32,7 +32,8 @@ import os
 import re
 import shutil
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -93,7 +94,9 @@ DEFAULT_TASK = "demonstration"
 WORK_DIR = ".feltcli-export"
 SMALL_ROW_BYTES = 16 << 10
 """Keys with rows up to this size are read a whole episode at a time (state, action, tactile images)."""
-DEFAULT_BLOCK_ROWS = 128
+DEFAULT_BLOCK_ROWS = 32
+READ_WORKERS = 2
+"""Threads decoding the store's blocks (JPEG-XL) ahead of the encoder."""
 
 
 @dataclass(frozen=True)
@@ -471,8 +474,12 @@ class _EpisodeExporter:
         self._schema = data_schema(
             {c.name: c.feature for c in plan.columns if c.kind != "video"} | _default_features()
         )
-        self._pool = ThreadPoolExecutor(1, thread_name_prefix="felt-export-read")
-        self.task_index: dict[str, int] = {}
+        shapes = {k: (rb.row_shape(k), rb.dtype(k)) for k in rb.keys()}  # zarr metadata: read once
+        self._needed = sorted({k for c in plan.columns for k in c.keys})
+        row_bytes = {
+            k: int(np.prod(shapes[k][0], dtype=np.int64)) * shapes[k][1].itemsize for k in self._needed
+        }
+        self._small = {k for k in self._needed if row_bytes[k] <= SMALL_ROW_BYTES}
 
     def folder(self, index: int) -> Path:
         return self.work / f"episode-{index:06d}"
@@ -490,11 +497,7 @@ class _EpisodeExporter:
         n = sl.stop - sl.start
         folder = self.folder(index)
         folder.mkdir(parents=True)
-        row_bytes = {
-            k: int(np.prod(rb.row_shape(k), dtype=np.int64)) * rb.dtype(k).itemsize for k in rb.keys()
-        }
-        needed = sorted({k for c in plan.columns for k in c.keys})
-        small = {k for k in needed if row_bytes[k] <= SMALL_ROW_BYTES}
+        small = self._small
         whole = {k: rb.read(k, sl.start, sl.stop) for k in small}
         state = None
         if plan.state_keys:
@@ -509,18 +512,15 @@ class _EpisodeExporter:
         stats = {name: FeatureStats() for name in names if name != "task_index"}
         parquet = pq.ParquetWriter(folder / "data.parquet", self._schema, compression="snappy")
         block = self.config.block_rows
-        big = [k for k in needed if k not in small]
+        big = [k for k in self._needed if k not in small]
         starts = list(range(sl.start, sl.stop, block))
 
         def read(lo: int) -> dict[str, np.ndarray]:
             return {k: rb.read(k, lo, min(lo + block, sl.stop)) for k in big}
 
-        pending: Future[dict[str, np.ndarray]] | None = self._pool.submit(read, starts[0]) if starts else None
+        blocks = _prefetched(read, starts)
         try:
-            for i, lo in enumerate(starts):
-                assert pending is not None
-                values = pending.result()
-                pending = self._pool.submit(read, starts[i + 1]) if i + 1 < len(starts) else None
+            for lo, values in zip(starts, blocks, strict=True):
                 hi = min(lo + block, sl.stop)
                 rel = slice(lo - sl.start, hi - sl.start)
                 rows = {k: whole[k][rel] for k in small} | values
@@ -567,8 +567,7 @@ class _EpisodeExporter:
                 # LeRobot holds frame times as Python floats until the parquet file: float64 statistics
                 stats["timestamp"].add(frame_index / fps)
         finally:
-            if pending is not None:
-                pending.cancel()
+            blocks.close()
             parquet.close()
             for encoder in encoders.values():
                 encoder.close()
@@ -589,6 +588,26 @@ class _EpisodeExporter:
 
 
 _DEFAULT = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+
+
+def _prefetched(
+    read: Callable[[int], dict[str, np.ndarray]], starts: list[int], workers: int = READ_WORKERS
+) -> Iterator[dict[str, np.ndarray]]:
+    """``read(lo)`` for every start, in order, decoded ahead in ``workers`` threads (at most
+    ``2 × workers`` blocks in flight: memory stays bounded by a few blocks)."""
+    pending: deque[Future[dict[str, np.ndarray]]] = deque()
+    pool = ThreadPoolExecutor(workers, thread_name_prefix="felt-export-read")
+    try:
+        for lo in starts:
+            pending.append(pool.submit(read, lo))
+            if len(pending) >= 2 * workers:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+    finally:
+        for future in pending:
+            future.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _default_features() -> dict[str, dict[str, Any]]:
