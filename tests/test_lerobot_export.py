@@ -26,7 +26,7 @@ from feltcli.lerobot_export import (
     plan_export,
 )
 from feltcli.lerobot_stats import PixelStats, aggregate_stats, feature_stats, sample_indices
-from feltcli.replay_buffer import ReplayBuffer
+from feltcli.replay_buffer import ReplayBuffer, zip_folder_store
 from lerobot_like_loader import FrameTimestampError, LeRobotLikeDataset, decode_frames
 
 FPS = 15
@@ -334,3 +334,15 @@ def test_actions_and_frame_rate_from_arrays() -> None:
     np.testing.assert_array_equal(action_rows(state, "state"), state)
     times = np.concatenate([np.arange(10) / 30.0, 50 + np.arange(5) / 30.0])
     assert fps_from_timestamps(times, np.array([10, 15])) == pytest.approx(30.0)
+
+
+def test_a_zipped_store_exports_with_hevc(store: Path, tmp_path: Path) -> None:
+    zipped = tmp_path / "demos.zarr.zip"
+    zip_folder_store(store, zipped)
+    out = tmp_path / "lr"
+    export_lerobot(zipped, out, replace(H264, vcodec="hevc"))
+    ds = LeRobotLikeDataset(out)
+    assert ds.info["features"]["observation.images.camera0"]["info"]["video.codec"] == "hevc"
+    with ReplayBuffer.open(store) as rb:
+        rgb = rb.read("camera0_rgb")
+    assert np.abs(ds[20]["observation.images.camera0"].astype(int) - rgb[20]).mean() < 3.0

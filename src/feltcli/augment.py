@@ -266,6 +266,7 @@ class FrameSource(Protocol):
     """Rows of uint8 RGB frames for the model, in row order of the key being written."""
 
     path: Path  # the input (messages, the report)
+    max_readers: int  # reader threads that help (a video decoder reads forward: one)
 
     @property
     def n_rows(self) -> int: ...
@@ -278,6 +279,8 @@ class FrameSource(Protocol):
         ...
 
     def settings(self) -> dict[str, Any]: ...  # recorded with the key (and checked on --resume)
+
+    def set_frame_size(self, size: int) -> None: ...  # the generator's synced frame size
 
     def read(self, start: int, stop: int) -> np.ndarray: ...
 
@@ -633,8 +636,7 @@ def _inspect(
             cuda_graphs=config.cuda_graphs,
         )
     config = replace(config, precision=generator.precision, device=str(generator.device))
-    if hasattr(source, "set_frame_size"):
-        source.set_frame_size(generator.frame_size)  # camera frames are prepared at the trained size
+    source.set_frame_size(generator.frame_size)  # camera frames are prepared at the trained size
     frame_hw = source.frame_hw
     mask = generator.validity_mask
     if mask is not None and frame_hw[0] == frame_hw[1] and tuple(mask.shape) != frame_hw:
@@ -768,7 +770,7 @@ def _run_pipeline(
     called after each batch. Returns the wall time.
     """
     blocks = _read_blocks(writer.rows_done, writer.n_rows, batch_size, source.n_rows)
-    workers = min(config.read_workers, getattr(source, "max_readers", config.read_workers))
+    workers = min(config.read_workers, source.max_readers)
     reader = _BlockReader(source, blocks, workers, config.queue_blocks)
     chunk_writer = _ChunkWriter(writer, depth=2 * config.queue_blocks)
     kind = config.output_kind

@@ -45,6 +45,7 @@ class ZarrFrames:
 
     rb: ReplayBuffer
     key: str
+    max_readers = 8  # zarr reads blocks independently: as many threads as --read-workers asks
 
     def __post_init__(self) -> None:
         rb, key = self.rb, self.key
@@ -88,6 +89,9 @@ class ZarrFrames:
 
     def settings(self) -> dict[str, Any]:
         return {}
+
+    def set_frame_size(self, size: int) -> None:
+        """Stored frames go to the model as they are (non-square ones: see :attr:`synced`)."""
 
     def read(self, start: int, stop: int) -> np.ndarray:
         return self.rb.read(self.key, start, stop)
