@@ -336,13 +336,21 @@ def test_actions_and_frame_rate_from_arrays() -> None:
     assert fps_from_timestamps(times, np.array([10, 15])) == pytest.approx(30.0)
 
 
-def test_a_zipped_store_exports_with_hevc(store: Path, tmp_path: Path) -> None:
-    zipped = tmp_path / "demos.zarr.zip"
-    zip_folder_store(store, zipped)
+def test_a_zipped_store_exports_with_hevc_and_hevc_refuses_frames_libx265_cannot_take(
+    store: Path, tmp_path: Path
+) -> None:
+    with pytest.raises(ConfigError, match="at least 64 px"):
+        export_lerobot(store, tmp_path / "small", replace(H264, vcodec="hevc"))  # 48-px frames
+    assert not (tmp_path / "small.partial").exists()
+    big = tmp_path / "big.zarr"
+    with ReplayBuffer.create(big) as rb:
+        rgb = np.concatenate([camera_frames(6, 0)] * 2, axis=1)[:, :, :, :].repeat(1, axis=0)
+        rgb = np.ascontiguousarray(np.concatenate([rgb, rgb], axis=2))  # 96×96
+        rb.add_episode({"camera0_rgb": rgb, "timestamp": np.arange(6) / FPS})
+    zipped = tmp_path / "big.zarr.zip"
+    zip_folder_store(big, zipped)
     out = tmp_path / "lr"
     export_lerobot(zipped, out, replace(H264, vcodec="hevc"))
     ds = LeRobotLikeDataset(out)
     assert ds.info["features"]["observation.images.camera0"]["info"]["video.codec"] == "hevc"
-    with ReplayBuffer.open(store) as rb:
-        rgb = rb.read("camera0_rgb")
-    assert np.abs(ds[20]["observation.images.camera0"].astype(int) - rgb[20]).mean() < 3.0
+    assert np.abs(ds[3]["observation.images.camera0"].astype(int) - rgb[3]).mean() < 3.0

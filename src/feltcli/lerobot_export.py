@@ -57,6 +57,7 @@ from feltcli.lerobot_format import (
     STATS_PATH,
     TASKS_PATH,
     VideoEncoder,
+    check_frame_size,
     check_vcodec,
     data_schema,
     join_videos,
@@ -348,6 +349,10 @@ def export_lerobot(
             raise InputError("the store has no episodes to export", path=store_path)
         keys = rb.keys()
         plan = plan_export({k: (rb.row_shape(k), rb.dtype(k)) for k in keys}, config)
+        for column in plan.columns:
+            if column.kind == "video":
+                height, width = column.feature["shape"][:2]
+                check_frame_size(config.vcodec, int(width), int(height))
         fps = _resolve_fps(rb, config)
         tasks = episode_tasks(config, rb.episode_names)
         from feltcli import __version__

@@ -79,6 +79,10 @@ DEFAULT_CRF = 30
 DEFAULT_GOP = 2
 """LeRobot's encoder settings (``g=2``: a key frame every 2 frames, so any frame decodes after at most
 one other; ``crf=30``; yuv420p)."""
+X265_PARAMS = "bframes=0:log-level=error"
+HEVC_MIN_SIDE_PX = 64
+"""libx265 (the build PyAV ships) corrupts its heap on frames smaller than its 64-px coding tree unit
+(measured: 48×48 gradients abort the process, with ``ctu=32`` and ``ctu=16`` too); such frames are refused."""
 
 
 def is_lerobot_dataset(path: str | os.PathLike[str]) -> bool:
@@ -700,6 +704,18 @@ def check_vcodec(vcodec: str) -> str:
     return encoder
 
 
+def check_frame_size(vcodec: str, width: int, height: int) -> None:
+    """Refuse frames an encoder cannot take (before anything is written)."""
+    if vcodec == "hevc" and min(width, height) < HEVC_MIN_SIDE_PX:
+        raise ConfigError(
+            f"--vcodec hevc cannot encode {width}×{height} frames (libx265 needs at least "
+            f"{HEVC_MIN_SIDE_PX} px a side)",
+            hint="use --vcodec h264 or libsvtav1",
+        )
+    if min(width, height) < 2 or width % 2 or height % 2:
+        raise ConfigError(f"{width}×{height} frames cannot be encoded as yuv420p (sides must be even)")
+
+
 def encoder_options(vcodec: str, crf: int, gop: int) -> dict[str, str]:
     """LeRobot's options (``g``, ``crf``, svtav1 ``preset 12``) with B-frames off, so that every
     packet's decode time equals its presentation time and episodes can be joined by shifting both."""
@@ -707,7 +723,7 @@ def encoder_options(vcodec: str, crf: int, gop: int) -> dict[str, str]:
     if vcodec == "h264":
         options["bf"] = "0"
     elif vcodec == "hevc":
-        options["x265-params"] = "bframes=0:log-level=error"
+        options["x265-params"] = X265_PARAMS
     elif vcodec == "libsvtav1":
         options["preset"] = "12"
     return options
@@ -717,6 +733,7 @@ class VideoEncoder:
     """Encodes RGB frames at a constant frame rate into an mp4 (frame ``i`` at ``i / fps``)."""
 
     def __init__(self, path: Path, *, fps: int, width: int, height: int, vcodec: str, crf: int, gop: int):
+        check_frame_size(vcodec, width, height)
         os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its whole configuration otherwise
         self.path = path
         self.frames = 0
@@ -806,6 +823,7 @@ __all__ = [
     "VideoEncoder",
     "VideoFrameReader",
     "VideoSpan",
+    "check_frame_size",
     "check_vcodec",
     "data_schema",
     "from_arrow",
