@@ -197,6 +197,9 @@ def test_resume_after_an_interruption_equals_an_uninterrupted_export(
     report = export_lerobot(store, out, replace(H264, resume=True))
     assert report.resumed_episodes == 2 and not (tmp_path / "lr.partial").exists()
     _assert_same_dataset(reference, out)
+    again = export_lerobot(store, out, replace(H264, resume=True))
+    assert again.already_complete and again.frames == 27
+    _assert_same_dataset(reference, out)
 
 
 def _assert_same_dataset(a: Path, b: Path) -> None:

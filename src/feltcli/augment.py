@@ -186,6 +186,7 @@ class AugmentReport:
     read_wait_seconds: float = 0.0  # the model waiting for decoded frames
     write_wait_seconds: float = 0.0  # the model waiting for the writer
     world_size: int = 1  # processes of the run (torchrun); the timings above are this rank's
+    format: str = "zarr"  # the output's format: zarr (a replay buffer) or lerobot (a LeRobot dataset)
     rows_written: int = 0  # multi-process (rank 0): rows written by all ranks in this run
     ranks: list[dict[str, Any]] = field(default_factory=list)  # multi-process, rank 0: rows, time per rank
     key_attrs: dict[str, Any] = field(default_factory=dict)
@@ -291,6 +292,7 @@ class KeyTarget(Protocol):
     """Where the new key goes: the replay buffer it is built in, and what its completion does."""
 
     path: Path  # where the result is (the report)
+    format: str  # its name in the report ("zarr", "lerobot")
 
     def check(self, config: AugmentConfig) -> None: ...  # refusals before anything is written
 
@@ -692,6 +694,7 @@ def _open_key(inputs: _Inputs, progress: ProgressCallback | None, world_size: in
         copied_episodes=copied,
         copy_seconds=copy_seconds,
         world_size=world_size,
+        format=target.format,
     )
     if decision == "complete":
         report.already_complete = True

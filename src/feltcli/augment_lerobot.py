@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +46,7 @@ from feltcli.lerobot_format import (
     FramePrep,
     LeRobotDir,
     VideoFrameReader,
+    arrow_type,
     is_lerobot_dataset,
     lerobot_name,
     parse_crop,
@@ -71,10 +73,10 @@ def default_names(config: AugmentConfig) -> AugmentConfig:
     key → ``observation.tactile.camera0`` (``_latent`` in latent mode) unless ``--key`` names one."""
     camera = lerobot_name(config.rgb_key) if config.rgb_key == DEFAULT_RGB_KEY else config.rgb_key
     if config.key:
-        return AugmentConfig(**{**config.__dict__, "rgb_key": camera})
+        return replace(config, rgb_key=camera)
     stem = camera.removeprefix("observation.images.")
     key = f"observation.tactile.{stem}" + ("" if config.mode == "tactile" else "_latent")
-    return AugmentConfig(**{**config.__dict__, "rgb_key": camera, "key": key})
+    return replace(config, rgb_key=camera, key=key)
 
 
 def open_format(path: Path, config: AugmentConfig) -> tuple[AugmentConfig, LeRobotFrames, LeRobotTarget]:
@@ -153,6 +155,8 @@ class LeRobotFrames:
 
 class LeRobotTarget:
     """The new feature: rows built in a replay buffer beside the dataset, then the dataset rewritten."""
+
+    format = "lerobot"
 
     def __init__(self, dataset: LeRobotDir, config: AugmentConfig):
         self.dataset = dataset
@@ -370,9 +374,7 @@ def _add_column(
     schema = file.schema_arrow
     if key in schema.names:
         schema = schema.remove(schema.get_field_index(key))
-    column_type = to_arrow(np.zeros((1, *tuple(feature["shape"] if feature["shape"] != [1] else [])),
-                                    dtype=feature["dtype"]), feature).type  # fmt: skip
-    schema = schema.append(pa.field(key, column_type))
+    schema = schema.append(pa.field(key, arrow_type(feature)))
     if file.metadata.num_rows != hi - lo:
         raise InputError(f"has {file.metadata.num_rows} rows, the episodes say {hi - lo}", path=source)
     dest.parent.mkdir(parents=True, exist_ok=True)

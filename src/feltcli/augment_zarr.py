@@ -103,6 +103,8 @@ class ZarrFrames:
 class ZarrTarget:
     """The store (a folder) or a copy of it at ``--output``, holding the key while it is built."""
 
+    format = "zarr"
+
     def __init__(self, source: ReplayBuffer, config: AugmentConfig):
         self.source = source
         self.config = config

@@ -152,6 +152,7 @@ class ExportReport:
     fps: int
     features: dict[str, str]  # LeRobot feature ← store key (or how it was made)
     resumed_episodes: int = 0
+    already_complete: bool = False  # --resume found the finished dataset: nothing was done
     seconds: float = 0.0
     frames_per_s: float = 0.0  # frames exported by this run / wall time
     encode_seconds: float = 0.0
@@ -343,7 +344,7 @@ def export_lerobot(
     config.validate()
     started = time.perf_counter()
     store_path, out = Path(store), Path(out_dir)
-    check_output(store_path, out, config)
+    check_no_overlap(out, [store_path])
     with ReplayBuffer.open(store_path, "r") as rb:
         if rb.n_episodes == 0:
             raise InputError("the store has no episodes to export", path=store_path)
@@ -381,6 +382,18 @@ def export_lerobot(
             "features": plan.sources(),
             "complete": False,
         }
+        recorded = read_felt_meta(out) if config.resume and is_felt_dataset(out) else None
+        if (
+            recorded is not None
+            and recorded.get("complete")
+            and all(recorded.get(k) == felt_meta[k] for k in ("source", "settings"))
+        ):
+            return ExportReport(
+                store=str(store_path), output=str(out), episodes=rb.n_episodes, frames=rb.n_steps, fps=fps,
+                features=plan.sources(), already_complete=True,
+                seconds=time.perf_counter() - started,
+            )  # fmt: skip
+        check_output(store_path, out, config)
         work = partial_dir(out)
         resumed = _prepare_partial(work, felt_meta, config)
         writer = _EpisodeExporter(rb, plan, fps, config, work / WORK_DIR)

@@ -76,11 +76,12 @@ def augment(
         "observation.tactile.camera0[_latent] in a LeRobot dataset.",
         show_default=False,
     ),
-    rgb_key: str = typer.Option(
-        DEFAULT_RGB_KEY,
-        "--rgb-key",
+    rgb_key: str = typer.Option(DEFAULT_RGB_KEY, "--rgb-key", help="RGB key to read."),
+    camera: str | None = typer.Option(
+        None,
         "--camera",
-        help="RGB key to read; in a LeRobot dataset its camera (default observation.images.camera0).",
+        help="LeRobot dataset: the camera feature to read (default observation.images.camera0).",
+        show_default=False,
     ),
     crop: str = typer.Option(
         "center",
@@ -152,7 +153,7 @@ def augment(
     config = AugmentConfig(
         mode=_choice(mode, AUGMENT_MODES, "--mode"),  # type: ignore[arg-type]
         key=key,
-        rgb_key=rgb_key,
+        rgb_key=camera or rgb_key,
         latent_pool=_choice(latent_pool, LATENT_POOLS, "--latent-pool"),  # type: ignore[arg-type]
         batch_size=batch_size,
         device=device,
@@ -227,7 +228,12 @@ def _print_summary(report: AugmentReport) -> None:
         "store",
         report.output_store + ("" if report.output_store == report.store else f"  (from {report.store})"),
     )
-    table.add_row("key", f"data/{report.key}  {shape} {report.dtype}, {report.chunk_rows} rows/chunk")
+    if report.format == "lerobot":
+        table.add_row(
+            "feature", f"{report.key}  {shape} {report.dtype} (data parquet files, info.json, stats.json)"
+        )
+    else:
+        table.add_row("key", f"data/{report.key}  {shape} {report.dtype}, {report.chunk_rows} rows/chunk")
     if report.already_complete:
         table.add_row("rows", f"{report.n_rows:,} (already complete, nothing to do)")
     elif report.world_size > 1:

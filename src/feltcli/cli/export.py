@@ -122,6 +122,7 @@ def lerobot(
     table.add_column()
     table.add_row("dataset", f"{report.output}  (from {report.store})")
     resumed = f", {report.resumed_episodes} from an earlier run" if report.resumed_episodes else ""
+    resumed = ", already complete: nothing to do" if report.already_complete else resumed
     table.add_row("episodes", f"{report.episodes:,} ({report.frames:,} frames at {report.fps} fps){resumed}")
     for name, source in report.features.items():
         table.add_row(name, source)
