@@ -141,13 +141,15 @@ def in_commit(store: Path) -> bool:
 
 def loads_or_is_in_the_commit_window(store: Path, result: dict, n_keys: int, window: list[int]) -> bool:
     """A store opens in their loaders; the only exception is the documented commit window: the K
-    keys' shapes already grown (2 metadata files each) and episode_ends about to grow."""
+    keys' shapes already grown and episode_ends about to grow. zarr writes an array's .zarray and
+    .zattrs together in either order, so the window is at most 2 files per key, episode_ends' new
+    chunk, and episode_ends' .zattrs if it lands before its .zarray."""
     if result["ok"]:
         window.clear()
         return True
     window.append(1)
     return (
-        in_commit(store) and "rows, episode_ends[-1] is" in result["error"] and len(window) <= 2 * n_keys + 1
+        in_commit(store) and "rows, episode_ends[-1] is" in result["error"] and len(window) <= 2 * n_keys + 2
     )
 
 

@@ -350,12 +350,15 @@ def test_stores_open_with_plain_zarr_without_import_feltcli(store_path: Path) ->
         rb.add_episode(_episode(3))
     code = (
         "import sys, zarr; g = zarr.open_group(sys.argv[1], mode='r');"
-        "print(int(g['data/camera0_rgb'][:].astype('int64').sum()), 'feltcli' in sys.modules)"
+        "print(int(g['data/camera0_rgb'][:].astype('int64').sum()), 'feltcli.replay_buffer' in sys.modules,"
+        " type(g['data/camera0_rgb'].metadata.compressor).__module__)"
     )
     out = subprocess.run(
         [sys.executable, "-c", code, str(store_path)], capture_output=True, text=True, check=True
     )
-    assert out.stdout.split() == [str(int(_episode(3)["camera0_rgb"].astype(np.int64).sum())), "False"]
+    # the entry point loads only the codec's module (feltcli.compressors), not the replay buffer
+    total = str(int(_episode(3)["camera0_rgb"].astype(np.int64).sum()))
+    assert out.stdout.split() == [total, "False", "feltcli.compressors"]
 
 
 def test_importing_the_replay_buffer_prints_nothing() -> None:

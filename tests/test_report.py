@@ -122,4 +122,6 @@ def test_felt_metrics_report_flag_writes_the_report(
         )
     _, err = capsys.readouterr()
     assert exit_info.value.code in (0, None), err
-    assert {p.name for p in out.iterdir()} == {"index.html", "samples.png", "sweep.png", "per_episode.png"}
+    assert {p.name for p in out.iterdir()} == {
+        "index.html", "samples.png", "sweep.png", "per_episode.png", "felt_report.json"
+    }

@@ -58,8 +58,13 @@ def test_frame_times_from_start_time_and_pts_or_from_the_timestamp_file(video: P
     np.testing.assert_allclose(times, 1000.0 + info.pts_seconds())
     stamps = 5.0 + np.arange(N_FRAMES) * 0.02
     np.testing.assert_array_equal(frame_times(info, rgb_timestamps=stamps, video_start_time=1000.0), stamps)
-    with pytest.raises(InputError, match="has 11 times, the video 12 frames"):
+    with pytest.raises(InputError, match=r"rgb_timestamps.npy has 11 times for the 12 frames of .*\.mp4"):
         frame_times(info, rgb_timestamps=stamps[:-1], video_start_time=None)
+    longer = np.r_[stamps, stamps[-1] + np.arange(1, 72) * 0.02]  # the recorder saw 83 frames
+    with pytest.raises(
+        InputError, match=r"\.mp4 looks truncated: 12 decodable frames, rgb_timestamps.npy has 83"
+    ):
+        frame_times(info, rgb_timestamps=longer, video_start_time=None)
     with pytest.raises(InputError, match="neither rgb_timestamps.npy nor meta.json video_start_time"):
         frame_times(info, rgb_timestamps=None, video_start_time=None)
 

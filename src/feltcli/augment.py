@@ -64,6 +64,7 @@ from feltcli.key_ranges import (
     share_step,
     write_marker,
 )
+from feltcli.outputs import check_no_overlap
 from feltcli.replay_buffer import KEY_STATE_ATTR, KeyWriter, ReplayBuffer
 
 Mode = Literal["tactile", "latent"]
@@ -359,6 +360,7 @@ def _open_output(
     out = Path(config.output)
     if _same_path(out, source.path):
         raise ConfigError("--output is the input store; drop --output to write in place", path=out)
+    check_no_overlap(out, [source.path], what="--output store")
     is_zip = out.name.endswith(".zip")
     if is_zip and config.resume:
         raise ConfigError(

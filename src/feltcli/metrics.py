@@ -18,6 +18,7 @@ import math
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -339,11 +340,13 @@ class MetricsReport:
     lpips_status: str
     n_frames: int
     peak_gt_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    excluded_nonfinite: dict[str, int] = field(default_factory=dict)  # allow_nonfinite: frames left out
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "settings": self.settings,
             "n_frames": self.n_frames,
+            "excluded_nonfinite_frames": self.excluded_nonfinite,
             "n_episodes": len(self.per_episode),
             "lpips_status": self.lpips_status,
             "overall": {k: v.to_dict() for k, v in self.overall.items()},
@@ -696,23 +699,49 @@ def evaluate_stores(
     sweep: bool = False,
     block_rows: int = DEFAULT_BLOCK_ROWS,
     progress: ProgressCallback | None = None,
+    allow_nonfinite: bool = False,
 ) -> MetricsReport:
     """Score ``pred_key`` of ``pred_path`` against ``gt_key`` of ``gt_path``, streaming over blocks.
 
     Memory is bounded by ``block_rows`` (plus per-episode sums). ``lpips`` (a scorer with loaded
     weights) adds LPIPS; ``lpips_status`` is reported either way ("ok" or why it is unavailable).
+
+    A NaN or infinite value in either key is refused (naming the key, the number of values and
+    frames, and the first row): every metric would silently skip or mis-count it. With
+    ``allow_nonfinite`` the frames holding one are left out of every metric and counted in the
+    report (the temporal change then pairs the kept frames on either side of a gap).
     """
     pair = open_store_pair(pred_path, gt_path, pred_key=pred_key, gt_key=gt_key, align=align)
     try:
         gt = pair.gt
         acc = MetricAccumulator(gt.n_episodes, config, sweep=sweep)
         total = gt.n_steps
+        nonfinite = {
+            "prediction": _NonFinite(pred_key, pair.pred.path),
+            "ground truth": _NonFinite(gt_key, gt.path),
+        }
+        excluded = 0
         for lo, pred_block, gt_block in pair.blocks(block_rows):
             episode = gt.episode_of_row(np.arange(lo, lo + len(gt_block)))
+            bad = nonfinite["prediction"].add(pred_block, lo) | nonfinite["ground truth"].add(gt_block, lo)
+            if bad.any():
+                excluded += int(bad.sum())
+                keep = ~bad
+                pred_block, gt_block, episode = pred_block[keep], gt_block[keep], episode[keep]
+            if not allow_nonfinite and any(n.values for n in nonfinite.values()):
+                continue  # refused below, with the whole count
             lpips_values = None if lpips is None else lpips.distances(pred_block, gt_block)
             acc.update(pred_block, gt_block, episode, lpips_values)
             if progress is not None:
                 progress(lo + len(gt_block), total)
+        for role, found in nonfinite.items():
+            if found.values and not allow_nonfinite:
+                raise InputError(
+                    f"{role} key {found.key!r} has {found.values:,} NaN or infinite values in "
+                    f"{found.frames:,} frames (first at row {found.first_row})",
+                    path=found.path,
+                    hint="fix the key, or pass --allow-nonfinite to leave those frames out (counted)",
+                )
         settings = {
             "pred_store": str(pred_path),
             "gt_store": str(gt_path),
@@ -723,6 +752,33 @@ def evaluate_stores(
             "metrics": config.to_dict(),
             "lpips": None if lpips is None else lpips.settings,
         }
-        return acc.result(episode_names=gt.episode_names, settings=settings, lpips_status=lpips_status)
+        report = acc.result(episode_names=gt.episode_names, settings=settings, lpips_status=lpips_status)
+        report.excluded_nonfinite = {
+            **{f"{role} ({f.key})": f.frames for role, f in nonfinite.items() if f.frames},
+            **({"frames left out": excluded} if excluded else {}),
+        }
+        return report
     finally:
         pair.close()
+
+
+@dataclass
+class _NonFinite:
+    """NaN / infinite values found in one key, block by block."""
+
+    key: str
+    path: Path
+    values: int = 0
+    frames: int = 0
+    first_row: int | None = None
+
+    def add(self, block: np.ndarray, first_row: int) -> np.ndarray:
+        """Count the block's non-finite values; returns which of its frames hold one."""
+        bad_values = ~np.isfinite(block)
+        bad = bad_values.reshape(len(block), -1).any(axis=1)
+        if bad.any():
+            self.values += int(bad_values.sum())
+            self.frames += int(bad.sum())
+            if self.first_row is None:
+                self.first_row = first_row + int(np.flatnonzero(bad)[0])
+        return bad

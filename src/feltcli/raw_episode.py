@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,6 +74,15 @@ class RawEpisode:
     name: str
     folder: Path
 
+    def check_folder(self) -> None:
+        """Raise :class:`InputError` when the episode folder is a link to something that is not there."""
+        if self.folder.is_symlink() and not self.folder.exists():
+            target = os.readlink(self.folder)
+            raise InputError(
+                f"is a link to {target}, which does not exist (a drive or share that is not mounted?)",
+                path=self.folder,
+            )
+
     @property
     def video(self) -> Path:
         return self.folder / "rgb.mp4"
@@ -103,12 +113,18 @@ class RawEpisode:
 
 
 def find_episodes(raw_dir: str | Path) -> list[RawEpisode]:
-    """The episode folders of ``raw_dir`` in sorted name order (hidden folders are skipped)."""
+    """The episode folders of ``raw_dir`` in sorted name order (hidden entries and plain files are skipped).
+
+    A symbolic link whose target is missing (a drive that is not mounted) is an episode too: felt
+    sync rejects it with that reason instead of passing over it without a word.
+    """
     root = Path(raw_dir)
     if not root.is_dir():
         raise InputError("no such raw-data folder" if not root.exists() else "is not a folder", path=root)
     episodes = [
-        RawEpisode(p.name, p) for p in sorted(root.iterdir()) if p.is_dir() and not p.name.startswith(".")
+        RawEpisode(p.name, p)
+        for p in sorted(root.iterdir())
+        if not p.name.startswith(".") and (p.is_dir() or (p.is_symlink() and not p.exists()))
     ]
     if not episodes:
         raise InputError(
@@ -142,6 +158,12 @@ def read_meta(path: Path) -> EpisodeMeta:
             isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value)
         ):
             raise InputError(f"{key} must be a finite number, got {value!r}", path=path)
+        if key.endswith("_latency_s") and value is not None and value < 0:
+            raise InputError(
+                f"{key} must be >= 0 s, got {value!r} (a latency is how long after the event the sample "
+                "arrived; a negative one would shift the stream the wrong way)",
+                path=path,
+            )
         numbers[key] = None if value is None else float(value)
     mask = data.get("mask")
     if mask is not None and not isinstance(mask, str):
@@ -174,7 +196,32 @@ def _times(times: np.ndarray, n: int, path: Path, what: str) -> np.ndarray:
         raise InputError(f"{what} has shape {times.shape}, expected one time per sample", path=path)
     if len(times) != n:
         raise InputError(f"{what} has {len(times)} times for {n} samples", path=path)
+    check_time_precision(times, path, what)
     return times.astype(np.float64, copy=False)
+
+
+TIME_RESOLUTION_S = 1e-3
+"""Stored times must resolve at least this (a tactile sample every ~43 ms, a frame every ~17 ms)."""
+
+
+def check_time_precision(times: np.ndarray, path: Path, what: str) -> None:
+    """Refuse times too coarse for their size: float32 epoch seconds step by 128 s.
+
+    A float32 holds 24 significant bits, so at 1.7e9 s consecutive values are 128 s apart: every
+    sample of a recording collapses onto a few values, which later reads as duplicated timestamps.
+    """
+    if not np.issubdtype(times.dtype, np.floating) or np.finfo(times.dtype).bits >= 64 or not len(times):
+        return
+    finite = times[np.isfinite(times)]
+    largest = float(np.max(np.abs(finite.astype(np.float64)))) if len(finite) else 0.0
+    spacing = float(np.spacing(np.asarray(largest, dtype=times.dtype)))
+    if spacing > TIME_RESOLUTION_S:
+        epoch = " epoch seconds need float64" if largest >= 1e6 else " use float64"
+        raise InputError(
+            f"{what} are {times.dtype}: at {largest:.6g} s they step by {spacing:g} s;{epoch}",
+            path=path,
+            hint="save the times as float64",
+        )
 
 
 def read_tactile(path: Path) -> TactileStreams:
@@ -319,6 +366,7 @@ def read_rgb_timestamps(path: Path) -> np.ndarray:
         raise InputError(
             f"has shape {times.shape} and dtype {times.dtype}, expected float64 (n_frames,)", path=path
         )
+    check_time_precision(times, path, "frame times")
     return times.astype(np.float64, copy=False)
 
 

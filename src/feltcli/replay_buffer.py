@@ -64,6 +64,7 @@ from feltcli.chunk_writer import EncodedRows, RowChunkWriter, write_chunk, write
 from feltcli.chunk_writer import supports as supports_row_chunks
 from feltcli.compressors import IMAGE_CODECS, make_compressor
 from feltcli.errors import StoreError
+from feltcli.outputs import check_replaceable, remove_ours, replace_path
 
 EPISODE_ENDS = "meta/episode_ends"
 STAGING_GROUP = "feltcli_staging"
@@ -152,21 +153,9 @@ def _is_unfinished_store(folder: Path) -> bool:
     return folder.is_dir() and not folder.is_symlink() and is_felt_store(folder, layout=False)
 
 
-def _remove_unfinished(folder: Path) -> None:
-    """Delete an earlier run's unfinished store (or replaced one) at ``folder``; refuse anything else."""
-    if not (folder.exists() or folder.is_symlink()):
-        return
-    if folder.is_symlink():
-        folder.unlink()  # a link (e.g. a replaced output that was one): never what it points to
-        return
-    if _is_unfinished_store(folder) or (folder.is_dir() and not any(folder.iterdir())):
-        shutil.rmtree(folder)
-        return
-    raise StoreError(
-        "is in the way of a new store and was not made by felt",
-        path=folder,
-        hint="move it away; felt builds a new store here before moving it into place",
-    )
+def _ours_or_empty(folder: Path) -> bool:
+    """An earlier run's unfinished or replaced store, or an empty folder: felt may delete it."""
+    return _is_unfinished_store(folder) or (folder.is_dir() and not any(folder.iterdir()))
 
 
 _ZARR_TEMPORARY = re.compile(r"\.[0-9a-f]{32}\.partial$")
@@ -294,17 +283,9 @@ class ReplayBuffer:
         """
         make_compressor(image_codec)  # validate early
         target = Path(path)
-        replacing = target.exists() or target.is_symlink()
-        if replacing and not overwrite:
-            raise StoreError("output already exists", path=target, hint="pass --overwrite to replace it")
-        if replacing and not is_felt_store(target):
-            raise StoreError(
-                "exists and is not a store written by felt; --overwrite only replaces felt's own stores",
-                path=target,
-                hint="choose another output path, or move this one away yourself",
-            )
+        replacing = check_replaceable(target, allowed=overwrite, is_ours=is_felt_store, kind="store")
         folder = _staging_dir(target)
-        _remove_unfinished(folder)
+        remove_ours(folder, _ours_or_empty)
         from feltcli import __version__
 
         root_attrs = {
@@ -413,12 +394,7 @@ class ReplayBuffer:
         else:
             # The store it replaces is moved aside, not deleted, until the new one is in place: a
             # crash in between leaves both (``--resume`` finishes the move).
-            replaced = target.with_name(f"{target.name}.replaced")
-            if target.exists() or target.is_symlink():
-                _remove_unfinished(replaced)
-                os.rename(target, replaced)
-            os.rename(self._folder, target)
-            _remove_unfinished(replaced)
+            replace_path(self._folder, target, _ours_or_empty)
             self._folder = target
             self._root = zarr.open_group(zarr.storage.LocalStore(target), mode="r+")
             if self._episode_arrays is not None:  # they point into the old folder

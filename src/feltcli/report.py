@@ -15,9 +15,9 @@ and leaves no global state. The report is written to ``DIR.partial`` and renamed
 from __future__ import annotations
 
 import html
+import json
 import math
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +27,6 @@ from matplotlib.figure import Figure
 from matplotlib.image import AxesImage
 
 from feltcli.defaults import DEFAULT_RGB_KEY
-from feltcli.errors import StoreError
 from feltcli.metrics import (
     Align,
     MetricsReport,
@@ -36,6 +35,7 @@ from feltcli.metrics import (
     open_store_pair,
     panel_contact,
 )
+from feltcli.outputs import REPORT_MARKER, check_replaceable, is_felt_report, remove_ours, replace_path
 
 METRIC_LABELS = {
     "mae": "MAE ↓",
@@ -301,16 +301,20 @@ def write_report(
 ) -> Path:
     """Write the PNGs and ``index.html`` into ``out_dir``; returns the path of ``index.html``.
 
-    An existing ``out_dir`` is refused unless ``overwrite``; the report is assembled in
-    ``out_dir.partial`` and renamed, so a failure leaves no half-written report in its place.
+    An existing ``out_dir`` is replaced only with ``overwrite`` and only if it is a felt report (it
+    holds :data:`~feltcli.outputs.REPORT_MARKER`); the report is assembled in ``out_dir.partial`` and
+    moved into place, the old one deleted only then, so a failure leaves no half-written report.
     """
     out = Path(out_dir)
-    if out.exists() and not overwrite:
-        raise StoreError("report folder already exists", path=out, hint="pass --overwrite to replace it")
+    check_report_dir(out, overwrite=overwrite)
     staging = out.with_name(out.name + ".partial")
-    if staging.exists():
-        shutil.rmtree(staging)
+    remove_ours(staging, lambda p: is_felt_report(p) or (p.is_dir() and not any(p.iterdir())))
     staging.mkdir(parents=True)
+    from feltcli import __version__
+
+    (staging / REPORT_MARKER).write_text(
+        json.dumps({"felt": "metrics report", "version": __version__}) + "\n"
+    )
     cfg = report.settings.get("metrics", {})
     tau, min_cells = float(cfg.get("contact_tau", 0.2)), int(cfg.get("contact_min_cells", 12))
     images: list[tuple[str, str]] = []
@@ -334,7 +338,10 @@ def write_report(
         fig.savefig(staging / name, dpi=110)
         images.append((name, title))
     (staging / "index.html").write_text(index_html(report, images), encoding="utf-8")
-    if out.exists():
-        shutil.rmtree(out) if out.is_dir() else out.unlink()
-    os.replace(staging, out)
+    replace_path(staging, out, is_felt_report)
     return out / "index.html"
+
+
+def check_report_dir(out: Path, *, overwrite: bool) -> None:
+    """Before any work: an existing report folder is replaced only with ``overwrite``, if felt's."""
+    check_replaceable(out, allowed=overwrite, is_ours=is_felt_report, kind="report folder")

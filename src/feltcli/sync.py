@@ -66,6 +66,7 @@ from feltcli.defaults import (
     TACTILE_LATENCY_S,
 )
 from feltcli.errors import ConfigError, FeltError, InputError, StoreError
+from feltcli.outputs import check_no_overlap
 from feltcli.raw_episode import (
     RawEpisode,
     find_episodes,
@@ -78,6 +79,7 @@ from feltcli.raw_episode import (
 from feltcli.replay_buffer import ReplayBuffer
 from feltcli.timeline import (
     Alignment,
+    EpisodeRejected,
     align_frames,
     resample_robot,
 )
@@ -103,6 +105,13 @@ OUTPUT_KEYS = (
     "robot0_demo_end_pose",
     "timestamp",
 )
+
+
+LATENCY_FLAGS = {
+    "rgb_latency_s": "--rgb-latency",
+    "tactile_latency_s": "--tactile-latency",
+    "robot_latency_s": "--robot-latency",
+}
 
 
 @dataclass(frozen=True)
@@ -139,9 +148,15 @@ class SyncSettings:
             wrong_bool = isinstance(value, bool) and f.type != "bool"
             if wrong_bool or not isinstance(value, kinds[str(f.type)]):
                 raise ConfigError(f"setting {f.name} must be {f.type}, got {value!r}")
-        for name in ("rgb_latency_s", "tactile_latency_s", "robot_latency_s"):
-            if not math.isfinite(getattr(self, name)):
-                raise ConfigError(f"{name} must be a finite number, got {getattr(self, name)}")
+        for name, flag in LATENCY_FLAGS.items():
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0:
+                # corrected = received - latency: a negative latency would move the stream the wrong
+                # way by twice its size without a word
+                raise ConfigError(
+                    f"{flag} must be a finite number of seconds >= 0, got {value}",
+                    hint="a latency is how long after the event the host received the sample",
+                )
         if not self.max_tactile_gap_s > 0:
             raise ConfigError(f"the maximum tactile gap must be > 0 s, got {self.max_tactile_gap_s}")
         if not 8 <= self.size <= 4096:
@@ -290,34 +305,48 @@ class PreparedEpisode:
 def prepare_episode(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode:
     """Read and align one episode; raises a :class:`FeltError` (naming the file) when it must be rejected."""
     started = time.perf_counter()
+    raw.check_folder()
     meta = read_meta(raw.meta)
     latencies = {
         "rgb": settings.rgb_latency_s if meta.rgb_latency_s is None else meta.rgb_latency_s,
         "tactile": settings.tactile_latency_s if meta.tactile_latency_s is None else meta.tactile_latency_s,
         "robot": settings.robot_latency_s if meta.robot_latency_s is None else meta.robot_latency_s,
     }
-    tactile = read_tactile(raw.tactile())
-    robot = read_robot(raw.robot())
+    tactile_file, robot_file = raw.tactile(), raw.robot()
+    tactile = read_tactile(tactile_file)
+    robot = read_robot(robot_file)
     video = probe_video(raw.video)
     stamps = read_rgb_timestamps(raw.rgb_timestamps) if raw.rgb_timestamps.exists() else None
     received = frame_times(video, rgb_timestamps=stamps, video_start_time=meta.video_start_time)
-    alignment = align_frames(
-        received,
-        tactile.left.times,
-        tactile.right.times,
-        robot.times,
-        rgb_latency_s=latencies["rgb"],
-        tactile_latency_s=latencies["tactile"],
-        robot_latency_s=latencies["robot"],
-        max_tactile_gap_s=settings.max_tactile_gap_s,
-    )
-    state = resample_robot(
-        robot.times - latencies["robot"],
-        robot.eef_pos,
-        robot.eef_rot_axis_angle,
-        robot.gripper_width,
-        alignment.frame_times,
-    )
+    # a timeline rejection names the file its stream came from
+    files = {
+        "video frames": raw.rgb_timestamps if stamps is not None else raw.video,
+        "tactile left pad": tactile_file,
+        "tactile right pad": tactile_file,
+        "robot log": robot_file,
+    }
+    try:
+        alignment = align_frames(
+            received,
+            tactile.left.times,
+            tactile.right.times,
+            robot.times,
+            rgb_latency_s=latencies["rgb"],
+            tactile_latency_s=latencies["tactile"],
+            robot_latency_s=latencies["robot"],
+            max_tactile_gap_s=settings.max_tactile_gap_s,
+        )
+        state = resample_robot(
+            robot.times - latencies["robot"],
+            robot.eef_pos,
+            robot.eef_rot_axis_angle,
+            robot.gripper_width,
+            alignment.frame_times,
+        )
+    except EpisodeRejected as exc:
+        raise EpisodeRejected(
+            exc.problem, stream=exc.stream, path=files.get(exc.stream or "", raw.folder), hint=exc.hint
+        ) from exc
     n = alignment.n_frames
     pose = np.concatenate([state.eef_pos, state.eef_rot_axis_angle], axis=1).astype(np.float32)
     lowdim = {
@@ -1002,6 +1031,7 @@ def sync_dataset(
     if decode_threads is None:
         decode_threads = max(1, default_workers() // workers)
     raw_dir, output = Path(raw_dir), Path(output)
+    check_no_overlap(output, [raw_dir, settings.mask], what="output store")
     episodes = find_episodes(raw_dir)
     wanted = settings.to_dict()
 

@@ -29,7 +29,15 @@ from feltcli.errors import InputError
 
 
 class EpisodeRejected(InputError):
-    """The streams of one episode cannot be synchronized; ``problem`` says why."""
+    """The streams of one episode cannot be synchronized; ``problem`` says why.
+
+    ``stream`` names the stream at fault (one of the names :func:`align_frames` uses), so that the
+    caller, which knows the files, can name the file (:func:`feltcli.sync.prepare_episode` does).
+    """
+
+    def __init__(self, problem: str, *, stream: str | None = None, **kwargs: object):
+        self.stream = stream
+        super().__init__(problem, **kwargs)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -67,25 +75,31 @@ def check_stream_times(times: np.ndarray, stream: str) -> None:
     """Raise :class:`EpisodeRejected` unless ``times`` is a non-empty, finite, strictly increasing array."""
     times = np.asarray(times)
     if times.ndim != 1:
-        raise EpisodeRejected(f"{stream}: timestamps have shape {times.shape}, expected one value per sample")
+        raise EpisodeRejected(
+            f"{stream}: timestamps have shape {times.shape}, expected one value per sample", stream=stream
+        )
     if times.size == 0:
-        raise EpisodeRejected(f"{stream}: no samples")
+        raise EpisodeRejected(f"{stream}: no samples", stream=stream)
     bad = ~np.isfinite(times)
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
         raise EpisodeRejected(
-            f"{stream}: {int(bad.sum())} timestamps are NaN or infinite (first at sample {first})"
+            f"{stream}: {int(bad.sum())} timestamps are NaN or infinite (first at sample {first})",
+            stream=stream,
         )
     steps = np.diff(times)
     if (steps < 0).any():
         i = int(np.flatnonzero(steps < 0)[0])
         raise EpisodeRejected(
             f"{stream}: timestamps go backwards at sample {i + 1} "
-            f"({times[i + 1]:.6f} s after {times[i]:.6f} s)"
+            f"({times[i + 1]:.6f} s after {times[i]:.6f} s)",
+            stream=stream,
         )
     if (steps == 0).any():
         i = int(np.flatnonzero(steps == 0)[0])
-        raise EpisodeRejected(f"{stream}: duplicated timestamp {times[i]:.6f} s at samples {i} and {i + 1}")
+        raise EpisodeRejected(
+            f"{stream}: duplicated timestamp {times[i]:.6f} s at samples {i} and {i + 1}", stream=stream
+        )
 
 
 def nearest_samples(sample_times: np.ndarray, query_times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -165,7 +179,8 @@ def align_frames(
             raise EpisodeRejected(
                 f"tactile dropout: frame {start + worst} ({kept[worst] - frames[0]:.3f} s into the video) "
                 f"is {gap[worst] * 1000:.1f} ms from the nearest {pad}-pad sample "
-                f"(limit {max_tactile_gap_s * 1000:g} ms)"
+                f"(limit {max_tactile_gap_s * 1000:g} ms)",
+                stream=f"tactile {pad} pad",
             )
     return Alignment(
         frame_start=start,

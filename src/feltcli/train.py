@@ -71,6 +71,7 @@ from feltcli.losses import (
     intensity_weights,
 )
 from feltcli.metrics import panel_contact
+from feltcli.outputs import aside_path, check_no_overlap, remove_ours
 from feltcli.training_data import (
     DEFAULT_RGB_KEY,
     DEFAULT_TACTILE_KEY,
@@ -745,15 +746,24 @@ def prepare_run_dir(out_dir: Path, *, resume: bool, overwrite: bool) -> None:
             raise ConfigError(
                 "refusing to overwrite a folder that is not a felt run (it has no config.json)", path=out_dir
             )
+        # The old run's files go aside, and are deleted only when the new run is done: an
+        # interrupted --overwrite leaves them there (and --resume continues the new run).
+        replaced = aside_path(out_dir)
+        remove_ours(replaced, _replaced_run_files)
+        replaced.mkdir()
         for name in RUN_FILES:
-            target = out_dir / name
-            if target.is_dir():
-                import shutil
-
-                shutil.rmtree(target)
-            elif target.exists():
-                target.unlink()
+            if (out_dir / name).exists():
+                os.rename(out_dir / name, replaced / name)
     out_dir.mkdir(parents=True, exist_ok=True)
+
+
+def _replaced_run_files(folder: Path) -> bool:
+    return folder.is_dir() and {c.name for c in folder.iterdir()} <= set(RUN_FILES)
+
+
+def finish_run_dir(out_dir: Path) -> None:
+    """The run is done: delete the files of the run it replaced (see :func:`prepare_run_dir`)."""
+    remove_ours(aside_path(out_dir), _replaced_run_files)
 
 
 RUNTIME_FIELDS = (
@@ -805,6 +815,7 @@ def train(
     """
     emit = on_event or (lambda event: None)
     out_dir = Path(out_dir)
+    check_no_overlap(out_dir, [*data, *val_data, encoder_weights], what="run folder")
     data_paths = [str(Path(p).resolve()) for p in data]
     val_paths = [str(Path(p).resolve()) for p in val_data]
 
@@ -1280,6 +1291,7 @@ def _run(
             "last_val": last_val,
         }
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        finish_run_dir(out_dir)
     emit(
         TrainEvent(
             "done" if status == "done" else "stopped",

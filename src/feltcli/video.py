@@ -51,6 +51,8 @@ class VideoInfo:
 def _open(path: Path) -> av.container.InputContainer:
     if not path.is_file():
         raise InputError("missing video file", path=path)
+    if path.stat().st_size == 0:
+        raise InputError("video file is empty (0 bytes): the recording did not finish writing?", path=path)
     try:
         container = av.open(str(path), mode="r")
     except av.error.FFmpegError as exc:
@@ -102,10 +104,18 @@ def frame_times(
 ) -> np.ndarray:
     """Received time of each frame: ``rgb_timestamps.npy``, else ``video_start_time + pts·time_base``."""
     if rgb_timestamps is not None:
-        if len(rgb_timestamps) != info.n_frames:
+        stamps_file = info.path.with_name("rgb_timestamps.npy").name
+        if len(rgb_timestamps) > info.n_frames:  # the recorder saw frames the file no longer holds
             raise InputError(
-                f"rgb_timestamps.npy has {len(rgb_timestamps)} times, the video {info.n_frames} frames",
+                f"{info.path.name} looks truncated: {info.n_frames} decodable frames, "
+                f"{stamps_file} has {len(rgb_timestamps)}",
                 path=info.path,
+            )
+        if len(rgb_timestamps) < info.n_frames:
+            raise InputError(
+                f"{stamps_file} has {len(rgb_timestamps)} times for the {info.n_frames} frames of "
+                f"{info.path.name} (one time per frame expected)",
+                path=info.path.with_name(stamps_file),
             )
         return np.asarray(rgb_timestamps, dtype=np.float64)
     if video_start_time is None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -153,6 +152,11 @@ def augment(
         read_workers=read_workers,
     )
     config.validate()
+    from feltcli.outputs import check_json_report, check_no_overlap, write_json_report
+
+    if json_report is not None:
+        check_no_overlap(json_report, [store, output, checkpoint], what="--json path")
+    check_json_report(json_report, allowed=resume or overwrite, flag="--resume or --overwrite")
     if threads is not None:
         if threads < 1:
             raise ConfigError(f"--threads must be at least 1 (got {threads})")
@@ -200,8 +204,7 @@ def augment(
         return
     _print_summary(report)
     if json_report is not None:
-        json_report.parent.mkdir(parents=True, exist_ok=True)
-        json_report.write_text(json.dumps(report.to_dict(), indent=2) + "\n")
+        write_json_report(json_report, report.to_dict(), command="augment")
 
 
 def _print_summary(report: AugmentReport) -> None:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -24,7 +22,6 @@ from rich.table import Table
 
 from feltcli.cli._help import FeltCommand, FeltGroup
 from feltcli.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
-from feltcli.errors import InputError
 
 if TYPE_CHECKING:
     from feltcli.baselines import BaselineResult, ProgressCallback
@@ -77,21 +74,18 @@ def _summary(result: BaselineResult, json_path: Path | None) -> None:
             table.add_row(name.replace("_", " "), str(result.attrs[name]))
     Console(highlight=False).print(table)
     if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = json_path.with_name(json_path.name + ".tmp")
-        tmp.write_text(
-            json.dumps(
-                {"target": result.target, "key": result.key, "n_rows": result.n_rows, "attrs": result.attrs},
-                indent=2,
-            )
-            + "\n"
-        )
-        os.replace(tmp, json_path)
+        from feltcli.outputs import write_json_report
+
+        payload = {"target": result.target, "key": result.key, "n_rows": result.n_rows, "attrs": result.attrs}
+        write_json_report(json_path, payload, command=f"baseline {result.attrs.get('baseline')}")
 
 
-def _check_json(json_path: Path | None, overwrite: bool) -> None:
-    if json_path is not None and json_path.exists() and not overwrite:
-        raise InputError("JSON report already exists", path=json_path, hint="pass --overwrite to replace it")
+def _check_json(json_path: Path | None, overwrite: bool, stores: list[Path]) -> None:
+    from feltcli.outputs import check_json_report, check_no_overlap
+
+    if json_path is not None:
+        check_no_overlap(json_path, stores, what="--json path")
+    check_json_report(json_path, allowed=overwrite)
 
 
 KEY_HELP = "Prediction key to write in TARGET (default: {}). Refused if it exists, unless --overwrite."
@@ -141,7 +135,7 @@ def nn(
     """
     from feltcli.baselines import encoder_descriptor_fn, load_retrieval_encoder, nearest_neighbour_baseline
 
-    _check_json(json_path, overwrite)
+    _check_json(json_path, overwrite, [train, target])
     encoder, info = load_retrieval_encoder(
         encoder_weights=encoder_weights, checkpoint=checkpoint, encoder_size=encoder_size, device=device
     )
@@ -179,7 +173,7 @@ def zeros(
     """
     from feltcli.baselines import zeros_baseline
 
-    _check_json(json_path, overwrite)
+    _check_json(json_path, overwrite, [target])
     with _progress() as progress:
         result = zeros_baseline(
             target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress
@@ -208,7 +202,7 @@ def mean_train_frame(
     """
     from feltcli.baselines import mean_train_frame_baseline
 
-    _check_json(json_path, overwrite)
+    _check_json(json_path, overwrite, [train, target])
     with _progress() as progress:
         result = mean_train_frame_baseline(
             train, target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress

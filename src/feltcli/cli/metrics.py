@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import math
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -22,7 +20,7 @@ from rich.table import Table
 
 from feltcli.cli._help import FeltCommand
 from feltcli.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
-from feltcli.errors import ConfigError, InputError
+from feltcli.errors import ConfigError
 
 if TYPE_CHECKING:
     import numpy as np
@@ -39,11 +37,6 @@ def parse_size(text: str) -> tuple[int, int]:
     except ValueError:
         raise ConfigError(f"--lpips-size {text!r} is not HxW (e.g. 48x256)") from None
     return h, w
-
-
-def _refuse_existing(path: Path | None, overwrite: bool, what: str) -> None:
-    if path is not None and path.exists() and not overwrite:
-        raise InputError(f"{what} already exists", path=path, hint="pass --overwrite to replace it")
 
 
 def metrics(
@@ -94,8 +87,13 @@ def metrics(
     ),
     samples: int = typer.Option(8, "--samples", help="Frames shown in the report."),
     rgb_key: str = typer.Option(DEFAULT_RGB_KEY, "--rgb-key", help="RGB key shown in the report."),
+    allow_nonfinite: bool = typer.Option(
+        False,
+        "--allow-nonfinite",
+        help="Leave frames with NaN / infinite values out (counted in the report) instead of refusing.",
+    ),
     overwrite: bool = typer.Option(
-        False, "--overwrite", help="Replace an existing --json file / --report folder."
+        False, "--overwrite", help="Replace an existing --json file / --report folder (felt's own only)."
     ),
 ) -> None:
     """Score predicted tactile images against ground truth, with 95% bootstrap CIs over episodes.
@@ -108,14 +106,19 @@ def metrics(
     """
     from feltcli.lpips import load_lpips_scorer
     from feltcli.metrics import MetricsConfig, evaluate_stores
-    from feltcli.report import choose_sample_rows, collect_samples, write_report
+    from feltcli.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.report import check_report_dir, choose_sample_rows, collect_samples, write_report
 
     if align not in ("index", "timestamp"):
         raise ConfigError(f"--align {align!r} is not one of index, timestamp")
     if samples < 0:
         raise ConfigError(f"--samples must be >= 0, got {samples}")
-    _refuse_existing(json_path, overwrite, "JSON report")
-    _refuse_existing(report_dir, overwrite, "report folder")
+    for written in (json_path, report_dir):
+        if written is not None:
+            check_no_overlap(written, [pred, gt, lpips_weights, lpips_heads], what="--json / --report path")
+    check_json_report(json_path, allowed=overwrite)
+    if report_dir is not None:
+        check_report_dir(report_dir, overwrite=overwrite)
     config = MetricsConfig(
         contact_tau=tau,
         contact_min_cells=n_min,
@@ -150,6 +153,7 @@ def metrics(
             align=align,  # type: ignore[arg-type]
             sweep=sweep or report_dir is not None,
             progress=lambda done, total: bar.update(task, completed=done, total=total),
+            allow_nonfinite=allow_nonfinite,
         )
     out = Console(highlight=False)
     out.print(overall_table(result))
@@ -159,11 +163,11 @@ def metrics(
         out.print(sweep_table(result))
     if per_episode:
         out.print(per_episode_table(result))
+    if result.excluded_nonfinite:
+        left_out = ", ".join(f"{k} {v:,}" for k, v in result.excluded_nonfinite.items())
+        out.print(f"[yellow]frames with NaN / infinite values left out:[/yellow] {left_out}")
     if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = json_path.with_name(json_path.name + ".tmp")
-        tmp.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
-        os.replace(tmp, json_path)
+        write_json_report(json_path, result.to_dict(), command="metrics")
         out.print(f"wrote {json_path}")
     if report_dir is not None:
         gt_ends = _episode_ends(gt)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -175,8 +174,12 @@ def sync(
 
     [bold]Example:[/bold] felt sync raw/ out.zarr --workers 2 --json report.json
     """
+    from feltcli.outputs import check_json_report, check_no_overlap, write_json_report
     from feltcli.sync import default_workers, sync_dataset
 
+    if json_path is not None:
+        check_no_overlap(json_path, [raw, out], what="--json path")
+    check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
     settings = _settings(
         config,
         {
@@ -240,13 +243,7 @@ def sync(
         f"the store holds {report.store_episodes} episodes"
     )
     if json_path is not None:
-        tmp = json_path.with_name(json_path.name + f".tmp-{os.getpid()}")
-        try:
-            tmp.write_text(json.dumps(report.to_dict(), indent=2) + "\n")
-            os.replace(tmp, json_path)
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise InputError(f"cannot write the JSON report ({exc})", path=json_path) from exc
+        write_json_report(json_path, report.to_dict(), command="sync")
     if report.exit_code:
         stdout.print("[bold red]no episode was written[/bold red]")
         raise typer.Exit(report.exit_code)

@@ -256,7 +256,9 @@ def train(
             "last_val": result.last_val,
             "config": result.config,
         }
-        json_path.write_text(json.dumps(summary, indent=2) + "\n")
+        from feltcli.outputs import write_json_report
+
+        write_json_report(json_path, summary, command="train")
 
 
 class _NoDisplay:
@@ -328,10 +330,9 @@ def _config_from_options(
             config = apply_overrides(config, load_config_file(config_file))
         config = apply_overrides(config, overrides)
 
-    if json_path is not None and json_path.exists() and not overwrite:
-        raise ConfigError(
-            "JSON summary already exists", path=json_path, hint="pass --overwrite to replace it"
-        )
+    from feltcli.outputs import check_json_report
+
+    check_json_report(json_path, allowed=overwrite or resume, flag="--resume or --overwrite")
     return config
 
 
