@@ -574,3 +574,24 @@ def test_report_and_augment_outputs_refuse_a_users_folder(
     )
     assert code == 2 and "Traceback" not in err
     assert tree_digest(mine) == before
+
+
+def test_readers_never_write_and_augment_adds_only_its_key(
+    store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from test_augment import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint
+
+    before = tree_digest(store)
+    assert run(["inspect", str(store), "--json"], capsys)[0] in (0, 1)
+    code, _, err = run(
+        ["metrics", str(store), str(store), "--pred-key", "camera0_tactile", "--gt-key", "camera0_tactile"],
+        capsys,
+    )
+    assert code == 2  # the same key twice: refused, and nothing written either way
+    assert tree_digest(store) == before
+    checkpoint = make_checkpoint(tmp_path / "micro.pt", MICRO_ENCODER, MICRO_GENERATOR)
+    assert run(["augment", str(store), "--key", "generated", "--checkpoint", str(checkpoint)], capsys)[0] == 0
+    after = tree_digest(store)
+    added = {name for name in after if name not in before}
+    assert {name: after[name] for name in before} == before  # nothing that was there changed
+    assert added and all(name.startswith("data/generated/") for name in added), sorted(added)

@@ -935,6 +935,10 @@ class ReplayBuffer:
             shutil.rmtree(replaced)
         else:
             os.rename(staged, published)
+        # the staging group goes with its last key: an augmented store holds only what it added
+        staging = self._folder / STAGING_GROUP
+        if not any(p.is_dir() for p in staging.iterdir()):  # only the group's own metadata files
+            shutil.rmtree(staging)
 
 
 class EpisodeWriter:
