@@ -40,7 +40,7 @@ lint: venv
 	$(VENV)/bin/ruff check src tests bench examples
 
 # Each benchmark prints its figure against a bound measured in the same run (see each file's docstring).
-BENCHES ?= sync encoder train augment latency metrics distributed_augment startup
+BENCHES ?= sync encoder train augment latency metrics distributed_augment startup merge
 
 bench: venv
 	set -e; for b in $(BENCHES); do echo "== bench/$${b}_bench.py"; $(PY) bench/$${b}_bench.py; done

@@ -324,7 +324,12 @@ def main() -> None:
                 f"({LAST_CORES_BUSY['sync2']:.2f} cores busy): {two / one:.2f}x"
             )
         bound = min(2.0, (os.cpu_count() or 1) / busy_one)
-        print(f"  median {np.median(ratios):.2f}x; bound {bound:.2f}x (cores / cores one worker keeps busy)")
+        median = float(np.median(ratios))
+        verdict = "met" if median >= 0.9 * bound else "NOT met"
+        print(
+            f"  median {median:.2f}x; bound {bound:.2f}x (cores / cores one worker keeps busy); "
+            f"target >= 0.9 x bound = {0.9 * bound:.2f}x: {verdict}"
+        )
     if args.rss_long_minutes:
         source = dataset(
             DemoConfig(n_episodes=1, duration_s=20.0, width=1920, height=1080, seed=21), args.cache

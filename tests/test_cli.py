@@ -120,6 +120,7 @@ COMMAND_PATHS = (
     ["baseline", "zeros"],
     ["baseline", "mean-train-frame"],
     ["inspect"],
+    ["merge"],
 )
 
 
@@ -160,6 +161,7 @@ USAGE = {
     "felt baseline zeros": "felt baseline zeros [OPTIONS] TARGET",
     "felt baseline mean-train-frame": "felt baseline mean-train-frame [OPTIONS] TRAIN TARGET",
     "felt inspect": "felt inspect [OPTIONS] STORE",
+    "felt merge": "felt merge [OPTIONS] STORES...",
 }
 EXAMPLE_LINE = re.compile(r"^\s*Example: (felt .*?)\s*$", re.MULTILINE)
 

@@ -279,3 +279,16 @@ def test_kill_9_at_several_points_of_augment_leaves_a_loadable_store_and_resume_
         augment_store(store, AugmentConfig(mode="tactile", batch_size=8, resume=True), checkpoint=checkpoint)
     for result in their_loaders(killed, tmp_path, samplers=False):
         assert {k: [v["episode_sha256"]] for k, v in result["keys"].items()} == expected["versions"]
+
+
+def test_a_store_opens_in_their_loaders_at_every_moment_of_a_merge(
+    raw: Path, synced: Path, tmp_path: Path
+) -> None:
+    from feltcli.merge import merge_stores
+
+    second = tmp_path / "second.zarr"
+    ReplayBuffer.open(synced).copy_to(second).close()
+    out = tmp_path / "merged.zarr"
+    with snapshots_of(out, tmp_path / "moments") as snapshots:
+        merge_stores([synced, second], out, prefix_names=True)
+    check_every_moment(snapshots, final_state([out], tmp_path), tmp_path)

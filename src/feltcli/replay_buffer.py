@@ -58,9 +58,10 @@ from typing import Any, Literal
 
 import numpy as np
 import zarr
+from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync as zarr_sync
 
-from feltcli.chunk_writer import EncodedRows, RowChunkWriter, write_chunk, writes_whole_chunks
+from feltcli.chunk_writer import EncodedRows, RowChunkWriter, encode_row, write_chunk, writes_whole_chunks
 from feltcli.chunk_writer import supports as supports_row_chunks
 from feltcli.compressors import IMAGE_CODECS, make_compressor
 from feltcli.errors import StoreError
@@ -207,6 +208,13 @@ def zip_folder_store(folder: Path, zip_path: Path) -> None:
             if file.is_file():
                 zf.write(file, file.relative_to(folder).as_posix())
     os.replace(tmp, zip_path)
+
+
+def _read_file(path: Path) -> bytes | None:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        return None
 
 
 def staged_key_folder(store: str | os.PathLike[str], key: str) -> Path:
@@ -496,11 +504,18 @@ class ReplayBuffer:
         return sorted(self._data().array_keys())
 
     def _staging(self) -> zarr.Group | None:
-        return self._root[STAGING_GROUP] if STAGING_GROUP in self._root.group_keys() else None
+        # Another process may move the last staged key into data/ (and drop the group) at any time.
+        try:
+            return self._root[STAGING_GROUP]
+        except KeyError:
+            return None
 
     def _staged_keys(self) -> list[str]:
         staging = self._staging()
-        return [] if staging is None else sorted(k for k in staging.array_keys() if not k.startswith("."))
+        try:
+            return [] if staging is None else sorted(k for k in staging.array_keys() if not k.startswith("."))
+        except FileNotFoundError:  # the group went while it was listed
+            return []
 
     def _episode_key_arrays(self) -> dict[str, zarr.Array]:
         """The arrays written with the episodes (keys added later carry :data:`KEY_STATE_ATTR`)."""
@@ -673,19 +688,26 @@ class ReplayBuffer:
 
     # ------------------------------------------------------------------ reading
     def _array(self, key: str) -> zarr.Array:
-        """The key's array: the one in ``data/``, else the one being added."""
-        data = self._data()
-        if key in data.array_keys():
-            return data[key]
-        staged = self._staged_array(key)
-        if staged is None:
-            raise StoreError(
-                f"has no key {key!r}", path=self.path, hint=f"keys: {', '.join(self._array_keys())}"
-            )
-        return staged
+        """The key's array: the one in ``data/``, else the one being added.
+
+        Looked up twice when needed: a key that another process moves from ``feltcli_staging/``
+        into ``data/`` between the two lookups is found in ``data/`` the second time.
+        """
+        for _ in range(2):
+            try:
+                return self._data()[key]
+            except KeyError:
+                pass
+            staged = self._staged_array(key)
+            if staged is not None:
+                return staged
+        raise StoreError(f"has no key {key!r}", path=self.path, hint=f"keys: {', '.join(self._array_keys())}")
 
     def _staged_array(self, key: str) -> zarr.Array | None:
-        return self._root[f"{STAGING_GROUP}/{key}"] if key in self._staged_keys() else None
+        try:
+            return self._root[f"{STAGING_GROUP}/{key}"]
+        except KeyError:
+            return None
 
     def _readable(self, key: str) -> zarr.Array:
         data = self._data()
@@ -706,6 +728,40 @@ class ReplayBuffer:
     def get_episode(self, index: int, keys: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         sl = self.episode_slice(index)
         return {k: self.read(k, sl.start, sl.stop) for k in (keys or self.keys())}
+
+    def read_encoded_rows(self, key: str, start: int, stop: int) -> EncodedRows:
+        """Rows ``start:stop`` of a one-row-per-chunk key as their stored chunks, not decoded.
+
+        What ``felt merge`` copies byte for byte: handed to another store's :class:`EpisodeWriter`,
+        the chunks are stored as they are when that store's codec is the same. A chunk that was
+        never written (the fill value) is encoded.
+        """
+        arr = self._readable(key)
+        if arr.metadata.zarr_format != 2 or not supports_row_chunks(arr):
+            raise StoreError(f"data/{key} is not stored one row per chunk (zarr format 2)", path=self.path)
+        stop = min(stop, self.n_steps)
+        compressor = arr.metadata.compressor
+        tail = (0,) * (arr.ndim - 1)
+        prefix = f"{arr.path}/" if arr.path else ""
+        names = [prefix + arr.metadata.encode_chunk_key((i, *tail)) for i in range(start, stop)]
+        store = arr.store_path.store
+        if isinstance(store, zarr.storage.LocalStore):
+            root = Path(store.root)
+            chunks = [_read_file(root / name) for name in names]
+        else:
+            prototype = default_buffer_prototype()
+
+            async def get_all() -> list[Any]:
+                return await asyncio.gather(*(store.get(name, prototype) for name in names))
+
+            chunks = [None if b is None else b.to_bytes() for b in zarr_sync(get_all())]
+        row_shape = tuple(int(n) for n in arr.shape[1:])
+        blank = None
+        for i, chunk in enumerate(chunks):
+            if chunk is None:
+                blank = blank or encode_row(compressor, np.zeros(row_shape, dtype=arr.dtype))
+                chunks[i] = blank
+        return EncodedRows.of(tuple(chunks), compressor, row_shape, arr.dtype)
 
     def iter_blocks(
         self, key: str, block_rows: int | None = None, start: int = 0, stop: int | None = None
@@ -1115,10 +1171,10 @@ class EpisodeWriter:
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        if exc_type is None:
-            self.commit()
-        else:
+        if exc_type is not None:
             self.abort()
+        elif not self._done:  # committed here unless the block did (with its own attributes)
+            self.commit()
 
 
 class KeyWriter:

@@ -42,7 +42,7 @@ import threading
 import time
 import traceback
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,6 +77,7 @@ from feltcli.raw_episode import (
     read_tactile,
 )
 from feltcli.replay_buffer import ReplayBuffer
+from feltcli.sharding import assign_shards
 from feltcli.timeline import (
     Alignment,
     EpisodeRejected,
@@ -226,6 +227,7 @@ class SyncReport:
     episodes: list[EpisodeReport]
     seconds: float
     store_episodes: int  # episodes in the store after the run (written now or before)
+    shard: tuple[int, int] | None = None  # (i, n): this run synced the i-th of n shares
 
     @property
     def kept(self) -> list[EpisodeReport]:
@@ -249,8 +251,9 @@ class SyncReport:
 
     @property
     def exit_code(self) -> int:
-        """0 when the store holds at least one episode, 1 when nothing usable was produced."""
-        return 0 if self.store_episodes > 0 else 1
+        """0 when the store holds at least one episode (or a shard had no episode to sync), 1 when
+        nothing usable was produced."""
+        return 0 if self.store_episodes > 0 or (self.shard is not None and not self.episodes) else 1
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -266,6 +269,7 @@ class SyncReport:
             "rejected": len(self.rejected),
             "skipped": len(self.skipped),
             "exit_code": self.exit_code,
+            "shard": None if self.shard is None else f"{self.shard[0]}/{self.shard[1]}",
             "episodes": [e.to_dict() for e in self.episodes],
         }
 
@@ -1010,13 +1014,18 @@ def sync_dataset(
     block_frames: int = BLOCK_FRAMES,
     decode_threads: int | None = None,
     on_progress: ProgressCallback | None = None,
+    shard: tuple[int, int] | None = None,
+    skip_names: Collection[str] = (),
 ) -> SyncReport:
     """Synchronize every episode folder of ``raw_dir`` into the replay buffer ``output``.
 
     ``workers`` processes decode and process episodes in parallel (1: all in this process);
     ``decode_threads`` per decoder (default: the cores shared out among the workers). Without
-    ``resume`` or ``overwrite`` an existing ``output`` is refused. Returns the :class:`SyncReport`;
-    user errors (bad folder, refused output, mismatching settings on resume) raise :class:`FeltError`.
+    ``resume`` or ``overwrite`` an existing ``output`` is refused. ``shard=(i, n)`` syncs only the
+    i-th of n shares of the episodes (:mod:`feltcli.sharding`: balanced by frames, stable as
+    episodes are added); ``skip_names`` leaves out episodes that are already elsewhere. Returns the
+    :class:`SyncReport`; user errors (bad folder, refused output, mismatching settings on resume)
+    raise :class:`FeltError`.
     """
     started = time.perf_counter()
     settings = settings.validate()
@@ -1033,7 +1042,14 @@ def sync_dataset(
     raw_dir, output = Path(raw_dir), Path(output)
     check_no_overlap(output, [raw_dir, settings.mask], what="output store")
     episodes = find_episodes(raw_dir)
+    if shard is not None:
+        episodes = shard_of(episodes, *shard)
+    episodes = [raw for raw in episodes if raw.name not in skip_names]
     wanted = settings.to_dict()
+    if not episodes and not (output.exists() or output.is_symlink()):  # nothing of this share is left
+        return SyncReport(
+            str(raw_dir), str(output), wanted, workers, [], time.perf_counter() - started, 0, shard
+        )
 
     exists = output.exists() or output.is_symlink()
     if exists and not (resume or overwrite):
@@ -1131,4 +1147,11 @@ def sync_dataset(
         episodes=[all_reports[i] for i in sorted(all_reports)],
         seconds=time.perf_counter() - started,
         store_episodes=n_stored,
+        shard=shard,
     )
+
+
+def shard_of(episodes: list[RawEpisode], index: int, count: int) -> list[RawEpisode]:
+    """The episodes of shard ``index`` of ``count`` (each video's header gives its frame count)."""
+    shards = assign_shards([estimate_frame_count(raw.video) for raw in episodes], count)
+    return [raw for raw, s in zip(episodes, shards, strict=True) if s == index]

@@ -21,7 +21,7 @@ from rich.console import Console
 from rich.markup import escape
 
 import feltcli
-from feltcli.cli import augment, baseline, inspect, metrics, sync, train
+from feltcli.cli import augment, baseline, inspect, merge, metrics, sync, train
 from feltcli.cli._help import FeltGroup
 from feltcli.errors import USER_ERROR_EXIT_CODE, FeltError
 
@@ -60,6 +60,7 @@ for _module in (sync, train, augment, metrics):
     _module.register(app)
 baseline.register(app)
 inspect.register(app)
+merge.register(app)
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 

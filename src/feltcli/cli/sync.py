@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,7 +28,7 @@ from rich.text import Text
 
 from feltcli import defaults
 from feltcli.cli._help import FeltCommand
-from feltcli.errors import ConfigError, InputError
+from feltcli.errors import USER_ERROR_EXIT_CODE, ConfigError, InputError
 
 if TYPE_CHECKING:
     from feltcli.sync import SyncProgress, SyncReport, SyncSettings
@@ -104,6 +107,14 @@ def sync(
         False, "--resume", help="Continue an existing store: skip episodes it holds."
     ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
+    shard: str = typer.Option(
+        None,
+        "--shard",
+        metavar="<I/N>",
+        help="Sync only share I of N of the episodes (balanced by frames), e.g. for a SLURM array; "
+        "then felt merge the parts --order name.",
+        show_default=False,
+    ),
     rgb_latency: float = typer.Option(
         None,
         "--rgb-latency",
@@ -175,6 +186,7 @@ def sync(
     [bold]Example:[/bold] felt sync raw/ out.zarr --workers 2 --json report.json
     """
     from feltcli.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.sharding import parse_shard
     from feltcli.sync import default_workers, sync_dataset
 
     if json_path is not None:
@@ -222,18 +234,29 @@ def sync(
         if event.event == "episode_started" and event.episode:
             progress.update(tasks["episodes"], description=f"episodes ({escape(event.episode)})")
 
-    with progress:
-        report = sync_dataset(
-            raw,
-            out,
-            settings,
-            workers=workers if workers is not None else default_workers(),
-            resume=resume,
-            overwrite=overwrite,
-            block_frames=block_frames,
-            decode_threads=decode_threads,
-            on_progress=on_progress,
-        )
+    options: dict[str, Any] = {
+        "workers": workers if workers is not None else default_workers(),
+        "resume": resume,
+        "overwrite": overwrite,
+        "block_frames": block_frames,
+        "decode_threads": decode_threads,
+    }
+    if os.environ.get("WORLD_SIZE", "1") not in ("", "1"):  # launched by torchrun: one share per rank
+        if shard is not None:
+            raise ConfigError("--shard and torchrun exclude each other: each rank takes its share itself")
+        report = _sync_across_ranks(raw, out, settings, options, progress, on_progress)
+        if report is None:
+            return
+    else:
+        with progress:
+            report = sync_dataset(
+                raw,
+                out,
+                settings,
+                **options,
+                on_progress=on_progress,
+                shard=None if shard is None else parse_shard(shard),
+            )
     stdout = Console(highlight=False)
     stdout.print(_table(report))
     fps = f" at {report.fps:,.0f} fps" if report.fps else ""
@@ -247,6 +270,33 @@ def sync(
     if report.exit_code:
         stdout.print("[bold red]no episode was written[/bold red]")
         raise typer.Exit(report.exit_code)
+
+
+def _sync_across_ranks(
+    raw: Path,
+    out: Path,
+    settings: SyncSettings,
+    options: dict[str, Any],
+    progress: Progress,
+    on_progress: Callable[[SyncProgress], None],
+) -> SyncReport | None:
+    """Under torchrun: this rank's share, rank 0's merge; the report on rank 0, None elsewhere."""
+    from feltcli import distributed
+    from feltcli.sharded_sync import sync_across_ranks
+
+    ctx = distributed.setup("cpu")
+    try:
+        with progress if ctx.is_main else contextlib.nullcontext():
+            report = sync_across_ranks(
+                raw, out, settings, dist=ctx, **options, on_progress=on_progress if ctx.is_main else None
+            )
+    except (distributed.ReportedByRankZero, distributed.PeerFailed) as exc:
+        if ctx.is_main:
+            raise
+        raise typer.Exit(USER_ERROR_EXIT_CODE) from exc  # rank 0 prints the message
+    finally:
+        distributed.teardown()
+    return report if ctx.is_main else None
 
 
 def register(app: typer.Typer) -> None:

@@ -1,0 +1,135 @@
+"""`felt merge STORES... OUT`: parse, call :func:`feltcli.merge.merge_stores`, draw progress, print."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from feltcli.cli._help import FeltCommand
+from feltcli.errors import ConfigError
+
+if TYPE_CHECKING:
+    from feltcli.merge import MergeProgress, MergeReport
+
+
+def merge(
+    stores: list[Path] = typer.Argument(
+        ..., help="Stores to merge (.zarr folders or .zarr.zip), then the output store.", show_default=False
+    ),
+    keys: str = typer.Option(
+        None, "--keys", help="Comma-separated keys to merge (default: all; each must be in every input)."
+    ),
+    order: str = typer.Option(
+        "inputs", "--order", help="inputs: store after store; name: by episode name, as one felt sync writes."
+    ),
+    allow_mixed_settings: bool = typer.Option(
+        False,
+        "--allow-mixed-settings",
+        help="Merge stores synced with other settings (recorded per episode).",
+    ),
+    prefix_names: bool = typer.Option(
+        False,
+        "--prefix-names",
+        help="Name each episode STORE/EPISODE (for stores whose episode names repeat).",
+    ),
+    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted merge into OUT."),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace OUT (a felt store) once the merge is done."
+    ),
+    json_path: Path | None = typer.Option(
+        None, "--json", help="Write the report as JSON here.", show_default=False
+    ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Merge replay buffers episode by episode, copying the compressed frames byte for byte.
+
+    Frames must be comparable (image size and codec); differing sync settings are refused unless
+    --allow-mixed-settings. The merged store is safe to read at every moment and --resume continues.
+
+    [bold]Example:[/bold] felt merge day1.zarr day2.zarr all.zarr --order name
+    """
+    from feltcli.merge import merge_stores
+    from feltcli.outputs import check_json_report, check_no_overlap, write_json_report
+
+    if len(stores) < 2:
+        raise ConfigError("give the stores to merge and then the output store (at least two paths)")
+    *inputs, output = stores
+    if order not in ("inputs", "name"):
+        raise ConfigError(f"--order {order!r} is not one of inputs, name")
+    if json_path is not None:
+        check_no_overlap(json_path, stores, what="--json path")
+    check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
+    console = Console(stderr=True)
+    bar = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        disable=quiet,
+        transient=True,
+    )
+    task = bar.add_task("merging episodes", total=None)
+
+    def on_progress(event: MergeProgress) -> None:
+        label = f"merging episodes ({escape(event.episode)})" if event.episode else "merging episodes"
+        bar.update(task, completed=event.episodes_done, total=event.episodes_total, description=label)
+
+    with bar:
+        report = merge_stores(
+            inputs,
+            output,
+            keys=None if keys is None else [k.strip() for k in keys.split(",") if k.strip()],
+            order=order,  # type: ignore[arg-type]
+            allow_mixed_settings=allow_mixed_settings,
+            prefix_names=prefix_names,
+            resume=resume,
+            overwrite=overwrite,
+            progress=on_progress,
+        )
+    Console(highlight=False).print(_summary(report))
+    if json_path is not None:
+        write_json_report(json_path, report.to_dict(), command="merge")
+
+
+def _summary(report: MergeReport) -> Table:
+    table = Table(title="felt merge", show_header=False, title_justify="left")
+    table.add_column(style="bold")
+    table.add_column()
+    table.add_row("output", escape(report.output))
+    table.add_row("inputs", escape(", ".join(report.inputs)))
+    table.add_row("keys", ", ".join(report.keys))
+    skipped = f", {report.episodes_skipped} already there" if report.episodes_skipped else ""
+    table.add_row(
+        "episodes",
+        f"{report.episodes_written} written ({report.frames_written:,} frames, order {report.order})"
+        f"{skipped}; the store holds {report.episodes}",
+    )
+    speed = report.bytes_copied / report.seconds / 2**20 if report.seconds > 0 else 0.0
+    table.add_row(
+        "frames",
+        f"{report.bytes_copied / 2**20:,.1f} MiB of compressed frames copied as they are "
+        f"({speed:,.0f} MiB/s)",
+    )
+    if report.mixed_settings:
+        table.add_row("[yellow]mixed settings[/yellow]", escape("; ".join(report.mixed_settings)))
+    table.add_row("time", f"{report.seconds:.1f} s")
+    return table
+
+
+def register(app: typer.Typer) -> None:
+    app.command(name="merge", cls=FeltCommand)(merge)
