@@ -120,6 +120,7 @@ COMMAND_PATHS = (
     ["baseline", "zeros"],
     ["baseline", "mean-train-frame"],
     ["inspect"],
+    ["merge"],
     ["export"],
     ["export", "lerobot"],
 )
@@ -162,6 +163,7 @@ USAGE = {
     "felt baseline zeros": "felt baseline zeros [OPTIONS] TARGET",
     "felt baseline mean-train-frame": "felt baseline mean-train-frame [OPTIONS] TRAIN TARGET",
     "felt inspect": "felt inspect [OPTIONS] STORE",
+    "felt merge": "felt merge [OPTIONS] STORES...",
     "felt export": "felt export [OPTIONS] COMMAND [ARGS]...",
     "felt export lerobot": "felt export lerobot [OPTIONS] STORE OUT_DIR",
 }

@@ -42,7 +42,7 @@ import threading
 import time
 import traceback
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,6 +66,7 @@ from feltcli.defaults import (
     TACTILE_LATENCY_S,
 )
 from feltcli.errors import ConfigError, FeltError, InputError, StoreError
+from feltcli.outputs import check_no_overlap
 from feltcli.raw_episode import (
     RawEpisode,
     find_episodes,
@@ -76,8 +77,10 @@ from feltcli.raw_episode import (
     read_tactile,
 )
 from feltcli.replay_buffer import ReplayBuffer
+from feltcli.sharding import assign_shards
 from feltcli.timeline import (
     Alignment,
+    EpisodeRejected,
     align_frames,
     resample_robot,
 )
@@ -103,6 +106,13 @@ OUTPUT_KEYS = (
     "robot0_demo_end_pose",
     "timestamp",
 )
+
+
+LATENCY_FLAGS = {
+    "rgb_latency_s": "--rgb-latency",
+    "tactile_latency_s": "--tactile-latency",
+    "robot_latency_s": "--robot-latency",
+}
 
 
 @dataclass(frozen=True)
@@ -139,9 +149,15 @@ class SyncSettings:
             wrong_bool = isinstance(value, bool) and f.type != "bool"
             if wrong_bool or not isinstance(value, kinds[str(f.type)]):
                 raise ConfigError(f"setting {f.name} must be {f.type}, got {value!r}")
-        for name in ("rgb_latency_s", "tactile_latency_s", "robot_latency_s"):
-            if not math.isfinite(getattr(self, name)):
-                raise ConfigError(f"{name} must be a finite number, got {getattr(self, name)}")
+        for name, flag in LATENCY_FLAGS.items():
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0:
+                # corrected = received - latency: a negative latency would move the stream the wrong
+                # way by twice its size without a word
+                raise ConfigError(
+                    f"{flag} must be a finite number of seconds >= 0, got {value}",
+                    hint="a latency is how long after the event the host received the sample",
+                )
         if not self.max_tactile_gap_s > 0:
             raise ConfigError(f"the maximum tactile gap must be > 0 s, got {self.max_tactile_gap_s}")
         if not 8 <= self.size <= 4096:
@@ -211,6 +227,7 @@ class SyncReport:
     episodes: list[EpisodeReport]
     seconds: float
     store_episodes: int  # episodes in the store after the run (written now or before)
+    shard: tuple[int, int] | None = None  # (i, n): this run synced the i-th of n shares
 
     @property
     def kept(self) -> list[EpisodeReport]:
@@ -234,8 +251,9 @@ class SyncReport:
 
     @property
     def exit_code(self) -> int:
-        """0 when the store holds at least one episode, 1 when nothing usable was produced."""
-        return 0 if self.store_episodes > 0 else 1
+        """0 when the store holds at least one episode (or a shard had no episode to sync), 1 when
+        nothing usable was produced."""
+        return 0 if self.store_episodes > 0 or (self.shard is not None and not self.episodes) else 1
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -251,6 +269,7 @@ class SyncReport:
             "rejected": len(self.rejected),
             "skipped": len(self.skipped),
             "exit_code": self.exit_code,
+            "shard": None if self.shard is None else f"{self.shard[0]}/{self.shard[1]}",
             "episodes": [e.to_dict() for e in self.episodes],
         }
 
@@ -290,34 +309,48 @@ class PreparedEpisode:
 def prepare_episode(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode:
     """Read and align one episode; raises a :class:`FeltError` (naming the file) when it must be rejected."""
     started = time.perf_counter()
+    raw.check_folder()
     meta = read_meta(raw.meta)
     latencies = {
         "rgb": settings.rgb_latency_s if meta.rgb_latency_s is None else meta.rgb_latency_s,
         "tactile": settings.tactile_latency_s if meta.tactile_latency_s is None else meta.tactile_latency_s,
         "robot": settings.robot_latency_s if meta.robot_latency_s is None else meta.robot_latency_s,
     }
-    tactile = read_tactile(raw.tactile())
-    robot = read_robot(raw.robot())
+    tactile_file, robot_file = raw.tactile(), raw.robot()
+    tactile = read_tactile(tactile_file)
+    robot = read_robot(robot_file)
     video = probe_video(raw.video)
     stamps = read_rgb_timestamps(raw.rgb_timestamps) if raw.rgb_timestamps.exists() else None
     received = frame_times(video, rgb_timestamps=stamps, video_start_time=meta.video_start_time)
-    alignment = align_frames(
-        received,
-        tactile.left.times,
-        tactile.right.times,
-        robot.times,
-        rgb_latency_s=latencies["rgb"],
-        tactile_latency_s=latencies["tactile"],
-        robot_latency_s=latencies["robot"],
-        max_tactile_gap_s=settings.max_tactile_gap_s,
-    )
-    state = resample_robot(
-        robot.times - latencies["robot"],
-        robot.eef_pos,
-        robot.eef_rot_axis_angle,
-        robot.gripper_width,
-        alignment.frame_times,
-    )
+    # a timeline rejection names the file its stream came from
+    files = {
+        "video frames": raw.rgb_timestamps if stamps is not None else raw.video,
+        "tactile left pad": tactile_file,
+        "tactile right pad": tactile_file,
+        "robot log": robot_file,
+    }
+    try:
+        alignment = align_frames(
+            received,
+            tactile.left.times,
+            tactile.right.times,
+            robot.times,
+            rgb_latency_s=latencies["rgb"],
+            tactile_latency_s=latencies["tactile"],
+            robot_latency_s=latencies["robot"],
+            max_tactile_gap_s=settings.max_tactile_gap_s,
+        )
+        state = resample_robot(
+            robot.times - latencies["robot"],
+            robot.eef_pos,
+            robot.eef_rot_axis_angle,
+            robot.gripper_width,
+            alignment.frame_times,
+        )
+    except EpisodeRejected as exc:
+        raise EpisodeRejected(
+            exc.problem, stream=exc.stream, path=files.get(exc.stream or "", raw.folder), hint=exc.hint
+        ) from exc
     n = alignment.n_frames
     pose = np.concatenate([state.eef_pos, state.eef_rot_axis_angle], axis=1).astype(np.float32)
     lowdim = {
@@ -981,13 +1014,18 @@ def sync_dataset(
     block_frames: int = BLOCK_FRAMES,
     decode_threads: int | None = None,
     on_progress: ProgressCallback | None = None,
+    shard: tuple[int, int] | None = None,
+    skip_names: Collection[str] = (),
 ) -> SyncReport:
     """Synchronize every episode folder of ``raw_dir`` into the replay buffer ``output``.
 
     ``workers`` processes decode and process episodes in parallel (1: all in this process);
     ``decode_threads`` per decoder (default: the cores shared out among the workers). Without
-    ``resume`` or ``overwrite`` an existing ``output`` is refused. Returns the :class:`SyncReport`;
-    user errors (bad folder, refused output, mismatching settings on resume) raise :class:`FeltError`.
+    ``resume`` or ``overwrite`` an existing ``output`` is refused. ``shard=(i, n)`` syncs only the
+    i-th of n shares of the episodes (:mod:`feltcli.sharding`: balanced by frames, stable as
+    episodes are added); ``skip_names`` leaves out episodes that are already elsewhere. Returns the
+    :class:`SyncReport`; user errors (bad folder, refused output, mismatching settings on resume)
+    raise :class:`FeltError`.
     """
     started = time.perf_counter()
     settings = settings.validate()
@@ -1002,8 +1040,16 @@ def sync_dataset(
     if decode_threads is None:
         decode_threads = max(1, default_workers() // workers)
     raw_dir, output = Path(raw_dir), Path(output)
+    check_no_overlap(output, [raw_dir, settings.mask], what="output store")
     episodes = find_episodes(raw_dir)
+    if shard is not None:
+        episodes = shard_of(episodes, *shard)
+    episodes = [raw for raw in episodes if raw.name not in skip_names]
     wanted = settings.to_dict()
+    if not episodes and not (output.exists() or output.is_symlink()):  # nothing of this share is left
+        return SyncReport(
+            str(raw_dir), str(output), wanted, workers, [], time.perf_counter() - started, 0, shard
+        )
 
     exists = output.exists() or output.is_symlink()
     if exists and not (resume or overwrite):
@@ -1101,4 +1147,11 @@ def sync_dataset(
         episodes=[all_reports[i] for i in sorted(all_reports)],
         seconds=time.perf_counter() - started,
         store_episodes=n_stored,
+        shard=shard,
     )
+
+
+def shard_of(episodes: list[RawEpisode], index: int, count: int) -> list[RawEpisode]:
+    """The episodes of shard ``index`` of ``count`` (each video's header gives its frame count)."""
+    shards = assign_shards([estimate_frame_count(raw.video) for raw in episodes], count)
+    return [raw for raw, s in zip(episodes, shards, strict=True) if s == index]
