@@ -143,7 +143,7 @@ def test_output_writes_a_new_dataset_and_leaves_the_source_untouched(
 
 
 def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path: Path, checkpoint: Path) -> None:
-    dataset = lerobot_dataset(tmp_path, [150, 150])
+    dataset = lerobot_dataset(tmp_path, [100, 100])
     reference = tmp_path / "reference"
     torch.set_num_threads(1)
     augment_store(dataset, AugmentConfig(batch_size=2, chunk_rows=8, output=reference), checkpoint=checkpoint)

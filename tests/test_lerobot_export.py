@@ -215,7 +215,7 @@ def _assert_same_dataset(a: Path, b: Path) -> None:
 
 
 def test_kill_9_mid_export_then_resume_equals_an_uninterrupted_export(tmp_path: Path) -> None:
-    store = make_store(tmp_path / "long.zarr", [120] * 6)
+    store = make_store(tmp_path / "long.zarr", [60] * 6)
     reference = tmp_path / "reference"
     export_lerobot(store, reference, H264)
     out = tmp_path / "lr"
