@@ -8,7 +8,7 @@
   busy (CPU seconds of the process tree ÷ wall seconds): two ranks can gain at most what one process
   leaves idle.
 
-    python bench/merge_bench.py                  # ~5 min on 2 cores (generation cached)
+    python bench/merge_bench.py                  # ~8 min on 2 cores (generation cached)
     python bench/merge_bench.py --rounds 5 --no-sharded
 """
 
@@ -33,7 +33,8 @@ from feltcli.demo_raw import DemoConfig, generate_raw_dataset
 from feltcli.merge import merge_stores
 from feltcli.sync import SyncSettings, sync_dataset
 
-RAW = DemoConfig(n_episodes=6, duration_s=4.0, width=640, height=480, seed=31)
+RAW = DemoConfig(n_episodes=6, duration_s=10.0, width=640, height=480, seed=31)
+"""Six 10 s episodes (≈ 3,400 frames): enough that opening the stores (≈ 10 ms each) is not the figure."""
 
 
 def cached_raw(config: DemoConfig, cache: Path) -> Path:

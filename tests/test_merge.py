@@ -108,8 +108,8 @@ def test_merging_in_input_order_keeps_each_store_together_and_copies_frames_as_t
         np.testing.assert_array_equal(rb.read(key), np.concatenate([a.read(key), b.read(key)]), err_msg=key)
     for i in range(a.n_steps):  # the compressed frames themselves
         assert (
-            rb.read_encoded_rows("camera0_rgb", i, i + 1).chunks
-            == a.read_encoded_rows("camera0_rgb", i, i + 1).chunks
+            rb.read_encoded_rows("camera0_rgb", i, i + 1).chunk_bytes()
+            == a.read_encoded_rows("camera0_rgb", i, i + 1).chunk_bytes()
         )
 
 

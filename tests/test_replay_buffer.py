@@ -79,7 +79,7 @@ def test_store_is_zarr_format_2_on_disk_with_image_chunks_of_one_frame(store_pat
     ends = json.loads((store_path / "meta" / "episode_ends" / ".zarray").read_text())
     assert ends["dtype"] == "<i8"
     low = json.loads((store_path / "data" / "timestamp" / ".zarray").read_text())
-    assert low["compressor"]["id"] == "blosc" and low["compressor"]["cname"] == "zstd"
+    assert low["compressor"]["id"] == "blosc" and low["compressor"]["cname"] == "lz4"  # LOW_DIM_CODEC
 
 
 def test_default_chunk_rows_one_frame_for_images_about_a_mebibyte_otherwise() -> None:

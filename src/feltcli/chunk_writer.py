@@ -8,10 +8,10 @@ the decoding thread for the GIL (1080p: 276 frames/s decoded and cleaned without
 zarr's path). Encoding each frame in a pool (the codecs release the GIL) and putting the bytes
 into the array's own store costs ≈ 0.7 ms CPU per frame.
 
-On a local folder store (zarr's ``LocalStore``) each pool thread also writes its chunk file, the
-way zarr's own ``LocalStore.set`` does it (a temporary ``<key>.<32 hex>.partial`` renamed over the
-key, so a killed process never leaves a torn chunk under a chunk's name) but without zarr's
-per-file asyncio round trip, directory creation and ``uuid4``: in `felt sync` that round trip cost
+On a local folder store (zarr's ``LocalStore``) each pool thread also writes its chunk file, past
+the array's shape where no reader looks (so in place: a torn file is never read and the replay
+buffer's journal deletes it after a crash), without zarr's per-file asyncio round trip, directory
+creation and ``uuid4``: in `felt sync` that round trip cost
 ≈ 0.3–0.5 ms of CPU per frame in thread hand-offs (``strace -f -c``: 858 renames and 899 ``mkdir``
 calls for 658 frames, most of the 148k ``futex`` calls). Other stores get the bytes through
 ``store.set``.
@@ -82,6 +82,9 @@ class EncodedRows:
     codec: dict[str, Any]
     row_shape: tuple[int, ...]
     dtype_str: str
+    files: tuple[str, ...] | None = None
+    """Instead of ``chunks``: the chunk files of another folder store (``felt merge``), copied file to
+    file by the kernel (``copy_file_range``) without passing through Python."""
 
     @classmethod
     def of(
@@ -95,16 +98,28 @@ class EncodedRows:
     def dtype(self) -> np.dtype:
         return np.dtype(self.dtype_str)
 
+    @classmethod
+    def in_files(
+        cls, files: tuple[str, ...], compressor: Any, row_shape: tuple[int, ...], dtype: Any
+    ) -> EncodedRows:
+        return cls((), compressor.get_config(), tuple(int(n) for n in row_shape), np.dtype(dtype).str, files)
+
     @property
     def shape(self) -> tuple[int, ...]:
-        return (len(self.chunks), *self.row_shape)
+        return (len(self), *self.row_shape)
 
     @property
     def ndim(self) -> int:
         return 1 + len(self.row_shape)
 
     def __len__(self) -> int:
-        return len(self.chunks)
+        return len(self.chunks) if self.files is None else len(self.files)
+
+    def chunk_bytes(self) -> tuple[bytes, ...]:
+        """The encoded chunks (read from their files when they are given as files)."""
+        if self.files is None:
+            return self.chunks
+        return tuple(Path(f).read_bytes() for f in self.files)
 
     def matches(self, array: zarr.Array) -> bool:
         """Whether the chunks are what ``array``'s compressor writes for rows of its shape and dtype."""
@@ -120,7 +135,7 @@ class EncodedRows:
         """The rows, decoded from the chunks: (n, *row_shape)."""
         codec = numcodecs.get_codec(dict(self.codec))
         rows = np.empty(self.shape, dtype=self.dtype)
-        for i, chunk in enumerate(self.chunks):
+        for i, chunk in enumerate(self.chunk_bytes()):
             rows[i] = ensure_ndarray(codec.decode(chunk)).view(self.dtype).reshape(self.row_shape)
         return rows
 
@@ -159,13 +174,18 @@ class RowChunkWriter:
         self.threads = threads or default_threads()
         self._pool: ThreadPoolExecutor | None = None
 
-    def write(self, array: zarr.Array, start: int, rows: np.ndarray | EncodedRows) -> None:
-        """Store ``rows`` as rows ``start:start + len(rows)`` of ``array``.
+    def write(
+        self, array: zarr.Array, start: int, rows: np.ndarray | EncodedRows, *, in_caller: bool = False
+    ) -> int:
+        """Store ``rows`` as rows ``start:start + len(rows)`` of ``array``, past the array's shape.
 
-        The rows may lie past the array's shape: they are stored but stay invisible to every reader
-        until the shape grows over them (how a replay buffer keeps an uncommitted episode hidden).
-        :class:`EncodedRows` whose codec is the array's are stored as they are; others are decoded
-        and encoded with the array's compressor.
+        The rows stay invisible to every reader until the shape grows over them (how a replay buffer
+        keeps an uncommitted episode hidden), so their files are written in place, not through a
+        temporary file: a torn one is never read, and the replay buffer's journal deletes it after
+        a crash. :class:`EncodedRows` whose codec is the array's are stored as they are (from the
+        calling thread with ``in_caller``: faster when there is nothing to encode and no other
+        thread to keep busy, as in ``felt merge``); others are decoded and encoded with the
+        array's compressor. Returns the bytes stored.
         """
         if not supports(array):
             raise ValueError(f"{array.path!r} is not a format-2 array with one-row chunks and no filters")
@@ -174,32 +194,55 @@ class RowChunkWriter:
         if start < 0:
             raise ValueError(f"rows start at {start}")
         chunks: tuple[bytes, ...] | None = None
+        files: tuple[str, ...] | None = None
         if isinstance(rows, EncodedRows):
-            if rows.matches(array):
-                chunks = rows.chunks
-            else:
+            if not rows.matches(array):
                 rows = rows.decode()
+            elif rows.files is not None and isinstance(array.store_path.store, zarr.storage.LocalStore):
+                files = rows.files
+            else:
+                chunks = rows.chunk_bytes()
         compressor = array.metadata.compressor
         if self._pool is None:
             self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="felt-chunk-encode")
         tail = (0,) * (array.ndim - 1)
         prefix = f"{array.path}/" if array.path else ""
         keys = [prefix + array.metadata.encode_chunk_key((start + i, *tail)) for i in range(len(rows))]
-        raw = None if chunks is not None else np.ascontiguousarray(rows, dtype=array.dtype)
+        raw = (
+            None if chunks is not None or files is not None else np.ascontiguousarray(rows, dtype=array.dtype)
+        )
         store = array.store_path.store
         if isinstance(store, zarr.storage.LocalStore) and not store.read_only:
             root = Path(store.root)
             for folder in {(root / key).parent for key in keys}:
                 folder.mkdir(parents=True, exist_ok=True)
+            if files is not None:  # file to file, in the kernel
+                stored = 0
+                for key, source in zip(keys, files, strict=True):
+                    try:
+                        stored += _copy_file(Path(source), root / key)
+                    except FileNotFoundError:  # never written in the source: the fill value
+                        blank = encode_row(compressor, np.zeros(array.shape[1:], dtype=array.dtype))
+                        stored += _write_file(root / key, blank, atomic=False)
+                return stored
+            if chunks is not None and in_caller:
+                return sum(
+                    _write_file(root / key, data, atomic=False)
+                    for key, data in zip(keys, chunks, strict=True)
+                )
             if chunks is not None:
-                list(self._pool.map(lambda key, data: _write_file(root / key, data), keys, chunks))
-            else:  # encode and write in one task per row
-                list(
+                return sum(
                     self._pool.map(
-                        lambda key, row: _write_file(root / key, encode_row(compressor, row)), keys, raw
+                        lambda key, data: _write_file(root / key, data, atomic=False), keys, chunks
                     )
                 )
-            return
+            return sum(  # encode and write in one task per row
+                self._pool.map(
+                    lambda key, row: _write_file(root / key, encode_row(compressor, row), atomic=False),
+                    keys,
+                    raw,
+                )
+            )
         encoded = (
             chunks
             if chunks is not None
@@ -213,6 +256,7 @@ class RowChunkWriter:
             )
 
         sync(put_all())
+        return sum(len(b) for b in encoded)
 
     def close(self) -> None:
         if self._pool is not None:
@@ -249,9 +293,40 @@ def write_chunk(array: zarr.Array, chunk_index: int, rows: np.ndarray) -> None:
 _TEMPORARY_COUNTER = itertools.count()
 
 
-def _write_file(path: Path, data: bytes) -> None:
-    """Write ``data`` under ``path`` atomically, as zarr's ``LocalStore`` does (same temporary name
-    pattern, so :func:`feltcli.replay_buffer` removes leftovers of a killed write)."""
+def _copy_file(source: Path, target: Path) -> int:
+    """Copy a chunk file with ``copy_file_range`` (≈ 70 µs per 34 KB file here, against ≈ 100 µs to
+    read and write it from Python and ≈ 50 µs for ``cp``); in place, like the writes past the shape."""
+    fd_in = os.open(source, os.O_RDONLY)
+    try:
+        fd_out = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            size = left = os.fstat(fd_in).st_size
+            while left > 0:
+                try:
+                    done = os.copy_file_range(fd_in, fd_out, left)
+                except OSError:  # another filesystem, or no copy_file_range: plain copy
+                    os.lseek(fd_in, 0, os.SEEK_SET)
+                    os.ftruncate(fd_out, 0)
+                    os.write(fd_out, os.read(fd_in, size))
+                    return size
+                if done == 0:
+                    raise OSError(f"{source} became shorter while it was copied")
+                left -= done
+        finally:
+            os.close(fd_out)
+    finally:
+        os.close(fd_in)
+    return size
+
+
+def _write_file(path: Path, data: bytes, *, atomic: bool = True) -> int:
+    """Write ``data`` under ``path``: atomically, as zarr's ``LocalStore`` does (same temporary name
+    pattern, so :func:`feltcli.replay_buffer` removes leftovers of a killed write), or in place for
+    a chunk no reader can see yet (one rename less per file: ≈ 20 % of a chunk copy)."""
+    if not atomic:
+        with open(path, "wb") as f:
+            f.write(data)
+        return len(data)
     unique = f"{os.getpid():08x}{threading.get_ident() & 0xFFFFFFFFFFFF:012x}{next(_TEMPORARY_COUNTER):012x}"
     temporary = path.with_name(f"{path.name}.{unique[-32:]}.partial")
     try:
@@ -261,3 +336,4 @@ def _write_file(path: Path, data: bytes) -> None:
     except BaseException:
         temporary.unlink(missing_ok=True)
         raise
+    return len(data)

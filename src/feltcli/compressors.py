@@ -43,6 +43,11 @@ PORTABLE_JPEGXL_PARAMETERS: tuple[str, ...] = (
 """Constructor parameters of the JPEG-XL class that UMI / Diffusion Policy / Touch-in-the-Wild register."""
 
 IMAGE_CODECS: tuple[str, ...] = ("jpegxl", "jpegxl-lossy", "blosc-zstd")
+LOW_DIM_CODEC = "blosc-lz4"
+"""Low-dim keys (poses, tactile images, times): Blosc LZ4 level 5 with byte shuffle, UMI's default.
+Measured on a ~1 MiB tactile chunk: 2.4 ms to compress against 10.9 ms for Blosc Zstd level 3, at
+1.6× the size; a store's low-dim keys are a few percent of its bytes, and every episode commit
+rewrites each low-dim key's last chunk."""
 
 
 class JpegXl(_ImagecodecsJpegxl):
@@ -86,7 +91,8 @@ def make_compressor(name: str) -> numcodecs.abc.Codec:
     2-core machine at ~2,300 encodes/s and ~560 decodes/s for a 224×224 RGB frame at ~2.8×
     compression, where UMI's lossy level-99 setting encodes only ~100 frames/s and would dominate
     ``felt sync``. ``jpegxl-lossy`` (level 90, effort 1: ~660 enc/s, ~27×, mean abs error ~1.8/255)
-    is for storage-bound users. ``blosc-zstd`` is lossless and generic (the low-dim default).
+    is for storage-bound users. ``blosc-zstd`` is lossless and generic; low-dim keys use
+    :data:`LOW_DIM_CODEC`.
     ``lossless=`` is always passed explicitly: its default changed between imagecodecs releases.
     """
     if name == "jpegxl":
@@ -95,6 +101,8 @@ def make_compressor(name: str) -> numcodecs.abc.Codec:
         return JpegXl(lossless=False, level=90, effort=1)
     if name == "blosc-zstd":
         return numcodecs.Blosc(cname="zstd", clevel=3, shuffle=numcodecs.Blosc.SHUFFLE)
+    if name == LOW_DIM_CODEC:
+        return numcodecs.Blosc(cname="lz4", clevel=5, shuffle=numcodecs.Blosc.SHUFFLE)
     raise StoreError(f"unknown compressor {name!r}", hint=f"choose one of {', '.join(IMAGE_CODECS)}")
 
 

@@ -13,9 +13,10 @@ parts of a sharded sync gives the store a single run would have, bit for bit).
   out. Differing sync settings (latencies, gap limit, size, inpainting, …) are refused with the
   differences listed; ``allow_mixed_settings`` goes on and records each episode's settings.
 - **Safe like every felt write**: the output follows the store rules (a new store appears with its
-  first episode, episodes are atomic, the store is valid at every moment, ``--overwrite`` replaces
+  first episodes, episodes are atomic, the store is valid at every moment, ``--overwrite`` replaces
   only a felt store and only once the new one is complete); ``resume`` continues an interrupted
-  merge, whose episodes are always a prefix of the plan.
+  merge, whose episodes are always a prefix of the plan. Short episodes are committed a few at a
+  time (:data:`COMMIT_FRAMES`), each still whole or absent.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from feltcli.compressors import portable_config
 from feltcli.errors import ConfigError, StoreError
 from feltcli.outputs import check_no_overlap
@@ -36,6 +39,10 @@ from feltcli.replay_buffer import IMAGE_CODECS, ReplayBuffer, is_image_array, ma
 Order = Literal["inputs", "name"]
 MERGE_ATTR = "feltcli_merge"
 BLOCK_ROWS = 256
+COMMIT_FRAMES = 2048
+"""Episodes are committed together until they hold this many frames: each commit costs a few
+metadata writes and the rewrite of each low-dim key's last chunk (≈ 20 ms), which short episodes
+would otherwise pay one by one. Every episode is still whole or absent in the output."""
 SETTING_NAMES = {
     "rgb_latency_s": "RGB latency",
     "tactile_latency_s": "tactile latency",
@@ -162,6 +169,31 @@ def _check_comparable(sources: list[ReplayBuffer], keys: list[str]) -> dict[str,
     return codecs
 
 
+class _ChunkReader:
+    """Rows of one low-dim key of a source, read a whole chunk at a time and the last chunk kept.
+
+    A low-dim chunk (~1 MiB) usually holds many short episodes; reading each episode's rows through
+    zarr would decompress the chunk once per episode (and per block).
+    """
+
+    def __init__(self, rb: ReplayBuffer, key: str):
+        self._rb, self._key = rb, key
+        self._chunk_rows = rb.chunk_rows(key)
+        self._cached: tuple[int, np.ndarray] | None = None
+
+    def read(self, lo: int, hi: int) -> np.ndarray:
+        parts = []
+        while lo < hi:
+            c = lo // self._chunk_rows
+            if self._cached is None or self._cached[0] != c:
+                self._cached = (c, self._rb.read_chunk(self._key, c))
+            first = c * self._chunk_rows
+            stop = min(hi, first + self._chunk_rows)
+            parts.append(self._cached[1][lo - first : stop - first])
+            lo = stop
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
 def plan_episodes(sources: list[ReplayBuffer], order: Order, *, prefix_names: bool) -> list[PlannedEpisode]:
     """The output's episodes, in order; refuses two episodes of the same name."""
     planned = []
@@ -257,36 +289,50 @@ def merge_stores(
         stats: dict[str, Any] = dict(out.attrs.get("sync_episodes", {}))
         origin: dict[str, Any] = dict(out.attrs.get("episode_sources", {}))
         own_settings: dict[str, Any] = dict(out.attrs.get("episode_sync_settings", {}))
+        source_stats = [rb.attrs.get("sync_episodes", {}) for rb in sources]
+        readers = [{key: _ChunkReader(rb, key) for key in chosen if key not in codecs} for rb in sources]
+        writer, in_writer = None, 0  # episodes ended in the writer, committed together
         for n, episode in enumerate(todo):
             rb = sources[episode.source]
             source_name = rb.episode_names[episode.index]
             if progress:
                 progress(MergeProgress(n, len(todo), report.frames_written, total_frames, episode.name))
             sl = rb.episode_slice(episode.index)
-            with out.episode_writer(episode.name) as writer:
+            if writer is None:
+                writer = out.episode_writer(write_in_caller=True)
+            try:
                 for lo in range(sl.start, sl.stop, BLOCK_ROWS):
                     hi = min(lo + BLOCK_ROWS, sl.stop)
                     block: dict[str, Any] = {}
                     for key in chosen:
                         if key in codecs:
                             block[key] = rb.read_encoded_rows(key, lo, hi)
-                            report.bytes_copied += sum(len(c) for c in block[key].chunks)
                         else:
-                            block[key] = rb.read(key, lo, hi)
+                            block[key] = readers[episode.source][key].read(lo, hi)
                     writer.append(block)
-                entry = rb.attrs.get("sync_episodes", {}).get(source_name)
+                writer.end_episode(episode.name)
+                in_writer += 1
+                entry = source_stats[episode.source].get(source_name)
                 if entry is not None:
                     stats[episode.name] = {**entry, "name": episode.name}
-                attrs: dict[str, Any] = {"sync_episodes": stats}
                 if record_sources:
                     origin[episode.name] = {"store": names[episode.source], "episode": source_name}
-                    attrs["episode_sources"] = origin
                 if differences:
                     own_settings[episode.name] = settings[episode.source]
-                    attrs["episode_sync_settings"] = own_settings
-                writer.commit(attrs=attrs)
-            report.episodes_written += 1
-            report.frames_written += sl.stop - sl.start
+                if writer.rows_written >= COMMIT_FRAMES or n == len(todo) - 1:
+                    attrs: dict[str, Any] = {"sync_episodes": stats}
+                    if record_sources:
+                        attrs["episode_sources"] = origin
+                    if differences:
+                        attrs["episode_sync_settings"] = own_settings
+                    writer.commit(attrs=attrs)
+                    report.bytes_copied += writer.bytes_stored
+                    report.episodes_written += in_writer
+                    report.frames_written += writer.rows_written
+                    writer, in_writer = None, 0
+            except BaseException:
+                writer.abort()  # the episodes of this commit are dropped whole; the earlier ones stay
+                raise
         if progress:
             progress(MergeProgress(len(todo), len(todo), report.frames_written, total_frames))
         report.episodes = out.n_episodes

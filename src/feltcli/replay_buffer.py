@@ -59,11 +59,12 @@ from typing import Any, Literal
 import numpy as np
 import zarr
 from zarr.core.buffer import default_buffer_prototype
+from zarr.core.common import ZARRAY_JSON
 from zarr.core.sync import sync as zarr_sync
 
 from feltcli.chunk_writer import EncodedRows, RowChunkWriter, encode_row, write_chunk, writes_whole_chunks
 from feltcli.chunk_writer import supports as supports_row_chunks
-from feltcli.compressors import IMAGE_CODECS, make_compressor
+from feltcli.compressors import IMAGE_CODECS, LOW_DIM_CODEC, make_compressor
 from feltcli.errors import StoreError
 from feltcli.outputs import check_replaceable, remove_ours, replace_path
 
@@ -195,9 +196,30 @@ def _delete_rows_past(arr: zarr.Array, rows: int, high_water: int) -> None:
     zarr_sync(delete())
 
 
-def _set_rows(arr: zarr.Array, rows: int) -> None:
-    """Set the array's row count (metadata only: no chunk is listed, read or deleted)."""
-    zarr_sync(arr._async_array.resize((rows, *arr.shape[1:]), delete_outside_chunks=False))
+def _set_rows(arrays: zarr.Array | Sequence[zarr.Array], rows: int) -> None:
+    """Set the arrays' row count: metadata only, no chunk listed, read or deleted.
+
+    For format 2 only each ``.zarray`` is written (all at once): zarr's own ``resize`` also rewrites
+    ``.zattrs`` from the array object's copy of the attributes, which costs a second file per key
+    in a commit's window and would put back attributes another writer has changed since.
+    """
+    arrays = [arrays] if isinstance(arrays, zarr.Array) else list(arrays)
+    prototype = default_buffer_prototype()
+
+    async def set_rows(arr: zarr.Array) -> None:
+        async_array = arr._async_array
+        shape = (rows, *arr.shape[1:])
+        if async_array.metadata.zarr_format != 2:
+            await async_array.resize(shape, delete_outside_chunks=False)
+            return
+        metadata = async_array.metadata.update_shape(shape)
+        await (async_array.store_path / ZARRAY_JSON).set(metadata.to_buffer_dict(prototype)[ZARRAY_JSON])
+        object.__setattr__(async_array, "metadata", metadata)
+
+    async def set_all() -> None:
+        await asyncio.gather(*(set_rows(arr) for arr in arrays))
+
+    zarr_sync(set_all())
 
 
 def zip_folder_store(folder: Path, zip_path: Path) -> None:
@@ -247,6 +269,8 @@ class ReplayBuffer:
         publish: Literal["first_episode", "close"] | None = None,
     ):
         self._root = root
+        self._data_group: zarr.Group | None = None
+        self._read_arrays: dict[str, zarr.Array] = {}  # read-only stores: each key's array, opened once
         self.path = path
         self.mode = mode
         self.image_codec = image_codec
@@ -405,6 +429,7 @@ class ReplayBuffer:
             replace_path(self._folder, target, _ours_or_empty)
             self._folder = target
             self._root = zarr.open_group(zarr.storage.LocalStore(target), mode="r+")
+            self._data_group = None
             if self._episode_arrays is not None:  # they point into the old folder
                 self._episode_arrays = {key: self._data()[key] for key in self._episode_arrays}
         self._publish = None
@@ -496,9 +521,12 @@ class ReplayBuffer:
             _write_json_atomically(path, asdict(journal))
 
     def _data(self) -> zarr.Group:
-        if "data" not in self._root:
-            raise StoreError("not a replay buffer: it has no data group", path=self.path)
-        return self._root["data"]
+        if self._data_group is None:  # opening a group reads its metadata: ≈ 2 ms each time
+            try:
+                self._data_group = self._root["data"]
+            except KeyError:
+                raise StoreError("not a replay buffer: it has no data group", path=self.path) from None
+        return self._data_group
 
     def _array_keys(self) -> list[str]:
         return sorted(self._data().array_keys())
@@ -630,7 +658,7 @@ class ReplayBuffer:
 
     def update_attrs(self, values: Mapping[str, Any]) -> None:
         self._require_writable()
-        self._root.attrs.update(dict(values))
+        self._root.update_attributes(dict(values))
 
     @property
     def episode_names(self) -> list[str]:
@@ -693,11 +721,17 @@ class ReplayBuffer:
         Looked up twice when needed: a key that another process moves from ``feltcli_staging/``
         into ``data/`` between the two lookups is found in ``data/`` the second time.
         """
+        if key in self._read_arrays:
+            return self._read_arrays[key]
         for _ in range(2):
             try:
-                return self._data()[key]
+                arr = self._data()[key]
             except KeyError:
                 pass
+            else:
+                if self.mode == "r" and arr.attrs.get(KEY_STATE_ATTR, {}).get("complete", True):
+                    self._read_arrays[key] = arr  # a complete key of a store only read: it stays as it is
+                return arr
             staged = self._staged_array(key)
             if staged is not None:
                 return staged
@@ -710,9 +744,14 @@ class ReplayBuffer:
             return None
 
     def _readable(self, key: str) -> zarr.Array:
+        if key in self._read_arrays:
+            return self._read_arrays[key]
         data = self._data()
         if key in data.array_keys() and data[key].attrs.get(KEY_STATE_ATTR, {}).get("complete", True):
-            return data[key]
+            arr = data[key]
+            if self.mode == "r":  # nothing here changes it: no need to look it up again
+                self._read_arrays[key] = arr
+            return arr
         state = self.key_state(key)  # raises for an unknown key
         raise StoreError(
             f"key {key!r} is only partly written ({state.rows_done}/{self.n_steps} rows)",
@@ -728,6 +767,33 @@ class ReplayBuffer:
     def get_episode(self, index: int, keys: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         sl = self.episode_slice(index)
         return {k: self.read(k, sl.start, sl.stop) for k in (keys or self.keys())}
+
+    def read_chunk(self, key: str, index: int) -> np.ndarray:
+        """Chunk ``index`` of a key, every row of it (rows past the shape included), decoded.
+
+        For a format-2 folder store the chunk file is read and decoded here: zarr's per-read
+        pipeline costs several ms for one ~1 MiB chunk on this 2-core machine (``felt merge``
+        reads each low-dim chunk of every input once).
+        """
+        arr = self._readable(key)
+        chunk_rows = int(arr.chunks[0])
+        store = arr.store_path.store
+        if (
+            arr.metadata.zarr_format == 2
+            and writes_whole_chunks(arr)
+            and isinstance(store, zarr.storage.LocalStore)
+        ):
+            prefix = f"{arr.path}/" if arr.path else ""
+            name = prefix + arr.metadata.encode_chunk_key((index, *(0,) * (arr.ndim - 1)))
+            data = _read_file(Path(store.root) / name)
+            shape = (chunk_rows, *arr.shape[1:])
+            if data is None:
+                return np.full(shape, arr.metadata.fill_value or 0, dtype=arr.dtype)
+            compressor = arr.metadata.compressor
+            raw = data if compressor is None else compressor.decode(data)
+            return np.frombuffer(raw, dtype=arr.dtype).reshape(shape)
+        lo = index * chunk_rows
+        return np.asarray(arr[lo : min(lo + chunk_rows, arr.shape[0])])
 
     def read_encoded_rows(self, key: str, start: int, stop: int) -> EncodedRows:
         """Rows ``start:stop`` of a one-row-per-chunk key as their stored chunks, not decoded.
@@ -745,9 +811,12 @@ class ReplayBuffer:
         prefix = f"{arr.path}/" if arr.path else ""
         names = [prefix + arr.metadata.encode_chunk_key((i, *tail)) for i in range(start, stop)]
         store = arr.store_path.store
+        row_shape = tuple(int(n) for n in arr.shape[1:])
         if isinstance(store, zarr.storage.LocalStore):
             root = Path(store.root)
-            chunks = [_read_file(root / name) for name in names]
+            # copied file to file by a folder store's writer (a missing file: the fill value)
+            files = tuple(str(root / name) for name in names)
+            return EncodedRows.in_files(files, compressor, row_shape, arr.dtype)
         else:
             prototype = default_buffer_prototype()
 
@@ -755,7 +824,6 @@ class ReplayBuffer:
                 return await asyncio.gather(*(store.get(name, prototype) for name in names))
 
             chunks = [None if b is None else b.to_bytes() for b in zarr_sync(get_all())]
-        row_shape = tuple(int(n) for n in arr.shape[1:])
         blank = None
         for i, chunk in enumerate(chunks):
             if chunk is None:
@@ -812,7 +880,7 @@ class ReplayBuffer:
         for key in keys:
             key_attrs = {k: v for k, v in self.key_attrs(key).items() if k != KEY_STATE_ATTR}
             if key_attrs and key in out:
-                out._array(key).attrs.update(key_attrs)
+                out._array(key).update_attributes(key_attrs)
         return out
 
     # ------------------------------------------------------------------ writing episodes
@@ -822,10 +890,14 @@ class ReplayBuffer:
         if self._closed:
             raise StoreError("store is closed", path=self.path)
 
-    def episode_writer(self, name: str | None = None) -> EpisodeWriter:
-        """Start an episode written in blocks; nothing is visible until :meth:`EpisodeWriter.commit`."""
+    def episode_writer(self, name: str | None = None, *, write_in_caller: bool = False) -> EpisodeWriter:
+        """Start an episode written in blocks; nothing is visible until :meth:`EpisodeWriter.commit`.
+
+        ``write_in_caller``: encoded image rows are stored from the calling thread, not a pool (see
+        :meth:`~feltcli.chunk_writer.RowChunkWriter.write`).
+        """
         self._require_writable()
-        return EpisodeWriter(self, name)
+        return EpisodeWriter(self, name, write_in_caller=write_in_caller)
 
     def add_episode(self, data: Mapping[str, np.ndarray], *, name: str | None = None) -> int:
         """Append one whole episode atomically; returns its index."""
@@ -839,7 +911,7 @@ class ReplayBuffer:
         return self._chunk_writer
 
     def _create_episode_key(self, key: str, row_shape: tuple[int, ...], dtype: np.dtype) -> zarr.Array:
-        compressor = make_compressor(self.image_codec if is_image_array(row_shape, dtype) else "blosc-zstd")
+        compressor = make_compressor(self.image_codec if is_image_array(row_shape, dtype) else LOW_DIM_CODEC)
         return self._data().create_array(
             key,
             shape=(self.n_steps, *row_shape),
@@ -852,30 +924,31 @@ class ReplayBuffer:
     def _commit_episode(
         self,
         start: int,
-        end: int,
-        name: str | None,
+        ends: Sequence[int],
+        names: Sequence[str | None],
         arrays: Mapping[str, zarr.Array],
         attrs: Mapping[str, Any] | None,
     ) -> None:
-        """Make rows ``start:end`` (already on disk past the shapes) the next episode.
+        """Make rows ``start:ends[-1]`` (already on disk past the shapes) the next episodes.
 
-        Order: the root attributes (the episode's name, the caller's statistics: invisible while
+        Order: the root attributes (the episodes' names, the caller's statistics: invisible while
         ``episode_ends`` is short), the journal's commit entry, each key's shape, then
-        ``episode_ends``: its new entry is written into its chunk past the shape first, so growing
-        the shape is the single write that makes the episode visible.
+        ``episode_ends``: its new entries are written into their chunks past the shape first, so
+        growing the shape is the single write that makes the episodes visible, all at once.
         """
-        n = self.n_episodes
-        names = [*self.episode_names, name if name is not None else f"episode_{n}"]
-        self._root.attrs.update({"episode_names": names, **(attrs or {})})
-        self._write_journal(Journal("commit", start, end, rows_to=end, episode=names[-1]))
-        for arr in arrays.values():
-            _set_rows(arr, end)
+        n, end = self.n_episodes, int(ends[-1])
+        given = [name if name is not None else f"episode_{n + i}" for i, name in enumerate(names)]
+        all_names = [*self.episode_names, *given]
+        self._root.update_attributes({"episode_names": all_names, **(attrs or {})})
+        self._write_journal(Journal("commit", start, end, rows_to=end, episode=given[-1]))
+        _set_rows(list(arrays.values()), end)
         ends_arr = self._root[EPISODE_ENDS]
         chunk = int(ends_arr.chunks[0])
-        first = n // chunk * chunk
-        write_chunk(ends_arr, n // chunk, np.append(self._episode_ends[first:], np.int64(end)))
-        _set_rows(ends_arr, n + 1)
-        self._episode_ends = np.append(self._episode_ends, np.int64(end))
+        new_ends = np.append(self._episode_ends, np.asarray(ends, dtype=np.int64))
+        for c in range(n // chunk, (len(new_ends) - 1) // chunk + 1):
+            write_chunk(ends_arr, c, new_ends[c * chunk : (c + 1) * chunk])
+        _set_rows(ends_arr, len(new_ends))
+        self._episode_ends = new_ends
         self._write_journal(None)
         if self._publish == "first_episode":
             self._publish_store()
@@ -967,7 +1040,7 @@ class ReplayBuffer:
                 f"key {key!r} already exists", path=self.path, hint="pass --overwrite to replace it"
             )
         if compressor is None:
-            compressor = self.image_codec if is_image_array(row_shape, dtype) else "blosc-zstd"
+            compressor = self.image_codec if is_image_array(row_shape, dtype) else LOW_DIM_CODEC
         arr = self._ensure_staging_group().create_array(
             key,
             shape=(self.n_steps, *row_shape),
@@ -976,7 +1049,7 @@ class ReplayBuffer:
             compressors=make_compressor(compressor),
             fill_value=0,
         )
-        arr.attrs.update({**(attrs or {}), KEY_STATE_ATTR: {"complete": False, "rows_done": 0}})
+        arr.update_attributes({**(attrs or {}), KEY_STATE_ATTR: {"complete": False, "rows_done": 0}})
         return KeyWriter(self, key, arr, 0)
 
     def _publish_key(self, key: str) -> None:
@@ -1008,15 +1081,18 @@ class EpisodeWriter:
     stays below one chunk plus one block per key.
     """
 
-    def __init__(self, buffer: ReplayBuffer, name: str | None):
+    def __init__(self, buffer: ReplayBuffer, name: str | None, *, write_in_caller: bool = False):
         self._buffer = buffer
         self._name = name
+        self._write_in_caller = write_in_caller
         self._start = buffer.n_steps
         self._rows = 0
         self._keys: list[str] | None = None
         self._arrays: dict[str, zarr.Array] = {}
         self._held: dict[str, list[np.ndarray]] = {}  # low-dim rows from _held_from[key] on, not on disk
         self._held_from: dict[str, int] = {}
+        self._ends: list[tuple[int, str | None]] = []  # episodes ended so far: (rows, name)
+        self.bytes_stored = 0  # image chunk bytes written (one row per chunk)
         self._committing = False
         self._done = False
 
@@ -1107,7 +1183,10 @@ class EpisodeWriter:
         for key, value in arrays.items():
             arr = self._arrays[key]
             if supports_row_chunks(arr):  # image keys: encoded in a pool, past zarr's per-chunk overhead
-                buf._row_chunk_writer().write(arr, lo, value)  # EncodedRows: stored as they are
+                # EncodedRows: stored as they are
+                self.bytes_stored += buf._row_chunk_writer().write(
+                    arr, lo, value, in_caller=self._write_in_caller
+                )
             else:
                 rows = value.decode() if isinstance(value, EncodedRows) else value
                 self._held[key].append(rows.astype(arr.dtype, copy=True))
@@ -1133,16 +1212,28 @@ class EpisodeWriter:
         self._held[key] = [rows[n_out:]] if n_out < len(rows) else []
         self._held_from[key] += n_out
 
-    def commit(self, attrs: Mapping[str, Any] | None = None) -> int:
-        """Make the episode visible; returns its index.
+    def end_episode(self, name: str | None) -> None:
+        """End an episode here and start the next in the same writer; :meth:`commit` makes all the
+        episodes ended so far visible at once (``felt merge``: one commit's metadata writes for
+        several short episodes). Each is still whole or absent in the store."""
+        if self._rows == (self._ends[-1][0] if self._ends else 0):
+            raise StoreError("refusing to end an empty episode", path=self._buffer.path)
+        self._ends.append((self._rows, name))
 
-        ``attrs`` are root attributes written with the episode's name, before the episode appears.
+    def commit(self, attrs: Mapping[str, Any] | None = None) -> int:
+        """Make the episode (or every episode ended with :meth:`end_episode`) visible; returns the
+        index of the last one.
+
+        ``attrs`` are root attributes written with the episodes' names, before they appear.
         """
         buf = self._buffer
         if self._done:
             raise StoreError("episode already committed", path=buf.path)
         if self._rows == 0:
             raise StoreError("refusing to commit an empty episode", path=buf.path)
+        if self._ends and self._ends[-1][0] != self._rows:
+            raise StoreError("rows after the last end_episode() belong to no episode", path=buf.path)
+        ends = self._ends or [(self._rows, self._name)]
         self._committing = True
         tails = {}
         for key in self._held:  # less than a chunk is held: the episode's last, partly filled chunk
@@ -1153,7 +1244,13 @@ class EpisodeWriter:
         # kept for the next episode (before the commit: a new store moves to its path at its first
         # commit, which drops them, since they point into the folder it was built in)
         buf._episode_arrays, buf._episode_tails = dict(self._arrays), tails
-        buf._commit_episode(self._start, self._start + self._rows, self._name, self._arrays, attrs)
+        buf._commit_episode(
+            self._start,
+            [self._start + rows for rows, _ in ends],
+            [name for _, name in ends],
+            self._arrays,
+            attrs,
+        )
         self._done = True
         return buf.n_episodes - 1
 
@@ -1225,7 +1322,7 @@ class KeyWriter:
         self._array.attrs[KEY_STATE_ATTR] = {"complete": False, "rows_done": rows}
 
     def update_attrs(self, values: Mapping[str, Any]) -> None:
-        self._array.attrs.update(dict(values))
+        self._array.update_attributes(dict(values))
 
     def finish(self) -> None:
         """Mark the key complete and move it into ``data/``; every row must have been written."""
