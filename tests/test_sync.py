@@ -497,7 +497,7 @@ def test_one_worker_rolls_back_an_episode_rejected_after_blocks_were_handed_to_t
 
     path, _, _ = synced
     failure = InputError("decoding failed at frame 9", path=raw_json / "episode_000" / "rgb.mp4")
-    monkeypatch.setattr("feltcli.sync.episode_blocks", _blocks_failing_in("episode_000", failure))
+    monkeypatch.setattr("feltcli.episode_sync.episode_blocks", _blocks_failing_in("episode_000", failure))
     out = tmp_path / "o.zarr"
     report = sync_dataset(raw_json, out, workers=1, block_frames=8)
     assert [e.status for e in report.episodes] == ["rejected", "rejected", "kept"]
@@ -516,7 +516,8 @@ def test_one_worker_interrupted_mid_episode_keeps_the_committed_one_and_nothing_
 
     path, _, _ = synced
     monkeypatch.setattr(
-        "feltcli.sync.episode_blocks", _blocks_failing_in("episode_002", KeyboardInterrupt(), after_blocks=2)
+        "feltcli.episode_sync.episode_blocks",
+        _blocks_failing_in("episode_002", KeyboardInterrupt(), after_blocks=2),
     )
     out = tmp_path / "o.zarr"
     with pytest.raises(KeyboardInterrupt):
@@ -560,7 +561,7 @@ def test_the_next_episode_is_prepared_while_one_is_processed_and_no_further_ahea
 
     prepared: list[str] = []
     monkeypatch.setattr(
-        "feltcli.sync.prepare_episode", lambda raw, settings: prepared.append(raw.name) or raw.name
+        "feltcli.episode_sync.prepare_episode", lambda raw, settings: prepared.append(raw.name) or raw.name
     )
     todo = [(i, RawEpisode(f"e{i}", Path(f"/nowhere/e{i}"))) for i in range(4)]
     with ThreadPoolExecutor(1) as pool:

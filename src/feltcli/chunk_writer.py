@@ -214,13 +214,13 @@ class RowChunkWriter:
         store = array.store_path.store
         if isinstance(store, zarr.storage.LocalStore) and not store.read_only:
             root = Path(store.root)
-            for folder in {(root / key).parent for key in keys}:
-                folder.mkdir(parents=True, exist_ok=True)
-            if files is not None:  # file to file, in the kernel
-                stored = 0
+            for folder in {os.path.dirname(key) for key in keys}:
+                (root / folder).mkdir(parents=True, exist_ok=True)
+            if files is not None:  # file to file, in the kernel (plain strings: pathlib costs ≈ 40 µs a row)
+                stored, base = 0, f"{store.root}{os.sep}"
                 for key, source in zip(keys, files, strict=True):
                     try:
-                        stored += _copy_file(Path(source), root / key)
+                        stored += _copy_file(source, base + key)
                     except FileNotFoundError:  # never written in the source: the fill value
                         blank = encode_row(compressor, np.zeros(array.shape[1:], dtype=array.dtype))
                         stored += _write_file(root / key, blank, atomic=False)
@@ -293,7 +293,7 @@ def write_chunk(array: zarr.Array, chunk_index: int, rows: np.ndarray) -> None:
 _TEMPORARY_COUNTER = itertools.count()
 
 
-def _copy_file(source: Path, target: Path) -> int:
+def _copy_file(source: str, target: str) -> int:
     """Copy a chunk file with ``copy_file_range`` (≈ 70 µs per 34 KB file here, against ≈ 100 µs to
     read and write it from Python and ≈ 50 µs for ``cp``); in place, like the writes past the shape."""
     fd_in = os.open(source, os.O_RDONLY)

@@ -813,9 +813,9 @@ class ReplayBuffer:
         store = arr.store_path.store
         row_shape = tuple(int(n) for n in arr.shape[1:])
         if isinstance(store, zarr.storage.LocalStore):
-            root = Path(store.root)
             # copied file to file by a folder store's writer (a missing file: the fill value)
-            files = tuple(str(root / name) for name in names)
+            base = f"{store.root}{os.sep}"
+            files = tuple(base + name for name in names)
             return EncodedRows.in_files(files, compressor, row_shape, arr.dtype)
         else:
             prototype = default_buffer_prototype()

@@ -32,7 +32,7 @@ class EpisodeRejected(InputError):
     """The streams of one episode cannot be synchronized; ``problem`` says why.
 
     ``stream`` names the stream at fault (one of the names :func:`align_frames` uses), so that the
-    caller, which knows the files, can name the file (:func:`feltcli.sync.prepare_episode` does).
+    caller, which knows the files, can name the file (:func:`feltcli.episode_sync.prepare_episode` does).
     """
 
     def __init__(self, problem: str, *, stream: str | None = None, **kwargs: object):
