@@ -135,7 +135,7 @@ def energy_ratio_per_frame(
     GT pressure sum exceeds ``min_gt`` (see :class:`MetricsConfig`).
     """
     gt_energy = gt.sum(axis=(1, 2), dtype=np.float64)
-    pred_energy = np.maximum(pred, 0).sum(axis=(1, 2), dtype=np.float64)
+    pred_energy = panel_pressure_sums(pred).sum(axis=1)
     ratio = np.minimum(pred_energy / (gt_energy + eps), clip)
     return ratio, gt_energy > min_gt
 
@@ -146,9 +146,15 @@ def energy_ratio(pred: np.ndarray, gt: np.ndarray, *, min_gt: float = 1.0, clip:
     return float(ratio[valid].mean()) if valid.any() else math.nan
 
 
+def panel_pressure_sums(tactile: np.ndarray) -> np.ndarray:
+    """Summed pressure per pad ``(N, 2)`` (float64), negative values clipped to 0 first."""
+    return np.maximum(panel_view(tactile), 0).sum(axis=(1, 3), dtype=np.float64)
+
+
 def panel_mean_pressure(tactile: np.ndarray) -> np.ndarray:
     """Mean pressure per pad ``(N, 2)`` (float64), negative values clipped to 0 first."""
-    return np.maximum(panel_view(tactile), 0).mean(axis=(1, 3), dtype=np.float64)
+    n, h, w = tactile.shape
+    return panel_pressure_sums(tactile) / (h * w // 2)
 
 
 def panel_asymmetry_per_frame(
@@ -162,9 +168,13 @@ def panel_asymmetry_per_frame(
     intensity head and for sensor data).
     """
     e_pred, e_gt = panel_mean_pressure(pred), panel_mean_pressure(gt)
-    log_pred = np.log(e_pred[:, 0] + eps) - np.log(e_pred[:, 1] + eps)
-    log_gt = np.log(e_gt[:, 0] + eps) - np.log(e_gt[:, 1] + eps)
-    return np.abs(log_pred - log_gt), panel_contact(gt, tau, min_cells).any(axis=1)
+    error = np.abs(
+        np.log(e_pred[:, 0] + eps)
+        - np.log(e_pred[:, 1] + eps)
+        - np.log(e_gt[:, 0] + eps)
+        + np.log(e_gt[:, 1] + eps)
+    )
+    return error, panel_contact(gt, tau, min_cells).any(axis=1)
 
 
 def panel_asymmetry_error(
@@ -411,32 +421,20 @@ class MetricAccumulator:
         add(self.abs_error_sum, np.abs(pred.astype(np.float64) - gt).sum(axis=(1, 2)))
         add(self.cells, np.full(len(gt), float(gt.shape[1] * gt.shape[2])))
 
-        # The per-frame quantities of energy_ratio_per_frame, frame_panel_matches and
-        # panel_asymmetry_per_frame, each computed once (the tests hold them equal).
-        pred_pos = np.maximum(pred, 0)
-        gt_energy = gt.sum(axis=(1, 2), dtype=np.float64)
-        pred_panels = panel_view(pred_pos).sum(axis=(1, 3), dtype=np.float64)
-        gt_panels = np.maximum(panel_view(gt), 0).sum(axis=(1, 3), dtype=np.float64)
-        valid = gt_energy > cfg.energy_min_gt
-        ratio = np.minimum(pred_panels.sum(axis=1) / (gt_energy + cfg.energy_eps), cfg.energy_clip)
+        # Each metric is its per-frame function, reduced here (one definition per metric).
+        ratio, valid = energy_ratio_per_frame(
+            pred, gt, min_gt=cfg.energy_min_gt, clip=cfg.energy_clip, eps=cfg.energy_eps
+        )
         add(self.energy_sum, np.where(valid, ratio, 0.0))
         add(self.energy_n, valid.astype(np.float64))
-
-        contact_pred = panel_active_cells(pred, cfg.contact_tau) >= cfg.contact_min_cells
-        contact_gt = panel_active_cells(gt, cfg.contact_tau) >= cfg.contact_min_cells
-        add(self.panel_matches, np.count_nonzero(contact_pred == contact_gt, axis=1).astype(np.float64))
-
-        cells = pred.shape[1] * pred.shape[2] // 2
-        e_pred, e_gt, eps_asym = pred_panels / cells, gt_panels / cells, cfg.asym_eps
-        asym = np.abs(
-            np.log(e_pred[:, 0] + eps_asym)
-            - np.log(e_pred[:, 1] + eps_asym)
-            - np.log(e_gt[:, 0] + eps_asym)
-            + np.log(e_gt[:, 1] + eps_asym)
+        matches = frame_panel_matches(pred, gt, cfg.contact_tau, cfg.contact_min_cells)
+        add(self.panel_matches, matches.astype(np.float64))
+        asym, contact = panel_asymmetry_per_frame(
+            pred, gt, tau=cfg.contact_tau, min_cells=cfg.contact_min_cells, eps=cfg.asym_eps
         )
-        contact = contact_gt.any(axis=1)
         add(self.asym_sum, np.where(contact, asym, 0.0))
         add(self.asym_n, contact.astype(np.float64))
+        gt_energy = gt.sum(axis=(1, 2), dtype=np.float64)  # for the frame shown in the report
 
         if lpips is not None:
             add(self.lpips_sum, np.asarray(lpips, dtype=np.float64))
