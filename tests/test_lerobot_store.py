@@ -108,3 +108,17 @@ def test_metrics_on_a_lerobot_dataset_equal_metrics_on_zarr(pair: tuple[Path, Pa
     assert a["n_frames"] == b["n_frames"] == 48 and a["n_episodes"] == 4
     assert a["overall"] == b["overall"] and a["per_episode"] == b["per_episode"]
     assert set(a["overall"]) >= {"frame_accuracy", "energy_ratio", "panel_asymmetry_error"}
+
+
+def test_metrics_cli_writes_a_report_with_frames_from_a_lerobot_dataset(
+    pair: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from feltcli.cli import main
+
+    dataset, _ = pair
+    report = tmp_path / "report"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["metrics", str(dataset), str(dataset), "--gt-key", "camera0_tactile", "--pred-key",
+              "observation.tactile.camera0", "--report", str(report), "--samples", "2"])  # fmt: skip
+    assert exit_info.value.code == 0, capsys.readouterr().err
+    assert (report / "index.html").is_file() and list(report.glob("*.png"))

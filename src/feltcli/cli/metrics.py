@@ -41,7 +41,7 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def metrics(
     pred: Path = typer.Argument(
-        ..., help="Store holding the predictions (.zarr or .zarr.zip).", show_default=False
+        ..., help="Store holding the predictions (.zarr, .zarr.zip or a LeRobot dataset).", show_default=False
     ),
     gt: Path = typer.Argument(
         ..., help="Store holding the ground truth (may be the same store).", show_default=False
@@ -186,9 +186,9 @@ def metrics(
 
 
 def _episode_ends(path: Path) -> np.ndarray:
-    from feltcli.replay_buffer import ReplayBuffer
+    from feltcli.readers import open_readable
 
-    with ReplayBuffer.open(path, "r") as rb:
+    with open_readable(path) as rb:  # a replay buffer or a LeRobot dataset
         return rb.episode_ends
 
 

@@ -121,7 +121,9 @@ def _summary_table(result: TrainResult) -> Table:
 
 def train(
     data: list[Path] = typer.Argument(
-        ..., help="Paired replay buffers (.zarr / .zarr.zip) to train on.", show_default=False
+        ...,
+        help="Paired replay buffers (.zarr / .zarr.zip) or LeRobot datasets to train on.",
+        show_default=False,
     ),
     out: Path = typer.Option(..., "--out", "-o", help="Run folder, e.g. runs/NAME.", show_default=False),
     val: list[Path] = typer.Option(
