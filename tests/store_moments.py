@@ -1,8 +1,10 @@
 """Every moment a reader could look at a store while felt writes it, and kill -9 at any of them.
 
-A folder store changes only through a few file-system calls: ``os.replace`` (zarr's and feltcli's
-atomic writes end in it), ``os.rename`` (a key moved into ``data/``, a new store moved into place),
-``os.link`` (zarr's exclusive writes) and ``os.unlink`` / ``os.rmdir`` (chunks deleted).
+What a reader sees of a folder store changes only through a few file-system calls: ``os.replace``
+(zarr's and feltcli's atomic writes end in it), ``os.rename`` (a key moved into ``data/``, a new store
+moved into place), ``os.link`` (zarr's exclusive writes) and ``os.unlink`` / ``os.rmdir`` (chunks
+deleted). (Chunk files past an array's shape are written in place, without any of these: no reader
+looks there, so they change nothing a reader sees.)
 :func:`snapshots_of` copies the store after each such call that touches it or the folder it is
 built in (``<store>.partial``), so a test can hand every state a reader could have
 seen to another loader; ``python store_moments.py N STORE felt ARGS...`` runs the felt CLI and
