@@ -121,6 +121,8 @@ COMMAND_PATHS = (
     ["baseline", "mean-train-frame"],
     ["inspect"],
     ["merge"],
+    ["export"],
+    ["export", "lerobot"],
 )
 
 
@@ -162,6 +164,8 @@ USAGE = {
     "felt baseline mean-train-frame": "felt baseline mean-train-frame [OPTIONS] TRAIN TARGET",
     "felt inspect": "felt inspect [OPTIONS] STORE",
     "felt merge": "felt merge [OPTIONS] STORES...",
+    "felt export": "felt export [OPTIONS] COMMAND [ARGS]...",
+    "felt export lerobot": "felt export lerobot [OPTIONS] STORE OUT_DIR",
 }
 EXAMPLE_LINE = re.compile(r"^\s*Example: (felt .*?)\s*$", re.MULTILINE)
 

@@ -47,7 +47,9 @@ def _choice(value: str, choices: tuple[str, ...], option: str) -> str:
 
 def augment(
     store: Path = typer.Argument(
-        ..., help="Replay buffer to augment (.zarr folder or .zarr.zip).", show_default=False
+        ...,
+        help="Replay buffer (.zarr folder or .zarr.zip) or LeRobot v3.0 dataset folder to augment.",
+        show_default=False,
     ),
     checkpoint: Path | None = typer.Option(
         None,
@@ -69,10 +71,22 @@ def augment(
         None,
         "--key",
         "-k",
-        help="Key to write. Default: camera0_tactile (tactile), camera0_tactile_latent (latent).",
+        help="Key to write. Default: camera0_tactile (tactile), camera0_tactile_latent (latent); "
+        "observation.tactile.camera0[_latent] in a LeRobot dataset.",
         show_default=False,
     ),
     rgb_key: str = typer.Option(DEFAULT_RGB_KEY, "--rgb-key", help="RGB key to read."),
+    camera: str | None = typer.Option(
+        None,
+        "--camera",
+        help="LeRobot dataset: the camera feature to read (default observation.images.camera0).",
+        show_default=False,
+    ),
+    crop: str = typer.Option(
+        "center",
+        "--crop",
+        help="LeRobot camera frames that are not square: center (felt sync's crop), X0,Y0,SIDE, or none.",
+    ),
     latent_pool: str = typer.Option(
         "none",
         "--latent-pool",
@@ -138,7 +152,7 @@ def augment(
     config = AugmentConfig(
         mode=_choice(mode, AUGMENT_MODES, "--mode"),  # type: ignore[arg-type]
         key=key,
-        rgb_key=rgb_key,
+        rgb_key=camera or rgb_key,
         latent_pool=_choice(latent_pool, LATENT_POOLS, "--latent-pool"),  # type: ignore[arg-type]
         batch_size=batch_size,
         device=device,
@@ -150,6 +164,7 @@ def augment(
         output=output,
         chunk_rows=chunk_rows,
         read_workers=read_workers,
+        crop=crop,
     )
     config.validate()
     from feltcli.outputs import check_json_report, check_no_overlap, write_json_report
@@ -216,7 +231,12 @@ def _print_summary(report: AugmentReport) -> None:
         "store",
         report.output_store + ("" if report.output_store == report.store else f"  (from {report.store})"),
     )
-    table.add_row("key", f"data/{report.key}  {shape} {report.dtype}, {report.chunk_rows} rows/chunk")
+    if report.format == "lerobot":
+        table.add_row(
+            "feature", f"{report.key}  {shape} {report.dtype} (data parquet files, info.json, stats.json)"
+        )
+    else:
+        table.add_row("key", f"data/{report.key}  {shape} {report.dtype}, {report.chunk_rows} rows/chunk")
     if report.already_complete:
         table.add_row("rows", f"{report.n_rows:,} (already complete, nothing to do)")
     elif report.world_size > 1:
