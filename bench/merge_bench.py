@@ -33,8 +33,9 @@ from feltcli.demo_raw import DemoConfig, generate_raw_dataset
 from feltcli.merge import merge_stores
 from feltcli.sync import SyncSettings, sync_dataset
 
-RAW = DemoConfig(n_episodes=6, duration_s=10.0, width=640, height=480, seed=31)
-"""Six 10 s episodes (≈ 3,400 frames): enough that opening the stores (≈ 10 ms each) is not the figure."""
+RAW = DemoConfig(n_episodes=12, duration_s=10.0, width=640, height=480, seed=31)
+"""Twelve 10 s episodes (≈ 7,000 frames, ≈ 245 MiB): opening the stores and making the output's arrays
+(≈ 0.2 s in all here) weigh less in the figure."""
 
 
 def cached_raw(config: DemoConfig, cache: Path) -> Path:
@@ -72,12 +73,12 @@ def main() -> None:
     raw = cached_raw(RAW, args.cache)
     work = Path(tempfile.mkdtemp(dir=args.cache))
     try:
-        # three "collection days" of two episodes each
+        # three "collection days" of four episodes each
         days = []
         for d in range(3):
             folder = work / f"raw_day{d}"
             folder.mkdir()
-            for name in sorted(os.listdir(raw))[2 * d : 2 * d + 2]:
+            for name in sorted(os.listdir(raw))[4 * d : 4 * d + 4]:
                 os.symlink(raw / name, folder / name)
             sync_dataset(folder, work / f"day{d}.zarr", SyncSettings())
             days.append(work / f"day{d}.zarr")

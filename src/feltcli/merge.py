@@ -38,7 +38,9 @@ from feltcli.replay_buffer import IMAGE_CODECS, ReplayBuffer, is_image_array, ma
 
 Order = Literal["inputs", "name"]
 MERGE_ATTR = "feltcli_merge"
-BLOCK_ROWS = 256
+BLOCK_ROWS = 1024
+"""Rows per block read and handed to the writer: one journal update per block (frames go over as file
+names, low-dim rows are a few MB)."""
 COMMIT_FRAMES = 2048
 """Episodes are committed together until they hold this many frames: each commit costs a few
 metadata writes and the rewrite of each low-dim key's last chunk (≈ 20 ms), which short episodes
