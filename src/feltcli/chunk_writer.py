@@ -140,6 +140,18 @@ class EncodedRows:
         return rows
 
 
+def row_chunk_keys(array: zarr.Array, start: int, stop: int) -> list[str]:
+    """The store keys of the one-row chunks of rows ``start:stop`` (format 2: ``data/x/7.0.0.0``).
+
+    What zarr's ``encode_chunk_key`` gives, built as plain strings (≈ 3 µs a row less: a merge of
+    a million frames asks for two million of them).
+    """
+    prefix = f"{array.path}/" if array.path else ""
+    separator = array.metadata.dimension_separator
+    tail = f"{separator}0" * (array.ndim - 1)
+    return [f"{prefix}{i}{tail}" for i in range(start, stop)]
+
+
 def encode_row(compressor: Any, row: np.ndarray) -> bytes:
     """The bytes of a one-row chunk holding ``row``, as zarr format 2 stores it with ``compressor``."""
     return encode_chunk(compressor, np.ascontiguousarray(row)[None])
@@ -205,9 +217,7 @@ class RowChunkWriter:
         compressor = array.metadata.compressor
         if self._pool is None:
             self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="felt-chunk-encode")
-        tail = (0,) * (array.ndim - 1)
-        prefix = f"{array.path}/" if array.path else ""
-        keys = [prefix + array.metadata.encode_chunk_key((start + i, *tail)) for i in range(len(rows))]
+        keys = row_chunk_keys(array, start, start + len(rows))
         raw = (
             None if chunks is not None or files is not None else np.ascontiguousarray(rows, dtype=array.dtype)
         )

@@ -41,10 +41,12 @@ MERGE_ATTR = "feltcli_merge"
 BLOCK_ROWS = 1024
 """Rows per block read and handed to the writer: one journal update per block (frames go over as file
 names, low-dim rows are a few MB)."""
-COMMIT_FRAMES = 2048
-"""Episodes are committed together until they hold this many frames: each commit costs a few
-metadata writes and the rewrite of each low-dim key's last chunk (≈ 20 ms), which short episodes
-would otherwise pay one by one. Every episode is still whole or absent in the output."""
+COMMIT_FRAMES = 8192
+"""Episodes are committed together until they hold this many frames (≈ 2.3 min of 60 fps video):
+each commit costs a few metadata writes and the rewrite of each low-dim key's last chunk (≈ 15-20
+ms), which short episodes would otherwise pay one by one (bench, 7,000 frames of 580-frame
+episodes: merge ÷ cp -r 0.44 with a commit every 2,048 frames, 0.53 with 8,192). Every episode is
+still whole or absent in the output; a resumed merge redoes at most this many frames."""
 SETTING_NAMES = {
     "rgb_latency_s": "RGB latency",
     "tactile_latency_s": "tactile latency",

@@ -62,7 +62,14 @@ from zarr.core.buffer import default_buffer_prototype
 from zarr.core.common import ZARRAY_JSON
 from zarr.core.sync import sync as zarr_sync
 
-from feltcli.chunk_writer import EncodedRows, RowChunkWriter, encode_row, write_chunk, writes_whole_chunks
+from feltcli.chunk_writer import (
+    EncodedRows,
+    RowChunkWriter,
+    encode_row,
+    row_chunk_keys,
+    write_chunk,
+    writes_whole_chunks,
+)
 from feltcli.chunk_writer import supports as supports_row_chunks
 from feltcli.compressors import IMAGE_CODECS, LOW_DIM_CODEC, make_compressor
 from feltcli.errors import StoreError
@@ -271,6 +278,7 @@ class ReplayBuffer:
         self._root = root
         self._data_group: zarr.Group | None = None
         self._read_arrays: dict[str, zarr.Array] = {}  # read-only stores: each key's array, opened once
+        self._read_keys: list[str] | None = None  # and their list
         self.path = path
         self.mode = mode
         self.image_codec = image_codec
@@ -529,7 +537,12 @@ class ReplayBuffer:
         return self._data_group
 
     def _array_keys(self) -> list[str]:
-        return sorted(self._data().array_keys())
+        if self.mode == "r" and self._read_keys is not None:
+            return list(self._read_keys)
+        keys = sorted(self._data().array_keys())  # lists the group: a metadata read per array
+        if self.mode == "r":
+            self._read_keys = keys
+        return list(keys)
 
     def _staging(self) -> zarr.Group | None:
         # Another process may move the last staged key into data/ (and drop the group) at any time.
@@ -555,7 +568,7 @@ class ReplayBuffer:
         n = self.n_steps
         in_flight = None if journal is None else max(journal.rows_to or 0, journal.rows_high_water)
         for key in self._array_keys():
-            length = self._data()[key].shape[0]
+            length = self._array(key).shape[0]  # a read-only store keeps the array it opened here
             if length == n:
                 continue
             if length < n:
@@ -668,8 +681,8 @@ class ReplayBuffer:
 
     def keys(self) -> list[str]:
         """Data keys that are complete (keys still being added are left out)."""
-        data = self._data()
-        return [k for k in self._array_keys() if data[k].attrs.get(KEY_STATE_ATTR, {}).get("complete", True)]
+        keys = self._array_keys()
+        return [k for k in keys if self._array(k).attrs.get(KEY_STATE_ATTR, {}).get("complete", True)]
 
     def incomplete_keys(self) -> list[str]:
         """Keys being added (partly written, in ``feltcli_staging/``), and 0.1.0's partly written keys."""
@@ -807,9 +820,7 @@ class ReplayBuffer:
             raise StoreError(f"data/{key} is not stored one row per chunk (zarr format 2)", path=self.path)
         stop = min(stop, self.n_steps)
         compressor = arr.metadata.compressor
-        tail = (0,) * (arr.ndim - 1)
-        prefix = f"{arr.path}/" if arr.path else ""
-        names = [prefix + arr.metadata.encode_chunk_key((i, *tail)) for i in range(start, stop)]
+        names = row_chunk_keys(arr, start, stop)
         store = arr.store_path.store
         row_shape = tuple(int(n) for n in arr.shape[1:])
         if isinstance(store, zarr.storage.LocalStore):
