@@ -32,9 +32,7 @@ import os
 import queue
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Generator
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -72,6 +70,7 @@ from feltcli.key_ranges import (
     share_step,
     write_marker,
 )
+from feltcli.prefetch import Prefetch
 from feltcli.replay_buffer import KEY_STATE_ATTR, KeyWriter, ReplayBuffer
 
 Mode = Literal["tactile", "latent"]
@@ -405,27 +404,17 @@ class _BlockReader:
         self.wait_seconds = 0.0
 
     def __iter__(self) -> Generator[tuple[int, np.ndarray], None, None]:
-        ranges = iter(self._ranges)
-        pending: deque[tuple[int, Future[np.ndarray]]] = deque()
-        pool = ThreadPoolExecutor(self._workers, thread_name_prefix="felt-augment-read")
+        blocks = Prefetch(
+            lambda r: (r[0], self._source.read(*r)),
+            self._ranges,
+            workers=self._workers,
+            depth=self._depth,
+            name="felt-augment-read",
+        )
         try:
-            for lo, hi in ranges:
-                pending.append((lo, pool.submit(self._source.read, lo, hi)))
-                if len(pending) >= self._depth:
-                    break
-            while pending:
-                lo, future = pending.popleft()
-                started = time.perf_counter()
-                frames = future.result()
-                self.wait_seconds += time.perf_counter() - started
-                nxt = next(ranges, None)
-                if nxt is not None:
-                    pending.append((nxt[0], pool.submit(self._source.read, *nxt)))
-                yield lo, frames
+            yield from blocks
         finally:
-            for _, future in pending:
-                future.cancel()
-            pool.shutdown(wait=True, cancel_futures=True)
+            self.wait_seconds += blocks.wait_seconds
 
 
 class _ChunkWriter:

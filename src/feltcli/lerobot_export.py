@@ -32,9 +32,7 @@ import os
 import re
 import shutil
 import time
-from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -81,6 +79,7 @@ from feltcli.lerobot_stats import (
     to_json,
 )
 from feltcli.outputs import check_no_overlap, check_replaceable, replace_path
+from feltcli.prefetch import Prefetch
 from feltcli.replay_buffer import ReplayBuffer, is_image_array
 
 ActionMode = Literal["next-state", "state", "none"]
@@ -613,19 +612,7 @@ def _prefetched(
 ) -> Iterator[dict[str, np.ndarray]]:
     """``read(lo)`` for every start, in order, decoded ahead in ``workers`` threads (at most
     ``2 × workers`` blocks in flight: memory stays bounded by a few blocks)."""
-    pending: deque[Future[dict[str, np.ndarray]]] = deque()
-    pool = ThreadPoolExecutor(workers, thread_name_prefix="felt-export-read")
-    try:
-        for lo in starts:
-            pending.append(pool.submit(read, lo))
-            if len(pending) >= 2 * workers:
-                yield pending.popleft().result()
-        while pending:
-            yield pending.popleft().result()
-    finally:
-        for future in pending:
-            future.cancel()
-        pool.shutdown(wait=True, cancel_futures=True)
+    return iter(Prefetch(read, starts, workers=workers, depth=2 * workers, name="felt-export-read"))
 
 
 def _default_features() -> dict[str, dict[str, Any]]:

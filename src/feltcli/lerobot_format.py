@@ -43,6 +43,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from feltcli.errors import ConfigError, InputError
+from feltcli.video import crop_resize_graph
 from feltcli.visual import CropBox
 
 CODEBASE_VERSION = "v3.0"
@@ -611,23 +612,8 @@ class FrameConverter:
             )
         key = (frame.width, frame.height, frame.format.name)
         if self._graph is None or self._key != key:
-            graph = av.filter.Graph()
-            chain = [
-                graph.add_buffer(
-                    width=frame.width,
-                    height=frame.height,
-                    format=frame.format.name,
-                    time_base=Fraction(1, 1000),
-                ),
-                graph.add("crop", f"{box.side}:{box.side}:{box.x0}:{box.y0}:exact=1"),
-                graph.add("scale", f"{prep.size or box.side}:{prep.size or box.side}:flags=area"),
-                graph.add("format", "rgb24"),
-                graph.add("buffersink"),
-            ]
-            for a, b in zip(chain[:-1], chain[1:], strict=True):
-                a.link_to(b)
-            graph.configure()
-            self._graph, self._key = graph, key
+            self._graph = crop_resize_graph(frame, box, prep.size or box.side, Fraction(1, 1000))
+            self._key = key
         self._graph.push(frame)
         return self._graph.pull().to_ndarray()
 

@@ -11,9 +11,7 @@ Broken files (no video stream, truncated, undecodable) raise :class:`~feltcli.er
 from __future__ import annotations
 
 import threading
-from collections import deque
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -23,6 +21,7 @@ import av
 import numpy as np
 
 from feltcli.errors import InputError
+from feltcli.prefetch import Prefetch
 from feltcli.visual import CropBox, halve
 
 T = TypeVar("T")
@@ -139,6 +138,26 @@ EIGHT_BIT_LUMA_FIRST = {
 }
 
 
+def crop_resize_graph(frame: av.VideoFrame, crop: CropBox, size: int, time_base: Fraction) -> av.filter.Graph:
+    """The FFmpeg filter graph felt prepares frames with: a square crop, an area resize to ``size``,
+    RGB out (for frames of ``frame``'s size and format). One definition for `felt sync` and for
+    LeRobot frames, so both give the same pixels."""
+    graph = av.filter.Graph()
+    chain = [
+        graph.add_buffer(
+            width=frame.width, height=frame.height, format=frame.format.name, time_base=time_base
+        ),
+        graph.add("crop", f"{crop.side}:{crop.side}:{crop.x0}:{crop.y0}:exact=1"),
+        graph.add("scale", f"{size}:{size}:flags=area"),
+        graph.add("format", "rgb24"),
+        graph.add("buffersink"),
+    ]
+    for a, b in zip(chain[:-1], chain[1:], strict=True):
+        a.link_to(b)
+    graph.configure()
+    return graph
+
+
 def luma_plane(frame: av.VideoFrame) -> np.ndarray:
     """The 8-bit luma of a frame, (H, W): a view of plane 0 where that is 8-bit luma, else via swscale."""
     if frame.format.name in EIGHT_BIT_LUMA_FIRST:
@@ -177,22 +196,8 @@ class _FrameConverter:
                     f"started {self.info.width}×{self.info.height})",
                     path=self.info.path,
                 )
-            graph = av.filter.Graph()
-            source = graph.add_buffer(
-                width=frame.width, height=frame.height, format=frame.format.name, time_base=self.time_base
-            )
-            c = self.crop
-            chain = [
-                source,
-                graph.add("crop", f"{c.side}:{c.side}:{c.x0}:{c.y0}:exact=1"),
-                graph.add("scale", f"{self.size}:{self.size}:flags=area"),
-                graph.add("format", "rgb24"),
-                graph.add("buffersink"),
-            ]
-            for a, b in zip(chain[:-1], chain[1:], strict=True):
-                a.link_to(b)
-            graph.configure()
-            self._graph, self._graph_format = graph, key
+            self._graph = crop_resize_graph(frame, self.crop, self.size, self.time_base)
+            self._graph_format = key
         return self._graph
 
     def __call__(self, index: int, frame: av.VideoFrame) -> DecodedFrame:
@@ -284,19 +289,10 @@ class FrameReader:
                 converter = local.converter = self._new_converter()
             return fn(converter(index, frame))
 
-        pending: deque[Future[T]] = deque()
-        pool = ThreadPoolExecutor(workers, thread_name_prefix="felt-frame")
-        try:
-            for index, frame in self._decoded(frame_start, frame_stop):
-                pending.append(pool.submit(work, index, frame))
-                if len(pending) >= 2 * workers:
-                    yield pending.popleft().result()
-            while pending:
-                yield pending.popleft().result()
-        finally:
-            for future in pending:
-                future.cancel()
-            pool.shutdown(wait=True)
+        decoded = self._decoded(frame_start, frame_stop)
+        yield from Prefetch(
+            lambda pair: work(*pair), decoded, workers=workers, depth=2 * workers, name="felt-frame"
+        )
 
 
 def estimate_frame_count(path: str | Path) -> int:
