@@ -20,7 +20,8 @@ from feltcli.checkpoint import (
 from feltcli.errors import CheckpointError
 from feltcli.generator import FeltModel, predicted_pressure
 from feltcli.losses import felt_loss
-from feltcli.train import READOUTS, ValidationSums, _readout_args, readout_name, train
+from feltcli.train import train
+from feltcli.validation import READOUTS, ValidationSums, readout_args, readout_name
 from synthetic_tactile import micro_config, write_store
 
 torch.set_num_threads(1)
@@ -162,11 +163,11 @@ def test_validation_stores_the_readout_with_the_lowest_mae_and_load_model_applie
     assert config["generator"]["pressure_readout"] == readout["pressure_readout"]
     with torch.no_grad():
         out = model(torch.rand(2, 3, 56, 56, generator=torch.Generator().manual_seed(0)))
-    expected = predicted_pressure(out.contact_logits, out.intensity, **_readout_args(readout))
+    expected = predicted_pressure(out.contact_logits, out.intensity, **readout_args(readout))
     assert torch.equal(out.pressure, expected)
     rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
     val = [r for r in rows if r["phase"] == "val"]
-    assert val[-1]["readout"] == readout_name(**_readout_args(readout))
+    assert val[-1]["readout"] == readout_name(**readout_args(readout))
 
 
 def test_the_chosen_readout_is_the_one_with_the_lowest_validation_mae() -> None:

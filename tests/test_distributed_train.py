@@ -27,7 +27,7 @@ from feltcli.distributed import DistContext
 from feltcli.errors import ConfigError
 from feltcli.generator import build_model
 from feltcli.losses import LossConfig, felt_loss
-from feltcli.train import ValidationSums, evaluate, global_batch_loss, train, validation_sums
+from feltcli.train import global_batch_loss, train
 from feltcli.training_data import (
     FEATURE_CACHE_ATTR,
     AugmentConfig,
@@ -38,6 +38,7 @@ from feltcli.training_data import (
     make_loader,
     split_by_episode,
 )
+from feltcli.validation import ModelInput, ValidationSums, evaluate, validation_sums
 from synthetic_tactile import micro_config, write_store
 from torchrun_launch import torchrun as torchrun_feltcli
 from torchrun_launch import worker_env, worker_pid
@@ -192,7 +193,7 @@ def test_validation_sums_of_the_shards_add_up_to_single_process_evaluate(store: 
         "device": torch.device("cpu"),
         "precision": "fp32",
         "loss_config": config.loss,
-        "from_tokens": False,
+        "inputs": ModelInput(from_tokens=False),
     }
     single = evaluate(model, make_loader(data, BatchPlan(len(val), 5, shuffle=False)), **args)
     shards = [

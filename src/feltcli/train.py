@@ -1,11 +1,14 @@
-"""Training the FELT generator: presets, the run folder, and the resumable training loop.
+"""Training the FELT generator: the run folder and the resumable training loop.
 
-The ``paper`` preset is the supplement's "Generator Training Protocol" (Tab. "generator training
-hyperparameters"): frozen DINOv2-B/14, AdamW lr 2e-4, weight decay 0.003, batch 128, 40 epochs,
-2-epoch linear warm-up then cosine decay, bf16 autocast, EMA 0.9999 (torch ``AveragedModel``),
-validation every 2 epochs on the EMA model, the checkpoint with the lowest validation
-tactile-image MAE kept as ``best.pt``. The ``tiny`` preset (the default of ``felt train`` and of the
-demo) trains a small ViT from scratch with a small decoder on 2 CPU cores in minutes.
+What a run depends on (presets, :class:`RunConfig`) is :mod:`feltcli.train_config`; what validation
+adds up and reports is :mod:`feltcli.validation`. The ``paper`` preset is the supplement's protocol:
+validation every 2 epochs on the EMA model (torch ``AveragedModel``), the checkpoint with the lowest
+validation tactile-image MAE kept as ``best.pt``.
+
+A run reads at one level in :func:`_run`: split and model (:class:`_Training`), restore, feature
+cache and input kind, epochs of steps (:meth:`_Training._step`, one path for one and for several
+processes), validate and calibrate, save. The loop's position and what validation found are one
+:class:`LoopState`.
 
 A run folder holds ``config.json`` (the full resolved config, including the data split),
 ``metrics.csv`` (train rows every ``log_every_steps``, validation rows), ``last.pt`` (written after
@@ -36,9 +39,8 @@ import os
 import signal
 import threading
 import time
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -59,9 +61,8 @@ from feltcli.distributed import (
     run_everywhere,
     run_on_main,
 )
-from feltcli.encoder import EncoderConfig
 from feltcli.errors import ConfigError, FeltError
-from feltcli.generator import ABLATIONS, FeltModel, GeneratorConfig, build_model, predicted_pressure
+from feltcli.generator import ABLATIONS, FeltModel, build_model
 from feltcli.losses import (
     LossConfig,
     LossTerms,
@@ -70,12 +71,21 @@ from feltcli.losses import (
     felt_loss,
     intensity_weights,
 )
-from feltcli.metrics import panel_contact
 from feltcli.outputs import aside_path, check_no_overlap, remove_ours
+from feltcli.train_config import (
+    CONFIG_SECTIONS,
+    PRECISIONS,
+    PRESETS,
+    RUNTIME_FIELDS,
+    RunConfig,
+    TrainConfig,
+    apply_overrides,
+    autocast_context,
+    load_config_file,
+    preset_config,
+    without_runtime,
+)
 from feltcli.training_data import (
-    DEFAULT_RGB_KEY,
-    DEFAULT_TACTILE_KEY,
-    AugmentConfig,
     BatchPlan,
     FeatureCachePlan,
     FrameSet,
@@ -91,10 +101,17 @@ from feltcli.training_data import (
     plan_feature_cache,
     split_by_episode,
 )
+from feltcli.validation import (
+    LOSS_NAMES,
+    READOUTS,
+    ModelInput,
+    ValidationSums,
+    evaluate,
+    readout_args,
+    readout_name,
+    validation_sums,
+)
 
-PRESETS: tuple[str, ...] = ("tiny", "paper")
-PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
-LOSS_NAMES = ("total", "contact", "focal", "dice", "logit_reg", "intensity", "bg", "shape")
 METRIC_COLUMNS = (
     "time_s",
     "epoch",
@@ -110,192 +127,6 @@ METRIC_COLUMNS = (
     "readout",
 )
 RUN_FILES = ("config.json", "metrics.csv", "last.pt", "best.pt", "summary.json", "feature_cache")
-
-
-# ---------------------------------------------------------------------------------- configuration
-@dataclass(frozen=True)
-class TrainConfig:
-    """Optimisation, schedule and data settings; defaults are the paper's (supplement Tab. "training")."""
-
-    epochs: int = 40
-    batch_size: int = 128
-    lr: float = 2e-4
-    weight_decay: float = 0.003  # on Linear/Conv weights only (not norms, biases, queries, gates)
-    warmup_epochs: float = 2.0  # linear warm-up, then cosine decay to min_lr_ratio · lr
-    min_lr_ratio: float = 0.0
-    grad_clip_norm: float = 0.0  # 0: off (the paper names no clipping)
-    ema_decay: float = 0.9999
-    val_every_epochs: int = 2
-    val_at_start: bool = False  # also validate the untrained model (the starting point of the curve)
-    precision: str = "bf16"  # autocast dtype: "bf16" or "fp32" (no autocast)
-    freeze_encoder: bool = True
-    val_fraction: float = 0.2  # 80/20 split by episode
-    seed: int = 0
-    num_workers: int = 4
-    prefetch_batches: int = 2
-    cache_features: bool = False
-    rgb_key: str = DEFAULT_RGB_KEY
-    tactile_key: str = DEFAULT_TACTILE_KEY
-    validity_mask: str | None = None  # PNG, white = valid pixel, at the stored frame size
-    device: str = "auto"
-    max_steps: int = 0  # stop (resumably) after this many steps in total; 0: run the whole schedule
-    log_every_steps: int = 10
-    checkpoint_every_minutes: float = 15.0
-    deterministic: bool = False  # torch.use_deterministic_algorithms during the run
-
-    def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise ConfigError(
-                f"unknown precision {self.precision!r}", hint=f"choose one of {', '.join(PRECISIONS)}"
-            )
-        for name in ("epochs", "batch_size", "val_every_epochs", "log_every_steps"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"train {name} must be at least 1 (got {getattr(self, name)})")
-        if self.lr <= 0 or self.weight_decay < 0 or self.warmup_epochs < 0 or self.grad_clip_norm < 0:
-            raise ConfigError("lr must be positive; weight_decay, warmup_epochs, grad_clip_norm nonnegative")
-        if not 0 <= self.ema_decay < 1:
-            raise ConfigError(f"ema_decay must be in [0, 1) (got {self.ema_decay})")
-        if self.num_workers < 0 or self.max_steps < 0:
-            raise ConfigError("num_workers and max_steps must be nonnegative")
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    """Everything a run depends on; ``to_dict()`` is what ``config.json`` and checkpoints hold."""
-
-    preset: str
-    train: TrainConfig
-    augment: AugmentConfig
-    encoder: EncoderConfig
-    generator: GeneratorConfig
-    loss: LossConfig
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "generator", self.generator.fitted_to(self.encoder))
-        if self.train.cache_features:
-            if not self.train.freeze_encoder:
-                raise ConfigError(
-                    "--cache-features needs a frozen encoder (cached tokens would go stale as it trains)",
-                    hint="use the paper preset, or set train.freeze_encoder = true",
-                )
-            if self.augment.enabled:
-                raise ConfigError(
-                    "--cache-features encodes each frame once, so it cannot be combined with "
-                    "image augmentation",
-                    hint="add --no-augment",
-                )
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "preset": self.preset,
-            "train": asdict(self.train),
-            "augment": self.augment.to_dict(),
-            "encoder": self.encoder.to_dict(),
-            "generator": self.generator.to_dict(),
-            "loss": self.loss.to_dict(),
-        }
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> RunConfig:
-        return cls(
-            preset=str(values.get("preset", "custom")),
-            train=_dataclass_from_dict(TrainConfig, values.get("train", {}), "train"),
-            augment=AugmentConfig.from_dict(dict(values.get("augment", {}))),
-            encoder=EncoderConfig.from_dict(dict(values.get("encoder", {}))),
-            generator=GeneratorConfig.from_dict(dict(values.get("generator", {}))),
-            loss=LossConfig.from_dict(dict(values.get("loss", {}))),
-        )
-
-
-def _dataclass_from_dict(cls: type, values: Mapping[str, Any], section: str) -> Any:
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ConfigError(
-            f"unknown {section} settings: {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
-        )
-    try:
-        return cls(**values)
-    except TypeError as exc:
-        raise ConfigError(f"invalid {section} settings: {exc}") from None
-
-
-def preset_config(name: str) -> RunConfig:
-    """The ``paper`` preset (supplement's settings) or the ``tiny`` CPU preset."""
-    if name == "paper":
-        return RunConfig(
-            preset="paper",
-            train=TrainConfig(),
-            augment=AugmentConfig(),
-            encoder=EncoderConfig.dinov2_vitb14(),
-            generator=GeneratorConfig.paper(),
-            loss=LossConfig(),
-        )
-    if name == "tiny":
-        # A random frozen encoder carries nothing, so the tiny ViT trains from scratch. A few
-        # hundred steps instead of the paper's ~800k: higher lr, short warm-up, EMA horizon ~50 steps.
-        return RunConfig(
-            preset="tiny",
-            train=TrainConfig(
-                epochs=10,
-                batch_size=32,
-                lr=1e-3,
-                warmup_epochs=0.5,
-                ema_decay=0.98,
-                val_every_epochs=1,
-                precision="fp32",
-                freeze_encoder=False,
-                num_workers=1,
-                grad_clip_norm=1.0,
-            ),
-            augment=AugmentConfig(),
-            encoder=EncoderConfig.tiny(),
-            generator=GeneratorConfig.tiny(),  # RunConfig fits it to the encoder's tokens
-            loss=LossConfig(),
-        )
-    raise ConfigError(f"unknown preset {name!r}", hint=f"choose one of {', '.join(PRESETS)}")
-
-
-CONFIG_SECTIONS = ("train", "augment", "encoder", "generator", "loss")
-
-
-def load_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """A TOML or JSON file of overrides, in sections train, augment, encoder, generator and loss."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"cannot read the config file ({exc.strerror})", path=path) from None
-    try:
-        values = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(
-            f"not a valid {'JSON' if path.suffix == '.json' else 'TOML'} file: {exc}", path=path
-        ) from None
-    if not isinstance(values, dict):
-        raise ConfigError("a config file must hold a table of sections", path=path)
-    unknown = sorted(set(values) - set(CONFIG_SECTIONS) - {"preset"})
-    if unknown:
-        raise ConfigError(
-            f"unknown config section(s): {', '.join(unknown)}",
-            path=path,
-            hint=f"sections: {', '.join(CONFIG_SECTIONS)}",
-        )
-    return values
-
-
-def apply_overrides(config: RunConfig, overrides: Mapping[str, Mapping[str, Any]]) -> RunConfig:
-    """``config`` with ``{section: {name: value}}`` overrides applied (config file, then CLI flags)."""
-    values = config.to_dict()
-    for section, changes in overrides.items():
-        if section == "preset":
-            continue
-        if section not in CONFIG_SECTIONS or not isinstance(changes, Mapping):
-            raise ConfigError(
-                f"unknown config section {section!r}", hint=f"sections: {', '.join(CONFIG_SECTIONS)}"
-            )
-        values[section] = {**values[section], **changes}
-    return RunConfig.from_dict(values)  # RunConfig fits the generator to a changed encoder
 
 
 # ---------------------------------------------------------------------------------- events and results
@@ -343,12 +174,6 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
-def autocast_context(device: torch.device, precision: str) -> contextlib.AbstractContextManager[Any]:
-    if precision == "bf16":
-        return torch.autocast(device.type, dtype=torch.bfloat16)
-    return contextlib.nullcontext()
-
-
 def parameter_groups(model: nn.Module, weight_decay: float) -> list[dict[str, Any]]:
     """Weight decay on Linear/Conv weights only; norms, biases, queries, embeddings and gates get none."""
     decay: list[nn.Parameter] = []
@@ -389,191 +214,28 @@ class _Mean:
         return {k: v / max(1, self.count) for k, v in self.sums.items()}
 
 
-READOUTS: tuple[tuple[str, float], ...] = (("expected", 0.5),) + tuple(
-    ("gated", round(0.30 + 0.05 * i, 2)) for i in range(14)
-)
-"""The tactile-image readouts validation scores (``GeneratorConfig.pressure_readout`` and
-``contact_threshold``): σ(logit)·intensity, and the intensity gated at σ(logit) ≥ 0.30 … 0.95. The
-focal loss (α 0.75), soft Dice and logit penalty leave σ(logit) biased upwards and uncalibrated,
-so the readout with the lowest validation MAE is chosen at every validation and stored with the
-checkpoint (``readout``); :func:`feltcli.checkpoint.load_model` applies it."""
-
-
-def readout_name(readout: str, threshold: float) -> str:
-    return readout if readout == "expected" else f"{readout}@{threshold:.2f}"
-
-
-def _readout_args(calibration: Mapping[str, Any]) -> dict[str, Any]:
-    return {"readout": calibration["pressure_readout"], "threshold": calibration["contact_threshold"]}
-
-
-@dataclass
-class ValidationSums:
-    """What validation adds up over frames. Sums over disjoint shards of the validation frames add
-    up to the sums over all of them, so ranks all-reduce these and finish the metrics alike."""
-
-    losses: dict[str, float] = field(default_factory=dict)  # each batch's loss term × its frames
-    frames: int = 0
-    abs_error: float = 0.0  # |predicted - true| pressure, summed over cells
-    abs_target: float = 0.0  # |true| pressure: the all-zeros predictor's absolute error
-    cells: int = 0
-    panels: int = 0
-    panel_matches: int = 0  # panels whose predicted contact flag equals the true one
-    zero_matches: int = 0  # panels without contact: what the all-zeros predictor gets right
-    # per READOUTS entry: summed |readout image - true| and panels whose contact flag matches
-    readout_abs_error: list[float] = field(default_factory=lambda: [0.0] * len(READOUTS))
-    readout_panel_matches: list[int] = field(default_factory=lambda: [0] * len(READOUTS))
-
-    def add_batch(
-        self,
-        terms: LossTerms,
-        pressure: torch.Tensor,
-        target: torch.Tensor,
-        contact_logits: torch.Tensor | None = None,
-        intensity: torch.Tensor | None = None,
-    ) -> None:
-        n = target.shape[0]
-        for k, v in terms.as_floats().items():
-            self.losses[k] = self.losses.get(k, 0.0) + float(v) * n
-        self.frames += n
-        self.abs_error += float((pressure - target).abs().sum())
-        self.abs_target += float(target.abs().sum())
-        self.cells += target.numel()
-        truth = panel_contact(target.cpu().numpy())  # supplement "Frame Accuracy": >= 12 cells > 0.2
-        self.panel_matches += int((panel_contact(pressure.cpu().numpy()) == truth).sum())
-        self.zero_matches += int((~truth).sum())
-        self.panels += truth.size
-        if contact_logits is not None and intensity is not None:
-            for i, (readout, threshold) in enumerate(READOUTS):
-                image = predicted_pressure(contact_logits.float(), intensity.float(), readout, threshold)
-                self.readout_abs_error[i] += float((image - target).abs().sum())
-                self.readout_panel_matches[i] += int((panel_contact(image.cpu().numpy()) == truth).sum())
-
-    _COUNTS = ("frames", "cells", "panels", "panel_matches", "zero_matches")
-
-    def vector(self) -> torch.Tensor:
-        """Every sum in one float64 vector (counts stay exact up to 2**53), for an all-reduce."""
-        values = [self.losses.get(k, 0.0) for k in LOSS_NAMES] + [self.abs_error, self.abs_target]
-        values += [float(getattr(self, k)) for k in self._COUNTS]
-        values += self.readout_abs_error + [float(m) for m in self.readout_panel_matches]
-        return torch.tensor(values, dtype=torch.float64)
-
-    @classmethod
-    def from_vector(cls, vector: torch.Tensor) -> ValidationSums:
-        values = vector.tolist()
-        n, c, r = len(LOSS_NAMES), len(cls._COUNTS), len(READOUTS)
-        sums = cls(
-            dict(zip(LOSS_NAMES, values[:n], strict=True)), abs_error=values[n], abs_target=values[n + 1]
-        )
-        for k, v in zip(cls._COUNTS, values[n + 2 : n + 2 + c], strict=True):
-            setattr(sums, k, round(v))
-        rest = values[n + 2 + c :]
-        sums.readout_abs_error = rest[:r]
-        sums.readout_panel_matches = [round(v) for v in rest[r : 2 * r]]
-        return sums
-
-    def best_readout(self) -> int:
-        """Index into READOUTS of the readout with the lowest MAE (the first on ties)."""
-        return int(np.argmin(self.readout_abs_error))
-
-    def all_reduced(self, dist: DistContext) -> ValidationSums:
-        """The sums over every rank's shard."""
-        if not dist.is_distributed:
-            return self
-        return self.from_vector(all_reduce_sum(dist, self.vector()))
-
-    def metrics(self) -> dict[str, float]:
-        result = {k: v / max(1, self.frames) for k, v in self.losses.items()} if self.frames else {}
-        result.update(
-            mae=self.abs_error / max(1, self.cells),
-            frame_accuracy=self.panel_matches / max(1, self.panels),
-            zeros_mae=self.abs_target / max(1, self.cells),
-            zeros_frame_accuracy=self.zero_matches / max(1, self.panels),
-            frames=float(self.frames),
-        )
-        if any(self.readout_abs_error):
-            best = self.best_readout()
-            result.update(
-                readout_index=float(best),
-                readout_mae=self.readout_abs_error[best] / max(1, self.cells),
-                readout_frame_accuracy=self.readout_panel_matches[best] / max(1, self.panels),
-            )
-        return result
-
-
-@torch.no_grad()
-def evaluate(
-    model: FeltModel,
-    loader: Any,
-    *,
-    device: torch.device,
-    precision: str,
-    loss_config: LossConfig,
-    from_tokens: bool,
-    dist: DistContext = SINGLE_PROCESS,
-) -> dict[str, float]:
-    """Validation losses, tactile-image MAE and frame accuracy, and the all-zeros predictor's.
-
-    With several ranks each one evaluates its shard of the batches (whole batches, so every loss
-    term is the one a single process computes) and the sums are all-reduced: every rank returns
-    the metrics of all the validation frames.
-    """
-    sums = validation_sums(
-        model, loader, device=device, precision=precision, loss_config=loss_config, from_tokens=from_tokens
-    )
-    return sums.all_reduced(dist).metrics()
-
-
-@torch.no_grad()
-def validation_sums(
-    model: FeltModel,
-    loader: Any,
-    *,
-    device: torch.device,
-    precision: str,
-    loss_config: LossConfig,
-    from_tokens: bool,
-) -> ValidationSums:
-    """The sums behind :func:`evaluate` over the batches of ``loader`` (this rank's shard)."""
-    was_training = model.training
-    model.eval()
-    sums = ValidationSums()
-    for batch in loader:
-        target = batch["tactile"].to(device)
-        with autocast_context(device, precision):
-            out = (
-                model.forward_tokens(batch["tokens"].to(device))
-                if from_tokens
-                else model(batch["images"].to(device))
-            )
-        terms = felt_loss(out.contact_logits, out.intensity, target, loss_config)
-        sums.add_batch(terms, out.pressure.float(), target, out.contact_logits, out.intensity)
-    model.train(was_training)
-    return sums
-
-
 # ---------------------------------------------------------------------------------- several ranks
 class _TrainForward(nn.Module):
-    """The training forward as one module call: DDP synchronises the gradients of what runs
-    through its ``forward`` (``forward_tokens`` called on the bare model would not be)."""
+    """The training forward as one module call, for one process and, wrapped by :func:`_distributed`,
+    for several: DDP synchronises the gradients of what runs through its ``forward``
+    (``forward_tokens`` called on the bare model would not be)."""
 
-    def __init__(self, model: FeltModel, from_tokens: bool, device: torch.device):
+    def __init__(self, model: FeltModel, inputs: ModelInput):
         super().__init__()
-        self.model, self.from_tokens = model, from_tokens
-        # DDP waits for a gradient of every trainable parameter; those the forward never uses
-        # (DINOv2's mask_token) are left out of its reduction.
-        self._ddp_params_and_buffers_to_ignore = self._unused_parameters(device)
+        self.model, self.inputs = model, inputs
 
     def forward(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        out = self.model.forward_tokens(inputs) if self.from_tokens else self.model(inputs)
+        out = self.inputs.forward(self.model, inputs)
         return out.contact_logits, out.intensity
 
-    def _unused_parameters(self, device: torch.device) -> list[str]:
+    def unused_parameters(self, device: torch.device) -> list[str]:
         """Trainable parameters without a gradient path: found with one frame of zeros (eval mode, so no
         random draws), without touching any ``.grad``."""
         cfg = self.model.encoder.config
         shape = (
-            (1, cfg.num_patches, cfg.embed_dim) if self.from_tokens else (1, 3, cfg.img_size, cfg.img_size)
+            (1, cfg.num_patches, cfg.embed_dim)
+            if self.inputs.from_tokens
+            else (1, 3, cfg.img_size, cfg.img_size)
         )
         named = [(name, p) for name, p in self.named_parameters() if p.requires_grad]
         was_training = self.model.training
@@ -586,6 +248,18 @@ class _TrainForward(nn.Module):
         finally:
             self.model.train(was_training)
         return [name for (name, _), grad in zip(named, grads, strict=True) if grad is None]
+
+
+def _distributed(forward: _TrainForward, device: torch.device) -> nn.Module:
+    """``forward`` in DistributedDataParallel: the model is wrapped once, and stays ``forward.model``."""
+    # DDP waits for a gradient of every trainable parameter; those the forward never uses
+    # (DINOv2's mask_token) are left out of its reduction.
+    forward._ddp_params_and_buffers_to_ignore = forward.unused_parameters(device)
+    return torch.nn.parallel.DistributedDataParallel(
+        forward,
+        device_ids=[device.index] if device.type == "cuda" else None,
+        gradient_as_bucket_view=True,  # gradients live in DDP's buckets: no copy, no layout warning
+    )
 
 
 def global_batch_loss(
@@ -766,24 +440,6 @@ def finish_run_dir(out_dir: Path) -> None:
     remove_ours(aside_path(out_dir), _replaced_run_files)
 
 
-RUNTIME_FIELDS = (
-    "max_steps",
-    "num_workers",
-    "prefetch_batches",
-    "device",
-    "log_every_steps",
-    "checkpoint_every_minutes",
-)
-"""Train settings that do not change what is learned; a resumed run may change them."""
-
-
-def _without_runtime(config: RunConfig) -> dict[str, Any]:
-    values = config.to_dict()
-    for name in RUNTIME_FIELDS:
-        values["train"].pop(name)
-    return values
-
-
 def _same_paths(a: Sequence[str], b: Sequence[str]) -> bool:
     return [str(Path(p).resolve()) for p in a] == [str(Path(p).resolve()) for p in b]
 
@@ -877,7 +533,7 @@ def _resolve_run(
         state = read_checkpoint(out_dir / "last.pt")
         saved = state["config"]
         saved_config = RunConfig.from_dict(saved)
-        if config is not None and _without_runtime(config) != _without_runtime(saved_config):
+        if config is not None and without_runtime(config) != without_runtime(saved_config):
             raise ConfigError(
                 "--resume continues a run with its own settings; they differ from the ones given",
                 path=out_dir / "config.json",
@@ -922,389 +578,476 @@ def _run(
     emit: Callable[[TrainEvent], None],
     dist: DistContext = SINGLE_PROCESS,
 ) -> TrainResult:
-    tc = config.train
-
-    def split() -> tuple[FrameSet, FrameSet, tuple[int, ...], np.ndarray | None]:
-        frames = split_by_episode(
-            data_paths,
-            val_stores=val_paths,
-            val_fraction=tc.val_fraction,
-            seed=tc.seed,
-            rgb_key=tc.rgb_key,
-            tactile_key=tc.tactile_key,
-        )
-        if dist.is_distributed:
-            check_global_batch(len(frames[0]), tc.batch_size, dist.world_size)
-        mask = load_validity_mask(tc.validity_mask, frames[2][:2]) if tc.validity_mask else None
-        return (*frames, mask)
-
-    train_frames, val_frames, frame_shape, mask = run_everywhere(dist, split)  # refusals reported once
-    resolved = config.to_dict()
-    resolved["data"] = {
-        "train_stores": data_paths,
-        "val_stores": val_paths,
-        "frame_size": int(frame_shape[0]),
-        "frame_shape": list(frame_shape),
-        "train_frames": len(train_frames),
-        "val_frames": len(val_frames),
-        "split": {"train": train_frames.describe(), "val": val_frames.describe()},
-    }
-    if state is None and dist.is_main:
-        (out_dir / "config.json").write_text(json.dumps(resolved, indent=2) + "\n")
-
-    torch.manual_seed(tc.seed)
-    weights = encoder_weights if state is None else None  # a resumed run's encoder is in last.pt
-    model = run_everywhere(  # a missing weights file is reported once
-        dist,
-        lambda: build_model(
-            config.encoder,
-            config.generator,
-            freeze_encoder=tc.freeze_encoder,
-            encoder_weights=weights,
-            require_weights=state is None and config.preset == "paper",
-        ).to(device),
-    )
-    ema_target: nn.Module = model.generator if tc.freeze_encoder else model
-    ema_scope = "generator" if tc.freeze_encoder else "model"
-    ema = AveragedModel(ema_target, multi_avg_fn=get_ema_multi_avg_fn(tc.ema_decay), use_buffers=True)
-    eval_model = (
-        FeltModel(model.encoder, ema.module, freeze_encoder=True) if tc.freeze_encoder else ema.module
-    )
-    assert isinstance(eval_model, FeltModel)
-
-    steps_per_epoch = BatchPlan.batches_per_epoch(len(train_frames), tc.batch_size, shuffle=True)
-    total_steps = steps_per_epoch * tc.epochs
-    warmup_steps = round(tc.warmup_epochs * steps_per_epoch)
-    optimizer = torch.optim.AdamW(parameter_groups(model, tc.weight_decay), lr=tc.lr)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer,
-        lambda s: lr_factor(s, warmup_steps=warmup_steps, total_steps=total_steps, min_ratio=tc.min_lr_ratio),
-    )
-
-    step = epoch = batch_in_epoch = 0
-    best_mae = math.inf
-    last_val: dict[str, float] = {}
-    best_val: dict[str, float] = {}
-    calibration: dict[str, Any] = {
-        "pressure_readout": config.generator.pressure_readout,
-        "contact_threshold": config.generator.contact_threshold,
-    }
+    """Training in its phases: data and model, restore, (feature cache), epochs of steps, finish."""
+    run = _Training(config, data_paths, val_paths, out_dir, device, emit, dist)
+    run.build_model(encoder_weights if state is None else None, resumed=state is not None)
     if state is not None:
-        calibration = dict(state.get("readout") or calibration)
-        model.load_state_dict(state["model"])
-        ema.load_state_dict(state["ema"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        torch.set_rng_state(state["rng"]["torch"])
-        if device.type == "cuda" and state["rng"].get("cuda") is not None:
-            torch.cuda.set_rng_state_all(state["rng"]["cuda"])
-        step, epoch, batch_in_epoch = int(state["step"]), int(state["epoch"]), int(state["batch_in_epoch"])
-        best_mae = float(state.get("best_val_mae", math.inf))
-        best_val = dict(state.get("best_val", {}))
-        last_val = dict(state.get("last_val", {}))
-    log = (
-        MetricsLog(out_dir / "metrics.csv", truncate_after_step=step if state is not None else None)
-        if dist.is_main
-        else None  # rank 0 alone writes the run folder
-    )
+        run.restore(state)
+    run.open_log(resumed=state is not None)
+    run.prepare_inputs()
+    return run.train_epochs(validate_first=state is None and config.train.val_at_start)
 
-    cache_paths: list[Path] | None = None
-    if tc.cache_features:
-        cache_paths = _build_caches(model, train_frames.stores, out_dir, tc, mask, device, emit, dist)
-    step_model: nn.Module | None = None
-    if dist.is_distributed:
-        step_model = torch.nn.parallel.DistributedDataParallel(
-            _TrainForward(model, from_tokens=cache_paths is not None, device=device),
-            device_ids=[device.index] if device.type == "cuda" else None,
-            gradient_as_bucket_view=True,  # gradients live in DDP's buckets: no copy, no layout warning
-        )
-    dataset_args: dict[str, Any] = {
-        "img_size": config.encoder.img_size,
-        "rgb_key": tc.rgb_key,
-        "tactile_key": tc.tactile_key,
-        "validity_mask": mask,
-        "feature_caches": cache_paths,
-    }
-    train_set = TactileBatches(train_frames, augment=config.augment, **dataset_args)
-    val_set = TactileBatches(val_frames, augment=None, **dataset_args)
-    pin = device.type == "cuda"
 
-    def checkpoint_state() -> dict[str, Any]:
+@dataclass
+class LoopState:
+    """Where the loop stands and what validation found: what ``last.pt`` holds besides module states
+    (as Diffusion Policy's workspace collects what it checkpoints), under the keys it always had."""
+
+    calibration: dict[str, Any]  # the readout the model uses: pressure_readout, contact_threshold
+    step: int = 0  # optimiser steps done in total
+    epoch: int = 0  # 0-based epoch in progress
+    batch_in_epoch: int = 0  # batches of that epoch done
+    best_mae: float = math.inf
+    best_val: dict[str, float] = field(default_factory=dict)
+    last_val: dict[str, float] = field(default_factory=dict)
+
+    def state_dict(self) -> dict[str, Any]:
         return {
-            "config": resolved,
-            "model": model.state_dict(),
-            "ema": ema.state_dict(),
-            "ema_scope": ema_scope,
-            "optimizer": optimizer.state_dict(),
-            "scheduler": scheduler.state_dict(),
-            "step": step,
-            "epoch": epoch,
-            "batch_in_epoch": batch_in_epoch,
-            "best_val_mae": best_mae,
-            "best_val": best_val,
-            "last_val": last_val,
-            "readout": calibration,
-            "rng": {
-                "torch": torch.get_rng_state(),
-                "cuda": torch.cuda.get_rng_state_all() if device.type == "cuda" else None,
-            },
+            "step": self.step,
+            "epoch": self.epoch,
+            "batch_in_epoch": self.batch_in_epoch,
+            "best_val_mae": self.best_mae,
+            "best_val": self.best_val,
+            "last_val": self.last_val,
+            "readout": self.calibration,
         }
 
-    def save_last() -> None:
-        if not dist.is_main:
-            return
-        save_checkpoint(out_dir / "last.pt", checkpoint_state())
-        emit(
-            TrainEvent(
-                "checkpoint",
-                epoch=epoch,
-                epochs=tc.epochs,
-                step=step,
-                total_steps=total_steps,
-                message="last.pt",
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.calibration = dict(state.get("readout") or self.calibration)
+        self.step, self.epoch = int(state["step"]), int(state["epoch"])
+        self.batch_in_epoch = int(state["batch_in_epoch"])
+        self.best_mae = float(state.get("best_val_mae", math.inf))
+        self.best_val = dict(state.get("best_val", {}))
+        self.last_val = dict(state.get("last_val", {}))
+
+
+class _LocalLoss:
+    """One process: the batch's own loss; a stop request is read once the step is done."""
+
+    def __init__(self, loss_config: LossConfig):
+        self.loss_config = loss_config
+
+    def __call__(
+        self, terms: LossTerms, target: torch.Tensor, stop: _StopRequest
+    ) -> tuple[torch.Tensor, dict[str, float], int]:
+        return terms.total, terms.as_floats(), target.shape[0]
+
+    def stop_agreed(self, stop: _StopRequest) -> bool:
+        return stop.requested
+
+
+class _GlobalLoss(_LocalLoss):
+    """Several ranks: the global batch's loss (:func:`global_batch_loss`), whose one all-reduce also
+    makes the ranks agree on a stop request before ``backward``."""
+
+    def __init__(self, loss_config: LossConfig, dist: DistContext):
+        super().__init__(loss_config)
+        self.dist, self._agreed = dist, False
+
+    def __call__(
+        self, terms: LossTerms, target: torch.Tensor, stop: _StopRequest
+    ) -> tuple[torch.Tensor, dict[str, float], int]:
+        loss, logged, flags = global_batch_loss(
+            terms, target, self.loss_config, self.dist, [float(stop.requested)]
+        )
+        self._agreed = flags[0] > 0
+        return loss, logged, target.shape[0] * self.dist.world_size
+
+    def stop_agreed(self, stop: _StopRequest) -> bool:
+        return self._agreed
+
+
+class _Training:
+    """One run (or one rank of it) from its data to its last checkpoint; see :func:`_run` for the order."""
+
+    def __init__(
+        self,
+        config: RunConfig,
+        data_paths: list[str],
+        val_paths: list[str],
+        out_dir: Path,
+        device: torch.device,
+        emit: Callable[[TrainEvent], None],
+        dist: DistContext,
+    ):
+        self.config, self.tc, self.out_dir, self.device, self.emit, self.dist = (
+            config, config.train, out_dir, device, emit, dist,
+        )  # fmt: skip
+        self.data_paths, self.val_paths = data_paths, val_paths
+        self.train_frames, self.val_frames, self.mask, self.resolved = self._split()
+        self.steps_per_epoch = BatchPlan.batches_per_epoch(
+            len(self.train_frames), self.tc.batch_size, shuffle=True
+        )
+        self.total_steps = self.steps_per_epoch * self.tc.epochs
+        self.loop = LoopState(
+            {
+                "pressure_readout": config.generator.pressure_readout,
+                "contact_threshold": config.generator.contact_threshold,
+            }
+        )
+        self.log: MetricsLog | None = None
+        self.pin = device.type == "cuda"
+        self.inputs = ModelInput()
+        self.cache_paths: list[Path] | None = None
+        self.loss = _GlobalLoss(config.loss, dist) if dist.is_distributed else _LocalLoss(config.loss)
+
+    # ------------------------------------------------------------------ phases
+    def _split(self) -> tuple[FrameSet, FrameSet, np.ndarray | None, dict[str, Any]]:
+        """The episode split (refusals reported once), and ``config.json`` for a new run."""
+        tc = self.tc
+
+        def split() -> tuple[FrameSet, FrameSet, tuple[int, ...], np.ndarray | None]:
+            frames = split_by_episode(
+                self.data_paths,
+                val_stores=self.val_paths,
+                val_fraction=tc.val_fraction,
+                seed=tc.seed,
+                rgb_key=tc.rgb_key,
+                tactile_key=tc.tactile_key,
             )
+            if self.dist.is_distributed:
+                check_global_batch(len(frames[0]), tc.batch_size, self.dist.world_size)
+            mask = load_validity_mask(tc.validity_mask, frames[2][:2]) if tc.validity_mask else None
+            return (*frames, mask)
+
+        train_frames, val_frames, frame_shape, mask = run_everywhere(self.dist, split)
+        resolved = self.config.to_dict()
+        resolved["data"] = {
+            "train_stores": self.data_paths,
+            "val_stores": self.val_paths,
+            "frame_size": int(frame_shape[0]),
+            "frame_shape": list(frame_shape),
+            "train_frames": len(train_frames),
+            "val_frames": len(val_frames),
+            "split": {"train": train_frames.describe(), "val": val_frames.describe()},
+        }
+        return train_frames, val_frames, mask, resolved
+
+    def build_model(self, encoder_weights: str | os.PathLike[str] | None, *, resumed: bool) -> None:
+        """The model, its EMA, the optimiser and the schedule (seeded: a new run's weights are a function
+        of the seed). A resumed run's encoder comes from ``last.pt``, so it reads no weights file."""
+        config, tc = self.config, self.tc
+        if not resumed and self.dist.is_main:
+            (self.out_dir / "config.json").write_text(json.dumps(self.resolved, indent=2) + "\n")
+        torch.manual_seed(tc.seed)
+        self.model = run_everywhere(  # a missing weights file is reported once
+            self.dist,
+            lambda: build_model(
+                config.encoder,
+                config.generator,
+                freeze_encoder=tc.freeze_encoder,
+                encoder_weights=encoder_weights,
+                require_weights=not resumed and config.preset == "paper",
+            ).to(self.device),
+        )
+        self.ema_target: nn.Module = self.model.generator if tc.freeze_encoder else self.model
+        self.ema = AveragedModel(
+            self.ema_target, multi_avg_fn=get_ema_multi_avg_fn(tc.ema_decay), use_buffers=True
+        )
+        eval_model = (
+            FeltModel(self.model.encoder, self.ema.module, freeze_encoder=True)
+            if tc.freeze_encoder
+            else self.ema.module
+        )
+        assert isinstance(eval_model, FeltModel)
+        self.eval_model = eval_model
+        warmup_steps = round(tc.warmup_epochs * self.steps_per_epoch)
+        self.optimizer = torch.optim.AdamW(parameter_groups(self.model, tc.weight_decay), lr=tc.lr)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer,
+            lambda s: lr_factor(
+                s, warmup_steps=warmup_steps, total_steps=self.total_steps, min_ratio=tc.min_lr_ratio
+            ),
         )
 
-    def validate() -> None:
-        nonlocal best_mae, best_val, last_val, calibration
+    def restore(self, state: Mapping[str, Any]) -> None:
+        """Modules, optimiser, schedule, RNG and loop state from ``last.pt``."""
+        self.loop.load_state_dict(state)
+        self.model.load_state_dict(state["model"])
+        self.ema.load_state_dict(state["ema"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["rng"]["torch"])
+        if self.device.type == "cuda" and state["rng"].get("cuda") is not None:
+            torch.cuda.set_rng_state_all(state["rng"]["cuda"])
+
+    def open_log(self, *, resumed: bool) -> None:
+        """``metrics.csv`` (rank 0 alone writes the run folder), cut back to the restored step."""
+        if self.dist.is_main:
+            self.log = MetricsLog(
+                self.out_dir / "metrics.csv", truncate_after_step=self.loop.step if resumed else None
+            )
+
+    def prepare_inputs(self) -> None:
+        """The input kind (decided here, once), the training forward (wrapped in DDP once, under
+        several ranks) and the datasets."""
+        tc = self.tc
+        if tc.cache_features:
+            self.cache_paths = _build_caches(
+                self.model,
+                self.train_frames.stores,
+                self.out_dir,
+                tc,
+                self.mask,
+                self.device,
+                self.emit,
+                self.dist,
+            )
+        self.inputs = ModelInput(from_tokens=self.cache_paths is not None)
+        forward = _TrainForward(self.model, self.inputs)
+        self.forward: nn.Module = _distributed(forward, self.device) if self.dist.is_distributed else forward
+        dataset_args: dict[str, Any] = {
+            "img_size": self.config.encoder.img_size,
+            "rgb_key": tc.rgb_key,
+            "tactile_key": tc.tactile_key,
+            "validity_mask": self.mask,
+            "feature_caches": self.cache_paths,
+        }
+        self.train_set = TactileBatches(self.train_frames, augment=self.config.augment, **dataset_args)
+        self.val_set = TactileBatches(self.val_frames, augment=None, **dataset_args)
+
+    def train_epochs(self, *, validate_first: bool) -> TrainResult:
+        """Epochs of steps, validation and checkpoints on their schedule, until the end or a stop."""
+        tc, loop = self.tc, self.loop
+        if self.dist.is_main:
+            update_latest(self.out_dir)
+        message = f"{len(self.train_frames)} train / {len(self.val_frames)} val frames"
+        self._event("start", batches=self.steps_per_epoch, message=message)
+        self.t_start = time.monotonic()
+        if validate_first:
+            self.validate()
+        self.last_save = time.monotonic()
+        status = "done"
+        self.model.train()
+        self.trainable = [p for p in self.model.parameters() if p.requires_grad]
+        with _StopRequest() as stop, _peer_failures(self.dist, lambda: loop.step):
+            while loop.epoch < tc.epochs:
+                stopped = self._train_epoch(stop)
+                if stopped and loop.batch_in_epoch < self.steps_per_epoch:
+                    status = "stopped"
+                    break
+                loop.epoch += 1
+                loop.batch_in_epoch = 0
+                validated = loop.epoch % tc.val_every_epochs == 0 or loop.epoch == tc.epochs
+                if validated:
+                    self.validate()
+                if validated or stopped or self._save_due() or loop.epoch == tc.epochs:
+                    self.save_last()
+                if stopped:
+                    status = "stopped" if loop.epoch < tc.epochs else "done"
+                    break
+            if status == "stopped":
+                self.save_last()
+            interrupted = self.loss.stop_agreed(stop)
+        result = self._finish(status)
+        if interrupted:
+            raise KeyboardInterrupt
+        return result
+
+    def _train_epoch(self, stop: _StopRequest) -> bool:
+        """The rest of the epoch in progress; True when it stopped early (a stop request or max_steps)."""
+        tc, loop = self.tc, self.loop
         plan = BatchPlan(
-            len(val_frames),
+            len(self.train_frames),
+            tc.batch_size,
+            shuffle=True,
+            seed=tc.seed,
+            epoch=loop.epoch,
+            start_batch=loop.batch_in_epoch,
+            augment=self.config.augment.enabled,
+            rank=self.dist.rank,
+            world_size=self.dist.world_size,
+        )
+        loader = make_loader(
+            self.train_set,
+            plan,
+            num_workers=tc.num_workers,
+            prefetch_batches=tc.prefetch_batches,
+            pin_memory=self.pin,
+        )
+        self._event("epoch", batch=loop.batch_in_epoch, batches=self.steps_per_epoch)
+        window, t_window = _Mean(), time.monotonic()
+        for batch in loader:
+            losses_now, frames_now = self._step(batch, stop)
+            window.add(losses_now, frames_now)
+            if loop.batch_in_epoch % tc.log_every_steps == 0 or loop.batch_in_epoch == self.steps_per_epoch:
+                self._log_window(window, t_window)
+                window, t_window = _Mean(), time.monotonic()
+            if self.loss.stop_agreed(stop) or (tc.max_steps and loop.step >= tc.max_steps):
+                return True
+            if self._save_due():
+                self.save_last()
+        return False
+
+    def _step(self, batch: Mapping[str, torch.Tensor], stop: _StopRequest) -> tuple[dict[str, float], int]:
+        """One optimiser step on a batch (this rank's slice of it); its logged loss terms and frames."""
+        target = batch["tactile"].to(self.device, non_blocking=self.pin)
+        inputs = self.inputs.tensor(batch, self.device, non_blocking=self.pin)
+        with autocast_context(self.device, self.tc.precision):
+            logits, intensity = self.forward(inputs)
+        terms = felt_loss(logits, intensity, target, self.config.loss)
+        loss, losses_now, frames_now = self.loss(terms, target, stop)
+        if not math.isfinite(losses_now["total"]):
+            error = FeltError(
+                f"the training loss became {losses_now['total']} at step {self.loop.step + 1}",
+                path=self.out_dir,
+                hint="lower --lr (last.pt holds the last good state; --resume continues from it)",
+            )
+            raise error if self.dist.is_main else ReportedByRankZero(error.problem)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.tc.grad_clip_norm > 0:
+            torch.nn.utils.clip_grad_norm_(self.trainable, self.tc.grad_clip_norm)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.ema.update_parameters(self.ema_target)
+        self.loop.step += 1
+        self.loop.batch_in_epoch += 1
+        return losses_now, frames_now
+
+    def validate(self) -> None:
+        """The EMA model on the validation frames; the best readout becomes the model's; ``best.pt``."""
+        tc, loop = self.tc, self.loop
+        plan = BatchPlan(
+            len(self.val_frames),
             tc.batch_size,
             shuffle=False,
-            rank=dist.rank,
-            world_size=dist.world_size,
+            rank=self.dist.rank,
+            world_size=self.dist.world_size,
             shard="batches",
         )
         loader = make_loader(
-            val_set, plan, num_workers=tc.num_workers, prefetch_batches=tc.prefetch_batches, pin_memory=pin
+            self.val_set,
+            plan,
+            num_workers=tc.num_workers,
+            prefetch_batches=tc.prefetch_batches,
+            pin_memory=self.pin,
         )
-        last_val = evaluate(
-            eval_model,
+        loop.last_val = evaluate(
+            self.eval_model,
             loader,
-            device=device,
+            device=self.device,
             precision=tc.precision,
-            loss_config=config.loss,
-            from_tokens=cache_paths is not None,
-            dist=dist,
+            loss_config=self.config.loss,
+            inputs=self.inputs,
+            dist=self.dist,
         )
-        if "readout_index" in last_val:  # the readout with the lowest MAE becomes the model's
-            readout, threshold = READOUTS[int(last_val.pop("readout_index"))]
-            calibration = {"pressure_readout": readout, "contact_threshold": threshold}
-            last_val["mae"] = last_val.pop("readout_mae")
-            last_val["frame_accuracy"] = last_val.pop("readout_frame_accuracy")
-        improved = last_val["mae"] < best_mae  # the same on every rank: the metrics are all-reduced
-        if log is not None:
-            log.write(
+        if "readout_index" in loop.last_val:  # the readout with the lowest MAE becomes the model's
+            readout, threshold = READOUTS[int(loop.last_val.pop("readout_index"))]
+            loop.calibration = {"pressure_readout": readout, "contact_threshold": threshold}
+            loop.last_val["mae"] = loop.last_val.pop("readout_mae")
+            loop.last_val["frame_accuracy"] = loop.last_val.pop("readout_frame_accuracy")
+        improved = loop.last_val["mae"] < loop.best_mae  # the same on every rank: the metrics are all-reduced
+        self._write_row(
+            "val",
+            {
+                **loop.last_val,
+                **{k: loop.last_val.get(k, "") for k in LOSS_NAMES},
+                "readout": readout_name(**readout_args(loop.calibration)),
+            },
+        )
+        if improved:
+            loop.best_mae = loop.last_val["mae"]
+            loop.best_val = {**loop.last_val, "step": float(loop.step), "epoch": float(loop.epoch)}
+            if self.dist.is_main:
+                save_checkpoint(self.out_dir / "best.pt", self.checkpoint_state())
+        metrics = {**loop.last_val, "best_mae": loop.best_mae, "improved": float(improved)}
+        self._event("validation", metrics=metrics)
+
+    def checkpoint_state(self) -> dict[str, Any]:
+        """What ``last.pt`` and ``best.pt`` hold: config, modules, optimiser, schedule, loop state, RNG."""
+        loop_state = self.loop.state_dict()
+        return {
+            "config": self.resolved,
+            "model": self.model.state_dict(),
+            "ema": self.ema.state_dict(),
+            "ema_scope": "generator" if self.tc.freeze_encoder else "model",
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            **{k: loop_state[k] for k in ("step", "epoch", "batch_in_epoch")},
+            **{k: loop_state[k] for k in ("best_val_mae", "best_val", "last_val", "readout")},
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "cuda": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else None,
+            },
+        }
+
+    def save_last(self) -> None:
+        if self.dist.is_main:
+            save_checkpoint(self.out_dir / "last.pt", self.checkpoint_state())
+            self._event("checkpoint", message="last.pt")
+        self.last_save = time.monotonic()
+
+    def _finish(self, status: str) -> TrainResult:
+        """``summary.json`` and the replaced run's files gone when done; the last event; the result."""
+        loop, out_dir = self.loop, self.out_dir
+        if status == "done" and self.dist.is_main:
+            summary = {
+                "status": status,
+                "steps": loop.step,
+                "epochs": loop.epoch,
+                "best_val": loop.best_val,
+                "last_val": loop.last_val,
+            }
+            (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            finish_run_dir(out_dir)
+        self._event("done" if status == "done" else "stopped", metrics=loop.best_val)
+        return TrainResult(
+            run_dir=out_dir,
+            status=status,
+            steps=loop.step,
+            epochs_done=loop.epoch,
+            best_checkpoint=(out_dir / "best.pt") if (out_dir / "best.pt").exists() else None,
+            last_checkpoint=out_dir / "last.pt",
+            best_val=loop.best_val,
+            last_val=loop.last_val,
+            config=self.resolved,
+        )
+
+    # ------------------------------------------------------------------ reporting
+    def _save_due(self) -> bool:
+        return time.monotonic() - self.last_save > self.tc.checkpoint_every_minutes * 60
+
+    def _log_window(self, window: _Mean, t_window: float) -> None:
+        """A train row and a step event for the steps since the last one."""
+        elapsed = max(1e-9, time.monotonic() - t_window)
+        losses, fps = window.means(), window.count / elapsed
+        lr = self.optimizer.param_groups[0]["lr"]
+        self._write_row("train", {"lr": lr, "frames_per_s": fps, **losses})
+        self._event(
+            "step",
+            batch=self.loop.batch_in_epoch,
+            batches=self.steps_per_epoch,
+            frames_per_s=fps,
+            lr=lr,
+            losses=losses,
+        )
+
+    def _write_row(self, phase: str, values: Mapping[str, Any]) -> None:
+        if self.log is not None:
+            self.log.write(
                 {
-                    "time_s": time.monotonic() - t_start,
-                    "epoch": epoch,
-                    "step": step,
-                    "phase": "val",
-                    **last_val,
-                    **{k: last_val.get(k, "") for k in LOSS_NAMES},
-                    "readout": readout_name(**_readout_args(calibration)),
+                    "time_s": time.monotonic() - self.t_start,
+                    "epoch": self.loop.epoch,
+                    "step": self.loop.step,
+                    "phase": phase,
+                    **values,
                 }
             )
-        if improved:
-            best_mae, best_val = last_val["mae"], {**last_val, "step": float(step), "epoch": float(epoch)}
-            if dist.is_main:
-                save_checkpoint(out_dir / "best.pt", checkpoint_state())
-        emit(
+
+    def _event(self, kind: str, **values: Any) -> None:
+        """A :class:`TrainEvent` with the loop's position filled in."""
+        loop = self.loop
+        self.emit(
             TrainEvent(
-                "validation",
-                epoch=epoch,
-                epochs=tc.epochs,
-                step=step,
-                total_steps=total_steps,
-                metrics={**last_val, "best_mae": best_mae, "improved": float(improved)},
+                kind,
+                epoch=loop.epoch,
+                epochs=self.tc.epochs,
+                step=loop.step,
+                total_steps=self.total_steps,
+                **values,
             )
         )
-
-    if dist.is_main:
-        update_latest(out_dir)
-    emit(
-        TrainEvent(
-            "start",
-            epoch=epoch,
-            epochs=tc.epochs,
-            step=step,
-            total_steps=total_steps,
-            batches=steps_per_epoch,
-            message=f"{len(train_frames)} train / {len(val_frames)} val frames",
-        )
-    )
-    t_start = time.monotonic()
-    if state is None and tc.val_at_start:
-        validate()
-    last_save = time.monotonic()
-    status = "done"
-    model.train()
-    trainable = [p for p in model.parameters() if p.requires_grad]
-    stop_now = False
-    with _StopRequest() as stop, _peer_failures(dist, lambda: step):
-        while epoch < tc.epochs:
-            plan = BatchPlan(
-                len(train_frames),
-                tc.batch_size,
-                shuffle=True,
-                seed=tc.seed,
-                epoch=epoch,
-                start_batch=batch_in_epoch,
-                augment=config.augment.enabled,
-                rank=dist.rank,
-                world_size=dist.world_size,
-            )
-            loader = make_loader(
-                train_set,
-                plan,
-                num_workers=tc.num_workers,
-                prefetch_batches=tc.prefetch_batches,
-                pin_memory=pin,
-            )
-            emit(
-                TrainEvent(
-                    "epoch",
-                    epoch=epoch,
-                    epochs=tc.epochs,
-                    step=step,
-                    total_steps=total_steps,
-                    batch=batch_in_epoch,
-                    batches=steps_per_epoch,
-                )
-            )
-            window = _Mean()
-            t_window = time.monotonic()
-            stopped = False
-            for batch in loader:
-                target = batch["tactile"].to(device, non_blocking=pin)
-                if step_model is None:
-                    with autocast_context(device, tc.precision):
-                        if cache_paths is not None:
-                            out = model.forward_tokens(batch["tokens"].to(device, non_blocking=pin))
-                        else:
-                            out = model(batch["images"].to(device, non_blocking=pin))
-                    terms: LossTerms = felt_loss(out.contact_logits, out.intensity, target, config.loss)
-                    loss, losses_now, frames_now = terms.total, terms.as_floats(), target.shape[0]
-                else:
-                    inputs = batch["tokens"] if cache_paths is not None else batch["images"]
-                    with autocast_context(device, tc.precision):
-                        logits, intensity = step_model(inputs.to(device, non_blocking=pin))
-                    terms = felt_loss(logits, intensity, target, config.loss)
-                    loss, losses_now, flags = global_batch_loss(
-                        terms, target, config.loss, dist, [float(stop.requested)]
-                    )
-                    stop_now, frames_now = flags[0] > 0, target.shape[0] * dist.world_size
-                if not math.isfinite(losses_now["total"]):
-                    error = FeltError(
-                        f"the training loss became {losses_now['total']} at step {step + 1}",
-                        path=out_dir,
-                        hint="lower --lr (last.pt holds the last good state; --resume continues from it)",
-                    )
-                    raise error if dist.is_main else ReportedByRankZero(error.problem)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if tc.grad_clip_norm > 0:
-                    torch.nn.utils.clip_grad_norm_(trainable, tc.grad_clip_norm)
-                optimizer.step()
-                scheduler.step()
-                ema.update_parameters(ema_target)
-                step += 1
-                batch_in_epoch += 1
-                window.add(losses_now, frames_now)
-                if batch_in_epoch % tc.log_every_steps == 0 or batch_in_epoch == steps_per_epoch:
-                    elapsed = max(1e-9, time.monotonic() - t_window)
-                    losses = window.means()
-                    fps = window.count / elapsed
-                    lr = optimizer.param_groups[0]["lr"]
-                    if log is not None:
-                        log.write(
-                            {
-                                "time_s": time.monotonic() - t_start,
-                                "epoch": epoch,
-                                "step": step,
-                                "phase": "train",
-                                "lr": lr,
-                                "frames_per_s": fps,
-                                **losses,
-                            }
-                        )
-                    emit(
-                        TrainEvent(
-                            "step",
-                            epoch=epoch,
-                            epochs=tc.epochs,
-                            step=step,
-                            total_steps=total_steps,
-                            batch=batch_in_epoch,
-                            batches=steps_per_epoch,
-                            frames_per_s=fps,
-                            lr=lr,
-                            losses=losses,
-                        )
-                    )
-                    window, t_window = _Mean(), time.monotonic()
-                if step_model is None:
-                    stop_now = stop.requested  # several ranks agreed on theirs before backward
-                if stop_now or (tc.max_steps and step >= tc.max_steps):
-                    stopped = True
-                    break
-                if time.monotonic() - last_save > tc.checkpoint_every_minutes * 60:
-                    save_last()
-                    last_save = time.monotonic()
-            del loader
-            if stopped and batch_in_epoch < steps_per_epoch:
-                status = "stopped"
-                break
-            epoch += 1
-            batch_in_epoch = 0
-            validated = epoch % tc.val_every_epochs == 0 or epoch == tc.epochs
-            if validated:
-                validate()
-            due = time.monotonic() - last_save > tc.checkpoint_every_minutes * 60
-            if validated or stopped or due or epoch == tc.epochs:
-                save_last()
-                last_save = time.monotonic()
-            if stopped:
-                status = "stopped" if epoch < tc.epochs else "done"
-                break
-        if status == "stopped":
-            save_last()
-        interrupted = stop.requested if step_model is None else stop_now
-
-    result = TrainResult(
-        run_dir=out_dir,
-        status=status,
-        steps=step,
-        epochs_done=epoch,
-        best_checkpoint=(out_dir / "best.pt") if (out_dir / "best.pt").exists() else None,
-        last_checkpoint=out_dir / "last.pt",
-        best_val=best_val,
-        last_val=last_val,
-        config=resolved,
-    )
-    if status == "done" and dist.is_main:
-        summary = {
-            "status": status,
-            "steps": step,
-            "epochs": epoch,
-            "best_val": best_val,
-            "last_val": last_val,
-        }
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        finish_run_dir(out_dir)
-    emit(
-        TrainEvent(
-            "done" if status == "done" else "stopped",
-            epoch=epoch,
-            epochs=tc.epochs,
-            step=step,
-            total_steps=total_steps,
-            metrics=best_val,
-        )
-    )
-    if interrupted:
-        raise KeyboardInterrupt
-    return result
 
 
 def _build_caches(
@@ -1408,15 +1151,24 @@ def _build_caches_on_ranks(
 
 __all__ = [
     "ABLATIONS",
+    "CONFIG_SECTIONS",
+    "PRECISIONS",
     "PRESETS",
+    "READOUTS",
+    "RUNTIME_FIELDS",
+    "FrameSet",
+    "LoopState",
     "RunConfig",
     "TrainConfig",
     "TrainEvent",
     "TrainResult",
+    "ValidationSums",
     "apply_overrides",
+    "autocast_context",
     "evaluate",
     "load_config_file",
     "preset_config",
+    "readout_name",
     "train",
-    "FrameSet",
+    "validation_sums",
 ]
