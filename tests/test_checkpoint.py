@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import pickletools
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -43,6 +45,20 @@ def test_train_writes_a_feltcli_generator_checkpoint(run_dir: Path) -> None:
     assert set(state["config"]) >= {"encoder", "generator", "train", "loss", "augment", "data"}
     assert state["ema_scope"] == "model"  # the micro run trains its encoder too
     assert not list(run_dir.glob("*.tmp"))
+
+
+def test_a_checkpoint_names_no_class_so_renamed_modules_load_it(run_dir: Path) -> None:
+    """The generator module was renamed (TactileGenerator -> TactileDecoder, issue 19): a checkpoint is
+    tensors and plain values under the module-tree keys, so no class name can be in it."""
+    with zipfile.ZipFile(run_dir / "last.pt") as archive:
+        pickles = [archive.read(n) for n in archive.namelist() if n.endswith(".pkl")]
+    globals_named = {
+        str(arg) for data in pickles for op, arg, _ in pickletools.genops(data) if op.name == "GLOBAL"
+    }
+    assert pickles and globals_named and not any("feltcli" in g for g in globals_named)  # torch's only
+    keys = read_checkpoint(run_dir / "last.pt")["model"]
+    assert {k.split(".")[0] for k in keys} == {"encoder", "generator"}
+    assert "generator.heads.intensity.weight" in keys and "generator.branches.0.queries.queries" in keys
 
 
 def test_load_model_rebuilds_the_architecture_from_the_config_alone(run_dir: Path, tmp_path: Path) -> None:

@@ -19,7 +19,7 @@ from feltcli.generator import (
     GeneratorConfig,
     PanelExchange,
     PointwiseReadout,
-    TactileGenerator,
+    TactileDecoder,
     TactileQueries,
     build_model,
     panels_to_image,
@@ -33,9 +33,9 @@ SMALL = GeneratorConfig(
 )
 
 
-def small(ablation: str = "none", **changes: object) -> TactileGenerator:
+def small(ablation: str = "none", **changes: object) -> TactileDecoder:
     torch.manual_seed(0)
-    return TactileGenerator(dataclasses.replace(SMALL, ablation=ablation, **changes))
+    return TactileDecoder(dataclasses.replace(SMALL, ablation=ablation, **changes))
 
 
 def tokens(batch: int = 3, n: int = 10, dim: int = 24, seed: int = 1) -> torch.Tensor:
@@ -255,7 +255,7 @@ def test_forward_equals_generator_on_the_encoder_tokens() -> None:
 def test_model_refuses_an_encoder_of_another_width() -> None:
     with pytest.raises(ConfigError, match="token_dim"):
         FeltModel(
-            DinoV2Encoder(_tiny_encoder_config()), TactileGenerator(dataclasses.replace(SMALL, token_dim=16))
+            DinoV2Encoder(_tiny_encoder_config()), TactileDecoder(dataclasses.replace(SMALL, token_dim=16))
         )
 
 
@@ -272,15 +272,15 @@ def test_bf16_autocast_forward_is_close_to_fp32() -> None:
 
 def test_paper_config_has_no_position_bias_and_tiny_has_one_per_cross_attention() -> None:
     narrow = dataclasses.replace(GeneratorConfig.paper(), d_model=32, token_dim=32, num_heads=2)
-    paper = TactileGenerator(narrow)
+    paper = TactileDecoder(narrow)
     assert not any("position_bias" in name for name, _ in paper.named_parameters())
-    tiny = TactileGenerator(GeneratorConfig.tiny())
+    tiny = TactileDecoder(GeneratorConfig.tiny())
     biases = {name: p for name, p in tiny.named_parameters() if "position_bias" in name}
     assert sorted(biases) == [
         f"branches.{b}.layers.{i}.cross_attn.position_bias" for b in (0, 1) for i in (0, 1)
     ]
     assert all(p.shape == (4, 384, 64) and not p.any() for p in biases.values())
-    single = TactileGenerator(dataclasses.replace(GeneratorConfig.tiny(), ablation="single-decoder"))
+    single = TactileDecoder(dataclasses.replace(GeneratorConfig.tiny(), ablation="single-decoder"))
     assert single.branches[0].layers[0].cross_attn.position_bias.shape == (4, 768, 64)
 
 

@@ -33,7 +33,7 @@ import torch
 
 from feltcli.encoder import EncoderConfig
 from feltcli.errors import CheckpointError, ConfigError
-from feltcli.generator import FeltModel, GeneratorConfig, TactileGenerator
+from feltcli.generator import FeltModel, GeneratorConfig, TactileDecoder
 
 CHECKPOINT_FORMAT = "feltcli-generator"
 CHECKPOINT_FORMAT_VERSION = 1
@@ -108,7 +108,7 @@ def model_from_config(config: Mapping[str, Any], *, path: str | os.PathLike[str]
     from feltcli.encoder import DinoV2Encoder
 
     freeze = bool(config.get("train", {}).get("freeze_encoder", True))
-    return FeltModel(DinoV2Encoder(encoder_config), TactileGenerator(generator_config), freeze_encoder=freeze)
+    return FeltModel(DinoV2Encoder(encoder_config), TactileDecoder(generator_config), freeze_encoder=freeze)
 
 
 def ema_state_for_model(state: Mapping[str, Any]) -> tuple[dict[str, torch.Tensor], str]:

@@ -443,8 +443,14 @@ class DecoderStack(nn.Module):
         self.norm = nn.LayerNorm(config.d_model)
 
 
-class TactileGenerator(nn.Module):
-    """G_φ without the encoder: visual tokens (B, T, token_dim) → :class:`GeneratorOutput`."""
+class TactileDecoder(nn.Module):
+    """G_φ without the encoder: visual tokens (B, T, token_dim) → :class:`GeneratorOutput`.
+
+    Named for what it does (the paper's "tactile decoder": queries, dual-branch decoder, exchange,
+    readout, heads), so as not to share its name with the online API
+    :class:`feltcli.inference.TactileGenerator`. It is ``FeltModel.generator``: state-dict keys
+    stay ``generator.*`` and checkpoints written under its old name load unchanged.
+    """
 
     def __init__(self, config: GeneratorConfig):
         super().__init__()
@@ -525,7 +531,7 @@ class FeltModel(nn.Module):
     scratch, because a random frozen encoder carries no visual information.
     """
 
-    def __init__(self, encoder: DinoV2Encoder, generator: TactileGenerator, *, freeze_encoder: bool = True):
+    def __init__(self, encoder: DinoV2Encoder, generator: TactileDecoder, *, freeze_encoder: bool = True):
         super().__init__()
         if generator.config.token_dim != encoder.config.embed_dim:
             raise ConfigError(
@@ -590,5 +596,5 @@ def build_model(
     encoder = build_encoder(encoder_config, weights, require_weights=require_weights, freeze=freeze_encoder)
     if weights is None:
         init_position_grid(encoder)
-    generator = TactileGenerator(generator_config.fitted_to(encoder_config))
+    generator = TactileDecoder(generator_config.fitted_to(encoder_config))
     return FeltModel(encoder, generator, freeze_encoder=freeze_encoder)
