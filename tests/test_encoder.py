@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,11 +15,13 @@ from safetensors.torch import load_file, save_file
 from feltcli.encoder import (
     IMAGENET_MEAN,
     IMAGENET_STD,
+    ConvEncoder,
     DinoV2Encoder,
     EncoderConfig,
     build_encoder,
     hf_to_meta_state_dict,
     load_encoder_weights,
+    make_encoder,
     preprocess_images,
 )
 from feltcli.errors import CheckpointError, ConfigError, InputError
@@ -391,3 +394,64 @@ def test_get_intermediate_layers_returns_block_order_and_rejects_bad_indices():
     torch.testing.assert_close(last, only_last, atol=0, rtol=0)
     with pytest.raises(ValueError, match="block indices"):
         encoder.get_intermediate_layers(x, [4])
+
+
+# ---------------------------------------------------------------------------------- the conv encoder
+SMALL_CONV = EncoderConfig(
+    architecture="conv", img_size=32, patch_size=4, embed_dim=8, conv_widths=(4, 8), conv_stem=2
+)
+
+def test_tiny_conv_config_gives_8x8_tokens_of_width_128_and_round_trips():
+    c = EncoderConfig.tiny_conv()
+    assert (c.architecture, c.img_size, c.patch_size, c.conv_stem) == ("conv", 128, 16, 4)
+    assert c.conv_widths == (32, 64, 128)
+    assert (c.grid_size, c.num_patches, c.embed_dim) == (8, 64, 128)
+    assert EncoderConfig.from_dict(json.loads(json.dumps(c.to_dict()))) == c
+    assert EncoderConfig().architecture == "vit" and EncoderConfig.from_dict({}) == EncoderConfig()
+
+
+def test_conv_config_refuses_widths_that_do_not_give_its_tokens():
+    with pytest.raises(ConfigError, match="conv_widths"):
+        EncoderConfig(architecture="conv", img_size=64, patch_size=8, embed_dim=32)
+    with pytest.raises(ConfigError, match="conv_stem >= 1"):
+        EncoderConfig(
+            architecture="conv", img_size=64, patch_size=8, embed_dim=32, conv_widths=(32,), conv_stem=0
+        )
+    with pytest.raises(ConfigError, match="last conv width"):
+        EncoderConfig(architecture="conv", img_size=64, patch_size=16, embed_dim=64, conv_widths=(8, 16, 32))
+    with pytest.raises(ConfigError, match=r"total stride 16 of the conv encoder \(conv_stem 4 x 2 \*\* 2\)"):
+        EncoderConfig(architecture="conv", img_size=64, patch_size=8, embed_dim=32, conv_widths=(8, 16, 32))
+    with pytest.raises(ConfigError, match="architecture 'cnn'"):
+        EncoderConfig(architecture="cnn")
+
+
+def test_conv_encoder_gives_one_normalised_token_per_stride_cell_and_trains():
+    torch.manual_seed(0)
+    config = SMALL_CONV
+    encoder = build_encoder(config)
+    assert isinstance(encoder, ConvEncoder) and isinstance(make_encoder(config), ConvEncoder)
+    names = [name for name, _ in encoder.named_parameters()][:2]
+    assert names == ["stages.0.down.weight", "stages.0.down.bias"]
+    stem, down = encoder.stages[0].down, encoder.stages[1].down
+    assert stem.kernel_size == stem.stride == (2, 2)  # the patchify stem
+    assert down.kernel_size == (3, 3) and down.stride == (2, 2)
+    images = torch.randn(3, 3, 32, 32)
+    tokens = encoder(images)
+    assert tokens.shape == (3, 64, 8)  # (32 / 4)² cells, row-major, width 8
+    torch.testing.assert_close(tokens.mean(-1), torch.zeros(3, 64), atol=1e-5, rtol=0)  # LayerNorm
+    feature_map = encoder.stages(images)  # (3, 8, 8, 8): token 9 is row 1, column 1
+    torch.testing.assert_close(
+        tokens[:, 9],
+        torch.nn.functional.layer_norm(feature_map[:, :, 1, 1], (8,), eps=1e-6),
+        atol=1e-5,
+        rtol=0,
+    )
+    assert all(p.requires_grad for p in encoder.parameters())  # no weights: it trains from scratch
+    tokens.square().mean().backward()
+    assert encoder.stages[0].down.weight.grad.abs().sum() > 0
+
+
+def test_conv_encoder_has_no_pretrained_weights():
+    config = SMALL_CONV
+    with pytest.raises(CheckpointError, match="trained from scratch"):
+        build_encoder(config, Path("dinov2_vitb14_pretrain.pth"))

@@ -15,6 +15,7 @@ from feltcli.generator import (
     ABLATIONS,
     Attention,
     ConvReadout,
+    DenseQueryInit,
     FeltModel,
     GeneratorConfig,
     PanelExchange,
@@ -276,12 +277,10 @@ def test_paper_config_has_no_position_bias_and_tiny_has_one_per_cross_attention(
     assert not any("position_bias" in name for name, _ in paper.named_parameters())
     tiny = TactileDecoder(GeneratorConfig.tiny())
     biases = {name: p for name, p in tiny.named_parameters() if "position_bias" in name}
-    assert sorted(biases) == [
-        f"branches.{b}.layers.{i}.cross_attn.position_bias" for b in (0, 1) for i in (0, 1)
-    ]
-    assert all(p.shape == (4, 384, 64) and not p.any() for p in biases.values())
+    assert sorted(biases) == [f"branches.{b}.layers.0.cross_attn.position_bias" for b in (0, 1)]
+    assert all(p.shape == (2, 384, 64) and not p.any() for p in biases.values())  # 2 heads x cells x tokens
     single = TactileDecoder(dataclasses.replace(GeneratorConfig.tiny(), ablation="single-decoder"))
-    assert single.branches[0].layers[0].cross_attn.position_bias.shape == (4, 768, 64)
+    assert single.branches[0].layers[0].cross_attn.position_bias.shape == (2, 768, 64)
 
 
 def test_position_bias_starting_at_zero_leaves_the_output_unchanged_and_learns() -> None:
@@ -322,3 +321,65 @@ def test_build_model_gives_the_generator_the_encoder_token_count() -> None:
     model = build_model(_tiny_encoder_config(), config, freeze_encoder=False)
     assert model.generator.config.num_tokens == 4  # 28 px / patch 14 = 2 × 2 tokens
     assert model(torch.randn(2, 3, 28, 28)).pressure.shape == (2, 12, 64)
+
+
+def test_dense_query_init_adds_a_learned_token_mix_to_each_query() -> None:
+    torch.manual_seed(0)
+    init = DenseQueryInit(n_queries=3, n_tokens=4)
+    assert init.weight.shape == (3, 4) and not init.weight.any()  # starts at 0: the paper's queries
+    with torch.no_grad():
+        init.weight.copy_(torch.tensor([[1.0, 0, 0, 0], [0, 0, 0.5, 0.5], [0, 0, 0, -2.0]]))
+    x = torch.randn(2, 4, 5)
+    expected = torch.stack([x[:, 0], 0.5 * (x[:, 2] + x[:, 3]), -2.0 * x[:, 3]], dim=1)
+    torch.testing.assert_close(init(x), expected)
+    with pytest.raises(ValueError, match="num_tokens must match"):
+        init(torch.randn(2, 5, 5))
+
+
+def test_dense_query_init_starting_at_zero_leaves_the_output_unchanged_and_learns() -> None:
+    plain = small(num_tokens=10)
+    dense = small(num_tokens=10, dense_query_init=True)
+    missing, unexpected = dense.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected
+    assert sorted(missing) == ["branches.0.query_init.weight", "branches.1.query_init.weight"]
+    x = tokens()
+    torch.testing.assert_close(dense(x).intensity, plain(x).intensity)
+    dense(x).intensity.sum().backward()
+    grad = dense.branches[1].query_init.weight.grad
+    assert grad is not None and grad.shape == (384, 10) and grad.abs().sum() > 0
+
+
+def test_paper_config_has_no_dense_query_init_and_every_ablation_takes_one() -> None:
+    assert not any("query_init" in name for name, _ in small().named_parameters())
+    for ablation in ABLATIONS:
+        g = small(ablation, num_tokens=10, dense_query_init=True)
+        shapes = [p.shape for name, p in g.named_parameters() if "query_init" in name]
+        assert shapes == ([(768, 10)] if ablation == "single-decoder" else [(384, 10), (384, 10)])
+        assert g(tokens()).pressure.shape == (3, 12, 64)
+
+
+def test_xavier_init_gives_unit_gain_layers_and_starts_the_intensity_head_at_zero() -> None:
+    wide = dataclasses.replace(SMALL, d_model=64, readout_channels=32)
+    normal = TactileDecoder(wide)
+    xavier = TactileDecoder(dataclasses.replace(wide, weight_init="xavier"))
+    q_normal = normal.branches[0].layers[0].cross_attn.q.weight.detach()
+    q_xavier = xavier.branches[0].layers[0].cross_attn.q.weight.detach()
+    assert abs(float(q_normal.std()) - 0.02) < 0.003
+    assert abs(float(q_xavier.std()) - (2 / (64 + 64)) ** 0.5) < 0.02  # Glorot: sqrt(2 / (fan_in + fan_out))
+    proj = xavier.readout.proj.weight.detach()  # a 1×1 conv 64 → 32
+    assert abs(float(proj.std()) - (2 / (64 + 32)) ** 0.5) < 0.02
+    assert not xavier.heads.intensity.weight.any() and not xavier.heads.intensity.bias.any()
+    torch.manual_seed(0)
+    intensity = xavier(torch.randn(4, 10, 24)).intensity
+    torch.testing.assert_close(intensity, torch.full_like(intensity, math.log(2) / 10))  # no dead cell
+    with pytest.raises(ConfigError, match="weight_init"):
+        GeneratorConfig(weight_init="kaiming")
+
+
+def test_every_layer_output_is_read_out_and_the_last_is_the_forward() -> None:
+    g = small().eval()
+    x = tokens()
+    outs = g.forward_all_layers(x)
+    assert len(outs) == SMALL.num_layers
+    torch.testing.assert_close(outs[-1].pressure, g(x).pressure)
+    assert not torch.allclose(outs[0].pressure, outs[-1].pressure)

@@ -162,8 +162,8 @@ def test_from_checkpoint_uses_the_ema_weights_by_default(checkpoint: Path, tmp_p
     frame = camera_frames(1, 224, 224, seed=7)[0]
     with_ema = TactileGenerator.from_checkpoint(path).predict(frame)
     without = TactileGenerator.from_checkpoint(path, use_ema=False).predict(frame)
-    # σ(ℓ + 20) ≈ 1 against σ(ℓ) ≈ 0.5: the EMA model's image is about twice the raw model's
-    assert with_ema.mean() > 1.5 * without.mean()
+    # σ(ℓ + 20) ≈ 1 against σ(ℓ) < 1: the EMA model's image is the intensity itself, larger in every cell
+    assert (with_ema >= without).all() and with_ema.mean() > 1.2 * without.mean()
 
 
 @pytest.mark.parametrize(

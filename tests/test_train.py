@@ -55,14 +55,20 @@ def test_paper_preset_is_the_supplement_protocol() -> None:
     assert c.generator.d_model == 768 and c.generator.readout_channels == 256 and c.augment.noise_std == 0.03
 
 
-def test_tiny_preset_trains_its_small_encoder() -> None:
+def test_tiny_preset_trains_its_small_conv_encoder_without_augmentation() -> None:
     c = preset_config("tiny")
-    assert c.encoder.img_size == 112 and not c.train.freeze_encoder and c.train.precision == "fp32"
+    assert (c.encoder.architecture, c.encoder.img_size, c.encoder.conv_widths) == ("conv", 128, (32, 64, 128))
+    assert (c.train.epochs, c.train.batch_size, c.train.lr) == (5, 16, 2e-3)
+    assert not c.train.freeze_encoder and c.train.precision == "fp32" and not c.augment.enabled
     g = c.generator
-    assert (g.d_model, g.num_heads, g.num_layers, g.readout_channels) == (128, 4, 2, 32)
-    assert c.generator.token_dim == c.encoder.embed_dim
+    assert (g.d_model, g.num_heads, g.num_layers, g.readout_channels, g.conv_blocks) == (32, 2, 1, 32, 2)
+    assert c.generator.token_dim == c.encoder.embed_dim == 128
     assert g.position_bias and g.num_tokens == c.encoder.num_patches == 64
-    assert not preset_config("paper").generator.position_bias
+    assert g.dense_query_init and g.dense_query_scale == 10.0 and g.weight_init == "xavier"
+    paper = preset_config("paper")
+    assert not paper.generator.position_bias and not paper.generator.dense_query_init
+    assert paper.generator.weight_init == "trunc_normal" and paper.encoder.architecture == "vit"
+    assert paper.augment.enabled
 
 
 def test_unknown_preset_is_a_config_error() -> None:
@@ -76,10 +82,10 @@ def test_config_files_override_sections(tmp_path: Path) -> None:
     config = apply_overrides(preset_config("tiny"), load_config_file(toml))
     assert (config.train.epochs, config.train.lr, config.generator.ablation) == (3, 0.01, "no-conv-head")
     js = tmp_path / "run.json"
-    js.write_text(json.dumps({"encoder": {"embed_dim": 64, "num_heads": 4}}))
+    js.write_text(json.dumps({"encoder": {"embed_dim": 64, "conv_widths": [16, 32, 64]}}))
     config = apply_overrides(preset_config("tiny"), load_config_file(js))
     assert config.encoder.embed_dim == 64 and config.generator.token_dim == 64
-    config = apply_overrides(preset_config("tiny"), {"encoder": {"img_size": 224, "pretrain_grid": 16}})
+    config = apply_overrides(preset_config("tiny"), {"encoder": {"img_size": 256}})
     assert config.generator.num_tokens == 256  # the position bias follows the encoder's token grid
     (tmp_path / "bad.toml").write_text("[optimizer]\nlr = 1\n")
     with pytest.raises(ConfigError, match="unknown config section"):

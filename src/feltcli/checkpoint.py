@@ -105,10 +105,10 @@ def model_from_config(config: Mapping[str, Any], *, path: str | os.PathLike[str]
     except (ConfigError, TypeError, ValueError) as exc:
         problem = exc.problem if isinstance(exc, ConfigError) else str(exc)
         raise CheckpointError(f"checkpoint config is invalid: {problem}", path=path) from None
-    from feltcli.encoder import DinoV2Encoder
+    from feltcli.encoder import make_encoder
 
     freeze = bool(config.get("train", {}).get("freeze_encoder", True))
-    return FeltModel(DinoV2Encoder(encoder_config), TactileDecoder(generator_config), freeze_encoder=freeze)
+    return FeltModel(make_encoder(encoder_config), TactileDecoder(generator_config), freeze_encoder=freeze)
 
 
 def ema_state_for_model(state: Mapping[str, Any]) -> tuple[dict[str, torch.Tensor], str]:

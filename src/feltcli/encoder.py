@@ -48,6 +48,7 @@ from feltcli.errors import CheckpointError, ConfigError, InputError
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 LAYER_NORM_EPS = 1e-6  # DINOv2's norm_layer = partial(nn.LayerNorm, eps=1e-6)
+ARCHITECTURES: tuple[str, ...] = ("vit", "conv")
 
 WEIGHTS_HINT = (
     "download Meta's dinov2_vitb14_pretrain.pth "
@@ -72,14 +73,48 @@ class EncoderConfig:
     final_norm_on_features: bool = True  # Meta's get_intermediate_layers(norm=True)
     interpolate_offset: float = 0.1  # Meta's pos-embed kludge; 0.0 = Hugging Face's size-based resize
     interpolate_antialias: bool = False  # Meta's torch.hub default
+    # Not in the paper: "conv" is the tiny preset's small CNN (:class:`ConvEncoder`): a patchify stem
+    # (a conv_stem x conv_stem conv of that stride) and one stage per width, the first at the stem's
+    # resolution, each later one halving it. For it embed_dim is the last width and patch_size the
+    # total stride (conv_stem * 2 ** (stages - 1)), so grid_size and num_patches mean what they mean
+    # for the ViT. The ViT-only fields (depth, num_heads, mlp_ratio, layerscale_init, pretrain_grid,
+    # feature_layers, ...) are unused.
+    architecture: str = "vit"  # "vit" (DINOv2, the paper's) or "conv"
+    conv_widths: tuple[int, ...] = ()
+    conv_stem: int = 4
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "feature_layers", tuple(int(i) for i in self.feature_layers))
+        object.__setattr__(self, "conv_widths", tuple(int(w) for w in self.conv_widths))
         problems = []
+        if self.architecture not in ARCHITECTURES:
+            problems.append(f"architecture {self.architecture!r} is not one of {', '.join(ARCHITECTURES)}")
+        elif self.architecture == "conv":
+            stride = self.conv_stem * 2 ** (len(self.conv_widths) - 1)
+            if not self.conv_widths or min(self.conv_widths) < 1 or self.conv_stem < 1:
+                problems.append(
+                    "a conv encoder needs conv_widths (one positive width per stage) and conv_stem >= 1"
+                )
+            elif self.embed_dim != self.conv_widths[-1]:
+                problems.append(
+                    f"embed_dim {self.embed_dim} must equal the last conv width {self.conv_widths[-1]}"
+                )
+            elif self.patch_size != stride:
+                problems.append(
+                    f"patch_size {self.patch_size} must be the total stride {stride} of the conv encoder "
+                    f"(conv_stem {self.conv_stem} x 2 ** {len(self.conv_widths) - 1})"
+                )
         if self.img_size <= 0 or self.patch_size <= 0 or self.img_size % self.patch_size:
             problems.append(
                 f"img_size {self.img_size} is not a positive multiple of patch_size {self.patch_size}"
             )
+        if self.architecture == "vit":
+            problems += self._vit_problems()
+        if problems:
+            raise ConfigError("invalid encoder config: " + "; ".join(problems))
+
+    def _vit_problems(self) -> list[str]:
+        problems = []
         if self.num_heads <= 0 or self.embed_dim % self.num_heads:
             problems.append(f"embed_dim {self.embed_dim} is not divisible by num_heads {self.num_heads}")
         if self.depth <= 0 or self.pretrain_grid <= 0:
@@ -90,8 +125,7 @@ class EncoderConfig:
             problems.append(f"feature_layers {self.feature_layers} must lie in 0..{self.depth - 1}")
         if len(set(self.feature_layers)) != len(self.feature_layers):
             problems.append(f"feature_layers {self.feature_layers} has duplicates")
-        if problems:
-            raise ConfigError("invalid encoder config: " + "; ".join(problems))
+        return problems
 
     @classmethod
     def dinov2_vitb14(cls) -> EncoderConfig:
@@ -105,6 +139,20 @@ class EncoderConfig:
             img_size=112, embed_dim=128, depth=4, num_heads=4, pretrain_grid=8, feature_layers=(1, 2, 3)
         )
 
+    @classmethod
+    def tiny_conv(cls) -> EncoderConfig:
+        """The tiny preset's encoder: a CNN on 128x128 input (a 4x4 patchify stem, stages of widths 32,
+        64, 128), 8x8 = 64 tokens of width 128, trained from scratch (docs/train.md: on 2 CPU cores it
+        learns in minutes where the tiny ViT did not)."""
+        return cls(
+            img_size=128,
+            patch_size=16,
+            embed_dim=128,
+            architecture="conv",
+            conv_widths=(32, 64, 128),
+            conv_stem=4,
+        )
+
     @property
     def grid_size(self) -> int:
         return self.img_size // self.patch_size
@@ -116,6 +164,7 @@ class EncoderConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["feature_layers"] = list(self.feature_layers)
+        d["conv_widths"] = list(self.conv_widths)
         return d
 
     @classmethod
@@ -127,8 +176,9 @@ class EncoderConfig:
                 f"unknown encoder setting(s): {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
             )
         values = dict(d)
-        if "feature_layers" in values:
-            values["feature_layers"] = tuple(values["feature_layers"])
+        for name in ("feature_layers", "conv_widths"):
+            if name in values:
+                values[name] = tuple(values[name])
         return cls(**values)
 
 
@@ -300,6 +350,68 @@ class DinoV2Encoder(nn.Module):
         """No gradients and eval mode (the paper's encoder is frozen throughout training)."""
         self.requires_grad_(False)
         return self.eval()
+
+
+class ConvStage(nn.Module):
+    """One stage: a downsampling conv (``stride`` x ``stride`` patchify for the stem, else 3x3 with
+    stride 2) and a 3x3 conv, each followed by GroupNorm(1) and GELU."""
+
+    def __init__(self, in_channels: int, channels: int, stride: int = 2, stem: bool = False):
+        super().__init__()
+        if stem:
+            self.down = nn.Conv2d(in_channels, channels, stride, stride=stride)
+        else:
+            self.down = nn.Conv2d(in_channels, channels, 3, stride=stride, padding=1)
+        self.norm1 = nn.GroupNorm(1, channels)
+        self.conv = nn.Conv2d(channels, channels, 3, padding=1)
+        self.norm2 = nn.GroupNorm(1, channels)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = F.gelu(self.norm1(self.down(x)))
+        return F.gelu(self.norm2(self.conv(x)))
+
+
+class ConvEncoder(nn.Module):
+    """The tiny preset's encoder (not in the paper): a patchify stem and stride-2 conv stages, then the
+    feature map's cells as tokens ``(B, grid², width)`` through a LayerNorm, the shape the generator
+    reads from DINOv2.
+
+    Trained from scratch (there are no pretrained weights for it); PyTorch's default conv init. Its
+    tokens carry position only through the convolutions' zero padding: the generator's position
+    bias and dense query initialisation index tokens by place, so they need no position embedding.
+    """
+
+    def __init__(self, config: EncoderConfig):
+        super().__init__()
+        if config.architecture != "conv":
+            raise ConfigError(f"ConvEncoder needs architecture 'conv', got {config.architecture!r}")
+        self.config = config
+        widths = (3, *config.conv_widths)
+        self.stages = nn.Sequential(
+            *(
+                ConvStage(a, b, config.conv_stem if i == 0 else 2, stem=i == 0)
+                for i, (a, b) in enumerate(zip(widths[:-1], widths[1:], strict=True))
+            )
+        )
+        self.norm = nn.LayerNorm(config.embed_dim, eps=LAYER_NORM_EPS)
+
+    def forward(self, images: Tensor) -> Tensor:
+        """ImageNet-normalised ``(B, 3, S, S)`` images -> ``(B, num_patches, embed_dim)`` tokens."""
+        if images.ndim != 4 or images.shape[1] != 3:
+            raise ValueError(f"images must be (B, 3, H, W), got {tuple(images.shape)}")
+        return self.norm(self.stages(images).flatten(2).transpose(1, 2))
+
+    def freeze(self) -> ConvEncoder:
+        self.requires_grad_(False)
+        return self.eval()
+
+
+Encoder = DinoV2Encoder | ConvEncoder
+
+
+def make_encoder(config: EncoderConfig) -> Encoder:
+    """A randomly initialised encoder of ``config``'s architecture."""
+    return ConvEncoder(config) if config.architecture == "conv" else DinoV2Encoder(config)
 
 
 def preprocess_images(
@@ -560,7 +672,7 @@ def build_encoder(
     *,
     require_weights: bool = False,
     freeze: bool | None = None,
-) -> DinoV2Encoder:
+) -> Encoder:
     """An encoder for ``config``, with ``weights`` loaded when given.
 
     ``require_weights=True`` without ``weights`` is a :class:`CheckpointError` that says where to get
@@ -570,8 +682,14 @@ def build_encoder(
     """
     if weights is None and require_weights:
         raise CheckpointError("DINOv2 weights are required but none were given", hint=WEIGHTS_HINT)
-    encoder = DinoV2Encoder(config)
+    encoder = make_encoder(config)
     if weights is not None:
+        if not isinstance(encoder, DinoV2Encoder):
+            raise CheckpointError(
+                "the conv encoder has no pretrained weights; it is trained from scratch",
+                path=weights,
+                hint="drop --encoder-weights, or use a ViT encoder config",
+            )
         load_encoder_weights(encoder, Path(weights))
     if freeze if freeze is not None else weights is not None:
         encoder.freeze()
@@ -581,9 +699,12 @@ def build_encoder(
 __all__ = [
     "IMAGENET_MEAN",
     "IMAGENET_STD",
+    "ConvEncoder",
     "DinoV2Encoder",
+    "Encoder",
     "EncoderConfig",
     "build_encoder",
+    "make_encoder",
     "hf_to_meta_state_dict",
     "load_encoder_weights",
     "preprocess_images",

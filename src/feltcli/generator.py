@@ -57,6 +57,7 @@ Ablations (supplement "Architectural Ablations") are switches of :class:`Generat
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from dataclasses import asdict, dataclass, fields, replace
@@ -67,12 +68,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from feltcli.encoder import DinoV2Encoder, EncoderConfig, build_encoder
+from feltcli.encoder import DinoV2Encoder, Encoder, EncoderConfig, build_encoder
 from feltcli.errors import ConfigError
 
 Ablation = Literal["none", "no-panel-exchange", "single-decoder", "no-conv-head"]
 ABLATIONS: tuple[str, ...] = ("none", "no-panel-exchange", "single-decoder", "no-conv-head")
 PRESSURE_READOUTS: tuple[str, ...] = ("expected", "gated")
+WEIGHT_INITS: tuple[str, ...] = ("trunc_normal", "xavier")
 
 PANEL_ROWS = 12
 PANEL_COLS = 32
@@ -100,6 +102,9 @@ class GeneratorConfig:
     num_tokens: int = 256  # visual tokens per frame (DINOv2-B/14 at 224²: 16×16); set from the encoder
     position_bias: bool = False  # not in the paper: a learned query×token bias on the cross-attention
     position_bias_scale: float = 30.0  # the bias is scale · B with B starting at 0 (module docstring)
+    dense_query_init: bool = False  # not in the paper: queries start with a dense map of the tokens
+    dense_query_scale: float = 1.0  # the map is scale · W with W starting at 0 (a learning-rate multiplier)
+    weight_init: str = "trunc_normal"  # Linear/Conv weights: "trunc_normal" (std 0.02) or "xavier"
     intensity_softplus_beta: float = 10.0  # sharpness of the nonnegative intensity (module docstring)
     pressure_readout: str = "expected"  # "expected": σ(logit)·intensity; "gated": intensity if σ ≥ threshold
     contact_threshold: float = 0.5  # the "gated" readout's σ(logit) threshold; felt train calibrates it
@@ -115,6 +120,10 @@ class GeneratorConfig:
             raise ConfigError(
                 f"unknown pressure_readout {self.pressure_readout!r}",
                 hint=f"choose one of {', '.join(PRESSURE_READOUTS)}",
+            )
+        if self.weight_init not in WEIGHT_INITS:
+            raise ConfigError(
+                f"unknown weight_init {self.weight_init!r}", hint=f"choose one of {', '.join(WEIGHT_INITS)}"
             )
         if not 0 < self.contact_threshold < 1:
             raise ConfigError(f"contact_threshold must be in (0, 1) (got {self.contact_threshold})")
@@ -138,6 +147,8 @@ class GeneratorConfig:
             raise ConfigError(
                 f"intensity_softplus_beta must be positive (got {self.intensity_softplus_beta})"
             )
+        if self.dense_query_scale <= 0:
+            raise ConfigError(f"dense_query_scale must be positive (got {self.dense_query_scale})")
         if self.position_bias_scale <= 0:
             raise ConfigError(f"position_bias_scale must be positive (got {self.position_bias_scale})")
         if self.conv_blocks < 0:
@@ -149,17 +160,22 @@ class GeneratorConfig:
 
     @classmethod
     def tiny(cls, token_dim: int = 128, num_tokens: int = 64) -> GeneratorConfig:
-        """The CPU preset: d_model 128, 4 heads, 2 layers, 32 readout channels, 2 conv blocks, and the
-        cross-attention position bias (module docstring) over the tiny encoder's 8×8 tokens."""
+        """The CPU preset: the paper's decoder at d_model 32 (2 heads, one decoder layer and its panel
+        exchange, 32 readout channels, 2 conv blocks), plus three settings the paper does not have
+        (module docstring): the cross-attention position bias, the dense query initialisation (at
+        scale 10) and Glorot (Xavier) weights. docs/train.md measures each choice."""
         return cls(
             token_dim=token_dim,
-            d_model=128,
-            num_heads=4,
-            num_layers=2,
+            d_model=32,
+            num_heads=2,
+            num_layers=1,
             readout_channels=32,
             conv_blocks=2,
             num_tokens=num_tokens,
             position_bias=True,
+            dense_query_init=True,
+            dense_query_scale=10.0,
+            weight_init="xavier",
         )
 
     def fitted_to(self, encoder: EncoderConfig) -> GeneratorConfig:
@@ -422,12 +438,39 @@ class TactileHeads(nn.Module):
         return self.contact(features).squeeze(-1), intensity
 
 
+class DenseQueryInit(nn.Module):
+    """Each query's starting content from the tokens: ``q0[cell] += Σ_t W[cell, t] · token[t]``.
+
+    A dense, linear path from every token to every tactile cell (the "dense head" of a plain CNN,
+    factorised as cells × tokens over the decoder width), which the decoder layers then refine.
+    W starts at 0, so the decoder starts as the paper's.
+    """
+
+    def __init__(self, n_queries: int, n_tokens: int, scale: float = 1.0):
+        super().__init__()
+        self.weight = nn.Parameter(torch.zeros(n_queries, n_tokens))
+        self.scale = float(scale)
+
+    def forward(self, tokens: Tensor) -> Tensor:
+        if tokens.shape[1] != self.weight.shape[1]:
+            raise ValueError(
+                f"the dense query initialisation is for {self.weight.shape[1]} tokens, got "
+                f"{tokens.shape[1]} (num_tokens must match the encoder's token count)"
+            )
+        return torch.einsum("qt,btd->bqd", (self.scale * self.weight).to(tokens.dtype), tokens)
+
+
 class DecoderStack(nn.Module):
     """One branch: queries, decoder layers and the closing LayerNorm (exchange lives outside)."""
 
     def __init__(self, config: GeneratorConfig, rows: int):
         super().__init__()
         self.queries = TactileQueries(rows, config.panel_cols, config.d_model)
+        self.query_init: DenseQueryInit | None = None
+        if config.dense_query_init:
+            self.query_init = DenseQueryInit(
+                rows * config.panel_cols, config.num_tokens, config.dense_query_scale
+            )
         bias_shape = (rows * config.panel_cols, config.num_tokens) if config.position_bias else None
         self.layers = nn.ModuleList(
             DecoderLayer(
@@ -476,31 +519,57 @@ class TactileDecoder(nn.Module):
         else:
             self.readout = PointwiseReadout(c.d_model, c.readout_channels)
         self.heads = TactileHeads(c.readout_channels, c.intensity_softplus_beta)
-        self.apply(_init_weights)
+        self.apply(functools.partial(_init_weights, scheme=c.weight_init))
+        if c.weight_init == "xavier":
+            # softplus(β 10) is flat below ≈ -0.3: a Glorot-initialised intensity head would start with
+            # ~13 % of the cells dead. A zero head starts every cell at softplus(0) = log(2)/10.
+            nn.init.zeros_(self.heads.intensity.weight)
         nn.init.constant_(self.heads.contact.bias, math.log(CONTACT_PRIOR / (1 - CONTACT_PRIOR)))
 
     def decode(self, tokens: Tensor) -> Tensor:
         """Decoded queries per panel, (B, 2, rows·cols, d_model)."""
+        return self.decode_layers(tokens)[-1]
+
+    def decode_layers(self, tokens: Tensor) -> list[Tensor]:
+        """The decoded queries after every decoder layer (and its exchange), each through the closing
+        LayerNorm: ``num_layers`` tensors (B, 2, rows·cols, d_model), the last one what ``decode`` gives."""
         tokens = self.token_proj(tokens)
         batch = tokens.shape[0]
         c = self.config
         states = [branch.queries(batch) for branch in self.branches]
+        if c.dense_query_init:
+            states = [x + branch.query_init(tokens) for branch, x in zip(self.branches, states, strict=True)]
+        outputs = []
         for i in range(c.num_layers):
             states = [branch.layers[i](x, tokens) for branch, x in zip(self.branches, states, strict=True)]
             if self.exchanges is not None:
                 states = list(self.exchanges[i](states[0], states[1]))
-        states = [branch.norm(x) for branch, x in zip(self.branches, states, strict=True)]
-        if len(states) == 1:  # single decoder: rows 0–11 are the left panel, rows 12–23 the right
-            return states[0].reshape(batch, N_PANELS, c.panel_rows * c.panel_cols, c.d_model)
-        return torch.stack(states, dim=1)
+            normed = [branch.norm(x) for branch, x in zip(self.branches, states, strict=True)]
+            if len(normed) == 1:  # single decoder: rows 0–11 are the left panel, rows 12–23 the right
+                outputs.append(normed[0].reshape(batch, N_PANELS, c.panel_rows * c.panel_cols, c.d_model))
+            else:
+                outputs.append(torch.stack(normed, dim=1))
+        return outputs
 
-    def forward(self, tokens: Tensor) -> GeneratorOutput:
+    def _check_tokens(self, tokens: Tensor) -> None:
         if tokens.ndim != 3 or tokens.shape[-1] != self.config.token_dim:
             raise ValueError(
                 f"expected visual tokens (B, T, {self.config.token_dim}), got {tuple(tokens.shape)}"
             )
+
+    def forward(self, tokens: Tensor) -> GeneratorOutput:
+        self._check_tokens(tokens)
+        return self.read_out(self.decode(tokens))
+
+    def forward_all_layers(self, tokens: Tensor) -> list[GeneratorOutput]:
+        """One output per decoder layer, read out by the shared readout and heads (DETR's auxiliary
+        outputs); the last is ``forward``'s."""
+        self._check_tokens(tokens)
+        return [self.read_out(panels) for panels in self.decode_layers(tokens)]
+
+    def read_out(self, panels: Tensor) -> GeneratorOutput:
+        """Decoded queries (B, 2, rows·cols, d_model) → the heads' maps and the latent."""
         c = self.config
-        panels = self.decode(tokens)
         batch = panels.shape[0]
         if isinstance(self.readout, ConvReadout):
             latent = self.readout(panels)
@@ -516,9 +585,14 @@ class TactileDecoder(nn.Module):
         )
 
 
-def _init_weights(module: nn.Module) -> None:
+def _init_weights(module: nn.Module, scheme: str = "trunc_normal") -> None:
+    """``"trunc_normal"``: std 0.02 (ViT / DETR-style transformers of width ~768, where a layer's gain
+    0.02·√width is ≈ 0.55); ``"xavier"``: Glorot-uniform, gain ≈ 1 at any width (module docstring)."""
     if isinstance(module, nn.Linear | nn.Conv2d):
-        nn.init.trunc_normal_(module.weight, std=0.02)
+        if scheme == "xavier":
+            nn.init.xavier_uniform_(module.weight)
+        else:
+            nn.init.trunc_normal_(module.weight, std=0.02)
         if module.bias is not None:
             nn.init.zeros_(module.bias)
 
@@ -531,7 +605,7 @@ class FeltModel(nn.Module):
     scratch, because a random frozen encoder carries no visual information.
     """
 
-    def __init__(self, encoder: DinoV2Encoder, generator: TactileDecoder, *, freeze_encoder: bool = True):
+    def __init__(self, encoder: Encoder, generator: TactileDecoder, *, freeze_encoder: bool = True):
         super().__init__()
         if generator.config.token_dim != encoder.config.embed_dim:
             raise ConfigError(
@@ -594,7 +668,7 @@ def build_model(
     """A :class:`FeltModel` whose generator reads the encoder's token width."""
     weights = None if encoder_weights is None else Path(encoder_weights)
     encoder = build_encoder(encoder_config, weights, require_weights=require_weights, freeze=freeze_encoder)
-    if weights is None:
+    if weights is None and isinstance(encoder, DinoV2Encoder):
         init_position_grid(encoder)
     generator = TactileDecoder(generator_config.fitted_to(encoder_config))
     return FeltModel(encoder, generator, freeze_encoder=freeze_encoder)

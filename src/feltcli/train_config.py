@@ -157,15 +157,17 @@ def preset_config(name: str) -> RunConfig:
             loss=LossConfig(),
         )
     if name == "tiny":
-        # A random frozen encoder carries nothing, so the tiny ViT trains from scratch. A few
-        # hundred steps instead of the paper's ~800k: higher lr, short warm-up, EMA horizon ~50 steps.
+        # A random frozen encoder carries nothing, so the tiny CNN trains from scratch. About a
+        # thousand steps instead of the paper's ~800k: higher lr, short warm-up, EMA horizon ~50 steps,
+        # and no image augmentation (in a budget of minutes it slows learning more than it helps
+        # generalise; docs/train.md). The settings the paper does not have are documented there.
         return RunConfig(
             preset="tiny",
             train=TrainConfig(
-                epochs=10,
-                batch_size=32,
-                lr=1e-3,
-                warmup_epochs=0.5,
+                epochs=5,
+                batch_size=16,
+                lr=2e-3,
+                warmup_epochs=0.25,
                 ema_decay=0.98,
                 val_every_epochs=1,
                 precision="fp32",
@@ -173,8 +175,8 @@ def preset_config(name: str) -> RunConfig:
                 num_workers=1,
                 grad_clip_norm=1.0,
             ),
-            augment=AugmentConfig(),
-            encoder=EncoderConfig.tiny(),
+            augment=AugmentConfig(enabled=False),
+            encoder=EncoderConfig.tiny_conv(),
             generator=GeneratorConfig.tiny(),  # RunConfig fits it to the encoder's tokens
             loss=LossConfig(),
         )

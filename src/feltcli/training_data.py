@@ -39,7 +39,7 @@ import zarr
 from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from feltcli.encoder import IMAGENET_MEAN, IMAGENET_STD, DinoV2Encoder, EncoderConfig, preprocess_images
+from feltcli.encoder import IMAGENET_MEAN, IMAGENET_STD, Encoder, EncoderConfig, preprocess_images
 from feltcli.errors import ConfigError, InputError, StoreError
 from feltcli.key_ranges import (
     RANGES_FOLDER,
@@ -594,7 +594,7 @@ def make_loader(
 
 
 # ---------------------------------------------------------------------------------- feature cache
-def encoder_fingerprint(encoder: DinoV2Encoder) -> str:
+def encoder_fingerprint(encoder: Encoder) -> str:
     """SHA-256 of the encoder's config and weights: a cache is only reused for the same encoder."""
     digest = hashlib.sha256(json.dumps(encoder.config.to_dict(), sort_keys=True).encode())
     for name, value in sorted(encoder.state_dict().items()):
@@ -613,7 +613,7 @@ def feature_cache_path(cache_dir: Path, store_index: int, store: Path) -> Path:
 def build_feature_cache(
     store_path: str | os.PathLike[str],
     cache_path: str | os.PathLike[str],
-    encoder: DinoV2Encoder,
+    encoder: Encoder,
     *,
     rgb_key: str = DEFAULT_RGB_KEY,
     validity_mask: np.ndarray | None = None,
@@ -692,7 +692,7 @@ def _encode_rows(
     rb: Readable,
     lo: int,
     hi: int,
-    encoder: DinoV2Encoder,
+    encoder: Encoder,
     rgb_key: str,
     validity_mask: np.ndarray | None,
     device: torch.device | str,
@@ -814,7 +814,7 @@ def encode_feature_cache_rows(
     store_path: str | os.PathLike[str],
     plan: FeatureCachePlan,
     share: Sequence[RowRange],
-    encoder: DinoV2Encoder,
+    encoder: Encoder,
     *,
     rgb_key: str = DEFAULT_RGB_KEY,
     validity_mask: np.ndarray | None = None,
