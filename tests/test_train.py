@@ -244,6 +244,36 @@ def test_resume_reaches_the_uninterrupted_weights_exactly(store: Path, tmp_path:
     assert [int(r["step"]) for r in rows] == [int(r["step"]) for r in _rows(tmp_path / "straight")]
 
 
+@pytest.mark.parametrize("augment", [False, True])
+def test_frames_decoded_into_memory_train_exactly_as_frames_read_from_the_store(
+    store: Path, tmp_path: Path, augment: bool
+) -> None:
+    events: list[TrainEvent] = []
+    streamed = micro_config(epochs=2, augment=augment, deterministic=True, num_workers=1)
+    cached = micro_config(epochs=2, augment=augment, deterministic=True, num_workers=1, frame_cache_gib=1.0)
+    train(streamed, [store], tmp_path / "streamed")
+    train(cached, [store], tmp_path / "cached", on_event=events.append)
+    a, b = _state(tmp_path / "streamed"), _state(tmp_path / "cached")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    timing = {"time_s", "frames_per_s"}
+    strip = [{k: v for k, v in r.items() if k not in timing} for r in _rows(tmp_path / "streamed")]
+    assert strip == [{k: v for k, v in r.items() if k not in timing} for r in _rows(tmp_path / "cached")]
+    cache = [e for e in events if e.kind == "cache"]
+    assert cache and cache[-1].batch == cache[-1].batches == 80 and cache[-1].message == "frames into memory"
+
+
+def test_frames_too_large_for_the_memory_limit_are_read_from_the_store(store: Path, tmp_path: Path) -> None:
+    events: list[TrainEvent] = []
+    config = micro_config(max_steps=1, frame_cache_gib=1e-4)  # 80 frames of 56 px need ~3 MiB
+    train(config, [store], tmp_path / "run", on_event=events.append)
+    notes = [e.message for e in events if e.kind == "note"]
+    assert len(notes) == 1 and "80 frames at 56 px need 3 MiB, more than frame_cache_gib 0.0001" in notes[0]
+    assert not [e for e in events if e.kind == "cache"]
+    # a resumed run may change the limit: it does not change what is learned
+    result = train(micro_config(max_steps=2, frame_cache_gib=1.0), [store], tmp_path / "run", resume=True)
+    assert result.steps == 2
+
+
 def test_ctrl_c_finishes_the_step_saves_and_stops(store: Path, tmp_path: Path) -> None:
     def interrupt(event: TrainEvent) -> None:
         if event.kind == "step" and event.step == 4:

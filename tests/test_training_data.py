@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -21,6 +22,8 @@ from feltcli.training_data import (
     TactileBatches,
     augment_images,
     build_feature_cache,
+    decode_frames,
+    decoded_frames_bytes,
     load_validity_mask,
     make_loader,
     read_rows,
@@ -188,6 +191,33 @@ def test_worker_processes_load_the_same_batches(store: Path) -> None:
     assert len(inline) == len(workers) == 6
     for x, y in zip(inline, workers, strict=True):
         assert torch.equal(x, y)
+
+
+def test_decoded_frames_give_exactly_the_batches_read_from_the_store(store: Path, tmp_path: Path) -> None:
+    other = tmp_path / "other.zarr"
+    write_store(other, n_episodes=3, frames_per_episode=4, frame=56, seed=5)
+    train, _, _ = split_by_episode([store, other], seed=0)  # rows of two stores
+    assert len(set(train.store_index.tolist())) == 2
+    mask = np.full((56, 56), 255, np.uint8)
+    mask[:10, :20] = 0
+    mask_path = tmp_path / "mask.png"
+    cv2.imwrite(str(mask_path), mask)
+    validity = load_validity_mask(mask_path, (56, 56))
+    seen: list[int] = []
+    decoded = decode_frames(
+        train, img_size=28, validity_mask=validity, block_rows=7, progress=lambda d, t: seen.append(d)
+    )
+    assert decoded.images.shape == (len(train), 3, 28, 28) and decoded.tactile.shape == (len(train), 12, 64)
+    assert seen[-1] == len(train) and seen == sorted(seen)
+    assert decoded_frames_bytes(len(train), 28) == decoded.images.nbytes + decoded.tactile.nbytes
+    for augment in (None, AugmentConfig()):
+        streamed = TactileBatches(train, img_size=28, validity_mask=validity, augment=augment)
+        cached = TactileBatches(train, img_size=28, validity_mask=validity, augment=augment, decoded=decoded)
+        for frames, seed in ((np.array([5, 0, 11, 5]), 3), (np.arange(len(train))[::-1], 4)):
+            a, b = streamed[BatchRequest(frames, seed=seed)], cached[BatchRequest(frames, seed=seed)]
+            assert torch.equal(a["images"], b["images"]) and torch.equal(a["tactile"], b["tactile"])
+    with pytest.raises(ValueError, match="same FrameSet"):
+        TactileBatches(split_by_episode([store], seed=0)[1], img_size=28, decoded=decoded)
 
 
 # ---------------------------------------------------------------------------------- augmentation

@@ -40,6 +40,19 @@ Decisions the paper leaves open (documented in ``docs/train.md``):
   Adam moves each entry of B by about the learning rate per step, so with lr 1e-3 a logit
   difference of 3 takes ~100 steps at scale 30 and ~3,000 at scale 1. ``num_tokens`` (the
   encoder's patch count) sizes B; ``build_model`` and the run config keep it equal to the encoder's.
+* **Dense query initialisation** (``dense_query_init``, ``dense_query_scale``; not in the paper, on in
+  the ``tiny`` preset): each branch's queries start as the paper's learned queries plus
+  ``scale · W · tokens`` (:class:`DenseQueryInit`, W of cells × tokens, starting at 0), the
+  "queries initialised from the encoder's output" of the DETR family (Efficient DETR, two-stage
+  Deformable DETR). It gives every cell a direct linear path to the image, the dense head that
+  makes a plain CNN fit in a few hundred steps, which the decoder layers then refine. As for the
+  position bias, the scale is a learning-rate multiplier (10 in the tiny preset; 1 learned no
+  faster than without, docs/train.md).
+* **Weight initialisation** (``weight_init``): ``"trunc_normal"`` (std 0.02, the paper preset: ViT /
+  DETR practice at width ~768, a per-layer gain of 0.02·√768 ≈ 0.55) or ``"xavier"`` (Glorot-uniform,
+  gain ≈ 1 at any width; the tiny preset, whose width-32 layers would start with a gain of 0.11
+  under std 0.02). With ``"xavier"`` the intensity head starts at zero, so every cell starts at
+  softplus(0) = log(2)/10 instead of some in the flat tail.
 * The tokens are projected to ``d_model`` only when their width differs (for DINOv2-B/14 and the
   paper's 768-wide decoder they enter unchanged). A final LayerNorm closes each pre-norm decoder
   stack before the readout, as in GPT-style pre-norm transformers.

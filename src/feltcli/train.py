@@ -87,11 +87,14 @@ from feltcli.train_config import (
 )
 from feltcli.training_data import (
     BatchPlan,
+    DecodedFrames,
     FeatureCachePlan,
     FrameSet,
     TactileBatches,
     build_feature_cache,
     check_global_batch,
+    decode_frames,
+    decoded_frames_bytes,
     encode_feature_cache_rows,
     encoder_fingerprint,
     feature_cache_path,
@@ -134,7 +137,8 @@ RUN_FILES = ("config.json", "metrics.csv", "last.pt", "best.pt", "summary.json",
 class TrainEvent:
     """Progress reported to the caller's callback (the CLI draws bars and tables from these)."""
 
-    kind: str  # "start" | "cache" | "epoch" | "step" | "validation" | "checkpoint" | "stopped" | "done"
+    # "start" | "note" | "cache" | "epoch" | "step" | "validation" | "checkpoint" | "stopped" | "done"
+    kind: str
     epoch: int = 0  # 0-based epoch in progress
     epochs: int = 0
     step: int = 0  # optimiser steps done in total
@@ -803,8 +807,44 @@ class _Training:
             "validity_mask": self.mask,
             "feature_caches": self.cache_paths,
         }
-        self.train_set = TactileBatches(self.train_frames, augment=self.config.augment, **dataset_args)
-        self.val_set = TactileBatches(self.val_frames, augment=None, **dataset_args)
+        decoded = self._decode_frames() if self.cache_paths is None else None
+        self.loader_workers = tc.num_workers
+        if decoded is not None and not self.config.augment.enabled:
+            self.loader_workers = 0  # a batch is an index into memory: no worker process to feed
+        train_decoded, val_decoded = decoded if decoded is not None else (None, None)
+        self.train_set = TactileBatches(
+            self.train_frames, augment=self.config.augment, decoded=train_decoded, **dataset_args
+        )
+        self.val_set = TactileBatches(self.val_frames, augment=None, decoded=val_decoded, **dataset_args)
+
+    def _decode_frames(self) -> tuple[DecodedFrames, DecodedFrames] | None:
+        """Train and validation frames decoded once into memory, when ``frame_cache_gib`` allows."""
+        tc, size = self.tc, self.config.encoder.img_size
+        n_frames = len(self.train_frames) + len(self.val_frames)
+        need = decoded_frames_bytes(n_frames, size)
+        if tc.frame_cache_gib <= 0:
+            return None
+        if need > tc.frame_cache_gib * 2**30:
+            self._event(
+                "note",
+                message=f"frames are read from the store each epoch: {n_frames} frames at {size} px need "
+                f"{_size_text(need)}, more than frame_cache_gib {tc.frame_cache_gib:g}",
+            )
+            return None
+
+        def report(done: int, total: int) -> None:
+            self.emit(TrainEvent("cache", batch=done, batches=total, message="frames into memory"))
+
+        done_before = len(self.train_frames)
+        args: dict[str, Any] = {
+            "img_size": size,
+            "rgb_key": tc.rgb_key,
+            "tactile_key": tc.tactile_key,
+            "validity_mask": self.mask,
+        }
+        train = decode_frames(self.train_frames, progress=lambda d, _t: report(d, n_frames), **args)
+        val = decode_frames(self.val_frames, progress=lambda d, _t: report(done_before + d, n_frames), **args)
+        return train, val
 
     def train_epochs(self, *, validate_first: bool) -> TrainResult:
         """Epochs of steps, validation and checkpoints on their schedule, until the end or a stop."""
@@ -861,7 +901,7 @@ class _Training:
         loader = make_loader(
             self.train_set,
             plan,
-            num_workers=tc.num_workers,
+            num_workers=self.loader_workers,
             prefetch_batches=tc.prefetch_batches,
             pin_memory=self.pin,
         )
@@ -919,7 +959,7 @@ class _Training:
         loader = make_loader(
             self.val_set,
             plan,
-            num_workers=tc.num_workers,
+            num_workers=self.loader_workers,
             prefetch_batches=tc.prefetch_batches,
             pin_memory=self.pin,
         )
@@ -1048,6 +1088,10 @@ class _Training:
                 **values,
             )
         )
+
+
+def _size_text(n_bytes: int) -> str:
+    return f"{n_bytes / 2**30:.1f} GiB" if n_bytes >= 2**30 else f"{n_bytes / 2**20:.0f} MiB"
 
 
 def _build_caches(

@@ -59,6 +59,9 @@ class TrainConfig:
     num_workers: int = 4
     prefetch_batches: int = 2
     cache_features: bool = False
+    # Decode every train and validation frame once into memory when they fit in this many GiB (0: off):
+    # the same batches, without a JPEG-XL decode and resize per frame per epoch. Not in the paper.
+    frame_cache_gib: float = 0.0
     rgb_key: str = DEFAULT_RGB_KEY
     tactile_key: str = DEFAULT_TACTILE_KEY
     validity_mask: str | None = None  # PNG, white = valid pixel, at the stored frame size
@@ -80,8 +83,8 @@ class TrainConfig:
             raise ConfigError("lr must be positive; weight_decay, warmup_epochs, grad_clip_norm nonnegative")
         if not 0 <= self.ema_decay < 1:
             raise ConfigError(f"ema_decay must be in [0, 1) (got {self.ema_decay})")
-        if self.num_workers < 0 or self.max_steps < 0:
-            raise ConfigError("num_workers and max_steps must be nonnegative")
+        if self.num_workers < 0 or self.max_steps < 0 or not self.frame_cache_gib >= 0:
+            raise ConfigError("num_workers, max_steps and frame_cache_gib must be nonnegative")
 
 
 @dataclass(frozen=True)
@@ -174,6 +177,7 @@ def preset_config(name: str) -> RunConfig:
                 freeze_encoder=False,
                 num_workers=1,
                 grad_clip_norm=1.0,
+                frame_cache_gib=2.0,
             ),
             augment=AugmentConfig(enabled=False),
             encoder=EncoderConfig.tiny_conv(),
@@ -232,6 +236,7 @@ RUNTIME_FIELDS = (
     "device",
     "log_every_steps",
     "checkpoint_every_minutes",
+    "frame_cache_gib",
 )
 """Train settings that do not change what is learned; a resumed run may change them."""
 

@@ -14,6 +14,9 @@ Read → transform in worker processes → the training step:
   the encoder's :func:`~feltcli.encoder.preprocess_images` (validity mask, resize, ImageNet
   normalisation: the same code ``felt augment`` uses) and augments it (:func:`augment_images`).
   Memory is bounded by the batch: nothing holds more than ``prefetch × workers`` batches.
+* A **decoded-frame cache** (:func:`decode_frames`, opt-in with a memory limit: train setting
+  ``frame_cache_gib``) decodes and preprocesses every frame of a split once into memory, so epochs
+  after the first skip the JPEG-XL decode and the resize; the batches hold the same values.
 * A **feature cache** (:func:`build_feature_cache`) stores the frozen encoder's tokens of every frame
   in a Zarr array next to the run, so runs without image augmentation train the decoder from
   cached tokens instead of decoding and encoding every frame every epoch.
@@ -474,6 +477,59 @@ def read_rows(buffer: Readable, key: str, rows: np.ndarray) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class DecodedFrames:
+    """Every frame of one :class:`FrameSet` in memory, in its order: what :class:`TactileBatches`
+    would read and preprocess for it (:func:`decode_frames`)."""
+
+    images: Tensor  # (N, 3, S, S) float32, preprocessed (mask, resize, ImageNet normalisation)
+    tactile: Tensor  # (N, 12, 64) float32
+
+
+def decoded_frames_bytes(n_frames: int, img_size: int) -> int:
+    """Memory :func:`decode_frames` takes for ``n_frames`` frames at the encoder's input size."""
+    return n_frames * (3 * img_size * img_size + TACTILE_SHAPE[0] * TACTILE_SHAPE[1]) * 4
+
+
+def decode_frames(
+    frames: FrameSet,
+    *,
+    img_size: int,
+    rgb_key: str = DEFAULT_RGB_KEY,
+    tactile_key: str = DEFAULT_TACTILE_KEY,
+    validity_mask: np.ndarray | None = None,
+    block_rows: int = 256,
+    progress: Callable[[int, int], None] | None = None,
+) -> DecodedFrames:
+    """Decode and preprocess every frame of ``frames`` once (blocks of ``block_rows`` rows, in row
+    order per store). The images are :func:`~feltcli.encoder.preprocess_images` of the stored frames,
+    the function :class:`TactileBatches` applies per batch, so a batch taken from the result equals
+    the batch it would read. ``progress(done, total)`` after each block."""
+    n = len(frames)
+    images = torch.empty((n, 3, img_size, img_size), dtype=torch.float32)
+    tactile = torch.empty((n, *TACTILE_SHAPE), dtype=torch.float32)
+    done = 0
+    for s in np.unique(frames.store_index):
+        positions = np.nonzero(frames.store_index == s)[0]
+        positions = positions[np.argsort(frames.rows[positions], kind="stable")]
+        buffer = open_readable(frames.stores[int(s)])
+        try:
+            for lo in range(0, len(positions), block_rows):
+                block = positions[lo : lo + block_rows]
+                rows = frames.rows[block]
+                index = torch.from_numpy(block)
+                rgb = read_rows(buffer, rgb_key, rows)
+                images[index] = preprocess_images(rgb, img_size, validity_mask=validity_mask)
+                values = np.asarray(read_rows(buffer, tactile_key, rows), np.float32)
+                tactile[index] = torch.from_numpy(values)
+                done += len(block)
+                if progress is not None:
+                    progress(done, n)
+        finally:
+            buffer.close()
+    return DecodedFrames(images=images, tactile=tactile)
+
+
 class TactileBatches(Dataset):
     """Loads a :class:`BatchRequest`: images (or cached tokens) and tactile targets.
 
@@ -492,8 +548,12 @@ class TactileBatches(Dataset):
         validity_mask: np.ndarray | None = None,
         augment: AugmentConfig | None = None,
         feature_caches: Sequence[Path] | None = None,
+        decoded: DecodedFrames | None = None,
     ):
+        if decoded is not None and (feature_caches is not None or len(decoded.images) != len(frames)):
+            raise ValueError("decoded frames are for image batches of the same FrameSet")
         self.frames = frames
+        self.decoded = decoded
         self.img_size = img_size
         self.rgb_key, self.tactile_key = rgb_key, tactile_key
         self.validity_mask = validity_mask
@@ -524,6 +584,9 @@ class TactileBatches(Dataset):
 
     def __getitem__(self, request: BatchRequest) -> dict[str, Tensor]:
         positions = np.asarray(request.frames)
+        if self.decoded is not None:
+            index = torch.from_numpy(positions.astype(np.int64))
+            return self._augmented(self.decoded.images[index], self.decoded.tactile[index], request)
         store_index = self.frames.store_index[positions]
         rows = self.frames.rows[positions]
         tactile = np.empty((len(positions), *TACTILE_SHAPE), np.float32)
@@ -545,6 +608,10 @@ class TactileBatches(Dataset):
             out["tokens"] = torch.from_numpy(visual).float()
             return out
         images = preprocess_images(visual, self.img_size, validity_mask=self.validity_mask)
+        return self._augmented(images, out["tactile"], request)
+
+    def _augmented(self, images: Tensor, tactile: Tensor, request: BatchRequest) -> dict[str, Tensor]:
+        out = {"tactile": tactile}
         if self.augment is not None and request.seed is not None:
             generator = torch.Generator().manual_seed(request.seed)
             images = normalise(

@@ -76,9 +76,12 @@ class TrainDisplay:
             self.live.start()
         if event.kind == "start":
             console.print(f"training: {event.message}, {event.total_steps} steps")
+        elif event.kind == "note":
+            console.print(f"note: {event.message}", highlight=False)
         elif event.kind == "cache":
             if self.cache_task is None:
-                self.cache_task = self.progress.add_task("cache", total=event.batches, losses="", fps="")
+                description = f"cache: {event.message}" if event.message else "cache"
+                self.cache_task = self.progress.add_task(description, total=event.batches, losses="", fps="")
             self.progress.update(self.cache_task, completed=event.batch, total=event.batches)
         elif event.kind == "epoch":
             if self.task is not None:
