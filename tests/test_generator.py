@@ -374,12 +374,3 @@ def test_xavier_init_gives_unit_gain_layers_and_starts_the_intensity_head_at_zer
     torch.testing.assert_close(intensity, torch.full_like(intensity, math.log(2) / 10))  # no dead cell
     with pytest.raises(ConfigError, match="weight_init"):
         GeneratorConfig(weight_init="kaiming")
-
-
-def test_every_layer_output_is_read_out_and_the_last_is_the_forward() -> None:
-    g = small().eval()
-    x = tokens()
-    outs = g.forward_all_layers(x)
-    assert len(outs) == SMALL.num_layers
-    torch.testing.assert_close(outs[-1].pressure, g(x).pressure)
-    assert not torch.allclose(outs[0].pressure, outs[-1].pressure)

@@ -58,7 +58,7 @@ def test_paper_preset_is_the_supplement_protocol() -> None:
 def test_tiny_preset_trains_its_small_conv_encoder_without_augmentation() -> None:
     c = preset_config("tiny")
     assert (c.encoder.architecture, c.encoder.img_size, c.encoder.conv_widths) == ("conv", 128, (32, 64, 128))
-    assert (c.train.epochs, c.train.batch_size, c.train.lr) == (5, 16, 2e-3)
+    assert (c.train.epochs, c.train.batch_size, c.train.lr, c.train.frame_cache_gib) == (7, 16, 2e-3, 2.0)
     assert not c.train.freeze_encoder and c.train.precision == "fp32" and not c.augment.enabled
     g = c.generator
     assert (g.d_model, g.num_heads, g.num_layers, g.readout_channels, g.conv_blocks) == (32, 2, 1, 32, 2)

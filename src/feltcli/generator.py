@@ -541,44 +541,27 @@ class TactileDecoder(nn.Module):
 
     def decode(self, tokens: Tensor) -> Tensor:
         """Decoded queries per panel, (B, 2, rows·cols, d_model)."""
-        return self.decode_layers(tokens)[-1]
-
-    def decode_layers(self, tokens: Tensor) -> list[Tensor]:
-        """The decoded queries after every decoder layer (and its exchange), each through the closing
-        LayerNorm: ``num_layers`` tensors (B, 2, rows·cols, d_model), the last one what ``decode`` gives."""
         tokens = self.token_proj(tokens)
         batch = tokens.shape[0]
         c = self.config
         states = [branch.queries(batch) for branch in self.branches]
         if c.dense_query_init:
             states = [x + branch.query_init(tokens) for branch, x in zip(self.branches, states, strict=True)]
-        outputs = []
         for i in range(c.num_layers):
             states = [branch.layers[i](x, tokens) for branch, x in zip(self.branches, states, strict=True)]
             if self.exchanges is not None:
                 states = list(self.exchanges[i](states[0], states[1]))
-            normed = [branch.norm(x) for branch, x in zip(self.branches, states, strict=True)]
-            if len(normed) == 1:  # single decoder: rows 0–11 are the left panel, rows 12–23 the right
-                outputs.append(normed[0].reshape(batch, N_PANELS, c.panel_rows * c.panel_cols, c.d_model))
-            else:
-                outputs.append(torch.stack(normed, dim=1))
-        return outputs
+        states = [branch.norm(x) for branch, x in zip(self.branches, states, strict=True)]
+        if len(states) == 1:  # single decoder: rows 0–11 are the left panel, rows 12–23 the right
+            return states[0].reshape(batch, N_PANELS, c.panel_rows * c.panel_cols, c.d_model)
+        return torch.stack(states, dim=1)
 
-    def _check_tokens(self, tokens: Tensor) -> None:
+    def forward(self, tokens: Tensor) -> GeneratorOutput:
         if tokens.ndim != 3 or tokens.shape[-1] != self.config.token_dim:
             raise ValueError(
                 f"expected visual tokens (B, T, {self.config.token_dim}), got {tuple(tokens.shape)}"
             )
-
-    def forward(self, tokens: Tensor) -> GeneratorOutput:
-        self._check_tokens(tokens)
         return self.read_out(self.decode(tokens))
-
-    def forward_all_layers(self, tokens: Tensor) -> list[GeneratorOutput]:
-        """One output per decoder layer, read out by the shared readout and heads (DETR's auxiliary
-        outputs); the last is ``forward``'s."""
-        self._check_tokens(tokens)
-        return [self.read_out(panels) for panels in self.decode_layers(tokens)]
 
     def read_out(self, panels: Tensor) -> GeneratorOutput:
         """Decoded queries (B, 2, rows·cols, d_model) → the heads' maps and the latent."""

@@ -167,7 +167,7 @@ def preset_config(name: str) -> RunConfig:
         return RunConfig(
             preset="tiny",
             train=TrainConfig(
-                epochs=5,
+                epochs=7,
                 batch_size=16,
                 lr=2e-3,
                 warmup_epochs=0.25,
