@@ -257,19 +257,19 @@ def _signal_sync_mid_episode(raw: Path, out: Path, signum: int) -> tuple[int, by
     try:
         while proc.poll() is None and time.monotonic() < deadline:
             try:
-                group = zarr.open_group(str(out), mode="r")
-                committed = int(group["meta/episode_ends"][-1]) if group["meta/episode_ends"].shape[0] else 0
-                # rows of the episode being written lie past the shapes; the journal says how far
+                # Only the journal is read (a small JSON file), so a loaded machine still looks often
+                # enough: rows_from is the committed row count the append started from, and the
+                # rows of the episode being written lie past the shapes up to rows_high_water.
                 journal = json.loads((out / JOURNAL_FILE).read_text())
             except Exception:  # the store is being created, or no episode is being written: look again
-                time.sleep(0.005)
+                time.sleep(0.002)
                 continue
-            mid_episode = journal["rows_high_water"] > journal["rows_from"] == committed > 0
+            mid_episode = journal["rows_high_water"] > journal["rows_from"] > 0
             if journal["op"] == "append" and mid_episode:
                 proc.send_signal(signum)
                 sent = True
                 break
-            time.sleep(0.005)
+            time.sleep(0.002)
         _, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
