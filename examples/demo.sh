@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# `make demo`: the whole FELT pipeline on the embedded example dataset, in about 8 minutes on 2 CPU cores.
+# `make demo`: the whole FELT pipeline on the embedded example dataset, in about 7 minutes on 2 CPU cores (venv included).
 #   raw demos → felt sync → felt train (tiny preset) → felt augment a vision-only copy of held-out
 #   episodes (tactile and latent) → baselines → felt metrics against the real tactile data → one table.
 # Usage: bash examples/demo.sh [DEMO_DIR] [VENV]

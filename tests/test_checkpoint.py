@@ -72,6 +72,28 @@ def test_load_model_rebuilds_the_architecture_from_the_config_alone(run_dir: Pat
     assert out.pressure.shape == (1, 12, 64)
 
 
+def test_a_checkpoint_from_before_the_conv_encoder_and_decoder_settings_loads_as_it_was(
+    run_dir: Path, tmp_path: Path
+) -> None:
+    """Configs written before `architecture`, `conv_*`, `dense_query_*`, `weight_init` existed (the old
+    tiny preset) get those fields' defaults: the ViT, no dense query init, so the same model."""
+    from feltcli.encoder import DinoV2Encoder
+
+    state = read_checkpoint(run_dir / "best.pt")
+    config = {**state["config"]}
+    config["encoder"] = {
+        k: v for k, v in config["encoder"].items() if k not in ("architecture", "conv_widths", "conv_stem")
+    }
+    new = ("dense_query_init", "dense_query_scale", "weight_init")
+    config["generator"] = {k: v for k, v in config["generator"].items() if k not in new}
+    save_checkpoint(tmp_path / "old.pt", {**state, "config": config})
+    old, _ = load_model(tmp_path / "old.pt")
+    now, _ = load_model(run_dir / "best.pt")
+    assert isinstance(old.encoder, DinoV2Encoder) and old.generator.branches[0].query_init is None
+    x = torch.rand(2, 3, 56, 56)
+    torch.testing.assert_close(old(x).pressure, now(x).pressure, rtol=0, atol=0)
+
+
 def test_load_model_uses_the_ema_weights_by_default(run_dir: Path) -> None:
     state = read_checkpoint(run_dir / "last.pt")
     ema_model, _ = load_model(run_dir / "last.pt")
