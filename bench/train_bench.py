@@ -4,7 +4,9 @@ Figures (all measured in this run, same model, same process):
 
 1. **Loader efficiency** = steps/s with the real pipeline (JPEG-XL decode in worker processes,
    preprocessing, augmentation) ÷ steps/s on batches already in memory. The in-memory rate is the
-   physical bound: the model's own compute. Target ≥ 0.9 for the tiny preset.
+   physical bound: the model's own compute. Target ≥ 0.9 for the tiny preset. Also the same ratio
+   with the frames decoded once into memory (``frame_cache_gib``, what the tiny preset does when the
+   split fits), batches taken in the training process.
 2. **Decode bound**: frames/s one core decodes (JPEG-XL, 224×224) vs the frames/s training
    consumes, i.e. how many worker cores the loader needs.
 3. **Feature-cache speed-up** = steps/s training the decoder from cached tokens ÷ steps/s from
@@ -37,6 +39,7 @@ from feltcli.training_data import (
     BatchPlan,
     TactileBatches,
     build_feature_cache,
+    decode_frames,
     make_loader,
     split_by_episode,
 )
@@ -111,6 +114,13 @@ def loader_efficiency(store: Path, args: argparse.Namespace) -> None:
     in_memory = [dataset[r] for r in itertools.islice(plan, 4)]
     bound = timed_steps(step, itertools.cycle(in_memory), args.steps)
     real = timed_steps(step, loader_batches(dataset, len(train_frames), batch, args.workers), args.steps)
+    t0 = time.perf_counter()
+    decoded = decode_frames(train_frames, img_size=config.encoder.img_size)
+    decode_s = time.perf_counter() - t0
+    cached_set = TactileBatches(
+        train_frames, img_size=config.encoder.img_size, augment=config.augment, decoded=decoded
+    )
+    cached = timed_steps(step, loader_batches(cached_set, len(train_frames), batch, 0), args.steps)
     bound_again = timed_steps(step, itertools.cycle(in_memory), args.steps)  # the machine may be shared
     bound = max(bound, bound_again)
     decode = decode_rate(store)
@@ -119,6 +129,10 @@ def loader_efficiency(store: Path, args: argparse.Namespace) -> None:
     print(f"  in-memory batches (bound)  {bound:7.3f} steps/s = {bound * batch:7.1f} frames/s")
     print(f"  real loader                {real:7.3f} steps/s = {real * batch:7.1f} frames/s")
     print(f"  loader efficiency          {real / bound:7.3f}  (target >= 0.9)")
+    print(
+        f"  frames decoded into memory {cached:7.3f} steps/s: efficiency {cached / bound:5.3f} "
+        f"(the preset's frame_cache_gib; {len(train_frames)} frames decoded once in {decode_s:.1f} s)"
+    )
     print(
         f"  JPEG-XL decode, one core   {decode:7.1f} frames/s = "
         f"{decode / (bound * batch):5.1f}x what training consumes"
