@@ -374,3 +374,17 @@ def test_xavier_init_gives_unit_gain_layers_and_starts_the_intensity_head_at_zer
     torch.testing.assert_close(intensity, torch.full_like(intensity, math.log(2) / 10))  # no dead cell
     with pytest.raises(ConfigError, match="weight_init"):
         GeneratorConfig(weight_init="kaiming")
+
+
+@pytest.mark.parametrize("ablation", ABLATIONS)
+def test_every_ablation_builds_and_trains_with_the_tiny_presets_conv_encoder(ablation: str) -> None:
+    from feltcli.losses import felt_loss
+
+    encoder = EncoderConfig(architecture="conv", img_size=32, patch_size=8, embed_dim=16, conv_widths=(8, 16))
+    generator = dataclasses.replace(GeneratorConfig.tiny(), ablation=ablation)  # dense init, bias, Glorot
+    model = build_model(encoder, generator, freeze_encoder=False)
+    assert model.generator.config.num_tokens == 16 and model.generator.config.token_dim == 16
+    out = model(torch.randn(2, 3, 32, 32))
+    assert out.pressure.shape == (2, 12, 64)
+    felt_loss(out.contact_logits, out.intensity, torch.rand(2, 12, 64)).total.backward()
+    assert model.encoder.stages[0].down.weight.grad is not None
