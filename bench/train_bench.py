@@ -115,7 +115,7 @@ def loader_efficiency(store: Path, args: argparse.Namespace) -> None:
     bound = timed_steps(step, itertools.cycle(in_memory), args.steps)
     real = timed_steps(step, loader_batches(dataset, len(train_frames), batch, args.workers), args.steps)
     t0 = time.perf_counter()
-    decoded = decode_frames(train_frames, img_size=config.encoder.img_size)
+    decoded = decode_frames(TactileBatches(train_frames, img_size=config.encoder.img_size))
     decode_s = time.perf_counter() - t0
     cached_set = TactileBatches(
         train_frames, img_size=config.encoder.img_size, augment=config.augment, decoded=decoded

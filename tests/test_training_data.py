@@ -205,7 +205,9 @@ def test_decoded_frames_give_exactly_the_batches_read_from_the_store(store: Path
     validity = load_validity_mask(mask_path, (56, 56))
     seen: list[int] = []
     decoded = decode_frames(
-        train, img_size=28, validity_mask=validity, block_rows=7, progress=lambda d, t: seen.append(d)
+        TactileBatches(train, img_size=28, validity_mask=validity),
+        block_rows=7,
+        progress=lambda d, t: seen.append(d),
     )
     assert decoded.images.shape == (len(train), 3, 28, 28) and decoded.tactile.shape == (len(train), 12, 64)
     assert seen[-1] == len(train) and seen == sorted(seen)

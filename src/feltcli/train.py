@@ -807,7 +807,7 @@ class _Training:
             "validity_mask": self.mask,
             "feature_caches": self.cache_paths,
         }
-        decoded = self._decode_frames() if self.cache_paths is None else None
+        decoded = self._decode_frames(dataset_args) if self.cache_paths is None else None
         self.loader_workers = tc.num_workers
         if decoded is not None and not self.config.augment.enabled:
             self.loader_workers = 0  # a batch is an index into memory: no worker process to feed
@@ -817,13 +817,13 @@ class _Training:
         )
         self.val_set = TactileBatches(self.val_frames, augment=None, decoded=val_decoded, **dataset_args)
 
-    def _decode_frames(self) -> tuple[DecodedFrames, DecodedFrames] | None:
+    def _decode_frames(self, dataset_args: dict[str, Any]) -> tuple[DecodedFrames, DecodedFrames] | None:
         """Train and validation frames decoded once into memory, when ``frame_cache_gib`` allows."""
         tc, size = self.tc, self.config.encoder.img_size
-        n_frames = len(self.train_frames) + len(self.val_frames)
-        need = decoded_frames_bytes(n_frames, size)
         if tc.frame_cache_gib <= 0:
             return None
+        n_frames = len(self.train_frames) + len(self.val_frames)
+        need = decoded_frames_bytes(n_frames, size)
         if need > tc.frame_cache_gib * 2**30:
             self._event(
                 "note",
@@ -832,18 +832,16 @@ class _Training:
             )
             return None
 
-        def report(done: int, total: int) -> None:
-            self.emit(TrainEvent("cache", batch=done, batches=total, message="frames into memory"))
+        def report(done: int) -> None:
+            self.emit(TrainEvent("cache", batch=done, batches=n_frames, message="frames into memory"))
 
-        done_before = len(self.train_frames)
-        args: dict[str, Any] = {
-            "img_size": size,
-            "rgb_key": tc.rgb_key,
-            "tactile_key": tc.tactile_key,
-            "validity_mask": self.mask,
-        }
-        train = decode_frames(self.train_frames, progress=lambda d, _t: report(d, n_frames), **args)
-        val = decode_frames(self.val_frames, progress=lambda d, _t: report(done_before + d, n_frames), **args)
+        n_train = len(self.train_frames)
+        train = decode_frames(
+            TactileBatches(self.train_frames, **dataset_args), progress=lambda d, _: report(d)
+        )
+        val = decode_frames(
+            TactileBatches(self.val_frames, **dataset_args), progress=lambda d, _: report(n_train + d)
+        )
         return train, val
 
     def train_epochs(self, *, validate_first: bool) -> TrainResult:

@@ -491,45 +491,6 @@ def decoded_frames_bytes(n_frames: int, img_size: int) -> int:
     return n_frames * (3 * img_size * img_size + TACTILE_SHAPE[0] * TACTILE_SHAPE[1]) * 4
 
 
-def decode_frames(
-    frames: FrameSet,
-    *,
-    img_size: int,
-    rgb_key: str = DEFAULT_RGB_KEY,
-    tactile_key: str = DEFAULT_TACTILE_KEY,
-    validity_mask: np.ndarray | None = None,
-    block_rows: int = 256,
-    progress: Callable[[int, int], None] | None = None,
-) -> DecodedFrames:
-    """Decode and preprocess every frame of ``frames`` once (blocks of ``block_rows`` rows, in row
-    order per store). The images are :func:`~feltcli.encoder.preprocess_images` of the stored frames,
-    the function :class:`TactileBatches` applies per batch, so a batch taken from the result equals
-    the batch it would read. ``progress(done, total)`` after each block."""
-    n = len(frames)
-    images = torch.empty((n, 3, img_size, img_size), dtype=torch.float32)
-    tactile = torch.empty((n, *TACTILE_SHAPE), dtype=torch.float32)
-    done = 0
-    for s in np.unique(frames.store_index):
-        positions = np.nonzero(frames.store_index == s)[0]
-        positions = positions[np.argsort(frames.rows[positions], kind="stable")]
-        buffer = open_readable(frames.stores[int(s)])
-        try:
-            for lo in range(0, len(positions), block_rows):
-                block = positions[lo : lo + block_rows]
-                rows = frames.rows[block]
-                index = torch.from_numpy(block)
-                rgb = read_rows(buffer, rgb_key, rows)
-                images[index] = preprocess_images(rgb, img_size, validity_mask=validity_mask)
-                values = np.asarray(read_rows(buffer, tactile_key, rows), np.float32)
-                tactile[index] = torch.from_numpy(values)
-                done += len(block)
-                if progress is not None:
-                    progress(done, n)
-        finally:
-            buffer.close()
-    return DecodedFrames(images=images, tactile=tactile)
-
-
 class TactileBatches(Dataset):
     """Loads a :class:`BatchRequest`: images (or cached tokens) and tactile targets.
 
@@ -625,6 +586,24 @@ class TactileBatches(Dataset):
             )
         out["images"] = images.contiguous()
         return out
+
+
+def decode_frames(
+    batches: TactileBatches, *, block_rows: int = 256, progress: Callable[[int, int], None] | None = None
+) -> DecodedFrames:
+    """Every frame of ``batches`` read and preprocessed once, through its own batch reads (blocks of
+    ``block_rows`` consecutive positions, no augmentation), so a batch taken from the result equals
+    the batch it would read. ``progress(done, total)`` after each block."""
+    n = len(batches)
+    images = torch.empty((n, 3, batches.img_size, batches.img_size), dtype=torch.float32)
+    tactile = torch.empty((n, *TACTILE_SHAPE), dtype=torch.float32)
+    for lo in range(0, n, block_rows):
+        hi = min(n, lo + block_rows)
+        batch = batches[BatchRequest(np.arange(lo, hi), seed=None)]
+        images[lo:hi], tactile[lo:hi] = batch["images"], batch["tactile"]
+        if progress is not None:
+            progress(hi, n)
+    return DecodedFrames(images=images, tactile=tactile)
 
 
 def _read_cache_rows(array: zarr.Array, rows: np.ndarray) -> np.ndarray:
