@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from feltcli.augment import AugmentConfig, augment_store
-from feltcli.encoder import EncoderConfig
-from feltcli.generator import GeneratorConfig, build_model
-from feltcli.inference import TactileGenerator
-from feltcli.replay_buffer import ReplayBuffer
+from feltcli.augment.run import AugmentConfig, augment_store
+from feltcli.model.encoder import EncoderConfig
+from feltcli.model.generator import GeneratorConfig, build_model
+from feltcli.model.inference import TactileGenerator
+from feltcli.store.replay_buffer import ReplayBuffer
 
 
 def camera_like_frames(n: int, size: int, seed: int) -> np.ndarray:

@@ -91,7 +91,8 @@ def _tensor_bytes(obj: object) -> bytes:
     if isinstance(obj, torch.Tensor):
         return obj.detach().cpu().contiguous().numpy().tobytes()
     if isinstance(obj, dict):
-        return b"".join(str(k).encode() + _tensor_bytes(v) for k, v in sorted(obj.items(), key=lambda kv: str(kv[0])))
+        items = sorted(obj.items(), key=lambda kv: str(kv[0]))
+        return b"".join(str(k).encode() + _tensor_bytes(v) for k, v in items)
     if isinstance(obj, list | tuple):
         return b"".join(_tensor_bytes(v) for v in obj)
     return repr(obj).encode()
@@ -150,7 +151,9 @@ def compare(before: dict[str, str], after: dict[str, str]) -> int:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("paths", nargs=2, type=Path)
     parser.add_argument("--compare", action="store_true")
     args = parser.parse_args()

@@ -34,10 +34,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 from augment_bench import camera_like_frames  # noqa: E402
-from feltcli.checkpoint import save_checkpoint  # noqa: E402
-from feltcli.encoder import EncoderConfig  # noqa: E402
-from feltcli.generator import GeneratorConfig, build_model  # noqa: E402
-from feltcli.replay_buffer import ReplayBuffer  # noqa: E402
+from feltcli.model.checkpoint import save_checkpoint  # noqa: E402
+from feltcli.model.encoder import EncoderConfig  # noqa: E402
+from feltcli.model.generator import GeneratorConfig, build_model  # noqa: E402
+from feltcli.store.replay_buffer import ReplayBuffer  # noqa: E402
 
 
 def write_checkpoint(path: Path, preset: str) -> Path:

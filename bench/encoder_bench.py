@@ -20,7 +20,7 @@ import time
 
 import torch
 
-from feltcli.encoder import DinoV2Encoder, EncoderConfig
+from feltcli.model.encoder import DinoV2Encoder, EncoderConfig
 
 
 def forward_flops(config: EncoderConfig, n_blocks: int) -> float:

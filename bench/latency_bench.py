@@ -28,9 +28,9 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from feltcli.encoder import EncoderConfig
-from feltcli.generator import GeneratorConfig, build_model
-from feltcli.inference import TactileGenerator
+from feltcli.model.encoder import EncoderConfig
+from feltcli.model.generator import GeneratorConfig, build_model
+from feltcli.model.inference import TactileGenerator
 
 TARGET_MS = 5.0
 

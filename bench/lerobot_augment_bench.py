@@ -26,13 +26,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from feltcli.augment import AugmentConfig, augment_store
-from feltcli.encoder import EncoderConfig
-from feltcli.generator import GeneratorConfig, build_model
-from feltcli.inference import TactileGenerator
-from feltcli.lerobot_export import ExportConfig, export_lerobot
-from feltcli.lerobot_format import FramePrep, LeRobotDir, VideoFrameReader
-from feltcli.replay_buffer import ReplayBuffer
+from feltcli.augment.run import AugmentConfig, augment_store
+from feltcli.lerobot.export import ExportConfig, export_lerobot
+from feltcli.lerobot.format import FramePrep, LeRobotDir, VideoFrameReader
+from feltcli.model.encoder import EncoderConfig
+from feltcli.model.generator import GeneratorConfig, build_model
+from feltcli.model.inference import TactileGenerator
+from feltcli.store.replay_buffer import ReplayBuffer
 from lerobot_export_bench import camera_like_frames
 
 

@@ -2,7 +2,7 @@
 
 Encoding the camera frames is the floor of an export; everything else (reading the store, decoding
 its JPEG-XL frames, parquet rows, LeRobot's statistics, joining the episode videos, meta/) should
-hide behind it or cost little. The bound is :class:`feltcli.lerobot_format.VideoEncoder` alone, with
+hide behind it or cost little. The bound is :class:`feltcli.lerobot.format.VideoEncoder` alone, with
 the export's settings, on the same frames already decoded in memory, one mp4 per episode. The figure
 is export frames/s ÷ encoder-alone frames/s (target ≥ 0.8), median of interleaved pairs.
 
@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from feltcli.lerobot_export import ExportConfig, export_lerobot
-from feltcli.lerobot_format import VideoEncoder
-from feltcli.replay_buffer import ReplayBuffer
+from feltcli.lerobot.export import ExportConfig, export_lerobot
+from feltcli.lerobot.format import VideoEncoder
+from feltcli.store.replay_buffer import ReplayBuffer
 
 
 def camera_like_frames(n: int, size: int, seed: int) -> np.ndarray:

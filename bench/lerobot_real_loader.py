@@ -31,13 +31,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from feltcli.augment import AugmentConfig, augment_store
-from feltcli.checkpoint import save_checkpoint
-from feltcli.encoder import EncoderConfig
-from feltcli.generator import GeneratorConfig, build_model
-from feltcli.lerobot_export import ExportConfig, export_lerobot
-from feltcli.lerobot_format import FramePrep, LeRobotDir, VideoFrameReader
-from feltcli.replay_buffer import ReplayBuffer
+from feltcli.augment.run import AugmentConfig, augment_store
+from feltcli.lerobot.export import ExportConfig, export_lerobot
+from feltcli.lerobot.format import FramePrep, LeRobotDir, VideoFrameReader
+from feltcli.model.checkpoint import save_checkpoint
+from feltcli.model.encoder import EncoderConfig
+from feltcli.model.generator import GeneratorConfig, build_model
+from feltcli.store.replay_buffer import ReplayBuffer
 
 CHECK = Path(__file__).with_name("lerobot_real_loader_check.py")
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1"}

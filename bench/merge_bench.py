@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from feltcli.demo_raw import DemoConfig, generate_raw_dataset
-from feltcli.merge import merge_stores
-from feltcli.sync import SyncSettings, sync_dataset
+from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+from feltcli.store.merge import merge_stores
+from feltcli.sync.dataset import SyncSettings, sync_dataset
 
 RAW = DemoConfig(n_episodes=12, duration_s=10.0, width=640, height=480, seed=31)
 """Twelve 10 s episodes (≈ 7,000 frames, ≈ 245 MiB): opening the stores and making the output's arrays

@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from feltcli.lpips import Lpips, LpipsScorer, tactile_to_lpips_input
-from feltcli.metrics import DEFAULT_BLOCK_ROWS, MetricAccumulator, MetricsConfig, evaluate_stores
-from feltcli.replay_buffer import ReplayBuffer
+from feltcli.eval.lpips import Lpips, LpipsScorer, tactile_to_lpips_input
+from feltcli.eval.metrics import DEFAULT_BLOCK_ROWS, MetricAccumulator, MetricsConfig, evaluate_stores
+from feltcli.store.replay_buffer import ReplayBuffer
 
 
 def synthetic(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -1,7 +1,7 @@
 """`felt sync` speed and memory against the bound measured in the same run: decoding the video.
 
 For each case (640×480 H.264, 1920×1080 H.264, 2704×1520 HEVC) the example generator
-(``feltcli.demo_raw``) writes a raw set once (cached by its settings); then, in one run:
+(``feltcli.raw.demo``) writes a raw set once (cached by its settings); then, in one run:
 
 - **bound**: a bare PyAV decode of the same videos (threaded, no conversion), measured before and
   after the sync and averaged, so that load from other processes on the machine hits both figures;
@@ -42,12 +42,12 @@ import av
 import cv2
 import numpy as np
 
-from feltcli.demo_raw import DemoConfig, generate_raw_dataset
-from feltcli.raw_episode import find_episodes
-from feltcli.replay_buffer import ReplayBuffer
-from feltcli.sync import SyncSettings, prepare_episode, sync_dataset
-from feltcli.video import FrameReader, luma_plane
-from feltcli.visual import TagDetector, halve, inpaint_quads
+from feltcli.frames.cleanup import TagDetector, halve, inpaint_quads
+from feltcli.frames.video import FrameReader, luma_plane
+from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+from feltcli.raw.episode import find_episodes
+from feltcli.store.replay_buffer import ReplayBuffer
+from feltcli.sync.dataset import SyncSettings, prepare_episode, sync_dataset
 
 CASES = {
     "480": DemoConfig(n_episodes=2, duration_s=6.0, width=640, height=480, codec="h264", seed=11),

@@ -31,11 +31,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from feltcli.generator import build_model
-from feltcli.losses import felt_loss
-from feltcli.replay_buffer import ReplayBuffer, make_compressor
-from feltcli.train import parameter_groups, preset_config
-from feltcli.training_data import (
+from feltcli.model.generator import build_model
+from feltcli.model.losses import felt_loss
+from feltcli.store.replay_buffer import ReplayBuffer, make_compressor
+from feltcli.train.data import (
     BatchPlan,
     TactileBatches,
     build_feature_cache,
@@ -43,6 +42,7 @@ from feltcli.training_data import (
     make_loader,
     split_by_episode,
 )
+from feltcli.train.loop import parameter_groups, preset_config
 
 
 def synthetic_store(path: Path, n_episodes: int, frames: int, seed: int = 0) -> Path:

@@ -3,7 +3,7 @@
     python examples/make_demo_raw.py demo/raw
     python examples/make_demo_raw.py big/raw --episodes 40 --duration 12 --codec hevc --dropout 2,4
 
-The logic lives in feltcli.demo_raw; this script parses flags and draws a progress bar.
+The logic lives in feltcli.raw.demo; this script parses flags and draws a progress bar.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from pathlib import Path
 from rich import progress as rp
 from rich.console import Console
 
-from feltcli.demo_raw import DemoConfig, generate_raw_dataset
-from feltcli.errors import USER_ERROR_EXIT_CODE, FeltError
+from feltcli.base.errors import USER_ERROR_EXIT_CODE, FeltError
+from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 
 DEFAULTS = DemoConfig()
 

@@ -23,9 +23,9 @@ from pathlib import Path
 import av
 import numpy as np
 
-from feltcli.augment import resolve_checkpoint
-from feltcli.inference import TactileGenerator
-from feltcli.replay_buffer import ReplayBuffer
+from feltcli.augment.run import resolve_checkpoint
+from feltcli.model.inference import TactileGenerator
+from feltcli.store.replay_buffer import ReplayBuffer
 
 POLICY_HZ = 10.0  # paper §"Experiments" (baselines): "Policies are trained and deployed at 10 Hz"
 

@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from feltcli import ReplayBuffer
-from feltcli.errors import FeltError
+from feltcli.base.errors import FeltError
 
 
 def main() -> int:

@@ -4,7 +4,7 @@ Each command lives in its own module of this package (``cli/sync.py`` …) and i
 A command module declares its options (its typed signature) but imports its core module inside the
 command, when it runs: ``felt --help``, ``felt --version`` and ``felt COMMAND --help`` import
 neither torch nor zarr (``tests/test_cli.py`` checks; ``bench/startup_bench.py`` times them).
-A :class:`~feltcli.errors.FeltError` becomes one red line on stderr and exit code 2; any other
+A :class:`~feltcli.base.errors.FeltError` becomes one red line on stderr and exit code 2; any other
 exception is a bug and shows its traceback.
 """
 
@@ -20,10 +20,10 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-import feltcli
+from feltcli.base.errors import USER_ERROR_EXIT_CODE, FeltError
+from feltcli.base.version import __version__
 from feltcli.cli import augment, baseline, export, inspect, merge, metrics, sync, train
 from feltcli.cli._help import FeltGroup
-from feltcli.errors import USER_ERROR_EXIT_CODE, FeltError
 
 app = typer.Typer(
     cls=FeltGroup,
@@ -43,7 +43,7 @@ app = typer.Typer(
 
 def _version_callback(value: bool) -> None:
     if value:
-        typer.echo(f"felt {feltcli.__version__}")
+        typer.echo(f"felt {__version__}")
         raise typer.Exit(0)
 
 

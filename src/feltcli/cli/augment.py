@@ -1,4 +1,4 @@
-"""`felt augment`: parse, call :func:`feltcli.augment.augment_store`, draw progress, print the summary."""
+"""`felt augment`: parse, call :func:`feltcli.augment.run.augment_store`, draw progress, print the summary."""
 
 from __future__ import annotations
 
@@ -21,12 +21,12 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
+from feltcli.base.defaults import AUGMENT_BATCH_SIZE, AUGMENT_MODES, DEFAULT_RGB_KEY, LATENT_POOLS
+from feltcli.base.errors import USER_ERROR_EXIT_CODE, ConfigError
 from feltcli.cli._help import FeltCommand
-from feltcli.defaults import AUGMENT_BATCH_SIZE, AUGMENT_MODES, DEFAULT_RGB_KEY, LATENT_POOLS
-from feltcli.errors import USER_ERROR_EXIT_CODE, ConfigError
 
 if TYPE_CHECKING:
-    from feltcli.augment import AugmentProgress, AugmentReport
+    from feltcli.augment.run import AugmentProgress, AugmentReport
 
 console = Console(stderr=True, highlight=False)
 
@@ -145,9 +145,9 @@ def augment(
     """
     import torch
 
-    from feltcli import distributed
-    from feltcli.augment import AugmentConfig, augment_store
-    from feltcli.inference import PRECISIONS
+    from feltcli.augment.run import AugmentConfig, augment_store
+    from feltcli.base import distributed
+    from feltcli.model.inference import PRECISIONS
 
     config = AugmentConfig(
         mode=_choice(mode, AUGMENT_MODES, "--mode"),  # type: ignore[arg-type]
@@ -167,7 +167,7 @@ def augment(
         crop=crop,
     )
     config.validate()
-    from feltcli.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
 
     if json_report is not None:
         check_no_overlap(json_report, [store, output, checkpoint], what="--json path")

@@ -1,4 +1,5 @@
-"""`felt baseline nn|zeros|mean-train-frame`: parse, call :mod:`feltcli.baselines`, draw progress, print."""
+"""`felt baseline nn|zeros|mean-train-frame`:
+call :mod:`feltcli.eval.baselines`, draw progress, print."""
 
 from __future__ import annotations
 
@@ -20,11 +21,11 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from feltcli.base.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 from feltcli.cli._help import FeltCommand, FeltGroup
-from feltcli.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 
 if TYPE_CHECKING:
-    from feltcli.baselines import BaselineResult, ProgressCallback
+    from feltcli.eval.baselines import BaselineResult, ProgressCallback
 
 console = Console(stderr=True, highlight=False)
 
@@ -74,14 +75,14 @@ def _summary(result: BaselineResult, json_path: Path | None) -> None:
             table.add_row(name.replace("_", " "), str(result.attrs[name]))
     Console(highlight=False).print(table)
     if json_path is not None:
-        from feltcli.outputs import write_json_report
+        from feltcli.base.outputs import write_json_report
 
         payload = {"target": result.target, "key": result.key, "n_rows": result.n_rows, "attrs": result.attrs}
         write_json_report(json_path, payload, command=f"baseline {result.attrs.get('baseline')}")
 
 
 def _check_json(json_path: Path | None, overwrite: bool, stores: list[Path]) -> None:
-    from feltcli.outputs import check_json_report, check_no_overlap
+    from feltcli.base.outputs import check_json_report, check_no_overlap
 
     if json_path is not None:
         check_no_overlap(json_path, stores, what="--json path")
@@ -133,7 +134,11 @@ def nn(
 
     [bold]Example:[/bold] felt baseline nn train.zarr test.zarr --checkpoint runs/tiny/best.pt
     """
-    from feltcli.baselines import encoder_descriptor_fn, load_retrieval_encoder, nearest_neighbour_baseline
+    from feltcli.eval.baselines import (
+        encoder_descriptor_fn,
+        load_retrieval_encoder,
+        nearest_neighbour_baseline,
+    )
 
     _check_json(json_path, overwrite, [train, target])
     encoder, info = load_retrieval_encoder(
@@ -171,7 +176,7 @@ def zeros(
 
     [bold]Example:[/bold] felt baseline zeros test.zarr
     """
-    from feltcli.baselines import zeros_baseline
+    from feltcli.eval.baselines import zeros_baseline
 
     _check_json(json_path, overwrite, [target])
     with _progress() as progress:
@@ -200,7 +205,7 @@ def mean_train_frame(
 
     [bold]Example:[/bold] felt baseline mean-train-frame train.zarr test.zarr
     """
-    from feltcli.baselines import mean_train_frame_baseline
+    from feltcli.eval.baselines import mean_train_frame_baseline
 
     _check_json(json_path, overwrite, [train, target])
     with _progress() as progress:

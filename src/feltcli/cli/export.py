@@ -1,4 +1,4 @@
-"""`felt export lerobot`: parse, call :func:`feltcli.lerobot_export.export_lerobot`, draw progress, print."""
+"""`felt export lerobot`: parse, call :func:`feltcli.lerobot.export.export_lerobot`, draw progress, print."""
 
 from __future__ import annotations
 
@@ -75,8 +75,8 @@ def lerobot(
 
     [bold]Example:[/bold] felt export lerobot demo/train.zarr out_lerobot --vcodec h264
     """
-    from feltcli.lerobot_export import ExportConfig, ExportProgress, export_lerobot
-    from feltcli.outputs import check_json_report, write_json_report
+    from feltcli.base.outputs import check_json_report, write_json_report
+    from feltcli.lerobot.export import ExportConfig, ExportProgress, export_lerobot
 
     config = ExportConfig(
         fps=fps,

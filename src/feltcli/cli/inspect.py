@@ -1,4 +1,5 @@
-"""`felt inspect`: parse, call :func:`feltcli.inspection.inspect_store` (and ``fix_metadata``), print."""
+"""`felt inspect`:
+call :func:`feltcli.store.inspection.inspect_store` (and ``fix_metadata``), print."""
 
 from __future__ import annotations
 
@@ -34,8 +35,8 @@ def inspect(
 
     [bold]Example:[/bold] felt inspect demo/train.zarr --loader diffusion_policy
     """
-    from feltcli.errors import ConfigError
-    from feltcli.inspection import fix_metadata, inspect_store
+    from feltcli.base.errors import ConfigError
+    from feltcli.store.inspection import fix_metadata, inspect_store
 
     families = tuple(loader) or FAMILIES
     unknown = sorted(set(families) - set(FAMILIES))
@@ -59,7 +60,7 @@ def _size(n: int) -> str:
 
 
 def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: ANN001  (an Inspection)
-    from feltcli.inspection import FAMILY_NAMES
+    from feltcli.store.inspection import FAMILY_NAMES
 
     console = Console(highlight=False)
     summary = Table(title=f"felt inspect {escape(ins.path)}", show_header=False, title_justify="left")

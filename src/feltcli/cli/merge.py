@@ -1,4 +1,4 @@
-"""`felt merge STORES... OUT`: parse, call :func:`feltcli.merge.merge_stores`, draw progress, print."""
+"""`felt merge STORES... OUT`: parse, call :func:`feltcli.store.merge.merge_stores`, draw progress, print."""
 
 from __future__ import annotations
 
@@ -18,11 +18,11 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from feltcli.base.errors import ConfigError
 from feltcli.cli._help import FeltCommand
-from feltcli.errors import ConfigError
 
 if TYPE_CHECKING:
-    from feltcli.merge import MergeProgress, MergeReport
+    from feltcli.store.merge import MergeProgress, MergeReport
 
 
 def merge(
@@ -61,8 +61,8 @@ def merge(
 
     [bold]Example:[/bold] felt merge day1.zarr day2.zarr all.zarr --order name
     """
-    from feltcli.merge import merge_stores
-    from feltcli.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.store.merge import merge_stores
 
     if len(stores) < 2:
         raise ConfigError("give the stores to merge and then the output store (at least two paths)")

@@ -1,4 +1,5 @@
-"""`felt metrics`: parse, call :func:`feltcli.metrics.evaluate_stores`, print tables, write JSON / report."""
+"""`felt metrics`:
+call :func:`feltcli.eval.metrics.evaluate_stores`, print tables, write JSON / report."""
 
 from __future__ import annotations
 
@@ -18,14 +19,14 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
+from feltcli.base.errors import ConfigError
 from feltcli.cli._help import FeltCommand
-from feltcli.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
-from feltcli.errors import ConfigError
 
 if TYPE_CHECKING:
     import numpy as np
 
-    from feltcli.metrics import MetricsReport
+    from feltcli.eval.metrics import MetricsReport
 
 console = Console(stderr=True, highlight=False)
 
@@ -104,10 +105,10 @@ def metrics(
 
     [bold]Example:[/bold] felt metrics pred.zarr gt.zarr --json metrics.json
     """
-    from feltcli.lpips import load_lpips_scorer
-    from feltcli.metrics import MetricsConfig, evaluate_stores
-    from feltcli.outputs import check_json_report, check_no_overlap, write_json_report
-    from feltcli.report import check_report_dir, choose_sample_rows, collect_samples, write_report
+    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.eval.lpips import load_lpips_scorer
+    from feltcli.eval.metrics import MetricsConfig, evaluate_stores
+    from feltcli.eval.report import check_report_dir, choose_sample_rows, collect_samples, write_report
 
     if align not in ("index", "timestamp"):
         raise ConfigError(f"--align {align!r} is not one of index, timestamp")
@@ -186,7 +187,7 @@ def metrics(
 
 
 def _episode_ends(path: Path) -> np.ndarray:
-    from feltcli.readers import open_readable
+    from feltcli.lerobot.readers import open_readable
 
     with open_readable(path) as rb:  # a replay buffer or a LeRobot dataset
         return rb.episode_ends
@@ -197,7 +198,7 @@ def _fmt(value: float, digits: int = 4) -> str:
 
 
 def overall_table(result: MetricsReport) -> Table:
-    from feltcli.report import METRIC_LABELS
+    from feltcli.eval.report import METRIC_LABELS
 
     table = Table(
         title=f"felt metrics: {result.n_frames:,} frames, {len(result.per_episode)} episodes",

@@ -1,4 +1,5 @@
-"""`felt sync RAW OUT`: parse flags, run :func:`feltcli.sync.sync_dataset`, draw progress and the report."""
+"""`felt sync RAW OUT`:
+run :func:`feltcli.sync.dataset.sync_dataset`, draw progress and the report."""
 
 from __future__ import annotations
 
@@ -26,12 +27,12 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
-from feltcli import defaults
+from feltcli.base import defaults
+from feltcli.base.errors import USER_ERROR_EXIT_CODE, ConfigError, InputError
 from feltcli.cli._help import FeltCommand
-from feltcli.errors import USER_ERROR_EXIT_CODE, ConfigError, InputError
 
 if TYPE_CHECKING:
-    from feltcli.sync import SyncProgress, SyncReport, SyncSettings
+    from feltcli.sync.dataset import SyncProgress, SyncReport, SyncSettings
 
 
 class _RateColumn(ProgressColumn):
@@ -46,7 +47,7 @@ class _RateColumn(ProgressColumn):
 
 def _settings(config: Path | None, flags: dict[str, Any]) -> SyncSettings:
     """Defaults ← ``--config`` JSON file ← flags given on the command line."""
-    from feltcli.sync import SyncSettings
+    from feltcli.sync.dataset import SyncSettings
 
     values: dict[str, Any] = {}
     if config is not None:
@@ -185,9 +186,9 @@ def sync(
 
     [bold]Example:[/bold] felt sync raw/ out.zarr --workers 2 --json report.json
     """
-    from feltcli.outputs import check_json_report, check_no_overlap, write_json_report
-    from feltcli.sharding import parse_shard
-    from feltcli.sync import default_workers, sync_dataset
+    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.sync.dataset import default_workers, sync_dataset
+    from feltcli.sync.sharding import parse_shard
 
     if json_path is not None:
         check_no_overlap(json_path, [raw, out], what="--json path")
@@ -281,8 +282,8 @@ def _sync_across_ranks(
     on_progress: Callable[[SyncProgress], None],
 ) -> SyncReport | None:
     """Under torchrun: this rank's share, rank 0's merge; the report on rank 0, None elsewhere."""
-    from feltcli import distributed
-    from feltcli.sharded_sync import sync_across_ranks
+    from feltcli.base import distributed
+    from feltcli.sync.sharded import sync_across_ranks
 
     ctx = distributed.setup("cpu")
     try:

@@ -1,4 +1,4 @@
-"""`felt train`: parse the options, call :func:`feltcli.train.train`, draw progress and tables."""
+"""`felt train`: parse the options, call :func:`feltcli.train.loop.train`, draw progress and tables."""
 
 from __future__ import annotations
 
@@ -14,12 +14,12 @@ from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from feltcli.base.defaults import ABLATIONS, TRAIN_PRECISIONS, TRAIN_PRESETS
+from feltcli.base.errors import USER_ERROR_EXIT_CODE, ConfigError, FeltError
 from feltcli.cli._help import FeltCommand
-from feltcli.defaults import ABLATIONS, TRAIN_PRECISIONS, TRAIN_PRESETS
-from feltcli.errors import USER_ERROR_EXIT_CODE, ConfigError, FeltError
 
 if TYPE_CHECKING:
-    from feltcli.train import RunConfig, TrainEvent, TrainResult
+    from feltcli.train.loop import RunConfig, TrainEvent, TrainResult
 
 console = Console(stderr=True, highlight=False)
 
@@ -196,10 +196,10 @@ def train(
     """
     import torch
 
-    from feltcli import distributed
-    from feltcli.cores import usable_cores
-    from feltcli.train import resolve_device
-    from feltcli.train import train as run_training
+    from feltcli.base import distributed
+    from feltcli.base.cores import usable_cores
+    from feltcli.train.loop import resolve_device
+    from feltcli.train.loop import train as run_training
 
     ctx = distributed.context_from_env()
     try:
@@ -261,7 +261,7 @@ def train(
             "last_val": result.last_val,
             "config": result.config,
         }
-        from feltcli.outputs import write_json_report
+        from feltcli.base.outputs import write_json_report
 
         write_json_report(json_path, summary, command="train")
 
@@ -301,7 +301,7 @@ def _config_from_options(
     cache_features: bool,
 ) -> RunConfig | None:
     """The run config the options ask for (None: a resumed run's own, unchanged)."""
-    from feltcli.train import RUNTIME_FIELDS, apply_overrides, load_config_file, preset_config
+    from feltcli.train.loop import RUNTIME_FIELDS, apply_overrides, load_config_file, preset_config
 
     train_overrides: dict[str, Any] = {}
     for name, value in train_flags.items():
@@ -335,15 +335,15 @@ def _config_from_options(
             config = apply_overrides(config, load_config_file(config_file))
         config = apply_overrides(config, overrides)
 
-    from feltcli.outputs import check_json_report
+    from feltcli.base.outputs import check_json_report
 
     check_json_report(json_path, allowed=overwrite or resume, flag="--resume or --overwrite")
     return config
 
 
 def _resumed_config(out: Path, runtime: dict[str, Any]) -> RunConfig:
-    from feltcli.checkpoint import read_checkpoint
-    from feltcli.train import RunConfig, apply_overrides
+    from feltcli.model.checkpoint import read_checkpoint
+    from feltcli.train.loop import RunConfig, apply_overrides
 
     saved = read_checkpoint(out / "last.pt")["config"]
     return apply_overrides(RunConfig.from_dict(saved), {"train": runtime})

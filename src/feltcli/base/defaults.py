@@ -1,0 +1,56 @@
+"""Defaults and names that both the core modules and the `felt` help use, in one module that imports
+nothing: ``felt COMMAND --help`` shows them without importing torch, zarr or OpenCV.
+
+The core modules take these values from here (``feltcli.sync.timeline.RGB_LATENCY_S`` is this
+``RGB_LATENCY_S``), so each has one source. The last block copies names that
+:mod:`feltcli.train.loop` and :mod:`feltcli.model.generator` define themselves; ``tests/test_cli.py`` checks
+that the copies agree.
+"""
+
+from __future__ import annotations
+
+# Replay-buffer keys (the Diffusion Policy / UMI layout).
+DEFAULT_RGB_KEY = "camera0_rgb"
+DEFAULT_TACTILE_KEY = "camera0_tactile"
+"""The key Touch-in-the-Wild-style visuo-tactile policies read, so they train on generated data unchanged."""
+
+# felt sync: the paper's supplement, "Timestamp Alignment".
+RGB_LATENCY_S = 0.315
+"""GoPro→HDMI capture latency (paper supplement, "Timestamp Alignment"), QR-code calibrated."""
+TACTILE_LATENCY_S = 0.020
+"""FlexiTac tactile latency (paper supplement, "Timestamp Alignment")."""
+ROBOT_LATENCY_S = 0.001
+"""xArm7 robot-state latency (paper supplement, "Timestamp Alignment")."""
+MAX_TACTILE_GAP_S = 0.100
+"""Episodes whose largest RGB-to-tactile matching gap exceeds this are excluded (paper supplement)."""
+OUTPUT_SIZE = 224
+"""Stored frame side (paper supplement, "Timestamp Alignment": centre-cropped and resized to 224×224)."""
+ARUCO_DICT = "DICT_4X4_50"
+ARUCO_DETECT_WIDTH = 720
+"""Tags are detected on the luma reduced by a whole factor to at most this width (2704 → 676,
+1920 → 640): ≈ 1–2 ms instead of ≈ 24 ms at 2704×1520, 100 % recall against full-resolution
+detection on the example dataset (``bench/sync_bench.py`` prints the recall)."""
+INPAINT_METHOD = "fill"
+IMAGE_CODEC = "jpegxl"
+BLOCK_FRAMES = 128
+"""Rows per block: a 224² RGB block is 19 MB; bigger blocks amortize the per-block low-dim writes."""
+
+# felt augment
+AUGMENT_MODES: tuple[str, ...] = ("tactile", "latent")
+LATENT_POOLS: tuple[str, ...] = ("none", "mean")
+AUGMENT_BATCH_SIZE = 32
+
+# felt metrics
+LPIPS_SIZE: tuple[int, int] = (48, 256)
+
+# felt baseline: the prediction key each baseline writes by default.
+BASELINE_KEYS = {
+    "nn": "camera0_tactile_pred_nn",
+    "zeros": "camera0_tactile_pred_zeros",
+    "mean-train-frame": "camera0_tactile_pred_mean",
+}
+
+# felt train: copies of feltcli.train.loop.PRESETS / PRECISIONS and feltcli.model.generator.ABLATIONS.
+TRAIN_PRESETS: tuple[str, ...] = ("tiny", "paper")
+TRAIN_PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
+ABLATIONS: tuple[str, ...] = ("none", "no-panel-exchange", "single-decoder", "no-conv-head")

@@ -1,0 +1,1 @@
+"""Scoring predictions: the paper's metrics (``metrics``), the visual report, LPIPS and the baselines."""

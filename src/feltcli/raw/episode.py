@@ -1,0 +1,388 @@
+"""Readers for the raw demonstration layout (``/work/shared/raw-format.md``, ``docs/raw-format.md``).
+
+One folder per episode::
+
+    <episode>/rgb.mp4 [rgb_timestamps.npy] tactile.json|tactile.npz robot.csv|robot.npz [meta.json] [mask]
+
+Every reader checks what it reads and raises :class:`~feltcli.base.errors.InputError` naming the file and
+the problem (bad JSON, a missing column, a pad that is not 12×32, NaN values …), so `felt sync` can
+reject that one episode with a reason and carry on with the others.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from feltcli.base.errors import InputError
+
+PAD_SHAPE = (12, 32)
+"""One FlexiTac pad: 12×32 cells (paper supplement, "Collection Hardware"); two pads make 12×64."""
+TACTILE_JSON_TOPICS = {"left": "topic:/tactile_input_left", "right": "topic:/tactile_input_right"}
+ROBOT_CSV_COLUMNS = ("timestamp", "x", "y", "z", "rx", "ry", "rz", "gripper_width")
+META_KEYS = {"video_start_time", "rgb_latency_s", "tactile_latency_s", "robot_latency_s", "mask"}
+
+
+@dataclass(frozen=True)
+class PadStream:
+    """One tactile pad: received times (s) and 12×32 frames."""
+
+    times: np.ndarray  # (T,) float64
+    values: np.ndarray  # (T, 12, 32) float32
+
+
+@dataclass(frozen=True)
+class TactileStreams:
+    left: PadStream
+    right: PadStream
+
+
+@dataclass(frozen=True)
+class RobotLog:
+    """End-effector pose and gripper width at received times."""
+
+    times: np.ndarray  # (R,) float64
+    eef_pos: np.ndarray  # (R, 3) float64, m
+    eef_rot_axis_angle: np.ndarray  # (R, 3) float64, rotation vector (rad)
+    gripper_width: np.ndarray  # (R,) float64, m
+
+
+@dataclass(frozen=True)
+class EpisodeMeta:
+    """Per-episode overrides from ``meta.json`` (``None`` where the file does not set a key)."""
+
+    video_start_time: float | None = None
+    rgb_latency_s: float | None = None
+    tactile_latency_s: float | None = None
+    robot_latency_s: float | None = None
+    mask: str | None = None
+
+
+@dataclass(frozen=True)
+class RawEpisode:
+    """Where one episode's files are. Which optional files exist is decided by :func:`find_episodes`."""
+
+    name: str
+    folder: Path
+
+    def check_folder(self) -> None:
+        """Raise :class:`InputError` when the episode folder is a link to something that is not there."""
+        if self.folder.is_symlink() and not self.folder.exists():
+            target = os.readlink(self.folder)
+            raise InputError(
+                f"is a link to {target}, which does not exist (a drive or share that is not mounted?)",
+                path=self.folder,
+            )
+
+    @property
+    def video(self) -> Path:
+        return self.folder / "rgb.mp4"
+
+    @property
+    def rgb_timestamps(self) -> Path:
+        return self.folder / "rgb_timestamps.npy"
+
+    @property
+    def meta(self) -> Path:
+        return self.folder / "meta.json"
+
+    def tactile(self) -> Path:
+        """The episode's tactile file (exactly one of tactile.json / tactile.npz)."""
+        return self._one_of("tactile.json", "tactile.npz")
+
+    def robot(self) -> Path:
+        """The episode's robot log (exactly one of robot.csv / robot.npz)."""
+        return self._one_of("robot.csv", "robot.npz")
+
+    def _one_of(self, *names: str) -> Path:
+        present = [self.folder / n for n in names if (self.folder / n).is_file()]
+        if not present:
+            raise InputError(f"missing {' or '.join(names)}", path=self.folder)
+        if len(present) > 1:
+            raise InputError(f"has both {' and '.join(names)}; keep one", path=self.folder)
+        return present[0]
+
+
+def find_episodes(raw_dir: str | Path) -> list[RawEpisode]:
+    """The episode folders of ``raw_dir`` in sorted name order (hidden entries and plain files are skipped).
+
+    A symbolic link whose target is missing (a drive that is not mounted) is an episode too: felt
+    sync rejects it with that reason instead of passing over it without a word.
+    """
+    root = Path(raw_dir)
+    if not root.is_dir():
+        raise InputError("no such raw-data folder" if not root.exists() else "is not a folder", path=root)
+    episodes = [
+        RawEpisode(p.name, p)
+        for p in sorted(root.iterdir())
+        if not p.name.startswith(".") and (p.is_dir() or (p.is_symlink() and not p.exists()))
+    ]
+    if not episodes:
+        raise InputError(
+            "holds no episode folders", path=root, hint="expected raw/<episode>/rgb.mp4, tactile.*, robot.*"
+        )
+    return episodes
+
+
+def _finite(values: np.ndarray, path: Path, what: str) -> None:
+    bad = ~np.isfinite(values)
+    if bad.any():
+        raise InputError(f"{what} has {int(bad.sum())} NaN or infinite values", path=path)
+
+
+def read_meta(path: Path) -> EpisodeMeta:
+    """``meta.json`` if it exists (all keys optional), else no overrides."""
+    if not path.exists():
+        return EpisodeMeta()
+    data = _load_json(path)
+    if not isinstance(data, dict):
+        raise InputError("meta.json must hold a JSON object", path=path)
+    unknown = sorted(set(data) - META_KEYS)
+    if unknown:
+        raise InputError(
+            f"unknown keys {unknown}", path=path, hint=f"known keys: {', '.join(sorted(META_KEYS))}"
+        )
+    numbers: dict[str, float | None] = {}
+    for key in ("video_start_time", "rgb_latency_s", "tactile_latency_s", "robot_latency_s"):
+        value = data.get(key)
+        if value is not None and (
+            isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value)
+        ):
+            raise InputError(f"{key} must be a finite number, got {value!r}", path=path)
+        if key.endswith("_latency_s") and value is not None and value < 0:
+            raise InputError(
+                f"{key} must be >= 0 s, got {value!r} (a latency is how long after the event the sample "
+                "arrived; a negative one would shift the stream the wrong way)",
+                path=path,
+            )
+        numbers[key] = None if value is None else float(value)
+    mask = data.get("mask")
+    if mask is not None and not isinstance(mask, str):
+        raise InputError(f"mask must be a file name, got {mask!r}", path=path)
+    return EpisodeMeta(mask=mask, **numbers)
+
+
+def _load_json(path: Path) -> Any:
+    try:
+        with path.open("rb") as f:
+            return json.load(f)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"bad JSON: {exc.msg} at line {exc.lineno} column {exc.colno}", path=path) from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read: {exc}", path=path) from exc
+
+
+def _pad_values(values: np.ndarray, path: Path, what: str) -> np.ndarray:
+    if values.ndim != 3 or values.shape[1:] != PAD_SHAPE:
+        raise InputError(
+            f"{what} has shape {values.shape}, expected (T, {PAD_SHAPE[0]}, {PAD_SHAPE[1]}): wrong pad shape",
+            path=path,
+        )
+    _finite(values, path, what)
+    return values.astype(np.float32, copy=False)
+
+
+def _times(times: np.ndarray, n: int, path: Path, what: str) -> np.ndarray:
+    if times.ndim != 1:
+        raise InputError(f"{what} has shape {times.shape}, expected one time per sample", path=path)
+    if len(times) != n:
+        raise InputError(f"{what} has {len(times)} times for {n} samples", path=path)
+    check_time_precision(times, path, what)
+    return times.astype(np.float64, copy=False)
+
+
+TIME_RESOLUTION_S = 1e-3
+"""Stored times must resolve at least this (a tactile sample every ~43 ms, a frame every ~17 ms)."""
+
+
+def check_time_precision(times: np.ndarray, path: Path, what: str) -> None:
+    """Refuse times too coarse for their size: float32 epoch seconds step by 128 s.
+
+    A float32 holds 24 significant bits, so at 1.7e9 s consecutive values are 128 s apart: every
+    sample of a recording collapses onto a few values, which later reads as duplicated timestamps.
+    """
+    if not np.issubdtype(times.dtype, np.floating) or np.finfo(times.dtype).bits >= 64 or not len(times):
+        return
+    finite = times[np.isfinite(times)]
+    largest = float(np.max(np.abs(finite.astype(np.float64)))) if len(finite) else 0.0
+    spacing = float(np.spacing(np.asarray(largest, dtype=times.dtype)))
+    if spacing > TIME_RESOLUTION_S:
+        epoch = " epoch seconds need float64" if largest >= 1e6 else " use float64"
+        raise InputError(
+            f"{what} are {times.dtype}: at {largest:.6g} s they step by {spacing:g} s;{epoch}",
+            path=path,
+            hint="save the times as float64",
+        )
+
+
+def read_tactile(path: Path) -> TactileStreams:
+    """``tactile.json`` (Touch-in-the-Wild recorder layout) or ``tactile.npz``."""
+    if path.suffix == ".json":
+        return _read_tactile_json(path)
+    if path.suffix == ".npz":
+        return _read_tactile_npz(path)
+    raise InputError("tactile data must be tactile.json or tactile.npz", path=path)
+
+
+def _read_tactile_json(path: Path) -> TactileStreams:
+    data = _load_json(path)
+    if not isinstance(data, dict):
+        raise InputError("tactile.json must hold a JSON object keyed by topic", path=path)
+    pads = {}
+    for side, topic in TACTILE_JSON_TOPICS.items():
+        stream = data.get(topic)
+        if not isinstance(stream, dict) or "times" not in stream or "values" not in stream:
+            raise InputError(f'missing "{topic}" with "times" and "values"', path=path)
+        rows = stream["values"]
+        if not isinstance(rows, list):
+            raise InputError(f"{topic} values must be a list of rows", path=path)
+        cells = PAD_SHAPE[0] * PAD_SHAPE[1]
+        for i, row in enumerate(rows):
+            if not isinstance(row, list) or len(row) != cells:
+                got = len(row) if isinstance(row, list) else type(row).__name__
+                raise InputError(
+                    f"{topic} row {i} has {got} values, expected {cells} (a 12×32 pad; wrong pad shape)",
+                    path=path,
+                )
+        try:
+            values = np.asarray(rows, dtype=np.float32).reshape(len(rows), *PAD_SHAPE)
+            times = np.asarray(stream["times"], dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{topic} holds non-numeric data ({exc})", path=path) from exc
+        pads[side] = PadStream(
+            _times(times, len(values), path, f"{topic} times"), _pad_values(values, path, topic)
+        )
+    return TactileStreams(**pads)
+
+
+def _load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            missing = [k for k in keys if k not in npz.files]
+            if missing:
+                raise InputError(f"missing arrays {missing} (has {sorted(npz.files)})", path=path)
+            return {k: np.asarray(npz[k]) for k in keys}
+    except InputError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(f"not a readable .npz file ({exc})", path=path) from exc
+
+
+def _numeric(array: np.ndarray, path: Path, what: str) -> np.ndarray:
+    if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
+        raise InputError(f"{what} has dtype {array.dtype}, expected numbers", path=path)
+    return array
+
+
+def _read_tactile_npz(path: Path) -> TactileStreams:
+    arrays = _load_npz(path, ("left_times", "left", "right_times", "right"))
+    pads = {}
+    for side in ("left", "right"):
+        values = _pad_values(_numeric(arrays[side], path, side), path, side)
+        times = _times(
+            _numeric(arrays[f"{side}_times"], path, f"{side}_times"), len(values), path, f"{side}_times"
+        )
+        pads[side] = PadStream(times, values)
+    return TactileStreams(**pads)
+
+
+def read_robot(path: Path) -> RobotLog:
+    """``robot.csv`` (header ``timestamp,x,y,z,rx,ry,rz,gripper_width``) or ``robot.npz``."""
+    if path.suffix == ".csv":
+        table = _read_robot_csv(path)
+        times, pos, rot, width = table[:, 0], table[:, 1:4], table[:, 4:7], table[:, 7]
+    elif path.suffix == ".npz":
+        arrays = _load_npz(path, ("timestamp", "eef_pos", "eef_rot_axis_angle", "gripper_width"))
+        times = _numeric(arrays["timestamp"], path, "timestamp").astype(np.float64)
+        pos = _numeric(arrays["eef_pos"], path, "eef_pos").astype(np.float64)
+        rot = _numeric(arrays["eef_rot_axis_angle"], path, "eef_rot_axis_angle").astype(np.float64)
+        width = _numeric(arrays["gripper_width"], path, "gripper_width").astype(np.float64)
+        if width.ndim == 2 and width.shape[1] == 1:
+            width = width[:, 0]
+        for what, arr, shape in (("eef_pos", pos, 3), ("eef_rot_axis_angle", rot, 3)):
+            if arr.ndim != 2 or arr.shape[1] != shape:
+                raise InputError(f"{what} has shape {arr.shape}, expected (R, {shape})", path=path)
+        if width.ndim != 1:
+            raise InputError(f"gripper_width has shape {width.shape}, expected (R,)", path=path)
+        n = len(pos)
+        if len(rot) != n or len(width) != n:
+            raise InputError(
+                f"eef_pos, eef_rot_axis_angle and gripper_width have {n}, {len(rot)}, {len(width)} rows",
+                path=path,
+            )
+        times = _times(times, n, path, "timestamp")
+    else:
+        raise InputError("robot log must be robot.csv or robot.npz", path=path)
+    if len(times) == 0:
+        raise InputError("robot log has no samples", path=path)
+    for what, arr in (("eef_pos", pos), ("eef_rot_axis_angle", rot), ("gripper_width", width)):
+        _finite(arr, path, what)
+    return RobotLog(times=times, eef_pos=pos, eef_rot_axis_angle=rot, gripper_width=width)
+
+
+def _read_robot_csv(path: Path) -> np.ndarray:
+    try:
+        with path.open(newline="") as f:
+            reader = csv.reader(f)
+            header = [h.strip() for h in next(reader, [])]
+            if tuple(header) != ROBOT_CSV_COLUMNS:
+                raise InputError(
+                    f"header is {','.join(header) or '(empty)'}, expected {','.join(ROBOT_CSV_COLUMNS)}",
+                    path=path,
+                )
+            rows = []
+            for line_no, row in enumerate(reader, start=2):
+                if not row or (len(row) == 1 and not row[0].strip()):
+                    continue
+                if len(row) != len(ROBOT_CSV_COLUMNS):
+                    raise InputError(
+                        f"line {line_no} has {len(row)} fields, expected {len(ROBOT_CSV_COLUMNS)}", path=path
+                    )
+                try:
+                    rows.append([float(v) for v in row])
+                except ValueError as exc:
+                    raise InputError(f"line {line_no}: {exc}", path=path) from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read: {exc}", path=path) from exc
+    return np.asarray(rows, dtype=np.float64).reshape(-1, len(ROBOT_CSV_COLUMNS))
+
+
+def read_rgb_timestamps(path: Path) -> np.ndarray:
+    """``rgb_timestamps.npy``: float (n_frames,) host receive time of each frame."""
+    try:
+        times = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        raise InputError(f"not a readable .npy file ({exc})", path=path) from exc
+    if times.ndim != 1 or not np.issubdtype(times.dtype, np.number):
+        raise InputError(
+            f"has shape {times.shape} and dtype {times.dtype}, expected float64 (n_frames,)", path=path
+        )
+    check_time_precision(times, path, "frame times")
+    return times.astype(np.float64, copy=False)
+
+
+def read_mask(path: Path, frame_size: tuple[int, int]) -> np.ndarray:
+    """A fixed-artifact mask image as a boolean (H, W) *keep* map (white = keep, black = paint out).
+
+    ``frame_size`` is (width, height) of the video; the mask must have the same size.
+    """
+    if not path.is_file():
+        raise InputError("mask file does not exist", path=path)
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise InputError("not a readable image", path=path)
+    width, height = frame_size
+    if image.shape != (height, width):
+        raise InputError(
+            f"mask is {image.shape[1]}×{image.shape[0]} but the video frames are {width}×{height}", path=path
+        )
+    return image >= 128

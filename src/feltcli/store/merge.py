@@ -1,0 +1,397 @@
+"""`felt merge A.zarr B.zarr … OUT.zarr`: episodes of several stores into one, frames never re-encoded.
+
+The reduce step after a sharded `felt sync` (see :mod:`feltcli.sync.sharding`) and the way to combine
+collection days into one training set. Each episode keeps its name and records its source store;
+episodes come in the given order (``order="inputs"``: store after store) or sorted by name across
+all inputs (``order="name"``: what one `felt sync` of all the raw folders writes, so merging the
+parts of a sharded sync gives the store a single run would have, bit for bit).
+
+- **Comparable inputs only**: image keys must have the same frame size, dtype and codec in every
+  input (their chunks are copied byte for byte, one frame per chunk, through
+  :meth:`~feltcli.store.replay_buffer.ReplayBuffer.read_encoded_rows`); low-dim keys the same row shape
+  and dtype (they are re-chunked). A key missing from an input is refused unless ``keys`` leaves it
+  out. Differing sync settings (latencies, gap limit, size, inpainting, …) are refused with the
+  differences listed; ``allow_mixed_settings`` goes on and records each episode's settings.
+- **Safe like every felt write**: the output follows the store rules (a new store appears with its
+  first episodes, episodes are atomic, the store is valid at every moment, ``--overwrite`` replaces
+  only a felt store and only once the new one is complete); ``resume`` continues an interrupted
+  merge, whose episodes are always a prefix of the plan. Short episodes are committed a few at a
+  time (:data:`COMMIT_FRAMES`), each still whole or absent.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from feltcli.base.errors import ConfigError, StoreError
+from feltcli.base.outputs import check_no_overlap
+from feltcli.store.compressors import portable_config
+from feltcli.store.replay_buffer import IMAGE_CODECS, ReplayBuffer, is_image_array, make_compressor
+
+Order = Literal["inputs", "name"]
+MERGE_ATTR = "feltcli_merge"
+BLOCK_ROWS = 1024
+"""Rows per block read and handed to the writer: one journal update per block (frames go over as file
+names, low-dim rows are a few MB)."""
+COMMIT_FRAMES = 8192
+"""Episodes are committed together until they hold this many frames (≈ 2.3 min of 60 fps video):
+each commit costs a few metadata writes and the rewrite of each low-dim key's last chunk (≈ 15-20
+ms), which short episodes would otherwise pay one by one (bench, 7,000 frames of 580-frame
+episodes: merge ÷ cp -r 0.44 with a commit every 2,048 frames, 0.53 with 8,192). Every episode is
+still whole or absent in the output; a resumed merge redoes at most this many frames."""
+SETTING_NAMES = {
+    "rgb_latency_s": "RGB latency",
+    "tactile_latency_s": "tactile latency",
+    "robot_latency_s": "robot latency",
+    "max_tactile_gap_s": "tactile gap limit",
+    "size": "frame size (crop)",
+}
+
+
+@dataclass(frozen=True)
+class PlannedEpisode:
+    source: int  # index into the inputs
+    index: int  # episode index in its source
+    name: str  # the name it gets in the output
+
+
+@dataclass
+class MergeProgress:
+    episodes_done: int
+    episodes_total: int
+    frames_done: int
+    frames_total: int
+    episode: str | None = None
+
+
+@dataclass
+class MergeReport:
+    output: str
+    inputs: list[str]
+    keys: list[str]
+    order: str
+    episodes: int = 0  # in the output at the end
+    episodes_written: int = 0  # by this run
+    episodes_skipped: int = 0  # already there (resume)
+    frames_written: int = 0
+    bytes_copied: int = 0  # image chunks copied as they are
+    seconds: float = 0.0
+    mixed_settings: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+ProgressCallback = Callable[[MergeProgress], None]
+
+
+def _norm(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, default=str)
+
+
+def _settings_differences(settings: list[dict[str, Any] | None], names: list[str]) -> list[str]:
+    """What differs between the inputs' sync settings, one line per setting."""
+    if all(_norm(s) == _norm(settings[0]) for s in settings):
+        return []
+    if any(s is None for s in settings):
+        return [
+            "sync settings: "
+            + ", ".join(
+                f"{n} {'none (not a felt sync store)' if s is None else 'recorded'}"
+                for n, s in zip(names, settings, strict=True)
+            )
+        ]
+    lines = []
+    for key in sorted({k for s in settings if s for k in s}):
+        values = [s.get(key) for s in settings if s is not None]
+        if len({_norm(v) for v in values}) > 1:
+            label = SETTING_NAMES.get(key, key)
+            lines.append(f"{label}: " + ", ".join(f"{n} {v!r}" for n, v in zip(names, values, strict=True)))
+    return lines
+
+
+def _image_codec_name(rb: ReplayBuffer, key: str) -> str:
+    """The felt codec name whose compressor config equals ``key``'s (configs of 0.1.0 included)."""
+    stored = portable_config(rb.compressor_config(key) or {})
+    for name in IMAGE_CODECS:
+        if _norm(portable_config(make_compressor(name).get_config())) == _norm(stored):
+            return name
+    raise StoreError(
+        f"data/{key} is compressed with {stored.get('id')} {stored}, not one of felt's image codecs",
+        path=rb.path,
+        hint="merge copies frames byte for byte into a felt store; copy this store with felt first",
+    )
+
+
+def _choose_keys(sources: list[ReplayBuffer], keys: Sequence[str] | None) -> list[str]:
+    present = [set(rb.keys()) for rb in sources]
+    wanted = sorted(set.union(*present)) if keys is None else list(keys)
+    for key in wanted:
+        missing = [str(rb.path) for rb, have in zip(sources, present, strict=True) if key not in have]
+        if missing:
+            raise StoreError(
+                f"key {key!r} is missing from {', '.join(missing)}",
+                path=sources[0].path,
+                hint="merge only the keys every input has: --keys " + ",".join(k for k in wanted if k != key),
+            )
+    return wanted
+
+
+def _check_comparable(sources: list[ReplayBuffer], keys: list[str]) -> dict[str, str]:
+    """Every key alike in every input (shape, dtype; images also codec); the image codec per key."""
+    first = sources[0]
+    codecs: dict[str, str] = {}
+    for key in keys:
+        shape, dtype = first.row_shape(key), first.dtype(key)
+        image = is_image_array(shape, dtype) and first.chunk_rows(key) == 1
+        if image:
+            codecs[key] = _image_codec_name(first, key)
+        for rb in sources[1:]:
+            if rb.row_shape(key) != shape or rb.dtype(key) != dtype:
+                what = "frames" if image else "rows"
+                raise StoreError(
+                    f"{key}: {what} of {first.path} are {dtype} {shape}, of {rb.path} {rb.dtype(key)} "
+                    f"{rb.row_shape(key)}; stored frames must be comparable to be merged",
+                    path=rb.path,
+                    hint="sync both with the same --size" if image else "merge stores of the same kind",
+                )
+            if image and (rb.chunk_rows(key) != 1 or _image_codec_name(rb, key) != codecs[key]):
+                raise StoreError(
+                    f"{key}: {first.path} is stored as {codecs[key]}, {rb.path} as "
+                    f"{_image_codec_name(rb, key)}; frames are copied as they are, so the codecs must match",
+                    path=rb.path,
+                    hint="sync both with the same --image-codec",
+                )
+    return codecs
+
+
+class _ChunkReader:
+    """Rows of one low-dim key of a source, read a whole chunk at a time and the last chunk kept.
+
+    A low-dim chunk (~1 MiB) usually holds many short episodes; reading each episode's rows through
+    zarr would decompress the chunk once per episode (and per block).
+    """
+
+    def __init__(self, rb: ReplayBuffer, key: str):
+        self._rb, self._key = rb, key
+        self._chunk_rows = rb.chunk_rows(key)
+        self._cached: tuple[int, np.ndarray] | None = None
+
+    def read(self, lo: int, hi: int) -> np.ndarray:
+        parts = []
+        while lo < hi:
+            c = lo // self._chunk_rows
+            if self._cached is None or self._cached[0] != c:
+                self._cached = (c, self._rb.read_chunk(self._key, c))
+            first = c * self._chunk_rows
+            stop = min(hi, first + self._chunk_rows)
+            parts.append(self._cached[1][lo - first : stop - first])
+            lo = stop
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def plan_episodes(sources: list[ReplayBuffer], order: Order, *, prefix_names: bool) -> list[PlannedEpisode]:
+    """The output's episodes, in order; refuses two episodes of the same name."""
+    planned = []
+    for s, rb in enumerate(sources):
+        stem = rb.path.name.removesuffix(".zip").removesuffix(".zarr")
+        for i, name in enumerate(rb.episode_names):
+            planned.append(PlannedEpisode(s, i, f"{stem}/{name}" if prefix_names else name))
+    if order == "name":
+        planned.sort(key=lambda e: (e.name, e.source, e.index))
+    elif order != "inputs":
+        raise ConfigError(f"unknown episode order {order!r}", hint="use inputs or name")
+    seen: dict[str, PlannedEpisode] = {}
+    for episode in planned:
+        other = seen.setdefault(episode.name, episode)
+        if other is not episode:
+            raise StoreError(
+                f"episode {episode.name!r} is in {sources[other.source].path} and in "
+                f"{sources[episode.source].path}",
+                path=sources[episode.source].path,
+                hint="pass --prefix-names to name each episode after its store (STORE/EPISODE)",
+            )
+    return planned
+
+
+def merge_stores(
+    inputs: Sequence[str | os.PathLike[str]],
+    output: str | os.PathLike[str],
+    *,
+    keys: Sequence[str] | None = None,
+    order: Order = "inputs",
+    allow_mixed_settings: bool = False,
+    prefix_names: bool = False,
+    resume: bool = False,
+    overwrite: bool = False,
+    append: bool = False,
+    record_sources: bool = True,
+    progress: ProgressCallback | None = None,
+) -> MergeReport:
+    """Write the episodes of ``inputs`` into ``output`` (see the module docstring); returns the report.
+
+    ``append`` adds the episodes to an existing ``output`` that does not hold them yet (how a
+    resumed sharded sync adds the episodes synced since), skipping those whose names it holds.
+    ``record_sources=False`` leaves out the provenance of the inputs (the part stores of a sharded
+    sync are deleted afterwards: the output is then what one `felt sync` writes).
+    """
+    started = time.perf_counter()
+    if not inputs:
+        raise ConfigError("give at least one store to merge")
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other", hint="pick one")
+    output = Path(output)
+    for path in inputs:
+        check_no_overlap(output, [path], what="output store")
+    sources = [ReplayBuffer.open(p, "r") for p in inputs]
+    names = [str(rb.path) for rb in sources]
+    chosen = _choose_keys(sources, keys)
+    codecs = _check_comparable(sources, chosen)
+    settings = [rb.attrs.get("sync_settings") for rb in sources]
+    differences = _settings_differences(settings, names)
+    if differences and not allow_mixed_settings:
+        raise StoreError(
+            "the inputs were synced with different settings: " + "; ".join(differences),
+            path=sources[-1].path,
+            hint="pass --allow-mixed-settings to merge them anyway (each episode keeps its own)",
+        )
+    plan = plan_episodes(sources, order, prefix_names=prefix_names)
+    identity = {"inputs": names, "keys": chosen, "order": order, "prefix_names": prefix_names}
+    out = _open_output(
+        output,
+        sources,
+        codecs,
+        settings,
+        differences,
+        identity if record_sources else None,
+        resume,
+        overwrite,
+        append,
+    )
+    report = MergeReport(str(output), names, chosen, order, mixed_settings=differences)
+    try:
+        done = set(out.episode_names)
+        if resume and not append:
+            prefix = [e.name for e in plan[: out.n_episodes]]
+            if out.episode_names != prefix:
+                raise StoreError(
+                    "holds episodes that are not the start of this merge's plan",
+                    path=output,
+                    hint="resume with the same inputs, order and --keys, or pass --overwrite",
+                )
+        todo = [e for e in plan if e.name not in done]
+        report.episodes_skipped = len(plan) - len(todo)
+        total_frames = sum(int(sources[e.source].episode_lengths[e.index]) for e in todo)
+        stats: dict[str, Any] = dict(out.attrs.get("sync_episodes", {}))
+        origin: dict[str, Any] = dict(out.attrs.get("episode_sources", {}))
+        own_settings: dict[str, Any] = dict(out.attrs.get("episode_sync_settings", {}))
+        source_stats = [rb.attrs.get("sync_episodes", {}) for rb in sources]
+        readers = [{key: _ChunkReader(rb, key) for key in chosen if key not in codecs} for rb in sources]
+        writer, in_writer = None, 0  # episodes ended in the writer, committed together
+        for n, episode in enumerate(todo):
+            rb = sources[episode.source]
+            source_name = rb.episode_names[episode.index]
+            if progress:
+                progress(MergeProgress(n, len(todo), report.frames_written, total_frames, episode.name))
+            sl = rb.episode_slice(episode.index)
+            if writer is None:
+                writer = out.episode_writer(write_in_caller=True)
+            try:
+                for lo in range(sl.start, sl.stop, BLOCK_ROWS):
+                    hi = min(lo + BLOCK_ROWS, sl.stop)
+                    block: dict[str, Any] = {}
+                    for key in chosen:
+                        if key in codecs:
+                            block[key] = rb.read_encoded_rows(key, lo, hi)
+                        else:
+                            block[key] = readers[episode.source][key].read(lo, hi)
+                    writer.append(block)
+                writer.end_episode(episode.name)
+                in_writer += 1
+                entry = source_stats[episode.source].get(source_name)
+                if entry is not None:
+                    stats[episode.name] = {**entry, "name": episode.name}
+                if record_sources:
+                    origin[episode.name] = {"store": names[episode.source], "episode": source_name}
+                if differences:
+                    own_settings[episode.name] = settings[episode.source]
+                if writer.rows_written >= COMMIT_FRAMES or n == len(todo) - 1:
+                    attrs: dict[str, Any] = {"sync_episodes": stats}
+                    if record_sources:
+                        attrs["episode_sources"] = origin
+                    if differences:
+                        attrs["episode_sync_settings"] = own_settings
+                    writer.commit(attrs=attrs)
+                    report.bytes_copied += writer.bytes_stored
+                    report.episodes_written += in_writer
+                    report.frames_written += writer.rows_written
+                    writer, in_writer = None, 0
+            except BaseException:
+                writer.abort()  # the episodes of this commit are dropped whole; the earlier ones stay
+                raise
+        if progress:
+            progress(MergeProgress(len(todo), len(todo), report.frames_written, total_frames))
+        report.episodes = out.n_episodes
+        if out.n_episodes == 0 and not out.published:
+            out.discard()  # nothing to merge: no empty store left behind
+        else:
+            out.close()
+    finally:
+        for rb in sources:
+            rb.close()
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+def _open_output(
+    output: Path,
+    sources: list[ReplayBuffer],
+    codecs: dict[str, str],
+    settings: list[dict[str, Any] | None],
+    differences: list[str],
+    identity: dict[str, Any] | None,
+    resume: bool,
+    overwrite: bool,
+    append: bool,
+) -> ReplayBuffer:
+    """The output store: created, resumed (an interrupted merge, a zip being built) or appended to."""
+    image_codec = next(iter(codecs.values()), "jpegxl")
+    if resume or append:
+        rb = ReplayBuffer.open_unfinished(output)
+        if rb is None and output.exists():
+            rb = ReplayBuffer.open(output, "a")
+        if rb is not None:
+            stored = rb.attrs.get(MERGE_ATTR)
+            if not append and _norm(stored) != _norm(identity):
+                raise StoreError(
+                    "was not written by a felt merge of these inputs (order, keys)",
+                    path=output,
+                    hint="resume with the same command line, or pass --overwrite",
+                )
+            for key, name in codecs.items():
+                if key in rb and _image_codec_name(rb, key) != name:
+                    raise StoreError(
+                        f"{key} is stored as {_image_codec_name(rb, key)}, the inputs as {name}", path=output
+                    )
+            return rb
+    attrs: dict[str, Any] = {"sync_episodes": {}}
+    if identity is not None:
+        attrs.update({MERGE_ATTR: identity, "episode_sources": {}})
+    if not differences and settings[0] is not None:
+        attrs["sync_settings"] = settings[0]
+    first = sources[0].attrs
+    for name in ("feltcli_image_codec",):
+        if name in first:
+            attrs[name] = first[name]
+    return ReplayBuffer.create(output, overwrite=overwrite, attrs=attrs, image_codec=image_codec)
+
+
+__all__ = ["MergeProgress", "MergeReport", "PlannedEpisode", "merge_stores", "plan_episodes"]

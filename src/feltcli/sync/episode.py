@@ -1,0 +1,455 @@
+"""Synchronizing one episode (paper supplement, "Timestamp Alignment and Sensor Synchronization").
+
+The per-episode work of `felt sync`, with no store, process or thread of its own: read the tactile
+streams, the robot log and the frame times (:mod:`feltcli.raw.episode`); align them
+(:mod:`feltcli.sync.timeline`); then decode the kept frames, crop and resize them, paint out the fixed
+mask, inpaint ArUco tags (:mod:`feltcli.frames.video`, :mod:`feltcli.frames.cleanup`) and hand out blocks of
+``block_frames`` rows with every output key (:func:`prepare_episode`, :func:`episode_blocks`).
+:func:`sync_episode` does all of it for one episode and hands the plan, the blocks and the outcome
+to an :class:`EpisodeSink`: the one-process writer thread and the worker processes of
+:mod:`feltcli.sync.dataset` are the two sinks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+import numpy as np
+
+from feltcli.base.defaults import (
+    ARUCO_DETECT_WIDTH,
+    ARUCO_DICT,
+    BLOCK_FRAMES,
+    IMAGE_CODEC,
+    INPAINT_METHOD,
+    MAX_TACTILE_GAP_S,
+    OUTPUT_SIZE,
+    RGB_LATENCY_S,
+    ROBOT_LATENCY_S,
+    TACTILE_LATENCY_S,
+)
+from feltcli.base.errors import ConfigError, FeltError, InputError, StoreError
+from feltcli.frames.cleanup import (
+    INPAINT_METHODS,
+    TAG_ENLARGE,
+    CropBox,
+    FrameCleaner,
+    TagDetector,
+    aruco_dictionary,
+    detection_factor,
+)
+from feltcli.frames.video import DecodedFrame, FrameReader, VideoInfo, frame_times, probe_video
+from feltcli.raw.episode import (
+    RawEpisode,
+    read_mask,
+    read_meta,
+    read_rgb_timestamps,
+    read_robot,
+    read_tactile,
+)
+from feltcli.store.chunk_writer import EncodedRows, encode_row
+from feltcli.store.compressors import IMAGE_CODECS, make_compressor
+from feltcli.sync.timeline import (
+    Alignment,
+    EpisodeRejected,
+    align_frames,
+    resample_robot,
+)
+
+OUTPUT_KEYS = (
+    "camera0_rgb",
+    "camera0_tactile",
+    "robot0_eef_pos",
+    "robot0_eef_rot_axis_angle",
+    "robot0_gripper_width",
+    "robot0_demo_start_pose",
+    "robot0_demo_end_pose",
+    "timestamp",
+)
+
+
+LATENCY_FLAGS = {
+    "rgb_latency_s": "--rgb-latency",
+    "tactile_latency_s": "--tactile-latency",
+    "robot_latency_s": "--robot-latency",
+}
+
+
+@dataclass(frozen=True)
+class SyncSettings:
+    """Everything that decides the stored data; saved as the store's ``sync_settings`` attribute.
+
+    Latency defaults are the paper's (supplement, "Timestamp Alignment"); a per-episode ``meta.json``
+    overrides the latencies and the mask for its episode.
+    """
+
+    rgb_latency_s: float = RGB_LATENCY_S
+    tactile_latency_s: float = TACTILE_LATENCY_S
+    robot_latency_s: float = ROBOT_LATENCY_S
+    max_tactile_gap_s: float = MAX_TACTILE_GAP_S
+    size: int = OUTPUT_SIZE
+    mask: str | None = None  # a mask image for episodes whose meta.json names none (absolute path)
+    inpaint: bool = True
+    aruco_dict: str = ARUCO_DICT
+    aruco_detect_width: int = ARUCO_DETECT_WIDTH
+    tag_enlarge: float = TAG_ENLARGE
+    inpaint_method: str = INPAINT_METHOD
+    image_codec: str = IMAGE_CODEC
+
+    def validate(self) -> SyncSettings:
+        kinds = {
+            "float": (int, float),
+            "int": (int,),
+            "bool": (bool,),
+            "str": (str,),
+            "str | None": (str, type(None)),
+        }
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            wrong_bool = isinstance(value, bool) and f.type != "bool"
+            if wrong_bool or not isinstance(value, kinds[str(f.type)]):
+                raise ConfigError(f"setting {f.name} must be {f.type}, got {value!r}")
+        for name, flag in LATENCY_FLAGS.items():
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0:
+                # corrected = received - latency: a negative latency would move the stream the wrong
+                # way by twice its size without a word
+                raise ConfigError(
+                    f"{flag} must be a finite number of seconds >= 0, got {value}",
+                    hint="a latency is how long after the event the host received the sample",
+                )
+        if not self.max_tactile_gap_s > 0:
+            raise ConfigError(f"the maximum tactile gap must be > 0 s, got {self.max_tactile_gap_s}")
+        if not 8 <= self.size <= 4096:
+            raise ConfigError(f"the output size must be 8..4096 px, got {self.size}")
+        if self.image_codec not in IMAGE_CODECS:
+            raise ConfigError(
+                f"unknown image codec {self.image_codec!r}", hint=f"choose one of {', '.join(IMAGE_CODECS)}"
+            )
+        if self.aruco_detect_width < 64:
+            raise ConfigError(f"the ArUco detection width must be >= 64 px, got {self.aruco_detect_width}")
+        if not 1.0 <= self.tag_enlarge <= 3.0:
+            raise ConfigError(f"the tag enlargement must be 1..3, got {self.tag_enlarge}")
+        aruco_dictionary(self.aruco_dict)
+        if self.inpaint_method not in INPAINT_METHODS:
+            raise ConfigError(
+                f"unknown inpaint method {self.inpaint_method!r}",
+                hint=f"choose one of {', '.join(INPAINT_METHODS)}",
+            )
+        if self.mask is not None and not Path(self.mask).is_file():
+            raise InputError("mask file does not exist", path=self.mask)
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+Status = Literal["kept", "rejected", "skipped"]
+
+
+@dataclass
+class EpisodeReport:
+    """What happened to one episode. ``fps`` is frames kept per second of processing."""
+
+    name: str
+    status: Status
+    reason: str = ""
+    frames_total: int = 0
+    frames_kept: int = 0
+    max_tactile_gap_ms: float | None = None
+    tags_inpainted: int = 0
+    frames_with_tags: int = 0
+    seconds: float = 0.0
+    latencies_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def fps(self) -> float | None:
+        return self.frames_kept / self.seconds if self.seconds > 0 and self.frames_kept else None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "fps": self.fps}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EpisodeReport:
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+
+@dataclass
+class PreparedEpisode:
+    """An aligned episode before its frames are decoded: everything but the images, in memory."""
+
+    raw: RawEpisode
+    video: VideoInfo
+    alignment: Alignment
+    left_values: np.ndarray  # (T_l, 12, 32) float32
+    right_values: np.ndarray
+    lowdim: dict[str, np.ndarray]  # every non-image output key, (N, ...) for the kept frames
+    cleaner: FrameCleaner
+    luma_factor: int | None
+    report: EpisodeReport
+
+
+def prepare_episode(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode:
+    """Read and align one episode; raises a :class:`FeltError` (naming the file) when it must be rejected."""
+    started = time.perf_counter()
+    raw.check_folder()
+    meta = read_meta(raw.meta)
+    latencies = {
+        "rgb": settings.rgb_latency_s if meta.rgb_latency_s is None else meta.rgb_latency_s,
+        "tactile": settings.tactile_latency_s if meta.tactile_latency_s is None else meta.tactile_latency_s,
+        "robot": settings.robot_latency_s if meta.robot_latency_s is None else meta.robot_latency_s,
+    }
+    tactile_file, robot_file = raw.tactile(), raw.robot()
+    tactile = read_tactile(tactile_file)
+    robot = read_robot(robot_file)
+    video = probe_video(raw.video)
+    stamps = read_rgb_timestamps(raw.rgb_timestamps) if raw.rgb_timestamps.exists() else None
+    received = frame_times(video, rgb_timestamps=stamps, video_start_time=meta.video_start_time)
+    # a timeline rejection names the file its stream came from
+    files = {
+        "video frames": raw.rgb_timestamps if stamps is not None else raw.video,
+        "tactile left pad": tactile_file,
+        "tactile right pad": tactile_file,
+        "robot log": robot_file,
+    }
+    try:
+        alignment = align_frames(
+            received,
+            tactile.left.times,
+            tactile.right.times,
+            robot.times,
+            rgb_latency_s=latencies["rgb"],
+            tactile_latency_s=latencies["tactile"],
+            robot_latency_s=latencies["robot"],
+            max_tactile_gap_s=settings.max_tactile_gap_s,
+        )
+        state = resample_robot(
+            robot.times - latencies["robot"],
+            robot.eef_pos,
+            robot.eef_rot_axis_angle,
+            robot.gripper_width,
+            alignment.frame_times,
+        )
+    except EpisodeRejected as exc:
+        raise EpisodeRejected(
+            exc.problem, stream=exc.stream, path=files.get(exc.stream or "", raw.folder), hint=exc.hint
+        ) from exc
+    n = alignment.n_frames
+    pose = np.concatenate([state.eef_pos, state.eef_rot_axis_angle], axis=1).astype(np.float32)
+    lowdim = {
+        "robot0_eef_pos": state.eef_pos.astype(np.float32),
+        "robot0_eef_rot_axis_angle": state.eef_rot_axis_angle.astype(np.float32),
+        "robot0_gripper_width": state.gripper_width.astype(np.float32).reshape(n, 1),
+        # As UMI: the episode's first / last pose, repeated over its rows.
+        "robot0_demo_start_pose": np.repeat(pose[:1], n, axis=0),
+        "robot0_demo_end_pose": np.repeat(pose[-1:], n, axis=0),
+        "timestamp": alignment.frame_times.astype(np.float64),
+    }
+    mask_path = (
+        raw.folder / meta.mask if meta.mask is not None else (Path(settings.mask) if settings.mask else None)
+    )
+    keep = None if mask_path is None else read_mask(mask_path, (video.width, video.height))
+    crop = CropBox.centered(video.width, video.height)
+    luma_factor = detection_factor(video.width, settings.aruco_detect_width) if settings.inpaint else None
+    cleaner = FrameCleaner(
+        crop,
+        settings.size,
+        keep_mask=keep,
+        detector=TagDetector(settings.aruco_dict) if settings.inpaint else None,
+        detect_factor=luma_factor or 1,
+        enlarge=settings.tag_enlarge,
+        method=settings.inpaint_method,
+    )
+    report = EpisodeReport(
+        name=raw.name,
+        status="kept",
+        frames_total=video.n_frames,
+        frames_kept=n,
+        max_tactile_gap_ms=round(alignment.max_tactile_gap_s * 1000.0, 3),
+        latencies_s=latencies,
+        seconds=time.perf_counter() - started,
+    )
+    return PreparedEpisode(
+        raw=raw,
+        video=video,
+        alignment=alignment,
+        left_values=tactile.left.values,
+        right_values=tactile.right.values,
+        lowdim=lowdim,
+        cleaner=cleaner,
+        luma_factor=luma_factor,
+        report=report,
+    )
+
+
+def episode_blocks(
+    episode: PreparedEpisode,
+    *,
+    block_frames: int = BLOCK_FRAMES,
+    decode_threads: int = 0,
+    image_codec: str | None = None,
+) -> Iterator[dict[str, Any]]:
+    """Decode and clean the kept frames; yield blocks with every output key (``OUTPUT_KEYS``).
+
+    The crop + resize, tag detection and inpainting run in ``decode_threads`` worker threads
+    beside the decoder (one thread when 0); each thread has its own cleaner. With an
+    ``image_codec`` (a replay-buffer codec name) the frames are also encoded there, as they come,
+    and ``camera0_rgb`` comes as :class:`~feltcli.store.chunk_writer.EncodedRows`: worker processes send
+    a third of the bytes, and the writer only stores chunk files (so an episode's last block is
+    not encoded after its last frame, while the next episode waits; 1080p bench, 6 alternating
+    rounds: ratio median 0.489 → 0.529). Updates ``episode.report`` (tags inpainted, seconds) as it goes.
+    Memory: one block.
+    """
+    al = episode.alignment
+    size = episode.cleaner.size
+    report = episode.report
+    started = time.perf_counter() - report.seconds
+    local = threading.local()
+    compressor = None if image_codec is None else make_compressor(image_codec)
+
+    def clean(frame: DecodedFrame) -> tuple[np.ndarray, int, bytes | None]:
+        cleaner = getattr(local, "cleaner", None)
+        if cleaner is None:
+            cleaner = local.cleaner = episode.cleaner.copy()
+        tags = cleaner.clean(frame.image, frame.luma)
+        return frame.image, tags, None if compressor is None else encode_row(compressor, frame.image)
+
+    with FrameReader(
+        episode.video, size=size, luma_factor=episode.luma_factor, threads=decode_threads
+    ) as reader:
+        cleaned = reader.map_frames(al.frame_start, al.frame_stop, clean, workers=max(1, decode_threads))
+        for lo in range(0, al.n_frames, block_frames):
+            hi = min(lo + block_frames, al.n_frames)
+            images = None if compressor is not None else np.empty((hi - lo, size, size, 3), dtype=np.uint8)
+            chunks: list[bytes] = []
+            for k in range(hi - lo):
+                image, tags, chunk = next(cleaned)
+                report.tags_inpainted += tags
+                report.frames_with_tags += tags > 0
+                if chunk is not None:
+                    chunks.append(chunk)
+                else:
+                    images[k] = image
+            tactile = np.concatenate(
+                [episode.left_values[al.left_index[lo:hi]], episode.right_values[al.right_index[lo:hi]]],
+                axis=2,
+            )
+            rgb = (
+                images
+                if compressor is None
+                else EncodedRows.of(tuple(chunks), compressor, (size, size, 3), np.uint8)
+            )
+            block: dict[str, Any] = {
+                "camera0_rgb": rgb,
+                "camera0_tactile": tactile.astype(np.float32, copy=False),
+            }
+            block.update({key: value[lo:hi] for key, value in episode.lowdim.items()})
+            report.seconds = time.perf_counter() - started
+            yield block
+        cleaned.close()
+    report.seconds = time.perf_counter() - started
+
+
+def rejected_report(raw: RawEpisode, exc: FeltError, seconds: float = 0.0) -> EpisodeReport:
+    return EpisodeReport(name=raw.name, status="rejected", reason=exc.one_line(), seconds=seconds)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How a sync runs (not what it stores): processes, rows per block, decoder threads."""
+
+    workers: int = 1
+    block_frames: int = BLOCK_FRAMES
+    decode_threads: int = 1
+
+    def validate(self) -> RunOptions:
+        if self.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {self.workers}")
+        if self.block_frames < 1:
+            raise ConfigError(f"the block size must be >= 1 frame, got {self.block_frames}")
+        return self
+
+
+class EpisodeSink(Protocol):
+    """Where :func:`sync_episode` hands one episode: its plan, its blocks, then its outcome."""
+
+    def plan(self, name: str, kept: int) -> None: ...
+
+    def block(self, name: str, block: dict[str, Any]) -> None: ...
+
+    def done(self, report: EpisodeReport) -> None: ...
+
+    def rejected(self, report: EpisodeReport) -> None: ...
+
+
+def sync_episode(
+    raw: RawEpisode,
+    settings: SyncSettings,
+    options: RunOptions,
+    sink: EpisodeSink,
+    *,
+    prepared: PreparedEpisode | EpisodeReport | None = None,
+) -> EpisodeReport:
+    """One episode from its raw files to ``sink``; returns its report (kept or rejected).
+
+    ``prepared`` is the episode already read and aligned (or its rejection), when the caller did
+    that ahead. A user error in the episode's files rejects it (the sink drops what it was handed);
+    a :class:`~feltcli.base.errors.StoreError` is the store's, not the episode's, and is raised.
+    """
+    started = time.perf_counter()
+    try:
+        episode = prepare_episode(raw, settings) if prepared is None else prepared
+        if isinstance(episode, EpisodeReport):  # rejected while it was prepared ahead
+            sink.rejected(episode)
+            return episode
+        sink.plan(raw.name, episode.report.frames_kept)
+        blocks = episode_blocks(
+            episode,
+            block_frames=options.block_frames,
+            decode_threads=options.decode_threads,
+            image_codec=settings.image_codec,
+        )
+        for block in blocks:
+            sink.block(raw.name, block)
+    except FeltError as exc:
+        if isinstance(exc, StoreError):
+            raise
+        report = rejected_report(raw, exc, time.perf_counter() - started)
+        sink.rejected(report)
+        return report
+    sink.done(episode.report)
+    return episode.report
+
+
+def prepare_or_reject(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode | EpisodeReport:
+    """:func:`prepare_episode`, or the episode's rejection report (a store error is raised)."""
+    started = time.perf_counter()
+    try:
+        return prepare_episode(raw, settings)
+    except FeltError as exc:
+        if isinstance(exc, StoreError):
+            raise
+        return rejected_report(raw, exc, time.perf_counter() - started)
+
+
+__all__ = [
+    "OUTPUT_KEYS",
+    "EpisodeReport",
+    "EpisodeSink",
+    "PreparedEpisode",
+    "RunOptions",
+    "SyncSettings",
+    "episode_blocks",
+    "prepare_episode",
+    "prepare_or_reject",
+    "rejected_report",
+    "sync_episode",
+]

@@ -1,0 +1,129 @@
+"""`felt sync` on many machines: under ``torchrun``, each rank syncs its share, then rank 0 merges.
+
+``torchrun --nnodes M --nproc-per-node K -m feltcli sync raw/ out.zarr`` starts ``W = M·K`` copies.
+Rank ``r`` syncs shard ``r/W`` of the episodes (:mod:`feltcli.sync.sharding`) into its own part store,
+``out.zarr.parts/part-r-of-W.zarr`` (on a filesystem every node sees), with its ``--workers``
+processes. When every rank is done, rank 0 merges the parts into ``out.zarr`` with the episodes
+in name order, frames copied byte for byte (:func:`feltcli.store.merge.merge_stores`), which is the store
+one process would have written; then the parts are deleted.
+
+A rank that fails with a user error stops every rank with one message naming its share (rank 0
+prints it); a rank that crashes is stopped by torchrun with the others. Either way the parts keep
+what each rank had committed (every part is a valid store at every moment), and ``--resume`` syncs
+only what is missing: each rank continues its part, skipping the episodes already merged into the
+output, and rank 0 appends the new episodes to it.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from feltcli.base.distributed import DistContext, all_gather_object, run_everywhere, run_on_main
+from feltcli.base.errors import StoreError
+from feltcli.base.outputs import check_no_overlap, check_replaceable
+from feltcli.store.merge import merge_stores
+from feltcli.store.replay_buffer import ReplayBuffer, is_felt_store
+from feltcli.sync.dataset import EpisodeReport, ProgressCallback, SyncReport, SyncSettings, sync_dataset
+
+
+def parts_folder(output: Path) -> Path:
+    """Where the ranks' part stores are while a sharded sync runs."""
+    return output.with_name(output.name + ".parts")
+
+
+def part_path(output: Path, rank: int, world_size: int) -> Path:
+    return parts_folder(output) / f"part-{rank:05d}-of-{world_size:05d}.zarr"
+
+
+def _is_parts_folder(folder: Path) -> bool:
+    return folder.is_dir() and all(is_felt_store(p, layout=False) for p in folder.iterdir())
+
+
+def sync_across_ranks(
+    raw_dir: str | Path,
+    output: str | Path,
+    settings: SyncSettings,
+    *,
+    dist: DistContext,
+    workers: int = 1,
+    resume: bool = False,
+    overwrite: bool = False,
+    block_frames: int | None = None,
+    decode_threads: int | None = None,
+    on_progress: ProgressCallback | None = None,
+) -> SyncReport:
+    """This rank's share of a sharded sync; rank 0 also merges. Rank 0's report covers every rank."""
+    started = time.perf_counter()
+    raw_dir, output = Path(raw_dir), Path(output)
+    parts = parts_folder(output)
+
+    def prepare() -> list[str]:  # rank 0, before any rank writes: the refusals, and what is done
+        check_no_overlap(output, [raw_dir, settings.mask], what="output store")
+        exists = check_replaceable(
+            output,
+            allowed=resume or overwrite,
+            is_ours=is_felt_store,
+            kind="store",
+            flag="--resume or --overwrite",
+        )
+        if parts.exists() and not _is_parts_folder(parts):
+            raise StoreError(
+                "is in the way of the part stores and was not made by felt", path=parts, hint="move it away"
+            )
+        if not resume and parts.exists():
+            shutil.rmtree(parts)  # an earlier run's parts: this one starts again
+        parts.mkdir(exist_ok=True)
+        return ReplayBuffer.open(output).episode_names if exists and resume else []
+
+    merged = run_on_main(dist, prepare)
+    part = part_path(output, dist.rank, dist.world_size)
+    kwargs = {} if block_frames is None else {"block_frames": block_frames}
+
+    def sync_share() -> SyncReport:  # rank r syncs shard r/W: a failure is reported as "rank r/W: …"
+        return sync_dataset(
+            raw_dir,
+            part,
+            settings,
+            workers=workers,
+            resume=True,  # a part is this rank's own: continued when an earlier run left it
+            decode_threads=decode_threads,
+            on_progress=on_progress,
+            shard=(dist.rank, dist.world_size),
+            skip_names=set(merged),
+            **kwargs,
+        )
+
+    own = run_everywhere(dist, sync_share)
+    every = all_gather_object(dist, [e.to_dict() for e in own.episodes], patient=True)
+
+    def merge() -> int:
+        found = sorted(p for p in parts.iterdir() if p.name.endswith(".zarr") and (p / ".zgroup").is_file())
+        if found:
+            merge_stores(
+                found,
+                output,
+                order="name",
+                append=resume,
+                overwrite=overwrite and not resume,
+                record_sources=False,
+            )
+        shutil.rmtree(parts)
+        return ReplayBuffer.open(output).n_episodes if output.exists() else 0
+
+    n_stored = run_on_main(dist, merge)
+    episodes = sorted((EpisodeReport.from_dict(e) for rank in every for e in rank), key=lambda e: e.name)
+    skipped = [EpisodeReport(name=n, status="skipped", reason="already in the store") for n in merged]
+    return replace(
+        own,
+        output=str(output),
+        episodes=sorted([*episodes, *skipped], key=lambda e: e.name),
+        seconds=time.perf_counter() - started,
+        store_episodes=n_stored,
+        shard=None,
+    )
+
+
+__all__ = ["part_path", "parts_folder", "sync_across_ranks"]

@@ -1,0 +1,903 @@
+"""Training data for the generator: replay-buffer frames split by episode, batched, augmented.
+
+Read → transform in worker processes → the training step:
+
+* :func:`split_by_episode` checks the stores (paired ``camera0_rgb`` (H,W,3) uint8 and
+  ``camera0_tactile`` (12,64) frames) and splits their episodes 80/20 with a seeded permutation
+  (supplement "Generator Training and Test Data": an 80/20 train/evaluation split), or takes whole
+  validation stores.
+* :class:`BatchPlan` decides each batch's frames from ``(seed, epoch)`` alone, so an interrupted run
+  resumes on exactly the batches it would have seen, and each batch carries its own augmentation
+  seed, so the result does not depend on which worker decodes it.
+* :class:`TactileBatches` is the dataset the workers run: it reads a whole batch with one
+  row-selection read per key (JPEG-XL / Blosc chunks decoded in the worker), preprocesses it with
+  the encoder's :func:`~feltcli.model.encoder.preprocess_images` (validity mask, resize, ImageNet
+  normalisation: the same code ``felt augment`` uses) and augments it (:func:`augment_images`).
+  Memory is bounded by the batch: nothing holds more than ``prefetch × workers`` batches.
+* A **decoded-frame cache** (:func:`decode_frames`, opt-in with a memory limit: train setting
+  ``frame_cache_gib``) decodes and preprocesses every frame of a split once into memory, so epochs
+  after the first skip the JPEG-XL decode and the resize; the batches hold the same values.
+* A **feature cache** (:func:`build_feature_cache`) stores the frozen encoder's tokens of every frame
+  in a Zarr array next to the run, so runs without image augmentation train the decoder from
+  cached tokens instead of decoding and encoding every frame every epoch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import signal
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import zarr
+from torch import Tensor
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+from feltcli.base.errors import ConfigError, InputError, StoreError
+from feltcli.lerobot.readers import Readable, open_readable
+from feltcli.model.encoder import IMAGENET_MEAN, IMAGENET_STD, Encoder, EncoderConfig, preprocess_images
+from feltcli.store.key_ranges import (
+    RANGES_FOLDER,
+    RangeWriter,
+    RowRange,
+    done_intervals,
+    missing_intervals,
+    plan_shares,
+    read_markers,
+    remove_markers,
+)
+
+DEFAULT_RGB_KEY = "camera0_rgb"
+DEFAULT_TACTILE_KEY = "camera0_tactile"
+TACTILE_SHAPE = (12, 64)
+FEATURE_CACHE_ATTR = "feltcli_feature_cache"
+FEATURE_CACHE_CHUNK_BYTES = 4 << 20
+
+
+# ---------------------------------------------------------------------------------- augmentation
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Image augmentation (supplement "Generator Training Protocol").
+
+    The paper names colour jitter, Gaussian noise with σ 0.03, occasional gamma perturbation and
+    small in-plane rotations, and gives only σ; the other magnitudes are ours (documented in
+    ``docs/train.md``). Values act on [0, 1] RGB after the validity mask.
+    """
+
+    enabled: bool = True
+    brightness: float = 0.2  # multiply by U(1 - b, 1 + b)
+    contrast: float = 0.2  # scale around the frame's mean grey by U(1 - c, 1 + c)
+    saturation: float = 0.2  # blend with the grey image by U(1 - s, 1 + s)
+    hue: float = 0.02  # rotate chroma by U(-h, h) turns (YIQ rotation)
+    noise_std: float = 0.03  # the paper's Gaussian noise σ
+    gamma_prob: float = 0.3  # "occasional" gamma perturbation
+    gamma_max: float = 1.3  # gamma log-uniform in [1 / g, g]
+    rotation_deg: float = 5.0  # "small in-plane rotations": U(-r, r) degrees about the centre
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name != "enabled" and (not isinstance(value, int | float) or value < 0):
+                raise ConfigError(f"augment {f.name} must be a nonnegative number (got {value!r})")
+        if self.gamma_prob > 1 or self.gamma_max < 1:
+            raise ConfigError("augment gamma_prob must be in [0, 1] and gamma_max >= 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> AugmentConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(
+                f"unknown augment settings: {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
+            )
+        return cls(**values)
+
+
+_RGB_TO_YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
+_YIQ_TO_RGB = torch.linalg.inv(_RGB_TO_YIQ)
+
+
+def augment_images(
+    images: Tensor,
+    config: AugmentConfig,
+    generator: torch.Generator,
+    *,
+    offset: int = 0,
+    global_size: int | None = None,
+) -> Tensor:
+    """Augment a batch of [0, 1] RGB images (B, 3, S, S); parameters drawn per image from ``generator``.
+
+    Order: colour jitter (brightness, contrast, saturation, hue), clip, occasional gamma, in-plane
+    rotation (the only spatial step; black fill, like the masked border), Gaussian noise, clip.
+
+    ``images`` may be images ``offset … offset + B`` of a batch of ``global_size`` (one rank's
+    slice of a multi-process batch): every random draw is then made for the whole batch and
+    sliced, so each image gets exactly what it gets when one process augments the whole batch.
+    """
+    batch = images.shape[0]
+    drawn = batch if global_size is None else global_size
+    if offset < 0 or offset + batch > drawn:
+        raise ValueError(f"images {offset}..{offset + batch} are not inside a batch of {drawn}")
+    part = slice(offset, offset + batch)
+
+    def uniform(low: float, high: float, shape: tuple[int, ...] = (1, 1, 1)) -> Tensor:
+        return low + (high - low) * torch.rand((drawn, *shape), generator=generator)[part]
+
+    x = images * uniform(1 - config.brightness, 1 + config.brightness)
+    luma = _RGB_TO_YIQ[0].view(1, 3, 1, 1)
+    grey = (x * luma).sum(1, keepdim=True)
+    mean = grey.mean(dim=(2, 3), keepdim=True)
+    x = (x - mean) * uniform(1 - config.contrast, 1 + config.contrast) + mean
+    grey = (x * luma).sum(1, keepdim=True)
+    x = grey + (x - grey) * uniform(1 - config.saturation, 1 + config.saturation)
+    if config.hue > 0:
+        angle = uniform(-config.hue, config.hue, ()) * 2 * math.pi
+        cos, sin = torch.cos(angle), torch.sin(angle)
+        rot = torch.zeros(batch, 3, 3)
+        rot[:, 0, 0] = 1
+        rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = cos, -sin, sin, cos
+        transform = _YIQ_TO_RGB @ rot @ _RGB_TO_YIQ  # (B, 3, 3)
+        x = torch.einsum("bij,bjhw->bihw", transform, x)
+    x = x.clamp(0, 1)
+    if config.gamma_prob > 0 and config.gamma_max > 1:
+        apply = torch.rand((drawn, 1, 1, 1), generator=generator)[part] < config.gamma_prob
+        log_max = math.log(config.gamma_max)
+        gamma = torch.exp(uniform(-log_max, log_max))
+        x = torch.where(apply, x.clamp_min(1e-6).pow(gamma), x)
+    if config.rotation_deg > 0:
+        angle = uniform(-config.rotation_deg, config.rotation_deg, ()) * (math.pi / 180)
+        cos, sin = torch.cos(angle), torch.sin(angle)
+        theta = torch.zeros(batch, 2, 3)
+        theta[:, 0, 0], theta[:, 0, 1], theta[:, 1, 0], theta[:, 1, 1] = cos, -sin, sin, cos
+        grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+        x = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    if config.noise_std > 0:
+        x = x + config.noise_std * torch.randn((drawn, *x.shape[1:]), generator=generator)[part]
+    return x.clamp(0, 1)
+
+
+def normalise(images01: Tensor) -> Tensor:
+    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    return (images01 - mean) / std
+
+
+def denormalise(images: Tensor) -> Tensor:
+    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    return images * std + mean
+
+
+# ---------------------------------------------------------------------------------- frames and split
+@dataclass(frozen=True)
+class StoreInfo:
+    path: Path
+    n_episodes: int
+    n_steps: int
+    frame_shape: tuple[int, ...]
+
+
+def inspect_store(path: str | os.PathLike[str], rgb_key: str, tactile_key: str) -> StoreInfo:
+    """Check that a store holds paired RGB frames and 12×64 tactile images; :class:`InputError` if not."""
+    path = Path(path)
+    with open_readable(path) as rb:
+        keys = rb.keys()
+        for key in (rgb_key, tactile_key):
+            if key not in keys:
+                raise InputError(
+                    f"has no key {key!r} (keys: {', '.join(keys) or 'none'})",
+                    path=path,
+                    hint="felt train needs paired RGB and tactile data, e.g. a store written by `felt sync`",
+                )
+        shape, dtype = rb.row_shape(rgb_key), rb.dtype(rgb_key)
+        if len(shape) != 3 or shape[-1] != 3 or dtype != np.uint8:
+            raise InputError(f"{rgb_key} rows are {dtype} {shape}, expected (H, W, 3) uint8 RGB", path=path)
+        tshape, tdtype = rb.row_shape(tactile_key), rb.dtype(tactile_key)
+        if tshape != TACTILE_SHAPE or tdtype.kind != "f":
+            raise InputError(
+                f"{tactile_key} rows are {tdtype} {tshape}, expected float (12, 64) (left | right panels)",
+                path=path,
+            )
+        if rb.n_episodes == 0:
+            raise InputError("has no episodes", path=path)
+        return StoreInfo(path=path, n_episodes=rb.n_episodes, n_steps=rb.n_steps, frame_shape=shape)
+
+
+@dataclass
+class FrameSet:
+    """The frames of one split: for each frame, which store and which row."""
+
+    stores: tuple[Path, ...]
+    store_index: np.ndarray  # (N,) int32
+    rows: np.ndarray  # (N,) int64
+    episodes: list[tuple[int, int]]  # (store index, episode index), in split order
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    @classmethod
+    def from_episodes(cls, stores: Sequence[Path], episodes: Sequence[tuple[int, int]]) -> FrameSet:
+        ordered = sorted(episodes)
+        store_index: list[np.ndarray] = []
+        rows: list[np.ndarray] = []
+        buffers: dict[int, Readable] = {}
+        try:
+            for s, e in ordered:
+                if s not in buffers:
+                    buffers[s] = open_readable(stores[s])
+                sl = buffers[s].episode_slice(e)
+                rows.append(np.arange(sl.start, sl.stop, dtype=np.int64))
+                store_index.append(np.full(sl.stop - sl.start, s, dtype=np.int32))
+        finally:
+            for rb in buffers.values():
+                rb.close()
+        return cls(
+            stores=tuple(stores),
+            store_index=np.concatenate(store_index) if store_index else np.zeros(0, np.int32),
+            rows=np.concatenate(rows) if rows else np.zeros(0, np.int64),
+            episodes=list(ordered),
+        )
+
+    def describe(self) -> dict[str, list[int]]:
+        """{store path: [episode indices]} for the run's resolved config."""
+        out: dict[str, list[int]] = {}
+        for s, e in self.episodes:
+            out.setdefault(str(self.stores[s]), []).append(int(e))
+        return out
+
+
+def split_by_episode(
+    train_stores: Sequence[str | os.PathLike[str]],
+    *,
+    val_stores: Sequence[str | os.PathLike[str]] = (),
+    val_fraction: float = 0.2,
+    seed: int = 0,
+    rgb_key: str = DEFAULT_RGB_KEY,
+    tactile_key: str = DEFAULT_TACTILE_KEY,
+) -> tuple[FrameSet, FrameSet, tuple[int, ...]]:
+    """Train and validation frames, split by whole episodes; also returns the stored frame shape.
+
+    Without ``val_stores`` the episodes of all stores are pooled and ``round(val_fraction · E)``
+    of them (at least one) chosen by a permutation seeded with ``seed`` go to validation.
+    """
+    train_paths = [Path(p).resolve() for p in train_stores]
+    val_paths = [Path(p).resolve() for p in val_stores]
+    if not train_paths:
+        raise ConfigError("no training store given")
+    overlap = sorted(set(map(str, train_paths)) & set(map(str, val_paths)))
+    if overlap:
+        raise ConfigError(f"{overlap[0]} is both a training and a validation store")
+    if len(set(train_paths)) != len(train_paths) or len(set(val_paths)) != len(val_paths):
+        raise ConfigError("a store is listed twice")
+    infos = [inspect_store(p, rgb_key, tactile_key) for p in train_paths + val_paths]
+    shapes = {info.frame_shape for info in infos}
+    if len(shapes) > 1:
+        first = infos[0]
+        other = next(i for i in infos if i.frame_shape != first.frame_shape)
+        raise InputError(
+            f"{rgb_key} frames are {other.frame_shape} here but {first.frame_shape} in {first.path}",
+            path=other.path,
+            hint="train on stores synced at the same frame size",
+        )
+    stores = train_paths + val_paths
+    n_train_stores = len(train_paths)
+    pooled = [(s, e) for s in range(n_train_stores) for e in range(infos[s].n_episodes)]
+    if val_paths:
+        train_eps = pooled
+        val_eps = [(s, e) for s in range(n_train_stores, len(stores)) for e in range(infos[s].n_episodes)]
+    else:
+        if not 0 < val_fraction < 1:
+            raise ConfigError(f"val_fraction must be between 0 and 1 (got {val_fraction})")
+        if len(pooled) < 2:
+            raise InputError(
+                f"only {len(pooled)} episode: cannot split by episode",
+                path=train_paths[0],
+                hint="record more episodes or pass a validation store with --val",
+            )
+        n_val = min(len(pooled) - 1, max(1, round(val_fraction * len(pooled))))
+        order = np.random.default_rng(seed).permutation(len(pooled))
+        val_eps = [pooled[i] for i in order[:n_val]]
+        train_eps = [pooled[i] for i in order[n_val:]]
+    return (
+        FrameSet.from_episodes(stores, train_eps),
+        FrameSet.from_episodes(stores, val_eps),
+        infos[0].frame_shape,
+    )
+
+
+# ---------------------------------------------------------------------------------- batches
+@dataclass(frozen=True)
+class BatchRequest:
+    """One batch to load: positions in a :class:`FrameSet` and the augmentation seed (None: none).
+
+    In a multi-process run a request is one rank's slice of a global batch: its frames are
+    frames ``offset …`` of a batch of ``global_size`` (None: the request is the whole batch), so
+    augmentation draws the global batch's random parameters and takes the slice.
+    """
+
+    frames: np.ndarray
+    seed: int | None
+    offset: int = 0
+    global_size: int | None = None
+
+
+SHARDS = ("frames", "batches")
+
+
+class BatchPlan(Sampler[BatchRequest]):
+    """The batches of one epoch, a pure function of ``(seed, epoch)``.
+
+    Training plans shuffle and drop the last partial batch (unless the split is smaller than one
+    batch); validation plans keep frame order (contiguous reads) and every frame.
+    ``start_batch`` skips the batches an interrupted run already trained on.
+
+    With ``world_size`` > 1 the plan is rank ``rank``'s part of the single-process plan:
+    ``shard="frames"`` (training) gives every rank its contiguous slice of each global batch
+    (``batch_size / world_size`` frames; the global batch must divide evenly, so each rank's mean
+    loss weighs the same); ``shard="batches"`` (validation) gives every rank a contiguous block of
+    whole batches. Either way the ranks together see exactly the frames of one process.
+    """
+
+    def __init__(
+        self,
+        n_frames: int,
+        batch_size: int,
+        *,
+        shuffle: bool,
+        seed: int = 0,
+        epoch: int = 0,
+        start_batch: int = 0,
+        augment: bool = False,
+        rank: int = 0,
+        world_size: int = 1,
+        shard: str = "frames",
+    ):
+        if batch_size < 1:
+            raise ConfigError(f"batch size must be at least 1 (got {batch_size})")
+        if shard not in SHARDS or not 0 <= rank < world_size:
+            raise ValueError(f"rank {rank} of {world_size}, shard {shard!r}: not a valid part of a plan")
+        if world_size > 1 and shard == "frames":
+            check_global_batch(n_frames, batch_size, world_size, shuffle=shuffle)
+        self.n_frames, self.batch_size = n_frames, batch_size
+        self.shuffle, self.seed, self.epoch = shuffle, seed, epoch
+        self.start_batch, self.augment = start_batch, augment
+        self.rank, self.world_size, self.shard = rank, world_size, shard
+
+    @staticmethod
+    def batches_per_epoch(n_frames: int, batch_size: int, *, shuffle: bool) -> int:
+        if n_frames == 0:
+            return 0
+        if shuffle and n_frames >= batch_size:
+            return n_frames // batch_size
+        return math.ceil(n_frames / batch_size)
+
+    def _batch_indices(self) -> range:
+        total = self.batches_per_epoch(self.n_frames, self.batch_size, shuffle=self.shuffle)
+        if self.world_size > 1 and self.shard == "batches":
+            lo, hi = rank_block(total, self.rank, self.world_size)
+            return range(max(lo, self.start_batch), hi)
+        return range(self.start_batch, total)
+
+    def __len__(self) -> int:
+        return len(self._batch_indices())
+
+    def __iter__(self) -> Iterator[BatchRequest]:
+        if self.shuffle:
+            order = np.random.default_rng([self.seed, self.epoch]).permutation(self.n_frames)
+        else:
+            order = np.arange(self.n_frames)
+        for b in self._batch_indices():
+            seed = None
+            if self.augment:
+                seed = int(np.random.default_rng([self.seed, self.epoch, b, 1]).integers(2**62))
+            frames = order[b * self.batch_size : (b + 1) * self.batch_size]
+            if self.world_size > 1 and self.shard == "frames":
+                per_rank = len(frames) // self.world_size
+                offset = self.rank * per_rank
+                yield BatchRequest(frames[offset : offset + per_rank], seed, offset, len(frames))
+            else:
+                yield BatchRequest(frames=frames, seed=seed)
+
+
+def rank_block(n: int, rank: int, world_size: int) -> tuple[int, int]:
+    """Items ``[lo, hi)`` of ``n`` that rank ``rank`` owns: contiguous, sizes differing by at most one."""
+    return rank * n // world_size, (rank + 1) * n // world_size
+
+
+def check_global_batch(n_frames: int, batch_size: int, world_size: int, *, shuffle: bool = True) -> None:
+    """Refuse a global batch that ``world_size`` ranks cannot split into equal slices.
+
+    Equal slices make DDP's average of the ranks' gradients the gradient of the global batch.
+    """
+    if batch_size % world_size:
+        raise ConfigError(
+            f"batch size {batch_size} is not divisible by the {world_size} processes of this run",
+            hint=f"the batch size is the global batch, split evenly across processes: use a multiple "
+            f"of {world_size} (e.g. --batch-size {max(world_size, batch_size // world_size * world_size)})",
+        )
+    if shuffle and 0 < n_frames < batch_size:
+        raise ConfigError(
+            f"the training split has {n_frames} frames, fewer than one global batch of {batch_size}",
+            hint="use a smaller --batch-size (a multiple of the number of processes) or more data",
+        )
+
+
+def read_rows(buffer: Readable, key: str, rows: np.ndarray) -> np.ndarray:
+    """Rows ``rows`` (any order) of a key, with one selection read per call.
+
+    ``ReplayBuffer`` reads contiguous ranges only, and zarr's per-call overhead (~4 ms measured
+    here) would dominate a batch of random rows read one by one. Until it offers a row-selection
+    read, this uses zarr's orthogonal selection on the array the buffer hands out for a complete
+    key (the layout knowledge stays in ``ReplayBuffer``).
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    own = getattr(buffer, "read_rows", None)
+    if callable(own):
+        return np.asarray(own(key, rows))
+    if rows.size and (rows.min() < 0 or rows.max() >= buffer.n_steps):
+        raise StoreError(f"rows outside 0..{buffer.n_steps - 1} requested from {key!r}", path=buffer.path)
+    order = np.argsort(rows, kind="stable")
+    sorted_rows = rows[order]
+    unique, inverse = np.unique(sorted_rows, return_inverse=True)
+    data = np.asarray(buffer._readable(key).oindex[unique])
+    out = np.empty((len(rows), *data.shape[1:]), dtype=data.dtype)
+    out[order] = data[inverse]
+    return out
+
+
+@dataclass(frozen=True)
+class DecodedFrames:
+    """Every frame of one :class:`FrameSet` in memory, in its order: what :class:`TactileBatches`
+    would read and preprocess for it (:func:`decode_frames`)."""
+
+    images: Tensor  # (N, 3, S, S) float32, preprocessed (mask, resize, ImageNet normalisation)
+    tactile: Tensor  # (N, 12, 64) float32
+
+
+def decoded_frames_bytes(n_frames: int, img_size: int) -> int:
+    """Memory :func:`decode_frames` takes for ``n_frames`` frames at the encoder's input size."""
+    return n_frames * (3 * img_size * img_size + TACTILE_SHAPE[0] * TACTILE_SHAPE[1]) * 4
+
+
+class TactileBatches(Dataset):
+    """Loads a :class:`BatchRequest`: images (or cached tokens) and tactile targets.
+
+    Returns ``{"images": (B, 3, S, S) float32}`` (or ``{"tokens": (B, T, D) float32}`` with a
+    feature cache) and ``{"tactile": (B, 12, 64) float32}``. Stores are opened lazily in each
+    process (a zarr handle is not shared across a fork).
+    """
+
+    def __init__(
+        self,
+        frames: FrameSet,
+        *,
+        img_size: int,
+        rgb_key: str = DEFAULT_RGB_KEY,
+        tactile_key: str = DEFAULT_TACTILE_KEY,
+        validity_mask: np.ndarray | None = None,
+        augment: AugmentConfig | None = None,
+        feature_caches: Sequence[Path] | None = None,
+        decoded: DecodedFrames | None = None,
+    ):
+        if decoded is not None and (feature_caches is not None or len(decoded.images) != len(frames)):
+            raise ValueError("decoded frames are for image batches of the same FrameSet")
+        self.frames = frames
+        self.decoded = decoded
+        self.img_size = img_size
+        self.rgb_key, self.tactile_key = rgb_key, tactile_key
+        self.validity_mask = validity_mask
+        self.augment = augment if augment is not None and augment.enabled else None
+        self.feature_caches = None if feature_caches is None else tuple(Path(p) for p in feature_caches)
+        self._pid: int | None = None
+        self._buffers: dict[int, Readable] = {}
+        self._caches: dict[int, zarr.Array] = {}
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def _buffer(self, s: int) -> Readable:
+        if self._pid != os.getpid():
+            self._pid, self._buffers, self._caches = os.getpid(), {}, {}
+        if s not in self._buffers:
+            self._buffers[s] = open_readable(self.frames.stores[s])
+        return self._buffers[s]
+
+    def _cache(self, s: int) -> zarr.Array:
+        self._buffer(s)  # resets per process
+        if s not in self._caches:
+            assert self.feature_caches is not None
+            self._caches[s] = zarr.open_array(
+                zarr.storage.LocalStore(self.feature_caches[s], read_only=True), mode="r"
+            )
+        return self._caches[s]
+
+    def __getitem__(self, request: BatchRequest) -> dict[str, Tensor]:
+        positions = np.asarray(request.frames)
+        if self.decoded is not None:
+            index = torch.from_numpy(positions.astype(np.int64))
+            return self._augmented(self.decoded.images[index], self.decoded.tactile[index], request)
+        store_index = self.frames.store_index[positions]
+        rows = self.frames.rows[positions]
+        tactile = np.empty((len(positions), *TACTILE_SHAPE), np.float32)
+        visual: np.ndarray | None = None
+        for s in np.unique(store_index):
+            sel = np.nonzero(store_index == s)[0]
+            buffer = self._buffer(int(s))
+            tactile[sel] = read_rows(buffer, self.tactile_key, rows[sel])
+            if self.feature_caches is not None:
+                block = _read_cache_rows(self._cache(int(s)), rows[sel])
+            else:
+                block = read_rows(buffer, self.rgb_key, rows[sel])
+            if visual is None:
+                visual = np.empty((len(positions), *block.shape[1:]), block.dtype)
+            visual[sel] = block
+        assert visual is not None
+        out = {"tactile": torch.from_numpy(tactile)}
+        if self.feature_caches is not None:
+            out["tokens"] = torch.from_numpy(visual).float()
+            return out
+        images = preprocess_images(visual, self.img_size, validity_mask=self.validity_mask)
+        return self._augmented(images, out["tactile"], request)
+
+    def _augmented(self, images: Tensor, tactile: Tensor, request: BatchRequest) -> dict[str, Tensor]:
+        out = {"tactile": tactile}
+        if self.augment is not None and request.seed is not None:
+            generator = torch.Generator().manual_seed(request.seed)
+            images = normalise(
+                augment_images(
+                    denormalise(images),
+                    self.augment,
+                    generator,
+                    offset=request.offset,
+                    global_size=request.global_size,
+                )
+            )
+        out["images"] = images.contiguous()
+        return out
+
+
+def decode_frames(
+    batches: TactileBatches, *, block_rows: int = 256, progress: Callable[[int, int], None] | None = None
+) -> DecodedFrames:
+    """Every frame of ``batches`` read and preprocessed once, through its own batch reads (blocks of
+    ``block_rows`` consecutive positions, no augmentation), so a batch taken from the result equals
+    the batch it would read. ``progress(done, total)`` after each block."""
+    n = len(batches)
+    images = torch.empty((n, 3, batches.img_size, batches.img_size), dtype=torch.float32)
+    tactile = torch.empty((n, *TACTILE_SHAPE), dtype=torch.float32)
+    for lo in range(0, n, block_rows):
+        hi = min(n, lo + block_rows)
+        batch = batches[BatchRequest(np.arange(lo, hi), seed=None)]
+        images[lo:hi], tactile[lo:hi] = batch["images"], batch["tactile"]
+        if progress is not None:
+            progress(hi, n)
+    return DecodedFrames(images=images, tactile=tactile)
+
+
+def _read_cache_rows(array: zarr.Array, rows: np.ndarray) -> np.ndarray:
+    order = np.argsort(rows, kind="stable")
+    unique, inverse = np.unique(rows[order], return_inverse=True)
+    data = np.asarray(array.oindex[unique])
+    out = np.empty((len(rows), *data.shape[1:]), data.dtype)
+    out[order] = data[inverse]
+    return out
+
+
+def _worker_init(_: int) -> None:
+    torch.set_num_threads(1)  # workers decode and preprocess; the training step owns the cores
+    # Ctrl-C is the training process's to handle (finish the step, save, stop); a worker killed by
+    # it would make the loader fail instead.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def make_loader(
+    dataset: TactileBatches,
+    plan: BatchPlan,
+    *,
+    num_workers: int = 0,
+    prefetch_batches: int = 2,
+    pin_memory: bool = False,
+) -> DataLoader:
+    """A DataLoader whose items are whole batches (``batch_size=None``: the plan yields batches)."""
+    kwargs: dict[str, Any] = {}
+    if num_workers > 0:
+        kwargs = {"prefetch_factor": max(1, prefetch_batches), "worker_init_fn": _worker_init}
+    return DataLoader(
+        dataset, batch_size=None, sampler=plan, num_workers=num_workers, pin_memory=pin_memory, **kwargs
+    )
+
+
+# ---------------------------------------------------------------------------------- feature cache
+def encoder_fingerprint(encoder: Encoder) -> str:
+    """SHA-256 of the encoder's config and weights: a cache is only reused for the same encoder."""
+    digest = hashlib.sha256(json.dumps(encoder.config.to_dict(), sort_keys=True).encode())
+    for name, value in sorted(encoder.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(value.detach().cpu().contiguous().float().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def feature_cache_path(cache_dir: Path, store_index: int, store: Path) -> Path:
+    return (
+        Path(cache_dir)
+        / f"{store_index:02d}-{Path(store).name.removesuffix('.zip').removesuffix('.zarr')}.zarr"
+    )
+
+
+def build_feature_cache(
+    store_path: str | os.PathLike[str],
+    cache_path: str | os.PathLike[str],
+    encoder: Encoder,
+    *,
+    rgb_key: str = DEFAULT_RGB_KEY,
+    validity_mask: np.ndarray | None = None,
+    batch_size: int = 64,
+    device: torch.device | str = "cpu",
+    autocast_dtype: torch.dtype | None = None,
+    fingerprint: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Encode every frame of a store once into ``cache_path`` (float16 tokens (N, T, D)).
+
+    Resumable: progress is committed in the array's attributes after each block, and a complete
+    cache for the same store and encoder is reused as it is. A cache of another encoder or store
+    is replaced (it lives in the run folder and belongs to no one else). A cache a multi-process
+    run left unfinished (range markers, see :func:`plan_feature_cache`) is finished from them.
+    """
+    store_path, cache_path = Path(store_path), Path(cache_path)
+    fingerprint = fingerprint or encoder_fingerprint(encoder)
+    if (cache_path / RANGES_FOLDER).is_dir():
+        plan = plan_feature_cache(
+            store_path,
+            cache_path,
+            encoder.config,
+            fingerprint=fingerprint,
+            rgb_key=rgb_key,
+            validity_mask=validity_mask,
+            batch_size=batch_size,
+        )
+        encode_feature_cache_rows(
+            store_path,
+            plan,
+            list(plan.missing),
+            encoder,
+            rgb_key=rgb_key,
+            validity_mask=validity_mask,
+            device=device,
+            autocast_dtype=autocast_dtype,
+            progress=progress,
+        )
+        finish_feature_cache(plan)
+        if progress:
+            progress(plan.n_rows, plan.n_rows)
+        return cache_path
+    cfg = encoder.config
+    with open_readable(store_path) as rb:
+        n = rb.n_steps
+        array = _open_or_create_cache(
+            store_path, cache_path, cfg, n, fingerprint, rgb_key, validity_mask, batch_size
+        )
+        state = dict(array.attrs[FEATURE_CACHE_ATTR])
+        done = int(state["rows_done"])
+        if state["complete"]:
+            if progress:
+                progress(n, n)
+            return cache_path
+        block = int(array.chunks[0]) * max(1, batch_size // int(array.chunks[0]))
+        was_training = encoder.training
+        encoder.eval()
+        try:
+            for lo in range(done, n, block):
+                hi = min(lo + block, n)
+                tokens = _encode_rows(rb, lo, hi, encoder, rgb_key, validity_mask, device, autocast_dtype)
+                array[lo:hi] = tokens
+                state["rows_done"] = hi
+                array.attrs[FEATURE_CACHE_ATTR] = state
+                if progress:
+                    progress(hi, n)
+        finally:
+            encoder.train(was_training)
+        state["complete"] = True
+        array.attrs[FEATURE_CACHE_ATTR] = state
+    return cache_path
+
+
+def _encode_rows(
+    rb: Readable,
+    lo: int,
+    hi: int,
+    encoder: Encoder,
+    rgb_key: str,
+    validity_mask: np.ndarray | None,
+    device: torch.device | str,
+    autocast_dtype: torch.dtype | None,
+) -> np.ndarray:
+    images = preprocess_images(
+        rb.read(rgb_key, lo, hi), encoder.config.img_size, validity_mask=validity_mask, device=device
+    )
+    with (
+        torch.no_grad(),
+        torch.autocast(
+            torch.device(device).type,
+            dtype=autocast_dtype or torch.float32,
+            enabled=autocast_dtype is not None,
+        ),
+    ):
+        tokens = encoder(images)
+    return tokens.float().cpu().numpy().astype(np.float16)
+
+
+def _open_or_create_cache(
+    store_path: Path,
+    cache_path: Path,
+    cfg: EncoderConfig,
+    n: int,
+    fingerprint: str,
+    rgb_key: str,
+    validity_mask: np.ndarray | None,
+    batch_size: int,
+) -> zarr.Array:
+    """The cache array for this store and encoder: reused if it matches, else (re)created empty."""
+    identity = {
+        "source": str(store_path.resolve()),
+        "n_steps": n,
+        "rgb_key": rgb_key,
+        "encoder": fingerprint,
+        "validity_mask": None
+        if validity_mask is None
+        else hashlib.sha256(validity_mask.tobytes()).hexdigest(),
+    }
+    shape = (n, cfg.num_patches, cfg.embed_dim)
+    row_bytes = cfg.num_patches * cfg.embed_dim * 2
+    chunk_rows = max(1, min(batch_size, FEATURE_CACHE_CHUNK_BYTES // row_bytes))
+    array = _open_cache(cache_path, identity, shape)
+    if array is None:
+        if cache_path.exists():
+            shutil.rmtree(cache_path)
+        cache_path.parent.mkdir(parents=True, exist_ok=True)
+        array = zarr.create_array(
+            zarr.storage.LocalStore(cache_path),
+            shape=shape,
+            chunks=(chunk_rows, *shape[1:]),
+            dtype="float16",
+            compressors=None,
+            fill_value=0,
+            zarr_format=2,
+        )
+        array.attrs[FEATURE_CACHE_ATTR] = {**identity, "rows_done": 0, "complete": False}
+    return array
+
+
+# ------------------------------------------------------------ feature cache, several processes
+@dataclass(frozen=True)
+class FeatureCachePlan:
+    """A feature cache being built by several ranks: the rows still missing, in chunk-aligned ranges."""
+
+    path: Path
+    n_rows: int
+    chunk_rows: int
+    block_rows: int  # rows encoded per model call (whole chunks)
+    missing: tuple[RowRange, ...]
+
+    @property
+    def complete(self) -> bool:
+        return not self.missing
+
+    def shares(self, world_size: int) -> list[list[RowRange]]:
+        """Rank r's rows: ``shares(world_size)[r]``; chunk-aligned, so no chunk has two writers."""
+        return plan_shares(list(self.missing), world_size, self.chunk_rows)
+
+
+def plan_feature_cache(
+    store_path: str | os.PathLike[str],
+    cache_path: str | os.PathLike[str],
+    encoder_config: EncoderConfig,
+    *,
+    fingerprint: str,
+    rgb_key: str = DEFAULT_RGB_KEY,
+    validity_mask: np.ndarray | None = None,
+    batch_size: int = 64,
+) -> FeatureCachePlan:
+    """Rank 0: open (or create) the cache and list the rows no one has written yet.
+
+    The same cache array as :func:`build_feature_cache` (same chunks, so either can finish the
+    other's). Several writers commit progress in range markers (:mod:`feltcli.store.key_ranges`) in
+    ``<cache>/.feltcli_ranges/`` instead of the single ``rows_done`` counter; the written rows are
+    that counter's prefix plus every marker's part, whatever the number of ranks that wrote them.
+    """
+    store_path, cache_path = Path(store_path), Path(cache_path)
+    with open_readable(store_path) as rb:
+        n = rb.n_steps
+    array = _open_or_create_cache(
+        store_path, cache_path, encoder_config, n, fingerprint, rgb_key, validity_mask, batch_size
+    )
+    state = dict(array.attrs[FEATURE_CACHE_ATTR])
+    chunk_rows = int(array.chunks[0])
+    block_rows = chunk_rows * max(1, batch_size // chunk_rows)
+    if state["complete"]:
+        missing: list[RowRange] = []
+    else:
+        folder = cache_path / RANGES_FOLDER
+        folder.mkdir(exist_ok=True)
+        done = done_intervals(read_markers(folder), prefix_rows=int(state["rows_done"]))
+        missing = missing_intervals(done, n)
+    return FeatureCachePlan(cache_path, n, chunk_rows, block_rows, tuple(missing))
+
+
+def encode_feature_cache_rows(
+    store_path: str | os.PathLike[str],
+    plan: FeatureCachePlan,
+    share: Sequence[RowRange],
+    encoder: Encoder,
+    *,
+    rgb_key: str = DEFAULT_RGB_KEY,
+    validity_mask: np.ndarray | None = None,
+    device: torch.device | str = "cpu",
+    autocast_dtype: torch.dtype | None = None,
+    rank: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> None:
+    """Every rank: encode the rows of its ``share`` (chunk-aligned ranges), marking progress per block."""
+    array = zarr.open_array(zarr.storage.LocalStore(plan.path), mode="r+")
+    folder = plan.path / RANGES_FOLDER
+    total = sum(len(r) for r in share)
+    written = 0
+    was_training = encoder.training
+    encoder.eval()
+    try:
+        with open_readable(store_path) as rb:
+            for row_range in share:
+                writer = RangeWriter(array, folder, row_range, rank=rank)
+                for lo in range(row_range.lo, row_range.hi, plan.block_rows):
+                    hi = min(lo + plan.block_rows, row_range.hi)
+                    writer.append(
+                        _encode_rows(rb, lo, hi, encoder, rgb_key, validity_mask, device, autocast_dtype)
+                    )
+                    written += hi - lo
+                    if progress:
+                        progress(written, total)
+    finally:
+        encoder.train(was_training)
+
+
+def finish_feature_cache(plan: FeatureCachePlan) -> None:
+    """Rank 0, once every rank is done: check that every row is written, mark the cache complete."""
+    array = zarr.open_array(zarr.storage.LocalStore(plan.path), mode="r+")
+    state = dict(array.attrs[FEATURE_CACHE_ATTR])
+    if state["complete"]:
+        return
+    folder = plan.path / RANGES_FOLDER
+    done = done_intervals(read_markers(folder), prefix_rows=int(state["rows_done"]))
+    if missing_intervals(done, plan.n_rows):
+        raise StoreError(
+            f"feature cache rows {missing_intervals(done, plan.n_rows)[0].name} were not written",
+            path=plan.path,
+            hint="--resume encodes the missing rows",
+        )
+    array.attrs[FEATURE_CACHE_ATTR] = {**state, "rows_done": plan.n_rows, "complete": True}
+    remove_markers(folder)
+
+
+def _open_cache(path: Path, identity: dict[str, Any], shape: tuple[int, ...]) -> zarr.Array | None:
+    if not path.exists():
+        return None
+    try:
+        array = zarr.open_array(zarr.storage.LocalStore(path), mode="r+")
+        state = dict(array.attrs.get(FEATURE_CACHE_ATTR, {}))
+    except Exception:  # a torn or foreign folder: rebuild it
+        return None
+    if tuple(array.shape) != shape or any(state.get(k) != v for k, v in identity.items()):
+        return None
+    return array

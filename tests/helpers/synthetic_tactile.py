@@ -1,0 +1,87 @@
+"""A small, learnable image → tactile mapping written as real replay buffers (test helper).
+
+Each frame shows a coloured disc on a textured background. The disc's horizontal half decides
+which finger panel is in contact (left half → left panel) and its vertical position sets where
+along the pad (the 32-cell axis) the contact blob lies; its size sets the pressure. Frames
+without a disc have no contact. This is what the generator has to learn, from pixels alone.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from feltcli.store.replay_buffer import ReplayBuffer
+
+FRAME = 224
+
+
+def synthetic_episode(n: int, rng: np.random.Generator, frame: int = FRAME) -> dict[str, np.ndarray]:
+    yy, xx = np.mgrid[0:frame, 0:frame].astype(np.float32)
+    background = rng.integers(20, 70, size=(frame, frame, 3)).astype(np.uint8)
+    images = np.repeat(background[None], n, axis=0)
+    tactile = np.zeros((n, 12, 64), np.float32)
+    rows, cols = np.mgrid[0:12, 0:32].astype(np.float32)
+    for i in range(n):
+        if rng.random() < 0.25:
+            continue  # no object: no contact
+        cx = rng.uniform(0.15, 0.85) * frame
+        cy = rng.uniform(0.15, 0.85) * frame
+        radius = rng.uniform(0.08, 0.14) * frame
+        disc = (xx - cx) ** 2 + (yy - cy) ** 2 < radius**2
+        images[i][disc] = (230, 60, 40)
+        col = (cy / frame - 0.15) / 0.7 * 31
+        amplitude = 0.3 + 0.6 * (radius / frame - 0.08) / 0.06
+        blob = amplitude * np.exp(-((rows - 5.5) ** 2 / 8.0 + (cols - col) ** 2 / 6.0))
+        blob[blob < 0.02] = 0.0
+        panel = 0 if cx < frame / 2 else 1
+        tactile[i, :, panel * 32 : (panel + 1) * 32] = blob
+    return {
+        "camera0_rgb": images,
+        "camera0_tactile": tactile,
+        "timestamp": np.arange(n, dtype=np.float64) / 30.0,
+    }
+
+
+def write_store(
+    path: Path, n_episodes: int = 4, frames_per_episode: int = 24, seed: int = 0, frame: int = FRAME
+) -> Path:
+    rng = np.random.default_rng(seed)
+    with ReplayBuffer.create(path) as rb:
+        for e in range(n_episodes):
+            rb.add_episode(synthetic_episode(frames_per_episode, rng, frame), name=f"episode_{e:03d}")
+    return path
+
+
+def micro_config(
+    *, augment: bool = False, ablation: str = "none", freeze_encoder: bool = False, **train: object
+):
+    """A run config small enough for a test: 56 px input (16 tokens), a 32-wide one-layer decoder."""
+    from feltcli.model.encoder import EncoderConfig
+    from feltcli.model.generator import GeneratorConfig
+    from feltcli.model.losses import LossConfig
+    from feltcli.train.data import AugmentConfig
+    from feltcli.train.loop import RunConfig, TrainConfig
+
+    encoder = EncoderConfig(
+        img_size=56, patch_size=14, embed_dim=32, depth=2, num_heads=2, pretrain_grid=4, feature_layers=(0, 1)
+    )
+    generator = GeneratorConfig(
+        token_dim=32,
+        d_model=32,
+        num_heads=2,
+        num_layers=1,
+        readout_channels=16,
+        conv_blocks=1,
+        ablation=ablation,
+    )
+    settings = dict(
+        epochs=2, batch_size=8, lr=3e-3, warmup_epochs=0.5, ema_decay=0.9, val_every_epochs=1,
+        precision="fp32",
+        freeze_encoder=freeze_encoder, num_workers=0, log_every_steps=2, grad_clip_norm=1.0,
+    )  # fmt: skip
+    settings.update(train)
+    return RunConfig(
+        "micro", TrainConfig(**settings), AugmentConfig(enabled=augment), encoder, generator, LossConfig()
+    )

@@ -1,0 +1,184 @@
+"""The code's layout: stage packages whose imports run one way, no circles, and docs/layout.md naming
+every module (issue 23)."""
+
+from __future__ import annotations
+
+import ast
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src" / "feltcli"
+
+# Lowest first. A module may import its own package, `base`, and any package of a LOWER rank; two
+# packages of one rank are independent of each other.
+RANKS = {
+    "base": 0,
+    "frames": 1,
+    "raw": 1,
+    "store": 2,
+    "lerobot": 3,
+    "sync": 4,
+    "model": 4,
+    "eval": 5,
+    "train": 6,
+    "augment": 7,
+    "cli": 8,
+}
+TOP_LEVEL = {"feltcli", "feltcli.__main__"}  # the public API and `python -m feltcli` sit over all
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(SRC.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _modules() -> dict[str, Path]:
+    return {_module_name(p): p for p in sorted(SRC.rglob("*.py"))}
+
+
+def _imports(path: Path, name: str, known: set[str]) -> set[str]:
+    """Every feltcli module ``path`` imports, at module level or inside a function."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, base] if base else anchor)
+            # `from feltcli.base import errors` imports the module feltcli.base.errors
+            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base for a in node.names]
+        else:
+            continue
+        found |= {t for t in targets if t == "feltcli" or t.startswith("feltcli.")}
+    found.discard(name)
+    return found
+
+
+def _graph() -> dict[str, set[str]]:
+    modules = _modules()
+    return {name: _imports(path, name, set(modules)) for name, path in modules.items()}
+
+
+def _stage(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else None
+
+
+def test_every_module_lives_in_a_stage_package() -> None:
+    loose = [m for m in _modules() if m not in TOP_LEVEL and _stage(m) not in RANKS]
+    assert loose == []
+
+
+def test_imports_run_down_the_stages() -> None:
+    upward = []
+    for module, deps in _graph().items():
+        if module in TOP_LEVEL:
+            continue
+        stage = _stage(module)
+        for dep in deps:
+            target = _stage(dep)
+            if dep == "feltcli":
+                upward.append(f"{module} -> feltcli (the top-level API; use feltcli.base.version)")
+            elif target != stage and target != "base" and not RANKS[target] < RANKS[stage]:
+                upward.append(f"{module} -> {dep}")
+    assert upward == []
+
+
+def test_no_import_circles() -> None:
+    graph = _graph()
+    state: dict[str, int] = {}
+    cycles: list[list[str]] = []
+
+    def visit(node: str, trail: list[str]) -> None:
+        state[node] = 1
+        for dep in sorted(graph.get(node, ())):
+            if dep not in graph:
+                continue
+            if state.get(dep) == 1:
+                cycles.append([*trail[trail.index(dep):], dep] if dep in trail else [node, dep])
+            elif dep not in state:
+                visit(dep, [*trail, dep])
+        state[node] = 2
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [module])
+    assert cycles == []
+
+
+def _layout_doc() -> str:
+    return (ROOT / "docs" / "layout.md").read_text()
+
+
+def test_layout_doc_names_every_module_and_nothing_else() -> None:
+    text = _layout_doc()
+    named = {n for n in re.findall(r"`((?:[a-z_]+/)+[a-z_]+\.py)`", text) if n.split("/")[0] in RANKS}
+    skipped = {"__init__.py", "__main__.py"}
+    actual = {str(p.relative_to(SRC)) for p in SRC.rglob("*.py") if p.name not in skipped}
+    assert sorted(actual - named) == [], "modules missing from docs/layout.md"
+    assert sorted(named - actual) == [], "docs/layout.md names modules that do not exist"
+
+
+def test_layout_doc_lists_exactly_what_each_module_imports() -> None:
+    rows = re.findall(r"^\| `((?:[a-z_]+/)+[a-z_]+)\.py` \|.*\| ([^|]*) \|$", _layout_doc(), re.MULTILINE)
+    graph = _graph()
+    wrong = []
+    for path, column in rows:
+        documented = set(re.findall(r"`([a-z_.]+)`", column))
+        actual = {d.removeprefix("feltcli.") for d in graph["feltcli." + path.replace("/", ".")]}
+        if documented != actual:
+            listed = ", ".join(f"`{d}`" for d in sorted(actual)) or "—"
+            wrong.append(f"{path}.py: {listed}")
+    assert wrong == [], "docs/layout.md's imports column is out of date"
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "name"),
+    [
+        ("feltcli.replay_buffer", "feltcli.store.replay_buffer", "ReplayBuffer"),
+        ("feltcli.metrics", "feltcli.eval.metrics", "evaluate_stores"),
+        ("feltcli.encoder", "feltcli.model.encoder", "DinoV2Encoder"),
+        ("feltcli.lerobot_format", "feltcli.lerobot.format", "LeRobotDir"),
+    ],
+)
+def test_old_module_paths_still_import_with_a_deprecation_warning(old: str, new: str, name: str) -> None:
+    code = (
+        "import importlib, warnings\n"
+        "warnings.simplefilter('always')\n"
+        "with warnings.catch_warnings(record=True) as caught:\n"
+        f"    old = importlib.import_module({old!r})\n"
+        f"new = importlib.import_module({new!r})\n"
+        f"assert getattr(old, {name!r}) is getattr(new, {name!r})\n"
+        "print([str(w.message) for w in caught if w.category is DeprecationWarning])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert f"{old} moved to {new}" in out
+
+
+@pytest.mark.parametrize(
+    ("package", "name", "home"),
+    [
+        ("feltcli.sync", "sync_dataset", "feltcli.sync.dataset"),
+        ("feltcli.train", "train", "feltcli.train.loop"),
+        ("feltcli.augment", "augment_store", "feltcli.augment.run"),
+    ],
+)
+def test_packages_named_like_an_old_module_still_answer_its_names(package: str, name: str, home: str) -> None:
+    code = (
+        "import importlib, warnings\n"
+        "warnings.simplefilter('always')\n"
+        "with warnings.catch_warnings(record=True) as caught:\n"
+        f"    value = getattr(importlib.import_module({package!r}), {name!r})\n"
+        f"assert value is getattr(importlib.import_module({home!r}), {name!r})\n"
+        "print([str(w.message) for w in caught if w.category is DeprecationWarning])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert f"{package}.{name} moved to {home}.{name}" in out
