@@ -13,6 +13,8 @@ from __future__ import annotations
 DEFAULT_RGB_KEY = "camera0_rgb"
 DEFAULT_TACTILE_KEY = "camera0_tactile"
 """The key Touch-in-the-Wild-style visuo-tactile policies read, so they train on generated data unchanged."""
+TACTILE_SHAPE: tuple[int, int] = (12, 64)
+"""One tactile image: two 12×32 FlexiTac pads side by side, left | right (paper supplement, "sensors")."""
 
 # felt sync: the paper's supplement, "Timestamp Alignment".
 RGB_LATENCY_S = 0.315

@@ -7,36 +7,19 @@ from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    ProgressColumn,
-    Task,
-    TaskID,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
+from rich.progress import TaskID, TextColumn
 from rich.table import Table
-from rich.text import Text
 
 from feltcli.base.defaults import AUGMENT_BATCH_SIZE, AUGMENT_MODES, DEFAULT_RGB_KEY, LATENT_POOLS
-from feltcli.base.errors import USER_ERROR_EXIT_CODE, ConfigError
+from feltcli.base.errors import ConfigError
 from feltcli.cli._help import FeltCommand
+from feltcli.cli._progress import FramesPerSecondColumn, felt_progress
+from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
     from feltcli.augment.run import AugmentProgress, AugmentReport
 
 console = Console(stderr=True, highlight=False)
-
-
-class FramesPerSecondColumn(ProgressColumn):
-    """Rows per second of the task (rich's own speed columns are for bytes)."""
-
-    def render(self, task: Task) -> Text:
-        speed = task.finished_speed or task.speed
-        return Text("-- frames/s" if speed is None else f"{speed:,.1f} frames/s", style="cyan")
 
 
 def _choice(value: str, choices: tuple[str, ...], option: str) -> str:
@@ -146,7 +129,6 @@ def augment(
     import torch
 
     from feltcli.augment.run import AugmentConfig, augment_store
-    from feltcli.base import distributed
     from feltcli.model.inference import PRECISIONS
 
     config = AugmentConfig(
@@ -176,17 +158,7 @@ def augment(
         if threads < 1:
             raise ConfigError(f"--threads must be at least 1 (got {threads})")
         torch.set_num_threads(threads)
-    bar = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        FramesPerSecondColumn(),
-        TextColumn("committed {task.fields[committed]:,}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=True,  # the summary table follows a success
-    )
+    bar = felt_progress(console, FramesPerSecondColumn(), TextColumn("committed {task.fields[committed]:,}"))
     tasks: dict[str, TaskID] = {}
 
     def on_progress(event: AugmentProgress) -> None:
@@ -197,24 +169,19 @@ def augment(
             tasks[event.phase] = bar.add_task(label, total=event.total, completed=event.done, committed=0)
         bar.update(tasks[event.phase], completed=event.done, committed=event.committed)
 
-    ctx = distributed.setup(device)  # a no-op unless launched by torchrun with several processes
     try:
-        report = augment_store(
-            store,
-            config,
-            checkpoint=checkpoint,
-            runs_dir=runs_dir,
-            progress=on_progress if ctx.is_main else None,  # one progress bar: rank 0's, for all ranks
-            dist=ctx,
-        )
-    except (distributed.ReportedByRankZero, distributed.PeerFailed) as exc:
-        if ctx.is_main:
-            raise
-        raise typer.Exit(USER_ERROR_EXIT_CODE) from exc  # rank 0 prints the message
+        with torchrun_ranks(device) as ctx:
+            report = augment_store(
+                store,
+                config,
+                checkpoint=checkpoint,
+                runs_dir=runs_dir,
+                progress=on_progress if ctx.is_main else None,  # one progress bar: rank 0's, for all ranks
+                dist=ctx,
+            )
     finally:
         if tasks:
             bar.stop()
-        distributed.teardown()
     if not ctx.is_main:
         return
     _print_summary(report)

@@ -11,18 +11,13 @@ from typing import TYPE_CHECKING
 import typer
 from rich.console import Console
 from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
     TaskID,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
 )
 from rich.table import Table
 
 from feltcli.base.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 from feltcli.cli._help import FeltCommand, FeltGroup
+from feltcli.cli._progress import felt_progress
 
 if TYPE_CHECKING:
     from feltcli.eval.baselines import BaselineResult, ProgressCallback
@@ -43,15 +38,7 @@ STAGE_LABELS = {"train": "describing train frames", "target": "describing target
 
 @contextmanager
 def _progress() -> Iterator[ProgressCallback]:
-    with Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=True,  # an error after the start prints as one line, not under a bar
-    ) as bar:
+    with felt_progress(console) as bar:
         tasks: dict[str, TaskID] = {}
 
         def update(stage: str, done: int, total: int) -> None:

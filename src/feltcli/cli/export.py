@@ -6,10 +6,11 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
+from rich.progress import TaskID
 from rich.table import Table
 
 from feltcli.cli._help import FeltCommand, FeltGroup
+from feltcli.cli._progress import felt_progress
 
 console = Console(stderr=True, highlight=False)
 
@@ -94,14 +95,7 @@ def lerobot(
         overwrite=overwrite,
     )
     check_json_report(json_report, allowed=overwrite)
-    bar = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-    )
+    bar = felt_progress(console)
     tasks: dict[str, TaskID] = {}
 
     def on_progress(event: ExportProgress) -> None:

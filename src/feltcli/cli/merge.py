@@ -8,18 +8,11 @@ from typing import TYPE_CHECKING
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 from rich.table import Table
 
 from feltcli.base.errors import ConfigError
 from feltcli.cli._help import FeltCommand
+from feltcli.cli._progress import felt_progress
 
 if TYPE_CHECKING:
     from feltcli.store.merge import MergeProgress, MergeReport
@@ -73,16 +66,7 @@ def merge(
         check_no_overlap(json_path, stores, what="--json path")
     check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
     console = Console(stderr=True)
-    bar = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        disable=quiet,
-        transient=True,
-    )
+    bar = felt_progress(console, quiet=quiet)
     task = bar.add_task("merging episodes", total=None)
 
     def on_progress(event: MergeProgress) -> None:

@@ -9,19 +9,12 @@ from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 from rich.table import Table
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
 from feltcli.base.errors import ConfigError
 from feltcli.cli._help import FeltCommand
+from feltcli.cli._progress import felt_progress
 
 if TYPE_CHECKING:
     import numpy as np
@@ -133,15 +126,7 @@ def metrics(
         scorer, lpips_status = load_lpips_scorer(
             lpips_weights, lpips_heads, size=parse_size(lpips_size), device=device
         )
-    with Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=True,  # an error after the start prints as one line, not under a bar
-    ) as bar:
+    with felt_progress(console) as bar:
         task = bar.add_task("scoring frames", total=None)
         result = evaluate_stores(
             pred,

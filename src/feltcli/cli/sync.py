@@ -14,35 +14,17 @@ from typing import TYPE_CHECKING, Any
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    ProgressColumn,
-    Task,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
+from rich.progress import Progress
 from rich.table import Table
-from rich.text import Text
 
 from feltcli.base import defaults
-from feltcli.base.errors import USER_ERROR_EXIT_CODE, ConfigError, InputError
+from feltcli.base.errors import ConfigError, InputError
 from feltcli.cli._help import FeltCommand
+from feltcli.cli._progress import FramesPerSecondColumn, felt_progress
+from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
     from feltcli.sync.dataset import SyncProgress, SyncReport, SyncSettings
-
-
-class _RateColumn(ProgressColumn):
-    """Frames per second of a task."""
-
-    def render(self, task: Task) -> Text:
-        if not task.fields.get("rate"):
-            return Text("")
-        speed = task.finished_speed or task.speed
-        return Text("" if speed is None else f"{speed:,.0f} fps", style="progress.data.speed")
 
 
 def _settings(config: Path | None, flags: dict[str, Any]) -> SyncSettings:
@@ -210,18 +192,7 @@ def sync(
         },
     )
     console = Console(stderr=True)
-    progress = Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        _RateColumn(),
-        TimeElapsedColumn(),
-        TextColumn("eta"),
-        TimeRemainingColumn(),
-        console=console,
-        disable=quiet,
-        transient=True,  # bars vanish at the end (or at an error, which then prints as one line)
-    )
+    progress = felt_progress(console, FramesPerSecondColumn(only_marked=True), quiet=quiet)
     tasks: dict[str, Any] = {}
 
     def on_progress(event: SyncProgress) -> None:
@@ -282,21 +253,12 @@ def _sync_across_ranks(
     on_progress: Callable[[SyncProgress], None],
 ) -> SyncReport | None:
     """Under torchrun: this rank's share, rank 0's merge; the report on rank 0, None elsewhere."""
-    from feltcli.base import distributed
     from feltcli.sync.sharded import sync_across_ranks
 
-    ctx = distributed.setup("cpu")
-    try:
-        with progress if ctx.is_main else contextlib.nullcontext():
-            report = sync_across_ranks(
-                raw, out, settings, dist=ctx, **options, on_progress=on_progress if ctx.is_main else None
-            )
-    except (distributed.ReportedByRankZero, distributed.PeerFailed) as exc:
-        if ctx.is_main:
-            raise
-        raise typer.Exit(USER_ERROR_EXIT_CODE) from exc  # rank 0 prints the message
-    finally:
-        distributed.teardown()
+    with torchrun_ranks("cpu") as ctx, progress if ctx.is_main else contextlib.nullcontext():
+        report = sync_across_ranks(
+            raw, out, settings, dist=ctx, **options, on_progress=on_progress if ctx.is_main else None
+        )
     return report if ctx.is_main else None
 
 

@@ -11,12 +11,14 @@ from typing import TYPE_CHECKING, Any
 import typer
 from rich.console import Console, Group
 from rich.live import Live
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeRemainingColumn
+from rich.progress import TaskID, TextColumn
 from rich.table import Table
 
 from feltcli.base.defaults import ABLATIONS, TRAIN_PRECISIONS, TRAIN_PRESETS
 from feltcli.base.errors import USER_ERROR_EXIT_CODE, ConfigError, FeltError
 from feltcli.cli._help import FeltCommand
+from feltcli.cli._progress import felt_progress
+from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
     from feltcli.train.loop import RunConfig, TrainEvent, TrainResult
@@ -42,14 +44,13 @@ class TrainDisplay:
     """
 
     def __init__(self) -> None:
-        self.progress = Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(bar_width=24),
-            MofNCompleteColumn(),
+        self.progress = felt_progress(
+            console,
             TextColumn("{task.fields[losses]}"),
             TextColumn("[cyan]{task.fields[fps]}"),
-            TimeRemainingColumn(),
-            console=console,
+            elapsed=False,
+            bar_width=24,
+            transient=False,  # the epochs' bars stay above the validation table
         )
         self.table = Table(title="validation (EMA model)", title_justify="left")
         for title, _, _ in VAL_COLUMNS:
@@ -216,14 +217,13 @@ def train(
         if ctx.is_main:
             raise
         raise typer.Exit(USER_ERROR_EXIT_CODE) from None  # the same options fail on rank 0, which says so
-    ctx = distributed.setup(device_name)  # a no-op unless launched by torchrun with several processes
-    if ctx.is_distributed:
-        # a depthwise conv's gradient differs from DDP's bucket only in the stride of a size-1 dimension
-        warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
-    if ctx.is_distributed and device_name == "cpu" and os.environ.get("OMP_NUM_THREADS") == "1":
-        # torchrun's default of one thread per process leaves cores idle on a CPU-only node
-        torch.set_num_threads(max(1, usable_cores() // ctx.local_world_size))
-    try:
+    with torchrun_ranks(device_name) as ctx:
+        if ctx.is_distributed:
+            # a depthwise conv's gradient differs from DDP's bucket only in the stride of a size-1 dimension
+            warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
+        if ctx.is_distributed and device_name == "cpu" and os.environ.get("OMP_NUM_THREADS") == "1":
+            # torchrun's default of one thread per process leaves cores idle on a CPU-only node
+            torch.set_num_threads(max(1, usable_cores() // ctx.local_world_size))
         with TrainDisplay() if ctx.is_main else _NoDisplay() as display:
             result = run_training(
                 config,
@@ -236,16 +236,6 @@ def train(
                 on_event=display if ctx.is_main else None,  # one display: rank 0's, for all ranks
                 dist=ctx,
             )
-    except (distributed.ReportedByRankZero, distributed.PeerFailed) as exc:
-        if ctx.is_main:
-            raise
-        raise typer.Exit(USER_ERROR_EXIT_CODE) from exc  # rank 0 prints the message
-    except KeyboardInterrupt:
-        if ctx.is_main:
-            raise
-        raise typer.Exit(130) from None
-    finally:
-        distributed.teardown()
     if not ctx.is_main:
         return
     console.print(_summary_table(result))
