@@ -61,7 +61,7 @@ def micro_config(
     from feltcli.model.encoder import EncoderConfig
     from feltcli.model.generator import GeneratorConfig
     from feltcli.model.losses import LossConfig
-    from feltcli.train.data import AugmentConfig
+    from feltcli.train.image_augment import ImageAugmentConfig
     from feltcli.train.loop import RunConfig, TrainConfig
 
     encoder = EncoderConfig(
@@ -82,6 +82,5 @@ def micro_config(
         freeze_encoder=freeze_encoder, num_workers=0, log_every_steps=2, grad_clip_norm=1.0,
     )  # fmt: skip
     settings.update(train)
-    return RunConfig(
-        "micro", TrainConfig(**settings), AugmentConfig(enabled=augment), encoder, generator, LossConfig()
-    )
+    augment_config = ImageAugmentConfig(enabled=augment)
+    return RunConfig("micro", TrainConfig(**settings), augment_config, encoder, generator, LossConfig())

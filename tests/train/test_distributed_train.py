@@ -28,15 +28,13 @@ from feltcli.model.checkpoint import read_checkpoint
 from feltcli.model.generator import build_model
 from feltcli.model.losses import LossConfig, felt_loss
 from feltcli.train.data import (
-    FEATURE_CACHE_ATTR,
-    AugmentConfig,
     BatchPlan,
     TactileBatches,
-    augment_images,
     check_global_batch,
     make_loader,
     split_by_episode,
 )
+from feltcli.train.feature_cache import FEATURE_CACHE_ATTR
 from feltcli.train.loop import global_batch_loss, train
 from feltcli.train.validation import ModelInput, ValidationSums, evaluate, validation_sums
 from helpers.synthetic_tactile import micro_config, write_store
@@ -129,17 +127,6 @@ def test_a_batch_that_does_not_divide_by_the_world_size_is_refused() -> None:
     with pytest.raises(ConfigError, match="fewer than one global batch"):
         BatchPlan(6, 8, shuffle=True, rank=0, world_size=2)
     check_global_batch(100, 12, 4)
-
-
-def test_augmenting_a_rank_slice_equals_the_slice_of_the_augmented_batch() -> None:
-    images = torch.rand(8, 3, 28, 28, generator=torch.Generator().manual_seed(0))
-    config = AugmentConfig(gamma_prob=0.5)
-    whole = augment_images(images, config, torch.Generator().manual_seed(11))
-    for lo, hi in ((0, 4), (4, 8), (2, 4)):
-        part = augment_images(
-            images[lo:hi], config, torch.Generator().manual_seed(11), offset=lo, global_size=8
-        )
-        torch.testing.assert_close(part, whole[lo:hi], atol=1e-6, rtol=0)
 
 
 def test_the_global_batch_loss_and_its_gradient_are_the_single_process_ones(

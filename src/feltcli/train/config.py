@@ -25,7 +25,8 @@ from feltcli.base.errors import ConfigError
 from feltcli.model.encoder import EncoderConfig
 from feltcli.model.generator import GeneratorConfig
 from feltcli.model.losses import LossConfig
-from feltcli.train.data import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, AugmentConfig
+from feltcli.train.data import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
+from feltcli.train.image_augment import ImageAugmentConfig
 
 PRESETS: tuple[str, ...] = ("tiny", "paper")
 PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
@@ -93,7 +94,7 @@ class RunConfig:
 
     preset: str
     train: TrainConfig
-    augment: AugmentConfig
+    augment: ImageAugmentConfig
     encoder: EncoderConfig
     generator: GeneratorConfig
     loss: LossConfig
@@ -128,7 +129,7 @@ class RunConfig:
         return cls(
             preset=str(values.get("preset", "custom")),
             train=_dataclass_from_dict(TrainConfig, values.get("train", {}), "train"),
-            augment=AugmentConfig.from_dict(dict(values.get("augment", {}))),
+            augment=ImageAugmentConfig.from_dict(dict(values.get("augment", {}))),
             encoder=EncoderConfig.from_dict(dict(values.get("encoder", {}))),
             generator=GeneratorConfig.from_dict(dict(values.get("generator", {}))),
             loss=LossConfig.from_dict(dict(values.get("loss", {}))),
@@ -154,7 +155,7 @@ def preset_config(name: str) -> RunConfig:
         return RunConfig(
             preset="paper",
             train=TrainConfig(),
-            augment=AugmentConfig(),
+            augment=ImageAugmentConfig(),
             encoder=EncoderConfig.dinov2_vitb14(),
             generator=GeneratorConfig.paper(),
             loss=LossConfig(),
@@ -179,7 +180,7 @@ def preset_config(name: str) -> RunConfig:
                 grad_clip_norm=1.0,
                 frame_cache_gib=2.0,
             ),
-            augment=AugmentConfig(enabled=False),
+            augment=ImageAugmentConfig(enabled=False),
             encoder=EncoderConfig.tiny_conv(),
             generator=GeneratorConfig.tiny(),  # RunConfig fits it to the encoder's tokens
             loss=LossConfig(),

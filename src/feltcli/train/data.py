@@ -12,172 +12,54 @@ Read → transform in worker processes → the training step:
 * :class:`TactileBatches` is the dataset the workers run: it reads a whole batch with one
   row-selection read per key (JPEG-XL / Blosc chunks decoded in the worker), preprocesses it with
   the encoder's :func:`~feltcli.model.encoder.preprocess_images` (validity mask, resize, ImageNet
-  normalisation: the same code ``felt augment`` uses) and augments it (:func:`augment_images`).
+  normalisation: the same code ``felt augment`` uses) and augments it
+  (:func:`feltcli.train.image_augment.augment_images`).
   Memory is bounded by the batch: nothing holds more than ``prefetch × workers`` batches.
 * A **decoded-frame cache** (:func:`decode_frames`, opt-in with a memory limit: train setting
   ``frame_cache_gib``) decodes and preprocesses every frame of a split once into memory, so epochs
   after the first skip the JPEG-XL decode and the resize; the batches hold the same values.
-* A **feature cache** (:func:`build_feature_cache`) stores the frozen encoder's tokens of every frame
-  in a Zarr array next to the run, so runs without image augmentation train the decoder from
-  cached tokens instead of decoding and encoding every frame every epoch.
+* With a **feature cache** (:mod:`feltcli.train.feature_cache`) the batches hold the frozen encoder's
+  cached tokens instead of images.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
-import shutil
 import signal
+import warnings
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 import zarr
 from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from feltcli.base.errors import ConfigError, InputError, StoreError
 from feltcli.lerobot.readers import Readable, open_readable
-from feltcli.model.encoder import IMAGENET_MEAN, IMAGENET_STD, Encoder, EncoderConfig, preprocess_images
-from feltcli.store.key_ranges import (
-    RANGES_FOLDER,
-    RangeWriter,
-    RowRange,
-    done_intervals,
-    missing_intervals,
-    plan_shares,
-    read_markers,
-    remove_markers,
+from feltcli.model.encoder import preprocess_images
+from feltcli.train.feature_cache import (
+    FEATURE_CACHE_ATTR,
+    FEATURE_CACHE_CHUNK_BYTES,
+    FeatureCachePlan,
+    build_feature_cache,
+    encode_feature_cache_rows,
+    encoder_fingerprint,
+    feature_cache_path,
+    finish_feature_cache,
+    open_feature_cache,
+    plan_feature_cache,
+    read_cache_rows,
 )
+from feltcli.train.image_augment import ImageAugmentConfig, augment_images, denormalise, normalise
 
 DEFAULT_RGB_KEY = "camera0_rgb"
 DEFAULT_TACTILE_KEY = "camera0_tactile"
 TACTILE_SHAPE = (12, 64)
-FEATURE_CACHE_ATTR = "feltcli_feature_cache"
-FEATURE_CACHE_CHUNK_BYTES = 4 << 20
-
-
-# ---------------------------------------------------------------------------------- augmentation
-@dataclass(frozen=True)
-class AugmentConfig:
-    """Image augmentation (supplement "Generator Training Protocol").
-
-    The paper names colour jitter, Gaussian noise with σ 0.03, occasional gamma perturbation and
-    small in-plane rotations, and gives only σ; the other magnitudes are ours (documented in
-    ``docs/train.md``). Values act on [0, 1] RGB after the validity mask.
-    """
-
-    enabled: bool = True
-    brightness: float = 0.2  # multiply by U(1 - b, 1 + b)
-    contrast: float = 0.2  # scale around the frame's mean grey by U(1 - c, 1 + c)
-    saturation: float = 0.2  # blend with the grey image by U(1 - s, 1 + s)
-    hue: float = 0.02  # rotate chroma by U(-h, h) turns (YIQ rotation)
-    noise_std: float = 0.03  # the paper's Gaussian noise σ
-    gamma_prob: float = 0.3  # "occasional" gamma perturbation
-    gamma_max: float = 1.3  # gamma log-uniform in [1 / g, g]
-    rotation_deg: float = 5.0  # "small in-plane rotations": U(-r, r) degrees about the centre
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name != "enabled" and (not isinstance(value, int | float) or value < 0):
-                raise ConfigError(f"augment {f.name} must be a nonnegative number (got {value!r})")
-        if self.gamma_prob > 1 or self.gamma_max < 1:
-            raise ConfigError("augment gamma_prob must be in [0, 1] and gamma_max >= 1")
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> AugmentConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(
-                f"unknown augment settings: {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
-            )
-        return cls(**values)
-
-
-_RGB_TO_YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
-_YIQ_TO_RGB = torch.linalg.inv(_RGB_TO_YIQ)
-
-
-def augment_images(
-    images: Tensor,
-    config: AugmentConfig,
-    generator: torch.Generator,
-    *,
-    offset: int = 0,
-    global_size: int | None = None,
-) -> Tensor:
-    """Augment a batch of [0, 1] RGB images (B, 3, S, S); parameters drawn per image from ``generator``.
-
-    Order: colour jitter (brightness, contrast, saturation, hue), clip, occasional gamma, in-plane
-    rotation (the only spatial step; black fill, like the masked border), Gaussian noise, clip.
-
-    ``images`` may be images ``offset … offset + B`` of a batch of ``global_size`` (one rank's
-    slice of a multi-process batch): every random draw is then made for the whole batch and
-    sliced, so each image gets exactly what it gets when one process augments the whole batch.
-    """
-    batch = images.shape[0]
-    drawn = batch if global_size is None else global_size
-    if offset < 0 or offset + batch > drawn:
-        raise ValueError(f"images {offset}..{offset + batch} are not inside a batch of {drawn}")
-    part = slice(offset, offset + batch)
-
-    def uniform(low: float, high: float, shape: tuple[int, ...] = (1, 1, 1)) -> Tensor:
-        return low + (high - low) * torch.rand((drawn, *shape), generator=generator)[part]
-
-    x = images * uniform(1 - config.brightness, 1 + config.brightness)
-    luma = _RGB_TO_YIQ[0].view(1, 3, 1, 1)
-    grey = (x * luma).sum(1, keepdim=True)
-    mean = grey.mean(dim=(2, 3), keepdim=True)
-    x = (x - mean) * uniform(1 - config.contrast, 1 + config.contrast) + mean
-    grey = (x * luma).sum(1, keepdim=True)
-    x = grey + (x - grey) * uniform(1 - config.saturation, 1 + config.saturation)
-    if config.hue > 0:
-        angle = uniform(-config.hue, config.hue, ()) * 2 * math.pi
-        cos, sin = torch.cos(angle), torch.sin(angle)
-        rot = torch.zeros(batch, 3, 3)
-        rot[:, 0, 0] = 1
-        rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = cos, -sin, sin, cos
-        transform = _YIQ_TO_RGB @ rot @ _RGB_TO_YIQ  # (B, 3, 3)
-        x = torch.einsum("bij,bjhw->bihw", transform, x)
-    x = x.clamp(0, 1)
-    if config.gamma_prob > 0 and config.gamma_max > 1:
-        apply = torch.rand((drawn, 1, 1, 1), generator=generator)[part] < config.gamma_prob
-        log_max = math.log(config.gamma_max)
-        gamma = torch.exp(uniform(-log_max, log_max))
-        x = torch.where(apply, x.clamp_min(1e-6).pow(gamma), x)
-    if config.rotation_deg > 0:
-        angle = uniform(-config.rotation_deg, config.rotation_deg, ()) * (math.pi / 180)
-        cos, sin = torch.cos(angle), torch.sin(angle)
-        theta = torch.zeros(batch, 2, 3)
-        theta[:, 0, 0], theta[:, 0, 1], theta[:, 1, 0], theta[:, 1, 1] = cos, -sin, sin, cos
-        grid = F.affine_grid(theta, list(x.shape), align_corners=False)
-        x = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-    if config.noise_std > 0:
-        x = x + config.noise_std * torch.randn((drawn, *x.shape[1:]), generator=generator)[part]
-    return x.clamp(0, 1)
-
-
-def normalise(images01: Tensor) -> Tensor:
-    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
-    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
-    return (images01 - mean) / std
-
-
-def denormalise(images: Tensor) -> Tensor:
-    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
-    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
-    return images * std + mean
 
 
 # ---------------------------------------------------------------------------------- frames and split
@@ -189,7 +71,7 @@ class StoreInfo:
     frame_shape: tuple[int, ...]
 
 
-def inspect_store(path: str | os.PathLike[str], rgb_key: str, tactile_key: str) -> StoreInfo:
+def check_training_store(path: str | os.PathLike[str], rgb_key: str, tactile_key: str) -> StoreInfo:
     """Check that a store holds paired RGB frames and 12×64 tactile images; :class:`InputError` if not."""
     path = Path(path)
     with open_readable(path) as rb:
@@ -281,7 +163,7 @@ def split_by_episode(
         raise ConfigError(f"{overlap[0]} is both a training and a validation store")
     if len(set(train_paths)) != len(train_paths) or len(set(val_paths)) != len(val_paths):
         raise ConfigError("a store is listed twice")
-    infos = [inspect_store(p, rgb_key, tactile_key) for p in train_paths + val_paths]
+    infos = [check_training_store(p, rgb_key, tactile_key) for p in train_paths + val_paths]
     shapes = {info.frame_shape for info in infos}
     if len(shapes) > 1:
         first = infos[0]
@@ -487,7 +369,7 @@ class TactileBatches(Dataset):
         rgb_key: str = DEFAULT_RGB_KEY,
         tactile_key: str = DEFAULT_TACTILE_KEY,
         validity_mask: np.ndarray | None = None,
-        augment: AugmentConfig | None = None,
+        augment: ImageAugmentConfig | None = None,
         feature_caches: Sequence[Path] | None = None,
         decoded: DecodedFrames | None = None,
     ):
@@ -518,9 +400,7 @@ class TactileBatches(Dataset):
         self._buffer(s)  # resets per process
         if s not in self._caches:
             assert self.feature_caches is not None
-            self._caches[s] = zarr.open_array(
-                zarr.storage.LocalStore(self.feature_caches[s], read_only=True), mode="r"
-            )
+            self._caches[s] = open_feature_cache(self.feature_caches[s])
         return self._caches[s]
 
     def __getitem__(self, request: BatchRequest) -> dict[str, Tensor]:
@@ -537,7 +417,7 @@ class TactileBatches(Dataset):
             buffer = self._buffer(int(s))
             tactile[sel] = read_rows(buffer, self.tactile_key, rows[sel])
             if self.feature_caches is not None:
-                block = _read_cache_rows(self._cache(int(s)), rows[sel])
+                block = read_cache_rows(self._cache(int(s)), rows[sel])
             else:
                 block = read_rows(buffer, self.rgb_key, rows[sel])
             if visual is None:
@@ -586,15 +466,6 @@ def decode_frames(
     return DecodedFrames(images=images, tactile=tactile)
 
 
-def _read_cache_rows(array: zarr.Array, rows: np.ndarray) -> np.ndarray:
-    order = np.argsort(rows, kind="stable")
-    unique, inverse = np.unique(rows[order], return_inverse=True)
-    data = np.asarray(array.oindex[unique])
-    out = np.empty((len(rows), *data.shape[1:]), data.dtype)
-    out[order] = data[inverse]
-    return out
-
-
 def _worker_init(_: int) -> None:
     torch.set_num_threads(1)  # workers decode and preprocess; the training step owns the cores
     # Ctrl-C is the training process's to handle (finish the step, save, stop); a worker killed by
@@ -619,285 +490,54 @@ def make_loader(
     )
 
 
-# ---------------------------------------------------------------------------------- feature cache
-def encoder_fingerprint(encoder: Encoder) -> str:
-    """SHA-256 of the encoder's config and weights: a cache is only reused for the same encoder."""
-    digest = hashlib.sha256(json.dumps(encoder.config.to_dict(), sort_keys=True).encode())
-    for name, value in sorted(encoder.state_dict().items()):
-        digest.update(name.encode())
-        digest.update(value.detach().cpu().contiguous().float().numpy().tobytes())
-    return digest.hexdigest()
+_DEPRECATED = {"AugmentConfig": ImageAugmentConfig, "inspect_store": check_training_store}
+"""feltcli 0.2 names, kept for one release: ``AugmentConfig`` read like ``felt augment``'s config and
+``inspect_store`` like :func:`feltcli.store.inspection.inspect_store`."""
 
 
-def feature_cache_path(cache_dir: Path, store_index: int, store: Path) -> Path:
-    return (
-        Path(cache_dir)
-        / f"{store_index:02d}-{Path(store).name.removesuffix('.zip').removesuffix('.zarr')}.zarr"
-    )
-
-
-def build_feature_cache(
-    store_path: str | os.PathLike[str],
-    cache_path: str | os.PathLike[str],
-    encoder: Encoder,
-    *,
-    rgb_key: str = DEFAULT_RGB_KEY,
-    validity_mask: np.ndarray | None = None,
-    batch_size: int = 64,
-    device: torch.device | str = "cpu",
-    autocast_dtype: torch.dtype | None = None,
-    fingerprint: str | None = None,
-    progress: Callable[[int, int], None] | None = None,
-) -> Path:
-    """Encode every frame of a store once into ``cache_path`` (float16 tokens (N, T, D)).
-
-    Resumable: progress is committed in the array's attributes after each block, and a complete
-    cache for the same store and encoder is reused as it is. A cache of another encoder or store
-    is replaced (it lives in the run folder and belongs to no one else). A cache a multi-process
-    run left unfinished (range markers, see :func:`plan_feature_cache`) is finished from them.
-    """
-    store_path, cache_path = Path(store_path), Path(cache_path)
-    fingerprint = fingerprint or encoder_fingerprint(encoder)
-    if (cache_path / RANGES_FOLDER).is_dir():
-        plan = plan_feature_cache(
-            store_path,
-            cache_path,
-            encoder.config,
-            fingerprint=fingerprint,
-            rgb_key=rgb_key,
-            validity_mask=validity_mask,
-            batch_size=batch_size,
+def __getattr__(name: str) -> Any:
+    if name in _DEPRECATED:
+        new = _DEPRECATED[name]
+        warnings.warn(
+            f"feltcli.train.data.{name} is now {new.__module__}.{new.__name__}; "
+            "the old name goes away in 0.3",
+            DeprecationWarning,
+            stacklevel=2,
         )
-        encode_feature_cache_rows(
-            store_path,
-            plan,
-            list(plan.missing),
-            encoder,
-            rgb_key=rgb_key,
-            validity_mask=validity_mask,
-            device=device,
-            autocast_dtype=autocast_dtype,
-            progress=progress,
-        )
-        finish_feature_cache(plan)
-        if progress:
-            progress(plan.n_rows, plan.n_rows)
-        return cache_path
-    cfg = encoder.config
-    with open_readable(store_path) as rb:
-        n = rb.n_steps
-        array = _open_or_create_cache(
-            store_path, cache_path, cfg, n, fingerprint, rgb_key, validity_mask, batch_size
-        )
-        state = dict(array.attrs[FEATURE_CACHE_ATTR])
-        done = int(state["rows_done"])
-        if state["complete"]:
-            if progress:
-                progress(n, n)
-            return cache_path
-        block = int(array.chunks[0]) * max(1, batch_size // int(array.chunks[0]))
-        was_training = encoder.training
-        encoder.eval()
-        try:
-            for lo in range(done, n, block):
-                hi = min(lo + block, n)
-                tokens = _encode_rows(rb, lo, hi, encoder, rgb_key, validity_mask, device, autocast_dtype)
-                array[lo:hi] = tokens
-                state["rows_done"] = hi
-                array.attrs[FEATURE_CACHE_ATTR] = state
-                if progress:
-                    progress(hi, n)
-        finally:
-            encoder.train(was_training)
-        state["complete"] = True
-        array.attrs[FEATURE_CACHE_ATTR] = state
-    return cache_path
+        return new
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def _encode_rows(
-    rb: Readable,
-    lo: int,
-    hi: int,
-    encoder: Encoder,
-    rgb_key: str,
-    validity_mask: np.ndarray | None,
-    device: torch.device | str,
-    autocast_dtype: torch.dtype | None,
-) -> np.ndarray:
-    images = preprocess_images(
-        rb.read(rgb_key, lo, hi), encoder.config.img_size, validity_mask=validity_mask, device=device
-    )
-    with (
-        torch.no_grad(),
-        torch.autocast(
-            torch.device(device).type,
-            dtype=autocast_dtype or torch.float32,
-            enabled=autocast_dtype is not None,
-        ),
-    ):
-        tokens = encoder(images)
-    return tokens.float().cpu().numpy().astype(np.float16)
-
-
-def _open_or_create_cache(
-    store_path: Path,
-    cache_path: Path,
-    cfg: EncoderConfig,
-    n: int,
-    fingerprint: str,
-    rgb_key: str,
-    validity_mask: np.ndarray | None,
-    batch_size: int,
-) -> zarr.Array:
-    """The cache array for this store and encoder: reused if it matches, else (re)created empty."""
-    identity = {
-        "source": str(store_path.resolve()),
-        "n_steps": n,
-        "rgb_key": rgb_key,
-        "encoder": fingerprint,
-        "validity_mask": None
-        if validity_mask is None
-        else hashlib.sha256(validity_mask.tobytes()).hexdigest(),
-    }
-    shape = (n, cfg.num_patches, cfg.embed_dim)
-    row_bytes = cfg.num_patches * cfg.embed_dim * 2
-    chunk_rows = max(1, min(batch_size, FEATURE_CACHE_CHUNK_BYTES // row_bytes))
-    array = _open_cache(cache_path, identity, shape)
-    if array is None:
-        if cache_path.exists():
-            shutil.rmtree(cache_path)
-        cache_path.parent.mkdir(parents=True, exist_ok=True)
-        array = zarr.create_array(
-            zarr.storage.LocalStore(cache_path),
-            shape=shape,
-            chunks=(chunk_rows, *shape[1:]),
-            dtype="float16",
-            compressors=None,
-            fill_value=0,
-            zarr_format=2,
-        )
-        array.attrs[FEATURE_CACHE_ATTR] = {**identity, "rows_done": 0, "complete": False}
-    return array
-
-
-# ------------------------------------------------------------ feature cache, several processes
-@dataclass(frozen=True)
-class FeatureCachePlan:
-    """A feature cache being built by several ranks: the rows still missing, in chunk-aligned ranges."""
-
-    path: Path
-    n_rows: int
-    chunk_rows: int
-    block_rows: int  # rows encoded per model call (whole chunks)
-    missing: tuple[RowRange, ...]
-
-    @property
-    def complete(self) -> bool:
-        return not self.missing
-
-    def shares(self, world_size: int) -> list[list[RowRange]]:
-        """Rank r's rows: ``shares(world_size)[r]``; chunk-aligned, so no chunk has two writers."""
-        return plan_shares(list(self.missing), world_size, self.chunk_rows)
-
-
-def plan_feature_cache(
-    store_path: str | os.PathLike[str],
-    cache_path: str | os.PathLike[str],
-    encoder_config: EncoderConfig,
-    *,
-    fingerprint: str,
-    rgb_key: str = DEFAULT_RGB_KEY,
-    validity_mask: np.ndarray | None = None,
-    batch_size: int = 64,
-) -> FeatureCachePlan:
-    """Rank 0: open (or create) the cache and list the rows no one has written yet.
-
-    The same cache array as :func:`build_feature_cache` (same chunks, so either can finish the
-    other's). Several writers commit progress in range markers (:mod:`feltcli.store.key_ranges`) in
-    ``<cache>/.feltcli_ranges/`` instead of the single ``rows_done`` counter; the written rows are
-    that counter's prefix plus every marker's part, whatever the number of ranks that wrote them.
-    """
-    store_path, cache_path = Path(store_path), Path(cache_path)
-    with open_readable(store_path) as rb:
-        n = rb.n_steps
-    array = _open_or_create_cache(
-        store_path, cache_path, encoder_config, n, fingerprint, rgb_key, validity_mask, batch_size
-    )
-    state = dict(array.attrs[FEATURE_CACHE_ATTR])
-    chunk_rows = int(array.chunks[0])
-    block_rows = chunk_rows * max(1, batch_size // chunk_rows)
-    if state["complete"]:
-        missing: list[RowRange] = []
-    else:
-        folder = cache_path / RANGES_FOLDER
-        folder.mkdir(exist_ok=True)
-        done = done_intervals(read_markers(folder), prefix_rows=int(state["rows_done"]))
-        missing = missing_intervals(done, n)
-    return FeatureCachePlan(cache_path, n, chunk_rows, block_rows, tuple(missing))
-
-
-def encode_feature_cache_rows(
-    store_path: str | os.PathLike[str],
-    plan: FeatureCachePlan,
-    share: Sequence[RowRange],
-    encoder: Encoder,
-    *,
-    rgb_key: str = DEFAULT_RGB_KEY,
-    validity_mask: np.ndarray | None = None,
-    device: torch.device | str = "cpu",
-    autocast_dtype: torch.dtype | None = None,
-    rank: int = 0,
-    progress: Callable[[int, int], None] | None = None,
-) -> None:
-    """Every rank: encode the rows of its ``share`` (chunk-aligned ranges), marking progress per block."""
-    array = zarr.open_array(zarr.storage.LocalStore(plan.path), mode="r+")
-    folder = plan.path / RANGES_FOLDER
-    total = sum(len(r) for r in share)
-    written = 0
-    was_training = encoder.training
-    encoder.eval()
-    try:
-        with open_readable(store_path) as rb:
-            for row_range in share:
-                writer = RangeWriter(array, folder, row_range, rank=rank)
-                for lo in range(row_range.lo, row_range.hi, plan.block_rows):
-                    hi = min(lo + plan.block_rows, row_range.hi)
-                    writer.append(
-                        _encode_rows(rb, lo, hi, encoder, rgb_key, validity_mask, device, autocast_dtype)
-                    )
-                    written += hi - lo
-                    if progress:
-                        progress(written, total)
-    finally:
-        encoder.train(was_training)
-
-
-def finish_feature_cache(plan: FeatureCachePlan) -> None:
-    """Rank 0, once every rank is done: check that every row is written, mark the cache complete."""
-    array = zarr.open_array(zarr.storage.LocalStore(plan.path), mode="r+")
-    state = dict(array.attrs[FEATURE_CACHE_ATTR])
-    if state["complete"]:
-        return
-    folder = plan.path / RANGES_FOLDER
-    done = done_intervals(read_markers(folder), prefix_rows=int(state["rows_done"]))
-    if missing_intervals(done, plan.n_rows):
-        raise StoreError(
-            f"feature cache rows {missing_intervals(done, plan.n_rows)[0].name} were not written",
-            path=plan.path,
-            hint="--resume encodes the missing rows",
-        )
-    array.attrs[FEATURE_CACHE_ATTR] = {**state, "rows_done": plan.n_rows, "complete": True}
-    remove_markers(folder)
-
-
-def _open_cache(path: Path, identity: dict[str, Any], shape: tuple[int, ...]) -> zarr.Array | None:
-    if not path.exists():
-        return None
-    try:
-        array = zarr.open_array(zarr.storage.LocalStore(path), mode="r+")
-        state = dict(array.attrs.get(FEATURE_CACHE_ATTR, {}))
-    except Exception:  # a torn or foreign folder: rebuild it
-        return None
-    if tuple(array.shape) != shape or any(state.get(k) != v for k, v in identity.items()):
-        return None
-    return array
+__all__ = [
+    "DEFAULT_RGB_KEY",
+    "DEFAULT_TACTILE_KEY",
+    "FEATURE_CACHE_ATTR",
+    "FEATURE_CACHE_CHUNK_BYTES",
+    "SHARDS",
+    "TACTILE_SHAPE",
+    "BatchPlan",
+    "BatchRequest",
+    "DecodedFrames",
+    "FeatureCachePlan",
+    "FrameSet",
+    "ImageAugmentConfig",
+    "StoreInfo",
+    "TactileBatches",
+    "augment_images",
+    "build_feature_cache",
+    "check_global_batch",
+    "check_training_store",
+    "decode_frames",
+    "decoded_frames_bytes",
+    "denormalise",
+    "encode_feature_cache_rows",
+    "encoder_fingerprint",
+    "feature_cache_path",
+    "finish_feature_cache",
+    "make_loader",
+    "normalise",
+    "plan_feature_cache",
+    "rank_block",
+    "read_rows",
+    "split_by_episode",
+]

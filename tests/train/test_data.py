@@ -1,28 +1,24 @@
-"""The training data pipeline: episode split, batch plans, row reads, augmentation, feature cache."""
+"""The training data pipeline: episode split, batch plans, row reads, the dataset, the in-memory frames."""
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 import torch
-import zarr
 
 from feltcli.base.errors import ConfigError, InputError
 from feltcli.frames.cleanup import load_validity_mask
-from feltcli.model.encoder import DinoV2Encoder, EncoderConfig, preprocess_images
+from feltcli.model.encoder import preprocess_images
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.train.data import (
-    FEATURE_CACHE_ATTR,
-    AugmentConfig,
     BatchPlan,
     BatchRequest,
+    ImageAugmentConfig,
     TactileBatches,
-    augment_images,
-    build_feature_cache,
+    check_training_store,
     decode_frames,
     decoded_frames_bytes,
     make_loader,
@@ -32,10 +28,6 @@ from feltcli.train.data import (
 from helpers.synthetic_tactile import write_store
 
 torch.set_num_threads(1)
-
-OFF = AugmentConfig(
-    brightness=0, contrast=0, saturation=0, hue=0, noise_std=0, gamma_prob=0, gamma_max=1, rotation_deg=0
-)
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +165,7 @@ def test_batches_match_the_store_and_the_encoder_preprocessing(store: Path) -> N
 
 def test_augmented_batches_depend_on_the_seed_only(store: Path) -> None:
     train, _, _ = split_by_episode([store], seed=0)
-    data = TactileBatches(train, img_size=28, augment=AugmentConfig())
+    data = TactileBatches(train, img_size=28, augment=ImageAugmentConfig())
     frames = np.array([1, 2, 3, 4])
     a = data[BatchRequest(frames, seed=7)]["images"]
     b = data[BatchRequest(frames, seed=7)]["images"]
@@ -184,7 +176,7 @@ def test_augmented_batches_depend_on_the_seed_only(store: Path) -> None:
 
 def test_worker_processes_load_the_same_batches(store: Path) -> None:
     train, _, _ = split_by_episode([store], seed=0)
-    data = TactileBatches(train, img_size=28, augment=AugmentConfig())
+    data = TactileBatches(train, img_size=28, augment=ImageAugmentConfig())
     plan = BatchPlan(len(train), 4, shuffle=True, seed=0, epoch=0, augment=True)
     inline = [b["images"] for b in make_loader(data, plan, num_workers=0)]
     workers = [b["images"] for b in make_loader(data, plan, num_workers=2, prefetch_batches=1)]
@@ -212,7 +204,7 @@ def test_decoded_frames_give_exactly_the_batches_read_from_the_store(store: Path
     assert decoded.images.shape == (len(train), 3, 28, 28) and decoded.tactile.shape == (len(train), 12, 64)
     assert seen[-1] == len(train) and seen == sorted(seen)
     assert decoded_frames_bytes(len(train), 28) == decoded.images.nbytes + decoded.tactile.nbytes
-    for augment in (None, AugmentConfig()):
+    for augment in (None, ImageAugmentConfig()):
         streamed = TactileBatches(train, img_size=28, validity_mask=validity, augment=augment)
         cached = TactileBatches(train, img_size=28, validity_mask=validity, augment=augment, decoded=decoded)
         for frames, seed in ((np.array([5, 0, 11, 5]), 3), (np.arange(len(train))[::-1], 4)):
@@ -220,41 +212,6 @@ def test_decoded_frames_give_exactly_the_batches_read_from_the_store(store: Path
             assert torch.equal(a["images"], b["images"]) and torch.equal(a["tactile"], b["tactile"])
     with pytest.raises(ValueError, match="same FrameSet"):
         TactileBatches(split_by_episode([store], seed=0)[1], img_size=28, decoded=decoded)
-
-
-# ---------------------------------------------------------------------------------- augmentation
-def test_augmentation_with_zero_magnitudes_is_the_identity() -> None:
-    images = torch.rand(3, 3, 16, 16, generator=torch.Generator().manual_seed(0))
-    out = augment_images(images, OFF, torch.Generator().manual_seed(1))
-    torch.testing.assert_close(out, images)
-
-
-def test_gaussian_noise_has_the_papers_sigma() -> None:
-    images = torch.full((4, 3, 64, 64), 0.5)
-    config = dataclasses.replace(OFF, noise_std=0.03)
-    out = augment_images(images, config, torch.Generator().manual_seed(0))
-    assert float((out - 0.5).std()) == pytest.approx(0.03, rel=0.05)
-
-
-def test_rotation_turns_the_image_about_its_centre() -> None:
-    images = torch.ones(32, 3, 32, 32)
-    config = dataclasses.replace(OFF, rotation_deg=20.0)
-    out = augment_images(images, config, torch.Generator().manual_seed(0))
-    assert float(out[:, :, 15:17, 15:17].min()) == pytest.approx(1.0)  # the centre stays
-    corners = out[:, 0, 0, 0]
-    assert float(corners.mean()) < 0.5 and float(corners.max()) <= 1.0  # corners turn out: black fill
-    black_pixels = (out[:, 0] < 1e-6).sum(dim=(1, 2))
-    assert len(set(black_pixels.tolist())) > 8  # one angle per image
-
-
-def test_colour_jitter_stays_in_range_and_changes_colour() -> None:
-    images = torch.rand(8, 3, 8, 8, generator=torch.Generator().manual_seed(0))
-    config = dataclasses.replace(
-        OFF, brightness=0.4, contrast=0.4, saturation=0.4, hue=0.1, gamma_prob=1.0, gamma_max=1.5
-    )
-    out = augment_images(images, config, torch.Generator().manual_seed(0))
-    assert float(out.min()) >= 0 and float(out.max()) <= 1
-    assert float((out - images).abs().mean()) > 0.02
 
 
 def test_validity_mask_blacks_pixels_before_augmentation(store: Path, tmp_path: Path) -> None:
@@ -274,55 +231,10 @@ def test_validity_mask_blacks_pixels_before_augmentation(store: Path, tmp_path: 
         load_validity_mask(tmp_path / "mask.png", (64, 64))
 
 
-# ---------------------------------------------------------------------------------- feature cache
-def _encoder(seed: int = 0) -> DinoV2Encoder:
-    torch.manual_seed(seed)
-    config = EncoderConfig(
-        img_size=28, patch_size=14, embed_dim=16, depth=1, num_heads=2, pretrain_grid=2, feature_layers=(0,)
-    )
-    return DinoV2Encoder(config).eval()
+def test_the_old_names_still_resolve_with_a_deprecation_warning() -> None:
+    import feltcli.train.data as data
 
-
-def test_feature_cache_holds_the_encoder_tokens_of_every_frame(store: Path, tmp_path: Path) -> None:
-    encoder = _encoder()
-    path = build_feature_cache(store, tmp_path / "cache.zarr", encoder, batch_size=8)
-    cached = zarr.open_array(zarr.storage.LocalStore(path), mode="r")
-    assert cached.shape == (30, 4, 16) and cached.dtype == np.float16
-    with ReplayBuffer.open(store) as rb, torch.no_grad():
-        tokens = encoder(preprocess_images(rb.read("camera0_rgb", 0, 30), 28)).numpy()
-    np.testing.assert_allclose(cached[:].astype(np.float32), tokens, atol=2e-3, rtol=2e-3)
-    assert cached.attrs[FEATURE_CACHE_ATTR]["complete"] is True
-
-    train, _, _ = split_by_episode([store], seed=0)
-    data = TactileBatches(train, img_size=28, feature_caches=[path])
-    batch = data[BatchRequest(np.array([3, 1]), seed=None)]
-    np.testing.assert_allclose(batch["tokens"].numpy(), cached.oindex[train.rows[[3, 1]]].astype(np.float32))
-
-
-def test_feature_cache_resumes_and_is_reused(store: Path, tmp_path: Path) -> None:
-    encoder = _encoder()
-    path = tmp_path / "cache.zarr"
-    seen: list[int] = []
-    build_feature_cache(store, path, encoder, batch_size=8, progress=lambda done, total: seen.append(done))
-    assert seen[-1] == 30
-    cached = zarr.open_array(zarr.storage.LocalStore(path), mode="r+")
-    reference = cached[:]
-    state = dict(cached.attrs[FEATURE_CACHE_ATTR])
-    cached[16:] = 0  # pretend the run stopped after 16 rows
-    cached.attrs[FEATURE_CACHE_ATTR] = {**state, "rows_done": 16, "complete": False}
-    seen.clear()
-    build_feature_cache(store, path, encoder, batch_size=8, progress=lambda done, total: seen.append(done))
-    assert seen == [24, 30]  # only the missing rows were encoded
-    np.testing.assert_array_equal(zarr.open_array(zarr.storage.LocalStore(path), mode="r")[:], reference)
-    seen.clear()
-    build_feature_cache(store, path, encoder, batch_size=8, progress=lambda done, total: seen.append(done))
-    assert seen == [30]  # complete: reused as it is
-
-
-def test_feature_cache_of_another_encoder_is_rebuilt(store: Path, tmp_path: Path) -> None:
-    path = tmp_path / "cache.zarr"
-    build_feature_cache(store, path, _encoder(0), batch_size=8)
-    first = zarr.open_array(zarr.storage.LocalStore(path), mode="r")[:]
-    build_feature_cache(store, path, _encoder(1), batch_size=8)
-    second = zarr.open_array(zarr.storage.LocalStore(path), mode="r")[:]
-    assert not np.array_equal(first, second)
+    with pytest.warns(DeprecationWarning, match="ImageAugmentConfig"):
+        assert data.AugmentConfig is ImageAugmentConfig
+    with pytest.warns(DeprecationWarning, match="check_training_store"):
+        assert data.inspect_store is check_training_store
