@@ -21,7 +21,7 @@ import pytest
 import torch
 import zarr
 
-import feltcli.train.loop as train_module
+import feltcli.train.ddp as ddp_module
 from feltcli.base.distributed import DistContext
 from feltcli.base.errors import ConfigError
 from feltcli.model.checkpoint import read_checkpoint
@@ -34,8 +34,9 @@ from feltcli.train.data import (
     make_loader,
     split_by_episode,
 )
+from feltcli.train.ddp import global_batch_loss
 from feltcli.train.feature_cache import FEATURE_CACHE_ATTR
-from feltcli.train.loop import global_batch_loss, train
+from feltcli.train.loop import train
 from feltcli.train.validation import ModelInput, ValidationSums, evaluate, validation_sums
 from helpers.synthetic_tactile import micro_config, write_store
 from helpers.torchrun_launch import torchrun as torchrun_feltcli
@@ -143,14 +144,14 @@ def test_the_global_batch_loss_and_its_gradient_are_the_single_process_ones(
     reference_grads = torch.autograd.grad(whole.total, [logits, intensity])
 
     vectors: list[torch.Tensor] = []
-    monkeypatch.setattr(train_module, "all_reduce_sum", lambda ctx, t: vectors.append(t.clone()) or t)
+    monkeypatch.setattr(ddp_module, "all_reduce_sum", lambda ctx, t: vectors.append(t.clone()) or t)
     halves = [slice(0, 4), slice(4, 8)]
     for part in halves:  # first pass: each rank's own vector
         global_batch_loss(felt_loss(logits[part], intensity[part], target[part], config), target[part],
                           config, DistContext(0, 2, 0, 2), [0.0])  # fmt: skip
     summed = vectors[0] + vectors[1]
     summed[-1] = 1.0  # one rank asked to stop
-    monkeypatch.setattr(train_module, "all_reduce_sum", lambda ctx, t: summed.clone())
+    monkeypatch.setattr(ddp_module, "all_reduce_sum", lambda ctx, t: summed.clone())
     losses = []
     for rank, part in enumerate(halves):
         loss, logged, flags = global_batch_loss(

@@ -19,15 +19,13 @@ from feltcli.model.checkpoint import read_checkpoint
 from feltcli.model.generator import ABLATIONS
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.train.loop import (
-    METRIC_COLUMNS,
     TrainEvent,
     apply_overrides,
     load_config_file,
-    lr_factor,
-    parameter_groups,
     preset_config,
     train,
 )
+from feltcli.train.run_folder import METRIC_COLUMNS
 from helpers.synthetic_tactile import micro_config, synthetic_episode, write_store
 
 torch.set_num_threads(1)
@@ -105,21 +103,6 @@ def test_cache_features_needs_a_frozen_encoder_and_no_augmentation() -> None:
         preset_config("paper"), {"train": {"cache_features": True}, "augment": {"enabled": False}}
     )
     assert config.train.cache_features
-
-
-def test_lr_warms_up_linearly_then_decays_by_cosine() -> None:
-    f = [lr_factor(s, warmup_steps=4, total_steps=12, min_ratio=0.0) for s in range(13)]
-    assert f[:4] == pytest.approx([0.25, 0.5, 0.75, 1.0])
-    assert f[4] == pytest.approx(1.0) and f[8] == pytest.approx(0.5) and f[12] == pytest.approx(0.0)
-    assert all(a >= b for a, b in zip(f[4:], f[5:], strict=False))
-
-
-def test_weight_decay_applies_to_linear_and_conv_weights_only() -> None:
-    model = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.LayerNorm(4), torch.nn.Conv2d(4, 2, 1))
-    decay, no_decay = parameter_groups(model, 0.003)
-    assert decay["weight_decay"] == 0.003 and no_decay["weight_decay"] == 0.0
-    assert {tuple(p.shape) for p in decay["params"]} == {(4, 3), (2, 4, 1, 1)}
-    assert len(no_decay["params"]) == 4  # two biases, LayerNorm weight and bias
 
 
 # ---------------------------------------------------------------------------------- a run

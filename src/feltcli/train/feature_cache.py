@@ -7,10 +7,12 @@ folder (``feature_cache/NN-<store>.zarr``) and the decoder trains from those tok
 (the array's attributes hold the source, the key, the encoder's weights fingerprint and the
 validity mask) and is resumable: one process commits its progress in a ``rows_done`` counter,
 several ranks in range markers (:mod:`feltcli.store.key_ranges`) that either kind of run finishes.
+A run builds its caches with :func:`build_feature_caches`.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -25,7 +27,8 @@ import torch
 import zarr
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY
-from feltcli.base.errors import StoreError
+from feltcli.base.distributed import SINGLE_PROCESS, DistContext, on_rank, run_everywhere, run_on_main
+from feltcli.base.errors import FeltError, StoreError
 from feltcli.lerobot.readers import Readable, open_readable
 from feltcli.model.encoder import Encoder, EncoderConfig, preprocess_images
 from feltcli.store.key_ranges import (
@@ -340,3 +343,121 @@ def _open_cache(path: Path, identity: dict[str, Any], shape: tuple[int, ...]) ->
     if tuple(array.shape) != shape or any(state.get(k) != v for k, v in identity.items()):
         return None
     return array
+
+
+# ---------------------------------------------------------------------------------- a run's caches
+CacheProgress = Callable[[int, int, str], None]
+"""``progress(done, total, label)``: rows encoded so far of the cache named by ``label``."""
+
+
+@dataclass(frozen=True)
+class CacheSettings:
+    """How a run encodes its frames: the run's key, validity mask, batch size, device and autocast."""
+
+    rgb_key: str
+    validity_mask: np.ndarray | None
+    batch_size: int
+    device: torch.device
+    autocast_dtype: torch.dtype | None
+
+
+def build_feature_caches(
+    encoder: Encoder,
+    stores: Sequence[Path],
+    cache_dir: Path,
+    settings: CacheSettings,
+    *,
+    dist: DistContext = SINGLE_PROCESS,
+    progress: CacheProgress | None = None,
+) -> list[Path]:
+    """One cache per store in ``cache_dir`` (``NN-<store>.zarr``), built or finished; their paths."""
+    if dist.is_distributed:
+        return _RankCaches(encoder, settings, dist, progress).build(stores, cache_dir)
+    fingerprint = encoder_fingerprint(encoder)
+    paths = []
+    for i, store in enumerate(stores):
+        path = feature_cache_path(cache_dir, i, store)
+        build_feature_cache(
+            store,
+            path,
+            encoder,
+            rgb_key=settings.rgb_key,
+            validity_mask=settings.validity_mask,
+            batch_size=settings.batch_size,
+            device=settings.device,
+            autocast_dtype=settings.autocast_dtype,
+            fingerprint=fingerprint,
+            progress=None if progress is None else _Labelled(progress, Path(store).name),
+        )
+        paths.append(path)
+    return paths
+
+
+class _Labelled:
+    """A cache's ``progress(done, total)`` reported as the run's ``progress(done, total, label)``."""
+
+    def __init__(self, progress: CacheProgress, label: str):
+        self.progress, self.label = progress, label
+
+    def __call__(self, done: int, total: int) -> None:
+        self.progress(done, total, self.label)
+
+
+class _RankCaches:
+    """Every rank encodes its own chunk-aligned rows of each cache; rank 0 creates and finishes them.
+
+    The cache is the one a single process builds (same chunks), so a run may resume with another
+    number of processes. Progress reports rank 0's share.
+    """
+
+    def __init__(
+        self, encoder: Encoder, settings: CacheSettings, dist: DistContext, progress: CacheProgress | None
+    ):
+        self.encoder, self.settings, self.dist, self.progress = encoder, settings, dist, progress
+        self._fingerprint: str | None = None  # rank 0's, computed once
+
+    def build(self, stores: Sequence[Path], cache_dir: Path) -> list[Path]:
+        paths = []
+        for i, store in enumerate(stores):
+            path = feature_cache_path(cache_dir, i, store)
+            plan = run_on_main(self.dist, functools.partial(self._plan_on_main, store, path))
+            if not plan.complete:
+                # run_everywhere is a barrier too: every rank's rows are written before rank 0 finishes
+                run_everywhere(self.dist, functools.partial(self._encode, store, plan))
+                run_on_main(self.dist, functools.partial(finish_feature_cache, plan))
+            paths.append(path)
+        return paths
+
+    def _plan_on_main(self, store: Path, path: Path) -> FeatureCachePlan:
+        if self._fingerprint is None:
+            self._fingerprint = encoder_fingerprint(self.encoder)
+        return plan_feature_cache(
+            store,
+            path,
+            self.encoder.config,
+            fingerprint=self._fingerprint,
+            rgb_key=self.settings.rgb_key,
+            validity_mask=self.settings.validity_mask,
+            batch_size=self.settings.batch_size,
+        )
+
+    def _encode(self, store: Path, plan: FeatureCachePlan) -> None:
+        dist, settings = self.dist, self.settings
+        report = None
+        if dist.is_main and self.progress is not None:
+            report = _Labelled(self.progress, f"{Path(store).name} (rank 0's share)")
+        try:
+            encode_feature_cache_rows(
+                store,
+                plan,
+                plan.shares(dist.world_size)[dist.rank],
+                self.encoder,
+                rgb_key=settings.rgb_key,
+                validity_mask=settings.validity_mask,
+                device=settings.device,
+                autocast_dtype=settings.autocast_dtype,
+                rank=dist.rank,
+                progress=report,
+            )
+        except FeltError as exc:
+            raise on_rank(exc, dist) from exc

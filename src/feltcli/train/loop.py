@@ -1,4 +1,4 @@
-"""Training the FELT generator: the run folder and the resumable training loop.
+"""Training the FELT generator: the resumable training loop.
 
 What a run depends on (presets, :class:`RunConfig`) is :mod:`feltcli.train.config`; what validation
 adds up and reports is :mod:`feltcli.train.validation`. The ``paper`` preset is the supplement's protocol:
@@ -6,41 +6,30 @@ validation every 2 epochs on the EMA model (torch ``AveragedModel``), the checkp
 validation tactile-image MAE kept as ``best.pt``.
 
 A run reads at one level in :func:`_run`: split and model (:class:`_Training`), restore, feature
-cache and input kind, epochs of steps (:meth:`_Training._step`, one path for one and for several
-processes), validate and calibrate, save. The loop's position and what validation found are one
-:class:`LoopState`.
-
-A run folder holds ``config.json`` (the full resolved config, including the data split),
-``metrics.csv`` (train rows every ``log_every_steps``, validation rows), ``last.pt`` (written after
-every validation, every ``checkpoint_every_minutes``, on a stop and at the end), ``best.pt``,
-``summary.json`` when training ends, and ``feature_cache/`` with ``--cache-features``.
-``<runs>/latest`` points at the newest run (see :mod:`feltcli.model.checkpoint`).
-
-Resume is exact: the batches are a pure function of ``(seed, epoch)`` (:class:`BatchPlan`), and
-``last.pt`` carries the model, EMA, optimiser, scheduler, RNG state and the position inside the
-epoch, so a run stopped at step N and resumed reaches step 2N with the weights an uninterrupted
-run has (on the same device with deterministic kernels).
+cache (:mod:`feltcli.train.feature_cache`) and input kind, epochs of steps (:meth:`_Training._step`,
+one path for one and for several processes), validate and calibrate, save. The loop's position and
+what validation found are one :class:`LoopState`. What the run folder holds and how a new run takes
+it over is :mod:`feltcli.train.run_folder`; starting or resuming (exactly) is
+:mod:`feltcli.train.resume`; the optimiser and schedule are :mod:`feltcli.train.optim`; Ctrl-C is
+:mod:`feltcli.train.signals`. ``<runs>/latest`` points at the newest run (see
+:mod:`feltcli.model.checkpoint`).
 
 Several processes (``torchrun --nproc-per-node N -m feltcli train ...``, see ``docs/scaling.md``)
-train one run with DistributedDataParallel: ``batch_size`` is the global batch, each rank reads its
-contiguous slice of the batches one process would read, the loss is the global batch's
-(:func:`global_batch_loss`), validation sums are all-reduced (:class:`ValidationSums`), and rank 0
-alone writes the run folder, so the run equals a single-process one up to reduction order.
+train one run with DistributedDataParallel (:mod:`feltcli.train.ddp`): ``batch_size`` is the global
+batch, each rank reads its contiguous slice of the batches one process would read, the loss is the
+global batch's (:func:`~feltcli.train.ddp.global_batch_loss`), validation sums are all-reduced
+(:class:`ValidationSums`), and rank 0 alone writes the run folder, so the run equals a
+single-process one up to reduction order.
 """
 
 from __future__ import annotations
 
-import contextlib
-import csv
 import functools
-import json
 import math
 import os
-import signal
-import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,27 +41,16 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from feltcli.base.distributed import (
     SINGLE_PROCESS,
     DistContext,
-    PeerFailed,
     ReportedByRankZero,
-    all_reduce_sum,
-    on_rank,
     rank_device,
     run_everywhere,
-    run_on_main,
 )
 from feltcli.base.errors import ConfigError, FeltError
-from feltcli.base.outputs import aside_path, check_no_overlap, remove_ours
+from feltcli.base.outputs import check_no_overlap
 from feltcli.frames.cleanup import load_validity_mask
-from feltcli.model.checkpoint import read_checkpoint, save_checkpoint, update_latest
+from feltcli.model.checkpoint import save_checkpoint, update_latest
 from feltcli.model.generator import ABLATIONS, FeltModel, build_model
-from feltcli.model.losses import (
-    LossConfig,
-    LossTerms,
-    contact_labels,
-    dilate_panels,
-    felt_loss,
-    intensity_weights,
-)
+from feltcli.model.losses import felt_loss
 from feltcli.train.config import (
     CONFIG_SECTIONS,
     PRECISIONS,
@@ -89,21 +67,35 @@ from feltcli.train.config import (
 from feltcli.train.data import (
     BatchPlan,
     DecodedFrames,
-    FeatureCachePlan,
     FrameSet,
     TactileBatches,
-    build_feature_cache,
     check_global_batch,
     decode_frames,
     decoded_frames_bytes,
-    encode_feature_cache_rows,
-    encoder_fingerprint,
-    feature_cache_path,
-    finish_feature_cache,
     make_loader,
-    plan_feature_cache,
     split_by_episode,
 )
+from feltcli.train.ddp import (
+    GlobalLoss,
+    LocalLoss,
+    TrainForward,
+    global_batch_loss,
+    peer_failures,
+    wrap_in_ddp,
+)
+from feltcli.train.events import TrainEvent, TrainResult
+from feltcli.train.feature_cache import CacheSettings, build_feature_caches
+from feltcli.train.optim import build_optimizer, lr_factor, parameter_groups
+from feltcli.train.resume import open_run
+from feltcli.train.run_folder import (
+    METRIC_COLUMNS,
+    RUN_FILES,
+    MetricsLog,
+    finish_run_dir,
+    prepare_run_dir,
+    write_run_json,
+)
+from feltcli.train.signals import StopRequest
 from feltcli.train.validation import (
     LOSS_NAMES,
     READOUTS,
@@ -115,57 +107,7 @@ from feltcli.train.validation import (
     validation_sums,
 )
 
-METRIC_COLUMNS = (
-    "time_s",
-    "epoch",
-    "step",
-    "phase",
-    "lr",
-    "frames_per_s",
-    *LOSS_NAMES,
-    "mae",
-    "frame_accuracy",
-    "zeros_mae",
-    "zeros_frame_accuracy",
-    "readout",
-)
-RUN_FILES = ("config.json", "metrics.csv", "last.pt", "best.pt", "summary.json", "feature_cache")
 
-
-# ---------------------------------------------------------------------------------- events and results
-@dataclass
-class TrainEvent:
-    """Progress reported to the caller's callback (the CLI draws bars and tables from these)."""
-
-    # "start" | "note" | "cache" | "epoch" | "step" | "validation" | "checkpoint" | "stopped" | "done"
-    kind: str
-    epoch: int = 0  # 0-based epoch in progress
-    epochs: int = 0
-    step: int = 0  # optimiser steps done in total
-    total_steps: int = 0
-    batch: int = 0  # batches done in this epoch
-    batches: int = 0  # batches in this epoch
-    frames_per_s: float = 0.0
-    lr: float = 0.0
-    losses: dict[str, float] = field(default_factory=dict)
-    metrics: dict[str, float] = field(default_factory=dict)
-    message: str = ""
-
-
-@dataclass
-class TrainResult:
-    run_dir: Path
-    status: str  # "done" or "stopped"
-    steps: int
-    epochs_done: int
-    best_checkpoint: Path | None
-    last_checkpoint: Path
-    best_val: dict[str, float]
-    last_val: dict[str, float]
-    config: dict[str, Any]
-
-
-# ---------------------------------------------------------------------------------- small pieces
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -176,30 +118,6 @@ def resolve_device(name: str) -> torch.device:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError("CUDA was asked for but torch sees no GPU", hint="use --device cpu")
     return device
-
-
-def parameter_groups(model: nn.Module, weight_decay: float) -> list[dict[str, Any]]:
-    """Weight decay on Linear/Conv weights only; norms, biases, queries, embeddings and gates get none."""
-    decay: list[nn.Parameter] = []
-    no_decay: list[nn.Parameter] = []
-    for module in model.modules():
-        for name, param in module.named_parameters(recurse=False):
-            if not param.requires_grad:
-                continue
-            is_weight = isinstance(module, nn.Linear | nn.Conv2d) and name == "weight"
-            (decay if is_weight else no_decay).append(param)
-    return [
-        {"params": decay, "weight_decay": weight_decay},
-        {"params": no_decay, "weight_decay": 0.0},
-    ]
-
-
-def lr_factor(step: int, *, warmup_steps: int, total_steps: int, min_ratio: float) -> float:
-    """Linear warm-up over ``warmup_steps`` then cosine decay to ``min_ratio`` at ``total_steps``."""
-    if warmup_steps > 0 and step < warmup_steps:
-        return (step + 1) / warmup_steps
-    progress = min(1.0, (step - warmup_steps) / max(1, total_steps - warmup_steps))
-    return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
 
 
 class _Mean:
@@ -218,237 +136,6 @@ class _Mean:
         return {k: v / max(1, self.count) for k, v in self.sums.items()}
 
 
-# ---------------------------------------------------------------------------------- several ranks
-class _TrainForward(nn.Module):
-    """The training forward as one module call, for one process and, wrapped by :func:`_distributed`,
-    for several: DDP synchronises the gradients of what runs through its ``forward``
-    (``forward_tokens`` called on the bare model would not be)."""
-
-    def __init__(self, model: FeltModel, inputs: ModelInput):
-        super().__init__()
-        self.model, self.inputs = model, inputs
-
-    def forward(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        out = self.inputs.forward(self.model, inputs)
-        return out.contact_logits, out.intensity
-
-    def unused_parameters(self, device: torch.device) -> list[str]:
-        """Trainable parameters without a gradient path: found with one frame of zeros (eval mode, so no
-        random draws), without touching any ``.grad``."""
-        cfg = self.model.encoder.config
-        shape = (
-            (1, cfg.num_patches, cfg.embed_dim)
-            if self.inputs.from_tokens
-            else (1, 3, cfg.img_size, cfg.img_size)
-        )
-        named = [(name, p) for name, p in self.named_parameters() if p.requires_grad]
-        was_training = self.model.training
-        self.model.eval()
-        try:
-            logits, intensity = self(torch.zeros(shape, device=device))
-            grads = torch.autograd.grad(
-                (logits.sum() + intensity.sum()), [p for _, p in named], allow_unused=True
-            )
-        finally:
-            self.model.train(was_training)
-        return [name for (name, _), grad in zip(named, grads, strict=True) if grad is None]
-
-
-def _distributed(forward: _TrainForward, device: torch.device) -> nn.Module:
-    """``forward`` in DistributedDataParallel: the model is wrapped once, and stays ``forward.model``."""
-    # DDP waits for a gradient of every trainable parameter; those the forward never uses
-    # (DINOv2's mask_token) are left out of its reduction.
-    forward._ddp_params_and_buffers_to_ignore = forward.unused_parameters(device)
-    return torch.nn.parallel.DistributedDataParallel(
-        forward,
-        device_ids=[device.index] if device.type == "cuda" else None,
-        gradient_as_bucket_view=True,  # gradients live in DDP's buckets: no copy, no layout warning
-    )
-
-
-def global_batch_loss(
-    terms: LossTerms,
-    target: torch.Tensor,
-    loss_config: LossConfig,
-    dist: DistContext,
-    flags: Sequence[float] = (),
-) -> tuple[torch.Tensor, dict[str, float], list[float]]:
-    """This rank's loss to backpropagate, the global batch's loss terms, and ``flags`` summed over ranks.
-
-    Focal, Dice, logit and shape terms are means over frames (or cells) of equal rank slices, so
-    their mean over ranks is the global batch's value. The intensity and background terms are
-    ratios of sums over the whole batch (weighted Huber / weight sum, background intensity /
-    background cells); each rank's term is rescaled by its share ``R · d_r / D`` of the
-    denominator, so that DDP's mean of the ranks' gradients is the gradient of the global loss.
-    One all-reduce of a few numbers per step, before ``backward`` (so every rank agrees on a
-    non-finite loss and on a stop request).
-    """
-    world = dist.world_size
-    target = target.detach().float()
-    labels = contact_labels(target, loss_config.contact_eps)
-    weight_sum = intensity_weights(target, labels, loss_config).sum()
-    background_cells = (1.0 - dilate_panels(labels)).sum()
-    local = (
-        torch.stack(
-            [
-                weight_sum,
-                background_cells,
-                terms.intensity.detach() * weight_sum,
-                terms.bg.detach() * background_cells,
-                terms.focal.detach(),
-                terms.dice.detach(),
-                terms.logit_reg.detach(),
-                terms.contact.detach(),
-                terms.shape.detach(),
-            ]
-        )
-        .double()
-        .cpu()
-    )
-    summed = all_reduce_sum(dist, torch.cat([local, torch.tensor(list(flags), dtype=torch.float64)]))
-    w_all, bg_all, intensity_x_w, bg_x_cells, focal, dice, logit_reg, contact, shape = summed[:9].tolist()
-    intensity = intensity_x_w / w_all
-    bg = bg_x_cells / bg_all if bg_all > 0 else 0.0
-    contact, shape = contact / world, shape / world
-    total = contact + intensity + loss_config.bg_weight * bg + loss_config.shape_weight * shape
-    logged = {
-        "total": total,
-        "contact": contact,
-        "focal": focal / world,
-        "dice": dice / world,
-        "logit_reg": logit_reg / world,
-        "intensity": intensity,
-        "bg": bg,
-        "shape": shape,
-    }
-    intensity_scale = float(weight_sum) * world / w_all
-    bg_scale = float(background_cells) * world / bg_all if bg_all > 0 else 0.0
-    loss = (
-        terms.contact
-        + terms.intensity * intensity_scale
-        + loss_config.bg_weight * terms.bg * bg_scale
-        + loss_config.shape_weight * terms.shape
-    )
-    return loss, logged, summed[9:].tolist()
-
-
-@contextlib.contextmanager
-def _peer_failures(dist: DistContext, step: Callable[[], int]) -> Any:
-    """A collective that fails (another rank died or stopped answering) becomes one clear error."""
-    try:
-        yield
-    except RuntimeError as exc:
-        if not dist.is_distributed or not _is_collective_failure(exc):
-            raise
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise PeerFailed(
-            f"{dist.describe()}: lost contact with another rank after step {step()} ({detail})",
-            hint="torchrun names the rank that failed; --resume continues from last.pt",
-        ) from exc
-
-
-_COLLECTIVE_FAILURES = ("gloo", "nccl", "connection reset", "connection closed", "timed out", "timeout")
-
-
-def _is_collective_failure(exc: RuntimeError) -> bool:
-    """Gloo reports a lost peer as a plain RuntimeError ("[...gloo/transport/tcp/pair.cc] Read error
-    ... Connection reset by peer"); torch's own are DistError. Anything else is a bug."""
-    text = str(exc).lower()
-    return isinstance(exc, torch.distributed.DistError) or any(s in text for s in _COLLECTIVE_FAILURES)
-
-
-class _StopRequest:
-    """Turns the first Ctrl-C into "finish this step, save, stop"; a second one interrupts at once."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._previous: Any = None
-
-    def __enter__(self) -> _StopRequest:
-        if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        self.requested = True
-        signal.signal(signal.SIGINT, self._previous or signal.default_int_handler)
-
-    def __exit__(self, *exc: object) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-
-
-class MetricsLog:
-    """``metrics.csv``: one row per train log interval and per validation."""
-
-    def __init__(self, path: Path, *, truncate_after_step: int | None = None):
-        self.path = path
-        rows: list[dict[str, str]] = []
-        if truncate_after_step is not None and path.exists():
-            with path.open(newline="") as f:
-                rows = [
-                    r for r in csv.DictReader(f) if r.get("step") and int(r["step"]) <= truncate_after_step
-                ]
-        with path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
-            writer.writeheader()
-            writer.writerows({k: r.get(k, "") for k in METRIC_COLUMNS} for r in rows)
-
-    def write(self, row: Mapping[str, Any]) -> None:
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, fieldnames=METRIC_COLUMNS, extrasaction="ignore").writerow(
-                {k: _fmt(row.get(k, "")) for k in METRIC_COLUMNS}
-            )
-
-
-def _fmt(value: Any) -> Any:
-    return f"{value:.6g}" if isinstance(value, float) else value
-
-
-# ---------------------------------------------------------------------------------- the run folder
-def prepare_run_dir(out_dir: Path, *, resume: bool, overwrite: bool) -> None:
-    if resume:
-        if not (out_dir / "last.pt").is_file():
-            raise ConfigError("nothing to resume: the run folder has no last.pt", path=out_dir)
-        return
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ConfigError("output exists and is not a folder", path=out_dir)
-    if out_dir.is_dir() and any(out_dir.iterdir()):
-        if not overwrite:
-            raise ConfigError(
-                "run folder already exists",
-                path=out_dir,
-                hint="pass --resume to continue it or --overwrite to replace it",
-            )
-        if not (out_dir / "config.json").is_file():
-            raise ConfigError(
-                "refusing to overwrite a folder that is not a felt run (it has no config.json)", path=out_dir
-            )
-        # The old run's files go aside, and are deleted only when the new run is done: an
-        # interrupted --overwrite leaves them there (and --resume continues the new run).
-        replaced = aside_path(out_dir)
-        remove_ours(replaced, _replaced_run_files)
-        replaced.mkdir()
-        for name in RUN_FILES:
-            if (out_dir / name).exists():
-                os.rename(out_dir / name, replaced / name)
-    out_dir.mkdir(parents=True, exist_ok=True)
-
-
-def _replaced_run_files(folder: Path) -> bool:
-    return folder.is_dir() and {c.name for c in folder.iterdir()} <= set(RUN_FILES)
-
-
-def finish_run_dir(out_dir: Path) -> None:
-    """The run is done: delete the files of the run it replaced (see :func:`prepare_run_dir`)."""
-    remove_ours(aside_path(out_dir), _replaced_run_files)
-
-
-def _same_paths(a: Sequence[str], b: Sequence[str]) -> bool:
-    return [str(Path(p).resolve()) for p in a] == [str(Path(p).resolve()) for p in b]
-
-
-# ---------------------------------------------------------------------------------- training
 def train(
     config: RunConfig | None,
     data: Sequence[str | os.PathLike[str]],
@@ -473,30 +160,14 @@ def train(
     and keeps identical weights, EMA and optimiser; rank 0 alone checks and writes the run folder.
     The result equals a single-process run's up to floating-point reduction order.
     """
-    emit = on_event or (lambda event: None)
+    emit = on_event or _ignore_event
     out_dir = Path(out_dir)
     check_no_overlap(out_dir, [*data, *val_data, encoder_weights], what="run folder")
     data_paths = [str(Path(p).resolve()) for p in data]
     val_paths = [str(Path(p).resolve()) for p in val_data]
-
-    held: dict[str, Any] = {}
-
-    def resolve_on_main() -> RunConfig:
-        resolved, held["state"] = _resolve_run(
-            config,
-            out_dir,
-            data_paths,
-            val_paths,
-            resume=resume,
-            overwrite=overwrite,
-            world=dist.world_size,
-        )
-        return resolved
-
-    config = run_on_main(dist, resolve_on_main)  # checks and run-folder changes: rank 0's alone
-    state: dict[str, Any] | None = held.get("state")
-    if resume and dist.is_distributed:  # the run folder is on a shared filesystem: every rank reads it
-        state = run_everywhere(dist, lambda: state if dist.is_main else _read_state(out_dir, dist))
+    config, state = open_run(
+        config, out_dir, data_paths, val_paths, resume=resume, overwrite=overwrite, dist=dist
+    )
     tc = config.train
 
     device = resolve_device(tc.device)
@@ -511,64 +182,8 @@ def train(
         torch.use_deterministic_algorithms(deterministic_before)
 
 
-def _read_state(out_dir: Path, dist: DistContext) -> dict[str, Any]:
-    try:
-        return read_checkpoint(out_dir / "last.pt")
-    except FeltError as exc:
-        raise on_rank(exc, dist) from exc
-
-
-def _resolve_run(
-    config: RunConfig | None,
-    out_dir: Path,
-    data_paths: list[str],
-    val_paths: list[str],
-    *,
-    resume: bool,
-    overwrite: bool,
-    world: int,
-) -> tuple[RunConfig, dict[str, Any] | None]:
-    """The run's config (and ``last.pt`` when resuming), after checking and preparing the run folder."""
-    if not resume and world > 1:
-        check_global_batch(0, (config or preset_config("tiny")).train.batch_size, world)
-    prepare_run_dir(out_dir, resume=resume, overwrite=overwrite)
-    state: dict[str, Any] | None = None
-    if resume:
-        state = read_checkpoint(out_dir / "last.pt")
-        saved = state["config"]
-        saved_config = RunConfig.from_dict(saved)
-        if config is not None and without_runtime(config) != without_runtime(saved_config):
-            raise ConfigError(
-                "--resume continues a run with its own settings; they differ from the ones given",
-                path=out_dir / "config.json",
-                hint="drop the preset/config/override options when resuming",
-            )
-        # Without new settings a resumed run goes on to the end of its schedule.
-        runtime = {
-            k: getattr(
-                (config or replace(saved_config, train=replace(saved_config.train, max_steps=0))).train, k
-            )
-            for k in RUNTIME_FIELDS
-        }
-        config = replace(saved_config, train=replace(saved_config.train, **runtime))
-        if not _same_paths(saved["data"]["train_stores"], data_paths) or not _same_paths(
-            saved["data"]["val_stores"], val_paths
-        ):
-            raise ConfigError(
-                "--resume needs the same data stores the run started with: "
-                + ", ".join(saved["data"]["train_stores"])
-                + (
-                    f" (validation: {', '.join(saved['data']['val_stores'])})"
-                    if saved["data"]["val_stores"]
-                    else ""
-                ),
-                path=out_dir,
-            )
-    if config is None:
-        config = preset_config("tiny")
-    if resume and world > 1:
-        check_global_batch(0, config.train.batch_size, world)
-    return config, state
+def _ignore_event(event: TrainEvent) -> None:
+    """The callback of a caller that asked for no events."""
 
 
 def _run(
@@ -625,42 +240,6 @@ class LoopState:
         self.last_val = dict(state.get("last_val", {}))
 
 
-class _LocalLoss:
-    """One process: the batch's own loss; a stop request is read once the step is done."""
-
-    def __init__(self, loss_config: LossConfig):
-        self.loss_config = loss_config
-
-    def __call__(
-        self, terms: LossTerms, target: torch.Tensor, stop: _StopRequest
-    ) -> tuple[torch.Tensor, dict[str, float], int]:
-        return terms.total, terms.as_floats(), target.shape[0]
-
-    def stop_agreed(self, stop: _StopRequest) -> bool:
-        return stop.requested
-
-
-class _GlobalLoss(_LocalLoss):
-    """Several ranks: the global batch's loss (:func:`global_batch_loss`), whose one all-reduce also
-    makes the ranks agree on a stop request before ``backward``."""
-
-    def __init__(self, loss_config: LossConfig, dist: DistContext):
-        super().__init__(loss_config)
-        self.dist, self._agreed = dist, False
-
-    def __call__(
-        self, terms: LossTerms, target: torch.Tensor, stop: _StopRequest
-    ) -> tuple[torch.Tensor, dict[str, float], int]:
-        loss, logged, flags = global_batch_loss(
-            terms, target, self.loss_config, self.dist, [float(stop.requested)]
-        )
-        self._agreed = flags[0] > 0
-        return loss, logged, target.shape[0] * self.dist.world_size
-
-    def stop_agreed(self, stop: _StopRequest) -> bool:
-        return self._agreed
-
-
 class _Training:
     """One run (or one rank of it) from its data to its last checkpoint; see :func:`_run` for the order."""
 
@@ -693,28 +272,12 @@ class _Training:
         self.pin = device.type == "cuda"
         self.inputs = ModelInput()
         self.cache_paths: list[Path] | None = None
-        self.loss = _GlobalLoss(config.loss, dist) if dist.is_distributed else _LocalLoss(config.loss)
+        self.loss = GlobalLoss(config.loss, dist) if dist.is_distributed else LocalLoss(config.loss)
 
     # ------------------------------------------------------------------ phases
     def _split(self) -> tuple[FrameSet, FrameSet, np.ndarray | None, dict[str, Any]]:
         """The episode split (refusals reported once), and ``config.json`` for a new run."""
-        tc = self.tc
-
-        def split() -> tuple[FrameSet, FrameSet, tuple[int, ...], np.ndarray | None]:
-            frames = split_by_episode(
-                self.data_paths,
-                val_stores=self.val_paths,
-                val_fraction=tc.val_fraction,
-                seed=tc.seed,
-                rgb_key=tc.rgb_key,
-                tactile_key=tc.tactile_key,
-            )
-            if self.dist.is_distributed:
-                check_global_batch(len(frames[0]), tc.batch_size, self.dist.world_size)
-            mask = load_validity_mask(tc.validity_mask, frames[2][:2]) if tc.validity_mask else None
-            return (*frames, mask)
-
-        train_frames, val_frames, frame_shape, mask = run_everywhere(self.dist, split)
+        train_frames, val_frames, frame_shape, mask = run_everywhere(self.dist, self._split_on_rank)
         resolved = self.config.to_dict()
         resolved["data"] = {
             "train_stores": self.data_paths,
@@ -727,23 +290,31 @@ class _Training:
         }
         return train_frames, val_frames, mask, resolved
 
+    def _split_on_rank(self) -> tuple[FrameSet, FrameSet, tuple[int, ...], np.ndarray | None]:
+        """This rank's split, frame shape and validity mask (every rank computes the same)."""
+        tc = self.tc
+        frames = split_by_episode(
+            self.data_paths,
+            val_stores=self.val_paths,
+            val_fraction=tc.val_fraction,
+            seed=tc.seed,
+            rgb_key=tc.rgb_key,
+            tactile_key=tc.tactile_key,
+        )
+        if self.dist.is_distributed:
+            check_global_batch(len(frames[0]), tc.batch_size, self.dist.world_size)
+        mask = load_validity_mask(tc.validity_mask, frames[2][:2]) if tc.validity_mask else None
+        return (*frames, mask)
+
     def build_model(self, encoder_weights: str | os.PathLike[str] | None, *, resumed: bool) -> None:
         """The model, its EMA, the optimiser and the schedule (seeded: a new run's weights are a function
         of the seed). A resumed run's encoder comes from ``last.pt``, so it reads no weights file."""
-        config, tc = self.config, self.tc
+        tc = self.tc
         if not resumed and self.dist.is_main:
-            (self.out_dir / "config.json").write_text(json.dumps(self.resolved, indent=2) + "\n")
+            write_run_json(self.out_dir, "config.json", self.resolved)
         torch.manual_seed(tc.seed)
-        self.model = run_everywhere(  # a missing weights file is reported once
-            self.dist,
-            lambda: build_model(
-                config.encoder,
-                config.generator,
-                freeze_encoder=tc.freeze_encoder,
-                encoder_weights=encoder_weights,
-                require_weights=not resumed and config.preset == "paper",
-            ).to(self.device),
-        )
+        # a missing weights file is reported once
+        self.model = run_everywhere(self.dist, functools.partial(self._new_model, encoder_weights, resumed))
         self.ema_target: nn.Module = self.model.generator if tc.freeze_encoder else self.model
         self.ema = AveragedModel(
             self.ema_target, multi_avg_fn=get_ema_multi_avg_fn(tc.ema_decay), use_buffers=True
@@ -755,14 +326,24 @@ class _Training:
         )
         assert isinstance(eval_model, FeltModel)
         self.eval_model = eval_model
-        warmup_steps = round(tc.warmup_epochs * self.steps_per_epoch)
-        self.optimizer = torch.optim.AdamW(parameter_groups(self.model, tc.weight_decay), lr=tc.lr)
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer,
-            lambda s: lr_factor(
-                s, warmup_steps=warmup_steps, total_steps=self.total_steps, min_ratio=tc.min_lr_ratio
-            ),
+        self.optimizer, self.scheduler = build_optimizer(
+            self.model,
+            lr=tc.lr,
+            weight_decay=tc.weight_decay,
+            warmup_steps=round(tc.warmup_epochs * self.steps_per_epoch),
+            total_steps=self.total_steps,
+            min_lr_ratio=tc.min_lr_ratio,
         )
+
+    def _new_model(self, encoder_weights: str | os.PathLike[str] | None, resumed: bool) -> FeltModel:
+        config = self.config
+        return build_model(
+            config.encoder,
+            config.generator,
+            freeze_encoder=self.tc.freeze_encoder,
+            encoder_weights=encoder_weights,
+            require_weights=not resumed and config.preset == "paper",
+        ).to(self.device)
 
     def restore(self, state: Mapping[str, Any]) -> None:
         """Modules, optimiser, schedule, RNG and loop state from ``last.pt``."""
@@ -787,19 +368,24 @@ class _Training:
         several ranks) and the datasets."""
         tc = self.tc
         if tc.cache_features:
-            self.cache_paths = _build_caches(
-                self.model,
+            settings = CacheSettings(
+                rgb_key=tc.rgb_key,
+                validity_mask=self.mask,
+                batch_size=tc.batch_size,
+                device=self.device,
+                autocast_dtype=torch.bfloat16 if tc.precision == "bf16" else None,
+            )
+            self.cache_paths = build_feature_caches(
+                self.model.encoder,
                 self.train_frames.stores,
-                self.out_dir,
-                tc,
-                self.mask,
-                self.device,
-                self.emit,
-                self.dist,
+                self.out_dir / "feature_cache",
+                settings,
+                dist=self.dist,
+                progress=self._cache_progress,
             )
         self.inputs = ModelInput(from_tokens=self.cache_paths is not None)
-        forward = _TrainForward(self.model, self.inputs)
-        self.forward: nn.Module = _distributed(forward, self.device) if self.dist.is_distributed else forward
+        forward = TrainForward(self.model, self.inputs)
+        self.forward: nn.Module = wrap_in_ddp(forward, self.device) if self.dist.is_distributed else forward
         dataset_args: dict[str, Any] = {
             "img_size": self.config.encoder.img_size,
             "rgb_key": tc.rgb_key,
@@ -831,18 +417,14 @@ class _Training:
                 f"{_size_text(need)}, more than frame_cache_gib {tc.frame_cache_gib:g}",
             )
             return None
-
-        def report(done: int) -> None:
-            self.emit(TrainEvent("cache", batch=done, batches=n_frames, message="frames into memory"))
-
-        n_train = len(self.train_frames)
-        train = decode_frames(
-            TactileBatches(self.train_frames, **dataset_args), progress=lambda d, _: report(d)
-        )
-        val = decode_frames(
-            TactileBatches(self.val_frames, **dataset_args), progress=lambda d, _: report(n_train + d)
-        )
+        progress = _FramesIntoMemory(self.emit, n_frames)
+        train = decode_frames(TactileBatches(self.train_frames, **dataset_args), progress=progress)
+        progress.offset = len(self.train_frames)
+        val = decode_frames(TactileBatches(self.val_frames, **dataset_args), progress=progress)
         return train, val
+
+    def _cache_progress(self, done: int, total: int, label: str) -> None:
+        self.emit(TrainEvent("cache", batch=done, batches=total, message=label))
 
     def train_epochs(self, *, validate_first: bool) -> TrainResult:
         """Epochs of steps, validation and checkpoints on their schedule, until the end or a stop."""
@@ -858,7 +440,7 @@ class _Training:
         status = "done"
         self.model.train()
         self.trainable = [p for p in self.model.parameters() if p.requires_grad]
-        with _StopRequest() as stop, _peer_failures(self.dist, lambda: loop.step):
+        with StopRequest() as stop, peer_failures(self.dist, lambda: loop.step):
             while loop.epoch < tc.epochs:
                 stopped = self._train_epoch(stop)
                 if stopped and loop.batch_in_epoch < self.steps_per_epoch:
@@ -882,7 +464,7 @@ class _Training:
             raise KeyboardInterrupt
         return result
 
-    def _train_epoch(self, stop: _StopRequest) -> bool:
+    def _train_epoch(self, stop: StopRequest) -> bool:
         """The rest of the epoch in progress; True when it stopped early (a stop request or max_steps)."""
         tc, loop = self.tc, self.loop
         plan = BatchPlan(
@@ -917,7 +499,7 @@ class _Training:
                 self.save_last()
         return False
 
-    def _step(self, batch: Mapping[str, torch.Tensor], stop: _StopRequest) -> tuple[dict[str, float], int]:
+    def _step(self, batch: Mapping[str, torch.Tensor], stop: StopRequest) -> tuple[dict[str, float], int]:
         """One optimiser step on a batch (this rank's slice of it); its logged loss terms and frames."""
         target = batch["tactile"].to(self.device, non_blocking=self.pin)
         inputs = self.inputs.tensor(batch, self.device, non_blocking=self.pin)
@@ -1027,7 +609,7 @@ class _Training:
                 "best_val": loop.best_val,
                 "last_val": loop.last_val,
             }
-            (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            write_run_json(out_dir, "summary.json", summary)
             finish_run_dir(out_dir)
         self._event("done" if status == "done" else "stopped", metrics=loop.best_val)
         return TrainResult(
@@ -1088,118 +670,34 @@ class _Training:
         )
 
 
+class _FramesIntoMemory:
+    """Decoding progress of the train then the validation frames, as one "cache" bar over both."""
+
+    def __init__(self, emit: Callable[[TrainEvent], None], n_frames: int):
+        self.emit, self.n_frames, self.offset = emit, n_frames, 0
+
+    def __call__(self, done: int, total: int) -> None:
+        self.emit(
+            TrainEvent("cache", batch=self.offset + done, batches=self.n_frames, message="frames into memory")
+        )
+
+
 def _size_text(n_bytes: int) -> str:
     return f"{n_bytes / 2**30:.1f} GiB" if n_bytes >= 2**30 else f"{n_bytes / 2**20:.0f} MiB"
-
-
-def _build_caches(
-    model: FeltModel,
-    stores: Sequence[Path],
-    out_dir: Path,
-    tc: TrainConfig,
-    mask: np.ndarray | None,
-    device: torch.device,
-    emit: Callable[[TrainEvent], None],
-    dist: DistContext = SINGLE_PROCESS,
-) -> list[Path]:
-    if dist.is_distributed:
-        return _build_caches_on_ranks(model, stores, out_dir, tc, mask, device, emit, dist)
-    fingerprint = encoder_fingerprint(model.encoder)
-    paths = []
-    for i, store in enumerate(stores):
-        path = feature_cache_path(out_dir / "feature_cache", i, store)
-
-        def report(done: int, total: int, _name: str = Path(store).name) -> None:
-            emit(TrainEvent("cache", batch=done, batches=total, message=_name))
-
-        build_feature_cache(
-            store,
-            path,
-            model.encoder,
-            rgb_key=tc.rgb_key,
-            validity_mask=mask,
-            batch_size=tc.batch_size,
-            device=device,
-            autocast_dtype=torch.bfloat16 if tc.precision == "bf16" else None,
-            fingerprint=fingerprint,
-            progress=report,
-        )
-        paths.append(path)
-    return paths
-
-
-def _build_caches_on_ranks(
-    model: FeltModel,
-    stores: Sequence[Path],
-    out_dir: Path,
-    tc: TrainConfig,
-    mask: np.ndarray | None,
-    device: torch.device,
-    emit: Callable[[TrainEvent], None],
-    dist: DistContext,
-) -> list[Path]:
-    """Every rank encodes its own chunk-aligned rows of each cache; rank 0 creates and finishes them.
-
-    The cache is the one a single process builds (same chunks), so a run may resume with another
-    number of processes. Progress events report rank 0's share.
-    """
-    fingerprint: list[str] = []  # rank 0's, computed once
-
-    def plan_on_main(store: Path, path: Path) -> FeatureCachePlan:
-        if not fingerprint:
-            fingerprint.append(encoder_fingerprint(model.encoder))
-        return plan_feature_cache(
-            store,
-            path,
-            model.encoder.config,
-            fingerprint=fingerprint[0],
-            rgb_key=tc.rgb_key,
-            validity_mask=mask,
-            batch_size=tc.batch_size,
-        )
-
-    def encode(store: Path, plan: FeatureCachePlan) -> None:
-        def report(done: int, total: int) -> None:
-            emit(
-                TrainEvent("cache", batch=done, batches=total, message=f"{Path(store).name} (rank 0's share)")
-            )
-
-        try:
-            encode_feature_cache_rows(
-                store,
-                plan,
-                plan.shares(dist.world_size)[dist.rank],
-                model.encoder,
-                rgb_key=tc.rgb_key,
-                validity_mask=mask,
-                device=device,
-                autocast_dtype=torch.bfloat16 if tc.precision == "bf16" else None,
-                rank=dist.rank,
-                progress=report if dist.is_main else None,
-            )
-        except FeltError as exc:
-            raise on_rank(exc, dist) from exc
-
-    paths = []
-    for i, store in enumerate(stores):
-        path = feature_cache_path(out_dir / "feature_cache", i, store)
-        plan = run_on_main(dist, functools.partial(plan_on_main, store, path))
-        if not plan.complete:
-            run_everywhere(dist, functools.partial(encode, store, plan))  # a barrier too: all rows written
-            run_on_main(dist, functools.partial(finish_feature_cache, plan))
-        paths.append(path)
-    return paths
 
 
 __all__ = [
     "ABLATIONS",
     "CONFIG_SECTIONS",
+    "METRIC_COLUMNS",
     "PRECISIONS",
     "PRESETS",
     "READOUTS",
     "RUNTIME_FIELDS",
+    "RUN_FILES",
     "FrameSet",
     "LoopState",
+    "MetricsLog",
     "RunConfig",
     "TrainConfig",
     "TrainEvent",
@@ -1208,9 +706,16 @@ __all__ = [
     "apply_overrides",
     "autocast_context",
     "evaluate",
+    "finish_run_dir",
+    "global_batch_loss",
     "load_config_file",
+    "lr_factor",
+    "parameter_groups",
+    "prepare_run_dir",
     "preset_config",
     "readout_name",
+    "resolve_device",
     "train",
     "validation_sums",
+    "without_runtime",
 ]

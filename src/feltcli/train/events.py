@@ -1,0 +1,43 @@
+"""What a training run reports while it runs (:class:`TrainEvent`) and when it ends (:class:`TrainResult`).
+
+The core never prints: :func:`feltcli.train.loop.train` hands events to the caller's callback, and
+``felt train`` (:mod:`feltcli.cli.train`) draws its bars and tables from them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class TrainEvent:
+    """Progress reported to the caller's callback (the CLI draws bars and tables from these)."""
+
+    # "start" | "note" | "cache" | "epoch" | "step" | "validation" | "checkpoint" | "stopped" | "done"
+    kind: str
+    epoch: int = 0  # 0-based epoch in progress
+    epochs: int = 0
+    step: int = 0  # optimiser steps done in total
+    total_steps: int = 0
+    batch: int = 0  # batches done in this epoch
+    batches: int = 0  # batches in this epoch
+    frames_per_s: float = 0.0
+    lr: float = 0.0
+    losses: dict[str, float] = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
+    message: str = ""
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    status: str  # "done" or "stopped"
+    steps: int
+    epochs_done: int
+    best_checkpoint: Path | None
+    last_checkpoint: Path
+    best_val: dict[str, float]
+    last_val: dict[str, float]
+    config: dict[str, Any]
