@@ -193,6 +193,28 @@ def test_refuses_devices_and_precisions_it_cannot_run(checkpoint: Path) -> None:
         TactileGenerator.from_checkpoint(checkpoint, cuda_graphs=True)
 
 
+def test_devices_are_auto_cpu_cuda_or_mps() -> None:
+    from feltcli.model.inference import resolve_device
+
+    assert resolve_device("auto") == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    assert resolve_device("cpu") == torch.device("cpu")
+    with pytest.raises(ConfigError, match="unsupported device 'meta'"):
+        resolve_device("meta")
+    with pytest.raises(ConfigError, match="unknown device 'gpu'"):
+        resolve_device("gpu")
+
+
+def test_precisions_mean_one_autocast_each() -> None:
+    from feltcli.model.inference import PRECISIONS, autocast_context, autocast_dtype
+
+    assert PRECISIONS == ("fp32", "bf16", "fp16")
+    assert [autocast_dtype(p) for p in PRECISIONS] == [None, torch.bfloat16, torch.float16]
+    with autocast_context(torch.device("cpu"), "bf16"):
+        assert torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+    with autocast_context(torch.device("cpu"), "fp32"):
+        assert not torch.is_autocast_enabled("cpu")
+
+
 def test_refuses_a_checkpoint_that_is_not_a_generator(tmp_path: Path) -> None:
     other = tmp_path / "resnet.pt"
     torch.save({"format": "something-else", "model": {}}, other)

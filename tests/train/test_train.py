@@ -7,6 +7,7 @@ import json
 import os
 import shutil
 import signal
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +104,39 @@ def test_cache_features_needs_a_frozen_encoder_and_no_augmentation() -> None:
         preset_config("paper"), {"train": {"cache_features": True}, "augment": {"enabled": False}}
     )
     assert config.train.cache_features
+
+
+def test_training_takes_the_generators_devices_and_precisions() -> None:
+    import feltcli.model.inference as inference
+    import feltcli.train.loop as loop
+
+    assert loop.PRECISIONS is inference.PRECISIONS == ("fp32", "bf16", "fp16")
+    assert (
+        loop.resolve_device is inference.resolve_device
+        and loop.autocast_context is inference.autocast_context
+    )
+    assert apply_overrides(preset_config("paper"), {"train": {"precision": "fp16"}}).train.precision == "fp16"
+    with pytest.raises(ConfigError, match="unknown precision 'fp8'"):
+        apply_overrides(preset_config("paper"), {"train": {"precision": "fp8"}})
+
+
+def test_fp16_training_on_the_cpu_is_refused(store: Path, tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="fp16 autocast is for GPUs"):
+        train(micro_config(precision="fp16", device="cpu"), [store], tmp_path / "run")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="fp16 autocast needs a GPU")
+def test_fp16_training_scales_its_loss_and_resumes_exactly(store: Path, tmp_path: Path) -> None:
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS
+    config = micro_config(epochs=2, precision="fp16", device="cuda", deterministic=True)
+    straight = train(config, [store], tmp_path / "straight")
+    assert straight.status == "done" and all(np.isfinite(v) for v in straight.last_val.values())
+    state = read_checkpoint(tmp_path / "straight" / "last.pt")
+    assert state["grad_scaler"]["scale"] > 0
+    train(replace(config, train=replace(config.train, max_steps=5)), [store], tmp_path / "resumed")
+    train(None, [store], tmp_path / "resumed", resume=True)
+    a, b = _state(tmp_path / "straight"), _state(tmp_path / "resumed")
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 # ---------------------------------------------------------------------------------- a run

@@ -52,7 +52,7 @@ BASELINE_KEYS = {
     "mean-train-frame": "camera0_tactile_pred_mean",
 }
 
-# felt train: copies of feltcli.train.loop.PRESETS / PRECISIONS and feltcli.model.generator.ABLATIONS.
+# felt train: copies of feltcli.train.config.PRESETS, feltcli.model.inference.PRECISIONS and ABLATIONS.
 TRAIN_PRESETS: tuple[str, ...] = ("tiny", "paper")
-TRAIN_PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
+TRAIN_PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "fp16")
 ABLATIONS: tuple[str, ...] = ("none", "no-panel-exchange", "single-decoder", "no-conv-head")

@@ -35,20 +35,26 @@ from feltcli.base.errors import ConfigError, InputError
 
 Precision = Literal["fp32", "bf16", "fp16"]
 PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "fp16")
+"""The generator's autocast settings, for inference and for training: fp32 (no autocast), bf16 (the
+paper trains with bf16 AMP) or fp16 (GPUs only; training scales its loss, see :mod:`feltcli.train.loop`)."""
 _AUTOCAST_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 
 SYNCED_FRAME_SIZE = 224
 """Side of the square frames sync stores (supplement §"Timestamp Alignment": centre crop, resize to 224)."""
 
 OUTPUT_KINDS: tuple[str, ...] = ("pressure", "contact_logits", "intensity", "latent", "latent_mean")
+DEVICE_TYPES: tuple[str, ...] = ("cpu", "cuda", "mps")
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
-    """A torch device from a user string; a CUDA device that is not there is a :class:`ConfigError`."""
+    """A torch device from a user string: ``auto`` (CUDA when torch sees a GPU, else the CPU), ``cpu``,
+    ``cuda``, ``cuda:N`` or ``mps``; a CUDA device that is not there is a :class:`ConfigError`."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError) as exc:
-        raise ConfigError(f"unknown device {device!r}", hint="use cpu, cuda or cuda:N") from exc
+        raise ConfigError(f"unknown device {device!r}", hint="use auto, cpu, cuda or cuda:N") from exc
     if dev.type == "cuda":
         if not torch.cuda.is_available():
             raise ConfigError(
@@ -57,8 +63,8 @@ def resolve_device(device: str | torch.device) -> torch.device:
             )
         if dev.index is not None and dev.index >= torch.cuda.device_count():
             raise ConfigError(f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s)")
-    elif dev.type not in ("cpu", "mps"):
-        raise ConfigError(f"unsupported device {device!r}", hint="use cpu or cuda")
+    elif dev.type not in DEVICE_TYPES:
+        raise ConfigError(f"unsupported device {device!r}", hint="use auto, cpu or cuda")
     return dev
 
 
@@ -66,6 +72,31 @@ def check_precision(precision: str) -> Precision:
     if precision not in PRECISIONS:
         raise ConfigError(f"unknown precision {precision!r}", hint=f"choose one of {', '.join(PRECISIONS)}")
     return precision  # type: ignore[return-value]
+
+
+def autocast_dtype(precision: str) -> torch.dtype | None:
+    """The autocast dtype of a precision setting; None for fp32 (no autocast)."""
+    return _AUTOCAST_DTYPES.get(check_precision(precision))
+
+
+def autocast_context(
+    device: torch.device, precision: str, *, cache_enabled: bool | None = None
+) -> AbstractContextManager[Any]:
+    """The autocast a ``precision`` setting means on ``device``: bf16 or fp16 autocast, none for fp32.
+
+    ``cache_enabled=False`` for a forward captured in a CUDA graph (cached casts would be baked in);
+    None keeps torch's default.
+    """
+    dtype = autocast_dtype(precision)
+    if dtype is None:
+        return nullcontext()
+    return torch.autocast(device.type, dtype=dtype, cache_enabled=cache_enabled)
+
+
+def check_device_precision(device: torch.device, precision: str) -> None:
+    """fp16 autocast is for GPUs: the CPU's fp16 kernels are slow and partial."""
+    if check_precision(precision) == "fp16" and device.type == "cpu":
+        raise ConfigError("fp16 autocast is for GPUs", hint="use --precision bf16 or fp32 on the CPU")
 
 
 def as_frame_batch(
@@ -184,8 +215,7 @@ class TactileGenerator:
             raise ConfigError(
                 "CUDA graphs need a CUDA device", hint="drop --cuda-graphs or use --device cuda"
             )
-        if self.precision == "fp16" and self.device.type == "cpu":
-            raise ConfigError("fp16 autocast is for GPUs", hint="use --precision bf16 or fp32 on the CPU")
+        check_device_precision(self.device, self.precision)
         self.model = model.to(self.device).eval()
         for parameter in self.model.parameters():
             parameter.requires_grad_(False)
@@ -252,10 +282,8 @@ class TactileGenerator:
 
     # ------------------------------------------------------------------ model call
     def _autocast(self) -> AbstractContextManager[Any]:
-        if self.precision == "fp32":
-            return nullcontext()
         # cache_enabled=False: cached casts would be baked into a captured CUDA graph.
-        return torch.autocast(self.device.type, dtype=_AUTOCAST_DTYPES[self.precision], cache_enabled=False)
+        return autocast_context(self.device, self.precision, cache_enabled=False)
 
     def _eager_forward(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
         with self._autocast():

@@ -10,7 +10,6 @@ with a small decoder on 2 CPU cores in minutes. ``RunConfig.to_dict()`` is what 
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import tomllib
@@ -19,24 +18,15 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from feltcli.base.errors import ConfigError
 from feltcli.model.encoder import EncoderConfig
 from feltcli.model.generator import GeneratorConfig
+from feltcli.model.inference import PRECISIONS, autocast_context, check_precision
 from feltcli.model.losses import LossConfig
 from feltcli.train.data import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 from feltcli.train.image_augment import ImageAugmentConfig
 
 PRESETS: tuple[str, ...] = ("tiny", "paper")
-PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
-
-
-def autocast_context(device: torch.device, precision: str) -> contextlib.AbstractContextManager[Any]:
-    """The autocast a run's ``precision`` means: bf16 autocast, or none for fp32."""
-    if precision == "bf16":
-        return torch.autocast(device.type, dtype=torch.bfloat16)
-    return contextlib.nullcontext()
 
 
 @dataclass(frozen=True)
@@ -53,7 +43,7 @@ class TrainConfig:
     ema_decay: float = 0.9999
     val_every_epochs: int = 2
     val_at_start: bool = False  # also validate the untrained model (the starting point of the curve)
-    precision: str = "bf16"  # autocast dtype: "bf16" or "fp32" (no autocast)
+    precision: str = "bf16"  # autocast: "bf16", "fp16" (GPU, with loss scaling) or "fp32" (none)
     freeze_encoder: bool = True
     val_fraction: float = 0.2  # 80/20 split by episode
     seed: int = 0
@@ -73,10 +63,7 @@ class TrainConfig:
     deterministic: bool = False  # torch.use_deterministic_algorithms during the run
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise ConfigError(
-                f"unknown precision {self.precision!r}", hint=f"choose one of {', '.join(PRECISIONS)}"
-            )
+        check_precision(self.precision)
         for name in ("epochs", "batch_size", "val_every_epochs", "log_every_steps"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"train {name} must be at least 1 (got {getattr(self, name)})")
@@ -248,3 +235,18 @@ def without_runtime(config: RunConfig) -> dict[str, Any]:
     for name in RUNTIME_FIELDS:
         values["train"].pop(name)
     return values
+
+
+__all__ = [
+    "CONFIG_SECTIONS",
+    "PRECISIONS",
+    "PRESETS",
+    "RUNTIME_FIELDS",
+    "RunConfig",
+    "TrainConfig",
+    "apply_overrides",
+    "autocast_context",
+    "load_config_file",
+    "preset_config",
+    "without_runtime",
+]

@@ -45,11 +45,12 @@ from feltcli.base.distributed import (
     rank_device,
     run_everywhere,
 )
-from feltcli.base.errors import ConfigError, FeltError
+from feltcli.base.errors import FeltError
 from feltcli.base.outputs import check_no_overlap
 from feltcli.frames.cleanup import load_validity_mask
 from feltcli.model.checkpoint import save_checkpoint, update_latest
 from feltcli.model.generator import ABLATIONS, FeltModel, build_model
+from feltcli.model.inference import autocast_dtype, check_device_precision, resolve_device
 from feltcli.model.losses import felt_loss
 from feltcli.train.config import (
     CONFIG_SECTIONS,
@@ -108,18 +109,6 @@ from feltcli.train.validation import (
 )
 
 
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        device = torch.device(name)
-    except (RuntimeError, TypeError):
-        raise ConfigError(f"unknown device {name!r}", hint="use auto, cpu or cuda[:N]") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("CUDA was asked for but torch sees no GPU", hint="use --device cpu")
-    return device
-
-
 class _Mean:
     """Frame-weighted running means of named values."""
 
@@ -171,6 +160,7 @@ def train(
     tc = config.train
 
     device = resolve_device(tc.device)
+    check_device_precision(device, tc.precision)
     if dist.is_distributed:
         device = torch.device(rank_device(str(device), dist))
     deterministic_before = torch.are_deterministic_algorithms_enabled()
@@ -334,6 +324,8 @@ class _Training:
             total_steps=self.total_steps,
             min_lr_ratio=tc.min_lr_ratio,
         )
+        # fp16 gradients underflow without loss scaling; disabled (a pass-through) for bf16 and fp32
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=tc.precision == "fp16")
 
     def _new_model(self, encoder_weights: str | os.PathLike[str] | None, resumed: bool) -> FeltModel:
         config = self.config
@@ -352,6 +344,8 @@ class _Training:
         self.ema.load_state_dict(state["ema"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
+        if "grad_scaler" in state:
+            self.scaler.load_state_dict(state["grad_scaler"])
         torch.set_rng_state(state["rng"]["torch"])
         if self.device.type == "cuda" and state["rng"].get("cuda") is not None:
             torch.cuda.set_rng_state_all(state["rng"]["cuda"])
@@ -373,7 +367,7 @@ class _Training:
                 validity_mask=self.mask,
                 batch_size=tc.batch_size,
                 device=self.device,
-                autocast_dtype=torch.bfloat16 if tc.precision == "bf16" else None,
+                autocast_dtype=autocast_dtype(tc.precision),
             )
             self.cache_paths = build_feature_caches(
                 self.model.encoder,
@@ -515,10 +509,12 @@ class _Training:
             )
             raise error if self.dist.is_main else ReportedByRankZero(error.problem)
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        self.scaler.scale(loss).backward()
         if self.tc.grad_clip_norm > 0:
+            self.scaler.unscale_(self.optimizer)  # clip the true gradients
             torch.nn.utils.clip_grad_norm_(self.trainable, self.tc.grad_clip_norm)
-        self.optimizer.step()
+        self.scaler.step(self.optimizer)  # skipped when an fp16 gradient overflowed
+        self.scaler.update()
         self.scheduler.step()
         self.ema.update_parameters(self.ema_target)
         self.loop.step += 1
@@ -577,7 +573,7 @@ class _Training:
     def checkpoint_state(self) -> dict[str, Any]:
         """What ``last.pt`` and ``best.pt`` hold: config, modules, optimiser, schedule, loop state, RNG."""
         loop_state = self.loop.state_dict()
-        return {
+        state = {
             "config": self.resolved,
             "model": self.model.state_dict(),
             "ema": self.ema.state_dict(),
@@ -591,6 +587,9 @@ class _Training:
                 "cuda": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else None,
             },
         }
+        if self.scaler.is_enabled():  # fp16 only: the loss scale a resumed run goes on with
+            state["grad_scaler"] = self.scaler.state_dict()
+        return state
 
     def save_last(self) -> None:
         if self.dist.is_main:
