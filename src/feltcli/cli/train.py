@@ -1,10 +1,7 @@
-"""`felt train`: parse the options, call :func:`feltcli.train.loop.train`, draw progress and tables."""
+"""`felt train`: parse the options, run the core (:mod:`feltcli.train.launch`), draw progress and tables."""
 
 from __future__ import annotations
 
-import json
-import os
-import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -15,13 +12,13 @@ from rich.progress import TaskID, TextColumn
 from rich.table import Table
 
 from feltcli.base.defaults import ABLATIONS, TRAIN_PRECISIONS, TRAIN_PRESETS
-from feltcli.base.errors import USER_ERROR_EXIT_CODE, ConfigError, FeltError
+from feltcli.base.errors import USER_ERROR_EXIT_CODE, FeltError
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
 from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
-    from feltcli.train.loop import RunConfig, TrainEvent, TrainResult
+    from feltcli.train.events import TrainEvent, TrainResult
 
 console = Console(stderr=True, highlight=False)
 
@@ -195,65 +192,36 @@ def train(
 
     [bold]Example:[/bold] felt train data.zarr --out runs/tiny
     """
-    import torch
-
     from feltcli.base import distributed
-    from feltcli.base.cores import usable_cores
-    from feltcli.train.loop import resolve_device
-    from feltcli.train.loop import train as run_training
+    from feltcli.base.outputs import check_json_report, write_json_report
+    from feltcli.train.launch import TrainLaunch, TrainRequest
 
     ctx = distributed.context_from_env()
+    train_flags = {
+        "epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed, "num_workers": num_workers,
+        "device": device, "precision": precision, "max_steps": max_steps,
+    }  # fmt: skip
+    request = TrainRequest(
+        data=data, out=out, val=val, preset=preset, config_file=config_file, encoder_weights=encoder_weights,
+        overrides=_overrides(train_flags, mask=mask, ablation=ablation, no_augment=no_augment,
+                             cache_features=cache_features),
+        resume=resume, overwrite=overwrite,
+    )  # fmt: skip
     try:
-        train_flags = {
-            "epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed, "num_workers": num_workers,
-            "device": device, "precision": precision, "max_steps": max_steps,
-        }  # fmt: skip
-        config = _config_from_options(
-            out, preset, config_file, train_flags, resume=resume, overwrite=overwrite, json_path=json_path,
-            mask=mask, ablation=ablation, no_augment=no_augment, cache_features=cache_features,
-        )  # fmt: skip
-        device_name = str(resolve_device(device or _run_device(config, out, resume)))
+        launch = TrainLaunch.prepare(request)
+        check_json_report(json_path, allowed=overwrite or resume, flag="--resume or --overwrite")
     except FeltError:
         if ctx.is_main:
             raise
         raise typer.Exit(USER_ERROR_EXIT_CODE) from None  # the same options fail on rank 0, which says so
-    with torchrun_ranks(device_name) as ctx:
-        if ctx.is_distributed:
-            # a depthwise conv's gradient differs from DDP's bucket only in the stride of a size-1 dimension
-            warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
-        if ctx.is_distributed and device_name == "cpu" and os.environ.get("OMP_NUM_THREADS") == "1":
-            # torchrun's default of one thread per process leaves cores idle on a CPU-only node
-            torch.set_num_threads(max(1, usable_cores() // ctx.local_world_size))
-        with TrainDisplay() if ctx.is_main else _NoDisplay() as display:
-            result = run_training(
-                config,
-                data,
-                out,
-                val_data=val,
-                encoder_weights=encoder_weights,
-                resume=resume,
-                overwrite=overwrite,
-                on_event=display if ctx.is_main else None,  # one display: rank 0's, for all ranks
-                dist=ctx,
-            )
+    # one display: rank 0's, for all ranks
+    with torchrun_ranks(launch.device) as ctx, TrainDisplay() if ctx.is_main else _NoDisplay() as display:
+        result = launch.run(ctx, on_event=display if ctx.is_main else None)
     if not ctx.is_main:
         return
     console.print(_summary_table(result))
     if json_path is not None:
-        summary = {
-            "status": result.status,
-            "run_dir": str(result.run_dir),
-            "steps": result.steps,
-            "epochs_done": result.epochs_done,
-            "best_checkpoint": str(result.best_checkpoint) if result.best_checkpoint else None,
-            "last_checkpoint": str(result.last_checkpoint),
-            "best_val": result.best_val,
-            "last_val": result.last_val,
-            "config": result.config,
-        }
-        from feltcli.base.outputs import write_json_report
-
-        write_json_report(json_path, summary, command="train")
+        write_json_report(json_path, result.to_dict(), command="train")
 
 
 class _NoDisplay:
@@ -266,37 +234,16 @@ class _NoDisplay:
         return None
 
 
-def _run_device(config: RunConfig | None, out: Path, resume: bool) -> str:
-    """The device setting of the run (a resumed run's is in its config.json)."""
-    if config is not None:
-        return config.train.device
-    try:
-        return str(json.loads((out / "config.json").read_text())["train"]["device"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return "auto"  # train() says what is wrong with the run folder
-
-
-def _config_from_options(
-    out: Path,
-    preset: str,
-    config_file: Path | None,
+def _overrides(
     train_flags: dict[str, Any],
     *,
-    resume: bool,
-    overwrite: bool,
-    json_path: Path | None,
     mask: Path | None,
     ablation: str | None,
     no_augment: bool,
     cache_features: bool,
-) -> RunConfig | None:
-    """The run config the options ask for (None: a resumed run's own, unchanged)."""
-    from feltcli.train.loop import RUNTIME_FIELDS, apply_overrides, load_config_file, preset_config
-
-    train_overrides: dict[str, Any] = {}
-    for name, value in train_flags.items():
-        if value is not None:
-            train_overrides[name] = value
+) -> dict[str, dict[str, Any]]:
+    """The flags as ``{section: {setting: value}}`` overrides (flags not given are left out)."""
+    train_overrides = {name: value for name, value in train_flags.items() if value is not None}
     if cache_features:
         train_overrides["cache_features"] = True
     if mask is not None:
@@ -306,37 +253,7 @@ def _config_from_options(
         overrides["generator"] = {"ablation": ablation}
     if no_augment:
         overrides["augment"] = {"enabled": False}
-
-    if resume:
-        # A resumed run keeps its settings; only how it runs (steps, workers, device) may change.
-        runtime = {k: v for k, v in train_overrides.items() if k in RUNTIME_FIELDS}
-        given = [k for k in train_overrides if k not in RUNTIME_FIELDS] + list(overrides.keys() - {"train"})
-        if given or config_file is not None or preset != "tiny":
-            raise ConfigError(
-                "--resume continues a run with the settings in its config.json",
-                path=out,
-                hint="drop --preset/--config and the override flags "
-                "(--max-steps, --num-workers and --device may be given)",
-            )
-        config = _resumed_config(out, runtime) if runtime else None
-    else:
-        config = preset_config(preset)
-        if config_file is not None:
-            config = apply_overrides(config, load_config_file(config_file))
-        config = apply_overrides(config, overrides)
-
-    from feltcli.base.outputs import check_json_report
-
-    check_json_report(json_path, allowed=overwrite or resume, flag="--resume or --overwrite")
-    return config
-
-
-def _resumed_config(out: Path, runtime: dict[str, Any]) -> RunConfig:
-    from feltcli.model.checkpoint import read_checkpoint
-    from feltcli.train.loop import RunConfig, apply_overrides
-
-    saved = read_checkpoint(out / "last.pt")["config"]
-    return apply_overrides(RunConfig.from_dict(saved), {"train": runtime})
+    return overrides
 
 
 def register(app: typer.Typer) -> None:

@@ -10,17 +10,31 @@ fails because another rank died becomes one clear error (:func:`peer_failures`).
 from __future__ import annotations
 
 import contextlib
+import os
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
 from torch import nn
 
+from feltcli.base.cores import usable_cores
 from feltcli.base.distributed import DistContext, PeerFailed, all_reduce_sum
 from feltcli.model.generator import FeltModel
 from feltcli.model.losses import LossConfig, LossTerms, contact_labels, dilate_panels, intensity_weights
 from feltcli.train.signals import StopRequest
 from feltcli.train.validation import ModelInput
+
+
+def prepare_rank_process(dist: DistContext, device: torch.device) -> None:
+    """Process settings for one rank of a torchrun run (nothing for one process)."""
+    if not dist.is_distributed:
+        return
+    # a depthwise conv's gradient differs from DDP's bucket only in the stride of a size-1 dimension
+    warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
+    if device.type == "cpu" and os.environ.get("OMP_NUM_THREADS") == "1":
+        # torchrun's default of one thread per process leaves cores idle on a CPU-only node
+        torch.set_num_threads(max(1, usable_cores() // dist.local_world_size))
 
 
 class TrainForward(nn.Module):

@@ -41,3 +41,17 @@ class TrainResult:
     best_val: dict[str, float]
     last_val: dict[str, float]
     config: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The result as ``felt train --json`` writes it."""
+        return {
+            "status": self.status,
+            "run_dir": str(self.run_dir),
+            "steps": self.steps,
+            "epochs_done": self.epochs_done,
+            "best_checkpoint": str(self.best_checkpoint) if self.best_checkpoint else None,
+            "last_checkpoint": str(self.last_checkpoint),
+            "best_val": self.best_val,
+            "last_val": self.last_val,
+            "config": self.config,
+        }

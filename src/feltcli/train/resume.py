@@ -12,7 +12,8 @@ change what is learned.
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+import json
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from typing import Any
 from feltcli.base.distributed import DistContext, on_rank, run_everywhere, run_on_main
 from feltcli.base.errors import ConfigError, FeltError
 from feltcli.model.checkpoint import read_checkpoint
-from feltcli.train.config import RUNTIME_FIELDS, RunConfig, preset_config, without_runtime
+from feltcli.train.config import RUNTIME_FIELDS, RunConfig, apply_overrides, preset_config, without_runtime
 from feltcli.train.data import check_global_batch
 from feltcli.train.run_folder import prepare_run_dir
 
@@ -152,3 +153,38 @@ def resumed_run_config(
 
 def _same_paths(a: Sequence[str], b: Sequence[str]) -> bool:
     return [str(Path(p).resolve()) for p in a] == [str(Path(p).resolve()) for p in b]
+
+
+# ---------------------------------------------------------------------------------- asked to resume
+def resume_request_config(
+    out_dir: Path, overrides: Mapping[str, Mapping[str, Any]], *, preset_given: bool, config_file_given: bool
+) -> RunConfig | None:
+    """The config ``--resume`` runs with: the run's own, with the runtime overrides given (None: none).
+
+    Any other setting (a preset, a config file, an override of what is learned) is refused: a
+    resumed run keeps its settings.
+    """
+    train_overrides = dict(overrides.get("train", {}))
+    runtime = {k: v for k, v in train_overrides.items() if k in RUNTIME_FIELDS}
+    given = [k for k in train_overrides if k not in RUNTIME_FIELDS] + [s for s in overrides if s != "train"]
+    if given or config_file_given or preset_given:
+        raise ConfigError(
+            "--resume continues a run with the settings in its config.json",
+            path=out_dir,
+            hint="drop --preset/--config and the override flags "
+            "(--max-steps, --num-workers and --device may be given)",
+        )
+    if not runtime:
+        return None
+    saved = read_checkpoint(out_dir / "last.pt")["config"]
+    return apply_overrides(RunConfig.from_dict(saved), {"train": runtime})
+
+
+def run_device(config: RunConfig | None, out_dir: Path) -> str:
+    """The device setting of the run: ``config``'s, or (None: resumed unchanged) its ``config.json``'s."""
+    if config is not None:
+        return config.train.device
+    try:
+        return str(json.loads((out_dir / "config.json").read_text())["train"]["device"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return "auto"  # train() says what is wrong with the run folder

@@ -1,0 +1,66 @@
+"""`felt train` in the core: options resolved into a run config and a device, the resume policy."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from feltcli.base.errors import ConfigError
+from feltcli.train.launch import TrainLaunch, TrainRequest
+from feltcli.train.resume import run_device
+
+
+def test_a_new_run_takes_the_preset_then_the_config_file_then_the_flags(tmp_path: Path) -> None:
+    toml = tmp_path / "run.toml"
+    toml.write_text("[train]\nepochs = 3\nlr = 0.01\n")
+    request = TrainRequest(
+        data=[tmp_path / "data.zarr"],
+        out=tmp_path / "run",
+        preset="paper",
+        config_file=toml,
+        overrides={"train": {"lr": 0.02, "device": "cpu"}, "generator": {"ablation": "single-decoder"}},
+    )
+    launch = TrainLaunch.prepare(request)
+    assert launch.config is not None and launch.config.preset == "paper"
+    assert (launch.config.train.epochs, launch.config.train.lr) == (3, 0.02)
+    assert launch.config.generator.ablation == "single-decoder" and launch.device == "cpu"
+
+
+def test_resume_refuses_settings_other_than_how_the_run_runs(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    for request in (
+        TrainRequest(data=[], out=out, resume=True, overrides={"train": {"lr": 0.1}}),
+        TrainRequest(data=[], out=out, resume=True, overrides={"augment": {"enabled": False}}),
+        TrainRequest(data=[], out=out, resume=True, preset="paper"),
+        TrainRequest(data=[], out=out, resume=True, config_file=tmp_path / "run.toml"),
+    ):
+        with pytest.raises(
+            ConfigError, match="--resume continues a run with the settings in its config.json"
+        ):
+            TrainLaunch.prepare(request)
+
+
+def test_a_resumed_run_without_runtime_flags_runs_on_the_device_of_its_config_json(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "config.json").write_text(json.dumps({"train": {"device": "cpu"}}))
+    launch = TrainLaunch.prepare(TrainRequest(data=[], out=out, resume=True, overrides={"train": {}}))
+    assert launch.config is None and launch.device == "cpu"
+    assert run_device(None, tmp_path / "elsewhere") == "auto"  # train() says what is missing
+
+
+def test_a_device_or_precision_the_machine_cannot_run_is_refused_before_any_work(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    with pytest.raises(ConfigError, match="unsupported device 'meta'"):
+        TrainLaunch.prepare(TrainRequest(data=[], out=out, overrides={"train": {"device": "meta"}}))
+    with pytest.raises(ConfigError, match="fp16 autocast is for GPUs"):
+        TrainLaunch.prepare(
+            TrainRequest(data=[], out=out, overrides={"train": {"device": "cpu", "precision": "fp16"}})
+        )
+    assert not out.exists()
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="CUDA is not available"):
+            TrainLaunch.prepare(TrainRequest(data=[], out=out, overrides={"train": {"device": "cuda"}}))
