@@ -215,6 +215,18 @@ def test_precisions_mean_one_autocast_each() -> None:
         assert not torch.is_autocast_enabled("cpu")
 
 
+def test_the_synced_frame_size_is_the_one_sync_writes() -> None:
+    from feltcli.base.defaults import OUTPUT_SIZE
+    from feltcli.model.inference import SYNCED_FRAME_SIZE
+
+    assert SYNCED_FRAME_SIZE == OUTPUT_SIZE == 224
+
+
+def test_unknown_outputs_are_refused_by_name(generator: TactileGenerator) -> None:
+    with pytest.raises(ConfigError, match="unknown outputs: depth"):
+        generator.infer(np.zeros((1, 224, 224, 3), np.uint8), ("pressure", "depth"))
+
+
 def test_refuses_a_checkpoint_that_is_not_a_generator(tmp_path: Path) -> None:
     other = tmp_path / "resnet.pt"
     torch.save({"format": "something-else", "model": {}}, other)

@@ -238,3 +238,14 @@ def test_the_old_names_still_resolve_with_a_deprecation_warning() -> None:
         assert data.AugmentConfig is ImageAugmentConfig
     with pytest.warns(DeprecationWarning, match="check_training_store"):
         assert data.inspect_store is check_training_store
+
+
+def test_the_store_keys_and_the_tactile_shape_are_the_pipelines_own() -> None:
+    import feltcli.train.data as data
+    from feltcli.base import defaults
+
+    assert data.TACTILE_SHAPE is defaults.TACTILE_SHAPE == (12, 64)
+    assert (data.DEFAULT_RGB_KEY, data.DEFAULT_TACTILE_KEY) == (
+        defaults.DEFAULT_RGB_KEY,
+        defaults.DEFAULT_TACTILE_KEY,
+    )

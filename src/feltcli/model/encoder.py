@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +44,7 @@ from safetensors.torch import load_file as load_safetensors
 from torch import Tensor, nn
 
 from feltcli.base.errors import CheckpointError, ConfigError, InputError
+from feltcli.base.settings import field_names, reject_unknown
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -169,12 +170,7 @@ class EncoderConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> EncoderConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ConfigError(
-                f"unknown encoder setting(s): {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
-            )
+        reject_unknown(d, field_names(cls), what="encoder settings")
         values = dict(d)
         for name in ("feature_layers", "conv_widths"):
             if name in values:

@@ -73,7 +73,7 @@ from __future__ import annotations
 import functools
 import math
 import os
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -82,6 +82,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from feltcli.base.errors import ConfigError
+from feltcli.base.settings import field_names, reject_unknown
 from feltcli.model.encoder import DinoV2Encoder, Encoder, EncoderConfig, build_encoder
 
 Ablation = Literal["none", "no-panel-exchange", "single-decoder", "no-conv-head"]
@@ -202,12 +203,7 @@ class GeneratorConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> GeneratorConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(
-                f"unknown generator settings: {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
-            )
+        reject_unknown(values, field_names(cls), what="generator settings")
         return cls(**values)
 
 

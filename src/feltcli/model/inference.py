@@ -31,7 +31,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from feltcli.base.defaults import OUTPUT_SIZE
 from feltcli.base.errors import ConfigError, InputError
+from feltcli.base.settings import reject_unknown
 
 Precision = Literal["fp32", "bf16", "fp16"]
 PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "fp16")
@@ -39,8 +41,8 @@ PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "fp16")
 paper trains with bf16 AMP) or fp16 (GPUs only; training scales its loss, see :mod:`feltcli.train.loop`)."""
 _AUTOCAST_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 
-SYNCED_FRAME_SIZE = 224
-"""Side of the square frames sync stores (supplement §"Timestamp Alignment": centre crop, resize to 224)."""
+SYNCED_FRAME_SIZE = OUTPUT_SIZE
+"""Side of the square frames sync stores (:data:`feltcli.base.defaults.OUTPUT_SIZE`, 224)."""
 
 OUTPUT_KINDS: tuple[str, ...] = ("pressure", "contact_logits", "intensity", "latent", "latent_mean")
 DEVICE_TYPES: tuple[str, ...] = ("cpu", "cuda", "mps")
@@ -332,9 +334,7 @@ class TactileGenerator:
         (512-d for the paper preset) vector the paper's latent-feature policy consumes
         (supplement §"Policy Configurations", (4)).
         """
-        unknown = [name for name in outputs if name not in OUTPUT_KINDS]
-        if unknown:
-            raise ConfigError(f"unknown outputs {unknown}", hint=f"choose from {', '.join(OUTPUT_KINDS)}")
+        reject_unknown(dict.fromkeys(outputs), OUTPUT_KINDS, what="outputs")
         images, _ = self.prepare(rgb, synced=synced)
         result = self.run(images)
         arrays: dict[str, np.ndarray] = {}

@@ -36,7 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from feltcli.base.errors import ConfigError
+from feltcli.base.settings import field_names, reject_unknown
 
 TACTILE_ROWS = 12
 PANEL_COLS = 32
@@ -68,12 +68,7 @@ class LossConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> LossConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(
-                f"unknown loss setting(s): {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
-            )
+        reject_unknown(values, field_names(cls), what="loss settings")
         return cls(**{k: float(v) for k, v in values.items()})
 
 

@@ -14,16 +14,17 @@ import json
 import os
 import tomllib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 from feltcli.base.errors import ConfigError
+from feltcli.base.settings import field_names, reject_unknown
 from feltcli.model.encoder import EncoderConfig
 from feltcli.model.generator import GeneratorConfig
 from feltcli.model.inference import PRECISIONS, autocast_context, check_precision
 from feltcli.model.losses import LossConfig
-from feltcli.train.data import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 from feltcli.train.image_augment import ImageAugmentConfig
 
 PRESETS: tuple[str, ...] = ("tiny", "paper")
@@ -124,12 +125,7 @@ class RunConfig:
 
 
 def _dataclass_from_dict(cls: type, values: Mapping[str, Any], section: str) -> Any:
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ConfigError(
-            f"unknown {section} settings: {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
-        )
+    reject_unknown(values, field_names(cls), what=f"{section} settings")
     try:
         return cls(**values)
     except TypeError as exc:
@@ -193,26 +189,19 @@ def load_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
         ) from None
     if not isinstance(values, dict):
         raise ConfigError("a config file must hold a table of sections", path=path)
-    unknown = sorted(set(values) - set(CONFIG_SECTIONS) - {"preset"})
-    if unknown:
-        raise ConfigError(
-            f"unknown config section(s): {', '.join(unknown)}",
-            path=path,
-            hint=f"sections: {', '.join(CONFIG_SECTIONS)}",
-        )
+    reject_unknown(values, {*CONFIG_SECTIONS, "preset"}, what="config sections", path=path)
     return values
 
 
 def apply_overrides(config: RunConfig, overrides: Mapping[str, Mapping[str, Any]]) -> RunConfig:
     """``config`` with ``{section: {name: value}}`` overrides applied (config file, then CLI flags)."""
+    reject_unknown(overrides, {*CONFIG_SECTIONS, "preset"}, what="config sections")
     values = config.to_dict()
     for section, changes in overrides.items():
         if section == "preset":
             continue
-        if section not in CONFIG_SECTIONS or not isinstance(changes, Mapping):
-            raise ConfigError(
-                f"unknown config section {section!r}", hint=f"sections: {', '.join(CONFIG_SECTIONS)}"
-            )
+        if not isinstance(changes, Mapping):
+            raise ConfigError(f"config section {section!r} must be a table of settings (got {changes!r})")
         values[section] = {**values[section], **changes}
     return RunConfig.from_dict(values)  # RunConfig fits the generator to a changed encoder
 

@@ -39,6 +39,7 @@ import zarr
 from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_SHAPE
 from feltcli.base.errors import ConfigError, InputError, StoreError
 from feltcli.lerobot.readers import Readable, open_readable
 from feltcli.model.encoder import preprocess_images
@@ -56,10 +57,6 @@ from feltcli.train.feature_cache import (
     read_cache_rows,
 )
 from feltcli.train.image_augment import ImageAugmentConfig, augment_images, denormalise, normalise
-
-DEFAULT_RGB_KEY = "camera0_rgb"
-DEFAULT_TACTILE_KEY = "camera0_tactile"
-TACTILE_SHAPE = (12, 64)
 
 
 # ---------------------------------------------------------------------------------- frames and split
@@ -89,7 +86,8 @@ def check_training_store(path: str | os.PathLike[str], rgb_key: str, tactile_key
         tshape, tdtype = rb.row_shape(tactile_key), rb.dtype(tactile_key)
         if tshape != TACTILE_SHAPE or tdtype.kind != "f":
             raise InputError(
-                f"{tactile_key} rows are {tdtype} {tshape}, expected float (12, 64) (left | right panels)",
+                f"{tactile_key} rows are {tdtype} {tshape}, "
+                f"expected float {TACTILE_SHAPE} (left | right panels)",
                 path=path,
             )
         if rb.n_episodes == 0:

@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from feltcli.base.errors import ConfigError
+from feltcli.base.settings import field_names, reject_unknown
 from feltcli.model.encoder import IMAGENET_MEAN, IMAGENET_STD
 
 
@@ -53,12 +54,7 @@ class ImageAugmentConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> ImageAugmentConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(
-                f"unknown augment settings: {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
-            )
+        reject_unknown(values, field_names(cls), what="augment settings")
         return cls(**values)
 
 
