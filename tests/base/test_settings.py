@@ -28,7 +28,11 @@ def test_known_settings_pass_and_field_names_are_the_dataclass_fields() -> None:
 def test_unknown_settings_are_named_with_the_known_ones_and_the_file() -> None:
     with pytest.raises(InputError) as caught:
         reject_unknown(
-            {"lr": 1, "epochz": 2, "batch": 3}, {"lr", "epochs"}, what="keys", path="meta.json", error=InputError
+            {"lr": 1, "epochz": 2, "batch": 3},
+            {"lr", "epochs"},
+            what="keys",
+            path="meta.json",
+            error=InputError,
         )
     assert caught.value.one_line() == "meta.json: unknown keys: batch, epochz (known: epochs, lr)"
     with pytest.raises(ConfigError, match="unknown loss settings: x"):

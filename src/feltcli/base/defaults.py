@@ -23,6 +23,12 @@ TACTILE_LATENCY_S = 0.020
 """FlexiTac tactile latency (paper supplement, "Timestamp Alignment")."""
 ROBOT_LATENCY_S = 0.001
 """xArm7 robot-state latency (paper supplement, "Timestamp Alignment")."""
+QR_LATENCY_S = 0.09
+"""QR clock: the phone shows a time this long before the camera captures it (Touch-in-the-Wild's default)."""
+QR_SEARCH_S = 10.0
+"""QR clock: how far into a video to look for the code (Touch-in-the-Wild films it at the start)."""
+FRAME_CLOCKS: tuple[str, ...] = ("auto", "timestamps", "meta", "timecode", "qr")
+"""felt sync --clock: where frame times come from; ``auto`` takes the first that exists, in this order."""
 MAX_TACTILE_GAP_S = 0.100
 """Episodes whose largest RGB-to-tactile matching gap exceeds this are excluded (paper supplement)."""
 OUTPUT_SIZE = 224
