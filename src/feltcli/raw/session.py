@@ -1,0 +1,131 @@
+"""A session's shared streams: one tactile bag and one robot log for every episode of a recording.
+
+Touch-in-the-Wild records ONE tactile JSON bag per session for all its videos, and a robot log is
+often one file per session too. A ``tactile.json|npz`` or ``robot.csv|npz`` at the raw folder's
+root is used by every episode folder that has none of its own, cut to that episode's span by time.
+
+The shared files are parsed ONCE per sync (a bag of a whole day must not be parsed per episode):
+:meth:`SharedStreams.prepare` reads them with the same readers as an episode's own files
+(:mod:`feltcli.raw.episode`) and saves the arrays as ``.npy`` files that every episode — in this
+process or a worker process — maps read-only and cuts with a binary search (:meth:`cut_tactile`,
+:meth:`cut_robot`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from feltcli.base.errors import InputError
+from feltcli.raw.episode import PadStream, RobotLog, TactileStreams, read_robot, read_tactile
+
+TACTILE_FILES = ("tactile.json", "tactile.npz")
+ROBOT_FILES = ("robot.csv", "robot.npz")
+_TACTILE_ARRAYS = ("left_times", "left", "right_times", "right")
+_ROBOT_ARRAYS = ("times", "eef_pos", "eef_rot_axis_angle", "gripper_width")
+
+
+def _one_shared(raw_dir: Path, names: tuple[str, ...]) -> Path | None:
+    present = [raw_dir / n for n in names if (raw_dir / n).is_file()]
+    if len(present) > 1:
+        raise InputError(f"has both {' and '.join(names)} at its root; keep one session stream", path=raw_dir)
+    return present[0] if present else None
+
+
+def shared_files(raw_dir: str | Path) -> tuple[Path | None, Path | None]:
+    """The session's shared tactile and robot files at ``raw_dir``'s root (``None`` where absent)."""
+    root = Path(raw_dir)
+    return _one_shared(root, TACTILE_FILES), _one_shared(root, ROBOT_FILES)
+
+
+@dataclass(frozen=True)
+class SharedStreams:
+    """Where the parsed arrays of a session's shared streams are (picklable: paths only)."""
+
+    cache: Path
+    tactile_source: Path | None
+    robot_source: Path | None
+
+    @classmethod
+    def prepare(cls, raw_dir: str | Path, cache: str | Path) -> SharedStreams | None:
+        """Parse the shared files of ``raw_dir`` once into ``cache``; ``None`` when there are none.
+
+        A broken shared file raises its :class:`InputError` here, before any episode is touched.
+        """
+        tactile_file, robot_file = shared_files(raw_dir)
+        if tactile_file is None and robot_file is None:
+            return None
+        cache = Path(cache)
+        cache.mkdir(parents=True, exist_ok=True)
+        if tactile_file is not None:
+            tactile = read_tactile(tactile_file)
+            _check_increasing(tactile.left.times, tactile_file, "left pad times")
+            _check_increasing(tactile.right.times, tactile_file, "right pad times")
+            arrays = (tactile.left.times, tactile.left.values, tactile.right.times, tactile.right.values)
+            for name, array in zip(_TACTILE_ARRAYS, arrays, strict=True):
+                np.save(cache / f"tactile_{name}.npy", array)
+        if robot_file is not None:
+            robot = read_robot(robot_file)
+            _check_increasing(robot.times, robot_file, "timestamps")
+            arrays = (robot.times, robot.eef_pos, robot.eef_rot_axis_angle, robot.gripper_width)
+            for name, array in zip(_ROBOT_ARRAYS, arrays, strict=True):
+                np.save(cache / f"robot_{name}.npy", array)
+        return cls(cache, tactile_file, robot_file)
+
+    def _load(self, stream: str, names: tuple[str, ...]) -> list[np.ndarray]:
+        return [np.load(self.cache / f"{stream}_{name}.npy", mmap_mode="r") for name in names]
+
+    def cut_tactile(self, start_s: float, stop_s: float) -> TactileStreams:
+        """The shared tactile samples received in ``[start_s, stop_s]`` (both pads), in memory.
+
+        Raises :class:`InputError` (naming the shared file) when either pad has no sample there.
+        """
+        assert self.tactile_source is not None
+        left_t, left_v, right_t, right_v = self._load("tactile", _TACTILE_ARRAYS)
+        pads = {}
+        for side, times, values in (("left", left_t, left_v), ("right", right_t, right_v)):
+            lo = int(np.searchsorted(times, start_s, side="left"))
+            hi = int(np.searchsorted(times, stop_s, side="right"))
+            if hi - lo < 2:
+                raise InputError(
+                    f"the session's shared tactile stream does not cover this episode: its {side} pad has "
+                    f"{hi - lo} samples in {start_s:.3f}..{stop_s:.3f} s "
+                    f"(the stream spans {_span(times)})",
+                    path=self.tactile_source,
+                )
+            pads[side] = PadStream(np.array(times[lo:hi]), np.array(values[lo:hi]))
+        return TactileStreams(**pads)
+
+    def cut_robot(self, start_s: float, stop_s: float) -> RobotLog:
+        """The shared robot samples received in ``[start_s, stop_s]`` plus one on each side (for
+        interpolation at the edges), in memory; :class:`InputError` when the span is not covered."""
+        assert self.robot_source is not None
+        times, pos, rot, width = self._load("robot", _ROBOT_ARRAYS)
+        lo = max(int(np.searchsorted(times, start_s, side="left")) - 1, 0)
+        hi = min(int(np.searchsorted(times, stop_s, side="right")) + 1, len(times))
+        if hi - lo < 2 or times[lo] > stop_s or times[hi - 1] < start_s:
+            raise InputError(
+                f"the session's shared robot log does not cover this episode ({start_s:.3f}..{stop_s:.3f} s; "
+                f"the log spans {_span(times)})",
+                path=self.robot_source,
+            )
+        cut = [np.array(a[lo:hi]) for a in (times, pos, rot, width)]
+        return RobotLog(*cut)
+
+
+def _check_increasing(times: np.ndarray, path: Path, what: str) -> None:
+    """A shared stream is cut by binary search, so its times must increase (checked once, here)."""
+    steps = np.diff(times)
+    if len(steps) and not (steps > 0).all():
+        i = int(np.flatnonzero(steps <= 0)[0])
+        raise InputError(
+            f"{what} do not increase at sample {i + 1} ({times[i + 1]:.6f} s after {times[i]:.6f} s): "
+            "a session stream must be in time order",
+            path=path,
+        )
+
+
+def _span(times: np.ndarray) -> str:
+    return f"{float(times[0]):.3f}..{float(times[-1]):.3f} s" if len(times) else "no samples"
