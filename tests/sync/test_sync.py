@@ -406,7 +406,9 @@ def test_the_store_opens_with_zarr_python_2(synced) -> None:
 
 
 def test_blocks_of_an_episode_ahead_of_the_writer_are_spilled_and_written_in_order(tmp_path: Path) -> None:
-    from feltcli.sync.dataset import EpisodeReport, _InOrderWriter, _StoreWriter
+    from feltcli.sync.episode import EpisodeReport
+    from feltcli.sync.store_writer import StoreWriter
+    from feltcli.sync.workers import InOrderWriter
 
     def block(episode: int, rows: range) -> dict[str, np.ndarray]:
         return {
@@ -419,9 +421,7 @@ def test_blocks_of_an_episode_ahead_of_the_writer_are_spilled_and_written_in_ord
 
     rb = ReplayBuffer.create(tmp_path / "o.zarr")
     names = ["a", "b", "c"]
-    ordered = _InOrderWriter(
-        _StoreWriter(rb, None, {n: 4 for n in names}, 3), list(enumerate(names)), tmp_path
-    )
+    ordered = InOrderWriter(StoreWriter(rb, None, {n: 4 for n in names}, 3), list(enumerate(names)), tmp_path)
     messages = [
         ("plan", 1, 4), ("block", 1, block(1, range(0, 2))),  # b runs ahead of a: spilled
         ("plan", 2, 4), ("block", 2, block(2, range(0, 2))), ("rejected", 2, report("c", "rejected")),
@@ -557,7 +557,7 @@ def test_the_next_episode_is_prepared_while_one_is_processed_and_no_further_ahea
     from concurrent.futures import ThreadPoolExecutor
 
     from feltcli.raw.episode import RawEpisode
-    from feltcli.sync.dataset import _prepared_one_ahead
+    from feltcli.sync.in_process import prepared_one_ahead
 
     prepared: list[str] = []
     monkeypatch.setattr(
@@ -565,7 +565,7 @@ def test_the_next_episode_is_prepared_while_one_is_processed_and_no_further_ahea
     )
     todo = [(i, RawEpisode(f"e{i}", Path(f"/nowhere/e{i}"))) for i in range(4)]
     with ThreadPoolExecutor(1) as pool:
-        for index, raw, result in _prepared_one_ahead(todo, SyncSettings(), pool):
+        for index, raw, result in prepared_one_ahead(todo, SyncSettings(), pool):
             assert result == raw.name == f"e{index}"
             time.sleep(0.05)  # "processing": the next one is prepared meanwhile, not the one after
             assert prepared == [f"e{i}" for i in range(min(index + 2, 4))]
@@ -580,7 +580,7 @@ def test_the_first_episode_does_not_wait_for_the_progress_estimates(
         time.sleep(2.0)
         return video.estimate_frame_count(path)
 
-    monkeypatch.setattr("feltcli.sync.dataset.estimate_frame_count", slow_estimate)
+    monkeypatch.setattr("feltcli.sync.store_writer.estimate_frame_count", slow_estimate)
     seen: list[tuple[float, SyncProgress]] = []
     started = time.perf_counter()
     report = sync_dataset(

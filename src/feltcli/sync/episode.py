@@ -6,8 +6,8 @@ streams, the robot log and the frame times (:mod:`feltcli.raw.episode`); align t
 mask, inpaint ArUco tags (:mod:`feltcli.frames.video`, :mod:`feltcli.frames.cleanup`) and hand out blocks of
 ``block_frames`` rows with every output key (:func:`prepare_episode`, :func:`episode_blocks`).
 :func:`sync_episode` does all of it for one episode and hands the plan, the blocks and the outcome
-to an :class:`EpisodeSink`: the one-process writer thread and the worker processes of
-:mod:`feltcli.sync.dataset` are the two sinks.
+to an :class:`EpisodeSink`: the one-process writer thread (:mod:`feltcli.sync.in_process`) and the
+worker processes (:mod:`feltcli.sync.workers`) are the two sinks.
 """
 
 from __future__ import annotations

@@ -1,0 +1,157 @@
+"""A sync run in one process (``workers=1``): one thread decodes, a writer thread writes the store,
+and the next episode is read and aligned in a third thread while one is decoded."""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections import deque
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any
+
+from feltcli.frames.cleanup import single_threaded_opencv
+from feltcli.raw.episode import RawEpisode
+from feltcli.sync.episode import (
+    EpisodeReport,
+    PreparedEpisode,
+    RunOptions,
+    SyncSettings,
+    prepare_or_reject,
+    sync_episode,
+)
+from feltcli.sync.store_writer import StoreWriter
+
+
+class WriterThread:
+    """The store's only writer in a one-process run, and the decoding thread's
+    :class:`~feltcli.sync.episode.EpisodeSink`: takes each episode's plan, blocks and commit or
+    rejection, in order.
+
+    The decoding thread only hands over: it goes on decoding the next episode while this thread
+    writes the last block of one and commits it (≈ 50 ms of zarr metadata per episode) or rolls it
+    back. At most one block waits in the queue (and one is being written), so memory stays bounded
+    by the block size; plans, commits and rejections never wait for a slot. An error here (the
+    store failing) rolls back the episode in progress and is re-raised on the decoding thread at its
+    next hand-over or at :meth:`close`.
+    """
+
+    def __init__(self, out: StoreWriter):
+        self._out = out
+        self._ops: queue.SimpleQueue[tuple[Any, ...] | None] = queue.SimpleQueue()
+        self._block_slot = threading.Semaphore(1)
+        self._writer: Any = None  # the EpisodeWriter of the episode in progress
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="felt-sync-writer", daemon=True)
+        self._thread.start()
+
+    # -- the decoding thread
+    def _put(self, op: tuple[Any, ...]) -> None:
+        if self._error is not None:
+            raise self._error
+        self._ops.put(op)
+
+    def plan(self, name: str, kept: int) -> None:
+        self._put(("plan", name, kept))
+
+    def block(self, name: str, block: dict[str, Any]) -> None:
+        while not self._block_slot.acquire(timeout=0.5):
+            if self._error is not None or not self._thread.is_alive():
+                break
+        self._put(("block", name, block))
+
+    def done(self, report: EpisodeReport) -> None:
+        self._put(("commit", report))
+
+    def rejected(self, report: EpisodeReport) -> None:
+        self._put(("reject", report))
+
+    def close(self) -> None:
+        """Wait until everything handed over is in the store; re-raise this thread's error."""
+        self._ops.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+
+    def abort(self) -> None:
+        """Stop: finish what was handed over (at most one block and the commits), then roll back the
+        episode in progress."""
+        self._ops.put(("reject", None))
+        self._ops.put(None)
+        self._thread.join()
+
+    # -- this thread
+    def _run(self) -> None:
+        while (op := self._ops.get()) is not None:
+            if op[0] == "block":
+                self._block_slot.release()
+            if self._error is not None:
+                continue
+            try:
+                self._do(op)
+            except BaseException as exc:  # handed to the decoding thread
+                self._error = exc
+                self._roll_back()
+
+    def _do(self, op: tuple[Any, ...]) -> None:
+        out = self._out
+        if op[0] == "plan":
+            _, name, kept = op
+            out.planned(name, kept)
+            self._writer = out.rb.episode_writer(name)
+        elif op[0] == "block":
+            _, name, block = op
+            self._writer.append(block)
+            out.frames(name, len(block["timestamp"]))
+        elif op[0] == "commit":
+            writer, self._writer = self._writer, None
+            out.commit(writer, op[1])
+        else:  # "reject": roll back what the episode wrote; None: stop without a report
+            self._roll_back()
+            if op[1] is not None:
+                out.reject(op[1])
+
+    def _roll_back(self) -> None:
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.abort()
+
+
+def prepared_one_ahead(
+    todo: list[tuple[int, RawEpisode]], settings: SyncSettings, pool: ThreadPoolExecutor
+) -> Iterator[tuple[int, RawEpisode, PreparedEpisode | EpisodeReport]]:
+    """Each episode prepared (or its rejection), the next one being prepared in ``pool`` meanwhile."""
+    pending: deque[tuple[int, RawEpisode, Future[PreparedEpisode | EpisodeReport]]] = deque()
+    for index, raw in todo:
+        pending.append((index, raw, pool.submit(prepare_or_reject, raw, settings)))
+        if len(pending) == 2:
+            index, raw, future = pending.popleft()
+            yield index, raw, future.result()
+    while pending:
+        index, raw, future = pending.popleft()
+        yield index, raw, future.result()
+
+
+@single_threaded_opencv()
+def run_in_process(
+    todo: list[tuple[int, RawEpisode]], settings: SyncSettings, out: StoreWriter, options: RunOptions
+) -> dict[int, EpisodeReport]:
+    """Episodes one after the other in this process: this thread decodes, a writer thread writes, and
+    the next episode is read and aligned in a third thread while this one is decoded, so that the
+    decoder goes from one episode's last frame to the next one's first without waiting."""
+    reports: dict[int, EpisodeReport] = {}
+    writer = WriterThread(out)
+    ahead = ThreadPoolExecutor(1, thread_name_prefix="felt-sync-prepare")
+    try:
+        for index, raw, prepared in prepared_one_ahead(todo, settings, ahead):
+            reports[index] = sync_episode(raw, settings, options, writer, prepared=prepared)
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    finally:
+        ahead.shutdown(wait=True, cancel_futures=True)
+    return reports
+
+
+__all__ = ["WriterThread", "prepared_one_ahead", "run_in_process"]
