@@ -449,7 +449,7 @@ def test_settings_from_a_config_file_are_checked_and_flags_win(
     config = tmp_path / "sync.json"
     config.write_text(json.dumps({"size": 64, "bogus": 1}))
     assert run_cli(["sync", str(raw_json), str(tmp_path / "a.zarr"), "--config", str(config), "-q"]) == 2
-    assert "unknown settings ['bogus']" in capsys.readouterr().err and not (tmp_path / "a.zarr").exists()
+    assert "unknown settings: bogus" in capsys.readouterr().err and not (tmp_path / "a.zarr").exists()
     config.write_text(json.dumps({"size": 64, "max_tactile_gap_s": 0.5}))
     one = tmp_path / "raw"
     one.mkdir()
@@ -473,6 +473,19 @@ def test_settings_from_a_config_file_are_checked_and_flags_win(
     assert (
         rb.row_shape("camera0_rgb") == (32, 32, 3) and rb.attrs["sync_settings"]["max_tactile_gap_s"] == 0.5
     )
+
+
+def test_shard_is_refused_under_torchrun_where_each_rank_takes_its_share(
+    raw_json: Path, tmp_path: Path
+) -> None:
+    from feltcli.base.distributed import DistContext
+    from feltcli.base.errors import ConfigError
+    from feltcli.sync.command import run_sync
+
+    rank0 = DistContext(rank=0, world_size=2, local_rank=0, local_world_size=2)
+    with pytest.raises(ConfigError, match="--shard and torchrun exclude each other"):
+        run_sync(raw_json, tmp_path / "o.zarr", SyncSettings(), shard="0/2", dist=rank0)
+    assert not (tmp_path / "o.zarr").exists()
 
 
 def _blocks_failing_in(episode: str, exc: BaseException, after_blocks: int = 1):

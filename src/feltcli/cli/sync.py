@@ -1,55 +1,44 @@
-"""`felt sync RAW OUT`:
-run :func:`feltcli.sync.dataset.sync_dataset`, draw progress and the report."""
+"""`felt sync RAW OUT`: parse, run :func:`feltcli.sync.command.run_sync`, draw progress and the report."""
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import json
-import os
-from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import Progress
+from rich.progress import Progress, TaskID
 from rich.table import Table
 
 from feltcli.base import defaults
-from feltcli.base.errors import ConfigError, InputError
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import FramesPerSecondColumn, felt_progress
 from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
-    from feltcli.sync.dataset import SyncProgress, SyncReport, SyncSettings
+    from feltcli.sync.report import SyncProgress, SyncReport
 
 
-def _settings(config: Path | None, flags: dict[str, Any]) -> SyncSettings:
-    """Defaults ← ``--config`` JSON file ← flags given on the command line."""
-    from feltcli.sync.dataset import SyncSettings
+class _SyncBars:
+    """The episodes and frames bars, drawn from the core's :class:`SyncProgress` events."""
 
-    values: dict[str, Any] = {}
-    if config is not None:
-        try:
-            values = json.loads(config.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise InputError(f"not a readable JSON settings file ({exc})", path=config) from exc
-        if not isinstance(values, dict):
-            raise ConfigError("the settings file must hold a JSON object", path=config)
-        known = {f.name for f in dataclasses.fields(SyncSettings)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(
-                f"unknown settings {unknown}", path=config, hint=f"known: {', '.join(sorted(known))}"
-            )
-    values.update({k: v for k, v in flags.items() if v is not None})
-    try:
-        return SyncSettings(**values)
-    except TypeError as exc:
-        raise ConfigError(f"bad settings: {exc}", path=config) from exc
+    def __init__(self, progress: Progress):
+        self.progress = progress
+        self.tasks: dict[str, TaskID] = {}
+
+    def __call__(self, event: SyncProgress) -> None:
+        progress, tasks = self.progress, self.tasks
+        if not tasks:
+            tasks["episodes"] = progress.add_task("episodes", total=event.episodes_total)
+            tasks["frames"] = progress.add_task("frames", total=max(event.frames_total, 1), rate=True)
+        progress.update(tasks["episodes"], completed=event.episodes_done)
+        progress.update(
+            tasks["frames"], completed=event.frames_done, total=max(event.frames_total, event.frames_done, 1)
+        )
+        if event.event == "episode_started" and event.episode:
+            progress.update(tasks["episodes"], description=f"episodes ({escape(event.episode)})")
 
 
 def _table(report: SyncReport) -> Table:
@@ -169,13 +158,12 @@ def sync(
     [bold]Example:[/bold] felt sync raw/ out.zarr --workers 2 --json report.json
     """
     from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
-    from feltcli.sync.dataset import default_workers, sync_dataset
-    from feltcli.sync.sharding import parse_shard
+    from feltcli.sync.command import launched_by_torchrun, run_sync, settings_from
 
     if json_path is not None:
         check_no_overlap(json_path, [raw, out], what="--json path")
     check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
-    settings = _settings(
+    settings = settings_from(
         config,
         {
             "rgb_latency_s": rgb_latency,
@@ -191,44 +179,33 @@ def sync(
             "image_codec": image_codec,
         },
     )
-    console = Console(stderr=True)
-    progress = felt_progress(console, FramesPerSecondColumn(only_marked=True), quiet=quiet)
-    tasks: dict[str, Any] = {}
-
-    def on_progress(event: SyncProgress) -> None:
-        if not tasks:
-            tasks["episodes"] = progress.add_task("episodes", total=event.episodes_total)
-            tasks["frames"] = progress.add_task("frames", total=max(event.frames_total, 1), rate=True)
-        progress.update(tasks["episodes"], completed=event.episodes_done)
-        progress.update(
-            tasks["frames"], completed=event.frames_done, total=max(event.frames_total, event.frames_done, 1)
+    progress = felt_progress(Console(stderr=True), FramesPerSecondColumn(only_marked=True), quiet=quiet)
+    ranks = torchrun_ranks("cpu") if launched_by_torchrun() else contextlib.nullcontext()
+    with ranks as dist, progress if dist is None or dist.is_main else contextlib.nullcontext():
+        report = run_sync(
+            raw,
+            out,
+            settings,
+            workers=workers,
+            resume=resume,
+            overwrite=overwrite,
+            block_frames=block_frames,
+            decode_threads=decode_threads,
+            shard=shard,
+            dist=dist,
+            on_progress=_SyncBars(progress),
         )
-        if event.event == "episode_started" and event.episode:
-            progress.update(tasks["episodes"], description=f"episodes ({escape(event.episode)})")
+    if report is None:  # another torchrun rank: rank 0 prints the report
+        return
+    _print_report(report)
+    if json_path is not None:
+        write_json_report(json_path, report.to_dict(), command="sync")
+    if report.exit_code:
+        Console(highlight=False).print("[bold red]no episode was written[/bold red]")
+        raise typer.Exit(report.exit_code)
 
-    options: dict[str, Any] = {
-        "workers": workers if workers is not None else default_workers(),
-        "resume": resume,
-        "overwrite": overwrite,
-        "block_frames": block_frames,
-        "decode_threads": decode_threads,
-    }
-    if os.environ.get("WORLD_SIZE", "1") not in ("", "1"):  # launched by torchrun: one share per rank
-        if shard is not None:
-            raise ConfigError("--shard and torchrun exclude each other: each rank takes its share itself")
-        report = _sync_across_ranks(raw, out, settings, options, progress, on_progress)
-        if report is None:
-            return
-    else:
-        with progress:
-            report = sync_dataset(
-                raw,
-                out,
-                settings,
-                **options,
-                on_progress=on_progress,
-                shard=None if shard is None else parse_shard(shard),
-            )
+
+def _print_report(report: SyncReport) -> None:
     stdout = Console(highlight=False)
     stdout.print(_table(report))
     fps = f" at {report.fps:,.0f} fps" if report.fps else ""
@@ -237,29 +214,6 @@ def sync(
         f"{report.frames_written} frames written{fps} in {report.seconds:.1f} s; "
         f"the store holds {report.store_episodes} episodes"
     )
-    if json_path is not None:
-        write_json_report(json_path, report.to_dict(), command="sync")
-    if report.exit_code:
-        stdout.print("[bold red]no episode was written[/bold red]")
-        raise typer.Exit(report.exit_code)
-
-
-def _sync_across_ranks(
-    raw: Path,
-    out: Path,
-    settings: SyncSettings,
-    options: dict[str, Any],
-    progress: Progress,
-    on_progress: Callable[[SyncProgress], None],
-) -> SyncReport | None:
-    """Under torchrun: this rank's share, rank 0's merge; the report on rank 0, None elsewhere."""
-    from feltcli.sync.sharded import sync_across_ranks
-
-    with torchrun_ranks("cpu") as ctx, progress if ctx.is_main else contextlib.nullcontext():
-        report = sync_across_ranks(
-            raw, out, settings, dist=ctx, **options, on_progress=on_progress if ctx.is_main else None
-        )
-    return report if ctx.is_main else None
 
 
 def register(app: typer.Typer) -> None:

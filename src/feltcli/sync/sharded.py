@@ -26,7 +26,9 @@ from feltcli.base.errors import StoreError
 from feltcli.base.outputs import check_no_overlap, check_replaceable
 from feltcli.store.merge import merge_stores
 from feltcli.store.replay_buffer import ReplayBuffer, is_felt_store
-from feltcli.sync.dataset import EpisodeReport, ProgressCallback, SyncReport, SyncSettings, sync_dataset
+from feltcli.sync.dataset import sync_dataset
+from feltcli.sync.episode import EpisodeReport, SyncSettings
+from feltcli.sync.report import ProgressCallback, SyncReport
 
 
 def parts_folder(output: Path) -> Path:
