@@ -44,33 +44,23 @@ import pyarrow.parquet as pq
 from feltcli.base.errors import ConfigError, InputError, StoreError
 from feltcli.base.outputs import check_no_overlap, check_replaceable, replace_path
 from feltcli.base.prefetch import Prefetch
-from feltcli.lerobot.format import (
-    DEFAULT_CRF,
+from feltcli.lerobot.arrow import data_schema, to_arrow
+from feltcli.lerobot.layout import (
     DEFAULT_DATA_FILE_SIZE_IN_MB,
-    DEFAULT_GOP,
-    DEFAULT_VCODEC,
+    DEFAULT_FEATURES,
     DEFAULT_VIDEO_FILE_SIZE_IN_MB,
     EPISODES_PATH,
     FELT_META_PATH,
-    IMAGE_NAMES,
     INFO_PATH,
     STATS_PATH,
     TASKS_PATH,
-    VideoEncoder,
-    check_frame_size,
-    check_vcodec,
-    data_schema,
-    join_videos,
-    lerobot_name,
     new_info,
     next_chunk_file,
     read_felt_meta,
-    tactile_names,
-    to_arrow,
-    video_info,
     write_json_atomically,
     write_tasks,
 )
+from feltcli.lerobot.names import IMAGE_NAMES, lerobot_name, tactile_names
 from feltcli.lerobot.stats import (
     FeatureStats,
     PixelStats,
@@ -79,6 +69,16 @@ from feltcli.lerobot.stats import (
     from_json,
     sample_indices,
     to_json,
+)
+from feltcli.lerobot.video_encoding import (
+    DEFAULT_CRF,
+    DEFAULT_GOP,
+    DEFAULT_VCODEC,
+    VideoEncoder,
+    check_frame_size,
+    check_vcodec,
+    join_videos,
+    video_info,
 )
 from feltcli.store.replay_buffer import ReplayBuffer, is_image_array
 
@@ -616,8 +616,6 @@ def _prefetched(
 
 
 def _default_features() -> dict[str, dict[str, Any]]:
-    from feltcli.lerobot.format import DEFAULT_FEATURES
-
     return {k: dict(v) for k, v in DEFAULT_FEATURES.items()}
 
 

@@ -23,7 +23,7 @@ Readable: TypeAlias = "ReplayBuffer | LeRobotStore"
 def open_readable(path: str | os.PathLike[str], *, frame_size: int = OUTPUT_SIZE) -> Readable:
     """A replay buffer (opened read-only) or a LeRobot v3.0 dataset (a folder with meta/info.json)."""
     if (Path(path) / "meta" / "info.json").is_file():
-        from feltcli.lerobot.format import LeRobotDir
+        from feltcli.lerobot.layout import LeRobotDir
         from feltcli.lerobot.store import LeRobotStore
 
         return LeRobotStore(LeRobotDir.open(path), frame_size=frame_size)

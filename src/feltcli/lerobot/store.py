@@ -5,7 +5,7 @@ the reading half of :class:`~feltcli.store.replay_buffer.ReplayBuffer`'s interfa
 blocks, rows in any order), so training and scoring code reads both alike. Its keys are the
 dataset's features, and the replay-buffer names felt uses by default work too: ``camera0_rgb`` is
 ``observation.images.camera0``, ``camera0_tactile`` is ``observation.tactile.camera0``
-(:func:`feltcli.lerobot.format.lerobot_name`). Video frames are decoded by timestamp as LeRobot
+(:func:`feltcli.lerobot.names.lerobot_name`). Video frames are decoded by timestamp as LeRobot
 reads them; square frames are returned as decoded, others centre-cropped and area-resized to the
 synced size as ``felt sync`` does (``frame_size``).
 """
@@ -21,14 +21,11 @@ import numpy as np
 
 from feltcli.base.defaults import OUTPUT_SIZE
 from feltcli.base.errors import StoreError
-from feltcli.lerobot.format import (
-    DEFAULT_FEATURES,
-    FramePrep,
-    LeRobotDir,
-    VideoFrameReader,
-    lerobot_name,
-    row_shape,
-)
+from feltcli.lerobot.arrow import row_shape
+from feltcli.lerobot.frame_prep import FramePrep
+from feltcli.lerobot.layout import DEFAULT_FEATURES, LeRobotDir
+from feltcli.lerobot.names import lerobot_name
+from feltcli.lerobot.video_decoding import VideoFrameReader
 from feltcli.store.replay_buffer import KeyState
 
 VIDEO_BLOCK_ROWS = 64
