@@ -56,6 +56,7 @@ from feltcli.lerobot.format import (
     to_arrow,
     write_json_atomically,
 )
+from feltcli.lerobot.parquet_files import ParquetFileWriter
 from feltcli.lerobot.stats import FeatureStats, aggregate_stats, from_json, to_json
 from feltcli.store.replay_buffer import KEY_STATE_ATTR, KeyWriter, ReplayBuffer
 
@@ -377,19 +378,16 @@ def _add_column(
     schema = schema.append(pa.field(key, arrow_type(feature)))
     if file.metadata.num_rows != hi - lo:
         raise InputError(f"has {file.metadata.num_rows} rows, the episodes say {hi - lo}", path=source)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
     at = lo
-    with pq.ParquetWriter(tmp, schema.remove_metadata(), compression="snappy") as writer:
+    with ParquetFileWriter(dest, schema, atomic=True) as writer:
         for batch in file.iter_batches(batch_size=PARQUET_BATCH_ROWS):
             table = pa.Table.from_batches([batch])
             if key in table.column_names:
                 table = table.drop_columns([key])
             values = rows.read(key, at, at + table.num_rows)
             table = table.append_column(key, to_arrow(values, feature))
-            writer.write_table(table.select(schema.names).cast(schema.remove_metadata()))
+            writer.write(table.select(schema.names).cast(writer.schema))
             at += table.num_rows
-    os.replace(tmp, dest)
 
 
 def _link_tree(source: Path, dest: Path, *, skip: set[Path]) -> None:

@@ -61,6 +61,7 @@ from feltcli.lerobot.layout import (
     write_tasks,
 )
 from feltcli.lerobot.names import IMAGE_NAMES, lerobot_name, tactile_names
+from feltcli.lerobot.parquet_files import ParquetFileWriter, write_parquet
 from feltcli.lerobot.stats import (
     FeatureStats,
     PixelStats,
@@ -527,7 +528,7 @@ class _EpisodeExporter:
         pixels = {name: PixelStats() for name in videos}
         names = [*(c.name for c in plan.columns if c.kind != "video"), *_DEFAULT]
         stats = {name: FeatureStats() for name in names if name != "task_index"}
-        parquet = pq.ParquetWriter(folder / "data.parquet", self._schema, compression="snappy")
+        parquet = ParquetFileWriter(folder / "data.parquet", self._schema)
         block = self.config.block_rows
         big = [k for k in self._needed if k not in small]
         starts = list(range(sl.start, sl.stop, block))
@@ -577,7 +578,7 @@ class _EpisodeExporter:
                 columns["task_index"] = np.zeros(hi - lo, dtype=np.int64)  # set at assembly
                 features = self._features()
                 arrays = [to_arrow(np.asarray(columns[f.name]), features[f.name]) for f in self._schema]
-                parquet.write_table(pa.Table.from_arrays(arrays, schema=self._schema))
+                parquet.write(pa.Table.from_arrays(arrays, schema=self._schema))
                 for key, values_ in columns.items():
                     if key not in ("timestamp", "task_index"):  # task_index: known at assembly
                         stats[key].add(np.asarray(values_, dtype=np.dtype(features[key]["dtype"])))
@@ -657,8 +658,7 @@ def _assemble(
                 data_at = next_chunk_file(*data_at, chunks_size)
             if writer is None:
                 path = work / info["data_path"].format(chunk_index=data_at[0], file_index=data_at[1])
-                path.parent.mkdir(parents=True, exist_ok=True)
-                writer = pq.ParquetWriter(path, schema, compression="snappy")
+                writer = ParquetFileWriter(path, schema)
                 data_files += 1
             source = pq.ParquetFile(folder / "data.parquet")
             for g in range(source.num_row_groups):
@@ -669,7 +669,7 @@ def _assemble(
                     "task_index",
                     pa.array(np.full(table.num_rows, task_index[record["task"]], dtype=np.int64)),
                 )
-                writer.write_table(table)
+                writer.write(table)
             data_bytes += size
             length = int(record["length"])
             episodes_rows.append(
@@ -732,8 +732,7 @@ def _assemble(
         row["meta/episodes/chunk_index"] = 0
         row["meta/episodes/file_index"] = 0
     episodes_path = work / EPISODES_PATH.format(chunk_index=0, file_index=0)
-    episodes_path.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_pylist(episodes_rows), episodes_path, compression="snappy")
+    write_parquet(episodes_path, pa.Table.from_pylist(episodes_rows))
     write_tasks(work / TASKS_PATH, task_list)
     info |= {
         "total_episodes": n_episodes,
