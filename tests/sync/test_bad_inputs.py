@@ -248,7 +248,7 @@ EPISODE_CASES: list[tuple[str, Callable[[Path], None], str, str]] = [
         "meta_unknown_key",
         lambda e: edit_json(e / "meta.json", lambda d: d.update(fps=60)),
         "meta.json",
-        "unknown keys ['fps']",
+        "unknown keys: fps",
     ),
     (
         "meta_not_a_number",

@@ -30,16 +30,16 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from feltcli.base.defaults import RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
 from feltcli.base.errors import ConfigError, FeltError
+from feltcli.raw.episode import PAD_SHAPE
 
-# Paper constants (supplement, "Collection Hardware" table and "Timestamp Alignment").
-RGB_LATENCY_S = 0.315
-TACTILE_LATENCY_S = 0.020
-ROBOT_LATENCY_S = 0.001
+# Paper constants (supplement, "Collection Hardware" table; the latencies of "Timestamp Alignment"
+# are base.defaults').
 TACTILE_HZ = 23.0
 ROBOT_HZ = 60.0
 RGB_FPS = 60.0
-PAD_ROWS, PAD_COLS = 12, 32  # FlexiTac pad: 12 across the finger x 32 along it (paper, "Hardware")
+PAD_ROWS, PAD_COLS = PAD_SHAPE  # FlexiTac pad: 12 across the finger x 32 along it (paper, "Hardware")
 
 TRUTH_HZ = 240.0  # rate of the regular ground-truth grid in truth.npz
 HOST_CLOCK_BASE_S = 1.7e9  # Unix-like host clock; episode i starts near base + 1000 i

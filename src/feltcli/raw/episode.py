@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from feltcli.base.errors import InputError
+from feltcli.base.settings import reject_unknown
 
 PAD_SHAPE = (12, 32)
 """One FlexiTac pad: 12×32 cells (paper supplement, "Collection Hardware"); two pads make 12×64."""
@@ -146,11 +147,7 @@ def read_meta(path: Path) -> EpisodeMeta:
     data = _load_json(path)
     if not isinstance(data, dict):
         raise InputError("meta.json must hold a JSON object", path=path)
-    unknown = sorted(set(data) - META_KEYS)
-    if unknown:
-        raise InputError(
-            f"unknown keys {unknown}", path=path, hint=f"known keys: {', '.join(sorted(META_KEYS))}"
-        )
+    reject_unknown(data, META_KEYS, what="keys", path=path, error=InputError)
     numbers: dict[str, float | None] = {}
     for key in ("video_start_time", "rgb_latency_s", "tactile_latency_s", "robot_latency_s"):
         value = data.get(key)
