@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from feltcli.store.replay_buffer import ReplayBuffer
+from feltcli.base.defaults import TACTILE_SHAPE
+from helpers.tactile_stores import write_episodes
 
 FRAME = 224
 
@@ -21,8 +22,8 @@ def synthetic_episode(n: int, rng: np.random.Generator, frame: int = FRAME) -> d
     yy, xx = np.mgrid[0:frame, 0:frame].astype(np.float32)
     background = rng.integers(20, 70, size=(frame, frame, 3)).astype(np.uint8)
     images = np.repeat(background[None], n, axis=0)
-    tactile = np.zeros((n, 12, 64), np.float32)
-    rows, cols = np.mgrid[0:12, 0:32].astype(np.float32)
+    tactile = np.zeros((n, *TACTILE_SHAPE), np.float32)
+    rows, cols = np.mgrid[0 : TACTILE_SHAPE[0], 0 : TACTILE_SHAPE[1] // 2].astype(np.float32)
     for i in range(n):
         if rng.random() < 0.25:
             continue  # no object: no contact
@@ -47,11 +48,10 @@ def synthetic_episode(n: int, rng: np.random.Generator, frame: int = FRAME) -> d
 def write_store(
     path: Path, n_episodes: int = 4, frames_per_episode: int = 24, seed: int = 0, frame: int = FRAME
 ) -> Path:
+    """A store of ``n_episodes`` synthetic episodes (``episode_000`` …), generated as they are written."""
     rng = np.random.default_rng(seed)
-    with ReplayBuffer.create(path) as rb:
-        for e in range(n_episodes):
-            rb.add_episode(synthetic_episode(frames_per_episode, rng, frame), name=f"episode_{e:03d}")
-    return path
+    episodes = (synthetic_episode(frames_per_episode, rng, frame) for _ in range(n_episodes))
+    return write_episodes(path, episodes, [f"episode_{e:03d}" for e in range(n_episodes)])
 
 
 def micro_config(

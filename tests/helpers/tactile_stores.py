@@ -1,17 +1,29 @@
-"""Small real replay-buffer stores with tactile (and optionally RGB) data, for the metrics tests."""
+"""Small real replay-buffer stores with tactile (and optionally RGB) data: the one store writer of the
+test helpers (:func:`write_episodes`), random tactile frames and predictions for the metrics tests."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
+from feltcli.base.defaults import TACTILE_SHAPE
 from feltcli.store.replay_buffer import ReplayBuffer
+
+
+def write_episodes(path: Path, episodes: Iterable[dict[str, np.ndarray]], names: Iterable[str]) -> Path:
+    """A new store at ``path`` with one episode per dict of key → rows, named by ``names``."""
+    with ReplayBuffer.create(path) as rb:
+        for episode, name in zip(episodes, names, strict=True):
+            rb.add_episode(episode, name=name)
+    return path
 
 
 def synthetic_tactile(n: int, rng: np.random.Generator, *, contact_rate: float = 0.5) -> np.ndarray:
     """``(n, 12, 64)`` float32 in [0, 1]: sparse noise plus, on some frames, a pressed blob per pad."""
-    tactile = np.where(rng.random((n, 12, 64)) < 0.03, rng.random((n, 12, 64)) * 0.3, 0.0).astype(np.float32)
+    shape = (n, *TACTILE_SHAPE)
+    tactile = np.where(rng.random(shape) < 0.03, rng.random(shape) * 0.3, 0.0).astype(np.float32)
     for i in np.flatnonzero(rng.random(n) < contact_rate):
         for pad in np.flatnonzero(rng.random(2) < 0.7):
             r, c = rng.integers(0, 8), rng.integers(0, 27) + 32 * pad
@@ -33,15 +45,15 @@ def write_store(
     timestamps: list[np.ndarray] | None = None,
 ) -> Path:
     """A store with one episode per array (plus RGB frames / timestamps when given)."""
-    with ReplayBuffer.create(path) as rb:
-        for i, tactile in enumerate(tactile_episodes):
-            episode = {key: tactile}
-            if rgb_episodes is not None:
-                episode["camera0_rgb"] = rgb_episodes[i]
-            if timestamps is not None:
-                episode["timestamp"] = timestamps[i]
-            rb.add_episode(episode, name=f"demo_{i}")
-    return path
+    episodes = []
+    for i, tactile in enumerate(tactile_episodes):
+        episode = {key: tactile}
+        if rgb_episodes is not None:
+            episode["camera0_rgb"] = rgb_episodes[i]
+        if timestamps is not None:
+            episode["timestamp"] = timestamps[i]
+        episodes.append(episode)
+    return write_episodes(path, episodes, [f"demo_{i}" for i in range(len(episodes))])
 
 
 def add_prediction_key(path: Path, key: str, values: np.ndarray, *, chunk_rows: int | None = None) -> None:
