@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
-from rich.progress import TaskID
+from rich.progress import Progress, TaskID
 from rich.table import Table
 
 from feltcli.cli._help import FeltCommand, FeltGroup
 from feltcli.cli._progress import felt_progress
+
+if TYPE_CHECKING:
+    from feltcli.lerobot.export import ExportProgress, ExportReport
 
 console = Console(stderr=True, highlight=False)
 
@@ -77,7 +81,7 @@ def lerobot(
     [bold]Example:[/bold] felt export lerobot demo/train.zarr out_lerobot --vcodec h264
     """
     from feltcli.base.outputs import check_json_report, write_json_report
-    from feltcli.lerobot.export import ExportConfig, ExportProgress, export_lerobot
+    from feltcli.lerobot.export import ExportConfig, export_lerobot
 
     config = ExportConfig(
         fps=fps,
@@ -95,22 +99,38 @@ def lerobot(
         overwrite=overwrite,
     )
     check_json_report(json_report, allowed=overwrite)
-    bar = felt_progress(console)
-    tasks: dict[str, TaskID] = {}
-
-    def on_progress(event: ExportProgress) -> None:
-        if not tasks:
-            bar.start()
-        if event.phase not in tasks:
-            label = "episodes" if event.phase == "episodes" else "assembling"
-            tasks[event.phase] = bar.add_task(label, total=event.total, completed=event.done)
-        bar.update(tasks[event.phase], completed=event.done)
-
+    bars = _ExportBars(felt_progress(console))
     try:
-        report = export_lerobot(store, out_dir, config, progress=on_progress)
+        report = export_lerobot(store, out_dir, config, progress=bars)
     finally:
-        if tasks:
-            bar.stop()
+        bars.stop()
+    _print_report(report)
+    if json_report is not None:
+        write_json_report(json_report, report.to_dict(), command="export lerobot")
+
+
+class _ExportBars:
+    """The episodes and assembling bars, started at the first progress event (a refusal before any
+    work prints as one line, with no bar)."""
+
+    def __init__(self, bar: Progress):
+        self.bar = bar
+        self.tasks: dict[str, TaskID] = {}
+
+    def __call__(self, event: ExportProgress) -> None:
+        if not self.tasks:
+            self.bar.start()
+        if event.phase not in self.tasks:
+            label = "episodes" if event.phase == "episodes" else "assembling"
+            self.tasks[event.phase] = self.bar.add_task(label, total=event.total, completed=event.done)
+        self.bar.update(self.tasks[event.phase], completed=event.done)
+
+    def stop(self) -> None:
+        if self.tasks:
+            self.bar.stop()
+
+
+def _print_report(report: ExportReport) -> None:
     table = Table(title="felt export lerobot", show_header=False, title_justify="left")
     table.add_column(style="bold")
     table.add_column()
@@ -125,8 +145,6 @@ def lerobot(
     )
     table.add_row("time", f"{report.seconds:.1f} s, {report.frames_per_s:,.1f} frames/s")
     Console(highlight=False).print(table)
-    if json_report is not None:
-        write_json_report(json_report, report.to_dict(), command="export lerobot")
 
 
 def register(app: typer.Typer) -> None:
