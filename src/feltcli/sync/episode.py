@@ -47,6 +47,7 @@ from feltcli.frames.cleanup import (
 )
 from feltcli.frames.video import DecodedFrame, FrameReader, VideoInfo, frame_times, probe_video
 from feltcli.raw.episode import (
+    EpisodeMeta,
     RawEpisode,
     read_mask,
     read_meta,
@@ -59,6 +60,7 @@ from feltcli.store.compressors import IMAGE_CODECS, make_compressor
 from feltcli.sync.timeline import (
     Alignment,
     EpisodeRejected,
+    RobotState,
     align_frames,
     resample_robot,
 )
@@ -202,11 +204,7 @@ def prepare_episode(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode:
     started = time.perf_counter()
     raw.check_folder()
     meta = read_meta(raw.meta)
-    latencies = {
-        "rgb": settings.rgb_latency_s if meta.rgb_latency_s is None else meta.rgb_latency_s,
-        "tactile": settings.tactile_latency_s if meta.tactile_latency_s is None else meta.tactile_latency_s,
-        "robot": settings.robot_latency_s if meta.robot_latency_s is None else meta.robot_latency_s,
-    }
+    latencies = _latencies(meta, settings)
     tactile_file, robot_file = raw.tactile(), raw.robot()
     tactile = read_tactile(tactile_file)
     robot = read_robot(robot_file)
@@ -242,37 +240,13 @@ def prepare_episode(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode:
         raise EpisodeRejected(
             exc.problem, stream=exc.stream, path=files.get(exc.stream or "", raw.folder), hint=exc.hint
         ) from exc
-    n = alignment.n_frames
-    pose = np.concatenate([state.eef_pos, state.eef_rot_axis_angle], axis=1).astype(np.float32)
-    lowdim = {
-        "robot0_eef_pos": state.eef_pos.astype(np.float32),
-        "robot0_eef_rot_axis_angle": state.eef_rot_axis_angle.astype(np.float32),
-        "robot0_gripper_width": state.gripper_width.astype(np.float32).reshape(n, 1),
-        # As UMI: the episode's first / last pose, repeated over its rows.
-        "robot0_demo_start_pose": np.repeat(pose[:1], n, axis=0),
-        "robot0_demo_end_pose": np.repeat(pose[-1:], n, axis=0),
-        "timestamp": alignment.frame_times.astype(np.float64),
-    }
-    mask_path = (
-        raw.folder / meta.mask if meta.mask is not None else (Path(settings.mask) if settings.mask else None)
-    )
-    keep = None if mask_path is None else read_mask(mask_path, (video.width, video.height))
-    crop = CropBox.centered(video.width, video.height)
-    luma_factor = detection_factor(video.width, settings.aruco_detect_width) if settings.inpaint else None
-    cleaner = FrameCleaner(
-        crop,
-        settings.size,
-        keep_mask=keep,
-        detector=TagDetector(settings.aruco_dict) if settings.inpaint else None,
-        detect_factor=luma_factor or 1,
-        enlarge=settings.tag_enlarge,
-        method=settings.inpaint_method,
-    )
+    lowdim = _lowdim_rows(state, alignment)
+    cleaner, luma_factor = _frame_cleaner(raw, meta, video, settings)
     report = EpisodeReport(
         name=raw.name,
         status="kept",
         frames_total=video.n_frames,
-        frames_kept=n,
+        frames_kept=alignment.n_frames,
         max_tactile_gap_ms=round(alignment.max_tactile_gap_s * 1000.0, 3),
         latencies_s=latencies,
         seconds=time.perf_counter() - started,
@@ -288,6 +262,53 @@ def prepare_episode(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode:
         luma_factor=luma_factor,
         report=report,
     )
+
+
+def _latencies(meta: EpisodeMeta, settings: SyncSettings) -> dict[str, float]:
+    """The episode's latencies: its ``meta.json``'s where it gives them, else the run's settings."""
+    return {
+        "rgb": settings.rgb_latency_s if meta.rgb_latency_s is None else meta.rgb_latency_s,
+        "tactile": settings.tactile_latency_s if meta.tactile_latency_s is None else meta.tactile_latency_s,
+        "robot": settings.robot_latency_s if meta.robot_latency_s is None else meta.robot_latency_s,
+    }
+
+
+def _lowdim_rows(state: RobotState, alignment: Alignment) -> dict[str, np.ndarray]:
+    """The episode's robot and time keys, one row per kept frame."""
+    n = alignment.n_frames
+    pose = np.concatenate([state.eef_pos, state.eef_rot_axis_angle], axis=1).astype(np.float32)
+    return {
+        "robot0_eef_pos": state.eef_pos.astype(np.float32),
+        "robot0_eef_rot_axis_angle": state.eef_rot_axis_angle.astype(np.float32),
+        "robot0_gripper_width": state.gripper_width.astype(np.float32).reshape(n, 1),
+        # As UMI: the episode's first / last pose, repeated over its rows.
+        "robot0_demo_start_pose": np.repeat(pose[:1], n, axis=0),
+        "robot0_demo_end_pose": np.repeat(pose[-1:], n, axis=0),
+        "timestamp": alignment.frame_times.astype(np.float64),
+    }
+
+
+def _frame_cleaner(
+    raw: RawEpisode, meta: EpisodeMeta, video: VideoInfo, settings: SyncSettings
+) -> tuple[FrameCleaner, int | None]:
+    """What cleans the episode's frames (its mask: ``meta.json``'s, else the run's), and the luma
+    reduction tags are detected at (None: no inpainting)."""
+    mask_path = (
+        raw.folder / meta.mask if meta.mask is not None else (Path(settings.mask) if settings.mask else None)
+    )
+    keep = None if mask_path is None else read_mask(mask_path, (video.width, video.height))
+    crop = CropBox.centered(video.width, video.height)
+    luma_factor = detection_factor(video.width, settings.aruco_detect_width) if settings.inpaint else None
+    cleaner = FrameCleaner(
+        crop,
+        settings.size,
+        keep_mask=keep,
+        detector=TagDetector(settings.aruco_dict) if settings.inpaint else None,
+        detect_factor=luma_factor or 1,
+        enlarge=settings.tag_enlarge,
+        method=settings.inpaint_method,
+    )
+    return cleaner, luma_factor
 
 
 def episode_blocks(
