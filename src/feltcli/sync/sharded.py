@@ -19,7 +19,9 @@ from __future__ import annotations
 import shutil
 import time
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 from feltcli.base.distributed import DistContext, all_gather_object, run_everywhere, run_on_main
 from feltcli.base.errors import StoreError
@@ -59,14 +61,50 @@ def sync_across_ranks(
 ) -> SyncReport:
     """This rank's share of a sharded sync; rank 0 also merges. Rank 0's report covers every rank."""
     started = time.perf_counter()
-    raw_dir, output = Path(raw_dir), Path(output)
-    parts = parts_folder(output)
+    run = _ShardedSync(Path(raw_dir), Path(output), settings, dist, resume=resume, overwrite=overwrite)
+    merged = run_on_main(dist, run.prepare)
+    options = {"workers": workers, "decode_threads": decode_threads, "on_progress": on_progress}
+    if block_frames is not None:
+        options["block_frames"] = block_frames
+    own = run_everywhere(dist, partial(run.sync_share, set(merged), options))
+    every = all_gather_object(dist, [e.to_dict() for e in own.episodes], patient=True)
+    n_stored = run_on_main(dist, run.merge)
+    episodes = sorted((EpisodeReport.from_dict(e) for rank in every for e in rank), key=lambda e: e.name)
+    skipped = [EpisodeReport(name=n, status="skipped", reason="already in the store") for n in merged]
+    return replace(
+        own,
+        output=str(run.output),
+        episodes=sorted([*episodes, *skipped], key=lambda e: e.name),
+        seconds=time.perf_counter() - started,
+        store_episodes=n_stored,
+        shard=None,
+    )
 
-    def prepare() -> list[str]:  # rank 0, before any rank writes: the refusals, and what is done
-        check_no_overlap(output, [raw_dir, settings.mask], what="output store")
+
+class _ShardedSync:
+    """The three steps of a sharded sync: rank 0 prepares, every rank syncs its share, rank 0 merges."""
+
+    def __init__(
+        self,
+        raw_dir: Path,
+        output: Path,
+        settings: SyncSettings,
+        dist: DistContext,
+        *,
+        resume: bool,
+        overwrite: bool,
+    ):
+        self.raw_dir, self.output, self.settings, self.dist = raw_dir, output, settings, dist
+        self.resume, self.overwrite = resume, overwrite
+        self.parts = parts_folder(output)
+
+    def prepare(self) -> list[str]:
+        """Rank 0, before any rank writes: the refusals, and the episodes the output already holds."""
+        output, parts = self.output, self.parts
+        check_no_overlap(output, [self.raw_dir, self.settings.mask], what="output store")
         exists = check_replaceable(
             output,
-            allowed=resume or overwrite,
+            allowed=self.resume or self.overwrite,
             is_ours=is_felt_store,
             kind="store",
             flag="--resume or --overwrite",
@@ -75,57 +113,39 @@ def sync_across_ranks(
             raise StoreError(
                 "is in the way of the part stores and was not made by felt", path=parts, hint="move it away"
             )
-        if not resume and parts.exists():
+        if not self.resume and parts.exists():
             shutil.rmtree(parts)  # an earlier run's parts: this one starts again
         parts.mkdir(exist_ok=True)
-        return ReplayBuffer.open(output).episode_names if exists and resume else []
+        return ReplayBuffer.open(output).episode_names if exists and self.resume else []
 
-    merged = run_on_main(dist, prepare)
-    part = part_path(output, dist.rank, dist.world_size)
-    kwargs = {} if block_frames is None else {"block_frames": block_frames}
-
-    def sync_share() -> SyncReport:  # rank r syncs shard r/W: a failure is reported as "rank r/W: …"
+    def sync_share(self, merged: set[str], options: dict[str, Any]) -> SyncReport:
+        """Rank r syncs shard r/W into its part (a failure is reported as "rank r/W: …")."""
+        dist = self.dist
         return sync_dataset(
-            raw_dir,
-            part,
-            settings,
-            workers=workers,
+            self.raw_dir,
+            part_path(self.output, dist.rank, dist.world_size),
+            self.settings,
             resume=True,  # a part is this rank's own: continued when an earlier run left it
-            decode_threads=decode_threads,
-            on_progress=on_progress,
             shard=(dist.rank, dist.world_size),
-            skip_names=set(merged),
-            **kwargs,
+            skip_names=merged,
+            **options,
         )
 
-    own = run_everywhere(dist, sync_share)
-    every = all_gather_object(dist, [e.to_dict() for e in own.episodes], patient=True)
-
-    def merge() -> int:
+    def merge(self) -> int:
+        """Rank 0: the parts merged into the output in name order, then deleted; the output's episodes."""
+        parts, output = self.parts, self.output
         found = sorted(p for p in parts.iterdir() if p.name.endswith(".zarr") and (p / ".zgroup").is_file())
         if found:
             merge_stores(
                 found,
                 output,
                 order="name",
-                append=resume,
-                overwrite=overwrite and not resume,
+                append=self.resume,
+                overwrite=self.overwrite and not self.resume,
                 record_sources=False,
             )
         shutil.rmtree(parts)
         return ReplayBuffer.open(output).n_episodes if output.exists() else 0
-
-    n_stored = run_on_main(dist, merge)
-    episodes = sorted((EpisodeReport.from_dict(e) for rank in every for e in rank), key=lambda e: e.name)
-    skipped = [EpisodeReport(name=n, status="skipped", reason="already in the store") for n in merged]
-    return replace(
-        own,
-        output=str(output),
-        episodes=sorted([*episodes, *skipped], key=lambda e: e.name),
-        seconds=time.perf_counter() - started,
-        store_episodes=n_stored,
-        shard=None,
-    )
 
 
 __all__ = ["part_path", "parts_folder", "sync_across_ranks"]
