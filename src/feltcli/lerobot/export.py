@@ -34,6 +34,7 @@ import shutil
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any, Literal
 
@@ -356,32 +357,7 @@ def export_lerobot(
                 check_frame_size(config.vcodec, int(width), int(height))
         fps = _resolve_fps(rb, config)
         tasks = episode_tasks(config, rb.episode_names)
-        from feltcli.base.version import __version__
-
-        settings = {
-            "fps": fps,
-            "action": config.action,
-            "state_keys": list(plan.state_keys),
-            "vcodec": config.vcodec,
-            "crf": config.crf,
-            "gop": config.gop,
-            "tasks": tasks,
-            "robot_type": config.robot_type,
-            "data_file_size_mb": config.data_file_size_mb,
-            "video_file_size_mb": config.video_file_size_mb,
-        }
-        felt_meta = {
-            "feltcli_version": __version__,
-            "kind": "export",
-            "source": {
-                "store": str(store_path.resolve()),
-                "n_steps": rb.n_steps,
-                "n_episodes": rb.n_episodes,
-            },
-            "settings": settings,
-            "features": plan.sources(),
-            "complete": False,
-        }
+        felt_meta = _felt_meta(rb, store_path, plan, config, fps, tasks)
         recorded = read_felt_meta(out) if config.resume and is_felt_dataset(out) else None
         if (
             recorded is not None
@@ -397,17 +373,8 @@ def export_lerobot(
         work = partial_dir(out)
         resumed = _prepare_partial(work, felt_meta, config)
         writer = _EpisodeExporter(rb, plan, fps, config, work / WORK_DIR)
-        names, total = rb.episode_names, rb.n_episodes
-        frames_done = 0
-        done_before = 0
-        for index in range(total):
-            if writer.finished(index):
-                done_before += 1
-                continue
-            writer.export_episode(index, tasks[index], names[index])
-            frames_done += int(rb.episode_lengths[index])
-            if progress:
-                progress(ExportProgress("episodes", index + 1, total, frames_done))
+        total = rb.n_episodes
+        done_before, frames_done = writer.export_all(tasks, progress)
     if progress:
         progress(ExportProgress("assemble", 0, 1))
     assembled = _assemble(work, plan, fps, config, total, tasks, felt_meta)
@@ -430,6 +397,39 @@ def export_lerobot(
         data_files=assembled["data_files"],
         video_files=assembled["video_files"],
     )
+
+
+def _felt_meta(
+    rb: ReplayBuffer, store_path: Path, plan: ExportPlan, config: ExportConfig, fps: int, tasks: list[str]
+) -> dict[str, Any]:
+    """felt's record of the export (``meta/feltcli.json``): its source and the settings that decide
+    its bytes (a resumed export must have the same), ``complete`` once it is assembled."""
+    from feltcli.base.version import __version__
+
+    settings = {
+        "fps": fps,
+        "action": config.action,
+        "state_keys": list(plan.state_keys),
+        "vcodec": config.vcodec,
+        "crf": config.crf,
+        "gop": config.gop,
+        "tasks": tasks,
+        "robot_type": config.robot_type,
+        "data_file_size_mb": config.data_file_size_mb,
+        "video_file_size_mb": config.video_file_size_mb,
+    }
+    return {
+        "feltcli_version": __version__,
+        "kind": "export",
+        "source": {
+            "store": str(store_path.resolve()),
+            "n_steps": rb.n_steps,
+            "n_episodes": rb.n_episodes,
+        },
+        "settings": settings,
+        "features": plan.sources(),
+        "complete": False,
+    }
 
 
 def _resolve_fps(rb: ReplayBuffer, config: ExportConfig) -> int:
@@ -509,103 +509,152 @@ class _EpisodeExporter:
             shutil.rmtree(self.folder(index))
         return done
 
+    def export_all(self, tasks: list[str], progress: ExportProgressCallback | None) -> tuple[int, int]:
+        """Every episode not exported yet, in order; returns (episodes done before, frames done now)."""
+        rb = self.rb
+        names, total = rb.episode_names, rb.n_episodes
+        frames_done = 0
+        done_before = 0
+        for index in range(total):
+            if self.finished(index):
+                done_before += 1
+                continue
+            self.export_episode(index, tasks[index], names[index])
+            frames_done += int(rb.episode_lengths[index])
+            if progress:
+                progress(ExportProgress("episodes", index + 1, total, frames_done))
+        return done_before, frames_done
+
     def export_episode(self, index: int, task: str, name: str) -> None:
-        rb, plan, fps = self.rb, self.plan, self.fps
+        rb = self.rb
         sl = rb.episode_slice(index)
-        n = sl.stop - sl.start
         folder = self.folder(index)
         folder.mkdir(parents=True)
-        small = self._small
-        whole = {k: rb.read(k, sl.start, sl.stop) for k in small}
-        state = None
-        if plan.state_keys:
-            state = np.concatenate(
-                [whole[k].astype(np.float32).reshape(n, -1) for k in plan.state_keys], axis=1
-            )
-        samples = np.bincount(sample_indices(n), minlength=n)
-        videos = {c.name: c for c in plan.columns if c.kind == "video"}
-        encoders: dict[str, VideoEncoder] = {}
-        pixels = {name: PixelStats() for name in videos}
-        names = [*(c.name for c in plan.columns if c.kind != "video"), *_DEFAULT]
-        stats = {name: FeatureStats() for name in names if name != "task_index"}
-        parquet = ParquetFileWriter(folder / "data.parquet", self._schema)
-        block = self.config.block_rows
-        big = [k for k in self._needed if k not in small]
-        starts = list(range(sl.start, sl.stop, block))
-
-        def read(lo: int) -> dict[str, np.ndarray]:
-            return {k: rb.read(k, lo, min(lo + block, sl.stop)) for k in big}
-
-        blocks = _prefetched(read, starts)
+        whole = {k: rb.read(k, sl.start, sl.stop) for k in self._small}
+        episode = _EpisodeFiles(self, index, sl, folder, whole)
+        starts = list(range(sl.start, sl.stop, self.config.block_rows))
+        blocks = _prefetched(partial(self._read_block, sl.stop), starts)
         try:
             for lo, values in zip(starts, blocks, strict=True):
-                hi = min(lo + block, sl.stop)
-                rel = slice(lo - sl.start, hi - sl.start)
-                rows = {k: whole[k][rel] for k in small} | values
-                columns: dict[str, np.ndarray] = {}
-                for c in plan.columns:
-                    if c.kind == "video":
-                        frames = rows[c.keys[0]]
-                        encoder = encoders.get(c.name)
-                        if encoder is None:
-                            encoder = encoders[c.name] = VideoEncoder(
-                                folder / f"{c.name}.mp4",
-                                fps=fps,
-                                width=frames.shape[2],
-                                height=frames.shape[1],
-                                vcodec=self.config.vcodec,
-                                crf=self.config.crf,
-                                gop=self.config.gop,
-                            )
-                        t0 = time.perf_counter()
-                        encoder.encode(frames)
-                        self.encode_seconds += time.perf_counter() - t0
-                        for j in np.flatnonzero(samples[rel]):
-                            pixels[c.name].add(frames[j], times=int(samples[rel][j]))
-                    elif c.kind == "action":
-                        assert state is not None
-                        columns[c.name] = action_rows(state, c.feature["felt_action"])[rel]
-                    elif c.name == "observation.state":
-                        assert state is not None
-                        columns[c.name] = state[rel]
-                    else:
-                        columns[c.name] = rows[c.keys[0]]
-                frame_index = np.arange(lo - sl.start, hi - sl.start, dtype=np.int64)
-                columns["timestamp"] = (frame_index / fps).astype(np.float32)
-                columns["frame_index"] = frame_index
-                columns["episode_index"] = np.full(hi - lo, index, dtype=np.int64)
-                columns["index"] = np.arange(lo, hi, dtype=np.int64)
-                columns["task_index"] = np.zeros(hi - lo, dtype=np.int64)  # set at assembly
-                features = self._features()
-                arrays = [to_arrow(np.asarray(columns[f.name]), features[f.name]) for f in self._schema]
-                parquet.write(pa.Table.from_arrays(arrays, schema=self._schema))
-                for key, values_ in columns.items():
-                    if key not in ("timestamp", "task_index"):  # task_index: known at assembly
-                        stats[key].add(np.asarray(values_, dtype=np.dtype(features[key]["dtype"])))
-                # LeRobot holds frame times as Python floats until the parquet file: float64 statistics
-                stats["timestamp"].add(frame_index / fps)
+                episode.write_block(lo, values)
         finally:
             blocks.close()
-            parquet.close()
-            for encoder in encoders.values():
-                encoder.close()
-        episode_stats = {k: s.result() for k, s in stats.items()}
-        episode_stats |= {k: p.result() for k, p in pixels.items()}
-        record = {
-            "index": index,
-            "name": name,
-            "length": n,
-            "task": task,
-            "stats": to_json(episode_stats),
-            "video_frames": {k: e.frames for k, e in encoders.items()},
-        }
+            episode.close()
+            self.encode_seconds += episode.encode_seconds
+        record = episode.record(task, name)
         write_json_atomically(folder / "episode.json", record, indent=None)  # last: the episode is done
+
+    def _read_block(self, stop: int, lo: int) -> dict[str, np.ndarray]:
+        """Rows ``lo`` to the block's end of the keys too big to read a whole episode at once."""
+        hi = min(lo + self.config.block_rows, stop)
+        return {k: self.rb.read(k, lo, hi) for k in self._needed if k not in self._small}
 
     def _features(self) -> dict[str, dict[str, Any]]:
         return {c.name: c.feature for c in self.plan.columns} | _default_features()
 
 
 _DEFAULT = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+
+
+class _EpisodeFiles:
+    """One episode's files in the work area as its blocks arrive: an mp4 per camera, a parquet file
+    of its rows, and the statistics of both (pixels on LeRobot's sampled frames)."""
+
+    def __init__(
+        self,
+        exporter: _EpisodeExporter,
+        index: int,
+        sl: slice,
+        folder: Path,
+        whole: dict[str, np.ndarray],
+    ):
+        plan = exporter.plan
+        self.plan, self.fps, self.config = plan, exporter.fps, exporter.config
+        self.index, self.sl, self.folder, self.whole = index, sl, folder, whole
+        n = sl.stop - sl.start
+        self.state = None
+        if plan.state_keys:
+            self.state = np.concatenate(
+                [whole[k].astype(np.float32).reshape(n, -1) for k in plan.state_keys], axis=1
+            )
+        self.samples = np.bincount(sample_indices(n), minlength=n)
+        self.encoders: dict[str, VideoEncoder] = {}
+        self.pixels = {c.name: PixelStats() for c in plan.columns if c.kind == "video"}
+        names = [*(c.name for c in plan.columns if c.kind != "video"), *_DEFAULT]
+        self.stats = {name: FeatureStats() for name in names if name != "task_index"}
+        self.schema = exporter._schema
+        self.features = exporter._features()
+        self.encode_seconds = 0.0
+        self.parquet = ParquetFileWriter(folder / "data.parquet", self.schema)
+
+    def write_block(self, lo: int, values: dict[str, np.ndarray]) -> None:
+        sl, fps, index = self.sl, self.fps, self.index
+        hi = min(lo + self.config.block_rows, sl.stop)
+        rel = slice(lo - sl.start, hi - sl.start)
+        rows = {k: v[rel] for k, v in self.whole.items()} | values
+        columns: dict[str, np.ndarray] = {}
+        for c in self.plan.columns:
+            if c.kind == "video":
+                self._encode(c, rows[c.keys[0]], rel)
+            elif c.kind == "action":
+                assert self.state is not None
+                columns[c.name] = action_rows(self.state, c.feature["felt_action"])[rel]
+            elif c.name == "observation.state":
+                assert self.state is not None
+                columns[c.name] = self.state[rel]
+            else:
+                columns[c.name] = rows[c.keys[0]]
+        frame_index = np.arange(lo - sl.start, hi - sl.start, dtype=np.int64)
+        columns["timestamp"] = (frame_index / fps).astype(np.float32)
+        columns["frame_index"] = frame_index
+        columns["episode_index"] = np.full(hi - lo, index, dtype=np.int64)
+        columns["index"] = np.arange(lo, hi, dtype=np.int64)
+        columns["task_index"] = np.zeros(hi - lo, dtype=np.int64)  # set at assembly
+        features = self.features
+        arrays = [to_arrow(np.asarray(columns[f.name]), features[f.name]) for f in self.schema]
+        self.parquet.write(pa.Table.from_arrays(arrays, schema=self.schema))
+        for key, values_ in columns.items():
+            if key not in ("timestamp", "task_index"):  # task_index: known at assembly
+                self.stats[key].add(np.asarray(values_, dtype=np.dtype(features[key]["dtype"])))
+        # LeRobot holds frame times as Python floats until the parquet file: float64 statistics
+        self.stats["timestamp"].add(frame_index / fps)
+
+    def _encode(self, column: Column, frames: np.ndarray, rel: slice) -> None:
+        encoder = self.encoders.get(column.name)
+        if encoder is None:
+            encoder = self.encoders[column.name] = VideoEncoder(
+                self.folder / f"{column.name}.mp4",
+                fps=self.fps,
+                width=frames.shape[2],
+                height=frames.shape[1],
+                vcodec=self.config.vcodec,
+                crf=self.config.crf,
+                gop=self.config.gop,
+            )
+        t0 = time.perf_counter()
+        encoder.encode(frames)
+        self.encode_seconds += time.perf_counter() - t0
+        samples = self.samples[rel]
+        for j in np.flatnonzero(samples):
+            self.pixels[column.name].add(frames[j], times=int(samples[j]))
+
+    def close(self) -> None:
+        self.parquet.close()
+        for encoder in self.encoders.values():
+            encoder.close()
+
+    def record(self, task: str, name: str) -> dict[str, Any]:
+        """``episode.json``: what assembly needs of the episode, its statistics included."""
+        episode_stats = {k: s.result() for k, s in self.stats.items()}
+        episode_stats |= {k: p.result() for k, p in self.pixels.items()}
+        return {
+            "index": self.index,
+            "name": name,
+            "length": self.sl.stop - self.sl.start,
+            "task": task,
+            "stats": to_json(episode_stats),
+            "video_frames": {k: e.frames for k, e in self.encoders.items()},
+        }
 
 
 def _prefetched(
@@ -639,13 +688,44 @@ def _assemble(
     task_index = {t: i for i, t in enumerate(task_list)}
     features = {c.name: {k: v for k, v in c.feature.items() if k != "felt_action"} for c in plan.columns}
     info = new_info(fps, features, robot_type=config.robot_type)
+    episodes_rows, data_files = _write_data_files(work, records, info, task_index, config)
+    video_bytes, video_files = 0, 0
+    for column in [c for c in plan.columns if c.kind == "video"]:
+        size, files = _join_camera_videos(work, column.name, records, info, fps, config, episodes_rows)
+        video_bytes, video_files = video_bytes + size, video_files + files
+    index_at = sum(int(r["length"]) for r in records)
+    _write_meta(work, records, episodes_rows, task_list)
+    info |= {
+        "total_episodes": n_episodes,
+        "total_frames": index_at,
+        "total_tasks": len(task_list),
+        "splits": {"train": f"0:{n_episodes}"},
+    }
+    write_json_atomically(work / INFO_PATH, info)
+    write_json_atomically(work / FELT_META_PATH, felt_meta | {"complete": True})
+    shutil.rmtree(parts)
+    return {
+        "frames": index_at,
+        "video_bytes": video_bytes,
+        "data_files": data_files,
+        "video_files": video_files,
+    }
+
+
+def _write_data_files(
+    work: Path,
+    records: list[dict[str, Any]],
+    info: dict[str, Any],
+    task_index: dict[str, int],
+    config: ExportConfig,
+) -> tuple[list[dict[str, Any]], int]:
+    """The data files: episodes' row groups copied in order (their ``task_index`` set), a new file
+    when the size limit is reached. Returns the episodes table's rows so far and the file count."""
+    parts = work / WORK_DIR
     schema = data_schema(info["features"])
     limit_data = config.data_file_size_mb * (1 << 20)
-    limit_video = config.video_file_size_mb * (1 << 20)
     chunks_size = int(info["chunks_size"])
-
     episodes_rows: list[dict[str, Any]] = []
-    # data files: episodes' row groups copied in order, a new file when the size limit is reached
     data_at, data_bytes, writer, data_files = (0, 0), 0, None, 0
     index_at = 0
     try:
@@ -687,39 +767,63 @@ def _assemble(
     finally:
         if writer is not None:
             writer.close()
-    # videos: per camera, episodes joined into files rolled over at the size limit
+    return episodes_rows, data_files
+
+
+def _join_camera_videos(
+    work: Path,
+    name: str,
+    records: list[dict[str, Any]],
+    info: dict[str, Any],
+    fps: int,
+    config: ExportConfig,
+    episodes_rows: list[dict[str, Any]],
+) -> tuple[int, int]:
+    """One camera's episode videos joined into files rolled over at the size limit; each episode's
+    row gets where its frames are, the feature its video ``info``. Returns (bytes, files) written."""
+    parts = work / WORK_DIR
+    limit_video = config.video_file_size_mb * (1 << 20)
+    chunks_size = int(info["chunks_size"])
+    groups: list[list[int]] = [[]]
+    size = 0
+    for record in records:
+        part = parts / f"episode-{record['index']:06d}" / f"{name}.mp4"
+        part_size = part.stat().st_size
+        if groups[-1] and size + part_size >= limit_video:
+            groups.append([])
+            size = 0
+        groups[-1].append(int(record["index"]))
+        size += part_size
     video_bytes, video_files = 0, 0
-    for column in [c for c in plan.columns if c.kind == "video"]:
-        groups: list[list[int]] = [[]]
-        size = 0
-        for record in records:
-            part = parts / f"episode-{record['index']:06d}" / f"{column.name}.mp4"
-            part_size = part.stat().st_size
-            if groups[-1] and size + part_size >= limit_video:
-                groups.append([])
-                size = 0
-            groups[-1].append(int(record["index"]))
-            size += part_size
-        at = (0, 0)
-        for k, group in enumerate(groups):
-            if k:
-                at = next_chunk_file(*at, chunks_size)
-            path = work / info["video_path"].format(
-                video_key=column.name, chunk_index=at[0], file_index=at[1]
-            )
-            spans = join_videos([parts / f"episode-{i:06d}" / f"{column.name}.mp4" for i in group], path, fps)
-            video_bytes += path.stat().st_size
-            video_files += 1
-            for i, (t0, t1) in zip(group, spans, strict=True):
-                episodes_rows[i] |= {
-                    f"videos/{column.name}/chunk_index": at[0],
-                    f"videos/{column.name}/file_index": at[1],
-                    f"videos/{column.name}/from_timestamp": t0,
-                    f"videos/{column.name}/to_timestamp": t1,
-                }
-        info["features"][column.name]["info"] = video_info(
-            work / info["video_path"].format(video_key=column.name, chunk_index=0, file_index=0)
-        )
+    at = (0, 0)
+    for k, group in enumerate(groups):
+        if k:
+            at = next_chunk_file(*at, chunks_size)
+        path = work / info["video_path"].format(video_key=name, chunk_index=at[0], file_index=at[1])
+        spans = join_videos([parts / f"episode-{i:06d}" / f"{name}.mp4" for i in group], path, fps)
+        video_bytes += path.stat().st_size
+        video_files += 1
+        for i, (t0, t1) in zip(group, spans, strict=True):
+            episodes_rows[i] |= {
+                f"videos/{name}/chunk_index": at[0],
+                f"videos/{name}/file_index": at[1],
+                f"videos/{name}/from_timestamp": t0,
+                f"videos/{name}/to_timestamp": t1,
+            }
+    info["features"][name]["info"] = video_info(
+        work / info["video_path"].format(video_key=name, chunk_index=0, file_index=0)
+    )
+    return video_bytes, video_files
+
+
+def _write_meta(
+    work: Path,
+    records: list[dict[str, Any]],
+    episodes_rows: list[dict[str, Any]],
+    task_list: list[str],
+) -> None:
+    """The episodes table (with each episode's statistics), the tasks table and ``meta/stats.json``."""
+    task_index = {t: i for i, t in enumerate(task_list)}
     episode_stats = [from_json(r["stats"]) for r in records]
     for record, stats in zip(records, episode_stats, strict=True):
         stats["task_index"] = feature_stats(
@@ -731,25 +835,11 @@ def _assemble(
                 row[f"stats/{feature}/{name}"] = np.asarray(value).tolist()
         row["meta/episodes/chunk_index"] = 0
         row["meta/episodes/file_index"] = 0
-    episodes_path = work / EPISODES_PATH.format(chunk_index=0, file_index=0)
-    write_parquet(episodes_path, pa.Table.from_pylist(episodes_rows))
+    write_parquet(
+        work / EPISODES_PATH.format(chunk_index=0, file_index=0), pa.Table.from_pylist(episodes_rows)
+    )
     write_tasks(work / TASKS_PATH, task_list)
-    info |= {
-        "total_episodes": n_episodes,
-        "total_frames": index_at,
-        "total_tasks": len(task_list),
-        "splits": {"train": f"0:{n_episodes}"},
-    }
     write_json_atomically(work / STATS_PATH, to_json(aggregate_stats(episode_stats)))
-    write_json_atomically(work / INFO_PATH, info)
-    write_json_atomically(work / FELT_META_PATH, felt_meta | {"complete": True})
-    shutil.rmtree(parts)
-    return {
-        "frames": index_at,
-        "video_bytes": video_bytes,
-        "data_files": data_files,
-        "video_files": video_files,
-    }
 
 
 __all__ = [
