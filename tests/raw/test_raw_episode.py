@@ -195,7 +195,8 @@ def test_meta_overrides_and_bad_values(tmp_path: Path) -> None:
         "mask.png",
     )
     path.write_text(json.dumps({"rgb_latency": 0.3}))
-    with pytest.raises(InputError, match=r"unknown keys: rgb_latency \(known: mask, "):
+    known = r"unknown keys: rgb_latency \(known: camera_clock_offset_s, clock, mask, "
+    with pytest.raises(InputError, match=known):
         read_meta(path)
     path.write_text(json.dumps({"rgb_latency_s": "0.3"}))
     with pytest.raises(InputError, match="must be a finite number"):

@@ -173,7 +173,7 @@ EPISODE_CASES: list[tuple[str, Callable[[Path], None], str, str]] = [
         "times_none",
         lambda e: ((e / "rgb_timestamps.npy").unlink(), (e / "meta.json").unlink()),
         "",
-        "no frame times",
+        "no frame clock: no rgb_timestamps.npy, no video_start_time, no timecode tag",
     ),
     ("tactile_bad_json", lambda e: (e / "tactile.json").write_text("{not json"), "tactile.json", "bad JSON"),
     (

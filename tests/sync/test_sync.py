@@ -574,7 +574,8 @@ def test_the_next_episode_is_prepared_while_one_is_processed_and_no_further_ahea
 
     prepared: list[str] = []
     monkeypatch.setattr(
-        "feltcli.sync.episode.prepare_episode", lambda raw, settings: prepared.append(raw.name) or raw.name
+        "feltcli.sync.episode.prepare_episode",
+        lambda raw, settings, shared=None: prepared.append(raw.name) or raw.name,
     )
     todo = [(i, RawEpisode(f"e{i}", Path(f"/nowhere/e{i}"))) for i in range(4)]
     with ThreadPoolExecutor(1) as pool:

@@ -18,6 +18,7 @@ from feltcli.cli._progress import FramesPerSecondColumn, felt_progress
 from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
+    from feltcli.sync.episode import EpisodeReport
     from feltcli.sync.report import SyncProgress, SyncReport
 
 
@@ -46,6 +47,7 @@ def _table(report: SyncReport) -> Table:
     for name, justify in (
         ("episode", "left"),
         ("status", "left"),
+        ("clock", "left"),
         ("frames kept", "right"),
         ("max tactile gap", "right"),
         ("tags inpainted", "right"),
@@ -58,6 +60,7 @@ def _table(report: SyncReport) -> Table:
         table.add_row(
             escape(e.name),
             f"[{style[e.status]}]{e.status}[/]",
+            _clock_cell(e),
             f"{e.frames_kept}/{e.frames_total}" if e.frames_total else "",
             "" if e.max_tactile_gap_ms is None else f"{e.max_tactile_gap_ms:.1f} ms",
             "" if e.status == "rejected" else str(e.tags_inpainted),
@@ -65,6 +68,12 @@ def _table(report: SyncReport) -> Table:
             escape(e.reason),
         )
     return table
+
+
+def _clock_cell(episode: EpisodeReport) -> str:
+    """The frame clock, and "+ shared tactile/robot" when the session's streams stood in."""
+    shared = f" + shared {'/'.join(episode.shared_streams)}" if episode.shared_streams else ""
+    return f"{episode.clock}{shared}"
 
 
 def sync(
@@ -97,6 +106,32 @@ def sync(
     ),
     robot_latency: float = typer.Option(
         None, "--robot-latency", help=f"Robot-state latency (s). \\[default: {defaults.ROBOT_LATENCY_S}]"
+    ),
+    clock: str = typer.Option(
+        None,
+        "--clock",
+        help="Frame clock: auto (the first that exists: timestamps, meta, timecode, qr) or one of "
+        "timestamps (rgb_timestamps.npy), meta (video_start_time + PTS), timecode (GoPro MP4 "
+        "timecode + creation_time), qr (a filmed QR clock). timecode and qr give capture times: "
+        "no RGB latency is subtracted. \\[default: auto]",
+    ),
+    camera_clock_offset: float = typer.Option(
+        None,
+        "--camera-clock-offset",
+        help="Seconds added to the camera's timecode clock to get host time (UMI's "
+        "calibrate_timecode_offset). \\[default: 0]",
+    ),
+    qr_latency: float = typer.Option(
+        None,
+        "--qr-latency",
+        help=f"QR clock: the filmed time is shown this long before it is captured (s). "
+        f"\\[default: {defaults.QR_LATENCY_S}]",
+    ),
+    qr_search: float = typer.Option(
+        None,
+        "--qr-search",
+        help="QR clock: look for the code in the first this many seconds. "
+        f"\\[default: {defaults.QR_SEARCH_S:g}]",
     ),
     max_tactile_gap: float = typer.Option(
         None,
@@ -170,6 +205,10 @@ def sync(
             "tactile_latency_s": tactile_latency,
             "robot_latency_s": robot_latency,
             "max_tactile_gap_s": max_tactile_gap,
+            "clock": clock,
+            "camera_clock_offset_s": camera_clock_offset,
+            "qr_latency_s": qr_latency,
+            "qr_search_s": qr_search,
             "size": size,
             "mask": None if mask is None else str(mask),
             "aruco_dict": aruco_dict,

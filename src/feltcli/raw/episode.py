@@ -25,12 +25,24 @@ import numpy as np
 
 from feltcli.base.errors import InputError
 from feltcli.base.settings import reject_unknown
+from feltcli.base.times import read_time, read_times
 
 PAD_SHAPE = (12, 32)
 """One FlexiTac pad: 12×32 cells (paper supplement, "Collection Hardware"); two pads make 12×64."""
 TACTILE_JSON_TOPICS = {"left": "topic:/tactile_input_left", "right": "topic:/tactile_input_right"}
 ROBOT_CSV_COLUMNS = ("timestamp", "x", "y", "z", "rx", "ry", "rz", "gripper_width")
-META_KEYS = {"video_start_time", "rgb_latency_s", "tactile_latency_s", "robot_latency_s", "mask"}
+META_KEYS = {
+    "video_start_time",
+    "rgb_latency_s",
+    "tactile_latency_s",
+    "robot_latency_s",
+    "mask",
+    "clock",
+    "camera_clock_offset_s",
+    "qr_latency_s",
+}
+META_CLOCKS = ("timestamps", "meta", "timecode", "qr")
+"""The frame clocks a ``meta.json`` may force for its episode (``felt sync --clock`` for all)."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +78,9 @@ class EpisodeMeta:
     tactile_latency_s: float | None = None
     robot_latency_s: float | None = None
     mask: str | None = None
+    clock: str | None = None  # force this frame clock for the episode (one of META_CLOCKS)
+    camera_clock_offset_s: float | None = None  # seconds added to the camera clock to get host time
+    qr_latency_s: float | None = None  # the QR clock's display-to-capture latency
 
 
 @dataclass(frozen=True)
@@ -104,13 +119,21 @@ class RawEpisode:
         """The episode's robot log (exactly one of robot.csv / robot.npz)."""
         return self._one_of("robot.csv", "robot.npz")
 
-    def _one_of(self, *names: str) -> Path:
+    def own_tactile(self) -> Path | None:
+        """The episode's own tactile file, ``None`` when it has none (it may use the session's)."""
+        return self._one_of("tactile.json", "tactile.npz", required=False)
+
+    def own_robot(self) -> Path | None:
+        """The episode's own robot log, ``None`` when it has none (it may use the session's)."""
+        return self._one_of("robot.csv", "robot.npz", required=False)
+
+    def _one_of(self, *names: str, required: bool = True) -> Path:
         present = [self.folder / n for n in names if (self.folder / n).is_file()]
-        if not present:
+        if not present and required:
             raise InputError(f"missing {' or '.join(names)}", path=self.folder)
         if len(present) > 1:
             raise InputError(f"has both {' and '.join(names)}; keep one", path=self.folder)
-        return present[0]
+        return present[0] if present else None  # type: ignore[return-value]
 
 
 def find_episodes(raw_dir: str | Path) -> list[RawEpisode]:
@@ -149,13 +172,17 @@ def read_meta(path: Path) -> EpisodeMeta:
         raise InputError("meta.json must hold a JSON object", path=path)
     reject_unknown(data, META_KEYS, what="keys", path=path, error=InputError)
     numbers: dict[str, float | None] = {}
-    for key in ("video_start_time", "rgb_latency_s", "tactile_latency_s", "robot_latency_s"):
+    if isinstance(data.get("video_start_time"), str):  # an ISO-8601 time, as epoch seconds
+        start = read_time(data["video_start_time"], what="video_start_time", path=path)
+        data = {**data, "video_start_time": start}
+    for key in ("video_start_time", "rgb_latency_s", "tactile_latency_s", "robot_latency_s",
+                "camera_clock_offset_s", "qr_latency_s"):  # fmt: skip
         value = data.get(key)
         if value is not None and (
             isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value)
         ):
             raise InputError(f"{key} must be a finite number, got {value!r}", path=path)
-        if key.endswith("_latency_s") and value is not None and value < 0:
+        if key.endswith("latency_s") and value is not None and value < 0:
             raise InputError(
                 f"{key} must be >= 0 s, got {value!r} (a latency is how long after the event the sample "
                 "arrived; a negative one would shift the stream the wrong way)",
@@ -165,7 +192,10 @@ def read_meta(path: Path) -> EpisodeMeta:
     mask = data.get("mask")
     if mask is not None and not isinstance(mask, str):
         raise InputError(f"mask must be a file name, got {mask!r}", path=path)
-    return EpisodeMeta(mask=mask, **numbers)
+    clock = data.get("clock")
+    if clock is not None and clock not in META_CLOCKS:
+        raise InputError(f"clock must be one of {', '.join(META_CLOCKS)}, got {clock!r}", path=path)
+    return EpisodeMeta(mask=mask, clock=clock, **numbers)
 
 
 def _load_json(path: Path) -> Any:
@@ -252,7 +282,7 @@ def _read_tactile_json(path: Path) -> TactileStreams:
                 )
         try:
             values = np.asarray(rows, dtype=np.float32).reshape(len(rows), *PAD_SHAPE)
-            times = np.asarray(stream["times"], dtype=np.float64)
+            times = read_times(stream["times"], what=f"{topic} times", path=path)
         except (TypeError, ValueError) as exc:
             raise InputError(f"{topic} holds non-numeric data ({exc})", path=path) from exc
         pads[side] = PadStream(

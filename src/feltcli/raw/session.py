@@ -40,6 +40,12 @@ def shared_files(raw_dir: str | Path) -> tuple[Path | None, Path | None]:
     return _one_shared(root, TACTILE_FILES), _one_shared(root, ROBOT_FILES)
 
 
+def lacks_own_streams(episode_folder: Path) -> bool:
+    """Whether an episode folder has no tactile or no robot file of its own (it needs the session's)."""
+    has = [any((episode_folder / n).is_file() for n in names) for names in (TACTILE_FILES, ROBOT_FILES)]
+    return not all(has)
+
+
 @dataclass(frozen=True)
 class SharedStreams:
     """Where the parsed arrays of a session's shared streams are (picklable: paths only)."""

@@ -40,6 +40,7 @@ from feltcli.base.defaults import BLOCK_FRAMES
 from feltcli.base.outputs import check_no_overlap
 from feltcli.frames.video import estimate_frame_count
 from feltcli.raw.episode import RawEpisode, find_episodes
+from feltcli.raw.session import SharedStreams, lacks_own_streams, shared_files
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.episode import (
     LATENCY_FLAGS,
@@ -106,7 +107,7 @@ def sync_dataset(
     out = StoreWriter(rb, on_progress, {}, len(episodes))
     out.episodes_done = len(skipped)
     out.emit("start")
-    reports, n_stored = _write_episodes(rb, output, todo, settings, out, options)
+    reports, n_stored = _write_episodes(rb, raw_dir, output, todo, settings, out, options)
     all_reports = {**skipped, **reports}
     return SyncReport(
         raw_dir=str(raw_dir),
@@ -170,6 +171,7 @@ def _skipped_and_todo(
 
 def _write_episodes(
     rb: ReplayBuffer,
+    raw_dir: Path,
     output: Path,
     todo: list[tuple[int, RawEpisode]],
     settings: SyncSettings,
@@ -180,7 +182,11 @@ def _write_episodes(
     it when it is new and every episode was rejected, so that no empty store is left behind.
     Returns the episodes' reports and the number of episodes the store holds."""
     spill_dir: Path | None = None
+    shared_dir: Path | None = None
     try:
+        if any(lacks_own_streams(raw.folder) for _, raw in todo) and any(shared_files(raw_dir)):
+            shared_dir = new_spill_folder(output)  # parsed session streams: beside the output, never in raw/
+            options = dataclasses.replace(options, shared=SharedStreams.prepare(raw_dir, shared_dir))
         with FrameEstimates(out, [raw for _, raw in todo]):
             if options.workers == 1 or len(todo) <= 1:
                 reports = run_in_process(todo, settings, out, options)
@@ -193,8 +199,9 @@ def _write_episodes(
             else:
                 rb.close()
     finally:
-        if spill_dir is not None:
-            shutil.rmtree(spill_dir, ignore_errors=True)
+        for folder in (spill_dir, shared_dir):
+            if folder is not None:
+                shutil.rmtree(folder, ignore_errors=True)
     return reports, n_stored
 
 

@@ -13,6 +13,7 @@ worker processes (:mod:`feltcli.sync.workers`) are the two sinks.
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import math
 import threading
 import time
@@ -27,10 +28,13 @@ from feltcli.base.defaults import (
     ARUCO_DETECT_WIDTH,
     ARUCO_DICT,
     BLOCK_FRAMES,
+    FRAME_CLOCKS,
     IMAGE_CODEC,
     INPAINT_METHOD,
     MAX_TACTILE_GAP_S,
     OUTPUT_SIZE,
+    QR_LATENCY_S,
+    QR_SEARCH_S,
     RGB_LATENCY_S,
     ROBOT_LATENCY_S,
     TACTILE_LATENCY_S,
@@ -45,18 +49,21 @@ from feltcli.frames.cleanup import (
     aruco_dictionary,
     detection_factor,
 )
-from feltcli.frames.video import DecodedFrame, FrameReader, VideoInfo, frame_times, probe_video
+from feltcli.frames.video import DecodedFrame, FrameReader, VideoInfo, probe_video
 from feltcli.raw.episode import (
     EpisodeMeta,
     RawEpisode,
+    RobotLog,
+    TactileStreams,
     read_mask,
     read_meta,
-    read_rgb_timestamps,
     read_robot,
     read_tactile,
 )
+from feltcli.raw.session import SharedStreams
 from feltcli.store.chunk_writer import EncodedRows, encode_row
 from feltcli.store.compressors import IMAGE_CODECS, make_compressor
+from feltcli.sync.frame_clock import ClockOptions, FrameClock, read_frame_clock
 from feltcli.sync.timeline import (
     Alignment,
     EpisodeRejected,
@@ -104,6 +111,12 @@ class SyncSettings:
     tag_enlarge: float = TAG_ENLARGE
     inpaint_method: str = INPAINT_METHOD
     image_codec: str = IMAGE_CODEC
+    # Frame clocks (feltcli.sync.frame_clock); meta.json's clock, camera_clock_offset_s and
+    # qr_latency_s override them for their episode.
+    clock: str = "auto"
+    camera_clock_offset_s: float = 0.0
+    qr_latency_s: float = QR_LATENCY_S
+    qr_search_s: float = QR_SEARCH_S
 
     def validate(self) -> SyncSettings:
         kinds = {
@@ -145,12 +158,50 @@ class SyncSettings:
                 f"unknown inpaint method {self.inpaint_method!r}",
                 hint=f"choose one of {', '.join(INPAINT_METHODS)}",
             )
+        self._validate_clock()
         if self.mask is not None and not Path(self.mask).is_file():
             raise InputError("mask file does not exist", path=self.mask)
         return self
 
+    def _validate_clock(self) -> None:
+        if self.clock not in FRAME_CLOCKS:
+            choices = ", ".join(FRAME_CLOCKS)
+            raise ConfigError(f"unknown --clock {self.clock!r}", hint=f"choose one of {choices}")
+        if not math.isfinite(self.camera_clock_offset_s):
+            offset = self.camera_clock_offset_s
+            raise ConfigError(f"--camera-clock-offset must be a finite number, got {offset}")
+        if not (math.isfinite(self.qr_latency_s) and self.qr_latency_s >= 0):
+            latency = self.qr_latency_s
+            raise ConfigError(f"--qr-latency must be a finite number of seconds >= 0, got {latency}")
+        if not self.qr_search_s > 0:
+            raise ConfigError(f"--qr-search must be > 0 s, got {self.qr_search_s}")
+
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The settings as stored. The handheld-clock settings appear only where they differ from
+        their defaults, so a store of recordings that never needed them is byte for byte what felt
+        0.1 wrote (and such a store resumes with today's defaults)."""
+        values = dataclasses.asdict(self)
+        for name in _CLOCK_SETTINGS:
+            if values[name] == _DEFAULT_CLOCK_SETTINGS[name]:
+                del values[name]
+        return values
+
+    def clock_options(self, meta: EpisodeMeta) -> ClockOptions:
+        """The clock settings of one episode: its ``meta.json``'s where given, else these."""
+        return ClockOptions(
+            clock=meta.clock or self.clock,
+            camera_clock_offset_s=_first(meta.camera_clock_offset_s, self.camera_clock_offset_s),
+            qr_latency_s=_first(meta.qr_latency_s, self.qr_latency_s),
+            qr_search_s=self.qr_search_s,
+        )
+
+
+_CLOCK_SETTINGS = ("clock", "camera_clock_offset_s", "qr_latency_s", "qr_search_s")
+_DEFAULT_CLOCK_SETTINGS = {name: getattr(SyncSettings, name) for name in _CLOCK_SETTINGS}
+
+
+def _first(value: float | None, default: float) -> float:
+    return default if value is None else value
 
 
 Status = Literal["kept", "rejected", "skipped"]
@@ -170,6 +221,9 @@ class EpisodeReport:
     frames_with_tags: int = 0
     seconds: float = 0.0
     latencies_s: dict[str, float] = field(default_factory=dict)
+    clock: str = ""  # the frame clock that timed the episode (feltcli.sync.frame_clock)
+    clock_detail: str = ""
+    shared_streams: list[str] = field(default_factory=list)  # "tactile" / "robot" read from the session's
 
     @property
     def fps(self) -> float | None:
@@ -199,28 +253,129 @@ class PreparedEpisode:
     report: EpisodeReport
 
 
-def prepare_episode(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode:
-    """Read and align one episode; raises a :class:`FeltError` (naming the file) when it must be rejected."""
+def prepare_episode(
+    raw: RawEpisode, settings: SyncSettings, shared: SharedStreams | None = None
+) -> PreparedEpisode:
+    """Read and align one episode; raises a :class:`FeltError` (naming the file) when it must be rejected.
+
+    ``shared``: the session's streams (:mod:`feltcli.raw.session`) for an episode without its own.
+    """
     started = time.perf_counter()
     raw.check_folder()
     meta = read_meta(raw.meta)
-    latencies = _latencies(meta, settings)
-    tactile_file, robot_file = raw.tactile(), raw.robot()
-    tactile = read_tactile(tactile_file)
-    robot = read_robot(robot_file)
+    own = _OwnStreams.read(raw, shared)
     video = probe_video(raw.video)
-    stamps = read_rgb_timestamps(raw.rgb_timestamps) if raw.rgb_timestamps.exists() else None
-    received = frame_times(video, rgb_timestamps=stamps, video_start_time=meta.video_start_time)
-    # a timeline rejection names the file its stream came from
+    clock = read_frame_clock(raw, meta, video, settings.clock_options(meta))
+    latencies = _latencies(meta, settings, capture_times=clock.gives_capture_times)
+    streams = own.completed(shared, clock, latencies)
+    alignment, state = _align(raw, clock, streams, latencies, settings)
+    cleaner, luma_factor = _frame_cleaner(raw, meta, video, settings)
+    report = EpisodeReport(
+        name=raw.name,
+        status="kept",
+        frames_total=video.n_frames,
+        frames_kept=alignment.n_frames,
+        max_tactile_gap_ms=round(alignment.max_tactile_gap_s * 1000.0, 3),
+        latencies_s=latencies,
+        seconds=time.perf_counter() - started,
+        clock=clock.name,
+        clock_detail=clock.detail,
+        shared_streams=streams.shared,
+    )
+    return PreparedEpisode(
+        raw=raw,
+        video=video,
+        alignment=alignment,
+        left_values=streams.tactile.left.values,
+        right_values=streams.tactile.right.values,
+        lowdim=_lowdim_rows(state, alignment),
+        cleaner=cleaner,
+        luma_factor=luma_factor,
+        report=report,
+    )
+
+
+SHARED_MARGIN_S = 1.0
+"""A session's shared streams are cut to the episode's frame span widened by this much each side."""
+
+
+@dataclass(frozen=True)
+class _Streams:
+    """An episode's tactile and robot samples, the files they came from, and which were shared."""
+
+    tactile: TactileStreams
+    robot: RobotLog
+    tactile_file: Path
+    robot_file: Path
+    shared: list[str]
+
+
+@dataclass(frozen=True)
+class _OwnStreams:
+    """The episode's own tactile / robot data (read before the video, as always), ``None`` where the
+    session's shared stream stands in."""
+
+    tactile: TactileStreams | None
+    robot: RobotLog | None
+    tactile_file: Path | None
+    robot_file: Path | None
+
+    @classmethod
+    def read(cls, raw: RawEpisode, shared: SharedStreams | None) -> _OwnStreams:
+        tactile_file, robot_file = raw.own_tactile(), raw.own_robot()
+        if tactile_file is None and (shared is None or shared.tactile_source is None):
+            raw.tactile()  # raises "missing tactile.json or tactile.npz"
+        if robot_file is None and (shared is None or shared.robot_source is None):
+            raw.robot()
+        return cls(
+            read_tactile(tactile_file) if tactile_file else None,
+            read_robot(robot_file) if robot_file else None,
+            tactile_file,
+            robot_file,
+        )
+
+    def completed(
+        self, shared: SharedStreams | None, clock: FrameClock, latencies: dict[str, float]
+    ) -> _Streams:
+        """Own streams, the missing ones cut from the session's around the frames' corrected span."""
+        first, last = float(clock.times[0]) - latencies["rgb"], float(clock.times[-1]) - latencies["rgb"]
+        used: list[str] = []
+        tactile, robot = self.tactile, self.robot
+        tactile_file, robot_file = self.tactile_file, self.robot_file
+        if tactile is None:
+            assert shared is not None and shared.tactile_source is not None
+            lag = latencies["tactile"]
+            tactile = shared.cut_tactile(first + lag - SHARED_MARGIN_S, last + lag + SHARED_MARGIN_S)
+            tactile_file = shared.tactile_source
+            used.append("tactile")
+        if robot is None:
+            assert shared is not None and shared.robot_source is not None
+            lag = latencies["robot"]
+            robot = shared.cut_robot(first + lag - SHARED_MARGIN_S, last + lag + SHARED_MARGIN_S)
+            robot_file = shared.robot_source
+            used.append("robot")
+        assert tactile_file is not None and robot_file is not None
+        return _Streams(tactile, robot, tactile_file, robot_file, used)
+
+
+def _align(
+    raw: RawEpisode, clock: FrameClock, streams: _Streams, latencies: dict[str, float], settings: SyncSettings
+) -> tuple[Alignment, RobotState]:
+    """The frames matched to the tactile samples and the robot state resampled at the frame times;
+    a rejection names the file its stream came from, and a video clock that misses every stream
+    says so."""
+    tactile, robot = streams.tactile, streams.robot
+    if clock.gives_capture_times:
+        _check_clock_meets_streams(clock, streams, latencies)
     files = {
-        "video frames": raw.rgb_timestamps if stamps is not None else raw.video,
-        "tactile left pad": tactile_file,
-        "tactile right pad": tactile_file,
-        "robot log": robot_file,
+        "video frames": clock.source,
+        "tactile left pad": streams.tactile_file,
+        "tactile right pad": streams.tactile_file,
+        "robot log": streams.robot_file,
     }
     try:
         alignment = align_frames(
-            received,
+            clock.times,
             tactile.left.times,
             tactile.right.times,
             robot.times,
@@ -240,34 +395,46 @@ def prepare_episode(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode:
         raise EpisodeRejected(
             exc.problem, stream=exc.stream, path=files.get(exc.stream or "", raw.folder), hint=exc.hint
         ) from exc
-    lowdim = _lowdim_rows(state, alignment)
-    cleaner, luma_factor = _frame_cleaner(raw, meta, video, settings)
-    report = EpisodeReport(
-        name=raw.name,
-        status="kept",
-        frames_total=video.n_frames,
-        frames_kept=alignment.n_frames,
-        max_tactile_gap_ms=round(alignment.max_tactile_gap_s * 1000.0, 3),
-        latencies_s=latencies,
-        seconds=time.perf_counter() - started,
-    )
-    return PreparedEpisode(
-        raw=raw,
-        video=video,
-        alignment=alignment,
-        left_values=tactile.left.values,
-        right_values=tactile.right.values,
-        lowdim=lowdim,
-        cleaner=cleaner,
-        luma_factor=luma_factor,
-        report=report,
-    )
+    return alignment, state
 
 
-def _latencies(meta: EpisodeMeta, settings: SyncSettings) -> dict[str, float]:
-    """The episode's latencies: its ``meta.json``'s where it gives them, else the run's settings."""
+def _check_clock_meets_streams(clock: FrameClock, streams: _Streams, latencies: dict[str, float]) -> None:
+    """A timecode or QR clock that places the video where no tactile or robot sample is: a named
+    rejection (a wrong camera clock offset, a wrong QR, a video of another session), not a guess."""
+    first, last = float(clock.times[0]) - latencies["rgb"], float(clock.times[-1]) - latencies["rgb"]
+    pads = streams.tactile
+    spans = {
+        "tactile": np.concatenate([pads.left.times, pads.right.times]) - latencies["tactile"],
+        "robot": streams.robot.times - latencies["robot"],
+    }
+    missed = [name for name, times in spans.items() if times.max() < first or times.min() > last]
+    if missed:
+        covered = "; ".join(f"{name} {_utc(t.min())}..{_utc(t.max())}" for name, t in spans.items())
+        raise EpisodeRejected(
+            f"the {clock.name} clock puts the video at {_utc(first)}..{_utc(last)}, outside the "
+            f"{' and '.join(missed)} span ({covered}; {clock.detail})",
+            stream="video frames",
+            path=clock.source,
+            hint="check the camera clock offset (--camera-clock-offset, meta.json camera_clock_offset_s)"
+            if clock.name == "timecode"
+            else "check the QR clock's phone and --qr-latency",
+        )
+
+
+def _utc(epoch_s: float) -> str:
+    stamp = datetime.datetime.fromtimestamp(epoch_s, tz=datetime.UTC)
+    return stamp.strftime("%Y-%m-%d %H:%M:%S.%f")[:-3] + " UTC"
+
+
+def _latencies(meta: EpisodeMeta, settings: SyncSettings, *, capture_times: bool = False) -> dict[str, float]:
+    """The episode's latencies: its ``meta.json``'s where it gives them, else the run's settings.
+
+    A frame clock of capture times (timecode, QR) has no RGB streaming latency to remove: 0 unless
+    ``meta.json`` sets ``rgb_latency_s``.
+    """
+    rgb_default = 0.0 if capture_times else settings.rgb_latency_s
     return {
-        "rgb": settings.rgb_latency_s if meta.rgb_latency_s is None else meta.rgb_latency_s,
+        "rgb": rgb_default if meta.rgb_latency_s is None else meta.rgb_latency_s,
         "tactile": settings.tactile_latency_s if meta.tactile_latency_s is None else meta.tactile_latency_s,
         "robot": settings.robot_latency_s if meta.robot_latency_s is None else meta.robot_latency_s,
     }
@@ -390,6 +557,7 @@ class RunOptions:
     workers: int = 1
     block_frames: int = BLOCK_FRAMES
     decode_threads: int = 1
+    shared: SharedStreams | None = None  # the session's streams, parsed once (feltcli.raw.session)
 
     def validate(self) -> RunOptions:
         if self.workers < 1:
@@ -427,7 +595,7 @@ def sync_episode(
     """
     started = time.perf_counter()
     try:
-        episode = prepare_episode(raw, settings) if prepared is None else prepared
+        episode = prepare_episode(raw, settings, options.shared) if prepared is None else prepared
         if isinstance(episode, EpisodeReport):  # rejected while it was prepared ahead
             sink.rejected(episode)
             return episode
@@ -450,11 +618,13 @@ def sync_episode(
     return episode.report
 
 
-def prepare_or_reject(raw: RawEpisode, settings: SyncSettings) -> PreparedEpisode | EpisodeReport:
+def prepare_or_reject(
+    raw: RawEpisode, settings: SyncSettings, shared: SharedStreams | None = None
+) -> PreparedEpisode | EpisodeReport:
     """:func:`prepare_episode`, or the episode's rejection report (a store error is raised)."""
     started = time.perf_counter()
     try:
-        return prepare_episode(raw, settings)
+        return prepare_episode(raw, settings, shared)
     except FeltError as exc:
         if isinstance(exc, StoreError):
             raise

@@ -12,6 +12,7 @@ from typing import Any
 
 from feltcli.frames.cleanup import single_threaded_opencv
 from feltcli.raw.episode import RawEpisode
+from feltcli.raw.session import SharedStreams
 from feltcli.sync.episode import (
     EpisodeReport,
     PreparedEpisode,
@@ -118,12 +119,15 @@ class WriterThread:
 
 
 def prepared_one_ahead(
-    todo: list[tuple[int, RawEpisode]], settings: SyncSettings, pool: ThreadPoolExecutor
+    todo: list[tuple[int, RawEpisode]],
+    settings: SyncSettings,
+    pool: ThreadPoolExecutor,
+    shared: SharedStreams | None = None,
 ) -> Iterator[tuple[int, RawEpisode, PreparedEpisode | EpisodeReport]]:
     """Each episode prepared (or its rejection), the next one being prepared in ``pool`` meanwhile."""
     pending: deque[tuple[int, RawEpisode, Future[PreparedEpisode | EpisodeReport]]] = deque()
     for index, raw in todo:
-        pending.append((index, raw, pool.submit(prepare_or_reject, raw, settings)))
+        pending.append((index, raw, pool.submit(prepare_or_reject, raw, settings, shared)))
         if len(pending) == 2:
             index, raw, future = pending.popleft()
             yield index, raw, future.result()
@@ -143,7 +147,7 @@ def run_in_process(
     writer = WriterThread(out)
     ahead = ThreadPoolExecutor(1, thread_name_prefix="felt-sync-prepare")
     try:
-        for index, raw, prepared in prepared_one_ahead(todo, settings, ahead):
+        for index, raw, prepared in prepared_one_ahead(todo, settings, ahead, options.shared):
             reports[index] = sync_episode(raw, settings, options, writer, prepared=prepared)
         writer.close()
     except BaseException:
