@@ -1,0 +1,135 @@
+"""`felt latency RAW_DIR`: run :func:`feltcli.latency.run.measure_latencies`, draw progress, print
+the episodes, the pooled estimates and the `felt sync` flags that use them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from feltcli.base import defaults
+from feltcli.cli._help import FeltCommand
+from feltcli.cli._progress import felt_progress
+
+if TYPE_CHECKING:
+    from feltcli.latency.report import LatencyReport
+
+
+def _seconds(value: float | None) -> str:
+    return "" if value is None else f"{value:.3f}"
+
+
+def _table(report: LatencyReport) -> Table:
+    table = Table(title="felt latency (reference: the robot log)", title_justify="left")
+    table.add_column("episode", no_wrap=True)
+    table.add_column("status", no_wrap=True)
+    table.add_column("rgb (s)", justify="right")
+    table.add_column("tactile (s)", justify="right")
+    table.add_column("conf", justify="right")
+    table.add_column("reason", overflow="fold")
+    for e in report.episodes:
+        row = e.to_dict()
+        style = "green" if e.status == "ok" else "yellow"
+        table.add_row(
+            escape(e.name),
+            f"[{style}]{e.status}[/]",
+            _seconds(row["rgb_latency_s"]),
+            _seconds(row["tactile_latency_s"]),
+            f"{e.confidence:.2f}",
+            escape(e.reason),
+        )
+    return table
+
+
+def _pooled_lines(report: LatencyReport) -> list[str]:
+    lines = []
+    for stream in ("rgb", "tactile"):
+        pooled, configured = report.pooled[stream], report.configured[stream]
+        if not pooled.episodes_used:
+            lines.append(f"{stream:<8} undetermined in every episode (configured {configured:.3f} s)")
+            continue
+        lo, hi = pooled.ci95_s
+        delta = (pooled.estimate_s - configured) * 1000.0
+        lines.append(
+            f"{stream:<8} {pooled.estimate_s:.3f} s, 95% [{lo:.3f}, {hi:.3f}] over "
+            f"{pooled.episodes_used} episodes ({delta:+.0f} ms vs {configured:.3f})"
+        )
+    return lines
+
+
+def latency(
+    raw: Path = typer.Argument(..., help="Folder of raw episodes, as felt sync reads it."),
+    episodes: str = typer.Option(
+        None, "--episodes", help="Comma-separated episode names to measure (default: all)."
+    ),
+    rgb_latency: float = typer.Option(
+        defaults.RGB_LATENCY_S, "--rgb-latency", help="Configured RGB latency (s): the search centre."
+    ),
+    tactile_latency: float = typer.Option(
+        defaults.TACTILE_LATENCY_S, "--tactile-latency", help="Configured tactile latency (s)."
+    ),
+    robot_latency: float = typer.Option(
+        defaults.ROBOT_LATENCY_S, "--robot-latency", help="Robot-state latency (s): the reference."
+    ),
+    search: float = typer.Option(0.5, "--search", help="Search this far (s) either side of each latency."),
+    workers: int = typer.Option(
+        None, "--workers", "-w", help="Episodes measured in parallel. \\[default: number of cores]"
+    ),
+    json_path: Path = typer.Option(None, "--json", help="Also write the report as JSON to this file."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --json report."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Measure the RGB and tactile latencies from the recordings themselves.
+
+    Relative to the robot log: the lag that makes the gripper width best predictable from the
+    frames, and the lag at which what both pads feel follows the squeeze the width implies
+    (docs/latency.md). Episodes that cannot tell are undetermined, with the reason; exit code 1
+    when none can. Prints the felt sync flags that use the pooled estimates.
+
+    [bold]Example:[/bold] felt latency raw/ --workers 2 --json latency.json
+    """
+    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.latency.run import LatencySettings, measure_latencies
+    from feltcli.base.cores import usable_cores
+
+    if json_path is not None:
+        check_no_overlap(json_path, [raw], what="--json path")
+    check_json_report(json_path, allowed=overwrite)
+    settings = LatencySettings(
+        rgb_latency_s=rgb_latency,
+        tactile_latency_s=tactile_latency,
+        robot_latency_s=robot_latency,
+        search_s=search,
+    )
+    names = None if episodes is None else [n.strip() for n in episodes.split(",") if n.strip()]
+    bar = felt_progress(Console(stderr=True), quiet=quiet)
+    task = bar.add_task("episodes", total=None)
+    with bar:
+        report = measure_latencies(
+            raw,
+            settings,
+            episodes=names,
+            workers=workers if workers is not None else usable_cores(),
+            on_episode=lambda done, total, name: bar.update(
+                task, completed=done, total=total, description=f"episodes ({escape(name)})"
+            ),
+        )
+    out = Console(highlight=False)
+    out.print(_table(report))
+    for line in _pooled_lines(report):
+        out.print(escape(line))
+    if json_path is not None:
+        write_json_report(json_path, report.to_dict(), command="latency")
+    if report.exit_code:
+        out.print("[bold red]no episode determined a latency[/bold red]")
+        raise typer.Exit(report.exit_code)
+    out.print(f"use: felt sync {escape(str(raw))} OUT.zarr {report.sync_flags()}")
+    out.print("(an episode's meta.json latencies still win over these flags)")
+
+
+def register(app: typer.Typer) -> None:
+    app.command(name="latency", cls=FeltCommand)(latency)

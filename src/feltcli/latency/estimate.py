@@ -1,0 +1,316 @@
+"""The latency estimators (docs/latency.md): pure numpy on arrays, relative to the robot log.
+
+- **RGB**: the lag that makes the robot's gripper width best predictable from the frames: a ridge
+  regression from small frames to the width at ``frame time − lag``, scored by blocked
+  cross-validation (contiguous folds, so neighbouring frames do not leak), over the lag window.
+- **Tactile**: the lag that best aligns what both pads feel with the squeeze implied by the width:
+  in each contact, pressure must be a non-increasing function of the width (the harder the fingers
+  close, the harder they press); the isotonic fit's residual is the cost. A wrong lag opens a loop
+  between the closing and the opening branch that no monotone function fits.
+
+Both go through :func:`feltcli.latency.search.search_lag`. Before fitting, each checks that the
+data can say anything (a grasp, a contact, enough samples) and says why not otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import isotonic_regression
+
+from feltcli.latency.search import Acceptance, LagFit, LagWindow, search_lag
+
+MIN_WIDTH_RANGE_M = 0.003
+"""Below this the gripper width does not change enough to time anything (no grasp)."""
+MIN_TRAVEL_M = 0.005
+MIN_TURN_RAD = 0.02
+MIN_FRAMES = 90
+MIN_TACTILE_SAMPLES = 40
+FOLDS = 5
+RIDGE_LAMBDAS = (1e-4, 1e-3, 1e-2)
+"""Ridge penalties tried, relative to the mean eigenvalue of the frames' covariance."""
+CONTACT_LEVEL = 0.05
+"""A pad is in contact above this share of its pressure range (baseline to peak)."""
+CONTACT_JOIN_S = 0.3
+CONTACT_MARGIN_S = 0.4
+"""Each contact is fitted with this much of the contact-free time around it: the moment the pressure
+starts (and stops) is the sharpest cue."""
+MIN_CONTACT_NOISE_RATIO = 20.0
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The robot log in corrected time (received − the configured robot latency): the reference."""
+
+    times_s: np.ndarray  # (R,) strictly increasing
+    gripper_width_m: np.ndarray  # (R,)
+    eef_pos_m: np.ndarray  # (R, 3)
+    eef_rot_axis_angle: np.ndarray  # (R, 3)
+
+    def width_at(self, times_s: np.ndarray) -> np.ndarray:
+        return np.interp(times_s, self.times_s, self.gripper_width_m)
+
+    def covers(self, received_s: np.ndarray, window: LagWindow) -> np.ndarray:
+        """Samples whose corrected time lies inside the log for every lag of ``window``."""
+        return (received_s - window.high_s >= self.times_s[0]) & (
+            received_s - window.low_s <= self.times_s[-1]
+        )
+
+    def stillness(self) -> str:
+        """Why the log cannot time anything ('' when the gripper moves): no grasp, no motion."""
+        width = np.ptp(self.gripper_width_m) if len(self.gripper_width_m) else 0.0
+        if width >= MIN_WIDTH_RANGE_M:
+            return ""
+        travel = float(np.ptp(self.eef_pos_m, axis=0).max()) if len(self.eef_pos_m) else 0.0
+        turn = float(np.ptp(self.eef_rot_axis_angle, axis=0).max()) if len(self.eef_pos_m) else 0.0
+        motion = "no motion" if travel < MIN_TRAVEL_M and turn < MIN_TURN_RAD else "motion alone"
+        return f"no grasp (gripper width range {width * 1000:.1f} mm), {motion}"
+
+
+# ----------------------------------------------------------------------------------------------------
+# RGB: frames → gripper width, blocked cross-validated ridge over the lag grid.
+
+
+@dataclass(frozen=True)
+class _Fold:
+    train: np.ndarray
+    test: np.ndarray
+    # ridge prediction on the test block = test_basis @ diag(1 / (eigenvalues + λ)) @ project @ y_train
+    project: np.ndarray  # (k, n_train)
+    test_basis: np.ndarray  # (n_test, k)
+    eigenvalues: np.ndarray  # (k,)
+
+
+def _fold(x: np.ndarray, train: np.ndarray, test: np.ndarray) -> _Fold:
+    mean = x[train].mean(axis=0)
+    xt, xv = x[train] - mean, x[test] - mean
+    if len(train) <= x.shape[1]:  # fewer frames than features: the frames' Gram matrix (dual form)
+        e, u = np.linalg.eigh(xt @ xt.T)
+        return _Fold(train, test, u.T, xv @ (xt.T @ u), np.clip(e, 0.0, None))
+    e, v = np.linalg.eigh(xt.T @ xt)
+    return _Fold(train, test, (xt @ v).T, xv @ v, np.clip(e, 0.0, None))
+
+
+class RidgeLagCost:
+    """1 − cross-validated R² of the gripper width at ``frame time − lag`` predicted from the frames.
+
+    The folds' bases are computed once; each lag only changes the targets, so a whole grid of lags
+    costs a few matrix products. The ridge penalty is chosen once, on the coarse grid.
+    """
+
+    def __init__(
+        self, features: np.ndarray, received_s: np.ndarray, reference: Reference, folds: int = FOLDS
+    ):
+        self.x = np.asarray(features, dtype=np.float64)
+        self.received_s = np.asarray(received_s, dtype=np.float64)
+        self.reference = reference
+        self.n_samples = len(self.x)
+        blocks = np.array_split(np.arange(self.n_samples), folds)
+        self.folds = [
+            _fold(self.x, np.concatenate(blocks[:i] + blocks[i + 1 :]), b) for i, b in enumerate(blocks)
+        ]
+        scale = float(np.mean([f.eigenvalues.mean() for f in self.folds])) or 1.0
+        self.lambdas = [scale * r for r in RIDGE_LAMBDAS]
+        self.lam: float | None = None
+
+    def _targets(self, lags_s: np.ndarray) -> np.ndarray:
+        return self.reference.width_at(self.received_s[:, None] - np.asarray(lags_s)[None, :])
+
+    def _errors(self, y: np.ndarray, lam: float) -> np.ndarray:
+        """Cross-validated prediction errors (n, lags)."""
+        err = np.empty_like(y)
+        for f in self.folds:
+            mean = y[f.train].mean(axis=0)
+            coef = (f.project @ (y[f.train] - mean)) / (f.eigenvalues + lam)[:, None]
+            err[f.test] = y[f.test] - mean - f.test_basis @ coef
+        return err
+
+    def __call__(self, lags_s: np.ndarray) -> np.ndarray:
+        y = self._targets(lags_s)
+        total = ((y - y.mean(axis=0)) ** 2).sum(axis=0)
+        total = np.where(total > 0, total, np.inf)
+        if self.lam is None:  # choose the penalty on the first (coarse) grid: best minimum over lags
+            curves = {lam: (self._errors(y, lam) ** 2).sum(axis=0) / total for lam in self.lambdas}
+            self.lam = min(curves, key=lambda lam: float(curves[lam].min()))
+            return curves[self.lam]
+        return (self._errors(y, self.lam) ** 2).sum(axis=0) / total
+
+    def residuals(self, lag_s: float) -> np.ndarray:
+        y = self._targets(np.array([lag_s]))
+        return self._errors(y, self.lam if self.lam is not None else self.lambdas[1])[:, 0]
+
+
+def rgb_latency(
+    features: np.ndarray,
+    received_s: np.ndarray,
+    reference: Reference,
+    window: LagWindow,
+    accept: Acceptance = Acceptance(),
+) -> LagFit:
+    """RGB latency from ``features`` (n, p) of the frames received at ``received_s`` (n,)."""
+    still = reference.stillness()
+    if still:
+        return LagFit.undetermined(still)
+    usable = reference.covers(received_s, window)
+    usable[len(features) :] = False
+    n = int(usable.sum())
+    if n < MIN_FRAMES:
+        return LagFit.undetermined(f"too few samples ({n} frames inside the robot log for every lag)")
+    idx = np.flatnonzero(usable)
+    widths = reference.width_at(received_s[idx] - window.centre_s)
+    if np.ptp(widths) < MIN_WIDTH_RANGE_M:
+        return LagFit.undetermined("no grasp while the camera films (gripper width does not change)")
+    return search_lag(RidgeLagCost(features[idx], received_s[idx], reference), window, accept)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Tactile: pad pressure against the squeeze implied by the gripper width.
+
+
+def pad_pressure(values: np.ndarray) -> np.ndarray:
+    """Total pressure of each sample of one pad, (T, 12, 32) → (T,)."""
+    return np.asarray(values, dtype=np.float64).reshape(len(values), -1).sum(axis=1)
+
+
+def _normalised(pressure: np.ndarray) -> tuple[np.ndarray, str]:
+    """Pressure mapped to 0 (baseline) .. 1 (peak), or why this pad shows no contact."""
+    if len(pressure) < MIN_TACTILE_SAMPLES:
+        return pressure, f"too few samples ({len(pressure)} tactile samples)"
+    base = float(np.percentile(pressure, 5))
+    span = float(pressure.max()) - base
+    noise = float(np.median(np.abs(np.diff(pressure)))) + 1e-9
+    if span < MIN_CONTACT_NOISE_RATIO * noise or (pressure > base + 0.5 * span).sum() < 3:
+        return pressure, "no contact on the pads"
+    return (pressure - base) / span, ""
+
+
+def squeeze_signal(
+    left_s: np.ndarray, left: np.ndarray, right_s: np.ndarray, right: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """What both pads feel at once: at every sample of either pad, the lower of the two normalised
+    pressures (the other pad interpolated). One finger pushing an off-centre object before the other
+    touches it is not a squeeze; ``min`` keeps only what both fingers feel."""
+    pl, why_l = _normalised(pad_pressure(left))
+    pr, why_r = _normalised(pad_pressure(right))
+    if why_l or why_r:
+        return np.zeros(0), np.zeros(0), why_l or why_r
+    times = np.concatenate([left_s, right_s])
+    both = np.concatenate(
+        [np.minimum(pl, np.interp(left_s, right_s, pr)), np.minimum(pr, np.interp(right_s, left_s, pl))]
+    )
+    order = np.argsort(times, kind="stable")
+    return times[order], both[order], ""
+
+
+def contact_segments(times_s: np.ndarray, squeeze: np.ndarray) -> list[np.ndarray]:
+    """Sample indices of each contact (squeeze above CONTACT_LEVEL, gaps under CONTACT_JOIN_S joined)
+    with CONTACT_MARGIN_S of contact-free samples either side (at most half-way to the next one)."""
+    on = np.flatnonzero(squeeze > CONTACT_LEVEL)
+    if not len(on):
+        return []
+    breaks = np.flatnonzero(np.diff(times_s[on]) > CONTACT_JOIN_S)
+    starts = times_s[on[np.concatenate([[0], breaks + 1])]]
+    stops = times_s[on[np.concatenate([breaks, [len(on) - 1]])]]
+    segments = []
+    for i, (t0, t1) in enumerate(zip(starts, stops, strict=True)):
+        lo = t0 - CONTACT_MARGIN_S if i == 0 else max(t0 - CONTACT_MARGIN_S, (stops[i - 1] + t0) / 2)
+        hi = (
+            t1 + CONTACT_MARGIN_S
+            if i == len(starts) - 1
+            else min(t1 + CONTACT_MARGIN_S, (t1 + starts[i + 1]) / 2)
+        )
+        segments.append(np.flatnonzero((times_s >= lo) & (times_s <= hi)))
+    return segments
+
+
+class IsotonicLagCost:
+    """Residual share of the best non-increasing fit of squeeze on width, summed over the contacts."""
+
+    def __init__(
+        self, received_s: np.ndarray, squeeze: np.ndarray, segments: list[np.ndarray], reference: Reference
+    ):
+        self.received_s = received_s
+        self.squeeze = squeeze
+        self.segments = segments
+        self.reference = reference
+        self.n_samples = int(sum(len(s) for s in segments))
+        self.total = sum(float(((squeeze[s] - squeeze[s].mean()) ** 2).sum()) for s in segments) or 1.0
+
+    def _residuals(self, lag_s: float) -> np.ndarray:
+        out = []
+        for seg in self.segments:
+            width = self.reference.width_at(self.received_s[seg] - lag_s)
+            order = np.argsort(width, kind="stable")
+            fit = np.empty(len(seg))
+            fit[order] = isotonic_regression(self.squeeze[seg][order], increasing=False).x
+            out.append(self.squeeze[seg] - fit)
+        return np.concatenate(out)
+
+    def __call__(self, lags_s: np.ndarray) -> np.ndarray:
+        return np.array([float((self._residuals(lag) ** 2).sum()) / self.total for lag in lags_s])
+
+    def residuals(self, lag_s: float) -> np.ndarray:
+        return self._residuals(lag_s)
+
+
+TACTILE_WINDOW_FINE_S = 0.03
+
+
+def tactile_latency(
+    left_s: np.ndarray,
+    left: np.ndarray,
+    right_s: np.ndarray,
+    right: np.ndarray,
+    reference: Reference,
+    window: LagWindow,
+    accept: Acceptance = Acceptance(max_standard_error_s=0.015),
+) -> LagFit:
+    """Tactile latency (both pads) from the pads' received times and (T, 12, 32) values."""
+    still = reference.stillness()
+    if still:
+        return LagFit.undetermined(still)
+    times, squeeze, why = squeeze_signal(left_s, left, right_s, right)
+    if why:
+        return LagFit.undetermined(why)
+    keep = reference.covers(times, window)
+    times, squeeze = times[keep], squeeze[keep]
+    segments = contact_segments(times, squeeze)
+    n = int(sum(len(s) for s in segments))
+    if not segments:
+        return LagFit.undetermined("no squeeze felt by both pads inside the robot log")
+    if n < MIN_TACTILE_SAMPLES:
+        return LagFit.undetermined(f"too few samples ({n} tactile samples around contacts)")
+    fine = LagWindow(window.centre_s, window.search_s, window.coarse_step_s, TACTILE_WINDOW_FINE_S, 0.001)
+    return search_lag(IsotonicLagCost(times, squeeze, segments, reference), fine, accept)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Pooling over episodes.
+
+
+@dataclass(frozen=True)
+class Pooled:
+    """One stream's latency over the ``ok`` episodes: the mean and a 95 % bootstrap interval."""
+
+    estimate_s: float | None
+    ci95_s: tuple[float, float] | None
+    episodes_used: int
+
+
+def pool_latencies(
+    estimates_s: list[float], standard_errors_s: list[float], *, draws: int = 4000, seed: int = 0
+) -> Pooled:
+    """Mean of the episodes' estimates; the interval resamples episodes (with replacement) and, in
+    each draw, moves each episode's estimate by its own standard error, so one episode or a few that
+    agree by chance still get an honest width."""
+    n = len(estimates_s)
+    if n == 0:
+        return Pooled(None, None, 0)
+    est = np.asarray(estimates_s, dtype=np.float64)
+    se = np.asarray(standard_errors_s, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, n, size=(draws, n))
+    means = (est[pick] + se[pick] * rng.standard_normal((draws, n))).mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return Pooled(float(est.mean()), (float(lo), float(hi)), n)

@@ -1,0 +1,185 @@
+"""The lag search every latency estimator shares: a cost curve over candidate latencies, its minimum
+refined well below a frame, a standard error from the curve's curvature, and the checks that turn a
+weak or ambiguous curve into "undetermined" instead of a number (docs/latency.md).
+
+A *cost* is any object with ``n_samples``, ``__call__(lags) -> costs`` (a normalised error, 0 = the
+lag explains everything, about 1 = it explains nothing) and ``residuals(lag)`` (in sample order).
+Pure numpy; no files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+
+Status = Literal["ok", "undetermined"]
+
+
+class LagCost(Protocol):
+    n_samples: int
+
+    def __call__(self, lags_s: np.ndarray) -> np.ndarray: ...
+
+    def residuals(self, lag_s: float) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class LagWindow:
+    """Candidate latencies: ``centre_s ± search_s``, scanned then refined.
+
+    Lags below 0 are searched too: a best fit there is physically impossible and says so (a wrong
+    robot latency or clock), where a window cut at 0 would report its edge as a measurement.
+    """
+
+    centre_s: float
+    search_s: float = 0.5
+    coarse_step_s: float = 0.01
+    fine_half_width_s: float = 0.015
+    fine_step_s: float = 0.0005
+
+    @property
+    def low_s(self) -> float:
+        return self.centre_s - self.search_s
+
+    @property
+    def high_s(self) -> float:
+        return self.centre_s + self.search_s
+
+    def coarse(self) -> np.ndarray:
+        n = int(round((self.high_s - self.low_s) / self.coarse_step_s)) + 1
+        return np.linspace(self.low_s, self.high_s, n)
+
+    def fine(self, around_s: float) -> np.ndarray:
+        lo = max(self.low_s, around_s - self.fine_half_width_s)
+        hi = min(self.high_s, around_s + self.fine_half_width_s)
+        n = int(round((hi - lo) / self.fine_step_s)) + 1
+        return np.linspace(lo, hi, max(n, 3))
+
+
+@dataclass(frozen=True)
+class Acceptance:
+    """When a curve's minimum counts as a measurement (docs/latency.md, "When it says undetermined")."""
+
+    min_explained: float = 0.5  # 1 - cost at the best lag: the stream must follow the reference at all
+    min_confidence: float = 0.2  # see LagFit.confidence
+    max_standard_error_s: float = 0.010
+    rival_distance_s: float = 0.05  # a separate local minimum this far away ...
+    rival_depth: float = 0.5  # ... reaching this share of the best minimum's depth makes it ambiguous
+    edge_margin_s: float = 0.010  # a minimum this close to the window's edge may lie outside it
+
+
+@dataclass(frozen=True)
+class LagFit:
+    """One stream's latency from one episode, or why there is none.
+
+    ``confidence`` is ``1 - cost(best) / cost(best lag ≥ rival_distance away)``: the share of the
+    error left 50 ms off the estimate that the estimate removes (0 = as good a fit elsewhere).
+    ``standard_error_s`` comes from the curvature of the cost at its minimum, inflated for the
+    residuals' autocorrelation.
+    """
+
+    status: Status
+    reason: str = ""
+    latency_s: float | None = None
+    standard_error_s: float | None = None
+    confidence: float = 0.0
+    explained: float = 0.0  # 1 - cost at the best lag (R² for the frames)
+
+    @classmethod
+    def undetermined(cls, reason: str, *, confidence: float = 0.0, explained: float = 0.0) -> LagFit:
+        return cls(status="undetermined", reason=reason, confidence=confidence, explained=explained)
+
+
+def _refine(lags: np.ndarray, costs: np.ndarray) -> tuple[float, float, float]:
+    """Least-squares parabola through the fine curve: (lag at its vertex, cost there, curvature)."""
+    centre = lags[int(np.argmin(costs))]
+    x = lags - centre
+    design = np.stack([np.ones_like(x), x, x * x], axis=1)
+    (c, b, a), *_ = np.linalg.lstsq(design, costs, rcond=None)
+    if not a > 0:
+        return float(centre), float(costs.min()), 0.0
+    vertex = float(np.clip(-b / (2 * a), x[0], x[-1]))
+    return float(centre + vertex), float(c + b * vertex + a * vertex * vertex), float(a)
+
+
+def _autocorrelation(residuals: np.ndarray) -> float:
+    r = residuals - residuals.mean()
+    denom = float(r @ r)
+    if len(r) < 3 or denom <= 0:
+        return 0.0
+    return float(np.clip((r[1:] @ r[:-1]) / denom, 0.0, 0.95))
+
+
+def _rival(lags: np.ndarray, costs: np.ndarray, best: float, distance_s: float) -> tuple[float, float | None]:
+    """The lowest cost ``distance_s`` or more from ``best``, and the lag of the lowest separate local
+    minimum there (None when the curve only rises away from ``best``)."""
+    far = np.abs(lags - best) >= distance_s
+    floor = float(costs[far].min()) if far.any() else float(costs.max())
+    inner = (costs[1:-1] < costs[:-2]) & (costs[1:-1] <= costs[2:])
+    minima = np.flatnonzero(inner) + 1
+    minima = minima[far[minima]]
+    if not len(minima):
+        return floor, None
+    k = minima[int(np.argmin(costs[minima]))]
+    return floor, float(lags[k])
+
+
+def search_lag(cost: LagCost, window: LagWindow, accept: Acceptance = Acceptance()) -> LagFit:
+    """Scan ``window``, refine the minimum, and accept it or say why not."""
+    coarse = window.coarse()
+    curve = cost(coarse)
+    k = int(np.argmin(curve))
+    best, best_cost = float(coarse[k]), float(curve[k])
+    explained = 1.0 - best_cost
+    median = float(np.median(curve))
+    floor, rival = _rival(coarse, curve, best, accept.rival_distance_s)
+    confidence = float(np.clip(1.0 - best_cost / floor, 0.0, 1.0)) if floor > 0 else 0.0
+    if explained < accept.min_explained:
+        return LagFit.undetermined(
+            f"too weak a fit (explains {explained:.0%} at best)", confidence=confidence, explained=explained
+        )
+    if rival is not None and median - float(np.interp(rival, coarse, curve)) >= accept.rival_depth * (
+        median - best_cost
+    ):
+        return LagFit.undetermined(
+            f"ambiguous fit ({best:.3f} s and {rival:.3f} s fit about as well)",
+            confidence=confidence,
+            explained=explained,
+        )
+    if confidence < accept.min_confidence:
+        return LagFit.undetermined(
+            f"flat fit (confidence {confidence:.2f})", confidence=confidence, explained=explained
+        )
+    fine = window.fine(best)
+    fine_costs = cost(fine)
+    latency, _, curvature = _refine(fine, fine_costs)
+    cost0 = float(fine_costs.min())  # the parabola's own minimum can dip below what any lag reaches
+    if min(latency - window.low_s, window.high_s - latency) < accept.edge_margin_s:
+        return LagFit.undetermined(
+            f"best fit at the edge of the search window ({latency:.3f} s); widen --search",
+            confidence=confidence,
+            explained=explained,
+        )
+    if latency < 0:
+        return LagFit.undetermined(
+            f"best fit at a negative latency ({latency * 1000:.0f} ms): check --robot-latency and the clocks",
+            confidence=confidence,
+            explained=explained,
+        )
+    if curvature <= 0:
+        return LagFit.undetermined("flat fit (no curvature at the minimum)", confidence=confidence)
+    rho = _autocorrelation(cost.residuals(latency))
+    se = float(np.sqrt(max(cost0, 0.0) / (cost.n_samples * curvature) * (1 + rho) / (1 - rho)))
+    if se > accept.max_standard_error_s:
+        return LagFit.undetermined(
+            f"flat fit (standard error {se * 1000:.0f} ms)", confidence=confidence, explained=explained
+        )
+    return LagFit(
+        status="ok",
+        latency_s=latency,
+        standard_error_s=se,
+        confidence=confidence,
+        explained=float(1.0 - cost0),
+    )
