@@ -124,6 +124,7 @@ COMMAND_PATHS = (
     ["merge"],
     ["export"],
     ["export", "lerobot"],
+    ["latency"],
 )
 
 
@@ -167,6 +168,7 @@ USAGE = {
     "felt merge": "felt merge [OPTIONS] STORES...",
     "felt export": "felt export [OPTIONS] COMMAND [ARGS]...",
     "felt export lerobot": "felt export lerobot [OPTIONS] STORE OUT_DIR",
+    "felt latency": "felt latency [OPTIONS] RAW",
 }
 EXAMPLE_LINE = re.compile(r"^\s*Example: (felt .*?)\s*$", re.MULTILINE)
 
