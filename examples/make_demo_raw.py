@@ -2,6 +2,7 @@
 
     python examples/make_demo_raw.py demo/raw
     python examples/make_demo_raw.py big/raw --episodes 40 --duration 12 --codec hevc --dropout 2,4
+    python examples/make_demo_raw.py rig/raw --rgb-latency 0.262 --tactile-latency 0.047
 
 The logic lives in feltcli.raw.demo; this script parses flags and draws a progress bar.
 """
@@ -43,6 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dropout", type=parse_episode_list, default=DEFAULTS.dropout_episodes,
                    help="episodes that get a 250 ms tactile gap, e.g. 2,4")
     p.add_argument("--seed", type=int, default=DEFAULTS.seed)
+    p.add_argument("--rgb-latency", type=float, default=DEFAULTS.rgb_latency_s,
+                   help="true RGB latency (s) of the recordings (felt latency measures it back)")
+    p.add_argument("--tactile-latency", type=float, default=DEFAULTS.tactile_latency_s,
+                   help="true tactile latency (s) of the recordings")
     p.add_argument("--no-timestamps", action="store_true",
                    help="omit rgb_timestamps.npy (frame times come from meta.json video_start_time + PTS)")
     p.add_argument("--no-mask", action="store_true", help="omit mask.png")
@@ -58,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         tactile_format=args.tactile_format, robot_format=args.robot_format,
         dropout_episodes=args.dropout, write_rgb_timestamps=not args.no_timestamps,
         with_mask=not args.no_mask, seed=args.seed,
+        rgb_latency_s=args.rgb_latency, tactile_latency_s=args.tactile_latency,
     )
     console = Console(stderr=True)
     columns = (rp.TextColumn("episodes"), rp.BarColumn(), rp.MofNCompleteColumn(), rp.TimeElapsedColumn(),
