@@ -301,9 +301,9 @@ class Pooled:
 def pool_latencies(
     estimates_s: list[float], standard_errors_s: list[float], *, draws: int = 4000, seed: int = 0
 ) -> Pooled:
-    """Mean of the episodes' estimates; the interval resamples episodes (with replacement) and, in
-    each draw, moves each episode's estimate by its own standard error, so one episode or a few that
-    agree by chance still get an honest width."""
+    """Mean of the episodes' estimates (at least 0); the interval resamples episodes (with
+    replacement) and, in each draw, moves each episode's estimate by its own standard error, so one
+    episode or a few that agree by chance still get an honest width."""
     n = len(estimates_s)
     if n == 0:
         return Pooled(None, None, 0)
@@ -313,4 +313,5 @@ def pool_latencies(
     pick = rng.integers(0, n, size=(draws, n))
     means = (est[pick] + se[pick] * rng.standard_normal((draws, n))).mean(axis=1)
     lo, hi = np.percentile(means, [2.5, 97.5])
-    return Pooled(float(est.mean()), (float(lo), float(hi)), n)
+    # a latency is >= 0; a near-zero one measured a little below 0 (noise) is reported as 0
+    return Pooled(max(float(est.mean()), 0.0), (max(float(lo), 0.0), max(float(hi), 0.0)), n)

@@ -65,8 +65,8 @@ class Acceptance:
     min_explained: float = 0.5  # 1 - cost at the best lag: the stream must follow the reference at all
     min_confidence: float = 0.2  # see LagFit.confidence
     max_standard_error_s: float = 0.010
-    rival_distance_s: float = 0.05  # a separate local minimum this far away ...
-    rival_depth: float = 0.5  # ... reaching this share of the best minimum's depth makes it ambiguous
+    rival_distance_s: float = 0.05  # confidence compares the best fit with the best this far away
+    negative_tolerance_s: float = 0.005  # a latency this little below 0 (or 3 standard errors) is noise
     edge_margin_s: float = 0.010  # a minimum this close to the window's edge may lie outside it
 
 
@@ -133,22 +133,19 @@ def search_lag(cost: LagCost, window: LagWindow, accept: Acceptance = Acceptance
     k = int(np.argmin(curve))
     best, best_cost = float(coarse[k]), float(curve[k])
     explained = 1.0 - best_cost
-    median = float(np.median(curve))
     floor, rival = _rival(coarse, curve, best, accept.rival_distance_s)
     confidence = float(np.clip(1.0 - best_cost / floor, 0.0, 1.0)) if floor > 0 else 0.0
     if explained < accept.min_explained:
         return LagFit.undetermined(
             f"too weak a fit (explains {explained:.0%} at best)", confidence=confidence, explained=explained
         )
-    if rival is not None and median - float(np.interp(rival, coarse, curve)) >= accept.rival_depth * (
-        median - best_cost
-    ):
-        return LagFit.undetermined(
-            f"ambiguous fit ({best:.3f} s and {rival:.3f} s fit about as well)",
-            confidence=confidence,
-            explained=explained,
-        )
     if confidence < accept.min_confidence:
+        if rival is not None:
+            return LagFit.undetermined(
+                f"ambiguous fit ({best:.3f} s and {rival:.3f} s fit about as well)",
+                confidence=confidence,
+                explained=explained,
+            )
         return LagFit.undetermined(
             f"flat fit (confidence {confidence:.2f})", confidence=confidence, explained=explained
         )
@@ -162,16 +159,16 @@ def search_lag(cost: LagCost, window: LagWindow, accept: Acceptance = Acceptance
             confidence=confidence,
             explained=explained,
         )
-    if latency < 0:
+    if curvature <= 0:
+        return LagFit.undetermined("flat fit (no curvature at the minimum)", confidence=confidence)
+    rho = _autocorrelation(cost.residuals(latency))
+    se = float(np.sqrt(max(cost0, 0.0) / (cost.n_samples * curvature) * (1 + rho) / (1 - rho)))
+    if latency < -max(accept.negative_tolerance_s, 3 * se):
         return LagFit.undetermined(
             f"best fit at a negative latency ({latency * 1000:.0f} ms): check --robot-latency and the clocks",
             confidence=confidence,
             explained=explained,
         )
-    if curvature <= 0:
-        return LagFit.undetermined("flat fit (no curvature at the minimum)", confidence=confidence)
-    rho = _autocorrelation(cost.residuals(latency))
-    se = float(np.sqrt(max(cost0, 0.0) / (cost.n_samples * curvature) * (1 + rho) / (1 - rho)))
     if se > accept.max_standard_error_s:
         return LagFit.undetermined(
             f"flat fit (standard error {se * 1000:.0f} ms)", confidence=confidence, explained=explained
