@@ -92,9 +92,9 @@ def latency(
 
     [bold]Example:[/bold] felt latency raw/ --workers 2 --json latency.json
     """
+    from feltcli.base.cores import usable_cores
     from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
     from feltcli.latency.run import LatencySettings, measure_latencies
-    from feltcli.base.cores import usable_cores
 
     if json_path is not None:
         check_no_overlap(json_path, [raw], what="--json path")

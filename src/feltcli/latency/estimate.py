@@ -82,12 +82,18 @@ class _Fold:
     eigenvalues: np.ndarray  # (k,)
 
 
-def _fold(x: np.ndarray, train: np.ndarray, test: np.ndarray) -> _Fold:
+def _fold(x: np.ndarray, train: np.ndarray, test: np.ndarray, gram: np.ndarray | None) -> _Fold:
+    """One fold's eigenbasis, centred on the training frames' mean. ``gram`` (all frames' X Xᵀ) is
+    given when there are fewer frames than features: each fold's kernel is then a centred slice of
+    it (the dual form), so the frames are multiplied once, not once per fold."""
+    if gram is not None:
+        m = gram[:, train].mean(axis=1)
+        c = float(m[train].mean())
+        centred = gram - m[:, None] - m[None, :] + c
+        e, u = np.linalg.eigh(centred[np.ix_(train, train)])
+        return _Fold(train, test, u.T, centred[np.ix_(test, train)] @ u, np.clip(e, 0.0, None))
     mean = x[train].mean(axis=0)
     xt, xv = x[train] - mean, x[test] - mean
-    if len(train) <= x.shape[1]:  # fewer frames than features: the frames' Gram matrix (dual form)
-        e, u = np.linalg.eigh(xt @ xt.T)
-        return _Fold(train, test, u.T, xv @ (xt.T @ u), np.clip(e, 0.0, None))
     e, v = np.linalg.eigh(xt.T @ xt)
     return _Fold(train, test, (xt @ v).T, xv @ v, np.clip(e, 0.0, None))
 
@@ -107,8 +113,9 @@ class RidgeLagCost:
         self.reference = reference
         self.n_samples = len(self.x)
         blocks = np.array_split(np.arange(self.n_samples), folds)
+        gram = self.x @ self.x.T if self.n_samples <= self.x.shape[1] else None
         self.folds = [
-            _fold(self.x, np.concatenate(blocks[:i] + blocks[i + 1 :]), b) for i, b in enumerate(blocks)
+            _fold(self.x, np.concatenate(blocks[:i] + blocks[i + 1 :]), b, gram) for i, b in enumerate(blocks)
         ]
         scale = float(np.mean([f.eigenvalues.mean() for f in self.folds])) or 1.0
         self.lambdas = [scale * r for r in RIDGE_LAMBDAS]
