@@ -1,0 +1,1 @@
+"""`felt latency`: the RGB and tactile latencies measured from the recordings (docs/latency.md)."""
