@@ -50,6 +50,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="true tactile latency (s) of the recordings")
     p.add_argument("--no-timestamps", action="store_true",
                    help="omit rgb_timestamps.npy (frame times come from meta.json video_start_time + PTS)")
+    p.add_argument("--clock", choices=("timestamps", "meta", "timecode", "qr"), default=DEFAULTS.clock,
+                   help="how frames are timed: rgb_timestamps.npy (+ video_start_time), video_start_time "
+                        "only, a GoPro MP4 timecode + creation_time, or a filmed QR clock (handheld)")
+    p.add_argument("--camera-clock-offset", type=float, default=DEFAULTS.camera_clock_offset_s,
+                   help="timecode: host time = camera clock + this (s); written to meta.json")
+    p.add_argument("--qr-text", choices=("epoch", "iso"), default=DEFAULTS.qr_text,
+                   help="qr: the filmed phone shows epoch seconds or ISO-8601 UTC text")
+    p.add_argument("--iso-times", action="store_true", help="tactile.json times as ISO-8601 UTC text")
+    p.add_argument("--shared-tactile", type=parse_episode_list, default=DEFAULTS.shared_tactile_episodes,
+                   help="episodes whose pads go to one session bag, RAW/tactile.json, e.g. 0,2")
     p.add_argument("--no-mask", action="store_true", help="omit mask.png")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at OUT_DIR")
     return p
@@ -64,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         dropout_episodes=args.dropout, write_rgb_timestamps=not args.no_timestamps,
         with_mask=not args.no_mask, seed=args.seed,
         rgb_latency_s=args.rgb_latency, tactile_latency_s=args.tactile_latency,
+        clock=args.clock, camera_clock_offset_s=args.camera_clock_offset, qr_text=args.qr_text,
+        iso_times=args.iso_times, shared_tactile_episodes=args.shared_tactile,
     )
     console = Console(stderr=True)
     columns = (rp.TextColumn("episodes"), rp.BarColumn(), rp.MofNCompleteColumn(), rp.TimeElapsedColumn(),

@@ -76,6 +76,15 @@ def latency(
         defaults.ROBOT_LATENCY_S, "--robot-latency", help="Robot-state latency (s): the reference."
     ),
     search: float = typer.Option(0.5, "--search", help="Search this far (s) either side of each latency."),
+    clock: str = typer.Option(
+        "auto", "--clock", help="Frame clock, as felt sync --clock: auto, timestamps, meta, timecode or qr."
+    ),
+    camera_clock_offset: float = typer.Option(
+        0.0, "--camera-clock-offset", help="Seconds added to the timecode clock (as felt sync)."
+    ),
+    qr_latency: float = typer.Option(
+        defaults.QR_LATENCY_S, "--qr-latency", help="QR clock latency (s), as felt sync."
+    ),
     workers: int = typer.Option(
         None, "--workers", "-w", help="Episodes measured in parallel. \\[default: number of cores]"
     ),
@@ -95,6 +104,7 @@ def latency(
     from feltcli.base.cores import usable_cores
     from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
     from feltcli.latency.run import LatencySettings, measure_latencies
+    from feltcli.sync.frame_clock import ClockOptions
 
     if json_path is not None:
         check_no_overlap(json_path, [raw], what="--json path")
@@ -104,6 +114,7 @@ def latency(
         tactile_latency_s=tactile_latency,
         robot_latency_s=robot_latency,
         search_s=search,
+        clock=ClockOptions(clock, camera_clock_offset, qr_latency),
     )
     names = None if episodes is None else [n.strip() for n in episodes.split(",") if n.strip()]
     bar = felt_progress(Console(stderr=True), quiet=quiet)

@@ -54,7 +54,8 @@ def _table(report: SyncReport) -> Table:
         ("fps", "right"),
         ("reason", "left"),
     ):
-        table.add_column(name, justify=justify, overflow="fold", no_wrap=name in ("episode", "status"))  # type: ignore[arg-type]
+        no_wrap = name in ("episode", "status", "clock")
+        table.add_column(name, justify=justify, overflow="fold", no_wrap=no_wrap)  # type: ignore[arg-type]
     style = {"kept": "green", "rejected": "red", "skipped": "dim"}
     for e in report.episodes:
         table.add_row(
@@ -171,6 +172,12 @@ def sync(
         f"\\[default: {defaults.IMAGE_CODEC}]",
     ),
     config: Path = typer.Option(None, "--config", help="JSON file of settings (flags given here win)."),
+    latencies: Path = typer.Option(
+        None,
+        "--latencies",
+        help="A felt latency --json report: its pooled estimates are the RGB and tactile latencies "
+        "(latency flags given here win; an episode's meta.json wins over both).",
+    ),
     block_frames: int = typer.Option(
         defaults.BLOCK_FRAMES, "--block-frames", help="Frames per written block (memory per block)."
     ),
@@ -198,6 +205,8 @@ def sync(
     if json_path is not None:
         check_no_overlap(json_path, [raw, out], what="--json path")
     check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
+    from feltcli.latency.report import read_latencies
+
     settings = settings_from(
         config,
         {
@@ -217,6 +226,7 @@ def sync(
             "aruco_detect_width": aruco_detect_width,
             "image_codec": image_codec,
         },
+        latencies=None if latencies is None else read_latencies(latencies),
     )
     progress = felt_progress(Console(stderr=True), FramesPerSecondColumn(only_marked=True), quiet=quiet)
     ranks = torchrun_ranks("cpu") if launched_by_torchrun() else contextlib.nullcontext()

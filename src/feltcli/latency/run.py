@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from feltcli.base.cores import usable_cores
-from feltcli.base.defaults import RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
+from feltcli.base.defaults import FRAME_CLOCKS, RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
 from feltcli.base.errors import ConfigError, FeltError, StoreError
-from feltcli.frames.video import frame_times, probe_video
+from feltcli.frames.video import probe_video
 from feltcli.latency.estimate import Pooled, Reference, pool_latencies, rgb_latency, tactile_latency
 from feltcli.latency.features import FeatureSettings, frame_features
 from feltcli.latency.report import EpisodeLatency, LatencyReport
@@ -34,10 +34,10 @@ from feltcli.raw.episode import (
     RawEpisode,
     find_episodes,
     read_meta,
-    read_rgb_timestamps,
     read_robot,
     read_tactile,
 )
+from feltcli.sync.frame_clock import ClockOptions, read_frame_clock
 from feltcli.sync.timeline import check_stream_times
 
 
@@ -50,12 +50,16 @@ class LatencySettings:
     robot_latency_s: float = ROBOT_LATENCY_S
     search_s: float = 0.5
     features: FeatureSettings = FeatureSettings()
+    clock: ClockOptions = ClockOptions()  # how frames are timed, as felt sync --clock
 
     def validate(self) -> LatencySettings:
         for name in ("rgb_latency_s", "tactile_latency_s", "robot_latency_s"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ConfigError(f"{name} must be a finite number of seconds >= 0, got {value}")
+        if self.clock.clock not in FRAME_CLOCKS:
+            choices = ", ".join(FRAME_CLOCKS)
+            raise ConfigError(f"unknown --clock {self.clock.clock!r}", hint=f"choose one of {choices}")
         if not 0.02 <= self.search_s <= 5.0:
             raise ConfigError(f"--search must be 0.02..5 s, got {self.search_s}")
         return self
@@ -77,10 +81,10 @@ def _measure(raw: RawEpisode, settings: LatencySettings) -> EpisodeLatency:
     meta = read_meta(raw.meta)
     tactile = read_tactile(raw.tactile())
     robot = read_robot(raw.robot())
-    # the frame-time step of prepare_episode (same calls, same order)
+    # the frame-time step of prepare_episode: the same clock, chosen the same way
     video = probe_video(raw.video)
-    stamps = read_rgb_timestamps(raw.rgb_timestamps) if raw.rgb_timestamps.exists() else None
-    received = frame_times(video, rgb_timestamps=stamps, video_start_time=meta.video_start_time)
+    clock = read_frame_clock(raw, meta, video, settings.clock.for_episode(meta))
+    received = clock.times
     for times, stream in (
         (received, "video frames"),
         (tactile.left.times, "tactile left pad"),
@@ -88,7 +92,7 @@ def _measure(raw: RawEpisode, settings: LatencySettings) -> EpisodeLatency:
         (robot.times, "robot log"),
     ):
         check_stream_times(times, stream)
-    configured = _configured(meta, settings)
+    configured = _configured(meta, settings, capture_times=clock.gives_capture_times)
     reference = Reference(
         robot.times - configured["robot_latency_s"],
         robot.gripper_width,
@@ -114,10 +118,14 @@ def _measure(raw: RawEpisode, settings: LatencySettings) -> EpisodeLatency:
     return EpisodeLatency(raw.name, rgb_fit, tactile_fit)
 
 
-def _configured(meta: EpisodeMeta, settings: LatencySettings) -> dict[str, float]:
-    """The latencies sync would use for this episode: meta.json's, else the command's."""
+def _configured(meta: EpisodeMeta, settings: LatencySettings, *, capture_times: bool) -> dict[str, float]:
+    """The latencies sync would use for this episode: meta.json's, else the command's; a clock of
+    capture times (timecode, QR) centres the RGB search on 0, as sync subtracts none."""
     keys = ("rgb_latency_s", "tactile_latency_s", "robot_latency_s")
-    return {k: getattr(settings, k) if getattr(meta, k) is None else getattr(meta, k) for k in keys}
+    configured = {k: getattr(settings, k) if getattr(meta, k) is None else getattr(meta, k) for k in keys}
+    if capture_times and meta.rgb_latency_s is None:
+        configured["rgb_latency_s"] = 0.0
+    return configured
 
 
 def select_episodes(raw_dir: str | Path, names: list[str] | None) -> list[RawEpisode]:

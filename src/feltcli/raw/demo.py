@@ -15,6 +15,7 @@ against format. The MP4 bytes are not guaranteed to be identical between runs.
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import json
 import os
 import re
@@ -30,7 +31,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from feltcli.base.defaults import RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
+from feltcli.base.defaults import QR_LATENCY_S, RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
 from feltcli.base.errors import ConfigError, FeltError
 from feltcli.raw.episode import PAD_SHAPE
 
@@ -95,6 +96,18 @@ class DemoConfig:
     write_rgb_timestamps: bool = True  # else only meta.json video_start_time (+ PTS)
     with_mask: bool = True
     seed: int = 0
+    # Handheld recordings (docs/raw-format.md, "RGB frame times"): how the frames are timed.
+    clock: str = "timestamps"  # timestamps (+ video_start_time) | meta | timecode | qr
+    camera_clock_offset_s: float = 0.0  # timecode: host time = camera clock + this (in meta.json)
+    qr_text: str = "epoch"  # qr: the filmed phone shows "epoch" seconds or "iso" UTC text
+    qr_latency_s: float = QR_LATENCY_S  # qr: the phone shows a time this long before it is filmed
+    iso_times: bool = False  # tactile.json times as ISO-8601 UTC text instead of epoch numbers
+    shared_tactile_episodes: tuple[int, ...] = ()  # their pads go to one session bag at the root
+
+    @property
+    def frame_clock(self) -> str:
+        """The clock the episodes carry (``timestamps`` without the file is ``meta``)."""
+        return "meta" if self.clock == "timestamps" and not self.write_rgb_timestamps else self.clock
 
 
 DROPOUT_S = 0.250
@@ -679,9 +692,16 @@ def _check_config(config: DemoConfig) -> str:
         raise ConfigError(f"tactile_format must be 'json' or 'npz', got {config.tactile_format!r}")
     if config.robot_format not in ("csv", "npz"):
         raise ConfigError(f"robot_format must be 'csv' or 'npz', got {config.robot_format!r}")
-    bad = [i for i in config.dropout_episodes if not 0 <= i < config.n_episodes]
-    if bad:
-        raise ConfigError(f"dropout episodes {bad} are outside 0..{config.n_episodes - 1}")
+    for name in ("dropout_episodes", "shared_tactile_episodes"):
+        bad = [i for i in getattr(config, name) if not 0 <= i < config.n_episodes]
+        if bad:
+            raise ConfigError(f"{name} {bad} are outside 0..{config.n_episodes - 1}")
+    if config.clock not in ("timestamps", "meta", "timecode", "qr"):
+        raise ConfigError(f"clock must be timestamps, meta, timecode or qr, got {config.clock!r}")
+    if config.qr_text not in ("epoch", "iso"):
+        raise ConfigError(f"qr_text must be 'epoch' or 'iso', got {config.qr_text!r}")
+    if config.shared_tactile_episodes and config.tactile_format != "json":
+        raise ConfigError("a session's shared tactile bag is a tactile.json: use tactile_format 'json'")
     encoders = {"h264": ("libx264", "h264"), "hevc": ("libx265", "hevc")}
     if config.codec not in encoders:
         raise ConfigError(f"codec must be 'h264' or 'hevc', got {config.codec!r}")
@@ -695,15 +715,20 @@ def _check_config(config: DemoConfig) -> str:
                       hint="use --codec h264, or install a PyAV wheel with libx264/libx265")
 
 
-def _write_video(path: Path, frames: Iterable[np.ndarray], config: DemoConfig, encoder: str) -> int:
+def _write_video(path: Path, frames: Iterable[np.ndarray], config: DemoConfig, encoder: str,
+                 clock: VideoClockTags | None = None) -> int:
     rate = video_rate(config.fps)
     options = {"crf": "20", "preset": "veryfast"}
     if encoder == "libx265":
         options["x265-params"] = "log-level=error"
     n = 0
     with av.open(str(path), "w") as container:
+        if clock is not None:
+            container.metadata["creation_time"] = clock.creation_time
         stream = container.add_stream(encoder, rate=rate, options=options)
         stream.width, stream.height, stream.pix_fmt = config.width, config.height, "yuv420p"
+        if clock is not None:
+            stream.metadata["timecode"] = clock.timecode  # PyAV writes it as a tmcd track too
         for frame_rgb in frames:
             frame = av.VideoFrame.from_ndarray(frame_rgb, format="rgb24")
             frame.pts = n
@@ -714,30 +739,132 @@ def _write_video(path: Path, frames: Iterable[np.ndarray], config: DemoConfig, e
     return n
 
 
-def _write_episode(folder: Path, episode: PhysicalEpisode, config: DemoConfig, encoder: str) -> None:
-    plan = episode.plan
+@dataclass(frozen=True)
+class VideoClockTags:
+    """What a GoPro writes into its MP4 for the timecode clock (UMI's timecode_util reads it)."""
+
+    timecode: str  # HH:MM:SS:FF of the first frame, frames counted at the rounded rate
+    creation_time: str  # ISO-8601 UTC; its date is the timecode's day
+
+
+def timecode_tags(first_frame_camera_s: float, fps: float) -> tuple[VideoClockTags, float]:
+    """The timecode tags of a video whose first frame the camera clock puts at ``first_frame_camera_s``,
+    and the camera time they really encode (the frame grid since midnight: at most half a frame off).
+
+    The inverse of UMI's ``timecode_to_seconds``: seconds since midnight = frames / real rate, the
+    frames written as HH:MM:SS:FF at the rounded rate (59.94 fps counts 60 a second).
+    """
+    rate = video_rate(fps)
+    midnight = float(np.floor(first_frame_camera_s / 86400.0) * 86400.0)
+    frames = int(round((first_frame_camera_s - midnight) * rate))
+    per_second = round(rate)
+    seconds, frame = divmod(frames, per_second)
+    hours, rest = divmod(seconds, 3600)
+    timecode = f"{hours:02d}:{rest // 60:02d}:{rest % 60:02d}:{frame:02d}"
+    exact = midnight + float(frames / rate)
+    created = datetime.datetime.fromtimestamp(exact, tz=datetime.UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+    return VideoClockTags(timecode, created), exact
+
+
+def _utc_text(epoch_s: float) -> str:
+    return datetime.datetime.fromtimestamp(epoch_s, tz=datetime.UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+QR_FRAMES_S = 0.5
+"""How long the QR clock is filmed at the start of a ``clock="qr"`` episode."""
+
+
+def _with_qr_clock(frames: Iterable[np.ndarray], shown_s: np.ndarray,
+                   config: DemoConfig) -> Iterator[np.ndarray]:
+    """The frames, the first :data:`QR_FRAMES_S` seconds showing a phone with the host time as a QR."""
+    encoder = cv2.QRCodeEncoder.create()
+    n_qr = max(3, int(round(QR_FRAMES_S * config.fps)))
+    for k, frame in enumerate(frames):
+        if k < n_qr:
+            text = f"{shown_s[k]:.6f}" if config.qr_text == "epoch" else _utc_text(float(shown_s[k]))
+            code = encoder.encode(text)
+            side = int(min(config.width, config.height) * 0.8)
+            scale = max(1, side // (code.shape[0] + 4))
+            big = cv2.resize(np.pad(code, 2, constant_values=255), None, fx=scale, fy=scale,
+                             interpolation=cv2.INTER_NEAREST)
+            y0, x0 = (config.height - big.shape[0]) // 2, (config.width - big.shape[1]) // 2
+            frame = frame.copy()
+            frame[y0:y0 + big.shape[0], x0:x0 + big.shape[1]] = big[..., None]
+        yield frame
+
+
+@dataclass(frozen=True)
+class _HostClock:
+    """Where an episode's physical time 0 lies on the host clock, and what the video carries."""
+
+    clock_s: float
+    video_tags: VideoClockTags | None = None
+
+
+def _host_clock(episode: PhysicalEpisode, config: DemoConfig) -> _HostClock:
+    """The host clock of the episode; for a timecode, moved (< half a frame) so that the first frame
+    lies on the camera's frame grid, as a real camera's timecode does."""
+    clock = episode.plan.clock_s
+    if config.frame_clock != "timecode":
+        return _HostClock(clock)
+    camera_first = clock + float(episode.rgb_t[0]) - config.camera_clock_offset_s
+    tags, exact = timecode_tags(camera_first, config.fps)
+    return _HostClock(clock + (exact - camera_first), tags)
+
+
+def _write_episode(folder: Path, episode: PhysicalEpisode, config: DemoConfig, encoder: str,
+                   shared_bag: dict[str, list] | None = None) -> None:
+    """One episode folder; with ``shared_bag`` its pads go into the session's bag instead."""
     folder.mkdir()
-    n = _write_video(folder / "rgb.mp4", _render_frames(episode, config), config, encoder)
+    host = _host_clock(episode, config)
+    clock = host.clock_s
+    frames = _render_frames(episode, config)
+    if config.frame_clock == "qr":
+        frames = _with_qr_clock(frames, clock + episode.rgb_t - config.qr_latency_s, config)
+    n = _write_video(folder / "rgb.mp4", frames, config, encoder, host.video_tags)
     if n != len(episode.rgb_t):  # a bug, not a user error
         raise RuntimeError(f"wrote {n} frames, expected {len(episode.rgb_t)}")
-    clock = plan.clock_s
     rgb_rx = clock + episode.rgb_t + config.rgb_latency_s
-    if config.write_rgb_timestamps:
+    if config.frame_clock == "timestamps":
         np.save(folder / "rgb_timestamps.npy", rgb_rx + episode.rgb_receive_jitter_s)
     left_rx = clock + episode.left_t + config.tactile_latency_s
     right_rx = clock + episode.right_t + config.tactile_latency_s
-    if config.tactile_format == "json":
-        def pad_topic(times: np.ndarray, values: np.ndarray) -> dict[str, list]:
-            rows = values.reshape(len(times), -1).astype(np.float64).round(4)
-            return {"times": times.tolist(), "values": rows.tolist()}
-
-        doc = {"topic:/tactile_input_left": pad_topic(left_rx, episode.left),
-               "topic:/tactile_input_right": pad_topic(right_rx, episode.right)}
+    if shared_bag is not None:
+        shared_bag[TACTILE_TOPICS[0]].append((left_rx, episode.left))
+        shared_bag[TACTILE_TOPICS[1]].append((right_rx, episode.right))
+    elif config.tactile_format == "json":
+        doc = {TACTILE_TOPICS[0]: _pad_topic(left_rx, episode.left, config),
+               TACTILE_TOPICS[1]: _pad_topic(right_rx, episode.right, config)}
         (folder / "tactile.json").write_text(json.dumps(doc))
     else:
         np.savez(folder / "tactile.npz", left_times=left_rx, left=episode.left,
                  right_times=right_rx, right=episode.right)
-    robot_rx = clock + episode.robot_t + config.robot_latency_s
+    _write_robot(folder, clock + episode.robot_t + config.robot_latency_s, episode, config)
+    _write_meta(folder, float(rgb_rx[0]), config)
+    _write_truth(folder / "truth.npz", episode, config, clock)
+
+
+TACTILE_TOPICS = ("topic:/tactile_input_left", "topic:/tactile_input_right")
+
+
+def _pad_topic(times: np.ndarray, values: np.ndarray, config: DemoConfig) -> dict[str, list]:
+    rows = values.reshape(len(times), -1).astype(np.float64).round(4)
+    stamps = [_utc_text(float(t)) for t in times] if config.iso_times else times.tolist()
+    return {"times": stamps, "values": rows.tolist()}
+
+
+def _write_session_bag(path: Path, bag: dict[str, list], config: DemoConfig) -> None:
+    """The session's one tactile bag (Touch-in-the-Wild records one per session), in time order."""
+    doc = {}
+    for topic, parts in bag.items():
+        times = np.concatenate([t for t, _ in parts])
+        values = np.concatenate([v for _, v in parts])
+        order = np.argsort(times, kind="stable")
+        doc[topic] = _pad_topic(times[order], values[order], config)
+    path.write_text(json.dumps(doc))
+
+
+def _write_robot(folder: Path, robot_rx: np.ndarray, episode: PhysicalEpisode, config: DemoConfig) -> None:
     if config.robot_format == "csv":
         table = np.column_stack([robot_rx, episode.robot_pos, episode.robot_rotvec, episode.robot_width])
         np.savetxt(folder / "robot.csv", table, fmt="%.17g", delimiter=",",
@@ -745,29 +872,39 @@ def _write_episode(folder: Path, episode: PhysicalEpisode, config: DemoConfig, e
     else:
         np.savez(folder / "robot.npz", timestamp=robot_rx, eef_pos=episode.robot_pos,
                  eef_rot_axis_angle=episode.robot_rotvec, gripper_width=episode.robot_width)
-    meta: dict[str, object] = {"video_start_time": float(rgb_rx[0])}
+
+
+def _write_meta(folder: Path, first_frame_rx: float, config: DemoConfig) -> None:
+    meta: dict[str, object] = {}
+    if config.frame_clock in ("timestamps", "meta"):
+        meta["video_start_time"] = first_frame_rx
     # Latencies go into meta.json only when they differ from the paper's, so that a `felt sync` latency
-    # flag is not silently overridden by the per-episode file.
-    for key, paper in (("rgb_latency_s", RGB_LATENCY_S), ("tactile_latency_s", TACTILE_LATENCY_S),
-                       ("robot_latency_s", ROBOT_LATENCY_S)):
+    # flag is not silently overridden by the per-episode file. A clock read from the video gives capture
+    # times: there is no RGB streaming latency to write.
+    latencies = [("tactile_latency_s", TACTILE_LATENCY_S), ("robot_latency_s", ROBOT_LATENCY_S)]
+    if config.frame_clock in ("timestamps", "meta"):
+        latencies.insert(0, ("rgb_latency_s", RGB_LATENCY_S))
+    for key, paper in latencies:
         if getattr(config, key) != paper:
             meta[key] = getattr(config, key)
+    if config.frame_clock == "timecode" and config.camera_clock_offset_s:
+        meta["camera_clock_offset_s"] = config.camera_clock_offset_s
+    if config.frame_clock == "qr" and config.qr_latency_s != QR_LATENCY_S:
+        meta["qr_latency_s"] = config.qr_latency_s
     if config.with_mask:
         _, _, mask = _smudge_alpha(config.width, config.height)
         cv2.imwrite(str(folder / "mask.png"), mask)
         meta["mask"] = "mask.png"
     (folder / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-    _write_truth(folder / "truth.npz", episode, config)
 
 
-def _write_truth(path: Path, episode: PhysicalEpisode, config: DemoConfig) -> None:
+def _write_truth(path: Path, episode: PhysicalEpisode, config: DemoConfig, clock: float) -> None:
     plan = episode.plan
     grid = np.arange(0.0, plan.duration_s, 1.0 / TRUTH_HZ)
     state = scene_state(plan, grid)
     eef_pos, eef_rotvec = robot_pose(plan, grid)
     left_state = scene_state(plan, episode.left_t)
     right_state = scene_state(plan, episode.right_t)
-    clock = plan.clock_s
     region, _, _ = _smudge_alpha(config.width, config.height)
     np.savez(
         path,
@@ -818,7 +955,8 @@ def generate_raw_dataset(out_dir: Path, config: DemoConfig = DemoConfig(), *, ov
         entries = list(out_dir.iterdir())
         if entries and not overwrite:
             raise ConfigError("folder is not empty", path=out_dir, hint="pass --overwrite to replace it")
-        foreign = [e.name for e in entries if not (e.is_dir() and _EPISODE_NAME.match(e.name))]
+        foreign = [e.name for e in entries
+                   if not (e.is_dir() and _EPISODE_NAME.match(e.name)) and e.name != "tactile.json"]
         if foreign:
             raise ConfigError(f"refusing to overwrite: holds {foreign[:3]}, not only episode_* folders",
                               path=out_dir)
@@ -830,12 +968,16 @@ def generate_raw_dataset(out_dir: Path, config: DemoConfig = DemoConfig(), *, ov
         raise FeltError(f"cannot create the dataset here: {exc.strerror}", path=out_dir.parent) from exc
     try:
         names = []
+        bag: dict[str, list] = {topic: [] for topic in TACTILE_TOPICS}
         for i in range(config.n_episodes):
             name = f"episode_{i:0{digits}d}"
-            _write_episode(partial / name, sample_episode(config, i), config, encoder)
+            shared = bag if i in config.shared_tactile_episodes else None
+            _write_episode(partial / name, sample_episode(config, i), config, encoder, shared)
             names.append(name)
             if progress is not None:
                 progress(i + 1, config.n_episodes)
+        if config.shared_tactile_episodes:
+            _write_session_bag(partial / "tactile.json", bag, config)
         if out_dir.exists():  # swap by renames, so the old dataset is never half-deleted in place
             old = partial.with_name(partial.name + "-old")
             os.replace(out_dir, old)

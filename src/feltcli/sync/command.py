@@ -25,8 +25,11 @@ if TYPE_CHECKING:
     from feltcli.base.distributed import DistContext
 
 
-def settings_from(config: Path | None, flags: Mapping[str, Any]) -> SyncSettings:
-    """Defaults ← the ``config`` JSON file ← ``flags`` (those given, i.e. not None)."""
+def settings_from(
+    config: Path | None, flags: Mapping[str, Any], *, latencies: Mapping[str, float] | None = None
+) -> SyncSettings:
+    """Defaults ← the ``config`` JSON file ← ``latencies`` (a `felt latency` report's pooled
+    estimates) ← ``flags`` (those given, i.e. not None). A per-episode ``meta.json`` still wins."""
     values: dict[str, Any] = {}
     if config is not None:
         try:
@@ -36,6 +39,7 @@ def settings_from(config: Path | None, flags: Mapping[str, Any]) -> SyncSettings
         if not isinstance(values, dict):
             raise ConfigError("the settings file must hold a JSON object", path=config)
         reject_unknown(values, field_names(SyncSettings), what="settings", path=config)
+    values.update(latencies or {})
     values.update({k: v for k, v in flags.items() if v is not None})
     try:
         return SyncSettings(**values)

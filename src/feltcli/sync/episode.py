@@ -188,20 +188,12 @@ class SyncSettings:
 
     def clock_options(self, meta: EpisodeMeta) -> ClockOptions:
         """The clock settings of one episode: its ``meta.json``'s where given, else these."""
-        return ClockOptions(
-            clock=meta.clock or self.clock,
-            camera_clock_offset_s=_first(meta.camera_clock_offset_s, self.camera_clock_offset_s),
-            qr_latency_s=_first(meta.qr_latency_s, self.qr_latency_s),
-            qr_search_s=self.qr_search_s,
-        )
+        options = ClockOptions(self.clock, self.camera_clock_offset_s, self.qr_latency_s, self.qr_search_s)
+        return options.for_episode(meta)
 
 
 _CLOCK_SETTINGS = ("clock", "camera_clock_offset_s", "qr_latency_s", "qr_search_s")
 _DEFAULT_CLOCK_SETTINGS = {name: getattr(SyncSettings, name) for name in _CLOCK_SETTINGS}
-
-
-def _first(value: float | None, default: float) -> float:
-    return default if value is None else value
 
 
 Status = Literal["kept", "rejected", "skipped"]

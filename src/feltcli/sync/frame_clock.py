@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from feltcli.base.defaults import QR_LATENCY_S, QR_SEARCH_S
 from feltcli.base.errors import InputError
 from feltcli.frames.video import VideoInfo, frame_times
 from feltcli.frames.video_clock import qr_clock, timecode_clock
@@ -53,8 +54,22 @@ class ClockOptions:
 
     clock: str = "auto"
     camera_clock_offset_s: float = 0.0
-    qr_latency_s: float = 0.09
-    qr_search_s: float = 10.0
+    qr_latency_s: float = QR_LATENCY_S
+    qr_search_s: float = QR_SEARCH_S
+
+    def for_episode(self, meta: EpisodeMeta) -> ClockOptions:
+        """These options with the episode's ``meta.json`` ``clock``, ``camera_clock_offset_s`` and
+        ``qr_latency_s`` where it sets them."""
+        return ClockOptions(
+            clock=meta.clock or self.clock,
+            camera_clock_offset_s=_given(meta.camera_clock_offset_s, self.camera_clock_offset_s),
+            qr_latency_s=_given(meta.qr_latency_s, self.qr_latency_s),
+            qr_search_s=self.qr_search_s,
+        )
+
+
+def _given(value: float | None, default: float) -> float:
+    return default if value is None else value
 
 
 def read_frame_clock(
