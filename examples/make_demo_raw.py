@@ -2,6 +2,7 @@
 
     python examples/make_demo_raw.py demo/raw
     python examples/make_demo_raw.py big/raw --episodes 40 --duration 12 --codec hevc --dropout 2,4
+    python examples/make_demo_raw.py rig/raw --rgb-latency 0.262 --tactile-latency 0.047
 
 The logic lives in feltcli.raw.demo; this script parses flags and draws a progress bar.
 """
@@ -43,8 +44,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dropout", type=parse_episode_list, default=DEFAULTS.dropout_episodes,
                    help="episodes that get a 250 ms tactile gap, e.g. 2,4")
     p.add_argument("--seed", type=int, default=DEFAULTS.seed)
+    p.add_argument("--rgb-latency", type=float, default=DEFAULTS.rgb_latency_s,
+                   help="true RGB latency (s) of the recordings (felt latency measures it back)")
+    p.add_argument("--tactile-latency", type=float, default=DEFAULTS.tactile_latency_s,
+                   help="true tactile latency (s) of the recordings")
     p.add_argument("--no-timestamps", action="store_true",
                    help="omit rgb_timestamps.npy (frame times come from meta.json video_start_time + PTS)")
+    p.add_argument("--clock", choices=("timestamps", "meta", "timecode", "qr"), default=DEFAULTS.clock,
+                   help="how frames are timed: rgb_timestamps.npy (+ video_start_time), video_start_time "
+                        "only, a GoPro MP4 timecode + creation_time, or a filmed QR clock (handheld)")
+    p.add_argument("--camera-clock-offset", type=float, default=DEFAULTS.camera_clock_offset_s,
+                   help="timecode: host time = camera clock + this (s); written to meta.json")
+    p.add_argument("--qr-text", choices=("epoch", "iso"), default=DEFAULTS.qr_text,
+                   help="qr: the filmed phone shows epoch seconds or ISO-8601 UTC text")
+    p.add_argument("--iso-times", action="store_true", help="tactile.json times as ISO-8601 UTC text")
+    p.add_argument("--shared-tactile", type=parse_episode_list, default=DEFAULTS.shared_tactile_episodes,
+                   help="episodes whose pads go to one session bag, RAW/tactile.json, e.g. 0,2")
     p.add_argument("--no-mask", action="store_true", help="omit mask.png")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at OUT_DIR")
     return p
@@ -58,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
         tactile_format=args.tactile_format, robot_format=args.robot_format,
         dropout_episodes=args.dropout, write_rgb_timestamps=not args.no_timestamps,
         with_mask=not args.no_mask, seed=args.seed,
+        rgb_latency_s=args.rgb_latency, tactile_latency_s=args.tactile_latency,
+        clock=args.clock, camera_clock_offset_s=args.camera_clock_offset, qr_text=args.qr_text,
+        iso_times=args.iso_times, shared_tactile_episodes=args.shared_tactile,
     )
     console = Console(stderr=True)
     columns = (rp.TextColumn("episodes"), rp.BarColumn(), rp.MofNCompleteColumn(), rp.TimeElapsedColumn(),

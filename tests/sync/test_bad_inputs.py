@@ -173,7 +173,7 @@ EPISODE_CASES: list[tuple[str, Callable[[Path], None], str, str]] = [
         "times_none",
         lambda e: ((e / "rgb_timestamps.npy").unlink(), (e / "meta.json").unlink()),
         "",
-        "no frame times",
+        "no frame clock: no rgb_timestamps.npy, no video_start_time, no timecode tag",
     ),
     ("tactile_bad_json", lambda e: (e / "tactile.json").write_text("{not json"), "tactile.json", "bad JSON"),
     (
@@ -248,7 +248,7 @@ EPISODE_CASES: list[tuple[str, Callable[[Path], None], str, str]] = [
         "meta_unknown_key",
         lambda e: edit_json(e / "meta.json", lambda d: d.update(fps=60)),
         "meta.json",
-        "unknown keys ['fps']",
+        "unknown keys: fps",
     ),
     (
         "meta_not_a_number",

@@ -406,7 +406,9 @@ def test_the_store_opens_with_zarr_python_2(synced) -> None:
 
 
 def test_blocks_of_an_episode_ahead_of_the_writer_are_spilled_and_written_in_order(tmp_path: Path) -> None:
-    from feltcli.sync.dataset import EpisodeReport, _InOrderWriter, _StoreWriter
+    from feltcli.sync.episode import EpisodeReport
+    from feltcli.sync.store_writer import StoreWriter
+    from feltcli.sync.workers import InOrderWriter
 
     def block(episode: int, rows: range) -> dict[str, np.ndarray]:
         return {
@@ -419,9 +421,7 @@ def test_blocks_of_an_episode_ahead_of_the_writer_are_spilled_and_written_in_ord
 
     rb = ReplayBuffer.create(tmp_path / "o.zarr")
     names = ["a", "b", "c"]
-    ordered = _InOrderWriter(
-        _StoreWriter(rb, None, {n: 4 for n in names}, 3), list(enumerate(names)), tmp_path
-    )
+    ordered = InOrderWriter(StoreWriter(rb, None, {n: 4 for n in names}, 3), list(enumerate(names)), tmp_path)
     messages = [
         ("plan", 1, 4), ("block", 1, block(1, range(0, 2))),  # b runs ahead of a: spilled
         ("plan", 2, 4), ("block", 2, block(2, range(0, 2))), ("rejected", 2, report("c", "rejected")),
@@ -449,7 +449,7 @@ def test_settings_from_a_config_file_are_checked_and_flags_win(
     config = tmp_path / "sync.json"
     config.write_text(json.dumps({"size": 64, "bogus": 1}))
     assert run_cli(["sync", str(raw_json), str(tmp_path / "a.zarr"), "--config", str(config), "-q"]) == 2
-    assert "unknown settings ['bogus']" in capsys.readouterr().err and not (tmp_path / "a.zarr").exists()
+    assert "unknown settings: bogus" in capsys.readouterr().err and not (tmp_path / "a.zarr").exists()
     config.write_text(json.dumps({"size": 64, "max_tactile_gap_s": 0.5}))
     one = tmp_path / "raw"
     one.mkdir()
@@ -473,6 +473,19 @@ def test_settings_from_a_config_file_are_checked_and_flags_win(
     assert (
         rb.row_shape("camera0_rgb") == (32, 32, 3) and rb.attrs["sync_settings"]["max_tactile_gap_s"] == 0.5
     )
+
+
+def test_shard_is_refused_under_torchrun_where_each_rank_takes_its_share(
+    raw_json: Path, tmp_path: Path
+) -> None:
+    from feltcli.base.distributed import DistContext
+    from feltcli.base.errors import ConfigError
+    from feltcli.sync.command import run_sync
+
+    rank0 = DistContext(rank=0, world_size=2, local_rank=0, local_world_size=2)
+    with pytest.raises(ConfigError, match="--shard and torchrun exclude each other"):
+        run_sync(raw_json, tmp_path / "o.zarr", SyncSettings(), shard="0/2", dist=rank0)
+    assert not (tmp_path / "o.zarr").exists()
 
 
 def _blocks_failing_in(episode: str, exc: BaseException, after_blocks: int = 1):
@@ -557,15 +570,16 @@ def test_the_next_episode_is_prepared_while_one_is_processed_and_no_further_ahea
     from concurrent.futures import ThreadPoolExecutor
 
     from feltcli.raw.episode import RawEpisode
-    from feltcli.sync.dataset import _prepared_one_ahead
+    from feltcli.sync.in_process import prepared_one_ahead
 
     prepared: list[str] = []
     monkeypatch.setattr(
-        "feltcli.sync.episode.prepare_episode", lambda raw, settings: prepared.append(raw.name) or raw.name
+        "feltcli.sync.episode.prepare_episode",
+        lambda raw, settings, shared=None: prepared.append(raw.name) or raw.name,
     )
     todo = [(i, RawEpisode(f"e{i}", Path(f"/nowhere/e{i}"))) for i in range(4)]
     with ThreadPoolExecutor(1) as pool:
-        for index, raw, result in _prepared_one_ahead(todo, SyncSettings(), pool):
+        for index, raw, result in prepared_one_ahead(todo, SyncSettings(), pool):
             assert result == raw.name == f"e{index}"
             time.sleep(0.05)  # "processing": the next one is prepared meanwhile, not the one after
             assert prepared == [f"e{i}" for i in range(min(index + 2, 4))]
@@ -580,7 +594,7 @@ def test_the_first_episode_does_not_wait_for_the_progress_estimates(
         time.sleep(2.0)
         return video.estimate_frame_count(path)
 
-    monkeypatch.setattr("feltcli.sync.dataset.estimate_frame_count", slow_estimate)
+    monkeypatch.setattr("feltcli.sync.store_writer.estimate_frame_count", slow_estimate)
     seen: list[tuple[float, SyncProgress]] = []
     started = time.perf_counter()
     report = sync_dataset(
