@@ -193,6 +193,40 @@ def test_refuses_devices_and_precisions_it_cannot_run(checkpoint: Path) -> None:
         TactileGenerator.from_checkpoint(checkpoint, cuda_graphs=True)
 
 
+def test_devices_are_auto_cpu_cuda_or_mps() -> None:
+    from feltcli.model.inference import resolve_device
+
+    assert resolve_device("auto") == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    assert resolve_device("cpu") == torch.device("cpu")
+    with pytest.raises(ConfigError, match="unsupported device 'meta'"):
+        resolve_device("meta")
+    with pytest.raises(ConfigError, match="unknown device 'gpu'"):
+        resolve_device("gpu")
+
+
+def test_precisions_mean_one_autocast_each() -> None:
+    from feltcli.model.inference import PRECISIONS, autocast_context, autocast_dtype
+
+    assert PRECISIONS == ("fp32", "bf16", "fp16")
+    assert [autocast_dtype(p) for p in PRECISIONS] == [None, torch.bfloat16, torch.float16]
+    with autocast_context(torch.device("cpu"), "bf16"):
+        assert torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+    with autocast_context(torch.device("cpu"), "fp32"):
+        assert not torch.is_autocast_enabled("cpu")
+
+
+def test_the_synced_frame_size_is_the_one_sync_writes() -> None:
+    from feltcli.base.defaults import OUTPUT_SIZE
+    from feltcli.model.inference import SYNCED_FRAME_SIZE
+
+    assert SYNCED_FRAME_SIZE == OUTPUT_SIZE == 224
+
+
+def test_unknown_outputs_are_refused_by_name(generator: TactileGenerator) -> None:
+    with pytest.raises(ConfigError, match="unknown outputs: depth"):
+        generator.infer(np.zeros((1, 224, 224, 3), np.uint8), ("pressure", "depth"))
+
+
 def test_refuses_a_checkpoint_that_is_not_a_generator(tmp_path: Path) -> None:
     other = tmp_path / "resnet.pt"
     torch.save({"format": "something-else", "model": {}}, other)

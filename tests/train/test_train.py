@@ -7,6 +7,7 @@ import json
 import os
 import shutil
 import signal
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,15 +20,13 @@ from feltcli.model.checkpoint import read_checkpoint
 from feltcli.model.generator import ABLATIONS
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.train.loop import (
-    METRIC_COLUMNS,
     TrainEvent,
     apply_overrides,
     load_config_file,
-    lr_factor,
-    parameter_groups,
     preset_config,
     train,
 )
+from feltcli.train.run_folder import METRIC_COLUMNS
 from helpers.synthetic_tactile import micro_config, synthetic_episode, write_store
 
 torch.set_num_threads(1)
@@ -107,19 +106,37 @@ def test_cache_features_needs_a_frozen_encoder_and_no_augmentation() -> None:
     assert config.train.cache_features
 
 
-def test_lr_warms_up_linearly_then_decays_by_cosine() -> None:
-    f = [lr_factor(s, warmup_steps=4, total_steps=12, min_ratio=0.0) for s in range(13)]
-    assert f[:4] == pytest.approx([0.25, 0.5, 0.75, 1.0])
-    assert f[4] == pytest.approx(1.0) and f[8] == pytest.approx(0.5) and f[12] == pytest.approx(0.0)
-    assert all(a >= b for a, b in zip(f[4:], f[5:], strict=False))
+def test_training_takes_the_generators_devices_and_precisions() -> None:
+    import feltcli.model.inference as inference
+    import feltcli.train.loop as loop
+
+    assert loop.PRECISIONS is inference.PRECISIONS == ("fp32", "bf16", "fp16")
+    assert (
+        loop.resolve_device is inference.resolve_device
+        and loop.autocast_context is inference.autocast_context
+    )
+    assert apply_overrides(preset_config("paper"), {"train": {"precision": "fp16"}}).train.precision == "fp16"
+    with pytest.raises(ConfigError, match="unknown precision 'fp8'"):
+        apply_overrides(preset_config("paper"), {"train": {"precision": "fp8"}})
 
 
-def test_weight_decay_applies_to_linear_and_conv_weights_only() -> None:
-    model = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.LayerNorm(4), torch.nn.Conv2d(4, 2, 1))
-    decay, no_decay = parameter_groups(model, 0.003)
-    assert decay["weight_decay"] == 0.003 and no_decay["weight_decay"] == 0.0
-    assert {tuple(p.shape) for p in decay["params"]} == {(4, 3), (2, 4, 1, 1)}
-    assert len(no_decay["params"]) == 4  # two biases, LayerNorm weight and bias
+def test_fp16_training_on_the_cpu_is_refused(store: Path, tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="fp16 autocast is for GPUs"):
+        train(micro_config(precision="fp16", device="cpu"), [store], tmp_path / "run")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="fp16 autocast needs a GPU")
+def test_fp16_training_scales_its_loss_and_resumes_exactly(store: Path, tmp_path: Path) -> None:
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS
+    config = micro_config(epochs=2, precision="fp16", device="cuda", deterministic=True)
+    straight = train(config, [store], tmp_path / "straight")
+    assert straight.status == "done" and all(np.isfinite(v) for v in straight.last_val.values())
+    state = read_checkpoint(tmp_path / "straight" / "last.pt")
+    assert state["grad_scaler"]["scale"] > 0
+    train(replace(config, train=replace(config.train, max_steps=5)), [store], tmp_path / "resumed")
+    train(None, [store], tmp_path / "resumed", resume=True)
+    a, b = _state(tmp_path / "straight"), _state(tmp_path / "resumed")
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 # ---------------------------------------------------------------------------------- a run

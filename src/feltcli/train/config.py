@@ -10,32 +10,24 @@ with a small decoder on 2 CPU cores in minutes. ``RunConfig.to_dict()`` is what 
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import tomllib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import torch
-
+from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 from feltcli.base.errors import ConfigError
+from feltcli.base.settings import field_names, reject_unknown
 from feltcli.model.encoder import EncoderConfig
 from feltcli.model.generator import GeneratorConfig
+from feltcli.model.inference import PRECISIONS, autocast_context, check_precision
 from feltcli.model.losses import LossConfig
-from feltcli.train.data import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, AugmentConfig
+from feltcli.train.image_augment import ImageAugmentConfig
 
 PRESETS: tuple[str, ...] = ("tiny", "paper")
-PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
-
-
-def autocast_context(device: torch.device, precision: str) -> contextlib.AbstractContextManager[Any]:
-    """The autocast a run's ``precision`` means: bf16 autocast, or none for fp32."""
-    if precision == "bf16":
-        return torch.autocast(device.type, dtype=torch.bfloat16)
-    return contextlib.nullcontext()
 
 
 @dataclass(frozen=True)
@@ -52,7 +44,7 @@ class TrainConfig:
     ema_decay: float = 0.9999
     val_every_epochs: int = 2
     val_at_start: bool = False  # also validate the untrained model (the starting point of the curve)
-    precision: str = "bf16"  # autocast dtype: "bf16" or "fp32" (no autocast)
+    precision: str = "bf16"  # autocast: "bf16", "fp16" (GPU, with loss scaling) or "fp32" (none)
     freeze_encoder: bool = True
     val_fraction: float = 0.2  # 80/20 split by episode
     seed: int = 0
@@ -72,10 +64,7 @@ class TrainConfig:
     deterministic: bool = False  # torch.use_deterministic_algorithms during the run
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise ConfigError(
-                f"unknown precision {self.precision!r}", hint=f"choose one of {', '.join(PRECISIONS)}"
-            )
+        check_precision(self.precision)
         for name in ("epochs", "batch_size", "val_every_epochs", "log_every_steps"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"train {name} must be at least 1 (got {getattr(self, name)})")
@@ -93,7 +82,7 @@ class RunConfig:
 
     preset: str
     train: TrainConfig
-    augment: AugmentConfig
+    augment: ImageAugmentConfig
     encoder: EncoderConfig
     generator: GeneratorConfig
     loss: LossConfig
@@ -128,7 +117,7 @@ class RunConfig:
         return cls(
             preset=str(values.get("preset", "custom")),
             train=_dataclass_from_dict(TrainConfig, values.get("train", {}), "train"),
-            augment=AugmentConfig.from_dict(dict(values.get("augment", {}))),
+            augment=ImageAugmentConfig.from_dict(dict(values.get("augment", {}))),
             encoder=EncoderConfig.from_dict(dict(values.get("encoder", {}))),
             generator=GeneratorConfig.from_dict(dict(values.get("generator", {}))),
             loss=LossConfig.from_dict(dict(values.get("loss", {}))),
@@ -136,12 +125,7 @@ class RunConfig:
 
 
 def _dataclass_from_dict(cls: type, values: Mapping[str, Any], section: str) -> Any:
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ConfigError(
-            f"unknown {section} settings: {', '.join(unknown)}", hint=f"known: {', '.join(sorted(known))}"
-        )
+    reject_unknown(values, field_names(cls), what=f"{section} settings")
     try:
         return cls(**values)
     except TypeError as exc:
@@ -154,7 +138,7 @@ def preset_config(name: str) -> RunConfig:
         return RunConfig(
             preset="paper",
             train=TrainConfig(),
-            augment=AugmentConfig(),
+            augment=ImageAugmentConfig(),
             encoder=EncoderConfig.dinov2_vitb14(),
             generator=GeneratorConfig.paper(),
             loss=LossConfig(),
@@ -179,7 +163,7 @@ def preset_config(name: str) -> RunConfig:
                 grad_clip_norm=1.0,
                 frame_cache_gib=2.0,
             ),
-            augment=AugmentConfig(enabled=False),
+            augment=ImageAugmentConfig(enabled=False),
             encoder=EncoderConfig.tiny_conv(),
             generator=GeneratorConfig.tiny(),  # RunConfig fits it to the encoder's tokens
             loss=LossConfig(),
@@ -205,26 +189,19 @@ def load_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
         ) from None
     if not isinstance(values, dict):
         raise ConfigError("a config file must hold a table of sections", path=path)
-    unknown = sorted(set(values) - set(CONFIG_SECTIONS) - {"preset"})
-    if unknown:
-        raise ConfigError(
-            f"unknown config section(s): {', '.join(unknown)}",
-            path=path,
-            hint=f"sections: {', '.join(CONFIG_SECTIONS)}",
-        )
+    reject_unknown(values, {*CONFIG_SECTIONS, "preset"}, what="config sections", path=path)
     return values
 
 
 def apply_overrides(config: RunConfig, overrides: Mapping[str, Mapping[str, Any]]) -> RunConfig:
     """``config`` with ``{section: {name: value}}`` overrides applied (config file, then CLI flags)."""
+    reject_unknown(overrides, {*CONFIG_SECTIONS, "preset"}, what="config sections")
     values = config.to_dict()
     for section, changes in overrides.items():
         if section == "preset":
             continue
-        if section not in CONFIG_SECTIONS or not isinstance(changes, Mapping):
-            raise ConfigError(
-                f"unknown config section {section!r}", hint=f"sections: {', '.join(CONFIG_SECTIONS)}"
-            )
+        if not isinstance(changes, Mapping):
+            raise ConfigError(f"config section {section!r} must be a table of settings (got {changes!r})")
         values[section] = {**values[section], **changes}
     return RunConfig.from_dict(values)  # RunConfig fits the generator to a changed encoder
 
@@ -247,3 +224,18 @@ def without_runtime(config: RunConfig) -> dict[str, Any]:
     for name in RUNTIME_FIELDS:
         values["train"].pop(name)
     return values
+
+
+__all__ = [
+    "CONFIG_SECTIONS",
+    "PRECISIONS",
+    "PRESETS",
+    "RUNTIME_FIELDS",
+    "RunConfig",
+    "TrainConfig",
+    "apply_overrides",
+    "autocast_context",
+    "load_config_file",
+    "preset_config",
+    "without_runtime",
+]
