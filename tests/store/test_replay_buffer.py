@@ -300,6 +300,19 @@ def test_add_key_resumes_and_is_hidden_until_finished(store_path: Path) -> None:
     assert final.key_attrs("pred")[KEY_STATE_ATTR] == {"complete": True, "rows_done": 16}
 
 
+def test_added_keys_are_told_from_recorded_ones_and_their_own_attrs_drop_the_state(store_path: Path) -> None:
+    with ReplayBuffer.create(store_path) as rb:
+        rb.add_episode(_episode(8))
+    rb = ReplayBuffer.open(store_path, "a")
+    writer = rb.add_key("pred", row_shape=(4,), dtype="float32", chunk_rows=4, attrs={"mode": "test"})
+    writer.append(np.zeros((8, 4), dtype=np.float32))
+    writer.finish()
+    final = ReplayBuffer.open(store_path)
+    assert [final.is_added_key(k) for k in ("camera0_rgb", "timestamp", "pred")] == [False, False, True]
+    assert final.public_key_attrs("pred") == {"mode": "test"}
+    assert final.key_attrs("pred") == {"mode": "test", KEY_STATE_ATTR: {"complete": True, "rows_done": 8}}
+
+
 def test_add_key_refuses_existing_keys_and_mismatched_resume(store_path: Path) -> None:
     with ReplayBuffer.create(store_path) as rb:
         rb.add_episode(_episode(8))

@@ -57,7 +57,7 @@ from feltcli.lerobot.format import (
     write_json_atomically,
 )
 from feltcli.lerobot.stats import FeatureStats, aggregate_stats, from_json, to_json
-from feltcli.store.replay_buffer import KEY_STATE_ATTR, KeyWriter, ReplayBuffer
+from feltcli.store.replay_buffer import KeyWriter, ReplayBuffer
 
 ROWS_STORE = "feltcli_rows.zarr"
 ROW_INDEX_KEY = "index"
@@ -310,7 +310,7 @@ class LeRobotTarget:
 
     def _write_dataset(self, rows: ReplayBuffer, key: str) -> dict[str, Any]:
         ds, stage = self.dataset, self.stage
-        attrs = {k: v for k, v in rows.key_attrs(key).items() if k != KEY_STATE_ATTR}
+        attrs = rows.public_key_attrs(key)
         shape, dtype = rows.row_shape(key), rows.dtype(key)
         feature = {
             "dtype": str(dtype),

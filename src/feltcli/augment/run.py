@@ -71,7 +71,7 @@ from feltcli.store.key_ranges import (
     share_step,
     write_marker,
 )
-from feltcli.store.replay_buffer import KEY_STATE_ATTR, KeyWriter, ReplayBuffer
+from feltcli.store.replay_buffer import KeyWriter, ReplayBuffer
 
 Mode = Literal["tactile", "latent"]
 LatentPool = Literal["none", "mean"]
@@ -326,7 +326,8 @@ def open_format(path: Path, config: AugmentConfig) -> tuple[AugmentConfig, Frame
 
 # ---------------------------------------------------------------------- key checks
 def is_added_key(rb: ReplayBuffer, key: str) -> bool:
-    return KEY_STATE_ATTR in rb.key_attrs(key)
+    """Kept for scripts of feltcli 0.1: :meth:`ReplayBuffer.is_added_key`."""
+    return rb.is_added_key(key)
 
 
 def check_target_key(
@@ -338,7 +339,7 @@ def check_target_key(
         raise ConfigError(f"--key {key!r} is the RGB key; choose another name")
     if key not in rb:
         return "new"
-    recorded = not is_added_key(rb, key)
+    recorded = not rb.is_added_key(key)
     state = rb.key_state(key)
     if recorded:
         raise StoreError(

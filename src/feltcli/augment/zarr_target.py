@@ -19,11 +19,10 @@ from feltcli.augment.run import (
     AugmentProgress,
     ProgressCallback,
     check_target_key,
-    is_added_key,
 )
 from feltcli.base.errors import ConfigError, InputError, StoreError
 from feltcli.base.outputs import check_no_overlap
-from feltcli.store.replay_buffer import KEY_STATE_ATTR, KeyWriter, ReplayBuffer
+from feltcli.store.replay_buffer import KeyWriter, ReplayBuffer
 
 COPY_ATTR = "feltcli_augment_copy"
 
@@ -183,8 +182,8 @@ def _open_output(
                 path=out,
                 hint="pass --resume to continue its key, --overwrite to replace it, or another --output",
             )
-    episode_keys = [k for k in source.keys() if not is_added_key(source, k) and k != skip_key]
-    added_keys = [k for k in source.keys() if is_added_key(source, k) and k != skip_key]
+    episode_keys = [k for k in source.keys() if not source.is_added_key(k) and k != skip_key]
+    added_keys = [k for k in source.keys() if source.is_added_key(k) and k != skip_key]
     if progress:
         progress(AugmentProgress("copy", 0, source.n_episodes + len(added_keys), 0))
     rb = source.copy_to(out, keys=episode_keys, overwrite=config.overwrite)
@@ -203,7 +202,7 @@ def _open_output(
 
 def _copy_added_key(source: ReplayBuffer, dest: ReplayBuffer, key: str) -> None:
     """Copy a key written by add_key (an earlier augment) with its attributes and completion marker."""
-    attrs = {k: v for k, v in source.key_attrs(key).items() if k != KEY_STATE_ATTR}
+    attrs = source.public_key_attrs(key)
     chunk = source.chunk_rows(key)
     writer = dest.add_key(
         key, row_shape=source.row_shape(key), dtype=source.dtype(key), chunk_rows=chunk, attrs=attrs

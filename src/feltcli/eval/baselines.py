@@ -28,7 +28,7 @@ import torch
 
 from feltcli.base.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 from feltcli.base.errors import CheckpointError, ConfigError, StoreError
-from feltcli.store.replay_buffer import KEY_STATE_ATTR, ReplayBuffer
+from feltcli.store.replay_buffer import ReplayBuffer
 
 DEFAULT_TACTILE_SHAPE = (12, 64)  # supplement Tab. "sensors": two 12x32 pads stored side by side
 WRITE_BLOCK_ROWS = 4096
@@ -158,7 +158,7 @@ def check_prediction_key(rb: ReplayBuffer, key: str, overwrite: bool) -> None:
     """Refuse before any work: an existing key without ``overwrite``, or recorded (episode) data."""
     if key not in rb:
         return
-    if KEY_STATE_ATTR not in rb.key_attrs(key):
+    if not rb.is_added_key(key):
         raise StoreError(
             f"key {key!r} was written with the episodes; refusing to replace recorded data",
             path=rb.path,

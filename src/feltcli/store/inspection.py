@@ -39,10 +39,10 @@ from feltcli.store.compressors import (
     is_portable,
     portable_config,
 )
+from feltcli.store.key_staging import recorded_state
 from feltcli.store.replay_buffer import (
     EPISODE_ENDS,
     JOURNAL_FILE,
-    KEY_STATE_ATTR,
     STAGING_GROUP,
     STORE_FORMAT_ATTR,
 )
@@ -193,12 +193,12 @@ def _read_episode_ends(path: Path) -> np.ndarray | None:
 def _key_info(entries: _Entries, prefix: str, name: str) -> KeyInfo:
     meta = entries.read_json(f"{prefix}/{name}/.zarray") or {}
     attrs = entries.read_json(f"{prefix}/{name}/.zattrs") or {}
-    state = attrs.get(KEY_STATE_ATTR)
+    state = recorded_state(attrs)  # None for a recorded key
     if prefix == STAGING_GROUP:
         status = (
             f"being added ({state.get('rows_done', 0) if state else 0:,}/{meta.get('shape', [0])[0]:,} rows)"
         )
-    elif isinstance(state, dict) and not state.get("complete", True):
+    elif state is not None and not state.get("complete", True):
         status = f"partly written by feltcli 0.1.0 ({state.get('rows_done', 0):,} rows)"
     else:
         status = "complete"

@@ -450,6 +450,16 @@ class ReplayBuffer:
     def key_attrs(self, key: str) -> dict[str, Any]:
         return dict(self._array(key).attrs)
 
+    def is_added_key(self, key: str) -> bool:
+        """Whether ``key`` was added to the store after its episodes (:meth:`add_key`: felt augment,
+        felt baseline) rather than recorded with them; recorded keys are never replaced."""
+        return key_staging.is_added(self._array(key).attrs)
+
+    def public_key_attrs(self, key: str) -> dict[str, Any]:
+        """The key's own attributes: :meth:`key_attrs` without felt's completion state
+        (:data:`KEY_STATE_ATTR`), what a copy of the key carries."""
+        return key_staging.without_state(self.key_attrs(key))
+
     def row_shape(self, key: str) -> tuple[int, ...]:
         return tuple(self._array(key).shape[1:])
 
@@ -583,7 +593,7 @@ class ReplayBuffer:
                     hi = min(lo + block_rows, sl.stop)
                     writer.append({k: self.read(k, lo, hi) for k in keys})
         for key in keys:
-            key_attrs = key_staging.without_state(self.key_attrs(key))
+            key_attrs = self.public_key_attrs(key)
             if key_attrs and key in out:
                 out._array(key).update_attributes(key_attrs)
         return out
