@@ -34,6 +34,7 @@ import threading
 import time
 from collections.abc import Callable, Generator
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
@@ -55,21 +56,15 @@ from feltcli.base.distributed import (
 from feltcli.base.errors import CheckpointError, ConfigError, FeltError, InputError, StoreError
 from feltcli.base.prefetch import Prefetch
 from feltcli.model.inference import PRECISIONS, TactileGenerator, check_precision
-from feltcli.store.key_ranges import (
-    RangeMarker,
-    RangeWriter,
-    RowRange,
-    done_intervals,
-    marker_path,
-    missing_intervals,
-    open_key_array,
-    plan_shares,
-    ranges_folder,
-    read_marker,
-    read_markers,
-    remove_markers,
-    share_step,
-    write_marker,
+from feltcli.store.key_ranges import RangeMarker, RangeWriter, open_key_array, ranges_folder, read_markers
+from feltcli.store.range_run import (
+    RangePlan,
+    RangeProgress,
+    finish_ranges,
+    plan_ranges,
+    rank_totals,
+    share_writers,
+    wait_for_ranges,
 )
 from feltcli.store.replay_buffer import KeyWriter, ReplayBuffer
 
@@ -549,7 +544,7 @@ def augment_store(
         inputs = run_everywhere(dist, lambda: _inspect(store, config, checkpoint, runs_dir, generator))
         rank0: dict[str, _Opened] = {}
 
-        def open_on_rank0() -> _RangePlan:
+        def open_on_rank0() -> RangePlan:
             opened = _open_key(inputs, progress, dist.world_size)
             rank0["opened"] = opened
             return _plan_ranges(opened, dist.world_size)
@@ -791,28 +786,12 @@ def _run_pipeline(
 
 
 # ---------------------------------------------------------------------- row ranges (multi-process)
-@dataclass(frozen=True)
-class _RangePlan:
-    """Rank 0's plan, sent to every rank: where to write, and each rank's row ranges."""
-
-    output_store: str
-    key: str
-    batch_size: int
-    n_rows: int
-    shares: list[list[RowRange]]  # shares[rank]
-    rows_before: int  # rows already written when this run started
-    already_complete: bool
-
-
-def _plan_ranges(opened: _Opened, world_size: int) -> _RangePlan:
-    """Rank 0, before any rank writes: the rows still missing, cut into one share per rank.
-
-    The markers are rewritten first (what is done, merged, then each new range with nothing done),
-    then the old ones removed, so a crash at any point leaves markers that still tell the truth.
-    """
+def _plan_ranges(opened: _Opened, world_size: int) -> RangePlan:
+    """Rank 0, before any rank writes: the rows still missing, one share per rank
+    (:func:`~feltcli.store.range_run.plan_ranges`); a finished key has nothing to share."""
     rb, report, writer = opened.rb, opened.report, opened.writer
     if writer is None:
-        return _RangePlan(
+        return RangePlan(
             str(rb.path) if rb is not None else report.output_store,
             report.key,
             opened.batch_size,
@@ -822,37 +801,14 @@ def _plan_ranges(opened: _Opened, world_size: int) -> _RangePlan:
             already_complete=True,
         )
     assert rb is not None
-    folder = ranges_folder(rb.path, report.key)
-    old = read_markers(folder)
-    done = done_intervals(old, writer.rows_done)
-    missing = missing_intervals(done, rb.n_steps)
-    step = share_step(writer.chunk_rows, opened.batch_size, sum(len(r) for r in missing), world_size)
-    shares = plan_shares(missing, world_size, step)
-    folder.mkdir(exist_ok=True)
-    new = [RangeMarker(r.lo, r.hi, r.hi) for r in done]
-    new += [RangeMarker(r.lo, r.hi, r.lo, rank=rank) for rank, share in enumerate(shares) for r in share]
-    for marker in new:
-        write_marker(folder, marker)
-    keep = {marker_path(folder, m.range).name for m in new}
-    for marker in old:
-        path = marker_path(folder, marker.range)
-        if path.name not in keep:
-            path.unlink(missing_ok=True)
-    report.resumed_from_row = sum(len(r) for r in done)
-    return _RangePlan(
-        str(rb.path),
-        report.key,
-        opened.batch_size,
-        rb.n_steps,
-        shares,
-        report.resumed_from_row,
-        already_complete=False,
-    )
+    plan = plan_ranges(rb.path, writer, opened.batch_size, world_size)
+    report.resumed_from_row = plan.rows_before
+    return plan
 
 
 def _augment_ranges(
     inputs: _Inputs,
-    plan: _RangePlan,
+    plan: RangePlan,
     opened: _Opened | None,
     dist: DistContext,
     progress: ProgressCallback | None,
@@ -893,27 +849,36 @@ def _augment_ranges(
     return report
 
 
+class _InferProgress:
+    """The whole run's rows, as the ``infer`` progress events of rank 0."""
+
+    def __init__(self, progress: ProgressCallback):
+        self._progress = progress
+
+    def __call__(self, done: int, total: int) -> None:
+        self._progress(AugmentProgress("infer", done, total, done))
+
+
 def _write_ranges(
     inputs: _Inputs,
-    plan: _RangePlan,
+    plan: RangePlan,
     opened: _Opened | None,
     rb: ReplayBuffer | None,
     report: AugmentReport,
     dist: DistContext,
     progress: ProgressCallback | None,
 ) -> None:
+    """This rank's ranges through the model; rank 0 then waits for every rank and finishes the key."""
     config, generator = inputs.config, inputs.generator
-    folder = ranges_folder(Path(plan.output_store), plan.key)
-    tracker = _GlobalProgress(folder, plan, progress) if dist.is_main else None
+    on_rows = None if progress is None else _InferProgress(progress)
+    tracker = RangeProgress(plan, on_rows) if dist.is_main else None
     compute_started = time.perf_counter()
     try:
         array = open_key_array(Path(plan.output_store), plan.key)
         report.chunk_rows = int(array.chunks[0])
         pipeline_seconds = 0.0
-        for row_range in plan.shares[dist.rank]:
-            marker = read_marker(marker_path(folder, row_range))
-            writer = RangeWriter(array, folder, row_range, done_to=marker.done_to, rank=dist.rank)
-            on_batch = None if tracker is None else (lambda end, committed, w=writer: tracker.update(w))
+        for writer in share_writers(array, plan, dist.rank):
+            on_batch = None if tracker is None else partial(_follow_writer, tracker, writer)
             pipeline_seconds += _run_pipeline(
                 inputs.source, config, generator, writer, plan.batch_size, inputs.dtype, report, on_batch
             )
@@ -922,105 +887,33 @@ def _write_ranges(
     except FeltError as exc:
         raise on_rank(exc, dist) from exc
     if opened is not None and opened.writer is not None:
-        assert rb is not None
-        markers = _wait_for_ranges(folder, plan, tracker)
-        _finish_ranges(rb, opened.writer, folder, inputs.target)
+        assert rb is not None and tracker is not None
+        markers = wait_for_ranges(plan, tracker, timeout_seconds())
+        finish_ranges(opened.writer, plan)
+        inputs.target.finish(rb, opened.writer)
         _report_ranks(report, markers, time.perf_counter() - compute_started)
         if progress:
             progress(AugmentProgress("infer", plan.n_rows, plan.n_rows, plan.n_rows))
 
 
-class _GlobalProgress:
-    """Rank 0's progress events for the whole run: its own writer live, the other ranks' markers ~1/s."""
-
-    def __init__(self, folder: Path, plan: _RangePlan, progress: ProgressCallback | None):
-        self._folder, self._plan, self._progress = folder, plan, progress
-        self._ranges = [r for share in plan.shares for r in share]
-        self._done = {r: 0 for r in self._ranges}
-        self._polled = 0.0
-
-    def poll(self) -> list[RangeMarker]:
-        markers = [read_marker(marker_path(self._folder, r)) for r in self._ranges]
-        for marker in markers:
-            self._done[marker.range] = marker.done_to - marker.lo
-        self._polled = time.monotonic()
-        return markers
-
-    def rows_done(self) -> int:
-        return self._plan.rows_before + sum(self._done.values())
-
-    def update(self, writer: RangeWriter | None = None) -> None:
-        if writer is not None:
-            self._done[writer.range] = writer.rows_done - writer.range.lo
-        if time.monotonic() - self._polled > 1.0:
-            self.poll()
-        if self._progress:
-            done = self.rows_done()
-            self._progress(AugmentProgress("infer", done, self._plan.n_rows, done))
-
-
-def _wait_for_ranges(folder: Path, plan: _RangePlan, tracker: _GlobalProgress | None) -> list[RangeMarker]:
-    """Rank 0 waits (reading the markers) until every rank has written its ranges.
-
-    No collective is needed: torchrun stops rank 0 if another rank dies, and a rank that stops
-    writing without dying is an error after the collective timeout.
-    """
-    assert tracker is not None
-    timeout_s = timeout_seconds()
-    last_rows, last_change = -1, time.monotonic()
-    while True:
-        markers = tracker.poll()
-        tracker.update()
-        if all(m.complete for m in markers):
-            return markers
-        rows = tracker.rows_done()
-        if rows != last_rows:
-            last_rows, last_change = rows, time.monotonic()
-        elif time.monotonic() - last_change > timeout_s:
-            late = sorted({m.rank for m in markers if not m.complete})
-            raise StoreError(
-                f"rank(s) {', '.join(map(str, late))} wrote nothing for {timeout_s:.0f} s "
-                f"({rows:,}/{plan.n_rows:,} rows written)",
-                path=folder,
-                hint="check those ranks; --resume later finishes only the missing rows",
-            )
-        time.sleep(0.2)
-
-
-def _finish_ranges(rb: ReplayBuffer, writer: KeyWriter, folder: Path, target: KeyTarget) -> None:
-    """Mark the key complete once the markers cover every row, then drop the markers."""
-    missing = missing_intervals(done_intervals(read_markers(folder), writer.rows_done), rb.n_steps)
-    if missing:
-        raise StoreError(
-            f"rows {', '.join(r.name for r in missing[:5])} of {writer.key!r} are not written",
-            path=folder,
-            hint="re-run with --resume",
-        )
-    # Every row was written by a range writer. The key's own counter says so before the markers go
-    # (a crash in between leaves a key that a resumed run finishes without computing a row), and
-    # the markers go before the key moves into data/ (they are no part of the published key).
-    writer.record_rows_done(writer.n_rows)
-    remove_markers(folder)
-    target.finish(rb, writer)
+def _follow_writer(tracker: RangeProgress, writer: RangeWriter, row_end: int, committed: int) -> None:
+    """The pipeline's ``on_batch`` of one range: rank 0's own rows count as soon as they are written."""
+    tracker.update(writer)
 
 
 def _report_ranks(report: AugmentReport, markers: list[RangeMarker], seconds: float) -> None:
     """Rank 0's report of the whole run from the markers: rows and time per rank."""
-    per_rank: dict[int, dict[str, float]] = {}
-    for marker in markers:
-        entry = per_rank.setdefault(marker.rank, {"rows": 0, "seconds": 0.0})
-        entry["rows"] += marker.rows_written
-        entry["seconds"] += marker.seconds
+    totals = rank_totals(markers)
     report.ranks = [
         {
-            "rank": rank,
-            "rows_written": int(v["rows"]),
-            "seconds": round(v["seconds"], 3),
-            "frames_per_s": v["rows"] / v["seconds"] if v["seconds"] > 0 else 0.0,
+            "rank": t.rank,
+            "rows_written": t.rows_written,
+            "seconds": round(t.seconds, 3),
+            "frames_per_s": t.rows_written / t.seconds if t.seconds > 0 else 0.0,
         }
-        for rank, v in sorted(per_rank.items())
+        for t in totals
     ]
-    total = sum(int(v["rows"]) for v in per_rank.values())
+    total = sum(t.rows_written for t in totals)
     report.rows_written = total
     report.frames_per_s = total / seconds if seconds > 0 else 0.0
 

@@ -19,9 +19,11 @@ The key itself (full length, ``complete: false``) is created beforehand by rank 
 (it is a single-writer counter); it stays a valid prefix of what is written, and rank 0 marks the
 key complete once every range is done.
 
-The code that writes rows at a chunk-aligned offset (:func:`open_key_array`, :class:`RangeWriter`)
-belongs in :class:`~feltcli.store.replay_buffer.ReplayBuffer` (which owns the layout); it is here until
-that class offers a range writer, and it is the only place outside it that opens a key's array.
+:func:`open_key_array` and :class:`RangeWriter` are the one place outside
+:class:`~feltcli.store.replay_buffer.ReplayBuffer` that opens a key's array for writing: the other
+ranks do not open the store (opening it for appending recovers unfinished writes, which only rank 0
+may do). :mod:`feltcli.store.range_run` sequences a run: rank 0's plan, every rank's writers, the
+wait and the completion.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ import numpy as np
 import zarr
 
 from feltcli.base.errors import StoreError
-from feltcli.store.replay_buffer import staged_key_folder
+from feltcli.store.layout import staged_key_folder
 
 RANGES_FOLDER = ".feltcli_ranges"
 MAX_SHARE_STEP_FRACTION = 0.25
