@@ -11,11 +11,13 @@ import json
 import os
 import re
 import zipfile
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, Literal
 
 import zarr
 
+from feltcli.base.atomic_file import write_json_atomically, write_text_atomically
 from feltcli.base.errors import StoreError
 
 _ZARR_TEMPORARY = re.compile(r"\.[0-9a-f]{32}\.partial$")
@@ -79,17 +81,11 @@ def zip_folder_store(folder: Path, zip_path: Path) -> None:
     os.replace(tmp, zip_path)
 
 
-def _write_json_atomically(path: Path, value: Any) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(value))
-    os.replace(tmp, path)
-
-
 def create_layout(folder: Path, root_attrs: dict[str, Any]) -> zarr.Group:
     """Make a new store's empty layout in ``folder``: root attributes, ``data/``, ``meta/episode_ends``."""
     # The attributes go first: a folder killed before the rest is still recognisably felt's own.
     folder.mkdir(parents=True)
-    _write_json_atomically(folder / ".zattrs", root_attrs)
+    write_json_atomically(folder / ".zattrs", root_attrs)
     root = zarr.open_group(zarr.storage.LocalStore(folder), mode="a", zarr_format=2, attributes=root_attrs)
     root.require_group("data")
     meta = root.require_group("meta")
@@ -124,6 +120,30 @@ def open_root(target: Path, mode: Literal["r", "a"]) -> tuple[zarr.Group, Path |
     return root, folder
 
 
+def rewrite_array_metadata(
+    path: Path, keys: Iterable[str], change: Callable[[dict[str, Any]], dict[str, Any]]
+) -> None:
+    """Rewrite the ``.zarray`` of each ``data/<key>`` of the format-2 store at ``path`` through ``change``.
+
+    Only those files change (the chunks keep their bytes); a folder's are replaced one by one
+    atomically, a zip is written anew beside the old one and renamed over it.
+    """
+    names = {f"data/{k}/.zarray" for k in keys}
+    if not path.is_file():
+        for name in sorted(names):
+            file = path / name
+            write_text_atomically(file, json.dumps(change(json.loads(file.read_text())), indent=2))
+        return
+    tmp = path.with_name(path.name + ".fixing")
+    with zipfile.ZipFile(path) as old, zipfile.ZipFile(tmp, "w", allowZip64=True) as new:
+        for info in old.infolist():
+            data = old.read(info)
+            if info.filename in names:
+                data = json.dumps(change(json.loads(data)), indent=2).encode()
+            new.writestr(info, data, compress_type=info.compress_type)
+    os.replace(tmp, path)
+
+
 __all__ = [
     "create_layout",
     "is_felt_store",
@@ -133,5 +153,6 @@ __all__ = [
     "ours_or_empty",
     "partial_folder",
     "remove_stale_temporaries",
+    "rewrite_array_metadata",
     "zip_folder_store",
 ]

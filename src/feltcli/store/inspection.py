@@ -39,13 +39,9 @@ from feltcli.store.compressors import (
     is_portable,
     portable_config,
 )
+from feltcli.store.container import rewrite_array_metadata
 from feltcli.store.key_staging import recorded_state
-from feltcli.store.replay_buffer import (
-    EPISODE_ENDS,
-    JOURNAL_FILE,
-    STAGING_GROUP,
-    STORE_FORMAT_ATTR,
-)
+from feltcli.store.layout import EPISODE_ENDS, JOURNAL_FILE, STAGING_GROUP, STORE_FORMAT_ATTR
 
 LoaderFamily = Literal["umi", "diffusion_policy", "touch_in_the_wild"]
 LOADER_FAMILIES: tuple[str, ...] = ("umi", "diffusion_policy", "touch_in_the_wild")
@@ -424,32 +420,17 @@ def _key_checks(ins: Inspection, wanted: dict[str, tuple[tuple[int, ...], str]])
 def fix_metadata(path: str | os.PathLike[str]) -> list[str]:
     """Rewrite the compressor configs no loader's JPEG-XL class can construct; returns the keys changed.
 
-    Only ``.zarray`` files change (the chunks are the same bytes); a folder's are replaced one by
-    one atomically, a zip is written anew beside the old one and renamed over it.
+    Only their ``.zarray`` files change, through
+    :func:`~feltcli.store.container.rewrite_array_metadata` (the chunks are the same bytes).
     """
     path = Path(path)
     ins = inspect_store(path)
     targets = [k.name for k in ins.keys if k.codec == JPEGXL_CODEC_ID and not is_portable(k.compressor)]
-    if not targets:
-        return []
-    names = {f"data/{k}/.zarray" for k in targets}
-    if ins.container == "folder":
-        for name in sorted(names):
-            file = path / name
-            meta = json.loads(file.read_text())
-            meta["compressor"] = portable_config(meta["compressor"])
-            tmp = file.with_name(f".zarray.{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(meta, indent=2))
-            os.replace(tmp, file)
-        return targets
-    tmp = path.with_name(path.name + ".fixing")
-    with zipfile.ZipFile(path) as old, zipfile.ZipFile(tmp, "w", allowZip64=True) as new:
-        for info in old.infolist():
-            data = old.read(info)
-            if info.filename in names:
-                meta = json.loads(data)
-                meta["compressor"] = portable_config(meta["compressor"])
-                data = json.dumps(meta, indent=2).encode()
-            new.writestr(info, data, compress_type=info.compress_type)
-    os.replace(tmp, path)
+    if targets:
+        rewrite_array_metadata(path, targets, _with_portable_compressor)
     return targets
+
+
+def _with_portable_compressor(meta: dict[str, Any]) -> dict[str, Any]:
+    meta["compressor"] = portable_config(meta["compressor"])
+    return meta

@@ -19,9 +19,9 @@ from typing import Literal
 import numpy as np
 import zarr
 
+from feltcli.base.atomic_file import write_json_atomically
 from feltcli.base.errors import StoreError
 from feltcli.store.array_rows import delete_rows_past, set_rows
-from feltcli.store.container import _write_json_atomically
 from feltcli.store.layout import JOURNAL_FILE
 
 
@@ -66,7 +66,7 @@ def write_journal(folder: Path | None, journal: Journal | None) -> None:
     if journal is None:
         path.unlink(missing_ok=True)
     else:
-        _write_json_atomically(path, asdict(journal))
+        write_json_atomically(path, asdict(journal))
 
 
 def committed_episode_ends(

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -38,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
+from feltcli.base.atomic_file import write_json_atomically
 from feltcli.base.errors import StoreError
 from feltcli.store.layout import staged_key_folder
 
@@ -107,10 +107,7 @@ def marker_path(folder: Path, row_range: RowRange) -> Path:
 
 def write_marker(folder: Path, marker: RangeMarker) -> None:
     """Atomically replace the range's marker (a reader sees the old or the new one, never half)."""
-    path = marker_path(folder, marker.range)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(asdict(marker)))
-    os.replace(tmp, path)
+    write_json_atomically(marker_path(folder, marker.range), asdict(marker))
 
 
 def read_marker(path: Path) -> RangeMarker:
