@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 import torch
 
+from feltcli.augment.pipeline import BlockReader
 from feltcli.augment.run import (
     AUGMENT_ATTR,
     AugmentConfig,
     AugmentProgress,
-    _BlockReader,
     augment_store,
     output_chunk_rows,
     resolve_checkpoint,
@@ -424,7 +424,7 @@ def test_reader_keeps_at_most_depth_batches_ahead_of_the_model() -> None:
 
     rb = CountingStore()
     ranges = [(lo, lo + 4) for lo in range(0, 80, 4)]
-    reader = _BlockReader(rb, ranges, workers=2, depth=3)  # type: ignore[arg-type]
+    reader = BlockReader(rb, ranges, workers=2, depth=3)  # type: ignore[arg-type]
     ahead, firsts = [], []
     for consumed, (lo, block) in enumerate(reader, start=1):
         time.sleep(0.01)  # the "model": reads would race ahead if nothing bounded them

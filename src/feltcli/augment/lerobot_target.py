@@ -31,7 +31,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from feltcli.augment.run import (
+from feltcli.augment.config import (
     AUGMENT_ATTR,
     AugmentConfig,
     ProgressCallback,

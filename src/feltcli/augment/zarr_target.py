@@ -14,17 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from feltcli.augment.run import (
-    AugmentConfig,
-    AugmentProgress,
-    ProgressCallback,
-    check_target_key,
-)
+from feltcli.augment.config import COPY_ATTR, AugmentConfig, AugmentProgress, ProgressCallback
+from feltcli.augment.key_checks import check_target_key
 from feltcli.base.errors import ConfigError, InputError, StoreError
 from feltcli.base.outputs import check_no_overlap
 from feltcli.store.replay_buffer import KeyWriter, ReplayBuffer
-
-COPY_ATTR = "feltcli_augment_copy"
 
 
 def recognises(path: Path) -> bool:

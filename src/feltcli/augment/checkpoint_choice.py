@@ -1,0 +1,95 @@
+"""Which checkpoint ``felt augment`` runs (``--checkpoint``, ``$FELT_CHECKPOINT`` or the latest
+``felt train`` run), and what the new key records about the model and the run that made it."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+from typing import Any
+
+from feltcli.augment.config import AugmentConfig
+from feltcli.base.errors import CheckpointError
+from feltcli.model.inference import TactileGenerator
+
+CHECKPOINT_ENV = "FELT_CHECKPOINT"
+DEFAULT_RUNS_DIR = Path("runs")
+
+
+def resolve_checkpoint(
+    checkpoint: str | os.PathLike[str] | None,
+    *,
+    runs_dir: str | os.PathLike[str] | None = None,
+    environ: dict[str, str] | None = None,
+) -> Path:
+    """The checkpoint to use: ``--checkpoint``, else ``$FELT_CHECKPOINT``, else ``<runs-dir>/latest/best.pt``.
+
+    ``runs/latest`` is kept by ``felt train``, so ``felt augment STORE --mode latent`` works as the
+    README writes it right after a training run.
+    """
+    env = os.environ if environ is None else environ
+    if checkpoint is not None:
+        path = Path(checkpoint)
+        if not path.is_file():
+            raise CheckpointError(
+                "no such checkpoint file", path=path, hint="pass the best.pt of a felt train run"
+            )
+        return path
+    if env.get(CHECKPOINT_ENV):
+        path = Path(env[CHECKPOINT_ENV])
+        if not path.is_file():
+            raise CheckpointError(f"${CHECKPOINT_ENV} names a file that does not exist", path=path)
+        return path
+    runs = Path(runs_dir) if runs_dir is not None else DEFAULT_RUNS_DIR
+    latest = runs / "latest"
+    if latest.exists() or latest.is_symlink():
+        from feltcli.model.checkpoint import latest_checkpoint
+
+        return latest_checkpoint(runs)  # a symlink or a text file, as felt train keeps it
+    raise CheckpointError(
+        f"no checkpoint given and no latest run in {runs}/",
+        hint=(
+            "train one first (felt train DATA.zarr --out runs/NAME --preset tiny), "
+            f"or pass --checkpoint PATH, or set ${CHECKPOINT_ENV}"
+        ),
+    )
+
+
+def file_sha256(path: Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def model_summary(generator: TactileGenerator) -> dict[str, Any]:
+    """The checkpoint's model settings worth recording next to the data they produced."""
+    summary: dict[str, Any] = {"input_size": generator.input_size, "frame_size": generator.frame_size}
+    model = generator.model
+    encoder_config = getattr(getattr(model, "encoder", None), "config", None)
+    if encoder_config is not None and hasattr(encoder_config, "to_dict"):
+        summary["encoder"] = encoder_config.to_dict()
+    generator_config = getattr(getattr(model, "generator", None), "config", None)
+    if generator_config is not None and hasattr(generator_config, "to_dict"):
+        summary["generator"] = generator_config.to_dict()
+    for name in ("preset", "kind", "version", "step", "epoch"):
+        value = generator.model_config.get(name)
+        if isinstance(value, str | int | float | bool):
+            summary[name] = value
+    return summary
+
+
+def key_settings(config: AugmentConfig, generator: TactileGenerator) -> dict[str, Any]:
+    """What the new key records about how it was made (and what a resumed run must match)."""
+    from feltcli.base.version import __version__
+
+    path = generator.checkpoint_path
+    return {
+        "checkpoint": None if path is None else str(Path(path).resolve()),
+        "checkpoint_sha256": None if path is None else file_sha256(Path(path)),
+        "mode": config.mode,
+        "latent_pool": config.latent_pool if config.mode == "latent" else None,
+        "output": config.output_kind,
+        "precision": config.precision,
+        "rgb_key": config.rgb_key,
+        "feltcli_version": __version__,
+        "model": model_summary(generator),
+    }

@@ -1,0 +1,30 @@
+"""The formats ``felt augment`` reads and writes, in the order they are tried: a LeRobot v3.0 dataset
+(:mod:`feltcli.augment.lerobot_target`), else a replay buffer (:mod:`feltcli.augment.zarr_target`).
+
+Each implements :class:`~feltcli.augment.protocols.FrameSource` and
+:class:`~feltcli.augment.protocols.KeyTarget`; a new format is a third module in :data:`FORMATS`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from feltcli.augment import lerobot_target, zarr_target
+from feltcli.augment.config import AugmentConfig
+from feltcli.augment.protocols import FrameSource, KeyTarget
+from feltcli.base.errors import InputError
+
+FORMATS = (lerobot_target, zarr_target)
+"""Modules with ``recognises(path)`` and ``open_format(path, config)``, tried in order (a replay
+buffer is what no other format recognises)."""
+
+
+def open_format(path: Path, config: AugmentConfig) -> tuple[AugmentConfig, FrameSource, KeyTarget]:
+    """The frame source and key target of ``path``, and the config with the format's key names."""
+    for module in FORMATS:
+        if module.recognises(path):
+            return module.open_format(path, config)
+    raise InputError("is neither a replay buffer nor a LeRobot dataset", path=path)  # pragma: no cover
+
+
+__all__ = ["FORMATS", "open_format"]
