@@ -26,7 +26,7 @@ from feltcli.augment.run import (
     output_chunk_rows,
     resolve_checkpoint,
 )
-from feltcli.base.errors import CheckpointError, ConfigError, InputError, StoreError
+from feltcli.base.errors import CheckpointError, ConfigError, FeltError, InputError, StoreError
 from feltcli.cli import main
 from feltcli.model.checkpoint import save_checkpoint, update_latest
 from feltcli.model.encoder import EncoderConfig, preprocess_images
@@ -466,6 +466,25 @@ def test_cli_writes_the_key_prints_a_summary_and_a_json_report(
     with pytest.raises(SystemExit) as exit_info:
         main(["augment", str(micro_store), "-c", str(micro_checkpoint), "--mode", "pressure"])
     assert exit_info.value.code == 2
+
+
+def test_the_core_writes_the_json_report_and_refuses_bad_threads_or_report_paths_before_any_work(
+    micro_store: Path, micro_checkpoint: Path, tmp_path: Path
+) -> None:
+    with pytest.raises(ConfigError, match="--threads must be at least 1"):
+        augment_store(micro_store, AugmentConfig(threads=0), checkpoint=micro_checkpoint)
+    with pytest.raises(ConfigError, match="--json path is the input"):
+        augment_store(micro_store, AugmentConfig(), checkpoint=micro_checkpoint, json_report=micro_store)
+    not_ours = tmp_path / "notes.json"
+    not_ours.write_text("{}")
+    with pytest.raises(FeltError):
+        augment_store(micro_store, AugmentConfig(), checkpoint=micro_checkpoint, json_report=not_ours)
+    assert "camera0_tactile" not in ReplayBuffer.open(micro_store)  # nothing was written
+    report_path = tmp_path / "report.json"
+    config = AugmentConfig(batch_size=8, threads=1)
+    report = augment_store(micro_store, config, checkpoint=micro_checkpoint, json_report=report_path)
+    written = json.loads(report_path.read_text())
+    assert written["felt"]["command"] == "augment" and written["n_rows"] == report.n_rows == 24
 
 
 def test_augmented_store_opens_with_zarr_python_2(micro_store: Path, micro_checkpoint: Path) -> None:

@@ -40,6 +40,7 @@ class AugmentConfig:
     read_workers: int = 2
     queue_blocks: int = 3  # decoded RGB blocks the readers keep ahead of the model
     crop: str = "center"  # camera frames (LeRobot videos): center (sync's), X0,Y0,SIDE, or none
+    threads: int | None = None  # torch CPU threads of this process; None: torch's choice
 
     def validate(self) -> None:
         if self.mode not in MODES:

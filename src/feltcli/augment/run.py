@@ -72,6 +72,8 @@ from feltcli.base.defaults import AUGMENT_BATCH_SIZE as DEFAULT_BATCH_SIZE
 from feltcli.base.defaults import AUGMENT_MODES as MODES
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LATENT_POOLS
 from feltcli.base.distributed import SINGLE_PROCESS, DistContext
+from feltcli.base.errors import ConfigError
+from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
 from feltcli.model.inference import PRECISIONS, TactileGenerator
 
 
@@ -84,6 +86,7 @@ def augment_store(
     generator: TactileGenerator | None = None,
     progress: ProgressCallback | None = None,
     dist: DistContext = SINGLE_PROCESS,
+    json_report: str | os.PathLike[str] | None = None,
 ) -> AugmentReport:
     """Add a generated-tactile or latent key to ``store`` (or to a copy at ``config.output``).
 
@@ -96,16 +99,60 @@ def augment_store(
     multi-process run: rank 0 checks everything and creates the key, every rank writes its own
     chunk-aligned row ranges (:mod:`feltcli.store.key_ranges`), rank 0 marks the key complete. Every rank
     returns a report; rank 0's covers the whole run.
+
+    ``json_report``: rank 0 writes the report there as JSON (``felt augment --json``); a path that
+    exists is refused before any work unless it is a felt report and the run resumes or overwrites.
     """
     config.validate()
+    _check_json_report(json_report, store, config, checkpoint)
+    _set_threads(config.threads)
     started = time.perf_counter()
     if dist.is_distributed:
-        return augment_across_ranks(store, config, checkpoint, runs_dir, generator, progress, dist, started)
+        report = augment_across_ranks(store, config, checkpoint, runs_dir, generator, progress, dist, started)
+    else:
+        report = _augment_one_process(store, config, checkpoint, runs_dir, generator, progress, dist, started)
+    if json_report is not None and dist.is_main:
+        write_json_report(json_report, report.to_dict(), command="augment")
+    return report
+
+
+def _augment_one_process(
+    store: str | os.PathLike[str],
+    config: AugmentConfig,
+    checkpoint: str | os.PathLike[str] | None,
+    runs_dir: str | os.PathLike[str] | None,
+    generator: TactileGenerator | None,
+    progress: ProgressCallback | None,
+    dist: DistContext,
+    started: float,
+) -> AugmentReport:
     inputs = inspect_inputs(store, config, checkpoint, runs_dir, generator)
     opened = open_key(inputs, progress, 1)
     if opened.uses_ranges:  # a key left by a multi-process run: finish its ranges
         return augment_ranges(inputs, plan_key_ranges(opened, 1), opened, dist, progress, started)
     return augment_opened(inputs, opened, progress, started)
+
+
+def _check_json_report(
+    path: str | os.PathLike[str] | None,
+    store: str | os.PathLike[str],
+    config: AugmentConfig,
+    checkpoint: str | os.PathLike[str] | None,
+) -> None:
+    if path is not None:
+        check_no_overlap(path, [store, config.output, checkpoint], what="--json path")
+    check_json_report(path, allowed=config.resume or config.overwrite, flag="--resume or --overwrite")
+
+
+def _set_threads(threads: int | None) -> None:
+    """torch's CPU threads for this process (``--threads``); None leaves torch's choice."""
+    if threads is None:
+        return
+    if threads < 1:
+        raise ConfigError(f"--threads must be at least 1 (got {threads})")
+    import torch
+
+    torch.set_num_threads(threads)
 
 
 __all__ = [

@@ -126,8 +126,6 @@ def augment(
 
     [bold]Example:[/bold] felt augment vision_only.zarr --mode latent
     """
-    import torch
-
     from feltcli.augment.run import AugmentConfig, augment_store
     from feltcli.model.inference import PRECISIONS
 
@@ -147,28 +145,9 @@ def augment(
         chunk_rows=chunk_rows,
         read_workers=read_workers,
         crop=crop,
+        threads=threads,
     )
-    config.validate()
-    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
-
-    if json_report is not None:
-        check_no_overlap(json_report, [store, output, checkpoint], what="--json path")
-    check_json_report(json_report, allowed=resume or overwrite, flag="--resume or --overwrite")
-    if threads is not None:
-        if threads < 1:
-            raise ConfigError(f"--threads must be at least 1 (got {threads})")
-        torch.set_num_threads(threads)
-    bar = felt_progress(console, FramesPerSecondColumn(), TextColumn("committed {task.fields[committed]:,}"))
-    tasks: dict[str, TaskID] = {}
-
-    def on_progress(event: AugmentProgress) -> None:
-        if not tasks:
-            bar.start()  # only once work starts, so a refusal prints as one line
-        if event.phase not in tasks:
-            label = "copying store" if event.phase == "copy" else f"{config.mode} → {config.output_key}"
-            tasks[event.phase] = bar.add_task(label, total=event.total, completed=event.done, committed=0)
-        bar.update(tasks[event.phase], completed=event.done, committed=event.committed)
-
+    bars = _ProgressBars(f"{config.mode} → {config.output_key}")
     try:
         with torchrun_ranks(device) as ctx:
             report = augment_store(
@@ -176,17 +155,40 @@ def augment(
                 config,
                 checkpoint=checkpoint,
                 runs_dir=runs_dir,
-                progress=on_progress if ctx.is_main else None,  # one progress bar: rank 0's, for all ranks
+                progress=bars if ctx.is_main else None,  # one progress bar: rank 0's, for all ranks
                 dist=ctx,
+                json_report=json_report,
             )
     finally:
-        if tasks:
-            bar.stop()
-    if not ctx.is_main:
-        return
-    _print_summary(report)
-    if json_report is not None:
-        write_json_report(json_report, report.to_dict(), command="augment")
+        bars.stop()
+    if ctx.is_main:
+        _print_summary(report)
+
+
+class _ProgressBars:
+    """One bar per phase (copying the store, then inference), started with the first event, so a
+    refusal before any work prints as one line."""
+
+    def __init__(self, infer_label: str):
+        self._infer_label = infer_label
+        self._bar = felt_progress(
+            console, FramesPerSecondColumn(), TextColumn("committed {task.fields[committed]:,}")
+        )
+        self._tasks: dict[str, TaskID] = {}
+
+    def __call__(self, event: AugmentProgress) -> None:
+        if not self._tasks:
+            self._bar.start()
+        if event.phase not in self._tasks:
+            label = "copying store" if event.phase == "copy" else self._infer_label
+            self._tasks[event.phase] = self._bar.add_task(
+                label, total=event.total, completed=event.done, committed=0
+            )
+        self._bar.update(self._tasks[event.phase], completed=event.done, committed=event.committed)
+
+    def stop(self) -> None:
+        if self._tasks:
+            self._bar.stop()
 
 
 def _print_summary(report: AugmentReport) -> None:

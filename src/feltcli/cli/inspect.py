@@ -1,5 +1,5 @@
 """`felt inspect`:
-call :func:`feltcli.store.inspection.inspect_store` (and ``fix_metadata``), print."""
+call :func:`feltcli.store.inspection.inspect_and_fix`, print."""
 
 from __future__ import annotations
 
@@ -10,8 +10,6 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
-
-FAMILIES = ("umi", "diffusion_policy", "touch_in_the_wild")
 
 
 def inspect(
@@ -36,14 +34,13 @@ def inspect(
     [bold]Example:[/bold] felt inspect demo/train.zarr --loader diffusion_policy
     """
     from feltcli.base.errors import ConfigError
-    from feltcli.store.inspection import fix_metadata, inspect_store
+    from feltcli.store.inspection import LOADER_FAMILIES, inspect_and_fix
 
-    families = tuple(loader) or FAMILIES
-    unknown = sorted(set(families) - set(FAMILIES))
+    families = tuple(loader) or LOADER_FAMILIES
+    unknown = sorted(set(families) - set(LOADER_FAMILIES))
     if unknown:
-        raise ConfigError(f"--loader {', '.join(unknown)}: choose from {', '.join(FAMILIES)}")
-    fixed = fix_metadata(store) if fix else []
-    ins = inspect_store(store)
+        raise ConfigError(f"--loader {', '.join(unknown)}: choose from {', '.join(LOADER_FAMILIES)}")
+    ins, fixed = inspect_and_fix(store, fix=fix)
     if json_out:
         typer.echo(json.dumps({**ins.to_dict(), "fixed": fixed}, indent=2, default=str))
     else:

@@ -54,7 +54,6 @@ def merge(
 
     [bold]Example:[/bold] felt merge day1.zarr day2.zarr all.zarr --order name
     """
-    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
     from feltcli.store.merge import merge_stores
 
     if len(stores) < 2:
@@ -62,18 +61,8 @@ def merge(
     *inputs, output = stores
     if order not in ("inputs", "name"):
         raise ConfigError(f"--order {order!r} is not one of inputs, name")
-    if json_path is not None:
-        check_no_overlap(json_path, stores, what="--json path")
-    check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
-    console = Console(stderr=True)
-    bar = felt_progress(console, quiet=quiet)
-    task = bar.add_task("merging episodes", total=None)
-
-    def on_progress(event: MergeProgress) -> None:
-        label = f"merging episodes ({escape(event.episode)})" if event.episode else "merging episodes"
-        bar.update(task, completed=event.episodes_done, total=event.episodes_total, description=label)
-
-    with bar:
+    bar = _MergeBar(quiet)
+    with bar.progress:
         report = merge_stores(
             inputs,
             output,
@@ -83,11 +72,24 @@ def merge(
             prefix_names=prefix_names,
             resume=resume,
             overwrite=overwrite,
-            progress=on_progress,
+            progress=bar,
+            json_path=json_path,
         )
     Console(highlight=False).print(_summary(report))
-    if json_path is not None:
-        write_json_report(json_path, report.to_dict(), command="merge")
+
+
+class _MergeBar:
+    """Episodes merged so far, with the one being copied."""
+
+    def __init__(self, quiet: bool):
+        self.progress = felt_progress(Console(stderr=True), quiet=quiet)
+        self._task = self.progress.add_task("merging episodes", total=None)
+
+    def __call__(self, event: MergeProgress) -> None:
+        label = f"merging episodes ({escape(event.episode)})" if event.episode else "merging episodes"
+        self.progress.update(
+            self._task, completed=event.episodes_done, total=event.episodes_total, description=label
+        )
 
 
 def _summary(report: MergeReport) -> Table:

@@ -417,6 +417,13 @@ def _key_checks(ins: Inspection, wanted: dict[str, tuple[tuple[int, ...], str]])
     return checks
 
 
+def inspect_and_fix(path: str | os.PathLike[str], *, fix: bool = False) -> tuple[Inspection, list[str]]:
+    """``felt inspect``: with ``fix``, first rewrite what is only metadata (:func:`fix_metadata`);
+    then the inspection, and the keys fixed."""
+    fixed = fix_metadata(path) if fix else []
+    return inspect_store(path), fixed
+
+
 def fix_metadata(path: str | os.PathLike[str]) -> list[str]:
     """Rewrite the compressor configs no loader's JPEG-XL class can construct; returns the keys changed.
 

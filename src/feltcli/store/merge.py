@@ -32,7 +32,7 @@ from typing import Any, Literal
 import numpy as np
 
 from feltcli.base.errors import ConfigError, StoreError
-from feltcli.base.outputs import check_no_overlap
+from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
 from feltcli.store.compressors import portable_config
 from feltcli.store.replay_buffer import IMAGE_CODECS, ReplayBuffer, is_image_array, make_compressor
 
@@ -235,6 +235,7 @@ def merge_stores(
     append: bool = False,
     record_sources: bool = True,
     progress: ProgressCallback | None = None,
+    json_path: str | os.PathLike[str] | None = None,
 ) -> MergeReport:
     """Write the episodes of ``inputs`` into ``output`` (see the module docstring); returns the report.
 
@@ -242,13 +243,40 @@ def merge_stores(
     resumed sharded sync adds the episodes synced since), skipping those whose names it holds.
     ``record_sources=False`` leaves out the provenance of the inputs (the part stores of a sharded
     sync are deleted afterwards: the output is then what one `felt sync` writes).
+    ``json_path``: the report is written there as JSON (``felt merge --json``); a path among the
+    stores, or one that exists and is not a felt report (unless resuming or overwriting), is
+    refused before any work.
     """
+    if json_path is not None:
+        check_no_overlap(json_path, [*inputs, output], what="--json path")
+    check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
+    report = _merge(
+        inputs, Path(output), keys, order, allow_mixed_settings, prefix_names, resume, overwrite, append,
+        record_sources, progress,
+    )  # fmt: skip
+    if json_path is not None:
+        write_json_report(json_path, report.to_dict(), command="merge")
+    return report
+
+
+def _merge(
+    inputs: Sequence[str | os.PathLike[str]],
+    output: Path,
+    keys: Sequence[str] | None,
+    order: Order,
+    allow_mixed_settings: bool,
+    prefix_names: bool,
+    resume: bool,
+    overwrite: bool,
+    append: bool,
+    record_sources: bool,
+    progress: ProgressCallback | None,
+) -> MergeReport:
     started = time.perf_counter()
     if not inputs:
         raise ConfigError("give at least one store to merge")
     if resume and overwrite:
         raise ConfigError("--resume and --overwrite exclude each other", hint="pick one")
-    output = Path(output)
     for path in inputs:
         check_no_overlap(output, [path], what="output store")
     sources = [ReplayBuffer.open(p, "r") for p in inputs]
