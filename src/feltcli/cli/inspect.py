@@ -57,9 +57,13 @@ def _size(n: int) -> str:
 
 
 def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: ANN001  (an Inspection)
-    from feltcli.store.inspection import FAMILY_NAMES
-
     console = Console(highlight=False)
+    console.print(_summary(ins, fixed))
+    console.print(_keys(ins))
+    console.print(_verdicts(ins, families))
+
+
+def _summary(ins, fixed: list[str]) -> Table:  # noqa: ANN001  (an Inspection)
     summary = Table(title=f"felt inspect {escape(ins.path)}", show_header=False, title_justify="left")
     summary.add_column(style="bold")
     summary.add_column()
@@ -97,8 +101,10 @@ def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: A
         summary.add_row("[yellow]interrupted[/yellow]", escape(json.dumps(ins.write_in_flight)))
     if fixed:
         summary.add_row("[green]fixed[/green]", "codec configs of " + ", ".join(fixed))
-    console.print(summary)
+    return summary
 
+
+def _keys(ins) -> Table:  # noqa: ANN001  (an Inspection)
     keys = Table(title="keys", title_justify="left")
     keys.add_column("key", no_wrap=True)
     keys.add_column("shape")
@@ -117,7 +123,11 @@ def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: A
             _size(key.stored_bytes),
             key.status,
         )
-    console.print(keys)
+    return keys
+
+
+def _verdicts(ins, families: tuple[str, ...]) -> Table:  # noqa: ANN001  (an Inspection)
+    from feltcli.store.inspection import FAMILY_NAMES
 
     verdicts = Table(title="loaders", title_justify="left")
     verdicts.add_column("loader")
@@ -135,7 +145,7 @@ def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: A
             lines.insert(0, "• the problems listed above")
         shown += failed
         verdicts.add_row(FAMILY_NAMES[family], mark, "\n".join(lines) or "every check passes")
-    console.print(verdicts)
+    return verdicts
 
 
 def register(app: typer.Typer) -> None:

@@ -347,6 +347,12 @@ def _common_checks(ins: Inspection, ends: np.ndarray | None) -> list[Check]:
             fix,
         )
     )
+    return checks + _key_codec_checks(ins)
+
+
+def _key_codec_checks(ins: Inspection) -> list[Check]:
+    """The keys' compressors (constructible by the loaders' classes, registered) and completeness."""
+    checks = []
     old = [k for k in ins.keys if k.codec == JPEGXL_CODEC_ID and not is_portable(k.compressor)]
     extra = sorted({p for k in old for p in k.compressor or {}} - {"id", *PORTABLE_JPEGXL_PARAMETERS})
     checks.append(

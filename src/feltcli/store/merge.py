@@ -34,7 +34,13 @@ import numpy as np
 from feltcli.base.errors import ConfigError, StoreError
 from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
 from feltcli.store.compressors import portable_config
-from feltcli.store.replay_buffer import IMAGE_CODECS, ReplayBuffer, is_image_array, make_compressor
+from feltcli.store.replay_buffer import (
+    IMAGE_CODECS,
+    EpisodeWriter,
+    ReplayBuffer,
+    is_image_array,
+    make_compressor,
+)
 
 Order = Literal["inputs", "name"]
 MERGE_ATTR = "feltcli_merge"
@@ -318,55 +324,8 @@ def _merge(
         todo = [e for e in plan if e.name not in done]
         report.episodes_skipped = len(plan) - len(todo)
         total_frames = sum(int(sources[e.source].episode_lengths[e.index]) for e in todo)
-        stats: dict[str, Any] = dict(out.attrs.get("sync_episodes", {}))
-        origin: dict[str, Any] = dict(out.attrs.get("episode_sources", {}))
-        own_settings: dict[str, Any] = dict(out.attrs.get("episode_sync_settings", {}))
-        source_stats = [rb.attrs.get("sync_episodes", {}) for rb in sources]
-        readers = [{key: _ChunkReader(rb, key) for key in chosen if key not in codecs} for rb in sources]
-        writer, in_writer = None, 0  # episodes ended in the writer, committed together
-        for n, episode in enumerate(todo):
-            rb = sources[episode.source]
-            source_name = rb.episode_names[episode.index]
-            if progress:
-                progress(MergeProgress(n, len(todo), report.frames_written, total_frames, episode.name))
-            sl = rb.episode_slice(episode.index)
-            if writer is None:
-                writer = out.episode_writer(write_in_caller=True)
-            try:
-                for lo in range(sl.start, sl.stop, BLOCK_ROWS):
-                    hi = min(lo + BLOCK_ROWS, sl.stop)
-                    block: dict[str, Any] = {}
-                    for key in chosen:
-                        if key in codecs:
-                            block[key] = rb.read_encoded_rows(key, lo, hi)
-                        else:
-                            block[key] = readers[episode.source][key].read(lo, hi)
-                    writer.append(block)
-                writer.end_episode(episode.name)
-                in_writer += 1
-                entry = source_stats[episode.source].get(source_name)
-                if entry is not None:
-                    stats[episode.name] = {**entry, "name": episode.name}
-                if record_sources:
-                    origin[episode.name] = {"store": names[episode.source], "episode": source_name}
-                if differences:
-                    own_settings[episode.name] = settings[episode.source]
-                if writer.rows_written >= COMMIT_FRAMES or n == len(todo) - 1:
-                    attrs: dict[str, Any] = {"sync_episodes": stats}
-                    if record_sources:
-                        attrs["episode_sources"] = origin
-                    if differences:
-                        attrs["episode_sync_settings"] = own_settings
-                    writer.commit(attrs=attrs)
-                    report.bytes_copied += writer.bytes_stored
-                    report.episodes_written += in_writer
-                    report.frames_written += writer.rows_written
-                    writer, in_writer = None, 0
-            except BaseException:
-                writer.abort()  # the episodes of this commit are dropped whole; the earlier ones stay
-                raise
-        if progress:
-            progress(MergeProgress(len(todo), len(todo), report.frames_written, total_frames))
+        copier = _EpisodeCopier(out, sources, chosen, codecs, settings, differences, record_sources, report)
+        copier.copy(todo, total_frames, progress)
         report.episodes = out.n_episodes
         if out.n_episodes == 0 and not out.published:
             out.discard()  # nothing to merge: no empty store left behind
@@ -377,6 +336,88 @@ def _merge(
             rb.close()
     report.seconds = time.perf_counter() - started
     return report
+
+
+class _EpisodeCopier:
+    """Copies planned episodes into the output, several short ones per commit (:data:`COMMIT_FRAMES`),
+    with their sync statistics, provenance and (mixed) settings written by the commit that adds them."""
+
+    def __init__(
+        self,
+        out: ReplayBuffer,
+        sources: list[ReplayBuffer],
+        chosen: list[str],
+        codecs: dict[str, str],
+        settings: list[dict[str, Any] | None],
+        differences: list[str],
+        record_sources: bool,
+        report: MergeReport,
+    ):
+        self._out, self._sources, self._chosen, self._codecs = out, sources, chosen, codecs
+        self._settings, self._differences, self._record_sources = settings, differences, record_sources
+        self._report = report
+        self._stats: dict[str, Any] = dict(out.attrs.get("sync_episodes", {}))
+        self._origin: dict[str, Any] = dict(out.attrs.get("episode_sources", {}))
+        self._own_settings: dict[str, Any] = dict(out.attrs.get("episode_sync_settings", {}))
+        self._source_stats = [rb.attrs.get("sync_episodes", {}) for rb in sources]
+        low_dim = [key for key in chosen if key not in codecs]
+        self._readers = [{key: _ChunkReader(rb, key) for key in low_dim} for rb in sources]
+        self._writer: EpisodeWriter | None = None
+        self._in_writer = 0  # episodes ended in the writer, committed together
+
+    def copy(self, todo: list[PlannedEpisode], total_frames: int, progress: ProgressCallback | None) -> None:
+        report = self._report
+        for n, episode in enumerate(todo):
+            if progress:
+                progress(MergeProgress(n, len(todo), report.frames_written, total_frames, episode.name))
+            if self._writer is None:
+                self._writer = self._out.episode_writer(write_in_caller=True)
+            writer = self._writer
+            try:
+                self._append(episode, writer)
+                if writer.rows_written >= COMMIT_FRAMES or n == len(todo) - 1:
+                    self._commit(writer)
+            except BaseException:
+                writer.abort()  # the episodes of this commit are dropped whole; the earlier ones stay
+                raise
+        if progress:
+            progress(MergeProgress(len(todo), len(todo), report.frames_written, total_frames))
+
+    def _append(self, episode: PlannedEpisode, writer: EpisodeWriter) -> None:
+        """The episode's rows (image chunks as they are stored), its end, and what is recorded of it."""
+        rb = self._sources[episode.source]
+        source_name = rb.episode_names[episode.index]
+        sl = rb.episode_slice(episode.index)
+        for lo in range(sl.start, sl.stop, BLOCK_ROWS):
+            hi = min(lo + BLOCK_ROWS, sl.stop)
+            block: dict[str, Any] = {}
+            for key in self._chosen:
+                if key in self._codecs:
+                    block[key] = rb.read_encoded_rows(key, lo, hi)
+                else:
+                    block[key] = self._readers[episode.source][key].read(lo, hi)
+            writer.append(block)
+        writer.end_episode(episode.name)
+        self._in_writer += 1
+        entry = self._source_stats[episode.source].get(source_name)
+        if entry is not None:
+            self._stats[episode.name] = {**entry, "name": episode.name}
+        if self._record_sources:
+            self._origin[episode.name] = {"store": str(rb.path), "episode": source_name}
+        if self._differences:
+            self._own_settings[episode.name] = self._settings[episode.source]
+
+    def _commit(self, writer: EpisodeWriter) -> None:
+        attrs: dict[str, Any] = {"sync_episodes": self._stats}
+        if self._record_sources:
+            attrs["episode_sources"] = self._origin
+        if self._differences:
+            attrs["episode_sync_settings"] = self._own_settings
+        writer.commit(attrs=attrs)
+        self._report.bytes_copied += writer.bytes_stored
+        self._report.episodes_written += self._in_writer
+        self._report.frames_written += writer.rows_written
+        self._writer, self._in_writer = None, 0
 
 
 def _open_output(
