@@ -17,16 +17,16 @@ import numpy as np
 import pytest
 import torch
 
+from feltcli.augment.pipeline import BlockReader
 from feltcli.augment.run import (
     AUGMENT_ATTR,
     AugmentConfig,
     AugmentProgress,
-    _BlockReader,
     augment_store,
     output_chunk_rows,
     resolve_checkpoint,
 )
-from feltcli.base.errors import CheckpointError, ConfigError, InputError, StoreError
+from feltcli.base.errors import CheckpointError, ConfigError, FeltError, InputError, StoreError
 from feltcli.cli import main
 from feltcli.model.checkpoint import save_checkpoint, update_latest
 from feltcli.model.encoder import EncoderConfig, preprocess_images
@@ -424,7 +424,7 @@ def test_reader_keeps_at_most_depth_batches_ahead_of_the_model() -> None:
 
     rb = CountingStore()
     ranges = [(lo, lo + 4) for lo in range(0, 80, 4)]
-    reader = _BlockReader(rb, ranges, workers=2, depth=3)  # type: ignore[arg-type]
+    reader = BlockReader(rb, ranges, workers=2, depth=3)  # type: ignore[arg-type]
     ahead, firsts = [], []
     for consumed, (lo, block) in enumerate(reader, start=1):
         time.sleep(0.01)  # the "model": reads would race ahead if nothing bounded them
@@ -466,6 +466,25 @@ def test_cli_writes_the_key_prints_a_summary_and_a_json_report(
     with pytest.raises(SystemExit) as exit_info:
         main(["augment", str(micro_store), "-c", str(micro_checkpoint), "--mode", "pressure"])
     assert exit_info.value.code == 2
+
+
+def test_the_core_writes_the_json_report_and_refuses_bad_threads_or_report_paths_before_any_work(
+    micro_store: Path, micro_checkpoint: Path, tmp_path: Path
+) -> None:
+    with pytest.raises(ConfigError, match="--threads must be at least 1"):
+        augment_store(micro_store, AugmentConfig(threads=0), checkpoint=micro_checkpoint)
+    with pytest.raises(ConfigError, match="--json path is the input"):
+        augment_store(micro_store, AugmentConfig(), checkpoint=micro_checkpoint, json_report=micro_store)
+    not_ours = tmp_path / "notes.json"
+    not_ours.write_text("{}")
+    with pytest.raises(FeltError):
+        augment_store(micro_store, AugmentConfig(), checkpoint=micro_checkpoint, json_report=not_ours)
+    assert "camera0_tactile" not in ReplayBuffer.open(micro_store)  # nothing was written
+    report_path = tmp_path / "report.json"
+    config = AugmentConfig(batch_size=8, threads=1)
+    report = augment_store(micro_store, config, checkpoint=micro_checkpoint, json_report=report_path)
+    written = json.loads(report_path.read_text())
+    assert written["felt"]["command"] == "augment" and written["n_rows"] == report.n_rows == 24
 
 
 def test_augmented_store_opens_with_zarr_python_2(micro_store: Path, micro_checkpoint: Path) -> None:

@@ -1,5 +1,5 @@
 """`felt inspect`:
-call :func:`feltcli.store.inspection.inspect_store` (and ``fix_metadata``), print."""
+call :func:`feltcli.store.inspection.inspect_and_fix`, print."""
 
 from __future__ import annotations
 
@@ -10,8 +10,6 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
-
-FAMILIES = ("umi", "diffusion_policy", "touch_in_the_wild")
 
 
 def inspect(
@@ -36,14 +34,13 @@ def inspect(
     [bold]Example:[/bold] felt inspect demo/train.zarr --loader diffusion_policy
     """
     from feltcli.base.errors import ConfigError
-    from feltcli.store.inspection import fix_metadata, inspect_store
+    from feltcli.store.inspection import LOADER_FAMILIES, inspect_and_fix
 
-    families = tuple(loader) or FAMILIES
-    unknown = sorted(set(families) - set(FAMILIES))
+    families = tuple(loader) or LOADER_FAMILIES
+    unknown = sorted(set(families) - set(LOADER_FAMILIES))
     if unknown:
-        raise ConfigError(f"--loader {', '.join(unknown)}: choose from {', '.join(FAMILIES)}")
-    fixed = fix_metadata(store) if fix else []
-    ins = inspect_store(store)
+        raise ConfigError(f"--loader {', '.join(unknown)}: choose from {', '.join(LOADER_FAMILIES)}")
+    ins, fixed = inspect_and_fix(store, fix=fix)
     if json_out:
         typer.echo(json.dumps({**ins.to_dict(), "fixed": fixed}, indent=2, default=str))
     else:
@@ -60,9 +57,13 @@ def _size(n: int) -> str:
 
 
 def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: ANN001  (an Inspection)
-    from feltcli.store.inspection import FAMILY_NAMES
-
     console = Console(highlight=False)
+    console.print(_summary(ins, fixed))
+    console.print(_keys(ins))
+    console.print(_verdicts(ins, families))
+
+
+def _summary(ins, fixed: list[str]) -> Table:  # noqa: ANN001  (an Inspection)
     summary = Table(title=f"felt inspect {escape(ins.path)}", show_header=False, title_justify="left")
     summary.add_column(style="bold")
     summary.add_column()
@@ -100,8 +101,10 @@ def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: A
         summary.add_row("[yellow]interrupted[/yellow]", escape(json.dumps(ins.write_in_flight)))
     if fixed:
         summary.add_row("[green]fixed[/green]", "codec configs of " + ", ".join(fixed))
-    console.print(summary)
+    return summary
 
+
+def _keys(ins) -> Table:  # noqa: ANN001  (an Inspection)
     keys = Table(title="keys", title_justify="left")
     keys.add_column("key", no_wrap=True)
     keys.add_column("shape")
@@ -120,7 +123,11 @@ def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: A
             _size(key.stored_bytes),
             key.status,
         )
-    console.print(keys)
+    return keys
+
+
+def _verdicts(ins, families: tuple[str, ...]) -> Table:  # noqa: ANN001  (an Inspection)
+    from feltcli.store.inspection import FAMILY_NAMES
 
     verdicts = Table(title="loaders", title_justify="left")
     verdicts.add_column("loader")
@@ -138,7 +145,7 @@ def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: A
             lines.insert(0, "• the problems listed above")
         shown += failed
         verdicts.add_row(FAMILY_NAMES[family], mark, "\n".join(lines) or "every check passes")
-    console.print(verdicts)
+    return verdicts
 
 
 def register(app: typer.Typer) -> None:

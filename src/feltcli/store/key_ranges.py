@@ -19,16 +19,17 @@ The key itself (full length, ``complete: false``) is created beforehand by rank 
 (it is a single-writer counter); it stays a valid prefix of what is written, and rank 0 marks the
 key complete once every range is done.
 
-The code that writes rows at a chunk-aligned offset (:func:`open_key_array`, :class:`RangeWriter`)
-belongs in :class:`~feltcli.store.replay_buffer.ReplayBuffer` (which owns the layout); it is here until
-that class offers a range writer, and it is the only place outside it that opens a key's array.
+:func:`open_key_array` and :class:`RangeWriter` are the one place outside
+:class:`~feltcli.store.replay_buffer.ReplayBuffer` that opens a key's array for writing: the other
+ranks do not open the store (opening it for appending recovers unfinished writes, which only rank 0
+may do). :mod:`feltcli.store.range_run` sequences a run: rank 0's plan, every rank's writers, the
+wait and the completion.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -36,8 +37,9 @@ from pathlib import Path
 import numpy as np
 import zarr
 
+from feltcli.base.atomic_file import write_json_atomically
 from feltcli.base.errors import StoreError
-from feltcli.store.replay_buffer import staged_key_folder
+from feltcli.store.layout import staged_key_folder
 
 RANGES_FOLDER = ".feltcli_ranges"
 MAX_SHARE_STEP_FRACTION = 0.25
@@ -105,10 +107,7 @@ def marker_path(folder: Path, row_range: RowRange) -> Path:
 
 def write_marker(folder: Path, marker: RangeMarker) -> None:
     """Atomically replace the range's marker (a reader sees the old or the new one, never half)."""
-    path = marker_path(folder, marker.range)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(asdict(marker)))
-    os.replace(tmp, path)
+    write_json_atomically(marker_path(folder, marker.range), asdict(marker))
 
 
 def read_marker(path: Path) -> RangeMarker:
