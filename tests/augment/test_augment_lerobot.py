@@ -14,7 +14,6 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
-from test_augment import MICRO_ENCODER, MICRO_GENERATOR, frames, make_checkpoint
 
 from feltcli.augment.lerobot_target import LeRobotFrames
 from feltcli.augment.run import AUGMENT_ATTR, AugmentConfig, augment_store
@@ -26,6 +25,7 @@ from feltcli.lerobot.format import LeRobotDir
 from feltcli.lerobot.stats import aggregate_stats, feature_stats
 from feltcli.store.replay_buffer import ReplayBuffer
 from helpers.lerobot_like_loader import LeRobotLikeDataset, decode_frames
+from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, frames, make_checkpoint
 
 SIZE = MICRO_ENCODER.img_size  # square frames the micro model takes as they are
 FPS = 10

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_augment import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint, make_store
 
 from feltcli.augment.run import AUGMENT_ATTR, AugmentConfig, AugmentProgress, augment_store
 from feltcli.base.distributed import DistContext, ReportedByRankZero
@@ -34,6 +33,7 @@ from feltcli.store.key_ranges import (
     share_step,
 )
 from feltcli.store.replay_buffer import KEY_STATE_ATTR, ReplayBuffer, staged_key_folder
+from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint, make_store
 from helpers.torchrun_launch import torchrun, worker_env, worker_pid
 
 FRAME = MICRO_ENCODER.img_size

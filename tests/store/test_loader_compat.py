@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_augment import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint
 
 from feltcli import ReplayBuffer
 from feltcli.augment.run import AugmentConfig, augment_store
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.store.replay_buffer import JOURNAL_FILE
 from feltcli.sync.dataset import SyncSettings, sync_dataset
+from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint
 from helpers.store_moments import snapshots_of
 
 ZARR2 = os.environ.get("FELT_ZARR2_PYTHON")

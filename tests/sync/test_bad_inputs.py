@@ -579,7 +579,7 @@ def test_report_and_augment_outputs_refuse_a_users_folder(
 def test_readers_never_write_and_augment_adds_only_its_key(
     store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from test_augment import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint
+    from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint
 
     before = tree_digest(store)
     assert run(["inspect", str(store), "--json"], capsys)[0] in (0, 1)
