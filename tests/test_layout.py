@@ -25,6 +25,7 @@ RANKS = {
     "sync": 4,
     "model": 4,
     "eval": 5,
+    "view": 5,
     "train": 6,
     "augment": 7,
     "cli": 8,

@@ -22,7 +22,7 @@ from rich.markup import escape
 
 from feltcli.base.errors import USER_ERROR_EXIT_CODE, FeltError
 from feltcli.base.version import __version__
-from feltcli.cli import augment, baseline, export, inspect, merge, metrics, sync, train
+from feltcli.cli import augment, baseline, export, inspect, merge, metrics, select, sync, train, view
 from feltcli.cli._help import FeltGroup
 
 app = typer.Typer(
@@ -62,6 +62,8 @@ baseline.register(app)
 inspect.register(app)
 merge.register(app)
 export.register(app)
+view.register(app)
+select.register(app)
 
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 

@@ -1,0 +1,105 @@
+"""`felt select STORE OUT`: call :func:`feltcli.view.select.select_episodes`, draw progress, print."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from feltcli.cli._content_table import THRESHOLD_HELP, parse_thresholds
+from feltcli.cli._help import FeltCommand
+from feltcli.cli._progress import felt_progress
+
+if TYPE_CHECKING:
+    from feltcli.store.merge import MergeProgress
+    from feltcli.view.select import SelectReport
+
+
+def _list(text: str | None) -> list[str] | None:
+    return None if text is None else [k.strip() for k in text.split(",") if k.strip()]
+
+
+def select(
+    store: Path = typer.Argument(
+        ..., help="Replay buffer to read (.zarr folder or .zarr.zip); never changed."
+    ),
+    out: Path = typer.Argument(..., help="New store to write (.zarr folder or .zarr.zip)."),
+    episodes: str = typer.Option(
+        None, "--episodes", help="Episodes to keep, e.g. 0-9,12. \\[default: all]", show_default=False
+    ),
+    drop_flagged: str = typer.Option(
+        None,
+        "--drop-flagged",
+        help="Drop episodes with these content flags (felt inspect --content), e.g. no-contact,frozen-rgb.",
+        show_default=False,
+    ),
+    keys: str = typer.Option(None, "--keys", help="Comma-separated keys to copy (default: all)."),
+    threshold: list[str] = typer.Option([], "--threshold", help=THRESHOLD_HELP, show_default=False),
+    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted select into OUT."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace OUT (a felt store) once it is done."),
+    json_path: Path | None = typer.Option(
+        None, "--json", help="Write the report as JSON here.", show_default=False
+    ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Write chosen episodes of a store into a new store, frames copied byte for byte as felt merge.
+
+    Refuses an empty selection or an index out of range (nothing is written then); the new store
+    records which episodes of which store it holds.
+
+    [bold]Example:[/bold] felt select demo/train.zarr clean.zarr --drop-flagged no-contact,frozen-tactile
+    """
+    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.view.content import ContentThresholds
+    from feltcli.view.select import select_episodes
+
+    thresholds = ContentThresholds.from_values(parse_thresholds(threshold))
+    if json_path is not None:
+        check_no_overlap(json_path, [store, out], what="--json path")
+    check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
+    bar = felt_progress(Console(stderr=True), quiet=quiet)
+    task = bar.add_task("copying episodes", total=None)
+
+    def on_progress(event: MergeProgress) -> None:
+        label = f"copying episodes ({escape(event.episode)})" if event.episode else "copying episodes"
+        bar.update(task, completed=event.episodes_done, total=event.episodes_total, description=label)
+
+    with bar:
+        report = select_episodes(
+            store,
+            out,
+            episodes=episodes,
+            drop_flagged=_list(drop_flagged) or (),
+            keys=_list(keys),
+            thresholds=thresholds,
+            resume=resume,
+            overwrite=overwrite,
+            progress=on_progress,
+        )
+    Console(highlight=False).print(_summary(report))
+    if json_path is not None:
+        write_json_report(json_path, report.to_dict(), command="select")
+
+
+def _summary(report: SelectReport) -> Table:
+    table = Table(title="felt select", show_header=False, title_justify="left")
+    table.add_column(style="bold")
+    table.add_column(overflow="fold")
+    table.add_row("output", escape(report.output))
+    table.add_row("from", escape(report.store))
+    shown = ", ".join(map(str, report.episodes[:20])) + (" …" if len(report.episodes) > 20 else "")
+    table.add_row("episodes", f"{len(report.episodes)} kept: {shown}")
+    for flag, indices in report.dropped.items():
+        table.add_row(f"dropped {flag}", ", ".join(map(str, indices)) or "none")
+    skipped = f", {report.episodes_skipped} already there" if report.episodes_skipped else ""
+    table.add_row("written", f"{report.episodes_written} episodes, {report.frames_written:,} frames{skipped}")
+    table.add_row("time", f"{report.seconds:.1f} s")
+    return table
+
+
+def register(app: typer.Typer) -> None:
+    app.command(name="select", cls=FeltCommand)(select)

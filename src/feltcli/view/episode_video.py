@@ -1,0 +1,389 @@
+"""`felt view`: one episode as a video a person reads at a glance, or as a contact sheet.
+
+Each frame, top to bottom: a header (episode, frame, time), the RGB frame, each tactile key as a
+heat-map strip (left | right pad, viridis, one colour scale for the whole episode and every key, so
+a generated key compares with the real one by colour), and a strip chart of the whole episode —
+the gripper width and each pad's total pressure — with a cursor at the current frame
+(Touch-in-the-Wild's matcher shows the camera above both pads for the same reason: to see whether
+touch lines up with the fingers closing).
+
+Two passes over the episode: the tactile keys and the gripper width first (the colour scale and the
+chart need the whole episode), then the frames, block by block (memory: one block). The picture of
+a frame is a pure function of its rows (:class:`EpisodeCanvas`), so a raw episode synced in memory
+and the store a `felt sync` with the same flags writes give the same pictures.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_SHAPE
+from feltcli.base.errors import ConfigError
+from feltcli.sync.episode import SyncSettings
+from feltcli.view.heatmap import PAD_COLUMNS, ColourScale, PadLayout, pad_heatmaps, put_label
+from feltcli.view.outputs import Mp4Writer, check_output, write_png
+from feltcli.view.sources import GRIPPER_KEY, EpisodeSource, frame_rate, open_source
+
+MARGIN_PX = 8
+HEADER_PX = 20
+LEFT_COLOUR = (255, 150, 50)  # left pad's curve in the strip chart (orange)
+RIGHT_COLOUR = (80, 200, 255)  # right pad's (light blue)
+GRIPPER_COLOUR = (235, 235, 235)
+CURSOR_COLOUR = (255, 60, 60)
+
+
+@dataclass(frozen=True)
+class ViewSettings:
+    """What `felt view` draws and how; the defaults fit an 80-column person's laptop screen."""
+
+    fps: float | None = None  # None: the episode's own frame rate (from its frame times)
+    rgb_key: str = DEFAULT_RGB_KEY
+    tactile_key: str = DEFAULT_TACTILE_KEY
+    extra_keys: tuple[str, ...] = ()  # more tactile-shaped keys, e.g. a generated camera0_tactile_pred
+    cell_px: int = 8  # one tactile cell is a cell_px square
+    rgb_px: int = 288  # height of the RGB frame on the canvas
+    chart_px: int = 120
+    frames: int = 8  # frames on a contact sheet
+    sheet_columns: int = 4
+    block_rows: int = 64
+
+    @property
+    def tactile_keys(self) -> tuple[str, ...]:
+        return (self.tactile_key, *(k for k in self.extra_keys if k != self.tactile_key))
+
+    def validate(self) -> ViewSettings:
+        if self.fps is not None and not self.fps > 0:
+            raise ConfigError(f"--fps must be > 0, got {self.fps}")
+        if not 2 <= self.cell_px <= 32:
+            raise ConfigError(f"the cell size must be 2..32 px, got {self.cell_px}")
+        if self.frames < 1:
+            raise ConfigError(f"--frames must be >= 1, got {self.frames}")
+        return self
+
+
+@dataclass
+class EpisodeSummary:
+    """The whole episode in numbers: per tactile key each pad's total pressure per frame, the peak
+    value over every key (the colour scale), the gripper width in mm (None without one)."""
+
+    totals: dict[str, np.ndarray]  # key -> (N, 2) float64: left, right pad sums
+    peak: float
+    gripper_mm: np.ndarray | None
+
+    @classmethod
+    def scan(cls, source: EpisodeSource, keys: Sequence[str], block_rows: int) -> EpisodeSummary:
+        gripper = source.has(GRIPPER_KEY)
+        read = [*keys, GRIPPER_KEY] if gripper else list(keys)
+        totals: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+        widths: list[np.ndarray] = []
+        peak = 0.0
+        for block in source.blocks(read, max(block_rows, 1024)):
+            for key in keys:
+                rows = _tactile_rows(block[key], key)
+                pads = rows.reshape(len(rows), TACTILE_SHAPE[0], 2, PAD_COLUMNS)
+                totals[key].append(pads.sum(axis=(1, 3), dtype=np.float64))
+                if rows.size:
+                    peak = max(peak, float(np.nanmax(rows)))
+            if gripper:
+                widths.append(np.asarray(block[GRIPPER_KEY], dtype=np.float64).reshape(-1))
+        return cls(
+            {k: np.concatenate(v) if v else np.zeros((0, 2)) for k, v in totals.items()},
+            peak,
+            np.concatenate(widths) * 1000.0 if gripper and widths else None,
+        )
+
+
+def _tactile_rows(rows: np.ndarray, key: str) -> np.ndarray:
+    if rows.shape[1:] != TACTILE_SHAPE:
+        raise ConfigError(
+            f"{key} holds {' × '.join(map(str, rows.shape[1:]))} rows, not tactile frames "
+            f"({TACTILE_SHAPE[0]} × {TACTILE_SHAPE[1]})",
+            hint="--key takes tactile-shaped keys such as camera0_tactile_pred",
+        )
+    return rows
+
+
+class StripChart:
+    """Gripper width above, both pads' total pressure below, over the whole episode; the curves
+    are drawn once and each frame gets a copy with its cursor."""
+
+    def __init__(self, summary: EpisodeSummary, key: str, width: int, height: int):
+        self.width, self.height = width, height
+        self.n = len(summary.totals[key])
+        self.x0, self.x1 = MARGIN_PX, width - MARGIN_PX
+        self.background = np.zeros((height, width, 3), dtype=np.uint8)
+        half = height // 2
+        self._panel(0, half, [(summary.gripper_mm, GRIPPER_COLOUR)], "gripper width (mm)")
+        totals = summary.totals[key]
+        curves = [(totals[:, 0], LEFT_COLOUR), (totals[:, 1], RIGHT_COLOUR)]
+        self._panel(half, height, curves, f"total pressure {key}: left, right")
+
+    def x(self, index: int | np.ndarray) -> np.ndarray:
+        """The pixel column of frame ``index``."""
+        span = max(self.n - 1, 1)
+        return np.rint(self.x0 + np.asarray(index) * (self.x1 - 1 - self.x0) / span).astype(np.int32)
+
+    def _panel(
+        self, top: int, bottom: int, curves: list[tuple[np.ndarray | None, tuple[int, int, int]]], title: str
+    ) -> None:
+        plot_top, plot_bottom = top + 16, bottom - 4
+        cv2.rectangle(self.background, (self.x0, plot_top), (self.x1 - 1, plot_bottom), (60, 60, 60), 1)
+        present = [v for v, _ in curves if v is not None and len(v)]
+        if not present:
+            put_label(self.background, f"{title}: not in this data", self.x0, top + 12)
+            return
+        low = min(float(np.nanmin(v)) for v in present)
+        high = max(float(np.nanmax(v)) for v in present)
+        put_label(self.background, f"{title}  [{low:.3g} .. {high:.3g}]", self.x0, top + 12)
+        span = high - low if high > low else 1.0
+        xs = self.x(np.arange(self.n))
+        for values, colour in curves:
+            if values is None or not len(values):
+                continue
+            level = (np.nan_to_num(values, nan=low) - low) / span
+            ys = plot_bottom - 1 - level * (plot_bottom - plot_top - 2)
+            points = np.stack([xs, np.rint(ys).astype(np.int32)], axis=1).reshape(-1, 1, 2)
+            cv2.polylines(self.background, [points], False, colour, 1, cv2.LINE_AA)
+
+    def with_cursors(self, indices: Sequence[int], *, numbered: bool = False) -> np.ndarray:
+        chart = self.background.copy()
+        for k, index in enumerate(indices):
+            x = int(self.x(index))
+            chart[:, x] = CURSOR_COLOUR
+            if numbered:
+                put_label(chart, str(k + 1), min(x + 2, self.width - 12), self.height - 6)
+        return chart
+
+
+class EpisodeCanvas:
+    """The picture of one frame; everything that does not change from frame to frame is drawn once."""
+
+    def __init__(
+        self,
+        name: str,
+        n_frames: int,
+        rgb_shape: tuple[int, ...] | None,
+        settings: ViewSettings,
+        scale: ColourScale,
+    ):
+        self.name, self.n_frames, self.settings, self.scale = name, n_frames, settings, scale
+        self.layout = PadLayout(cell_px=settings.cell_px)
+        self.width = self.layout.width + 2 * MARGIN_PX
+        self.rgb_size = None if rgb_shape is None else self._fit(rgb_shape)
+        self.rgb_top = HEADER_PX
+        self.tactile_top = self.rgb_top + (self.rgb_size[1] + MARGIN_PX if self.rgb_size else 0)
+        self.body_height = self.tactile_top + len(settings.tactile_keys) * (self.layout.height + 4)
+        self.body_height += self.body_height % 2
+        self.base = np.zeros((self.body_height, self.width, 3), dtype=np.uint8)
+
+    def _fit(self, rgb_shape: tuple[int, ...]) -> tuple[int, int]:
+        height, width = rgb_shape[:2]
+        out_h = self.settings.rgb_px
+        out_w = min(self.width - 2 * MARGIN_PX, round(width * out_h / height))
+        return out_w, out_h
+
+    def heatmap_top(self, key_index: int) -> int:
+        return self.tactile_top + key_index * (self.layout.height + 4)
+
+    def body(self, index: int, time_s: float, rows: dict[str, np.ndarray]) -> np.ndarray:
+        """Header, RGB frame and heat maps of frame ``index`` (no chart)."""
+        image = self.base.copy()
+        put_label(image, f"{self.name}   frame {index + 1}/{self.n_frames}   t {time_s:.3f} s", MARGIN_PX, 14)
+        rgb = rows.get(self.settings.rgb_key)
+        if self.rgb_size is not None and rgb is not None:
+            w, h = self.rgb_size
+            left = (self.width - w) // 2
+            image[self.rgb_top : self.rgb_top + h, left : left + w] = cv2.resize(
+                rgb, (w, h), interpolation=cv2.INTER_LINEAR
+            )
+        for k, key in enumerate(self.settings.tactile_keys):
+            top = self.heatmap_top(k)
+            strip = pad_heatmaps(rows[key], self.scale, self.layout, title=key)
+            image[top : top + self.layout.height, MARGIN_PX : MARGIN_PX + self.layout.width] = strip
+        return image
+
+
+@dataclass
+class ViewReport:
+    """What `felt view` wrote."""
+
+    output: str
+    data: str
+    episode: str
+    frames: int  # frames in the episode
+    frames_drawn: int
+    fps: float
+    width: int
+    height: int
+    colour_scale: list[float]
+    keys: list[str]
+    seconds: float = 0.0
+    contact_sheet_frames: list[int] = field(default_factory=list)
+
+    @property
+    def frames_per_second(self) -> float:
+        return self.frames_drawn / self.seconds if self.seconds > 0 else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**asdict(self), "frames_per_second": self.frames_per_second}
+
+
+ViewProgress = Callable[[int, int], None]  # (frames drawn, frames to draw)
+
+
+class EpisodeView:
+    """An opened episode with its summary, canvas and chart: ready to draw any frame."""
+
+    def __init__(self, source: EpisodeSource, settings: ViewSettings):
+        self.source, self.settings = source, settings
+        for key in settings.tactile_keys:
+            if not source.has(key):
+                raise ConfigError(
+                    f"{source.name} has no key {key!r}", hint="--key names a tactile key of DATA"
+                )
+        if source.n_frames == 0:
+            raise ConfigError(f"episode {source.name} has no frames")
+        self.times = source.frame_times
+        self.fps = settings.fps or frame_rate(self.times)
+        self.summary = EpisodeSummary.scan(source, settings.tactile_keys, settings.block_rows)
+        self.scale = ColourScale.for_peak(self.summary.peak)
+        self.rgb_key = settings.rgb_key if source.has(settings.rgb_key) else None
+        first = next(source.blocks([self.rgb_key], 1)) if self.rgb_key else None
+        rgb_shape = None if first is None else tuple(first[self.rgb_key].shape[1:])
+        self.canvas = EpisodeCanvas(source.name, source.n_frames, rgb_shape, settings, self.scale)
+        self.chart = StripChart(self.summary, settings.tactile_key, self.canvas.width, settings.chart_px)
+
+    @property
+    def read_keys(self) -> list[str]:
+        return [*([self.rgb_key] if self.rgb_key else []), *self.settings.tactile_keys]
+
+    def frame(self, index: int, rows: dict[str, np.ndarray]) -> np.ndarray:
+        """The whole picture of frame ``index`` (``rows``: that frame's row of each read key)."""
+        body = self.canvas.body(index, float(self.times[index] - self.times[0]), rows)
+        return np.concatenate([body, self.chart.with_cursors([index])], axis=0)
+
+    def report(self, output: Path, data: str, frames_drawn: int) -> ViewReport:
+        return ViewReport(
+            output=str(output),
+            data=data,
+            episode=self.source.name,
+            frames=self.source.n_frames,
+            frames_drawn=frames_drawn,
+            fps=round(self.fps, 6),
+            width=self.canvas.width,
+            height=self.canvas.body_height + self.chart.height,
+            colour_scale=[self.scale.low, self.scale.high],
+            keys=self.read_keys,
+        )
+
+
+def _rows_of(block: dict[str, np.ndarray], k: int) -> dict[str, np.ndarray]:
+    return {key: rows[k] for key, rows in block.items()}
+
+
+def write_video(view: EpisodeView, out: Path, progress: ViewProgress | None = None) -> int:
+    """Every frame of the episode into ``out`` (MP4); returns the frames written.
+
+    The source reads (decodes) ahead of the drawing and encoding (see :mod:`feltcli.view.sources`).
+    """
+    n = view.source.n_frames
+    blocks = view.source.blocks(view.read_keys, view.settings.block_rows)
+    index = 0
+    size = (view.canvas.width, view.canvas.body_height + view.chart.height)
+    with Mp4Writer(out, fps=view.fps, width=size[0], height=size[1]) as writer:
+        for block in blocks:
+            for k in range(len(next(iter(block.values())))):
+                writer.write(view.frame(index, _rows_of(block, k)))
+                index += 1
+            if progress:
+                progress(index, n)
+    return index
+
+
+def sheet_indices(n_frames: int, count: int) -> list[int]:
+    """``count`` frames spread evenly from the first to the last (fewer when the episode is shorter)."""
+    return sorted({int(i) for i in np.rint(np.linspace(0, n_frames - 1, min(count, n_frames)))})
+
+
+def write_contact_sheet(view: EpisodeView, out: Path, progress: ViewProgress | None = None) -> list[int]:
+    """``settings.frames`` evenly spaced frames in a grid, one strip chart under all of them with a
+    numbered cursor per frame; returns the frame indices shown."""
+    chosen = sheet_indices(view.source.n_frames, view.settings.frames)
+    wanted = set(chosen)
+    tiles: dict[int, np.ndarray] = {}
+    index = 0
+    for block in view.source.blocks(view.read_keys, view.settings.block_rows):
+        for k in range(len(next(iter(block.values())))):
+            if index in wanted:
+                time_s = float(view.times[index] - view.times[0])
+                tiles[index] = view.canvas.body(index, time_s, _rows_of(block, k))
+                put_label(tiles[index], str(chosen.index(index) + 1), view.canvas.width - 20, 14, scale=0.5)
+                if progress:
+                    progress(len(tiles), len(chosen))
+            index += 1
+        if len(tiles) == len(chosen):
+            break
+    columns = min(view.settings.sheet_columns, len(chosen))
+    blank = np.zeros_like(tiles[chosen[0]])
+    padded = chosen + [-1] * (-len(chosen) % columns)  # the last row filled with blank tiles
+    rows = [
+        np.concatenate([tiles.get(i, blank) for i in padded[r : r + columns]], axis=1)
+        for r in range(0, len(padded), columns)
+    ]
+    chart = StripChart(view.summary, view.settings.tactile_key, rows[0].shape[1], view.settings.chart_px)
+    write_png(out, np.concatenate([*rows, chart.with_cursors(chosen, numbered=True)], axis=0))
+    return chosen
+
+
+def view_episode(
+    data: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    episode: int = 0,
+    settings: ViewSettings = ViewSettings(),
+    sync_settings: SyncSettings | None = None,
+    contact_sheet: bool = False,
+    overwrite: bool = False,
+    progress: ViewProgress | None = None,
+) -> ViewReport:
+    """Draw episode ``episode`` of ``data`` (a store, a LeRobot dataset or one raw episode folder,
+    synced in memory with ``sync_settings``) into ``out``: an MP4, or with ``contact_sheet`` a PNG."""
+    started = time.perf_counter()
+    settings = settings.validate()
+    out = Path(out)
+    check_output(out, overwrite=overwrite)
+    source = open_source(data, episode, settings=sync_settings)
+    try:
+        view = EpisodeView(source, settings)
+        if contact_sheet:
+            chosen = write_contact_sheet(view, out, progress)
+            report = view.report(out, str(data), len(chosen))
+            report.contact_sheet_frames = chosen
+        else:
+            report = view.report(out, str(data), write_video(view, out, progress))
+    finally:
+        source.close()
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+__all__ = [
+    "EpisodeCanvas",
+    "EpisodeSummary",
+    "EpisodeView",
+    "StripChart",
+    "ViewReport",
+    "ViewSettings",
+    "sheet_indices",
+    "view_episode",
+    "write_contact_sheet",
+    "write_video",
+]

@@ -1,0 +1,123 @@
+"""The files `felt view` writes: an H.264 MP4 (PyAV) or a PNG contact sheet.
+
+Each is marked as felt's (the MP4's ``comment`` tag, a PNG text chunk), written next to its target
+under a temporary name and moved into place when complete, so an interrupted view leaves no half
+file and ``--overwrite`` replaces only a file felt wrote (felt's output rules,
+:mod:`feltcli.base.outputs`).
+"""
+
+from __future__ import annotations
+
+import os
+from fractions import Fraction
+from pathlib import Path
+from types import TracebackType
+
+import av
+import numpy as np
+from PIL import Image, PngImagePlugin
+
+from feltcli.base.errors import ConfigError
+from feltcli.base.outputs import check_replaceable, replace_path
+
+MARKER = "felt view"
+"""The MP4 ``comment`` tag and the PNG ``Software`` text of every file `felt view` writes."""
+H264_PRESET = "veryfast"
+"""x264 speed preset: a 544-px-wide canvas encodes at several hundred frames/s on one core, so the
+encoder is not what limits `felt view` (bench/view_bench.py)."""
+H264_CRF = 18
+
+
+def is_felt_view_file(path: Path) -> bool:
+    """An MP4 or PNG that `felt view` wrote (it carries :data:`MARKER`)."""
+    # by content, not by name: a file set aside while it is replaced ends in ".replaced"
+    if not path.is_file():
+        return False
+    try:
+        with Image.open(path) as image:
+            return image.info.get("Software") == MARKER
+    except Exception:  # not a picture PIL reads: perhaps a video
+        pass
+    try:
+        with av.open(str(path)) as container:
+            return container.metadata.get("comment") == MARKER
+    except Exception:  # not a readable picture or video: not ours
+        return False
+
+
+def check_output(path: Path, *, overwrite: bool) -> None:
+    """Before any work: refuse an existing ``path`` unless ``--overwrite`` and felt wrote it."""
+    check_replaceable(path, allowed=overwrite, is_ours=is_felt_view_file, kind="felt view file")
+
+
+def _temporary(path: Path) -> Path:
+    return path.with_name(f".{path.stem}.{os.getpid()}.partial{path.suffix}")
+
+
+class Mp4Writer:
+    """RGB frames of one size into an H.264 MP4 at ``fps`` (frame ``i`` at ``i / fps``)."""
+
+    def __init__(self, path: Path, *, fps: float, width: int, height: int, crf: int = H264_CRF):
+        if width % 2 or height % 2:
+            raise ConfigError(f"{width}×{height} frames cannot be encoded as yuv420p (sides must be even)")
+        if not fps > 0:
+            raise ConfigError(f"--fps must be > 0, got {fps}")
+        self.path = path
+        self.frames = 0
+        self._tmp = _temporary(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._container = av.open(str(self._tmp), "w", format="mp4")
+        self._container.metadata["comment"] = MARKER
+        rate = Fraction(fps).limit_denominator(1001)  # 59.94 stays 60000/1001
+        self._stream = self._container.add_stream(
+            "libx264", rate=rate, options={"crf": str(crf), "preset": H264_PRESET, "bf": "0"}
+        )
+        self._stream.width, self._stream.height = width, height
+        self._stream.pix_fmt = "yuv420p"
+
+    def write(self, image: np.ndarray) -> None:
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+        frame.pts = self.frames
+        self.frames += 1
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
+
+    def finish(self) -> None:
+        """Flush the encoder and move the file into place."""
+        for packet in self._stream.encode():
+            self._container.mux(packet)
+        self._container.close()
+        replace_path(self._tmp, self.path, is_felt_view_file)
+
+    def abort(self) -> None:
+        try:
+            self._container.close()
+        finally:
+            self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> Mp4Writer:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if exc_type is None:
+            self.finish()
+        else:
+            self.abort()
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    """An RGB picture as a PNG marked as felt's, written aside and moved into place."""
+    info = PngImagePlugin.PngInfo()
+    info.add_text("Software", MARKER)
+    tmp = _temporary(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        Image.fromarray(np.ascontiguousarray(image)).save(tmp, format="PNG", pnginfo=info)
+        replace_path(tmp, path, is_felt_view_file)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+__all__ = ["MARKER", "Mp4Writer", "check_output", "is_felt_view_file", "write_png"]

@@ -1,0 +1,214 @@
+"""`felt select STORE OUT`: chosen episodes of one store into a new store, frames copied byte for byte.
+
+The episodes are given as a list (``0-9,12``) and/or dropped by their content flags
+(:mod:`feltcli.view.content`); they are written in the store's order, each under its own name,
+with `felt merge`'s machinery (:mod:`feltcli.store.merge`: the same key checks, image chunks copied
+as they are, low-dim rows re-chunked, several short episodes per commit). STORE is only read. The
+output follows felt's store rules (a new store appears with its first episodes, ``.zarr.zip`` too;
+``overwrite`` replaces only a felt store, and only once the new one is complete); ``resume``
+continues after ``kill -9``: the output's episodes are always a prefix of the selection.
+
+Provenance: the output's ``feltcli_select`` attribute records the store, the chosen episode
+indices and what was dropped for which flag; ``episode_sources`` names each episode's store and
+source episode, as after a merge.
+
+``merge_stores`` takes whole stores; selecting a subset needs the plan to be given from outside.
+Until :mod:`feltcli.store.merge` takes a per-input episode list, :func:`select_episodes` runs the
+same copy loop over merge's building blocks.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from feltcli.base.errors import ConfigError, StoreError
+from feltcli.base.outputs import check_no_overlap
+from feltcli.store.merge import (
+    BLOCK_ROWS,
+    COMMIT_FRAMES,
+    MergeProgress,
+    ProgressCallback,
+    _check_comparable,
+    _choose_keys,
+    _ChunkReader,
+    _open_output,
+)
+from feltcli.store.replay_buffer import ReplayBuffer
+from feltcli.view.content import ContentThresholds, content_report
+
+SELECT_ATTR = "feltcli_select"
+_RANGE = re.compile(r"^\s*(\d+)\s*(?:-\s*(\d+)\s*)?$")
+
+
+def parse_episode_list(text: str, n_episodes: int) -> list[int]:
+    """``"0-9,12"`` → ``[0, …, 9, 12]`` (sorted, each once); refuses an index outside the store."""
+    chosen: set[int] = set()
+    for part in text.split(","):
+        if not part.strip():
+            continue
+        match = _RANGE.match(part)
+        if match is None:
+            raise ConfigError(f"--episodes {text!r}: {part.strip()!r} is not an index or a range A-B")
+        first = int(match.group(1))
+        last = int(match.group(2)) if match.group(2) is not None else first
+        if last < first:
+            raise ConfigError(f"--episodes {text!r}: the range {first}-{last} runs backwards")
+        if last >= n_episodes:
+            raise ConfigError(
+                f"--episodes {text!r}: episode {last} is out of range (the store has {n_episodes})",
+                hint=f"indices run 0..{n_episodes - 1}" if n_episodes else "the store is empty",
+            )
+        chosen.update(range(first, last + 1))
+    return sorted(chosen)
+
+
+@dataclass
+class SelectReport:
+    output: str
+    store: str
+    episodes: list[int]  # indices in STORE, in the output's order
+    dropped: dict[str, list[int]] = field(default_factory=dict)  # flag -> indices it dropped
+    keys: list[str] = field(default_factory=list)
+    episodes_written: int = 0
+    episodes_skipped: int = 0  # already there (resume)
+    frames_written: int = 0
+    bytes_copied: int = 0
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _choose(
+    rb: ReplayBuffer, episodes: str | Sequence[int] | None, drop_flagged: Sequence[str], t: ContentThresholds
+) -> tuple[list[int], dict[str, list[int]]]:
+    """The selected indices and, per flag, the episodes it removed; refuses an empty selection."""
+    n = rb.n_episodes
+    if isinstance(episodes, str):
+        chosen = parse_episode_list(episodes, n)
+    elif episodes is not None:
+        bad = [i for i in episodes if not 0 <= i < n]
+        if bad:
+            raise ConfigError(f"episode {bad[0]} is out of range (the store has {n})", path=rb.path)
+        chosen = sorted(set(episodes))
+    else:
+        chosen = list(range(n))
+    dropped: dict[str, list[int]] = {}
+    if drop_flagged:
+        report = content_report(rb, t)
+        for flag in drop_flagged:
+            dropped[flag] = [i for i in report.episodes_with([flag]) if i in chosen]
+        gone = {i for indices in dropped.values() for i in indices}
+        chosen = [i for i in chosen if i not in gone]
+    if not chosen:
+        why = f" after dropping the episodes flagged {', '.join(drop_flagged)}" if drop_flagged else ""
+        raise ConfigError(f"the selection is empty{why}; nothing to write", path=rb.path)
+    return chosen, dropped
+
+
+def select_episodes(
+    store: str | os.PathLike[str],
+    output: str | os.PathLike[str],
+    *,
+    episodes: str | Sequence[int] | None = None,
+    drop_flagged: Sequence[str] = (),
+    keys: Sequence[str] | None = None,
+    thresholds: ContentThresholds = ContentThresholds(),
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: ProgressCallback | None = None,
+) -> SelectReport:
+    """Write the chosen episodes of ``store`` into ``output`` (see the module docstring)."""
+    started = time.perf_counter()
+    if resume and overwrite:
+        raise ConfigError("--resume and --overwrite exclude each other", hint="pick one")
+    output = Path(output)
+    check_no_overlap(output, [store], what="output store")
+    rb = ReplayBuffer.open(store, "r")
+    try:
+        chosen, dropped = _choose(rb, episodes, drop_flagged, thresholds)
+        wanted = _choose_keys([rb], keys)
+        codecs = _check_comparable([rb], wanted)
+        name = str(rb.path)
+        identity = {"inputs": [name], "keys": wanted, "order": "inputs", "prefix_names": False}
+        identity["episodes"] = chosen  # a resume must select the same episodes
+        settings = [rb.attrs.get("sync_settings")]
+        out = _open_output(output, [rb], codecs, settings, [], identity, resume, overwrite, False)
+        report = SelectReport(str(output), name, chosen, dropped, wanted)
+        provenance = {"store": name, "episodes": chosen, "dropped": dropped}
+        _copy(rb, out, chosen, wanted, set(codecs), report, {SELECT_ATTR: provenance}, resume, progress)
+    finally:
+        rb.close()
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+def _copy(
+    rb: ReplayBuffer,
+    out: ReplayBuffer,
+    chosen: list[int],
+    keys: list[str],
+    image_keys: set[str],
+    report: SelectReport,
+    extra_attrs: dict[str, Any],
+    resume: bool,
+    progress: ProgressCallback | None,
+) -> None:
+    """`felt merge`'s copy loop over the chosen episodes of one store; closes the output when done."""
+    names = rb.episode_names
+    planned = [names[i] for i in chosen]
+    if resume and out.episode_names != planned[: out.n_episodes]:
+        out.close()
+        raise StoreError(
+            "holds episodes that are not the start of this selection",
+            path=out.path,
+            hint="resume with the same STORE, --episodes, --drop-flagged and --keys, or pass --overwrite",
+        )
+    todo = chosen[out.n_episodes :]
+    report.episodes_skipped = len(chosen) - len(todo)
+    total = sum(int(rb.episode_lengths[i]) for i in todo)
+    stats: dict[str, Any] = dict(out.attrs.get("sync_episodes", {}))
+    origin: dict[str, Any] = dict(out.attrs.get("episode_sources", {}))
+    source_stats = rb.attrs.get("sync_episodes", {})
+    readers = {key: _ChunkReader(rb, key) for key in keys if key not in image_keys}
+    writer = None
+    try:
+        for n, index in enumerate(todo):
+            if progress:
+                progress(MergeProgress(n, len(todo), report.frames_written, total, names[index]))
+            writer = writer or out.episode_writer(write_in_caller=True)
+            sl = rb.episode_slice(index)
+            for lo in range(sl.start, sl.stop, BLOCK_ROWS):
+                hi = min(lo + BLOCK_ROWS, sl.stop)
+                writer.append(
+                    {
+                        k: rb.read_encoded_rows(k, lo, hi) if k in image_keys else readers[k].read(lo, hi)
+                        for k in keys
+                    }
+                )
+            writer.end_episode(names[index])
+            if names[index] in source_stats:
+                stats[names[index]] = source_stats[names[index]]
+            origin[names[index]] = {"store": str(rb.path), "episode": names[index], "index": index}
+            if writer.rows_written >= COMMIT_FRAMES or n == len(todo) - 1:
+                writer.commit(attrs={"sync_episodes": stats, "episode_sources": origin, **extra_attrs})
+                report.bytes_copied += writer.bytes_stored
+                report.frames_written += writer.rows_written
+                report.episodes_written = out.n_episodes - report.episodes_skipped
+                writer = None
+    except BaseException:
+        if writer is not None:
+            writer.abort()  # the episodes of this commit are dropped whole; the earlier ones stay
+        raise  # the output is left as it is: --resume continues it
+    if progress:
+        progress(MergeProgress(len(todo), len(todo), report.frames_written, total))
+    out.close()
+
+
+__all__ = ["SELECT_ATTR", "SelectReport", "parse_episode_list", "select_episodes"]
