@@ -124,6 +124,8 @@ COMMAND_PATHS = (
     ["merge"],
     ["export"],
     ["export", "lerobot"],
+    ["view"],
+    ["select"],
 )
 
 

@@ -129,21 +129,17 @@ class RunLength:
         if not len(same):
             return
         starts = np.flatnonzero(~same)
-        run_start_t, run_active, first_end = [], [], []
+        start_t, counts = list(times[starts]), list(active[starts])
+        ends = list(starts[1:] - 1) + ([len(same) - 1] if len(starts) else [])
         if same[0] and self._start_t is not None:  # the previous block's last run goes on
-            run_start_t.append(self._start_t)
-            run_active.append(self._active)
-        run_start_t += list(times[starts])
-        run_active += list(active[starts])
-        ends = np.append(starts[1:] - 1, len(same) - 1)
-        if len(run_start_t) > len(starts):
-            first_end = [starts[0] - 1 if len(starts) else len(same) - 1]
-        end_t = times[np.asarray(first_end + list(ends), dtype=np.int64)]
-        durations = end_t - np.asarray(run_start_t)
-        counted = durations[np.asarray(run_active, dtype=bool)]
+            start_t.insert(0, self._start_t)
+            counts.insert(0, self._active)
+            ends.insert(0, starts[0] - 1 if len(starts) else len(same) - 1)
+        durations = times[np.asarray(ends, dtype=np.int64)] - np.asarray(start_t)
+        counted = durations[np.asarray(counts, dtype=bool)]
         if counted.size:
             self.longest_s = max(self.longest_s, float(counted.max()))
-        self._start_t, self._active = float(run_start_t[-1]), bool(run_active[-1])
+        self._start_t, self._active = float(start_t[-1]), bool(counts[-1])
 
 
 class DeadCellScan:

@@ -38,6 +38,7 @@ LEFT_COLOUR = (255, 150, 50)  # left pad's curve in the strip chart (orange)
 RIGHT_COLOUR = (80, 200, 255)  # right pad's (light blue)
 GRIPPER_COLOUR = (235, 235, 235)
 CURSOR_COLOUR = (255, 60, 60)
+CURSOR_PX = 2  # wide enough to survive the video's halved colour resolution
 
 
 @dataclass(frozen=True)
@@ -118,7 +119,7 @@ class StripChart:
     def __init__(self, summary: EpisodeSummary, key: str, width: int, height: int):
         self.width, self.height = width, height
         self.n = len(summary.totals[key])
-        self.x0, self.x1 = MARGIN_PX, width - MARGIN_PX
+        self.x0, self.x1 = MARGIN_PX, width - MARGIN_PX - CURSOR_PX
         self.background = np.zeros((height, width, 3), dtype=np.uint8)
         half = height // 2
         self._panel(0, half, [(summary.gripper_mm, GRIPPER_COLOUR)], "gripper width (mm)")
@@ -157,7 +158,7 @@ class StripChart:
         chart = self.background.copy()
         for k, index in enumerate(indices):
             x = int(self.x(index))
-            chart[:, x] = CURSOR_COLOUR
+            chart[:, x : x + CURSOR_PX] = CURSOR_COLOUR
             if numbered:
                 put_label(chart, str(k + 1), min(x + 2, self.width - 12), self.height - 6)
         return chart

@@ -1,0 +1,129 @@
+"""`felt inspect --content`'s numbers and flags (feltcli.view.content): each planted defect trips
+its flag on exactly its episode, and clean episodes trip none."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from view_builders import BLOB_COLS, BLOB_ROWS, N_FRAMES, clean_episode, defect_store, write_episodes
+
+from feltcli.base.errors import ConfigError
+from feltcli.view.content import ContentThresholds, EpisodeScan, RunLength, content_report, pad_contact
+
+
+@pytest.fixture(scope="module")
+def defects(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, list[str]]]:
+    return defect_store(tmp_path_factory.mktemp("content") / "defects.zarr")
+
+
+def test_each_planted_defect_flags_exactly_its_episode(defects) -> None:
+    path, expected = defects
+    report = content_report(path)
+    assert {e.name: e.flags for e in report.episodes} == expected
+    assert report.dead_cells == [] and report.store_flags == []
+
+
+def test_contact_fraction_and_pressure_follow_the_papers_rule(defects) -> None:
+    report = content_report(defects[0])
+    clean = report.episodes[0]
+    times = np.arange(N_FRAMES) / 60.0
+    sample_t = np.floor(times * 23.0) / 23.0  # the 23 Hz sample each frame repeats
+    grasped = (sample_t >= 1.0) & (sample_t < 3.0)
+    assert clean.contact_fraction == pytest.approx([grasped.mean()] * 2, abs=1e-6)
+    assert 0.5 <= clean.peak_pressure[0] <= 0.7
+    assert report.episodes[1].peak_pressure == [1.0, 1.0]  # the peak-normalised episode
+    one_sided = next(e for e in report.episodes if e.name == "one-sided")
+    assert one_sided.contact_fraction[1] == 0.0 and one_sided.contact_fraction[0] > 0.3
+    summary = report.store_summary()
+    assert summary["frames"] == sum(e.frames for e in report.episodes)
+
+
+def test_dead_column_is_listed_with_its_cells_and_edges_never_touched_are_not(tmp_path: Path) -> None:
+    episodes = []
+    for k in range(3):
+        episode = clean_episode(k)
+        episode["camera0_tactile"][:, :, 14] = 0.0  # a broken wire: column 14 of the left pad
+        episodes.append((f"ep{k}", episode))
+    report = content_report(write_episodes(tmp_path / "dead.zarr", episodes))
+    rows = range(BLOB_ROWS.start, BLOB_ROWS.stop)
+    assert report.dead_cells == [[0, r, 14] for r in rows]
+    assert report.store_flags == ["dead-cells"]
+    assert all(e.flags == [] for e in report.episodes)
+    assert report.to_dict()["dead_cells"] == [[0, r, 14] for r in rows]
+
+
+def test_a_blob_edge_and_the_pad_edge_are_not_dead(tmp_path: Path) -> None:
+    episode = clean_episode(3)
+    tactile = episode["camera0_tactile"]
+    tactile[:, :, :] = np.minimum(tactile, 0.04)
+    tactile[60:180, 0:6, 32:40] = 0.6  # a blob against the right pad's top-left corner
+    tactile[:, 6:, 32:40] = 0.0  # the cells under it read exactly 0
+    report = content_report(write_episodes(tmp_path / "edge.zarr", [("ep", episode)]))
+    assert report.dead_cells == []
+    assert BLOB_COLS.start > 0
+
+
+def test_thresholds_change_the_verdict(defects) -> None:
+    path, _ = defects
+    lenient = ContentThresholds(frozen_s=2.0, drift=0.2)
+    flags = {e.name: e.flags for e in content_report(path, lenient).episodes}
+    assert flags["frozen-tactile"] == [] and flags["drift"] == []
+    assert flags["hot-cells"] == ["hot-cells"]
+
+
+def test_thresholds_from_flag_values_refuse_unknown_names() -> None:
+    assert ContentThresholds.from_values({"frozen_s": "1", "dead_min_frames": "5"}).frozen_s == 1.0
+    with pytest.raises(ConfigError, match="unknown content thresholds: frozn_s"):
+        ContentThresholds.from_values({"frozn_s": "1"})
+    with pytest.raises(ConfigError, match="must be a number"):
+        ContentThresholds.from_values({"frozen_s": "long"})
+
+
+def test_report_json_has_the_issues_shape_and_strict_exit_code(defects) -> None:
+    report = content_report(defects[0])
+    data = report.to_dict()
+    assert set(data) >= {"episodes", "store_flags", "dead_cells"}
+    first = data["episodes"][0]
+    assert set(first) >= {"index", "name", "frames", "contact_fraction", "flags"}
+    assert first["index"] == 0 and first["frames"] == N_FRAMES
+    assert report.exit_code(strict=True) == 1 and report.exit_code(strict=False) == 0
+    assert report.episodes_with(["no-contact", "no-grasp"]) == [7, 8]
+    with pytest.raises(ConfigError, match="store-level flag"):
+        report.episodes_with(["dead-cells"])
+
+
+def test_small_blocks_give_the_same_report_as_one_block(defects) -> None:
+    path, _ = defects
+    whole = content_report(path, ContentThresholds(block_rows=100_000)).to_dict()
+    small = content_report(path, ContentThresholds(block_rows=7)).to_dict()
+    for report in (whole, small):
+        report.pop("thresholds")
+    assert small == whole
+
+
+def test_run_length_follows_a_run_across_blocks() -> None:
+    run = RunLength()
+    times = np.arange(10) / 10.0
+    same = np.array([False, True, True, True, False, True, True, True, True, True])
+    run.update(same[:3], np.ones(3, bool), times[:3])
+    run.update(same[3:], np.ones(7, bool), times[3:])
+    assert run.longest_s == pytest.approx(0.5)  # frames 4..9
+    quiet = RunLength()
+    quiet.update(same, np.zeros(10, bool), times)
+    assert quiet.longest_s == 0.0
+
+
+def test_pad_contact_needs_twelve_cells_above_020() -> None:
+    frame = np.zeros((2, 12, 64), np.float32)
+    frame[0, 0, :12] = 0.21
+    frame[1, 0, 32:43] = 0.9
+    assert pad_contact(frame, 0.20, 12).tolist() == [[True, False], [False, False]]
+
+
+def test_an_episode_scan_without_gripper_never_flags_no_grasp() -> None:
+    scan = EpisodeScan(0, "ep", N_FRAMES, ContentThresholds())
+    episode = clean_episode(4)
+    scan.tactile(episode["camera0_tactile"], episode["timestamp"])
+    assert scan.finish().flags == []

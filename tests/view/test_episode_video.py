@@ -1,0 +1,182 @@
+"""`felt view` (feltcli.view.episode_video): the MP4 decoded back — one frame per row, the heat map
+of a known frame in its expected colours, the cursor moving — the contact sheet, the output rules."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+from PIL import Image
+from view_builders import write_episodes
+
+from feltcli.base.errors import ConfigError, StoreError
+from feltcli.cli import main
+from feltcli.view.episode_video import (
+    CURSOR_COLOUR,
+    MARGIN_PX,
+    EpisodeView,
+    ViewSettings,
+    sheet_indices,
+    view_episode,
+)
+from feltcli.view.heatmap import ColourScale, PadLayout, pad_heatmaps, viridis_table
+from feltcli.view.outputs import MARKER, is_felt_view_file
+from feltcli.view.sources import open_source
+
+N = 36
+KNOWN = 20  # the frame whose heat map is checked
+
+
+def _episode(n: int = N, seed: int = 0) -> dict[str, np.ndarray]:
+    """Left pad: a 4×4-cell block at 0.5 on frame KNOWN, the right pad's peak cell 1.0 on frame 0."""
+    rng = np.random.default_rng(seed)
+    tactile = np.zeros((n, 12, 64), np.float32)
+    tactile[KNOWN, 2:6, 4:8] = 0.5
+    tactile[0, 8, 40] = 1.0
+    return {
+        "camera0_rgb": np.repeat(rng.integers(0, 256, (n, 1, 1, 3), dtype=np.uint8), 32, axis=1).repeat(
+            32, 2
+        ),
+        "camera0_tactile": tactile,
+        "camera0_tactile_pred": tactile * 0.5,
+        "robot0_gripper_width": np.linspace(0.08, 0.02, n, dtype=np.float32).reshape(n, 1),
+        "timestamp": np.arange(n) / 30.0,
+    }
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("view") / "s.zarr"
+    return write_episodes(path, [("first", _episode(seed=1)), ("second", _episode(seed=2))])
+
+
+def _decode(path: Path) -> tuple[list[np.ndarray], float]:
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        rate = float(stream.average_rate)
+        return [f.to_ndarray(format="rgb24") for f in container.decode(stream)], rate
+
+
+def _view(store: Path, **settings) -> EpisodeView:
+    return EpisodeView(open_source(store, 1), ViewSettings(**settings))
+
+
+def test_the_video_has_one_frame_per_row_at_the_episodes_rate(store: Path, tmp_path: Path) -> None:
+    report = view_episode(store, tmp_path / "v.mp4", episode=1)
+    frames, rate = _decode(tmp_path / "v.mp4")
+    assert len(frames) == N == report.frames_drawn
+    assert rate == pytest.approx(30.0)
+    assert frames[0].shape == (report.height, report.width, 3)
+    assert is_felt_view_file(tmp_path / "v.mp4")
+
+
+def test_the_known_frames_heat_map_has_the_expected_colours(store: Path, tmp_path: Path) -> None:
+    view_episode(store, tmp_path / "v.mp4", episode=1)
+    frames, _ = _decode(tmp_path / "v.mp4")
+    view = _view(store)
+    assert view.scale == ColourScale(0.0, 1.0)  # the episode's peak, over both keys
+    layout = view.canvas.layout
+    top = view.canvas.heatmap_top(0) + layout.label_px
+    cell = layout.cell_px
+
+    def colour_at(frame: np.ndarray, row: float, col: float) -> np.ndarray:
+        y, x = int(top + row * cell + cell // 2), int(MARGIN_PX + col * cell + cell // 2)
+        return frame[y, x].astype(int)
+
+    pressed = viridis_table()[ColourScale(0, 1).indices(np.float32(0.5))].astype(int)
+    rest = viridis_table()[0].astype(int)
+    assert np.abs(colour_at(frames[KNOWN], 3.5, 5.5) - pressed).max() <= 12
+    assert np.abs(colour_at(frames[KNOWN], 9, 20) - rest).max() <= 12
+    assert np.abs(colour_at(frames[KNOWN - 1], 3.5, 5.5) - rest).max() <= 12  # one frame earlier: nothing
+
+
+def test_the_cursor_moves_across_the_chart(store: Path, tmp_path: Path) -> None:
+    view_episode(store, tmp_path / "v.mp4", episode=1)
+    frames, _ = _decode(tmp_path / "v.mp4")
+    view = _view(store)
+    chart = slice(view.canvas.body_height, view.canvas.body_height + view.chart.height)
+    found = []
+    for index in (0, N // 2, N - 1):
+        rows = frames[index][chart].astype(int)
+        redness = (rows[..., 0] - rows[..., 1]).mean(axis=0)
+        found.append(int(np.argmax(redness)))
+        assert abs(found[-1] - int(view.chart.x(index))) <= 2
+    assert found[0] < found[1] < found[2]
+    assert view.chart.with_cursors([5])[:, int(view.chart.x(5))].tolist()[0] == list(CURSOR_COLOUR)
+
+
+def test_extra_keys_get_their_own_strip_on_the_same_scale(store: Path) -> None:
+    view = _view(store, extra_keys=("camera0_tactile_pred",))
+    assert view.read_keys == ["camera0_rgb", "camera0_tactile", "camera0_tactile_pred"]
+    source = open_source(store, 1)
+    block = next(source.blocks(view.read_keys, N))
+    picture = view.frame(KNOWN, {k: v[KNOWN] for k, v in block.items()})
+    layout = view.canvas.layout
+    y = view.canvas.heatmap_top(1) + layout.label_px + 3 * layout.cell_px + 4
+    x = MARGIN_PX + 5 * layout.cell_px + 4
+    half = viridis_table()[ColourScale(0, 1).indices(np.float32(0.25))]
+    assert picture[y, x].tolist() == half.tolist()  # 0.25 on the real key's 0..1 scale
+
+
+def test_a_key_that_is_not_tactile_is_refused(store: Path) -> None:
+    with pytest.raises(ConfigError, match="not tactile frames"):
+        _view(store, extra_keys=("robot0_gripper_width",))
+    with pytest.raises(ConfigError, match="has no key 'nope'"):
+        _view(store, extra_keys=("nope",))
+
+
+def test_heatmaps_are_nearest_neighbour_and_labelled() -> None:
+    frame = np.zeros((12, 64), np.float32)
+    frame[0, 0] = 1.0
+    layout = PadLayout(cell_px=4)
+    strip = pad_heatmaps(frame, ColourScale(0, 1), layout)
+    top, left, _, _ = layout.pad_box(0)
+    cell = strip[top : top + 4, left : left + 4]
+    assert (cell == viridis_table()[255]).all()  # the whole cell, no smoothing into its neighbour
+    assert (strip[top + 4, left] == viridis_table()[0]).all()
+    assert strip[: layout.label_px].max() > 200  # the pad names are written above
+
+
+def test_contact_sheet_shows_evenly_spaced_frames(store: Path, tmp_path: Path) -> None:
+    report = view_episode(store, tmp_path / "sheet.png", episode=0, contact_sheet=True)
+    assert report.contact_sheet_frames == sheet_indices(N, 8) == [0, 5, 10, 15, 20, 25, 30, 35]
+    with Image.open(tmp_path / "sheet.png") as image:
+        assert image.info["Software"] == MARKER
+        assert image.width == 4 * report.width
+    assert sheet_indices(3, 8) == [0, 1, 2]
+
+
+def test_an_existing_file_is_replaced_only_with_overwrite_and_only_when_felt_wrote_it(
+    store: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "v.mp4"
+    view_episode(store, out)
+    with pytest.raises(StoreError, match="already exists"):
+        view_episode(store, out)
+    view_episode(store, out, overwrite=True)
+    foreign = tmp_path / "mine.mp4"
+    foreign.write_bytes(b"not felt's")
+    with pytest.raises(StoreError, match="not a felt view file"):
+        view_episode(store, foreign, overwrite=True)
+    assert foreign.read_bytes() == b"not felt's"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine.mp4", "v.mp4"]  # no leftovers
+
+
+def test_cli_view_writes_the_file_and_refuses_an_episode_out_of_range(
+    store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "cli.mp4"
+    with pytest.raises(SystemExit) as done:
+        main(["view", str(store), "--episode", "1", "--out", str(out), "-q"])
+    assert done.value.code == 0 and out.is_file()
+    assert "36 frames" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as done:
+        main(["view", str(store), "--episode", "5", "--out", str(tmp_path / "x.mp4"), "-q"])
+    assert done.value.code == 2
+    assert "out of range: the store has 2 episodes" in capsys.readouterr().err
+    assert not (tmp_path / "x.mp4").exists()
+    with pytest.raises(SystemExit) as done:
+        main(["view", str(store), "--rgb-latency", "0.2", "-q"])
+    assert done.value.code == 2

@@ -1,0 +1,173 @@
+"""`felt select` (feltcli.view.select): chosen episodes into a new store, values and compressed
+frames bit-identical, provenance recorded, STORE never changed, refusals before anything is written,
+`--resume` after kill -9, and the new store opens in UMI / Diffusion Policy's loader."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from view_builders import clean_episode, defect_store, write_episodes
+
+from feltcli.base.errors import ConfigError, StoreError
+from feltcli.cli import main
+from feltcli.store.replay_buffer import ReplayBuffer
+from feltcli.view.select import SELECT_ATTR, parse_episode_list, select_episodes
+from helpers.store_moments import snapshots_of
+
+HELPERS = Path(__file__).parents[1] / "helpers"
+ZARR2 = os.environ.get("FELT_ZARR2_PYTHON")
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("select")
+    return write_episodes(root / "s.zarr", [(f"ep{k}", clean_episode(k, n=60 + 10 * k)) for k in range(6)])
+
+
+def _digest(path: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in path.rglob("*")
+        if p.is_file()
+    }
+
+
+def _chunk_bytes(rb: ReplayBuffer, key: str, index: int) -> list[bytes]:
+    """The stored (compressed) frames of an episode, as files on disk."""
+    sl = rb.episode_slice(index)
+    return [Path(f).read_bytes() for f in rb.read_encoded_rows(key, sl.start, sl.stop).files]
+
+
+def test_parse_episode_list() -> None:
+    assert parse_episode_list("0-2,5, 4", 6) == [0, 1, 2, 4, 5]
+    with pytest.raises(ConfigError, match="episode 6 is out of range"):
+        parse_episode_list("0,6", 6)
+    with pytest.raises(ConfigError, match="runs backwards"):
+        parse_episode_list("3-1", 6)
+    with pytest.raises(ConfigError, match="not an index"):
+        parse_episode_list("a", 6)
+
+
+def test_selected_episodes_are_bit_identical_in_order_with_provenance(store: Path, tmp_path: Path) -> None:
+    before = _digest(store)
+    out = tmp_path / "out.zarr"
+    report = select_episodes(store, out, episodes="4,1-2")
+    assert report.episodes == [1, 2, 4] and report.episodes_written == 3
+    src, dst = ReplayBuffer.open(store), ReplayBuffer.open(out)
+    assert dst.episode_names == ["ep1", "ep2", "ep4"]
+    for k, index in enumerate([1, 2, 4]):
+        for key in src.keys():
+            np.testing.assert_array_equal(dst.get_episode(k, [key])[key], src.get_episode(index, [key])[key])
+        assert _chunk_bytes(dst, "camera0_rgb", k) == _chunk_bytes(src, "camera0_rgb", index)
+    assert dst.attrs[SELECT_ATTR] == {"store": str(store), "episodes": [1, 2, 4], "dropped": {}}
+    assert dst.attrs["episode_sources"]["ep4"] == {"store": str(store), "episode": "ep4", "index": 4}
+    assert _digest(store) == before  # STORE is only read
+
+
+def test_select_writes_a_zip_store(store: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out.zarr.zip"
+    select_episodes(store, out, episodes="0,5")
+    with ReplayBuffer.open(out) as rb:
+        assert rb.episode_names == ["ep0", "ep5"]
+        np.testing.assert_array_equal(
+            rb.read("camera0_tactile", 0, 60), ReplayBuffer.open(store).read("camera0_tactile", 0, 60)
+        )
+
+
+def test_drop_flagged_removes_exactly_the_flagged_episodes(tmp_path: Path) -> None:
+    path, expected = defect_store(tmp_path / "defects.zarr")
+    report = select_episodes(path, tmp_path / "out.zarr", drop_flagged=["no-contact", "frozen-rgb"])
+    names = list(expected)
+    assert report.dropped == {
+        "no-contact": [names.index("no-contact")],
+        "frozen-rgb": [names.index("frozen-rgb")],
+    }
+    kept = ReplayBuffer.open(tmp_path / "out.zarr").episode_names
+    assert kept == [n for n in names if n not in ("no-contact", "frozen-rgb")]
+
+
+def test_empty_selections_and_bad_indices_are_refused_and_nothing_is_written(
+    store: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "out.zarr"
+    with pytest.raises(ConfigError, match="out of range"):
+        select_episodes(store, out, episodes="0-9")
+    with pytest.raises(ConfigError, match="the selection is empty"):
+        select_episodes(store, out, episodes="")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_selection_emptied_by_its_flags_is_refused(tmp_path: Path) -> None:
+    path, _ = defect_store(tmp_path / "defects.zarr")
+    with pytest.raises(
+        ConfigError, match="the selection is empty after dropping the episodes flagged no-grasp"
+    ):
+        select_episodes(path, tmp_path / "out.zarr", episodes="8", drop_flagged=["no-grasp"])
+    assert not (tmp_path / "out.zarr").exists()
+
+
+def test_the_input_store_cannot_be_the_output(store: Path) -> None:
+    with pytest.raises(ConfigError):
+        select_episodes(store, store / "inner.zarr", episodes="0")
+    with pytest.raises(ConfigError, match="is the input"):
+        select_episodes(store, store, episodes="0")
+
+
+def test_kill_9_then_resume_equals_an_uninterrupted_select(store: Path, tmp_path: Path) -> None:
+    whole = tmp_path / "whole.zarr"
+    select_episodes(store, whole, episodes="1-5")
+    with snapshots_of(tmp_path / "count.zarr", tmp_path / "count") as snapshots:
+        select_episodes(store, tmp_path / "count.zarr", episodes="1-5")
+    writes = len(snapshots)
+    moments = str(HELPERS / "store_moments.py")
+    for fraction in (0.3, 0.7):
+        out = tmp_path / f"killed-{fraction}.zarr"
+        cmd = [sys.executable, moments, str(int(fraction * writes)), str(out), "felt", "select", str(store),
+               str(out), "--episodes", "1-5", "-q"]  # fmt: skip
+        assert subprocess.run(cmd, capture_output=True, timeout=300).returncode == -9
+        if out.exists():
+            done = ReplayBuffer.open(out).episode_names  # only whole episodes, a prefix of the selection
+            assert done == ["ep1", "ep2", "ep3", "ep4", "ep5"][: len(done)]
+        select_episodes(store, out, episodes="1-5", resume=True)
+        a, b = ReplayBuffer.open(whole), ReplayBuffer.open(out)
+        assert a.episode_names == b.episode_names
+        for key in a.keys():
+            np.testing.assert_array_equal(a.read(key), b.read(key))
+    with pytest.raises(StoreError, match="not written by a felt merge of these inputs"):
+        select_episodes(store, whole, episodes="1-4", resume=True)
+
+
+def test_cli_select_prints_and_writes_json(
+    store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, report = tmp_path / "cli.zarr", tmp_path / "r.json"
+    with pytest.raises(SystemExit) as done:
+        main(["select", str(store), str(out), "--episodes", "0-1", "--json", str(report), "-q"])
+    assert done.value.code == 0
+    assert "2 kept: 0, 1" in capsys.readouterr().out
+    assert json.loads(report.read_text())["episodes"] == [0, 1]
+    with pytest.raises(SystemExit) as done:
+        main(["select", str(store), str(tmp_path / "x.zarr"), "--drop-flagged", "dead-cells", "-q"])
+    assert done.value.code == 2 and "store-level flag" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not ZARR2, reason="FELT_ZARR2_PYTHON is not set (make test sets it)")
+def test_the_real_loaders_open_a_selected_store(store: Path, tmp_path: Path) -> None:
+    outs = [tmp_path / "out.zarr", tmp_path / "out.zarr.zip"]
+    for out in outs:
+        select_episodes(store, out, episodes="1,3,5")
+    result = tmp_path / "loader.json"
+    subprocess.run(
+        [ZARR2, str(HELPERS / "umi_like_loader.py"), str(result), *map(str, outs)], check=True, timeout=600
+    )
+    for opened in json.loads(result.read_text()):
+        assert opened["ok"], opened.get("error")
+        assert not opened["sampler_problems"]
+        assert opened["episode_ends"] == [70, 70 + 90, 70 + 90 + 110]
