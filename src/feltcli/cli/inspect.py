@@ -11,6 +11,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from feltcli.cli._content_table import THRESHOLD_HELP
+
 FAMILIES = ("umi", "diffusion_policy", "touch_in_the_wild")
 
 
@@ -29,6 +31,15 @@ def inspect(
         "(repeatable; default: all).",
         show_default=False,
     ),
+    content: bool = typer.Option(
+        False,
+        "--content",
+        help="Also check the tactile data: contact, pressure, quality flags (docs/view.md).",
+    ),
+    strict: bool = typer.Option(
+        False, "--strict", help="With --content: exit code 1 when anything is flagged."
+    ),
+    threshold: list[str] = typer.Option([], "--threshold", help=THRESHOLD_HELP, show_default=False),
 ) -> None:
     """Show a store's episodes, keys, provenance, and whether UMI / Diffusion Policy / Touch-in-the-Wild
     training code opens it. Exit code 0 when every check passes, 1 otherwise.
@@ -42,13 +53,40 @@ def inspect(
     unknown = sorted(set(families) - set(FAMILIES))
     if unknown:
         raise ConfigError(f"--loader {', '.join(unknown)}: choose from {', '.join(FAMILIES)}")
+    report = _content(store, threshold) if content else None
+    if report is not None and (store / "meta" / "info.json").is_file():  # a LeRobot dataset: content only
+        if json_out:
+            typer.echo(json.dumps({"path": str(store), "content": report.to_dict()}, indent=2))
+        else:
+            _print_content(report)
+        raise typer.Exit(report.exit_code(strict))
     fixed = fix_metadata(store) if fix else []
     ins = inspect_store(store)
+    extra = {} if report is None else {"content": report.to_dict()}
     if json_out:
-        typer.echo(json.dumps({**ins.to_dict(), "fixed": fixed}, indent=2, default=str))
+        typer.echo(json.dumps({**ins.to_dict(), "fixed": fixed, **extra}, indent=2, default=str))
     else:
         _print(ins, fixed, families)
-    raise typer.Exit(0 if ins.passed(families) else 1)
+        if report is not None:
+            _print_content(report)
+    flagged = report is not None and report.exit_code(strict) != 0
+    raise typer.Exit(0 if ins.passed(families) and not flagged else 1)
+
+
+def _content(store: Path, threshold: list[str]):  # noqa: ANN202  (a ContentReport)
+    from feltcli.cli._content_table import parse_thresholds
+    from feltcli.view.content import ContentThresholds, content_report
+
+    return content_report(store, ContentThresholds.from_values(parse_thresholds(threshold)))
+
+
+def _print_content(report) -> None:  # noqa: ANN001  (a ContentReport)
+    from feltcli.cli._content_table import content_notes, content_table
+
+    console = Console(highlight=False)
+    console.print(content_table(report))
+    for line in content_notes(report):
+        console.print(f"[yellow]•[/yellow] {line}")
 
 
 def _size(n: int) -> str:
