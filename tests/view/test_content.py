@@ -127,3 +127,47 @@ def test_an_episode_scan_without_gripper_never_flags_no_grasp() -> None:
     episode = clean_episode(4)
     scan.tactile(episode["camera0_tactile"], episode["timestamp"])
     assert scan.finish().flags == []
+
+
+def test_cli_inspect_content_prints_the_table_json_and_strict_exit_code(
+    defects, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from feltcli.cli import main
+
+    path, expected = defects
+    with pytest.raises(SystemExit) as done:
+        main(["inspect", str(path), "--loader", "diffusion_policy"])
+    capsys.readouterr()
+    assert done.value.code == 0
+    with pytest.raises(SystemExit) as done:
+        main(["inspect", str(path), "--content", "--json", "--loader", "diffusion_policy"])
+    data = json.loads(capsys.readouterr().out)
+    assert {e["name"]: e["flags"] for e in data["content"]["episodes"]} == expected
+    assert done.value.code == 0  # flags alone do not fail without --strict
+    with pytest.raises(SystemExit) as done:
+        main(["inspect", str(path), "--content", "--strict"])
+    out = capsys.readouterr().out
+    assert done.value.code == 1
+    assert "frozen-tactile" in out and "left pad unchanged for" in out
+    assert max(len(line) for line in out.splitlines()) <= 80
+    with pytest.raises(SystemExit) as done:
+        main(["inspect", str(path), "--content", "--strict", "--threshold", "frozn=1"])
+    assert done.value.code == 2 and "unknown content thresholds: frozn" in capsys.readouterr().err
+
+
+def test_content_of_a_lerobot_dataset_equals_that_of_the_store_it_was_exported_from(tmp_path: Path) -> None:
+    from feltcli.lerobot.export import export_lerobot
+    from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+    from feltcli.sync.dataset import SyncSettings, sync_dataset
+
+    generate_raw_dataset(tmp_path / "raw", DemoConfig(n_episodes=2, duration_s=1.5, width=160, height=120))
+    sync_dataset(tmp_path / "raw", tmp_path / "s.zarr", SyncSettings(size=64))
+    export_lerobot(tmp_path / "s.zarr", tmp_path / "lerobot")
+    from_store = content_report(tmp_path / "s.zarr", rgb_key=None).to_dict()
+    from_lerobot = content_report(tmp_path / "lerobot", rgb_key=None).to_dict()
+    names = [e.pop("name") for d in (from_store, from_lerobot) for e in d["episodes"]]
+    assert names[:2] == ["episode_000", "episode_001"] and names[2:] == ["episode_0", "episode_1"]
+    assert from_lerobot["episodes"] == from_store["episodes"]
+    assert from_lerobot["dead_cells"] == from_store["dead_cells"] == []
