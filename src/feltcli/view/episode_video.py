@@ -28,7 +28,7 @@ import numpy as np
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_SHAPE
 from feltcli.base.errors import ConfigError
 from feltcli.sync.episode import SyncSettings
-from feltcli.view.heatmap import PAD_COLUMNS, ColourScale, PadLayout, pad_heatmaps, put_label
+from feltcli.view.heatmap import PAD_COLUMNS, ColourScale, PadLayout, label_pads, paint_pads, put_label
 from feltcli.view.outputs import Mp4Writer, check_output, write_png
 from feltcli.view.sources import GRIPPER_KEY, EpisodeSource, frame_rate, open_source
 
@@ -184,6 +184,8 @@ class EpisodeCanvas:
         self.body_height = self.tactile_top + len(settings.tactile_keys) * (self.layout.height + 4)
         self.body_height += self.body_height % 2
         self.base = np.zeros((self.body_height, self.width, 3), dtype=np.uint8)
+        for k, key in enumerate(settings.tactile_keys):  # what never changes is drawn once
+            label_pads(self._strip(self.base, k), self.layout, title=key)
 
     def _fit(self, rgb_shape: tuple[int, ...]) -> tuple[int, int]:
         height, width = rgb_shape[:2]
@@ -194,9 +196,18 @@ class EpisodeCanvas:
     def heatmap_top(self, key_index: int) -> int:
         return self.tactile_top + key_index * (self.layout.height + 4)
 
+    def _strip(self, image: np.ndarray, key_index: int) -> np.ndarray:
+        top = self.heatmap_top(key_index)
+        return image[top : top + self.layout.height, MARGIN_PX : MARGIN_PX + self.layout.width]
+
     def body(self, index: int, time_s: float, rows: dict[str, np.ndarray]) -> np.ndarray:
         """Header, RGB frame and heat maps of frame ``index`` (no chart)."""
         image = self.base.copy()
+        self.draw(image, index, time_s, rows)
+        return image
+
+    def draw(self, image: np.ndarray, index: int, time_s: float, rows: dict[str, np.ndarray]) -> None:
+        """Draw frame ``index`` into the top of ``image``, a copy of :attr:`base` (and more below)."""
         put_label(image, f"{self.name}   frame {index + 1}/{self.n_frames}   t {time_s:.3f} s", MARGIN_PX, 14)
         rgb = rows.get(self.settings.rgb_key)
         if self.rgb_size is not None and rgb is not None:
@@ -206,10 +217,7 @@ class EpisodeCanvas:
                 rgb, (w, h), interpolation=cv2.INTER_LINEAR
             )
         for k, key in enumerate(self.settings.tactile_keys):
-            top = self.heatmap_top(k)
-            strip = pad_heatmaps(rows[key], self.scale, self.layout, title=key)
-            image[top : top + self.layout.height, MARGIN_PX : MARGIN_PX + self.layout.width] = strip
-        return image
+            paint_pads(self._strip(image, k), rows[key], self.scale, self.layout)
 
 
 @dataclass
@@ -261,6 +269,7 @@ class EpisodeView:
         rgb_shape = None if first is None else tuple(first[self.rgb_key].shape[1:])
         self.canvas = EpisodeCanvas(source.name, source.n_frames, rgb_shape, settings, self.scale)
         self.chart = StripChart(self.summary, settings.tactile_key, self.canvas.width, settings.chart_px)
+        self.base = np.concatenate([self.canvas.base, self.chart.background], axis=0)
 
     @property
     def read_keys(self) -> list[str]:
@@ -268,8 +277,11 @@ class EpisodeView:
 
     def frame(self, index: int, rows: dict[str, np.ndarray]) -> np.ndarray:
         """The whole picture of frame ``index`` (``rows``: that frame's row of each read key)."""
-        body = self.canvas.body(index, float(self.times[index] - self.times[0]), rows)
-        return np.concatenate([body, self.chart.with_cursors([index])], axis=0)
+        image = self.base.copy()
+        self.canvas.draw(image, index, float(self.times[index] - self.times[0]), rows)
+        x = int(self.chart.x(index))
+        image[self.canvas.body_height :, x : x + CURSOR_PX] = CURSOR_COLOUR
+        return image
 
     def report(self, output: Path, data: str, frames_drawn: int) -> ViewReport:
         return ViewReport(

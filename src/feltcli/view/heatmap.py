@@ -87,20 +87,43 @@ def put_label(image: np.ndarray, text: str, x: int, y: int, *, scale: float = 0.
     cv2.putText(image, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (235, 235, 235), 1, cv2.LINE_AA)
 
 
+def label_pads(strip: np.ndarray, layout: PadLayout, *, title: str = "") -> None:
+    """Write ``title`` and the pad names in a strip's label row (in place)."""
+    for pad, name in enumerate(PAD_NAMES):
+        _, left, _, _ = layout.pad_box(pad)
+        put_label(strip, f"{title}  {name}" if title and pad == 0 else name, left + 2, layout.label_px - 4)
+
+
+def paint_pads(strip: np.ndarray, frame: np.ndarray, scale: ColourScale, layout: PadLayout) -> None:
+    """Paint one ``(12, 64)`` frame's cells into a strip (``layout.height × layout.width``, in place)."""
+    colours = scale.colours(frame)
+    for pad in range(2):
+        top, left, bottom, right = layout.pad_box(pad)
+        cells = colours[:, pad * PAD_COLUMNS : (pad + 1) * PAD_COLUMNS]
+        # exact nearest neighbour (each cell a cell_px square), faster than np.repeat
+        strip[top:bottom, left:right] = cv2.resize(
+            cells, (right - left, bottom - top), interpolation=cv2.INTER_NEAREST_EXACT
+        )
+
+
 def pad_heatmaps(
     frame: np.ndarray, scale: ColourScale, layout: PadLayout = PadLayout(), *, title: str = ""
 ) -> np.ndarray:
     """One ``(12, 64)`` tactile frame as an RGB strip: ``title`` and the pad names above, the left
     pad's heat map, a gap, the right pad's (``layout.height × layout.width``)."""
     strip = np.zeros((layout.height, layout.width, 3), dtype=np.uint8)
-    colours = scale.colours(frame)
-    for pad, name in enumerate(PAD_NAMES):
-        top, left, bottom, right = layout.pad_box(pad)
-        cells = colours[:, pad * PAD_COLUMNS : (pad + 1) * PAD_COLUMNS]
-        strip[top:bottom, left:right] = upsample(cells, layout.cell_px)
-        label = f"{title}  {name}" if title and pad == 0 else name
-        put_label(strip, label, left + 2, layout.label_px - 4)
+    label_pads(strip, layout, title=title)
+    paint_pads(strip, frame, scale, layout)
     return strip
 
 
-__all__ = ["PAD_NAMES", "ColourScale", "PadLayout", "pad_heatmaps", "upsample", "viridis_table"]
+__all__ = [
+    "PAD_NAMES",
+    "ColourScale",
+    "PadLayout",
+    "label_pads",
+    "paint_pads",
+    "pad_heatmaps",
+    "upsample",
+    "viridis_table",
+]

@@ -22,9 +22,10 @@ from feltcli.base.outputs import check_replaceable, replace_path
 
 MARKER = "felt view"
 """The MP4 ``comment`` tag and the PNG ``Software`` text of every file `felt view` writes."""
-H264_PRESET = "veryfast"
-"""x264 speed preset: a 544-px-wide canvas encodes at several hundred frames/s on one core, so the
-encoder is not what limits `felt view` (bench/view_bench.py)."""
+H264_PRESET = "superfast"
+"""x264 speed preset: ≈ 3.6 ms a 544 × 552 frame here against ≈ 5.2 ms for veryfast (the file is
+about twice the size, ≈ 1.3 MB for 8 s), so encoding keeps up with decoding the store's frames
+(bench/view_bench.py)."""
 H264_CRF = 18
 
 

@@ -1,0 +1,124 @@
+"""`felt view` and `felt inspect --content` on the example dataset, against bounds measured in the
+same run.
+
+- **view**: frames drawn and encoded per second by ``felt view STORE --episode 0`` (the MP4 write:
+  read, compose, H.264) ÷ frames per second at which the same episode's ``camera0_rgb`` frames
+  decode from the store (``ReplayBuffer.read`` in blocks, nothing else). Target ≥ 0.5. The whole
+  command (both passes, opening the store) is reported too. Rounds alternate; medians.
+- **inspect --content**: wall time of ``python -m feltcli inspect STORE --content --json`` (a fresh
+  process: imports, opening the store, every episode's tactile key, gripper width, timestamps and RGB
+  chunk comparisons). Target < 2 s.
+
+    python bench/view_bench.py                     # builds the example dataset (6 × 8 s) once
+    python bench/view_bench.py --store demo/out.zarr --rounds 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+from feltcli.store.replay_buffer import ReplayBuffer
+from feltcli.sync.dataset import SyncSettings, sync_dataset
+from feltcli.view.content import content_report
+from feltcli.view.episode_video import EpisodeView, ViewSettings, write_video
+from feltcli.view.sources import open_source
+
+BLOCK = 64
+
+
+def example_store(work: Path) -> Path:
+    """The example dataset (examples/make_demo_raw.py defaults) synced with felt sync's defaults."""
+    store = work / "example.zarr"
+    if not store.exists():
+        generate_raw_dataset(work / "raw", DemoConfig())
+        sync_dataset(work / "raw", store, SyncSettings())
+    return store
+
+
+def decode_rate(store: Path, episode: int) -> float:
+    with ReplayBuffer.open(store) as rb:
+        sl = rb.episode_slice(episode)
+        started = time.perf_counter()
+        for lo in range(sl.start, sl.stop, BLOCK):
+            rb.read("camera0_rgb", lo, min(lo + BLOCK, sl.stop))
+        return (sl.stop - sl.start) / (time.perf_counter() - started)
+
+
+def view_rates(store: Path, episode: int, out: Path) -> tuple[float, float]:
+    """(frames/s of the MP4 write, frames/s of the whole view including its first pass)."""
+    started = time.perf_counter()
+    view = EpisodeView(open_source(store, episode), ViewSettings())
+    prepared = time.perf_counter()
+    frames = write_video(view, out)
+    done = time.perf_counter()
+    view.source.close()
+    out.unlink()
+    return frames / (done - prepared), frames / (done - started)
+
+
+def inspect_seconds(store: Path, *extra: str) -> tuple[float, float]:
+    """(wall, CPU) seconds of a fresh `felt inspect STORE --json` process with ``extra`` flags."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    started = time.perf_counter()
+    cmd = [sys.executable, "-m", "feltcli", "inspect", str(store), "--json", *extra]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    seconds = time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if extra:
+        flags = [e["flags"] for e in json.loads(result.stdout)["content"]["episodes"]]
+        if any(flags):
+            print(f"note: the example dataset has flags {flags}", file=sys.stderr)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return seconds, cpu
+
+
+def content_seconds(store: Path) -> float:
+    started = time.perf_counter()
+    content_report(store)
+    return time.perf_counter() - started
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--store", type=Path, help="a synced store (default: build the example dataset)")
+    parser.add_argument("--episode", type=int, default=0)
+    parser.add_argument("--rounds", type=int, default=3)
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="felt-view-bench-") as tmp:
+        work = Path(tmp)
+        store = args.store or example_store(work)
+        decode, write, whole, inspect, plain, content = [], [], [], [], [], []
+        for _ in range(args.rounds):
+            decode.append(decode_rate(store, args.episode))
+            w, a = view_rates(store, args.episode, work / "bench.mp4")
+            write.append(w)
+            whole.append(a)
+            inspect.append(inspect_seconds(store, "--content"))
+            plain.append(inspect_seconds(store))
+            content.append(content_seconds(store))
+        med = statistics.median
+        print(f"store {store}, episode {args.episode}, {args.rounds} rounds (medians)")
+        print(f"decode camera0_rgb        {med(decode):8.1f} frames/s")
+        ratio = med(write) / med(decode)
+        print(f"felt view (MP4 write)     {med(write):8.1f} frames/s   ratio {ratio:.2f}  (≥ 0.5)")
+        print(f"felt view (whole command) {med(whole):8.1f} frames/s   ratio {med(whole) / med(decode):.2f}")
+        wall, cpu = med([w for w, _ in inspect]), med([c for _, c in inspect])
+        print(f"felt inspect --content    {wall:8.2f} s wall, {cpu:.2f} s CPU   (< 2 s)")
+        wall, cpu = med([w for w, _ in plain]), med([c for _, c in plain])
+        print(f"felt inspect (no content) {wall:8.2f} s wall, {cpu:.2f} s CPU")
+        print(f"content_report in-process {med(content):8.2f} s")
+
+
+if __name__ == "__main__":
+    main()
