@@ -169,6 +169,8 @@ USAGE = {
     "felt merge": "felt merge [OPTIONS] STORES...",
     "felt export": "felt export [OPTIONS] COMMAND [ARGS]...",
     "felt export lerobot": "felt export lerobot [OPTIONS] STORE OUT_DIR",
+    "felt view": "felt view [OPTIONS] DATA",
+    "felt select": "felt select [OPTIONS] STORE OUT",
 }
 EXAMPLE_LINE = re.compile(r"^\s*Example: (felt .*?)\s*$", re.MULTILINE)
 

@@ -51,7 +51,7 @@ def select(
     Refuses an empty selection or an index out of range (nothing is written then); the new store
     records which episodes of which store it holds.
 
-    [bold]Example:[/bold] felt select demo/train.zarr clean.zarr --drop-flagged no-contact,frozen-tactile
+    [bold]Example:[/bold] felt select day1.zarr clean.zarr --drop-flagged no-contact,drift
     """
     from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
     from feltcli.view.content import ContentThresholds

@@ -14,10 +14,10 @@ from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import FramesPerSecondColumn, felt_progress
 
 
-def _default_output(data: Path, episode: int, png: bool) -> Path:
+def _default_output(data: Path, episode: int) -> Path:
     stem = data.name.removesuffix(".zip").removesuffix(".zarr")
     is_store = data.name.endswith((".zarr", ".zarr.zip")) or (data / "meta" / "info.json").is_file()
-    return Path(f"{stem}_episode{episode}" if is_store else stem).with_suffix(".png" if png else ".mp4")
+    return Path(f"{stem}_episode{episode}.mp4" if is_store else f"{stem}.mp4")
 
 
 def view(
@@ -88,7 +88,7 @@ def view(
         raise ConfigError("the felt sync flags apply to a raw episode folder only", path=data)
     if out is not None and png is not None:
         raise ConfigError("--out and --png exclude each other", hint="--png writes a contact sheet instead")
-    target = png or out or _default_output(data, episode, False)
+    target = png or out or _default_output(data, episode)
     settings = ViewSettings(fps=fps, extra_keys=tuple(key), frames=frames)
     console = Console(stderr=True)
     bar = felt_progress(console, FramesPerSecondColumn(), quiet=quiet)
