@@ -26,6 +26,7 @@ RANKS = {
     "model": 4,
     "eval": 5,
     "latency": 5,
+    "view": 5,
     "train": 6,
     "augment": 7,
     "cli": 8,

@@ -125,6 +125,8 @@ COMMAND_PATHS = (
     ["export"],
     ["export", "lerobot"],
     ["latency"],
+    ["view"],
+    ["select"],
 )
 
 
@@ -169,6 +171,8 @@ USAGE = {
     "felt export": "felt export [OPTIONS] COMMAND [ARGS]...",
     "felt export lerobot": "felt export lerobot [OPTIONS] STORE OUT_DIR",
     "felt latency": "felt latency [OPTIONS] RAW",
+    "felt view": "felt view [OPTIONS] DATA",
+    "felt select": "felt select [OPTIONS] STORE OUT",
 }
 EXAMPLE_LINE = re.compile(r"^\s*Example: (felt .*?)\s*$", re.MULTILINE)
 
