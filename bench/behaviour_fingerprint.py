@@ -9,7 +9,10 @@ training run, augment (tactile and latent), the baselines, metrics (JSON), expor
 inspect. Every output file is hashed; JSON files (and zarr attributes) are hashed after dropping
 values that legitimately change from run to run (timings, dates, host names); checkpoints are
 hashed tensor by tensor; metrics.csv without its timing columns. Run it before and after a change
-in the SAME WORK_DIR (absolute paths are part of some outputs) and compare.
+in the SAME WORK_DIR (absolute paths are part of some outputs) and compare. A change that adds
+report fields on purpose is compared with ``--ignore-keys 'clock|clock_detail|shared_streams'`` on
+both runs (the script drives the ``felt`` of the interpreter that runs it, so run it with the old
+tree's environment for "before").
 """
 
 from __future__ import annotations
@@ -42,9 +45,17 @@ def _py(*args: str) -> None:
     subprocess.run([sys.executable, *args], check=True, stdout=subprocess.DEVNULL)
 
 
+IGNORED: re.Pattern[str] | None = None
+"""``--ignore-keys``: JSON keys a change adds on purpose (e.g. a new report field), dropped on both sides."""
+
+
+def _dropped(key: str) -> bool:
+    return bool(VOLATILE.search(key)) or (IGNORED is not None and bool(IGNORED.fullmatch(key)))
+
+
 def _scrub(value: object) -> object:
     if isinstance(value, dict):
-        return {k: _scrub(v) for k, v in sorted(value.items()) if not VOLATILE.search(k)}
+        return {k: _scrub(v) for k, v in sorted(value.items()) if not _dropped(k)}
     if isinstance(value, list):
         return [_scrub(v) for v in value]
     return value
@@ -156,7 +167,14 @@ def main() -> None:
     )
     parser.add_argument("paths", nargs=2, type=Path)
     parser.add_argument("--compare", action="store_true")
+    parser.add_argument(
+        "--ignore-keys",
+        metavar="REGEX",
+        help="also drop JSON keys matching REGEX (fields a change adds on purpose); run both sides with it",
+    )
     args = parser.parse_args()
+    global IGNORED
+    IGNORED = re.compile(args.ignore_keys) if args.ignore_keys else None
     if args.compare:
         before, after = (json.loads(p.read_text()) for p in args.paths)
         sys.exit(compare(before, after))
