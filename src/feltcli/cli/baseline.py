@@ -10,9 +10,6 @@ from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
-from rich.progress import (
-    TaskID,
-)
 from rich.table import Table
 
 from feltcli.base.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
@@ -20,6 +17,8 @@ from feltcli.cli._help import FeltCommand, FeltGroup
 from feltcli.cli._progress import felt_progress
 
 if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
+
     from feltcli.eval.baselines import BaselineResult, ProgressCallback
 
 console = Console(stderr=True, highlight=False)
@@ -36,17 +35,23 @@ baseline_app = typer.Typer(
 STAGE_LABELS = {"train": "describing train frames", "target": "describing target frames", "write": "writing"}
 
 
+class _StageBars:
+    """The baselines' progress callback: one bar per stage, added when the stage first reports."""
+
+    def __init__(self, bar: Progress):
+        self.bar = bar
+        self.tasks: dict[str, TaskID] = {}
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if stage not in self.tasks:
+            self.tasks[stage] = self.bar.add_task(STAGE_LABELS.get(stage, stage), total=total)
+        self.bar.update(self.tasks[stage], completed=done, total=total)
+
+
 @contextmanager
 def _progress() -> Iterator[ProgressCallback]:
     with felt_progress(console) as bar:
-        tasks: dict[str, TaskID] = {}
-
-        def update(stage: str, done: int, total: int) -> None:
-            if stage not in tasks:
-                tasks[stage] = bar.add_task(STAGE_LABELS.get(stage, stage), total=total)
-            bar.update(tasks[stage], completed=done, total=total)
-
-        yield update
+        yield _StageBars(bar)
 
 
 def _summary(result: BaselineResult, json_path: Path | None) -> None:
@@ -64,8 +69,7 @@ def _summary(result: BaselineResult, json_path: Path | None) -> None:
     if json_path is not None:
         from feltcli.base.outputs import write_json_report
 
-        payload = {"target": result.target, "key": result.key, "n_rows": result.n_rows, "attrs": result.attrs}
-        write_json_report(json_path, payload, command=f"baseline {result.attrs.get('baseline')}")
+        write_json_report(json_path, result.to_dict(), command=f"baseline {result.attrs.get('baseline')}")
 
 
 def _check_json(json_path: Path | None, overwrite: bool, stores: list[Path]) -> None:
@@ -121,27 +125,22 @@ def nn(
 
     [bold]Example:[/bold] felt baseline nn train.zarr test.zarr --checkpoint runs/tiny/best.pt
     """
-    from feltcli.eval.baselines import (
-        encoder_descriptor_fn,
-        load_retrieval_encoder,
-        nearest_neighbour_baseline,
-    )
+    from feltcli.eval.baselines import nearest_neighbour_from_encoder
 
     _check_json(json_path, overwrite, [train, target])
-    encoder, info = load_retrieval_encoder(
-        encoder_weights=encoder_weights, checkpoint=checkpoint, encoder_size=encoder_size, device=device
-    )
     with _progress() as progress:
-        result = nearest_neighbour_baseline(
+        result = nearest_neighbour_from_encoder(
             train,
             target,
-            encoder_descriptor_fn(encoder, device=device),
+            encoder_weights=encoder_weights,
+            checkpoint=checkpoint,
+            encoder_size=encoder_size,
+            device=device,
             key=key,
             rgb_key=rgb_key,
             tactile_key=tactile_key,
             batch_rows=batch_size,
             overwrite=overwrite,
-            encoder_info=info,
             progress=progress,
         )
     _summary(result, json_path)

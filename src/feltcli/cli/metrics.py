@@ -1,5 +1,5 @@
-"""`felt metrics`:
-call :func:`feltcli.eval.metrics.evaluate_stores`, print tables, write JSON / report."""
+"""`felt metrics`: parse, call :func:`feltcli.eval.run.run_metrics` (scores, writes JSON / report),
+print tables."""
 
 from __future__ import annotations
 
@@ -17,9 +17,10 @@ from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
 
 if TYPE_CHECKING:
-    import numpy as np
+    from rich.progress import Progress, TaskID
 
     from feltcli.eval.metrics import MetricsReport
+    from feltcli.eval.run import MetricsRun
 
 console = Console(stderr=True, highlight=False)
 
@@ -98,53 +99,58 @@ def metrics(
 
     [bold]Example:[/bold] felt metrics pred.zarr gt.zarr --json metrics.json
     """
-    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
-    from feltcli.eval.lpips import load_lpips_scorer
-    from feltcli.eval.metrics import MetricsConfig, evaluate_stores
-    from feltcli.eval.report import check_report_dir, choose_sample_rows, collect_samples, write_report
+    from feltcli.eval.metrics import MetricsConfig
+    from feltcli.eval.run import MetricsRequest, run_metrics
 
-    if align not in ("index", "timestamp"):
-        raise ConfigError(f"--align {align!r} is not one of index, timestamp")
-    if samples < 0:
-        raise ConfigError(f"--samples must be >= 0, got {samples}")
-    for written in (json_path, report_dir):
-        if written is not None:
-            check_no_overlap(written, [pred, gt, lpips_weights, lpips_heads], what="--json / --report path")
-    check_json_report(json_path, allowed=overwrite)
-    if report_dir is not None:
-        check_report_dir(report_dir, overwrite=overwrite)
-    config = MetricsConfig(
-        contact_tau=tau,
-        contact_min_cells=n_min,
-        energy_min_gt=energy_min_gt,
-        bootstrap_resamples=bootstrap,
-        bootstrap_seed=seed,
+    request = MetricsRequest(
+        pred=pred,
+        gt=gt,
+        pred_key=pred_key,
+        gt_key=gt_key,
+        align=align,
+        config=MetricsConfig(
+            contact_tau=tau,
+            contact_min_cells=n_min,
+            energy_min_gt=energy_min_gt,
+            bootstrap_resamples=bootstrap,
+            bootstrap_seed=seed,
+        ),
+        sweep=sweep,
+        use_lpips=not no_lpips,
+        lpips_weights=lpips_weights,
+        lpips_heads=lpips_heads,
+        lpips_size=parse_size(lpips_size),
+        device=device,
+        json_path=json_path,
+        report_dir=report_dir,
+        samples=samples,
+        sample_seed=seed,
+        rgb_key=rgb_key,
+        allow_nonfinite=allow_nonfinite,
+        overwrite=overwrite,
     )
-    if no_lpips:
-        scorer, lpips_status = None, "skipped (--no-lpips)"
-    else:
-        scorer, lpips_status = load_lpips_scorer(
-            lpips_weights, lpips_heads, size=parse_size(lpips_size), device=device
-        )
     with felt_progress(console) as bar:
-        task = bar.add_task("scoring frames", total=None)
-        result = evaluate_stores(
-            pred,
-            gt,
-            pred_key=pred_key,
-            gt_key=gt_key,
-            config=config,
-            lpips=scorer,
-            lpips_status=lpips_status,
-            align=align,  # type: ignore[arg-type]
-            sweep=sweep or report_dir is not None,
-            progress=lambda done, total: bar.update(task, completed=done, total=total),
-            allow_nonfinite=allow_nonfinite,
-        )
+        run = run_metrics(request, progress=_BarProgress(bar, bar.add_task("scoring frames", total=None)))
+    print_run(run, sweep=sweep, per_episode=per_episode)
+
+
+class _BarProgress:
+    """The scoring callback: moves one bar of a Rich progress display."""
+
+    def __init__(self, bar: Progress, task: TaskID):
+        self.bar, self.task = bar, task
+
+    def __call__(self, done: int, total: int) -> None:
+        self.bar.update(self.task, completed=done, total=total)
+
+
+def print_run(run: MetricsRun, *, sweep: bool, per_episode: bool) -> None:
+    """The tables and notes of a run, on stdout."""
+    result = run.report
     out = Console(highlight=False)
     out.print(overall_table(result))
     if "lpips" not in result.overall:
-        out.print(f"[yellow]LPIPS unavailable:[/yellow] {lpips_status}")
+        out.print(f"[yellow]LPIPS unavailable:[/yellow] {result.lpips_status}")
     if sweep and result.sweep is not None:
         out.print(sweep_table(result))
     if per_episode:
@@ -152,30 +158,10 @@ def metrics(
     if result.excluded_nonfinite:
         left_out = ", ".join(f"{k} {v:,}" for k, v in result.excluded_nonfinite.items())
         out.print(f"[yellow]frames with NaN / infinite values left out:[/yellow] {left_out}")
-    if json_path is not None:
-        write_json_report(json_path, result.to_dict(), command="metrics")
-        out.print(f"wrote {json_path}")
-    if report_dir is not None:
-        gt_ends = _episode_ends(gt)
-        rows = choose_sample_rows(result, gt_ends, samples, seed)
-        shown = collect_samples(
-            pred,
-            gt,
-            rows,
-            pred_key=pred_key,
-            gt_key=gt_key,
-            align=align,
-            rgb_key=rgb_key,  # type: ignore[arg-type]
-        )
-        index = write_report(report_dir, result, shown, overwrite=overwrite)
-        out.print(f"wrote {index}")
-
-
-def _episode_ends(path: Path) -> np.ndarray:
-    from feltcli.lerobot.readers import open_readable
-
-    with open_readable(path) as rb:  # a replay buffer or a LeRobot dataset
-        return rb.episode_ends
+    if run.json_path is not None:
+        out.print(f"wrote {run.json_path}")
+    if run.report_index is not None:
+        out.print(f"wrote {run.report_index}")
 
 
 def _fmt(value: float, digits: int = 4) -> str:

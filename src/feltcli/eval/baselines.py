@@ -26,11 +26,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from feltcli.base.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
+from feltcli.base.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_SHAPE
 from feltcli.base.errors import CheckpointError, ConfigError, StoreError
 from feltcli.store.replay_buffer import KEY_STATE_ATTR, ReplayBuffer
 
-DEFAULT_TACTILE_SHAPE = (12, 64)  # supplement Tab. "sensors": two 12x32 pads stored side by side
+DEFAULT_TACTILE_SHAPE = TACTILE_SHAPE  # the row shape without a reference key (the old name, kept)
 WRITE_BLOCK_ROWS = 4096
 
 ProgressCallback = Callable[[str, int, int], None]  # (stage, done, total)
@@ -45,6 +45,10 @@ class BaselineResult:
     key: str
     n_rows: int
     attrs: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        """What ``felt baseline --json`` writes."""
+        return {"target": self.target, "key": self.key, "n_rows": self.n_rows, "attrs": self.attrs}
 
 
 # ---------------------------------------------------------------------------------------- retrieval core
@@ -87,25 +91,32 @@ def nearest_neighbours(
     return best_index, best_sim
 
 
-def encoder_descriptor_fn(encoder: torch.nn.Module, *, device: str = "cpu") -> DescriptorFn:
+class EncoderDescriptor:
     """Descriptor function of an encoder (:class:`~feltcli.model.encoder.DinoV2Encoder`):
     mean-pooled tokens, L2-normalised.
 
     Frames are preprocessed exactly as for the generator (:func:`feltcli.model.encoder.preprocess_images`
     at the encoder's input size, ImageNet normalisation).
     """
-    from feltcli.model.encoder import preprocess_images
 
-    encoder = encoder.to(device).eval()
-    img_size = int(encoder.config.img_size)
+    def __init__(self, encoder: torch.nn.Module, *, device: str = "cpu"):
+        from feltcli.model.encoder import preprocess_images
+
+        self.preprocess = preprocess_images
+        self.encoder = encoder.to(device).eval()
+        self.device = device
+        self.img_size = int(encoder.config.img_size)
 
     @torch.inference_mode()
-    def describe(frames: np.ndarray) -> np.ndarray:
-        tokens = encoder(preprocess_images(frames, img_size, device=device))  # (B, patches, dim)
+    def __call__(self, frames: np.ndarray) -> np.ndarray:
+        tokens = self.encoder(self.preprocess(frames, self.img_size, device=self.device))  # (B, patches, dim)
         pooled = torch.nn.functional.normalize(tokens.float().mean(dim=1), dim=1)
         return pooled.cpu().numpy()
 
-    return describe
+
+def encoder_descriptor_fn(encoder: torch.nn.Module, *, device: str = "cpu") -> DescriptorFn:
+    """The :class:`EncoderDescriptor` of ``encoder`` (the function's old name, kept)."""
+    return EncoderDescriptor(encoder, device=device)
 
 
 def store_descriptors(
@@ -347,6 +358,40 @@ def nearest_neighbour_baseline(
         return BaselineResult(str(target), key, rb.n_steps, attrs)
     finally:
         rb.close()
+
+
+def nearest_neighbour_from_encoder(
+    train: str | os.PathLike[str],
+    target: str | os.PathLike[str],
+    *,
+    encoder_weights: str | os.PathLike[str] | None = None,
+    checkpoint: str | os.PathLike[str] | None = None,
+    encoder_size: str = "vitb14",
+    device: str = "cpu",
+    key: str = BASELINE_KEYS["nn"],
+    rgb_key: str = DEFAULT_RGB_KEY,
+    tactile_key: str = DEFAULT_TACTILE_KEY,
+    batch_rows: int = 64,
+    overwrite: bool = False,
+    progress: ProgressCallback | None = None,
+) -> BaselineResult:
+    """``felt baseline nn``: load the frozen encoder (:func:`load_retrieval_encoder`), then
+    :func:`nearest_neighbour_baseline` with its descriptors."""
+    encoder, info = load_retrieval_encoder(
+        encoder_weights=encoder_weights, checkpoint=checkpoint, encoder_size=encoder_size, device=device
+    )
+    return nearest_neighbour_baseline(
+        train,
+        target,
+        EncoderDescriptor(encoder, device=device),
+        key=key,
+        rgb_key=rgb_key,
+        tactile_key=tactile_key,
+        batch_rows=batch_rows,
+        overwrite=overwrite,
+        encoder_info=info,
+        progress=progress,
+    )
 
 
 def load_retrieval_encoder(

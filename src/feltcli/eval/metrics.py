@@ -4,38 +4,55 @@ Definitions follow the supplement, Sec. "Tactile Prediction Metrics" (``ssec:sup
 and Sec. "Threshold Sensitivity Analysis" (``ssec:supp_threshold_sensitivity``). Tactile images
 are in the stored layout ``(N, 12, 64)``: the left pad is columns 0–31, the right pad 32–63.
 
-The pure functions (``energy_ratio``, ``frame_accuracy``, ``panel_asymmetry_error``,
-``temporal_change`` …) take whole arrays. :class:`MetricAccumulator` computes the same figures
-block by block, keeping per-episode sums, so a store of any size gives the result the in-memory
-functions give on its concatenated rows, and per-episode values feed the bootstrap confidence
-intervals (episodes resampled with replacement, :func:`bootstrap_ratio_ci`).
-:func:`evaluate_stores` runs the accumulator over a prediction key and a ground-truth key.
+The pure per-frame functions live in :mod:`feltcli.eval.frame_metrics` (``energy_ratio``,
+``frame_accuracy``, ``panel_asymmetry_error``, ``temporal_change`` …, re-exported here).
+:class:`MetricAccumulator` computes the same figures block by block, keeping per-episode sums, so a
+store of any size gives the result the in-memory functions give on its concatenated rows, and
+per-episode values feed the bootstrap confidence intervals (episodes resampled with replacement,
+:mod:`feltcli.eval.bootstrap`). :func:`evaluate_stores` runs the accumulator over a prediction key
+and a ground-truth key (:mod:`feltcli.eval.store_pair` opens and aligns them).
 """
 
 from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from feltcli.base.defaults import DEFAULT_TACTILE_KEY
 from feltcli.base.errors import ConfigError, InputError
-from feltcli.lerobot.readers import Readable, open_readable
+from feltcli.eval.bootstrap import bootstrap_ratio_ci, episode_resample_weights
+from feltcli.eval.frame_metrics import (
+    SWEEP_MIN_CELLS,
+    SWEEP_TAUS,
+    as_tactile,
+    energy_ratio,
+    energy_ratio_per_frame,
+    frame_accuracy,
+    frame_accuracy_sweep,
+    frame_panel_matches,
+    mean_abs_change,
+    mean_absolute_error,
+    panel_active_cells,
+    panel_asymmetry_error,
+    panel_asymmetry_per_frame,
+    panel_contact,
+    panel_mean_pressure,
+    panel_pressure_sums,
+    panel_view,
+    sweep_matches,
+    temporal_change,
+)
+from feltcli.eval.store_pair import TIMESTAMP_KEY, Align, StorePair, open_store_pair
 
-TIMESTAMP_KEY = "timestamp"
 DEFAULT_BLOCK_ROWS = 4096
 
-# Supplement, "Threshold Sensitivity Analysis": the 8 x 5 grid of the sweep figure.
-SWEEP_MIN_CELLS: tuple[int, ...] = (4, 6, 8, 10, 12, 14, 16, 20)
-SWEEP_TAUS: tuple[float, ...] = (0.10, 0.15, 0.20, 0.25, 0.30)
-
 ProgressCallback = Callable[[int, int], None]
-Align = Literal["index", "timestamp"]
 
 
 @dataclass(frozen=True)
@@ -75,206 +92,6 @@ class MetricsConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
-
-
-# ---------------------------------------------------------------------------------------- pure functions
-def as_tactile(array: np.ndarray, name: str = "tactile") -> np.ndarray:
-    """``(N, H, W)`` float32 with an even width (two pads side by side)."""
-    array = np.asarray(array)
-    if array.ndim != 3 or array.shape[-1] % 2:
-        raise InputError(f"{name} must be (N, H, W) with W = two pads side by side, got shape {array.shape}")
-    return array.astype(np.float32, copy=False)
-
-
-def panel_view(tactile: np.ndarray) -> np.ndarray:
-    """``(N, H, W)`` → ``(N, H, 2, W/2)``: axis 2 is the pad (0 = left, 1 = right). No copy."""
-    n, h, w = tactile.shape
-    return tactile.reshape(n, h, 2, w // 2)
-
-
-def panel_active_cells(tactile: np.ndarray, tau: float) -> np.ndarray:
-    """Number of cells per pad whose value exceeds ``tau`` (strictly), ``(N, 2)``."""
-    n, h, w = tactile.shape
-    above = (tactile > tau).reshape(n, h, 2, w // 2).transpose(0, 2, 1, 3).reshape(n, 2, h * w // 2)
-    return np.count_nonzero(above, axis=2)
-
-
-def panel_contact(tactile: np.ndarray, tau: float = 0.20, min_cells: int = 12) -> np.ndarray:
-    """Contact state per pad, ``(N, 2)`` bool: at least ``min_cells`` cells exceed ``tau``.
-
-    Supplement, "Frame Accuracy": "a panel is marked as in contact if at least 12 cells exceed
-    intensity 0.2".
-    """
-    return panel_active_cells(tactile, tau) >= min_cells
-
-
-def frame_panel_matches(
-    pred: np.ndarray, gt: np.ndarray, tau: float = 0.20, min_cells: int = 12
-) -> np.ndarray:
-    """Pads per frame (0, 1 or 2) whose predicted contact state equals the ground truth's."""
-    return np.count_nonzero(panel_contact(pred, tau, min_cells) == panel_contact(gt, tau, min_cells), axis=1)
-
-
-def frame_accuracy(pred: np.ndarray, gt: np.ndarray, tau: float = 0.20, min_cells: int = 12) -> float:
-    """Fraction of pads (two per frame) whose binary contact state matches the ground truth.
-
-    Supplement, "Frame Accuracy"; the defaults ``tau=0.2``, ``min_cells=12`` are the paper's.
-    """
-    pred, gt = as_tactile(pred, "prediction"), as_tactile(gt, "ground truth")
-    if len(gt) == 0:
-        return math.nan
-    return float(frame_panel_matches(pred, gt, tau, min_cells).sum() / (2 * len(gt)))
-
-
-def energy_ratio_per_frame(
-    pred: np.ndarray, gt: np.ndarray, *, min_gt: float = 1.0, clip: float = 10.0, eps: float = 1e-9
-) -> tuple[np.ndarray, np.ndarray]:
-    """``r_t = min(sum_q max(pred,0) / (sum_q gt + 1e-9), 10)`` per frame and the valid-frame mask.
-
-    Supplement, "Energy Ratio". A frame is valid ("nontrivial ground-truth pressure") when its
-    GT pressure sum exceeds ``min_gt`` (see :class:`MetricsConfig`).
-    """
-    gt_energy = gt.sum(axis=(1, 2), dtype=np.float64)
-    pred_energy = panel_pressure_sums(pred).sum(axis=1)
-    ratio = np.minimum(pred_energy / (gt_energy + eps), clip)
-    return ratio, gt_energy > min_gt
-
-
-def energy_ratio(pred: np.ndarray, gt: np.ndarray, *, min_gt: float = 1.0, clip: float = 10.0) -> float:
-    """Mean energy ratio over frames with nontrivial GT pressure (NaN if none). Supplement, "Energy Ratio"."""
-    ratio, valid = energy_ratio_per_frame(as_tactile(pred), as_tactile(gt), min_gt=min_gt, clip=clip)
-    return float(ratio[valid].mean()) if valid.any() else math.nan
-
-
-def panel_pressure_sums(tactile: np.ndarray) -> np.ndarray:
-    """Summed pressure per pad ``(N, 2)`` (float64), negative values clipped to 0 first."""
-    return np.maximum(panel_view(tactile), 0).sum(axis=(1, 3), dtype=np.float64)
-
-
-def panel_mean_pressure(tactile: np.ndarray) -> np.ndarray:
-    """Mean pressure per pad ``(N, 2)`` (float64), negative values clipped to 0 first."""
-    n, h, w = tactile.shape
-    return panel_pressure_sums(tactile) / (h * w // 2)
-
-
-def panel_asymmetry_per_frame(
-    pred: np.ndarray, gt: np.ndarray, *, tau: float = 0.20, min_cells: int = 12, eps: float = 1e-6
-) -> tuple[np.ndarray, np.ndarray]:
-    """``|log((Ê_L+1e-6)/(Ê_R+1e-6)) - log((E_L+1e-6)/(E_R+1e-6))|`` per frame and the contact-frame mask.
-
-    Supplement, "Panel Asymmetry Error": E is the mean pressure over a pad. Contact frames are
-    frames where at least one GT pad is in contact (the frame-accuracy rule). Negative values are
-    clipped to 0 before the mean so the logarithm is defined (a no-op for the nonnegative
-    intensity head and for sensor data).
-    """
-    e_pred, e_gt = panel_mean_pressure(pred), panel_mean_pressure(gt)
-    error = np.abs(
-        np.log(e_pred[:, 0] + eps)
-        - np.log(e_pred[:, 1] + eps)
-        - np.log(e_gt[:, 0] + eps)
-        + np.log(e_gt[:, 1] + eps)
-    )
-    return error, panel_contact(gt, tau, min_cells).any(axis=1)
-
-
-def panel_asymmetry_error(
-    pred: np.ndarray, gt: np.ndarray, *, tau: float = 0.20, min_cells: int = 12
-) -> float:
-    """Mean panel asymmetry error over GT contact frames (NaN when there are none)."""
-    err, contact = panel_asymmetry_per_frame(as_tactile(pred), as_tactile(gt), tau=tau, min_cells=min_cells)
-    return float(err[contact].mean()) if contact.any() else math.nan
-
-
-def mean_absolute_error(pred: np.ndarray, gt: np.ndarray) -> float:
-    """Mean |ŷ - y| over every cell of every frame: the validation MAE ``felt train`` selects on."""
-    pred, gt = as_tactile(pred, "prediction"), as_tactile(gt, "ground truth")
-    return float(np.abs(pred.astype(np.float64) - gt).mean()) if len(gt) else math.nan
-
-
-def mean_abs_change(tactile: np.ndarray) -> np.ndarray:
-    """Mean absolute cell change between consecutive rows, ``(N-1,)`` (row t vs row t-1)."""
-    change = np.abs(tactile[1:] - tactile[:-1]).reshape(max(len(tactile) - 1, 0), -1)
-    return change.mean(axis=1, dtype=np.float64)
-
-
-def temporal_change(tactile: np.ndarray, episode_ends: np.ndarray) -> float:
-    """Temporal stability: mean over within-episode steps of the mean absolute frame-to-frame change.
-
-    The paper names per-frame prediction's temporal instability as a limitation (supplement,
-    "Limitations and Data Requirement Clarification", "Temporal stability") without a metric; this
-    is ours. Compare the prediction's value with the ground truth's: a ratio well above 1 means
-    flicker. Steps across an episode boundary are not counted.
-    """
-    tactile = as_tactile(tactile)
-    change = mean_abs_change(tactile)
-    same_episode = np.ones(len(change), dtype=bool)
-    boundaries = np.asarray(episode_ends, dtype=np.int64)[:-1]
-    same_episode[boundaries[(boundaries >= 1) & (boundaries < len(tactile))] - 1] = False
-    return float(change[same_episode].mean()) if same_episode.any() else math.nan
-
-
-def frame_accuracy_sweep(
-    pred: np.ndarray,
-    gt: np.ndarray,
-    min_cells: tuple[int, ...] = SWEEP_MIN_CELLS,
-    taus: tuple[float, ...] = SWEEP_TAUS,
-) -> np.ndarray:
-    """Frame accuracy over the ``min_cells x taus`` grid, ``(len(min_cells), len(taus))``.
-
-    Supplement, "Threshold Sensitivity Analysis" (n_min in {4..20}, tau in {0.10..0.30}).
-    """
-    pred, gt = as_tactile(pred), as_tactile(gt)
-    return sweep_matches(pred, gt, min_cells, taus).sum(axis=0) / (2 * len(gt))
-
-
-def sweep_matches(
-    pred: np.ndarray, gt: np.ndarray, min_cells: tuple[int, ...], taus: tuple[float, ...]
-) -> np.ndarray:
-    """Matching pads per frame for every grid point, ``(N, len(min_cells), len(taus))``."""
-    out = np.empty((len(gt), len(min_cells), len(taus)), dtype=np.int64)
-    thresholds = np.asarray(min_cells)[None, :, None]
-    for j, tau in enumerate(taus):
-        pred_on = panel_active_cells(pred, tau)[:, None, :] >= thresholds
-        gt_on = panel_active_cells(gt, tau)[:, None, :] >= thresholds
-        out[:, :, j] = np.count_nonzero(pred_on == gt_on, axis=2)
-    return out
-
-
-# ---------------------------------------------------------------------------------------- bootstrap
-def episode_resample_weights(n_episodes: int, resamples: int, seed: int) -> np.ndarray:
-    """``(resamples, n_episodes)`` counts: how often each episode is drawn in each resample.
-
-    Drawing ``n_episodes`` episodes with replacement is a multinomial draw of the counts.
-    """
-    if n_episodes == 0:
-        return np.zeros((resamples, 0))
-    rng = np.random.default_rng(seed)
-    return rng.multinomial(n_episodes, np.full(n_episodes, 1.0 / n_episodes), size=resamples).astype(
-        np.float64
-    )
-
-
-def bootstrap_ratio_ci(
-    numerators: np.ndarray, denominators: np.ndarray, weights: np.ndarray, confidence: float = 0.95
-) -> tuple[float, float]:
-    """Percentile interval of ``sum(num) / sum(den)`` over episode resamples (cluster bootstrap).
-
-    ``numerators`` / ``denominators`` are per-episode sums (e.g. sum of energy ratios and the number
-    of valid frames), so each resample's value is the pooled metric of the resampled episodes,
-    exactly as the point estimate pools all frames. Resamples whose denominator is 0 (no valid frame
-    drawn) are left out. NaN when fewer than two episodes or no usable resample.
-    """
-    if weights.shape[0] == 0 or weights.shape[1] < 2:
-        return math.nan, math.nan
-    num = weights @ numerators
-    den = weights @ denominators
-    ok = den > 0
-    if not ok.any():
-        return math.nan, math.nan
-    values = num[ok] / den[ok]
-    alpha = (1.0 - confidence) / 2.0
-    low, high = np.quantile(values, [alpha, 1.0 - alpha])
-    return float(low), float(high)
 
 
 # ---------------------------------------------------------------------------------------- streaming
@@ -365,6 +182,19 @@ class MetricsReport:
         }
 
 
+class EpisodeRuns:
+    """A block's runs of equal episode ids (episodes are nondecreasing, so each appears once)."""
+
+    def __init__(self, episode: np.ndarray):
+        self.starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
+        self.stops = np.r_[self.starts[1:], len(episode)]
+        self.episodes = episode[self.starts]
+
+    def add(self, target: np.ndarray, values: np.ndarray) -> None:
+        """Add per-row ``values`` into the per-episode sums ``target``."""
+        target[self.episodes] += np.add.reduceat(values, self.starts, axis=0)
+
+
 class MetricAccumulator:
     """Per-episode sums of every metric, fed block by block in row order.
 
@@ -401,7 +231,6 @@ class MetricAccumulator:
     def update(
         self, pred: np.ndarray, gt: np.ndarray, episode: np.ndarray, lpips: np.ndarray | None = None
     ) -> None:
-        cfg = self.config
         pred, gt = as_tactile(pred, "prediction"), as_tactile(gt, "ground truth")
         episode = np.asarray(episode, dtype=np.int64)
         if len(pred) != len(gt) or len(gt) != len(episode):
@@ -411,36 +240,45 @@ class MetricAccumulator:
             )
         if len(gt) == 0:
             return
-        starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
-        eps = episode[starts]
+        runs = EpisodeRuns(episode)
+        self._add_frame_sums(runs, pred, gt, lpips)
+        self._add_block_steps(pred, gt, episode)
+        self._track_peak_gt(runs, gt)
+        if self.sweep:
+            cfg = self.config
+            runs.add(
+                self.sweep_matches,
+                sweep_matches(pred, gt, cfg.sweep_min_cells, cfg.sweep_taus).astype(np.float64),
+            )
 
-        def add(target: np.ndarray, values: np.ndarray) -> None:
-            target[eps] += np.add.reduceat(values, starts, axis=0)
-
-        add(self.frames, np.ones(len(gt)))
-        add(self.abs_error_sum, np.abs(pred.astype(np.float64) - gt).sum(axis=(1, 2)))
-        add(self.cells, np.full(len(gt), float(gt.shape[1] * gt.shape[2])))
+    def _add_frame_sums(
+        self, runs: EpisodeRuns, pred: np.ndarray, gt: np.ndarray, lpips: np.ndarray | None
+    ) -> None:
+        """The per-frame metrics of a block, added into their episodes' sums."""
+        cfg = self.config
+        runs.add(self.frames, np.ones(len(gt)))
+        runs.add(self.abs_error_sum, np.abs(pred.astype(np.float64) - gt).sum(axis=(1, 2)))
+        runs.add(self.cells, np.full(len(gt), float(gt.shape[1] * gt.shape[2])))
 
         # Each metric is its per-frame function, reduced here (one definition per metric).
         ratio, valid = energy_ratio_per_frame(
             pred, gt, min_gt=cfg.energy_min_gt, clip=cfg.energy_clip, eps=cfg.energy_eps
         )
-        add(self.energy_sum, np.where(valid, ratio, 0.0))
-        add(self.energy_n, valid.astype(np.float64))
+        runs.add(self.energy_sum, np.where(valid, ratio, 0.0))
+        runs.add(self.energy_n, valid.astype(np.float64))
         matches = frame_panel_matches(pred, gt, cfg.contact_tau, cfg.contact_min_cells)
-        add(self.panel_matches, matches.astype(np.float64))
+        runs.add(self.panel_matches, matches.astype(np.float64))
         asym, contact = panel_asymmetry_per_frame(
             pred, gt, tau=cfg.contact_tau, min_cells=cfg.contact_min_cells, eps=cfg.asym_eps
         )
-        add(self.asym_sum, np.where(contact, asym, 0.0))
-        add(self.asym_n, contact.astype(np.float64))
-        gt_energy = gt.sum(axis=(1, 2), dtype=np.float64)  # for the frame shown in the report
-
+        runs.add(self.asym_sum, np.where(contact, asym, 0.0))
+        runs.add(self.asym_n, contact.astype(np.float64))
         if lpips is not None:
-            add(self.lpips_sum, np.asarray(lpips, dtype=np.float64))
-            add(self.lpips_n, np.ones(len(gt)))
+            runs.add(self.lpips_sum, np.asarray(lpips, dtype=np.float64))
+            runs.add(self.lpips_n, np.ones(len(gt)))
 
-        # Frame-to-frame change within episodes; the first row pairs with the previous block's last row.
+    def _add_block_steps(self, pred: np.ndarray, gt: np.ndarray, episode: np.ndarray) -> None:
+        """Frame-to-frame change within episodes; the first row pairs with the previous block's last row."""
         if self._last is not None and self._last[2] == episode[0]:
             self._add_steps(
                 episode[:1],
@@ -452,19 +290,16 @@ class MetricAccumulator:
             self._add_steps(episode[1:][same], mean_abs_change(pred)[same], mean_abs_change(gt)[same])
         self._last = (pred[-1:].copy(), gt[-1:].copy(), int(episode[-1]))
 
+    def _track_peak_gt(self, runs: EpisodeRuns, gt: np.ndarray) -> None:
+        """Each episode's row of peak total GT pressure so far: the frame the report shows."""
+        gt_energy = gt.sum(axis=(1, 2), dtype=np.float64)
         rows = np.arange(self._rows_seen, self._rows_seen + len(gt))
-        for ep, lo, hi in zip(eps, starts, np.r_[starts[1:], len(gt)], strict=True):
+        for ep, lo, hi in zip(runs.episodes, runs.starts, runs.stops, strict=True):
             best = lo + int(np.argmax(gt_energy[lo:hi]))
             if gt_energy[best] > self.peak_gt_energy[ep]:
                 self.peak_gt_energy[ep] = gt_energy[best]
                 self.peak_gt_row[ep] = rows[best]
         self._rows_seen += len(gt)
-
-        if self.sweep:
-            add(
-                self.sweep_matches,
-                sweep_matches(pred, gt, cfg.sweep_min_cells, cfg.sweep_taus).astype(np.float64),
-            )
 
     def _add_steps(self, episode: np.ndarray, change_pred: np.ndarray, change_gt: np.ndarray) -> None:
         if len(episode) == 0:
@@ -497,6 +332,26 @@ class MetricAccumulator:
     ) -> MetricsReport:
         cfg = self.config
         weights = episode_resample_weights(self.n_episodes, cfg.bootstrap_resamples, cfg.bootstrap_seed)
+        overall, per_episode_values = self._pooled(weights)
+        names = episode_names or [f"episode_{i}" for i in range(self.n_episodes)]
+        per_episode = [
+            EpisodeMetrics(
+                i, names[i], int(self.frames[i]), {k: float(v[i]) for k, v in per_episode_values.items()}
+            )
+            for i in range(self.n_episodes)
+        ]
+        return MetricsReport(
+            settings=settings or {"metrics": cfg.to_dict()},
+            overall=overall,
+            per_episode=per_episode,
+            sweep=self._sweep_result(weights) if self.sweep else None,
+            lpips_status=lpips_status,
+            n_frames=int(self.frames.sum()),
+            peak_gt_rows=self.peak_gt_row.copy(),
+        )
+
+    def _pooled(self, weights: np.ndarray) -> tuple[dict[str, MetricValue], dict[str, np.ndarray]]:
+        """Each metric pooled over all frames with its CI, and its per-episode values (NaN: none)."""
         overall: dict[str, MetricValue] = {}
         per_episode_values: dict[str, np.ndarray] = {}
         for name, (num, den) in self.fractions().items():
@@ -504,7 +359,7 @@ class MetricAccumulator:
                 continue
             total = den.sum()
             value = float(num.sum() / total) if total > 0 else math.nan
-            low, high = bootstrap_ratio_ci(num, den, weights, cfg.confidence)
+            low, high = bootstrap_ratio_ci(num, den, weights, self.config.confidence)
             count = {
                 "mae": self.frames.sum(),
                 "frame_accuracy": 2 * self.frames.sum(),
@@ -513,33 +368,19 @@ class MetricAccumulator:
             overall[name] = MetricValue(value, low, high, int(count))
             with np.errstate(invalid="ignore", divide="ignore"):
                 per_episode_values[name] = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
-        names = episode_names or [f"episode_{i}" for i in range(self.n_episodes)]
-        per_episode = [
-            EpisodeMetrics(
-                i, names[i], int(self.frames[i]), {k: float(v[i]) for k, v in per_episode_values.items()}
+        return overall, per_episode_values
+
+    def _sweep_result(self, weights: np.ndarray) -> SweepResult:
+        cfg = self.config
+        panels = 2.0 * self.frames
+        accuracy = self.sweep_matches.sum(axis=0) / max(panels.sum(), 1.0)
+        low = np.full_like(accuracy, np.nan)
+        high = np.full_like(accuracy, np.nan)
+        for i, j in np.ndindex(accuracy.shape):
+            low[i, j], high[i, j] = bootstrap_ratio_ci(
+                self.sweep_matches[:, i, j], panels, weights, cfg.confidence
             )
-            for i in range(self.n_episodes)
-        ]
-        sweep = None
-        if self.sweep:
-            panels = 2.0 * self.frames
-            accuracy = self.sweep_matches.sum(axis=0) / max(panels.sum(), 1.0)
-            low = np.full_like(accuracy, np.nan)
-            high = np.full_like(accuracy, np.nan)
-            for i, j in np.ndindex(accuracy.shape):
-                low[i, j], high[i, j] = bootstrap_ratio_ci(
-                    self.sweep_matches[:, i, j], panels, weights, cfg.confidence
-                )
-            sweep = SweepResult(cfg.sweep_min_cells, cfg.sweep_taus, accuracy, low, high)
-        return MetricsReport(
-            settings=settings or {"metrics": cfg.to_dict()},
-            overall=overall,
-            per_episode=per_episode,
-            sweep=sweep,
-            lpips_status=lpips_status,
-            n_frames=int(self.frames.sum()),
-            peak_gt_rows=self.peak_gt_row.copy(),
-        )
+        return SweepResult(cfg.sweep_min_cells, cfg.sweep_taus, accuracy, low, high)
 
 
 # ---------------------------------------------------------------------------------------- stores
@@ -549,139 +390,6 @@ class LpipsLike(Protocol):
     settings: dict[str, Any]
 
     def distances(self, pred: np.ndarray, gt: np.ndarray) -> np.ndarray: ...
-
-
-@dataclass
-class StorePair:
-    """An opened prediction / ground-truth pair and the GT-row → prediction-row mapping."""
-
-    pred: Readable
-    gt: Readable
-    pred_key: str
-    gt_key: str
-    pred_rows: np.ndarray | None  # None: row i of the prediction is row i of the GT
-    max_align_gap_s: float | None
-
-    def close(self) -> None:
-        self.pred.close()
-        if self.gt is not self.pred:
-            self.gt.close()
-
-    def blocks(self, block_rows: int) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
-        """``(first_gt_row, pred_rows, gt_rows)`` blocks in GT row order."""
-        chunk = self.gt.chunk_rows(self.gt_key)
-        block_rows = chunk * max(1, block_rows // chunk)
-        for lo, gt_block in self.gt.iter_blocks(self.gt_key, block_rows):
-            hi = lo + len(gt_block)
-            if self.pred_rows is None:
-                pred_block = self.pred.read(self.pred_key, lo, hi)
-            else:
-                rows = self.pred_rows[lo:hi]
-                first = int(rows.min())
-                pred_block = self.pred.read(self.pred_key, first, int(rows.max()) + 1)[rows - first]
-            yield lo, pred_block, gt_block
-
-
-def _same_path(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
-    return os.path.realpath(a) == os.path.realpath(b)
-
-
-def open_store_pair(
-    pred_path: str | os.PathLike[str],
-    gt_path: str | os.PathLike[str],
-    *,
-    pred_key: str = DEFAULT_TACTILE_KEY,
-    gt_key: str = DEFAULT_TACTILE_KEY,
-    align: Align = "index",
-) -> StorePair:
-    """Open both stores read-only and check they can be compared (clear errors otherwise).
-
-    ``align="index"``: equal step counts and episode ends, row i against row i.
-    ``align="timestamp"``: equal episode counts; each GT row is matched, within its episode, to the
-    prediction row with the nearest ``timestamp``.
-    """
-    if align not in ("index", "timestamp"):
-        raise ConfigError(f"unknown alignment {align!r}", hint="use 'index' or 'timestamp'")
-    same = _same_path(pred_path, gt_path)
-    if same and pred_key == gt_key:
-        raise ConfigError(
-            f"prediction and ground truth are the same key {pred_key!r} of {pred_path}",
-            hint="pass --pred-key (e.g. camera0_tactile_pred_nn) or --gt-key",
-        )
-    pred = open_readable(pred_path)
-    gt = pred if same else open_readable(gt_path)
-    try:
-        for rb, key, role in ((pred, pred_key, "prediction"), (gt, gt_key, "ground-truth")):
-            if key not in rb:
-                raise InputError(
-                    f"has no {role} key {key!r}", path=rb.path, hint=f"keys: {', '.join(rb.keys()) or 'none'}"
-                )
-            shape = rb.row_shape(key)
-            if len(shape) != 2 or shape[1] % 2:
-                raise InputError(
-                    f"{role} key {key!r} has rows of shape {shape}; expected (H, W) tactile images, "
-                    "two pads side by side",
-                    path=rb.path,
-                )
-            if not np.issubdtype(rb.dtype(key), np.number):
-                raise InputError(f"{role} key {key!r} is not numeric ({rb.dtype(key)})", path=rb.path)
-        if pred.row_shape(pred_key) != gt.row_shape(gt_key):
-            raise InputError(
-                f"prediction rows {pred.row_shape(pred_key)} differ from ground-truth rows "
-                f"{gt.row_shape(gt_key)} in {gt.path}",
-                path=pred.path,
-            )
-        if gt.n_episodes == 0:
-            raise InputError("has no episodes to score", path=gt.path)
-        pred_rows, max_gap = None, None
-        if align == "index":
-            if pred.n_steps != gt.n_steps or not np.array_equal(pred.episode_ends, gt.episode_ends):
-                raise InputError(
-                    f"{pred.n_steps} steps in {pred.n_episodes} episodes, but {gt.path} has "
-                    f"{gt.n_steps} steps in {gt.n_episodes} episodes; the episode ends must be equal",
-                    path=pred.path,
-                    hint="score stores made from the same episodes, or pass --align timestamp",
-                )
-        else:
-            pred_rows, max_gap = _timestamp_alignment(pred, gt)
-        return StorePair(pred, gt, pred_key, gt_key, pred_rows, max_gap)
-    except BaseException:
-        pred.close()
-        if gt is not pred:
-            gt.close()
-        raise
-
-
-def _timestamp_alignment(pred: Readable, gt: Readable) -> tuple[np.ndarray, float]:
-    for rb in (pred, gt):
-        if TIMESTAMP_KEY not in rb:
-            raise InputError(
-                f"has no {TIMESTAMP_KEY!r} key to align by", path=rb.path, hint="use --align index"
-            )
-    if pred.n_episodes != gt.n_episodes:
-        raise InputError(
-            f"{pred.n_episodes} episodes, but {gt.path} has {gt.n_episodes}; timestamp alignment pairs "
-            "episodes in order",
-            path=pred.path,
-        )
-    rows = np.empty(gt.n_steps, dtype=np.int64)
-    max_gap = 0.0
-    for e in range(gt.n_episodes):
-        gs, ps = gt.episode_slice(e), pred.episode_slice(e)
-        t_gt = gt.read(TIMESTAMP_KEY, gs.start, gs.stop).astype(np.float64).reshape(-1)
-        t_pred = pred.read(TIMESTAMP_KEY, ps.start, ps.stop).astype(np.float64).reshape(-1)
-        if np.any(np.diff(t_pred) < 0):
-            raise InputError(f"timestamps of episode {e} are not sorted", path=pred.path)
-        right = (
-            np.clip(np.searchsorted(t_pred, t_gt), 1, len(t_pred) - 1)
-            if len(t_pred) > 1
-            else np.zeros(len(t_gt), dtype=np.int64)
-        )
-        left = np.maximum(right - 1, 0)
-        nearest = np.where(np.abs(t_pred[left] - t_gt) <= np.abs(t_pred[right] - t_gt), left, right)
-        rows[gs] = ps.start + nearest
-        max_gap = max(max_gap, float(np.max(np.abs(t_pred[nearest] - t_gt))))
-    return rows, max_gap
 
 
 def evaluate_stores(
@@ -711,53 +419,85 @@ def evaluate_stores(
     """
     pair = open_store_pair(pred_path, gt_path, pred_key=pred_key, gt_key=gt_key, align=align)
     try:
-        gt = pair.gt
-        acc = MetricAccumulator(gt.n_episodes, config, sweep=sweep)
-        total = gt.n_steps
-        nonfinite = {
-            "prediction": _NonFinite(pred_key, pair.pred.path),
-            "ground truth": _NonFinite(gt_key, gt.path),
-        }
-        excluded = 0
-        for lo, pred_block, gt_block in pair.blocks(block_rows):
-            episode = gt.episode_of_row(np.arange(lo, lo + len(gt_block)))
-            bad = nonfinite["prediction"].add(pred_block, lo) | nonfinite["ground truth"].add(gt_block, lo)
-            if bad.any():
-                excluded += int(bad.sum())
-                keep = ~bad
-                pred_block, gt_block, episode = pred_block[keep], gt_block[keep], episode[keep]
-            if not allow_nonfinite and any(n.values for n in nonfinite.values()):
-                continue  # refused below, with the whole count
-            lpips_values = None if lpips is None else lpips.distances(pred_block, gt_block)
-            acc.update(pred_block, gt_block, episode, lpips_values)
-            if progress is not None:
-                progress(lo + len(gt_block), total)
-        for role, found in nonfinite.items():
-            if found.values and not allow_nonfinite:
-                raise InputError(
-                    f"{role} key {found.key!r} has {found.values:,} NaN or infinite values in "
-                    f"{found.frames:,} frames (first at row {found.first_row})",
-                    path=found.path,
-                    hint="fix the key, or pass --allow-nonfinite to leave those frames out (counted)",
-                )
-        settings = {
-            "pred_store": str(pred_path),
-            "gt_store": str(gt_path),
-            "pred_key": pred_key,
-            "gt_key": gt_key,
-            "align": align,
-            "max_align_gap_s": pair.max_align_gap_s,
-            "metrics": config.to_dict(),
-            "lpips": None if lpips is None else lpips.settings,
-        }
-        report = acc.result(episode_names=gt.episode_names, settings=settings, lpips_status=lpips_status)
-        report.excluded_nonfinite = {
-            **{f"{role} ({f.key})": f.frames for role, f in nonfinite.items() if f.frames},
-            **({"frames left out": excluded} if excluded else {}),
-        }
-        return report
+        return score_store_pair(
+            pair,
+            config=config,
+            lpips=lpips,
+            lpips_status=lpips_status,
+            sweep=sweep,
+            block_rows=block_rows,
+            progress=progress,
+            allow_nonfinite=allow_nonfinite,
+            settings=run_settings(pred_path, gt_path, pair, align=align, config=config, lpips=lpips),
+        )
     finally:
         pair.close()
+
+
+def run_settings(
+    pred_path: str | os.PathLike[str],
+    gt_path: str | os.PathLike[str],
+    pair: StorePair,
+    *,
+    align: Align,
+    config: MetricsConfig,
+    lpips: LpipsLike | None,
+) -> dict[str, Any]:
+    """What a report records about how it was made (the ``settings`` of the JSON)."""
+    return {
+        "pred_store": str(pred_path),
+        "gt_store": str(gt_path),
+        "pred_key": pair.pred_key,
+        "gt_key": pair.gt_key,
+        "align": align,
+        "max_align_gap_s": pair.max_align_gap_s,
+        "metrics": config.to_dict(),
+        "lpips": None if lpips is None else lpips.settings,
+    }
+
+
+def score_store_pair(
+    pair: StorePair,
+    *,
+    config: MetricsConfig = MetricsConfig(),
+    lpips: LpipsLike | None = None,
+    lpips_status: str = "not requested",
+    sweep: bool = False,
+    block_rows: int = DEFAULT_BLOCK_ROWS,
+    progress: ProgressCallback | None = None,
+    allow_nonfinite: bool = False,
+    settings: dict[str, Any] | None = None,
+) -> MetricsReport:
+    """:func:`evaluate_stores` on a pair already open (the caller closes it)."""
+    gt = pair.gt
+    acc = MetricAccumulator(gt.n_episodes, config, sweep=sweep)
+    nonfinite = {
+        "prediction": _NonFinite(pair.pred_key, pair.pred.path),
+        "ground truth": _NonFinite(pair.gt_key, gt.path),
+    }
+    excluded = 0
+    for lo, pred_block, gt_block in pair.blocks(block_rows):
+        episode = gt.episode_of_row(np.arange(lo, lo + len(gt_block)))
+        bad = nonfinite["prediction"].add(pred_block, lo) | nonfinite["ground truth"].add(gt_block, lo)
+        if bad.any():
+            excluded += int(bad.sum())
+            keep = ~bad
+            pred_block, gt_block, episode = pred_block[keep], gt_block[keep], episode[keep]
+        if not allow_nonfinite and any(n.values for n in nonfinite.values()):
+            continue  # refused below, with the whole count
+        lpips_values = None if lpips is None else lpips.distances(pred_block, gt_block)
+        acc.update(pred_block, gt_block, episode, lpips_values)
+        if progress is not None:
+            progress(lo + len(gt_block), gt.n_steps)
+    if not allow_nonfinite:
+        for role, found in nonfinite.items():
+            found.refuse(role)
+    report = acc.result(episode_names=gt.episode_names, settings=settings, lpips_status=lpips_status)
+    report.excluded_nonfinite = {
+        **{f"{role} ({f.key})": f.frames for role, f in nonfinite.items() if f.frames},
+        **({"frames left out": excluded} if excluded else {}),
+    }
+    return report
 
 
 @dataclass
@@ -780,3 +520,54 @@ class _NonFinite:
             if self.first_row is None:
                 self.first_row = first_row + int(np.flatnonzero(bad)[0])
         return bad
+
+    def refuse(self, role: str) -> None:
+        """Raise if any value was found (the frames are refused unless ``allow_nonfinite``)."""
+        if self.values:
+            raise InputError(
+                f"{role} key {self.key!r} has {self.values:,} NaN or infinite values in "
+                f"{self.frames:,} frames (first at row {self.first_row})",
+                path=self.path,
+                hint="fix the key, or pass --allow-nonfinite to leave those frames out (counted)",
+            )
+
+
+__all__ = [  # the names this module has always offered, wherever they are defined now
+    "DEFAULT_BLOCK_ROWS",
+    "METRIC_NAMES",
+    "SWEEP_MIN_CELLS",
+    "SWEEP_TAUS",
+    "TIMESTAMP_KEY",
+    "Align",
+    "EpisodeMetrics",
+    "LpipsLike",
+    "MetricAccumulator",
+    "MetricValue",
+    "MetricsConfig",
+    "MetricsReport",
+    "ProgressCallback",
+    "StorePair",
+    "SweepResult",
+    "as_tactile",
+    "bootstrap_ratio_ci",
+    "energy_ratio",
+    "energy_ratio_per_frame",
+    "episode_resample_weights",
+    "evaluate_stores",
+    "frame_accuracy",
+    "frame_accuracy_sweep",
+    "frame_panel_matches",
+    "mean_abs_change",
+    "mean_absolute_error",
+    "open_store_pair",
+    "panel_active_cells",
+    "panel_asymmetry_error",
+    "panel_asymmetry_per_frame",
+    "panel_contact",
+    "panel_mean_pressure",
+    "panel_pressure_sums",
+    "panel_view",
+    "score_store_pair",
+    "sweep_matches",
+    "temporal_change",
+]

@@ -28,14 +28,9 @@ from matplotlib.image import AxesImage
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY
 from feltcli.base.outputs import REPORT_MARKER, check_replaceable, is_felt_report, remove_ours, replace_path
-from feltcli.eval.metrics import (
-    Align,
-    MetricsReport,
-    MetricValue,
-    energy_ratio_per_frame,
-    open_store_pair,
-    panel_contact,
-)
+from feltcli.eval.frame_metrics import energy_ratio_per_frame, panel_contact
+from feltcli.eval.metrics import MetricsReport, MetricValue
+from feltcli.eval.store_pair import Align, StorePair, open_store_pair
 
 METRIC_LABELS = {
     "mae": "MAE ↓",
@@ -91,35 +86,40 @@ def collect_samples(
     """Read the chosen GT rows, their predictions and RGB frames (GT store first, then the prediction's)."""
     pair = open_store_pair(pred_path, gt_path, pred_key=pred_key, gt_key=gt_key, align=align)
     try:
-        gt_rb, pred_rb = pair.gt, pair.pred
-        pred_rows = rows if pair.pred_rows is None else pair.pred_rows[rows]
-        # RGB from the GT store when it has frames, else from the prediction store (its matched row).
-        rgb_store, rgb_rows = None, rows
-        if rgb_key in gt_rb:
-            rgb_store = gt_rb
-        elif rgb_key in pred_rb:
-            rgb_store, rgb_rows = pred_rb, pred_rows
-        names = gt_rb.episode_names
-        episodes = gt_rb.episode_of_row(rows)
-        samples = []
-        for row, pred_row, rgb_row, ep in zip(rows, pred_rows, rgb_rows, episodes, strict=True):
-            rgb = None
-            if rgb_store is not None:
-                frame = rgb_store.read(rgb_key, int(rgb_row), int(rgb_row) + 1)[0]
-                rgb = frame if frame.ndim == 3 and frame.shape[-1] == 3 else None
-            samples.append(
-                ReportSample(
-                    row=int(row),
-                    episode=names[int(ep)],
-                    frame=int(row - gt_rb.episode_slice(int(ep)).start),
-                    rgb=rgb,
-                    gt=gt_rb.read(gt_key, int(row), int(row) + 1)[0].astype(np.float32),
-                    pred=pred_rb.read(pred_key, int(pred_row), int(pred_row) + 1)[0].astype(np.float32),
-                )
-            )
-        return samples
+        return read_samples(pair, rows, rgb_key=rgb_key)
     finally:
         pair.close()
+
+
+def read_samples(pair: StorePair, rows: np.ndarray, *, rgb_key: str = DEFAULT_RGB_KEY) -> list[ReportSample]:
+    """:func:`collect_samples` from a pair already open (the caller closes it)."""
+    gt_rb, pred_rb = pair.gt, pair.pred
+    pred_rows = rows if pair.pred_rows is None else pair.pred_rows[rows]
+    # RGB from the GT store when it has frames, else from the prediction store (its matched row).
+    rgb_store, rgb_rows = None, rows
+    if rgb_key in gt_rb:
+        rgb_store = gt_rb
+    elif rgb_key in pred_rb:
+        rgb_store, rgb_rows = pred_rb, pred_rows
+    names = gt_rb.episode_names
+    episodes = gt_rb.episode_of_row(rows)
+    samples = []
+    for row, pred_row, rgb_row, ep in zip(rows, pred_rows, rgb_rows, episodes, strict=True):
+        rgb = None
+        if rgb_store is not None:
+            frame = rgb_store.read(rgb_key, int(rgb_row), int(rgb_row) + 1)[0]
+            rgb = frame if frame.ndim == 3 and frame.shape[-1] == 3 else None
+        samples.append(
+            ReportSample(
+                row=int(row),
+                episode=names[int(ep)],
+                frame=int(row - gt_rb.episode_slice(int(ep)).start),
+                rgb=rgb,
+                gt=gt_rb.read(pair.gt_key, int(row), int(row) + 1)[0].astype(np.float32),
+                pred=pred_rb.read(pair.pred_key, int(pred_row), int(pred_row) + 1)[0].astype(np.float32),
+            )
+        )
+    return samples
 
 
 # ---------------------------------------------------------------------------------------- figures

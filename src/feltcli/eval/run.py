@@ -1,0 +1,116 @@
+"""What ``felt metrics`` does, as one call: check the outputs, load LPIPS, score, write JSON and the report.
+
+:func:`run_metrics` opens the prediction / ground-truth pair once: the scoring pass and the report's
+sampled frames read the same open stores. It reports progress through a callback and prints
+nothing; ``felt metrics`` draws the bar and the tables.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import cast
+
+from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
+from feltcli.base.errors import ConfigError
+from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+from feltcli.eval.metrics import (
+    MetricsConfig,
+    MetricsReport,
+    ProgressCallback,
+    run_settings,
+    score_store_pair,
+)
+from feltcli.eval.report import check_report_dir, choose_sample_rows, read_samples, write_report
+from feltcli.eval.store_pair import Align, open_store_pair
+
+ALIGNMENTS = ("index", "timestamp")
+
+
+@dataclass(frozen=True)
+class MetricsRequest:
+    """Everything one ``felt metrics`` run is asked to do; defaults are the command's."""
+
+    pred: Path
+    gt: Path
+    pred_key: str = DEFAULT_TACTILE_KEY
+    gt_key: str = DEFAULT_TACTILE_KEY
+    align: str = "index"
+    config: MetricsConfig = field(default_factory=MetricsConfig)
+    sweep: bool = False  # the threshold grid (always computed when a report is written)
+    use_lpips: bool = True
+    lpips_weights: Path | None = None
+    lpips_heads: Path | None = None
+    lpips_size: tuple[int, int] = LPIPS_SIZE
+    device: str = "cpu"
+    json_path: Path | None = None
+    report_dir: Path | None = None
+    samples: int = 8  # frames shown in the report
+    sample_seed: int = 0
+    rgb_key: str = DEFAULT_RGB_KEY
+    allow_nonfinite: bool = False
+    overwrite: bool = False
+
+    def check(self) -> None:
+        """Refuse bad settings and outputs that may not be written, before any work."""
+        if self.align not in ALIGNMENTS:
+            raise ConfigError(f"--align {self.align!r} is not one of {', '.join(ALIGNMENTS)}")
+        if self.samples < 0:
+            raise ConfigError(f"--samples must be >= 0, got {self.samples}")
+        inputs = [self.pred, self.gt, self.lpips_weights, self.lpips_heads]
+        for written in (self.json_path, self.report_dir):
+            if written is not None:
+                check_no_overlap(written, inputs, what="--json / --report path")
+        check_json_report(self.json_path, allowed=self.overwrite)
+        if self.report_dir is not None:
+            check_report_dir(self.report_dir, overwrite=self.overwrite)
+
+
+@dataclass
+class MetricsRun:
+    """What :func:`run_metrics` produced: the figures and the files it wrote."""
+
+    report: MetricsReport
+    json_path: Path | None = None
+    report_index: Path | None = None  # the report's index.html
+
+
+def run_metrics(request: MetricsRequest, progress: ProgressCallback | None = None) -> MetricsRun:
+    """Score ``request.pred`` against ``request.gt``; write the JSON and the report when asked."""
+    request.check()
+    lpips, lpips_status = None, "skipped (--no-lpips)"
+    if request.use_lpips:
+        from feltcli.eval.lpips import load_lpips_scorer
+
+        lpips, lpips_status = load_lpips_scorer(
+            request.lpips_weights, request.lpips_heads, size=request.lpips_size, device=request.device
+        )
+    align = cast(Align, request.align)  # checked above
+    pair = open_store_pair(
+        request.pred, request.gt, pred_key=request.pred_key, gt_key=request.gt_key, align=align
+    )
+    try:
+        settings = run_settings(
+            request.pred, request.gt, pair, align=align, config=request.config, lpips=lpips
+        )
+        report = score_store_pair(
+            pair,
+            config=request.config,
+            lpips=lpips,
+            lpips_status=lpips_status,
+            sweep=request.sweep or request.report_dir is not None,
+            progress=progress,
+            allow_nonfinite=request.allow_nonfinite,
+            settings=settings,
+        )
+        run = MetricsRun(report)
+        if request.json_path is not None:
+            write_json_report(request.json_path, report.to_dict(), command="metrics")
+            run.json_path = request.json_path
+        if request.report_dir is not None:
+            rows = choose_sample_rows(report, pair.gt.episode_ends, request.samples, request.sample_seed)
+            shown = read_samples(pair, rows, rgb_key=request.rgb_key)
+            run.report_index = write_report(request.report_dir, report, shown, overwrite=request.overwrite)
+        return run
+    finally:
+        pair.close()
