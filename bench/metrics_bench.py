@@ -4,6 +4,9 @@ In memory: the figure is the streaming accumulator's time (energy ratio, frame a
 asymmetry error, temporal stability, per-episode sums, bootstrap CIs) over one pass reading both
 arrays block by block (``block.sum()`` of prediction and GT: the least any metric must do).
 
+Contact events (in memory): the per-block contact states, then runs, one-to-one matching and the
+episode bootstrap (what ``evaluate_stores`` adds when the stores have timestamps).
+
 In a store (``--store``, default on): both keys written to real Zarr stores (blosc-zstd, the
 replay buffer's low-dim codec) in a temporary folder; the bound is reading and decompressing both
 keys with ``ReplayBuffer.iter_blocks`` alone, the figure ``evaluate_stores`` end to end.
@@ -26,6 +29,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from feltcli.eval.bootstrap import episode_resample_weights
+from feltcli.eval.events import ContactTimeline
+from feltcli.eval.frame_metrics import panel_contact
 from feltcli.eval.lpips import Lpips, LpipsScorer, tactile_to_lpips_input
 from feltcli.eval.metrics import DEFAULT_BLOCK_ROWS, MetricAccumulator, MetricsConfig, evaluate_stores
 from feltcli.store.replay_buffer import ReplayBuffer
@@ -55,6 +61,18 @@ def accumulate(pred: np.ndarray, gt: np.ndarray, episode: np.ndarray, sweep: boo
         hi = lo + DEFAULT_BLOCK_ROWS
         acc.update(pred[lo:hi], gt[lo:hi], episode[lo:hi])
     acc.result()
+
+
+def score_events(pred: np.ndarray, gt: np.ndarray, episode: np.ndarray, fps: float = 30.0) -> None:
+    """Contact states block by block, then events, matching and bootstrap CIs (1000 resamples)."""
+    n_eps = int(episode[-1]) + 1
+    timeline = ContactTimeline(n_eps)
+    for lo in range(0, len(gt), DEFAULT_BLOCK_ROWS):
+        hi = lo + DEFAULT_BLOCK_ROWS
+        rows = np.arange(lo, min(hi, len(gt)))
+        timeline.add(rows, episode[lo:hi], panel_contact(gt[lo:hi]), panel_contact(pred[lo:hi]))
+    times = np.arange(len(gt)) / fps
+    timeline.result(times, weights=episode_resample_weights(n_eps, 1000, 0))
 
 
 def read_both(pred: np.ndarray, gt: np.ndarray) -> float:
@@ -91,11 +109,13 @@ def main() -> None:
     bound = min(seconds(lambda: read_both(pred, gt)) for _ in range(3))
     metrics_s = min(seconds(lambda: accumulate(pred, gt, episode, sweep=False)) for _ in range(2))
     sweep_s = seconds(lambda: accumulate(pred, gt, episode, sweep=True))
+    events_s = seconds(lambda: score_events(pred, gt, episode))
     print(f"in memory: one read of both arrays {bound:.3f} s ({2 * pred.nbytes / bound / 1e9:.1f} GB/s)")
     print(
         f"in memory: metrics {metrics_s:.2f} s = {metrics_s / bound:.1f}x the read bound "
         f"({args.frames / metrics_s:,.0f} frames/s); with the 8x5 sweep {sweep_s:.2f} s"
     )
+    print(f"in memory: contact events (runs, matching, 1000 bootstrap resamples) {events_s:.2f} s")
 
     if not args.no_store:
         with tempfile.TemporaryDirectory(prefix="felt_metrics_bench_") as tmp:

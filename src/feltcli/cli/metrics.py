@@ -19,7 +19,8 @@ from feltcli.cli._progress import felt_progress
 if TYPE_CHECKING:
     from rich.progress import Progress, TaskID
 
-    from feltcli.eval.metrics import MetricsReport
+    from feltcli.eval.events import EventsReport
+    from feltcli.eval.metrics import MetricsReport, MetricValue
     from feltcli.eval.run import MetricsRun
 
 console = Console(stderr=True, highlight=False)
@@ -54,6 +55,21 @@ def metrics(
         1.0, "--energy-min-gt", help="Energy ratio counts frames whose GT pressure sum exceeds this."
     ),
     sweep: bool = typer.Option(False, "--sweep", help="Frame accuracy over the paper's 8x5 threshold grid."),
+    no_events: bool = typer.Option(
+        False, "--no-events", help="Skip the contact events (onset / release timing, F1)."
+    ),
+    min_contact: int = typer.Option(
+        3, "--min-contact", help="Consecutive contact frames that make a contact event."
+    ),
+    event_window: float = typer.Option(
+        0.5, "--event-window", help="Seconds within which a predicted onset / release matches the GT's."
+    ),
+    fps: float | None = typer.Option(
+        None,
+        "--fps",
+        help="Frame rate for event times when no store has timestamps or a LeRobot fps.",
+        show_default=False,
+    ),
     per_episode: bool = typer.Option(False, "--per-episode", help="Print a table row per episode."),
     bootstrap: int = typer.Option(1000, "--bootstrap", help="Episode resamples for the 95% CIs (0: none)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap and of the report's frame sample."),
@@ -93,7 +109,8 @@ def metrics(
 ) -> None:
     """Score predicted tactile images against ground truth, with 95% bootstrap CIs over episodes.
 
-    LPIPS, energy ratio, frame accuracy, panel asymmetry error and temporal stability.
+    LPIPS, energy ratio, frame accuracy, panel asymmetry error and temporal stability; contact events:
+    onset / release timing (ms, late positive), event precision / recall / F1, GT contact time covered.
     LPIPS needs --lpips-weights alexnet-owt-7be5be79.pth --lpips-heads alex.pth (else: unavailable).
     --report DIR writes sample frames, threshold-sweep curves and per-episode bars.
 
@@ -114,8 +131,12 @@ def metrics(
             energy_min_gt=energy_min_gt,
             bootstrap_resamples=bootstrap,
             bootstrap_seed=seed,
+            event_min_contact=min_contact,
+            event_window_s=event_window,
+            event_fps=fps,
         ),
         sweep=sweep,
+        events=not no_events,
         use_lpips=not no_lpips,
         lpips_weights=lpips_weights,
         lpips_heads=lpips_heads,
@@ -153,8 +174,12 @@ def print_run(run: MetricsRun, *, sweep: bool, per_episode: bool) -> None:
         out.print(f"[yellow]LPIPS unavailable:[/yellow] {result.lpips_status}")
     if sweep and result.sweep is not None:
         out.print(sweep_table(result))
+    if result.events is None:
+        out.print(f"[yellow]contact events unavailable:[/yellow] {result.events_status}")
     if per_episode:
         out.print(per_episode_table(result))
+        if result.events is not None:
+            out.print(per_episode_events_table(result))
     if result.excluded_nonfinite:
         left_out = ", ".join(f"{k} {v:,}" for k, v in result.excluded_nonfinite.items())
         out.print(f"[yellow]frames with NaN / infinite values left out:[/yellow] {left_out}")
@@ -194,7 +219,34 @@ def overall_table(result: MetricsReport) -> Table:
         table.add_row(
             METRIC_LABELS.get(name, name), _fmt(value.value), ci, f"{value.count:,} {units.get(name, '')}"
         )
+    if result.events is not None:
+        _add_event_rows(table, result.events)
     return table
+
+
+def _ci(value: MetricValue, digits: int) -> str:
+    if not math.isfinite(value.ci_low):
+        return ""
+    return f"[{_fmt(value.ci_low, digits)}, {_fmt(value.ci_high, digits)}]"
+
+
+def _add_event_rows(table: Table, events: EventsReport) -> None:
+    """Timing in ms (1 decimal), then the event rates, under the per-frame metrics."""
+    table.add_section()
+    for kind, timing in (("onset", events.onset_ms), ("release", events.release_ms)):
+        n = f"{timing.mean_signed.count:,} {kind}s"
+        table.add_row(
+            f"Contact {kind} ms (late +)", _fmt(timing.mean_signed.value, 1), _ci(timing.mean_signed, 1), n
+        )
+        table.add_row(f"  median |{kind}| ms", _fmt(timing.median_abs.value, 1), _ci(timing.median_abs, 1), n)
+    rates = (
+        ("Event precision ↑", events.precision, "pred events"),
+        ("Event recall ↑", events.recall, "GT events"),
+        ("Event F1 ↑", events.f1, "events"),
+        ("GT contact covered ↑", events.coverage, "GT events"),
+    )
+    for label, value, unit in rates:
+        table.add_row(label, _fmt(value.value), _ci(value, 4), f"{value.count:,} {unit}")
 
 
 def sweep_table(result: MetricsReport) -> Table:
@@ -226,6 +278,26 @@ def per_episode_table(result: MetricsReport) -> Table:
         table.add_column(name.replace("_", " "), justify="right")
     for ep in result.per_episode:
         table.add_row(ep.name, str(ep.n_frames), *(_fmt(ep.values.get(n, math.nan)) for n in names))
+    return table
+
+
+def per_episode_events_table(result: MetricsReport) -> Table:
+    """Per episode: GT / predicted / matched events, mean signed timing errors, F1 and coverage."""
+    columns = (
+        ("GT ev", "gt_events", 0),
+        ("pred ev", "pred_events", 0),
+        ("matched", "matched_onsets", 0),
+        ("onset ms", "onset_ms", 1),
+        ("release ms", "release_ms", 1),
+        ("F1", "event_f1", 3),
+        ("covered", "contact_coverage", 3),
+    )
+    table = Table(title="contact events per episode", title_justify="left")
+    table.add_column("episode", style="bold")
+    for header, _, _ in columns:
+        table.add_column(header, justify="right")
+    for ep in result.per_episode:
+        table.add_row(ep.name, *(_fmt(ep.values.get(key, math.nan), digits) for _, key, digits in columns))
     return table
 
 

@@ -26,7 +26,8 @@ import numpy as np
 
 from feltcli.base.defaults import DEFAULT_TACTILE_KEY
 from feltcli.base.errors import ConfigError, InputError
-from feltcli.eval.bootstrap import bootstrap_ratio_ci, episode_resample_weights
+from feltcli.eval.bootstrap import MetricValue, bootstrap_ratio_ci, episode_resample_weights
+from feltcli.eval.events import DEFAULT_EVENT_WINDOW_S, DEFAULT_MIN_CONTACT, ContactTimeline, EventsReport
 from feltcli.eval.frame_metrics import (
     SWEEP_MIN_CELLS,
     SWEEP_TAUS,
@@ -66,6 +67,9 @@ class MetricsConfig:
     (1.0 = one fully pressed cell, or five cells at the contact threshold). Not from the paper.
     ``energy_clip`` (10) and ``energy_eps`` (1e-9) and ``asym_eps`` (1e-6) are the paper's.
     ``bootstrap_resamples`` episode resamples give the ``confidence`` interval (not in the paper).
+    ``event_min_contact`` (3 frames), ``event_window_s`` (0.5 s) and ``event_fps`` (times when the
+    stores have neither a ``timestamp`` key nor a LeRobot frame rate) set the contact events of
+    :mod:`feltcli.eval.events` (not in the paper).
     """
 
     contact_tau: float = 0.20
@@ -79,6 +83,9 @@ class MetricsConfig:
     bootstrap_resamples: int = 1000
     bootstrap_seed: int = 0
     confidence: float = 0.95
+    event_min_contact: int = DEFAULT_MIN_CONTACT
+    event_window_s: float = DEFAULT_EVENT_WINDOW_S
+    event_fps: float | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 < self.confidence < 1.0:
@@ -89,27 +96,18 @@ class MetricsConfig:
             raise ConfigError(f"bootstrap resamples must be >= 0, got {self.bootstrap_resamples}")
         if self.energy_clip <= 0:
             raise ConfigError(f"the energy clip must be positive, got {self.energy_clip}")
+        if self.event_min_contact < 1:
+            raise ConfigError(f"--min-contact must be at least 1 frame, got {self.event_min_contact}")
+        if not self.event_window_s > 0:
+            raise ConfigError(f"--event-window must be positive, got {self.event_window_s} s")
+        if self.event_fps is not None and not self.event_fps > 0:
+            raise ConfigError(f"--fps must be positive, got {self.event_fps}")
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
 # ---------------------------------------------------------------------------------------- streaming
-@dataclass
-class MetricValue:
-    """One figure: the pooled value, its bootstrap interval, and how many frames (or steps) it counts."""
-
-    value: float
-    ci_low: float = math.nan
-    ci_high: float = math.nan
-    count: int = 0
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()
-        }
-
-
 METRIC_NAMES: tuple[str, ...] = (
     "lpips",
     "energy_ratio",
@@ -168,6 +166,8 @@ class MetricsReport:
     n_frames: int
     peak_gt_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     excluded_nonfinite: dict[str, int] = field(default_factory=dict)  # allow_nonfinite: frames left out
+    events: EventsReport | None = None
+    events_status: str = "not requested"  # "ok", or why there are no contact events
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -179,6 +179,8 @@ class MetricsReport:
             "overall": {k: v.to_dict() for k, v in self.overall.items()},
             "per_episode": [e.to_dict() for e in self.per_episode],
             "sweep": None if self.sweep is None else self.sweep.to_dict(),
+            "events_status": self.events_status,
+            "events": None if self.events is None else self.events.to_dict(),
         }
 
 
@@ -463,6 +465,7 @@ def score_store_pair(
     lpips: LpipsLike | None = None,
     lpips_status: str = "not requested",
     sweep: bool = False,
+    events: bool = True,
     block_rows: int = DEFAULT_BLOCK_ROWS,
     progress: ProgressCallback | None = None,
     allow_nonfinite: bool = False,
@@ -471,22 +474,30 @@ def score_store_pair(
     """:func:`evaluate_stores` on a pair already open (the caller closes it)."""
     gt = pair.gt
     acc = MetricAccumulator(gt.n_episodes, config, sweep=sweep)
+    times, time_source = pair.row_times(config.event_fps) if events else (None, "skipped (--no-events)")
+    timeline = ContactTimeline(gt.n_episodes) if times is not None else None
     nonfinite = {
         "prediction": _NonFinite(pair.pred_key, pair.pred.path),
         "ground truth": _NonFinite(pair.gt_key, gt.path),
     }
     excluded = 0
     for lo, pred_block, gt_block in pair.blocks(block_rows):
-        episode = gt.episode_of_row(np.arange(lo, lo + len(gt_block)))
+        rows = np.arange(lo, lo + len(gt_block))
         bad = nonfinite["prediction"].add(pred_block, lo) | nonfinite["ground truth"].add(gt_block, lo)
         if bad.any():
             excluded += int(bad.sum())
             keep = ~bad
-            pred_block, gt_block, episode = pred_block[keep], gt_block[keep], episode[keep]
+            pred_block, gt_block, rows = pred_block[keep], gt_block[keep], rows[keep]
         if not allow_nonfinite and any(n.values for n in nonfinite.values()):
             continue  # refused below, with the whole count
+        episode = gt.episode_of_row(rows)
         lpips_values = None if lpips is None else lpips.distances(pred_block, gt_block)
         acc.update(pred_block, gt_block, episode, lpips_values)
+        if timeline is not None:
+            contact = (
+                panel_contact(b, config.contact_tau, config.contact_min_cells) for b in (gt_block, pred_block)
+            )
+            timeline.add(rows, episode, *contact)
         if progress is not None:
             progress(lo + len(gt_block), gt.n_steps)
     if not allow_nonfinite:
@@ -497,7 +508,35 @@ def score_store_pair(
         **{f"{role} ({f.key})": f.frames for role, f in nonfinite.items() if f.frames},
         **({"frames left out": excluded} if excluded else {}),
     }
+    if timeline is not None and times is not None:
+        report.events = _score_events(timeline, times, time_source, config)
+        report.events_status = "ok"
+        for ep, values in zip(report.per_episode, report.events.per_episode, strict=True):
+            ep.values.update(values)
+    else:
+        report.events_status = time_source
     return report
+
+
+def _score_events(
+    timeline: ContactTimeline, times: np.ndarray, source: str, config: MetricsConfig
+) -> EventsReport:
+    weights = episode_resample_weights(timeline.n_episodes, config.bootstrap_resamples, config.bootstrap_seed)
+    settings = {
+        "min_contact_frames": config.event_min_contact,
+        "window_s": config.event_window_s,
+        "contact_tau": config.contact_tau,
+        "contact_min_cells": config.contact_min_cells,
+        "time_source": source,
+    }
+    return timeline.result(
+        times,
+        min_contact=config.event_min_contact,
+        window_s=config.event_window_s,
+        weights=weights,
+        confidence=config.confidence,
+        settings=settings,
+    )
 
 
 @dataclass
@@ -540,6 +579,7 @@ __all__ = [  # the names this module has always offered, wherever they are defin
     "TIMESTAMP_KEY",
     "Align",
     "EpisodeMetrics",
+    "EventsReport",
     "LpipsLike",
     "MetricAccumulator",
     "MetricValue",

@@ -7,6 +7,8 @@
 - ``sweep.png``: frame accuracy vs ``n_min`` at tau = 0.20 and vs tau at ``n_min`` = 12, with the
   bootstrap band, like the supplement's threshold-sensitivity figure (``fig:supp_frame_acc_sweep``).
 - ``per_episode.png``: one bar chart per metric, one bar per episode, the pooled value as a line.
+- ``events.png``: for the sampled frames' episodes, contact over time of the left and right pad,
+  ground truth above prediction (light: contact frames, dark: contact events).
 
 Plots use matplotlib's object API (``Figure`` + Agg canvas), never ``pyplot``, so it runs headless
 and leaves no global state. The report is written to ``DIR.partial`` and renamed into place.
@@ -28,6 +30,7 @@ from matplotlib.image import AxesImage
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY
 from feltcli.base.outputs import REPORT_MARKER, check_replaceable, is_felt_report, remove_ours, replace_path
+from feltcli.eval.events import contact_runs, event_frames, frame_durations
 from feltcli.eval.frame_metrics import energy_ratio_per_frame, panel_contact
 from feltcli.eval.metrics import MetricsReport, MetricValue
 from feltcli.eval.store_pair import Align, StorePair, open_store_pair
@@ -205,6 +208,52 @@ def sweep_figure(report: MetricsReport, *, tau: float = 0.20, min_cells: int = 1
     return fig
 
 
+def _contact_spans(times: np.ndarray, contact: np.ndarray) -> list[tuple[float, float]]:
+    """``(start, width)`` in seconds of each run of contact frames (a frame lasts to the next one)."""
+    duration = frame_durations(times)
+    starts, stops = contact_runs(contact, 1)
+    return [
+        (float(times[a]), float(times[b - 1] + duration[b - 1] - times[a]))
+        for a, b in zip(starts, stops, strict=True)
+    ]
+
+
+def events_figure(report: MetricsReport, episodes: list[int], *, min_contact: int = 3) -> Figure:
+    """Per episode, contact over time for the left and right pad, GT above prediction.
+
+    Light bars: frames in contact; dark bars: contact events (runs of at least ``min_contact``
+    frames).
+    """
+    events = report.events
+    fig = Figure(figsize=(9.0, 1.3 * max(len(episodes), 1) + 0.6), layout="constrained")
+    lanes = [("GT left", 0, "gt"), ("pred left", 0, "pred"), ("GT right", 1, "gt"), ("pred right", 1, "pred")]
+    for k, index in enumerate(episodes):
+        ax = fig.add_subplot(max(len(episodes), 1), 1, k + 1)
+        times, gt, pred = events.episode_timeline(index) if events is not None else (np.zeros(0),) * 3
+        for lane, (_, pad, role) in enumerate(lanes):
+            contact = (gt if role == "gt" else pred)[:, pad] if len(times) else np.zeros(0, bool)
+            colour = "tab:green" if role == "gt" else "tab:purple"
+            y = len(lanes) - 1 - lane
+            ax.broken_barh(_contact_spans(times, contact), (y - 0.35, 0.7), color=colour, alpha=0.3)
+            spans = _contact_spans(times, event_frames(contact, min_contact))
+            ax.broken_barh(spans, (y - 0.35, 0.7), color=colour)
+        ax.set_yticks(range(len(lanes)), [label for label, _, _ in reversed(lanes)], fontsize=7)
+        ax.set_title(report.per_episode[index].name, fontsize=9, loc="left")
+        ax.grid(axis="x", alpha=0.3)
+        if k == len(episodes) - 1:
+            ax.set_xlabel("time in episode (s)")
+    if not episodes:
+        fig.add_subplot(1, 1, 1).text(0.5, 0.5, "no episodes", ha="center")
+    fig.suptitle(f"Contact timelines (dark: events of >= {min_contact} frames)", fontsize=10)
+    return fig
+
+
+def sample_episodes(report: MetricsReport, samples: list[ReportSample], limit: int = 8) -> list[int]:
+    """Indices of the episodes the sampled frames come from, in order, at most ``limit``."""
+    index = {e.name: e.index for e in report.per_episode}
+    return list(dict.fromkeys(index[s.episode] for s in samples if s.episode in index))[:limit]
+
+
 def per_episode_figure(report: MetricsReport) -> Figure:
     """One bar chart per metric (rows), one bar per episode; the pooled value as a dashed line."""
     names = [n for n in METRIC_LABELS if n in report.overall and n != "temporal_change_gt"]
@@ -334,6 +383,10 @@ def write_report(
             )
         )
     figures.append(("per_episode.png", "Per-episode metrics", per_episode_figure(report)))
+    if report.events is not None:
+        min_contact = int(cfg.get("event_min_contact", 3))
+        timelines = events_figure(report, sample_episodes(report, samples), min_contact=min_contact)
+        figures.append(("events.png", "Contact timelines of the sampled episodes", timelines))
     for name, title, fig in figures:
         fig.savefig(staging / name, dpi=110)
         images.append((name, title))

@@ -38,6 +38,7 @@ class MetricsRequest:
     align: str = "index"
     config: MetricsConfig = field(default_factory=MetricsConfig)
     sweep: bool = False  # the threshold grid (always computed when a report is written)
+    events: bool = True  # contact events (timing, precision / recall, coverage)
     use_lpips: bool = True
     lpips_weights: Path | None = None
     lpips_heads: Path | None = None
@@ -99,6 +100,7 @@ def run_metrics(request: MetricsRequest, progress: ProgressCallback | None = Non
             lpips=lpips,
             lpips_status=lpips_status,
             sweep=request.sweep or request.report_dir is not None,
+            events=request.events,
             progress=progress,
             allow_nonfinite=request.allow_nonfinite,
             settings=settings,

@@ -52,6 +52,38 @@ class StorePair:
                 pred_block = self.pred.read(self.pred_key, first, int(rows.max()) + 1)[rows - first]
             yield lo, pred_block, gt_block
 
+    def row_times(self, fps: float | None = None) -> tuple[np.ndarray | None, str]:
+        """Each GT row's time in seconds and where it came from, or ``None`` and why not.
+
+        The first of: the GT store's ``timestamp`` key; the prediction store's (its aligned rows);
+        the frame rate of a LeRobot dataset (GT first); ``fps``. Frame-rate times count from each
+        episode's first frame; only differences within an episode are used.
+        """
+        if TIMESTAMP_KEY in self.gt:
+            return _timestamps(self.gt), f"{TIMESTAMP_KEY!r} key of the ground truth"
+        if TIMESTAMP_KEY in self.pred:
+            stamps = _timestamps(self.pred)
+            return (stamps if self.pred_rows is None else stamps[self.pred_rows]), (
+                f"{TIMESTAMP_KEY!r} key of the prediction"
+            )
+        for rb, role in ((self.gt, "ground truth"), (self.pred, "prediction")):
+            dataset_fps = getattr(getattr(rb, "dataset", None), "fps", None)  # a LeRobot dataset's
+            if dataset_fps:
+                return _frame_rate_times(self.gt, float(dataset_fps)), f"LeRobot fps {dataset_fps} ({role})"
+        if fps:
+            return _frame_rate_times(self.gt, float(fps)), f"--fps {fps:g}"
+        return None, f"no {TIMESTAMP_KEY!r} key and no frame rate (pass --fps)"
+
+
+def _timestamps(rb: Readable) -> np.ndarray:
+    return rb.read(TIMESTAMP_KEY, 0, rb.n_steps).astype(np.float64).reshape(rb.n_steps)
+
+
+def _frame_rate_times(rb: Readable, fps: float) -> np.ndarray:
+    rows = np.arange(rb.n_steps)
+    starts = np.concatenate([[0], rb.episode_ends[:-1]]).astype(np.int64)
+    return (rows - starts[rb.episode_of_row(rows)]) / fps
+
 
 def _same_path(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
     return os.path.realpath(a) == os.path.realpath(b)
