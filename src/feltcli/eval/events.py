@@ -248,6 +248,14 @@ def _timing(
     return EventTiming(mean, MetricValue(median, low, high, len(errors_ms)))
 
 
+def _episode_means(errors_ms: np.ndarray, episode: np.ndarray, n_episodes: int) -> np.ndarray:
+    """Mean error per episode (NaN where an episode has no matched pair)."""
+    sums = np.bincount(episode, weights=errors_ms, minlength=n_episodes)
+    counts = np.bincount(episode, minlength=n_episodes)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, sums / np.maximum(counts, 1), math.nan)
+
+
 def _safe_ratio(num: float, den: float) -> float:
     return num / den if den > 0 else math.nan
 
@@ -328,7 +336,8 @@ class ContactTimeline:
         onset = _timing(*sums.errors("onset"), e, weights, confidence)
         release = _timing(*sums.errors("release"), e, weights, confidence)
         both = sums.gt_events + sums.pred_events
-        per_episode = [self._episode_values(sums, i) for i in range(e)]
+        mean_ms = {kind: _episode_means(*sums.errors(kind), e) for kind in ("onset", "release")}
+        per_episode = [self._episode_values(sums, i, mean_ms) for i in range(e)]
         return EventsReport(
             onset_ms=onset,
             release_ms=release,
@@ -342,16 +351,13 @@ class ContactTimeline:
         )
 
     @staticmethod
-    def _episode_values(sums: _EpisodeSums, i: int) -> dict[str, float]:
-        onset, onset_ep = sums.errors("onset")
-        release, release_ep = sums.errors("release")
-        mine_on, mine_rel = onset[onset_ep == i], release[release_ep == i]
+    def _episode_values(sums: _EpisodeSums, i: int, mean_ms: dict[str, np.ndarray]) -> dict[str, float]:
         return {
             "gt_events": float(sums.gt_events[i]),
             "pred_events": float(sums.pred_events[i]),
             "matched_onsets": float(sums.matched[i]),
-            "onset_ms": float(mine_on.mean()) if len(mine_on) else math.nan,
-            "release_ms": float(mine_rel.mean()) if len(mine_rel) else math.nan,
+            "onset_ms": float(mean_ms["onset"][i]),
+            "release_ms": float(mean_ms["release"][i]),
             "event_precision": _safe_ratio(sums.matched[i], sums.pred_events[i]),
             "event_recall": _safe_ratio(sums.matched[i], sums.gt_events[i]),
             "event_f1": _safe_ratio(2 * sums.matched[i], sums.gt_events[i] + sums.pred_events[i]),
