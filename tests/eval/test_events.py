@@ -243,8 +243,8 @@ def test_felt_metrics_reports_events_in_table_json_per_episode_and_report(
     ]  # fmt: skip
     code, out, err = run_felt(args, capsys)
     assert code == 0, err
-    assert "Contact onset ms" in out and "Event F1" in out and "contact events per episode" in out
-    assert max(len(line) for line in out.splitlines() if "Contact" in line or "Event" in line) <= 80
+    assert "Onset ms (late +)" in out and "Event F1" in out and "contact events per episode" in out
+    assert max(len(line) for line in out.splitlines() if "late +" in line or "Event" in line) <= 80
     events = json.loads(out_json.read_text())["events"]
     assert set(events) >= {"onset_ms", "release_ms", "precision", "recall", "f1", "coverage"}
     assert events["onset_ms"]["mean_signed"] == pytest.approx(100.0)  # 5 events 200 ms late, 5 on time
@@ -270,6 +270,6 @@ def test_felt_metrics_flags_set_the_event_rule_and_no_events_skips_them(
     assert code == 0, err
     data = json.loads(out_json.read_text())
     assert data["events"] is None and data["events_status"] == "skipped (--no-events)"
-    assert "Contact onset" not in out
+    assert "Onset ms" not in out
     code, _, err = run_felt([*base, "--min-contact", "0"], capsys)
     assert code == 2 and "--min-contact" in err

@@ -236,9 +236,12 @@ def _add_event_rows(table: Table, events: EventsReport) -> None:
     for kind, timing in (("onset", events.onset_ms), ("release", events.release_ms)):
         n = f"{timing.mean_signed.count:,} {kind}s"
         table.add_row(
-            f"Contact {kind} ms (late +)", _fmt(timing.mean_signed.value, 1), _ci(timing.mean_signed, 1), n
+            f"{kind.capitalize()} ms (late +)",
+            _fmt(timing.mean_signed.value, 1),
+            _ci(timing.mean_signed, 1),
+            n,
         )
-        table.add_row(f"  median |{kind}| ms", _fmt(timing.median_abs.value, 1), _ci(timing.median_abs, 1), n)
+        table.add_row(f"  |{kind}| median ms", _fmt(timing.median_abs.value, 1), _ci(timing.median_abs, 1), n)
     rates = (
         ("Event precision ↑", events.precision, "pred events"),
         ("Event recall ↑", events.recall, "GT events"),
@@ -284,15 +287,15 @@ def per_episode_table(result: MetricsReport) -> Table:
 def per_episode_events_table(result: MetricsReport) -> Table:
     """Per episode: GT / predicted / matched events, mean signed timing errors, F1 and coverage."""
     columns = (
-        ("GT ev", "gt_events", 0),
-        ("pred ev", "pred_events", 0),
-        ("matched", "matched_onsets", 0),
+        ("GT", "gt_events", 0),
+        ("pred", "pred_events", 0),
+        ("found", "matched_onsets", 0),
         ("onset ms", "onset_ms", 1),
-        ("release ms", "release_ms", 1),
+        ("rel. ms", "release_ms", 1),
         ("F1", "event_f1", 3),
         ("covered", "contact_coverage", 3),
     )
-    table = Table(title="contact events per episode", title_justify="left")
+    table = Table(title="contact events per episode (GT, predicted, found)", title_justify="left")
     table.add_column("episode", style="bold")
     for header, _, _ in columns:
         table.add_column(header, justify="right")

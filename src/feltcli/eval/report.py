@@ -230,6 +230,7 @@ def events_figure(report: MetricsReport, episodes: list[int], *, min_contact: in
     for k, index in enumerate(episodes):
         ax = fig.add_subplot(max(len(episodes), 1), 1, k + 1)
         times, gt, pred = events.episode_timeline(index) if events is not None else (np.zeros(0),) * 3
+        times = times - times[0] if len(times) else times  # from the episode's first frame
         for lane, (_, pad, role) in enumerate(lanes):
             contact = (gt if role == "gt" else pred)[:, pad] if len(times) else np.zeros(0, bool)
             colour = "tab:green" if role == "gt" else "tab:purple"
@@ -238,6 +239,8 @@ def events_figure(report: MetricsReport, episodes: list[int], *, min_contact: in
             spans = _contact_spans(times, event_frames(contact, min_contact))
             ax.broken_barh(spans, (y - 0.35, 0.7), color=colour)
         ax.set_yticks(range(len(lanes)), [label for label, _, _ in reversed(lanes)], fontsize=7)
+        if len(times):
+            ax.set_xlim(0.0, float(times[-1] + frame_durations(times)[-1]))
         ax.set_title(report.per_episode[index].name, fontsize=9, loc="left")
         ax.grid(axis="x", alpha=0.3)
         if k == len(episodes) - 1:
