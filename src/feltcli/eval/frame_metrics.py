@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from feltcli.base.contact import panel_active_cells, panel_contact, panel_view
 from feltcli.base.errors import InputError
 
 # Supplement, "Threshold Sensitivity Analysis": the 8 x 5 grid of the sweep figure.
@@ -25,28 +26,6 @@ def as_tactile(array: np.ndarray, name: str = "tactile") -> np.ndarray:
     if array.ndim != 3 or array.shape[-1] % 2:
         raise InputError(f"{name} must be (N, H, W) with W = two pads side by side, got shape {array.shape}")
     return array.astype(np.float32, copy=False)
-
-
-def panel_view(tactile: np.ndarray) -> np.ndarray:
-    """``(N, H, W)`` → ``(N, H, 2, W/2)``: axis 2 is the pad (0 = left, 1 = right). No copy."""
-    n, h, w = tactile.shape
-    return tactile.reshape(n, h, 2, w // 2)
-
-
-def panel_active_cells(tactile: np.ndarray, tau: float) -> np.ndarray:
-    """Number of cells per pad whose value exceeds ``tau`` (strictly), ``(N, 2)``."""
-    n, h, w = tactile.shape
-    above = (tactile > tau).reshape(n, h, 2, w // 2).transpose(0, 2, 1, 3).reshape(n, 2, h * w // 2)
-    return np.count_nonzero(above, axis=2)
-
-
-def panel_contact(tactile: np.ndarray, tau: float = 0.20, min_cells: int = 12) -> np.ndarray:
-    """Contact state per pad, ``(N, 2)`` bool: at least ``min_cells`` cells exceed ``tau``.
-
-    Supplement, "Frame Accuracy": "a panel is marked as in contact if at least 12 cells exceed
-    intensity 0.2".
-    """
-    return panel_active_cells(tactile, tau) >= min_cells
 
 
 def frame_panel_matches(

@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from feltcli.base.contact import CONTACT_MIN_CELLS, CONTACT_TAU, panel_contact
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_SHAPE
 from feltcli.base.errors import ConfigError
 from feltcli.base.settings import field_names, reject_unknown
@@ -65,8 +66,8 @@ PAD_SHAPE = (TACTILE_SHAPE[0], TACTILE_SHAPE[1] // PADS)
 class ContentThresholds:
     """Every threshold of the content flags (see the module docstring for what each decides)."""
 
-    contact_tau: float = 0.20  # paper, supplement "Frame Accuracy"
-    contact_min_cells: int = 12  # paper, supplement "Frame Accuracy"
+    contact_tau: float = CONTACT_TAU  # paper, supplement "Frame Accuracy"
+    contact_min_cells: int = CONTACT_MIN_CELLS  # paper, supplement "Frame Accuracy"
     dead_below: float = 0.02
     dead_neighbour_above: float = 0.3
     dead_min_frames: int = 20
@@ -105,9 +106,8 @@ class ContentThresholds:
 
 
 def pad_contact(tactile: np.ndarray, tau: float, min_cells: int) -> np.ndarray:
-    """``(F, 2)`` bool: each pad (left, right) in contact by the paper's rule."""
-    pads = tactile.reshape(len(tactile), PAD_SHAPE[0], PADS, PAD_SHAPE[1])
-    return np.count_nonzero(pads > tau, axis=(1, 3)) >= min_cells
+    """``(F, 2)`` bool: each pad (left, right) in contact by the paper's rule (feltcli.base.contact)."""
+    return panel_contact(tactile, tau, min_cells)
 
 
 def split_pads(tactile: np.ndarray) -> np.ndarray:
