@@ -73,7 +73,7 @@ def test_gt_and_prediction_heat_maps_share_one_colour_scale() -> None:
     fig = samples_figure([ReportSample(0, "demo_0", 0, None, gt, pred)])
     images = [im for ax in fig.axes for im in ax.get_images()]
     assert len(images) == 2  # no RGB column when no store has RGB
-    assert [im.get_clim() for im in images] == [(0.0, pytest.approx(0.9))] * 2
+    assert [im.get_clim() for im in images] == [(0.0, 1.0)] * 2  # the fixed 0–1 scale (issue 27)
     labels = [t.get_text() for t in fig.axes[0].get_xticklabels()]
     assert labels == ["left pad", "right pad"]
 

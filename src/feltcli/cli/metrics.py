@@ -170,6 +170,8 @@ def print_run(run: MetricsRun, *, sweep: bool, per_episode: bool) -> None:
     result = run.report
     out = Console(highlight=False)
     out.print(overall_table(result))
+    for warning in result.warnings():
+        out.print(f"[bold yellow]warning:[/bold yellow] {warning}")
     if "lpips" not in result.overall:
         out.print(f"[yellow]LPIPS unavailable:[/yellow] {result.lpips_status}")
     if sweep and result.sweep is not None:

@@ -154,6 +154,10 @@ class EpisodeMetrics:
         return {"index": self.index, "name": self.name, "n_frames": self.n_frames, **vals}
 
 
+ENERGY_RATIO_PLAUSIBLE = (0.5, 2.0)
+"""An energy ratio (predicted ÷ real pressure, ideal 1) outside this range is called out."""
+
+
 @dataclass
 class MetricsReport:
     """Everything ``felt metrics`` reports: settings, overall figures with CIs, per episode, sweep."""
@@ -169,9 +173,30 @@ class MetricsReport:
     events: EventsReport | None = None
     events_status: str = "not requested"  # "ok", or why there are no contact events
 
+    def warnings(self) -> list[str]:
+        """Where these figures would mislead a reader, in plain words (also in the JSON)."""
+        found = []
+        mae, zeros = self.overall.get("mae"), self.overall.get("zeros_mae")
+        if mae is not None and zeros is not None and math.isfinite(mae.value) and mae.value >= zeros.value:
+            found.append(
+                f"the prediction is no better than predicting all zeros: MAE {mae.value:.5f}, "
+                f"all-zeros MAE {zeros.value:.5f}"
+            )
+        energy = self.overall.get("energy_ratio")
+        if energy is not None and math.isfinite(energy.value) and not (
+            ENERGY_RATIO_PLAUSIBLE[0] <= energy.value <= ENERGY_RATIO_PLAUSIBLE[1]
+        ):
+            low, high = ENERGY_RATIO_PLAUSIBLE
+            found.append(
+                f"energy ratio {energy.value:.4g} is outside [{low:g}, {high:g}]: the predicted pressure "
+                f"is {energy.value:.3g}× the real one, whatever the other figures say"
+            )
+        return found
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "settings": self.settings,
+            "warnings": self.warnings(),
             "n_frames": self.n_frames,
             "excluded_nonfinite_frames": self.excluded_nonfinite,
             "n_episodes": len(self.per_episode),
@@ -213,6 +238,7 @@ class MetricAccumulator:
         e = n_episodes
         self.frames = np.zeros(e)
         self.abs_error_sum = np.zeros(e)  # |pred - gt| summed over the cells of each episode
+        self.gt_abs_sum = np.zeros(e)  # |gt|: the all-zeros prediction's error, the floor to beat
         self.cells = np.zeros(e)
         self.energy_sum = np.zeros(e)
         self.energy_n = np.zeros(e)
@@ -260,6 +286,7 @@ class MetricAccumulator:
         cfg = self.config
         runs.add(self.frames, np.ones(len(gt)))
         runs.add(self.abs_error_sum, np.abs(pred.astype(np.float64) - gt).sum(axis=(1, 2)))
+        runs.add(self.gt_abs_sum, np.abs(gt.astype(np.float64)).sum(axis=(1, 2)))
         runs.add(self.cells, np.full(len(gt), float(gt.shape[1] * gt.shape[2])))
 
         # Each metric is its per-frame function, reduced here (one definition per metric).
@@ -315,6 +342,7 @@ class MetricAccumulator:
         """Each metric as per-episode (numerator, denominator) sums; the value is sum(num)/sum(den)."""
         out = {
             "mae": (self.abs_error_sum, self.cells),
+            "zeros_mae": (self.gt_abs_sum, self.cells),
             "lpips": (self.lpips_sum, self.lpips_n),
             "energy_ratio": (self.energy_sum, self.energy_n),
             "frame_accuracy": (self.panel_matches, 2.0 * self.frames),
@@ -364,6 +392,7 @@ class MetricAccumulator:
             low, high = bootstrap_ratio_ci(num, den, weights, self.config.confidence)
             count = {
                 "mae": self.frames.sum(),
+                "zeros_mae": self.frames.sum(),
                 "frame_accuracy": 2 * self.frames.sum(),
                 "temporal_change_ratio": self.change_n.sum(),
             }.get(name, total)

@@ -37,6 +37,7 @@ from feltcli.eval.store_pair import Align, StorePair, open_store_pair
 
 METRIC_LABELS = {
     "mae": "MAE ↓",
+    "zeros_mae": "  all-zeros MAE",
     "lpips": "LPIPS ↓",
     "energy_ratio": "Energy ratio →1",
     "frame_accuracy": "Frame accuracy ↑",
@@ -45,6 +46,10 @@ METRIC_LABELS = {
     "temporal_change_gt": "Temporal change GT",
     "temporal_change_ratio": "Temporal pred/GT →1",
 }
+
+
+SAMPLE_VMAX = 1.0
+"""The heat maps' fixed upper end: tactile images are normalised to [0, 1] (paper, "Collection Hardware")."""
 
 
 @dataclass
@@ -143,7 +148,8 @@ def _contact_text(tactile: np.ndarray, tau: float, min_cells: int) -> str:
 
 
 def samples_figure(samples: list[ReportSample], *, tau: float = 0.2, min_cells: int = 12) -> Figure:
-    """RGB | GT | prediction per row; GT and prediction share a colour scale (0 to the row's maximum)."""
+    """RGB | GT | prediction per row; every heat map on the same fixed scale 0–1 (the paper's
+    normalised range), with a colour bar, so that rows compare by eye."""
     has_rgb = any(s.rgb is not None for s in samples)
     ratios = ([1.0] if has_rgb else []) + [2.4, 2.4, 0.08]
     fig = Figure(figsize=(sum(ratios) * 2.2, 2.1 * max(len(samples), 1)), layout="constrained")
@@ -158,7 +164,7 @@ def samples_figure(samples: list[ReportSample], *, tau: float = 0.2, min_cells: 
             ax.set_title(f"{s.episode} frame {s.frame}", fontsize=9)
             col = 1
         pred = np.clip(s.pred, 0.0, None)
-        vmax = float(max(s.gt.max(initial=0.0), pred.max(initial=0.0), 1e-6))
+        vmax = SAMPLE_VMAX  # one fixed scale for every heat map: GT noise at 0.006 stays dark
         ratio, valid = energy_ratio_per_frame(s.pred[None], s.gt[None])
         energy = f"energy ratio {ratio[0]:.2f}" if valid[0] else "GT energy trivial"
         gt_title = f"ground truth ({_contact_text(s.gt, tau, min_cells)})"
@@ -317,7 +323,7 @@ def index_html(report: MetricsReport, images: list[tuple[str, str]]) -> str:
         ""
         if "lpips" in report.overall
         else f"<p><b>LPIPS unavailable:</b> {html.escape(report.lpips_status)}</p>"
-    )
+    ) + "".join(f'<p style="color:#b35900"><b>warning:</b> {html.escape(w)}</p>' for w in report.warnings())
     settings = html.escape(
         "\n".join(f"{k}: {v}" for k, v in report.settings.items() if not isinstance(v, dict))
         + "\n"
