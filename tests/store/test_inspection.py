@@ -89,25 +89,76 @@ def test_a_zipped_store_with_every_key_passes_for_every_loader(good: Path, capsy
             i.file_size for i in zf.infolist() if i.filename.startswith("data/camera0_rgb/")
         )
     assert ins.provenance["sync_settings"] == {"size": 224} and ins.provenance["store_format"] == 2
-    code, out = run(["inspect", str(good), "--json"], capsys)
+    code, out = run(["inspect", str(good), "--json", "-"], capsys)
     assert code == 0
     report = json.loads(out)  # nothing but JSON on stdout
     assert report["passed"] == {"umi": True, "diffusion_policy": True, "touch_in_the_wild": True}
 
 
-def test_a_folder_store_passes_for_diffusion_policy_but_not_for_umis_dataset(
+def test_a_fresh_folder_store_opens_after_zipping_with_the_one_command_fix_and_exit_0(
     good: Path, tmp_path: Path, capsys
 ) -> None:
+    # issue 27, case 2: `felt inspect out.zarr` right after `felt sync` printed "UMI │ fails", exit 1
     folder = unzip(good, tmp_path / "good.zarr")
     assert verdicts(folder) == {
         "umi": [".zarr.zip"],
         "diffusion_policy": [],
         "touch_in_the_wild": [".zarr.zip"],
     }
+    ins = inspect_store(folder)
+    assert ins.passed() and [ins.verdict(f) for f in ins.verdicts] == [
+        "opens after zipping",
+        "opens",
+        "opens after zipping",
+    ]
     code, out = run(["inspect", str(folder)], capsys)
-    assert code == 1 and "UmiDataset opens only a .zarr.zip" in out and "zip -r -0" in out
-    code, _ = run(["inspect", str(folder), "--loader", "diffusion_policy"], capsys)
-    assert code == 0
+    text = " ".join(out.split())
+    assert code == 0 and "fails" not in out and "the problems listed above" not in out
+    assert f"felt select {folder} {tmp_path / 'good.zarr.zip'}" in text
+    assert "felt sync RAW/ good.zarr.zip" in text and "zip -r" not in text
+    assert text.count("UmiDataset opens only a .zarr.zip") == 1  # once, naming both loaders
+    assert "UMI, Touch-in-the-Wild: not zipped" in text
+
+
+def test_verdicts_are_opens_opens_after_or_fails_with_the_reason(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "small.zarr"
+    with ReplayBuffer.create(path) as rb:
+        episode = umi_episode(3, 0)
+        del episode["camera0_tactile"]
+        rb.add_episode(episode)
+    ins = inspect_store(path)
+    assert ins.verdict("umi") == "opens after zipping"
+    assert ins.verdict("touch_in_the_wild") == "fails: no data/camera0_tactile"
+    code, out = run(["inspect", str(path)], capsys)
+    assert code == 1 and "fails: no data/camera0_tactile" in out
+    assert run(["inspect", str(path), "--loader", "umi"], capsys)[0] == 0
+
+
+def test_passing_checks_carry_no_problem_text_and_names_are_unique(good: Path, capsys) -> None:
+    # issue 27, case 4: "ok": true checks carried ": JPEG-XL config with , which their JpegXl ..."
+    ins = inspect_store(good)
+    for family, checks in ins.verdicts.items():
+        assert all(c.problem == "" and c.fix == "" for c in checks if c.ok), family
+        names = [c.name for c in checks]
+        assert len(names) == len(set(names)), (family, names)
+    code, out = run(["inspect", str(good), "--json", "-"], capsys)
+    report = json.loads(out)
+    checks = [c for family in report["verdicts"].values() for c in family]
+    assert code == 0 and all(c["problem"] == "" for c in checks if c["ok"])
+    assert report["verdict"] == {"umi": "opens", "diffusion_policy": "opens", "touch_in_the_wild": "opens"}
+
+
+def test_inspect_json_takes_a_path_like_every_command_and_dash_is_stdout(
+    good: Path, tmp_path: Path, capsys
+) -> None:
+    target = tmp_path / "inspect.json"
+    code, out = run(["inspect", str(good), "--json", str(target)], capsys)
+    assert code == 0 and "loaders" in out  # the tables, and the file
+    assert json.loads(target.read_text())["felt"]["command"] == "inspect"
+    assert run(["inspect", str(good), "--json", str(target)], capsys)[0] == 2  # not replaced unasked
+    assert run(["inspect", str(good), "--json", str(target), "--overwrite"], capsys)[0] == 0
+    code, out = run(["inspect", str(good), "--json", "-"], capsys)
+    assert json.loads(out)["n_episodes"] == 2 and not (Path.cwd() / "-").exists()
 
 
 def test_missing_keys_and_wrong_shapes_are_named_per_family(tmp_path: Path) -> None:
@@ -120,8 +171,8 @@ def test_missing_keys_and_wrong_shapes_are_named_per_family(tmp_path: Path) -> N
     ins = inspect_store(path)
     failed = {f: {c.name: c.problem for c in checks if not c.ok} for f, checks in ins.verdicts.items()}
     assert failed["diffusion_policy"] == {}
-    assert set(failed["umi"]) == {"keys", "camera0_rgb"}
-    assert "data/robot0_gripper_width" in failed["umi"]["keys"]
+    assert set(failed["umi"]) == {"UMI keys", "camera0_rgb"}
+    assert "data/robot0_gripper_width" in failed["umi"]["UMI keys"]
     assert "[224, 224, 3]" in failed["umi"]["camera0_rgb"]
     assert failed["touch_in_the_wild"]["camera0_tactile"].endswith("expects float32 [12, 64]")
 
@@ -163,7 +214,7 @@ def test_fix_writes_a_zip_anew_beside_it_and_their_loader_opens_it(
 def test_fix_refuses_to_repair_anything_but_metadata(good: Path, tmp_path: Path, capsys) -> None:
     folder = unzip(good, tmp_path / "bad.zarr")
     zarr.open_group(folder, mode="r+")["data/timestamp"].resize((7,))  # rows lost: not metadata
-    code, out = run(["inspect", str(folder), "--fix", "--loader", "diffusion_policy", "--json"], capsys)
+    code, out = run(["inspect", str(folder), "--fix", "--loader", "diffusion_policy", "--json", "-"], capsys)
     assert code == 1
     report = json.loads(out)
     (failed,) = [c for c in report["verdicts"]["diffusion_policy"] if not c["ok"]]

@@ -582,7 +582,7 @@ def test_readers_never_write_and_augment_adds_only_its_key(
     from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint
 
     before = tree_digest(store)
-    assert run(["inspect", str(store), "--json"], capsys)[0] in (0, 1)
+    assert run(["inspect", str(store), "--json", "-"], capsys)[0] in (0, 1)
     code, _, err = run(
         ["metrics", str(store), str(store), "--pred-key", "camera0_tactile", "--gt-key", "camera0_tactile"],
         capsys,

@@ -142,7 +142,7 @@ def test_cli_inspect_content_prints_the_table_json_and_strict_exit_code(
     capsys.readouterr()
     assert done.value.code == 0
     with pytest.raises(SystemExit) as done:
-        main(["inspect", str(path), "--content", "--json", "--loader", "diffusion_policy"])
+        main(["inspect", str(path), "--content", "--json", "-", "--loader", "diffusion_policy"])
     data = json.loads(capsys.readouterr().out)
     assert {e["name"]: e["flags"] for e in data["content"]["episodes"]} == expected
     assert done.value.code == 0  # flags alone do not fail without --strict

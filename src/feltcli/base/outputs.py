@@ -12,6 +12,10 @@ Every output path of every command goes through here:
 - :func:`replace_path` puts a finished new output in place: an existing one is moved aside to
   ``<path>.replaced`` first and deleted only once the new one is there, so a crash at any point
   leaves the old output, the new one, or both (the next run cleans up), never neither.
+
+Every ``--json PATH`` takes ``-`` for stdout (:data:`STDOUT`): :func:`check_json_report` has
+nothing to refuse then, and :func:`write_json_report` prints the report instead of writing a file
+named ``-``.
 """
 
 from __future__ import annotations
@@ -19,11 +23,15 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 from feltcli.base.errors import ConfigError, StoreError
+
+STDOUT = "-"
+"""The ``--json`` path that means stdout."""
 
 REPORT_MARKER = "felt_report.json"
 """The file that makes a folder a felt report (``felt metrics --report``)."""
@@ -40,7 +48,10 @@ def _within(inner: Path, outer: Path) -> bool:
 def check_no_overlap(
     output: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str] | None], *, what: str = "output"
 ) -> None:
-    """Refuse an output that is, contains or lies inside any of ``inputs`` (symlinks resolved)."""
+    """Refuse an output that is, contains or lies inside any of ``inputs`` (symlinks resolved);
+    ``-`` (stdout) is no path."""
+    if is_stdout(output):
+        return
     out = _real(output)
     for given in inputs:
         if given is None:
@@ -129,21 +140,32 @@ def is_felt_json_report(path: Path) -> bool:
     return isinstance(data, dict) and isinstance(data.get("felt"), dict)
 
 
+def is_stdout(path: str | os.PathLike[str] | None) -> bool:
+    """Whether a ``--json`` path is ``-``, stdout."""
+    return path is not None and os.fspath(path) == STDOUT
+
+
 def check_json_report(
     path: str | os.PathLike[str] | None, *, allowed: bool, flag: str = "--overwrite"
 ) -> None:
-    """Before any work: refuse a ``--json`` path that exists unless ``allowed`` and a felt JSON report."""
-    if path is not None:
+    """Before any work: refuse a ``--json`` path that exists unless ``allowed`` and a felt JSON report
+    (``-``, stdout, is always fine)."""
+    if path is not None and not is_stdout(path):
         check_replaceable(path, allowed=allowed, is_ours=is_felt_json_report, kind="JSON report", flag=flag)
 
 
 def write_json_report(path: str | os.PathLike[str], payload: Mapping[str, Any], *, command: str) -> None:
-    """Write ``payload`` with a ``"felt"`` entry (command, version) atomically (temporary file, rename)."""
+    """Write ``payload`` with a ``"felt"`` entry (command, version) atomically (temporary file, rename);
+    ``-`` prints it on stdout."""
     from feltcli.base.version import __version__
 
+    data = {"felt": {"command": command, "version": __version__}, **payload}
+    if is_stdout(path):
+        sys.stdout.write(json.dumps(data, indent=2, default=str) + "\n")
+        sys.stdout.flush()
+        return
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = {"felt": {"command": command, "version": __version__}, **payload}
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")

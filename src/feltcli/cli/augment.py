@@ -171,9 +171,8 @@ class _ProgressBars:
 
     def __init__(self, infer_label: str):
         self._infer_label = infer_label
-        self._bar = felt_progress(
-            console, FramesPerSecondColumn(), TextColumn("committed {task.fields[committed]:,}")
-        )
+        committed = TextColumn("committed {task.fields[committed]:,}")
+        self._bar = felt_progress(console, FramesPerSecondColumn(), committed, droppable=(committed,))
         self._tasks: dict[str, TaskID] = {}
 
     def __call__(self, event: AugmentProgress) -> None:
@@ -229,7 +228,7 @@ def _print_summary(report: AugmentReport) -> None:
         )
     sha = (report.checkpoint_sha256 or "")[:12]
     table.add_row(
-        "checkpoint", f"{report.checkpoint}  sha256 {sha}…" if report.checkpoint else "in-memory model"
+        "checkpoint", f"{report.checkpoint}  sha256 {sha}" if report.checkpoint else "in-memory model"
     )
     table.add_row(
         "settings",

@@ -55,7 +55,7 @@ def lerobot(
         None,
         "--state-keys",
         help="Comma-separated store keys that make observation.state "
-        "(default: robot0_eef_pos,robot0_eef_rot_axis_angle,robot0_gripper_width).",
+        "(default: robot0_eef_pos, robot0_eef_rot_axis_angle, robot0_gripper_width).",
         show_default=False,
     ),
     vcodec: str = typer.Option("libsvtav1", "--vcodec", help="h264, hevc or libsvtav1 (LeRobot's default)."),

@@ -16,9 +16,13 @@ from feltcli.cli._content_table import THRESHOLD_HELP
 
 def inspect(
     store: Path = typer.Argument(..., help="Replay buffer (.zarr folder or .zarr.zip).", show_default=False),
-    json_out: bool = typer.Option(
-        False, "--json", help="Print the inspection as JSON on stdout (nothing else)."
+    json_path: Path | None = typer.Option(
+        None,
+        "--json",
+        help="Write the inspection as JSON here (- for stdout; the tables then go to stderr).",
+        show_default=False,
     ),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --json report."),
     fix: bool = typer.Option(
         False, "--fix", help="Rewrite what is only metadata (JPEG-XL codec configs of feltcli 0.1.0 stores)."
     ),
@@ -39,33 +43,38 @@ def inspect(
     ),
     threshold: list[str] = typer.Option([], "--threshold", help=THRESHOLD_HELP, show_default=False),
 ) -> None:
-    """Show a store's episodes, keys, provenance, and whether UMI / Diffusion Policy / Touch-in-the-Wild
-    training code opens it. Exit code 0 when every check passes, 1 otherwise.
+    """Show a store's episodes, keys, value ranges, provenance, and whether UMI / Diffusion Policy /
+    Touch-in-the-Wild training code opens it: "opens", "opens after" a one-command fix (zipping,
+    --fix), or "fails" with the reason. Exit code 1 only when a loader asked for fails.
 
     [bold]Example:[/bold] felt inspect demo/train.zarr --loader diffusion_policy
     """
     from feltcli.base.errors import ConfigError
+    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.cli._tables import report_console
     from feltcli.store.inspection import LOADER_FAMILIES, inspect_and_fix
 
     families = tuple(loader) or LOADER_FAMILIES
     unknown = sorted(set(families) - set(LOADER_FAMILIES))
     if unknown:
         raise ConfigError(f"--loader {', '.join(unknown)}: choose from {', '.join(LOADER_FAMILIES)}")
+    if json_path is not None:
+        check_no_overlap(json_path, [store], what="--json path")
+    check_json_report(json_path, allowed=overwrite)
+    console = report_console(json_path)
     report = _content(store, threshold) if content else None
     if report is not None and (store / "meta" / "info.json").is_file():  # a LeRobot dataset: content only
-        if json_out:
-            typer.echo(json.dumps({"path": str(store), "content": report.to_dict()}, indent=2))
-        else:
-            _print_content(report)
+        _print_content(console, report)
+        if json_path is not None:
+            write_json_report(json_path, {"path": str(store), "content": report.to_dict()}, command="inspect")
         raise typer.Exit(report.exit_code(strict))
     ins, fixed = inspect_and_fix(store, fix=fix)
-    extra = {} if report is None else {"content": report.to_dict()}
-    if json_out:
-        typer.echo(json.dumps({**ins.to_dict(), "fixed": fixed, **extra}, indent=2, default=str))
-    else:
-        _print(ins, fixed, families)
-        if report is not None:
-            _print_content(report)
+    _print(console, ins, fixed, families)
+    if report is not None:
+        _print_content(console, report)
+    if json_path is not None:
+        extra = {} if report is None else {"content": report.to_dict()}
+        write_json_report(json_path, {**ins.to_dict(), "fixed": fixed, **extra}, command="inspect")
     flagged = report is not None and report.exit_code(strict) != 0
     raise typer.Exit(0 if ins.passed(families) and not flagged else 1)
 
@@ -77,10 +86,9 @@ def _content(store: Path, threshold: list[str]):  # noqa: ANN202  (a ContentRepo
     return content_report(store, ContentThresholds.from_values(parse_thresholds(threshold)))
 
 
-def _print_content(report) -> None:  # noqa: ANN001  (a ContentReport)
+def _print_content(console: Console, report) -> None:  # noqa: ANN001  (a ContentReport)
     from feltcli.cli._content_table import content_notes, content_table
 
-    console = Console(highlight=False)
     console.print(content_table(report))
     for line in content_notes(report):
         console.print(f"[yellow]•[/yellow] {line}")
@@ -94,15 +102,19 @@ def _size(n: int) -> str:
     return str(n)
 
 
-def _print(ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: ANN001  (an Inspection)
-    console = Console(highlight=False)
+def _print(console: Console, ins, fixed: list[str], families: tuple[str, ...]) -> None:  # noqa: ANN001
+    from feltcli.cli._tables import print_fitted
+
+    console.print(f"[bold]felt inspect[/bold] {escape(ins.path)}")
     console.print(_summary(ins, fixed))
-    console.print(_keys(ins))
+    print_fitted(console, _keys(ins), KEY_COLUMNS_DROPPED_FIRST)
     console.print(_verdicts(ins, families))
+    for line in _problems(ins):
+        console.print(line)
 
 
 def _summary(ins, fixed: list[str]) -> Table:  # noqa: ANN001  (an Inspection)
-    summary = Table(title=f"felt inspect {escape(ins.path)}", show_header=False, title_justify="left")
+    summary = Table(show_header=False)  # the title (a path of any length) is a line above it
     summary.add_column(style="bold")
     summary.add_column()
     summary.add_row("store", f"{ins.container}, zarr format {ins.zarr_format}")
@@ -132,7 +144,7 @@ def _summary(ins, fixed: list[str]) -> Table:  # noqa: ANN001  (an Inspection)
         sha = (made.get("checkpoint_sha256") or "")[:12]
         summary.add_row(
             f"augment {key}",
-            f"{made.get('mode')} from {escape(str(made.get('checkpoint')))} (sha256 {sha}…), "
+            f"{made.get('mode')} from {escape(str(made.get('checkpoint')))} (sha256 {sha}), "
             f"{made.get('precision')}, {made.get('runs')} run(s)",
         )
     if ins.write_in_flight:
@@ -142,25 +154,36 @@ def _summary(ins, fixed: list[str]) -> Table:  # noqa: ANN001  (an Inspection)
     return summary
 
 
+KEY_COLUMNS_DROPPED_FIRST = ("chunk rows", "stored")
+"""Narrow columns dropped, in this order, when the keys table is wider than the terminal."""
+
+
 def _keys(ins) -> Table:  # noqa: ANN001  (an Inspection)
+    from feltcli.cli._tables import compact_shape
+
     keys = Table(title="keys", title_justify="left")
-    keys.add_column("key", no_wrap=True)
-    keys.add_column("shape")
-    keys.add_column("dtype")
-    keys.add_column("chunk rows", justify="right")
-    keys.add_column("codec")
-    keys.add_column("stored", justify="right", no_wrap=True)
-    keys.add_column("status")
-    for key in [*ins.keys, *ins.staged_keys]:
-        keys.add_row(
+    for header, justify in (
+        ("key", "left"),
+        ("shape", "left"),
+        ("dtype", "left"),
+        ("chunk rows", "right"),
+        ("codec", "left"),
+        ("stored", "right"),
+    ):
+        keys.add_column(header, justify=justify, no_wrap=True)  # type: ignore[arg-type]
+    listed = [*ins.keys, *ins.staged_keys]
+    if any(key.status != "complete" for key in listed):  # "complete" on every row says nothing
+        keys.add_column("status")
+    for key in listed:
+        cells = [
             key.name if key in ins.keys else f"(staged) {key.name}",
-            " × ".join(f"{n:,}" for n in key.shape),
+            compact_shape(key.shape),
             key.dtype,
             f"{key.chunks[0]:,}" if key.chunks else "?",
             key.codec.removeprefix("imagecodecs_"),
             _size(key.stored_bytes),
-            key.status,
-        )
+        ]
+        keys.add_row(*cells, *([key.status] if len(keys.columns) > len(cells) else []))
     return keys
 
 
@@ -168,22 +191,35 @@ def _verdicts(ins, families: tuple[str, ...]) -> Table:  # noqa: ANN001  (an Ins
     from feltcli.store.inspection import FAMILY_NAMES
 
     verdicts = Table(title="loaders", title_justify="left")
-    verdicts.add_column("loader")
+    verdicts.add_column("loader", no_wrap=True)
     verdicts.add_column("verdict")
-    verdicts.add_column("problems and fixes")
-    shown: list[object] = []  # a problem listed for one family is not repeated for the next
-    for family, checks in ins.verdicts.items():
-        failed = [c for c in checks if not c.ok]
-        mark = "[green]opens[/green]" if not failed else "[red]fails[/red]"
-        if family not in families:
-            mark += " (not asked)"
-        new = [c for c in failed if c not in shown]
-        lines = [f"• {escape(c.problem)}" + (f"\n  → {escape(c.fix)}" if c.fix else "") for c in new]
-        if len(new) < len(failed):
-            lines.insert(0, "• the problems listed above")
-        shown += failed
-        verdicts.add_row(FAMILY_NAMES[family], mark, "\n".join(lines) or "every check passes")
+    for family in ins.verdicts:
+        text = ins.verdict(family)
+        colour = "red" if text.startswith("fails") else "yellow" if text != "opens" else "green"
+        asked = "" if family in families else " (not asked)"
+        verdicts.add_row(FAMILY_NAMES[family], f"[{colour}]{escape(text)}[/{colour}]{asked}")
     return verdicts
+
+
+def _problems(ins) -> list[str]:  # noqa: ANN001  (an Inspection)
+    """Each problem once, with the loaders it stops and its fix: lines printed under the table."""
+    from feltcli.store.inspection import FAMILY_NAMES
+
+    who: dict[int, list[str]] = {}
+    checks: dict[int, object] = {}
+    for family, family_checks in ins.verdicts.items():
+        for check in family_checks:
+            if not check.ok:
+                key = id(check)
+                checks[key] = check
+                who.setdefault(key, []).append(FAMILY_NAMES[family])
+    lines = []
+    for key, check in checks.items():
+        mark = "[red]•[/red]" if check.fails else "[yellow]•[/yellow]"  # type: ignore[attr-defined]
+        line = f"{mark} {', '.join(who[key])}: {escape(check.problem)}"  # type: ignore[attr-defined]
+        fix = check.fix  # type: ignore[attr-defined]
+        lines.append(line + (f"\n  → {escape(fix)}" if fix else ""))
+    return lines
 
 
 def register(app: typer.Typer) -> None:

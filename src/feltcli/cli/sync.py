@@ -42,20 +42,25 @@ class _SyncBars:
             progress.update(tasks["episodes"], description=f"episodes ({escape(event.episode)})")
 
 
+SYNC_COLUMNS = (
+    ("episode", "left"),
+    ("status", "left"),
+    ("clock", "left"),
+    ("frames", "right"),
+    ("tactile gap", "right"),
+    ("tags", "right"),
+    ("synced/s", "right"),
+)
+"""The table's columns; ``synced/s`` is frames kept per second of processing, not the video's rate."""
+DROPPED_FIRST = ("synced/s", "tags", "tactile gap")
+"""Narrow columns dropped, in this order, when the table is wider than the terminal."""
+
+
 def _table(report: SyncReport) -> Table:
-    table = Table(title=f"felt sync → {escape(report.output)}", title_justify="left")
-    for name, justify in (
-        ("episode", "left"),
-        ("status", "left"),
-        ("clock", "left"),
-        ("frames kept", "right"),
-        ("max tactile gap", "right"),
-        ("tags inpainted", "right"),
-        ("fps", "right"),
-        ("reason", "left"),
-    ):
-        no_wrap = name in ("episode", "status", "clock")
-        table.add_column(name, justify=justify, overflow="fold", no_wrap=no_wrap)  # type: ignore[arg-type]
+    table = Table()  # its title (a path of any length) is a line above it
+    for name, justify in SYNC_COLUMNS:
+        # a cell is never folded: a clock with shared streams wraps between its words only
+        table.add_column(name, justify=justify, no_wrap=name != "clock")  # type: ignore[arg-type]
     style = {"kept": "green", "rejected": "red", "skipped": "dim"}
     for e in report.episodes:
         table.add_row(
@@ -66,9 +71,13 @@ def _table(report: SyncReport) -> Table:
             "" if e.max_tactile_gap_ms is None else f"{e.max_tactile_gap_ms:.1f} ms",
             "" if e.status == "rejected" else str(e.tags_inpainted),
             "" if e.fps is None or e.status == "skipped" else f"{e.fps:,.0f}",
-            escape(e.reason),
         )
     return table
+
+
+def _reasons(report: SyncReport) -> list[str]:
+    """Why each episode was rejected or skipped: one line per episode, under the table."""
+    return [f"{escape(e.name)} {e.status}: {escape(e.reason)}" for e in report.episodes if e.reason]
 
 
 def _clock_cell(episode: EpisodeReport) -> str:
@@ -255,9 +264,14 @@ def sync(
 
 
 def _print_report(report: SyncReport) -> None:
+    from feltcli.cli._tables import print_fitted
+
     stdout = Console(highlight=False)
-    stdout.print(_table(report))
-    fps = f" at {report.fps:,.0f} fps" if report.fps else ""
+    stdout.print(f"[bold]felt sync[/bold] → {escape(report.output)}")
+    print_fitted(stdout, _table(report), DROPPED_FIRST)
+    for line in _reasons(report):
+        stdout.print(f"[yellow]•[/yellow] {line}")
+    fps = f" at {report.fps:,.0f} frames/s" if report.fps else ""
     stdout.print(
         f"kept {len(report.kept)}, rejected {len(report.rejected)}, skipped {len(report.skipped)}: "
         f"{report.frames_written} frames written{fps} in {report.seconds:.1f} s; "

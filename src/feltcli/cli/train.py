@@ -41,13 +41,16 @@ class TrainDisplay:
     """
 
     def __init__(self) -> None:
+        terms = TextColumn("{task.fields[terms]}")  # the loss's parts: dropped first at 80 columns
         self.progress = felt_progress(
             console,
             TextColumn("{task.fields[losses]}"),
+            terms,
             TextColumn("[cyan]{task.fields[fps]}"),
             elapsed=False,
             bar_width=24,
             transient=False,  # the epochs' bars stay above the validation table
+            droppable=(terms,),
         )
         self.table = Table(title="validation (EMA model)", title_justify="left")
         for title, _, _ in VAL_COLUMNS:
@@ -79,20 +82,24 @@ class TrainDisplay:
         elif event.kind == "cache":
             if self.cache_task is None:
                 description = f"cache: {event.message}" if event.message else "cache"
-                self.cache_task = self.progress.add_task(description, total=event.batches, losses="", fps="")
+                self.cache_task = self.progress.add_task(
+                    description, total=event.batches, losses="", terms="", fps=""
+                )
             self.progress.update(self.cache_task, completed=event.batch, total=event.batches)
         elif event.kind == "epoch":
             if self.task is not None:
                 self.progress.remove_task(self.task)
             description = f"epoch {event.epoch + 1}/{event.epochs}"
             self.task = self.progress.add_task(
-                description, total=event.batches, completed=event.batch, losses="", fps=""
+                description, total=event.batches, completed=event.batch, losses="", terms="", fps=""
             )
         elif event.kind == "step" and self.task is not None:
             loss = event.losses
-            text = f"loss {loss['total']:.3f} contact {loss['contact']:.3f} intensity {loss['intensity']:.4f}"
+            terms = f"contact {loss['contact']:.3f} intensity {loss['intensity']:.4f}"
             fps = f"{event.frames_per_s:.0f} fr/s"
-            self.progress.update(self.task, completed=event.batch, losses=text, fps=fps)
+            self.progress.update(
+                self.task, completed=event.batch, losses=f"loss {loss['total']:.3f}", terms=terms, fps=fps
+            )
         elif event.kind == "validation":
             m = event.metrics
             cells = [fmt.format(m.get(key, float("nan"))) for _, key, fmt in VAL_COLUMNS]

@@ -83,12 +83,27 @@ class KeyInfo:
 
 @dataclass
 class Check:
-    """One thing a loader family needs; ``fix`` says what to do when it fails."""
+    """One thing a loader family needs; ``fix`` says what to do when it fails.
+
+    ``after``: set when one command fixes it without touching the data (zipping the folder,
+    ``--fix``): the loader "opens after" that (a warning), rather than failing. A passing check
+    carries no problem text (see :func:`_check`).
+    """
 
     name: str
     ok: bool
     problem: str = ""
     fix: str = ""
+    after: str = ""
+
+    @property
+    def fails(self) -> bool:
+        return not self.ok and not self.after
+
+
+def _check(name: str, ok: bool, problem: str, fix: str = "", after: str = "") -> Check:
+    """A check; a passing one drops the problem and fix texts (they describe a failure)."""
+    return Check(name, True) if ok else Check(name, False, problem, fix, after)
 
 
 @dataclass
@@ -107,11 +122,22 @@ class Inspection:
     verdicts: dict[str, list[Check]]
 
     def passed(self, families: tuple[str, ...] = LOADER_FAMILIES) -> bool:
-        return all(check.ok for family in families for check in self.verdicts[family])
+        """Whether every family opens the store, now or after its one-command fixes."""
+        return not any(check.fails for family in families for check in self.verdicts[family])
+
+    def verdict(self, family: str) -> str:
+        """``opens``, ``opens after <fixes>`` or ``fails: <the first reason>``."""
+        checks = self.verdicts[family]
+        failing = [c for c in checks if c.fails]
+        if failing:
+            return f"fails: {failing[0].problem}"
+        afters = list(dict.fromkeys(c.after for c in checks if not c.ok))
+        return "opens after " + " and ".join(afters) if afters else "opens"
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
-        out["passed"] = {family: all(c.ok for c in checks) for family, checks in self.verdicts.items()}
+        out["passed"] = {family: self.passed((family,)) for family in self.verdicts}
+        out["verdict"] = {family: self.verdict(family) for family in self.verdicts}
         return out
 
 
@@ -255,11 +281,11 @@ def inspect_store(path: str | os.PathLike[str]) -> Inspection:
         verdicts={},
     )
     common = _common_checks(inspection, ends)
-    umi = [*common, _zip_check(inspection), *_key_checks(inspection, UMI_KEYS)]
+    umi = [*common, _zip_check(inspection), *_key_checks(inspection, UMI_KEYS, "UMI keys")]
     inspection.verdicts = {
         "umi": umi,
         "diffusion_policy": common,
-        "touch_in_the_wild": [*umi, *_key_checks(inspection, TACTILE_KEY)],
+        "touch_in_the_wild": [*umi, *_key_checks(inspection, TACTILE_KEY, "tactile key")],
     }
     return inspection
 
@@ -296,7 +322,7 @@ def _provenance(attrs: dict[str, Any], keys: list[KeyInfo]) -> dict[str, Any]:
 
 def _common_checks(ins: Inspection, ends: np.ndarray | None) -> list[Check]:
     checks = [
-        Check(
+        _check(
             "zarr format 2",
             ins.zarr_format == 2,
             f"zarr format {ins.zarr_format}: zarr-python 2.x cannot read it",
@@ -305,7 +331,7 @@ def _common_checks(ins: Inspection, ends: np.ndarray | None) -> list[Check]:
     ]
     has_layout = ins.episode_ends_dtype is not None and ends is not None
     checks.append(
-        Check(
+        _check(
             "meta/episode_ends",
             has_layout,
             "no readable meta/episode_ends: not a replay buffer",
@@ -315,7 +341,7 @@ def _common_checks(ins: Inspection, ends: np.ndarray | None) -> list[Check]:
     if not has_layout:
         return checks
     checks.append(
-        Check(
+        _check(
             "episode_ends int64",
             ins.episode_ends_dtype == "int64",
             f"meta/episode_ends is {ins.episode_ends_dtype}",
@@ -324,7 +350,7 @@ def _common_checks(ins: Inspection, ends: np.ndarray | None) -> list[Check]:
     )
     increasing = bool(len(ends)) and ends[0] > 0 and bool(np.all(np.diff(ends) > 0))
     checks.append(
-        Check(
+        _check(
             "episodes",
             increasing,
             "no episode" if not len(ends) else "meta/episode_ends is not strictly increasing",
@@ -338,7 +364,7 @@ def _common_checks(ins: Inspection, ends: np.ndarray | None) -> list[Check]:
     else:
         fix = "the store is inconsistent; sync it again (felt never cuts rows it did not write)"
     checks.append(
-        Check(
+        _check(
             "rows = episode_ends[-1]",
             not bad_rows,
             "; ".join(
@@ -356,18 +382,19 @@ def _key_codec_checks(ins: Inspection) -> list[Check]:
     old = [k for k in ins.keys if k.codec == JPEGXL_CODEC_ID and not is_portable(k.compressor)]
     extra = sorted({p for k in old for p in k.compressor or {}} - {"id", *PORTABLE_JPEGXL_PARAMETERS})
     checks.append(
-        Check(
+        _check(
             "codec configs",
             not old,
             f"{', '.join(k.name for k in old)}: JPEG-XL config with {', '.join(extra)}, which their "
             "JpegXl class does not "
             "accept (TypeError on load)",
             f"felt inspect {ins.path} --fix (rewrites the configs only; the pixels stay as they are)",
+            after="felt inspect --fix",
         )
     )
     unknown = sorted({k.codec for k in ins.keys if k.compressor is not None and k.codec not in KNOWN_CODECS})
     checks.append(
-        Check(
+        _check(
             "codecs registered",
             not unknown,
             f"compressor(s) {', '.join(unknown)} need their numcodecs classes registered",
@@ -376,7 +403,7 @@ def _key_codec_checks(ins: Inspection) -> list[Check]:
     )
     partial = [k.name for k in ins.keys if k.status.startswith("partly")]
     checks.append(
-        Check(
+        _check(
             "no partly written key",
             not partial,
             f"{', '.join(partial)} partly written: their loaders read fill values for the missing rows",
@@ -387,21 +414,27 @@ def _key_codec_checks(ins: Inspection) -> list[Check]:
 
 
 def _zip_check(ins: Inspection) -> Check:
-    return Check(
+    folder = Path(ins.path)
+    zipped = folder.with_name(folder.name.removesuffix(".zarr") + ".zarr.zip")
+    return _check(
         ".zarr.zip",
         ins.container == "zip",
-        "UmiDataset opens only a .zarr.zip (zarr.ZipStore(dataset_path))",
-        f"zip it uncompressed with the store's contents at the root: (cd {ins.path} && zip -r -0 "
-        f"../{Path(ins.path).name}.zip .), or felt augment ... --output NAME.zarr.zip",
+        "not zipped: UmiDataset opens only a .zarr.zip (zarr.ZipStore(dataset_path))",
+        f"felt select {folder} {zipped} (a copy, frames as they are), or sync straight into one: "
+        f"felt sync RAW/ {zipped.name}",
+        after="zipping",
     )
 
 
-def _key_checks(ins: Inspection, wanted: dict[str, tuple[tuple[int, ...], str]]) -> list[Check]:
+def _key_checks(
+    ins: Inspection, wanted: dict[str, tuple[tuple[int, ...], str]], what: str
+) -> list[Check]:
+    """``what`` names the presence check ("UMI keys", "tactile key"): names are unique per family."""
     keys = {k.name: k for k in ins.keys}
     missing = [name for name in wanted if name not in keys]
     checks = [
-        Check(
-            "keys",
+        _check(
+            what,
             not missing,
             f"no {', '.join(f'data/{n}' for n in missing)}",
             "their shape_meta and sampler read these keys (felt sync writes them)",
@@ -412,7 +445,7 @@ def _key_checks(ins: Inspection, wanted: dict[str, tuple[tuple[int, ...], str]])
             continue
         got = (tuple(keys[name].shape[1:]), keys[name].dtype)
         checks.append(
-            Check(
+            _check(
                 name,
                 got == (row_shape, dtype),
                 f"data/{name} is {got[1]} rows of {list(got[0])}, "
