@@ -332,6 +332,25 @@ def test_default_checkpoint_is_the_latest_train_run_then_env(tmp_path: Path, tin
         resolve_checkpoint(tmp_path / "gone.pt", environ={})
 
 
+def test_the_latest_link_of_train_out_parent_is_found_and_messages_name_runs_dir(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # issue 27, case 5: `felt train data.zarr --out exp/run` made exp/latest, augment looked in runs/
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(CheckpointError, match="--runs-dir"):
+        resolve_checkpoint(None, runs_dir=Path("runs"), environ={})
+    run = tmp_path / "exp" / "run"
+    run.mkdir(parents=True)
+    (run / "best.pt").write_bytes(b"weights")
+    update_latest(run)
+    found = resolve_checkpoint(None, runs_dir=Path("runs"), environ={})
+    assert found.resolve() == (run / "best.pt").resolve()
+    (tmp_path / "exp2" / "run").mkdir(parents=True)
+    update_latest(tmp_path / "exp2" / "run")
+    with pytest.raises(CheckpointError, match="--runs-dir exp, --runs-dir exp2"):
+        resolve_checkpoint(None, runs_dir=Path("runs"), environ={})
+
+
 def test_zip_store_needs_output_and_gets_a_full_copy_with_the_new_key(
     tmp_path: Path, micro_checkpoint: Path
 ) -> None:

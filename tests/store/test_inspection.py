@@ -261,3 +261,31 @@ def test_a_non_increasing_episode_ends_fails_and_is_not_repaired(good: Path, tmp
     shutil.copytree(folder, tmp_path / "copy.zarr")
     assert fix_metadata(folder) == []
     assert zarr.open_group(folder, mode="r")["meta/episode_ends"][:].tolist() == [5, 9, 7]
+
+
+def test_inspect_shows_the_episode_names_and_streamed_value_statistics(good: Path, capsys) -> None:
+    ins = inspect_store(good, values=True)
+    assert ins.episode_names == ["a", "b"]
+    with ReplayBuffer.open(good) as rb:
+        tactile = rb.read("camera0_tactile").astype(np.float64)
+    stats = ins.value_stats["camera0_tactile"]
+    assert stats is not None and stats["count"] == tactile.size
+    assert stats["min"] == pytest.approx(tactile.min()) and stats["max"] == pytest.approx(tactile.max())
+    assert stats["mean"] == pytest.approx(tactile.mean()) and stats["std"] == pytest.approx(tactile.std())
+    assert ins.value_stats["camera0_rgb"] is None  # image keys are not decoded
+    code, out = run(["inspect", str(good)], capsys)
+    assert code == 0 and "episode names" in out and "a, b" in out and f"{tactile.mean():.4g}" in out
+
+
+def test_value_statistics_merge_blocks_exactly_and_count_nonfinite_values() -> None:
+    from feltcli.store.key_stats import KeyStats
+
+    values = np.random.default_rng(3).normal(5.0, 2.0, 1000)
+    values[[7, 400]] = [np.nan, np.inf]
+    stats = KeyStats()
+    for block in np.array_split(values, 7):
+        stats.add(block)
+    finite = values[np.isfinite(values)]
+    assert (stats.count, stats.nonfinite) == (998, 2)
+    assert stats.mean == pytest.approx(finite.mean(), rel=1e-12)
+    assert stats.std == pytest.approx(finite.std(), rel=1e-12)

@@ -158,6 +158,23 @@ def test_cli_select_prints_and_writes_json(
     assert done.value.code == 2 and "store-level flag" in capsys.readouterr().err
 
 
+def test_drop_keys_makes_the_vision_only_copy_felt_augment_is_for(
+    store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # issue 27, case 7: no way to make a vision-only copy from the CLI
+    out = tmp_path / "vision_only.zarr"
+    with pytest.raises(SystemExit) as done:
+        main(["select", str(store), str(out), "--drop-keys", "camera0_tactile", "-q"])
+    assert done.value.code == 0
+    with ReplayBuffer.open(store) as src, ReplayBuffer.open(out) as vo:
+        assert vo.keys() == [k for k in src.keys() if k != "camera0_tactile"]
+        assert vo.n_episodes == src.n_episodes
+        np.testing.assert_array_equal(vo.read("camera0_rgb"), src.read("camera0_rgb"))
+    with pytest.raises(ConfigError, match="--drop-keys nope: not among the keys"):
+        select_episodes(store, tmp_path / "x.zarr", drop_keys=["nope"])
+    assert not (tmp_path / "x.zarr").exists()
+
+
 @pytest.mark.skipif(not ZARR2, reason="FELT_ZARR2_PYTHON is not set (make test sets it)")
 def test_the_real_loaders_open_a_selected_store(store: Path, tmp_path: Path) -> None:
     outs = [tmp_path / "out.zarr", tmp_path / "out.zarr.zip"]

@@ -27,32 +27,53 @@ def resolve_checkpoint(
     ``runs/latest`` is kept by ``felt train``, so ``felt augment STORE --mode latent`` works as the
     README writes it right after a training run.
     """
+    from feltcli.model.checkpoint import check_checkpoint_path, latest_checkpoint
+
     env = os.environ if environ is None else environ
     if checkpoint is not None:
-        path = Path(checkpoint)
-        if not path.is_file():
-            raise CheckpointError(
-                "no such checkpoint file", path=path, hint="pass the best.pt of a felt train run"
-            )
-        return path
+        return check_checkpoint_path(checkpoint)  # a run folder: "pass RUN/best.pt"
     if env.get(CHECKPOINT_ENV):
         path = Path(env[CHECKPOINT_ENV])
         if not path.is_file():
             raise CheckpointError(f"${CHECKPOINT_ENV} names a file that does not exist", path=path)
         return path
     runs = Path(runs_dir) if runs_dir is not None else DEFAULT_RUNS_DIR
-    latest = runs / "latest"
-    if latest.exists() or latest.is_symlink():
-        from feltcli.model.checkpoint import latest_checkpoint
-
+    if not _has_latest(runs) and runs_dir in (None, DEFAULT_RUNS_DIR):
+        # `felt train data.zarr --out exp/run` keeps exp/latest: a single such folder here is the one
+        found = runs_folders(Path.cwd())
+        if len(found) == 1:
+            runs = found[0]
+        elif found:
+            listed = ", ".join(f"--runs-dir {f}" for f in found)
+            raise CheckpointError(
+                f"no checkpoint given, no latest run in {runs}/, and several runs folders here: {listed}",
+                hint="pass --runs-dir DIR (the parent of felt train's --out) or --checkpoint RUN/best.pt",
+            )
+    if _has_latest(runs):
         return latest_checkpoint(runs)  # a symlink or a text file, as felt train keeps it
     raise CheckpointError(
-        f"no checkpoint given and no latest run in {runs}/",
+        f"no checkpoint given and no latest run in {runs}/ (--runs-dir: the parent of felt train's --out)",
         hint=(
-            "train one first (felt train DATA.zarr --out runs/NAME --preset tiny), "
-            f"or pass --checkpoint PATH, or set ${CHECKPOINT_ENV}"
+            "train one first (felt train DATA.zarr --out runs/NAME), pass --runs-dir DIR, "
+            f"--checkpoint RUN/best.pt, or set ${CHECKPOINT_ENV}"
         ),
     )
+
+
+def _has_latest(runs: Path) -> bool:
+    from feltcli.model.checkpoint import LATEST_NAME
+
+    latest = runs / LATEST_NAME
+    return latest.exists() or latest.is_symlink()
+
+
+def runs_folders(here: Path) -> list[Path]:
+    """The folders directly under ``here`` that hold a ``latest`` run pointer (relative to ``here``)."""
+    try:
+        children = sorted(p for p in here.iterdir() if p.is_dir() and not p.name.startswith("."))
+    except OSError:
+        return []
+    return [Path(p.name) for p in children if _has_latest(p)]
 
 
 def file_sha256(path: Path) -> str:

@@ -13,6 +13,7 @@ from feltcli.augment import lerobot_target, zarr_target
 from feltcli.augment.config import AugmentConfig
 from feltcli.augment.protocols import FrameSource, KeyTarget
 from feltcli.base.errors import InputError
+from feltcli.lerobot.input_kind import require_kind
 
 FORMATS = (lerobot_target, zarr_target)
 """Modules with ``recognises(path)`` and ``open_format(path, config)``, tried in order (a replay
@@ -21,6 +22,7 @@ buffer is what no other format recognises)."""
 
 def open_format(path: Path, config: AugmentConfig) -> tuple[AugmentConfig, FrameSource, KeyTarget]:
     """The frame source and key target of ``path``, and the config with the format's key names."""
+    require_kind(path, ("replay_buffer", "lerobot"), "a replay buffer or a LeRobot dataset")
     for module in FORMATS:
         if module.recognises(path):
             return module.open_format(path, config)

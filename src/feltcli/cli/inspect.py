@@ -52,6 +52,7 @@ def inspect(
     from feltcli.base.errors import ConfigError
     from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
     from feltcli.cli._tables import report_console
+    from feltcli.lerobot.input_kind import require_kind
     from feltcli.store.inspection import LOADER_FAMILIES, inspect_and_fix
 
     families = tuple(loader) or LOADER_FAMILIES
@@ -62,12 +63,11 @@ def inspect(
         check_no_overlap(json_path, [store], what="--json path")
     check_json_report(json_path, allowed=overwrite)
     console = report_console(json_path)
+    kind = require_kind(store, ("replay_buffer", "lerobot", "zarr3"), "a replay buffer or a LeRobot dataset")
     report = _content(store, threshold) if content else None
-    if report is not None and (store / "meta" / "info.json").is_file():  # a LeRobot dataset: content only
-        _print_content(console, report)
-        if json_path is not None:
-            write_json_report(json_path, {"path": str(store), "content": report.to_dict()}, command="inspect")
-        raise typer.Exit(report.exit_code(strict))
+    if kind == "lerobot":
+        _inspect_lerobot(console, store, report, json_path)
+        raise typer.Exit(0 if report is None else report.exit_code(strict))
     ins, fixed = inspect_and_fix(store, fix=fix)
     _print(console, ins, fixed, families)
     if report is not None:
@@ -77,6 +77,43 @@ def inspect(
         write_json_report(json_path, {**ins.to_dict(), "fixed": fixed, **extra}, command="inspect")
     flagged = report is not None and report.exit_code(strict) != 0
     raise typer.Exit(0 if ins.passed(families) and not flagged else 1)
+
+
+def _inspect_lerobot(console: Console, store: Path, report, json_path: Path | None) -> None:  # noqa: ANN001
+    """A LeRobot dataset: its episodes and features with their statistics (and the content report)."""
+    from feltcli.base.outputs import write_json_report
+    from feltcli.cli._tables import compact_shape, print_fitted
+    from feltcli.lerobot.inspection import inspect_lerobot
+
+    ins = inspect_lerobot(store)
+    console.print(f"[bold]felt inspect[/bold] {escape(ins.path)}")
+    summary = Table(show_header=False)
+    summary.add_column(style="bold")
+    summary.add_column()
+    summary.add_row("dataset", f"LeRobot {ins.codebase_version}, {ins.fps} fps, robot {ins.robot_type}")
+    lengths = ins.episode_lengths
+    summary.add_row(
+        "episodes",
+        f"{ins.n_episodes:,} ({ins.n_frames:,} frames; length min {lengths['min']:,.0f} / median "
+        f"{lengths['median']:,.0f} / max {lengths['max']:,.0f})",
+    )
+    if ins.tasks:
+        summary.add_row("tasks", escape(_names(ins.tasks)))
+    summary.add_row("read by", "felt train, augment, metrics, view; LeRobot's LeRobotDataset")
+    console.print(summary)
+    features = Table(title="features (statistics: meta/stats.json)", title_justify="left")
+    for header in ("feature", "dtype", "shape", "min", "max", "mean", "std"):
+        justify = "right" if header in ("min", "max", "mean", "std") else "left"
+        features.add_column(header, justify=justify, no_wrap=True)  # type: ignore[arg-type]
+    for f in ins.features:
+        numbers = ["" if f.stats is None else _number(f.stats[n]) for n in ("min", "max", "mean", "std")]
+        features.add_row(f.name, f.dtype, compact_shape(f.shape), *numbers)
+    print_fitted(console, features, ("std", "mean"))
+    if report is not None:
+        _print_content(console, report)
+    if json_path is not None:
+        extra = {} if report is None else {"content": report.to_dict()}
+        write_json_report(json_path, {**ins.to_dict(), **extra}, command="inspect")
 
 
 def _content(store: Path, threshold: list[str]):  # noqa: ANN202  (a ContentReport)
@@ -108,6 +145,9 @@ def _print(console: Console, ins, fixed: list[str], families: tuple[str, ...]) -
     console.print(f"[bold]felt inspect[/bold] {escape(ins.path)}")
     console.print(_summary(ins, fixed))
     print_fitted(console, _keys(ins), KEY_COLUMNS_DROPPED_FIRST)
+    values = _values(ins)
+    if values is not None:
+        console.print(values)
     console.print(_verdicts(ins, families))
     for line in _problems(ins):
         console.print(line)
@@ -125,6 +165,8 @@ def _summary(ins, fixed: list[str]) -> Table:  # noqa: ANN001  (an Inspection)
         f"{lengths['median']:,.0f} / max {lengths['max']:,.0f}); episode_ends {ins.episode_ends_dtype}",
     )
     prov = ins.provenance
+    if ins.episode_names:
+        summary.add_row("episode names", escape(_names(ins.episode_names)))
     if prov.get("feltcli_version"):
         summary.add_row(
             "written by",
@@ -156,6 +198,36 @@ def _summary(ins, fixed: list[str]) -> Table:  # noqa: ANN001  (an Inspection)
 
 KEY_COLUMNS_DROPPED_FIRST = ("chunk rows", "stored")
 """Narrow columns dropped, in this order, when the keys table is wider than the terminal."""
+
+
+def _names(names: list[str], shown: int = 4) -> str:
+    """The first names and the last one: ``a, b, c, d … z``."""
+    if len(names) <= shown + 1:
+        return ", ".join(names)
+    return ", ".join(names[:shown]) + f" … {names[-1]}"
+
+
+def _number(value: float) -> str:
+    return "n/a" if value != value else f"{value:.4g}"  # noqa: PLR0124  (NaN is not equal to itself)
+
+
+def _values(ins) -> Table | None:  # noqa: ANN001  (an Inspection)
+    """min / max / mean / std of each key's values; image keys are not read."""
+    if not ins.value_stats:
+        return None
+    table = Table(title="values (image keys not read)", title_justify="left")
+    table.add_column("key", no_wrap=True)
+    for header in ("min", "max", "mean", "std"):
+        table.add_column(header, justify="right", no_wrap=True)
+    nonfinite = any(s and s["nonfinite"] for s in ins.value_stats.values())
+    if nonfinite:
+        table.add_column("NaN/inf", justify="right", no_wrap=True)
+    for key, stats in ins.value_stats.items():
+        if stats is None:
+            continue
+        cells = [_number(stats[name]) for name in ("min", "max", "mean", "std")]
+        table.add_row(key, *cells, *([f"{stats['nonfinite']:,}"] if nonfinite else []))
+    return table
 
 
 def _keys(ins) -> Table:  # noqa: ANN001  (an Inspection)

@@ -38,6 +38,13 @@ def select(
         show_default=False,
     ),
     keys: str = typer.Option(None, "--keys", help="Comma-separated keys to copy (default: all)."),
+    drop_keys: str = typer.Option(
+        None,
+        "--drop-keys",
+        help="Comma-separated keys to leave out, e.g. camera0_tactile for the vision-only copy felt "
+        "augment is for.",
+        show_default=False,
+    ),
     threshold: list[str] = typer.Option([], "--threshold", help=THRESHOLD_HELP, show_default=False),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted select into OUT."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace OUT (a felt store) once it is done."),
@@ -75,6 +82,7 @@ def select(
             episodes=episodes,
             drop_flagged=_list(drop_flagged) or (),
             keys=_list(keys),
+            drop_keys=_list(drop_keys) or (),
             thresholds=thresholds,
             resume=resume,
             overwrite=overwrite,

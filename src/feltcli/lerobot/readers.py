@@ -8,7 +8,6 @@ Importing this module costs nothing: the LeRobot reader (PyAV, pyarrow) loads on
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from typing import TYPE_CHECKING, TypeAlias
 
 from feltcli.base.defaults import OUTPUT_SIZE
@@ -21,8 +20,13 @@ Readable: TypeAlias = "ReplayBuffer | LeRobotStore"
 
 
 def open_readable(path: str | os.PathLike[str], *, frame_size: int = OUTPUT_SIZE) -> Readable:
-    """A replay buffer (opened read-only) or a LeRobot v3.0 dataset (a folder with meta/info.json)."""
-    if (Path(path) / "meta" / "info.json").is_file():
+    """A replay buffer (opened read-only) or a LeRobot v3.0 dataset (a folder with meta/info.json).
+
+    Another kind of input (a raw-data folder, a run folder …) is refused with what it is and the
+    command that takes it (:func:`~feltcli.lerobot.input_kind.require_kind`)."""
+    from feltcli.lerobot.input_kind import require_kind
+
+    if require_kind(path, ("replay_buffer", "lerobot"), "a replay buffer or a LeRobot dataset") == "lerobot":
         from feltcli.lerobot.layout import LeRobotDir
         from feltcli.lerobot.store import LeRobotStore
 

@@ -58,18 +58,47 @@ def save_checkpoint(path: str | os.PathLike[str], state: Mapping[str, Any]) -> N
     os.replace(tmp, path)
 
 
+def check_checkpoint_path(path: str | os.PathLike[str]) -> Path:
+    """``path`` if it is a file; a run folder, a runs folder or a missing path says what to pass."""
+    path = Path(path)
+    if path.is_dir():
+        _refuse_folder(path)
+    if not path.is_file():
+        raise CheckpointError(
+            "no such checkpoint file", path=path, hint="pass the best.pt of a felt train run"
+        )
+    return path
+
+
+def _refuse_folder(path: Path) -> None:
+    """A folder given as a checkpoint: a run folder or a runs folder says which file to pass."""
+    shown = str(path).rstrip("/")
+    if (path / "best.pt").is_file() or (path / "last.pt").is_file():
+        best = "best.pt" if (path / "best.pt").is_file() else "last.pt"
+        raise CheckpointError(f"is a run folder: pass {shown}/{best}", path=path)
+    if (path / LATEST_NAME).exists():
+        raise CheckpointError(
+            f"is a folder of runs: pass {shown}/{LATEST_NAME}/best.pt (or --runs-dir {shown})", path=path
+        )
+    raise CheckpointError("is a folder, not a checkpoint file", path=path, hint="pass RUN/best.pt")
+
+
 def read_checkpoint(
     path: str | os.PathLike[str], *, map_location: str | torch.device = "cpu"
 ) -> dict[str, Any]:
     """Read and check a checkpoint file; :class:`CheckpointError` for anything that is not ours."""
     path = Path(path)
+    if path.is_dir():
+        _refuse_folder(path)
     if not path.is_file():
         raise CheckpointError("checkpoint file does not exist", path=path, hint="train one with `felt train`")
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # torch raises pickle, zip and runtime errors of many kinds
+    except Exception:  # torch raises pickle, zip and runtime errors of many kinds (KeyError: 174812789)
         raise CheckpointError(
-            f"not a readable torch checkpoint ({type(exc).__name__}: {exc})", path=path
+            "not a readable torch checkpoint: truncated, damaged or not a torch file",
+            path=path,
+            hint="pass a best.pt or last.pt written by felt train; copy it again if it was cut short",
         ) from None
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__

@@ -115,8 +115,13 @@ def open_root(target: Path, mode: Literal["r", "a"]) -> tuple[zarr.Group, Path |
         root = zarr.open_group(store, mode="r" if mode == "r" else "r+")
     except StoreError:
         raise
-    except Exception as exc:  # zarr raises a zoo of types for "not a store"
-        raise StoreError(f"not a readable Zarr store ({type(exc).__name__}: {exc})", path=target) from exc
+    except Exception as exc:  # zarr raises a zoo of types for "not a store"; their words help nobody
+        raise StoreError(
+            "not a readable Zarr store (no Zarr group at its root, or a damaged one)",
+            path=target,
+            hint="felt reads replay buffers written by felt sync (or Diffusion Policy / UMI); "
+            "felt inspect describes what a path holds",
+        ) from exc
     return root, folder
 
 

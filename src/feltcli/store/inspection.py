@@ -120,6 +120,9 @@ class Inspection:
     provenance: dict[str, Any]
     write_in_flight: dict[str, Any] | None
     verdicts: dict[str, list[Check]]
+    episode_names: list[str] = field(default_factory=list)
+    value_stats: dict[str, dict[str, float | int] | None] = field(default_factory=dict)
+    """Per key: count / min / max / mean / std / nonfinite of its values (``None``: an image key)."""
 
     def passed(self, families: tuple[str, ...] = LOADER_FAMILIES) -> bool:
         """Whether every family opens the store, now or after its one-command fixes."""
@@ -236,8 +239,11 @@ def _key_info(entries: _Entries, prefix: str, name: str) -> KeyInfo:
     )
 
 
-def inspect_store(path: str | os.PathLike[str]) -> Inspection:
-    """Describe the store at ``path`` and judge it for each loader family (never writes)."""
+def inspect_store(path: str | os.PathLike[str], *, values: bool = False) -> Inspection:
+    """Describe the store at ``path`` and judge it for each loader family (never writes).
+
+    ``values``: also the episode names and every key's value statistics (reads the data, streamed).
+    """
     path = Path(path)
     if not path.exists():
         raise StoreError("no such store", path=path)
@@ -287,7 +293,20 @@ def inspect_store(path: str | os.PathLike[str]) -> Inspection:
         "diffusion_policy": common,
         "touch_in_the_wild": [*umi, *_key_checks(inspection, TACTILE_KEY, "tactile key")],
     }
+    if values and not inspection.write_in_flight and inspection.passed(("diffusion_policy",)):
+        _add_values(inspection, path)
     return inspection
+
+
+def _add_values(inspection: Inspection, path: Path) -> None:
+    """Episode names and value statistics, read through the replay buffer (a readable store only)."""
+    from feltcli.store.key_stats import key_statistics
+    from feltcli.store.replay_buffer import ReplayBuffer
+
+    with ReplayBuffer.open(path) as rb:
+        inspection.episode_names = rb.episode_names
+        stats = key_statistics(rb)
+    inspection.value_stats = {k: None if v is None else v.to_dict() for k, v in stats.items()}
 
 
 def _provenance(attrs: dict[str, Any], keys: list[KeyInfo]) -> dict[str, Any]:
@@ -458,9 +477,9 @@ def _key_checks(
 
 def inspect_and_fix(path: str | os.PathLike[str], *, fix: bool = False) -> tuple[Inspection, list[str]]:
     """``felt inspect``: with ``fix``, first rewrite what is only metadata (:func:`fix_metadata`);
-    then the inspection, and the keys fixed."""
+    then the inspection (with episode names and value statistics), and the keys fixed."""
     fixed = fix_metadata(path) if fix else []
-    return inspect_store(path), fixed
+    return inspect_store(path, values=True), fixed
 
 
 def fix_metadata(path: str | os.PathLike[str]) -> list[str]:

@@ -39,6 +39,7 @@ from feltcli.base.cores import usable_cores
 from feltcli.base.defaults import BLOCK_FRAMES
 from feltcli.base.outputs import check_no_overlap
 from feltcli.frames.video import estimate_frame_count
+from feltcli.lerobot.input_kind import require_kind
 from feltcli.raw.episode import RawEpisode, find_episodes
 from feltcli.raw.session import SharedStreams, lacks_own_streams, shared_files
 from feltcli.store.replay_buffer import ReplayBuffer
@@ -97,6 +98,7 @@ def sync_dataset(
     options = _run_options(workers, block_frames, decode_threads)
     check_output_flags(resume=resume, overwrite=overwrite)
     raw_dir, output = Path(raw_dir), Path(output)
+    require_kind(raw_dir, ("raw",), "a raw-data folder")  # a store's data/ and meta/ are no episodes
     check_no_overlap(output, [raw_dir, settings.mask], what="output store")
     episodes = _episodes_to_sync(raw_dir, shard, skip_names)
     if not episodes and not output_exists(output):  # nothing of this share is left

@@ -112,6 +112,18 @@ def _choose(
     return chosen, dropped
 
 
+def _without(keys: list[str], drop_keys: Sequence[str], path: Path) -> list[str]:
+    unknown = sorted(set(drop_keys) - set(keys))
+    if unknown:
+        raise ConfigError(
+            f"--drop-keys {', '.join(unknown)}: not among the keys copied ({', '.join(keys)})", path=path
+        )
+    kept = [k for k in keys if k not in drop_keys]
+    if not kept:
+        raise ConfigError("--drop-keys leaves no key to copy", path=path)
+    return kept
+
+
 def select_episodes(
     store: str | os.PathLike[str],
     output: str | os.PathLike[str],
@@ -119,12 +131,17 @@ def select_episodes(
     episodes: str | Sequence[int] | None = None,
     drop_flagged: Sequence[str] = (),
     keys: Sequence[str] | None = None,
+    drop_keys: Sequence[str] = (),
     thresholds: ContentThresholds = ContentThresholds(),
     resume: bool = False,
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
 ) -> SelectReport:
-    """Write the chosen episodes of ``store`` into ``output`` (see the module docstring)."""
+    """Write the chosen episodes of ``store`` into ``output`` (see the module docstring).
+
+    ``drop_keys``: keys left out of the copy (``camera0_tactile`` makes the vision-only store
+    `felt augment` is for); each must be in the store.
+    """
     started = time.perf_counter()
     if resume and overwrite:
         raise ConfigError("--resume and --overwrite exclude each other", hint="pick one")
@@ -133,7 +150,7 @@ def select_episodes(
     rb = ReplayBuffer.open(store, "r")
     try:
         chosen, dropped = _choose(rb, episodes, drop_flagged, thresholds)
-        wanted = _choose_keys([rb], keys)
+        wanted = _without(_choose_keys([rb], keys), drop_keys, rb.path)
         codecs = _check_comparable([rb], wanted)
         name = str(rb.path)
         identity = {"inputs": [name], "keys": wanted, "order": "inputs", "prefix_names": False}
