@@ -256,3 +256,27 @@ def test_train_help_lists_the_presets_precisions_and_ablations_train_accepts() -
         PRECISIONS,
         ABLATIONS,
     )
+
+
+def test_train_help_shows_each_presets_defaults_and_they_are_the_presets() -> None:
+    from feltcli.train.config import preset_config
+
+    for name, shown in defaults.TRAIN_PRESET_DEFAULTS.items():
+        tc = preset_config(name).train
+        assert shown == {"epochs": tc.epochs, "batch_size": tc.batch_size, "lr": tc.lr}, name
+
+
+def test_train_help_names_the_preset_defaults_and_one_device_default(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # issue 27, case 5: no default for --epochs / --batch-size / --lr; augment's --device was cpu
+    text = " ".join(help_text(["train"], capsys).split())
+    assert "Training epochs. [default: 7 (tiny), 40 (paper)]" in text
+    assert "[default: 16 (tiny), 128 (paper)]" in text and "[default: 0.002 (tiny), 0.0002 (paper)]" in text
+    augment = " ".join(help_text(["augment"], capsys).split())
+    assert "[default: auto]" in augment and "[default: auto]" in text
+
+
+@pytest.mark.parametrize("command", ["sync", "train", "augment", "merge", "select", "export lerobot"])
+def test_every_long_command_takes_quiet(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert "--quiet" in help_text(command.split(), capsys)

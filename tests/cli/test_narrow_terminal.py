@@ -163,3 +163,23 @@ def test_reflow_joins_a_paragraphs_lines_and_keeps_list_items_and_the_example() 
     assert reflow(text) == (
         "One paragraph wrapped here; and here.\n\n- an item\n- another\n\n[bold]Example:[/bold] felt x"
     )
+
+
+def test_json_dash_is_stdout_for_every_command_that_writes_json(tmp_path: Path, store: Path, capsys) -> None:
+    # issue 27, case 4: `--json -` wrote a file named `-`
+    import json
+
+    from feltcli.base.outputs import write_json_report
+
+    code, out = run_at(80, ["select", str(store), str(tmp_path / "copy.zarr"), "--json", "-", "-q"], capsys)
+    assert code == 0
+    with pytest.raises(SystemExit):
+        main(["select", str(store), str(tmp_path / "copy2.zarr"), "--json", "-", "-q"])
+    stdout, stderr = capsys.readouterr()
+    assert json.loads(stdout)["felt"]["command"] == "select" and "felt select" in stderr  # tables: stderr
+    write_json_report("-", {"x": 1}, command="metrics")  # what felt metrics --json - now does
+    assert json.loads(capsys.readouterr().out) == {
+        "felt": {"command": "metrics", "version": __import__("feltcli").__version__},
+        "x": 1,
+    }
+    assert not (Path.cwd() / "-").exists() and not (tmp_path / "-").exists()

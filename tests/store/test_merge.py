@@ -186,8 +186,9 @@ def test_resume_refuses_a_store_that_is_not_this_merge(halves, tmp_path: Path) -
     merge_stores([halves[0]], out)
     with pytest.raises(StoreError, match="not written by a felt merge of these inputs"):
         merge_stores([halves[1], halves[0]], out, resume=True)
-    with pytest.raises(StoreError, match="already exists"):
+    with pytest.raises(StoreError, match="already exists") as refused:
         merge_stores([halves[0]], out)
+    assert "--resume" in refused.value.hint  # issue 27, case 7: merge names its own --resume
 
 
 def test_felt_merge_cli_prints_a_summary_and_refuses_too_few_paths(halves, tmp_path: Path, capsys) -> None:

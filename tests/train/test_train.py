@@ -258,7 +258,22 @@ def test_resume_reaches_the_uninterrupted_weights_exactly(store: Path, tmp_path:
     for key in a:
         assert torch.equal(a[key], b[key]), key
     rows = _rows(tmp_path / "resumed")
-    assert [int(r["step"]) for r in rows] == [int(r["step"]) for r in _rows(tmp_path / "straight")]
+    # the same rows, and the one validation the stopped run made at its last step (it leaves a best.pt)
+    straight = [(r["phase"], int(r["step"])) for r in _rows(tmp_path / "straight")]
+    resumed = [(r["phase"], int(r["step"])) for r in rows]
+    assert [row for row in resumed if row != ("val", 5)] == straight and resumed.count(("val", 5)) == 1
+
+
+def test_a_run_stopped_by_max_steps_before_its_first_validation_validates_and_leaves_best_pt(
+    store: Path, tmp_path: Path
+) -> None:
+    # issue 27, case 5: `--max-steps` before the first validation left no best.pt for felt augment
+    events: list[TrainEvent] = []
+    result = train(micro_config(epochs=2, max_steps=2), [store], tmp_path / "run", on_event=events.append)
+    assert result.status == "stopped" and result.steps == 2
+    assert result.best_checkpoint == tmp_path / "run" / "best.pt" and result.best_checkpoint.is_file()
+    assert [e.step for e in events if e.kind == "validation"] == [2]
+    assert read_checkpoint(tmp_path / "run" / "last.pt")["best_val_mae"] == result.best_val["mae"]
 
 
 @pytest.mark.parametrize("augment", [False, True])
@@ -303,6 +318,7 @@ def test_ctrl_c_finishes_the_step_saves_and_stops(store: Path, tmp_path: Path) -
         train(micro_config(epochs=2, log_every_steps=1), [store], tmp_path / "run", on_event=interrupt)
     state = read_checkpoint(tmp_path / "run" / "last.pt")
     assert (state["step"], state["batch_in_epoch"]) == (4, 4)
+    assert (tmp_path / "run" / "best.pt").is_file()  # Ctrl-C after a step: validated once more
     assert signal.getsignal(signal.SIGINT) is before
     assert train(None, [store], tmp_path / "run", resume=True).steps == 16
 

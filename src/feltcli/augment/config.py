@@ -29,7 +29,7 @@ class AugmentConfig:
     rgb_key: str = DEFAULT_RGB_KEY
     latent_pool: LatentPool = "none"
     batch_size: int | None = None  # None: 32, or on --resume the batch size the key was started with
-    device: str = "cpu"
+    device: str = "auto"  # a GPU when torch sees one, else the CPU (as felt train)
     precision: str = "fp32"
     compile: bool = False
     cuda_graphs: bool = False

@@ -60,5 +60,16 @@ BASELINE_KEYS = {
 
 # felt train: copies of feltcli.train.config.PRESETS, feltcli.model.inference.PRECISIONS and ABLATIONS.
 TRAIN_PRESETS: tuple[str, ...] = ("tiny", "paper")
+TRAIN_PRESET_DEFAULTS: dict[str, dict[str, float]] = {
+    "tiny": {"epochs": 7, "batch_size": 16, "lr": 2e-3},
+    "paper": {"epochs": 40, "batch_size": 128, "lr": 2e-4},
+}
+"""What each preset sets for the flags ``felt train --help`` shows (copies of feltcli.train.config's)."""
+
+
+def preset_defaults_help(setting: str) -> str:
+    """``[default: 7 (tiny), 40 (paper)]`` for a setting of :data:`TRAIN_PRESET_DEFAULTS`."""
+    shown = ", ".join(f"{values[setting]:g} ({name})" for name, values in TRAIN_PRESET_DEFAULTS.items())
+    return f"\\[default: {shown}]"
 TRAIN_PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "fp16")
 ABLATIONS: tuple[str, ...] = ("none", "no-panel-exchange", "single-decoder", "no-conv-head")

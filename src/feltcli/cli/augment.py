@@ -82,7 +82,9 @@ def augment(
         help=f"Frames per model call (default {AUGMENT_BATCH_SIZE}; --resume: as started).",
         show_default=False,
     ),
-    device: str = typer.Option("cpu", "--device", help="cpu, cuda or cuda:N."),
+    device: str = typer.Option(
+        "auto", "--device", help="auto (a GPU when torch sees one, else the CPU), cpu, cuda or cuda:N."
+    ),
     precision: str = typer.Option(
         "fp32", "--precision", help="fp32, bf16 or fp16 (autocast; fp16 on GPU only)."
     ),
@@ -116,8 +118,9 @@ def augment(
         None, "--threads", help="torch CPU threads (default: torch's choice).", show_default=False
     ),
     json_report: Path | None = typer.Option(
-        None, "--json", help="Write the run report as JSON here.", show_default=False
+        None, "--json", help="Write the run report as JSON here (- for stdout).", show_default=False
     ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars (the summary is printed)."),
 ) -> None:
     """Write generated tactile images or latent features into a replay buffer.
 
@@ -127,8 +130,9 @@ def augment(
     [bold]Example:[/bold] felt augment vision_only.zarr --mode latent
     """
     from feltcli.augment.run import AugmentConfig, augment_store
-    from feltcli.model.inference import PRECISIONS
+    from feltcli.model.inference import PRECISIONS, resolve_device
 
+    device = str(resolve_device(device))  # before the ranks join: torchrun needs the device
     config = AugmentConfig(
         mode=_choice(mode, AUGMENT_MODES, "--mode"),  # type: ignore[arg-type]
         key=key,
@@ -147,7 +151,7 @@ def augment(
         crop=crop,
         threads=threads,
     )
-    bars = _ProgressBars(f"{config.mode} → {config.output_key}")
+    bars = _ProgressBars(f"{config.mode} → {config.output_key}", quiet=quiet)
     try:
         with torchrun_ranks(device) as ctx:
             report = augment_store(
@@ -162,17 +166,19 @@ def augment(
     finally:
         bars.stop()
     if ctx.is_main:
-        _print_summary(report)
+        _print_summary(report, json_report)
 
 
 class _ProgressBars:
     """One bar per phase (copying the store, then inference), started with the first event, so a
     refusal before any work prints as one line."""
 
-    def __init__(self, infer_label: str):
+    def __init__(self, infer_label: str, *, quiet: bool = False):
         self._infer_label = infer_label
         committed = TextColumn("committed {task.fields[committed]:,}")
-        self._bar = felt_progress(console, FramesPerSecondColumn(), committed, droppable=(committed,))
+        self._bar = felt_progress(
+            console, FramesPerSecondColumn(), committed, droppable=(committed,), quiet=quiet
+        )
         self._tasks: dict[str, TaskID] = {}
 
     def __call__(self, event: AugmentProgress) -> None:
@@ -190,7 +196,9 @@ class _ProgressBars:
             self._bar.stop()
 
 
-def _print_summary(report: AugmentReport) -> None:
+def _print_summary(report: AugmentReport, json_path: Path | None = None) -> None:
+    from feltcli.cli._tables import report_console
+
     table = Table(title="felt augment", show_header=False, title_justify="left")
     table.add_column(style="bold")
     table.add_column()
@@ -236,7 +244,7 @@ def _print_summary(report: AugmentReport) -> None:
         f"batch {report.batch_size}",
     )
     table.add_row("time", f"{report.seconds:.1f} s (copy {report.copy_seconds:.1f} s)")
-    Console(highlight=False).print(table)
+    report_console(json_path).print(table)
 
 
 def register(app: typer.Typer) -> None:

@@ -71,8 +71,9 @@ def lerobot(
     ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a dataset felt exported earlier."),
     json_report: Path | None = typer.Option(
-        None, "--json", help="Write the run report as JSON here.", show_default=False
+        None, "--json", help="Write the run report as JSON here (- for stdout).", show_default=False
     ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars (the summary is printed)."),
 ) -> None:
     """Export a replay buffer as a LeRobot v3.0 dataset: camera keys become mp4 videos, tactile
     and robot keys parquet columns (observation.tactile.*, observation.state, action), with
@@ -99,12 +100,12 @@ def lerobot(
         overwrite=overwrite,
     )
     check_json_report(json_report, allowed=overwrite)
-    bars = _ExportBars(felt_progress(console))
+    bars = _ExportBars(felt_progress(console, quiet=quiet))
     try:
         report = export_lerobot(store, out_dir, config, progress=bars)
     finally:
         bars.stop()
-    _print_report(report)
+    _print_report(report, json_report)
     if json_report is not None:
         write_json_report(json_report, report.to_dict(), command="export lerobot")
 
@@ -130,7 +131,9 @@ class _ExportBars:
             self.bar.stop()
 
 
-def _print_report(report: ExportReport) -> None:
+def _print_report(report: ExportReport, json_path: Path | None = None) -> None:
+    from feltcli.cli._tables import report_console
+
     table = Table(title="felt export lerobot", show_header=False, title_justify="left")
     table.add_column(style="bold")
     table.add_column()
@@ -144,7 +147,7 @@ def _print_report(report: ExportReport) -> None:
         "files", f"{report.data_files} data, {report.video_files} video ({report.video_bytes / 1e6:.1f} MB)"
     )
     table.add_row("time", f"{report.seconds:.1f} s, {report.frames_per_s:,.1f} frames/s")
-    Console(highlight=False).print(table)
+    report_console(json_path).print(table)
 
 
 def register(app: typer.Typer) -> None:

@@ -129,7 +129,9 @@ def latency(
                 task, completed=done, total=total, description=f"episodes ({escape(name)})"
             ),
         )
-    out = Console(highlight=False)
+    from feltcli.cli._tables import report_console
+
+    out = report_console(json_path)
     out.print(_table(report))
     for line in _pooled_lines(report):
         out.print(escape(line))

@@ -75,7 +75,9 @@ def merge(
             progress=bar,
             json_path=json_path,
         )
-    Console(highlight=False).print(_summary(report))
+    from feltcli.cli._tables import report_console
+
+    report_console(json_path).print(_summary(report))
 
 
 class _MergeBar:

@@ -88,7 +88,9 @@ def select(
             overwrite=overwrite,
             progress=on_progress,
         )
-    Console(highlight=False).print(_summary(report))
+    from feltcli.cli._tables import report_console
+
+    report_console(json_path).print(_summary(report))
     if json_path is not None:
         write_json_report(json_path, report.to_dict(), command="select")
 

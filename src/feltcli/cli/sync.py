@@ -255,18 +255,20 @@ def sync(
         )
     if report is None:  # another torchrun rank: rank 0 prints the report
         return
-    _print_report(report)
+    _print_report(report, json_path)
     if json_path is not None:
         write_json_report(json_path, report.to_dict(), command="sync")
     if report.exit_code:
-        Console(highlight=False).print("[bold red]no episode was written[/bold red]")
+        from feltcli.cli._tables import report_console
+
+        report_console(json_path).print("[bold red]no episode was written[/bold red]")
         raise typer.Exit(report.exit_code)
 
 
-def _print_report(report: SyncReport) -> None:
-    from feltcli.cli._tables import print_fitted
+def _print_report(report: SyncReport, json_path: Path | None = None) -> None:
+    from feltcli.cli._tables import print_fitted, report_console
 
-    stdout = Console(highlight=False)
+    stdout = report_console(json_path)
     stdout.print(f"[bold]felt sync[/bold] → {escape(report.output)}")
     print_fitted(stdout, _table(report), DROPPED_FIRST)
     for line in _reasons(report):

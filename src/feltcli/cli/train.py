@@ -11,7 +11,7 @@ from rich.live import Live
 from rich.progress import TaskID, TextColumn
 from rich.table import Table
 
-from feltcli.base.defaults import ABLATIONS, TRAIN_PRECISIONS, TRAIN_PRESETS
+from feltcli.base.defaults import ABLATIONS, TRAIN_PRECISIONS, TRAIN_PRESETS, preset_defaults_help
 from feltcli.base.errors import USER_ERROR_EXIT_CODE, FeltError
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
@@ -40,7 +40,8 @@ class TrainDisplay:
     prints as one line and nothing else.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, *, quiet: bool = False) -> None:
+        self.quiet = quiet
         terms = TextColumn("{task.fields[terms]}")  # the loss's parts: dropped first at 80 columns
         self.progress = felt_progress(
             console,
@@ -51,6 +52,7 @@ class TrainDisplay:
             bar_width=24,
             transient=False,  # the epochs' bars stay above the validation table
             droppable=(terms,),
+            quiet=quiet,
         )
         self.table = Table(title="validation (EMA model)", title_justify="left")
         for title, _, _ in VAL_COLUMNS:
@@ -70,9 +72,11 @@ class TrainDisplay:
         if self.live is not None:
             self.live.stop()
             console.print()
+        elif self.quiet and self.table.row_count:
+            console.print(self.table)
 
     def __call__(self, event: TrainEvent) -> None:
-        if self.live is None:
+        if self.live is None and not self.quiet:
             self.live = Live(self, console=console, refresh_per_second=4)
             self.live.start()
         if event.kind == "start":
@@ -147,9 +151,18 @@ def train(
         help="TOML/JSON overrides: sections train, augment, encoder, generator, loss.",
         show_default=False,
     ),
-    epochs: int | None = typer.Option(None, "--epochs", help="Training epochs.", show_default=False),
-    batch_size: int | None = typer.Option(None, "--batch-size", help="Frames per step.", show_default=False),
-    lr: float | None = typer.Option(None, "--lr", help="Peak learning rate.", show_default=False),
+    epochs: int | None = typer.Option(
+        None, "--epochs", help=f"Training epochs. {preset_defaults_help('epochs')}", show_default=False
+    ),
+    batch_size: int | None = typer.Option(
+        None,
+        "--batch-size",
+        help=f"Frames per step (all processes). {preset_defaults_help('batch_size')}",
+        show_default=False,
+    ),
+    lr: float | None = typer.Option(
+        None, "--lr", help=f"Peak learning rate. {preset_defaults_help('lr')}", show_default=False
+    ),
     ablation: str | None = typer.Option(
         None, "--ablation", help=f"Architectural ablation: {' | '.join(ABLATIONS)}.", show_default=False
     ),
@@ -172,7 +185,10 @@ def train(
         None, "--num-workers", help="Data-loading worker processes.", show_default=False
     ),
     device: str | None = typer.Option(
-        None, "--device", help="auto, cpu, cuda or cuda:N.", show_default=False
+        None,
+        "--device",
+        help="auto (a GPU when torch sees one, else the CPU), cpu, cuda or cuda:N. \\[default: auto]",
+        show_default=False,
     ),
     precision: str | None = typer.Option(
         None, "--precision", help=f"{' | '.join(TRAIN_PRECISIONS)} autocast.", show_default=False
@@ -189,7 +205,10 @@ def train(
     resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run in --out exactly."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing run folder."),
     json_path: Path | None = typer.Option(
-        None, "--json", help="Write the result summary as JSON here.", show_default=False
+        None, "--json", help="Write the result summary as JSON here (- for stdout).", show_default=False
+    ),
+    quiet: bool = typer.Option(
+        False, "--quiet", "-q", help="No progress bars (the validation table and summary are printed)."
     ),
 ) -> None:
     """Train the FELT tactile generator on paired replay buffers.
@@ -222,7 +241,8 @@ def train(
             raise
         raise typer.Exit(USER_ERROR_EXIT_CODE) from None  # the same options fail on rank 0, which says so
     # one display: rank 0's, for all ranks
-    with torchrun_ranks(launch.device) as ctx, TrainDisplay() if ctx.is_main else _NoDisplay() as display:
+    display_of = TrainDisplay(quiet=quiet) if ctx.is_main else _NoDisplay()
+    with torchrun_ranks(launch.device) as ctx, display_of as display:
         result = launch.run(ctx, on_event=display if ctx.is_main else None)
     if not ctx.is_main:
         return

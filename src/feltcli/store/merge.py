@@ -285,6 +285,12 @@ def _merge(
         raise ConfigError("--resume and --overwrite exclude each other", hint="pick one")
     for path in inputs:
         check_no_overlap(output, [path], what="output store")
+    if not (resume or overwrite or append) and (output.exists() or output.is_symlink()):
+        raise StoreError(
+            "store already exists",
+            path=output,
+            hint="pass --resume to continue an interrupted merge into it, or --overwrite to replace it",
+        )
     sources = [ReplayBuffer.open(p, "r") for p in inputs]
     names = [str(rb.path) for rb in sources]
     chosen = _choose_keys(sources, keys)

@@ -263,6 +263,7 @@ class _Training:
         self.inputs = ModelInput()
         self.cache_paths: list[Path] | None = None
         self.loss = GlobalLoss(config.loss, dist) if dist.is_distributed else LocalLoss(config.loss)
+        self.validated_at_step = -1  # the step of this process's last validation
 
     # ------------------------------------------------------------------ phases
     def _split(self) -> tuple[FrameSet, FrameSet, np.ndarray | None, dict[str, Any]]:
@@ -431,6 +432,7 @@ class _Training:
         if validate_first:
             self.validate()
         self.last_save = time.monotonic()
+        first_step = loop.step
         status = "done"
         self.model.train()
         self.trainable = [p for p in self.model.parameters() if p.requires_grad]
@@ -450,7 +452,12 @@ class _Training:
                 if stopped:
                     status = "stopped" if loop.epoch < tc.epochs else "done"
                     break
-            if status == "stopped":
+            # A run that ends having stepped (its epochs, --max-steps, Ctrl-C) validates once more, so
+            # it always leaves a best.pt for felt augment, and last.pt records that validation.
+            final = loop.step > first_step and loop.step != self.validated_at_step
+            if final:
+                self.validate()
+            if status == "stopped" or final:
                 self.save_last()
             interrupted = self.loss.stop_agreed(stop)
         result = self._finish(status)
@@ -568,6 +575,7 @@ class _Training:
             if self.dist.is_main:
                 save_checkpoint(self.out_dir / "best.pt", self.checkpoint_state())
         metrics = {**loop.last_val, "best_mae": loop.best_mae, "improved": float(improved)}
+        self.validated_at_step = loop.step
         self._event("validation", metrics=metrics)
 
     def checkpoint_state(self) -> dict[str, Any]:
