@@ -201,14 +201,17 @@ KEY_COLUMNS_DROPPED_FIRST = ("chunk rows", "stored")
 
 
 def _names(names: list[str], shown: int = 4) -> str:
-    """The first names and the last one: ``a, b, c, d … z``."""
+    """The first names and the last one: ``a, b, c, d, (20 more), z``."""
     if len(names) <= shown + 1:
         return ", ".join(names)
-    return ", ".join(names[:shown]) + f" … {names[-1]}"
+    return ", ".join([*names[:shown], f"({len(names) - shown - 1} more)", names[-1]])
 
 
 def _number(value: float) -> str:
-    return "n/a" if value != value else f"{value:.4g}"  # noqa: PLR0124  (NaN is not equal to itself)
+    """Four significant digits; a large value (a timestamp) whole, so its spread stays visible."""
+    if value != value:  # noqa: PLR0124  (NaN is not equal to itself)
+        return "n/a"
+    return f"{value:.10g}" if abs(value) >= 1e5 else f"{value:.4g}"
 
 
 def _values(ins) -> Table | None:  # noqa: ANN001  (an Inspection)
