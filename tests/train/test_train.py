@@ -392,6 +392,18 @@ def test_felt_train_end_to_end(store: Path, tmp_path: Path) -> None:
     )  # settings are the run's
 
 
+def test_felt_train_quiet_max_steps_prints_no_bars_and_json_dash_is_stdout(
+    store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    toml = _micro_toml(tmp_path / "micro.toml")
+    run = tmp_path / "runs" / "quiet"
+    code = _cli("train", str(store), "--out", str(run), "--config", str(toml), "--max-steps", "1",
+                "--batch-size", "8", "--no-augment", "--quiet", "--json", "-")  # fmt: skip
+    out, err = capsys.readouterr()
+    assert code == 0 and json.loads(out)["status"] == "stopped"  # stdout: the JSON alone
+    assert "epoch 1/" not in err and "validation (EMA model)" in err and (run / "best.pt").is_file()
+
+
 def test_felt_train_missing_store_is_one_clear_error(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
