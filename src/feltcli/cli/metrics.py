@@ -1,5 +1,5 @@
-"""`felt metrics`:
-call :func:`feltcli.eval.metrics.evaluate_stores`, print tables, write JSON / report."""
+"""`felt metrics`: parse, call :func:`feltcli.eval.run.run_metrics` (scores, writes JSON / report),
+print tables."""
 
 from __future__ import annotations
 
@@ -17,9 +17,11 @@ from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
 
 if TYPE_CHECKING:
-    import numpy as np
+    from rich.progress import Progress, TaskID
 
-    from feltcli.eval.metrics import MetricsReport
+    from feltcli.eval.events import EventsReport
+    from feltcli.eval.metrics import MetricsReport, MetricValue
+    from feltcli.eval.run import MetricsRun
 
 console = Console(stderr=True, highlight=False)
 
@@ -53,6 +55,21 @@ def metrics(
         1.0, "--energy-min-gt", help="Energy ratio counts frames whose GT pressure sum exceeds this."
     ),
     sweep: bool = typer.Option(False, "--sweep", help="Frame accuracy over the paper's 8x5 threshold grid."),
+    no_events: bool = typer.Option(
+        False, "--no-events", help="Skip the contact events (onset / release timing, F1)."
+    ),
+    min_contact: int = typer.Option(
+        3, "--min-contact", help="Consecutive contact frames that make a contact event."
+    ),
+    event_window: float = typer.Option(
+        0.5, "--event-window", help="Seconds within which a predicted onset / release matches the GT's."
+    ),
+    fps: float | None = typer.Option(
+        None,
+        "--fps",
+        help="Frame rate for event times when no store has timestamps or a LeRobot fps.",
+        show_default=False,
+    ),
     per_episode: bool = typer.Option(False, "--per-episode", help="Print a table row per episode."),
     bootstrap: int = typer.Option(1000, "--bootstrap", help="Episode resamples for the 95% CIs (0: none)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap and of the report's frame sample."),
@@ -92,90 +109,84 @@ def metrics(
 ) -> None:
     """Score predicted tactile images against ground truth, with 95% bootstrap CIs over episodes.
 
-    LPIPS, energy ratio, frame accuracy, panel asymmetry error and temporal stability.
+    LPIPS, energy ratio, frame accuracy, panel asymmetry error and temporal stability; contact events:
+    onset / release timing (ms, late positive), event precision / recall / F1, GT contact time covered.
     LPIPS needs --lpips-weights alexnet-owt-7be5be79.pth --lpips-heads alex.pth (else: unavailable).
     --report DIR writes sample frames, threshold-sweep curves and per-episode bars.
 
     [bold]Example:[/bold] felt metrics pred.zarr gt.zarr --json metrics.json
     """
-    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
-    from feltcli.eval.lpips import load_lpips_scorer
-    from feltcli.eval.metrics import MetricsConfig, evaluate_stores
-    from feltcli.eval.report import check_report_dir, choose_sample_rows, collect_samples, write_report
+    from feltcli.eval.metrics import MetricsConfig
+    from feltcli.eval.run import MetricsRequest, run_metrics
 
-    if align not in ("index", "timestamp"):
-        raise ConfigError(f"--align {align!r} is not one of index, timestamp")
-    if samples < 0:
-        raise ConfigError(f"--samples must be >= 0, got {samples}")
-    for written in (json_path, report_dir):
-        if written is not None:
-            check_no_overlap(written, [pred, gt, lpips_weights, lpips_heads], what="--json / --report path")
-    check_json_report(json_path, allowed=overwrite)
-    if report_dir is not None:
-        check_report_dir(report_dir, overwrite=overwrite)
-    config = MetricsConfig(
-        contact_tau=tau,
-        contact_min_cells=n_min,
-        energy_min_gt=energy_min_gt,
-        bootstrap_resamples=bootstrap,
-        bootstrap_seed=seed,
+    request = MetricsRequest(
+        pred=pred,
+        gt=gt,
+        pred_key=pred_key,
+        gt_key=gt_key,
+        align=align,
+        config=MetricsConfig(
+            contact_tau=tau,
+            contact_min_cells=n_min,
+            energy_min_gt=energy_min_gt,
+            bootstrap_resamples=bootstrap,
+            bootstrap_seed=seed,
+            event_min_contact=min_contact,
+            event_window_s=event_window,
+            event_fps=fps,
+        ),
+        sweep=sweep,
+        events=not no_events,
+        use_lpips=not no_lpips,
+        lpips_weights=lpips_weights,
+        lpips_heads=lpips_heads,
+        lpips_size=parse_size(lpips_size),
+        device=device,
+        json_path=json_path,
+        report_dir=report_dir,
+        samples=samples,
+        sample_seed=seed,
+        rgb_key=rgb_key,
+        allow_nonfinite=allow_nonfinite,
+        overwrite=overwrite,
     )
-    if no_lpips:
-        scorer, lpips_status = None, "skipped (--no-lpips)"
-    else:
-        scorer, lpips_status = load_lpips_scorer(
-            lpips_weights, lpips_heads, size=parse_size(lpips_size), device=device
-        )
     with felt_progress(console) as bar:
-        task = bar.add_task("scoring frames", total=None)
-        result = evaluate_stores(
-            pred,
-            gt,
-            pred_key=pred_key,
-            gt_key=gt_key,
-            config=config,
-            lpips=scorer,
-            lpips_status=lpips_status,
-            align=align,  # type: ignore[arg-type]
-            sweep=sweep or report_dir is not None,
-            progress=lambda done, total: bar.update(task, completed=done, total=total),
-            allow_nonfinite=allow_nonfinite,
-        )
+        run = run_metrics(request, progress=_BarProgress(bar, bar.add_task("scoring frames", total=None)))
+    print_run(run, sweep=sweep, per_episode=per_episode)
+
+
+class _BarProgress:
+    """The scoring callback: moves one bar of a Rich progress display."""
+
+    def __init__(self, bar: Progress, task: TaskID):
+        self.bar, self.task = bar, task
+
+    def __call__(self, done: int, total: int) -> None:
+        self.bar.update(self.task, completed=done, total=total)
+
+
+def print_run(run: MetricsRun, *, sweep: bool, per_episode: bool) -> None:
+    """The tables and notes of a run, on stdout."""
+    result = run.report
     out = Console(highlight=False)
     out.print(overall_table(result))
     if "lpips" not in result.overall:
-        out.print(f"[yellow]LPIPS unavailable:[/yellow] {lpips_status}")
+        out.print(f"[yellow]LPIPS unavailable:[/yellow] {result.lpips_status}")
     if sweep and result.sweep is not None:
         out.print(sweep_table(result))
+    if result.events is None:
+        out.print(f"[yellow]contact events unavailable:[/yellow] {result.events_status}")
     if per_episode:
         out.print(per_episode_table(result))
+        if result.events is not None:
+            out.print(per_episode_events_table(result))
     if result.excluded_nonfinite:
         left_out = ", ".join(f"{k} {v:,}" for k, v in result.excluded_nonfinite.items())
         out.print(f"[yellow]frames with NaN / infinite values left out:[/yellow] {left_out}")
-    if json_path is not None:
-        write_json_report(json_path, result.to_dict(), command="metrics")
-        out.print(f"wrote {json_path}")
-    if report_dir is not None:
-        gt_ends = _episode_ends(gt)
-        rows = choose_sample_rows(result, gt_ends, samples, seed)
-        shown = collect_samples(
-            pred,
-            gt,
-            rows,
-            pred_key=pred_key,
-            gt_key=gt_key,
-            align=align,
-            rgb_key=rgb_key,  # type: ignore[arg-type]
-        )
-        index = write_report(report_dir, result, shown, overwrite=overwrite)
-        out.print(f"wrote {index}")
-
-
-def _episode_ends(path: Path) -> np.ndarray:
-    from feltcli.lerobot.readers import open_readable
-
-    with open_readable(path) as rb:  # a replay buffer or a LeRobot dataset
-        return rb.episode_ends
+    if run.json_path is not None:
+        out.print(f"wrote {run.json_path}")
+    if run.report_index is not None:
+        out.print(f"wrote {run.report_index}")
 
 
 def _fmt(value: float, digits: int = 4) -> str:
@@ -208,7 +219,37 @@ def overall_table(result: MetricsReport) -> Table:
         table.add_row(
             METRIC_LABELS.get(name, name), _fmt(value.value), ci, f"{value.count:,} {units.get(name, '')}"
         )
+    if result.events is not None:
+        _add_event_rows(table, result.events)
     return table
+
+
+def _ci(value: MetricValue, digits: int) -> str:
+    if not math.isfinite(value.ci_low):
+        return ""
+    return f"[{_fmt(value.ci_low, digits)}, {_fmt(value.ci_high, digits)}]"
+
+
+def _add_event_rows(table: Table, events: EventsReport) -> None:
+    """Timing in ms (1 decimal), then the event rates, under the per-frame metrics."""
+    table.add_section()
+    for kind, timing in (("onset", events.onset_ms), ("release", events.release_ms)):
+        n = f"{timing.mean_signed.count:,} {kind}s"
+        table.add_row(
+            f"{kind.capitalize()} ms (late +)",
+            _fmt(timing.mean_signed.value, 1),
+            _ci(timing.mean_signed, 1),
+            n,
+        )
+        table.add_row(f"  |{kind}| median ms", _fmt(timing.median_abs.value, 1), _ci(timing.median_abs, 1), n)
+    rates = (
+        ("Event precision ↑", events.precision, "pred events"),
+        ("Event recall ↑", events.recall, "GT events"),
+        ("Event F1 ↑", events.f1, "events"),
+        ("GT contact covered ↑", events.coverage, "GT events"),
+    )
+    for label, value, unit in rates:
+        table.add_row(label, _fmt(value.value), _ci(value, 4), f"{value.count:,} {unit}")
 
 
 def sweep_table(result: MetricsReport) -> Table:
@@ -240,6 +281,26 @@ def per_episode_table(result: MetricsReport) -> Table:
         table.add_column(name.replace("_", " "), justify="right")
     for ep in result.per_episode:
         table.add_row(ep.name, str(ep.n_frames), *(_fmt(ep.values.get(n, math.nan)) for n in names))
+    return table
+
+
+def per_episode_events_table(result: MetricsReport) -> Table:
+    """Per episode: GT / predicted / matched events, mean signed timing errors, F1 and coverage."""
+    columns = (
+        ("GT", "gt_events", 0),
+        ("pred", "pred_events", 0),
+        ("found", "matched_onsets", 0),
+        ("onset ms", "onset_ms", 1),
+        ("rel. ms", "release_ms", 1),
+        ("F1", "event_f1", 3),
+        ("covered", "contact_coverage", 3),
+    )
+    table = Table(title="contact events per episode (GT, predicted, found)", title_justify="left")
+    table.add_column("episode", style="bold")
+    for header, _, _ in columns:
+        table.add_column(header, justify="right")
+    for ep in result.per_episode:
+        table.add_row(ep.name, *(_fmt(ep.values.get(key, math.nan), digits) for _, key, digits in columns))
     return table
 
 

@@ -7,6 +7,8 @@
 - ``sweep.png``: frame accuracy vs ``n_min`` at tau = 0.20 and vs tau at ``n_min`` = 12, with the
   bootstrap band, like the supplement's threshold-sensitivity figure (``fig:supp_frame_acc_sweep``).
 - ``per_episode.png``: one bar chart per metric, one bar per episode, the pooled value as a line.
+- ``events.png``: for the sampled frames' episodes, contact over time of the left and right pad,
+  ground truth above prediction (light: contact frames, dark: contact events).
 
 Plots use matplotlib's object API (``Figure`` + Agg canvas), never ``pyplot``, so it runs headless
 and leaves no global state. The report is written to ``DIR.partial`` and renamed into place.
@@ -28,14 +30,10 @@ from matplotlib.image import AxesImage
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY
 from feltcli.base.outputs import REPORT_MARKER, check_replaceable, is_felt_report, remove_ours, replace_path
-from feltcli.eval.metrics import (
-    Align,
-    MetricsReport,
-    MetricValue,
-    energy_ratio_per_frame,
-    open_store_pair,
-    panel_contact,
-)
+from feltcli.eval.events import contact_runs, event_frames, frame_durations
+from feltcli.eval.frame_metrics import energy_ratio_per_frame, panel_contact
+from feltcli.eval.metrics import MetricsReport, MetricValue
+from feltcli.eval.store_pair import Align, StorePair, open_store_pair
 
 METRIC_LABELS = {
     "mae": "MAE ↓",
@@ -91,35 +89,40 @@ def collect_samples(
     """Read the chosen GT rows, their predictions and RGB frames (GT store first, then the prediction's)."""
     pair = open_store_pair(pred_path, gt_path, pred_key=pred_key, gt_key=gt_key, align=align)
     try:
-        gt_rb, pred_rb = pair.gt, pair.pred
-        pred_rows = rows if pair.pred_rows is None else pair.pred_rows[rows]
-        # RGB from the GT store when it has frames, else from the prediction store (its matched row).
-        rgb_store, rgb_rows = None, rows
-        if rgb_key in gt_rb:
-            rgb_store = gt_rb
-        elif rgb_key in pred_rb:
-            rgb_store, rgb_rows = pred_rb, pred_rows
-        names = gt_rb.episode_names
-        episodes = gt_rb.episode_of_row(rows)
-        samples = []
-        for row, pred_row, rgb_row, ep in zip(rows, pred_rows, rgb_rows, episodes, strict=True):
-            rgb = None
-            if rgb_store is not None:
-                frame = rgb_store.read(rgb_key, int(rgb_row), int(rgb_row) + 1)[0]
-                rgb = frame if frame.ndim == 3 and frame.shape[-1] == 3 else None
-            samples.append(
-                ReportSample(
-                    row=int(row),
-                    episode=names[int(ep)],
-                    frame=int(row - gt_rb.episode_slice(int(ep)).start),
-                    rgb=rgb,
-                    gt=gt_rb.read(gt_key, int(row), int(row) + 1)[0].astype(np.float32),
-                    pred=pred_rb.read(pred_key, int(pred_row), int(pred_row) + 1)[0].astype(np.float32),
-                )
-            )
-        return samples
+        return read_samples(pair, rows, rgb_key=rgb_key)
     finally:
         pair.close()
+
+
+def read_samples(pair: StorePair, rows: np.ndarray, *, rgb_key: str = DEFAULT_RGB_KEY) -> list[ReportSample]:
+    """:func:`collect_samples` from a pair already open (the caller closes it)."""
+    gt_rb, pred_rb = pair.gt, pair.pred
+    pred_rows = rows if pair.pred_rows is None else pair.pred_rows[rows]
+    # RGB from the GT store when it has frames, else from the prediction store (its matched row).
+    rgb_store, rgb_rows = None, rows
+    if rgb_key in gt_rb:
+        rgb_store = gt_rb
+    elif rgb_key in pred_rb:
+        rgb_store, rgb_rows = pred_rb, pred_rows
+    names = gt_rb.episode_names
+    episodes = gt_rb.episode_of_row(rows)
+    samples = []
+    for row, pred_row, rgb_row, ep in zip(rows, pred_rows, rgb_rows, episodes, strict=True):
+        rgb = None
+        if rgb_store is not None:
+            frame = rgb_store.read(rgb_key, int(rgb_row), int(rgb_row) + 1)[0]
+            rgb = frame if frame.ndim == 3 and frame.shape[-1] == 3 else None
+        samples.append(
+            ReportSample(
+                row=int(row),
+                episode=names[int(ep)],
+                frame=int(row - gt_rb.episode_slice(int(ep)).start),
+                rgb=rgb,
+                gt=gt_rb.read(pair.gt_key, int(row), int(row) + 1)[0].astype(np.float32),
+                pred=pred_rb.read(pair.pred_key, int(pred_row), int(pred_row) + 1)[0].astype(np.float32),
+            )
+        )
+    return samples
 
 
 # ---------------------------------------------------------------------------------------- figures
@@ -203,6 +206,55 @@ def sweep_figure(report: MetricsReport, *, tau: float = 0.20, min_cells: int = 1
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
     return fig
+
+
+def _contact_spans(times: np.ndarray, contact: np.ndarray) -> list[tuple[float, float]]:
+    """``(start, width)`` in seconds of each run of contact frames (a frame lasts to the next one)."""
+    duration = frame_durations(times)
+    starts, stops = contact_runs(contact, 1)
+    return [
+        (float(times[a]), float(times[b - 1] + duration[b - 1] - times[a]))
+        for a, b in zip(starts, stops, strict=True)
+    ]
+
+
+def events_figure(report: MetricsReport, episodes: list[int], *, min_contact: int = 3) -> Figure:
+    """Per episode, contact over time for the left and right pad, GT above prediction.
+
+    Light bars: frames in contact; dark bars: contact events (runs of at least ``min_contact``
+    frames).
+    """
+    events = report.events
+    fig = Figure(figsize=(9.0, 1.3 * max(len(episodes), 1) + 0.6), layout="constrained")
+    lanes = [("GT left", 0, "gt"), ("pred left", 0, "pred"), ("GT right", 1, "gt"), ("pred right", 1, "pred")]
+    for k, index in enumerate(episodes):
+        ax = fig.add_subplot(max(len(episodes), 1), 1, k + 1)
+        times, gt, pred = events.episode_timeline(index) if events is not None else (np.zeros(0),) * 3
+        times = times - times[0] if len(times) else times  # from the episode's first frame
+        for lane, (_, pad, role) in enumerate(lanes):
+            contact = (gt if role == "gt" else pred)[:, pad] if len(times) else np.zeros(0, bool)
+            colour = "tab:green" if role == "gt" else "tab:purple"
+            y = len(lanes) - 1 - lane
+            ax.broken_barh(_contact_spans(times, contact), (y - 0.35, 0.7), color=colour, alpha=0.3)
+            spans = _contact_spans(times, event_frames(contact, min_contact))
+            ax.broken_barh(spans, (y - 0.35, 0.7), color=colour)
+        ax.set_yticks(range(len(lanes)), [label for label, _, _ in reversed(lanes)], fontsize=7)
+        if len(times):
+            ax.set_xlim(0.0, float(times[-1] + frame_durations(times)[-1]))
+        ax.set_title(report.per_episode[index].name, fontsize=9, loc="left")
+        ax.grid(axis="x", alpha=0.3)
+        if k == len(episodes) - 1:
+            ax.set_xlabel("time in episode (s)")
+    if not episodes:
+        fig.add_subplot(1, 1, 1).text(0.5, 0.5, "no episodes", ha="center")
+    fig.suptitle(f"Contact timelines (dark: events of >= {min_contact} frames)", fontsize=10)
+    return fig
+
+
+def sample_episodes(report: MetricsReport, samples: list[ReportSample], limit: int = 8) -> list[int]:
+    """Indices of the episodes the sampled frames come from, in order, at most ``limit``."""
+    index = {e.name: e.index for e in report.per_episode}
+    return list(dict.fromkeys(index[s.episode] for s in samples if s.episode in index))[:limit]
 
 
 def per_episode_figure(report: MetricsReport) -> Figure:
@@ -334,6 +386,10 @@ def write_report(
             )
         )
     figures.append(("per_episode.png", "Per-episode metrics", per_episode_figure(report)))
+    if report.events is not None:
+        min_contact = int(cfg.get("event_min_contact", 3))
+        timelines = events_figure(report, sample_episodes(report, samples), min_contact=min_contact)
+        figures.append(("events.png", "Contact timelines of the sampled episodes", timelines))
     for name, title, fig in figures:
         fig.savefig(staging / name, dpi=110)
         images.append((name, title))
