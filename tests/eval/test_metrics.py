@@ -330,3 +330,18 @@ def test_felt_metrics_on_mismatched_stores_is_one_red_line(
     pred_path = write_store(tmp_path / "p.zarr", [pred_eps[0]])
     code, _, err = run_felt(["metrics", str(pred_path), str(gt_path), "--no-lpips"], capsys)
     assert code == 2 and "error:" in err and "Traceback" not in err
+
+
+def test_felt_metrics_json_dash_writes_the_json_to_stdout_and_the_tables_to_stderr(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    gt_eps, pred_eps = episodes_and_predictions([20, 20])
+    gt_path = write_store(tmp_path / "gt.zarr", gt_eps)
+    pred_path = write_store(tmp_path / "pred.zarr", pred_eps)
+    code, out, err = run_felt(["metrics", str(pred_path), str(gt_path), "--no-lpips", "--json", "-"], capsys)
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["felt"]["command"] == "metrics" and "frame_accuracy" in data["overall"]
+    assert "Frame accuracy" in err
+    assert not (tmp_path / "-").exists()

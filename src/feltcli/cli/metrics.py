@@ -166,9 +166,12 @@ class _BarProgress:
 
 
 def print_run(run: MetricsRun, *, sweep: bool, per_episode: bool) -> None:
-    """The tables and notes of a run, on stdout."""
+    """The tables and notes of a run, on stdout (stderr when ``--json -`` takes stdout)."""
+    from feltcli.base.outputs import is_stdout
+    from feltcli.cli._tables import report_console
+
     result = run.report
-    out = Console(highlight=False)
+    out = report_console(run.json_path)  # stderr when --json - takes stdout
     out.print(overall_table(result))
     for warning in result.warnings():
         out.print(f"[bold yellow]warning:[/bold yellow] {warning}")
@@ -185,7 +188,7 @@ def print_run(run: MetricsRun, *, sweep: bool, per_episode: bool) -> None:
     if result.excluded_nonfinite:
         left_out = ", ".join(f"{k} {v:,}" for k, v in result.excluded_nonfinite.items())
         out.print(f"[yellow]frames with NaN / infinite values left out:[/yellow] {left_out}")
-    if run.json_path is not None:
+    if run.json_path is not None and not is_stdout(run.json_path):
         out.print(f"wrote {run.json_path}")
     if run.report_index is not None:
         out.print(f"wrote {run.report_index}")
