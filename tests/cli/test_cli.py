@@ -275,8 +275,15 @@ def test_train_help_names_the_preset_defaults_and_one_device_default(
     assert "[default: 16 (tiny), 128 (paper)]" in text and "[default: 0.002 (tiny), 0.0002 (paper)]" in text
     augment = " ".join(help_text(["augment"], capsys).split())
     assert "[default: auto]" in augment and "[default: auto]" in text
+    for command in (["metrics"], ["baseline", "nn"]):  # one device default everywhere
+        assert "--device" in help_text(command, capsys)
+        assert "[default: auto]" in " ".join(help_text(command, capsys).split())
 
 
-@pytest.mark.parametrize("command", ["sync", "train", "augment", "merge", "select", "export lerobot"])
+@pytest.mark.parametrize(
+    "command",
+    ["sync", "train", "augment", "merge", "select", "export lerobot", "metrics", "latency", "view",
+     "baseline nn", "baseline zeros", "baseline mean-train-frame"],
+)  # fmt: skip
 def test_every_long_command_takes_quiet(command: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert "--quiet" in help_text(command.split(), capsys)

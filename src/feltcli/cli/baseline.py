@@ -49,8 +49,8 @@ class _StageBars:
 
 
 @contextmanager
-def _progress() -> Iterator[ProgressCallback]:
-    with felt_progress(console) as bar:
+def _progress(quiet: bool = False) -> Iterator[ProgressCallback]:
+    with felt_progress(console, quiet=quiet) as bar:
         yield _StageBars(bar)
 
 
@@ -112,11 +112,14 @@ def nn(
     rgb_key: str = typer.Option(DEFAULT_RGB_KEY, "--rgb-key", help="RGB key in both stores."),
     tactile_key: str = typer.Option(DEFAULT_TACTILE_KEY, "--tactile-key", help=TACTILE_HELP),
     batch_size: int = typer.Option(64, "--batch-size", "-b", help="Frames per encoder call."),
-    device: str = typer.Option("cpu", "--device", help="cpu, cuda or cuda:N."),
+    device: str = typer.Option(
+        "auto", "--device", help="auto (a GPU when there is one), cpu, cuda or cuda:N."
+    ),
     overwrite: bool = typer.Option(
         False, "--overwrite", help="Replace an existing prediction key / JSON file."
     ),
     json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP, show_default=False),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Nearest-neighbour retrieval: each TARGET frame gets the tactile image of the most similar TRAIN frame.
 
@@ -128,7 +131,7 @@ def nn(
     from feltcli.eval.baselines import nearest_neighbour_from_encoder
 
     _check_json(json_path, overwrite, [train, target])
-    with _progress() as progress:
+    with _progress(quiet) as progress:
         result = nearest_neighbour_from_encoder(
             train,
             target,
@@ -157,6 +160,7 @@ def zeros(
         False, "--overwrite", help="Replace an existing prediction key / JSON file."
     ),
     json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP, show_default=False),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """All-zero tactile prediction for every frame (the paper's "Zero Tactile").
 
@@ -165,7 +169,7 @@ def zeros(
     from feltcli.eval.baselines import zeros_baseline
 
     _check_json(json_path, overwrite, [target])
-    with _progress() as progress:
+    with _progress(quiet) as progress:
         result = zeros_baseline(
             target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress
         )
@@ -186,6 +190,7 @@ def mean_train_frame(
         False, "--overwrite", help="Replace an existing prediction key / JSON file."
     ),
     json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP, show_default=False),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """The per-cell mean of all training tactile frames, predicted for every frame.
 
@@ -194,7 +199,7 @@ def mean_train_frame(
     from feltcli.eval.baselines import mean_train_frame_baseline
 
     _check_json(json_path, overwrite, [train, target])
-    with _progress() as progress:
+    with _progress(quiet) as progress:
         result = mean_train_frame_baseline(
             train, target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress
         )

@@ -89,7 +89,10 @@ def metrics(
     lpips_size: str = typer.Option(
         f"{LPIPS_SIZE[0]}x{LPIPS_SIZE[1]}", "--lpips-size", help="Upsampled LPIPS input HxW."
     ),
-    device: str = typer.Option("cpu", "--device", help="Device for LPIPS: cpu, cuda or cuda:N."),
+    device: str = typer.Option(
+        "auto", "--device", help="Device for LPIPS: auto (a GPU when there is one), cpu, cuda or cuda:N."
+    ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     json_path: Path | None = typer.Option(
         None, "--json", help="Write every figure and the settings as JSON here.", show_default=False
     ),
@@ -150,7 +153,7 @@ def metrics(
         allow_nonfinite=allow_nonfinite,
         overwrite=overwrite,
     )
-    with felt_progress(console) as bar:
+    with felt_progress(console, quiet=quiet) as bar:
         run = run_metrics(request, progress=_BarProgress(bar, bar.add_task("scoring frames", total=None)))
     print_run(run, sweep=sweep, per_episode=per_episode)
 

@@ -367,7 +367,7 @@ def nearest_neighbour_from_encoder(
     encoder_weights: str | os.PathLike[str] | None = None,
     checkpoint: str | os.PathLike[str] | None = None,
     encoder_size: str = "vitb14",
-    device: str = "cpu",
+    device: str = "auto",
     key: str = BASELINE_KEYS["nn"],
     rgb_key: str = DEFAULT_RGB_KEY,
     tactile_key: str = DEFAULT_TACTILE_KEY,
@@ -376,7 +376,10 @@ def nearest_neighbour_from_encoder(
     progress: ProgressCallback | None = None,
 ) -> BaselineResult:
     """``felt baseline nn``: load the frozen encoder (:func:`load_retrieval_encoder`), then
-    :func:`nearest_neighbour_baseline` with its descriptors."""
+    :func:`nearest_neighbour_baseline` with its descriptors (``device`` ``auto``: a GPU when there is one)."""
+    from feltcli.model.inference import resolve_device
+
+    device = str(resolve_device(device))
     encoder, info = load_retrieval_encoder(
         encoder_weights=encoder_weights, checkpoint=checkpoint, encoder_size=encoder_size, device=device
     )

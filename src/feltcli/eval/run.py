@@ -43,7 +43,7 @@ class MetricsRequest:
     lpips_weights: Path | None = None
     lpips_heads: Path | None = None
     lpips_size: tuple[int, int] = LPIPS_SIZE
-    device: str = "cpu"
+    device: str = "auto"
     json_path: Path | None = None
     report_dir: Path | None = None
     samples: int = 8  # frames shown in the report
@@ -82,9 +82,13 @@ def run_metrics(request: MetricsRequest, progress: ProgressCallback | None = Non
     lpips, lpips_status = None, "skipped (--no-lpips)"
     if request.use_lpips:
         from feltcli.eval.lpips import load_lpips_scorer
+        from feltcli.model.inference import resolve_device
 
         lpips, lpips_status = load_lpips_scorer(
-            request.lpips_weights, request.lpips_heads, size=request.lpips_size, device=request.device
+            request.lpips_weights,
+            request.lpips_heads,
+            size=request.lpips_size,
+            device=str(resolve_device(request.device)),
         )
     align = cast(Align, request.align)  # checked above
     pair = open_store_pair(
