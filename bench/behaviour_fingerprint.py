@@ -138,7 +138,7 @@ def run(work: Path) -> dict[str, str]:
           "--key", "observation.tactile.camera0_generated", "--output", f"{w}/lr_aug")
     _felt("metrics", f"{w}/lr_aug", f"{w}/lr", "--pred-key", "observation.tactile.camera0_generated",
           "--json", f"{w}/metrics_lr.json")
-    subprocess.run([str(Path(sys.executable).with_name("felt")), "inspect", f"{w}/w1.zarr", "--json"],
+    subprocess.run([str(Path(sys.executable).with_name("felt")), "inspect", f"{w}/w1.zarr", "--json", "-"],
                    check=False, stdout=(work / "inspect.json").open("w"))
     hashes: dict[str, str] = {}
     for path in sorted(work.rglob("*")):

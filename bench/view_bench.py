@@ -5,7 +5,7 @@ same run.
   read, compose, H.264) ÷ frames per second at which the same episode's ``camera0_rgb`` frames
   decode from the store (``ReplayBuffer.read`` in blocks, nothing else). Target ≥ 0.5. The whole
   command (both passes, opening the store) is reported too. Rounds alternate; medians.
-- **inspect --content**: wall time of ``python -m feltcli inspect STORE --content --json`` (a fresh
+- **inspect --content**: wall time of ``python -m feltcli inspect STORE --content --json -`` (a fresh
   process: imports, opening the store, every episode's tactile key, gripper width, timestamps and RGB
   chunk comparisons). Target < 2 s.
 
@@ -66,10 +66,10 @@ def view_rates(store: Path, episode: int, out: Path) -> tuple[float, float]:
 
 
 def inspect_seconds(store: Path, *extra: str) -> tuple[float, float]:
-    """(wall, CPU) seconds of a fresh `felt inspect STORE --json` process with ``extra`` flags."""
+    """(wall, CPU) seconds of a fresh `felt inspect STORE --json -` process with ``extra`` flags."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
-    cmd = [sys.executable, "-m", "feltcli", "inspect", str(store), "--json", *extra]
+    cmd = [sys.executable, "-m", "feltcli", "inspect", str(store), "--json", "-", *extra]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     seconds = time.perf_counter() - started
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
