@@ -64,3 +64,19 @@ def test_a_device_or_precision_the_machine_cannot_run_is_refused_before_any_work
     if not torch.cuda.is_available():
         with pytest.raises(ConfigError, match="CUDA is not available"):
             TrainLaunch.prepare(TrainRequest(data=[], out=out, overrides={"train": {"device": "cuda"}}))
+
+
+def test_a_model_no_better_than_all_zeros_is_called_out_in_the_summary() -> None:
+    from pathlib import Path
+
+    from feltcli.train.events import TrainResult
+
+    def result(mae: float) -> TrainResult:
+        best = {"mae": mae, "zeros_mae": 0.07137, "step": 10.0}
+        run = Path("run")
+        return TrainResult(run, "done", 10, 1, run / "best.pt", run / "last.pt", best, best, {})
+
+    [warning] = result(0.07137).warnings()
+    assert "no better than predicting all zeros" in warning and "0.07137" in warning
+    assert result(0.0713).warnings() == []
+    assert result(0.08).to_dict()["warnings"] == result(0.08).warnings()

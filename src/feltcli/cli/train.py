@@ -247,6 +247,8 @@ def train(
     if not ctx.is_main:
         return
     console.print(_summary_table(result))
+    for warning in result.warnings():
+        console.print(f"[bold yellow]warning:[/bold yellow] {warning}")
     if json_path is not None:
         write_json_report(json_path, result.to_dict(), command="train")
 

@@ -42,9 +42,20 @@ class TrainResult:
     last_val: dict[str, float]
     config: dict[str, Any]
 
+    def warnings(self) -> list[str]:
+        """Plain words where the best validation would mislead: a model no better than all zeros."""
+        best = self.best_val
+        if best and "mae" in best and "zeros_mae" in best and best["mae"] >= best["zeros_mae"]:
+            return [
+                f"the model is no better than predicting all zeros: validation MAE {best['mae']:.5f}, "
+                f"all-zeros MAE {best['zeros_mae']:.5f} (train longer, or check the data's pairing)"
+            ]
+        return []
+
     def to_dict(self) -> dict[str, Any]:
         """The result as ``felt train --json`` writes it."""
         return {
+            "warnings": self.warnings(),
             "status": self.status,
             "run_dir": str(self.run_dir),
             "steps": self.steps,
