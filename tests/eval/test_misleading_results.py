@@ -65,3 +65,30 @@ def test_every_report_heat_map_uses_the_same_fixed_0_to_1_scale(gt: np.ndarray) 
     assert len(images) == 4
     assert {image.get_clim() for image in images} == {(0.0, 1.0)}
     assert len(figure.axes) == 6  # a colour bar per row
+
+
+def test_a_model_no_better_than_the_nearest_neighbour_baseline_beside_the_gt_is_called_out(
+    tmp_path, gt: np.ndarray
+) -> None:
+    from feltcli.base.defaults import BASELINE_KEYS
+    from feltcli.eval.run import MetricsRequest, run_metrics
+    from feltcli.store.replay_buffer import ReplayBuffer
+
+    def write(path, **keys: np.ndarray):  # noqa: ANN202
+        with ReplayBuffer.create(path) as rb:
+            for lo, hi in ((0, 20), (20, 40)):
+                rb.add_episode({k: v[lo:hi] for k, v in keys.items()}, name=f"e{lo}")
+        return path
+
+    nn = gt * 0.98  # the nearest-neighbour prediction `felt baseline nn` wrote beside the GT
+    gt_store = write(tmp_path / "gt.zarr", camera0_tactile=gt, **{BASELINE_KEYS["nn"]: nn})
+    pred_store = write(tmp_path / "pred.zarr", camera0_tactile=gt * 0.8)
+    report = run_metrics(MetricsRequest(pred_store, gt_store, use_lpips=False, events=False)).report
+    assert report.baseline_mae["nearest neighbour"] == pytest.approx(float(np.abs(nn - gt).mean()), rel=1e-5)
+    assert any("no better than the nearest neighbour baseline" in w for w in report.warnings())
+    better = write(tmp_path / "better.zarr", camera0_tactile=gt * 0.99)
+    report = run_metrics(MetricsRequest(better, gt_store, use_lpips=False, events=False)).report
+    assert not any("nearest neighbour" in w for w in report.warnings())
+    nn_key = BASELINE_KEYS["nn"]
+    scoring_nn = MetricsRequest(gt_store, gt_store, pred_key=nn_key, use_lpips=False, events=False)
+    assert run_metrics(scoring_nn).report.baseline_mae == {}  # the baseline itself is not its own yardstick

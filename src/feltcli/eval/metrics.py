@@ -172,6 +172,7 @@ class MetricsReport:
     excluded_nonfinite: dict[str, int] = field(default_factory=dict)  # allow_nonfinite: frames left out
     events: EventsReport | None = None
     events_status: str = "not requested"  # "ok", or why there are no contact events
+    baseline_mae: dict[str, float] = field(default_factory=dict)  # felt baseline keys beside the GT
 
     def warnings(self) -> list[str]:
         """Where these figures would mislead a reader, in plain words (also in the JSON)."""
@@ -182,6 +183,12 @@ class MetricsReport:
                 f"the prediction is no better than predicting all zeros: MAE {mae.value:.5f}, "
                 f"all-zeros MAE {zeros.value:.5f}"
             )
+        for name, baseline in self.baseline_mae.items():
+            if mae is not None and math.isfinite(mae.value) and mae.value >= baseline:
+                found.append(
+                    f"the prediction is no better than the {name} baseline: MAE {mae.value:.5f}, "
+                    f"{name} MAE {baseline:.5f}"
+                )
         energy = self.overall.get("energy_ratio")
         if energy is not None and math.isfinite(energy.value) and not (
             ENERGY_RATIO_PLAUSIBLE[0] <= energy.value <= ENERGY_RATIO_PLAUSIBLE[1]
@@ -197,6 +204,7 @@ class MetricsReport:
         return {
             "settings": self.settings,
             "warnings": self.warnings(),
+            "baseline_mae": self.baseline_mae,
             "n_frames": self.n_frames,
             "excluded_nonfinite_frames": self.excluded_nonfinite,
             "n_episodes": len(self.per_episode),

@@ -11,7 +11,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import cast
 
-from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
+import numpy as np
+
+from feltcli.base.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
 from feltcli.base.errors import ConfigError
 from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
 from feltcli.eval.metrics import (
@@ -22,7 +24,7 @@ from feltcli.eval.metrics import (
     score_store_pair,
 )
 from feltcli.eval.report import check_report_dir, choose_sample_rows, read_samples, write_report
-from feltcli.eval.store_pair import Align, open_store_pair
+from feltcli.eval.store_pair import Align, StorePair, open_store_pair
 
 ALIGNMENTS = ("index", "timestamp")
 
@@ -76,6 +78,32 @@ class MetricsRun:
     report_index: Path | None = None  # the report's index.html
 
 
+def baseline_maes(pair: StorePair, block_rows: int = 8192) -> dict[str, float]:
+    """The MAE of each `felt baseline` prediction key the ground-truth store holds beside its tactile
+    key (``felt baseline nn`` writes ``camera0_tactile_pred_nn`` there), against the same ground truth,
+    so that a model no better than nearest neighbour is called out. Tactile keys only: cheap."""
+    gt = pair.gt
+    found: dict[str, float] = {}
+    for name, key in (("nearest neighbour", BASELINE_KEYS["nn"]),):
+        if (
+            key == pair.pred_key
+            and gt is pair.pred
+            or key not in gt
+            or gt.row_shape(key) != gt.row_shape(pair.gt_key)
+        ):
+            continue
+        total, cells = 0.0, 0
+        for (_, truth), (_, guess) in zip(
+            gt.iter_blocks(pair.gt_key, block_rows), gt.iter_blocks(key, block_rows), strict=True
+        ):
+            error = np.abs(guess.astype(np.float64) - truth)
+            total += float(np.nansum(error))
+            cells += int(np.isfinite(error).sum())
+        if cells:
+            found[name] = total / cells
+    return found
+
+
 def run_metrics(request: MetricsRequest, progress: ProgressCallback | None = None) -> MetricsRun:
     """Score ``request.pred`` against ``request.gt``; write the JSON and the report when asked."""
     request.check()
@@ -109,6 +137,7 @@ def run_metrics(request: MetricsRequest, progress: ProgressCallback | None = Non
             allow_nonfinite=request.allow_nonfinite,
             settings=settings,
         )
+        report.baseline_mae = baseline_maes(pair)
         run = MetricsRun(report)
         if request.json_path is not None:
             write_json_report(request.json_path, report.to_dict(), command="metrics")
