@@ -14,6 +14,7 @@ from pathlib import Path
 from types import TracebackType
 
 import av
+import cv2
 import numpy as np
 from PIL import Image, PngImagePlugin
 
@@ -22,10 +23,11 @@ from feltcli.base.outputs import check_replaceable, replace_path
 
 MARKER = "felt view"
 """The MP4 ``comment`` tag and the PNG ``Software`` text of every file `felt view` writes."""
-H264_PRESET = "superfast"
-"""x264 speed preset: ≈ 3.6 ms a 544 × 552 frame here against ≈ 5.2 ms for veryfast (the file is
-about twice the size, ≈ 1.3 MB for 8 s), so encoding keeps up with decoding the store's frames
-(bench/view_bench.py)."""
+H264_PRESET = "ultrafast"
+"""x264 speed preset, with x264's own threads: encoding was 70 % of a `felt view` run with
+``superfast`` on one thread (3.2 ms a 544 × 552 frame); ``ultrafast`` with frame threads takes
+≈ 2.5× less on 2 cores (a larger file: a viewing copy, not an archive), so rendering keeps up with
+decoding the store's frames (bench/view_bench.py)."""
 H264_CRF = 18
 
 
@@ -75,9 +77,14 @@ class Mp4Writer:
         )
         self._stream.width, self._stream.height = width, height
         self._stream.pix_fmt = "yuv420p"
+        self._stream.thread_type = "AUTO"  # x264's frame threads: the encoder is the costly part
+
 
     def write(self, image: np.ndarray) -> None:
-        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+        # OpenCV's BT.601 RGB → I420 is ≈ 0.8 ms a frame cheaper than PyAV's swscale inside encode()
+        # (an encoding thread of our own was tried too: slower on 2 cores, beside x264's threads)
+        yuv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2YUV_I420)
+        frame = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
         frame.pts = self.frames
         self.frames += 1
         for packet in self._stream.encode(frame):
