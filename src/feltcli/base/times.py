@@ -92,3 +92,9 @@ def read_times(
         except TimeTextError as exc:
             raise InputError(f"{what} item {i}: {exc}", path=path) from None
     return out
+
+
+def utc_text(epoch_s: float) -> str:
+    """``epoch_s`` as ISO-8601 UTC text with microseconds (``2025-03-01T12:00:00.500000Z``), the form
+    Touch-in-the-Wild's recorder writes; :func:`parse_time_text` reads it back."""
+    return datetime.datetime.fromtimestamp(epoch_s, tz=datetime.UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")

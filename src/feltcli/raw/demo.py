@@ -15,7 +15,6 @@ against format. The MP4 bytes are not guaranteed to be identical between runs.
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import json
 import os
 import re
@@ -33,6 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from feltcli.base.defaults import QR_LATENCY_S, RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
 from feltcli.base.errors import ConfigError, FeltError
+from feltcli.base.times import utc_text
 from feltcli.raw.episode import PAD_SHAPE
 
 # Paper constants (supplement, "Collection Hardware" table; the latencies of "Timestamp Alignment"
@@ -762,12 +762,8 @@ def timecode_tags(first_frame_camera_s: float, fps: float) -> tuple[VideoClockTa
     hours, rest = divmod(seconds, 3600)
     timecode = f"{hours:02d}:{rest // 60:02d}:{rest % 60:02d}:{frame:02d}"
     exact = midnight + float(frames / rate)
-    created = datetime.datetime.fromtimestamp(exact, tz=datetime.UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+    created = utc_text(exact)
     return VideoClockTags(timecode, created), exact
-
-
-def _utc_text(epoch_s: float) -> str:
-    return datetime.datetime.fromtimestamp(epoch_s, tz=datetime.UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
 QR_FRAMES_S = 0.5
@@ -781,7 +777,7 @@ def _with_qr_clock(frames: Iterable[np.ndarray], shown_s: np.ndarray,
     n_qr = max(3, int(round(QR_FRAMES_S * config.fps)))
     for k, frame in enumerate(frames):
         if k < n_qr:
-            text = f"{shown_s[k]:.6f}" if config.qr_text == "epoch" else _utc_text(float(shown_s[k]))
+            text = f"{shown_s[k]:.6f}" if config.qr_text == "epoch" else utc_text(float(shown_s[k]))
             code = encoder.encode(text)
             side = int(min(config.width, config.height) * 0.8)
             scale = max(1, side // (code.shape[0] + 4))
@@ -849,7 +845,7 @@ TACTILE_TOPICS = ("topic:/tactile_input_left", "topic:/tactile_input_right")
 
 def _pad_topic(times: np.ndarray, values: np.ndarray, config: DemoConfig) -> dict[str, list]:
     rows = values.reshape(len(times), -1).astype(np.float64).round(4)
-    stamps = [_utc_text(float(t)) for t in times] if config.iso_times else times.tolist()
+    stamps = [utc_text(float(t)) for t in times] if config.iso_times else times.tolist()
     return {"times": stamps, "values": rows.tolist()}
 
 
