@@ -242,7 +242,9 @@ class FrameReader:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _decoded(self, frame_start: int, frame_stop: int) -> Iterator[tuple[int, av.VideoFrame]]:
+    def decoded(self, frame_start: int, frame_stop: int) -> Iterator[tuple[int, av.VideoFrame]]:
+        """The decoded frames ``frame_start`` to ``frame_stop - 1`` with their indices, as
+        the decoder hands them out (no conversion): for readers that want the planes themselves."""
         index = 0
         try:
             for frame in self._container.decode(self._stream) if frame_stop > 0 else ():
@@ -264,7 +266,7 @@ class FrameReader:
 
     def frames(self, frame_start: int, frame_stop: int) -> Iterator[DecodedFrame]:
         """Decoded frames ``frame_start`` to ``frame_stop - 1`` (earlier frames are decoded and skipped)."""
-        for index, frame in self._decoded(frame_start, frame_stop):
+        for index, frame in self.decoded(frame_start, frame_stop):
             yield self._converter(index, frame)
 
     def map_frames(
@@ -289,7 +291,7 @@ class FrameReader:
                 converter = local.converter = self._new_converter()
             return fn(converter(index, frame))
 
-        decoded = self._decoded(frame_start, frame_stop)
+        decoded = self.decoded(frame_start, frame_stop)
         yield from Prefetch(
             lambda pair: work(*pair), decoded, workers=workers, depth=2 * workers, name="felt-frame"
         )
