@@ -42,7 +42,7 @@ import av
 import cv2
 import numpy as np
 
-from feltcli.frames.cleanup import TagDetector, halve, inpaint_quads
+from feltcli.frames.cleanup import TagDetector, inpaint_quads
 from feltcli.frames.video import FrameReader, luma_plane
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.raw.episode import find_episodes
@@ -124,9 +124,10 @@ def stage_times(raw: Path, n_frames: int = 90) -> tuple[StageTimes, float]:
     started = time.perf_counter()
     images = [reader._converter(i, f).image for i, f in enumerate(frames)]
     crop_resize = (time.perf_counter() - started) / len(frames)
-    factor = episode.luma_factor or 1
+    search = episode.tag_search
+    factor = search.factor
     started = time.perf_counter()
-    lumas = [halve(luma_plane(f), factor.bit_length() - 1) for f in frames]
+    lumas = [search.reduce(luma_plane(f)) for f in frames]
     luma = (time.perf_counter() - started) / len(frames)
     detector = TagDetector()
     started = time.perf_counter()

@@ -11,8 +11,10 @@ from feltcli.frames.cleanup import (
     CropBox,
     FrameCleaner,
     TagDetector,
+    TagSearch,
     aruco_dictionary,
     detection_factor,
+    halve,
     inpaint_quads,
     paint_map,
 )
@@ -114,3 +116,42 @@ def test_detection_factor_and_dictionary_names() -> None:
         aruco_dictionary("DICT_9X9")
     with pytest.raises(ConfigError, match="unknown inpaint method"):
         inpaint_quads(np.zeros((4, 4, 3), np.uint8), [], method="blur")
+
+
+def test_tag_search_box_is_the_widened_crop_on_the_reduction_grid() -> None:
+    crop = CropBox.centered(1920, 1080)
+    search = TagSearch.around(crop, 1920, 1080, factor=4)
+    assert (search.x0, search.y0, search.width, search.height) == (284, 0, 1348, 1080)
+    assert search.x0 % 4 == 0 and search.width % 4 == 0
+    assert (search.frame_side, search.side) == (480, 337)
+    luma = np.random.default_rng(1).integers(0, 256, (1080, 1920), dtype=np.uint8)
+    whole = halve(luma, 2)  # the whole frame reduced: the box's pixels are the same pixels
+    np.testing.assert_array_equal(search.reduce(luma), whole[:, 284 // 4 : (284 + 1348) // 4])
+
+
+def test_tags_found_in_the_search_box_are_those_of_the_whole_frame() -> None:
+    """Same quads (full-frame pixels) as detection on the whole reduced frame, for a tag inside the
+    crop and one cut by the crop's edge; OpenCV's marker size limits (relative to the image's longer
+    side) are rescaled to the same pixels as on the whole reduced frame."""
+    width, height = 1280, 720
+    grey = np.clip(
+        110 + 15 * np.random.default_rng(0).standard_normal((height, width)), 0, 255
+    ).astype(np.uint8)
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    for tag_id, side, x, y in [(3, 96, 500, 300), (5, 96, 240, 100)]:
+        grey[y - 12 : y + side + 12, x - 12 : x + side + 12] = 255
+        grey[y : y + side, x : x + side] = cv2.aruco.generateImageMarker(dictionary, tag_id, side)
+    crop = CropBox.centered(width, height)  # x 280..1000: tag 5 (x 240..336) is cut by its edge
+    factor = detection_factor(width, 720)
+    search = TagSearch.around(crop, width, height, factor)
+    assert search.x0 < 240 and search.width < width
+    whole = TagDetector().detect(halve(grey, factor.bit_length() - 1), factor)
+    boxed = TagDetector(search=search).detect(search.reduce(grey))
+    assert len(whole) == 2 and len(boxed) == 2
+    params = TagDetector(search=search)._detector.getDetectorParameters()
+    default = cv2.aruco.DetectorParameters()
+    for name in ("minMarkerPerimeterRate", "maxMarkerPerimeterRate"):
+        assert int(getattr(params, name) * search.side) == int(getattr(default, name) * search.frame_side)
+    key = lambda q: tuple(np.round(q.mean(axis=0)))  # noqa: E731
+    for a, b in zip(sorted(whole, key=key), sorted(boxed, key=key), strict=True):
+        np.testing.assert_allclose(a, b)

@@ -160,3 +160,36 @@ def test_truncated_missing_and_non_video_files_are_input_errors(video: Path, tmp
     with pytest.raises(InputError, match="not a readable video"):
         probe_video(text)
     assert estimate_frame_count(text) == 0
+
+
+def write_short_gop_mp4(path: Path, n_frames: int, gop: int) -> Path:
+    """Like :func:`write_mp4` with a keyframe every ``gop`` frames (and no scene-cut keyframes)."""
+    with av.open(str(path), "w") as container:
+        options = {"qp": "0", "preset": "ultrafast", "g": str(gop), "keyint_min": str(gop)}
+        options["sc_threshold"] = "0"
+        stream = container.add_stream("libx264", rate=FPS, options=options)
+        stream.width, stream.height, stream.pix_fmt = WIDTH, HEIGHT, "yuv420p"
+        for i in range(n_frames):
+            container.mux(stream.encode(av.VideoFrame.from_ndarray(frame_image(i % 12), format="rgb24")))
+        container.mux(stream.encode(None))
+    return path
+
+
+def test_decoding_a_late_span_starts_at_the_keyframe_before_it(tmp_path: Path) -> None:
+    info = probe_video(write_short_gop_mp4(tmp_path / "gop.mp4", n_frames=48, gop=10))
+    assert info.keyframes.tolist() == [0, 10, 20, 30, 40]
+    with FrameReader(info, size=32) as reader:
+        late = [(f.index, f.image) for f in reader.frames(25, 37)]
+        assert reader.skipped == 5  # frames 20..24, not 0..24
+    with FrameReader(info, size=32) as reader:
+        whole = [(f.index, f.image) for f in reader.frames(0, 37)][25:]
+    assert [i for i, _ in late] == list(range(25, 37))
+    for (_, a), (_, b) in zip(late, whole, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_span_starting_before_the_second_keyframe_is_decoded_from_the_start(tmp_path: Path) -> None:
+    info = probe_video(write_short_gop_mp4(tmp_path / "gop.mp4", n_frames=24, gop=10))
+    with FrameReader(info, size=32) as reader:
+        assert [f.index for f in reader.frames(7, 12)] == list(range(7, 12))
+        assert reader.skipped == 7

@@ -6,10 +6,11 @@ to 224 × 224."
 
 Where the work happens, and why (measured on the 2-core project machine, see ``docs/sync.md``):
 
-- tags are *detected* on the full frame's luma halved a power-of-two number of times to at most
-  ``--aruco-detect-width`` (detection at 2704×1520 costs ≈ 24 ms, on 676×380 ≈ 1–2 ms) and the
-  corners are mapped back to full-resolution coordinates; recall against OpenCV's default detector
-  on the full frame is printed by ``bench/sync_bench.py``;
+- tags are *detected* on the luma of the crop widened by :data:`TAG_SEARCH_MARGIN` (:class:`TagSearch`;
+  a tag outside it cannot reach the stored image), halved a power-of-two number of times so that the
+  full frame would be at most ``--aruco-detect-width`` wide (detection at 2704×1520 costs ≈ 24 ms,
+  on 676×380 ≈ 1–2 ms), and the corners are mapped back to full-resolution coordinates; recall
+  against OpenCV's default detector on the full frame is printed by ``bench/sync_bench.py``;
 - the crop and the area resize run in PyAV's swscale (:mod:`feltcli.frames.video`), so this module works on
   the small output image: the mask is applied there (any output pixel whose source footprint touches
   an artifact pixel is painted black, so nothing of an artifact bleeds in), and each detected tag's
@@ -120,6 +121,72 @@ def detection_factor(width: int, max_width: int) -> int:
     return factor
 
 
+TAG_SEARCH_MARGIN = 0.125
+"""Tags are looked for in the crop widened by this share of its side on every side (135 px at 1080p)
+rather than in the whole frame: only a tag that reaches into the crop matters, and a tag cut by the
+crop's edge is still found when it lies wholly inside the widened box — a tag up to ≈ 0.87 × the
+margin across (117 px at 1080p) anywhere its painted-out square can reach the crop."""
+
+
+@dataclass(frozen=True)
+class TagSearch:
+    """Where tags are detected: a box of the full frame (``x0, y0, width, height``, on the pixel grid
+    of the reduction) whose luma is halved to ``1 / factor``, and the longer side the reduced *whole*
+    frame would have (OpenCV's marker size limits are relative to the image's longer side, so they
+    are rescaled to give the same limits in pixels as detection on the whole reduced frame).
+
+    Because the box starts on multiples of ``factor``, its reduced pixels are exactly those of the
+    reduced whole frame at the same places.
+    """
+
+    x0: int
+    y0: int
+    width: int
+    height: int
+    factor: int
+    frame_side: int  # the longer side of the whole frame reduced by ``factor``
+
+    @classmethod
+    def around(
+        cls,
+        crop: CropBox,
+        frame_width: int,
+        frame_height: int,
+        factor: int,
+        margin: float = TAG_SEARCH_MARGIN,
+    ) -> TagSearch:
+        pad = int(round(crop.side * margin))
+        x0 = max(0, crop.x0 - pad) // factor * factor
+        y0 = max(0, crop.y0 - pad) // factor * factor
+        x1 = min(frame_width, crop.x0 + crop.side + pad)
+        y1 = min(frame_height, crop.y0 + crop.side + pad)
+        return cls(
+            x0=x0,
+            y0=y0,
+            width=(x1 - x0) // factor * factor,
+            height=(y1 - y0) // factor * factor,
+            factor=factor,
+            frame_side=max(_reduced(frame_width, factor), _reduced(frame_height, factor)),
+        )
+
+    @property
+    def side(self) -> int:
+        """The longer side of the reduced box."""
+        return max(_reduced(self.width, self.factor), _reduced(self.height, self.factor))
+
+    def reduce(self, luma: np.ndarray) -> np.ndarray:
+        """The box's luma, reduced by ``factor`` (``luma``: the whole frame's 8-bit luma)."""
+        box = luma[self.y0 : self.y0 + self.height, self.x0 : self.x0 + self.width]
+        return halve(box, self.factor.bit_length() - 1)
+
+
+def _reduced(length: int, factor: int) -> int:
+    """A side after halving ``log2(factor)`` times (each halving drops an odd trailing pixel)."""
+    while factor > 1:
+        length, factor = length // 2, factor // 2
+    return length
+
+
 def halve(gray: np.ndarray, times: int) -> np.ndarray:
     """Area-average a grey image down by 2**times (odd trailing rows/columns are dropped)."""
     for _ in range(times):
@@ -133,9 +200,15 @@ def halve(gray: np.ndarray, times: int) -> np.ndarray:
 class TagDetector:
     """ArUco detection on a reduced luma image; corners come back in full-resolution coordinates."""
 
-    def __init__(self, dictionary: str = ARUCO_DICT):
+    def __init__(self, dictionary: str = ARUCO_DICT, search: TagSearch | None = None):
         self.dictionary_name = dictionary
+        self.search = search
         params = cv2.aruco.DetectorParameters()
+        if search is not None and search.side != search.frame_side:
+            # OpenCV's limits are int(rate × longer side): keep the whole reduced frame's pixel limits
+            for name in ("minMarkerPerimeterRate", "maxMarkerPerimeterRate"):
+                pixels = int(getattr(params, name) * search.frame_side)
+                setattr(params, name, (pixels + 0.5) / search.side)
         # OpenCV rejects candidates within 3 px of the image edge; on a reduced image that drops tags
         # cut by the frame's edge (measured: 5 of 35 missed at 1080p). Keep them.
         params.minDistanceToBorder = 0
@@ -145,13 +218,17 @@ class TagDetector:
         params.adaptiveThreshWinSizeMax = ADAPTIVE_WINDOW_PX
         self._detector = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
 
-    def detect(self, luma: np.ndarray, factor: int = 1) -> list[np.ndarray]:
-        """Quads (4, 2) float64 of the tags found in ``luma`` (reduced by ``factor`` from the full frame)."""
+    def detect(self, luma: np.ndarray, factor: int | None = None) -> list[np.ndarray]:
+        """Quads (4, 2) float64, in full-frame pixels, of the tags found in ``luma``: the reduced box of
+        this detector's :class:`TagSearch`, else a whole frame reduced by ``factor`` (default 1)."""
         corners, ids, _ = self._detector.detectMarkers(luma)
         if ids is None:
             return []
+        search = self.search
+        f = factor if factor is not None else search.factor if search is not None else 1
+        origin = np.array([search.x0, search.y0], dtype=np.float64) if search is not None else 0.0
         # Reduced pixel x covers full-frame pixels [x·f, x·f + f), whose centre is (x + 0.5)·f − 0.5.
-        return [(np.asarray(c, dtype=np.float64).reshape(4, 2) + 0.5) * factor - 0.5 for c in corners]
+        return [(np.asarray(c, dtype=np.float64).reshape(4, 2) + 0.5) * f - 0.5 + origin for c in corners]
 
     def ids(self, image: np.ndarray) -> list[int]:
         """Ids of the tags detectable in an image (RGB or grey), e.g. to check a stored frame."""
@@ -247,7 +324,7 @@ class FrameCleaner:
         """An equal cleaner with its own detector, for another thread."""
         twin = copy.copy(self)
         if self.detector is not None:
-            twin.detector = TagDetector(self.detector.dictionary_name)
+            twin.detector = TagDetector(self.detector.dictionary_name, self.detector.search)
         return twin
 
     def clean(self, image: np.ndarray, luma_reduced: np.ndarray | None) -> int:
@@ -256,7 +333,8 @@ class FrameCleaner:
             np.bitwise_and(image, self._keep_bits, out=image)
         if self.detector is None or luma_reduced is None:
             return 0
-        quads = self.detector.detect(luma_reduced, self.detect_factor)
+        search = self.detector.search  # a detector with its own search box knows its factor
+        quads = self.detector.detect(luma_reduced, None if search is not None else self.detect_factor)
         if not quads:
             return 0
         return inpaint_quads(

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import TypeVar
@@ -22,7 +22,7 @@ import numpy as np
 
 from feltcli.base.errors import InputError
 from feltcli.base.prefetch import Prefetch
-from feltcli.frames.cleanup import CropBox, halve
+from feltcli.frames.cleanup import CropBox, TagSearch, halve
 
 T = TypeVar("T")
 
@@ -38,6 +38,8 @@ class VideoInfo:
     pix_fmt: str
     time_base: Fraction
     pts: np.ndarray  # (n_frames,) int64 presentation stamps in stream time_base, presentation order
+    keyframes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Indices (into ``pts``) of the frames a decoder can start at (the container's sync samples)."""
 
     @property
     def n_frames(self) -> int:
@@ -73,7 +75,7 @@ def probe_video(path: str | Path) -> VideoInfo:
         ctx = stream.codec_context
         if not ctx.width or not ctx.height:
             raise InputError("video stream has no frame size", path=path)
-        stamps = []
+        stamps, keyframe_stamps = [], []
         try:
             for packet in container.demux(stream):
                 if packet.size == 0:
@@ -81,10 +83,13 @@ def probe_video(path: str | Path) -> VideoInfo:
                 if packet.pts is None:
                     raise InputError("a video packet has no presentation time stamp", path=path)
                 stamps.append(packet.pts)
+                if packet.is_keyframe:
+                    keyframe_stamps.append(packet.pts)
         except av.error.FFmpegError as exc:
             raise InputError(f"video is truncated or corrupt ({exc.strerror or exc})", path=path) from exc
         if not stamps:
             raise InputError("video has no frames", path=path)
+        pts = np.sort(np.asarray(stamps, dtype=np.int64))
         return VideoInfo(
             path=path,
             width=int(ctx.width),
@@ -92,7 +97,8 @@ def probe_video(path: str | Path) -> VideoInfo:
             codec=str(ctx.name),
             pix_fmt=str(ctx.format.name) if ctx.format is not None else "?",
             time_base=Fraction(stream.time_base),
-            pts=np.sort(np.asarray(stamps, dtype=np.int64)),
+            pts=pts,
+            keyframes=np.searchsorted(pts, np.asarray(keyframe_stamps, dtype=np.int64)),
         )
     finally:
         container.close()
@@ -143,6 +149,9 @@ def crop_resize_graph(frame: av.VideoFrame, crop: CropBox, size: int, time_base:
     RGB out (for frames of ``frame``'s size and format). One definition for `felt sync` and for
     LeRobot frames, so both give the same pixels."""
     graph = av.filter.Graph()
+    # One thread: felt runs one graph per conversion thread already, and FFmpeg's slice threads on
+    # top (one per core by default) only add hand-overs (same pixels).
+    graph.threads = 1
     chain = [
         graph.add_buffer(
             width=frame.width, height=frame.height, format=frame.format.name, time_base=time_base
@@ -166,23 +175,35 @@ def luma_plane(frame: av.VideoFrame) -> np.ndarray:
     return frame.to_ndarray(format="gray")
 
 
+class _StampsUnusable(Exception):
+    """After a seek, the decoder's first frame carries a stamp the demuxer did not list."""
+
+
 @dataclass
 class DecodedFrame:
     """One decoded frame, cropped and resized to the output size, with its reduced luma for tag detection."""
 
     index: int
     image: np.ndarray  # (size, size, 3) uint8 RGB
-    luma: np.ndarray | None  # (H // factor, W // factor) uint8, or None when detection is off
+    luma: np.ndarray | None  # the reduced luma (of the tag search box, else of the whole frame), or None
 
 
 class _FrameConverter:
     """Crop + area resize (one FFmpeg filter graph) and the reduced luma, for one thread at a time."""
 
-    def __init__(self, info: VideoInfo, size: int, luma_factor: int | None, time_base: Fraction):
+    def __init__(
+        self,
+        info: VideoInfo,
+        size: int,
+        luma_factor: int | None,
+        time_base: Fraction,
+        luma_search: TagSearch | None = None,
+    ):
         self.info = info
         self.size = size
         self.crop = CropBox.centered(info.width, info.height)
         self.luma_factor = luma_factor
+        self.luma_search = luma_search
         self.time_base = time_base
         self._graph: av.filter.Graph | None = None
         self._graph_format: tuple[int, int, str] | None = None
@@ -205,7 +226,9 @@ class _FrameConverter:
         graph.push(frame)
         image = graph.pull().to_ndarray()
         luma = None
-        if self.luma_factor is not None:
+        if self.luma_search is not None:
+            luma = self.luma_search.reduce(luma_plane(frame))
+        elif self.luma_factor is not None:
             luma = halve(luma_plane(frame), self.luma_factor.bit_length() - 1)
         return DecodedFrame(index=index, image=image, luma=luma)
 
@@ -219,19 +242,40 @@ class FrameReader:
     :meth:`map_frames` also runs the conversion and a per-frame function in worker threads.
     """
 
-    def __init__(self, info: VideoInfo, *, size: int, luma_factor: int | None = None, threads: int = 0):
+    def __init__(
+        self,
+        info: VideoInfo,
+        *,
+        size: int,
+        luma_factor: int | None = None,
+        luma_search: TagSearch | None = None,
+        threads: int = 0,
+    ):
+        """``luma_search``: hand out the reduced luma of that box (tag detection); ``luma_factor``:
+        of the whole frame reduced by that factor; neither: no luma."""
         self.info = info
         self.size = size
         self.luma_factor = luma_factor
+        self.luma_search = luma_search
         self.threads = threads
-        self._container = _open(info.path)
+        self._container: av.container.InputContainer | None = None
+        self._reopen()
+        self._converter = self._new_converter()
+        self.skipped = 0
+
+    def _reopen(self) -> None:
+        """(Re)open the video at its start, with this reader's decoder threads."""
+        if self._container is not None:
+            self._container.close()
+        self._container = _open(self.info.path)
         self._stream = self._container.streams.video[0]
         self._stream.thread_type = "AUTO"
-        self._stream.thread_count = threads
-        self._converter = self._new_converter()
+        self._stream.thread_count = self.threads
 
     def _new_converter(self) -> _FrameConverter:
-        return _FrameConverter(self.info, self.size, self.luma_factor, self._stream.time_base)
+        return _FrameConverter(
+            self.info, self.size, self.luma_factor, self._stream.time_base, self.luma_search
+        )
 
     def close(self) -> None:
         self._container.close()
@@ -242,14 +286,56 @@ class FrameReader:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def _seek_start(self, frame_start: int) -> int:
+        """Seek to the last keyframe at or before ``frame_start``; returns its index (0: no seek)."""
+        keyframes = self.info.keyframes
+        before = keyframes[keyframes <= frame_start]
+        if frame_start <= 0 or not len(before) or before[-1] == 0:
+            return 0
+        start = int(before[-1])
+        self._container.seek(int(self.info.pts[start]), stream=self._stream, backward=True, any_frame=False)
+        return start
+
     def decoded(self, frame_start: int, frame_stop: int) -> Iterator[tuple[int, av.VideoFrame]]:
         """The decoded frames ``frame_start`` to ``frame_stop - 1`` with their indices, as
-        the decoder hands them out (no conversion): for readers that want the planes themselves."""
+        the decoder hands them out (no conversion): for readers that want the planes themselves.
+
+        Decoding starts at the last keyframe before ``frame_start`` (frames before the kept span are
+        not decoded only to be dropped); after such a seek each frame's index is found from its
+        stamp (and where the decoder's stamps are not the demuxer's, from the start by counting).
+        :attr:`skipped` counts the frames decoded and not handed out.
+        """
+        first = self._seek_start(frame_start)
+        if first:
+            try:
+                yield from self._decode(frame_start, frame_stop, first)
+                return
+            except _StampsUnusable:
+                self._reopen()
+        yield from self._decode(frame_start, frame_stop, 0)
+
+    def _seek_start(self, frame_start: int) -> int:
+        """Seek to the last keyframe at or before ``frame_start``; returns its index (0: no seek)."""
+        keyframes = self.info.keyframes
+        before = keyframes[keyframes <= frame_start]
+        if frame_start <= 0 or not len(before) or before[-1] == 0:
+            return 0
+        start = int(before[-1])
+        self._container.seek(int(self.info.pts[start]), stream=self._stream, backward=True, any_frame=False)
+        return start
+
+    def _decode(
+        self, frame_start: int, frame_stop: int, seeked_to: int
+    ) -> Iterator[tuple[int, av.VideoFrame]]:
         index = 0
         try:
             for frame in self._container.decode(self._stream) if frame_stop > 0 else ():
+                if seeked_to:
+                    index = self._index_of(frame, first=index == 0)
                 if index >= frame_start:
                     yield index, frame
+                else:
+                    self.skipped += 1
                 index += 1
                 if index >= frame_stop:
                     break
@@ -263,6 +349,17 @@ class FrameReader:
                 f"video ended after {index} decoded frames, expected {self.info.n_frames} (truncated?)",
                 path=self.info.path,
             )
+
+    def _index_of(self, frame: av.VideoFrame, *, first: bool) -> int:
+        """A decoded frame's index, from its presentation stamp (after a seek)."""
+        index = int(np.searchsorted(self.info.pts, frame.pts)) if frame.pts is not None else -1
+        if 0 <= index < self.info.n_frames and self.info.pts[index] == frame.pts:
+            return index
+        if first:
+            raise _StampsUnusable
+        raise InputError(
+            f"a decoded frame's time stamp ({frame.pts}) is not one the demuxer listed", path=self.info.path
+        )
 
     def frames(self, frame_start: int, frame_stop: int) -> Iterator[DecodedFrame]:
         """Decoded frames ``frame_start`` to ``frame_stop - 1`` (earlier frames are decoded and skipped)."""

@@ -46,6 +46,7 @@ from feltcli.frames.cleanup import (
     CropBox,
     FrameCleaner,
     TagDetector,
+    TagSearch,
     aruco_dictionary,
     detection_factor,
 )
@@ -241,7 +242,7 @@ class PreparedEpisode:
     right_values: np.ndarray
     lowdim: dict[str, np.ndarray]  # every non-image output key, (N, ...) for the kept frames
     cleaner: FrameCleaner
-    luma_factor: int | None
+    tag_search: TagSearch | None  # where tags are detected (None: no inpainting)
     report: EpisodeReport
 
 
@@ -261,7 +262,7 @@ def prepare_episode(
     latencies = _latencies(meta, settings, capture_times=clock.gives_capture_times)
     streams = own.completed(shared, clock, latencies)
     alignment, state = _align(raw, clock, streams, latencies, settings)
-    cleaner, luma_factor = _frame_cleaner(raw, meta, video, settings)
+    cleaner, tag_search = _frame_cleaner(raw, meta, video, settings)
     report = EpisodeReport(
         name=raw.name,
         status="kept",
@@ -282,7 +283,7 @@ def prepare_episode(
         right_values=streams.tactile.right.values,
         lowdim=_lowdim_rows(state, alignment),
         cleaner=cleaner,
-        luma_factor=luma_factor,
+        tag_search=tag_search,
         report=report,
     )
 
@@ -449,25 +450,30 @@ def _lowdim_rows(state: RobotState, alignment: Alignment) -> dict[str, np.ndarra
 
 def _frame_cleaner(
     raw: RawEpisode, meta: EpisodeMeta, video: VideoInfo, settings: SyncSettings
-) -> tuple[FrameCleaner, int | None]:
-    """What cleans the episode's frames (its mask: ``meta.json``'s, else the run's), and the luma
-    reduction tags are detected at (None: no inpainting)."""
+) -> tuple[FrameCleaner, TagSearch | None]:
+    """What cleans the episode's frames (its mask: ``meta.json``'s, else the run's), and where tags
+    are detected (None: no inpainting)."""
     mask_path = (
         raw.folder / meta.mask if meta.mask is not None else (Path(settings.mask) if settings.mask else None)
     )
     keep = None if mask_path is None else read_mask(mask_path, (video.width, video.height))
     crop = CropBox.centered(video.width, video.height)
-    luma_factor = detection_factor(video.width, settings.aruco_detect_width) if settings.inpaint else None
+    search = (
+        TagSearch.around(
+            crop, video.width, video.height, detection_factor(video.width, settings.aruco_detect_width)
+        )
+        if settings.inpaint
+        else None
+    )
     cleaner = FrameCleaner(
         crop,
         settings.size,
         keep_mask=keep,
-        detector=TagDetector(settings.aruco_dict) if settings.inpaint else None,
-        detect_factor=luma_factor or 1,
+        detector=TagDetector(settings.aruco_dict, search) if search is not None else None,
         enlarge=settings.tag_enlarge,
         method=settings.inpaint_method,
     )
-    return cleaner, luma_factor
+    return cleaner, search
 
 
 def episode_blocks(
@@ -503,7 +509,7 @@ def episode_blocks(
         return frame.image, tags, None if compressor is None else encode_row(compressor, frame.image)
 
     with FrameReader(
-        episode.video, size=size, luma_factor=episode.luma_factor, threads=decode_threads
+        episode.video, size=size, luma_search=episode.tag_search, threads=decode_threads
     ) as reader:
         cleaned = reader.map_frames(al.frame_start, al.frame_stop, clean, workers=max(1, decode_threads))
         for lo in range(0, al.n_frames, block_frames):
