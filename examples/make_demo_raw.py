@@ -47,7 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rgb-latency", type=float, default=DEFAULTS.rgb_latency_s,
                    help="true RGB latency (s) of the recordings (felt latency measures it back)")
     p.add_argument("--tactile-latency", type=float, default=DEFAULTS.tactile_latency_s,
-                   help="true tactile latency (s) of the recordings")
+                   help="true tactile latency (s) of the recordings (both pads, or the left one)")
+    p.add_argument("--tactile-latency-right", type=float, default=None,
+                   help="true latency (s) of the right pad where it differs from the left's")
     p.add_argument("--no-timestamps", action="store_true",
                    help="omit rgb_timestamps.npy (frame times come from meta.json video_start_time + PTS)")
     p.add_argument("--clock", choices=("timestamps", "meta", "timecode", "qr"), default=DEFAULTS.clock,
@@ -74,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         dropout_episodes=args.dropout, write_rgb_timestamps=not args.no_timestamps,
         with_mask=not args.no_mask, seed=args.seed,
         rgb_latency_s=args.rgb_latency, tactile_latency_s=args.tactile_latency,
+        tactile_latency_right_s=args.tactile_latency_right,
         clock=args.clock, camera_clock_offset_s=args.camera_clock_offset, qr_text=args.qr_text,
         iso_times=args.iso_times, shared_tactile_episodes=args.shared_tactile,
     )

@@ -28,7 +28,8 @@ def test_felt_latency_prints_the_sync_flags_and_writes_the_schema(
     )
     assert code == 0
     data = json.loads((tmp_path / "l.json").read_text())
-    assert list(data) == ["felt", "reference", "rgb_latency_s", "tactile_latency_s", "configured", "episodes"]
+    stated = ["reference", "rgb_latency_s", "tactile_latency_s", "configured", "episodes"]
+    assert list(data) == ["felt", *stated, "detail"]  # the keys, then ONE extra key
     assert data["felt"]["command"] == "latency" and data["reference"] == "robot"
     for stream in ("rgb_latency_s", "tactile_latency_s"):
         assert list(data[stream]) == ["estimate", "ci95", "episodes_used"]

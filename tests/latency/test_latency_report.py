@@ -29,8 +29,10 @@ def _report(tactile_ok: bool = True) -> LatencyReport:
     )
 
 
-def test_to_dict_is_exactly_the_issue_schema() -> None:
+def test_to_dict_is_exactly_the_issue_schema_plus_one_detail_key() -> None:
     data = _report().to_dict()
+    assert list(data)[-1] == "detail"
+    del data["detail"]
     assert data == {
         "reference": "robot",
         "rgb_latency_s": {"estimate": 0.262, "ci95": [0.258, 0.266], "episodes_used": 1},

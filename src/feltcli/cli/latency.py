@@ -16,6 +16,7 @@ from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
 
 if TYPE_CHECKING:
+    from feltcli.latency.estimate import Pooled
     from feltcli.latency.report import LatencyReport
 
 
@@ -45,19 +46,89 @@ def _table(report: LatencyReport) -> Table:
     return table
 
 
+CLOCK_SETTINGS = {"timecode": "camera_clock_offset_s", "qr": "qr_latency_s"}
+
+
+def _pads_table(report: LatencyReport) -> Table:
+    """Per episode: the frame clock sync times it by, and each pad's own latency."""
+    table = Table(title="clocks and pads", title_justify="left")
+    table.add_column("episode", no_wrap=True)
+    table.add_column("clock", no_wrap=True)
+    table.add_column("left (s)", justify="right")
+    table.add_column("right (s)", justify="right")
+    table.add_column("R−L (ms)", justify="right")
+    table.add_column("pads", no_wrap=True)
+    for e in report.episodes:
+        pads = e.pads
+        verdict = "" if pads is None else ("[bold]differ[/]" if pads.differ else "agree")
+        shared = f" +{'/'.join(e.shared_streams)}" if e.shared_streams else ""
+        table.add_row(
+            escape(e.name),
+            ("" if e.clock is None else e.clock.name) + escape(shared),
+            _seconds(e.left.latency_s if e.left.status == "ok" else None),
+            _seconds(e.right.latency_s if e.right.status == "ok" else None),
+            "" if pads is None else f"{pads.difference_s * 1000:+.1f}±{pads.standard_error_s * 1000:.1f}",
+            verdict,
+        )
+    return table
+
+
+def _interval(pooled: Pooled) -> str:
+    lo, hi = pooled.ci95_s or (0.0, 0.0)
+    return f"{pooled.estimate_s:.3f} s, 95% [{lo:.3f}, {hi:.3f}] over {pooled.episodes_used} episodes"
+
+
 def _pooled_lines(report: LatencyReport) -> list[str]:
+    """The pooled estimates, one line each (≤ 80 columns): RGB for receive-time clocks, each
+    capture clock's correction, tactile, each pad, and whether the pads differ."""
     lines = []
     for stream in ("rgb", "tactile"):
         pooled, configured = report.pooled[stream], report.configured[stream]
+        capture = stream == "rgb" and any(f != "receive" for f in report.rgb_clocks)
         if not pooled.episodes_used:
-            lines.append(f"{stream:<8} undetermined in every episode (configured {configured:.3f} s)")
+            if not capture:
+                lines.append(f"{stream:<8} undetermined in every episode (configured {configured:.3f} s)")
+        else:
+            delta = (pooled.estimate_s - configured) * 1000.0
+            lines.append(f"{stream:<8} {_interval(pooled)} ({delta:+.0f} ms vs {configured:.3f})")
+        if stream == "rgb":
+            lines += _capture_lines(report)
+    lines += _pad_lines(report)
+    return lines
+
+
+def _capture_lines(report: LatencyReport) -> list[str]:
+    lines = []
+    for family, pool in report.rgb_clocks.items():
+        if family == "receive":
             continue
-        lo, hi = pooled.ci95_s
-        delta = (pooled.estimate_s - configured) * 1000.0
-        lines.append(
-            f"{stream:<8} {pooled.estimate_s:.3f} s, 95% [{lo:.3f}, {hi:.3f}] over "
-            f"{pooled.episodes_used} episodes ({delta:+.0f} ms vs {configured:.3f})"
-        )
+        if not pool.value.episodes_used:
+            lines.append(f"rgb ({family} clock) undetermined in every episode")
+            continue
+        lines.append(f"rgb ({family} clock) video clock off by {_interval(pool.latency)}")
+        lines.append(f"  → {pool.flag} {_interval(pool.value)}")
+        if pool.set_in_meta:
+            key = CLOCK_SETTINGS[family]
+            lines.append(f"  ({pool.set_in_meta} episodes set {key} in meta.json, which wins)")
+    return lines
+
+
+def _pad_lines(report: LatencyReport) -> list[str]:
+    lines = []
+    for side in ("left", "right"):
+        pooled = report.pads.get(side)
+        if pooled is not None and pooled.episodes_used:
+            lines.append(f"  {side:<6} {_interval(pooled)}")
+    difference = report.pads.get("right_minus_left")
+    if difference is None or not difference.episodes_used or difference.ci95_s is None:
+        return lines
+    lo, hi = (v * 1000 for v in difference.ci95_s)
+    text = f"right − left {difference.estimate_s * 1000:+.1f} ms, 95% [{lo:+.1f}, {hi:+.1f}]"
+    if report.pads_differ:
+        lines.append(f"  the pads DIFFER: {text}")
+        lines.append("  (felt sync applies one tactile latency to both pads)")
+    else:
+        lines.append(f"  the pads agree: {text}")
     return lines
 
 
@@ -133,6 +204,7 @@ def latency(
 
     out = report_console(json_path)
     out.print(_table(report))
+    out.print(_pads_table(report))
     for line in _pooled_lines(report):
         out.print(escape(line))
     if json_path is not None:

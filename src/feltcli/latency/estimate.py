@@ -292,6 +292,62 @@ def tactile_latency(
     return search_lag(IsotonicLagCost(times, squeeze, segments, reference), fine, accept)
 
 
+def pad_latency(
+    pad_s: np.ndarray,
+    pad: np.ndarray,
+    reference: Reference,
+    window: LagWindow,
+    accept: Acceptance = Acceptance(max_standard_error_s=0.015),
+) -> LagFit:
+    """One pad's latency: :func:`tactile_latency`'s isotonic fit on that pad's own normalised
+    pressure instead of the squeeze both feel (so a pad that lags the other is timed on its own)."""
+    still = reference.stillness()
+    if still:
+        return LagFit.undetermined(still)
+    pressure, why = _normalised(pad_pressure(pad))
+    if why:
+        return LagFit.undetermined(why)
+    keep = reference.covers(pad_s, window)
+    times, pressure = np.asarray(pad_s)[keep], pressure[keep]
+    segments = contact_segments(times, pressure)
+    n = int(sum(len(s) for s in segments))
+    if not segments:
+        return LagFit.undetermined("no contact on this pad inside the robot log")
+    if n < MIN_TACTILE_SAMPLES:
+        return LagFit.undetermined(f"too few samples ({n} tactile samples around contacts)")
+    fine = LagWindow(window.centre_s, window.search_s, window.coarse_step_s, TACTILE_WINDOW_FINE_S, 0.001)
+    return search_lag(IsotonicLagCost(times, pressure, segments, reference), fine, accept)
+
+
+PAD_DIFFERENCE_S = 0.005
+"""Pads whose latencies differ by less than this are reported as agreeing, however sure the
+difference: below a tactile sample period's quarter it changes no pairing that matters."""
+PAD_DIFFERENCE_SE = 3.0
+"""An episode's pads differ when right − left is more than this many standard errors from 0."""
+
+
+@dataclass(frozen=True)
+class PadDifference:
+    """right − left pad latency of one episode, its standard error, and whether the pads differ."""
+
+    difference_s: float
+    standard_error_s: float
+
+    @property
+    def differ(self) -> bool:
+        d = abs(self.difference_s)
+        return d >= PAD_DIFFERENCE_S and d > PAD_DIFFERENCE_SE * self.standard_error_s
+
+
+def pad_difference(left: LagFit, right: LagFit) -> PadDifference | None:
+    """right − left of two determined pad fits (their standard errors added in quadrature), or None."""
+    if left.status != "ok" or right.status != "ok":
+        return None
+    assert left.latency_s is not None and right.latency_s is not None
+    se = float(np.hypot(left.standard_error_s or 0.0, right.standard_error_s or 0.0))
+    return PadDifference(right.latency_s - left.latency_s, se)
+
+
 # ----------------------------------------------------------------------------------------------------
 # Pooling over episodes.
 
@@ -306,11 +362,17 @@ class Pooled:
 
 
 def pool_latencies(
-    estimates_s: list[float], standard_errors_s: list[float], *, draws: int = 4000, seed: int = 0
+    estimates_s: list[float],
+    standard_errors_s: list[float],
+    *,
+    floor_s: float | None = 0.0,
+    draws: int = 4000,
+    seed: int = 0,
 ) -> Pooled:
-    """Mean of the episodes' estimates (at least 0); the interval resamples episodes (with
-    replacement) and, in each draw, moves each episode's estimate by its own standard error, so one
-    episode or a few that agree by chance still get an honest width."""
+    """Mean of the episodes' estimates (at least ``floor_s``; None for a signed quantity such as a
+    pad difference or a clock offset); the interval resamples episodes (with replacement) and, in
+    each draw, moves each episode's estimate by its own standard error, so one episode or a few
+    that agree by chance still get an honest width."""
     n = len(estimates_s)
     if n == 0:
         return Pooled(None, None, 0)
@@ -320,5 +382,17 @@ def pool_latencies(
     pick = rng.integers(0, n, size=(draws, n))
     means = (est[pick] + se[pick] * rng.standard_normal((draws, n))).mean(axis=1)
     lo, hi = np.percentile(means, [2.5, 97.5])
+    if floor_s is None:
+        return Pooled(float(est.mean()), (float(lo), float(hi)), n)
     # a latency is >= 0; a near-zero one measured a little below 0 (noise) is reported as 0
-    return Pooled(max(float(est.mean()), 0.0), (max(float(lo), 0.0), max(float(hi), 0.0)), n)
+    f = floor_s
+    return Pooled(max(float(est.mean()), f), (max(float(lo), f), max(float(hi), f)), n)
+
+
+def pads_differ(pooled_difference: Pooled) -> bool:
+    """Whether the pads differ over the episodes: the 95 % interval of the pooled right − left
+    excludes 0 and the difference is at least PAD_DIFFERENCE_S."""
+    if pooled_difference.ci95_s is None or pooled_difference.estimate_s is None:
+        return False
+    lo, hi = pooled_difference.ci95_s
+    return (lo > 0 or hi < 0) and abs(pooled_difference.estimate_s) >= PAD_DIFFERENCE_S

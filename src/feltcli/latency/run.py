@@ -1,10 +1,11 @@
 """`felt latency RAW_DIR`: every episode's RGB and tactile latency, relative to the robot log, pooled.
 
-Episodes are read with the readers `felt sync` uses (:mod:`feltcli.raw.episode`), and their frame
-times come from the same calls :func:`feltcli.sync.episode.prepare_episode` makes; per-episode
-``meta.json`` latencies centre that episode's search, as they would override sync's flags. Nothing
-is written into RAW_DIR. Episodes run in parallel worker processes (``workers``), one at a time in
-this process when there is one worker.
+Episodes are read through :func:`feltcli.sync.episode.read_episode`, the very call `felt sync`
+makes: the same readers, the same frame clock, the same latencies (meta.json's over the command's;
+none for RGB under a capture clock) and the session's shared streams for an episode without its own
+(parsed once into a temporary folder, never into RAW_DIR). Each search is centred on the latency
+sync would apply. Episodes run in parallel worker processes (``workers``), one at a time in this
+process when there is one worker.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -24,20 +26,14 @@ import numpy as np
 from feltcli.base.cores import usable_cores
 from feltcli.base.defaults import FRAME_CLOCKS, RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
 from feltcli.base.errors import ConfigError, FeltError, StoreError
-from feltcli.frames.video import probe_video
-from feltcli.latency.estimate import Pooled, Reference, pool_latencies, rgb_latency, tactile_latency
+from feltcli.latency.estimate import Reference, pad_latency, rgb_latency, tactile_latency
 from feltcli.latency.features import FeatureSettings, frame_features
-from feltcli.latency.report import EpisodeLatency, LatencyReport
-from feltcli.latency.search import LagFit, LagWindow
-from feltcli.raw.episode import (
-    EpisodeMeta,
-    RawEpisode,
-    find_episodes,
-    read_meta,
-    read_robot,
-    read_tactile,
-)
-from feltcli.sync.frame_clock import ClockOptions, read_frame_clock
+from feltcli.latency.report import EpisodeLatency, LatencyReport, RgbClock
+from feltcli.latency.search import Acceptance, LagFit, LagWindow
+from feltcli.raw.episode import RawEpisode, find_episodes
+from feltcli.raw.session import SharedStreams, lacks_own_streams, shared_files
+from feltcli.sync.episode import EpisodeInputs, SyncSettings, read_episode
+from feltcli.sync.frame_clock import ClockOptions
 from feltcli.sync.timeline import check_stream_times
 
 
@@ -64,27 +60,36 @@ class LatencySettings:
             raise ConfigError(f"--search must be 0.02..5 s, got {self.search_s}")
         return self
 
+    def sync_settings(self) -> SyncSettings:
+        """The settings `felt sync` would read the episodes with (latencies and clocks)."""
+        return SyncSettings(
+            rgb_latency_s=self.rgb_latency_s,
+            tactile_latency_s=self.tactile_latency_s,
+            robot_latency_s=self.robot_latency_s,
+            clock=self.clock.clock,
+            camera_clock_offset_s=self.clock.camera_clock_offset_s,
+            qr_latency_s=self.clock.qr_latency_s,
+            qr_search_s=self.clock.qr_search_s,
+        )
 
-def measure_episode(raw: RawEpisode, settings: LatencySettings) -> EpisodeLatency:
+
+def measure_episode(
+    raw: RawEpisode, settings: LatencySettings, shared: SharedStreams | None = None
+) -> EpisodeLatency:
     """One episode's fits; a file that cannot be read makes the episode undetermined, with its reason."""
     try:
-        return _measure(raw, settings)
+        return _measure(raw, settings, shared)
     except FeltError as exc:
         if isinstance(exc, StoreError):
             raise
         why = LagFit.undetermined(f"unreadable: {exc.one_line()}")
-        return EpisodeLatency(raw.name, why, why)
+        return EpisodeLatency(raw.name, why, why, why, why)
 
 
-def _measure(raw: RawEpisode, settings: LatencySettings) -> EpisodeLatency:
-    raw.check_folder()
-    meta = read_meta(raw.meta)
-    tactile = read_tactile(raw.tactile())
-    robot = read_robot(raw.robot())
-    # the frame-time step of prepare_episode: the same clock, chosen the same way
-    video = probe_video(raw.video)
-    clock = read_frame_clock(raw, meta, video, settings.clock.for_episode(meta))
-    received = clock.times
+def _measure(raw: RawEpisode, settings: LatencySettings, shared: SharedStreams | None) -> EpisodeLatency:
+    sync = settings.sync_settings()
+    inputs = read_episode(raw, sync, shared)
+    tactile, robot, received = inputs.streams.tactile, inputs.streams.robot, inputs.clock.times
     for times, stream in (
         (received, "video frames"),
         (tactile.left.times, "tactile left pad"),
@@ -92,40 +97,42 @@ def _measure(raw: RawEpisode, settings: LatencySettings) -> EpisodeLatency:
         (robot.times, "robot log"),
     ):
         check_stream_times(times, stream)
-    configured = _configured(meta, settings, capture_times=clock.gives_capture_times)
+    latencies = inputs.latencies
     reference = Reference(
-        robot.times - configured["robot_latency_s"],
-        robot.gripper_width,
-        robot.eef_pos,
-        robot.eef_rot_axis_angle,
+        robot.times - latencies["robot"], robot.gripper_width, robot.eef_pos, robot.eef_rot_axis_angle
     )
+    tactile_window = LagWindow(latencies["tactile"], settings.search_s)
     tactile_fit = tactile_latency(
-        tactile.left.times,
-        tactile.left.values,
-        tactile.right.times,
-        tactile.right.values,
-        reference,
-        LagWindow(configured["tactile_latency_s"], settings.search_s),
-    )
-    rgb_window = LagWindow(configured["rgb_latency_s"], settings.search_s)
+        tactile.left.times, tactile.left.values, tactile.right.times, tactile.right.values,
+        reference, tactile_window,
+    )  # fmt: skip
+    left = pad_latency(tactile.left.times, tactile.left.values, reference, tactile_window)
+    right = pad_latency(tactile.right.times, tactile.right.values, reference, tactile_window)
+    clock = _rgb_clock(inputs, sync)
+    rgb_window = LagWindow(latencies["rgb"], settings.search_s)
     if reference.stillness():
         rgb_fit = LagFit.undetermined(reference.stillness())
     else:
         # decode only up to the last frame that can meet the robot log
         needed = int(np.searchsorted(received, reference.times_s[-1] + rgb_window.low_s, side="right"))
-        features = frame_features(video, min(needed, video.n_frames), settings.features)
-        rgb_fit = rgb_latency(features, received, reference, rgb_window)
-    return EpisodeLatency(raw.name, rgb_fit, tactile_fit)
+        features = frame_features(inputs.video, min(needed, inputs.video.n_frames), settings.features)
+        # a capture clock's residual offset has either sign: a best fit below 0 is a measurement there
+        accept = Acceptance(negative_tolerance_s=np.inf) if clock.family != "receive" else Acceptance()
+        rgb_fit = rgb_latency(features, received, reference, rgb_window, accept)
+    return EpisodeLatency(raw.name, rgb_fit, tactile_fit, left, right, clock, tuple(inputs.streams.shared))
 
 
-def _configured(meta: EpisodeMeta, settings: LatencySettings, *, capture_times: bool) -> dict[str, float]:
-    """The latencies sync would use for this episode: meta.json's, else the command's; a clock of
-    capture times (timecode, QR) centres the RGB search on 0, as sync subtracts none."""
-    keys = ("rgb_latency_s", "tactile_latency_s", "robot_latency_s")
-    configured = {k: getattr(settings, k) if getattr(meta, k) is None else getattr(meta, k) for k in keys}
-    if capture_times and meta.rgb_latency_s is None:
-        configured["rgb_latency_s"] = 0.0
-    return configured
+def _rgb_clock(inputs: EpisodeInputs, sync: SyncSettings) -> RgbClock:
+    """What sync applies to this episode's frame times, and what a flag can still change there."""
+    name, meta = inputs.clock.name, inputs.meta
+    options = sync.clock_options(meta)
+    if name == "timecode":
+        setting, in_meta = options.camera_clock_offset_s, meta.camera_clock_offset_s is not None
+    elif name == "qr":
+        setting, in_meta = options.qr_latency_s, meta.qr_latency_s is not None
+    else:
+        setting, in_meta = inputs.latencies["rgb"], meta.rgb_latency_s is not None
+    return RgbClock(name, inputs.latencies["rgb"], setting, in_meta)
 
 
 def select_episodes(raw_dir: str | Path, names: list[str] | None) -> list[RawEpisode]:
@@ -174,41 +181,50 @@ def measure_latencies(
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     started = time.perf_counter()
     todo = select_episodes(raw_dir, episodes)
-    results: dict[str, EpisodeLatency] = {}
-    workers = min(workers, len(todo))
-    if workers == 1:
-        for raw in todo:
-            results[raw.name] = measure_episode(raw, settings)
-            if on_episode is not None:
-                on_episode(len(results), len(todo), raw.name)
-    else:
-        features = dataclasses.replace(
-            settings.features,
-            decode_threads=settings.features.decode_threads or max(1, usable_cores() // workers),
-        )
-        settings = dataclasses.replace(settings, features=features)
-        with (
-            _single_threaded_blas(),
-            ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool,
-        ):
-            futures = {pool.submit(measure_episode, raw, settings): raw.name for raw in todo}
-            for future, name in futures.items():
-                results[name] = future.result()
-                if on_episode is not None:
-                    on_episode(len(results), len(todo), name)
-    ordered = [results[raw.name] for raw in todo]
-    return LatencyReport(
-        configured={
+    with tempfile.TemporaryDirectory(prefix="felt-latency-session-") as cache:
+        # the session's shared streams, parsed once as sync does (outside RAW_DIR)
+        shared = None
+        if any(lacks_own_streams(raw.folder) for raw in todo) and any(shared_files(raw_dir)):
+            shared = SharedStreams.prepare(raw_dir, cache)
+        ordered = _measure_all(todo, settings, shared, workers, on_episode)
+    return LatencyReport.pool(
+        {
             "rgb": settings.rgb_latency_s,
             "tactile": settings.tactile_latency_s,
             "robot": settings.robot_latency_s,
         },
-        episodes=ordered,
-        pooled={stream: _pool(ordered, stream) for stream in ("rgb", "tactile")},
+        ordered,
         seconds=time.perf_counter() - started,
     )
 
 
-def _pool(episodes: list[EpisodeLatency], stream: str) -> Pooled:
-    fits = [getattr(e, stream) for e in episodes if getattr(e, stream).status == "ok"]
-    return pool_latencies([f.latency_s for f in fits], [f.standard_error_s for f in fits])
+def _measure_all(
+    todo: list[RawEpisode],
+    settings: LatencySettings,
+    shared: SharedStreams | None,
+    workers: int,
+    on_episode: Callable[[int, int, str], None] | None,
+) -> list[EpisodeLatency]:
+    results: dict[str, EpisodeLatency] = {}
+    workers = min(workers, len(todo))
+    if workers <= 1:
+        for raw in todo:
+            results[raw.name] = measure_episode(raw, settings, shared)
+            if on_episode is not None:
+                on_episode(len(results), len(todo), raw.name)
+        return [results[raw.name] for raw in todo]
+    features = dataclasses.replace(
+        settings.features,
+        decode_threads=settings.features.decode_threads or max(1, usable_cores() // workers),
+    )
+    settings = dataclasses.replace(settings, features=features)
+    with (
+        _single_threaded_blas(),
+        ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool,
+    ):
+        futures = {pool.submit(measure_episode, raw, settings, shared): raw.name for raw in todo}
+        for future, name in futures.items():
+            results[name] = future.result()
+            if on_episode is not None:
+                on_episode(len(results), len(todo), name)
+    return [results[raw.name] for raw in todo]

@@ -92,6 +92,7 @@ class DemoConfig:
     rgb_latency_s: float = RGB_LATENCY_S
     tactile_latency_s: float = TACTILE_LATENCY_S
     robot_latency_s: float = ROBOT_LATENCY_S
+    tactile_latency_right_s: float | None = None  # the right pad's, where it differs from the left's
     dropout_episodes: tuple[int, ...] = ()  # episodes that get a 250 ms tactile gap (one pad or both)
     write_rgb_timestamps: bool = True  # else only meta.json video_start_time (+ PTS)
     with_mask: bool = True
@@ -103,6 +104,12 @@ class DemoConfig:
     qr_latency_s: float = QR_LATENCY_S  # qr: the phone shows a time this long before it is filmed
     iso_times: bool = False  # tactile.json times as ISO-8601 UTC text instead of epoch numbers
     shared_tactile_episodes: tuple[int, ...] = ()  # their pads go to one session bag at the root
+
+    @property
+    def right_pad_latency_s(self) -> float:
+        """The right pad's true latency (the left pad's is ``tactile_latency_s``)."""
+        right = self.tactile_latency_right_s
+        return self.tactile_latency_s if right is None else right
 
     @property
     def frame_clock(self) -> str:
@@ -685,7 +692,7 @@ def _check_config(config: DemoConfig) -> str:
     for name in ("fps", "tactile_hz", "robot_hz"):
         if not getattr(config, name) > 0:
             raise ConfigError(f"{name} must be > 0, got {getattr(config, name)}")
-    for name in ("rgb_latency_s", "tactile_latency_s", "robot_latency_s"):
+    for name in ("rgb_latency_s", "tactile_latency_s", "robot_latency_s", "right_pad_latency_s"):
         if not getattr(config, name) >= 0:
             raise ConfigError(f"{name} must be >= 0, got {getattr(config, name)}")
     if config.tactile_format not in ("json", "npz"):
@@ -824,7 +831,7 @@ def _write_episode(folder: Path, episode: PhysicalEpisode, config: DemoConfig, e
     if config.frame_clock == "timestamps":
         np.save(folder / "rgb_timestamps.npy", rgb_rx + episode.rgb_receive_jitter_s)
     left_rx = clock + episode.left_t + config.tactile_latency_s
-    right_rx = clock + episode.right_t + config.tactile_latency_s
+    right_rx = clock + episode.right_t + config.right_pad_latency_s
     if shared_bag is not None:
         shared_bag[TACTILE_TOPICS[0]].append((left_rx, episode.left))
         shared_bag[TACTILE_TOPICS[1]].append((right_rx, episode.right))
@@ -917,6 +924,7 @@ def _write_truth(path: Path, episode: PhysicalEpisode, config: DemoConfig, clock
         left_sample_pressure=left_state["left_pressure"],
         right_sample_pressure=right_state["right_pressure"],
         latency_s=np.array([config.rgb_latency_s, config.tactile_latency_s, config.robot_latency_s]),
+        right_pad_latency_s=np.array(config.right_pad_latency_s),
         grasp_shapes=np.array([g.shape for g in plan.grasps]),
         grasp_size_m=np.array([g.size_m for g in plan.grasps]),
         grasp_length_m=np.array([g.length_m for g in plan.grasps]),

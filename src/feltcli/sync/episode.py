@@ -253,13 +253,9 @@ def prepare_episode(
     ``shared``: the session's streams (:mod:`feltcli.raw.session`) for an episode without its own.
     """
     started = time.perf_counter()
-    raw.check_folder()
-    meta = read_meta(raw.meta)
-    own = _OwnStreams.read(raw, shared)
-    video = probe_video(raw.video)
-    clock = read_frame_clock(raw, meta, video, settings.clock_options(meta))
-    latencies = _latencies(meta, settings, capture_times=clock.gives_capture_times)
-    streams = own.completed(shared, clock, latencies)
+    inputs = read_episode(raw, settings, shared)
+    meta, video, clock = inputs.meta, inputs.video, inputs.clock
+    latencies, streams = inputs.latencies, inputs.streams
     alignment, state = _align(raw, clock, streams, latencies, settings)
     cleaner, luma_factor = _frame_cleaner(raw, meta, video, settings)
     report = EpisodeReport(
@@ -287,12 +283,39 @@ def prepare_episode(
     )
 
 
+@dataclass(frozen=True)
+class EpisodeInputs:
+    """What sync reads of one episode before aligning it: its meta.json, the video, the frame clock,
+    the latencies it applies (meta.json's over the run's; no RGB latency for a capture clock) and the
+    tactile and robot samples (its own, or cut from the session's shared streams)."""
+
+    meta: EpisodeMeta
+    video: VideoInfo
+    clock: FrameClock
+    latencies: dict[str, float]  # rgb, tactile, robot
+    streams: EpisodeStreams
+
+
+def read_episode(
+    raw: RawEpisode, settings: SyncSettings, shared: SharedStreams | None = None
+) -> EpisodeInputs:
+    """Read one episode as sync does (`felt latency` reads through this too); raises a
+    :class:`FeltError` naming the file that cannot be read."""
+    raw.check_folder()
+    meta = read_meta(raw.meta)
+    own = _OwnStreams.read(raw, shared)
+    video = probe_video(raw.video)
+    clock = read_frame_clock(raw, meta, video, settings.clock_options(meta))
+    latencies = _latencies(meta, settings, capture_times=clock.gives_capture_times)
+    return EpisodeInputs(meta, video, clock, latencies, own.completed(shared, clock, latencies))
+
+
 SHARED_MARGIN_S = 1.0
 """A session's shared streams are cut to the episode's frame span widened by this much each side."""
 
 
 @dataclass(frozen=True)
-class _Streams:
+class EpisodeStreams:
     """An episode's tactile and robot samples, the files they came from, and which were shared."""
 
     tactile: TactileStreams
@@ -328,7 +351,7 @@ class _OwnStreams:
 
     def completed(
         self, shared: SharedStreams | None, clock: FrameClock, latencies: dict[str, float]
-    ) -> _Streams:
+    ) -> EpisodeStreams:
         """Own streams, the missing ones cut from the session's around the frames' corrected span."""
         first, last = float(clock.times[0]) - latencies["rgb"], float(clock.times[-1]) - latencies["rgb"]
         used: list[str] = []
@@ -347,11 +370,15 @@ class _OwnStreams:
             robot_file = shared.robot_source
             used.append("robot")
         assert tactile_file is not None and robot_file is not None
-        return _Streams(tactile, robot, tactile_file, robot_file, used)
+        return EpisodeStreams(tactile, robot, tactile_file, robot_file, used)
 
 
 def _align(
-    raw: RawEpisode, clock: FrameClock, streams: _Streams, latencies: dict[str, float], settings: SyncSettings
+    raw: RawEpisode,
+    clock: FrameClock,
+    streams: EpisodeStreams,
+    latencies: dict[str, float],
+    settings: SyncSettings,
 ) -> tuple[Alignment, RobotState]:
     """The frames matched to the tactile samples and the robot state resampled at the frame times;
     a rejection names the file its stream came from, and a video clock that misses every stream
@@ -390,7 +417,9 @@ def _align(
     return alignment, state
 
 
-def _check_clock_meets_streams(clock: FrameClock, streams: _Streams, latencies: dict[str, float]) -> None:
+def _check_clock_meets_streams(
+    clock: FrameClock, streams: EpisodeStreams, latencies: dict[str, float]
+) -> None:
     """A timecode or QR clock that places the video where no tactile or robot sample is: a named
     rejection (a wrong camera clock offset, a wrong QR, a video of another session), not a guess."""
     first, last = float(clock.times[0]) - latencies["rgb"], float(clock.times[-1]) - latencies["rgb"]
