@@ -103,10 +103,12 @@ def _capture_lines(report: LatencyReport) -> list[str]:
         if family == "receive":
             continue
         if not pool.value.episodes_used:
-            lines.append(f"rgb ({family} clock) undetermined in every episode")
+            lines.append(f"rgb/{family} undetermined in every episode")
             continue
-        lines.append(f"rgb ({family} clock) video clock off by {_interval(pool.latency)}")
-        lines.append(f"  → {pool.flag} {_interval(pool.value)}")
+        # L for a capture clock: how far its frame times are off the robot log's
+        lines.append(f"rgb/{family:<8} {_interval(pool.latency)}")
+        lo, hi = pool.value.ci95_s or (0.0, 0.0)
+        lines.append(f"  → {pool.flag} {pool.value.estimate_s:.3f}, 95% [{lo:.3f}, {hi:.3f}]")
         if pool.set_in_meta:
             key = CLOCK_SETTINGS[family]
             lines.append(f"  ({pool.set_in_meta} episodes set {key} in meta.json, which wins)")
@@ -212,8 +214,9 @@ def latency(
     if report.exit_code:
         out.print("[bold red]no episode determined a latency[/bold red]")
         raise typer.Exit(report.exit_code)
-    out.print(f"use: felt sync {escape(str(raw))} OUT.zarr {report.sync_flags()}")
-    out.print("(an episode's meta.json latencies still win over these flags)")
+    out.print(f"use: felt sync {escape(str(raw))} OUT.zarr \\")
+    out.print(f"  {report.sync_flags()}")
+    out.print("(an episode's meta.json latencies and clock settings win over these flags)")
 
 
 def register(app: typer.Typer) -> None:
