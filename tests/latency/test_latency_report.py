@@ -10,7 +10,7 @@ import pytest
 from feltcli.base.errors import InputError
 from feltcli.base.outputs import write_json_report
 from feltcli.latency.estimate import Pooled
-from feltcli.latency.report import EpisodeLatency, LatencyReport, read_latencies
+from feltcli.latency.report import EpisodeLatency, LatencyReport, RgbClock, read_latencies
 from feltcli.latency.search import LagFit
 
 
@@ -104,3 +104,59 @@ def test_read_latencies_refuses_what_is_not_a_usable_report(
 def test_read_latencies_names_a_missing_file(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="cannot read"):
         read_latencies(tmp_path / "nope.json")
+
+
+def _with_clock_detail(family: str, value: object) -> dict:
+    data = _report().to_dict()
+    data["detail"]["rgb_by_clock"][family] = {"flag": "x", "value": {"estimate": value}}
+    return data
+
+
+def test_read_latencies_takes_the_capture_clock_corrections_from_the_detail(tmp_path: Path) -> None:
+    path = tmp_path / "latency.json"
+    data = _with_clock_detail("timecode", -0.2)
+    data["detail"]["rgb_by_clock"]["qr"] = {"value": {"estimate": 0.15}}
+    path.write_text(json.dumps(data))
+    assert read_latencies(path) == {
+        "rgb_latency_s": 0.262,
+        "tactile_latency_s": 0.047,
+        "camera_clock_offset_s": -0.2,  # an offset may be negative
+        "qr_latency_s": 0.15,
+    }
+
+
+@pytest.mark.parametrize(
+    ("family", "value", "message"),
+    [
+        ("qr", -0.01, "must be >= 0"),
+        ("timecode", "0.2", "finite number"),
+        ("timecode", True, "finite number"),
+    ],
+)
+def test_read_latencies_refuses_a_bad_clock_correction(
+    tmp_path: Path, family: str, value: object, message: str
+) -> None:
+    path = tmp_path / "latency.json"
+    path.write_text(json.dumps(_with_clock_detail(family, value)))
+    with pytest.raises(InputError, match=message):
+        read_latencies(path)
+
+
+def test_the_detail_of_a_receive_clock_episode_suggests_its_rgb_latency() -> None:
+    rgb = LagFit(status="ok", latency_s=0.262, standard_error_s=0.002, confidence=0.9)
+    tactile = LagFit(status="ok", latency_s=0.047, standard_error_s=0.003, confidence=0.8)
+    clock = RgbClock("timestamps", applied_rgb_s=0.315, setting_s=0.315, set_in_meta=False)
+    timecode = RgbClock("timecode", applied_rgb_s=0.0, setting_s=0.5, set_in_meta=False)
+    shifted = LagFit(status="ok", latency_s=-0.2, standard_error_s=0.002, confidence=0.9)
+    report = LatencyReport.pool(
+        {"rgb": 0.315, "tactile": 0.02, "robot": 0.001},
+        [
+            EpisodeLatency("a", rgb, tactile, clock=clock),
+            EpisodeLatency("b", shifted, tactile, clock=timecode),
+        ],
+    )
+    assert report.episodes[0].rgb_correction_s == 0.262
+    assert report.episodes[1].rgb_correction_s == pytest.approx(0.7)  # 0.5 − (−0.2 − 0)
+    assert report.pooled["rgb"].estimate_s == 0.262 and report.pooled["rgb"].episodes_used == 1
+    assert report.pooled["tactile"].episodes_used == 2
+    assert report.sync_flags() == "--rgb-latency 0.262 --tactile-latency 0.047 --camera-clock-offset 0.700"

@@ -184,8 +184,9 @@ def sync(
     latencies: Path = typer.Option(
         None,
         "--latencies",
-        help="A felt latency --json report: its pooled estimates are the RGB and tactile latencies "
-        "(latency flags given here win; an episode's meta.json wins over both).",
+        help="A felt latency --json report: its pooled estimates are the RGB and tactile latencies, "
+        "and the timecode / QR episodes' --camera-clock-offset / --qr-latency where it has them "
+        "(flags given here win; an episode's meta.json wins over both).",
     ),
     block_frames: int = typer.Option(
         defaults.BLOCK_FRAMES, "--block-frames", help="Frames per written block (memory per block)."
