@@ -7,8 +7,10 @@
   in each contact, pressure must be a non-increasing function of the width (the harder the fingers
   close, the harder they press); the isotonic fit's residual is the cost. A wrong lag opens a loop
   between the closing and the opening branch that no monotone function fits.
+- **Each pad**: the same fit on one pad's own pressure (:func:`pad_latency`), and whether the two
+  pads differ (:class:`PadDifference`, :func:`pads_differ`).
 
-Both go through :func:`feltcli.latency.search.search_lag`. Before fitting, each checks that the
+All go through :func:`feltcli.latency.search.search_lag`. Before fitting, each checks that the
 data can say anything (a grasp, a contact, enough samples) and says why not otherwise.
 """
 
