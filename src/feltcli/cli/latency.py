@@ -84,9 +84,10 @@ def _pooled_lines(report: LatencyReport) -> list[str]:
     lines = []
     for stream in ("rgb", "tactile"):
         pooled, configured = report.pooled[stream], report.configured[stream]
-        capture = stream == "rgb" and any(f != "receive" for f in report.rgb_clocks)
+        # the RGB line is the receive-time episodes': left out when every episode has a capture clock
+        only_capture = stream == "rgb" and report.rgb_clocks and "receive" not in report.rgb_clocks
         if not pooled.episodes_used:
-            if not capture:
+            if not only_capture:
                 lines.append(f"{stream:<8} undetermined in every episode (configured {configured:.3f} s)")
         else:
             delta = (pooled.estimate_s - configured) * 1000.0
@@ -168,9 +169,10 @@ def latency(
     """Measure the RGB and tactile latencies from the recordings themselves.
 
     Relative to the robot log: the lag that makes the gripper width best predictable from the
-    frames, and the lag at which what both pads feel follows the squeeze the width implies
-    (docs/latency.md). Episodes that cannot tell are undetermined, with the reason; exit code 1
-    when none can. Prints the felt sync flags that use the pooled estimates.
+    frames, and the lag at which what both pads feel follows the squeeze the width implies, also
+    for each pad on its own (docs/latency.md). Episodes that cannot tell are undetermined, with the
+    reason; exit code 1 when none can. Prints the felt sync flags that use the pooled estimates:
+    for timecode / QR episodes, the camera clock offset / QR latency that times their frames.
 
     [bold]Example:[/bold] felt latency raw/ --workers 2 --json latency.json
     """
