@@ -46,6 +46,8 @@ from feltcli.frames.cleanup import TagDetector, inpaint_quads
 from feltcli.frames.video import FrameReader, luma_plane
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.raw.episode import find_episodes
+from feltcli.store.chunk_writer import encode_row
+from feltcli.store.compressors import make_compressor
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.dataset import SyncSettings, prepare_episode, sync_dataset
 
@@ -103,7 +105,13 @@ class StageTimes:
     luma: float
     detect: float
     inpaint: float
+    encode: float
     write: float
+
+    @property
+    def work(self) -> float:
+        """What a synced frame costs beyond decoding it: crop + resize, tags, JPEG-XL."""
+        return self.crop_resize + self.luma + self.detect + self.inpaint + self.encode
 
 
 def stage_times(raw: Path, n_frames: int = 90) -> tuple[StageTimes, float]:
@@ -140,6 +148,11 @@ def stage_times(raw: Path, n_frames: int = 90) -> tuple[StageTimes, float]:
     for image, frame_quads in zip(images, quads, strict=True):
         inpaint_quads(image, frame_quads, method=episode.cleaner.method)
     inpaint = (time.perf_counter() - started) / len(frames)
+    compressor = make_compressor(SyncSettings().image_codec)
+    started = time.perf_counter()
+    for image in images:
+        encode_row(compressor, image)
+    encode = (time.perf_counter() - started) / len(frames)
     with tempfile.TemporaryDirectory() as tmp:
         rb = ReplayBuffer.create(Path(tmp) / "w.zarr")
         block = {"camera0_rgb": np.stack(images)} | {k: v[: len(images)] for k, v in episode.lowdim.items()}
@@ -156,7 +169,7 @@ def stage_times(raw: Path, n_frames: int = 90) -> tuple[StageTimes, float]:
         truth = set() if ids is None else {int(i) for i in np.ravel(ids)}
         wanted += len(truth)
         found += len(truth & set(detector.ids(y)))
-    ms = StageTimes(*(1000 * x for x in (decode, crop_resize, luma, detect, inpaint, write)))
+    ms = StageTimes(*(1000 * x for x in (decode, crop_resize, luma, detect, inpaint, encode, write)))
     return ms, (found / wanted if wanted else float("nan"))
 
 
@@ -200,6 +213,65 @@ def peak_rss(raw: Path, out: Path, workers: int) -> tuple[float, float]:
     if proc.returncode != 0:
         raise SystemExit(f"felt sync failed with exit code {proc.returncode}")
     return peak / 2**20, time.perf_counter() - started
+
+
+def felt_sync_process(raw: Path, out: Path, workers: int = 1) -> float:
+    """Wall seconds of `felt sync` as a whole process (interpreter start-up and exit included)."""
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [sys.executable, "-m", "feltcli", "sync", str(raw), str(out), "-q", "-w", str(workers)]
+    started = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - started
+
+
+def start_up_seconds(rounds: int = 3) -> float:
+    """The least start-up a `felt sync` process can have today: an interpreter importing what it runs."""
+    cmd = [sys.executable, "-c", "import feltcli.cli.sync, feltcli.sync.command"]
+    walls = []
+    for _ in range(rounds):
+        started = time.perf_counter()
+        subprocess.run(cmd, check=True)
+        walls.append(time.perf_counter() - started)
+    return float(np.median(walls))
+
+
+def whole_process(seconds: float, rounds: int, cache: Path) -> None:
+    """`felt sync` as a whole process on one 1080p H.264 episode against a bare decode and the bound."""
+    config = DemoConfig(n_episodes=1, duration_s=seconds, width=1920, height=1080, codec="h264", seed=21)
+    raw = dataset(config, cache)
+    out = cache / "whole.zarr"
+    videos = [e.video for e in find_episodes(raw)]
+    print(f"\n== `felt sync -w 1` as a whole process, 1 x {seconds:g} s 1920x1080 H.264 episode")
+    ms, _ = stage_times(raw)
+    start_up = start_up_seconds()
+    print(
+        f"  per frame, one thread, on decoded frames (ms): crop + resize {ms.crop_resize:.2f}, "
+        f"luma {ms.luma:.2f}, detect {ms.detect:.2f}, fill {ms.inpaint:.2f}, "
+        f"JPEG-XL {ms.encode:.2f}: work {ms.work:.2f}"
+    )
+    print(f"  start-up floor (interpreter + felt sync's imports): {start_up:.2f} s")
+    bare_decode_fps(videos)  # warm the page cache
+    rows = []
+    for k in range(rounds):
+        bare = bare_decode_fps(videos)
+        busy = LAST_CORES_BUSY["decode"]
+        wall = felt_sync_process(raw, out)
+        frames = ReplayBuffer.open(out).n_steps
+        decode_cpu = busy / bare * 1000  # ms of CPU per decoded frame
+        # The bound: decoding plus the per-frame work spread over the cores the bare decode keeps busy,
+        # plus the start-up floor on top.
+        bound_fps = busy / ((decode_cpu + ms.work) / 1000)
+        bound_whole = frames / (frames / bound_fps + start_up)
+        fps = frames / wall
+        rows.append((fps / bare, fps / bound_whole, bound_whole / bare))
+        print(
+            f"  round {k + 1}: bare decode {bare:4.0f} fps ({decode_cpu:.2f} ms CPU/frame, {busy:.2f} "
+            f"cores); felt sync {fps:4.0f} fps ({wall:.2f} s); bound {bound_whole:4.0f} fps"
+        )
+    ratio, of_bound, bound = (float(np.median([r[i] for r in rows])) for i in range(3))
+    spread = ", ".join(f"{r[0]:.2f}" for r in rows)
+    print(f"  felt sync / bare decode   {ratio:5.2f}  (median of {rounds} rounds: {spread}; target >= 0.6)")
+    print(f"  felt sync / bound         {of_bound:5.2f}  (bound / bare decode {bound:.2f})")
 
 
 def long_episode(source: Path, minutes: float, dest: Path) -> Path:
@@ -266,11 +338,22 @@ def main() -> None:
     parser.add_argument(
         "--rss-long-minutes", type=float, default=0.0, help="also a remuxed long 1080p episode"
     )
+    parser.add_argument(
+        "--whole-seconds",
+        type=float,
+        default=20.0,
+        help="`felt sync` as a whole process on a 1080p episode this long (0: skip)",
+    )
+    parser.add_argument(
+        "--whole-rounds", type=int, default=5, help="alternating bare decode / felt sync rounds"
+    )
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "felt-sync-bench")
     args = parser.parse_args()
     args.cache.mkdir(parents=True, exist_ok=True)
     out = args.cache / "out.zarr"
     print(f"felt sync bench on {os.cpu_count()} cores; raw data cached in {args.cache}")
+    if args.whole_seconds:
+        whole_process(args.whole_seconds, args.whole_rounds, args.cache)
     for name in [c for c in args.cases.split(",") if c]:
         config = CASES[name]
         what = f"{config.width}x{config.height} {config.codec}: {config.n_episodes} x {config.duration_s:g} s"
