@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Literal
 
 from feltcli.base.errors import InputError
-from feltcli.lerobot.layout import INFO_PATH
+from feltcli.lerobot.paths import INFO_PATH
 
 Kind = Literal["missing", "replay_buffer", "zarr3", "lerobot", "raw", "run", "runs", "checkpoint", "other"]
 

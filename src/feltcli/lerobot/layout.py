@@ -45,17 +45,19 @@ import pyarrow.parquet as pq
 from feltcli.base import atomic_file
 from feltcli.base.errors import InputError
 from feltcli.lerobot.arrow import from_arrow, row_shape
+from feltcli.lerobot.paths import (  # noqa: F401  (the layout's names, here with the rest of it)
+    CHUNK_FILE,
+    CODEBASE_VERSION,
+    DATA_PATH,
+    EPISODES_DIR,
+    EPISODES_PATH,
+    FELT_META_PATH,
+    INFO_PATH,
+    STATS_PATH,
+    TASKS_PATH,
+    VIDEO_PATH,
+)
 
-CODEBASE_VERSION = "v3.0"
-INFO_PATH = "meta/info.json"
-STATS_PATH = "meta/stats.json"
-TASKS_PATH = "meta/tasks.parquet"
-EPISODES_DIR = "meta/episodes"
-FELT_META_PATH = "meta/feltcli.json"
-CHUNK_FILE = "chunk-{chunk_index:03d}/file-{file_index:03d}"
-DATA_PATH = "data/" + CHUNK_FILE + ".parquet"
-VIDEO_PATH = "videos/{video_key}/" + CHUNK_FILE + ".mp4"
-EPISODES_PATH = EPISODES_DIR + "/" + CHUNK_FILE + ".parquet"
 DEFAULT_CHUNK_SIZE = 1000
 DEFAULT_DATA_FILE_SIZE_IN_MB = 100
 DEFAULT_VIDEO_FILE_SIZE_IN_MB = 200
