@@ -42,6 +42,7 @@ import av
 import cv2
 import numpy as np
 
+from feltcli.base.cores import usable_cores
 from feltcli.frames.cleanup import TagDetector, inpaint_quads
 from feltcli.frames.video import FrameReader, luma_plane
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
@@ -258,20 +259,23 @@ def whole_process(seconds: float, rounds: int, cache: Path) -> None:
         wall = felt_sync_process(raw, out)
         frames = ReplayBuffer.open(out).n_steps
         decode_cpu = busy / bare * 1000  # ms of CPU per decoded frame
-        # The bound: decoding plus the per-frame work spread over the cores the bare decode keeps busy,
-        # plus the start-up floor on top.
-        bound_fps = busy / ((decode_cpu + ms.work) / 1000)
-        bound_whole = frames / (frames / bound_fps + start_up)
+        # The bound: decoding plus the per-frame work spread over the cores the bare decode keeps
+        # busy (or, looser, over every usable core), plus the start-up floor on top.
         fps = frames / wall
-        rows.append((fps / bare, fps / bound_whole, bound_whole / bare))
+        bounds = []
+        for cores in (busy, float(usable_cores())):
+            bound_fps = cores / ((decode_cpu + ms.work) / 1000)
+            bounds.append(frames / (frames / bound_fps + start_up))
+        rows.append((fps / bare, fps / bounds[0], bounds[0] / bare, bounds[1] / bare))
         print(
             f"  round {k + 1}: bare decode {bare:4.0f} fps ({decode_cpu:.2f} ms CPU/frame, {busy:.2f} "
-            f"cores); felt sync {fps:4.0f} fps ({wall:.2f} s); bound {bound_whole:4.0f} fps"
+            f"cores); felt sync {fps:4.0f} fps ({wall:.2f} s); bound {bounds[0]:4.0f} fps"
         )
-    ratio, of_bound, bound = (float(np.median([r[i] for r in rows])) for i in range(3))
+    ratio, of_bound, bound, loose = (float(np.median([r[i] for r in rows])) for i in range(4))
     spread = ", ".join(f"{r[0]:.2f}" for r in rows)
     print(f"  felt sync / bare decode   {ratio:5.2f}  (median of {rounds} rounds: {spread}; target >= 0.6)")
     print(f"  felt sync / bound         {of_bound:5.2f}  (bound / bare decode {bound:.2f})")
+    print(f"  looser bound, every core busy: {loose:.2f} of bare decode")
 
 
 def long_episode(source: Path, minutes: float, dest: Path) -> Path:
