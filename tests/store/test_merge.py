@@ -191,6 +191,47 @@ def test_resume_refuses_a_store_that_is_not_this_merge(halves, tmp_path: Path) -
     assert "--resume" in refused.value.hint  # issue 27, case 7: merge names its own --resume
 
 
+def test_a_subset_of_episodes_is_copied_in_the_given_order_with_its_indices(halves, tmp_path: Path) -> None:
+    out = tmp_path / "subset.zarr"
+    report = merge_stores(list(halves), out, episodes=[[2, 0], [0]], attrs={"picked_by": "test"})
+    assert report.episodes == 3 and report.episodes_written == 3
+    rb, a, b = ReplayBuffer.open(out), ReplayBuffer.open(halves[0]), ReplayBuffer.open(halves[1])
+    assert rb.episode_names == ["episode_004", "episode_000", "episode_001"]
+    for k, (src, index) in enumerate([(a, 2), (a, 0), (b, 0)]):
+        sl, dst = src.episode_slice(index), rb.episode_slice(k)
+        for key in rb.keys():
+            np.testing.assert_array_equal(rb.read(key, dst.start, dst.stop), src.read(key, sl.start, sl.stop))
+        assert (
+            rb.read_encoded_rows("camera0_rgb", dst.start, dst.stop).chunk_bytes()
+            == src.read_encoded_rows("camera0_rgb", sl.start, sl.stop).chunk_bytes()
+        )
+    assert rb.attrs["episode_sources"]["episode_004"] == {
+        "store": str(halves[0]),
+        "episode": "episode_004",
+        "index": 2,
+    }
+    assert rb.attrs["picked_by"] == "test"
+    assert rb.attrs["feltcli_merge"]["episodes"] == [[2, 0], [0]]
+    assert sorted(rb.attrs["sync_episodes"]) == sorted(rb.episode_names)
+    rb.close()
+    by_name = merge_stores(list(halves), tmp_path / "by_name.zarr", episodes=[[2, 0], [0]], order="name")
+    assert by_name.episodes == 3
+    assert ReplayBuffer.open(tmp_path / "by_name.zarr").episode_names == [
+        "episode_000",
+        "episode_001",
+        "episode_004",
+    ]
+    with pytest.raises(StoreError, match="not written by a felt merge of these inputs"):
+        merge_stores(list(halves), out, episodes=[[2], [0]], resume=True)  # another subset
+    again = merge_stores(list(halves), out, episodes=[[2, 0], [0]], resume=True)
+    assert again.episodes_skipped == 3 and again.episodes_written == 0
+    with pytest.raises(ConfigError, match=r"episode 3 is out of range \(the store has 3\)"):
+        merge_stores(list(halves), tmp_path / "o.zarr", episodes=[[3], []])
+    with pytest.raises(ConfigError, match="1 episode lists for 2 input stores"):
+        merge_stores(list(halves), tmp_path / "o.zarr", episodes=[[0]])
+    assert not (tmp_path / "o.zarr").exists()
+
+
 def test_felt_merge_cli_prints_a_summary_and_refuses_too_few_paths(halves, tmp_path: Path, capsys) -> None:
     out = tmp_path / "o.zarr"
     code, _ = run(["merge", str(halves[0]), str(halves[1]), str(out), "--order", "name", "-q",

@@ -17,6 +17,10 @@ parts of a sharded sync gives the store a single run would have, bit for bit).
   only a felt store and only once the new one is complete); ``resume`` continues an interrupted
   merge, whose episodes are always a prefix of the plan. Short episodes are committed a few at a
   time (:data:`COMMIT_FRAMES`), each still whole or absent.
+- **A subset**: ``episodes`` names, per input, the episode indices to copy (`felt select` copies
+  the chosen episodes of one store this way); the plan, the resume check and the provenance then
+  hold those episodes only, and ``episode_sources`` also records each one's index in its store.
+  ``attrs`` are further attributes written with the episodes (`felt select`'s ``feltcli_select``).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -204,13 +208,40 @@ class _ChunkReader:
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
-def plan_episodes(sources: list[ReplayBuffer], order: Order, *, prefix_names: bool) -> list[PlannedEpisode]:
-    """The output's episodes, in order; refuses two episodes of the same name."""
+def _check_subset(sources: list[ReplayBuffer], episodes: Sequence[Sequence[int]]) -> None:
+    if len(episodes) != len(sources):
+        raise ConfigError(
+            f"{len(episodes)} episode lists for {len(sources)} input stores", hint="give one list per input"
+        )
+    for rb, indices in zip(sources, episodes, strict=True):
+        bad = [i for i in indices if not 0 <= i < rb.n_episodes]
+        if bad:
+            raise ConfigError(
+                f"episode {bad[0]} is out of range (the store has {rb.n_episodes})", path=rb.path
+            )
+        if len(set(indices)) != len(indices):
+            raise ConfigError("an episode is listed twice", path=rb.path)
+
+
+def plan_episodes(
+    sources: list[ReplayBuffer],
+    order: Order,
+    *,
+    prefix_names: bool,
+    episodes: Sequence[Sequence[int]] | None = None,
+) -> list[PlannedEpisode]:
+    """The output's episodes, in order; refuses two episodes of the same name.
+
+    ``episodes``: per input, the indices of its episodes to plan, in that order (default: all).
+    """
+    if episodes is not None:
+        _check_subset(sources, episodes)
     planned = []
     for s, rb in enumerate(sources):
         stem = rb.path.name.removesuffix(".zip").removesuffix(".zarr")
-        for i, name in enumerate(rb.episode_names):
-            planned.append(PlannedEpisode(s, i, f"{stem}/{name}" if prefix_names else name))
+        names = rb.episode_names
+        for i in range(rb.n_episodes) if episodes is None else episodes[s]:
+            planned.append(PlannedEpisode(s, i, f"{stem}/{names[i]}" if prefix_names else names[i]))
     if order == "name":
         planned.sort(key=lambda e: (e.name, e.source, e.index))
     elif order != "inputs":
@@ -240,6 +271,8 @@ def merge_stores(
     overwrite: bool = False,
     append: bool = False,
     record_sources: bool = True,
+    episodes: Sequence[Sequence[int]] | None = None,
+    attrs: Mapping[str, Any] | None = None,
     progress: ProgressCallback | None = None,
     json_path: str | os.PathLike[str] | None = None,
 ) -> MergeReport:
@@ -249,6 +282,9 @@ def merge_stores(
     resumed sharded sync adds the episodes synced since), skipping those whose names it holds.
     ``record_sources=False`` leaves out the provenance of the inputs (the part stores of a sharded
     sync are deleted afterwards: the output is then what one `felt sync` writes).
+    ``episodes``: per input, the indices of the episodes to copy, in that order (default: all of
+    them); a resume must give the same lists. ``attrs``: more attributes of the output, written
+    with the episodes.
     ``json_path``: the report is written there as JSON (``felt merge --json``); a path among the
     stores, or one that exists and is not a felt report (unless resuming or overwriting), is
     refused before any work.
@@ -256,13 +292,22 @@ def merge_stores(
     if json_path is not None:
         check_no_overlap(json_path, [*inputs, output], what="--json path")
     check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
+    subset = _Subset(episodes, dict(attrs or {}))
     report = _merge(
         inputs, Path(output), keys, order, allow_mixed_settings, prefix_names, resume, overwrite, append,
-        record_sources, progress,
+        record_sources, subset, progress,
     )  # fmt: skip
     if json_path is not None:
         write_json_report(json_path, report.to_dict(), command="merge")
     return report
+
+
+@dataclass(frozen=True)
+class _Subset:
+    """What a subset copy adds to a merge: the episodes per input (None: all) and more attributes."""
+
+    episodes: Sequence[Sequence[int]] | None
+    attrs: dict[str, Any]
 
 
 def _merge(
@@ -276,6 +321,7 @@ def _merge(
     overwrite: bool,
     append: bool,
     record_sources: bool,
+    subset: _Subset,
     progress: ProgressCallback | None,
 ) -> MergeReport:
     started = time.perf_counter()
@@ -303,8 +349,10 @@ def _merge(
             path=sources[-1].path,
             hint="pass --allow-mixed-settings to merge them anyway (each episode keeps its own)",
         )
-    plan = plan_episodes(sources, order, prefix_names=prefix_names)
-    identity = {"inputs": names, "keys": chosen, "order": order, "prefix_names": prefix_names}
+    plan = plan_episodes(sources, order, prefix_names=prefix_names, episodes=subset.episodes)
+    identity: dict[str, Any] = {"inputs": names, "keys": chosen, "order": order, "prefix_names": prefix_names}
+    if subset.episodes is not None:  # a resume must copy the same episodes
+        identity["episodes"] = [[int(i) for i in indices] for indices in subset.episodes]
     out = _open_output(
         output,
         sources,
@@ -330,7 +378,9 @@ def _merge(
         todo = [e for e in plan if e.name not in done]
         report.episodes_skipped = len(plan) - len(todo)
         total_frames = sum(int(sources[e.source].episode_lengths[e.index]) for e in todo)
-        copier = _EpisodeCopier(out, sources, chosen, codecs, settings, differences, record_sources, report)
+        copier = _EpisodeCopier(
+            out, sources, chosen, codecs, settings, differences, record_sources, subset, report
+        )
         copier.copy(todo, total_frames, progress)
         report.episodes = out.n_episodes
         if out.n_episodes == 0 and not out.published:
@@ -357,11 +407,12 @@ class _EpisodeCopier:
         settings: list[dict[str, Any] | None],
         differences: list[str],
         record_sources: bool,
+        subset: _Subset,
         report: MergeReport,
     ):
         self._out, self._sources, self._chosen, self._codecs = out, sources, chosen, codecs
         self._settings, self._differences, self._record_sources = settings, differences, record_sources
-        self._report = report
+        self._subset, self._report = subset, report
         self._stats: dict[str, Any] = dict(out.attrs.get("sync_episodes", {}))
         self._origin: dict[str, Any] = dict(out.attrs.get("episode_sources", {}))
         self._own_settings: dict[str, Any] = dict(out.attrs.get("episode_sync_settings", {}))
@@ -410,6 +461,8 @@ class _EpisodeCopier:
             self._stats[episode.name] = {**entry, "name": episode.name}
         if self._record_sources:
             self._origin[episode.name] = {"store": str(rb.path), "episode": source_name}
+            if self._subset.episodes is not None:  # which of the store's episodes, by number too
+                self._origin[episode.name]["index"] = episode.index
         if self._differences:
             self._own_settings[episode.name] = self._settings[episode.source]
 
@@ -419,7 +472,7 @@ class _EpisodeCopier:
             attrs["episode_sources"] = self._origin
         if self._differences:
             attrs["episode_sync_settings"] = self._own_settings
-        writer.commit(attrs=attrs)
+        writer.commit(attrs={**self._subset.attrs, **attrs})  # merge's own attributes win
         self._report.bytes_copied += writer.bytes_stored
         self._report.episodes_written += self._in_writer
         self._report.frames_written += writer.rows_written

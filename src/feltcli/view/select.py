@@ -2,19 +2,16 @@
 
 The episodes are given as a list (``0-9,12``) and/or dropped by their content flags
 (:mod:`feltcli.view.content`); they are written in the store's order, each under its own name,
-with `felt merge`'s machinery (:mod:`feltcli.store.merge`: the same key checks, image chunks copied
-as they are, low-dim rows re-chunked, several short episodes per commit). STORE is only read. The
+by `felt merge` of that one store with its ``episodes`` subset (:func:`feltcli.store.merge.merge_stores`:
+the same key checks, image chunks copied as they are, low-dim rows re-chunked, several short episodes
+per commit). STORE is only read. The
 output follows felt's store rules (a new store appears with its first episodes, ``.zarr.zip`` too;
 ``overwrite`` replaces only a felt store, and only once the new one is complete); ``resume``
 continues after ``kill -9``: the output's episodes are always a prefix of the selection.
 
 Provenance: the output's ``feltcli_select`` attribute records the store, the chosen episode
-indices and what was dropped for which flag; ``episode_sources`` names each episode's store and
-source episode, as after a merge.
-
-``merge_stores`` takes whole stores; selecting a subset needs the plan to be given from outside.
-Until :mod:`feltcli.store.merge` takes a per-input episode list, :func:`select_episodes` runs the
-same copy loop over merge's building blocks.
+indices and what was dropped for which flag; ``episode_sources`` names each episode's store,
+source episode and index there, as after a merge of a subset.
 """
 
 from __future__ import annotations
@@ -27,18 +24,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from feltcli.base.errors import ConfigError, StoreError
+from feltcli.base.errors import ConfigError
 from feltcli.base.outputs import check_no_overlap
-from feltcli.store.merge import (
-    BLOCK_ROWS,
-    COMMIT_FRAMES,
-    MergeProgress,
-    ProgressCallback,
-    _check_comparable,
-    _choose_keys,
-    _ChunkReader,
-    _open_output,
-)
+from feltcli.store.merge import ProgressCallback, merge_stores
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.view.content import ContentThresholds, content_report
 
@@ -143,89 +131,30 @@ def select_episodes(
     `felt augment` is for); each must be in the store.
     """
     started = time.perf_counter()
-    if resume and overwrite:
+    if resume and overwrite:  # refused before the content check, which may take a while
         raise ConfigError("--resume and --overwrite exclude each other", hint="pick one")
     output = Path(output)
     check_no_overlap(output, [store], what="output store")
-    rb = ReplayBuffer.open(store, "r")
-    try:
+    with ReplayBuffer.open(store, "r") as rb:
         chosen, dropped = _choose(rb, episodes, drop_flagged, thresholds)
-        wanted = _without(_choose_keys([rb], keys), drop_keys, rb.path)
-        codecs = _check_comparable([rb], wanted)
+        wanted = _without(sorted(rb.keys()) if keys is None else list(keys), drop_keys, rb.path)
         name = str(rb.path)
-        identity = {"inputs": [name], "keys": wanted, "order": "inputs", "prefix_names": False}
-        identity["episodes"] = chosen  # a resume must select the same episodes
-        settings = [rb.attrs.get("sync_settings")]
-        out = _open_output(output, [rb], codecs, settings, [], identity, resume, overwrite, False)
-        report = SelectReport(str(output), name, chosen, dropped, wanted)
-        provenance = {"store": name, "episodes": chosen, "dropped": dropped}
-        _copy(rb, out, chosen, wanted, set(codecs), report, {SELECT_ATTR: provenance}, resume, progress)
-    finally:
-        rb.close()
+    provenance = {"store": name, "episodes": chosen, "dropped": dropped}
+    merged = merge_stores(
+        [store],
+        output,
+        keys=wanted,
+        episodes=[chosen],
+        attrs={SELECT_ATTR: provenance},
+        resume=resume,
+        overwrite=overwrite,
+        progress=progress,
+    )
+    report = SelectReport(str(output), name, chosen, dropped, wanted)
+    report.episodes_written, report.episodes_skipped = merged.episodes_written, merged.episodes_skipped
+    report.frames_written, report.bytes_copied = merged.frames_written, merged.bytes_copied
     report.seconds = time.perf_counter() - started
     return report
-
-
-def _copy(
-    rb: ReplayBuffer,
-    out: ReplayBuffer,
-    chosen: list[int],
-    keys: list[str],
-    image_keys: set[str],
-    report: SelectReport,
-    extra_attrs: dict[str, Any],
-    resume: bool,
-    progress: ProgressCallback | None,
-) -> None:
-    """`felt merge`'s copy loop over the chosen episodes of one store; closes the output when done."""
-    names = rb.episode_names
-    planned = [names[i] for i in chosen]
-    if resume and out.episode_names != planned[: out.n_episodes]:
-        out.close()
-        raise StoreError(
-            "holds episodes that are not the start of this selection",
-            path=out.path,
-            hint="resume with the same STORE, --episodes, --drop-flagged and --keys, or pass --overwrite",
-        )
-    todo = chosen[out.n_episodes :]
-    report.episodes_skipped = len(chosen) - len(todo)
-    total = sum(int(rb.episode_lengths[i]) for i in todo)
-    stats: dict[str, Any] = dict(out.attrs.get("sync_episodes", {}))
-    origin: dict[str, Any] = dict(out.attrs.get("episode_sources", {}))
-    source_stats = rb.attrs.get("sync_episodes", {})
-    readers = {key: _ChunkReader(rb, key) for key in keys if key not in image_keys}
-    writer = None
-    try:
-        for n, index in enumerate(todo):
-            if progress:
-                progress(MergeProgress(n, len(todo), report.frames_written, total, names[index]))
-            writer = writer or out.episode_writer(write_in_caller=True)
-            sl = rb.episode_slice(index)
-            for lo in range(sl.start, sl.stop, BLOCK_ROWS):
-                hi = min(lo + BLOCK_ROWS, sl.stop)
-                writer.append(
-                    {
-                        k: rb.read_encoded_rows(k, lo, hi) if k in image_keys else readers[k].read(lo, hi)
-                        for k in keys
-                    }
-                )
-            writer.end_episode(names[index])
-            if names[index] in source_stats:
-                stats[names[index]] = source_stats[names[index]]
-            origin[names[index]] = {"store": str(rb.path), "episode": names[index], "index": index}
-            if writer.rows_written >= COMMIT_FRAMES or n == len(todo) - 1:
-                writer.commit(attrs={"sync_episodes": stats, "episode_sources": origin, **extra_attrs})
-                report.bytes_copied += writer.bytes_stored
-                report.frames_written += writer.rows_written
-                report.episodes_written = out.n_episodes - report.episodes_skipped
-                writer = None
-    except BaseException:
-        if writer is not None:
-            writer.abort()  # the episodes of this commit are dropped whole; the earlier ones stay
-        raise  # the output is left as it is: --resume continues it
-    if progress:
-        progress(MergeProgress(len(todo), len(todo), report.frames_written, total))
-    out.close()
 
 
 __all__ = ["SELECT_ATTR", "SelectReport", "parse_episode_list", "select_episodes"]
