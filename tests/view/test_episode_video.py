@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import av
+import cv2
 import numpy as np
 import pytest
 from PIL import Image
@@ -17,12 +18,14 @@ from feltcli.view.episode_video import (
     CURSOR_COLOUR,
     MARGIN_PX,
     EpisodeView,
+    LiveCanvas,
     ViewSettings,
     sheet_indices,
     view_episode,
+    write_video,
 )
 from feltcli.view.heatmap import ColourScale, PadLayout, pad_heatmaps, viridis_table
-from feltcli.view.outputs import MARKER, is_felt_view_file
+from feltcli.view.outputs import MARKER, I420Frame, Mp4Writer, is_felt_view_file
 from feltcli.view.sources import open_source
 
 N = 36
@@ -105,6 +108,47 @@ def test_the_cursor_moves_across_the_chart(store: Path, tmp_path: Path) -> None:
         assert abs(found[-1] - int(view.chart.x(index))) <= 2
     assert found[0] < found[1] < found[2]
     assert view.chart.with_cursors([5])[:, int(view.chart.x(5))].tolist()[0] == list(CURSOR_COLOUR)
+
+
+def _all_rows(view: EpisodeView) -> list[dict[str, np.ndarray]]:
+    block = next(view.source.blocks(view.read_keys, N))
+    return [{k: v[i] for k, v in block.items()} for i in range(N)]
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [{"extra_keys": ("camera0_tactile_pred",)}, {"cell_px": 3, "rgb_px": 37}],  # odd sizes and corners
+    ids=["two-keys", "odd-boxes"],
+)
+def test_the_video_draws_in_place_exactly_the_full_redraw_of_every_frame(store: Path, settings) -> None:
+    view = _view(store, **settings)
+    live, planes = LiveCanvas(view), None
+    for index, rows in enumerate(_all_rows(view)):
+        changed = live.draw(index, rows)
+        reference = view.frame(index, rows)
+        np.testing.assert_array_equal(live.image, reference, err_msg=f"frame {index}")
+        if planes is None:
+            planes = I420Frame(reference.shape[1], reference.shape[0])
+            planes.update(live.image)  # the first frame converts the whole picture
+        else:
+            planes.update(live.image, changed)  # later ones only what changed
+        whole = cv2.cvtColor(reference, cv2.COLOR_RGB2YUV_I420)
+        np.testing.assert_array_equal(planes.frame.to_ndarray(), whole, err_msg=f"frame {index}")
+
+
+def test_the_video_is_the_one_the_full_redraws_encode_to(store: Path, tmp_path: Path) -> None:
+    view = _view(store, extra_keys=("camera0_tactile_pred",))
+    assert write_video(view, tmp_path / "live.mp4") == N
+    pictures = [view.frame(i, rows) for i, rows in enumerate(_all_rows(view))]
+    height, width = pictures[0].shape[:2]
+    with Mp4Writer(tmp_path / "reference.mp4", fps=view.fps, width=width, height=height) as writer:
+        for picture in pictures:
+            writer.write(picture)  # each picture whole, no regions
+    live, _ = _decode(tmp_path / "live.mp4")
+    reference, _ = _decode(tmp_path / "reference.mp4")
+    for index, (a, b, picture) in enumerate(zip(live, reference, pictures, strict=True)):
+        np.testing.assert_array_equal(a, b, err_msg=f"frame {index}")
+        assert np.abs(a.astype(int) - picture).mean() < 3, index  # and it looks like the picture
 
 
 def test_extra_keys_get_their_own_strip_on_the_same_scale(store: Path) -> None:

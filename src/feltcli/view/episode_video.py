@@ -9,8 +9,10 @@ touch lines up with the fingers closing).
 
 Two passes over the episode: the tactile keys and the gripper width first (the colour scale and the
 chart need the whole episode), then the frames, block by block (memory: one block). The picture of
-a frame is a pure function of its rows (:class:`EpisodeCanvas`), so a raw episode synced in memory
-and the store a `felt sync` with the same flags writes give the same pictures.
+a frame is a pure function of its rows (:meth:`EpisodeView.frame`), so a raw episode synced in memory
+and the store a `felt sync` with the same flags writes give the same pictures. The video draws the
+same pictures in place (:class:`LiveCanvas`): only the regions that change from frame to frame are
+redrawn and converted for the encoder.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_
 from feltcli.base.errors import ConfigError
 from feltcli.sync.episode import SyncSettings
 from feltcli.view.heatmap import PAD_COLUMNS, ColourScale, PadLayout, label_pads, paint_pads, put_label
-from feltcli.view.outputs import Mp4Writer, check_output, write_png
+from feltcli.view.outputs import Box, Mp4Writer, check_output, write_png
 from feltcli.view.sources import GRIPPER_KEY, EpisodeSource, frame_rate, open_source
 
 MARGIN_PX = 8
@@ -196,6 +198,24 @@ class EpisodeCanvas:
     def heatmap_top(self, key_index: int) -> int:
         return self.tactile_top + key_index * (self.layout.height + 4)
 
+    @property
+    def rgb_box(self) -> Box | None:
+        if self.rgb_size is None:
+            return None
+        w, h = self.rgb_size
+        left = (self.width - w) // 2
+        return self.rgb_top, left, self.rgb_top + h, left + w
+
+    def changing_boxes(self) -> list[Box]:
+        """Every region :meth:`draw` paints: the header row, the RGB frame, each key's two pads."""
+        boxes = [(0, 0, self.rgb_top, self.width), *([self.rgb_box] if self.rgb_box else [])]
+        for k in range(len(self.settings.tactile_keys)):
+            for pad in range(2):
+                top, left, bottom, right = self.layout.pad_box(pad)
+                y, x = self.heatmap_top(k), MARGIN_PX
+                boxes.append((y + top, x + left, y + bottom, x + right))
+        return boxes
+
     def _strip(self, image: np.ndarray, key_index: int) -> np.ndarray:
         top = self.heatmap_top(key_index)
         return image[top : top + self.layout.height, MARGIN_PX : MARGIN_PX + self.layout.width]
@@ -207,15 +227,17 @@ class EpisodeCanvas:
         return image
 
     def draw(self, image: np.ndarray, index: int, time_s: float, rows: dict[str, np.ndarray]) -> None:
-        """Draw frame ``index`` into the top of ``image``, a copy of :attr:`base` (and more below)."""
-        put_label(image, f"{self.name}   frame {index + 1}/{self.n_frames}   t {time_s:.3f} s", MARGIN_PX, 14)
-        rgb = rows.get(self.settings.rgb_key)
-        if self.rgb_size is not None and rgb is not None:
-            w, h = self.rgb_size
-            left = (self.width - w) // 2
-            image[self.rgb_top : self.rgb_top + h, left : left + w] = cv2.resize(
-                rgb, (w, h), interpolation=cv2.INTER_LINEAR
-            )
+        """Draw frame ``index`` into the top of ``image``, a copy of :attr:`base` (and more below);
+        paints :meth:`changing_boxes` only, the header row over what :attr:`base` has there."""
+        header = image[: self.rgb_top]
+        put_label(
+            header, f"{self.name}   frame {index + 1}/{self.n_frames}   t {time_s:.3f} s", MARGIN_PX, 14
+        )
+        rgb, box = rows.get(self.settings.rgb_key), self.rgb_box
+        if box is not None and rgb is not None:
+            top, left, bottom, right = box
+            tile = image[top:bottom, left:right]  # resized straight into the picture
+            cv2.resize(rgb, (right - left, bottom - top), dst=tile, interpolation=cv2.INTER_LINEAR)
         for k, key in enumerate(self.settings.tactile_keys):
             paint_pads(self._strip(image, k), rows[key], self.scale, self.layout)
 
@@ -278,10 +300,14 @@ class EpisodeView:
     def frame(self, index: int, rows: dict[str, np.ndarray]) -> np.ndarray:
         """The whole picture of frame ``index`` (``rows``: that frame's row of each read key)."""
         image = self.base.copy()
-        self.canvas.draw(image, index, float(self.times[index] - self.times[0]), rows)
+        self.canvas.draw(image, index, self.time_s(index), rows)
         x = int(self.chart.x(index))
         image[self.canvas.body_height :, x : x + CURSOR_PX] = CURSOR_COLOUR
         return image
+
+    def time_s(self, index: int) -> float:
+        """Seconds from the episode's first frame to frame ``index``."""
+        return float(self.times[index] - self.times[0])
 
     def report(self, output: Path, data: str, frames_drawn: int) -> ViewReport:
         return ViewReport(
@@ -298,6 +324,39 @@ class EpisodeView:
         )
 
 
+class LiveCanvas:
+    """The video's picture, kept from one frame to the next: each frame repaints only what changes
+    (the header row, the RGB frame, the heat maps, the chart's cursor) and names those regions, so
+    the encoder converts only them. Pixel for pixel the picture :meth:`EpisodeView.frame` draws."""
+
+    def __init__(self, view: EpisodeView):
+        self.view = view
+        self.image = view.base.copy()
+        self.header_px = view.canvas.rgb_top
+        self.changing = view.canvas.changing_boxes()
+        self.chart_top = view.canvas.body_height
+        self.cursor_xs = [int(x) for x in view.chart.x(np.arange(view.source.n_frames))]
+        self._cursor: int | None = None  # where the cursor is drawn now
+
+    def draw(self, index: int, rows: dict[str, np.ndarray]) -> list[Box]:
+        """Make :attr:`image` the picture of frame ``index``; returns the regions that changed."""
+        image, base = self.image, self.view.base
+        image[: self.header_px] = base[: self.header_px]  # the rest of what draw paints is covered
+        self.view.canvas.draw(image, index, self.view.time_s(index), rows)
+        changed = list(self.changing)
+        x = self.cursor_xs[index]
+        if x != self._cursor:
+            bottom = image.shape[0]
+            if self._cursor is not None:
+                old = np.s_[self.chart_top :, self._cursor : self._cursor + CURSOR_PX]
+                image[old] = base[old]
+                changed.append((self.chart_top, self._cursor, bottom, self._cursor + CURSOR_PX))
+            image[self.chart_top :, x : x + CURSOR_PX] = CURSOR_COLOUR
+            changed.append((self.chart_top, x, bottom, x + CURSOR_PX))
+            self._cursor = x
+        return changed
+
+
 def _rows_of(block: dict[str, np.ndarray], k: int) -> dict[str, np.ndarray]:
     return {key: rows[k] for key, rows in block.items()}
 
@@ -310,11 +369,13 @@ def write_video(view: EpisodeView, out: Path, progress: ViewProgress | None = No
     n = view.source.n_frames
     blocks = view.source.blocks(view.read_keys, view.settings.block_rows)
     index = 0
-    size = (view.canvas.width, view.canvas.body_height + view.chart.height)
-    with Mp4Writer(out, fps=view.fps, width=size[0], height=size[1]) as writer:
+    live = LiveCanvas(view)
+    height, width = live.image.shape[:2]
+    with Mp4Writer(out, fps=view.fps, width=width, height=height) as writer:
         for block in blocks:
             for k in range(len(next(iter(block.values())))):
-                writer.write(view.frame(index, _rows_of(block, k)))
+                changed = live.draw(index, _rows_of(block, k))
+                writer.write(live.image, changed)
                 index += 1
             if progress:
                 progress(index, n)
@@ -336,8 +397,7 @@ def write_contact_sheet(view: EpisodeView, out: Path, progress: ViewProgress | N
     for block in view.source.blocks(view.read_keys, view.settings.block_rows):
         for k in range(len(next(iter(block.values())))):
             if index in wanted:
-                time_s = float(view.times[index] - view.times[0])
-                tiles[index] = view.canvas.body(index, time_s, _rows_of(block, k))
+                tiles[index] = view.canvas.body(index, view.time_s(index), _rows_of(block, k))
                 put_label(tiles[index], str(chosen.index(index) + 1), view.canvas.width - 20, 14, scale=0.5)
                 if progress:
                     progress(len(tiles), len(chosen))
@@ -392,6 +452,7 @@ __all__ = [
     "EpisodeCanvas",
     "EpisodeSummary",
     "EpisodeView",
+    "LiveCanvas",
     "StripChart",
     "ViewReport",
     "ViewSettings",

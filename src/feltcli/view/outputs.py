@@ -9,6 +9,7 @@ file and ``--overwrite`` replaces only a file felt wrote (felt's output rules,
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
@@ -29,6 +30,13 @@ H264_PRESET = "ultrafast"
 ≈ 2.5× less on 2 cores (a larger file: a viewing copy, not an archive), so rendering keeps up with
 decoding the store's frames (bench/view_bench.py)."""
 H264_CRF = 18
+H264_THREADS = 1
+"""x264 threads (0: x264's own choice, 1.5 per core). One: the store's decode runs in its own
+thread beside the drawing and encoding, so on 2 cores x264's frame threads only compete with it
+(A/B in docs/view.md); the decoded pictures are the same either way, only x264's option text differs."""
+
+Box = tuple[int, int, int, int]
+"""``(top, left, bottom, right)`` of a region of a picture, in pixels (bottom and right excluded)."""
 
 
 def is_felt_view_file(path: Path) -> bool:
@@ -57,6 +65,47 @@ def _temporary(path: Path) -> Path:
     return path.with_name(f".{path.stem}.{os.getpid()}.partial{path.suffix}")
 
 
+class I420Frame:
+    """One ``yuv420p`` :class:`av.VideoFrame` kept for the whole video, its planes updated in place
+    from regions of an RGB picture (no frame allocated, nothing converted that did not change).
+
+    OpenCV's BT.601 RGB → I420 of a region whose corners are even is, byte for byte, that region of
+    the whole picture's conversion (chroma comes from 2 × 2 blocks), so a region is widened to even
+    corners and converted alone. x264 copies the planes when it takes a frame (``encode`` returns),
+    so the same frame is filled again for the next one.
+    """
+
+    def __init__(self, width: int, height: int):
+        self.frame = av.VideoFrame(width, height, "yuv420p")
+        self.height, self.width = height, width
+        self._planes = [
+            np.frombuffer(p, dtype=np.uint8).reshape(p.height, p.line_size)[:, : p.width]
+            for p in self.frame.planes
+        ]
+
+    def update(self, image: np.ndarray, boxes: Sequence[Box] | None = None) -> None:
+        """Convert ``boxes`` of ``image`` (``height × width × 3`` RGB; None: all of it) into the planes."""
+        for box in [(0, 0, self.height, self.width)] if boxes is None else boxes:
+            self._convert(image, *self._even(box))
+
+    def _even(self, box: Box) -> Box:
+        top, left, bottom, right = box
+        return (max(top & ~1, 0), max(left & ~1, 0), min(bottom + (bottom & 1), self.height),
+                min(right + (right & 1), self.width))  # fmt: skip
+
+    def _convert(self, image: np.ndarray, top: int, left: int, bottom: int, right: int) -> None:
+        if bottom <= top or right <= left:
+            return
+        h, w = bottom - top, right - left
+        yuv = cv2.cvtColor(image[top:bottom, left:right], cv2.COLOR_RGB2YUV_I420).reshape(-1)
+        y, u, v = self._planes
+        quarter = h * w // 4  # OpenCV's I420: all of Y, then U, then V, each packed row after row
+        y[top:bottom, left:right] = yuv[: h * w].reshape(h, w)
+        chroma = np.s_[top // 2 : bottom // 2, left // 2 : right // 2]
+        u[chroma] = yuv[h * w : h * w + quarter].reshape(h // 2, w // 2)
+        v[chroma] = yuv[h * w + quarter :].reshape(h // 2, w // 2)
+
+
 class Mp4Writer:
     """RGB frames of one size into an H.264 MP4 at ``fps`` (frame ``i`` at ``i / fps``)."""
 
@@ -73,18 +122,23 @@ class Mp4Writer:
         self._container.metadata["comment"] = MARKER
         rate = Fraction(fps).limit_denominator(1001)  # 59.94 stays 60000/1001
         self._stream = self._container.add_stream(
-            "libx264", rate=rate, options={"crf": str(crf), "preset": H264_PRESET, "bf": "0"}
+            "libx264",
+            rate=rate,
+            options={"crf": str(crf), "preset": H264_PRESET, "bf": "0", "threads": str(H264_THREADS)},
         )
         self._stream.width, self._stream.height = width, height
         self._stream.pix_fmt = "yuv420p"
-        self._stream.thread_type = "AUTO"  # x264's frame threads: the encoder is the costly part
+        self._stream.thread_type = "AUTO"  # frame threads, when H264_THREADS allows more than one
+        self._frame = I420Frame(width, height)
 
-
-    def write(self, image: np.ndarray) -> None:
+    def write(self, image: np.ndarray, changed: Sequence[Box] | None = None) -> None:
+        """The next frame, ``image`` (RGB); ``changed``: the only regions that differ from the
+        previous frame's picture (None: any may), which alone are converted.
+        """
         # OpenCV's BT.601 RGB → I420 is ≈ 0.8 ms a frame cheaper than PyAV's swscale inside encode()
         # (an encoding thread of our own was tried too: slower on 2 cores, beside x264's threads)
-        yuv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2YUV_I420)
-        frame = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
+        self._frame.update(image, None if self.frames == 0 else changed)
+        frame = self._frame.frame
         frame.pts = self.frames
         self.frames += 1
         for packet in self._stream.encode(frame):
@@ -128,4 +182,4 @@ def write_png(path: Path, image: np.ndarray) -> None:
         tmp.unlink(missing_ok=True)
 
 
-__all__ = ["MARKER", "Mp4Writer", "check_output", "is_felt_view_file", "write_png"]
+__all__ = ["MARKER", "Box", "I420Frame", "Mp4Writer", "check_output", "is_felt_view_file", "write_png"]
