@@ -206,15 +206,15 @@ class EpisodeCanvas:
         left = (self.width - w) // 2
         return self.rgb_top, left, self.rgb_top + h, left + w
 
-    def changing_boxes(self) -> list[Box]:
-        """Every region :meth:`draw` paints: the header row, the RGB frame, each key's two pads."""
-        boxes = [(0, 0, self.rgb_top, self.width), *([self.rgb_box] if self.rgb_box else [])]
-        for k in range(len(self.settings.tactile_keys)):
-            for pad in range(2):
-                top, left, bottom, right = self.layout.pad_box(pad)
-                y, x = self.heatmap_top(k), MARGIN_PX
-                boxes.append((y + top, x + left, y + bottom, x + right))
-        return boxes
+    @property
+    def header_box(self) -> Box:
+        return 0, 0, self.rgb_top, self.width
+
+    def pad_boxes(self, key_index: int) -> list[Box]:
+        """The two pads' heat maps of tactile key ``key_index`` (the label row above is drawn once)."""
+        y, x = self.heatmap_top(key_index), MARGIN_PX
+        boxes = [self.layout.pad_box(pad) for pad in range(2)]
+        return [(y + top, x + left, y + bottom, x + right) for top, left, bottom, right in boxes]
 
     def _strip(self, image: np.ndarray, key_index: int) -> np.ndarray:
         top = self.heatmap_top(key_index)
@@ -227,19 +227,27 @@ class EpisodeCanvas:
         return image
 
     def draw(self, image: np.ndarray, index: int, time_s: float, rows: dict[str, np.ndarray]) -> None:
-        """Draw frame ``index`` into the top of ``image``, a copy of :attr:`base` (and more below);
-        paints :meth:`changing_boxes` only, the header row over what :attr:`base` has there."""
-        header = image[: self.rgb_top]
-        put_label(
-            header, f"{self.name}   frame {index + 1}/{self.n_frames}   t {time_s:.3f} s", MARGIN_PX, 14
-        )
-        rgb, box = rows.get(self.settings.rgb_key), self.rgb_box
-        if box is not None and rgb is not None:
-            top, left, bottom, right = box
+        """Draw frame ``index`` into the top of ``image``, a copy of :attr:`base` (and more below)."""
+        self.draw_header(image, index, time_s)
+        self.draw_rgb(image, rows.get(self.settings.rgb_key))
+        for k, key in enumerate(self.settings.tactile_keys):
+            self.draw_pads(image, k, rows[key])
+
+    def draw_header(self, image: np.ndarray, index: int, time_s: float) -> None:
+        """The header text, over what :attr:`base` has in :attr:`header_box` (and never outside it)."""
+        text = f"{self.name}   frame {index + 1}/{self.n_frames}   t {time_s:.3f} s"
+        put_label(image[: self.rgb_top], text, MARGIN_PX, 14)
+
+    def draw_rgb(self, image: np.ndarray, rgb: np.ndarray | None) -> None:
+        """The RGB frame, all of :attr:`rgb_box`."""
+        if self.rgb_box is not None and rgb is not None:
+            top, left, bottom, right = self.rgb_box
             tile = image[top:bottom, left:right]  # resized straight into the picture
             cv2.resize(rgb, (right - left, bottom - top), dst=tile, interpolation=cv2.INTER_LINEAR)
-        for k, key in enumerate(self.settings.tactile_keys):
-            paint_pads(self._strip(image, k), rows[key], self.scale, self.layout)
+
+    def draw_pads(self, image: np.ndarray, key_index: int, frame: np.ndarray) -> None:
+        """Tactile key ``key_index``'s heat maps, all of :meth:`pad_boxes`."""
+        paint_pads(self._strip(image, key_index), frame, self.scale, self.layout)
 
 
 @dataclass
@@ -326,34 +334,49 @@ class EpisodeView:
 
 class LiveCanvas:
     """The video's picture, kept from one frame to the next: each frame repaints only what changes
-    (the header row, the RGB frame, the heat maps, the chart's cursor) and names those regions, so
-    the encoder converts only them. Pixel for pixel the picture :meth:`EpisodeView.frame` draws."""
+    and names those regions, so the encoder converts only them — the header row, the RGB frame, a
+    key's heat maps when its row differs from the previous frame's (a 23 Hz tactile stream matched to
+    60 fps frames repeats each sample 2–3 times), the chart's cursor when it moves. Pixel for pixel
+    the picture :meth:`EpisodeView.frame` draws (tests compare every frame)."""
 
     def __init__(self, view: EpisodeView):
-        self.view = view
+        self.view, self.canvas = view, view.canvas
         self.image = view.base.copy()
-        self.header_px = view.canvas.rgb_top
-        self.changing = view.canvas.changing_boxes()
         self.chart_top = view.canvas.body_height
         self.cursor_xs = [int(x) for x in view.chart.x(np.arange(view.source.n_frames))]
         self._cursor: int | None = None  # where the cursor is drawn now
+        self._shown: dict[str, np.ndarray] = {}  # each tactile key's row on the picture now
 
     def draw(self, index: int, rows: dict[str, np.ndarray]) -> list[Box]:
         """Make :attr:`image` the picture of frame ``index``; returns the regions that changed."""
-        image, base = self.image, self.view.base
-        image[: self.header_px] = base[: self.header_px]  # the rest of what draw paints is covered
-        self.view.canvas.draw(image, index, self.view.time_s(index), rows)
-        changed = list(self.changing)
-        x = self.cursor_xs[index]
-        if x != self._cursor:
-            bottom = image.shape[0]
-            if self._cursor is not None:
-                old = np.s_[self.chart_top :, self._cursor : self._cursor + CURSOR_PX]
-                image[old] = base[old]
-                changed.append((self.chart_top, self._cursor, bottom, self._cursor + CURSOR_PX))
-            image[self.chart_top :, x : x + CURSOR_PX] = CURSOR_COLOUR
-            changed.append((self.chart_top, x, bottom, x + CURSOR_PX))
-            self._cursor = x
+        image, canvas = self.image, self.canvas
+        top, left, bottom, right = canvas.header_box
+        image[top:bottom, left:right] = self.view.base[top:bottom, left:right]
+        canvas.draw_header(image, index, self.view.time_s(index))
+        changed = [canvas.header_box]
+        if canvas.rgb_box is not None:
+            canvas.draw_rgb(image, rows[self.view.settings.rgb_key])
+            changed.append(canvas.rgb_box)
+        for k, key in enumerate(self.view.settings.tactile_keys):
+            shown = self._shown.get(key)
+            if shown is None or not np.array_equal(shown, rows[key]):  # NaN: never equal, repainted
+                canvas.draw_pads(image, k, rows[key])
+                changed.extend(canvas.pad_boxes(k))
+                self._shown[key] = rows[key].copy()
+        changed.extend(self._move_cursor(self.cursor_xs[index]))
+        return changed
+
+    def _move_cursor(self, x: int) -> list[Box]:
+        if x == self._cursor:
+            return []
+        image, bottom, changed = self.image, self.image.shape[0], []
+        if self._cursor is not None:
+            old = np.s_[self.chart_top :, self._cursor : self._cursor + CURSOR_PX]
+            image[old] = self.view.base[old]
+            changed.append((self.chart_top, self._cursor, bottom, self._cursor + CURSOR_PX))
+        image[self.chart_top :, x : x + CURSOR_PX] = CURSOR_COLOUR
+        changed.append((self.chart_top, x, bottom, x + CURSOR_PX))
+        self._cursor = x
         return changed
 
 
