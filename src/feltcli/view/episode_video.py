@@ -210,11 +210,13 @@ class EpisodeCanvas:
     def header_box(self) -> Box:
         return 0, 0, self.rgb_top, self.width
 
-    def pad_boxes(self, key_index: int) -> list[Box]:
-        """The two pads' heat maps of tactile key ``key_index`` (the label row above is drawn once)."""
+    def pads_box(self, key_index: int) -> Box:
+        """Both pads' heat maps of tactile key ``key_index`` and the gap between them (the label row
+        above is drawn once)."""
         y, x = self.heatmap_top(key_index), MARGIN_PX
-        boxes = [self.layout.pad_box(pad) for pad in range(2)]
-        return [(y + top, x + left, y + bottom, x + right) for top, left, bottom, right in boxes]
+        top, left, bottom, _ = self.layout.pad_box(0)
+        _, _, _, right = self.layout.pad_box(1)
+        return y + top, x + left, y + bottom, x + right
 
     def _strip(self, image: np.ndarray, key_index: int) -> np.ndarray:
         top = self.heatmap_top(key_index)
@@ -246,7 +248,7 @@ class EpisodeCanvas:
             cv2.resize(rgb, (right - left, bottom - top), dst=tile, interpolation=cv2.INTER_LINEAR)
 
     def draw_pads(self, image: np.ndarray, key_index: int, frame: np.ndarray) -> None:
-        """Tactile key ``key_index``'s heat maps, all of :meth:`pad_boxes`."""
+        """Tactile key ``key_index``'s heat maps, in :meth:`pads_box` (the gap left as it is)."""
         paint_pads(self._strip(image, key_index), frame, self.scale, self.layout)
 
 
@@ -361,23 +363,22 @@ class LiveCanvas:
             shown = self._shown.get(key)
             if shown is None or not np.array_equal(shown, rows[key]):  # NaN: never equal, repainted
                 canvas.draw_pads(image, k, rows[key])
-                changed.extend(canvas.pad_boxes(k))
+                changed.append(canvas.pads_box(k))
                 self._shown[key] = rows[key].copy()
         changed.extend(self._move_cursor(self.cursor_xs[index]))
         return changed
 
     def _move_cursor(self, x: int) -> list[Box]:
+        """The cursor from where it is to column ``x``; one region over both (frames come in order:
+        the cursor steps right by the chart's width over the episode's frames, a pixel or two)."""
         if x == self._cursor:
             return []
-        image, bottom, changed = self.image, self.image.shape[0], []
-        if self._cursor is not None:
-            old = np.s_[self.chart_top :, self._cursor : self._cursor + CURSOR_PX]
-            image[old] = self.view.base[old]
-            changed.append((self.chart_top, self._cursor, bottom, self._cursor + CURSOR_PX))
+        image, old = self.image, x if self._cursor is None else self._cursor
+        chart = np.s_[self.chart_top :, old : old + CURSOR_PX]
+        image[chart] = self.view.base[chart]
         image[self.chart_top :, x : x + CURSOR_PX] = CURSOR_COLOUR
-        changed.append((self.chart_top, x, bottom, x + CURSOR_PX))
         self._cursor = x
-        return changed
+        return [(self.chart_top, min(old, x), image.shape[0], max(old, x) + CURSOR_PX)]
 
 
 def _rows_of(block: dict[str, np.ndarray], k: int) -> dict[str, np.ndarray]:
