@@ -4,13 +4,16 @@ same run.
 - **view**: frames drawn and encoded per second by ``felt view STORE --episode 0`` (the MP4 write:
   read, compose, H.264) ÷ frames per second at which the same episode's ``camera0_rgb`` frames
   decode from the store (``ReplayBuffer.read`` in blocks, nothing else). Target ≥ 0.5. The whole
-  command (both passes, opening the store) is reported too. Rounds alternate; medians.
+  command (both passes, opening the store) is reported too, and the same write with every picture
+  redrawn whole and converted whole (``EpisodeView.frame``, as before the video drew in place):
+  the before / after of drawing in place, in the same run. Rounds alternate; medians.
 - **inspect --content**: wall time of ``python -m feltcli inspect STORE --content --json -`` (a fresh
   process: imports, opening the store, every episode's tactile key, gripper width, timestamps and RGB
   chunk comparisons). Target < 2 s.
 
     python bench/view_bench.py                     # builds the example dataset (6 × 8 s) once
     python bench/view_bench.py --store demo/out.zarr --rounds 5
+    python bench/view_bench.py --x264-threads 0    # x264 picks its threads (1.5 a core)
 """
 
 from __future__ import annotations
@@ -28,8 +31,10 @@ from pathlib import Path
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.dataset import SyncSettings, sync_dataset
+from feltcli.view import outputs
 from feltcli.view.content import content_report
 from feltcli.view.episode_video import EpisodeView, ViewSettings, write_video
+from feltcli.view.outputs import Mp4Writer
 from feltcli.view.sources import open_source
 
 BLOCK = 64
@@ -65,6 +70,23 @@ def view_rates(store: Path, episode: int, out: Path) -> tuple[float, float]:
     return frames / (done - prepared), frames / (done - started)
 
 
+def full_redraw_rate(store: Path, episode: int, out: Path) -> float:
+    """Frames/s of the MP4 write with each picture drawn whole and converted whole."""
+    view = EpisodeView(open_source(store, episode), ViewSettings())
+    started = time.perf_counter()
+    size = {"width": view.canvas.width, "height": view.canvas.body_height + view.chart.height}
+    with Mp4Writer(out, fps=view.fps, **size) as writer:
+        index = 0
+        for block in view.source.blocks(view.read_keys, ViewSettings().block_rows):
+            for k in range(len(block[view.read_keys[0]])):
+                writer.write(view.frame(index, {key: rows[k] for key, rows in block.items()}))
+                index += 1
+    seconds = time.perf_counter() - started
+    view.source.close()
+    out.unlink()
+    return index / seconds
+
+
 def inspect_seconds(store: Path, *extra: str) -> tuple[float, float]:
     """(wall, CPU) seconds of a fresh `felt inspect STORE --json -` process with ``extra`` flags."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -94,25 +116,38 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--store", type=Path, help="a synced store (default: build the example dataset)")
     parser.add_argument("--episode", type=int, default=0)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--x264-threads", type=int, default=outputs.H264_THREADS, help="0: x264's choice")
     args = parser.parse_args(argv)
+    outputs.H264_THREADS = args.x264_threads
     with tempfile.TemporaryDirectory(prefix="felt-view-bench-") as tmp:
         work = Path(tmp)
         store = args.store or example_store(work)
-        decode, write, whole, inspect, plain, content = [], [], [], [], [], []
+        decode, write, whole, redraw, inspect, plain, content = [], [], [], [], [], [], []
         for _ in range(args.rounds):
             decode.append(decode_rate(store, args.episode))
             w, a = view_rates(store, args.episode, work / "bench.mp4")
             write.append(w)
             whole.append(a)
+            redraw.append(full_redraw_rate(store, args.episode, work / "bench.mp4"))
             inspect.append(inspect_seconds(store, "--content"))
             plain.append(inspect_seconds(store))
             content.append(content_seconds(store))
         med = statistics.median
         print(f"store {store}, episode {args.episode}, {args.rounds} rounds (medians)")
-        print(f"decode camera0_rgb        {med(decode):8.1f} frames/s")
-        ratio = med(write) / med(decode)
-        print(f"felt view (MP4 write)     {med(write):8.1f} frames/s   ratio {ratio:.2f}  (≥ 0.5)")
-        print(f"felt view (whole command) {med(whole):8.1f} frames/s   ratio {med(whole) / med(decode):.2f}")
+        print(f"x264 threads {args.x264_threads or 'auto'}")
+
+        def line(name: str, rate: float, ratio: str = "") -> None:
+            print(f"{name:26s}{rate:7.1f} frames/s {1e3 / rate:5.2f} ms/frame{ratio}")
+
+        line("decode camera0_rgb", med(decode))
+        for name, rates, target in [
+            ("felt view (MP4 write)", write, " (>= 0.5)"),
+            ("felt view (whole command)", whole, ""),
+            ("full redraws (reference)", redraw, ""),
+        ]:
+            line(name, med(rates), f"  ratio {med(rates) / med(decode):.2f}{target}")
+        per_round = sorted(round(w / d, 2) for w, d in zip(write, decode, strict=True))
+        print(f"MP4 write / decode, each round: {', '.join(map(str, per_round))}")
         wall, cpu = med([w for w, _ in inspect]), med([c for _, c in inspect])
         print(f"felt inspect --content    {wall:8.2f} s wall, {cpu:.2f} s CPU   (< 2 s)")
         wall, cpu = med([w for w, _ in plain]), med([c for _, c in plain])

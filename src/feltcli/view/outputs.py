@@ -30,10 +30,12 @@ H264_PRESET = "ultrafast"
 ≈ 2.5× less on 2 cores (a larger file: a viewing copy, not an archive), so rendering keeps up with
 decoding the store's frames (bench/view_bench.py)."""
 H264_CRF = 18
-H264_THREADS = 1
-"""x264 threads (0: x264's own choice, 1.5 per core). One: the store's decode runs in its own
-thread beside the drawing and encoding, so on 2 cores x264's frame threads only compete with it
-(A/B in docs/view.md); the decoded pictures are the same either way, only x264's option text differs."""
+H264_THREADS = 0
+"""x264 threads: 0 lets x264 choose (frame threads, 1.5 a core). One thread takes less CPU a frame
+but the drawing then waits for each encode; on the shared 2-core machine, rounds alternating in one
+process gave 0.48 (x264's choice) against 0.44 (one thread) for the MP4 write ÷ the store's decode.
+The decoded pictures are the same either way (only x264's option text in the stream differs);
+``bench/view_bench.py --x264-threads 1`` measures the other choice."""
 
 Box = tuple[int, int, int, int]
 """``(top, left, bottom, right)`` of a region of a picture, in pixels (bottom and right excluded)."""
