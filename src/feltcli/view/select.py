@@ -2,12 +2,12 @@
 
 The episodes are given as a list (``0-9,12``) and/or dropped by their content flags
 (:mod:`feltcli.view.content`); they are written in the store's order, each under its own name,
-by `felt merge` of that one store with its ``episodes`` subset (:func:`feltcli.store.merge.merge_stores`:
-the same key checks, image chunks copied as they are, low-dim rows re-chunked, several short episodes
-per commit). STORE is only read. The
-output follows felt's store rules (a new store appears with its first episodes, ``.zarr.zip`` too;
-``overwrite`` replaces only a felt store, and only once the new one is complete); ``resume``
-continues after ``kill -9``: the output's episodes are always a prefix of the selection.
+by `felt merge` of that one store with an ``episodes`` subset (:func:`feltcli.store.merge.merge_stores`:
+the same key checks, image chunks copied as they are, low-dim rows re-chunked, several short
+episodes per commit). STORE is only read. The output follows felt's store rules (a new store appears
+with its first episodes, ``.zarr.zip`` too; ``overwrite`` replaces only a felt store, and only once
+the new one is complete); ``resume`` continues after ``kill -9``: the output's episodes are always a
+prefix of the selection, and a resume with another selection is refused.
 
 Provenance: the output's ``feltcli_select`` attribute records the store, the chosen episode
 indices and what was dropped for which flag; ``episode_sources`` names each episode's store,
