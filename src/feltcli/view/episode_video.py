@@ -9,8 +9,10 @@ touch lines up with the fingers closing).
 
 Two passes over the episode: the tactile keys and the gripper width first (the colour scale and the
 chart need the whole episode), then the frames, block by block (memory: one block). The picture of
-a frame is a pure function of its rows (:class:`EpisodeCanvas`), so a raw episode synced in memory
-and the store a `felt sync` with the same flags writes give the same pictures.
+a frame is a pure function of its rows (:meth:`EpisodeView.frame`), so a raw episode synced in memory
+and the store a `felt sync` with the same flags writes give the same pictures. The video draws the
+same pictures in place (:class:`LiveCanvas`): only the regions that change from frame to frame are
+redrawn and converted for the encoder.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_
 from feltcli.base.errors import ConfigError
 from feltcli.sync.episode import SyncSettings
 from feltcli.view.heatmap import PAD_COLUMNS, ColourScale, PadLayout, label_pads, paint_pads, put_label
-from feltcli.view.outputs import Mp4Writer, check_output, write_png
+from feltcli.view.outputs import Box, Mp4Writer, check_output, write_png
 from feltcli.view.sources import GRIPPER_KEY, EpisodeSource, frame_rate, open_source
 
 MARGIN_PX = 8
@@ -196,6 +198,26 @@ class EpisodeCanvas:
     def heatmap_top(self, key_index: int) -> int:
         return self.tactile_top + key_index * (self.layout.height + 4)
 
+    @property
+    def rgb_box(self) -> Box | None:
+        if self.rgb_size is None:
+            return None
+        w, h = self.rgb_size
+        left = (self.width - w) // 2
+        return self.rgb_top, left, self.rgb_top + h, left + w
+
+    @property
+    def header_box(self) -> Box:
+        return 0, 0, self.rgb_top, self.width
+
+    def pads_box(self, key_index: int) -> Box:
+        """Both pads' heat maps of tactile key ``key_index`` and the gap between them (the label row
+        above is drawn once)."""
+        y, x = self.heatmap_top(key_index), MARGIN_PX
+        top, left, bottom, _ = self.layout.pad_box(0)
+        _, _, _, right = self.layout.pad_box(1)
+        return y + top, x + left, y + bottom, x + right
+
     def _strip(self, image: np.ndarray, key_index: int) -> np.ndarray:
         top = self.heatmap_top(key_index)
         return image[top : top + self.layout.height, MARGIN_PX : MARGIN_PX + self.layout.width]
@@ -208,16 +230,26 @@ class EpisodeCanvas:
 
     def draw(self, image: np.ndarray, index: int, time_s: float, rows: dict[str, np.ndarray]) -> None:
         """Draw frame ``index`` into the top of ``image``, a copy of :attr:`base` (and more below)."""
-        put_label(image, f"{self.name}   frame {index + 1}/{self.n_frames}   t {time_s:.3f} s", MARGIN_PX, 14)
-        rgb = rows.get(self.settings.rgb_key)
-        if self.rgb_size is not None and rgb is not None:
-            w, h = self.rgb_size
-            left = (self.width - w) // 2
-            image[self.rgb_top : self.rgb_top + h, left : left + w] = cv2.resize(
-                rgb, (w, h), interpolation=cv2.INTER_LINEAR
-            )
+        self.draw_header(image, index, time_s)
+        self.draw_rgb(image, rows.get(self.settings.rgb_key))
         for k, key in enumerate(self.settings.tactile_keys):
-            paint_pads(self._strip(image, k), rows[key], self.scale, self.layout)
+            self.draw_pads(image, k, rows[key])
+
+    def draw_header(self, image: np.ndarray, index: int, time_s: float) -> None:
+        """The header text, over what :attr:`base` has in :attr:`header_box` (and never outside it)."""
+        text = f"{self.name}   frame {index + 1}/{self.n_frames}   t {time_s:.3f} s"
+        put_label(image[: self.rgb_top], text, MARGIN_PX, 14)
+
+    def draw_rgb(self, image: np.ndarray, rgb: np.ndarray | None) -> None:
+        """The RGB frame, all of :attr:`rgb_box`."""
+        if self.rgb_box is not None and rgb is not None:
+            top, left, bottom, right = self.rgb_box
+            tile = image[top:bottom, left:right]  # resized straight into the picture
+            cv2.resize(rgb, (right - left, bottom - top), dst=tile, interpolation=cv2.INTER_LINEAR)
+
+    def draw_pads(self, image: np.ndarray, key_index: int, frame: np.ndarray) -> None:
+        """Tactile key ``key_index``'s heat maps, in :meth:`pads_box` (the gap left as it is)."""
+        paint_pads(self._strip(image, key_index), frame, self.scale, self.layout)
 
 
 @dataclass
@@ -278,10 +310,14 @@ class EpisodeView:
     def frame(self, index: int, rows: dict[str, np.ndarray]) -> np.ndarray:
         """The whole picture of frame ``index`` (``rows``: that frame's row of each read key)."""
         image = self.base.copy()
-        self.canvas.draw(image, index, float(self.times[index] - self.times[0]), rows)
+        self.canvas.draw(image, index, self.time_s(index), rows)
         x = int(self.chart.x(index))
         image[self.canvas.body_height :, x : x + CURSOR_PX] = CURSOR_COLOUR
         return image
+
+    def time_s(self, index: int) -> float:
+        """Seconds from the episode's first frame to frame ``index``."""
+        return float(self.times[index] - self.times[0])
 
     def report(self, output: Path, data: str, frames_drawn: int) -> ViewReport:
         return ViewReport(
@@ -298,6 +334,53 @@ class EpisodeView:
         )
 
 
+class LiveCanvas:
+    """The video's picture, kept from one frame to the next: each frame repaints only what changes
+    and names those regions, so the encoder converts only them — the header row, the RGB frame, a
+    key's heat maps when its row differs from the previous frame's (a 23 Hz tactile stream matched to
+    60 fps frames repeats each sample 2–3 times), the chart's cursor when it moves. Pixel for pixel
+    the picture :meth:`EpisodeView.frame` draws (tests compare every frame)."""
+
+    def __init__(self, view: EpisodeView):
+        self.view, self.canvas = view, view.canvas
+        self.image = view.base.copy()
+        self.chart_top = view.canvas.body_height
+        self.cursor_xs = [int(x) for x in view.chart.x(np.arange(view.source.n_frames))]
+        self._cursor: int | None = None  # where the cursor is drawn now
+        self._shown: dict[str, np.ndarray] = {}  # each tactile key's row on the picture now
+
+    def draw(self, index: int, rows: dict[str, np.ndarray]) -> list[Box]:
+        """Make :attr:`image` the picture of frame ``index``; returns the regions that changed."""
+        image, canvas = self.image, self.canvas
+        top, left, bottom, right = canvas.header_box
+        image[top:bottom, left:right] = self.view.base[top:bottom, left:right]
+        canvas.draw_header(image, index, self.view.time_s(index))
+        changed = [canvas.header_box]
+        if canvas.rgb_box is not None:
+            canvas.draw_rgb(image, rows[self.view.settings.rgb_key])
+            changed.append(canvas.rgb_box)
+        for k, key in enumerate(self.view.settings.tactile_keys):
+            shown = self._shown.get(key)
+            if shown is None or not np.array_equal(shown, rows[key]):  # NaN: never equal, repainted
+                canvas.draw_pads(image, k, rows[key])
+                changed.append(canvas.pads_box(k))
+                self._shown[key] = rows[key].copy()
+        changed.extend(self._move_cursor(self.cursor_xs[index]))
+        return changed
+
+    def _move_cursor(self, x: int) -> list[Box]:
+        """The cursor from where it is to column ``x``; one region over both (frames come in order:
+        the cursor steps right by the chart's width over the episode's frames, a pixel or two)."""
+        if x == self._cursor:
+            return []
+        image, old = self.image, x if self._cursor is None else self._cursor
+        chart = np.s_[self.chart_top :, old : old + CURSOR_PX]
+        image[chart] = self.view.base[chart]
+        image[self.chart_top :, x : x + CURSOR_PX] = CURSOR_COLOUR
+        self._cursor = x
+        return [(self.chart_top, min(old, x), image.shape[0], max(old, x) + CURSOR_PX)]
+
+
 def _rows_of(block: dict[str, np.ndarray], k: int) -> dict[str, np.ndarray]:
     return {key: rows[k] for key, rows in block.items()}
 
@@ -310,11 +393,13 @@ def write_video(view: EpisodeView, out: Path, progress: ViewProgress | None = No
     n = view.source.n_frames
     blocks = view.source.blocks(view.read_keys, view.settings.block_rows)
     index = 0
-    size = (view.canvas.width, view.canvas.body_height + view.chart.height)
-    with Mp4Writer(out, fps=view.fps, width=size[0], height=size[1]) as writer:
+    live = LiveCanvas(view)
+    height, width = live.image.shape[:2]
+    with Mp4Writer(out, fps=view.fps, width=width, height=height) as writer:
         for block in blocks:
             for k in range(len(next(iter(block.values())))):
-                writer.write(view.frame(index, _rows_of(block, k)))
+                changed = live.draw(index, _rows_of(block, k))
+                writer.write(live.image, changed)
                 index += 1
             if progress:
                 progress(index, n)
@@ -336,8 +421,7 @@ def write_contact_sheet(view: EpisodeView, out: Path, progress: ViewProgress | N
     for block in view.source.blocks(view.read_keys, view.settings.block_rows):
         for k in range(len(next(iter(block.values())))):
             if index in wanted:
-                time_s = float(view.times[index] - view.times[0])
-                tiles[index] = view.canvas.body(index, time_s, _rows_of(block, k))
+                tiles[index] = view.canvas.body(index, view.time_s(index), _rows_of(block, k))
                 put_label(tiles[index], str(chosen.index(index) + 1), view.canvas.width - 20, 14, scale=0.5)
                 if progress:
                     progress(len(tiles), len(chosen))
@@ -392,6 +476,7 @@ __all__ = [
     "EpisodeCanvas",
     "EpisodeSummary",
     "EpisodeView",
+    "LiveCanvas",
     "StripChart",
     "ViewReport",
     "ViewSettings",
