@@ -193,3 +193,16 @@ def test_a_span_starting_before_the_second_keyframe_is_decoded_from_the_start(tm
     with FrameReader(info, size=32) as reader:
         assert [f.index for f in reader.frames(7, 12)] == list(range(7, 12))
         assert reader.skipped == 7
+
+
+def test_after_a_seek_frames_whose_stamps_are_unlisted_are_counted_from_the_start(tmp_path: Path) -> None:
+    info = probe_video(write_short_gop_mp4(tmp_path / "gop.mp4", n_frames=48, gop=10))
+    shifted = dataclasses.replace(info, pts=info.pts + 1)  # the demuxer's list no longer matches
+    with FrameReader(shifted, size=32) as reader:
+        late = [(f.index, f.image) for f in reader.frames(25, 37)]
+        assert reader.skipped == 25  # fell back to decoding from the first frame
+    with FrameReader(info, size=32) as reader:
+        whole = [f.image for f in reader.frames(0, 37)][25:]
+    assert [i for i, _ in late] == list(range(25, 37))
+    for (_, a), b in zip(late, whole, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -286,16 +286,6 @@ class FrameReader:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _seek_start(self, frame_start: int) -> int:
-        """Seek to the last keyframe at or before ``frame_start``; returns its index (0: no seek)."""
-        keyframes = self.info.keyframes
-        before = keyframes[keyframes <= frame_start]
-        if frame_start <= 0 or not len(before) or before[-1] == 0:
-            return 0
-        start = int(before[-1])
-        self._container.seek(int(self.info.pts[start]), stream=self._stream, backward=True, any_frame=False)
-        return start
-
     def decoded(self, frame_start: int, frame_stop: int) -> Iterator[tuple[int, av.VideoFrame]]:
         """The decoded frames ``frame_start`` to ``frame_stop - 1`` with their indices, as
         the decoder hands them out (no conversion): for readers that want the planes themselves.
