@@ -283,15 +283,29 @@ def tactile_latency(
     if why:
         return LagFit.undetermined(why)
     keep = reference.covers(times, window)
-    times, squeeze = times[keep], squeeze[keep]
-    segments = contact_segments(times, squeeze)
+    return _isotonic_fit(
+        times[keep], squeeze[keep], reference, window, accept, "no squeeze felt by both pads"
+    )
+
+
+def _isotonic_fit(
+    times: np.ndarray,
+    signal: np.ndarray,
+    reference: Reference,
+    window: LagWindow,
+    accept: Acceptance,
+    no_contact: str,
+) -> LagFit:
+    """The lag at which ``signal`` (normalised pressure at ``times``) is a monotone function of the
+    width, over its contacts; undetermined (``no_contact`` …) without enough of them."""
+    segments = contact_segments(times, signal)
     n = int(sum(len(s) for s in segments))
     if not segments:
-        return LagFit.undetermined("no squeeze felt by both pads inside the robot log")
+        return LagFit.undetermined(f"{no_contact} inside the robot log")
     if n < MIN_TACTILE_SAMPLES:
         return LagFit.undetermined(f"too few samples ({n} tactile samples around contacts)")
     fine = LagWindow(window.centre_s, window.search_s, window.coarse_step_s, TACTILE_WINDOW_FINE_S, 0.001)
-    return search_lag(IsotonicLagCost(times, squeeze, segments, reference), fine, accept)
+    return search_lag(IsotonicLagCost(times, signal, segments, reference), fine, accept)
 
 
 def pad_latency(
@@ -310,15 +324,9 @@ def pad_latency(
     if why:
         return LagFit.undetermined(why)
     keep = reference.covers(pad_s, window)
-    times, pressure = np.asarray(pad_s)[keep], pressure[keep]
-    segments = contact_segments(times, pressure)
-    n = int(sum(len(s) for s in segments))
-    if not segments:
-        return LagFit.undetermined("no contact on this pad inside the robot log")
-    if n < MIN_TACTILE_SAMPLES:
-        return LagFit.undetermined(f"too few samples ({n} tactile samples around contacts)")
-    fine = LagWindow(window.centre_s, window.search_s, window.coarse_step_s, TACTILE_WINDOW_FINE_S, 0.001)
-    return search_lag(IsotonicLagCost(times, pressure, segments, reference), fine, accept)
+    return _isotonic_fit(
+        np.asarray(pad_s)[keep], pressure[keep], reference, window, accept, "no contact on this pad"
+    )
 
 
 PAD_DIFFERENCE_S = 0.005
