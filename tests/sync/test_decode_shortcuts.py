@@ -45,11 +45,18 @@ def _reencode_with_short_gop(path: Path) -> None:
     source.unlink()
 
 
-@pytest.fixture(scope="module")
-def late_start(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One example episode whose robot log starts 1 s after its video, which has short GOPs."""
+@pytest.fixture(
+    scope="module",
+    params=[(640, 480, 3.0), (1920, 1080, 2.0)],
+    ids=["example-640x480", "1080p"],
+)
+def late_start(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
+    """One example episode whose robot log starts 1 s after its video, which has short GOPs: at the
+    example data's size and at 1080p (where the tag search box is narrower than the frame)."""
+    width, height, seconds = request.param
     raw = tmp_path_factory.mktemp("late") / "raw"
-    generate_raw_dataset(raw, DemoConfig(n_episodes=1, duration_s=3.0, seed=4))
+    config = DemoConfig(n_episodes=1, duration_s=seconds, width=width, height=height, seed=4)
+    generate_raw_dataset(raw, config)
     folder = raw / "episode_000"
     _reencode_with_short_gop(folder / "rgb.mp4")
     robot = folder / "robot.csv"
