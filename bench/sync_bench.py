@@ -129,7 +129,7 @@ def stage_times(raw: Path, n_frames: int = 90) -> tuple[StageTimes, float]:
             if len(frames) == n_frames:
                 break
         decode = (time.perf_counter() - started) / len(frames)
-    reader = FrameReader(episode.video, size=224, luma_factor=None)
+    reader = FrameReader(episode.video, size=224)
     started = time.perf_counter()
     images = [reader._converter(i, f).image for i, f in enumerate(frames)]
     crop_resize = (time.perf_counter() - started) / len(frames)
@@ -257,7 +257,8 @@ def whole_process(seconds: float, rounds: int, cache: Path) -> None:
         bare = bare_decode_fps(videos)
         busy = LAST_CORES_BUSY["decode"]
         wall = felt_sync_process(raw, out)
-        frames = ReplayBuffer.open(out).n_steps
+        with ReplayBuffer.open(out) as rb:
+            frames = rb.n_steps
         decode_cpu = busy / bare * 1000  # ms of CPU per decoded frame
         # The bound: decoding plus the per-frame work spread over the cores the bare decode keeps
         # busy (or, looser, over every usable core), plus the start-up floor on top.

@@ -12,10 +12,13 @@ import numpy as np
 import pytest
 
 from feltcli.base.errors import InputError
+from feltcli.frames.cleanup import CropBox, TagSearch
 from feltcli.frames.video import FrameReader, VideoInfo, estimate_frame_count, frame_times, probe_video
 
 WIDTH, HEIGHT, FPS, N_FRAMES = 96, 64, 30, 12
 GREEN, BLUE, RED = (0, 200, 0), (0, 0, 200), (200, 0, 0)
+# the crop widened past the frame's edges: the whole frame's luma, halved once
+WHOLE_FRAME_LUMA = TagSearch.around(CropBox.centered(WIDTH, HEIGHT), WIDTH, HEIGHT, factor=2, margin=1.0)
 
 
 def frame_image(i: int) -> np.ndarray:
@@ -86,7 +89,7 @@ def test_frames_come_in_order_cropped_to_the_centre_square_and_resized(video: Pa
 
 def test_reduced_luma_for_tag_detection(video: Path) -> None:
     info = probe_video(video)
-    with FrameReader(info, size=32, luma_factor=2) as reader:
+    with FrameReader(info, size=32, luma_search=WHOLE_FRAME_LUMA) as reader:
         frame = next(reader.frames(0, 1))
     assert (
         frame.luma is not None
@@ -103,9 +106,9 @@ def test_map_frames_in_worker_threads_equals_the_serial_path_in_order(video: Pat
         threads.add(threading.current_thread().name)
         return frame.index, frame.image.copy(), frame.luma.copy()
 
-    with FrameReader(info, size=32, luma_factor=2) as reader:
+    with FrameReader(info, size=32, luma_search=WHOLE_FRAME_LUMA) as reader:
         serial = list(reader.map_frames(2, 11, grey, workers=1))
-    with FrameReader(info, size=32, luma_factor=2) as reader:
+    with FrameReader(info, size=32, luma_search=WHOLE_FRAME_LUMA) as reader:
         pooled = list(reader.map_frames(2, 11, grey, workers=3))
     assert [i for i, _, _ in pooled] == list(range(2, 11))
     for (_, image_a, luma_a), (_, image_b, luma_b) in zip(serial, pooled, strict=True):

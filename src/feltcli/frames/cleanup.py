@@ -288,7 +288,11 @@ _RING_KERNEL = np.ones((5, 5), dtype=np.uint8)
 
 
 class FrameCleaner:
-    """Per-episode clean-up of output frames: paint out the fixed mask, then inpaint detected tags."""
+    """Per-episode clean-up of output frames: paint out the fixed mask, then inpaint detected tags.
+
+    The luma handed to :meth:`clean` is the detector's :class:`TagSearch` box, or, for a detector
+    without one, the whole frame reduced by ``detect_factor`` (default 1).
+    """
 
     def __init__(
         self,
@@ -297,7 +301,7 @@ class FrameCleaner:
         *,
         keep_mask: np.ndarray | None = None,
         detector: TagDetector | None = None,
-        detect_factor: int = 1,
+        detect_factor: int | None = None,
         enlarge: float = TAG_ENLARGE,
         method: str = "fill",
     ):
@@ -333,8 +337,7 @@ class FrameCleaner:
             np.bitwise_and(image, self._keep_bits, out=image)
         if self.detector is None or luma_reduced is None:
             return 0
-        search = self.detector.search  # a detector with its own search box knows its factor
-        quads = self.detector.detect(luma_reduced, None if search is not None else self.detect_factor)
+        quads = self.detector.detect(luma_reduced, self.detect_factor)
         if not quads:
             return 0
         return inpaint_quads(

@@ -22,7 +22,7 @@ import numpy as np
 
 from feltcli.base.errors import InputError
 from feltcli.base.prefetch import Prefetch
-from feltcli.frames.cleanup import CropBox, TagSearch, halve
+from feltcli.frames.cleanup import CropBox, TagSearch
 
 T = TypeVar("T")
 
@@ -185,24 +185,16 @@ class DecodedFrame:
 
     index: int
     image: np.ndarray  # (size, size, 3) uint8 RGB
-    luma: np.ndarray | None  # the reduced luma (of the tag search box, else of the whole frame), or None
+    luma: np.ndarray | None  # the reduced luma of the tag search box, or None
 
 
 class _FrameConverter:
     """Crop + area resize (one FFmpeg filter graph) and the reduced luma, for one thread at a time."""
 
-    def __init__(
-        self,
-        info: VideoInfo,
-        size: int,
-        luma_factor: int | None,
-        time_base: Fraction,
-        luma_search: TagSearch | None = None,
-    ):
+    def __init__(self, info: VideoInfo, size: int, time_base: Fraction, luma_search: TagSearch | None):
         self.info = info
         self.size = size
         self.crop = CropBox.centered(info.width, info.height)
-        self.luma_factor = luma_factor
         self.luma_search = luma_search
         self.time_base = time_base
         self._graph: av.filter.Graph | None = None
@@ -228,8 +220,6 @@ class _FrameConverter:
         luma = None
         if self.luma_search is not None:
             luma = self.luma_search.reduce(luma_plane(frame))
-        elif self.luma_factor is not None:
-            luma = halve(luma_plane(frame), self.luma_factor.bit_length() - 1)
         return DecodedFrame(index=index, image=image, luma=luma)
 
 
@@ -247,15 +237,12 @@ class FrameReader:
         info: VideoInfo,
         *,
         size: int,
-        luma_factor: int | None = None,
         luma_search: TagSearch | None = None,
         threads: int = 0,
     ):
-        """``luma_search``: hand out the reduced luma of that box (tag detection); ``luma_factor``:
-        of the whole frame reduced by that factor; neither: no luma."""
+        """``luma_search``: also hand out the reduced luma of that box (tag detection)."""
         self.info = info
         self.size = size
-        self.luma_factor = luma_factor
         self.luma_search = luma_search
         self.threads = threads
         self._container: av.container.InputContainer | None = None
@@ -273,9 +260,7 @@ class FrameReader:
         self._stream.thread_count = self.threads
 
     def _new_converter(self) -> _FrameConverter:
-        return _FrameConverter(
-            self.info, self.size, self.luma_factor, self._stream.time_base, self.luma_search
-        )
+        return _FrameConverter(self.info, self.size, self._stream.time_base, self.luma_search)
 
     def close(self) -> None:
         self._container.close()
