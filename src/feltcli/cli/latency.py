@@ -46,9 +46,6 @@ def _table(report: LatencyReport) -> Table:
     return table
 
 
-CLOCK_SETTINGS = {"timecode": "camera_clock_offset_s", "qr": "qr_latency_s"}
-
-
 def _pads_table(report: LatencyReport) -> Table:
     """Per episode: the frame clock sync times it by, and each pad's own latency."""
     table = Table(title="clocks and pads", title_justify="left")
@@ -111,8 +108,7 @@ def _capture_lines(report: LatencyReport) -> list[str]:
         lo, hi = pool.value.ci95_s or (0.0, 0.0)
         lines.append(f"  → {pool.flag} {pool.value.estimate_s:.3f}, 95% [{lo:.3f}, {hi:.3f}]")
         if pool.set_in_meta:
-            key = CLOCK_SETTINGS[family]
-            lines.append(f"  ({pool.set_in_meta} episodes set {key} in meta.json, which wins)")
+            lines.append(f"  ({pool.set_in_meta} episodes set {pool.setting} in meta.json, which wins)")
     return lines
 
 

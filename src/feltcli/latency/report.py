@@ -174,6 +174,11 @@ class ClockPool:
     def flag(self) -> str:
         return CLOCK_FLAGS[self.family]
 
+    @property
+    def setting(self) -> str:
+        """The SyncSettings field / meta.json key :attr:`flag` sets."""
+        return CLOCK_SETTINGS[self.family]
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "clocks": list(self.clocks),

@@ -31,7 +31,7 @@ from feltcli.latency.features import FeatureSettings, frame_features
 from feltcli.latency.report import EpisodeLatency, LatencyReport, RgbClock
 from feltcli.latency.search import Acceptance, LagFit, LagWindow
 from feltcli.raw.episode import RawEpisode, find_episodes
-from feltcli.raw.session import SharedStreams, lacks_own_streams, shared_files
+from feltcli.raw.session import SharedStreams, needs_shared_streams
 from feltcli.sync.episode import EpisodeInputs, SyncSettings, read_episode
 from feltcli.sync.frame_clock import ClockOptions
 from feltcli.sync.timeline import check_stream_times
@@ -184,7 +184,7 @@ def measure_latencies(
     with tempfile.TemporaryDirectory(prefix="felt-latency-session-") as cache:
         # the session's shared streams, parsed once as sync does (outside RAW_DIR)
         shared = None
-        if any(lacks_own_streams(raw.folder) for raw in todo) and any(shared_files(raw_dir)):
+        if needs_shared_streams(raw_dir, [raw.folder for raw in todo]):
             shared = SharedStreams.prepare(raw_dir, cache)
         ordered = _measure_all(todo, settings, shared, workers, on_episode)
     return LatencyReport.pool(

@@ -13,6 +13,7 @@ process or a worker process — maps read-only and cuts with a binary search (:m
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,6 +45,12 @@ def lacks_own_streams(episode_folder: Path) -> bool:
     """Whether an episode folder has no tactile or no robot file of its own (it needs the session's)."""
     has = [any((episode_folder / n).is_file() for n in names) for names in (TACTILE_FILES, ROBOT_FILES)]
     return not all(has)
+
+
+def needs_shared_streams(raw_dir: str | Path, episode_folders: Iterable[Path]) -> bool:
+    """Whether some of these episodes lack a stream of their own and ``raw_dir``'s root has shared
+    files to give them: when :meth:`SharedStreams.prepare` is worth running."""
+    return any(lacks_own_streams(folder) for folder in episode_folders) and any(shared_files(raw_dir))
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from feltcli.base.outputs import check_no_overlap
 from feltcli.frames.video import estimate_frame_count
 from feltcli.lerobot.input_kind import require_kind
 from feltcli.raw.episode import RawEpisode, find_episodes
-from feltcli.raw.session import SharedStreams, lacks_own_streams, shared_files
+from feltcli.raw.session import SharedStreams, needs_shared_streams
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.episode import (
     LATENCY_FLAGS,
@@ -186,7 +186,7 @@ def _write_episodes(
     spill_dir: Path | None = None
     shared_dir: Path | None = None
     try:
-        if any(lacks_own_streams(raw.folder) for _, raw in todo) and any(shared_files(raw_dir)):
+        if needs_shared_streams(raw_dir, [raw.folder for _, raw in todo]):
             shared_dir = new_spill_folder(output)  # parsed session streams: beside the output, never in raw/
             options = dataclasses.replace(options, shared=SharedStreams.prepare(raw_dir, shared_dir))
         with FrameEstimates(out, [raw for _, raw in todo]):

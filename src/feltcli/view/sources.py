@@ -24,7 +24,7 @@ from feltcli.base.errors import ConfigError, InputError
 from feltcli.base.prefetch import Prefetch
 from feltcli.lerobot.readers import Readable, open_readable
 from feltcli.raw.episode import RawEpisode
-from feltcli.raw.session import SharedStreams, lacks_own_streams, shared_files
+from feltcli.raw.session import SharedStreams, needs_shared_streams
 from feltcli.sync.episode import PreparedEpisode, SyncSettings, episode_blocks, prepare_episode
 
 DEFAULT_FPS = 60.0
@@ -147,7 +147,7 @@ def _prepare(folder: Path, settings: SyncSettings) -> PreparedEpisode:
     """The episode aligned as `felt sync` aligns it; one without its own tactile / robot file reads
     the session's at the raw folder's root, parsed into a temporary folder (never into raw/)."""
     raw = RawEpisode(folder.name, folder)
-    if not (lacks_own_streams(folder) and any(shared_files(folder.parent))):
+    if not needs_shared_streams(folder.parent, [folder]):
         return prepare_episode(raw, settings)
     with tempfile.TemporaryDirectory(prefix="felt-view-session-") as cache:
         shared = SharedStreams.prepare(folder.parent, cache)
