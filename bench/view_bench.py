@@ -6,10 +6,13 @@ same run.
   decode from the store (``ReplayBuffer.read`` in blocks, nothing else). Target ≥ 0.5. The whole
   command (both passes, opening the store) is reported too, and the same write with every picture
   redrawn whole and converted whole (``EpisodeView.frame``, as before the video drew in place):
-  the before / after of drawing in place, in the same run. Rounds alternate; medians.
+  the before / after of drawing in place, in the same run. The bound, in the same run: the same
+  read beside the same encoder fed pictures drawn beforehand (nothing drawn or converted while it
+  runs): no viewer that decodes these frames and encodes this picture with this x264 preset can
+  beat it on the same cores. Rounds alternate; medians.
 - **inspect --content**: wall time of ``python -m feltcli inspect STORE --content --json -`` (a fresh
   process: imports, opening the store, every episode's tactile key, gripper width, timestamps and RGB
-  chunk comparisons). Target < 2 s.
+  chunk comparisons). Target < 2 s. Its floor, in the same run: a fresh ``python -c "import zarr"``.
 
     python bench/view_bench.py                     # builds the example dataset (6 × 8 s) once
     python bench/view_bench.py --store demo/out.zarr --rounds 5
@@ -26,15 +29,19 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
+
+import av
+import numpy as np
 
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from feltcli.view import outputs
 from feltcli.view.content import content_report
-from feltcli.view.episode_video import EpisodeView, ViewSettings, write_video
-from feltcli.view.outputs import Mp4Writer
+from feltcli.view.episode_video import EpisodeView, LiveCanvas, ViewSettings, write_video
+from feltcli.view.outputs import I420Frame, Mp4Writer
 from feltcli.view.sources import open_source
 
 BLOCK = 64
@@ -77,14 +84,52 @@ def full_redraw_rate(store: Path, episode: int, out: Path) -> float:
     size = {"width": view.canvas.width, "height": view.canvas.body_height + view.chart.height}
     with Mp4Writer(out, fps=view.fps, **size) as writer:
         index = 0
+        for rows in _rows(view):
+            writer.write(view.frame(index, rows))
+            index += 1
+    seconds = time.perf_counter() - started
+    view.source.close()
+    out.unlink()
+    return index / seconds
+
+
+FLOOR_FRAMES = 600
+"""Pictures held in memory for the floor run (an episode longer than this cycles through them)."""
+
+
+def floor_rate(store: Path, episode: int, out: Path) -> float:
+    """Frames/s of the MP4 write with nothing drawn: the episode's pictures are drawn and converted
+    to ``yuv420p`` beforehand, then the same read (look-ahead thread, same blocks) runs beside the
+    same encoder fed those frames. What any viewer that decodes these frames and encodes this
+    picture with this x264 preset cannot beat, measured with the same cores busy."""
+    view = EpisodeView(open_source(store, episode), ViewSettings())
+    live = LiveCanvas(view)
+    height, width = live.image.shape[:2]
+    frames: list[av.VideoFrame] = []
+    for index, rows in enumerate(_rows(view)):
+        if index == FLOOR_FRAMES:
+            break
+        live.draw(index, rows)
+        picture = I420Frame(width, height)
+        picture.update(live.image)
+        frames.append(picture.frame)
+    started = time.perf_counter()
+    index = 0
+    with Mp4Writer(out, fps=view.fps, width=width, height=height) as writer:
         for block in view.source.blocks(view.read_keys, ViewSettings().block_rows):
-            for k in range(len(block[view.read_keys[0]])):
-                writer.write(view.frame(index, {key: rows[k] for key, rows in block.items()}))
+            for _ in range(len(block[view.read_keys[0]])):
+                writer.write_frame(frames[index % len(frames)])
                 index += 1
     seconds = time.perf_counter() - started
     view.source.close()
     out.unlink()
     return index / seconds
+
+
+def _rows(view: EpisodeView) -> Iterator[dict[str, np.ndarray]]:
+    for block in view.source.blocks(view.read_keys, ViewSettings().block_rows):
+        for k in range(len(block[view.read_keys[0]])):
+            yield {key: rows[k] for key, rows in block.items()}
 
 
 def inspect_seconds(store: Path, *extra: str) -> tuple[float, float]:
@@ -101,6 +146,14 @@ def inspect_seconds(store: Path, *extra: str) -> tuple[float, float]:
             print(f"note: the example dataset has flags {flags}", file=sys.stderr)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return seconds, cpu
+
+
+def zarr_import_seconds() -> float:
+    """Wall seconds of a fresh ``python -c "import zarr"``: the floor of any command that reads a
+    Zarr store with zarr-python (the interpreter, numpy and zarr's own imports)."""
+    started = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import zarr"], check=True, timeout=300)
+    return time.perf_counter() - started
 
 
 def content_seconds(store: Path) -> float:
@@ -122,16 +175,18 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="felt-view-bench-") as tmp:
         work = Path(tmp)
         store = args.store or example_store(work)
-        decode, write, whole, redraw, inspect, plain, content = [], [], [], [], [], [], []
+        decode, write, whole, redraw, floor, inspect, plain, content, floor_s = ([] for _ in range(9))
         for _ in range(args.rounds):
             decode.append(decode_rate(store, args.episode))
             w, a = view_rates(store, args.episode, work / "bench.mp4")
             write.append(w)
             whole.append(a)
+            floor.append(floor_rate(store, args.episode, work / "bench.mp4"))
             redraw.append(full_redraw_rate(store, args.episode, work / "bench.mp4"))
             inspect.append(inspect_seconds(store, "--content"))
             plain.append(inspect_seconds(store))
             content.append(content_seconds(store))
+            floor_s.append(zarr_import_seconds())
         med = statistics.median
         print(f"store {store}, episode {args.episode}, {args.rounds} rounds (medians)")
         print(f"x264 threads {args.x264_threads or 'auto'}")
@@ -144,12 +199,18 @@ def main(argv: list[str] | None = None) -> None:
             ("felt view (MP4 write)", write, " (>= 0.5)"),
             ("felt view (whole command)", whole, ""),
             ("full redraws (reference)", redraw, ""),
+            ("floor: nothing drawn", floor, " (the bound)"),
         ]:
             line(name, med(rates), f"  ratio {med(rates) / med(decode):.2f}{target}")
         per_round = sorted(round(w / d, 2) for w, d in zip(write, decode, strict=True))
         print(f"MP4 write / decode, each round: {', '.join(map(str, per_round))}")
+        print(f"MP4 write / floor: {med(write) / med(floor):.2f} (how much of the bound is reached)")
         wall, cpu = med([w for w, _ in inspect]), med([c for _, c in inspect])
-        print(f"felt inspect --content    {wall:8.2f} s wall, {cpu:.2f} s CPU   (< 2 s)")
+        zarr_s = med(floor_s)
+        print(
+            f"felt inspect --content    {wall:8.2f} s wall, {cpu:.2f} s CPU   (< 2 s)"
+            f"  {wall / zarr_s:.1f}× a bare `import zarr` ({zarr_s:.2f} s, the floor)"
+        )
         wall, cpu = med([w for w, _ in plain]), med([c for _, c in plain])
         print(f"felt inspect (no content) {wall:8.2f} s wall, {cpu:.2f} s CPU")
         print(f"content_report in-process {med(content):8.2f} s")

@@ -17,6 +17,7 @@ from feltcli.cli import main
 from feltcli.view.episode_video import (
     CURSOR_COLOUR,
     MARGIN_PX,
+    EpisodeCanvas,
     EpisodeView,
     LiveCanvas,
     ViewSettings,
@@ -149,6 +150,22 @@ def test_the_video_is_the_one_the_full_redraws_encode_to(store: Path, tmp_path: 
     for index, (a, b, picture) in enumerate(zip(live, reference, pictures, strict=True)):
         np.testing.assert_array_equal(a, b, err_msg=f"frame {index}")
         assert np.abs(a.astype(int) - picture).mean() < 3, index  # and it looks like the picture
+
+
+def test_the_rgb_frame_is_shown_pixel_for_pixel_never_enlarged_and_in_proportion(store: Path) -> None:
+    view = _view(store)
+    source = open_source(store, 1)
+    block = next(source.blocks(view.read_keys, N))
+    picture = view.frame(KNOWN, {k: v[KNOWN] for k, v in block.items()})
+    top, left, bottom, right = view.canvas.rgb_box
+    np.testing.assert_array_equal(picture[top:bottom, left:right], block["camera0_rgb"][KNOWN])  # 32 × 32
+
+    def size(shape: tuple[int, int, int]) -> tuple[int, int]:
+        return EpisodeCanvas("e", 1, shape, ViewSettings(), ColourScale()).rgb_size
+
+    assert size((224, 224, 3)) == (224, 224)  # felt sync's frames as they are
+    assert size((480, 640, 3)) == (384, 288)  # taller than rgb_px: fitted to it
+    assert size((224, 1056, 3)) == (528, 112)  # wider than the canvas: fitted to its width, 4.7 : 1 kept
 
 
 def test_extra_keys_get_their_own_strip_on_the_same_scale(store: Path) -> None:

@@ -52,7 +52,7 @@ class ViewSettings:
     tactile_key: str = DEFAULT_TACTILE_KEY
     extra_keys: tuple[str, ...] = ()  # more tactile-shaped keys, e.g. a generated camera0_tactile_pred
     cell_px: int = 8  # one tactile cell is a cell_px square
-    rgb_px: int = 288  # height of the RGB frame on the canvas
+    rgb_px: int = 288  # the RGB frame's largest height on the canvas (a smaller frame: its own size)
     chart_px: int = 120
     frames: int = 8  # frames on a contact sheet
     sheet_columns: int = 4
@@ -190,10 +190,13 @@ class EpisodeCanvas:
             label_pads(self._strip(self.base, k), self.layout, title=key)
 
     def _fit(self, rgb_shape: tuple[int, ...]) -> tuple[int, int]:
+        """``(width, height)`` of the RGB frame on the canvas: the stored pixels one for one, never
+        enlarged, never out of proportion. felt sync's 224 × 224 frames are shown as they are (nothing
+        smoothed in, and ≈ 40 % fewer pixels to encode than at 288); a taller frame (a LeRobot
+        dataset's 480 × 640) is fitted to ``rgb_px``, a wider one to the canvas's width."""
         height, width = rgb_shape[:2]
-        out_h = self.settings.rgb_px
-        out_w = min(self.width - 2 * MARGIN_PX, round(width * out_h / height))
-        return out_w, out_h
+        scale = min(1.0, self.settings.rgb_px / height, (self.width - 2 * MARGIN_PX) / width)
+        return max(1, round(width * scale)), max(1, round(height * scale))
 
     def heatmap_top(self, key_index: int) -> int:
         return self.tactile_top + key_index * (self.layout.height + 4)

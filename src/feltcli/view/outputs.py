@@ -140,7 +140,10 @@ class Mp4Writer:
         # OpenCV's BT.601 RGB → I420 is ≈ 0.8 ms a frame cheaper than PyAV's swscale inside encode()
         # (an encoding thread of our own was tried too: slower on 2 cores, beside x264's threads)
         self._frame.update(image, None if self.frames == 0 else changed)
-        frame = self._frame.frame
+        self.write_frame(self._frame.frame)
+
+    def write_frame(self, frame: av.VideoFrame) -> None:
+        """The next frame, already a ``yuv420p`` frame of the writer's size (x264 copies it)."""
         frame.pts = self.frames
         self.frames += 1
         for packet in self._stream.encode(frame):
