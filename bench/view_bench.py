@@ -116,7 +116,7 @@ def floor_rate(store: Path, episode: int, out: Path) -> float:
     started = time.perf_counter()
     index = 0
     with Mp4Writer(out, fps=view.fps, width=width, height=height) as writer:
-        for block in view.source.blocks(view.read_keys, ViewSettings().block_rows):
+        for block in view.source.blocks(view.read_keys, view.settings.block_rows):
             for _ in range(len(block[view.read_keys[0]])):
                 writer.write_frame(frames[index % len(frames)])
                 index += 1
@@ -127,7 +127,7 @@ def floor_rate(store: Path, episode: int, out: Path) -> float:
 
 
 def _rows(view: EpisodeView) -> Iterator[dict[str, np.ndarray]]:
-    for block in view.source.blocks(view.read_keys, ViewSettings().block_rows):
+    for block in view.source.blocks(view.read_keys, view.settings.block_rows):
         for k in range(len(block[view.read_keys[0]])):
             yield {key: rows[k] for key, rows in block.items()}
 
@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="felt-view-bench-") as tmp:
         work = Path(tmp)
         store = args.store or example_store(work)
-        decode, write, whole, redraw, floor, inspect, plain, content, floor_s = ([] for _ in range(9))
+        decode, write, whole, redraw, floor, inspect, plain, content, zarr_import = ([] for _ in range(9))
         for _ in range(args.rounds):
             decode.append(decode_rate(store, args.episode))
             w, a = view_rates(store, args.episode, work / "bench.mp4")
@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> None:
             inspect.append(inspect_seconds(store, "--content"))
             plain.append(inspect_seconds(store))
             content.append(content_seconds(store))
-            floor_s.append(zarr_import_seconds())
+            zarr_import.append(zarr_import_seconds())
         med = statistics.median
         print(f"store {store}, episode {args.episode}, {args.rounds} rounds (medians)")
         print(f"x264 threads {args.x264_threads or 'auto'}")
@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"MP4 write / decode, each round: {', '.join(map(str, per_round))}")
         print(f"MP4 write / floor: {med(write) / med(floor):.2f} (how much of the bound is reached)")
         wall, cpu = med([w for w, _ in inspect]), med([c for _, c in inspect])
-        zarr_s = med(floor_s)
+        zarr_s = med(zarr_import)
         print(
             f"felt inspect --content    {wall:8.2f} s wall, {cpu:.2f} s CPU   (< 2 s)"
             f"  {wall / zarr_s:.1f}× a bare `import zarr` ({zarr_s:.2f} s, the floor)"
