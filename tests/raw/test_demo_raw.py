@@ -13,17 +13,10 @@ import numpy as np
 import pytest
 
 from feltcli.base.errors import ConfigError, FeltError
-from feltcli.raw.demo import (
-    GRIPPER_OPEN_M,
-    LEFT_FINGER_RGB,
-    PAD_COLS,
-    RIGHT_FINGER_RGB,
-    DemoConfig,
-    estimate_gripper_opening,
-    generate_raw_dataset,
-    opening_to_gripper_width_m,
-    sample_episode,
-)
+from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+from feltcli.raw.demo_config import PAD_COLS
+from feltcli.raw.demo_scene import GRIPPER_OPEN_M, LEFT_FINGER_RGB, RIGHT_FINGER_RGB, sample_episode
+from feltcli.raw.demo_video import estimate_gripper_opening, opening_to_gripper_width_m
 
 TINY = DemoConfig(n_episodes=2, duration_s=1.5, width=320, height=240, seed=3)
 TOPIC_L, TOPIC_R = "topic:/tactile_input_left", "topic:/tactile_input_right"

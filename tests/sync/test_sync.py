@@ -24,12 +24,8 @@ from feltcli import ReplayBuffer
 from feltcli.base.errors import StoreError
 from feltcli.cli import main
 from feltcli.frames.cleanup import TagDetector
-from feltcli.raw.demo import (
-    DemoConfig,
-    estimate_gripper_opening,
-    generate_raw_dataset,
-    opening_to_gripper_width_m,
-)
+from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+from feltcli.raw.demo_video import estimate_gripper_opening, opening_to_gripper_width_m
 from feltcli.store.replay_buffer import JOURNAL_FILE
 from feltcli.sync.dataset import OUTPUT_KEYS, SyncProgress, SyncSettings, sync_dataset
 

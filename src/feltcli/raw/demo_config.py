@@ -1,0 +1,115 @@
+"""The example dataset's settings (:class:`DemoConfig`) and their checks: what `examples/make_demo_raw.py`'s
+flags set. The paper's stream rates are the defaults (supplement, "Collection Hardware").
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import av
+
+from feltcli.base.defaults import QR_LATENCY_S, RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
+from feltcli.base.errors import ConfigError
+from feltcli.raw.episode import PAD_SHAPE
+
+# Paper constants (supplement, "Collection Hardware" table; the latencies of "Timestamp Alignment"
+# are base.defaults').
+TACTILE_HZ = 23.0
+ROBOT_HZ = 60.0
+RGB_FPS = 60.0
+PAD_ROWS, PAD_COLS = PAD_SHAPE  # FlexiTac pad: 12 across the finger x 32 along it (paper, "Hardware")
+
+TRUTH_HZ = 240.0  # rate of the regular ground-truth grid in truth.npz
+HOST_CLOCK_BASE_S = 1.7e9  # Unix-like host clock; episode i starts near base + 1000 i
+EPISODE_CLOCK_SPACING_S = 1000.0
+
+EPISODE_NAME = re.compile(r"^episode_\d+$")
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Settings of the example dataset; defaults are small enough for CI and follow the paper's rates."""
+
+    n_episodes: int = 6
+    duration_s: float = 8.0
+    fps: float = RGB_FPS
+    width: int = 640
+    height: int = 480
+    codec: str = "h264"  # "h264" or "hevc" (libx265)
+    tactile_format: str = "json"  # "json" | "npz"
+    robot_format: str = "csv"  # "csv" | "npz"
+    tactile_hz: float = TACTILE_HZ
+    robot_hz: float = ROBOT_HZ
+    rgb_latency_s: float = RGB_LATENCY_S
+    tactile_latency_s: float = TACTILE_LATENCY_S
+    robot_latency_s: float = ROBOT_LATENCY_S
+    tactile_latency_right_s: float | None = None  # the right pad's, where it differs from the left's
+    dropout_episodes: tuple[int, ...] = ()  # episodes that get a 250 ms tactile gap (one pad or both)
+    write_rgb_timestamps: bool = True  # else only meta.json video_start_time (+ PTS)
+    with_mask: bool = True
+    seed: int = 0
+    # Handheld recordings (docs/raw-format.md, "RGB frame times"): how the frames are timed.
+    clock: str = "timestamps"  # timestamps (+ video_start_time) | meta | timecode | qr
+    camera_clock_offset_s: float = 0.0  # timecode: host time = camera clock + this (in meta.json)
+    qr_text: str = "epoch"  # qr: the filmed phone shows "epoch" seconds or "iso" UTC text
+    qr_latency_s: float = QR_LATENCY_S  # qr: the phone shows a time this long before it is filmed
+    iso_times: bool = False  # tactile.json times as ISO-8601 UTC text instead of epoch numbers
+    shared_tactile_episodes: tuple[int, ...] = ()  # their pads go to one session bag at the root
+
+    @property
+    def right_pad_latency_s(self) -> float:
+        """The right pad's true latency (the left pad's is ``tactile_latency_s``)."""
+        right = self.tactile_latency_right_s
+        return self.tactile_latency_s if right is None else right
+
+    @property
+    def frame_clock(self) -> str:
+        """The clock the episodes carry (``timestamps`` without the file is ``meta``)."""
+        return "meta" if self.clock == "timestamps" and not self.write_rgb_timestamps else self.clock
+
+
+DROPOUT_S = 0.250
+
+
+def check_config(config: DemoConfig) -> str:
+    """Validate ``config``; returns the PyAV encoder name for the codec."""
+    if config.n_episodes < 1:
+        raise ConfigError(f"n_episodes must be >= 1, got {config.n_episodes}")
+    if not config.duration_s >= 1.0:
+        raise ConfigError(f"duration_s must be >= 1.0 s (one grasp needs time), got {config.duration_s}")
+    if config.width < 64 or config.height < 64 or config.width % 2 or config.height % 2:
+        raise ConfigError("width and height must be even and >= 64 (yuv420p), "
+                          f"got {config.width}x{config.height}")
+    for name in ("fps", "tactile_hz", "robot_hz"):
+        if not getattr(config, name) > 0:
+            raise ConfigError(f"{name} must be > 0, got {getattr(config, name)}")
+    for name in ("rgb_latency_s", "tactile_latency_s", "robot_latency_s", "right_pad_latency_s"):
+        if not getattr(config, name) >= 0:
+            raise ConfigError(f"{name} must be >= 0, got {getattr(config, name)}")
+    if config.tactile_format not in ("json", "npz"):
+        raise ConfigError(f"tactile_format must be 'json' or 'npz', got {config.tactile_format!r}")
+    if config.robot_format not in ("csv", "npz"):
+        raise ConfigError(f"robot_format must be 'csv' or 'npz', got {config.robot_format!r}")
+    for name in ("dropout_episodes", "shared_tactile_episodes"):
+        bad = [i for i in getattr(config, name) if not 0 <= i < config.n_episodes]
+        if bad:
+            raise ConfigError(f"{name} {bad} are outside 0..{config.n_episodes - 1}")
+    if config.clock not in ("timestamps", "meta", "timecode", "qr"):
+        raise ConfigError(f"clock must be timestamps, meta, timecode or qr, got {config.clock!r}")
+    if config.qr_text not in ("epoch", "iso"):
+        raise ConfigError(f"qr_text must be 'epoch' or 'iso', got {config.qr_text!r}")
+    if config.shared_tactile_episodes and config.tactile_format != "json":
+        raise ConfigError("a session's shared tactile bag is a tactile.json: use tactile_format 'json'")
+    encoders = {"h264": ("libx264", "h264"), "hevc": ("libx265", "hevc")}
+    if config.codec not in encoders:
+        raise ConfigError(f"codec must be 'h264' or 'hevc', got {config.codec!r}")
+    for name in encoders[config.codec]:
+        try:
+            av.codec.Codec(name, "w")
+        except Exception:  # noqa: BLE001 - PyAV raises different errors for unknown and decoder-only codecs
+            continue
+        return name
+    raise ConfigError(f"this PyAV build has no {config.codec} encoder",
+                      hint="use --codec h264, or install a PyAV wheel with libx264/libx265")
+
