@@ -195,23 +195,29 @@ def table(results: dict[str, list[Scores]], zeros: Scores | None) -> str:
     return "\n".join(lines)
 
 
+# What each ordered score loses: lower is better. The energy ratio's target is 1, so a run is better
+# when it is closer to 1 (an ablation at 1.25 is not "better" than the full model at 0.8).
+LOSSES: dict[str, tuple[str, Callable[[float], float]]] = {
+    "energy_ratio": ("|ER - 1|", lambda v: abs(v - 1.0)),
+    "frame_accuracy": ("1 - accuracy", lambda v: 1.0 - v),
+    "panel_asymmetry_error": ("error", lambda v: v),
+    "mae": ("MAE", lambda v: v),
+    "event_f1": ("1 - F1", lambda v: 1.0 - v),
+}
+
+
 def orderings(results: dict[str, list[Scores]]) -> list[str]:
     """For each paper column, MAE and event F1: is the full model better than each ablation?
 
-    "better" / "worse" on the mean over seeds; "within spread" when the means differ by no more
-    than the larger standard deviation over seeds of the two.
+    Each seed's score is turned into its loss first (``LOSSES``: the energy ratio's distance to 1,
+    one minus an accuracy), then "better" / "WORSE" compares the mean losses over seeds, and
+    "within spread" says the mean losses differ by no more than the larger standard deviation over
+    seeds of the two runs' losses.
     """
     if "none" not in results:
         return []
-    closer = {  # is a better than b
-        "energy_ratio": lambda a, b: abs(a - 1) < abs(b - 1),
-        "frame_accuracy": lambda a, b: a > b,
-        "panel_asymmetry_error": lambda a, b: a < b,
-        "mae": lambda a, b: a < b,
-        "event_f1": lambda a, b: a > b,
-    }
     lines = []
-    for name, better in closer.items():
+    for name, (loss_name, loss) in LOSSES.items():
         full = [r.values.get(name, math.nan) for r in results["none"]]
         if not math.isfinite(finite_mean(full)):
             continue
@@ -220,19 +226,23 @@ def orderings(results: dict[str, list[Scores]]) -> list[str]:
             if variant == "none":
                 continue
             other = [r.values.get(name, math.nan) for r in runs]
-            verdicts.append(f"{variant}: {verdict(full, other, better)}")
-        lines.append(f"{name}: " + "; ".join(verdicts))
+            verdicts.append(f"{variant}: {verdict(full, other, loss)}")
+        lines.append(f"{name} (by {loss_name}): " + "; ".join(verdicts))
     return lines
 
 
-def verdict(full: list[float], other: list[float], better: Callable[[float, float], bool]) -> str:
-    a, b = finite_mean(full), finite_mean(other)
-    if not math.isfinite(b):
+def verdict(full: list[float], other: list[float], loss: Callable[[float], float]) -> str:
+    """The full model against one ablation, on the losses of their seeds (lower is better)."""
+    full_loss = [loss(v) for v in full if math.isfinite(v)]
+    other_loss = [loss(v) for v in other if math.isfinite(v)]
+    a, b = finite_mean(full_loss), finite_mean(other_loss)
+    if not (math.isfinite(a) and math.isfinite(b)):
         return "n/a"
-    spread = max(finite_std(full), finite_std(other))
+    spread = max(finite_std(full_loss), finite_std(other_loss))
+    figures = f"({a:.3g} vs {b:.3g}, spread {spread:.2g})"
     if abs(a - b) <= spread:
-        return "within spread"
-    return "full better" if better(a, b) else "full WORSE"
+        return f"within spread {figures}"
+    return f"full better {figures}" if a < b else f"full WORSE {figures}"
 
 
 def finite_std(values: list[float]) -> float:
