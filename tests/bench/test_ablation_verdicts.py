@@ -40,7 +40,7 @@ def test_energy_ratio_closer_to_one_by_more_than_the_spread_is_better(ablation_b
     assert energy_verdict(ablation_bench, [0.6, 0.62, 0.64], [1.1, 1.12, 1.1]).startswith("full WORSE")
 
 
-def test_an_ablation_predicting_zeros_in_some_seeds_is_judged_on_its_distances(ablation_bench: ModuleType) -> None:
+def test_an_ablation_predicting_zeros_in_some_seeds_is_judged_by_distance(ablation_bench: ModuleType) -> None:
     # Seeds at 0 (all zeros) are distance 1; one trained seed at 1.03 is distance 0.03: the mean
     # distance 0.677 against the full model's 0.333, with a spread of 0.56 over the ablation's seeds.
     verdict = energy_verdict(ablation_bench, [1.2, 1.333, 1.466], [0.0, 0.0, 1.03])
