@@ -10,7 +10,7 @@ TORCH_SPEC ?= torch==2.13.0
 ZARR2_VENV ?= .venv-zarr2
 DEMO ?= demo
 
-.PHONY: venv demo test lint bench clean
+.PHONY: venv demo test test-lerobot lint bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,10 +31,30 @@ $(ZARR2_VENV)/.installed:
 demo: venv
 	bash examples/demo.sh $(DEMO) $(VENV)
 
-# pytest's exit code 5 (no tests collected) is turned into a failure on purpose.
+# pytest's exit code 5 (no tests collected) is turned into a failure on purpose; the 15 slowest tests
+# are printed at the end of every run, so growth is seen.
 test: venv $(ZARR2_VENV)/.installed
-	FELT_ZARR2_PYTHON=$(abspath $(ZARR2_VENV))/bin/python $(PY) -m pytest -q; rc=$$?; \
+	FELT_ZARR2_PYTHON=$(abspath $(ZARR2_VENV))/bin/python $(PY) -m pytest -q --durations=15; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
+
+# The real LeRobot 0.4.4 loader on what felt writes, in a side environment (about 6 GB; not part of
+# `make test`). torchcodec needs the system FFmpeg libraries (Debian: apt-get install -y ffmpeg).
+LEROBOT_VENV ?= .venv-lerobot
+LEROBOT_TORCH_SPEC ?= torch==2.14.1 torchvision==0.29.1
+
+$(LEROBOT_VENV)/.installed: requirements/lerobot-side.txt
+	$(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet $(LEROBOT_TORCH_SPEC)
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet --no-deps lerobot==0.4.4
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet -r requirements/lerobot-side.txt
+	touch $@
+
+test-lerobot: venv $(LEROBOT_VENV)/.installed
+	@ldconfig -p 2>/dev/null | grep -q libavcodec || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then apt-get install -y -q ffmpeg >/dev/null; \
+	  else echo "test-lerobot: torchcodec needs the system FFmpeg libraries (apt-get install -y ffmpeg)" >&2; exit 1; fi; }
+	FELT_LEROBOT_PYTHON=$(abspath $(LEROBOT_VENV))/bin/python $(PY) -m pytest -q tests/lerobot/test_lerobot_real_loader.py
 
 lint: venv
 	$(VENV)/bin/ruff check src tests bench examples

@@ -1,7 +1,8 @@
 """The real LeRobot (0.4.4, in a side environment) loads felt's exports and a dataset felt augmented.
 
 Skipped unless ``$FELT_LEROBOT_PYTHON`` names that environment's Python (about 6 GB: not in
-``make test``; recipe in docs/lerobot.md). Runs ``bench/lerobot_real_loader.py``.
+``make test``; ``make test-lerobot`` builds it and runs this, docs/lerobot.md). Runs
+``bench/lerobot_real_loader.py``.
 """
 
 from __future__ import annotations
