@@ -14,14 +14,8 @@ import typer
 
 from feltcli import __version__
 from feltcli.base import defaults
-from feltcli.cli import app, main
-
-
-def run_felt(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exit_info:
-        main(args)
-    out, err = capsys.readouterr()
-    return int(exit_info.value.code or 0), out, err
+from feltcli.cli import app
+from helpers.cli import run_felt
 
 
 def test_help_lists_every_command(capsys: pytest.CaptureFixture[str]) -> None:
@@ -72,9 +66,7 @@ def test_felt_alone_shows_the_commands_and_exits_2(capsys: pytest.CaptureFixture
 
 def test_the_cli_runs_without_the_click_package() -> None:
     # click is no dependency (typer has its own copy): block it as an install without it would
-    code = (
-        "import sys; sys.modules['click'] = None; from feltcli.cli import main; main(['sync', '--bogus'])"
-    )
+    code = "import sys; sys.modules['click'] = None; from feltcli.cli import main; main(['sync', '--bogus'])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 2 and "No such option: --bogus" in out.stderr, out.stderr
 

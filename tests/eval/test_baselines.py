@@ -10,7 +10,6 @@ import pytest
 import torch
 
 from feltcli.base.errors import CheckpointError, ConfigError, StoreError
-from feltcli.cli import main
 from feltcli.eval.baselines import (
     encoder_descriptor_fn,
     gather_rows,
@@ -24,6 +23,7 @@ from feltcli.eval.baselines import (
 from feltcli.eval.metrics import evaluate_stores
 from feltcli.model.encoder import DinoV2Encoder, EncoderConfig
 from feltcli.store.replay_buffer import ReplayBuffer
+from helpers.cli import run_felt
 from helpers.tactile_stores import synthetic_tactile, write_store
 
 
@@ -165,11 +165,6 @@ def test_mean_train_frame_baseline_predicts_the_per_cell_training_mean(train_and
 
 
 # ------------------------------------------------------------------------------------------- CLI
-def run_felt(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exit_info:
-        main(args)
-    out, err = capsys.readouterr()
-    return int(exit_info.value.code or 0), out, err
 
 
 def test_felt_baseline_nn_with_tiny_encoder_weights_then_felt_metrics(

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from feltcli.base.errors import ConfigError
-from feltcli.cli import main
 from feltcli.eval.events import contact_runs, match_events, pad_events
 from feltcli.eval.metrics import MetricsConfig, evaluate_stores
+from helpers.cli import run_felt
 from helpers.tactile_stores import write_store
 
 FPS = 10.0
@@ -222,11 +222,6 @@ def test_bootstrap_ci_over_episodes_brackets_the_pooled_onset_error(tmp_path: Pa
 
 
 # ------------------------------------------------------------------------------------------- felt metrics
-def run_felt(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exit_info:
-        main(args)
-    out, err = capsys.readouterr()
-    return int(exit_info.value.code or 0), out, err
 
 
 def test_felt_metrics_reports_events_in_table_json_per_episode_and_report(

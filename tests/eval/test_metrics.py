@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from feltcli.base.errors import ConfigError, InputError
-from feltcli.cli import main
 from feltcli.eval.metrics import (
     MetricAccumulator,
     MetricsConfig,
@@ -27,6 +26,7 @@ from feltcli.eval.metrics import (
     panel_contact,
     temporal_change,
 )
+from helpers.cli import run_felt
 from helpers.tactile_stores import add_prediction_key, noisy_prediction, synthetic_tactile, write_store
 
 
@@ -282,11 +282,6 @@ def test_timestamp_alignment_matches_each_gt_frame_to_the_nearest_prediction(tmp
 
 
 # ------------------------------------------------------------------------------------------- CLI
-def run_felt(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exit_info:
-        main(args)
-    out, err = capsys.readouterr()
-    return int(exit_info.value.code or 0), out, err
 
 
 def test_felt_metrics_prints_tables_and_writes_every_figure_to_json(

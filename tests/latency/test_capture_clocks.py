@@ -12,8 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
-from tests.latency.conftest import forget_latencies
-from tests.latency.test_command import run_felt
 
 from feltcli.base.defaults import QR_LATENCY_S
 from feltcli.latency.run import measure_latencies
@@ -21,6 +19,8 @@ from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.raw.episode import RawEpisode
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from feltcli.sync.episode import read_episode
+from helpers.cli import run_felt
+from helpers.latency_recordings import forget_latencies
 
 BASE = DemoConfig(n_episodes=2, duration_s=5.0, width=320, height=240, with_mask=False, robot_format="npz")
 RECEIVE_RGB_S = 0.25  # true RGB latency of the episodes timed at reception

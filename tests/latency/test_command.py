@@ -7,16 +7,9 @@ import json
 from pathlib import Path
 
 import pytest
-from tests.latency.conftest import Recordings, write_static_take
 
-from feltcli.cli import main
-
-
-def run_felt(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exit_info:
-        main(args)
-    out, err = capsys.readouterr()
-    return int(exit_info.value.code or 0), out, err
+from helpers.cli import run_felt
+from helpers.latency_recordings import Recordings, write_static_take
 
 
 def test_felt_latency_prints_the_sync_flags_and_writes_the_schema(

@@ -5,12 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from tests.latency.conftest import Recordings, forget_latencies
-from tests.latency.test_command import run_felt
 
 from feltcli.latency.estimate import PAD_DIFFERENCE_S, PadDifference, Pooled, pads_differ
 from feltcli.latency.run import measure_latencies
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+from helpers.cli import run_felt
+from helpers.latency_recordings import Recordings, forget_latencies
 
 LEFT_S, RIGHT_S = 0.015, 0.050  # the right pad 35 ms behind the left
 

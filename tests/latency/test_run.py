@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from tests.latency.conftest import TRUTHS, Recordings, write_static_take
 
 from feltcli.latency.run import measure_latencies
+from helpers.latency_recordings import TRUTHS, Recordings, write_static_take
 
 
 @pytest.mark.parametrize("setting", sorted(TRUTHS))

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tests.latency.conftest import forget_latencies
 
 from feltcli.latency.run import measure_latencies
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+from helpers.latency_recordings import forget_latencies
 
 RGB_S, TACTILE_S = 0.26, 0.035
 
