@@ -35,14 +35,13 @@ from pathlib import Path
 import av
 import numpy as np
 
+from feltcli.eval.content import content_report
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.dataset import SyncSettings, sync_dataset
-from feltcli.view import outputs
-from feltcli.view.content import content_report
 from feltcli.view.episode_video import EpisodeView, LiveCanvas, ViewSettings, write_video
-from feltcli.view.outputs import I420Frame, Mp4Writer
 from feltcli.view.sources import open_source
+from feltcli.view.writers import H264_THREADS, I420Frame, Mp4Writer
 
 BLOCK = 64
 
@@ -65,10 +64,10 @@ def decode_rate(store: Path, episode: int) -> float:
         return (sl.stop - sl.start) / (time.perf_counter() - started)
 
 
-def view_rates(store: Path, episode: int, out: Path) -> tuple[float, float]:
+def view_rates(store: Path, episode: int, out: Path, settings: ViewSettings) -> tuple[float, float]:
     """(frames/s of the MP4 write, frames/s of the whole view including its first pass)."""
     started = time.perf_counter()
-    view = EpisodeView(open_source(store, episode), ViewSettings())
+    view = EpisodeView(open_source(store, episode), settings)
     prepared = time.perf_counter()
     frames = write_video(view, out)
     done = time.perf_counter()
@@ -77,12 +76,12 @@ def view_rates(store: Path, episode: int, out: Path) -> tuple[float, float]:
     return frames / (done - prepared), frames / (done - started)
 
 
-def full_redraw_rate(store: Path, episode: int, out: Path) -> float:
+def full_redraw_rate(store: Path, episode: int, out: Path, settings: ViewSettings) -> float:
     """Frames/s of the MP4 write with each picture drawn whole and converted whole."""
-    view = EpisodeView(open_source(store, episode), ViewSettings())
+    view = EpisodeView(open_source(store, episode), settings)
     started = time.perf_counter()
     size = {"width": view.canvas.width, "height": view.canvas.body_height + view.chart.height}
-    with Mp4Writer(out, fps=view.fps, **size) as writer:
+    with Mp4Writer(out, fps=view.fps, **size, threads=settings.x264_threads) as writer:
         index = 0
         for rows in _rows(view):
             writer.write(view.frame(index, rows))
@@ -97,12 +96,12 @@ FLOOR_FRAMES = 600
 """Pictures held in memory for the floor run (an episode longer than this cycles through them)."""
 
 
-def floor_rate(store: Path, episode: int, out: Path) -> float:
+def floor_rate(store: Path, episode: int, out: Path, settings: ViewSettings) -> float:
     """Frames/s of the MP4 write with nothing drawn: the episode's pictures are drawn and converted
     to ``yuv420p`` beforehand, then the same read (look-ahead thread, same blocks) runs beside the
     same encoder fed those frames. What any viewer that decodes these frames and encodes this
     picture with this x264 preset cannot beat, measured with the same cores busy."""
-    view = EpisodeView(open_source(store, episode), ViewSettings())
+    view = EpisodeView(open_source(store, episode), settings)
     live = LiveCanvas(view)
     height, width = live.image.shape[:2]
     frames: list[av.VideoFrame] = []
@@ -115,7 +114,7 @@ def floor_rate(store: Path, episode: int, out: Path) -> float:
         frames.append(picture.frame)
     started = time.perf_counter()
     index = 0
-    with Mp4Writer(out, fps=view.fps, width=width, height=height) as writer:
+    with Mp4Writer(out, fps=view.fps, width=width, height=height, threads=settings.x264_threads) as writer:
         for block in view.source.blocks(view.read_keys, view.settings.block_rows):
             for _ in range(len(block[view.read_keys[0]])):
                 writer.write_frame(frames[index % len(frames)])
@@ -169,20 +168,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--store", type=Path, help="a synced store (default: build the example dataset)")
     parser.add_argument("--episode", type=int, default=0)
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--x264-threads", type=int, default=outputs.H264_THREADS, help="0: x264's choice")
+    parser.add_argument("--x264-threads", type=int, default=H264_THREADS, help="0: x264's choice")
     args = parser.parse_args(argv)
-    outputs.H264_THREADS = args.x264_threads
+    settings = ViewSettings(x264_threads=args.x264_threads)
     with tempfile.TemporaryDirectory(prefix="felt-view-bench-") as tmp:
         work = Path(tmp)
         store = args.store or example_store(work)
         decode, write, whole, redraw, floor, inspect, plain, content, zarr_import = ([] for _ in range(9))
         for _ in range(args.rounds):
             decode.append(decode_rate(store, args.episode))
-            w, a = view_rates(store, args.episode, work / "bench.mp4")
+            w, a = view_rates(store, args.episode, work / "bench.mp4", settings)
             write.append(w)
             whole.append(a)
-            floor.append(floor_rate(store, args.episode, work / "bench.mp4"))
-            redraw.append(full_redraw_rate(store, args.episode, work / "bench.mp4"))
+            floor.append(floor_rate(store, args.episode, work / "bench.mp4", settings))
+            redraw.append(full_redraw_rate(store, args.episode, work / "bench.mp4", settings))
             inspect.append(inspect_seconds(store, "--content"))
             plain.append(inspect_seconds(store))
             content.append(content_seconds(store))

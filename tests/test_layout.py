@@ -4,6 +4,7 @@ every module (issue 23)."""
 from __future__ import annotations
 
 import ast
+import json
 import re
 import subprocess
 import sys
@@ -149,6 +150,9 @@ def test_layout_doc_lists_exactly_what_each_module_imports() -> None:
         ("feltcli.metrics", "feltcli.eval.metrics", "evaluate_stores"),
         ("feltcli.encoder", "feltcli.model.encoder", "DinoV2Encoder"),
         ("feltcli.lerobot_format", "feltcli.lerobot.format", "LeRobotDir"),
+        ("feltcli.view.content", "feltcli.eval.content", "content_report"),
+        ("feltcli.view.select", "feltcli.store.select", "select_episodes"),
+        ("feltcli.view.outputs", "feltcli.view.writers", "Mp4Writer"),
     ],
 )
 def test_old_module_paths_still_import_with_a_deprecation_warning(old: str, new: str, name: str) -> None:
@@ -163,6 +167,43 @@ def test_old_module_paths_still_import_with_a_deprecation_warning(old: str, new:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert f"{old} moved to {new}" in out
+
+
+def test_modules_moved_in_0_3_resolve_to_their_new_module_and_name_the_release_that_drops_them() -> None:
+    code = (
+        "import importlib, json, warnings\n"
+        "warnings.simplefilter('always')\n"
+        "moved = {'feltcli.view.content': 'feltcli.eval.content',\n"
+        "         'feltcli.view.select': 'feltcli.store.select',\n"
+        "         'feltcli.view.outputs': 'feltcli.view.writers'}\n"
+        "out = {}\n"
+        "for old, new in moved.items():\n"
+        "    with warnings.catch_warnings(record=True) as caught:\n"
+        "        module = importlib.import_module(old)\n"
+        "    out[old] = [module is importlib.import_module(new),\n"
+        "                [str(w.message) for w in caught if w.category is DeprecationWarning]]\n"
+        "print(json.dumps(out))\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = json.loads(run.stdout)
+    assert out == {
+        old: [True, [f"{old} moved to {new} in feltcli 0.3; the old path goes away in 0.4"]]
+        for old, new in [
+            ("feltcli.view.content", "feltcli.eval.content"),
+            ("feltcli.view.select", "feltcli.store.select"),
+            ("feltcli.view.outputs", "feltcli.view.writers"),
+        ]
+    }
+
+
+def test_every_moved_path_names_a_module_that_exists_and_a_row_of_the_layout_doc() -> None:
+    from feltcli.base.moved_modules import MOVED
+
+    missing = [new for new in MOVED.values() if not (SRC.parent / (new.replace(".", "/") + ".py")).is_file()]
+    assert missing == []
+    text = _layout_doc()
+    undocumented = [old for old, new in MOVED.items() if f"| `{old}` | `{new}` |" not in text]
+    assert undocumented == []
 
 
 @pytest.mark.parametrize(

@@ -13,8 +13,8 @@ then ``frames`` and ``raw`` (reading recordings), ``store`` and ``lerobot`` (the
 
 Installing feltcli also declares the JPEG-XL codec as a ``numcodecs.codecs`` entry point, so every
 store the tool writes opens with plain zarr in that environment, whether or not feltcli is imported.
-The module paths of feltcli 0.1 (``feltcli.replay_buffer`` …) still import, with a deprecation
-warning (:mod:`feltcli.base.moved_modules`).
+The module paths of feltcli 0.1 and 0.2 (``feltcli.replay_buffer``, ``feltcli.view.content`` …) still
+import, with a deprecation warning (:mod:`feltcli.base.moved_modules`).
 """
 
 from typing import Any

@@ -10,7 +10,6 @@ import cv2
 import numpy as np
 import pytest
 from PIL import Image
-from view_builders import write_episodes
 
 from feltcli.base.errors import ConfigError, StoreError
 from feltcli.cli import main
@@ -26,8 +25,9 @@ from feltcli.view.episode_video import (
     write_video,
 )
 from feltcli.view.heatmap import ColourScale, PadLayout, pad_heatmaps, viridis_table
-from feltcli.view.outputs import MARKER, I420Frame, Mp4Writer, is_felt_view_file
 from feltcli.view.sources import open_source
+from feltcli.view.writers import MARKER, I420Frame, Mp4Writer, is_felt_view_file
+from helpers.content_stores import write_episodes
 
 N = 36
 KNOWN = 20  # the frame whose heat map is checked

@@ -13,8 +13,14 @@ from __future__ import annotations
 DEFAULT_RGB_KEY = "camera0_rgb"
 DEFAULT_TACTILE_KEY = "camera0_tactile"
 """The key Touch-in-the-Wild-style visuo-tactile policies read, so they train on generated data unchanged."""
-TACTILE_SHAPE: tuple[int, int] = (12, 64)
+PAD_SHAPE: tuple[int, int] = (12, 32)
+"""One FlexiTac pad: 12×32 cells (paper supplement, "Collection Hardware")."""
+TACTILE_SHAPE: tuple[int, int] = (PAD_SHAPE[0], 2 * PAD_SHAPE[1])
 """One tactile image: two 12×32 FlexiTac pads side by side, left | right (paper supplement, "sensors")."""
+GRIPPER_KEY = "robot0_gripper_width"
+"""The gripper width (m) `felt sync` writes (``no-grasp``, felt view's chart)."""
+TIMESTAMP_KEY = "timestamp"
+"""Each frame's time (s) `felt sync` writes."""
 
 # felt sync: the paper's supplement, "Timestamp Alignment".
 RGB_LATENCY_S = 0.315

@@ -1,10 +1,12 @@
-"""The module paths of feltcli 0.1, kept importable for one release (deprecated).
+"""The module paths of feltcli 0.1 and 0.2, kept importable for one release (deprecated).
 
 feltcli 0.2 moved its 45 flat modules into stage packages (``feltcli.store.replay_buffer`` was
-``feltcli.replay_buffer``; docs/layout.md has the whole map). Users' scripts that import an old path
-keep working: :class:`MovedModuleFinder` (installed by ``import feltcli``) answers an old name with
-the new module itself, so ``feltcli.replay_buffer.ReplayBuffer is feltcli.store.replay_buffer.ReplayBuffer``,
-and warns once with a :class:`DeprecationWarning` naming the new path. Three old modules share
+``feltcli.replay_buffer``); 0.3 moved a few modules to the package of their job
+(``feltcli.view.content`` is ``feltcli.eval.content``; docs/layout.md has the whole map). Users'
+scripts that import an old path keep working: :class:`MovedModuleFinder` (installed by ``import
+feltcli``) answers an old name with the new module itself, so ``feltcli.replay_buffer.ReplayBuffer
+is feltcli.store.replay_buffer.ReplayBuffer``, and warns once with a :class:`DeprecationWarning`
+naming the new path and the release that drops the old one. Three old modules share
 their name with a new package (``feltcli.sync``, ``feltcli.train``, ``feltcli.augment``): those
 packages answer the old module's names through :func:`package_getattr`.
 """
@@ -20,7 +22,7 @@ from collections.abc import Callable, Sequence
 from types import ModuleType
 from typing import Any
 
-MOVED: dict[str, str] = {
+MOVED_IN_0_2: dict[str, str] = {
     "feltcli.errors": "feltcli.base.errors",
     "feltcli.defaults": "feltcli.base.defaults",
     "feltcli.cores": "feltcli.base.cores",
@@ -64,11 +66,19 @@ MOVED: dict[str, str] = {
     "feltcli.lpips": "feltcli.eval.lpips",
     "feltcli.baselines": "feltcli.eval.baselines",
 }
+MOVED_IN_0_3: dict[str, str] = {
+    "feltcli.view.content": "feltcli.eval.content",
+    "feltcli.view.select": "feltcli.store.select",
+    "feltcli.view.outputs": "feltcli.view.writers",
+}
+MOVED: dict[str, str] = {**MOVED_IN_0_2, **MOVED_IN_0_3}
+"""Every old module path and the module that now holds its code."""
 
 
 def _warn(old: str, new: str) -> None:
+    moved_in, gone_in = ("0.3", "0.4") if old in MOVED_IN_0_3 else ("0.2", "0.3")
     warnings.warn(
-        f"{old} moved to {new} in feltcli 0.2; the old path goes away in 0.3",
+        f"{old} moved to {new} in feltcli {moved_in}; the old path goes away in {gone_in}",
         DeprecationWarning,
         stacklevel=3,
     )
@@ -87,7 +97,7 @@ class _AliasLoader(importlib.abc.Loader):
 
 
 class MovedModuleFinder(importlib.abc.MetaPathFinder):
-    """Resolves a feltcli 0.1 module path to the module that now holds its code."""
+    """Resolves an old module path (:data:`MOVED`) to the module that now holds its code."""
 
     def find_spec(
         self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None

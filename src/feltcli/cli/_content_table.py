@@ -11,7 +11,7 @@ from rich.table import Table
 from feltcli.base.errors import ConfigError
 
 if TYPE_CHECKING:
-    from feltcli.view.content import ContentReport
+    from feltcli.eval.content import ContentReport
 
 THRESHOLD_HELP = (
     "Change a content threshold, NAME=VALUE (repeatable), e.g. hot_fraction=0.6 or frozen_s=1; "

@@ -118,7 +118,7 @@ def _inspect_lerobot(console: Console, store: Path, report, json_path: Path | No
 
 def _content(store: Path, threshold: list[str]):  # noqa: ANN202  (a ContentReport)
     from feltcli.cli._content_table import parse_thresholds
-    from feltcli.view.content import ContentThresholds, content_report
+    from feltcli.eval.content import ContentThresholds, content_report
 
     return content_report(store, ContentThresholds.from_values(parse_thresholds(threshold)))
 

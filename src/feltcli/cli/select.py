@@ -1,4 +1,5 @@
-"""`felt select STORE OUT`: call :func:`feltcli.view.select.select_episodes`, draw progress, print."""
+"""`felt select STORE OUT`: call :func:`feltcli.store.select.select_episodes` (dropping what
+:func:`feltcli.eval.content.flag_filter` marks), draw progress, print."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from feltcli.cli._progress import felt_progress
 
 if TYPE_CHECKING:
     from feltcli.store.merge import MergeProgress
-    from feltcli.view.select import SelectReport
+    from feltcli.store.select import SelectReport
 
 
 def _list(text: str | None) -> list[str] | None:
@@ -61,10 +62,11 @@ def select(
     [bold]Example:[/bold] felt select day1.zarr clean.zarr --drop-flagged no-contact,drift
     """
     from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
-    from feltcli.view.content import ContentThresholds
-    from feltcli.view.select import select_episodes
+    from feltcli.eval.content import ContentThresholds, flag_filter
+    from feltcli.store.select import select_episodes
 
     thresholds = ContentThresholds.from_values(parse_thresholds(threshold))
+    flags = _list(drop_flagged)
     if json_path is not None:
         check_no_overlap(json_path, [store, out], what="--json path")
     check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
@@ -80,10 +82,9 @@ def select(
             store,
             out,
             episodes=episodes,
-            drop_flagged=_list(drop_flagged) or (),
+            drop=flag_filter(flags, thresholds) if flags else None,
             keys=_list(keys),
             drop_keys=_list(drop_keys) or (),
-            thresholds=thresholds,
             resume=resume,
             overwrite=overwrite,
             progress=on_progress,

@@ -24,7 +24,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from feltcli.base.defaults import DEFAULT_TACTILE_KEY
+from feltcli.base.defaults import DEFAULT_TACTILE_KEY, TIMESTAMP_KEY
 from feltcli.base.errors import ConfigError, InputError
 from feltcli.eval.bootstrap import MetricValue, bootstrap_ratio_ci, episode_resample_weights
 from feltcli.eval.events import DEFAULT_EVENT_WINDOW_S, DEFAULT_MIN_CONTACT, ContactTimeline, EventsReport
@@ -49,7 +49,7 @@ from feltcli.eval.frame_metrics import (
     sweep_matches,
     temporal_change,
 )
-from feltcli.eval.store_pair import TIMESTAMP_KEY, Align, StorePair, open_store_pair
+from feltcli.eval.store_pair import Align, StorePair, open_store_pair
 
 DEFAULT_BLOCK_ROWS = 4096
 

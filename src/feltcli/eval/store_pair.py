@@ -14,11 +14,10 @@ from typing import Literal
 
 import numpy as np
 
-from feltcli.base.defaults import DEFAULT_TACTILE_KEY
+from feltcli.base.defaults import DEFAULT_TACTILE_KEY, TIMESTAMP_KEY
 from feltcli.base.errors import ConfigError, InputError
 from feltcli.lerobot.readers import Readable, open_readable
 
-TIMESTAMP_KEY = "timestamp"
 Align = Literal["index", "timestamp"]
 
 

@@ -9,9 +9,8 @@ from dataclasses import dataclass
 
 import av
 
-from feltcli.base.defaults import QR_LATENCY_S, RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
+from feltcli.base.defaults import PAD_SHAPE, QR_LATENCY_S, RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
 from feltcli.base.errors import ConfigError
-from feltcli.raw.episode import PAD_SHAPE
 
 # Paper constants (supplement, "Collection Hardware" table; the latencies of "Timestamp Alignment"
 # are base.defaults').

@@ -23,12 +23,11 @@ from typing import Any
 import cv2
 import numpy as np
 
+from feltcli.base.defaults import PAD_SHAPE
 from feltcli.base.errors import InputError
 from feltcli.base.settings import reject_unknown
 from feltcli.base.times import read_time, read_times
 
-PAD_SHAPE = (12, 32)
-"""One FlexiTac pad: 12×32 cells (paper supplement, "Collection Hardware"); two pads make 12×64."""
 TACTILE_JSON_TOPICS = {"left": "topic:/tactile_input_left", "right": "topic:/tactile_input_right"}
 ROBOT_CSV_COLUMNS = ("timestamp", "x", "y", "z", "rx", "ry", "rz", "gripper_width")
 META_KEYS = {

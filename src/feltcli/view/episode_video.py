@@ -27,12 +27,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_SHAPE
+from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, GRIPPER_KEY, TACTILE_SHAPE
 from feltcli.base.errors import ConfigError
 from feltcli.sync.episode import SyncSettings
 from feltcli.view.heatmap import PAD_COLUMNS, ColourScale, PadLayout, label_pads, paint_pads, put_label
-from feltcli.view.outputs import Box, Mp4Writer, check_output, write_png
-from feltcli.view.sources import GRIPPER_KEY, EpisodeSource, frame_rate, open_source
+from feltcli.view.sources import EpisodeSource, frame_rate, open_source
+from feltcli.view.writers import H264_THREADS, Box, Mp4Writer, check_output, write_png
 
 MARGIN_PX = 8
 HEADER_PX = 20
@@ -57,6 +57,7 @@ class ViewSettings:
     frames: int = 8  # frames on a contact sheet
     sheet_columns: int = 4
     block_rows: int = 64
+    x264_threads: int = H264_THREADS  # the MP4 encoder's threads (0: x264's choice)
 
     @property
     def tactile_keys(self) -> tuple[str, ...]:
@@ -398,7 +399,8 @@ def write_video(view: EpisodeView, out: Path, progress: ViewProgress | None = No
     index = 0
     live = LiveCanvas(view)
     height, width = live.image.shape[:2]
-    with Mp4Writer(out, fps=view.fps, width=width, height=height) as writer:
+    threads = view.settings.x264_threads
+    with Mp4Writer(out, fps=view.fps, width=width, height=height, threads=threads) as writer:
         for block in blocks:
             for k in range(len(next(iter(block.values())))):
                 changed = live.draw(index, _rows_of(block, k))

@@ -19,7 +19,7 @@ from typing import Protocol
 
 import numpy as np
 
-from feltcli.base.defaults import DEFAULT_TACTILE_KEY, OUTPUT_SIZE
+from feltcli.base.defaults import DEFAULT_TACTILE_KEY, OUTPUT_SIZE, TIMESTAMP_KEY
 from feltcli.base.errors import ConfigError, InputError
 from feltcli.base.prefetch import Prefetch
 from feltcli.lerobot.readers import Readable, open_readable
@@ -29,8 +29,6 @@ from feltcli.sync.episode import PreparedEpisode, SyncSettings, episode_blocks, 
 
 DEFAULT_FPS = 60.0
 """Frame rate assumed for a store without a ``timestamp`` key (the paper's GoPro records at 60 fps)."""
-GRIPPER_KEY = "robot0_gripper_width"
-TIMESTAMP_KEY = "timestamp"
 
 
 class EpisodeSource(Protocol):

@@ -1,4 +1,4 @@
-"""What is in a store's tactile data: `felt inspect STORE --content`.
+"""What is in a store's tactile data: `felt inspect STORE --content`, `felt select --drop-flagged`.
 
 Per episode and for the store: frames, contact fraction per pad (the paper's rule, supplement
 "Frame Accuracy": a pad is in contact when at least 12 cells exceed 0.20), mean and peak pressure
@@ -46,8 +46,15 @@ from typing import Any
 
 import numpy as np
 
-from feltcli.base.contact import CONTACT_MIN_CELLS, CONTACT_TAU, panel_contact
-from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_SHAPE
+from feltcli.base.contact import CONTACT_MIN_CELLS, CONTACT_TAU, panel_contact, panel_view
+from feltcli.base.defaults import (
+    DEFAULT_RGB_KEY,
+    DEFAULT_TACTILE_KEY,
+    GRIPPER_KEY,
+    PAD_SHAPE,
+    TACTILE_SHAPE,
+    TIMESTAMP_KEY,
+)
 from feltcli.base.errors import ConfigError
 from feltcli.base.settings import field_names, reject_unknown
 from feltcli.lerobot.readers import Readable, open_readable
@@ -56,10 +63,7 @@ from feltcli.store.replay_buffer import ReplayBuffer
 STORE_FLAGS = ("dead-cells",)
 EPISODE_FLAGS = ("hot-cells", "frozen-tactile", "frozen-rgb", "drift", "one-sided", "no-contact", "no-grasp")
 FLAGS = STORE_FLAGS + EPISODE_FLAGS
-GRIPPER_KEY = "robot0_gripper_width"
-TIMESTAMP_KEY = "timestamp"
 PADS = 2
-PAD_SHAPE = (TACTILE_SHAPE[0], TACTILE_SHAPE[1] // PADS)
 
 
 @dataclass(frozen=True)
@@ -105,14 +109,9 @@ class ContentThresholds:
         return self
 
 
-def pad_contact(tactile: np.ndarray, tau: float, min_cells: int) -> np.ndarray:
-    """``(F, 2)`` bool: each pad (left, right) in contact by the paper's rule (feltcli.base.contact)."""
-    return panel_contact(tactile, tau, min_cells)
-
-
 def split_pads(tactile: np.ndarray) -> np.ndarray:
-    """``(F, 12, 64)`` → ``(F, 2, 12, 32)``: pad 0 left, pad 1 right."""
-    return tactile.reshape(len(tactile), PAD_SHAPE[0], PADS, PAD_SHAPE[1]).transpose(0, 2, 1, 3)
+    """``(F, 12, 64)`` → ``(F, 2, 12, 32)``: pad 0 left, pad 1 right (base.contact's view, pad axis first)."""
+    return panel_view(tactile).transpose(0, 2, 1, 3)
 
 
 class RunLength:
@@ -204,7 +203,7 @@ class EpisodeScan:
     def tactile(self, rows: np.ndarray, times: np.ndarray) -> None:
         pads = split_pads(rows)
         n = len(pads)
-        contact = pad_contact(rows, self.t.contact_tau, self.t.contact_min_cells)
+        contact = panel_contact(rows, self.t.contact_tau, self.t.contact_min_cells)
         self.contact += contact.sum(axis=0)
         self.total += pads.sum(axis=(2, 3), dtype=np.float64).sum(axis=0)
         if n:
@@ -469,6 +468,20 @@ def content_report(
     return report
 
 
+def flag_filter(
+    flags: Sequence[str], thresholds: ContentThresholds = ContentThresholds()
+) -> Callable[[ReplayBuffer], dict[str, list[int]]]:
+    """`felt select --drop-flagged`: for an opened store, the episodes each of ``flags`` marks, by its
+    content report with ``thresholds`` (:func:`feltcli.store.select.select_episodes` calls it once);
+    an unknown or store-level flag is refused then."""
+
+    def flagged(rb: ReplayBuffer) -> dict[str, list[int]]:
+        report = content_report(rb, thresholds)
+        return {flag: report.episodes_with([flag]) for flag in flags}
+
+    return flagged
+
+
 __all__ = [
     "EPISODE_FLAGS",
     "FLAGS",
@@ -478,5 +491,5 @@ __all__ = [
     "EpisodeContent",
     "EpisodeScan",
     "content_report",
-    "pad_contact",
+    "flag_filter",
 ]

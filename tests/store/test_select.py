@@ -1,4 +1,4 @@
-"""`felt select` (feltcli.view.select): chosen episodes into a new store, values and compressed
+"""`felt select` (feltcli.store.select): chosen episodes into a new store, values and compressed
 frames bit-identical, provenance recorded, STORE never changed, refusals before anything is written,
 `--resume` after kill -9, and the new store opens in UMI / Diffusion Policy's loader."""
 
@@ -13,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from view_builders import clean_episode, defect_store, write_episodes
 
 from feltcli.base.errors import ConfigError, StoreError
 from feltcli.cli import main
+from feltcli.eval.content import flag_filter
 from feltcli.store.replay_buffer import ReplayBuffer
-from feltcli.view.select import SELECT_ATTR, parse_episode_list, select_episodes
+from feltcli.store.select import SELECT_ATTR, parse_episode_list, select_episodes
+from helpers.content_stores import clean_episode, defect_store, write_episodes
 from helpers.store_moments import snapshots_of
 
 HELPERS = Path(__file__).parents[1] / "helpers"
@@ -83,7 +84,7 @@ def test_select_writes_a_zip_store(store: Path, tmp_path: Path) -> None:
 
 def test_drop_flagged_removes_exactly_the_flagged_episodes(tmp_path: Path) -> None:
     path, expected = defect_store(tmp_path / "defects.zarr")
-    report = select_episodes(path, tmp_path / "out.zarr", drop_flagged=["no-contact", "frozen-rgb"])
+    report = select_episodes(path, tmp_path / "out.zarr", drop=flag_filter(["no-contact", "frozen-rgb"]))
     names = list(expected)
     assert report.dropped == {
         "no-contact": [names.index("no-contact")],
@@ -109,7 +110,7 @@ def test_a_selection_emptied_by_its_flags_is_refused(tmp_path: Path) -> None:
     with pytest.raises(
         ConfigError, match="the selection is empty after dropping the episodes flagged no-grasp"
     ):
-        select_episodes(path, tmp_path / "out.zarr", episodes="8", drop_flagged=["no-grasp"])
+        select_episodes(path, tmp_path / "out.zarr", episodes="8", drop=flag_filter(["no-grasp"]))
     assert not (tmp_path / "out.zarr").exists()
 
 

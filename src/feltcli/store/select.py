@@ -1,7 +1,8 @@
 """`felt select STORE OUT`: chosen episodes of one store into a new store, frames copied byte for byte.
 
-The episodes are given as a list (``0-9,12``) and/or dropped by their content flags
-(:mod:`feltcli.view.content`); they are written in the store's order, each under its own name,
+The episodes are given as a list (``0-9,12``) and/or dropped for a reason the caller decides
+(``drop``: `felt select --drop-flagged` passes :func:`feltcli.eval.content.flag_filter`, the
+episodes each content flag marks); they are written in the store's order, each under its own name,
 by `felt merge` of that one store with an ``episodes`` subset (:func:`feltcli.store.merge.merge_stores`:
 the same key checks, image chunks copied as they are, low-dim rows re-chunked, several short
 episodes per commit). STORE is only read. The output follows felt's store rules (a new store appears
@@ -10,7 +11,7 @@ the new one is complete); ``resume`` continues after ``kill -9``: the output's e
 prefix of the selection, and a resume with another selection is refused.
 
 Provenance: the output's ``feltcli_select`` attribute records the store, the chosen episode
-indices and what was dropped for which flag; ``episode_sources`` names each episode's store,
+indices and what was dropped for which reason (flag); ``episode_sources`` names each episode's store,
 source episode and index there, as after a merge of a subset.
 """
 
@@ -19,7 +20,7 @@ from __future__ import annotations
 import os
 import re
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,9 +29,10 @@ from feltcli.base.errors import ConfigError
 from feltcli.base.outputs import check_no_overlap
 from feltcli.store.merge import ProgressCallback, merge_stores
 from feltcli.store.replay_buffer import ReplayBuffer
-from feltcli.view.content import ContentThresholds, content_report
 
 SELECT_ATTR = "feltcli_select"
+EpisodeDrop = Callable[[ReplayBuffer], Mapping[str, Sequence[int]]]
+"""For the opened store: reason (e.g. a content flag) → the episode indices it drops."""
 _RANGE = re.compile(r"^\s*(\d+)\s*(?:-\s*(\d+)\s*)?$")
 
 
@@ -61,7 +63,7 @@ class SelectReport:
     output: str
     store: str
     episodes: list[int]  # indices in STORE, in the output's order
-    dropped: dict[str, list[int]] = field(default_factory=dict)  # flag -> indices it dropped
+    dropped: dict[str, list[int]] = field(default_factory=dict)  # reason (flag) -> indices it dropped
     keys: list[str] = field(default_factory=list)
     episodes_written: int = 0
     episodes_skipped: int = 0  # already there (resume)
@@ -74,9 +76,9 @@ class SelectReport:
 
 
 def _choose(
-    rb: ReplayBuffer, episodes: str | Sequence[int] | None, drop_flagged: Sequence[str], t: ContentThresholds
+    rb: ReplayBuffer, episodes: str | Sequence[int] | None, drop: EpisodeDrop | None
 ) -> tuple[list[int], dict[str, list[int]]]:
-    """The selected indices and, per flag, the episodes it removed; refuses an empty selection."""
+    """The selected indices and, per reason, the episodes it removed; refuses an empty selection."""
     n = rb.n_episodes
     if isinstance(episodes, str):
         chosen = parse_episode_list(episodes, n)
@@ -88,14 +90,13 @@ def _choose(
     else:
         chosen = list(range(n))
     dropped: dict[str, list[int]] = {}
-    if drop_flagged:
-        report = content_report(rb, t)
-        for flag in drop_flagged:
-            dropped[flag] = [i for i in report.episodes_with([flag]) if i in chosen]
+    if drop is not None:
+        for reason, indices in drop(rb).items():
+            dropped[reason] = [i for i in indices if i in chosen]
         gone = {i for indices in dropped.values() for i in indices}
         chosen = [i for i in chosen if i not in gone]
     if not chosen:
-        why = f" after dropping the episodes flagged {', '.join(drop_flagged)}" if drop_flagged else ""
+        why = f" after dropping the episodes flagged {', '.join(dropped)}" if dropped else ""
         raise ConfigError(f"the selection is empty{why}; nothing to write", path=rb.path)
     return chosen, dropped
 
@@ -117,16 +118,17 @@ def select_episodes(
     output: str | os.PathLike[str],
     *,
     episodes: str | Sequence[int] | None = None,
-    drop_flagged: Sequence[str] = (),
+    drop: EpisodeDrop | None = None,
     keys: Sequence[str] | None = None,
     drop_keys: Sequence[str] = (),
-    thresholds: ContentThresholds = ContentThresholds(),
     resume: bool = False,
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
 ) -> SelectReport:
     """Write the chosen episodes of ``store`` into ``output`` (see the module docstring).
 
+    ``drop``: called once with the opened store, after ``episodes`` is checked; the episodes it
+    names for each reason are left out (and recorded under that reason).
     ``drop_keys``: keys left out of the copy (``camera0_tactile`` makes the vision-only store
     `felt augment` is for); each must be in the store.
     """
@@ -136,7 +138,7 @@ def select_episodes(
     output = Path(output)
     check_no_overlap(output, [store], what="output store")
     with ReplayBuffer.open(store, "r") as rb:
-        chosen, dropped = _choose(rb, episodes, drop_flagged, thresholds)
+        chosen, dropped = _choose(rb, episodes, drop)
         wanted = _without(sorted(rb.keys()) if keys is None else list(keys), drop_keys, rb.path)
         name = str(rb.path)
     provenance = {"store": name, "episodes": chosen, "dropped": dropped}
@@ -157,4 +159,4 @@ def select_episodes(
     return report
 
 
-__all__ = ["SELECT_ATTR", "SelectReport", "parse_episode_list", "select_episodes"]
+__all__ = ["SELECT_ATTR", "EpisodeDrop", "SelectReport", "parse_episode_list", "select_episodes"]

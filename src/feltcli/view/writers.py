@@ -31,9 +31,10 @@ H264_PRESET = "ultrafast"
 decoding the store's frames (bench/view_bench.py)."""
 H264_CRF = 18
 H264_THREADS = 0
-"""x264 threads: 0 lets x264 choose (frame threads, 1.5 a core). One thread takes less CPU a frame
-but the drawing then waits for each encode; on the shared 2-core machine, rounds alternating in one
-process gave 0.48 (x264's choice) against 0.44 (one thread) for the MP4 write ÷ the store's decode.
+"""x264 threads, the default of :class:`Mp4Writer`'s ``threads``: 0 lets x264 choose (frame threads,
+1.5 a core). One thread takes less CPU a frame but the drawing then waits for each encode; on the
+shared 2-core machine, rounds alternating in one process gave 0.48 (x264's choice) against 0.44
+(one thread) for the MP4 write ÷ the store's decode.
 The decoded pictures are the same either way (only x264's option text in the stream differs);
 ``bench/view_bench.py --x264-threads 1`` measures the other choice."""
 
@@ -109,9 +110,19 @@ class I420Frame:
 
 
 class Mp4Writer:
-    """RGB frames of one size into an H.264 MP4 at ``fps`` (frame ``i`` at ``i / fps``)."""
+    """RGB frames of one size into an H.264 MP4 at ``fps`` (frame ``i`` at ``i / fps``), encoded by
+    ``threads`` x264 threads (0: x264's choice)."""
 
-    def __init__(self, path: Path, *, fps: float, width: int, height: int, crf: int = H264_CRF):
+    def __init__(
+        self,
+        path: Path,
+        *,
+        fps: float,
+        width: int,
+        height: int,
+        crf: int = H264_CRF,
+        threads: int = H264_THREADS,
+    ):
         if width % 2 or height % 2:
             raise ConfigError(f"{width}×{height} frames cannot be encoded as yuv420p (sides must be even)")
         if not fps > 0:
@@ -126,11 +137,11 @@ class Mp4Writer:
         self._stream = self._container.add_stream(
             "libx264",
             rate=rate,
-            options={"crf": str(crf), "preset": H264_PRESET, "bf": "0", "threads": str(H264_THREADS)},
+            options={"crf": str(crf), "preset": H264_PRESET, "bf": "0", "threads": str(threads)},
         )
         self._stream.width, self._stream.height = width, height
         self._stream.pix_fmt = "yuv420p"
-        self._stream.thread_type = "AUTO"  # frame threads, when H264_THREADS allows more than one
+        self._stream.thread_type = "AUTO"  # frame threads, when ``threads`` allows more than one
         self._frame = I420Frame(width, height)
 
     def write(self, image: np.ndarray, changed: Sequence[Box] | None = None) -> None:
@@ -187,4 +198,13 @@ def write_png(path: Path, image: np.ndarray) -> None:
         tmp.unlink(missing_ok=True)
 
 
-__all__ = ["MARKER", "Box", "I420Frame", "Mp4Writer", "check_output", "is_felt_view_file", "write_png"]
+__all__ = [
+    "H264_THREADS",
+    "MARKER",
+    "Box",
+    "I420Frame",
+    "Mp4Writer",
+    "check_output",
+    "is_felt_view_file",
+    "write_png",
+]

@@ -1,4 +1,4 @@
-"""`felt inspect --content`'s numbers and flags (feltcli.view.content): each planted defect trips
+"""`felt inspect --content`'s numbers and flags (feltcli.eval.content): each planted defect trips
 its flag on exactly its episode, and clean episodes trip none."""
 
 from __future__ import annotations
@@ -7,10 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from view_builders import BLOB_COLS, BLOB_ROWS, N_FRAMES, clean_episode, defect_store, write_episodes
 
+from feltcli.base.contact import panel_contact
 from feltcli.base.errors import ConfigError
-from feltcli.view.content import ContentThresholds, EpisodeScan, RunLength, content_report, pad_contact
+from feltcli.eval.content import ContentThresholds, EpisodeScan, RunLength, content_report
+from helpers.content_stores import BLOB_COLS, BLOB_ROWS, N_FRAMES, clean_episode, defect_store, write_episodes
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +120,7 @@ def test_pad_contact_needs_twelve_cells_above_020() -> None:
     frame = np.zeros((2, 12, 64), np.float32)
     frame[0, 0, :12] = 0.21
     frame[1, 0, 32:43] = 0.9
-    assert pad_contact(frame, 0.20, 12).tolist() == [[True, False], [False, False]]
+    assert panel_contact(frame, 0.20, 12).tolist() == [[True, False], [False, False]]
 
 
 def test_an_episode_scan_without_gripper_never_flags_no_grasp() -> None:
