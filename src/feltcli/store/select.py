@@ -133,7 +133,7 @@ def select_episodes(
     `felt augment` is for); each must be in the store.
     """
     started = time.perf_counter()
-    if resume and overwrite:  # refused before the content check, which may take a while
+    if resume and overwrite:  # refused before `drop` (a content check may take a while)
         raise ConfigError("--resume and --overwrite exclude each other", hint="pick one")
     output = Path(output)
     check_no_overlap(output, [store], what="output store")
