@@ -15,6 +15,11 @@ For each case (640×480 H.264, 1920×1080 H.264, 2704×1520 HEVC) the example ge
 - the per-frame cost of each stage (single thread): decode, crop + area resize (swscale), luma
   reduction, ArUco detection, tag fill, JPEG-XL encode + store write;
 - ArUco detection recall on the reduced luma against OpenCV's default detector on the full frame.
+- ``felt sync -w 1`` as a whole process (start-up, imports, store creation and exit included) on one
+  1080p episode, against the bare decode and against the bound, every figure of which is measured
+  again in each round: the CPU a synced frame needs (its decode as the bare decode spends it, plus
+  the per-frame work of every stage, the store write included) spread over every core the process
+  may use, plus the start-up floor (an interpreter importing what `felt sync` runs).
 
 ``--rss`` runs `felt sync` as a subprocess on 1080p episodes of two lengths and samples the summed
 RSS of its process tree (writer + workers): peak memory must not grow with the episode length.
@@ -47,7 +52,7 @@ from feltcli.frames.cleanup import TagDetector, inpaint_quads
 from feltcli.frames.video import FrameReader, luma_plane
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.raw.episode import find_episodes
-from feltcli.store.chunk_writer import encode_row
+from feltcli.store.chunk_writer import EncodedRows, encode_row
 from feltcli.store.compressors import make_compressor
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.dataset import SyncSettings, prepare_episode, sync_dataset
@@ -111,8 +116,8 @@ class StageTimes:
 
     @property
     def work(self) -> float:
-        """What a synced frame costs beyond decoding it: crop + resize, tags, JPEG-XL."""
-        return self.crop_resize + self.luma + self.detect + self.inpaint + self.encode
+        """What a synced frame costs beyond decoding it: crop + resize, tags, JPEG-XL, the store write."""
+        return self.crop_resize + self.luma + self.detect + self.inpaint + self.encode + self.write
 
 
 def stage_times(raw: Path, n_frames: int = 90) -> tuple[StageTimes, float]:
@@ -151,12 +156,12 @@ def stage_times(raw: Path, n_frames: int = 90) -> tuple[StageTimes, float]:
     inpaint = (time.perf_counter() - started) / len(frames)
     compressor = make_compressor(SyncSettings().image_codec)
     started = time.perf_counter()
-    for image in images:
-        encode_row(compressor, image)
+    chunks = tuple(encode_row(compressor, image) for image in images)
     encode = (time.perf_counter() - started) / len(frames)
+    rows = EncodedRows.of(chunks, compressor, images[0].shape, np.uint8)  # as sync hands them to the store
     with tempfile.TemporaryDirectory() as tmp:
         rb = ReplayBuffer.create(Path(tmp) / "w.zarr")
-        block = {"camera0_rgb": np.stack(images)} | {k: v[: len(images)] for k, v in episode.lowdim.items()}
+        block = {"camera0_rgb": rows} | {k: v[: len(images)] for k, v in episode.lowdim.items()}
         block["camera0_tactile"] = np.zeros((len(images), 12, 64), np.float32)
         started = time.perf_counter()
         rb.add_episode(block, name="x")
@@ -243,40 +248,38 @@ def whole_process(seconds: float, rounds: int, cache: Path) -> None:
     out = cache / "whole.zarr"
     videos = [e.video for e in find_episodes(raw)]
     print(f"\n== `felt sync -w 1` as a whole process, 1 x {seconds:g} s 1920x1080 H.264 episode")
-    ms, _ = stage_times(raw)
-    start_up = start_up_seconds()
-    print(
-        f"  per frame, one thread, on decoded frames (ms): crop + resize {ms.crop_resize:.2f}, "
-        f"luma {ms.luma:.2f}, detect {ms.detect:.2f}, fill {ms.inpaint:.2f}, "
-        f"JPEG-XL {ms.encode:.2f}: work {ms.work:.2f}"
-    )
-    print(f"  start-up floor (interpreter + felt sync's imports): {start_up:.2f} s")
+    cores = float(usable_cores())
     bare_decode_fps(videos)  # warm the page cache
     rows = []
     for k in range(rounds):
+        # Every figure of the bound is measured again in each round, beside the ratio it bounds.
+        ms, _ = stage_times(raw)
+        start_up = start_up_seconds()
         bare = bare_decode_fps(videos)
         busy = LAST_CORES_BUSY["decode"]
         wall = felt_sync_process(raw, out)
         with ReplayBuffer.open(out) as rb:
             frames = rb.n_steps
         decode_cpu = busy / bare * 1000  # ms of CPU per decoded frame
-        # The bound: decoding plus the per-frame work spread over the cores the bare decode keeps
-        # busy (or, looser, over every usable core), plus the start-up floor on top.
+        # The bound: the CPU a synced frame needs (its decode, as the bare decode spends it, plus the
+        # per-frame work, store write included) spread over every core this process may use, plus
+        # the start-up floor on top.
         fps = frames / wall
-        bounds = []
-        for cores in (busy, float(usable_cores())):
-            bound_fps = cores / ((decode_cpu + ms.work) / 1000)
-            bounds.append(frames / (frames / bound_fps + start_up))
-        rows.append((fps / bare, fps / bounds[0], bounds[0] / bare, bounds[1] / bare))
+        bound = frames / (frames / (cores / ((decode_cpu + ms.work) / 1000)) + start_up)
+        rows.append((fps / bare, fps / bound, bound / bare))
         print(
-            f"  round {k + 1}: bare decode {bare:4.0f} fps ({decode_cpu:.2f} ms CPU/frame, {busy:.2f} "
-            f"cores); felt sync {fps:4.0f} fps ({wall:.2f} s); bound {bounds[0]:4.0f} fps"
+            f"  round {k + 1}: per frame (ms, one thread) crop + resize {ms.crop_resize:.2f}, luma "
+            f"{ms.luma:.2f}, detect {ms.detect:.2f}, fill {ms.inpaint:.2f}, JPEG-XL {ms.encode:.2f}, "
+            f"write {ms.write:.2f}: work {ms.work:.2f}; start-up {start_up:.2f} s"
         )
-    ratio, of_bound, bound, loose = (float(np.median([r[i] for r in rows])) for i in range(4))
+        print(
+            f"           bare decode {bare:4.0f} fps ({decode_cpu:.2f} ms CPU/frame, {busy:.2f} cores "
+            f"busy); felt sync {fps:4.0f} fps ({wall:.2f} s); bound {bound:4.0f} fps over {cores:.0f} cores"
+        )
+    ratio, of_bound, bound_ratio = (float(np.median([r[i] for r in rows])) for i in range(3))
     spread = ", ".join(f"{r[0]:.2f}" for r in rows)
     print(f"  felt sync / bare decode   {ratio:5.2f}  (median of {rounds} rounds: {spread}; target >= 0.6)")
-    print(f"  felt sync / bound         {of_bound:5.2f}  (bound / bare decode {bound:.2f})")
-    print(f"  looser bound, every core busy: {loose:.2f} of bare decode")
+    print(f"  felt sync / bound         {of_bound:5.2f}  (bound / bare decode {bound_ratio:.2f})")
 
 
 def long_episode(source: Path, minutes: float, dest: Path) -> Path:
