@@ -1,10 +1,11 @@
 """`felt view` and `felt inspect --content` on the example dataset, against bounds measured in the
 same run.
 
-- **view**: frames drawn and encoded per second by ``felt view STORE --episode 0`` (the MP4 write:
-  read, compose, H.264) ÷ frames per second at which the same episode's ``camera0_rgb`` frames
-  decode from the store (``ReplayBuffer.read`` in blocks, nothing else). Target ≥ 0.5. The whole
-  command (both passes, opening the store) is reported too, and the same write with every picture
+- **view**: frames per second of ``felt view STORE --episode 0`` as a whole, in process (opening the
+  store and the episode, the first pass, the MP4 write: read, compose, H.264) ÷ frames per second
+  at which the same episode's ``camera0_rgb`` frames decode from the store (opening it and
+  ``ReplayBuffer.read`` in blocks, nothing else). Target ≥ 0.5. The MP4 write alone (leaving out
+  opening and the first pass) is reported too, and the same write with every picture
   redrawn whole and converted whole (``EpisodeView.frame``, as before the video drew in place):
   the before / after of drawing in place, in the same run. The bound, in the same run: the same
   read beside the same encoder fed pictures drawn beforehand (nothing drawn or converted while it
@@ -56,9 +57,10 @@ def example_store(work: Path) -> Path:
 
 
 def decode_rate(store: Path, episode: int) -> float:
+    """Frames/s of decoding the episode's ``camera0_rgb`` from the store, opening the store included."""
+    started = time.perf_counter()
     with ReplayBuffer.open(store) as rb:
         sl = rb.episode_slice(episode)
-        started = time.perf_counter()
         for lo in range(sl.start, sl.stop, BLOCK):
             rb.read("camera0_rgb", lo, min(lo + BLOCK, sl.stop))
         return (sl.stop - sl.start) / (time.perf_counter() - started)
@@ -194,15 +196,22 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{name:26s}{rate:7.1f} frames/s {1e3 / rate:5.2f} ms/frame{ratio}")
 
         line("decode camera0_rgb", med(decode))
+        print("  (opening the store included; every ratio below is against this)")
         for name, rates, target in [
-            ("felt view (MP4 write)", write, " (>= 0.5)"),
-            ("felt view (whole command)", whole, ""),
+            ("felt view, whole", whole, " (>= 0.5)"),
+            ("MP4 write alone", write, ""),
             ("full redraws (reference)", redraw, ""),
-            ("floor: nothing drawn", floor, " (the bound)"),
+            ("floor: nothing drawn", floor, " (the bound of the MP4 write)"),
         ]:
             line(name, med(rates), f"  ratio {med(rates) / med(decode):.2f}{target}")
-        per_round = sorted(round(w / d, 2) for w, d in zip(write, decode, strict=True))
-        print(f"MP4 write / decode, each round: {', '.join(map(str, per_round))}")
+        print(
+            "  whole: what `felt view STORE -e N` does in process (opening the store and the episode,\n"
+            "  the first pass over it, the MP4 write); it leaves out the interpreter's start-up and\n"
+            "  imports. MP4 write alone leaves out opening and the first pass, as do the two below it."
+        )
+        for name, rates in (("whole", whole), ("MP4 write", write)):
+            per_round = sorted(round(w / d, 2) for w, d in zip(rates, decode, strict=True))
+            print(f"{name} / decode, each round: {', '.join(map(str, per_round))}")
         print(f"MP4 write / floor: {med(write) / med(floor):.2f} (how much of the bound is reached)")
         wall, cpu = med([w for w, _ in inspect]), med([c for _, c in inspect])
         zarr_s = med(zarr_import)
