@@ -9,6 +9,8 @@ from pathlib import Path
 import av
 import numpy as np
 
+from feltcli.latency.report import LatencyReport
+from feltcli.latency.run import measure_latencies
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 
 TRUTHS = {"below": (0.22, 0.008), "above": (0.42, 0.045)}  # (rgb, tactile) s; the paper's: 0.315, 0.020
@@ -30,6 +32,14 @@ class Recordings:
     def __init__(self, root: Path):
         self.root = root
         self.made: dict[str, Path] = {}
+        self.reports: dict[str, LatencyReport] = {}
+
+    def report(self, setting: str) -> LatencyReport:
+        """``measure_latencies`` of a setting's recordings with its defaults, measured once a session
+        (tests read the report, none changes it)."""
+        if setting not in self.reports:
+            self.reports[setting] = measure_latencies(self.raw(setting))
+        return self.reports[setting]
 
     def raw(self, setting: str) -> Path:
         if setting not in self.made:

@@ -14,6 +14,7 @@ import pytest
 import zarr
 
 from feltcli.base.defaults import QR_LATENCY_S
+from feltcli.latency.report import LatencyReport
 from feltcli.latency.run import measure_latencies
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.raw.episode import RawEpisode
@@ -79,8 +80,16 @@ def _timing_errors(raw: Path, store: Path, settings: SyncSettings) -> dict[str, 
     return errors
 
 
-def test_clock_families_are_pooled_apart_and_each_gets_its_own_flag(mixed: Path) -> None:
-    report = measure_latencies(mixed)
+@pytest.fixture(scope="module")
+def mixed_report(mixed: Path) -> LatencyReport:
+    """``measure_latencies(mixed)``, measured once for the tests that read it."""
+    return measure_latencies(mixed)
+
+
+def test_clock_families_are_pooled_apart_and_each_gets_its_own_flag(
+    mixed: Path, mixed_report: LatencyReport
+) -> None:
+    report = mixed_report
     by_name = {e.name: e for e in report.episodes}
     assert {e.clock.name for e in report.episodes if e.clock} == {"timestamps", "timecode"}
     assert all(by_name[n].clock.applied_rgb_s == 0.0 for n in by_name if n.startswith("tc_"))
@@ -102,8 +111,10 @@ def test_clock_families_are_pooled_apart_and_each_gets_its_own_flag(mixed: Path)
     assert {e["name"]: e["clock"] for e in detail["episodes"]}["tc_episode_000"] == "timecode"
 
 
-def test_syncing_with_the_suggested_flags_times_every_frame_right(mixed: Path, tmp_path: Path) -> None:
-    report = measure_latencies(mixed)
+def test_syncing_with_the_suggested_flags_times_every_frame_right(
+    mixed: Path, mixed_report: LatencyReport, tmp_path: Path
+) -> None:
+    report = mixed_report
     flags = report.flag_values()
     before = sync_dataset(mixed, tmp_path / "before.zarr", SyncSettings(), workers=1)
     assert before.exit_code == 0

@@ -44,7 +44,7 @@ def test_a_delayed_right_pad_is_reported_as_differing_with_both_pads_near_the_tr
 
 
 def test_pads_with_one_latency_are_not_flagged(recordings: Recordings) -> None:
-    report = measure_latencies(recordings.raw("above"))
+    report = recordings.report("above")
     truth = 0.045
     for side in ("left", "right"):
         assert abs(report.pads[side].estimate_s - truth) <= 0.010

@@ -15,7 +15,7 @@ def test_pooled_estimates_land_near_the_truth_and_their_intervals_hold_it(
     recordings: Recordings, setting: str
 ) -> None:
     rgb_truth, tactile_truth = TRUTHS[setting]
-    report = measure_latencies(recordings.raw(setting))  # searched around the paper's latencies
+    report = recordings.report(setting)  # searched around the paper's latencies
     rgb, tactile = report.pooled["rgb"], report.pooled["tactile"]
     assert rgb.episodes_used >= 3 and tactile.episodes_used >= 3
     assert abs(rgb.estimate_s - rgb_truth) <= 0.005
