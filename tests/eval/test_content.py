@@ -10,7 +10,7 @@ import pytest
 
 from feltcli.base.contact import panel_contact
 from feltcli.base.errors import ConfigError
-from feltcli.eval.content import ContentThresholds, EpisodeScan, RunLength, content_report
+from feltcli.eval.content import ContentReport, ContentThresholds, EpisodeScan, RunLength, content_report
 from helpers.content_stores import BLOB_COLS, BLOB_ROWS, N_FRAMES, clean_episode, defect_store, write_episodes
 
 
@@ -19,15 +19,21 @@ def defects(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, l
     return defect_store(tmp_path_factory.mktemp("content") / "defects.zarr")
 
 
-def test_each_planted_defect_flags_exactly_its_episode(defects) -> None:
-    path, expected = defects
-    report = content_report(path)
+@pytest.fixture(scope="module")
+def defects_report(defects) -> ContentReport:
+    """``content_report`` of the defect store with the default thresholds, computed once (read only)."""
+    return content_report(defects[0])
+
+
+def test_each_planted_defect_flags_exactly_its_episode(defects, defects_report: ContentReport) -> None:
+    expected = defects[1]
+    report = defects_report
     assert {e.name: e.flags for e in report.episodes} == expected
     assert report.dead_cells == [] and report.store_flags == []
 
 
-def test_contact_fraction_and_pressure_follow_the_papers_rule(defects) -> None:
-    report = content_report(defects[0])
+def test_contact_fraction_and_pressure_follow_the_papers_rule(defects_report: ContentReport) -> None:
+    report = defects_report
     clean = report.episodes[0]
     times = np.arange(N_FRAMES) / 60.0
     sample_t = np.floor(times * 23.0) / 23.0  # the 23 Hz sample each frame repeats
@@ -82,8 +88,8 @@ def test_thresholds_from_flag_values_refuse_unknown_names() -> None:
         ContentThresholds.from_values({"frozen_s": "long"})
 
 
-def test_report_json_has_the_issues_shape_and_strict_exit_code(defects) -> None:
-    report = content_report(defects[0])
+def test_report_json_has_the_issues_shape_and_strict_exit_code(defects_report: ContentReport) -> None:
+    report = defects_report
     data = report.to_dict()
     assert set(data) >= {"episodes", "store_flags", "dead_cells"}
     first = data["episodes"][0]
