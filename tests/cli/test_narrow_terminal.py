@@ -132,8 +132,10 @@ def test_augment_progress_keeps_frames_per_second_on_its_line(width: int) -> Non
         bars(AugmentProgress(phase="infer", done=50_000, total=100_000, committed=49_152))
         line = bars._bar.make_tasks_table(bars._bar.tasks)
         bars.stop()
-    console.print(line)
-    text = console.file.getvalue()  # type: ignore[attr-defined]
+    assert_fits(console.file.getvalue(), width)  # type: ignore[attr-defined]  # the log's plain lines too
+    bar_console = Console(file=io.StringIO(), width=width)
+    bar_console.print(line)
+    text = bar_console.file.getvalue()  # type: ignore[attr-defined]
     assert_fits(text, width)
     assert len(text.strip().splitlines()) == 1 and "frames/s" in text
 

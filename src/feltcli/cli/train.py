@@ -70,6 +70,7 @@ class TrainDisplay:
 
     def __exit__(self, *exc: object) -> None:
         if self.live is not None:
+            self.progress.stop()  # a log's plain-line ticker (no-op for the live bar's progress)
             self.live.stop()
             console.print()
         elif self.quiet and self.table.row_count:
@@ -79,6 +80,8 @@ class TrainDisplay:
         if self.live is None and not self.quiet:
             self.live = Live(self, console=console, refresh_per_second=4)
             self.live.start()
+            if not console.is_terminal:
+                self.progress.start()  # plain lines at a steady pace: the live view shows only at the end
         if event.kind == "start":
             console.print(f"training: {event.message}, {event.total_steps} steps")
         elif event.kind == "note":
