@@ -11,11 +11,13 @@ from scipy.spatial.transform import Rotation
 from feltcli.sync.timeline import (
     EpisodeRejected,
     align_frames,
+    check_robot_holes,
     check_stream_times,
     common_span,
     corrected_times,
     nearest_samples,
     resample_robot,
+    robot_hole_s,
 )
 
 NO_LATENCY = {"rgb_latency_s": 0.0, "tactile_latency_s": 0.0, "robot_latency_s": 0.0}
@@ -183,3 +185,52 @@ def test_alignment_properties(periods: list[float], frame_period: float, offset:
     assert al.max_tactile_gap_s <= max(periods) / 2 + 1e-12
     state = resample_robot(robot, np.zeros((50, 3)), np.zeros((50, 3)), np.linspace(0, 1, 50), al.frame_times)
     assert np.all(np.diff(state.gripper_width) >= 0)
+
+
+def test_a_hole_in_the_robot_log_inside_the_span_rejects_naming_its_length_and_place() -> None:
+    # A 10 s take at 60 fps, tactile at 50 Hz, a 60 Hz robot log with no sample from 4 s to 7 s.
+    frames = np.arange(600) / 60
+    tactile = np.arange(0.0, 10.01, 0.02)
+    log = np.arange(0.0, 10.01, 1 / 60)
+    holed = log[(log <= 4.0 + 1e-9) | (log >= 7.0 - 1e-9)]
+    with pytest.raises(EpisodeRejected) as caught:
+        align_frames(frames, tactile, tactile, holed, **NO_LATENCY)
+    assert caught.value.stream == "robot log"
+    # frames 241..419 (4.017..6.983 s) lie strictly inside the 3 s hole; 240 and 420 sit on samples
+    assert caught.value.problem == (
+        "robot log hole: no robot pose / gripper width sample for 3.000 s (4.000..7.000 s into the "
+        "video); frames 241..419 would be interpolated across it (limit 100 ms)"
+    )
+    assert align_frames(frames, tactile, tactile, log, **NO_LATENCY).n_frames == 600
+
+
+def test_a_robot_hole_outside_the_common_span_is_trimmed_not_rejected() -> None:
+    frames = np.arange(600) / 60
+    tactile = np.arange(2.0, 10.01, 0.02)  # the pads start at 2 s
+    log = np.concatenate([[0.0], np.arange(1.5, 10.01, 1 / 60)])  # a lone sample, then 1.5 s of nothing
+    al = align_frames(frames, tactile, tactile, log, **NO_LATENCY)
+    assert al.frame_start == 120 and al.frame_times[0] == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize(("hole_s", "rejected"), [(0.099, False), (0.1, False), (0.101, True)])
+def test_robot_gap_limit_is_100_ms(hole_s: float, rejected: bool) -> None:
+    t0 = 1.7e9  # Unix-time stamps: a 100 ms step must not read as 100.0000002 ms
+    robot = t0 + np.array([0.0, 0.05, 0.05 + hole_s, 0.2 + hole_s])
+    frames = t0 + np.array([0.05 + hole_s / 2])
+    if rejected:
+        with pytest.raises(EpisodeRejected, match=r"for 0\.101 s .*frame 7 would be .*limit 100 ms"):
+            check_robot_holes(robot, frames, first_frame_s=t0, first_index=7)
+    else:
+        check_robot_holes(robot, frames)
+        assert robot_hole_s(robot, frames)[0] == pytest.approx(hole_s, abs=1e-6)
+
+
+def test_robot_gap_is_a_setting_and_a_frame_on_a_sample_spans_no_hole() -> None:
+    robot = np.array([0.0, 0.5, 1.0])
+    np.testing.assert_allclose(robot_hole_s(robot, np.array([0.0, 0.25, 0.5, 1.0])), [0.0, 0.5, 0.0, 0.0])
+    check_robot_holes(robot, np.array([0.0, 0.5, 1.0]))  # every frame on a sample: nothing interpolated
+    t = np.arange(0.0, 1.0, 0.04)
+    frames = np.arange(0.1, 0.9, 1 / 60)
+    assert align_frames(frames, t, t, t, max_robot_gap_s=0.041, **NO_LATENCY).n_frames == len(frames)
+    with pytest.raises(EpisodeRejected, match=r"robot log hole: .*0\.040 s .*limit 39 ms"):
+        align_frames(frames, t, t, t, max_robot_gap_s=0.039, **NO_LATENCY)

@@ -31,6 +31,9 @@ FRAME_CLOCKS: tuple[str, ...] = ("auto", "timestamps", "meta", "timecode", "qr")
 """felt sync --clock: where frame times come from; ``auto`` takes the first that exists, in this order."""
 MAX_TACTILE_GAP_S = 0.100
 """Episodes whose largest RGB-to-tactile matching gap exceeds this are excluded (paper supplement)."""
+MAX_ROBOT_GAP_S = 0.100
+"""Robot pose and gripper width are interpolated only between samples at most this far apart: the
+paper's 100 ms tactile rule applied to the robot log; a frame inside a wider hole rejects its episode."""
 OUTPUT_SIZE = 224
 """Stored frame side (paper supplement, "Timestamp Alignment": centre-cropped and resized to 224×224)."""
 ARUCO_DICT = "DICT_4X4_50"

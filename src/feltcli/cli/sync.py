@@ -149,6 +149,12 @@ def sync(
         help=f"Reject an episode when a frame's matched tactile sample is further (s). "
         f"\\[default: {defaults.MAX_TACTILE_GAP_S}]",
     ),
+    max_robot_gap: float = typer.Option(
+        None,
+        "--max-robot-gap",
+        help="Reject an episode when a frame's robot pose / gripper width would be interpolated "
+        f"between samples further apart (s). \\[default: {defaults.MAX_ROBOT_GAP_S}]",
+    ),
     size: int = typer.Option(
         None, "--size", help=f"Side of the stored square frames (px). \\[default: {defaults.OUTPUT_SIZE}]"
     ),
@@ -204,7 +210,8 @@ def sync(
     The paper's supplement, "Timestamp Alignment": corrected time = received time − latency;
     RGB frames are the reference, trimmed to the span all streams cover;
     each pad gives its nearest tactile sample, robot state is interpolated (slerp for orientation);
-    an episode with a tactile gap above --max-tactile-gap is rejected.
+    an episode with a tactile gap above --max-tactile-gap, or a frame inside a robot-log hole
+    wider than --max-robot-gap, is rejected.
     Frames are masked, ArUco tags inpainted, centre-cropped and resized to --size.
 
     [bold]Example:[/bold] felt sync raw/ out.zarr --workers 2 --json report.json
@@ -224,6 +231,7 @@ def sync(
             "tactile_latency_s": tactile_latency,
             "robot_latency_s": robot_latency,
             "max_tactile_gap_s": max_tactile_gap,
+            "max_robot_gap_s": max_robot_gap,
             "clock": clock,
             "camera_clock_offset_s": camera_clock_offset,
             "qr_latency_s": qr_latency,

@@ -54,6 +54,9 @@ def view(
     max_tactile_gap: float = typer.Option(
         None, "--max-tactile-gap", help="Raw episode: tactile gap limit (s)."
     ),
+    max_robot_gap: float = typer.Option(
+        None, "--max-robot-gap", help="Raw episode: robot-log gap limit (s)."
+    ),
     size: int = typer.Option(
         None,
         "--size",
@@ -86,6 +89,7 @@ def view(
         "tactile_latency_s": tactile_latency,
         "robot_latency_s": robot_latency,
         "max_tactile_gap_s": max_tactile_gap,
+        "max_robot_gap_s": max_robot_gap,
         "size": size,
         "mask": None if mask is None else str(mask),
         "inpaint": False if no_inpaint else None,

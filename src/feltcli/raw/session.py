@@ -8,7 +8,9 @@ The shared files are parsed ONCE per sync (a bag of a whole day must not be pars
 :meth:`SharedStreams.prepare` reads them with the same readers as an episode's own files
 (:mod:`feltcli.raw.episode`) and saves the arrays as ``.npy`` files that every episode — in this
 process or a worker process — maps read-only and cuts with a binary search (:meth:`cut_tactile`,
-:meth:`cut_robot`).
+:meth:`cut_robot`). A cut covers an episode only with samples within the episode's frames: samples
+of the session beyond them are neighbours, never coverage (docs/raw-format.md, "A session's shared
+streams").
 """
 
 from __future__ import annotations
@@ -90,42 +92,67 @@ class SharedStreams:
     def _load(self, stream: str, names: tuple[str, ...]) -> list[np.ndarray]:
         return [np.load(self.cache / f"{stream}_{name}.npy", mmap_mode="r") for name in names]
 
-    def cut_tactile(self, start_s: float, stop_s: float) -> TactileStreams:
-        """The shared tactile samples received in ``[start_s, stop_s]`` (both pads), in memory.
+    def cut_tactile(self, first_s: float, last_s: float, *, margin_s: float = 0.0) -> TactileStreams:
+        """The shared tactile samples received within ``margin_s`` of ``[first_s, last_s]`` (both
+        pads), in memory.
 
-        Raises :class:`InputError` (naming the shared file) when either pad has no sample there.
+        ``[first_s, last_s]`` is the episode's frame span in the bag's received time. Samples in the
+        margins are real neighbours of the take, never its coverage: each pad needs a sample within
+        the span itself, else :class:`InputError` naming the shared file.
         """
         assert self.tactile_source is not None
         left_t, left_v, right_t, right_v = self._load("tactile", _TACTILE_ARRAYS)
         pads = {}
         for side, times, values in (("left", left_t, left_v), ("right", right_t, right_v)):
-            lo = int(np.searchsorted(times, start_s, side="left"))
-            hi = int(np.searchsorted(times, stop_s, side="right"))
-            if hi - lo < 2:
-                raise InputError(
-                    f"the session's shared tactile stream does not cover this episode: its {side} pad has "
-                    f"{hi - lo} samples in {start_s:.3f}..{stop_s:.3f} s "
-                    f"(the stream spans {_span(times)})",
-                    path=self.tactile_source,
-                )
+            _check_covers(
+                times,
+                first_s,
+                last_s,
+                f"the session tactile bag has no {side}-pad sample",
+                self.tactile_source,
+            )
+            lo, hi = _window(times, first_s - margin_s, last_s + margin_s)
             pads[side] = PadStream(np.array(times[lo:hi]), np.array(values[lo:hi]))
         return TactileStreams(**pads)
 
-    def cut_robot(self, start_s: float, stop_s: float) -> RobotLog:
-        """The shared robot samples received in ``[start_s, stop_s]`` plus one on each side (for
-        interpolation at the edges), in memory; :class:`InputError` when the span is not covered."""
+    def cut_robot(self, first_s: float, last_s: float, *, margin_s: float = 0.0) -> RobotLog:
+        """The shared robot samples received within ``margin_s`` of ``[first_s, last_s]``, in memory.
+
+        ``[first_s, last_s]`` is the episode's frame span in the log's received time. No sample
+        beyond the margins is added: a lone sample of another take, however far, must not "cover"
+        this one with a line drawn to it. The log needs a sample within the span itself, else
+        :class:`InputError` naming the shared file; holes between samples are the robot gap
+        rule's (:func:`feltcli.sync.timeline.check_robot_holes`).
+        """
         assert self.robot_source is not None
         times, pos, rot, width = self._load("robot", _ROBOT_ARRAYS)
-        lo = max(int(np.searchsorted(times, start_s, side="left")) - 1, 0)
-        hi = min(int(np.searchsorted(times, stop_s, side="right")) + 1, len(times))
-        if hi - lo < 2 or times[lo] > stop_s or times[hi - 1] < start_s:
-            raise InputError(
-                f"the session's shared robot log does not cover this episode ({start_s:.3f}..{stop_s:.3f} s; "
-                f"the log spans {_span(times)})",
-                path=self.robot_source,
-            )
-        cut = [np.array(a[lo:hi]) for a in (times, pos, rot, width)]
-        return RobotLog(*cut)
+        _check_covers(times, first_s, last_s, "the session robot log has no sample", self.robot_source)
+        lo, hi = _window(times, first_s - margin_s, last_s + margin_s)
+        return RobotLog(*(np.array(a[lo:hi]) for a in (times, pos, rot, width)))
+
+
+def _window(times: np.ndarray, start_s: float, stop_s: float) -> tuple[int, int]:
+    """The index range of the (increasing) ``times`` in ``[start_s, stop_s]``."""
+    lo = int(np.searchsorted(times, start_s, side="left"))
+    return lo, int(np.searchsorted(times, stop_s, side="right"))
+
+
+def _check_covers(times: np.ndarray, first_s: float, last_s: float, missing: str, path: Path) -> None:
+    """:class:`InputError` ``"<missing> between <first> and <last> s …"`` unless a sample lies in the span."""
+    lo, hi = _window(times, first_s, last_s)
+    if hi > lo:
+        return
+    nearest = []
+    if lo > 0:
+        nearest.append(f"{first_s - float(times[lo - 1]):.3f} s before")
+    if lo < len(times):
+        nearest.append(f"{float(times[lo]) - last_s:.3f} s after")
+    near = f"its nearest samples are {' and '.join(nearest)} them; " if nearest else ""
+    raise InputError(
+        f"{missing} between {first_s:.3f} and {last_s:.3f} s, this episode's frames in its received "
+        f"time ({near}it spans {_span(times)}): the session's stream does not cover this episode",
+        path=path,
+    )
 
 
 def _check_increasing(times: np.ndarray, path: Path, what: str) -> None:

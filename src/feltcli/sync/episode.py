@@ -31,6 +31,7 @@ from feltcli.base.defaults import (
     FRAME_CLOCKS,
     IMAGE_CODEC,
     INPAINT_METHOD,
+    MAX_ROBOT_GAP_S,
     MAX_TACTILE_GAP_S,
     OUTPUT_SIZE,
     QR_LATENCY_S,
@@ -104,6 +105,7 @@ class SyncSettings:
     tactile_latency_s: float = TACTILE_LATENCY_S
     robot_latency_s: float = ROBOT_LATENCY_S
     max_tactile_gap_s: float = MAX_TACTILE_GAP_S
+    max_robot_gap_s: float = MAX_ROBOT_GAP_S
     size: int = OUTPUT_SIZE
     mask: str | None = None  # a mask image for episodes whose meta.json names none (absolute path)
     inpaint: bool = True
@@ -143,6 +145,10 @@ class SyncSettings:
                 )
         if not self.max_tactile_gap_s > 0:
             raise ConfigError(f"the maximum tactile gap must be > 0 s, got {self.max_tactile_gap_s}")
+        if not (math.isfinite(self.max_robot_gap_s) and self.max_robot_gap_s > 0):
+            raise ConfigError(
+                f"--max-robot-gap must be a finite number of seconds > 0, got {self.max_robot_gap_s}"
+            )
         if not 8 <= self.size <= 4096:
             raise ConfigError(f"the output size must be 8..4096 px, got {self.size}")
         if self.image_codec not in IMAGE_CODECS:
@@ -178,12 +184,13 @@ class SyncSettings:
             raise ConfigError(f"--qr-search must be > 0 s, got {self.qr_search_s}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The settings as stored. The handheld-clock settings appear only where they differ from
-        their defaults, so a store of recordings that never needed them is byte for byte what felt
-        0.1 wrote (and such a store resumes with today's defaults)."""
+        """The settings as stored. The settings newer than felt 0.1 (the handheld clocks, the robot
+        gap limit) appear only where they differ from their defaults, so a store of recordings that
+        never needed them is byte for byte what felt 0.1 wrote (and such a store resumes with
+        today's defaults)."""
         values = dataclasses.asdict(self)
-        for name in _CLOCK_SETTINGS:
-            if values[name] == _DEFAULT_CLOCK_SETTINGS[name]:
+        for name in _STORED_WHEN_CHANGED:
+            if values[name] == _DEFAULTS_OF_NEWER_SETTINGS[name]:
                 del values[name]
         return values
 
@@ -193,8 +200,8 @@ class SyncSettings:
         return options.for_episode(meta)
 
 
-_CLOCK_SETTINGS = ("clock", "camera_clock_offset_s", "qr_latency_s", "qr_search_s")
-_DEFAULT_CLOCK_SETTINGS = {name: getattr(SyncSettings, name) for name in _CLOCK_SETTINGS}
+_STORED_WHEN_CHANGED = ("clock", "camera_clock_offset_s", "qr_latency_s", "qr_search_s", "max_robot_gap_s")
+_DEFAULTS_OF_NEWER_SETTINGS = {name: getattr(SyncSettings, name) for name in _STORED_WHEN_CHANGED}
 
 
 Status = Literal["kept", "rejected", "skipped"]
@@ -312,7 +319,11 @@ def read_episode(
 
 
 SHARED_MARGIN_S = 1.0
-"""A session's shared streams are cut to the episode's frame span widened by this much each side."""
+"""A session's shared streams are cut to the episode's frame span widened by this much each side
+(`felt latency` searches lags around the frames). Those outside samples never cover the episode:
+it needs samples within its frames (:mod:`feltcli.raw.session`), and the gap rules
+(:func:`~feltcli.sync.timeline.align_frames`) let an outside sample serve only as the partner of a
+frame within the gap limit of it."""
 
 
 @dataclass(frozen=True)
@@ -353,7 +364,8 @@ class _OwnStreams:
     def completed(
         self, shared: SharedStreams | None, clock: FrameClock, latencies: dict[str, float]
     ) -> EpisodeStreams:
-        """Own streams, the missing ones cut from the session's around the frames' corrected span."""
+        """Own streams, the missing ones cut from the session's around the frames' corrected span
+        (an :class:`InputError` naming the session's file when it has no sample within the frames)."""
         first, last = float(clock.times[0]) - latencies["rgb"], float(clock.times[-1]) - latencies["rgb"]
         used: list[str] = []
         tactile, robot = self.tactile, self.robot
@@ -361,13 +373,13 @@ class _OwnStreams:
         if tactile is None:
             assert shared is not None and shared.tactile_source is not None
             lag = latencies["tactile"]
-            tactile = shared.cut_tactile(first + lag - SHARED_MARGIN_S, last + lag + SHARED_MARGIN_S)
+            tactile = shared.cut_tactile(first + lag, last + lag, margin_s=SHARED_MARGIN_S)
             tactile_file = shared.tactile_source
             used.append("tactile")
         if robot is None:
             assert shared is not None and shared.robot_source is not None
             lag = latencies["robot"]
-            robot = shared.cut_robot(first + lag - SHARED_MARGIN_S, last + lag + SHARED_MARGIN_S)
+            robot = shared.cut_robot(first + lag, last + lag, margin_s=SHARED_MARGIN_S)
             robot_file = shared.robot_source
             used.append("robot")
         assert tactile_file is not None and robot_file is not None
@@ -403,6 +415,7 @@ def _align(
             tactile_latency_s=latencies["tactile"],
             robot_latency_s=latencies["robot"],
             max_tactile_gap_s=settings.max_tactile_gap_s,
+            max_robot_gap_s=settings.max_robot_gap_s,
         )
         state = resample_robot(
             robot.times - latencies["robot"],

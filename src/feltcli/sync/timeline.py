@@ -9,7 +9,10 @@ The rules are the paper's supplement, "Timestamp Alignment and Sensor Synchroniz
   the earlier sample);
 - robot state is resampled at the frame times, linearly for position and gripper width and by
   spherical linear interpolation for orientation, never extrapolated;
-- an episode whose largest frame-to-tactile gap exceeds 100 ms is excluded.
+- an episode whose largest frame-to-tactile gap exceeds 100 ms is excluded;
+- the same rule holds for the robot log: a frame is interpolated only between robot samples at most
+  ``max_robot_gap_s`` (100 ms) apart, and a frame inside a wider hole excludes the episode (never
+  invent data: a straight line through a hole is a trajectory nobody performed).
 
 Problems in the streams (no samples, NaN or infinite stamps, stamps that go backwards or repeat,
 streams that do not overlap) raise :class:`EpisodeRejected` with a reason a user can act on.
@@ -24,7 +27,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 # the paper's latencies and gap (supplement, "Timestamp Alignment"), also shown by `felt sync --help`
-from feltcli.base.defaults import MAX_TACTILE_GAP_S, RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
+from feltcli.base.defaults import (
+    MAX_ROBOT_GAP_S,
+    MAX_TACTILE_GAP_S,
+    RGB_LATENCY_S,
+    ROBOT_LATENCY_S,
+    TACTILE_LATENCY_S,
+)
 from feltcli.base.errors import InputError
 
 
@@ -142,12 +151,15 @@ def align_frames(
     tactile_latency_s: float = TACTILE_LATENCY_S,
     robot_latency_s: float = ROBOT_LATENCY_S,
     max_tactile_gap_s: float = MAX_TACTILE_GAP_S,
+    max_robot_gap_s: float = MAX_ROBOT_GAP_S,
 ) -> Alignment:
     """Trim the frames to the common span and match each pad's nearest tactile sample to every frame.
 
     Rejects the episode (:class:`EpisodeRejected`) when any stream is malformed, the streams do not
-    overlap, no frame falls inside the common span, or any kept frame is more than
-    ``max_tactile_gap_s`` from its matched sample on either pad (a dropout inside the recording).
+    overlap, no frame falls inside the common span, any kept frame is more than
+    ``max_tactile_gap_s`` from its matched sample on either pad (a dropout inside the recording), or
+    any kept frame falls between two robot samples more than ``max_robot_gap_s`` apart (a hole in
+    the robot log: :func:`check_robot_holes`).
     """
     received = {
         "video frames": frame_received_s,
@@ -182,6 +194,7 @@ def align_frames(
                 f"(limit {max_tactile_gap_s * 1000:g} ms)",
                 stream=f"tactile {pad} pad",
             )
+    check_robot_holes(robot, kept, max_robot_gap_s, first_frame_s=float(frames[0]), first_index=start)
     return Alignment(
         frame_start=start,
         frame_stop=stop,
@@ -192,6 +205,60 @@ def align_frames(
         right_gap_s=right_gap,
         span_s=(lo, hi),
         n_frames_total=len(frames),
+    )
+
+
+STAMP_RESOLUTION_S = 1e-6
+"""A hole is wider than the robot gap limit only by more than this: the difference of two Unix-time
+stamps (≈ 1.7e9 s) carries ≈ 2e-7 s of float64 rounding, so a 10 Hz log's 100 ms steps must not
+read as 100.0000002 ms."""
+
+
+def robot_hole_s(robot_times_s: np.ndarray, query_times_s: np.ndarray) -> np.ndarray:
+    """For each query, the length of the robot-log interval it is interpolated across (0 where a
+    sample lies exactly at the query). Queries must lie within the log's span."""
+    times = np.asarray(robot_times_s, dtype=np.float64)
+    queries = np.asarray(query_times_s, dtype=np.float64)
+    after = np.searchsorted(times, queries, side="left").clip(0, len(times) - 1)  # first sample >= query
+    before = (after - 1).clip(0, None)
+    exact = times[after] == queries
+    return np.where(exact, 0.0, times[after] - times[before])
+
+
+def check_robot_holes(
+    robot_s: np.ndarray,
+    frames_s: np.ndarray,
+    max_gap_s: float = MAX_ROBOT_GAP_S,
+    *,
+    first_frame_s: float | None = None,
+    first_index: int = 0,
+) -> None:
+    """Raise :class:`EpisodeRejected` when a frame's robot pose and gripper width would be
+    interpolated across a hole wider than ``max_gap_s`` (corrected times, frames within the log's
+    span). The reason names the widest such hole, its length and where it falls in the video
+    (seconds after ``first_frame_s``, the video's first frame; frame numbers from ``first_index``)."""
+    frames = np.asarray(frames_s, dtype=np.float64)
+    robot = np.asarray(robot_s, dtype=np.float64)
+    if frames.size == 0:
+        return
+    hole = robot_hole_s(robot, frames)
+    over = hole > max_gap_s + STAMP_RESOLUTION_S
+    if not over.any():
+        return
+    after = np.searchsorted(robot, frames, side="left")
+    worst = int(np.argmax(hole))
+    inside = np.flatnonzero(over & (after == after[worst]))  # every frame in the widest hole
+    zero = frames[0] if first_frame_s is None else first_frame_s
+    a, b = robot[after[worst] - 1] - zero, robot[after[worst]] - zero
+    f0, f1 = first_index + int(inside[0]), first_index + int(inside[-1])
+    which = f"frame {f0}" if f0 == f1 else f"frames {f0}..{f1}"
+    holes = len(np.unique(after[over]))
+    more = f"; {holes - 1} more such hole{'s' if holes > 2 else ''}" if holes > 1 else ""
+    raise EpisodeRejected(
+        f"robot log hole: no robot pose / gripper width sample for {hole[worst]:.3f} s "
+        f"({a:.3f}..{b:.3f} s into the video); {which} would be interpolated across it "
+        f"(limit {max_gap_s * 1000:g} ms{more})",
+        stream="robot log",
     )
 
 
