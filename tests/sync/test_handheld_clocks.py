@@ -217,7 +217,7 @@ def test_broken_handheld_clocks_are_named_rejections(tmp_path: Path) -> None:
     assert "has timecode" in reasons[undated.name] and "no creation_time" in reasons[undated.name]
     assert "the timecode clock puts the video at" in reasons[far.name]
     assert "outside the tactile and robot span" in reasons[far.name]
-    assert "shared tactile stream does not cover this episode" in reasons[uncovered.name]
+    assert "the session tactile bag has no left-pad sample between" in reasons[uncovered.name]
     assert str(raw / "tactile.json") in reasons[uncovered.name]
 
 

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 import zarr
 
-from feltcli.cli import main
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.sync.dataset import SyncSettings, sync_dataset
+from helpers.cli import run_felt
 
 CONFIG = DemoConfig(n_episodes=3, duration_s=10.0, fps=30.0, width=160, height=120, with_mask=False, seed=11)
 RGB_S, ROBOT_S = CONFIG.rgb_latency_s, CONFIG.robot_latency_s
@@ -61,18 +61,11 @@ def raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-def run(args: list[str]) -> int:
-    with pytest.raises(SystemExit) as info:
-        main(args)
-    return int(info.value.code or 0)
-
-
 @pytest.fixture(scope="module")
 def synced(raw: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("out") / "gaps.zarr"
-    report = out.with_suffix(".json")
-    assert run(["sync", str(raw), str(out), *ARGS, "--json", str(report)]) == 0
-    return out, json.loads(report.read_text())
+    report = sync_dataset(raw, out, SyncSettings(size=32), workers=1)
+    return out, json.loads(json.dumps(report.to_dict()))
 
 
 def _reasons(report: dict) -> dict[str, str]:
@@ -139,19 +132,22 @@ def test_the_robot_gap_limit_is_a_flag_a_config_setting_and_recorded(
     two = tmp_path / "raw"
     shutil.copytree(raw / "episode_000", two / "episode_000")  # the take with the 3 s hole
     by_flag, by_config = tmp_path / "flag.zarr", tmp_path / "config.zarr"
-    assert run(["sync", str(two), str(by_flag), *ARGS, "--max-robot-gap", "3.5"]) == 0
+    assert run_felt(["sync", str(two), str(by_flag), *ARGS, "--max-robot-gap", "3.5"], capsys)[0] == 0
     config = tmp_path / "settings.json"
     config.write_text(json.dumps({"max_robot_gap_s": 3.5}))
     kept = sync_dataset(two, by_config, SyncSettings(max_robot_gap_s=3.5))
     assert [e.status for e in kept.episodes] == ["kept"]  # the 3 s hole is allowed at 3.5 s
     for out in (by_flag, by_config):
         assert zarr.open_group(str(out), mode="r").attrs["sync_settings"]["max_robot_gap_s"] == 3.5
-    assert run(["sync", str(two), str(tmp_path / "c.zarr"), *ARGS, "--config", str(config)]) == 0
+    assert (
+        run_felt(["sync", str(two), str(tmp_path / "c.zarr"), *ARGS, "--config", str(config)], capsys)[0] == 0
+    )
     assert (
         zarr.open_group(str(tmp_path / "c.zarr"), mode="r").attrs["sync_settings"]["max_robot_gap_s"] == 3.5
     )
-    capsys.readouterr()
-    assert run(["sync", str(two), str(by_flag), *ARGS, "--resume"]) == 2
-    assert "max_robot_gap_s: stored 3.5, now None" in capsys.readouterr().err.replace("\n", "")
-    assert run(["sync", str(two), str(tmp_path / "bad.zarr"), *ARGS, "--max-robot-gap", "0"]) == 2
-    assert "--max-robot-gap must be a finite number of seconds > 0, got 0.0" in capsys.readouterr().err
+    code, _, err = run_felt(["sync", str(two), str(by_flag), *ARGS, "--resume"], capsys)
+    assert code == 2 and "max_robot_gap_s: stored 3.5, now None" in err.replace("\n", "")
+    code, _, err = run_felt(
+        ["sync", str(two), str(tmp_path / "bad.zarr"), *ARGS, "--max-robot-gap", "0"], capsys
+    )
+    assert code == 2 and "--max-robot-gap must be a finite number of seconds > 0, got 0.0" in err
