@@ -5,7 +5,7 @@ in the middle (rejected, naming the file, the hole and where it falls); the seco
 of its own, and the session robot log at the root holds only the other two takes' samples, ~1000 s
 before and after it (before, one sample beyond each edge of the cut "covered" it with ~2000 s of
 invented trajectory); the third has a hole just under the 100 ms limit (kept, the interpolated values
-checked by hand).
+checked by hand). `felt view` and `felt latency`, which read takes through sync's reader, follow.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import zarr
 
+from feltcli.latency.run import measure_latencies
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from helpers.cli import run_felt
@@ -151,3 +152,24 @@ def test_the_robot_gap_limit_is_a_flag_a_config_setting_and_recorded(
         ["sync", str(two), str(tmp_path / "bad.zarr"), *ARGS, "--max-robot-gap", "0"], capsys
     )
     assert code == 2 and "--max-robot-gap must be a finite number of seconds > 0, got 0.0" in err
+
+
+def test_felt_view_and_felt_latency_read_the_takes_by_the_same_rules(
+    raw: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    holed = raw / "episode_000"
+    code, _, err = run_felt(["view", str(holed), "--png", str(tmp_path / "a.png"), "-q"], capsys)
+    assert code == 2 and "robot.csv: robot log hole: no robot pose / gripper width sample for" in err
+    args = ["view", str(holed), "--png", str(tmp_path / "b.png"), "-q", "--max-robot-gap", "3.5"]
+    assert run_felt(args, capsys)[0] == 0 and (tmp_path / "b.png").is_file()
+    code, _, err = run_felt(
+        ["view", str(raw / "episode_001"), "--png", str(tmp_path / "c.png"), "-q"], capsys
+    )
+    assert code == 2 and "the session robot log has no sample between" in err.replace("\n", "")
+    report = measure_latencies(raw, episodes=["episode_001"])
+    [uncovered] = report.episodes
+    assert uncovered.status == "undetermined"
+    assert (
+        "unreadable: " in uncovered.reason
+        and "the session robot log has no sample between" in uncovered.reason
+    )
