@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from feltcli.base.errors import ConfigError
-from feltcli.eval.events import contact_runs, match_events, pad_events
+from feltcli.eval.bootstrap import episode_resample_weights
+from feltcli.eval.events import ContactTimeline, contact_runs, match_events, pad_events
 from feltcli.eval.metrics import MetricsConfig, evaluate_stores
 from helpers.cli import run_felt
 from helpers.tactile_stores import write_store
@@ -268,3 +269,244 @@ def test_felt_metrics_flags_set_the_event_rule_and_no_events_skips_them(
     assert "Onset ms" not in out
     code, _, err = run_felt([*base, "--min-contact", "0"], capsys)
     assert code == 2 and "--min-contact" in err
+
+
+# ------------------------------------------------------------------------------------------- issue 36
+def test_matching_finds_the_most_pairs_not_the_closest_pair_first() -> None:
+    # Closest-first pairs 0.45 with 0.44 and leaves GT 0 with nothing inside 0.5 s (0.90 is 0.90 away);
+    # the maximum matching pairs 0 with 0.44 and 0.45 with 0.90: two pairs.
+    gt_index, pred_index = match_events([0.0, 0.45], [0.44, 0.90], 0.5)
+    assert gt_index.tolist() == [0, 1] and pred_index.tolist() == [0, 1]
+    # The same through the events of one pad at 100 fps: onsets at frames 0 / 45 against 44 / 90.
+    times = np.arange(120) / 100.0
+    found = pad_events(times, runs(120, [(0, 10), (45, 55)]), runs(120, [(44, 50), (90, 100)]))
+    assert (found.gt_events, found.pred_events, found.matched_onsets) == (2, 2, 2)
+    assert found.onset_errors_s.tolist() == pytest.approx([0.44, 0.45])
+
+
+def test_among_maximum_matchings_the_smallest_total_difference_wins() -> None:
+    # GT 1.0 / 1.4 and predictions 1.1 / 1.5: both pairings are maximum (two pairs); 1.0-1.1 and
+    # 1.4-1.5 total 0.2 s, the crossed one 1.0-1.5 and 1.4-1.1 totals 0.8 s.
+    gt_index, pred_index = match_events([1.0, 1.4], [1.1, 1.5], 0.5)
+    assert gt_index.tolist() == [0, 1] and pred_index.tolist() == [0, 1]
+
+
+def test_matching_ties_go_to_the_earlier_events() -> None:
+    # One prediction exactly between two GT onsets: the earlier GT gets it; and the other way round.
+    assert [a.tolist() for a in match_events([1.0, 2.0], [1.5], 0.5)] == [[0], [0]]
+    assert [a.tolist() for a in match_events([1.5], [1.0, 2.0], 0.5)] == [[0], [0]]
+
+
+def test_matching_is_a_maximum_matching_with_the_least_total_difference_on_random_cases() -> None:
+    from scipy.optimize import linear_sum_assignment
+
+    rng = np.random.default_rng(36)
+    for _ in range(300):
+        gt = np.sort(rng.choice(np.arange(0, 4.0, 0.05), rng.integers(0, 7), replace=False))
+        pred = np.sort(rng.choice(np.arange(0, 4.0, 0.05), rng.integers(0, 7), replace=False))
+        window = float(rng.choice([0.1, 0.3, 0.5, 1.0]))
+        g, p = match_events(gt, pred, window)
+        assert len(set(g.tolist())) == len(g) and len(set(p.tolist())) == len(p)  # one to one
+        assert np.all(np.abs(gt[g] - pred[p]) <= window + 1e-9)
+        if len(gt) == 0 or len(pred) == 0:
+            assert len(g) == 0
+            continue
+        # Reference: pairs beyond the window forbidden, as many pairs as possible, then the least total.
+        distance = np.abs(pred[None, :] - gt[:, None])
+        allowed = distance <= window + 1e-9
+        bonus = 10.0 * window * (min(len(gt), len(pred)) + 1)
+        rows, cols = linear_sum_assignment(np.where(allowed, distance - bonus, 0.0))
+        ok = allowed[rows, cols]
+        assert len(g) == ok.sum()
+        assert np.abs(gt[g] - pred[p]).sum() == pytest.approx(distance[rows[ok], cols[ok]].sum(), abs=1e-9)
+
+
+def test_a_one_frame_dropout_does_not_split_a_contact_by_default() -> None:
+    contact = runs(30, [(5, 12), (13, 20)])  # frame 12 drops out
+    assert contact_runs(contact, 3)[0].tolist() == [5] and contact_runs(contact, 3)[1].tolist() == [20]
+    times = np.arange(30) / FPS
+    found = pad_events(times, contact, runs(30, [(5, 20)]))
+    assert (found.gt_events, found.pred_events, found.matched_onsets) == (1, 1, 1)
+    assert found.release_errors_s.tolist() == [0.0]
+
+
+def test_join_gap_n_closes_dropouts_of_at_most_n_frames() -> None:
+    contact = runs(40, [(2, 6), (7, 11), (13, 17), (20, 24)])  # dropouts of 1, 2 and 3 frames
+    assert contact_runs(contact, 3, join_gap=0)[0].tolist() == [2, 7, 13, 20]
+    assert contact_runs(contact, 3, join_gap=1)[0].tolist() == [2, 13, 20]
+    assert contact_runs(contact, 3, join_gap=2)[0].tolist() == [2, 20]
+    starts, stops = contact_runs(contact, 3, join_gap=3)
+    assert starts.tolist() == [2] and stops.tolist() == [24]
+    # The frames joined count toward --min-contact: two 1-frame touches 1 frame apart make 3 frames.
+    assert contact_runs(runs(10, [(2, 3), (4, 5)]), 3, join_gap=1)[0].tolist() == [2]
+    with pytest.raises(ConfigError):
+        contact_runs(contact, 3, join_gap=-1)
+
+
+def nan_frames(tactile: np.ndarray, frames: slice) -> np.ndarray:
+    tactile = tactile.copy()
+    tactile[frames] = np.nan
+    return tactile
+
+
+def test_nan_frames_end_a_run_rather_than_bridge_it(tmp_path: Path) -> None:
+    gt = both_pads(runs(40, [(5, 25)]), runs(40, []))
+    gt_path = write_store(
+        tmp_path / "gt.zarr", [nan_frames(pressed(gt), slice(10, 15))], timestamps=[np.arange(40) / FPS]
+    )
+    pred_path = write_store(tmp_path / "pred.zarr", [pressed(gt)], timestamps=[np.arange(40) / FPS])
+    report = evaluate_stores(pred_path, gt_path, allow_nonfinite=True)
+    events = report.events
+    assert events is not None
+    # Frames 10-14 are unknown: [5, 10) and [15, 25) are two events; the first has no release (what
+    # happened during the gap is not known), the second releases at frame 25.
+    assert report.per_episode[0].values["gt_events"] == 2 and report.per_episode[0].values["pred_events"] == 2
+    assert events.onset_ms.mean_signed.count == 2 and events.release_ms.mean_signed.count == 1
+    # A one-frame NaN gap is not closed by --join-gap either.
+    gt_path = write_store(
+        tmp_path / "gt1.zarr", [nan_frames(pressed(gt), slice(12, 13))], timestamps=[np.arange(40) / FPS]
+    )
+    report = evaluate_stores(pred_path, gt_path, allow_nonfinite=True, config=MetricsConfig(event_join_gap=3))
+    assert report.per_episode[0].values["gt_events"] == 2
+
+
+def test_a_frame_before_nan_frames_counts_for_one_step_of_coverage(tmp_path: Path) -> None:
+    gt = both_pads(runs(40, [(5, 25)]), runs(40, []))
+    pred = both_pads(runs(40, [(15, 25)]), runs(40, []))
+    timestamps = [np.arange(40) / FPS]
+    gt_path = write_store(
+        tmp_path / "gt.zarr", [nan_frames(pressed(gt), slice(10, 15))], timestamps=timestamps
+    )
+    pred_path = write_store(tmp_path / "pred.zarr", [pressed(pred)], timestamps=timestamps)
+    events = evaluate_stores(pred_path, gt_path, allow_nonfinite=True).events
+    assert events is not None
+    # GT event time: frames 5-9 and 15-24, 0.1 s each (frame 9 does not last over the 0.5 s gap).
+    assert events.coverage.value == pytest.approx(1.0 / 1.5)
+
+
+def test_felt_metrics_join_gap_flag_reaches_the_events_and_the_json(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    gt = both_pads(runs(N, [(5, 10), (12, 20)]), runs(N, []))  # a 2-frame dropout
+    gt_path, pred_path = stores(tmp_path, [gt], [both_pads(runs(N, [(5, 20)]), runs(N, []))])
+    out_json = tmp_path / "m.json"
+    base = [
+        "metrics",
+        str(pred_path),
+        str(gt_path),
+        "--no-lpips",
+        "--fps",
+        "10",
+        "--json",
+        str(out_json),
+        "--overwrite",
+    ]
+    code, _, err = run_felt(base, capsys)
+    assert code == 0, err
+    data = json.loads(out_json.read_text())
+    assert data["events"]["settings"]["join_gap_frames"] == 1 and data["events"]["recall"]["count"] == 2
+    code, _, err = run_felt([*base, "--join-gap", "2"], capsys)
+    assert code == 0, err
+    data = json.loads(out_json.read_text())
+    assert data["events"]["settings"]["join_gap_frames"] == 2 and data["events"]["recall"]["count"] == 1
+    assert data["events"]["recall"]["value"] == 1.0
+    assert data["settings"]["metrics"]["event_join_gap"] == 2
+    code, _, err = run_felt([*base, "--join-gap", "-1"], capsys)
+    assert code == 2 and "--join-gap" in err
+
+
+# ------------------------------------------------------------------------------------------- intervals
+def holds_its_point_or_says_why(value: object) -> bool:
+    """``ci_low <= value <= ci_high``, or no interval and a reason (``ci_note``)."""
+    low, point, high = value.ci_low, value.value, value.ci_high  # type: ignore[attr-defined]
+    if math.isnan(low) or math.isnan(high):
+        return math.isnan(point) or bool(getattr(value, "ci_note", None))
+    return low <= point <= high
+
+
+def event_figures(events: object) -> dict[str, object]:
+    e = events
+    return {
+        "onset mean": e.onset_ms.mean_signed, "onset median": e.onset_ms.median_abs,  # type: ignore[attr-defined]
+        "release mean": e.release_ms.mean_signed, "release median": e.release_ms.median_abs,  # type: ignore[attr-defined]
+        "precision": e.precision, "recall": e.recall, "f1": e.f1, "coverage": e.coverage,  # type: ignore[attr-defined]
+    }  # fmt: skip
+
+
+def timeline_events(
+    gts: list[np.ndarray], preds: list[np.ndarray], resamples: int = 200, seed: int = 0
+) -> object:
+    """The events of episodes given as ``(n, 2)`` contact states (0.1 s frames), without stores."""
+    timeline = ContactTimeline(len(gts))
+    offset = 0
+    for i, (gt, pred) in enumerate(zip(gts, preds, strict=True)):
+        rows = np.arange(offset, offset + len(gt))
+        timeline.add(rows, np.full(len(gt), i), gt, pred)
+        offset += len(gt)
+    weights = episode_resample_weights(len(gts), resamples, seed)
+    return timeline.result(np.arange(offset) / FPS, weights=weights)
+
+
+def delayed_run(n: int, start: int, stop: int, k: int) -> np.ndarray:
+    return both_pads(runs(n, [(start + k, stop + k)]), runs(n, []))
+
+
+def test_median_interval_holds_the_median_when_one_episode_holds_every_error() -> None:
+    # The real store's case: every matched pair in one episode, an even number of them (errors 100
+    # and 300 ms, median 200); the lower median of each resample is 100, so the interval was [100, 100].
+    n = 40
+    gt = both_pads(runs(n, [(2, 8), (20, 26)]), runs(n, []))
+    pred = both_pads(runs(n, [(3, 9), (23, 29)]), runs(n, []))
+    empty = np.zeros((n, 2), bool)
+    events = timeline_events([gt, empty], [pred, empty])
+    median = events.onset_ms.median_abs  # type: ignore[attr-defined]
+    assert median.value == pytest.approx(200.0)
+    assert holds_its_point_or_says_why(median), (median.ci_low, median.value, median.ci_high)
+    assert math.isnan(median.ci_low) and "episode" in median.ci_note
+
+
+def test_median_interval_holds_the_median_of_an_even_count() -> None:
+    n = 40
+    gt = both_pads(runs(n, [(2, 8), (20, 26)]), runs(n, []))
+    pred = both_pads(runs(n, [(3, 9), (23, 29)]), runs(n, []))
+    events = timeline_events([gt, gt], [pred, pred])  # both episodes: errors 100 and 300 ms
+    median = events.onset_ms.median_abs  # type: ignore[attr-defined]
+    assert median.value == pytest.approx(200.0)
+    assert (median.ci_low, median.ci_high) == pytest.approx((200.0, 200.0))
+
+
+def test_every_event_interval_holds_its_point_over_many_small_cases() -> None:
+    rng = np.random.default_rng(3600)
+    for case in range(150):
+        n_episodes = int(rng.integers(1, 5))
+        gts, preds = [], []
+        for _ in range(n_episodes):
+            n = int(rng.integers(6, 30))
+            gt = rng.random((n, 2)) < rng.uniform(0.2, 0.8)
+            flip = rng.random((n, 2)) < rng.uniform(0.0, 0.4)
+            pred = np.roll(gt ^ flip, int(rng.integers(-2, 3)), axis=0)
+            gts.append(gt)
+            preds.append(pred)
+        events = timeline_events(gts, preds, resamples=int(rng.choice([0, 20, 200])), seed=case)
+        for name, value in event_figures(events).items():
+            assert holds_its_point_or_says_why(value), (case, name, value)
+
+
+def test_intervals_of_one_event_of_ties_and_of_one_episode_hold_their_point() -> None:
+    n = 30
+    one = delayed_run(n, 5, 12, 0)
+    late = delayed_run(n, 5, 12, 2)
+    cases = {
+        "one event": ([one], [late]),
+        "one event, two episodes": ([one, np.zeros((n, 2), bool)], [late, np.zeros((n, 2), bool)]),
+        "ties": ([one, one, one], [late, late, late]),
+        "one episode with events": ([one, np.zeros((n, 2), bool)], [one, np.zeros((n, 2), bool)]),
+    }
+    for name, (gts, preds) in cases.items():
+        events = timeline_events(gts, preds)
+        for figure, value in event_figures(events).items():
+            assert holds_its_point_or_says_why(value), (name, figure, value)
+    ties = event_figures(timeline_events(*cases["ties"]))
+    assert (ties["onset median"].ci_low, ties["onset median"].ci_high) == pytest.approx((200.0, 200.0))  # type: ignore[attr-defined]
+    single = event_figures(timeline_events(*cases["one event"]))
+    assert all(math.isnan(v.ci_low) and v.ci_note for v in single.values() if not math.isnan(v.value))  # type: ignore[attr-defined]
