@@ -5,23 +5,28 @@ is useless for closing a grasp. These figures score *when* (docs/metrics.md, "Co
 
 - A frame is in contact on a pad by the paper's rule (:func:`~feltcli.eval.frame_metrics.panel_contact`:
   at least ``n_min`` cells above ``tau``).
+- **Dropouts** of at most ``join_gap`` frames out of contact between two contact frames are closed
+  (counted in contact) first, so a one-frame flicker does not split a contact in two.
 - A **contact event** is a run of at least ``min_contact`` consecutive contact frames of one pad in
   one episode. Its **onset** is the time of its first frame, its **release** the time of the frame
   after its last; a run still in contact at the episode's last frame has no release (the recording
-  ended first).
+  ended first). Frames left out of the scoring (non-finite values) end a run like the episode's
+  end: the run before them has no release, the one after has its onset at its first frame, and no
+  dropout is closed across them.
 - Each GT onset is matched to a predicted onset of the same pad and episode at most ``window_s``
-  away, one to one, closest pairs first (ties: the earlier GT, then the earlier prediction).
-  Releases are matched the same way, separately.
+  away, one to one: a maximum matching (as many pairs as possible), of those the one with the least
+  total ``|predicted - GT|`` (:func:`match_events`). Releases are matched the same way, separately.
 - **Onset / release error**: predicted minus GT time of a matched pair (late is positive).
 - **Precision** = matched onsets / predicted events, **recall** = matched onsets / GT events,
   **F1** = 2 · matched / (GT events + predicted events).
 - **Coverage**: the share of GT event time during which the prediction is in contact, each frame
-  weighted by its duration (the time to the next frame; the last frame of an episode gets the
-  episode's median step).
+  weighted by its duration (the time to the next frame; the last frame of an episode, and the last
+  before frames left out, gets the episode's median step).
 
 Everything here is a pure function of arrays. :class:`ContactTimeline` gathers per-row contact
 states block by block; :meth:`ContactTimeline.result` scores every episode and pools them with
-bootstrap CIs over episodes (:mod:`feltcli.eval.bootstrap`), like the other metrics.
+bootstrap CIs over episodes (:mod:`feltcli.eval.bootstrap`), like the other metrics; an interval
+that cannot hold its point is left out with the reason (:func:`~feltcli.eval.bootstrap.covering_interval`).
 """
 
 from __future__ import annotations
@@ -33,35 +38,75 @@ from typing import Any
 import numpy as np
 
 from feltcli.base.errors import ConfigError
-from feltcli.eval.bootstrap import MetricValue, bootstrap_median_ci, bootstrap_ratio_ci
+from feltcli.eval.bootstrap import MetricValue, bootstrap_median_ci, bootstrap_ratio_ci, covering_interval
 
 DEFAULT_MIN_CONTACT = 3
 DEFAULT_EVENT_WINDOW_S = 0.5
+DEFAULT_JOIN_GAP = 1  # frames: a dropout of one frame out of contact does not split a contact
+TIE_S = 1e-9  # matchings whose total differences are this close are equally good (float rounding)
 PADS = ("left", "right")
 
 
 # ---------------------------------------------------------------------------------------- one pad
+def segments(n: int, after_missing: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """``[lo, hi)`` of the stretches of ``n`` frames between frames left out of the scoring.
+
+    ``after_missing[i]`` is True where frames were left out just before frame ``i`` (None: none).
+    """
+    if after_missing is None or not np.any(after_missing):
+        return [(0, n)]
+    cuts = np.flatnonzero(np.asarray(after_missing, dtype=bool)[1:]) + 1
+    bounds = np.concatenate([[0], cuts, [n]])
+    return [(int(lo), int(hi)) for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
 def contact_runs(
-    contact: np.ndarray, min_contact: int = DEFAULT_MIN_CONTACT
+    contact: np.ndarray,
+    min_contact: int = DEFAULT_MIN_CONTACT,
+    *,
+    join_gap: int = DEFAULT_JOIN_GAP,
+    after_missing: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(starts, stops)`` of the runs of at least ``min_contact`` True values of a 1-D array.
 
-    ``stops`` are exclusive: the index after a run's last frame (``len(contact)`` for a run that
-    lasts to the end).
+    First every dropout of at most ``join_gap`` False values between two True values is closed (0:
+    none); the frames closed count toward ``min_contact``. A run never crosses a frame left out
+    (``after_missing``, :func:`segments`), and no dropout is closed across one. ``stops`` are
+    exclusive: the index after a run's last frame (the stretch's end for a run that lasts to it).
     """
     if min_contact < 1:
         raise ConfigError(f"the minimum contact run must be at least 1 frame, got {min_contact}")
-    on = np.asarray(contact, dtype=bool).astype(np.int8)
-    edges = np.diff(np.concatenate([[0], on, [0]]))
-    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    keep = stops - starts >= min_contact
-    return starts[keep], stops[keep]
+    if join_gap < 0:
+        raise ConfigError(f"--join-gap must be at least 0 frames, got {join_gap}")
+    on = np.asarray(contact, dtype=bool)
+    found_starts, found_stops = [], []
+    for lo, hi in segments(len(on), after_missing):
+        edges = np.diff(np.concatenate([[0], on[lo:hi].astype(np.int8), [0]]))
+        starts, stops = np.flatnonzero(edges == 1) + lo, np.flatnonzero(edges == -1) + lo
+        if len(starts):  # close the dropouts: a run starts only after more than join_gap frames off
+            new_run = np.concatenate([[True], starts[1:] - stops[:-1] > join_gap])
+            starts, stops = starts[new_run], stops[np.concatenate([new_run[1:], [True]])]
+        keep = stops - starts >= min_contact
+        found_starts.append(starts[keep])
+        found_stops.append(stops[keep])
+    empty = np.zeros(0, dtype=np.int64)
+    return (
+        np.concatenate(found_starts).astype(np.int64) if found_starts else empty,
+        np.concatenate(found_stops).astype(np.int64) if found_stops else empty,
+    )
 
 
-def event_frames(contact: np.ndarray, min_contact: int = DEFAULT_MIN_CONTACT) -> np.ndarray:
-    """Which frames of a 1-D contact array belong to a contact event (a run of >= ``min_contact``)."""
+def event_frames(
+    contact: np.ndarray,
+    min_contact: int = DEFAULT_MIN_CONTACT,
+    *,
+    join_gap: int = DEFAULT_JOIN_GAP,
+    after_missing: np.ndarray | None = None,
+) -> np.ndarray:
+    """Which frames of a 1-D contact array belong to a contact event (:func:`contact_runs`)."""
     on = np.zeros(len(contact), dtype=bool)
-    for lo, hi in zip(*contact_runs(contact, min_contact), strict=True):
+    runs = contact_runs(contact, min_contact, join_gap=join_gap, after_missing=after_missing)
+    for lo, hi in zip(*runs, strict=True):
         on[lo:hi] = True
     return on
 
@@ -69,39 +114,88 @@ def event_frames(contact: np.ndarray, min_contact: int = DEFAULT_MIN_CONTACT) ->
 def match_events(
     gt_times: np.ndarray, pred_times: np.ndarray, window_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One-to-one matching of GT to predicted event times at most ``window_s`` apart, closest first.
+    """One-to-one matching of GT to predicted event times at most ``window_s`` apart.
 
-    Returns the indices ``(gt, pred)`` of the matched pairs, in GT order. Ties in distance go to
-    the earlier GT event, then the earlier prediction.
+    A maximum matching: as many pairs as possible; of those, the least total ``|pred - gt|`` (what
+    ``scipy.optimize.linear_sum_assignment`` gives on the differences with pairs beyond the window
+    forbidden). In one dimension an optimal matching never crosses (pairs can be uncrossed without
+    leaving the window or adding distance), so a dynamic programme over the sorted times finds it
+    exactly, cluster by cluster (times more than ``window_s`` from every other cannot pair across).
+    Ties (totals within :data:`TIE_S`) leave the later events out: the last GT event, then the last
+    prediction, so a prediction midway between two GT events goes to the earlier one.
+
+    Returns the indices ``(gt, pred)`` of the matched pairs, in GT order.
     """
     gt_times = np.asarray(gt_times, dtype=np.float64)
     pred_times = np.asarray(pred_times, dtype=np.float64)
+    none = np.zeros(0, dtype=np.int64)
     if len(gt_times) == 0 or len(pred_times) == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    distance = np.abs(pred_times[None, :] - gt_times[:, None])
+        return none, none
     # A pair exactly ``window_s`` apart is inside the window despite float rounding of the times.
-    gi, pj = np.nonzero(distance <= window_s * (1 + 1e-9) + 1e-12)
-    order = np.lexsort((pj, gi, distance[gi, pj]))
-    gt_used = np.zeros(len(gt_times), dtype=bool)
-    pred_used = np.zeros(len(pred_times), dtype=bool)
-    pairs = []
-    for k in order:
-        g, p = gi[k], pj[k]
-        if not gt_used[g] and not pred_used[p]:
-            gt_used[g] = pred_used[p] = True
-            pairs.append((g, p))
+    limit = window_s * (1 + 1e-9) + 1e-12
+    times = np.concatenate([gt_times, pred_times])
+    is_gt = np.arange(len(times)) < len(gt_times)
+    order = np.argsort(times, kind="stable")
+    cluster = np.cumsum(np.concatenate([[0], np.diff(times[order]) > limit]))
+    pairs: list[tuple[int, int]] = []
+    for c in range(int(cluster[-1]) + 1):
+        members = order[cluster == c]
+        g = members[is_gt[members]]
+        p = members[~is_gt[members]] - len(gt_times)
+        if len(g) and len(p):
+            pairs += _best_matching(gt_times, pred_times, g, p, limit)
     pairs.sort()
     matched = np.array(pairs, dtype=np.int64).reshape(-1, 2)
     return matched[:, 0], matched[:, 1]
 
 
-def frame_durations(times: np.ndarray) -> np.ndarray:
-    """Each frame's duration: the time to the next frame; the last frame gets the median step."""
+def _best_matching(
+    gt_times: np.ndarray, pred_times: np.ndarray, g: np.ndarray, p: np.ndarray, limit: float
+) -> list[tuple[int, int]]:
+    """The non-crossing matching of GT events ``g`` and predictions ``p`` (indices, each sorted by
+    time) with the most pairs, then the least total difference (:func:`match_events`)."""
+    n, m = len(g), len(p)
+    count = np.zeros((n + 1, m + 1), dtype=np.int64)
+    total = np.zeros((n + 1, m + 1))
+    move = np.zeros((n + 1, m + 1), dtype=np.int8)  # 0: leave GT i out, 1: prediction j, 2: pair
+    for i in range(1, n + 1):
+        for j in range(1, m + 1):
+            # Preference on ties, in this order: leave the later GT out, then the later prediction.
+            best = (count[i - 1, j], total[i - 1, j], 0)
+            options = [(count[i, j - 1], total[i, j - 1], 1)]
+            gap = abs(pred_times[p[j - 1]] - gt_times[g[i - 1]])
+            if gap <= limit:
+                options.append((count[i - 1, j - 1] + 1, total[i - 1, j - 1] + gap, 2))
+            for option in options:
+                if option[0] > best[0] or (option[0] == best[0] and option[1] < best[1] - TIE_S):
+                    best = option
+            count[i, j], total[i, j], move[i, j] = best
+    pairs = []
+    i, j = n, m
+    while i > 0 and j > 0:
+        if move[i, j] == 2:
+            pairs.append((int(g[i - 1]), int(p[j - 1])))
+            i, j = i - 1, j - 1
+        elif move[i, j] == 1:
+            j -= 1
+        else:
+            i -= 1
+    return pairs
+
+
+def frame_durations(times: np.ndarray, after_missing: np.ndarray | None = None) -> np.ndarray:
+    """Each frame's duration: the time to the next frame; the last frame, and the last before
+    frames left out (``after_missing``, :func:`segments`), get the median step between frames that
+    follow each other."""
     times = np.asarray(times, dtype=np.float64)
     if len(times) < 2:
         return np.zeros(len(times))
     steps = np.diff(times)
-    return np.concatenate([steps, [float(np.median(steps))]])
+    across = (
+        np.zeros(len(steps), dtype=bool) if after_missing is None else np.asarray(after_missing, bool)[1:]
+    )
+    typical = float(np.median(steps[~across])) if (~across).any() else float(np.median(steps))
+    return np.concatenate([np.where(across, typical, steps), [typical]])
 
 
 @dataclass
@@ -124,20 +218,28 @@ def pad_events(
     *,
     min_contact: int = DEFAULT_MIN_CONTACT,
     window_s: float = DEFAULT_EVENT_WINDOW_S,
+    join_gap: int = DEFAULT_JOIN_GAP,
+    after_missing: np.ndarray | None = None,
 ) -> PadEvents:
-    """Events of one pad in one episode (1-D contact states at ``times``), matched GT to prediction."""
+    """Events of one pad in one episode (1-D contact states at ``times``), matched GT to prediction.
+
+    ``after_missing[i]``: frames were left out just before frame ``i`` (:func:`segments`).
+    """
     times = np.asarray(times, dtype=np.float64)
     gt_contact, pred_contact = np.asarray(gt_contact, bool), np.asarray(pred_contact, bool)
-    gt_on, gt_off = contact_runs(gt_contact, min_contact)
-    pred_on, pred_off = contact_runs(pred_contact, min_contact)
+    rule = {"join_gap": join_gap, "after_missing": after_missing}
+    gt_on, gt_off = contact_runs(gt_contact, min_contact, **rule)
+    pred_on, pred_off = contact_runs(pred_contact, min_contact, **rule)
     g, p = match_events(times[gt_on], times[pred_on], window_s)
     onset_errors = times[pred_on[p]] - times[gt_on[g]]
-    # A run lasting to the episode's last frame has no release inside the recording.
-    gt_rel, pred_rel = gt_off[gt_off < len(times)], pred_off[pred_off < len(times)]
+    # A run lasting to the episode's last frame, or to frames left out, has no release we saw.
+    ends = np.array([hi for _, hi in segments(len(times), after_missing)])
+    gt_rel, pred_rel = gt_off[~np.isin(gt_off, ends)], pred_off[~np.isin(pred_off, ends)]
     g, p = match_events(times[gt_rel], times[pred_rel], window_s)
     release_errors = times[pred_rel[p]] - times[gt_rel[g]]
-    in_gt_event = event_frames(gt_contact, min_contact)
-    duration = frame_durations(times)
+    in_gt_event = event_frames(gt_contact, min_contact, **rule)
+    pred_on_frames = event_frames(pred_contact, 1, **rule)  # in contact, dropouts closed
+    duration = frame_durations(times, after_missing)
     return PadEvents(
         gt_events=len(gt_on),
         pred_events=len(pred_on),
@@ -145,7 +247,7 @@ def pad_events(
         onset_errors_s=onset_errors,
         release_errors_s=release_errors,
         gt_contact_s=float(duration[in_gt_event].sum()),
-        covered_s=float(duration[in_gt_event & pred_contact].sum()),
+        covered_s=float(duration[in_gt_event & pred_on_frames].sum()),
     )
 
 
@@ -158,13 +260,20 @@ class EventTiming:
     median_abs: MetricValue
 
     def to_dict(self) -> dict[str, Any]:
+        """The figures; ``<figure>_ci_note`` says why an interval is missing, where there is a reason."""
         mean, median = self.mean_signed.to_dict(), self.median_abs.to_dict()
+        notes = {
+            f"{name}_ci_note": v["ci_note"]
+            for name, v in (("mean_signed", mean), ("median_abs", median))
+            if "ci_note" in v
+        }
         return {
             "mean_signed": mean["value"],
             "mean_signed_ci": [mean["ci_low"], mean["ci_high"]],
             "median_abs": median["value"],
             "median_abs_ci": [median["ci_low"], median["ci_high"]],
             "count": mean["count"],
+            **notes,
         }
 
 
@@ -228,12 +337,21 @@ class _EpisodeSums:
         return np.concatenate(self.errors_ms[kind]), np.concatenate(self.error_episode[kind])
 
 
+def _checked(
+    point: float, bounds: tuple[float, float], episodes: int, weights: np.ndarray, count: float
+) -> MetricValue:
+    """The figure with its interval where that holds the point, else with the reason there is none."""
+    low, high, note = covering_interval(point, *bounds, episodes_counted=episodes, resamples=weights.shape[0])
+    return MetricValue(point, low, high, int(count), note)
+
+
 def _ratio(
     num: np.ndarray, den: np.ndarray, weights: np.ndarray, confidence: float, count: float
 ) -> MetricValue:
     total = den.sum()
-    low, high = bootstrap_ratio_ci(num, den, weights, confidence)
-    return MetricValue(float(num.sum() / total) if total > 0 else math.nan, low, high, int(count))
+    point = float(num.sum() / total) if total > 0 else math.nan
+    bounds = bootstrap_ratio_ci(num, den, weights, confidence)
+    return _checked(point, bounds, int((den > 0).sum()), weights, count)
 
 
 def _timing(
@@ -243,9 +361,9 @@ def _timing(
     counts = np.bincount(episode, minlength=n_episodes).astype(np.float64)
     mean = _ratio(sums, counts, weights, confidence, len(errors_ms))
     absolute = np.abs(errors_ms)
-    low, high = bootstrap_median_ci(absolute, episode, weights, confidence)
+    bounds = bootstrap_median_ci(absolute, episode, weights, confidence)
     median = float(np.median(absolute)) if len(absolute) else math.nan
-    return EventTiming(mean, MetricValue(median, low, high, len(errors_ms)))
+    return EventTiming(mean, _checked(median, bounds, len(np.unique(episode)), weights, len(errors_ms)))
 
 
 def _episode_means(errors_ms: np.ndarray, episode: np.ndarray, n_episodes: int) -> np.ndarray:
@@ -265,7 +383,7 @@ class ContactTimeline:
     """Per-row contact states of both pads, GT and prediction, gathered block by block in row order.
 
     ``rows`` are GT rows (the prediction's state is that of its aligned row); frames left out of the
-    scoring (non-finite values) are simply absent, so a run continues across them.
+    scoring (non-finite values) are absent, and a run ends at them (:func:`contact_runs`).
     """
 
     def __init__(self, n_episodes: int):
@@ -308,6 +426,7 @@ class ContactTimeline:
         *,
         min_contact: int = DEFAULT_MIN_CONTACT,
         window_s: float = DEFAULT_EVENT_WINDOW_S,
+        join_gap: int = DEFAULT_JOIN_GAP,
         weights: np.ndarray,
         confidence: float = 0.95,
         settings: dict[str, Any] | None = None,
@@ -320,9 +439,16 @@ class ContactTimeline:
         starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]]) if len(episode) else []
         for lo, hi in zip(starts, np.r_[starts[1:], len(episode)], strict=True):
             t = times[rows[lo:hi]]
+            after_missing = np.concatenate([[False], np.diff(rows[lo:hi]) > 1])
             for pad in range(2):
                 found = pad_events(
-                    t, gt[lo:hi, pad], pred[lo:hi, pad], min_contact=min_contact, window_s=window_s
+                    t,
+                    gt[lo:hi, pad],
+                    pred[lo:hi, pad],
+                    min_contact=min_contact,
+                    window_s=window_s,
+                    join_gap=join_gap,
+                    after_missing=after_missing,
                 )
                 sums.add(int(episode[lo]), found)
         report = self._pooled(sums, weights, confidence, settings or {})
