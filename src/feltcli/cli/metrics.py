@@ -64,6 +64,11 @@ def metrics(
     event_window: float = typer.Option(
         0.5, "--event-window", help="Seconds within which a predicted onset / release matches the GT's."
     ),
+    join_gap: int = typer.Option(
+        1,
+        "--join-gap",
+        help="Close dropouts of at most N frames out of contact before cutting events (0: none).",
+    ),
     fps: float | None = typer.Option(
         None,
         "--fps",
@@ -136,6 +141,7 @@ def metrics(
             bootstrap_seed=seed,
             event_min_contact=min_contact,
             event_window_s=event_window,
+            event_join_gap=join_gap,
             event_fps=fps,
         ),
         sweep=sweep,
@@ -234,7 +240,7 @@ def overall_table(result: MetricsReport) -> Table:
 
 def _ci(value: MetricValue, digits: int) -> str:
     if not math.isfinite(value.ci_low):
-        return ""
+        return f"[dim]none: {value.ci_note}[/dim]" if value.ci_note else ""
     return f"[{_fmt(value.ci_low, digits)}, {_fmt(value.ci_high, digits)}]"
 
 

@@ -27,7 +27,13 @@ import numpy as np
 from feltcli.base.defaults import DEFAULT_TACTILE_KEY
 from feltcli.base.errors import ConfigError, InputError
 from feltcli.eval.bootstrap import MetricValue, bootstrap_ratio_ci, episode_resample_weights
-from feltcli.eval.events import DEFAULT_EVENT_WINDOW_S, DEFAULT_MIN_CONTACT, ContactTimeline, EventsReport
+from feltcli.eval.events import (
+    DEFAULT_EVENT_WINDOW_S,
+    DEFAULT_JOIN_GAP,
+    DEFAULT_MIN_CONTACT,
+    ContactTimeline,
+    EventsReport,
+)
 from feltcli.eval.frame_metrics import (
     SWEEP_MIN_CELLS,
     SWEEP_TAUS,
@@ -67,9 +73,10 @@ class MetricsConfig:
     (1.0 = one fully pressed cell, or five cells at the contact threshold). Not from the paper.
     ``energy_clip`` (10) and ``energy_eps`` (1e-9) and ``asym_eps`` (1e-6) are the paper's.
     ``bootstrap_resamples`` episode resamples give the ``confidence`` interval (not in the paper).
-    ``event_min_contact`` (3 frames), ``event_window_s`` (0.5 s) and ``event_fps`` (times when the
-    stores have neither a ``timestamp`` key nor a LeRobot frame rate) set the contact events of
-    :mod:`feltcli.eval.events` (not in the paper).
+    ``event_min_contact`` (3 frames), ``event_window_s`` (0.5 s), ``event_join_gap`` (1: dropouts
+    of at most that many frames out of contact are closed before runs are cut) and ``event_fps``
+    (times when the stores have neither a ``timestamp`` key nor a LeRobot frame rate) set the
+    contact events of :mod:`feltcli.eval.events` (not in the paper).
     """
 
     contact_tau: float = 0.20
@@ -85,6 +92,7 @@ class MetricsConfig:
     confidence: float = 0.95
     event_min_contact: int = DEFAULT_MIN_CONTACT
     event_window_s: float = DEFAULT_EVENT_WINDOW_S
+    event_join_gap: int = DEFAULT_JOIN_GAP
     event_fps: float | None = None
 
     def __post_init__(self) -> None:
@@ -100,6 +108,8 @@ class MetricsConfig:
             raise ConfigError(f"--min-contact must be at least 1 frame, got {self.event_min_contact}")
         if not self.event_window_s > 0:
             raise ConfigError(f"--event-window must be positive, got {self.event_window_s} s")
+        if self.event_join_gap < 0:
+            raise ConfigError(f"--join-gap must be at least 0 frames, got {self.event_join_gap}")
         if self.event_fps is not None and not self.event_fps > 0:
             raise ConfigError(f"--fps must be positive, got {self.event_fps}")
 
@@ -562,6 +572,7 @@ def _score_events(
     settings = {
         "min_contact_frames": config.event_min_contact,
         "window_s": config.event_window_s,
+        "join_gap_frames": config.event_join_gap,
         "contact_tau": config.contact_tau,
         "contact_min_cells": config.contact_min_cells,
         "time_source": source,
@@ -570,6 +581,7 @@ def _score_events(
         times,
         min_contact=config.event_min_contact,
         window_s=config.event_window_s,
+        join_gap=config.event_join_gap,
         weights=weights,
         confidence=config.confidence,
         settings=settings,

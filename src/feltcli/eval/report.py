@@ -224,11 +224,13 @@ def _contact_spans(times: np.ndarray, contact: np.ndarray) -> list[tuple[float, 
     ]
 
 
-def events_figure(report: MetricsReport, episodes: list[int], *, min_contact: int = 3) -> Figure:
+def events_figure(
+    report: MetricsReport, episodes: list[int], *, min_contact: int = 3, join_gap: int = 1
+) -> Figure:
     """Per episode, contact over time for the left and right pad, GT above prediction.
 
     Light bars: frames in contact; dark bars: contact events (runs of at least ``min_contact``
-    frames).
+    frames once dropouts of at most ``join_gap`` frames are closed).
     """
     events = report.events
     fig = Figure(figsize=(9.0, 1.3 * max(len(episodes), 1) + 0.6), layout="constrained")
@@ -242,7 +244,7 @@ def events_figure(report: MetricsReport, episodes: list[int], *, min_contact: in
             colour = "tab:green" if role == "gt" else "tab:purple"
             y = len(lanes) - 1 - lane
             ax.broken_barh(_contact_spans(times, contact), (y - 0.35, 0.7), color=colour, alpha=0.3)
-            spans = _contact_spans(times, event_frames(contact, min_contact))
+            spans = _contact_spans(times, event_frames(contact, min_contact, join_gap=join_gap))
             ax.broken_barh(spans, (y - 0.35, 0.7), color=colour)
         ax.set_yticks(range(len(lanes)), [label for label, _, _ in reversed(lanes)], fontsize=7)
         if len(times):
@@ -393,8 +395,10 @@ def write_report(
         )
     figures.append(("per_episode.png", "Per-episode metrics", per_episode_figure(report)))
     if report.events is not None:
-        min_contact = int(cfg.get("event_min_contact", 3))
-        timelines = events_figure(report, sample_episodes(report, samples), min_contact=min_contact)
+        min_contact, join_gap = int(cfg.get("event_min_contact", 3)), int(cfg.get("event_join_gap", 1))
+        timelines = events_figure(
+            report, sample_episodes(report, samples), min_contact=min_contact, join_gap=join_gap
+        )
         figures.append(("events.png", "Contact timelines of the sampled episodes", timelines))
     for name, title, fig in figures:
         fig.savefig(staging / name, dpi=110)
