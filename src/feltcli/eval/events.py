@@ -120,9 +120,9 @@ def match_events(
     ``scipy.optimize.linear_sum_assignment`` gives on the differences with pairs beyond the window
     forbidden). In one dimension an optimal matching never crosses (pairs can be uncrossed without
     leaving the window or adding distance), so a dynamic programme over the sorted times finds it
-    exactly, cluster by cluster (times more than ``window_s`` from every other cannot pair across).
-    Ties (totals within :data:`TIE_S`) leave the later events out: the last GT event, then the last
-    prediction, so a prediction midway between two GT events goes to the earlier one.
+    exactly (:class:`_WindowMatching`). Ties (totals within :data:`TIE_S`) leave the later events
+    out: the last GT event, then the last prediction, so a prediction midway between two GT events
+    goes to the earlier one.
 
     Returns the indices ``(gt, pred)`` of the matched pairs, in GT order.
     """
@@ -133,54 +133,79 @@ def match_events(
         return none, none
     # A pair exactly ``window_s`` apart is inside the window despite float rounding of the times.
     limit = window_s * (1 + 1e-9) + 1e-12
-    times = np.concatenate([gt_times, pred_times])
-    is_gt = np.arange(len(times)) < len(gt_times)
-    order = np.argsort(times, kind="stable")
-    cluster = np.cumsum(np.concatenate([[0], np.diff(times[order]) > limit]))
-    pairs: list[tuple[int, int]] = []
-    for c in range(int(cluster[-1]) + 1):
-        members = order[cluster == c]
-        g = members[is_gt[members]]
-        p = members[~is_gt[members]] - len(gt_times)
-        if len(g) and len(p):
-            pairs += _best_matching(gt_times, pred_times, g, p, limit)
-    pairs.sort()
-    matched = np.array(pairs, dtype=np.int64).reshape(-1, 2)
-    return matched[:, 0], matched[:, 1]
+    gt_order, pred_order = np.argsort(gt_times, kind="stable"), np.argsort(pred_times, kind="stable")
+    pairs = _WindowMatching(gt_times[gt_order], pred_times[pred_order], limit).pairs()
+    matched = sorted((int(gt_order[i]), int(pred_order[j])) for i, j in pairs)
+    found = np.array(matched, dtype=np.int64).reshape(-1, 2)
+    return found[:, 0], found[:, 1]
 
 
-def _best_matching(
-    gt_times: np.ndarray, pred_times: np.ndarray, g: np.ndarray, p: np.ndarray, limit: float
-) -> list[tuple[int, int]]:
-    """The non-crossing matching of GT events ``g`` and predictions ``p`` (indices, each sorted by
-    time) with the most pairs, then the least total difference (:func:`match_events`)."""
-    n, m = len(g), len(p)
-    count = np.zeros((n + 1, m + 1), dtype=np.int64)
-    total = np.zeros((n + 1, m + 1))
-    move = np.zeros((n + 1, m + 1), dtype=np.int8)  # 0: leave GT i out, 1: prediction j, 2: pair
-    for i in range(1, n + 1):
-        for j in range(1, m + 1):
-            # Preference on ties, in this order: leave the later GT out, then the later prediction.
-            best = (count[i - 1, j], total[i - 1, j], 0)
-            options = [(count[i, j - 1], total[i, j - 1], 1)]
-            gap = abs(pred_times[p[j - 1]] - gt_times[g[i - 1]])
-            if gap <= limit:
-                options.append((count[i - 1, j - 1] + 1, total[i - 1, j - 1] + gap, 2))
-            for option in options:
+class _WindowMatching:
+    """The dynamic programme of :func:`match_events` over sorted ``gt`` and ``pred`` times.
+
+    ``best(i, j)``: the best matching of the first ``i`` GT events with the first ``j`` predictions,
+    as ``(pairs, total difference)``; better = more pairs, then a total smaller by more than
+    :data:`TIE_S`. GT event ``i`` (1-based) can pair only with the predictions ``first[i] ..
+    last[i]`` inside its window, so row ``i`` is kept only on ``j = first[i] - 1 .. last[i]``: left
+    of it ``best(i, j) = best(i - 1, j)``, right of it ``best(i, j) = best(i, last[i])`` (later
+    predictions pair with no GT event up to ``i``). Work and memory: GT events x predictions within
+    a window of each, not GT x predictions.
+    """
+
+    def __init__(self, gt: np.ndarray, pred: np.ndarray, limit: float):
+        self.gt, self.pred = gt, pred
+        first = np.searchsorted(pred, gt - limit, side="left") + 1
+        last = np.searchsorted(pred, gt + limit, side="right")
+        # Per row i >= 1: (j0, pairs, total, move) on j = j0 .. j0 + len - 1; move 0: leave GT i out,
+        # 1: leave prediction j out, 2: pair them.
+        self.rows: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+        for i in range(1, len(gt) + 1):
+            self.rows.append(self._row(i, int(first[i - 1]) - 1, int(last[i - 1])))
+
+    def best(self, i: int, j: int) -> tuple[int, float]:
+        while i > 0 and j < self.rows[i - 1][0]:
+            i -= 1  # left of row i's window: GT i has nothing to pair with
+        if i == 0:
+            return 0, 0.0
+        j0, pairs, total, _ = self.rows[i - 1]
+        k = min(j - j0, len(pairs) - 1)
+        return int(pairs[k]), float(total[k])
+
+    def _row(self, i: int, j0: int, j1: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        width = j1 - j0 + 1
+        pairs, total = np.zeros(width, dtype=np.int64), np.zeros(width)
+        move = np.zeros(width, dtype=np.int8)
+        pairs[0], total[0] = self.best(i - 1, j0)
+        for k in range(1, width):
+            j = j0 + k
+            # Preference on ties, in this order: leave GT i out, leave prediction j out, pair them.
+            best = (*self.best(i - 1, j), 0)
+            before = self.best(i - 1, j - 1)
+            gap = abs(self.pred[j - 1] - self.gt[i - 1])  # inside the window by construction
+            for option in ((pairs[k - 1], total[k - 1], 1), (before[0] + 1, before[1] + gap, 2)):
                 if option[0] > best[0] or (option[0] == best[0] and option[1] < best[1] - TIE_S):
                     best = option
-            count[i, j], total[i, j], move[i, j] = best
-    pairs = []
-    i, j = n, m
-    while i > 0 and j > 0:
-        if move[i, j] == 2:
-            pairs.append((int(g[i - 1]), int(p[j - 1])))
-            i, j = i - 1, j - 1
-        elif move[i, j] == 1:
-            j -= 1
-        else:
-            i -= 1
-    return pairs
+            pairs[k], total[k], move[k] = best
+        return j0, pairs, total, move
+
+    def pairs(self) -> list[tuple[int, int]]:
+        """The matched ``(gt, pred)`` indices of ``best(len(gt), len(pred))``."""
+        found = []
+        i, j = len(self.gt), len(self.pred)
+        while i > 0 and j > 0:
+            j0, pairs, _, move = self.rows[i - 1]
+            if j < j0:
+                i -= 1
+            elif j > j0 + len(pairs) - 1:
+                j = j0 + len(pairs) - 1  # later predictions pair with no GT event up to i
+            elif move[j - j0] == 2:
+                found.append((i - 1, j - 1))
+                i, j = i - 1, j - 1
+            elif move[j - j0] == 1:
+                j -= 1
+            else:
+                i -= 1
+        return found
 
 
 def frame_durations(times: np.ndarray, after_missing: np.ndarray | None = None) -> np.ndarray:
