@@ -10,6 +10,13 @@ import numpy as np
 import pytest
 
 from feltcli.base.errors import ConfigError, InputError
+from feltcli.eval.bootstrap import (
+    NO_BOOTSTRAP,
+    ONE_EPISODE,
+    POINT_OUTSIDE,
+    bootstrap_median_ci,
+    covering_interval,
+)
 from feltcli.eval.metrics import (
     MetricAccumulator,
     MetricsConfig,
@@ -236,6 +243,37 @@ def test_bootstrap_ci_needs_two_episodes_and_skips_resamples_without_valid_frame
     num, den = np.array([2.0, 0.0]), np.array([4.0, 0.0])  # episode 1 has no valid frame
     low, high = bootstrap_ratio_ci(num, den, episode_resample_weights(2, 100, 0))
     assert low == high == 0.5
+
+
+def test_bootstrap_median_of_each_resample_is_np_median_of_its_repeated_values() -> None:
+    # Issue 36: the resamples took the lower median while the point is np.median (the mean of the two
+    # middle values of an even count), so the interval could exclude the point.
+    rng = np.random.default_rng(5)
+    values = rng.integers(0, 6, 15).astype(float)  # ties
+    episode = rng.integers(0, 4, 15)
+    for w in episode_resample_weights(4, 60, seed=1):
+        repeated = np.repeat(values, w[episode].astype(int))
+        low, high = bootstrap_median_ci(values, episode, np.vstack([w, w]))
+        if len(repeated) == 0:
+            assert math.isnan(low) and math.isnan(high)
+        else:
+            assert low == high == np.median(repeated)
+    everyone = np.ones((2, 4))
+    assert bootstrap_median_ci(values, episode, everyone) == (np.median(values), np.median(values))
+    assert bootstrap_median_ci(np.array([1.0, 3.0]), np.array([0, 0]), everyone) == (2.0, 2.0)
+
+
+def test_covering_interval_holds_its_point_or_says_why() -> None:
+    assert covering_interval(2.0, 1.0, 3.0, episodes_counted=5, resamples=100) == (1.0, 3.0, None)
+    assert covering_interval(2.0, 1.0, 3.0, episodes_counted=5, resamples=0)[2] == NO_BOOTSTRAP
+    low, high, note = covering_interval(2.0, 2.0, 2.0, episodes_counted=1, resamples=100)
+    assert math.isnan(low) and math.isnan(high) and note == ONE_EPISODE
+    low, high, note = covering_interval(3.67, 2.669, 2.669, episodes_counted=2, resamples=100)
+    assert math.isnan(low) and math.isnan(high) and note == POINT_OUTSIDE
+    # Float rounding of the same sum in another order is not "outside": the interval is widened to it.
+    assert covering_interval(0.3, 0.1 + 0.2, 0.4, episodes_counted=3, resamples=10)[:2] == (0.3, 0.4)
+    low, high, note = covering_interval(math.nan, 1.0, 2.0, episodes_counted=3, resamples=10)
+    assert math.isnan(low) and note is None  # nothing counted: no figure, no interval to explain
 
 
 # ------------------------------------------------------------------------------------------- errors
