@@ -240,7 +240,7 @@ def overall_table(result: MetricsReport) -> Table:
 
 def _ci(value: MetricValue, digits: int) -> str:
     if not math.isfinite(value.ci_low):
-        return f"[dim]none: {value.ci_note}[/dim]" if value.ci_note else ""
+        return f"[dim]n/a: {value.ci_note}[/dim]" if value.ci_note else ""
     return f"[{_fmt(value.ci_low, digits)}, {_fmt(value.ci_high, digits)}]"
 
 
