@@ -72,8 +72,10 @@ def test_runs_shorter_than_min_contact_are_not_events() -> None:
         contact_runs(contact, 0)
 
 
-def test_matching_is_one_to_one_closest_first_within_the_window() -> None:
-    # GT 1.0 and 1.3 both want the prediction at 1.2; 1.3 is closer, so 1.0 takes 0.7 (inside 0.5 s).
+def test_matching_is_one_to_one_within_the_window() -> None:
+    # GT 1.0 and 1.3 both reach the prediction at 1.2; only 1.0 reaches 0.7 (inside 0.5 s), so the
+    # maximum matching pairs 1.0-0.7 and 1.3-1.2 (issue 36: the same pairs as the old closest-first
+    # rule here, for another reason); 5.0 has nothing inside the window.
     gt_index, pred_index = match_events([1.0, 1.3, 5.0], [0.7, 1.2, 6.0], 0.5)
     assert gt_index.tolist() == [0, 1] and pred_index.tolist() == [0, 1]
     gt_index, _ = match_events([1.0], [1.5], 0.5)  # exactly the window apart: a match

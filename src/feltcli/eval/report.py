@@ -217,7 +217,7 @@ def sweep_figure(report: MetricsReport, *, tau: float = 0.20, min_cells: int = 1
 def _contact_spans(times: np.ndarray, contact: np.ndarray) -> list[tuple[float, float]]:
     """``(start, width)`` in seconds of each run of contact frames (a frame lasts to the next one)."""
     duration = frame_durations(times)
-    starts, stops = contact_runs(contact, 1)
+    starts, stops = contact_runs(contact, 1, join_gap=0)  # every frame as it is: no dropout closed
     return [
         (float(times[a]), float(times[b - 1] + duration[b - 1] - times[a]))
         for a, b in zip(starts, stops, strict=True)
