@@ -222,6 +222,9 @@ def test_bootstrap_ci_over_episodes_brackets_the_pooled_onset_error(tmp_path: Pa
         PERIOD_MS <= onset.mean_signed.ci_low <= onset.mean_signed.value <= onset.mean_signed.ci_high <= 300
     )
     assert PERIOD_MS <= onset.median_abs.ci_low <= onset.median_abs.ci_high <= 300
+    # Issue 36: the median's interval holds the median (150 ms: the mean of the middle 100 and 200).
+    assert onset.median_abs.value == pytest.approx(150.0)
+    assert onset.median_abs.ci_low <= onset.median_abs.value <= onset.median_abs.ci_high
 
 
 # ------------------------------------------------------------------------------------------- felt metrics
