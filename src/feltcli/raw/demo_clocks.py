@@ -16,6 +16,7 @@ from feltcli.raw.demo_config import DemoConfig
 from feltcli.raw.demo_scene import PhysicalEpisode, video_rate
 
 
+@dataclass(frozen=True)
 class VideoClockTags:
     """What a GoPro writes into its MP4 for the timecode clock (UMI's timecode_util reads it)."""
 
