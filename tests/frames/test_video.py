@@ -87,6 +87,16 @@ def test_frames_come_in_order_cropped_to_the_centre_square_and_resized(video: Pa
     np.testing.assert_allclose(body[:, 18:].mean(axis=(0, 1)), BLUE, atol=8)
 
 
+def test_a_reader_without_a_size_hands_out_native_frames_and_refuses_to_convert(video: Path) -> None:
+    info = probe_video(video)
+    with FrameReader(info) as reader:
+        decoded = list(reader.decoded(2, 5))
+        assert [i for i, _ in decoded] == [2, 3, 4]
+        assert all((f.width, f.height, f.format.name) == (WIDTH, HEIGHT, "yuv420p") for _, f in decoded)
+        with pytest.raises(ValueError, match="no output size"):
+            next(reader.frames(0, 1))
+
+
 def test_reduced_luma_for_tag_detection(video: Path) -> None:
     info = probe_video(video)
     with FrameReader(info, size=32, luma_search=WHOLE_FRAME_LUMA) as reader:

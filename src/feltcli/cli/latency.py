@@ -108,7 +108,7 @@ def _capture_lines(report: LatencyReport) -> list[str]:
         lo, hi = pool.value.ci95_s or (0.0, 0.0)
         lines.append(f"  → {pool.flag} {pool.value.estimate_s:.3f}, 95% [{lo:.3f}, {hi:.3f}]")
         if pool.set_in_meta:
-            lines.append(f"  ({pool.set_in_meta} episodes set {pool.setting} in meta.json, which wins)")
+            lines.append(f"  ({pool.set_in_meta} episodes set {pool.setting.key} in meta.json, which wins)")
     return lines
 
 

@@ -229,25 +229,28 @@ class FrameReader:
     >>> with FrameReader(info, size=224) as reader:                 # doctest: +SKIP
     ...     for frame in reader.frames(0, info.n_frames): ...
 
-    :meth:`map_frames` also runs the conversion and a per-frame function in worker threads.
+    :meth:`map_frames` also runs the conversion and a per-frame function in worker threads. A reader
+    opened without a ``size`` hands out the decoder's own frames only (:meth:`decoded`, native size
+    and planes, no filter graph).
     """
 
     def __init__(
         self,
         info: VideoInfo,
         *,
-        size: int,
+        size: int | None = None,
         luma_search: TagSearch | None = None,
         threads: int = 0,
     ):
-        """``luma_search``: also hand out the reduced luma of that box (tag detection)."""
+        """``size``: the side of :meth:`frames`' square RGB output (None: :meth:`decoded` only);
+        ``luma_search``: also hand out the reduced luma of that box (tag detection)."""
         self.info = info
         self.size = size
         self.luma_search = luma_search
         self.threads = threads
         self._container: av.container.InputContainer | None = None
         self._reopen()
-        self._converter = self._new_converter()
+        self._converter = None if size is None else self._new_converter()
         self.skipped = 0
 
     def _reopen(self) -> None:
@@ -260,6 +263,8 @@ class FrameReader:
         self._stream.thread_count = self.threads
 
     def _new_converter(self) -> _FrameConverter:
+        if self.size is None:
+            raise ValueError("this FrameReader has no output size: it hands out decoded() frames only")
         return _FrameConverter(self.info, self.size, self._stream.time_base, self.luma_search)
 
     def close(self) -> None:
@@ -338,8 +343,9 @@ class FrameReader:
 
     def frames(self, frame_start: int, frame_stop: int) -> Iterator[DecodedFrame]:
         """Decoded frames ``frame_start`` to ``frame_stop - 1`` (earlier frames are decoded and skipped)."""
+        converter = self._converter or self._new_converter()
         for index, frame in self.decoded(frame_start, frame_stop):
-            yield self._converter(index, frame)
+            yield converter(index, frame)
 
     def map_frames(
         self, frame_start: int, frame_stop: int, fn: Callable[[DecodedFrame], T], *, workers: int = 1

@@ -16,7 +16,7 @@ data can say anything (a grasp, a contact, enough samples) and says why not othe
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import isotonic_regression
@@ -304,7 +304,7 @@ def _isotonic_fit(
         return LagFit.undetermined(f"{no_contact} inside the robot log")
     if n < MIN_TACTILE_SAMPLES:
         return LagFit.undetermined(f"too few samples ({n} tactile samples around contacts)")
-    fine = LagWindow(window.centre_s, window.search_s, window.coarse_step_s, TACTILE_WINDOW_FINE_S, 0.001)
+    fine = replace(window, fine_half_width_s=TACTILE_WINDOW_FINE_S, fine_step_s=0.001)
     return search_lag(IsotonicLagCost(times, signal, segments, reference), fine, accept)
 
 

@@ -64,8 +64,8 @@ def frame_features(
     """
     halvings = detection_factor(video.width, settings.luma_width).bit_length() - 1
     out: np.ndarray | None = None
-    # size is the reader's output size, unused here: decoded() hands out the planes, no filter runs
-    with FrameReader(video, size=1, threads=settings.decode_threads) as reader:
+    # no output size: decoded() hands out the decoder's planes, no filter graph runs
+    with FrameReader(video, threads=settings.decode_threads) as reader:
         for index, frame in reader.decoded(0, n_frames):
             vector = frame_vector(frame, halvings)
             if out is None:

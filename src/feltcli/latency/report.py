@@ -37,9 +37,22 @@ sync's RGB latency) apart from each capture clock (``timecode``, ``qr``: sync su
 latency; the estimate is the residual offset of the video clock, corrected by that clock's own
 setting). Estimates of different families are never averaged together: they measure different
 things."""
-CLOCK_FLAGS = {"receive": "--rgb-latency", "timecode": "--camera-clock-offset", "qr": "--qr-latency"}
-CLOCK_SETTINGS = {"receive": "rgb_latency_s", "timecode": "camera_clock_offset_s", "qr": "qr_latency_s"}
-"""The `felt sync` flag (and SyncSettings field, and meta.json key) that corrects each family."""
+
+
+@dataclass(frozen=True)
+class ClockSetting:
+    """The `felt sync` setting that corrects one clock family, by its two names."""
+
+    flag: str  # the `felt sync` flag: --camera-clock-offset
+    key: str  # the SyncSettings field and meta.json key: camera_clock_offset_s
+
+
+CLOCK_SETTINGS = {
+    "receive": ClockSetting(flag="--rgb-latency", key="rgb_latency_s"),
+    "timecode": ClockSetting(flag="--camera-clock-offset", key="camera_clock_offset_s"),
+    "qr": ClockSetting(flag="--qr-latency", key="qr_latency_s"),
+}
+"""The setting that corrects each family."""
 
 
 def clock_family(clock: str) -> str:
@@ -70,7 +83,7 @@ class RgbClock:
 
     @property
     def flag(self) -> str:
-        return CLOCK_FLAGS[self.family]
+        return CLOCK_SETTINGS[self.family].flag
 
     def corrected(self, latency_s: float) -> float:
         """The value of :attr:`flag` that makes sync agree with the robot log for this episode."""
@@ -167,17 +180,17 @@ class ClockPool:
     family: str
     clocks: tuple[str, ...]  # the frame clocks of its episodes
     latency: Pooled  # L (for a capture clock: the residual offset of the video clock)
-    value: Pooled  # the value of CLOCK_FLAGS[family] that makes sync agree with the robot log
+    value: Pooled  # the value of :attr:`setting` that makes sync agree with the robot log
     set_in_meta: int  # episodes whose meta.json sets that value (the flag does not reach them)
 
     @property
-    def flag(self) -> str:
-        return CLOCK_FLAGS[self.family]
+    def setting(self) -> ClockSetting:
+        """The setting :attr:`value` is for: its `felt sync` flag and its meta.json key."""
+        return CLOCK_SETTINGS[self.family]
 
     @property
-    def setting(self) -> str:
-        """The SyncSettings field / meta.json key :attr:`flag` sets."""
-        return CLOCK_SETTINGS[self.family]
+    def flag(self) -> str:
+        return self.setting.flag
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -371,7 +384,7 @@ def _clock_corrections(detail: object, path: Path) -> dict[str, float]:
         value = pooled.get("estimate") if isinstance(pooled, dict) else None
         if value is None:
             continue
-        name = CLOCK_SETTINGS[family]
+        name = CLOCK_SETTINGS[family].key
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
             raise InputError(f"detail {family} {name} must be a finite number, got {value!r}", path=path)
         if family == "qr" and value < 0:
