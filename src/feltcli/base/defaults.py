@@ -36,8 +36,8 @@ OUTPUT_SIZE = 224
 ARUCO_DICT = "DICT_4X4_50"
 ARUCO_DETECT_WIDTH = 720
 """Tags are detected on the luma reduced by a whole factor to at most this width (2704 → 676,
-1920 → 640): ≈ 1–2 ms instead of ≈ 24 ms at 2704×1520, 100 % recall against full-resolution
-detection on the example dataset (``bench/sync_bench.py`` prints the recall)."""
+1920 → 640): far cheaper than detecting at full resolution, with 100 % recall against it on the
+example dataset (``bench/sync_bench.py`` prints the recall and the time)."""
 INPAINT_METHOD = "fill"
 IMAGE_CODEC = "jpegxl"
 BLOCK_FRAMES = 128

@@ -1,8 +1,8 @@
 """The installed feltcli version, for provenance records and ``felt --version``.
 
-Read from the package metadata on first use (``importlib.metadata`` alone takes ~30 ms, so only the
-code that records or prints the version pays for it); ``0.0.0+source`` in a source tree that was
-never installed.
+Read from the package metadata on first use (``importlib.metadata`` alone is slow to import, so
+only the code that records or prints the version pays for it); ``0.0.0+source`` in a source tree
+that was never installed.
 """
 
 from __future__ import annotations

@@ -58,8 +58,8 @@ class _ReadableParams:
         option = super().get_help_option(ctx)  # type: ignore[misc]
         if option is not None and option.default is None:
             # Typer gives --help no default, so `felt sync --help` runs the parent's unset --help
-            # (None) through its pydantic type coercion, importing pydantic (~0.1 s of start-up);
-            # a bool value skips the coercion.
+            # (None) through its pydantic type coercion, importing pydantic (slow to import: start-up
+            # would pay for it); a bool value skips the coercion.
             option.default = False
         return option
 

@@ -4,19 +4,19 @@ Paper supplement, "Timestamp Alignment and Sensor Synchronization": "fixed visua
 masked. Visible ArUco tags are inpainted when present, and frames are center-cropped and resized
 to 224 × 224."
 
-Where the work happens, and why (measured on the 2-core project machine, see ``docs/sync.md``):
+Where the work happens, and why (``bench/sync_bench.py`` measures it, see ``docs/sync.md``):
 
 - tags are *detected* on the luma of the crop widened by :data:`TAG_SEARCH_MARGIN` (:class:`TagSearch`;
   a tag outside it cannot reach the stored image), halved a power-of-two number of times so that the
-  full frame would be at most ``--aruco-detect-width`` wide (detection at 2704×1520 costs ≈ 24 ms,
-  on 676×380 ≈ 1–2 ms), and the corners are mapped back to full-resolution coordinates; recall
+  full frame would be at most ``--aruco-detect-width`` wide (detection cost grows with the pixels
+  searched), and the corners are mapped back to full-resolution coordinates; recall
   against OpenCV's default detector on the full frame is printed by ``bench/sync_bench.py``;
 - the crop and the area resize run in PyAV's swscale (:mod:`feltcli.frames.video`), so this module works on
   the small output image: the mask is applied there (any output pixel whose source footprint touches
   an artifact pixel is painted black, so nothing of an artifact bleeds in), and each detected tag's
-  slightly enlarged quad is filled from the colour of its border (≈ 0.1 ms) or, with
-  ``method="telea"``, by ``cv2.inpaint`` on a small region around it (≈ 1–3 ms per tag at 224²,
-  where inpainting a full frame costs 50–200 ms).
+  slightly enlarged quad is filled from the colour of its border or, with
+  ``method="telea"``, by ``cv2.inpaint`` on a small region around it (inpainting the full frame
+  would cost far more).
 """
 
 from __future__ import annotations
@@ -42,8 +42,8 @@ INPAINT_RADIUS_PX = 3
 """Neighbourhood of ``cv2.inpaint`` (method ``telea``)."""
 ADAPTIVE_WINDOW_PX = 13
 INPAINT_METHODS = ("fill", "telea")
-"""``fill``: the enlarged quad takes the mean colour of a thin ring around it (≈ 0.1 ms per tag at
-224²). ``telea``: ``cv2.inpaint`` (Telea) on a small region around the quad (≈ 1–3 ms per tag)."""
+"""``fill``: the enlarged quad takes the mean colour of a thin ring around it (the cheaper).
+``telea``: ``cv2.inpaint`` (Telea) on a small region around the quad."""
 
 
 @dataclass(frozen=True)
@@ -110,8 +110,8 @@ def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
 def detection_factor(width: int, max_width: int) -> int:
     """The power-of-two factor that reduces a frame of ``width`` to at most ``max_width`` pixels wide.
 
-    Powers of two because halving a grey image with area averaging is OpenCV's fast path (≈ 0.1 ms
-    for 1080p luma), where other factors cost ≈ 1.5 ms.
+    Powers of two because halving a grey image with area averaging is OpenCV's fast path, where
+    other factors take its general (and much slower) area resize.
     """
     if max_width <= 0:
         raise ConfigError(f"the ArUco detection width must be positive, got {max_width}")
@@ -212,8 +212,9 @@ class TagDetector:
         # OpenCV rejects candidates within 3 px of the image edge; on a reduced image that drops tags
         # cut by the frame's edge (measured: 5 of 35 missed at 1080p). Keep them.
         params.minDistanceToBorder = 0
-        # One adaptive-threshold window instead of OpenCV's three (3, 13, 23): ~2.5x faster with the
-        # same recall on the example dataset; a tag's outer contour survives a window smaller than its cells.
+        # One adaptive-threshold window instead of OpenCV's three (3, 13, 23): one thresholding pass
+        # instead of three, with the same recall on the example dataset; a tag's outer contour
+        # survives a window smaller than its cells.
         params.adaptiveThreshWinSizeMin = ADAPTIVE_WINDOW_PX
         params.adaptiveThreshWinSizeMax = ADAPTIVE_WINDOW_PX
         self._detector = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
@@ -312,8 +313,8 @@ class FrameCleaner:
         self.crop = crop
         self.size = size
         paint = None if keep_mask is None else paint_map(keep_mask, crop, size)
-        # Painting is ``image &= keep_bits`` (0 on painted pixels, 255 elsewhere): ≈ 5 µs per 224²
-        # frame, where assigning through the boolean map costs ≈ 180 µs.
+        # Painting is ``image &= keep_bits`` (0 on painted pixels, 255 elsewhere): one vectorised
+        # pass, where assigning through the boolean map gathers and scatters every painted pixel.
         self._keep_bits = (
             None
             if paint is None or not paint.any()

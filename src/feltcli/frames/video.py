@@ -2,8 +2,9 @@
 
 Decoding is the floor of the sync work, so everything per frame stays inside FFmpeg where it can:
 the centre crop and the area resize to the stored size run in one filter graph
-(``crop → scale(flags=area) → rgb24``: ≈ 0.4 ms at 1080p, where ``cv2.resize(INTER_AREA)`` of the
-full RGB frame costs ≈ 3–6 ms), and the reduced grey image for tag detection comes from swscale too.
+(``crop → scale(flags=area) → rgb24``, far cheaper than converting the full frame to RGB and
+``cv2.resize(INTER_AREA)``-ing it; ``bench/sync_bench.py`` times the stages), and the reduced grey
+image for tag detection comes from swscale too.
 
 Broken files (no video stream, truncated, undecodable) raise :class:`~feltcli.base.errors.InputError`.
 """

@@ -4,9 +4,9 @@ Each decoded frame becomes one short feature vector built from the decoder's own
 colour conversion or FFmpeg filter: the luma plane halved (area average) to at most ``luma_width``
 pixels wide, and the two chroma planes halved to half that width. Colour matters: a finger can
 have the grey level of the table behind it. Powers of two because halving with area averaging is
-OpenCV's fast path (≈ 0.3 ms a 720p frame for all three planes, against ≈ 1 ms for the crop + area
-resize filter graph this replaced). The whole frame is kept, not the centre square `felt sync`
-stores: a wrist camera's fingers may sit outside it. Memory is the vectors only (≈ 1–2 kB a frame).
+OpenCV's fast path (cheaper than the crop + area resize filter graph this replaced). The whole
+frame is kept, not the centre square `felt sync` stores: a wrist camera's fingers may sit outside
+it. Memory is the vectors only (≈ 1–2 kB a frame).
 """
 
 from __future__ import annotations

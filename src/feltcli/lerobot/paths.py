@@ -2,7 +2,7 @@
 
 Apart from :mod:`feltcli.lerobot.layout` (which reads and writes them, with pyarrow) so that what only
 needs a name — recognising an input by its files (:mod:`feltcli.lerobot.input_kind`, imported by
-every command that reads data) — does not import pyarrow (≈ 60 ms of `felt sync`'s start-up).
+every command that reads data) — does not import pyarrow (slow to import: `felt sync` starts without it).
 """
 
 from __future__ import annotations

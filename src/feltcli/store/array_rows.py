@@ -32,8 +32,8 @@ def delete_rows_past(arr: zarr.Array, rows: int, high_water: int) -> None:
     """Delete the chunk files that hold only rows in ``[rows, high_water)`` (never a row below ``rows``).
 
     Our arrays are chunked along rows only, so the chunks are known from the row range: zarr's
-    own ``resize`` lists every chunk of the array instead (measured: 11 s and 269 MiB to drop 10
-    rows of a 1,000,000-frame array of one-frame chunks).
+    own ``resize`` lists every chunk of the array instead (time and memory that grow with the array,
+    not with the rows dropped: a million-frame array of one-frame chunks is a million files).
     """
     chunk_rows = int(arr.chunks[0])
     first_gone = -(-rows // chunk_rows)

@@ -1,20 +1,17 @@
 """Writing whole one-row chunks of a Zarr format-2 array from a thread pool.
 
 Image keys are stored one frame per chunk (the UMI layout). For such a chunk, zarr-python's
-``array[lo:hi] = rows`` runs a per-chunk asyncio pipeline whose Python overhead holds the GIL:
-measured on this project's 2-core machine for 128 lossless JPEG-XL 224×224 frames, 1.0 ms wall and
-1.44 ms CPU per frame, of which the encode is 0.43 ms. In `felt sync` that overhead competes with
-the decoding thread for the GIL (1080p: 276 frames/s decoded and cleaned without writing, 167 with
-zarr's path). Encoding each frame in a pool (the codecs release the GIL) and putting the bytes
-into the array's own store costs ≈ 0.7 ms CPU per frame.
+``array[lo:hi] = rows`` runs a per-chunk asyncio pipeline whose Python overhead holds the GIL,
+costing more CPU per frame than the encode itself. In `felt sync` that overhead competes with the
+decoding thread for the GIL and slows decoding. Encoding each frame in a pool (the codecs release
+the GIL) and putting the bytes into the array's own store leaves the GIL to the decoder.
 
 On a local folder store (zarr's ``LocalStore``) each pool thread also writes its chunk file, past
 the array's shape where no reader looks (so in place: a torn file is never read and the replay
 buffer's journal deletes it after a crash), without zarr's per-file asyncio round trip, directory
-creation and ``uuid4``: in `felt sync` that round trip cost
-≈ 0.3–0.5 ms of CPU per frame in thread hand-offs (``strace -f -c``: 858 renames and 899 ``mkdir``
-calls for 658 frames, most of the 148k ``futex`` calls). Other stores get the bytes through
-``store.set``.
+creation and ``uuid4``: in `felt sync` that round trip's CPU went to thread hand-offs (``strace
+-f -c``: a rename and a ``mkdir`` per frame, and most of the ``futex`` calls). Other stores get the
+bytes through ``store.set``.
 
 The bytes are exactly the ones zarr writes for format 2: the array's compressor applied to the
 C-order chunk, under the key of the array's chunk-key encoding, so every zarr reader (2.x or 3.x)
@@ -143,7 +140,7 @@ class EncodedRows:
 def row_chunk_keys(array: zarr.Array, start: int, stop: int) -> list[str]:
     """The store keys of the one-row chunks of rows ``start:stop`` (format 2: ``data/x/7.0.0.0``).
 
-    What zarr's ``encode_chunk_key`` gives, built as plain strings (≈ 3 µs a row less: a merge of
+    What zarr's ``encode_chunk_key`` gives, built as plain strings (cheaper per row, and a merge of
     a million frames asks for two million of them).
     """
     prefix = f"{array.path}/" if array.path else ""
@@ -170,7 +167,7 @@ def _normalized(config: dict[str, Any] | None) -> str:
 
 
 def default_threads() -> int:
-    """Encoder threads: the cores this process may use, at most 4 (encoding is ~0.4 ms per frame)."""
+    """Encoder threads: the cores this process may use, at most 4 (a frame's encode is short)."""
     return min(4, usable_cores())
 
 
@@ -226,7 +223,7 @@ class RowChunkWriter:
             root = Path(store.root)
             for folder in {os.path.dirname(key) for key in keys}:
                 (root / folder).mkdir(parents=True, exist_ok=True)
-            if files is not None:  # file to file, in the kernel (plain strings: pathlib costs ≈ 40 µs a row)
+            if files is not None:  # file to file, in the kernel (plain strings: pathlib costs per row)
                 stored, base = 0, f"{store.root}{os.sep}"
                 for key, source in zip(keys, files, strict=True):
                     try:
@@ -304,8 +301,8 @@ _TEMPORARY_COUNTER = itertools.count()
 
 
 def _copy_file(source: str, target: str) -> int:
-    """Copy a chunk file with ``copy_file_range`` (≈ 70 µs per 34 KB file here, against ≈ 100 µs to
-    read and write it from Python and ≈ 50 µs for ``cp``); in place, like the writes past the shape."""
+    """Copy a chunk file with ``copy_file_range`` (in the kernel: cheaper than reading and writing it
+    from Python); in place, like the writes past the shape."""
     fd_in = os.open(source, os.O_RDONLY)
     try:
         fd_out = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
@@ -332,7 +329,7 @@ def _copy_file(source: str, target: str) -> int:
 def _write_file(path: Path, data: bytes, *, atomic: bool = True) -> int:
     """Write ``data`` under ``path``: atomically, as zarr's ``LocalStore`` does (same temporary name
     pattern, so :func:`feltcli.store.replay_buffer` removes leftovers of a killed write), or in place for
-    a chunk no reader can see yet (one rename less per file: ≈ 20 % of a chunk copy)."""
+    a chunk no reader can see yet (one rename less per file, a good part of a chunk copy's cost)."""
     if not atomic:
         with open(path, "wb") as f:
             f.write(data)

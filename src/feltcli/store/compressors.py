@@ -45,9 +45,9 @@ PORTABLE_JPEGXL_PARAMETERS: tuple[str, ...] = (
 IMAGE_CODECS: tuple[str, ...] = ("jpegxl", "jpegxl-lossy", "blosc-zstd")
 LOW_DIM_CODEC = "blosc-lz4"
 """Low-dim keys (poses, tactile images, times): Blosc LZ4 level 5 with byte shuffle, UMI's default.
-Measured on a ~1 MiB tactile chunk: 2.4 ms to compress against 10.9 ms for Blosc Zstd level 3, at
-1.6× the size; a store's low-dim keys are a few percent of its bytes, and every episode commit
-rewrites each low-dim key's last chunk."""
+It compresses a tactile chunk several times faster than Blosc Zstd level 3, to a larger chunk; a
+store's low-dim keys are a few percent of its bytes, and every episode commit rewrites each low-dim
+key's last chunk."""
 
 
 class JpegXl(_ImagecodecsJpegxl):
@@ -87,12 +87,11 @@ def register() -> None:
 def make_compressor(name: str) -> numcodecs.abc.Codec:
     """The codec for a compressor name.
 
-    ``jpegxl`` (the image default) is lossless JPEG-XL at effort 1: measured on this project's
-    2-core machine at ~2,300 encodes/s and ~560 decodes/s for a 224×224 RGB frame at ~2.8×
-    compression, where UMI's lossy level-99 setting encodes only ~100 frames/s and would dominate
-    ``felt sync``. ``jpegxl-lossy`` (level 90, effort 1: ~660 enc/s, ~27×, mean abs error ~1.8/255)
-    is for storage-bound users. ``blosc-zstd`` is lossless and generic; low-dim keys use
-    :data:`LOW_DIM_CODEC`.
+    ``jpegxl`` (the image default) is lossless JPEG-XL at effort 1: fast to encode and decode at
+    ~2.8× compression of a 224×224 RGB frame, where UMI's lossy level-99 setting encodes far slower
+    and would dominate ``felt sync``. ``jpegxl-lossy`` (level 90, effort 1: slower to encode, ~27×,
+    mean abs error ~1.8/255) is for storage-bound users. ``blosc-zstd`` is lossless and generic;
+    low-dim keys use :data:`LOW_DIM_CODEC`.
     ``lossless=`` is always passed explicitly: its default changed between imagecodecs releases.
     """
     if name == "jpegxl":

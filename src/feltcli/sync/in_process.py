@@ -30,7 +30,7 @@ class WriterThread:
     rejection, in order.
 
     The decoding thread only hands over: it goes on decoding the next episode while this thread
-    writes the last block of one and commits it (≈ 50 ms of zarr metadata per episode) or rolls it
+    writes the last block of one and commits it (zarr metadata, written once per episode) or rolls it
     back. At most one block waits in the queue (and one is being written), so memory stays bounded
     by the block size; plans, commits and rejections never wait for a slot. An error here (the
     store failing) rolls back the episode in progress and is re-raised on the decoding thread at its

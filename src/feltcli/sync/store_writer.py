@@ -105,8 +105,8 @@ class StoreWriter:
 
 class FrameEstimates:
     """The progress total from the videos' headers, read in a thread beside the run: one container
-    open per video (≈ 9 ms each on a local disk, far more on a network share) would otherwise delay
-    the first frame (≈ 9 s for 1,000 episodes)."""
+    open per video (slower still on a network share) would otherwise delay the first frame by one
+    open per episode."""
 
     def __init__(self, out: StoreWriter, raws: list[RawEpisode]):
         self._out, self._raws = out, raws

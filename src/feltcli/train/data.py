@@ -317,8 +317,8 @@ def check_global_batch(n_frames: int, batch_size: int, world_size: int, *, shuff
 def read_rows(buffer: Readable, key: str, rows: np.ndarray) -> np.ndarray:
     """Rows ``rows`` (any order) of a key, with one selection read per call.
 
-    ``ReplayBuffer`` reads contiguous ranges only, and zarr's per-call overhead (~4 ms measured
-    here) would dominate a batch of random rows read one by one. Until it offers a row-selection
+    ``ReplayBuffer`` reads contiguous ranges only, and zarr's per-call overhead would dominate a
+    batch of random rows read one by one. Until it offers a row-selection
     read, this uses zarr's orthogonal selection on the array the buffer hands out for a complete
     key (the layout knowledge stays in ``ReplayBuffer``).
     """
