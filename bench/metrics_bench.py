@@ -1,6 +1,6 @@
 """`felt metrics` speed: the non-LPIPS metrics over 100k frames against bounds measured in the same run.
 
-In memory: the figure is the streaming accumulator's time (energy ratio, frame accuracy, panel
+In memory: the figure is the streaming accumulator's time (energy ratio, frame accuracy, pad
 asymmetry error, temporal stability, per-episode sums, bootstrap CIs) over one pass reading both
 arrays block by block (``block.sum()`` of prediction and GT: the least any metric must do).
 
@@ -31,7 +31,7 @@ import torch
 
 from feltcli.eval.bootstrap import episode_resample_weights
 from feltcli.eval.events import ContactTimeline
-from feltcli.eval.frame_metrics import panel_contact
+from feltcli.eval.frame_metrics import pad_contact
 from feltcli.eval.lpips import Lpips, LpipsScorer, tactile_to_lpips_input
 from feltcli.eval.metrics import DEFAULT_BLOCK_ROWS, MetricAccumulator, MetricsConfig, evaluate_stores
 from feltcli.store.replay_buffer import ReplayBuffer
@@ -70,7 +70,7 @@ def score_events(pred: np.ndarray, gt: np.ndarray, episode: np.ndarray, fps: flo
     for lo in range(0, len(gt), DEFAULT_BLOCK_ROWS):
         hi = lo + DEFAULT_BLOCK_ROWS
         rows = np.arange(lo, min(hi, len(gt)))
-        timeline.add(rows, episode[lo:hi], panel_contact(gt[lo:hi]), panel_contact(pred[lo:hi]))
+        timeline.add(rows, episode[lo:hi], pad_contact(gt[lo:hi]), pad_contact(pred[lo:hi]))
     times = np.arange(len(gt)) / fps
     timeline.result(times, weights=episode_resample_weights(n_eps, 1000, 0))
 

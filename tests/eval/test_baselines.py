@@ -146,9 +146,9 @@ def test_zeros_baseline_writes_zeros_shaped_like_the_tactile_key(train_and_targe
     assert pred.shape == (30, 12, 64) and pred.dtype == np.float32 and not pred.any()
     assert result.attrs["baseline"] == "zeros"
     report = evaluate_stores(target, target, pred_key="camera0_tactile_pred_zeros")
-    from feltcli.eval.metrics import panel_contact
+    from feltcli.eval.metrics import pad_contact
 
-    expected = 1.0 - panel_contact(gt).mean()  # zeros are right exactly on the GT non-contact pads
+    expected = 1.0 - pad_contact(gt).mean()  # zeros are right exactly on the GT non-contact pads
     assert report.overall["frame_accuracy"].value == pytest.approx(expected)
     with pytest.raises(StoreError, match="already exists"):
         zeros_baseline(target)

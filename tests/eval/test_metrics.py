@@ -22,9 +22,9 @@ from feltcli.eval.metrics import (
     frame_accuracy,
     frame_accuracy_sweep,
     mean_absolute_error,
+    pad_contact,
     panel_asymmetry_error,
     panel_asymmetry_per_frame,
-    panel_contact,
     temporal_change,
 )
 from helpers.tactile_stores import add_prediction_key, noisy_prediction, synthetic_tactile, write_store
@@ -80,18 +80,18 @@ def test_frame_accuracy_counts_pads_whose_contact_state_matches() -> None:
     pred[0, 2, 40:51] = 0.9  # right pad: only 11 cells -> no contact, GT none -> match
     gt[1, 0, :12] = 0.2  # 0.2 does not *exceed* 0.2 -> no contact
     pred[1, 0, :12] = 0.21  # predicted contact -> mismatch; right pads both empty -> match
-    assert panel_contact(gt).tolist() == [[True, False], [False, False]]
-    assert panel_contact(pred).tolist() == [[True, False], [True, False]]
+    assert pad_contact(gt).tolist() == [[True, False], [False, False]]
+    assert pad_contact(pred).tolist() == [[True, False], [True, False]]
     assert frame_accuracy(pred, gt) == pytest.approx(3 / 4)
 
 
 def test_contact_is_counted_per_pad_so_a_blob_across_the_seam_touches_neither() -> None:
     tactile = zeros(1)
     tactile[0, :2, 26:38] = 1.0  # 12 cells left of the seam and 12 right of it, over 2 rows
-    assert panel_contact(tactile).tolist() == [[True, True]]
+    assert pad_contact(tactile).tolist() == [[True, True]]
     tactile = zeros(1)
     tactile[0, 0, 26:38] = 1.0  # 6 + 6 cells
-    assert panel_contact(tactile).tolist() == [[False, False]]
+    assert pad_contact(tactile).tolist() == [[False, False]]
 
 
 def test_sweep_grid_is_frame_accuracy_at_every_threshold_pair() -> None:

@@ -1,7 +1,7 @@
 """A small, learnable image → tactile mapping written as real replay buffers (test helper).
 
 Each frame shows a coloured disc on a textured background. The disc's horizontal half decides
-which finger panel is in contact (left half → left panel) and its vertical position sets where
+which finger pad is in contact (left half → left pad) and its vertical position sets where
 along the pad (the 32-cell axis) the contact blob lies; its size sets the pressure. Frames
 without a disc have no contact. This is what the generator has to learn, from pixels alone.
 """
@@ -36,8 +36,8 @@ def synthetic_episode(n: int, rng: np.random.Generator, frame: int = FRAME) -> d
         amplitude = 0.3 + 0.6 * (radius / frame - 0.08) / 0.06
         blob = amplitude * np.exp(-((rows - 5.5) ** 2 / 8.0 + (cols - col) ** 2 / 6.0))
         blob[blob < 0.02] = 0.0
-        panel = 0 if cx < frame / 2 else 1
-        tactile[i, :, panel * 32 : (panel + 1) * 32] = blob
+        pad = 0 if cx < frame / 2 else 1
+        tactile[i, :, pad * 32 : (pad + 1) * 32] = blob
     return {
         "camera0_rgb": images,
         "camera0_tactile": tactile,

@@ -226,4 +226,4 @@ def test_the_chosen_readout_is_the_one_with_the_lowest_validation_mae() -> None:
     assert metrics["mae"] > 0.05  # σ·intensity: the default readout, before calibration
     again = ValidationSums.from_vector(sums.vector())
     assert again.readout_abs_error == pytest.approx(sums.readout_abs_error)
-    assert again.readout_panel_matches == sums.readout_panel_matches
+    assert again.readout_pad_matches == sums.readout_pad_matches

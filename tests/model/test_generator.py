@@ -1,4 +1,4 @@
-"""The generator's structure and behaviour: shapes, heads, ablations, exchange gates, panel seam."""
+"""The generator's structure and behaviour: shapes, heads, ablations, exchange gates, pad seam."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from feltcli.model.generator import (
     TactileDecoder,
     TactileQueries,
     build_model,
-    panels_to_image,
+    pads_to_image,
     predicted_pressure,
 )
 
@@ -86,9 +86,9 @@ def test_contact_head_starts_at_the_focal_prior() -> None:
     assert float(torch.sigmoid(out.contact_logits.detach()).mean()) == pytest.approx(0.01, abs=0.01)
 
 
-def test_panels_to_image_puts_left_in_columns_0_to_31() -> None:
-    panels = torch.stack([torch.zeros(1, 12, 32), torch.ones(1, 12, 32)], dim=1)
-    image = panels_to_image(panels)
+def test_pads_to_image_puts_left_in_columns_0_to_31() -> None:
+    pads = torch.stack([torch.zeros(1, 12, 32), torch.ones(1, 12, 32)], dim=1)
+    image = pads_to_image(pads)
     assert image.shape == (1, 12, 64)
     assert float(image[:, :, :32].sum()) == 0 and float(image[:, :, 32:].min()) == 1
 
@@ -142,7 +142,7 @@ def _left_output_after_changing_right_branch(ablation: str) -> float:
     return float((after.detach() - before).abs().max())
 
 
-def test_without_panel_exchange_the_left_panel_ignores_the_right_branch() -> None:
+def test_without_panel_exchange_the_left_pad_ignores_the_right_branch() -> None:
     assert _left_output_after_changing_right_branch("no-panel-exchange") == 0.0
     assert _left_output_after_changing_right_branch("none") > 0.0
 
@@ -162,12 +162,12 @@ def test_single_decoder_is_one_24x32_decoder_without_exchange_conv_or_side_embed
     assert not any("side_embed" in name for name, _ in g.named_parameters())
 
 
-def test_single_decoder_rows_0_to_11_are_the_left_panel() -> None:
+def test_single_decoder_rows_0_to_11_are_the_left_pad() -> None:
     g = small("single-decoder")
     decoded = g.decode(tokens())
     full = g.branches[0]
     assert decoded.shape == (3, 2, 384, SMALL.d_model)
-    # Recompute the single stack and check the split: first 12 rows (384 cells) → left panel.
+    # Recompute the single stack and check the split: first 12 rows (384 cells) → left pad.
     x = full.queries(3)
     memory = g.token_proj(tokens())
     for layer in full.layers:
@@ -184,19 +184,19 @@ def test_no_conv_head_keeps_exchange_and_uses_pointwise_heads() -> None:
     assert not any(isinstance(m, nn.Conv2d) for m in g.modules())
 
 
-def test_conv_readout_never_mixes_the_two_panels() -> None:
+def test_conv_readout_never_mixes_the_two_pads() -> None:
     torch.manual_seed(0)
     readout = ConvReadout(dim=6, channels=4, n_blocks=3, kernel=3, rows=12, cols=32)
-    panels = torch.randn(2, 2, 384, 6)
-    base = readout(panels)
-    changed = panels.clone()
+    pads = torch.randn(2, 2, 384, 6)
+    base = readout(pads)
+    changed = pads.clone()
     changed[:, 1] += 5.0
     out = readout(changed)
     assert torch.equal(out[:, 0], base[:, 0])
     assert not torch.allclose(out[:, 1], base[:, 1])
 
 
-def test_side_embedding_tells_identical_panels_apart() -> None:
+def test_side_embedding_tells_identical_pads_apart() -> None:
     torch.manual_seed(0)
     readout = ConvReadout(dim=6, channels=4, n_blocks=1, kernel=3, rows=12, cols=32)
     same = torch.randn(1, 1, 384, 6).expand(1, 2, 384, 6)

@@ -75,7 +75,7 @@ def test_predict_returns_the_models_tactile_image_for_one_frame_and_a_batch(
     np.testing.assert_array_equal(generator.predict(torch.from_numpy(batch)), many)  # torch input too
 
 
-def test_features_are_the_per_panel_maps_or_their_mean(generator: TactileGenerator) -> None:
+def test_features_are_the_per_pad_maps_or_their_mean(generator: TactileGenerator) -> None:
     batch = camera_frames(2, 224, 224, seed=1)
     _, latent = direct(generator, batch)
     maps = generator.features(batch)

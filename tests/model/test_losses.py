@@ -13,7 +13,7 @@ from feltcli.model.losses import (
     LossConfig,
     background_loss,
     contact_labels,
-    dilate_panels,
+    dilate_pads,
     felt_loss,
     focal_loss,
     intensity_weights,
@@ -51,21 +51,21 @@ def test_contact_labels_threshold_is_strictly_above_eps():
     assert labels.sum() == 2
 
 
-def test_dilation_is_3x3_and_stops_at_the_panel_seam():
+def test_dilation_is_3x3_and_stops_at_the_pad_seam():
     mask = zeros()
-    mask[0, 0, 31] = 1  # top-right corner of the left panel
-    mask[0, 6, 40] = 1  # interior of the right panel
-    dilated = dilate_panels(t(mask)).numpy()[0]
+    mask[0, 0, 31] = 1  # top-right corner of the left pad
+    mask[0, 6, 40] = 1  # interior of the right pad
+    dilated = dilate_pads(t(mask)).numpy()[0]
     expected = {(0, 30), (0, 31), (1, 30), (1, 31)}
     expected |= {(r, c) for r in (5, 6, 7) for c in (39, 40, 41)}
     assert marked(dilated) == expected
-    assert dilated[0, 32] == 0 and dilated[1, 32] == 0  # nothing leaks into the right panel
+    assert dilated[0, 32] == 0 and dilated[1, 32] == 0  # nothing leaks into the right pad
 
 
-def test_dilation_from_the_right_panel_edge_does_not_reach_the_left_panel():
+def test_dilation_from_the_right_pad_edge_does_not_reach_the_left_pad():
     mask = zeros()
-    mask[0, 11, 32] = 1  # bottom-left corner of the right panel
-    dilated = dilate_panels(t(mask)).numpy()[0]
+    mask[0, 11, 32] = 1  # bottom-left corner of the right pad
+    dilated = dilate_pads(t(mask)).numpy()[0]
     assert marked(dilated) == {(10, 32), (10, 33), (11, 32), (11, 33)}
 
 
@@ -139,7 +139,7 @@ def test_background_loss_is_mean_positive_intensity_outside_dilated_contact():
     y_hat[0, 0, 0] = 0.6
     y_hat[0, 0, 1] = -2.0  # negative intensity is clamped to 0
     y_hat[1, 11, 63] = 0.3  # frame 1 has no contact: all its cells are background
-    dilated = dilate_panels(contact_labels(t(y)))
+    dilated = dilate_pads(contact_labels(t(y)))
     expected = (0.6 + 0.3) / (2 * CELLS - 9)
     assert background_loss(t(y_hat), dilated).item() == pytest.approx(expected, rel=1e-6)
 

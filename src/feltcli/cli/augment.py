@@ -48,7 +48,7 @@ def augment(
         Path("runs"), "--runs-dir", help="Where felt train keeps its runs (for the default)."
     ),
     mode: str = typer.Option(
-        "tactile", "--mode", "-m", help="tactile: 12×64 float32 images; latent: per-panel features."
+        "tactile", "--mode", "-m", help="tactile: 12×64 float32 images; latent: per-pad features."
     ),
     key: str | None = typer.Option(
         None,

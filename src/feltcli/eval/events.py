@@ -3,7 +3,7 @@
 The paper's metrics score each frame on its own; a prediction 100 ms late scores well per frame and
 is useless for closing a grasp. These figures score *when* (docs/metrics.md, "Contact events"):
 
-- A frame is in contact on a pad by the paper's rule (:func:`~feltcli.eval.frame_metrics.panel_contact`:
+- A frame is in contact on a pad by the paper's rule (:func:`~feltcli.eval.frame_metrics.pad_contact`:
   at least ``n_min`` cells above ``tau``).
 - A **contact event** is a run of at least ``min_contact`` consecutive contact frames of one pad in
   one episode. Its **onset** is the time of its first frame, its **release** the time of the frame

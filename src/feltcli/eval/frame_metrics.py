@@ -12,8 +12,9 @@ import math
 
 import numpy as np
 
-from feltcli.base.contact import panel_active_cells, panel_contact, panel_view
+from feltcli.base.contact import pad_active_cells, pad_contact, pad_view
 from feltcli.base.errors import InputError
+from feltcli.base.renamed_names import renamed_getattr
 
 # Supplement, "Threshold Sensitivity Analysis": the 8 x 5 grid of the sweep figure.
 SWEEP_MIN_CELLS: tuple[int, ...] = (4, 6, 8, 10, 12, 14, 16, 20)
@@ -28,11 +29,9 @@ def as_tactile(array: np.ndarray, name: str = "tactile") -> np.ndarray:
     return array.astype(np.float32, copy=False)
 
 
-def frame_panel_matches(
-    pred: np.ndarray, gt: np.ndarray, tau: float = 0.20, min_cells: int = 12
-) -> np.ndarray:
+def frame_pad_matches(pred: np.ndarray, gt: np.ndarray, tau: float = 0.20, min_cells: int = 12) -> np.ndarray:
     """Pads per frame (0, 1 or 2) whose predicted contact state equals the ground truth's."""
-    return np.count_nonzero(panel_contact(pred, tau, min_cells) == panel_contact(gt, tau, min_cells), axis=1)
+    return np.count_nonzero(pad_contact(pred, tau, min_cells) == pad_contact(gt, tau, min_cells), axis=1)
 
 
 def frame_accuracy(pred: np.ndarray, gt: np.ndarray, tau: float = 0.20, min_cells: int = 12) -> float:
@@ -43,7 +42,7 @@ def frame_accuracy(pred: np.ndarray, gt: np.ndarray, tau: float = 0.20, min_cell
     pred, gt = as_tactile(pred, "prediction"), as_tactile(gt, "ground truth")
     if len(gt) == 0:
         return math.nan
-    return float(frame_panel_matches(pred, gt, tau, min_cells).sum() / (2 * len(gt)))
+    return float(frame_pad_matches(pred, gt, tau, min_cells).sum() / (2 * len(gt)))
 
 
 def energy_ratio_per_frame(
@@ -55,7 +54,7 @@ def energy_ratio_per_frame(
     GT pressure sum exceeds ``min_gt`` (see :class:`MetricsConfig`).
     """
     gt_energy = gt.sum(axis=(1, 2), dtype=np.float64)
-    pred_energy = panel_pressure_sums(pred).sum(axis=1)
+    pred_energy = pad_pressure_sums(pred).sum(axis=1)
     ratio = np.minimum(pred_energy / (gt_energy + eps), clip)
     return ratio, gt_energy > min_gt
 
@@ -66,15 +65,15 @@ def energy_ratio(pred: np.ndarray, gt: np.ndarray, *, min_gt: float = 1.0, clip:
     return float(ratio[valid].mean()) if valid.any() else math.nan
 
 
-def panel_pressure_sums(tactile: np.ndarray) -> np.ndarray:
+def pad_pressure_sums(tactile: np.ndarray) -> np.ndarray:
     """Summed pressure per pad ``(N, 2)`` (float64), negative values clipped to 0 first."""
-    return np.maximum(panel_view(tactile), 0).sum(axis=(1, 3), dtype=np.float64)
+    return np.maximum(pad_view(tactile), 0).sum(axis=(1, 3), dtype=np.float64)
 
 
-def panel_mean_pressure(tactile: np.ndarray) -> np.ndarray:
+def pad_mean_pressure(tactile: np.ndarray) -> np.ndarray:
     """Mean pressure per pad ``(N, 2)`` (float64), negative values clipped to 0 first."""
     n, h, w = tactile.shape
-    return panel_pressure_sums(tactile) / (h * w // 2)
+    return pad_pressure_sums(tactile) / (h * w // 2)
 
 
 def panel_asymmetry_per_frame(
@@ -87,14 +86,14 @@ def panel_asymmetry_per_frame(
     clipped to 0 before the mean so the logarithm is defined (a no-op for the nonnegative
     intensity head and for sensor data).
     """
-    e_pred, e_gt = panel_mean_pressure(pred), panel_mean_pressure(gt)
+    e_pred, e_gt = pad_mean_pressure(pred), pad_mean_pressure(gt)
     error = np.abs(
         np.log(e_pred[:, 0] + eps)
         - np.log(e_pred[:, 1] + eps)
         - np.log(e_gt[:, 0] + eps)
         + np.log(e_gt[:, 1] + eps)
     )
-    return error, panel_contact(gt, tau, min_cells).any(axis=1)
+    return error, pad_contact(gt, tau, min_cells).any(axis=1)
 
 
 def panel_asymmetry_error(
@@ -154,7 +153,20 @@ def sweep_matches(
     out = np.empty((len(gt), len(min_cells), len(taus)), dtype=np.int64)
     thresholds = np.asarray(min_cells)[None, :, None]
     for j, tau in enumerate(taus):
-        pred_on = panel_active_cells(pred, tau)[:, None, :] >= thresholds
-        gt_on = panel_active_cells(gt, tau)[:, None, :] >= thresholds
+        pred_on = pad_active_cells(pred, tau)[:, None, :] >= thresholds
+        gt_on = pad_active_cells(gt, tau)[:, None, :] >= thresholds
         out[:, :, j] = np.count_nonzero(pred_on == gt_on, axis=2)
     return out
+
+
+__getattr__ = renamed_getattr(
+    __name__,
+    {
+        "frame_panel_matches": "frame_pad_matches",
+        "panel_pressure_sums": "pad_pressure_sums",
+        "panel_mean_pressure": "pad_mean_pressure",
+        "panel_view": "pad_view",
+        "panel_active_cells": "pad_active_cells",
+        "panel_contact": "pad_contact",
+    },
+)  # the names of feltcli 0.2, deprecated

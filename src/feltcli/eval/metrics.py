@@ -26,6 +26,7 @@ import numpy as np
 
 from feltcli.base.defaults import DEFAULT_TACTILE_KEY
 from feltcli.base.errors import ConfigError, InputError
+from feltcli.base.renamed_names import renamed_getattr
 from feltcli.eval.bootstrap import MetricValue, bootstrap_ratio_ci, episode_resample_weights
 from feltcli.eval.events import DEFAULT_EVENT_WINDOW_S, DEFAULT_MIN_CONTACT, ContactTimeline, EventsReport
 from feltcli.eval.frame_metrics import (
@@ -36,16 +37,16 @@ from feltcli.eval.frame_metrics import (
     energy_ratio_per_frame,
     frame_accuracy,
     frame_accuracy_sweep,
-    frame_panel_matches,
+    frame_pad_matches,
     mean_abs_change,
     mean_absolute_error,
-    panel_active_cells,
+    pad_active_cells,
+    pad_contact,
+    pad_mean_pressure,
+    pad_pressure_sums,
+    pad_view,
     panel_asymmetry_error,
     panel_asymmetry_per_frame,
-    panel_contact,
-    panel_mean_pressure,
-    panel_pressure_sums,
-    panel_view,
     sweep_matches,
     temporal_change,
 )
@@ -60,7 +61,7 @@ ProgressCallback = Callable[[int, int], None]
 class MetricsConfig:
     """Evaluation settings; defaults are the paper's (supplement, "Tactile Prediction Metrics").
 
-    ``contact_tau`` / ``contact_min_cells``: a panel is in contact when at least 12 cells exceed
+    ``contact_tau`` / ``contact_min_cells``: a pad is in contact when at least 12 cells exceed
     0.2 (the paper's defaults, "about 3.1% of the 12x32 panel area").
     ``energy_min_gt``: the paper scores the energy ratio on frames "with nontrivial ground-truth
     pressure" without a number; here that is a total GT pressure sum_q y_q above this value
@@ -250,7 +251,7 @@ class MetricAccumulator:
         self.cells = np.zeros(e)
         self.energy_sum = np.zeros(e)
         self.energy_n = np.zeros(e)
-        self.panel_matches = np.zeros(e)
+        self.pad_matches = np.zeros(e)
         self.asym_sum = np.zeros(e)
         self.asym_n = np.zeros(e)
         self.lpips_sum = np.zeros(e)
@@ -303,8 +304,8 @@ class MetricAccumulator:
         )
         runs.add(self.energy_sum, np.where(valid, ratio, 0.0))
         runs.add(self.energy_n, valid.astype(np.float64))
-        matches = frame_panel_matches(pred, gt, cfg.contact_tau, cfg.contact_min_cells)
-        runs.add(self.panel_matches, matches.astype(np.float64))
+        matches = frame_pad_matches(pred, gt, cfg.contact_tau, cfg.contact_min_cells)
+        runs.add(self.pad_matches, matches.astype(np.float64))
         asym, contact = panel_asymmetry_per_frame(
             pred, gt, tau=cfg.contact_tau, min_cells=cfg.contact_min_cells, eps=cfg.asym_eps
         )
@@ -353,7 +354,7 @@ class MetricAccumulator:
             "zeros_mae": (self.gt_abs_sum, self.cells),
             "lpips": (self.lpips_sum, self.lpips_n),
             "energy_ratio": (self.energy_sum, self.energy_n),
-            "frame_accuracy": (self.panel_matches, 2.0 * self.frames),
+            "frame_accuracy": (self.pad_matches, 2.0 * self.frames),
             "panel_asymmetry_error": (self.asym_sum, self.asym_n),
             "temporal_change_pred": (self.change_pred_sum, self.change_n),
             "temporal_change_gt": (self.change_gt_sum, self.change_n),
@@ -411,13 +412,13 @@ class MetricAccumulator:
 
     def _sweep_result(self, weights: np.ndarray) -> SweepResult:
         cfg = self.config
-        panels = 2.0 * self.frames
-        accuracy = self.sweep_matches.sum(axis=0) / max(panels.sum(), 1.0)
+        pads = 2.0 * self.frames
+        accuracy = self.sweep_matches.sum(axis=0) / max(pads.sum(), 1.0)
         low = np.full_like(accuracy, np.nan)
         high = np.full_like(accuracy, np.nan)
         for i, j in np.ndindex(accuracy.shape):
             low[i, j], high[i, j] = bootstrap_ratio_ci(
-                self.sweep_matches[:, i, j], panels, weights, cfg.confidence
+                self.sweep_matches[:, i, j], pads, weights, cfg.confidence
             )
         return SweepResult(cfg.sweep_min_cells, cfg.sweep_taus, accuracy, low, high)
 
@@ -532,7 +533,7 @@ def score_store_pair(
         acc.update(pred_block, gt_block, episode, lpips_values)
         if timeline is not None:
             contact = (
-                panel_contact(b, config.contact_tau, config.contact_min_cells) for b in (gt_block, pred_block)
+                pad_contact(b, config.contact_tau, config.contact_min_cells) for b in (gt_block, pred_block)
             )
             timeline.add(rows, episode, *contact)
         if progress is not None:
@@ -633,18 +634,30 @@ __all__ = [  # the names this module has always offered, wherever they are defin
     "evaluate_stores",
     "frame_accuracy",
     "frame_accuracy_sweep",
-    "frame_panel_matches",
+    "frame_pad_matches",
     "mean_abs_change",
     "mean_absolute_error",
     "open_store_pair",
-    "panel_active_cells",
+    "pad_active_cells",
     "panel_asymmetry_error",
     "panel_asymmetry_per_frame",
-    "panel_contact",
-    "panel_mean_pressure",
-    "panel_pressure_sums",
-    "panel_view",
+    "pad_contact",
+    "pad_mean_pressure",
+    "pad_pressure_sums",
+    "pad_view",
     "score_store_pair",
     "sweep_matches",
     "temporal_change",
 ]
+
+__getattr__ = renamed_getattr(
+    __name__,
+    {
+        "frame_panel_matches": "frame_pad_matches",
+        "panel_pressure_sums": "pad_pressure_sums",
+        "panel_mean_pressure": "pad_mean_pressure",
+        "panel_view": "pad_view",
+        "panel_active_cells": "pad_active_cells",
+        "panel_contact": "pad_contact",
+    },
+)  # the names of feltcli 0.2, deprecated

@@ -31,7 +31,7 @@ from matplotlib.image import AxesImage
 from feltcli.base.defaults import DEFAULT_RGB_KEY
 from feltcli.base.outputs import REPORT_MARKER, check_replaceable, is_felt_report, remove_ours, replace_path
 from feltcli.eval.events import contact_runs, event_frames, frame_durations
-from feltcli.eval.frame_metrics import energy_ratio_per_frame, panel_contact
+from feltcli.eval.frame_metrics import energy_ratio_per_frame, pad_contact
 from feltcli.eval.metrics import MetricsReport, MetricValue
 from feltcli.eval.store_pair import Align, StorePair, open_store_pair
 
@@ -143,7 +143,7 @@ def _tactile_axes(ax: Axes, tactile: np.ndarray, vmax: float, title: str) -> Axe
 
 
 def _contact_text(tactile: np.ndarray, tau: float, min_cells: int) -> str:
-    left, right = panel_contact(tactile[None], tau, min_cells)[0]
+    left, right = pad_contact(tactile[None], tau, min_cells)[0]
     return f"L {'on' if left else 'off'} / R {'on' if right else 'off'}"
 
 
@@ -193,13 +193,13 @@ def sweep_figure(report: MetricsReport, *, tau: float = 0.20, min_cells: int = 1
     n_mins, taus = np.asarray(sweep.min_cells), np.asarray(sweep.taus)
     tau_col = int(np.argmin(np.abs(taus - tau)))
     n_row = int(np.argmin(np.abs(n_mins - min_cells)))
-    panels = [
+    plots = [
         (n_mins, sweep.accuracy[:, tau_col], sweep.ci_low[:, tau_col], sweep.ci_high[:, tau_col],
          "minimum active cells n_min", f"(a) tau = {taus[tau_col]:.2f}", n_mins[n_row]),
         (taus, sweep.accuracy[n_row], sweep.ci_low[n_row], sweep.ci_high[n_row],
          "intensity threshold tau", f"(b) n_min = {n_mins[n_row]}", taus[tau_col]),
     ]  # fmt: skip
-    for k, (x, y, low, high, xlabel, title, default) in enumerate(panels):
+    for k, (x, y, low, high, xlabel, title, default) in enumerate(plots):
         ax = fig.add_subplot(1, 2, k + 1)
         ax.plot(x, y, marker="o", color="tab:blue", label="frame accuracy")
         if np.isfinite(low).all() and np.isfinite(high).all():

@@ -13,7 +13,7 @@ _CAMERA_TACTILE = re.compile(r"^(camera\d+)_tactile(?:_(.+))?$")
 TACTILE_NAMES = ["rows", "columns"]
 """Axis names of a (12, 64) tactile image: 12 taxel rows; columns 0–31 the left pad, 32–63 the right."""
 LATENT_NAMES = ["panel", "rows", "columns", "channels"]
-_PANELS_SHAPE = (2, TACTILE_SHAPE[0], TACTILE_SHAPE[1] // 2)  # latent maps: one 12×32 map per pad
+_PADS_SHAPE = (2, TACTILE_SHAPE[0], TACTILE_SHAPE[1] // 2)  # latent maps: one 12×32 map per pad
 
 
 def lerobot_name(key: str) -> str:
@@ -31,9 +31,9 @@ def tactile_names(shape: Sequence[int]) -> list[str] | None:
     shape = tuple(shape)
     if shape == TACTILE_SHAPE:
         return list(TACTILE_NAMES)
-    if len(shape) == 4 and shape[:3] == _PANELS_SHAPE:
+    if len(shape) == 4 and shape[:3] == _PADS_SHAPE:
         return list(LATENT_NAMES)
-    if len(shape) == 1 and shape[0] % 2 == 0:  # the pooled latent: left panel's mean, then the right's
+    if len(shape) == 1 and shape[0] % 2 == 0:  # the pooled latent: left pad's mean, then the right's
         half = shape[0] // 2
         return [f"left_{i}" for i in range(half)] + [f"right_{i}" for i in range(half)]
     return [f"axis_{i}" for i in range(len(shape))] if len(shape) > 1 else None

@@ -1,13 +1,13 @@
-"""The FELT tactile generator G_φ: panel-aware query decoder and convolutional readout.
+"""The FELT tactile generator G_φ: pad-aware query decoder and convolutional readout.
 
 Supplement "FELT Architecture Details" (Tab. "generator architecture"): visual tokens from a frozen
-encoder (``feltcli.model.encoder``) are read by two branches, one per finger panel, of 12×32 learnable
+encoder (``feltcli.model.encoder``) are read by two branches, one per finger pad, of 12×32 learnable
 queries (:class:`TactileQueries`). Each branch is an independent stack of pre-norm decoder layers
 (:class:`DecoderLayer`: self-attention, cross-attention to the visual tokens, MLP); after every
-layer a gated bidirectional cross-attention (:class:`PanelExchange`) lets the panels share
-information. A convolutional readout shared by both panels (:class:`ConvReadout`: 1×1 projection,
+layer a gated bidirectional cross-attention (:class:`PanelExchange`) lets the pads share
+information. A convolutional readout shared by both pads (:class:`ConvReadout`: 1×1 projection,
 learned side embedding, residual depthwise-separable conv blocks) produces the **latent tactile
-features** (12×32×C per panel) and two 1×1 heads (:class:`TactileHeads`) predict a contact logit
+features** (12×32×C per pad) and two 1×1 heads (:class:`TactileHeads`) predict a contact logit
 and a nonnegative intensity per cell, assembled into the stored 12×64 layout (left | right).
 
 Decisions the paper leaves open (documented in ``docs/train.md``):
@@ -60,11 +60,11 @@ Decisions the paper leaves open (documented in ``docs/train.md``):
 Ablations (supplement "Architectural Ablations") are switches of :class:`GeneratorConfig`:
 
 * ``no-panel-exchange``: the exchange modules are removed; everything else is unchanged.
-* ``single-decoder``: one decoder over 24×32 queries (left panel rows 0–11, right rows 12–23, the
+* ``single-decoder``: one decoder over 24×32 queries (left pad rows 0–11, right rows 12–23, the
   paper's canonical 24×32 grid), no exchange, no conv readout, no side embedding; the readout is
-  the same pointwise MLP as ``no-conv-head``. ``latent`` is its hidden layer, regrouped per panel.
+  the same pointwise MLP as ``no-conv-head``. ``latent`` is its hidden layer, regrouped per pad.
 * ``no-conv-head``: the conv readout is replaced by pointwise MLP heads (LayerNorm → Linear to C →
-  GELU, then the two linear heads), shared by both panels; ``latent`` is that hidden layer, the
+  GELU, then the two linear heads), shared by both pads; ``latent`` is that hidden layer, the
   features before the heads' last layer.
 """
 
@@ -82,6 +82,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from feltcli.base.errors import ConfigError
+from feltcli.base.renamed_names import renamed_getattr
 from feltcli.base.settings import field_names, reject_unknown
 from feltcli.model.encoder import DinoV2Encoder, Encoder, EncoderConfig, build_encoder
 
@@ -90,9 +91,9 @@ ABLATIONS: tuple[str, ...] = ("none", "no-panel-exchange", "single-decoder", "no
 PRESSURE_READOUTS: tuple[str, ...] = ("expected", "gated")
 WEIGHT_INITS: tuple[str, ...] = ("trunc_normal", "xavier")
 
-PANEL_ROWS = 12
-PANEL_COLS = 32
-N_PANELS = 2
+PAD_ROWS = 12
+PAD_COLS = 32
+N_PADS = 2
 CONTACT_PRIOR = 0.01
 """Initial contact probability of every cell: the contact head's bias starts at logit(0.01), the
 focal-loss prior initialisation of Lin et al. (RetinaNet), which the paper's focal loss cites."""
@@ -107,8 +108,8 @@ class GeneratorConfig:
     num_heads: int = 8  # "8 heads"
     num_layers: int = 2  # "2 pre-norm decoder layers"
     mlp_ratio: float = 4.0
-    panel_rows: int = PANEL_ROWS  # 12×32 queries per panel = the sensor grid
-    panel_cols: int = PANEL_COLS
+    panel_rows: int = PAD_ROWS  # 12×32 queries per pad = the sensor grid
+    panel_cols: int = PAD_COLS
     readout_channels: int = 256  # "1×1 projection to 256 channels"; the latent's C
     conv_blocks: int = 3  # "3 residual depthwise-separable conv blocks"
     conv_kernel: int = 3
@@ -214,7 +215,7 @@ class GeneratorOutput:
     contact_logits: Tensor  # (B, 12, 64)
     intensity: Tensor  # (B, 12, 64), >= 0 (softplus)
     pressure: Tensor  # (B, 12, 64): the predicted tactile image (see predicted_pressure)
-    latent: Tensor | None  # (B, 2, 12, 32, C) per-panel features before the heads, channels last
+    latent: Tensor | None  # (B, 2, 12, 32, C) per-pad features before the heads, channels last
 
 
 def predicted_pressure(
@@ -232,9 +233,9 @@ def predicted_pressure(
     raise ValueError(f"unknown pressure readout {readout!r}; choose one of {', '.join(PRESSURE_READOUTS)}")
 
 
-def panels_to_image(panels: Tensor) -> Tensor:
-    """(B, 2, H, W, ...) left/right panels → (B, H, 2W, ...) stored layout (left columns first)."""
-    return torch.cat([panels[:, 0], panels[:, 1]], dim=2)
+def pads_to_image(pads: Tensor) -> Tensor:
+    """(B, 2, H, W, ...) left/right pads → (B, H, 2W, ...) stored layout (left columns first)."""
+    return torch.cat([pads[:, 0], pads[:, 1]], dim=2)
 
 
 class Attention(nn.Module):
@@ -399,9 +400,9 @@ class DepthwiseSeparableBlock(nn.Module):
 
 
 class ConvReadout(nn.Module):
-    """Shared panel-aware readout: (B, 2, rows·cols, d) decoded queries → (B, 2, rows, cols, C) latent.
+    """Shared pad-aware readout: (B, 2, rows·cols, d) decoded queries → (B, 2, rows, cols, C) latent.
 
-    Each panel is its own 12×32 map (zero padding at its border), so no convolution crosses the
+    Each pad is its own 12×32 map (zero padding at its border), so no convolution crosses the
     left|right seam; the learned side embedding tells the shared trunk which finger it reads.
     """
 
@@ -409,16 +410,16 @@ class ConvReadout(nn.Module):
         super().__init__()
         self.rows, self.cols = rows, cols
         self.proj = nn.Conv2d(dim, channels, 1)
-        self.side_embed = nn.Parameter(torch.empty(N_PANELS, channels))
+        self.side_embed = nn.Parameter(torch.empty(N_PADS, channels))
         nn.init.trunc_normal_(self.side_embed, std=0.02)
         self.blocks = nn.Sequential(*(DepthwiseSeparableBlock(channels, kernel) for _ in range(n_blocks)))
 
-    def forward(self, panels: Tensor) -> Tensor:
-        batch, n_panels, _, dim = panels.shape
-        x = panels.reshape(batch * n_panels, self.rows, self.cols, dim).permute(0, 3, 1, 2)
+    def forward(self, pads: Tensor) -> Tensor:
+        batch, n_pads, _, dim = pads.shape
+        x = pads.reshape(batch * n_pads, self.rows, self.cols, dim).permute(0, 3, 1, 2)
         x = self.proj(x) + self.side_embed.repeat(batch, 1)[:, :, None, None]
         x = self.blocks(x)
-        return x.permute(0, 2, 3, 1).reshape(batch, n_panels, self.rows, self.cols, -1)
+        return x.permute(0, 2, 3, 1).reshape(batch, n_pads, self.rows, self.cols, -1)
 
 
 class PointwiseReadout(nn.Module):
@@ -512,9 +513,9 @@ class TactileDecoder(nn.Module):
             nn.Identity() if c.token_dim == c.d_model else nn.Linear(c.token_dim, c.d_model)
         )
         if c.ablation == "single-decoder":
-            self.branches = nn.ModuleList([DecoderStack(c, N_PANELS * c.panel_rows)])
+            self.branches = nn.ModuleList([DecoderStack(c, N_PADS * c.panel_rows)])
         else:
-            self.branches = nn.ModuleList([DecoderStack(c, c.panel_rows) for _ in range(N_PANELS)])
+            self.branches = nn.ModuleList([DecoderStack(c, c.panel_rows) for _ in range(N_PADS)])
         self.exchanges: nn.ModuleList | None = None
         if c.ablation in ("none", "no-conv-head"):
             self.exchanges = nn.ModuleList(
@@ -536,7 +537,7 @@ class TactileDecoder(nn.Module):
         nn.init.constant_(self.heads.contact.bias, math.log(CONTACT_PRIOR / (1 - CONTACT_PRIOR)))
 
     def decode(self, tokens: Tensor) -> Tensor:
-        """Decoded queries per panel, (B, 2, rows·cols, d_model)."""
+        """Decoded queries per pad, (B, 2, rows·cols, d_model)."""
         tokens = self.token_proj(tokens)
         batch = tokens.shape[0]
         c = self.config
@@ -548,8 +549,8 @@ class TactileDecoder(nn.Module):
             if self.exchanges is not None:
                 states = list(self.exchanges[i](states[0], states[1]))
         states = [branch.norm(x) for branch, x in zip(self.branches, states, strict=True)]
-        if len(states) == 1:  # single decoder: rows 0–11 are the left panel, rows 12–23 the right
-            return states[0].reshape(batch, N_PANELS, c.panel_rows * c.panel_cols, c.d_model)
+        if len(states) == 1:  # single decoder: rows 0–11 are the left pad, rows 12–23 the right
+            return states[0].reshape(batch, N_PADS, c.panel_rows * c.panel_cols, c.d_model)
         return torch.stack(states, dim=1)
 
     def forward(self, tokens: Tensor) -> GeneratorOutput:
@@ -559,16 +560,16 @@ class TactileDecoder(nn.Module):
             )
         return self.read_out(self.decode(tokens))
 
-    def read_out(self, panels: Tensor) -> GeneratorOutput:
+    def read_out(self, pads: Tensor) -> GeneratorOutput:
         """Decoded queries (B, 2, rows·cols, d_model) → the heads' maps and the latent."""
         c = self.config
-        batch = panels.shape[0]
+        batch = pads.shape[0]
         if isinstance(self.readout, ConvReadout):
-            latent = self.readout(panels)
+            latent = self.readout(pads)
         else:
-            latent = self.readout(panels).reshape(batch, N_PANELS, c.panel_rows, c.panel_cols, -1)
+            latent = self.readout(pads).reshape(batch, N_PADS, c.panel_rows, c.panel_cols, -1)
         logits, intensity = self.heads(latent)
-        logits, intensity = panels_to_image(logits), panels_to_image(intensity)
+        logits, intensity = pads_to_image(logits), pads_to_image(intensity)
         return GeneratorOutput(
             contact_logits=logits,
             intensity=intensity,
@@ -664,3 +665,14 @@ def build_model(
         init_position_grid(encoder)
     generator = TactileDecoder(generator_config.fitted_to(encoder_config))
     return FeltModel(encoder, generator, freeze_encoder=freeze_encoder)
+
+
+__getattr__ = renamed_getattr(
+    __name__,
+    {
+        "PANEL_ROWS": "PAD_ROWS",
+        "PANEL_COLS": "PAD_COLS",
+        "N_PANELS": "N_PADS",
+        "panels_to_image": "pads_to_image",
+    },
+)  # the names of feltcli 0.2, deprecated

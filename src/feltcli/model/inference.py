@@ -2,7 +2,7 @@
 
 Paper §"Deploying the Tactile Generator" (online deployment and latent-feature deployment): the
 trained generator :math:`G_\\phi` replaces the physical tactile reading with
-:math:`\\widetilde{I^{tac}_t} = G_\\phi(I^{vis}_t)` from the live RGB stream, or provides the per-panel
+:math:`\\widetilde{I^{tac}_t} = G_\\phi(I^{vis}_t)` from the live RGB stream, or provides the per-pad
 feature maps :math:`z_t = (z^L_t, z^R_t)`, each 12×32×C (C = 256 for the paper preset), taken after the
 convolutional readout and before the heads (supplement §"Convolutional Readout and Latent Features").
 
@@ -330,7 +330,7 @@ class TactileGenerator:
     ) -> dict[str, np.ndarray]:
         """Selected outputs for uint8 RGB frames, as float32 numpy arrays with a batch axis.
 
-        ``latent_mean`` is the spatial mean of each panel's latent map, left then right: the 2C-d
+        ``latent_mean`` is the spatial mean of each pad's latent map, left then right: the 2C-d
         (512-d for the paper preset) vector the paper's latent-feature policy consumes
         (supplement §"Policy Configurations", (4)).
         """
@@ -361,7 +361,7 @@ class TactileGenerator:
         return pressure[0] if single else pressure
 
     def features(self, rgb: Any, *, pool: Literal["none", "mean"] = "none") -> np.ndarray:
-        """Latent tactile features: (…, 2, 12, 32, C) per-panel maps, or (…, 2C) with ``pool="mean"``."""
+        """Latent tactile features: (…, 2, 12, 32, C) per-pad maps, or (…, 2C) with ``pool="mean"``."""
         if pool not in ("none", "mean"):
             raise ConfigError(f"unknown latent pool {pool!r}", hint="use none or mean")
         _, single = as_frame_batch(rgb)

@@ -6,10 +6,10 @@ Definitions) term by term::
     L = L_contact + L_intensity + 0.05 L_bg + 0.05 L_shape
     L_contact = L_focal + 0.5 L_dice + 0.01 E[l^2]
 
-Inputs are per-frame tactile images in the stored layout ``(B, 12, 64)``: the left finger panel is
-columns 0-31, the right panel columns 32-63. Together they are the paper's 24x32 "canonical grid"
+Inputs are per-frame tactile images in the stored layout ``(B, 12, 64)``: the left finger pad is
+columns 0-31, the right pad columns 32-63. Together they are the paper's 24x32 "canonical grid"
 of 768 cells; every per-frame sum runs over all 768 cells. The one-cell dilation that defines the
-boundary band and the background region is done per panel, so contact on one finger never leaks
+boundary band and the background region is done per pad, so contact on one finger never leaks
 across the left|right seam onto the other.
 
 Choices the paper leaves open (documented, switchable through :class:`LossConfig`):
@@ -36,11 +36,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from feltcli.base.renamed_names import renamed_getattr
 from feltcli.base.settings import field_names, reject_unknown
 
 TACTILE_ROWS = 12
-PANEL_COLS = 32
-TACTILE_COLS = 2 * PANEL_COLS
+PAD_COLS = 32
+TACTILE_COLS = 2 * PAD_COLS
 
 
 @dataclass(frozen=True)
@@ -100,18 +101,18 @@ def contact_labels(target: Tensor, eps: float = LossConfig.contact_eps) -> Tenso
     return (target > eps).to(target.dtype)
 
 
-def dilate_panels(mask: Tensor) -> Tensor:
-    """One-cell (3x3) binary dilation of a ``(B, 12, 64)`` mask, done per finger panel.
+def dilate_pads(mask: Tensor) -> Tensor:
+    """One-cell (3x3) binary dilation of a ``(B, 12, 64)`` mask, done per finger pad.
 
-    Each 12x32 panel is dilated on its own, so a contact cell in column 31 (left panel edge) does not
-    mark column 32 (the right panel's first column).
+    Each 12x32 pad is dilated on its own, so a contact cell in column 31 (left pad edge) does not
+    mark column 32 (the right pad's first column).
     """
     batch = mask.shape[0]
-    panels = mask.reshape(batch, TACTILE_ROWS, 2, PANEL_COLS).permute(0, 2, 1, 3)
-    panels = panels.reshape(batch * 2, 1, TACTILE_ROWS, PANEL_COLS).float()
+    pads = mask.reshape(batch, TACTILE_ROWS, 2, PAD_COLS).permute(0, 2, 1, 3)
+    pads = pads.reshape(batch * 2, 1, TACTILE_ROWS, PAD_COLS).float()
     # max_pool2d pads with -inf, so border cells only see their real neighbours.
-    dilated = F.max_pool2d(panels, kernel_size=3, stride=1, padding=1)
-    dilated = dilated.reshape(batch, 2, TACTILE_ROWS, PANEL_COLS).permute(0, 2, 1, 3)
+    dilated = F.max_pool2d(pads, kernel_size=3, stride=1, padding=1)
+    dilated = dilated.reshape(batch, 2, TACTILE_ROWS, PAD_COLS).permute(0, 2, 1, 3)
     return dilated.reshape(batch, TACTILE_ROWS, TACTILE_COLS).to(mask.dtype)
 
 
@@ -143,7 +144,7 @@ def intensity_weights(target: Tensor, labels: Tensor, config: LossConfig = LossC
     Contact cells ``4.0 (y / 0.3832)^0.5``; cells in the one-cell dilation of the contact mask but not
     in it (the boundary band) 2.0; all other cells 0.25.
     """
-    band = dilate_panels(labels) * (1.0 - labels)
+    band = dilate_pads(labels) * (1.0 - labels)
     contact_w = config.contact_weight_scale * (target.clamp(min=0.0) / config.contact_weight_ref).pow(
         config.contact_weight_power
     )
@@ -201,7 +202,7 @@ def felt_loss(
 
     weights = intensity_weights(target, labels, config)
     intensity_term = weighted_huber_loss(intensity, target, weights, config.huber_delta)
-    bg = background_loss(intensity, dilate_panels(labels))
+    bg = background_loss(intensity, dilate_pads(labels))
     shape = shape_loss(intensity, target, config.shape_eps)
 
     total = contact + intensity_term + config.bg_weight * bg + config.shape_weight * shape
@@ -215,3 +216,8 @@ def felt_loss(
         bg=bg,
         shape=shape,
     )
+
+
+__getattr__ = renamed_getattr(
+    __name__, {"PANEL_COLS": "PAD_COLS", "dilate_panels": "dilate_pads"}
+)  # the names of feltcli 0.2, deprecated

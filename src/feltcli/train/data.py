@@ -87,7 +87,7 @@ def check_training_store(path: str | os.PathLike[str], rgb_key: str, tactile_key
         if tshape != TACTILE_SHAPE or tdtype.kind != "f":
             raise InputError(
                 f"{tactile_key} rows are {tdtype} {tshape}, "
-                f"expected float {TACTILE_SHAPE} (left | right panels)",
+                f"expected float {TACTILE_SHAPE} (left | right pads)",
                 path=path,
             )
         if rb.n_episodes == 0:

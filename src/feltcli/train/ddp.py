@@ -21,7 +21,7 @@ from torch import nn
 from feltcli.base.cores import usable_cores
 from feltcli.base.distributed import DistContext, PeerFailed, all_reduce_sum
 from feltcli.model.generator import FeltModel
-from feltcli.model.losses import LossConfig, LossTerms, contact_labels, dilate_panels, intensity_weights
+from feltcli.model.losses import LossConfig, LossTerms, contact_labels, dilate_pads, intensity_weights
 from feltcli.train.signals import StopRequest
 from feltcli.train.validation import ModelInput
 
@@ -105,7 +105,7 @@ def global_batch_loss(
     target = target.detach().float()
     labels = contact_labels(target, loss_config.contact_eps)
     weight_sum = intensity_weights(target, labels, loss_config).sum()
-    background_cells = (1.0 - dilate_panels(labels)).sum()
+    background_cells = (1.0 - dilate_pads(labels)).sum()
     local = (
         torch.stack(
             [

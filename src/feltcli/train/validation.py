@@ -1,6 +1,6 @@
 """Validation of a generator run: the readouts it scores, the sums it adds up, the metrics it reports.
 
-Tactile-image MAE and the supplement's frame accuracy (:func:`feltcli.eval.metrics.frame_panel_matches`,
+Tactile-image MAE and the supplement's frame accuracy (:func:`feltcli.eval.metrics.frame_pad_matches`,
 the definition ``felt metrics`` uses) for the model and for the all-zeros predictor, and the mean
 loss terms. :class:`ValidationSums` are sums over frames, so ranks that each validate a shard
 all-reduce them and finish the same metrics (:mod:`feltcli.train.loop` under torchrun).
@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from feltcli.base.distributed import SINGLE_PROCESS, DistContext, all_reduce_sum
-from feltcli.eval.metrics import frame_panel_matches
+from feltcli.eval.metrics import frame_pad_matches
 from feltcli.model.generator import FeltModel, GeneratorOutput, predicted_pressure
 from feltcli.model.losses import LossConfig, LossTerms, felt_loss
 from feltcli.train.config import autocast_context
@@ -73,12 +73,12 @@ class ValidationSums:
     abs_error: float = 0.0  # |predicted - true| pressure, summed over cells
     abs_target: float = 0.0  # |true| pressure: the all-zeros predictor's absolute error
     cells: int = 0
-    panels: int = 0
-    panel_matches: int = 0  # panels whose predicted contact flag equals the true one
-    zero_matches: int = 0  # panels without contact: what the all-zeros predictor gets right
-    # per READOUTS entry: summed |readout image - true| and panels whose contact flag matches
+    pads: int = 0
+    pad_matches: int = 0  # pads whose predicted contact flag equals the true one
+    zero_matches: int = 0  # pads without contact: what the all-zeros predictor gets right
+    # per READOUTS entry: summed |readout image - true| and pads whose contact flag matches
     readout_abs_error: list[float] = field(default_factory=lambda: [0.0] * len(READOUTS))
-    readout_panel_matches: list[int] = field(default_factory=lambda: [0] * len(READOUTS))
+    readout_pad_matches: list[int] = field(default_factory=lambda: [0] * len(READOUTS))
 
     def add_batch(
         self,
@@ -96,22 +96,22 @@ class ValidationSums:
         self.abs_target += float(target.abs().sum())
         self.cells += target.numel()
         truth = target.cpu().numpy()
-        self.panel_matches += int(frame_panel_matches(pressure.cpu().numpy(), truth).sum())
-        self.zero_matches += int(frame_panel_matches(np.zeros_like(truth), truth).sum())
-        self.panels += 2 * n
+        self.pad_matches += int(frame_pad_matches(pressure.cpu().numpy(), truth).sum())
+        self.zero_matches += int(frame_pad_matches(np.zeros_like(truth), truth).sum())
+        self.pads += 2 * n
         if contact_logits is not None and intensity is not None:
             for i, (readout, threshold) in enumerate(READOUTS):
                 image = predicted_pressure(contact_logits.float(), intensity.float(), readout, threshold)
                 self.readout_abs_error[i] += float((image - target).abs().sum())
-                self.readout_panel_matches[i] += int(frame_panel_matches(image.cpu().numpy(), truth).sum())
+                self.readout_pad_matches[i] += int(frame_pad_matches(image.cpu().numpy(), truth).sum())
 
-    _COUNTS = ("frames", "cells", "panels", "panel_matches", "zero_matches")
+    _COUNTS = ("frames", "cells", "pads", "pad_matches", "zero_matches")
 
     def vector(self) -> torch.Tensor:
         """Every sum in one float64 vector (counts stay exact up to 2**53), for an all-reduce."""
         values = [self.losses.get(k, 0.0) for k in LOSS_NAMES] + [self.abs_error, self.abs_target]
         values += [float(getattr(self, k)) for k in self._COUNTS]
-        values += self.readout_abs_error + [float(m) for m in self.readout_panel_matches]
+        values += self.readout_abs_error + [float(m) for m in self.readout_pad_matches]
         return torch.tensor(values, dtype=torch.float64)
 
     @classmethod
@@ -125,7 +125,7 @@ class ValidationSums:
             setattr(sums, k, round(v))
         rest = values[n + 2 + c :]
         sums.readout_abs_error = rest[:r]
-        sums.readout_panel_matches = [round(v) for v in rest[r : 2 * r]]
+        sums.readout_pad_matches = [round(v) for v in rest[r : 2 * r]]
         return sums
 
     def best_readout(self) -> int:
@@ -142,9 +142,9 @@ class ValidationSums:
         result = {k: v / max(1, self.frames) for k, v in self.losses.items()} if self.frames else {}
         result.update(
             mae=self.abs_error / max(1, self.cells),
-            frame_accuracy=self.panel_matches / max(1, self.panels),
+            frame_accuracy=self.pad_matches / max(1, self.pads),
             zeros_mae=self.abs_target / max(1, self.cells),
-            zeros_frame_accuracy=self.zero_matches / max(1, self.panels),
+            zeros_frame_accuracy=self.zero_matches / max(1, self.pads),
             frames=float(self.frames),
         )
         if any(self.readout_abs_error):
@@ -152,7 +152,7 @@ class ValidationSums:
             result.update(
                 readout_index=float(best),
                 readout_mae=self.readout_abs_error[best] / max(1, self.cells),
-                readout_frame_accuracy=self.readout_panel_matches[best] / max(1, self.panels),
+                readout_frame_accuracy=self.readout_pad_matches[best] / max(1, self.pads),
             )
         return result
 
