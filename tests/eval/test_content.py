@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from feltcli.base.contact import panel_contact
+from feltcli.base.contact import pad_contact
 from feltcli.base.errors import ConfigError
 from feltcli.eval.content import ContentReport, ContentThresholds, EpisodeScan, RunLength, content_report
 from helpers.content_stores import BLOB_COLS, BLOB_ROWS, N_FRAMES, clean_episode, defect_store, write_episodes
@@ -126,7 +126,7 @@ def test_pad_contact_needs_twelve_cells_above_020() -> None:
     frame = np.zeros((2, 12, 64), np.float32)
     frame[0, 0, :12] = 0.21
     frame[1, 0, 32:43] = 0.9
-    assert panel_contact(frame, 0.20, 12).tolist() == [[True, False], [False, False]]
+    assert pad_contact(frame, 0.20, 12).tolist() == [[True, False], [False, False]]
 
 
 def test_an_episode_scan_without_gripper_never_flags_no_grasp() -> None:

@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from feltcli.base.contact import CONTACT_MIN_CELLS, CONTACT_TAU, panel_contact, panel_view
+from feltcli.base.contact import CONTACT_MIN_CELLS, CONTACT_TAU, pad_contact, pad_view
 from feltcli.base.defaults import (
     DEFAULT_RGB_KEY,
     DEFAULT_TACTILE_KEY,
@@ -111,7 +111,7 @@ class ContentThresholds:
 
 def split_pads(tactile: np.ndarray) -> np.ndarray:
     """``(F, 12, 64)`` → ``(F, 2, 12, 32)``: pad 0 left, pad 1 right (base.contact's view, pad axis first)."""
-    return panel_view(tactile).transpose(0, 2, 1, 3)
+    return pad_view(tactile).transpose(0, 2, 1, 3)
 
 
 class RunLength:
@@ -203,7 +203,7 @@ class EpisodeScan:
     def tactile(self, rows: np.ndarray, times: np.ndarray) -> None:
         pads = split_pads(rows)
         n = len(pads)
-        contact = panel_contact(rows, self.t.contact_tau, self.t.contact_min_cells)
+        contact = pad_contact(rows, self.t.contact_tau, self.t.contact_min_cells)
         self.contact += contact.sum(axis=0)
         self.total += pads.sum(axis=(2, 3), dtype=np.float64).sum(axis=0)
         if n:

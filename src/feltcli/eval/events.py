@@ -3,7 +3,7 @@
 The paper's metrics score each frame on its own; a prediction 100 ms late scores well per frame and
 is useless for closing a grasp. These figures score *when* (docs/metrics.md, "Contact events"):
 
-- A frame is in contact on a pad by the paper's rule (:func:`~feltcli.eval.frame_metrics.panel_contact`:
+- A frame is in contact on a pad by the paper's rule (:func:`~feltcli.eval.frame_metrics.pad_contact`:
   at least ``n_min`` cells above ``tau``).
 - **Dropouts** of at most ``join_gap`` frames out of contact between two contact frames are closed
   (counted in contact) first, so a one-frame flicker does not split a contact in two.
