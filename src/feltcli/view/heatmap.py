@@ -44,7 +44,7 @@ class ColourScale:
     def indices(self, values: np.ndarray) -> np.ndarray:
         span = self.high - self.low if self.high > self.low else 1.0
         scaled = (np.asarray(values, dtype=np.float32) - self.low) * np.float32(255.0 / span)
-        # fmax / fmin pass over NaN: NaN → 0, ±inf → 255 / 0, as nan_to_num then clip did (3× faster)
+        # fmax / fmin pass over NaN: NaN → 0, ±inf → 255 / 0, as nan_to_num then clip did, in fewer passes
         return np.fmin(np.fmax(scaled, 0), 255).astype(np.uint8)
 
     def colours(self, values: np.ndarray) -> np.ndarray:

@@ -25,10 +25,10 @@ from feltcli.base.outputs import check_replaceable, replace_path
 MARKER = "felt view"
 """The MP4 ``comment`` tag and the PNG ``Software`` text of every file `felt view` writes."""
 H264_PRESET = "ultrafast"
-"""x264 speed preset, with x264's own threads: encoding was 70 % of a `felt view` run with
-``superfast`` on one thread (3.2 ms a 544 × 552 frame); ``ultrafast`` with frame threads takes
-≈ 2.5× less on 2 cores (a larger file: a viewing copy, not an archive), so rendering keeps up with
-decoding the store's frames (bench/view_bench.py)."""
+"""x264 speed preset, with x264's own threads: encoding was most of a `felt view` run with
+``superfast`` on one thread; ``ultrafast`` with frame threads costs much less (a larger file: a
+viewing copy, not an archive), so rendering keeps up with decoding the store's frames
+(bench/view_bench.py measures both against the decode)."""
 H264_CRF = 18
 H264_THREADS = 0
 """x264 threads, the default of :class:`Mp4Writer`'s ``threads``: 0 lets x264 choose (frame threads,
@@ -148,7 +148,7 @@ class Mp4Writer:
         """The next frame, ``image`` (RGB); ``changed``: the only regions that differ from the
         previous frame's picture (None: any may), which alone are converted.
         """
-        # OpenCV's BT.601 RGB → I420 is ≈ 0.8 ms a frame cheaper than PyAV's swscale inside encode()
+        # OpenCV's BT.601 RGB → I420 costs less than PyAV's swscale inside encode()
         # (an encoding thread of our own was tried too: slower on 2 cores, beside x264's threads)
         self._frame.update(image, None if self.frames == 0 else changed)
         self.write_frame(self._frame.frame)
