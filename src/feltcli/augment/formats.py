@@ -9,7 +9,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from feltcli.augment import lerobot_target, zarr_target
+# imported as submodules, not `from feltcli.augment import ...`: the package's __getattr__ (0.1 names)
+# would import augment.run first, which imports this module
+import feltcli.augment.lerobot_target as lerobot_target
+import feltcli.augment.zarr_target as zarr_target
 from feltcli.augment.config import AugmentConfig
 from feltcli.augment.protocols import FrameSource, KeyTarget
 from feltcli.base.errors import InputError

@@ -1,5 +1,6 @@
-"""The single-rank pipeline of ``felt augment``: reader threads → the model (this thread) → a writer
-thread, memory bounded by a few blocks.
+"""Phases 4 and 5 of ``felt augment`` (:mod:`feltcli.augment.run`): stream blocks through the model,
+write and mark. Reader threads → the model (this thread) → a writer thread, memory bounded by a few
+blocks, for one writer's rows (the key's, or one row range of it).
 
 Batches always start at multiples of the batch size from row 0, whatever row a resumed run or a
 rank's range starts at, so every frame goes through the model in the same batch as in one
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from feltcli.augment.config import AugmentConfig, AugmentReport
+from feltcli.augment.inputs import Inputs
 from feltcli.augment.protocols import FrameSource
 from feltcli.base.prefetch import Prefetch
 from feltcli.model.inference import TactileGenerator
@@ -146,6 +148,92 @@ def read_blocks(start_row: int, stop_row: int, batch_size: int, n_steps: int) ->
     return [(lo, min(lo + block, end)) for lo in range(first, end, block)]
 
 
+Batches = Generator[tuple[int, np.ndarray], None, None]
+"""The model's rows of one writer's range, batch by batch: ``(first row, rows)`` in row order."""
+
+BatchCallback = Callable[[int, int], None]
+"""Called after each batch with (its end row, rows committed by the writer so far)."""
+
+
+def stream_blocks(
+    inputs: Inputs, writer: KeyWriter | RangeWriter, batch_size: int, report: AugmentReport
+) -> Batches:
+    """4. Reader threads → the model (this thread), for rows ``writer.rows_done:writer.n_rows``.
+
+    Yields the model's rows batch by batch, as the key's dtype; adds the model's time, the rows
+    computed and the wait for frames to the report. Closing it cancels the reads not started.
+    """
+    return _batches(inputs.source, inputs.config, inputs.generator, writer, batch_size, inputs.dtype, report)
+
+
+def _batches(
+    source: FrameSource,
+    config: AugmentConfig,
+    generator: TactileGenerator,
+    writer: KeyWriter | RangeWriter,
+    batch_size: int,
+    dtype: np.dtype,
+    report: AugmentReport,
+) -> Batches:
+    blocks = read_blocks(writer.rows_done, writer.n_rows, batch_size, source.n_rows)
+    reader = BlockReader(source, blocks, min(config.read_workers, source.max_readers), config.queue_blocks)
+    return _model_batches(reader, generator, config.output_kind, source.synced, batch_size, dtype, report)
+
+
+def _model_batches(
+    reader: BlockReader,
+    generator: TactileGenerator,
+    kind: str,
+    synced: bool,
+    batch_size: int,
+    dtype: np.dtype,
+    report: AugmentReport,
+) -> Batches:
+    blocks = iter(reader)
+    try:
+        for block_lo, block in blocks:
+            for offset in range(0, len(block), batch_size):
+                t0 = time.perf_counter()
+                rows = generator.infer(block[offset : offset + batch_size], (kind,), synced=synced)[kind]
+                report.model_seconds += time.perf_counter() - t0
+                report.rows_computed += len(rows)
+                yield block_lo + offset, rows.astype(dtype, copy=False)
+    finally:
+        blocks.close()  # cancels the reads not started, waits for those running
+        report.read_wait_seconds += reader.wait_seconds
+
+
+def write_and_mark(
+    batches: Batches,
+    writer: KeyWriter | RangeWriter,
+    queue_blocks: int,
+    report: AugmentReport,
+    on_batch: BatchCallback | None,
+) -> float:
+    """5. The batches into ``writer`` on a writer thread, whole chunks at a time; returns the wall time.
+
+    Every chunk written is committed: the key's ``rows_done`` (:class:`KeyWriter`), or the range's
+    marker (:class:`RangeWriter`, marked once more at the end with this run's rows and time, even
+    when it wrote none). Finished rows are still written on Ctrl-C: whole chunks, or the key's last
+    rows. Adds the wait for the writer to the report.
+    """
+    started = time.perf_counter()
+    chunk_writer = ChunkWriter(writer, depth=2 * queue_blocks)
+    try:
+        for first_row, rows in batches:
+            chunk_writer.submit(first_row, rows)
+            if on_batch:
+                on_batch(first_row + len(rows), chunk_writer.rows_committed)
+    finally:
+        batches.close()  # the reads first, then the rows already computed are written
+        chunk_writer.close()
+        report.write_wait_seconds += chunk_writer.wait_seconds
+    seconds = time.perf_counter() - started
+    if isinstance(writer, RangeWriter):
+        writer.mark()
+    return seconds
+
+
 def run_pipeline(
     source: FrameSource,
     config: AugmentConfig,
@@ -154,36 +242,22 @@ def run_pipeline(
     batch_size: int,
     dtype: np.dtype,
     report: AugmentReport,
-    on_batch: Callable[[int, int], None] | None,
+    on_batch: BatchCallback | None,
 ) -> float:
-    """Reader threads → model (this thread) → writer thread, for rows ``writer.rows_done:writer.n_rows``.
+    """:func:`stream_blocks` into :func:`write_and_mark` (kept for scripts of feltcli 0.2): the rows
+    ``writer.rows_done:writer.n_rows`` through the model into ``writer``; returns the wall time."""
+    batches = _batches(source, config, generator, writer, batch_size, dtype, report)
+    return write_and_mark(batches, writer, config.queue_blocks, report, on_batch)
 
-    Adds the rows computed and the waits to the report; ``on_batch(row_end, rows_committed)`` is
-    called after each batch. Returns the wall time.
-    """
-    blocks = read_blocks(writer.rows_done, writer.n_rows, batch_size, source.n_rows)
-    workers = min(config.read_workers, source.max_readers)
-    reader = BlockReader(source, blocks, workers, config.queue_blocks)
-    chunk_writer = ChunkWriter(writer, depth=2 * config.queue_blocks)
-    kind = config.output_kind
-    synced = source.synced
-    started = time.perf_counter()
-    blocks = iter(reader)
-    try:
-        for block_lo, block in blocks:
-            for offset in range(0, len(block), batch_size):
-                lo = block_lo + offset
-                t0 = time.perf_counter()
-                rows = generator.infer(block[offset : offset + batch_size], (kind,), synced=synced)[kind]
-                report.model_seconds += time.perf_counter() - t0
-                chunk_writer.submit(lo, rows.astype(dtype, copy=False))
-                report.rows_computed += len(rows)
-                if on_batch:
-                    on_batch(lo + len(rows), chunk_writer.rows_committed)
-    finally:
-        blocks.close()  # cancels the reads not started, waits for those running
-        # Finished results are still written on Ctrl-C: whole chunks, or the key's last rows.
-        chunk_writer.close()
-        report.read_wait_seconds += reader.wait_seconds
-        report.write_wait_seconds += chunk_writer.wait_seconds
-    return time.perf_counter() - started
+
+__all__ = [
+    "MIN_READ_ROWS",
+    "BatchCallback",
+    "Batches",
+    "BlockReader",
+    "ChunkWriter",
+    "read_blocks",
+    "run_pipeline",
+    "stream_blocks",
+    "write_and_mark",
+]

@@ -19,12 +19,35 @@ decoded from its videos by timestamp, the rows built in a replay buffer beside i
 its parquet files and metadata) are the two; :data:`~feltcli.augment.formats.FORMATS` lists them,
 first match wins.
 
-This module is the entry point (:func:`augment_store`); the parts are modules of their own:
-:mod:`~feltcli.augment.config` (settings, progress, report), :mod:`~feltcli.augment.checkpoint_choice`
-(which checkpoint, what the key records), :mod:`~feltcli.augment.formats` (the two interfaces and
-the formats), :mod:`~feltcli.augment.key_checks` (new, resume, replace, refusals),
-:mod:`~feltcli.augment.pipeline` (readers → model → writer), :mod:`~feltcli.augment.engine` (one
-process) and :mod:`~feltcli.augment.ranks` (torchrun). Their public names are importable from here.
+This module is the entry point (:func:`augment_store`) and states the run's phases in order, each
+a function or object of its own module, called once from there, the same for one process and for
+torchrun ranks (one process is one rank):
+
+1. **open the target** (:func:`~feltcli.augment.inputs.open_target`): the input's format, its frames
+   and where the key goes, with their refusals;
+2. **choose the checkpoint** (:func:`~feltcli.augment.inputs.choose_checkpoint`): the generator,
+   checked against the frames. Every rank does 1 and 2 and the ranks agree before going on;
+3. **plan the row ranges** (:func:`~feltcli.augment.rows.plan_rows`): rank 0 opens (or copies) the
+   output and creates or resumes the key; this rank's rows are the key's own writer (one process) or
+   its share of chunk-aligned row ranges (:mod:`feltcli.store.range_run`);
+4. **stream blocks through the model** (:func:`~feltcli.augment.pipeline.stream_blocks`): reader
+   threads decode the frames of one writer's rows, the model runs batch by batch;
+5. **write and mark** (:func:`~feltcli.augment.pipeline.write_and_mark`): a writer thread writes whole
+   chunks, each committed (the key's ``rows_done``, or the range's marker);
+6. **commit** (:meth:`~feltcli.augment.rows.Rows.commit`): rank 0 waits for every rank's ranges,
+   marks the key complete, finishes it (:class:`KeyTarget`) and closes the output.
+
+Following the ``store`` argument from :mod:`feltcli.cli.augment`, the route reads top to bottom:
+cli/augment → augment/run → (1) augment/inputs → augment/formats → lerobot/input_kind,
+augment/lerobot_target, augment/zarr_target → augment/key_checks → store/replay_buffer; (2)
+augment/inputs → augment/checkpoint_choice → model/checkpoint → model/inference; (3) augment/rows →
+the target's ``open`` (store/replay_buffer) → augment/key_checks → store/replay_buffer ``add_key`` →
+store/range_run → store/key_ranges; (4) augment/pipeline → model/inference; (5) augment/pipeline →
+store/replay_buffer (``KeyWriter``) or store/key_ranges (``RangeWriter``); (6) augment/rows →
+store/range_run → the target's ``finish`` and ``close``. Each phase returns to this module only.
+The other parts: :mod:`~feltcli.augment.config` (settings, progress, report),
+:mod:`~feltcli.augment.protocols` (the two interfaces a format implements). Their public names are
+importable from here.
 
 Crash safety comes from :meth:`ReplayBuffer.add_key`: the key is created with ``complete: false``
 and ``rows_done`` is committed after every chunk-aligned block, so after Ctrl-C or kill -9 a
@@ -56,22 +79,16 @@ from feltcli.augment.config import (
     Mode,
     ProgressCallback,
 )
-from feltcli.augment.engine import (
-    OUTPUT_CHUNK_BYTES,
-    augment_opened,
-    inspect_inputs,
-    open_key,
-    output_chunk_rows,
-)
 from feltcli.augment.formats import FORMATS, open_format
+from feltcli.augment.inputs import choose_checkpoint, open_target
 from feltcli.augment.key_checks import check_target_key, is_added_key
-from feltcli.augment.pipeline import MIN_READ_ROWS
+from feltcli.augment.pipeline import MIN_READ_ROWS, stream_blocks, write_and_mark
 from feltcli.augment.protocols import FrameSource, KeyTarget
-from feltcli.augment.ranks import augment_across_ranks, augment_ranges, plan_key_ranges
+from feltcli.augment.rows import OUTPUT_CHUNK_BYTES, output_chunk_rows, plan_rows, rank_config
 from feltcli.base.defaults import AUGMENT_BATCH_SIZE as DEFAULT_BATCH_SIZE
 from feltcli.base.defaults import AUGMENT_MODES as MODES
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LATENT_POOLS
-from feltcli.base.distributed import SINGLE_PROCESS, DistContext
+from feltcli.base.distributed import SINGLE_PROCESS, DistContext, every_rank_agrees, named_by_rank
 from feltcli.base.errors import ConfigError
 from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
 from feltcli.model.inference import PRECISIONS, TactileGenerator
@@ -107,30 +124,26 @@ def augment_store(
     _check_json_report(json_report, store, config, checkpoint)
     _set_threads(config.threads)
     started = time.perf_counter()
-    if dist.is_distributed:
-        report = augment_across_ranks(store, config, checkpoint, runs_dir, generator, progress, dist, started)
-    else:
-        report = _augment_one_process(store, config, checkpoint, runs_dir, generator, progress, dist, started)
+    config = rank_config(config, dist)  # torchrun: the refusals every rank makes alike, the rank's GPU
+    with every_rank_agrees(dist):  # a refusal on any rank stops every rank, reported once
+        target = open_target(store, config)  # 1.
+        inputs = choose_checkpoint(target, checkpoint, runs_dir, generator)  # 2.
+    rows = plan_rows(inputs, progress, dist)  # 3. rank 0 opens the key; this rank's rows
+    compute_seconds = 0.0
+    try:
+        with named_by_rank(dist):  # a failure only this rank saw says which rank it was
+            for writer in rows.writers():  # the key's own writer, or each range of this rank's share
+                batches = stream_blocks(inputs, writer, rows.batch_size, rows.report)  # 4.
+                compute_seconds += write_and_mark(
+                    batches, writer, inputs.config.queue_blocks, rows.report, rows.on_batch(writer)
+                )  # 5.
+        report = rows.commit(inputs.target, compute_seconds)  # 6.
+    finally:
+        inputs.source.close()
+    report.seconds = time.perf_counter() - started
     if json_report is not None and dist.is_main:
         write_json_report(json_report, report.to_dict(), command="augment")
     return report
-
-
-def _augment_one_process(
-    store: str | os.PathLike[str],
-    config: AugmentConfig,
-    checkpoint: str | os.PathLike[str] | None,
-    runs_dir: str | os.PathLike[str] | None,
-    generator: TactileGenerator | None,
-    progress: ProgressCallback | None,
-    dist: DistContext,
-    started: float,
-) -> AugmentReport:
-    inputs = inspect_inputs(store, config, checkpoint, runs_dir, generator)
-    opened = open_key(inputs, progress, 1)
-    if opened.uses_ranges:  # a key left by a multi-process run: finish its ranges
-        return augment_ranges(inputs, plan_key_ranges(opened, 1), opened, dist, progress, started)
-    return augment_opened(inputs, opened, progress, started)
 
 
 def _check_json_report(

@@ -17,7 +17,8 @@ default for Gloo), so a rank that stops answering is an error on the others, nev
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any, TypeVar
@@ -241,17 +242,37 @@ def run_everywhere(ctx: DistContext, fn: Callable[[], T]) -> T:
     Rank 0 raises its own error, else the first failed peer's (prefixed with that rank); the other
     ranks raise :class:`ReportedByRankZero`. A bug (not a FeltError) keeps its traceback on its rank.
     """
+    with every_rank_agrees(ctx):
+        result = fn()
+    return result
+
+
+@contextmanager
+def every_rank_agrees(ctx: DistContext) -> Iterator[None]:
+    """:func:`run_everywhere` as a ``with`` block: the block runs on every rank, then the ranks agree."""
     if not ctx.is_distributed:
-        return fn()
-    result: T | None = None
+        yield
+        return
     error: Exception | None = None
     try:
-        result = fn()
+        yield
     except Exception as exc:  # shared with the others before raising, so no rank waits forever
         error = exc
     failures = all_gather_object(ctx, None if error is None else _failure(error), patient=True)
     _raise_agreed(ctx, error, failures)
-    return result  # type: ignore[return-value]
+
+
+@contextmanager
+def named_by_rank(ctx: DistContext) -> Iterator[None]:
+    """A :class:`FeltError` only this rank saw leaves the block with ``rank R/W:`` in front
+    (:func:`on_rank`)."""
+    try:
+        yield
+    except FeltError as exc:
+        error = on_rank(exc, ctx)
+        if error is exc:
+            raise
+        raise error from exc
 
 
 def run_on_main(ctx: DistContext, fn: Callable[[], T]) -> T:
@@ -297,6 +318,8 @@ __all__ = [
     "barrier",
     "broadcast_object",
     "context_from_env",
+    "every_rank_agrees",
+    "named_by_rank",
     "on_rank",
     "rank_device",
     "run_everywhere",
