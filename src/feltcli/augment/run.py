@@ -37,14 +37,25 @@ torchrun ranks (one process is one rank):
 6. **commit** (:meth:`~feltcli.augment.rows.Rows.commit`): rank 0 waits for every rank's ranges,
    marks the key complete, finishes it (:class:`KeyTarget`) and closes the output.
 
-Following the ``store`` argument from :mod:`feltcli.cli.augment`, the route reads top to bottom:
-cli/augment → augment/run → (1) augment/inputs → augment/formats → lerobot/input_kind,
-augment/lerobot_target, augment/zarr_target → augment/key_checks → store/replay_buffer; (2)
-augment/inputs → augment/checkpoint_choice → model/checkpoint → model/inference; (3) augment/rows →
-the target's ``open`` (store/replay_buffer) → augment/key_checks → store/replay_buffer ``add_key`` →
-store/range_run → store/key_ranges; (4) augment/pipeline → model/inference; (5) augment/pipeline →
-store/replay_buffer (``KeyWriter``) or store/key_ranges (``RangeWriter``); (6) augment/rows →
-store/range_run → the target's ``finish`` and ``close``. Each phase returns to this module only.
+Following the ``store`` argument from :mod:`feltcli.cli.augment`, the route reads top to bottom,
+each phase going down and returning to this module only:
+
+- cli/augment → augment/run (:func:`augment_store`) → augment/rows (``rank_config``: torchrun's
+  refusals, the rank's device);
+- (1) augment/inputs → augment/formats → lerobot/input_kind, then the format's module
+  (augment/lerobot_target, else augment/zarr_target → store/replay_buffer) → augment/key_checks;
+- (2) augment/inputs → augment/checkpoint_choice → model/checkpoint (which checkpoint) →
+  model/inference (load it) → augment/checkpoint_choice (what the key records); under torchrun
+  base/distributed (``every_rank_agrees``) then compares every rank's outcome of 1 and 2;
+- (3) augment/rows → base/distributed (``run_on_main``) → the target's ``open`` (a copy:
+  store/replay_buffer) → augment/key_checks → store/replay_buffer (``add_key``) → for row ranges
+  store/range_run → store/key_ranges (the markers); this rank's writers: store/key_ranges;
+- (4) augment/pipeline → base/prefetch (reader threads, the source's ``read``) → model/inference;
+- (5) augment/pipeline (the writer thread) → store/replay_buffer's ``KeyWriter`` or
+  store/key_ranges' ``RangeWriter``;
+- (6) augment/rows → store/range_run (rank 0 waits, marks the key complete) → the target's
+  ``finish`` and ``close``.
+
 The other parts: :mod:`~feltcli.augment.config` (settings, progress, report),
 :mod:`~feltcli.augment.protocols` (the two interfaces a format implements). Their public names are
 importable from here.
