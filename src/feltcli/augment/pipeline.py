@@ -175,20 +175,9 @@ def _batches(
     dtype: np.dtype,
     report: AugmentReport,
 ) -> Batches:
-    blocks = read_blocks(writer.rows_done, writer.n_rows, batch_size, source.n_rows)
-    reader = BlockReader(source, blocks, min(config.read_workers, source.max_readers), config.queue_blocks)
-    return _model_batches(reader, generator, config.output_kind, source.synced, batch_size, dtype, report)
-
-
-def _model_batches(
-    reader: BlockReader,
-    generator: TactileGenerator,
-    kind: str,
-    synced: bool,
-    batch_size: int,
-    dtype: np.dtype,
-    report: AugmentReport,
-) -> Batches:
+    ranges = read_blocks(writer.rows_done, writer.n_rows, batch_size, source.n_rows)
+    reader = BlockReader(source, ranges, min(config.read_workers, source.max_readers), config.queue_blocks)
+    kind, synced = config.output_kind, source.synced
     blocks = iter(reader)
     try:
         for block_lo, block in blocks:
