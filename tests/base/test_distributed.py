@@ -13,6 +13,8 @@ from feltcli.base.distributed import (
     _error_from,
     _failure,
     context_from_env,
+    every_rank_agrees,
+    named_by_rank,
     on_rank,
     rank_device,
     run_everywhere,
@@ -95,3 +97,29 @@ def test_single_process_helpers_just_call_the_function() -> None:
     assert run_on_main(SINGLE_PROCESS, lambda: "plan") == "plan"
     with pytest.raises(InputError):
         run_on_main(SINGLE_PROCESS, lambda: (_ for _ in ()).throw(InputError("bad")))
+
+
+def test_a_with_block_of_one_process_runs_as_it_is_and_its_errors_pass_unchanged() -> None:
+    ran = []
+    with every_rank_agrees(SINGLE_PROCESS):
+        ran.append(1)
+    assert ran == [1]
+    error = InputError("has no RGB key", path="a.zarr")
+    with pytest.raises(InputError) as raised, every_rank_agrees(SINGLE_PROCESS):
+        raise error
+    assert raised.value is error
+    with pytest.raises(InputError) as raised, named_by_rank(SINGLE_PROCESS):
+        raise error
+    assert raised.value is error and raised.value.one_line() == "a.zarr: has no RGB key"
+
+
+def test_a_with_block_names_the_rank_of_an_error_only_it_saw() -> None:
+    with pytest.raises(StoreError) as raised, named_by_rank(DistContext(1, 2)):
+        raise StoreError("chunk 7 is unreadable", path="s.zarr", hint="re-sync")
+    assert raised.value.one_line() == "s.zarr: rank 1/2: chunk 7 is unreadable (re-sync)"
+    assert isinstance(raised.value.__cause__, StoreError)
+    with pytest.raises(ReportedByRankZero) as reported, named_by_rank(DistContext(1, 2)):
+        raise ReportedByRankZero("rank 0 failed: x")
+    assert reported.value.one_line() == "rank 0 failed: x"
+    with pytest.raises(ZeroDivisionError), named_by_rank(DistContext(1, 2)):
+        raise ZeroDivisionError("a bug keeps its type")
