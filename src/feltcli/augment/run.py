@@ -50,9 +50,10 @@ each phase going down and returning to this module only:
 - (3) augment/rows → base/distributed (``run_on_main``) → the target's ``open`` (a copy:
   store/replay_buffer) → augment/key_checks → store/replay_buffer (``add_key``) → for row ranges
   store/range_run → store/key_ranges (the markers); this rank's writers: store/key_ranges;
-- (4) augment/pipeline → base/prefetch (reader threads, the source's ``read``) → model/inference;
+- (4) augment/pipeline → base/prefetch (reader threads, the source's ``read``) → model/inference,
+  a generator that (5) pulls batch by batch;
 - (5) augment/pipeline (the writer thread) → store/replay_buffer's ``KeyWriter`` or
-  store/key_ranges' ``RangeWriter``;
+  store/key_ranges' ``RangeWriter``; after each batch the progress callback of augment/rows;
 - (6) augment/rows → store/range_run (rank 0 waits, marks the key complete) → the target's
   ``finish`` and ``close``.
 
