@@ -1,8 +1,9 @@
 """One or more episodes appended to a replay buffer, written in blocks and made visible by one commit.
 
 Every row goes into a chunk file past the arrays' shapes, where no reader looks; the commit
-(:meth:`ReplayBuffer._commit_episode`) grows the shapes and then ``meta/episode_ends``. The
-journal records what a crash could leave past the shapes (:mod:`feltcli.store.journal`).
+(:func:`~feltcli.store.episode_commit.commit_episodes`) grows the shapes and then
+``meta/episode_ends``. The journal records what a crash could leave past the shapes
+(:mod:`feltcli.store.journal`).
 """
 
 from __future__ import annotations

@@ -12,30 +12,24 @@ Stores are written in **Zarr format 2** so zarr-python 2.x based loaders open th
 stores of either format are read. Nothing outside the store package indexes ``meta/episode_ends``,
 and :class:`ReplayBuffer` is the one class through which the layout is read and written; it hands
 its parts to modules named for them: :mod:`~feltcli.store.layout` (the names),
+:mod:`~feltcli.store.opening` (a store made, found, and moved to its path),
 :mod:`~feltcli.store.container` (a folder or a zip, built beside its path),
-:mod:`~feltcli.store.journal` (the journal and crash recovery), :mod:`~feltcli.store.array_rows`
-(row counts and chunks of one array), :mod:`~feltcli.store.episode_writer` (appending episodes) and
-:mod:`~feltcli.store.key_staging` (adding keys).
+:mod:`~feltcli.store.key_arrays` (where a key's array is), :mod:`~feltcli.store.journal` (the
+journal and crash recovery), :mod:`~feltcli.store.array_rows` (row counts and chunks of one array),
+:mod:`~feltcli.store.episode_writer` and :mod:`~feltcli.store.episode_commit` (appending episodes),
+:mod:`~feltcli.store.key_adding` and :mod:`~feltcli.store.key_staging` (adding keys).
 
 Consistent at every moment
     Other loaders (UMI's and Diffusion Policy's ``ReplayBuffer``) require every ``data/*`` array to
     have exactly ``episode_ends[-1]`` rows and know no completion markers, so a store must be a
-    valid replay buffer between any two writes, and after ``kill -9`` at any point:
-
-    - An episode's rows are written as chunk files *past* the arrays' current shapes, where no
-      reader looks. Its commit then grows each array's shape (one metadata write per key), and
-      last writes the new ``episode_ends`` entry into its chunk (past the shape) and grows
-      ``episode_ends`` (one metadata write: the moment the episode appears). The window in which
-      the shapes and ``episode_ends`` disagree is those K + 1 metadata writes (K keys, ≈ 1 ms).
-    - While an episode is being appended, ``feltcli_journal.json`` at the store's root records the
-      rows it may have written and, during a commit, the rows it commits. Opening the store for
-      appending finishes or undoes what the journal describes (a commit whose ``episode_ends``
-      entry is on disk is kept; otherwise the shapes go back and the episode's chunk files are
-      deleted). The journal is feltcli's marker: arrays longer than ``episode_ends`` without it are
-      an error, never silently cut.
-    - A key added to an existing store (:meth:`ReplayBuffer.add_key`) is built in
-      ``feltcli_staging/<key>`` with a ``complete: false`` marker and moved into ``data/`` (one
-      rename) once every row is written; a key it replaces stays in place until then.
+    valid replay buffer between any two writes, and after ``kill -9`` at any point: an episode's
+    rows are written past the arrays' shapes, where no reader looks, and appear with one growth of
+    ``episode_ends`` (:mod:`~feltcli.store.episode_commit`); ``feltcli_journal.json`` records an
+    append in flight, and opening the store for appending finishes or undoes it (arrays longer than
+    ``episode_ends`` without it are an error, never silently cut: :mod:`~feltcli.store.journal`);
+    a key added to an existing store (:meth:`ReplayBuffer.add_key`) is built in
+    ``feltcli_staging/<key>`` with a ``complete: false`` marker and moved into ``data/`` (one
+    rename) once every row is written, a key it replaces staying in place until then.
 
     Stores written by feltcli 0.1.0 (no ``feltcli_store_format`` attribute) still open: there a crash
     left rows past ``episode_ends`` or a torn ``episode_ends`` entry (the fill value 0), and
@@ -61,37 +55,15 @@ import numpy as np
 import zarr
 
 from feltcli.base.errors import StoreError
-from feltcli.base.outputs import check_replaceable, remove_ours, replace_path
-from feltcli.store import array_rows, journal, key_staging
-from feltcli.store.array_rows import delete_rows_past, set_rows
-from feltcli.store.chunk_writer import (
-    EncodedRows,
-    RowChunkWriter,
-    write_chunk,
-    writes_whole_chunks,
-)
+from feltcli.store import array_rows, episode_commit, journal, key_adding, key_staging, opening
+from feltcli.store.chunk_writer import EncodedRows, RowChunkWriter
 from feltcli.store.chunk_writer import supports as supports_row_chunks
 from feltcli.store.compressors import IMAGE_CODECS, LOW_DIM_CODEC, make_compressor
-from feltcli.store.container import (
-    create_layout,
-    is_felt_store,
-    is_unfinished_store,
-    is_zip,
-    open_root,
-    ours_or_empty,
-    partial_folder,
-    remove_stale_temporaries,
-    zip_folder_store,
-)
+from feltcli.store.container import is_felt_store, zip_folder_store
 from feltcli.store.episode_writer import EpisodeWriter
 from feltcli.store.journal import Journal
-from feltcli.store.key_staging import (
-    KeyState,
-    KeyWriter,
-    is_complete,
-    publish_staged_key,
-    remove_replaced_leftovers,
-)
+from feltcli.store.key_arrays import KeyArrays
+from feltcli.store.key_staging import KeyState, KeyWriter, is_complete
 from feltcli.store.layout import (
     DEFAULT_IMAGE_BLOCK_ROWS,
     EPISODE_ENDS,
@@ -106,6 +78,7 @@ from feltcli.store.layout import (
     is_image_array,
     staged_key_folder,
 )
+from feltcli.store.opening import Publish, StoreRoot
 
 
 class ReplayBuffer:
@@ -124,12 +97,10 @@ class ReplayBuffer:
         *,
         image_codec: str = "jpegxl",
         folder: Path | None = None,
-        publish: Literal["first_episode", "close"] | None = None,
+        publish: Publish | None = None,
     ):
         self._root = root
-        self._data_group: zarr.Group | None = None
-        self._read_arrays: dict[str, zarr.Array] = {}  # read-only stores: each key's array, opened once
-        self._read_keys: list[str] | None = None  # and their list
+        self._key_arrays = KeyArrays(root, path, read_only=mode == "r")
         self.path = path
         self.mode = mode
         self.image_codec = image_codec
@@ -138,9 +109,9 @@ class ReplayBuffer:
         self._closed = False
         self._chunk_writer: RowChunkWriter | None = None
         # The episode keys' arrays as the last committed episode left them, for the next episode:
-        # listing and opening them costs ≈ 40 ms of zarr metadata reads per episode. Only this
-        # object changes them while it is open for appending; a new key drops it. With them, the
-        # rows the last episode left in each low-dim key's partly filled last chunk.
+        # listing and opening them is a zarr metadata read per key, each episode. Only this object
+        # changes them while it is open for appending; a new key drops them. With them, the rows
+        # the last episode left in each low-dim key's partly filled last chunk.
         self._episode_arrays: dict[str, zarr.Array] | None = None
         self._episode_tails: dict[str, np.ndarray] = {}
         attrs = dict(root.attrs)
@@ -154,6 +125,17 @@ class ReplayBuffer:
 
     # ------------------------------------------------------------------ opening
     @classmethod
+    def _from_root(cls, opened: StoreRoot, path: Path, mode: Literal["r", "a"]) -> ReplayBuffer:
+        return cls(
+            opened.root,
+            path,
+            mode,
+            image_codec=opened.image_codec,
+            folder=opened.folder,
+            publish=opened.publish,
+        )
+
+    @classmethod
     def create(
         cls,
         path: str | os.PathLike[str],
@@ -161,7 +143,7 @@ class ReplayBuffer:
         overwrite: bool = False,
         attrs: Mapping[str, Any] | None = None,
         image_codec: str = "jpegxl",
-        visible: Literal["first_episode", "close"] = "first_episode",
+        visible: Publish = "first_episode",
     ) -> ReplayBuffer:
         """Create a new store at ``path`` (a ``.zarr`` folder or a ``.zarr.zip`` file).
 
@@ -172,44 +154,19 @@ class ReplayBuffer:
         With ``overwrite`` an existing ``path`` stays as it is until the new store replaces it, so a
         crash never leaves neither. :meth:`discard` drops a new store that should not appear.
         """
-        make_compressor(image_codec)  # validate early
         target = Path(path)
-        replacing = check_replaceable(target, allowed=overwrite, is_ours=is_felt_store, kind="store")
-        folder = partial_folder(target)
-        remove_ours(folder, ours_or_empty)
-        from feltcli.base.version import __version__
-
-        root_attrs = {
-            "feltcli_version": __version__,
-            STORE_FORMAT_ATTR: STORE_FORMAT,
-            "feltcli_image_codec": image_codec,
-            "episode_names": [],
-            **(attrs or {}),
-        }
-        root = create_layout(folder, root_attrs)
-        publish = "close" if replacing or is_zip(target) else visible
-        return cls(root, target, "a", image_codec=image_codec, folder=folder, publish=publish)
+        opened = opening.new_store(
+            target, overwrite=overwrite, attrs=attrs, image_codec=image_codec, visible=visible
+        )
+        return cls._from_root(opened, target, "a")
 
     @classmethod
     def open_unfinished(cls, path: str | os.PathLike[str]) -> ReplayBuffer | None:
         """The new store an interrupted run was building for ``path`` (``<path>.partial``), opened
         for appending, or None. It moves to ``path`` as :meth:`create` would have done it."""
         target = Path(path)
-        folder = partial_folder(target)
-        if not is_unfinished_store(folder) or not (folder / EPISODE_ENDS / ".zarray").is_file():
-            return None  # none, or killed while its empty layout was made: nothing to continue
-        root = zarr.open_group(zarr.storage.LocalStore(folder), mode="r+")
-        remove_stale_temporaries(folder)
-        replacing = target.exists() or target.is_symlink()
-        image_codec = str(root.attrs.get("feltcli_image_codec", "jpegxl"))
-        return cls(
-            root,
-            target,
-            "a",
-            image_codec=image_codec if image_codec in IMAGE_CODECS else "jpegxl",
-            folder=folder,
-            publish="close" if replacing or is_zip(target) else "first_episode",
-        )
+        opened = opening.unfinished_store(target)
+        return None if opened is None else cls._from_root(opened, target, "a")
 
     @classmethod
     def open(cls, path: str | os.PathLike[str], mode: Literal["r", "a"] = "r") -> ReplayBuffer:
@@ -219,19 +176,7 @@ class ReplayBuffer:
         a write feltcli itself left unfinished (see the module docstring).
         """
         target = Path(path)
-        if not target.exists():
-            raise StoreError("no such store", path=target)
-        if mode not in ("r", "a"):
-            raise StoreError(f"unknown mode {mode!r}", path=target, hint="use 'r' or 'a'")
-        root, folder = open_root(target, mode)
-        image_codec = str(root.attrs.get("feltcli_image_codec", "jpegxl"))
-        return cls(
-            root,
-            target,
-            mode,
-            image_codec=image_codec if image_codec in IMAGE_CODECS else "jpegxl",
-            folder=folder,
-        )
+        return cls._from_root(opening.existing_store(target, mode), target, mode)
 
     @property
     def folder(self) -> Path | None:
@@ -246,20 +191,12 @@ class ReplayBuffer:
     def _publish_store(self) -> None:
         """Move the new store from ``<path>.partial`` to ``path`` (a store it replaces goes only then)."""
         assert self._folder is not None and self._publish is not None
-        target = self.path
         if self._chunk_writer is not None:
             self._chunk_writer.close()
-        if is_zip(target):
-            zip_folder_store(self._folder, target)  # replaces an older zip in one rename
-            shutil.rmtree(self._folder)
-            self._folder = None
-        else:
-            # The store it replaces is moved aside, not deleted, until the new one is in place: a
-            # crash in between leaves both (``--resume`` finishes the move).
-            replace_path(self._folder, target, ours_or_empty)
-            self._folder = target
-            self._root = zarr.open_group(zarr.storage.LocalStore(target), mode="r+")
-            self._data_group = None
+        self._folder = opening.move_to_path(self._folder, self.path)
+        if self._folder is not None:  # a folder store: open it where it is now
+            self._root = zarr.open_group(zarr.storage.LocalStore(self._folder), mode="r+")
+            self._key_arrays = KeyArrays(self._root, self.path, read_only=False)
             if self._episode_arrays is not None:  # they point into the old folder
                 self._episode_arrays = {key: self._data()[key] for key in self._episode_arrays}
         self._publish = None
@@ -308,77 +245,25 @@ class ReplayBuffer:
     def _write_journal(self, entry: Journal | None) -> None:
         journal.write_journal(self._folder, entry)
 
-    def _data(self) -> zarr.Group:
-        if self._data_group is None:  # opening a group reads its metadata: ≈ 2 ms each time
-            try:
-                self._data_group = self._root["data"]
-            except KeyError:
-                raise StoreError("not a replay buffer: it has no data group", path=self.path) from None
-        return self._data_group
-
-    def _array_keys(self) -> list[str]:
-        if self.mode == "r" and self._read_keys is not None:
-            return list(self._read_keys)
-        keys = sorted(self._data().array_keys())  # lists the group: a metadata read per array
-        if self.mode == "r":
-            self._read_keys = keys
-        return list(keys)
-
-    def _staging(self) -> zarr.Group | None:
-        # Another process may move the last staged key into data/ (and drop the group) at any time.
-        try:
-            return self._root[STAGING_GROUP]
-        except KeyError:
-            return None
-
-    def _staged_keys(self) -> list[str]:
-        staging = self._staging()
-        try:
-            return [] if staging is None else sorted(k for k in staging.array_keys() if not k.startswith("."))
-        except FileNotFoundError:  # the group went while it was listed
-            return []
-
-    def _episode_key_arrays(self) -> dict[str, zarr.Array]:
-        """The arrays written with the episodes (keys added later carry :data:`KEY_STATE_ATTR`)."""
-        data = self._data()
-        arrays = {key: data[key] for key in self._array_keys()}
-        return {key: arr for key, arr in arrays.items() if not key_staging.is_added(arr.attrs)}
-
     def _check_lengths(self, in_flight: Journal | None) -> None:
         # a read-only store keeps each array it opens here
-        lengths = ((key, self._array(key).shape[0]) for key in self._array_keys())
+        lengths = ((key, self._array(key).shape[0]) for key in self._key_arrays.array_keys())
         journal.check_lengths(lengths, self.n_steps, in_flight, legacy=self._legacy, store=self.path)
 
     def _recover(self, in_flight: Journal | None) -> None:
         """Finish or undo the write that feltcli left unfinished here (opening for appending)."""
         n = self.n_steps
-        episode_arrays = self._episode_key_arrays()
+        episode_arrays = self._key_arrays.episode_key_arrays()
         if in_flight is not None:
             assert self._folder is not None
             journal.finish_or_undo(in_flight, n, episode_arrays, self._folder, self.path)
         elif self._legacy:
             journal.cut_legacy_rows(episode_arrays, n)
-        self._recover_added_keys()
+        if self._folder is not None:
+            key_adding.recover_added_keys(self._key_arrays, self._folder)
         if self._legacy:  # consistent now; from here on written as every store of this version
             self._root.attrs[STORE_FORMAT_ATTR] = STORE_FORMAT
             self._legacy = False
-
-    def _recover_added_keys(self) -> None:
-        """Move complete staged keys into ``data/`` (a kill between marking and moving) and partly
-        written keys of feltcli 0.1.0 out of it; drop the leftovers of an interrupted replacement."""
-        if self._folder is None:
-            return
-        remove_replaced_leftovers(self._folder)
-        for key in self._staged_keys():
-            state = self._root[f"{STAGING_GROUP}/{key}"].attrs.get(KEY_STATE_ATTR, {})
-            if state.get("complete"):
-                self._publish_key(key)
-        data = self._data()
-        for key in self._array_keys():
-            state = data[key].attrs.get(KEY_STATE_ATTR)
-            if state is not None and not state.get("complete") and key not in self._staged_keys():
-                self._ensure_staging_group()
-                os.rename(self._folder / "data" / key, staged_key_folder(self._folder, key))
 
     @property
     def episode_ends(self) -> np.ndarray:
@@ -424,27 +309,26 @@ class ReplayBuffer:
 
     def keys(self) -> list[str]:
         """Data keys that are complete (keys still being added are left out)."""
-        keys = self._array_keys()
+        keys = self._key_arrays.array_keys()
         return [k for k in keys if is_complete(self._array(k).attrs)]
 
     def incomplete_keys(self) -> list[str]:
         """Keys being added (partly written, in ``feltcli_staging/``), and 0.1.0's partly written keys."""
         data = self._data()
-        legacy = [k for k in self._array_keys() if not is_complete(data[k].attrs)]
-        return sorted(set(self._staged_keys()) | set(legacy))
+        legacy = [k for k in self._key_arrays.array_keys() if not is_complete(data[k].attrs)]
+        return sorted(set(self._key_arrays.staged_keys()) | set(legacy))
 
     def __contains__(self, key: object) -> bool:
-        return isinstance(key, str) and (key in self._array_keys() or key in self._staged_keys())
+        arrays = self._key_arrays
+        return isinstance(key, str) and (key in arrays.array_keys() or key in arrays.staged_keys())
 
     def key_state(self, key: str) -> KeyState:
         """How far the key is written: a key being added (staged) first, else the one in ``data/``."""
-        staged = self._staged_array(key)
-        arr = self._array(key) if staged is None else staged
-        return key_staging.key_state(arr.attrs, self.n_steps)
+        return self._key_arrays.key_state(key, self.n_steps)
 
     def staged_key_attrs(self, key: str) -> dict[str, Any] | None:
         """The attributes of the key being added under ``key`` (None when there is none)."""
-        arr = self._staged_array(key)
+        arr = self._key_arrays.staged_array(key)
         return None if arr is None else dict(arr.attrs)
 
     def key_attrs(self, key: str) -> dict[str, Any]:
@@ -476,49 +360,16 @@ class ReplayBuffer:
         return None if compressor is None else dict(compressor.get_config())
 
     # ------------------------------------------------------------------ reading
+    def _data(self) -> zarr.Group:
+        return self._key_arrays.data()
+
     def _array(self, key: str) -> zarr.Array:
-        """The key's array: the one in ``data/``, else the one being added.
-
-        Looked up twice when needed: a key that another process moves from ``feltcli_staging/``
-        into ``data/`` between the two lookups is found in ``data/`` the second time.
-        """
-        if key in self._read_arrays:
-            return self._read_arrays[key]
-        for _ in range(2):
-            try:
-                arr = self._data()[key]
-            except KeyError:
-                pass
-            else:
-                if self.mode == "r" and is_complete(arr.attrs):
-                    self._read_arrays[key] = arr  # a complete key of a store only read: it stays as it is
-                return arr
-            staged = self._staged_array(key)
-            if staged is not None:
-                return staged
-        raise StoreError(f"has no key {key!r}", path=self.path, hint=f"keys: {', '.join(self._array_keys())}")
-
-    def _staged_array(self, key: str) -> zarr.Array | None:
-        try:
-            return self._root[f"{STAGING_GROUP}/{key}"]
-        except KeyError:
-            return None
+        """The key's array: the one in ``data/``, else the one being added."""
+        return self._key_arrays.array(key)
 
     def _readable(self, key: str) -> zarr.Array:
-        if key in self._read_arrays:
-            return self._read_arrays[key]
-        data = self._data()
-        if key in data.array_keys() and is_complete(data[key].attrs):
-            arr = data[key]
-            if self.mode == "r":  # nothing here changes it: no need to look it up again
-                self._read_arrays[key] = arr
-            return arr
-        state = self.key_state(key)  # raises for an unknown key
-        raise StoreError(
-            f"key {key!r} is only partly written ({state.rows_done}/{self.n_steps} rows)",
-            path=self.path,
-            hint="re-run the command that writes it with --resume",
-        )
+        """The array of a complete key (a key being added is refused)."""
+        return self._key_arrays.readable(key, self.n_steps)
 
     def read(self, key: str, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Rows ``start:stop`` of a key (committed rows only)."""
@@ -631,49 +482,17 @@ class ReplayBuffer:
         """The arrays an episode of these keys is written to (created in a store without episodes),
         and the rows the last episode left in their partly filled last chunks when this object
         committed it (else none: the writer reads them)."""
-        episode_keys = sorted(arrays)
         cached = self._episode_arrays
-        if cached is not None and sorted(cached) == episode_keys:
+        if cached is not None and sorted(cached) == sorted(arrays):
             return dict(cached), self._episode_tails
-        existing = self._episode_key_arrays()
-        added = sorted(set(self._array_keys()) - set(existing)) + self._staged_keys()
-        if added and self.n_episodes:
-            raise StoreError(
-                f"has keys added after its episodes ({', '.join(added)}); a new episode would "
-                "leave them shorter than the others",
-                path=self.path,
-                hint="append episodes to a store before adding keys, or write a new store",
-            )
-        if self.n_episodes and sorted(existing) != episode_keys:
-            raise StoreError(
-                f"episode keys {episode_keys} differ from the store's {sorted(existing)}", path=self.path
-            )
-        opened: dict[str, zarr.Array] = {}
-        for key, value in arrays.items():
-            if key in existing:
-                arr = existing[key]
-            else:
-                arr = self._create_episode_key(key, value.shape[1:], value.dtype)
-            if not writes_whole_chunks(arr):
-                raise StoreError(
-                    f"cannot append to data/{key}: its layout (zarr format, filters or chunking) is "
-                    "not one felt writes",
-                    path=self.path,
-                    hint="write a new store",
-                )
-            opened[key] = arr
-        return opened, {}
-
-    def _create_episode_key(self, key: str, row_shape: tuple[int, ...], dtype: np.dtype) -> zarr.Array:
-        compressor = make_compressor(self.image_codec if is_image_array(row_shape, dtype) else LOW_DIM_CODEC)
-        return self._data().create_array(
-            key,
-            shape=(self.n_steps, *row_shape),
-            chunks=(default_chunk_rows(row_shape, dtype), *row_shape),
-            dtype=dtype,
-            compressors=compressor,
-            fill_value=0,
+        opened = episode_commit.episode_arrays(
+            self._key_arrays,
+            arrays,
+            n_episodes=self.n_episodes,
+            n_steps=self.n_steps,
+            image_codec=self.image_codec,
         )
+        return opened, {}
 
     def _commit_episode(
         self,
@@ -684,31 +503,24 @@ class ReplayBuffer:
         attrs: Mapping[str, Any] | None,
         tails: dict[str, np.ndarray],
     ) -> None:
-        """Make rows ``start:ends[-1]`` (already on disk past the shapes) the next episodes.
-
-        Order: the root attributes (the episodes' names, the caller's statistics: invisible while
-        ``episode_ends`` is short), the journal's commit entry, each key's shape, then
-        ``episode_ends``: its new entries are written into their chunks past the shape first, so
-        growing the shape is the single write that makes the episodes visible, all at once.
-        ``arrays`` and ``tails`` (each low-dim key's rows in its last, partly filled chunk) are kept
-        for the next episode.
+        """Make rows ``start:ends[-1]`` (already on disk past the shapes) the next episodes
+        (:func:`~feltcli.store.episode_commit.commit_episodes`). ``arrays`` and ``tails`` (each
+        low-dim key's rows in its last, partly filled chunk) are kept for the next episode.
         """
         # kept before the commit: a new store moves to its path at its first commit, which points
         # them into the folder it moved to
         self._episode_arrays, self._episode_tails = dict(arrays), tails
-        n, end = self.n_episodes, int(ends[-1])
-        given = [name if name is not None else f"episode_{n + i}" for i, name in enumerate(names)]
-        all_names = [*self.episode_names, *given]
-        self._root.update_attributes({"episode_names": all_names, **(attrs or {})})
-        self._write_journal(Journal("commit", start, end, rows_to=end, episode=given[-1]))
-        set_rows(list(arrays.values()), end)
-        ends_arr = self._root[EPISODE_ENDS]
-        chunk = int(ends_arr.chunks[0])
-        new_ends = np.append(self._episode_ends, np.asarray(ends, dtype=np.int64))
-        for c in range(n // chunk, (len(new_ends) - 1) // chunk + 1):
-            write_chunk(ends_arr, c, new_ends[c * chunk : (c + 1) * chunk])
-        set_rows(ends_arr, len(new_ends))
-        self._episode_ends = new_ends
+        self._episode_ends = episode_commit.commit_episodes(
+            self._root,
+            self._folder,
+            self._episode_ends,
+            self.episode_names,
+            start=start,
+            ends=ends,
+            names=names,
+            arrays=arrays,
+            attrs=attrs,
+        )
         self._write_journal(None)
         if self._publish == "first_episode":
             self._publish_store()
@@ -722,18 +534,9 @@ class ReplayBuffer:
             return
         if in_commit:
             self._episode_arrays = None
-            for arr in arrays.values():
-                if arr.shape[0] > start:
-                    set_rows(arr, start)
-        for arr in arrays.values():
-            delete_rows_past(arr, start, high_water)
-        self._write_journal(None)
+        episode_commit.drop_episode_rows(self._folder, start, high_water, arrays, in_commit=in_commit)
 
     # ------------------------------------------------------------------ adding keys
-    def _ensure_staging_group(self) -> zarr.Group:
-        staging = self._staging()
-        return staging if staging is not None else self._root.require_group(STAGING_GROUP)
-
     def add_key(
         self,
         key: str,
@@ -760,47 +563,26 @@ class ReplayBuffer:
         if self._folder is None:
             raise StoreError("keys can only be added to a folder store", path=self.path)
         self._episode_arrays = None
-        row_shape = tuple(int(s) for s in row_shape)
-        dtype = np.dtype(dtype)
-        data = self._data()
-        if key in data.array_keys() and not key_staging.is_added(data[key].attrs):
-            key_staging.refuse_recorded_key(key, overwrite=overwrite, store=self.path)
-        staged = self._staged_array(key)
-        if staged is not None:
-            state = self.key_state(key)
-            if resume and not overwrite:
-                key_staging.check_resumable(
-                    staged, key, row_shape, dtype, chunk_rows, self.n_steps, self.path
-                )
-                return KeyWriter(self, key, staged, state.rows_done)
-            if not overwrite:
-                raise StoreError(
-                    f"key {key!r} is partly written ({state.rows_done} rows)",
-                    path=self.path,
-                    hint="pass --overwrite to replace it or --resume to continue",
-                )
-            shutil.rmtree(staged_key_folder(self._folder, key))
-        elif key in data.array_keys() and not overwrite:
-            raise StoreError(
-                f"key {key!r} already exists", path=self.path, hint="pass --overwrite to replace it"
-            )
-        if compressor is None:
-            compressor = self.image_codec if is_image_array(row_shape, dtype) else LOW_DIM_CODEC
-        arr = self._ensure_staging_group().create_array(
+        arr, rows_done = key_adding.stage_key(
+            self._key_arrays,
+            self._folder,
             key,
-            shape=(self.n_steps, *row_shape),
-            chunks=(chunk_rows or default_chunk_rows(row_shape, dtype), *row_shape),
-            dtype=dtype,
-            compressors=make_compressor(compressor),
-            fill_value=0,
+            row_shape=tuple(int(s) for s in row_shape),
+            dtype=np.dtype(dtype),
+            chunk_rows=chunk_rows,
+            compressor=compressor,
+            image_codec=self.image_codec,
+            attrs=attrs,
+            overwrite=overwrite,
+            resume=resume,
+            n_steps=self.n_steps,
         )
-        arr.update_attributes({**(attrs or {}), KEY_STATE_ATTR: {"complete": False, "rows_done": 0}})
-        return KeyWriter(self, key, arr, 0)
+        return KeyWriter(self, key, arr, rows_done)
 
     def _publish_key(self, key: str) -> None:
         """Move the complete staged key into ``data/``; a key it replaces is moved out first."""
         assert self._folder is not None
-        publish_staged_key(self._folder, key)
+        key_staging.publish_staged_key(self._folder, key)
 
 
 __all__ = [  # with the names the store's other modules define, re-exported from here
