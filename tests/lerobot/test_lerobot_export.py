@@ -178,9 +178,9 @@ def test_resume_after_an_interruption_equals_an_uninterrupted_export(
     reference = tmp_path / "reference"
     export_lerobot(store, reference, H264)
     out = tmp_path / "lr"
-    from feltcli.lerobot import export as lerobot_export
+    from feltcli.lerobot import export_episodes
 
-    original = lerobot_export._EpisodeExporter.export_episode
+    original = export_episodes.EpisodeExporter.export_episode
     calls = []
 
     def interrupted(self, index: int, *args) -> None:  # type: ignore[no-untyped-def]
@@ -189,11 +189,11 @@ def test_resume_after_an_interruption_equals_an_uninterrupted_export(
             raise KeyboardInterrupt
         original(self, index, *args)
 
-    monkeypatch.setattr(lerobot_export._EpisodeExporter, "export_episode", interrupted)
+    monkeypatch.setattr(export_episodes.EpisodeExporter, "export_episode", interrupted)
     with pytest.raises(KeyboardInterrupt):
         export_lerobot(store, out, H264)
     assert not out.exists() and (tmp_path / "lr.partial").is_dir()
-    monkeypatch.setattr(lerobot_export._EpisodeExporter, "export_episode", original)
+    monkeypatch.setattr(export_episodes.EpisodeExporter, "export_episode", original)
     report = export_lerobot(store, out, replace(H264, resume=True))
     assert report.resumed_episodes == 2 and not (tmp_path / "lr.partial").exists()
     _assert_same_dataset(reference, out)
