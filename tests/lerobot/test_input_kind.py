@@ -130,3 +130,29 @@ def test_inspect_describes_a_lerobot_dataset_felt_exported(
     assert "observation.tactile.camera0" in out and "12×64" in out
     code, out, _ = run(["inspect", str(places["raw"])], capsys)
     assert code == 2
+
+
+NOT_RAW = "is a replay buffer, not a raw-data folder"
+NOT_STORE = "is a raw-data folder, not a replay buffer"
+
+
+@pytest.mark.parametrize(
+    ("command", "expected"),
+    [
+        (lambda p, t: ["latency", str(p["store"])], NOT_RAW),
+        (lambda p, t: ["select", str(p["raw"]), str(t / "x.zarr")], NOT_STORE),
+        (lambda p, t: ["export", "lerobot", str(p["raw"]), str(t / "y")], NOT_STORE),
+        (lambda p, t: ["merge", str(p["store"]), str(p["raw"]), str(t / "m.zarr")], NOT_STORE),
+    ],
+    ids=["latency-store", "select-raw", "export-raw", "merge-raw"],
+)
+def test_every_command_names_the_kind_it_was_given(
+    places: dict[str, Path], tmp_path: Path, capsys, command, expected: str
+) -> None:
+    # issue 38: latency took a store's data/ and meta/ for episodes; select / export / merge said
+    # "not a readable Zarr store" of a raw folder
+    code, _, err = run(command(places, tmp_path), capsys)
+    assert code == 2
+    assert expected in err and ": felt " in err  # and the command that takes it
+    assert "Zarr" not in err and "missing tactile" not in err
+    assert not (tmp_path / "x.zarr").exists() and not (tmp_path / "y").exists()

@@ -54,11 +54,14 @@ def merge(
 
     [bold]Example:[/bold] felt merge day1.zarr day2.zarr all.zarr --order name
     """
+    from feltcli.lerobot.input_kind import require_kind
     from feltcli.store.merge import merge_stores
 
     if len(stores) < 2:
         raise ConfigError("give the stores to merge and then the output store (at least two paths)")
     *inputs, output = stores
+    for path in inputs:
+        require_kind(path, ("replay_buffer",), "a replay buffer")  # the one check every command makes
     if order not in ("inputs", "name"):
         raise ConfigError(f"--order {order!r} is not one of inputs, name")
     bar = _MergeBar(quiet)

@@ -63,8 +63,10 @@ def select(
     """
     from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
     from feltcli.eval.content import ContentThresholds, flag_filter
+    from feltcli.lerobot.input_kind import require_kind
     from feltcli.store.select import select_episodes
 
+    require_kind(store, ("replay_buffer",), "a replay buffer")  # the one check every command makes
     thresholds = ContentThresholds.from_values(parse_thresholds(threshold))
     flags = _list(drop_flagged)
     if json_path is not None:

@@ -30,6 +30,7 @@ from feltcli.latency.estimate import Reference, pad_latency, rgb_latency, tactil
 from feltcli.latency.features import FeatureSettings, frame_features
 from feltcli.latency.report import EpisodeLatency, LatencyReport, RgbClock
 from feltcli.latency.search import Acceptance, LagFit, LagWindow
+from feltcli.lerobot.input_kind import require_kind
 from feltcli.raw.episode import RawEpisode, find_episodes
 from feltcli.raw.session import SharedStreams, needs_shared_streams
 from feltcli.sync.episode import EpisodeInputs, SyncSettings, read_episode
@@ -180,6 +181,7 @@ def measure_latencies(
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     started = time.perf_counter()
+    require_kind(raw_dir, ("raw",), "a raw-data folder")  # a store's data/ and meta/ are no episodes
     todo = select_episodes(raw_dir, episodes)
     with tempfile.TemporaryDirectory(prefix="felt-latency-session-") as cache:
         # the session's shared streams, parsed once as sync does (outside RAW_DIR)

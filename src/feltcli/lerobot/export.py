@@ -58,6 +58,7 @@ from feltcli.lerobot.export_plan import (
     fps_from_timestamps,
     plan_export,
 )
+from feltcli.lerobot.input_kind import require_kind
 from feltcli.lerobot.layout import FELT_META_PATH, read_felt_meta, write_json_atomically
 from feltcli.lerobot.video_encoding import check_frame_size
 from feltcli.store.replay_buffer import ReplayBuffer
@@ -124,6 +125,7 @@ def export_lerobot(
     config.validate()
     started = time.perf_counter()
     store_path, out = Path(store), Path(out_dir)
+    require_kind(store_path, ("replay_buffer",), "a replay buffer")
     check_no_overlap(out, [store_path])
     with ReplayBuffer.open(store_path, "r") as rb:
         if rb.n_episodes == 0:
