@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime
+import json
 from fractions import Fraction
 from pathlib import Path
 
@@ -14,7 +15,13 @@ import pytest
 from feltcli.base.errors import InputError
 from feltcli.base.times import TimeTextError, parse_time_text, read_time, read_times
 from feltcli.frames.video import probe_video
-from feltcli.frames.video_clock import ClockError, qr_clock, timecode_clock, timecode_to_seconds
+from feltcli.frames.video_clock import (
+    ClockError,
+    qr_clock,
+    timecode_clock,
+    timecode_start,
+    timecode_to_seconds,
+)
 
 DAY = datetime.datetime(2026, 3, 1, tzinfo=datetime.UTC).timestamp()
 
@@ -143,3 +150,123 @@ def test_a_qr_code_that_is_not_a_time_is_a_named_rejection(tmp_path: Path) -> No
     info = probe_video(_write_video(tmp_path / "url.mp4", 8, qr={2: "https://example.com"}))
     with pytest.raises(ClockError, match=r"QR code read at 0\.07 s is not a time"):
         qr_clock(info)
+
+
+# ------------------------------------------------------------------ the timecode's day and zone
+@pytest.mark.parametrize(
+    ("timecode", "creation_time", "start", "note"),
+    [
+        # a take that starts before midnight, its creation_time written after it: the day before
+        ("23:59:58:15", "2026-03-02T00:00:03Z", DAY + 86398.5, "the day before creation_time"),
+        # a take that starts after midnight, creation_time a second before it (as karma.mp4's): the day after
+        ("00:00:00:15", "2026-02-28T23:59:59Z", DAY + 0.5, "the day after creation_time"),
+        # both on one day, creation_time 11 h 59 min later: that day, nothing noted
+        ("00:00:30:00", "2026-03-01T12:00:00Z", DAY + 30.0, ""),
+        ("10:00:05:12", "2026-03-01T10:00:06+00:00", DAY + 36005.4, ""),
+    ],
+)
+def test_the_timecode_day_is_the_one_nearest_creation_time(
+    timecode: str, creation_time: str, start: float, note: str
+) -> None:
+    got = timecode_start(timecode, 30, creation_time)
+    assert got.time_s == pytest.approx(start, abs=1e-6)
+    assert note in got.note and bool(got.note) == bool(note)
+    assert got.day == datetime.datetime.fromtimestamp(start, datetime.UTC).date()
+
+
+def test_a_zone_offset_makes_the_timecode_that_zones_time_of_day_and_no_zone_is_said() -> None:
+    zoned = timecode_start("10:00:00:00", 30, "2026-03-01T10:00:01+02:00")
+    assert zoned.time_s == DAY + 8 * 3600  # 10:00 at UTC+2 is 08:00 UTC
+    assert "zone UTC+02:00" in zoned.note
+    # the zone's own date decides: 00:30 on 1 March at UTC+2 is 22:30 UTC on 28 February
+    early = timecode_start("00:30:00:00", 30, "2026-03-01T00:30:02+02:00")
+    assert early.time_s == DAY - 1.5 * 3600 and early.day == datetime.date(2026, 3, 1)
+    west = timecode_start("23:30:00:00", 30, "2026-02-28T23:30:02-05:00")
+    assert west.time_s == DAY + 4.5 * 3600 and "UTC-05:00" in west.note
+    bare = timecode_start("10:00:00:00", 30, "2026-03-01T10:00:01")
+    assert bare.time_s == DAY + 36000 and bare.note == "creation_time has no zone: read as UTC"
+    with pytest.raises(ClockError, match="not an ISO-8601 time"):
+        timecode_start("10:00:00:00", 30, "1 March 2026")
+
+
+def test_a_take_started_before_midnight_and_written_after_it_is_timed_on_its_own_day(tmp_path: Path) -> None:
+    video = _write_video(
+        tmp_path / "late.mp4", 6, timecode="23:59:59:28", creation_time="2026-03-02T00:00:01.000000Z"
+    )
+    info = probe_video(video)
+    clock = timecode_clock(info)
+    assert clock is not None
+    expected = DAY + 86399 + 28 / 30 + np.arange(6) / 30  # 23:59:59.933 on 1 March
+    np.testing.assert_allclose(clock.frame_times(info), expected, atol=1e-6)
+    assert clock.frame_times(info)[2] >= DAY + 86400  # the take runs into 2 March
+    assert "on 2026-03-01 (the day before creation_time 2026-03-02T00:00:01.000000Z" in clock.detail
+
+
+# ------------------------------------------------------------------ GoPro's own sample files
+# tests/fixtures/gopro_samples.json: the metadata of gopro/gpmf-parser's samples/karma.mp4 and
+# samples/max-heromode.mp4 (HERO5 Black on a Karma, MAX in hero mode; 29.97 fps, a 'GoPro TCD' tmcd
+# track), read once with PyAV, ffprobe and felt's probe_video; the MP4s themselves are not needed.
+GOPRO = json.loads((Path(__file__).parents[1] / "fixtures" / "gopro_samples.json").read_text())["samples"]
+
+
+def _umi_start_s(timecode: str, frame_rate: Fraction, creation_time: str) -> float:
+    """UMI's ``stream_get_start_datetime`` (real-stanford/universal_manipulation_interface,
+    ``umi/common/timecode_util.py``) as written there, its naive datetime read as UTC."""
+    h, m, s, f = (int(x) for x in timecode.split(":"))
+    seconds = float(((3600 * h + 60 * m + s) * round(frame_rate) + f) / frame_rate)
+    created = datetime.datetime.strptime(creation_time, r"%Y-%m-%dT%H:%M:%S.%fZ")
+    start = created.replace(hour=0, minute=0, second=0, microsecond=0) + datetime.timedelta(seconds=seconds)
+    return start.replace(tzinfo=datetime.UTC).timestamp()
+
+
+@pytest.mark.parametrize("name", sorted(GOPRO))
+def test_gopro_samples_start_where_umis_rule_puts_them(name: str) -> None:
+    sample = GOPRO[name]
+    video = sample["video"]
+    [tmcd] = [t for t in sample["tracks"] if t.get("handler_name") == "GoPro TCD"]
+    stream = sample["tracks"][0]
+    rate = Fraction(video["average_rate"])
+    assert rate == Fraction(30000, 1001) and tmcd["codec_tag"] == "tmcd"
+    # the tmcd track: one sample over the whole video holding the first frame's count at 30 a second
+    assert tmcd["frames"] == 1 and tmcd["duration_ts"] == stream["duration_ts"]
+    h, m, s, f = (int(x) for x in stream["timecode"].split(":"))
+    assert sample["tmcd_sample"]["frame_count"] == (3600 * h + 60 * m + s) * 30 + f
+    assert video["pts_steps"] == [3003] and video["time_base"] == "1/90000"  # 1001/30000 s a frame
+    umi = _umi_start_s(stream["timecode"], rate, stream["creation_time"])
+    felt = timecode_start(stream["timecode"], rate, stream["creation_time"])
+    assert felt.time_s == pytest.approx(umi, abs=1e-6) and felt.note == ""
+    assert sample["felt_start_s"] == pytest.approx(umi, abs=1e-6)  # felt's reader on the real file
+    # the camera wrote creation_time at the start (to the whole second, up to 1.2 s before the
+    # first frame the timecode gives): why the nearest day is creation_time's own away from midnight
+    created = datetime.datetime.fromisoformat(stream["creation_time"]).timestamp()
+    assert 0.0 <= umi - created < 1.2
+
+
+@pytest.mark.parametrize("name", sorted(GOPRO))
+def test_a_gopro_sample_moved_to_just_after_midnight_is_dated_a_day_after_umis_rule(name: str) -> None:
+    # the same camera 19 h later: its first frame 0.4 s after midnight, creation_time written as in
+    # the sample (to the second, before the first frame): 23:59:59 of the day before
+    stream = GOPRO[name]["tracks"][0]
+    rate = Fraction(GOPRO[name]["video"]["average_rate"])
+    day = stream["creation_time"][:10]
+    creation = f"{day}T23:59:59.000000Z"
+    felt = timecode_start("00:00:00:12", rate, creation)
+    umi = _umi_start_s("00:00:00:12", rate, creation)
+    assert felt.time_s == pytest.approx(umi + 86400, abs=1e-6)  # UMI's date is a day early here
+    midnight = datetime.datetime.fromisoformat(f"{day}T00:00:00+00:00").timestamp() + 86400
+    assert felt.time_s == pytest.approx(midnight + 12 * 1001 / 30000, abs=1e-6)
+
+
+@pytest.mark.parametrize("name", sorted(GOPRO))
+def test_felts_reader_times_a_video_tagged_as_a_gopro_sample_by_umis_rule(name: str, tmp_path: Path) -> None:
+    stream = GOPRO[name]["tracks"][0]
+    rate = Fraction(GOPRO[name]["video"]["average_rate"])
+    video = _write_video(
+        tmp_path / name, 9, rate=rate, timecode=stream["timecode"], creation_time=stream["creation_time"]
+    )
+    info = probe_video(video)
+    clock = timecode_clock(info)
+    assert clock is not None
+    umi = _umi_start_s(stream["timecode"], rate, stream["creation_time"])
+    np.testing.assert_allclose(clock.frame_times(info), umi + np.arange(9) * 1001 / 30000, atol=1e-6)
+    assert clock.detail == GOPRO[name]["felt_detail"]

@@ -4,9 +4,11 @@ Two clocks a GoPro recording really carries, each giving every frame's *capture*
 
 - **Timecode** (UMI's ``umi/common/timecode_util.py``): the video stream's ``timecode`` tag (backed
   by a ``tmcd`` track) counts frames since midnight at the rounded frame rate (59.94 fps counts 60
-  a second), so seconds since midnight = frames ÷ the stream's real ``average_rate``; the date is
-  that of ``creation_time`` (UTC). First frame = date + that, plus the camera clock offset (seconds
-  added to the camera clock to get host time, UMI's ``calibrate_timecode_offset.py``).
+  a second), so seconds since midnight = frames ÷ the stream's real ``average_rate``; the day is
+  the one of ``creation_time``'s date or its neighbours that puts the first frame nearest to
+  ``creation_time`` (:func:`timecode_start`). First frame = that midnight + those seconds, plus the
+  camera clock offset (seconds added to the camera clock to get host time, UMI's
+  ``calibrate_timecode_offset.py``).
 - **QR clock** (Touch-in-the-Wild's ``02_cut_and_match.py``): a phone films the host time as a QR
   code; the first frame where one is read was captured at QR time + ``qr_latency`` (0.09 s).
 
@@ -70,19 +72,68 @@ def timecode_to_seconds(timecode: str, frame_rate: Fraction | float) -> float:
     return float(count / rate)
 
 
-def _utc_midnight(creation_time: str) -> float:
+HALF_DAY_S = 43200.0
+
+
+@dataclass(frozen=True)
+class TimecodeStart:
+    """The camera-clock time of a timecode's first frame, and how its day was chosen."""
+
+    time_s: float  # epoch seconds on the camera clock (no camera clock offset yet)
+    day: datetime.date  # the timecode's day, in ``creation_time``'s zone
+    note: str  # "" when the day is creation_time's and its zone is UTC; else what was decided
+
+
+def timecode_start(timecode: str, frame_rate: Fraction | float, creation_time: str) -> TimecodeStart:
+    """When the first frame of a ``timecode`` video dated by ``creation_time`` was captured.
+
+    UMI (``stream_get_start_datetime``) adds the timecode's seconds since midnight to
+    ``creation_time``'s date. A camera writes ``creation_time`` near the first frame (GoPro's own
+    samples: 0.01 s and 1.1 s before it), so a take that starts at 23:59:59 can be dated the next
+    day, and one that starts at 00:00:00.5 the day before: the day taken is the one of
+    ``creation_time``'s date ± 1 that puts the first frame nearest to ``creation_time`` (within
+    12 h of it), noted when it is not ``creation_time``'s own date.
+
+    Zones: the timecode is the camera clock's time of day, and so is ``creation_time``.
+
+    - ``Z`` (what every MP4 reader gives: the file stores seconds since 1904 with no zone) or
+      ``+00:00``: the camera clock is read as UTC, as UMI does (a GoPro set to local time writes
+      its local time with a ``Z``: ``camera_clock_offset_s`` is the correction).
+    - No zone: the same, and the note says it (``creation_time has no zone: read as UTC``).
+    - An offset (``+02:00``): the timecode is that zone's time of day, on that zone's date; the
+      start is converted to UTC with the offset, and the note names it.
+    """
     try:
         stamp = datetime.datetime.fromisoformat(creation_time.strip())
     except ValueError:
         raise ClockError(f"creation_time {creation_time!r} is not an ISO-8601 time") from None
-    if stamp.tzinfo is not None:
-        stamp = stamp.astimezone(datetime.UTC)
-    midnight = stamp.replace(hour=0, minute=0, second=0, microsecond=0, tzinfo=datetime.UTC)
-    return midnight.timestamp()
+    notes = []
+    if stamp.tzinfo is None:
+        stamp = stamp.replace(tzinfo=datetime.UTC)
+        notes.append("creation_time has no zone: read as UTC")
+    elif stamp.utcoffset():
+        zone = stamp.strftime("%z")  # +0200
+        notes.append(f"timecode read in creation_time's zone UTC{zone[:3]}:{zone[3:5]}")
+    seconds = timecode_to_seconds(timecode, frame_rate)
+    midnight = stamp.replace(hour=0, minute=0, second=0, microsecond=0)
+    written_s = (stamp - midnight).total_seconds()
+    days, written = 0, creation_time.strip()
+    if seconds - written_s > HALF_DAY_S:
+        days = -1
+        notes.append(f"the day before creation_time {written}: the take started before midnight")
+    elif written_s - seconds > HALF_DAY_S:
+        days = 1
+        notes.append(f"the day after creation_time {written}: the take started after midnight")
+    midnight += datetime.timedelta(days=days)
+    return TimecodeStart(midnight.timestamp() + seconds, midnight.date(), "; ".join(notes))
 
 
 def timecode_clock(info: VideoInfo, *, camera_clock_offset_s: float = 0.0) -> VideoClock | None:
-    """The timecode clock of ``info``'s video, ``None`` when it has no ``timecode`` tag."""
+    """The timecode clock of ``info``'s video, ``None`` when it has no ``timecode`` tag.
+
+    The tags are read from the video stream, else the ``tmcd`` data track, else the container (a
+    GoPro file has them on all three; UMI reads the video stream's only).
+    """
     with av.open(str(info.path)) as container:
         stream = container.streams.video[0]
         data_tracks = [s.metadata for s in container.streams if s.type == "data"]  # the tmcd track
@@ -99,12 +150,13 @@ def timecode_clock(info: VideoInfo, *, camera_clock_offset_s: float = 0.0) -> Vi
     if not rate:
         raise ClockError("the video stream has no average frame rate to count its timecode", path=info.path)
     try:
-        start = _utc_midnight(creation) + timecode_to_seconds(timecode, rate) + camera_clock_offset_s
+        start = timecode_start(timecode, rate, creation)
     except ClockError as exc:
         raise ClockError(exc.problem, path=info.path) from None
     offset = f", camera clock offset {camera_clock_offset_s:+.3f} s" if camera_clock_offset_s else ""
-    detail = f"timecode {timecode} at {float(rate):.3f} fps on {creation[:10]}{offset}"
-    return VideoClock("timecode", int(info.pts[0]), start, detail)
+    note = f" ({start.note})" if start.note else ""
+    detail = f"timecode {timecode} at {float(rate):.3f} fps on {start.day.isoformat()}{note}{offset}"
+    return VideoClock("timecode", int(info.pts[0]), start.time_s + camera_clock_offset_s, detail)
 
 
 def qr_clock(
