@@ -1,14 +1,17 @@
 """`felt sync` on handheld recordings: frames timed by the MP4 timecode or a filmed QR clock, ISO
 tactile times, a session's shared tactile bag (issue 24).
 
-The example generator writes each episode timed only one way and keeps the true capture time of
-every frame in ``truth.npz``: a stored ``timestamp`` must be within 1 ms of it.
+The example generator writes each episode timed only one way, draws each frame's index into it and
+keeps every frame's true capture time in ``truth.npz``: each stored frame is identified by the index it
+shows, and its stored ``timestamp`` must be within 1 ms of *that* frame's capture time (a clock one
+frame off fails, which matching the nearest true time would not see).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import shutil
 from fractions import Fraction
 from pathlib import Path
@@ -23,8 +26,10 @@ from feltcli.cli import main
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.raw.episode import read_robot, read_tactile
 from feltcli.sync.dataset import SyncSettings, sync_dataset
+from helpers.frame_times import check_frame_times
 
-BASE = DemoConfig(n_episodes=2, duration_s=2.5, width=320, height=240, with_mask=False)
+BASE = DemoConfig(n_episodes=2, duration_s=2.5, width=320, height=240, with_mask=False, frame_code=True)
+MIDNIGHT = 1700006400.0  # 2023-11-15T00:00:00Z, the first UTC midnight after the generator's host clock
 TACTILE_LATENCY_S, ROBOT_LATENCY_S = BASE.tactile_latency_s, BASE.robot_latency_s
 
 # (folder prefix, generator settings): every way a handheld episode is timed, in one raw folder
@@ -33,6 +38,11 @@ VARIANTS = {
     "tcoff": dict(clock="timecode", camera_clock_offset_s=-2.75, seed=2, iso_times=True),
     "qrepoch": dict(clock="qr", qr_text="epoch", seed=3),
     "qriso": dict(clock="qr", qr_text="iso", seed=4, iso_times=True),
+    "tc2997": dict(clock="timecode", fps=30000 / 1001, seed=7),
+    # starts ~1 s before UTC midnight; the camera dates the file when it closes it, after midnight
+    "midnight": dict(
+        clock="timecode", host_clock_base_s=MIDNIGHT - 1.5, creation_time_at="last_frame", seed=10
+    ),
 }
 
 
@@ -95,19 +105,77 @@ def _nearest(times: np.ndarray, queries: np.ndarray) -> np.ndarray:
     return np.where(np.abs(times[after - 1] - queries) <= np.abs(times[after] - queries), after - 1, after)
 
 
+def _stored(store: Path, span: slice) -> tuple[np.ndarray, np.ndarray]:
+    group = zarr.open_group(str(store), mode="r")
+    return group["data/timestamp"][span], group["data/camera0_rgb"][span]
+
+
 def test_every_handheld_frame_is_timed_within_1_ms_of_its_true_capture_time(handheld: Path, synced) -> None:
     store, _ = synced
-    group = zarr.open_group(str(store), mode="r")
     rows = _episode_rows(store)
     assert sorted(rows) == sorted(
         p.name for p in handheld.iterdir() if p.is_dir() and p.name != "noclock_episode_000"
     )
     for name, span in rows.items():
         truth = np.load(handheld / name / "truth.npz")["rgb_time"]
-        stored = group["data/timestamp"][span]
-        error = np.abs(truth[_nearest(truth, stored)] - stored)
-        assert error.max() < 1e-3, name
+        stored, images = _stored(store, span)
+        check_frame_times(stored, images, truth, what=name)
         assert len(stored) >= 0.9 * len(truth), name
+
+
+@pytest.mark.parametrize("frames", [1, -1, 2])
+def test_a_clock_whole_frames_off_fails_the_frame_check_though_the_nearest_time_matches(
+    handheld: Path, synced, frames: int
+) -> None:
+    store, _ = synced
+    for name, span in _episode_rows(store).items():
+        truth = np.load(handheld / name / "truth.npz")["rgb_time"]
+        stored, images = _stored(store, span)
+        with av.open(str(handheld / name / "rgb.mp4")) as container:
+            period = float(1 / container.streams.video[0].average_rate)
+        shifted = stored + frames * period
+        with pytest.raises(AssertionError, match="ms from its capture time") as caught:
+            check_frame_times(shifted, images, truth, what=name)
+        [error_ms] = re.findall(r"timed ([+-][\d.]+) ms", str(caught.value))
+        assert float(error_ms) == pytest.approx(frames * period * 1e3, abs=0.01), name
+        inner = slice(2, -2)  # away from the video's ends, a nearest true time is always there
+        assert np.abs(truth[_nearest(truth, shifted)] - shifted)[inner].max() < 1e-3, name
+
+
+def test_a_camera_clock_offset_one_frame_wrong_is_caught(handheld: Path, tmp_path: Path) -> None:
+    # the tcoff take with its meta.json offset one 60 fps frame late: felt times every frame 16.7 ms
+    # late, each at the capture time of the frame after it
+    folder = tmp_path / "raw" / "tcoff_episode_000"
+    shutil.copytree(handheld / "tcoff_episode_000", folder)
+    meta = json.loads((folder / "meta.json").read_text())
+    meta["camera_clock_offset_s"] += 1 / 60
+    (folder / "meta.json").write_text(json.dumps(meta))
+    report = sync_dataset(folder.parent, tmp_path / "late.zarr")
+    assert report.episodes[0].status == "kept"
+    stored, images = _stored(tmp_path / "late.zarr", slice(None))
+    truth = np.load(folder / "truth.npz")["rgb_time"]
+    with pytest.raises(AssertionError, match=r"timed \+16\.66\d ms from its capture time"):
+        check_frame_times(stored, images, truth, what=folder.name)
+
+
+def test_a_take_across_utc_midnight_and_a_29_97_fps_take_are_timed_to_the_frame(
+    handheld: Path, synced
+) -> None:
+    store, report = synced
+    by_name = {e["name"]: e for e in report["episodes"]}
+    truth = np.load(handheld / "midnight_episode_000" / "truth.npz")["rgb_time"]
+    assert truth[0] < MIDNIGHT < truth[-1]
+    with av.open(str(handheld / "midnight_episode_000" / "rgb.mp4")) as container:
+        tags = container.streams.video[0].metadata
+        assert tags["timecode"].startswith("23:59:5") and container.metadata["creation_time"] >= "2023-11-15"
+    midnight = by_name["midnight_episode_000"]
+    assert midnight["status"] == "kept" and midnight["clock"] == "timecode"
+    assert "on 2023-11-14 (the day before creation_time 2023-11-15T00:00:0" in midnight["clock_detail"]
+    stored, _ = _stored(store, _episode_rows(store)["midnight_episode_000"])
+    assert stored[0] < MIDNIGHT < stored[-1]
+    with av.open(str(handheld / "tc2997_episode_000" / "rgb.mp4")) as container:
+        assert container.streams.video[0].average_rate == Fraction(30000, 1001)
+    assert "at 29.970 fps" in by_name["tc2997_episode_000"]["clock_detail"]
 
 
 def test_each_frame_gets_its_nearest_tactile_sample_and_the_interpolated_robot_state(
@@ -161,10 +229,10 @@ def test_forced_clocks_and_their_absence(tmp_path: Path) -> None:
     [plain] = generate_raw_dataset(tmp_path / "raw", dataclasses.replace(BASE, n_episodes=1))
     by_meta = sync_dataset(plain.parent, tmp_path / "meta.zarr", SyncSettings(clock="meta"))
     assert by_meta.episodes[0].clock == "meta"
-    stored = zarr.open_group(str(tmp_path / "meta.zarr"), mode="r")["data/timestamp"][:]
+    stored, images = _stored(tmp_path / "meta.zarr", slice(None))
     truth = np.load(plain / "truth.npz")["rgb_time"]
     # video_start_time + PTS: the receive time of frame 0 plus exact frame steps (no receive jitter)
-    assert np.abs(truth[_nearest(truth, stored)] - stored).max() < 1e-3
+    check_frame_times(stored, images, truth, what="meta clock")
     forced = sync_dataset(plain.parent, tmp_path / "tc.zarr", SyncSettings(clock="timecode"))
     assert forced.episodes[0].status == "rejected"
     assert "--clock timecode: no frame clock: no timecode tag" in forced.episodes[0].reason
@@ -178,9 +246,9 @@ def test_59_94_fps_timecodes_time_frames_to_the_millisecond(tmp_path: Path) -> N
         assert container.streams.video[0].average_rate == Fraction(60000, 1001)
     report = sync_dataset(folder.parent, tmp_path / "out.zarr")
     assert report.episodes[0].clock == "timecode"
-    stored = zarr.open_group(str(tmp_path / "out.zarr"), mode="r")["data/timestamp"][:]
+    stored, images = _stored(tmp_path / "out.zarr", slice(None))
     truth = np.load(folder / "truth.npz")["rgb_time"]
-    assert np.abs(truth[_nearest(truth, stored)] - stored).max() < 1e-3
+    check_frame_times(stored, images, truth, what="59.94 fps")
 
 
 def _copy_video(source: Path, target: Path, **stream_tags: str) -> None:

@@ -30,6 +30,7 @@ from feltcli.base.errors import ConfigError, FeltError
 from feltcli.base.times import utc_text
 from feltcli.raw.demo_clocks import host_clock, with_qr_clock
 from feltcli.raw.demo_config import EPISODE_NAME, TRUTH_HZ, DemoConfig, check_config
+from feltcli.raw.demo_frame_code import with_frame_codes
 from feltcli.raw.demo_scene import PhysicalEpisode, robot_pose, sample_episode, scene_state
 from feltcli.raw.demo_video import render_frames, smudge_alpha, write_video
 
@@ -43,6 +44,8 @@ def _write_episode(folder: Path, episode: PhysicalEpisode, config: DemoConfig, e
     frames = render_frames(episode, config)
     if config.frame_clock == "qr":
         frames = with_qr_clock(frames, clock + episode.rgb_t - config.qr_latency_s, config)
+    if config.frame_code:
+        frames = with_frame_codes(frames)
     n = write_video(folder / "rgb.mp4", frames, config, encoder, host.video_tags)
     if n != len(episode.rgb_t):  # a bug, not a user error
         raise RuntimeError(f"wrote {n} frames, expected {len(episode.rgb_t)}")

@@ -6,7 +6,7 @@ physical time 0 lies on the host clock.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -21,7 +21,7 @@ class VideoClockTags:
     """What a GoPro writes into its MP4 for the timecode clock (UMI's timecode_util reads it)."""
 
     timecode: str  # HH:MM:SS:FF of the first frame, frames counted at the rounded rate
-    creation_time: str  # ISO-8601 UTC; its date is the timecode's day
+    creation_time: str  # ISO-8601 UTC, at the first frame (or the last: ``creation_time_at``)
 
 
 def timecode_tags(first_frame_camera_s: float, fps: float) -> tuple[VideoClockTags, float]:
@@ -82,5 +82,8 @@ def host_clock(episode: PhysicalEpisode, config: DemoConfig) -> HostClock:
         return HostClock(clock)
     camera_first = clock + float(episode.rgb_t[0]) - config.camera_clock_offset_s
     tags, exact = timecode_tags(camera_first, config.fps)
+    if config.creation_time_at == "last_frame":  # a camera that dates the file when it closes it
+        last = exact + float(episode.rgb_t[-1] - episode.rgb_t[0])
+        tags = replace(tags, creation_time=utc_text(last))
     return HostClock(clock + (exact - camera_first), tags)
 

@@ -55,6 +55,9 @@ class DemoConfig:
     qr_latency_s: float = QR_LATENCY_S  # qr: the phone shows a time this long before it is filmed
     iso_times: bool = False  # tactile.json times as ISO-8601 UTC text instead of epoch numbers
     shared_tactile_episodes: tuple[int, ...] = ()  # their pads go to one session bag at the root
+    creation_time_at: str = "first_frame"  # timecode: creation_time of the "first_frame" or "last_frame"
+    host_clock_base_s: float = HOST_CLOCK_BASE_S  # episode i starts near this + 1000 i (host clock)
+    frame_code: bool = False  # draw each frame's index into it (raw.demo_frame_code: tests read it)
 
     @property
     def right_pad_latency_s(self) -> float:
@@ -96,6 +99,9 @@ def check_config(config: DemoConfig) -> str:
             raise ConfigError(f"{name} {bad} are outside 0..{config.n_episodes - 1}")
     if config.clock not in ("timestamps", "meta", "timecode", "qr"):
         raise ConfigError(f"clock must be timestamps, meta, timecode or qr, got {config.clock!r}")
+    if config.creation_time_at not in ("first_frame", "last_frame"):
+        raise ConfigError("creation_time_at must be 'first_frame' or 'last_frame', "
+                          f"got {config.creation_time_at!r}")
     if config.qr_text not in ("epoch", "iso"):
         raise ConfigError(f"qr_text must be 'epoch' or 'iso', got {config.qr_text!r}")
     if config.shared_tactile_episodes and config.tactile_format != "json":

@@ -16,7 +16,6 @@ from scipy.spatial.transform import Rotation
 from feltcli.raw.demo_config import (
     DROPOUT_S,
     EPISODE_CLOCK_SPACING_S,
-    HOST_CLOCK_BASE_S,
     PAD_COLS,
     PAD_ROWS,
     DemoConfig,
@@ -160,7 +159,8 @@ _PHASE_BASE_S = np.array([1.0, 0.6, 0.7, 1.4, 0.5, 0.6])
 
 
 def plan_episode(config: DemoConfig, index: int) -> EpisodePlan:
-    """Draw the physical episode ``index``: depends only on seed, index, duration and stream rates."""
+    """Draw the physical episode ``index``: depends only on seed, index, duration and stream rates
+    (and its host clock on ``host_clock_base_s``)."""
     rng = np.random.default_rng([config.seed, index, 0])
     duration = config.duration_s
     n_grasps = 2 if duration >= 6.0 and rng.random() < 0.35 else 1
@@ -220,7 +220,7 @@ def plan_episode(config: DemoConfig, index: int) -> EpisodePlan:
     ids = rng.choice(50, size=n_tags, replace=False).astype(np.int64)
     sides = rng.permutation([0.25, 0.75])[:n_tags]
     centers = np.stack([sides + rng.uniform(-0.015, 0.015, n_tags), rng.uniform(0.16, 0.18, n_tags)], axis=1)
-    clock = HOST_CLOCK_BASE_S + EPISODE_CLOCK_SPACING_S * index + float(rng.uniform(0.0, 1.0))
+    clock = config.host_clock_base_s + EPISODE_CLOCK_SPACING_S * index + float(rng.uniform(0.0, 1.0))
     return EpisodePlan(
         index=index, clock_s=clock, duration_s=duration, grasps=tuple(grasps),
         pose_knots_s=knots_t_arr, pose_knots_pos=knots_p_arr, pose_knots_rpy=rpy, wobble=wobble,
