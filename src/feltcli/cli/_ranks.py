@@ -25,8 +25,9 @@ INTERRUPTED_EXIT_CODE = 130
 def torchrun_ranks(device: str) -> Iterator[DistContext]:
     """Join the torchrun process group (a no-op in one plain process) and leave it at the end.
 
-    A failure that rank 0 reports, a failed peer or Ctrl-C ends a non-zero rank with exit code 2
-    (130 for Ctrl-C) and no message; rank 0 lets the error through for the CLI to print.
+    A failure that rank 0 reports, a failed peer or a stop signal ends a non-zero rank with exit
+    code 2 (128 + the signal for a stop: 130 for Ctrl-C, 143 for SIGTERM) and no message; rank 0
+    lets the error through for the CLI to print.
     """
     from feltcli.base import distributed
 
@@ -37,9 +38,9 @@ def torchrun_ranks(device: str) -> Iterator[DistContext]:
         if ctx.is_main:
             raise
         raise typer.Exit(USER_ERROR_EXIT_CODE) from exc  # rank 0 prints the message
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # Ctrl-C, or a polite stop (its exit code: 128 + the signal)
         if ctx.is_main:
             raise
-        raise typer.Exit(INTERRUPTED_EXIT_CODE) from None
+        raise typer.Exit(getattr(exc, "exit_code", INTERRUPTED_EXIT_CODE)) from None
     finally:
         distributed.teardown()

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import typer
 from rich.console import Console, Group
 from rich.live import Live
+from rich.markup import escape
 from rich.progress import TaskID, TextColumn
 from rich.table import Table
 
@@ -19,6 +21,7 @@ from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
     from feltcli.train.events import TrainEvent, TrainResult
+    from feltcli.train.signals import Interrupted
 
 console = Console(stderr=True, highlight=False)
 
@@ -215,12 +218,15 @@ def train(
 
     The paper's protocol: --preset paper --encoder-weights dinov2_vitb14_pretrain.pth (on a GPU).
     --resume continues an interrupted run exactly; torchrun -m feltcli train runs data-parallel.
+    Ctrl-C, SIGTERM or SIGUSR1 finish the step, save last.pt and stop; the exit code says the run is
+    unfinished: 130 (Ctrl-C), 143 (SIGTERM), 138 (SIGUSR1); 0 done, 2 an error.
 
     [bold]Example:[/bold] felt train data.zarr --out runs/tiny
     """
     from feltcli.base import distributed
     from feltcli.base.outputs import check_json_report, write_json_report
     from feltcli.train.launch import TrainLaunch, TrainRequest
+    from feltcli.train.signals import Interrupted
 
     ctx = distributed.context_from_env()
     train_flags = {
@@ -242,8 +248,12 @@ def train(
         raise typer.Exit(USER_ERROR_EXIT_CODE) from None  # the same options fail on rank 0, which says so
     # one display: rank 0's, for all ranks
     display_of = TrainDisplay(quiet=quiet) if ctx.is_main else _NoDisplay()
-    with torchrun_ranks(launch.device) as ctx, display_of as display:
-        result = launch.run(ctx, on_event=display if ctx.is_main else None)
+    try:
+        with torchrun_ranks(launch.device) as ctx, display_of as display:
+            result = launch.run(ctx, on_event=display if ctx.is_main else None)
+    except Interrupted as stopped:  # only rank 0 gets here: the other ranks leave with its exit code
+        console.print(_stopped_message(stopped, data=data, val=val, out=out, torchrun=ctx.is_distributed))
+        raise typer.Exit(stopped.exit_code) from None
     if not ctx.is_main:
         return
     console.print(_summary_table(result))
@@ -251,6 +261,25 @@ def train(
         console.print(f"[bold yellow]warning:[/bold yellow] {warning}")
     if json_path is not None:
         write_json_report(json_path, result.to_dict(), command="train")
+
+
+def _stopped_message(
+    stopped: Interrupted, *, data: list[Path], val: list[Path], out: Path, torchrun: bool
+) -> str:
+    """What a stopped run says: why, what is on disk, and the command that goes on."""
+    how = f"[bold yellow]stopped[/bold yellow] by {stopped.signal_name}"
+    under = " (under the same torchrun launch)" if torchrun else ""
+    if not stopped.resumable:
+        return (
+            f"{how} before the first checkpoint: nothing to resume and nothing left in "
+            f"{escape(str(out))}; start again with the same command{under}"
+        )
+    resume = ["felt", "train", *map(str, data)]
+    for store in val:
+        resume += ["--val", str(store)]
+    resume += ["--out", str(out), "--resume"]
+    step = f" at step {stopped.step}" if stopped.step is not None else ""
+    return f"{how}{step}, last.pt saved; continue with{under}:\n  {escape(shlex.join(resume))}"
 
 
 class _NoDisplay:

@@ -57,6 +57,7 @@ from feltcli.train.feature_cache import (
     read_cache_rows,
 )
 from feltcli.train.image_augment import ImageAugmentConfig, augment_images, denormalise, normalise
+from feltcli.train.signals import STOP_SIGNALS
 
 
 # ---------------------------------------------------------------------------------- frames and split
@@ -466,9 +467,11 @@ def decode_frames(
 
 def _worker_init(_: int) -> None:
     torch.set_num_threads(1)  # workers decode and preprocess; the training step owns the cores
-    # Ctrl-C is the training process's to handle (finish the step, save, stop); a worker killed by
-    # it would make the loader fail instead.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Ctrl-C, SIGTERM and SIGUSR1 are the training process's to handle (finish the step, save,
+    # stop); a worker killed by one (a scheduler signals every process of the job) would make the
+    # loader fail instead. The training process ends its workers itself.
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
 
 
 def make_loader(

@@ -10,9 +10,9 @@ cache (:mod:`feltcli.train.feature_cache`) and input kind, epochs of steps (:met
 one path for one and for several processes), validate and calibrate, save. The loop's position and
 what validation found are one :class:`LoopState`. What the run folder holds and how a new run takes
 it over is :mod:`feltcli.train.run_folder`; starting or resuming (exactly) is
-:mod:`feltcli.train.resume`; the optimiser and schedule are :mod:`feltcli.train.optim`; Ctrl-C is
-:mod:`feltcli.train.signals`. ``<runs>/latest`` points at the newest run (see
-:mod:`feltcli.model.checkpoint`).
+:mod:`feltcli.train.resume`; the optimiser and schedule are :mod:`feltcli.train.optim`; a stop
+signal (Ctrl-C, SIGTERM, SIGUSR1) is :mod:`feltcli.train.signals`. ``<runs>/latest`` points at the
+newest run (see :mod:`feltcli.model.checkpoint`).
 
 Several processes (``torchrun --nproc-per-node N -m feltcli train ...``, see ``docs/scaling.md``)
 train one run with DistributedDataParallel (:mod:`feltcli.train.ddp`): ``batch_size`` is the global
@@ -27,6 +27,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import signal
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -92,11 +93,12 @@ from feltcli.train.run_folder import (
     METRIC_COLUMNS,
     RUN_FILES,
     MetricsLog,
+    discard_unstarted_run,
     finish_run_dir,
     prepare_run_dir,
     write_run_json,
 )
-from feltcli.train.signals import StopRequest
+from feltcli.train.signals import Interrupted, StopRequest
 from feltcli.train.validation import (
     LOSS_NAMES,
     READOUTS,
@@ -154,9 +156,31 @@ def train(
     check_no_overlap(out_dir, [*data, *val_data, encoder_weights], what="run folder")
     data_paths = [str(Path(p).resolve()) for p in data]
     val_paths = [str(Path(p).resolve()) for p in val_data]
-    config, state = open_run(
-        config, out_dir, data_paths, val_paths, resume=resume, overwrite=overwrite, dist=dist
-    )
+    with StopRequest() as stop:
+        try:
+            config, state = open_run(
+                config, out_dir, data_paths, val_paths, resume=resume, overwrite=overwrite, dist=dist
+            )
+            stop.check(resumable=resume)
+            return _train_on(config, data_paths, val_paths, out_dir, state, encoder_weights, emit, dist, stop)
+        except Interrupted as stopped:
+            if not stopped.resumable and not resume and dist.is_main:
+                discard_unstarted_run(out_dir, overwrote=overwrite)  # a plain re-run starts it again
+            raise
+
+
+def _train_on(
+    config: RunConfig,
+    data_paths: list[str],
+    val_paths: list[str],
+    out_dir: Path,
+    state: dict[str, Any] | None,
+    encoder_weights: str | os.PathLike[str] | None,
+    emit: Callable[[TrainEvent], None],
+    dist: DistContext,
+    stop: StopRequest,
+) -> TrainResult:
+    """The run opened: its device and determinism set for the run, then its phases."""
     tc = config.train
 
     device = resolve_device(tc.device)
@@ -167,7 +191,7 @@ def train(
     if tc.deterministic:
         torch.use_deterministic_algorithms(True)
     try:
-        return _run(config, data_paths, val_paths, out_dir, device, state, encoder_weights, emit, dist)
+        return _run(config, data_paths, val_paths, out_dir, device, state, encoder_weights, emit, dist, stop)
     finally:
         torch.use_deterministic_algorithms(deterministic_before)
 
@@ -186,14 +210,23 @@ def _run(
     encoder_weights: str | os.PathLike[str] | None,
     emit: Callable[[TrainEvent], None],
     dist: DistContext = SINGLE_PROCESS,
+    stop: StopRequest | None = None,
 ) -> TrainResult:
-    """Training in its phases: data and model, restore, (feature cache), epochs of steps, finish."""
-    run = _Training(config, data_paths, val_paths, out_dir, device, emit, dist)
-    run.build_model(encoder_weights if state is None else None, resumed=state is not None)
+    """Training in its phases: data and model, restore, (feature cache), epochs of steps, finish.
+
+    A stop signal before the steps ends the run between phases (or between blocks of the frame and
+    feature caches) with :class:`Interrupted`; during the steps, after the step in progress."""
+    stop = stop or StopRequest()
+    resumed = state is not None
+    run = _Training(config, data_paths, val_paths, out_dir, device, emit, dist, stop)
+    stop.check(resumable=resumed)
+    run.build_model(encoder_weights if state is None else None, resumed=resumed)
     if state is not None:
         run.restore(state)
-    run.open_log(resumed=state is not None)
+    run.open_log(resumed=resumed)
+    stop.check(resumable=resumed)
     run.prepare_inputs()
+    stop.check(resumable=resumed)
     return run.train_epochs(validate_first=state is None and config.train.val_at_start)
 
 
@@ -242,10 +275,12 @@ class _Training:
         device: torch.device,
         emit: Callable[[TrainEvent], None],
         dist: DistContext,
+        stop: StopRequest,
     ):
         self.config, self.tc, self.out_dir, self.device, self.emit, self.dist = (
             config, config.train, out_dir, device, emit, dist,
         )  # fmt: skip
+        self.stop = stop
         self.data_paths, self.val_paths = data_paths, val_paths
         self.train_frames, self.val_frames, self.mask, self.resolved = self._split()
         self.steps_per_epoch = BatchPlan.batches_per_epoch(
@@ -412,7 +447,7 @@ class _Training:
                 f"{_size_text(need)}, more than frame_cache_gib {tc.frame_cache_gib:g}",
             )
             return None
-        progress = _FramesIntoMemory(self.emit, n_frames)
+        progress = _FramesIntoMemory(self.emit, n_frames, self._check_stop)
         train = decode_frames(TactileBatches(self.train_frames, **dataset_args), progress=progress)
         progress.offset = len(self.train_frames)
         val = decode_frames(TactileBatches(self.val_frames, **dataset_args), progress=progress)
@@ -420,6 +455,11 @@ class _Training:
 
     def _cache_progress(self, done: int, total: int, label: str) -> None:
         self.emit(TrainEvent("cache", batch=done, batches=total, message=label))
+        self._check_stop()
+
+    def _check_stop(self) -> None:
+        """A stop before the steps: ``last.pt`` is the restored one (resumable) or none yet."""
+        self.stop.check(resumable=self.loop.step > 0 or (self.out_dir / "last.pt").is_file())
 
     def train_epochs(self, *, validate_first: bool) -> TrainResult:
         """Epochs of steps, validation and checkpoints on their schedule, until the end or a stop."""
@@ -436,7 +476,8 @@ class _Training:
         status = "done"
         self.model.train()
         self.trainable = [p for p in self.model.parameters() if p.requires_grad]
-        with StopRequest() as stop, peer_failures(self.dist, lambda: loop.step):
+        stop = self.stop
+        with peer_failures(self.dist, lambda: loop.step):
             while loop.epoch < tc.epochs:
                 stopped = self._train_epoch(stop)
                 if stopped and loop.batch_in_epoch < self.steps_per_epoch:
@@ -462,7 +503,7 @@ class _Training:
             interrupted = self.loss.stop_agreed(stop)
         result = self._finish(status)
         if interrupted:
-            raise KeyboardInterrupt
+            raise Interrupted(stop.signum or signal.SIGINT, resumable=True, step=loop.step)
         return result
 
     def _train_epoch(self, stop: StopRequest) -> bool:
@@ -678,15 +719,17 @@ class _Training:
 
 
 class _FramesIntoMemory:
-    """Decoding progress of the train then the validation frames, as one "cache" bar over both."""
+    """Decoding progress of the train then the validation frames, as one "cache" bar over both; a stop
+    request ends it between blocks (``check_stop``), never inside a store read."""
 
-    def __init__(self, emit: Callable[[TrainEvent], None], n_frames: int):
-        self.emit, self.n_frames, self.offset = emit, n_frames, 0
+    def __init__(self, emit: Callable[[TrainEvent], None], n_frames: int, check_stop: Callable[[], None]):
+        self.emit, self.n_frames, self.offset, self.check_stop = emit, n_frames, 0, check_stop
 
     def __call__(self, done: int, total: int) -> None:
         self.emit(
             TrainEvent("cache", batch=self.offset + done, batches=self.n_frames, message="frames into memory")
         )
+        self.check_stop()
 
 
 def _size_text(n_bytes: int) -> str:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -102,6 +103,24 @@ def _replaced_run_files(folder: Path) -> bool:
 def finish_run_dir(out_dir: Path) -> None:
     """The run is done: delete the files of the run it replaced (see :func:`prepare_run_dir`)."""
     remove_ours(aside_path(out_dir), _replaced_run_files)
+
+
+def discard_unstarted_run(out_dir: Path, *, overwrote: bool) -> None:
+    """A new run stopped before its first ``last.pt``: remove what it wrote (an empty folder goes too)
+    and put back the run it was replacing (``overwrote``), so that the same command starts it again."""
+    for name in RUN_FILES:
+        path = out_dir / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
+    replaced = aside_path(out_dir)
+    if overwrote and _replaced_run_files(replaced):
+        for child in replaced.iterdir():
+            os.rename(child, out_dir / child.name)
+        replaced.rmdir()
+    elif out_dir.is_dir() and not any(out_dir.iterdir()):
+        out_dir.rmdir()
 
 
 def write_run_json(out_dir: Path, name: str, value: Mapping[str, Any]) -> None:

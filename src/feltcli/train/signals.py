@@ -1,29 +1,89 @@
-"""Ctrl-C during training: the first one finishes the step, saves ``last.pt`` and stops (resumably);
-a second one interrupts at once."""
+"""Stopping a run politely: Ctrl-C (SIGINT), SIGTERM and SIGUSR1 finish the step, save ``last.pt``
+and stop (resumably); a second signal stops at once.
+
+SIGTERM is what a batch scheduler sends on preemption and at the time limit (SLURM, Kubernetes,
+``docker stop``, ``timeout``); SIGUSR1 is what ``sbatch --signal=USR1@120`` sends two minutes
+before it. A stopped run ends with :class:`Interrupted`, whose exit code is 128 + the signal number
+(130 for Ctrl-C, 143 for SIGTERM, 138 for SIGUSR1 on Linux), so a requeue script can tell an
+unfinished run from a finished (0) or failed (2) one.
+"""
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 from typing import Any
 
+STOP_SIGNALS: tuple[signal.Signals, ...] = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGUSR1") if hasattr(signal, name)
+)
+
+
+def stop_exit_code(signum: int) -> int:
+    """The exit status of a run stopped by ``signum``: 128 + its number, as a shell reports a signal."""
+    return 128 + int(signum)
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run stopped by a signal. ``resumable``: ``last.pt`` holds where it stopped (``--resume``
+    continues it exactly); otherwise nothing resumable existed yet and the run folder is as before.
+
+    A :class:`KeyboardInterrupt`, so that a stop passes every ``except Exception`` on its way out.
+    """
+
+    def __init__(self, signum: int, *, resumable: bool, step: int | None = None):
+        super().__init__(signum)
+        self.signum, self.resumable, self.step = int(signum), resumable, step
+
+    @property
+    def signal_name(self) -> str:
+        return signal.Signals(self.signum).name
+
+    @property
+    def exit_code(self) -> int:
+        return stop_exit_code(self.signum)
+
 
 class StopRequest:
-    """Turns the first Ctrl-C into "finish this step, save, stop"; a second one interrupts at once."""
+    """Turns the first stop signal into "finish this step, save, stop"; a second one stops at once.
+
+    ``requested`` and ``signum`` say whether and how a stop was asked for; the loop checks them
+    between steps and :meth:`check` raises :class:`Interrupted` between the phases before them. A
+    second SIGINT raises :class:`KeyboardInterrupt` where the program is; a second SIGTERM or
+    SIGUSR1 ends the process as that signal's default action does (``last.pt`` is then what it was,
+    as after ``kill -9``). Outside the main thread (where Python runs no handlers) this is a no-op.
+    """
 
     def __init__(self) -> None:
         self.requested = False
-        self._previous: Any = None
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> StopRequest:
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+            for signum in STOP_SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._handle)
         return self
 
     def _handle(self, signum: int, frame: Any) -> None:
-        self.requested = True
-        signal.signal(signal.SIGINT, self._previous or signal.default_int_handler)
+        if self.requested:
+            self._stop_now(signum)
+        self.requested, self.signum = True, signum
+
+    @staticmethod
+    def _stop_now(signum: int) -> None:
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        signal.signal(signum, signal.SIG_DFL)
+        os.kill(os.getpid(), signum)
+
+    def check(self, *, resumable: bool, step: int | None = None) -> None:
+        """Raise :class:`Interrupted` when a stop was asked for (between phases, where no step runs)."""
+        if self.requested and self.signum is not None:
+            raise Interrupted(self.signum, resumable=resumable, step=step)
 
     def __exit__(self, *exc: object) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+        self._previous.clear()
