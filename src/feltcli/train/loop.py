@@ -497,6 +497,10 @@ class _Training:
             # it always leaves a best.pt for felt augment, and last.pt records that validation.
             final = loop.step > first_step and loop.step != self.validated_at_step
             if final:
+                if self.loss.stop_agreed(stop):
+                    # a scheduler's stop may be followed by SIGKILL before the validation ends: the
+                    # step is saved first, and saved again with what the validation found
+                    self.save_last()
                 self.validate()
             if status == "stopped" or final:
                 self.save_last()
