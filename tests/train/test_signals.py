@@ -5,11 +5,13 @@ leaves nothing that blocks starting again."""
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shlex
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -256,3 +258,39 @@ def test_felt_train_stopped_before_its_first_step_says_start_again_and_the_same_
     assert (
         _cli("train", str(store), "--out", str(run), "--preset", "tiny", "--max-steps", "1", "--quiet") == 0
     )
+
+
+def _micro_toml(path: Path) -> Path:
+    """The micro model as `felt train --config` takes it, run long enough (100 epochs) to be stopped."""
+    config = micro_config()
+    lines = []
+    for section in ("encoder", "generator"):
+        lines.append(f"[{section}]")
+        for key, value in getattr(config, section).to_dict().items():
+            lines.append(f"{key} = {json.dumps(list(value) if isinstance(value, tuple) else value)}")
+    lines += ["[train]", "num_workers = 0", "log_every_steps = 1", "epochs = 100", "batch_size = 8"]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_ctrl_c_during_the_steps_of_felt_train_prints_the_resume_command(
+    store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "run"
+
+    def press_ctrl_c() -> None:
+        deadline = time.monotonic() + 60
+        while _train_rows(run) == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        os.kill(os.getpid(), signal.SIGINT)  # the main thread's handler gets it, as from a terminal
+
+    presser = threading.Thread(target=press_ctrl_c)
+    presser.start()
+    try:
+        code = _cli("train", str(store), "--out", str(run), "--config", str(_micro_toml(tmp_path / "m.toml")))
+    finally:
+        presser.join()
+    err = capsys.readouterr().err
+    assert code == 130 and "stopped by SIGINT at step" in err and "Traceback" not in err
+    assert _resume_command(err) == ["felt", "train", str(store), "--out", str(run), "--resume"]
+    assert read_checkpoint(run / "last.pt")["step"] > 0

@@ -252,7 +252,8 @@ def train(
         with torchrun_ranks(launch.device) as ctx, display_of as display:
             result = launch.run(ctx, on_event=display if ctx.is_main else None)
     except Interrupted as stopped:  # only rank 0 gets here: the other ranks leave with its exit code
-        console.print(_stopped_message(stopped, data=data, val=val, out=out, torchrun=ctx.is_distributed))
+        message = _stopped_message(stopped, data=data, val=val, out=out, torchrun=ctx.is_distributed)
+        console.print(message, soft_wrap=True)  # the command on one line, to copy
         raise typer.Exit(stopped.exit_code) from None
     if not ctx.is_main:
         return
