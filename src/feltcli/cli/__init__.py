@@ -107,9 +107,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     if watching:
         signal.signal(signal.SIGINT, on_sigint)
     try:
-        result = command.main(
-            args=list(argv) if argv is not None else None, prog_name="felt", standalone_mode=False
-        )
+        args = list(argv) if argv is not None else sys.argv[1:]
+        # the command line as given, for a command that prints how to go on (``--resume``)
+        result = command.main(args=args, prog_name="felt", standalone_mode=False, obj={"argv": args})
     except FeltError as exc:
         err_console.print(f"[bold red]error:[/bold red] {escape(exc.one_line())}")
         sys.exit(USER_ERROR_EXIT_CODE)

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import shlex
+from collections.abc import Callable
+from contextlib import nullcontext
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import TaskID, TextColumn
 from rich.table import Table
 
@@ -18,6 +22,7 @@ from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
     from feltcli.augment.run import AugmentProgress, AugmentReport
+    from feltcli.train.signals import Interrupted, StopRequest
 
 console = Console(stderr=True, highlight=False)
 
@@ -29,6 +34,7 @@ def _choice(value: str, choices: tuple[str, ...], option: str) -> str:
 
 
 def augment(
+    context: typer.Context,
     store: Path = typer.Argument(
         ...,
         help="Replay buffer (.zarr folder or .zarr.zip) or LeRobot v3.0 dataset folder to augment.",
@@ -126,11 +132,15 @@ def augment(
 
     A .zarr.zip store needs --output (a copy of the store gets the new key).
     --resume continues after Ctrl-C or a crash; under torchrun each process writes its own rows.
+    Ctrl-C, SIGTERM or SIGUSR1 stop after the batch in progress, the key kept: exit code 130,
+    143 or 138 (128 + the signal), and the --resume command is printed.
 
     [bold]Example:[/bold] felt augment vision_only.zarr --mode latent
     """
     from feltcli.augment.run import AugmentConfig, augment_store
+    from feltcli.base import distributed
     from feltcli.model.inference import PRECISIONS, resolve_device
+    from feltcli.train.signals import Interrupted, StopRequest
 
     device = str(resolve_device(device))  # before the ranks join: torchrun needs the device
     config = AugmentConfig(
@@ -152,21 +162,54 @@ def augment(
         threads=threads,
     )
     bars = _ProgressBars(f"{config.mode} → {config.output_key}", quiet=quiet)
+    # one process: SIGTERM, SIGUSR1 and Ctrl-C end the run after the batch in progress (under
+    # torchrun a signal stops every rank at once, as Ctrl-C does, resumable as after a crash)
+    one_process = not distributed.context_from_env().is_distributed
+    stopped: Interrupted | None = None
     try:
-        with torchrun_ranks(device) as ctx:
+        with StopRequest() if one_process else nullcontext() as stop, torchrun_ranks(device) as ctx:
+            progress = _StopAfterBatch(bars, stop) if stop is not None else bars
             report = augment_store(
                 store,
                 config,
                 checkpoint=checkpoint,
                 runs_dir=runs_dir,
-                progress=bars if ctx.is_main else None,  # one progress bar: rank 0's, for all ranks
+                progress=progress if ctx.is_main else None,  # one progress bar: rank 0's, for all ranks
                 dist=ctx,
                 json_report=json_report,
             )
+    except Interrupted as exc:
+        stopped = exc
     finally:
         bars.stop()
+    if stopped is not None:
+        console.print(_stopped_message(stopped, context.obj), soft_wrap=True)
+        raise typer.Exit(stopped.exit_code)
     if ctx.is_main:
         _print_summary(report, json_report)
+
+
+class _StopAfterBatch:
+    """The progress callback that ends the run after the batch in progress once a stop signal came:
+    the pipeline then writes the finished rows (whole chunks) and the key stays resumable."""
+
+    def __init__(self, draw: Callable[[AugmentProgress], None], stop: StopRequest):
+        self._draw, self._stop = draw, stop
+
+    def __call__(self, event: AugmentProgress) -> None:
+        self._draw(event)
+        if event.phase == "infer" and event.done < event.total:
+            self._stop.check(resumable=True)
+
+
+def _stopped_message(stopped: Interrupted, obj: Any) -> str:
+    """Why the run stopped, what it kept, and the command that goes on."""
+    argv = list(obj["argv"]) if isinstance(obj, dict) and "argv" in obj else ["augment", "..."]
+    if "--resume" not in argv:
+        argv.append("--resume")
+    command = escape(shlex.join(["felt", *argv]))
+    how = f"[bold yellow]stopped[/bold yellow] by {stopped.signal_name}"
+    return f"{how} after a batch, its rows written (the key is resumable); continue with:\n  {command}"
 
 
 class _ProgressBars:
