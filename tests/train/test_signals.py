@@ -250,8 +250,8 @@ def test_felt_train_stopped_before_its_first_step_says_start_again_and_the_same_
         time.sleep(0.005)
     process.send_signal(signal.SIGTERM)
     _, err = process.communicate(timeout=90)
-    if process.returncode == 0:
-        pytest.skip("the one step ended before the signal came")  # a machine far faster than a test's
+    if process.returncode == 0 or "last.pt saved" in err:  # a machine far faster than a test's
+        pytest.skip("the run reached its step before the signal came")
     assert process.returncode == 143, err[-3000:]
     assert "Traceback" not in err and "Task was destroyed" not in err
     assert "start again with the same command" in err and not run.exists()

@@ -132,8 +132,9 @@ def augment(
 
     A .zarr.zip store needs --output (a copy of the store gets the new key).
     --resume continues after Ctrl-C or a crash; under torchrun each process writes its own rows.
-    Ctrl-C, SIGTERM or SIGUSR1 stop after the batch in progress, the key kept: exit code 130,
-    143 or 138 (128 + the signal), and the --resume command is printed.
+
+    Ctrl-C, SIGTERM or SIGUSR1 stop after the batch in progress with exit code 130, 143 or 138
+    (128 + the signal) and print the command that resumes the key.
 
     [bold]Example:[/bold] felt augment vision_only.zarr --mode latent
     """

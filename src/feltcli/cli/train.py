@@ -218,8 +218,9 @@ def train(
 
     The paper's protocol: --preset paper --encoder-weights dinov2_vitb14_pretrain.pth (on a GPU).
     --resume continues an interrupted run exactly; torchrun -m feltcli train runs data-parallel.
-    Ctrl-C, SIGTERM or SIGUSR1 finish the step, save last.pt and stop; the exit code says the run is
-    unfinished: 130 (Ctrl-C), 143 (SIGTERM), 138 (SIGUSR1); 0 done, 2 an error.
+
+    Ctrl-C, SIGTERM or SIGUSR1 finish the step, save last.pt and stop with exit code 130, 143 or
+    138 (128 + the signal: the run is unfinished); 0 is done, 2 an error.
 
     [bold]Example:[/bold] felt train data.zarr --out runs/tiny
     """
