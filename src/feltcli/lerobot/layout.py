@@ -43,6 +43,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from feltcli.base import atomic_file
+from feltcli.base.contained_paths import check_no_escaping_links, check_writable
 from feltcli.base.errors import InputError
 from feltcli.lerobot.arrow import from_arrow, row_shape
 from feltcli.lerobot.paths import (  # noqa: F401  (the layout's names, here with the rest of it)
@@ -56,6 +57,7 @@ from feltcli.lerobot.paths import (  # noqa: F401  (the layout's names, here wit
     STATS_PATH,
     TASKS_PATH,
     VIDEO_PATH,
+    dataset_file,
 )
 
 DEFAULT_CHUNK_SIZE = 1000
@@ -266,7 +268,11 @@ class LeRobotDir:
                 )
             )
         tasks = read_tasks(root / TASKS_PATH) if (root / TASKS_PATH).is_file() else []
-        return cls(root, info, episodes, tasks)
+        dataset = cls(root, info, episodes, tasks)
+        for episode in episodes:  # every file the metadata names is checked before anything is read
+            for key, span in episode.videos.items():
+                dataset.video_path(key, span)
+        return dataset
 
     # ------------------------------------------------------------------ metadata
     @property
@@ -298,20 +304,43 @@ class LeRobotDir:
         return json.loads(path.read_text()) if path.is_file() else None
 
     def episodes_tables(self) -> list[tuple[Path, pa.Table]]:
-        """Every ``meta/episodes`` file with its full table (stats columns included)."""
+        """Every ``meta/episodes`` file with its full table (stats columns included), for a writer
+        that rewrites them: refused when the dataset holds a symlink out of it
+        (:meth:`check_rewritable`)."""
+        self.check_rewritable()
         return [(p, pq.read_table(p)) for p in sorted((self.root / EPISODES_DIR).glob("*/*.parquet"))]
 
     def data_path(self, chunk: int, file: int) -> Path:
-        return self.root / self.info["data_path"].format(chunk_index=chunk, file_index=file)
+        """The data file ``(chunk, file)``; refused when ``data_path`` leads outside the dataset."""
+        return dataset_file(
+            self.root, self.info["data_path"], what="data_path", chunk_index=chunk, file_index=file
+        )
 
     def video_path(self, key: str, span: VideoSpan) -> Path:
-        return self.root / self.info["video_path"].format(
-            video_key=key, chunk_index=span.chunk_index, file_index=span.file_index
+        """A camera's video file; refused when ``video_path`` (or the camera's name) leads outside."""
+        return dataset_file(
+            self.root,
+            self.info.get("video_path"),
+            what="video_path",
+            video_key=key,
+            chunk_index=span.chunk_index,
+            file_index=span.file_index,
         )
 
     def data_files(self) -> list[tuple[Path, int, int]]:
-        """``(path, first index, end index)`` of every data file, in index order."""
+        """``(path, first index, end index)`` of every data file, in index order, for a writer that
+        rewrites them (``felt augment``): refused when the dataset holds a symlink out of it
+        (:meth:`check_rewritable`). Reading goes through :meth:`read`, which follows links."""
+        self.check_rewritable()
         return list(self._files)
+
+    def check_rewritable(self) -> None:
+        """Refuse to rewrite a dataset holding a symlink that leads outside it (a data file, a video,
+        a folder): a rewrite would write through it, or hard-link a file that is not the dataset's
+        into the new one. Reading such a dataset is fine (the links are the user's)."""
+        for path, _, _ in self._files:
+            check_writable(self.root, path, what="data file")
+        check_no_escaping_links(self.root, what="file")
 
     def _data_files(self) -> list[tuple[Path, int, int]]:
         spans: dict[tuple[int, int], list[int]] = {}

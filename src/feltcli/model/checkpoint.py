@@ -31,6 +31,7 @@ from typing import Any
 
 import torch
 
+from feltcli.base.contained_paths import contained
 from feltcli.base.errors import CheckpointError, ConfigError
 from feltcli.model.encoder import EncoderConfig
 from feltcli.model.generator import FeltModel, GeneratorConfig, TactileDecoder
@@ -224,7 +225,10 @@ def latest_run(runs_dir: str | os.PathLike[str]) -> Path:
     if link.is_symlink() or link.is_dir():
         target = link.resolve()
     elif link.is_file():
-        target = (link.parent / link.read_text().strip()).resolve()
+        # felt train writes the run's name; a pointer leading out of the runs folder is not its
+        target = contained(
+            link.parent, link.read_text().strip(), what="latest", within="the runs folder"
+        ).resolve()
     else:
         raise CheckpointError(
             "no latest run", path=link, hint="train one with `felt train DATA --out runs/NAME`"

@@ -43,6 +43,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file as load_safetensors
 from torch import Tensor, nn
 
+from feltcli.base.contained_paths import contained
 from feltcli.base.errors import CheckpointError, ConfigError, InputError
 from feltcli.base.settings import field_names, reject_unknown
 
@@ -563,7 +564,10 @@ def _read_hf_folder(folder: Path, config: EncoderConfig) -> dict[str, Tensor]:
             weight_map = json.loads(index_path.read_text())["weight_map"]
         except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
             raise CheckpointError(f"cannot read the shard index: {exc}", path=index_path) from None
-        shard_paths = [folder / name for name in sorted(set(weight_map.values()))]
+        what, within = "model.safetensors.index.json weight_map", "the model folder"
+        shard_paths = [
+            contained(folder, name, what=what, within=within) for name in sorted(set(weight_map.values()))
+        ]
     else:
         hint = "only safetensors weights are read" if (folder / "pytorch_model.bin").exists() else None
         raise CheckpointError("model.safetensors is missing", path=folder, hint=hint)

@@ -23,6 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from feltcli.base.contained_paths import contained
 from feltcli.base.defaults import PAD_SHAPE
 from feltcli.base.errors import InputError
 from feltcli.base.settings import reject_unknown
@@ -191,6 +192,14 @@ def read_meta(path: Path) -> EpisodeMeta:
     mask = data.get("mask")
     if mask is not None and not isinstance(mask, str):
         raise InputError(f"mask must be a file name, got {mask!r}", path=path)
+    if mask is not None:  # the episode's own file: metadata names nothing outside its folder
+        contained(
+            path.parent,
+            mask,
+            what="meta.json mask",
+            within="the episode folder",
+            hint="a mask meta.json names lies in its episode folder; one mask for all episodes: --mask FILE",
+        )
     clock = data.get("clock")
     if clock is not None and clock not in META_CLOCKS:
         raise InputError(f"clock must be one of {', '.join(META_CLOCKS)}, got {clock!r}", path=path)
