@@ -245,3 +245,19 @@ def test_mask_is_a_keep_map_of_the_frame_size(tmp_path: Path) -> None:
     (tmp_path / "bad.png").write_bytes(b"not a png")
     with pytest.raises(InputError, match="not a readable image"):
         read_mask(tmp_path / "bad.png", (8, 6))
+
+
+@pytest.mark.parametrize("mask", ["../../etc/x.png", "../mask.png", "/etc/x.png", "masks/../../x.png"])
+def test_a_meta_json_mask_outside_the_episode_folder_is_refused_by_name(tmp_path: Path, mask: str) -> None:
+    path = tmp_path / "meta.json"
+    path.write_text(json.dumps({"mask": mask}))
+    with pytest.raises(InputError) as info:
+        read_meta(path)
+    assert info.value.problem == f"meta.json mask leads outside the episode folder: {mask!r}"
+    assert info.value.path == str(tmp_path) and "--mask FILE" in str(info.value)
+
+
+def test_a_meta_json_mask_in_a_subfolder_of_the_episode_is_its_own(tmp_path: Path) -> None:
+    path = tmp_path / "meta.json"
+    path.write_text(json.dumps({"mask": "masks/../masks/m.png"}))
+    assert read_meta(path).mask == "masks/../masks/m.png"

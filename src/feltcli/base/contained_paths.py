@@ -75,10 +75,10 @@ def escaping_links(root: str | os.PathLike[str]) -> Iterator[tuple[Path, Path]]:
                     yield path, target
 
 
-def check_no_escaping_links(root: str | os.PathLike[str], *, what: str, within: str = "the dataset") -> None:
+def check_no_escaping_links(root: str | os.PathLike[str], *, within: str = "the dataset") -> None:
     """Refuse to rewrite ``root`` when any symlink in it leads outside (the first one is named)."""
-    for link, _ in escaping_links(root):
-        check_writable(root, link, what=what, within=within)
+    for link, target in escaping_links(root):
+        check_writable(root, link, what="folder" if target.is_dir() else "file", within=within)
 
 
 __all__ = ["check_no_escaping_links", "check_writable", "contained", "escaping_links", "leads_outside"]

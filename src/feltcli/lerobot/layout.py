@@ -340,7 +340,7 @@ class LeRobotDir:
         into the new one. Reading such a dataset is fine (the links are the user's)."""
         for path, _, _ in self._files:
             check_writable(self.root, path, what="data file")
-        check_no_escaping_links(self.root, what="file")
+        check_no_escaping_links(self.root)
 
     def _data_files(self) -> list[tuple[Path, int, int]]:
         spans: dict[tuple[int, int], list[int]] = {}
