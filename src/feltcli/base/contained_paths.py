@@ -11,7 +11,7 @@ save space, and reading one changes nothing.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from feltcli.base.errors import InputError
@@ -81,4 +81,23 @@ def check_no_escaping_links(root: str | os.PathLike[str], *, within: str = "the 
         check_writable(root, link, what="folder" if target.is_dir() else "file", within=within)
 
 
-__all__ = ["check_no_escaping_links", "check_writable", "contained", "escaping_links", "leads_outside"]
+def check_folders_writable(
+    root: str | os.PathLike[str], folders: Iterable[str], *, within: str = "the store"
+) -> None:
+    """Refuse to write into ``root`` when one of its ``folders`` (relative names; the ones a writer
+    creates files in) is a symlink leading outside it. Cheaper than :func:`escaping_links` for a
+    store of a million chunk files, whose chunk writes replace a file rather than write through it."""
+    for name in folders:
+        path = Path(root) / name
+        if path.is_symlink():
+            check_writable(root, path, what="folder", within=within)
+
+
+__all__ = [
+    "check_folders_writable",
+    "check_no_escaping_links",
+    "check_writable",
+    "contained",
+    "escaping_links",
+    "leads_outside",
+]

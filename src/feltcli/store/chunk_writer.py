@@ -26,6 +26,7 @@ its raw size, and the writer only stores the bytes.
 from __future__ import annotations
 
 import asyncio
+import errno
 import itertools
 import json
 import os
@@ -43,6 +44,7 @@ from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 
 from feltcli.base.cores import usable_cores
+from feltcli.base.errors import StoreError
 
 
 def writes_whole_chunks(array: zarr.Array) -> bool:
@@ -300,12 +302,25 @@ def write_chunk(array: zarr.Array, chunk_index: int, rows: np.ndarray) -> None:
 _TEMPORARY_COUNTER = itertools.count()
 
 
+def _open_in_place(path: str | Path) -> int:
+    """A chunk file opened to be written in place; a symlink there (a store is untrusted input) is
+    refused rather than written through to the file it points at."""
+    try:
+        return os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644)
+    except OSError as exc:
+        if exc.errno != errno.ELOOP:
+            raise
+        raise StoreError(
+            "is a symlink where felt writes a chunk; felt does not write through it", path=path
+        ) from None
+
+
 def _copy_file(source: str, target: str) -> int:
     """Copy a chunk file with ``copy_file_range`` (in the kernel: cheaper than reading and writing it
     from Python); in place, like the writes past the shape."""
     fd_in = os.open(source, os.O_RDONLY)
     try:
-        fd_out = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        fd_out = _open_in_place(target)
         try:
             size = left = os.fstat(fd_in).st_size
             while left > 0:
@@ -331,7 +346,7 @@ def _write_file(path: Path, data: bytes, *, atomic: bool = True) -> int:
     pattern, so :func:`feltcli.store.replay_buffer` removes leftovers of a killed write), or in place for
     a chunk no reader can see yet (one rename less per file, a good part of a chunk copy's cost)."""
     if not atomic:
-        with open(path, "wb") as f:
+        with open(_open_in_place(path), "wb") as f:
             f.write(data)
         return len(data)
     unique = f"{os.getpid():08x}{threading.get_ident() & 0xFFFFFFFFFFFF:012x}{next(_TEMPORARY_COUNTER):012x}"

@@ -60,6 +60,7 @@ from typing import Any, Literal
 import numpy as np
 import zarr
 
+from feltcli.base.contained_paths import check_folders_writable
 from feltcli.base.errors import StoreError
 from feltcli.base.outputs import check_replaceable, remove_ours, replace_path
 from feltcli.store import array_rows, journal, key_staging
@@ -223,6 +224,8 @@ class ReplayBuffer:
             raise StoreError("no such store", path=target)
         if mode not in ("r", "a"):
             raise StoreError(f"unknown mode {mode!r}", path=target, hint="use 'r' or 'a'")
+        if mode == "a" and target.is_dir():  # before anything in it is touched
+            _check_writable_folders(target)
         root, folder = open_root(target, mode)
         image_codec = str(root.attrs.get("feltcli_image_codec", "jpegxl"))
         return cls(
@@ -801,6 +804,19 @@ class ReplayBuffer:
         """Move the complete staged key into ``data/``; a key it replaces is moved out first."""
         assert self._folder is not None
         publish_staged_key(self._folder, key)
+
+
+def _check_writable_folders(folder: Path) -> None:
+    """A store opened for writing whose groups or arrays are symlinks out of it is refused: felt's
+    writes would land in a folder that is not the store's (reading through them is fine)."""
+    groups = ["data", "meta", STAGING_GROUP]
+    arrays = [
+        f"{group}/{entry.name}"
+        for group in groups
+        if (folder / group).is_dir()
+        for entry in os.scandir(folder / group)
+    ]
+    check_folders_writable(folder, [*groups, *arrays], within="the store")
 
 
 __all__ = [  # with the names the store's other modules define, re-exported from here
