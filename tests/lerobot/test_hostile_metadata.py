@@ -8,6 +8,7 @@ import hashlib
 import json
 import re
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ CAMERA = "observation.images.camera0"
 DATA = "data/chunk-000/file-000.parquet"
 VIDEO = f"videos/{CAMERA}/chunk-000/file-000.mp4"
 TACTILE = "observation.tactile.camera0"
+LATENT = "observation.tactile.camera0_latent"
 LENGTHS = [6, 5]
 
 
@@ -175,4 +177,11 @@ def test_augment_refuses_to_rewrite_a_dataset_through_a_symlink_that_leads_outsi
     assert hashlib.sha256(outside.read_bytes()).hexdigest() == before
     assert (dataset / own).is_symlink() and (dataset / own).resolve() == outside.resolve()
     assert not (tmp_path / "out").exists()
-    assert "observation.tactile.camera0_latent" not in LeRobotDir.open(dataset).features
+    assert LATENT not in LeRobotDir.open(dataset).features
+    # the way out the refusal names: a copy in place of the link, then --resume finishes the run
+    (dataset / own).unlink()
+    shutil.copy2(outside, dataset / own)
+    augment_store(dataset, replace(config, resume=True), checkpoint=checkpoint)
+    published = LeRobotDir.open(tmp_path / "out" if output else dataset)
+    assert published.features[LATENT]["shape"] == [2, 12, 32, MICRO_GENERATOR.readout_channels]
+    assert hashlib.sha256(outside.read_bytes()).hexdigest() == before
