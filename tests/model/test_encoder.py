@@ -401,6 +401,7 @@ SMALL_CONV = EncoderConfig(
     architecture="conv", img_size=32, patch_size=4, embed_dim=8, conv_widths=(4, 8), conv_stem=2
 )
 
+
 def test_tiny_conv_config_gives_8x8_tokens_of_width_128_and_round_trips():
     c = EncoderConfig.tiny_conv()
     assert (c.architecture, c.img_size, c.patch_size, c.conv_stem) == ("conv", 128, 16, 4)
@@ -455,3 +456,17 @@ def test_conv_encoder_has_no_pretrained_weights():
     config = SMALL_CONV
     with pytest.raises(CheckpointError, match="trained from scratch"):
         build_encoder(config, Path("dinov2_vitb14_pretrain.pth"))
+
+
+def test_a_shard_index_naming_a_file_outside_the_model_folder_is_refused(hf_model, tmp_path):
+    folder = tmp_path / "dinov2-small"
+    hf_model.save_pretrained(folder)
+    (folder / "model.safetensors").rename(tmp_path / "elsewhere.safetensors")
+    index = {"weight_map": {"embeddings.cls_token": "../elsewhere.safetensors"}}
+    (folder / "model.safetensors.index.json").write_text(json.dumps(index))
+    refusal = (
+        "model.safetensors.index.json weight_map leads outside the model folder: '../elsewhere.safetensors'"
+    )
+    with pytest.raises(InputError) as info:
+        build_encoder(small_config(), folder)
+    assert info.value.problem == refusal and info.value.path == str(folder)
