@@ -256,6 +256,18 @@ EPISODE_CASES: list[tuple[str, Callable[[Path], None], str, str]] = [
         "meta.json",
         "must be a finite number",
     ),
+    (
+        "meta_mask_climbs_out",
+        lambda e: edit_json(e / "meta.json", lambda d: d.update(mask="../../etc/x.png")),
+        "",
+        "meta.json mask leads outside the episode folder: '../../etc/x.png'",
+    ),
+    (
+        "meta_mask_absolute",
+        lambda e: edit_json(e / "meta.json", lambda d: d.update(mask="/etc/x.png")),
+        "",
+        "meta.json mask leads outside the episode folder: '/etc/x.png'",
+    ),
 ]
 # Unusual but valid: kept, and where the frames are the same, equal to the good episode.
 KEPT_CASES: dict[str, Callable[[Path], None]] = {
