@@ -9,6 +9,7 @@ that replaces another). A store it replaces stays as it is until then.
 
 from __future__ import annotations
 
+import os
 import shutil
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -17,6 +18,7 @@ from typing import Any, Literal
 
 import zarr
 
+from feltcli.base.contained_paths import check_folders_writable
 from feltcli.base.errors import StoreError
 from feltcli.base.outputs import check_replaceable, remove_ours, replace_path
 from feltcli.store.compressors import IMAGE_CODECS, make_compressor
@@ -31,7 +33,7 @@ from feltcli.store.container import (
     remove_stale_temporaries,
     zip_folder_store,
 )
-from feltcli.store.layout import EPISODE_ENDS, STORE_FORMAT, STORE_FORMAT_ATTR
+from feltcli.store.layout import EPISODE_ENDS, STAGING_GROUP, STORE_FORMAT, STORE_FORMAT_ATTR
 
 Publish = Literal["first_episode", "close"]
 
@@ -86,8 +88,23 @@ def existing_store(target: Path, mode: Literal["r", "a"]) -> StoreRoot:
         raise StoreError("no such store", path=target)
     if mode not in ("r", "a"):
         raise StoreError(f"unknown mode {mode!r}", path=target, hint="use 'r' or 'a'")
+    if mode == "a" and target.is_dir():  # before anything in it is touched
+        check_writable_folders(target)
     root, folder = open_root(target, mode)
     return StoreRoot(root, folder, stored_image_codec(root))
+
+
+def check_writable_folders(folder: Path) -> None:
+    """A store opened for writing whose groups or arrays are symlinks out of it is refused: felt's
+    writes would land in a folder that is not the store's (reading through them is fine)."""
+    groups = ["data", "meta", STAGING_GROUP]
+    arrays = [
+        f"{group}/{entry.name}"
+        for group in groups
+        if (folder / group).is_dir()
+        for entry in os.scandir(folder / group)
+    ]
+    check_folders_writable(folder, [*groups, *arrays], within="the store")
 
 
 def stored_image_codec(root: zarr.Group) -> str:
