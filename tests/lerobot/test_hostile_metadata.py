@@ -112,7 +112,7 @@ def test_every_command_refuses_a_dataset_whose_templates_lead_outside_and_change
     text = " ".join(err.split())
     assert code == 2, err
     if name == "export":  # export takes a replay buffer: refused before anything is read
-        assert f"{dataset}: not a readable Zarr store" in text
+        assert f"{dataset}: is a LeRobot dataset, not a replay buffer" in text
     else:
         assert f"{dataset}: {refusal}" in text
     assert "Traceback" not in err

@@ -188,6 +188,7 @@ class LeRobotTarget:
             )
         if "/" in key:
             raise ConfigError(f"--key {key!r}: LeRobot feature names cannot contain '/'")
+        ds.check_rewritable()  # before any row is generated, not when the new dataset is written
 
     def open(
         self, config: AugmentConfig, progress: ProgressCallback | None
