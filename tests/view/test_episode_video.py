@@ -15,7 +15,10 @@ from feltcli.base.errors import ConfigError, StoreError
 from feltcli.cli import main
 from feltcli.view.episode_video import (
     CURSOR_COLOUR,
+    LEFT_COLOUR,
+    LEGEND_LINE_PX,
     MARGIN_PX,
+    RIGHT_COLOUR,
     EpisodeCanvas,
     EpisodeView,
     LiveCanvas,
@@ -24,7 +27,8 @@ from feltcli.view.episode_video import (
     view_episode,
     write_video,
 )
-from feltcli.view.heatmap import ColourScale, PadLayout, pad_heatmaps, viridis_table
+from feltcli.view.heatmap import COLOUR_BAR_TICKS, ColourScale, PadLayout, pad_heatmaps, viridis_table
+from feltcli.view.lettering import SCREEN_WIDTH_PX
 from feltcli.view.sources import open_source
 from feltcli.view.writers import MARKER, I420Frame, Mp4Writer, is_felt_view_file
 from helpers.content_stores import write_episodes
@@ -205,7 +209,8 @@ def test_contact_sheet_shows_evenly_spaced_frames(store: Path, tmp_path: Path) -
     assert report.contact_sheet_frames == sheet_indices(N, 8) == [0, 5, 10, 15, 20, 25, 30, 35]
     with Image.open(tmp_path / "sheet.png") as image:
         assert image.info["Software"] == MARKER
-        assert image.width == 4 * report.width
+        assert image.width == 4 * _view(store).canvas.width  # four frames across
+        assert (report.width, report.height) == image.size  # the report gives the PNG's size
     assert sheet_indices(3, 8) == [0, 1, 2]
 
 
@@ -241,3 +246,85 @@ def test_cli_view_writes_the_file_and_refuses_an_episode_out_of_range(
     with pytest.raises(SystemExit) as done:
         main(["view", str(store), "--rgb-latency", "0.2", "-q"])
     assert done.value.code == 2
+
+
+def _near(pixels: np.ndarray, colour: tuple[int, int, int], tolerance: int = 0) -> np.ndarray:
+    """Where ``pixels`` (``... × 3``) are ``colour``, within ``tolerance`` per channel."""
+    return (np.abs(pixels.astype(int) - np.asarray(colour)) <= tolerance).all(axis=-1)
+
+
+def test_the_pressure_charts_title_keys_left_and_right_by_their_curves_colours(
+    store: Path, tmp_path: Path
+) -> None:
+    view = _view(store)
+    chart = view.chart
+    title_rows = slice(chart.height // 2, chart.height // 2 + 16)  # the pressure panel's title row
+    title = chart.background[title_rows]
+    left_xs = np.flatnonzero(_near(title, LEFT_COLOUR).any(axis=0))
+    right_xs = np.flatnonzero(_near(title, RIGHT_COLOUR).any(axis=0))
+    assert len(left_xs) >= LEGEND_LINE_PX and len(right_xs) >= LEGEND_LINE_PX  # a line of each colour
+    assert left_xs.max() < right_xs.min()  # "left" before "right", as in the title
+    assert not _near(chart.background[: chart.height // 2], LEFT_COLOUR).any()  # none on the gripper's
+    # in the video too, where the title lies in the chart under the body
+    view_episode(store, tmp_path / "v.mp4", episode=1)
+    frame = _decode(tmp_path / "v.mp4")[0][0]
+    decoded = frame[view.canvas.body_height :][title_rows]
+    assert _near(decoded[:, left_xs], LEFT_COLOUR, 40).any()
+    assert _near(decoded[:, right_xs], RIGHT_COLOUR, 40).any()
+
+
+def test_the_colour_bar_under_the_heat_maps_runs_the_scale_with_its_numbers(store: Path) -> None:
+    view = _view(store, extra_keys=("camera0_tactile_pred",))
+    canvas, table = view.canvas, viridis_table()
+    top = canvas.colour_bar_top
+    assert top == canvas.heatmap_top(1) + canvas.layout.height + 4  # under the last key's strip
+    bar = canvas.base[top + 4, MARGIN_PX : MARGIN_PX + canvas.layout.width]
+    assert bar[0].tolist() == table[0].tolist()  # the scale's low end, left
+    assert bar[-1].tolist() == table[255].tolist()  # its high end, right
+    assert bar[len(bar) // 2].tolist() == table[128].tolist()
+    numbers = canvas.base[top + 12 : top + 26, MARGIN_PX : MARGIN_PX + canvas.layout.width]
+    written = np.flatnonzero((numbers.max(axis=(0, 2)) > 150))
+    assert written.min() < 8 and written.max() > canvas.layout.width - 8  # "0" … "1" at both ends
+    assert len(np.flatnonzero(np.diff(written) > 20)) >= COLOUR_BAR_TICKS - 1  # five numbers apart
+    # drawn once into the picture every frame starts from: the same in every frame
+    rows = _all_rows(view)
+    assert all(
+        np.array_equal(view.frame(i, rows[i])[top : top + 26], canvas.base[top : top + 26]) for i in (0, KNOWN)
+    )
+
+
+def _digit_height(picture: np.ndarray, top: int, bottom: int) -> int:
+    """Rows of bright text in ``picture[top:bottom]``'s first 20 columns after the margin (a "0")."""
+    region = picture[top:bottom, MARGIN_PX : MARGIN_PX + 20].max(axis=(1, 2))
+    lit = np.flatnonzero(region > 150)
+    return int(lit.max() - lit.min() + 1)
+
+
+def test_a_contact_sheets_text_is_scaled_with_the_sheet(store: Path, tmp_path: Path) -> None:
+    out = tmp_path / "sheet.png"
+    view_episode(store, out, episode=0, contact_sheet=True)
+    picture = np.asarray(Image.open(out))
+    assert picture.shape[1] == 2176  # four 544-px frames
+    sheet = EpisodeView(open_source(store, 0), ViewSettings().for_contact_sheet(N))
+    assert sheet.canvas.lettering.size == pytest.approx(2176 / SCREEN_WIDTH_PX)
+    top = sheet.canvas.colour_bar_top + sheet.canvas.lettering.px(8) + sheet.canvas.lettering.px(3)
+    on_sheet = _digit_height(picture, top, sheet.canvas.body_height)
+    video = _view(store).canvas
+    in_video = _digit_height(video.base, video.colour_bar_top + 11, video.body_height)
+    assert on_sheet >= 14  # the colour bar's "0": readable once the sheet is shrunk to 1200 px
+    assert in_video <= 11 and on_sheet / in_video > 1.4
+    # a sheet of one frame is narrower than a screen: the video's size
+    assert ViewSettings(frames=1).for_contact_sheet(N).text_size == 1.0
+
+
+def test_cli_view_gives_the_contact_sheets_own_size(
+    store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "sheet.png"
+    with pytest.raises(SystemExit) as done:
+        main(["view", str(store), "--png", str(out), "-q"])
+    assert done.value.code == 0
+    with Image.open(out) as image:
+        width, height = image.size
+    printed = capsys.readouterr().out
+    assert f"{width}×{height}" in printed and width == 2176

@@ -2,8 +2,9 @@
 
 Each frame, top to bottom: a header (episode, frame, time), the RGB frame, each tactile key as a
 heat-map strip (left | right pad, viridis, one colour scale for the whole episode and every key, so
-a generated key compares with the real one by colour), and a strip chart of the whole episode —
-the gripper width and each pad's total pressure — with a cursor at the current frame
+a generated key compares with the real one by colour), the colour bar of that scale with its
+numbers, and a strip chart of the whole episode — the gripper width and each pad's total pressure,
+keyed by colour — with a cursor at the current frame
 (Touch-in-the-Wild's matcher shows the camera above both pads for the same reason: to see whether
 touch lines up with the fingers closing).
 
@@ -20,7 +21,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,17 +31,19 @@ import numpy as np
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, GRIPPER_KEY, TACTILE_SHAPE
 from feltcli.base.errors import ConfigError
 from feltcli.sync.episode import SyncSettings
-from feltcli.view.heatmap import PAD_COLUMNS, ColourScale, PadLayout, label_pads, paint_pads, put_label
+from feltcli.view.heatmap import PAD_COLUMNS, ColourScale, PadLayout, colour_bar, label_pads, paint_pads
+from feltcli.view.lettering import Lettering, sheet_text_size
 from feltcli.view.sources import EpisodeSource, frame_rate, open_source
 from feltcli.view.writers import H264_THREADS, Box, Mp4Writer, check_output, write_png
 
 MARGIN_PX = 8
-HEADER_PX = 20
+HEADER_PX = 20  # at text size 1, as every length below that holds text
 LEFT_COLOUR = (255, 150, 50)  # left pad's curve in the strip chart (orange)
 RIGHT_COLOUR = (80, 200, 255)  # right pad's (light blue)
 GRIPPER_COLOUR = (235, 235, 235)
 CURSOR_COLOUR = (255, 60, 60)
 CURSOR_PX = 2  # wide enough to survive the video's halved colour resolution
+LEGEND_LINE_PX = 14  # the line before each curve's name in the chart's title
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,7 @@ class ViewSettings:
     sheet_columns: int = 4
     block_rows: int = 64
     x264_threads: int = H264_THREADS  # the MP4 encoder's threads (0: x264's choice)
+    text_size: float = 1.0  # text and its rows, × (a contact sheet: larger, see sheet_text_size)
 
     @property
     def tactile_keys(self) -> tuple[str, ...]:
@@ -70,7 +74,15 @@ class ViewSettings:
             raise ConfigError(f"the cell size must be 2..32 px, got {self.cell_px}")
         if self.frames < 1:
             raise ConfigError(f"--frames must be >= 1, got {self.frames}")
+        if not 0.5 <= self.text_size <= 8:
+            raise ConfigError(f"the text size must be 0.5..8, got {self.text_size}")
         return self
+
+    def for_contact_sheet(self, n_frames: int) -> ViewSettings:
+        """These settings with the text size of a sheet of ``n_frames``' evenly spaced frames."""
+        columns = min(self.sheet_columns, len(sheet_indices(n_frames, self.frames)))
+        tile_width = PadLayout(cell_px=self.cell_px).width + 2 * MARGIN_PX
+        return replace(self, text_size=sheet_text_size(columns * tile_width))
 
 
 @dataclass
@@ -115,41 +127,48 @@ def _tactile_rows(rows: np.ndarray, key: str) -> np.ndarray:
     return rows
 
 
-class StripChart:
-    """Gripper width above, both pads' total pressure below, over the whole episode; the curves
-    are drawn once and each frame gets a copy with its cursor."""
+Curve = tuple[np.ndarray | None, tuple[int, int, int], str]  # values, colour, legend name ("": none)
 
-    def __init__(self, summary: EpisodeSummary, key: str, width: int, height: int):
-        self.width, self.height = width, height
+
+class StripChart:
+    """Gripper width above, both pads' total pressure below, over the whole episode, each panel's
+    title keying its curves' colours; the curves are drawn once and each frame gets a copy with its
+    cursor."""
+
+    def __init__(
+        self, summary: EpisodeSummary, key: str, width: int, height: int, lettering: Lettering = Lettering()
+    ):
+        self.width, self.height, self.lettering = width, height, lettering
         self.n = len(summary.totals[key])
         self.x0, self.x1 = MARGIN_PX, width - MARGIN_PX - CURSOR_PX
         self.background = np.zeros((height, width, 3), dtype=np.uint8)
         half = height // 2
-        self._panel(0, half, [(summary.gripper_mm, GRIPPER_COLOUR)], "gripper width (mm)")
+        self._panel(0, half, [(summary.gripper_mm, GRIPPER_COLOUR, "")], "gripper width (mm)")
         totals = summary.totals[key]
-        curves = [(totals[:, 0], LEFT_COLOUR), (totals[:, 1], RIGHT_COLOUR)]
-        self._panel(half, height, curves, f"total pressure {key}: left, right")
+        curves = [(totals[:, 0], LEFT_COLOUR, "left"), (totals[:, 1], RIGHT_COLOUR, "right")]
+        self._panel(half, height, curves, f"total pressure {key}:")
 
     def x(self, index: int | np.ndarray) -> np.ndarray:
         """The pixel column of frame ``index``."""
         span = max(self.n - 1, 1)
         return np.rint(self.x0 + np.asarray(index) * (self.x1 - 1 - self.x0) / span).astype(np.int32)
 
-    def _panel(
-        self, top: int, bottom: int, curves: list[tuple[np.ndarray | None, tuple[int, int, int]]], title: str
-    ) -> None:
-        plot_top, plot_bottom = top + 16, bottom - 4
+    def _panel(self, top: int, bottom: int, curves: list[Curve], title: str) -> None:
+        text = self.lettering
+        plot_top, plot_bottom, baseline = top + text.px(16), bottom - 4, top + text.px(12)
         cv2.rectangle(self.background, (self.x0, plot_top), (self.x1 - 1, plot_bottom), (60, 60, 60), 1)
-        present = [v for v, _ in curves if v is not None and len(v)]
+        present = [v for v, _, _ in curves if v is not None and len(v)]
         if not present:
-            put_label(self.background, f"{title}: not in this data", self.x0, top + 12)
+            text.put(self.background, f"{title.removesuffix(':')}: not in this data", self.x0, baseline)
             return
         low = min(float(np.nanmin(v)) for v in present)
         high = max(float(np.nanmax(v)) for v in present)
-        put_label(self.background, f"{title}  [{low:.3g} .. {high:.3g}]", self.x0, top + 12)
+        x = text.put(self.background, title, self.x0, baseline)
+        x = self._legend(x, baseline, [(name, colour) for _, colour, name in curves if name])
+        text.put(self.background, f"  [{low:.3g} .. {high:.3g}]", x, baseline)
         span = high - low if high > low else 1.0
         xs = self.x(np.arange(self.n))
-        for values, colour in curves:
+        for values, colour, _ in curves:
             if values is None or not len(values):
                 continue
             level = (np.nan_to_num(values, nan=low) - low) / span
@@ -157,13 +176,25 @@ class StripChart:
             points = np.stack([xs, np.rint(ys).astype(np.int32)], axis=1).reshape(-1, 1, 2)
             cv2.polylines(self.background, [points], False, colour, 1, cv2.LINE_AA)
 
+    def _legend(self, x: int, baseline: int, entries: list[tuple[str, tuple[int, int, int]]]) -> int:
+        """Each curve's name in its colour after a short line of it, from ``x``; returns where it ends."""
+        text = self.lettering
+        for name, colour in entries:
+            left, right, line_y = x + text.px(8), x + text.px(8 + LEGEND_LINE_PX), baseline - text.px(4)
+            self.background[line_y - 1 : line_y + 1, left:right] = colour
+            x = text.put(self.background, name, right + text.px(3), baseline, colour=colour)
+        return x
+
     def with_cursors(self, indices: Sequence[int], *, numbered: bool = False) -> np.ndarray:
         chart = self.background.copy()
+        text = self.lettering
         for k, index in enumerate(indices):
             x = int(self.x(index))
             chart[:, x : x + CURSOR_PX] = CURSOR_COLOUR
             if numbered:
-                put_label(chart, str(k + 1), min(x + 2, self.width - 12), self.height - 6)
+                label = str(k + 1)
+                left = min(x + 2, self.width - text.width(label) - 2)
+                text.put(chart, label, left, self.height - text.px(6))
         return chart
 
 
@@ -179,16 +210,21 @@ class EpisodeCanvas:
         scale: ColourScale,
     ):
         self.name, self.n_frames, self.settings, self.scale = name, n_frames, settings, scale
-        self.layout = PadLayout(cell_px=settings.cell_px)
+        self.lettering = text = Lettering(settings.text_size)
+        self.layout = PadLayout(cell_px=settings.cell_px, label_px=text.px(PadLayout.label_px))
         self.width = self.layout.width + 2 * MARGIN_PX
         self.rgb_size = None if rgb_shape is None else self._fit(rgb_shape)
-        self.rgb_top = HEADER_PX
+        self.rgb_top = text.px(HEADER_PX)
         self.tactile_top = self.rgb_top + (self.rgb_size[1] + MARGIN_PX if self.rgb_size else 0)
-        self.body_height = self.tactile_top + len(settings.tactile_keys) * (self.layout.height + 4)
+        self.colour_bar_top = self.heatmap_top(len(settings.tactile_keys))
+        bar = colour_bar(self.layout.width, scale, text)
+        self.body_height = self.colour_bar_top + len(bar) + 4
         self.body_height += self.body_height % 2
         self.base = np.zeros((self.body_height, self.width, 3), dtype=np.uint8)
         for k, key in enumerate(settings.tactile_keys):  # what never changes is drawn once
-            label_pads(self._strip(self.base, k), self.layout, title=key)
+            label_pads(self._strip(self.base, k), self.layout, title=key, lettering=text)
+        top = self.colour_bar_top
+        self.base[top : top + len(bar), MARGIN_PX : MARGIN_PX + bar.shape[1]] = bar
 
     def _fit(self, rgb_shape: tuple[int, ...]) -> tuple[int, int]:
         """``(width, height)`` of the RGB frame on the canvas: the stored pixels one for one, never
@@ -242,7 +278,7 @@ class EpisodeCanvas:
     def draw_header(self, image: np.ndarray, index: int, time_s: float) -> None:
         """The header text, over what :attr:`base` has in :attr:`header_box` (and never outside it)."""
         text = f"{self.name}   frame {index + 1}/{self.n_frames}   t {time_s:.3f} s"
-        put_label(image[: self.rgb_top], text, MARGIN_PX, 14)
+        self.lettering.put(image[: self.rgb_top], text, MARGIN_PX, self.lettering.px(14))
 
     def draw_rgb(self, image: np.ndarray, rgb: np.ndarray | None) -> None:
         """The RGB frame, all of :attr:`rgb_box`."""
@@ -304,8 +340,14 @@ class EpisodeView:
         first = next(source.blocks([self.rgb_key], 1)) if self.rgb_key else None
         rgb_shape = None if first is None else tuple(first[self.rgb_key].shape[1:])
         self.canvas = EpisodeCanvas(source.name, source.n_frames, rgb_shape, settings, self.scale)
-        self.chart = StripChart(self.summary, settings.tactile_key, self.canvas.width, settings.chart_px)
+        self.chart = self.strip_chart(self.canvas.width)
         self.base = np.concatenate([self.canvas.base, self.chart.background], axis=0)
+
+    def strip_chart(self, width: int) -> StripChart:
+        """The episode's strip chart, ``width`` pixels wide, lettered as the canvas."""
+        text = self.canvas.lettering
+        height = text.px(self.settings.chart_px)
+        return StripChart(self.summary, self.settings.tactile_key, width, height, text)
 
     @property
     def read_keys(self) -> list[str]:
@@ -416,18 +458,24 @@ def sheet_indices(n_frames: int, count: int) -> list[int]:
     return sorted({int(i) for i in np.rint(np.linspace(0, n_frames - 1, min(count, n_frames)))})
 
 
-def write_contact_sheet(view: EpisodeView, out: Path, progress: ViewProgress | None = None) -> list[int]:
+def draw_contact_sheet(
+    view: EpisodeView, progress: ViewProgress | None = None
+) -> tuple[np.ndarray, list[int]]:
     """``settings.frames`` evenly spaced frames in a grid, one strip chart under all of them with a
-    numbered cursor per frame; returns the frame indices shown."""
+    numbered cursor per frame: the picture and the frame indices shown. Its text is as large as the
+    view's settings say (:meth:`ViewSettings.for_contact_sheet`: readable once shrunk to a screen)."""
     chosen = sheet_indices(view.source.n_frames, view.settings.frames)
     wanted = set(chosen)
     tiles: dict[int, np.ndarray] = {}
+    text = view.canvas.lettering
     index = 0
     for block in view.source.blocks(view.read_keys, view.settings.block_rows):
         for k in range(len(next(iter(block.values())))):
             if index in wanted:
                 tiles[index] = view.canvas.body(index, view.time_s(index), _rows_of(block, k))
-                put_label(tiles[index], str(chosen.index(index) + 1), view.canvas.width - 20, 14, scale=0.5)
+                label = str(chosen.index(index) + 1)
+                x = view.canvas.width - MARGIN_PX - text.width(label, scale=1.25)
+                text.put(tiles[index], label, x, text.px(15), scale=1.25)
                 if progress:
                     progress(len(tiles), len(chosen))
             index += 1
@@ -440,8 +488,14 @@ def write_contact_sheet(view: EpisodeView, out: Path, progress: ViewProgress | N
         np.concatenate([tiles.get(i, blank) for i in padded[r : r + columns]], axis=1)
         for r in range(0, len(padded), columns)
     ]
-    chart = StripChart(view.summary, view.settings.tactile_key, rows[0].shape[1], view.settings.chart_px)
-    write_png(out, np.concatenate([*rows, chart.with_cursors(chosen, numbered=True)], axis=0))
+    chart = view.strip_chart(rows[0].shape[1])
+    return np.concatenate([*rows, chart.with_cursors(chosen, numbered=True)], axis=0), chosen
+
+
+def write_contact_sheet(view: EpisodeView, out: Path, progress: ViewProgress | None = None) -> list[int]:
+    """:func:`draw_contact_sheet` into the PNG ``out``; returns the frame indices shown."""
+    picture, chosen = draw_contact_sheet(view, progress)
+    write_png(out, picture)
     return chosen
 
 
@@ -464,10 +518,12 @@ def view_episode(
     check_output(out, overwrite=overwrite)
     source = open_source(data, episode, settings=sync_settings)
     try:
-        view = EpisodeView(source, settings)
+        view = EpisodeView(source, settings.for_contact_sheet(source.n_frames) if contact_sheet else settings)
         if contact_sheet:
-            chosen = write_contact_sheet(view, out, progress)
+            picture, chosen = draw_contact_sheet(view, progress)
+            write_png(out, picture)
             report = view.report(out, str(data), len(chosen))
+            report.height, report.width = picture.shape[:2]  # the sheet's, not one frame's
             report.contact_sheet_frames = chosen
         else:
             report = view.report(out, str(data), write_video(view, out, progress))
@@ -485,6 +541,7 @@ __all__ = [
     "StripChart",
     "ViewReport",
     "ViewSettings",
+    "draw_contact_sheet",
     "sheet_indices",
     "view_episode",
     "write_contact_sheet",

@@ -1,5 +1,5 @@
 """Tactile frames as pictures: viridis heat maps with one fixed colour scale, cells upsampled without
-smoothing, the two pads side by side and labelled (left | right).
+smoothing, the two pads side by side and labelled (left | right), and the colour bar that keys them.
 
 Pure numpy / OpenCV: a ``(12, 64)`` frame in, an RGB ``uint8`` picture out. The colour map is
 OpenCV's viridis (the same 256 colours as matplotlib's), read once into a table.
@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from feltcli.base.defaults import TACTILE_SHAPE
+from feltcli.view.lettering import Lettering
 
 PAD_COLUMNS = TACTILE_SHAPE[1] // 2
 """Cells across one pad: the tactile image is two 12×32 FlexiTac pads side by side, left | right."""
@@ -83,16 +84,14 @@ class PadLayout:
         return self.label_px, left, self.height, left + self.pad_width
 
 
-def put_label(image: np.ndarray, text: str, x: int, y: int, *, scale: float = 0.4) -> None:
-    """White text with its baseline at ``y`` (in place)."""
-    cv2.putText(image, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (235, 235, 235), 1, cv2.LINE_AA)
-
-
-def label_pads(strip: np.ndarray, layout: PadLayout, *, title: str = "") -> None:
+def label_pads(
+    strip: np.ndarray, layout: PadLayout, *, title: str = "", lettering: Lettering = Lettering()
+) -> None:
     """Write ``title`` and the pad names in a strip's label row (in place)."""
+    baseline = layout.label_px - lettering.px(4)
     for pad, name in enumerate(PAD_NAMES):
         _, left, _, _ = layout.pad_box(pad)
-        put_label(strip, f"{title}  {name}" if title and pad == 0 else name, left + 2, layout.label_px - 4)
+        lettering.put(strip, f"{title}  {name}" if title and pad == 0 else name, left + 2, baseline)
 
 
 def paint_pads(strip: np.ndarray, frame: np.ndarray, scale: ColourScale, layout: PadLayout) -> None:
@@ -118,10 +117,33 @@ def pad_heatmaps(
     return strip
 
 
+COLOUR_BAR_TICKS = 5
+"""Numbers under the colour bar: its low end, its high end and the quarters between."""
+
+
+def colour_bar(width: int, scale: ColourScale, lettering: Lettering = Lettering()) -> np.ndarray:
+    """The heat maps' key: viridis from ``scale.low`` (left) to ``scale.high`` (right), ``width``
+    pixels wide, with the values at :data:`COLOUR_BAR_TICKS` even steps written under it."""
+    bar_px, tick_px = lettering.px(8), lettering.px(3)
+    image = np.zeros((bar_px + lettering.px(18), width, 3), dtype=np.uint8)
+    levels = np.rint(np.linspace(0, 255, width)).astype(np.uint8)
+    image[:bar_px] = viridis_table()[levels]
+    baseline = bar_px + lettering.px(15)
+    for k in range(COLOUR_BAR_TICKS):
+        x = round(k * (width - 1) / (COLOUR_BAR_TICKS - 1))
+        image[bar_px : bar_px + tick_px, x] = (235, 235, 235)
+        text = f"{scale.low + k * (scale.high - scale.low) / (COLOUR_BAR_TICKS - 1):.3g}"
+        text_width = lettering.width(text)
+        lettering.put(image, text, min(max(x - text_width // 2, 0), width - text_width), baseline)
+    return image
+
+
 __all__ = [
+    "COLOUR_BAR_TICKS",
     "PAD_NAMES",
     "ColourScale",
     "PadLayout",
+    "colour_bar",
     "label_pads",
     "paint_pads",
     "pad_heatmaps",
