@@ -125,3 +125,37 @@ def test_felt_metrics_report_flag_writes_the_report(
     assert {p.name for p in out.iterdir()} == {
         "index.html", "samples.png", "sweep.png", "per_episode.png", "felt_report.json"
     }
+
+
+def test_events_are_drawn_dark_over_the_light_contact_frames_as_the_legend_says() -> None:
+    """GT left: a 6-frame run (an event at min_contact 3) and a lone frame (contact, no event)."""
+    from types import SimpleNamespace
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import to_rgb
+
+    from feltcli.eval.report import EVENT_COLOURS, events_figure
+
+    times = np.arange(40) / 10.0
+    gt = np.zeros((40, 2), bool)
+    gt[5:11, 0] = True  # 0.5 .. 1.1 s: an event
+    gt[30, 0] = True  # 3.0 s: one frame
+    timeline = SimpleNamespace(episode_timeline=lambda index: (times, gt, np.zeros((40, 2), bool)))
+    report = SimpleNamespace(events=timeline, per_episode=[SimpleNamespace(name="ep")])
+    fig = events_figure(report, [0], min_contact=3, join_gap=1)  # type: ignore[arg-type]
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    pixels = np.asarray(canvas.buffer_rgba())[..., :3].astype(float) / 255
+    ax = fig.axes[0]
+
+    def colour_at(t: float, lane_y: float) -> np.ndarray:
+        x, y = ax.transData.transform((t, lane_y))
+        return pixels[int(round(pixels.shape[0] - y)), int(round(x))]
+
+    light, dark = (np.array(to_rgb(c)) for c in EVENT_COLOURS["gt"])
+    assert np.abs(colour_at(0.8, 3) - dark).max() < 0.02  # the event: dark (GT left is the top lane)
+    assert np.abs(colour_at(3.05, 3) - light).max() < 0.02  # the lone frame: light
+    assert dark.mean() < light.mean() - 0.3  # and dark is visibly darker
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "GT contact frame" in labels and "GT event (≥ 3 frames, gaps ≤ 1 closed)" in labels
+    assert "light: contact frames, dark: contact events" in fig.get_suptitle()

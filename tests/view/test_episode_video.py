@@ -283,14 +283,14 @@ def test_the_colour_bar_under_the_heat_maps_runs_the_scale_with_its_numbers(stor
     assert bar[-1].tolist() == table[255].tolist()  # its high end, right
     assert bar[len(bar) // 2].tolist() == table[128].tolist()
     numbers = canvas.base[top + 12 : top + 26, MARGIN_PX : MARGIN_PX + canvas.layout.width]
-    written = np.flatnonzero((numbers.max(axis=(0, 2)) > 150))
+    written = np.flatnonzero(numbers.max(axis=(0, 2)) > 150)
     assert written.min() < 8 and written.max() > canvas.layout.width - 8  # "0" … "1" at both ends
     assert len(np.flatnonzero(np.diff(written) > 20)) >= COLOUR_BAR_TICKS - 1  # five numbers apart
     # drawn once into the picture every frame starts from: the same in every frame
     rows = _all_rows(view)
-    assert all(
-        np.array_equal(view.frame(i, rows[i])[top : top + 26], canvas.base[top : top + 26]) for i in (0, KNOWN)
-    )
+    for index in (0, KNOWN):
+        picture = view.frame(index, rows[index])
+        np.testing.assert_array_equal(picture[top : top + 26], canvas.base[top : top + 26])
 
 
 def _digit_height(picture: np.ndarray, top: int, bottom: int) -> int:

@@ -8,7 +8,7 @@
   bootstrap band, like the supplement's threshold-sensitivity figure (``fig:supp_frame_acc_sweep``).
 - ``per_episode.png``: one bar chart per metric, one bar per episode, the pooled value as a line.
 - ``events.png``: for the sampled frames' episodes, contact over time of the left and right pad,
-  ground truth above prediction (light: contact frames, dark: contact events).
+  ground truth above prediction (light: contact frames, dark: contact events; a legend says so).
 
 Plots use matplotlib's object API (``Figure`` + Agg canvas), never ``pyplot``, so it runs headless
 and leaves no global state. The report is written to ``DIR.partial`` and renamed into place.
@@ -27,6 +27,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.image import AxesImage
+from matplotlib.patches import Patch
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY
 from feltcli.base.outputs import REPORT_MARKER, check_replaceable, is_felt_report, remove_ours, replace_path
@@ -224,13 +225,19 @@ def _contact_spans(times: np.ndarray, contact: np.ndarray) -> list[tuple[float, 
     ]
 
 
+EVENT_COLOURS = {"gt": ("#a1d99b", "#1b7a3a"), "pred": ("#cbc9e2", "#54278f")}
+"""Per lane role, (contact frames, contact events): a light and a dark shade of one hue, so an event
+reads as a dark bar over the light one of the frames it joins."""
+
+
 def events_figure(
     report: MetricsReport, episodes: list[int], *, min_contact: int = 3, join_gap: int = 1
 ) -> Figure:
     """Per episode, contact over time for the left and right pad, GT above prediction.
 
-    Light bars: frames in contact; dark bars: contact events (runs of at least ``min_contact``
-    frames once dropouts of at most ``join_gap`` frames are closed).
+    Light bars: frames in contact; dark bars over them: contact events (runs of at least
+    ``min_contact`` frames once dropouts of at most ``join_gap`` frames are closed), in the shades
+    of :data:`EVENT_COLOURS`, keyed by a legend.
     """
     events = report.events
     fig = Figure(figsize=(9.0, 1.3 * max(len(episodes), 1) + 0.6), layout="constrained")
@@ -241,11 +248,11 @@ def events_figure(
         times = times - times[0] if len(times) else times  # from the episode's first frame
         for lane, (_, pad, role) in enumerate(lanes):
             contact = (gt if role == "gt" else pred)[:, pad] if len(times) else np.zeros(0, bool)
-            colour = "tab:green" if role == "gt" else "tab:purple"
+            light, dark = EVENT_COLOURS[role]
             y = len(lanes) - 1 - lane
-            ax.broken_barh(_contact_spans(times, contact), (y - 0.35, 0.7), color=colour, alpha=0.3)
+            ax.broken_barh(_contact_spans(times, contact), (y - 0.35, 0.7), color=light)
             spans = _contact_spans(times, event_frames(contact, min_contact, join_gap=join_gap))
-            ax.broken_barh(spans, (y - 0.35, 0.7), color=colour)
+            ax.broken_barh(spans, (y - 0.35, 0.7), color=dark)
         ax.set_yticks(range(len(lanes)), [label for label, _, _ in reversed(lanes)], fontsize=7)
         if len(times):
             ax.set_xlim(0.0, float(times[-1] + frame_durations(times)[-1]))
@@ -255,7 +262,14 @@ def events_figure(
             ax.set_xlabel("time in episode (s)")
     if not episodes:
         fig.add_subplot(1, 1, 1).text(0.5, 0.5, "no episodes", ha="center")
-    fig.suptitle(f"Contact timelines (dark: events of >= {min_contact} frames)", fontsize=10)
+    event = f"event (≥ {min_contact} frames, gaps ≤ {join_gap} closed)"
+    handles = [  # two columns: contact frames, events; a row per role
+        Patch(color=EVENT_COLOURS[role][shade], label=f"{name} {what}")
+        for shade, what in enumerate(("contact frame", event))
+        for role, name in (("gt", "GT"), ("pred", "pred"))
+    ]
+    fig.suptitle("Contact timelines (light: contact frames, dark: contact events)", fontsize=10)
+    fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize=7, frameon=False)
     return fig
 
 
