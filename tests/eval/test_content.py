@@ -3,6 +3,8 @@ its flag on exactly its episode, and clean episodes trip none."""
 
 from __future__ import annotations
 
+import dataclasses
+import re
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +12,15 @@ import pytest
 
 from feltcli.base.contact import pad_contact
 from feltcli.base.errors import ConfigError
-from feltcli.eval.content import ContentReport, ContentThresholds, EpisodeScan, RunLength, content_report
+from feltcli.cli import main
+from feltcli.eval.content import (
+    THRESHOLD_RANGES,
+    ContentReport,
+    ContentThresholds,
+    EpisodeScan,
+    RunLength,
+    content_report,
+)
 from helpers.content_stores import BLOB_COLS, BLOB_ROWS, N_FRAMES, clean_episode, defect_store, write_episodes
 
 
@@ -178,3 +188,41 @@ def test_content_of_a_lerobot_dataset_equals_that_of_the_store_it_was_exported_f
     assert names[:2] == ["episode_000", "episode_001"] and names[2:] == ["episode_0", "episode_1"]
     assert from_lerobot["episodes"] == from_store["episodes"]
     assert from_lerobot["dead_cells"] == from_store["dead_cells"] == []
+
+
+def test_the_hot_cells_note_names_every_hot_cell(defects_report: ContentReport) -> None:
+    hot = next(e for e in defects_report.episodes if e.name == "hot-cells")
+    assert hot.notes["hot-cells"] == (  # the 4 shorted cells of helpers.content_stores.hot_patch
+        "4 cells: pad 1 row 1 col 25, pad 1 row 1 col 26, pad 1 row 2 col 25, pad 1 row 2 col 26"
+    )
+
+
+@pytest.mark.parametrize(
+    ("values", "refusal"),
+    [
+        ({"hot_fraction": "2"}, "hot_fraction must be in [0, 1], got 2.0"),
+        ({"one_sided_fraction": "-0.1"}, "one_sided_fraction must be in [0, 1], got -0.1"),
+        ({"contact_min_cells": "0"}, "contact_min_cells must be 1..384"),
+        ({"contact_min_cells": "500"}, "contact_min_cells must be 1..384"),
+        ({"contact_tau": "-1"}, "contact_tau must be ≥ 0"),
+        ({"drift": "nan"}, "drift must be ≥ 0, got nan"),
+        ({"frozen_s": "0"}, "frozen_s must be > 0"),
+        ({"hot_min_frames": "0"}, "hot_min_frames must be ≥ 1"),
+    ],
+)
+def test_thresholds_out_of_their_range_are_refused_by_name(values: dict[str, str], refusal: str) -> None:
+    with pytest.raises(ConfigError, match=re.escape(refusal)):
+        ContentThresholds.from_values(values)
+
+
+def test_every_threshold_has_a_range_and_all_bad_ones_are_named_at_once() -> None:
+    assert set(THRESHOLD_RANGES) == {f.name for f in dataclasses.fields(ContentThresholds)}
+    with pytest.raises(ConfigError, match="hot_fraction must be .*; drift_part must be"):
+        ContentThresholds(hot_fraction=2.0, drift_part=0.9).validate()
+    assert ContentThresholds(hot_fraction=1.0, contact_tau=0.0).validate().hot_fraction == 1.0  # ends valid
+
+
+def test_cli_refuses_a_threshold_out_of_range(defects, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as done:
+        main(["inspect", str(defects[0]), "--content", "--threshold", "hot_fraction=2"])
+    assert done.value.code == 2 and "hot_fraction must be in [0, 1]" in capsys.readouterr().err

@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from feltcli.base.plurals import counted
 from feltcli.cli._content_table import THRESHOLD_HELP
 
 
@@ -176,10 +177,8 @@ def _summary(ins, fixed: list[str]) -> Table:  # noqa: ANN001  (an Inspection)
     if "sync_settings" in prov:
         settings = ", ".join(f"{k} {v}" for k, v in prov["sync_settings"].items())
         rejected = prov.get("rejected_episodes") or {}
-        summary.add_row(
-            "felt sync",
-            f"{prov['synced_episodes']} episodes kept, {len(rejected)} rejected; {escape(settings)}",
-        )
+        kept = counted(prov["synced_episodes"], "episode")
+        summary.add_row("felt sync", f"{kept} kept, {len(rejected)} rejected; {escape(settings)}")
     if prov.get("copied_from"):
         summary.add_row("copied from", escape(str(prov["copied_from"])))
     for key, made in prov.get("augmented_keys", {}).items():

@@ -12,6 +12,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from feltcli.base import defaults
+from feltcli.base.plurals import counted
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
 
@@ -72,7 +73,8 @@ def _pads_table(report: LatencyReport) -> Table:
 
 def _interval(pooled: Pooled) -> str:
     lo, hi = pooled.ci95_s or (0.0, 0.0)
-    return f"{pooled.estimate_s:.3f} s, 95% [{lo:.3f}, {hi:.3f}] over {pooled.episodes_used} episodes"
+    over = counted(pooled.episodes_used, "episode")
+    return f"{pooled.estimate_s:.3f} s, 95% [{lo:.3f}, {hi:.3f}] over {over}"
 
 
 def _pooled_lines(report: LatencyReport) -> list[str]:
@@ -108,7 +110,8 @@ def _capture_lines(report: LatencyReport) -> list[str]:
         lo, hi = pool.value.ci95_s or (0.0, 0.0)
         lines.append(f"  → {pool.flag} {pool.value.estimate_s:.3f}, 95% [{lo:.3f}, {hi:.3f}]")
         if pool.set_in_meta:
-            lines.append(f"  ({pool.set_in_meta} episodes set {pool.setting.key} in meta.json, which wins)")
+            setters = counted(pool.set_in_meta, "episode")
+            lines.append(f"  ({setters} set {pool.setting.key} in meta.json, which wins)")
     return lines
 
 

@@ -11,6 +11,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from feltcli.base.errors import ConfigError
+from feltcli.base.plurals import counted
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
 
@@ -105,7 +106,7 @@ def _summary(report: MergeReport) -> Table:
     table.add_row(
         "episodes",
         f"{report.episodes_written} written ({report.frames_written:,} frames, order {report.order})"
-        f"{skipped}; the store holds {report.episodes}",
+        f"{skipped}; the store holds {counted(report.episodes, 'episode')}",
     )
     speed = report.bytes_copied / report.seconds / 2**20 if report.seconds > 0 else 0.0
     table.add_row(

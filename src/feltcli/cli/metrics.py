@@ -13,6 +13,7 @@ from rich.table import Table
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
 from feltcli.base.errors import ConfigError
+from feltcli.base.plurals import counted
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
 
@@ -211,7 +212,10 @@ def overall_table(result: MetricsReport) -> Table:
     from feltcli.eval.report import METRIC_LABELS
 
     table = Table(
-        title=f"felt metrics: {result.n_frames:,} frames, {len(result.per_episode)} episodes",
+        title=(
+            f"felt metrics: {counted(result.n_frames, 'frame')}, "
+            f"{counted(len(result.per_episode), 'episode')}"
+        ),
         title_justify="left",
     )
     table.add_column("metric", style="bold")

@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from feltcli.base.plurals import counted
 from feltcli.cli._content_table import THRESHOLD_HELP, parse_thresholds
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
@@ -107,7 +108,8 @@ def _summary(report: SelectReport) -> Table:
     for flag, indices in report.dropped.items():
         table.add_row(f"dropped {flag}", ", ".join(map(str, indices)) or "none")
     skipped = f", {report.episodes_skipped} already there" if report.episodes_skipped else ""
-    table.add_row("written", f"{report.episodes_written} episodes, {report.frames_written:,} frames{skipped}")
+    written = f"{counted(report.episodes_written, 'episode')}, {counted(report.frames_written, 'frame')}"
+    table.add_row("written", f"{written}{skipped}")
     table.add_row("time", f"{report.seconds:.1f} s")
     return table
 

@@ -13,6 +13,7 @@ from rich.progress import Progress, TaskID
 from rich.table import Table
 
 from feltcli.base import defaults
+from feltcli.base.plurals import counted
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import FramesPerSecondColumn, felt_progress
 from feltcli.cli._ranks import torchrun_ranks
@@ -286,7 +287,7 @@ def _print_report(report: SyncReport, json_path: Path | None = None) -> None:
     stdout.print(
         f"kept {len(report.kept)}, rejected {len(report.rejected)}, skipped {len(report.skipped)}: "
         f"{report.frames_written} frames written{fps} in {report.seconds:.1f} s; "
-        f"the store holds {report.store_episodes} episodes"
+        f"the store holds {counted(report.store_episodes, 'episode')}"
     )
 
 

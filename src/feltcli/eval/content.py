@@ -56,6 +56,7 @@ from feltcli.base.defaults import (
     TIMESTAMP_KEY,
 )
 from feltcli.base.errors import ConfigError
+from feltcli.base.plurals import counted
 from feltcli.base.settings import field_names, reject_unknown
 from feltcli.lerobot.readers import Readable, open_readable
 from feltcli.store.replay_buffer import ReplayBuffer
@@ -64,6 +65,33 @@ STORE_FLAGS = ("dead-cells",)
 EPISODE_FLAGS = ("hot-cells", "frozen-tactile", "frozen-rgb", "drift", "one-sided", "no-contact", "no-grasp")
 FLAGS = STORE_FLAGS + EPISODE_FLAGS
 PADS = 2
+
+
+PAD_CELLS = PAD_SHAPE[0] * PAD_SHAPE[1]
+
+_AT_LEAST_0 = ("≥ 0", lambda v: v >= 0)
+_FRACTION = ("in [0, 1]", lambda v: 0 <= v <= 1)
+_COUNT = ("≥ 1", lambda v: v >= 1)
+_POSITIVE = ("> 0", lambda v: v > 0)
+THRESHOLD_RANGES: dict[str, tuple[str, Callable[[float], bool]]] = {
+    "contact_tau": _AT_LEAST_0,
+    "contact_min_cells": (f"1..{PAD_CELLS} (a pad's cells)", lambda v: 1 <= v <= PAD_CELLS),
+    "dead_below": _AT_LEAST_0,
+    "dead_neighbour_above": _AT_LEAST_0,
+    "dead_min_frames": _COUNT,
+    "hot_fraction": _FRACTION,
+    "hot_min_frames": _COUNT,
+    "frozen_s": _POSITIVE,
+    "frozen_active_above": _AT_LEAST_0,
+    "drift": _AT_LEAST_0,
+    "drift_part": ("in (0, 0.5]", lambda v: 0 < v <= 0.5),
+    "one_sided_fraction": _FRACTION,
+    "grasp_change_m": _AT_LEAST_0,
+    "assumed_fps": _POSITIVE,
+    "block_rows": _COUNT,
+}
+"""Each threshold's valid values (the text says which): a fraction of frames is at most 1, a
+count at least 1, a tactile value or a change at least 0 (NaN is none of them)."""
 
 
 @dataclass(frozen=True)
@@ -100,12 +128,14 @@ class ContentThresholds:
         return cls(**parsed).validate()
 
     def validate(self) -> ContentThresholds:
-        if self.contact_min_cells < 1 or self.block_rows < 1 or self.dead_min_frames < 1:
-            raise ConfigError("contact_min_cells, dead_min_frames and block_rows must be at least 1")
-        if not 0 < self.drift_part <= 0.5:
-            raise ConfigError(f"drift_part must be in (0, 0.5], got {self.drift_part}")
-        if not self.assumed_fps > 0 or not self.frozen_s > 0:
-            raise ConfigError("assumed_fps and frozen_s must be > 0")
+        """Refuses, by name, every threshold outside its :data:`THRESHOLD_RANGES` range."""
+        bad = [
+            f"{name} must be {text}, got {getattr(self, name)}"
+            for name, (text, holds) in THRESHOLD_RANGES.items()
+            if not holds(getattr(self, name))
+        ]
+        if bad:
+            raise ConfigError(f"threshold {'; '.join(bad)}", hint="see docs/view.md for what each decides")
         return self
 
 
@@ -263,7 +293,9 @@ class EpisodeScan:
         share = self.quiet_above / np.maximum(self.quiet, 1)[:, None, None]
         hot = np.argwhere((share > t.hot_fraction) & judged[:, None, None])
         if len(hot):
-            flags["hot-cells"] = f"{len(hot)} cells, e.g. pad {hot[0][0]} row {hot[0][1]} col {hot[0][2]}"
+            # every one named: they are few (contact_min_cells hot at once put the pad in contact)
+            cells = ", ".join(f"pad {p} row {r} col {c}" for p, r, c in hot)
+            flags["hot-cells"] = f"{counted(len(hot), 'cell')}: {cells}"
         frozen = [f.longest_s for f in self.frozen]
         if max(frozen) > t.frozen_s:
             pad = int(np.argmax(frozen))

@@ -31,6 +31,7 @@ from matplotlib.patches import Patch
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY
 from feltcli.base.outputs import REPORT_MARKER, check_replaceable, is_felt_report, remove_ours, replace_path
+from feltcli.base.plurals import counted
 from feltcli.eval.events import contact_runs, event_frames, frame_durations
 from feltcli.eval.frame_metrics import energy_ratio_per_frame, pad_contact
 from feltcli.eval.metrics import MetricsReport, MetricValue
@@ -356,8 +357,8 @@ td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}}img{{max-width:1
 pre{{background:#f6f6f6;padding:1em}}</style>
 </head><body>
 <h1>felt metrics</h1>
-<p>{report.n_frames} frames in {len(report.per_episode)} episodes. Confidence intervals: 95% percentile
-bootstrap over episodes.</p>
+<p>{counted(report.n_frames, "frame")} in {counted(len(report.per_episode), "episode")}.
+Confidence intervals: 95% percentile bootstrap over episodes.</p>
 <table><tr><th>metric</th><th>value</th><th>95% CI</th><th>frames / pads / steps</th></tr>{rows}</table>
 {lpips_line}
 {figures}

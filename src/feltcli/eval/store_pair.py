@@ -16,6 +16,7 @@ import numpy as np
 
 from feltcli.base.defaults import DEFAULT_TACTILE_KEY, TIMESTAMP_KEY
 from feltcli.base.errors import ConfigError, InputError
+from feltcli.base.plurals import counted
 from feltcli.lerobot.readers import Readable, open_readable
 
 Align = Literal["index", "timestamp"]
@@ -156,8 +157,9 @@ def _check_tactile_keys(pred: Readable, pred_key: str, gt: Readable, gt_key: str
 def _check_equal_episodes(pred: Readable, gt: Readable) -> None:
     if pred.n_steps != gt.n_steps or not np.array_equal(pred.episode_ends, gt.episode_ends):
         raise InputError(
-            f"{pred.n_steps} steps in {pred.n_episodes} episodes, but {gt.path} has "
-            f"{gt.n_steps} steps in {gt.n_episodes} episodes; the episode ends must be equal",
+            f"{counted(pred.n_steps, 'step')} in {counted(pred.n_episodes, 'episode')}, but {gt.path} "
+            f"has {counted(gt.n_steps, 'step')} in {counted(gt.n_episodes, 'episode')}; the episode "
+            "ends must be equal",
             path=pred.path,
             hint="score stores made from the same episodes, or pass --align timestamp",
         )
@@ -171,8 +173,8 @@ def _timestamp_alignment(pred: Readable, gt: Readable) -> tuple[np.ndarray, floa
             )
     if pred.n_episodes != gt.n_episodes:
         raise InputError(
-            f"{pred.n_episodes} episodes, but {gt.path} has {gt.n_episodes}; timestamp alignment pairs "
-            "episodes in order",
+            f"{counted(pred.n_episodes, 'episode')}, but {gt.path} has {gt.n_episodes}; timestamp "
+            "alignment pairs episodes in order",
             path=pred.path,
         )
     rows = np.empty(gt.n_steps, dtype=np.int64)

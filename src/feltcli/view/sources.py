@@ -21,6 +21,7 @@ import numpy as np
 
 from feltcli.base.defaults import DEFAULT_TACTILE_KEY, OUTPUT_SIZE, TIMESTAMP_KEY
 from feltcli.base.errors import ConfigError, InputError
+from feltcli.base.plurals import counted
 from feltcli.base.prefetch import Prefetch
 from feltcli.lerobot.readers import Readable, open_readable
 from feltcli.raw.episode import RawEpisode
@@ -70,7 +71,7 @@ class StoreEpisode:
     def __init__(self, store: Readable, index: int):
         if not -store.n_episodes <= index < store.n_episodes:
             raise ConfigError(
-                f"--episode {index} is out of range: the store has {store.n_episodes} episodes",
+                f"--episode {index} is out of range: the store has {counted(store.n_episodes, 'episode')}",
                 path=store.path,
                 hint=f"choose 0..{store.n_episodes - 1}" if store.n_episodes else "the store is empty",
             )
