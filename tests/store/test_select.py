@@ -189,3 +189,30 @@ def test_the_real_loaders_open_a_selected_store(store: Path, tmp_path: Path) -> 
         assert opened["ok"], opened.get("error")
         assert not opened["sampler_problems"]
         assert opened["episode_ends"] == [70, 70 + 90, 70 + 90 + 110]
+
+
+def test_an_existing_output_is_refused_in_selects_words_before_the_content_check(
+    store: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "there.zarr"
+    select_episodes(store, out, episodes="0")
+    checked: list[int] = []
+
+    def drop(rb: ReplayBuffer) -> dict[str, list[int]]:
+        checked.append(rb.n_episodes)
+        return {}
+
+    with pytest.raises(StoreError, match="store already exists") as refused:
+        select_episodes(store, out, episodes="1", drop=drop)
+    assert "continue an interrupted select" in refused.value.hint and "merge" not in str(refused.value)
+    assert checked == []  # refused before the (slow) content check
+
+
+def test_cli_select_counts_one_episode_in_the_singular(
+    store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as done:
+        main(["select", str(store), str(tmp_path / "one.zarr"), "--episodes", "0", "-q"])
+    assert done.value.code == 0
+    printed = capsys.readouterr().out
+    assert "1 episode, 60 frames" in printed and "1 episodes" not in printed

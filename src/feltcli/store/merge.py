@@ -302,6 +302,17 @@ def merge_stores(
     return report
 
 
+def refuse_existing_output(output: Path, *, command: str) -> None:
+    """An existing ``output`` is continued (``--resume``) or replaced (``--overwrite``), never
+    written over unasked; the hint names the ``command`` that was interrupted (merge, select)."""
+    if output.exists() or output.is_symlink():
+        raise StoreError(
+            "store already exists",
+            path=output,
+            hint=f"pass --resume to continue an interrupted {command} into it, or --overwrite to replace it",
+        )
+
+
 @dataclass(frozen=True)
 class _Subset:
     """What a subset copy adds to a merge: the episodes per input (None: all) and more attributes."""
@@ -331,12 +342,8 @@ def _merge(
         raise ConfigError("--resume and --overwrite exclude each other", hint="pick one")
     for path in inputs:
         check_no_overlap(output, [path], what="output store")
-    if not (resume or overwrite or append) and (output.exists() or output.is_symlink()):
-        raise StoreError(
-            "store already exists",
-            path=output,
-            hint="pass --resume to continue an interrupted merge into it, or --overwrite to replace it",
-        )
+    if not (resume or overwrite or append):
+        refuse_existing_output(output, command="merge")
     sources = [ReplayBuffer.open(p, "r") for p in inputs]
     names = [str(rb.path) for rb in sources]
     chosen = _choose_keys(sources, keys)
@@ -522,4 +529,11 @@ def _open_output(
     return ReplayBuffer.create(output, overwrite=overwrite, attrs=attrs, image_codec=image_codec)
 
 
-__all__ = ["MergeProgress", "MergeReport", "PlannedEpisode", "merge_stores", "plan_episodes"]
+__all__ = [
+    "MergeProgress",
+    "MergeReport",
+    "PlannedEpisode",
+    "merge_stores",
+    "plan_episodes",
+    "refuse_existing_output",
+]

@@ -27,7 +27,7 @@ from typing import Any
 
 from feltcli.base.errors import ConfigError
 from feltcli.base.outputs import check_no_overlap
-from feltcli.store.merge import ProgressCallback, merge_stores
+from feltcli.store.merge import ProgressCallback, merge_stores, refuse_existing_output
 from feltcli.store.replay_buffer import ReplayBuffer
 
 SELECT_ATTR = "feltcli_select"
@@ -137,6 +137,8 @@ def select_episodes(
         raise ConfigError("--resume and --overwrite exclude each other", hint="pick one")
     output = Path(output)
     check_no_overlap(output, [store], what="output store")
+    if not (resume or overwrite):  # before `drop`, and named as select's
+        refuse_existing_output(output, command="select")
     with ReplayBuffer.open(store, "r") as rb:
         chosen, dropped = _choose(rb, episodes, drop)
         wanted = _without(sorted(rb.keys()) if keys is None else list(keys), drop_keys, rb.path)
