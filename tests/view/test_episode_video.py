@@ -23,6 +23,7 @@ from feltcli.view.episode_video import (
     EpisodeView,
     LiveCanvas,
     ViewSettings,
+    default_output,
     sheet_indices,
     view_episode,
     write_video,
@@ -328,3 +329,19 @@ def test_cli_view_gives_the_contact_sheets_own_size(
         width, height = image.size
     printed = capsys.readouterr().out
     assert f"{width}×{height}" in printed and width == 2176
+
+
+def test_a_negative_episode_is_counted_from_the_end_and_named_by_its_own_index(
+    store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as done:
+        main(["view", str(store), "-e", "-1", "-q"])  # the store has 2 episodes: -1 is episode 1
+    assert done.value.code == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s_episode1.mp4"]
+    assert "wrote s_episode1.mp4: second," in capsys.readouterr().out
+    assert default_output(store, 0) == Path("s_episode0.mp4")
+    assert default_output(tmp_path / "ep_003") == Path("ep_003.mp4")  # a raw episode folder
+    with pytest.raises(SystemExit) as done:
+        main(["view", str(store), "-e", "-3", "-q"])
+    assert done.value.code == 2 and "out of range" in capsys.readouterr().err

@@ -14,17 +14,13 @@ from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import FramesPerSecondColumn, felt_progress
 
 
-def _default_output(data: Path, episode: int) -> Path:
-    stem = data.name.removesuffix(".zip").removesuffix(".zarr")
-    is_store = data.name.endswith((".zarr", ".zarr.zip")) or (data / "meta" / "info.json").is_file()
-    return Path(f"{stem}_episode{episode}.mp4" if is_store else f"{stem}.mp4")
-
-
 def view(
     data: Path = typer.Argument(
         ..., help="A replay buffer (.zarr / .zarr.zip), a LeRobot v3 dataset, or ONE raw episode folder."
     ),
-    episode: int = typer.Option(0, "--episode", "-e", help="Episode index (stores and datasets)."),
+    episode: int = typer.Option(
+        0, "--episode", "-e", help="Episode index (stores and datasets); -1 is the last."
+    ),
     out: Path = typer.Option(
         None, "--out", "-o", help="MP4 to write. \\[default: DATA_episodeN.mp4 here]", show_default=False
     ),
@@ -102,7 +98,7 @@ def view(
         raise ConfigError("the felt sync flags apply to a raw episode folder only", path=data)
     if out is not None and png is not None:
         raise ConfigError("--out and --png exclude each other", hint="--png writes a contact sheet instead")
-    target = png or out or _default_output(data, episode)
+    target = png or out  # None: DATA_episodeN.mp4, N the episode's own index (-1 resolved)
     settings = ViewSettings(fps=fps, extra_keys=tuple(key), frames=frames)
     console = Console(stderr=True)
     bar = felt_progress(console, FramesPerSecondColumn(), quiet=quiet)

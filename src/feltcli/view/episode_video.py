@@ -33,7 +33,7 @@ from feltcli.base.errors import ConfigError
 from feltcli.sync.episode import SyncSettings
 from feltcli.view.heatmap import PAD_COLUMNS, ColourScale, PadLayout, colour_bar, label_pads, paint_pads
 from feltcli.view.lettering import Lettering, sheet_text_size
-from feltcli.view.sources import EpisodeSource, frame_rate, open_source
+from feltcli.view.sources import EpisodeSource, StoreEpisode, frame_rate, is_raw_episode, open_source
 from feltcli.view.writers import H264_THREADS, Box, Mp4Writer, check_output, write_png
 
 MARGIN_PX = 8
@@ -499,9 +499,17 @@ def write_contact_sheet(view: EpisodeView, out: Path, progress: ViewProgress | N
     return chosen
 
 
+def default_output(data: str | os.PathLike[str], episode: int | None = None) -> Path:
+    """`felt view`'s MP4 when none is given, in the working folder: DATA's name, and for a store or
+    dataset the index of the episode shown (``episode``: resolved, so `-e -1` of 40 episodes is
+    ``…_episode39.mp4``; None for a raw episode folder)."""
+    stem = Path(data).name.removesuffix(".zip").removesuffix(".zarr")
+    return Path(f"{stem}.mp4" if episode is None else f"{stem}_episode{episode}.mp4")
+
+
 def view_episode(
     data: str | os.PathLike[str],
-    out: str | os.PathLike[str],
+    out: str | os.PathLike[str] | None,
     *,
     episode: int = 0,
     settings: ViewSettings = ViewSettings(),
@@ -511,13 +519,22 @@ def view_episode(
     progress: ViewProgress | None = None,
 ) -> ViewReport:
     """Draw episode ``episode`` of ``data`` (a store, a LeRobot dataset or one raw episode folder,
-    synced in memory with ``sync_settings``) into ``out``: an MP4, or with ``contact_sheet`` a PNG."""
+    synced in memory with ``sync_settings``) into ``out``: an MP4, or with ``contact_sheet`` a PNG.
+
+    ``episode`` counts from the end when negative (-1: the last). ``out`` None: the MP4
+    :func:`default_output` names."""
     started = time.perf_counter()
     settings = settings.validate()
-    out = Path(out)
-    check_output(out, overwrite=overwrite)
+    if out is None and is_raw_episode(Path(data)):
+        out = default_output(data)  # known before the episode is synced in memory
+    if out is not None:
+        out = Path(out)
+        check_output(out, overwrite=overwrite)
     source = open_source(data, episode, settings=sync_settings)
     try:
+        if out is None:  # a store's episode: named by its index, a negative one resolved
+            out = default_output(data, source.index if isinstance(source, StoreEpisode) else None)
+            check_output(out, overwrite=overwrite)
         view = EpisodeView(source, settings.for_contact_sheet(source.n_frames) if contact_sheet else settings)
         if contact_sheet:
             picture, chosen = draw_contact_sheet(view, progress)
@@ -541,6 +558,7 @@ __all__ = [
     "StripChart",
     "ViewReport",
     "ViewSettings",
+    "default_output",
     "draw_contact_sheet",
     "sheet_indices",
     "view_episode",

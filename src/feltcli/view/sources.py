@@ -69,11 +69,12 @@ class StoreEpisode:
     """Episode ``index`` of a replay buffer or LeRobot dataset (opened read-only)."""
 
     def __init__(self, store: Readable, index: int):
-        if not -store.n_episodes <= index < store.n_episodes:
+        n = store.n_episodes
+        if not -n <= index < n:
             raise ConfigError(
-                f"--episode {index} is out of range: the store has {counted(store.n_episodes, 'episode')}",
+                f"--episode {index} is out of range: the store has {counted(n, 'episode')}",
                 path=store.path,
-                hint=f"choose 0..{store.n_episodes - 1}" if store.n_episodes else "the store is empty",
+                hint=f"choose 0..{n - 1}, or -1 for the last" if n else "the store is empty",
             )
         self.store = store
         self.index = index % store.n_episodes
