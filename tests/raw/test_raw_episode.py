@@ -161,7 +161,8 @@ def test_robot_npz_equals_csv(tmp_path: Path) -> None:
         (f"{HEADER}\n1,0,0,0,0,0,0,0.08\n2,0,0,abc,0,0,0,0.08\n", "line 3: could not convert"),
         (f"{HEADER}\n1,0,0,nan,0,0,0,0.08\n", "eef_pos has 1 NaN"),
         (f"{HEADER}\n", "no samples"),
-        ("", "header is \\(empty\\)"),
+        ("\n", "header is \\(empty\\)"),
+        ("", "empty \\(0 bytes\\)"),  # a 0-byte file is named as such
     ],
 )
 def test_broken_robot_csv_names_the_file_and_line(tmp_path: Path, content: str, message: str) -> None:
@@ -245,3 +246,28 @@ def test_mask_is_a_keep_map_of_the_frame_size(tmp_path: Path) -> None:
     (tmp_path / "bad.png").write_bytes(b"not a png")
     with pytest.raises(InputError, match="not a readable image"):
         read_mask(tmp_path / "bad.png", (8, 6))
+
+
+def test_a_truncated_tactile_json_says_truncated_and_a_broken_one_does_not(tmp_path: Path) -> None:
+    path = write_tactile_json(tmp_path / "tactile.json", [pad(0.1), pad(0.2), pad(0.3)])
+    text = path.read_text()
+    path.write_text(text[: len(text) // 2])  # cut off mid-value, as by a full disk or a killed copy
+    with pytest.raises(InputError, match=r"bad JSON: .* the end of the file: truncated\?$"):
+        read_tactile(path)
+    path.write_text(text[: len(text) // 2] + "\n")  # a trailing newline: still the end
+    with pytest.raises(InputError, match=r"truncated\?"):
+        read_tactile(path)
+    path.write_text("{not json" + text)  # broken near the start: no guess
+    with pytest.raises(InputError, match="bad JSON") as info:
+        read_tactile(path)
+    assert "truncated" not in info.value.problem and info.value.problem.endswith("column 2")
+
+
+@pytest.mark.parametrize("name", ["tactile.json", "tactile.npz", "robot.csv", "robot.npz"])
+def test_a_0_byte_stream_file_is_called_empty(tmp_path: Path, name: str) -> None:
+    path = tmp_path / name
+    path.write_bytes(b"")
+    read = read_tactile if name.startswith("tactile") else read_robot
+    with pytest.raises(InputError, match=r"empty \(0 bytes\)") as info:
+        read(path)
+    assert info.value.path == str(path)

@@ -197,12 +197,22 @@ def read_meta(path: Path) -> EpisodeMeta:
     return EpisodeMeta(mask=mask, clock=clock, **numbers)
 
 
+def _refuse_empty(path: Path) -> None:
+    """A 0-byte file is named as such (as an empty rgb.mp4 is), not as its parser's first error."""
+    if path.stat().st_size == 0:
+        raise InputError("empty (0 bytes): the recording did not finish writing?", path=path)
+
+
 def _load_json(path: Path) -> Any:
     try:
+        _refuse_empty(path)
         with path.open("rb") as f:
             return json.load(f)
     except json.JSONDecodeError as exc:
-        raise InputError(f"bad JSON: {exc.msg} at line {exc.lineno} column {exc.colno}", path=path) from exc
+        where = f"at line {exc.lineno} column {exc.colno}"
+        if exc.pos >= len(exc.doc.rstrip()):  # the text stops mid-value: cut off while written or copied
+            where += ", the end of the file: truncated?"
+        raise InputError(f"bad JSON: {exc.msg} {where}", path=path) from exc
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"cannot read: {exc}", path=path) from exc
 
@@ -292,6 +302,7 @@ def _read_tactile_json(path: Path) -> TactileStreams:
 
 def _load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
     try:
+        _refuse_empty(path)
         with np.load(path, allow_pickle=False) as npz:
             missing = [k for k in keys if k not in npz.files]
             if missing:
@@ -357,6 +368,7 @@ def read_robot(path: Path) -> RobotLog:
 
 def _read_robot_csv(path: Path) -> np.ndarray:
     try:
+        _refuse_empty(path)
         with path.open(newline="") as f:
             reader = csv.reader(f)
             header = [h.strip() for h in next(reader, [])]
