@@ -4,6 +4,8 @@ the recordings it shares with the other latency tests, not in tests/cli/."""
 from __future__ import annotations
 
 import json
+import shlex
+import shutil
 from pathlib import Path
 
 import pytest
@@ -57,3 +59,14 @@ def test_felt_latency_refuses_a_json_path_inside_the_raw_folder(
         ["latency", str(tmp_path / "raw"), "--json", str(tmp_path / "raw" / "l.json")], capsys
     )
     assert code == 2 and "--json path" in err
+
+
+def test_the_suggested_sync_command_is_shell_quoted(
+    recordings: Recordings, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    raw = tmp_path / "my raw"  # issue 38: a path with a space pasted as two words
+    shutil.copytree(recordings.raw("above"), raw)
+    code, out, _ = run_felt(["latency", str(raw), "-q", "-w", "1"], capsys)
+    assert code == 0
+    use = next(line for line in out.splitlines() if line.startswith("use: "))
+    assert shlex.split(use.removeprefix("use: ").removesuffix("\\")) == ["felt", "sync", str(raw), "OUT.zarr"]

@@ -3,15 +3,17 @@ takes them; no library's exception text as the reason (issue 27, case 3)."""
 
 from __future__ import annotations
 
+import shlex
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from feltcli.base.errors import InputError
 from feltcli.cli import main
 from feltcli.lerobot.export import ExportConfig, export_lerobot
-from feltcli.lerobot.input_kind import input_kind
+from feltcli.lerobot.input_kind import input_kind, require_kind
 from feltcli.store.replay_buffer import ReplayBuffer, zip_folder_store
 
 
@@ -130,3 +132,21 @@ def test_inspect_describes_a_lerobot_dataset_felt_exported(
     assert "observation.tactile.camera0" in out and "12×64" in out
     code, out, _ = run(["inspect", str(places["raw"])], capsys)
     assert code == 2
+
+
+def test_the_advice_quotes_paths_with_spaces_for_the_shell(tmp_path: Path) -> None:
+    raw = tmp_path / "my raw"
+    (raw / "ep 0").mkdir(parents=True)
+    (raw / "ep 0" / "rgb.mp4").write_bytes(b"")
+    with pytest.raises(InputError) as refused:
+        require_kind(raw, ("replay_buffer",), "a replay buffer")
+    command = refused.value.problem.rpartition(": ")[2]
+    assert shlex.split(command) == ["felt", "sync", str(raw), "OUT.zarr"]
+    run = tmp_path / "my run"
+    run.mkdir()
+    (run / "best.pt").write_bytes(b"")
+    (run / "config.json").write_text("{}")
+    assert input_kind(run) == "run"
+    with pytest.raises(InputError) as refused:
+        require_kind(run, ("checkpoint",), "a checkpoint file")
+    assert refused.value.problem.endswith(f"pass its checkpoint, {shlex.quote(f'{run}/best.pt')}")

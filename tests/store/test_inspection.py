@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import shutil
 import subprocess
 import zipfile
@@ -289,3 +290,16 @@ def test_value_statistics_merge_blocks_exactly_and_count_nonfinite_values() -> N
     assert (stats.count, stats.nonfinite) == (998, 2)
     assert stats.mean == pytest.approx(finite.mean(), rel=1e-12)
     assert stats.std == pytest.approx(finite.std(), rel=1e-12)
+
+
+def test_suggested_commands_are_shell_quoted_so_a_path_with_spaces_pastes(good: Path, tmp_path: Path) -> None:
+    # issue 38: `felt select /tmp/nu/my data/out store.zarr …` failed when pasted
+    folder = unzip(good, tmp_path / "my data" / "out.zarr")
+    zipped = folder.with_name("out.zarr.zip")
+    check = next(c for c in inspect_store(folder).verdicts["umi"] if c.name == ".zarr.zip")
+    select, _, rest = check.fix.partition(" (a copy")
+    assert shlex.split(select) == ["felt", "select", str(folder), str(zipped)]
+    assert shlex.split(rest.rpartition(": ")[2]) == ["felt", "sync", "RAW/", "out.zarr.zip"]
+    old = as_0_1_0(unzip(good, tmp_path / "my data" / "old.zarr"))
+    fix = next(c for c in inspect_store(old).verdicts["diffusion_policy"] if c.name == "codec configs").fix
+    assert shlex.split(fix.partition(" (rewrites")[0]) == ["felt", "inspect", str(old), "--fix"]

@@ -3,6 +3,7 @@ the episodes, the pooled estimates and the `felt sync` flags that use them."""
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -215,8 +216,9 @@ def latency(
     if report.exit_code:
         out.print("[bold red]no episode determined a latency[/bold red]")
         raise typer.Exit(report.exit_code)
-    out.print(f"use: felt sync {escape(str(raw))} OUT.zarr \\")
-    out.print(f"  {report.sync_flags()}")
+    # a command to paste: shell-quoted, and never broken into lines by the console (soft wrap)
+    out.print(f"use: {escape(shlex.join(['felt', 'sync', str(raw), 'OUT.zarr']))} \\", soft_wrap=True)
+    out.print(f"  {report.sync_flags()}", soft_wrap=True)
     out.print("(an episode's meta.json latencies and clock settings win over these flags)")
 
 

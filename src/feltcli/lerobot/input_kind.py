@@ -15,6 +15,7 @@ layout, and every command that reads data (sync and up) may import it.
 from __future__ import annotations
 
 import os
+import shlex
 import zipfile
 from pathlib import Path
 from typing import Literal
@@ -44,8 +45,8 @@ TAKEN_BY: dict[str, str] = {
     "zarr3": "felt reads Zarr format 2 stores (Diffusion Policy / UMI layout): write it again as format 2",
     "lerobot": "felt train, augment, metrics and inspect read LeRobot datasets",
     "raw": "felt sync reads raw episode folders: felt sync {path} OUT.zarr",
-    "run": "pass its checkpoint, {path}/best.pt",
-    "runs": "pass a run's checkpoint, {path}/latest/best.pt (or --runs-dir {path})",
+    "run": "pass its checkpoint, {run_best}",
+    "runs": "pass a run's checkpoint, {latest_best} (or --runs-dir {path})",
     "checkpoint": "felt augment STORE --checkpoint {path} runs it",
 }
 
@@ -110,6 +111,10 @@ def require_kind(path: str | os.PathLike[str], accepted: tuple[Kind, ...], expec
     if kind in accepted or kind in ("missing", "other"):
         return kind
     shown = os.fspath(path).rstrip("/") or "/"
-    advice = TAKEN_BY[kind].format(path=shown)
+    advice = TAKEN_BY[kind].format(  # each path shell-quoted: the advice is pasted into a shell
+        path=shlex.quote(shown),
+        run_best=shlex.quote(f"{shown}/best.pt"),
+        latest_best=shlex.quote(f"{shown}/latest/best.pt"),
+    )
     raise InputError(f"is {WHAT[kind]}, not {expected}: {advice}", path=path)
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import zipfile
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
@@ -407,7 +408,8 @@ def _key_codec_checks(ins: Inspection) -> list[Check]:
             f"{', '.join(k.name for k in old)}: JPEG-XL config with {', '.join(extra)}, which their "
             "JpegXl class does not "
             "accept (TypeError on load)",
-            f"felt inspect {ins.path} --fix (rewrites the configs only; the pixels stay as they are)",
+            f"{shlex.join(['felt', 'inspect', ins.path, '--fix'])} (rewrites the configs only; the pixels "
+            "stay as they are)",
             after="felt inspect --fix",
         )
     )
@@ -439,8 +441,8 @@ def _zip_check(ins: Inspection) -> Check:
         ".zarr.zip",
         ins.container == "zip",
         "not zipped: UmiDataset opens only a .zarr.zip (zarr.ZipStore(dataset_path))",
-        f"felt select {folder} {zipped} (a copy, frames as they are), or sync straight into one: "
-        f"felt sync RAW/ {zipped.name}",
+        f"{shlex.join(['felt', 'select', str(folder), str(zipped)])} (a copy, frames as they are), or "
+        f"sync straight into one: {shlex.join(['felt', 'sync', 'RAW/', zipped.name])}",
         after="zipping",
     )
 
