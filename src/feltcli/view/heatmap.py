@@ -118,7 +118,8 @@ def pad_heatmaps(
 
 
 COLOUR_BAR_TICKS = 5
-"""Numbers under the colour bar: its low end, its high end and the quarters between."""
+"""Numbers under the colour bar: its low end, its high end and the quarters between (fewer on a
+bar too narrow for five: the halves, or the ends only)."""
 
 
 def colour_bar(width: int, scale: ColourScale, lettering: Lettering = Lettering()) -> np.ndarray:
@@ -129,10 +130,13 @@ def colour_bar(width: int, scale: ColourScale, lettering: Lettering = Lettering(
     levels = np.rint(np.linspace(0, 255, width)).astype(np.uint8)
     image[:bar_px] = viridis_table()[levels]
     baseline = bar_px + lettering.px(15)
-    for k in range(COLOUR_BAR_TICKS):
-        x = round(k * (width - 1) / (COLOUR_BAR_TICKS - 1))
+    for ticks in (COLOUR_BAR_TICKS, 3, 2):
+        labels = [f"{scale.low + k * (scale.high - scale.low) / (ticks - 1):.3g}" for k in range(ticks)]
+        if sum(lettering.width(t) + lettering.px(8) for t in labels) <= width:
+            break
+    for k, text in enumerate(labels):
+        x = round(k * (width - 1) / (ticks - 1))
         image[bar_px : bar_px + tick_px, x] = (235, 235, 235)
-        text = f"{scale.low + k * (scale.high - scale.low) / (COLOUR_BAR_TICKS - 1):.3g}"
         text_width = lettering.width(text)
         lettering.put(image, text, min(max(x - text_width // 2, 0), width - text_width), baseline)
     return image
