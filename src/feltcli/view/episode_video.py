@@ -74,8 +74,8 @@ class ViewSettings:
             raise ConfigError(f"the cell size must be 2..32 px, got {self.cell_px}")
         if self.frames < 1:
             raise ConfigError(f"--frames must be >= 1, got {self.frames}")
-        if not 0.5 <= self.text_size <= 8:
-            raise ConfigError(f"the text size must be 0.5..8, got {self.text_size}")
+        if not self.text_size >= 0.5:
+            raise ConfigError(f"the text size must be >= 0.5, got {self.text_size}")
         return self
 
     def for_contact_sheet(self, n_frames: int) -> ViewSettings:
