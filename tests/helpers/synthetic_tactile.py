@@ -84,3 +84,19 @@ def micro_config(
     settings.update(train)
     augment_config = ImageAugmentConfig(enabled=augment)
     return RunConfig("micro", TrainConfig(**settings), augment_config, encoder, generator, LossConfig())
+
+
+def micro_toml(path: Path, **train: object) -> Path:
+    """The micro model as `felt train --config` takes it (its encoder and generator sections), with
+    ``num_workers = 0`` and the given train settings (e.g. ``epochs=100``)."""
+    import json
+
+    config = micro_config()
+    lines = []
+    for section in ("encoder", "generator"):
+        lines.append(f"[{section}]")
+        for key, value in getattr(config, section).to_dict().items():
+            lines.append(f"{key} = {json.dumps(list(value) if isinstance(value, tuple) else value)}")
+    lines += ["[train]", "num_workers = 0", *(f"{key} = {json.dumps(value)}" for key, value in train.items())]
+    path.write_text("\n".join(lines) + "\n")
+    return path

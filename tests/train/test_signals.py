@@ -5,7 +5,6 @@ leaves nothing that blocks starting again."""
 from __future__ import annotations
 
 import csv
-import json
 import os
 import shlex
 import signal
@@ -23,7 +22,7 @@ from feltcli.cli import main
 from feltcli.model.checkpoint import read_checkpoint
 from feltcli.train.loop import TrainEvent, train
 from feltcli.train.signals import Interrupted, StopRequest, stop_exit_code
-from helpers.synthetic_tactile import micro_config, write_store
+from helpers.synthetic_tactile import micro_config, micro_toml, write_store
 
 torch.set_num_threads(1)
 
@@ -260,19 +259,6 @@ def test_felt_train_stopped_before_its_first_step_says_start_again_and_the_same_
     )
 
 
-def _micro_toml(path: Path) -> Path:
-    """The micro model as `felt train --config` takes it, run long enough (100 epochs) to be stopped."""
-    config = micro_config()
-    lines = []
-    for section in ("encoder", "generator"):
-        lines.append(f"[{section}]")
-        for key, value in getattr(config, section).to_dict().items():
-            lines.append(f"{key} = {json.dumps(list(value) if isinstance(value, tuple) else value)}")
-    lines += ["[train]", "num_workers = 0", "log_every_steps = 1", "epochs = 100", "batch_size = 8"]
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
 def test_ctrl_c_during_the_steps_of_felt_train_prints_the_resume_command(
     store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -284,10 +270,11 @@ def test_ctrl_c_during_the_steps_of_felt_train_prints_the_resume_command(
             time.sleep(0.01)
         os.kill(os.getpid(), signal.SIGINT)  # the main thread's handler gets it, as from a terminal
 
+    toml = micro_toml(tmp_path / "m.toml", log_every_steps=1, epochs=100, batch_size=8)  # long enough to stop
     presser = threading.Thread(target=press_ctrl_c)
     presser.start()
     try:
-        code = _cli("train", str(store), "--out", str(run), "--config", str(_micro_toml(tmp_path / "m.toml")))
+        code = _cli("train", str(store), "--out", str(run), "--config", str(toml))
     finally:
         presser.join()
     err = capsys.readouterr().err

@@ -27,7 +27,7 @@ from feltcli.train.loop import (
     train,
 )
 from feltcli.train.run_folder import METRIC_COLUMNS
-from helpers.synthetic_tactile import micro_config, synthetic_episode, write_store
+from helpers.synthetic_tactile import micro_config, micro_toml, synthetic_episode, write_store
 
 torch.set_num_threads(1)
 
@@ -364,20 +364,8 @@ def _cli(*args: str) -> int:
     return int(info.value.code)
 
 
-def _micro_toml(path: Path) -> Path:
-    config = micro_config()
-    lines = []
-    for section in ("encoder", "generator"):
-        lines.append(f"[{section}]")
-        for key, value in getattr(config, section).to_dict().items():
-            lines.append(f"{key} = {json.dumps(list(value) if isinstance(value, tuple) else value)}")
-    lines += ["[train]", "num_workers = 0", "log_every_steps = 2", "ema_decay = 0.9", "lr = 0.003"]
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
 def test_felt_train_end_to_end(store: Path, tmp_path: Path) -> None:
-    toml = _micro_toml(tmp_path / "micro.toml")
+    toml = micro_toml(tmp_path / "micro.toml", log_every_steps=2, ema_decay=0.9, lr=0.003)
     run = tmp_path / "runs" / "cli"
     code = _cli("train", str(store), "--out", str(run), "--config", str(toml), "--epochs", "1",
                 "--batch-size", "8", "--no-augment", "--json", str(tmp_path / "summary.json"))  # fmt: skip
@@ -395,7 +383,7 @@ def test_felt_train_end_to_end(store: Path, tmp_path: Path) -> None:
 def test_felt_train_quiet_max_steps_prints_no_bars_and_json_dash_is_stdout(
     store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    toml = _micro_toml(tmp_path / "micro.toml")
+    toml = micro_toml(tmp_path / "micro.toml", log_every_steps=2, ema_decay=0.9, lr=0.003)
     run = tmp_path / "runs" / "quiet"
     code = _cli("train", str(store), "--out", str(run), "--config", str(toml), "--max-steps", "1",
                 "--batch-size", "8", "--no-augment", "--quiet", "--json", "-")  # fmt: skip

@@ -159,14 +159,14 @@ def sweep_matches(
     return out
 
 
-__getattr__ = renamed_getattr(
-    __name__,
-    {
-        "frame_panel_matches": "frame_pad_matches",
-        "panel_pressure_sums": "pad_pressure_sums",
-        "panel_mean_pressure": "pad_mean_pressure",
-        "panel_view": "pad_view",
-        "panel_active_cells": "pad_active_cells",
-        "panel_contact": "pad_contact",
-    },
-)  # the names of feltcli 0.2, deprecated
+RENAMED_IN_0_3 = {
+    "frame_panel_matches": "frame_pad_matches",
+    "panel_pressure_sums": "pad_pressure_sums",
+    "panel_mean_pressure": "pad_mean_pressure",
+    "panel_view": "pad_view",
+    "panel_active_cells": "pad_active_cells",
+    "panel_contact": "pad_contact",
+}
+"""The names of feltcli 0.2 (deprecated) → today's; eval.metrics, which re-exports them, answers them too."""
+
+__getattr__ = renamed_getattr(__name__, RENAMED_IN_0_3)

@@ -36,6 +36,7 @@ from feltcli.eval.events import (
     EventsReport,
 )
 from feltcli.eval.frame_metrics import (
+    RENAMED_IN_0_3,
     SWEEP_MIN_CELLS,
     SWEEP_TAUS,
     as_tactile,
@@ -662,14 +663,4 @@ __all__ = [  # the names this module has always offered, wherever they are defin
     "temporal_change",
 ]
 
-__getattr__ = renamed_getattr(
-    __name__,
-    {
-        "frame_panel_matches": "frame_pad_matches",
-        "panel_pressure_sums": "pad_pressure_sums",
-        "panel_mean_pressure": "pad_mean_pressure",
-        "panel_view": "pad_view",
-        "panel_active_cells": "pad_active_cells",
-        "panel_contact": "pad_contact",
-    },
-)  # the names of feltcli 0.2, deprecated
+__getattr__ = renamed_getattr(__name__, RENAMED_IN_0_3)  # the names of feltcli 0.2, deprecated
