@@ -34,6 +34,7 @@ from feltcli.model.generator import GeneratorConfig
 from feltcli.model.inference import TactileGenerator
 from feltcli.store.replay_buffer import KEY_STATE_ATTR, ReplayBuffer, zip_folder_store
 from feltcli.train.loop import preset_config, train
+from helpers.augment_checks import assert_key_equals_an_uninterrupted_run
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, frames, make_checkpoint, make_store
 
 TINY_FRAME = 112  # the tiny preset's encoder input: stored frames go in without a resize
@@ -217,11 +218,8 @@ def test_kill_9_during_augment_then_resume_equals_an_uninterrupted_run(
     with pytest.raises(SystemExit) as exit_info:
         main([*args[:-4], "--resume"])
     assert exit_info.value.code == 0
-    torch.set_num_threads(1)
-    augment_store(store, AugmentConfig(key="ref", batch_size=2, chunk_rows=8), checkpoint=micro_checkpoint)
+    assert_key_equals_an_uninterrupted_run(store, micro_checkpoint)
     rb = ReplayBuffer.open(store)
-    assert rb.key_state("camera0_tactile").complete
-    np.testing.assert_array_equal(rb.read("camera0_tactile"), rb.read("ref"))
     assert rb.key_attrs("camera0_tactile")[AUGMENT_ATTR]["runs"][-1]["from_row"] >= state.rows_done
 
 

@@ -11,13 +11,11 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
-import torch
 
-from feltcli.augment.run import AugmentConfig, augment_store
 from feltcli.cli import main
 from feltcli.store.replay_buffer import ReplayBuffer
+from helpers.augment_checks import assert_key_equals_an_uninterrupted_run
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint, make_store
 
 
@@ -68,11 +66,7 @@ def test_sigterm_stops_augment_after_a_batch_and_its_resume_command_equals_an_un
     with pytest.raises(SystemExit) as exit_info:
         main(command[1:])
     assert exit_info.value.code == 0
-    torch.set_num_threads(1)
-    augment_store(store, AugmentConfig(key="ref", batch_size=2, chunk_rows=8), checkpoint=micro_checkpoint)
-    rb = ReplayBuffer.open(store)
-    assert rb.key_state("camera0_tactile").complete
-    np.testing.assert_array_equal(rb.read("camera0_tactile"), rb.read("ref"))
+    assert_key_equals_an_uninterrupted_run(store, micro_checkpoint)
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGUSR1"), reason="SIGUSR1 is a POSIX signal")
