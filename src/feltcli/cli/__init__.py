@@ -4,8 +4,12 @@ Each command lives in its own module of this package (``cli/sync.py`` …) and i
 A command module declares its options (its typed signature) but imports its core module inside the
 command, when it runs: ``felt --help``, ``felt --version`` and ``felt COMMAND --help`` import
 neither torch nor zarr (``tests/test_cli.py`` checks; ``bench/startup_bench.py`` times them).
-A :class:`~feltcli.base.errors.FeltError` becomes one red line on stderr and exit code 2; any other
-exception is a bug and shows its traceback.
+A :class:`~feltcli.base.errors.FeltError` becomes one red line on stderr and exit code 2; so does an
+output that cannot be written (read-only, permission denied, a path component that is a file), and
+a full disk becomes one red line and exit code 1 (:mod:`feltcli.base.output_errors`, naming what
+the command writes: :mod:`feltcli.cli._output_target`). A
+:class:`~feltcli.base.disk_space.DiskSpaceWarning` is one yellow line. Any other exception is a bug
+and shows its traceback.
 """
 
 from __future__ import annotations
@@ -14,7 +18,9 @@ import os
 import signal
 import sys
 import threading
+import warnings
 from collections.abc import Sequence
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -89,8 +95,43 @@ def _print_interrupted() -> None:
         err_console.print("[bold red]interrupted[/bold red] (re-run with --resume to continue)")
 
 
+def _os_error_line(exc: BaseException, argv: Sequence[str]) -> tuple[str, int] | None:
+    """The one line and exit code of a full disk or an unwritable output behind ``exc``, or None."""
+    from feltcli.base.output_errors import describe_os_error, os_error_in, target_for
+    from feltcli.cli import _output_target
+
+    cause = os_error_in(exc)
+    if cause is None:
+        return None
+    output, resumable = _output_target.recorded()
+    return describe_os_error(cause, target_for(argv, output, resumable=resumable))
+
+
+def _show_warning(
+    message: Warning | str, category: type[Warning], filename: str, lineno: int, *rest: Any
+) -> None:
+    """A :class:`~feltcli.base.disk_space.DiskSpaceWarning` as one yellow line; others as Python shows them."""
+    if category.__name__ == "DiskSpaceWarning":
+        err_console.print(f"[bold yellow]warning:[/bold yellow] {escape(str(message))}")
+    else:
+        _python_show_warning(message, category, filename, lineno, *rest)
+
+
+_python_show_warning = warnings.showwarning
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point of the `felt` console script; exits with the command's status."""
+    args = list(argv) if argv is not None else sys.argv[1:]
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        _main(args)
+
+
+def _main(argv: list[str]) -> None:
+    from feltcli.cli import _output_target
+
+    _output_target.forget()
     command = typer.main.get_command(app)
     # Typer turns a KeyboardInterrupt inside a command into a silent exit status 130; note the
     # signal so that Ctrl-C still says what happened and how to go on.
@@ -107,9 +148,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     if watching:
         signal.signal(signal.SIGINT, on_sigint)
     try:
-        result = command.main(
-            args=list(argv) if argv is not None else None, prog_name="felt", standalone_mode=False
-        )
+        result = command.main(args=argv, prog_name="felt", standalone_mode=False)
     except FeltError as exc:
         err_console.print(f"[bold red]error:[/bold red] {escape(exc.one_line())}")
         sys.exit(USER_ERROR_EXIT_CODE)
@@ -123,6 +162,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     except (typer.Abort, KeyboardInterrupt):
         _print_interrupted()
         sys.exit(INTERRUPTED_EXIT_CODE)
+    except Exception as exc:  # a full disk, an unwritable output (or an error raised while handling
+        # one, e.g. a pool's shutdown error: the OSError is the cause) is one line; the rest are bugs
+        described = _os_error_line(exc, argv)
+        if described is None:
+            raise
+        err_console.print(f"[bold red]error:[/bold red] {escape(described[0])}")
+        sys.exit(described[1])
     finally:
         if watching:
             signal.signal(signal.SIGINT, signal.default_int_handler)

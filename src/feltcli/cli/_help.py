@@ -77,6 +77,12 @@ class FeltCommand(_ReadableParams, TyperCommand):
             pieces.append(name if param.required else f"[{name}]")
         return pieces
 
+    def invoke(self, ctx: typer.Context) -> Any:
+        from feltcli.cli import _output_target
+
+        _output_target.record(ctx.params)
+        return super().invoke(ctx)
+
 
 class FeltGroup(_ReadableParams, TyperGroup):
     """A group (``felt``, ``felt baseline``) whose flags (``--version``, ``--help``) show no value."""

@@ -37,6 +37,7 @@ from pathlib import Path
 
 from feltcli.base.cores import usable_cores
 from feltcli.base.defaults import BLOCK_FRAMES
+from feltcli.base.disk_space import check_free_space
 from feltcli.base.outputs import check_no_overlap
 from feltcli.frames.video import estimate_frame_count
 from feltcli.lerobot.input_kind import require_kind
@@ -60,7 +61,7 @@ from feltcli.sync.output import check_output_flags, open_output_store, output_ex
 from feltcli.sync.report import ProgressCallback, Status, SyncProgress, SyncReport
 from feltcli.sync.sharding import assign_shards
 from feltcli.sync.spill import new_spill_folder
-from feltcli.sync.store_writer import FrameEstimates, StoreWriter
+from feltcli.sync.store_writer import FrameEstimates, StoreWriter, stored_bytes_per_frame
 from feltcli.sync.workers import run_workers
 
 
@@ -189,7 +190,12 @@ def _write_episodes(
         if needs_shared_streams(raw_dir, [raw.folder for _, raw in todo]):
             shared_dir = new_spill_folder(output)  # parsed session streams: beside the output, never in raw/
             options = dataclasses.replace(options, shared=SharedStreams.prepare(raw_dir, shared_dir))
-        with FrameEstimates(out, [raw for _, raw in todo]):
+        per_frame = stored_bytes_per_frame(settings.size, settings.image_codec)
+
+        def check_space(frames: int) -> None:
+            check_free_space(output, frames * per_frame, what=f"syncing {frames} frames")
+
+        with FrameEstimates(out, [raw for _, raw in todo], check_space):
             if options.workers == 1 or len(todo) <= 1:
                 reports = run_in_process(todo, settings, out, options)
             else:

@@ -5,8 +5,10 @@ the run (:class:`FrameEstimates`)."""
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from typing import Any
 
+from feltcli.base.defaults import TACTILE_SHAPE
 from feltcli.frames.video import estimate_frame_count
 from feltcli.raw.episode import RawEpisode
 from feltcli.store.replay_buffer import ReplayBuffer
@@ -103,13 +105,32 @@ class StoreWriter:
             self._emit("episode_done", report.name, report)
 
 
+RGB_STORED_FRACTION = {"jpegxl": 0.25, "jpegxl-lossy": 0.1, "blosc-zstd": 1.0}
+"""Roughly the stored bytes of an RGB frame per byte of its pixels, by image codec, for the
+free-space check: lossless JPEG-XL kept 0.20 of the pixels' bytes at 224 px on the example data
+(0.52 at 32 px, where the frame is small); a lossy frame is smaller, Blosc barely shrinks a frame."""
+LOW_DIM_BYTES_PER_FRAME = 256
+"""The robot state and times of a frame, with room for chunk and attribute overhead."""
+
+
+def stored_bytes_per_frame(size: int, image_codec: str) -> int:
+    """Roughly the bytes one synced frame takes in the store: its RGB frame (``size``², by
+    :data:`RGB_STORED_FRACTION`), its tactile image (float32, barely compressed) and the low-dim rows."""
+    rgb = size * size * 3 * RGB_STORED_FRACTION.get(image_codec, 1.0)
+    tactile = TACTILE_SHAPE[0] * TACTILE_SHAPE[1] * 4
+    return int(rgb + tactile + LOW_DIM_BYTES_PER_FRAME)
+
+
 class FrameEstimates:
     """The progress total from the videos' headers, read in a thread beside the run: one container
     open per video (slower still on a network share) would otherwise delay the first frame by one
-    open per episode."""
+    open per episode. ``on_total`` gets the frames of all of them once they are read (the free-space
+    check)."""
 
-    def __init__(self, out: StoreWriter, raws: list[RawEpisode]):
-        self._out, self._raws = out, raws
+    def __init__(
+        self, out: StoreWriter, raws: list[RawEpisode], on_total: Callable[[int], object] | None = None
+    ):
+        self._out, self._raws, self._on_total = out, raws, on_total
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="felt-sync-estimate", daemon=True)
 
@@ -122,10 +143,15 @@ class FrameEstimates:
         self._thread.join()
 
     def _run(self) -> None:
+        total = 0
         for raw in self._raws:
             if self._stop.is_set():
                 return
-            self._out.estimated(raw.name, estimate_frame_count(raw.video))
+            frames = estimate_frame_count(raw.video)
+            total += frames
+            self._out.estimated(raw.name, frames)
+        if self._on_total is not None:
+            self._on_total(total)
 
 
-__all__ = ["FrameEstimates", "StoreWriter"]
+__all__ = ["FrameEstimates", "StoreWriter", "stored_bytes_per_frame"]
