@@ -137,7 +137,9 @@ def describe_os_error(exc: OSError, target: OutputTarget | None) -> tuple[str, i
     return None
 
 
-def target_for(argv: Sequence[str], output: str | os.PathLike[str] | None, *, resumable: bool) -> OutputTarget:
+def target_for(
+    argv: Sequence[str], output: str | os.PathLike[str] | None, *, resumable: bool
+) -> OutputTarget:
     """The :class:`OutputTarget` of a command run as ``felt ARGV`` writing ``output``."""
     return OutputTarget(None if output is None else Path(output), tuple(argv), resumable)
 

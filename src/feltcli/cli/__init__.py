@@ -110,7 +110,7 @@ def _os_error_line(exc: BaseException, argv: Sequence[str]) -> tuple[str, int] |
 def _show_warning(
     message: Warning | str, category: type[Warning], filename: str, lineno: int, *rest: Any
 ) -> None:
-    """A :class:`~feltcli.base.disk_space.DiskSpaceWarning` as one yellow line; others as Python shows them."""
+    """A :class:`~feltcli.base.disk_space.DiskSpaceWarning` as one yellow line; others as usual."""
     if category.__name__ == "DiskSpaceWarning":
         err_console.print(f"[bold yellow]warning:[/bold yellow] {escape(str(message))}")
     else:
