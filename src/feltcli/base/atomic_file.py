@@ -25,8 +25,10 @@ def write_text_atomically(path: str | os.PathLike[str], text: str) -> None:
     try:
         tmp.write_text(text)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.filename is None:  # a failed write names no file: name it
+            exc.filename = str(path)
         raise
 
 

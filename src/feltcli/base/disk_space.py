@@ -10,11 +10,16 @@ how much more the run wants (the estimate less what the disk lost since).
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+
+
+DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
+"""The errors of a disk with no space left: full (``ENOSPC``), or the user's quota used up (``EDQUOT``)."""
 
 
 class DiskSpaceWarning(UserWarning):
@@ -94,6 +99,7 @@ def forget_estimates() -> None:
 
 
 __all__ = [
+    "DISK_FULL_ERRNOS",
     "DiskSpaceWarning",
     "SpaceEstimate",
     "check_free_space",

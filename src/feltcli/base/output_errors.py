@@ -23,12 +23,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from feltcli.base.disk_space import format_bytes, free_bytes, still_needed
+from feltcli.base.disk_space import DISK_FULL_ERRNOS, format_bytes, free_bytes, still_needed
 from feltcli.base.errors import USER_ERROR_EXIT_CODE
 
 DISK_FULL_EXIT_CODE = 1
 """The exit code of a run stopped by a full disk: it did not finish, and is continued, not fixed."""
-DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
 OUTPUT_ERRNOS = frozenset(
     {errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOTDIR, errno.EEXIST, errno.EISDIR, errno.ENAMETOOLONG,
      errno.EFBIG, errno.ELOOP}
@@ -117,8 +116,9 @@ def describe_os_error(exc: OSError, target: OutputTarget | None) -> tuple[str, i
     filename = exc.filename if isinstance(exc.filename, (str, os.PathLike)) else None
     output = target.path if target is not None else None
     if exc.errno in DISK_FULL_ERRNOS:
-        where = str(output) if output is not None else (shown_path(filename) if filename else "the output")
-        free = free_bytes(output if output is not None else (filename or "."))
+        # a write that fails names no file (the command's output is named); a report file is named
+        where = shown_path(filename) if filename else (str(output) if output is not None else "the output")
+        free = free_bytes(filename or output or ".")
         needs = None if output is None else still_needed(output)
         facts = [f"{format_bytes(free)} free" if free is not None else "free space unknown"]
         if needs:

@@ -28,6 +28,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from feltcli.base.disk_space import DISK_FULL_ERRNOS
 from feltcli.base.errors import ConfigError, StoreError
 
 STDOUT = "-"
@@ -172,4 +173,7 @@ def write_json_report(path: str | os.PathLike[str], payload: Mapping[str, Any], 
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
+        if exc.errno in DISK_FULL_ERRNOS:  # the CLI's one line for a full disk names the report
+            exc.filename = exc.filename or str(path)
+            raise
         raise ConfigError(f"cannot write the JSON report ({exc})", path=path) from exc

@@ -20,6 +20,7 @@ import html
 import json
 import math
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -370,6 +371,17 @@ def write_report(
     staging = out.with_name(out.name + ".partial")
     remove_ours(staging, lambda p: is_felt_report(p) or (p.is_dir() and not any(p.iterdir())))
     staging.mkdir(parents=True)
+    try:
+        _write_report_files(staging, report, samples)
+    except BaseException:  # a full disk, an interrupt: no half report is left (there is no --resume)
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    replace_path(staging, out, is_felt_report)
+    return out / "index.html"
+
+
+def _write_report_files(staging: Path, report: MetricsReport, samples: list[ReportSample]) -> None:
+    """The report's marker, PNGs and ``index.html`` into the folder ``staging``."""
     from feltcli.base.version import __version__
 
     (staging / REPORT_MARKER).write_text(
@@ -404,8 +416,6 @@ def write_report(
         fig.savefig(staging / name, dpi=110)
         images.append((name, title))
     (staging / "index.html").write_text(index_html(report, images), encoding="utf-8")
-    replace_path(staging, out, is_felt_report)
-    return out / "index.html"
 
 
 def check_report_dir(out: Path, *, overwrite: bool) -> None:
