@@ -17,7 +17,6 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-
 DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
 """The errors of a disk with no space left: full (``ENOSPC``), or the user's quota used up (``EDQUOT``)."""
 
