@@ -60,6 +60,7 @@ from typing import Any, Literal
 import numpy as np
 import zarr
 
+from feltcli.base.disk_space import check_free_space
 from feltcli.base.errors import StoreError
 from feltcli.base.outputs import check_replaceable, remove_ours, replace_path
 from feltcli.store import array_rows, journal, key_staging
@@ -772,6 +773,7 @@ class ReplayBuffer:
                 key_staging.check_resumable(
                     staged, key, row_shape, dtype, chunk_rows, self.n_steps, self.path
                 )
+                self._check_space_for_key(key, row_shape, dtype, state.rows_done)
                 return KeyWriter(self, key, staged, state.rows_done)
             if not overwrite:
                 raise StoreError(
@@ -795,7 +797,17 @@ class ReplayBuffer:
             fill_value=0,
         )
         arr.update_attributes({**(attrs or {}), KEY_STATE_ATTR: {"complete": False, "rows_done": 0}})
+        self._check_space_for_key(key, row_shape, dtype, 0)
         return KeyWriter(self, key, arr, 0)
+
+    def _check_space_for_key(
+        self, key: str, row_shape: tuple[int, ...], dtype: np.dtype, rows_done: int
+    ) -> None:
+        """Warn when the rows still to write, uncompressed (a latent or tactile key barely
+        compresses), need more than the store's disk has free."""
+        row_bytes = int(np.prod(row_shape, dtype=np.int64)) * dtype.itemsize
+        rows = self.n_steps - rows_done
+        check_free_space(self.path, rows * row_bytes, what=f"writing key {key!r} ({rows} rows)")
 
     def _publish_key(self, key: str) -> None:
         """Move the complete staged key into ``data/``; a key it replaces is moved out first."""
