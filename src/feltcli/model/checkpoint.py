@@ -54,8 +54,15 @@ def save_checkpoint(path: str | os.PathLike[str], state: Mapping[str, Any]) -> N
         **state,
     }
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    try:
+        # through a Python file: a full disk then stays an OSError (the context of torch's
+        # RuntimeError) instead of a bare C++ "iostream error"
+        with tmp.open("wb") as f:
+            torch.save(payload, f)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def check_checkpoint_path(path: str | os.PathLike[str]) -> Path:
