@@ -110,8 +110,8 @@ def test_an_unwritable_output_is_its_path_and_the_cause_with_exit_code_2(
 def test_a_path_component_that_is_a_file_is_named(tmp_path: Path) -> None:
     (tmp_path / "afile").write_text("x")
     exc = NotADirectoryError(errno.ENOTDIR, "Not a directory", str(tmp_path / "afile" / "out.zarr"))
-    line, code = describe_os_error(exc, None)
-    assert (line, code) == (f"{tmp_path / 'afile' / 'out.zarr'}: {tmp_path / 'afile'} is a file, not a folder", 2)
+    blocker = tmp_path / "afile"
+    assert describe_os_error(exc, None) == (f"{blocker / 'out.zarr'}: {blocker} is a file, not a folder", 2)
     exc = FileExistsError(errno.EEXIST, "File exists", str(tmp_path / "afile"))
     assert describe_os_error(exc, None) == (f"{tmp_path / 'afile'}: is a file where a folder is needed", 2)
 
