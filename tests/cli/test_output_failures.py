@@ -346,3 +346,27 @@ def test_a_failure_in_views_read_ahead_thread_is_told_by_its_cause(
     assert threads and threads[0].startswith("felt-view-read")  # it did fail in the worker thread
     assert code == 2 and one_line(err) == f"{chunk}: permission denied"
     assert "cannot schedule" not in err and not (tmp_path / "v.mp4").exists()
+
+
+def test_a_full_disk_while_spilling_a_workers_block_leaves_no_spill_folder_and_resume_finishes(
+    data: SimpleNamespace, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from feltcli.sync import spill
+
+    def full(*args: Any, **kwargs: Any) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(spill.pickle, "dump", full)  # the blocks of an episode ahead of the writer
+    out = tmp_path / "out.zarr"
+    args = ["sync", str(data.raw), str(out), "--size", "32", "--workers", "2", "--block-frames", "8", "-q"]
+    code, _, err = run(args, capsys)
+    monkeypatch.undo()
+    if code == 0:  # the second worker never got ahead of the first: nothing was spilled
+        pytest.skip("no block was spilled in this run")
+    line = one_line(err)
+    assert code == 1 and line.startswith(f"{out}: the disk is full (")
+    assert not list(tmp_path.glob(".out.zarr.sync-spill-*"))
+    assert run(continue_args(line), capsys)[0] == 0
+    reference = tmp_path / "ref.zarr"
+    assert run(["sync", str(data.raw), str(reference), *args[3:-1], "-q"], capsys)[0] == 0
+    assert digest(out) == digest(reference)
