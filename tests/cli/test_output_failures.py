@@ -10,6 +10,7 @@ one line naming the path and the cause, exit code 2. A failure in a worker threa
 from __future__ import annotations
 
 import builtins
+import dataclasses
 import errno
 import hashlib
 import io
@@ -356,9 +357,15 @@ def test_a_full_disk_while_spilling_a_workers_block_leaves_no_spill_folder_and_r
     def full(*args: Any, **kwargs: Any) -> None:
         raise OSError(errno.ENOSPC, "No space left on device")
 
+    # a long first episode and a short second one: the second worker gets ahead, its blocks spill
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    for name, duration_s in (("episode_000", 4.0), ("episode_001", 1.0)):
+        generate_raw_dataset(tmp_path / name, dataclasses.replace(RAW, n_episodes=1, duration_s=duration_s))
+        (tmp_path / name / "episode_000").rename(raw / name)
     monkeypatch.setattr(spill.pickle, "dump", full)  # the blocks of an episode ahead of the writer
     out = tmp_path / "out.zarr"
-    args = ["sync", str(data.raw), str(out), "--size", "32", "--workers", "2", "--block-frames", "8", "-q"]
+    args = ["sync", str(raw), str(out), "--size", "32", "--workers", "2", "--block-frames", "8", "-q"]
     code, _, err = run(args, capsys)
     monkeypatch.undo()
     if code == 0:  # the second worker never got ahead of the first: nothing was spilled
@@ -368,5 +375,5 @@ def test_a_full_disk_while_spilling_a_workers_block_leaves_no_spill_folder_and_r
     assert not list(tmp_path.glob(".out.zarr.sync-spill-*"))
     assert run(continue_args(line), capsys)[0] == 0
     reference = tmp_path / "ref.zarr"
-    assert run(["sync", str(data.raw), str(reference), *args[3:-1], "-q"], capsys)[0] == 0
+    assert run(["sync", str(raw), str(reference), *args[3:-1], "-q"], capsys)[0] == 0
     assert digest(out) == digest(reference)
