@@ -185,6 +185,21 @@ def test_merge_and_select_into_a_full_disk_resume_to_the_undisturbed_bytes(
     assert digest(out) == digest(reference)
 
 
+def test_baseline_on_a_full_disk_leaves_no_partial_key_so_the_printed_command_runs(
+    data: SimpleNamespace, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    store = tmp_path / "s.zarr"
+    shutil.copytree(data.store, store)
+    with pytest.MonkeyPatch.context() as mp:
+        fail_on_call(mp, KeyWriter, "append", 1, errno.ENOSPC)
+        code, _, err = run(["baseline", "zeros", str(store), "-q"], capsys)
+    line = one_line(err)
+    assert code == 1 and line.startswith(f"{store}: the disk is full (")
+    assert continue_args(line) == ["baseline", "zeros", str(store), "-q"]  # it has no --resume
+    assert not (store / "feltcli_staging" / "camera0_tactile_pred_zeros").exists()
+    assert run(continue_args(line), capsys)[0] == 0
+
+
 def test_metrics_json_on_a_full_disk_names_the_report(
     data: SimpleNamespace, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -193,11 +193,15 @@ def _write_prediction(
 ) -> None:
     writer = rb.add_key(key, row_shape=row_shape, dtype=np.float32, attrs=attrs, overwrite=overwrite)
     block = writer.chunk_rows * max(1, WRITE_BLOCK_ROWS // writer.chunk_rows)
-    for lo in range(0, rb.n_steps, block):
-        hi = min(lo + block, rb.n_steps)
-        writer.append(np.asarray(rows_fn(lo, hi), dtype=np.float32))
-        if progress is not None:
-            progress("write", hi, rb.n_steps)
+    try:
+        for lo in range(0, rb.n_steps, block):
+            hi = min(lo + block, rb.n_steps)
+            writer.append(np.asarray(rows_fn(lo, hi), dtype=np.float32))
+            if progress is not None:
+                progress("write", hi, rb.n_steps)
+    except BaseException:  # a full disk, Ctrl-C: no --resume here, so no partly written key is left
+        writer.discard()
+        raise
     writer.finish()
 
 

@@ -183,6 +183,10 @@ class KeyWriter:
     def update_attrs(self, values: Mapping[str, Any]) -> None:
         self._array.update_attributes(dict(values))
 
+    def discard(self) -> None:
+        """Remove the partly written key (a writer with no ``--resume``: what it wrote is no use)."""
+        shutil.rmtree(self.folder, ignore_errors=True)
+
     def finish(self) -> None:
         """Mark the key complete and move it into ``data/``; every row must have been written."""
         if self.rows_done != self.n_rows:
