@@ -19,13 +19,14 @@ import signal
 import sys
 import threading
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 
+from feltcli.base.disk_space import DiskSpaceWarning
 from feltcli.base.errors import USER_ERROR_EXIT_CODE, FeltError
 from feltcli.base.version import __version__
 from feltcli.cli import (
@@ -107,24 +108,24 @@ def _os_error_line(exc: BaseException, argv: Sequence[str]) -> tuple[str, int] |
     return describe_os_error(cause, target_for(argv, output, resumable=resumable))
 
 
-def _show_warning(
-    message: Warning | str, category: type[Warning], filename: str, lineno: int, *rest: Any
-) -> None:
-    """A :class:`~feltcli.base.disk_space.DiskSpaceWarning` as one yellow line; others as usual."""
-    if category.__name__ == "DiskSpaceWarning":
-        err_console.print(f"[bold yellow]warning:[/bold yellow] {escape(str(message))}")
-    else:
-        _python_show_warning(message, category, filename, lineno, *rest)
+def _showing_disk_space_warnings(show: Callable[..., None]) -> Callable[..., None]:
+    """``warnings.showwarning`` that prints a :class:`DiskSpaceWarning` as one yellow line and hands
+    the others to ``show`` (Python's, or a test runner's)."""
 
+    def show_warning(message: Warning | str, category: type[Warning], *rest: Any) -> None:
+        if issubclass(category, DiskSpaceWarning):
+            err_console.print(f"[bold yellow]warning:[/bold yellow] {escape(str(message))}")
+        else:
+            show(message, category, *rest)
 
-_python_show_warning = warnings.showwarning
+    return show_warning
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point of the `felt` console script; exits with the command's status."""
     args = list(argv) if argv is not None else sys.argv[1:]
     with warnings.catch_warnings():
-        warnings.showwarning = _show_warning
+        warnings.showwarning = _showing_disk_space_warnings(warnings.showwarning)
         _main(args)
 
 

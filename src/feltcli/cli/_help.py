@@ -16,6 +16,8 @@ from typing import Any
 import typer
 from typer.core import TyperCommand, TyperGroup
 
+from feltcli.cli import _output_target
+
 _OWN_LINE = re.compile(r"^\s*([-•*]\s|\d+\.\s|\[bold\]Example)")
 """Lines that stay on their own: list items and the example line."""
 
@@ -78,9 +80,7 @@ class FeltCommand(_ReadableParams, TyperCommand):
         return pieces
 
     def invoke(self, ctx: typer.Context) -> Any:
-        from feltcli.cli import _output_target
-
-        _output_target.record(ctx.params)
+        _output_target.record(ctx.params)  # what a full disk's or an unwritable output's line names
         return super().invoke(ctx)
 
 
