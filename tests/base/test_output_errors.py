@@ -88,6 +88,13 @@ def test_an_error_naming_a_temporary_names_its_target(tmp_path: Path) -> None:
     assert line.startswith(f"{tmp_path / 'm.json'}: the disk is full")
 
 
+def test_a_full_disk_met_on_a_file_inside_the_output_names_the_output(tmp_path: Path) -> None:
+    out = tmp_path / "out.zarr"
+    chunk = OSError(errno.ENOSPC, "No space left on device", str(out) + ".partial/data/camera0_rgb/0.0.0.0")
+    line, _ = describe_os_error(chunk, OutputTarget(out, ("sync", "raw", str(out)), resumable=True))
+    assert line.startswith(f"{out}: the disk is full (")
+
+
 @pytest.mark.parametrize(
     ("code", "says"),
     [

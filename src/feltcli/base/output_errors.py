@@ -86,6 +86,12 @@ def os_error_in(exc: BaseException) -> OSError | None:
     return None
 
 
+def _inside(filename: str | os.PathLike[str], output: Path) -> bool:
+    """Whether ``filename`` is in ``output`` or in what is built beside it (``OUT.partial``)."""
+    path, out = os.path.abspath(filename), os.path.abspath(output)
+    return any(path == o or path.startswith(o + os.sep) for o in (out, out + ".partial"))
+
+
 def _file_in_the_way(path: Path) -> Path | None:
     """The first ancestor of ``path`` that exists and is not a folder."""
     for parent in reversed(path.parents):
@@ -116,8 +122,12 @@ def describe_os_error(exc: OSError, target: OutputTarget | None) -> tuple[str, i
     filename = exc.filename if isinstance(exc.filename, (str, os.PathLike)) else None
     output = target.path if target is not None else None
     if exc.errno in DISK_FULL_ERRNOS:
-        # a write that fails names no file (the command's output is named); a report file is named
-        where = shown_path(filename) if filename else (str(output) if output is not None else "the output")
+        # a failed write names no file, or a chunk inside the output: the output is named; a file
+        # of its own (a --json report) is named
+        if filename and not (output is not None and _inside(filename, output)):
+            where = shown_path(filename)
+        else:
+            where = str(output) if output is not None else "the output"
         free = free_bytes(filename or output or ".")
         needs = None if output is None else still_needed(output)
         facts = [f"{format_bytes(free)} free" if free is not None else "free space unknown"]
