@@ -142,6 +142,35 @@ def test_a_warning_before_a_sync_larger_than_the_free_space(
     assert len(warning) == 1 and "needs about" in warning[0] and "but only 10.0 kB is free" in warning[0], err
 
 
+@pytest.mark.parametrize("command", ["merge", "select", "augment"])
+def test_a_warning_before_a_merge_select_or_augment_larger_than_the_free_space(
+    data: SimpleNamespace,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    command: str,
+) -> None:
+    store = tmp_path / "s.zarr"
+    shutil.copytree(data.store, store)
+    args = {
+        "merge": [
+            "merge",
+            str(data.store),
+            str(data.other),
+            str(tmp_path / "m.zarr"),
+            "--prefix-names",
+            "-q",
+        ],
+        "select": ["select", str(data.store), str(tmp_path / "s2.zarr"), "--episodes", "0", "-q"],
+        "augment": ["augment", str(store), "--checkpoint", str(data.checkpoint), *AUGMENT],
+    }[command]
+    monkeypatch.setattr(disk_space, "free_bytes", lambda path: 1_000)
+    code, _, err = run(args, capsys)
+    assert code == 0, err
+    warning = [line for line in err.splitlines() if line.startswith("warning:")]
+    assert len(warning) == 1 and "needs about" in warning[0] and "but only 1.0 kB is free" in warning[0], err
+
+
 def test_augment_into_a_full_disk_leaves_the_old_keys_and_resume_gives_the_undisturbed_key(
     data: SimpleNamespace, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

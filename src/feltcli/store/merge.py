@@ -35,6 +35,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from feltcli.base.disk_space import check_free_space
 from feltcli.base.errors import ConfigError, StoreError
 from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
 from feltcli.store.compressors import portable_config
@@ -378,6 +379,8 @@ def _merge(
         todo = [e for e in plan if e.name not in done]
         report.episodes_skipped = len(plan) - len(todo)
         total_frames = sum(int(sources[e.source].episode_lengths[e.index]) for e in todo)
+        per_frame = _stored_bytes_per_frame(sources, chosen)
+        check_free_space(output, int(total_frames * per_frame), what=f"copying {total_frames} frames")
         copier = _EpisodeCopier(
             out, sources, chosen, codecs, settings, differences, record_sources, subset, report
         )
@@ -392,6 +395,21 @@ def _merge(
             rb.close()
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _stored_bytes_per_frame(sources: Sequence[ReplayBuffer], keys: Sequence[str]) -> float:
+    """The inputs' stored bytes of ``keys`` per frame (a zipped store: its whole file), for the
+    free-space check: the chunks are copied as they are."""
+    stored = frames = 0
+    for rb in sources:
+        frames += rb.n_steps
+        if rb.folder is None:
+            stored += os.path.getsize(rb.path)
+            continue
+        for key in keys:
+            for folder, _, files in os.walk(rb.folder / "data" / key):
+                stored += sum(os.path.getsize(os.path.join(folder, name)) for name in files)
+    return stored / max(frames, 1)
 
 
 class _EpisodeCopier:
