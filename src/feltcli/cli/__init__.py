@@ -4,8 +4,12 @@ Each command lives in its own module of this package (``cli/sync.py`` …) and i
 A command module declares its options (its typed signature) but imports its core module inside the
 command, when it runs: ``felt --help``, ``felt --version`` and ``felt COMMAND --help`` import
 neither torch nor zarr (``tests/test_cli.py`` checks; ``bench/startup_bench.py`` times them).
-A :class:`~feltcli.base.errors.FeltError` becomes one red line on stderr and exit code 2; any other
-exception is a bug and shows its traceback.
+A :class:`~feltcli.base.errors.FeltError` becomes one red line on stderr and exit code 2; so does an
+output that cannot be written (read-only, permission denied, a path component that is a file), and
+a full disk becomes one red line and exit code 1 (:mod:`feltcli.base.output_errors`, naming what
+the command writes: :mod:`feltcli.cli._output_target`). A
+:class:`~feltcli.base.disk_space.DiskSpaceWarning` is one yellow line. Any other exception is a bug
+and shows its traceback.
 """
 
 from __future__ import annotations
@@ -14,12 +18,15 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+import warnings
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 
+from feltcli.base.disk_space import DiskSpaceWarning
 from feltcli.base.errors import USER_ERROR_EXIT_CODE, FeltError
 from feltcli.base.version import __version__
 from feltcli.cli import (
@@ -89,8 +96,43 @@ def _print_interrupted() -> None:
         err_console.print("[bold red]interrupted[/bold red] (re-run with --resume to continue)")
 
 
+def _os_error_line(exc: BaseException, argv: Sequence[str]) -> tuple[str, int] | None:
+    """The one line and exit code of a full disk or an unwritable output behind ``exc``, or None."""
+    from feltcli.base.output_errors import describe_os_error, os_error_in, target_for
+    from feltcli.cli import _output_target
+
+    cause = os_error_in(exc)
+    if cause is None:
+        return None
+    output, resumable = _output_target.recorded()
+    return describe_os_error(cause, target_for(argv, output, resumable=resumable))
+
+
+def _showing_disk_space_warnings(show: Callable[..., None]) -> Callable[..., None]:
+    """``warnings.showwarning`` that prints a :class:`DiskSpaceWarning` as one yellow line and hands
+    the others to ``show`` (Python's, or a test runner's)."""
+
+    def show_warning(message: Warning | str, category: type[Warning], *rest: Any) -> None:
+        if issubclass(category, DiskSpaceWarning):
+            err_console.print(f"[bold yellow]warning:[/bold yellow] {escape(str(message))}")
+        else:
+            show(message, category, *rest)
+
+    return show_warning
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point of the `felt` console script; exits with the command's status."""
+    args = list(argv) if argv is not None else sys.argv[1:]
+    with warnings.catch_warnings():
+        warnings.showwarning = _showing_disk_space_warnings(warnings.showwarning)
+        _main(args)
+
+
+def _main(argv: list[str]) -> None:
+    from feltcli.cli import _output_target
+
+    _output_target.forget()
     command = typer.main.get_command(app)
     # Typer turns a KeyboardInterrupt inside a command into a silent exit status 130; note the
     # signal so that Ctrl-C still says what happened and how to go on.
@@ -123,6 +165,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     except (typer.Abort, KeyboardInterrupt):
         _print_interrupted()
         sys.exit(INTERRUPTED_EXIT_CODE)
+    except Exception as exc:  # a full disk, an unwritable output (or an error raised while handling
+        # one, e.g. a pool's shutdown error: the OSError is the cause) is one line; the rest are bugs
+        described = _os_error_line(exc, argv)
+        if described is None:
+            raise
+        err_console.print(f"[bold red]error:[/bold red] {escape(described[0])}")
+        sys.exit(described[1])
     finally:
         if watching:
             signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -54,6 +54,7 @@ from typing import Any, Literal
 import numpy as np
 import zarr
 
+from feltcli.base.disk_space import check_free_space
 from feltcli.base.errors import StoreError
 from feltcli.store import array_rows, episode_commit, journal, key_adding, key_staging, opening
 from feltcli.store.chunk_writer import EncodedRows, RowChunkWriter
@@ -577,7 +578,17 @@ class ReplayBuffer:
             resume=resume,
             n_steps=self.n_steps,
         )
+        self._check_space_for_key(key, arr.shape[1:], arr.dtype, rows_done)
         return KeyWriter(self, key, arr, rows_done)
+
+    def _check_space_for_key(
+        self, key: str, row_shape: tuple[int, ...], dtype: np.dtype, rows_done: int
+    ) -> None:
+        """Warn when the rows still to write, uncompressed (a latent or tactile key barely
+        compresses), need more than the store's disk has free."""
+        row_bytes = int(np.prod(row_shape, dtype=np.int64)) * dtype.itemsize
+        rows = self.n_steps - rows_done
+        check_free_space(self.path, rows * row_bytes, what=f"writing key {key!r} ({rows} rows)")
 
     def _publish_key(self, key: str) -> None:
         """Move the complete staged key into ``data/``; a key it replaces is moved out first."""
