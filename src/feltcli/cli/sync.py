@@ -58,20 +58,25 @@ DROPPED_FIRST = ("synced/s", "tags", "tactile gap")
 
 def _table(report: SyncReport) -> Table:
     table = Table()  # its title (a path of any length) is a line above it
+    lead_in = any(e.lead_in_frames for e in report.episodes)
     for name, justify in SYNC_COLUMNS:
         # a cell is never folded: a clock with shared streams wraps between its words only
         table.add_column(name, justify=justify, no_wrap=name != "clock")  # type: ignore[arg-type]
+        if name == "frames" and lead_in:
+            table.add_column("lead-in", justify="right", no_wrap=True)
     style = {"kept": "green", "rejected": "red", "skipped": "dim"}
     for e in report.episodes:
-        table.add_row(
+        cells = [
             escape(e.name),
             f"[{style[e.status]}]{e.status}[/]",
             _clock_cell(e),
             f"{e.frames_kept}/{e.frames_total}" if e.frames_total else "",
+            *([str(e.lead_in_frames) if e.lead_in_frames else ""] if lead_in else []),
             "" if e.max_tactile_gap_ms is None else f"{e.max_tactile_gap_ms:.1f} ms",
             "" if e.status == "rejected" else str(e.tags_inpainted),
             "" if e.fps is None or e.status == "skipped" else f"{e.fps:,.0f}",
-        )
+        ]
+        table.add_row(*cells)
     return table
 
 
@@ -81,9 +86,12 @@ def _reasons(report: SyncReport) -> list[str]:
 
 
 def _clock_cell(episode: EpisodeReport) -> str:
-    """The frame clock, and "+ shared tactile/robot" when the session's streams stood in."""
+    """The frame clock, the camera clock's offset from a QR clock over a timecode ("qr, camera
+    +2.000 s"), and "+ shared tactile/robot" when the session's streams stood in."""
+    offset = episode.camera_clock_offset_s
+    camera = "" if offset is None else f", camera {offset:+.3f} s"
     shared = f" + shared {'/'.join(episode.shared_streams)}" if episode.shared_streams else ""
-    return f"{episode.clock}{shared}"
+    return f"{episode.clock}{camera}{shared}"
 
 
 def sync(
@@ -120,10 +128,10 @@ def sync(
     clock: str = typer.Option(
         None,
         "--clock",
-        help="Frame clock: auto (the first that exists: timestamps, meta, timecode, qr) or one of "
-        "timestamps (rgb_timestamps.npy), meta (video_start_time + PTS), timecode (GoPro MP4 "
-        "timecode + creation_time), qr (a filmed QR clock). timecode and qr give capture times: "
-        "no RGB latency is subtracted. \\[default: auto]",
+        help="Frame clock: auto (the first that exists: timestamps, meta, then a filmed QR clock "
+        "before the timecode) or one of timestamps (rgb_timestamps.npy), meta (video_start_time + "
+        "PTS), timecode (GoPro MP4 timecode + creation_time), qr (a filmed QR clock). timecode and "
+        "qr give capture times: no RGB latency is subtracted. \\[default: auto]",
     ),
     camera_clock_offset: float = typer.Option(
         None,
@@ -142,6 +150,12 @@ def sync(
         "--qr-search",
         help="QR clock: look for the code in the first this many seconds. "
         f"\\[default: {defaults.QR_SEARCH_S:g}]",
+    ),
+    keep_lead_in: bool = typer.Option(
+        False,
+        "--keep-lead-in",
+        help="QR clock: also store the lead-in (the frames up to the last QR code and the black "
+        "stretch after it), which is dropped by default.",
     ),
     max_tactile_gap: float = typer.Option(
         None,
@@ -236,6 +250,7 @@ def sync(
             "camera_clock_offset_s": camera_clock_offset,
             "qr_latency_s": qr_latency,
             "qr_search_s": qr_search,
+            "keep_lead_in": True if keep_lead_in else None,
             "size": size,
             "mask": None if mask is None else str(mask),
             "aruco_dict": aruco_dict,

@@ -18,8 +18,11 @@ that is not a time) raises :class:`ClockError` with the reason; an absent one re
 from __future__ import annotations
 
 import datetime
+import itertools
+from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import Any
 
 import av
 import numpy as np
@@ -107,40 +110,187 @@ def timecode_clock(info: VideoInfo, *, camera_clock_offset_s: float = 0.0) -> Vi
     return VideoClock("timecode", int(info.pts[0]), start, detail)
 
 
+QR_PROBE_INTERVAL_S = 0.1
+"""Until a code is read, QR detection runs on one frame in this many seconds (every k-th frame, at
+least every frame): a code filmed for longer is never missed, and a video without one costs its
+decode plus a tenth of the detections. The first readable frame is then found among the frames
+skipped before the hit."""
+
+BLACK_LUMA = 10.0
+"""A frame whose mean luma (full range 0..255) is under this is black: the covered lens that marks
+the end of Touch-in-the-Wild's lead-in (``02_cut_and_match.py``'s ``--black_threshold``)."""
+
+LEAD_IN_GAP_S = 1.0
+"""The lead-in's black stretch must start within this of the last frame that showed a code: a dark
+frame later is the demonstration's. With no black frame by then, the lead-in ends at the last code."""
+
+
+@dataclass(frozen=True)
+class LeadIn:
+    """The frames before the demonstration in a QR-timed video: the QR clock and the black stretch
+    after it. ``frames`` is the index of the first demonstration frame (how many to drop)."""
+
+    frames: int
+    last_code_frame: int  # the last frame showing a readable code (before the black stretch)
+    black_frames: int  # the black stretch right after it (0: none)
+
+    @property
+    def detail(self) -> str:
+        black = f" and {self.black_frames} black" if self.black_frames else ", no black stretch"
+        return f"lead-in {self.frames} frames (QR up to frame {self.last_code_frame}{black})"
+
+
+@dataclass(frozen=True)
+class QrReading:
+    """A video's QR clock and, when it was looked for, its lead-in."""
+
+    clock: VideoClock
+    lead_in: LeadIn | None
+
+
 def qr_clock(
     info: VideoInfo, *, search_s: float = QR_SEARCH_S, latency_s: float = QR_LATENCY_S
 ) -> VideoClock | None:
     """The QR clock of ``info``'s video: the first QR code read in its first ``search_s`` seconds.
 
-    Decodes frames only up to the first readable code (reduced grey, :data:`QR_DETECT_WIDTH`);
-    ``None`` when there is none in the window. The first code read decides: one whose text is not
-    a time is an error, not skipped (a wrong code on screen means a wrong set-up, not a clock).
+    Decodes frames only up to the first readable code (reduced grey, :data:`QR_DETECT_WIDTH`; one
+    frame in :data:`QR_PROBE_INTERVAL_S` probed, then the first readable among those skipped);
+    ``None`` when there is none in the window. The first code read decides: one whose text is not a
+    time is an error, not skipped (a wrong code on screen means a wrong set-up, not a clock).
+    """
+    reading = read_qr(info, search_s=search_s, latency_s=latency_s, lead_in=False)
+    return None if reading is None else reading.clock
+
+
+def read_qr(
+    info: VideoInfo, *, search_s: float = QR_SEARCH_S, latency_s: float = QR_LATENCY_S, lead_in: bool = True
+) -> QrReading | None:
+    """:func:`qr_clock`, and with ``lead_in`` the frames before the demonstration (:class:`LeadIn`).
+
+    The lead-in is every frame up to the last one showing a readable code, and the black stretch
+    (mean luma under :data:`BLACK_LUMA`) that starts within :data:`LEAD_IN_GAP_S` of it. A video
+    black from there to its end has no demonstration: a :class:`ClockError` says so.
     """
     import cv2
 
-    detector = cv2.QRCodeDetector()
-    first_pts = int(info.pts[0])
-    horizon = first_pts + search_s / float(info.time_base)
-    reduce = max(1, -(-info.width // QR_DETECT_WIDTH))
-    width, height = info.width // reduce, info.height // reduce
     with av.open(str(info.path)) as container:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
-        for frame in container.decode(stream):
-            if frame.pts is None:
-                continue
+        scan = _QrScan(info, cv2.QRCodeDetector())
+        frames = scan.indexed(container.decode(stream))
+        found = scan.first_code(frames, search_s)
+        if found is None:
+            return None
+        index, text = found
+        seconds = (int(info.pts[index]) - int(info.pts[0])) * float(info.time_base)
+        try:
+            shown = parse_time_text(text)
+        except TimeTextError as exc:
+            problem = f"the QR code read at {seconds:.2f} s is not a time: {exc}"
+            raise ClockError(problem, path=info.path) from None
+        detail = f"QR {text!r} at {seconds:.2f} s, latency {latency_s:.3f} s"
+        clock = VideoClock("qr", int(info.pts[index]), shown + latency_s, detail)
+        return QrReading(clock, scan.lead_in(frames, index) if lead_in else None)
+
+
+class _QrScan:
+    """One pass over a video's frames in order: QR codes probed every k-th frame, then refined to
+    the exact frame among the k-1 skipped (kept undecoded-to-grey in a short buffer)."""
+
+    def __init__(self, info: VideoInfo, detector: Any):
+        self.info = info
+        self.detector = detector
+        reduce = max(1, -(-info.width // QR_DETECT_WIDTH))
+        self.size = (info.width // reduce, info.height // reduce)
+        frame_s = float(np.median(np.diff(info.pts))) * float(info.time_base) if info.n_frames > 1 else 1.0
+        self.rate = 1.0 / frame_s  # frames per second
+        self.step = max(1, int(QR_PROBE_INTERVAL_S * self.rate))
+        self.skipped: list[tuple[int, av.VideoFrame]] = []  # frames since the last probe, in order
+
+    def indexed(self, decoded: Iterator[av.VideoFrame]) -> Iterator[tuple[int, av.VideoFrame]]:
+        for frame in decoded:
+            if frame.pts is not None:
+                yield int(np.searchsorted(self.info.pts, frame.pts)), frame
+
+    def grey(self, frame: av.VideoFrame) -> np.ndarray:
+        width, height = self.size
+        return frame.to_ndarray(format="gray", width=width, height=height)
+
+    def code(self, frame: av.VideoFrame) -> str:
+        text, _, _ = self.detector.detectAndDecode(self.grey(frame))
+        return text
+
+    def first_code(
+        self, frames: Iterator[tuple[int, av.VideoFrame]], search_s: float
+    ) -> tuple[int, str] | None:
+        """The first frame (index, text) showing a readable code in the first ``search_s`` s."""
+        horizon = int(self.info.pts[0]) + search_s / float(self.info.time_base)
+        self.skipped = []
+        for index, frame in frames:
             if frame.pts > horizon:
                 break
-            grey = frame.to_ndarray(format="gray", width=width, height=height)
-            text, _, _ = detector.detectAndDecode(grey)
-            if not text:
+            if index % self.step and index < self.info.n_frames - 1:
+                self.skipped.append((index, frame))
                 continue
-            seconds = (frame.pts - first_pts) * float(info.time_base)
-            try:
-                shown = parse_time_text(text)
-            except TimeTextError as exc:
-                problem = f"the QR code read at {seconds:.2f} s is not a time: {exc}"
-                raise ClockError(problem, path=info.path) from None
-            detail = f"QR {text!r} at {seconds:.2f} s, latency {latency_s:.3f} s"
-            return VideoClock("qr", int(frame.pts), shown + latency_s, detail)
-    return None
+            text = self.code(frame)
+            if text:
+                earlier = self._first_among(self.skipped)
+                self.skipped.append((index, frame))  # the lead-in goes on from the first code
+                return earlier or (index, text)
+            self.skipped = []
+        return self._first_among(self.skipped)
+
+    def _first_among(self, frames: list[tuple[int, av.VideoFrame]]) -> tuple[int, str] | None:
+        for index, frame in frames:
+            text = self.code(frame)
+            if text:
+                return index, text
+        return None
+
+    def lead_in(self, frames: Iterator[tuple[int, av.VideoFrame]], anchor: int) -> LeadIn:
+        """The lead-in after the first code (frame ``anchor``): codes probed every k-th frame, black
+        measured on every frame; the frames already decoded past the anchor come first."""
+        gap = max(1, int(round(LEAD_IN_GAP_S * self.rate)))
+        last_code, black_start, unprobed = anchor, None, []
+        pending = [(i, f) for i, f in self.skipped if i > anchor]
+        for index, frame in itertools.chain(pending, frames):
+            dark = float(self.grey(frame).mean()) < BLACK_LUMA
+            if black_start is not None:
+                if not dark:
+                    return LeadIn(index, last_code, index - black_start)
+                continue
+            if dark:
+                last_code = self._last_code(unprobed, last_code)
+                black_start = index
+                continue
+            if index - last_code > gap:
+                return self._ended_without_black(unprobed, last_code)
+            if (index - last_code) % self.step:
+                unprobed.append((index, frame))
+                continue
+            if self.code(frame):
+                last_code, unprobed = index, []
+            else:
+                unprobed.append((index, frame))
+        if black_start is not None:
+            start_s = (int(self.info.pts[black_start]) - int(self.info.pts[0])) * float(self.info.time_base)
+            raise ClockError(
+                f"the QR lead-in never ends: the video is black (mean luma < {BLACK_LUMA:g}) from "
+                f"{start_s:.2f} s (frame {black_start}) to its end, after the last QR code at frame "
+                f"{last_code}",
+                path=self.info.path,
+                hint="a take with no demonstration after its cut marker; --keep-lead-in keeps it",
+            )
+        return self._ended_without_black(unprobed, last_code)
+
+    def _last_code(self, unprobed: list[tuple[int, av.VideoFrame]], last_code: int) -> int:
+        """The last frame showing a code: the last probed hit, or one of the frames just after it
+        that were skipped before the next probe."""
+        for index, frame in reversed(unprobed[: self.step - 1]):
+            if index < last_code + self.step and self.code(frame):
+                return index
+        return last_code
+
+    def _ended_without_black(self, unprobed: list[tuple[int, av.VideoFrame]], last_code: int) -> LeadIn:
+        last = self._last_code(unprobed, last_code)
+        return LeadIn(last + 1, last, 0)

@@ -44,14 +44,26 @@ def timecode_tags(first_frame_camera_s: float, fps: float) -> tuple[VideoClockTa
 
 
 QR_FRAMES_S = 0.5
-"""How long the QR clock is filmed at the start of a ``clock="qr"`` episode."""
+"""How long the QR clock is filmed at the start of a ``clock="qr"`` episode by default
+(``DemoConfig.qr_shown_s``)."""
+
+BLACK_LEVEL = 4
+"""A covered lens: frames at about this level (0..255, with sensor noise), well under
+Touch-in-the-Wild's black threshold of 10."""
+
+
+def qr_lead_in_frames(config: DemoConfig) -> tuple[int, int]:
+    """How many frames show the QR clock, and how many black frames follow them (the lead-in)."""
+    return max(3, int(round(config.qr_shown_s * config.fps))), int(round(config.qr_black_s * config.fps))
 
 
 def with_qr_clock(frames: Iterable[np.ndarray], shown_s: np.ndarray,
                    config: DemoConfig) -> Iterator[np.ndarray]:
-    """The frames, the first :data:`QR_FRAMES_S` seconds showing a phone with the host time as a QR."""
+    """The frames, the first ``qr_shown_s`` seconds showing a phone with the host time as a QR, then
+    ``qr_black_s`` seconds of a covered lens (Touch-in-the-Wild's lead-in and cut marker)."""
     encoder = cv2.QRCodeEncoder.create()
-    n_qr = max(3, int(round(QR_FRAMES_S * config.fps)))
+    n_qr, n_black = qr_lead_in_frames(config)
+    rng = np.random.default_rng([config.seed, 7])
     for k, frame in enumerate(frames):
         if k < n_qr:
             text = f"{shown_s[k]:.6f}" if config.qr_text == "epoch" else utc_text(float(shown_s[k]))
@@ -63,6 +75,9 @@ def with_qr_clock(frames: Iterable[np.ndarray], shown_s: np.ndarray,
             y0, x0 = (config.height - big.shape[0]) // 2, (config.width - big.shape[1]) // 2
             frame = frame.copy()
             frame[y0:y0 + big.shape[0], x0:x0 + big.shape[1]] = big[..., None]
+        elif k < n_qr + n_black:
+            noise = rng.integers(0, 2 * BLACK_LEVEL + 1, size=frame.shape, dtype=np.uint8)
+            frame = noise
         yield frame
 
 
@@ -76,9 +91,10 @@ class HostClock:
 
 def host_clock(episode: PhysicalEpisode, config: DemoConfig) -> HostClock:
     """The host clock of the episode; for a timecode, moved (< half a frame) so that the first frame
-    lies on the camera's frame grid, as a real camera's timecode does."""
+    lies on the camera's frame grid, as a real camera's timecode does (also for a QR take whose MP4
+    carries a timecode, ``qr_timecode``: every GoPro file does)."""
     clock = episode.plan.clock_s
-    if config.frame_clock != "timecode":
+    if config.frame_clock != "timecode" and not (config.frame_clock == "qr" and config.qr_timecode):
         return HostClock(clock)
     camera_first = clock + float(episode.rgb_t[0]) - config.camera_clock_offset_s
     tags, exact = timecode_tags(camera_first, config.fps)

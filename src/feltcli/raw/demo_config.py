@@ -53,6 +53,9 @@ class DemoConfig:
     camera_clock_offset_s: float = 0.0  # timecode: host time = camera clock + this (in meta.json)
     qr_text: str = "epoch"  # qr: the filmed phone shows "epoch" seconds or "iso" UTC text
     qr_latency_s: float = QR_LATENCY_S  # qr: the phone shows a time this long before it is filmed
+    qr_shown_s: float = 0.5  # qr: how long the phone's QR clock is filmed at the start
+    qr_black_s: float = 0.0  # qr: then the lens is covered this long (Touch-in-the-Wild's cut marker)
+    qr_timecode: bool = False  # qr: the MP4 also carries a GoPro timecode (camera_clock_offset_s off)
     iso_times: bool = False  # tactile.json times as ISO-8601 UTC text instead of epoch numbers
     shared_tactile_episodes: tuple[int, ...] = ()  # their pads go to one session bag at the root
 
@@ -96,6 +99,9 @@ def check_config(config: DemoConfig) -> str:
             raise ConfigError(f"{name} {bad} are outside 0..{config.n_episodes - 1}")
     if config.clock not in ("timestamps", "meta", "timecode", "qr"):
         raise ConfigError(f"clock must be timestamps, meta, timecode or qr, got {config.clock!r}")
+    if not (config.qr_shown_s > 0 and config.qr_black_s >= 0):
+        raise ConfigError(f"qr_shown_s must be > 0 and qr_black_s >= 0, got {config.qr_shown_s}, "
+                          f"{config.qr_black_s}")
     if config.qr_text not in ("epoch", "iso"):
         raise ConfigError(f"qr_text must be 'epoch' or 'iso', got {config.qr_text!r}")
     if config.shared_tactile_episodes and config.tactile_format != "json":

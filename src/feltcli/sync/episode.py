@@ -120,6 +120,7 @@ class SyncSettings:
     camera_clock_offset_s: float = 0.0
     qr_latency_s: float = QR_LATENCY_S
     qr_search_s: float = QR_SEARCH_S
+    keep_lead_in: bool = False  # QR clock: store the lead-in (QR frames, black stretch) too
 
     def validate(self) -> SyncSettings:
         kinds = {
@@ -196,11 +197,20 @@ class SyncSettings:
 
     def clock_options(self, meta: EpisodeMeta) -> ClockOptions:
         """The clock settings of one episode: its ``meta.json``'s where given, else these."""
-        options = ClockOptions(self.clock, self.camera_clock_offset_s, self.qr_latency_s, self.qr_search_s)
+        options = ClockOptions(
+            self.clock, self.camera_clock_offset_s, self.qr_latency_s, self.qr_search_s, self.keep_lead_in
+        )
         return options.for_episode(meta)
 
 
-_STORED_WHEN_CHANGED = ("clock", "camera_clock_offset_s", "qr_latency_s", "qr_search_s", "max_robot_gap_s")
+_STORED_WHEN_CHANGED = (
+    "clock",
+    "camera_clock_offset_s",
+    "qr_latency_s",
+    "qr_search_s",
+    "max_robot_gap_s",
+    "keep_lead_in",
+)
 _DEFAULTS_OF_NEWER_SETTINGS = {name: getattr(SyncSettings, name) for name in _STORED_WHEN_CHANGED}
 
 
@@ -224,6 +234,8 @@ class EpisodeReport:
     clock: str = ""  # the frame clock that timed the episode (feltcli.sync.frame_clock)
     clock_detail: str = ""
     shared_streams: list[str] = field(default_factory=list)  # "tactile" / "robot" read from the session's
+    lead_in_frames: int = 0  # QR clock: frames before the demonstration, not stored
+    camera_clock_offset_s: float | None = None  # QR clock over a timecode: QR host time − camera clock
 
     @property
     def fps(self) -> float | None:
@@ -231,6 +243,16 @@ class EpisodeReport:
 
     def to_dict(self) -> dict[str, Any]:
         return {**dataclasses.asdict(self), "fps": self.fps}
+
+    def provenance(self) -> dict[str, Any]:
+        """The entry of the store's ``sync_episodes``: :meth:`to_dict` without the QR lead-in and the
+        camera clock offset where an episode has none, so a store of recordings without a QR clock
+        holds the keys it always did."""
+        values = self.to_dict()
+        for name in ("lead_in_frames", "camera_clock_offset_s"):
+            if values[name] == getattr(EpisodeReport, name):
+                del values[name]
+        return values
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EpisodeReport:
@@ -277,6 +299,8 @@ def prepare_episode(
         clock=clock.name,
         clock_detail=clock.detail,
         shared_streams=streams.shared,
+        lead_in_frames=clock.lead_in_frames,
+        camera_clock_offset_s=clock.camera_clock_offset_s,
     )
     return PreparedEpisode(
         raw=raw,
@@ -416,6 +440,7 @@ def _align(
             robot_latency_s=latencies["robot"],
             max_tactile_gap_s=settings.max_tactile_gap_s,
             max_robot_gap_s=settings.max_robot_gap_s,
+            first_frame=clock.lead_in_frames,
         )
         state = resample_robot(
             robot.times - latencies["robot"],

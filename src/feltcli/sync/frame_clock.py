@@ -11,10 +11,17 @@ clock          frame time                                                  kind
                + ``qr_latency_s``, + PTS (:func:`~feltcli.frames.video_clock.qr_clock`)
 =============  ==========================================================  ==========================
 
-``auto`` (the default) takes the first clock of that table that the episode has. A clock read from
-the video itself gives *capture* times, so the RGB latency (0.315 s is a streaming latency) is not
-subtracted for ``timecode`` and ``qr`` unless the episode's ``meta.json`` sets ``rgb_latency_s``.
-An episode with no usable clock is rejected with everything that was looked for.
+``auto`` (the default) takes the host's own times first (``timestamps``, then ``meta``); then it
+probes the first ``qr_search_s`` seconds for a QR code *before* taking the timecode
+(:data:`AUTO_ORDER`): every GoPro file carries a timecode, and a QR clock is filmed precisely
+because the camera clock is not the host's, so a filmed host clock beats the camera's own. When both
+exist the QR times the frames and the camera clock's distance from it is reported
+(``camera_clock_offset_s``, what ``--camera-clock-offset`` would need). A clock read from the video
+itself gives *capture* times, so the RGB latency (0.315 s is a streaming latency) is not subtracted
+for ``timecode`` and ``qr`` unless the episode's ``meta.json`` sets ``rgb_latency_s``. With the QR
+clock the lead-in (the QR frames and the black stretch after them,
+:class:`~feltcli.frames.video_clock.LeadIn`) is not stored unless ``keep_lead_in``. An episode with
+no usable clock is rejected with everything that was looked for.
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ import numpy as np
 from feltcli.base.defaults import QR_LATENCY_S, QR_SEARCH_S
 from feltcli.base.errors import InputError
 from feltcli.frames.video import VideoInfo, frame_times
-from feltcli.frames.video_clock import qr_clock, timecode_clock
+from feltcli.frames.video_clock import ClockError, read_qr, timecode_clock
 from feltcli.raw.episode import EpisodeMeta, RawEpisode, read_rgb_timestamps
 
 CAPTURE_CLOCKS = ("timecode", "qr")
@@ -42,6 +49,8 @@ class FrameClock:
     times: np.ndarray  # (n_frames,) float64 host seconds: receive times, or capture times
     source: Path  # the file a timeline rejection names
     detail: str = ""
+    lead_in_frames: int = 0  # frames before the demonstration, not stored (QR clock)
+    camera_clock_offset_s: float | None = None  # QR clock: its host time − the camera's timecode
 
     @property
     def gives_capture_times(self) -> bool:
@@ -56,6 +65,7 @@ class ClockOptions:
     camera_clock_offset_s: float = 0.0
     qr_latency_s: float = QR_LATENCY_S
     qr_search_s: float = QR_SEARCH_S
+    keep_lead_in: bool = False
 
     def for_episode(self, meta: EpisodeMeta) -> ClockOptions:
         """These options with the episode's ``meta.json`` ``clock``, ``camera_clock_offset_s`` and
@@ -65,6 +75,7 @@ class ClockOptions:
             camera_clock_offset_s=_given(meta.camera_clock_offset_s, self.camera_clock_offset_s),
             qr_latency_s=_given(meta.qr_latency_s, self.qr_latency_s),
             qr_search_s=self.qr_search_s,
+            keep_lead_in=self.keep_lead_in,
         )
 
 
@@ -77,18 +88,22 @@ def read_frame_clock(
 ) -> FrameClock:
     """The episode's frame times by ``options.clock`` (``auto``: the first clock that exists)."""
     reader = _ClockReader(raw, meta, video, options)
-    names = CLOCK_ORDER if options.clock == "auto" else (options.clock,)
+    names = AUTO_ORDER if options.clock == "auto" else (options.clock,)
     for name in names:
         found = getattr(reader, name)()
         if found is not None:
             return found
-    looked = ", ".join(reader.absent(name) for name in names)
+    looked = ", ".join(reader.absent(name) for name in CLOCK_ORDER if name in names)
     forced = "" if options.clock == "auto" else f"--clock {options.clock}: "
     raise InputError(f"{forced}no frame clock: {looked}", path=raw.folder)
 
 
 CLOCK_ORDER = ("timestamps", "meta", "timecode", "qr")
-"""``auto`` takes the first of these clocks that an episode has."""
+"""The clocks as the docs' table lists them (and a rejection names what was looked for)."""
+
+AUTO_ORDER = ("timestamps", "meta", "qr", "timecode")
+"""``auto`` takes the first of these clocks that an episode has: the host's own per-frame times,
+then a filmed host clock, then the camera's."""
 
 
 @dataclass(frozen=True)
@@ -121,10 +136,36 @@ class _ClockReader:
         return FrameClock("timecode", clock.frame_times(self.video), self.raw.video, clock.detail)
 
     def qr(self) -> FrameClock | None:
-        clock = qr_clock(self.video, search_s=self.options.qr_search_s, latency_s=self.options.qr_latency_s)
-        if clock is None:
+        options = self.options
+        reading = read_qr(
+            self.video,
+            search_s=options.qr_search_s,
+            latency_s=options.qr_latency_s,
+            lead_in=not options.keep_lead_in,
+        )
+        if reading is None:
             return None
-        return FrameClock("qr", clock.frame_times(self.video), self.raw.video, clock.detail)
+        times = reading.clock.frame_times(self.video)
+        details = [reading.clock.detail]
+        if reading.lead_in is not None:
+            details.append(reading.lead_in.detail)
+        offset, camera = self._camera_clock_offset(times)
+        if camera:
+            details.append(camera)
+        lead_in = 0 if reading.lead_in is None else reading.lead_in.frames
+        return FrameClock("qr", times, self.raw.video, "; ".join(details), lead_in, offset)
+
+    def _camera_clock_offset(self, qr_times: np.ndarray) -> tuple[float | None, str]:
+        """How far the camera's own clock (its timecode, no offset applied) is from the QR's host time:
+        the ``camera_clock_offset_s`` that would make the timecode agree (``None`` without one)."""
+        try:
+            camera = timecode_clock(self.video)
+        except ClockError as exc:
+            return None, f"timecode unusable: {exc.problem}"
+        if camera is None:
+            return None, ""
+        offset = float(qr_times[0] - camera.frame_times(self.video)[0])
+        return offset, f"camera clock offset {offset:+.3f} s (timecode + it = QR host time)"
 
     def absent(self, name: str) -> str:
         return {

@@ -84,7 +84,7 @@ class StoreWriter:
         # The statistics are written with the episode's name, before the episode appears: a crash in
         # between leaves an entry for an episode that is not in the store, which the resumed run
         # overwrites (entries are read for stored names only).
-        self.stats[report.name] = report.to_dict()
+        self.stats[report.name] = report.provenance()
         self.rejected.pop(report.name, None)
         writer.commit(attrs={"sync_episodes": self.stats, "sync_rejected": self.rejected})
         self.finished(report)

@@ -152,8 +152,11 @@ def align_frames(
     robot_latency_s: float = ROBOT_LATENCY_S,
     max_tactile_gap_s: float = MAX_TACTILE_GAP_S,
     max_robot_gap_s: float = MAX_ROBOT_GAP_S,
+    first_frame: int = 0,
 ) -> Alignment:
     """Trim the frames to the common span and match each pad's nearest tactile sample to every frame.
+
+    Frames before ``first_frame`` (a QR clock's lead-in: not demonstration) are never kept.
 
     Rejects the episode (:class:`EpisodeRejected`) when any stream is malformed, the streams do not
     overlap, no frame falls inside the common span, any kept frame is more than
@@ -174,8 +177,15 @@ def align_frames(
     right = corrected_times(right_received_s, tactile_latency_s)
     robot = corrected_times(robot_received_s, robot_latency_s)
     lo, hi = common_span({"tactile left pad": left, "tactile right pad": right, "robot log": robot})
-    start = int(np.searchsorted(frames, lo, side="left"))
+    start = max(int(np.searchsorted(frames, lo, side="left")), first_frame)
     stop = int(np.searchsorted(frames, hi, side="right"))
+    if first_frame and stop <= start:
+        shown = frames[min(first_frame, len(frames) - 1)] - frames[0]
+        raise EpisodeRejected(
+            f"no frame after the {first_frame}-frame QR lead-in ({shown:.3f} s) falls in the span all "
+            f"streams cover ([{lo:.3f}, {hi:.3f}] s corrected)",
+            stream="video frames",
+        )
     if stop <= start:
         raise EpisodeRejected(
             f"no video frame falls in the span all streams cover ([{lo:.3f}, {hi:.3f}] s corrected; "
