@@ -111,10 +111,11 @@ def timecode_clock(info: VideoInfo, *, camera_clock_offset_s: float = 0.0) -> Vi
 
 
 QR_PROBE_INTERVAL_S = 0.1
-"""Until a code is read, QR detection runs on one frame in this many seconds (every k-th frame, at
-least every frame): a code filmed for longer is never missed, and a video without one costs its
-decode plus a tenth of the detections. The first readable frame is then found among the frames
-skipped before the hit."""
+"""When a QR code is only probed for (`felt sync --clock auto` on a video that has a timecode too),
+detection runs on one frame in this many seconds until a code is read (every k-th frame, at least
+every frame): a code filmed for longer is never missed, and a video without one costs its decode
+plus a sixth of the detections at 60 fps. The first readable frame is then found among the frames
+skipped before the hit. Where the QR is the only clock, every frame is tried."""
 
 BLACK_LUMA = 10.0
 """A frame whose mean luma (full range 0..255) is under this is black: the covered lens that marks
@@ -163,9 +164,17 @@ def qr_clock(
 
 
 def read_qr(
-    info: VideoInfo, *, search_s: float = QR_SEARCH_S, latency_s: float = QR_LATENCY_S, lead_in: bool = True
+    info: VideoInfo,
+    *,
+    search_s: float = QR_SEARCH_S,
+    latency_s: float = QR_LATENCY_S,
+    lead_in: bool = True,
+    probe_interval_s: float = 0.0,
 ) -> QrReading | None:
     """:func:`qr_clock`, and with ``lead_in`` the frames before the demonstration (:class:`LeadIn`).
+
+    ``probe_interval_s`` (e.g. :data:`QR_PROBE_INTERVAL_S`): look for the first code on one frame in
+    that many seconds, then refine to the exact frame (0: every frame).
 
     The lead-in is every frame up to the last one showing a readable code, and the black stretch
     (mean luma under :data:`BLACK_LUMA`) that starts within :data:`LEAD_IN_GAP_S` of it. A video
@@ -176,7 +185,7 @@ def read_qr(
     with av.open(str(info.path)) as container:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
-        scan = _QrScan(info, cv2.QRCodeDetector())
+        scan = _QrScan(info, cv2.QRCodeDetector(), probe_interval_s)
         frames = scan.indexed(container.decode(stream))
         found = scan.first_code(frames, search_s)
         if found is None:
@@ -197,14 +206,14 @@ class _QrScan:
     """One pass over a video's frames in order: QR codes probed every k-th frame, then refined to
     the exact frame among the k-1 skipped (kept undecoded-to-grey in a short buffer)."""
 
-    def __init__(self, info: VideoInfo, detector: Any):
+    def __init__(self, info: VideoInfo, detector: Any, probe_interval_s: float):
         self.info = info
         self.detector = detector
         reduce = max(1, -(-info.width // QR_DETECT_WIDTH))
         self.size = (info.width // reduce, info.height // reduce)
         frame_s = float(np.median(np.diff(info.pts))) * float(info.time_base) if info.n_frames > 1 else 1.0
         self.rate = 1.0 / frame_s  # frames per second
-        self.step = max(1, int(QR_PROBE_INTERVAL_S * self.rate))
+        self.step = max(1, int(probe_interval_s * self.rate))
         self.skipped: list[tuple[int, av.VideoFrame]] = []  # frames since the last probe, in order
 
     def indexed(self, decoded: Iterator[av.VideoFrame]) -> Iterator[tuple[int, av.VideoFrame]]:

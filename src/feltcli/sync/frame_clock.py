@@ -34,7 +34,7 @@ import numpy as np
 from feltcli.base.defaults import QR_LATENCY_S, QR_SEARCH_S
 from feltcli.base.errors import InputError
 from feltcli.frames.video import VideoInfo, frame_times
-from feltcli.frames.video_clock import ClockError, read_qr, timecode_clock
+from feltcli.frames.video_clock import QR_PROBE_INTERVAL_S, ClockError, VideoClock, read_qr, timecode_clock
 from feltcli.raw.episode import EpisodeMeta, RawEpisode, read_rgb_timestamps
 
 CAPTURE_CLOCKS = ("timecode", "qr")
@@ -136,12 +136,17 @@ class _ClockReader:
         return FrameClock("timecode", clock.frame_times(self.video), self.raw.video, clock.detail)
 
     def qr(self) -> FrameClock | None:
+        """The QR clock. In ``auto`` over a video with a timecode it is only probed for (one frame in
+        :data:`~feltcli.frames.video_clock.QR_PROBE_INTERVAL_S`), as every GoPro file has one."""
         options = self.options
+        camera, camera_problem = self._camera_clock()
+        probing = options.clock == "auto" and (camera is not None or camera_problem)
         reading = read_qr(
             self.video,
             search_s=options.qr_search_s,
             latency_s=options.qr_latency_s,
             lead_in=not options.keep_lead_in,
+            probe_interval_s=QR_PROBE_INTERVAL_S if probing else 0.0,
         )
         if reading is None:
             return None
@@ -149,23 +154,22 @@ class _ClockReader:
         details = [reading.clock.detail]
         if reading.lead_in is not None:
             details.append(reading.lead_in.detail)
-        offset, camera = self._camera_clock_offset(times)
-        if camera:
-            details.append(camera)
+        offset = None
+        if camera is not None:
+            # the camera_clock_offset_s that would make the timecode agree with the QR's host time
+            offset = float(times[0] - camera.frame_times(self.video)[0])
+            details.append(f"camera clock offset {offset:+.3f} s (timecode + it = QR host time)")
+        elif camera_problem:
+            details.append(f"timecode unusable: {camera_problem}")
         lead_in = 0 if reading.lead_in is None else reading.lead_in.frames
         return FrameClock("qr", times, self.raw.video, "; ".join(details), lead_in, offset)
 
-    def _camera_clock_offset(self, qr_times: np.ndarray) -> tuple[float | None, str]:
-        """How far the camera's own clock (its timecode, no offset applied) is from the QR's host time:
-        the ``camera_clock_offset_s`` that would make the timecode agree (``None`` without one)."""
+    def _camera_clock(self) -> tuple[VideoClock | None, str]:
+        """The camera's own clock (its timecode, no offset applied), or why it cannot time the video."""
         try:
-            camera = timecode_clock(self.video)
+            return timecode_clock(self.video), ""
         except ClockError as exc:
-            return None, f"timecode unusable: {exc.problem}"
-        if camera is None:
-            return None, ""
-        offset = float(qr_times[0] - camera.frame_times(self.video)[0])
-        return offset, f"camera clock offset {offset:+.3f} s (timecode + it = QR host time)"
+            return None, exc.problem
 
     def absent(self, name: str) -> str:
         return {
