@@ -3,6 +3,8 @@
     python examples/make_demo_raw.py demo/raw
     python examples/make_demo_raw.py big/raw --episodes 40 --duration 12 --codec hevc --dropout 2,4
     python examples/make_demo_raw.py rig/raw --rgb-latency 0.262 --tactile-latency 0.047
+    python examples/make_demo_raw.py titw/raw --clock qr --qr-seconds 1 --black-seconds 0.5 \
+        --qr-timecode --camera-clock-offset 2
 
 The logic lives in feltcli.raw.demo; this script parses flags and draws a progress bar.
 """
@@ -59,6 +61,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="timecode: host time = camera clock + this (s); written to meta.json")
     p.add_argument("--qr-text", choices=("epoch", "iso"), default=DEFAULTS.qr_text,
                    help="qr: the filmed phone shows epoch seconds or ISO-8601 UTC text")
+    p.add_argument("--qr-seconds", type=float, default=DEFAULTS.qr_shown_s,
+                   help="qr: how long the QR clock is filmed at the start (s)")
+    p.add_argument("--black-seconds", type=float, default=DEFAULTS.qr_black_s,
+                   help="qr: then the lens is covered this long (s; Touch-in-the-Wild's cut marker)")
+    p.add_argument("--qr-timecode", action="store_true",
+                   help="qr: the MP4 also carries a GoPro timecode, the camera clock "
+                        "--camera-clock-offset behind the host (the QR measures it)")
     p.add_argument("--iso-times", action="store_true", help="tactile.json times as ISO-8601 UTC text")
     p.add_argument("--shared-tactile", type=parse_episode_list, default=DEFAULTS.shared_tactile_episodes,
                    help="episodes whose pads go to one session bag, RAW/tactile.json, e.g. 0,2")
@@ -78,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         rgb_latency_s=args.rgb_latency, tactile_latency_s=args.tactile_latency,
         tactile_latency_right_s=args.tactile_latency_right,
         clock=args.clock, camera_clock_offset_s=args.camera_clock_offset, qr_text=args.qr_text,
+        qr_shown_s=args.qr_seconds, qr_black_s=args.black_seconds, qr_timecode=args.qr_timecode,
         iso_times=args.iso_times, shared_tactile_episodes=args.shared_tactile,
     )
     console = Console(stderr=True)
