@@ -274,12 +274,10 @@ class _QrScan:
                 continue
             if index - last_code > gap:
                 return self._ended_without_black(unprobed, last_code)
-            if (index - last_code) % self.step:
-                unprobed.append((index, frame))
-                continue
-            if self.code(frame):
+            probe = (index - last_code) % self.step == 0
+            if probe and self.code(frame):
                 last_code, unprobed = index, []
-            else:
+            elif len(unprobed) < self.step:  # only the frames just after a hit can refine it
                 unprobed.append((index, frame))
         if black_start is not None:
             start_s = (int(self.info.pts[black_start]) - int(self.info.pts[0])) * float(self.info.time_base)
