@@ -6,7 +6,7 @@ RAW/episode_000 is a take without ``rgb_timestamps.npy`` or ``video_start_time``
 timecode and films no QR code, e.g. from
 ``python examples/make_demo_raw.py big --episodes 1 --duration 20 --width 1920 --height 1080
 --clock timecode``.
-Each round times, alternately: the probe as auto runs it (one frame in 0.1 s through the first
+Each round times, alternately: the probe as auto runs it (one frame in 0.2 s through the first
 ``--qr-search`` seconds, reduced grey), a bare threaded decode of the same window (the part no
 probe can avoid), the every-frame search (`--clock qr`, the cost before the probe existed when the QR
 was the only clock), and `felt sync -w 1` of the take as a whole process. Prints medians.

@@ -1,4 +1,4 @@
-"""The QR clock's probe (one frame in 0.1 s, then the exact frame) and the lead-in it finds: the
+"""The QR clock's probe (one frame in 0.2 s, then the exact frame) and the lead-in it finds: the
 frames up to the last readable code and the black stretch right after it (Touch-in-the-Wild's cut
 marker)."""
 
@@ -82,8 +82,8 @@ def test_black_to_the_end_is_a_named_error_and_no_code_is_none(tmp_path: Path) -
     assert read_qr(plain, probe_interval_s=QR_PROBE_INTERVAL_S) is None
 
 
-def test_the_probe_tries_one_frame_in_a_tenth_of_a_second(tmp_path: Path) -> None:
-    # a code on one frame only, between two probes (frames 0, 3, 6, ... at 30 fps): the probe skips
+def test_the_probe_tries_one_frame_in_a_fifth_of_a_second(tmp_path: Path) -> None:
+    # a code on one frame only, between two probes (frames 0, 6, 12, ... at 30 fps): the probe skips
     # it, the every-frame search (the QR as the only clock) finds it
     info = probe_video(_video(tmp_path / "flash.mp4", "." * 10 + "q" + "." * 19))
     assert read_qr(info, probe_interval_s=QR_PROBE_INTERVAL_S, lead_in=False) is None

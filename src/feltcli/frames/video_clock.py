@@ -110,11 +110,12 @@ def timecode_clock(info: VideoInfo, *, camera_clock_offset_s: float = 0.0) -> Vi
     return VideoClock("timecode", int(info.pts[0]), start, detail)
 
 
-QR_PROBE_INTERVAL_S = 0.1
+QR_PROBE_INTERVAL_S = 0.2
 """When a QR code is only probed for (`felt sync --clock auto` on a video that has a timecode too),
 detection runs on one frame in this many seconds until a code is read (every k-th frame, at least
-every frame): a code filmed for longer is never missed, and a video without one costs its decode
-plus a sixth of the detections at 60 fps. The first readable frame is then found among the frames
+every frame): a code filmed for longer (Touch-in-the-Wild films it for about a second) is never
+missed, and a video without one costs the decode of the window plus one detection in 12 frames at
+60 fps (a detection costs several decodes). The first readable frame is then found among the frames
 skipped before the hit. Where the QR is the only clock, every frame is tried."""
 
 BLACK_LUMA = 10.0
