@@ -3,15 +3,17 @@ takes them; no library's exception text as the reason (issue 27, case 3)."""
 
 from __future__ import annotations
 
+import shlex
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from feltcli.base.errors import InputError
 from feltcli.cli import main
 from feltcli.lerobot.export import ExportConfig, export_lerobot
-from feltcli.lerobot.input_kind import input_kind
+from feltcli.lerobot.input_kind import input_kind, require_kind
 from feltcli.store.replay_buffer import ReplayBuffer, zip_folder_store
 
 
@@ -130,3 +132,47 @@ def test_inspect_describes_a_lerobot_dataset_felt_exported(
     assert "observation.tactile.camera0" in out and "12×64" in out
     code, out, _ = run(["inspect", str(places["raw"])], capsys)
     assert code == 2
+
+
+def test_the_advice_quotes_paths_with_spaces_for_the_shell(tmp_path: Path) -> None:
+    raw = tmp_path / "my raw"
+    (raw / "ep 0").mkdir(parents=True)
+    (raw / "ep 0" / "rgb.mp4").write_bytes(b"")
+    with pytest.raises(InputError) as refused:
+        require_kind(raw, ("replay_buffer",), "a replay buffer")
+    command = refused.value.problem.rpartition(": ")[2]
+    assert shlex.split(command) == ["felt", "sync", str(raw), "OUT.zarr"]
+    run = tmp_path / "my run"
+    run.mkdir()
+    (run / "best.pt").write_bytes(b"")
+    (run / "config.json").write_text("{}")
+    assert input_kind(run) == "run"
+    with pytest.raises(InputError) as refused:
+        require_kind(run, ("checkpoint",), "a checkpoint file")
+    assert refused.value.problem.endswith(f"pass its checkpoint, {shlex.quote(f'{run}/best.pt')}")
+
+
+NOT_RAW = "is a replay buffer, not a raw-data folder"
+NOT_STORE = "is a raw-data folder, not a replay buffer"
+
+
+@pytest.mark.parametrize(
+    ("command", "expected"),
+    [
+        (lambda p, t: ["latency", str(p["store"])], NOT_RAW),
+        (lambda p, t: ["select", str(p["raw"]), str(t / "x.zarr")], NOT_STORE),
+        (lambda p, t: ["export", "lerobot", str(p["raw"]), str(t / "y")], NOT_STORE),
+        (lambda p, t: ["merge", str(p["store"]), str(p["raw"]), str(t / "m.zarr")], NOT_STORE),
+    ],
+    ids=["latency-store", "select-raw", "export-raw", "merge-raw"],
+)
+def test_every_command_names_the_kind_it_was_given(
+    places: dict[str, Path], tmp_path: Path, capsys, command, expected: str
+) -> None:
+    # issue 38: latency took a store's data/ and meta/ for episodes; select / export / merge said
+    # "not a readable Zarr store" of a raw folder
+    code, _, err = run(command(places, tmp_path), capsys)
+    assert code == 2
+    assert expected in err and ": felt " in err  # and the command that takes it
+    assert "Zarr" not in err and "missing tactile" not in err
+    assert not (tmp_path / "x.zarr").exists() and not (tmp_path / "y").exists()

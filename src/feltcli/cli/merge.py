@@ -11,6 +11,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from feltcli.base.errors import ConfigError
+from feltcli.base.plurals import counted
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
 
@@ -54,11 +55,14 @@ def merge(
 
     [bold]Example:[/bold] felt merge day1.zarr day2.zarr all.zarr --order name
     """
+    from feltcli.lerobot.input_kind import require_kind
     from feltcli.store.merge import merge_stores
 
     if len(stores) < 2:
         raise ConfigError("give the stores to merge and then the output store (at least two paths)")
     *inputs, output = stores
+    for path in inputs:
+        require_kind(path, ("replay_buffer",), "a replay buffer")  # the one check every command makes
     if order not in ("inputs", "name"):
         raise ConfigError(f"--order {order!r} is not one of inputs, name")
     bar = _MergeBar(quiet)
@@ -105,7 +109,7 @@ def _summary(report: MergeReport) -> Table:
     table.add_row(
         "episodes",
         f"{report.episodes_written} written ({report.frames_written:,} frames, order {report.order})"
-        f"{skipped}; the store holds {report.episodes}",
+        f"{skipped}; the store holds {counted(report.episodes, 'episode')}",
     )
     speed = report.bytes_copied / report.seconds / 2**20 if report.seconds > 0 else 0.0
     table.add_row(

@@ -13,6 +13,7 @@ from rich.table import Table
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
 from feltcli.base.errors import ConfigError
+from feltcli.base.plurals import counted
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
 
@@ -63,6 +64,11 @@ def metrics(
     ),
     event_window: float = typer.Option(
         0.5, "--event-window", help="Seconds within which a predicted onset / release matches the GT's."
+    ),
+    join_gap: int = typer.Option(
+        1,
+        "--join-gap",
+        help="Close dropouts of at most N frames out of contact before cutting events (0: none).",
     ),
     fps: float | None = typer.Option(
         None,
@@ -136,6 +142,7 @@ def metrics(
             bootstrap_seed=seed,
             event_min_contact=min_contact,
             event_window_s=event_window,
+            event_join_gap=join_gap,
             event_fps=fps,
         ),
         sweep=sweep,
@@ -205,7 +212,10 @@ def overall_table(result: MetricsReport) -> Table:
     from feltcli.eval.report import METRIC_LABELS
 
     table = Table(
-        title=f"felt metrics: {result.n_frames:,} frames, {len(result.per_episode)} episodes",
+        title=(
+            f"felt metrics: {counted(result.n_frames, 'frame')}, "
+            f"{counted(len(result.per_episode), 'episode')}"
+        ),
         title_justify="left",
     )
     table.add_column("metric", style="bold")
@@ -234,7 +244,7 @@ def overall_table(result: MetricsReport) -> Table:
 
 def _ci(value: MetricValue, digits: int) -> str:
     if not math.isfinite(value.ci_low):
-        return ""
+        return f"[dim]n/a: {value.ci_note}[/dim]" if value.ci_note else ""
     return f"[{_fmt(value.ci_low, digits)}, {_fmt(value.ci_high, digits)}]"
 
 

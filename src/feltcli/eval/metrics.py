@@ -26,8 +26,15 @@ import numpy as np
 
 from feltcli.base.defaults import DEFAULT_TACTILE_KEY, TIMESTAMP_KEY
 from feltcli.base.errors import ConfigError, InputError
+from feltcli.base.renamed_names import renamed_getattr
 from feltcli.eval.bootstrap import MetricValue, bootstrap_ratio_ci, episode_resample_weights
-from feltcli.eval.events import DEFAULT_EVENT_WINDOW_S, DEFAULT_MIN_CONTACT, ContactTimeline, EventsReport
+from feltcli.eval.events import (
+    DEFAULT_EVENT_WINDOW_S,
+    DEFAULT_JOIN_GAP,
+    DEFAULT_MIN_CONTACT,
+    ContactTimeline,
+    EventsReport,
+)
 from feltcli.eval.frame_metrics import (
     SWEEP_MIN_CELLS,
     SWEEP_TAUS,
@@ -36,16 +43,16 @@ from feltcli.eval.frame_metrics import (
     energy_ratio_per_frame,
     frame_accuracy,
     frame_accuracy_sweep,
-    frame_panel_matches,
+    frame_pad_matches,
     mean_abs_change,
     mean_absolute_error,
-    panel_active_cells,
+    pad_active_cells,
+    pad_contact,
+    pad_mean_pressure,
+    pad_pressure_sums,
+    pad_view,
     panel_asymmetry_error,
     panel_asymmetry_per_frame,
-    panel_contact,
-    panel_mean_pressure,
-    panel_pressure_sums,
-    panel_view,
     sweep_matches,
     temporal_change,
 )
@@ -60,16 +67,17 @@ ProgressCallback = Callable[[int, int], None]
 class MetricsConfig:
     """Evaluation settings; defaults are the paper's (supplement, "Tactile Prediction Metrics").
 
-    ``contact_tau`` / ``contact_min_cells``: a panel is in contact when at least 12 cells exceed
+    ``contact_tau`` / ``contact_min_cells``: a pad is in contact when at least 12 cells exceed
     0.2 (the paper's defaults, "about 3.1% of the 12x32 panel area").
     ``energy_min_gt``: the paper scores the energy ratio on frames "with nontrivial ground-truth
     pressure" without a number; here that is a total GT pressure sum_q y_q above this value
     (1.0 = one fully pressed cell, or five cells at the contact threshold). Not from the paper.
     ``energy_clip`` (10) and ``energy_eps`` (1e-9) and ``asym_eps`` (1e-6) are the paper's.
     ``bootstrap_resamples`` episode resamples give the ``confidence`` interval (not in the paper).
-    ``event_min_contact`` (3 frames), ``event_window_s`` (0.5 s) and ``event_fps`` (times when the
-    stores have neither a ``timestamp`` key nor a LeRobot frame rate) set the contact events of
-    :mod:`feltcli.eval.events` (not in the paper).
+    ``event_min_contact`` (3 frames), ``event_window_s`` (0.5 s), ``event_join_gap`` (1: dropouts
+    of at most that many frames out of contact are closed before runs are cut) and ``event_fps``
+    (times when the stores have neither a ``timestamp`` key nor a LeRobot frame rate) set the
+    contact events of :mod:`feltcli.eval.events` (not in the paper).
     """
 
     contact_tau: float = 0.20
@@ -85,6 +93,7 @@ class MetricsConfig:
     confidence: float = 0.95
     event_min_contact: int = DEFAULT_MIN_CONTACT
     event_window_s: float = DEFAULT_EVENT_WINDOW_S
+    event_join_gap: int = DEFAULT_JOIN_GAP
     event_fps: float | None = None
 
     def __post_init__(self) -> None:
@@ -100,6 +109,8 @@ class MetricsConfig:
             raise ConfigError(f"--min-contact must be at least 1 frame, got {self.event_min_contact}")
         if not self.event_window_s > 0:
             raise ConfigError(f"--event-window must be positive, got {self.event_window_s} s")
+        if self.event_join_gap < 0:
+            raise ConfigError(f"--join-gap must be at least 0 frames, got {self.event_join_gap}")
         if self.event_fps is not None and not self.event_fps > 0:
             raise ConfigError(f"--fps must be positive, got {self.event_fps}")
 
@@ -250,7 +261,7 @@ class MetricAccumulator:
         self.cells = np.zeros(e)
         self.energy_sum = np.zeros(e)
         self.energy_n = np.zeros(e)
-        self.panel_matches = np.zeros(e)
+        self.pad_matches = np.zeros(e)
         self.asym_sum = np.zeros(e)
         self.asym_n = np.zeros(e)
         self.lpips_sum = np.zeros(e)
@@ -303,8 +314,8 @@ class MetricAccumulator:
         )
         runs.add(self.energy_sum, np.where(valid, ratio, 0.0))
         runs.add(self.energy_n, valid.astype(np.float64))
-        matches = frame_panel_matches(pred, gt, cfg.contact_tau, cfg.contact_min_cells)
-        runs.add(self.panel_matches, matches.astype(np.float64))
+        matches = frame_pad_matches(pred, gt, cfg.contact_tau, cfg.contact_min_cells)
+        runs.add(self.pad_matches, matches.astype(np.float64))
         asym, contact = panel_asymmetry_per_frame(
             pred, gt, tau=cfg.contact_tau, min_cells=cfg.contact_min_cells, eps=cfg.asym_eps
         )
@@ -353,7 +364,7 @@ class MetricAccumulator:
             "zeros_mae": (self.gt_abs_sum, self.cells),
             "lpips": (self.lpips_sum, self.lpips_n),
             "energy_ratio": (self.energy_sum, self.energy_n),
-            "frame_accuracy": (self.panel_matches, 2.0 * self.frames),
+            "frame_accuracy": (self.pad_matches, 2.0 * self.frames),
             "panel_asymmetry_error": (self.asym_sum, self.asym_n),
             "temporal_change_pred": (self.change_pred_sum, self.change_n),
             "temporal_change_gt": (self.change_gt_sum, self.change_n),
@@ -411,13 +422,13 @@ class MetricAccumulator:
 
     def _sweep_result(self, weights: np.ndarray) -> SweepResult:
         cfg = self.config
-        panels = 2.0 * self.frames
-        accuracy = self.sweep_matches.sum(axis=0) / max(panels.sum(), 1.0)
+        pads = 2.0 * self.frames
+        accuracy = self.sweep_matches.sum(axis=0) / max(pads.sum(), 1.0)
         low = np.full_like(accuracy, np.nan)
         high = np.full_like(accuracy, np.nan)
         for i, j in np.ndindex(accuracy.shape):
             low[i, j], high[i, j] = bootstrap_ratio_ci(
-                self.sweep_matches[:, i, j], panels, weights, cfg.confidence
+                self.sweep_matches[:, i, j], pads, weights, cfg.confidence
             )
         return SweepResult(cfg.sweep_min_cells, cfg.sweep_taus, accuracy, low, high)
 
@@ -532,7 +543,7 @@ def score_store_pair(
         acc.update(pred_block, gt_block, episode, lpips_values)
         if timeline is not None:
             contact = (
-                panel_contact(b, config.contact_tau, config.contact_min_cells) for b in (gt_block, pred_block)
+                pad_contact(b, config.contact_tau, config.contact_min_cells) for b in (gt_block, pred_block)
             )
             timeline.add(rows, episode, *contact)
         if progress is not None:
@@ -562,6 +573,7 @@ def _score_events(
     settings = {
         "min_contact_frames": config.event_min_contact,
         "window_s": config.event_window_s,
+        "join_gap_frames": config.event_join_gap,
         "contact_tau": config.contact_tau,
         "contact_min_cells": config.contact_min_cells,
         "time_source": source,
@@ -570,6 +582,7 @@ def _score_events(
         times,
         min_contact=config.event_min_contact,
         window_s=config.event_window_s,
+        join_gap=config.event_join_gap,
         weights=weights,
         confidence=config.confidence,
         settings=settings,
@@ -633,18 +646,30 @@ __all__ = [  # the names this module has always offered, wherever they are defin
     "evaluate_stores",
     "frame_accuracy",
     "frame_accuracy_sweep",
-    "frame_panel_matches",
+    "frame_pad_matches",
     "mean_abs_change",
     "mean_absolute_error",
     "open_store_pair",
-    "panel_active_cells",
+    "pad_active_cells",
+    "pad_contact",
+    "pad_mean_pressure",
+    "pad_pressure_sums",
+    "pad_view",
     "panel_asymmetry_error",
     "panel_asymmetry_per_frame",
-    "panel_contact",
-    "panel_mean_pressure",
-    "panel_pressure_sums",
-    "panel_view",
     "score_store_pair",
     "sweep_matches",
     "temporal_change",
 ]
+
+__getattr__ = renamed_getattr(
+    __name__,
+    {
+        "frame_panel_matches": "frame_pad_matches",
+        "panel_pressure_sums": "pad_pressure_sums",
+        "panel_mean_pressure": "pad_mean_pressure",
+        "panel_view": "pad_view",
+        "panel_active_cells": "pad_active_cells",
+        "panel_contact": "pad_contact",
+    },
+)  # the names of feltcli 0.2, deprecated

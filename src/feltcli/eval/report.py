@@ -8,7 +8,7 @@
   bootstrap band, like the supplement's threshold-sensitivity figure (``fig:supp_frame_acc_sweep``).
 - ``per_episode.png``: one bar chart per metric, one bar per episode, the pooled value as a line.
 - ``events.png``: for the sampled frames' episodes, contact over time of the left and right pad,
-  ground truth above prediction (light: contact frames, dark: contact events).
+  ground truth above prediction (light: contact frames, dark: contact events; a legend says so).
 
 Plots use matplotlib's object API (``Figure`` + Agg canvas), never ``pyplot``, so it runs headless
 and leaves no global state. The report is written to ``DIR.partial`` and renamed into place.
@@ -27,11 +27,13 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.image import AxesImage
+from matplotlib.patches import Patch
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY
 from feltcli.base.outputs import REPORT_MARKER, check_replaceable, is_felt_report, remove_ours, replace_path
+from feltcli.base.plurals import counted
 from feltcli.eval.events import contact_runs, event_frames, frame_durations
-from feltcli.eval.frame_metrics import energy_ratio_per_frame, panel_contact
+from feltcli.eval.frame_metrics import energy_ratio_per_frame, pad_contact
 from feltcli.eval.metrics import MetricsReport, MetricValue
 from feltcli.eval.store_pair import Align, StorePair, open_store_pair
 
@@ -143,7 +145,7 @@ def _tactile_axes(ax: Axes, tactile: np.ndarray, vmax: float, title: str) -> Axe
 
 
 def _contact_text(tactile: np.ndarray, tau: float, min_cells: int) -> str:
-    left, right = panel_contact(tactile[None], tau, min_cells)[0]
+    left, right = pad_contact(tactile[None], tau, min_cells)[0]
     return f"L {'on' if left else 'off'} / R {'on' if right else 'off'}"
 
 
@@ -193,13 +195,13 @@ def sweep_figure(report: MetricsReport, *, tau: float = 0.20, min_cells: int = 1
     n_mins, taus = np.asarray(sweep.min_cells), np.asarray(sweep.taus)
     tau_col = int(np.argmin(np.abs(taus - tau)))
     n_row = int(np.argmin(np.abs(n_mins - min_cells)))
-    panels = [
+    plots = [
         (n_mins, sweep.accuracy[:, tau_col], sweep.ci_low[:, tau_col], sweep.ci_high[:, tau_col],
          "minimum active cells n_min", f"(a) tau = {taus[tau_col]:.2f}", n_mins[n_row]),
         (taus, sweep.accuracy[n_row], sweep.ci_low[n_row], sweep.ci_high[n_row],
          "intensity threshold tau", f"(b) n_min = {n_mins[n_row]}", taus[tau_col]),
     ]  # fmt: skip
-    for k, (x, y, low, high, xlabel, title, default) in enumerate(panels):
+    for k, (x, y, low, high, xlabel, title, default) in enumerate(plots):
         ax = fig.add_subplot(1, 2, k + 1)
         ax.plot(x, y, marker="o", color="tab:blue", label="frame accuracy")
         if np.isfinite(low).all() and np.isfinite(high).all():
@@ -217,18 +219,26 @@ def sweep_figure(report: MetricsReport, *, tau: float = 0.20, min_cells: int = 1
 def _contact_spans(times: np.ndarray, contact: np.ndarray) -> list[tuple[float, float]]:
     """``(start, width)`` in seconds of each run of contact frames (a frame lasts to the next one)."""
     duration = frame_durations(times)
-    starts, stops = contact_runs(contact, 1)
+    starts, stops = contact_runs(contact, 1, join_gap=0)  # every frame as it is: no dropout closed
     return [
         (float(times[a]), float(times[b - 1] + duration[b - 1] - times[a]))
         for a, b in zip(starts, stops, strict=True)
     ]
 
 
-def events_figure(report: MetricsReport, episodes: list[int], *, min_contact: int = 3) -> Figure:
+EVENT_COLOURS = {"gt": ("#a1d99b", "#1b7a3a"), "pred": ("#cbc9e2", "#54278f")}
+"""Per lane role, (contact frames, contact events): a light and a dark shade of one hue, so an event
+reads as a dark bar over the light one of the frames it joins."""
+
+
+def events_figure(
+    report: MetricsReport, episodes: list[int], *, min_contact: int = 3, join_gap: int = 1
+) -> Figure:
     """Per episode, contact over time for the left and right pad, GT above prediction.
 
-    Light bars: frames in contact; dark bars: contact events (runs of at least ``min_contact``
-    frames).
+    Light bars: frames in contact; dark bars over them: contact events (runs of at least
+    ``min_contact`` frames once dropouts of at most ``join_gap`` frames are closed), in the shades
+    of :data:`EVENT_COLOURS`, keyed by a legend.
     """
     events = report.events
     fig = Figure(figsize=(9.0, 1.3 * max(len(episodes), 1) + 0.6), layout="constrained")
@@ -239,11 +249,11 @@ def events_figure(report: MetricsReport, episodes: list[int], *, min_contact: in
         times = times - times[0] if len(times) else times  # from the episode's first frame
         for lane, (_, pad, role) in enumerate(lanes):
             contact = (gt if role == "gt" else pred)[:, pad] if len(times) else np.zeros(0, bool)
-            colour = "tab:green" if role == "gt" else "tab:purple"
+            light, dark = EVENT_COLOURS[role]
             y = len(lanes) - 1 - lane
-            ax.broken_barh(_contact_spans(times, contact), (y - 0.35, 0.7), color=colour, alpha=0.3)
-            spans = _contact_spans(times, event_frames(contact, min_contact))
-            ax.broken_barh(spans, (y - 0.35, 0.7), color=colour)
+            ax.broken_barh(_contact_spans(times, contact), (y - 0.35, 0.7), color=light)
+            spans = _contact_spans(times, event_frames(contact, min_contact, join_gap=join_gap))
+            ax.broken_barh(spans, (y - 0.35, 0.7), color=dark)
         ax.set_yticks(range(len(lanes)), [label for label, _, _ in reversed(lanes)], fontsize=7)
         if len(times):
             ax.set_xlim(0.0, float(times[-1] + frame_durations(times)[-1]))
@@ -253,7 +263,14 @@ def events_figure(report: MetricsReport, episodes: list[int], *, min_contact: in
             ax.set_xlabel("time in episode (s)")
     if not episodes:
         fig.add_subplot(1, 1, 1).text(0.5, 0.5, "no episodes", ha="center")
-    fig.suptitle(f"Contact timelines (dark: events of >= {min_contact} frames)", fontsize=10)
+    event = f"event (≥ {min_contact} frames, gaps ≤ {join_gap} closed)"
+    handles = [  # two columns: contact frames, events; a row per role
+        Patch(color=EVENT_COLOURS[role][shade], label=f"{name} {what}")
+        for shade, what in enumerate(("contact frame", event))
+        for role, name in (("gt", "GT"), ("pred", "pred"))
+    ]
+    fig.suptitle("Contact timelines (light: contact frames, dark: contact events)", fontsize=10)
+    fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize=7, frameon=False)
     return fig
 
 
@@ -340,8 +357,8 @@ td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}}img{{max-width:1
 pre{{background:#f6f6f6;padding:1em}}</style>
 </head><body>
 <h1>felt metrics</h1>
-<p>{report.n_frames} frames in {len(report.per_episode)} episodes. Confidence intervals: 95% percentile
-bootstrap over episodes.</p>
+<p>{counted(report.n_frames, "frame")} in {counted(len(report.per_episode), "episode")}.
+Confidence intervals: 95% percentile bootstrap over episodes.</p>
 <table><tr><th>metric</th><th>value</th><th>95% CI</th><th>frames / pads / steps</th></tr>{rows}</table>
 {lpips_line}
 {figures}
@@ -393,8 +410,10 @@ def write_report(
         )
     figures.append(("per_episode.png", "Per-episode metrics", per_episode_figure(report)))
     if report.events is not None:
-        min_contact = int(cfg.get("event_min_contact", 3))
-        timelines = events_figure(report, sample_episodes(report, samples), min_contact=min_contact)
+        min_contact, join_gap = int(cfg.get("event_min_contact", 3)), int(cfg.get("event_join_gap", 1))
+        timelines = events_figure(
+            report, sample_episodes(report, samples), min_contact=min_contact, join_gap=join_gap
+        )
         figures.append(("events.png", "Contact timelines of the sampled episodes", timelines))
     for name, title, fig in figures:
         fig.savefig(staging / name, dpi=110)

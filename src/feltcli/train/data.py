@@ -57,6 +57,7 @@ from feltcli.train.feature_cache import (
     read_cache_rows,
 )
 from feltcli.train.image_augment import ImageAugmentConfig, augment_images, denormalise, normalise
+from feltcli.train.signals import STOP_SIGNALS
 
 
 # ---------------------------------------------------------------------------------- frames and split
@@ -87,7 +88,7 @@ def check_training_store(path: str | os.PathLike[str], rgb_key: str, tactile_key
         if tshape != TACTILE_SHAPE or tdtype.kind != "f":
             raise InputError(
                 f"{tactile_key} rows are {tdtype} {tshape}, "
-                f"expected float {TACTILE_SHAPE} (left | right panels)",
+                f"expected float {TACTILE_SHAPE} (left | right pads)",
                 path=path,
             )
         if rb.n_episodes == 0:
@@ -317,8 +318,8 @@ def check_global_batch(n_frames: int, batch_size: int, world_size: int, *, shuff
 def read_rows(buffer: Readable, key: str, rows: np.ndarray) -> np.ndarray:
     """Rows ``rows`` (any order) of a key, with one selection read per call.
 
-    ``ReplayBuffer`` reads contiguous ranges only, and zarr's per-call overhead (~4 ms measured
-    here) would dominate a batch of random rows read one by one. Until it offers a row-selection
+    ``ReplayBuffer`` reads contiguous ranges only, and zarr's per-call overhead would dominate a
+    batch of random rows read one by one. Until it offers a row-selection
     read, this uses zarr's orthogonal selection on the array the buffer hands out for a complete
     key (the layout knowledge stays in ``ReplayBuffer``).
     """
@@ -466,9 +467,11 @@ def decode_frames(
 
 def _worker_init(_: int) -> None:
     torch.set_num_threads(1)  # workers decode and preprocess; the training step owns the cores
-    # Ctrl-C is the training process's to handle (finish the step, save, stop); a worker killed by
-    # it would make the loader fail instead.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Ctrl-C, SIGTERM and SIGUSR1 are the training process's to handle (finish the step, save,
+    # stop); a worker killed by one (a scheduler signals every process of the job) would make the
+    # loader fail instead. The training process ends its workers itself.
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
 
 
 def make_loader(
