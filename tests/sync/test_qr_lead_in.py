@@ -1,8 +1,9 @@
 """`felt sync` on Touch-in-the-Wild takes: a filmed QR clock beats the camera's timecode, and the
 lead-in (the QR frames and the black stretch after them) is not stored (issue 34, cases 3 and 4).
 
-Each stored frame is identified by its content (the raw frame its pixels match), and its stored time
-is compared with that frame's true capture time in ``truth.npz``.
+Each stored frame is identified by its content (the index code the generator draws into it,
+``tests/helpers/frame_times.py``), and its stored time is compared with that frame's true capture
+time in ``truth.npz``.
 """
 
 from __future__ import annotations
@@ -17,10 +18,10 @@ import pytest
 import zarr
 
 from feltcli.cli import main
-from feltcli.frames.video import FrameReader, probe_video
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.raw.demo_clocks import qr_lead_in_frames
 from feltcli.sync.dataset import SyncSettings, sync_dataset
+from helpers.frame_times import check_frame_times, stored_frame_indices
 
 FPS = 60.0
 CAMERA_OFFSET_S = 2.0  # host time = camera clock + 2 s: the camera clock runs 2 s behind
@@ -36,6 +37,7 @@ TITW = DemoConfig(
     qr_timecode=True,
     camera_clock_offset_s=CAMERA_OFFSET_S,
     seed=11,
+    frame_code=True,
 )
 N_QR, N_BLACK = qr_lead_in_frames(TITW)
 
@@ -62,7 +64,7 @@ def takes(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _sync_cli(raw: Path, out: Path, *flags: str) -> dict:
     report = out.with_suffix(".json")
     with pytest.raises(SystemExit) as caught:
-        main(["sync", str(raw), str(out), "-w", "1", "-q", "--no-inpaint", "--json", str(report), *flags])
+        main(["sync", str(raw), str(out), "-w", "1", "-q", "--json", str(report), *flags])
     assert caught.value.code == 0
     return json.loads(report.read_text())
 
@@ -81,41 +83,26 @@ def _rows(store: Path) -> dict[str, slice]:
     return {n: slice(int(a), int(b)) for n, a, b in zip(names, starts, ends, strict=True)}
 
 
-def identify_frames(stored_rgb: np.ndarray, video: Path) -> np.ndarray:
-    """The raw frame index each stored image shows, by content: the video decoded from its first
-    frame (no seek) and cleaned as sync cleans it (no mask, no inpainting) gives each frame's exact
-    stored pixels; every stored image must equal one of them. Where the codec made two frames equal
-    (a covered lens; now and then two still frames) the index is -1; those are few."""
-    info = probe_video(video)
-    with FrameReader(info, size=224) as reader:
-        by_pixels: dict[bytes, list[int]] = {}
-        for frame in reader.frames(0, info.n_frames):
-            by_pixels.setdefault(frame.image.tobytes(), []).append(frame.index)
-    found = [by_pixels.get(image.tobytes(), []) for image in stored_rgb]
-    assert all(found), "a stored frame is no raw frame"
-    unique = sum(len(match) == 1 for match in found)
-    dark = sum(len(match) > 1 and image.mean() < 10 for match, image in zip(found, stored_rgb, strict=True))
-    assert unique + dark >= 0.95 * len(found), "stored frames match several raw frames"
-    return np.array([match[0] if len(match) == 1 else -1 for match in found])
-
-
 def _timing_error_s(store: Path, folder: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """(raw frame index of every stored frame, stored time − that frame's true capture time)."""
+    """(video frame index of every stored frame, read from the index code drawn into it; stored time
+    − that frame's true capture time)."""
     group = zarr.open_group(str(store), mode="r")
     rows = _rows(store)[name]
-    index = identify_frames(group["data/camera0_rgb"][rows], folder / "rgb.mp4")
+    index = stored_frame_indices(group["data/camera0_rgb"][rows], name)
     truth = np.load(folder / "truth.npz")["rgb_time"]
-    known = index >= 0
-    return index[known], group["data/timestamp"][rows][known] - truth[index[known]]
+    return index, group["data/timestamp"][rows] - truth[index]
 
 
 def test_the_filmed_qr_clock_times_the_frames_not_the_camera_timecode(takes: Path, synced) -> None:
     store, report = synced
-    index, error = _timing_error_s(store, takes / "titw", "titw")
-    assert np.abs(error).max() < 1e-3  # every stored frame at its true capture time
+    group = zarr.open_group(str(store), mode="r")
+    rows = _rows(store)["titw"]
+    stored, images = group["data/timestamp"][rows], group["data/camera0_rgb"][rows]
+    truth = np.load(takes / "titw" / "truth.npz")["rgb_time"]
+    index = check_frame_times(stored, images, truth, what="titw")  # each frame at its capture time
     assert np.all(np.diff(index) == 1)
-    # the test can fail on a one-frame error: the same frames one frame late are 16.7 ms off
-    assert np.abs(error + 1 / FPS).max() > 1e-3 and np.abs(error + 1 / FPS).min() > 15e-3
+    with pytest.raises(AssertionError, match="from its capture time"):  # one frame late fails
+        check_frame_times(stored + 1 / FPS, images, truth, what="titw")
     [titw] = [e for e in report["episodes"] if e["name"] == "titw"]
     assert titw["clock"] == "qr"
     assert titw["latencies_s"]["rgb"] == 0.0
@@ -202,18 +189,18 @@ def test_keep_lead_in_stores_it_and_is_recorded_in_the_settings(takes: Path, syn
     assert "keep_lead_in" not in zarr.open_group(str(store), mode="r").attrs["sync_settings"]
     config = tmp_path / "config.json"
     config.write_text(json.dumps({"keep_lead_in": True}))
-    from_config = sync_dataset(raw, tmp_path / "config.zarr", SyncSettings(keep_lead_in=True, inpaint=False))
+    from_config = sync_dataset(raw, tmp_path / "config.zarr", SyncSettings(keep_lead_in=True))
     assert from_config.episodes[0].frames_kept == episode["frames_kept"]
     [from_file] = _sync_cli(raw, tmp_path / "cfg.zarr", "--config", str(config))["episodes"]
     assert from_file["lead_in_frames"] == 0 and from_file["frames_kept"] == episode["frames_kept"]
     with pytest.raises(Exception, match="keep_lead_in"):
-        sync_dataset(raw, kept, SyncSettings(inpaint=False), resume=True)
+        sync_dataset(raw, kept, SyncSettings(), resume=True)
 
 
 def test_a_qr_take_without_a_black_stretch_drops_the_frames_up_to_its_last_code(tmp_path: Path) -> None:
     plain_qr = dataclasses.replace(TITW, qr_shown_s=0.5, qr_black_s=0.0, qr_timecode=False, seed=14)
     folder = _episode(tmp_path, "qr", plain_qr)
-    report = sync_dataset(folder.parent, tmp_path / "out.zarr", SyncSettings(inpaint=False))
+    report = sync_dataset(folder.parent, tmp_path / "out.zarr", SyncSettings())
     [episode] = report.episodes
     n_qr, _ = qr_lead_in_frames(plain_qr)
     assert episode.clock == "qr" and episode.camera_clock_offset_s is None

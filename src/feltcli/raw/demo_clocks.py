@@ -47,7 +47,7 @@ QR_FRAMES_S = 0.5
 """How long the QR clock is filmed at the start of a ``clock="qr"`` episode by default
 (``DemoConfig.qr_shown_s``)."""
 
-BLACK_LEVEL = 4
+BLACK_LEVEL = 2
 """A covered lens: frames at about this level (0..255, with sensor noise), well under
 Touch-in-the-Wild's black threshold of 10."""
 
