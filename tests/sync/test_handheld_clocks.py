@@ -111,16 +111,18 @@ def _stored(store: Path, span: slice) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_every_handheld_frame_is_timed_within_1_ms_of_its_true_capture_time(handheld: Path, synced) -> None:
-    store, _ = synced
+    store, report = synced
     rows = _episode_rows(store)
     assert sorted(rows) == sorted(
         p.name for p in handheld.iterdir() if p.is_dir() and p.name != "noclock_episode_000"
     )
+    lead_in = {e["name"]: e.get("lead_in_frames", 0) for e in report["episodes"]}
     for name, span in rows.items():
         truth = np.load(handheld / name / "truth.npz")["rgb_time"]
         stored, images = _stored(store, span)
         check_frame_times(stored, images, truth, what=name)
-        assert len(stored) >= 0.9 * len(truth), name
+        # every frame after a QR take's lead-in (the filmed code, cut as Touch-in-the-Wild does)
+        assert len(stored) >= 0.9 * (len(truth) - lead_in[name]), name
 
 
 @pytest.mark.parametrize("frames", [1, -1, 2])
