@@ -179,6 +179,8 @@ def _summary(ins, fixed: list[str]) -> Table:  # noqa: ANN001  (an Inspection)
         rejected = prov.get("rejected_episodes") or {}
         kept = counted(prov["synced_episodes"], "episode")
         summary.add_row("felt sync", f"{kept} kept, {len(rejected)} rejected; {escape(settings)}")
+        if prov.get("rgb_latency_note"):
+            summary.add_row("rgb latency applied", escape(prov["rgb_latency_note"]))
     if prov.get("copied_from"):
         summary.add_row("copied from", escape(str(prov["copied_from"])))
     for key, made in prov.get("augmented_keys", {}).items():

@@ -298,6 +298,8 @@ def _print_report(report: SyncReport, json_path: Path | None = None) -> None:
     print_fitted(stdout, _table(report), DROPPED_FIRST)
     for line in _reasons(report):
         stdout.print(f"[yellow]•[/yellow] {line}")
+    for line in report.latency_notes():
+        stdout.print(f"[yellow]warning:[/yellow] {escape(line)}")
     fps = f" at {report.fps:,.0f} frames/s" if report.fps else ""
     stdout.print(
         f"kept {len(report.kept)}, rejected {len(report.rejected)}, skipped {len(report.skipped)}: "

@@ -34,6 +34,7 @@ from typing import Any, Literal
 import numpy as np
 
 from feltcli.base.errors import StoreError
+from feltcli.base.plurals import counted
 from feltcli.store.compressors import (
     JPEGXL_CODEC_ID,
     PORTABLE_JPEGXL_PARAMETERS,
@@ -310,6 +311,24 @@ def _add_values(inspection: Inspection, path: Path) -> None:
     inspection.value_stats = {k: None if v is None else v.to_dict() for k, v in stats.items()}
 
 
+def _applied_rgb_latency(episodes: Any) -> dict[str, dict[str, Any]]:
+    """The RGB latency each synced episode had subtracted, grouped: ``{"0.315": {"episodes": 4,
+    "clocks": ["timestamps"]}, "0": {...}}``. The run's ``rgb_latency_s`` setting is not what every
+    episode got: a capture clock (MP4 timecode, QR) gives capture times, from which none is
+    subtracted, and meta.json may set an episode's own."""
+    groups: dict[str, dict[str, Any]] = {}
+    for entry in episodes.values() if isinstance(episodes, dict) else []:
+        applied = (entry.get("latencies_s") or {}).get("rgb") if isinstance(entry, dict) else None
+        if applied is None:
+            continue
+        group = groups.setdefault(f"{float(applied):g}", {"episodes": 0, "clocks": []})
+        group["episodes"] += 1
+        clock = entry.get("clock") or "unknown"
+        if clock not in group["clocks"]:
+            group["clocks"].append(clock)
+    return groups
+
+
 def _provenance(attrs: dict[str, Any], keys: list[KeyInfo]) -> dict[str, Any]:
     out: dict[str, Any] = {
         "feltcli_version": attrs.get("feltcli_version"),
@@ -319,6 +338,14 @@ def _provenance(attrs: dict[str, Any], keys: list[KeyInfo]) -> dict[str, Any]:
     if isinstance(attrs.get("sync_settings"), dict):
         out["sync_settings"] = attrs["sync_settings"]
         out["synced_episodes"] = len(attrs.get("sync_episodes", {}))
+        applied = _applied_rgb_latency(attrs.get("sync_episodes", {}))
+        out["applied_rgb_latency"] = applied
+        setting = attrs["sync_settings"].get("rgb_latency_s")
+        if len(applied) > 1 or (setting is not None and set(applied) - {f"{float(setting):g}"}):
+            out["rgb_latency_note"] = "; ".join(
+                f"{value} s to {counted(g['episodes'], 'episode')} ({', '.join(g['clocks'])} clock)"
+                for value, g in applied.items()
+            )
         out["rejected_episodes"] = attrs.get("sync_rejected", {})
     if isinstance(attrs.get("feltcli_augment_copy"), dict):
         out["copied_from"] = attrs["feltcli_augment_copy"].get("source")

@@ -6,7 +6,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from feltcli.base.defaults import RGB_LATENCY_S
 from feltcli.sync.episode import EpisodeReport, Status
+from feltcli.sync.frame_clock import CAPTURE_CLOCKS
 
 
 @dataclass
@@ -48,6 +50,28 @@ class SyncReport:
         nothing usable was produced."""
         return 0 if self.store_episodes > 0 or (self.shard is not None and not self.episodes) else 1
 
+    def latency_notes(self) -> list[str]:
+        """One line when the run's RGB latency (given: not the default) was not applied to some kept
+        episodes, naming them and their clock: a capture clock's frames are capture times, so no
+        RGB latency is subtracted from them (unless their meta.json sets one), and the flag is
+        silently without effect there otherwise."""
+        given = self.settings.get("rgb_latency_s")
+        if given is None or given == RGB_LATENCY_S:
+            return []
+        unapplied: dict[str, list[str]] = {}
+        for e in self.kept:
+            applied = e.latencies_s.get("rgb")
+            if e.clock in CAPTURE_CLOCKS and applied is not None and applied != given:
+                unapplied.setdefault(e.clock, []).append(e.name)
+        if not unapplied:
+            return []
+        where = "; ".join(f"{clock} clock: {', '.join(names)}" for clock, names in unapplied.items())
+        return [
+            f"--rgb-latency {given:g} was not applied to {sum(map(len, unapplied.values()))} of "
+            f"{len(self.kept)} kept episodes ({where}): their frames are capture times "
+            "(no RGB latency subtracted; meta.json rgb_latency_s sets one)"
+        ]
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "raw_dir": self.raw_dir,
@@ -64,6 +88,7 @@ class SyncReport:
             "exit_code": self.exit_code,
             "shard": None if self.shard is None else f"{self.shard[0]}/{self.shard[1]}",
             "episodes": [e.to_dict() for e in self.episodes],
+            "notes": self.latency_notes(),
         }
 
 
