@@ -47,7 +47,7 @@ def test_a_given_rgb_latency_that_a_capture_clock_ignores_is_said_once(
     assert code == 0
     text = " ".join(stdout.split())
     assert text.count("--rgb-latency 0.3 was not applied") == 1
-    assert "1 of 2 kept episodes (timecode clock: tc_episode_000)" in text
+    assert "1 of 2 episodes (timecode clock: tc_episode_000)" in text
     report = json.loads(report_path.read_text())
     applied = {e["name"]: e["latencies_s"]["rgb"] for e in report["episodes"]}
     assert applied == {"rx_episode_000": 0.3, "tc_episode_000": 0.0}
@@ -77,3 +77,24 @@ def test_the_default_latency_or_one_every_episode_got_says_nothing(
     assert code == 0 and "was not applied" not in stdout
     code, inspected, _ = run_felt(["inspect", str(tmp_path / "o.zarr")], capsys)
     assert "rgb latency applied" not in inspected
+
+
+def test_felt_view_of_a_timecode_take_says_its_rgb_latency_flag_does_not_apply(
+    mixed: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # before: `felt view raw_ep --rgb-latency 0` and `--rgb-latency 0.3` gave byte-identical videos
+    # on a GoPro take, without a word
+    take = mixed / "tc_episode_000"
+    code, _, err = run_felt(
+        ["view", str(take), "--out", str(tmp_path / "v.mp4"), "--rgb-latency", "0.3"], capsys
+    )
+    assert code == 0
+    assert (
+        "--rgb-latency 0.3 was not applied to 1 of 1 episodes (timecode clock: tc_episode_000)"
+        in " ".join(err.split())
+    )
+    code, _, err = run_felt(
+        ["view", str(mixed / "rx_episode_000"), "--out", str(tmp_path / "w.mp4"), "--rgb-latency", "0.3"],
+        capsys,
+    )
+    assert code == 0 and "was not applied" not in err

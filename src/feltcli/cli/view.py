@@ -121,6 +121,8 @@ def view(
     what = (
         f"contact sheet of frames {report.contact_sheet_frames}" if png else f"{report.frames_drawn} frames"
     )
+    for note in report.notes:
+        Console(stderr=True, highlight=False).print(f"[yellow]warning:[/yellow] {escape(note)}")
     Console(highlight=False).print(
         f"wrote {escape(report.output)}: {escape(report.episode)}, {what}, {report.width}×{report.height} "
         f"at {report.fps:.2f} fps, colour scale {report.colour_scale[0]:.2f}..{report.colour_scale[1]:.2f} "

@@ -2,13 +2,36 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
 from feltcli.base.defaults import RGB_LATENCY_S
 from feltcli.sync.episode import EpisodeReport, Status
 from feltcli.sync.frame_clock import CAPTURE_CLOCKS
+
+
+def unapplied_rgb_latency_notes(settings: Mapping[str, Any], episodes: Sequence[EpisodeReport]) -> list[str]:
+    """One line when the run's RGB latency (given: not the default) was not applied to some of
+    ``episodes``, naming them and their clock: a capture clock's frames are capture times, so no
+    RGB latency is subtracted from them (unless their meta.json sets one), and the flag would be
+    silently without effect there otherwise."""
+    given = settings.get("rgb_latency_s")
+    if given is None or given == RGB_LATENCY_S:
+        return []
+    unapplied: dict[str, list[str]] = {}
+    for e in episodes:
+        applied = e.latencies_s.get("rgb")
+        if e.clock in CAPTURE_CLOCKS and applied is not None and applied != given:
+            unapplied.setdefault(e.clock, []).append(e.name)
+    if not unapplied:
+        return []
+    where = "; ".join(f"{clock} clock: {', '.join(names)}" for clock, names in unapplied.items())
+    return [
+        f"--rgb-latency {given:g} was not applied to {sum(map(len, unapplied.values()))} of "
+        f"{len(episodes)} episodes ({where}): their frames are capture times "
+        "(no RGB latency subtracted; meta.json rgb_latency_s sets one)"
+    ]
 
 
 @dataclass
@@ -51,26 +74,8 @@ class SyncReport:
         return 0 if self.store_episodes > 0 or (self.shard is not None and not self.episodes) else 1
 
     def latency_notes(self) -> list[str]:
-        """One line when the run's RGB latency (given: not the default) was not applied to some kept
-        episodes, naming them and their clock: a capture clock's frames are capture times, so no
-        RGB latency is subtracted from them (unless their meta.json sets one), and the flag is
-        silently without effect there otherwise."""
-        given = self.settings.get("rgb_latency_s")
-        if given is None or given == RGB_LATENCY_S:
-            return []
-        unapplied: dict[str, list[str]] = {}
-        for e in self.kept:
-            applied = e.latencies_s.get("rgb")
-            if e.clock in CAPTURE_CLOCKS and applied is not None and applied != given:
-                unapplied.setdefault(e.clock, []).append(e.name)
-        if not unapplied:
-            return []
-        where = "; ".join(f"{clock} clock: {', '.join(names)}" for clock, names in unapplied.items())
-        return [
-            f"--rgb-latency {given:g} was not applied to {sum(map(len, unapplied.values()))} of "
-            f"{len(self.kept)} kept episodes ({where}): their frames are capture times "
-            "(no RGB latency subtracted; meta.json rgb_latency_s sets one)"
-        ]
+        """:func:`unapplied_rgb_latency_notes` of the run's kept episodes."""
+        return unapplied_rgb_latency_notes(self.settings, self.kept)
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -31,9 +31,17 @@ import numpy as np
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, GRIPPER_KEY, TACTILE_SHAPE
 from feltcli.base.errors import ConfigError
 from feltcli.sync.episode import SyncSettings
+from feltcli.sync.report import unapplied_rgb_latency_notes
 from feltcli.view.heatmap import PAD_COLUMNS, ColourScale, PadLayout, colour_bar, label_pads, paint_pads
 from feltcli.view.lettering import Lettering, sheet_text_size
-from feltcli.view.sources import EpisodeSource, StoreEpisode, frame_rate, is_raw_episode, open_source
+from feltcli.view.sources import (
+    EpisodeSource,
+    RawEpisodeSource,
+    StoreEpisode,
+    frame_rate,
+    is_raw_episode,
+    open_source,
+)
 from feltcli.view.writers import H264_THREADS, Box, Mp4Writer, check_output, write_png
 
 MARGIN_PX = 8
@@ -308,6 +316,7 @@ class ViewReport:
     keys: list[str]
     seconds: float = 0.0
     contact_sheet_frames: list[int] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # e.g. a latency flag that did not apply
 
     @property
     def frames_per_second(self) -> float:
@@ -546,6 +555,8 @@ def view_episode(
             report = view.report(out, str(data), write_video(view, out, progress))
     finally:
         source.close()
+    if isinstance(source, RawEpisodeSource) and sync_settings is not None:
+        report.notes = unapplied_rgb_latency_notes(sync_settings.to_dict(), [source.prepared.report])
     report.seconds = time.perf_counter() - started
     return report
 
