@@ -115,7 +115,8 @@ def test_a_fresh_folder_store_opens_after_zipping_with_the_one_command_fix_and_e
     code, out = run(["inspect", str(folder)], capsys)
     text = " ".join(out.split())
     assert code == 0 and "fails" not in out and "the problems listed above" not in out
-    assert f"felt select {folder} {tmp_path / 'good.zarr.zip'}" in text
+    # the command, wherever the terminal's width broke its long paths
+    assert "".join(f"felt select {folder} {tmp_path / 'good.zarr.zip'}".split()) in "".join(out.split())
     assert "felt sync RAW/ good.zarr.zip" in text and "zip -r" not in text
     assert text.count("UmiDataset opens only a .zarr.zip") == 1  # once, naming both loaders
     assert "UMI, Touch-in-the-Wild: not zipped" in text
