@@ -103,6 +103,7 @@ from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LATENT_P
 from feltcli.base.distributed import SINGLE_PROCESS, DistContext, every_rank_agrees, named_by_rank
 from feltcli.base.errors import ConfigError
 from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+from feltcli.base.write_lock import write_lock
 from feltcli.model.inference import PRECISIONS, TactileGenerator
 
 
@@ -136,25 +137,26 @@ def augment_store(
     _check_json_report(json_report, store, config, checkpoint)
     _set_threads(config.threads)
     started = time.perf_counter()
-    config = rank_config(config, dist)  # torchrun: the refusals every rank makes alike, the rank's GPU
-    with every_rank_agrees(dist):  # a refusal on any rank stops every rank, reported once
-        target = open_target(store, config)  # 1.
-        inputs = choose_checkpoint(target, checkpoint, runs_dir, generator)  # 2.
-    rows = plan_rows(inputs, progress, dist)  # 3. rank 0 opens the key; this rank's rows
-    compute_seconds = 0.0
-    try:
-        with named_by_rank(dist):  # a failure only this rank saw says which rank it was
-            for writer in rows.writers():  # the key's own writer, or each range of this rank's share
-                batches = stream_blocks(inputs, writer, rows.batch_size, rows.report)  # 4.
-                compute_seconds += write_and_mark(
-                    batches, writer, inputs.config.queue_blocks, rows.report, rows.on_batch(writer)
-                )  # 5.
-        report = rows.commit(inputs.target, compute_seconds)  # 6.
-    finally:
-        inputs.source.close()
-    report.seconds = time.perf_counter() - started
-    if json_report is not None and dist.is_main:
-        write_json_report(json_report, report.to_dict(), command="augment")
+    with write_lock(config.output or store, "felt augment", dist):  # one writer per store; rank 0 holds it
+        config = rank_config(config, dist)  # torchrun: the refusals every rank makes alike, the rank's GPU
+        with every_rank_agrees(dist):  # a refusal on any rank stops every rank, reported once
+            target = open_target(store, config)  # 1.
+            inputs = choose_checkpoint(target, checkpoint, runs_dir, generator)  # 2.
+        rows = plan_rows(inputs, progress, dist)  # 3. rank 0 opens the key; this rank's rows
+        compute_seconds = 0.0
+        try:
+            with named_by_rank(dist):  # a failure only this rank saw says which rank it was
+                for writer in rows.writers():  # the key's own writer, or each range of this rank's share
+                    batches = stream_blocks(inputs, writer, rows.batch_size, rows.report)  # 4.
+                    compute_seconds += write_and_mark(
+                        batches, writer, inputs.config.queue_blocks, rows.report, rows.on_batch(writer)
+                    )  # 5.
+            report = rows.commit(inputs.target, compute_seconds)  # 6.
+        finally:
+            inputs.source.close()
+        report.seconds = time.perf_counter() - started
+        if json_report is not None and dist.is_main:
+            write_json_report(json_report, report.to_dict(), command="augment")
     return report
 
 

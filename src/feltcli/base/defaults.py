@@ -80,5 +80,7 @@ def preset_defaults_help(setting: str) -> str:
     """``[default: 7 (tiny), 40 (paper)]`` for a setting of :data:`TRAIN_PRESET_DEFAULTS`."""
     shown = ", ".join(f"{values[setting]:g} ({name})" for name, values in TRAIN_PRESET_DEFAULTS.items())
     return f"\\[default: {shown}]"
+
+
 TRAIN_PRECISIONS: tuple[str, ...] = ("fp32", "bf16", "fp16")
 ABLATIONS: tuple[str, ...] = ("none", "no-panel-exchange", "single-decoder", "no-conv-head")

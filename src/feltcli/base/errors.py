@@ -46,3 +46,7 @@ class CheckpointError(FeltError):
 
 class NotImplementedYetError(FeltError):
     """A command that exists in the CLI but whose pipeline is not built yet."""
+
+
+class OutputInUse(FeltError):
+    """Another felt process is writing the output (it holds the output's write lock)."""

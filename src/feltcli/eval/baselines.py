@@ -18,7 +18,8 @@ descriptors (``n_train x dim`` float32, e.g. 100k x 768 → 307 MB).
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ import torch
 
 from feltcli.base.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_SHAPE
 from feltcli.base.errors import CheckpointError, ConfigError, StoreError
+from feltcli.base.write_lock import WriteLock
 from feltcli.store.replay_buffer import ReplayBuffer
 
 DEFAULT_TACTILE_SHAPE = TACTILE_SHAPE  # the row shape without a reference key (the old name, kept)
@@ -201,12 +203,17 @@ def _write_prediction(
     writer.finish()
 
 
-def _open_target(target: str | os.PathLike[str]) -> ReplayBuffer:
-    rb = ReplayBuffer.open(target, "a")
-    if rb.n_steps == 0:
-        rb.close()
-        raise StoreError("has no episodes to predict for", path=target)
-    return rb
+@contextmanager
+def _writing_target(target: str | os.PathLike[str], baseline: str) -> Iterator[ReplayBuffer]:
+    """The target store opened for adding the prediction key, its write lock held (one writer)."""
+    with WriteLock(target, f"felt baseline {baseline}"):
+        rb = ReplayBuffer.open(target, "a")
+        try:
+            if rb.n_steps == 0:
+                raise StoreError("has no episodes to predict for", path=target)
+            yield rb
+        finally:
+            rb.close()
 
 
 def _tactile_row_shape(rb: ReplayBuffer, key: str) -> tuple[int, ...]:
@@ -225,8 +232,7 @@ def zeros_baseline(
     progress: ProgressCallback | None = None,
 ) -> BaselineResult:
     """Write an all-zero prediction for every step of ``target`` (shaped like ``tactile_key``, or 12x64)."""
-    rb = _open_target(target)
-    try:
+    with _writing_target(target, "zeros") as rb:
         check_prediction_key(rb, key, overwrite)
         shape = _tactile_row_shape(rb, tactile_key) if tactile_key in rb else DEFAULT_TACTILE_SHAPE
         attrs = {"baseline": "zeros", "row_shape": list(shape)}
@@ -240,8 +246,6 @@ def zeros_baseline(
             progress=progress,
         )
         return BaselineResult(str(target), key, rb.n_steps, attrs)
-    finally:
-        rb.close()
 
 
 def mean_tactile_frame(rb: ReplayBuffer, key: str = DEFAULT_TACTILE_KEY) -> np.ndarray:
@@ -265,8 +269,7 @@ def mean_train_frame_baseline(
     progress: ProgressCallback | None = None,
 ) -> BaselineResult:
     """Write the mean training tactile frame as the prediction for every step of ``target``."""
-    rb = _open_target(target)
-    try:
+    with _writing_target(target, "mean-train-frame") as rb:
         check_prediction_key(rb, key, overwrite)
         with ReplayBuffer.open(train, "r") as train_rb:
             if tactile_key not in train_rb:
@@ -289,8 +292,6 @@ def mean_train_frame_baseline(
             progress=progress,
         )
         return BaselineResult(str(target), key, rb.n_steps, attrs)
-    finally:
-        rb.close()
 
 
 def nearest_neighbour_baseline(
@@ -317,8 +318,7 @@ def nearest_neighbour_baseline(
             "the training store and the target store are the same",
             hint="retrieval from the target's own frames returns each frame's own tactile image",
         )
-    rb = _open_target(target)
-    try:
+    with _writing_target(target, "nn") as rb:
         check_prediction_key(rb, key, overwrite)
         with ReplayBuffer.open(train, "r") as train_rb:
             if tactile_key not in train_rb:
@@ -356,8 +356,6 @@ def nearest_neighbour_baseline(
                 progress=progress,
             )
         return BaselineResult(str(target), key, rb.n_steps, attrs)
-    finally:
-        rb.close()
 
 
 def nearest_neighbour_from_encoder(

@@ -39,6 +39,7 @@ import numpy as np
 
 from feltcli.base.errors import ConfigError, InputError, StoreError
 from feltcli.base.outputs import check_no_overlap, check_replaceable, replace_path
+from feltcli.base.write_lock import WriteLock
 from feltcli.lerobot.export_assembly import assemble
 from feltcli.lerobot.export_episodes import READ_WORKERS, SMALL_ROW_BYTES, WORK_DIR, EpisodeExporter
 from feltcli.lerobot.export_plan import (
@@ -122,6 +123,16 @@ def export_lerobot(
     progress: ExportProgressCallback | None = None,
 ) -> ExportReport:
     """Write the store as a LeRobot v3.0 dataset at ``out_dir`` (see the module docstring)."""
+    with WriteLock(out_dir, "felt export lerobot"):  # one writer per output, before anything is touched
+        return _export(store, out_dir, config, progress)
+
+
+def _export(
+    store: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    config: ExportConfig,
+    progress: ExportProgressCallback | None,
+) -> ExportReport:
     config.validate()
     started = time.perf_counter()
     store_path, out = Path(store), Path(out_dir)

@@ -27,6 +27,7 @@ from typing import Any
 
 from feltcli.base.errors import ConfigError
 from feltcli.base.outputs import check_no_overlap
+from feltcli.base.write_lock import WriteLock
 from feltcli.store.merge import ProgressCallback, merge_stores, refuse_existing_output
 from feltcli.store.replay_buffer import ReplayBuffer
 
@@ -139,25 +140,26 @@ def select_episodes(
     check_no_overlap(output, [store], what="output store")
     if not (resume or overwrite):  # before `drop`, and named as select's
         refuse_existing_output(output, command="select")
-    with ReplayBuffer.open(store, "r") as rb:
-        chosen, dropped = _choose(rb, episodes, drop)
-        wanted = _without(sorted(rb.keys()) if keys is None else list(keys), drop_keys, rb.path)
-        name = str(rb.path)
-    provenance = {"store": name, "episodes": chosen, "dropped": dropped}
-    merged = merge_stores(
-        [store],
-        output,
-        keys=wanted,
-        episodes=[chosen],
-        attrs={SELECT_ATTR: provenance},
-        resume=resume,
-        overwrite=overwrite,
-        progress=progress,
-    )
-    report = SelectReport(str(output), name, chosen, dropped, wanted)
-    report.episodes_written, report.episodes_skipped = merged.episodes_written, merged.episodes_skipped
-    report.frames_written, report.bytes_copied = merged.frames_written, merged.bytes_copied
-    report.seconds = time.perf_counter() - started
+    with WriteLock(output, "felt select"):  # one writer per output, before the (long) content check
+        with ReplayBuffer.open(store, "r") as rb:
+            chosen, dropped = _choose(rb, episodes, drop)
+            wanted = _without(sorted(rb.keys()) if keys is None else list(keys), drop_keys, rb.path)
+            name = str(rb.path)
+        provenance = {"store": name, "episodes": chosen, "dropped": dropped}
+        merged = merge_stores(
+            [store],
+            output,
+            keys=wanted,
+            episodes=[chosen],
+            attrs={SELECT_ATTR: provenance},
+            resume=resume,
+            overwrite=overwrite,
+            progress=progress,
+        )
+        report = SelectReport(str(output), name, chosen, dropped, wanted)
+        report.episodes_written, report.episodes_skipped = merged.episodes_written, merged.episodes_skipped
+        report.frames_written, report.bytes_copied = merged.frames_written, merged.bytes_copied
+        report.seconds = time.perf_counter() - started
     return report
 
 

@@ -38,6 +38,7 @@ from pathlib import Path
 from feltcli.base.cores import usable_cores
 from feltcli.base.defaults import BLOCK_FRAMES
 from feltcli.base.outputs import check_no_overlap
+from feltcli.base.write_lock import WriteLock
 from feltcli.frames.video import estimate_frame_count
 from feltcli.lerobot.input_kind import require_kind
 from feltcli.raw.episode import RawEpisode, find_episodes
@@ -100,27 +101,28 @@ def sync_dataset(
     raw_dir, output = Path(raw_dir), Path(output)
     require_kind(raw_dir, ("raw",), "a raw-data folder")  # a store's data/ and meta/ are no episodes
     check_no_overlap(output, [raw_dir, settings.mask], what="output store")
-    episodes = _episodes_to_sync(raw_dir, shard, skip_names)
-    if not episodes and not output_exists(output):  # nothing of this share is left
-        seconds = time.perf_counter() - started
-        return SyncReport(str(raw_dir), str(output), settings.to_dict(), workers, [], seconds, 0, shard)
-    rb = open_output_store(output, settings, resume=resume, overwrite=overwrite)
-    skipped, todo = _skipped_and_todo(rb, episodes)
-    out = StoreWriter(rb, on_progress, {}, len(episodes))
-    out.episodes_done = len(skipped)
-    out.emit("start")
-    reports, n_stored = _write_episodes(rb, raw_dir, output, todo, settings, out, options)
-    all_reports = {**skipped, **reports}
-    return SyncReport(
-        raw_dir=str(raw_dir),
-        output=str(output),
-        settings=settings.to_dict(),
-        workers=workers,
-        episodes=[all_reports[i] for i in sorted(all_reports)],
-        seconds=time.perf_counter() - started,
-        store_episodes=n_stored,
-        shard=shard,
-    )
+    with WriteLock(output, "felt sync"):  # one writer per output, before anything is touched
+        episodes = _episodes_to_sync(raw_dir, shard, skip_names)
+        if not episodes and not output_exists(output):  # nothing of this share is left
+            seconds = time.perf_counter() - started
+            return SyncReport(str(raw_dir), str(output), settings.to_dict(), workers, [], seconds, 0, shard)
+        rb = open_output_store(output, settings, resume=resume, overwrite=overwrite)
+        skipped, todo = _skipped_and_todo(rb, episodes)
+        out = StoreWriter(rb, on_progress, {}, len(episodes))
+        out.episodes_done = len(skipped)
+        out.emit("start")
+        reports, n_stored = _write_episodes(rb, raw_dir, output, todo, settings, out, options)
+        all_reports = {**skipped, **reports}
+        return SyncReport(
+            raw_dir=str(raw_dir),
+            output=str(output),
+            settings=settings.to_dict(),
+            workers=workers,
+            episodes=[all_reports[i] for i in sorted(all_reports)],
+            seconds=time.perf_counter() - started,
+            store_episodes=n_stored,
+            shard=shard,
+        )
 
 
 def _resolved(settings: SyncSettings) -> SyncSettings:

@@ -26,6 +26,7 @@ from typing import Any
 from feltcli.base.distributed import DistContext, all_gather_object, run_everywhere, run_on_main
 from feltcli.base.errors import StoreError
 from feltcli.base.outputs import check_no_overlap, check_replaceable
+from feltcli.base.write_lock import LOCK_SUFFIX, write_lock
 from feltcli.store.merge import merge_stores
 from feltcli.store.replay_buffer import ReplayBuffer, is_felt_store
 from feltcli.sync.dataset import sync_dataset
@@ -43,7 +44,9 @@ def part_path(output: Path, rank: int, world_size: int) -> Path:
 
 
 def _is_parts_folder(folder: Path) -> bool:
-    return folder.is_dir() and all(is_felt_store(p, layout=False) for p in folder.iterdir())
+    return folder.is_dir() and all(
+        is_felt_store(p, layout=False) or p.name.endswith(LOCK_SUFFIX) for p in folder.iterdir()
+    )  # a part's lock file is left there when its rank was killed
 
 
 def sync_across_ranks(
@@ -60,25 +63,26 @@ def sync_across_ranks(
     on_progress: ProgressCallback | None = None,
 ) -> SyncReport:
     """This rank's share of a sharded sync; rank 0 also merges. Rank 0's report covers every rank."""
-    started = time.perf_counter()
-    run = _ShardedSync(Path(raw_dir), Path(output), settings, dist, resume=resume, overwrite=overwrite)
-    merged = run_on_main(dist, run.prepare)
-    options = {"workers": workers, "decode_threads": decode_threads, "on_progress": on_progress}
-    if block_frames is not None:
-        options["block_frames"] = block_frames
-    own = run_everywhere(dist, partial(run.sync_share, set(merged), options))
-    every = all_gather_object(dist, [e.to_dict() for e in own.episodes], patient=True)
-    n_stored = run_on_main(dist, run.merge)
-    episodes = sorted((EpisodeReport.from_dict(e) for rank in every for e in rank), key=lambda e: e.name)
-    skipped = [EpisodeReport(name=n, status="skipped", reason="already in the store") for n in merged]
-    return replace(
-        own,
-        output=str(run.output),
-        episodes=sorted([*episodes, *skipped], key=lambda e: e.name),
-        seconds=time.perf_counter() - started,
-        store_episodes=n_stored,
-        shard=None,
-    )
+    with write_lock(output, "felt sync", dist):  # the job's lock: rank 0 holds it, the others wait for it
+        started = time.perf_counter()
+        run = _ShardedSync(Path(raw_dir), Path(output), settings, dist, resume=resume, overwrite=overwrite)
+        merged = run_on_main(dist, run.prepare)
+        options = {"workers": workers, "decode_threads": decode_threads, "on_progress": on_progress}
+        if block_frames is not None:
+            options["block_frames"] = block_frames
+        own = run_everywhere(dist, partial(run.sync_share, set(merged), options))
+        every = all_gather_object(dist, [e.to_dict() for e in own.episodes], patient=True)
+        n_stored = run_on_main(dist, run.merge)
+        episodes = sorted((EpisodeReport.from_dict(e) for rank in every for e in rank), key=lambda e: e.name)
+        skipped = [EpisodeReport(name=n, status="skipped", reason="already in the store") for n in merged]
+        return replace(
+            own,
+            output=str(run.output),
+            episodes=sorted([*episodes, *skipped], key=lambda e: e.name),
+            seconds=time.perf_counter() - started,
+            store_episodes=n_stored,
+            shard=None,
+        )
 
 
 class _ShardedSync:

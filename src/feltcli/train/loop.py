@@ -48,6 +48,7 @@ from feltcli.base.distributed import (
 )
 from feltcli.base.errors import FeltError
 from feltcli.base.outputs import check_no_overlap
+from feltcli.base.write_lock import write_lock
 from feltcli.frames.cleanup import load_validity_mask
 from feltcli.model.checkpoint import save_checkpoint, update_latest
 from feltcli.model.generator import ABLATIONS, FeltModel, build_model
@@ -156,7 +157,7 @@ def train(
     check_no_overlap(out_dir, [*data, *val_data, encoder_weights], what="run folder")
     data_paths = [str(Path(p).resolve()) for p in data]
     val_paths = [str(Path(p).resolve()) for p in val_data]
-    with StopRequest() as stop:
+    with write_lock(out_dir, "felt train", dist), StopRequest() as stop:  # one writer per run folder
         try:
             config, state = open_run(
                 config, out_dir, data_paths, val_paths, resume=resume, overwrite=overwrite, dist=dist

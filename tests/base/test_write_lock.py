@@ -1,0 +1,95 @@
+"""One writer per output: the write lock beside an output, its refusal, its take-over and its removal."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+from pathlib import Path
+
+import pytest
+from tests.helpers.write_locks import held_by_another_process, start_holder
+
+from feltcli.base.errors import FeltError, OutputInUse
+from feltcli.base.write_lock import WriteLock, lock_path, write_lock
+
+
+def test_the_lock_is_a_file_beside_the_output_removed_on_a_clean_exit(tmp_path: Path) -> None:
+    out = tmp_path / "out.zarr"
+    with WriteLock(out, "felt sync"):
+        assert lock_path(out) == tmp_path / "out.zarr.lock"
+        record = json.loads(lock_path(out).read_text())
+        assert (record["command"], record["pid"]) == ("felt sync", os.getpid())
+        assert record["host"] == socket.gethostname()
+        assert not out.exists()  # nothing inside (or at) the output itself
+    assert sorted(tmp_path.iterdir()) == []
+
+
+def test_the_lock_is_removed_when_the_command_fails(tmp_path: Path) -> None:
+    out = tmp_path / "out.zarr"
+    with pytest.raises(RuntimeError), WriteLock(out, "felt sync"):
+        raise RuntimeError("boom")
+    assert not lock_path(out).exists()
+
+
+def test_a_second_writer_is_refused_at_once_naming_the_first(tmp_path: Path) -> None:
+    out = tmp_path / "out.zarr"
+    with held_by_another_process(out, "felt sync") as holder:
+        with pytest.raises(OutputInUse) as refused:
+            WriteLock(out, "felt merge").acquire()
+        message = str(refused.value)
+        assert message.startswith(f"{out}: is being written by felt sync (pid {holder.pid}, started ")
+        assert f"on host {socket.gethostname()})" in message
+        assert "wait for it or stop it" in message
+        assert isinstance(refused.value, FeltError)  # a user error: one line, exit code 2
+        assert json.loads(lock_path(out).read_text())["pid"] == holder.pid  # the holder's record kept
+
+
+def test_a_lock_left_by_a_killed_process_is_taken_over_with_a_note(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out.zarr"
+    holder = start_holder(out, "felt augment")
+    os.kill(holder.pid, signal.SIGKILL)  # kill -9: no clean-up, the lock file stays
+    holder.wait()
+    assert lock_path(out).exists()
+    with WriteLock(out, "felt sync"):
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1
+        assert f"taking over the write lock left by felt augment (pid {holder.pid}, " in err
+        assert "a process that no longer exists" in err
+        assert json.loads(lock_path(out).read_text())["pid"] == os.getpid()
+    assert not lock_path(out).exists()
+
+
+def test_the_lock_is_reentrant_in_one_process(tmp_path: Path) -> None:
+    out = tmp_path / "out.zarr"
+    with WriteLock(out, "felt sync"):
+        with WriteLock(out, "felt merge"):  # a sharded sync's rank 0 merging into the output it holds
+            pass
+        assert json.loads(lock_path(out).read_text())["command"] == "felt sync"  # the outer one still holds
+        with held_by_another_process(tmp_path / "other.zarr"):
+            pass
+    assert not lock_path(out).exists()
+
+
+def test_folders_made_for_the_lock_are_removed_when_nothing_was_written(tmp_path: Path) -> None:
+    out = tmp_path / "a" / "b" / "out.zarr"
+    with write_lock(out, "felt sync"):
+        assert lock_path(out).is_file()
+    assert not (tmp_path / "a").exists()
+    with write_lock(out, "felt sync"):
+        out.mkdir()  # the command wrote its output: its folders stay
+    assert out.is_dir() and not lock_path(out).exists()
+
+
+def test_the_lock_is_free_again_once_its_holder_released_it(tmp_path: Path) -> None:
+    out = tmp_path / "out.zarr"
+    with held_by_another_process(out):
+        pass  # the holder is killed: the OS releases its flock
+    with WriteLock(out, "felt sync"):
+        pass
+    with WriteLock(out, "felt sync"):
+        pass
+    assert not lock_path(out).exists()
