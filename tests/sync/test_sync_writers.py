@@ -1,0 +1,153 @@
+"""Two `felt sync` runs into one output: the second is refused at once naming the first, and the
+first's store is the one a lone run writes, every chunk present.
+
+The reported failures came at two points of the first run: before its store existed (it was being
+built as ``out.zarr.partial``; the second run started that again and the first died) and while it
+was writing episodes (the second's writes left the first's store missing chunks). Each is reached
+by watching the first run, not by a wall-clock delay, so the test means the same on any machine;
+runs started at the same instant make the third case.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from feltcli import ReplayBuffer
+from feltcli.base.write_lock import lock_path
+from feltcli.cli import main
+from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+from feltcli.store.replay_buffer import JOURNAL_FILE
+from feltcli.sync.dataset import sync_dataset
+
+CONFIG = DemoConfig(n_episodes=3, duration_s=2.0, width=320, height=240, dropout_episodes=(1,), seed=3)
+SYNC_ARGS = ["-w", "1", "--block-frames", "8", "-q"]
+
+
+@pytest.fixture(scope="module")
+def raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("raw") / "raw"
+    generate_raw_dataset(out, CONFIG)
+    return out
+
+
+@pytest.fixture(scope="module")
+def lone(raw: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The store one run alone writes."""
+    out = tmp_path_factory.mktemp("lone") / "out.zarr"
+    sync_dataset(raw, out, workers=1, block_frames=8)
+    return out
+
+
+def _start_sync(raw: Path, out: Path, *extra: str) -> subprocess.Popen[str]:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    return subprocess.Popen(
+        [sys.executable, "-m", "feltcli", "sync", str(raw), str(out), *SYNC_ARGS, *extra],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+
+
+def _wait_for(condition, proc: subprocess.Popen[str], what: str) -> None:
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and time.monotonic() < deadline:
+        try:
+            if condition():
+                return
+        except (OSError, ValueError, KeyError):
+            pass  # a file being written: look again
+        time.sleep(0.002)
+    raise AssertionError(f"the first run finished before {what}")
+
+
+def _second_sync_in_process(raw: Path, out: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> str:
+    started = time.monotonic()
+    with pytest.raises(SystemExit) as info:
+        main(["sync", str(raw), str(out), *SYNC_ARGS, *extra])
+    seconds = time.monotonic() - started
+    err = capsys.readouterr().err
+    assert info.value.code == 2, err
+    assert seconds < 5  # refused at once, not after a sync of its own
+    return err
+
+
+def _assert_same_store_every_chunk(out: Path, lone: Path) -> None:
+    files = sorted(str(p.relative_to(out)) for p in (out / "data").rglob("*") if p.is_file())
+    want = sorted(str(p.relative_to(lone)) for p in (lone / "data").rglob("*") if p.is_file())
+    assert files == want  # every chunk file present
+    got_rb, want_rb = ReplayBuffer.open(out), ReplayBuffer.open(lone)
+    assert got_rb.episode_names == want_rb.episode_names
+    np.testing.assert_array_equal(got_rb.episode_ends, want_rb.episode_ends)
+    for key in want_rb.keys():
+        np.testing.assert_array_equal(got_rb.read(key), want_rb.read(key), err_msg=key)
+
+
+def _finish(first: subprocess.Popen[str]) -> str:
+    _, err = first.communicate(timeout=120)
+    assert first.returncode == 0, err
+    return err
+
+
+def test_a_sync_started_while_the_first_builds_its_partial_store_is_refused(
+    raw: Path, lone: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out.zarr"
+    first = _start_sync(raw, out)
+    try:
+        holds = lambda: json.loads(lock_path(out).read_text())["pid"] == first.pid  # noqa: E731
+        _wait_for(holds, first, "it took the lock")
+        err = _second_sync_in_process(raw, out, capsys, "--overwrite")  # would remove out.zarr.partial
+        assert f"{out}: is being written by felt sync (pid {first.pid}, started " in err
+        assert "wait for it or stop it" in err and len(err.strip().splitlines()) == 1
+        _finish(first)
+    finally:
+        first.kill()
+    _assert_same_store_every_chunk(out, lone)
+    assert not lock_path(out).exists()
+
+
+def test_a_sync_started_while_the_first_writes_an_episode_is_refused(
+    raw: Path, lone: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out.zarr"
+    first = _start_sync(raw, out)
+
+    def mid_episode() -> bool:
+        journal = json.loads(((out.with_name(out.name + ".partial")) / JOURNAL_FILE).read_text())
+        return journal["op"] == "append" and journal["rows_high_water"] > journal["rows_from"]
+
+    try:
+        _wait_for(mid_episode, first, "it was writing an episode")
+        err = _second_sync_in_process(raw, out, capsys)
+        assert f"is being written by felt sync (pid {first.pid}, " in err
+        _finish(first)
+    finally:
+        first.kill()
+    _assert_same_store_every_chunk(out, lone)
+
+
+def test_two_syncs_started_at_once_one_writes_the_other_is_refused_naming_it(
+    raw: Path, lone: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "out.zarr"
+    runs = [_start_sync(raw, out), _start_sync(raw, out)]
+    try:
+        errs = [run.communicate(timeout=180)[1] for run in runs]
+    finally:
+        for run in runs:
+            run.kill()
+    codes = sorted(run.returncode for run in runs)
+    assert codes == [0, 2], errs
+    winner = next(run for run in runs if run.returncode == 0)
+    refused = errs[[run.returncode for run in runs].index(2)]
+    assert f"is being written by felt sync (pid {winner.pid}, " in refused or "already exists" in refused
+    _assert_same_store_every_chunk(out, lone)
