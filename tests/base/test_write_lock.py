@@ -9,10 +9,10 @@ import socket
 from pathlib import Path
 
 import pytest
-from tests.helpers.write_locks import held_by_another_process, start_holder
 
 from feltcli.base.errors import FeltError, OutputInUse
 from feltcli.base.write_lock import WriteLock, lock_path, write_lock
+from helpers.write_locks import held_by_another_process, start_holder
 
 
 def test_the_lock_is_a_file_beside_the_output_removed_on_a_clean_exit(tmp_path: Path) -> None:

@@ -1,0 +1,41 @@
+"""`felt augment` of a store another felt process is writing (a sync, another augment): refused at
+once, naming it, before any checkpoint is loaded or any key started."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from feltcli.store.replay_buffer import ReplayBuffer
+from helpers.cli import run_felt
+from helpers.micro_models import make_store
+from helpers.write_locks import held_by_another_process
+
+
+@pytest.mark.parametrize("holder_command", ["felt sync", "felt augment"])
+def test_augment_of_a_store_being_written_is_refused_naming_the_writer(
+    holder_command: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    store = make_store(tmp_path / "vision_only.zarr", [5, 4], 16)
+    before = sorted(p.relative_to(store) for p in store.rglob("*"))
+    with held_by_another_process(store, holder_command) as holder:
+        code, _, err = run_felt(["augment", str(store), "--checkpoint", str(tmp_path / "none.pt")], capsys)
+    assert code == 2
+    assert f"{store}: is being written by {holder_command} (pid {holder.pid}, " in err
+    assert len(err.strip().splitlines()) == 1  # refused before the (missing) checkpoint was looked at
+    assert sorted(p.relative_to(store) for p in store.rglob("*")) == before
+    assert ReplayBuffer.open(store).keys() == ["camera0_rgb", "timestamp"]
+
+
+def test_augment_into_a_copy_locks_the_copy_not_the_input(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    store = make_store(tmp_path / "vision_only.zarr", [5, 4], 16)
+    out = tmp_path / "copy.zarr"
+    with held_by_another_process(out, "felt augment") as holder:
+        code, _, err = run_felt(
+            ["augment", str(store), "--output", str(out), "--checkpoint", str(tmp_path / "none.pt")], capsys
+        )
+    assert code == 2 and f"{out}: is being written by felt augment (pid {holder.pid}, " in err
+    assert not out.exists()
