@@ -93,3 +93,10 @@ def test_the_lock_is_free_again_once_its_holder_released_it(tmp_path: Path) -> N
     with WriteLock(out, "felt sync"):
         pass
     assert not lock_path(out).exists()
+
+
+def test_two_paths_to_one_output_share_one_lock(tmp_path: Path) -> None:
+    (tmp_path / "real").mkdir()
+    (tmp_path / "alias").symlink_to(tmp_path / "real")
+    with held_by_another_process(tmp_path / "real" / "out.zarr"), pytest.raises(OutputInUse):
+        WriteLock(tmp_path / "alias" / "out.zarr", "felt sync").acquire()

@@ -47,8 +47,9 @@ _held: dict[Path, int] = {}
 
 
 def lock_path(output: str | os.PathLike[str]) -> Path:
-    """The lock file of ``output``: ``OUT.lock``, beside it."""
-    out = Path(os.path.abspath(output))
+    """The lock file of ``output``: ``OUT.lock``, beside it (symlinks resolved: one output, one lock,
+    whatever path names it)."""
+    out = Path(os.path.realpath(os.path.abspath(output)))
     return out.with_name(out.name + LOCK_SUFFIX)
 
 
