@@ -40,8 +40,9 @@ torchrun ranks (one process is one rank):
 Following the ``store`` argument from :mod:`feltcli.cli.augment`, the route reads top to bottom,
 each phase going down and returning to this module only:
 
-- cli/augment → augment/run (:func:`augment_store`) → augment/rows (``rank_config``: torchrun's
-  refusals, the rank's device);
+- cli/augment → augment/run (:func:`augment_store`) → base/write_lock (the output's write lock,
+  taken by rank 0 before any phase: another felt process writing it is refused) → augment/rows
+  (``rank_config``: torchrun's refusals, the rank's device);
 - (1) augment/inputs → augment/formats → lerobot/input_kind, then the format's module
   (augment/lerobot_target, else augment/zarr_target → store/replay_buffer) → augment/key_checks;
 - (2) augment/inputs → augment/checkpoint_choice → model/checkpoint (which checkpoint) →

@@ -8,7 +8,8 @@ this module runs a dataset (:func:`sync_dataset`): every runner calls
 :mod:`feltcli.sync.spill`), both through :mod:`feltcli.sync.store_writer`; which store is written
 (new, continued, replaced) is :mod:`feltcli.sync.output`; the report is :mod:`feltcli.sync.report`.
 
-- **One writer, sorted order.** Only the calling process writes the store, in sorted raw order. With
+- **One writer, sorted order.** Only the calling process writes the store, in sorted raw order (it
+  holds the output's write lock, :mod:`feltcli.base.write_lock`: a second sync is refused). With
   ``workers=1`` everything runs in that process: one thread decodes, a pool of threads crops,
   cleans and JPEG-XL-encodes each frame, a writer thread stores the chunks and commits (so the
   decoder goes on with the next block, and the next episode, meanwhile) and another reads and
