@@ -3,6 +3,7 @@ once, naming it, before any checkpoint is loaded or any key started."""
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -10,6 +11,7 @@ import pytest
 from feltcli.store.replay_buffer import ReplayBuffer
 from helpers.cli import run_felt
 from helpers.micro_models import make_store
+from helpers.torchrun_launch import torchrun, worker_env
 from helpers.write_locks import held_by_another_process
 
 
@@ -39,3 +41,18 @@ def test_augment_into_a_copy_locks_the_copy_not_the_input(
         )
     assert code == 2 and f"{out}: is being written by felt augment (pid {holder.pid}, " in err
     assert not out.exists()
+
+
+def test_a_torchrun_augment_of_a_store_being_written_is_refused_once_by_rank_0(tmp_path: Path) -> None:
+    store = make_store(tmp_path / "vision_only.zarr", [5, 4], 16)
+    with held_by_another_process(store, "felt sync") as holder:
+        run = subprocess.run(
+            torchrun("augment", str(store), "--checkpoint", str(tmp_path / "none.pt")),
+            env=worker_env(), capture_output=True, text=True, timeout=180,
+        )  # fmt: skip
+    output = run.stdout + run.stderr
+    assert run.returncode != 0
+    assert output.count(f"is being written by felt sync (pid {holder.pid}, ") == 1, output[-3000:]
+    assert "feltcli/" not in output  # no traceback from a worker
+    assert "exitcode  : 2" in output
+    assert ReplayBuffer.open(store).keys() == ["camera0_rgb", "timestamp"]

@@ -40,9 +40,9 @@ torchrun ranks (one process is one rank):
 Following the ``store`` argument from :mod:`feltcli.cli.augment`, the route reads top to bottom,
 each phase going down and returning to this module only:
 
-- cli/augment → augment/run (:func:`augment_store`) → base/write_lock (the output's write lock,
-  taken by rank 0 before any phase: another felt process writing it is refused) → augment/rows
-  (``rank_config``: torchrun's refusals, the rank's device);
+- cli/augment → augment/run (:func:`augment_store`) → augment/rows (``rank_config``: torchrun's
+  refusals, the rank's device) → base/write_lock (the output's write lock, taken by rank 0 before
+  any phase: another felt process writing it is refused);
 - (1) augment/inputs → augment/formats → lerobot/input_kind, then the format's module
   (augment/lerobot_target, else augment/zarr_target → store/replay_buffer) → augment/key_checks;
 - (2) augment/inputs → augment/checkpoint_choice → model/checkpoint (which checkpoint) →
@@ -138,8 +138,8 @@ def augment_store(
     _check_json_report(json_report, store, config, checkpoint)
     _set_threads(config.threads)
     started = time.perf_counter()
+    config = rank_config(config, dist)  # torchrun: the refusals every rank makes alike, the rank's GPU
     with write_lock(config.output or store, "felt augment", dist):  # one writer per store; rank 0 holds it
-        config = rank_config(config, dist)  # torchrun: the refusals every rank makes alike, the rank's GPU
         with every_rank_agrees(dist):  # a refusal on any rank stops every rank, reported once
             target = open_target(store, config)  # 1.
             inputs = choose_checkpoint(target, checkpoint, runs_dir, generator)  # 2.
