@@ -8,7 +8,8 @@ this module runs a dataset (:func:`sync_dataset`): every runner calls
 :mod:`feltcli.sync.spill`), both through :mod:`feltcli.sync.store_writer`; which store is written
 (new, continued, replaced) is :mod:`feltcli.sync.output`; the report is :mod:`feltcli.sync.report`.
 
-- **One writer, sorted order.** Only the calling process writes the store, in sorted raw order. With
+- **One writer, sorted order.** Only the calling process writes the store, in sorted raw order (it
+  holds the output's write lock, :mod:`feltcli.base.write_lock`: a second sync is refused). With
   ``workers=1`` everything runs in that process: one thread decodes, a pool of threads crops,
   cleans and JPEG-XL-encodes each frame, a writer thread stores the chunks and commits (so the
   decoder goes on with the next block, and the next episode, meanwhile) and another reads and
@@ -39,6 +40,7 @@ from feltcli.base.cores import usable_cores
 from feltcli.base.defaults import BLOCK_FRAMES
 from feltcli.base.disk_space import check_free_space
 from feltcli.base.outputs import check_no_overlap
+from feltcli.base.write_lock import WriteLock
 from feltcli.frames.video import estimate_frame_count
 from feltcli.lerobot.input_kind import require_kind
 from feltcli.raw.episode import RawEpisode, find_episodes
@@ -101,27 +103,28 @@ def sync_dataset(
     raw_dir, output = Path(raw_dir), Path(output)
     require_kind(raw_dir, ("raw",), "a raw-data folder")  # a store's data/ and meta/ are no episodes
     check_no_overlap(output, [raw_dir, settings.mask], what="output store")
-    episodes = _episodes_to_sync(raw_dir, shard, skip_names)
-    if not episodes and not output_exists(output):  # nothing of this share is left
-        seconds = time.perf_counter() - started
-        return SyncReport(str(raw_dir), str(output), settings.to_dict(), workers, [], seconds, 0, shard)
-    rb = open_output_store(output, settings, resume=resume, overwrite=overwrite)
-    skipped, todo = _skipped_and_todo(rb, episodes)
-    out = StoreWriter(rb, on_progress, {}, len(episodes))
-    out.episodes_done = len(skipped)
-    out.emit("start")
-    reports, n_stored = _write_episodes(rb, raw_dir, output, todo, settings, out, options)
-    all_reports = {**skipped, **reports}
-    return SyncReport(
-        raw_dir=str(raw_dir),
-        output=str(output),
-        settings=settings.to_dict(),
-        workers=workers,
-        episodes=[all_reports[i] for i in sorted(all_reports)],
-        seconds=time.perf_counter() - started,
-        store_episodes=n_stored,
-        shard=shard,
-    )
+    with WriteLock(output, "felt sync"):  # one writer per output, before anything is touched
+        episodes = _episodes_to_sync(raw_dir, shard, skip_names)
+        if not episodes and not output_exists(output):  # nothing of this share is left
+            seconds = time.perf_counter() - started
+            return SyncReport(str(raw_dir), str(output), settings.to_dict(), workers, [], seconds, 0, shard)
+        rb = open_output_store(output, settings, resume=resume, overwrite=overwrite)
+        skipped, todo = _skipped_and_todo(rb, episodes)
+        out = StoreWriter(rb, on_progress, {}, len(episodes))
+        out.episodes_done = len(skipped)
+        out.emit("start")
+        reports, n_stored = _write_episodes(rb, raw_dir, output, todo, settings, out, options)
+        all_reports = {**skipped, **reports}
+        return SyncReport(
+            raw_dir=str(raw_dir),
+            output=str(output),
+            settings=settings.to_dict(),
+            workers=workers,
+            episodes=[all_reports[i] for i in sorted(all_reports)],
+            seconds=time.perf_counter() - started,
+            store_episodes=n_stored,
+            shard=shard,
+        )
 
 
 def _resolved(settings: SyncSettings) -> SyncSettings:
