@@ -368,7 +368,10 @@ def test_an_output_below_a_file_names_the_file(
     code, _, err = run(
         ["select", str(data.store), str(tmp_path / "afile" / "s.zarr"), "--episodes", "0"], capsys
     )
-    assert code == 2 and one_line(err).endswith(f"{tmp_path / 'afile'} is a file, not a folder")
+    # one line naming the file in the way (the write lock, taken first, meets it before the store)
+    line = one_line(err)
+    assert code == 2 and line.startswith(f"{tmp_path / 'afile'}") and "is a file" in line
+    assert "Traceback" not in err
 
 
 # --------------------------------------------------------------------------- a worker's failure
