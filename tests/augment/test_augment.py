@@ -37,6 +37,8 @@ from feltcli.train.loop import preset_config, train
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, frames, make_checkpoint, make_store
 
 TINY_FRAME = 112  # the tiny preset's encoder input: stored frames go in without a resize
+
+
 def model_outputs(
     checkpoint: Path, rgb: np.ndarray, batch_size: int, precision: str = "fp32"
 ) -> dict[str, np.ndarray]:
@@ -349,6 +351,75 @@ def test_the_latest_link_of_train_out_parent_is_found_and_messages_name_runs_dir
     update_latest(tmp_path / "exp2" / "run")
     with pytest.raises(CheckpointError, match="--runs-dir exp, --runs-dir exp2"):
         resolve_checkpoint(None, runs_dir=Path("runs"), environ={})
+
+
+ZEROS_WARNING = (
+    "the model is no better than predicting all zeros: validation MAE 0.07137, "
+    "all-zeros MAE 0.07130 (train longer, or check the data's pairing)"
+)
+
+
+def _run_with_summary(runs: Path, checkpoint: Path, summary: dict[str, object]) -> Path:
+    run = runs / "short"
+    run.mkdir(parents=True)
+    (run / "best.pt").write_bytes(checkpoint.read_bytes())
+    (run / "summary.json").write_text(json.dumps(summary))
+    update_latest(run)
+    return run
+
+
+def test_a_run_no_better_than_zeros_is_refused_unless_force(
+    micro_store: Path,
+    micro_checkpoint: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # issue 38: a 120-step run warned "no better than predicting all zeros", became runs/latest,
+    # and felt augment used it without a word
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("FELT_CHECKPOINT", raising=False)
+    monkeypatch.setenv("COLUMNS", "200")
+    best = {"mae": 0.07137, "zeros_mae": 0.0713}
+    summary = {"best_val": best, "warnings": [ZEROS_WARNING]}
+    run = _run_with_summary(tmp_path / "runs", micro_checkpoint, summary)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["augment", str(micro_store)])
+    _, err = capsys.readouterr()
+    assert exit_info.value.code != 0 and "Traceback" not in err
+    flat = " ".join(err.split())
+    said = f"{run}/best.pt: its felt train run recorded: the model is no better than predicting all zeros"
+    assert said in flat
+    assert "validation MAE 0.07137, all-zeros MAE 0.07130" in flat and "--force" in flat
+    assert "camera0_tactile" not in ReplayBuffer.open(micro_store).keys()  # nothing written
+    with pytest.raises(SystemExit) as exit_info:
+        main(["augment", str(micro_store), "--force", "--json", str(tmp_path / "r.json")])
+    out, err = capsys.readouterr()
+    assert exit_info.value.code == 0, err
+    assert f"warning: {run}: {ZEROS_WARNING}" in " ".join(out.split())
+    assert json.loads((tmp_path / "r.json").read_text())["warnings"] == [f"{run}: {ZEROS_WARNING}"]
+
+
+def test_a_summary_of_0_2_is_judged_by_its_best_validation_and_other_warnings_pass_on(
+    micro_store: Path, micro_checkpoint: Path, tmp_path: Path
+) -> None:
+    # a run of 0.2 wrote no warnings list: its best validation says the same
+    run = _run_with_summary(tmp_path / "old", micro_checkpoint, {"best_val": {"mae": 0.2, "zeros_mae": 0.1}})
+    with pytest.raises(CheckpointError, match="no better than predicting all zeros: validation MAE 0.20000"):
+        augment_store(micro_store, AugmentConfig(), checkpoint=run / "best.pt")
+    report = augment_store(micro_store, AugmentConfig(force=True), checkpoint=run / "best.pt")
+    assert report.n_rows == 24 and len(report.warnings) == 1 and "MAE 0.20000" in report.warnings[0]
+    nearest = {"best_val": {}, "warnings": ["no better than nearest neighbour"]}
+    other = _run_with_summary(tmp_path / "other", micro_checkpoint, nearest)
+    report = augment_store(
+        micro_store, AugmentConfig(overwrite=True), checkpoint=other / "best.pt"
+    )  # a warning only
+    assert report.warnings == [f"{other}: no better than nearest neighbour"]
+    good = _run_with_summary(
+        tmp_path / "good", micro_checkpoint, {"best_val": {"mae": 0.05, "zeros_mae": 0.1}}
+    )
+    report = augment_store(micro_store, AugmentConfig(overwrite=True), checkpoint=good / "best.pt")
+    assert report.warnings == []
 
 
 def test_zip_store_needs_output_and_gets_a_full_copy_with_the_new_key(

@@ -171,6 +171,24 @@ def test_run_folder_holds_config_metrics_and_checkpoints(finished_run: tuple[Pat
     assert (last["step"], last["epoch"], last["batch_in_epoch"]) == (24, 3, 0)
 
 
+def test_summary_records_the_runs_warnings_for_felt_augment(
+    finished_run: tuple[Path, list[TrainEvent]],
+) -> None:
+    # issue 38: the no-better-than-zeros warning was only printed, so felt augment could not see it
+    run, _ = finished_run
+    summary = json.loads((run / "summary.json").read_text())
+    best = summary["best_val"]
+    expected = (
+        [
+            f"the model is no better than predicting all zeros: validation MAE {best['mae']:.5f}, "
+            f"all-zeros MAE {best['zeros_mae']:.5f} (train longer, or check the data's pairing)"
+        ]
+        if best["mae"] >= best["zeros_mae"]
+        else []
+    )
+    assert summary["warnings"] == expected
+
+
 def test_best_checkpoint_has_the_lowest_validation_mae(finished_run: tuple[Path, list[TrainEvent]]) -> None:
     run, _ = finished_run
     val = [r for r in _rows(run) if r["phase"] == "val"]

@@ -4,13 +4,16 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
+import shlex
 from pathlib import Path
 from typing import Any
 
 from feltcli.augment.config import AugmentConfig
 from feltcli.base.errors import CheckpointError
 from feltcli.model.inference import TactileGenerator
+from feltcli.train.events import NO_BETTER_THAN_ZEROS, run_warnings
 
 CHECKPOINT_ENV = "FELT_CHECKPOINT"
 DEFAULT_RUNS_DIR = Path("runs")
@@ -44,7 +47,7 @@ def resolve_checkpoint(
         if len(found) == 1:
             runs = found[0]
         elif found:
-            listed = ", ".join(f"--runs-dir {f}" for f in found)
+            listed = ", ".join(shlex.join(["--runs-dir", str(f)]) for f in found)
             raise CheckpointError(
                 f"no checkpoint given, no latest run in {runs}/, and several runs folders here: {listed}",
                 hint="pass --runs-dir DIR (the parent of felt train's --out) or --checkpoint RUN/best.pt",
@@ -58,6 +61,37 @@ def resolve_checkpoint(
             f"--checkpoint RUN/best.pt, or set ${CHECKPOINT_ENV}"
         ),
     )
+
+
+def recorded_warnings(checkpoint: Path) -> list[str]:
+    """The warnings the ``felt train`` run that made ``checkpoint`` recorded: its ``summary.json``'s
+    ``warnings`` (a run of 0.2 recorded none: its best validation tells); none without a summary."""
+    try:
+        summary = json.loads((Path(checkpoint).parent / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    if not isinstance(summary, dict):
+        return []
+    warnings = summary.get("warnings")
+    if isinstance(warnings, list):
+        return [str(w) for w in warnings]
+    best = summary.get("best_val")
+    return run_warnings(best) if isinstance(best, dict) else []
+
+
+def check_run_warnings(checkpoint: Path, *, force: bool) -> list[str]:
+    """What ``felt augment`` says about the run that made ``checkpoint``: a model no better than
+    predicting all zeros is refused unless ``force``; any other recorded warning is passed on."""
+    warnings = recorded_warnings(checkpoint)
+    zeros = [w for w in warnings if w.startswith(NO_BETTER_THAN_ZEROS)]
+    if zeros and not force:
+        raise CheckpointError(  # the path names the run
+            f"its felt train run recorded: {zeros[0]}",
+            path=checkpoint,
+            hint="train longer (felt train … --resume), pick another run with --checkpoint, "
+            "or pass --force to use this one anyway",
+        )
+    return [f"{checkpoint.parent}: {w}" for w in warnings]
 
 
 def _has_latest(runs: Path) -> bool:

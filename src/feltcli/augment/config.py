@@ -41,6 +41,7 @@ class AugmentConfig:
     queue_blocks: int = 3  # decoded RGB blocks the readers keep ahead of the model
     crop: str = "center"  # camera frames (LeRobot videos): center (sync's), X0,Y0,SIDE, or none
     threads: int | None = None  # torch CPU threads of this process; None: torch's choice
+    force: bool = False  # use a checkpoint whose run recorded it is no better than all zeros
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -122,6 +123,7 @@ class AugmentReport:
     rows_written: int = 0  # multi-process (rank 0): rows written by all ranks in this run
     ranks: list[dict[str, Any]] = field(default_factory=list)  # multi-process, rank 0: rows, time per rank
     key_attrs: dict[str, Any] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)  # what the checkpoint's felt train run recorded
 
     def to_dict(self) -> dict[str, Any]:
         values = asdict(self)

@@ -6,13 +6,13 @@ written; under torchrun every rank does both and the ranks agree on the outcome.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from feltcli.augment.checkpoint_choice import key_settings, resolve_checkpoint
+from feltcli.augment.checkpoint_choice import check_run_warnings, key_settings, resolve_checkpoint
 from feltcli.augment.config import AugmentConfig
 from feltcli.augment.formats import open_format
 from feltcli.augment.protocols import FrameSource, KeyTarget
@@ -40,6 +40,7 @@ class Inputs:
     settings: dict[str, Any]
     row_shape: tuple[int, ...]
     dtype: np.dtype
+    warnings: list[str] = field(default_factory=list)  # what the checkpoint's run recorded
 
 
 def stored_dtype(config: AugmentConfig) -> np.dtype:
@@ -66,9 +67,12 @@ def choose_checkpoint(
     """2. The generator (``generator``, else the checkpoint :func:`resolve_checkpoint` finds), checked
     against the frames; what the key records and the shape and type of its rows."""
     config, source, target = opened.config, opened.source, opened.target
+    warnings: list[str] = []
     if generator is None:
+        path = resolve_checkpoint(checkpoint, runs_dir=runs_dir)
+        warnings = check_run_warnings(path, force=config.force)  # before the model loads
         generator = TactileGenerator.from_checkpoint(
-            resolve_checkpoint(checkpoint, runs_dir=runs_dir),
+            path,
             device=config.device,
             precision=config.precision,
             compile=config.compile,
@@ -94,7 +98,14 @@ def choose_checkpoint(
             hint="use --mode tactile, or a checkpoint of the full model",
         )
     return Inputs(
-        source, target, config, generator, settings, tuple(shapes[config.output_kind]), stored_dtype(config)
+        source,
+        target,
+        config,
+        generator,
+        settings,
+        tuple(shapes[config.output_kind]),
+        stored_dtype(config),
+        warnings,
     )
 
 

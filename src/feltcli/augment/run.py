@@ -150,6 +150,7 @@ def augment_store(
                     batches, writer, inputs.config.queue_blocks, rows.report, rows.on_batch(writer)
                 )  # 5.
         report = rows.commit(inputs.target, compute_seconds)  # 6.
+        report.warnings = inputs.warnings
     finally:
         inputs.source.close()
     report.seconds = time.perf_counter() - started

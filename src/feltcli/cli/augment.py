@@ -127,6 +127,9 @@ def augment(
         None, "--json", help="Write the run report as JSON here (- for stdout).", show_default=False
     ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars (the summary is printed)."),
+    force: bool = typer.Option(
+        False, "--force", help="Use a checkpoint whose run found it no better than predicting all zeros."
+    ),
 ) -> None:
     """Write generated tactile images or latent features into a replay buffer.
 
@@ -161,6 +164,7 @@ def augment(
         read_workers=read_workers,
         crop=crop,
         threads=threads,
+        force=force,
     )
     bars = _ProgressBars(f"{config.mode} → {config.output_key}", quiet=quiet)
     # one process: SIGTERM, SIGUSR1 and Ctrl-C end the run after the batch in progress (under
@@ -288,7 +292,10 @@ def _print_summary(report: AugmentReport, json_path: Path | None = None) -> None
         f"batch {report.batch_size}",
     )
     table.add_row("time", f"{report.seconds:.1f} s (copy {report.copy_seconds:.1f} s)")
-    report_console(json_path).print(table)
+    out = report_console(json_path)
+    out.print(table)
+    for warning in report.warnings:
+        out.print(f"[bold yellow]warning:[/bold yellow] {warning}", soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:

@@ -30,6 +30,21 @@ class TrainEvent:
     message: str = ""
 
 
+NO_BETTER_THAN_ZEROS = "the model is no better than predicting all zeros"
+
+
+def run_warnings(best_val: dict[str, float]) -> list[str]:
+    """What ``felt train`` warns about its best validation, as ``summary.json`` records it (``warnings``)
+    and ``felt augment`` reads it back: a model no better than all zeros."""
+    best = best_val
+    if best and "mae" in best and "zeros_mae" in best and best["mae"] >= best["zeros_mae"]:
+        return [
+            f"{NO_BETTER_THAN_ZEROS}: validation MAE {best['mae']:.5f}, "
+            f"all-zeros MAE {best['zeros_mae']:.5f} (train longer, or check the data's pairing)"
+        ]
+    return []
+
+
 @dataclass
 class TrainResult:
     run_dir: Path
@@ -44,13 +59,7 @@ class TrainResult:
 
     def warnings(self) -> list[str]:
         """Plain words where the best validation would mislead: a model no better than all zeros."""
-        best = self.best_val
-        if best and "mae" in best and "zeros_mae" in best and best["mae"] >= best["zeros_mae"]:
-            return [
-                f"the model is no better than predicting all zeros: validation MAE {best['mae']:.5f}, "
-                f"all-zeros MAE {best['zeros_mae']:.5f} (train longer, or check the data's pairing)"
-            ]
-        return []
+        return run_warnings(self.best_val)
 
     def to_dict(self) -> dict[str, Any]:
         """The result as ``felt train --json`` writes it."""

@@ -85,7 +85,7 @@ from feltcli.train.ddp import (
     peer_failures,
     wrap_in_ddp,
 )
-from feltcli.train.events import TrainEvent, TrainResult
+from feltcli.train.events import TrainEvent, TrainResult, run_warnings
 from feltcli.train.feature_cache import CacheSettings, build_feature_caches
 from feltcli.train.optim import build_optimizer, lr_factor, parameter_groups
 from feltcli.train.resume import open_run
@@ -660,6 +660,7 @@ class _Training:
                 "epochs": loop.epoch,
                 "best_val": loop.best_val,
                 "last_val": loop.last_val,
+                "warnings": run_warnings(loop.best_val),  # felt augment refuses a zeros-grade model
             }
             write_run_json(out_dir, "summary.json", summary)
             finish_run_dir(out_dir)
