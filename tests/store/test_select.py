@@ -208,6 +208,14 @@ def test_an_existing_output_is_refused_in_selects_words_before_the_content_check
     assert checked == []  # refused before the (slow) content check
 
 
+def test_a_plain_file_as_the_output_is_named_a_file_not_a_store(store: Path, tmp_path: Path) -> None:
+    out = tmp_path / "there.zarr"
+    out.write_text("mine")
+    with pytest.raises(StoreError, match="is a file, not a store felt wrote: neither --resume nor --overwrite"):
+        select_episodes(store, out, episodes="0")
+    assert out.read_text() == "mine"
+
+
 def test_cli_select_counts_one_episode_in_the_singular(
     store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

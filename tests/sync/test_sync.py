@@ -326,6 +326,19 @@ def test_an_existing_output_is_refused_without_resume_or_overwrite(synced, raw_j
     np.testing.assert_array_equal(ReplayBuffer.open(path).read("timestamp"), before)
 
 
+@pytest.mark.parametrize("flag", [None, "--resume", "--overwrite"])
+def test_a_plain_file_as_the_output_is_named_a_file_that_no_flag_takes(
+    raw_json: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], flag: str | None
+) -> None:
+    # issue 38: a plain file got "pass --resume … or --overwrite" and both then refused
+    out = tmp_path / "notes.txt"
+    out.write_text("mine")
+    assert run_cli(["sync", str(raw_json), str(out), "-q", *([flag] if flag else [])]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "is a file, not a store felt wrote: neither --resume nor --overwrite applies to it" in err
+    assert "pass --resume" not in err and out.read_text() == "mine"
+
+
 def test_exit_code_1_when_every_episode_is_rejected(raw_json: Path, tmp_path: Path) -> None:
     report_file = tmp_path / "r.json"
     code = run_cli(["sync", str(raw_json), str(tmp_path / "o.zarr"), "--max-tactile-gap", "0.001", "-w", "1"]

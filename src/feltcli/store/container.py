@@ -54,6 +54,17 @@ def is_felt_store(path: str | os.PathLike[str], *, layout: bool = True) -> bool:
     return isinstance(attrs, dict) and "feltcli_version" in attrs
 
 
+def refuse_a_plain_file(output: Path) -> None:
+    """An output that is a file but no store felt wrote (a ``.zarr.zip`` of its own is one): said so,
+    since neither ``--resume`` nor ``--overwrite`` would take it."""
+    if output.is_file() and not is_felt_store(output):
+        raise StoreError(
+            "is a file, not a store felt wrote: neither --resume nor --overwrite applies to it",
+            path=output,
+            hint="choose another output path, or move the file away yourself",
+        )
+
+
 def is_unfinished_store(folder: Path) -> bool:
     """Whether ``folder`` is a store feltcli started building (or one it moved aside)."""
     return folder.is_dir() and not folder.is_symlink() and is_felt_store(folder, layout=False)

@@ -38,6 +38,7 @@ import numpy as np
 from feltcli.base.errors import ConfigError, StoreError
 from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
 from feltcli.store.compressors import portable_config
+from feltcli.store.container import refuse_a_plain_file
 from feltcli.store.replay_buffer import (
     IMAGE_CODECS,
     EpisodeWriter,
@@ -306,6 +307,7 @@ def refuse_existing_output(output: Path, *, command: str) -> None:
     """An existing ``output`` is continued (``--resume``) or replaced (``--overwrite``), never
     written over unasked; the hint names the ``command`` that was interrupted (merge, select)."""
     if output.exists() or output.is_symlink():
+        refuse_a_plain_file(output)
         raise StoreError(
             "store already exists",
             path=output,

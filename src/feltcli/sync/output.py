@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from feltcli.base.errors import ConfigError, StoreError
+from feltcli.store.container import refuse_a_plain_file
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.episode import SyncSettings
 
@@ -32,6 +33,8 @@ def check_output_flags(*, resume: bool, overwrite: bool) -> None:
 def open_output_store(output: Path, settings: SyncSettings, *, resume: bool, overwrite: bool) -> ReplayBuffer:
     """The store this run writes into, by the policy of the module docstring."""
     exists = output_exists(output)
+    if exists:
+        refuse_a_plain_file(output)  # with any flag: neither would take it
     if exists and not (resume or overwrite):
         raise StoreError(
             "output already exists",
