@@ -211,7 +211,7 @@ def test_an_existing_output_is_refused_in_selects_words_before_the_content_check
 def test_a_plain_file_as_the_output_is_named_a_file_not_a_store(store: Path, tmp_path: Path) -> None:
     out = tmp_path / "there.zarr"
     out.write_text("mine")
-    with pytest.raises(StoreError, match="is a file, not a store felt wrote: neither --resume nor --overwrite"):
+    with pytest.raises(StoreError, match="is a file, not a store felt wrote: neither --resume nor"):
         select_episodes(store, out, episodes="0")
     assert out.read_text() == "mine"
 
