@@ -351,6 +351,10 @@ def test_the_latest_link_of_train_out_parent_is_found_and_messages_name_runs_dir
     update_latest(tmp_path / "exp2" / "run")
     with pytest.raises(CheckpointError, match="--runs-dir exp, --runs-dir exp2"):
         resolve_checkpoint(None, runs_dir=Path("runs"), environ={})
+    (tmp_path / "my exp" / "run").mkdir(parents=True)  # issue 38: suggested shell-quoted
+    update_latest(tmp_path / "my exp" / "run")
+    with pytest.raises(CheckpointError, match="--runs-dir exp, --runs-dir exp2, --runs-dir 'my exp'"):
+        resolve_checkpoint(None, runs_dir=Path("runs"), environ={})
 
 
 ZEROS_WARNING = (

@@ -13,6 +13,7 @@ import torch
 from feltcli.base.errors import CheckpointError
 from feltcli.model.checkpoint import (
     CHECKPOINT_FORMAT,
+    check_checkpoint_path,
     latest_checkpoint,
     latest_run,
     load_model,
@@ -227,3 +228,19 @@ def test_the_chosen_readout_is_the_one_with_the_lowest_validation_mae() -> None:
     again = ValidationSums.from_vector(sums.vector())
     assert again.readout_abs_error == pytest.approx(sums.readout_abs_error)
     assert again.readout_pad_matches == sums.readout_pad_matches
+
+
+def test_a_run_folder_with_a_space_is_suggested_shell_quoted(tmp_path: Path) -> None:
+    # issue 38: "is a run folder: pass my runs/a/best.pt" failed when pasted
+    run = tmp_path / "my runs" / "a"
+    run.mkdir(parents=True)
+    (run / "best.pt").write_bytes(b"weights")
+    with pytest.raises(CheckpointError) as refused:
+        check_checkpoint_path(run)
+    assert refused.value.problem == f"is a run folder: pass '{run}/best.pt'"
+    update_latest(run)
+    with pytest.raises(CheckpointError) as refused:
+        check_checkpoint_path(run.parent)
+    runs = run.parent
+    said = f"is a folder of runs: pass '{runs}/latest/best.pt' (or --runs-dir '{runs}')"
+    assert refused.value.problem == said

@@ -25,6 +25,7 @@ so ``<runs>/latest/best.pt`` is the default checkpoint of ``felt augment``.
 from __future__ import annotations
 
 import os
+import shlex
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -76,10 +77,11 @@ def _refuse_folder(path: Path) -> None:
     shown = str(path).rstrip("/")
     if (path / "best.pt").is_file() or (path / "last.pt").is_file():
         best = "best.pt" if (path / "best.pt").is_file() else "last.pt"
-        raise CheckpointError(f"is a run folder: pass {shown}/{best}", path=path)
+        raise CheckpointError(f"is a run folder: pass {shlex.quote(f'{shown}/{best}')}", path=path)
     if (path / LATEST_NAME).exists():
+        latest = shlex.quote(f"{shown}/{LATEST_NAME}/best.pt")
         raise CheckpointError(
-            f"is a folder of runs: pass {shown}/{LATEST_NAME}/best.pt (or --runs-dir {shown})", path=path
+            f"is a folder of runs: pass {latest} (or --runs-dir {shlex.quote(shown)})", path=path
         )
     raise CheckpointError("is a folder, not a checkpoint file", path=path, hint="pass RUN/best.pt")
 
