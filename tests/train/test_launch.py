@@ -80,3 +80,24 @@ def test_a_model_no_better_than_all_zeros_is_called_out_in_the_summary() -> None
     assert "no better than predicting all zeros" in warning and "0.07137" in warning
     assert result(0.0713).warnings() == []
     assert result(0.08).to_dict()["warnings"] == result(0.08).warnings()
+
+
+def test_the_start_line_counts_the_steps_that_will_run_and_the_summary_the_epoch_in_progress() -> None:
+    # issue 38: "1008 steps" announced under --max-steps 120, then "steps / epochs 120 / 0"
+    from feltcli.train.events import TrainEvent, TrainResult
+
+    assert TrainEvent("start", total_steps=1008, stop_step=120).start_words() == (
+        "120 steps, to --max-steps 120 of the schedule's 1008"
+    )
+    assert TrainEvent("start", total_steps=1008, stop_step=1008).start_words() == "1008 steps"
+    resumed = TrainEvent("start", step=120, total_steps=1008, stop_step=1008)
+    assert resumed.start_words() == "888 steps (steps 121..1008)"
+
+    def result(steps: int, epochs: int, batch: int) -> TrainResult:
+        run = Path("run")
+        return TrainResult(run, "stopped", steps, epochs, None, run / "last.pt", {}, {}, {}, 126, batch)
+
+    assert result(120, 0, 120).progress_words() == "120 steps, 0.95 of epoch 1"
+    assert result(300, 2, 48).progress_words() == "300 steps, 2 epochs and 0.38 of epoch 3"
+    assert result(1008, 8, 0).progress_words() == "1008 steps, 8 epochs"
+    assert result(126, 1, 0).progress_words() == "126 steps, 1 epoch"

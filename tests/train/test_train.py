@@ -292,6 +292,10 @@ def test_a_run_stopped_by_max_steps_before_its_first_validation_validates_and_le
     assert result.best_checkpoint == tmp_path / "run" / "best.pt" and result.best_checkpoint.is_file()
     assert [e.step for e in events if e.kind == "validation"] == [2]
     assert read_checkpoint(tmp_path / "run" / "last.pt")["best_val_mae"] == result.best_val["mae"]
+    # issue 38: announced the schedule's 16 steps, and summed up "steps / epochs 2 / 0"
+    [start] = [e for e in events if e.kind == "start"]
+    assert start.start_words() == "2 steps, to --max-steps 2 of the schedule's 16"
+    assert result.progress_words() == "2 steps, 0.25 of epoch 1"
 
 
 @pytest.mark.parametrize("augment", [False, True])

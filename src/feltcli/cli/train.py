@@ -86,7 +86,7 @@ class TrainDisplay:
             if not console.is_terminal:
                 self.progress.start()  # plain lines at a steady pace: the live view shows only at the end
         if event.kind == "start":
-            console.print(f"training: {event.message}, {event.total_steps} steps")
+            console.print(f"training: {event.message}, {event.start_words()}")
         elif event.kind == "note":
             console.print(f"note: {event.message}", highlight=False)
         elif event.kind == "cache":
@@ -122,7 +122,7 @@ def _summary_table(result: TrainResult) -> Table:
     table.add_column("", style="bold")
     table.add_column("")
     table.add_row("run folder", str(result.run_dir))
-    table.add_row("steps / epochs", f"{result.steps} / {result.epochs_done}")
+    table.add_row("done", result.progress_words())
     if result.best_checkpoint:
         table.add_row("best checkpoint", str(result.best_checkpoint))
     table.add_row("last checkpoint", str(result.last_checkpoint))

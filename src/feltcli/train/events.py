@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from feltcli.base.plurals import counted
+
 
 @dataclass
 class TrainEvent:
@@ -28,6 +30,17 @@ class TrainEvent:
     losses: dict[str, float] = field(default_factory=dict)
     metrics: dict[str, float] = field(default_factory=dict)
     message: str = ""
+    stop_step: int = 0  # "start": the step the run ends at (total_steps, or --max-steps when fewer)
+
+    def start_words(self) -> str:
+        """The "start" event's count: the steps that will run, the schedule's total beside a cap."""
+        end = self.stop_step or self.total_steps
+        words = f"{end - self.step} steps"
+        if self.step:
+            words += f" (steps {self.step + 1}..{end})"
+        if end < self.total_steps:
+            words += f", to --max-steps {end} of the schedule's {self.total_steps}"
+        return words
 
 
 NO_BETTER_THAN_ZEROS = "the model is no better than predicting all zeros"
@@ -56,6 +69,17 @@ class TrainResult:
     best_val: dict[str, float]
     last_val: dict[str, float]
     config: dict[str, Any]
+    steps_per_epoch: int = 0
+    batch_in_epoch: int = 0  # batches done of the epoch in progress (0: none begun)
+
+    def progress_words(self) -> str:
+        """How far the run went: "1008 steps, 8 epochs", "120 steps, 0.95 of epoch 1"."""
+        words = f"{self.steps} steps"
+        if self.batch_in_epoch and self.steps_per_epoch:
+            part = f"{self.batch_in_epoch / self.steps_per_epoch:.2f} of epoch {self.epochs_done + 1}"
+            done = f"{counted(self.epochs_done, 'epoch')} and " if self.epochs_done else ""
+            return f"{words}, {done}{part}"
+        return f"{words}, {counted(self.epochs_done, 'epoch')}"
 
     def warnings(self) -> list[str]:
         """Plain words where the best validation would mislead: a model no better than all zeros."""

@@ -467,7 +467,8 @@ class _Training:
         if self.dist.is_main:
             update_latest(self.out_dir)
         message = f"{len(self.train_frames)} train / {len(self.val_frames)} val frames"
-        self._event("start", batches=self.steps_per_epoch, message=message)
+        stop_step = min(self.total_steps, tc.max_steps) if tc.max_steps else self.total_steps
+        self._event("start", batches=self.steps_per_epoch, message=message, stop_step=stop_step)
         self.t_start = time.monotonic()
         if validate_first:
             self.validate()
@@ -675,6 +676,8 @@ class _Training:
             best_val=loop.best_val,
             last_val=loop.last_val,
             config=self.resolved,
+            steps_per_epoch=self.steps_per_epoch,
+            batch_in_epoch=loop.batch_in_epoch,
         )
 
     # ------------------------------------------------------------------ reporting
