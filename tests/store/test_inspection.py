@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import zarr
 
+from feltcli.base.errors import StoreError
 from feltcli.cli import main
 from feltcli.store.inspection import fix_metadata, inspect_store
 from feltcli.store.replay_buffer import JOURNAL_FILE, ReplayBuffer, zip_folder_store
@@ -237,6 +238,49 @@ def test_an_interrupted_commit_is_described_and_resume_is_the_fix(good: Path, tm
     assert ins.write_in_flight == journal
     ReplayBuffer.open(folder, "a").close()  # what --resume does first: the commit is undone
     assert verdicts(folder)["diffusion_policy"] == []
+
+
+def test_an_interrupted_syncs_store_is_called_incomplete_with_the_resume_command(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # issue 38: felt inspect on an interrupted sync's store gave no hint that it is incomplete
+    monkeypatch.setenv("COLUMNS", "200")
+    out = tmp_path / "my out.zarr"
+    ReplayBuffer.create(out, attrs={"sync_settings": {"size": 224}})  # killed before its first episode
+    partial = tmp_path / "my out.zarr.partial"
+    assert partial.is_dir() and not out.exists()
+    with pytest.raises(StoreError) as refused:
+        inspect_store(out)
+    problem = refused.value.problem
+    assert "my out.zarr.partial beside it is one an interrupted felt write was building" in problem
+    assert f"felt sync RAW '{out}' --resume continues it" in refused.value.hint
+    ins = inspect_store(partial)
+    assert ins.unfinished is not None and ins.unfinished.startswith(
+        "incomplete: the store an interrupted felt write was building for my out.zarr"
+    )
+    assert ins.unfinished.endswith(f"felt sync RAW '{out}' --resume continues it")
+    with pytest.raises(SystemExit):
+        main(["inspect", str(partial)])
+    printed = " ".join(capsys.readouterr().out.split())
+    assert "note: incomplete: the store an interrupted felt write" in printed and "--resume" in printed
+    assert not out.exists()
+
+
+def test_a_store_with_an_episode_in_flight_or_a_partial_beside_it_is_incomplete(
+    good: Path, tmp_path: Path
+) -> None:
+    folder = unzip(good, tmp_path / "torn.zarr")
+    assert inspect_store(folder).unfinished is None
+    (folder / JOURNAL_FILE).write_text(json.dumps({"op": "commit", "rows_from": 9, "rows_to": 12}))
+    said = inspect_store(folder).unfinished
+    assert said == (
+        "incomplete: a felt write stopped in the middle of an episode; "
+        f"felt sync RAW {shlex.quote(str(folder))} --resume continues it"
+    )
+    (folder / JOURNAL_FILE).unlink()
+    ReplayBuffer.create(folder, overwrite=True, attrs={"sync_settings": {"size": 112}})  # killed
+    said = inspect_store(folder).unfinished
+    assert said is not None and said.startswith("incomplete: torn.zarr.partial beside it holds the store")
 
 
 def test_stores_that_are_no_replay_buffer_get_a_clear_verdict(tmp_path: Path, capsys) -> None:

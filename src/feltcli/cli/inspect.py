@@ -145,6 +145,8 @@ def _print(console: Console, ins, fixed: list[str], families: tuple[str, ...]) -
 
     console.print(f"[bold]felt inspect[/bold] {escape(ins.path)}")
     console.print(_summary(ins, fixed))
+    if ins.unfinished:
+        console.print(f"[bold yellow]note:[/bold yellow] {escape(ins.unfinished)}")
     print_fitted(console, _keys(ins), KEY_COLUMNS_DROPPED_FIRST)
     values = _values(ins)
     if values is not None:

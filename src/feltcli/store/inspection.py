@@ -40,7 +40,7 @@ from feltcli.store.compressors import (
     is_portable,
     portable_config,
 )
-from feltcli.store.container import rewrite_array_metadata
+from feltcli.store.container import is_unfinished_store, partial_folder, rewrite_array_metadata
 from feltcli.store.key_staging import recorded_state
 from feltcli.store.layout import EPISODE_ENDS, JOURNAL_FILE, STAGING_GROUP, STORE_FORMAT_ATTR
 
@@ -124,6 +124,7 @@ class Inspection:
     episode_names: list[str] = field(default_factory=list)
     value_stats: dict[str, dict[str, float | int] | None] = field(default_factory=dict)
     """Per key: count / min / max / mean / std / nonfinite of its values (``None``: an image key)."""
+    unfinished: str | None = None  # how an interrupted felt write left the store, and what continues it
 
     def passed(self, families: tuple[str, ...] = LOADER_FAMILIES) -> bool:
         """Whether every family opens the store, now or after its one-command fixes."""
@@ -247,6 +248,13 @@ def inspect_store(path: str | os.PathLike[str], *, values: bool = False) -> Insp
     """
     path = Path(path)
     if not path.exists():
+        partial = partial_folder(path)
+        if is_unfinished_store(partial):
+            raise StoreError(
+                f"no such store, but {partial.name} beside it is one an interrupted felt write was building",
+                path=path,
+                hint=f"{_resume_words(partial, path)}; felt inspect {shlex.quote(str(partial))} shows it",
+            )
         raise StoreError("no such store", path=path)
     entries = _Entries(path)
     try:
@@ -286,6 +294,7 @@ def inspect_store(path: str | os.PathLike[str], *, values: bool = False) -> Insp
         provenance=_provenance(attrs, keys),
         write_in_flight=journal,
         verdicts={},
+        unfinished=_unfinished(path, attrs, journal),
     )
     common = _common_checks(inspection, ends)
     umi = [*common, _zip_check(inspection), *_key_checks(inspection, UMI_KEYS, "UMI keys")]
@@ -297,6 +306,39 @@ def inspect_store(path: str | os.PathLike[str], *, values: bool = False) -> Insp
     if values and not inspection.write_in_flight and inspection.passed(("diffusion_policy",)):
         _add_values(inspection, path)
     return inspection
+
+
+def _unfinished(path: Path, attrs: dict[str, Any], journal: Any) -> str | None:
+    """What an interrupted felt write left: the store it was building (``OUT.partial``), one beside
+    this store, or an episode in flight (the write journal); None for a store no write left."""
+    if path.name.endswith(".partial") and is_unfinished_store(path):
+        target = path.with_name(path.name.removesuffix(".partial"))
+        return (
+            f"incomplete: the store an interrupted felt write was building for {target.name} "
+            f"(it moves there when the write completes); {_resume_words(path, target, attrs)}"
+        )
+    partial = partial_folder(path)
+    if path.is_dir() and is_unfinished_store(partial):
+        return (
+            f"incomplete: {partial.name} beside it holds the store an interrupted felt write was "
+            f"building to replace or extend it; {_resume_words(partial, path)}"
+        )
+    if journal:
+        resume = _resume_words(path, path, attrs)
+        return f"incomplete: a felt write stopped in the middle of an episode; {resume}"
+    return None
+
+
+def _resume_words(folder: Path, target: Path, attrs: dict[str, Any] | None = None) -> str:
+    """The command that continues the interrupted write into ``target`` (``folder``: what it wrote)."""
+    if attrs is None:
+        try:
+            attrs = json.loads((folder / ".zattrs").read_text())
+        except (OSError, ValueError):
+            attrs = {}
+    if isinstance(attrs, dict) and "sync_settings" in attrs:
+        return f"felt sync RAW {shlex.quote(str(target))} --resume continues it"
+    return "the interrupted command run again with --resume continues it"
 
 
 def _add_values(inspection: Inspection, path: Path) -> None:
