@@ -185,3 +185,66 @@ def test_json_dash_is_stdout_for_every_command_that_writes_json(tmp_path: Path, 
         "x": 1,
     }
     assert not (Path.cwd() / "-").exists() and not (tmp_path / "-").exists()
+
+
+@pytest.fixture
+def long_names_store(tmp_path: Path) -> Path:
+    """GoPro-named episodes and host-clock timestamps (issue 38: names and numbers broken at 80)."""
+    path = tmp_path / "gp.zarr"
+    rng = np.random.default_rng(1)
+    with ReplayBuffer.create(path) as rb:
+        for name, n in (("gp0_karma", 30), ("gp1_max_heromode", 26), ("gp2_another_very_long_take_name", 20)):
+            pose = rng.random((n, 3), dtype=np.float32)
+            pose[0, 0] = np.nan
+            rb.add_episode(
+                {
+                    "camera0_tactile": rng.random((n, 12, 64), dtype=np.float32),
+                    "timestamp": 1574091932.0086668 + np.arange(n) / 29.97,
+                    "robot0_eef_rot_axis_angle": -1e-7 * pose,
+                },
+                name=name,
+            )
+    return path
+
+
+@pytest.mark.parametrize("width", WIDTHS)
+def test_inspect_content_keeps_names_and_numbers_whole(width: int, long_names_store: Path, capsys) -> None:
+    # was: `gp1_max_her` / `o`, `0.993 /` / `1.003`, and `15740919…` in the values table
+    _, out = run_at(width, ["inspect", str(long_names_store), "--content"], capsys)
+    assert_fits(out, width)
+    lines = out.splitlines()
+    for name in ("gp0_karma", "gp1_max_heromode", "gp2_another_very_long_take_name"):
+        assert any(name in line for line in lines), name
+    [stamp] = [line for line in lines if line.startswith("│ timestamp") and "1574" in line]
+    assert stamp.count("157409193") == 3  # min, max and mean whole
+    assert any("robot0_eef_rot_axis_angle" in line and "e-08" in line for line in lines)
+    rows = [line for line in lines if line.startswith("│ ") and "gp" in line]
+    assert all(" / " in row for row in rows if "1.00 / " in row)  # the L/R pairs on one line
+    assert len([line for line in lines if line.startswith("│   │") and "store" not in line]) == 0
+    if width == 200:
+        assert "not shown at this width" not in out
+
+
+@pytest.mark.parametrize("width", WIDTHS)
+def test_latency_reasons_go_under_the_table_a_paragraph_each(width: int) -> None:
+    # was: the reason column took seven lines an episode at 80 columns
+    from feltcli.cli.latency import _reasons, _table
+    from feltcli.latency.report import EpisodeLatency, LatencyReport
+    from feltcli.latency.search import LagFit
+
+    reason = "the tactile pressure never rises above its noise floor: no contact to time (0.3 % of frames)"
+    episodes = [
+        EpisodeLatency(f"gp{i}_max_heromode", LagFit.undetermined(reason), LagFit.undetermined(reason))
+        for i in range(3)
+    ]
+    report = LatencyReport.pool({"rgb": 0.0, "tactile": 0.0, "robot": 0.0}, episodes)
+    console = Console(width=width, file=io.StringIO(), highlight=False)
+    console.print(_table(report))
+    table_lines = console.file.getvalue().splitlines()  # type: ignore[attr-defined]
+    for line in _reasons(report):
+        console.print(line)
+    out = console.file.getvalue()  # type: ignore[attr-defined]
+    assert_fits(out, width)
+    assert len(table_lines) == 4 + 3 + 1  # title, rules and header, a line an episode, the bottom
+    flat = " ".join(out.split())
+    assert all(f"• gp{i}_max_heromode: {reason}" in flat for i in range(3))

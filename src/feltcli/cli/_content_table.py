@@ -34,16 +34,20 @@ def _pair(values: list[float], digits: int = 2) -> str:
     return " / ".join(f"{v:.{digits}f}" for v in values)
 
 
+DROPPED_FIRST = ("peak L/R", "mean L/R", "contact L/R")  # what a narrow terminal loses first
+
+
 def content_table(report: ContentReport, *, max_rows: int = 200) -> Table:
     """One row per episode (flagged ones first when there are more than ``max_rows``), then the store."""
     table = Table(title=f"content of {escape(report.key)}", title_justify="left")
-    table.add_column("#", justify="right")
-    table.add_column("episode", overflow="fold", max_width=18)
-    table.add_column("frames", justify="right")
-    table.add_column("contact L/R", justify="right")
-    table.add_column("mean L/R", justify="right")
-    table.add_column("peak L/R", justify="right")
-    table.add_column("flags", overflow="fold")
+    # names and numbers whole (print_fitted drops DROPPED_FIRST rather than fold them); the flags wrap
+    table.add_column("#", justify="right", no_wrap=True)
+    table.add_column("episode", no_wrap=True)
+    table.add_column("frames", justify="right", no_wrap=True)
+    table.add_column("contact L/R", justify="right", no_wrap=True)
+    table.add_column("mean L/R", justify="right", no_wrap=True)
+    table.add_column("peak L/R", justify="right", no_wrap=True)
+    table.add_column("flags", overflow="fold", min_width=5)
     episodes = report.episodes
     if len(episodes) > max_rows:
         episodes = (report.flagged + [e for e in episodes if not e.flags])[:max_rows]
@@ -88,4 +92,4 @@ def content_notes(report: ContentReport, *, limit: int = 20) -> list[str]:
     return [escape(line) for line in lines]
 
 
-__all__ = ["THRESHOLD_HELP", "content_notes", "content_table", "parse_thresholds"]
+__all__ = ["DROPPED_FIRST", "THRESHOLD_HELP", "content_notes", "content_table", "parse_thresholds"]

@@ -125,11 +125,18 @@ def _content(store: Path, threshold: list[str]):  # noqa: ANN202  (a ContentRepo
 
 
 def _print_content(console: Console, report) -> None:  # noqa: ANN001  (a ContentReport)
-    from feltcli.cli._content_table import content_notes, content_table
+    from feltcli.cli._content_table import DROPPED_FIRST, content_notes, content_table
+    from feltcli.cli._tables import print_fitted
 
-    console.print(content_table(report))
+    _say_dropped(console, print_fitted(console, content_table(report), DROPPED_FIRST))
     for line in content_notes(report):
         console.print(f"[yellow]•[/yellow] {line}")
+
+
+def _say_dropped(console: Console, dropped: list[str]) -> None:
+    """Under a table that lost columns to the terminal's width: which, and where they are."""
+    if dropped:
+        console.print(f"[dim]({', '.join(dropped)}: not shown at this width; --json has them)[/dim]")
 
 
 def _size(n: int) -> str:
@@ -150,7 +157,7 @@ def _print(console: Console, ins, fixed: list[str], families: tuple[str, ...]) -
     print_fitted(console, _keys(ins), KEY_COLUMNS_DROPPED_FIRST)
     values = _values(ins)
     if values is not None:
-        console.print(values)
+        _say_dropped(console, print_fitted(console, values, ("std", "mean")))
     console.print(_verdicts(ins, families))
     for line in _problems(ins):
         console.print(line)

@@ -33,8 +33,7 @@ def _table(report: LatencyReport) -> Table:
     table.add_column("rgb (s)", justify="right")
     table.add_column("tactile (s)", justify="right")
     table.add_column("conf", justify="right")
-    table.add_column("reason", overflow="fold")
-    for e in report.episodes:
+    for e in report.episodes:  # the reasons go under the table, a line each (a column took 7 lines)
         row = e.to_dict()
         style = "green" if e.status == "ok" else "yellow"
         table.add_row(
@@ -43,9 +42,13 @@ def _table(report: LatencyReport) -> Table:
             _seconds(row["rgb_latency_s"]),
             _seconds(row["tactile_latency_s"]),
             f"{e.confidence:.2f}",
-            escape(e.reason),
         )
     return table
+
+
+def _reasons(report: LatencyReport) -> list[str]:
+    """Why an estimate is missing, one paragraph per episode under the table (as felt sync does)."""
+    return [f"[yellow]•[/yellow] {escape(e.name)}: {escape(e.reason)}" for e in report.episodes if e.reason]
 
 
 def _pads_table(report: LatencyReport) -> Table:
@@ -208,6 +211,8 @@ def latency(
 
     out = report_console(json_path)
     out.print(_table(report))
+    for line in _reasons(report):
+        out.print(line)
     out.print(_pads_table(report))
     for line in _pooled_lines(report):
         out.print(escape(line))
