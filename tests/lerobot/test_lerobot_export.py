@@ -357,3 +357,44 @@ def test_a_zipped_store_exports_with_hevc_and_hevc_refuses_frames_libx265_cannot
     ds = LeRobotLikeDataset(out)
     assert ds.info["features"]["observation.images.camera0"]["info"]["video.codec"] == "hevc"
     assert np.abs(ds[3]["observation.images.camera0"].astype(int) - rgb[3]).mean() < 3.0
+
+
+def test_episode_names_and_the_exact_frame_rate_survive_the_export(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # issue 38: gp0_karma became episode_0 in inspect and view, and 29.97 fps became 30 without a word
+    from feltcli.lerobot.readers import open_readable
+
+    rate = 30_000 / 1001
+    path = tmp_path / "gp.zarr"
+    rng = np.random.default_rng(3)
+    with ReplayBuffer.create(path) as rb:
+        for e, (name, n) in enumerate((("gp0_karma", 8), ("gp1_max_heromode", 6))):
+            rb.add_episode(
+                {
+                    "camera0_rgb": camera_frames(n, e),
+                    "camera0_tactile": rng.random((n, 12, 64), dtype=np.float32),
+                    "timestamp": 1574091932.0086668 + e * 60 + np.arange(n) / rate,
+                },
+                name=name,
+            )
+    monkeypatch.setenv("COLUMNS", "200")
+    out = tmp_path / "gp_lerobot"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["export", "lerobot", str(path), str(out), "--vcodec", "h264"])
+    printed = " ".join(capsys.readouterr().out.split())
+    assert exit_info.value.code == 0
+    assert (
+        "note: the store runs at 29.970 frames/s; LeRobot v3.0's fps is an integer, so info.json says 30"
+        in printed
+    )
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["fps"] == 30  # LeRobot's loaders take an integer
+    felt = json.loads((out / "meta" / "feltcli.json").read_text())
+    assert felt["episode_names"] == ["gp0_karma", "gp1_max_heromode"] and felt["store_fps"] == 29.97
+    with open_readable(out) as opened:
+        assert opened.episode_names == ["gp0_karma", "gp1_max_heromode"]
+    with pytest.raises(SystemExit):
+        main(["inspect", str(out)])
+    printed = " ".join(capsys.readouterr().out.split())
+    assert "30 fps (the store's 29.970)" in printed and "gp0_karma, gp1_max_heromode" in printed

@@ -33,6 +33,8 @@ def pair(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     export_lerobot(store, dataset, ExportConfig(vcodec="h264", crf=10))
     ds = LeRobotLikeDataset(dataset)
     video = dataset / f"videos/{CAMERA}/chunk-000/file-000.mp4"
+    with open_readable(dataset) as lr:
+        names = lr.episode_names  # the paired store's, which the export keeps (meta/feltcli.json)
     with ReplayBuffer.create(folder / "decoded.zarr") as rb:
         for ep in ds.episodes:
             lo, hi = ep["dataset_from_index"], ep["dataset_to_index"]
@@ -43,7 +45,7 @@ def pair(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
                     "camera0_tactile": ds.columns["observation.tactile.camera0"][lo:hi],
                     "timestamp": ds.columns["timestamp"][lo:hi].astype(np.float64),
                 },
-                name=f"episode_{ep['episode_index']}",
+                name=names[ep["episode_index"]],
             )
     return dataset, folder / "decoded.zarr"
 
@@ -98,8 +100,9 @@ def test_metrics_on_a_lerobot_dataset_equal_metrics_on_zarr(pair: tuple[Path, Pa
     pred_store = tmp_path / "pred.zarr"
     with ReplayBuffer.create(pred_store) as rb:
         ends = ReplayBuffer.open(decoded).episode_ends
-        for lo, hi in zip(np.concatenate([[0], ends[:-1]]), ends, strict=True):
-            rb.add_episode({"camera0_tactile": prediction[lo:hi]})
+        names = ReplayBuffer.open(decoded).episode_names
+        for name, lo, hi in zip(names, np.concatenate([[0], ends[:-1]]), ends, strict=True):
+            rb.add_episode({"camera0_tactile": prediction[lo:hi]}, name=name)
     lerobot_pred = tmp_path / "pred_lerobot"
     export_lerobot(pred_store, lerobot_pred, ExportConfig(fps=15, vcodec="h264"))
     on_lerobot = evaluate_stores(lerobot_pred, dataset)  # camera0_tactile in both, by the felt names

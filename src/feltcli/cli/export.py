@@ -147,7 +147,14 @@ def _print_report(report: ExportReport, json_path: Path | None = None) -> None:
         "files", f"{report.data_files} data, {report.video_files} video ({report.video_bytes / 1e6:.1f} MB)"
     )
     table.add_row("time", f"{report.seconds:.1f} s, {report.frames_per_s:,.1f} frames/s")
-    report_console(json_path).print(table)
+    out = report_console(json_path)
+    out.print(table)
+    if report.store_fps is not None:
+        out.print(
+            f"[bold yellow]note:[/bold yellow] the store runs at {report.store_fps:.3f} frames/s; LeRobot "
+            f"v3.0's fps is an integer, so info.json says {report.fps} and the timestamps are "
+            f"frame_index / {report.fps} (the exact rate is kept in meta/feltcli.json, store_fps)"
+        )
 
 
 def register(app: typer.Typer) -> None:

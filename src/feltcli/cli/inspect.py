@@ -91,13 +91,18 @@ def _inspect_lerobot(console: Console, store: Path, report, json_path: Path | No
     summary = Table(show_header=False)
     summary.add_column(style="bold")
     summary.add_column()
-    summary.add_row("dataset", f"LeRobot {ins.codebase_version}, {ins.fps} fps, robot {ins.robot_type}")
+    exact = f" (the store's {ins.store_fps:.3f})" if ins.store_fps is not None else ""
+    summary.add_row(
+        "dataset", f"LeRobot {ins.codebase_version}, {ins.fps} fps{exact}, robot {ins.robot_type}"
+    )
     lengths = ins.episode_lengths
     summary.add_row(
         "episodes",
         f"{ins.n_episodes:,} ({ins.n_frames:,} frames; length min {lengths['min']:,.0f} / median "
         f"{lengths['median']:,.0f} / max {lengths['max']:,.0f})",
     )
+    if ins.episode_names:
+        summary.add_row("episode names", escape(_names(ins.episode_names)))
     if ins.tasks:
         summary.add_row("tasks", escape(_names(ins.tasks)))
     summary.add_row("read by", "felt train, augment, metrics, view; LeRobot's LeRobotDataset")

@@ -80,6 +80,7 @@ class ExportReport:
     frames: int
     fps: int
     features: dict[str, str]  # LeRobot feature ← store key (or how it was made)
+    store_fps: float | None = None  # the store's exact rate when it is not the integer fps written
     resumed_episodes: int = 0
     already_complete: bool = False  # --resume found the finished dataset: nothing was done
     seconds: float = 0.0
@@ -136,9 +137,10 @@ def export_lerobot(
             if column.kind == "video":
                 height, width = column.feature["shape"][:2]
                 check_frame_size(config.vcodec, int(width), int(height))
-        fps = _resolve_fps(rb, config)
+        fps, measured = _resolve_fps(rb, config)
+        store_fps = round(measured, 3) if measured is not None and abs(measured - fps) >= 0.01 else None
         tasks = episode_tasks(config, rb.episode_names)
-        felt_meta = _felt_meta(rb, store_path, plan, config, fps, tasks)
+        felt_meta = _felt_meta(rb, store_path, plan, config, fps, tasks) | {"store_fps": store_fps}
         recorded = read_felt_meta(out) if config.resume and is_felt_dataset(out) else None
         if (
             recorded is not None
@@ -147,7 +149,7 @@ def export_lerobot(
         ):
             return ExportReport(
                 store=str(store_path), output=str(out), episodes=rb.n_episodes, frames=rb.n_steps, fps=fps,
-                features=plan.sources(), already_complete=True,
+                features=plan.sources(), already_complete=True, store_fps=store_fps,
                 seconds=time.perf_counter() - started,
             )  # fmt: skip
         check_output(store_path, out, config)
@@ -175,6 +177,7 @@ def export_lerobot(
         frames=assembled["frames"],
         fps=fps,
         features=plan.sources(),
+        store_fps=store_fps,
         resumed_episodes=done_before if resumed else 0,
         seconds=seconds,
         frames_per_s=frames_done / seconds if seconds > 0 else 0.0,
@@ -214,11 +217,14 @@ def _felt_meta(
         },
         "settings": settings,
         "features": plan.sources(),
+        "episode_names": rb.episode_names,  # LeRobot's episodes have an index only: felt's readers show these
         "complete": False,
     }
 
 
-def _resolve_fps(rb: ReplayBuffer, config: ExportConfig) -> int:
+def _resolve_fps(rb: ReplayBuffer, config: ExportConfig) -> tuple[int, float | None]:
+    """The integer frame rate info.json declares (LeRobot v3.0's ``fps`` is an int), and the
+    store's own, measured from its timestamps (None without them)."""
     measured = None
     if "timestamp" in rb.keys():
         measured = fps_from_timestamps(rb.read("timestamp").astype(np.float64), rb.episode_ends)
@@ -230,12 +236,12 @@ def _resolve_fps(rb: ReplayBuffer, config: ExportConfig) -> int:
                 path=rb.path,
                 hint=f"drop --fps (it defaults to {round(measured)}) or resample the store first",
             )
-        return int(config.fps)
+        return int(config.fps), measured
     if measured is None:
         raise ConfigError(
             "the store has no timestamps to take the frame rate from", path=rb.path, hint="pass --fps N"
         )
-    return max(1, int(round(measured)))
+    return max(1, int(round(measured))), measured
 
 
 def _prepare_partial(work: Path, felt_meta: dict[str, Any], config: ExportConfig) -> bool:

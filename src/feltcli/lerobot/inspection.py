@@ -36,6 +36,8 @@ class LeRobotInspection:
     episode_lengths: dict[str, float]
     tasks: list[str]
     features: list[FeatureInfo] = field(default_factory=list)
+    episode_names: list[str] = field(default_factory=list)
+    store_fps: float | None = None  # a felt export's exact source rate (info.json's fps is an integer)
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": "lerobot", **asdict(self)}
@@ -76,4 +78,6 @@ def inspect_lerobot(path: str | os.PathLike[str]) -> LeRobotInspection:
         },
         tasks=list(ds.tasks),
         features=features,
+        episode_names=ds.episode_names,
+        store_fps=ds.store_fps,
     )

@@ -280,6 +280,22 @@ class LeRobotDir:
         return int(self.info["fps"])
 
     @property
+    def episode_names(self) -> list[str]:
+        """The episodes' names: the replay buffer's a felt export kept (``meta/feltcli.json``'s
+        ``episode_names``), else ``episode_<index>``."""
+        kept = (read_felt_meta(self.root) or {}).get("episode_names")
+        if isinstance(kept, list) and len(kept) == len(self.episodes):
+            return [str(name) for name in kept]
+        return [f"episode_{e.index}" for e in self.episodes]
+
+    @property
+    def store_fps(self) -> float | None:
+        """The exact frame rate of the store a felt export came from (``info.json``'s fps is an
+        integer: 29.97 is written 30), or None."""
+        value = (read_felt_meta(self.root) or {}).get("store_fps")
+        return float(value) if isinstance(value, int | float) else None
+
+    @property
     def features(self) -> dict[str, dict[str, Any]]:
         return self.info["features"]
 

@@ -71,7 +71,7 @@ class LeRobotStore:
 
     @property
     def episode_names(self) -> list[str]:
-        return [f"episode_{e.index}" for e in self.dataset.episodes]
+        return self.dataset.episode_names
 
     @property
     def attrs(self) -> dict[str, Any]:
