@@ -91,13 +91,18 @@ def _inspect_lerobot(console: Console, store: Path, report, json_path: Path | No
     summary = Table(show_header=False)
     summary.add_column(style="bold")
     summary.add_column()
-    summary.add_row("dataset", f"LeRobot {ins.codebase_version}, {ins.fps} fps, robot {ins.robot_type}")
+    exact = f" (the store's {ins.store_fps:.3f})" if ins.store_fps is not None else ""
+    summary.add_row(
+        "dataset", f"LeRobot {ins.codebase_version}, {ins.fps} fps{exact}, robot {ins.robot_type}"
+    )
     lengths = ins.episode_lengths
     summary.add_row(
         "episodes",
         f"{ins.n_episodes:,} ({ins.n_frames:,} frames; length min {lengths['min']:,.0f} / median "
         f"{lengths['median']:,.0f} / max {lengths['max']:,.0f})",
     )
+    if ins.episode_names:
+        summary.add_row("episode names", escape(_names(ins.episode_names)))
     if ins.tasks:
         summary.add_row("tasks", escape(_names(ins.tasks)))
     summary.add_row("read by", "felt train, augment, metrics, view; LeRobot's LeRobotDataset")
@@ -125,11 +130,18 @@ def _content(store: Path, threshold: list[str]):  # noqa: ANN202  (a ContentRepo
 
 
 def _print_content(console: Console, report) -> None:  # noqa: ANN001  (a ContentReport)
-    from feltcli.cli._content_table import content_notes, content_table
+    from feltcli.cli._content_table import DROPPED_FIRST, content_notes, content_table
+    from feltcli.cli._tables import print_fitted
 
-    console.print(content_table(report))
+    _say_dropped(console, print_fitted(console, content_table(report), DROPPED_FIRST))
     for line in content_notes(report):
         console.print(f"[yellow]•[/yellow] {line}")
+
+
+def _say_dropped(console: Console, dropped: list[str]) -> None:
+    """Under a table that lost columns to the terminal's width: which, and where they are."""
+    if dropped:
+        console.print(f"[dim]({', '.join(dropped)}: not shown at this width; --json has them)[/dim]")
 
 
 def _size(n: int) -> str:
@@ -145,10 +157,12 @@ def _print(console: Console, ins, fixed: list[str], families: tuple[str, ...]) -
 
     console.print(f"[bold]felt inspect[/bold] {escape(ins.path)}")
     console.print(_summary(ins, fixed))
+    if ins.unfinished:
+        console.print(f"[bold yellow]note:[/bold yellow] {escape(ins.unfinished)}")
     print_fitted(console, _keys(ins), KEY_COLUMNS_DROPPED_FIRST)
     values = _values(ins)
     if values is not None:
-        console.print(values)
+        _say_dropped(console, print_fitted(console, values, ("std", "mean")))
     console.print(_verdicts(ins, families))
     for line in _problems(ins):
         console.print(line)

@@ -86,7 +86,7 @@ from feltcli.train.ddp import (
     peer_failures,
     wrap_in_ddp,
 )
-from feltcli.train.events import TrainEvent, TrainResult
+from feltcli.train.events import TrainEvent, TrainResult, run_warnings
 from feltcli.train.feature_cache import CacheSettings, build_feature_caches
 from feltcli.train.optim import build_optimizer, lr_factor, parameter_groups
 from feltcli.train.resume import open_run
@@ -468,7 +468,8 @@ class _Training:
         if self.dist.is_main:
             update_latest(self.out_dir)
         message = f"{len(self.train_frames)} train / {len(self.val_frames)} val frames"
-        self._event("start", batches=self.steps_per_epoch, message=message)
+        stop_step = min(self.total_steps, tc.max_steps) if tc.max_steps else self.total_steps
+        self._event("start", batches=self.steps_per_epoch, message=message, stop_step=stop_step)
         self.t_start = time.monotonic()
         if validate_first:
             self.validate()
@@ -661,6 +662,7 @@ class _Training:
                 "epochs": loop.epoch,
                 "best_val": loop.best_val,
                 "last_val": loop.last_val,
+                "warnings": run_warnings(loop.best_val),  # felt augment refuses a zeros-grade model
             }
             write_run_json(out_dir, "summary.json", summary)
             finish_run_dir(out_dir)
@@ -675,6 +677,8 @@ class _Training:
             best_val=loop.best_val,
             last_val=loop.last_val,
             config=self.resolved,
+            steps_per_epoch=self.steps_per_epoch,
+            batch_in_epoch=loop.batch_in_epoch,
         )
 
     # ------------------------------------------------------------------ reporting
