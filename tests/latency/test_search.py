@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from feltcli.latency.search import LagWindow, search_lag
+from feltcli.latency.search import Acceptance, LagWindow, search_lag
+
+ANY_SIGN = Acceptance(negative_tolerance_s=np.inf)  # a capture clock's offset: a fit below 0 is one too
 
 
 class CurveCost:
@@ -54,3 +56,15 @@ def test_a_minimum_at_the_window_edge_is_not_a_measurement() -> None:
 def test_a_clearly_negative_latency_is_not_a_measurement() -> None:
     fit = search_lag(CurveCost(lambda lag: 0.01 + 4.0 * (lag + 0.1) ** 2), LagWindow(0.02))
     assert fit.status == "undetermined" and "negative latency" in fit.reason
+
+
+def test_a_minimum_within_one_refine_step_of_the_edge_is_not_a_measurement() -> None:
+    window = LagWindow(0.262, 1.5)  # the edge at -1.238 s; the minimum 12 ms inside it
+    fit = search_lag(CurveCost(lambda lag: 0.01 + 4.0 * (lag + 1.226) ** 2), window, ANY_SIGN)
+    assert fit.status == "undetermined" and fit.latency_s is None
+    assert fit.reason == "at the edge of the search window (-1.226 s of ±1.5): widen --search"
+
+
+def test_a_minimum_two_refine_steps_inside_the_edge_is_a_measurement() -> None:
+    fit = search_lag(CurveCost(lambda lag: 0.01 + 4.0 * (lag + 1.208) ** 2), LagWindow(0.262, 1.5), ANY_SIGN)
+    assert fit.status == "ok" and abs(fit.latency_s + 1.208) < 2e-4
