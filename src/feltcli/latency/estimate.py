@@ -16,12 +16,13 @@ data can say anything (a grasp, a contact, enough samples) and says why not othe
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import isotonic_regression
 
-from feltcli.latency.search import Acceptance, LagFit, LagWindow, search_lag
+from feltcli.latency.search import Acceptance, LagCost, LagFit, LagWindow, search_lag
 
 MIN_WIDTH_RANGE_M = 0.003
 """Below this the gripper width does not change enough to time anything (no grasp)."""
@@ -53,11 +54,13 @@ class Reference:
     def width_at(self, times_s: np.ndarray) -> np.ndarray:
         return np.interp(times_s, self.times_s, self.gripper_width_m)
 
-    def covers(self, received_s: np.ndarray, window: LagWindow) -> np.ndarray:
-        """Samples whose corrected time lies inside the log for every lag of ``window``."""
-        return (received_s - window.high_s >= self.times_s[0]) & (
-            received_s - window.low_s <= self.times_s[-1]
-        )
+    def covers(self, received_s: np.ndarray, low_s: float, high_s: float) -> np.ndarray:
+        """Samples whose corrected time lies inside the log for every lag from ``low_s`` to ``high_s``."""
+        return (received_s - high_s >= self.times_s[0]) & (received_s - low_s <= self.times_s[-1])
+
+    def meets(self, received_s: np.ndarray, window: LagWindow) -> np.ndarray:
+        """Samples whose corrected time lies inside the log for some lag of ``window``."""
+        return self.covers(received_s, window.high_s, window.low_s)
 
     def stillness(self) -> str:
         """Why the log cannot time anything ('' when the gripper moves): no grasp, no motion."""
@@ -68,6 +71,75 @@ class Reference:
         turn = float(np.ptp(self.eef_rot_axis_angle, axis=0).max()) if len(self.eef_pos_m) else 0.0
         motion = "no motion" if travel < MIN_TRAVEL_M and turn < MIN_TURN_RAD else "motion alone"
         return f"no grasp (gripper width range {width * 1000:.1f} mm), {motion}"
+
+
+# ----------------------------------------------------------------------------------------------------
+# Each lag judged on the samples the log covers at that lag.
+
+MIN_OVERLAP = 0.5
+"""A lag is judged only where the log covers at least this share of the stream's samples: on fewer its
+score rests on a different, smaller part of the take than its rivals' (and a wide window's far lags
+would win on a sliver)."""
+COVERAGE_STEP_S = 0.25
+"""The coarse scan is judged in blocks of lags this wide, each on the samples the log covers for every
+lag of its block (so a block's costs share one fit's setup); a refine is one block."""
+
+
+class CoveredLagCost:
+    """A cost judged, at each lag, on the samples the robot log covers there, not on those it covers
+    for every lag of the window (which starves every lag as the window widens).
+
+    ``make(indices)`` builds the cost of the samples ``indices`` (sorted), or None when they cannot be
+    fitted; a lag whose block has fewer than ``MIN_OVERLAP`` of the samples costs ``inf`` (not judged).
+    Each cost is a normalised error (a share of the samples' own variance), so blocks compare.
+    """
+
+    def __init__(
+        self,
+        received_s: np.ndarray,
+        reference: Reference,
+        make: Callable[[np.ndarray], LagCost | None],
+        step_s: float = COVERAGE_STEP_S,
+        min_overlap: float = MIN_OVERLAP,
+    ):
+        self.received_s = np.asarray(received_s, dtype=np.float64)
+        self.reference = reference
+        self.make = make
+        self.step_s = step_s
+        self.min_samples = min_overlap * len(self.received_s)
+        self._costs: dict[tuple[int, ...], LagCost | None] = {}
+        self.refined: LagCost | None = None  # the last refine's cost: its samples and residuals
+
+    def _block(self, low_s: float, high_s: float) -> LagCost | None:
+        idx = np.flatnonzero(self.reference.covers(self.received_s, low_s, high_s))
+        key = (int(idx[0]), int(idx[-1])) if len(idx) else ()
+        if key not in self._costs:
+            self._costs[key] = self.make(idx) if len(idx) >= max(self.min_samples, 1) else None
+        return self._costs[key]
+
+    def __call__(self, lags_s: np.ndarray) -> np.ndarray:
+        lags = np.asarray(lags_s, dtype=np.float64)
+        out = np.full(len(lags), np.inf)
+        if np.ptp(lags) <= self.step_s:  # a refine: one set of samples, so the curve is smooth
+            self.refined = self._block(float(lags.min()), float(lags.max()))
+            if self.refined is not None:
+                out[:] = self.refined(lags)
+            return out
+        blocks = np.floor((lags - lags.min()) / self.step_s + 1e-9).astype(int)
+        for b in np.unique(blocks):
+            sel = blocks == b
+            cost = self._block(float(lags[sel].min()), float(lags[sel].max()))
+            if cost is not None:
+                out[sel] = cost(lags[sel])
+        return out
+
+    @property
+    def n_samples(self) -> int:
+        return self.refined.n_samples if self.refined is not None else 0
+
+    def residuals(self, lag_s: float) -> np.ndarray:
+        cost = self.refined if self.refined is not None else self._block(lag_s, lag_s)
+        return cost.residuals(lag_s) if cost is not None else np.zeros(0)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -100,6 +172,11 @@ def _fold(x: np.ndarray, train: np.ndarray, test: np.ndarray, gram: np.ndarray |
     return _Fold(train, test, (xt @ v).T, xv @ v, np.clip(e, 0.0, None))
 
 
+def frames_gram(x: np.ndarray) -> np.ndarray | None:
+    """X Xᵀ when there are fewer frames than features (the ridge's dual form), else None."""
+    return x @ x.T if len(x) <= x.shape[1] else None
+
+
 class RidgeLagCost:
     """1 − cross-validated R² of the gripper width at ``frame time − lag`` predicted from the frames.
 
@@ -108,14 +185,21 @@ class RidgeLagCost:
     """
 
     def __init__(
-        self, features: np.ndarray, received_s: np.ndarray, reference: Reference, folds: int = FOLDS
+        self,
+        features: np.ndarray,
+        received_s: np.ndarray,
+        reference: Reference,
+        folds: int = FOLDS,
+        gram: np.ndarray | None = None,
     ):
+        """``gram``: the frames' X Xᵀ where already computed (:func:`frames_gram`)."""
         self.x = np.asarray(features, dtype=np.float64)
         self.received_s = np.asarray(received_s, dtype=np.float64)
         self.reference = reference
         self.n_samples = len(self.x)
         blocks = np.array_split(np.arange(self.n_samples), folds)
-        gram = self.x @ self.x.T if self.n_samples <= self.x.shape[1] else None
+        if gram is None:
+            gram = frames_gram(self.x)
         self.folds = [
             _fold(self.x, np.concatenate(blocks[:i] + blocks[i + 1 :]), b, gram) for i, b in enumerate(blocks)
         ]
@@ -161,16 +245,24 @@ def rgb_latency(
     still = reference.stillness()
     if still:
         return LagFit.undetermined(still)
-    usable = reference.covers(received_s, window)
-    usable[len(features) :] = False
+    received_s = np.asarray(received_s, dtype=np.float64)[: len(features)]
+    usable = reference.meets(received_s, window)
     n = int(usable.sum())
     if n < MIN_FRAMES:
-        return LagFit.undetermined(f"too few samples ({n} frames inside the robot log for every lag)")
-    idx = np.flatnonzero(usable)
-    widths = reference.width_at(received_s[idx] - window.centre_s)
+        return LagFit.undetermined(f"too few samples ({n} frames inside the robot log at any lag)")
+    widths = reference.width_at(received_s[usable] - window.centre_s)
     if np.ptp(widths) < MIN_WIDTH_RANGE_M:
         return LagFit.undetermined("no grasp while the camera films (gripper width does not change)")
-    return search_lag(RidgeLagCost(features[idx], received_s[idx], reference), window, accept)
+    x, times = np.asarray(features, dtype=np.float64)[usable], received_s[usable]
+    gram = frames_gram(x)  # each block's is a slice of it
+
+    def ridge(idx: np.ndarray) -> RidgeLagCost | None:
+        if len(idx) < MIN_FRAMES:
+            return None
+        sliced = gram[np.ix_(idx, idx)] if gram is not None else None
+        return RidgeLagCost(x[idx], times[idx], reference, gram=sliced)
+
+    return search_lag(CoveredLagCost(times, reference, ridge), window, accept)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -282,10 +374,7 @@ def tactile_latency(
     times, squeeze, why = squeeze_signal(left_s, left, right_s, right)
     if why:
         return LagFit.undetermined(why)
-    keep = reference.covers(times, window)
-    return _isotonic_fit(
-        times[keep], squeeze[keep], reference, window, accept, "no squeeze felt by both pads"
-    )
+    return _isotonic_fit(times, squeeze, reference, window, accept, "no squeeze felt by both pads")
 
 
 def _isotonic_fit(
@@ -298,14 +387,23 @@ def _isotonic_fit(
 ) -> LagFit:
     """The lag at which ``signal`` (normalised pressure at ``times``) is a monotone function of the
     width, over its contacts; undetermined (``no_contact`` …) without enough of them."""
+    keep = reference.meets(times, window)
+    times, signal = times[keep], signal[keep]
     segments = contact_segments(times, signal)
     n = int(sum(len(s) for s in segments))
     if not segments:
         return LagFit.undetermined(f"{no_contact} inside the robot log")
     if n < MIN_TACTILE_SAMPLES:
         return LagFit.undetermined(f"too few samples ({n} tactile samples around contacts)")
+
+    def isotonic(idx: np.ndarray) -> IsotonicLagCost | None:
+        contacts = contact_segments(times[idx], signal[idx])
+        if sum(len(c) for c in contacts) < MIN_TACTILE_SAMPLES:
+            return None
+        return IsotonicLagCost(times[idx], signal[idx], contacts, reference)
+
     fine = replace(window, fine_half_width_s=TACTILE_WINDOW_FINE_S, fine_step_s=0.001)
-    return search_lag(IsotonicLagCost(times, signal, segments, reference), fine, accept)
+    return search_lag(CoveredLagCost(times, reference, isotonic), fine, accept)
 
 
 def pad_latency(
@@ -323,10 +421,7 @@ def pad_latency(
     pressure, why = _normalised(pad_pressure(pad))
     if why:
         return LagFit.undetermined(why)
-    keep = reference.covers(pad_s, window)
-    return _isotonic_fit(
-        np.asarray(pad_s)[keep], pressure[keep], reference, window, accept, "no contact on this pad"
-    )
+    return _isotonic_fit(np.asarray(pad_s), pressure, reference, window, accept, "no contact on this pad")
 
 
 PAD_DIFFERENCE_S = 0.005

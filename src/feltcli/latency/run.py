@@ -114,8 +114,8 @@ def _measure(raw: RawEpisode, settings: LatencySettings, shared: SharedStreams |
     if reference.stillness():
         rgb_fit = LagFit.undetermined(reference.stillness())
     else:
-        # decode only up to the last frame that can meet the robot log
-        needed = int(np.searchsorted(received, reference.times_s[-1] + rgb_window.low_s, side="right"))
+        # decode only up to the last frame that can meet the robot log (at the window's highest lag)
+        needed = int(np.searchsorted(received, reference.times_s[-1] + rgb_window.high_s, side="right"))
         features = frame_features(inputs.video, min(needed, inputs.video.n_frames), settings.features)
         # a capture clock's residual offset has either sign: a best fit below 0 is a measurement there
         accept = Acceptance(negative_tolerance_s=np.inf) if clock.family != "receive" else Acceptance()

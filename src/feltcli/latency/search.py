@@ -67,7 +67,7 @@ class Acceptance:
     max_standard_error_s: float = 0.010
     rival_distance_s: float = 0.05  # confidence compares the best fit with the best this far away
     negative_tolerance_s: float = 0.005  # a latency this little below 0 (or 3 standard errors) is noise
-    edge_margin_s: float = 0.010  # a minimum this close to the window's edge may lie outside it
+    edge_margin_s: float = 0.010  # a minimum this close to the edge (or one refine step) may lie outside
 
 
 @dataclass(frozen=True)
@@ -130,6 +130,8 @@ def search_lag(cost: LagCost, window: LagWindow, accept: Acceptance = Acceptance
     """Scan ``window``, refine the minimum, and accept it or say why not."""
     coarse = window.coarse()
     curve = cost(coarse)
+    if not np.isfinite(curve).any():
+        return LagFit.undetermined("too few samples inside the robot log at every lag of the search window")
     k = int(np.argmin(curve))
     best, best_cost = float(coarse[k]), float(curve[k])
     explained = 1.0 - best_cost
@@ -151,11 +153,16 @@ def search_lag(cost: LagCost, window: LagWindow, accept: Acceptance = Acceptance
         )
     fine = window.fine(best)
     fine_costs = cost(fine)
+    if not np.isfinite(fine_costs).all():
+        return LagFit.undetermined("too few samples inside the robot log around the best lag")
     latency, _, curvature = _refine(fine, fine_costs)
     cost0 = float(fine_costs.min())  # the parabola's own minimum can dip below what any lag reaches
-    if min(latency - window.low_s, window.high_s - latency) < accept.edge_margin_s:
+    # within one refine step of the edge the curve may still fall outside the window: its minimum
+    # there is the window's, not the stream's
+    edge = max(accept.edge_margin_s, min(window.fine_half_width_s, window.search_s / 4))
+    if min(best, latency) - window.low_s < edge or window.high_s - max(best, latency) < edge:
         return LagFit.undetermined(
-            f"best fit at the edge of the search window ({latency:.3f} s); widen --search",
+            f"at the edge of the search window ({latency:.3f} s of ±{window.search_s:g}): widen --search",
             confidence=confidence,
             explained=explained,
         )
