@@ -274,6 +274,9 @@ def pad_pressure(values: np.ndarray) -> np.ndarray:
     return np.asarray(values, dtype=np.float64).reshape(len(values), -1).sum(axis=1)
 
 
+NO_CONTACT = "no contact on the pads"
+
+
 def _normalised(pressure: np.ndarray) -> tuple[np.ndarray, str]:
     """Pressure mapped to 0 (baseline) .. 1 (peak), or why this pad shows no contact."""
     if len(pressure) < MIN_TACTILE_SAMPLES:
@@ -282,7 +285,7 @@ def _normalised(pressure: np.ndarray) -> tuple[np.ndarray, str]:
     span = float(pressure.max()) - base
     noise = float(np.median(np.abs(np.diff(pressure)))) + 1e-9
     if span < MIN_CONTACT_NOISE_RATIO * noise or (pressure > base + 0.5 * span).sum() < 3:
-        return pressure, "no contact on the pads"
+        return pressure, NO_CONTACT
     return (pressure - base) / span, ""
 
 
@@ -358,6 +361,17 @@ class IsotonicLagCost:
 TACTILE_WINDOW_FINE_S = 0.03
 
 
+def dead_pad(left: np.ndarray, right: np.ndarray) -> str:
+    """``"left"`` or ``"right"`` when that pad shows no contact while the other does, else ''."""
+    live = [not _normalised(pad_pressure(v))[1] for v in (left, right)]
+    feels_nothing = [_normalised(pad_pressure(v))[1] == NO_CONTACT for v in (left, right)]
+    if feels_nothing[0] and live[1]:
+        return "left"
+    if feels_nothing[1] and live[0]:
+        return "right"
+    return ""
+
+
 def tactile_latency(
     left_s: np.ndarray,
     left: np.ndarray,
@@ -371,6 +385,12 @@ def tactile_latency(
     still = reference.stillness()
     if still:
         return LagFit.undetermined(still)
+    dead = dead_pad(left, right)
+    if dead:  # the live pad alone times the tactile stream (both pads share one clock)
+        live_s, live, other = (right_s, right, "right") if dead == "left" else (left_s, left, "left")
+        fit = pad_latency(live_s, live, reference, window, accept)
+        note = f"{dead} pad feels nothing (dead?): timed on the {other} pad alone"
+        return replace(fit, reason=f"{note}; {fit.reason}" if fit.reason else note)
     times, squeeze, why = squeeze_signal(left_s, left, right_s, right)
     if why:
         return LagFit.undetermined(why)

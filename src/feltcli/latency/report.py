@@ -26,7 +26,14 @@ from pathlib import Path
 from typing import Any
 
 from feltcli.base.errors import InputError
-from feltcli.latency.estimate import PadDifference, Pooled, pad_difference, pads_differ, pool_latencies
+from feltcli.latency.estimate import (
+    NO_CONTACT,
+    PadDifference,
+    Pooled,
+    pad_difference,
+    pads_differ,
+    pool_latencies,
+)
 from feltcli.latency.search import LagFit
 
 STREAMS = ("rgb", "tactile")
@@ -127,6 +134,14 @@ class EpisodeLatency:
         return pad_difference(self.left, self.right)
 
     @property
+    def dead_pad(self) -> str | None:
+        """The pad that felt nothing while the other did (``"left"``/``"right"``), or None."""
+        for pad, fit, other in (("left", self.left, self.right), ("right", self.right, self.left)):
+            if fit.reason == NO_CONTACT and other.status == "ok":
+                return pad
+        return None
+
+    @property
     def rgb_correction_s(self) -> float | None:
         """The value of the clock's flag that this episode's RGB estimate asks for."""
         if self.rgb.status != "ok" or self.clock is None or self.rgb.latency_s is None:
@@ -170,6 +185,7 @@ class EpisodeLatency:
             "right_minus_left_s": None if pads is None else pads.difference_s,
             "right_minus_left_standard_error_s": None if pads is None else pads.standard_error_s,
             "pads_differ": None if pads is None else pads.differ,
+            "dead_pad": self.dead_pad,
         }
 
 
