@@ -83,6 +83,10 @@ would win on a sliver)."""
 COVERAGE_STEP_S = 0.25
 """The coarse scan is judged in blocks of lags this wide, each on the samples the log covers for every
 lag of its block (so a block's costs share one fit's setup); a refine is one block."""
+REFINE_MARGIN_S = 0.5
+"""A refine is judged on the samples the log covers for every lag within this of it (the default
+window's reach): the samples where the log starts and stops pull the fit (measured: they moved the
+RGB estimate of tests/latency/test_capture_clocks.py's takes by −1.5 ms, outside its interval)."""
 
 
 class CoveredLagCost:
@@ -101,11 +105,13 @@ class CoveredLagCost:
         make: Callable[[np.ndarray], LagCost | None],
         step_s: float = COVERAGE_STEP_S,
         min_overlap: float = MIN_OVERLAP,
+        refine_margin_s: float = REFINE_MARGIN_S,
     ):
         self.received_s = np.asarray(received_s, dtype=np.float64)
         self.reference = reference
         self.make = make
         self.step_s = step_s
+        self.refine_margin_s = refine_margin_s
         self.min_samples = min_overlap * len(self.received_s)
         self._costs: dict[tuple[int, ...], LagCost | None] = {}
         self.refined: LagCost | None = None  # the last refine's cost: its samples and residuals
@@ -121,7 +127,8 @@ class CoveredLagCost:
         lags = np.asarray(lags_s, dtype=np.float64)
         out = np.full(len(lags), np.inf)
         if np.ptp(lags) <= self.step_s:  # a refine: one set of samples, so the curve is smooth
-            self.refined = self._block(float(lags.min()), float(lags.max()))
+            margin = self.refine_margin_s
+            self.refined = self._block(float(lags.min()) - margin, float(lags.max()) + margin)
             if self.refined is not None:
                 out[:] = self.refined(lags)
             return out
