@@ -370,11 +370,10 @@ TACTILE_WINDOW_FINE_S = 0.03
 
 def dead_pad(left: np.ndarray, right: np.ndarray) -> str:
     """``"left"`` or ``"right"`` when that pad shows no contact while the other does, else ''."""
-    live = [not _normalised(pad_pressure(v))[1] for v in (left, right)]
-    feels_nothing = [_normalised(pad_pressure(v))[1] == NO_CONTACT for v in (left, right)]
-    if feels_nothing[0] and live[1]:
+    why_left, why_right = (_normalised(pad_pressure(v))[1] for v in (left, right))
+    if why_left == NO_CONTACT and not why_right:
         return "left"
-    if feels_nothing[1] and live[0]:
+    if why_right == NO_CONTACT and not why_left:
         return "right"
     return ""
 
