@@ -80,9 +80,12 @@ MIN_OVERLAP = 0.5
 """A lag is judged only where the log covers at least this share of the stream's samples: on fewer its
 score rests on a different, smaller part of the take than its rivals' (and a wide window's far lags
 would win on a sliver)."""
-COVERAGE_STEP_S = 0.25
+COVERAGE_STEP_S = 1.0
 """The coarse scan is judged in blocks of lags this wide, each on the samples the log covers for every
-lag of its block (so a block's costs share one fit's setup); a refine is one block."""
+lag of its block (so a block's costs share one fit's setup): a lag loses at most what the default
+±0.5 s window costs it, whatever ``--search``, and the default window is one block."""
+REFINE_SPAN_S = 0.1
+"""A scan of lags no wider than this is a refine (the fine grids span 30 and 60 ms): one block."""
 REFINE_MARGIN_S = 0.5
 """A refine is judged on the samples the log covers for every lag within this of it (the default
 window's reach): the samples where the log starts and stops pull the fit (measured: they moved the
@@ -126,13 +129,14 @@ class CoveredLagCost:
     def __call__(self, lags_s: np.ndarray) -> np.ndarray:
         lags = np.asarray(lags_s, dtype=np.float64)
         out = np.full(len(lags), np.inf)
-        if np.ptp(lags) <= self.step_s:  # a refine: one set of samples, so the curve is smooth
+        if np.ptp(lags) <= REFINE_SPAN_S:  # a refine: one set of samples, so the curve is smooth
             margin = self.refine_margin_s
             self.refined = self._block(float(lags.min()) - margin, float(lags.max()) + margin)
             if self.refined is not None:
                 out[:] = self.refined(lags)
             return out
-        blocks = np.floor((lags - lags.min()) / self.step_s + 1e-9).astype(int)
+        n_blocks = max(1, int(np.ceil(np.ptp(lags) / self.step_s - 1e-9)))
+        blocks = np.minimum(np.floor((lags - lags.min()) / self.step_s + 1e-9).astype(int), n_blocks - 1)
         for b in np.unique(blocks):
             sel = blocks == b
             cost = self._block(float(lags[sel].min()), float(lags[sel].max()))
