@@ -185,7 +185,8 @@ def test_content_of_a_lerobot_dataset_equals_that_of_the_store_it_was_exported_f
     from_store = content_report(tmp_path / "s.zarr", rgb_key=None).to_dict()
     from_lerobot = content_report(tmp_path / "lerobot", rgb_key=None).to_dict()
     names = [e.pop("name") for d in (from_store, from_lerobot) for e in d["episodes"]]
-    assert names[:2] == ["episode_000", "episode_001"] and names[2:] == ["episode_0", "episode_1"]
+    # the export keeps the store's episode names (meta/feltcli.json), so the reports name them alike
+    assert names[:2] == names[2:] == ["episode_000", "episode_001"]
     assert from_lerobot["episodes"] == from_store["episodes"]
     assert from_lerobot["dead_cells"] == from_store["dead_cells"] == []
 
