@@ -208,12 +208,13 @@ def _gone(record: dict[str, Any]) -> str:
     pid = record.get("pid")
     if record.get("host") != socket.gethostname():
         return ", which no longer holds it"
-    if isinstance(pid, int) and _alive(pid):
+    if isinstance(pid, int) and pid_alive(pid):
         return ", which no longer holds it"
     return ", a process that no longer exists"
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists on this host (one of another user's counts as alive)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -223,4 +224,4 @@ def _alive(pid: int) -> bool:
     return True
 
 
-__all__ = ["LOCK_SUFFIX", "WriteLock", "describe_holder", "lock_path", "note", "write_lock"]
+__all__ = ["LOCK_SUFFIX", "WriteLock", "describe_holder", "lock_path", "note", "pid_alive", "write_lock"]

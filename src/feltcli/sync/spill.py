@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from feltcli.base.write_lock import pid_alive
+
 
 class Spill:
     """Blocks of an episode that is ahead of the writer, appended to a file and replayed in order."""
@@ -40,16 +42,6 @@ class Spill:
         self.path.unlink(missing_ok=True)
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def spill_prefix(output: Path) -> str:
     return f".{output.name}.sync-spill-"
 
@@ -59,7 +51,7 @@ def remove_stale_spills(output: Path) -> None:
     prefix = spill_prefix(output)
     for folder in output.parent.glob(prefix + "*"):
         pid = folder.name[len(prefix) :].split("-")[0]
-        if pid.isdigit() and not _pid_alive(int(pid)):
+        if pid.isdigit() and not pid_alive(int(pid)):
             shutil.rmtree(folder, ignore_errors=True)
 
 
