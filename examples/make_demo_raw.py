@@ -16,10 +16,10 @@ import sys
 import time
 from pathlib import Path
 
-from rich import progress as rp
 from rich.console import Console
 
 from feltcli.base.errors import USER_ERROR_EXIT_CODE, FeltError
+from feltcli.cli._progress import felt_progress
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 
 DEFAULTS = DemoConfig()
@@ -91,12 +91,10 @@ def main(argv: list[str] | None = None) -> int:
         iso_times=args.iso_times, shared_tactile_episodes=args.shared_tactile,
     )
     console = Console(stderr=True)
-    columns = (rp.TextColumn("episodes"), rp.BarColumn(), rp.MofNCompleteColumn(), rp.TimeElapsedColumn(),
-               rp.TimeRemainingColumn())
     start = time.perf_counter()
-    try:
-        with rp.Progress(*columns, console=console, transient=True) as bar:
-            task = bar.add_task("episodes", total=config.n_episodes)
+    try:  # felt's progress: a bar on a terminal, plain lines every 10 s / 5 % in a log or a pipe
+        with felt_progress(console) as bar:
+            task = bar.add_task("writing episodes", total=config.n_episodes)
             folders = generate_raw_dataset(args.out_dir, config, overwrite=args.overwrite,
                                            progress=lambda done, total: bar.update(task, completed=done))
     except FeltError as error:
