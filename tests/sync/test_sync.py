@@ -28,17 +28,17 @@ from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.raw.demo_video import estimate_gripper_opening, opening_to_gripper_width_m
 from feltcli.store.replay_buffer import JOURNAL_FILE
 from feltcli.sync.dataset import OUTPUT_KEYS, SyncProgress, SyncSettings, sync_dataset
+from helpers.sync_examples import EXAMPLE_RAW
 
-WIDTH, HEIGHT = 320, 240
-CONFIG = DemoConfig(n_episodes=3, duration_s=2.0, width=WIDTH, height=HEIGHT, dropout_episodes=(1,), seed=3)
+CONFIG = EXAMPLE_RAW  # written once a session (tests/sync/conftest.py)
+WIDTH, HEIGHT = CONFIG.width, CONFIG.height
 KEPT = ["episode_000", "episode_002"]
 
 
 @pytest.fixture(scope="module")
-def raw_json(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("raw") / "json"
-    generate_raw_dataset(out, CONFIG)
-    return out
+def raw_json(example_raw: Path) -> Path:
+    """CONFIG's episodes (tests/sync/conftest.py's session-wide copy, shared with test_sync_writers)."""
+    return example_raw
 
 
 @pytest.fixture(scope="module")

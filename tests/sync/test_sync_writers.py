@@ -23,19 +23,15 @@ import pytest
 from feltcli import ReplayBuffer
 from feltcli.base.write_lock import lock_path
 from feltcli.cli import main
-from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.store.replay_buffer import JOURNAL_FILE
 from feltcli.sync.dataset import sync_dataset
 
-CONFIG = DemoConfig(n_episodes=3, duration_s=2.0, width=320, height=240, dropout_episodes=(1,), seed=3)
 SYNC_ARGS = ["-w", "1", "--block-frames", "8", "-q"]
 
 
 @pytest.fixture(scope="module")
-def raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("raw") / "raw"
-    generate_raw_dataset(out, CONFIG)
-    return out
+def raw(example_raw: Path) -> Path:
+    return example_raw  # tests/sync/conftest.py: the same set test_sync.py syncs
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,18 @@
+"""Fixtures of the sync tests: the example raw set several test modules sync (read only)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from feltcli.raw.demo import generate_raw_dataset
+from helpers.sync_examples import EXAMPLE_RAW
+
+
+@pytest.fixture(scope="session")
+def example_raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """:data:`EXAMPLE_RAW` written once a session; tests only read it (copy before changing)."""
+    out = tmp_path_factory.mktemp("example_raw") / "json"
+    generate_raw_dataset(out, EXAMPLE_RAW)
+    return out
