@@ -39,7 +39,9 @@ MACHINE = re.compile(r'\b\d+-core\b[^()]*\(`?lscpu`?:? "[^"]+"')
 DATE = re.compile(r"\b20\d\d-[01]\d-[0-3]\d\b")
 CODE = re.compile(r"`([^`]+)`")
 # A rate a run measured; "60 fps" is a video's frame rate, a measured fps has three digits or more.
-RATE = re.compile(r"(?:\d[\d,.]*\s*(?:frames/s|images/s|MiB/s|GFLOP/s|steps/s)|\d[\d,]{2,}(?:\.\d+)?\s*fps)\b")
+RATE = re.compile(
+    r"(?:\d[\d,.]*\s*(?:frames/s|images/s|MiB/s|GFLOP/s|steps/s)|\d[\d,]{2,}(?:\.\d+)?\s*fps)\b"
+)
 MEASURED_HEADING = re.compile(r"speed|throughput|accuracy|measured", re.IGNORECASE)
 HEADING = re.compile(r"^(#{1,6}) (.*)$")
 COMMAND_START = ("python ", "python3 ", "nice ", "felt ", "make ", "timeout ")
@@ -276,5 +278,8 @@ def test_a_bare_figure_is_caught(tmp_path: Path) -> None:
     found = sections(page)
     assert [s.heading for s in found] == ["", "p", "Speed", "Use"]
     assert RATE.search(" ".join(found[2].lines)) and measured_paragraphs(found[2]) == []
-    good = "Measured: `python bench/view_bench.py --rounds 5`, 2-core AMD EPYC VM (`lscpu` \"AMD EPYC\"), 2026-12-21."
+    good = (
+        'Measured: `python bench/view_bench.py --rounds 5`, 2-core AMD EPYC VM (`lscpu` "AMD EPYC"), '
+        "2026-12-21."
+    )
     assert MACHINE.search(good) and DATE.search(good) and quoted_commands(good)
