@@ -5,9 +5,10 @@ up to the next blank line) naming, in backticks, the command that prints it, the
 ... (lscpu "MODEL")``) and the date (``YYYY-MM-DD``). These tests read the pages as text and
 check that:
 
-- every quoted command exists: a ``bench/`` or ``examples/`` script whose argparse options include
-  every ``--option`` quoted (read from the script's source, nothing imported or run), a ``felt``
-  command and its options (from the Typer app, which imports no torch), a Makefile target;
+- every quoted command exists, beside a figure or anywhere a page shows one (code blocks, inline
+  code): a ``bench/`` or ``examples/`` script whose argparse options include every ``--option``
+  quoted (read from the script's source, nothing imported or run), a ``felt`` command and its
+  options (from the Typer app, which imports no torch), a Makefile target;
 - every section that carries a rate (``fps``, ``frames/s``, ``images/s``, ``MiB/s`` …) or whose
   heading says it is measured (speed, throughput, accuracy, measured) has a ``Measured:``
   paragraph;
@@ -142,19 +143,39 @@ def given_options(words: list[str]) -> list[str]:
     return [w.split("=", 1)[0] for w in words if w.startswith("--") and len(w) > 2]
 
 
+SEPARATORS = {"&&", "||", ";", "|"}
+
+
+def command_parts(command: str) -> list[list[str]]:
+    """The words of each command of a line (split at ``&&``, ``||``, ``;`` and pipes)."""
+    words = shlex.split(command.replace("\\|", "|"), comments=True)
+    parts: list[list[str]] = [[]]
+    for word in words:
+        if word in SEPARATORS:
+            parts.append([])
+        else:
+            parts[-1].append(word)
+    return [strip_prefix(part) for part in parts if part]
+
+
+def is_placeholder(word: str) -> bool:
+    """``COMMAND``, ``RAW_DIR``: a word the reader replaces."""
+    return word.isupper() and word.replace("_", "").isalpha()
+
+
 def command_problems(command: str) -> list[str]:
     """Why a quoted command would not run as quoted (empty: it would parse)."""
+    try:
+        parts = command_parts(command)
+    except ValueError as error:
+        return [f"{command!r}: {error}"]
     problems = []
-    for part in re.split(r"\s*(?:&&|\|\||;|\|)\s*", command):
-        try:
-            words = strip_prefix(shlex.split(part))
-        except ValueError as error:
-            return [f"{command!r}: {error}"]
+    for words in parts:
         if not words:
             continue
         head = words[0]
         if head in ("python", "python3"):
-            if len(words) < 2 or words[1] == "-c" or words[1] == "-m":
+            if len(words) < 2 or words[1] in ("-c", "-m"):
                 continue
             script = ROOT / words[1]
             if not script.is_file():
@@ -166,6 +187,8 @@ def command_problems(command: str) -> list[str]:
         elif head == "felt":
             group = felt_group()
             rest = words[1:]
+            if not rest or rest[0] in ("--help", "--version") or is_placeholder(rest[0]):
+                continue
             while hasattr(group, "commands") and rest and rest[0] in group.commands:
                 group, rest = group.commands[rest[0]], rest[1:]
             if group is felt_group():
@@ -180,6 +203,27 @@ def command_problems(command: str) -> list[str]:
             if missing:
                 problems.append(f"{command!r}: no Makefile target {', '.join(missing)}")
     return problems
+
+
+def page_commands(page: Path) -> list[tuple[int, str]]:
+    """Every command a page shows: lines of its code blocks (a ``$ `` prompt dropped, ``\\``
+    continuations joined) and inline code spans that start like a command."""
+    found, fenced, carried = [], False, ""
+    for number, line in enumerate(page.read_text().splitlines(), start=1):
+        if line.startswith("```"):
+            fenced, carried = not fenced, ""
+            continue
+        if fenced:
+            text = line.strip().removeprefix("$ ")
+            text, carried = (carried + " " + text).strip(), ""
+            if text.endswith("\\"):
+                carried = text[:-1]
+                continue
+            if text.startswith(COMMAND_START):
+                found.append((number, text))
+        else:
+            found += [(number, span) for span in CODE.findall(line) if span.startswith(COMMAND_START)]
+    return found
 
 
 # -- the checks ------------------------------------------------------------------------------------
@@ -213,6 +257,14 @@ def test_every_command_quoted_beside_a_figure_exists_with_the_options_quoted() -
         for paragraph in measured_paragraphs(section):
             for command in quoted_commands(paragraph):
                 bad += [f"{section.where}: {problem}" for problem in command_problems(command)]
+    assert bad == []
+
+
+def test_every_command_the_docs_show_exists_with_the_options_shown() -> None:
+    bad = []
+    for page in PAGES:
+        for number, command in page_commands(page):
+            bad += [f"{page.relative_to(ROOT)}:{number}: {problem}" for problem in command_problems(command)]
     assert bad == []
 
 
