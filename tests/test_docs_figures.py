@@ -12,8 +12,8 @@ check that:
 - every section that carries a rate (``fps``, ``frames/s``, ``images/s``, ``MiB/s`` …) or whose
   heading says it is measured (speed, throughput, accuracy, measured) has a ``Measured:``
   paragraph;
-- every link into ``bench/RESULTS.md`` with an anchor finds its heading, and RESULTS.md's dated
-  entries run newest first.
+- every link with an anchor (into ``bench/RESULTS.md`` or any page) finds its heading, and
+  RESULTS.md's dated entries run newest first.
 
 No figure is rerun: that is the benches' job (bench/RESULTS.md keeps their history).
 """
@@ -284,13 +284,17 @@ def github_anchor(heading: str) -> str:
     return text.replace(" ", "-")
 
 
-def test_links_into_bench_results_find_their_heading() -> None:
-    anchors = {github_anchor(s.heading) for s in sections(RESULTS) if s.heading}
+def test_every_anchor_a_page_links_to_is_a_heading_of_its_target() -> None:
+    """``bench/RESULTS.md#2026-12-21--...`` and ``train.md#speed`` lead to a heading, not the top."""
     broken = []
-    for page in PAGES:
-        for anchor in re.findall(r"\]\([./]*bench/RESULTS\.md#([^)\s]+)\)", page.read_text()):
+    for page in [*PAGES, RESULTS]:
+        for target, anchor in re.findall(r"\]\(([^)#\s]*\.md|)#([^)\s]+)\)", page.read_text()):
+            linked = (page.parent / target).resolve() if target else page
+            if "://" in target or not linked.is_file():
+                continue  # other links are test_readme's
+            anchors = {github_anchor(s.heading) for s in sections(linked) if s.heading}
             if anchor not in anchors:
-                broken.append(f"{page.relative_to(ROOT)} -> #{anchor}")
+                broken.append(f"{page.relative_to(ROOT)} -> {target}#{anchor}")
     assert broken == []
 
 
