@@ -181,6 +181,13 @@ def train(
         help="DINOv2 weights: Meta's dinov2_vitb14_pretrain.pth or an HF dinov2-base folder.",
         show_default=False,
     ),
+    cameras: str | None = typer.Option(
+        None,
+        "--cameras",
+        help="Wrist cameras whose camera{i}_rgb → camera{i}_tactile pairs train the one generator, "
+        "e.g. 0,1. \\[default: every camera with tactile]",
+        show_default=False,
+    ),
     cache_features: bool = typer.Option(
         False,
         "--cache-features",
@@ -233,9 +240,10 @@ def train(
     from feltcli.train.signals import Interrupted
 
     ctx = distributed.context_from_env()
+    camera_list = None if cameras is None else list(_parse_cameras(cameras))
     train_flags = {
         "epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed, "num_workers": num_workers,
-        "device": device, "precision": precision, "max_steps": max_steps,
+        "device": device, "precision": precision, "max_steps": max_steps, "cameras": camera_list,
     }  # fmt: skip
     request = TrainRequest(
         data=data, out=out, val=val, preset=preset, config_file=config_file, encoder_weights=encoder_weights,
@@ -285,6 +293,15 @@ def _stopped_message(
     resume += ["--out", str(out), "--resume"]
     step = f" at step {stopped.step}" if stopped.step is not None else ""
     return f"{how}{step}, last.pt saved; continue with{under}:\n  {escape(shlex.join(resume))}"
+
+
+def _parse_cameras(text: str) -> tuple[int, ...]:
+    from feltcli.base.cameras import parse_cameras
+
+    try:
+        return parse_cameras(text)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--cameras") from None
 
 
 class _NoDisplay:

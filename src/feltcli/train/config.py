@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from feltcli.base.cameras import parse_cameras
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY
 from feltcli.base.errors import ConfigError
 from feltcli.base.settings import field_names, reject_unknown
@@ -56,6 +57,9 @@ class TrainConfig:
     frame_cache_gib: float = 0.0
     rgb_key: str = DEFAULT_RGB_KEY
     tactile_key: str = DEFAULT_TACTILE_KEY
+    # Wrist cameras whose (camera{i}_rgb → camera{i}_tactile) pairs are pooled for the one generator;
+    # None: every camera with tactile in every store (camera 0 alone in a single-camera store).
+    cameras: tuple[int, ...] | None = None
     validity_mask: str | None = None  # PNG, white = valid pixel, at the stored frame size
     device: str = "auto"
     max_steps: int = 0  # stop (resumably) after this many steps in total; 0: run the whole schedule
@@ -74,6 +78,12 @@ class TrainConfig:
             raise ConfigError(f"ema_decay must be in [0, 1) (got {self.ema_decay})")
         if self.num_workers < 0 or self.max_steps < 0 or not self.frame_cache_gib >= 0:
             raise ConfigError("num_workers, max_steps and frame_cache_gib must be nonnegative")
+        if self.cameras is not None:
+            try:
+                cameras = parse_cameras(",".join(str(c) for c in self.cameras))
+            except ValueError as exc:
+                raise ConfigError(f"train cameras: {exc}") from None
+            object.__setattr__(self, "cameras", cameras)
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,9 @@ Read → transform in worker processes → the training step:
 * :func:`split_by_episode` checks the stores (paired ``camera0_rgb`` (H,W,3) uint8 and
   ``camera0_tactile`` (12,64) frames) and splits their episodes 80/20 with a seeded permutation
   (supplement "Generator Training and Test Data": an 80/20 train/evaluation split), or takes whole
-  validation stores.
+  validation stores. With several wrist cameras (UMI's ``camera{i}_rgb`` / ``camera{i}_tactile``,
+  :func:`training_cameras`) it pools every camera's pairs for the one generator; an episode goes
+  to train or validation with all its cameras.
 * :class:`BatchPlan` decides each batch's frames from ``(seed, epoch)`` alone, so an interrupted run
   resumes on exactly the batches it would have seen, and each batch carries its own augmentation
   seed, so the result does not depend on which worker decodes it.
@@ -39,6 +41,7 @@ import zarr
 from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from feltcli.base.cameras import camera_of, cameras_with, key_for_camera
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_SHAPE
 from feltcli.base.errors import ConfigError, InputError, StoreError
 from feltcli.lerobot.readers import Readable, open_readable
@@ -96,20 +99,91 @@ def check_training_store(path: str | os.PathLike[str], rgb_key: str, tactile_key
         return StoreInfo(path=path, n_episodes=rb.n_episodes, n_steps=rb.n_steps, frame_shape=shape)
 
 
+@dataclass(frozen=True)
+class CameraKeys:
+    """One wrist camera's training pair: the RGB key a frame is read from and its tactile target."""
+
+    camera: int
+    rgb_key: str
+    tactile_key: str
+
+
+def training_cameras(
+    stores: Sequence[str | os.PathLike[str]],
+    cameras: Sequence[int] | None = None,
+    *,
+    rgb_key: str = DEFAULT_RGB_KEY,
+    tactile_key: str = DEFAULT_TACTILE_KEY,
+) -> tuple[tuple[CameraKeys, ...], tuple[int, ...]]:
+    """The cameras a run trains on, and those it skips (RGB but no tactile in some store).
+
+    ``cameras`` None with the default keys: every camera with both ``camera{i}_rgb`` and
+    ``camera{i}_tactile`` in every store (a single-camera store: camera 0 alone, as before).
+    ``cameras`` None with other keys: that one pair. Named cameras: ``rgb_key`` / ``tactile_key``
+    for each (``camera0_tactile`` → ``camera1_tactile``); a named camera a store lacks is refused
+    by :func:`check_training_store`.
+    """
+    if cameras is not None:
+        if not cameras:
+            raise ConfigError("no camera to train on (cameras is empty)")
+        try:
+            pairs = tuple(
+                CameraKeys(c, key_for_camera(rgb_key, c), key_for_camera(tactile_key, c)) for c in cameras
+            )
+        except ValueError as exc:
+            raise ConfigError(str(exc), hint="name keys camera{i}_... to train on several cameras") from exc
+        return pairs, ()
+    if (rgb_key, tactile_key) != (DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY):
+        return (CameraKeys(camera_of(rgb_key) or 0, rgb_key, tactile_key),), ()
+    key_sets = []
+    for path in stores:
+        with open_readable(Path(path)) as rb:
+            key_sets.append(set(rb.keys()))
+    paired = [set(cameras_with(keys, "rgb")) & set(cameras_with(keys, "tactile")) for keys in key_sets]
+    found = sorted(set.intersection(*paired)) if paired else []
+    with_rgb = set().union(*(cameras_with(keys, "rgb") for keys in key_sets)) if key_sets else set()
+    skipped = tuple(sorted(with_rgb - set(found)))
+    if not found:  # check_training_store names what camera 0 lacks
+        return (CameraKeys(0, rgb_key, tactile_key),), ()
+    pairs = tuple(CameraKeys(c, key_for_camera(rgb_key, c), key_for_camera(tactile_key, c)) for c in found)
+    return pairs, skipped
+
+
 @dataclass
 class FrameSet:
-    """The frames of one split: for each frame, which store and which row."""
+    """The frames of one split: for each frame, which store, which row and which camera.
+
+    ``cameras`` empty: one pair, the keys the dataset is given (``camera_index`` all 0). Frames run
+    camera by camera, each camera's in episode order.
+    """
 
     stores: tuple[Path, ...]
     store_index: np.ndarray  # (N,) int32
     rows: np.ndarray  # (N,) int64
     episodes: list[tuple[int, int]]  # (store index, episode index), in split order
+    cameras: tuple[CameraKeys, ...] = ()
+    camera_index: np.ndarray | None = None  # (N,) int32 into cameras; None: all camera 0
 
     def __len__(self) -> int:
         return len(self.rows)
 
+    @property
+    def n_cameras(self) -> int:
+        return max(1, len(self.cameras))
+
+    def camera_of_frames(self) -> np.ndarray:
+        """(N,) int32: each frame's position in ``cameras`` (0 with one pair)."""
+        if self.camera_index is None:
+            return np.zeros(len(self.rows), np.int32)
+        return self.camera_index
+
     @classmethod
-    def from_episodes(cls, stores: Sequence[Path], episodes: Sequence[tuple[int, int]]) -> FrameSet:
+    def from_episodes(
+        cls,
+        stores: Sequence[Path],
+        episodes: Sequence[tuple[int, int]],
+        cameras: Sequence[CameraKeys] = (),
+    ) -> FrameSet:
         ordered = sorted(episodes)
         store_index: list[np.ndarray] = []
         rows: list[np.ndarray] = []
@@ -124,11 +198,24 @@ class FrameSet:
         finally:
             for rb in buffers.values():
                 rb.close()
+        one_store_index = np.concatenate(store_index) if store_index else np.zeros(0, np.int32)
+        one_rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+        if len(cameras) <= 1:
+            return cls(
+                stores=tuple(stores),
+                store_index=one_store_index,
+                rows=one_rows,
+                episodes=list(ordered),
+                cameras=tuple(cameras),
+            )
+        n = len(one_rows)
         return cls(
             stores=tuple(stores),
-            store_index=np.concatenate(store_index) if store_index else np.zeros(0, np.int32),
-            rows=np.concatenate(rows) if rows else np.zeros(0, np.int64),
+            store_index=np.tile(one_store_index, len(cameras)),
+            rows=np.tile(one_rows, len(cameras)),
             episodes=list(ordered),
+            cameras=tuple(cameras),
+            camera_index=np.repeat(np.arange(len(cameras), dtype=np.int32), n),
         )
 
     def describe(self) -> dict[str, list[int]]:
@@ -147,11 +234,14 @@ def split_by_episode(
     seed: int = 0,
     rgb_key: str = DEFAULT_RGB_KEY,
     tactile_key: str = DEFAULT_TACTILE_KEY,
+    cameras: Sequence[int] | None = None,
 ) -> tuple[FrameSet, FrameSet, tuple[int, ...]]:
     """Train and validation frames, split by whole episodes; also returns the stored frame shape.
 
     Without ``val_stores`` the episodes of all stores are pooled and ``round(val_fraction · E)``
-    of them (at least one) chosen by a permutation seeded with ``seed`` go to validation.
+    of them (at least one) chosen by a permutation seeded with ``seed`` go to validation. The
+    frames are every episode's frames of each camera :func:`training_cameras` picks (``cameras``);
+    the split is of episodes, so an episode's cameras all go the same way.
     """
     train_paths = [Path(p).resolve() for p in train_stores]
     val_paths = [Path(p).resolve() for p in val_stores]
@@ -162,16 +252,27 @@ def split_by_episode(
         raise ConfigError(f"{overlap[0]} is both a training and a validation store")
     if len(set(train_paths)) != len(train_paths) or len(set(val_paths)) != len(val_paths):
         raise ConfigError("a store is listed twice")
-    infos = [check_training_store(p, rgb_key, tactile_key) for p in train_paths + val_paths]
-    shapes = {info.frame_shape for info in infos}
-    if len(shapes) > 1:
-        first = infos[0]
-        other = next(i for i in infos if i.frame_shape != first.frame_shape)
+    all_paths = train_paths + val_paths
+    pairs, _ = training_cameras(all_paths, cameras, rgb_key=rgb_key, tactile_key=tactile_key)
+    infos = [check_training_store(p, pairs[0].rgb_key, pairs[0].tactile_key) for p in all_paths]
+    first = infos[0]
+    other = next((i for i in infos if i.frame_shape != first.frame_shape), None)
+    if other is not None:
         raise InputError(
-            f"{rgb_key} frames are {other.frame_shape} here but {first.frame_shape} in {first.path}",
+            f"{pairs[0].rgb_key} frames are {other.frame_shape} here but {first.frame_shape} in {first.path}",
             path=other.path,
             hint="train on stores synced at the same frame size",
         )
+    for pair in pairs[1:]:
+        for path in all_paths:
+            info = check_training_store(path, pair.rgb_key, pair.tactile_key)
+            if info.frame_shape != first.frame_shape:
+                raise InputError(
+                    f"{pair.rgb_key} frames are {info.frame_shape} but {pairs[0].rgb_key} frames are "
+                    f"{first.frame_shape} in {first.path}",
+                    path=path,
+                    hint="one generator trains on every camera: sync the cameras at the same frame size",
+                )
     stores = train_paths + val_paths
     n_train_stores = len(train_paths)
     pooled = [(s, e) for s in range(n_train_stores) for e in range(infos[s].n_episodes)]
@@ -192,8 +293,8 @@ def split_by_episode(
         val_eps = [pooled[i] for i in order[:n_val]]
         train_eps = [pooled[i] for i in order[n_val:]]
     return (
-        FrameSet.from_episodes(stores, train_eps),
-        FrameSet.from_episodes(stores, val_eps),
+        FrameSet.from_episodes(stores, train_eps, pairs),
+        FrameSet.from_episodes(stores, val_eps, pairs),
         infos[0].frame_shape,
     )
 
@@ -357,7 +458,9 @@ class TactileBatches(Dataset):
 
     Returns ``{"images": (B, 3, S, S) float32}`` (or ``{"tokens": (B, T, D) float32}`` with a
     feature cache) and ``{"tactile": (B, 12, 64) float32}``. Stores are opened lazily in each
-    process (a zarr handle is not shared across a fork).
+    process (a zarr handle is not shared across a fork). Each frame is read from its camera's keys
+    (the frame set's ``cameras``; without them ``rgb_key`` / ``tactile_key``); ``feature_caches``
+    lists one cache per store for each camera in turn.
     """
 
     def __init__(
@@ -395,30 +498,43 @@ class TactileBatches(Dataset):
             self._buffers[s] = open_readable(self.frames.stores[s])
         return self._buffers[s]
 
-    def _cache(self, s: int) -> zarr.Array:
-        self._buffer(s)  # resets per process
-        if s not in self._caches:
+    def _cache(self, source: int) -> zarr.Array:
+        """The feature cache of ``source`` (camera position × number of stores + store)."""
+        self._buffer(source % len(self.frames.stores))  # resets per process
+        if source not in self._caches:
             assert self.feature_caches is not None
-            self._caches[s] = open_feature_cache(self.feature_caches[s])
-        return self._caches[s]
+            self._caches[source] = open_feature_cache(self.feature_caches[source])
+        return self._caches[source]
+
+    def _keys(self, camera: int) -> tuple[str, str]:
+        """The RGB and tactile keys of the frame set's camera ``camera`` (its position)."""
+        if not self.frames.cameras:
+            return self.rgb_key, self.tactile_key
+        pair = self.frames.cameras[camera]
+        return pair.rgb_key, pair.tactile_key
 
     def __getitem__(self, request: BatchRequest) -> dict[str, Tensor]:
         positions = np.asarray(request.frames)
         if self.decoded is not None:
             index = torch.from_numpy(positions.astype(np.int64))
             return self._augmented(self.decoded.images[index], self.decoded.tactile[index], request)
-        store_index = self.frames.store_index[positions]
+        n_stores = len(self.frames.stores)
+        # a source is one camera of one store; feature caches are listed camera by camera
+        source = self.frames.camera_of_frames()[positions].astype(np.int64) * n_stores
+        source += self.frames.store_index[positions]
         rows = self.frames.rows[positions]
         tactile = np.empty((len(positions), *TACTILE_SHAPE), np.float32)
         visual: np.ndarray | None = None
-        for s in np.unique(store_index):
-            sel = np.nonzero(store_index == s)[0]
-            buffer = self._buffer(int(s))
-            tactile[sel] = read_rows(buffer, self.tactile_key, rows[sel])
+        for src in np.unique(source):
+            sel = np.nonzero(source == src)[0]
+            camera, s = divmod(int(src), n_stores)
+            rgb_key, tactile_key = self._keys(camera)
+            buffer = self._buffer(s)
+            tactile[sel] = read_rows(buffer, tactile_key, rows[sel])
             if self.feature_caches is not None:
-                block = read_cache_rows(self._cache(int(s)), rows[sel])
+                block = read_cache_rows(self._cache(int(src)), rows[sel])
             else:
-                block = read_rows(buffer, self.rgb_key, rows[sel])
+                block = read_rows(buffer, rgb_key, rows[sel])
             if visual is None:
                 visual = np.empty((len(positions), *block.shape[1:]), block.dtype)
             visual[sel] = block
@@ -518,6 +634,7 @@ __all__ = [
     "TACTILE_SHAPE",
     "BatchPlan",
     "BatchRequest",
+    "CameraKeys",
     "DecodedFrames",
     "FeatureCachePlan",
     "FrameSet",
@@ -541,4 +658,5 @@ __all__ = [
     "rank_block",
     "read_rows",
     "split_by_episode",
+    "training_cameras",
 ]

@@ -77,6 +77,7 @@ from feltcli.train.data import (
     decoded_frames_bytes,
     make_loader,
     split_by_episode,
+    training_cameras,
 )
 from feltcli.train.ddp import (
     GlobalLoss,
@@ -304,7 +305,7 @@ class _Training:
     # ------------------------------------------------------------------ phases
     def _split(self) -> tuple[FrameSet, FrameSet, np.ndarray | None, dict[str, Any]]:
         """The episode split (refusals reported once), and ``config.json`` for a new run."""
-        train_frames, val_frames, frame_shape, mask = run_everywhere(self.dist, self._split_on_rank)
+        train_frames, val_frames, frame_shape, mask, skipped = run_everywhere(self.dist, self._split_on_rank)
         resolved = self.config.to_dict()
         resolved["data"] = {
             "train_stores": self.data_paths,
@@ -314,11 +315,18 @@ class _Training:
             "train_frames": len(train_frames),
             "val_frames": len(val_frames),
             "split": {"train": train_frames.describe(), "val": val_frames.describe()},
+            "cameras": [pair.camera for pair in train_frames.cameras],
         }
+        self.skipped_cameras = skipped
+        if skipped:
+            resolved["data"]["skipped_cameras"] = list(skipped)
         return train_frames, val_frames, mask, resolved
 
-    def _split_on_rank(self) -> tuple[FrameSet, FrameSet, tuple[int, ...], np.ndarray | None]:
-        """This rank's split, frame shape and validity mask (every rank computes the same)."""
+    def _split_on_rank(
+        self,
+    ) -> tuple[FrameSet, FrameSet, tuple[int, ...], np.ndarray | None, tuple[int, ...]]:
+        """This rank's split, frame shape, validity mask and the cameras it skips (every rank
+        computes the same)."""
         tc = self.tc
         frames = split_by_episode(
             self.data_paths,
@@ -327,11 +335,16 @@ class _Training:
             seed=tc.seed,
             rgb_key=tc.rgb_key,
             tactile_key=tc.tactile_key,
+            cameras=tc.cameras,
         )
+        skipped: tuple[int, ...] = ()
+        if tc.cameras is None:
+            stores = [*self.data_paths, *self.val_paths]
+            skipped = training_cameras(stores, rgb_key=tc.rgb_key, tactile_key=tc.tactile_key)[1]
         if self.dist.is_distributed:
             check_global_batch(len(frames[0]), tc.batch_size, self.dist.world_size)
         mask = load_validity_mask(tc.validity_mask, frames[2][:2]) if tc.validity_mask else None
-        return (*frames, mask)
+        return (*frames, mask, skipped)
 
     def build_model(self, encoder_weights: str | os.PathLike[str] | None, *, resumed: bool) -> None:
         """The model, its EMA, the optimiser and the schedule (seeded: a new run's weights are a function
@@ -399,21 +412,29 @@ class _Training:
         several ranks) and the datasets."""
         tc = self.tc
         if tc.cache_features:
-            settings = CacheSettings(
-                rgb_key=tc.rgb_key,
-                validity_mask=self.mask,
-                batch_size=tc.batch_size,
-                device=self.device,
-                autocast_dtype=autocast_dtype(tc.precision),
-            )
-            self.cache_paths = build_feature_caches(
-                self.model.encoder,
-                self.train_frames.stores,
-                self.out_dir / "feature_cache",
-                settings,
-                dist=self.dist,
-                progress=self._cache_progress,
-            )
+            # one cache per store for each camera in turn (TactileBatches' order); a single
+            # camera's caches stay where they always were, in feature_cache/
+            cameras = self.train_frames.cameras
+            self.cache_paths = []
+            for pair in cameras or (None,):
+                settings = CacheSettings(
+                    rgb_key=tc.rgb_key if pair is None else pair.rgb_key,
+                    validity_mask=self.mask,
+                    batch_size=tc.batch_size,
+                    device=self.device,
+                    autocast_dtype=autocast_dtype(tc.precision),
+                )
+                cache_dir = self.out_dir / "feature_cache"
+                if len(cameras) > 1 and pair is not None:
+                    cache_dir = cache_dir / f"camera{pair.camera}"
+                self.cache_paths += build_feature_caches(
+                    self.model.encoder,
+                    self.train_frames.stores,
+                    cache_dir,
+                    settings,
+                    dist=self.dist,
+                    progress=self._cache_progress,
+                )
         self.inputs = ModelInput(from_tokens=self.cache_paths is not None)
         forward = TrainForward(self.model, self.inputs)
         self.forward: nn.Module = wrap_in_ddp(forward, self.device) if self.dist.is_distributed else forward
@@ -468,6 +489,11 @@ class _Training:
         if self.dist.is_main:
             update_latest(self.out_dir)
         message = f"{len(self.train_frames)} train / {len(self.val_frames)} val frames"
+        if len(self.train_frames.cameras) > 1:
+            message += f" of {_cameras_text(tuple(p.camera for p in self.train_frames.cameras))}"
+        if self.skipped_cameras:
+            skipped = _cameras_text(self.skipped_cameras)
+            self._event("note", message=f"{skipped} without tactile in every store: not trained on")
         stop_step = min(self.total_steps, tc.max_steps) if tc.max_steps else self.total_steps
         self._event("start", batches=self.steps_per_epoch, message=message, stop_step=stop_step)
         self.t_start = time.monotonic()
@@ -725,6 +751,11 @@ class _Training:
                 **values,
             )
         )
+
+
+def _cameras_text(cameras: tuple[int, ...]) -> str:
+    """``camera 1`` / ``cameras 0, 1``."""
+    return ("camera " if len(cameras) == 1 else "cameras ") + ", ".join(map(str, cameras))
 
 
 class _FramesIntoMemory:
