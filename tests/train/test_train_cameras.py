@@ -89,7 +89,8 @@ def test_a_single_camera_store_trains_on_camera0_alone(tmp_path: Path) -> None:
 
 def test_a_run_trains_on_both_cameras_and_records_them(two_cameras: Path, tmp_path: Path) -> None:
     events: list[TrainEvent] = []
-    result = train(micro_config(epochs=1, batch_size=8), [two_cameras], tmp_path / "run", on_event=events.append)
+    config = micro_config(epochs=1, batch_size=8)
+    result = train(config, [two_cameras], tmp_path / "run", on_event=events.append)
     config = json.loads((tmp_path / "run" / "config.json").read_text())
     assert config["data"]["cameras"] == [0, 1] and config["data"]["skipped_cameras"] == [2]
     assert config["data"]["train_frames"] == 48 and config["data"]["val_frames"] == 12
@@ -114,7 +115,7 @@ def test_felt_train_cameras_flag(two_cameras: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
     with pytest.raises(SystemExit) as info:
         main(["train", str(two_cameras), "--out", str(run), "--config", str(toml), "--epochs", "1",
-              "--batch-size", "8", "--no-augment", "--cameras", "1", "--json", str(tmp_path / "s.json")])  # fmt: skip
+              "--batch-size", "8", "--no-augment", "--cameras", "1"])  # fmt: skip
     assert info.value.code == 0
     config = json.loads((run / "config.json").read_text())
     assert config["train"]["cameras"] == [1] and config["data"]["cameras"] == [1]
