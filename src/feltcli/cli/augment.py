@@ -1,4 +1,4 @@
-"""`felt augment`: parse, call :func:`feltcli.augment.run.augment_store`, draw progress, print the summary."""
+"""`felt augment`: parse, call :func:`feltcli.augment.cameras.augment_cameras`, draw progress, print the summary."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ from feltcli.cli._progress import FramesPerSecondColumn, felt_progress
 from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
+    from feltcli.augment.cameras import CameraRun
     from feltcli.augment.run import AugmentProgress, AugmentReport
     from feltcli.train.signals import Interrupted, StopRequest
 
@@ -69,6 +70,14 @@ def augment(
         None,
         "--camera",
         help="LeRobot dataset: the camera feature to read (default observation.images.camera0).",
+        show_default=False,
+    ),
+    cameras: str | None = typer.Option(
+        None,
+        "--cameras",
+        help="Wrist cameras to write a key for, e.g. 0,1: camera{i}_rgb → camera{i}_tactile "
+        "(observation.images.camera{i} → observation.tactile.camera{i}). "
+        "\\[default: every RGB camera that lacks the key]",
         show_default=False,
     ),
     crop: str = typer.Option(
@@ -141,11 +150,13 @@ def augment(
 
     [bold]Example:[/bold] felt augment vision_only.zarr --mode latent
     """
-    from feltcli.augment.run import AugmentConfig, augment_store
+    from feltcli.augment.cameras import augment_cameras
+    from feltcli.augment.run import AugmentConfig
     from feltcli.base import distributed
     from feltcli.model.inference import PRECISIONS, resolve_device
     from feltcli.train.signals import Interrupted, StopRequest
 
+    camera_list = None if cameras is None else _parse_cameras(cameras)
     device = str(resolve_device(device))  # before the ranks join: torchrun needs the device
     config = AugmentConfig(
         mode=_choice(mode, AUGMENT_MODES, "--mode"),  # type: ignore[arg-type]
@@ -174,12 +185,14 @@ def augment(
     try:
         with StopRequest() if one_process else nullcontext() as stop, torchrun_ranks(device) as ctx:
             progress = _StopAfterBatch(bars, stop) if stop is not None else bars
-            report = augment_store(
+            result = augment_cameras(
                 store,
                 config,
+                cameras=camera_list,
                 checkpoint=checkpoint,
                 runs_dir=runs_dir,
                 progress=progress if ctx.is_main else None,  # one progress bar: rank 0's, for all ranks
+                on_camera=bars.next_key,
                 dist=ctx,
                 json_report=json_report,
             )
@@ -191,7 +204,20 @@ def augment(
         console.print(_stopped_message(stopped, context.obj), soft_wrap=True)
         raise typer.Exit(stopped.exit_code)
     if ctx.is_main:
-        _print_summary(report, json_report)
+        for camera, report in zip(
+            result.cameras or (None,) * len(result.reports), result.reports, strict=True
+        ):
+            title = "felt augment" if camera is None else f"felt augment: camera {camera}"
+            _print_summary(report, json_report, title=title)
+
+
+def _parse_cameras(text: str) -> tuple[int, ...]:
+    from feltcli.base.cameras import parse_cameras
+
+    try:
+        return parse_cameras(text)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--cameras") from None
 
 
 class _StopAfterBatch:
@@ -222,7 +248,7 @@ class _ProgressBars:
     refusal before any work prints as one line."""
 
     def __init__(self, infer_label: str, *, quiet: bool = False):
-        self._infer_label = infer_label
+        self._infer_label, self._mode = infer_label, infer_label.split(" ")[0]
         committed = TextColumn("committed {task.fields[committed]:,}")
         self._bar = felt_progress(
             console, FramesPerSecondColumn(), committed, droppable=(committed,), quiet=quiet
@@ -239,15 +265,23 @@ class _ProgressBars:
             )
         self._bar.update(self._tasks[event.phase], completed=event.done, committed=event.committed)
 
+    def next_key(self, run: CameraRun) -> None:
+        """A new inference bar for the next camera's key (the finished ones stay)."""
+        self._infer_label = f"{self._mode} → {run.config.output_key}"
+        if "infer" in self._tasks:
+            self._tasks[f"infer {len(self._tasks)}"] = self._tasks.pop("infer")
+
     def stop(self) -> None:
         if self._tasks:
             self._bar.stop()
 
 
-def _print_summary(report: AugmentReport, json_path: Path | None = None) -> None:
+def _print_summary(
+    report: AugmentReport, json_path: Path | None = None, *, title: str = "felt augment"
+) -> None:
     from feltcli.cli._tables import report_console
 
-    table = Table(title="felt augment", show_header=False, title_justify="left")
+    table = Table(title=title, show_header=False, title_justify="left")
     table.add_column(style="bold")
     table.add_column()
     shape = "(N, " + ", ".join(str(s) for s in report.row_shape) + ")"
