@@ -1,4 +1,4 @@
-"""`felt augment`: parse, call :func:`feltcli.augment.cameras.augment_cameras`, draw progress, print the summary."""
+"""`felt augment`: parse, call :func:`feltcli.augment.cameras.augment_cameras`, draw progress, summarise."""
 
 from __future__ import annotations
 
@@ -75,8 +75,8 @@ def augment(
     cameras: str | None = typer.Option(
         None,
         "--cameras",
-        help="Wrist cameras to write a key for, e.g. 0,1: camera{i}_rgb → camera{i}_tactile "
-        "(observation.images.camera{i} → observation.tactile.camera{i}). "
+        help="Wrist cameras to write a key for, e.g. 0,1: cameraN_rgb → cameraN_tactile "
+        "(observation.images.cameraN → observation.tactile.cameraN). "
         "\\[default: every RGB camera that lacks the key]",
         show_default=False,
     ),

@@ -184,7 +184,7 @@ def train(
     cameras: str | None = typer.Option(
         None,
         "--cameras",
-        help="Wrist cameras whose camera{i}_rgb → camera{i}_tactile pairs train the one generator, "
+        help="Wrist cameras whose cameraN_rgb → cameraN_tactile pairs train the one generator, "
         "e.g. 0,1. \\[default: every camera with tactile]",
         show_default=False,
     ),
