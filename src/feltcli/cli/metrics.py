@@ -1,9 +1,10 @@
-"""`felt metrics`: parse, call :func:`feltcli.eval.run.run_metrics` (scores, writes JSON / report),
-print tables."""
+"""`felt metrics`: parse, call :func:`feltcli.eval.cameras.run_camera_metrics` (scores each camera, writes
+JSON / report), print tables."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -20,6 +21,7 @@ from feltcli.cli._progress import felt_progress
 if TYPE_CHECKING:
     from rich.progress import Progress, TaskID
 
+    from feltcli.eval.cameras import CameraMetricsRun
     from feltcli.eval.events import EventsReport
     from feltcli.eval.metrics import MetricsReport, MetricValue
     from feltcli.eval.run import MetricsRun
@@ -105,6 +107,13 @@ def metrics(
     report_dir: Path | None = typer.Option(
         None, "--report", help="Write PNGs and index.html into this folder.", show_default=False
     ),
+    cameras: str | None = typer.Option(
+        None,
+        "--cameras",
+        help="Wrist cameras to score, e.g. 0,1: each camera's keys (camera0 → cameraN in --pred-key / "
+        "--gt-key), then all pooled. \\[default: every camera with both keys]",
+        show_default=False,
+    ),
     samples: int = typer.Option(8, "--samples", help="Frames shown in the report."),
     rgb_key: str = typer.Option(DEFAULT_RGB_KEY, "--rgb-key", help="RGB key shown in the report."),
     allow_nonfinite: bool = typer.Option(
@@ -125,8 +134,9 @@ def metrics(
 
     [bold]Example:[/bold] felt metrics pred.zarr gt.zarr --json metrics.json
     """
+    from feltcli.eval.cameras import run_camera_metrics
     from feltcli.eval.metrics import MetricsConfig
-    from feltcli.eval.run import MetricsRequest, run_metrics
+    from feltcli.eval.run import MetricsRequest
 
     request = MetricsRequest(
         pred=pred,
@@ -160,9 +170,75 @@ def metrics(
         allow_nonfinite=allow_nonfinite,
         overwrite=overwrite,
     )
+    camera_list = None if cameras is None else _parse_cameras(cameras)
     with felt_progress(console, quiet=quiet) as bar:
-        run = run_metrics(request, progress=_BarProgress(bar, bar.add_task("scoring frames", total=None)))
-    print_run(run, sweep=sweep, per_episode=per_episode)
+        progress = _BarProgress(bar, bar.add_task("scoring frames", total=None))
+        result = run_camera_metrics(request, camera_list, progress=progress)
+    if result.cameras is None:
+        print_run(result.runs[0], sweep=sweep, per_episode=per_episode)
+        return
+    print_cameras(result, sweep=sweep, per_episode=per_episode)
+
+
+def _parse_cameras(text: str) -> tuple[int, ...]:
+    from feltcli.base.cameras import parse_cameras
+
+    try:
+        return parse_cameras(text)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--cameras") from None
+
+
+def print_cameras(result: CameraMetricsRun, *, sweep: bool, per_episode: bool) -> None:
+    """Each camera's tables, then one row per camera and the pooled row."""
+    from feltcli.base.outputs import is_stdout
+    from feltcli.cli._tables import report_console
+
+    out = report_console(result.json_path)
+    assert result.cameras is not None
+    for camera, run in zip(result.cameras, result.runs, strict=True):
+        settings = run.report.settings
+        out.print(
+            f"[bold]camera {camera}[/bold]: {settings.get('pred_key', '')} vs {settings.get('gt_key', '')}"
+        )
+        print_run(replace(run, json_path=result.json_path), sweep=sweep, per_episode=per_episode, wrote=False)
+    out.print(cameras_table(result))
+    if result.json_path is not None and not is_stdout(result.json_path):
+        out.print(f"wrote {result.json_path}")
+
+
+CAMERA_COLUMNS = (
+    ("MAE", "mae"),
+    ("LPIPS", "lpips"),
+    ("energy", "energy_ratio"),
+    ("accuracy", "frame_accuracy"),
+    ("asym.", "panel_asymmetry_error"),
+    ("temporal", "temporal_change_ratio"),
+)
+"""The pooled table's columns: the paper's figures, short enough for 80 columns."""
+
+
+def cameras_table(result: CameraMetricsRun) -> Table:
+    """A row per camera and the pooled row (every camera's frames; CIs over episodes in --json)."""
+    assert result.cameras is not None
+    rows = [
+        (f"camera {c}", run.report.overall, run.report.n_frames)
+        for c, run in zip(result.cameras, result.runs, strict=True)
+    ]
+    rows.append(("pooled", result.pooled, result.n_frames))
+    names = [(header, key) for header, key in CAMERA_COLUMNS if all(key in overall for _, overall, _ in rows)]
+    table = Table(
+        title=f"felt metrics: {counted(len(result.cameras), 'camera')}, pooled", title_justify="left"
+    )
+    table.add_column("camera", style="bold")
+    table.add_column("frames", justify="right")
+    for header, _ in names:
+        table.add_column(header, justify="right")
+    for i, (label, overall, n_frames) in enumerate(rows):
+        if i == len(rows) - 1:
+            table.add_section()
+        table.add_row(label, f"{n_frames:,}", *(_fmt(overall[key].value) for _, key in names))
+    return table
 
 
 class _BarProgress:
@@ -175,7 +251,7 @@ class _BarProgress:
         self.bar.update(self.task, completed=done, total=total)
 
 
-def print_run(run: MetricsRun, *, sweep: bool, per_episode: bool) -> None:
+def print_run(run: MetricsRun, *, sweep: bool, per_episode: bool, wrote: bool = True) -> None:
     """The tables and notes of a run, on stdout (stderr when ``--json -`` takes stdout)."""
     from feltcli.base.outputs import is_stdout
     from feltcli.cli._tables import report_console
@@ -198,7 +274,7 @@ def print_run(run: MetricsRun, *, sweep: bool, per_episode: bool) -> None:
     if result.excluded_nonfinite:
         left_out = ", ".join(f"{k} {v:,}" for k, v in result.excluded_nonfinite.items())
         out.print(f"[yellow]frames with NaN / infinite values left out:[/yellow] {left_out}")
-    if run.json_path is not None and not is_stdout(run.json_path):
+    if wrote and run.json_path is not None and not is_stdout(run.json_path):
         out.print(f"wrote {run.json_path}")
     if run.report_index is not None:
         out.print(f"wrote {run.report_index}")

@@ -185,6 +185,8 @@ class MetricsReport:
     events: EventsReport | None = None
     events_status: str = "not requested"  # "ok", or why there are no contact events
     baseline_mae: dict[str, float] = field(default_factory=dict)  # felt baseline keys beside the GT
+    # each overall figure's per-episode (numerator, denominator) sums: what pools several cameras
+    episode_sums: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def warnings(self) -> list[str]:
         """Where these figures would mislead a reader, in plain words (also in the JSON)."""
@@ -398,6 +400,7 @@ class MetricAccumulator:
             lpips_status=lpips_status,
             n_frames=int(self.frames.sum()),
             peak_gt_rows=self.peak_gt_row.copy(),
+            episode_sums={name: sums for name, sums in self.fractions().items() if name in overall},
         )
 
     def _pooled(self, weights: np.ndarray) -> tuple[dict[str, MetricValue], dict[str, np.ndarray]]:
