@@ -15,7 +15,7 @@ from collections.abc import Iterable
 MAX_CAMERAS = 4
 """The most wrist cameras one episode may hold (issue 39's raw layout)."""
 _CAMERA_KEY = re.compile(r"^camera(\d+)_(.+)$")
-_CAMERA_NAME = re.compile(r"(^|\.)camera\d+(?=_|$)")  # in a key or a LeRobot feature name
+_CAMERA_NAME = re.compile(r"(^|\.)(camera|robot)\d+(?=_|$)")  # in a key or a LeRobot feature name
 
 
 def rgb_key(camera: int) -> str:
@@ -36,7 +36,8 @@ def camera_of(key: str) -> int | None:
 
 def key_for_camera(key: str, camera: int) -> str:
     """``key`` for camera ``camera``: ``camera0_tactile`` → ``camera1_tactile``,
-    ``observation.images.camera0`` → ``observation.images.camera1`` (a LeRobot feature).
+    ``observation.images.camera0`` → ``observation.images.camera1`` (a LeRobot feature), and its
+    gripper's: ``robot0_gripper_width`` → ``robot1_gripper_width``.
 
     A key that names no camera is returned unchanged for camera 0 and refused (ValueError) for another.
     """
@@ -44,7 +45,7 @@ def key_for_camera(key: str, camera: int) -> str:
         if camera == 0:
             return key
         raise ValueError(f"{key!r} names no camera (camera{{i}}_...), so it has no camera{camera} form")
-    return _CAMERA_NAME.sub(lambda m: f"{m.group(1)}camera{camera}", key, count=1)
+    return _CAMERA_NAME.sub(lambda m: f"{m.group(1)}{m.group(2)}{camera}", key, count=1)
 
 
 def cameras_with(keys: Iterable[str], suffix: str) -> tuple[int, ...]:

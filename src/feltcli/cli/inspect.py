@@ -65,22 +65,33 @@ def inspect(
     check_json_report(json_path, allowed=overwrite)
     console = report_console(json_path)
     kind = require_kind(store, ("replay_buffer", "lerobot", "zarr3"), "a replay buffer or a LeRobot dataset")
-    report = _content(store, threshold) if content else None
+    reports = _content(store, threshold) if content else []
+    flagged = any(report.exit_code(strict) != 0 for report in reports)
     if kind == "lerobot":
-        _inspect_lerobot(console, store, report, json_path)
-        raise typer.Exit(0 if report is None else report.exit_code(strict))
+        _inspect_lerobot(console, store, reports, json_path)
+        raise typer.Exit(1 if flagged else 0)
     ins, fixed = inspect_and_fix(store, fix=fix)
     _print(console, ins, fixed, families)
-    if report is not None:
+    for report in reports:
         _print_content(console, report)
     if json_path is not None:
-        extra = {} if report is None else {"content": report.to_dict()}
+        extra = _content_json(reports)
         write_json_report(json_path, {**ins.to_dict(), "fixed": fixed, **extra}, command="inspect")
-    flagged = report is not None and report.exit_code(strict) != 0
     raise typer.Exit(0 if ins.passed(families) and not flagged else 1)
 
 
-def _inspect_lerobot(console: Console, store: Path, report, json_path: Path | None) -> None:  # noqa: ANN001
+def _content_json(reports: list) -> dict:  # noqa: ANN001  (ContentReports)
+    """``content``: camera 0's report (a single camera's, as always); with several cameras
+    ``content_per_camera`` too, every camera's by its key."""
+    if not reports:
+        return {}
+    extra = {"content": reports[0].to_dict()}
+    if len(reports) > 1:
+        extra["content_per_camera"] = {report.key: report.to_dict() for report in reports}
+    return extra
+
+
+def _inspect_lerobot(console: Console, store: Path, reports, json_path: Path | None) -> None:  # noqa: ANN001
     """A LeRobot dataset: its episodes and features with their statistics (and the content report)."""
     from feltcli.base.outputs import write_json_report
     from feltcli.cli._tables import compact_shape, print_fitted
@@ -115,18 +126,17 @@ def _inspect_lerobot(console: Console, store: Path, report, json_path: Path | No
         numbers = ["" if f.stats is None else _number(f.stats[n]) for n in ("min", "max", "mean", "std")]
         features.add_row(f.name, f.dtype, compact_shape(f.shape), *numbers)
     print_fitted(console, features, ("std", "mean"))
-    if report is not None:
+    for report in reports:
         _print_content(console, report)
     if json_path is not None:
-        extra = {} if report is None else {"content": report.to_dict()}
-        write_json_report(json_path, {**ins.to_dict(), **extra}, command="inspect")
+        write_json_report(json_path, {**ins.to_dict(), **_content_json(reports)}, command="inspect")
 
 
-def _content(store: Path, threshold: list[str]):  # noqa: ANN202  (a ContentReport)
+def _content(store: Path, threshold: list[str]):  # noqa: ANN202  (ContentReports, one per camera)
     from feltcli.cli._content_table import parse_thresholds
-    from feltcli.eval.content import ContentThresholds, content_report
+    from feltcli.eval.content import ContentThresholds, camera_content_reports
 
-    return content_report(store, ContentThresholds.from_values(parse_thresholds(threshold)))
+    return camera_content_reports(store, ContentThresholds.from_values(parse_thresholds(threshold)))
 
 
 def _print_content(console: Console, report) -> None:  # noqa: ANN001  (a ContentReport)

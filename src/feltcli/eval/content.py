@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from feltcli.base.cameras import cameras_with, key_for_camera
 from feltcli.base.contact import CONTACT_MIN_CELLS, CONTACT_TAU, pad_contact, pad_view
 from feltcli.base.defaults import (
     DEFAULT_RGB_KEY,
@@ -439,11 +440,17 @@ class _RgbRepeats:
 
 
 def _scan_episode(
-    store: Readable, index: int, t: ContentThresholds, key: str, rgb: _RgbRepeats | None, dead: DeadCellScan
+    store: Readable,
+    index: int,
+    t: ContentThresholds,
+    key: str,
+    rgb: _RgbRepeats | None,
+    dead: DeadCellScan,
+    gripper_key: str = GRIPPER_KEY,
 ) -> EpisodeContent:
     sl = store.episode_slice(index)
     scan = EpisodeScan(index, store.episode_names[index], sl.stop - sl.start, t)
-    has_times, has_gripper = TIMESTAMP_KEY in store, GRIPPER_KEY in store
+    has_times, has_gripper = TIMESTAMP_KEY in store, gripper_key in store
     if rgb is not None:
         rgb.reset()
     for lo in range(sl.start, sl.stop, t.block_rows):
@@ -457,7 +464,7 @@ def _scan_episode(
         scan.tactile(rows, times)
         dead.update(split_pads(rows))
         if has_gripper:
-            scan.gripper(store.read(GRIPPER_KEY, lo, hi).astype(np.float64).reshape(-1))
+            scan.gripper(store.read(gripper_key, lo, hi).astype(np.float64).reshape(-1))
         if rgb is not None:
             scan.rgb(rgb.same(lo, hi), times)
     return scan.finish()
@@ -469,10 +476,12 @@ def content_report(
     *,
     key: str = DEFAULT_TACTILE_KEY,
     rgb_key: str | None = DEFAULT_RGB_KEY,
+    gripper_key: str = GRIPPER_KEY,
     progress: ContentProgress | None = None,
 ) -> ContentReport:
     """The content of the store or LeRobot dataset at ``path`` (or an opened one; left open):
-    numbers and flags per episode, and the store's dead cells. ``rgb_key=None`` skips ``frozen-rgb``."""
+    numbers and flags per episode, and the store's dead cells. ``rgb_key=None`` skips ``frozen-rgb``;
+    ``gripper_key`` is the width ``no-grasp`` reads (when the store has it)."""
     started = time.perf_counter()
     thresholds = thresholds.validate()
     store = open_readable(path) if isinstance(path, (str, os.PathLike)) else path
@@ -489,7 +498,7 @@ def content_report(
         dead = DeadCellScan(thresholds)
         episodes = []
         for index in range(store.n_episodes):
-            episodes.append(_scan_episode(store, index, thresholds, key, rgb, dead))
+            episodes.append(_scan_episode(store, index, thresholds, key, rgb, dead, gripper_key))
             if progress:
                 progress(index + 1, store.n_episodes)
         report = ContentReport(str(store.path), key, thresholds, episodes, dead.cells())
@@ -500,16 +509,49 @@ def content_report(
     return report
 
 
+def camera_content_reports(
+    path: str | os.PathLike[str] | Readable,
+    thresholds: ContentThresholds = ContentThresholds(),
+    *,
+    progress: ContentProgress | None = None,
+) -> list[ContentReport]:
+    """The content of every wrist camera's tactile key (``camera{i}_tactile``, with its own
+    ``camera{i}_rgb`` and gripper ``robot{i}_gripper_width``); a store with one camera (or none) is
+    :func:`content_report`'s single report of ``camera0_tactile``."""
+    store = open_readable(path) if isinstance(path, (str, os.PathLike)) else path
+    try:
+        cameras = cameras_with(store.keys(), "tactile")
+        if len(cameras) <= 1:
+            return [content_report(store, thresholds, progress=progress)]
+        return [
+            content_report(
+                store,
+                thresholds,
+                key=key_for_camera(DEFAULT_TACTILE_KEY, c),
+                rgb_key=key_for_camera(DEFAULT_RGB_KEY, c),
+                gripper_key=key_for_camera(GRIPPER_KEY, c),
+                progress=progress,
+            )
+            for c in cameras
+        ]
+    finally:
+        if isinstance(path, (str, os.PathLike)):
+            store.close()
+
+
 def flag_filter(
     flags: Sequence[str], thresholds: ContentThresholds = ContentThresholds()
 ) -> Callable[[ReplayBuffer], dict[str, list[int]]]:
     """`felt select --drop-flagged`: for an opened store, the episodes each of ``flags`` marks, by its
     content report with ``thresholds`` (:func:`feltcli.store.select.select_episodes` calls it once);
-    an unknown or store-level flag is refused then."""
+    an unknown or store-level flag is refused then. With several cameras an episode a flag marks
+    on any camera's tactile is marked."""
 
     def flagged(rb: ReplayBuffer) -> dict[str, list[int]]:
-        report = content_report(rb, thresholds)
-        return {flag: report.episodes_with([flag]) for flag in flags}
+        reports = camera_content_reports(rb, thresholds)
+        return {
+            flag: sorted({e for report in reports for e in report.episodes_with([flag])}) for flag in flags
+        }
 
     return flagged
 
@@ -522,6 +564,7 @@ __all__ = [
     "ContentThresholds",
     "EpisodeContent",
     "EpisodeScan",
+    "camera_content_reports",
     "content_report",
     "flag_filter",
 ]

@@ -16,6 +16,9 @@ refused. The verdicts follow the loaders' own code (see ``tests/umi_like_loader.
 - **Touch-in-the-Wild** (its ``umi_dataset.py`` and ``config/task/umi.yaml``): UMI's, plus
   ``camera0_tactile`` (12, 64) float32 (``type: tactile``).
 
+A store with more wrist cameras (``camera1_rgb`` …: UMI's ``umi_bimanual`` task) needs the same keys
+for each camera ``i`` (``camera{i}_rgb``, ``robot{i}_*``, ``camera{i}_tactile``).
+
 :func:`fix_metadata` rewrites what is only metadata: the JPEG-XL compressor configs of stores
 written by feltcli 0.1.0. It changes nothing else.
 """
@@ -33,6 +36,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from feltcli.base.cameras import cameras_with, key_for_camera
 from feltcli.base.errors import StoreError
 from feltcli.base.plurals import counted
 from feltcli.store.compressors import (
@@ -298,11 +302,13 @@ def inspect_store(path: str | os.PathLike[str], *, values: bool = False) -> Insp
         unfinished=_unfinished(path, attrs, journal),
     )
     common = _common_checks(inspection, ends)
-    umi = [*common, _zip_check(inspection), *_key_checks(inspection, UMI_KEYS, "UMI keys")]
+    cameras = cameras_with([k.name for k in inspection.keys], "rgb")
+    umi_keys, tactile_keys = _for_cameras(UMI_KEYS, cameras), _for_cameras(TACTILE_KEY, cameras)
+    umi = [*common, _zip_check(inspection), *_key_checks(inspection, umi_keys, "UMI keys")]
     inspection.verdicts = {
         "umi": umi,
         "diffusion_policy": common,
-        "touch_in_the_wild": [*umi, *_key_checks(inspection, TACTILE_KEY, "tactile key")],
+        "touch_in_the_wild": [*umi, *_key_checks(inspection, tactile_keys, "tactile key")],
     }
     if values and not inspection.write_in_flight and inspection.passed(("diffusion_policy",)):
         _add_values(inspection, path)
@@ -516,6 +522,16 @@ def _zip_check(ins: Inspection) -> Check:
     )
 
 
+def _for_cameras(
+    wanted: dict[str, tuple[tuple[int, ...], str]], cameras: tuple[int, ...]
+) -> dict[str, tuple[tuple[int, ...], str]]:
+    """The camera-0 keys ``wanted``, and the same keys of every other camera (and its gripper)."""
+    out = dict(wanted)
+    for camera in cameras:
+        out.update({key_for_camera(name, camera): spec for name, spec in wanted.items()})
+    return out
+
+
 def _key_checks(
     ins: Inspection, wanted: dict[str, tuple[tuple[int, ...], str]], what: str
 ) -> list[Check]:
@@ -540,7 +556,7 @@ def _key_checks(
                 got == (row_shape, dtype),
                 f"data/{name} is {got[1]} rows of {list(got[0])}, "
                 f"their shape_meta expects {dtype} {list(row_shape)}",
-                "sync with --size 224 (the policy's image size)" if name == "camera0_rgb" else "",
+                "sync with --size 224 (the policy's image size)" if name.endswith("_rgb") else "",
             )
         )
     return checks
