@@ -1,4 +1,4 @@
-"""`felt view DATA`: call :func:`feltcli.view.episode_video.view_episode`, draw progress, print."""
+"""`felt view DATA`: call :func:`feltcli.view.cameras.view_cameras`, draw progress, print."""
 
 from __future__ import annotations
 
@@ -35,6 +35,13 @@ def view(
         show_default=False,
     ),
     frames: int = typer.Option(8, "--frames", help="Frames on the contact sheet, evenly spaced."),
+    cameras: str = typer.Option(
+        None,
+        "--cameras",
+        help="Wrist cameras side by side, e.g. 0,1, each with its pads and its gripper's chart. "
+        "\\[default: every camera with tactile]",
+        show_default=False,
+    ),
     overwrite: bool = typer.Option(
         False, "--overwrite", help="Replace an existing file written by felt view."
     ),
@@ -77,7 +84,8 @@ def view(
     [bold]Example:[/bold] felt view raw/ep_003 --rgb-latency 0.262 --out ep_003.mp4
     """
     from feltcli.sync.command import settings_from
-    from feltcli.view.episode_video import ViewSettings, view_episode
+    from feltcli.view.cameras import view_cameras
+    from feltcli.view.episode_video import ViewSettings
     from feltcli.view.sources import is_raw_episode
 
     sync_flags = {
@@ -108,10 +116,11 @@ def view(
         bar.update(task, completed=done, total=total)
 
     with bar:
-        report = view_episode(
+        report = view_cameras(
             data,
             target,
             episode=episode,
+            cameras=None if cameras is None else _parse_cameras(cameras),
             settings=settings,
             sync_settings=settings_from(config, sync_flags) if raw else None,
             contact_sheet=png is not None,
@@ -128,6 +137,15 @@ def view(
         f"at {report.fps:.2f} fps, colour scale {report.colour_scale[0]:.2f}..{report.colour_scale[1]:.2f} "
         f"({report.seconds:.1f} s)"
     )
+
+
+def _parse_cameras(text: str) -> tuple[int, ...]:
+    from feltcli.base.cameras import parse_cameras
+
+    try:
+        return parse_cameras(text)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--cameras") from None
 
 
 def register(app: typer.Typer) -> None:

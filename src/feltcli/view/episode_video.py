@@ -62,6 +62,7 @@ class ViewSettings:
     rgb_key: str = DEFAULT_RGB_KEY
     tactile_key: str = DEFAULT_TACTILE_KEY
     extra_keys: tuple[str, ...] = ()  # more tactile-shaped keys, e.g. a generated camera0_tactile_pred
+    gripper_key: str = GRIPPER_KEY  # the width the strip chart draws (the camera's gripper)
     cell_px: int = 8  # one tactile cell is a cell_px square
     rgb_px: int = 288  # the RGB frame's largest height on the canvas (a smaller frame: its own size)
     chart_px: int = 120
@@ -103,9 +104,11 @@ class EpisodeSummary:
     gripper_mm: np.ndarray | None
 
     @classmethod
-    def scan(cls, source: EpisodeSource, keys: Sequence[str], block_rows: int) -> EpisodeSummary:
-        gripper = source.has(GRIPPER_KEY)
-        read = [*keys, GRIPPER_KEY] if gripper else list(keys)
+    def scan(
+        cls, source: EpisodeSource, keys: Sequence[str], block_rows: int, gripper_key: str = GRIPPER_KEY
+    ) -> EpisodeSummary:
+        gripper = source.has(gripper_key)
+        read = [*keys, gripper_key] if gripper else list(keys)
         totals: dict[str, list[np.ndarray]] = {k: [] for k in keys}
         widths: list[np.ndarray] = []
         peak = 0.0
@@ -117,7 +120,7 @@ class EpisodeSummary:
                 if rows.size:
                     peak = max(peak, float(np.nanmax(rows)))
             if gripper:
-                widths.append(np.asarray(block[GRIPPER_KEY], dtype=np.float64).reshape(-1))
+                widths.append(np.asarray(block[gripper_key], dtype=np.float64).reshape(-1))
         return cls(
             {k: np.concatenate(v) if v else np.zeros((0, 2)) for k, v in totals.items()},
             peak,
@@ -330,9 +333,21 @@ ViewProgress = Callable[[int, int], None]  # (frames drawn, frames to draw)
 
 
 class EpisodeView:
-    """An opened episode with its summary, canvas and chart: ready to draw any frame."""
+    """An opened episode with its summary, canvas and chart: ready to draw any frame.
 
-    def __init__(self, source: EpisodeSource, settings: ViewSettings):
+    ``summary`` and ``scale``: already scanned, and the colour scale several cameras share
+    (:class:`CamerasView`); ``label`` follows the episode's name in the header (``camera 1``).
+    """
+
+    def __init__(
+        self,
+        source: EpisodeSource,
+        settings: ViewSettings,
+        *,
+        summary: EpisodeSummary | None = None,
+        scale: ColourScale | None = None,
+        label: str = "",
+    ):
         self.source, self.settings = source, settings
         for key in settings.tactile_keys:
             if not source.has(key):
@@ -343,12 +358,17 @@ class EpisodeView:
             raise ConfigError(f"episode {source.name} has no frames")
         self.times = source.frame_times
         self.fps = settings.fps or frame_rate(self.times)
-        self.summary = EpisodeSummary.scan(source, settings.tactile_keys, settings.block_rows)
-        self.scale = ColourScale.for_peak(self.summary.peak)
+        if summary is None:
+            summary = EpisodeSummary.scan(
+                source, settings.tactile_keys, settings.block_rows, settings.gripper_key
+            )
+        self.summary = summary
+        self.scale = scale or ColourScale.for_peak(self.summary.peak)
         self.rgb_key = settings.rgb_key if source.has(settings.rgb_key) else None
         first = next(source.blocks([self.rgb_key], 1)) if self.rgb_key else None
         rgb_shape = None if first is None else tuple(first[self.rgb_key].shape[1:])
-        self.canvas = EpisodeCanvas(source.name, source.n_frames, rgb_shape, settings, self.scale)
+        name = f"{source.name}  {label}" if label else source.name
+        self.canvas = EpisodeCanvas(name, source.n_frames, rgb_shape, settings, self.scale)
         self.chart = self.strip_chart(self.canvas.width)
         self.base = np.concatenate([self.canvas.base, self.chart.background], axis=0)
 
