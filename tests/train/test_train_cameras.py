@@ -88,6 +88,7 @@ def test_a_single_camera_store_trains_on_camera0_alone(tmp_path: Path) -> None:
 
 
 def test_a_run_trains_on_both_cameras_and_records_them(two_cameras: Path, tmp_path: Path) -> None:
+    """A whole micro run (6 steps and a validation, about 5 s on 2 cores): what the run folder records."""
     events: list[TrainEvent] = []
     config = micro_config(epochs=1, batch_size=8)
     result = train(config, [two_cameras], tmp_path / "run", on_event=events.append)

@@ -27,7 +27,7 @@ from feltcli.augment.run import _check_json_report, augment_store
 from feltcli.base.cameras import cameras_with, key_for_camera
 from feltcli.base.defaults import DEFAULT_RGB_KEY
 from feltcli.base.distributed import SINGLE_PROCESS, DistContext
-from feltcli.base.errors import ConfigError, StoreError
+from feltcli.base.errors import ConfigError, FeltError, StoreError
 from feltcli.base.outputs import write_json_report
 from feltcli.lerobot.layout import LeRobotDir
 from feltcli.lerobot.names import lerobot_name
@@ -97,7 +97,12 @@ def camera_configs(
     named_keys = config.key is not None or config.rgb_key != DEFAULT_RGB_KEY
     if cameras is None and named_keys:
         return None
-    found = _StoreKeys(store)
+    try:
+        found = _StoreKeys(store)
+    except FeltError:
+        if cameras is None:
+            return None  # the single-camera run refuses the input, as it always did
+        raise
     if cameras is None and len(found.rgb_cameras) <= 1:
         return None
     runs = [

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from feltcli.base.cameras import MAX_CAMERAS, key_for_camera
-from feltcli.base.errors import ConfigError, InputError
+from feltcli.base.errors import ConfigError, FeltError, InputError
 from feltcli.base.outputs import write_json_report
 from feltcli.eval.bootstrap import MetricValue, bootstrap_ratio_ci, episode_resample_weights
 from feltcli.eval.metrics import MetricsConfig, MetricsReport, ProgressCallback
@@ -81,8 +81,11 @@ def metric_cameras(request: MetricsRequest, cameras: Sequence[int] | None = None
         ]
     except ValueError:
         return None  # keys that name no camera: one pair
-    with open_readable(request.pred) as pred, open_readable(request.gt) as gt:
-        pred_keys, gt_keys = set(pred.keys()), set(gt.keys())
+    try:
+        with open_readable(request.pred) as pred, open_readable(request.gt) as gt:
+            pred_keys, gt_keys = set(pred.keys()), set(gt.keys())
+    except FeltError:
+        return None  # the single-camera run refuses the inputs, as it always did
     found = tuple(c for c, p, g in candidates if p in pred_keys and g in gt_keys)
     return found if len(found) > 1 else None
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from feltcli.base.cameras import MAX_CAMERAS, key_for_camera
-from feltcli.base.errors import ConfigError
+from feltcli.base.errors import ConfigError, FeltError
 from feltcli.sync.episode import SyncSettings
 from feltcli.view.episode_video import (
     MARGIN_PX,
@@ -189,7 +189,12 @@ def view_cameras(
         if cameras is not None and tuple(cameras) != (0,):
             raise ConfigError("a raw episode folder is viewed as one camera", path=data)
         return view_episode(data, out, **single)  # type: ignore[arg-type]
-    source = open_source(data, episode)
+    try:
+        source = open_source(data, episode)
+    except FeltError:
+        if cameras is not None:
+            raise
+        return view_episode(data, out, **single)  # type: ignore[arg-type]  (refuses it as it always did)
     try:
         chosen = tuple(cameras) if cameras is not None else episode_cameras(source, settings)
         report = None
