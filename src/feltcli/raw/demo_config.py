@@ -61,6 +61,11 @@ class DemoConfig:
     creation_time_at: str = "first_frame"  # timecode: creation_time of the "first_frame" or "last_frame"
     host_clock_base_s: float = HOST_CLOCK_BASE_S  # episode i starts near this + 1000 i (host clock)
     frame_code: bool = False  # draw each frame's index into it (raw.demo_frame_code: tests read it)
+    # Tactile the latency estimator was not built on (docs/latency.md, "Data the estimator cannot time").
+    pressure: str = "width"  # width (a function of it) | hysteresis (higher while opening) | compliant
+    normalised_tactile: bool = False  # each contact frame scaled to peak 1.0 (Touch-in-the-Wild's driver)
+    start_grasping: bool = False  # each take starts holding its first object (it never closes on it)
+    off_centre_touch: bool = False  # first objects far off-centre: one pad touches first, at an edge row
 
     @property
     def right_pad_latency_s(self) -> float:
@@ -75,6 +80,7 @@ class DemoConfig:
 
 
 DROPOUT_S = 0.250
+PRESSURE_MODELS = ("width", "hysteresis", "compliant")
 
 
 def check_config(config: DemoConfig) -> str:
@@ -108,6 +114,8 @@ def check_config(config: DemoConfig) -> str:
     if config.creation_time_at not in ("first_frame", "last_frame"):
         raise ConfigError("creation_time_at must be 'first_frame' or 'last_frame', "
                           f"got {config.creation_time_at!r}")
+    if config.pressure not in PRESSURE_MODELS:
+        raise ConfigError(f"pressure must be one of {', '.join(PRESSURE_MODELS)}, got {config.pressure!r}")
     if config.qr_text not in ("epoch", "iso"):
         raise ConfigError(f"qr_text must be 'epoch' or 'iso', got {config.qr_text!r}")
     if config.shared_tactile_episodes and config.tactile_format != "json":

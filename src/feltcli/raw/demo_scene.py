@@ -75,6 +75,7 @@ class Grasp:
     release_s: float  # fingers start opening
     open_s: float  # fingers fully open again
     retreat_s: float  # object back at the far position
+    across_row: float = PAD_ROWS / 2  # contact centre across the pad (12 axis); off_centre_touch: an edge
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,7 @@ class EpisodePlan:
     stream_spans_s: dict[str, tuple[float, float]]  # rgb/left/right/robot physical start and end
     aruco_ids: np.ndarray  # (n_tags,)
     aruco_centers: np.ndarray  # (n_tags, 2) square units (u, v), at rest
+    pressure: str = "width"  # DemoConfig.pressure: how the pads' pressure follows the width
 
 
 def _ease(t: np.ndarray, knots_t: np.ndarray, knots_v: np.ndarray) -> np.ndarray:
@@ -176,6 +178,8 @@ def plan_episode(config: DemoConfig, index: int) -> EpisodePlan:
     # Visibility windows tile [0, duration): object k is in view from the end of k-1's retreat.
     edges = [0.0] + [g.retreat_s for g in grasps[:-1]] + [duration]
     grasps = [dataclasses.replace(g, visible_s=(edges[k], edges[k + 1])) for k, g in enumerate(grasps)]
+    if config.off_centre_touch:
+        grasps = [_off_centre(g) for g in grasps]
 
     # End-effector keyframes: fixed start pose (supplement, "Collection Hardware"), descend to each
     # object, lift and carry it during the hold, lower it, release, rise.
@@ -221,11 +225,35 @@ def plan_episode(config: DemoConfig, index: int) -> EpisodePlan:
     sides = rng.permutation([0.25, 0.75])[:n_tags]
     centers = np.stack([sides + rng.uniform(-0.015, 0.015, n_tags), rng.uniform(0.16, 0.18, n_tags)], axis=1)
     clock = config.host_clock_base_s + EPISODE_CLOCK_SPACING_S * index + float(rng.uniform(0.0, 1.0))
-    return EpisodePlan(
+    plan = EpisodePlan(
         index=index, clock_s=clock, duration_s=duration, grasps=tuple(grasps),
         pose_knots_s=knots_t_arr, pose_knots_pos=knots_p_arr, pose_knots_rpy=rpy, wobble=wobble,
-        stream_spans_s=spans, aruco_ids=ids, aruco_centers=centers,
+        stream_spans_s=spans, aruco_ids=ids, aruco_centers=centers, pressure=config.pressure,
     )
+    return _already_grasping(plan) if config.start_grasping else plan
+
+
+def _off_centre(g: Grasp) -> Grasp:
+    """The object far to one side (the near pad touches, and pushes, well before the other) and
+    against the pads' top edge (the contact starts at an off-centre row)."""
+    free = (GRIPPER_OPEN_M - g.size_m) / 2.0 - 0.004
+    return dataclasses.replace(g, offset0_m=float(np.copysign(0.95 * free, g.offset0_m)), across_row=2.5)
+
+
+_GRASP_TIMES = ("approach_s", "close_s", "touch_s", "squeezed_s", "release_s", "open_s", "retreat_s")
+
+
+def _already_grasping(plan: EpisodePlan) -> EpisodePlan:
+    """The same episode, started a third into its first hold: the take never sees that object's
+    closing (its first contact has no onset)."""
+    first = plan.grasps[0]
+    shift = first.squeezed_s + 0.3 * (first.release_s - first.squeezed_s)
+    grasps = tuple(
+        dataclasses.replace(g, visible_s=(g.visible_s[0] - shift, g.visible_s[1] - shift),
+                            **{name: getattr(g, name) - shift for name in _GRASP_TIMES})
+        for g in plan.grasps
+    )
+    return dataclasses.replace(plan, grasps=grasps, pose_knots_s=plan.pose_knots_s - shift)
 
 
 def scene_state(plan: EpisodePlan, t: np.ndarray) -> dict[str, np.ndarray]:
@@ -241,7 +269,7 @@ def scene_state(plan: EpisodePlan, t: np.ndarray) -> dict[str, np.ndarray]:
     grasp_index = np.zeros(t.shape, dtype=np.int64)
     for k, g in enumerate(plan.grasps):
         grasp_index[(t >= g.visible_s[0])] = k
-    knots_t, knots_w = [0.0], [GRIPPER_OPEN_M]
+    knots_t, knots_w = [min(0.0, plan.grasps[0].close_s) - 1.0], [GRIPPER_OPEN_M]
     for g in plan.grasps:
         knots_t += [g.close_s, g.touch_s, g.squeezed_s, g.release_s, g.open_s]
         knots_w += [GRIPPER_OPEN_M, g.size_m, g.size_m - g.compression_m, g.size_m - g.compression_m,
@@ -282,7 +310,8 @@ def scene_state(plan: EpisodePlan, t: np.ndarray) -> dict[str, np.ndarray]:
     free = (GRIPPER_OPEN_M - size) / 2.0 - 0.004
     asym = np.abs(offset0) / free  # the finger nearer to the object presses harder (and touches first)
     touch_level = 0.12
-    level = (touch_level + (peak - touch_level) * squeeze) * (1.0 + 0.03 * np.sin(2 * np.pi * 1.3 * t))
+    felt = _felt_squeeze(plan, t, squeeze, grasp_index)
+    level = (touch_level + (peak - touch_level) * felt) * (1.0 + 0.03 * np.sin(2 * np.pi * 1.3 * t))
     left_near = offset0 < 0
     left_pressure = np.where(left_contact, level * np.where(left_near, 1 + 0.3 * asym, 1 - 0.3 * asym), 0.0)
     right_pressure = np.where(right_contact, level * np.where(left_near, 1 - 0.3 * asym, 1 + 0.3 * asym), 0.0)
@@ -299,6 +328,21 @@ def scene_state(plan: EpisodePlan, t: np.ndarray) -> dict[str, np.ndarray]:
         "left_pressure": np.minimum(left_pressure, 1.0),
         "right_pressure": np.minimum(right_pressure, 1.0),
     }
+
+
+def _felt_squeeze(plan: EpisodePlan, t: np.ndarray, squeeze: np.ndarray, grasp_index: np.ndarray) -> np.ndarray:
+    """The squeeze the pads feel: the compression itself (``width``), or a pressure that is no
+    function of the width: ``hysteresis`` (the pads let go late, higher while opening than while
+    closing at the same width), ``compliant`` (the object yields: pressure creeps up while the width
+    holds still, and the opening starts from there)."""
+    if plan.pressure == "width":
+        return squeeze
+    release = np.array([g.release_s for g in plan.grasps])[grasp_index]
+    if plan.pressure == "hysteresis":
+        return np.where(t >= release, squeeze**0.35, squeeze)
+    squeezed = np.array([g.squeezed_s for g in plan.grasps])[grasp_index]
+    held = np.clip(t, squeezed, release) - squeezed
+    return squeeze * (1.0 + 0.5 * (1.0 - np.exp(-held / 0.6)))
 
 
 def robot_pose(plan: EpisodePlan, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -323,7 +367,7 @@ def _pad_footprint(plan: EpisodePlan, state: dict[str, np.ndarray], side: int) -
                      np.where(shape == 1, 2.0 + 4.0 * sq,  # cylinder: a line contact that widens
                               np.where(flat, g_len, 1.5 + 3.0 * sq)))  # triangle: face or apex
     across = np.array([g.depth_cells for g in plan.grasps])[gi] + 0.5 * sq
-    c_across = np.full(n, PAD_ROWS / 2)
+    c_across = np.array([g.across_row for g in plan.grasps])[gi]
     c_along = state["object_u"] * PAD_COLS
     level = state["left_pressure" if side < 0 else "right_pressure"]
     cols = np.arange(PAD_COLS) + 0.5
@@ -352,6 +396,16 @@ def _sample_times(rng: np.random.Generator, span: tuple[float, float], hz: float
     periods = np.clip(1.0 + jitter * rng.standard_normal(n_max), 0.5, 1.5) / hz
     times = span[0] + np.concatenate([[0.0], np.cumsum(periods[:-1])])
     return times[times <= span[1]]
+
+
+def _peak_normalised(values: np.ndarray) -> np.ndarray:
+    """Each contact frame (peak above the noise) divided by its peak, as Touch-in-the-Wild's driver
+    writes it: every contact frame peaks at exactly 1.0 and absolute pressure is lost."""
+    peak = values.reshape(len(values), -1).max(axis=1)
+    contact = peak > 0.05  # the noise stays under 0.02
+    out = values.copy()
+    out[contact] = np.round(values[contact] / peak[contact, None, None], 4)
+    return out
 
 
 @dataclass(frozen=True)
@@ -389,7 +443,8 @@ def sample_episode(config: DemoConfig, index: int) -> PhysicalEpisode:
         clean = _pad_footprint(plan, scene_state(plan, t), side)
         gain = rng.uniform(0.9, 1.1, size=(PAD_ROWS, PAD_COLS))  # fixed per-cell sensor gain
         noise = np.minimum(np.abs(rng.standard_normal(clean.shape)) * 0.002, 0.02)
-        pads[name] = (t, np.round(np.clip(clean * gain + noise, 0.0, 1.0), 4).astype(np.float32))
+        values = np.round(np.clip(clean * gain + noise, 0.0, 1.0), 4).astype(np.float32)
+        pads[name] = (t, _peak_normalised(values) if config.normalised_tactile else values)
     dropout_s, dropout_pads = None, ""
     if index in config.dropout_episodes:
         drop_rng = np.random.default_rng([config.seed, index, 2])
