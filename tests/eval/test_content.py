@@ -191,6 +191,37 @@ def test_content_of_a_lerobot_dataset_equals_that_of_the_store_it_was_exported_f
     assert from_lerobot["dead_cells"] == from_store["dead_cells"] == []
 
 
+def test_per_frame_peak_normalised_tactile_is_flagged_with_what_it_spoils(
+    defects_report: ContentReport,
+) -> None:
+    normalised = next(
+        e for e in defects_report.episodes if e.name == "clean_1"
+    )  # every contact frame / its peak
+    assert normalised.flags == ["normalised-tactile"]
+    assert normalised.notes["normalised-tactile"] == (
+        "every contact frame peaks at 1.000 (both pads scaled together): scaled frame by frame "
+        "(Touch-in-the-Wild's driver), so energy ratio and pressure figures mean nothing"
+    )
+    assert "normalised-tactile" not in defects_report.episodes[0].flags  # the same data, not scaled
+
+
+def test_example_data_are_flagged_normalised_only_when_generated_so(tmp_path: Path) -> None:
+    """Two syncs of two 2 s example episodes (≈ 6 s): the default generator's pads keep their pressure
+    (contact frames peak anywhere from 0.2 to 1), ``normalised_tactile`` ones are Touch-in-the-Wild's."""
+    from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+    from feltcli.sync.dataset import SyncSettings, sync_dataset
+
+    flags = {}
+    for name, normalised in (("default", False), ("normalised", True)):
+        config = DemoConfig(
+            n_episodes=2, duration_s=2.0, width=160, height=120, normalised_tactile=normalised
+        )
+        generate_raw_dataset(tmp_path / name, config)
+        sync_dataset(tmp_path / name, tmp_path / f"{name}.zarr", SyncSettings(size=64))
+        flags[name] = [e.flags for e in content_report(tmp_path / f"{name}.zarr", rgb_key=None).episodes]
+    assert flags == {"default": [[], []], "normalised": [["normalised-tactile"]] * 2}
+
+
 def test_the_hot_cells_note_names_every_hot_cell(defects_report: ContentReport) -> None:
     hot = next(e for e in defects_report.episodes if e.name == "hot-cells")
     assert hot.notes["hot-cells"] == (  # the 4 shorted cells of helpers.content_stores.hot_patch

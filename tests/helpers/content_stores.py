@@ -92,10 +92,10 @@ def write_episodes(path: Path, episodes: list[tuple[str, dict[str, np.ndarray]]]
 
 
 def defect_store(path: Path) -> tuple[Path, dict[str, list[str]]]:
-    """Three clean episodes (one peak-normalised) and one episode per defect; returns the expected
-    flags by episode name."""
+    """Three clean episodes (one peak-normalised: flagged ``normalised-tactile``, nothing else) and
+    one episode per defect; returns the expected flags by episode name."""
     episodes = [("clean_0", clean_episode(0)), ("clean_1", clean_episode(1, normalise=True))]
-    expected: dict[str, list[str]] = {"clean_0": [], "clean_1": []}
+    expected: dict[str, list[str]] = {"clean_0": [], "clean_1": ["normalised-tactile"]}
     for k, (flag, plant) in enumerate(DEFECTS.items()):
         episode = clean_episode(10 + k)
         plant(episode)

@@ -4,7 +4,8 @@ Tactile images are ``(N, H, W)``: two pads side by side, the left pad columns ``
 pad the rest (12 × 64 for two 12 × 32 FlexiTac pads). Supplement, "Frame Accuracy": "a panel is
 marked as in contact if at least 12 cells exceed intensity 0.2" (the paper's panel is our pad).
 `felt metrics` (frame accuracy, contact events), `felt inspect --content` and the report all count
-contact with these functions.
+contact with these functions; `felt inspect --content` and `felt latency` tell per-frame peak-normalised
+pads (:func:`peak_normalised`) with one rule.
 """
 
 from __future__ import annotations
@@ -35,6 +36,23 @@ def pad_contact(
 ) -> np.ndarray:
     """Contact state per pad, ``(N, 2)`` bool: at least ``min_cells`` cells exceed ``tau``."""
     return pad_active_cells(tactile, tau) >= min_cells
+
+
+NORMALISED_MIN_FRAMES = 10
+"""Per-frame peak normalisation is told from a pad's data only over at least this many contact frames."""
+NORMALISED_PEAK_SPREAD = 1e-3
+"""Contact frames whose peaks all lie within this share of the highest one were scaled to one peak."""
+
+
+def peak_normalised(lowest_peak: float, highest_peak: float, contact_frames: int) -> bool:
+    """Whether a pad's contact frames were each scaled to one peak value, as Touch-in-the-Wild's
+    driver writes them (every contact frame's highest cell is 1.0): at least NORMALISED_MIN_FRAMES
+    contact frames whose peaks (lowest and highest given) differ by at most NORMALISED_PEAK_SPREAD of
+    the highest. Such data keep where and when a pad touches, not how hard: pressure sums, energy
+    ratios and pressure-against-width fits mean nothing on them."""
+    if contact_frames < NORMALISED_MIN_FRAMES or not highest_peak > 0:
+        return False
+    return highest_peak - lowest_peak <= NORMALISED_PEAK_SPREAD * highest_peak
 
 
 __getattr__ = renamed_getattr(

@@ -27,6 +27,11 @@ Touch-in-the-Wild's recorder scales every contact frame so that its peak cell is
 - ``no-contact``: no frame in contact on either pad.
 - ``no-grasp``: the gripper width (when the store has it) never changes by more than
   ``grasp_change_m``.
+- ``normalised-tactile``: every contact frame of a pad peaks at the same value (at least
+  ``base.contact.NORMALISED_MIN_FRAMES`` of them, peaks within ``NORMALISED_PEAK_SPREAD``): each
+  frame was scaled to its own peak, as Touch-in-the-Wild's driver writes it. Not a defect of the
+  sensor, but absolute pressure is gone: the energy ratio, mean and peak pressure (and `felt
+  latency`'s pressure fit) mean nothing on such data.
 
 Reads only the tactile key, the gripper width, the frame times and (for ``frozen-rgb``) the RGB
 chunks, episode by episode in blocks of ``block_rows`` rows: memory is bounded by a block and a
@@ -46,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from feltcli.base.contact import CONTACT_MIN_CELLS, CONTACT_TAU, pad_contact, pad_view
+from feltcli.base.contact import CONTACT_MIN_CELLS, CONTACT_TAU, pad_contact, pad_view, peak_normalised
 from feltcli.base.defaults import (
     DEFAULT_RGB_KEY,
     DEFAULT_TACTILE_KEY,
@@ -62,7 +67,16 @@ from feltcli.lerobot.readers import Readable, open_readable
 from feltcli.store.replay_buffer import ReplayBuffer
 
 STORE_FLAGS = ("dead-cells",)
-EPISODE_FLAGS = ("hot-cells", "frozen-tactile", "frozen-rgb", "drift", "one-sided", "no-contact", "no-grasp")
+EPISODE_FLAGS = (
+    "hot-cells",
+    "frozen-tactile",
+    "frozen-rgb",
+    "drift",
+    "one-sided",
+    "no-contact",
+    "no-grasp",
+    "normalised-tactile",
+)
 FLAGS = STORE_FLAGS + EPISODE_FLAGS
 PADS = 2
 
@@ -220,6 +234,10 @@ class EpisodeScan:
         self.contact = np.zeros(PADS, dtype=np.int64)
         self.total = np.zeros(PADS, dtype=np.float64)
         self.peak = np.zeros(PADS, dtype=np.float64)
+        # the lowest and highest peak of a contact frame: left pad, right pad, the frame (both pads)
+        self.contact_peak_low = np.full(PADS + 1, np.inf)
+        self.contact_peak_high = np.full(PADS + 1, -np.inf)
+        self.contact_frames = 0  # frames with either pad in contact
         self.quiet = np.zeros(PADS, dtype=np.int64)
         self.quiet_above = np.zeros((PADS, *PAD_SHAPE), dtype=np.int64)
         self.frozen = [RunLength() for _ in range(PADS)]
@@ -238,6 +256,16 @@ class EpisodeScan:
         self.total += pads.sum(axis=(2, 3), dtype=np.float64).sum(axis=0)
         if n:
             self.peak = np.maximum(self.peak, pads.max(axis=(0, 2, 3)))
+            peaks = pads.max(axis=(2, 3))  # (F, 2)
+            touching = np.column_stack([contact, contact.any(axis=1)])  # (F, 3)
+            peaks = np.column_stack([peaks, peaks.max(axis=1)])
+            self.contact_peak_low = np.minimum(
+                self.contact_peak_low, np.where(touching, peaks, np.inf).min(axis=0)
+            )
+            self.contact_peak_high = np.maximum(
+                self.contact_peak_high, np.where(touching, peaks, -np.inf).max(axis=0)
+            )
+            self.contact_frames += int(touching[:, PADS].sum())
         quiet = ~contact
         self.quiet += quiet.sum(axis=0)
         above = pads > self.t.contact_tau
@@ -312,10 +340,27 @@ class EpisodeScan:
                 flags["one-sided"] = f"only the {('left', 'right')[p]} pad touches ({fraction[p]:.0%})"
         if not self.contact.any():
             flags["no-contact"] = "no frame in contact on either pad"
+        normalised = self._normalised()
+        if normalised:
+            flags["normalised-tactile"] = (
+                f"every contact frame {normalised}: scaled frame by frame (Touch-in-the-Wild's driver), "
+                "so energy ratio and pressure figures mean nothing"
+            )
         if self.width_range is not None and self.width_range[1] - self.width_range[0] <= t.grasp_change_m:
             change = (self.width_range[1] - self.width_range[0]) * 1000
             flags["no-grasp"] = f"gripper width changes by {change:.1f} mm"
         return flags
+
+    def _normalised(self) -> str:
+        """Which contact frames peak at one value ('' when none do): each pad's, or both pads' together."""
+        low, high = self.contact_peak_low, self.contact_peak_high
+        counts = [int(self.contact[0]), int(self.contact[1]), self.contact_frames]
+        scaled = [i for i in range(PADS + 1) if peak_normalised(low[i], high[i], counts[i])]
+        pads = [("left", "right")[i] for i in scaled if i < PADS]
+        if pads:
+            which = " and ".join(pads) + (" pads" if len(pads) > 1 else " pad")
+            return f"of the {which} peaks at {float(high[scaled].max()):.3f}"
+        return f"peaks at {float(high[PADS]):.3f} (both pads scaled together)" if scaled else ""
 
     def _baseline_moves(self) -> list[float]:
         moves = []

@@ -330,7 +330,8 @@ def scene_state(plan: EpisodePlan, t: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
-def _felt_squeeze(plan: EpisodePlan, t: np.ndarray, squeeze: np.ndarray, grasp_index: np.ndarray) -> np.ndarray:
+def _felt_squeeze(plan: EpisodePlan, t: np.ndarray, squeeze: np.ndarray,
+                  grasp_index: np.ndarray) -> np.ndarray:
     """The squeeze the pads feel: the compression itself (``width``), or a pressure that is no
     function of the width: ``hysteresis`` (the pads let go late, higher while opening than while
     closing at the same width), ``compliant`` (the object yields: pressure creeps up while the width
