@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import isotonic_regression
 
+from feltcli.base.contact import peak_normalised
 from feltcli.latency.search import Acceptance, LagCost, LagFit, LagWindow, search_lag
 
 MIN_WIDTH_RANGE_M = 0.003
@@ -300,6 +301,27 @@ def _normalised(pressure: np.ndarray) -> tuple[np.ndarray, str]:
     return (pressure - base) / span, ""
 
 
+def normalised_pad(values: np.ndarray) -> bool:
+    """Whether one pad's contact samples (total pressure above CONTACT_LEVEL of its range) all peak at
+    one value: each scaled to its own peak (Touch-in-the-Wild's driver), so their pressure is lost.
+    A pad's light first touches peak low on any sensor that keeps its pressure."""
+    values = np.asarray(values)
+    pressure = pad_pressure(values)
+    if len(pressure) < MIN_TACTILE_SAMPLES:
+        return False
+    base = float(np.percentile(pressure, 5))
+    touching = pressure > base + CONTACT_LEVEL * (float(pressure.max()) - base)
+    peaks = values.reshape(len(values), -1).max(axis=1)[touching]
+    return bool(len(peaks)) and peak_normalised(float(peaks.min()), float(peaks.max()), len(peaks))
+
+
+NORMALISED = (
+    "peak-normalised pads (every contact sample scaled to its own peak, as Touch-in-the-Wild's driver "
+    "writes): pressure is lost, and contact edges alone resolve no better than a tactile sample period"
+)
+STARTS_IN_CONTACT = "the take starts in contact: its first grasp has no onset"
+
+
 def squeeze_signal(
     left_s: np.ndarray, left: np.ndarray, right_s: np.ndarray, right: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, str]:
@@ -395,6 +417,8 @@ def tactile_latency(
     still = reference.stillness()
     if still:
         return LagFit.undetermined(still)
+    if normalised_pad(left) or normalised_pad(right):
+        return LagFit.undetermined(NORMALISED)
     dead = dead_pad(left, right)
     if dead:  # the live pad alone times the tactile stream (both pads share one clock)
         live_s, live, other = (right_s, right, "right") if dead == "left" else (left_s, left, "left")
@@ -416,7 +440,22 @@ def _isotonic_fit(
     no_contact: str,
 ) -> LagFit:
     """The lag at which ``signal`` (normalised pressure at ``times``) is a monotone function of the
-    width, over its contacts; undetermined (``no_contact`` …) without enough of them."""
+    width, over its contacts; undetermined (``no_contact`` …) without enough of them, saying so when
+    the stream starts in contact (there was no onset to time)."""
+    fit = _isotonic_search(times, signal, reference, window, accept, no_contact)
+    if fit.status != "ok" and len(signal) and signal[0] > CONTACT_LEVEL:
+        return replace(fit, reason=f"{fit.reason} ({STARTS_IN_CONTACT})")
+    return fit
+
+
+def _isotonic_search(
+    times: np.ndarray,
+    signal: np.ndarray,
+    reference: Reference,
+    window: LagWindow,
+    accept: Acceptance,
+    no_contact: str,
+) -> LagFit:
     keep = reference.meets(times, window)
     times, signal = times[keep], signal[keep]
     segments = contact_segments(times, signal)
@@ -448,6 +487,8 @@ def pad_latency(
     still = reference.stillness()
     if still:
         return LagFit.undetermined(still)
+    if normalised_pad(pad):
+        return LagFit.undetermined(NORMALISED)
     pressure, why = _normalised(pad_pressure(pad))
     if why:
         return LagFit.undetermined(why)
