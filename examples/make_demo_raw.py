@@ -3,6 +3,7 @@
     python examples/make_demo_raw.py demo/raw
     python examples/make_demo_raw.py big/raw --episodes 40 --duration 12 --codec hevc --dropout 2,4
     python examples/make_demo_raw.py rig/raw --rgb-latency 0.262 --tactile-latency 0.047
+    python examples/make_demo_raw.py titw-pads/raw --normalised-tactile --pressure hysteresis
     python examples/make_demo_raw.py titw/raw --clock qr --qr-seconds 1 --black-seconds 0.5 \
         --qr-timecode --camera-clock-offset 2
 
@@ -21,6 +22,7 @@ from rich.console import Console
 from feltcli.base.errors import USER_ERROR_EXIT_CODE, FeltError
 from feltcli.cli._progress import felt_progress
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+from feltcli.raw.demo_config import PRESSURE_MODELS
 
 DEFAULTS = DemoConfig()
 
@@ -72,6 +74,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shared-tactile", type=parse_episode_list, default=DEFAULTS.shared_tactile_episodes,
                    help="episodes whose pads go to one session bag, RAW/tactile.json, e.g. 0,2")
     p.add_argument("--no-mask", action="store_true", help="omit mask.png")
+    p.add_argument("--pressure", choices=PRESSURE_MODELS, default=DEFAULTS.pressure,
+                   help="pads' pressure: a function of the width, higher while opening (hysteresis), "
+                        "or rising while the width holds (compliant object)")
+    p.add_argument("--normalised-tactile", action="store_true",
+                   help="scale each contact frame to peak 1.0, as Touch-in-the-Wild's driver writes")
+    p.add_argument("--start-grasping", action="store_true",
+                   help="each take starts holding its first object (no closing onset)")
+    p.add_argument("--off-centre-touch", action="store_true",
+                   help="objects far off-centre: one pad touches first, at an edge row of the pad")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at OUT_DIR")
     return p
 
@@ -89,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
         clock=args.clock, camera_clock_offset_s=args.camera_clock_offset, qr_text=args.qr_text,
         qr_shown_s=args.qr_seconds, qr_black_s=args.black_seconds, qr_timecode=args.qr_timecode,
         iso_times=args.iso_times, shared_tactile_episodes=args.shared_tactile,
+        pressure=args.pressure, normalised_tactile=args.normalised_tactile,
+        start_grasping=args.start_grasping, off_centre_touch=args.off_centre_touch,
     )
     console = Console(stderr=True)
     start = time.perf_counter()
