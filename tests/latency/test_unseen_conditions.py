@@ -71,6 +71,15 @@ def test_peak_normalised_pads_are_not_timed_on_their_pressure(reports) -> None:
     assert report.pooled["rgb"].episodes_used == 3
 
 
+def test_a_compliant_object_is_not_timed_on_its_creeping_pressure(reports) -> None:
+    report = reports["compliant"]
+    # today's fit pooled 2 takes at 0.055 s (10 ms late, its interval wide enough; more takes narrow it)
+    assert report.pooled["tactile"].episodes_used == 0
+    reasons = [e.tactile.reason for e in report.episodes]
+    assert any(r.endswith("while the width holds still (a compliant object?): it is no function of the width")
+               for r in reasons), reasons  # fmt: skip
+
+
 def test_a_take_already_grasping_says_it_has_no_onset(reports) -> None:
     for episode in reports["already-grasping"].episodes:
         assert episode.tactile.status == "undetermined"

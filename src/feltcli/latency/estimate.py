@@ -441,11 +441,46 @@ def _isotonic_fit(
 ) -> LagFit:
     """The lag at which ``signal`` (normalised pressure at ``times``) is a monotone function of the
     width, over its contacts; undetermined (``no_contact`` …) without enough of them, saying so when
-    the stream starts in contact (there was no onset to time)."""
+    the stream starts in contact (there was no onset to time), and when the pressure changes while
+    the width holds still (it is then no function of the width, and the fit's lag is biased)."""
     fit = _isotonic_search(times, signal, reference, window, accept, no_contact)
     if fit.status != "ok" and len(signal) and signal[0] > CONTACT_LEVEL:
         return replace(fit, reason=f"{fit.reason} ({STARTS_IN_CONTACT})")
+    if fit.status == "ok" and fit.latency_s is not None:
+        creep = held_creep(times, signal, reference, fit.latency_s)
+        if creep > MAX_HELD_CREEP:
+            return LagFit.undetermined(
+                f"pressure moves {creep:.0%} of its range while the width holds still (a compliant "
+                "object?): it is no function of the width",
+                confidence=fit.confidence,
+                explained=fit.explained,
+            )
     return fit
+
+
+HOLD_WIDTH_M = 1e-4
+"""A contact's samples whose width (at the fitted lag) lies within this of the contact's narrowest
+are its hold: the fingers do not move (a twentieth of the smallest squeeze the example makes)."""
+MAX_HELD_CREEP = 0.12
+"""Pressure may move this share of its range during a hold (a sensor's wobble, the arm carrying
+the object) before it counts as changing with no change of width. The example data's pads move
+0.056 of it (their ±3 % wobble); its compliant objects (`--pressure compliant`) 0.21 to 0.26."""
+MIN_HOLD_SAMPLES = 5
+
+
+def held_creep(times: np.ndarray, signal: np.ndarray, reference: Reference, lag_s: float) -> float:
+    """The largest change of ``signal`` (running median of 5, so one noisy sample does not count)
+    over any contact's hold at ``lag_s``; 0 where no hold has MIN_HOLD_SAMPLES samples."""
+    creep = 0.0
+    for segment in contact_segments(times, signal):
+        width = reference.width_at(times[segment] - lag_s)
+        held = segment[width <= width.min() + HOLD_WIDTH_M]
+        if len(held) < MIN_HOLD_SAMPLES:
+            continue
+        values = signal[held]
+        windows = np.lib.stride_tricks.sliding_window_view(values, 5)
+        creep = max(creep, float(np.ptp(np.median(windows, axis=1))))
+    return creep
 
 
 def _isotonic_search(
