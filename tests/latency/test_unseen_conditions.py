@@ -6,11 +6,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from feltcli.latency.estimate import NORMALISED, STARTS_IN_CONTACT
+from feltcli.latency.estimate import (
+    NORMALISED,
+    STARTS_IN_CONTACT,
+    Reference,
+    held_creep,
+    normalised_pad,
+    tactile_latency,
+)
 from feltcli.latency.report import LatencyReport
 from feltcli.latency.run import measure_latencies
+from feltcli.latency.search import LagWindow
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from helpers.latency_recordings import forget_latencies
 
@@ -99,3 +108,65 @@ def test_hysteresis_over_more_takes_still_holds_the_truth(tmp_path: Path) -> Non
     the estimator cannot yet tell hysteresis from latency (docs/latency.md)."""
     report = _measured(tmp_path / "raw", n_episodes=8, seed=11, pressure="hysteresis")
     _holds_or_says_why(report, "tactile")
+
+
+# ----------------------------------------------------------------------------------------------------
+# The same checks on arrays built from formulas.
+
+
+def _width(t: np.ndarray) -> np.ndarray:
+    """Open 0.08 m, closes to 0.03 m between 1 and 2 s, holds, opens between 3 and 4 s."""
+    return 0.08 - 0.05 * (np.clip(t - 1.0, 0.0, 1.0) - np.clip(t - 3.0, 0.0, 1.0))
+
+
+def _reference() -> Reference:
+    t = np.arange(0.0, 5.0, 1 / 60)
+    return Reference(t, _width(t), np.zeros((len(t), 3)), np.zeros((len(t), 3)))
+
+
+def _pads(latency_s: float, creep: float = 0.0, normalise: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """A pad's sample times and values: pressure in proportion to how far the fingers close past
+    0.045 m, growing by ``creep`` of itself over the hold (2–3 s) where asked, each contact frame
+    divided by its peak where asked."""
+    t = np.arange(0.0, 5.0, 1 / 23) + latency_s
+    physical = t - latency_s
+    squeeze = np.clip((0.045 - _width(physical)) / 0.015, 0.0, 1.0)
+    squeeze = squeeze * (1.0 + creep * np.clip(physical - 2.0, 0.0, 1.0))
+    values = np.zeros((len(t), 12, 32), dtype=np.float32)
+    values[:, 3:9, 10:20] = 0.5 * squeeze[:, None, None]
+    values += np.random.default_rng(1).uniform(0, 0.002, values.shape).astype(np.float32)
+    if normalise:
+        peaks = values.reshape(len(t), -1).max(axis=1)
+        touching = peaks > 0.05
+        values[touching] /= peaks[touching, None, None]
+    return t, values
+
+
+def test_normalised_pad_tells_scaled_frames_from_a_pressure_that_saturates() -> None:
+    _, plain = _pads(0.047)
+    _, scaled = _pads(0.047, normalise=True)
+    assert not normalised_pad(plain) and normalised_pad(scaled)
+    saturated = np.minimum(plain * 3.0, 1.0)  # the hold's cells clipped at 1.0, the ramps' below it
+    assert not normalised_pad(saturated)
+    t, _ = _pads(0.047)
+    fit = tactile_latency(t, scaled, t, plain, _reference(), LagWindow(0.02))
+    assert fit.status == "undetermined" and fit.reason == NORMALISED
+
+
+def test_held_creep_measures_a_pressure_that_moves_while_the_width_holds() -> None:
+    reference = _reference()
+    t, plain = _pads(0.047)
+    _, creeping = _pads(0.047, creep=0.4)
+    flat = plain.reshape(len(t), -1).sum(axis=1)
+    rising = creeping.reshape(len(t), -1).sum(axis=1)
+    assert held_creep(t, flat / flat.max(), reference, 0.047) < 0.01
+    # the hold is physical 2–3 s (the width at its narrowest): a running median of 5 over a rising
+    # sequence is its middle sample, so the change is from the hold's 3rd sample to its 3rd-last
+    signal = rising / rising.max()
+    hold = signal[(t - 0.047 >= 2.0) & (t - 0.047 <= 3.0)]
+    assert held_creep(t, signal, reference, 0.047) == pytest.approx(hold[-3] - hold[2], abs=1e-6)
+    assert hold[-3] - hold[2] > 0.2  # most of the 0.4 / 1.4 that the pressure grows by
+    assert tactile_latency(t, plain, t, plain, reference, LagWindow(0.02)).status == "ok"
+    # (on these straight-line ramps a creeping pressure already makes the fit flat; the generator's
+    # compliant objects, above, are where the hold check is what refuses them)
+    assert tactile_latency(t, creeping, t, creeping, reference, LagWindow(0.02)).status == "undetermined"
