@@ -40,6 +40,9 @@ MAX_TACTILE_GAP_S = 0.100
 MAX_ROBOT_GAP_S = 0.100
 """Robot pose and gripper width are interpolated only between samples at most this far apart: the
 paper's 100 ms tactile rule applied to the robot log; a frame inside a wider hole rejects its episode."""
+MAX_CAMERA_MISS_SHARE = 0.05
+"""camera1..: an episode is rejected when, for more than this share of camera0's frames, the camera
+has no frame within half a frame period (dropped frames, or a clock that is wrong)."""
 OUTPUT_SIZE = 224
 """Stored frame side (paper supplement, "Timestamp Alignment": centre-cropped and resized to 224×224)."""
 ARUCO_DICT = "DICT_4X4_50"

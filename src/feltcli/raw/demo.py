@@ -28,6 +28,7 @@ import numpy as np
 from feltcli.base.defaults import QR_LATENCY_S, RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
 from feltcli.base.errors import ConfigError, FeltError
 from feltcli.base.times import utc_text
+from feltcli.raw.demo_cameras import further_cameras
 from feltcli.raw.demo_clocks import host_clock, with_qr_clock
 from feltcli.raw.demo_config import EPISODE_NAME, TRUTH_HZ, DemoConfig, check_config
 from feltcli.raw.demo_frame_code import with_frame_codes
@@ -198,7 +199,10 @@ def generate_raw_dataset(out_dir: Path, config: DemoConfig = DemoConfig(), *, ov
         for i in range(config.n_episodes):
             name = f"episode_{i:0{digits}d}"
             shared = bag if i in config.shared_tactile_episodes else None
-            _write_episode(partial / name, sample_episode(config, i), config, encoder, shared)
+            episode = sample_episode(config, i)
+            _write_episode(partial / name, episode, config, encoder, shared)
+            for camera in further_cameras(config, i, episode):  # a bimanual take's camera1..
+                _write_episode(partial / name / camera.folder_name, camera.episode, camera.config, encoder)
             names.append(name)
             if progress is not None:
                 progress(i + 1, config.n_episodes)

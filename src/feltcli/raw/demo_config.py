@@ -61,6 +61,12 @@ class DemoConfig:
     creation_time_at: str = "first_frame"  # timecode: creation_time of the "first_frame" or "last_frame"
     host_clock_base_s: float = HOST_CLOCK_BASE_S  # episode i starts near this + 1000 i (host clock)
     frame_code: bool = False  # draw each frame's index into it (raw.demo_frame_code: tests read it)
+    # Bimanual takes (raw.demo_cameras): camera1.. in camera{i}/, each with its own gripper's pads and
+    # robot log, timed by its own clock.
+    cameras: int = 1  # wrist cameras per take (1..4)
+    extra_camera_clock: str = "timecode"  # camera1..'s clock: timestamps | meta | timecode
+    extra_camera_clock_offset_s: float = -1.25  # timecode: camera1..'s clock is this far behind the host
+    extra_camera_phase: float = 0.3  # camera1..'s frames lie this share of a frame period after camera0's
 
     @property
     def right_pad_latency_s(self) -> float:
@@ -112,6 +118,13 @@ def check_config(config: DemoConfig) -> str:
         raise ConfigError(f"qr_text must be 'epoch' or 'iso', got {config.qr_text!r}")
     if config.shared_tactile_episodes and config.tactile_format != "json":
         raise ConfigError("a session's shared tactile bag is a tactile.json: use tactile_format 'json'")
+    if not 1 <= config.cameras <= 4:
+        raise ConfigError(f"cameras must be 1..4, got {config.cameras}")
+    if config.extra_camera_clock not in ("timestamps", "meta", "timecode"):
+        raise ConfigError("extra_camera_clock must be timestamps, meta or timecode, "
+                          f"got {config.extra_camera_clock!r}")
+    if not 0.0 <= config.extra_camera_phase < 1.0:
+        raise ConfigError(f"extra_camera_phase must be in [0, 1), got {config.extra_camera_phase}")
     encoders = {"h264": ("libx264", "h264"), "hevc": ("libx265", "hevc")}
     if config.codec not in encoders:
         raise ConfigError(f"codec must be 'h264' or 'hevc', got {config.codec!r}")

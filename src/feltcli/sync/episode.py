@@ -12,6 +12,7 @@ worker processes (:mod:`feltcli.sync.workers`) are the two sinks.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import math
@@ -31,6 +32,7 @@ from feltcli.base.defaults import (
     FRAME_CLOCKS,
     IMAGE_CODEC,
     INPAINT_METHOD,
+    MAX_CAMERA_MISS_SHARE,
     MAX_ROBOT_GAP_S,
     MAX_TACTILE_GAP_S,
     OUTPUT_SIZE,
@@ -41,6 +43,7 @@ from feltcli.base.defaults import (
     TACTILE_LATENCY_S,
 )
 from feltcli.base.errors import ConfigError, FeltError, InputError, StoreError
+from feltcli.base.settings import reject_unknown
 from feltcli.frames.cleanup import (
     INPAINT_METHODS,
     TAG_ENLARGE,
@@ -52,6 +55,7 @@ from feltcli.frames.cleanup import (
     detection_factor,
 )
 from feltcli.frames.video import DecodedFrame, FrameReader, VideoInfo, probe_video
+from feltcli.raw.cameras import further_cameras
 from feltcli.raw.episode import (
     EpisodeMeta,
     RawEpisode,
@@ -65,12 +69,20 @@ from feltcli.raw.episode import (
 from feltcli.raw.session import SharedStreams
 from feltcli.store.chunk_writer import EncodedRows, encode_row
 from feltcli.store.compressors import IMAGE_CODECS, make_compressor
-from feltcli.sync.frame_clock import ClockOptions, FrameClock, read_frame_clock
+from feltcli.sync.frame_clock import ClockOptions, FrameClock, applied_latencies, read_frame_clock
+from feltcli.sync.further_cameras import (
+    CameraInputs,
+    CameraRows,
+    align_camera,
+    check_camera_frames,
+    read_camera,
+)
 from feltcli.sync.timeline import (
     Alignment,
     EpisodeRejected,
     RobotState,
     align_frames,
+    common_span,
     resample_robot,
 )
 
@@ -121,6 +133,11 @@ class SyncSettings:
     qr_latency_s: float = QR_LATENCY_S
     qr_search_s: float = QR_SEARCH_S
     keep_lead_in: bool = False  # QR clock: store the lead-in (QR frames, black stretch) too
+    # Several cameras (docs/raw-format.md, "Several cameras"): the share of camera0's frames a further
+    # camera may miss, and per-camera overrides {"camera1": {"clock": "timecode", ...}} of the
+    # latencies and clock settings above (CAMERA_SETTINGS); a camera folder's meta.json still wins.
+    max_camera_miss_share: float = MAX_CAMERA_MISS_SHARE
+    cameras: dict | None = None
 
     def validate(self) -> SyncSettings:
         kinds = {
@@ -129,6 +146,7 @@ class SyncSettings:
             "bool": (bool,),
             "str": (str,),
             "str | None": (str, type(None)),
+            "dict | None": (dict, type(None)),
         }
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
@@ -167,6 +185,7 @@ class SyncSettings:
                 hint=f"choose one of {', '.join(INPAINT_METHODS)}",
             )
         self._validate_clock()
+        self._validate_cameras()
         if self.mask is not None and not Path(self.mask).is_file():
             raise InputError("mask file does not exist", path=self.mask)
         return self
@@ -183,6 +202,27 @@ class SyncSettings:
             raise ConfigError(f"--qr-latency must be a finite number of seconds >= 0, got {latency}")
         if not self.qr_search_s > 0:
             raise ConfigError(f"--qr-search must be > 0 s, got {self.qr_search_s}")
+
+    def _validate_cameras(self) -> None:
+        if not 0.0 <= self.max_camera_miss_share < 1.0:
+            share = self.max_camera_miss_share
+            raise ConfigError(f"the camera miss share must be in [0, 1), got {share}")
+        for name, overrides in (self.cameras or {}).items():
+            if name not in CAMERA_NAMES:
+                raise ConfigError(
+                    f"cameras: unknown camera {name!r}",
+                    hint=f"per-camera settings are for {', '.join(CAMERA_NAMES)}; camera0's are the "
+                    "top-level ones",
+                )
+            if not isinstance(overrides, dict):
+                raise ConfigError(f"cameras: {name} must map settings to values, got {overrides!r}")
+            reject_unknown(overrides, set(CAMERA_SETTINGS), what=f"{name} settings", error=ConfigError)
+            self.for_camera(int(name.removeprefix("camera"))).validate()
+
+    def for_camera(self, index: int) -> SyncSettings:
+        """The settings camera ``index`` is synced with: these, with its ``cameras`` overrides."""
+        overrides = (self.cameras or {}).get(f"camera{index}", {})
+        return dataclasses.replace(self, cameras=None, **overrides)
 
     def to_dict(self) -> dict[str, Any]:
         """The settings as stored. The settings newer than felt 0.1 (the handheld clocks, the robot
@@ -210,7 +250,20 @@ _STORED_WHEN_CHANGED = (
     "qr_search_s",
     "max_robot_gap_s",
     "keep_lead_in",
+    "max_camera_miss_share",
+    "cameras",
 )
+CAMERA_NAMES = ("camera1", "camera2", "camera3")
+"""The cameras ``SyncSettings.cameras`` may set (camera0's settings are the top-level ones)."""
+CAMERA_SETTINGS = (
+    "rgb_latency_s",
+    "tactile_latency_s",
+    "robot_latency_s",
+    "clock",
+    "camera_clock_offset_s",
+    "qr_latency_s",
+)
+"""The settings a camera may set for itself (``--config``'s ``cameras``, or its folder's meta.json)."""
 _DEFAULTS_OF_NEWER_SETTINGS = {name: getattr(SyncSettings, name) for name in _STORED_WHEN_CHANGED}
 
 
@@ -236,13 +289,19 @@ class EpisodeReport:
     shared_streams: list[str] = field(default_factory=list)  # "tactile" / "robot" read from the session's
     lead_in_frames: int = 0  # QR clock: frames before the demonstration, not stored
     camera_clock_offset_s: float | None = None  # QR clock over a timecode: QR host time − camera clock
+    cameras: list[dict[str, Any]] = field(default_factory=list)  # camera1..: clock, latencies, gaps
 
     @property
     def fps(self) -> float | None:
         return self.frames_kept / self.seconds if self.seconds > 0 and self.frames_kept else None
 
     def to_dict(self) -> dict[str, Any]:
-        return {**dataclasses.asdict(self), "fps": self.fps}
+        """The report as JSON; ``cameras`` only for an episode with several (a single-camera
+        report holds the keys it always did)."""
+        values = {**dataclasses.asdict(self), "fps": self.fps}
+        if not values["cameras"]:
+            del values["cameras"]
+        return values
 
     def provenance(self) -> dict[str, Any]:
         """The entry of the store's ``sync_episodes``: :meth:`to_dict` without the QR lead-in and the
@@ -273,6 +332,7 @@ class PreparedEpisode:
     cleaner: FrameCleaner
     tag_search: TagSearch | None  # where tags are detected (None: no inpainting)
     report: EpisodeReport
+    cameras: list[PreparedCamera] = field(default_factory=list)  # camera1.. of a bimanual take
 
 
 def prepare_episode(
@@ -286,8 +346,10 @@ def prepare_episode(
     inputs = read_episode(raw, settings, shared)
     meta, video, clock = inputs.meta, inputs.video, inputs.clock
     latencies, streams = inputs.latencies, inputs.streams
-    alignment, state = _align(raw, clock, streams, latencies, settings)
+    cameras = [read_camera(c, i, settings.for_camera(i)) for i, c in enumerate(further_cameras(raw), 1)]
+    alignment, state, rows = _align(raw, clock, streams, latencies, settings, cameras)
     cleaner, tag_search = _frame_cleaner(raw, meta, video, settings)
+    prepared_cameras = [_prepared_camera(camera_rows, settings) for camera_rows in rows]
     report = EpisodeReport(
         name=raw.name,
         status="kept",
@@ -301,18 +363,50 @@ def prepare_episode(
         shared_streams=streams.shared,
         lead_in_frames=clock.lead_in_frames,
         camera_clock_offset_s=clock.camera_clock_offset_s,
+        cameras=[camera_rows.report() for camera_rows in rows],
     )
+    lowdim = _lowdim_rows(state, alignment)
+    for camera_rows in rows:
+        lowdim.update(_robot_rows(camera_rows.state, alignment.n_frames, camera_rows.camera.index))
     return PreparedEpisode(
         raw=raw,
         video=video,
         alignment=alignment,
         left_values=streams.tactile.left.values,
         right_values=streams.tactile.right.values,
-        lowdim=_lowdim_rows(state, alignment),
+        lowdim=lowdim,
         cleaner=cleaner,
         tag_search=tag_search,
         report=report,
+        cameras=prepared_cameras,
     )
+
+
+@dataclass
+class PreparedCamera:
+    """A further camera of an aligned episode: its rows, and what cleans its frames."""
+
+    rows: CameraRows
+    cleaner: FrameCleaner
+    tag_search: TagSearch | None
+
+    @property
+    def name(self) -> str:
+        return self.rows.camera.name
+
+    def tactile(self, lo: int, hi: int) -> np.ndarray | None:
+        """Rows ``lo:hi`` of the camera's tactile key (left | right), ``None`` for a gripper without pads."""
+        pads, rows = self.rows.camera.tactile, self.rows
+        if pads is None or rows.left_index is None or rows.right_index is None:
+            return None
+        left, right = pads.left.values[rows.left_index[lo:hi]], pads.right.values[rows.right_index[lo:hi]]
+        return np.concatenate([left, right], axis=2).astype(np.float32, copy=False)
+
+
+def _prepared_camera(rows: CameraRows, settings: SyncSettings) -> PreparedCamera:
+    camera = rows.camera
+    cleaner, tag_search = _frame_cleaner(camera.raw, camera.meta, camera.video, settings)
+    return PreparedCamera(rows, cleaner, tag_search)
 
 
 @dataclass(frozen=True)
@@ -416,10 +510,11 @@ def _align(
     streams: EpisodeStreams,
     latencies: dict[str, float],
     settings: SyncSettings,
-) -> tuple[Alignment, RobotState]:
-    """The frames matched to the tactile samples and the robot state resampled at the frame times;
-    a rejection names the file its stream came from, and a video clock that misses every stream
-    says so."""
+    cameras: list[CameraInputs] | None = None,
+) -> tuple[Alignment, RobotState, list[CameraRows]]:
+    """The frames matched to the tactile samples and the robot state resampled at the frame times,
+    and each further camera on those rows (:mod:`feltcli.sync.further_cameras`); a rejection names
+    the file its stream came from, and a video clock that misses every stream says so."""
     tactile, robot = streams.tactile, streams.robot
     if clock.gives_capture_times:
         _check_clock_meets_streams(clock, streams, latencies)
@@ -429,7 +524,12 @@ def _align(
         "tactile right pad": streams.tactile_file,
         "robot log": streams.robot_file,
     }
+    cameras = cameras or []
+    for camera in cameras:
+        files.update(camera.files())
     try:
+        shares = _camera_miss_shares(clock, streams, latencies, settings, cameras)
+        also_cover = {name: t for camera in cameras for name, t in camera.streams_s().items()}
         alignment = align_frames(
             clock.times,
             tactile.left.times,
@@ -441,6 +541,7 @@ def _align(
             max_tactile_gap_s=settings.max_tactile_gap_s,
             max_robot_gap_s=settings.max_robot_gap_s,
             first_frame=clock.lead_in_frames,
+            also_cover=also_cover or None,
         )
         state = resample_robot(
             robot.times - latencies["robot"],
@@ -453,7 +554,53 @@ def _align(
         raise EpisodeRejected(
             exc.problem, stream=exc.stream, path=files.get(exc.stream or "", raw.folder), hint=exc.hint
         ) from exc
-    return alignment, state
+    zero = float(clock.times[0]) - latencies["rgb"]
+    rows = [
+        align_camera(
+            camera,
+            alignment.frame_times,
+            missed_share=share,
+            max_tactile_gap_s=settings.max_tactile_gap_s,
+            max_robot_gap_s=settings.max_robot_gap_s,
+            first_frame_s=zero,
+            first_index=alignment.frame_start,
+        )
+        for camera, share in zip(cameras, shares, strict=True)
+    ]
+    return alignment, state, rows
+
+
+def _camera_miss_shares(
+    clock: FrameClock,
+    streams: EpisodeStreams,
+    latencies: dict[str, float],
+    settings: SyncSettings,
+    cameras: list[CameraInputs],
+) -> list[float]:
+    """Each further camera's share of camera0's frames it has no frame for (within half a frame
+    period), over the frames in the span every pad and robot log covers; a camera over
+    ``max_camera_miss_share`` rejects the episode
+    (:func:`~feltcli.sync.further_cameras.check_camera_frames`)."""
+    if not cameras:
+        return []
+    frames = clock.times[clock.lead_in_frames :] - latencies["rgb"]
+    pads, lag = streams.tactile, latencies["tactile"]
+    covering = {
+        "tactile left pad": pads.left.times - lag,
+        "tactile right pad": pads.right.times - lag,
+        "robot log": streams.robot.times - latencies["robot"],
+    }
+    for camera in cameras:
+        covering.update(camera.streams_s(frames=False))
+    lo, hi = common_span(covering)
+    timeline = frames[(frames >= lo) & (frames <= hi)]
+    zero = float(clock.times[0]) - latencies["rgb"]
+    return [
+        check_camera_frames(
+            timeline, camera, max_miss_share=settings.max_camera_miss_share, first_frame_s=zero
+        )
+        for camera in cameras
+    ]
 
 
 def _check_clock_meets_streams(
@@ -487,31 +634,35 @@ def _utc(epoch_s: float) -> str:
 
 
 def _latencies(meta: EpisodeMeta, settings: SyncSettings, *, capture_times: bool = False) -> dict[str, float]:
-    """The episode's latencies: its ``meta.json``'s where it gives them, else the run's settings.
-
-    A frame clock of capture times (timecode, QR) has no RGB streaming latency to remove: 0 unless
-    ``meta.json`` sets ``rgb_latency_s``.
-    """
-    rgb_default = 0.0 if capture_times else settings.rgb_latency_s
-    return {
-        "rgb": rgb_default if meta.rgb_latency_s is None else meta.rgb_latency_s,
-        "tactile": settings.tactile_latency_s if meta.tactile_latency_s is None else meta.tactile_latency_s,
-        "robot": settings.robot_latency_s if meta.robot_latency_s is None else meta.robot_latency_s,
-    }
+    """The episode's latencies: its ``meta.json``'s where it gives them, else the run's settings
+    (:func:`~feltcli.sync.frame_clock.applied_latencies`)."""
+    return applied_latencies(
+        meta,
+        settings.rgb_latency_s,
+        settings.tactile_latency_s,
+        settings.robot_latency_s,
+        capture_times=capture_times,
+    )
 
 
 def _lowdim_rows(state: RobotState, alignment: Alignment) -> dict[str, np.ndarray]:
     """The episode's robot and time keys, one row per kept frame."""
-    n = alignment.n_frames
+    return {
+        **_robot_rows(state, alignment.n_frames, 0),
+        "timestamp": alignment.frame_times.astype(np.float64),
+    }
+
+
+def _robot_rows(state: RobotState, n: int, robot: int) -> dict[str, np.ndarray]:
+    """UMI's keys of robot ``robot`` (the gripper camera ``robot`` films), one row per kept frame."""
     pose = np.concatenate([state.eef_pos, state.eef_rot_axis_angle], axis=1).astype(np.float32)
     return {
-        "robot0_eef_pos": state.eef_pos.astype(np.float32),
-        "robot0_eef_rot_axis_angle": state.eef_rot_axis_angle.astype(np.float32),
-        "robot0_gripper_width": state.gripper_width.astype(np.float32).reshape(n, 1),
+        f"robot{robot}_eef_pos": state.eef_pos.astype(np.float32),
+        f"robot{robot}_eef_rot_axis_angle": state.eef_rot_axis_angle.astype(np.float32),
+        f"robot{robot}_gripper_width": state.gripper_width.astype(np.float32).reshape(n, 1),
         # As UMI: the episode's first / last pose, repeated over its rows.
-        "robot0_demo_start_pose": np.repeat(pose[:1], n, axis=0),
-        "robot0_demo_end_pose": np.repeat(pose[-1:], n, axis=0),
-        "timestamp": alignment.frame_times.astype(np.float64),
+        f"robot{robot}_demo_start_pose": np.repeat(pose[:1], n, axis=0),
+        f"robot{robot}_demo_end_pose": np.repeat(pose[-1:], n, axis=0),
     }
 
 
@@ -550,7 +701,8 @@ def episode_blocks(
     decode_threads: int = 0,
     image_codec: str | None = None,
 ) -> Iterator[dict[str, Any]]:
-    """Decode and clean the kept frames; yield blocks with every output key (``OUTPUT_KEYS``).
+    """Decode and clean the kept frames; yield blocks with every output key (``OUTPUT_KEYS``, and
+    ``camera{i}_rgb``, ``camera{i}_tactile``, ``robot{i}_*`` of each further camera).
 
     The crop + resize, tag detection and inpainting run in ``decode_threads`` worker threads
     beside the decoder (one thread when 0); each thread has its own cleaner. With an
@@ -559,56 +711,112 @@ def episode_blocks(
     a third of the bytes, and the writer only stores chunk files (so an episode's last block is
     not encoded after its last frame, while the next episode waits; 1080p bench, 6 alternating
     rounds: ratio median 0.489 → 0.529). Updates ``episode.report`` (tags inpainted, seconds) as it goes.
-    Memory: one block.
+    Memory: one block (and each further camera's decoder a frame or so ahead).
     """
     al = episode.alignment
     size = episode.cleaner.size
     report = episode.report
     started = time.perf_counter() - report.seconds
-    local = threading.local()
     compressor = None if image_codec is None else make_compressor(image_codec)
-
-    def clean(frame: DecodedFrame) -> tuple[np.ndarray, int, bytes | None]:
-        cleaner = getattr(local, "cleaner", None)
-        if cleaner is None:
-            cleaner = local.cleaner = episode.cleaner.copy()
-        tags = cleaner.clean(frame.image, frame.luma)
-        return frame.image, tags, None if compressor is None else encode_row(compressor, frame.image)
-
-    with FrameReader(
-        episode.video, size=size, luma_search=episode.tag_search, threads=decode_threads
-    ) as reader:
-        cleaned = reader.map_frames(al.frame_start, al.frame_stop, clean, workers=max(1, decode_threads))
+    workers = max(1, decode_threads)
+    with contextlib.ExitStack() as stack:
+        reader = stack.enter_context(
+            FrameReader(episode.video, size=size, luma_search=episode.tag_search, threads=decode_threads)
+        )
+        cleaned = reader.map_frames(
+            al.frame_start, al.frame_stop, _FrameCleaning(episode.cleaner, compressor), workers=workers
+        )
+        further = [
+            _camera_rows(stack, camera, size, compressor, decode_threads) for camera in episode.cameras
+        ]
         for lo in range(0, al.n_frames, block_frames):
             hi = min(lo + block_frames, al.n_frames)
-            images = None if compressor is not None else np.empty((hi - lo, size, size, 3), dtype=np.uint8)
-            chunks: list[bytes] = []
-            for k in range(hi - lo):
-                image, tags, chunk = next(cleaned)
-                report.tags_inpainted += tags
-                report.frames_with_tags += tags > 0
-                if chunk is not None:
-                    chunks.append(chunk)
-                else:
-                    images[k] = image
-            tactile = np.concatenate(
-                [episode.left_values[al.left_index[lo:hi]], episode.right_values[al.right_index[lo:hi]]],
-                axis=2,
-            )
-            rgb = (
-                images
-                if compressor is None
-                else EncodedRows.of(tuple(chunks), compressor, (size, size, 3), np.uint8)
-            )
             block: dict[str, Any] = {
-                "camera0_rgb": rgb,
-                "camera0_tactile": tactile.astype(np.float32, copy=False),
+                "camera0_rgb": _rgb_rows(cleaned, hi - lo, size, compressor, report),
+                "camera0_tactile": np.concatenate(
+                    [episode.left_values[al.left_index[lo:hi]], episode.right_values[al.right_index[lo:hi]]],
+                    axis=2,
+                ).astype(np.float32, copy=False),
             }
             block.update({key: value[lo:hi] for key, value in episode.lowdim.items()})
+            for camera, rows in zip(episode.cameras, further, strict=True):
+                block[f"{camera.name}_rgb"] = _rgb_rows(rows, hi - lo, size, compressor, report)
+                tactile = camera.tactile(lo, hi)
+                if tactile is not None:
+                    block[f"{camera.name}_tactile"] = tactile
             report.seconds = time.perf_counter() - started
             yield block
         cleaned.close()
     report.seconds = time.perf_counter() - started
+
+
+class _FrameCleaning:
+    """Cleans (and with a compressor, encodes) one decoded frame; each thread has its own cleaner."""
+
+    def __init__(self, cleaner: FrameCleaner, compressor: Any):
+        self.cleaner, self.compressor = cleaner, compressor
+        self.local = threading.local()
+
+    def __call__(self, frame: DecodedFrame) -> tuple[np.ndarray, int, bytes | None]:
+        cleaner = getattr(self.local, "cleaner", None)
+        if cleaner is None:
+            cleaner = self.local.cleaner = self.cleaner.copy()
+        tags = cleaner.clean(frame.image, frame.luma)
+        chunk = None if self.compressor is None else encode_row(self.compressor, frame.image)
+        return frame.image, tags, chunk
+
+
+def _rgb_rows(
+    cleaned: Iterator[tuple[np.ndarray, int, bytes | None]],
+    n: int,
+    size: int,
+    compressor: Any,
+    report: EpisodeReport,
+) -> np.ndarray | EncodedRows:
+    """The next ``n`` cleaned frames as one block's RGB rows (counting their tags in ``report``)."""
+    images = None if compressor is not None else np.empty((n, size, size, 3), dtype=np.uint8)
+    chunks: list[bytes] = []
+    for k in range(n):
+        image, tags, chunk = next(cleaned)
+        report.tags_inpainted += tags
+        report.frames_with_tags += tags > 0
+        if chunk is not None:
+            chunks.append(chunk)
+        else:
+            images[k] = image
+    return (
+        images if compressor is None else EncodedRows.of(tuple(chunks), compressor, (size, size, 3), np.uint8)
+    )
+
+
+def _camera_rows(
+    stack: contextlib.ExitStack, camera: PreparedCamera, size: int, compressor: Any, decode_threads: int
+) -> Iterator[tuple[np.ndarray, int, bytes | None]]:
+    """A further camera's cleaned frame for each stored row, in row order: its frames are decoded
+    once, in order, and a frame two rows share is handed out twice (its tags counted once)."""
+    index = camera.rows.frame_index
+    reader = stack.enter_context(
+        FrameReader(
+            camera.rows.camera.video, size=size, luma_search=camera.tag_search, threads=decode_threads
+        )
+    )
+    first, stop = (int(index[0]), int(index[-1]) + 1) if len(index) else (0, 0)
+    cleaned = reader.map_frames(
+        first, stop, _FrameCleaning(camera.cleaner, compressor), workers=max(1, decode_threads)
+    )
+    stack.callback(cleaned.close)
+
+    def rows() -> Iterator[tuple[np.ndarray, int, bytes | None]]:
+        current, frame = first - 1, None
+        for wanted in index:
+            while current < wanted:
+                frame, current = next(cleaned), current + 1
+            assert frame is not None
+            image, tags, chunk = frame
+            yield image, tags, chunk
+            frame = (image, 0, chunk)
+
+    return rows()
 
 
 def rejected_report(raw: RawEpisode, exc: FeltError, seconds: float = 0.0) -> EpisodeReport:

@@ -79,6 +79,23 @@ class ClockOptions:
         )
 
 
+def applied_latencies(
+    meta: EpisodeMeta, rgb_s: float, tactile_s: float, robot_s: float, *, capture_times: bool = False
+) -> dict[str, float]:
+    """The latencies a camera's streams are corrected by: its ``meta.json``'s where it gives them,
+    else the run's (``rgb_s``, ``tactile_s``, ``robot_s``).
+
+    A frame clock of capture times (timecode, QR) has no RGB streaming latency to remove: 0 unless
+    ``meta.json`` sets ``rgb_latency_s``.
+    """
+    rgb_default = 0.0 if capture_times else rgb_s
+    return {
+        "rgb": rgb_default if meta.rgb_latency_s is None else meta.rgb_latency_s,
+        "tactile": tactile_s if meta.tactile_latency_s is None else meta.tactile_latency_s,
+        "robot": robot_s if meta.robot_latency_s is None else meta.robot_latency_s,
+    }
+
+
 def _given(value: float | None, default: float) -> float:
     return default if value is None else value
 

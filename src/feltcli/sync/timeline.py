@@ -153,10 +153,13 @@ def align_frames(
     max_tactile_gap_s: float = MAX_TACTILE_GAP_S,
     max_robot_gap_s: float = MAX_ROBOT_GAP_S,
     first_frame: int = 0,
+    also_cover: Mapping[str, np.ndarray] | None = None,
 ) -> Alignment:
     """Trim the frames to the common span and match each pad's nearest tactile sample to every frame.
 
     Frames before ``first_frame`` (a QR clock's lead-in: not demonstration) are never kept.
+    ``also_cover``: more streams (corrected times, by name) the common span must lie within: the
+    further cameras of a bimanual take, their pads and robot logs.
 
     Rejects the episode (:class:`EpisodeRejected`) when any stream is malformed, the streams do not
     overlap, no frame falls inside the common span, any kept frame is more than
@@ -176,7 +179,9 @@ def align_frames(
     left = corrected_times(left_received_s, tactile_latency_s)
     right = corrected_times(right_received_s, tactile_latency_s)
     robot = corrected_times(robot_received_s, robot_latency_s)
-    lo, hi = common_span({"tactile left pad": left, "tactile right pad": right, "robot log": robot})
+    lo, hi = common_span(
+        {"tactile left pad": left, "tactile right pad": right, "robot log": robot, **(also_cover or {})}
+    )
     start = max(int(np.searchsorted(frames, lo, side="left")), first_frame)
     stop = int(np.searchsorted(frames, hi, side="right"))
     if first_frame and stop <= start:
@@ -193,17 +198,13 @@ def align_frames(
             hint="check the latencies and the video start time",
         )
     kept = frames[start:stop]
-    left_index, left_gap = nearest_samples(left, kept)
-    right_index, right_gap = nearest_samples(right, kept)
-    for pad, gap in (("left", left_gap), ("right", right_gap)):
-        worst = int(np.argmax(gap))
-        if gap[worst] > max_tactile_gap_s:
-            raise EpisodeRejected(
-                f"tactile dropout: frame {start + worst} ({kept[worst] - frames[0]:.3f} s into the video) "
-                f"is {gap[worst] * 1000:.1f} ms from the nearest {pad}-pad sample "
-                f"(limit {max_tactile_gap_s * 1000:g} ms)",
-                stream=f"tactile {pad} pad",
-            )
+    zero = float(frames[0])
+    left_index, left_gap = match_pad(
+        left, kept, max_tactile_gap_s, pad="left", first_frame_s=zero, first_index=start
+    )
+    right_index, right_gap = match_pad(
+        right, kept, max_tactile_gap_s, pad="right", first_frame_s=zero, first_index=start
+    )
     check_robot_holes(robot, kept, max_robot_gap_s, first_frame_s=float(frames[0]), first_index=start)
     return Alignment(
         frame_start=start,
@@ -216,6 +217,32 @@ def align_frames(
         span_s=(lo, hi),
         n_frames_total=len(frames),
     )
+
+
+def match_pad(
+    pad_s: np.ndarray,
+    frames_s: np.ndarray,
+    max_gap_s: float,
+    *,
+    pad: str,
+    first_frame_s: float,
+    first_index: int,
+    camera: str = "",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each frame's nearest sample of one pad (corrected times) and the gap to it; raises
+    :class:`EpisodeRejected` (stream ``"[camera ]tactile <pad> pad"``) when a gap exceeds
+    ``max_gap_s``, naming the frame (numbered from ``first_index``, timed from ``first_frame_s``)."""
+    index, gap = nearest_samples(pad_s, frames_s)
+    worst = int(np.argmax(gap))
+    if gap[worst] > max_gap_s:
+        whose = f"{camera} " if camera else ""
+        raise EpisodeRejected(
+            f"{whose}tactile dropout: frame {first_index + worst} ({frames_s[worst] - first_frame_s:.3f} s "
+            f"into the video) is {gap[worst] * 1000:.1f} ms from the nearest {pad}-pad sample "
+            f"(limit {max_gap_s * 1000:g} ms)",
+            stream=f"{whose}tactile {pad} pad",
+        )
+    return index, gap
 
 
 STAMP_RESOLUTION_S = 1e-6
