@@ -1,0 +1,234 @@
+"""`felt sync` of bimanual takes: camera1 (its own clock, gripper, pads and robot log) on camera0's
+timeline (issue 39).
+
+The example generator writes camera1 timed by a GoPro timecode 1.25 s behind the host, its frames
+0.3 of a period after camera0's, and draws every frame's index into it: each stored frame of both
+cameras is identified by its content, so a camera1 frame one frame off (±16.7 ms) fails where the
+0.3-period phase (5 ms) passes; pads and robot states are compared with the generator's truth.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from feltcli.base.errors import ConfigError
+from feltcli.raw.episode import RawEpisode, read_tactile
+from feltcli.sync.episode import EpisodeReport, PreparedEpisode, SyncSettings, prepare_or_reject
+from helpers.frame_times import FRAME_TIME_TOLERANCE_S, check_frame_times, stored_frame_indices
+from helpers.sync_examples import BIMANUAL_RAW
+
+PHASE_S = BIMANUAL_RAW.extra_camera_phase / BIMANUAL_RAW.fps  # camera1's frames after camera0's
+
+
+@pytest.fixture(scope="module")
+def stored(bimanual_store: Path) -> dict[str, dict[str, np.ndarray]]:
+    """Every episode's rows of every key (read once), and the video frame index each stored frame
+    of each camera shows (``index0``, ``index1``)."""
+    group = zarr.open_group(str(bimanual_store), mode="r")
+    ends = group["meta/episode_ends"][:]
+    starts = np.concatenate([[0], ends[:-1]])
+    data = {key: group[f"data/{key}"][:] for key in group["data"].array_keys()}
+    episodes = {}
+    for name, lo, hi in zip(group.attrs["episode_names"], starts, ends, strict=True):
+        rows = {key: value[lo:hi] for key, value in data.items()}
+        for camera in (0, 1):
+            rows[f"index{camera}"] = stored_frame_indices(
+                rows[f"camera{camera}_rgb"], f"{name} camera{camera}"
+            )
+        episodes[name] = rows
+    return episodes
+
+
+def _camera_folder(raw: Path, name: str, camera: int) -> Path:
+    return raw / name if camera == 0 else raw / name / f"camera{camera}"
+
+
+def test_the_store_has_umis_bimanual_keys(bimanual_store: Path) -> None:
+    group = zarr.open_group(str(bimanual_store), mode="r")
+    per_robot = ("eef_pos", "eef_rot_axis_angle", "gripper_width", "demo_start_pose", "demo_end_pose")
+    want = {f"camera{i}_{k}" for i in (0, 1) for k in ("rgb", "tactile")}
+    want |= {f"robot{i}_{k}" for i in (0, 1) for k in per_robot} | {"timestamp"}
+    assert set(group["data"].array_keys()) == want
+    assert group["data/camera1_rgb"].shape[1:] == (224, 224, 3)
+    assert group["data/camera1_tactile"].shape[1:] == (12, 64)
+    entry = group.attrs["sync_episodes"]["episode_000"]["cameras"][0]
+    assert entry["camera"] == "camera1" and entry["clock"] == "timecode" and entry["missed_share"] == 0.0
+
+
+def test_every_frame_of_both_cameras_is_the_right_one(bimanual_raw: Path, stored: dict) -> None:
+    for name, data in stored.items():
+        truth0 = np.load(bimanual_raw / name / "truth.npz")["rgb_time"]
+        truth1 = np.load(bimanual_raw / name / "camera1" / "truth.npz")["rgb_time"]
+        index0 = check_frame_times(data["timestamp"], data["camera0_rgb"], truth0, what=name)
+        index1 = data["index1"]
+        assert len(index1) == len(index0) >= 0.85 * len(truth0)
+        # camera1's stored frame is the one captured 0.3 of a period after camera0's (a frame off: ±16.7 ms)
+        after = truth1[index1] - truth0[index0]
+        assert np.abs(after - PHASE_S).max() < FRAME_TIME_TOLERANCE_S, name
+
+
+def test_sync_times_each_camera1_frame_within_1_ms_of_its_capture(bimanual_raw: Path, stored: dict) -> None:
+    for name, data in stored.items():
+        prepared = prepare_or_reject(RawEpisode(name, bimanual_raw / name), SyncSettings())
+        assert isinstance(prepared, PreparedEpisode)
+        rows = prepared.cameras[0].rows
+        np.testing.assert_array_equal(rows.frame_index, data["index1"])  # the frames it planned are stored
+        camera = rows.camera
+        synced = camera.clock.times[rows.frame_index] - camera.latencies["rgb"]
+        truth1 = np.load(bimanual_raw / name / "camera1" / "truth.npz")["rgb_time"]
+        assert np.abs(synced - truth1[data["index1"]]).max() < FRAME_TIME_TOLERANCE_S, name
+
+
+def test_a_camera1_clock_one_frame_off_picks_other_frames_than_those_checked(
+    bimanual_raw: Path, stored: dict, tmp_path: Path
+) -> None:
+    folder = tmp_path / "episode_000"
+    shutil.copytree(bimanual_raw / "episode_000", folder)
+    meta = json.loads((folder / "camera1" / "meta.json").read_text())
+    meta["camera_clock_offset_s"] += 1 / BIMANUAL_RAW.fps
+    (folder / "camera1" / "meta.json").write_text(json.dumps(meta))
+    prepared = prepare_or_reject(RawEpisode(folder.name, folder), SyncSettings())
+    assert isinstance(prepared, PreparedEpisode)  # a whole frame off: no gap betrays it, the content does
+    data = stored["episode_000"]
+    both, new_rows, old_rows = np.intersect1d(
+        prepared.alignment.frame_times, data["timestamp"], return_indices=True
+    )
+    assert len(both) > 100
+    np.testing.assert_array_equal(
+        prepared.cameras[0].rows.frame_index[new_rows], data["index1"][old_rows] - 1
+    )
+
+
+def _nearest_unambiguous(sample_s: np.ndarray, query_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the nearest sample to each query, and whether it is nearest by more than 1 ms
+    (camera0's received frame times carry ~0.3 ms of jitter)."""
+    after = np.searchsorted(sample_s, query_s).clip(1, len(sample_s) - 1)
+    d_before, d_after = query_s - sample_s[after - 1], sample_s[after] - query_s
+    index = np.where(d_before <= d_after, after - 1, after)
+    return index, np.abs(d_before - d_after) > 1e-3
+
+
+@pytest.mark.parametrize("camera", [0, 1])
+def test_each_grippers_pads_and_robot_state_are_its_own(
+    bimanual_raw: Path, stored: dict, camera: int
+) -> None:
+    for name, data in stored.items():
+        folder = _camera_folder(bimanual_raw, name, camera)
+        truth = np.load(folder / "truth.npz")
+        row_s = np.load(bimanual_raw / name / "truth.npz")["rgb_time"][data["index0"]]  # each row's true time
+        pads = read_tactile(folder / "tactile.json")
+        tactile = data[f"camera{camera}_tactile"]
+        for side, cells, stream in (("left", slice(0, 32), pads.left), ("right", slice(32, 64), pads.right)):
+            index, sure = _nearest_unambiguous(truth[f"{side}_time"], row_s)
+            assert sure.mean() > 0.9
+            np.testing.assert_array_equal(tactile[sure][:, :, cells], stream.values[index[sure]])
+        pos = np.stack([np.interp(row_s, truth["time"], truth["eef_pos"][:, k]) for k in range(3)], axis=1)
+        assert np.abs(data[f"robot{camera}_eef_pos"] - pos).max() < 1e-3, name
+        width = np.interp(row_s, truth["time"], truth["gripper_width"])
+        assert np.abs(data[f"robot{camera}_gripper_width"][:, 0] - width).max() < 1e-3, name
+        assert np.abs(data["robot0_eef_pos"] - data["robot1_eef_pos"]).max() > 5e-3  # two grippers' logs
+
+
+@pytest.fixture
+def take(bimanual_raw: Path, tmp_path: Path) -> Path:
+    """A copy of the first bimanual take to change."""
+    folder = tmp_path / "raw" / "episode_000"
+    shutil.copytree(bimanual_raw / "episode_000", folder)
+    return folder
+
+
+def _prepare(folder: Path, settings: SyncSettings = SyncSettings()) -> PreparedEpisode | EpisodeReport:
+    return prepare_or_reject(RawEpisode(folder.name, folder), settings)
+
+
+def _set_meta(folder: Path, **changes: object) -> dict:
+    meta = json.loads((folder / "meta.json").read_text())
+    meta.update(changes)
+    meta = {k: v for k, v in meta.items() if v is not None}
+    (folder / "meta.json").write_text(json.dumps(meta))
+    return meta
+
+
+def test_a_camera_whose_clock_is_a_second_off_is_rejected_by_name(take: Path) -> None:
+    offset = json.loads((take / "camera1" / "meta.json").read_text())["camera_clock_offset_s"]
+    assert isinstance(_prepare(take), PreparedEpisode)
+    _set_meta(take / "camera1", camera_clock_offset_s=offset + 1.0)
+    report = _prepare(take)
+    assert isinstance(report, EpisodeReport) and report.status == "rejected"
+    assert "camera1/rgb.mp4" in report.reason and "camera1: " in report.reason
+    assert "dropped frames or a wrong clock" in report.reason
+
+
+def _timestamps_clock(take: Path, hole_s: float) -> None:
+    """camera1 timed by the host's receive times instead (rgb_timestamps.npy, read before the
+    timecode), with ``hole_s`` of frames lost from its middle on: the frames after the hole are
+    stamped as late as they arrived."""
+    truth = np.load(take / "camera1" / "truth.npz")["rgb_time"]
+    stamps = truth + SyncSettings().rgb_latency_s
+    stamps[len(stamps) // 2 :] += hole_s
+    np.save(take / "camera1" / "rgb_timestamps.npy", stamps)
+
+
+def test_a_camera_that_dropped_frames_is_rejected_by_name(take: Path) -> None:
+    _timestamps_clock(take, hole_s=0.0)
+    prepared = _prepare(take)
+    assert isinstance(prepared, PreparedEpisode) and prepared.report.cameras[0]["clock"] == "timestamps"
+    _timestamps_clock(take, hole_s=0.3)
+    report = _prepare(take)
+    assert isinstance(report, EpisodeReport) and report.status == "rejected"
+    assert "camera1/rgb_timestamps.npy" in report.reason and "camera1: " in report.reason
+    # the same hole within the stated share is kept
+    assert isinstance(_prepare(take, SyncSettings(max_camera_miss_share=0.5)), PreparedEpisode)
+
+
+def test_camera1s_clock_offset_from_the_config_when_its_meta_json_has_none(take: Path) -> None:
+    offset = json.loads((take / "camera1" / "meta.json").read_text())["camera_clock_offset_s"]
+    _set_meta(take / "camera1", camera_clock_offset_s=None)
+    assert isinstance(_prepare(take), EpisodeReport)  # 1.25 s off: half the take has no camera1 frame
+    settings = SyncSettings(cameras={"camera1": {"camera_clock_offset_s": offset}})
+    prepared = _prepare(take, settings)
+    assert isinstance(prepared, PreparedEpisode), prepared
+    assert settings.to_dict()["cameras"] == {"camera1": {"camera_clock_offset_s": offset}}
+    assert (
+        "cameras" not in SyncSettings().to_dict() and "max_camera_miss_share" not in SyncSettings().to_dict()
+    )
+
+
+@pytest.mark.parametrize(
+    "cameras, problem",
+    [
+        ({"camera0": {}}, "unknown camera"),
+        ({"camera1": {"size": 64}}, "size"),
+        ({"camera1": {"clock": "x"}}, "clock"),
+    ],
+)
+def test_per_camera_settings_are_checked(cameras: dict, problem: str) -> None:
+    with pytest.raises(ConfigError, match=problem):
+        SyncSettings(cameras=cameras).validate()
+
+
+def test_a_gripper_without_pads_stores_no_tactile_key(take: Path) -> None:
+    (take / "camera1" / "tactile.json").unlink()
+    prepared = _prepare(take)
+    assert isinstance(prepared, PreparedEpisode)
+    assert (
+        prepared.cameras[0].tactile(0, 4) is None and prepared.report.cameras[0]["max_tactile_gap_ms"] is None
+    )
+    assert "robot1_eef_pos" in prepared.lowdim
+
+
+def test_camera1s_tactile_dropout_names_its_file(take: Path) -> None:
+    doc = json.loads((take / "camera1" / "tactile.json").read_text())
+    topic = doc["topic:/tactile_input_left"]
+    keep = [i for i in range(len(topic["times"])) if not 20 <= i < 30]  # ~0.43 s without the left pad
+    doc["topic:/tactile_input_left"] = {k: [topic[k][i] for i in keep] for k in ("times", "values")}
+    (take / "camera1" / "tactile.json").write_text(json.dumps(doc))
+    report = _prepare(take)
+    assert isinstance(report, EpisodeReport)
+    assert "camera1/tactile.json" in report.reason and "camera1 tactile dropout" in report.reason
