@@ -5,6 +5,7 @@
     python examples/make_demo_raw.py rig/raw --rgb-latency 0.262 --tactile-latency 0.047
     python examples/make_demo_raw.py titw/raw --clock qr --qr-seconds 1 --black-seconds 0.5 \
         --qr-timecode --camera-clock-offset 2
+    python examples/make_demo_raw.py bimanual/raw --cameras 2
 
 The logic lives in feltcli.raw.demo; this script parses flags and draws a progress bar.
 """
@@ -71,6 +72,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iso-times", action="store_true", help="tactile.json times as ISO-8601 UTC text")
     p.add_argument("--shared-tactile", type=parse_episode_list, default=DEFAULTS.shared_tactile_episodes,
                    help="episodes whose pads go to one session bag, RAW/tactile.json, e.g. 0,2")
+    p.add_argument("--cameras", type=int, default=DEFAULTS.cameras,
+                   help="wrist cameras per take (1..4): camera1.. in <episode>/camera{i}/, each with its "
+                        "own gripper, pads and robot log")
+    p.add_argument("--extra-camera-clock", choices=("timestamps", "meta", "timecode"),
+                   default=DEFAULTS.extra_camera_clock, help="how camera1.. are timed")
+    p.add_argument("--extra-camera-clock-offset", type=float, default=DEFAULTS.extra_camera_clock_offset_s,
+                   help="timecode: camera1..'s clock runs this far from the host (s; in its meta.json)")
     p.add_argument("--no-mask", action="store_true", help="omit mask.png")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at OUT_DIR")
     return p
@@ -89,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
         clock=args.clock, camera_clock_offset_s=args.camera_clock_offset, qr_text=args.qr_text,
         qr_shown_s=args.qr_seconds, qr_black_s=args.black_seconds, qr_timecode=args.qr_timecode,
         iso_times=args.iso_times, shared_tactile_episodes=args.shared_tactile,
+        cameras=args.cameras, extra_camera_clock=args.extra_camera_clock,
+        extra_camera_clock_offset_s=args.extra_camera_clock_offset,
     )
     console = Console(stderr=True)
     start = time.perf_counter()

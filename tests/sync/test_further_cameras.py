@@ -19,6 +19,7 @@ import zarr
 
 from feltcli.base.errors import ConfigError
 from feltcli.raw.episode import RawEpisode, read_tactile
+from feltcli.sync.dataset import sync_dataset
 from feltcli.sync.episode import EpisodeReport, PreparedEpisode, SyncSettings, prepare_or_reject
 from helpers.frame_times import FRAME_TIME_TOLERANCE_S, check_frame_times, stored_frame_indices
 from helpers.sync_examples import BIMANUAL_RAW
@@ -232,3 +233,19 @@ def test_camera1s_tactile_dropout_names_its_file(take: Path) -> None:
     report = _prepare(take)
     assert isinstance(report, EpisodeReport)
     assert "camera1/tactile.json" in report.reason and "camera1 tactile dropout" in report.reason
+
+
+def test_worker_processes_store_the_same_rows_and_a_take_of_other_cameras_is_rejected(
+    bimanual_raw: Path, stored: dict, tmp_path: Path
+) -> None:
+    raw = tmp_path / "raw"
+    shutil.copytree(bimanual_raw / "episode_000", raw / "episode_000")
+    shutil.copytree(bimanual_raw / "episode_001", raw / "episode_001")
+    shutil.rmtree(raw / "episode_001" / "camera1")  # one camera: no camera1_rgb, no robot1_* keys
+    report = sync_dataset(raw, tmp_path / "out.zarr", SyncSettings(), workers=2)
+    assert [e.status for e in report.episodes] == ["kept", "rejected"]
+    assert "lacks camera1_rgb, camera1_tactile, robot1_demo_end_pose" in report.episodes[1].reason
+    group = zarr.open_group(str(tmp_path / "out.zarr"), mode="r")
+    for key, rows in stored["episode_000"].items():
+        if not key.startswith("index"):
+            np.testing.assert_array_equal(group[f"data/{key}"][:], rows, err_msg=key)

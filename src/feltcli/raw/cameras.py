@@ -10,8 +10,6 @@ cameras are numbered without holes: ``camera2/`` without ``camera1/`` is refused
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from feltcli.base.errors import InputError
 from feltcli.raw.episode import RawEpisode
 
@@ -51,7 +49,3 @@ def further_cameras(raw: RawEpisode) -> list[RawEpisode]:
         cameras.append(camera)
     return cameras
 
-
-def camera_count(folder: Path) -> int:
-    """How many cameras the episode folder holds (1 + its camera sub-folders), without checks."""
-    return 1 + sum((folder / camera_folder_name(i)).is_dir() for i in range(1, MAX_CAMERAS))

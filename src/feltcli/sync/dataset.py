@@ -57,6 +57,7 @@ from feltcli.sync.episode import (
     episode_blocks,
     prepare_episode,
     rejected_report,
+    stored_keys,
 )
 from feltcli.sync.in_process import run_in_process
 from feltcli.sync.output import check_output_flags, open_output_store, output_exists
@@ -198,12 +199,14 @@ def _write_episodes(
         def check_space(frames: int) -> None:
             check_free_space(output, frames * per_frame, what=f"syncing {frames} frames")
 
+        todo, refused = _with_the_stores_cameras(rb, todo, out)
         with FrameEstimates(out, [raw for _, raw in todo], check_space):
             if options.workers == 1 or len(todo) <= 1:
                 reports = run_in_process(todo, settings, out, options)
             else:
                 spill_dir = new_spill_folder(output)
                 reports = run_workers(todo, settings, out, options, spill_dir)
+            reports.update(refused)
             n_stored = rb.n_episodes
             if n_stored == 0 and not rb.published:
                 rb.discard()
@@ -214,6 +217,41 @@ def _write_episodes(
             if folder is not None:
                 shutil.rmtree(folder, ignore_errors=True)
     return reports, n_stored
+
+
+def _with_the_stores_cameras(
+    rb: ReplayBuffer, todo: list[tuple[int, RawEpisode]], out: StoreWriter
+) -> tuple[list[tuple[int, RawEpisode]], dict[int, EpisodeReport]]:
+    """The episodes whose cameras (and pads) give the keys the store's episodes have (a new store:
+    the first episode's), and the others rejected with the difference: one store holds one set of keys."""
+    recorded = [key for key in rb.keys() if not rb.is_added_key(key)]  # added keys: the store refuses
+    expected = tuple(sorted(recorded)) if rb.n_episodes else None
+    keep, refused = [], {}
+    for index, raw in todo:
+        keys = stored_keys(raw)
+        if expected is None:
+            expected = keys
+        if keys is None or keys == expected:
+            keep.append((index, raw))
+            continue
+        extra, missing = sorted(set(keys) - set(expected)), sorted(set(expected) - set(keys))
+        what = "; ".join(
+            part
+            for part in (
+                f"it adds {', '.join(extra)}" if extra else "",
+                f"it lacks {', '.join(missing)}" if missing else "",
+            )
+            if part
+        )
+        report = EpisodeReport(
+            name=raw.name,
+            status="rejected",
+            reason=f"{raw.folder}: its cameras do not give the store's keys ({what}): one store holds "
+            "episodes of one camera set (sync the others into a store of their own)",
+        )
+        out.reject(report)
+        refused[index] = report
+    return keep, refused
 
 
 def shard_of(episodes: list[RawEpisode], index: int, count: int) -> list[RawEpisode]:

@@ -97,6 +97,25 @@ OUTPUT_KEYS = (
     "timestamp",
 )
 
+ROBOT_KEYS = ("eef_pos", "eef_rot_axis_angle", "gripper_width", "demo_start_pose", "demo_end_pose")
+"""UMI's keys of each robot: ``robot{i}_<key>``."""
+
+
+def stored_keys(raw: RawEpisode) -> tuple[str, ...] | None:
+    """The keys an episode writes (sorted), told from its folder alone: camera0's
+    (:data:`OUTPUT_KEYS`) and each further camera's; ``None`` when the folder cannot tell (its sync
+    rejects it with the reason)."""
+    try:
+        cameras = further_cameras(raw)
+        pads = [camera.own_tactile() is not None for camera in cameras]
+    except InputError:
+        return None
+    keys = list(OUTPUT_KEYS)
+    for i, has_pads in enumerate(pads, 1):
+        keys += [f"camera{i}_rgb", *([f"camera{i}_tactile"] if has_pads else [])]
+        keys += [f"robot{i}_{key}" for key in ROBOT_KEYS]
+    return tuple(sorted(keys))
+
 
 LATENCY_FLAGS = {
     "rgb_latency_s": "--rgb-latency",
@@ -656,7 +675,7 @@ def _lowdim_rows(state: RobotState, alignment: Alignment) -> dict[str, np.ndarra
 def _robot_rows(state: RobotState, n: int, robot: int) -> dict[str, np.ndarray]:
     """UMI's keys of robot ``robot`` (the gripper camera ``robot`` films), one row per kept frame."""
     pose = np.concatenate([state.eef_pos, state.eef_rot_axis_angle], axis=1).astype(np.float32)
-    return {
+    return {  # ROBOT_KEYS
         f"robot{robot}_eef_pos": state.eef_pos.astype(np.float32),
         f"robot{robot}_eef_rot_axis_angle": state.eef_rot_axis_angle.astype(np.float32),
         f"robot{robot}_gripper_width": state.gripper_width.astype(np.float32).reshape(n, 1),
