@@ -10,12 +10,15 @@ cameras is identified by its content, so a camera1 frame one frame off (±16.7 m
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 import zarr
+from scipy.spatial.transform import Rotation
 
 from feltcli.base.errors import ConfigError
 from feltcli.raw.episode import RawEpisode, read_tactile
@@ -249,3 +252,59 @@ def test_worker_processes_store_the_same_rows_and_a_take_of_other_cameras_is_rej
     for key, rows in stored["episode_000"].items():
         if not key.startswith("index"):
             np.testing.assert_array_equal(group[f"data/{key}"][:], rows, err_msg=key)
+
+
+ZARR2 = os.environ.get("FELT_ZARR2_PYTHON")
+UMI_BIMANUAL = Path(__file__).parents[1] / "helpers" / "umi_bimanual_loader.py"
+
+
+@pytest.mark.skipif(
+    not ZARR2, reason="FELT_ZARR2_PYTHON is not set (make test sets it to a zarr-python 2.x env)"
+)
+def test_umis_bimanual_sampler_reads_the_store_and_its_wrt_poses_are_right(
+    bimanual_store: Path, stored: dict, tmp_path: Path
+) -> None:
+    out = tmp_path / "umi.json"
+    subprocess.run([ZARR2, str(UMI_BIMANUAL), str(out), str(bimanual_store)], check=True, timeout=600)
+    result = json.loads(out.read_text())
+    assert result["ok"], result.get("traceback")
+    lengths = [len(rows["timestamp"]) for rows in stored.values()]
+    assert result["len"] == sum(n - 45 for n in lengths)  # 16 actions every 3rd row: 46 rows ahead
+    rows = {key: np.concatenate([e[key] for e in stored.values()]) for key in stored["episode_000"]}
+    for idx in ("0", str(result["len"] // 2), str(result["len"] - 1)):
+        sample = result[idx]
+        for key, meta in UMI_BIMANUAL_OBS.items():
+            assert sample["shapes"][key] == [2, *meta], key
+        now = sample["current"]
+        obs = {k: np.array(v) for k, v in sample["obs"].items()}
+        for i, j in ((0, 1), (1, 0)):  # robot i in robot j's frame at the current row, by scipy
+            r_j = Rotation.from_rotvec(rows[f"robot{j}_eef_rot_axis_angle"][now].astype(np.float64))
+            p_i, p_j = rows[f"robot{i}_eef_pos"][now], rows[f"robot{j}_eef_pos"][now]
+            np.testing.assert_allclose(
+                obs[f"robot{i}_eef_pos_wrt{j}"][-1], r_j.inv().apply(p_i - p_j), atol=1e-5
+            )
+            r_i = Rotation.from_rotvec(rows[f"robot{i}_eef_rot_axis_angle"][now].astype(np.float64))
+            rot6d = (r_j.inv() * r_i).as_matrix()[:2].reshape(6)
+            np.testing.assert_allclose(obs[f"robot{i}_eef_rot_axis_angle_wrt{j}"][-1], rot6d, atol=1e-5)
+            np.testing.assert_allclose(obs[f"robot{i}_eef_pos"][-1], 0.0, atol=1e-6)  # relative to itself
+        rgb = rows["camera1_rgb"][[max(now - 3, 0), now]].astype(np.float64) / 255.0
+        np.testing.assert_allclose(sample["rgb_sum"]["camera1_rgb"], rgb.sum(axis=(1, 2, 3)), rtol=1e-6)
+        action = np.array(sample["action"])
+        assert action.shape == (16, 20)
+        np.testing.assert_allclose(
+            action[:, 19], rows["robot1_gripper_width"][now : now + 46 : 3, 0], atol=1e-7
+        )
+
+
+UMI_BIMANUAL_OBS = {
+    **{f"camera{i}_rgb": [3, 224, 224] for i in (0, 1)},
+    **{f"robot{i}_eef_pos": [3] for i in (0, 1)},
+    **{f"robot{i}_eef_rot_axis_angle": [6] for i in (0, 1)},
+    **{f"robot{i}_gripper_width": [1] for i in (0, 1)},
+    "robot0_eef_pos_wrt1": [3],
+    "robot0_eef_rot_axis_angle_wrt1": [6],
+    "robot1_eef_pos_wrt0": [3],
+    "robot1_eef_rot_axis_angle_wrt0": [6],
+}
+"""The observations of UMI's ``umi_bimanual`` task (``diffusion_policy/config/task/umi_bimanual.yaml``),
+each of horizon 2, as its ``UmiDataset`` hands them out."""

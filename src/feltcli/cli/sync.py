@@ -170,6 +170,13 @@ def sync(
         help="Reject an episode when a frame's robot pose / gripper width would be interpolated "
         f"between samples further apart (s). \\[default: {defaults.MAX_ROBOT_GAP_S}]",
     ),
+    max_camera_miss: float = typer.Option(
+        None,
+        "--max-camera-miss",
+        help="Several cameras: reject an episode when camera1.. lack a frame within half a frame "
+        "period for more than this share of camera0's frames (dropped frames, a wrong clock). "
+        f"\\[default: {defaults.MAX_CAMERA_MISS_SHARE}]",
+    ),
     size: int = typer.Option(
         None, "--size", help=f"Side of the stored square frames (px). \\[default: {defaults.OUTPUT_SIZE}]"
     ),
@@ -247,6 +254,7 @@ def sync(
             "robot_latency_s": robot_latency,
             "max_tactile_gap_s": max_tactile_gap,
             "max_robot_gap_s": max_robot_gap,
+            "max_camera_miss_share": max_camera_miss,
             "clock": clock,
             "camera_clock_offset_s": camera_clock_offset,
             "qr_latency_s": qr_latency,
