@@ -21,8 +21,8 @@ import zarr
 from scipy.spatial.transform import Rotation
 
 from feltcli.base.errors import ConfigError
+from feltcli.cli import main
 from feltcli.raw.episode import RawEpisode, read_tactile
-from feltcli.sync.dataset import sync_dataset
 from feltcli.sync.episode import EpisodeReport, PreparedEpisode, SyncSettings, prepare_or_reject
 from helpers.frame_times import FRAME_TIME_TOLERANCE_S, check_frame_times, stored_frame_indices
 from helpers.sync_examples import BIMANUAL_RAW
@@ -238,16 +238,21 @@ def test_camera1s_tactile_dropout_names_its_file(take: Path) -> None:
     assert "camera1/tactile.json" in report.reason and "camera1 tactile dropout" in report.reason
 
 
-def test_worker_processes_store_the_same_rows_and_a_take_of_other_cameras_is_rejected(
+def test_felt_sync_with_workers_stores_the_same_rows_and_rejects_a_take_of_other_cameras(
     bimanual_raw: Path, stored: dict, tmp_path: Path
 ) -> None:
     raw = tmp_path / "raw"
     shutil.copytree(bimanual_raw / "episode_000", raw / "episode_000")
     shutil.copytree(bimanual_raw / "episode_001", raw / "episode_001")
     shutil.rmtree(raw / "episode_001" / "camera1")  # one camera: no camera1_rgb, no robot1_* keys
-    report = sync_dataset(raw, tmp_path / "out.zarr", SyncSettings(), workers=2)
-    assert [e.status for e in report.episodes] == ["kept", "rejected"]
-    assert "lacks camera1_rgb, camera1_tactile, robot1_demo_end_pose" in report.episodes[1].reason
+    args = ["sync", str(raw), str(tmp_path / "out.zarr"), "--workers", "2", "--max-camera-miss", "0.05"]
+    with pytest.raises(SystemExit) as done:
+        main([*args, "--json", str(tmp_path / "report.json")])
+    assert done.value.code == 0
+    episodes = json.loads((tmp_path / "report.json").read_text())["episodes"]
+    assert [e["status"] for e in episodes] == ["kept", "rejected"]
+    assert "lacks camera1_rgb, camera1_tactile, robot1_demo_end_pose" in episodes[1]["reason"]
+    assert episodes[0]["cameras"][0]["clock"] == "timecode" and "cameras" not in episodes[1]
     group = zarr.open_group(str(tmp_path / "out.zarr"), mode="r")
     for key, rows in stored["episode_000"].items():
         if not key.startswith("index"):

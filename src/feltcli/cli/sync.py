@@ -88,11 +88,13 @@ def _reasons(report: SyncReport) -> list[str]:
 
 def _clock_cell(episode: EpisodeReport) -> str:
     """The frame clock, the camera clock's offset from a QR clock over a timecode ("qr, camera
-    +2.000 s"), and "+ shared tactile/robot" when the session's streams stood in."""
+    +2.000 s"), "+ shared tactile/robot" when the session's streams stood in, and each further
+    camera's clock ("; camera1 timecode")."""
     offset = episode.camera_clock_offset_s
     camera = "" if offset is None else f", camera {offset:+.3f} s"
     shared = f" + shared {'/'.join(episode.shared_streams)}" if episode.shared_streams else ""
-    return f"{episode.clock}{camera}{shared}"
+    further = "".join(f"; {c['camera']} {c['clock']}" for c in episode.cameras)  # a bimanual take's
+    return f"{episode.clock}{camera}{shared}{further}"
 
 
 def sync(
