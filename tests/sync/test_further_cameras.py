@@ -24,10 +24,26 @@ from feltcli.base.errors import ConfigError
 from feltcli.cli import main
 from feltcli.raw.episode import RawEpisode, read_tactile
 from feltcli.sync.episode import EpisodeReport, PreparedEpisode, SyncSettings, prepare_or_reject
+from feltcli.sync.further_cameras import missed_frames
 from helpers.frame_times import FRAME_TIME_TOLERANCE_S, check_frame_times, stored_frame_indices
 from helpers.sync_examples import BIMANUAL_RAW
 
 PHASE_S = BIMANUAL_RAW.extra_camera_phase / BIMANUAL_RAW.fps  # camera1's frames after camera0's
+
+
+def test_missed_frames_counts_the_rows_without_a_camera_frame_within_half_a_period() -> None:
+    period = 1 / 60
+    timeline = 100.0 + np.arange(60) * period
+    phased = timeline + 0.3 * period  # camera1 of the example data: never misses
+    assert not missed_frames(timeline, phased)[0].any()
+    holed = np.delete(phased, np.arange(20, 30))  # 10 frames dropped: the rows nearest them miss
+    missed, gap = missed_frames(timeline, holed)
+    assert missed.sum() == 10 and missed[20:30].all() and gap[25] == pytest.approx(5.3 * period)
+    half_rate = timeline[::2] + 0.5 * period  # 30 fps: half its rows lie a half period away (kept)
+    assert not missed_frames(timeline, half_rate)[0].any()
+    assert missed_frames(timeline, timeline[::3])[0].sum() == 40  # 20 fps: two rows in three miss
+    late = timeline + 1.0  # a clock one second off: only the overlap has frames
+    assert missed_frames(timeline, late)[0].sum() == 60
 
 
 @pytest.fixture(scope="module")

@@ -141,6 +141,13 @@ def frame_period_s(frames_s: np.ndarray) -> float:
     return float(np.median(steps)) if len(steps) else float("inf")
 
 
+def missed_frames(timeline_s: np.ndarray, camera_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each timeline frame, whether the camera has no frame within half of the timeline's frame
+    period (exactly half is a frame), and the gap to its nearest frame (corrected times, increasing)."""
+    _, gap = nearest_samples(camera_s, timeline_s)
+    return gap > frame_period_s(timeline_s) / 2 + STAMP_RESOLUTION_S, gap
+
+
 def check_camera_frames(
     timeline_s: np.ndarray, camera: CameraInputs, *, max_miss_share: float, first_frame_s: float
 ) -> float:
@@ -152,8 +159,7 @@ def check_camera_frames(
         return 0.0
     frames = camera.frames_s
     half = frame_period_s(timeline) / 2
-    _, gap = nearest_samples(frames, timeline)
-    missed = gap > half + STAMP_RESOLUTION_S
+    missed, gap = missed_frames(timeline, frames)
     share = float(missed.mean())
     if share > max_miss_share:
         name = camera.name
