@@ -48,4 +48,3 @@ def further_cameras(raw: RawEpisode) -> list[RawEpisode]:
             raise InputError("missing rgb.mp4 (every camera folder holds its own video)", path=folder)
         cameras.append(camera)
     return cameras
-
