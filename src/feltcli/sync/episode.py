@@ -7,7 +7,9 @@ mask, inpaint ArUco tags (:mod:`feltcli.frames.video`, :mod:`feltcli.frames.clea
 ``block_frames`` rows with every output key (:func:`prepare_episode`, :func:`episode_blocks`).
 :func:`sync_episode` does all of it for one episode and hands the plan, the blocks and the outcome
 to an :class:`EpisodeSink`: the one-process writer thread (:mod:`feltcli.sync.in_process`) and the
-worker processes (:mod:`feltcli.sync.workers`) are the two sinks.
+worker processes (:mod:`feltcli.sync.workers`) are the two sinks. A bimanual take's further cameras
+(``camera1/`` …) are read and put on camera0's rows by :mod:`feltcli.sync.further_cameras`; their
+frames are decoded here beside camera0's, into ``camera{i}_rgb`` / ``camera{i}_tactile`` / ``robot{i}_*``.
 """
 
 from __future__ import annotations
@@ -925,8 +927,10 @@ def prepare_or_reject(
 
 __all__ = [
     "OUTPUT_KEYS",
+    "ROBOT_KEYS",
     "EpisodeReport",
     "EpisodeSink",
+    "PreparedCamera",
     "PreparedEpisode",
     "RunOptions",
     "SyncSettings",
@@ -934,5 +938,6 @@ __all__ = [
     "prepare_episode",
     "prepare_or_reject",
     "rejected_report",
+    "stored_keys",
     "sync_episode",
 ]
