@@ -257,6 +257,8 @@ def test_camera1s_tactile_dropout_names_its_file(take: Path) -> None:
 def test_felt_sync_with_workers_stores_the_same_rows_and_rejects_a_take_of_other_cameras(
     bimanual_raw: Path, stored: dict, tmp_path: Path
 ) -> None:
+    """Over ~5 s: a second sync (one bimanual take, two worker processes, the blocks pickled to the
+    writer) is what shows the worker path stores camera1's rows as the one-process run does."""
     raw = tmp_path / "raw"
     shutil.copytree(bimanual_raw / "episode_000", raw / "episode_000")
     shutil.copytree(bimanual_raw / "episode_001", raw / "episode_001")
