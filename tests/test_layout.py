@@ -106,7 +106,7 @@ def test_no_import_circles() -> None:
             if dep not in graph:
                 continue
             if state.get(dep) == 1:
-                cycles.append([*trail[trail.index(dep):], dep] if dep in trail else [node, dep])
+                cycles.append([*trail[trail.index(dep) :], dep] if dep in trail else [node, dep])
             elif dep not in state:
                 visit(dep, [*trail, dep])
         state[node] = 2
@@ -175,7 +175,8 @@ def test_modules_moved_in_0_3_resolve_to_their_new_module_and_name_the_release_t
         "warnings.simplefilter('always')\n"
         "moved = {'feltcli.view.content': 'feltcli.eval.content',\n"
         "         'feltcli.view.select': 'feltcli.store.select',\n"
-        "         'feltcli.view.outputs': 'feltcli.view.writers'}\n"
+        "         'feltcli.view.outputs': 'feltcli.view.writers',\n"
+        "         'feltcli.train.signals': 'feltcli.base.stop_signals'}\n"
         "out = {}\n"
         "for old, new in moved.items():\n"
         "    with warnings.catch_warnings(record=True) as caught:\n"
@@ -192,6 +193,7 @@ def test_modules_moved_in_0_3_resolve_to_their_new_module_and_name_the_release_t
             ("feltcli.view.content", "feltcli.eval.content"),
             ("feltcli.view.select", "feltcli.store.select"),
             ("feltcli.view.outputs", "feltcli.view.writers"),
+            ("feltcli.train.signals", "feltcli.base.stop_signals"),
         ]
     }
 

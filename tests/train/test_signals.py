@@ -18,10 +18,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from feltcli.base.stop_signals import Interrupted, StopRequest, stop_exit_code
 from feltcli.cli import main
 from feltcli.model.checkpoint import read_checkpoint
 from feltcli.train.loop import TrainEvent, train
-from feltcli.train.signals import Interrupted, StopRequest, stop_exit_code
 from helpers.synthetic_tactile import micro_config, micro_toml, write_store
 
 torch.set_num_threads(1)

@@ -70,6 +70,7 @@ MOVED_IN_0_3: dict[str, str] = {
     "feltcli.view.content": "feltcli.eval.content",
     "feltcli.view.select": "feltcli.store.select",
     "feltcli.view.outputs": "feltcli.view.writers",
+    "feltcli.train.signals": "feltcli.base.stop_signals",
 }
 MOVED: dict[str, str] = {**MOVED_IN_0_2, **MOVED_IN_0_3}
 """Every old module path and the module that now holds its code."""

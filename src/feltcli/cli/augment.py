@@ -22,7 +22,7 @@ from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
     from feltcli.augment.run import AugmentProgress, AugmentReport
-    from feltcli.train.signals import Interrupted, StopRequest
+    from feltcli.base.stop_signals import Interrupted, StopRequest
 
 console = Console(stderr=True, highlight=False)
 
@@ -143,8 +143,8 @@ def augment(
     """
     from feltcli.augment.run import AugmentConfig, augment_store
     from feltcli.base import distributed
+    from feltcli.base.stop_signals import Interrupted, StopRequest
     from feltcli.model.inference import PRECISIONS, resolve_device
-    from feltcli.train.signals import Interrupted, StopRequest
 
     device = str(resolve_device(device))  # before the ranks join: torchrun needs the device
     config = AugmentConfig(

@@ -12,6 +12,7 @@ from rich.table import Table
 
 from feltcli.cli._help import FeltCommand, FeltGroup
 from feltcli.cli._progress import felt_progress
+from feltcli.cli._stopping import polite_stop
 
 if TYPE_CHECKING:
     from feltcli.lerobot.export import ExportProgress, ExportReport
@@ -28,8 +29,13 @@ export_app = typer.Typer(
 )
 
 
+def _episodes_kept(episodes: int | None) -> str:
+    return "every finished episode is kept in the unfinished dataset beside it (resumable)"
+
+
 @export_app.command("lerobot", cls=FeltCommand)
 def lerobot(
+    context: typer.Context,
     store: Path = typer.Argument(
         ..., help="Replay buffer to export (.zarr folder or .zarr.zip).", show_default=False
     ),
@@ -79,6 +85,9 @@ def lerobot(
     and robot keys parquet columns (observation.tactile.*, observation.state, action), with
     LeRobot's stats. Built beside OUT_DIR and moved there when complete; --resume continues.
 
+    Ctrl-C, SIGTERM or SIGUSR1 stop after the episode being exported with exit code 130, 143 or
+    138 (128 + the signal) and print the command that resumes the export.
+
     [bold]Example:[/bold] felt export lerobot demo/train.zarr out_lerobot --vcodec h264
     """
     from feltcli.base.outputs import check_json_report, write_json_report
@@ -101,10 +110,11 @@ def lerobot(
     )
     check_json_report(json_report, allowed=overwrite)
     bars = _ExportBars(felt_progress(console, quiet=quiet))
-    try:
-        report = export_lerobot(store, out_dir, config, progress=bars)
-    finally:
-        bars.stop()
+    with polite_stop(context.obj, kept=_episodes_kept, fallback="export lerobot") as stop:
+        try:
+            report = export_lerobot(store, out_dir, config, progress=bars, stop=stop)
+        finally:
+            bars.stop()
     _print_report(report, json_report)
     if json_report is not None:
         write_json_report(json_report, report.to_dict(), command="export lerobot")

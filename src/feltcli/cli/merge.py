@@ -14,12 +14,19 @@ from feltcli.base.errors import ConfigError
 from feltcli.base.plurals import counted
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
+from feltcli.cli._stopping import polite_stop
 
 if TYPE_CHECKING:
     from feltcli.store.merge import MergeProgress, MergeReport
 
 
+def _store_holds(episodes: int | None) -> str:
+    held = "its committed episodes" if episodes is None else counted(episodes, "episode")
+    return f"the merged store holds {held} (resumable)"
+
+
 def merge(
+    context: typer.Context,
     stores: list[Path] = typer.Argument(
         ..., help="Stores to merge (.zarr folders or .zarr.zip), then the output store.", show_default=False
     ),
@@ -53,6 +60,9 @@ def merge(
     Frames must be comparable (image size and codec); differing sync settings are refused unless
     --allow-mixed-settings. The merged store is safe to read at every moment and --resume continues.
 
+    Ctrl-C, SIGTERM or SIGUSR1 stop after the episode being copied (committed) with exit code 130,
+    143 or 138 (128 + the signal) and print the command that resumes the merge.
+
     [bold]Example:[/bold] felt merge day1.zarr day2.zarr all.zarr --order name
     """
     from feltcli.lerobot.input_kind import require_kind
@@ -66,7 +76,7 @@ def merge(
     if order not in ("inputs", "name"):
         raise ConfigError(f"--order {order!r} is not one of inputs, name")
     bar = _MergeBar(quiet)
-    with bar.progress:
+    with polite_stop(context.obj, kept=_store_holds, fallback="merge") as stop, bar.progress:
         report = merge_stores(
             inputs,
             output,
@@ -78,6 +88,7 @@ def merge(
             overwrite=overwrite,
             progress=bar,
             json_path=json_path,
+            stop=stop,
         )
     from feltcli.cli._tables import report_console
 

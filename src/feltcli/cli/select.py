@@ -15,6 +15,7 @@ from feltcli.base.plurals import counted
 from feltcli.cli._content_table import THRESHOLD_HELP, parse_thresholds
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
+from feltcli.cli._stopping import polite_stop
 
 if TYPE_CHECKING:
     from feltcli.store.merge import MergeProgress
@@ -25,7 +26,13 @@ def _list(text: str | None) -> list[str] | None:
     return None if text is None else [k.strip() for k in text.split(",") if k.strip()]
 
 
+def _store_holds(episodes: int | None) -> str:
+    held = "its committed episodes" if episodes is None else counted(episodes, "episode")
+    return f"the new store holds {held} (resumable)"
+
+
 def select(
+    context: typer.Context,
     store: Path = typer.Argument(
         ..., help="Replay buffer to read (.zarr folder or .zarr.zip); never changed."
     ),
@@ -60,6 +67,9 @@ def select(
     Refuses an empty selection or an index out of range (nothing is written then); the new store
     records which episodes of which store it holds.
 
+    Ctrl-C, SIGTERM or SIGUSR1 stop after the episode being copied (committed) with exit code 130,
+    143 or 138 (128 + the signal) and print the command that resumes the copy.
+
     [bold]Example:[/bold] felt select day1.zarr clean.zarr --drop-flagged no-contact,drift
     """
     from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
@@ -80,7 +90,7 @@ def select(
         label = f"copying episodes ({escape(event.episode)})" if event.episode else "copying episodes"
         bar.update(task, completed=event.episodes_done, total=event.episodes_total, description=label)
 
-    with bar:
+    with polite_stop(context.obj, kept=_store_holds, fallback="select") as stop, bar:
         report = select_episodes(
             store,
             out,
@@ -91,6 +101,7 @@ def select(
             resume=resume,
             overwrite=overwrite,
             progress=on_progress,
+            stop=stop,
         )
     from feltcli.cli._tables import report_console
 

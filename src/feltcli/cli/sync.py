@@ -17,6 +17,7 @@ from feltcli.base.plurals import counted
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import FramesPerSecondColumn, felt_progress
 from feltcli.cli._ranks import torchrun_ranks
+from feltcli.cli._stopping import polite_stop
 
 if TYPE_CHECKING:
     from feltcli.sync.episode import EpisodeReport
@@ -95,7 +96,13 @@ def _clock_cell(episode: EpisodeReport) -> str:
     return f"{episode.clock}{camera}{shared}"
 
 
+def _store_holds(episodes: int | None) -> str:
+    held = "its committed episodes" if episodes is None else counted(episodes, "episode")
+    return f"the store holds {held} (resumable)"
+
+
 def sync(
+    context: typer.Context,
     raw: Path = typer.Argument(
         ..., help="Folder of raw episodes (raw/<episode>/rgb.mp4, tactile.*, robot.*)."
     ),
@@ -229,6 +236,9 @@ def sync(
     wider than --max-robot-gap, is rejected.
     Frames are masked, ArUco tags inpainted, centre-cropped and resized to --size.
 
+    Ctrl-C, SIGTERM or SIGUSR1 stop after the episode being written with exit code 130, 143 or 138
+    (128 + the signal) and print the command that resumes the store.
+
     [bold]Example:[/bold] felt sync raw/ out.zarr --workers 2 --json report.json
     """
     from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
@@ -263,8 +273,14 @@ def sync(
         latencies=None if latencies is None else read_latencies(latencies),
     )
     progress = felt_progress(Console(stderr=True), FramesPerSecondColumn(only_marked=True), quiet=quiet)
-    ranks = torchrun_ranks("cpu") if launched_by_torchrun() else contextlib.nullcontext()
-    with ranks as dist, progress if dist is None or dist.is_main else contextlib.nullcontext():
+    torchrun = launched_by_torchrun()
+    ranks = torchrun_ranks("cpu") if torchrun else contextlib.nullcontext()
+    stopping = polite_stop(context.obj, kept=_store_holds, fallback="sync", enabled=not torchrun)
+    with (
+        stopping as stop,
+        ranks as dist,
+        progress if dist is None or dist.is_main else contextlib.nullcontext(),
+    ):
         report = run_sync(
             raw,
             out,
@@ -277,6 +293,7 @@ def sync(
             shard=shard,
             dist=dist,
             on_progress=_SyncBars(progress),
+            stop=stop,
         )
     if report is None:  # another torchrun rank: rank 0 prints the report
         return

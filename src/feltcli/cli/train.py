@@ -20,8 +20,8 @@ from feltcli.cli._progress import felt_progress
 from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
+    from feltcli.base.stop_signals import Interrupted
     from feltcli.train.events import TrainEvent, TrainResult
-    from feltcli.train.signals import Interrupted
 
 console = Console(stderr=True, highlight=False)
 
@@ -229,8 +229,8 @@ def train(
     """
     from feltcli.base import distributed
     from feltcli.base.outputs import check_json_report, write_json_report
+    from feltcli.base.stop_signals import Interrupted
     from feltcli.train.launch import TrainLaunch, TrainRequest
-    from feltcli.train.signals import Interrupted
 
     ctx = distributed.context_from_env()
     train_flags = {

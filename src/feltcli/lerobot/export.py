@@ -39,6 +39,7 @@ import numpy as np
 
 from feltcli.base.errors import ConfigError, InputError, StoreError
 from feltcli.base.outputs import check_no_overlap, check_replaceable, replace_path
+from feltcli.base.stop_signals import StopRequest
 from feltcli.base.write_lock import WriteLock
 from feltcli.lerobot.export_assembly import assemble
 from feltcli.lerobot.export_episodes import READ_WORKERS, SMALL_ROW_BYTES, WORK_DIR, EpisodeExporter
@@ -106,9 +107,11 @@ def is_felt_dataset(path: Path) -> bool:
 
 def check_output(store: Path, out: Path, config: ExportConfig) -> None:
     """Refusals before anything is written: an output that equals, contains or lies inside the
-    input; an existing output without ``--overwrite``, or one felt did not write."""
+    input; an existing output without ``--overwrite``, or one felt did not write. ``--resume`` of
+    an unfinished ``--overwrite`` export (its ``OUT.partial``) replaces the output as that run would."""
     check_no_overlap(out, [store])
-    check_replaceable(out, allowed=config.overwrite, is_ours=is_felt_dataset, kind="LeRobot dataset")
+    replacing = config.overwrite or (config.resume and is_felt_dataset(partial_dir(out)))
+    check_replaceable(out, allowed=replacing, is_ours=is_felt_dataset, kind="LeRobot dataset")
 
 
 def partial_dir(out: Path) -> Path:
@@ -122,10 +125,15 @@ def export_lerobot(
     config: ExportConfig = ExportConfig(),
     *,
     progress: ExportProgressCallback | None = None,
+    stop: StopRequest | None = None,
 ) -> ExportReport:
-    """Write the store as a LeRobot v3.0 dataset at ``out_dir`` (see the module docstring)."""
+    """Write the store as a LeRobot v3.0 dataset at ``out_dir`` (see the module docstring).
+
+    ``stop``: once a stop is asked for (a signal), the episode being exported is finished, then
+    :class:`~feltcli.base.stop_signals.Interrupted` is raised (before the assembly at the latest,
+    which then runs to its end once started); ``resume`` continues from the finished episodes."""
     with WriteLock(out_dir, "felt export lerobot"):  # one writer per output, before anything is touched
-        return _export(store, out_dir, config, progress)
+        return _export(store, out_dir, config, progress, stop)
 
 
 def _export(
@@ -133,6 +141,7 @@ def _export(
     out_dir: str | os.PathLike[str],
     config: ExportConfig,
     progress: ExportProgressCallback | None,
+    stop: StopRequest | None = None,
 ) -> ExportReport:
     config.validate()
     started = time.perf_counter()
@@ -172,8 +181,12 @@ def _export(
         def episode_done(done: int, frames: int) -> None:
             if progress:
                 progress(ExportProgress("episodes", done, total, frames))
+            if stop is not None:  # the episode is complete (its episode.json): resumable from here
+                stop.check(resumable=True, step=done)
 
         done_before, frames_done = writer.export_all(tasks, episode_done)
+        if stop is not None:
+            stop.check(resumable=True, step=total)
     if progress:
         progress(ExportProgress("assemble", 0, 1))
     assembled = assemble(work, plan, fps, config, total, tasks, felt_meta)

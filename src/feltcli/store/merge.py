@@ -38,6 +38,7 @@ import numpy as np
 from feltcli.base.disk_space import check_free_space
 from feltcli.base.errors import ConfigError, StoreError
 from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+from feltcli.base.stop_signals import StopRequest
 from feltcli.base.write_lock import WriteLock
 from feltcli.store.compressors import portable_config
 from feltcli.store.container import refuse_a_plain_file
@@ -278,6 +279,7 @@ def merge_stores(
     attrs: Mapping[str, Any] | None = None,
     progress: ProgressCallback | None = None,
     json_path: str | os.PathLike[str] | None = None,
+    stop: StopRequest | None = None,
 ) -> MergeReport:
     """Write the episodes of ``inputs`` into ``output`` (see the module docstring); returns the report.
 
@@ -291,6 +293,9 @@ def merge_stores(
     ``json_path``: the report is written there as JSON (``felt merge --json``); a path among the
     stores, or one that exists and is not a felt report (unless resuming or overwriting), is
     refused before any work.
+    ``stop``: once a stop is asked for (a signal), the episode being copied is finished and
+    committed with those before it, then :class:`~feltcli.base.stop_signals.Interrupted` is raised:
+    ``resume`` continues the output.
     """
     if json_path is not None:
         check_no_overlap(json_path, [*inputs, output], what="--json path")
@@ -299,7 +304,7 @@ def merge_stores(
     with WriteLock(output, "felt merge"):  # one writer per output (select, sharded sync: held already)
         report = _merge(
             inputs, Path(output), keys, order, allow_mixed_settings, prefix_names, resume, overwrite, append,
-            record_sources, subset, progress,
+            record_sources, subset, progress, stop,
         )  # fmt: skip
     if json_path is not None:
         write_json_report(json_path, report.to_dict(), command="merge")
@@ -339,6 +344,7 @@ def _merge(
     record_sources: bool,
     subset: _Subset,
     progress: ProgressCallback | None,
+    stop: StopRequest | None = None,
 ) -> MergeReport:
     started = time.perf_counter()
     if not inputs:
@@ -395,7 +401,7 @@ def _merge(
         copier = _EpisodeCopier(
             out, sources, chosen, codecs, settings, differences, record_sources, subset, report
         )
-        copier.copy(todo, total_frames, progress)
+        copier.copy(todo, total_frames, progress, stop)
         report.episodes = out.n_episodes
         if out.n_episodes == 0 and not out.published:
             out.discard()  # nothing to merge: no empty store left behind
@@ -451,7 +457,15 @@ class _EpisodeCopier:
         self._writer: EpisodeWriter | None = None
         self._in_writer = 0  # episodes ended in the writer, committed together
 
-    def copy(self, todo: list[PlannedEpisode], total_frames: int, progress: ProgressCallback | None) -> None:
+    def copy(
+        self,
+        todo: list[PlannedEpisode],
+        total_frames: int,
+        progress: ProgressCallback | None,
+        stop: StopRequest | None = None,
+    ) -> None:
+        """Copy ``todo``; a ``stop`` asked for commits the episodes copied so far and raises
+        :class:`~feltcli.base.stop_signals.Interrupted` (unless the last one was just copied)."""
         report = self._report
         for n, episode in enumerate(todo):
             if progress:
@@ -459,13 +473,18 @@ class _EpisodeCopier:
             if self._writer is None:
                 self._writer = self._out.episode_writer(write_in_caller=True)
             writer = self._writer
+            last = n == len(todo) - 1
+            stopping = False
             try:
                 self._append(episode, writer)
-                if writer.rows_written >= COMMIT_FRAMES or n == len(todo) - 1:
+                stopping = stop is not None and stop.requested and not last
+                if writer.rows_written >= COMMIT_FRAMES or last or stopping:
                     self._commit(writer)
             except BaseException:
                 writer.abort()  # the episodes of this commit are dropped whole; the earlier ones stay
                 raise
+            if stopping and stop is not None:
+                stop.check(resumable=True, step=self._out.n_episodes)
         if progress:
             progress(MergeProgress(len(todo), len(todo), report.frames_written, total_frames))
 

@@ -27,6 +27,7 @@ from typing import Any
 
 from feltcli.base.errors import ConfigError
 from feltcli.base.outputs import check_no_overlap
+from feltcli.base.stop_signals import StopRequest
 from feltcli.base.write_lock import WriteLock
 from feltcli.store.merge import ProgressCallback, merge_stores, refuse_existing_output
 from feltcli.store.replay_buffer import ReplayBuffer
@@ -125,6 +126,7 @@ def select_episodes(
     resume: bool = False,
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
+    stop: StopRequest | None = None,
 ) -> SelectReport:
     """Write the chosen episodes of ``store`` into ``output`` (see the module docstring).
 
@@ -132,6 +134,8 @@ def select_episodes(
     names for each reason are left out (and recorded under that reason).
     ``drop_keys``: keys left out of the copy (``camera0_tactile`` makes the vision-only store
     `felt augment` is for); each must be in the store.
+    ``stop``: a stop asked for (a signal) ends the copy after the episode in progress, as in
+    :func:`~feltcli.store.merge.merge_stores`; ``resume`` continues it.
     """
     started = time.perf_counter()
     if resume and overwrite:  # refused before `drop` (a content check may take a while)
@@ -155,6 +159,7 @@ def select_episodes(
             resume=resume,
             overwrite=overwrite,
             progress=progress,
+            stop=stop,
         )
         report = SelectReport(str(output), name, chosen, dropped, wanted)
         report.episodes_written, report.episodes_skipped = merged.episodes_written, merged.episodes_skipped

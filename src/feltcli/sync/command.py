@@ -23,6 +23,7 @@ from feltcli.sync.sharding import parse_shard
 
 if TYPE_CHECKING:
     from feltcli.base.distributed import DistContext
+    from feltcli.base.stop_signals import StopRequest
 
 
 def settings_from(
@@ -65,10 +66,12 @@ def run_sync(
     shard: str | None = None,
     dist: DistContext | None = None,
     on_progress: ProgressCallback | None = None,
+    stop: StopRequest | None = None,
 ) -> SyncReport | None:
     """`felt sync`: every episode (or ``shard`` ``"I/N"`` of them) in this process; with a torchrun
     ``dist`` of several ranks, this rank's share and rank 0's merge, reported on rank 0 (None on the
-    others, which report nothing). ``workers`` None: one per core."""
+    others, which report nothing). ``workers`` None: one per core. ``stop``: one process only (see
+    :func:`~feltcli.sync.dataset.sync_dataset`); under torchrun a signal stops every rank at once."""
     options: dict[str, Any] = {
         "workers": workers if workers is not None else default_workers(),
         "resume": resume,
@@ -92,6 +95,7 @@ def run_sync(
         **options,
         on_progress=on_progress,
         shard=None if shard is None else parse_shard(shard),
+        stop=stop,
     )
 
 

@@ -40,6 +40,7 @@ from feltcli.base.cores import usable_cores
 from feltcli.base.defaults import BLOCK_FRAMES
 from feltcli.base.disk_space import check_free_space
 from feltcli.base.outputs import check_no_overlap
+from feltcli.base.stop_signals import StopRequest
 from feltcli.base.write_lock import WriteLock
 from feltcli.frames.video import estimate_frame_count
 from feltcli.lerobot.input_kind import require_kind
@@ -85,6 +86,7 @@ def sync_dataset(
     on_progress: ProgressCallback | None = None,
     shard: tuple[int, int] | None = None,
     skip_names: Collection[str] = (),
+    stop: StopRequest | None = None,
 ) -> SyncReport:
     """Synchronize every episode folder of ``raw_dir`` into the replay buffer ``output``.
 
@@ -94,7 +96,9 @@ def sync_dataset(
     i-th of n shares of the episodes (:mod:`feltcli.sync.sharding`: balanced by frames, stable as
     episodes are added); ``skip_names`` leaves out episodes that are already elsewhere. Returns the
     :class:`SyncReport`; user errors (bad folder, refused output, mismatching settings on resume)
-    raise :class:`FeltError`.
+    raise :class:`FeltError`. A ``stop`` asked for (a signal) ends the run after the episode being
+    written, with :class:`~feltcli.base.stop_signals.Interrupted`: the store keeps every committed
+    episode and ``resume`` continues it.
     """
     started = time.perf_counter()
     settings = _resolved(settings)
@@ -113,7 +117,7 @@ def sync_dataset(
         out = StoreWriter(rb, on_progress, {}, len(episodes))
         out.episodes_done = len(skipped)
         out.emit("start")
-        reports, n_stored = _write_episodes(rb, raw_dir, output, todo, settings, out, options)
+        reports, n_stored = _write_episodes(rb, raw_dir, output, todo, settings, out, options, stop)
         all_reports = {**skipped, **reports}
         return SyncReport(
             raw_dir=str(raw_dir),
@@ -183,6 +187,7 @@ def _write_episodes(
     settings: SyncSettings,
     out: StoreWriter,
     options: RunOptions,
+    stop: StopRequest | None = None,
 ) -> tuple[dict[int, EpisodeReport], int]:
     """Sync ``todo`` into ``rb`` (in this process or by workers), then close the store — or discard
     it when it is new and every episode was rejected, so that no empty store is left behind.
@@ -200,10 +205,10 @@ def _write_episodes(
 
         with FrameEstimates(out, [raw for _, raw in todo], check_space):
             if options.workers == 1 or len(todo) <= 1:
-                reports = run_in_process(todo, settings, out, options)
+                reports = run_in_process(todo, settings, out, options, stop)
             else:
                 spill_dir = new_spill_folder(output)
-                reports = run_workers(todo, settings, out, options, spill_dir)
+                reports = run_workers(todo, settings, out, options, spill_dir, stop)
             n_stored = rb.n_episodes
             if n_stored == 0 and not rb.published:
                 rb.discard()

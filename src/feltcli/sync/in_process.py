@@ -10,6 +10,7 @@ from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
+from feltcli.base.stop_signals import StopRequest
 from feltcli.frames.cleanup import single_threaded_opencv
 from feltcli.raw.episode import RawEpisode
 from feltcli.raw.session import SharedStreams
@@ -138,17 +139,27 @@ def prepared_one_ahead(
 
 @single_threaded_opencv()
 def run_in_process(
-    todo: list[tuple[int, RawEpisode]], settings: SyncSettings, out: StoreWriter, options: RunOptions
+    todo: list[tuple[int, RawEpisode]],
+    settings: SyncSettings,
+    out: StoreWriter,
+    options: RunOptions,
+    stop: StopRequest | None = None,
 ) -> dict[int, EpisodeReport]:
     """Episodes one after the other in this process: this thread decodes, a writer thread writes, and
     the next episode is read and aligned in a third thread while this one is decoded, so that the
-    decoder goes from one episode's last frame to the next one's first without waiting."""
+    decoder goes from one episode's last frame to the next one's first without waiting.
+
+    A ``stop`` asked for ends the run after the episode being decoded: it is committed, then
+    :class:`~feltcli.base.stop_signals.Interrupted` is raised (the store is resumable)."""
     reports: dict[int, EpisodeReport] = {}
     writer = WriterThread(out)
     ahead = ThreadPoolExecutor(1, thread_name_prefix="felt-sync-prepare")
     try:
         for index, raw, prepared in prepared_one_ahead(todo, settings, ahead, options.shared):
             reports[index] = sync_episode(raw, settings, options, writer, prepared=prepared)
+            if stop is not None and stop.requested and len(reports) < len(todo):
+                writer.close()  # the episode handed over is committed
+                stop.check(resumable=True, step=out.rb.n_episodes)
         writer.close()
     except BaseException:
         writer.abort()

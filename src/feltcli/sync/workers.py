@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from feltcli.base.stop_signals import StopRequest, ignore_stop_signals, signals_held
 from feltcli.frames.cleanup import single_threaded_opencv
 from feltcli.raw.episode import RawEpisode
 from feltcli.sync.episode import EpisodeReport, RunOptions, SyncSettings, sync_episode
@@ -69,7 +70,10 @@ def worker_main(
     options: RunOptions,
     parent_pid: int,
 ) -> None:
-    """A worker process: prepare and process whole episodes, send their blocks to the writer in order."""
+    """A worker process: prepare and process whole episodes, send their blocks to the writer in order.
+
+    Stop signals are the writer's to handle (it finishes the episode in order and ends the workers)."""
+    ignore_stop_signals()
     sync_settings = SyncSettings(**settings)
     to_writer = _ToWriter(results, parent_pid)
     while True:
@@ -193,22 +197,26 @@ def run_workers(
     out: StoreWriter,
     options: RunOptions,
     spill_dir: Path,
+    stop: StopRequest | None = None,
 ) -> dict[int, EpisodeReport]:
-    """The episodes ``todo`` processed by ``options.workers`` spawned processes, written in order."""
+    """The episodes ``todo`` processed by ``options.workers`` spawned processes, written in order.
+
+    A ``stop`` asked for ends the run once the episode being written is committed (at once when
+    none is), with :class:`~feltcli.base.stop_signals.Interrupted`; the workers are ended."""
     ctx = multiprocessing.get_context("spawn")
     tasks = ctx.Queue()
     results = ctx.Queue(maxsize=2 * options.workers)
     procs = _start_workers(ctx, tasks, results, todo, settings, options)
     ordered = InOrderWriter(out, [(index, raw.name) for index, raw in todo], spill_dir)
     try:
-        _receive(ordered, results, procs)
+        _receive(ordered, results, procs, stop)
         for p in procs:
             p.join(timeout=10)
     except BaseException:
         ordered.abort()
         for p in procs:
             if p.is_alive():
-                p.terminate()
+                p.kill()  # a worker ignores SIGTERM (a scheduler's signal is the writer's)
         for p in procs:
             p.join(timeout=5)
         raise
@@ -243,14 +251,22 @@ def _start_workers(
         )
         for _ in range(n_workers)
     ]
-    for p in procs:
-        p.start()
+    with signals_held():  # a worker starts with them blocked, until it ignores them
+        for p in procs:
+            p.start()
     return procs
 
 
-def _receive(ordered: InOrderWriter, results: Any, procs: list[Any]) -> None:
-    """Hand every worker message to ``ordered`` until every episode is in; a dead worker stops it."""
+def _receive(ordered: InOrderWriter, results: Any, procs: list[Any], stop: StopRequest | None) -> None:
+    """Hand every worker message to ``ordered`` until every episode is in; a dead worker stops it,
+    and so does a ``stop`` once the episode being written (if any) is committed."""
+    stop_at: int | None = None  # the position in order at which a requested stop ends the run
     while not ordered.done:
+        if stop is not None and stop.requested:
+            if stop_at is None:
+                stop_at = ordered.position + (1 if ordered.writer is not None else 0)
+            if ordered.position >= stop_at:
+                stop.check(resumable=True, step=ordered.out.rb.n_episodes)
         try:
             message = results.get(timeout=0.5)
         except queue.Empty:

@@ -41,6 +41,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_SHAPE
 from feltcli.base.errors import ConfigError, InputError, StoreError
+from feltcli.base.stop_signals import STOP_SIGNALS
 from feltcli.lerobot.readers import Readable, open_readable
 from feltcli.model.encoder import preprocess_images
 from feltcli.train.feature_cache import (
@@ -57,7 +58,6 @@ from feltcli.train.feature_cache import (
     read_cache_rows,
 )
 from feltcli.train.image_augment import ImageAugmentConfig, augment_images, denormalise, normalise
-from feltcli.train.signals import STOP_SIGNALS
 
 
 # ---------------------------------------------------------------------------------- frames and split

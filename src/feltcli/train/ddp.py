@@ -20,9 +20,9 @@ from torch import nn
 
 from feltcli.base.cores import usable_cores
 from feltcli.base.distributed import DistContext, PeerFailed, all_reduce_sum
+from feltcli.base.stop_signals import StopRequest
 from feltcli.model.generator import FeltModel
 from feltcli.model.losses import LossConfig, LossTerms, contact_labels, dilate_pads, intensity_weights
-from feltcli.train.signals import StopRequest
 from feltcli.train.validation import ModelInput
 
 

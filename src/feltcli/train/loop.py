@@ -11,7 +11,7 @@ one path for one and for several processes), validate and calibrate, save. The l
 what validation found are one :class:`LoopState`. What the run folder holds and how a new run takes
 it over is :mod:`feltcli.train.run_folder`; starting or resuming (exactly) is
 :mod:`feltcli.train.resume`; the optimiser and schedule are :mod:`feltcli.train.optim`; a stop
-signal (Ctrl-C, SIGTERM, SIGUSR1) is :mod:`feltcli.train.signals`. ``<runs>/latest`` points at the
+signal (Ctrl-C, SIGTERM, SIGUSR1) is :mod:`feltcli.base.stop_signals`. ``<runs>/latest`` points at the
 newest run (see :mod:`feltcli.model.checkpoint`).
 
 Several processes (``torchrun --nproc-per-node N -m feltcli train ...``, see ``docs/scaling.md``)
@@ -48,6 +48,7 @@ from feltcli.base.distributed import (
 )
 from feltcli.base.errors import FeltError
 from feltcli.base.outputs import check_no_overlap
+from feltcli.base.stop_signals import Interrupted, StopRequest
 from feltcli.base.write_lock import write_lock
 from feltcli.frames.cleanup import load_validity_mask
 from feltcli.model.checkpoint import save_checkpoint, update_latest
@@ -99,7 +100,6 @@ from feltcli.train.run_folder import (
     prepare_run_dir,
     write_run_json,
 )
-from feltcli.train.signals import Interrupted, StopRequest
 from feltcli.train.validation import (
     LOSS_NAMES,
     READOUTS,
