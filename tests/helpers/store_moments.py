@@ -8,7 +8,8 @@ looks there, so they change nothing a reader sees.)
 :func:`snapshots_of` copies the store after each such call that touches it or the folder it is
 built in (``<store>.partial``), so a test can hand every state a reader could have
 seen to another loader; ``python store_moments.py N STORE felt ARGS...`` runs the felt CLI and
-SIGKILLs itself right after the N-th such call, or exits 3 if the command ends first.
+SIGKILLs itself right after the N-th such call, or exits 3 if the command ends first
+(``N:SIGTERM`` sends itself that signal instead and exits with the command's code).
 """
 
 from __future__ import annotations
@@ -84,19 +85,27 @@ def snapshots_of(store: Path, dest: Path) -> Iterator[list[Path]]:
 
 
 def main(argv: list[str]) -> None:
-    kill_after, store, command = int(argv[0]), Path(argv[1]), argv[2:]
+    """``N`` (SIGKILL at the N-th write) or ``N:SIGTERM`` (that signal, the command goes on and this
+    exits with its code) or ``N:SIGTERM:SIGTERM`` (a second one at the next write)."""
+    when, store, command = argv[0].split(":"), Path(argv[1]), argv[2:]
+    kill_after = int(when[0])
+    signals = [getattr(signal, name) for name in when[1:]] or [signal.SIGKILL]
     count = [0]
 
-    def count_and_kill() -> None:
+    def count_and_signal() -> None:
         count[0] += 1
-        if count[0] >= kill_after:
-            os.kill(os.getpid(), signal.SIGKILL)
+        if kill_after <= count[0] < kill_after + len(signals):
+            os.kill(os.getpid(), signals[count[0] - kill_after])
 
     from feltcli.cli import main as felt
 
     assert command[0] == "felt"
-    with _after_each_write(store, count_and_kill), contextlib.suppress(SystemExit):
-        felt(command[1:])
+    with _after_each_write(store, count_and_signal):
+        try:
+            felt(command[1:])
+        except SystemExit as exc:
+            if count[0] >= kill_after:  # signalled: the command's own exit code
+                sys.exit(exc.code)
     sys.exit(3)  # the command finished before the N-th write
 
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import shlex
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -308,3 +310,45 @@ def test_sync_under_torchrun_equals_one_process_and_a_failed_rank_resumes(
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert_same_store(failed, one_run)
+
+
+def _merge_signalled(when: str, out: Path, halves: tuple[Path, Path]) -> subprocess.CompletedProcess[str]:
+    """``felt merge`` in a process that sends itself the signals of ``when`` (store_moments.py's
+    ``N:SIG…``) at its N-th write to ``out``."""
+    cmd = [sys.executable, str(HELPERS / "store_moments.py"), when, str(out), "felt",
+           "merge", str(halves[0]), str(halves[1]), str(out), "--order", "name", "-q"]  # fmt: skip
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+
+def test_sigterm_during_a_merge_commits_the_episode_in_progress_and_its_resume_command_equals_one_run(
+    one_run: Path, halves, tmp_path: Path
+) -> None:
+    """Slow (~3 s): a felt process that signals itself at its 3rd write, inside the first episode."""
+    out = tmp_path / "stopped.zarr"
+    run = _merge_signalled("3:SIGTERM", out, halves)
+    assert run.returncode == 143, run.stderr
+    assert "Traceback" not in run.stderr and "stopped by SIGTERM" in run.stderr
+    done = ReplayBuffer.open(out).episode_names  # the episode in progress is finished, not dropped
+    assert done == ReplayBuffer.open(one_run).episode_names[: len(done)] and 1 <= len(done) < 4
+    assert f"the merged store holds {len(done)} episode" in run.stderr
+    line = next(line for line in run.stderr.splitlines() if line.strip().startswith("felt merge"))
+    command = shlex.split(line)
+    assert command[-1] == "--resume" and command[1:5] == ["merge", str(halves[0]), str(halves[1]), str(out)]
+    with pytest.raises(SystemExit) as info:
+        main(command[1:])
+    assert info.value.code == 0
+    assert_same_store(out, one_run)
+
+
+def test_a_second_sigterm_during_a_merge_stops_it_at_once_and_resume_still_equals_one_run(
+    one_run: Path, halves, tmp_path: Path
+) -> None:
+    """Slow (~3 s): the second signal comes at the next write, before the episode is finished."""
+    out = tmp_path / "killed.zarr"
+    run = _merge_signalled("3:SIGTERM:SIGTERM", out, halves)
+    assert run.returncode == -signal.SIGTERM and "Traceback" not in run.stderr, run.stderr
+    if out.exists():
+        done = ReplayBuffer.open(out).episode_names  # as after kill -9: whole episodes only
+        assert done == ReplayBuffer.open(one_run).episode_names[: len(done)] and len(done) < 4
+    merge_stores(list(halves), out, order="name", resume=True)
+    assert_same_store(out, one_run)

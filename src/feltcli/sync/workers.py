@@ -204,9 +204,12 @@ def run_workers(
     A ``stop`` asked for ends the run once the episode being written is committed (at once when
     none is), with :class:`~feltcli.base.stop_signals.Interrupted`; the workers are ended."""
     ctx = multiprocessing.get_context("spawn")
-    tasks = ctx.Queue()
-    results = ctx.Queue(maxsize=2 * options.workers)
-    procs = _start_workers(ctx, tasks, results, todo, settings, options)
+    # the workers, and multiprocessing's resource tracker that the queues start, begin with the stop
+    # signals blocked (the tracker ignores SIGINT and SIGTERM only; SIGUSR1 would end it noisily)
+    with signals_held():
+        tasks = ctx.Queue()
+        results = ctx.Queue(maxsize=2 * options.workers)
+        procs = _start_workers(ctx, tasks, results, todo, settings, options)
     ordered = InOrderWriter(out, [(index, raw.name) for index, raw in todo], spill_dir)
     try:
         _receive(ordered, results, procs, stop)
@@ -251,9 +254,8 @@ def _start_workers(
         )
         for _ in range(n_workers)
     ]
-    with signals_held():  # a worker starts with them blocked, until it ignores them
-        for p in procs:
-            p.start()
+    for p in procs:
+        p.start()  # with the stop signals blocked (run_workers), until the worker ignores them
     return procs
 
 
