@@ -7,6 +7,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shlex
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -224,3 +226,37 @@ def test_cli_select_counts_one_episode_in_the_singular(
     assert done.value.code == 0
     printed = capsys.readouterr().out
     assert "1 episode, 60 frames" in printed and "1 episodes" not in printed
+
+
+def _data_files(path: Path) -> dict[str, str]:
+    """Every chunk of data/ and meta/ by its digest (the attributes hold run times: left out)."""
+    return {
+        name: digest
+        for name, digest in _digest(path).items()
+        if name.startswith(("data/", "meta/")) and not name.endswith(".zattrs")
+    }
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGUSR1"), reason="SIGUSR1 is a POSIX signal")
+def test_sigusr1_during_a_select_exits_138_after_the_episode_and_its_resume_command_equals_a_whole_run(
+    store: Path, tmp_path: Path
+) -> None:
+    """Slow (~2 s): a felt process that sends itself SIGUSR1 (what `sbatch --signal=USR1@120`
+    sends) at its 3rd write, inside the first episode."""
+    whole = tmp_path / "whole.zarr"
+    select_episodes(store, whole, episodes="1-5")
+    out = tmp_path / "stopped.zarr"
+    cmd = [sys.executable, str(HELPERS / "store_moments.py"), "3:SIGUSR1", str(out), "felt", "select",
+           str(store), str(out), "--episodes", "1-5", "-q"]  # fmt: skip
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 128 + signal.SIGUSR1, run.stderr
+    assert "Traceback" not in run.stderr and "stopped by SIGUSR1" in run.stderr
+    done = ReplayBuffer.open(out).episode_names  # the episode in progress is finished
+    assert done == ["ep1", "ep2", "ep3", "ep4", "ep5"][: len(done)] and 1 <= len(done) < 5
+    command = shlex.split(next(ln for ln in run.stderr.splitlines() if ln.strip().startswith("felt select")))
+    assert command[1:] == ["select", str(store), str(out), "--episodes", "1-5", "-q", "--resume"]
+    with pytest.raises(SystemExit) as info:
+        main(command[1:])
+    assert info.value.code == 0
+    assert _data_files(out) == _data_files(whole)
+    assert ReplayBuffer.open(out).attrs[SELECT_ATTR] == ReplayBuffer.open(whole).attrs[SELECT_ATTR]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import shutil
 import signal
 import subprocess
@@ -225,9 +226,20 @@ def test_two_workers_write_the_same_store_in_sorted_order(synced, raw_json: Path
     assert not list(tmp_path.glob(".w2.zarr.sync-spill-*"))  # the spill folder is removed
 
 
-def _signal_sync_mid_episode(raw: Path, out: Path, signum: int) -> tuple[int, bytes]:
-    """Run ``felt sync -w 1`` in a subprocess and send it ``signum`` once one episode is committed
-    and the next one half written; returns its exit status and stderr."""
+def _signal_sync_mid_episode(
+    raw: Path,
+    out: Path,
+    signum: int,
+    *,
+    again: bool = False,
+    first_episode: bool = False,
+    workers: int = 1,
+    whole_group: bool = False,
+) -> tuple[int, bytes]:
+    """Run ``felt sync -w WORKERS`` in a subprocess and send it ``signum`` once one episode is
+    committed and the next one half written (``first_episode``: once the first one is half
+    written); ``again``: a second time 0.2 s later; ``whole_group``: to every process of the run
+    (its workers too), as a terminal's Ctrl-C and a scheduler do. Returns its exit status and stderr."""
     cmd = [
         sys.executable,
         "-m",
@@ -236,7 +248,7 @@ def _signal_sync_mid_episode(raw: Path, out: Path, signum: int) -> tuple[int, by
         str(raw),
         str(out),
         "-w",
-        "1",
+        str(workers),
         "--block-frames",
         "8",
         "-q",
@@ -247,7 +259,15 @@ def _signal_sync_mid_episode(raw: Path, out: Path, signum: int) -> tuple[int, by
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        start_new_session=whole_group,
     )
+
+    def send() -> None:
+        if whole_group:
+            os.killpg(proc.pid, signum)
+        else:
+            proc.send_signal(signum)
+
     sent = False
     deadline = time.monotonic() + 120
     try:
@@ -256,13 +276,21 @@ def _signal_sync_mid_episode(raw: Path, out: Path, signum: int) -> tuple[int, by
                 # Only the journal is read (a small JSON file), so a loaded machine still looks often
                 # enough: rows_from is the committed row count the append started from, and the
                 # rows of the episode being written lie past the shapes up to rows_high_water.
-                journal = json.loads((out / JOURNAL_FILE).read_text())
+                # (a new store is built beside the output until its first episode is committed)
+                folder = out if out.exists() else out.with_name(out.name + ".partial")
+                journal = json.loads((folder / JOURNAL_FILE).read_text())
             except Exception:  # the store is being created, or no episode is being written: look again
                 time.sleep(0.002)
                 continue
-            mid_episode = journal["rows_high_water"] > journal["rows_from"] > 0
+            if first_episode:
+                mid_episode = journal["rows_high_water"] > journal["rows_from"] == 0
+            else:
+                mid_episode = journal["rows_high_water"] > journal["rows_from"] > 0
             if journal["op"] == "append" and mid_episode:
-                proc.send_signal(signum)
+                send()
+                if again:
+                    time.sleep(0.2)
+                    send()
                 sent = True
                 break
             time.sleep(0.002)
@@ -289,19 +317,62 @@ def test_kill_9_mid_episode_then_resume_equals_an_uninterrupted_run(
     assert sorted(stats) == KEPT
 
 
-def test_ctrl_c_mid_episode_exits_130_keeps_committed_episodes_and_resume_finishes(
+def test_a_second_ctrl_c_mid_episode_exits_130_keeps_committed_episodes_and_resume_finishes(
     synced, raw_json: Path, tmp_path: Path
 ) -> None:
     path, _, _ = synced
     out = tmp_path / "interrupted.zarr"
-    returncode, stderr = _signal_sync_mid_episode(raw_json, out, signal.SIGINT)
-    assert returncode == 130 and b"interrupted" in stderr
+    returncode, stderr = _signal_sync_mid_episode(raw_json, out, signal.SIGINT, again=True)
+    assert returncode == 130 and b"interrupted" in stderr and b"Traceback" not in stderr
     rb = ReplayBuffer.open(out)
     assert rb.episode_names == ["episode_000"]
     on_disk = zarr.open_group(str(out), mode="r")
     assert on_disk["data/camera0_rgb"].shape[0] == rb.n_steps  # the half-written episode rolled back
     report = sync_dataset(raw_json, out, resume=True)
     assert [e.status for e in report.episodes] == ["skipped", "rejected", "kept"]
+    assert_same_store(out, path)
+
+
+def _resume_command(stderr: bytes) -> list[str]:
+    lines = stderr.decode().splitlines()
+    return shlex.split(next(line for line in lines if line.strip().startswith("felt sync")))
+
+
+def test_sigterm_mid_episode_finishes_it_exits_143_and_the_printed_resume_command_equals_one_run(
+    synced, raw_json: Path, tmp_path: Path
+) -> None:
+    """Slow (~3 s): a `felt sync` process signalled from outside, as a scheduler does."""
+    path, _, _ = synced
+    out = tmp_path / "stopped.zarr"
+    returncode, stderr = _signal_sync_mid_episode(raw_json, out, signal.SIGTERM, first_episode=True)
+    assert returncode == 143 and b"stopped by SIGTERM" in stderr and b"Traceback" not in stderr, stderr
+    rb = ReplayBuffer.open(out)
+    assert rb.episode_names == ["episode_000"]  # finished, not rolled back
+    whole = ReplayBuffer.open(path)
+    np.testing.assert_array_equal(rb.read("camera0_rgb"), whole.read("camera0_rgb", 0, whole.episode_ends[0]))
+    assert b"the store holds 1 episode (resumable)" in stderr
+    command = _resume_command(stderr)
+    assert command[1:] == ["sync", str(raw_json), str(out), "-w", "1", "--block-frames", "8", "-q", "--resume"]
+    assert run_cli(command[1:]) == 0
+    assert_same_store(out, path)
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGUSR1"), reason="SIGUSR1 is a POSIX signal")
+def test_sigusr1_to_a_sync_and_its_workers_exits_138_quietly_and_resume_equals_one_run(
+    synced, raw_json: Path, tmp_path: Path
+) -> None:
+    """Slow (~5 s): two spawned workers; the signal goes to every process of the run, as
+    `sbatch --signal=USR1@120` and a terminal's Ctrl-C send it: the workers leave it to the writer."""
+    path, _, _ = synced
+    out = tmp_path / "w2.zarr"
+    returncode, stderr = _signal_sync_mid_episode(
+        raw_json, out, signal.SIGUSR1, first_episode=True, workers=2, whole_group=True
+    )
+    assert returncode == 128 + signal.SIGUSR1 and b"stopped by SIGUSR1" in stderr, stderr
+    assert b"Traceback" not in stderr and b"resource_tracker" not in stderr, stderr
+    assert ReplayBuffer.open(out).episode_names == ["episode_000"][: ReplayBuffer.open(out).n_episodes]
+    assert not list(tmp_path.glob(".w2.zarr.sync-spill-*"))  # the spill folder is removed
+    assert run_cli(_resume_command(stderr)[1:]) == 0
     assert_same_store(out, path)
 
 

@@ -79,12 +79,14 @@ class StopRequest:
 
     def _handle(self, signum: int, frame: Any) -> None:
         if self.requested:
-            self._stop_now(signum)
+            self._stop_now(signum, frame)
         self.requested, self.signum = True, signum
 
-    @staticmethod
-    def _stop_now(signum: int) -> None:
+    def _stop_now(self, signum: int, frame: Any) -> None:
         if signum == signal.SIGINT:
+            previous = self._previous.get(signum)
+            if callable(previous):  # the handler before ours (the CLI's notes the Ctrl-C) raises
+                previous(signum, frame)
             raise KeyboardInterrupt
         signal.signal(signum, signal.SIG_DFL)
         os.kill(os.getpid(), signum)
