@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -398,3 +399,31 @@ def test_episode_names_and_the_exact_frame_rate_survive_the_export(
         main(["inspect", str(out)])
     printed = " ".join(capsys.readouterr().out.split())
     assert "30 fps (the store's 29.970)" in printed and "gp0_karma, gp1_max_heromode" in printed
+
+
+def test_sigterm_mid_export_finishes_the_episode_exits_143_and_the_resume_command_equals_one_export(
+    tmp_path: Path,
+) -> None:
+    """Slow (~4 s): a felt process that sends itself SIGTERM at its 2nd write into the dataset."""
+    store = make_store(tmp_path / "s.zarr", [30] * 4)
+    reference = tmp_path / "reference"
+    export_lerobot(store, reference, H264)
+    out = tmp_path / "lr"
+    moments = str(Path(__file__).parents[1] / "helpers" / "store_moments.py")
+    cmd = [sys.executable, moments, "2:SIGTERM", str(out), "felt", "export", "lerobot", str(store), str(out),
+           "--vcodec", "h264", "--crf", "4", "-q"]  # fmt: skip
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 143, run.stderr
+    assert "Traceback" not in run.stderr and "stopped by SIGTERM" in run.stderr
+    work = tmp_path / "lr.partial" / ".feltcli-export"
+    folders = sorted(work.glob("episode-*"))
+    assert not out.exists() and 1 <= len(folders) < 4
+    assert all((folder / "episode.json").is_file() for folder in folders)  # finished, none half made
+    line = next(line for line in run.stderr.splitlines() if line.strip().startswith("felt export"))
+    command = shlex.split(line)
+    assert command[1:] == ["export", "lerobot", str(store), str(out), "--vcodec", "h264", "--crf", "4", "-q",
+                           "--resume"]  # fmt: skip
+    with pytest.raises(SystemExit) as info:
+        main(command[1:])
+    assert info.value.code == 0
+    _assert_same_dataset(reference, out)
