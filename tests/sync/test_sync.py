@@ -352,7 +352,8 @@ def test_sigterm_mid_episode_finishes_it_exits_143_and_the_printed_resume_comman
     np.testing.assert_array_equal(rb.read("camera0_rgb"), whole.read("camera0_rgb", 0, whole.episode_ends[0]))
     assert b"the store holds 1 episode (resumable)" in stderr
     command = _resume_command(stderr)
-    assert command[1:] == ["sync", str(raw_json), str(out), "-w", "1", "--block-frames", "8", "-q", "--resume"]
+    given = ["sync", str(raw_json), str(out), "-w", "1", "--block-frames", "8", "-q"]
+    assert command[1:] == [*given, "--resume"]
     assert run_cli(command[1:]) == 0
     assert_same_store(out, path)
 
