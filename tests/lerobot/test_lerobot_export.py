@@ -26,6 +26,7 @@ from feltcli.lerobot.export import (
     fps_from_timestamps,
     plan_export,
 )
+from feltcli.lerobot.layout import read_felt_meta
 from feltcli.lerobot.stats import PixelStats, aggregate_stats, feature_stats, sample_indices
 from feltcli.store.replay_buffer import ReplayBuffer, zip_folder_store
 from helpers.lerobot_like_loader import FrameTimestampError, LeRobotLikeDataset, decode_frames
@@ -426,4 +427,31 @@ def test_sigterm_mid_export_finishes_the_episode_exits_143_and_the_resume_comman
     with pytest.raises(SystemExit) as info:
         main(command[1:])
     assert info.value.code == 0
+    _assert_same_dataset(reference, out)
+
+
+def test_resume_of_an_interrupted_overwrite_replaces_the_old_dataset_as_that_run_would(
+    store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The command a stopped `--overwrite` export prints has `--resume` in place of `--overwrite`."""
+    reference = tmp_path / "reference"
+    export_lerobot(store, reference, H264)
+    out = tmp_path / "lr"
+    export_lerobot(store, out, replace(H264, crf=20))  # an earlier export, other settings
+    from feltcli.lerobot import export_episodes
+
+    original = export_episodes.EpisodeExporter.export_episode
+
+    def interrupted(self, index: int, *args) -> None:  # type: ignore[no-untyped-def]
+        if index == 1:
+            raise KeyboardInterrupt
+        original(self, index, *args)
+
+    monkeypatch.setattr(export_episodes.EpisodeExporter, "export_episode", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        export_lerobot(store, out, replace(H264, overwrite=True))
+    assert read_felt_meta(out)["settings"]["crf"] == 20  # the old dataset until the new one is done
+    monkeypatch.setattr(export_episodes.EpisodeExporter, "export_episode", original)
+    report = export_lerobot(store, out, replace(H264, resume=True))
+    assert report.resumed_episodes == 1 and not (tmp_path / "lr.partial").exists()
     _assert_same_dataset(reference, out)
