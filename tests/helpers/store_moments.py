@@ -88,7 +88,7 @@ def main(argv: list[str]) -> None:
     """``N`` (SIGKILL at the N-th write) or ``N:SIGTERM`` (that signal, the command goes on and this
     exits with its code) or ``N:SIGTERM:SIGTERM`` (a second one at the next write)."""
     when, store, command = argv[0].split(":"), Path(argv[1]), argv[2:]
-    kill_after = int(when[0])
+    kill_after = max(int(when[0]), 1)  # 0: at the first write, as 1
     signals = [getattr(signal, name) for name in when[1:]] or [signal.SIGKILL]
     count = [0]
 
