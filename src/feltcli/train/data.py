@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -41,7 +40,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, TACTILE_SHAPE
 from feltcli.base.errors import ConfigError, InputError, StoreError
-from feltcli.base.stop_signals import STOP_SIGNALS
+from feltcli.base.stop_signals import ignore_stop_signals
 from feltcli.lerobot.readers import Readable, open_readable
 from feltcli.model.encoder import preprocess_images
 from feltcli.train.feature_cache import (
@@ -470,8 +469,7 @@ def _worker_init(_: int) -> None:
     # Ctrl-C, SIGTERM and SIGUSR1 are the training process's to handle (finish the step, save,
     # stop); a worker killed by one (a scheduler signals every process of the job) would make the
     # loader fail instead. The training process ends its workers itself.
-    for signum in STOP_SIGNALS:
-        signal.signal(signum, signal.SIG_IGN)
+    ignore_stop_signals()
 
 
 def make_loader(
