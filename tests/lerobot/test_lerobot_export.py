@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -25,6 +26,7 @@ from feltcli.lerobot.export import (
     fps_from_timestamps,
     plan_export,
 )
+from feltcli.lerobot.layout import read_felt_meta
 from feltcli.lerobot.stats import PixelStats, aggregate_stats, feature_stats, sample_indices
 from feltcli.store.replay_buffer import ReplayBuffer, zip_folder_store
 from helpers.lerobot_like_loader import FrameTimestampError, LeRobotLikeDataset, decode_frames
@@ -398,3 +400,58 @@ def test_episode_names_and_the_exact_frame_rate_survive_the_export(
         main(["inspect", str(out)])
     printed = " ".join(capsys.readouterr().out.split())
     assert "30 fps (the store's 29.970)" in printed and "gp0_karma, gp1_max_heromode" in printed
+
+
+def test_sigterm_mid_export_finishes_the_episode_exits_143_and_the_resume_command_equals_one_export(
+    tmp_path: Path,
+) -> None:
+    """Slow (~4 s): a felt process that sends itself SIGTERM at its 2nd write into the dataset."""
+    store = make_store(tmp_path / "s.zarr", [30] * 4)
+    reference = tmp_path / "reference"
+    export_lerobot(store, reference, H264)
+    out = tmp_path / "lr"
+    moments = str(Path(__file__).parents[1] / "helpers" / "store_moments.py")
+    cmd = [sys.executable, moments, "2:SIGTERM", str(out), "felt", "export", "lerobot", str(store), str(out),
+           "--vcodec", "h264", "--crf", "4", "-q"]  # fmt: skip
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 143, run.stderr
+    assert "Traceback" not in run.stderr and "stopped by SIGTERM" in run.stderr
+    work = tmp_path / "lr.partial" / ".feltcli-export"
+    folders = sorted(work.glob("episode-*"))
+    assert not out.exists() and 1 <= len(folders) < 4
+    assert all((folder / "episode.json").is_file() for folder in folders)  # finished, none half made
+    line = next(line for line in run.stderr.splitlines() if line.strip().startswith("felt export"))
+    command = shlex.split(line)
+    assert command[1:] == ["export", "lerobot", str(store), str(out), "--vcodec", "h264", "--crf", "4", "-q",
+                           "--resume"]  # fmt: skip
+    with pytest.raises(SystemExit) as info:
+        main(command[1:])
+    assert info.value.code == 0
+    _assert_same_dataset(reference, out)
+
+
+def test_resume_of_an_interrupted_overwrite_replaces_the_old_dataset_as_that_run_would(
+    store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The command a stopped `--overwrite` export prints has `--resume` in place of `--overwrite`."""
+    reference = tmp_path / "reference"
+    export_lerobot(store, reference, H264)
+    out = tmp_path / "lr"
+    export_lerobot(store, out, replace(H264, crf=20))  # an earlier export, other settings
+    from feltcli.lerobot import export_episodes
+
+    original = export_episodes.EpisodeExporter.export_episode
+
+    def interrupted(self, index: int, *args) -> None:  # type: ignore[no-untyped-def]
+        if index == 1:
+            raise KeyboardInterrupt
+        original(self, index, *args)
+
+    monkeypatch.setattr(export_episodes.EpisodeExporter, "export_episode", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        export_lerobot(store, out, replace(H264, overwrite=True))
+    assert read_felt_meta(out)["settings"]["crf"] == 20  # the old dataset until the new one is done
+    monkeypatch.setattr(export_episodes.EpisodeExporter, "export_episode", original)
+    report = export_lerobot(store, out, replace(H264, resume=True))
+    assert report.resumed_episodes == 1 and not (tmp_path / "lr.partial").exists()
+    _assert_same_dataset(reference, out)

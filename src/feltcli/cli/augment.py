@@ -23,7 +23,7 @@ from feltcli.cli._ranks import torchrun_ranks
 if TYPE_CHECKING:
     from feltcli.augment.cameras import CameraRun
     from feltcli.augment.run import AugmentProgress, AugmentReport
-    from feltcli.train.signals import Interrupted, StopRequest
+    from feltcli.base.stop_signals import Interrupted, StopRequest
 
 console = Console(stderr=True, highlight=False)
 
@@ -153,8 +153,8 @@ def augment(
     from feltcli.augment.cameras import augment_cameras
     from feltcli.augment.run import AugmentConfig
     from feltcli.base import distributed
+    from feltcli.base.stop_signals import Interrupted, StopRequest
     from feltcli.model.inference import PRECISIONS, resolve_device
-    from feltcli.train.signals import Interrupted, StopRequest
 
     camera_list = None if cameras is None else _parse_cameras(cameras)
     device = str(resolve_device(device))  # before the ranks join: torchrun needs the device
