@@ -11,6 +11,7 @@ from typing import Any
 
 import av
 import numpy as np
+from av.video.reformatter import VideoReformatter
 
 from feltcli.base.errors import ConfigError
 
@@ -82,10 +83,15 @@ class VideoEncoder:
         )
         self._stream.width, self._stream.height = width, height
         self._stream.pix_fmt = "yuv420p"
+        self._to_yuv = VideoReformatter()
 
     def encode(self, frames: np.ndarray) -> None:
         for image in frames:
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+            rgb = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+            # One thread: swscale's slice threads (PyAV's default for the stream's own conversion)
+            # race on small frames, so the same frames came out as different bytes from run to
+            # run under load, and a resumed export differed from an uninterrupted one.
+            frame = self._to_yuv.reformat(rgb, format="yuv420p", threads=1)
             frame.pts = self.frames
             self.frames += 1
             for packet in self._stream.encode(frame):
