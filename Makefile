@@ -32,9 +32,13 @@ demo: venv
 	bash examples/demo.sh $(DEMO) $(VENV)
 
 # pytest's exit code 5 (no tests collected) is turned into a failure on purpose; the 15 slowest tests
-# are printed at the end of every run, so growth is seen.
+# are printed at the end of every run, so growth is seen. The tests run in TEST_WORKERS processes
+# (pytest-xdist): on the 2-core machine two workers keep both cores busy while a test waits on a
+# subprocess or a file; TEST_WORKERS=0 runs them in this one process.
+TEST_WORKERS ?= 2
+
 test: venv $(ZARR2_VENV)/.installed
-	FELT_ZARR2_PYTHON=$(abspath $(ZARR2_VENV))/bin/python $(PY) -m pytest -q --durations=15; rc=$$?; \
+	FELT_ZARR2_PYTHON=$(abspath $(ZARR2_VENV))/bin/python $(PY) -m pytest -q -n $(TEST_WORKERS) --durations=15; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 # The real LeRobot 0.4.4 loader on what felt writes, in a side environment (about 6 GB; not part of
