@@ -255,14 +255,12 @@ def test_kill_9_at_several_points_of_a_sync_leaves_a_loadable_store_and_resume_i
 def test_kill_9_at_several_points_of_augment_leaves_a_loadable_store_and_resume_is_identical(
     synced: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
-    reference = vision_only(synced, tmp_path / "reference.zarr")
     config = AugmentConfig(mode="tactile", batch_size=8, chunk_rows=8)
-    augment_store(reference, config, checkpoint=checkpoint)
-    expected = final_state([reference], tmp_path)
-    counted = vision_only(synced, tmp_path / "count.zarr")
-    with snapshots_of(counted, tmp_path / "count") as snapshots:
-        augment_store(counted, config, checkpoint=checkpoint)
+    reference = vision_only(synced, tmp_path / "reference.zarr")
+    with snapshots_of(reference, tmp_path / "count") as snapshots:  # counts the writes as it runs
+        augment_store(reference, config, checkpoint=checkpoint)
     writes = len(snapshots)
+    expected = final_state([reference], tmp_path)
     killed = []
     for fraction in (0.2, 0.5, 0.8, 0.97):
         store = vision_only(synced, tmp_path / f"killed-{fraction}.zarr")
