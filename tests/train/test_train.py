@@ -228,8 +228,8 @@ def test_overfits_a_few_frames(tmp_path: Path) -> None:
         with ReplayBuffer.create(tmp_path / f"{name}.zarr") as rb:
             rb.add_episode(episode)
     config = micro_config(
-        epochs=300, batch_size=4, lr=3e-3, val_every_epochs=100, val_at_start=True, ema_decay=0.0
-    )
+        epochs=150, batch_size=4, lr=5e-3, val_every_epochs=75, val_at_start=True, ema_decay=0.0
+    )  # 150 steps at lr 5e-3 fit as far as 300 at 3e-3 did: total 0.18x the start, mae 0.11x zeros
     train(config, [tmp_path / "train.zarr"], tmp_path / "run", val_data=[tmp_path / "val.zarr"])
     val = [r for r in _rows(tmp_path / "run") if r["phase"] == "val"]
     start, end = val[0], val[-1]
