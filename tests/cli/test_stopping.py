@@ -49,3 +49,14 @@ def test_under_torchrun_there_is_no_stop_request_and_the_handlers_stay() -> None
     before = signal.getsignal(signal.SIGTERM)
     with polite_stop(None, kept=str, fallback="sync", enabled=False) as stop:
         assert stop is None and signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_stopped_augment_that_overwrote_a_key_prints_a_command_that_is_not_refused() -> None:
+    from feltcli.cli.augment import _stopped_message
+
+    stopped = Interrupted(signal.SIGTERM, resumable=True)
+    argv = ["augment", "vo.zarr", "--mode", "latent", "--overwrite"]
+    message = _stopped_message(stopped, {"argv": argv})
+    command = message.rsplit("\n", 1)[1].strip()
+    # --resume and --overwrite exclude each other (AugmentConfig refuses both)
+    assert shlex.split(command) == ["felt", "augment", "vo.zarr", "--mode", "latent", "--resume"]

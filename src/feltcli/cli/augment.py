@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shlex
 from collections.abc import Callable
 from contextlib import nullcontext
 from pathlib import Path
@@ -234,11 +233,11 @@ class _StopAfterBatch:
 
 
 def _stopped_message(stopped: Interrupted, obj: Any) -> str:
-    """Why the run stopped, what it kept, and the command that goes on."""
-    argv = list(obj["argv"]) if isinstance(obj, dict) and "argv" in obj else ["augment", "..."]
-    if "--resume" not in argv:
-        argv.append("--resume")
-    command = escape(shlex.join(["felt", *argv]))
+    """Why the run stopped, what it kept, and the command that goes on (``--resume`` in place of
+    ``--overwrite``: the two exclude each other, and a stopped replacement resumes as staged)."""
+    from feltcli.cli._stopping import resume_command
+
+    command = escape(resume_command(obj, "augment"))
     how = f"[bold yellow]stopped[/bold yellow] by {stopped.signal_name}"
     return f"{how} after a batch, its rows written (the key is resumable); continue with:\n  {command}"
 
