@@ -103,7 +103,7 @@ from feltcli.base.defaults import AUGMENT_MODES as MODES
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LATENT_POOLS
 from feltcli.base.distributed import SINGLE_PROCESS, DistContext, every_rank_agrees, named_by_rank
 from feltcli.base.errors import ConfigError
-from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock, write_json_report
 from feltcli.base.write_lock import write_lock
 from feltcli.model.inference import PRECISIONS, TactileGenerator
 
@@ -139,7 +139,11 @@ def augment_store(
     _set_threads(config.threads)
     started = time.perf_counter()
     config = rank_config(config, dist)  # torchrun: the refusals every rank makes alike, the rank's GPU
-    with write_lock(config.output or store, "felt augment", dist):  # one writer per store; rank 0 holds it
+    # one writer per store and per --json file; rank 0 holds them
+    with (
+        write_lock(config.output or store, "felt augment", dist),
+        json_report_lock(json_report, "felt augment", dist),
+    ):
         with every_rank_agrees(dist):  # a refusal on any rank stops every rank, reported once
             target = open_target(store, config)  # 1.
             inputs = choose_checkpoint(target, checkpoint, runs_dir, generator)  # 2.

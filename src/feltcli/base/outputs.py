@@ -15,7 +15,9 @@ Every output path of every command goes through here:
 
 Every ``--json PATH`` takes ``-`` for stdout (:data:`STDOUT`): :func:`check_json_report` has
 nothing to refuse then, and :func:`write_json_report` prints the report instead of writing a file
-named ``-``.
+named ``-``. A command holds :func:`json_report_lock` on its ``--json`` file for the whole run, so a
+second run naming the same file is refused at once, not after its work (one writer per output,
+:mod:`feltcli.base.write_lock`).
 """
 
 from __future__ import annotations
@@ -25,11 +27,16 @@ import os
 import shutil
 import sys
 from collections.abc import Callable, Iterable, Mapping
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from feltcli.base.disk_space import DISK_FULL_ERRNOS
 from feltcli.base.errors import ConfigError, StoreError
+from feltcli.base.write_lock import write_lock
+
+if TYPE_CHECKING:
+    from feltcli.base.distributed import DistContext
 
 STDOUT = "-"
 """The ``--json`` path that means stdout."""
@@ -153,6 +160,17 @@ def check_json_report(
     (``-``, stdout, is always fine)."""
     if path is not None and not is_stdout(path):
         check_replaceable(path, allowed=allowed, is_ours=is_felt_json_report, kind="JSON report", flag=flag)
+
+
+def json_report_lock(
+    path: str | os.PathLike[str] | None, command: str, dist: DistContext | None = None
+) -> AbstractContextManager[None]:
+    """The write lock of a ``--json`` file, held by ``command`` from before its checks to after the
+    report is written (under torchrun rank 0 holds it, as it writes the report); None and ``-``
+    (stdout) take none."""
+    if path is None or is_stdout(path):
+        return nullcontext()
+    return write_lock(path, command, dist)
 
 
 def write_json_report(path: str | os.PathLike[str], payload: Mapping[str, Any], *, command: str) -> None:

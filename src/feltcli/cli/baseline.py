@@ -72,12 +72,16 @@ def _summary(result: BaselineResult, json_path: Path | None) -> None:
         write_json_report(json_path, result.to_dict(), command=f"baseline {result.attrs.get('baseline')}")
 
 
-def _check_json(json_path: Path | None, overwrite: bool, stores: list[Path]) -> None:
-    from feltcli.base.outputs import check_json_report, check_no_overlap
+@contextmanager
+def _json_output(json_path: Path | None, overwrite: bool, stores: list[Path], command: str) -> Iterator[None]:
+    """The ``--json`` path checked, and its write lock held for the run (one writer per file)."""
+    from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock
 
     if json_path is not None:
         check_no_overlap(json_path, stores, what="--json path")
-    check_json_report(json_path, allowed=overwrite)
+    with json_report_lock(json_path, command):
+        check_json_report(json_path, allowed=overwrite)
+        yield
 
 
 KEY_HELP = "Prediction key to write in TARGET (default: {}). Refused if it exists, unless --overwrite."
@@ -130,23 +134,23 @@ def nn(
     """
     from feltcli.eval.baselines import nearest_neighbour_from_encoder
 
-    _check_json(json_path, overwrite, [train, target])
-    with _progress(quiet) as progress:
-        result = nearest_neighbour_from_encoder(
-            train,
-            target,
-            encoder_weights=encoder_weights,
-            checkpoint=checkpoint,
-            encoder_size=encoder_size,
-            device=device,
-            key=key,
-            rgb_key=rgb_key,
-            tactile_key=tactile_key,
-            batch_rows=batch_size,
-            overwrite=overwrite,
-            progress=progress,
-        )
-    _summary(result, json_path)
+    with _json_output(json_path, overwrite, [train, target], "felt baseline nn"):
+        with _progress(quiet) as progress:
+            result = nearest_neighbour_from_encoder(
+                train,
+                target,
+                encoder_weights=encoder_weights,
+                checkpoint=checkpoint,
+                encoder_size=encoder_size,
+                device=device,
+                key=key,
+                rgb_key=rgb_key,
+                tactile_key=tactile_key,
+                batch_rows=batch_size,
+                overwrite=overwrite,
+                progress=progress,
+            )
+        _summary(result, json_path)
 
 
 @baseline_app.command("zeros", cls=FeltCommand)
@@ -168,12 +172,12 @@ def zeros(
     """
     from feltcli.eval.baselines import zeros_baseline
 
-    _check_json(json_path, overwrite, [target])
-    with _progress(quiet) as progress:
-        result = zeros_baseline(
-            target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress
-        )
-    _summary(result, json_path)
+    with _json_output(json_path, overwrite, [target], "felt baseline zeros"):
+        with _progress(quiet) as progress:
+            result = zeros_baseline(
+                target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress
+            )
+        _summary(result, json_path)
 
 
 @baseline_app.command("mean-train-frame", cls=FeltCommand)
@@ -198,12 +202,12 @@ def mean_train_frame(
     """
     from feltcli.eval.baselines import mean_train_frame_baseline
 
-    _check_json(json_path, overwrite, [train, target])
-    with _progress(quiet) as progress:
-        result = mean_train_frame_baseline(
-            train, target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress
-        )
-    _summary(result, json_path)
+    with _json_output(json_path, overwrite, [train, target], "felt baseline mean-train-frame"):
+        with _progress(quiet) as progress:
+            result = mean_train_frame_baseline(
+                train, target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress
+            )
+        _summary(result, json_path)
 
 
 def register(app: typer.Typer) -> None:

@@ -81,7 +81,7 @@ def lerobot(
 
     [bold]Example:[/bold] felt export lerobot demo/train.zarr out_lerobot --vcodec h264
     """
-    from feltcli.base.outputs import check_json_report, write_json_report
+    from feltcli.base.outputs import check_json_report, json_report_lock, write_json_report
     from feltcli.lerobot.export import ExportConfig, export_lerobot
 
     config = ExportConfig(
@@ -99,15 +99,16 @@ def lerobot(
         resume=resume,
         overwrite=overwrite,
     )
-    check_json_report(json_report, allowed=overwrite)
-    bars = _ExportBars(felt_progress(console, quiet=quiet))
-    try:
-        report = export_lerobot(store, out_dir, config, progress=bars)
-    finally:
-        bars.stop()
-    _print_report(report, json_report)
-    if json_report is not None:
-        write_json_report(json_report, report.to_dict(), command="export lerobot")
+    with json_report_lock(json_report, "felt export lerobot"):  # one writer per --json file
+        check_json_report(json_report, allowed=overwrite)
+        bars = _ExportBars(felt_progress(console, quiet=quiet))
+        try:
+            report = export_lerobot(store, out_dir, config, progress=bars)
+        finally:
+            bars.stop()
+        _print_report(report, json_report)
+        if json_report is not None:
+            write_json_report(json_report, report.to_dict(), command="export lerobot")
 
 
 class _ExportBars:

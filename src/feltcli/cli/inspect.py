@@ -51,7 +51,7 @@ def inspect(
     [bold]Example:[/bold] felt inspect demo/train.zarr --loader diffusion_policy
     """
     from feltcli.base.errors import ConfigError
-    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock, write_json_report
     from feltcli.cli._tables import report_console
     from feltcli.lerobot.input_kind import require_kind
     from feltcli.store.inspection import LOADER_FAMILIES, inspect_and_fix
@@ -63,19 +63,22 @@ def inspect(
     if json_path is not None:
         check_no_overlap(json_path, [store], what="--json path")
     check_json_report(json_path, allowed=overwrite)
-    console = report_console(json_path)
-    kind = require_kind(store, ("replay_buffer", "lerobot", "zarr3"), "a replay buffer or a LeRobot dataset")
-    report = _content(store, threshold) if content else None
-    if kind == "lerobot":
-        _inspect_lerobot(console, store, report, json_path)
-        raise typer.Exit(0 if report is None else report.exit_code(strict))
-    ins, fixed = inspect_and_fix(store, fix=fix)
-    _print(console, ins, fixed, families)
-    if report is not None:
-        _print_content(console, report)
-    if json_path is not None:
-        extra = {} if report is None else {"content": report.to_dict()}
-        write_json_report(json_path, {**ins.to_dict(), "fixed": fixed, **extra}, command="inspect")
+    with json_report_lock(json_path, "felt inspect"):  # one writer per --json file, for the whole run
+        console = report_console(json_path)
+        kind = require_kind(
+            store, ("replay_buffer", "lerobot", "zarr3"), "a replay buffer or a LeRobot dataset"
+        )
+        report = _content(store, threshold) if content else None
+        if kind == "lerobot":
+            _inspect_lerobot(console, store, report, json_path)
+            raise typer.Exit(0 if report is None else report.exit_code(strict))
+        ins, fixed = inspect_and_fix(store, fix=fix)
+        _print(console, ins, fixed, families)
+        if report is not None:
+            _print_content(console, report)
+        if json_path is not None:
+            extra = {} if report is None else {"content": report.to_dict()}
+            write_json_report(json_path, {**ins.to_dict(), "fixed": fixed, **extra}, command="inspect")
     flagged = report is not None and report.exit_code(strict) != 0
     raise typer.Exit(0 if ins.passed(families) and not flagged else 1)
 

@@ -180,44 +180,45 @@ def latency(
     [bold]Example:[/bold] felt latency raw/ --workers 2 --json latency.json
     """
     from feltcli.base.cores import usable_cores
-    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock, write_json_report
     from feltcli.latency.run import LatencySettings, measure_latencies
     from feltcli.sync.frame_clock import ClockOptions
 
     if json_path is not None:
         check_no_overlap(json_path, [raw], what="--json path")
-    check_json_report(json_path, allowed=overwrite)
-    settings = LatencySettings(
-        rgb_latency_s=rgb_latency,
-        tactile_latency_s=tactile_latency,
-        robot_latency_s=robot_latency,
-        search_s=search,
-        clock=ClockOptions(clock, camera_clock_offset, qr_latency),
-    )
-    names = None if episodes is None else [n.strip() for n in episodes.split(",") if n.strip()]
-    bar = felt_progress(Console(stderr=True), quiet=quiet)
-    task = bar.add_task("episodes", total=None)
-    with bar:
-        report = measure_latencies(
-            raw,
-            settings,
-            episodes=names,
-            workers=workers if workers is not None else usable_cores(),
-            on_episode=lambda done, total, name: bar.update(
-                task, completed=done, total=total, description=f"episodes ({escape(name)})"
-            ),
+    with json_report_lock(json_path, "felt latency"):  # one writer per --json file, for the whole run
+        check_json_report(json_path, allowed=overwrite)
+        settings = LatencySettings(
+            rgb_latency_s=rgb_latency,
+            tactile_latency_s=tactile_latency,
+            robot_latency_s=robot_latency,
+            search_s=search,
+            clock=ClockOptions(clock, camera_clock_offset, qr_latency),
         )
-    from feltcli.cli._tables import report_console
+        names = None if episodes is None else [n.strip() for n in episodes.split(",") if n.strip()]
+        bar = felt_progress(Console(stderr=True), quiet=quiet)
+        task = bar.add_task("episodes", total=None)
+        with bar:
+            report = measure_latencies(
+                raw,
+                settings,
+                episodes=names,
+                workers=workers if workers is not None else usable_cores(),
+                on_episode=lambda done, total, name: bar.update(
+                    task, completed=done, total=total, description=f"episodes ({escape(name)})"
+                ),
+            )
+        from feltcli.cli._tables import report_console
 
-    out = report_console(json_path)
-    out.print(_table(report))
-    for line in _reasons(report):
-        out.print(line)
-    out.print(_pads_table(report))
-    for line in _pooled_lines(report):
-        out.print(escape(line))
-    if json_path is not None:
-        write_json_report(json_path, report.to_dict(), command="latency")
+        out = report_console(json_path)
+        out.print(_table(report))
+        for line in _reasons(report):
+            out.print(line)
+        out.print(_pads_table(report))
+        for line in _pooled_lines(report):
+            out.print(escape(line))
+        if json_path is not None:
+            write_json_report(json_path, report.to_dict(), command="latency")
     if report.exit_code:
         out.print("[bold red]no episode determined a latency[/bold red]")
         raise typer.Exit(report.exit_code)

@@ -62,7 +62,7 @@ def select(
 
     [bold]Example:[/bold] felt select day1.zarr clean.zarr --drop-flagged no-contact,drift
     """
-    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock, write_json_report
     from feltcli.eval.content import ContentThresholds, flag_filter
     from feltcli.lerobot.input_kind import require_kind
     from feltcli.store.select import select_episodes
@@ -72,31 +72,32 @@ def select(
     flags = _list(drop_flagged)
     if json_path is not None:
         check_no_overlap(json_path, [store, out], what="--json path")
-    check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
-    bar = felt_progress(Console(stderr=True), quiet=quiet)
-    task = bar.add_task("copying episodes", total=None)
+    with json_report_lock(json_path, "felt select"):  # one writer per --json file, for the whole run
+        check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
+        bar = felt_progress(Console(stderr=True), quiet=quiet)
+        task = bar.add_task("copying episodes", total=None)
 
-    def on_progress(event: MergeProgress) -> None:
-        label = f"copying episodes ({escape(event.episode)})" if event.episode else "copying episodes"
-        bar.update(task, completed=event.episodes_done, total=event.episodes_total, description=label)
+        def on_progress(event: MergeProgress) -> None:
+            label = f"copying episodes ({escape(event.episode)})" if event.episode else "copying episodes"
+            bar.update(task, completed=event.episodes_done, total=event.episodes_total, description=label)
 
-    with bar:
-        report = select_episodes(
-            store,
-            out,
-            episodes=episodes,
-            drop=flag_filter(flags, thresholds) if flags else None,
-            keys=_list(keys),
-            drop_keys=_list(drop_keys) or (),
-            resume=resume,
-            overwrite=overwrite,
-            progress=on_progress,
-        )
-    from feltcli.cli._tables import report_console
+        with bar:
+            report = select_episodes(
+                store,
+                out,
+                episodes=episodes,
+                drop=flag_filter(flags, thresholds) if flags else None,
+                keys=_list(keys),
+                drop_keys=_list(drop_keys) or (),
+                resume=resume,
+                overwrite=overwrite,
+                progress=on_progress,
+            )
+        from feltcli.cli._tables import report_console
 
-    report_console(json_path).print(_summary(report))
-    if json_path is not None:
-        write_json_report(json_path, report.to_dict(), command="select")
+        report_console(json_path).print(_summary(report))
+        if json_path is not None:
+            write_json_report(json_path, report.to_dict(), command="select")
 
 
 def _summary(report: SelectReport) -> Table:

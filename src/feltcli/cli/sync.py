@@ -231,7 +231,7 @@ def sync(
 
     [bold]Example:[/bold] felt sync raw/ out.zarr --workers 2 --json report.json
     """
-    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock, write_json_report
     from feltcli.sync.command import launched_by_torchrun, run_sync, settings_from
 
     if json_path is not None:
@@ -264,25 +264,26 @@ def sync(
     )
     progress = felt_progress(Console(stderr=True), FramesPerSecondColumn(only_marked=True), quiet=quiet)
     ranks = torchrun_ranks("cpu") if launched_by_torchrun() else contextlib.nullcontext()
-    with ranks as dist, progress if dist is None or dist.is_main else contextlib.nullcontext():
-        report = run_sync(
-            raw,
-            out,
-            settings,
-            workers=workers,
-            resume=resume,
-            overwrite=overwrite,
-            block_frames=block_frames,
-            decode_threads=decode_threads,
-            shard=shard,
-            dist=dist,
-            on_progress=_SyncBars(progress),
-        )
-    if report is None:  # another torchrun rank: rank 0 prints the report
-        return
-    _print_report(report, json_path)
-    if json_path is not None:
-        write_json_report(json_path, report.to_dict(), command="sync")
+    with ranks as dist, json_report_lock(json_path, "felt sync", dist):  # one writer per --json file
+        with progress if dist is None or dist.is_main else contextlib.nullcontext():
+            report = run_sync(
+                raw,
+                out,
+                settings,
+                workers=workers,
+                resume=resume,
+                overwrite=overwrite,
+                block_frames=block_frames,
+                decode_threads=decode_threads,
+                shard=shard,
+                dist=dist,
+                on_progress=_SyncBars(progress),
+            )
+        if report is None:  # another torchrun rank: rank 0 prints the report
+            return
+        _print_report(report, json_path)
+        if json_path is not None:
+            write_json_report(json_path, report.to_dict(), command="sync")
     if report.exit_code:
         from feltcli.cli._tables import report_console
 

@@ -228,7 +228,7 @@ def train(
     [bold]Example:[/bold] felt train data.zarr --out runs/tiny
     """
     from feltcli.base import distributed
-    from feltcli.base.outputs import check_json_report, write_json_report
+    from feltcli.base.outputs import check_json_report, json_report_lock, write_json_report
     from feltcli.train.launch import TrainLaunch, TrainRequest
     from feltcli.train.signals import Interrupted
 
@@ -253,19 +253,21 @@ def train(
     # one display: rank 0's, for all ranks
     display_of = TrainDisplay(quiet=quiet) if ctx.is_main else _NoDisplay()
     try:
-        with torchrun_ranks(launch.device) as ctx, display_of as display:
-            result = launch.run(ctx, on_event=display if ctx.is_main else None)
+        # one writer per --json file (rank 0 holds it), from before the run to its report
+        with torchrun_ranks(launch.device) as ctx, json_report_lock(json_path, "felt train", ctx):
+            with display_of as display:
+                result = launch.run(ctx, on_event=display if ctx.is_main else None)
+            if not ctx.is_main:
+                return
+            console.print(_summary_table(result))
+            for warning in result.warnings():
+                console.print(f"[bold yellow]warning:[/bold yellow] {warning}")
+            if json_path is not None:
+                write_json_report(json_path, result.to_dict(), command="train")
     except Interrupted as stopped:  # only rank 0 gets here: the other ranks leave with its exit code
         message = _stopped_message(stopped, data=data, val=val, out=out, torchrun=ctx.is_distributed)
         console.print(message, soft_wrap=True)  # the command on one line, to copy
         raise typer.Exit(stopped.exit_code) from None
-    if not ctx.is_main:
-        return
-    console.print(_summary_table(result))
-    for warning in result.warnings():
-        console.print(f"[bold yellow]warning:[/bold yellow] {warning}")
-    if json_path is not None:
-        write_json_report(json_path, result.to_dict(), command="train")
 
 
 def _stopped_message(

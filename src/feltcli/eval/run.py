@@ -7,6 +7,7 @@ nothing; ``felt metrics`` draws the bar and the tables.
 
 from __future__ import annotations
 
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import cast
@@ -15,7 +16,8 @@ import numpy as np
 
 from feltcli.base.defaults import BASELINE_KEYS, DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, LPIPS_SIZE
 from feltcli.base.errors import ConfigError
-from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock, write_json_report
+from feltcli.base.write_lock import WriteLock
 from feltcli.eval.metrics import (
     MetricsConfig,
     MetricsReport,
@@ -105,8 +107,19 @@ def baseline_maes(pair: StorePair, block_rows: int = 8192) -> dict[str, float]:
 
 
 def run_metrics(request: MetricsRequest, progress: ProgressCallback | None = None) -> MetricsRun:
-    """Score ``request.pred`` against ``request.gt``; write the JSON and the report when asked."""
+    """Score ``request.pred`` against ``request.gt``; write the JSON and the report when asked.
+
+    The ``--json`` file and the ``--report`` folder are each held by one writer for the whole run
+    (:mod:`feltcli.base.write_lock`): a second run naming either is refused at once."""
     request.check()
+    with ExitStack() as held:
+        held.enter_context(json_report_lock(request.json_path, "felt metrics"))
+        if request.report_dir is not None:
+            held.enter_context(WriteLock(request.report_dir, "felt metrics --report"))
+        return _score_and_write(request, progress)
+
+
+def _score_and_write(request: MetricsRequest, progress: ProgressCallback | None) -> MetricsRun:
     lpips, lpips_status = None, "skipped (--no-lpips)"
     if request.use_lpips:
         from feltcli.eval.lpips import load_lpips_scorer

@@ -37,7 +37,7 @@ import numpy as np
 
 from feltcli.base.disk_space import check_free_space
 from feltcli.base.errors import ConfigError, StoreError
-from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock, write_json_report
 from feltcli.base.write_lock import WriteLock
 from feltcli.store.compressors import portable_config
 from feltcli.store.container import refuse_a_plain_file
@@ -294,15 +294,16 @@ def merge_stores(
     """
     if json_path is not None:
         check_no_overlap(json_path, [*inputs, output], what="--json path")
-    check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
     subset = _Subset(episodes, dict(attrs or {}))
-    with WriteLock(output, "felt merge"):  # one writer per output (select, sharded sync: held already)
+    # one writer per output (select, sharded sync: held already) and per --json file
+    with WriteLock(output, "felt merge"), json_report_lock(json_path, "felt merge"):
+        check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
         report = _merge(
             inputs, Path(output), keys, order, allow_mixed_settings, prefix_names, resume, overwrite, append,
             record_sources, subset, progress,
         )  # fmt: skip
-    if json_path is not None:
-        write_json_report(json_path, report.to_dict(), command="merge")
+        if json_path is not None:
+            write_json_report(json_path, report.to_dict(), command="merge")
     return report
 
 

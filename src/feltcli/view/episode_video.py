@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,7 @@ import numpy as np
 
 from feltcli.base.defaults import DEFAULT_RGB_KEY, DEFAULT_TACTILE_KEY, GRIPPER_KEY, TACTILE_SHAPE
 from feltcli.base.errors import ConfigError
+from feltcli.base.write_lock import WriteLock
 from feltcli.sync.episode import SyncSettings
 from feltcli.sync.report import unapplied_rgb_latency_notes
 from feltcli.view.heatmap import PAD_COLUMNS, ColourScale, PadLayout, colour_bar, label_pads, paint_pads
@@ -536,29 +538,34 @@ def view_episode(
     settings = settings.validate()
     if out is None and is_raw_episode(Path(data)):
         out = default_output(data)  # known before the episode is synced in memory
-    if out is not None:
-        out = Path(out)
-        check_output(out, overwrite=overwrite)
-    source = open_source(data, episode, settings=sync_settings)
-    try:
-        if out is None:  # a store's episode: named by its index, a negative one resolved
-            out = default_output(data, source.index if isinstance(source, StoreEpisode) else None)
+    with ExitStack() as held:  # one writer per output file: its lock, from its check to its write
+        if out is not None:
+            out = Path(out)
+            held.enter_context(WriteLock(out, "felt view"))
             check_output(out, overwrite=overwrite)
-        view = EpisodeView(source, settings.for_contact_sheet(source.n_frames) if contact_sheet else settings)
-        if contact_sheet:
-            picture, chosen = draw_contact_sheet(view, progress)
-            write_png(out, picture)
-            report = view.report(out, str(data), len(chosen))
-            report.height, report.width = picture.shape[:2]  # the sheet's, not one frame's
-            report.contact_sheet_frames = chosen
-        else:
-            report = view.report(out, str(data), write_video(view, out, progress))
-    finally:
-        source.close()
-    if isinstance(source, RawEpisodeSource) and sync_settings is not None:
-        report.notes = unapplied_rgb_latency_notes(sync_settings.to_dict(), [source.prepared.report])
-    report.seconds = time.perf_counter() - started
-    return report
+        source = open_source(data, episode, settings=sync_settings)
+        try:
+            if out is None:  # a store's episode: named by its index, a negative one resolved
+                out = default_output(data, source.index if isinstance(source, StoreEpisode) else None)
+                held.enter_context(WriteLock(out, "felt view"))
+                check_output(out, overwrite=overwrite)
+            view = EpisodeView(
+                source, settings.for_contact_sheet(source.n_frames) if contact_sheet else settings
+            )
+            if contact_sheet:
+                picture, chosen = draw_contact_sheet(view, progress)
+                write_png(out, picture)
+                report = view.report(out, str(data), len(chosen))
+                report.height, report.width = picture.shape[:2]  # the sheet's, not one frame's
+                report.contact_sheet_frames = chosen
+            else:
+                report = view.report(out, str(data), write_video(view, out, progress))
+        finally:
+            source.close()
+        if isinstance(source, RawEpisodeSource) and sync_settings is not None:
+            report.notes = unapplied_rgb_latency_notes(sync_settings.to_dict(), [source.prepared.report])
+        report.seconds = time.perf_counter() - started
+        return report
 
 
 __all__ = [
