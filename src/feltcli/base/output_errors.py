@@ -6,7 +6,8 @@ the CLI turns it into one red line with :func:`describe_os_error`:
 - the disk is full (``ENOSPC``, or ``EDQUOT`` for a quota): exit code 1 (:data:`DISK_FULL_EXIT_CODE`),
   naming the output, the space free on its disk, roughly what the run still needs
   (:func:`feltcli.base.disk_space.still_needed`), that nothing already written is lost and the
-  command that continues;
+  command that continues (a run that failed before it had anything to resume,
+  :class:`NothingToResume`, is started again with the same command instead);
 - the output cannot be written there (read-only file system, permission denied, a path component
   that is a file, …): exit code 2, like every user error, naming the path and the cause.
 
@@ -35,20 +36,36 @@ OUTPUT_ERRNOS = frozenset(
 """The errors of an output that cannot be written where it was asked for: the user's to fix."""
 
 
+class NothingToResume(Exception):
+    """A run's output failed (a full disk, …) before it had written anything ``--resume`` continues
+    (``felt train`` before its first ``last.pt``), and what it had written was removed: the same
+    command starts it again, and nothing in ``path`` blocks that. Raised from the :class:`OSError`."""
+
+    def __init__(self, path: str | os.PathLike[str]):
+        super().__init__(f"{path}: nothing to resume yet")
+        self.path = Path(path)
+
+
 @dataclass(frozen=True)
 class OutputTarget:
     """What a command writes (``path``), the command line it was run with (``argv``, without the
-    program name) and whether it has ``--resume``: what a failure's line names and suggests."""
+    program name), whether it has ``--resume``, whether the failed run had anything for it to
+    continue (``started``) and the command's own resume arguments where they are not ``argv`` with
+    ``--resume`` (``resume_argv``): what a failure's line names and suggests."""
 
     path: Path | None
     argv: tuple[str, ...] = ()
     resumable: bool = False
+    started: bool = True
+    resume_argv: tuple[str, ...] | None = None
 
     def continue_command(self) -> str:
         """The command that continues the run: the same, with ``--resume`` (for ``--overwrite``:
         ``--resume`` continues the store it was building beside the old one), or run again."""
         args = list(self.argv)
-        if self.resumable:
+        if self.resumable and self.started and self.resume_argv is not None:
+            args = list(self.resume_argv)
+        elif self.resumable and self.started:
             args = [a for a in args if a != "--overwrite"]
             if "--resume" not in args:
                 args.append("--resume")
@@ -73,17 +90,32 @@ def shown_path(filename: str | os.PathLike[str]) -> str:
     return str(path)
 
 
+def _chain(exc: BaseException) -> list[BaseException]:
+    """``exc`` and what it was raised from or while handling, outermost first."""
+    seen: list[BaseException] = []
+    current: BaseException | None = exc
+    while current is not None and all(current is not s for s in seen):
+        seen.append(current)
+        current = current.__cause__ or current.__context__
+    return seen
+
+
 def os_error_in(exc: BaseException) -> OSError | None:
     """The :class:`OSError` that ``exc`` is or was raised from (a worker's failure re-raised by its
     pool, a library's error wrapping the system's), or None."""
-    seen: set[int] = set()
-    current: BaseException | None = exc
-    while current is not None and id(current) not in seen:
-        if isinstance(current, OSError) and current.errno is not None:
-            return current
-        seen.add(id(current))
-        current = current.__cause__ or current.__context__
-    return None
+    return next((e for e in _chain(exc) if isinstance(e, OSError) and e.errno is not None), None)
+
+
+def output_failure_in(exc: BaseException) -> OSError | None:
+    """The :class:`OSError` behind ``exc`` when it is one :func:`describe_os_error` tells in one line
+    (a full disk, an output that cannot be written there), else None."""
+    cause = os_error_in(exc)
+    return cause if cause is not None and cause.errno in DISK_FULL_ERRNOS | OUTPUT_ERRNOS else None
+
+
+def nothing_to_resume(exc: BaseException) -> bool:
+    """Whether ``exc`` is or wraps a :class:`NothingToResume`."""
+    return any(isinstance(e, NothingToResume) for e in _chain(exc))
 
 
 def _inside(filename: str | os.PathLike[str], output: Path) -> bool:
@@ -135,6 +167,13 @@ def describe_os_error(exc: OSError, target: OutputTarget | None) -> tuple[str, i
             facts.append(f"the run needs about {format_bytes(needs)} more")
         what = "a disk quota is used up" if exc.errno == errno.EDQUOT else "the disk is full"
         command = target.continue_command() if target is not None else "the same command"
+        if target is not None and not target.started:
+            return (
+                f"{where}: {what} ({'; '.join(facts)}) before the run saved anything to resume; what it "
+                f"wrote was removed and nothing blocks a new start: free some space, then start it "
+                f"again with {command}",
+                DISK_FULL_EXIT_CODE,
+            )
         return (
             f"{where}: {what} ({'; '.join(facts)}); nothing already written is lost: "
             f"free some space, then run {command}",
@@ -148,19 +187,28 @@ def describe_os_error(exc: OSError, target: OutputTarget | None) -> tuple[str, i
 
 
 def target_for(
-    argv: Sequence[str], output: str | os.PathLike[str] | None, *, resumable: bool
+    argv: Sequence[str],
+    output: str | os.PathLike[str] | None,
+    *,
+    resumable: bool,
+    started: bool = True,
+    resume_argv: Sequence[str] | None = None,
 ) -> OutputTarget:
     """The :class:`OutputTarget` of a command run as ``felt ARGV`` writing ``output``."""
-    return OutputTarget(None if output is None else Path(output), tuple(argv), resumable)
+    resume = None if resume_argv is None else tuple(resume_argv)
+    return OutputTarget(None if output is None else Path(output), tuple(argv), resumable, started, resume)
 
 
 __all__ = [
     "DISK_FULL_ERRNOS",
     "DISK_FULL_EXIT_CODE",
     "OUTPUT_ERRNOS",
+    "NothingToResume",
     "OutputTarget",
     "describe_os_error",
+    "nothing_to_resume",
     "os_error_in",
+    "output_failure_in",
     "shown_path",
     "target_for",
 ]

@@ -98,14 +98,18 @@ def _print_interrupted() -> None:
 
 def _os_error_line(exc: BaseException, argv: Sequence[str]) -> tuple[str, int] | None:
     """The one line and exit code of a full disk or an unwritable output behind ``exc``, or None."""
-    from feltcli.base.output_errors import describe_os_error, os_error_in, target_for
+    from feltcli.base.output_errors import describe_os_error, nothing_to_resume, os_error_in, target_for
     from feltcli.cli import _output_target
 
     cause = os_error_in(exc)
     if cause is None:
         return None
     output, resumable = _output_target.recorded()
-    return describe_os_error(cause, target_for(argv, output, resumable=resumable))
+    started = not nothing_to_resume(exc)
+    target = target_for(
+        argv, output, resumable=resumable, started=started, resume_argv=_output_target.resume_command()
+    )
+    return describe_os_error(cause, target)
 
 
 def _showing_disk_space_warnings(show: Callable[..., None]) -> Callable[..., None]:

@@ -6,6 +6,7 @@ names it when the disk fills or the output cannot be written (:mod:`feltcli.base
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,17 @@ def record(params: dict[str, Any]) -> None:
     given = [params[name] for name in OUTPUT_OPTIONS if params.get(name) not in (None, "-", [], ())]
     output = given[0][-1] if given and isinstance(given[0], (list, tuple)) else (given[0] if given else None)
     _recorded.update(output=None if output is None else Path(output), resumable="resume" in params)
+
+
+def record_resume_command(args: Sequence[str]) -> None:
+    """The arguments that resume the running command, where they are not its own with ``--resume``
+    added (``felt train --resume`` takes the run's settings from its folder, not the flags)."""
+    _recorded["resume_args"] = tuple(args)
+
+
+def resume_command() -> tuple[str, ...] | None:
+    """The arguments :func:`record_resume_command` remembered, or None."""
+    return _recorded.get("resume_args")
 
 
 def recorded() -> tuple[Path | None, bool]:

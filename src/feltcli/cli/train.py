@@ -15,6 +15,7 @@ from rich.table import Table
 
 from feltcli.base.defaults import ABLATIONS, TRAIN_PRECISIONS, TRAIN_PRESETS, preset_defaults_help
 from feltcli.base.errors import USER_ERROR_EXIT_CODE, FeltError
+from feltcli.cli import _output_target
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
 from feltcli.cli._ranks import torchrun_ranks
@@ -233,6 +234,7 @@ def train(
     from feltcli.train.signals import Interrupted
 
     ctx = distributed.context_from_env()
+    _output_target.record_resume_command(_resume_args(data, val, out))  # for a full disk's line
     train_flags = {
         "epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed, "num_workers": num_workers,
         "device": device, "precision": precision, "max_steps": max_steps,
@@ -281,12 +283,17 @@ def _stopped_message(
             f"{how} before the first checkpoint: nothing to resume and nothing left in "
             f"{escape(str(out))}; start again with the same command{under}"
         )
-    resume = ["felt", "train", *map(str, data)]
-    for store in val:
-        resume += ["--val", str(store)]
-    resume += ["--out", str(out), "--resume"]
     step = f" at step {stopped.step}" if stopped.step is not None else ""
-    return f"{how}{step}, last.pt saved; continue with{under}:\n  {escape(shlex.join(resume))}"
+    resume = shlex.join(["felt", *_resume_args(data, val, out)])
+    return f"{how}{step}, last.pt saved; continue with{under}:\n  {escape(resume)}"
+
+
+def _resume_args(data: list[Path], val: list[Path], out: Path) -> list[str]:
+    """``train DATA… [--val V…] --out OUT --resume``: a resumed run takes its settings from its folder."""
+    args = ["train", *map(str, data)]
+    for store in val:
+        args += ["--val", str(store)]
+    return [*args, "--out", str(out), "--resume"]
 
 
 class _NoDisplay:

@@ -47,6 +47,7 @@ from feltcli.base.distributed import (
     run_everywhere,
 )
 from feltcli.base.errors import FeltError
+from feltcli.base.output_errors import NothingToResume, output_failure_in
 from feltcli.base.outputs import check_no_overlap
 from feltcli.base.write_lock import write_lock
 from feltcli.frames.cleanup import load_validity_mask
@@ -168,6 +169,21 @@ def train(
             if not stopped.resumable and not resume and dist.is_main:
                 discard_unstarted_run(out_dir, overwrote=overwrite)  # a plain re-run starts it again
             raise
+        except Exception as failed:  # a full disk before the first last.pt: nothing to --resume
+            unstarted = not resume and dist.is_main and not (out_dir / "last.pt").is_file()
+            if unstarted and output_failure_in(failed) and _discarded(out_dir, overwrote=overwrite):
+                raise NothingToResume(out_dir) from failed  # the CLI says: start again
+            raise
+
+
+def _discarded(out_dir: Path, *, overwrote: bool) -> bool:
+    """Whether what a new run wrote before failing is removed (and a replaced run put back), so that
+    the same command starts it again; False when even that fails (the disk's own error stands)."""
+    try:
+        discard_unstarted_run(out_dir, overwrote=overwrote)
+    except OSError:
+        return False
+    return True
 
 
 def _train_on(
