@@ -171,6 +171,56 @@ def test_a_warning_before_a_merge_select_or_augment_larger_than_the_free_space(
     assert len(warning) == 1 and "needs about" in warning[0] and "but only 1.0 kB is free" in warning[0], err
 
 
+@pytest.mark.parametrize("command", ["export", "train"])
+def test_a_warning_before_an_export_or_a_training_run_larger_than_the_free_space(
+    data: SimpleNamespace,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    command: str,
+) -> None:
+    args = {
+        "export": ["export", "lerobot", str(data.store), str(tmp_path / "lr"), "-q"],
+        "train": ["train", str(data.store), "--out", str(tmp_path / "run"), "--config", str(data.toml)]
+        + ["--max-steps", "1", "-q"],
+    }[command]
+    monkeypatch.setattr(disk_space, "free_bytes", lambda path: 1_000)
+    code, _, err = run(args, capsys)
+    assert code == 0, err
+    warning = [line for line in err.splitlines() if line.startswith("warning:")]
+    what = "exporting 2 episodes (" if command == "export" else "training (3 checkpoints) needs about"
+    assert len(warning) == 1 and what in warning[0] and "but only 1.0 kB is free" in warning[0], err
+
+
+def test_the_free_space_estimates_of_export_and_train_bound_what_they_write(
+    data: SimpleNamespace, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Export's estimate is at least the dataset it writes; train's is three checkpoints, each
+    within 15% of the ``last.pt`` it writes (the estimate counts tensor bytes; torch's file adds a
+    record per tensor, 9% of this micro model's checkpoint, nothing for a real one; AdamW's moments
+    left out would be 50% off)."""
+    from feltcli.lerobot import export
+    from feltcli.train import loop
+
+    estimates: dict[str, int] = {}
+    for module in (export, loop):
+        original = module.check_free_space
+
+        def recording(path: Any, needed: int, *, what: str, _original: Any = original) -> Any:
+            estimates[what.split()[0]] = needed
+            return _original(path, needed, what=what)
+
+        monkeypatch.setattr(module, "check_free_space", recording)
+    out, run_dir = tmp_path / "lr", tmp_path / "run"
+    assert run(["export", "lerobot", str(data.store), str(out), "-q"], capsys)[0] == 0
+    args = ["train", str(data.store), "--out", str(run_dir), "--config", str(data.toml), "--max-steps", "1"]
+    assert run([*args, "-q"], capsys)[0] == 0
+    written = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+    assert written <= estimates["exporting"]
+    checkpoint = (run_dir / "last.pt").stat().st_size
+    assert abs(estimates["training"] / 3 - checkpoint) <= 0.15 * checkpoint, (estimates, checkpoint)
+
+
 def test_augment_into_a_full_disk_leaves_the_old_keys_and_resume_gives_the_undisturbed_key(
     data: SimpleNamespace, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -12,7 +12,12 @@ import zarr
 from feltcli.model.encoder import DinoV2Encoder, EncoderConfig, preprocess_images
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.train.data import BatchRequest, TactileBatches, split_by_episode
-from feltcli.train.feature_cache import FEATURE_CACHE_ATTR, build_feature_cache
+from feltcli.train.feature_cache import (
+    FEATURE_CACHE_ATTR,
+    build_feature_cache,
+    feature_cache_bytes_to_write,
+    feature_cache_path,
+)
 from helpers.synthetic_tactile import write_store
 
 torch.set_num_threads(1)
@@ -76,3 +81,16 @@ def test_feature_cache_of_another_encoder_is_rebuilt(store: Path, tmp_path: Path
     build_feature_cache(store, path, _encoder(1), batch_size=8)
     second = zarr.open_array(zarr.storage.LocalStore(path), mode="r")[:]
     assert not np.array_equal(first, second)
+
+
+def test_the_space_a_feature_cache_still_needs_is_its_tokens_less_what_is_written(
+    store: Path, tmp_path: Path
+) -> None:
+    """The free-space estimate of `felt train --cache-features`: 30 frames × 4 tokens × 16 × 2 bytes
+    (float16) before the cache is built; within its metadata of the bytes built; nothing after."""
+    encoder, cache_dir = _encoder(), tmp_path / "feature_cache"
+    assert feature_cache_bytes_to_write(encoder.config, [store], cache_dir) == 30 * 4 * 16 * 2
+    path = build_feature_cache(store, feature_cache_path(cache_dir, 0, store), encoder, batch_size=8)
+    written = sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+    assert 30 * 4 * 16 * 2 <= written <= 30 * 4 * 16 * 2 + 4096  # the tokens, and the array's metadata
+    assert feature_cache_bytes_to_write(encoder.config, [store], cache_dir) == 0

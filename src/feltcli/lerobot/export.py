@@ -37,8 +37,10 @@ from typing import Any, Literal
 
 import numpy as np
 
+from feltcli.base.disk_space import check_free_space
 from feltcli.base.errors import ConfigError, InputError, StoreError
 from feltcli.base.outputs import check_no_overlap, check_replaceable, replace_path
+from feltcli.base.plurals import counted
 from feltcli.base.write_lock import WriteLock
 from feltcli.lerobot.export_assembly import assemble
 from feltcli.lerobot.export_episodes import READ_WORKERS, SMALL_ROW_BYTES, WORK_DIR, EpisodeExporter
@@ -115,6 +117,19 @@ def partial_dir(out: Path) -> Path:
     return out.with_name(out.name + ".partial")
 
 
+def check_export_space(out: Path, rb: ReplayBuffer, plan: ExportPlan, writer: EpisodeExporter) -> None:
+    """Warn when the export may not fit on ``out``'s disk. The estimate: the exported keys' stored
+    bytes for the episodes still to export, twice, since the episodes' own files stay until
+    LeRobot's joined files are written beside them (the re-encoded video is usually smaller than the
+    store's frames: a rough upper bound)."""
+    keys = sorted({key for column in plan.columns for key in column.keys})
+    todo = [i for i in range(rb.n_episodes) if not writer.finished(i)]
+    frames = sum(int(rb.episode_lengths[i]) for i in todo)
+    per_frame = rb.stored_bytes(keys) / max(rb.n_steps, 1)
+    what = f"exporting {counted(len(todo), 'episode')} ({counted(frames, 'frame')})"
+    check_free_space(out, int(2 * frames * per_frame), what=what)
+
+
 # ---------------------------------------------------------------------- the command
 def export_lerobot(
     store: str | os.PathLike[str],
@@ -167,6 +182,7 @@ def _export(
         work = partial_dir(out)
         resumed = _prepare_partial(work, felt_meta, config)
         writer = EpisodeExporter(rb, plan, fps, config, work / WORK_DIR)
+        check_export_space(out, rb, plan, writer)
         total = rb.n_episodes
 
         def episode_done(done: int, frames: int) -> None:
@@ -302,6 +318,7 @@ __all__ = [  # with the settings and the mapping of export_plan, re-exported fro
     "ExportProgressCallback",
     "ExportReport",
     "action_rows",
+    "check_export_space",
     "check_output",
     "default_state_keys",
     "dimension_names",

@@ -412,16 +412,8 @@ def _merge(
 def _stored_bytes_per_frame(sources: Sequence[ReplayBuffer], keys: Sequence[str]) -> float:
     """The inputs' stored bytes of ``keys`` per frame (a zipped store: its whole file), for the
     free-space check: the chunks are copied as they are."""
-    stored = frames = 0
-    for rb in sources:
-        frames += rb.n_steps
-        if rb.folder is None:
-            stored += os.path.getsize(rb.path)
-            continue
-        for key in keys:
-            for folder, _, files in os.walk(rb.folder / "data" / key):
-                stored += sum(os.path.getsize(os.path.join(folder, name)) for name in files)
-    return stored / max(frames, 1)
+    stored = sum(rb.stored_bytes(keys) for rb in sources)
+    return stored / max(sum(rb.n_steps for rb in sources), 1)
 
 
 class _EpisodeCopier:

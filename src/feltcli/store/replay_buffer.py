@@ -581,6 +581,17 @@ class ReplayBuffer:
         self._check_space_for_key(key, arr.shape[1:], arr.dtype, rows_done)
         return KeyWriter(self, key, arr, rows_done)
 
+    def stored_bytes(self, keys: Sequence[str]) -> int:
+        """The bytes ``keys`` take on disk, compressed as stored (a zipped store: its whole file): what
+        a command copying or re-encoding them estimates its output from (the free-space check)."""
+        if self.folder is None:
+            return os.path.getsize(self.path)
+        stored = 0
+        for key in keys:
+            for folder, _, files in os.walk(self.folder / "data" / key):
+                stored += sum(os.path.getsize(os.path.join(folder, name)) for name in files)
+        return stored
+
     def _check_space_for_key(
         self, key: str, row_shape: tuple[int, ...], dtype: np.dtype, rows_done: int
     ) -> None:

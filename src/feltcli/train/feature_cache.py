@@ -206,6 +206,22 @@ def _open_or_create_cache(
     return array
 
 
+def feature_cache_bytes_to_write(
+    encoder_config: EncoderConfig, stores: Sequence[Path], cache_dir: Path
+) -> int:
+    """Roughly the bytes the caches of ``stores`` in ``cache_dir`` still add to the disk: float16
+    tokens of every frame, uncompressed, less what a cache holds already (a resumed run's)."""
+    row_bytes = encoder_config.num_patches * encoder_config.embed_dim * 2
+    needed = 0
+    for i, store in enumerate(stores):
+        with open_readable(store) as rb:
+            full = rb.n_steps * row_bytes
+        path = feature_cache_path(cache_dir, i, store)
+        there = sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else 0
+        needed += max(full - there, 0)
+    return needed
+
+
 # ---------------------------------------------------------------------------------- reading
 def open_feature_cache(path: str | os.PathLike[str]) -> zarr.Array:
     """A finished cache, read-only (each loader worker opens its own)."""

@@ -29,7 +29,7 @@ import math
 import os
 import signal
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,6 +39,7 @@ import torch
 from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
+from feltcli.base.disk_space import check_free_space
 from feltcli.base.distributed import (
     SINGLE_PROCESS,
     DistContext,
@@ -49,6 +50,7 @@ from feltcli.base.distributed import (
 from feltcli.base.errors import FeltError
 from feltcli.base.output_errors import NothingToResume, output_failure_in
 from feltcli.base.outputs import check_no_overlap
+from feltcli.base.plurals import counted
 from feltcli.base.write_lock import write_lock
 from feltcli.frames.cleanup import load_validity_mask
 from feltcli.model.checkpoint import save_checkpoint, update_latest
@@ -88,7 +90,7 @@ from feltcli.train.ddp import (
     wrap_in_ddp,
 )
 from feltcli.train.events import TrainEvent, TrainResult, run_warnings
-from feltcli.train.feature_cache import CacheSettings, build_feature_caches
+from feltcli.train.feature_cache import CacheSettings, build_feature_caches, feature_cache_bytes_to_write
 from feltcli.train.optim import build_optimizer, lr_factor, parameter_groups
 from feltcli.train.resume import open_run
 from feltcli.train.run_folder import (
@@ -176,6 +178,10 @@ def train(
             raise
 
 
+def _tensor_bytes(tensors: Iterable[torch.Tensor]) -> int:
+    return sum(t.numel() * t.element_size() for t in tensors if isinstance(t, torch.Tensor))
+
+
 def _discarded(out_dir: Path, *, overwrote: bool) -> bool:
     """Whether what a new run wrote before failing is removed (and a replaced run put back), so that
     the same command starts it again; False when even that fails (the disk's own error stands)."""
@@ -241,6 +247,7 @@ def _run(
     if state is not None:
         run.restore(state)
     run.open_log(resumed=resumed)
+    run.check_space(resumed=resumed)
     stop.check(resumable=resumed)
     run.prepare_inputs()
     stop.check(resumable=resumed)
@@ -409,6 +416,24 @@ class _Training:
             self.log = MetricsLog(
                 self.out_dir / "metrics.csv", truncate_after_step=self.loop.step if resumed else None
             )
+
+    def check_space(self, *, resumed: bool) -> None:
+        """Rank 0 warns when what the run writes may not fit on the run folder's disk: a checkpoint
+        (the model's and the EMA's tensors, AdamW's two moments of each trained parameter) for
+        ``last.pt``, ``best.pt`` and the next ``last.pt`` written beside the old one (one for a resumed
+        run, whose two exist already), and the feature caches still to build."""
+        if not self.dist.is_main:
+            return
+        weights = _tensor_bytes([*self.model.state_dict().values(), *self.ema.state_dict().values()])
+        moments = 2 * _tensor_bytes(p for p in self.model.parameters() if p.requires_grad)
+        checkpoints = 1 if resumed else 3
+        needed, what = (weights + moments) * checkpoints, counted(checkpoints, "checkpoint")
+        if self.tc.cache_features:
+            cache = feature_cache_bytes_to_write(
+                self.config.encoder, self.train_frames.stores, self.out_dir / "feature_cache"
+            )
+            needed, what = needed + cache, f"{what} and its feature caches"
+        check_free_space(self.out_dir, needed, what=f"training ({what})")
 
     def prepare_inputs(self) -> None:
         """The input kind (decided here, once), the training forward (wrapped in DDP once, under
