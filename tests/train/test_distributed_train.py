@@ -34,9 +34,10 @@ from feltcli.train.data import (
     make_loader,
     split_by_episode,
 )
-from feltcli.train.ddp import global_batch_loss
+from feltcli.train.ddp import global_batch_loss, leaving_together, stop_between_phases
 from feltcli.train.feature_cache import FEATURE_CACHE_ATTR
 from feltcli.train.loop import train
+from feltcli.train.signals import Interrupted, StopRequest
 from feltcli.train.validation import ModelInput, ValidationSums, evaluate, validation_sums
 from helpers.synthetic_tactile import micro_config, write_store
 from helpers.torchrun_launch import torchrun as torchrun_feltcli
@@ -169,6 +170,54 @@ def test_the_global_batch_loss_and_its_gradient_are_the_single_process_ones(
     grads = torch.autograd.grad(mean_over_ranks, [logits, intensity])
     for got, want in zip(grads, reference_grads, strict=True):
         torch.testing.assert_close(got, want, atol=1e-7, rtol=1e-5)
+
+
+def _stop(signum: int | None) -> StopRequest:
+    stop = StopRequest()
+    stop.requested, stop.signum = signum is not None, signum
+    return stop
+
+
+@pytest.mark.parametrize(
+    ("sent", "agreed"),
+    [
+        ((None, signal.SIGTERM), signal.SIGTERM),  # one rank got it: both stop
+        ((signal.SIGINT, signal.SIGTERM), signal.SIGINT),  # rank 0's signal for both: one exit code
+        ((None, None), None),
+    ],
+)
+def test_a_stop_before_the_steps_is_agreed_by_every_rank_with_one_signal(
+    monkeypatch: pytest.MonkeyPatch, sent: tuple[int | None, int | None], agreed: int | None
+) -> None:
+    """Two simulated ranks: the all-gather hands each rank what both were sent."""
+    shared: list[int | None] = []
+    monkeypatch.setattr(
+        ddp_module, "all_gather_object", lambda ctx, mine, patient=False: shared.append(mine) or list(sent)
+    )
+    for rank in (0, 1):
+        stop = _stop(sent[rank])
+        if agreed is None:
+            stop_between_phases(stop, DistContext(rank, 2, rank, 2), resumable=False)
+            continue
+        with pytest.raises(Interrupted) as stopped:
+            stop_between_phases(stop, DistContext(rank, 2, rank, 2), resumable=False)
+        assert stopped.value.signum == agreed and stopped.value.exit_code == 128 + agreed
+        assert not stopped.value.resumable
+    assert shared == list(sent)  # each rank gave what it was sent
+    with pytest.raises(Interrupted):  # one process: its own request, no collective
+        stop_between_phases(_stop(signal.SIGTERM), DistContext(0, 1, 0, 1), resumable=True)
+    assert len(shared) == 2
+
+
+def test_ranks_stopped_leave_together_and_a_failure_does_not_wait(monkeypatch: pytest.MonkeyPatch) -> None:
+    waited: list[int] = []
+    monkeypatch.setattr(ddp_module, "barrier", lambda ctx: waited.append(ctx.rank))
+    with pytest.raises(Interrupted), leaving_together(DistContext(1, 2, 1, 2)):
+        raise Interrupted(signal.SIGTERM, resumable=False)
+    assert waited == [1]
+    with pytest.raises(ValueError), leaving_together(DistContext(1, 2, 1, 2)):
+        raise ValueError("a failure: the peers learn of it from their collectives")
+    assert waited == [1]
 
 
 def test_validation_sums_of_the_shards_add_up_to_single_process_evaluate(store: Path) -> None:

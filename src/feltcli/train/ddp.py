@@ -3,8 +3,10 @@
 Each rank trains on its contiguous slice of every global batch; :func:`global_batch_loss` makes
 the loss the global batch's (one small all-reduce per step, which also carries a stop request), DDP
 averages the gradients, and the training forward runs as one module call (:class:`TrainForward`)
-so that DDP sees it. One process takes the same path with :class:`LocalLoss`. A collective that
-fails because another rank died becomes one clear error (:func:`peer_failures`).
+so that DDP sees it. One process takes the same path with :class:`LocalLoss`. Before the steps
+(set-up, frame and feature caches) the ranks agree on a stop between the phases instead
+(:func:`stop_between_phases`). A collective that fails because another rank died becomes one clear
+error (:func:`peer_failures`).
 """
 
 from __future__ import annotations
@@ -12,17 +14,17 @@ from __future__ import annotations
 import contextlib
 import os
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import torch
 from torch import nn
 
 from feltcli.base.cores import usable_cores
-from feltcli.base.distributed import DistContext, PeerFailed, all_reduce_sum
+from feltcli.base.distributed import DistContext, PeerFailed, all_gather_object, all_reduce_sum, barrier
 from feltcli.model.generator import FeltModel
 from feltcli.model.losses import LossConfig, LossTerms, contact_labels, dilate_pads, intensity_weights
-from feltcli.train.signals import StopRequest
+from feltcli.train.signals import Interrupted, StopRequest
 from feltcli.train.validation import ModelInput
 
 
@@ -173,6 +175,37 @@ def _is_collective_failure(exc: RuntimeError) -> bool:
     ... Connection reset by peer"); torch's own are DistError. Anything else is a bug."""
     text = str(exc).lower()
     return isinstance(exc, torch.distributed.DistError) or any(s in text for s in _COLLECTIVE_FAILURES)
+
+
+def agreed_stop_signal(stop: StopRequest, dist: DistContext) -> int | None:
+    """The stop signal any rank was sent (the lowest such rank's), the same answer on every rank; None
+    when none was. Several ranks: a collective (every rank calls it at the same point of the run)."""
+    mine = stop.signum if stop.requested else None
+    return next((signum for signum in all_gather_object(dist, mine, patient=True) if signum), None)
+
+
+def stop_between_phases(stop: StopRequest, dist: DistContext, *, resumable: bool) -> None:
+    """Raise :class:`Interrupted` on every rank when a stop reached any of them, with one signal (so
+    one exit code) for all: a stop before the steps ends every rank at the same phase, none left
+    waiting in a collective of the next one. One process: :meth:`StopRequest.check`."""
+    if not dist.is_distributed:
+        stop.check(resumable=resumable)
+        return
+    signum = agreed_stop_signal(stop, dist)
+    if signum is not None:
+        raise Interrupted(signum, resumable=resumable)
+
+
+@contextlib.contextmanager
+def leaving_together(dist: DistContext) -> Iterator[None]:
+    """A stop (which every rank agreed on, so every rank meets it) leaves the block on every rank
+    only once all are there: no rank exits, and has torchrun stop the others, while rank 0 still
+    saves or cleans up the run folder and holds its lock."""
+    try:
+        yield
+    except Interrupted:
+        barrier(dist)
+        raise
 
 
 class LocalLoss:

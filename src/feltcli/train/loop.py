@@ -86,7 +86,9 @@ from feltcli.train.ddp import (
     LocalLoss,
     TrainForward,
     global_batch_loss,
+    leaving_together,
     peer_failures,
+    stop_between_phases,
     wrap_in_ddp,
 )
 from feltcli.train.events import TrainEvent, TrainResult, run_warnings
@@ -160,12 +162,13 @@ def train(
     check_no_overlap(out_dir, [*data, *val_data, encoder_weights], what="run folder")
     data_paths = [str(Path(p).resolve()) for p in data]
     val_paths = [str(Path(p).resolve()) for p in val_data]
-    with write_lock(out_dir, "felt train", dist), StopRequest() as stop:  # one writer per run folder
+    # one writer per run folder; on a stop every rank waits for rank 0 to let go of it
+    with leaving_together(dist), write_lock(out_dir, "felt train", dist), StopRequest() as stop:
         try:
             config, state = open_run(
                 config, out_dir, data_paths, val_paths, resume=resume, overwrite=overwrite, dist=dist
             )
-            stop.check(resumable=resume)
+            stop_between_phases(stop, dist, resumable=resume)
             return _train_on(config, data_paths, val_paths, out_dir, state, encoder_weights, emit, dist, stop)
         except Interrupted as stopped:
             if not stopped.resumable and not resume and dist.is_main:
@@ -242,15 +245,15 @@ def _run(
     stop = stop or StopRequest()
     resumed = state is not None
     run = _Training(config, data_paths, val_paths, out_dir, device, emit, dist, stop)
-    stop.check(resumable=resumed)
+    stop_between_phases(stop, dist, resumable=resumed)  # every rank stops at the same phase
     run.build_model(encoder_weights if state is None else None, resumed=resumed)
     if state is not None:
         run.restore(state)
     run.open_log(resumed=resumed)
     run.check_space(resumed=resumed)
-    stop.check(resumable=resumed)
+    stop_between_phases(stop, dist, resumable=resumed)
     run.prepare_inputs()
-    stop.check(resumable=resumed)
+    stop_between_phases(stop, dist, resumable=resumed)
     return run.train_epochs(validate_first=state is None and config.train.val_at_start)
 
 
@@ -500,8 +503,11 @@ class _Training:
         self._check_stop()
 
     def _check_stop(self) -> None:
-        """A stop before the steps: ``last.pt`` is the restored one (resumable) or none yet."""
-        self.stop.check(resumable=self.loop.step > 0 or (self.out_dir / "last.pt").is_file())
+        """A stop before the steps: ``last.pt`` is the restored one (resumable) or none yet. Several
+        ranks do not each stop inside a cache (one would leave the others waiting in its collectives):
+        they agree at the end of the phase (:func:`stop_between_phases`)."""
+        if not self.dist.is_distributed:
+            self.stop.check(resumable=self.loop.step > 0 or (self.out_dir / "last.pt").is_file())
 
     def train_epochs(self, *, validate_first: bool) -> TrainResult:
         """Epochs of steps, validation and checkpoints on their schedule, until the end or a stop."""
