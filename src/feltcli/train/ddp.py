@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
+import threading
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
@@ -200,10 +202,14 @@ def stop_between_phases(stop: StopRequest, dist: DistContext, *, resumable: bool
 def leaving_together(dist: DistContext) -> Iterator[None]:
     """A stop (which every rank agreed on, so every rank meets it) leaves the block on every rank
     only once all are there: no rank exits, and has torchrun stop the others, while rank 0 still
-    saves or cleans up the run folder and holds its lock."""
+    saves or cleans up the run folder and holds its lock. The first rank out makes torchrun send
+    the others SIGTERM: a stopped rank on its way out ignores it, so that it exits with the stop's
+    code (128 + the signal) like the others, not killed by a second signal."""
     try:
         yield
     except Interrupted:
+        if dist.is_distributed and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
         barrier(dist)
         raise
 
