@@ -164,3 +164,18 @@ def test_json_report_lock_takes_none_for_stdout_or_no_report(tmp_path: Path) -> 
         assert lock_path(tmp_path / "r.json") == tmp_path / "r.json.lock"
         assert (tmp_path / "r.json.lock").is_file()
     assert sorted(tmp_path.iterdir()) == []
+
+
+def test_inspect_fix_of_a_store_another_felt_process_is_writing_is_refused_and_plain_inspect_is_not(
+    data: SimpleNamespace, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`--fix` rewrites the store's metadata: a writer, refused while another holds the store."""
+    s = str(data.store)
+    with held_by_another_process(data.store, "felt sync") as holder:
+        code, stdout, err = run_felt(["inspect", s, "--fix"], capsys)
+        assert code == 2 and stdout == ""
+        assert f"{data.store}: is being written by felt sync (pid {holder.pid}, " in err
+        code, _, err = run_felt(["inspect", s], capsys)
+        assert code == 1 and "is being written" not in err  # the reader: as without the lock
+    code, _, err = run_felt(["inspect", s, "--fix"], capsys)
+    assert code == 1 and "is being written" not in err and not lock_path(data.store).exists()

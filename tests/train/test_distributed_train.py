@@ -212,12 +212,17 @@ def test_a_stop_before_the_steps_is_agreed_by_every_rank_with_one_signal(
 def test_ranks_stopped_leave_together_and_a_failure_does_not_wait(monkeypatch: pytest.MonkeyPatch) -> None:
     waited: list[int] = []
     monkeypatch.setattr(ddp_module, "barrier", lambda ctx: waited.append(ctx.rank))
-    with pytest.raises(Interrupted), leaving_together(DistContext(1, 2, 1, 2)):
-        raise Interrupted(signal.SIGTERM, resumable=False)
-    assert waited == [1]
-    with pytest.raises(ValueError), leaving_together(DistContext(1, 2, 1, 2)):
-        raise ValueError("a failure: the peers learn of it from their collectives")
-    assert waited == [1]
+    before = signal.getsignal(signal.SIGTERM)
+    try:
+        with pytest.raises(ValueError), leaving_together(DistContext(1, 2, 1, 2)):
+            raise ValueError("a failure: the peers learn of it from their collectives")
+        assert waited == [] and signal.getsignal(signal.SIGTERM) is before
+        with pytest.raises(Interrupted), leaving_together(DistContext(1, 2, 1, 2)):
+            raise Interrupted(signal.SIGTERM, resumable=False)
+        assert waited == [1]
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_IGN  # torchrun's SIGTERM to the stragglers
+    finally:
+        signal.signal(signal.SIGTERM, before)  # this test process (and what it starts) as it was
 
 
 def test_validation_sums_of_the_shards_add_up_to_single_process_evaluate(store: Path) -> None:

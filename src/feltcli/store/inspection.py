@@ -35,6 +35,7 @@ import numpy as np
 
 from feltcli.base.errors import StoreError
 from feltcli.base.plurals import counted
+from feltcli.base.write_lock import WriteLock
 from feltcli.store.compressors import (
     JPEGXL_CODEC_ID,
     PORTABLE_JPEGXL_PARAMETERS,
@@ -548,8 +549,12 @@ def _key_checks(
 
 def inspect_and_fix(path: str | os.PathLike[str], *, fix: bool = False) -> tuple[Inspection, list[str]]:
     """``felt inspect``: with ``fix``, first rewrite what is only metadata (:func:`fix_metadata`);
-    then the inspection (with episode names and value statistics), and the keys fixed."""
-    fixed = fix_metadata(path) if fix else []
+    then the inspection (with episode names and value statistics), and the keys fixed. The fix
+    rewrites the store's metadata: it holds the store's write lock, as every writer does."""
+    fixed: list[str] = []
+    if fix:
+        with WriteLock(path, "felt inspect --fix"):
+            fixed = fix_metadata(path)
     return inspect_store(path, values=True), fixed
 
 
