@@ -37,7 +37,7 @@ import numpy as np
 
 from feltcli.base.disk_space import check_free_space
 from feltcli.base.errors import ConfigError, StoreError
-from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock, write_json_report
 from feltcli.base.stop_signals import StopRequest
 from feltcli.base.write_lock import WriteLock
 from feltcli.store.compressors import portable_config
@@ -299,15 +299,16 @@ def merge_stores(
     """
     if json_path is not None:
         check_no_overlap(json_path, [*inputs, output], what="--json path")
-    check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
     subset = _Subset(episodes, dict(attrs or {}))
-    with WriteLock(output, "felt merge"):  # one writer per output (select, sharded sync: held already)
+    # one writer per output (select, sharded sync: held already) and per --json file
+    with WriteLock(output, "felt merge"), json_report_lock(json_path, "felt merge"):
+        check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
         report = _merge(
             inputs, Path(output), keys, order, allow_mixed_settings, prefix_names, resume, overwrite, append,
             record_sources, subset, progress, stop,
         )  # fmt: skip
-    if json_path is not None:
-        write_json_report(json_path, report.to_dict(), command="merge")
+        if json_path is not None:
+            write_json_report(json_path, report.to_dict(), command="merge")
     return report
 
 
@@ -417,16 +418,8 @@ def _merge(
 def _stored_bytes_per_frame(sources: Sequence[ReplayBuffer], keys: Sequence[str]) -> float:
     """The inputs' stored bytes of ``keys`` per frame (a zipped store: its whole file), for the
     free-space check: the chunks are copied as they are."""
-    stored = frames = 0
-    for rb in sources:
-        frames += rb.n_steps
-        if rb.folder is None:
-            stored += os.path.getsize(rb.path)
-            continue
-        for key in keys:
-            for folder, _, files in os.walk(rb.folder / "data" / key):
-                stored += sum(os.path.getsize(os.path.join(folder, name)) for name in files)
-    return stored / max(frames, 1)
+    stored = sum(rb.stored_bytes(keys) for rb in sources)
+    return stored / max(sum(rb.n_steps for rb in sources), 1)
 
 
 class _EpisodeCopier:
