@@ -276,6 +276,44 @@ def test_covering_interval_holds_its_point_or_says_why() -> None:
     assert math.isnan(low) and note is None  # nothing counted: no figure, no interval to explain
 
 
+def test_every_overall_interval_holds_its_point_or_says_why_over_many_small_cases() -> None:
+    """One to four episodes of one to four frames, pressures from three levels (ties, zero-energy
+    frames, all-equal episodes): each figure's interval holds its value, or it has none and a note
+    says why; a sweep cell's is NaN where it could not hold its point."""
+    rng = np.random.default_rng(7)
+    notes = set()
+    for case in range(150):
+        n_episodes = int(rng.integers(1, 5))
+        lengths = rng.integers(1, 5, size=n_episodes)
+        episode = np.repeat(np.arange(n_episodes), lengths)
+        levels = np.array([0.0, 0.3, 0.6], dtype=np.float32)
+        gt = levels[rng.integers(0, 3, size=(len(episode), 12, 64))] * (
+            rng.random((len(episode), 1, 1)) < 0.7
+        )
+        pred = levels[rng.integers(0, 3, size=(len(episode), 12, 64))] * (
+            rng.random((len(episode), 1, 1)) < 0.7
+        )
+        resamples = int(rng.choice([0, 20, 200]))
+        acc = MetricAccumulator(
+            n_episodes, MetricsConfig(bootstrap_resamples=resamples, bootstrap_seed=case), sweep=True
+        )
+        acc.update(pred.astype(np.float32), gt.astype(np.float32), episode)
+        report = acc.result()
+        for name, v in report.overall.items():
+            if not math.isfinite(v.value):
+                continue
+            if math.isfinite(v.ci_low):
+                assert v.ci_low <= v.value <= v.ci_high, (case, name, v)
+            else:
+                assert v.ci_note in (NO_BOOTSTRAP, ONE_EPISODE, POINT_OUTSIDE), (case, name, v)
+                notes.add(v.ci_note)
+        sweep = report.sweep
+        held = np.isfinite(sweep.ci_low)
+        assert np.all(sweep.ci_low[held] <= sweep.accuracy[held]), case
+        assert np.all(sweep.accuracy[held] <= sweep.ci_high[held]), case
+    assert {NO_BOOTSTRAP, ONE_EPISODE} <= notes  # the cases reached the reasons
+
+
 # ------------------------------------------------------------------------------------------- errors
 def test_mismatched_stores_are_a_clear_error(tmp_path: Path) -> None:
     gt_eps, pred_eps = episodes_and_predictions([10, 10])

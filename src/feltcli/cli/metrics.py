@@ -233,9 +233,11 @@ def overall_table(result: MetricsReport) -> Table:
         "lpips": "frames",
     }
     for name, value in result.overall.items():
-        ci = "" if not math.isfinite(value.ci_low) else f"[{_fmt(value.ci_low)}, {_fmt(value.ci_high)}]"
         table.add_row(
-            METRIC_LABELS.get(name, name), _fmt(value.value), ci, f"{value.count:,} {units.get(name, '')}"
+            METRIC_LABELS.get(name, name),
+            _fmt(value.value),
+            _ci(value, 4),
+            f"{value.count:,} {units.get(name, '')}",
         )
     if result.events is not None:
         _add_event_rows(table, result.events)

@@ -27,7 +27,12 @@ import numpy as np
 from feltcli.base.defaults import DEFAULT_TACTILE_KEY, TIMESTAMP_KEY
 from feltcli.base.errors import ConfigError, InputError
 from feltcli.base.renamed_names import renamed_getattr
-from feltcli.eval.bootstrap import MetricValue, bootstrap_ratio_ci, episode_resample_weights
+from feltcli.eval.bootstrap import (
+    MetricValue,
+    bootstrap_ratio_ci,
+    covering_interval,
+    episode_resample_weights,
+)
 from feltcli.eval.events import (
     DEFAULT_EVENT_WINDOW_S,
     DEFAULT_JOIN_GAP,
@@ -202,8 +207,10 @@ class MetricsReport:
                     f"{name} MAE {baseline:.5f}"
                 )
         energy = self.overall.get("energy_ratio")
-        if energy is not None and math.isfinite(energy.value) and not (
-            ENERGY_RATIO_PLAUSIBLE[0] <= energy.value <= ENERGY_RATIO_PLAUSIBLE[1]
+        if (
+            energy is not None
+            and math.isfinite(energy.value)
+            and not (ENERGY_RATIO_PLAUSIBLE[0] <= energy.value <= ENERGY_RATIO_PLAUSIBLE[1])
         ):
             low, high = ENERGY_RATIO_PLAUSIBLE
             found.append(
@@ -409,14 +416,20 @@ class MetricAccumulator:
                 continue
             total = den.sum()
             value = float(num.sum() / total) if total > 0 else math.nan
-            low, high = bootstrap_ratio_ci(num, den, weights, self.config.confidence)
+            # an interval that cannot hold its point is left out, with the reason (as the events')
+            low, high, note = covering_interval(
+                value,
+                *bootstrap_ratio_ci(num, den, weights, self.config.confidence),
+                episodes_counted=int((den > 0).sum()),
+                resamples=weights.shape[0],
+            )
             count = {
                 "mae": self.frames.sum(),
                 "zeros_mae": self.frames.sum(),
                 "frame_accuracy": 2 * self.frames.sum(),
                 "temporal_change_ratio": self.change_n.sum(),
             }.get(name, total)
-            overall[name] = MetricValue(value, low, high, int(count))
+            overall[name] = MetricValue(value, low, high, int(count), note)
             with np.errstate(invalid="ignore", divide="ignore"):
                 per_episode_values[name] = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
         return overall, per_episode_values
@@ -427,9 +440,12 @@ class MetricAccumulator:
         accuracy = self.sweep_matches.sum(axis=0) / max(pads.sum(), 1.0)
         low = np.full_like(accuracy, np.nan)
         high = np.full_like(accuracy, np.nan)
+        counted = int((pads > 0).sum())
         for i, j in np.ndindex(accuracy.shape):
-            low[i, j], high[i, j] = bootstrap_ratio_ci(
-                self.sweep_matches[:, i, j], pads, weights, cfg.confidence
+            bounds = bootstrap_ratio_ci(self.sweep_matches[:, i, j], pads, weights, cfg.confidence)
+            # NaN where the interval would not hold its point (the overall figure's note says why)
+            low[i, j], high[i, j], _ = covering_interval(
+                float(accuracy[i, j]), *bounds, episodes_counted=counted, resamples=weights.shape[0]
             )
         return SweepResult(cfg.sweep_min_cells, cfg.sweep_taus, accuracy, low, high)
 
