@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import isotonic_regression
 
-from feltcli.latency.search import Acceptance, LagCost, LagFit, LagWindow, search_lag
+from feltcli.latency.search import Acceptance, LagCost, LagFit, LagWindow, sampling_resolution, search_lag
 
 MIN_WIDTH_RANGE_M = 0.003
 """Below this the gripper width does not change enough to time anything (no grasp)."""
@@ -273,7 +273,34 @@ def rgb_latency(
         sliced = gram[np.ix_(idx, idx)] if gram is not None else None
         return RidgeLagCost(x[idx], times[idx], reference, gram=sliced)
 
-    return search_lag(CoveredLagCost(times, reference, ridge), window, accept)
+    fit = search_lag(CoveredLagCost(times, reference, ridge), window, accept)
+    if fit.latency_s is None:
+        return fit
+    return fit.resolved(rgb_resolution(times, reference.width_at(times - fit.latency_s)))
+
+
+def gripper_moves(width_m: np.ndarray, min_travel_m: float = MIN_WIDTH_RANGE_M) -> int:
+    """How many closings and openings of at least ``min_travel_m`` the width makes: a move counts once
+    the width has gone that far from its extreme since the last move (the other way)."""
+    widths = np.asarray(width_m, dtype=np.float64)
+    if not len(widths):
+        return 0
+    moves, direction, low, high = 0, 0, float(widths[0]), float(widths[0])
+    for w in widths.tolist():
+        low, high = min(low, w), max(high, w)
+        if direction != 1 and w - low >= min_travel_m:  # an opening
+            moves, direction, high = moves + 1, 1, w
+        elif direction != -1 and high - w >= min_travel_m:  # a closing
+            moves, direction, low = moves + 1, -1, w
+    return moves
+
+
+def rgb_resolution(received_s: np.ndarray, width_m: np.ndarray) -> float:
+    """The RGB estimate's resolution: a frame shows the fingers at one instant, so each gripper move
+    (a closing, an opening: what the fit times) is caught to within the frame interval it falls in
+    (:func:`~feltcli.latency.search.sampling_resolution`). Measured on the example takes, H.264's
+    prediction from earlier frames alone moves the estimate by ≈ +1 ms (docs/latency.md)."""
+    return sampling_resolution(np.diff(received_s), max(gripper_moves(width_m), 1))
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -400,11 +427,30 @@ def tactile_latency(
         live_s, live, other = (right_s, right, "right") if dead == "left" else (left_s, left, "left")
         fit = pad_latency(live_s, live, reference, window, accept)
         note = f"{dead} pad feels nothing (dead?): timed on the {other} pad alone"
+        pressure = _normalised(pad_pressure(live))[0]
+        fit = fit.resolved(contact_resolution(np.asarray(live_s), pressure, reference, window))
         return replace(fit, reason=f"{note}; {fit.reason}" if fit.reason else note)
     times, squeeze, why = squeeze_signal(left_s, left, right_s, right)
     if why:
         return LagFit.undetermined(why)
-    return _isotonic_fit(times, squeeze, reference, window, accept, "no squeeze felt by both pads")
+    fit = _isotonic_fit(times, squeeze, reference, window, accept, "no squeeze felt by both pads")
+    return fit.resolved(contact_resolution(times, squeeze, reference, window))
+
+
+def contact_resolution(
+    times_s: np.ndarray, signal: np.ndarray, reference: Reference, window: LagWindow
+) -> float:
+    """The tactile estimate's resolution: each contact's start and stop (where the pressure jumps) is
+    caught only to within the sampling interval it falls in (:func:`~feltcli.latency.search.
+    sampling_resolution`, the intervals inside the fitted contacts: both pads' samples, interleaved,
+    for the squeeze). This also carries the squeeze's own bias: the other pad, interpolated between
+    its samples across a contact's start and stop, moves the estimate by ≈ −1 ms at 23 Hz
+    (docs/latency.md)."""
+    keep = reference.meets(times_s, window)
+    times, signal = times_s[keep], signal[keep]
+    segments = contact_segments(times, signal)
+    gaps = np.concatenate([np.diff(times[seg]) for seg in segments]) if segments else np.zeros(0)
+    return sampling_resolution(gaps, 2 * len(segments))
 
 
 def _isotonic_fit(
@@ -496,6 +542,10 @@ class Pooled:
     episodes_used: int
 
 
+Z95 = 1.959964
+"""The normal distribution's two-sided 95 % quantile."""
+
+
 def pool_latencies(
     estimates_s: list[float],
     standard_errors_s: list[float],
@@ -507,7 +557,9 @@ def pool_latencies(
     """Mean of the episodes' estimates (at least ``floor_s``; None for a signed quantity such as a
     pad difference or a clock offset); the interval resamples episodes (with replacement) and, in
     each draw, moves each episode's estimate by its own standard error, so one episode or a few
-    that agree by chance still get an honest width."""
+    that agree by chance still get an honest width; and it is never narrower than ``mean ± 1.96
+    √Σse² / n``, the mean's own standard error (each episode's includes what its samples can
+    resolve, :meth:`~feltcli.latency.search.LagFit.resolved`)."""
     n = len(estimates_s)
     if n == 0:
         return Pooled(None, None, 0)
@@ -517,6 +569,10 @@ def pool_latencies(
     pick = rng.integers(0, n, size=(draws, n))
     means = (est[pick] + se[pick] * rng.standard_normal((draws, n))).mean(axis=1)
     lo, hi = np.percentile(means, [2.5, 97.5])
+    # never narrower than the episodes' own errors allow: their mean's standard error is √Σse² / n
+    # (a few episodes that agree by chance, or by a bias they share, leave the bootstrap narrow)
+    half = Z95 * float(np.sqrt((se**2).sum())) / n
+    lo, hi = min(float(lo), float(est.mean()) - half), max(float(hi), float(est.mean()) + half)
     if floor_s is None:
         return Pooled(float(est.mean()), (float(lo), float(hi)), n)
     # a latency is >= 0; a near-zero one measured a little below 0 (noise) is reported as 0

@@ -9,6 +9,7 @@ Pure numpy; no files.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -86,10 +87,36 @@ class LagFit:
     standard_error_s: float | None = None
     confidence: float = 0.0
     explained: float = 0.0  # 1 - cost at the best lag (R² for the frames)
+    resolution_s: float = 0.0  # the finest shift the samples can time (:func:`sampling_resolution`)
+
+    def resolved(self, resolution_s: float) -> LagFit:
+        """This fit with ``resolution_s`` stated and added to its standard error (in quadrature: the
+        curve's noise and the samples' quantisation are independent), so that its interval is never
+        narrower than what the samples can time."""
+        if self.status != "ok" or self.standard_error_s is None:
+            return self
+        se = float(np.hypot(self.standard_error_s, resolution_s))
+        return dataclasses.replace(self, standard_error_s=se, resolution_s=float(resolution_s))
 
     @classmethod
     def undetermined(cls, reason: str, *, confidence: float = 0.0, explained: float = 0.0) -> LagFit:
         return cls(status="undetermined", reason=reason, confidence=confidence, explained=explained)
+
+
+def sampling_resolution(gaps_s: np.ndarray, events: int) -> float:
+    """The standard error of a timing read from ``events`` moments (contact edges, gripper moves) that
+    samples with the intervals ``gaps_s`` between them catch only to within the interval they fall in.
+
+    A moment at a uniformly random time falls in a gap ``g`` with probability ``g / Σg`` and is then
+    off by a uniform error of variance ``g² / 12``: its variance is ``Σg³ / (12 Σg)`` (``T² / 12`` for
+    a regular period ``T``; more for uneven gaps, e.g. two pads sampled almost together). The events'
+    errors are independent, so their mean's variance is that over ``events``.
+    """
+    gaps = np.asarray(gaps_s, dtype=np.float64)
+    gaps = gaps[gaps > 0]
+    if len(gaps) == 0 or events < 1:
+        return 0.0
+    return float(np.sqrt((gaps**3).sum() / (12.0 * gaps.sum()) / events))
 
 
 def _refine(lags: np.ndarray, costs: np.ndarray) -> tuple[float, float, float]:
