@@ -131,3 +131,7 @@ def test_pooled_intervals_hold_the_true_latencies(coverage_sets: list[Path]) -> 
             low, high = pooled.ci95_s
             assert low <= truth <= high, (raw.name, stream, pooled)
             assert abs(pooled.estimate_s - truth) <= 0.006, (raw.name, stream)
+        for episode in report.to_dict()["detail"]["episodes"]:  # the JSON states each resolution
+            for stream in ("rgb", "tactile"):
+                resolution = episode[f"{stream}_resolution_s"]
+                assert resolution > 0.001 and episode[f"{stream}_standard_error_s"] >= resolution

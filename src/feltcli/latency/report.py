@@ -177,6 +177,9 @@ class EpisodeLatency:
             "tactile_standard_error_s": self.tactile.standard_error_s
             if self.tactile.status == "ok"
             else None,
+            # what the samples can resolve, already inside the standard errors (LagFit.resolved)
+            "rgb_resolution_s": self.rgb.resolution_s if self.rgb.status == "ok" else None,
+            "tactile_resolution_s": self.tactile.resolution_s if self.tactile.status == "ok" else None,
             "suggest": None
             if self.rgb_correction_s is None or clock is None
             else {"flag": clock.flag, "value": self.rgb_correction_s, "set_in_meta": clock.set_in_meta},
