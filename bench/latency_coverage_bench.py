@@ -58,6 +58,7 @@ CONDITIONS: dict[str, dict[str, object]] = {
     "plain": {},
 }
 """The generator's conditions (DemoConfig overrides): each is one more row of the grid."""
+STREAMS = ("rgb", "tactile")
 FORGOTTEN = ("rgb_latency_s", "tactile_latency_s", "robot_latency_s", "camera_clock_offset_s", "qr_latency_s")
 
 
@@ -141,25 +142,35 @@ def machine() -> str:
     return f"{os.cpu_count()} cores, {model or 'CPU model unknown'}"
 
 
-def summary(outcomes: dict[str, list[Outcome]]) -> list[str]:
+def summary_row(condition: str, stream: str, items: list[Outcome]) -> str:
+    done = [o for o in items if o.error_s is not None]
+    if not done:
+        return f"| {condition} | {stream} | {len(items)} | {len(items)} | — | — | — | — | — |"
+    errors = np.array([o.error_s for o in done]) * 1000
+    widths = np.array([o.width_s for o in done]) * 1000
+    covered = sum(o.holds for o in done)
+    return (
+        f"| {condition} | {stream} | {len(items)} | {len(items) - len(done)} | {covered}/{len(done)} = "
+        f"{covered / len(done):.0%} | {np.median(errors):+.1f} | {np.abs(errors).max():.1f} "
+        f"| {np.median(widths):.1f} | {widths.min():.1f} |"
+    )
+
+
+def summary(outcomes: dict[tuple[str, str], list[Outcome]]) -> list[str]:
+    """One row per condition and stream (coverage among the datasets that determined the stream),
+    and the whole grid's when it has several conditions."""
     lines = [
-        "| stream | datasets | undetermined | coverage | median error (ms) | max abs error (ms) "
-        "| median CI width (ms) | min CI width (ms) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| condition | stream | datasets | undetermined | coverage | median error (ms) "
+        "| max abs error (ms) | median CI width (ms) | min CI width (ms) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for stream, items in outcomes.items():
-        done = [o for o in items if o.error_s is not None]
-        if not done:
-            lines.append(f"| {stream} | {len(items)} | {len(items)} | — | — | — | — | — |")
-            continue
-        errors = np.array([o.error_s for o in done]) * 1000
-        widths = np.array([o.width_s for o in done]) * 1000
-        covered = sum(o.holds for o in done)
-        lines.append(
-            f"| {stream} | {len(items)} | {len(items) - len(done)} | {covered}/{len(done)} = "
-            f"{covered / len(done):.0%} | {np.median(errors):+.1f} | {np.abs(errors).max():.1f} "
-            f"| {np.median(widths):.1f} | {widths.min():.1f} |"
-        )
+    conditions = list(dict.fromkeys(c for c, _ in outcomes))
+    for condition in conditions:
+        lines += [summary_row(condition, stream, outcomes[condition, stream]) for stream in STREAMS]
+    if len(conditions) > 1:
+        for stream in STREAMS:
+            every = [o for (_, s), items in outcomes.items() if s == stream for o in items]
+            lines.append(summary_row("all", stream, every))
     return lines
 
 
@@ -189,15 +200,15 @@ def main() -> None:
         for seed in args.seeds
     ]
     started = time.perf_counter()
-    outcomes: dict[str, list[Outcome]] = {"rgb": [], "tactile": []}
+    outcomes: dict[tuple[str, str], list[Outcome]] = {}
     rows = []
     for k, cell in enumerate(cells):
         raw = dataset(cell.config(args.episodes, args.duration), args.cache)
         report = measure_latencies(raw, workers=args.workers)
         rgb = outcome(rgb_pooled(report, cell.clock), cell.rgb_truth())
         tactile = outcome(report.pooled["tactile"], cell.truth[1])
-        outcomes["rgb"].append(rgb)
-        outcomes["tactile"].append(tactile)
+        outcomes.setdefault((cell.condition, "rgb"), []).append(rgb)
+        outcomes.setdefault((cell.condition, "tactile"), []).append(tactile)
         rows.append(
             f"| {cell.condition} | {cell.clock} | {cell.generator_seed} "
             f"| {cell.truth[0]:.3f} / {cell.truth[1]:.3f} | {cell_text(rgb)} | {cell_text(tactile)} |"
