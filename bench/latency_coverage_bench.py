@@ -16,8 +16,9 @@ machine and the date.
 
 A condition is one more entry of :data:`CONDITIONS` (DemoConfig fields it overrides).
 
-    python bench/latency_coverage_bench.py             # 24 datasets, a few minutes on 2 cores
-    python bench/latency_coverage_bench.py --per-dataset --seeds 1 2 3 4 5 6
+    python bench/latency_coverage_bench.py             # 24 plain datasets, a few minutes on 2 cores
+    python bench/latency_coverage_bench.py --seeds 1 2 --conditions hysteresis compliant normalised \
+        already-grasping off-centre                   # the generator's conditions, 12 datasets each
 """
 
 from __future__ import annotations
@@ -56,6 +57,11 @@ CLOCKS: dict[str, dict[str, object]] = {
 }
 CONDITIONS: dict[str, dict[str, object]] = {
     "plain": {},
+    "hysteresis": {"pressure": "hysteresis"},  # higher pressure while opening than while closing
+    "compliant": {"pressure": "compliant"},  # pressure keeps rising after the width stops
+    "normalised": {"normalised_tactile": True},  # each contact frame scaled to peak 1 (TitW's driver)
+    "already-grasping": {"start_grasping": True},  # each take starts holding its first object
+    "off-centre": {"off_centre_touch": True},  # one pad touches first, at an edge row
 }
 """The generator's conditions (DemoConfig overrides): each is one more row of the grid."""
 STREAMS = ("rgb", "tactile")
@@ -185,7 +191,7 @@ def main() -> None:
     p.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "felt-latency-coverage")
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
     p.add_argument("--clocks", nargs="+", default=list(CLOCKS), choices=list(CLOCKS))
-    p.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=list(CONDITIONS))
+    p.add_argument("--conditions", nargs="+", default=["plain"], choices=list(CONDITIONS))
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--duration", type=float, default=5.0)
     p.add_argument("--workers", type=int, default=1)

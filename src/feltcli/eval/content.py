@@ -27,6 +27,11 @@ Touch-in-the-Wild's recorder scales every contact frame so that its peak cell is
 - ``no-contact``: no frame in contact on either pad.
 - ``no-grasp``: the gripper width (when the store has it) never changes by more than
   ``grasp_change_m``.
+- ``normalised-tactile``: every contact frame of a pad peaks at the same value (at least
+  ``base.contact.NORMALISED_MIN_FRAMES`` of them, peaks within ``NORMALISED_PEAK_SPREAD``): each
+  frame was scaled to its own peak, as Touch-in-the-Wild's driver writes it. Not a defect of the
+  sensor, but absolute pressure is gone: the energy ratio, mean and peak pressure (and `felt
+  latency`'s pressure fit) mean nothing on such data.
 
 Reads only the tactile key, the gripper width, the frame times and (for ``frozen-rgb``) the RGB
 chunks, episode by episode in blocks of ``block_rows`` rows: memory is bounded by a block and a
@@ -46,7 +51,8 @@ from typing import Any
 
 import numpy as np
 
-from feltcli.base.contact import CONTACT_MIN_CELLS, CONTACT_TAU, pad_contact, pad_view
+from feltcli.base.cameras import cameras_with, key_for_camera
+from feltcli.base.contact import CONTACT_MIN_CELLS, CONTACT_TAU, pad_contact, pad_view, peak_normalised
 from feltcli.base.defaults import (
     DEFAULT_RGB_KEY,
     DEFAULT_TACTILE_KEY,
@@ -62,7 +68,16 @@ from feltcli.lerobot.readers import Readable, open_readable
 from feltcli.store.replay_buffer import ReplayBuffer
 
 STORE_FLAGS = ("dead-cells",)
-EPISODE_FLAGS = ("hot-cells", "frozen-tactile", "frozen-rgb", "drift", "one-sided", "no-contact", "no-grasp")
+EPISODE_FLAGS = (
+    "hot-cells",
+    "frozen-tactile",
+    "frozen-rgb",
+    "drift",
+    "one-sided",
+    "no-contact",
+    "no-grasp",
+    "normalised-tactile",
+)
 FLAGS = STORE_FLAGS + EPISODE_FLAGS
 PADS = 2
 
@@ -220,6 +235,10 @@ class EpisodeScan:
         self.contact = np.zeros(PADS, dtype=np.int64)
         self.total = np.zeros(PADS, dtype=np.float64)
         self.peak = np.zeros(PADS, dtype=np.float64)
+        # the lowest and highest peak of a contact frame: left pad, right pad, the frame (both pads)
+        self.contact_peak_low = np.full(PADS + 1, np.inf)
+        self.contact_peak_high = np.full(PADS + 1, -np.inf)
+        self.contact_frames = 0  # frames with either pad in contact
         self.quiet = np.zeros(PADS, dtype=np.int64)
         self.quiet_above = np.zeros((PADS, *PAD_SHAPE), dtype=np.int64)
         self.frozen = [RunLength() for _ in range(PADS)]
@@ -238,6 +257,16 @@ class EpisodeScan:
         self.total += pads.sum(axis=(2, 3), dtype=np.float64).sum(axis=0)
         if n:
             self.peak = np.maximum(self.peak, pads.max(axis=(0, 2, 3)))
+            peaks = pads.max(axis=(2, 3))  # (F, 2)
+            touching = np.column_stack([contact, contact.any(axis=1)])  # (F, 3)
+            peaks = np.column_stack([peaks, peaks.max(axis=1)])
+            self.contact_peak_low = np.minimum(
+                self.contact_peak_low, np.where(touching, peaks, np.inf).min(axis=0)
+            )
+            self.contact_peak_high = np.maximum(
+                self.contact_peak_high, np.where(touching, peaks, -np.inf).max(axis=0)
+            )
+            self.contact_frames += int(touching[:, PADS].sum())
         quiet = ~contact
         self.quiet += quiet.sum(axis=0)
         above = pads > self.t.contact_tau
@@ -312,10 +341,27 @@ class EpisodeScan:
                 flags["one-sided"] = f"only the {('left', 'right')[p]} pad touches ({fraction[p]:.0%})"
         if not self.contact.any():
             flags["no-contact"] = "no frame in contact on either pad"
+        normalised = self._normalised()
+        if normalised:
+            flags["normalised-tactile"] = (
+                f"every contact frame {normalised}: scaled frame by frame (Touch-in-the-Wild's driver), "
+                "so energy ratio and pressure figures mean nothing"
+            )
         if self.width_range is not None and self.width_range[1] - self.width_range[0] <= t.grasp_change_m:
             change = (self.width_range[1] - self.width_range[0]) * 1000
             flags["no-grasp"] = f"gripper width changes by {change:.1f} mm"
         return flags
+
+    def _normalised(self) -> str:
+        """Which contact frames peak at one value ('' when none do): each pad's, or both pads' together."""
+        low, high = self.contact_peak_low, self.contact_peak_high
+        counts = [int(self.contact[0]), int(self.contact[1]), self.contact_frames]
+        scaled = [i for i in range(PADS + 1) if peak_normalised(low[i], high[i], counts[i])]
+        pads = [("left", "right")[i] for i in scaled if i < PADS]
+        if pads:
+            which = " and ".join(pads) + (" pads" if len(pads) > 1 else " pad")
+            return f"of the {which} peaks at {float(high[scaled].max()):.3f}"
+        return f"peaks at {float(high[PADS]):.3f} (both pads scaled together)" if scaled else ""
 
     def _baseline_moves(self) -> list[float]:
         moves = []
@@ -439,11 +485,17 @@ class _RgbRepeats:
 
 
 def _scan_episode(
-    store: Readable, index: int, t: ContentThresholds, key: str, rgb: _RgbRepeats | None, dead: DeadCellScan
+    store: Readable,
+    index: int,
+    t: ContentThresholds,
+    key: str,
+    rgb: _RgbRepeats | None,
+    dead: DeadCellScan,
+    gripper_key: str = GRIPPER_KEY,
 ) -> EpisodeContent:
     sl = store.episode_slice(index)
     scan = EpisodeScan(index, store.episode_names[index], sl.stop - sl.start, t)
-    has_times, has_gripper = TIMESTAMP_KEY in store, GRIPPER_KEY in store
+    has_times, has_gripper = TIMESTAMP_KEY in store, gripper_key in store
     if rgb is not None:
         rgb.reset()
     for lo in range(sl.start, sl.stop, t.block_rows):
@@ -457,7 +509,7 @@ def _scan_episode(
         scan.tactile(rows, times)
         dead.update(split_pads(rows))
         if has_gripper:
-            scan.gripper(store.read(GRIPPER_KEY, lo, hi).astype(np.float64).reshape(-1))
+            scan.gripper(store.read(gripper_key, lo, hi).astype(np.float64).reshape(-1))
         if rgb is not None:
             scan.rgb(rgb.same(lo, hi), times)
     return scan.finish()
@@ -469,10 +521,12 @@ def content_report(
     *,
     key: str = DEFAULT_TACTILE_KEY,
     rgb_key: str | None = DEFAULT_RGB_KEY,
+    gripper_key: str = GRIPPER_KEY,
     progress: ContentProgress | None = None,
 ) -> ContentReport:
     """The content of the store or LeRobot dataset at ``path`` (or an opened one; left open):
-    numbers and flags per episode, and the store's dead cells. ``rgb_key=None`` skips ``frozen-rgb``."""
+    numbers and flags per episode, and the store's dead cells. ``rgb_key=None`` skips ``frozen-rgb``;
+    ``gripper_key`` is the width ``no-grasp`` reads (when the store has it)."""
     started = time.perf_counter()
     thresholds = thresholds.validate()
     store = open_readable(path) if isinstance(path, (str, os.PathLike)) else path
@@ -489,7 +543,7 @@ def content_report(
         dead = DeadCellScan(thresholds)
         episodes = []
         for index in range(store.n_episodes):
-            episodes.append(_scan_episode(store, index, thresholds, key, rgb, dead))
+            episodes.append(_scan_episode(store, index, thresholds, key, rgb, dead, gripper_key))
             if progress:
                 progress(index + 1, store.n_episodes)
         report = ContentReport(str(store.path), key, thresholds, episodes, dead.cells())
@@ -500,16 +554,49 @@ def content_report(
     return report
 
 
+def camera_content_reports(
+    path: str | os.PathLike[str] | Readable,
+    thresholds: ContentThresholds = ContentThresholds(),
+    *,
+    progress: ContentProgress | None = None,
+) -> list[ContentReport]:
+    """The content of every wrist camera's tactile key (``camera{i}_tactile``, with its own
+    ``camera{i}_rgb`` and gripper ``robot{i}_gripper_width``); a store with one camera (or none) is
+    :func:`content_report`'s single report of ``camera0_tactile``."""
+    store = open_readable(path) if isinstance(path, (str, os.PathLike)) else path
+    try:
+        cameras = cameras_with(store.keys(), "tactile")
+        if len(cameras) <= 1:
+            return [content_report(store, thresholds, progress=progress)]
+        return [
+            content_report(
+                store,
+                thresholds,
+                key=key_for_camera(DEFAULT_TACTILE_KEY, c),
+                rgb_key=key_for_camera(DEFAULT_RGB_KEY, c),
+                gripper_key=key_for_camera(GRIPPER_KEY, c),
+                progress=progress,
+            )
+            for c in cameras
+        ]
+    finally:
+        if isinstance(path, (str, os.PathLike)):
+            store.close()
+
+
 def flag_filter(
     flags: Sequence[str], thresholds: ContentThresholds = ContentThresholds()
 ) -> Callable[[ReplayBuffer], dict[str, list[int]]]:
     """`felt select --drop-flagged`: for an opened store, the episodes each of ``flags`` marks, by its
     content report with ``thresholds`` (:func:`feltcli.store.select.select_episodes` calls it once);
-    an unknown or store-level flag is refused then."""
+    an unknown or store-level flag is refused then. With several cameras an episode a flag marks
+    on any camera's tactile is marked."""
 
     def flagged(rb: ReplayBuffer) -> dict[str, list[int]]:
-        report = content_report(rb, thresholds)
-        return {flag: report.episodes_with([flag]) for flag in flags}
+        reports = camera_content_reports(rb, thresholds)
+        return {
+            flag: sorted({e for report in reports for e in report.episodes_with([flag])}) for flag in flags
+        }
 
     return flagged
 
@@ -522,6 +609,7 @@ __all__ = [
     "ContentThresholds",
     "EpisodeContent",
     "EpisodeScan",
+    "camera_content_reports",
     "content_report",
     "flag_filter",
 ]

@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import isotonic_regression
 
+from feltcli.base.contact import peak_normalised
 from feltcli.latency.search import Acceptance, LagCost, LagFit, LagWindow, sampling_resolution, search_lag
 
 MIN_WIDTH_RANGE_M = 0.003
@@ -327,6 +328,27 @@ def _normalised(pressure: np.ndarray) -> tuple[np.ndarray, str]:
     return (pressure - base) / span, ""
 
 
+def normalised_pad(values: np.ndarray) -> bool:
+    """Whether one pad's contact samples (total pressure above CONTACT_LEVEL of its range) all peak at
+    one value: each scaled to its own peak (Touch-in-the-Wild's driver), so their pressure is lost.
+    A pad's light first touches peak low on any sensor that keeps its pressure."""
+    values = np.asarray(values)
+    pressure = pad_pressure(values)
+    if len(pressure) < MIN_TACTILE_SAMPLES:
+        return False
+    base = float(np.percentile(pressure, 5))
+    touching = pressure > base + CONTACT_LEVEL * (float(pressure.max()) - base)
+    peaks = values.reshape(len(values), -1).max(axis=1)[touching]
+    return bool(len(peaks)) and peak_normalised(float(peaks.min()), float(peaks.max()), len(peaks))
+
+
+NORMALISED = (
+    "peak-normalised pads (every contact sample scaled to its own peak, as Touch-in-the-Wild's driver "
+    "writes): pressure is lost, and contact edges alone resolve no better than a tactile sample period"
+)
+STARTS_IN_CONTACT = "the take starts in contact: its first grasp has no onset"
+
+
 def squeeze_signal(
     left_s: np.ndarray, left: np.ndarray, right_s: np.ndarray, right: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, str]:
@@ -422,6 +444,8 @@ def tactile_latency(
     still = reference.stillness()
     if still:
         return LagFit.undetermined(still)
+    if normalised_pad(left) or normalised_pad(right):
+        return LagFit.undetermined(NORMALISED)
     dead = dead_pad(left, right)
     if dead:  # the live pad alone times the tactile stream (both pads share one clock)
         live_s, live, other = (right_s, right, "right") if dead == "left" else (left_s, left, "left")
@@ -462,7 +486,57 @@ def _isotonic_fit(
     no_contact: str,
 ) -> LagFit:
     """The lag at which ``signal`` (normalised pressure at ``times``) is a monotone function of the
-    width, over its contacts; undetermined (``no_contact`` …) without enough of them."""
+    width, over its contacts; undetermined (``no_contact`` …) without enough of them, saying so when
+    the stream starts in contact (there was no onset to time), and when the pressure changes while
+    the width holds still (it is then no function of the width, and the fit's lag is biased)."""
+    fit = _isotonic_search(times, signal, reference, window, accept, no_contact)
+    if fit.status != "ok" and len(signal) and signal[0] > CONTACT_LEVEL:
+        return replace(fit, reason=f"{fit.reason} ({STARTS_IN_CONTACT})")
+    if fit.status == "ok" and fit.latency_s is not None:
+        creep = held_creep(times, signal, reference, fit.latency_s)
+        if creep > MAX_HELD_CREEP:
+            return LagFit.undetermined(
+                f"pressure moves {creep:.0%} of its range while the width holds still (a compliant "
+                "object?): it is no function of the width",
+                confidence=fit.confidence,
+                explained=fit.explained,
+            )
+    return fit
+
+
+HOLD_WIDTH_M = 1e-4
+"""A contact's samples whose width (at the fitted lag) lies within this of the contact's narrowest
+are its hold: the fingers do not move (a twentieth of the smallest squeeze the example makes)."""
+MAX_HELD_CREEP = 0.12
+"""Pressure may move this share of its range during a hold (a sensor's wobble, the arm carrying
+the object) before it counts as changing with no change of width. The example data's pads move
+0.056 of it (their ±3 % wobble); its compliant objects (`--pressure compliant`) 0.21 to 0.26."""
+MIN_HOLD_SAMPLES = 5
+
+
+def held_creep(times: np.ndarray, signal: np.ndarray, reference: Reference, lag_s: float) -> float:
+    """The largest change of ``signal`` (running median of 5, so one noisy sample does not count)
+    over any contact's hold at ``lag_s``; 0 where no hold has MIN_HOLD_SAMPLES samples."""
+    creep = 0.0
+    for segment in contact_segments(times, signal):
+        width = reference.width_at(times[segment] - lag_s)
+        held = segment[width <= width.min() + HOLD_WIDTH_M]
+        if len(held) < MIN_HOLD_SAMPLES:
+            continue
+        values = signal[held]
+        windows = np.lib.stride_tricks.sliding_window_view(values, 5)
+        creep = max(creep, float(np.ptp(np.median(windows, axis=1))))
+    return creep
+
+
+def _isotonic_search(
+    times: np.ndarray,
+    signal: np.ndarray,
+    reference: Reference,
+    window: LagWindow,
+    accept: Acceptance,
+    no_contact: str,
+) -> LagFit:
     keep = reference.meets(times, window)
     times, signal = times[keep], signal[keep]
     segments = contact_segments(times, signal)
@@ -494,6 +568,8 @@ def pad_latency(
     still = reference.stillness()
     if still:
         return LagFit.undetermined(still)
+    if normalised_pad(pad):
+        return LagFit.undetermined(NORMALISED)
     pressure, why = _normalised(pad_pressure(pad))
     if why:
         return LagFit.undetermined(why)
