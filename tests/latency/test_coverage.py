@@ -29,11 +29,13 @@ def _reference() -> Reference:
 
 
 def _step_pad(times_s: np.ndarray, latency_s: float) -> np.ndarray:
-    """A pad that presses a constant level while the fingers are closer than 0.05 m: pressure that
-    jumps, so only its start and stop time it (a wrong lag within a sample interval fits as well)."""
+    """A pad that presses while the fingers are closer than 0.05 m, at a level that wanders (a real
+    sensor's, not a peak-normalised one) but follows no width: pressure that jumps, so only its start
+    and stop time it (a wrong lag within a sample interval fits as well)."""
     on = (_grasp_width(times_s - latency_s) < 0.05).astype(np.float32)
+    level = 0.6 + 0.005 * np.sin(2 * np.pi * 0.7 * times_s)
     values = np.zeros((len(times_s), 12, 32), dtype=np.float32)
-    values[:, 3:9, 10:20] = 0.6 * on[:, None, None]
+    values[:, 3:9, 10:20] = (level * on)[:, None, None]
     return values + np.random.default_rng(1).uniform(0, 0.002, values.shape).astype(np.float32)
 
 
@@ -60,7 +62,7 @@ def test_gripper_moves_counts_each_closing_and_opening() -> None:
 
 def test_a_tactile_interval_is_never_narrower_than_its_samples_can_time() -> None:
     """Pressure that only jumps: the fit's curve is flat within a sample interval, and its curvature
-    alone claimed a standard error of a fraction of a millisecond."""
+    alone claimed a standard error of 1 ms, a quarter of what the samples can time."""
     latency = 0.047
     left_t = np.arange(0.0, 5.0, 1 / TACTILE_HZ) + latency
     right_t = left_t + 0.5 / TACTILE_HZ
