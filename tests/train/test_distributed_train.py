@@ -24,6 +24,7 @@ import zarr
 import feltcli.train.ddp as ddp_module
 from feltcli.base.distributed import DistContext
 from feltcli.base.errors import ConfigError
+from feltcli.base.stop_signals import Interrupted, StopRequest
 from feltcli.model.checkpoint import read_checkpoint
 from feltcli.model.generator import build_model
 from feltcli.model.losses import LossConfig, felt_loss
@@ -37,7 +38,6 @@ from feltcli.train.data import (
 from feltcli.train.ddp import global_batch_loss, leaving_together, stop_between_phases
 from feltcli.train.feature_cache import FEATURE_CACHE_ATTR
 from feltcli.train.loop import train
-from feltcli.base.stop_signals import Interrupted, StopRequest
 from feltcli.train.validation import ModelInput, ValidationSums, evaluate, validation_sums
 from helpers.synthetic_tactile import micro_config, write_store
 from helpers.torchrun_launch import torchrun as torchrun_feltcli
