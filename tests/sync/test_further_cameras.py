@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +23,11 @@ from scipy.spatial.transform import Rotation
 
 from feltcli.base.errors import ConfigError
 from feltcli.cli import main
+from feltcli.frames.video import estimate_frame_count
 from feltcli.raw.episode import RawEpisode, read_tactile
 from feltcli.sync.episode import EpisodeReport, PreparedEpisode, SyncSettings, prepare_or_reject
 from feltcli.sync.further_cameras import missed_frames
+from feltcli.sync.store_writer import FrameEstimates, block_frames
 from helpers.frame_times import FRAME_TIME_TOLERANCE_S, check_frame_times, stored_frame_indices
 from helpers.sync_examples import BIMANUAL_RAW
 
@@ -331,3 +334,34 @@ UMI_BIMANUAL_OBS = {
 }
 """The observations of UMI's ``umi_bimanual`` task (``diffusion_policy/config/task/umi_bimanual.yaml``),
 each of horizon 2, as its ``UmiDataset`` hands them out."""
+
+
+class _Estimates:
+    """What :class:`FrameEstimates` tells its store writer: each episode's estimate."""
+
+    def __init__(self) -> None:
+        self.frames: dict[str, int] = {}
+
+    def estimated(self, name: str, frames: int) -> None:
+        self.frames[name] = frames
+
+
+def test_the_free_space_estimate_and_progress_count_every_cameras_frames(bimanual_raw: Path) -> None:
+    raws = [RawEpisode(name, bimanual_raw / name) for name in ("episode_000", "episode_001")]
+    per_camera = {
+        raw.name: [
+            estimate_frame_count(raw.folder / "rgb.mp4"),
+            estimate_frame_count(raw.folder / "camera1" / "rgb.mp4"),
+        ]
+        for raw in raws
+    }
+    assert all(min(counts) > 100 for counts in per_camera.values())
+    out, totals = _Estimates(), []
+    with FrameEstimates(out, raws, totals.append):  # type: ignore[arg-type]
+        waited = time.monotonic()
+        while not totals and time.monotonic() - waited < 30:  # the headers are read in a thread
+            time.sleep(0.01)
+    assert out.frames == {name: sum(counts) for name, counts in per_camera.items()}
+    assert totals == [sum(map(sum, per_camera.values()))]  # what the free-space check is given
+    block = {"timestamp": np.zeros(7), "camera0_rgb": None, "camera1_rgb": None, "camera1_tactile": None}
+    assert block_frames(block) == 14 and block_frames({"timestamp": np.zeros(7), "camera0_rgb": None}) == 7

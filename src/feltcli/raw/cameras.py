@@ -10,6 +10,8 @@ cameras are numbered without holes: ``camera2/`` without ``camera1/`` is refused
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from feltcli.base.errors import InputError
 from feltcli.raw.episode import RawEpisode
 
@@ -48,3 +50,15 @@ def further_cameras(raw: RawEpisode) -> list[RawEpisode]:
             raise InputError("missing rgb.mp4 (every camera folder holds its own video)", path=folder)
         cameras.append(camera)
     return cameras
+
+
+def camera_videos(raw: RawEpisode) -> list[Path]:
+    """The videos of every camera of an episode, camera0's first, as far as they are present (for
+    estimates: it never raises, :func:`further_cameras` checks the layout)."""
+    videos = [raw.video]
+    for i in range(1, MAX_CAMERAS):
+        video = RawEpisode(raw.name, raw.folder / camera_folder_name(i)).video
+        if not video.is_file():
+            break
+        videos.append(video)
+    return videos

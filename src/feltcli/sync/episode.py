@@ -864,7 +864,8 @@ class RunOptions:
 class EpisodeSink(Protocol):
     """Where :func:`sync_episode` hands one episode: its plan, its blocks, then its outcome."""
 
-    def plan(self, name: str, kept: int) -> None: ...
+    def plan(self, name: str, kept: int) -> None:
+        """``kept``: the frames the episode will store, every camera's (rows × cameras)."""
 
     def block(self, name: str, block: dict[str, Any]) -> None: ...
 
@@ -893,7 +894,7 @@ def sync_episode(
         if isinstance(episode, EpisodeReport):  # rejected while it was prepared ahead
             sink.rejected(episode)
             return episode
-        sink.plan(raw.name, episode.report.frames_kept)
+        sink.plan(raw.name, episode.report.frames_kept * (1 + len(episode.cameras)))  # every camera's
         blocks = episode_blocks(
             episode,
             block_frames=options.block_frames,

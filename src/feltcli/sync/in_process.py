@@ -21,7 +21,7 @@ from feltcli.sync.episode import (
     prepare_or_reject,
     sync_episode,
 )
-from feltcli.sync.store_writer import StoreWriter
+from feltcli.sync.store_writer import StoreWriter, block_frames
 
 
 class WriterThread:
@@ -103,7 +103,7 @@ class WriterThread:
         elif op[0] == "block":
             _, name, block = op
             self._writer.append(block)
-            out.frames(name, len(block["timestamp"]))
+            out.frames(name, block_frames(block))
         elif op[0] == "commit":
             writer, self._writer = self._writer, None
             out.commit(writer, op[1])

@@ -1,6 +1,9 @@
 """The store side of a sync run: episodes committed in order, the statistics attributes and the
 progress counters (:class:`StoreWriter`); the progress total read from the videos' headers beside
-the run (:class:`FrameEstimates`)."""
+the run (:class:`FrameEstimates`).
+
+The progress and the free-space check count the frames of **every** camera: a row of a bimanual
+episode stores two frames (``camera0_rgb`` and ``camera1_rgb``), each with its pads and robot state."""
 
 from __future__ import annotations
 
@@ -8,8 +11,10 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
+from feltcli.base.cameras import cameras_with
 from feltcli.base.defaults import TACTILE_SHAPE
 from feltcli.frames.video import estimate_frame_count
+from feltcli.raw.cameras import camera_videos
 from feltcli.raw.episode import RawEpisode
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.episode import EpisodeReport
@@ -77,6 +82,7 @@ class StoreWriter:
             self._emit("episode_started", name)
 
     def frames(self, name: str, n: int) -> None:
+        """``n`` frames stored (every camera's: :func:`block_frames`)."""
         with self._lock:
             self.frames_done += n
             self.seen[name] = self.seen.get(name, 0) + n
@@ -121,11 +127,16 @@ def stored_bytes_per_frame(size: int, image_codec: str) -> int:
     return int(rgb + tactile + LOW_DIM_BYTES_PER_FRAME)
 
 
+def block_frames(block: dict[str, Any]) -> int:
+    """The frames a block of rows stores: its rows times its cameras (its ``camera{i}_rgb`` keys)."""
+    return len(block["timestamp"]) * max(len(cameras_with(block, "rgb")), 1)
+
+
 class FrameEstimates:
     """The progress total from the videos' headers, read in a thread beside the run: one container
     open per video (slower still on a network share) would otherwise delay the first frame by one
-    open per episode. ``on_total`` gets the frames of all of them once they are read (the free-space
-    check)."""
+    open per episode. An episode's estimate is the frames of all its cameras' videos. ``on_total``
+    gets the frames of all of them once they are read (the free-space check)."""
 
     def __init__(
         self, out: StoreWriter, raws: list[RawEpisode], on_total: Callable[[int], object] | None = None
@@ -147,11 +158,11 @@ class FrameEstimates:
         for raw in self._raws:
             if self._stop.is_set():
                 return
-            frames = estimate_frame_count(raw.video)
+            frames = sum(estimate_frame_count(video) for video in camera_videos(raw))
             total += frames
             self._out.estimated(raw.name, frames)
         if self._on_total is not None:
             self._on_total(total)
 
 
-__all__ = ["FrameEstimates", "StoreWriter", "stored_bytes_per_frame"]
+__all__ = ["FrameEstimates", "StoreWriter", "block_frames", "stored_bytes_per_frame"]

@@ -19,7 +19,7 @@ from feltcli.frames.cleanup import single_threaded_opencv
 from feltcli.raw.episode import RawEpisode
 from feltcli.sync.episode import EpisodeReport, RunOptions, SyncSettings, sync_episode
 from feltcli.sync.spill import Spill
-from feltcli.sync.store_writer import StoreWriter
+from feltcli.sync.store_writer import StoreWriter, block_frames
 
 
 # ---------------------------------------------------------------------------------------- a worker
@@ -133,7 +133,7 @@ class InOrderWriter:
                     self.spills[index] = Spill(self.spill_dir / f"episode_{index:06d}.pkl")
                 self.spills[index].append(block)
                 self.spilled_blocks += 1
-            self.out.frames(name, len(block["timestamp"]))
+            self.out.frames(name, block_frames(block))
         elif kind in ("done", "rejected"):
             self.finished[index] = (kind, message[2])
             self._advance()
