@@ -24,8 +24,11 @@ from scipy.spatial.transform import Rotation
 from feltcli.base.errors import ConfigError
 from feltcli.cli import main
 from feltcli.frames.video import estimate_frame_count
-from feltcli.raw.episode import RawEpisode, read_tactile
-from feltcli.sync.episode import EpisodeReport, PreparedEpisode, SyncSettings, prepare_or_reject
+from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+from feltcli.raw.episode import RawEpisode, read_session_tactile, read_tactile, tactile_topics
+from feltcli.raw.session import SharedStreams
+from feltcli.sync.dataset import sync_dataset
+from feltcli.sync.episode import EpisodeReport, PreparedEpisode, SyncSettings, prepare_or_reject, stored_keys
 from feltcli.sync.further_cameras import missed_frames
 from feltcli.sync.store_writer import FrameEstimates, block_frames
 from helpers.frame_times import FRAME_TIME_TOLERANCE_S, check_frame_times, stored_frame_indices
@@ -365,3 +368,62 @@ def test_the_free_space_estimate_and_progress_count_every_cameras_frames(bimanua
     assert totals == [sum(map(sum, per_camera.values()))]  # what the free-space check is given
     block = {"timestamp": np.zeros(7), "camera0_rgb": None, "camera1_rgb": None, "camera1_tactile": None}
     assert block_frames(block) == 14 and block_frames({"timestamp": np.zeros(7), "camera0_rgb": None}) == 7
+
+
+def _into_one_bag(folder: Path, root: Path) -> None:
+    """Move the take's two tactile.json (camera0's, camera1's) into one session bag at ``root``,
+    camera1's pads under its own topics."""
+    bag = json.loads((folder / "tactile.json").read_text())
+    for side, topic in tactile_topics(1).items():
+        bag[topic] = json.loads((folder / "camera1" / "tactile.json").read_text())[tactile_topics(0)[side]]
+    (root / "tactile.json").write_text(json.dumps(bag))
+    (folder / "tactile.json").unlink()
+    (folder / "camera1" / "tactile.json").unlink()
+
+
+def test_one_session_bag_carries_both_grippers_pads(bimanual_raw: Path, stored: dict, tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    shutil.copytree(bimanual_raw / "episode_000", raw / "episode_000")
+    _into_one_bag(raw / "episode_000", raw)
+    report = sync_dataset(raw, tmp_path / "out.zarr", SyncSettings(), workers=1)
+    assert [e.status for e in report.episodes] == ["kept"], report.episodes[0].reason
+    group = zarr.open_group(str(tmp_path / "out.zarr"), mode="r")
+    for key in ("timestamp", "camera0_tactile", "camera1_tactile", "robot1_eef_pos"):
+        np.testing.assert_array_equal(group[f"data/{key}"][:], stored["episode_000"][key], err_msg=key)
+    assert not np.array_equal(group["data/camera0_tactile"][:], group["data/camera1_tactile"][:])
+
+
+def test_a_session_bag_without_camera1s_topics_leaves_camera1_without_pads(
+    bimanual_raw: Path, tmp_path: Path
+) -> None:
+    raw = tmp_path / "raw"
+    shutil.copytree(bimanual_raw / "episode_000", raw / "episode_000")
+    shutil.move(raw / "episode_000" / "tactile.json", raw / "tactile.json")  # camera0's topics only
+    (raw / "episode_000" / "camera1" / "tactile.json").unlink()
+    shared = SharedStreams.prepare(raw, tmp_path / "cache")
+    assert shared is not None and shared.tactile_cameras == (0,)
+    keys = stored_keys(RawEpisode("episode_000", raw / "episode_000"), shared)
+    assert keys is not None and "camera1_tactile" not in keys and "camera0_tactile" in keys
+    bag_npz = tmp_path / "bag.npz"  # the npz form: camera1_left … arrays
+    pads = read_tactile(bimanual_raw / "episode_000" / "camera1" / "tactile.json")
+    own = read_tactile(bimanual_raw / "episode_000" / "tactile.json")
+    np.savez(bag_npz, left_times=own.left.times, left=own.left.values, right_times=own.right.times,
+             right=own.right.values, camera1_left_times=pads.left.times, camera1_left=pads.left.values,
+             camera1_right_times=pads.right.times, camera1_right=pads.right.values)  # fmt: skip
+    streams = read_session_tactile(bag_npz)
+    assert sorted(streams) == [0, 1]
+    np.testing.assert_array_equal(streams[1].right.values, pads.right.values)
+
+
+def test_the_example_generator_puts_every_grippers_pads_into_the_session_bag(tmp_path: Path) -> None:
+    config = DemoConfig(n_episodes=1, duration_s=1.0, width=64, height=64, with_mask=False, cameras=2,
+                        shared_tactile_episodes=(0,), seed=2)  # fmt: skip
+    generate_raw_dataset(tmp_path / "raw", config)
+    episode = tmp_path / "raw" / "episode_000"
+    assert not (episode / "tactile.json").exists() and not (episode / "camera1" / "tactile.json").exists()
+    bag = json.loads((tmp_path / "raw" / "tactile.json").read_text())
+    assert set(bag) == {*tactile_topics(0).values(), *tactile_topics(1).values()}
+    for camera, folder in ((0, episode), (1, episode / "camera1")):
+        truth = np.load(folder / "truth.npz")
+        received = np.asarray(bag[tactile_topics(camera)["left"]]["times"])
+        np.testing.assert_allclose(received, truth["left_time"] + config.tactile_latency_s, atol=1e-6)

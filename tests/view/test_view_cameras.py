@@ -98,3 +98,21 @@ def test_felt_view_cameras_flag(store: Path, tmp_path: Path, capsys: pytest.Capt
         main(["view", str(store), "--cameras", "1,0", "--out", str(tmp_path / "v.mp4"), "-q"])
     assert info.value.code in (0, None)
     assert "wrote" in capsys.readouterr().out
+
+
+def test_a_raw_bimanual_episode_is_shown_with_both_cameras_as_its_synced_store_holds_them(
+    bimanual_raw: Path, bimanual_store: Path
+) -> None:
+    """A few seconds: the raw take is synced in memory and both cameras' frames decoded."""
+    raw = open_source(bimanual_raw / "episode_000", 0)
+    stored = open_source(bimanual_store, 0)
+    assert episode_cameras(raw, ViewSettings()) == (0, 1)
+    keys = ["camera0_rgb", "camera1_rgb", "camera0_tactile", "camera1_tactile", "robot1_gripper_width"]
+    assert all(raw.has(key) for key in keys) and raw.n_frames == stored.n_frames
+    for key in keys:
+        got = np.concatenate([block[key] for block in raw.blocks([key], 64)])
+        want = np.concatenate([block[key] for block in stored.blocks([key], 64)])
+        np.testing.assert_array_equal(got, want, err_msg=key)
+    assert CamerasView(raw, ViewSettings(), (0, 1)).width == CamerasView(stored, ViewSettings(), (0, 1)).width
+    raw.close()
+    stored.close()

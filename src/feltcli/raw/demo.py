@@ -34,11 +34,13 @@ from feltcli.raw.demo_config import EPISODE_NAME, TRUTH_HZ, DemoConfig, check_co
 from feltcli.raw.demo_frame_code import with_frame_codes
 from feltcli.raw.demo_scene import PhysicalEpisode, robot_pose, sample_episode, scene_state
 from feltcli.raw.demo_video import render_frames, smudge_alpha, write_video
+from feltcli.raw.episode import tactile_topics
 
 
 def _write_episode(folder: Path, episode: PhysicalEpisode, config: DemoConfig, encoder: str,
-                   shared_bag: dict[str, list] | None = None) -> None:
-    """One episode folder; with ``shared_bag`` its pads go into the session's bag instead."""
+                   shared_bag: dict[str, list] | None = None, camera: int = 0) -> None:
+    """One episode (or camera) folder; with ``shared_bag`` its pads go into the session's bag instead,
+    under camera ``camera``'s topics."""
     folder.mkdir()
     host = host_clock(episode, config)
     clock = host.clock_s
@@ -56,8 +58,9 @@ def _write_episode(folder: Path, episode: PhysicalEpisode, config: DemoConfig, e
     left_rx = clock + episode.left_t + config.tactile_latency_s
     right_rx = clock + episode.right_t + config.right_pad_latency_s
     if shared_bag is not None:
-        shared_bag[TACTILE_TOPICS[0]].append((left_rx, episode.left))
-        shared_bag[TACTILE_TOPICS[1]].append((right_rx, episode.right))
+        topics = tactile_topics(camera)
+        shared_bag.setdefault(topics["left"], []).append((left_rx, episode.left))
+        shared_bag.setdefault(topics["right"], []).append((right_rx, episode.right))
     elif config.tactile_format == "json":
         doc = {TACTILE_TOPICS[0]: _pad_topic(left_rx, episode.left, config),
                TACTILE_TOPICS[1]: _pad_topic(right_rx, episode.right, config)}
@@ -201,8 +204,9 @@ def generate_raw_dataset(out_dir: Path, config: DemoConfig = DemoConfig(), *, ov
             shared = bag if i in config.shared_tactile_episodes else None
             episode = sample_episode(config, i)
             _write_episode(partial / name, episode, config, encoder, shared)
-            for camera in further_cameras(config, i, episode):  # a bimanual take's camera1..
-                _write_episode(partial / name / camera.folder_name, camera.episode, camera.config, encoder)
+            for c, camera in enumerate(further_cameras(config, i, episode), 1):  # a bimanual take's camera1..
+                folder = partial / name / camera.folder_name
+                _write_episode(folder, camera.episode, camera.config, encoder, shared, camera=c)
             names.append(name)
             if progress is not None:
                 progress(i + 1, config.n_episodes)

@@ -278,12 +278,49 @@ def read_tactile(path: Path) -> TactileStreams:
     raise InputError("tactile data must be tactile.json or tactile.npz", path=path)
 
 
+def tactile_topics(camera: int = 0) -> dict[str, str]:
+    """The two pads' topics of camera ``camera`` in a ``tactile.json``: camera0's are Touch-in-the-Wild's
+    (:data:`TACTILE_JSON_TOPICS`); a session bag carrying several grippers names camera i's
+    ``topic:/camera{i}/tactile_input_left|right`` (docs/raw-format.md, "A session's shared streams")."""
+    if camera == 0:
+        return dict(TACTILE_JSON_TOPICS)
+    return {side: f"topic:/camera{camera}/tactile_input_{side}" for side in ("left", "right")}
+
+
+def tactile_npz_prefix(camera: int = 0) -> str:
+    """What camera ``camera``'s arrays in a ``tactile.npz`` start with: none for camera0, ``camera{i}_``."""
+    return "" if camera == 0 else f"camera{camera}_"
+
+
+def read_session_tactile(path: Path, cameras: range = range(4)) -> dict[int, TactileStreams]:
+    """A session's tactile bag, parsed once: camera0's pads (required, as in an episode's file) and
+    those of every further camera in ``cameras`` whose topics (or ``camera{i}_`` arrays) it holds."""
+    if path.suffix == ".json":
+        data = _load_json(path)
+        if not isinstance(data, dict):
+            raise InputError("tactile.json must hold a JSON object keyed by topic", path=path)
+        present = [c for c in cameras if c == 0 or any(t in data for t in tactile_topics(c).values())]
+        return {c: _tactile_from_json(data, path, tactile_topics(c)) for c in present}
+    if path.suffix == ".npz":
+        streams = {0: _read_tactile_npz(path)}  # checks the file first
+        with np.load(path, allow_pickle=False) as npz:
+            names = set(npz.files)
+        for c in cameras:
+            if c > 0 and any(n.startswith(tactile_npz_prefix(c)) for n in names):
+                streams[c] = _read_tactile_npz(path, tactile_npz_prefix(c))
+        return streams
+    raise InputError("tactile data must be tactile.json or tactile.npz", path=path)
+
+
 def _read_tactile_json(path: Path) -> TactileStreams:
-    data = _load_json(path)
+    return _tactile_from_json(_load_json(path), path, TACTILE_JSON_TOPICS)
+
+
+def _tactile_from_json(data: object, path: Path, topics: dict[str, str]) -> TactileStreams:
     if not isinstance(data, dict):
         raise InputError("tactile.json must hold a JSON object keyed by topic", path=path)
     pads = {}
-    for side, topic in TACTILE_JSON_TOPICS.items():
+    for side, topic in topics.items():
         stream = data.get(topic)
         if not isinstance(stream, dict) or "times" not in stream or "values" not in stream:
             raise InputError(f'missing "{topic}" with "times" and "values"', path=path)
@@ -329,14 +366,13 @@ def _numeric(array: np.ndarray, path: Path, what: str) -> np.ndarray:
     return array
 
 
-def _read_tactile_npz(path: Path) -> TactileStreams:
-    arrays = _load_npz(path, ("left_times", "left", "right_times", "right"))
+def _read_tactile_npz(path: Path, prefix: str = "") -> TactileStreams:
+    arrays = _load_npz(path, tuple(prefix + n for n in ("left_times", "left", "right_times", "right")))
     pads = {}
     for side in ("left", "right"):
-        values = _pad_values(_numeric(arrays[side], path, side), path, side)
-        times = _times(
-            _numeric(arrays[f"{side}_times"], path, f"{side}_times"), len(values), path, f"{side}_times"
-        )
+        name, times_name = prefix + side, f"{prefix}{side}_times"
+        values = _pad_values(_numeric(arrays[name], path, name), path, name)
+        times = _times(_numeric(arrays[times_name], path, times_name), len(values), path, times_name)
         pads[side] = PadStream(times, values)
     return TactileStreams(**pads)
 

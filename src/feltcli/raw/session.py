@@ -11,6 +11,10 @@ process or a worker process — maps read-only and cuts with a binary search (:m
 :meth:`cut_robot`). A cut covers an episode only with samples within the episode's frames: samples
 of the session beyond them are neighbours, never coverage (docs/raw-format.md, "A session's shared
 streams").
+
+One bag may carry several grippers' pads: camera i's topics are ``topic:/camera{i}/tactile_input_left|right``
+(``camera{i}_left`` … arrays in a ``tactile.npz``; :func:`feltcli.raw.episode.tactile_topics`), and a
+further camera folder without its own tactile file is cut from them (:attr:`tactile_cameras`).
 """
 
 from __future__ import annotations
@@ -22,7 +26,14 @@ from pathlib import Path
 import numpy as np
 
 from feltcli.base.errors import InputError
-from feltcli.raw.episode import PadStream, RobotLog, TactileStreams, read_robot, read_tactile
+from feltcli.raw.episode import PadStream, RobotLog, TactileStreams, read_robot, read_session_tactile
+
+SHARED_MARGIN_S = 1.0
+"""A session's shared streams are cut to the episode's frame span widened by this much each side
+(`felt latency` searches lags around the frames). Those outside samples never cover the episode:
+it needs samples within its frames, and the gap rules
+(``feltcli.sync.timeline.align_frames``) let an outside sample serve only as the partner of a
+frame within the gap limit of it."""
 
 TACTILE_FILES = ("tactile.json", "tactile.npz")
 ROBOT_FILES = ("robot.csv", "robot.npz")
@@ -44,9 +55,11 @@ def shared_files(raw_dir: str | Path) -> tuple[Path | None, Path | None]:
 
 
 def lacks_own_streams(episode_folder: Path) -> bool:
-    """Whether an episode folder has no tactile or no robot file of its own (it needs the session's)."""
+    """Whether an episode folder has no tactile or no robot file of its own, or one of its camera
+    folders (``camera1/`` …) no tactile file: it needs (or may take pads from) the session's."""
     has = [any((episode_folder / n).is_file() for n in names) for names in (TACTILE_FILES, ROBOT_FILES)]
-    return not all(has)
+    cameras = [f for f in episode_folder.glob("camera[1-9]") if f.is_dir()]
+    return not all(has) or any(not any((f / n).is_file() for n in TACTILE_FILES) for f in cameras)
 
 
 def needs_shared_streams(raw_dir: str | Path, episode_folders: Iterable[Path]) -> bool:
@@ -62,6 +75,7 @@ class SharedStreams:
     cache: Path
     tactile_source: Path | None
     robot_source: Path | None
+    tactile_cameras: tuple[int, ...] = (0,)  # the cameras whose pads the bag carries (camera0 always)
 
     @classmethod
     def prepare(cls, raw_dir: str | Path, cache: str | Path) -> SharedStreams | None:
@@ -74,41 +88,48 @@ class SharedStreams:
             return None
         cache = Path(cache)
         cache.mkdir(parents=True, exist_ok=True)
+        tactile_cameras: tuple[int, ...] = (0,)
         if tactile_file is not None:
-            tactile = read_tactile(tactile_file)
-            _check_increasing(tactile.left.times, tactile_file, "left pad times")
-            _check_increasing(tactile.right.times, tactile_file, "right pad times")
-            arrays = (tactile.left.times, tactile.left.values, tactile.right.times, tactile.right.values)
-            for name, array in zip(_TACTILE_ARRAYS, arrays, strict=True):
-                np.save(cache / f"tactile_{name}.npy", array)
+            streams = read_session_tactile(tactile_file)
+            tactile_cameras = tuple(streams)
+            for camera, tactile in streams.items():
+                what = "" if camera == 0 else f"camera{camera} "
+                _check_increasing(tactile.left.times, tactile_file, f"{what}left pad times")
+                _check_increasing(tactile.right.times, tactile_file, f"{what}right pad times")
+                arrays = (tactile.left.times, tactile.left.values, tactile.right.times, tactile.right.values)
+                for name, array in zip(_TACTILE_ARRAYS, arrays, strict=True):
+                    np.save(cache / f"{_tactile_stream(camera)}_{name}.npy", array)
         if robot_file is not None:
             robot = read_robot(robot_file)
             _check_increasing(robot.times, robot_file, "timestamps")
             arrays = (robot.times, robot.eef_pos, robot.eef_rot_axis_angle, robot.gripper_width)
             for name, array in zip(_ROBOT_ARRAYS, arrays, strict=True):
                 np.save(cache / f"robot_{name}.npy", array)
-        return cls(cache, tactile_file, robot_file)
+        return cls(cache, tactile_file, robot_file, tactile_cameras)
 
     def _load(self, stream: str, names: tuple[str, ...]) -> list[np.ndarray]:
         return [np.load(self.cache / f"{stream}_{name}.npy", mmap_mode="r") for name in names]
 
-    def cut_tactile(self, first_s: float, last_s: float, *, margin_s: float = 0.0) -> TactileStreams:
-        """The shared tactile samples received within ``margin_s`` of ``[first_s, last_s]`` (both
-        pads), in memory.
+    def cut_tactile(
+        self, first_s: float, last_s: float, *, margin_s: float = 0.0, camera: int = 0
+    ) -> TactileStreams:
+        """Camera ``camera``'s shared tactile samples received within ``margin_s`` of
+        ``[first_s, last_s]`` (both pads), in memory.
 
         ``[first_s, last_s]`` is the episode's frame span in the bag's received time. Samples in the
         margins are real neighbours of the take, never its coverage: each pad needs a sample within
         the span itself, else :class:`InputError` naming the shared file.
         """
-        assert self.tactile_source is not None
-        left_t, left_v, right_t, right_v = self._load("tactile", _TACTILE_ARRAYS)
+        assert self.tactile_source is not None and camera in self.tactile_cameras
+        left_t, left_v, right_t, right_v = self._load(_tactile_stream(camera), _TACTILE_ARRAYS)
+        whose = "" if camera == 0 else f"camera{camera} "
         pads = {}
         for side, times, values in (("left", left_t, left_v), ("right", right_t, right_v)):
             _check_covers(
                 times,
                 first_s,
                 last_s,
-                f"the session tactile bag has no {side}-pad sample",
+                f"the session tactile bag has no {whose}{side}-pad sample",
                 self.tactile_source,
             )
             lo, hi = _window(times, first_s - margin_s, last_s + margin_s)
@@ -129,6 +150,11 @@ class SharedStreams:
         _check_covers(times, first_s, last_s, "the session robot log has no sample", self.robot_source)
         lo, hi = _window(times, first_s - margin_s, last_s + margin_s)
         return RobotLog(*(np.array(a[lo:hi]) for a in (times, pos, rot, width)))
+
+
+def _tactile_stream(camera: int) -> str:
+    """The cache files' prefix of camera ``camera``'s pads (camera0's as before: ``tactile``)."""
+    return "tactile" if camera == 0 else f"tactile{camera}"
 
 
 def _window(times: np.ndarray, start_s: float, stop_s: float) -> tuple[int, int]:

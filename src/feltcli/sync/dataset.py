@@ -199,7 +199,7 @@ def _write_episodes(
         def check_space(frames: int) -> None:
             check_free_space(output, frames * per_frame, what=f"syncing {frames} frames")
 
-        todo, refused = _with_the_stores_cameras(rb, todo, out)
+        todo, refused = _with_the_stores_cameras(rb, todo, out, options.shared)
         with FrameEstimates(out, [raw for _, raw in todo], check_space):
             if options.workers == 1 or len(todo) <= 1:
                 reports = run_in_process(todo, settings, out, options)
@@ -220,7 +220,7 @@ def _write_episodes(
 
 
 def _with_the_stores_cameras(
-    rb: ReplayBuffer, todo: list[tuple[int, RawEpisode]], out: StoreWriter
+    rb: ReplayBuffer, todo: list[tuple[int, RawEpisode]], out: StoreWriter, shared: SharedStreams | None
 ) -> tuple[list[tuple[int, RawEpisode]], dict[int, EpisodeReport]]:
     """The episodes whose cameras (and pads) give the keys the store's episodes have (a new store:
     the first episode's), and the others rejected with the difference: one store holds one set of keys."""
@@ -228,7 +228,7 @@ def _with_the_stores_cameras(
     expected = tuple(sorted(recorded)) if rb.n_episodes else None
     keep, refused = [], {}
     for index, raw in todo:
-        keys = stored_keys(raw)
+        keys = stored_keys(raw, shared)
         if expected is None:
             expected = keys
         if keys is None or keys == expected:

@@ -68,7 +68,7 @@ from feltcli.raw.episode import (
     read_robot,
     read_tactile,
 )
-from feltcli.raw.session import SharedStreams
+from feltcli.raw.session import SHARED_MARGIN_S, SharedStreams
 from feltcli.store.chunk_writer import EncodedRows, encode_row
 from feltcli.store.compressors import IMAGE_CODECS, make_compressor
 from feltcli.sync.frame_clock import ClockOptions, FrameClock, applied_latencies, read_frame_clock
@@ -103,13 +103,14 @@ ROBOT_KEYS = ("eef_pos", "eef_rot_axis_angle", "gripper_width", "demo_start_pose
 """UMI's keys of each robot: ``robot{i}_<key>``."""
 
 
-def stored_keys(raw: RawEpisode) -> tuple[str, ...] | None:
-    """The keys an episode writes (sorted), told from its folder alone: camera0's
-    (:data:`OUTPUT_KEYS`) and each further camera's; ``None`` when the folder cannot tell (its sync
-    rejects it with the reason)."""
+def stored_keys(raw: RawEpisode, shared: SharedStreams | None = None) -> tuple[str, ...] | None:
+    """The keys an episode writes (sorted), told from its folder (and which cameras' pads the
+    session's bag ``shared`` carries): camera0's (:data:`OUTPUT_KEYS`) and each further camera's;
+    ``None`` when the folder cannot tell (its sync rejects it with the reason)."""
+    in_bag = () if shared is None or shared.tactile_source is None else shared.tactile_cameras
     try:
         cameras = further_cameras(raw)
-        pads = [camera.own_tactile() is not None for camera in cameras]
+        pads = [camera.own_tactile() is not None or i in in_bag for i, camera in enumerate(cameras, 1)]
     except InputError:
         return None
     keys = list(OUTPUT_KEYS)
@@ -367,7 +368,9 @@ def prepare_episode(
     inputs = read_episode(raw, settings, shared)
     meta, video, clock = inputs.meta, inputs.video, inputs.clock
     latencies, streams = inputs.latencies, inputs.streams
-    cameras = [read_camera(c, i, settings.for_camera(i)) for i, c in enumerate(further_cameras(raw), 1)]
+    cameras = [
+        read_camera(c, i, settings.for_camera(i), shared) for i, c in enumerate(further_cameras(raw), 1)
+    ]
     alignment, state, rows = _align(raw, clock, streams, latencies, settings, cameras)
     cleaner, tag_search = _frame_cleaner(raw, meta, video, settings)
     prepared_cameras = [_prepared_camera(camera_rows, settings) for camera_rows in rows]
@@ -455,14 +458,6 @@ def read_episode(
     clock = read_frame_clock(raw, meta, video, settings.clock_options(meta))
     latencies = _latencies(meta, settings, capture_times=clock.gives_capture_times)
     return EpisodeInputs(meta, video, clock, latencies, own.completed(shared, clock, latencies))
-
-
-SHARED_MARGIN_S = 1.0
-"""A session's shared streams are cut to the episode's frame span widened by this much each side
-(`felt latency` searches lags around the frames). Those outside samples never cover the episode:
-it needs samples within its frames (:mod:`feltcli.raw.session`), and the gap rules
-(:func:`~feltcli.sync.timeline.align_frames`) let an outside sample serve only as the partner of a
-frame within the gap limit of it."""
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,10 @@ camera0's corrected frame times are the timeline. Every further camera (its fold
 - bounds the common span with its frames, pads and robot log (every stream must cover a row);
 - has its pads matched to the rows by the same nearest rule and gap limit as camera0's, and its
   robot log interpolated at the rows' times as camera0's (:func:`align_camera`).
+
+A camera folder without a tactile file takes its pads from the session's bag when the bag carries
+that camera's topics (:mod:`feltcli.raw.session`), cut to the camera's own frames as camera0's are;
+else its gripper has no pads.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from feltcli.raw.episode import (
     read_robot,
     read_tactile,
 )
+from feltcli.raw.session import SHARED_MARGIN_S, SharedStreams
 from feltcli.sync.frame_clock import ClockOptions, FrameClock, applied_latencies, read_frame_clock
 from feltcli.sync.timeline import (
     STAMP_RESOLUTION_S,
@@ -104,8 +109,11 @@ class CameraInputs:
         return files
 
 
-def read_camera(raw: RawEpisode, index: int, settings: CameraSettings) -> CameraInputs:
-    """Read camera ``index`` of an episode from its folder; raises a :class:`FeltError` naming the
+def read_camera(
+    raw: RawEpisode, index: int, settings: CameraSettings, shared: SharedStreams | None = None
+) -> CameraInputs:
+    """Read camera ``index`` of an episode from its folder (its pads from ``shared``, the session's
+    bag, when the folder has none and the bag carries them); raises a :class:`FeltError` naming the
     file that cannot be read or whose times are unusable."""
     raw.check_folder()
     meta = read_meta(raw.meta)
@@ -121,6 +129,10 @@ def read_camera(raw: RawEpisode, index: int, settings: CameraSettings) -> Camera
         settings.robot_latency_s,
         capture_times=clock.gives_capture_times,
     )
+    if tactile is None and shared is not None and index in shared.tactile_cameras:
+        first, last = (float(clock.times[i]) - latencies["rgb"] + latencies["tactile"] for i in (0, -1))
+        tactile = shared.cut_tactile(first, last, margin_s=SHARED_MARGIN_S, camera=index)
+        tactile_file = shared.tactile_source
     camera = CameraInputs(index, raw, meta, video, clock, latencies, tactile, robot, tactile_file, robot_file)
     files = camera.files()
     received = {f"{camera.name} video frames": clock.times, f"{camera.name} robot log": robot.times}

@@ -104,7 +104,8 @@ class StoreEpisode:
 
 
 class RawEpisodeSource:
-    """One raw episode folder, synced in memory with ``settings`` (nothing is written)."""
+    """One raw episode folder, synced in memory with ``settings`` (nothing is written); a bimanual
+    take's ``camera{i}/`` sub-folders give ``camera{i}_rgb`` / ``camera{i}_tactile`` as a store does."""
 
     def __init__(self, folder: Path, settings: SyncSettings, *, decode_threads: int = 1):
         self.prepared: PreparedEpisode = _prepare(folder, settings.validate())
@@ -117,20 +118,32 @@ class RawEpisodeSource:
         return self.prepared.alignment.frame_times.astype(np.float64)
 
     def _rows(self, lo: int, hi: int) -> dict[str, np.ndarray]:
-        """Every key but the frames for rows ``lo:hi``, as :func:`episode_blocks` builds them."""
+        """Every key but the frames for rows ``lo:hi``, as :func:`episode_blocks` builds them (each
+        further camera's ``camera{i}_tactile`` too)."""
         al, ep = self.prepared.alignment, self.prepared
         tactile = np.concatenate(
             [ep.left_values[al.left_index[lo:hi]], ep.right_values[al.right_index[lo:hi]]], axis=2
         )
-        return {DEFAULT_TACTILE_KEY: tactile.astype(np.float32, copy=False)} | {
-            key: value[lo:hi] for key, value in ep.lowdim.items()
-        }
+        rows = {DEFAULT_TACTILE_KEY: tactile.astype(np.float32, copy=False)}
+        for i, camera in enumerate(ep.cameras, 1):
+            if (pads := camera.tactile(lo, hi)) is not None:
+                rows[f"camera{i}_tactile"] = pads
+        return rows | {key: value[lo:hi] for key, value in ep.lowdim.items()}
+
+    def _frame_keys(self) -> list[str]:
+        """The frame keys of every camera: camera0's and each ``camera{i}/`` sub-folder's."""
+        return ["camera0_rgb", *(f"camera{i}_rgb" for i in range(1, len(self.prepared.cameras) + 1))]
 
     def has(self, key: str) -> bool:
-        return key in ("camera0_rgb", DEFAULT_TACTILE_KEY, *self.prepared.lowdim)
+        pads = [
+            f"camera{i}_tactile"
+            for i, c in enumerate(self.prepared.cameras, 1)
+            if c.rows.left_index is not None
+        ]
+        return key in (*self._frame_keys(), DEFAULT_TACTILE_KEY, *pads, *self.prepared.lowdim)
 
     def blocks(self, keys: Sequence[str], block_rows: int) -> Iterator[dict[str, np.ndarray]]:
-        if "camera0_rgb" not in keys:  # no frames asked: nothing to decode
+        if not set(keys) & set(self._frame_keys()):  # no frames asked: nothing to decode
             for lo in range(0, self.n_frames, block_rows):
                 rows = self._rows(lo, min(lo + block_rows, self.n_frames))
                 yield {key: rows[key] for key in keys}
