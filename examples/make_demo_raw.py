@@ -73,7 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "--camera-clock-offset behind the host (the QR measures it)")
     p.add_argument("--iso-times", action="store_true", help="tactile.json times as ISO-8601 UTC text")
     p.add_argument("--shared-tactile", type=parse_episode_list, default=DEFAULTS.shared_tactile_episodes,
-                   help="episodes whose pads go to one session bag, RAW/tactile.json, e.g. 0,2")
+                   help="episodes whose pads (every camera's, camera{i} under topic:/camera{i}/...) go to "
+                        "one session bag, RAW/tactile.json, e.g. 0,2")
     p.add_argument("--cameras", type=int, default=DEFAULTS.cameras,
                    help="wrist cameras per take (1..4): camera1.. in <episode>/camera{i}/, each with its "
                         "own gripper, pads and robot log")

@@ -57,7 +57,7 @@ class DemoConfig:
     qr_black_s: float = 0.0  # qr: then the lens is covered this long (Touch-in-the-Wild's cut marker)
     qr_timecode: bool = False  # qr: the MP4 also carries a GoPro timecode (camera_clock_offset_s off)
     iso_times: bool = False  # tactile.json times as ISO-8601 UTC text instead of epoch numbers
-    shared_tactile_episodes: tuple[int, ...] = ()  # their pads go to one session bag at the root
+    shared_tactile_episodes: tuple[int, ...] = ()  # their pads (every camera's) go to one root session bag
     creation_time_at: str = "first_frame"  # timecode: creation_time of the "first_frame" or "last_frame"
     host_clock_base_s: float = HOST_CLOCK_BASE_S  # episode i starts near this + 1000 i (host clock)
     frame_code: bool = False  # draw each frame's index into it (raw.demo_frame_code: tests read it)
