@@ -37,6 +37,7 @@ def _felt(*args: str) -> None:
     assert done.value.code in (0, None), args
 
 
+@pytest.mark.slow
 def test_train_augment_metrics_view_export_run_on_a_synced_bimanual_store(
     bimanual_store: Path, tmp_path: Path
 ) -> None:
