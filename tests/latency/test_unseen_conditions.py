@@ -12,14 +12,17 @@ import pytest
 from feltcli.latency.estimate import (
     NORMALISED,
     STARTS_IN_CONTACT,
+    Pooled,
     Reference,
+    branch_disagreement,
+    edge_lags,
     held_creep,
     normalised_pad,
     tactile_latency,
 )
 from feltcli.latency.report import LatencyReport
 from feltcli.latency.run import measure_latencies
-from feltcli.latency.search import LagWindow
+from feltcli.latency.search import LagFit, LagWindow
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from helpers.latency_recordings import forget_latencies
 
@@ -100,14 +103,19 @@ def test_a_pad_touching_off_centre_first_still_times_both_streams(reports) -> No
     assert report.pooled["tactile"].episodes_used == report.pooled["rgb"].episodes_used == 3
 
 
-@pytest.mark.xfail(
-    strict=True, reason="hysteresis: the one monotone fit hides the loop with a lag ≈ 5 ms late"
-)
 def test_hysteresis_over_more_takes_still_holds_the_truth(tmp_path: Path) -> None:
-    """Eight takes (≈ 12 s): today's tactile interval, [0.050, 0.055] s, excludes the truth 0.047 s;
-    the estimator cannot yet tell hysteresis from latency (docs/latency.md)."""
+    """Eight takes (≈ 12 s: three are too few to narrow the interval past the truth): the monotone
+    fit's interval, [0.050, 0.055] s, misses 0.047 s and every lag at which the contacts start and
+    end at one width (0.0446–0.0496 s), so no take is pooled and each says why."""
     report = _measured(tmp_path / "raw", n_episodes=8, seed=11, pressure="hysteresis")
     _holds_or_says_why(report, "tactile")
+    assert report.pooled["tactile"].episodes_used == 0
+    for episode in report.episodes:
+        assert episode.tactile.reason.startswith(
+            "closing and opening give different lags (contact edges: 44.6"
+        )
+        assert episode.tactile.reason.endswith("pressure is not a function of width (hysteresis?)")
+    assert report.pooled["rgb"].episodes_used == 8  # the frames still time the camera
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -170,3 +178,39 @@ def test_held_creep_measures_a_pressure_that_moves_while_the_width_holds() -> No
     # (on these straight-line ramps a creeping pressure already makes the fit flat; the generator's
     # compliant objects, above, are where the hold check is what refuses them)
     assert tactile_latency(t, creeping, t, creeping, reference, LagWindow(0.02)).status == "undetermined"
+
+
+def test_edge_lags_hold_the_latency_that_makes_each_contact_start_and_end_at_one_width() -> None:
+    reference = _reference()
+    t, plain = _pads(0.047)
+    signal = plain.reshape(len(t), -1).sum(axis=1)
+    signal = (signal - signal.min()) / np.ptp(signal)
+    low, high = edge_lags(t, signal, reference, 0.047)
+    assert low <= 0.047 <= high
+    # the width closes and opens at one speed: the onset and the release each pin the lag to within
+    # a pad sample period, so the two edges together to within one
+    assert 0.0 < high - low <= 1 / 23 + 0.001
+    # the same pressure letting go one sample later (as a pad that holds on would): the edges then
+    # allow later lags than the true one
+    late = signal.copy()
+    release = int(np.flatnonzero(signal > 0.05)[-1])
+    late[release + 1] = late[release]
+    assert edge_lags(t, late, reference, 0.047)[1] > high
+    assert edge_lags(t[: release - 5], signal[: release - 5], reference, 0.047) is None  # no release
+
+
+def _ok(edges_s: tuple[float, float] | None) -> LagFit:
+    return LagFit(status="ok", latency_s=0.05, standard_error_s=0.002, edge_lags_s=edges_s)
+
+
+def test_branch_disagreement_when_the_pooled_interval_misses_every_edge_lag() -> None:
+    fits = [_ok((0.040, 0.050)), _ok((0.0446, 0.060)), _ok(None), LagFit.undetermined("x")]
+    assert branch_disagreement(fits, Pooled(0.046, (0.043, 0.048), 2)) == ""
+    assert branch_disagreement(fits, Pooled(0.051, (0.0503, 0.055), 2)) == ""  # within the grid step
+    why = branch_disagreement(fits, Pooled(0.052, (0.0506, 0.055), 2))
+    assert why == (
+        "closing and opening give different lags (contact edges: 44.6–50.0 ms; pressure fit: 52.0 ms, "
+        "95 % [50.6, 55.0]): pressure is not a function of width (hysteresis?)"
+    )
+    assert branch_disagreement([_ok((0.040, 0.045)), _ok((0.050, 0.06))], Pooled(0.046, (0.04, 0.05), 2))
+    assert branch_disagreement([_ok(None)], Pooled(0.046, (0.04, 0.05), 1)) == ""

@@ -455,6 +455,7 @@ def _isotonic_fit(
                 confidence=fit.confidence,
                 explained=fit.explained,
             )
+        return replace(fit, edge_lags_s=edge_lags(times, signal, reference, fit.latency_s))
     return fit
 
 
@@ -481,6 +482,71 @@ def held_creep(times: np.ndarray, signal: np.ndarray, reference: Reference, lag_
         windows = np.lib.stride_tricks.sliding_window_view(values, 5)
         creep = max(creep, float(np.ptp(np.median(windows, axis=1))))
     return creep
+
+
+EDGE_SPAN_S = 0.1
+"""Edge lags are looked for this far either side of the fitted lag (a few tactile sample periods)."""
+EDGE_STEP_S = 0.0005
+
+
+def edge_lags(
+    times: np.ndarray, signal: np.ndarray, reference: Reference, lag_s: float
+) -> tuple[float, float] | None:
+    """The lags, near ``lag_s``, at which every contact starts and ends at one width: the fingers
+    meet the object at its size when closing and leave it there when opening, whatever the pressure
+    does in between (hysteresis moves only the opening branch's pressure, a latency moves both edges).
+
+    A contact's onset lies between its last sample at or below CONTACT_LEVEL and its first above,
+    its release likewise; a lag is possible when the widths the two edges allow overlap. Returns the
+    range of possible lags over all contacts (±inf where it reaches past EDGE_SPAN_S), or None when no
+    contact has both edges inside the stream."""
+    lags = np.arange(lag_s - EDGE_SPAN_S, lag_s + EDGE_SPAN_S + EDGE_STEP_S / 2, EDGE_STEP_S)
+    possible = np.ones(len(lags), dtype=bool)
+    timed = False
+    for segment in contact_segments(times, signal):
+        on = segment[signal[segment] > CONTACT_LEVEL]
+        first, last = int(on[0]), int(on[-1])
+        if first == 0 or last == len(times) - 1:
+            continue  # the stream starts or ends in this contact: one edge is missing
+        before, onset, release, after = (
+            reference.width_at(times[i] - lags) for i in (first - 1, first, last, last + 1)
+        )
+        possible &= np.minimum(before, after) >= np.maximum(onset, release)
+        timed = True
+    if not timed:
+        return None
+    if not possible.any():
+        return (np.inf, -np.inf)  # no one lag makes every contact start and end at one width
+    k = np.flatnonzero(possible)
+    low = float(lags[k[0]]) if k[0] > 0 else -np.inf
+    high = float(lags[k[-1]]) if k[-1] < len(lags) - 1 else np.inf
+    return low, high
+
+
+EDGE_MARGIN_S = EDGE_STEP_S
+"""How far a pooled interval may miss the edges' lags before they disagree: the edges' bounds are
+found on a grid of EDGE_STEP_S, so each may lie up to one step further out."""
+
+
+def branch_disagreement(fits: list[LagFit], pooled: Pooled) -> str:
+    """Why the pooled tactile interval cannot be trusted, or '': it misses every lag at which the
+    ``ok`` fits' contacts start and end at one width (their edge lags, intersected). A pure latency
+    shifts the closing and the opening edges alike, so the monotone fit and the edges agree on it;
+    pressure higher while opening than while closing (hysteresis) pulls the fit's lag off the edges'."""
+    ranges = [f.edge_lags_s for f in fits if f.status == "ok" and f.edge_lags_s is not None]
+    if not ranges or pooled.ci95_s is None or pooled.estimate_s is None:
+        return ""
+    low = max(r[0] for r in ranges)
+    high = min(r[1] for r in ranges)
+    lo, hi = pooled.ci95_s
+    if low <= high and lo <= high + EDGE_MARGIN_S and hi >= low - EDGE_MARGIN_S:
+        return ""
+    edges = f"{low * 1000:.1f}–{high * 1000:.1f} ms" if low <= high else "no one lag"
+    return (
+        f"closing and opening give different lags (contact edges: {edges}; pressure fit: "
+        f"{pooled.estimate_s * 1000:.1f} ms, 95 % [{lo * 1000:.1f}, {hi * 1000:.1f}]): pressure is not "
+        "a function of width (hysteresis?)"
+    )
 
 
 def _isotonic_search(

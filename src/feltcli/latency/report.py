@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ from feltcli.latency.estimate import (
     NO_CONTACT,
     PadDifference,
     Pooled,
+    branch_disagreement,
     pad_difference,
     pads_differ,
     pool_latencies,
@@ -231,6 +232,14 @@ def _pool_fits(fits: list[LagFit]) -> Pooled:
     return pool_latencies([f.latency_s or 0.0 for f in ok], [f.standard_error_s or 0.0 for f in ok])
 
 
+def _tactile_undetermined(episode: EpisodeLatency, reason: str) -> EpisodeLatency:
+    fit = episode.tactile
+    if fit.status != "ok":
+        return episode
+    undetermined = LagFit.undetermined(reason, confidence=fit.confidence, explained=fit.explained)
+    return replace(episode, tactile=undetermined)
+
+
 def _clock_pool(family: str, episodes: list[EpisodeLatency]) -> ClockPool:
     mine = [
         (e, e.clock, e.rgb_correction_s)
@@ -270,13 +279,18 @@ class LatencyReport:
             if any(e.clock is not None and e.clock.family == family for e in episodes)
         }
         receive = rgb_clocks.get("receive")
+        tactile = _pool_fits([e.tactile for e in episodes])
+        disagreement = branch_disagreement([e.tactile for e in episodes], tactile)
+        if disagreement:  # every episode's tactile fit is then no measurement: each says why
+            episodes = [_tactile_undetermined(e, disagreement) for e in episodes]
+            tactile = Pooled(None, None, 0)
         differences = [d for d in (e.pads for e in episodes) if d is not None]
         return cls(
             configured=configured,
             episodes=episodes,
             pooled={
                 "rgb": receive.latency if receive is not None else Pooled(None, None, 0),
-                "tactile": _pool_fits([e.tactile for e in episodes]),
+                "tactile": tactile,
             },
             seconds=seconds,
             pads={

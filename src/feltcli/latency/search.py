@@ -86,6 +86,8 @@ class LagFit:
     standard_error_s: float | None = None
     confidence: float = 0.0
     explained: float = 0.0  # 1 - cost at the best lag (R² for the frames)
+    edge_lags_s: tuple[float, float] | None = None  # tactile: lags at which contacts start and end
+    # at one width (feltcli.latency.estimate.edge_lags); None where not measured
 
     @classmethod
     def undetermined(cls, reason: str, *, confidence: float = 0.0, explained: float = 0.0) -> LagFit:
