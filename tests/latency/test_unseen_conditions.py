@@ -106,13 +106,13 @@ def test_a_pad_touching_off_centre_first_still_times_both_streams(reports) -> No
 def test_hysteresis_over_more_takes_still_holds_the_truth(tmp_path: Path) -> None:
     """Eight takes (≈ 12 s: three are too few to narrow the interval past the truth): the monotone
     fit's interval, [0.050, 0.055] s, misses 0.047 s and every lag at which the contacts start and
-    end at one width (0.0446–0.0496 s), so no take is pooled and each says why."""
+    end at one width (0.0291–0.0496 s), so no take is pooled and each says why."""
     report = _measured(tmp_path / "raw", n_episodes=8, seed=11, pressure="hysteresis")
     _holds_or_says_why(report, "tactile")
     assert report.pooled["tactile"].episodes_used == 0
     for episode in report.episodes:
         assert episode.tactile.reason.startswith(
-            "closing and opening give different lags (contact edges: 44.6"
+            "closing and opening give different lags (contact edges: 29.1–49.6 ms;"
         )
         assert episode.tactile.reason.endswith("pressure is not a function of width (hysteresis?)")
     assert report.pooled["rgb"].episodes_used == 8  # the frames still time the camera
@@ -185,7 +185,7 @@ def test_edge_lags_hold_the_latency_that_makes_each_contact_start_and_end_at_one
     t, plain = _pads(0.047)
     signal = plain.reshape(len(t), -1).sum(axis=1)
     signal = (signal - signal.min()) / np.ptp(signal)
-    low, high = edge_lags(t, signal, reference, 0.047)
+    low, high = edge_lags([(t, signal)], reference, 0.047)
     assert low <= 0.047 <= high
     # the width closes and opens at one speed: the onset and the release each pin the lag to within
     # a pad sample period, so the two edges together to within one
@@ -195,8 +195,8 @@ def test_edge_lags_hold_the_latency_that_makes_each_contact_start_and_end_at_one
     late = signal.copy()
     release = int(np.flatnonzero(signal > 0.05)[-1])
     late[release + 1] = late[release]
-    assert edge_lags(t, late, reference, 0.047)[1] > high
-    assert edge_lags(t[: release - 5], signal[: release - 5], reference, 0.047) is None  # no release
+    assert edge_lags([(t, late)], reference, 0.047)[1] > high
+    assert edge_lags([(t[: release - 5], signal[: release - 5])], reference, 0.047) is None  # no release
 
 
 def _ok(edges_s: tuple[float, float] | None) -> LagFit:

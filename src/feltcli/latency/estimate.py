@@ -428,7 +428,15 @@ def tactile_latency(
     times, squeeze, why = squeeze_signal(left_s, left, right_s, right)
     if why:
         return LagFit.undetermined(why)
-    return _isotonic_fit(times, squeeze, reference, window, accept, "no squeeze felt by both pads")
+    fit = _isotonic_fit(times, squeeze, reference, window, accept, "no squeeze felt by both pads")
+    pads = [(np.asarray(s), _normalised(pad_pressure(v))[0]) for s, v in ((left_s, left), (right_s, right))]
+    return _with_edges(fit, pads, reference)
+
+
+def _with_edges(fit: LagFit, pads: list[tuple[np.ndarray, np.ndarray]], reference: Reference) -> LagFit:
+    if fit.status != "ok" or fit.latency_s is None:
+        return fit
+    return replace(fit, edge_lags_s=edge_lags(pads, reference, fit.latency_s))
 
 
 def _isotonic_fit(
@@ -455,7 +463,6 @@ def _isotonic_fit(
                 confidence=fit.confidence,
                 explained=fit.explained,
             )
-        return replace(fit, edge_lags_s=edge_lags(times, signal, reference, fit.latency_s))
     return fit
 
 
@@ -489,34 +496,71 @@ EDGE_SPAN_S = 0.1
 EDGE_STEP_S = 0.0005
 
 
+EDGE_NOISE_SIGMAS = 4.0
+"""The widths an onset and a release allow may miss each other by this many times the log's width
+noise (each edge is read off a noisy width)."""
+
+
+def width_noise(reference: Reference) -> float:
+    """The robot log's width noise (m): a robust σ of its sample-to-sample changes, most of which
+    are the gripper holding still."""
+    steps = np.diff(reference.gripper_width_m)
+    return float(1.4826 * np.median(np.abs(steps)) / np.sqrt(2)) if len(steps) else 0.0
+
+
+def _contact_runs(times: np.ndarray, pressure: np.ndarray) -> list[tuple[int, int]]:
+    """First and last sample of each run of one pad's contact (above CONTACT_LEVEL, gaps under
+    CONTACT_JOIN_S joined)."""
+    on = np.flatnonzero(pressure > CONTACT_LEVEL)
+    if not len(on):
+        return []
+    breaks = np.flatnonzero(np.diff(times[on]) > CONTACT_JOIN_S)
+    firsts = on[np.concatenate([[0], breaks + 1])]
+    lasts = on[np.concatenate([breaks, [len(on) - 1]])]
+    return [(int(a), int(b)) for a, b in zip(firsts, lasts, strict=True)]
+
+
 def edge_lags(
-    times: np.ndarray, signal: np.ndarray, reference: Reference, lag_s: float
+    pads: list[tuple[np.ndarray, np.ndarray]], reference: Reference, lag_s: float
 ) -> tuple[float, float] | None:
     """The lags, near ``lag_s``, at which every contact starts and ends at one width: the fingers
     meet the object at its size when closing and leave it there when opening, whatever the pressure
     does in between (hysteresis moves only the opening branch's pressure, a latency moves both edges).
 
-    A contact's onset lies between its last sample at or below CONTACT_LEVEL and its first above,
-    its release likewise; a lag is possible when the widths the two edges allow overlap. Returns the
-    range of possible lags over all contacts (±inf where it reaches past EDGE_SPAN_S), or None when no
-    contact has both edges inside the stream."""
+    ``pads``: each pad's sample times and normalised pressure. A squeeze starts when the last pad
+    touches and ends when the first lets go; each pad's own samples bracket its edges (no sample is
+    interpolated), so the squeeze's onset lies between the later of the pads' last samples before
+    touching and the later of their first samples touching, its release likewise. A lag is possible
+    when the widths the onset and the release allow overlap (within the log's width noise). Returns
+    the range of possible lags over all contacts (±inf where it reaches past EDGE_SPAN_S; empty,
+    ``(inf, -inf)``, where none is), or None when no contact has both edges inside every pad's
+    stream."""
     lags = np.arange(lag_s - EDGE_SPAN_S, lag_s + EDGE_SPAN_S + EDGE_STEP_S / 2, EDGE_STEP_S)
     possible = np.ones(len(lags), dtype=bool)
     timed = False
-    for segment in contact_segments(times, signal):
-        on = segment[signal[segment] > CONTACT_LEVEL]
-        first, last = int(on[0]), int(on[-1])
-        if first == 0 or last == len(times) - 1:
-            continue  # the stream starts or ends in this contact: one edge is missing
-        before, onset, release, after = (
-            reference.width_at(times[i] - lags) for i in (first - 1, first, last, last + 1)
-        )
-        possible &= np.minimum(before, after) >= np.maximum(onset, release)
-        timed = True
+    runs = [_contact_runs(t, p) for t, p in pads]
+    tolerance = EDGE_NOISE_SIGMAS * width_noise(reference)
+    for first, last in runs[0]:
+        t0, t1 = pads[0][0][first], pads[0][0][last]
+        brackets = []  # per pad: (before onset, onset, release, after release) sample times
+        for (times, _), pad_runs in zip(pads, runs, strict=True):
+            mine = [(a, b) for a, b in pad_runs if times[a] <= t1 and times[b] >= t0]  # overlapping
+            if len(mine) != 1 or mine[0][0] == 0 or mine[0][1] == len(times) - 1:
+                break  # no edge (the stream starts or ends in contact), or the contact splits
+            a, b = mine[0]
+            brackets.append((times[a - 1], times[a], times[b], times[b + 1]))
+        else:
+            before, onset = max(b[0] for b in brackets), max(b[1] for b in brackets)
+            release, after = min(b[2] for b in brackets), min(b[3] for b in brackets)
+            w_before, w_onset, w_release, w_after = (
+                reference.width_at(t - lags) for t in (before, onset, release, after)
+            )
+            possible &= np.minimum(w_before, w_after) + tolerance >= np.maximum(w_onset, w_release)
+            timed = True
     if not timed:
         return None
     if not possible.any():
-        return (np.inf, -np.inf)  # no one lag makes every contact start and end at one width
+        return (np.inf, -np.inf)
     k = np.flatnonzero(possible)
     low = float(lags[k[0]]) if k[0] > 0 else -np.inf
     high = float(lags[k[-1]]) if k[-1] < len(lags) - 1 else np.inf
@@ -593,7 +637,8 @@ def pad_latency(
     pressure, why = _normalised(pad_pressure(pad))
     if why:
         return LagFit.undetermined(why)
-    return _isotonic_fit(np.asarray(pad_s), pressure, reference, window, accept, "no contact on this pad")
+    fit = _isotonic_fit(np.asarray(pad_s), pressure, reference, window, accept, "no contact on this pad")
+    return _with_edges(fit, [(np.asarray(pad_s), pressure)], reference)
 
 
 PAD_DIFFERENCE_S = 0.005
