@@ -637,8 +637,9 @@ def pad_latency(
     pressure, why = _normalised(pad_pressure(pad))
     if why:
         return LagFit.undetermined(why)
-    fit = _isotonic_fit(np.asarray(pad_s), pressure, reference, window, accept, "no contact on this pad")
-    return _with_edges(fit, [(np.asarray(pad_s), pressure)], reference)
+    # no edge lags: a pad touching an off-centre object first starts its contact at a wider width
+    # than it ends it, so one pad's edges say nothing of hysteresis; the squeeze's (both pads') do
+    return _isotonic_fit(np.asarray(pad_s), pressure, reference, window, accept, "no contact on this pad")
 
 
 PAD_DIFFERENCE_S = 0.005
