@@ -458,7 +458,9 @@ def tactile_latency(
     if why:
         return LagFit.undetermined(why)
     fit = _isotonic_fit(times, squeeze, reference, window, accept, "no squeeze felt by both pads")
-    return fit.resolved(contact_resolution(times, squeeze, reference, window))
+    fit = fit.resolved(contact_resolution(times, squeeze, reference, window))
+    pads = [(np.asarray(s), _normalised(pad_pressure(v))[0]) for s, v in ((left_s, left), (right_s, right))]
+    return _with_edges(fit, pads, reference)
 
 
 def contact_resolution(
@@ -475,6 +477,12 @@ def contact_resolution(
     segments = contact_segments(times, signal)
     gaps = np.concatenate([np.diff(times[seg]) for seg in segments]) if segments else np.zeros(0)
     return sampling_resolution(gaps, 2 * len(segments))
+
+
+def _with_edges(fit: LagFit, pads: list[tuple[np.ndarray, np.ndarray]], reference: Reference) -> LagFit:
+    if fit.status != "ok" or fit.latency_s is None:
+        return fit
+    return replace(fit, edge_lags_s=edge_lags(pads, reference, fit.latency_s))
 
 
 def _isotonic_fit(
@@ -529,6 +537,108 @@ def held_creep(times: np.ndarray, signal: np.ndarray, reference: Reference, lag_
     return creep
 
 
+EDGE_SPAN_S = 0.1
+"""Edge lags are looked for this far either side of the fitted lag (a few tactile sample periods)."""
+EDGE_STEP_S = 0.0005
+
+
+EDGE_NOISE_SIGMAS = 4.0
+"""The widths an onset and a release allow may miss each other by this many times the log's width
+noise (each edge is read off a noisy width)."""
+
+
+def width_noise(reference: Reference) -> float:
+    """The robot log's width noise (m): a robust σ of its sample-to-sample changes, most of which
+    are the gripper holding still."""
+    steps = np.diff(reference.gripper_width_m)
+    return float(1.4826 * np.median(np.abs(steps)) / np.sqrt(2)) if len(steps) else 0.0
+
+
+def _contact_runs(times: np.ndarray, pressure: np.ndarray) -> list[tuple[int, int]]:
+    """First and last sample of each run of one pad's contact (above CONTACT_LEVEL, gaps under
+    CONTACT_JOIN_S joined)."""
+    on = np.flatnonzero(pressure > CONTACT_LEVEL)
+    if not len(on):
+        return []
+    breaks = np.flatnonzero(np.diff(times[on]) > CONTACT_JOIN_S)
+    firsts = on[np.concatenate([[0], breaks + 1])]
+    lasts = on[np.concatenate([breaks, [len(on) - 1]])]
+    return [(int(a), int(b)) for a, b in zip(firsts, lasts, strict=True)]
+
+
+def edge_lags(
+    pads: list[tuple[np.ndarray, np.ndarray]], reference: Reference, lag_s: float
+) -> tuple[float, float] | None:
+    """The lags, near ``lag_s``, at which every contact starts and ends at one width: the fingers
+    meet the object at its size when closing and leave it there when opening, whatever the pressure
+    does in between (hysteresis moves only the opening branch's pressure, a latency moves both edges).
+
+    ``pads``: each pad's sample times and normalised pressure. A squeeze starts when the last pad
+    touches and ends when the first lets go; each pad's own samples bracket its edges (no sample is
+    interpolated), so the squeeze's onset lies between the later of the pads' last samples before
+    touching and the later of their first samples touching, its release likewise. A lag is possible
+    when the widths the onset and the release allow overlap (within the log's width noise). Returns
+    the range of possible lags over all contacts (±inf where it reaches past EDGE_SPAN_S; empty,
+    ``(inf, -inf)``, where none is), or None when no contact has both edges inside every pad's
+    stream."""
+    lags = np.arange(lag_s - EDGE_SPAN_S, lag_s + EDGE_SPAN_S + EDGE_STEP_S / 2, EDGE_STEP_S)
+    possible = np.ones(len(lags), dtype=bool)
+    timed = False
+    runs = [_contact_runs(t, p) for t, p in pads]
+    tolerance = EDGE_NOISE_SIGMAS * width_noise(reference)
+    for first, last in runs[0]:
+        t0, t1 = pads[0][0][first], pads[0][0][last]
+        brackets = []  # per pad: (before onset, onset, release, after release) sample times
+        for (times, _), pad_runs in zip(pads, runs, strict=True):
+            mine = [(a, b) for a, b in pad_runs if times[a] <= t1 and times[b] >= t0]  # overlapping
+            if len(mine) != 1 or mine[0][0] == 0 or mine[0][1] == len(times) - 1:
+                break  # no edge (the stream starts or ends in contact), or the contact splits
+            a, b = mine[0]
+            brackets.append((times[a - 1], times[a], times[b], times[b + 1]))
+        else:
+            before, onset = max(b[0] for b in brackets), max(b[1] for b in brackets)
+            release, after = min(b[2] for b in brackets), min(b[3] for b in brackets)
+            w_before, w_onset, w_release, w_after = (
+                reference.width_at(t - lags) for t in (before, onset, release, after)
+            )
+            possible &= np.minimum(w_before, w_after) + tolerance >= np.maximum(w_onset, w_release)
+            timed = True
+    if not timed:
+        return None
+    if not possible.any():
+        return (np.inf, -np.inf)
+    k = np.flatnonzero(possible)
+    low = float(lags[k[0]]) if k[0] > 0 else -np.inf
+    high = float(lags[k[-1]]) if k[-1] < len(lags) - 1 else np.inf
+    return low, high
+
+
+EDGE_MARGIN_S = EDGE_STEP_S
+"""How far a pooled interval may miss the edges' lags before they disagree: the edges' bounds are
+found on a grid of EDGE_STEP_S, so each may lie up to one step further out."""
+
+
+def branch_disagreement(fits: list[LagFit], pooled: Pooled) -> str:
+    """Why the pooled tactile interval cannot be trusted, or '': it misses every lag at which the
+    ``ok`` fits' contacts start and end at one width (their edge lags, intersected). A pure latency
+    shifts the closing and the opening edges alike, so the monotone fit and the edges agree on it;
+    pressure higher while opening than while closing (hysteresis) pulls the fit's lag off the edges'."""
+    ranges = [f.edge_lags_s for f in fits if f.status == "ok" and f.edge_lags_s is not None]
+    if not ranges or pooled.ci95_s is None or pooled.estimate_s is None:
+        return ""
+    low = max(r[0] for r in ranges)
+    high = min(r[1] for r in ranges)
+    lo, hi = pooled.ci95_s
+    if low <= high and lo <= high + EDGE_MARGIN_S and hi >= low - EDGE_MARGIN_S:
+        return ""
+    edges = f"{low * 1000:.1f}–{high * 1000:.1f} ms" if low <= high else "no one lag"
+    return (
+        f"closing and opening give different lags (contact edges: {edges}; pressure fit: "
+        f"{pooled.estimate_s * 1000:.1f} ms, 95 % [{lo * 1000:.1f}, {hi * 1000:.1f}]): pressure is not "
+        "a function of width (hysteresis?)"
+    )
+
+
 def _isotonic_search(
     times: np.ndarray,
     signal: np.ndarray,
@@ -573,6 +683,8 @@ def pad_latency(
     pressure, why = _normalised(pad_pressure(pad))
     if why:
         return LagFit.undetermined(why)
+    # no edge lags: a pad touching an off-centre object first starts its contact at a wider width
+    # than it ends it, so one pad's edges say nothing of hysteresis; the squeeze's (both pads') do
     return _isotonic_fit(np.asarray(pad_s), pressure, reference, window, accept, "no contact on this pad")
 
 

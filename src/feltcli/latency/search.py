@@ -88,6 +88,8 @@ class LagFit:
     confidence: float = 0.0
     explained: float = 0.0  # 1 - cost at the best lag (R² for the frames)
     resolution_s: float = 0.0  # the finest shift the samples can time (:func:`sampling_resolution`)
+    edge_lags_s: tuple[float, float] | None = None  # tactile: lags at which contacts start and end
+    # at one width (feltcli.latency.estimate.edge_lags); None where not measured
 
     def resolved(self, resolution_s: float) -> LagFit:
         """This fit with ``resolution_s`` stated and added to its standard error (in quadrature: the
