@@ -618,11 +618,22 @@ EDGE_MARGIN_S = EDGE_STEP_S
 found on a grid of EDGE_STEP_S, so each may lie up to one step further out."""
 
 
+def noise_pool(fits: list[LagFit]) -> Pooled:
+    """The ``ok`` fits pooled from their noise alone: each standard error without the sampling
+    resolution :meth:`~feltcli.latency.search.LagFit.resolved` adds. The reported interval carries
+    the resolution (the edges' quantisation); the edge check compares against the noise, because
+    the edge lags carry that quantisation themselves."""
+    ok = [f for f in fits if f.status == "ok" and f.latency_s is not None]
+    noise = [float(np.sqrt(max((f.standard_error_s or 0.0) ** 2 - f.resolution_s**2, 0.0))) for f in ok]
+    return pool_latencies([f.latency_s or 0.0 for f in ok], noise)
+
+
 def branch_disagreement(fits: list[LagFit], pooled: Pooled) -> str:
     """Why the pooled tactile interval cannot be trusted, or '': it misses every lag at which the
     ``ok`` fits' contacts start and end at one width (their edge lags, intersected). A pure latency
     shifts the closing and the opening edges alike, so the monotone fit and the edges agree on it;
-    pressure higher while opening than while closing (hysteresis) pulls the fit's lag off the edges'."""
+    pressure higher while opening than while closing (hysteresis) pulls the fit's lag off the edges'.
+    ``pooled`` is the fits' pool from their noise alone (:func:`noise_pool`)."""
     ranges = [f.edge_lags_s for f in fits if f.status == "ok" and f.edge_lags_s is not None]
     if not ranges or pooled.ci95_s is None or pooled.estimate_s is None:
         return ""

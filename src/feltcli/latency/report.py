@@ -31,6 +31,7 @@ from feltcli.latency.estimate import (
     PadDifference,
     Pooled,
     branch_disagreement,
+    noise_pool,
     pad_difference,
     pads_differ,
     pool_latencies,
@@ -283,7 +284,8 @@ class LatencyReport:
         }
         receive = rgb_clocks.get("receive")
         tactile = _pool_fits([e.tactile for e in episodes])
-        disagreement = branch_disagreement([e.tactile for e in episodes], tactile)
+        fits = [e.tactile for e in episodes]
+        disagreement = branch_disagreement(fits, noise_pool(fits))
         if disagreement:  # every episode's tactile fit is then no measurement: each says why
             episodes = [_tactile_undetermined(e, disagreement) for e in episodes]
             tactile = Pooled(None, None, 0)
