@@ -1,5 +1,5 @@
 """`felt baseline nn|zeros|mean-train-frame`:
-call :mod:`feltcli.eval.baselines`, draw progress, print."""
+call :mod:`feltcli.eval.baseline_cameras` (one camera's or each camera's), draw progress, print."""
 
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ from feltcli.cli._progress import felt_progress
 if TYPE_CHECKING:
     from rich.progress import Progress, TaskID
 
-    from feltcli.eval.baselines import BaselineResult, ProgressCallback
+    from feltcli.eval.baseline_cameras import CameraKeys, CamerasBaselineResult
+    from feltcli.eval.baselines import BaselineResult
 
 console = Console(stderr=True, highlight=False)
 
@@ -42,22 +43,44 @@ class _StageBars:
         self.bar = bar
         self.tasks: dict[str, TaskID] = {}
 
+        self.camera: int | None = None
+
     def __call__(self, stage: str, done: int, total: int) -> None:
         if stage not in self.tasks:
-            self.tasks[stage] = self.bar.add_task(STAGE_LABELS.get(stage, stage), total=total)
+            label = STAGE_LABELS.get(stage, stage)
+            if self.camera is not None:
+                label = f"camera {self.camera}: {label}"
+            self.tasks[stage] = self.bar.add_task(label, total=total)
         self.bar.update(self.tasks[stage], completed=done, total=total)
+
+    def next_camera(self, run: CameraKeys) -> None:
+        """A new camera's run: its stages get bars of their own."""
+        self.camera = run.camera
+        self.tasks = {}
 
 
 @contextmanager
-def _progress(quiet: bool = False) -> Iterator[ProgressCallback]:
+def _progress(quiet: bool = False) -> Iterator[_StageBars]:
     with felt_progress(console, quiet=quiet) as bar:
         yield _StageBars(bar)
 
 
-def _summary(result: BaselineResult, json_path: Path | None) -> None:
-    table = Table(
-        title=f"felt baseline {result.attrs.get('baseline')}", show_header=False, title_justify="left"
-    )
+def _summaries(result: CamerasBaselineResult, json_path: Path | None) -> None:
+    """One table per camera's key (a single camera's as it always was), then the JSON report."""
+    for camera, one in zip(result.cameras or (None,) * len(result.results), result.results, strict=True):
+        _summary(one, camera)
+    if json_path is not None:
+        from feltcli.base.outputs import write_json_report
+
+        name = result.results[0].attrs.get("baseline")
+        write_json_report(json_path, result.to_dict(), command=f"baseline {name}")
+
+
+def _summary(result: BaselineResult, camera: int | None) -> None:
+    title = f"felt baseline {result.attrs.get('baseline')}"
+    if camera is not None:
+        title = f"{title}: camera {camera}"
+    table = Table(title=title, show_header=False, title_justify="left")
     table.add_column(style="bold")
     table.add_column()
     table.add_row("store", result.target)
@@ -66,10 +89,17 @@ def _summary(result: BaselineResult, json_path: Path | None) -> None:
         if name in result.attrs:
             table.add_row(name.replace("_", " "), str(result.attrs[name]))
     Console(highlight=False).print(table)
-    if json_path is not None:
-        from feltcli.base.outputs import write_json_report
 
-        write_json_report(json_path, result.to_dict(), command=f"baseline {result.attrs.get('baseline')}")
+
+def _parse_cameras(text: str | None) -> tuple[int, ...] | None:
+    from feltcli.base.cameras import parse_cameras
+
+    if text is None:
+        return None
+    try:
+        return parse_cameras(text)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--cameras") from None
 
 
 def _check_json(json_path: Path | None, overwrite: bool, stores: list[Path]) -> None:
@@ -83,6 +113,14 @@ def _check_json(json_path: Path | None, overwrite: bool, stores: list[Path]) -> 
 KEY_HELP = "Prediction key to write in TARGET (default: {}). Refused if it exists, unless --overwrite."
 TACTILE_HELP = "Tactile key of the training store (and shape reference)."
 JSON_HELP = "Write what was done as JSON here."
+CAMERAS_HELP = (
+    "Wrist cameras to predict for, e.g. 0,1: cameraN_rgb → cameraN_tactile_pred_* "
+    "(keys named camera0_* are renamed per camera). \\[default: every camera with tactile{}]"
+)
+
+
+def _cameras_option(where: str) -> typer.models.OptionInfo:
+    return typer.Option(None, "--cameras", help=CAMERAS_HELP.format(where), show_default=False)
 
 
 @baseline_app.command("nn", cls=FeltCommand)
@@ -108,7 +146,10 @@ def nn(
     encoder_size: str = typer.Option(
         "vitb14", "--encoder-size", help="Preset of --encoder-weights: vitb14 or tiny."
     ),
-    key: str = typer.Option(BASELINE_KEYS["nn"], "--key", help=KEY_HELP.format(BASELINE_KEYS["nn"])),
+    key: str | None = typer.Option(
+        None, "--key", help=KEY_HELP.format(BASELINE_KEYS["nn"]), show_default=False
+    ),
+    cameras: str | None = _cameras_option(" in TRAIN"),
     rgb_key: str = typer.Option(DEFAULT_RGB_KEY, "--rgb-key", help="RGB key in both stores."),
     tactile_key: str = typer.Option(DEFAULT_TACTILE_KEY, "--tactile-key", help=TACTILE_HELP),
     batch_size: int = typer.Option(64, "--batch-size", "-b", help="Frames per encoder call."),
@@ -128,13 +169,15 @@ def nn(
 
     [bold]Example:[/bold] felt baseline nn train.zarr test.zarr --checkpoint runs/tiny/best.pt
     """
-    from feltcli.eval.baselines import nearest_neighbour_from_encoder
+    from feltcli.eval.baseline_cameras import nearest_neighbour_cameras_from_encoder
 
+    camera_list = _parse_cameras(cameras)
     _check_json(json_path, overwrite, [train, target])
     with _progress(quiet) as progress:
-        result = nearest_neighbour_from_encoder(
+        result = nearest_neighbour_cameras_from_encoder(
             train,
             target,
+            cameras=camera_list,
             encoder_weights=encoder_weights,
             checkpoint=checkpoint,
             encoder_size=encoder_size,
@@ -145,14 +188,18 @@ def nn(
             batch_rows=batch_size,
             overwrite=overwrite,
             progress=progress,
+            on_camera=progress.next_camera,
         )
-    _summary(result, json_path)
+    _summaries(result, json_path)
 
 
 @baseline_app.command("zeros", cls=FeltCommand)
 def zeros(
     target: Path = typer.Argument(..., help="Store to predict for; gets the new key.", show_default=False),
-    key: str = typer.Option(BASELINE_KEYS["zeros"], "--key", help=KEY_HELP.format(BASELINE_KEYS["zeros"])),
+    key: str | None = typer.Option(
+        None, "--key", help=KEY_HELP.format(BASELINE_KEYS["zeros"]), show_default=False
+    ),
+    cameras: str | None = _cameras_option(" in TARGET"),
     tactile_key: str = typer.Option(
         DEFAULT_TACTILE_KEY, "--tactile-key", help="Row-shape reference (else 12x64)."
     ),
@@ -166,14 +213,21 @@ def zeros(
 
     [bold]Example:[/bold] felt baseline zeros test.zarr
     """
-    from feltcli.eval.baselines import zeros_baseline
+    from feltcli.eval.baseline_cameras import zeros_cameras
 
+    camera_list = _parse_cameras(cameras)
     _check_json(json_path, overwrite, [target])
     with _progress(quiet) as progress:
-        result = zeros_baseline(
-            target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress
+        result = zeros_cameras(
+            target,
+            cameras=camera_list,
+            key=key,
+            tactile_key=tactile_key,
+            overwrite=overwrite,
+            progress=progress,
+            on_camera=progress.next_camera,
         )
-    _summary(result, json_path)
+    _summaries(result, json_path)
 
 
 @baseline_app.command("mean-train-frame", cls=FeltCommand)
@@ -182,9 +236,10 @@ def mean_train_frame(
         ..., help="Training store whose tactile frames are averaged.", show_default=False
     ),
     target: Path = typer.Argument(..., help="Store to predict for; gets the new key.", show_default=False),
-    key: str = typer.Option(
-        BASELINE_KEYS["mean-train-frame"], "--key", help=KEY_HELP.format(BASELINE_KEYS["mean-train-frame"])
+    key: str | None = typer.Option(
+        None, "--key", help=KEY_HELP.format(BASELINE_KEYS["mean-train-frame"]), show_default=False
     ),
+    cameras: str | None = _cameras_option(" in TRAIN"),
     tactile_key: str = typer.Option(DEFAULT_TACTILE_KEY, "--tactile-key", help=TACTILE_HELP),
     overwrite: bool = typer.Option(
         False, "--overwrite", help="Replace an existing prediction key / JSON file."
@@ -196,14 +251,22 @@ def mean_train_frame(
 
     [bold]Example:[/bold] felt baseline mean-train-frame train.zarr test.zarr
     """
-    from feltcli.eval.baselines import mean_train_frame_baseline
+    from feltcli.eval.baseline_cameras import mean_train_frame_cameras
 
+    camera_list = _parse_cameras(cameras)
     _check_json(json_path, overwrite, [train, target])
     with _progress(quiet) as progress:
-        result = mean_train_frame_baseline(
-            train, target, key=key, tactile_key=tactile_key, overwrite=overwrite, progress=progress
+        result = mean_train_frame_cameras(
+            train,
+            target,
+            cameras=camera_list,
+            key=key,
+            tactile_key=tactile_key,
+            overwrite=overwrite,
+            progress=progress,
+            on_camera=progress.next_camera,
         )
-    _summary(result, json_path)
+    _summaries(result, json_path)
 
 
 def register(app: typer.Typer) -> None:
