@@ -61,6 +61,17 @@ class DemoConfig:
     creation_time_at: str = "first_frame"  # timecode: creation_time of the "first_frame" or "last_frame"
     host_clock_base_s: float = HOST_CLOCK_BASE_S  # episode i starts near this + 1000 i (host clock)
     frame_code: bool = False  # draw each frame's index into it (raw.demo_frame_code: tests read it)
+    # Tactile the latency estimator was not built on (docs/latency.md, "Data the estimator cannot time").
+    pressure: str = "width"  # width (a function of it) | hysteresis (higher while opening) | compliant
+    normalised_tactile: bool = False  # each contact frame scaled to peak 1.0 (Touch-in-the-Wild's driver)
+    start_grasping: bool = False  # each take starts holding its first object (it never closes on it)
+    off_centre_touch: bool = False  # first objects far off-centre: one pad touches first, at an edge row
+    # Bimanual takes (raw.demo_cameras): camera1.. in camera{i}/, each with its own gripper's pads and
+    # robot log, timed by its own clock.
+    cameras: int = 1  # wrist cameras per take (1..4)
+    extra_camera_clock: str = "timecode"  # camera1..'s clock: timestamps | meta | timecode
+    extra_camera_clock_offset_s: float = -1.25  # timecode: camera1..'s clock is this far behind the host
+    extra_camera_phase: float = 0.3  # camera1..'s frames lie this share of a frame period after camera0's
 
     @property
     def right_pad_latency_s(self) -> float:
@@ -75,6 +86,7 @@ class DemoConfig:
 
 
 DROPOUT_S = 0.250
+PRESSURE_MODELS = ("width", "hysteresis", "compliant")
 
 
 def check_config(config: DemoConfig) -> str:
@@ -108,10 +120,19 @@ def check_config(config: DemoConfig) -> str:
     if config.creation_time_at not in ("first_frame", "last_frame"):
         raise ConfigError("creation_time_at must be 'first_frame' or 'last_frame', "
                           f"got {config.creation_time_at!r}")
+    if config.pressure not in PRESSURE_MODELS:
+        raise ConfigError(f"pressure must be one of {', '.join(PRESSURE_MODELS)}, got {config.pressure!r}")
     if config.qr_text not in ("epoch", "iso"):
         raise ConfigError(f"qr_text must be 'epoch' or 'iso', got {config.qr_text!r}")
     if config.shared_tactile_episodes and config.tactile_format != "json":
         raise ConfigError("a session's shared tactile bag is a tactile.json: use tactile_format 'json'")
+    if not 1 <= config.cameras <= 4:
+        raise ConfigError(f"cameras must be 1..4, got {config.cameras}")
+    if config.extra_camera_clock not in ("timestamps", "meta", "timecode"):
+        raise ConfigError("extra_camera_clock must be timestamps, meta or timecode, "
+                          f"got {config.extra_camera_clock!r}")
+    if not 0.0 <= config.extra_camera_phase < 1.0:
+        raise ConfigError(f"extra_camera_phase must be in [0, 1), got {config.extra_camera_phase}")
     encoders = {"h264": ("libx264", "h264"), "hevc": ("libx265", "hevc")}
     if config.codec not in encoders:
         raise ConfigError(f"codec must be 'h264' or 'hevc', got {config.codec!r}")
