@@ -93,11 +93,24 @@ def _pooled_lines(report: LatencyReport) -> list[str]:
             if not only_capture:
                 lines.append(f"{stream:<8} undetermined in every episode (configured {configured:.3f} s)")
         else:
-            delta = (pooled.estimate_s - configured) * 1000.0
-            lines.append(f"{stream:<8} {_interval(pooled)} ({delta:+.0f} ms vs {configured:.3f})")
+            lines += _estimate_lines(stream, report)
         if stream == "rgb":
             lines += _capture_lines(report)
     lines += _pad_lines(report)
+    return lines
+
+
+def _estimate_lines(stream: str, report: LatencyReport) -> list[str]:
+    """The pooled estimate against what sync applied to its episodes: the configured latency, or
+    meta.json's where an episode sets its own (then a line says so)."""
+    pooled, applied = report.pooled[stream], report.applied(stream)
+    compared = report.configured[stream] if applied is None else applied.mean_s
+    delta = ((pooled.estimate_s or 0.0) - compared) * 1000.0
+    lines = [f"{stream:<8} {_interval(pooled)} ({delta:+.0f} ms vs {compared:.3f})"]
+    if applied is not None and applied.set_in_meta:
+        setters = f"{applied.set_in_meta} of {counted(applied.episodes, 'episode')}"
+        what = "vs the mean applied" if applied.distinct > 1 else "vs what they applied"
+        lines.append(f"  ({setters} set {stream}_latency_s in meta.json; {what})")
     return lines
 
 

@@ -111,6 +111,8 @@ class EpisodeLatency:
     right: LagFit = LagFit.undetermined("not measured")
     clock: RgbClock | None = None  # None when the episode could not be read
     shared_streams: tuple[str, ...] = ()  # "tactile" / "robot" cut from the session's streams
+    tactile_applied_s: float | None = None  # the tactile latency sync applies (None: not read)
+    tactile_set_in_meta: bool = False  # the episode's meta.json sets it: a flag does not reach it
 
     @property
     def status(self) -> str:
@@ -187,6 +189,17 @@ class EpisodeLatency:
             "pads_differ": None if pads is None else pads.differ,
             "dead_pad": self.dead_pad,
         }
+
+
+@dataclass(frozen=True)
+class AppliedLatency:
+    """What `felt sync` applies, over the episodes one pooled estimate comes from: the estimate is
+    compared with this, not with the command's setting, which meta.json overrides per episode."""
+
+    mean_s: float  # the applied latencies' mean (each episode's, equal weights)
+    distinct: int  # how many different values were applied
+    set_in_meta: int  # episodes whose meta.json sets the latency
+    episodes: int
 
 
 @dataclass(frozen=True)
@@ -290,6 +303,24 @@ class LatencyReport:
             },
             rgb_clocks=rgb_clocks,
         )
+
+    def applied(self, stream: str) -> AppliedLatency | None:
+        """What sync applies (``rgb``, ``tactile``) over the episodes whose estimate is pooled for
+        ``stream`` (``rgb``: those timed at reception); None when there are none."""
+        values: list[tuple[float, bool]] = []
+        for e in self.episodes:
+            if stream == "rgb":
+                clock = e.clock
+                if e.rgb.status == "ok" and clock is not None and clock.family == "receive":
+                    values.append((clock.applied_rgb_s, clock.set_in_meta))
+            elif e.tactile.status == "ok":
+                applied = self.configured[stream] if e.tactile_applied_s is None else e.tactile_applied_s
+                values.append((applied, e.tactile_set_in_meta))
+        if not values:
+            return None
+        mean = math.fsum(v for v, _ in values) / len(values)
+        distinct = len({v for v, _ in values})
+        return AppliedLatency(mean, distinct, sum(1 for _, m in values if m), len(values))
 
     @property
     def exit_code(self) -> int:

@@ -120,7 +120,17 @@ def _measure(raw: RawEpisode, settings: LatencySettings, shared: SharedStreams |
         # a capture clock's residual offset has either sign: a best fit below 0 is a measurement there
         accept = Acceptance(negative_tolerance_s=np.inf) if clock.family != "receive" else Acceptance()
         rgb_fit = rgb_latency(features, received, reference, rgb_window, accept)
-    return EpisodeLatency(raw.name, rgb_fit, tactile_fit, left, right, clock, tuple(inputs.streams.shared))
+    return EpisodeLatency(
+        raw.name,
+        rgb_fit,
+        tactile_fit,
+        left,
+        right,
+        clock,
+        tuple(inputs.streams.shared),
+        tactile_applied_s=latencies["tactile"],
+        tactile_set_in_meta=inputs.meta.tactile_latency_s is not None,
+    )
 
 
 def _rgb_clock(inputs: EpisodeInputs, sync: SyncSettings) -> RgbClock:
