@@ -106,7 +106,7 @@ def _estimate_lines(stream: str, report: LatencyReport) -> list[str]:
     pooled, applied = report.pooled[stream], report.applied(stream)
     compared = report.configured[stream] if applied is None else applied.mean_s
     delta = ((pooled.estimate_s or 0.0) - compared) * 1000.0
-    lines = [f"{stream:<8} {_interval(pooled)} ({delta:+.0f} ms vs {compared:.3f})"]
+    lines = [f"{stream:<8} {_interval(pooled)} ({round(delta):+d} ms vs {compared:.3f})"]  # no "-0 ms"
     if applied is not None and applied.set_in_meta:
         setters = f"{applied.set_in_meta} of {counted(applied.episodes, 'episode')}"
         what = "vs the mean applied" if applied.distinct > 1 else "vs what they applied"

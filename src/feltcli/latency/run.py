@@ -4,7 +4,7 @@ Episodes are read through :func:`feltcli.sync.episode.read_episode`, the very ca
 makes: the same readers, the same frame clock, the same latencies (meta.json's over the command's;
 none for RGB under a capture clock) and the session's shared streams for an episode without its own
 (parsed once into a temporary folder, never into RAW_DIR). Each search is centred on the latency
-sync would apply. Episodes run in parallel worker processes (``workers``), one at a time in this
+sync would apply, and fits only the frames sync stores (a QR clock's lead-in left out). Episodes run in parallel worker processes (``workers``), one at a time in this
 process when there is one worker.
 """
 
@@ -111,15 +111,22 @@ def _measure(raw: RawEpisode, settings: LatencySettings, shared: SharedStreams |
     right = pad_latency(tactile.right.times, tactile.right.values, reference, tactile_window)
     clock = _rgb_clock(inputs, sync)
     rgb_window = LagWindow(latencies["rgb"], settings.search_s)
+    # only the frames sync stores: a QR clock's lead-in (the filmed clock, the covered lens) shows
+    # no gripper, and its frames would be fitted as if the camera filmed the grasp
+    lead_in = inputs.clock.lead_in_frames
+    stored = received[lead_in:]
     if reference.stillness():
         rgb_fit = LagFit.undetermined(reference.stillness())
     else:
         # decode only up to the last frame that can meet the robot log (at the window's highest lag)
-        needed = int(np.searchsorted(received, reference.times_s[-1] + rgb_window.high_s, side="right"))
+        needed = lead_in + int(
+            np.searchsorted(stored, reference.times_s[-1] + rgb_window.high_s, side="right")
+        )
         features = frame_features(inputs.video, min(needed, inputs.video.n_frames), settings.features)
+        features = features[lead_in:]
         # a capture clock's residual offset has either sign: a best fit below 0 is a measurement there
         accept = Acceptance(negative_tolerance_s=np.inf) if clock.family != "receive" else Acceptance()
-        rgb_fit = rgb_latency(features, received, reference, rgb_window, accept)
+        rgb_fit = rgb_latency(features, stored, reference, rgb_window, accept)
     return EpisodeLatency(
         raw.name,
         rgb_fit,
