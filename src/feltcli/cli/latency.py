@@ -3,6 +3,7 @@ the episodes, the pooled estimates and the `felt sync` flags that use them."""
 
 from __future__ import annotations
 
+import json
 import shlex
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -26,8 +27,11 @@ def _seconds(value: float | None) -> str:
     return "" if value is None else f"{value:.3f}"
 
 
-def _table(report: LatencyReport) -> Table:
-    table = Table(title="felt latency (reference: the robot log)", title_justify="left")
+def _table(report: LatencyReport, camera: str | None = None) -> Table:
+    title = "felt latency (reference: the robot log)"
+    if camera is not None:
+        title = f"{camera} (reference: its own robot log)"
+    table = Table(title=title, title_justify="left")
     table.add_column("episode", no_wrap=True)
     table.add_column("status", no_wrap=True)
     table.add_column("rgb (s)", justify="right")
@@ -51,9 +55,9 @@ def _reasons(report: LatencyReport) -> list[str]:
     return [f"[yellow]•[/yellow] {escape(e.name)}: {escape(e.reason)}" for e in report.episodes if e.reason]
 
 
-def _pads_table(report: LatencyReport) -> Table:
+def _pads_table(report: LatencyReport, camera: str | None = None) -> Table:
     """Per episode: the frame clock sync times it by, and each pad's own latency."""
-    table = Table(title="clocks and pads", title_justify="left")
+    table = Table(title="clocks and pads" + ("" if camera is None else f" of {camera}"), title_justify="left")
     table.add_column("episode", no_wrap=True)
     table.add_column("clock", no_wrap=True)
     table.add_column("left (s)", justify="right")
@@ -229,6 +233,13 @@ def latency(
     out.print(_pads_table(report))
     for line in _pooled_lines(report):
         out.print(escape(line))
+    for camera, camera_report in report.cameras.items():  # a bimanual take's camera1..
+        out.print(_table(camera_report, camera))
+        for line in _reasons(camera_report):
+            out.print(line)
+        out.print(_pads_table(camera_report, camera))
+        for line in _pooled_lines(camera_report):
+            out.print(escape(line))
     if json_path is not None:
         write_json_report(json_path, report.to_dict(), command="latency")
     if report.exit_code:
@@ -238,6 +249,14 @@ def latency(
     out.print(f"use: {escape(shlex.join(['felt', 'sync', str(raw), 'OUT.zarr']))} \\", soft_wrap=True)
     out.print(f"  {report.sync_flags()}", soft_wrap=True)
     out.print("(an episode's meta.json latencies and clock settings win over these flags)")
+    cameras = {name: r.setting_values() for name, r in report.cameras.items() if r.setting_values()}
+    if cameras:
+        out.print("further cameras: in felt sync --config (or camera{i}/meta.json):")
+        out.print(f"  {json.dumps({'cameras': _rounded(cameras)})}", soft_wrap=True)
+
+
+def _rounded(cameras: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
+    return {name: {key: round(value, 3) for key, value in values.items()} for name, values in cameras.items()}
 
 
 def register(app: typer.Typer) -> None:

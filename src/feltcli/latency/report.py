@@ -9,7 +9,9 @@
      "episodes": [{"name": .., "status": "ok"|"undetermined", "reason": .., "rgb_latency_s": x|null,
                    "tactile_latency_s": x|null, "confidence": ..}]}
 
-plus ONE more key, ``"detail"`` (:meth:`LatencyReport.detail`, docs/latency.md): the suggested sync
+plus ONE more key, ``"detail"`` (:meth:`LatencyReport.detail`, docs/latency.md) — and, for a
+bimanual take only, ``"cameras"``: ``{"camera1": <that camera's report, this same form>, …}``
+(the top level is camera0's). ``"detail"`` holds the suggested sync
 flags, the RGB estimates pooled by clock family with the flag each asks for, each pad's latency
 and whether the pads differ, and per episode its clock, shared streams and pad fits.
 (``estimate`` and ``ci95`` are null for a stream no episode determined). The top-level RGB estimate
@@ -269,6 +271,7 @@ class LatencyReport:
     seconds: float = 0.0
     pads: dict[str, Pooled] = field(default_factory=dict)  # left, right, right_minus_left
     rgb_clocks: dict[str, ClockPool] = field(default_factory=dict)  # by clock family, those with episodes
+    cameras: dict[str, LatencyReport] = field(default_factory=dict)  # camera1..: each its own report
 
     @classmethod
     def pool(
@@ -327,6 +330,7 @@ class LatencyReport:
         """1 when no episode determined any latency."""
         determined = [p.episodes_used for p in self.pooled.values()]
         determined += [c.latency.episodes_used for c in self.rgb_clocks.values()]
+        determined += [not report.exit_code for report in self.cameras.values()]
         return 0 if any(determined) else 1
 
     @property
@@ -347,6 +351,13 @@ class LatencyReport:
                 flags[pool.flag] = pool.value.estimate_s
         return flags
 
+    def setting_values(self) -> dict[str, float]:
+        """:meth:`flag_values` by their SyncSettings names (``rgb_latency_s`` …): what a further
+        camera's ``cameras.camera{i}`` entry of ``felt sync --config`` sets."""
+        names = {SYNC_FLAGS[stream]: f"{stream}_latency_s" for stream in STREAMS}
+        names.update({setting.flag: setting.key for setting in CLOCK_SETTINGS.values()})
+        return {names[flag]: value for flag, value in self.flag_values().items()}
+
     def sync_flags(self) -> str:
         """The `felt sync` flags that use the pooled estimates (streams nobody determined are left out)."""
         return " ".join(f"{flag} {value:.3f}" for flag, value in self.flag_values().items())
@@ -359,6 +370,7 @@ class LatencyReport:
             "configured": dict(self.configured),
             "episodes": [e.to_dict() for e in self.episodes],
             "detail": self.detail(),
+            **({"cameras": {name: r.to_dict() for name, r in self.cameras.items()}} if self.cameras else {}),
         }
 
     def detail(self) -> dict[str, Any]:

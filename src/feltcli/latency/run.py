@@ -4,8 +4,10 @@ Episodes are read through :func:`feltcli.sync.episode.read_episode`, the very ca
 makes: the same readers, the same frame clock, the same latencies (meta.json's over the command's;
 none for RGB under a capture clock) and the session's shared streams for an episode without its own
 (parsed once into a temporary folder, never into RAW_DIR). Each search is centred on the latency
-sync would apply, and fits only the frames sync stores (a QR clock's lead-in left out). Episodes run in parallel worker processes (``workers``), one at a time in this
-process when there is one worker.
+sync would apply, and fits only the frames sync stores (a QR clock's lead-in left out). A bimanual
+take's further cameras (``camera1/`` …) are measured each against its own robot log, with its own
+clock and latencies (:func:`measure_cameras`). Episodes run in parallel worker processes
+(``workers``), one at a time in this process when there is one worker.
 """
 
 from __future__ import annotations
@@ -26,16 +28,21 @@ import numpy as np
 from feltcli.base.cores import usable_cores
 from feltcli.base.defaults import FRAME_CLOCKS, RGB_LATENCY_S, ROBOT_LATENCY_S, TACTILE_LATENCY_S
 from feltcli.base.errors import ConfigError, FeltError, StoreError
+from feltcli.frames.video import VideoInfo
 from feltcli.latency.estimate import Reference, pad_latency, rgb_latency, tactile_latency
 from feltcli.latency.features import FeatureSettings, frame_features
 from feltcli.latency.report import EpisodeLatency, LatencyReport, RgbClock
 from feltcli.latency.search import Acceptance, LagFit, LagWindow
 from feltcli.lerobot.input_kind import require_kind
-from feltcli.raw.episode import RawEpisode, find_episodes
+from feltcli.raw.cameras import camera_folder_name, further_cameras
+from feltcli.raw.episode import EpisodeMeta, RawEpisode, RobotLog, TactileStreams, find_episodes
 from feltcli.raw.session import SharedStreams, needs_shared_streams
-from feltcli.sync.episode import EpisodeInputs, SyncSettings, read_episode
-from feltcli.sync.frame_clock import ClockOptions
+from feltcli.sync.episode import SyncSettings, read_episode
+from feltcli.sync.frame_clock import ClockOptions, FrameClock
+from feltcli.sync.further_cameras import read_camera
 from feltcli.sync.timeline import check_stream_times
+
+NO_PADS = "no pads (this camera's gripper has no tactile pads)"
 
 
 @dataclass(frozen=True)
@@ -48,6 +55,7 @@ class LatencySettings:
     search_s: float = 0.5
     features: FeatureSettings = FeatureSettings()
     clock: ClockOptions = ClockOptions()  # how frames are timed, as felt sync --clock
+    cameras: dict | None = None  # camera1..'s own settings, as SyncSettings.cameras (--config)
 
     def validate(self) -> LatencySettings:
         for name in ("rgb_latency_s", "tactile_latency_s", "robot_latency_s"):
@@ -71,6 +79,7 @@ class LatencySettings:
             camera_clock_offset_s=self.clock.camera_clock_offset_s,
             qr_latency_s=self.clock.qr_latency_s,
             qr_search_s=self.clock.qr_search_s,
+            cameras=self.cameras,
         )
 
 
@@ -87,33 +96,87 @@ def measure_episode(
         return EpisodeLatency(raw.name, why, why, why, why)
 
 
+@dataclass(frozen=True)
+class _CameraStreams:
+    """One camera's streams as sync reads them: camera0's from :func:`read_episode`, a further
+    camera's from :func:`~feltcli.sync.further_cameras.read_camera`."""
+
+    name: str
+    meta: EpisodeMeta
+    video: VideoInfo
+    clock: FrameClock
+    latencies: dict[str, float]
+    tactile: TactileStreams | None  # None: a gripper without pads
+    robot: RobotLog
+    shared: tuple[str, ...] = ()
+
+
+def measure_cameras(
+    raw: RawEpisode, settings: LatencySettings, shared: SharedStreams | None = None
+) -> list[tuple[int, EpisodeLatency]]:
+    """Every camera's fits, ``(camera, fits)``: camera0's (:func:`measure_episode`), then each
+    further camera's (``camera1/`` …), its RGB and its gripper's pads against its own robot log,
+    read with its own clock and latencies as sync reads it (named ``<episode>/camera{i}``)."""
+    measured = [(0, measure_episode(raw, settings, shared))]
+    try:
+        cameras = further_cameras(raw)
+    except FeltError:
+        return measured  # sync rejects the episode for its camera folders; camera0 is still measured
+    sync = settings.sync_settings()
+    for index, camera_raw in enumerate(cameras, start=1):
+        camera_sync = sync.for_camera(index)
+        try:
+            read = read_camera(camera_raw, index, camera_sync)
+            camera = _CameraStreams(
+                camera_raw.name, read.meta, read.video, read.clock, read.latencies, read.tactile, read.robot
+            )
+            measured.append((index, _fit(camera, camera_sync, settings)))
+        except FeltError as exc:
+            if isinstance(exc, StoreError):
+                raise
+            why = LagFit.undetermined(f"unreadable: {exc.one_line()}")
+            measured.append((index, EpisodeLatency(camera_raw.name, why, why, why, why)))
+    return measured
+
+
 def _measure(raw: RawEpisode, settings: LatencySettings, shared: SharedStreams | None) -> EpisodeLatency:
     sync = settings.sync_settings()
     inputs = read_episode(raw, sync, shared)
-    tactile, robot, received = inputs.streams.tactile, inputs.streams.robot, inputs.clock.times
-    for times, stream in (
-        (received, "video frames"),
-        (tactile.left.times, "tactile left pad"),
-        (tactile.right.times, "tactile right pad"),
-        (robot.times, "robot log"),
-    ):
+    streams = inputs.streams
+    camera = _CameraStreams(
+        raw.name, inputs.meta, inputs.video, inputs.clock, inputs.latencies, streams.tactile, streams.robot,
+        tuple(streams.shared),
+    )  # fmt: skip
+    return _fit(camera, sync, settings)
+
+
+def _fit(camera: _CameraStreams, sync: SyncSettings, settings: LatencySettings) -> EpisodeLatency:
+    """One camera's fits: its RGB against its own robot log, its pads against the same log."""
+    tactile, robot, received = camera.tactile, camera.robot, camera.clock.times
+    streams = [(received, "video frames"), (robot.times, "robot log")]
+    if tactile is not None:
+        streams[1:1] = [(tactile.left.times, "tactile left pad"), (tactile.right.times, "tactile right pad")]
+    for times, stream in streams:
         check_stream_times(times, stream)
-    latencies = inputs.latencies
+    latencies = camera.latencies
     reference = Reference(
         robot.times - latencies["robot"], robot.gripper_width, robot.eef_pos, robot.eef_rot_axis_angle
     )
     tactile_window = LagWindow(latencies["tactile"], settings.search_s)
-    tactile_fit = tactile_latency(
-        tactile.left.times, tactile.left.values, tactile.right.times, tactile.right.values,
-        reference, tactile_window,
-    )  # fmt: skip
-    left = pad_latency(tactile.left.times, tactile.left.values, reference, tactile_window)
-    right = pad_latency(tactile.right.times, tactile.right.values, reference, tactile_window)
-    clock = _rgb_clock(inputs, sync)
+    if tactile is None:
+        tactile_fit = left = right = LagFit.undetermined(NO_PADS)
+    else:
+        tactile_fit = tactile_latency(
+            tactile.left.times, tactile.left.values, tactile.right.times, tactile.right.values,
+            reference, tactile_window,
+        )  # fmt: skip
+        left = pad_latency(tactile.left.times, tactile.left.values, reference, tactile_window)
+        right = pad_latency(tactile.right.times, tactile.right.values, reference, tactile_window)
+    clock = _rgb_clock(camera, sync)
     rgb_window = LagWindow(latencies["rgb"], settings.search_s)
     # only the frames sync stores: a QR clock's lead-in (the filmed clock, the covered lens) shows
     # no gripper, and its frames would be fitted as if the camera filmed the grasp
-    lead_in = inputs.clock.lead_in_frames
+    lead_in = camera.clock.lead_in_frames
     stored = received[lead_in:]
     if reference.stillness():
         rgb_fit = LagFit.undetermined(reference.stillness())
@@ -122,26 +185,26 @@ def _measure(raw: RawEpisode, settings: LatencySettings, shared: SharedStreams |
         needed = lead_in + int(
             np.searchsorted(stored, reference.times_s[-1] + rgb_window.high_s, side="right")
         )
-        features = frame_features(inputs.video, min(needed, inputs.video.n_frames), settings.features)
+        features = frame_features(camera.video, min(needed, camera.video.n_frames), settings.features)
         features = features[lead_in:]
         # a capture clock's residual offset has either sign: a best fit below 0 is a measurement there
         accept = Acceptance(negative_tolerance_s=np.inf) if clock.family != "receive" else Acceptance()
         rgb_fit = rgb_latency(features, stored, reference, rgb_window, accept)
     return EpisodeLatency(
-        raw.name,
+        camera.name,
         rgb_fit,
         tactile_fit,
         left,
         right,
         clock,
-        tuple(inputs.streams.shared),
+        camera.shared,
         tactile_applied_s=latencies["tactile"],
-        tactile_set_in_meta=inputs.meta.tactile_latency_s is not None,
+        tactile_set_in_meta=camera.meta.tactile_latency_s is not None,
     )
 
 
-def _rgb_clock(inputs: EpisodeInputs, sync: SyncSettings) -> RgbClock:
-    """What sync applies to this episode's frame times, and what a flag can still change there."""
+def _rgb_clock(inputs: _CameraStreams, sync: SyncSettings) -> RgbClock:
+    """What sync applies to this camera's frame times, and what a flag can still change there."""
     name, meta = inputs.clock.name, inputs.meta
     options = sync.clock_options(meta)
     if name == "timecode":
@@ -206,15 +269,30 @@ def measure_latencies(
         if needs_shared_streams(raw_dir, [raw.folder for raw in todo]):
             shared = SharedStreams.prepare(raw_dir, cache)
         ordered = _measure_all(todo, settings, shared, workers, on_episode)
-    return LatencyReport.pool(
+    by_camera: dict[int, list[EpisodeLatency]] = {}
+    for measured in ordered:
+        for index, fits in measured:
+            by_camera.setdefault(index, []).append(fits)
+    sync = settings.sync_settings()
+    cameras = {}
+    for index in sorted(i for i in by_camera if i > 0):
+        camera_sync = sync.for_camera(index)
+        configured = {
+            "rgb": camera_sync.rgb_latency_s,
+            "tactile": camera_sync.tactile_latency_s,
+            "robot": camera_sync.robot_latency_s,
+        }
+        cameras[camera_folder_name(index)] = LatencyReport.pool(configured, by_camera[index])
+    report = LatencyReport.pool(
         {
             "rgb": settings.rgb_latency_s,
             "tactile": settings.tactile_latency_s,
             "robot": settings.robot_latency_s,
         },
-        ordered,
+        by_camera.get(0, []),
         seconds=time.perf_counter() - started,
     )
+    return dataclasses.replace(report, cameras=cameras) if cameras else report
 
 
 def _measure_all(
@@ -223,12 +301,12 @@ def _measure_all(
     shared: SharedStreams | None,
     workers: int,
     on_episode: Callable[[int, int, str], None] | None,
-) -> list[EpisodeLatency]:
-    results: dict[str, EpisodeLatency] = {}
+) -> list[list[tuple[int, EpisodeLatency]]]:
+    results: dict[str, list[tuple[int, EpisodeLatency]]] = {}
     workers = min(workers, len(todo))
     if workers <= 1:
         for raw in todo:
-            results[raw.name] = measure_episode(raw, settings, shared)
+            results[raw.name] = measure_cameras(raw, settings, shared)
             if on_episode is not None:
                 on_episode(len(results), len(todo), raw.name)
         return [results[raw.name] for raw in todo]
@@ -241,7 +319,7 @@ def _measure_all(
         _single_threaded_blas(),
         ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool,
     ):
-        futures = {pool.submit(measure_episode, raw, settings, shared): raw.name for raw in todo}
+        futures = {pool.submit(measure_cameras, raw, settings, shared): raw.name for raw in todo}
         for future, name in futures.items():
             results[name] = future.result()
             if on_episode is not None:
