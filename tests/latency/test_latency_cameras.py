@@ -65,7 +65,8 @@ def test_the_json_and_the_printout_name_each_camera(
     path = tmp_path / "latency.json"
     code, out, _ = run_felt(["latency", str(raw), "--json", str(path), "-q"], capsys)
     assert code == 0 and "camera1 (reference: its own robot log)" in out
-    config = json.loads(out.split("camera{i}/meta.json):")[1].strip().splitlines()[0])
+    entry = out.split("camera{i}/meta.json):")[1].strip().splitlines()[0]
     camera1 = report.cameras["camera1"].setting_values()
-    assert config == {"cameras": {"camera1": {k: round(v, 3) for k, v in camera1.items()}}}
+    assert json.loads("{" + entry + "}") == {"camera1": {k: round(v, 3) for k, v in camera1.items()}}
+    assert max(len(line) for line in out.splitlines()) <= 80
     assert json.loads(path.read_text())["cameras"]["camera1"]["reference"] == "robot"

@@ -250,13 +250,11 @@ def latency(
     out.print(f"  {report.sync_flags()}", soft_wrap=True)
     out.print("(an episode's meta.json latencies and clock settings win over these flags)")
     cameras = {name: r.setting_values() for name, r in report.cameras.items() if r.setting_values()}
-    if cameras:
-        out.print("further cameras: in felt sync --config (or camera{i}/meta.json):")
-        out.print(f"  {json.dumps({'cameras': _rounded(cameras)})}", soft_wrap=True)
-
-
-def _rounded(cameras: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
-    return {name: {key: round(value, 3) for key, value in values.items()} for name, values in cameras.items()}
+    if cameras:  # one line a camera (80 columns): its entry of --config's "cameras"
+        out.print('further cameras: felt sync --config\'s "cameras" (or camera{i}/meta.json):')
+        for name, values in cameras.items():
+            rounded = {key: round(value, 3) for key, value in values.items()}
+            out.print(f"  {json.dumps(name)}: {json.dumps(rounded)}", soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:
