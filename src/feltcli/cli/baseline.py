@@ -102,12 +102,16 @@ def _parse_cameras(text: str | None) -> tuple[int, ...] | None:
         raise typer.BadParameter(str(exc), param_hint="--cameras") from None
 
 
-def _check_json(json_path: Path | None, overwrite: bool, stores: list[Path]) -> None:
-    from feltcli.base.outputs import check_json_report, check_no_overlap
+@contextmanager
+def _json_output(json_path: Path | None, overwrite: bool, stores: list[Path], command: str) -> Iterator[None]:
+    """The ``--json`` path checked, and its write lock held for the run (one writer per file)."""
+    from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock
 
     if json_path is not None:
         check_no_overlap(json_path, stores, what="--json path")
-    check_json_report(json_path, allowed=overwrite)
+    with json_report_lock(json_path, command):
+        check_json_report(json_path, allowed=overwrite)
+        yield
 
 
 KEY_HELP = "Prediction key to write in TARGET (default: {}). Refused if it exists, unless --overwrite."
@@ -172,25 +176,25 @@ def nn(
     from feltcli.eval.baseline_cameras import nearest_neighbour_cameras_from_encoder
 
     camera_list = _parse_cameras(cameras)
-    _check_json(json_path, overwrite, [train, target])
-    with _progress(quiet) as progress:
-        result = nearest_neighbour_cameras_from_encoder(
-            train,
-            target,
-            cameras=camera_list,
-            encoder_weights=encoder_weights,
-            checkpoint=checkpoint,
-            encoder_size=encoder_size,
-            device=device,
-            key=key,
-            rgb_key=rgb_key,
-            tactile_key=tactile_key,
-            batch_rows=batch_size,
-            overwrite=overwrite,
-            progress=progress,
-            on_camera=progress.next_camera,
-        )
-    _summaries(result, json_path)
+    with _json_output(json_path, overwrite, [train, target], "felt baseline nn"):
+        with _progress(quiet) as progress:
+            result = nearest_neighbour_cameras_from_encoder(
+                train,
+                target,
+                cameras=camera_list,
+                encoder_weights=encoder_weights,
+                checkpoint=checkpoint,
+                encoder_size=encoder_size,
+                device=device,
+                key=key,
+                rgb_key=rgb_key,
+                tactile_key=tactile_key,
+                batch_rows=batch_size,
+                overwrite=overwrite,
+                progress=progress,
+                on_camera=progress.next_camera,
+            )
+        _summaries(result, json_path)
 
 
 @baseline_app.command("zeros", cls=FeltCommand)
@@ -216,18 +220,18 @@ def zeros(
     from feltcli.eval.baseline_cameras import zeros_cameras
 
     camera_list = _parse_cameras(cameras)
-    _check_json(json_path, overwrite, [target])
-    with _progress(quiet) as progress:
-        result = zeros_cameras(
-            target,
-            cameras=camera_list,
-            key=key,
-            tactile_key=tactile_key,
-            overwrite=overwrite,
-            progress=progress,
-            on_camera=progress.next_camera,
-        )
-    _summaries(result, json_path)
+    with _json_output(json_path, overwrite, [target], "felt baseline zeros"):
+        with _progress(quiet) as progress:
+            result = zeros_cameras(
+                target,
+                cameras=camera_list,
+                key=key,
+                tactile_key=tactile_key,
+                overwrite=overwrite,
+                progress=progress,
+                on_camera=progress.next_camera,
+            )
+        _summaries(result, json_path)
 
 
 @baseline_app.command("mean-train-frame", cls=FeltCommand)
@@ -254,19 +258,19 @@ def mean_train_frame(
     from feltcli.eval.baseline_cameras import mean_train_frame_cameras
 
     camera_list = _parse_cameras(cameras)
-    _check_json(json_path, overwrite, [train, target])
-    with _progress(quiet) as progress:
-        result = mean_train_frame_cameras(
-            train,
-            target,
-            cameras=camera_list,
-            key=key,
-            tactile_key=tactile_key,
-            overwrite=overwrite,
-            progress=progress,
-            on_camera=progress.next_camera,
-        )
-    _summaries(result, json_path)
+    with _json_output(json_path, overwrite, [train, target], "felt baseline mean-train-frame"):
+        with _progress(quiet) as progress:
+            result = mean_train_frame_cameras(
+                train,
+                target,
+                cameras=camera_list,
+                key=key,
+                tactile_key=tactile_key,
+                overwrite=overwrite,
+                progress=progress,
+                on_camera=progress.next_camera,
+            )
+        _summaries(result, json_path)
 
 
 def register(app: typer.Typer) -> None:

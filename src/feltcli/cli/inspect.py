@@ -51,7 +51,7 @@ def inspect(
     [bold]Example:[/bold] felt inspect demo/train.zarr --loader diffusion_policy
     """
     from feltcli.base.errors import ConfigError
-    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock, write_json_report
     from feltcli.cli._tables import report_console
     from feltcli.lerobot.input_kind import require_kind
     from feltcli.store.inspection import LOADER_FAMILIES, inspect_and_fix
@@ -63,20 +63,23 @@ def inspect(
     if json_path is not None:
         check_no_overlap(json_path, [store], what="--json path")
     check_json_report(json_path, allowed=overwrite)
-    console = report_console(json_path)
-    kind = require_kind(store, ("replay_buffer", "lerobot", "zarr3"), "a replay buffer or a LeRobot dataset")
-    reports = _content(store, threshold) if content else []
-    flagged = any(report.exit_code(strict) != 0 for report in reports)
-    if kind == "lerobot":
-        _inspect_lerobot(console, store, reports, json_path)
-        raise typer.Exit(1 if flagged else 0)
-    ins, fixed = inspect_and_fix(store, fix=fix)
-    _print(console, ins, fixed, families)
-    for report in reports:
-        _print_content(console, report)
-    if json_path is not None:
-        extra = _content_json(reports)
-        write_json_report(json_path, {**ins.to_dict(), "fixed": fixed, **extra}, command="inspect")
+    with json_report_lock(json_path, "felt inspect"):  # one writer per --json file, for the whole run
+        console = report_console(json_path)
+        kind = require_kind(
+            store, ("replay_buffer", "lerobot", "zarr3"), "a replay buffer or a LeRobot dataset"
+        )
+        reports = _content(store, threshold) if content else []
+        flagged = any(report.exit_code(strict) != 0 for report in reports)
+        if kind == "lerobot":
+            _inspect_lerobot(console, store, reports, json_path)
+            raise typer.Exit(1 if flagged else 0)
+        ins, fixed = inspect_and_fix(store, fix=fix)
+        _print(console, ins, fixed, families)
+        for report in reports:
+            _print_content(console, report)
+        if json_path is not None:
+            extra = _content_json(reports)
+            write_json_report(json_path, {**ins.to_dict(), "fixed": fixed, **extra}, command="inspect")
     raise typer.Exit(0 if ins.passed(families) and not flagged else 1)
 
 

@@ -15,6 +15,7 @@ from feltcli.base.plurals import counted
 from feltcli.cli._content_table import THRESHOLD_HELP, parse_thresholds
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
+from feltcli.cli._stopping import polite_stop
 
 if TYPE_CHECKING:
     from feltcli.store.merge import MergeProgress
@@ -25,7 +26,13 @@ def _list(text: str | None) -> list[str] | None:
     return None if text is None else [k.strip() for k in text.split(",") if k.strip()]
 
 
+def _store_holds(episodes: int | None) -> str:
+    held = "its committed episodes" if episodes is None else counted(episodes, "episode")
+    return f"the new store holds {held} (resumable)"
+
+
 def select(
+    context: typer.Context,
     store: Path = typer.Argument(
         ..., help="Replay buffer to read (.zarr folder or .zarr.zip); never changed."
     ),
@@ -60,9 +67,12 @@ def select(
     Refuses an empty selection or an index out of range (nothing is written then); the new store
     records which episodes of which store it holds.
 
+    Ctrl-C, SIGTERM or SIGUSR1 stop after the episode being copied (committed) with exit code 130,
+    143 or 138 (128 + the signal) and print the command that resumes the copy.
+
     [bold]Example:[/bold] felt select day1.zarr clean.zarr --drop-flagged no-contact,drift
     """
-    from feltcli.base.outputs import check_json_report, check_no_overlap, write_json_report
+    from feltcli.base.outputs import check_json_report, check_no_overlap, json_report_lock, write_json_report
     from feltcli.eval.content import ContentThresholds, flag_filter
     from feltcli.lerobot.input_kind import require_kind
     from feltcli.store.select import select_episodes
@@ -72,31 +82,33 @@ def select(
     flags = _list(drop_flagged)
     if json_path is not None:
         check_no_overlap(json_path, [store, out], what="--json path")
-    check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
-    bar = felt_progress(Console(stderr=True), quiet=quiet)
-    task = bar.add_task("copying episodes", total=None)
+    with json_report_lock(json_path, "felt select"):  # one writer per --json file, for the whole run
+        check_json_report(json_path, allowed=resume or overwrite, flag="--resume or --overwrite")
+        bar = felt_progress(Console(stderr=True), quiet=quiet)
+        task = bar.add_task("copying episodes", total=None)
 
-    def on_progress(event: MergeProgress) -> None:
-        label = f"copying episodes ({escape(event.episode)})" if event.episode else "copying episodes"
-        bar.update(task, completed=event.episodes_done, total=event.episodes_total, description=label)
+        def on_progress(event: MergeProgress) -> None:
+            label = f"copying episodes ({escape(event.episode)})" if event.episode else "copying episodes"
+            bar.update(task, completed=event.episodes_done, total=event.episodes_total, description=label)
 
-    with bar:
-        report = select_episodes(
-            store,
-            out,
-            episodes=episodes,
-            drop=flag_filter(flags, thresholds) if flags else None,
-            keys=_list(keys),
-            drop_keys=_list(drop_keys) or (),
-            resume=resume,
-            overwrite=overwrite,
-            progress=on_progress,
-        )
-    from feltcli.cli._tables import report_console
+        with polite_stop(context.obj, kept=_store_holds, fallback="select") as stop, bar:
+            report = select_episodes(
+                store,
+                out,
+                episodes=episodes,
+                drop=flag_filter(flags, thresholds) if flags else None,
+                keys=_list(keys),
+                drop_keys=_list(drop_keys) or (),
+                resume=resume,
+                overwrite=overwrite,
+                progress=on_progress,
+                stop=stop,
+            )
+        from feltcli.cli._tables import report_console
 
-    report_console(json_path).print(_summary(report))
-    if json_path is not None:
-        write_json_report(json_path, report.to_dict(), command="select")
+        report_console(json_path).print(_summary(report))
+        if json_path is not None:
+            write_json_report(json_path, report.to_dict(), command="select")
 
 
 def _summary(report: SelectReport) -> Table:

@@ -15,13 +15,14 @@ from rich.table import Table
 
 from feltcli.base.defaults import ABLATIONS, TRAIN_PRECISIONS, TRAIN_PRESETS, preset_defaults_help
 from feltcli.base.errors import USER_ERROR_EXIT_CODE, FeltError
+from feltcli.cli import _output_target
 from feltcli.cli._help import FeltCommand
 from feltcli.cli._progress import felt_progress
 from feltcli.cli._ranks import torchrun_ranks
 
 if TYPE_CHECKING:
+    from feltcli.base.stop_signals import Interrupted
     from feltcli.train.events import TrainEvent, TrainResult
-    from feltcli.train.signals import Interrupted
 
 console = Console(stderr=True, highlight=False)
 
@@ -235,12 +236,13 @@ def train(
     [bold]Example:[/bold] felt train data.zarr --out runs/tiny
     """
     from feltcli.base import distributed
-    from feltcli.base.outputs import check_json_report, write_json_report
+    from feltcli.base.outputs import check_json_report, json_report_lock, write_json_report
+    from feltcli.base.stop_signals import Interrupted
     from feltcli.train.launch import TrainLaunch, TrainRequest
-    from feltcli.train.signals import Interrupted
 
     ctx = distributed.context_from_env()
     camera_list = None if cameras is None else list(_parse_cameras(cameras))
+    _output_target.record_resume_command(_resume_args(data, val, out))  # for a full disk's line
     train_flags = {
         "epochs": epochs, "batch_size": batch_size, "lr": lr, "seed": seed, "num_workers": num_workers,
         "device": device, "precision": precision, "max_steps": max_steps, "cameras": camera_list,
@@ -261,19 +263,21 @@ def train(
     # one display: rank 0's, for all ranks
     display_of = TrainDisplay(quiet=quiet) if ctx.is_main else _NoDisplay()
     try:
-        with torchrun_ranks(launch.device) as ctx, display_of as display:
-            result = launch.run(ctx, on_event=display if ctx.is_main else None)
+        # one writer per --json file (rank 0 holds it), from before the run to its report
+        with torchrun_ranks(launch.device) as ctx, json_report_lock(json_path, "felt train", ctx):
+            with display_of as display:
+                result = launch.run(ctx, on_event=display if ctx.is_main else None)
+            if not ctx.is_main:
+                return
+            console.print(_summary_table(result))
+            for warning in result.warnings():
+                console.print(f"[bold yellow]warning:[/bold yellow] {warning}")
+            if json_path is not None:
+                write_json_report(json_path, result.to_dict(), command="train")
     except Interrupted as stopped:  # only rank 0 gets here: the other ranks leave with its exit code
         message = _stopped_message(stopped, data=data, val=val, out=out, torchrun=ctx.is_distributed)
         console.print(message, soft_wrap=True)  # the command on one line, to copy
         raise typer.Exit(stopped.exit_code) from None
-    if not ctx.is_main:
-        return
-    console.print(_summary_table(result))
-    for warning in result.warnings():
-        console.print(f"[bold yellow]warning:[/bold yellow] {warning}")
-    if json_path is not None:
-        write_json_report(json_path, result.to_dict(), command="train")
 
 
 def _stopped_message(
@@ -287,12 +291,17 @@ def _stopped_message(
             f"{how} before the first checkpoint: nothing to resume and nothing left in "
             f"{escape(str(out))}; start again with the same command{under}"
         )
-    resume = ["felt", "train", *map(str, data)]
-    for store in val:
-        resume += ["--val", str(store)]
-    resume += ["--out", str(out), "--resume"]
     step = f" at step {stopped.step}" if stopped.step is not None else ""
-    return f"{how}{step}, last.pt saved; continue with{under}:\n  {escape(shlex.join(resume))}"
+    resume = shlex.join(["felt", *_resume_args(data, val, out)])
+    return f"{how}{step}, last.pt saved; continue with{under}:\n  {escape(resume)}"
+
+
+def _resume_args(data: list[Path], val: list[Path], out: Path) -> list[str]:
+    """``train DATA… [--val V…] --out OUT --resume``: a resumed run takes its settings from its folder."""
+    args = ["train", *map(str, data)]
+    for store in val:
+        args += ["--val", str(store)]
+    return [*args, "--out", str(out), "--resume"]
 
 
 def _parse_cameras(text: str) -> tuple[int, ...]:

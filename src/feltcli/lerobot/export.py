@@ -37,8 +37,11 @@ from typing import Any, Literal
 
 import numpy as np
 
+from feltcli.base.disk_space import check_free_space
 from feltcli.base.errors import ConfigError, InputError, StoreError
 from feltcli.base.outputs import check_no_overlap, check_replaceable, replace_path
+from feltcli.base.plurals import counted
+from feltcli.base.stop_signals import StopRequest
 from feltcli.base.write_lock import WriteLock
 from feltcli.lerobot.export_assembly import assemble
 from feltcli.lerobot.export_episodes import READ_WORKERS, SMALL_ROW_BYTES, WORK_DIR, EpisodeExporter
@@ -106,13 +109,28 @@ def is_felt_dataset(path: Path) -> bool:
 
 def check_output(store: Path, out: Path, config: ExportConfig) -> None:
     """Refusals before anything is written: an output that equals, contains or lies inside the
-    input; an existing output without ``--overwrite``, or one felt did not write."""
+    input; an existing output without ``--overwrite``, or one felt did not write. ``--resume`` of
+    an unfinished ``--overwrite`` export (its ``OUT.partial``) replaces the output as that run would."""
     check_no_overlap(out, [store])
-    check_replaceable(out, allowed=config.overwrite, is_ours=is_felt_dataset, kind="LeRobot dataset")
+    replacing = config.overwrite or (config.resume and is_felt_dataset(partial_dir(out)))
+    check_replaceable(out, allowed=replacing, is_ours=is_felt_dataset, kind="LeRobot dataset")
 
 
 def partial_dir(out: Path) -> Path:
     return out.with_name(out.name + ".partial")
+
+
+def check_export_space(out: Path, rb: ReplayBuffer, plan: ExportPlan, writer: EpisodeExporter) -> None:
+    """Warn when the export may not fit on ``out``'s disk. The estimate: the exported keys' stored
+    bytes for the episodes still to export, twice, since the episodes' own files stay until
+    LeRobot's joined files are written beside them (the re-encoded video is usually smaller than the
+    store's frames: a rough upper bound)."""
+    keys = sorted({key for column in plan.columns for key in column.keys})
+    todo = [i for i in range(rb.n_episodes) if not writer.finished(i)]
+    frames = sum(int(rb.episode_lengths[i]) for i in todo)
+    per_frame = rb.stored_bytes(keys) / max(rb.n_steps, 1)
+    what = f"exporting {counted(len(todo), 'episode')} ({counted(frames, 'frame')})"
+    check_free_space(out, int(2 * frames * per_frame), what=what)
 
 
 # ---------------------------------------------------------------------- the command
@@ -122,10 +140,15 @@ def export_lerobot(
     config: ExportConfig = ExportConfig(),
     *,
     progress: ExportProgressCallback | None = None,
+    stop: StopRequest | None = None,
 ) -> ExportReport:
-    """Write the store as a LeRobot v3.0 dataset at ``out_dir`` (see the module docstring)."""
+    """Write the store as a LeRobot v3.0 dataset at ``out_dir`` (see the module docstring).
+
+    ``stop``: once a stop is asked for (a signal), the episode being exported is finished, then
+    :class:`~feltcli.base.stop_signals.Interrupted` is raised (before the assembly at the latest,
+    which then runs to its end once started); ``resume`` continues from the finished episodes."""
     with WriteLock(out_dir, "felt export lerobot"):  # one writer per output, before anything is touched
-        return _export(store, out_dir, config, progress)
+        return _export(store, out_dir, config, progress, stop)
 
 
 def _export(
@@ -133,6 +156,7 @@ def _export(
     out_dir: str | os.PathLike[str],
     config: ExportConfig,
     progress: ExportProgressCallback | None,
+    stop: StopRequest | None = None,
 ) -> ExportReport:
     config.validate()
     started = time.perf_counter()
@@ -167,13 +191,18 @@ def _export(
         work = partial_dir(out)
         resumed = _prepare_partial(work, felt_meta, config)
         writer = EpisodeExporter(rb, plan, fps, config, work / WORK_DIR)
+        check_export_space(out, rb, plan, writer)
         total = rb.n_episodes
 
         def episode_done(done: int, frames: int) -> None:
             if progress:
                 progress(ExportProgress("episodes", done, total, frames))
+            if stop is not None:  # the episode is complete (its episode.json): resumable from here
+                stop.check(resumable=True, step=done)
 
         done_before, frames_done = writer.export_all(tasks, episode_done)
+        if stop is not None:
+            stop.check(resumable=True, step=total)
     if progress:
         progress(ExportProgress("assemble", 0, 1))
     assembled = assemble(work, plan, fps, config, total, tasks, felt_meta)
@@ -302,6 +331,7 @@ __all__ = [  # with the settings and the mapping of export_plan, re-exported fro
     "ExportProgressCallback",
     "ExportReport",
     "action_rows",
+    "check_export_space",
     "check_output",
     "default_state_keys",
     "dimension_names",

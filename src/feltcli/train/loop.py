@@ -11,7 +11,7 @@ one path for one and for several processes), validate and calibrate, save. The l
 what validation found are one :class:`LoopState`. What the run folder holds and how a new run takes
 it over is :mod:`feltcli.train.run_folder`; starting or resuming (exactly) is
 :mod:`feltcli.train.resume`; the optimiser and schedule are :mod:`feltcli.train.optim`; a stop
-signal (Ctrl-C, SIGTERM, SIGUSR1) is :mod:`feltcli.train.signals`. ``<runs>/latest`` points at the
+signal (Ctrl-C, SIGTERM, SIGUSR1) is :mod:`feltcli.base.stop_signals`. ``<runs>/latest`` points at the
 newest run (see :mod:`feltcli.model.checkpoint`).
 
 Several processes (``torchrun --nproc-per-node N -m feltcli train ...``, see ``docs/scaling.md``)
@@ -29,7 +29,7 @@ import math
 import os
 import signal
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,6 +39,7 @@ import torch
 from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
+from feltcli.base.disk_space import check_free_space
 from feltcli.base.distributed import (
     SINGLE_PROCESS,
     DistContext,
@@ -47,7 +48,10 @@ from feltcli.base.distributed import (
     run_everywhere,
 )
 from feltcli.base.errors import FeltError
+from feltcli.base.output_errors import NothingToResume, output_failure_in
 from feltcli.base.outputs import check_no_overlap
+from feltcli.base.plurals import counted
+from feltcli.base.stop_signals import Interrupted, StopRequest
 from feltcli.base.write_lock import write_lock
 from feltcli.frames.cleanup import load_validity_mask
 from feltcli.model.checkpoint import save_checkpoint, update_latest
@@ -84,11 +88,13 @@ from feltcli.train.ddp import (
     LocalLoss,
     TrainForward,
     global_batch_loss,
+    leaving_together,
     peer_failures,
+    stop_between_phases,
     wrap_in_ddp,
 )
 from feltcli.train.events import TrainEvent, TrainResult, run_warnings
-from feltcli.train.feature_cache import CacheSettings, build_feature_caches
+from feltcli.train.feature_cache import CacheSettings, build_feature_caches, feature_cache_bytes_to_write
 from feltcli.train.optim import build_optimizer, lr_factor, parameter_groups
 from feltcli.train.resume import open_run
 from feltcli.train.run_folder import (
@@ -100,7 +106,6 @@ from feltcli.train.run_folder import (
     prepare_run_dir,
     write_run_json,
 )
-from feltcli.train.signals import Interrupted, StopRequest
 from feltcli.train.validation import (
     LOSS_NAMES,
     READOUTS,
@@ -158,17 +163,37 @@ def train(
     check_no_overlap(out_dir, [*data, *val_data, encoder_weights], what="run folder")
     data_paths = [str(Path(p).resolve()) for p in data]
     val_paths = [str(Path(p).resolve()) for p in val_data]
-    with write_lock(out_dir, "felt train", dist), StopRequest() as stop:  # one writer per run folder
+    # one writer per run folder; on a stop every rank waits for rank 0 to let go of it
+    with leaving_together(dist), write_lock(out_dir, "felt train", dist), StopRequest() as stop:
         try:
             config, state = open_run(
                 config, out_dir, data_paths, val_paths, resume=resume, overwrite=overwrite, dist=dist
             )
-            stop.check(resumable=resume)
+            stop_between_phases(stop, dist, resumable=resume)
             return _train_on(config, data_paths, val_paths, out_dir, state, encoder_weights, emit, dist, stop)
         except Interrupted as stopped:
             if not stopped.resumable and not resume and dist.is_main:
                 discard_unstarted_run(out_dir, overwrote=overwrite)  # a plain re-run starts it again
             raise
+        except Exception as failed:  # a full disk before the first last.pt: nothing to --resume
+            unstarted = not resume and dist.is_main and not (out_dir / "last.pt").is_file()
+            if unstarted and output_failure_in(failed) and _discarded(out_dir, overwrote=overwrite):
+                raise NothingToResume(out_dir) from failed  # the CLI says: start again
+            raise
+
+
+def _tensor_bytes(tensors: Iterable[torch.Tensor]) -> int:
+    return sum(t.numel() * t.element_size() for t in tensors if isinstance(t, torch.Tensor))
+
+
+def _discarded(out_dir: Path, *, overwrote: bool) -> bool:
+    """Whether what a new run wrote before failing is removed (and a replaced run put back), so that
+    the same command starts it again; False when even that fails (the disk's own error stands)."""
+    try:
+        discard_unstarted_run(out_dir, overwrote=overwrote)
+    except OSError:
+        return False
+    return True
 
 
 def _train_on(
@@ -221,14 +246,15 @@ def _run(
     stop = stop or StopRequest()
     resumed = state is not None
     run = _Training(config, data_paths, val_paths, out_dir, device, emit, dist, stop)
-    stop.check(resumable=resumed)
+    stop_between_phases(stop, dist, resumable=resumed)  # every rank stops at the same phase
     run.build_model(encoder_weights if state is None else None, resumed=resumed)
     if state is not None:
         run.restore(state)
     run.open_log(resumed=resumed)
-    stop.check(resumable=resumed)
+    run.check_space(resumed=resumed)
+    stop_between_phases(stop, dist, resumable=resumed)
     run.prepare_inputs()
-    stop.check(resumable=resumed)
+    stop_between_phases(stop, dist, resumable=resumed)
     return run.train_epochs(validate_first=state is None and config.train.val_at_start)
 
 
@@ -407,6 +433,24 @@ class _Training:
                 self.out_dir / "metrics.csv", truncate_after_step=self.loop.step if resumed else None
             )
 
+    def check_space(self, *, resumed: bool) -> None:
+        """Rank 0 warns when what the run writes may not fit on the run folder's disk: a checkpoint
+        (the model's and the EMA's tensors, AdamW's two moments of each trained parameter) for
+        ``last.pt``, ``best.pt`` and the next ``last.pt`` written beside the old one (one for a resumed
+        run, whose two exist already), and the feature caches still to build."""
+        if not self.dist.is_main:
+            return
+        weights = _tensor_bytes([*self.model.state_dict().values(), *self.ema.state_dict().values()])
+        moments = 2 * _tensor_bytes(p for p in self.model.parameters() if p.requires_grad)
+        checkpoints = 1 if resumed else 3
+        needed, what = (weights + moments) * checkpoints, counted(checkpoints, "checkpoint")
+        if self.tc.cache_features:
+            cache = feature_cache_bytes_to_write(
+                self.config.encoder, self.train_frames.stores, self.out_dir / "feature_cache"
+            )
+            needed, what = needed + cache, f"{what} and its feature caches"
+        check_free_space(self.out_dir, needed, what=f"training ({what})")
+
     def prepare_inputs(self) -> None:
         """The input kind (decided here, once), the training forward (wrapped in DDP once, under
         several ranks) and the datasets."""
@@ -480,8 +524,11 @@ class _Training:
         self._check_stop()
 
     def _check_stop(self) -> None:
-        """A stop before the steps: ``last.pt`` is the restored one (resumable) or none yet."""
-        self.stop.check(resumable=self.loop.step > 0 or (self.out_dir / "last.pt").is_file())
+        """A stop before the steps: ``last.pt`` is the restored one (resumable) or none yet. Several
+        ranks do not each stop inside a cache (one would leave the others waiting in its collectives):
+        they agree at the end of the phase (:func:`stop_between_phases`)."""
+        if not self.dist.is_distributed:
+            self.stop.check(resumable=self.loop.step > 0 or (self.out_dir / "last.pt").is_file())
 
     def train_epochs(self, *, validate_first: bool) -> TrainResult:
         """Epochs of steps, validation and checkpoints on their schedule, until the end or a stop."""
