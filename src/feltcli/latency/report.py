@@ -9,7 +9,9 @@
      "episodes": [{"name": .., "status": "ok"|"undetermined", "reason": .., "rgb_latency_s": x|null,
                    "tactile_latency_s": x|null, "confidence": ..}]}
 
-plus ONE more key, ``"detail"`` (:meth:`LatencyReport.detail`, docs/latency.md): the suggested sync
+plus ONE more key, ``"detail"`` (:meth:`LatencyReport.detail`, docs/latency.md) — and, for a
+bimanual take only, ``"cameras"``: ``{"camera1": <that camera's report, this same form>, …}``
+(the top level is camera0's). ``"detail"`` holds the suggested sync
 flags, the RGB estimates pooled by clock family with the flag each asks for, each pad's latency
 and whether the pads differ, and per episode its clock, shared streams and pad fits.
 (``estimate`` and ``ci95`` are null for a stream no episode determined). The top-level RGB estimate
@@ -113,6 +115,8 @@ class EpisodeLatency:
     right: LagFit = LagFit.undetermined("not measured")
     clock: RgbClock | None = None  # None when the episode could not be read
     shared_streams: tuple[str, ...] = ()  # "tactile" / "robot" cut from the session's streams
+    tactile_applied_s: float | None = None  # the tactile latency sync applies (None: not read)
+    tactile_set_in_meta: bool = False  # the episode's meta.json sets it: a flag does not reach it
 
     @property
     def status(self) -> str:
@@ -195,6 +199,17 @@ class EpisodeLatency:
 
 
 @dataclass(frozen=True)
+class AppliedLatency:
+    """What `felt sync` applies, over the episodes one pooled estimate comes from: the estimate is
+    compared with this, not with the command's setting, which meta.json overrides per episode."""
+
+    mean_s: float  # the applied latencies' mean (each episode's, equal weights)
+    distinct: int  # how many different values were applied
+    set_in_meta: int  # episodes whose meta.json sets the latency
+    episodes: int
+
+
+@dataclass(frozen=True)
 class ClockPool:
     """The RGB estimates of one clock family, pooled: L itself and the flag value it asks for."""
 
@@ -269,6 +284,7 @@ class LatencyReport:
     seconds: float = 0.0
     pads: dict[str, Pooled] = field(default_factory=dict)  # left, right, right_minus_left
     rgb_clocks: dict[str, ClockPool] = field(default_factory=dict)  # by clock family, those with episodes
+    cameras: dict[str, LatencyReport] = field(default_factory=dict)  # camera1..: each its own report
 
     @classmethod
     def pool(
@@ -310,11 +326,30 @@ class LatencyReport:
             rgb_clocks=rgb_clocks,
         )
 
+    def applied(self, stream: str) -> AppliedLatency | None:
+        """What sync applies (``rgb``, ``tactile``) over the episodes whose estimate is pooled for
+        ``stream`` (``rgb``: those timed at reception); None when there are none."""
+        values: list[tuple[float, bool]] = []
+        for e in self.episodes:
+            if stream == "rgb":
+                clock = e.clock
+                if e.rgb.status == "ok" and clock is not None and clock.family == "receive":
+                    values.append((clock.applied_rgb_s, clock.set_in_meta))
+            elif e.tactile.status == "ok":
+                applied = self.configured[stream] if e.tactile_applied_s is None else e.tactile_applied_s
+                values.append((applied, e.tactile_set_in_meta))
+        if not values:
+            return None
+        mean = math.fsum(v for v, _ in values) / len(values)
+        distinct = len({v for v, _ in values})
+        return AppliedLatency(mean, distinct, sum(1 for _, m in values if m), len(values))
+
     @property
     def exit_code(self) -> int:
         """1 when no episode determined any latency."""
         determined = [p.episodes_used for p in self.pooled.values()]
         determined += [c.latency.episodes_used for c in self.rgb_clocks.values()]
+        determined += [not report.exit_code for report in self.cameras.values()]
         return 0 if any(determined) else 1
 
     @property
@@ -335,6 +370,13 @@ class LatencyReport:
                 flags[pool.flag] = pool.value.estimate_s
         return flags
 
+    def setting_values(self) -> dict[str, float]:
+        """:meth:`flag_values` by their SyncSettings names (``rgb_latency_s`` …): what a further
+        camera's ``cameras.camera{i}`` entry of ``felt sync --config`` sets."""
+        names = {SYNC_FLAGS[stream]: f"{stream}_latency_s" for stream in STREAMS}
+        names.update({setting.flag: setting.key for setting in CLOCK_SETTINGS.values()})
+        return {names[flag]: value for flag, value in self.flag_values().items()}
+
     def sync_flags(self) -> str:
         """The `felt sync` flags that use the pooled estimates (streams nobody determined are left out)."""
         return " ".join(f"{flag} {value:.3f}" for flag, value in self.flag_values().items())
@@ -347,6 +389,7 @@ class LatencyReport:
             "configured": dict(self.configured),
             "episodes": [e.to_dict() for e in self.episodes],
             "detail": self.detail(),
+            **({"cameras": {name: r.to_dict() for name, r in self.cameras.items()}} if self.cameras else {}),
         }
 
     def detail(self) -> dict[str, Any]:
