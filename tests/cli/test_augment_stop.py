@@ -18,6 +18,10 @@ from feltcli.store.replay_buffer import ReplayBuffer
 from helpers.augment_checks import assert_key_equals_an_uninterrupted_run
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint, make_store
 
+# 128 rows: the signal goes at 16 rows, so 112 rows (56 batches of 2) are left to stop in; the
+# resume and the uninterrupted reference each write them all again, so more rows only cost time.
+LENGTHS = [64, 64]
+
 
 @pytest.fixture(scope="module")
 def micro_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
@@ -55,12 +59,12 @@ def test_sigterm_stops_augment_after_a_batch_and_its_resume_command_equals_an_un
 ) -> None:
     """Slow: a `felt augment` process (it imports torch); the signal comes from outside, as a
     scheduler sends it."""
-    store = make_store(tmp_path / "big.zarr", [200, 200], 56)
+    store = make_store(tmp_path / "big.zarr", LENGTHS, 56)
     code, err, signalled_at = _signal_after_some_rows(store, micro_checkpoint, signal.SIGTERM)
     assert code == 143, err[-3000:]
     assert "Traceback" not in err and "Task was destroyed" not in err and "stopped by SIGTERM" in err
     state = ReplayBuffer.open(store).key_state("camera0_tactile")
-    assert not state.complete and signalled_at <= state.rows_done < 400 and state.rows_done % 8 == 0
+    assert not state.complete and signalled_at <= state.rows_done < sum(LENGTHS) and state.rows_done % 8 == 0
     command = shlex.split(next(line for line in err.splitlines() if line.strip().startswith("felt augment")))
     assert command[-1] == "--resume" and command[1:3] == ["augment", str(store)]
     with pytest.raises(SystemExit) as exit_info:
@@ -73,7 +77,7 @@ def test_sigterm_stops_augment_after_a_batch_and_its_resume_command_equals_an_un
 def test_sigusr1_stops_augment_with_128_plus_sigusr1(tmp_path: Path, micro_checkpoint: Path) -> None:
     """Slow: a `felt augment` process (it imports torch); the signal comes from outside, as
     `sbatch --signal=USR1@120` sends it."""
-    store = make_store(tmp_path / "big.zarr", [200, 200], 56)
+    store = make_store(tmp_path / "big.zarr", LENGTHS, 56)
     code, err, _ = _signal_after_some_rows(store, micro_checkpoint, signal.SIGUSR1)
     assert code == 128 + signal.SIGUSR1 and "stopped by SIGUSR1" in err and "--resume" in err, err[-3000:]
     assert not ReplayBuffer.open(store).key_state("camera0_tactile").complete

@@ -33,6 +33,10 @@ HELPERS = Path(__file__).parents[1] / "helpers"
 LOADER = HELPERS / "umi_like_loader.py"
 SIZE = 64
 RAW = DemoConfig(n_episodes=3, duration_s=1.2, width=160, height=120, dropout_episodes=(1,), seed=5)
+# every-moment augment test: 133 rows in 32-row chunks are five chunk commits per tactile key, enough
+# moments between them; each write is a snapshot copied and opened in their loaders, so 8-row chunks
+# only cost time. (The kill -9 test keeps 8-row chunks: its kill points are fractions of the writes.)
+AUGMENT_CHUNK_ROWS = 32
 VISION_KEYS = [
     "camera0_rgb",
     "robot0_eef_pos",
@@ -205,11 +209,19 @@ def test_a_store_opens_in_their_loaders_at_every_moment_of_augment(
     store = vision_only(synced, tmp_path / "vision_only.zarr")
     before = shutil.copytree(store, tmp_path / "before.zarr")
     with snapshots_of(store, tmp_path / "moments") as snapshots:
-        augment_store(store, AugmentConfig(mode="tactile", batch_size=8, chunk_rows=8), checkpoint=checkpoint)
+        augment_store(
+            store,
+            AugmentConfig(mode="tactile", batch_size=8, chunk_rows=AUGMENT_CHUNK_ROWS),
+            checkpoint=checkpoint,
+        )
         augment_store(store, AugmentConfig(mode="latent", batch_size=8), checkpoint=checkpoint)
         first = shutil.copytree(store, tmp_path / "first.zarr", ignore=shutil.ignore_patterns("*.partial"))
         other = make_checkpoint(tmp_path / "other.pt", MICRO_ENCODER, MICRO_GENERATOR, seed=2)
-        augment_store(store, AugmentConfig(mode="tactile", overwrite=True, chunk_rows=8), checkpoint=other)
+        augment_store(
+            store,
+            AugmentConfig(mode="tactile", overwrite=True, chunk_rows=AUGMENT_CHUNK_ROWS),
+            checkpoint=other,
+        )
     # every moment shows the store before, the first tactile key, or the replacement: never a mix
     check_every_moment(snapshots, final_state([before, first, store], tmp_path), tmp_path)
 
