@@ -7,7 +7,8 @@ deleted). (Chunk files past an array's shape are written in place, without any o
 looks there, so they change nothing a reader sees.)
 :func:`snapshots_of` copies the store after each such call that touches it or the folder it is
 built in (``<store>.partial``), so a test can hand every state a reader could have
-seen to another loader; ``python store_moments.py N STORE felt ARGS...`` runs the felt CLI and
+seen to another loader (:func:`writes_counted` only counts them);
+``python store_moments.py N STORE felt ARGS...`` runs the felt CLI and
 SIGKILLs itself right after the N-th such call, or exits 3 if the command ends first
 (``N:SIGTERM`` sends itself that signal instead and exits with the command's code).
 """
@@ -82,6 +83,20 @@ def snapshots_of(store: Path, dest: Path) -> Iterator[list[Path]]:
 
     with _after_each_write(store, snapshot):
         yield snapshots
+
+
+@contextlib.contextmanager
+def writes_counted(store: Path) -> Iterator[list[int]]:
+    """Count the writes to ``store`` (the moments :func:`snapshots_of` would copy) without copying
+    it; yields a one-item list that holds the count."""
+    count = [0]
+
+    def add_one() -> None:
+        if store.exists():  # as snapshots_of: a moment is a state of the store a reader could open
+            count[0] += 1
+
+    with _after_each_write(store, add_one):
+        yield count
 
 
 def main(argv: list[str]) -> None:

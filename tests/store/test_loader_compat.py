@@ -23,7 +23,7 @@ from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.store.replay_buffer import JOURNAL_FILE
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint
-from helpers.store_moments import snapshots_of
+from helpers.store_moments import snapshots_of, writes_counted
 
 ZARR2 = os.environ.get("FELT_ZARR2_PYTHON")
 pytestmark = pytest.mark.skipif(
@@ -238,9 +238,9 @@ def kill_after(n: int, store: Path, args: list[str]) -> int:
 def test_kill_9_at_several_points_of_a_sync_leaves_a_loadable_store_and_resume_is_identical(
     raw: Path, synced: Path, tmp_path: Path
 ) -> None:
-    with snapshots_of(tmp_path / "count.zarr", tmp_path / "count") as snapshots:
+    with writes_counted(tmp_path / "count.zarr") as count:
         sync_dataset(raw, tmp_path / "count.zarr", SyncSettings(size=SIZE), block_frames=8)
-    writes = len(snapshots)
+    writes = count[0]
     reference = final_state([synced], tmp_path)
     killed = []
     for fraction in (0.05, 0.3, 0.55, 0.8, 0.95):
@@ -269,9 +269,9 @@ def test_kill_9_at_several_points_of_augment_leaves_a_loadable_store_and_resume_
 ) -> None:
     config = AugmentConfig(mode="tactile", batch_size=8, chunk_rows=8)
     reference = vision_only(synced, tmp_path / "reference.zarr")
-    with snapshots_of(reference, tmp_path / "count") as snapshots:  # counts the writes as it runs
+    with writes_counted(reference) as count:
         augment_store(reference, config, checkpoint=checkpoint)
-    writes = len(snapshots)
+    writes = count[0]
     expected = final_state([reference], tmp_path)
     killed = []
     for fraction in (0.2, 0.5, 0.8, 0.97):

@@ -20,7 +20,7 @@ from feltcli.store.merge import merge_stores
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from feltcli.sync.sharding import assign_shards, parse_shard
-from helpers.store_moments import snapshots_of
+from helpers.store_moments import writes_counted
 from helpers.torchrun_launch import torchrun, worker_env
 
 HELPERS = Path(__file__).parents[1] / "helpers"
@@ -167,9 +167,9 @@ def test_repeated_episode_names_are_refused_unless_prefixed(halves, tmp_path: Pa
 def test_kill_9_during_a_merge_then_resume_equals_an_uninterrupted_merge(
     one_run: Path, halves, tmp_path: Path
 ) -> None:
-    with snapshots_of(tmp_path / "count.zarr", tmp_path / "count") as snapshots:
+    with writes_counted(tmp_path / "count.zarr") as count:
         merge_stores(list(halves), tmp_path / "count.zarr", order="name")
-    writes = len(snapshots)
+    writes = count[0]
     for fraction in (0.3, 0.7):
         out = tmp_path / f"killed-{fraction}.zarr"
         moments = str(HELPERS / "store_moments.py")

@@ -22,7 +22,7 @@ from feltcli.eval.content import flag_filter
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.store.select import SELECT_ATTR, parse_episode_list, select_episodes
 from helpers.content_stores import clean_episode, defect_store, write_episodes
-from helpers.store_moments import snapshots_of
+from helpers.store_moments import writes_counted
 
 HELPERS = Path(__file__).parents[1] / "helpers"
 ZARR2 = os.environ.get("FELT_ZARR2_PYTHON")
@@ -126,9 +126,9 @@ def test_the_input_store_cannot_be_the_output(store: Path) -> None:
 def test_kill_9_then_resume_equals_an_uninterrupted_select(store: Path, tmp_path: Path) -> None:
     whole = tmp_path / "whole.zarr"
     select_episodes(store, whole, episodes="1-5")
-    with snapshots_of(tmp_path / "count.zarr", tmp_path / "count") as snapshots:
+    with writes_counted(tmp_path / "count.zarr") as count:
         select_episodes(store, tmp_path / "count.zarr", episodes="1-5")
-    writes = len(snapshots)
+    writes = count[0]
     moments = str(HELPERS / "store_moments.py")
     for fraction in (0.3, 0.7):
         out = tmp_path / f"killed-{fraction}.zarr"
