@@ -37,6 +37,9 @@ from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint
 from helpers.torchrun_launch import torchrun, worker_env, worker_pid
 
 FRAME = MICRO_ENCODER.img_size
+# the kill -9 test's store: rank 1 is killed once it has written 16 of its 120 rows, so 104 rows
+# (52 batches of 2) are left to kill it in; more rows only cost the resumes and the reference time
+KILL_LENGTHS = [120, 120]
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +151,7 @@ def test_two_processes_write_the_same_key_as_one_bit_for_bit(tmp_path: Path, mic
 def test_kill_9_one_rank_fails_the_run_clearly_and_resume_equals_one_process(
     tmp_path: Path, micro_checkpoint: Path
 ) -> None:
-    store = make_store(tmp_path / "big.zarr", [160, 160], FRAME)
+    store = make_store(tmp_path / "big.zarr", KILL_LENGTHS, FRAME)
     args = ["augment", str(store), "-c", str(micro_checkpoint), "--batch-size", "2", "--chunk-rows", "8"]
     launcher = subprocess.Popen(
         torchrun(*args), env=worker_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
@@ -176,7 +179,7 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_equals_one_process(
     assert "camera0_tactile" not in rb.keys() and not rb.key_state("camera0_tactile").complete
     left = read_markers(folder)
     written = sum(m.done_to - m.lo for m in left)
-    assert 16 <= written < 320 and all(m.done_to % 8 == 0 for m in left)
+    assert 16 <= written < sum(KILL_LENGTHS) and all(m.done_to % 8 == 0 for m in left)
 
     # one process continues the multi-process key from its markers (stopped again by Ctrl-C) ...
     def interrupt(event: AugmentProgress) -> None:
@@ -196,7 +199,8 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_equals_one_process(
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-3000:]
     report = json.loads(report_path.read_text())
-    assert report["resumed_from_row"] == after_single and report["rows_written"] == 320 - after_single
+    assert report["resumed_from_row"] == after_single
+    assert report["rows_written"] == sum(KILL_LENGTHS) - after_single
     expected = reference(store, micro_checkpoint, "ref", batch_size=2, chunk_rows=8)
     rb = ReplayBuffer.open(store)
     np.testing.assert_array_equal(rb.read("camera0_tactile"), expected)
