@@ -23,7 +23,7 @@ from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.store.replay_buffer import JOURNAL_FILE
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint
-from helpers.store_moments import snapshots_of
+from helpers.store_moments import snapshots_of, writes_counted
 
 ZARR2 = os.environ.get("FELT_ZARR2_PYTHON")
 pytestmark = pytest.mark.skipif(
@@ -33,6 +33,10 @@ HELPERS = Path(__file__).parents[1] / "helpers"
 LOADER = HELPERS / "umi_like_loader.py"
 SIZE = 64
 RAW = DemoConfig(n_episodes=3, duration_s=1.2, width=160, height=120, dropout_episodes=(1,), seed=5)
+# every-moment augment test: 133 rows in 32-row chunks are five chunk commits per tactile key, enough
+# moments between them; each write is a snapshot copied and opened in their loaders, so 8-row chunks
+# only cost time. (The kill -9 test keeps 8-row chunks: its kill points are fractions of the writes.)
+AUGMENT_CHUNK_ROWS = 32
 VISION_KEYS = [
     "camera0_rgb",
     "robot0_eef_pos",
@@ -205,11 +209,19 @@ def test_a_store_opens_in_their_loaders_at_every_moment_of_augment(
     store = vision_only(synced, tmp_path / "vision_only.zarr")
     before = shutil.copytree(store, tmp_path / "before.zarr")
     with snapshots_of(store, tmp_path / "moments") as snapshots:
-        augment_store(store, AugmentConfig(mode="tactile", batch_size=8, chunk_rows=8), checkpoint=checkpoint)
+        augment_store(
+            store,
+            AugmentConfig(mode="tactile", batch_size=8, chunk_rows=AUGMENT_CHUNK_ROWS),
+            checkpoint=checkpoint,
+        )
         augment_store(store, AugmentConfig(mode="latent", batch_size=8), checkpoint=checkpoint)
         first = shutil.copytree(store, tmp_path / "first.zarr", ignore=shutil.ignore_patterns("*.partial"))
         other = make_checkpoint(tmp_path / "other.pt", MICRO_ENCODER, MICRO_GENERATOR, seed=2)
-        augment_store(store, AugmentConfig(mode="tactile", overwrite=True, chunk_rows=8), checkpoint=other)
+        augment_store(
+            store,
+            AugmentConfig(mode="tactile", overwrite=True, chunk_rows=AUGMENT_CHUNK_ROWS),
+            checkpoint=other,
+        )
     # every moment shows the store before, the first tactile key, or the replacement: never a mix
     check_every_moment(snapshots, final_state([before, first, store], tmp_path), tmp_path)
 
@@ -226,9 +238,9 @@ def kill_after(n: int, store: Path, args: list[str]) -> int:
 def test_kill_9_at_several_points_of_a_sync_leaves_a_loadable_store_and_resume_is_identical(
     raw: Path, synced: Path, tmp_path: Path
 ) -> None:
-    with snapshots_of(tmp_path / "count.zarr", tmp_path / "count") as snapshots:
+    with writes_counted(tmp_path / "count.zarr") as count:
         sync_dataset(raw, tmp_path / "count.zarr", SyncSettings(size=SIZE), block_frames=8)
-    writes = len(snapshots)
+    writes = count[0]
     reference = final_state([synced], tmp_path)
     killed = []
     for fraction in (0.05, 0.3, 0.55, 0.8, 0.95):
@@ -257,9 +269,9 @@ def test_kill_9_at_several_points_of_augment_leaves_a_loadable_store_and_resume_
 ) -> None:
     config = AugmentConfig(mode="tactile", batch_size=8, chunk_rows=8)
     reference = vision_only(synced, tmp_path / "reference.zarr")
-    with snapshots_of(reference, tmp_path / "count") as snapshots:  # counts the writes as it runs
+    with writes_counted(reference) as count:
         augment_store(reference, config, checkpoint=checkpoint)
-    writes = len(snapshots)
+    writes = count[0]
     expected = final_state([reference], tmp_path)
     killed = []
     for fraction in (0.2, 0.5, 0.8, 0.97):
