@@ -17,6 +17,7 @@ from feltcli.store.replay_buffer import (
     JOURNAL_FILE,
     KEY_STATE_ATTR,
     STORE_FORMAT,
+    STAGING_GROUP,
     STORE_FORMAT_ATTR,
     ReplayBuffer,
     default_chunk_rows,
@@ -298,6 +299,33 @@ def test_add_key_resumes_and_is_hidden_until_finished(store_path: Path) -> None:
     np.testing.assert_array_equal(final.read("pred"), values)
     assert final.key_attrs("pred")["mode"] == "test"
     assert final.key_attrs("pred")[KEY_STATE_ATTR] == {"complete": True, "rows_done": 16}
+
+
+def test_a_key_cut_between_its_array_and_its_marker_is_started_again_not_taken_for_recorded_data(
+    store_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """kill -9 right after the staged array's ``.zarray`` and before its ``complete: false`` marker
+    (felt augment's first writes): the key holds no rows; reopening for writing drops it, and the
+    command's --resume starts it again (it read as a recorded key, which augment never touches)."""
+    with ReplayBuffer.create(store_path) as rb:
+        rb.add_episode(_episode(8))
+
+    def killed(self: object, *args: object, **kwargs: object) -> None:
+        raise KeyboardInterrupt  # where kill -9 would stop the process
+
+    with monkeypatch.context() as patch:
+        patch.setattr(zarr.Array, "update_attributes", killed)
+        with pytest.raises(KeyboardInterrupt):
+            ReplayBuffer.open(store_path, "a").add_key("pred", row_shape=(4,), dtype="float32", chunk_rows=4)
+    assert (store_path / STAGING_GROUP / "pred" / ".zarray").exists()
+    rb = ReplayBuffer.open(store_path, "a")
+    assert "pred" not in rb and not (store_path / STAGING_GROUP / "pred").exists()
+    writer = rb.add_key("pred", row_shape=(4,), dtype="float32", chunk_rows=4, resume=True)
+    assert writer.rows_done == 0
+    writer.append(np.ones((8, 4), dtype=np.float32))
+    writer.finish()
+    final = ReplayBuffer.open(store_path)
+    assert final.is_added_key("pred") and final.read("pred").sum() == 32
 
 
 def test_added_keys_are_told_from_recorded_ones_and_their_own_attrs_drop_the_state(store_path: Path) -> None:

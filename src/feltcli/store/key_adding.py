@@ -87,11 +87,16 @@ def stage_key(
 
 def recover_added_keys(keys: KeyArrays, folder: Path) -> None:
     """Move complete staged keys into ``data/`` (a kill between marking and moving) and partly
-    written keys of feltcli 0.1.0 out of it; drop the leftovers of an interrupted replacement."""
+    written keys of feltcli 0.1.0 out of it; drop the leftovers of an interrupted replacement, and a
+    staged key cut between its array and its ``complete: false`` marker (it holds no rows; read
+    without the marker it would pass for a key recorded with the episodes)."""
     remove_replaced_leftovers(folder)
     for key in keys.staged_keys():
-        state = keys.root[f"{STAGING_GROUP}/{key}"].attrs.get(KEY_STATE_ATTR, {})
-        if state.get("complete"):
+        attrs = keys.root[f"{STAGING_GROUP}/{key}"].attrs
+        if KEY_STATE_ATTR not in attrs:
+            shutil.rmtree(staged_key_folder(folder, key))
+            continue
+        if attrs[KEY_STATE_ATTR].get("complete"):
             publish_staged_key(folder, key)
     data = keys.data()
     for key in keys.array_keys():
