@@ -16,8 +16,8 @@ from feltcli.base.errors import StoreError
 from feltcli.store.replay_buffer import (
     JOURNAL_FILE,
     KEY_STATE_ATTR,
-    STORE_FORMAT,
     STAGING_GROUP,
+    STORE_FORMAT,
     STORE_FORMAT_ATTR,
     ReplayBuffer,
     default_chunk_rows,
