@@ -14,7 +14,9 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import av
 import numpy as np
@@ -223,7 +225,7 @@ def test_two_workers_write_the_same_store_in_sorted_order(synced, raw_json: Path
     assert written["workers"] == 2 and written["kept"] == 2 and written["rejected"] == 1
     assert [e["status"] for e in written["episodes"]] == ["kept", "rejected", "kept"]
     assert [e["frames_kept"] for e in written["episodes"]] == [e.frames_kept for e in report.episodes]
-    assert not list(tmp_path.glob(".w2.zarr.sync-spill-*"))  # the spill folder is removed
+    assert not list(tmp_path.glob(f".{out.name}.sync-spill-*"))  # the spill folder is removed
 
 
 def _signal_sync_mid_episode(
@@ -235,10 +237,10 @@ def _signal_sync_mid_episode(
     first_episode: bool = False,
     workers: int = 1,
     whole_group: bool = False,
-) -> tuple[int, bytes]:
+) -> tuple[int, bytes] | None:
     """Run ``felt sync -w WORKERS`` in a subprocess and send it ``signum`` once one episode is
     committed and the next one half written (``first_episode``: once the first one is half
-    written); ``again``: a second time 0.2 s later; ``whole_group``: to every process of the run
+    written); ``again``: a second time 20 ms later; ``whole_group``: to every process of the run
     (its workers too), as a terminal's Ctrl-C and a scheduler do. Returns its exit status and stderr."""
     cmd = [
         sys.executable,
@@ -288,8 +290,8 @@ def _signal_sync_mid_episode(
                 mid_episode = journal["rows_high_water"] > journal["rows_from"] > 0
             if journal["op"] == "append" and mid_episode:
                 send()
-                if again:
-                    time.sleep(0.2)
+                if again:  # once the first has been handled, before the episode is finished
+                    time.sleep(0.02)
                     send()
                 sent = True
                 break
@@ -299,8 +301,28 @@ def _signal_sync_mid_episode(
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert sent, "the run finished before it could be signalled mid-episode"
+    if not sent:  # a loaded machine: the run finished before the poll saw it mid-episode
+        return None
     return proc.returncode, stderr
+
+
+def _signalled_mid_episode(
+    raw: Path, out: Path, signum: int, *, lands: Callable[[int, bytes], bool] | None = None, **how: Any
+) -> tuple[int, bytes, Path]:
+    """:func:`_signal_sync_mid_episode` until the signal landed where the test needs it (up to 4
+    runs, each into its own output): the poll may miss the moment, or (``lands``: the second of two
+    signals) come after the run already stopped on the first, when the machine is loaded. Every run
+    that missed must still have ended cleanly (no traceback). Returns the status, stderr and output."""
+    for attempt in range(4):
+        target = out if attempt == 0 else out.with_name(f"{out.stem}-{attempt}{out.suffix}")
+        result = _signal_sync_mid_episode(raw, target, signum, **how)
+        if result is None:
+            continue
+        returncode, stderr = result
+        if lands is None or lands(returncode, stderr):
+            return returncode, stderr, target
+        assert b"Traceback" not in stderr, stderr
+    raise AssertionError("four runs, and the signal never landed mid-episode")
 
 
 def test_kill_9_mid_episode_then_resume_equals_an_uninterrupted_run(
@@ -308,7 +330,7 @@ def test_kill_9_mid_episode_then_resume_equals_an_uninterrupted_run(
 ) -> None:
     path, _, _ = synced
     out = tmp_path / "killed.zarr"
-    _signal_sync_mid_episode(raw_json, out, signal.SIGKILL)
+    _, _, out = _signalled_mid_episode(raw_json, out, signal.SIGKILL)
     assert ReplayBuffer.open(out).n_episodes == 1  # the half-written episode is not visible
     report = sync_dataset(raw_json, out, resume=True)
     assert [e.status for e in report.episodes] == ["skipped", "rejected", "kept"]
@@ -322,12 +344,23 @@ def test_a_second_ctrl_c_mid_episode_exits_130_keeps_committed_episodes_and_resu
 ) -> None:
     path, _, _ = synced
     out = tmp_path / "interrupted.zarr"
-    returncode, stderr = _signal_sync_mid_episode(raw_json, out, signal.SIGINT, again=True)
+
+    def second_landed(returncode: int, stderr: bytes) -> bool:
+        # a second Ctrl-C that came after the run had stopped on the first (exit 130, "stopped by
+        # SIGINT"), or while the interpreter was exiting (-2), did not land mid-episode
+        return b"interrupted" in stderr
+
+    returncode, stderr, out = _signalled_mid_episode(
+        raw_json, out, signal.SIGINT, again=True, lands=second_landed
+    )
     assert returncode == 130 and b"interrupted" in stderr and b"Traceback" not in stderr
     rb = ReplayBuffer.open(out)
     assert rb.episode_names == ["episode_000"]
     on_disk = zarr.open_group(str(out), mode="r")
-    assert on_disk["data/camera0_rgb"].shape[0] == rb.n_steps  # the half-written episode rolled back
+    # the half-written episode is rolled back, or, where the second Ctrl-C came inside its commit
+    # (the journal-covered window in which the shapes have grown before episode_ends), left to the
+    # journal that the next writer finishes or undoes, as after kill -9 there
+    assert on_disk["data/camera0_rgb"].shape[0] == rb.n_steps or (out / JOURNAL_FILE).exists()
     report = sync_dataset(raw_json, out, resume=True)
     assert [e.status for e in report.episodes] == ["skipped", "rejected", "kept"]
     assert_same_store(out, path)
@@ -344,7 +377,7 @@ def test_sigterm_mid_episode_finishes_it_exits_143_and_the_printed_resume_comman
     """Slow (~3 s): a `felt sync` process signalled from outside, as a scheduler does."""
     path, _, _ = synced
     out = tmp_path / "stopped.zarr"
-    returncode, stderr = _signal_sync_mid_episode(raw_json, out, signal.SIGTERM, first_episode=True)
+    returncode, stderr, out = _signalled_mid_episode(raw_json, out, signal.SIGTERM, first_episode=True)
     assert returncode == 143 and b"stopped by SIGTERM" in stderr and b"Traceback" not in stderr, stderr
     rb = ReplayBuffer.open(out)
     assert rb.episode_names == ["episode_000"]  # finished, not rolled back
@@ -366,13 +399,21 @@ def test_sigusr1_to_a_sync_and_its_workers_exits_138_quietly_and_resume_equals_o
     `sbatch --signal=USR1@120` and a terminal's Ctrl-C send it: the workers leave it to the writer."""
     path, _, _ = synced
     out = tmp_path / "w2.zarr"
-    returncode, stderr = _signal_sync_mid_episode(
-        raw_json, out, signal.SIGUSR1, first_episode=True, workers=2, whole_group=True
+    returncode, stderr, out = _signalled_mid_episode(
+        raw_json,
+        out,
+        signal.SIGUSR1,
+        first_episode=True,
+        workers=2,
+        whole_group=True,
+        # exit 0: the writer took the signal only after its last episode (about 1 run in 5 here,
+        # the episodes being 2 s each); a stop that finds no work left lets the run finish
+        lands=lambda returncode, stderr: returncode != 0,
     )
     assert returncode == 128 + signal.SIGUSR1 and b"stopped by SIGUSR1" in stderr, stderr
     assert b"Traceback" not in stderr and b"resource_tracker" not in stderr, stderr
     assert ReplayBuffer.open(out).episode_names == ["episode_000"][: ReplayBuffer.open(out).n_episodes]
-    assert not list(tmp_path.glob(".w2.zarr.sync-spill-*"))  # the spill folder is removed
+    assert not list(tmp_path.glob(f".{out.name}.sync-spill-*"))  # the spill folder is removed
     assert run_cli(_resume_command(stderr)[1:]) == 0
     assert_same_store(out, path)
 
