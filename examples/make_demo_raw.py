@@ -75,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shared-tactile", type=parse_episode_list, default=DEFAULTS.shared_tactile_episodes,
                    help="episodes whose pads (every camera's, camera{i} under topic:/camera{i}/...) go to "
                         "one session bag, RAW/tactile.json, e.g. 0,2")
+    p.add_argument("--shared-robot", type=parse_episode_list, default=DEFAULTS.shared_robot_episodes,
+                   help="episodes whose robot logs (every camera's, robot{i} under robot{i}_ columns) go to "
+                        "one session log, RAW/robot.csv (or .npz), e.g. 0,2")
     p.add_argument("--cameras", type=int, default=DEFAULTS.cameras,
                    help="wrist cameras per take (1..4): camera1.. in <episode>/camera{i}/, each with its "
                         "own gripper, pads and robot log")
@@ -109,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         clock=args.clock, camera_clock_offset_s=args.camera_clock_offset, qr_text=args.qr_text,
         qr_shown_s=args.qr_seconds, qr_black_s=args.black_seconds, qr_timecode=args.qr_timecode,
         iso_times=args.iso_times, shared_tactile_episodes=args.shared_tactile,
+        shared_robot_episodes=args.shared_robot,
         pressure=args.pressure, normalised_tactile=args.normalised_tactile,
         start_grasping=args.start_grasping, off_centre_touch=args.off_centre_touch,
         cameras=args.cameras, extra_camera_clock=args.extra_camera_clock,

@@ -34,13 +34,15 @@ from feltcli.raw.demo_config import EPISODE_NAME, TRUTH_HZ, DemoConfig, check_co
 from feltcli.raw.demo_frame_code import with_frame_codes
 from feltcli.raw.demo_scene import PhysicalEpisode, robot_pose, sample_episode, scene_state
 from feltcli.raw.demo_video import render_frames, smudge_alpha, write_video
-from feltcli.raw.episode import tactile_topics
+from feltcli.raw.episode import robot_csv_columns, robot_npz_prefix, tactile_topics
 
 
 def _write_episode(folder: Path, episode: PhysicalEpisode, config: DemoConfig, encoder: str,
-                   shared_bag: dict[str, list] | None = None, camera: int = 0) -> None:
+                   shared_bag: dict[str, list] | None = None, camera: int = 0,
+                   shared_log: dict[int, list] | None = None) -> None:
     """One episode (or camera) folder; with ``shared_bag`` its pads go into the session's bag instead,
-    under camera ``camera``'s topics."""
+    under camera ``camera``'s topics, and with ``shared_log`` its robot log into the session's log,
+    as robot ``camera``'s stream."""
     folder.mkdir()
     host = host_clock(episode, config)
     clock = host.clock_s
@@ -68,7 +70,12 @@ def _write_episode(folder: Path, episode: PhysicalEpisode, config: DemoConfig, e
     else:
         np.savez(folder / "tactile.npz", left_times=left_rx, left=episode.left,
                  right_times=right_rx, right=episode.right)
-    _write_robot(folder, clock + episode.robot_t + config.robot_latency_s, episode, config)
+    robot_rx = clock + episode.robot_t + config.robot_latency_s
+    if shared_log is not None:
+        shared_log.setdefault(camera, []).append(
+            (robot_rx, episode.robot_pos, episode.robot_rotvec, episode.robot_width))
+    else:
+        _write_robot(folder, robot_rx, episode, config)
     _write_meta(folder, float(rgb_rx[0]), config)
     _write_truth(folder / "truth.npz", episode, config, clock)
 
@@ -101,6 +108,33 @@ def _write_robot(folder: Path, robot_rx: np.ndarray, episode: PhysicalEpisode, c
     else:
         np.savez(folder / "robot.npz", timestamp=robot_rx, eef_pos=episode.robot_pos,
                  eef_rot_axis_angle=episode.robot_rotvec, gripper_width=episode.robot_width)
+
+
+def _write_session_robot(raw_dir: Path, log: dict[int, list], config: DemoConfig) -> None:
+    """The session's one robot log: robot i's stream under its ``robot{i}_`` columns (arrays), each
+    in time order; in a CSV a robot with fewer samples leaves its columns empty in the last rows."""
+    streams = {}
+    for robot, parts in sorted(log.items()):
+        arrays = [np.concatenate([part[k] for part in parts]) for k in range(4)]
+        order = np.argsort(arrays[0], kind="stable")
+        streams[robot] = [a[order] for a in arrays]
+    if config.robot_format == "npz":
+        named = {}
+        for robot, (times, pos, rot, width) in streams.items():
+            prefix = robot_npz_prefix(robot)
+            named.update({f"{prefix}timestamp": times, f"{prefix}eef_pos": pos,
+                          f"{prefix}eef_rot_axis_angle": rot, f"{prefix}gripper_width": width})
+        np.savez(raw_dir / "robot.npz", **named)
+        return
+    rows = max(len(times) for times, *_ in streams.values())
+    columns, cells = [], []
+    for robot, (times, pos, rot, width) in streams.items():
+        columns += robot_csv_columns(robot)
+        table = np.column_stack([times, pos, rot, width])
+        text = [[f"{v:.17g}" for v in row] for row in table]
+        cells.append(text + [[""] * table.shape[1]] * (rows - len(text)))
+    lines = [",".join(columns)] + [",".join(sum((group[r] for group in cells), [])) for r in range(rows)]
+    (raw_dir / "robot.csv").write_text("\n".join(lines) + "\n")
 
 
 def _write_meta(folder: Path, first_frame_rx: float, config: DemoConfig) -> None:
@@ -186,7 +220,8 @@ def generate_raw_dataset(out_dir: Path, config: DemoConfig = DemoConfig(), *, ov
         if entries and not overwrite:
             raise ConfigError("folder is not empty", path=out_dir, hint="pass --overwrite to replace it")
         foreign = [e.name for e in entries
-                   if not (e.is_dir() and EPISODE_NAME.match(e.name)) and e.name != "tactile.json"]
+                   if not (e.is_dir() and EPISODE_NAME.match(e.name))
+                   and e.name not in ("tactile.json", "robot.csv", "robot.npz")]
         if foreign:
             raise ConfigError(f"refusing to overwrite: holds {foreign[:3]}, not only episode_* folders",
                               path=out_dir)
@@ -199,19 +234,24 @@ def generate_raw_dataset(out_dir: Path, config: DemoConfig = DemoConfig(), *, ov
     try:
         names = []
         bag: dict[str, list] = {topic: [] for topic in TACTILE_TOPICS}
+        log: dict[int, list] = {}
         for i in range(config.n_episodes):
             name = f"episode_{i:0{digits}d}"
             shared = bag if i in config.shared_tactile_episodes else None
+            shared_log = log if i in config.shared_robot_episodes else None
             episode = sample_episode(config, i)
-            _write_episode(partial / name, episode, config, encoder, shared)
+            _write_episode(partial / name, episode, config, encoder, shared, shared_log=shared_log)
             for c, camera in enumerate(further_cameras(config, i, episode), 1):  # a bimanual take's camera1..
                 folder = partial / name / camera.folder_name
-                _write_episode(folder, camera.episode, camera.config, encoder, shared, camera=c)
+                _write_episode(folder, camera.episode, camera.config, encoder, shared, camera=c,
+                               shared_log=shared_log)
             names.append(name)
             if progress is not None:
                 progress(i + 1, config.n_episodes)
         if config.shared_tactile_episodes:
             _write_session_bag(partial / "tactile.json", bag, config)
+        if config.shared_robot_episodes:
+            _write_session_robot(partial, log, config)
         if out_dir.exists():  # swap by renames, so the old dataset is never half-deleted in place
             old = partial.with_name(partial.name + "-old")
             os.replace(out_dir, old)

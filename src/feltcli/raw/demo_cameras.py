@@ -49,6 +49,7 @@ def _camera(config: DemoConfig, index: int, camera0: PhysicalEpisode, camera: in
         camera_clock_offset_s=0.0,
         dropout_episodes=(),
         shared_tactile_episodes=(),
+        shared_robot_episodes=(),
         qr_timecode=False,
     )
     drawn = sample_episode(own, index)

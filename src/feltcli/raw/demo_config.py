@@ -58,6 +58,7 @@ class DemoConfig:
     qr_timecode: bool = False  # qr: the MP4 also carries a GoPro timecode (camera_clock_offset_s off)
     iso_times: bool = False  # tactile.json times as ISO-8601 UTC text instead of epoch numbers
     shared_tactile_episodes: tuple[int, ...] = ()  # their pads (every camera's) go to one root session bag
+    shared_robot_episodes: tuple[int, ...] = ()  # their robot logs (every camera's) go to one root log
     creation_time_at: str = "first_frame"  # timecode: creation_time of the "first_frame" or "last_frame"
     host_clock_base_s: float = HOST_CLOCK_BASE_S  # episode i starts near this + 1000 i (host clock)
     frame_code: bool = False  # draw each frame's index into it (raw.demo_frame_code: tests read it)
@@ -108,7 +109,7 @@ def check_config(config: DemoConfig) -> str:
         raise ConfigError(f"tactile_format must be 'json' or 'npz', got {config.tactile_format!r}")
     if config.robot_format not in ("csv", "npz"):
         raise ConfigError(f"robot_format must be 'csv' or 'npz', got {config.robot_format!r}")
-    for name in ("dropout_episodes", "shared_tactile_episodes"):
+    for name in ("dropout_episodes", "shared_tactile_episodes", "shared_robot_episodes"):
         bad = [i for i in getattr(config, name) if not 0 <= i < config.n_episodes]
         if bad:
             raise ConfigError(f"{name} {bad} are outside 0..{config.n_episodes - 1}")

@@ -381,34 +381,134 @@ def read_robot(path: Path) -> RobotLog:
     """``robot.csv`` (header ``timestamp,x,y,z,rx,ry,rz,gripper_width``) or ``robot.npz``."""
     if path.suffix == ".csv":
         table = _read_robot_csv(path)
-        times, pos, rot, width = table[:, 0], table[:, 1:4], table[:, 4:7], table[:, 7]
-    elif path.suffix == ".npz":
-        arrays = _load_npz(path, ("timestamp", "eef_pos", "eef_rot_axis_angle", "gripper_width"))
-        times = _numeric(arrays["timestamp"], path, "timestamp").astype(np.float64)
-        pos = _numeric(arrays["eef_pos"], path, "eef_pos").astype(np.float64)
-        rot = _numeric(arrays["eef_rot_axis_angle"], path, "eef_rot_axis_angle").astype(np.float64)
-        width = _numeric(arrays["gripper_width"], path, "gripper_width").astype(np.float64)
-        if width.ndim == 2 and width.shape[1] == 1:
-            width = width[:, 0]
-        for what, arr, shape in (("eef_pos", pos, 3), ("eef_rot_axis_angle", rot, 3)):
-            if arr.ndim != 2 or arr.shape[1] != shape:
-                raise InputError(f"{what} has shape {arr.shape}, expected (R, {shape})", path=path)
-        if width.ndim != 1:
-            raise InputError(f"gripper_width has shape {width.shape}, expected (R,)", path=path)
-        n = len(pos)
-        if len(rot) != n or len(width) != n:
+        return _robot_log(table[:, 0], table[:, 1:4], table[:, 4:7], table[:, 7], path)
+    if path.suffix == ".npz":
+        return _robot_from_npz(path)
+    raise InputError("robot log must be robot.csv or robot.npz", path=path)
+
+
+def robot_csv_columns(robot: int = 0) -> tuple[str, ...]:
+    """Robot ``robot``'s columns in a ``robot.csv``: robot0's are :data:`ROBOT_CSV_COLUMNS`; a session
+    log carrying several robots adds ``robot{i}_timestamp,robot{i}_x,…,robot{i}_gripper_width``."""
+    return ROBOT_CSV_COLUMNS if robot == 0 else tuple(f"robot{robot}_{c}" for c in ROBOT_CSV_COLUMNS)
+
+
+def robot_npz_prefix(robot: int = 0) -> str:
+    """What robot ``robot``'s arrays in a ``robot.npz`` start with: none for robot0, ``robot{i}_``."""
+    return "" if robot == 0 else f"robot{robot}_"
+
+
+def read_session_robot(path: Path, robots: range = range(4)) -> dict[int, RobotLog]:
+    """A session's robot log, parsed once: robot0's stream (required, as in an episode's file) and
+    those of every further robot in ``robots`` whose ``robot{i}_`` columns (or arrays) it holds.
+
+    In a ``robot.csv`` each robot's columns are a stream of their own (its own ``timestamp``): a robot
+    with fewer samples leaves its columns empty in the last rows."""
+    if path.suffix == ".npz":
+        logs = {0: _robot_from_npz(path)}  # checks the file first
+        with np.load(path, allow_pickle=False) as npz:
+            names = set(npz.files)
+        for r in robots:
+            if r > 0 and any(n.startswith(robot_npz_prefix(r)) for n in names):
+                logs[r] = _robot_from_npz(path, robot_npz_prefix(r))
+        return logs
+    if path.suffix != ".csv":
+        raise InputError("robot log must be robot.csv or robot.npz", path=path)
+    header, rows = _read_csv_rows(path)
+    if tuple(header) == ROBOT_CSV_COLUMNS:
+        return {0: read_robot(path)}
+    width = len(ROBOT_CSV_COLUMNS)
+    groups = [tuple(header[i : i + width]) for i in range(0, len(header), width)]
+    by_columns = {robot_csv_columns(r): r for r in robots}
+    numbers = [by_columns.get(group) for group in groups]
+    if len(header) % width or numbers[0] != 0 or None in numbers or len(set(numbers)) < len(numbers):
+        raise InputError(
+            f"header is {','.join(header) or '(empty)'}, expected {','.join(ROBOT_CSV_COLUMNS)} (then "
+            "robot{i}_timestamp,robot{i}_x,…,robot{i}_gripper_width for each further robot i = 1..3)",
+            path=path,
+        )
+    logs = {}
+    for g, robot in enumerate(numbers):
+        assert robot is not None
+        table = _csv_group(rows, g * width, width, path, groups[g][0])
+        logs[robot] = _robot_log(table[:, 0], table[:, 1:4], table[:, 4:7], table[:, 7], path, robot)
+    return dict(sorted(logs.items()))
+
+
+def _csv_group(
+    rows: list[tuple[int, list[str]]], start: int, width: int, path: Path, first: str
+) -> np.ndarray:
+    """One robot's columns of a session ``robot.csv`` as numbers; its empty last rows are no samples."""
+    values = []
+    ended = False
+    for line_no, row in rows:
+        fields = [f.strip() for f in row[start : start + width]]
+        if not any(fields):
+            ended = True
+            continue
+        if ended or not all(fields):
             raise InputError(
-                f"eef_pos, eef_rot_axis_angle and gripper_width have {n}, {len(rot)}, {len(width)} rows",
+                f"line {line_no}: the columns from {first} are partly empty or follow empty rows (a robot's "
+                "columns may only be empty, all of them, in the last rows)",
                 path=path,
             )
-        times = _times(times, n, path, "timestamp")
-    else:
-        raise InputError("robot log must be robot.csv or robot.npz", path=path)
+        try:
+            values.append([float(v) for v in fields])
+        except ValueError as exc:
+            raise InputError(f"line {line_no}: {exc}", path=path) from exc
+    return np.asarray(values, dtype=np.float64).reshape(-1, width)
+
+
+def _robot_from_npz(path: Path, prefix: str = "") -> RobotLog:
+    names = tuple(prefix + n for n in ("timestamp", "eef_pos", "eef_rot_axis_angle", "gripper_width"))
+    arrays = _load_npz(path, names)
+    times, pos, rot, width = (_numeric(arrays[n], path, n).astype(np.float64) for n in names)
+    if width.ndim == 2 and width.shape[1] == 1:
+        width = width[:, 0]
+    for what, arr, shape in ((names[1], pos, 3), (names[2], rot, 3)):
+        if arr.ndim != 2 or arr.shape[1] != shape:
+            raise InputError(f"{what} has shape {arr.shape}, expected (R, {shape})", path=path)
+    if width.ndim != 1:
+        raise InputError(f"{names[3]} has shape {width.shape}, expected (R,)", path=path)
+    n = len(pos)
+    if len(rot) != n or len(width) != n:
+        raise InputError(
+            f"{names[1]}, {names[2]} and {names[3]} have {n}, {len(rot)}, {len(width)} rows",
+            path=path,
+        )
+    times = _times(times, n, path, names[0])
+    return _robot_log(times, pos, rot, width, path)
+
+
+def _robot_log(
+    times: np.ndarray, pos: np.ndarray, rot: np.ndarray, width: np.ndarray, path: Path, robot: int = 0
+) -> RobotLog:
+    whose = "" if robot == 0 else f"robot{robot} "
     if len(times) == 0:
-        raise InputError("robot log has no samples", path=path)
+        raise InputError(f"{whose}robot log has no samples", path=path)
     for what, arr in (("eef_pos", pos), ("eef_rot_axis_angle", rot), ("gripper_width", width)):
-        _finite(arr, path, what)
+        _finite(arr, path, f"{whose}{what}")
     return RobotLog(times=times, eef_pos=pos, eef_rot_axis_angle=rot, gripper_width=width)
+
+
+def _read_csv_rows(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """A CSV's stripped header and its non-blank rows with their line numbers."""
+    try:
+        _refuse_empty(path)
+        with path.open(newline="") as f:
+            reader = csv.reader(f)
+            header = [h.strip() for h in next(reader, [])]
+            rows = [
+                (line_no, row)
+                for line_no, row in enumerate(reader, start=2)
+                if row and not (len(row) == 1 and not row[0].strip())
+            ]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read: {exc}", path=path) from exc
+    for line_no, row in rows:
+        if len(row) != len(header):
+            raise InputError(f"line {line_no} has {len(row)} fields, expected {len(header)}", path=path)
+    return header, rows
 
 
 def _read_robot_csv(path: Path) -> np.ndarray:

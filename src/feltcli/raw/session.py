@@ -14,7 +14,10 @@ streams").
 
 One bag may carry several grippers' pads: camera i's topics are ``topic:/camera{i}/tactile_input_left|right``
 (``camera{i}_left`` … arrays in a ``tactile.npz``; :func:`feltcli.raw.episode.tactile_topics`), and a
-further camera folder without its own tactile file is cut from them (:attr:`tactile_cameras`).
+further camera folder without its own tactile file is cut from them (:attr:`tactile_cameras`). The
+robot log likewise: robot i's stream is the ``robot{i}_`` columns of a ``robot.csv`` (or arrays of a
+``robot.npz``; :func:`feltcli.raw.episode.read_session_robot`), cut for a camera folder without its
+own robot log (:attr:`robot_cameras`).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from feltcli.base.errors import InputError
-from feltcli.raw.episode import PadStream, RobotLog, TactileStreams, read_robot, read_session_tactile
+from feltcli.raw.episode import PadStream, RobotLog, TactileStreams, read_session_robot, read_session_tactile
 
 SHARED_MARGIN_S = 1.0
 """A session's shared streams are cut to the episode's frame span widened by this much each side
@@ -55,11 +58,14 @@ def shared_files(raw_dir: str | Path) -> tuple[Path | None, Path | None]:
 
 
 def lacks_own_streams(episode_folder: Path) -> bool:
-    """Whether an episode folder has no tactile or no robot file of its own, or one of its camera
-    folders (``camera1/`` …) no tactile file: it needs (or may take pads from) the session's."""
-    has = [any((episode_folder / n).is_file() for n in names) for names in (TACTILE_FILES, ROBOT_FILES)]
-    cameras = [f for f in episode_folder.glob("camera[1-9]") if f.is_dir()]
-    return not all(has) or any(not any((f / n).is_file() for n in TACTILE_FILES) for f in cameras)
+    """Whether an episode folder, or one of its camera folders (``camera1/`` …), has no tactile or
+    no robot file of its own: it needs (or may take pads from) the session's."""
+    folders = [episode_folder, *(f for f in episode_folder.glob("camera[1-9]") if f.is_dir())]
+    return any(
+        not any((folder / n).is_file() for n in names)
+        for folder in folders
+        for names in (TACTILE_FILES, ROBOT_FILES)
+    )
 
 
 def needs_shared_streams(raw_dir: str | Path, episode_folders: Iterable[Path]) -> bool:
@@ -76,6 +82,7 @@ class SharedStreams:
     tactile_source: Path | None
     robot_source: Path | None
     tactile_cameras: tuple[int, ...] = (0,)  # the cameras whose pads the bag carries (camera0 always)
+    robot_cameras: tuple[int, ...] = (0,)  # the robots whose streams the log carries (robot0 always)
 
     @classmethod
     def prepare(cls, raw_dir: str | Path, cache: str | Path) -> SharedStreams | None:
@@ -99,13 +106,17 @@ class SharedStreams:
                 arrays = (tactile.left.times, tactile.left.values, tactile.right.times, tactile.right.values)
                 for name, array in zip(_TACTILE_ARRAYS, arrays, strict=True):
                     np.save(cache / f"{_tactile_stream(camera)}_{name}.npy", array)
+        robot_cameras: tuple[int, ...] = (0,)
         if robot_file is not None:
-            robot = read_robot(robot_file)
-            _check_increasing(robot.times, robot_file, "timestamps")
-            arrays = (robot.times, robot.eef_pos, robot.eef_rot_axis_angle, robot.gripper_width)
-            for name, array in zip(_ROBOT_ARRAYS, arrays, strict=True):
-                np.save(cache / f"robot_{name}.npy", array)
-        return cls(cache, tactile_file, robot_file, tactile_cameras)
+            logs = read_session_robot(robot_file)
+            robot_cameras = tuple(logs)
+            for camera, robot in logs.items():
+                what = "" if camera == 0 else f"robot{camera} "
+                _check_increasing(robot.times, robot_file, f"{what}timestamps")
+                arrays = (robot.times, robot.eef_pos, robot.eef_rot_axis_angle, robot.gripper_width)
+                for name, array in zip(_ROBOT_ARRAYS, arrays, strict=True):
+                    np.save(cache / f"{_robot_stream(camera)}_{name}.npy", array)
+        return cls(cache, tactile_file, robot_file, tactile_cameras, robot_cameras)
 
     def _load(self, stream: str, names: tuple[str, ...]) -> list[np.ndarray]:
         return [np.load(self.cache / f"{stream}_{name}.npy", mmap_mode="r") for name in names]
@@ -136,8 +147,8 @@ class SharedStreams:
             pads[side] = PadStream(np.array(times[lo:hi]), np.array(values[lo:hi]))
         return TactileStreams(**pads)
 
-    def cut_robot(self, first_s: float, last_s: float, *, margin_s: float = 0.0) -> RobotLog:
-        """The shared robot samples received within ``margin_s`` of ``[first_s, last_s]``, in memory.
+    def cut_robot(self, first_s: float, last_s: float, *, margin_s: float = 0.0, camera: int = 0) -> RobotLog:
+        """Robot ``camera``'s shared samples received within ``margin_s`` of ``[first_s, last_s]``, in memory.
 
         ``[first_s, last_s]`` is the episode's frame span in the log's received time. No sample
         beyond the margins is added: a lone sample of another take, however far, must not "cover"
@@ -145,9 +156,12 @@ class SharedStreams:
         :class:`InputError` naming the shared file; holes between samples are the robot gap
         rule's (:func:`feltcli.sync.timeline.check_robot_holes`).
         """
-        assert self.robot_source is not None
-        times, pos, rot, width = self._load("robot", _ROBOT_ARRAYS)
-        _check_covers(times, first_s, last_s, "the session robot log has no sample", self.robot_source)
+        assert self.robot_source is not None and camera in self.robot_cameras
+        times, pos, rot, width = self._load(_robot_stream(camera), _ROBOT_ARRAYS)
+        whose = "" if camera == 0 else f"robot{camera} "
+        _check_covers(
+            times, first_s, last_s, f"the session robot log has no {whose}sample", self.robot_source
+        )
         lo, hi = _window(times, first_s - margin_s, last_s + margin_s)
         return RobotLog(*(np.array(a[lo:hi]) for a in (times, pos, rot, width)))
 
@@ -155,6 +169,11 @@ class SharedStreams:
 def _tactile_stream(camera: int) -> str:
     """The cache files' prefix of camera ``camera``'s pads (camera0's as before: ``tactile``)."""
     return "tactile" if camera == 0 else f"tactile{camera}"
+
+
+def _robot_stream(camera: int) -> str:
+    """The cache files' prefix of robot ``camera``'s stream (robot0's as before: ``robot``)."""
+    return f"robot{camera}" if camera else "robot"
 
 
 def _window(times: np.ndarray, start_s: float, stop_s: float) -> tuple[int, int]:

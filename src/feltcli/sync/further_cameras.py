@@ -13,7 +13,9 @@ camera0's corrected frame times are the timeline. Every further camera (its fold
 
 A camera folder without a tactile file takes its pads from the session's bag when the bag carries
 that camera's topics (:mod:`feltcli.raw.session`), cut to the camera's own frames as camera0's are;
-else its gripper has no pads.
+else its gripper has no pads. A camera folder without a robot log takes robot i's stream from the
+session's robot log the same way, and is rejected, naming the missing ``robot{i}`` stream, when the
+log does not carry it.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
+from feltcli.base.errors import InputError
 from feltcli.frames.video import VideoInfo, probe_video
 from feltcli.raw.cameras import camera_folder_name
 from feltcli.raw.episode import (
@@ -117,9 +120,9 @@ def read_camera(
     file that cannot be read or whose times are unusable."""
     raw.check_folder()
     meta = read_meta(raw.meta)
-    tactile_file, robot_file = raw.own_tactile(), raw.robot()
+    tactile_file, robot_file = raw.own_tactile(), _robot_file(raw, index, shared)
     tactile = read_tactile(tactile_file) if tactile_file is not None else None
-    robot = read_robot(robot_file)
+    robot = read_robot(robot_file) if robot_file == raw.own_robot() else None
     video = probe_video(raw.video)
     clock = read_frame_clock(raw, meta, video, settings.clock_options(meta))
     latencies = applied_latencies(
@@ -133,6 +136,10 @@ def read_camera(
         first, last = (float(clock.times[i]) - latencies["rgb"] + latencies["tactile"] for i in (0, -1))
         tactile = shared.cut_tactile(first, last, margin_s=SHARED_MARGIN_S, camera=index)
         tactile_file = shared.tactile_source
+    if robot is None:  # robot{index} from the session's log, cut to the camera's frames
+        assert shared is not None
+        first, last = (float(clock.times[i]) - latencies["rgb"] + latencies["robot"] for i in (0, -1))
+        robot = shared.cut_robot(first, last, margin_s=SHARED_MARGIN_S, camera=index)
     camera = CameraInputs(index, raw, meta, video, clock, latencies, tactile, robot, tactile_file, robot_file)
     files = camera.files()
     received = {f"{camera.name} video frames": clock.times, f"{camera.name} robot log": robot.times}
@@ -145,6 +152,26 @@ def read_camera(
         except EpisodeRejected as exc:
             raise EpisodeRejected(exc.problem, stream=stream, path=files[stream]) from exc
     return camera
+
+
+def _robot_file(raw: RawEpisode, index: int, shared: SharedStreams | None) -> Path:
+    """The camera folder's robot log, else the session's when it carries robot ``index``'s stream;
+    an :class:`InputError` naming the missing ``robot{index}`` stream otherwise."""
+    own = raw.own_robot()
+    if own is not None:
+        return own
+    if shared is None or shared.robot_source is None:
+        return raw.robot()  # raises: missing robot.csv or robot.npz
+    if index not in shared.robot_cameras:
+        carried = ", ".join(f"robot{i}" for i in shared.robot_cameras)
+        raise InputError(
+            f"missing robot.csv or robot.npz, and the session robot log {shared.robot_source} carries no "
+            f"robot{index} stream (it carries {carried})",
+            path=raw.folder,
+            hint=f"add {raw.folder.name}/robot.csv, or robot{index}_timestamp,robot{index}_x,… columns "
+            f"(robot{index}_ arrays in a robot.npz) to the session log",
+        )
+    return shared.robot_source
 
 
 def frame_period_s(frames_s: np.ndarray) -> float:
