@@ -126,7 +126,7 @@ def measure_cameras(
     for index, camera_raw in enumerate(cameras, start=1):
         camera_sync = sync.for_camera(index)
         try:
-            read = read_camera(camera_raw, index, camera_sync)
+            read = read_camera(camera_raw, index, camera_sync, shared)
             camera = _CameraStreams(
                 camera_raw.name, read.meta, read.video, read.clock, read.latencies, read.tactile, read.robot
             )
