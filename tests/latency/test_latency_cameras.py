@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import feltcli.latency.run as latency_run
@@ -70,3 +72,22 @@ def test_the_json_and_the_printout_name_each_camera(
     assert json.loads("{" + entry + "}") == {"camera1": {k: round(v, 3) for k, v in camera1.items()}}
     assert max(len(line) for line in out.splitlines()) <= 80
     assert json.loads(path.read_text())["cameras"]["camera1"]["reference"] == "robot"
+
+
+def test_a_camera_folder_without_a_robot_log_is_measured_against_the_session_logs_robot1(
+    raw: Path, report: LatencyReport, tmp_path: Path
+) -> None:
+    """The first take again (one more measurement), both robots' logs moved into one session
+    ``robot.npz`` (robot1's under ``robot1_`` arrays): camera1 is measured as from its own log."""
+    take = tmp_path / "raw" / "episode_000"
+    shutil.copytree(raw / "episode_000", take)
+    own, arm1 = np.load(take / "robot.npz"), np.load(take / "camera1" / "robot.npz")
+    np.savez(tmp_path / "raw" / "robot.npz", **own, **{f"robot1_{k}": arm1[k] for k in arm1.files})
+    (take / "robot.npz").unlink()
+    (take / "camera1" / "robot.npz").unlink()
+    shared = measure_latencies(tmp_path / "raw", LatencySettings(), workers=1)
+    [camera1] = shared.cameras["camera1"].episodes
+    before = report.cameras["camera1"].episodes[0]
+    assert camera1.tactile.status == "ok" and camera1.tactile.latency_s == before.tactile.latency_s
+    assert camera1.rgb.status == before.rgb.status and camera1.rgb.latency_s == before.rgb.latency_s
+    assert camera1.name == "episode_000/camera1"
