@@ -45,7 +45,11 @@ def test_one_session_log_carries_both_robots_and_syncs_to_the_generators_truth(
     assert not list(episode.glob("robot.*")) and not list((episode / "camera1").glob("robot.*"))
     logs = read_session_robot(tmp_path / "raw" / f"robot.{robot_format}")
     assert sorted(logs) == [0, 1] and len(logs[0].times) != len(logs[1].times)  # ragged CSV columns
-    group = _sync(tmp_path / "raw", tmp_path / "out.zarr")
+    report = sync_dataset(tmp_path / "raw", tmp_path / "out.zarr", SyncSettings(), workers=1)
+    [kept] = report.episodes
+    assert kept.status == "kept" and kept.shared_streams == ["robot"], kept.reason
+    assert [(c["camera"], c["shared_streams"]) for c in kept.cameras] == [("camera1", ["robot"])]
+    group = zarr.open_group(str(tmp_path / "out.zarr"), mode="r")
     rows_s = group["data/timestamp"][:]
     for robot, folder in ((0, episode), (1, episode / "camera1")):
         truth = np.load(folder / "truth.npz")

@@ -90,11 +90,15 @@ def _reasons(report: SyncReport) -> list[str]:
 def _clock_cell(episode: EpisodeReport) -> str:
     """The frame clock, the camera clock's offset from a QR clock over a timecode ("qr, camera
     +2.000 s"), "+ shared tactile/robot" when the session's streams stood in, and each further
-    camera's clock ("; camera1 timecode")."""
+    camera's clock ("; camera1 timecode", "+ shared robot" when it read the session's)."""
     offset = episode.camera_clock_offset_s
     camera = "" if offset is None else f", camera {offset:+.3f} s"
     shared = f" + shared {'/'.join(episode.shared_streams)}" if episode.shared_streams else ""
-    further = "".join(f"; {c['camera']} {c['clock']}" for c in episode.cameras)  # a bimanual take's
+    further = "".join(  # a bimanual take's
+        f"; {c['camera']} {c['clock']}"
+        + (f" + shared {'/'.join(c['shared_streams'])}" if c.get("shared_streams") else "")
+        for c in episode.cameras
+    )
     return f"{episode.clock}{camera}{shared}{further}"
 
 

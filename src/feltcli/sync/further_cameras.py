@@ -77,6 +77,7 @@ class CameraInputs:
     robot: RobotLog
     tactile_file: Path | None
     robot_file: Path
+    shared: tuple[str, ...] = ()  # "tactile" / "robot" cut from the session's streams
 
     @property
     def name(self) -> str:
@@ -123,6 +124,7 @@ def read_camera(
     tactile_file, robot_file = raw.own_tactile(), _robot_file(raw, index, shared)
     tactile = read_tactile(tactile_file) if tactile_file is not None else None
     robot = read_robot(robot_file) if robot_file == raw.own_robot() else None
+    shared_streams = []
     video = probe_video(raw.video)
     clock = read_frame_clock(raw, meta, video, settings.clock_options(meta))
     latencies = applied_latencies(
@@ -136,11 +138,25 @@ def read_camera(
         first, last = (float(clock.times[i]) - latencies["rgb"] + latencies["tactile"] for i in (0, -1))
         tactile = shared.cut_tactile(first, last, margin_s=SHARED_MARGIN_S, camera=index)
         tactile_file = shared.tactile_source
+        shared_streams.append("tactile")
     if robot is None:  # robot{index} from the session's log, cut to the camera's frames
         assert shared is not None
         first, last = (float(clock.times[i]) - latencies["rgb"] + latencies["robot"] for i in (0, -1))
         robot = shared.cut_robot(first, last, margin_s=SHARED_MARGIN_S, camera=index)
-    camera = CameraInputs(index, raw, meta, video, clock, latencies, tactile, robot, tactile_file, robot_file)
+        shared_streams.append("robot")
+    camera = CameraInputs(
+        index,
+        raw,
+        meta,
+        video,
+        clock,
+        latencies,
+        tactile,
+        robot,
+        tactile_file,
+        robot_file,
+        tuple(shared_streams),
+    )
     files = camera.files()
     received = {f"{camera.name} video frames": clock.times, f"{camera.name} robot log": robot.times}
     if tactile is not None:
@@ -244,6 +260,7 @@ class CameraRows:
             "max_frame_gap_ms": round(float(self.frame_gap_s.max(initial=0.0)) * 1000.0, 3),
             "missed_share": round(self.missed_share, 4),
             "max_tactile_gap_ms": gap,
+            "shared_streams": list(camera.shared),
         }
 
 
