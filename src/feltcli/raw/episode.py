@@ -414,10 +414,14 @@ def read_session_robot(path: Path, robots: range = range(4)) -> dict[int, RobotL
         return logs
     if path.suffix != ".csv":
         raise InputError("robot log must be robot.csv or robot.npz", path=path)
-    header, rows = _read_csv_rows(path)
-    if tuple(header) == ROBOT_CSV_COLUMNS:
-        return {0: read_robot(path)}
     width = len(ROBOT_CSV_COLUMNS)
+    header = _read_csv_rows(path, header_only=True)[0]
+    if tuple(header[:width]) != ROBOT_CSV_COLUMNS or len(header) == width:
+        return {0: read_robot(path)}  # robot0's columns only (or not even those): an episode's log
+    header, rows = _read_csv_rows(path)
+    for line_no, row in rows:
+        if len(row) != len(header):
+            raise InputError(f"line {line_no} has {len(row)} fields, expected {len(header)}", path=path)
     groups = [tuple(header[i : i + width]) for i in range(0, len(header), width)]
     by_columns = {robot_csv_columns(r): r for r in robots}
     numbers = [by_columns.get(group) for group in groups]
@@ -491,23 +495,24 @@ def _robot_log(
     return RobotLog(times=times, eef_pos=pos, eef_rot_axis_angle=rot, gripper_width=width)
 
 
-def _read_csv_rows(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
-    """A CSV's stripped header and its non-blank rows with their line numbers."""
+def _read_csv_rows(path: Path, *, header_only: bool = False) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """A CSV's stripped header and its non-blank rows with their line numbers (none: ``header_only``)."""
     try:
         _refuse_empty(path)
         with path.open(newline="") as f:
             reader = csv.reader(f)
             header = [h.strip() for h in next(reader, [])]
-            rows = [
-                (line_no, row)
-                for line_no, row in enumerate(reader, start=2)
-                if row and not (len(row) == 1 and not row[0].strip())
-            ]
+            rows = (
+                []
+                if header_only
+                else [
+                    (line_no, row)
+                    for line_no, row in enumerate(reader, start=2)
+                    if row and not (len(row) == 1 and not row[0].strip())
+                ]
+            )
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"cannot read: {exc}", path=path) from exc
-    for line_no, row in rows:
-        if len(row) != len(header):
-            raise InputError(f"line {line_no} has {len(row)} fields, expected {len(header)}", path=path)
     return header, rows
 
 
