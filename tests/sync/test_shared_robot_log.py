@@ -97,3 +97,25 @@ def test_a_session_csv_reads_each_robots_columns_as_its_own_stream(tmp_path: Pat
     path.write_text(",".join(robot_csv_columns(0)) + ",robot1_x\n")
     with pytest.raises(InputError, match="robot{i}_timestamp"):
         read_session_robot(path)
+
+
+def test_robot1s_stream_is_cut_apart_and_a_rejection_names_it(tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    t0 = 1_700_000_000.0
+    t = t0 + np.arange(0, 10, 1 / 60)
+    arm0 = {"timestamp": t, "eef_pos": np.zeros((len(t), 3)), "eef_rot_axis_angle": np.zeros((len(t), 3)),
+            "gripper_width": np.full(len(t), 0.05)}  # fmt: skip
+    arm1 = {f"robot1_{k}": v[: len(t) // 2] + (100.0 if k == "timestamp" else 1.0) for k, v in arm0.items()}
+    np.savez(raw / "robot.npz", **arm0, **arm1)
+    shared = SharedStreams.prepare(raw, tmp_path / "cache")
+    assert shared is not None and shared.robot_cameras == (0, 1)
+    cut = shared.cut_robot(t0 + 102.0, t0 + 103.0, camera=1)
+    assert cut.times[0] >= t0 + 102.0 and cut.times[-1] <= t0 + 103.0 and (cut.eef_pos == 1.0).all()
+    assert len(shared.cut_robot(t0 + 2.0, t0 + 3.0).times) == 61  # robot0's as before
+    with pytest.raises(InputError, match="the session robot log has no robot1 sample between"):
+        shared.cut_robot(t0 + 2.0, t0 + 3.0, camera=1)
+    arm1["robot1_timestamp"][5] = arm1["robot1_timestamp"][4]
+    np.savez(raw / "robot.npz", **arm0, **arm1)
+    with pytest.raises(InputError, match="robot1 timestamps do not increase at sample 5"):
+        SharedStreams.prepare(raw, tmp_path / "cache2")
