@@ -4,12 +4,14 @@
     python bench/full_disk_check.py --mount /mnt/small   # a tmpfs you mounted (writable, >= 300 MiB)
 
 For each command the output is put on a tmpfs with about half the room the run needs: the command
-must exit 1 with exactly one ``error:`` line naming the output and the full disk, and no traceback.
+must exit 1 with exactly one ``error:`` line naming the output and the full disk, and no traceback
+(besides it, the ``warning:`` line of felt's free-space check before the write is allowed and shown).
 Then space is freed (the tmpfs remounted bigger when the script mounted it, else a ballast file it
 wrote is deleted) and the command the line prints (``--resume``) is run; it must exit 0 and give
 the same store as the same command on a normal disk: every ``data/`` and ``meta/`` array decoded
 equal and every chunk file byte for byte (the stores' top-level attributes, which hold run timings,
-are not compared). Prints a table, the machine and the date; exits 1 if a check fails, 2 if it
+are not compared, and a key's ``feltcli_augment.runs``, one entry per run that wrote rows, records
+the resumed run too). Prints a table, the machine and the date; exits 1 if a check fails, 2 if it
 cannot run (no tmpfs, not root). About two minutes on a loaded two-core machine (a tiny training run
 of two steps makes the checkpoint augment uses).
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import hashlib
+import json
 import os
 import shlex
 import shutil
@@ -40,8 +43,13 @@ from compare import machine  # noqa: E402
 FELT = [sys.executable, "-m", "feltcli"]
 SYNC = ["--size", "128", "--workers", "1", "-q"]
 AUGMENT = ["--mode", "latent", "--device", "cpu", "--batch-size", "16", "--chunk-rows", "16", "-q"]
+AUGMENT_ATTR = "feltcli_augment"
 ROOM = 300 * 2**20
 """What a run may use once space is freed (the stores here are a few MiB)."""
+
+
+KEEP: Path | None = None
+"""With --keep: the work folder, where each resumed output is copied off the tmpfs."""
 
 
 @dataclass
@@ -49,6 +57,7 @@ class Result:
     command: str
     exit_code: int
     line: str
+    warned: bool
     resumed_equal: bool
     problem: str = ""
 
@@ -123,6 +132,21 @@ class Tmpfs:
             self.ballast.unlink(missing_ok=True)
 
 
+def same_but_runs(reference: Path, resumed: Path, name: str) -> bool:
+    """A key's attributes that differ only in ``feltcli_augment.runs``: one entry per run that wrote
+    rows (docs/augment.md), so a resumed key records two where an undisturbed one records one."""
+    if Path(name).name not in (".zattrs", "zarr.json") or not (reference / name).is_file():
+        return False
+    if not (resumed / name).is_file():
+        return False
+    ref, got = json.loads((reference / name).read_text()), json.loads((resumed / name).read_text())
+    for attrs in (ref, got):
+        attrs = attrs.get("attributes", attrs)  # zarr.json keeps them under "attributes"
+        if isinstance(attrs.get(AUGMENT_ATTR), dict):
+            attrs[AUGMENT_ATTR].pop("runs", None)
+    return bool(ref == got)
+
+
 def store_differences(reference: Path, resumed: Path) -> list[str]:
     """What differs between two stores: arrays decoded, then every file but the top attributes."""
     problems = []
@@ -146,7 +170,7 @@ def store_differences(reference: Path, resumed: Path) -> list[str]:
 
     ref_files, got_files = files(reference), files(resumed)
     for name in sorted(set(ref_files) | set(got_files)):
-        if ref_files.get(name) != got_files.get(name):
+        if ref_files.get(name) != got_files.get(name) and not same_but_runs(reference, resumed, name):
             problems.append(f"file {name} " + ("differs" if name in ref_files and name in got_files
                                               else "missing" if name in ref_files else "extra"))  # fmt: skip
     return problems
@@ -159,11 +183,14 @@ def fill_then_resume(
     disk.room(free_bytes)
     done = felt(args)
     lines = [ln for ln in done.stderr.strip().splitlines() if ln.strip()]
-    line = lines[0] if lines else ""
+    # Before the write felt may warn that its estimate exceeds the free space (docs/errors.md).
+    warned = [ln for ln in lines if ln.startswith("warning: ")]
+    errors = [ln for ln in lines if not ln.startswith("warning: ")]
+    line = errors[0] if errors else ""
     problems = []
     if done.returncode != 1:
         problems.append(f"exit {done.returncode}, not 1")
-    if "Traceback" in done.stderr or len(lines) != 1 or not line.startswith("error: "):
+    if "Traceback" in done.stderr or len(errors) != 1 or not line.startswith("error: "):
         problems.append(f"not one error line: {done.stderr.strip()[-600:]!r}")
     if str(output) not in line or "full" not in line or "free" not in line:
         problems.append("the line does not name the output, the full disk and the free space")
@@ -174,15 +201,20 @@ def fill_then_resume(
         if "--resume" not in resume:
             problems.append("the line's command has no --resume")
         again = felt(resume)
+        left = sorted(c.name for c in disk.path.iterdir() if c != output and c != disk.ballast)
+        if left:
+            problems.append(f"left beside the output: {left}")  # spill folders, OUT.partial
         if again.returncode != 0:
             problems.append(f"resume exit {again.returncode}: {again.stderr.strip()[-600:]!r}")
         else:
             differences = store_differences(reference, output)
             problems += differences[:5]
             equal = not differences
+            if KEEP is not None:
+                shutil.copytree(output, KEEP / f"resumed-{output.name}")
     else:
         problems.append("the line names no command to run")
-    return Result(name, done.returncode, line, equal, "; ".join(problems))
+    return Result(name, done.returncode, line, bool(warned), equal, "; ".join(problems))
 
 
 def check_sync(work: Path, disk: Tmpfs, raw: Path, reference: Path) -> Result:
@@ -214,23 +246,29 @@ def check_merge(work: Path, disk: Tmpfs, store: Path) -> Result:
 
 
 def table(results: list[Result]) -> str:
-    rows = [f"{'command':<13} {'exit':>4}  {'resumed equal':<13}  error line"]
+    rows = [f"{'command':<13} {'exit':>4}  {'warned':<6}  {'resumed equal':<13}  error line"]
     for r in results:
-        rows.append(f"{r.command:<13} {r.exit_code:>4}  {'yes' if r.resumed_equal else 'no':<13}  {r.line}")
+        cells = f"{r.command:<13} {r.exit_code:>4}  {'yes' if r.warned else 'no':<6}  "
+        rows.append(cells + f"{'yes' if r.resumed_equal else 'no':<13}  {r.line}")
         if r.problem:
             rows.append(f"{'':<13} FAILED: {r.problem}")
     return "\n".join(rows)
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--mount", type=Path, help="a writable tmpfs to fill (default: mount one; root only)")
     parser.add_argument("--episodes", type=int, default=2, help="episodes of the raw set")
     parser.add_argument("--duration", type=float, default=2.0, help="seconds per episode")
     parser.add_argument("--keep", action="store_true", help="keep the work folder (its path is printed)")
     args = parser.parse_args()
     if args.mount is None and os.geteuid() != 0:
-        print("error: mounting a tmpfs needs root: run as root, or mount one and pass --mount DIR", file=sys.stderr)
+        print(
+            "error: mounting a tmpfs needs root: run as root, or mount one and pass --mount DIR",
+            file=sys.stderr,
+        )
         return 2
     if args.mount is not None and not (args.mount.is_dir() and is_tmpfs(args.mount)):
         print(f"error: {args.mount} is not a tmpfs mount point (mount -t tmpfs -o size=300m tmpfs DIR)",
@@ -240,6 +278,8 @@ def main() -> int:
         print(f"error: {args.mount} is not empty; the check fills and clears it", file=sys.stderr)
         return 2
     work = Path(tempfile.mkdtemp(prefix="felt-full-disk-"))
+    global KEEP
+    KEEP = work if args.keep else None
     disk = Tmpfs(args.mount, work)
     results: list[Result] = []
     try:
