@@ -55,6 +55,7 @@ KEEP: Path | None = None
 @dataclass
 class Result:
     command: str
+    room: float
     exit_code: int
     line: str
     warned: bool
@@ -129,7 +130,7 @@ class Tmpfs:
         if self.own:
             subprocess.run(["umount", str(self.path)], check=False)
         else:
-            self.ballast.unlink(missing_ok=True)
+            self.clear()  # it was empty when given
 
 
 def same_but_runs(reference: Path, resumed: Path, name: str) -> bool:
@@ -177,9 +178,10 @@ def store_differences(reference: Path, resumed: Path) -> list[str]:
 
 
 def fill_then_resume(
-    name: str, disk: Tmpfs, args: list[str], output: Path, reference: Path, free_bytes: int
+    name: str, disk: Tmpfs, args: list[str], output: Path, reference: Path, need: int, room: float
 ) -> Result:
-    """Run ``args`` with about ``free_bytes`` free, check its line, free space, run what it says."""
+    """Run ``args`` with ``room`` × ``need`` bytes free, check its line, free space, run what it says."""
+    free_bytes = int(need * room)
     disk.room(free_bytes)
     done = felt(args)
     lines = [ln for ln in done.stderr.strip().splitlines() if ln.strip()]
@@ -214,44 +216,54 @@ def fill_then_resume(
                 shutil.copytree(output, KEEP / f"resumed-{output.name}")
     else:
         problems.append("the line names no command to run")
-    return Result(name, done.returncode, line, bool(warned), equal, "; ".join(problems))
+    return Result(name, free_bytes / need, done.returncode, line, bool(warned), equal, "; ".join(problems))
 
 
-def check_sync(work: Path, disk: Tmpfs, raw: Path, reference: Path) -> Result:
+def check_sync(work: Path, disk: Tmpfs, raw: Path, reference: Path, room: float) -> Result:
     out = disk.path / "out.zarr"
     args = ["sync", str(raw), str(out), *SYNC]
-    return fill_then_resume("felt sync", disk, args, out, reference, tree_bytes(reference) // 2)
+    return fill_then_resume("felt sync", disk, args, out, reference, tree_bytes(reference), room)
 
 
-def check_augment(work: Path, disk: Tmpfs, store: Path, checkpoint: Path) -> Result:
-    reference = work / "augmented.zarr"
-    shutil.copytree(store, reference)
-    must(["augment", str(reference), "--checkpoint", str(checkpoint), *AUGMENT])
+def check_sync_spilling(work: Path, disk: Tmpfs, raw: Path, reference: Path, room: float) -> Result:
+    """Two workers hand small blocks to the writer through spill files beside the output."""
+    out = disk.path / "out.zarr"
+    args = ["sync", str(raw), str(out), "--size", "128", "--workers", "2", "--block-frames", "8", "-q"]
+    return fill_then_resume("felt sync -w 2", disk, args, out, reference, tree_bytes(reference), room)
+
+
+def check_augment(work: Path, disk: Tmpfs, store: Path, checkpoint: Path, room: float) -> Result:
+    reference = work / "augmented.zarr"  # made once, for every --room
+    if not reference.exists():
+        shutil.copytree(store, reference)
+        must(["augment", str(reference), "--checkpoint", str(checkpoint), *AUGMENT])
     key_bytes = tree_bytes(reference) - tree_bytes(store)
     out = disk.path / "augment.zarr"
     shutil.copytree(store, out)
     args = ["augment", str(out), "--checkpoint", str(checkpoint), *AUGMENT]
-    return fill_then_resume("felt augment", disk, args, out, reference, key_bytes // 2)
+    return fill_then_resume("felt augment", disk, args, out, reference, key_bytes, room)
 
 
-def check_merge(work: Path, disk: Tmpfs, store: Path) -> Result:
+def check_merge(work: Path, disk: Tmpfs, store: Path, room: float) -> Result:
     other = work / "other.zarr"
-    shutil.copytree(store, other)
     inputs = [str(store), str(other)]
-    reference = work / "merged.zarr"
-    must(["merge", *inputs, str(reference), "--prefix-names", "-q"])
+    reference = work / "merged.zarr"  # made once, for every --room
+    if not reference.exists():
+        shutil.copytree(store, other)
+        must(["merge", *inputs, str(reference), "--prefix-names", "-q"])
     out = disk.path / "merged.zarr"
     args = ["merge", *inputs, str(out), "--prefix-names", "-q"]
-    return fill_then_resume("felt merge", disk, args, out, reference, tree_bytes(reference) // 2)
+    return fill_then_resume("felt merge", disk, args, out, reference, tree_bytes(reference), room)
 
 
 def table(results: list[Result]) -> str:
-    rows = [f"{'command':<13} {'exit':>4}  {'warned':<6}  {'resumed equal':<13}  error line"]
+    rows = [f"{'command':<14} {'room':>5} {'exit':>4}  {'warned':<6}  resumed equal   (error line below)"]
     for r in results:
-        cells = f"{r.command:<13} {r.exit_code:>4}  {'yes' if r.warned else 'no':<6}  "
-        rows.append(cells + f"{'yes' if r.resumed_equal else 'no':<13}  {r.line}")
+        cells = f"{r.command:<14} {r.room:>5.0%} {r.exit_code:>4}  {'yes' if r.warned else 'no':<6}  "
+        rows.append(cells + ("yes" if r.resumed_equal else "no"))
+        rows.append(f"  {r.line}")
         if r.problem:
-            rows.append(f"{'':<13} FAILED: {r.problem}")
+            rows.append(f"  FAILED: {r.problem}")
     return "\n".join(rows)
 
 
@@ -262,6 +274,12 @@ def main() -> int:
     parser.add_argument("--mount", type=Path, help="a writable tmpfs to fill (default: mount one; root only)")
     parser.add_argument("--episodes", type=int, default=2, help="episodes of the raw set")
     parser.add_argument("--duration", type=float, default=2.0, help="seconds per episode")
+    parser.add_argument(
+        "--room",
+        type=lambda text: [float(x) for x in text.split(",")],
+        default=[0.5],
+        help="free space as fractions of what each run writes, e.g. 0.1,0.5,0.9 (default 0.5)",
+    )
     parser.add_argument("--keep", action="store_true", help="keep the work folder (its path is printed)")
     args = parser.parse_args()
     if args.mount is None and os.geteuid() != 0:
@@ -295,14 +313,16 @@ def main() -> int:
         must(["train", str(store), "--out", str(run), "--preset", "tiny", "--max-steps", "2",
               "--device", "cpu", "-q"])  # fmt: skip
         checkpoint = run / "best.pt"
-        checks: list[Callable[[], Result]] = [
-            lambda: check_sync(work, disk, raw, store),
-            lambda: check_augment(work, disk, store, checkpoint),
-            lambda: check_merge(work, disk, store),
+        checks: list[Callable[[float], Result]] = [
+            lambda room: check_sync(work, disk, raw, store, room),
+            lambda room: check_sync_spilling(work, disk, raw, store, room),
+            lambda room: check_augment(work, disk, store, checkpoint, room),
+            lambda room: check_merge(work, disk, store, room),
         ]
         for check in checks:
-            disk.clear()
-            results.append(check())
+            for room in args.room:
+                disk.clear()
+                results.append(check(room))
     finally:
         disk.close()
         if args.mount is None and (work / "tmpfs").is_dir():
