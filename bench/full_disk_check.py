@@ -12,8 +12,8 @@ the same store as the same command on a normal disk: every ``data/`` and ``meta/
 equal and every chunk file byte for byte (the stores' top-level attributes, which hold run timings,
 are not compared, and a key's ``feltcli_augment.runs``, one entry per run that wrote rows, records
 the resumed run too). Prints a table, the machine and the date; exits 1 if a check fails, 2 if it
-cannot run (no tmpfs, not root). About two minutes on a loaded two-core machine (a tiny training run
-of two steps makes the checkpoint augment uses).
+cannot run (no tmpfs, not root). A tiny training run of two steps makes the checkpoint augment
+uses.
 """
 
 from __future__ import annotations
