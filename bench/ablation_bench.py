@@ -123,7 +123,10 @@ def has_prediction(store: Path, key: str) -> bool:
 
 def predict(run: Run, heldout: Path) -> None:
     if not has_prediction(heldout, run.key):
-        felt("augment", heldout, "--checkpoint", run.out / "best.pt", "--key", run.key, "--overwrite")
+        # --force: an ablation no better than all zeros is a result to score, not a checkpoint to
+        # refuse (augment refuses such a run by default)
+        checkpoint = run.out / "best.pt"
+        felt("augment", heldout, "--checkpoint", checkpoint, "--key", run.key, "--overwrite", "--force")
 
 
 @dataclass

@@ -63,3 +63,17 @@ def test_orderings_name_the_loss_they_compare(ablation_bench: ModuleType) -> Non
     }
     (line,) = ablation_bench.orderings(results)
     assert line.startswith("energy_ratio (by |ER - 1|): single-decoder: within spread")
+
+
+def test_an_ablation_no_better_than_zeros_is_still_predicted_and_scored(
+    ablation_bench: ModuleType, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # felt augment refuses a run that recorded "no better than all zeros" unless forced; a 1-epoch
+    # ablation can be such a run, and the bench stopped with CalledProcessError on it
+    calls: list[tuple[object, ...]] = []
+    monkeypatch.setattr(ablation_bench, "has_prediction", lambda store, key: False)
+    monkeypatch.setattr(ablation_bench, "felt", lambda *args: calls.append(args))
+    run = ablation_bench.Run("single-decoder", 0, tmp_path, epochs=1)
+    ablation_bench.predict(run, tmp_path / "heldout.zarr")
+    (args,) = calls
+    assert args[0] == "augment" and "--force" in args and "--overwrite" in args
