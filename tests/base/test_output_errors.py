@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import errno
+import os
+import shutil
 import warnings
 from pathlib import Path
 
@@ -30,8 +32,21 @@ def test_format_bytes_uses_powers_of_1000() -> None:
     ]  # fmt: skip
 
 
-def test_free_bytes_of_a_path_not_yet_created_is_its_existing_folders(tmp_path: Path) -> None:
-    assert free_bytes(tmp_path / "a" / "b.zarr") == free_bytes(tmp_path)
+def test_free_bytes_of_a_path_not_yet_created_is_its_existing_folders(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # asked of the folder that exists (comparing two readings of the disk races the other xdist
+    # worker's writes: 68,461,162,496 against 68,461,113,344 bytes in one CI run)
+    asked: list[str] = []
+    real = shutil.disk_usage
+
+    def disk_usage(path: str | os.PathLike[str]) -> object:
+        asked.append(str(path))
+        return real(path)
+
+    monkeypatch.setattr(shutil, "disk_usage", disk_usage)
+    assert free_bytes(tmp_path / "a" / "b.zarr") is not None
+    assert [Path(p) for p in asked] == [tmp_path]
 
 
 def test_check_free_space_warns_only_when_the_estimate_exceeds_the_free_space(tmp_path: Path) -> None:

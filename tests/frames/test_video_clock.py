@@ -138,6 +138,31 @@ def test_qr_clock_anchors_the_first_readable_code_plus_latency(tmp_path: Path) -
     assert "0.40 s" in clock.detail  # frame 12 at 30 fps
 
 
+def test_a_frame_opencv_cannot_decode_is_a_frame_without_a_code_not_a_crash(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """OpenCV's detector raises cv2.error ("Invalid QR code source points", contour area 0) on
+    some frames of a take with no filmed clock (seen on a camera1 of the bimanual example under CI
+    load); the scan goes on past such a frame."""
+    shown = DAY + 3600.5
+    video = _write_video(tmp_path / "qr.mp4", 30, qr={i: f"{shown:.6f}" for i in range(12, 18)})
+    real = cv2.QRCodeDetector()
+    calls = [0]
+
+    class Degenerate:
+        def detectAndDecode(self, image: np.ndarray):  # noqa: ANN201, N802  (OpenCV's name)
+            calls[0] += 1
+            if calls[0] <= 3:  # the first probes hit the degenerate candidate
+                raise cv2.error("Invalid QR code source points")
+            return real.detectAndDecode(image)
+
+    monkeypatch.setattr(cv2, "QRCodeDetector", Degenerate)
+    info = probe_video(video)
+    clock = qr_clock(info, latency_s=0.09)
+    assert calls[0] > 3 and clock is not None
+    assert clock.frame_times(info)[12] == pytest.approx(shown + 0.09, abs=1e-6)
+
+
 def test_qr_clock_reads_iso_text_and_finds_nothing_beyond_the_search_window(tmp_path: Path) -> None:
     video = _write_video(tmp_path / "iso.mp4", 30, qr={20: "2026-03-01T01:00:00.500000Z"})
     info = probe_video(video)

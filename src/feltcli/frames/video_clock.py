@@ -279,7 +279,15 @@ class _QrScan:
         return frame.to_ndarray(format="gray", width=width, height=height)
 
     def code(self, frame: av.VideoFrame) -> str:
-        text, _, _ = self.detector.detectAndDecode(self.grey(frame))
+        """The text of the code ``frame`` shows, '' for none. OpenCV raises on a candidate whose
+        corners are degenerate ("Invalid QR code source points": contour area 0), which some
+        frames of a take without a filmed clock give: such a frame shows no readable code."""
+        import cv2
+
+        try:
+            text, _, _ = self.detector.detectAndDecode(self.grey(frame))
+        except cv2.error:
+            return ""
         return text
 
     def first_code(
