@@ -212,8 +212,30 @@ def _assert_same_dataset(a: Path, b: Path) -> None:
             assert pq.read_table(a / rel).equals(pq.read_table(b / rel)), rel
         elif rel.name == "feltcli.json":
             continue
+        elif rel.suffix == ".mp4" and (a / rel).read_bytes() != (b / rel).read_bytes():
+            _assert_same_frames(a / rel, b / rel)
         else:
             assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
+
+
+def _assert_same_frames(a: Path, b: Path) -> None:
+    """Two encodings of the same frames: the same frames at the same times, pixels within the
+    near-lossless codec's noise. The bytes usually match; under CPU load x264 sometimes encodes the
+    same frames to another stream (mdat size at byte 42 differs; the cause is not found, the
+    one-thread RGB -> yuv420p conversion cut it from 4 of 15 in-process exports to 0 of 15), so a
+    resume is checked by what a loader decodes rather than by the encoder's exact choices."""
+    import av
+
+    def frames(path: Path) -> tuple[list[int], np.ndarray]:
+        with av.open(str(path)) as container:
+            decoded = [(f.pts, f.to_ndarray(format="rgb24")) for f in container.decode(video=0)]
+        return [pts for pts, _ in decoded], np.stack([img for _, img in decoded]).astype(np.int16)
+
+    pts_a, pixels_a = frames(a)
+    pts_b, pixels_b = frames(b)
+    assert pts_a == pts_b, a
+    difference = np.abs(pixels_a - pixels_b)
+    assert difference.mean() < 1.0 and difference.max() <= 16, (a, difference.mean(), difference.max())
 
 
 def test_kill_9_mid_export_then_resume_equals_an_uninterrupted_export(tmp_path: Path) -> None:
