@@ -16,6 +16,7 @@ import json
 import math
 import os
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -302,13 +303,7 @@ def read_session_tactile(path: Path, cameras: range = range(4)) -> dict[int, Tac
         present = [c for c in cameras if c == 0 or any(t in data for t in tactile_topics(c).values())]
         return {c: _tactile_from_json(data, path, tactile_topics(c)) for c in present}
     if path.suffix == ".npz":
-        streams = {0: _read_tactile_npz(path)}  # checks the file first
-        with np.load(path, allow_pickle=False) as npz:
-            names = set(npz.files)
-        for c in cameras:
-            if c > 0 and any(n.startswith(tactile_npz_prefix(c)) for n in names):
-                streams[c] = _read_tactile_npz(path, tactile_npz_prefix(c))
-        return streams
+        return _npz_streams(path, cameras, tactile_npz_prefix, _read_tactile_npz)
     raise InputError("tactile data must be tactile.json or tactile.npz", path=path)
 
 
@@ -366,6 +361,21 @@ def _numeric(array: np.ndarray, path: Path, what: str) -> np.ndarray:
     return array
 
 
+def _npz_streams(
+    path: Path, ids: range, prefix_of: Callable[[int], str], read: Callable[..., Any]
+) -> dict[int, Any]:
+    """A session ``.npz`` holding camera 0's / robot 0's arrays and, under ``prefix_of(i)``, those of
+    every further ``i`` in ``ids`` it carries: ``read(path)`` (which checks the file first) and
+    ``read(path, prefix)`` for each of them."""
+    streams = {0: read(path)}
+    with np.load(path, allow_pickle=False) as npz:
+        names = set(npz.files)
+    for i in ids:
+        if i > 0 and any(n.startswith(prefix_of(i)) for n in names):
+            streams[i] = read(path, prefix_of(i))
+    return streams
+
+
 def _read_tactile_npz(path: Path, prefix: str = "") -> TactileStreams:
     arrays = _load_npz(path, tuple(prefix + n for n in ("left_times", "left", "right_times", "right")))
     pads = {}
@@ -405,13 +415,7 @@ def read_session_robot(path: Path, robots: range = range(4)) -> dict[int, RobotL
     In a ``robot.csv`` each robot's columns are a stream of their own (its own ``timestamp``): a robot
     with fewer samples leaves its columns empty in the last rows."""
     if path.suffix == ".npz":
-        logs = {0: _robot_from_npz(path)}  # checks the file first
-        with np.load(path, allow_pickle=False) as npz:
-            names = set(npz.files)
-        for r in robots:
-            if r > 0 and any(n.startswith(robot_npz_prefix(r)) for n in names):
-                logs[r] = _robot_from_npz(path, robot_npz_prefix(r))
-        return logs
+        return _npz_streams(path, robots, robot_npz_prefix, _robot_from_npz)
     if path.suffix != ".csv":
         raise InputError("robot log must be robot.csv or robot.npz", path=path)
     width = len(ROBOT_CSV_COLUMNS)
