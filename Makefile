@@ -38,7 +38,7 @@ demo: venv
 TEST_WORKERS ?= 2
 
 test: venv $(ZARR2_VENV)/.installed
-	FELT_ZARR2_PYTHON=$(abspath $(ZARR2_VENV))/bin/python $(PY) -m pytest -q -n $(TEST_WORKERS) --durations=15; rc=$$?; \
+	FELT_ZARR2_PYTHON=$(abspath $(ZARR2_VENV))/bin/python $(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal --durations=15; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 # The real LeRobot 0.4.4 loader on what felt writes, in a side environment (about 6 GB; not part of

@@ -1,6 +1,6 @@
 """Shared pytest configuration: keep torch to one thread so the 2-core CI machine is not oversubscribed;
-the bimanual example raw set and its synced store, built once a session for every folder that reads
-them (tests/sync, tests/cli)."""
+run the modules holding slow tests first; the bimanual example raw set and its synced store, built once
+a run for every folder and xdist worker that reads them (tests/sync, tests/cli)."""
 
 from __future__ import annotations
 
@@ -19,16 +19,35 @@ except ImportError:  # pragma: no cover
     pass
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Modules holding tests marked ``slow`` run first, the most slow tests first, each module's tests
+    kept together and in order (their module fixtures are built once).
+
+    ``make test`` runs ``pytest -n 2 --dist worksteal``: each worker starts on half of this order and
+    an idle worker takes the unstarted end of the other's half. With the long tests at the start,
+    what is left for the end is short, so the two workers finish close together; in file order the
+    torchrun and training tests of tests/train came last and one worker waited on them alone.
+    """
+    modules: dict[str, list[pytest.Item]] = {}
+    for item in items:
+        modules.setdefault(item.nodeid.split("::")[0], []).append(item)
+    slow = {name: sum(i.get_closest_marker("slow") is not None for i in its) for name, its in modules.items()}
+    order = sorted(modules, key=lambda name: -slow[name])  # stable: file order among equals
+    items[:] = [item for name in order for item in modules[name]]
+
+
 @pytest.fixture(scope="session")
 def bimanual_raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """:data:`helpers.sync_examples.BIMANUAL_RAW` written once a session; tests only read it (copy
     before changing)."""
     from feltcli.raw.demo import generate_raw_dataset
+    from helpers.shared_inputs import built_once
     from helpers.sync_examples import BIMANUAL_RAW
 
-    out = tmp_path_factory.mktemp("bimanual_raw") / "raw"
-    generate_raw_dataset(out, BIMANUAL_RAW)
-    return out
+    def build(folder: Path) -> None:
+        generate_raw_dataset(folder / "raw", BIMANUAL_RAW)
+
+    return built_once(tmp_path_factory, "bimanual_raw", build) / "raw"
 
 
 @pytest.fixture(scope="session")
@@ -36,8 +55,10 @@ def bimanual_store(bimanual_raw: Path, tmp_path_factory: pytest.TempPathFactory)
     """:data:`helpers.sync_examples.BIMANUAL_RAW` synced once a session with the default settings
     (read only)."""
     from feltcli.sync.dataset import SyncSettings, sync_dataset
+    from helpers.shared_inputs import built_once
 
-    out = tmp_path_factory.mktemp("bimanual_store") / "bimanual.zarr"
-    report = sync_dataset(bimanual_raw, out, SyncSettings(), workers=1)
-    assert [e.status for e in report.episodes] == ["kept", "kept"], [e.reason for e in report.episodes]
-    return out
+    def build(folder: Path) -> None:
+        report = sync_dataset(bimanual_raw, folder / "bimanual.zarr", SyncSettings(), workers=1)
+        assert [e.status for e in report.episodes] == ["kept", "kept"], [e.reason for e in report.episodes]
+
+    return built_once(tmp_path_factory, "bimanual_store", build) / "bimanual.zarr"
