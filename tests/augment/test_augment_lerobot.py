@@ -32,6 +32,10 @@ FPS = 10
 H264 = ExportConfig(vcodec="h264", crf=10)
 CAMERA = "observation.images.camera0"
 VIDEO = f"videos/{CAMERA}/chunk-000/file-000.mp4"
+# the kill -9 test's dataset: the process is killed once 16 of its 120 rows are committed, so 104
+# rows (52 batches of 2) are left to kill it in, as in tests/augment/test_distributed_augment.py;
+# more rows only cost the reference, the killed run and the resume
+KILL_LENGTHS = [60, 60]
 
 
 @pytest.fixture(scope="module")
@@ -142,8 +146,10 @@ def test_output_writes_a_new_dataset_and_leaves_the_source_untouched(
         augment_store(dataset, AugmentConfig(output=dataset / "inside"), checkpoint=checkpoint)
 
 
+@pytest.mark.slow
 def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path: Path, checkpoint: Path) -> None:
-    dataset = lerobot_dataset(tmp_path, [100, 100])
+    """Slow by nature: kill -9 needs a real `python -m feltcli augment` process (it imports torch)."""
+    dataset = lerobot_dataset(tmp_path, KILL_LENGTHS)
     reference = tmp_path / "reference"
     torch.set_num_threads(1)
     augment_store(dataset, AugmentConfig(batch_size=2, chunk_rows=8, output=reference), checkpoint=checkpoint)
@@ -241,7 +247,9 @@ def test_cli_augments_a_lerobot_dataset_by_camera(tmp_path: Path, checkpoint: Pa
     assert feature["names"][0] == "left_0" and feature["names"][-1].startswith("right_")
 
 
+@pytest.mark.slow
 def test_torchrun_two_processes_equal_one(tmp_path: Path, checkpoint: Path) -> None:
+    """Slow by nature: a real torchrun launch (the launcher and two workers each import torch)."""
     from helpers.torchrun_launch import torchrun, worker_env
 
     dataset = lerobot_dataset(tmp_path, [20, 20])

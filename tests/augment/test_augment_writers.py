@@ -43,7 +43,10 @@ def test_augment_into_a_copy_locks_the_copy_not_the_input(
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_torchrun_augment_of_a_store_being_written_is_refused_once_by_rank_0(tmp_path: Path) -> None:
+    """Slow by nature: a real torchrun launch (the launcher and two workers each import torch before
+    rank 0 can refuse), as a user starts it; the exit codes and messages checked are torchrun's."""
     store = make_store(tmp_path / "vision_only.zarr", [5, 4], 16)
     with held_by_another_process(store, "felt sync") as holder:
         run = subprocess.run(

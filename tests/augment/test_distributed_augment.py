@@ -122,7 +122,9 @@ def test_zip_output_is_refused_for_a_multi_process_run_on_every_rank(
 
 
 # ---------------------------------------------------------------------- torchrun, 2 processes
+@pytest.mark.slow
 def test_two_processes_write_the_same_key_as_one_bit_for_bit(tmp_path: Path, micro_checkpoint: Path) -> None:
+    """Slow by nature: a real torchrun launch (the launcher and two workers each import torch)."""
     store = make_store(tmp_path / "s.zarr", [37, 29, 50], FRAME)  # 116 rows: a chunk spans episodes
     report_path = tmp_path / "report.json"
     out = tmp_path / "out.zarr"
@@ -147,10 +149,13 @@ def test_two_processes_write_the_same_key_as_one_bit_for_bit(tmp_path: Path, mic
     ]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="finds the worker processes through /proc")
 def test_kill_9_one_rank_fails_the_run_clearly_and_resume_equals_one_process(
     tmp_path: Path, micro_checkpoint: Path
 ) -> None:
+    """Slow by nature: two real torchrun launches, the killed one and the resume (the launcher and
+    two workers each import torch)."""
     store = make_store(tmp_path / "big.zarr", KILL_LENGTHS, FRAME)
     args = ["augment", str(store), "-c", str(micro_checkpoint), "--batch-size", "2", "--chunk-rows", "8"]
     launcher = subprocess.Popen(
@@ -208,7 +213,9 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_equals_one_process(
     assert [r.get("world_size") for r in runs] == [2, 1, 2] and not folder.exists()
 
 
+@pytest.mark.slow
 def test_two_processes_resume_a_key_a_single_process_started(tmp_path: Path, micro_checkpoint: Path) -> None:
+    """Slow by nature: a real torchrun launch (the launcher and two workers each import torch)."""
     store = make_store(tmp_path / "s.zarr", [30, 34], FRAME)
     config = AugmentConfig(mode="latent", latent_pool="mean", key="z", batch_size=4, chunk_rows=8)
 
