@@ -14,6 +14,7 @@ and shows its traceback.
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -126,11 +127,23 @@ def _showing_disk_space_warnings(show: Callable[..., None]) -> Callable[..., Non
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """Entry point of the `felt` console script; exits with the command's status."""
+    """Entry point of the `felt` console script; exits with the command's status.
+
+    Run as the process's own command (``argv`` None: `felt`, `python -m feltcli`, each torchrun
+    worker), it collects the garbage the command left and freezes what is still alive on the way
+    out: the interpreter's last collections would otherwise walk every object torch and the other
+    libraries made at import, a sizeable share of a short command's CPU time, only to free memory
+    that the exit frees anyway. Nothing of feltcli's own waits on a collection at exit.
+    """
     args = list(argv) if argv is not None else sys.argv[1:]
-    with warnings.catch_warnings():
-        warnings.showwarning = _showing_disk_space_warnings(warnings.showwarning)
-        _main(args)
+    try:
+        with warnings.catch_warnings():
+            warnings.showwarning = _showing_disk_space_warnings(warnings.showwarning)
+            _main(args)
+    finally:
+        if argv is None:
+            gc.collect()  # the command's own garbage, finalizers included, as the exit would
+            gc.freeze()
 
 
 def _main(argv: list[str]) -> None:
