@@ -125,7 +125,9 @@ def test_zip_output_is_refused_for_a_multi_process_run_on_every_rank(
 @pytest.mark.slow
 def test_two_processes_write_the_same_key_as_one_bit_for_bit(tmp_path: Path, micro_checkpoint: Path) -> None:
     """Slow by nature: a real torchrun launch (the launcher and two workers each import torch)."""
-    store = make_store(tmp_path / "s.zarr", [37, 29, 50], FRAME)  # 116 rows: a chunk spans episodes
+    # 52 rows: chunks span episodes, the ranks' cut (row 24) falls inside episode 1 and the last
+    # chunk is a partial one (rank 1's)
+    store = make_store(tmp_path / "s.zarr", [17, 13, 22], FRAME)
     report_path = tmp_path / "report.json"
     out = tmp_path / "out.zarr"
     run = subprocess.run(
@@ -138,12 +140,12 @@ def test_two_processes_write_the_same_key_as_one_bit_for_bit(tmp_path: Path, mic
     expected = reference(store, micro_checkpoint, "ref", batch_size=4, chunk_rows=8)
     rb = ReplayBuffer.open(out)
     np.testing.assert_array_equal(rb.read("camera0_tactile"), expected)
-    assert rb.key_attrs("camera0_tactile")[KEY_STATE_ATTR] == {"complete": True, "rows_done": 116}
+    assert rb.key_attrs("camera0_tactile")[KEY_STATE_ATTR] == {"complete": True, "rows_done": 52}
     assert not ranges_folder(out, "camera0_tactile").exists()  # markers go once the key is complete
     report = json.loads(report_path.read_text())
-    assert report["world_size"] == 2 and report["rows_written"] == 116
+    assert report["world_size"] == 2 and report["rows_written"] == 52
     assert [r["rank"] for r in report["ranks"]] == [0, 1]
-    assert [r["rows_written"] for r in report["ranks"]] == [56, 60]  # balanced, cut at a chunk boundary
+    assert [r["rows_written"] for r in report["ranks"]] == [24, 28]  # balanced, cut at a chunk boundary
     assert rb.key_attrs("camera0_tactile")[AUGMENT_ATTR]["runs"] == [
         {"from_row": 0, "batch_size": 4, "device": "cpu", "world_size": 2}
     ]
