@@ -212,14 +212,21 @@ def test_progress_events_report_steps_losses_and_throughput(
 
 
 def test_validation_loss_falls_well_below_its_start(store: Path, tmp_path: Path) -> None:
-    config = micro_config(epochs=6, batch_size=8, lr=3e-3, val_at_start=True, val_every_epochs=3)
+    # frames in memory train exactly as read from the store (tested below), without the reads; the
+    # validations at the start and the end are the ones compared
+    config = micro_config(
+        epochs=6, batch_size=8, lr=3e-3, val_at_start=True, val_every_epochs=6, frame_cache_gib=1.0
+    )
     train(config, [store], tmp_path / "run")
     val = [r for r in _rows(tmp_path / "run") if r["phase"] == "val"]
     start, end = float(val[0]["total"]), float(val[-1]["total"])
     assert end < 0.6 * start
 
 
+@pytest.mark.slow
 def test_overfits_a_few_frames(tmp_path: Path) -> None:
+    """Slow: 150 optimiser steps, what it takes the micro model to fit four frames this far (fewer
+    steps at a higher learning rate fit less); frames in memory save the store reads."""
     rng = np.random.default_rng(5)
     frames = synthetic_episode(40, rng, frame=56)
     keep = np.nonzero(frames["camera0_tactile"].max(axis=(1, 2)) > 0.3)[0][:4]
@@ -228,7 +235,8 @@ def test_overfits_a_few_frames(tmp_path: Path) -> None:
         with ReplayBuffer.create(tmp_path / f"{name}.zarr") as rb:
             rb.add_episode(episode)
     config = micro_config(
-        epochs=150, batch_size=4, lr=5e-3, val_every_epochs=75, val_at_start=True, ema_decay=0.0
+        epochs=150, batch_size=4, lr=5e-3, val_every_epochs=150, val_at_start=True, ema_decay=0.0,
+        frame_cache_gib=1.0,
     )  # 150 steps at lr 5e-3 fit as far as 300 at 3e-3 did: total 0.18x the start, mae 0.11x zeros
     train(config, [tmp_path / "train.zarr"], tmp_path / "run", val_data=[tmp_path / "val.zarr"])
     val = [r for r in _rows(tmp_path / "run") if r["phase"] == "val"]
@@ -262,22 +270,32 @@ def _state(run: Path) -> dict[str, torch.Tensor]:
     return tensors
 
 
-def test_resume_reaches_the_uninterrupted_weights_exactly(store: Path, tmp_path: Path) -> None:
-    config = micro_config(epochs=2, augment=True, deterministic=True)  # 8 steps per epoch
-    train(config, [store], tmp_path / "straight")
-    stopped = train(
-        micro_config(epochs=2, augment=True, deterministic=True, max_steps=5), [store], tmp_path / "resumed"
-    )
+AUGMENTED = {"epochs": 2, "augment": True, "deterministic": True}  # 8 steps per epoch
+
+
+@pytest.fixture(scope="module")
+def augmented_run(store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The uninterrupted :data:`AUGMENTED` run (frames read from the store in this process): what a
+    stopped and resumed run, and a run on frames decoded into memory, must each reach exactly."""
+    run = tmp_path_factory.mktemp("reference") / "straight"
+    assert train(micro_config(**AUGMENTED), [store], run).steps == 16
+    return run
+
+
+def test_resume_reaches_the_uninterrupted_weights_exactly(
+    store: Path, augmented_run: Path, tmp_path: Path
+) -> None:
+    stopped = train(micro_config(**AUGMENTED, max_steps=5), [store], tmp_path / "resumed")
     assert stopped.status == "stopped" and stopped.steps == 5
     result = train(None, [store], tmp_path / "resumed", resume=True)
     assert result.status == "done" and result.steps == 16
-    a, b = _state(tmp_path / "straight"), _state(tmp_path / "resumed")
+    a, b = _state(augmented_run), _state(tmp_path / "resumed")
     assert a.keys() == b.keys()
     for key in a:
         assert torch.equal(a[key], b[key]), key
     rows = _rows(tmp_path / "resumed")
     # the same rows, and the one validation the stopped run made at its last step (it leaves a best.pt)
-    straight = [(r["phase"], int(r["step"])) for r in _rows(tmp_path / "straight")]
+    straight = [(r["phase"], int(r["step"])) for r in _rows(augmented_run)]
     resumed = [(r["phase"], int(r["step"])) for r in rows]
     assert [row for row in resumed if row != ("val", 5)] == straight and resumed.count(("val", 5)) == 1
 
@@ -300,17 +318,23 @@ def test_a_run_stopped_by_max_steps_before_its_first_validation_validates_and_le
 
 @pytest.mark.parametrize("augment", [False, True])
 def test_frames_decoded_into_memory_train_exactly_as_frames_read_from_the_store(
-    store: Path, tmp_path: Path, augment: bool
+    store: Path, tmp_path: Path, augment: bool, request: pytest.FixtureRequest
 ) -> None:
+    # A loader worker (num_workers 1) reads the store without augmentation and augments the frames in
+    # memory; how many workers a run has changes nothing it learns (a batch's seed is its own), so
+    # the augmented run in memory is compared with the module's reference, read in this process.
     events: list[TrainEvent] = []
-    streamed = micro_config(epochs=2, augment=augment, deterministic=True, num_workers=1)
-    cached = micro_config(epochs=2, augment=augment, deterministic=True, num_workers=1, frame_cache_gib=1.0)
-    train(streamed, [store], tmp_path / "streamed")
-    train(cached, [store], tmp_path / "cached", on_event=events.append)
-    a, b = _state(tmp_path / "streamed"), _state(tmp_path / "cached")
+    settings = {**AUGMENTED, "augment": augment, "num_workers": 1}
+    if augment:
+        streamed: Path = request.getfixturevalue("augmented_run")
+    else:
+        streamed = tmp_path / "streamed"
+        train(micro_config(**settings), [store], streamed)
+    train(micro_config(**settings, frame_cache_gib=1.0), [store], tmp_path / "cached", on_event=events.append)
+    a, b = _state(streamed), _state(tmp_path / "cached")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     timing = {"time_s", "frames_per_s"}
-    strip = [{k: v for k, v in r.items() if k not in timing} for r in _rows(tmp_path / "streamed")]
+    strip = [{k: v for k, v in r.items() if k not in timing} for r in _rows(streamed)]
     assert strip == [{k: v for k, v in r.items() if k not in timing} for r in _rows(tmp_path / "cached")]
     cache = [e for e in events if e.kind == "cache"]
     assert cache and cache[-1].batch == cache[-1].batches == 80 and cache[-1].message == "frames into memory"
@@ -336,13 +360,13 @@ def test_ctrl_c_finishes_the_step_saves_and_stops(store: Path, tmp_path: Path) -
     # Whatever SIGINT handling the test process inherited (a shell's background job starts with
     # SIGINT ignored), train installs its own handler and puts the previous one back.
     before = signal.getsignal(signal.SIGINT)
-    with pytest.raises(KeyboardInterrupt):
-        train(micro_config(epochs=2, log_every_steps=1), [store], tmp_path / "run", on_event=interrupt)
+    with pytest.raises(KeyboardInterrupt):  # at step 4 of the epoch's 8
+        train(micro_config(epochs=1, log_every_steps=1), [store], tmp_path / "run", on_event=interrupt)
     state = read_checkpoint(tmp_path / "run" / "last.pt")
     assert (state["step"], state["batch_in_epoch"]) == (4, 4)
     assert (tmp_path / "run" / "best.pt").is_file()  # Ctrl-C after a step: validated once more
     assert signal.getsignal(signal.SIGINT) is before
-    assert train(None, [store], tmp_path / "run", resume=True).steps == 16
+    assert train(None, [store], tmp_path / "run", resume=True).steps == 8
 
 
 def test_resume_refuses_other_settings_or_data(store: Path, tmp_path: Path) -> None:
