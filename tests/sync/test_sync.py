@@ -16,7 +16,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import av
 import numpy as np
@@ -30,7 +30,8 @@ from feltcli.frames.cleanup import TagDetector
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.raw.demo_video import estimate_gripper_opening, opening_to_gripper_width_m
 from feltcli.store.replay_buffer import JOURNAL_FILE
-from feltcli.sync.dataset import OUTPUT_KEYS, SyncProgress, SyncSettings, sync_dataset
+from feltcli.sync.dataset import OUTPUT_KEYS, SyncProgress, SyncReport, SyncSettings, sync_dataset
+from helpers.arrays import assert_arrays_equal, assert_same_store, episode_rows, read_store
 from helpers.sync_examples import EXAMPLE_RAW
 
 CONFIG = EXAMPLE_RAW  # written once a session (tests/sync/conftest.py)
@@ -56,44 +57,42 @@ def raw_npz(tmp_path_factory: pytest.TempPathFactory, raw_json: Path) -> Path:
     return out
 
 
+class SyncedRun(NamedTuple):
+    path: Path
+    report: SyncReport
+    events: list[SyncProgress]
+    opencv_threads_during: set[int]  # OpenCV's thread count at each "frames" event (3 before the run)
+    opencv_threads_after: int
+
+
 @pytest.fixture(scope="module")
-def synced(
-    tmp_path_factory: pytest.TempPathFactory, raw_json: Path
-) -> tuple[Path, object, list[SyncProgress]]:
-    out = tmp_path_factory.mktemp("stores") / "out.zarr"
-    events: list[SyncProgress] = []
-    report = sync_dataset(raw_json, out, workers=1, on_progress=events.append)
-    return out, report, events
-
-
-def test_opencv_runs_single_threaded_during_a_sync_and_is_restored_after(
-    raw_json: Path, tmp_path: Path
-) -> None:
+def synced(tmp_path_factory: pytest.TempPathFactory, raw_json: Path) -> SyncedRun:
+    """CONFIG synced once with the default settings (read only), OpenCV set to 3 threads before."""
     import cv2
 
     cv2.setNumThreads(3)
+    out = tmp_path_factory.mktemp("stores") / "out.zarr"
+    events: list[SyncProgress] = []
     during: set[int] = set()
 
     def seen(event: SyncProgress) -> None:
+        events.append(event)
         if event.event == "frames":
             during.add(cv2.getNumThreads())
 
-    sync_dataset(raw_json, tmp_path / "o.zarr", on_progress=seen)
-    assert during == {1}  # frames already run in parallel; OpenCV's own pool only spins
-    assert cv2.getNumThreads() == 3
+    report = sync_dataset(raw_json, out, workers=1, on_progress=seen)
+    return SyncedRun(out, report, events, during, cv2.getNumThreads())
 
 
-def read_all(path: Path) -> dict[str, np.ndarray]:
-    rb = ReplayBuffer.open(path)
-    return {key: rb.read(key) for key in rb.keys()} | {"episode_ends": rb.episode_ends}
+@pytest.fixture(scope="module")
+def reference(synced: SyncedRun) -> dict[str, Any]:
+    """The synced store's every row, read once: what an uninterrupted run of CONFIG writes."""
+    return read_store(synced.path)
 
 
-def assert_same_store(a: Path, b: Path) -> None:
-    got, want = read_all(a), read_all(b)
-    assert sorted(got) == sorted(want)
-    for key in want:
-        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
-    assert ReplayBuffer.open(a).episode_names == ReplayBuffer.open(b).episode_names
+def test_opencv_runs_single_threaded_during_a_sync_and_is_restored_after(synced: SyncedRun) -> None:
+    assert synced.opencv_threads_during == {1}  # frames already run in parallel; OpenCV's own pool only spins
+    assert synced.opencv_threads_after == 3
 
 
 def run_cli(args: list[str]) -> int:
@@ -102,8 +101,8 @@ def run_cli(args: list[str]) -> int:
     return int(info.value.code or 0)
 
 
-def test_good_episodes_are_kept_and_the_dropout_episode_rejected(synced) -> None:
-    _, report, events = synced
+def test_good_episodes_are_kept_and_the_dropout_episode_rejected(synced: SyncedRun) -> None:
+    report, events = synced.report, synced.events
     assert [(e.name, e.status) for e in report.episodes] == [
         ("episode_000", "kept"),
         ("episode_001", "rejected"),
@@ -119,8 +118,8 @@ def test_good_episodes_are_kept_and_the_dropout_episode_rejected(synced) -> None
     assert {e.event for e in events} == {"start", "episode_started", "frames", "episode_done"}
 
 
-def test_store_has_the_output_keys_names_and_settings(synced) -> None:
-    path, report, _ = synced
+def test_store_has_the_output_keys_names_and_settings(synced: SyncedRun) -> None:
+    path, report = synced.path, synced.report
     rb = ReplayBuffer.open(path)
     assert sorted(rb.keys()) == sorted(OUTPUT_KEYS)
     n = rb.n_steps
@@ -144,8 +143,8 @@ def test_store_has_the_output_keys_names_and_settings(synced) -> None:
     assert attrs["feltcli_version"]
 
 
-def test_each_stored_frame_and_its_rows_belong_to_the_same_instant(synced, raw_json: Path) -> None:
-    path, _, _ = synced
+def test_each_stored_frame_and_its_rows_belong_to_the_same_instant(synced: SyncedRun, raw_json: Path) -> None:
+    path = synced.path
     rb = ReplayBuffer.open(path)
     for index, name in enumerate(rb.episode_names):
         ep = rb.get_episode(index)
@@ -171,12 +170,12 @@ def test_each_stored_frame_and_its_rows_belong_to_the_same_instant(synced, raw_j
         pos = np.stack([np.interp(t, truth["time"], truth["eef_pos"][:, k]) for k in range(3)], axis=1)
         assert np.abs(pos - ep["robot0_eef_pos"]).max() < 1e-3
         pose = np.concatenate([ep["robot0_eef_pos"], ep["robot0_eef_rot_axis_angle"]], axis=1)
-        np.testing.assert_array_equal(ep["robot0_demo_start_pose"], np.repeat(pose[:1], len(t), axis=0))
-        np.testing.assert_array_equal(ep["robot0_demo_end_pose"], np.repeat(pose[-1:], len(t), axis=0))
+        assert_arrays_equal(ep["robot0_demo_start_pose"], np.repeat(pose[:1], len(t), axis=0))
+        assert_arrays_equal(ep["robot0_demo_end_pose"], np.repeat(pose[-1:], len(t), axis=0))
 
 
-def test_mask_region_is_painted_black(synced, raw_json: Path) -> None:
-    path, _, _ = synced
+def test_mask_region_is_painted_black(synced: SyncedRun, raw_json: Path) -> None:
+    path = synced.path
     frames = ReplayBuffer.open(path).read("camera0_rgb", 0, 20)
     x0, y0, x1, y1 = np.load(raw_json / "episode_000" / "truth.npz")["smudge_box_px"]
     # The smudge centre, mapped into the 224² crop of the 320×240 frame.
@@ -187,16 +186,14 @@ def test_mask_region_is_painted_black(synced, raw_json: Path) -> None:
 
 
 def test_a_tag_visible_in_the_raw_frame_is_not_detectable_in_the_stored_frame(
-    synced, raw_json: Path, tmp_path: Path
+    reference: dict[str, Any], raw_json: Path, tmp_path: Path
 ) -> None:
-    path, _, _ = synced
     detector = TagDetector("DICT_4X4_50")
     with av.open(str(raw_json / "episode_000" / "rgb.mp4")) as container:
         raw_frame = next(container.decode(video=0)).to_ndarray(format="rgb24")
     ids = np.load(raw_json / "episode_000" / "truth.npz")["aruco_ids"]
     assert set(detector.ids(raw_frame)) >= set(ids.tolist())
-    stored = ReplayBuffer.open(path).read("camera0_rgb")
-    assert all(detector.ids(frame) == [] for frame in stored)
+    assert all(detector.ids(frame) == [] for frame in reference["camera0_rgb"])
     # Control: without inpainting the stored frames do show the tags.
     one = tmp_path / "raw"
     one.mkdir()
@@ -208,19 +205,20 @@ def test_a_tag_visible_in_the_raw_frame_is_not_detectable_in_the_stored_frame(
 
 
 def test_tactile_json_and_npz_robot_csv_and_npz_give_the_same_store(
-    synced, raw_npz: Path, tmp_path: Path
+    reference: dict[str, Any], raw_npz: Path, tmp_path: Path
 ) -> None:
-    path, _, _ = synced
     sync_dataset(raw_npz, tmp_path / "npz.zarr")
-    assert_same_store(tmp_path / "npz.zarr", path)
+    assert_same_store(tmp_path / "npz.zarr", reference)
 
 
-def test_two_workers_write_the_same_store_in_sorted_order(synced, raw_json: Path, tmp_path: Path) -> None:
-    path, report, _ = synced
+def test_two_workers_write_the_same_store_in_sorted_order(
+    synced: SyncedRun, reference: dict[str, Any], raw_json: Path, tmp_path: Path
+) -> None:
+    report = synced.report
     out, report_file = tmp_path / "w2.zarr", tmp_path / "report.json"
     code = run_cli(["sync", str(raw_json), str(out), "--workers", "2", "--json", str(report_file), "-q"])
     assert code == 0
-    assert_same_store(out, path)
+    assert_same_store(out, reference)
     written = json.loads(report_file.read_text())
     assert written["workers"] == 2 and written["kept"] == 2 and written["rejected"] == 1
     assert [e["status"] for e in written["episodes"]] == ["kept", "rejected", "kept"]
@@ -237,11 +235,13 @@ def _signal_sync_mid_episode(
     first_episode: bool = False,
     workers: int = 1,
     whole_group: bool = False,
+    size: int | None = None,
 ) -> tuple[int, bytes] | None:
-    """Run ``felt sync -w WORKERS`` in a subprocess and send it ``signum`` once one episode is
-    committed and the next one half written (``first_episode``: once the first one is half
-    written); ``again``: a second time 20 ms later; ``whole_group``: to every process of the run
-    (its workers too), as a terminal's Ctrl-C and a scheduler do. Returns its exit status and stderr."""
+    """Run ``felt sync -w WORKERS [--size SIZE]`` in a subprocess and send it ``signum`` once one
+    episode is committed and the next one half written (``first_episode``: once the first one is
+    half written); ``again``: a second time 20 ms later; ``whole_group``: to every process of the
+    run (its workers too), as a terminal's Ctrl-C and a scheduler do. Returns its exit status and
+    stderr."""
     cmd = [
         sys.executable,
         "-m",
@@ -253,6 +253,7 @@ def _signal_sync_mid_episode(
         str(workers),
         "--block-frames",
         "8",
+        *(["--size", str(size)] if size is not None else []),
         "-q",
     ]
     # A background job may inherit SIGINT as ignored; give the child Python's default handler.
@@ -326,23 +327,21 @@ def _signalled_mid_episode(
 
 
 def test_kill_9_mid_episode_then_resume_equals_an_uninterrupted_run(
-    synced, raw_json: Path, tmp_path: Path
+    reference: dict[str, Any], raw_json: Path, tmp_path: Path
 ) -> None:
-    path, _, _ = synced
     out = tmp_path / "killed.zarr"
     _, _, out = _signalled_mid_episode(raw_json, out, signal.SIGKILL)
     assert ReplayBuffer.open(out).n_episodes == 1  # the half-written episode is not visible
     report = sync_dataset(raw_json, out, resume=True)
     assert [e.status for e in report.episodes] == ["skipped", "rejected", "kept"]
-    assert_same_store(out, path)
+    assert_same_store(out, reference)
     stats = ReplayBuffer.open(out).attrs["sync_episodes"]
     assert sorted(stats) == KEPT
 
 
 def test_a_second_ctrl_c_mid_episode_exits_130_keeps_committed_episodes_and_resume_finishes(
-    synced, raw_json: Path, tmp_path: Path
+    reference: dict[str, Any], raw_json: Path, tmp_path: Path
 ) -> None:
-    path, _, _ = synced
     out = tmp_path / "interrupted.zarr"
 
     def second_landed(returncode: int, stderr: bytes) -> bool:
@@ -363,7 +362,7 @@ def test_a_second_ctrl_c_mid_episode_exits_130_keeps_committed_episodes_and_resu
     assert on_disk["data/camera0_rgb"].shape[0] == rb.n_steps or (out / JOURNAL_FILE).exists()
     report = sync_dataset(raw_json, out, resume=True)
     assert [e.status for e in report.episodes] == ["skipped", "rejected", "kept"]
-    assert_same_store(out, path)
+    assert_same_store(out, reference)
 
 
 def _resume_command(stderr: bytes) -> list[str]:
@@ -372,54 +371,73 @@ def _resume_command(stderr: bytes) -> list[str]:
 
 
 def test_sigterm_mid_episode_finishes_it_exits_143_and_the_printed_resume_command_equals_one_run(
-    synced, raw_json: Path, tmp_path: Path
+    reference: dict[str, Any], raw_json: Path, tmp_path: Path
 ) -> None:
     """Slow (~3 s): a `felt sync` process signalled from outside, as a scheduler does."""
-    path, _, _ = synced
     out = tmp_path / "stopped.zarr"
     returncode, stderr, out = _signalled_mid_episode(raw_json, out, signal.SIGTERM, first_episode=True)
     assert returncode == 143 and b"stopped by SIGTERM" in stderr and b"Traceback" not in stderr, stderr
     rb = ReplayBuffer.open(out)
     assert rb.episode_names == ["episode_000"]  # finished, not rolled back
-    whole = ReplayBuffer.open(path)
-    np.testing.assert_array_equal(rb.read("camera0_rgb"), whole.read("camera0_rgb", 0, whole.episode_ends[0]))
+    first = reference["camera0_rgb"][: reference["episode_ends"][0]]
+    assert_arrays_equal(rb.read("camera0_rgb"), first)
     assert b"the store holds 1 episode (resumable)" in stderr
     command = _resume_command(stderr)
     given = ["sync", str(raw_json), str(out), "-w", "1", "--block-frames", "8", "-q"]
     assert command[1:] == [*given, "--resume"]
     assert run_cli(command[1:]) == 0
-    assert_same_store(out, path)
+    assert_same_store(out, reference)
+
+
+SHORT_THEN_LONG = (
+    DemoConfig(n_episodes=1, duration_s=1.0, width=160, height=120, with_mask=False, seed=7),
+    DemoConfig(n_episodes=1, duration_s=4.0, width=160, height=120, with_mask=False, seed=8),
+)
+"""A 1 s take, then a 4 s one: a run stopped while the first is written has the second still to do."""
+SHORT_THEN_LONG_SIZE = 64  # the stored frames' side: the signal test needs no detail in them
+
+
+@pytest.fixture(scope="module")
+def short_then_long(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    """:data:`SHORT_THEN_LONG` as episode_000 and episode_001, and the store one run writes of them
+    (at :data:`SHORT_THEN_LONG_SIZE`)."""
+    root = tmp_path_factory.mktemp("short_then_long")
+    raw = root / "raw"
+    raw.mkdir()
+    for index, config in enumerate(SHORT_THEN_LONG):
+        [folder] = generate_raw_dataset(root / f"take{index}", config)
+        folder.rename(raw / f"episode_{index:03d}")
+    sync_dataset(raw, root / "one_run.zarr", SyncSettings(size=SHORT_THEN_LONG_SIZE), workers=1)
+    return raw, read_store(root / "one_run.zarr")
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGUSR1"), reason="SIGUSR1 is a POSIX signal")
 def test_sigusr1_to_a_sync_and_its_workers_exits_138_quietly_and_resume_equals_one_run(
-    synced, raw_json: Path, tmp_path: Path
+    short_then_long: tuple[Path, dict[str, Any]], tmp_path: Path
 ) -> None:
-    """Slow (~5 s): two spawned workers; the signal goes to every process of the run, as
-    `sbatch --signal=USR1@120` and a terminal's Ctrl-C send it: the workers leave it to the writer."""
-    path, _, _ = synced
+    """Slow (~4 s): two spawned workers; the signal goes to every process of the run, as
+    `sbatch --signal=USR1@120` and a terminal's Ctrl-C send it: the workers leave it to the writer.
+
+    It comes while the 1 s take is written; the other worker has the 4 s take in hand, so the
+    writer meets the stop with work left (on CONFIG's takes, 2 s each, the other worker finished
+    its take first about 1 run in 5: that take was committed too, or the run exited 0)."""
+    raw, one_run = short_then_long
     out = tmp_path / "w2.zarr"
     returncode, stderr, out = _signalled_mid_episode(
-        raw_json,
-        out,
-        signal.SIGUSR1,
-        first_episode=True,
-        workers=2,
-        whole_group=True,
-        # exit 0: the writer took the signal only after its last episode (about 1 run in 5 here,
-        # the episodes being 2 s each); a stop that finds no work left lets the run finish
-        lands=lambda returncode, stderr: returncode != 0,
+        raw, out, signal.SIGUSR1, first_episode=True, workers=2, whole_group=True, size=SHORT_THEN_LONG_SIZE
     )
     assert returncode == 128 + signal.SIGUSR1 and b"stopped by SIGUSR1" in stderr, stderr
     assert b"Traceback" not in stderr and b"resource_tracker" not in stderr, stderr
     assert ReplayBuffer.open(out).episode_names == ["episode_000"][: ReplayBuffer.open(out).n_episodes]
     assert not list(tmp_path.glob(f".{out.name}.sync-spill-*"))  # the spill folder is removed
     assert run_cli(_resume_command(stderr)[1:]) == 0
-    assert_same_store(out, path)
+    assert_same_store(out, one_run)
 
 
-def test_resume_refuses_a_store_synced_with_other_settings(synced, raw_json: Path, tmp_path: Path) -> None:
-    path, _, _ = synced
+def test_resume_refuses_a_store_synced_with_other_settings(
+    synced: SyncedRun, raw_json: Path, tmp_path: Path
+) -> None:
+    path = synced.path
     copy = tmp_path / "copy.zarr"
     shutil.copytree(path, copy)
     with pytest.raises(StoreError, match=r"other settings \(size: stored 224, now 112\)"):
@@ -429,14 +447,16 @@ def test_resume_refuses_a_store_synced_with_other_settings(synced, raw_json: Pat
     assert report.exit_code == 0 and report.frames_written == 0
 
 
-def test_an_existing_output_is_refused_without_resume_or_overwrite(synced, raw_json: Path, capsys) -> None:
-    path, _, _ = synced
+def test_an_existing_output_is_refused_without_resume_or_overwrite(
+    synced: SyncedRun, raw_json: Path, capsys
+) -> None:
+    path = synced.path
     before = ReplayBuffer.open(path).read("timestamp")
     assert run_cli(["sync", str(raw_json), str(path), "-q"]) == 2
     err = capsys.readouterr().err
     assert "output already exists" in err and "--resume" in err and "--overwrite" in err
     assert len(err.strip().splitlines()) == 1  # one red line, no traceback, no progress residue
-    np.testing.assert_array_equal(ReplayBuffer.open(path).read("timestamp"), before)
+    assert_arrays_equal(ReplayBuffer.open(path).read("timestamp"), before)
 
 
 @pytest.mark.parametrize("flag", [None, "--resume", "--overwrite"])
@@ -463,9 +483,8 @@ def test_exit_code_1_when_every_episode_is_rejected(raw_json: Path, tmp_path: Pa
 
 
 def test_broken_episodes_are_rejected_with_their_reason_and_the_others_unaffected(
-    synced, raw_json: Path, tmp_path: Path
+    reference: dict[str, Any], raw_json: Path, tmp_path: Path
 ) -> None:
-    path, _, _ = synced
     raw = tmp_path / "raw"
     shutil.copytree(raw_json, raw)
     mp4 = raw / "episode_000" / "rgb.mp4"
@@ -483,10 +502,10 @@ def test_broken_episodes_are_rejected_with_their_reason_and_the_others_unaffecte
     assert "tactile dropout" in episodes[1]["reason"]
     assert "tactile.json: bad JSON" in episodes[2]["reason"]
     assert "missing robot.csv or robot.npz" in episodes[4]["reason"]
-    rb, good = ReplayBuffer.open(out), ReplayBuffer.open(path)
+    rb = ReplayBuffer.open(out)
     assert rb.episode_names == ["episode_003"]
     for key in OUTPUT_KEYS:
-        np.testing.assert_array_equal(rb.get_episode(0, [key])[key], good.get_episode(0, [key])[key])
+        assert_arrays_equal(rb.get_episode(0, [key])[key], episode_rows(reference, key, 0), err_msg=key)
 
 
 def test_frame_times_from_video_start_time_and_pts(raw_json: Path, tmp_path: Path) -> None:
@@ -501,11 +520,11 @@ def test_frame_times_from_video_start_time_and_pts(raw_json: Path, tmp_path: Pat
     assert np.abs(t[:, None] - truth[None]).min(axis=1).max() < 1e-4
 
 
-def test_the_store_opens_with_zarr_python_2(synced) -> None:
+def test_the_store_opens_with_zarr_python_2(synced: SyncedRun, reference: dict[str, Any]) -> None:
     python = os.environ.get("FELT_ZARR2_PYTHON")
     if not python:
         pytest.skip("FELT_ZARR2_PYTHON is not set (make test sets it to a zarr-python 2.x environment)")
-    path, _, _ = synced
+    path = synced.path
     code = (
         "import sys, json, numpy as np, imagecodecs.numcodecs as c; c.register_codecs();"
         "import zarr; assert zarr.__version__.startswith('2.'), zarr.__version__;"
@@ -519,9 +538,9 @@ def test_the_store_opens_with_zarr_python_2(synced) -> None:
     )
     out = subprocess.run([python, "-c", code, str(path)], capture_output=True, text=True, check=True)
     got = json.loads(out.stdout)
-    want = read_all(path)
+    want = reference
     assert got["ends"] == want["episode_ends"].tolist() and got["names"] == KEPT
-    assert got["shapes"] == {k: list(v.shape) for k, v in want.items() if k != "episode_ends"}
+    assert got["shapes"] == {k: list(v.shape) for k, v in want.items() if k in OUTPUT_KEYS}
     assert got["rgb"] == int(want["camera0_rgb"].astype(np.int64).sum())
     assert got["tac"] == pytest.approx(float(want["camera0_tactile"].astype(np.float64).sum()))
     assert got["ts"] == want["timestamp"].tolist()
@@ -557,7 +576,7 @@ def test_blocks_of_an_episode_ahead_of_the_writer_are_spilled_and_written_in_ord
     assert ordered.done and ordered.spilled_blocks == 3
     assert [ordered.reports[i].status for i in range(3)] == ["kept", "kept", "rejected"]
     assert rb.episode_names == ["a", "b"]
-    np.testing.assert_array_equal(rb.read("timestamp"), [0, 1, 2, 3, 100, 101, 102, 103])
+    assert_arrays_equal(rb.read("timestamp"), [0, 1, 2, 3, 100, 101, 102, 103])
     assert not list(tmp_path.glob("episode_*.pkl"))  # spills are replayed or discarded, then removed
 
 
@@ -626,30 +645,28 @@ def _blocks_failing_in(episode: str, exc: BaseException, after_blocks: int = 1):
 
 
 def test_one_worker_rolls_back_an_episode_rejected_after_blocks_were_handed_to_the_writer(
-    synced, raw_json: Path, tmp_path: Path, monkeypatch
+    synced: SyncedRun, reference: dict[str, Any], raw_json: Path, tmp_path: Path, monkeypatch
 ) -> None:
     from feltcli.base.errors import InputError
 
-    path, _, _ = synced
     failure = InputError("decoding failed at frame 9", path=raw_json / "episode_000" / "rgb.mp4")
     monkeypatch.setattr("feltcli.sync.episode.episode_blocks", _blocks_failing_in("episode_000", failure))
     out = tmp_path / "o.zarr"
     report = sync_dataset(raw_json, out, workers=1, block_frames=8)
     assert [e.status for e in report.episodes] == ["rejected", "rejected", "kept"]
     assert "decoding failed at frame 9" in report.episodes[0].reason
-    rb, good = ReplayBuffer.open(out), ReplayBuffer.open(path)
-    assert rb.episode_names == ["episode_002"] and rb.n_steps == good.episode_lengths[1]
+    rb = ReplayBuffer.open(out)
+    assert rb.episode_names == ["episode_002"] and rb.n_steps == len(episode_rows(reference, "timestamp", 1))
     for key in OUTPUT_KEYS:  # the rolled-back rows left nothing behind: episode_002 starts at row 0
         assert rb.read(key).shape[0] == rb.n_steps, key
-        np.testing.assert_array_equal(rb.get_episode(0, [key])[key], good.get_episode(1, [key])[key])
+        assert_arrays_equal(rb.get_episode(0, [key])[key], episode_rows(reference, key, 1), err_msg=key)
 
 
 def test_one_worker_interrupted_mid_episode_keeps_the_committed_one_and_nothing_of_the_next(
-    synced, raw_json: Path, tmp_path: Path, monkeypatch
+    synced: SyncedRun, reference: dict[str, Any], raw_json: Path, tmp_path: Path, monkeypatch
 ) -> None:
     import threading
 
-    path, _, _ = synced
     monkeypatch.setattr(
         "feltcli.sync.episode.episode_blocks",
         _blocks_failing_in("episode_002", KeyboardInterrupt(), after_blocks=2),
@@ -658,14 +675,13 @@ def test_one_worker_interrupted_mid_episode_keeps_the_committed_one_and_nothing_
     with pytest.raises(KeyboardInterrupt):
         sync_dataset(raw_json, out, workers=1, block_frames=8)
     assert not [t for t in threading.enumerate() if t.name.startswith("felt-sync")]
-    rb, good = ReplayBuffer.open(out, "a"), ReplayBuffer.open(path)
+    rb, first = ReplayBuffer.open(out, "a"), episode_rows(reference, "camera0_rgb", 0)
     assert rb.episode_names == ["episode_000"]  # handed over before the interrupt: committed
-    assert rb.read("camera0_rgb").shape[0] == good.episode_lengths[0]  # episode_002's rows rolled back
-    np.testing.assert_array_equal(rb.get_episode(0, ["camera0_rgb"])["camera0_rgb"],
-                                  good.get_episode(0, ["camera0_rgb"])["camera0_rgb"])  # fmt: skip
+    assert rb.read("camera0_rgb").shape[0] == len(first)  # episode_002's rows rolled back
+    assert_arrays_equal(rb.get_episode(0, ["camera0_rgb"])["camera0_rgb"], first)
     monkeypatch.undo()
     sync_dataset(raw_json, out, resume=True, workers=1)
-    assert_same_store(out, path)
+    assert_same_store(out, reference)
 
 
 def test_a_store_error_in_the_writer_thread_stops_the_run_with_that_error(
