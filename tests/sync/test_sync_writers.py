@@ -16,17 +16,22 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any, NamedTuple
 
-import numpy as np
 import pytest
 
-from feltcli import ReplayBuffer
 from feltcli.base.write_lock import lock_path
 from feltcli.cli import main
 from feltcli.store.replay_buffer import JOURNAL_FILE
 from feltcli.sync.dataset import sync_dataset
+from helpers.arrays import assert_same_store, read_store
 
 SYNC_ARGS = ["-w", "1", "--block-frames", "8", "-q"]
+
+
+class Lone(NamedTuple):
+    chunk_files: list[str]
+    rows: dict[str, Any]
 
 
 @pytest.fixture(scope="module")
@@ -35,11 +40,11 @@ def raw(example_raw: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def lone(raw: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The store one run alone writes."""
+def lone(raw: Path, tmp_path_factory: pytest.TempPathFactory) -> Lone:
+    """The store one run alone writes: its chunk files and every row (read once)."""
     out = tmp_path_factory.mktemp("lone") / "out.zarr"
     sync_dataset(raw, out, workers=1, block_frames=8)
-    return out
+    return Lone(_chunk_files(out), read_store(out))
 
 
 def _start_sync(raw: Path, out: Path, *extra: str) -> subprocess.Popen[str]:
@@ -76,15 +81,13 @@ def _second_sync_in_process(raw: Path, out: Path, capsys: pytest.CaptureFixture[
     return err
 
 
-def _assert_same_store_every_chunk(out: Path, lone: Path) -> None:
-    files = sorted(str(p.relative_to(out)) for p in (out / "data").rglob("*") if p.is_file())
-    want = sorted(str(p.relative_to(lone)) for p in (lone / "data").rglob("*") if p.is_file())
-    assert files == want  # every chunk file present
-    got_rb, want_rb = ReplayBuffer.open(out), ReplayBuffer.open(lone)
-    assert got_rb.episode_names == want_rb.episode_names
-    np.testing.assert_array_equal(got_rb.episode_ends, want_rb.episode_ends)
-    for key in want_rb.keys():
-        np.testing.assert_array_equal(got_rb.read(key), want_rb.read(key), err_msg=key)
+def _chunk_files(store: Path) -> list[str]:
+    return sorted(str(p.relative_to(store)) for p in (store / "data").rglob("*") if p.is_file())
+
+
+def _assert_same_store_every_chunk(out: Path, lone: Lone) -> None:
+    assert _chunk_files(out) == lone.chunk_files  # every chunk file present
+    assert_same_store(out, lone.rows)  # the same episode names and ends, every key's rows equal
 
 
 def _finish(first: subprocess.Popen[str]) -> str:
@@ -94,7 +97,7 @@ def _finish(first: subprocess.Popen[str]) -> str:
 
 
 def test_a_sync_started_while_the_first_builds_its_partial_store_is_refused(
-    raw: Path, lone: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    raw: Path, lone: Lone, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "out.zarr"
     first = _start_sync(raw, out)
@@ -112,7 +115,7 @@ def test_a_sync_started_while_the_first_builds_its_partial_store_is_refused(
 
 
 def test_a_sync_started_while_the_first_writes_an_episode_is_refused(
-    raw: Path, lone: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    raw: Path, lone: Lone, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "out.zarr"
     first = _start_sync(raw, out)
@@ -132,7 +135,7 @@ def test_a_sync_started_while_the_first_writes_an_episode_is_refused(
 
 
 def test_two_syncs_started_at_once_one_writes_the_other_is_refused_naming_it(
-    raw: Path, lone: Path, tmp_path: Path
+    raw: Path, lone: Lone, tmp_path: Path
 ) -> None:
     out = tmp_path / "out.zarr"
     runs = [_start_sync(raw, out), _start_sync(raw, out)]
