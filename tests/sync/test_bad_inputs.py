@@ -24,6 +24,7 @@ import zarr
 from feltcli.cli import main
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.store.replay_buffer import ReplayBuffer
+from helpers.arrays import assert_arrays_equal
 
 RAW = DemoConfig(n_episodes=1, duration_s=1.0, width=160, height=120, seed=4)
 SIZE = ["--size", "32", "--workers", "1", "-q"]
@@ -311,12 +312,21 @@ def raw(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"clean": clean, "broken": broken}
 
 
+@pytest.fixture(scope="module")
+def clean_store(raw: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`felt sync` of the clean raw folder, written once (read only: :func:`store` is a copy)."""
+    out = tmp_path_factory.mktemp("clean_store") / "s.zarr"
+    with pytest.raises(SystemExit) as info:
+        main(["sync", str(raw["clean"]), str(out), *SIZE])
+    assert info.value.code == 0
+    return out
+
+
 def test_every_broken_episode_is_rejected_with_its_file_and_reason_and_the_rest_is_kept(
-    raw: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    raw: dict[str, Path], clean_store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     before = tree_digest(raw["broken"])
-    clean_out, out = tmp_path / "clean.zarr", tmp_path / "out.zarr"
-    assert run(["sync", str(raw["clean"]), str(clean_out), *SIZE], capsys)[0] == 0
+    out = tmp_path / "out.zarr"
     code, _, err = run(
         ["sync", str(raw["broken"]), str(out), *SIZE, "--json", str(tmp_path / "r.json")], capsys
     )
@@ -336,13 +346,13 @@ def test_every_broken_episode_is_rejected_with_its_file_and_reason_and_the_rest_
         assert report[name]["status"] == "kept", (name, report[name])
     assert tree_digest(raw["broken"]) == before  # sync reads its inputs, never writes them
     # good episodes: bit-identical to the clean run's
-    clean_rb, rb = ReplayBuffer.open(clean_out), ReplayBuffer.open(out)
+    clean_rb, rb = ReplayBuffer.open(clean_store), ReplayBuffer.open(out)
     want = clean_rb.get_episode(0)
     names = rb.episode_names
     for name in ("episode_000", "ep with spaces", "épisode_ünicode"):
         got = rb.get_episode(names.index(name))
         for key in want:
-            np.testing.assert_array_equal(got[key], want[key], err_msg=f"{name}: {key}")
+            assert_arrays_equal(got[key], want[key], err_msg=f"{name}: {key}")
     for name in ("video_audio_track", "video_10bit_hevc"):  # re-encoded: the same frames and times
         assert rb.episode_lengths[names.index(name)] == clean_rb.episode_lengths[0]
 
@@ -432,9 +442,10 @@ def test_negative_latency_flag_is_refused_naming_the_flag(
 
 # ---------------------------------------------------------------------- stores and checkpoints
 @pytest.fixture
-def store(raw: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Path:
+def store(clean_store: Path, tmp_path: Path) -> Path:
+    """A copy of :func:`clean_store` to change."""
     out = tmp_path / "s.zarr"
-    assert run(["sync", str(raw["clean"]), str(out), *SIZE], capsys)[0] == 0
+    shutil.copytree(clean_store, out)
     return out
 
 
