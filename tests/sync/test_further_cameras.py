@@ -31,6 +31,7 @@ from feltcli.sync.dataset import sync_dataset
 from feltcli.sync.episode import EpisodeReport, PreparedEpisode, SyncSettings, prepare_or_reject, stored_keys
 from feltcli.sync.further_cameras import missed_frames
 from feltcli.sync.store_writer import FrameEstimates, block_frames
+from helpers.arrays import assert_arrays_equal
 from helpers.frame_times import FRAME_TIME_TOLERANCE_S, check_frame_times, stored_frame_indices
 from helpers.sync_examples import BIMANUAL_RAW
 
@@ -280,7 +281,7 @@ def test_felt_sync_with_workers_stores_the_same_rows_and_rejects_a_take_of_other
     group = zarr.open_group(str(tmp_path / "out.zarr"), mode="r")
     for key, rows in stored["episode_000"].items():
         if not key.startswith("index"):
-            np.testing.assert_array_equal(group[f"data/{key}"][:], rows, err_msg=key)
+            assert_arrays_equal(group[f"data/{key}"][:], rows, err_msg=key)
 
 
 ZARR2 = os.environ.get("FELT_ZARR2_PYTHON")
@@ -389,7 +390,7 @@ def test_one_session_bag_carries_both_grippers_pads(bimanual_raw: Path, stored: 
     assert [e.status for e in report.episodes] == ["kept"], report.episodes[0].reason
     group = zarr.open_group(str(tmp_path / "out.zarr"), mode="r")
     for key in ("timestamp", "camera0_tactile", "camera1_tactile", "robot1_eef_pos"):
-        np.testing.assert_array_equal(group[f"data/{key}"][:], stored["episode_000"][key], err_msg=key)
+        assert_arrays_equal(group[f"data/{key}"][:], stored["episode_000"][key], err_msg=key)
     assert not np.array_equal(group["data/camera0_tactile"][:], group["data/camera1_tactile"][:])
 
 
