@@ -9,6 +9,8 @@ one or two whole frames off with an error of 0 ms: this check fails it by a whol
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from feltcli.raw.demo_frame_code import FrameCodeError, read_frame_code
@@ -17,8 +19,21 @@ FRAME_TIME_TOLERANCE_S = 1e-3
 """Allowed error of a stored frame time: a sixteenth of a 60 fps frame period."""
 
 
+_READ: dict[tuple[tuple[int, ...], str, str], np.ndarray] = {}
+"""Indices already read, by the frames' shape and content digest: several tests check the same stored
+frames (a clock shifted by whole frames, per shift), and reading a code is the costly part."""
+
+
 def stored_frame_indices(images: np.ndarray, what: str = "") -> np.ndarray:
     """The video frame index drawn into each stored frame (N, S, S, 3), in stored order."""
+    images = np.ascontiguousarray(images)
+    key = (images.shape, images.dtype.str, hashlib.sha1(images.data).hexdigest())
+    if key not in _READ:
+        _READ[key] = _read_indices(images, what)
+    return _READ[key].copy()
+
+
+def _read_indices(images: np.ndarray, what: str) -> np.ndarray:
     index = []
     for row, image in enumerate(images):
         try:

@@ -28,7 +28,7 @@ from feltcli.raw.episode import read_robot, read_tactile
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from helpers.frame_times import check_frame_times
 
-BASE = DemoConfig(n_episodes=2, duration_s=2.5, width=320, height=240, with_mask=False, frame_code=True)
+BASE = DemoConfig(n_episodes=2, duration_s=2.0, width=160, height=120, with_mask=False, frame_code=True)
 MIDNIGHT = 1700006400.0  # 2023-11-15T00:00:00Z, the first UTC midnight after the generator's host clock
 TACTILE_LATENCY_S, ROBOT_LATENCY_S = BASE.tactile_latency_s, BASE.robot_latency_s
 
@@ -110,34 +110,55 @@ def _stored(store: Path, span: slice) -> tuple[np.ndarray, np.ndarray]:
     return group["data/timestamp"][span], group["data/camera0_rgb"][span]
 
 
-def test_every_handheld_frame_is_timed_within_1_ms_of_its_true_capture_time(handheld: Path, synced) -> None:
-    store, report = synced
-    rows = _episode_rows(store)
-    assert sorted(rows) == sorted(
+@dataclasses.dataclass(frozen=True)
+class StoredTake:
+    """One synced episode's stored times and frames, and its frames' true capture times."""
+
+    stored: np.ndarray
+    images: np.ndarray
+    truth: np.ndarray
+    period_s: float  # the video's frame period
+
+
+@pytest.fixture(scope="module")
+def stored_takes(handheld: Path, synced) -> dict[str, StoredTake]:
+    """Every synced episode read back once for the tests that check its frames (read only)."""
+    store, _ = synced
+    takes = {}
+    for name, span in _episode_rows(store).items():
+        with av.open(str(handheld / name / "rgb.mp4")) as container:
+            period = float(1 / container.streams.video[0].average_rate)
+        stored, images = _stored(store, span)
+        truth = np.load(handheld / name / "truth.npz")["rgb_time"]
+        takes[name] = StoredTake(stored, images, truth, period)
+    return takes
+
+
+def test_every_handheld_frame_is_timed_within_1_ms_of_its_true_capture_time(
+    handheld: Path, synced, stored_takes: dict[str, StoredTake]
+) -> None:
+    _, report = synced
+    assert sorted(stored_takes) == sorted(
         p.name for p in handheld.iterdir() if p.is_dir() and p.name != "noclock_episode_000"
     )
     lead_in = {e["name"]: e.get("lead_in_frames", 0) for e in report["episodes"]}
-    for name, span in rows.items():
-        truth = np.load(handheld / name / "truth.npz")["rgb_time"]
-        stored, images = _stored(store, span)
-        check_frame_times(stored, images, truth, what=name)
+    for name, take in stored_takes.items():
+        stored, truth = take.stored, take.truth
+        check_frame_times(stored, take.images, truth, what=name)
         # every frame after a QR take's lead-in (the filmed code, cut as Touch-in-the-Wild does)
         assert len(stored) >= 0.9 * (len(truth) - lead_in[name]), name
 
 
 @pytest.mark.parametrize("frames", [1, -1, 2])
 def test_a_clock_whole_frames_off_fails_the_frame_check_though_the_nearest_time_matches(
-    handheld: Path, synced, frames: int
+    stored_takes: dict[str, StoredTake], frames: int
 ) -> None:
-    store, _ = synced
-    for name, span in _episode_rows(store).items():
-        truth = np.load(handheld / name / "truth.npz")["rgb_time"]
-        stored, images = _stored(store, span)
-        with av.open(str(handheld / name / "rgb.mp4")) as container:
-            period = float(1 / container.streams.video[0].average_rate)
-        shifted = stored + frames * period
+    assert len(stored_takes) == 7  # every episode but the one without a clock
+    for name, take in stored_takes.items():
+        truth, period = take.truth, take.period_s
+        shifted = take.stored + frames * period
         with pytest.raises(AssertionError, match="ms from its capture time") as caught:
-            check_frame_times(shifted, images, truth, what=name)
+            check_frame_times(shifted, take.images, truth, what=name)
         [error_ms] = re.findall(r"timed ([+-][\d.]+) ms", str(caught.value))
         assert float(error_ms) == pytest.approx(frames * period * 1e3, abs=0.01), name
         inner = slice(2, -2)  # away from the video's ends, a nearest true time is always there
@@ -257,7 +278,7 @@ def _copy_video(source: Path, target: Path, **stream_tags: str) -> None:
     """Re-encode ``source`` into ``target`` with only the given video stream tags (no creation_time)."""
     with av.open(str(source)) as src, av.open(str(target), "w") as dst:
         stream = dst.add_stream("libx264", rate=src.streams.video[0].average_rate)
-        stream.width, stream.height, stream.pix_fmt = 320, 240, "yuv420p"
+        stream.width, stream.height, stream.pix_fmt = BASE.width, BASE.height, "yuv420p"
         for key, value in stream_tags.items():
             stream.metadata[key] = value
         for frame in src.decode(video=0):
