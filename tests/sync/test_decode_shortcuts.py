@@ -25,6 +25,7 @@ from feltcli.sync.dataset import sync_dataset
 
 GOP = 8
 LATE_START_S = 1.0
+DURATION_S = 1.5  # the kept span: the last 0.5 s, past 3 whole GOPs of the video's 1 s before it
 
 
 def _reencode_with_short_gop(path: Path) -> None:
@@ -47,15 +48,17 @@ def _reencode_with_short_gop(path: Path) -> None:
 
 @pytest.fixture(
     scope="module",
-    params=[(640, 480, 3.0), (1920, 1080, 2.0)],
-    ids=["example-640x480", "1080p"],
+    params=[(640, 480), (960, 540)],
+    ids=["example-640x480", "wide-960x540"],
 )
 def late_start(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
     """One example episode whose robot log starts 1 s after its video, which has short GOPs: at the
-    example data's size and at 1080p (where the tag search box is narrower than the frame)."""
-    width, height, seconds = request.param
+    example data's size and at a 16:9 size past the ArUco detection width (the tag search box is
+    narrower than the frame and its edges fall on the detection's reduction factor, 2 here: the
+    reduced frame is 1080p's at its factor of 4, at a quarter of its pixels)."""
+    width, height = request.param
     raw = tmp_path_factory.mktemp("late") / "raw"
-    config = DemoConfig(n_episodes=1, duration_s=seconds, width=width, height=height, seed=4)
+    config = DemoConfig(n_episodes=1, duration_s=DURATION_S, width=width, height=height, seed=4)
     generate_raw_dataset(raw, config)
     folder = raw / "episode_000"
     _reencode_with_short_gop(folder / "rgb.mp4")
