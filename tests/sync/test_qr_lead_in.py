@@ -27,9 +27,9 @@ FPS = 60.0
 CAMERA_OFFSET_S = 2.0  # host time = camera clock + 2 s: the camera clock runs 2 s behind
 TITW = DemoConfig(
     n_episodes=1,
-    duration_s=3.0,
-    width=320,
-    height=240,
+    duration_s=2.5,  # 1 s of QR and 0.5 s black, then 1 s of demonstration
+    width=160,
+    height=120,
     with_mask=False,
     clock="qr",
     qr_shown_s=1.0,
