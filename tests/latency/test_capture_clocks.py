@@ -23,7 +23,7 @@ from feltcli.sync.episode import read_episode
 from helpers.cli import run_felt
 from helpers.latency_recordings import forget_latencies
 
-BASE = DemoConfig(n_episodes=2, duration_s=5.0, width=320, height=240, with_mask=False, robot_format="npz")
+BASE = DemoConfig(n_episodes=2, duration_s=4.0, width=160, height=120, with_mask=False, robot_format="npz")
 RECEIVE_RGB_S = 0.25  # true RGB latency of the episodes timed at reception
 CAMERA_OFFSET_S = 0.2  # host time = camera clock + this; meta.json forgets it, so sync uses 0
 QR_TRUE_LATENCY_S = 0.15  # the QR clock's true latency; meta.json forgets it, sync uses the default
