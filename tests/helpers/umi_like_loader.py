@@ -36,6 +36,7 @@ import numcodecs
 import numpy as np
 import zarr
 from numcodecs.abc import Codec
+from numcodecs.compat import ndarray_copy
 
 HORIZON, PAD_BEFORE, PAD_AFTER = 16, 1, 7
 TACTILE_HORIZON, TACTILE_STEP = 2, 3
@@ -72,9 +73,22 @@ class JpegXl(Codec):
         )
 
     def decode(self, buf, out=None):
-        return imagecodecs.jpegxl_decode(
-            buf, index=self.index, keeporientation=self.keeporientation, numthreads=self.numthreads, out=out
-        )
+        # a chunk's bytes decode to the same pixels every time: each distinct chunk is decoded once
+        # (a store is read at every moment of a write, and by every sample, with the frames unchanged)
+        key = (bytes(buf), self.index, self.keeporientation)
+        pixels = _DECODED.get(key)
+        if pixels is None:
+            pixels = imagecodecs.jpegxl_decode(
+                buf, index=self.index, keeporientation=self.keeporientation, numthreads=self.numthreads
+            )
+            if len(_DECODED) >= _DECODED_MAX:
+                _DECODED.clear()
+            _DECODED[key] = pixels
+        return ndarray_copy(pixels, out) if out is not None else pixels.copy()
+
+
+_DECODED: dict[tuple, np.ndarray] = {}
+_DECODED_MAX = 4096
 
 
 numcodecs.register_codec(JpegXl)

@@ -11,7 +11,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,7 @@ from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.store.replay_buffer import JOURNAL_FILE
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint
-from helpers.store_moments import snapshots_of, writes_counted
+from helpers.store_moments import kill_each, snapshots_of, writes_counted
 
 ZARR2 = os.environ.get("FELT_ZARR2_PYTHON")
 pytestmark = pytest.mark.skipif(
@@ -230,11 +229,6 @@ def moments_count(snapshots_dir: Path) -> int:
     return len(list(snapshots_dir.iterdir()))
 
 
-def kill_after(n: int, store: Path, args: list[str]) -> int:
-    cmd = [sys.executable, str(HELPERS / "store_moments.py"), str(n), str(store), "felt", *args]
-    return subprocess.run(cmd, capture_output=True, timeout=300).returncode
-
-
 def test_kill_9_at_several_points_of_a_sync_leaves_a_loadable_store_and_resume_is_identical(
     raw: Path, synced: Path, tmp_path: Path
 ) -> None:
@@ -242,12 +236,13 @@ def test_kill_9_at_several_points_of_a_sync_leaves_a_loadable_store_and_resume_i
         sync_dataset(raw, tmp_path / "count.zarr", SyncSettings(size=SIZE), block_frames=8)
     writes = count[0]
     reference = final_state([synced], tmp_path)
-    killed = []
-    for fraction in (0.05, 0.3, 0.55, 0.8, 0.95):
-        out = tmp_path / f"killed-{fraction}.zarr"
-        args = ["sync", str(raw), str(out), "--size", str(SIZE), "-w", "1", "--block-frames", "8", "-q"]
-        assert kill_after(max(1, int(fraction * writes)), out, args) == -9
-        killed.append(out)
+    killed = [tmp_path / f"killed-{fraction}.zarr" for fraction in (0.05, 0.3, 0.55, 0.8, 0.95)]
+    runs = [
+        (max(1, int(fraction * writes)), out, ["sync", str(raw), str(out), "--size", str(SIZE), "-w", "1"]
+         + ["--block-frames", "8", "-q"])
+        for fraction, out in zip((0.05, 0.3, 0.55, 0.8, 0.95), killed, strict=True)
+    ]  # fmt: skip
+    assert kill_each(runs, imports="feltcli.sync.dataset") == [-9] * len(runs)
     results = their_loaders(killed, tmp_path, samplers=False)
     for out, result in zip(killed, results, strict=True):
         if out.exists():  # else killed before the first episode's commit: no store appeared yet
@@ -273,13 +268,14 @@ def test_kill_9_at_several_points_of_augment_leaves_a_loadable_store_and_resume_
         augment_store(reference, config, checkpoint=checkpoint)
     writes = count[0]
     expected = final_state([reference], tmp_path)
-    killed = []
+    runs = []
     for fraction in (0.2, 0.5, 0.8, 0.97):
         store = vision_only(synced, tmp_path / f"killed-{fraction}.zarr")
         args = ["augment", str(store), "--checkpoint", str(checkpoint), "--mode", "tactile"]
         args += ["--batch-size", "8", "--chunk-rows", "8"]
-        assert kill_after(max(1, int(fraction * writes)), store, args) == -9
-        killed.append(store)
+        runs.append((max(1, int(fraction * writes)), store, args))
+    assert kill_each(runs, imports="feltcli.augment.run") == [-9] * len(runs)
+    killed = [store for _, store, _ in runs]
     for store, result in zip(killed, their_loaders(killed, tmp_path, samplers=False), strict=True):
         assert result["ok"], f"{store.name}: {result.get('error')}"
         if "camera0_tactile" in result["keys"]:  # visible only once complete
