@@ -77,29 +77,49 @@ HEAVY_MODULES = (
     "torch", "zarr", "numcodecs", "imagecodecs", "matplotlib", "av", "cv2", "scipy", "numpy", "pydantic"
 )  # fmt: skip
 
-# Runs the CLI as `python -m feltcli ARGS` does, then prints which heavy modules it had imported.
+# Runs the CLI as `python -m feltcli ARGS` does, for each ARGS in a process forked from one that has
+# imported only feltcli's start-up path (the interpreter and typer start once, not once per command),
+# then reports which heavy modules that process had imported.
 IMPORT_PROBE = """
-import json, runpy, sys
+import json, os, runpy, sys
 heavy = set(sys.argv[1].split(","))
-sys.argv = ["felt", *sys.argv[2:]]
-try:
-    runpy.run_module("feltcli", run_name="__main__", alter_sys=True)
-except SystemExit as exc:
-    code = exc.code
-else:
-    code = 0
-loaded = sorted({name.split(".")[0] for name in sys.modules} & heavy)
-print(json.dumps({"exit": code, "loaded": loaded}), file=sys.stderr)
+import feltcli.cli  # what `python -m feltcli` imports first; the children inherit it, so it is counted
+results = []
+for args in json.loads(sys.argv[2]):
+    sys.stdout.flush(); sys.stderr.flush()
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(read)
+        sys.argv = ["felt", *args]
+        try:
+            runpy.run_module("feltcli", run_name="__main__", alter_sys=True)
+        except SystemExit as exc:
+            code = exc.code
+        else:
+            code = 0
+        loaded = sorted({name.split(".")[0] for name in sys.modules} & heavy)
+        sys.stdout.flush(); sys.stderr.flush()
+        os.write(write, json.dumps({"exit": code, "loaded": loaded}).encode())
+        os._exit(0)
+    os.close(write)
+    with os.fdopen(read) as report:
+        results.append(json.loads(report.read()))
+    assert os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) == 0
+print(json.dumps(results), file=sys.stderr)
 """
 
 
-def probe(args: list[str]) -> tuple[int, list[str]]:
-    """The exit code of `python -m feltcli ARGS` and the heavy modules it imported."""
+def probe_each(commands: list[list[str]]) -> list[tuple[int, list[str]]]:
+    """The exit code of `python -m feltcli ARGS` and the heavy modules it imported, for each ARGS."""
     out = subprocess.run(
-        [sys.executable, "-c", IMPORT_PROBE, ",".join(HEAVY_MODULES), *args], capture_output=True, text=True
+        [sys.executable, "-c", IMPORT_PROBE, ",".join(HEAVY_MODULES), json.dumps(commands)],
+        capture_output=True,
+        text=True,
     )
-    result = json.loads(out.stderr.strip().splitlines()[-1])
-    return int(result["exit"] or 0), result["loaded"]
+    assert out.returncode == 0, out.stderr[-3000:]
+    results = json.loads(out.stderr.strip().splitlines()[-1])
+    return [(int(r["exit"] or 0), r["loaded"]) for r in results]
 
 
 COMMAND_PATHS = (
@@ -122,18 +142,29 @@ COMMAND_PATHS = (
 )
 
 
+@pytest.fixture(scope="module")
+def probed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[int, list[str]]]:
+    """Every probe of this module, run by one launcher: each `--help`, `--version`, and a `felt sync`
+    that loads its pipeline before it refuses the input."""
+    tmp = tmp_path_factory.mktemp("probe")
+    commands = {" ".join(c): [*c, "--help"] for c in COMMAND_PATHS}
+    commands["--version"] = ["--version"]
+    commands["sync RAW OUT"] = ["sync", str(tmp / "no_raw"), str(tmp / "out.zarr")]
+    return dict(zip(commands, probe_each(list(commands.values())), strict=True))
+
+
 @pytest.mark.parametrize("command", COMMAND_PATHS, ids=lambda c: " ".join(["felt", *c, "--help"]))
-def test_help_imports_no_core_module(command: list[str]) -> None:
-    assert probe([*command, "--help"]) == (0, [])
+def test_help_imports_no_core_module(command: list[str], probed: dict[str, tuple[int, list[str]]]) -> None:
+    assert probed[" ".join(command)] == (0, [])
 
 
-def test_version_imports_no_core_module() -> None:
-    assert probe(["--version"]) == (0, [])
+def test_version_imports_no_core_module(probed: dict[str, tuple[int, list[str]]]) -> None:
+    assert probed["--version"] == (0, [])
 
 
-def test_a_command_that_runs_imports_its_core_module(tmp_path) -> None:
+def test_a_command_that_runs_imports_its_core_module(probed: dict[str, tuple[int, list[str]]]) -> None:
     # the probe does see imports: `felt sync` itself loads the sync pipeline before it refuses the input
-    code, loaded = probe(["sync", str(tmp_path / "no_raw"), str(tmp_path / "out.zarr")])
+    code, loaded = probed["sync RAW OUT"]
     assert code == 2
     assert {"zarr", "cv2", "av", "numpy"} <= set(loaded)
 
