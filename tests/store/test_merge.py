@@ -20,7 +20,7 @@ from feltcli.store.merge import merge_stores
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from feltcli.sync.sharding import assign_shards, parse_shard
-from helpers.store_moments import writes_counted
+from helpers.store_moments import kill_each, writes_counted
 from helpers.torchrun_launch import torchrun, worker_env
 
 HELPERS = Path(__file__).parents[1] / "helpers"
@@ -170,12 +170,12 @@ def test_kill_9_during_a_merge_then_resume_equals_an_uninterrupted_merge(
     with writes_counted(tmp_path / "count.zarr") as count:
         merge_stores(list(halves), tmp_path / "count.zarr", order="name")
     writes = count[0]
-    for fraction in (0.3, 0.7):
-        out = tmp_path / f"killed-{fraction}.zarr"
-        moments = str(HELPERS / "store_moments.py")
-        cmd = [sys.executable, moments, str(int(fraction * writes)), str(out), "felt",
-               "merge", str(halves[0]), str(halves[1]), str(out), "--order", "name", "-q"]  # fmt: skip
-        assert subprocess.run(cmd, capture_output=True, timeout=300).returncode == -9
+    killed = [tmp_path / f"killed-{fraction}.zarr" for fraction in (0.3, 0.7)]
+    merge = ["merge", str(halves[0]), str(halves[1])]
+    runs = [(int(fraction * writes), out, [*merge, str(out), "--order", "name", "-q"])
+            for fraction, out in zip((0.3, 0.7), killed, strict=True)]  # fmt: skip
+    assert kill_each(runs, imports="feltcli.store.merge") == [-9, -9]
+    for out in killed:
         if out.exists():
             done = ReplayBuffer.open(out).episode_names  # only whole episodes, a prefix of the plan
             assert done == ReplayBuffer.open(one_run).episode_names[: len(done)]
@@ -279,9 +279,12 @@ def test_shards_then_merge_by_name_equal_one_sync(raw: Path, one_run: Path, tmp_
     assert code == 0 and not (tmp_path / "empty.zarr").exists()  # a share with no episode is no error
 
 
+@pytest.mark.slow
 def test_sync_under_torchrun_equals_one_process_and_a_failed_rank_resumes(
     raw: Path, one_run: Path, tmp_path: Path
 ) -> None:
+    """Slow: three real torchrun launches (a fresh run, a failed rank, its resume), each a launcher
+    and two workers that import torch."""
     out = tmp_path / "out.zarr"
     args = ["sync", str(raw), str(out), *SYNC]
     done = subprocess.run(torchrun(*args), env=worker_env(), capture_output=True, text=True, timeout=600)

@@ -22,7 +22,7 @@ from feltcli.eval.content import flag_filter
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.store.select import SELECT_ATTR, parse_episode_list, select_episodes
 from helpers.content_stores import clean_episode, defect_store, write_episodes
-from helpers.store_moments import writes_counted
+from helpers.store_moments import kill_each, writes_counted
 
 HELPERS = Path(__file__).parents[1] / "helpers"
 ZARR2 = os.environ.get("FELT_ZARR2_PYTHON")
@@ -32,6 +32,12 @@ ZARR2 = os.environ.get("FELT_ZARR2_PYTHON")
 def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("select")
     return write_episodes(root / "s.zarr", [(f"ep{k}", clean_episode(k, n=60 + 10 * k)) for k in range(6)])
+
+
+@pytest.fixture(scope="module")
+def defects(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, list[str]]]:
+    """:func:`helpers.content_stores.defect_store`, written once for this module (read only)."""
+    return defect_store(tmp_path_factory.mktemp("defects") / "defects.zarr")
 
 
 def _digest(path: Path) -> dict[str, str]:
@@ -84,8 +90,8 @@ def test_select_writes_a_zip_store(store: Path, tmp_path: Path) -> None:
         )
 
 
-def test_drop_flagged_removes_exactly_the_flagged_episodes(tmp_path: Path) -> None:
-    path, expected = defect_store(tmp_path / "defects.zarr")
+def test_drop_flagged_removes_exactly_the_flagged_episodes(defects, tmp_path: Path) -> None:
+    path, expected = defects
     report = select_episodes(path, tmp_path / "out.zarr", drop=flag_filter(["no-contact", "frozen-rgb"]))
     names = list(expected)
     assert report.dropped == {
@@ -107,8 +113,8 @@ def test_empty_selections_and_bad_indices_are_refused_and_nothing_is_written(
     assert list(tmp_path.iterdir()) == []
 
 
-def test_a_selection_emptied_by_its_flags_is_refused(tmp_path: Path) -> None:
-    path, _ = defect_store(tmp_path / "defects.zarr")
+def test_a_selection_emptied_by_its_flags_is_refused(defects, tmp_path: Path) -> None:
+    path, _ = defects
     with pytest.raises(
         ConfigError, match="the selection is empty after dropping the episodes flagged no-grasp"
     ):
@@ -129,12 +135,11 @@ def test_kill_9_then_resume_equals_an_uninterrupted_select(store: Path, tmp_path
     with writes_counted(tmp_path / "count.zarr") as count:
         select_episodes(store, tmp_path / "count.zarr", episodes="1-5")
     writes = count[0]
-    moments = str(HELPERS / "store_moments.py")
-    for fraction in (0.3, 0.7):
-        out = tmp_path / f"killed-{fraction}.zarr"
-        cmd = [sys.executable, moments, str(int(fraction * writes)), str(out), "felt", "select", str(store),
-               str(out), "--episodes", "1-5", "-q"]  # fmt: skip
-        assert subprocess.run(cmd, capture_output=True, timeout=300).returncode == -9
+    killed = [tmp_path / f"killed-{fraction}.zarr" for fraction in (0.3, 0.7)]
+    runs = [(int(fraction * writes), out, ["select", str(store), str(out), "--episodes", "1-5", "-q"])
+            for fraction, out in zip((0.3, 0.7), killed, strict=True)]  # fmt: skip
+    assert kill_each(runs, imports="feltcli.store.select") == [-9, -9]
+    for out in killed:
         if out.exists():
             done = ReplayBuffer.open(out).episode_names  # only whole episodes, a prefix of the selection
             assert done == ["ep1", "ep2", "ep3", "ep4", "ep5"][: len(done)]
