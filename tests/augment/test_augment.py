@@ -182,10 +182,15 @@ def test_ctrl_c_keeps_whole_chunks_and_resume_equals_an_uninterrupted_run(
     assert again.already_complete and again.rows_computed == 0
 
 
+@pytest.mark.slow
 def test_kill_9_during_augment_then_resume_equals_an_uninterrupted_run(
     tmp_path: Path, micro_checkpoint: Path
 ) -> None:
-    store = make_store(tmp_path / "big.zarr", [200, 200], 56)
+    """Slow: a `felt augment` process (it imports torch), killed from outside once it has written
+    16 of 128 rows (112 left to kill it in; the resume and the uninterrupted reference write them
+    again, so more rows only cost time)."""
+    lengths = [64, 64]
+    store = make_store(tmp_path / "big.zarr", lengths, 56)
     args = [
         "augment",
         str(store),
@@ -214,7 +219,7 @@ def test_kill_9_during_augment_then_resume_equals_an_uninterrupted_run(
         f"augment finished or failed before it could be killed: {proc.stderr.read()!r}"
     )
     state = ReplayBuffer.open(store).key_state("camera0_tactile")
-    assert proc.returncode == -signal.SIGKILL and not state.complete and state.rows_done < 400
+    assert proc.returncode == -signal.SIGKILL and not state.complete and state.rows_done < sum(lengths)
     assert state.rows_done % 8 == 0
 
     with pytest.raises(SystemExit) as exit_info:

@@ -54,6 +54,7 @@ def _signal_after_some_rows(store: Path, checkpoint: Path, signum: int) -> tuple
     return proc.returncode, err, signalled_at
 
 
+@pytest.mark.slow
 def test_sigterm_stops_augment_after_a_batch_and_its_resume_command_equals_an_uninterrupted_run(
     tmp_path: Path, micro_checkpoint: Path
 ) -> None:
@@ -73,6 +74,7 @@ def test_sigterm_stops_augment_after_a_batch_and_its_resume_command_equals_an_un
     assert_key_equals_an_uninterrupted_run(store, micro_checkpoint)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(signal, "SIGUSR1"), reason="SIGUSR1 is a POSIX signal")
 def test_sigusr1_stops_augment_with_128_plus_sigusr1(tmp_path: Path, micro_checkpoint: Path) -> None:
     """Slow: a `felt augment` process (it imports torch); the signal comes from outside, as

@@ -111,9 +111,11 @@ def test_synced_folder_zip_and_lossy_stores_open_in_their_loaders(
     assert np.abs(lossy_rgb - rb.read("camera0_rgb").astype(int)).mean() < 4
 
 
+@pytest.mark.slow
 def test_augmented_stores_of_both_modes_open_in_their_loaders(
     synced: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
+    """Slow: three augment runs, and both samplers over every sequence of two stores."""
     store = vision_only(synced, tmp_path / "vision_only.zarr")
     augment_store(store, AugmentConfig(mode="tactile", batch_size=8), checkpoint=checkpoint)
     augment_store(store, AugmentConfig(mode="latent", batch_size=8), checkpoint=checkpoint)
@@ -202,9 +204,12 @@ def test_a_store_opens_in_their_loaders_at_every_moment_of_a_sync(
     check_every_moment(snapshots, final_state([out], tmp_path), tmp_path)
 
 
+@pytest.mark.slow
 def test_a_store_opens_in_their_loaders_at_every_moment_of_augment(
     synced: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
+    """Slow: three augment runs, the store copied and opened in their loaders at each of their
+    ~100 writes."""
     store = vision_only(synced, tmp_path / "vision_only.zarr")
     before = shutil.copytree(store, tmp_path / "before.zarr")
     with snapshots_of(store, tmp_path / "moments") as snapshots:
@@ -259,9 +264,12 @@ def test_kill_9_at_several_points_of_a_sync_leaves_a_loadable_store_and_resume_i
         assert {k: [v["episode_sha256"]] for k, v in result["keys"].items()} == reference["versions"]
 
 
+@pytest.mark.slow
 def test_kill_9_at_several_points_of_augment_leaves_a_loadable_store_and_resume_is_identical(
     synced: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
+    """Slow: a launcher that imports torch, four augment processes killed, four resumes and a
+    reference run."""
     config = AugmentConfig(mode="tactile", batch_size=8, chunk_rows=8)
     reference = vision_only(synced, tmp_path / "reference.zarr")
     with writes_counted(reference) as count:
