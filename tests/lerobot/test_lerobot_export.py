@@ -238,7 +238,10 @@ def _assert_same_frames(a: Path, b: Path) -> None:
     assert difference.mean() < 1.0 and difference.max() <= 16, (a, difference.mean(), difference.max())
 
 
+@pytest.mark.slow
 def test_kill_9_mid_export_then_resume_equals_an_uninterrupted_export(tmp_path: Path) -> None:
+    """Slow: a `felt export` process killed after its 2nd of 6 episodes, the reference export and
+    the resume of the other 4."""
     store = make_store(tmp_path / "long.zarr", [60] * 6)
     reference = tmp_path / "reference"
     export_lerobot(store, reference, H264)
@@ -267,7 +270,9 @@ def test_kill_9_mid_export_then_resume_equals_an_uninterrupted_export(tmp_path: 
     assert not out.exists()
     done = len(list(work.glob("*/episode.json")))
     assert 2 <= done < 6
-    assert subprocess.run([*args, "--resume"], env=env, capture_output=True).returncode == 0
+    with pytest.raises(SystemExit) as resumed:  # the resume needs no process of its own
+        main([*args[3:], "--resume"])
+    assert resumed.value.code in (0, None)
     _assert_same_dataset(reference, out)
 
 
