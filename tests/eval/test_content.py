@@ -111,9 +111,11 @@ def test_report_json_has_the_issues_shape_and_strict_exit_code(defects_report: C
         report.episodes_with(["dead-cells"])
 
 
-def test_small_blocks_give_the_same_report_as_one_block(defects) -> None:
+def test_small_blocks_give_the_same_report_as_one_block(defects, defects_report: ContentReport) -> None:
     path, _ = defects
-    whole = content_report(path, ContentThresholds(block_rows=100_000)).to_dict()
+    # the default blocks hold a whole episode: the module's report is the one-block report
+    assert defects_report.thresholds.block_rows >= N_FRAMES
+    whole = defects_report.to_dict()
     small = content_report(path, ContentThresholds(block_rows=7)).to_dict()
     for report in (whole, small):
         report.pop("thresholds")
@@ -206,8 +208,9 @@ def test_per_frame_peak_normalised_tactile_is_flagged_with_what_it_spoils(
 
 
 def test_example_data_are_flagged_normalised_only_when_generated_so(tmp_path: Path) -> None:
-    """Two syncs of two 2 s example episodes (≈ 6 s): the default generator's pads keep their pressure
-    (contact frames peak anywhere from 0.2 to 1), ``normalised_tactile`` ones are Touch-in-the-Wild's."""
+    """Two syncs of two 2 s example episodes (32 px frames: the flags read only the tactile): the
+    default generator's pads keep their pressure (contact frames peak anywhere from 0.2 to 1),
+    ``normalised_tactile`` ones are Touch-in-the-Wild's."""
     from feltcli.raw.demo import DemoConfig, generate_raw_dataset
     from feltcli.sync.dataset import SyncSettings, sync_dataset
 
@@ -217,7 +220,7 @@ def test_example_data_are_flagged_normalised_only_when_generated_so(tmp_path: Pa
             n_episodes=2, duration_s=2.0, width=160, height=120, normalised_tactile=normalised
         )
         generate_raw_dataset(tmp_path / name, config)
-        sync_dataset(tmp_path / name, tmp_path / f"{name}.zarr", SyncSettings(size=64))
+        sync_dataset(tmp_path / name, tmp_path / f"{name}.zarr", SyncSettings(size=32))
         flags[name] = [e.flags for e in content_report(tmp_path / f"{name}.zarr", rgb_key=None).episodes]
     assert flags == {"default": [[], []], "normalised": [["normalised-tactile"]] * 2}
 
