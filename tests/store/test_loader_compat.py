@@ -11,7 +11,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,7 @@ from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.store.replay_buffer import JOURNAL_FILE
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint
-from helpers.store_moments import snapshots_of, writes_counted
+from helpers.store_moments import kill_each, snapshots_of, writes_counted
 
 ZARR2 = os.environ.get("FELT_ZARR2_PYTHON")
 pytestmark = pytest.mark.skipif(
@@ -112,9 +111,11 @@ def test_synced_folder_zip_and_lossy_stores_open_in_their_loaders(
     assert np.abs(lossy_rgb - rb.read("camera0_rgb").astype(int)).mean() < 4
 
 
+@pytest.mark.slow
 def test_augmented_stores_of_both_modes_open_in_their_loaders(
     synced: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
+    """Slow: three augment runs, and both samplers over every sequence of two stores."""
     store = vision_only(synced, tmp_path / "vision_only.zarr")
     augment_store(store, AugmentConfig(mode="tactile", batch_size=8), checkpoint=checkpoint)
     augment_store(store, AugmentConfig(mode="latent", batch_size=8), checkpoint=checkpoint)
@@ -203,9 +204,12 @@ def test_a_store_opens_in_their_loaders_at_every_moment_of_a_sync(
     check_every_moment(snapshots, final_state([out], tmp_path), tmp_path)
 
 
+@pytest.mark.slow
 def test_a_store_opens_in_their_loaders_at_every_moment_of_augment(
     synced: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
+    """Slow: three augment runs, the store copied and opened in their loaders at each of their
+    ~100 writes."""
     store = vision_only(synced, tmp_path / "vision_only.zarr")
     before = shutil.copytree(store, tmp_path / "before.zarr")
     with snapshots_of(store, tmp_path / "moments") as snapshots:
@@ -230,11 +234,6 @@ def moments_count(snapshots_dir: Path) -> int:
     return len(list(snapshots_dir.iterdir()))
 
 
-def kill_after(n: int, store: Path, args: list[str]) -> int:
-    cmd = [sys.executable, str(HELPERS / "store_moments.py"), str(n), str(store), "felt", *args]
-    return subprocess.run(cmd, capture_output=True, timeout=300).returncode
-
-
 def test_kill_9_at_several_points_of_a_sync_leaves_a_loadable_store_and_resume_is_identical(
     raw: Path, synced: Path, tmp_path: Path
 ) -> None:
@@ -242,12 +241,13 @@ def test_kill_9_at_several_points_of_a_sync_leaves_a_loadable_store_and_resume_i
         sync_dataset(raw, tmp_path / "count.zarr", SyncSettings(size=SIZE), block_frames=8)
     writes = count[0]
     reference = final_state([synced], tmp_path)
-    killed = []
-    for fraction in (0.05, 0.3, 0.55, 0.8, 0.95):
-        out = tmp_path / f"killed-{fraction}.zarr"
-        args = ["sync", str(raw), str(out), "--size", str(SIZE), "-w", "1", "--block-frames", "8", "-q"]
-        assert kill_after(max(1, int(fraction * writes)), out, args) == -9
-        killed.append(out)
+    killed = [tmp_path / f"killed-{fraction}.zarr" for fraction in (0.05, 0.3, 0.55, 0.8, 0.95)]
+    runs = [
+        (max(1, int(fraction * writes)), out, ["sync", str(raw), str(out), "--size", str(SIZE), "-w", "1"]
+         + ["--block-frames", "8", "-q"])
+        for fraction, out in zip((0.05, 0.3, 0.55, 0.8, 0.95), killed, strict=True)
+    ]  # fmt: skip
+    assert kill_each(runs, imports="feltcli.sync.dataset") == [-9] * len(runs)
     results = their_loaders(killed, tmp_path, samplers=False)
     for out, result in zip(killed, results, strict=True):
         if out.exists():  # else killed before the first episode's commit: no store appeared yet
@@ -264,22 +264,26 @@ def test_kill_9_at_several_points_of_a_sync_leaves_a_loadable_store_and_resume_i
         assert {k: [v["episode_sha256"]] for k, v in result["keys"].items()} == reference["versions"]
 
 
+@pytest.mark.slow
 def test_kill_9_at_several_points_of_augment_leaves_a_loadable_store_and_resume_is_identical(
     synced: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
+    """Slow: a launcher that imports torch, four augment processes killed, four resumes and a
+    reference run."""
     config = AugmentConfig(mode="tactile", batch_size=8, chunk_rows=8)
     reference = vision_only(synced, tmp_path / "reference.zarr")
     with writes_counted(reference) as count:
         augment_store(reference, config, checkpoint=checkpoint)
     writes = count[0]
     expected = final_state([reference], tmp_path)
-    killed = []
+    runs = []
     for fraction in (0.2, 0.5, 0.8, 0.97):
         store = vision_only(synced, tmp_path / f"killed-{fraction}.zarr")
         args = ["augment", str(store), "--checkpoint", str(checkpoint), "--mode", "tactile"]
         args += ["--batch-size", "8", "--chunk-rows", "8"]
-        assert kill_after(max(1, int(fraction * writes)), store, args) == -9
-        killed.append(store)
+        runs.append((max(1, int(fraction * writes)), store, args))
+    assert kill_each(runs, imports="feltcli.augment.run") == [-9] * len(runs)
+    killed = [store for _, store, _ in runs]
     for store, result in zip(killed, their_loaders(killed, tmp_path, samplers=False), strict=True):
         assert result["ok"], f"{store.name}: {result.get('error')}"
         if "camera0_tactile" in result["keys"]:  # visible only once complete
