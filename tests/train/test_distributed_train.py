@@ -269,7 +269,10 @@ def runs(store: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Pat
     return {"root": root, "config": config, "two": root / "two", "one": root / "one"}
 
 
+@pytest.mark.slow
 def test_two_processes_train_the_weights_one_process_trains(runs: dict[str, Path]) -> None:
+    """Slow: its ``runs`` are a real torchrun launch (a launcher and two workers, each importing torch)
+    and the same run in this process; the kill test below reuses both."""
     assert_same_curve(runs["one"], runs["two"])
     for name in ("last.pt", "best.pt"):
         assert_same_weights(runs["one"] / name, runs["two"] / name)
@@ -281,10 +284,13 @@ def test_two_processes_train_the_weights_one_process_trains(runs: dict[str, Path
     assert (runs["root"] / "latest").resolve() == runs["one"].resolve()  # the newest run
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="finds the worker processes through /proc")
 def test_kill_9_one_rank_fails_the_run_clearly_and_resume_finishes_it_exactly(
     store: Path, runs: dict[str, Path]
 ) -> None:
+    """Slow: two torchrun launches (the run killed, then its resume) and a resume in this process; the
+    uninterrupted runs it is compared with are the module's ``runs``."""
     run_dir = runs["root"] / "killed"
     launcher = subprocess.Popen(
         torchrun(str(store), "--out", str(run_dir), "--config", str(runs["config"])),
@@ -324,7 +330,10 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_finishes_it_exactly(
     assert_same_curve(runs["two"], run_dir)
 
 
+@pytest.mark.slow
 def test_feature_cache_is_built_by_both_ranks_and_equals_one_process(store: Path, tmp_path: Path) -> None:
+    """Slow: a torchrun launch of its own (a frozen encoder's feature cache, built by both ranks) and
+    the same run in this process."""
     config = config_file(tmp_path / "cache.json", freeze_encoder=True, epochs=1)
     two = tmp_path / "two"
     run = subprocess.run(
@@ -342,9 +351,12 @@ def test_feature_cache_is_built_by_both_ranks_and_equals_one_process(store: Path
     assert_same_weights(tmp_path / "one" / "last.pt", two / "last.pt")
 
 
+@pytest.mark.slow
 def test_a_batch_size_the_processes_cannot_split_is_one_error_printed_once(
     store: Path, tmp_path: Path
 ) -> None:
+    """Slow: a real torchrun launch (three processes importing torch) that the workers refuse; what
+    torchrun prints and returns is the behaviour checked."""
     config = config_file(tmp_path / "micro.json")
     run = subprocess.run(
         torchrun(str(store), "--out", str(tmp_path / "run"), "--config", str(config), "--batch-size", "7"),

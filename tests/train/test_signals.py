@@ -199,6 +199,7 @@ def _toml(path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_felt_train_stopped_by_sigterm_exits_143_and_its_resume_command_finishes_the_run_exactly(
     store: Path, tmp_path: Path
 ) -> None:
@@ -223,6 +224,7 @@ def test_felt_train_stopped_by_sigterm_exits_143_and_its_resume_command_finishes
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 @needs_sigusr1
 def test_felt_train_stopped_by_sigusr1_exits_128_plus_sigusr1_with_last_pt(
     store: Path, tmp_path: Path
@@ -237,6 +239,7 @@ def test_felt_train_stopped_by_sigusr1_exits_128_plus_sigusr1_with_last_pt(
     assert "stopped by SIGUSR1" in err and "--resume" in err and (run / "last.pt").is_file()
 
 
+@pytest.mark.slow
 def test_felt_train_stopped_before_its_first_step_says_start_again_and_the_same_command_does(
     store: Path, tmp_path: Path
 ) -> None:
