@@ -140,12 +140,17 @@ def test_fp16_training_scales_its_loss_and_resumes_exactly(store: Path, tmp_path
 
 
 # ---------------------------------------------------------------------------------- a run
+AUGMENTED = {"epochs": 2, "augment": True, "deterministic": True, "val_at_start": True}  # 8 steps an epoch
+
+
 @pytest.fixture(scope="module")
 def finished_run(store: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[TrainEvent]]:
+    """The uninterrupted :data:`AUGMENTED` run (frames read from the store in this process) and its
+    events: what the run folder holds, and what a stopped and resumed run, and a run on frames decoded
+    into memory, must each reach exactly."""
     events: list[TrainEvent] = []
     run = tmp_path_factory.mktemp("runs") / "micro"
-    config = micro_config(epochs=3, augment=True, val_at_start=True)
-    train(config, [store], run, on_event=events.append)
+    train(micro_config(**AUGMENTED), [store], run, on_event=events.append)
     return run, events
 
 
@@ -159,16 +164,16 @@ def test_run_folder_holds_config_metrics_and_checkpoints(finished_run: tuple[Pat
         "summary.json",
     }
     config = json.loads((run / "config.json").read_text())
-    assert config["preset"] == "micro" and config["train"]["epochs"] == 3
+    assert config["preset"] == "micro" and config["train"]["epochs"] == 2
     split = config["data"]["split"]
     assert len(next(iter(split["val"].values()))) == 1 and len(next(iter(split["train"].values()))) == 4
     assert config["data"]["frame_size"] == 56
     assert (run.parent / "latest").resolve() == run.resolve()
     rows = _rows(run)
     assert list(rows[0]) == list(METRIC_COLUMNS)
-    assert [r["step"] for r in rows if r["phase"] == "val"] == ["0", "8", "16", "24"]
+    assert [r["step"] for r in rows if r["phase"] == "val"] == ["0", "8", "16"]
     last = read_checkpoint(run / "last.pt")
-    assert (last["step"], last["epoch"], last["batch_in_epoch"]) == (24, 3, 0)
+    assert (last["step"], last["epoch"], last["batch_in_epoch"]) == (16, 2, 0)
 
 
 def test_summary_records_the_runs_warnings_for_felt_augment(
@@ -208,7 +213,7 @@ def test_progress_events_report_steps_losses_and_throughput(
     assert steps and all(
         e.frames_per_s > 0 and {"total", "contact", "intensity"} <= set(e.losses) for e in steps
     )
-    assert all(e.batches == 8 for e in steps) and steps[-1].step == 24
+    assert all(e.batches == 8 for e in steps) and steps[-1].step == 16
 
 
 def test_validation_loss_falls_well_below_its_start(store: Path, tmp_path: Path) -> None:
@@ -270,32 +275,21 @@ def _state(run: Path) -> dict[str, torch.Tensor]:
     return tensors
 
 
-AUGMENTED = {"epochs": 2, "augment": True, "deterministic": True}  # 8 steps per epoch
-
-
-@pytest.fixture(scope="module")
-def augmented_run(store: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The uninterrupted :data:`AUGMENTED` run (frames read from the store in this process): what a
-    stopped and resumed run, and a run on frames decoded into memory, must each reach exactly."""
-    run = tmp_path_factory.mktemp("reference") / "straight"
-    assert train(micro_config(**AUGMENTED), [store], run).steps == 16
-    return run
-
-
 def test_resume_reaches_the_uninterrupted_weights_exactly(
-    store: Path, augmented_run: Path, tmp_path: Path
+    store: Path, finished_run: tuple[Path, list[TrainEvent]], tmp_path: Path
 ) -> None:
+    straight_run, _ = finished_run
     stopped = train(micro_config(**AUGMENTED, max_steps=5), [store], tmp_path / "resumed")
     assert stopped.status == "stopped" and stopped.steps == 5
     result = train(None, [store], tmp_path / "resumed", resume=True)
     assert result.status == "done" and result.steps == 16
-    a, b = _state(augmented_run), _state(tmp_path / "resumed")
+    a, b = _state(straight_run), _state(tmp_path / "resumed")
     assert a.keys() == b.keys()
     for key in a:
         assert torch.equal(a[key], b[key]), key
     rows = _rows(tmp_path / "resumed")
     # the same rows, and the one validation the stopped run made at its last step (it leaves a best.pt)
-    straight = [(r["phase"], int(r["step"])) for r in _rows(augmented_run)]
+    straight = [(r["phase"], int(r["step"])) for r in _rows(straight_run)]
     resumed = [(r["phase"], int(r["step"])) for r in rows]
     assert [row for row in resumed if row != ("val", 5)] == straight and resumed.count(("val", 5)) == 1
 
@@ -326,7 +320,7 @@ def test_frames_decoded_into_memory_train_exactly_as_frames_read_from_the_store(
     events: list[TrainEvent] = []
     settings = {**AUGMENTED, "augment": augment, "num_workers": 1}
     if augment:
-        streamed: Path = request.getfixturevalue("augmented_run")
+        streamed: Path = request.getfixturevalue("finished_run")[0]
     else:
         streamed = tmp_path / "streamed"
         train(micro_config(**settings), [store], streamed)
