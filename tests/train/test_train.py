@@ -322,6 +322,7 @@ def test_frames_decoded_into_memory_train_exactly_as_frames_read_from_the_store(
     if augment:
         streamed: Path = request.getfixturevalue("finished_run")[0]
     else:
+        settings["val_at_start"] = False  # one validation (and loader worker) fewer; the rows still match
         streamed = tmp_path / "streamed"
         train(micro_config(**settings), [store], streamed)
     train(micro_config(**settings, frame_cache_gib=1.0), [store], tmp_path / "cached", on_event=events.append)
