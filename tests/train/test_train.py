@@ -314,9 +314,10 @@ def test_a_run_stopped_by_max_steps_before_its_first_validation_validates_and_le
 def test_frames_decoded_into_memory_train_exactly_as_frames_read_from_the_store(
     store: Path, tmp_path: Path, augment: bool, request: pytest.FixtureRequest
 ) -> None:
-    # A loader worker (num_workers 1) reads the store without augmentation and augments the frames in
-    # memory; how many workers a run has changes nothing it learns (a batch's seed is its own), so
-    # the augmented run in memory is compared with the module's reference, read in this process.
+    # The streamed run reads the store in a loader worker (num_workers 1); the run in memory augments
+    # in one (without augmentation it needs none). The augmented case's streamed run is the module's
+    # reference, read in this process: how many workers a run has changes nothing it learns (each
+    # batch has its own seed).
     events: list[TrainEvent] = []
     settings = {**AUGMENTED, "augment": augment, "num_workers": 1}
     if augment:
