@@ -145,12 +145,12 @@ AUGMENTED = {"epochs": 2, "augment": True, "deterministic": True, "val_at_start"
 
 @pytest.fixture(scope="module")
 def finished_run(store: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[TrainEvent]]:
-    """The uninterrupted :data:`AUGMENTED` run (frames read from the store in this process) and its
-    events: what the run folder holds, and what a stopped and resumed run, and a run on frames decoded
-    into memory, must each reach exactly."""
+    """The uninterrupted :data:`AUGMENTED` run (frames read from the store in one loader worker, so the
+    streamed, augmented, worker path runs) and its events: what the run folder holds, and what a
+    stopped and resumed run, and a run on frames decoded into memory, must each reach exactly."""
     events: list[TrainEvent] = []
     run = tmp_path_factory.mktemp("runs") / "micro"
-    train(micro_config(**AUGMENTED), [store], run, on_event=events.append)
+    train(micro_config(**AUGMENTED, num_workers=1), [store], run, on_event=events.append)
     return run, events
 
 
@@ -316,8 +316,7 @@ def test_frames_decoded_into_memory_train_exactly_as_frames_read_from_the_store(
 ) -> None:
     # The streamed run reads the store in a loader worker (num_workers 1); the run in memory augments
     # in one (without augmentation it needs none). The augmented case's streamed run is the module's
-    # reference, read in this process: how many workers a run has changes nothing it learns (each
-    # batch has its own seed).
+    # reference run.
     events: list[TrainEvent] = []
     settings = {**AUGMENTED, "augment": augment, "num_workers": 1}
     if augment:
