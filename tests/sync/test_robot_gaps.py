@@ -1,6 +1,6 @@
 """`felt sync` never draws the robot log as a line through a hole (issue 34, cases 1 and 2).
 
-One raw folder of three 10 s takes, 1000 s apart: the first's own robot.csv has no sample for 3 s
+One raw folder of three 8 s takes, 1000 s apart: the first's own robot.csv has no sample for 3 s
 in the middle (rejected, naming the file, the hole and where it falls); the second has no robot file
 of its own, and the session robot log at the root holds only the other two takes' samples, ~1000 s
 before and after it (before, one sample beyond each edge of the cut "covered" it with ~2000 s of
@@ -23,7 +23,7 @@ from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from helpers.cli import run_felt
 
-CONFIG = DemoConfig(n_episodes=3, duration_s=10.0, fps=30.0, width=160, height=120, with_mask=False, seed=11)
+CONFIG = DemoConfig(n_episodes=3, duration_s=8.0, fps=30.0, width=160, height=120, with_mask=False, seed=11)
 RGB_S, ROBOT_S = CONFIG.rgb_latency_s, CONFIG.robot_latency_s
 ARGS = ["--size", "32", "--workers", "1", "-q"]
 HEADER = "timestamp,x,y,z,rx,ry,rz,gripper_width"
