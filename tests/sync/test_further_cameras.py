@@ -261,6 +261,7 @@ def test_camera1s_tactile_dropout_names_its_file(take: Path) -> None:
     assert "camera1/tactile.json" in report.reason and "camera1 tactile dropout" in report.reason
 
 
+@pytest.mark.slow
 def test_felt_sync_with_workers_stores_the_same_rows_and_rejects_a_take_of_other_cameras(
     bimanual_raw: Path, stored: dict, tmp_path: Path
 ) -> None:

@@ -411,16 +411,18 @@ def short_then_long(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dic
     return raw, read_store(root / "one_run.zarr")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(signal, "SIGUSR1"), reason="SIGUSR1 is a POSIX signal")
 def test_sigusr1_to_a_sync_and_its_workers_exits_138_quietly_and_resume_equals_one_run(
     short_then_long: tuple[Path, dict[str, Any]], tmp_path: Path
 ) -> None:
-    """Slow (~4 s): two spawned workers; the signal goes to every process of the run, as
-    `sbatch --signal=USR1@120` and a terminal's Ctrl-C send it: the workers leave it to the writer.
+    """The signal goes to every process of the run, as `sbatch --signal=USR1@120` and a terminal's
+    Ctrl-C send it: the workers leave it to the writer. Slow (~5 s): five Python processes start
+    (the run, its two spawned workers, the printed resume command's two).
 
     It comes while the 1 s take is written; the other worker has the 4 s take in hand, so the
-    writer meets the stop with work left (on CONFIG's takes, 2 s each, the other worker finished
-    its take first about 1 run in 5: that take was committed too, or the run exited 0)."""
+    writer meets the stop with work left (with CONFIG's three 2 s takes the other worker finished
+    first about 1 run in 5, and the run exited 0 with nothing left to stop)."""
     raw, one_run = short_then_long
     out = tmp_path / "w2.zarr"
     returncode, stderr, out = _signalled_mid_episode(
