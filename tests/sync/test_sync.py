@@ -542,7 +542,9 @@ def test_the_store_opens_with_zarr_python_2(synced: SyncedRun, reference: dict[s
     got = json.loads(out.stdout)
     want = reference
     assert got["ends"] == want["episode_ends"].tolist() and got["names"] == KEPT
-    assert got["shapes"] == {k: list(v.shape) for k, v in want.items() if k in OUTPUT_KEYS}
+    assert got["shapes"] == {
+        k: list(v.shape) for k, v in want.items() if k not in ("episode_ends", "episode_names")
+    }
     assert got["rgb"] == int(want["camera0_rgb"].astype(np.int64).sum())
     assert got["tac"] == pytest.approx(float(want["camera0_tactile"].astype(np.float64).sum()))
     assert got["ts"] == want["timestamp"].tolist()
