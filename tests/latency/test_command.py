@@ -3,26 +3,47 @@ the recordings it shares with the other latency tests, not in tests/cli/."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import shlex
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
+from feltcli.cli import main
 from helpers.cli import run_felt
 from helpers.latency_recordings import Recordings, write_static_take
 
 
-def test_felt_latency_prints_the_sync_flags_and_writes_the_schema(
-    recordings: Recordings, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    raw = recordings.raw("above")
-    code, out, _ = run_felt(
-        ["latency", str(raw), "-q", "-w", "1", "--json", str(tmp_path / "l.json")], capsys
-    )
+@dataclass(frozen=True)
+class LatencyRun:
+    raw: Path
+    code: int
+    out: str
+    json_path: Path
+
+
+@pytest.fixture(scope="module")
+def above_run(recordings: Recordings, tmp_path_factory: pytest.TempPathFactory) -> LatencyRun:
+    """`felt latency RAW -q -w 1 --json l.json` once, on a copy of the "above" recordings in a folder
+    whose path has a space (issue 38: a path pasted as two words): the run the printout tests read."""
+    root = tmp_path_factory.mktemp("latency_command")
+    raw = root / "my raw"
+    shutil.copytree(recordings.raw("above"), raw)
+    json_path = root / "l.json"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as exit_info:
+        main(["latency", str(raw), "-q", "-w", "1", "--json", str(json_path)])
+    return LatencyRun(raw, int(exit_info.value.code or 0), out.getvalue(), json_path)
+
+
+def test_felt_latency_prints_the_sync_flags_and_writes_the_schema(above_run: LatencyRun) -> None:
+    code, out = above_run.code, above_run.out
     assert code == 0
-    data = json.loads((tmp_path / "l.json").read_text())
+    data = json.loads(above_run.json_path.read_text())
     stated = ["reference", "rgb_latency_s", "tactile_latency_s", "configured", "episodes"]
     assert list(data) == ["felt", *stated, "detail"]  # the issue's keys, then ONE extra key
     assert data["felt"]["command"] == "latency" and data["reference"] == "robot"
@@ -61,12 +82,9 @@ def test_felt_latency_refuses_a_json_path_inside_the_raw_folder(
     assert code == 2 and "--json path" in err
 
 
-def test_the_suggested_sync_command_is_shell_quoted(
-    recordings: Recordings, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    raw = tmp_path / "my raw"  # issue 38: a path with a space pasted as two words
-    shutil.copytree(recordings.raw("above"), raw)
-    code, out, _ = run_felt(["latency", str(raw), "-q", "-w", "1"], capsys)
+def test_the_suggested_sync_command_is_shell_quoted(above_run: LatencyRun) -> None:
+    raw, code, out = above_run.raw, above_run.code, above_run.out
+    assert " " in str(raw)  # issue 38: a path with a space pasted as two words
     assert code == 0
     use = next(line for line in out.splitlines() if line.startswith("use: "))
     assert shlex.split(use.removeprefix("use: ").removesuffix("\\")) == ["felt", "sync", str(raw), "OUT.zarr"]
