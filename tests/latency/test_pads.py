@@ -6,8 +6,10 @@ from pathlib import Path
 
 import pytest
 
+import feltcli.latency.run as latency_run
 from feltcli.latency.estimate import PAD_DIFFERENCE_S, PadDifference, Pooled, pads_differ
-from feltcli.latency.run import measure_latencies
+from feltcli.latency.report import LatencyReport
+from feltcli.latency.run import LatencySettings, measure_latencies
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from helpers.cli import run_felt
 from helpers.latency_recordings import Recordings, forget_latencies
@@ -27,10 +29,16 @@ def delayed_right_pad(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return raw
 
 
+@pytest.fixture(scope="module")
+def delayed_report(delayed_right_pad: Path) -> LatencyReport:
+    """``measure_latencies`` of the takes with a delayed right pad, measured once (read only)."""
+    return measure_latencies(delayed_right_pad)
+
+
 def test_a_delayed_right_pad_is_reported_as_differing_with_both_pads_near_the_truth(
-    delayed_right_pad: Path,
+    delayed_report: LatencyReport,
 ) -> None:
-    report = measure_latencies(delayed_right_pad)
+    report = delayed_report
     left, right, difference = (report.pads[k] for k in ("left", "right", "right_minus_left"))
     assert left.episodes_used == right.episodes_used == 4
     assert abs(left.estimate_s - LEFT_S) <= 0.010 and left.ci95_s[0] <= LEFT_S <= left.ci95_s[1]
@@ -69,11 +77,22 @@ def test_pooled_pads_differ_when_the_interval_of_right_minus_left_excludes_zero(
 
 
 def test_felt_latency_says_the_pads_differ_in_lines_that_fit_80_columns(
-    delayed_right_pad: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+    delayed_right_pad: Path,
+    delayed_report: LatencyReport,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setenv("COLUMNS", "80")
+    asked = []
+
+    def measured(raw: Path, settings: LatencySettings, **kwargs: object) -> LatencyReport:
+        asked.append((Path(raw), settings, kwargs["workers"]))
+        return delayed_report  # what the command measures on these takes, measured once
+
+    monkeypatch.setattr(latency_run, "measure_latencies", measured)
     code, out, _ = run_felt(["latency", str(delayed_right_pad), "-q", "-w", "1"], capsys)
     assert code == 0
     assert "the pads DIFFER: right − left +3" in out  # +30..+39 ms
     assert "felt sync applies one tactile latency to both pads" in out
     assert max(len(line) for line in out.splitlines()) <= 80
+    assert asked == [(delayed_right_pad, LatencySettings(), 1)]  # the takes, with the defaults
