@@ -2,9 +2,10 @@
 the samples the robot log covers at that lag, so a wide window neither starves every lag of data nor
 pools a fit from its edge.
 
-Three 8 s takes as `examples/make_demo_raw.py --rgb-latency 0.262 --tactile-latency 0.047` writes them
-(searched around meta.json's latencies), and three whose clocks are seconds off (searched around the
-paper's latencies, as on a rig nobody measured)."""
+Three 6 s takes as `examples/make_demo_raw.py --rgb-latency 0.262 --tactile-latency 0.047 --duration 6`
+writes them (searched around meta.json's latencies), and three whose clocks are seconds off (searched
+around the paper's latencies, as on a rig nobody measured). At the widest window's edge, 3 s, the
+robot log covers half of a take."""
 
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ class Takes:
         if not folder.exists():
             rgb, tactile = EXAMPLE if setting == "example" else CLOCKS_OFF
             config = DemoConfig(
-                n_episodes=3, duration_s=8.0, width=160, height=120, rgb_latency_s=rgb,
+                n_episodes=3, duration_s=6.0, width=160, height=120, rgb_latency_s=rgb,
                 tactile_latency_s=tactile, tactile_format="npz", robot_format="npz", with_mask=False,
             )  # fmt: skip
             generate_raw_dataset(folder, config)
