@@ -111,9 +111,11 @@ def test_clock_families_are_pooled_apart_and_each_gets_its_own_flag(
     assert {e["name"]: e["clock"] for e in detail["episodes"]}["tc_episode_000"] == "timecode"
 
 
+@pytest.mark.slow
 def test_syncing_with_the_suggested_flags_times_every_frame_right(
     mixed: Path, mixed_report: LatencyReport, tmp_path: Path
 ) -> None:
+    """Stays slow: the four takes synced twice (the defaults, the suggested flags), every frame checked."""
     report = mixed_report
     flags = report.flag_values()
     before = sync_dataset(mixed, tmp_path / "before.zarr", SyncSettings(), workers=1)
@@ -127,9 +129,12 @@ def test_syncing_with_the_suggested_flags_times_every_frame_right(
     assert max(_timing_errors(mixed, tmp_path / "after.zarr", settings).values()) <= 0.006
 
 
+@pytest.mark.slow
 def test_sync_latencies_file_applies_the_capture_clock_correction(
     mixed: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    """Stays slow: `felt latency --json` then `felt sync --latencies` on the four takes, as a user runs
+    them (the file between the two commands is what is tested)."""
     report_path = tmp_path / "latency.json"
     code, out, _ = run_felt(["latency", str(mixed), "-q", "-w", "1", "--json", str(report_path)], capsys)
     detail = json.loads(report_path.read_text())["detail"]
@@ -147,7 +152,10 @@ def test_sync_latencies_file_applies_the_capture_clock_correction(
     assert max(_timing_errors(mixed, tmp_path / "out.zarr", used).values()) <= 0.006
 
 
+@pytest.mark.slow
 def test_a_qr_clock_gets_the_qr_latency_that_times_its_frames(tmp_path: Path) -> None:
+    """Stays slow: two QR takes written, measured and synced with the suggested QR latency (the filmed
+    codes are read at each step)."""
     raw = _gather(
         tmp_path, {"qr": dataclasses.replace(BASE, clock="qr", qr_latency_s=QR_TRUE_LATENCY_S, seed=13)}
     )

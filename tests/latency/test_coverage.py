@@ -122,6 +122,7 @@ def coverage_sets(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     return sets
 
 
+@pytest.mark.slow
 def test_pooled_intervals_hold_the_true_latencies(coverage_sets: list[Path]) -> None:
     """Two small datasets (3 takes of 5 s at 160×120 each, ≈ 10 s to write and measure on 2 cores):
     the smallest that showed an interval missing its truth."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from feltcli.latency.run import measure_latencies
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
@@ -28,7 +29,10 @@ def _kill_right_pad(raw: Path) -> None:
         np.savez(path, **pads)
 
 
+@pytest.mark.slow
 def test_a_dead_right_pad_leaves_the_left_pad_to_time_the_tactile_stream(tmp_path: Path) -> None:
+    """Stays slow: the takes measured twice, healthy and with the right pad dead (the left pad's fit
+    must be the same in both)."""
     raw = _takes(tmp_path / "raw")
     healthy = measure_latencies(raw)
     _kill_right_pad(raw)

@@ -60,8 +60,10 @@ def test_the_default_window_finds_the_example_latencies(takes: Takes) -> None:
         assert pooled.ci95_s[0] <= truth <= pooled.ci95_s[1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("search_s", [1.5, 3.0])
 def test_a_wider_window_suggests_what_the_default_one_does(takes: Takes, search_s: float) -> None:
+    """Stays slow: each wide window is a search of its own over every lag in it, on all three takes."""
     narrow, wide = takes.report("example", 0.5), takes.report("example", search_s)
     for stream in ("rgb", "tactile"):
         assert wide.pooled[stream].episodes_used == 3, [e.reason for e in wide.episodes]
@@ -69,7 +71,9 @@ def test_a_wider_window_suggests_what_the_default_one_does(takes: Takes, search_
         assert lo <= wide.pooled[stream].estimate_s <= hi
 
 
+@pytest.mark.slow
 def test_clocks_seconds_off_are_found_by_a_window_that_reaches_them(takes: Takes) -> None:
+    """Stays slow: the clocks-off takes written and searched over ±3 s (a window that reaches 2.5 s)."""
     report = takes.report("clocks_off", 3.0)
     for stream, truth in zip(("rgb", "tactile"), CLOCKS_OFF, strict=True):
         pooled = report.pooled[stream]

@@ -103,6 +103,7 @@ def test_a_pad_touching_off_centre_first_still_times_both_streams(reports) -> No
     assert report.pooled["tactile"].episodes_used == report.pooled["rgb"].episodes_used == 3
 
 
+@pytest.mark.slow
 def test_hysteresis_over_more_takes_still_holds_the_truth(tmp_path: Path) -> None:
     """Eight takes (≈ 12 s: three are too few to narrow the interval past the truth): the monotone
     fit's interval, [0.050, 0.055] s, misses 0.047 s and every lag at which the contacts start and

@@ -312,9 +312,12 @@ def test_broken_handheld_clocks_are_named_rejections(tmp_path: Path) -> None:
     assert str(raw / "tactile.json") in reasons[uncovered.name]
 
 
+@pytest.mark.slow
 def test_workers_resume_and_settings_keep_working_with_the_new_clocks(
     handheld: Path, synced, tmp_path: Path
 ) -> None:
+    """Stays slow: every handheld take synced again by two spawned workers (each starts a Python and
+    imports felt) and compared array by array with the one-worker store."""
     store, _ = synced
     two = tmp_path / "two.zarr"
     assert main_exit(["sync", str(handheld), str(two), "--workers", "2"]) == 0
