@@ -2,9 +2,10 @@
 the samples the robot log covers at that lag, so a wide window neither starves every lag of data nor
 pools a fit from its edge.
 
-Three 8 s takes as `examples/make_demo_raw.py --rgb-latency 0.262 --tactile-latency 0.047` writes them
-(searched around meta.json's latencies), and three whose clocks are seconds off (searched around the
-paper's latencies, as on a rig nobody measured)."""
+Three 6 s takes as `examples/make_demo_raw.py --rgb-latency 0.262 --tactile-latency 0.047 --duration 6`
+writes them (searched around meta.json's latencies), and three whose clocks are seconds off (searched
+around the paper's latencies, as on a rig nobody measured). At the widest window's edge, 3 s, the
+robot log covers half of a take."""
 
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ class Takes:
         if not folder.exists():
             rgb, tactile = EXAMPLE if setting == "example" else CLOCKS_OFF
             config = DemoConfig(
-                n_episodes=3, duration_s=8.0, width=160, height=120, rgb_latency_s=rgb,
+                n_episodes=3, duration_s=6.0, width=160, height=120, rgb_latency_s=rgb,
                 tactile_latency_s=tactile, tactile_format="npz", robot_format="npz", with_mask=False,
             )  # fmt: skip
             generate_raw_dataset(folder, config)
@@ -59,8 +60,10 @@ def test_the_default_window_finds_the_example_latencies(takes: Takes) -> None:
         assert pooled.ci95_s[0] <= truth <= pooled.ci95_s[1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("search_s", [1.5, 3.0])
 def test_a_wider_window_suggests_what_the_default_one_does(takes: Takes, search_s: float) -> None:
+    """Stays slow: each wide window is a search of its own over every lag in it, on all three takes."""
     narrow, wide = takes.report("example", 0.5), takes.report("example", search_s)
     for stream in ("rgb", "tactile"):
         assert wide.pooled[stream].episodes_used == 3, [e.reason for e in wide.episodes]
@@ -68,7 +71,9 @@ def test_a_wider_window_suggests_what_the_default_one_does(takes: Takes, search_
         assert lo <= wide.pooled[stream].estimate_s <= hi
 
 
+@pytest.mark.slow
 def test_clocks_seconds_off_are_found_by_a_window_that_reaches_them(takes: Takes) -> None:
+    """Stays slow: the clocks-off takes written and searched over ±3 s (a window that reaches 2.5 s)."""
     report = takes.report("clocks_off", 3.0)
     for stream, truth in zip(("rgb", "tactile"), CLOCKS_OFF, strict=True):
         pooled = report.pooled[stream]
