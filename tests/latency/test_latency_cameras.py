@@ -22,7 +22,7 @@ from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from helpers.cli import run_felt
 
 TAKES = DemoConfig(
-    n_episodes=2, duration_s=4.0, width=160, height=120, with_mask=False, robot_format="npz",
+    n_episodes=2, duration_s=4.0, width=320, height=240, with_mask=False, robot_format="npz",
     cameras=2, tactile_latency_s=0.04, seed=21,
 )  # fmt: skip
 """camera1 timed by a GoPro timecode 1.25 s behind the host (its meta.json says so), both
