@@ -143,30 +143,72 @@ def test_layout_doc_lists_exactly_what_each_module_imports() -> None:
     assert wrong == [], "docs/layout.md's imports column is out of date"
 
 
-@pytest.mark.parametrize(
-    ("old", "new", "name"),
-    [
-        ("feltcli.replay_buffer", "feltcli.store.replay_buffer", "ReplayBuffer"),
-        ("feltcli.metrics", "feltcli.eval.metrics", "evaluate_stores"),
-        ("feltcli.encoder", "feltcli.model.encoder", "DinoV2Encoder"),
-        ("feltcli.lerobot_format", "feltcli.lerobot.format", "LeRobotDir"),
-        ("feltcli.view.content", "feltcli.eval.content", "content_report"),
-        ("feltcli.view.select", "feltcli.store.select", "select_episodes"),
-        ("feltcli.view.outputs", "feltcli.view.writers", "Mp4Writer"),
-    ],
-)
-def test_old_module_paths_still_import_with_a_deprecation_warning(old: str, new: str, name: str) -> None:
-    code = (
-        "import importlib, warnings\n"
-        "warnings.simplefilter('always')\n"
-        "with warnings.catch_warnings(record=True) as caught:\n"
-        f"    old = importlib.import_module({old!r})\n"
-        f"new = importlib.import_module({new!r})\n"
-        f"assert getattr(old, {name!r}) is getattr(new, {name!r})\n"
-        "print([str(w.message) for w in caught if w.category is DeprecationWarning])\n"
+OLD_PATHS = [
+    ("feltcli.replay_buffer", "feltcli.store.replay_buffer", "ReplayBuffer"),
+    ("feltcli.metrics", "feltcli.eval.metrics", "evaluate_stores"),
+    ("feltcli.encoder", "feltcli.model.encoder", "DinoV2Encoder"),
+    ("feltcli.lerobot_format", "feltcli.lerobot.format", "LeRobotDir"),
+    ("feltcli.view.content", "feltcli.eval.content", "content_report"),
+    ("feltcli.view.select", "feltcli.store.select", "select_episodes"),
+    ("feltcli.view.outputs", "feltcli.view.writers", "Mp4Writer"),
+]
+OLD_PACKAGE_NAMES = [
+    ("feltcli.sync", "sync_dataset", "feltcli.sync.dataset"),
+    ("feltcli.train", "train", "feltcli.train.loop"),
+    ("feltcli.augment", "augment_store", "feltcli.augment.run"),
+]
+
+# Each case runs in a child forked from one interpreter that has imported the third-party libraries
+# feltcli uses (torch, zarr, ...) and nothing of feltcli: every child imports feltcli afresh, as a
+# new interpreter would, so the first import of an old path (or the first use of an old name) is
+# the one that must warn; the libraries' import is paid once, not once per case.
+OLD_PATH_PROBE = """
+import importlib, json, os, sys, warnings
+for library in ("numpy", "scipy", "torch", "zarr", "av", "cv2", "typer", "rich"):
+    importlib.import_module(library)
+assert not [m for m in sys.modules if m == "feltcli" or m.startswith("feltcli.")]
+results = []
+for first, second, name in json.loads(sys.argv[1]):
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(read)
+        warnings.simplefilter("always")
+        with warnings.catch_warnings(record=True) as caught:
+            value = getattr(importlib.import_module(first), name)  # an old module or an old package name
+        same = value is getattr(importlib.import_module(second), name)
+        messages = [str(w.message) for w in caught if w.category is DeprecationWarning]
+        os.write(write, json.dumps([same, messages]).encode())
+        os._exit(0)
+    os.close(write)
+    with os.fdopen(read) as report:
+        results.append(json.loads(report.read()))
+    assert os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) == 0
+print(json.dumps(results))
+"""
+
+
+@pytest.fixture(scope="module")
+def old_name_probes() -> dict[tuple[str, str], tuple[bool, list[str]]]:
+    """``(old path or package, name)`` → whether the old spelling gives the new object, and the
+    deprecation warnings its first use raised in a fresh feltcli import."""
+    cases = [(old, new, name) for old, new, name in OLD_PATHS]
+    cases += [(package, home, name) for package, name, home in OLD_PACKAGE_NAMES]
+    run = subprocess.run(
+        [sys.executable, "-c", OLD_PATH_PROBE, json.dumps(cases)], capture_output=True, text=True
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert f"{old} moved to {new}" in out
+    assert run.returncode == 0, run.stderr[-3000:]
+    results = json.loads(run.stdout.strip().splitlines()[-1])
+    return {(first, name): tuple(r) for (first, _, name), r in zip(cases, results, strict=True)}
+
+
+@pytest.mark.parametrize(("old", "new", "name"), OLD_PATHS)
+def test_old_module_paths_still_import_with_a_deprecation_warning(
+    old: str, new: str, name: str, old_name_probes: dict[tuple[str, str], tuple[bool, list[str]]]
+) -> None:
+    same, messages = old_name_probes[(old, name)]
+    assert same
+    assert any(f"{old} moved to {new}" in m for m in messages), messages
 
 
 def test_modules_moved_in_0_3_resolve_to_their_new_module_and_name_the_release_that_drops_them() -> None:
@@ -208,22 +250,10 @@ def test_every_moved_path_names_a_module_that_exists_and_a_row_of_the_layout_doc
     assert undocumented == []
 
 
-@pytest.mark.parametrize(
-    ("package", "name", "home"),
-    [
-        ("feltcli.sync", "sync_dataset", "feltcli.sync.dataset"),
-        ("feltcli.train", "train", "feltcli.train.loop"),
-        ("feltcli.augment", "augment_store", "feltcli.augment.run"),
-    ],
-)
-def test_packages_named_like_an_old_module_still_answer_its_names(package: str, name: str, home: str) -> None:
-    code = (
-        "import importlib, warnings\n"
-        "warnings.simplefilter('always')\n"
-        "with warnings.catch_warnings(record=True) as caught:\n"
-        f"    value = getattr(importlib.import_module({package!r}), {name!r})\n"
-        f"assert value is getattr(importlib.import_module({home!r}), {name!r})\n"
-        "print([str(w.message) for w in caught if w.category is DeprecationWarning])\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert f"{package}.{name} moved to {home}.{name}" in out
+@pytest.mark.parametrize(("package", "name", "home"), OLD_PACKAGE_NAMES)
+def test_packages_named_like_an_old_module_still_answer_its_names(
+    package: str, name: str, home: str, old_name_probes: dict[tuple[str, str], tuple[bool, list[str]]]
+) -> None:
+    same, messages = old_name_probes[(package, name)]
+    assert same
+    assert any(f"{package}.{name} moved to {home}.{name}" in m for m in messages), messages
