@@ -7,6 +7,7 @@ import re
 import shlex
 import subprocess
 import sys
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -16,6 +17,7 @@ from feltcli import __version__
 from feltcli.base import defaults
 from feltcli.cli import app
 from helpers.cli import run_felt
+from helpers.shared_inputs import built_once
 
 
 def test_help_lists_every_command(capsys: pytest.CaptureFixture[str]) -> None:
@@ -144,13 +146,19 @@ COMMAND_PATHS = (
 
 @pytest.fixture(scope="module")
 def probed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[int, list[str]]]:
-    """Every probe of this module, run by one launcher: each `--help`, `--version`, and a `felt sync`
-    that loads its pipeline before it refuses the input."""
-    tmp = tmp_path_factory.mktemp("probe")
-    commands = {" ".join(c): [*c, "--help"] for c in COMMAND_PATHS}
-    commands["--version"] = ["--version"]
-    commands["sync RAW OUT"] = ["sync", str(tmp / "no_raw"), str(tmp / "out.zarr")]
-    return dict(zip(commands, probe_each(list(commands.values())), strict=True))
+    """Every probe of this module, run by one launcher once a run (both xdist workers read it): each
+    `--help`, `--version`, and a `felt sync` that loads its pipeline before it refuses the input."""
+
+    def build(folder: Path) -> None:
+        commands = {" ".join(c): [*c, "--help"] for c in COMMAND_PATHS}
+        commands["--version"] = ["--version"]
+        commands["sync RAW OUT"] = ["sync", str(folder / "no_raw"), str(folder / "out.zarr")]
+        probes = dict(zip(commands, probe_each(list(commands.values())), strict=True))
+        (folder / "probes.json").write_text(json.dumps(probes))
+
+    folder = built_once(tmp_path_factory, "cli_import_probes", build)
+    probes = json.loads((folder / "probes.json").read_text())
+    return {command: (code, loaded) for command, (code, loaded) in probes.items()}
 
 
 @pytest.mark.parametrize("command", COMMAND_PATHS, ids=lambda c: " ".join(["felt", *c, "--help"]))
