@@ -8,10 +8,12 @@ from pathlib import Path
 
 import av
 import numpy as np
+import pytest
 
 from feltcli.latency.report import LatencyReport
 from feltcli.latency.run import measure_latencies
 from feltcli.raw.demo import DemoConfig, generate_raw_dataset
+from helpers.shared_inputs import built_once
 
 TRUTHS = {"below": (0.22, 0.008), "above": (0.42, 0.045)}  # (rgb, tactile) s; the paper's: 0.315, 0.020
 
@@ -27,10 +29,11 @@ def forget_latencies(raw_dir: Path) -> None:
 
 
 class Recordings:
-    """Example datasets by truth setting, generated on first use and shared by the session's tests."""
+    """Example datasets by truth setting, generated on first use once a run (every xdist worker reads
+    the same folders) and measured once a session by each worker that asks."""
 
-    def __init__(self, root: Path):
-        self.root = root
+    def __init__(self, tmp_path_factory: pytest.TempPathFactory):
+        self.tmp_path_factory = tmp_path_factory
         self.made: dict[str, Path] = {}
         self.reports: dict[str, LatencyReport] = {}
 
@@ -48,9 +51,12 @@ class Recordings:
                 n_episodes=4, duration_s=5.0, width=160, height=120, rgb_latency_s=rgb,
                 tactile_latency_s=tactile, tactile_format="npz", robot_format="npz", with_mask=False, seed=3,
             )  # fmt: skip
-            generate_raw_dataset(self.root / setting, config)
-            forget_latencies(self.root / setting)
-            self.made[setting] = self.root / setting
+
+            def build(folder: Path) -> None:
+                generate_raw_dataset(folder / setting, config)
+                forget_latencies(folder / setting)
+
+            self.made[setting] = built_once(self.tmp_path_factory, f"latency_{setting}", build) / setting
         return self.made[setting]
 
 

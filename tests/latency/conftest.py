@@ -1,4 +1,4 @@
-"""Fixtures of the latency tests: the example recordings, generated once per session."""
+"""Fixtures of the latency tests: the example recordings, generated once a run."""
 
 from __future__ import annotations
 
@@ -9,4 +9,4 @@ from helpers.latency_recordings import Recordings
 
 @pytest.fixture(scope="session")
 def recordings(tmp_path_factory: pytest.TempPathFactory) -> Recordings:
-    return Recordings(tmp_path_factory.mktemp("latency_recordings"))
+    return Recordings(tmp_path_factory)
