@@ -6,11 +6,15 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file, save_file
+
+if TYPE_CHECKING:
+    import transformers
 
 from feltcli.base.errors import CheckpointError, ConfigError, InputError
 from feltcli.model.encoder import (
@@ -26,8 +30,6 @@ from feltcli.model.encoder import (
     preprocess_images,
 )
 
-transformers = pytest.importorskip("transformers", reason="transformers (a dev dependency) is needed")
-
 torch.set_num_threads(2)
 
 # A small DINOv2 with the real pretrain grid (518 / 14 = 37), so 224 input interpolates 37 -> 16.
@@ -40,6 +42,9 @@ def small_config(**overrides) -> EncoderConfig:
 
 @pytest.fixture(scope="module")
 def hf_model() -> transformers.Dinov2Model:
+    """A small random Dinov2Model; transformers (a dev dependency) is imported here, so collecting the
+    suite does not import it and only the tests that compare with it need it."""
+    transformers = pytest.importorskip("transformers", reason="transformers (a dev dependency) is needed")
     torch.manual_seed(0)
     config = transformers.Dinov2Config(
         hidden_size=64, num_hidden_layers=4, num_attention_heads=4, image_size=518, patch_size=14
