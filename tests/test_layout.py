@@ -158,33 +158,27 @@ OLD_PACKAGE_NAMES = [
     ("feltcli.augment", "augment_store", "feltcli.augment.run"),
 ]
 
-# Each case runs in a child forked from one interpreter that has imported the third-party libraries
-# feltcli uses (torch, zarr, ...) and nothing of feltcli: every child imports feltcli afresh, as a
-# new interpreter would, so the first import of an old path (or the first use of an old name) is
-# the one that must warn; the libraries' import is paid once, not once per case.
+# Each case runs in a child forked (helpers.forked_probes) from one interpreter that has imported the
+# third-party libraries feltcli uses (torch, zarr, ...) and nothing of feltcli: every child imports
+# feltcli afresh, so the first import of an old path (or the first use of an old name) is the one
+# that must warn; the libraries' import is paid once, not once per case.
 OLD_PATH_PROBE = """
-import importlib, json, os, sys, warnings
+import importlib, json, sys, warnings
+sys.path.insert(0, sys.argv[1])
+from helpers.forked_probes import fork_each
 for library in ("numpy", "scipy", "torch", "zarr", "av", "cv2", "typer", "rich"):
     importlib.import_module(library)
 assert not [m for m in sys.modules if m == "feltcli" or m.startswith("feltcli.")]
-results = []
-for first, second, name in json.loads(sys.argv[1]):
-    read, write = os.pipe()
-    pid = os.fork()
-    if pid == 0:
-        os.close(read)
-        warnings.simplefilter("always")
-        with warnings.catch_warnings(record=True) as caught:
-            value = getattr(importlib.import_module(first), name)  # an old module or an old package name
-        same = value is getattr(importlib.import_module(second), name)
-        messages = [str(w.message) for w in caught if w.category is DeprecationWarning]
-        os.write(write, json.dumps([same, messages]).encode())
-        os._exit(0)
-    os.close(write)
-    with os.fdopen(read) as report:
-        results.append(json.loads(report.read()))
-    assert os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) == 0
-print(json.dumps(results))
+
+def probe(case):
+    first, second, name = case
+    warnings.simplefilter("always")
+    with warnings.catch_warnings(record=True) as caught:
+        value = getattr(importlib.import_module(first), name)  # an old module or an old package name
+    same = value is getattr(importlib.import_module(second), name)
+    return [same, [str(w.message) for w in caught if w.category is DeprecationWarning]]
+
+print(json.dumps(fork_each(json.loads(sys.argv[2]), probe)))
 """
 
 
@@ -195,7 +189,9 @@ def old_name_probes() -> dict[tuple[str, str], tuple[bool, list[str]]]:
     cases = [(old, new, name) for old, new, name in OLD_PATHS]
     cases += [(package, home, name) for package, name, home in OLD_PACKAGE_NAMES]
     run = subprocess.run(
-        [sys.executable, "-c", OLD_PATH_PROBE, json.dumps(cases)], capture_output=True, text=True
+        [sys.executable, "-c", OLD_PATH_PROBE, str(Path(__file__).parent), json.dumps(cases)],
+        capture_output=True,
+        text=True,
     )
     assert run.returncode == 0, run.stderr[-3000:]
     results = json.loads(run.stdout.strip().splitlines()[-1])

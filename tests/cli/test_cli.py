@@ -79,43 +79,35 @@ HEAVY_MODULES = (
     "torch", "zarr", "numcodecs", "imagecodecs", "matplotlib", "av", "cv2", "scipy", "numpy", "pydantic"
 )  # fmt: skip
 
-# Runs the CLI as `python -m feltcli ARGS` does, for each ARGS in a process forked from one that has
-# imported only feltcli's start-up path (the interpreter and typer start once, not once per command),
-# then reports which heavy modules that process had imported.
+# Runs the CLI as `python -m feltcli ARGS` does, for each ARGS in a process forked
+# (helpers.forked_probes) from one that has imported only feltcli's start-up path (the interpreter and
+# typer start once, not once per command), then reports which heavy modules that process had imported.
 IMPORT_PROBE = """
-import json, os, runpy, sys
-heavy = set(sys.argv[1].split(","))
+import json, runpy, sys
+sys.path.insert(0, sys.argv[1])
+from helpers.forked_probes import fork_each
+heavy = set(sys.argv[2].split(","))
 import feltcli.cli  # what `python -m feltcli` imports first; the children inherit it, so it is counted
-results = []
-for args in json.loads(sys.argv[2]):
-    sys.stdout.flush(); sys.stderr.flush()
-    read, write = os.pipe()
-    pid = os.fork()
-    if pid == 0:
-        os.close(read)
-        sys.argv = ["felt", *args]
-        try:
-            runpy.run_module("feltcli", run_name="__main__", alter_sys=True)
-        except SystemExit as exc:
-            code = exc.code
-        else:
-            code = 0
-        loaded = sorted({name.split(".")[0] for name in sys.modules} & heavy)
-        sys.stdout.flush(); sys.stderr.flush()
-        os.write(write, json.dumps({"exit": code, "loaded": loaded}).encode())
-        os._exit(0)
-    os.close(write)
-    with os.fdopen(read) as report:
-        results.append(json.loads(report.read()))
-    assert os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) == 0
-print(json.dumps(results), file=sys.stderr)
+
+def probe(args):
+    sys.argv = ["felt", *args]
+    try:
+        runpy.run_module("feltcli", run_name="__main__", alter_sys=True)
+    except SystemExit as exc:
+        code = exc.code
+    else:
+        code = 0
+    return {"exit": code, "loaded": sorted({name.split(".")[0] for name in sys.modules} & heavy)}
+
+print(json.dumps(fork_each(json.loads(sys.argv[3]), probe)), file=sys.stderr)
 """
 
 
 def probe_each(commands: list[list[str]]) -> list[tuple[int, list[str]]]:
     """The exit code of `python -m feltcli ARGS` and the heavy modules it imported, for each ARGS."""
     out = subprocess.run(
-        [sys.executable, "-c", IMPORT_PROBE, ",".join(HEAVY_MODULES), json.dumps(commands)],
+        [sys.executable, "-c", IMPORT_PROBE, str(Path(__file__).parents[1]), ",".join(HEAVY_MODULES),
+         json.dumps(commands)],  # fmt: skip
         capture_output=True,
         text=True,
     )
