@@ -38,8 +38,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 @pytest.fixture(scope="session")
 def bimanual_raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """:data:`helpers.sync_examples.BIMANUAL_RAW` written once a session; tests only read it (copy
-    before changing)."""
+    """:data:`helpers.sync_examples.BIMANUAL_RAW` written once a run for every xdist worker; tests
+    only read it (copy before changing)."""
     from feltcli.raw.demo import generate_raw_dataset
     from helpers.shared_inputs import built_once
     from helpers.sync_examples import BIMANUAL_RAW
@@ -52,8 +52,8 @@ def bimanual_raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def bimanual_store(bimanual_raw: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """:data:`helpers.sync_examples.BIMANUAL_RAW` synced once a session with the default settings
-    (read only)."""
+    """:data:`helpers.sync_examples.BIMANUAL_RAW` synced once a run with the default settings (read
+    only)."""
     from feltcli.sync.dataset import SyncSettings, sync_dataset
     from helpers.shared_inputs import built_once
 

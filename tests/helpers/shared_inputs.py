@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -35,8 +36,6 @@ def built_once(tmp_path_factory: pytest.TempPathFactory, name: str, build: Calla
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not marker.exists():
             if folder.exists():
-                import shutil
-
                 shutil.rmtree(folder)
             folder.mkdir()
             build(folder)
