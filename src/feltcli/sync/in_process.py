@@ -36,14 +36,24 @@ class WriterThread:
     by the block size; plans, commits and rejections never wait for a slot. An error here (the
     store failing) rolls back the episode in progress and is re-raised on the decoding thread at its
     next hand-over or at :meth:`close`.
+
+    A ``stop`` asked for is met here, where episodes are written, not where they are decoded: the
+    episode being written is finished and committed, and nothing after it is begun (every later
+    hand-over is dropped and the decoding thread's next one raises :class:`WriterStopped`). The
+    decoding thread may be a whole episode ahead of this one (a commit never waits for a slot), so a
+    stop it checked for itself could let a signal that came while one episode was written cost the
+    time of the next, or let the run end as if no signal had come.
     """
 
-    def __init__(self, out: StoreWriter):
+    def __init__(self, out: StoreWriter, stop: StopRequest | None = None):
         self._out = out
+        self._stop = stop
         self._ops: queue.SimpleQueue[tuple[Any, ...] | None] = queue.SimpleQueue()
         self._block_slot = threading.Semaphore(1)
         self._writer: Any = None  # the EpisodeWriter of the episode in progress
         self._error: BaseException | None = None
+        self.stopped = False
+        """Whether a stop was met between two episodes, with hand-overs left (dropped)."""
         self._thread = threading.Thread(target=self._run, name="felt-sync-writer", daemon=True)
         self._thread.start()
 
@@ -51,6 +61,8 @@ class WriterThread:
     def _put(self, op: tuple[Any, ...]) -> None:
         if self._error is not None:
             raise self._error
+        if self.stopped:
+            raise WriterStopped
         self._ops.put(op)
 
     def plan(self, name: str, kept: int) -> None:
@@ -89,11 +101,19 @@ class WriterThread:
                 self._block_slot.release()
             if self._error is not None:
                 continue
+            if self.stopped or self._meets_stop(op):
+                self.stopped = True  # dropped: the resumed run does it
+                continue
             try:
                 self._do(op)
             except BaseException as exc:  # handed to the decoding thread
                 self._error = exc
                 self._roll_back()
+
+    def _meets_stop(self, op: tuple[Any, ...]) -> bool:
+        """Whether ``op`` would begin an episode (or record a rejected one) after a stop was asked for."""
+        between_episodes = self._writer is None and op[1] is not None  # (not abort's roll-back)
+        return between_episodes and self._stop is not None and self._stop.requested
 
     def _do(self, op: tuple[Any, ...]) -> None:
         out = self._out
@@ -117,6 +137,10 @@ class WriterThread:
         writer, self._writer = self._writer, None
         if writer is not None:
             writer.abort()
+
+
+class WriterStopped(Exception):
+    """Raised at a hand-over once :class:`WriterThread` met a stop (the run ends resumably)."""
 
 
 def prepared_one_ahead(
@@ -149,24 +173,33 @@ def run_in_process(
     the next episode is read and aligned in a third thread while this one is decoded, so that the
     decoder goes from one episode's last frame to the next one's first without waiting.
 
-    A ``stop`` asked for ends the run after the episode being decoded: it is committed, then
-    :class:`~feltcli.base.stop_signals.Interrupted` is raised (the store is resumable)."""
+    A ``stop`` asked for ends the run once the episode being written is committed (see
+    :class:`WriterThread`; at once when none is), then
+    :class:`~feltcli.base.stop_signals.Interrupted` is raised (the store is resumable). A stop that
+    comes while the last episode is written lets the run finish: nothing is left to resume."""
     reports: dict[int, EpisodeReport] = {}
-    writer = WriterThread(out)
+    writer = WriterThread(out, stop)
     ahead = ThreadPoolExecutor(1, thread_name_prefix="felt-sync-prepare")
+    left = False  # a stop met with episodes not begun
     try:
         for index, raw, prepared in prepared_one_ahead(todo, settings, ahead, options.shared):
-            reports[index] = sync_episode(raw, settings, options, writer, prepared=prepared)
-            if stop is not None and stop.requested and len(reports) < len(todo):
-                writer.close()  # the episode handed over is committed
-                stop.check(resumable=True, step=out.rb.n_episodes)
-        writer.close()
+            if stop is not None and stop.requested:
+                left = True
+                break
+            try:
+                reports[index] = sync_episode(raw, settings, options, writer, prepared=prepared)
+            except WriterStopped:
+                left = True
+                break
+        writer.close()  # what was handed over before the stop is in the store
     except BaseException:
         writer.abort()
         raise
     finally:
         ahead.shutdown(wait=True, cancel_futures=True)
+    if stop is not None and (left or writer.stopped):
+        stop.check(resumable=True, step=out.rb.n_episodes)
     return reports
 
 
-__all__ = ["WriterThread", "prepared_one_ahead", "run_in_process"]
+__all__ = ["WriterStopped", "WriterThread", "prepared_one_ahead", "run_in_process"]
