@@ -107,7 +107,7 @@ class WriteLock:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                holder = _read_record(fd)
+                holder = _holder_record(fd)
                 os.close(fd)
                 raise OutputInUse(
                     f"is being written by {describe_holder(holder) if holder else 'another felt process'}",
@@ -181,6 +181,31 @@ def _read_record(fd: int) -> dict[str, Any] | None:
     return record if isinstance(record, dict) else None
 
 
+HOLDER_RECORD_WAIT_S = 2.0
+"""How long a refused writer waits for the holder's record: a holder writes it just after taking the
+lock, so one that started a moment before is seen locked with the file still empty, or still naming
+the writer that left it (two runs started at once)."""
+
+
+def _holder_record(fd: int) -> dict[str, Any] | None:
+    """The record of the process holding the lock on ``fd``, once it has written it (None: not
+    within :data:`HOLDER_RECORD_WAIT_S`, or not readable)."""
+    deadline = time.monotonic() + HOLDER_RECORD_WAIT_S
+    while True:
+        record = _read_record(fd)
+        if record is not None and _is_live(record):
+            return record
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(0.01)
+
+
+def _is_live(record: dict[str, Any]) -> bool:
+    """Whether ``record`` may name the holder: its process exists, or it ran on another host."""
+    pid = record.get("pid")
+    return record.get("host") != socket.gethostname() or (isinstance(pid, int) and pid_alive(pid))
+
+
 def _write_record(fd: int, command: str) -> None:
     record = {
         "command": command,
@@ -190,8 +215,8 @@ def _write_record(fd: int, command: str) -> None:
         "argv": sys.argv,
     }
     data = (json.dumps(record) + "\n").encode()
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, data, 0)
+    os.pwrite(fd, data, 0)  # then cut what a longer old record left: never empty in between
+    os.ftruncate(fd, len(data))
 
 
 def _same_file(fd: int, path: Path) -> bool:
