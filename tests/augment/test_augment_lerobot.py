@@ -249,7 +249,7 @@ def test_cli_augments_a_lerobot_dataset_by_camera(tmp_path: Path, checkpoint: Pa
 
 @pytest.mark.slow
 def test_torchrun_two_processes_equal_one(tmp_path: Path, checkpoint: Path) -> None:
-    """Slow by nature: a real torchrun launch (the launcher and two workers each import torch)."""
+    """Slow by nature: a real torchrun launch (two workers forked from a launcher that imports torch)."""
     from helpers.torchrun_launch import torchrun, worker_env
 
     dataset = lerobot_dataset(tmp_path, [20, 20])

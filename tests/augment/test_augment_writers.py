@@ -50,7 +50,7 @@ def test_a_torchrun_augment_of_a_store_being_written_is_refused_once_by_rank_0(t
     store = make_store(tmp_path / "vision_only.zarr", [5, 4], 16)
     with held_by_another_process(store, "felt sync") as holder:
         run = subprocess.run(
-            torchrun("augment", str(store), "--checkpoint", str(tmp_path / "none.pt")),
+            torchrun("augment", str(store), "--checkpoint", str(tmp_path / "none.pt"), forked=False),
             env=worker_env(), capture_output=True, text=True, timeout=180,
         )  # fmt: skip
     output = run.stdout + run.stderr

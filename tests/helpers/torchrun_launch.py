@@ -2,20 +2,50 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import sys
+import tempfile
+from functools import cache
 from pathlib import Path
 
+FORKED = Path(__file__).with_name("torchrun_forked.py")
 
-def torchrun(*args: str, nproc: int = 2) -> list[str]:
-    """The command line of ``torchrun --standalone --nproc-per-node N -m feltcli ARGS``."""
-    return [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}",
-            "-m", "feltcli", *args]  # fmt: skip
+PRELOADS = {
+    "train": "torch._dynamo,feltcli.train.loop",
+    "augment": "feltcli.augment.run",
+    "sync": "feltcli.sync.sharded",
+}
+"""What a forked worker of each command would otherwise import itself (torch aside: torchrun has it)."""
+
+
+def torchrun(*args: str, nproc: int = 2, forked: bool = True) -> list[str]:
+    """The command line of ``torchrun --standalone --nproc-per-node N -m feltcli ARGS``; ``forked``
+    (the default): the same torchrun with each worker forked from the launcher once it imported the
+    command's modules (:mod:`helpers.torchrun_forked`: ``--run-path --start-method fork``), which
+    saves every worker importing torch. The refusals, whose messages and exit codes are torchrun's
+    and the new interpreters', launch workers as a user's ``torchrun -m feltcli`` does."""
+    if not forked:
+        return [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}",
+                "-m", "feltcli", *args]  # fmt: skip
+    return [sys.executable, str(FORKED), "--launcher", PRELOADS.get(args[0], ""),
+            "--standalone", f"--nproc-per-node={nproc}", "--run-path", "--start-method", "fork",
+            str(FORKED), *args]  # fmt: skip
+
+
+@cache
+def _rank_pids() -> str:
+    folder = tempfile.mkdtemp(prefix="felt-rank-pids-")
+    atexit.register(shutil.rmtree, folder, True)
+    return folder
 
 
 def worker_env() -> dict[str, str]:
-    """One torch thread per worker (what torchrun gives) and a short collective timeout."""
-    return {**os.environ, "OMP_NUM_THREADS": "1", "FELT_DIST_TIMEOUT_S": "60"}
+    """One torch thread per worker (what torchrun gives), a short collective timeout, and where a
+    forked worker leaves its pid (:func:`worker_pid`)."""
+    return {**os.environ, "OMP_NUM_THREADS": "1", "FELT_DIST_TIMEOUT_S": "60",
+            "FELT_TEST_RANK_PIDS": _rank_pids()}  # fmt: skip
 
 
 def _children(pid: int) -> list[int]:
@@ -26,7 +56,11 @@ def _children(pid: int) -> list[int]:
 
 
 def worker_pid(launcher: int, rank: int) -> int | None:
-    """The pid of the worker of ``rank`` among the children of the torchrun process ``launcher``."""
+    """The pid of the worker of ``rank`` among the children of the torchrun process ``launcher``
+    (a forked worker: the one that left its pid, see :mod:`helpers.torchrun_forked`)."""
+    left = Path(_rank_pids(), f"{launcher}.{rank}")
+    if left.exists() and left.read_text():  # (and from this launcher, not one whose pid it reuses)
+        return next((pid for pid in _children(launcher) if pid == int(left.read_text())), None)
     for child in _children(launcher):
         try:
             env = Path(f"/proc/{child}/environ").read_bytes().split(b"\0")

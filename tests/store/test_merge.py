@@ -284,7 +284,7 @@ def test_sync_under_torchrun_equals_one_process_and_a_failed_rank_resumes(
     raw: Path, one_run: Path, tmp_path: Path
 ) -> None:
     """Slow: three real torchrun launches (a fresh run, a failed rank, its resume), each a launcher
-    and two workers that import torch."""
+    that imports torch and two workers (forked from it, but for the failed rank's launch)."""
     out = tmp_path / "out.zarr"
     args = ["sync", str(raw), str(out), *SYNC]
     done = subprocess.run(torchrun(*args), env=worker_env(), capture_output=True, text=True, timeout=600)
@@ -297,9 +297,10 @@ def test_sync_under_torchrun_equals_one_process_and_a_failed_rank_resumes(
     bad_part = tmp_path / "failed.zarr.parts" / "part-00001-of-00002.zarr"
     sync_dataset(raw, bad_part, SyncSettings(size=16), shard=(1, 2))
     args = ["sync", str(raw), str(failed), *SYNC]
-    done = subprocess.run(
-        torchrun(*args, "--resume"), env=worker_env(), capture_output=True, text=True, timeout=600
-    )
+    done = subprocess.run(  # as a user's torchrun starts its workers: the tracebacks checked are theirs
+        torchrun(*args, "--resume", forked=False),
+        env=worker_env(), capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
     assert done.returncode != 0, done.stderr[-3000:]
     (line,) = [line for line in done.stderr.splitlines() if line.startswith("error:")]
     assert "rank 1/2: " in line and "other settings (size: stored 16, now 32)" in line, line

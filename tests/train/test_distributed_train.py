@@ -46,8 +46,8 @@ from helpers.torchrun_launch import worker_env, worker_pid
 torch.set_num_threads(1)
 
 
-def torchrun(*args: str, nproc: int = 2) -> list[str]:
-    return torchrun_feltcli("train", *args, nproc=nproc)
+def torchrun(*args: str, nproc: int = 2, forked: bool = True) -> list[str]:
+    return torchrun_feltcli("train", *args, nproc=nproc, forked=forked)
 
 
 RUN_SETTINGS = {"epochs": 2, "batch_size": 8, "deterministic": True}  # 8 steps per epoch
@@ -271,8 +271,8 @@ def runs(store: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Pat
 
 @pytest.mark.slow
 def test_two_processes_train_the_weights_one_process_trains(runs: dict[str, Path]) -> None:
-    """Slow: its ``runs`` are a real torchrun launch (a launcher and two workers, each importing torch)
-    and the same run in this process; the kill test below reuses both."""
+    """Slow: its ``runs`` are a real torchrun launch (two workers forked from a launcher that imports
+    torch) and the same run in this process; the kill test below reuses both."""
     assert_same_curve(runs["one"], runs["two"])
     for name in ("last.pt", "best.pt"):
         assert_same_weights(runs["one"] / name, runs["two"] / name)
@@ -359,7 +359,8 @@ def test_a_batch_size_the_processes_cannot_split_is_one_error_printed_once(
     torchrun prints and returns is the behaviour checked."""
     config = config_file(tmp_path / "micro.json")
     run = subprocess.run(
-        torchrun(str(store), "--out", str(tmp_path / "run"), "--config", str(config), "--batch-size", "7"),
+        torchrun(str(store), "--out", str(tmp_path / "run"), "--config", str(config), "--batch-size", "7",
+                 forked=False),
         env=worker_env(), capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert run.returncode != 0
