@@ -7,7 +7,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import replace
@@ -34,6 +33,7 @@ from feltcli.model.generator import GeneratorConfig
 from feltcli.model.inference import TactileGenerator
 from feltcli.store.replay_buffer import KEY_STATE_ATTR, ReplayBuffer, zip_folder_store
 from feltcli.train.loop import preset_config, train
+from helpers import forked_felt
 from helpers.augment_checks import assert_key_equals_an_uninterrupted_run
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, frames, make_checkpoint, make_store
 
@@ -202,9 +202,7 @@ def test_kill_9_during_augment_then_resume_equals_an_uninterrupted_run(
         "8",
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "feltcli", *args], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
-    )
+    proc = forked_felt.start(["felt", *args], env=env, stdout=subprocess.DEVNULL)
     killed_at = None
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and proc.poll() is None:

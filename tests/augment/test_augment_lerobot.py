@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -24,6 +23,7 @@ from feltcli.lerobot.export import ExportConfig, export_lerobot
 from feltcli.lerobot.format import LeRobotDir
 from feltcli.lerobot.stats import aggregate_stats, feature_stats
 from feltcli.store.replay_buffer import ReplayBuffer
+from helpers import forked_felt
 from helpers.lerobot_like_loader import LeRobotLikeDataset, decode_frames
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, frames, make_checkpoint
 
@@ -164,9 +164,7 @@ def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path: Path, checkpoi
         "8",
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "feltcli", *args], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
-    )
+    proc = forked_felt.start(["felt", *args], env=env, stdout=subprocess.DEVNULL)
     rows = tmp_path / "lr.partial" / "feltcli_rows.zarr"
     killed_at = None
     deadline = time.monotonic() + 90
@@ -255,7 +253,7 @@ def test_torchrun_two_processes_equal_one(tmp_path: Path, checkpoint: Path) -> N
     dataset = lerobot_dataset(tmp_path, [20, 20])
     one = tmp_path / "one"
     augment_store(dataset, AugmentConfig(batch_size=4, chunk_rows=8, output=one), checkpoint=checkpoint)
-    run = subprocess.run(
+    run = forked_felt.run(
         torchrun("augment", str(dataset), "-c", str(checkpoint), "-b", "4", "--chunk-rows", "8"),
         env=worker_env(),
         capture_output=True,

@@ -33,6 +33,7 @@ from feltcli.store.key_ranges import (
     share_step,
 )
 from feltcli.store.replay_buffer import KEY_STATE_ATTR, ReplayBuffer, staged_key_folder
+from helpers import forked_felt
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint, make_store
 from helpers.torchrun_launch import torchrun, worker_env, worker_pid
 
@@ -130,7 +131,7 @@ def test_two_processes_write_the_same_key_as_one_bit_for_bit(tmp_path: Path, mic
     store = make_store(tmp_path / "s.zarr", [17, 13, 22], FRAME)
     report_path = tmp_path / "report.json"
     out = tmp_path / "out.zarr"
-    run = subprocess.run(
+    run = forked_felt.run(
         torchrun("augment", str(store), "-c", str(micro_checkpoint), "--output", str(out),
                  "--batch-size", "4", "--chunk-rows", "8", "--json", str(report_path)),  # fmt: skip
         env=worker_env(), capture_output=True, text=True, timeout=120,
@@ -160,7 +161,7 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_equals_one_process(
     forked from a launcher that imports torch)."""
     store = make_store(tmp_path / "big.zarr", KILL_LENGTHS, FRAME)
     args = ["augment", str(store), "-c", str(micro_checkpoint), "--batch-size", "2", "--chunk-rows", "8"]
-    launcher = subprocess.Popen(
+    launcher = forked_felt.start(
         torchrun(*args), env=worker_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )
     folder = ranges_folder(store, "camera0_tactile")
@@ -200,7 +201,7 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_equals_one_process(
 
     # ... and 2 processes finish it, computing only the rows still missing
     report_path = tmp_path / "resume.json"
-    run = subprocess.run(
+    run = forked_felt.run(
         torchrun(*args[:4], "--resume", "--json", str(report_path)),
         env=worker_env(), capture_output=True, text=True, timeout=120,
     )  # fmt: skip
@@ -228,7 +229,7 @@ def test_two_processes_resume_a_key_a_single_process_started(tmp_path: Path, mic
     with pytest.raises(KeyboardInterrupt):
         augment_store(store, config, checkpoint=micro_checkpoint, progress=interrupt)
     assert ReplayBuffer.open(store).key_state("z").rows_done == 16
-    run = subprocess.run(
+    run = forked_felt.run(
         torchrun("augment", str(store), "-c", str(micro_checkpoint), "--mode", "latent",
                  "--latent-pool", "mean", "--key", "z", "--resume"),  # fmt: skip
         env=worker_env(), capture_output=True, text=True, timeout=120,

@@ -7,7 +7,6 @@ import os
 import shlex
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import pytest
 
 from feltcli.cli import main
 from feltcli.store.replay_buffer import ReplayBuffer
+from helpers import forked_felt
 from helpers.augment_checks import assert_key_equals_an_uninterrupted_run
 from helpers.micro_models import MICRO_ENCODER, MICRO_GENERATOR, make_checkpoint, make_store
 
@@ -33,13 +33,7 @@ def _signal_after_some_rows(store: Path, checkpoint: Path, signum: int) -> tuple
     stderr, and the rows written when the signal went."""
     args = ["augment", str(store), "--checkpoint", str(checkpoint), "--batch-size", "2", "--chunk-rows", "8"]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200"}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "feltcli", *args],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = forked_felt.start(["felt", *args], env=env, stdout=subprocess.DEVNULL, text=True)
     signalled_at = -1
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and proc.poll() is None:

@@ -12,25 +12,20 @@ from pathlib import Path
 
 FORKED = Path(__file__).with_name("torchrun_forked.py")
 
-PRELOADS = {
-    "train": "torch._dynamo,feltcli.train.loop",
-    "augment": "feltcli.augment.run",
-    "sync": "feltcli.sync.sharded",
-}
-"""What a forked worker of each command would otherwise import itself (torch aside: torchrun has it)."""
-
 
 def torchrun(*args: str, nproc: int = 2, forked: bool = True) -> list[str]:
-    """The command line of ``torchrun --standalone --nproc-per-node N -m feltcli ARGS``; ``forked``
-    (the default): the same torchrun with each worker forked from the launcher once it imported the
-    command's modules (:mod:`helpers.torchrun_forked`: ``--run-path --start-method fork``), which
-    saves every worker importing torch. The refusals, whose messages and exit codes are torchrun's
-    and the new interpreters', launch workers as a user's ``torchrun -m feltcli`` does."""
+    """``torchrun --standalone --nproc-per-node N -m feltcli ARGS``. ``forked`` (the default): the
+    same torchrun as :mod:`helpers.forked_felt` runs it (``forked_felt.run`` / ``forked_felt.start``:
+    forked from a server that imported torch, ``argv[0]`` "torchrun"), each worker forked from it in
+    turn (torchrun's own ``--run-path --start-method fork``, :mod:`helpers.torchrun_forked`), which
+    saves three interpreters importing torch a launch. ``forked=False``: the command line of a new
+    ``python -m torch.distributed.run`` whose workers are new ``python -m feltcli`` interpreters, as a
+    user's torchrun starts them (for ``subprocess``; the refusals, whose messages and exit codes are
+    theirs, are launched so)."""
     if not forked:
         return [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}",
                 "-m", "feltcli", *args]  # fmt: skip
-    return [sys.executable, str(FORKED), "--launcher", PRELOADS.get(args[0], ""),
-            "--standalone", f"--nproc-per-node={nproc}", "--run-path", "--start-method", "fork",
+    return ["torchrun", "--standalone", f"--nproc-per-node={nproc}", "--run-path", "--start-method", "fork",
             str(FORKED), *args]  # fmt: skip
 
 

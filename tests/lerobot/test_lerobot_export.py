@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shlex
 import signal
 import subprocess
@@ -29,6 +28,7 @@ from feltcli.lerobot.export import (
 from feltcli.lerobot.layout import read_felt_meta
 from feltcli.lerobot.stats import PixelStats, aggregate_stats, feature_stats, sample_indices
 from feltcli.store.replay_buffer import ReplayBuffer, zip_folder_store
+from helpers import forked_felt
 from helpers.lerobot_like_loader import FrameTimestampError, LeRobotLikeDataset, decode_frames
 
 FPS = 15
@@ -246,21 +246,8 @@ def test_kill_9_mid_export_then_resume_equals_an_uninterrupted_export(tmp_path: 
     reference = tmp_path / "reference"
     export_lerobot(store, reference, H264)
     out = tmp_path / "lr"
-    args = [
-        sys.executable,
-        "-m",
-        "feltcli",
-        "export",
-        "lerobot",
-        str(store),
-        str(out),
-        "--vcodec",
-        "h264",
-        "--crf",
-        "4",
-    ]
-    env = dict(os.environ)
-    proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    args = ["felt", "export", "lerobot", str(store), str(out), "--vcodec", "h264", "--crf", "4"]
+    proc = forked_felt.start(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     work = tmp_path / "lr.partial" / ".feltcli-export"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and len(list(work.glob("*/episode.json"))) < 2:
@@ -271,7 +258,7 @@ def test_kill_9_mid_export_then_resume_equals_an_uninterrupted_export(tmp_path: 
     done = len(list(work.glob("*/episode.json")))
     assert 2 <= done < 6
     with pytest.raises(SystemExit) as resumed:  # the resume needs no process of its own
-        main([*args[3:], "--resume"])
+        main([*args[1:], "--resume"])
     assert resumed.value.code in (0, None)
     _assert_same_dataset(reference, out)
 

@@ -20,6 +20,7 @@ from feltcli.store.merge import merge_stores
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.sync.dataset import SyncSettings, sync_dataset
 from feltcli.sync.sharding import assign_shards, parse_shard
+from helpers import forked_felt
 from helpers.store_moments import kill_each, writes_counted
 from helpers.torchrun_launch import torchrun, worker_env
 
@@ -287,7 +288,7 @@ def test_sync_under_torchrun_equals_one_process_and_a_failed_rank_resumes(
     that imports torch and two workers (forked from it, but for the failed rank's launch)."""
     out = tmp_path / "out.zarr"
     args = ["sync", str(raw), str(out), *SYNC]
-    done = subprocess.run(torchrun(*args), env=worker_env(), capture_output=True, text=True, timeout=600)
+    done = forked_felt.run(torchrun(*args), env=worker_env(), capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     assert_same_store(out, one_run)
     assert not (tmp_path / "out.zarr.parts").exists()
@@ -309,7 +310,7 @@ def test_sync_under_torchrun_equals_one_process_and_a_failed_rank_resumes(
     kept = ReplayBuffer.open(tmp_path / "failed.zarr.parts" / "part-00000-of-00002.zarr").episode_names
     assert kept and not failed.exists()  # rank 0's part is intact; nothing merged
     shutil.rmtree(bad_part)
-    done = subprocess.run(
+    done = forked_felt.run(
         torchrun(*args, "--resume"), env=worker_env(), capture_output=True, text=True, timeout=600
     )
     assert done.returncode == 0, done.stderr[-3000:]

@@ -12,7 +12,6 @@ import shlex
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -31,6 +30,7 @@ from feltcli.raw.demo import DemoConfig, generate_raw_dataset
 from feltcli.raw.demo_video import estimate_gripper_opening, opening_to_gripper_width_m
 from feltcli.store.replay_buffer import JOURNAL_FILE
 from feltcli.sync.dataset import OUTPUT_KEYS, SyncProgress, SyncReport, SyncSettings, sync_dataset
+from helpers import forked_felt
 from helpers.arrays import assert_arrays_equal, assert_same_store, episode_rows, read_store
 from helpers.sync_examples import EXAMPLE_RAW
 
@@ -243,9 +243,7 @@ def _signal_sync_mid_episode(
     run (its workers too), as a terminal's Ctrl-C and a scheduler do. Returns its exit status and
     stderr."""
     cmd = [
-        sys.executable,
-        "-m",
-        "feltcli",
+        "felt",
         "sync",
         str(raw),
         str(out),
@@ -256,14 +254,9 @@ def _signal_sync_mid_episode(
         *(["--size", str(size)] if size is not None else []),
         "-q",
     ]
-    # A background job may inherit SIGINT as ignored; give the child Python's default handler.
-    proc = subprocess.Popen(
-        cmd,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-        start_new_session=whole_group,
-    )
+    # (the forked process has Python's own SIGINT handler, even where a background job inherits
+    # SIGINT as ignored)
+    proc = forked_felt.start(cmd, stdout=subprocess.DEVNULL, start_new_session=whole_group)
 
     def send() -> None:
         if whole_group:

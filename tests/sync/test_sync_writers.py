@@ -11,9 +11,7 @@ runs started at the same instant make the third case.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -24,6 +22,7 @@ from feltcli.base.write_lock import lock_path
 from feltcli.cli import main
 from feltcli.store.replay_buffer import JOURNAL_FILE
 from feltcli.sync.dataset import sync_dataset
+from helpers import forked_felt
 from helpers.arrays import assert_same_store, read_store
 
 SYNC_ARGS = ["-w", "1", "--block-frames", "8", "-q"]
@@ -47,18 +46,13 @@ def lone(raw: Path, tmp_path_factory: pytest.TempPathFactory) -> Lone:
     return Lone(_chunk_files(out), read_store(out))
 
 
-def _start_sync(raw: Path, out: Path, *extra: str) -> subprocess.Popen[str]:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    return subprocess.Popen(
-        [sys.executable, "-m", "feltcli", "sync", str(raw), str(out), *SYNC_ARGS, *extra],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
+def _start_sync(raw: Path, out: Path, *extra: str) -> forked_felt.ForkedProcess:
+    return forked_felt.start(
+        ["felt", "sync", str(raw), str(out), *SYNC_ARGS, *extra], stdout=subprocess.DEVNULL, text=True
     )
 
 
-def _wait_for(condition, proc: subprocess.Popen[str], what: str) -> None:
+def _wait_for(condition, proc: forked_felt.ForkedProcess, what: str) -> None:
     deadline = time.monotonic() + 120
     while proc.poll() is None and time.monotonic() < deadline:
         try:
@@ -90,7 +84,7 @@ def _assert_same_store_every_chunk(out: Path, lone: Lone) -> None:
     assert_same_store(out, lone.rows)  # the same episode names and ends, every key's rows equal
 
 
-def _finish(first: subprocess.Popen[str]) -> str:
+def _finish(first: forked_felt.ForkedProcess) -> str:
     _, err = first.communicate(timeout=120)
     assert first.returncode == 0, err
     return err

@@ -39,6 +39,7 @@ from feltcli.train.ddp import global_batch_loss, leaving_together, stop_between_
 from feltcli.train.feature_cache import FEATURE_CACHE_ATTR
 from feltcli.train.loop import train
 from feltcli.train.validation import ModelInput, ValidationSums, evaluate, validation_sums
+from helpers import forked_felt
 from helpers.synthetic_tactile import micro_config, write_store
 from helpers.torchrun_launch import torchrun as torchrun_feltcli
 from helpers.torchrun_launch import worker_env, worker_pid
@@ -258,7 +259,7 @@ def runs(store: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Pat
     """The same run (augmentation on) trained by 2 processes under torchrun and by this process."""
     root = tmp_path_factory.mktemp("runs")
     config = config_file(root / "micro.json")
-    run = subprocess.run(
+    run = forked_felt.run(
         torchrun(str(store), "--out", str(root / "two"), "--config", str(config),
                  "--json", str(root / "two.json")),
         env=worker_env(), capture_output=True, text=True, timeout=120,
@@ -292,7 +293,7 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_finishes_it_exactly(
     """Slow: two torchrun launches (the run killed, then its resume) and a resume in this process; the
     uninterrupted runs it is compared with are the module's ``runs``."""
     run_dir = runs["root"] / "killed"
-    launcher = subprocess.Popen(
+    launcher = forked_felt.start(
         torchrun(str(store), "--out", str(run_dir), "--config", str(runs["config"])),
         env=worker_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
@@ -320,7 +321,7 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_finishes_it_exactly(
     assert train(None, [store], single, resume=True).steps == 16
     assert_same_weights(runs["one"] / "last.pt", single / "last.pt")
 
-    resumed = subprocess.run(
+    resumed = forked_felt.run(
         torchrun(str(store), "--out", str(run_dir), "--resume"),
         env=worker_env(), capture_output=True, text=True, timeout=120,
     )  # fmt: skip
@@ -336,7 +337,7 @@ def test_feature_cache_is_built_by_both_ranks_and_equals_one_process(store: Path
     the same run in this process."""
     config = config_file(tmp_path / "cache.json", freeze_encoder=True, epochs=1)
     two = tmp_path / "two"
-    run = subprocess.run(
+    run = forked_felt.run(
         torchrun(str(store), "--out", str(two), "--config", str(config), "--cache-features", "--no-augment"),
         env=worker_env(), capture_output=True, text=True, timeout=120,
     )  # fmt: skip

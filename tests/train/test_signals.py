@@ -8,7 +8,6 @@ import csv
 import os
 import shlex
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -22,6 +21,7 @@ from feltcli.base.stop_signals import Interrupted, StopRequest, stop_exit_code
 from feltcli.cli import main
 from feltcli.model.checkpoint import read_checkpoint
 from feltcli.train.loop import TrainEvent, train
+from helpers import forked_felt
 from helpers.synthetic_tactile import micro_config, micro_toml, write_store
 
 torch.set_num_threads(1)
@@ -154,12 +154,10 @@ def test_sigterm_while_a_resumed_run_fills_its_cache_keeps_last_pt(store: Path, 
 
 
 # ---------------------------------------------------------------------------------- `felt train`, a process
-def _felt_train(store: Path, run: Path, *args: str) -> subprocess.Popen[str]:
+def _felt_train(store: Path, run: Path, *args: str) -> forked_felt.ForkedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200"}  # one thread: as this process trains
     command = [
-        sys.executable,
-        "-m",
-        "feltcli",
+        "felt",
         "train",
         str(store),
         "--out",
@@ -168,7 +166,7 @@ def _felt_train(store: Path, run: Path, *args: str) -> subprocess.Popen[str]:
         "tiny",
         *args,
     ]
-    return subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return forked_felt.start(command, env=env, text=True)
 
 
 def _train_rows(run: Path) -> int:
@@ -179,7 +177,9 @@ def _train_rows(run: Path) -> int:
         return 0
 
 
-def _signal_after_the_first_steps(process: subprocess.Popen[str], run: Path, signum: int) -> tuple[int, str]:
+def _signal_after_the_first_steps(
+    process: forked_felt.ForkedProcess, run: Path, signum: int
+) -> tuple[int, str]:
     deadline = time.monotonic() + 90
     while _train_rows(run) == 0 and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
