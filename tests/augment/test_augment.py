@@ -186,7 +186,7 @@ def test_ctrl_c_keeps_whole_chunks_and_resume_equals_an_uninterrupted_run(
 def test_kill_9_during_augment_then_resume_equals_an_uninterrupted_run(
     tmp_path: Path, micro_checkpoint: Path
 ) -> None:
-    """Slow: a `felt augment` process (it imports torch), killed from outside once it has written
+    """Slow: a `felt augment` process (forked, helpers/forked_felt), killed from outside once it has written
     16 of 128 rows (112 left to kill it in; the resume and the uninterrupted reference write them
     again, so more rows only cost time)."""
     lengths = [64, 64]

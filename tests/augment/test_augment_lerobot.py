@@ -148,7 +148,7 @@ def test_output_writes_a_new_dataset_and_leaves_the_source_untouched(
 
 @pytest.mark.slow
 def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path: Path, checkpoint: Path) -> None:
-    """Slow by nature: kill -9 needs a real `python -m feltcli augment` process (it imports torch)."""
+    """Slow by nature: kill -9 needs a `felt augment` process of its own (forked, helpers/forked_felt)."""
     dataset = lerobot_dataset(tmp_path, KILL_LENGTHS)
     reference = tmp_path / "reference"
     torch.set_num_threads(1)
@@ -247,7 +247,7 @@ def test_cli_augments_a_lerobot_dataset_by_camera(tmp_path: Path, checkpoint: Pa
 
 @pytest.mark.slow
 def test_torchrun_two_processes_equal_one(tmp_path: Path, checkpoint: Path) -> None:
-    """Slow by nature: a real torchrun launch (two workers forked from a launcher that imports torch)."""
+    """Slow by nature: a real torchrun launch (forked, its two workers forked from it)."""
     from helpers.torchrun_launch import torchrun, worker_env
 
     dataset = lerobot_dataset(tmp_path, [20, 20])

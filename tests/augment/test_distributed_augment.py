@@ -125,7 +125,7 @@ def test_zip_output_is_refused_for_a_multi_process_run_on_every_rank(
 # ---------------------------------------------------------------------- torchrun, 2 processes
 @pytest.mark.slow
 def test_two_processes_write_the_same_key_as_one_bit_for_bit(tmp_path: Path, micro_checkpoint: Path) -> None:
-    """Slow by nature: a real torchrun launch (two workers forked from a launcher that imports torch)."""
+    """Slow by nature: a real torchrun launch (forked, its two workers forked from it)."""
     # 52 rows: chunks span episodes, the ranks' cut (row 24) falls inside episode 1 and the last
     # chunk is a partial one (rank 1's)
     store = make_store(tmp_path / "s.zarr", [17, 13, 22], FRAME)
@@ -157,8 +157,8 @@ def test_two_processes_write_the_same_key_as_one_bit_for_bit(tmp_path: Path, mic
 def test_kill_9_one_rank_fails_the_run_clearly_and_resume_equals_one_process(
     tmp_path: Path, micro_checkpoint: Path
 ) -> None:
-    """Slow by nature: two real torchrun launches, the killed one and the resume (each two workers
-    forked from a launcher that imports torch)."""
+    """Slow by nature: two real torchrun launches, the killed one and the resume (forked, each with
+    two workers forked from it)."""
     store = make_store(tmp_path / "big.zarr", KILL_LENGTHS, FRAME)
     args = ["augment", str(store), "-c", str(micro_checkpoint), "--batch-size", "2", "--chunk-rows", "8"]
     launcher = forked_felt.start(
@@ -218,7 +218,7 @@ def test_kill_9_one_rank_fails_the_run_clearly_and_resume_equals_one_process(
 
 @pytest.mark.slow
 def test_two_processes_resume_a_key_a_single_process_started(tmp_path: Path, micro_checkpoint: Path) -> None:
-    """Slow by nature: a real torchrun launch (two workers forked from a launcher that imports torch)."""
+    """Slow by nature: a real torchrun launch (forked, its two workers forked from it)."""
     store = make_store(tmp_path / "s.zarr", [30, 34], FRAME)
     config = AugmentConfig(mode="latent", latent_pool="mean", key="z", batch_size=4, chunk_rows=8)
 

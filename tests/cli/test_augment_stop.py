@@ -52,7 +52,7 @@ def _signal_after_some_rows(store: Path, checkpoint: Path, signum: int) -> tuple
 def test_sigterm_stops_augment_after_a_batch_and_its_resume_command_equals_an_uninterrupted_run(
     tmp_path: Path, micro_checkpoint: Path
 ) -> None:
-    """Slow: a `felt augment` process (it imports torch); the signal comes from outside, as a
+    """Slow: a `felt augment` process (forked, helpers/forked_felt); the signal comes from outside, as a
     scheduler sends it."""
     store = make_store(tmp_path / "big.zarr", LENGTHS, 56)
     code, err, signalled_at = _signal_after_some_rows(store, micro_checkpoint, signal.SIGTERM)
@@ -71,7 +71,7 @@ def test_sigterm_stops_augment_after_a_batch_and_its_resume_command_equals_an_un
 @pytest.mark.slow
 @pytest.mark.skipif(not hasattr(signal, "SIGUSR1"), reason="SIGUSR1 is a POSIX signal")
 def test_sigusr1_stops_augment_with_128_plus_sigusr1(tmp_path: Path, micro_checkpoint: Path) -> None:
-    """Slow: a `felt augment` process (it imports torch); the signal comes from outside, as
+    """Slow: a `felt augment` process (forked, helpers/forked_felt); the signal comes from outside, as
     `sbatch --signal=USR1@120` sends it."""
     store = make_store(tmp_path / "big.zarr", LENGTHS, 56)
     code, err, _ = _signal_after_some_rows(store, micro_checkpoint, signal.SIGUSR1)

@@ -19,6 +19,7 @@ path, a refusal whose messages are torchrun's), tests start ``python -m feltcli`
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing
 import os
 import signal
@@ -90,10 +91,21 @@ def _child(
         main()
 
 
+_started: list[ForkedProcess] = []
+
+
+def _kill_the_left() -> None:
+    """At the end of the test process, before multiprocessing joins its children: kill a command a
+    failed test left running (a :class:`subprocess.Popen` child would not hold the exit up)."""
+    for process in _started:
+        process.kill()
+
+
 @cache
 def _server() -> multiprocessing.context.ForkServerContext:
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(list(PRELOAD))
+    atexit.register(_kill_the_left)  # after multiprocessing's own: run before it
     return context  # type: ignore[return-value]
 
 
@@ -180,7 +192,9 @@ def start(
     finally:
         for fd in ends.values():
             os.close(fd)  # the child has its own copies: the pipes end when it (and its children) end
-    return ForkedProcess(process, pipes, text)
+    forked = ForkedProcess(process, pipes, text)
+    _started.append(forked)
+    return forked
 
 
 def run(

@@ -284,8 +284,8 @@ def test_shards_then_merge_by_name_equal_one_sync(raw: Path, one_run: Path, tmp_
 def test_sync_under_torchrun_equals_one_process_and_a_failed_rank_resumes(
     raw: Path, one_run: Path, tmp_path: Path
 ) -> None:
-    """Slow: three real torchrun launches (a fresh run, a failed rank, its resume), each a launcher
-    that imports torch and two workers (forked from it, but for the failed rank's launch)."""
+    """Slow: three real torchrun launches (a fresh run, a failed rank, its resume), each a torchrun and
+    two workers (forked, helpers/forked_felt, but for the failed rank's launch: new interpreters)."""
     out = tmp_path / "out.zarr"
     args = ["sync", str(raw), str(out), *SYNC]
     done = forked_felt.run(torchrun(*args), env=worker_env(), capture_output=True, text=True, timeout=600)

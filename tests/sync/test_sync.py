@@ -410,8 +410,8 @@ def test_sigusr1_to_a_sync_and_its_workers_exits_138_quietly_and_resume_equals_o
     short_then_long: tuple[Path, dict[str, Any]], tmp_path: Path
 ) -> None:
     """The signal goes to every process of the run, as `sbatch --signal=USR1@120` and a terminal's
-    Ctrl-C send it: the workers leave it to the writer. Slow (~5 s): five Python processes start
-    (the run, its two spawned workers, the printed resume command's two).
+    Ctrl-C send it: the workers leave it to the writer. Slow (~5 s): the run (forked) and four new
+    interpreters (its two spawned workers, the printed resume command's two).
 
     It comes while the 1 s take is written; the other worker has the 4 s take in hand, so the
     writer meets the stop with work left (with CONFIG's three 2 s takes the other worker finished

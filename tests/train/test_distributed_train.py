@@ -272,8 +272,8 @@ def runs(store: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Pat
 
 @pytest.mark.slow
 def test_two_processes_train_the_weights_one_process_trains(runs: dict[str, Path]) -> None:
-    """Slow: its ``runs`` are a real torchrun launch (two workers forked from a launcher that imports
-    torch) and the same run in this process; the kill test below reuses both."""
+    """Slow: its ``runs`` are a real torchrun launch (forked, helpers/forked_felt, its two workers
+    forked from it) and the same run in this process; the kill test below reuses both."""
     assert_same_curve(runs["one"], runs["two"])
     for name in ("last.pt", "best.pt"):
         assert_same_weights(runs["one"] / name, runs["two"] / name)

@@ -203,8 +203,8 @@ def _toml(path: Path) -> Path:
 def test_felt_train_stopped_by_sigterm_exits_143_and_its_resume_command_finishes_the_run_exactly(
     store: Path, tmp_path: Path
 ) -> None:
-    """Slow: a `felt train` process (it imports torch) and two runs here, of the tiny preset's 128 px
-    model; the signal comes from outside, as a scheduler sends it."""
+    """Slow: a `felt train` process (forked, helpers/forked_felt) and two runs here, of the tiny
+    preset's 128 px model; the signal comes from outside, as a scheduler sends it."""
     run, toml = tmp_path / "run", _toml(tmp_path / "t.toml")
     code, err = _signal_after_the_first_steps(
         _felt_train(store, run, "--config", str(toml)), run, signal.SIGTERM
@@ -229,7 +229,7 @@ def test_felt_train_stopped_by_sigterm_exits_143_and_its_resume_command_finishes
 def test_felt_train_stopped_by_sigusr1_exits_128_plus_sigusr1_with_last_pt(
     store: Path, tmp_path: Path
 ) -> None:
-    """Slow: a `felt train` process (torch import, the tiny preset); the signal comes from outside, as
+    """Slow: a `felt train` process (forked, the tiny preset); the signal comes from outside, as
     `sbatch --signal=USR1@120` sends it."""
     run, toml = tmp_path / "run", _toml(tmp_path / "t.toml")
     code, err = _signal_after_the_first_steps(
@@ -243,7 +243,7 @@ def test_felt_train_stopped_by_sigusr1_exits_128_plus_sigusr1_with_last_pt(
 def test_felt_train_stopped_before_its_first_step_says_start_again_and_the_same_command_does(
     store: Path, tmp_path: Path
 ) -> None:
-    """Slow: a `felt train` process (torch import, the tiny preset) and a run here; the signal comes
+    """Slow: a `felt train` process (forked, the tiny preset) and a run here; the signal comes
     from outside while the run is being set up."""
     run = tmp_path / "run"
     process = _felt_train(store, run, "--max-steps", "1")
