@@ -3,12 +3,12 @@ once, naming it, before any checkpoint is loaded or any key started."""
 
 from __future__ import annotations
 
-import subprocess
 from pathlib import Path
 
 import pytest
 
 from feltcli.store.replay_buffer import ReplayBuffer
+from helpers import forked_felt
 from helpers.cli import run_felt
 from helpers.micro_models import make_store
 from helpers.torchrun_launch import torchrun, worker_env
@@ -45,12 +45,13 @@ def test_augment_into_a_copy_locks_the_copy_not_the_input(
 
 @pytest.mark.slow
 def test_a_torchrun_augment_of_a_store_being_written_is_refused_once_by_rank_0(tmp_path: Path) -> None:
-    """Slow by nature: a real torchrun launch (the launcher and two workers each import torch before
-    rank 0 can refuse), as a user starts it; the exit codes and messages checked are torchrun's."""
+    """Slow by nature: a real torchrun launch (forked, helpers/forked_felt, its two workers forked
+    from it); the exit codes and messages checked are torchrun's. (`torchrun -m feltcli` with new
+    interpreters is launched by the train refusal and the failed-rank sync.)"""
     store = make_store(tmp_path / "vision_only.zarr", [5, 4], 16)
     with held_by_another_process(store, "felt sync") as holder:
-        run = subprocess.run(
-            torchrun("augment", str(store), "--checkpoint", str(tmp_path / "none.pt"), forked=False),
+        run = forked_felt.run(
+            torchrun("augment", str(store), "--checkpoint", str(tmp_path / "none.pt")),
             env=worker_env(), capture_output=True, text=True, timeout=180,
         )  # fmt: skip
     output = run.stdout + run.stderr

@@ -20,8 +20,8 @@ def torchrun(*args: str, nproc: int = 2, forked: bool = True) -> list[str]:
     turn (torchrun's own ``--run-path --start-method fork``, :mod:`helpers.torchrun_forked`), which
     saves three interpreters importing torch a launch. ``forked=False``: the command line of a new
     ``python -m torch.distributed.run`` whose workers are new ``python -m feltcli`` interpreters, as a
-    user's torchrun starts them (for ``subprocess``; the refusals, whose messages and exit codes are
-    theirs, are launched so)."""
+    user's torchrun starts them (for ``subprocess``: the train refusal and the failed-rank sync are
+    launched so, whose messages and exit codes come from new interpreters)."""
     if not forked:
         return [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}",
                 "-m", "feltcli", *args]  # fmt: skip
