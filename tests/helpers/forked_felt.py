@@ -11,7 +11,8 @@ a new interpreter: the modules of :data:`PRELOAD` are imported already (``feltcl
 command modules are not: they make their rich consoles from the environment as they are imported),
 and the interpreter ends without running ``atexit`` handlers (as every multiprocessing child).
 A torchrun command (``argv[0] == "torchrun"``) runs torchrun's own ``main``; with
-:func:`helpers.torchrun_launch.torchrun`'s arguments its workers are forked from it in turn.
+:func:`helpers.torchrun_launch.torchrun`'s arguments its workers are forked from it in turn. A
+``SCRIPT.py`` (:mod:`helpers.store_moments`) runs as ``python SCRIPT.py ARGS`` would run it.
 
 Where the new interpreter is the behaviour checked (import costs, the first use of a deprecated
 path, a refusal whose messages are torchrun's), tests start ``python -m feltcli`` themselves.
@@ -22,6 +23,7 @@ from __future__ import annotations
 import atexit
 import multiprocessing
 import os
+import runpy
 import signal
 import subprocess
 import sys
@@ -85,6 +87,8 @@ def _child(
         from torch.distributed.run import main as torchrun
 
         torchrun()
+    elif argv[0].endswith(".py"):  # a script, as `python SCRIPT ARGS` runs it
+        runpy.run_path(argv[0], run_name="__main__")
     else:
         from feltcli.cli import main
 
@@ -170,7 +174,8 @@ def start(
     text: bool = False,
     start_new_session: bool = False,
 ) -> ForkedProcess:
-    """``argv`` (``["felt", COMMAND, ...]`` or ``["torchrun", ...]``) forked from the server;
+    """``argv`` (``["felt", COMMAND, ...]``, ``["torchrun", ...]`` or ``[SCRIPT.py, ...]``) forked
+    from the server;
     ``stdout`` / ``stderr``: :data:`subprocess.PIPE` (read by :meth:`ForkedProcess.communicate`) or
     :data:`subprocess.DEVNULL`."""
     pipes, ends = {}, {}

@@ -11,15 +11,14 @@ seen to another loader (:func:`writes_counted` only counts them);
 ``python store_moments.py N STORE felt ARGS...`` runs the felt CLI and
 SIGKILLs itself right after the N-th such call, or exits 3 if the command ends first
 (``N:SIGTERM`` sends itself that signal instead and exits with the command's code).
-:func:`kill_each` runs several such commands, each in a process of its own forked from one that
-imported the command's modules once (torch alone is seconds of CPU per interpreter).
+:func:`kill_each` runs several such commands, each in a process of its own forked from
+:mod:`helpers.forked_felt`'s server, which imported the commands' modules once (torch alone is
+seconds of CPU per interpreter).
 """
 
 from __future__ import annotations
 
 import contextlib
-import importlib
-import json
 import os
 import shutil
 import signal
@@ -104,42 +103,22 @@ def writes_counted(store: Path) -> Iterator[list[int]]:
         yield count
 
 
-def kill_each(runs: list[tuple[int | str, Path, list[str]]], *, imports: str = "feltcli.cli") -> list[int]:
+def kill_each(runs: list[tuple[int | str, Path, list[str]]]) -> list[int]:
     """Run ``felt ARGS`` for each ``(N, STORE, ARGS)`` of ``runs`` as ``python store_moments.py N
-    STORE felt ARGS`` does, one after the other, each in a child process forked from one launcher
-    that imported ``imports`` (the command's core module) once; the children's exit codes as
-    :class:`subprocess.Popen` gives them (-9: killed by SIGKILL, 3: the command finished first)."""
-    spec = [[str(n), str(store), args] for n, store, args in runs]
-    done = subprocess.run(
-        [sys.executable, __file__, "--each", imports, json.dumps(spec)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
-    return json.loads(done.stdout.splitlines()[-1])
+    STORE felt ARGS`` does, one after the other, each forked from :mod:`helpers.forked_felt`'s server
+    (which imported the commands' core modules once); the exit codes as :class:`subprocess.Popen`
+    gives them (-9: killed by SIGKILL, 3: the command finished first). Each run's stderr goes to
+    this process's (pytest shows it when the test fails)."""
+    from helpers import forked_felt
 
-
-def _fork_each(imports: str, spec: list[list]) -> None:
-    importlib.import_module("feltcli.cli")
-    importlib.import_module(imports)
     codes = []
-    for when, store, args in spec:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        pid = os.fork()
-        if pid == 0:  # the child: the command, its own process, its own exit code or signal
-            code = 1
-            try:
-                devnull = os.open(os.devnull, os.O_WRONLY)
-                os.dup2(devnull, 1)  # the launcher's stdout is its report
-                main([when, store, "felt", *args])
-            except SystemExit as exc:
-                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-            finally:
-                os._exit(code)
-        codes.append(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
-    print(json.dumps(codes))
+    for n, store, args in runs:
+        done = forked_felt.run(
+            [__file__, str(n), str(store), "felt", *args], stdout=subprocess.DEVNULL, timeout=600
+        )
+        sys.stderr.write(done.stderr)
+        codes.append(done.returncode)
+    return codes
 
 
 def main(argv: list[str]) -> None:
@@ -168,7 +147,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    if sys.argv[1] == "--each":  # kill_each's launcher: IMPORTS SPEC_JSON
-        _fork_each(sys.argv[2], json.loads(sys.argv[3]))
-    else:
-        main(sys.argv[1:])
+    main(sys.argv[1:])

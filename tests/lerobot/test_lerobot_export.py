@@ -6,7 +6,6 @@ import json
 import shlex
 import signal
 import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -425,9 +424,9 @@ def test_sigterm_mid_export_finishes_the_episode_exits_143_and_the_resume_comman
     export_lerobot(store, reference, H264)
     out = tmp_path / "lr"
     moments = str(Path(__file__).parents[1] / "helpers" / "store_moments.py")
-    cmd = [sys.executable, moments, "2:SIGTERM", str(out), "felt", "export", "lerobot", str(store), str(out),
+    cmd = [moments, "2:SIGTERM", str(out), "felt", "export", "lerobot", str(store), str(out),
            "--vcodec", "h264", "--crf", "4", "-q"]  # fmt: skip
-    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    run = forked_felt.run(cmd, timeout=300)
     assert run.returncode == 143, run.stderr
     assert "Traceback" not in run.stderr and "stopped by SIGTERM" in run.stderr
     work = tmp_path / "lr.partial" / ".feltcli-export"

@@ -247,7 +247,7 @@ def test_kill_9_at_several_points_of_a_sync_leaves_a_loadable_store_and_resume_i
          + ["--block-frames", "8", "-q"])
         for fraction, out in zip((0.05, 0.3, 0.55, 0.8, 0.95), killed, strict=True)
     ]  # fmt: skip
-    assert kill_each(runs, imports="feltcli.sync.dataset") == [-9] * len(runs)
+    assert kill_each(runs) == [-9] * len(runs)
     results = their_loaders(killed, tmp_path, samplers=False)
     for out, result in zip(killed, results, strict=True):
         if out.exists():  # else killed before the first episode's commit: no store appeared yet
@@ -268,7 +268,7 @@ def test_kill_9_at_several_points_of_a_sync_leaves_a_loadable_store_and_resume_i
 def test_kill_9_at_several_points_of_augment_leaves_a_loadable_store_and_resume_is_identical(
     synced: Path, checkpoint: Path, tmp_path: Path
 ) -> None:
-    """Slow: a launcher that imports torch, four augment processes killed, four resumes and a
+    """Slow: four augment processes killed (forked, helpers/forked_felt), four resumes and a
     reference run."""
     config = AugmentConfig(mode="tactile", batch_size=8, chunk_rows=8)
     reference = vision_only(synced, tmp_path / "reference.zarr")
@@ -282,7 +282,7 @@ def test_kill_9_at_several_points_of_augment_leaves_a_loadable_store_and_resume_
         args = ["augment", str(store), "--checkpoint", str(checkpoint), "--mode", "tactile"]
         args += ["--batch-size", "8", "--chunk-rows", "8"]
         runs.append((max(1, int(fraction * writes)), store, args))
-    assert kill_each(runs, imports="feltcli.augment.run") == [-9] * len(runs)
+    assert kill_each(runs) == [-9] * len(runs)
     killed = [store for _, store, _ in runs]
     for store, result in zip(killed, their_loaders(killed, tmp_path, samplers=False), strict=True):
         assert result["ok"], f"{store.name}: {result.get('error')}"

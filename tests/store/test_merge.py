@@ -7,7 +7,6 @@ import shlex
 import shutil
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -175,7 +174,7 @@ def test_kill_9_during_a_merge_then_resume_equals_an_uninterrupted_merge(
     merge = ["merge", str(halves[0]), str(halves[1])]
     runs = [(int(fraction * writes), out, [*merge, str(out), "--order", "name", "-q"])
             for fraction, out in zip((0.3, 0.7), killed, strict=True)]  # fmt: skip
-    assert kill_each(runs, imports="feltcli.store.merge") == [-9, -9]
+    assert kill_each(runs) == [-9, -9]
     for out in killed:
         if out.exists():
             done = ReplayBuffer.open(out).episode_names  # only whole episodes, a prefix of the plan
@@ -320,9 +319,9 @@ def test_sync_under_torchrun_equals_one_process_and_a_failed_rank_resumes(
 def _merge_signalled(when: str, out: Path, halves: tuple[Path, Path]) -> subprocess.CompletedProcess[str]:
     """``felt merge`` in a process that sends itself the signals of ``when`` (store_moments.py's
     ``N:SIG…``) at its N-th write to ``out``."""
-    cmd = [sys.executable, str(HELPERS / "store_moments.py"), when, str(out), "felt",
+    cmd = [str(HELPERS / "store_moments.py"), when, str(out), "felt",
            "merge", str(halves[0]), str(halves[1]), str(out), "--order", "name", "-q"]  # fmt: skip
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    return forked_felt.run(cmd, timeout=300)
 
 
 def test_sigterm_during_a_merge_commits_the_episode_in_progress_and_its_resume_command_equals_one_run(

@@ -10,7 +10,6 @@ import os
 import shlex
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,7 @@ from feltcli.cli import main
 from feltcli.eval.content import flag_filter
 from feltcli.store.replay_buffer import ReplayBuffer
 from feltcli.store.select import SELECT_ATTR, parse_episode_list, select_episodes
+from helpers import forked_felt
 from helpers.content_stores import clean_episode, defect_store, write_episodes
 from helpers.store_moments import kill_each, writes_counted
 
@@ -138,7 +138,7 @@ def test_kill_9_then_resume_equals_an_uninterrupted_select(store: Path, tmp_path
     killed = [tmp_path / f"killed-{fraction}.zarr" for fraction in (0.3, 0.7)]
     runs = [(int(fraction * writes), out, ["select", str(store), str(out), "--episodes", "1-5", "-q"])
             for fraction, out in zip((0.3, 0.7), killed, strict=True)]  # fmt: skip
-    assert kill_each(runs, imports="feltcli.store.select") == [-9, -9]
+    assert kill_each(runs) == [-9, -9]
     for out in killed:
         if out.exists():
             done = ReplayBuffer.open(out).episode_names  # only whole episodes, a prefix of the selection
@@ -251,9 +251,9 @@ def test_sigusr1_during_a_select_exits_138_after_the_episode_and_its_resume_comm
     whole = tmp_path / "whole.zarr"
     select_episodes(store, whole, episodes="1-5")
     out = tmp_path / "stopped.zarr"
-    cmd = [sys.executable, str(HELPERS / "store_moments.py"), "3:SIGUSR1", str(out), "felt", "select",
+    cmd = [str(HELPERS / "store_moments.py"), "3:SIGUSR1", str(out), "felt", "select",
            str(store), str(out), "--episodes", "1-5", "-q"]  # fmt: skip
-    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    run = forked_felt.run(cmd, timeout=300)
     assert run.returncode == 128 + signal.SIGUSR1, run.stderr
     assert "Traceback" not in run.stderr and "stopped by SIGUSR1" in run.stderr
     done = ReplayBuffer.open(out).episode_names  # the episode in progress is finished
