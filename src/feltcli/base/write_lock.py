@@ -230,12 +230,7 @@ def _same_file(fd: int, path: Path) -> bool:
 
 def _gone(record: dict[str, Any]) -> str:
     """Why a lock nobody holds was left: its process is gone (this host), or it ran elsewhere."""
-    pid = record.get("pid")
-    if record.get("host") != socket.gethostname():
-        return ", which no longer holds it"
-    if isinstance(pid, int) and pid_alive(pid):
-        return ", which no longer holds it"
-    return ", a process that no longer exists"
+    return ", which no longer holds it" if _is_live(record) else ", a process that no longer exists"
 
 
 def pid_alive(pid: int) -> bool:
