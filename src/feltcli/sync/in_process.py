@@ -180,7 +180,7 @@ def run_in_process(
     reports: dict[int, EpisodeReport] = {}
     writer = WriterThread(out, stop)
     ahead = ThreadPoolExecutor(1, thread_name_prefix="felt-sync-prepare")
-    left = False  # a stop met with episodes not begun
+    left = False  # a stop seen here before an episode was begun
     try:
         for index, raw, prepared in prepared_one_ahead(todo, settings, ahead, options.shared):
             if stop is not None and stop.requested:
@@ -188,8 +188,7 @@ def run_in_process(
                 break
             try:
                 reports[index] = sync_episode(raw, settings, options, writer, prepared=prepared)
-            except WriterStopped:
-                left = True
+            except WriterStopped:  # writer.stopped says so
                 break
         writer.close()  # what was handed over before the stop is in the store
     except BaseException:
