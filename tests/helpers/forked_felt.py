@@ -60,23 +60,25 @@ def _rebuild_fd(dup: Any) -> int:
     return dup.detach()
 
 
-def _child(
-    argv: list[str],
-    env: dict[str, str],
-    cwd: str,
-    out: int | _Fd | None,
-    err: int | _Fd | None,
-    session: bool,
-) -> None:
-    """In the forked process: the command's session, signal handlers, streams, environment and
-    folder, then the command (its SystemExit is the process's exit code)."""
-    if session:
-        os.setsid()
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # a new interpreter's, even in a background job
+def new_interpreter_signals() -> None:
+    """The stop signals' handlers a new interpreter starts with (a forked process has its parent's:
+    the fork server's, or torchrun's in a forked worker), SIGINT's even in a background job."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     for signum in (signal.SIGTERM, signal.SIGUSR1, signal.SIGHUP):
         signal.signal(signum, signal.SIG_DFL)
+
+
+def _child(
+    argv: list[str], env: dict[str, str], cwd: str, out: int | None, err: int | None, session: bool
+) -> None:
+    """In the forked process: the command's session, signal handlers, streams (the descriptors
+    :class:`_Fd` handed over; None: /dev/null), environment and folder, then the command (its
+    SystemExit is the process's exit code)."""
+    if session:
+        os.setsid()
+    new_interpreter_signals()
     for target, source in ((1, out), (2, err)):
-        fd = os.open(os.devnull, os.O_WRONLY) if source is None else int(source)  # type: ignore[arg-type]
+        fd = os.open(os.devnull, os.O_WRONLY) if source is None else source
         os.dup2(fd, target)
         os.close(fd)
     os.environ.clear()

@@ -10,12 +10,11 @@ there) and runs ``felt`` with the arguments torchrun gave.
 from __future__ import annotations
 
 import os
-import signal
 from pathlib import Path
 
-for signum in (signal.SIGTERM, signal.SIGUSR1, signal.SIGHUP):
-    signal.signal(signum, signal.SIG_DFL)
-signal.signal(signal.SIGINT, signal.default_int_handler)
+from helpers.forked_felt import new_interpreter_signals  # (imported already: the fork server's)
+
+new_interpreter_signals()
 if folder := os.environ.get("FELT_TEST_RANK_PIDS"):
     Path(folder, f"{os.getppid()}.{os.environ['RANK']}").write_text(str(os.getpid()))
 
